@@ -1,0 +1,1 @@
+//! Bridge between real gimbal telemetry and the twin (to come).

@@ -1,0 +1,246 @@
+//! `laser analyze`: the paper's tables, computed for any gains and plant.
+
+use std::fmt::Write as _;
+
+use anyhow::{Context, Result};
+use twin::analysis::{Margins, StepInfo};
+use twin::{Analysis, Axis, Config, Gains, PlantParams};
+
+use crate::config::ConfigArgs;
+
+/// Arguments of `laser analyze`.
+#[derive(Debug, Clone, clap::Args)]
+pub struct Args {
+    /// Axis to analyse: yaw or pitch.
+    #[arg(long, default_value = "yaw", value_parser = parse_axis)]
+    pub axis: Axis,
+    #[command(flatten)]
+    pub config: ConfigArgs,
+    #[command(flatten)]
+    pub gains: GainArgs,
+    /// Pure sensor (camera) delay for `margins_with_delay`, ms.
+    #[arg(long, value_name = "T", default_value_t = 0.0, allow_negative_numbers = true)]
+    pub delay_ms: f64,
+    /// Print the analysis as JSON.
+    #[arg(long)]
+    pub json: bool,
+}
+
+/// `--kp --ki --kd --n`: gains that replace the parameter file's.
+#[derive(Debug, Clone, Default, clap::Args)]
+pub struct GainArgs {
+    /// Proportional gain Kp, V/rad.
+    #[arg(long, value_name = "X", allow_negative_numbers = true)]
+    pub kp: Option<f64>,
+    /// Integral gain Ki, V/(rad s).
+    #[arg(long, value_name = "X", allow_negative_numbers = true)]
+    pub ki: Option<f64>,
+    /// Derivative gain Kd, V s/rad.
+    #[arg(long, value_name = "X", allow_negative_numbers = true)]
+    pub kd: Option<f64>,
+    /// Derivative filter coefficient N, rad/s.
+    #[arg(long, value_name = "X", allow_negative_numbers = true)]
+    pub n: Option<f64>,
+}
+
+impl GainArgs {
+    /// `base` with the gains given on the command line, checked.
+    pub fn apply(&self, base: Gains) -> Result<Gains> {
+        let g = Gains {
+            kp: self.kp.unwrap_or(base.kp),
+            ki: self.ki.unwrap_or(base.ki),
+            kd: self.kd.unwrap_or(base.kd),
+            n: self.n.unwrap_or(base.n),
+        };
+        g.validate().context("invalid gains")?;
+        Ok(g)
+    }
+}
+
+/// Parses an axis name for clap, with the twin's own message.
+pub fn parse_axis(s: &str) -> Result<Axis, String> {
+    s.parse::<Axis>().map_err(|e| e.to_string())
+}
+
+/// Runs `laser analyze`.
+pub fn run(args: &Args) -> Result<()> {
+    let config = args.config.load()?;
+    let analysis = analyze(args, &config)?;
+    if args.json {
+        println!("{}", serde_json::to_string_pretty(&analysis)?);
+    } else {
+        let plant = config.axis(args.axis).plant;
+        print!("{}", report(&analysis, &plant));
+    }
+    Ok(())
+}
+
+/// The analysis the arguments ask for.
+pub fn analyze(args: &Args, config: &Config) -> Result<Analysis> {
+    let axis = config.axis(args.axis);
+    let gains = args.gains.apply(axis.gains)?;
+    twin::analyze(args.axis, &axis.plant, &gains, args.delay_ms)
+        .with_context(|| format!("cannot analyse the {} axis", args.axis))
+}
+
+/// Published values of the paper, for the column beside the computed ones.
+struct Published {
+    rise_s: f64,
+    settling_s: f64,
+    overshoot_pct: f64,
+    peak: f64,
+    gain_margin_db: f64,
+    phase_margin_deg: f64,
+    gain_crossover_hz: f64,
+}
+
+const PAPER_SIMULATION: Published = Published {
+    rise_s: 0.0119,
+    settling_s: 0.2,
+    overshoot_pct: 8.47,
+    peak: 1.08,
+    gain_margin_db: 11.8,
+    phase_margin_deg: 120.0,
+    gain_crossover_hz: 15.0,
+};
+
+const PAPER_EXPERIMENT: Published = Published {
+    rise_s: 0.027,
+    settling_s: 0.54,
+    overshoot_pct: 62.0,
+    peak: 1.62,
+    gain_margin_db: 9.33,
+    phase_margin_deg: 17.0,
+    gain_crossover_hz: 9.55,
+};
+
+fn fmt_num(v: f64) -> String {
+    if v == 0.0 {
+        return "0".into();
+    }
+    let digits = 4 - (v.abs().log10().floor() as i32 + 1);
+    if (-2..=8).contains(&digits) {
+        format!("{:.*}", digits.max(0) as usize, v)
+    } else {
+        format!("{v:.4e}")
+    }
+}
+
+fn cell(v: Option<f64>) -> String {
+    v.map_or_else(|| "none".into(), fmt_num)
+}
+
+fn row(out: &mut String, label: &str, computed: Option<f64>, paper: Option<f64>) {
+    let paper = paper.map_or_else(|| "-".into(), |v| v.to_string());
+    let _ = writeln!(out, "  {label:<34} {:>12} {paper:>12}", cell(computed));
+}
+
+fn margin_rows(out: &mut String, m: &Margins, paper: Option<&Published>) {
+    row(out, "gain margin (dB)", m.gain_margin_db, paper.map(|p| p.gain_margin_db));
+    row(out, "  at phase crossover (Hz)", m.phase_crossover_hz, None);
+    row(out, "phase margin (deg)", m.phase_margin_deg, paper.map(|p| p.phase_margin_deg));
+    row(out, "  at gain crossover (Hz)", m.gain_crossover_hz, paper.map(|p| p.gain_crossover_hz));
+}
+
+fn step_rows(out: &mut String, s: Option<&StepInfo>, paper: Option<&Published>) {
+    row(out, "rise time 10-90 % (s)", s.and_then(|s| s.rise_time_s), paper.map(|p| p.rise_s));
+    row(out, "settling time 2 % (s)", s.and_then(|s| s.settling_time_s), paper.map(|p| p.settling_s));
+    row(out, "overshoot (%)", s.map(|s| s.overshoot_pct), paper.map(|p| p.overshoot_pct));
+    row(out, "peak", s.map(|s| s.peak), paper.map(|p| p.peak));
+    row(out, "peak time (s)", s.map(|s| s.peak_time_s), None);
+    row(out, "steady state", s.map(|s| s.steady_state), None);
+}
+
+/// The readable report, laid out like the paper's tables.
+#[must_use]
+pub fn report(a: &Analysis, plant: &PlantParams) -> String {
+    let g = a.gains;
+    let paper_plant = *plant == PlantParams::PAPER;
+    let (set, published) = if g == Gains::PAPER_TUNED {
+        ("the paper's tuned gains, \"Simulation\" column", Some(&PAPER_SIMULATION))
+    } else if g == Gains::PAPER_HARDWARE {
+        ("the paper's hardware gains, \"Experiment\" column", Some(&PAPER_EXPERIMENT))
+    } else {
+        ("gains not in the paper", None)
+    };
+    let published = published.filter(|_| paper_plant);
+    let mut out = String::new();
+    let _ = writeln!(
+        out,
+        "{} axis   Kp = {}  Ki = {}  Kd = {}  N = {}   ({set})",
+        a.axis,
+        fmt_num(g.kp),
+        fmt_num(g.ki),
+        fmt_num(g.kd),
+        fmt_num(g.n)
+    );
+    if !paper_plant {
+        let _ = writeln!(out, "plant parameters differ from the paper's Table I: no published values shown");
+    }
+    let _ = writeln!(out, "\n{:<36} {:>12} {:>12}", "Open-loop plant (Table II)", "computed", "paper");
+    let p = &a.plant;
+    let pp = |v: f64| paper_plant.then_some(v);
+    let _ = writeln!(out, " v_c -> omega, unit step (rad/s)");
+    let vs = p.velocity_step.as_ref();
+    row(&mut out, "rise time 10-90 % (s)", vs.and_then(|s| s.rise_time_s), pp(0.11));
+    row(&mut out, "settling time 2 % (s)", vs.and_then(|s| s.settling_time_s), pp(0.198));
+    row(&mut out, "overshoot (%)", vs.map(|s| s.overshoot_pct), pp(0.0));
+    row(&mut out, "peak (rad/s)", vs.map(|s| s.peak), pp(31.65));
+    row(&mut out, "steady state (rad/s)", vs.map(|s| s.steady_state), None);
+    let _ = writeln!(out, " v_c -> omega, unit impulse");
+    row(&mut out, "peak (rad/s)", Some(p.velocity_impulse.peak), pp(585.0));
+    row(&mut out, "peak time (s)", Some(p.velocity_impulse.peak_time_s), pp(0.0067));
+    let _ = writeln!(out, " v_c -> theta with Gc = 1");
+    let ol = &p.open_loop_margins;
+    row(&mut out, "gain margin (dB)", ol.gain_margin_db, pp(-16.9));
+    row(&mut out, "  at phase crossover (Hz)", ol.phase_crossover_hz, pp(14.7));
+    row(&mut out, "phase margin (deg)", ol.phase_margin_deg, pp(-28.7));
+    row(&mut out, "  at gain crossover (Hz)", ol.gain_crossover_hz, pp(37.1));
+
+    let c = &a.closed_loop;
+    let _ = writeln!(out, "\n{:<36} {:>12} {:>12}", "Closed loop, unity feedback (Tables III-IV)", "computed", "paper");
+    let _ = writeln!(
+        out,
+        "  {:<34} {:>12}",
+        "stable",
+        if c.stable { "yes" } else { "NO" }
+    );
+    if c.stable {
+        step_rows(&mut out, c.step.as_ref(), published);
+    } else {
+        let _ = writeln!(out, "  (no step response: the closed loop is unstable)");
+    }
+    margin_rows(&mut out, &c.margins, published);
+    row(&mut out, "delay margin (ms)", c.delay_margin_ms, None);
+    let poles: Vec<String> = c
+        .poles
+        .iter()
+        .map(|[re, im]| {
+            if *im == 0.0 {
+                fmt_num(*re)
+            } else {
+                format!("{}{}{}j", fmt_num(*re), if *im < 0.0 { "-" } else { "+" }, fmt_num(im.abs()))
+            }
+        })
+        .collect();
+    let _ = writeln!(out, "  poles (rad/s): {}", poles.join(", "));
+    if a.delay_ms > 0.0 {
+        let _ = writeln!(out, "\nWith a {} ms sensor delay", fmt_num(a.delay_ms));
+        margin_rows(&mut out, &a.margins_with_delay, None);
+    }
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn numbers_keep_four_significant_digits() {
+        assert_eq!(fmt_num(0.012057), "0.01206");
+        assert_eq!(fmt_num(14.0457), "14.05");
+        assert_eq!(fmt_num(-16.817), "-16.82");
+        assert_eq!(fmt_num(580.19), "580.2");
+        assert_eq!(fmt_num(0.0), "0");
+    }
+}

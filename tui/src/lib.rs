@@ -1,0 +1,1 @@
+//! Terminal dashboard for the laser twin (to come).

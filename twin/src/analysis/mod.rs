@@ -1,0 +1,47 @@
+//! Linear analysis, written once for any loop: transfer functions, poles,
+//! time responses with python-control's step metrics, frequency responses
+//! and stability margins.
+
+mod freq;
+mod poly;
+mod tf;
+mod time;
+
+pub use freq::{
+    bode, delay_margin_s, gain_crossovers, log_space, margins, margins_with_delay, phase_crossovers, BodePoint,
+    Margins,
+};
+pub use poly::Poly;
+pub use tf::TransferFunction;
+pub use time::{
+    default_grid, impulse_peak, impulse_response, step_info, step_metrics, step_response, Peak, ResponseKind,
+    StepInfo, TimeGrid, SETTLING_BAND,
+};
+
+use thiserror::Error;
+
+/// Why an analysis could not be carried out.
+#[derive(Debug, Clone, PartialEq, Error)]
+pub enum AnalysisError {
+    /// A transfer function with a zero denominator.
+    #[error("transfer function has a zero denominator")]
+    ZeroDenominator,
+    /// More zeros than poles: no state-space model, no time response.
+    #[error("transfer function is improper (more zeros than poles)")]
+    Improper,
+    /// A value that should be finite is not.
+    #[error("{0} is not finite")]
+    NonFinite(&'static str),
+    /// The eigenvalue iteration did not converge.
+    #[error("root finding did not converge for a polynomial of degree {degree}")]
+    NoConvergence {
+        /// Degree of the polynomial.
+        degree: usize,
+    },
+    /// An input that is out of range (gains, parameters, delay).
+    #[error(transparent)]
+    Invalid(#[from] crate::params::InvalidValue),
+}
+
+/// Result of an analysis step.
+pub type Result<T> = std::result::Result<T, AnalysisError>;

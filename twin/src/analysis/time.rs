@@ -1,0 +1,543 @@
+//! Time responses (step, impulse) and the step metrics of python-control's
+//! `step_info`.
+//!
+//! The metrics are read off samples, as python-control reads them, so the
+//! sample times matter: [`default_grid`] picks the time vector that
+//! python-control's `step_response` picks when it is given none (horizon
+//! from the slowest significant mode, spacing from the fastest, at most
+//! 5000 points). The samples themselves are exact: the state-space model is
+//! discretised with the matrix exponential, so there is no integration error.
+
+use nalgebra::{Complex, DMatrix};
+use serde::{Deserialize, Serialize};
+
+use super::tf::TransferFunction;
+use super::{AnalysisError, Result};
+
+/// Which response a time vector is chosen for; python-control weighs the
+/// modes differently for the two.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum ResponseKind {
+    /// Response to a unit step.
+    Step,
+    /// Response to a unit impulse.
+    Impulse,
+}
+
+/// Evenly spaced sample times `0, dt, .., t_final_s` (`len` points).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct TimeGrid {
+    /// Last sample time, s.
+    pub t_final_s: f64,
+    /// Number of samples, at least 2.
+    pub len: usize,
+}
+
+impl TimeGrid {
+    /// A grid of `len` points from 0 to `t_final_s`.
+    #[must_use]
+    pub fn new(t_final_s: f64, len: usize) -> Self {
+        Self {
+            t_final_s,
+            len: len.max(2),
+        }
+    }
+
+    /// The sample spacing, s.
+    #[must_use]
+    pub fn dt_s(&self) -> f64 {
+        self.t_final_s / (self.len - 1) as f64
+    }
+
+    /// The time of sample `k`, s.
+    #[must_use]
+    pub fn time(&self, k: usize) -> f64 {
+        if k + 1 == self.len {
+            self.t_final_s
+        } else {
+            k as f64 * self.dt_s()
+        }
+    }
+}
+
+const MAX_POINTS: usize = 5000;
+const MIN_POINTS: usize = 100;
+
+/// The time vector python-control's `step_response`/`impulse_response` use
+/// by default (`_ideal_tfinal_and_dt` and `_default_time_vector`).
+///
+/// Each simple mode is weighted by the size of its contribution (its
+/// residue, divided by its natural frequency for a step); real modes below a
+/// tenth of the largest are ignored. Oscillating modes always count:
+/// python-control's eigenvalue-sensitivity estimate is unbounded for them.
+pub fn default_grid(tf: &TransferFunction, kind: ResponseKind) -> Result<TimeGrid> {
+    let (t_final_s, dt_s) = ideal_horizon_and_step(tf, kind)?;
+    let points = (t_final_s / dt_s).ceil() + 1.0;
+    let len = if points.is_finite() {
+        (points as usize).clamp(MIN_POINTS, MAX_POINTS)
+    } else {
+        MAX_POINTS
+    };
+    Ok(TimeGrid::new(t_final_s, len))
+}
+
+fn ideal_horizon_and_step(tf: &TransferFunction, kind: ResponseKind) -> Result<(f64, f64)> {
+    const DEFAULT_T_FINAL_S: f64 = 5.0;
+    const DEFAULT_DT_S: f64 = 0.1;
+    const TOTAL_CYCLES: f64 = 5.0;
+    const POINTS_PER_CYCLE: f64 = 25.0;
+    let log_decay = 1000f64.ln();
+    let sqrt_eps = f64::EPSILON.sqrt();
+
+    if tf.order() == 0 {
+        return Ok((DEFAULT_T_FINAL_S, DEFAULT_DT_S));
+    }
+    let mut poles = tf.poles()?;
+    let scale = poles.iter().map(|p| p.norm()).fold(0.0, f64::max);
+    // python-control zeroes eigenvalues below the rounding level of the
+    // matrix, which for oscillating modes (sensitivity bound 1e12) is
+    // about 1e12 * eps * |A|.
+    for p in &mut poles {
+        let floor = if p.im == 0.0 {
+            4.0 * f64::EPSILON * scale
+        } else {
+            1e12 * f64::EPSILON * scale
+        };
+        if p.norm() < floor {
+            *p = Complex::new(0.0, 0.0);
+        }
+    }
+    let origin = poles.iter().any(|p| p.norm() == 0.0);
+    let den_prime = tf.den().derivative();
+
+    // Size of each mode's contribution, None where it is ill-conditioned.
+    let sizes: Vec<Option<f64>> = poles
+        .iter()
+        .enumerate()
+        .map(|(i, p)| {
+            let wn = p.norm();
+            if p.im != 0.0 {
+                return None;
+            }
+            let repeated = poles
+                .iter()
+                .enumerate()
+                .any(|(j, q)| j != i && (p - q).norm() <= 1e-6 * wn.max(1e-300));
+            if repeated && wn != 0.0 {
+                return None;
+            }
+            if wn == 0.0 {
+                return Some(0.0);
+            }
+            let residue = (tf.num().eval_complex(*p) / den_prime.eval_complex(*p)).norm();
+            Some(match kind {
+                ResponseKind::Step => residue / wn,
+                ResponseKind::Impulse => residue,
+            })
+        })
+        .collect();
+    let largest = sizes.iter().flatten().copied().fold(0.0, f64::max);
+
+    let mut t_finals = Vec::new();
+    let mut dts = Vec::new();
+    for (p, size) in poles.iter().zip(&sizes) {
+        let relevant = size.is_none_or(|s| s > 0.1 * largest);
+        let wn = p.norm();
+        if !relevant || wn == 0.0 {
+            continue;
+        }
+        if p.im != 0.0 && p.re.abs() <= sqrt_eps {
+            t_finals.push(TOTAL_CYCLES * 2.0 * std::f64::consts::PI / wn);
+            dts.push(2.0 * std::f64::consts::PI / POINTS_PER_CYCLE / wn);
+        } else {
+            let t_mode = log_decay / p.re.abs();
+            t_finals.push(t_mode);
+            dts.push((t_mode / 50.0).min(2.0 * std::f64::consts::PI / POINTS_PER_CYCLE / wn));
+        }
+    }
+    if t_finals.is_empty() {
+        return Ok((DEFAULT_T_FINAL_S * 5.0, DEFAULT_DT_S * 5.0));
+    }
+    let t_final = t_finals.iter().copied().fold(0.0, f64::max) * if origin { 5.0 } else { 1.0 };
+    let dt = dts.iter().copied().fold(f64::INFINITY, f64::min);
+    Ok((t_final, dt))
+}
+
+/// A balanced controllable-canonical state-space realisation.
+struct StateSpace {
+    a: DMatrix<f64>,
+    b: Vec<f64>,
+    c: Vec<f64>,
+    d: f64,
+}
+
+impl StateSpace {
+    fn from_tf(tf: &TransferFunction) -> Result<Self> {
+        if !tf.is_proper() {
+            return Err(AnalysisError::Improper);
+        }
+        let n = tf.order();
+        let lead = tf.den().leading();
+        let a_coef: Vec<f64> = (0..=n).map(|i| tf.den().coeff(i) / lead).collect();
+        let d = tf.num().coeff(n) / lead;
+        // Strictly proper part of the numerator: b - d a.
+        let b_coef: Vec<f64> = (0..n)
+            .map(|i| tf.num().coeff(i) / lead - d * a_coef[i])
+            .collect();
+        let mut a = DMatrix::<f64>::zeros(n, n);
+        for j in 0..n {
+            a[(0, j)] = -a_coef[n - 1 - j];
+        }
+        for i in 1..n {
+            a[(i, i - 1)] = 1.0;
+        }
+        let mut b = vec![0.0; n];
+        if n > 0 {
+            b[0] = 1.0;
+        }
+        let mut c: Vec<f64> = (0..n).map(|j| b_coef[n - 1 - j]).collect();
+        // a' = T^-1 a T with T = diag(t): b' = T^-1 b, c' = c T.
+        let t = nalgebra::balancing::balance_parlett_reinsch(&mut a);
+        for i in 0..n {
+            b[i] /= t[i];
+            c[i] *= t[i];
+        }
+        Ok(Self { a, b, c, d })
+    }
+
+    fn n(&self) -> usize {
+        self.b.len()
+    }
+
+    /// `(exp(A h), integral_0^h exp(A s) ds B)`, row-major.
+    fn discretise(&self, h: f64) -> (Vec<f64>, Vec<f64>) {
+        let n = self.n();
+        let mut m = DMatrix::<f64>::zeros(n + 1, n + 1);
+        for i in 0..n {
+            for j in 0..n {
+                m[(i, j)] = self.a[(i, j)] * h;
+            }
+            m[(i, n)] = self.b[i] * h;
+        }
+        let e = m.exp();
+        let mut phi = vec![0.0; n * n];
+        let mut gamma = vec![0.0; n];
+        for i in 0..n {
+            for j in 0..n {
+                phi[i * n + j] = e[(i, j)];
+            }
+            gamma[i] = e[(i, n)];
+        }
+        (phi, gamma)
+    }
+
+    fn output(&self, x: &[f64]) -> f64 {
+        self.c.iter().zip(x).map(|(c, x)| c * x).sum()
+    }
+}
+
+/// `x <- phi x + gamma` (gamma may be empty).
+fn advance(phi: &[f64], gamma: &[f64], x: &mut [f64], scratch: &mut [f64]) {
+    let n = x.len();
+    for i in 0..n {
+        let row = &phi[i * n..(i + 1) * n];
+        let mut acc = gamma.get(i).copied().unwrap_or(0.0);
+        for (p, xj) in row.iter().zip(x.iter()) {
+            acc += p * xj;
+        }
+        scratch[i] = acc;
+    }
+    x.copy_from_slice(scratch);
+}
+
+/// The unit step response sampled on `grid`.
+pub fn step_response(tf: &TransferFunction, grid: &TimeGrid) -> Result<Vec<f64>> {
+    let ss = StateSpace::from_tf(tf)?;
+    let n = ss.n();
+    let (phi, gamma) = ss.discretise(grid.dt_s());
+    let mut x = vec![0.0; n];
+    let mut scratch = vec![0.0; n];
+    let mut y = Vec::with_capacity(grid.len);
+    for _ in 0..grid.len {
+        y.push(ss.output(&x) + ss.d);
+        advance(&phi, &gamma, &mut x, &mut scratch);
+    }
+    check_finite(y)
+}
+
+/// The unit impulse response sampled on `grid` (a direct term's impulse at
+/// `t = 0` is left out, as python-control leaves it out).
+pub fn impulse_response(tf: &TransferFunction, grid: &TimeGrid) -> Result<Vec<f64>> {
+    let ss = StateSpace::from_tf(tf)?;
+    let n = ss.n();
+    let (phi, _) = ss.discretise(grid.dt_s());
+    let mut x = ss.b.clone();
+    let mut scratch = vec![0.0; n];
+    let mut y = Vec::with_capacity(grid.len);
+    for _ in 0..grid.len {
+        y.push(ss.output(&x));
+        advance(&phi, &[], &mut x, &mut scratch);
+    }
+    check_finite(y)
+}
+
+fn check_finite(y: Vec<f64>) -> Result<Vec<f64>> {
+    if y.iter().all(|v| v.is_finite()) {
+        Ok(y)
+    } else {
+        Err(AnalysisError::NonFinite("time response"))
+    }
+}
+
+/// The largest absolute value of a response and when it occurs.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct Peak {
+    /// Peak absolute value, in the output's unit.
+    pub peak: f64,
+    /// Time of the peak, s.
+    pub peak_time_s: f64,
+}
+
+/// The peak of the impulse response in continuous time: located on the
+/// default grid, then refined between the neighbouring samples.
+pub fn impulse_peak(tf: &TransferFunction) -> Result<Peak> {
+    const SUBSTEPS: usize = 64;
+    let grid = default_grid(tf, ResponseKind::Impulse)?;
+    let ss = StateSpace::from_tf(tf)?;
+    let n = ss.n();
+    let h = grid.dt_s();
+    let (phi, _) = ss.discretise(h);
+    let mut x = ss.b.clone();
+    let mut prev = x.clone();
+    let mut scratch = vec![0.0; n];
+    let (mut best_k, mut best_y, mut best_start) = (0, f64::NEG_INFINITY, x.clone());
+    for k in 0..grid.len {
+        let y = ss.output(&x).abs();
+        if y > best_y {
+            best_k = k;
+            best_y = y;
+            best_start = if k == 0 { x.clone() } else { prev.clone() };
+        }
+        prev.copy_from_slice(&x);
+        advance(&phi, &[], &mut x, &mut scratch);
+    }
+    if !best_y.is_finite() {
+        return Err(AnalysisError::NonFinite("impulse response"));
+    }
+    // Fine samples over [t_(k-1), t_(k+1)], then a parabola through the
+    // three around the largest.
+    let start_k = best_k.saturating_sub(1);
+    let span = (best_k + 1).min(grid.len - 1) - start_k;
+    let hf = h / SUBSTEPS as f64;
+    let (phi_f, _) = ss.discretise(hf);
+    let mut x = best_start;
+    let samples: Vec<f64> = (0..=span * SUBSTEPS)
+        .map(|_| {
+            let y = ss.output(&x).abs();
+            advance(&phi_f, &[], &mut x, &mut scratch);
+            y
+        })
+        .collect();
+    let (i, &y1) = samples
+        .iter()
+        .enumerate()
+        .max_by(|a, b| a.1.total_cmp(b.1))
+        .ok_or(AnalysisError::NonFinite("impulse response"))?;
+    let t1 = grid.time(start_k) + i as f64 * hf;
+    if i == 0 || i + 1 == samples.len() {
+        return Ok(Peak {
+            peak: y1,
+            peak_time_s: t1,
+        });
+    }
+    let (y0, y2) = (samples[i - 1], samples[i + 1]);
+    let curvature = y0 - 2.0 * y1 + y2;
+    if curvature >= 0.0 {
+        return Ok(Peak {
+            peak: y1,
+            peak_time_s: t1,
+        });
+    }
+    let offset = 0.5 * (y0 - y2) / curvature;
+    Ok(Peak {
+        peak: y1 - 0.25 * (y0 - y2) * offset,
+        peak_time_s: t1 + offset * hf,
+    })
+}
+
+/// Step metrics with python-control's `step_info` definitions.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct StepInfo {
+    /// Time from 10 % to 90 % of the final value, s (None if not reached).
+    pub rise_time_s: Option<f64>,
+    /// First time after which the response stays within 2 % of the final
+    /// value, s (None if it has not settled by the end of the window).
+    pub settling_time_s: Option<f64>,
+    /// Overshoot above the final value, % of the final value.
+    pub overshoot_pct: f64,
+    /// Largest absolute value of the response.
+    pub peak: f64,
+    /// Time of the peak, s.
+    pub peak_time_s: f64,
+    /// Final value (the DC gain times the step size).
+    pub steady_state: f64,
+    /// Undershoot below zero, % of the final value.
+    pub undershoot_pct: f64,
+}
+
+/// Relative band around the final value that counts as settled.
+pub const SETTLING_BAND: f64 = 0.02;
+
+/// Step metrics of samples `y` at times `t` with final value `y_final`
+/// (python-control's `step_info`). `None` when the final value is zero or
+/// not finite, or the samples are empty.
+#[must_use]
+pub fn step_info(t: &[f64], y: &[f64], y_final: f64) -> Option<StepInfo> {
+    if !y_final.is_finite() || y_final == 0.0 || y.is_empty() || t.len() != y.len() {
+        return None;
+    }
+    let sgn = y_final.signum();
+    let first_at = |level: f64| y.iter().position(|&v| sgn * (v - level * y_final) >= 0.0);
+    let rise_time_s = match (first_at(0.1), first_at(0.9)) {
+        (Some(lo), Some(hi)) => Some(t[hi] - t[lo]),
+        _ => None,
+    };
+    let settled = y
+        .iter()
+        .rposition(|&v| (v / y_final - 1.0).abs() >= SETTLING_BAND)
+        .map_or(0, |k| k + 1);
+    let settling_time_s = t.get(settled).copied();
+    let y_os = y.iter().map(|v| sgn * v).fold(f64::NEG_INFINITY, f64::max);
+    let dy = y_os.abs() - y_final.abs();
+    let overshoot_pct = if dy > 0.0 { (100.0 * dy / y_final).abs() } else { 0.0 };
+    let y_us = y
+        .iter()
+        .copied()
+        .min_by(|a, b| (sgn * a).total_cmp(&(sgn * b)))
+        .unwrap_or(0.0);
+    let undershoot_pct = if sgn * y_us < 0.0 { -100.0 * y_us / y_final } else { 0.0 };
+    let (peak_k, peak) = y
+        .iter()
+        .map(|v| v.abs())
+        .enumerate()
+        .fold((0, f64::NEG_INFINITY), |best, (k, v)| if v > best.1 { (k, v) } else { best });
+    Some(StepInfo {
+        rise_time_s,
+        settling_time_s,
+        overshoot_pct,
+        peak,
+        peak_time_s: t[peak_k],
+        steady_state: y_final,
+        undershoot_pct,
+    })
+}
+
+/// Step metrics of a transfer function on python-control's default time
+/// vector; `None` when it has no finite non-zero DC gain.
+pub fn step_metrics(tf: &TransferFunction) -> Result<Option<StepInfo>> {
+    let Some(y_final) = tf.dc_gain() else {
+        return Ok(None);
+    };
+    let grid = default_grid(tf, ResponseKind::Step)?;
+    let y = step_response(tf, &grid)?;
+    let t: Vec<f64> = (0..grid.len).map(|k| grid.time(k)).collect();
+    Ok(step_info(&t, &y, y_final))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use approx::assert_relative_eq;
+
+    fn tf(num: &[f64], den: &[f64]) -> TransferFunction {
+        TransferFunction::from_descending(num, den).expect("tf")
+    }
+
+    #[test]
+    fn first_order_lag_rises_in_ln9_tau() {
+        // Closed form: 10-90 % rise of 1 - exp(-t/tau) takes ln(9) tau; it
+        // enters the 2 % band at ln(50) tau. A fine grid removes sampling.
+        let tau = 0.05;
+        let g = tf(&[3.0], &[tau, 1.0]);
+        let grid = TimeGrid::new(0.5, 200_001);
+        let y = step_response(&g, &grid).expect("step");
+        let t: Vec<f64> = (0..grid.len).map(|k| grid.time(k)).collect();
+        let info = step_info(&t, &y, 3.0).expect("info");
+        assert_relative_eq!(info.rise_time_s.expect("rise"), 9f64.ln() * tau, max_relative = 1e-4);
+        assert_relative_eq!(info.settling_time_s.expect("settle"), 50f64.ln() * tau, max_relative = 1e-4);
+        assert_eq!(info.overshoot_pct, 0.0);
+        assert_relative_eq!(info.steady_state, 3.0);
+    }
+
+    #[test]
+    fn second_order_overshoot_matches_closed_form() {
+        // wn^2/(s^2 + 2 zeta wn s + wn^2): overshoot exp(-pi zeta/sqrt(1-zeta^2)),
+        // peak time pi/(wn sqrt(1-zeta^2)).
+        let (zeta, wn): (f64, f64) = (0.3, 12.0);
+        let g = tf(&[wn * wn], &[1.0, 2.0 * zeta * wn, wn * wn]);
+        let grid = TimeGrid::new(3.0, 300_001);
+        let y = step_response(&g, &grid).expect("step");
+        let t: Vec<f64> = (0..grid.len).map(|k| grid.time(k)).collect();
+        let info = step_info(&t, &y, 1.0).expect("info");
+        let wd = wn * (1.0 - zeta * zeta).sqrt();
+        let os = 100.0 * (-std::f64::consts::PI * zeta / (1.0 - zeta * zeta).sqrt()).exp();
+        assert_relative_eq!(info.overshoot_pct, os, max_relative = 1e-6);
+        assert_relative_eq!(info.peak_time_s, std::f64::consts::PI / wd, max_relative = 1e-4);
+        assert_relative_eq!(info.peak, 1.0 + os / 100.0, max_relative = 1e-8);
+    }
+
+    #[test]
+    fn step_samples_are_exact_for_a_lag() {
+        let g = tf(&[1.0], &[0.2, 1.0]);
+        let grid = TimeGrid::new(1.0, 11);
+        let y = step_response(&g, &grid).expect("step");
+        for (k, v) in y.iter().enumerate() {
+            assert_relative_eq!(*v, 1.0 - (-grid.time(k) / 0.2).exp(), epsilon = 1e-14);
+        }
+    }
+
+    #[test]
+    fn impulse_of_two_lags_peaks_at_the_closed_form_time() {
+        // 1/((s+1)(s+5)) has impulse (e^-t - e^-5t)/4, peak at ln(5)/4.
+        let g = tf(&[1.0], &[1.0, 6.0, 5.0]);
+        let p = impulse_peak(&g).expect("peak");
+        let tp = 5f64.ln() / 4.0;
+        assert_relative_eq!(p.peak_time_s, tp, max_relative = 1e-6);
+        assert_relative_eq!(p.peak, ((-tp).exp() - (-5.0 * tp).exp()) / 4.0, max_relative = 1e-9);
+    }
+
+    #[test]
+    fn default_grid_follows_the_slowest_relevant_mode() {
+        // One pole at -2: horizon ln(1000)/2, spacing horizon/50, 100 points.
+        let g = tf(&[2.0], &[1.0, 2.0]);
+        let grid = default_grid(&g, ResponseKind::Step).expect("grid");
+        assert_relative_eq!(grid.t_final_s, 1000f64.ln() / 2.0, max_relative = 1e-12);
+        assert_eq!(grid.len, 100);
+        // A fast mode that hardly contributes does not shorten the spacing:
+        // 1/((s+1)(s+1000)) is the example in python-control's notes.
+        let g = tf(&[1.0], &[1.0, 1001.0, 1000.0]);
+        let grid = default_grid(&g, ResponseKind::Step).expect("grid");
+        assert_relative_eq!(grid.t_final_s, 1000f64.ln(), max_relative = 1e-9);
+        assert_eq!(grid.len, 100);
+    }
+
+    #[test]
+    fn unsettled_response_has_no_settling_time() {
+        let t = [0.0, 1.0, 2.0];
+        let y = [0.0, 0.5, 0.9];
+        let info = step_info(&t, &y, 1.0).expect("info");
+        assert_eq!(info.settling_time_s, None);
+        assert_eq!(info.rise_time_s, Some(2.0 - 1.0));
+        assert!(step_info(&t, &y, 0.0).is_none());
+    }
+
+    #[test]
+    fn negative_final_value_is_measured_by_magnitude() {
+        let t = [0.0, 1.0, 2.0, 3.0];
+        let y = [0.0, -0.5, -1.2, -1.0];
+        let info = step_info(&t, &y, -1.0).expect("info");
+        assert_relative_eq!(info.overshoot_pct, 20.0, max_relative = 1e-12);
+        assert_relative_eq!(info.peak, 1.2);
+        assert_eq!(info.peak_time_s, 2.0);
+    }
+}

@@ -1,0 +1,17 @@
+//! The blocks of one axis, in signal order: servo amplifier, armature and
+//! gimbal, gear and laser, camera sensor, and the PIDF controller.
+//!
+//! Each block has its linear transfer function (used by the analysis) and a
+//! time-domain update (used by the simulation). Time steps are passed in.
+
+mod amplifier;
+mod controller;
+mod gear;
+mod motor;
+mod sensor;
+
+pub use amplifier::ServoAmplifier;
+pub use controller::Pidf;
+pub use gear::Gear;
+pub use motor::{MotorGimbal, MotorState};
+pub use sensor::{Measurement, Sensor};

@@ -1,0 +1,13 @@
+//! Model of the two-axis gimbaled laser pointing system of Saleheen, Giorgi
+//! and Won, "LASER Targeting System PID Control Simulation": its parameters,
+//! its blocks, and the linear analysis that reproduces the paper's tables.
+//!
+//! Pure code: no I/O, no clock. Callers pass time steps and text in.
+
+pub mod analysis;
+pub mod blocks;
+pub mod model;
+pub mod params;
+
+pub use model::{analyze, loop_margins, Analysis, LoopAnalysis, LoopModel, PlantAnalysis};
+pub use params::{Axis, Config, Gains, PlantParams, ScreenParams};
