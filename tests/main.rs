@@ -1,1 +1,5 @@
+//! Cross-crate tests of the `laser` tool, in one test binary.
 
+mod analyze_cli;
+mod python_control;
+mod support;

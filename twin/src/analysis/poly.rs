@@ -149,6 +149,24 @@ impl Poly {
         (Self::new(re), Self::new(im))
     }
 
+    /// The companion matrix (numpy's and scipy's `tf2ss` layout): first row
+    /// `-a_(n-1)/a_n .. -a_0/a_n`, ones below the diagonal. Its eigenvalues
+    /// are the roots; it is also the state matrix of the controllable
+    /// canonical form.
+    #[must_use]
+    pub fn companion(&self) -> DMatrix<f64> {
+        let n = self.degree().unwrap_or(0);
+        let lead = self.leading();
+        let mut m = DMatrix::<f64>::zeros(n, n);
+        for j in 0..n {
+            m[(0, j)] = -self.coeff(n - 1 - j) / lead;
+        }
+        for i in 1..n {
+            m[(i, i - 1)] = 1.0;
+        }
+        m
+    }
+
     /// The roots, from the eigenvalues of the balanced companion matrix.
     ///
     /// Zero roots (trailing zero coefficients) come out exactly zero, as in
@@ -164,25 +182,73 @@ impl Poly {
         if n == 0 {
             return Ok(roots);
         }
-        let lead = core[n];
         if n == 1 {
-            roots.push(Complex::new(-core[0] / lead, 0.0));
+            roots.push(Complex::new(-core[0] / core[1], 0.0));
             return Ok(roots);
         }
-        // Companion matrix: first row -a_{n-1}/a_n .. -a_0/a_n, ones below.
-        let mut m = DMatrix::<f64>::zeros(n, n);
-        for j in 0..n {
-            m[(0, j)] = -core[n - 1 - j] / lead;
-        }
-        for i in 1..n {
-            m[(i, i - 1)] = 1.0;
-        }
-        nalgebra::balancing::balance_parlett_reinsch(&mut m);
+        let mut m = Self::new(core.to_vec()).companion();
+        balance(&mut m);
         let schur = Schur::try_new(m, f64::EPSILON, 100 * n)
             .ok_or(AnalysisError::NoConvergence { degree: n })?;
         roots.extend(schur.complex_eigenvalues().iter().copied());
         Ok(roots)
     }
+}
+
+/// Balances a square matrix in place by a diagonal similarity `D^-1 A D`
+/// with power-of-two factors, as LAPACK's `dgebal` scales (without its
+/// permutations): each row and column pair is scaled until their 2-norms
+/// are within a factor two. Returns the diagonal of `D`.
+///
+/// numpy and scipy balance before every eigenvalue problem this way; doing
+/// the same keeps roots and python-control's time-vector choice alike.
+pub fn balance(a: &mut DMatrix<f64>) -> Vec<f64> {
+    const RADIX: f64 = 2.0;
+    const FACTOR: f64 = 0.95;
+    const MAX_SWEEPS: usize = 200;
+    let n = a.nrows();
+    let mut scale = vec![1.0; n];
+    for _ in 0..MAX_SWEEPS {
+        let mut changed = false;
+        for i in 0..n {
+            let mut c = a.column(i).norm();
+            let mut r = a.row(i).norm();
+            if c == 0.0 || r == 0.0 || !c.is_finite() || !r.is_finite() {
+                continue;
+            }
+            let s = c + r;
+            let mut f = 1.0;
+            let mut g = r / RADIX;
+            while c < g && f < 1e150 {
+                f *= RADIX;
+                c *= RADIX;
+                r /= RADIX;
+                g /= RADIX;
+            }
+            g = c / RADIX;
+            while g >= r && f > 1e-150 {
+                f /= RADIX;
+                c /= RADIX;
+                g /= RADIX;
+                r *= RADIX;
+            }
+            if c + r >= FACTOR * s {
+                continue;
+            }
+            scale[i] *= f;
+            changed = true;
+            for v in a.row_mut(i).iter_mut() {
+                *v /= f;
+            }
+            for v in a.column_mut(i).iter_mut() {
+                *v *= f;
+            }
+        }
+        if !changed {
+            break;
+        }
+    }
+    scale
 }
 
 #[cfg(test)]
@@ -263,6 +329,21 @@ mod tests {
         let (re, im) = Poly::new(vec![1.0, 2.0, 3.0, 4.0]).split_imaginary_axis();
         assert_eq!(re.coeffs(), &[1.0, -3.0]);
         assert_eq!(im.coeffs(), &[2.0, -4.0]);
+    }
+
+    #[test]
+    fn balancing_is_a_similarity_that_evens_norms() {
+        let mut a = DMatrix::from_row_slice(3, 3, &[1.0, 1e4, 1e8, 1e-4, 2.0, 1e4, 1e-8, 1e-4, 3.0]);
+        let before = a.clone();
+        let d = balance(&mut a);
+        for i in 0..3 {
+            for j in 0..3 {
+                let want = before[(i, j)] * d[j] / d[i];
+                assert_relative_eq!(a[(i, j)], want, max_relative = 1e-15);
+            }
+            let (c, r) = (a.column(i).norm(), a.row(i).norm());
+            assert!(c / r < 4.0 && r / c < 4.0, "row {i}: {c} vs {r}");
+        }
     }
 
     #[test]

@@ -11,6 +11,7 @@
 use nalgebra::{Complex, DMatrix};
 use serde::{Deserialize, Serialize};
 
+use super::poly::balance;
 use super::tf::TransferFunction;
 use super::{AnalysisError, Result};
 
@@ -93,16 +94,14 @@ fn ideal_horizon_and_step(tf: &TransferFunction, kind: ResponseKind) -> Result<(
         return Ok((DEFAULT_T_FINAL_S, DEFAULT_DT_S));
     }
     let mut poles = tf.poles()?;
-    let scale = poles.iter().map(|p| p.norm()).fold(0.0, f64::max);
     // python-control zeroes eigenvalues below the rounding level of the
-    // matrix, which for oscillating modes (sensitivity bound 1e12) is
-    // about 1e12 * eps * |A|.
+    // balanced state matrix, eps(sensitivity * |A|_1). Its sensitivity
+    // estimate is 1e12 for every oscillating mode, so slow oscillating
+    // modes of a stiff loop count as integrators.
+    let norm1 = balanced_companion_norm1(tf);
     for p in &mut poles {
-        let floor = if p.im == 0.0 {
-            4.0 * f64::EPSILON * scale
-        } else {
-            1e12 * f64::EPSILON * scale
-        };
+        let sensitivity = if p.im == 0.0 { 1.0 } else { 1e12 };
+        let floor = spacing(sensitivity * norm1);
         if p.norm() < floor {
             *p = Complex::new(0.0, 0.0);
         }
@@ -163,6 +162,21 @@ fn ideal_horizon_and_step(tf: &TransferFunction, kind: ResponseKind) -> Result<(
     Ok((t_final, dt))
 }
 
+/// Distance from `x > 0` to the next larger float (numpy's `spacing`).
+fn spacing(x: f64) -> f64 {
+    x.next_up() - x
+}
+
+/// The 1-norm (largest column sum) of the balanced companion matrix of the
+/// denominator: the state matrix python-control balances.
+fn balanced_companion_norm1(tf: &TransferFunction) -> f64 {
+    let mut a = tf.den().companion();
+    balance(&mut a);
+    a.column_iter()
+        .map(|c| c.iter().map(|v| v.abs()).sum::<f64>())
+        .fold(0.0, f64::max)
+}
+
 /// A balanced controllable-canonical state-space realisation.
 struct StateSpace {
     a: DMatrix<f64>,
@@ -184,20 +198,14 @@ impl StateSpace {
         let b_coef: Vec<f64> = (0..n)
             .map(|i| tf.num().coeff(i) / lead - d * a_coef[i])
             .collect();
-        let mut a = DMatrix::<f64>::zeros(n, n);
-        for j in 0..n {
-            a[(0, j)] = -a_coef[n - 1 - j];
-        }
-        for i in 1..n {
-            a[(i, i - 1)] = 1.0;
-        }
+        let mut a = tf.den().companion();
         let mut b = vec![0.0; n];
         if n > 0 {
             b[0] = 1.0;
         }
         let mut c: Vec<f64> = (0..n).map(|j| b_coef[n - 1 - j]).collect();
         // a' = T^-1 a T with T = diag(t): b' = T^-1 b, c' = c T.
-        let t = nalgebra::balancing::balance_parlett_reinsch(&mut a);
+        let t = balance(&mut a);
         for i in 0..n {
             b[i] /= t[i];
             c[i] *= t[i];

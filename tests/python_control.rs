@@ -1,0 +1,187 @@
+//! The analysis against python-control, the reference implementation, on
+//! gain sets and parameter files drawn at random (stable and unstable).
+//!
+//! Needs the virtual environment made by `tests/setup.sh` (or a Python with
+//! `control` named by `LASER_TEST_PYTHON`).
+
+use std::io::Write;
+use std::process::{Command, Stdio};
+
+use serde_json::{json, Value};
+use twin::{Axis, Gains, PlantParams};
+
+use crate::support::repo_root;
+
+fn python() -> String {
+    if let Ok(p) = std::env::var("LASER_TEST_PYTHON") {
+        return p;
+    }
+    let venv = repo_root().join(".venv/bin/python");
+    assert!(
+        venv.exists(),
+        "no Python for the reference tests: run tests/setup.sh (or set LASER_TEST_PYTHON)"
+    );
+    venv.to_string_lossy().into_owned()
+}
+
+/// python-control's figures for each case.
+fn reference(cases: &[(PlantParams, Gains)]) -> Vec<Value> {
+    let input: Vec<Value> = cases.iter().map(|(p, g)| json!({"plant": p, "gains": g})).collect();
+    let mut child = Command::new(python())
+        .arg(repo_root().join("tests/python/reference.py"))
+        .stdin(Stdio::piped())
+        .stdout(Stdio::piped())
+        .spawn()
+        .expect("python starts");
+    child
+        .stdin
+        .take()
+        .expect("stdin")
+        .write_all(serde_json::to_string(&input).expect("json").as_bytes())
+        .expect("write cases");
+    let out = child.wait_with_output().expect("python runs");
+    assert!(out.status.success(), "reference.py failed");
+    serde_json::from_slice(&out.stdout).expect("reference JSON")
+}
+
+/// splitmix64: reproducible draws without a dependency.
+struct Draw(u64);
+
+impl Draw {
+    fn unit(&mut self) -> f64 {
+        self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
+        let mut z = self.0;
+        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+        (z ^ (z >> 31)) as f64 / u64::MAX as f64
+    }
+
+    fn log_uniform(&mut self, lo: f64, hi: f64) -> f64 {
+        10f64.powf(lo.log10() + (hi.log10() - lo.log10()) * self.unit())
+    }
+}
+
+fn cases() -> Vec<(PlantParams, Gains)> {
+    let mut out = vec![
+        (PlantParams::PAPER, Gains::PAPER_TUNED),
+        (PlantParams::PAPER, Gains::PAPER_HARDWARE),
+    ];
+    let mut d = Draw(0x1A5E_2026);
+    while out.len() < 48 {
+        let mut p = PlantParams::PAPER;
+        if out.len() % 2 == 0 {
+            // A different parameter file: every value within a factor 2.5.
+            for v in [
+                &mut p.amp_gain,
+                &mut p.amp_tau_s,
+                &mut p.ra_ohm,
+                &mut p.la_h,
+                &mut p.j_kg_m2,
+                &mut p.kb_v_s_per_rad,
+                &mut p.kt_nm_per_a,
+                &mut p.b_nm_s_per_rad,
+                &mut p.gear_ratio,
+            ] {
+                *v *= d.log_uniform(0.4, 2.5);
+            }
+        }
+        let g = Gains {
+            kp: d.log_uniform(1e-3, 0.5),
+            ki: if d.unit() < 0.1 { 0.0 } else { d.log_uniform(1e-3, 5.0) },
+            kd: d.log_uniform(1e-5, 2e-2),
+            n: d.log_uniform(0.5, 5e3),
+        };
+        out.push((p, g));
+    }
+    out
+}
+
+struct Mismatches(Vec<String>);
+
+impl Mismatches {
+    fn close(&mut self, what: &str, ours: &Value, theirs: &Value, rel: f64, abs: f64) {
+        match (ours.as_f64(), theirs.as_f64()) {
+            (None, None) => {}
+            (Some(a), Some(b)) if (a - b).abs() <= rel * b.abs() + abs => {}
+            _ => self.0.push(format!("{what}: ours {ours}, python-control {theirs}")),
+        }
+    }
+
+    fn step(&mut self, what: &str, ours: &Value, theirs: &Value) {
+        if ours.is_null() || theirs.is_null() {
+            if ours.is_null() != theirs.is_null() {
+                self.0.push(format!("{what}: ours {ours}, python-control {theirs}"));
+            }
+            return;
+        }
+        for key in ["rise_time_s", "settling_time_s", "overshoot_pct", "peak", "peak_time_s", "steady_state"] {
+            self.close(&format!("{what}.{key}"), &ours[key], &theirs[key], 5e-3, 1e-9);
+        }
+    }
+
+    fn margins(&mut self, what: &str, ours: &Value, theirs: &Value) {
+        self.close(&format!("{what}.gain_margin_db"), &ours["gain_margin_db"], &theirs["gain_margin_db"], 0.0, 0.05);
+        self.close(&format!("{what}.phase_margin_deg"), &ours["phase_margin_deg"], &theirs["phase_margin_deg"], 0.0, 0.1);
+        for key in ["phase_crossover_hz", "gain_crossover_hz"] {
+            self.close(&format!("{what}.{key}"), &ours[key], &theirs[key], 5e-3, 1e-9);
+        }
+    }
+
+    fn poles(&mut self, what: &str, ours: &Value, theirs: &Value) {
+        let parse = |v: &Value| -> Vec<(f64, f64)> {
+            v.as_array()
+                .map(|a| a.iter().filter_map(|p| Some((p[0].as_f64()?, p[1].as_f64()?))).collect())
+                .unwrap_or_default()
+        };
+        let (ours, theirs) = (parse(ours), parse(theirs));
+        if ours.len() != theirs.len() {
+            self.0.push(format!("{what}: {} poles, python-control {}", ours.len(), theirs.len()));
+            return;
+        }
+        for (re, im) in &theirs {
+            let scale = re.hypot(*im).max(1e-9);
+            let nearest = ours
+                .iter()
+                .map(|(a, b)| (a - re).hypot(b - im))
+                .fold(f64::INFINITY, f64::min);
+            if nearest > 1e-6 * scale {
+                self.0.push(format!("{what}: python-control pole {re}{im:+}j not among ours"));
+            }
+        }
+    }
+}
+
+#[test]
+fn analysis_agrees_with_python_control_on_random_loops() {
+    let cases = cases();
+    let refs = reference(&cases);
+    let mut bad = Mismatches(Vec::new());
+    let mut unstable = 0;
+    for (i, ((p, g), theirs)) in cases.iter().zip(&refs).enumerate() {
+        let ours = serde_json::to_value(twin::analyze(Axis::Yaw, p, g, 0.0).expect("analysis")).expect("json");
+        let at = |s: &str| format!("case {i} ({g:?}) {s}");
+        bad.step(&at("velocity_step"), &ours["plant"]["velocity_step"], &theirs["plant"]["velocity_step"]);
+        for key in ["peak", "peak_time_s"] {
+            bad.close(
+                &at(&format!("velocity_impulse.{key}")),
+                &ours["plant"]["velocity_impulse"][key],
+                &theirs["plant"]["velocity_impulse"][key],
+                5e-3,
+                0.0,
+            );
+        }
+        bad.margins(&at("open_loop_margins"), &ours["plant"]["open_loop_margins"], &theirs["plant"]["open_loop_margins"]);
+        bad.margins(&at("closed_loop.margins"), &ours["closed_loop"]["margins"], &theirs["closed_loop"]["margins"]);
+        bad.poles(&at("closed_loop.poles"), &ours["closed_loop"]["poles"], &theirs["closed_loop"]["poles"]);
+        if ours["closed_loop"]["stable"] != theirs["closed_loop"]["stable"] {
+            bad.0.push(at("closed_loop.stable differs"));
+        }
+        if theirs["closed_loop"]["stable"] == false {
+            unstable += 1;
+        }
+        bad.step(&at("closed_loop.step"), &ours["closed_loop"]["step"], &theirs["closed_loop"]["step"]);
+    }
+    assert!(bad.0.is_empty(), "{} mismatches:\n{}", bad.0.len(), bad.0.join("\n"));
+    // The draw covers both kinds of loop.
+    assert!(unstable > 5 && unstable < cases.len() - 5, "{unstable} unstable of {}", cases.len());
+}

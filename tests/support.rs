@@ -1,0 +1,32 @@
+//! Helpers shared by the integration tests.
+
+use std::path::PathBuf;
+use std::process::{Command, Output};
+
+/// Runs the `laser` binary built for this test run.
+pub fn laser(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_laser"))
+        .args(args)
+        .output()
+        .expect("the laser binary runs")
+}
+
+/// The standard output of a successful run, parsed as JSON.
+pub fn laser_json(args: &[&str]) -> serde_json::Value {
+    let out = laser(args);
+    assert!(out.status.success(), "laser {args:?} failed: {}", String::from_utf8_lossy(&out.stderr));
+    serde_json::from_slice(&out.stdout).expect("valid JSON")
+}
+
+/// A scratch directory for one test, emptied first.
+pub fn scratch(name: &str) -> PathBuf {
+    let dir = PathBuf::from(env!("CARGO_TARGET_TMPDIR")).join(name);
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).expect("scratch dir");
+    dir
+}
+
+/// The repository root.
+pub fn repo_root() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+}
