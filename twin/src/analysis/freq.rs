@@ -181,7 +181,7 @@ pub fn margins_with_delay(l: &TransferFunction, delay_s: f64) -> Result<Margins>
         return margins(l);
     }
     let gain_w = gain_crossovers(l)?;
-    let phase_w = delayed_phase_crossovers(l, delay_s, &gain_w)?;
+    let phase_w = delayed_phase_crossovers(l, delay_s, &gain_w);
     Ok(select(
         &phase_w,
         |w| l.freq_response(w).norm(),
@@ -202,7 +202,7 @@ pub fn delay_margin_s(l: &TransferFunction) -> Result<Option<f64>> {
 }
 
 /// Frequencies (rad/s) where `L(jw) e^{-jwT}` crosses the negative real axis.
-fn delayed_phase_crossovers(l: &TransferFunction, delay_s: f64, gain_w: &[f64]) -> Result<Vec<f64>> {
+fn delayed_phase_crossovers(l: &TransferFunction, delay_s: f64, gain_w: &[f64]) -> Vec<f64> {
     let at = |w: f64| l.freq_response(w) * Complex::from_polar(1.0, -w * delay_s);
     let mut out = Vec::new();
     if l.den().coeff(0) != 0.0 && at(0.0).re <= 0.0 {
@@ -210,34 +210,43 @@ fn delayed_phase_crossovers(l: &TransferFunction, delay_s: f64, gain_w: &[f64]) 
     }
     // Frequency range: a decade either side of every corner and crossover,
     // and far enough that the delay alone turns the phase several times.
-    let mut corners: Vec<f64> = l
-        .poles()?
-        .into_iter()
-        .chain(l.zeros()?)
-        .map(|p| p.norm())
+    let mut corners: Vec<f64> = [l.num(), l.den()]
+        .iter()
+        .filter_map(|p| p.root_magnitude_bounds())
+        .flat_map(|(lo, hi)| [lo, hi])
         .chain(gain_w.iter().copied())
         .filter(|w| *w > 0.0 && w.is_finite())
         .collect();
     corners.push(1.0 / delay_s);
-    let lo = corners.iter().copied().fold(f64::INFINITY, f64::min) * 1e-3;
+    let lo = corners.iter().copied().fold(f64::INFINITY, f64::min) * 1e-2;
     let hi = corners.iter().copied().fold(0.0, f64::max) * 1e2;
-    // Log steps of at most 2 % and linear steps of at most 1/8 turn of the
-    // delay, so that no crossing is stepped over.
+    debug_assert!(lo > 0.0 && hi > lo);
+    // Log steps of 0.5 % to 8 %, by how fast the phase turns, and linear
+    // steps of at most 1/8 turn of the delay, so that no crossing is
+    // stepped over.
+    const MIN_RATIO: f64 = 1.005;
+    const MAX_RATIO: f64 = 1.08;
+    let mut ratio = 1.02;
     let max_lin = PI / 4.0 / delay_s;
-    let asymptotic = hi * 1e-1;
-    // Beyond the corners |L| only falls, so once it is below the best
-    // crossing's gain (and below 1), no later crossing has a smaller margin.
+    // Beyond three times the fastest corner |L| only falls, so once it is
+    // below the best crossing's gain (and below 1), no later crossing has a
+    // smaller margin.
+    let asymptotic = hi * 3e-2;
     let mut best_gain: Option<f64> = None;
     let mut w0 = lo;
-    let mut f0 = at(w0);
+    let mut l0 = l.freq_response(w0);
+    let mut f0 = l0 * Complex::from_polar(1.0, -w0 * delay_s);
     for _ in 0..MAX_DELAY_GRID_STEPS {
         if w0 >= hi {
             break;
         }
-        let w1 = (w0 * 1.02).min(w0 + max_lin);
-        let f1 = at(w1);
-        if f0.im.signum() != f1.im.signum() || f1.im == 0.0 {
-            let w = bisect(|w| at(w).im, w0, w1, f0.im);
+        let w1 = (w0 * ratio).min(w0 + max_lin);
+        let l1 = l.freq_response(w1);
+        let f1 = l1 * Complex::from_polar(1.0, -w1 * delay_s);
+        // A sign change of Im on the negative real side (Re < 0 at both
+        // ends: the steps are too short for the phase to turn by 90 deg).
+        if (f0.im.signum() != f1.im.signum() || f1.im == 0.0) && (f0.re < 0.0 || f1.re < 0.0) {
+            let w = super::refine_root(|w| at(w).im, w0, w1, f0.im, f1.im);
             let g = at(w);
             if g.re <= 0.0 {
                 out.push(w);
@@ -252,34 +261,23 @@ fn delayed_phase_crossovers(l: &TransferFunction, delay_s: f64, gain_w: &[f64]) 
                 break;
             }
         }
+        // Longer log steps where the loop's own phase hardly moves, shorter
+        // where it turns (the delay's turn is bounded by the linear step).
+        let turn = (l1 / l0).arg().abs();
+        if turn < 0.02 {
+            ratio = (1.0 + (ratio - 1.0) * 1.5).min(MAX_RATIO);
+        } else if turn > 0.1 {
+            ratio = (1.0 + (ratio - 1.0) * 0.5).max(MIN_RATIO);
+        }
         w0 = w1;
+        l0 = l1;
         f0 = f1;
     }
-    Ok(out)
+    out
 }
 
 /// Upper bound on the grid steps of the delayed phase-crossover search.
 const MAX_DELAY_GRID_STEPS: usize = 200_000;
-
-fn bisect(f: impl Fn(f64) -> f64, mut a: f64, mut b: f64, mut fa: f64) -> f64 {
-    for _ in 0..80 {
-        let m = 0.5 * (a + b);
-        let fm = f(m);
-        if fm == 0.0 {
-            return m;
-        }
-        if fm.signum() == fa.signum() {
-            a = m;
-            fa = fm;
-        } else {
-            b = m;
-        }
-        if b - a <= 1e-15 * b {
-            break;
-        }
-    }
-    0.5 * (a + b)
-}
 
 #[cfg(test)]
 mod tests {

@@ -45,3 +45,43 @@ pub enum AnalysisError {
 
 /// Result of an analysis step.
 pub type Result<T> = std::result::Result<T, AnalysisError>;
+
+/// A root of `f` in `[a, b]`, where `f(a) = fa` and `f(b) = fb` differ in
+/// sign: regula falsi with the Illinois modification (superlinear, and never
+/// leaves the bracket).
+pub(crate) fn refine_root(f: impl Fn(f64) -> f64, mut a: f64, mut b: f64, mut fa: f64, mut fb: f64) -> f64 {
+    if fb == 0.0 {
+        return b;
+    }
+    let mut side = 0i8;
+    for _ in 0..100 {
+        let m = (a * fb - b * fa) / (fb - fa);
+        if !m.is_finite() || b - a <= 4.0 * f64::EPSILON * b {
+            return 0.5 * (a + b);
+        }
+        let fm = f(m);
+        if fm == 0.0 {
+            return m;
+        }
+        if fm.signum() == fa.signum() {
+            a = m;
+            fa = fm;
+            if side == -1 {
+                fb *= 0.5;
+            }
+            side = -1;
+        } else {
+            b = m;
+            fb = fm;
+            if side == 1 {
+                fa *= 0.5;
+            }
+            side = 1;
+        }
+        if (b - a).abs() <= 1e-14 * b.abs() {
+            break;
+        }
+    }
+    (a * fb - b * fa) / (fb - fa)
+}
+

@@ -72,7 +72,12 @@ const MIN_POINTS: usize = 100;
 /// tenth of the largest are ignored. Oscillating modes always count:
 /// python-control's eigenvalue-sensitivity estimate is unbounded for them.
 pub fn default_grid(tf: &TransferFunction, kind: ResponseKind) -> Result<TimeGrid> {
-    let (t_final_s, dt_s) = ideal_horizon_and_step(tf, kind)?;
+    grid_for_poles(tf, &tf.poles()?, kind)
+}
+
+/// [`default_grid`] with the poles of `tf` already known.
+fn grid_for_poles(tf: &TransferFunction, poles: &[Complex<f64>], kind: ResponseKind) -> Result<TimeGrid> {
+    let (t_final_s, dt_s) = ideal_horizon_and_step(tf, poles.to_vec(), kind);
     let points = (t_final_s / dt_s).ceil() + 1.0;
     let len = if points.is_finite() {
         (points as usize).clamp(MIN_POINTS, MAX_POINTS)
@@ -82,7 +87,7 @@ pub fn default_grid(tf: &TransferFunction, kind: ResponseKind) -> Result<TimeGri
     Ok(TimeGrid::new(t_final_s, len))
 }
 
-fn ideal_horizon_and_step(tf: &TransferFunction, kind: ResponseKind) -> Result<(f64, f64)> {
+fn ideal_horizon_and_step(tf: &TransferFunction, mut poles: Vec<Complex<f64>>, kind: ResponseKind) -> (f64, f64) {
     const DEFAULT_T_FINAL_S: f64 = 5.0;
     const DEFAULT_DT_S: f64 = 0.1;
     const TOTAL_CYCLES: f64 = 5.0;
@@ -91,9 +96,8 @@ fn ideal_horizon_and_step(tf: &TransferFunction, kind: ResponseKind) -> Result<(
     let sqrt_eps = f64::EPSILON.sqrt();
 
     if tf.order() == 0 {
-        return Ok((DEFAULT_T_FINAL_S, DEFAULT_DT_S));
+        return (DEFAULT_T_FINAL_S, DEFAULT_DT_S);
     }
-    let mut poles = tf.poles()?;
     // python-control zeroes eigenvalues below the rounding level of the
     // balanced state matrix, eps(sensitivity * |A|_1). Its sensitivity
     // estimate is 1e12 for every oscillating mode, so slow oscillating
@@ -155,11 +159,11 @@ fn ideal_horizon_and_step(tf: &TransferFunction, kind: ResponseKind) -> Result<(
         }
     }
     if t_finals.is_empty() {
-        return Ok((DEFAULT_T_FINAL_S * 5.0, DEFAULT_DT_S * 5.0));
+        return (DEFAULT_T_FINAL_S * 5.0, DEFAULT_DT_S * 5.0);
     }
     let t_final = t_finals.iter().copied().fold(0.0, f64::max) * if origin { 5.0 } else { 1.0 };
     let dt = dts.iter().copied().fold(f64::INFINITY, f64::min);
-    Ok((t_final, dt))
+    (t_final, dt)
 }
 
 /// Distance from `x > 0` to the next larger float (numpy's `spacing`).
@@ -258,8 +262,99 @@ fn advance(phi: &[f64], gamma: &[f64], x: &mut [f64], scratch: &mut [f64]) {
     x.copy_from_slice(scratch);
 }
 
+/// A sum of simple modes: `G(s) = d + sum r_i / (s - p_i)`, with each
+/// complex pair stored once (the pole with positive imaginary part, counted
+/// twice). Responses are then sums of exponentials, evaluated exactly and
+/// cheaply; used when the poles are distinct and non-zero.
+struct Modal {
+    d: f64,
+    /// (pole, residue, weight 1 for a real pole or 2 for a pair).
+    modes: Vec<(Complex<f64>, Complex<f64>, f64)>,
+}
+
+impl Modal {
+    fn new(tf: &TransferFunction, poles: &[Complex<f64>]) -> Option<Self> {
+        if !tf.is_proper() || poles.is_empty() {
+            return None;
+        }
+        let scale = poles.iter().map(|p| p.norm()).fold(0.0, f64::max);
+        let distinct = poles.iter().enumerate().all(|(i, p)| {
+            p.norm() > 1e-9 * scale
+                && poles.iter().skip(i + 1).all(|q| (p - q).norm() > 1e-4 * p.norm().max(q.norm()))
+        });
+        let pairs_up = poles.iter().filter(|p| p.im > 0.0).count() == poles.iter().filter(|p| p.im < 0.0).count();
+        if !distinct || !pairs_up {
+            return None;
+        }
+        let n = tf.order();
+        let d = tf.num().coeff(n) / tf.den().leading();
+        let strictly_proper = tf.num().sub(&tf.den().scale(d));
+        let den_prime = tf.den().derivative();
+        let modes: Vec<_> = poles
+            .iter()
+            .filter(|p| p.im >= 0.0)
+            .map(|&p| {
+                let r = strictly_proper.eval_complex(p) / den_prime.eval_complex(p);
+                (p, r, if p.im > 0.0 { 2.0 } else { 1.0 })
+            })
+            .collect();
+        let finite = modes.iter().all(|(_, r, _)| r.re.is_finite() && r.im.is_finite());
+        finite.then_some(Self { d, modes })
+    }
+
+    /// `sum w Re(c_i e^{p_i t_k})` on the grid, for coefficients `c_i`.
+    fn sample(&self, coef: impl Fn(Complex<f64>, Complex<f64>) -> Complex<f64>, grid: &TimeGrid, offset: f64) -> Vec<f64> {
+        let h = grid.dt_s();
+        let mut terms: Vec<(Complex<f64>, Complex<f64>, f64)> = self
+            .modes
+            .iter()
+            .map(|&(p, r, w)| (coef(p, r), (p * h).exp(), w))
+            .collect();
+        (0..grid.len)
+            .map(|_| {
+                let mut y = offset;
+                for (c, z, w) in &mut terms {
+                    y += *w * c.re;
+                    *c *= *z;
+                    // A decayed mode would turn subnormal (and slow); it no
+                    // longer contributes.
+                    if c.re.abs() < 1e-200 && c.im.abs() < 1e-200 {
+                        *c = Complex::new(0.0, 0.0);
+                    }
+                }
+                y
+            })
+            .collect()
+    }
+
+    fn step(&self, grid: &TimeGrid) -> Vec<f64> {
+        // y(t) = d + sum r/p (e^{pt} - 1)
+        let offset = self.d - self.modes.iter().map(|(p, r, w)| w * (r / p).re).sum::<f64>();
+        self.sample(|p, r| r / p, grid, offset)
+    }
+
+    fn impulse(&self, grid: &TimeGrid) -> Vec<f64> {
+        self.sample(|_, r| r, grid, 0.0)
+    }
+
+    /// The impulse response (`k = 0`) or its `k`-th derivative at `t`.
+    fn impulse_at(&self, t: f64, k: i32) -> f64 {
+        self.modes
+            .iter()
+            .map(|&(p, r, w)| w * (r * p.powi(k) * (p * t).exp()).re)
+            .sum()
+    }
+}
+
 /// The unit step response sampled on `grid`.
 pub fn step_response(tf: &TransferFunction, grid: &TimeGrid) -> Result<Vec<f64>> {
+    step_response_with_poles(tf, &tf.poles()?, grid)
+}
+
+fn step_response_with_poles(tf: &TransferFunction, poles: &[Complex<f64>], grid: &TimeGrid) -> Result<Vec<f64>> {
+    if let Some(m) = Modal::new(tf, poles) {
+        return check_finite(m.step(grid));
+    }
     let ss = StateSpace::from_tf(tf)?;
     let n = ss.n();
     let (phi, gamma) = ss.discretise(grid.dt_s());
@@ -276,6 +371,9 @@ pub fn step_response(tf: &TransferFunction, grid: &TimeGrid) -> Result<Vec<f64>>
 /// The unit impulse response sampled on `grid` (a direct term's impulse at
 /// `t = 0` is left out, as python-control leaves it out).
 pub fn impulse_response(tf: &TransferFunction, grid: &TimeGrid) -> Result<Vec<f64>> {
+    if let Some(m) = Modal::new(tf, &tf.poles()?) {
+        return check_finite(m.impulse(grid));
+    }
     let ss = StateSpace::from_tf(tf)?;
     let n = ss.n();
     let (phi, _) = ss.discretise(grid.dt_s());
@@ -307,70 +405,34 @@ pub struct Peak {
 }
 
 /// The peak of the impulse response in continuous time: located on the
-/// default grid, then refined between the neighbouring samples.
+/// default grid, then refined between the neighbouring samples (where the
+/// derivative vanishes).
 pub fn impulse_peak(tf: &TransferFunction) -> Result<Peak> {
-    const SUBSTEPS: usize = 64;
-    let grid = default_grid(tf, ResponseKind::Impulse)?;
-    let ss = StateSpace::from_tf(tf)?;
-    let n = ss.n();
-    let h = grid.dt_s();
-    let (phi, _) = ss.discretise(h);
-    let mut x = ss.b.clone();
-    let mut prev = x.clone();
-    let mut scratch = vec![0.0; n];
-    let (mut best_k, mut best_y, mut best_start) = (0, f64::NEG_INFINITY, x.clone());
-    for k in 0..grid.len {
-        let y = ss.output(&x).abs();
-        if y > best_y {
-            best_k = k;
-            best_y = y;
-            best_start = if k == 0 { x.clone() } else { prev.clone() };
-        }
-        prev.copy_from_slice(&x);
-        advance(&phi, &[], &mut x, &mut scratch);
-    }
-    if !best_y.is_finite() {
-        return Err(AnalysisError::NonFinite("impulse response"));
-    }
-    // Fine samples over [t_(k-1), t_(k+1)], then a parabola through the
-    // three around the largest.
-    let start_k = best_k.saturating_sub(1);
-    let span = (best_k + 1).min(grid.len - 1) - start_k;
-    let hf = h / SUBSTEPS as f64;
-    let (phi_f, _) = ss.discretise(hf);
-    let mut x = best_start;
-    let samples: Vec<f64> = (0..=span * SUBSTEPS)
-        .map(|_| {
-            let y = ss.output(&x).abs();
-            advance(&phi_f, &[], &mut x, &mut scratch);
-            y
-        })
-        .collect();
-    let (i, &y1) = samples
+    let poles = tf.poles()?;
+    let grid = grid_for_poles(tf, &poles, ResponseKind::Impulse)?;
+    let y = impulse_response(tf, &grid)?;
+    let (k, _) = y
         .iter()
         .enumerate()
-        .max_by(|a, b| a.1.total_cmp(b.1))
+        .max_by(|a, b| a.1.abs().total_cmp(&b.1.abs()))
         .ok_or(AnalysisError::NonFinite("impulse response"))?;
-    let t1 = grid.time(start_k) + i as f64 * hf;
-    if i == 0 || i + 1 == samples.len() {
-        return Ok(Peak {
-            peak: y1,
-            peak_time_s: t1,
-        });
+    let sampled = Peak {
+        peak: y[k].abs(),
+        peak_time_s: grid.time(k),
+    };
+    let (Some(m), true) = (Modal::new(tf, &poles), k > 0 && k + 1 < grid.len) else {
+        return Ok(sampled);
+    };
+    // d|y|/dt = sign(y) y' changes sign from + to - around an interior peak.
+    let (a, b) = (grid.time(k - 1), grid.time(k + 1));
+    let rate = |t: f64| m.impulse_at(t, 1);
+    let (ra, rb) = (rate(a), rate(b));
+    if ra.signum() == rb.signum() {
+        return Ok(sampled);
     }
-    let (y0, y2) = (samples[i - 1], samples[i + 1]);
-    let curvature = y0 - 2.0 * y1 + y2;
-    if curvature >= 0.0 {
-        return Ok(Peak {
-            peak: y1,
-            peak_time_s: t1,
-        });
-    }
-    let offset = 0.5 * (y0 - y2) / curvature;
-    Ok(Peak {
-        peak: y1 - 0.25 * (y0 - y2) * offset,
-        peak_time_s: t1 + offset * hf,
-    })
+    let t = super::refine_root(rate, a, b, ra, rb);
+    let peak = m.impulse_at(t, 0).abs();
+    Ok(if peak >= sampled.peak { Peak { peak, peak_time_s: t } } else { sampled })
 }
 
 /// Step metrics with python-control's `step_info` definitions.
@@ -446,8 +508,9 @@ pub fn step_metrics(tf: &TransferFunction) -> Result<Option<StepInfo>> {
     let Some(y_final) = tf.dc_gain() else {
         return Ok(None);
     };
-    let grid = default_grid(tf, ResponseKind::Step)?;
-    let y = step_response(tf, &grid)?;
+    let poles = tf.poles()?;
+    let grid = grid_for_poles(tf, &poles, ResponseKind::Step)?;
+    let y = step_response_with_poles(tf, &poles, &grid)?;
     let t: Vec<f64> = (0..grid.len).map(|k| grid.time(k)).collect();
     Ok(step_info(&t, &y, y_final))
 }
@@ -501,6 +564,45 @@ mod tests {
         let y = step_response(&g, &grid).expect("step");
         for (k, v) in y.iter().enumerate() {
             assert_relative_eq!(*v, 1.0 - (-grid.time(k) / 0.2).exp(), epsilon = 1e-14);
+        }
+    }
+
+    #[test]
+    fn repeated_and_zero_poles_use_the_state_space_path() {
+        // 1/(s+1)^2: step 1 - e^-t (1 + t). 1/(s (s+1)): step t - 1 + e^-t.
+        let grid = TimeGrid::new(5.0, 51);
+        let y = step_response(&tf(&[1.0], &[1.0, 2.0, 1.0]), &grid).expect("step");
+        let z = step_response(&tf(&[1.0], &[1.0, 1.0, 0.0]), &grid).expect("step");
+        for k in 0..grid.len {
+            let t = grid.time(k);
+            assert_relative_eq!(y[k], 1.0 - (-t).exp() * (1.0 + t), epsilon = 1e-12);
+            assert_relative_eq!(z[k], t - 1.0 + (-t).exp(), epsilon = 1e-12);
+        }
+        // Impulse of 1/(s+1)^2 is t e^-t.
+        let h = impulse_response(&tf(&[1.0], &[1.0, 2.0, 1.0]), &grid).expect("impulse");
+        for (k, v) in h.iter().enumerate() {
+            let t = grid.time(k);
+            assert_relative_eq!(*v, t * (-t).exp(), epsilon = 1e-12);
+        }
+    }
+
+    #[test]
+    fn modal_and_state_space_paths_agree() {
+        // A stiff fourth-order loop with a complex pair: both ways of
+        // computing the step give the same samples.
+        let g = tf(&[5.0, 300.0, 2000.0], &[1e-3, 1.5, 60.0, 900.0, 2000.0]);
+        let poles = g.poles().expect("poles");
+        let grid = default_grid(&g, ResponseKind::Step).expect("grid");
+        let modal = Modal::new(&g, &poles).expect("distinct poles").step(&grid);
+        let ss = StateSpace::from_tf(&g).expect("ss");
+        let (phi, gamma) = ss.discretise(grid.dt_s());
+        let mut x = vec![0.0; ss.n()];
+        let mut scratch = x.clone();
+        for (k, m) in modal.iter().enumerate() {
+            let y = ss.output(&x) + ss.d;
+            assert_relative_eq!(*m, y, epsilon = 1e-9, max_relative = 1e-9);
+            advance(&phi, &gamma, &mut x, &mut scratch);
+            let _ = k;
         }
     }
 
