@@ -19,7 +19,12 @@ pub struct Args {
     #[command(flatten)]
     pub gains: GainArgs,
     /// Pure sensor (camera) delay for `margins_with_delay`, ms.
-    #[arg(long, value_name = "T", default_value_t = 0.0, allow_negative_numbers = true)]
+    #[arg(
+        long,
+        value_name = "T",
+        default_value_t = 0.0,
+        allow_negative_numbers = true
+    )]
     pub delay_ms: f64,
     /// Print the analysis as JSON.
     #[arg(long)]
@@ -136,16 +141,46 @@ fn row(out: &mut String, label: &str, computed: Option<f64>, paper: Option<f64>)
 }
 
 fn margin_rows(out: &mut String, m: &Margins, paper: Option<&Published>) {
-    row(out, "gain margin (dB)", m.gain_margin_db, paper.map(|p| p.gain_margin_db));
+    row(
+        out,
+        "gain margin (dB)",
+        m.gain_margin_db,
+        paper.map(|p| p.gain_margin_db),
+    );
     row(out, "  at phase crossover (Hz)", m.phase_crossover_hz, None);
-    row(out, "phase margin (deg)", m.phase_margin_deg, paper.map(|p| p.phase_margin_deg));
-    row(out, "  at gain crossover (Hz)", m.gain_crossover_hz, paper.map(|p| p.gain_crossover_hz));
+    row(
+        out,
+        "phase margin (deg)",
+        m.phase_margin_deg,
+        paper.map(|p| p.phase_margin_deg),
+    );
+    row(
+        out,
+        "  at gain crossover (Hz)",
+        m.gain_crossover_hz,
+        paper.map(|p| p.gain_crossover_hz),
+    );
 }
 
 fn step_rows(out: &mut String, s: Option<&StepInfo>, paper: Option<&Published>) {
-    row(out, "rise time 10-90 % (s)", s.and_then(|s| s.rise_time_s), paper.map(|p| p.rise_s));
-    row(out, "settling time 2 % (s)", s.and_then(|s| s.settling_time_s), paper.map(|p| p.settling_s));
-    row(out, "overshoot (%)", s.map(|s| s.overshoot_pct), paper.map(|p| p.overshoot_pct));
+    row(
+        out,
+        "rise time 10-90 % (s)",
+        s.and_then(|s| s.rise_time_s),
+        paper.map(|p| p.rise_s),
+    );
+    row(
+        out,
+        "settling time 2 % (s)",
+        s.and_then(|s| s.settling_time_s),
+        paper.map(|p| p.settling_s),
+    );
+    row(
+        out,
+        "overshoot (%)",
+        s.map(|s| s.overshoot_pct),
+        paper.map(|p| p.overshoot_pct),
+    );
     row(out, "peak", s.map(|s| s.peak), paper.map(|p| p.peak));
     row(out, "peak time (s)", s.map(|s| s.peak_time_s), None);
     row(out, "steady state", s.map(|s| s.steady_state), None);
@@ -157,9 +192,15 @@ pub fn report(a: &Analysis, plant: &PlantParams) -> String {
     let g = a.gains;
     let paper_plant = *plant == PlantParams::PAPER;
     let (set, published) = if g == Gains::PAPER_TUNED {
-        ("the paper's tuned gains, \"Simulation\" column", Some(&PAPER_SIMULATION))
+        (
+            "the paper's tuned gains, \"Simulation\" column",
+            Some(&PAPER_SIMULATION),
+        )
     } else if g == Gains::PAPER_HARDWARE {
-        ("the paper's hardware gains, \"Experiment\" column", Some(&PAPER_EXPERIMENT))
+        (
+            "the paper's hardware gains, \"Experiment\" column",
+            Some(&PAPER_EXPERIMENT),
+        )
     } else {
         ("gains not in the paper", None)
     };
@@ -175,30 +216,86 @@ pub fn report(a: &Analysis, plant: &PlantParams) -> String {
         fmt_num(g.n)
     );
     if !paper_plant {
-        let _ = writeln!(out, "plant parameters differ from the paper's Table I: no published values shown");
+        let _ = writeln!(
+            out,
+            "plant parameters differ from the paper's Table I: no published values shown"
+        );
     }
-    let _ = writeln!(out, "\n{:<36} {:>12} {:>12}", "Open-loop plant (Table II)", "computed", "paper");
+    let _ = writeln!(
+        out,
+        "\n{:<36} {:>12} {:>12}",
+        "Open-loop plant (Table II)", "computed", "paper"
+    );
     let p = &a.plant;
     let pp = |v: f64| paper_plant.then_some(v);
     let _ = writeln!(out, " v_c -> omega, unit step (rad/s)");
     let vs = p.velocity_step.as_ref();
-    row(&mut out, "rise time 10-90 % (s)", vs.and_then(|s| s.rise_time_s), pp(0.11));
-    row(&mut out, "settling time 2 % (s)", vs.and_then(|s| s.settling_time_s), pp(0.198));
-    row(&mut out, "overshoot (%)", vs.map(|s| s.overshoot_pct), pp(0.0));
+    row(
+        &mut out,
+        "rise time 10-90 % (s)",
+        vs.and_then(|s| s.rise_time_s),
+        pp(0.11),
+    );
+    row(
+        &mut out,
+        "settling time 2 % (s)",
+        vs.and_then(|s| s.settling_time_s),
+        pp(0.198),
+    );
+    row(
+        &mut out,
+        "overshoot (%)",
+        vs.map(|s| s.overshoot_pct),
+        pp(0.0),
+    );
     row(&mut out, "peak (rad/s)", vs.map(|s| s.peak), pp(31.65));
-    row(&mut out, "steady state (rad/s)", vs.map(|s| s.steady_state), None);
+    row(
+        &mut out,
+        "steady state (rad/s)",
+        vs.map(|s| s.steady_state),
+        None,
+    );
     let _ = writeln!(out, " v_c -> omega, unit impulse");
-    row(&mut out, "peak (rad/s)", Some(p.velocity_impulse.peak), pp(585.0));
-    row(&mut out, "peak time (s)", Some(p.velocity_impulse.peak_time_s), pp(0.0067));
+    row(
+        &mut out,
+        "peak (rad/s)",
+        Some(p.velocity_impulse.peak),
+        pp(585.0),
+    );
+    row(
+        &mut out,
+        "peak time (s)",
+        Some(p.velocity_impulse.peak_time_s),
+        pp(0.0067),
+    );
     let _ = writeln!(out, " v_c -> theta with Gc = 1");
     let ol = &p.open_loop_margins;
     row(&mut out, "gain margin (dB)", ol.gain_margin_db, pp(-16.9));
-    row(&mut out, "  at phase crossover (Hz)", ol.phase_crossover_hz, pp(14.7));
-    row(&mut out, "phase margin (deg)", ol.phase_margin_deg, pp(-28.7));
-    row(&mut out, "  at gain crossover (Hz)", ol.gain_crossover_hz, pp(37.1));
+    row(
+        &mut out,
+        "  at phase crossover (Hz)",
+        ol.phase_crossover_hz,
+        pp(14.7),
+    );
+    row(
+        &mut out,
+        "phase margin (deg)",
+        ol.phase_margin_deg,
+        pp(-28.7),
+    );
+    row(
+        &mut out,
+        "  at gain crossover (Hz)",
+        ol.gain_crossover_hz,
+        pp(37.1),
+    );
 
     let c = &a.closed_loop;
-    let _ = writeln!(out, "\n{:<36} {:>12} {:>12}", "Closed loop, unity feedback (Tables III-IV)", "computed", "paper");
+    let _ = writeln!(
+        out,
+        "\n{:<36} {:>12} {:>12}",
+        "Closed loop, unity feedback (Tables III-IV)", "computed", "paper"
+    );
     let _ = writeln!(
         out,
         "  {:<34} {:>12}",
@@ -219,7 +316,12 @@ pub fn report(a: &Analysis, plant: &PlantParams) -> String {
             if *im == 0.0 {
                 fmt_num(*re)
             } else {
-                format!("{}{}{}j", fmt_num(*re), if *im < 0.0 { "-" } else { "+" }, fmt_num(im.abs()))
+                format!(
+                    "{}{}{}j",
+                    fmt_num(*re),
+                    if *im < 0.0 { "-" } else { "+" },
+                    fmt_num(im.abs())
+                )
             }
         })
         .collect();

@@ -65,25 +65,66 @@ pub fn run(args: &Args) -> Result<()> {
     twin::analyze(Axis::Yaw, &plant, &gains, 33.0)?;
     let mut figures = Vec::new();
     let (median, min, batch) = time_it(args.rounds, || {
-        let _ = black_box(twin::analyze(Axis::Yaw, black_box(&plant), black_box(&gains), 33.0));
+        let _ = black_box(twin::analyze(
+            Axis::Yaw,
+            black_box(&plant),
+            black_box(&gains),
+            33.0,
+        ));
     });
-    figures.push(Figure { name: "analyze: full analysis of one axis (33 ms delay)", median_us: median, min_us: min, batch, target_us: 200.0 });
+    figures.push(Figure {
+        name: "analyze: full analysis of one axis (33 ms delay)",
+        median_us: median,
+        min_us: min,
+        batch,
+        target_us: 200.0,
+    });
     let (median, min, batch) = time_it(args.rounds, || {
-        let _ = black_box(twin::loop_margins(black_box(&plant), black_box(&gains), 0.0));
+        let _ = black_box(twin::loop_margins(
+            black_box(&plant),
+            black_box(&gains),
+            0.0,
+        ));
     });
-    figures.push(Figure { name: "margins: gain and phase margins of one loop", median_us: median, min_us: min, batch, target_us: 20.0 });
+    figures.push(Figure {
+        name: "margins: gain and phase margins of one loop",
+        median_us: median,
+        min_us: min,
+        batch,
+        target_us: 20.0,
+    });
     let (median, min, batch) = time_it(args.rounds, || {
-        let _ = black_box(twin::loop_margins(black_box(&plant), black_box(&gains), 33.0));
+        let _ = black_box(twin::loop_margins(
+            black_box(&plant),
+            black_box(&gains),
+            33.0,
+        ));
     });
-    figures.push(Figure { name: "margins: with and without a 33 ms delay", median_us: median, min_us: min, batch, target_us: 20.0 });
+    figures.push(Figure {
+        name: "margins: with and without a 33 ms delay",
+        median_us: median,
+        min_us: min,
+        batch,
+        target_us: 20.0,
+    });
 
     if args.json {
         println!("{}", serde_json::to_string_pretty(&figures)?);
     } else {
-        println!("{:<52} {:>12} {:>12} {:>10}", "figure", "median (us)", "min (us)", "target");
+        println!(
+            "{:<52} {:>12} {:>12} {:>10}",
+            "figure", "median (us)", "min (us)", "target"
+        );
         for f in &figures {
-            let mark = if f.median_us <= f.target_us { "ok" } else { "OVER" };
-            println!("{:<52} {:>12.2} {:>12.2} {:>7.0} {mark}", f.name, f.median_us, f.min_us, f.target_us);
+            let mark = if f.median_us <= f.target_us {
+                "ok"
+            } else {
+                "OVER"
+            };
+            println!(
+                "{:<52} {:>12.2} {:>12.2} {:>7.0} {mark}",
+                f.name, f.median_us, f.min_us, f.target_us
+            );
         }
     }
     Ok(())

@@ -18,13 +18,17 @@ impl ConfigArgs {
     /// Reads and checks the parameter file, or returns the built-in one.
     pub fn load(&self) -> Result<Config> {
         match &self.config {
-            None => Ok(Config::from_toml(PAPER_TOML, "config/paper.toml (built in)")?),
+            None => Ok(Config::from_toml(
+                PAPER_TOML,
+                "config/paper.toml (built in)",
+            )?),
             Some(path) => load_file(path),
         }
     }
 }
 
 fn load_file(path: &Path) -> Result<Config> {
-    let text = std::fs::read_to_string(path).with_context(|| format!("cannot read {}", path.display()))?;
+    let text =
+        std::fs::read_to_string(path).with_context(|| format!("cannot read {}", path.display()))?;
     Ok(Config::from_toml(&text, &path.display().to_string())?)
 }

@@ -10,7 +10,8 @@ fn num(v: &Value, path: &str) -> f64 {
     for key in path.split('.') {
         cur = &cur[key];
     }
-    cur.as_f64().unwrap_or_else(|| panic!("{path} is not a number: {cur}"))
+    cur.as_f64()
+        .unwrap_or_else(|| panic!("{path} is not a number: {cur}"))
 }
 
 /// Asserts that a failed run printed exactly one line naming `needle`.
@@ -28,24 +29,92 @@ fn tuned_gains_reproduce_python_control_figures() {
     // Values of the "computed with python-control 0.10" table in PAPER.md.
     let a = laser_json(&["analyze", "--json"]);
     assert_eq!(a["axis"], "yaw");
-    assert_relative_eq!(num(&a, "plant.velocity_step.steady_state"), 31.479, max_relative = 5e-3);
-    assert_relative_eq!(num(&a, "plant.velocity_step.rise_time_s"), 0.1098, max_relative = 5e-3);
-    assert_relative_eq!(num(&a, "plant.velocity_step.settling_time_s"), 0.1983, max_relative = 5e-3);
-    assert_relative_eq!(num(&a, "plant.velocity_impulse.peak"), 580.2, max_relative = 5e-3);
-    assert_relative_eq!(num(&a, "plant.velocity_impulse.peak_time_s"), 0.00664, max_relative = 5e-3);
-    assert_relative_eq!(num(&a, "plant.open_loop_margins.gain_margin_db"), -16.82, epsilon = 0.05);
-    assert_relative_eq!(num(&a, "plant.open_loop_margins.phase_crossover_hz"), 14.17, max_relative = 5e-3);
-    assert_relative_eq!(num(&a, "plant.open_loop_margins.phase_margin_deg"), -28.37, epsilon = 0.1);
-    assert_relative_eq!(num(&a, "plant.open_loop_margins.gain_crossover_hz"), 36.95, max_relative = 5e-3);
+    assert_relative_eq!(
+        num(&a, "plant.velocity_step.steady_state"),
+        31.479,
+        max_relative = 5e-3
+    );
+    assert_relative_eq!(
+        num(&a, "plant.velocity_step.rise_time_s"),
+        0.1098,
+        max_relative = 5e-3
+    );
+    assert_relative_eq!(
+        num(&a, "plant.velocity_step.settling_time_s"),
+        0.1983,
+        max_relative = 5e-3
+    );
+    assert_relative_eq!(
+        num(&a, "plant.velocity_impulse.peak"),
+        580.2,
+        max_relative = 5e-3
+    );
+    assert_relative_eq!(
+        num(&a, "plant.velocity_impulse.peak_time_s"),
+        0.00664,
+        max_relative = 5e-3
+    );
+    assert_relative_eq!(
+        num(&a, "plant.open_loop_margins.gain_margin_db"),
+        -16.82,
+        epsilon = 0.05
+    );
+    assert_relative_eq!(
+        num(&a, "plant.open_loop_margins.phase_crossover_hz"),
+        14.17,
+        max_relative = 5e-3
+    );
+    assert_relative_eq!(
+        num(&a, "plant.open_loop_margins.phase_margin_deg"),
+        -28.37,
+        epsilon = 0.1
+    );
+    assert_relative_eq!(
+        num(&a, "plant.open_loop_margins.gain_crossover_hz"),
+        36.95,
+        max_relative = 5e-3
+    );
     assert_eq!(a["closed_loop"]["stable"], true);
-    assert_relative_eq!(num(&a, "closed_loop.step.rise_time_s"), 0.01206, max_relative = 5e-3);
-    assert_relative_eq!(num(&a, "closed_loop.step.settling_time_s"), 0.2372, max_relative = 5e-3);
-    assert_relative_eq!(num(&a, "closed_loop.step.overshoot_pct"), 8.226, max_relative = 5e-3);
-    assert_relative_eq!(num(&a, "closed_loop.step.peak"), 1.0823, max_relative = 5e-3);
-    assert_relative_eq!(num(&a, "closed_loop.margins.gain_margin_db"), 14.05, epsilon = 0.05);
-    assert_relative_eq!(num(&a, "closed_loop.margins.phase_crossover_hz"), 51.33, max_relative = 5e-3);
-    assert_relative_eq!(num(&a, "closed_loop.margins.phase_margin_deg"), 60.36, epsilon = 0.1);
-    assert_relative_eq!(num(&a, "closed_loop.margins.gain_crossover_hz"), 14.73, max_relative = 5e-3);
+    assert_relative_eq!(
+        num(&a, "closed_loop.step.rise_time_s"),
+        0.01206,
+        max_relative = 5e-3
+    );
+    assert_relative_eq!(
+        num(&a, "closed_loop.step.settling_time_s"),
+        0.2372,
+        max_relative = 5e-3
+    );
+    assert_relative_eq!(
+        num(&a, "closed_loop.step.overshoot_pct"),
+        8.226,
+        max_relative = 5e-3
+    );
+    assert_relative_eq!(
+        num(&a, "closed_loop.step.peak"),
+        1.0823,
+        max_relative = 5e-3
+    );
+    assert_relative_eq!(
+        num(&a, "closed_loop.margins.gain_margin_db"),
+        14.05,
+        epsilon = 0.05
+    );
+    assert_relative_eq!(
+        num(&a, "closed_loop.margins.phase_crossover_hz"),
+        51.33,
+        max_relative = 5e-3
+    );
+    assert_relative_eq!(
+        num(&a, "closed_loop.margins.phase_margin_deg"),
+        60.36,
+        epsilon = 0.1
+    );
+    assert_relative_eq!(
+        num(&a, "closed_loop.margins.gain_crossover_hz"),
+        14.73,
+        max_relative = 5e-3
+    );
     assert_eq!(a["closed_loop"]["poles"].as_array().map(Vec::len), Some(6));
     assert_eq!(a["delay_ms"], 0.0);
     assert_eq!(a["margins_with_delay"], a["closed_loop"]["margins"]);
@@ -53,15 +122,49 @@ fn tuned_gains_reproduce_python_control_figures() {
 
 #[test]
 fn hardware_gains_reproduce_python_control_figures() {
-    let a = laser_json(&["analyze", "--json", "--kp", "0.033", "--ki", "0.0495", "--kd", "7.59e-4", "--n", "1"]);
-    assert_relative_eq!(num(&a, "closed_loop.step.rise_time_s"), 0.02747, max_relative = 5e-3);
-    assert_relative_eq!(num(&a, "closed_loop.step.settling_time_s"), 0.5454, max_relative = 5e-3);
-    assert_relative_eq!(num(&a, "closed_loop.step.overshoot_pct"), 62.50, max_relative = 5e-3);
-    assert_relative_eq!(num(&a, "closed_loop.step.peak"), 1.6250, max_relative = 5e-3);
-    assert_relative_eq!(num(&a, "closed_loop.margins.gain_margin_db"), 11.95, epsilon = 0.05);
-    assert_relative_eq!(num(&a, "closed_loop.margins.phase_crossover_hz"), 13.63, max_relative = 5e-3);
-    assert_relative_eq!(num(&a, "closed_loop.margins.phase_margin_deg"), 17.85, epsilon = 0.1);
-    assert_relative_eq!(num(&a, "closed_loop.margins.gain_crossover_hz"), 6.60, max_relative = 5e-3);
+    let a = laser_json(&[
+        "analyze", "--json", "--kp", "0.033", "--ki", "0.0495", "--kd", "7.59e-4", "--n", "1",
+    ]);
+    assert_relative_eq!(
+        num(&a, "closed_loop.step.rise_time_s"),
+        0.02747,
+        max_relative = 5e-3
+    );
+    assert_relative_eq!(
+        num(&a, "closed_loop.step.settling_time_s"),
+        0.5454,
+        max_relative = 5e-3
+    );
+    assert_relative_eq!(
+        num(&a, "closed_loop.step.overshoot_pct"),
+        62.50,
+        max_relative = 5e-3
+    );
+    assert_relative_eq!(
+        num(&a, "closed_loop.step.peak"),
+        1.6250,
+        max_relative = 5e-3
+    );
+    assert_relative_eq!(
+        num(&a, "closed_loop.margins.gain_margin_db"),
+        11.95,
+        epsilon = 0.05
+    );
+    assert_relative_eq!(
+        num(&a, "closed_loop.margins.phase_crossover_hz"),
+        13.63,
+        max_relative = 5e-3
+    );
+    assert_relative_eq!(
+        num(&a, "closed_loop.margins.phase_margin_deg"),
+        17.85,
+        epsilon = 0.1
+    );
+    assert_relative_eq!(
+        num(&a, "closed_loop.margins.gain_crossover_hz"),
+        6.60,
+        max_relative = 5e-3
+    );
 }
 
 #[test]
@@ -71,14 +174,30 @@ fn json_has_exactly_the_documented_shape() {
     for key in ["kp", "ki", "kd", "n"] {
         assert!(a["gains"][key].is_f64(), "gains.{key}");
     }
-    let step_keys = ["rise_time_s", "settling_time_s", "overshoot_pct", "peak", "peak_time_s", "steady_state"];
-    let margin_keys = ["gain_margin_db", "phase_crossover_hz", "phase_margin_deg", "gain_crossover_hz"];
+    let step_keys = [
+        "rise_time_s",
+        "settling_time_s",
+        "overshoot_pct",
+        "peak",
+        "peak_time_s",
+        "steady_state",
+    ];
+    let margin_keys = [
+        "gain_margin_db",
+        "phase_crossover_hz",
+        "phase_margin_deg",
+        "gain_crossover_hz",
+    ];
     for step in [&a["plant"]["velocity_step"], &a["closed_loop"]["step"]] {
         for key in step_keys {
             assert!(step[key].is_f64(), "{key} in {step}");
         }
     }
-    for m in [&a["plant"]["open_loop_margins"], &a["closed_loop"]["margins"], &a["margins_with_delay"]] {
+    for m in [
+        &a["plant"]["open_loop_margins"],
+        &a["closed_loop"]["margins"],
+        &a["margins_with_delay"],
+    ] {
         for key in margin_keys {
             assert!(m[key].is_f64(), "{key} in {m}");
         }
@@ -108,8 +227,14 @@ fn sensor_delay_lowers_the_phase_margin_by_w_t() {
     let wc = num(&a, "closed_loop.margins.gain_crossover_hz") * 2.0 * std::f64::consts::PI;
     let pm_delay = num(&a, "margins_with_delay.phase_margin_deg");
     assert_relative_eq!(pm_delay, pm - (wc * 5e-3).to_degrees(), epsilon = 1e-6);
-    assert!(num(&a, "margins_with_delay.gain_margin_db") < num(&a, "closed_loop.margins.gain_margin_db"));
-    assert!(num(&a, "margins_with_delay.phase_crossover_hz") < num(&a, "closed_loop.margins.phase_crossover_hz"));
+    assert!(
+        num(&a, "margins_with_delay.gain_margin_db")
+            < num(&a, "closed_loop.margins.gain_margin_db")
+    );
+    assert!(
+        num(&a, "margins_with_delay.phase_crossover_hz")
+            < num(&a, "closed_loop.margins.phase_crossover_hz")
+    );
     assert_eq!(a["delay_ms"], 5.0);
 }
 
@@ -119,7 +244,9 @@ fn report_puts_paper_values_beside_computed_ones() {
     assert!(out.status.success());
     let text = String::from_utf8_lossy(&out.stdout);
     let line = |label: &str, section: &str| {
-        let start = text.find(section).unwrap_or_else(|| panic!("no {section} in\n{text}"));
+        let start = text
+            .find(section)
+            .unwrap_or_else(|| panic!("no {section} in\n{text}"));
         text[start..]
             .lines()
             .find(|l| l.trim_start().starts_with(label))
@@ -129,10 +256,15 @@ fn report_puts_paper_values_beside_computed_ones() {
     let pm = line("phase margin (deg)", "Closed loop");
     assert!(pm.contains("60.36") && pm.contains("120"), "{pm}");
     let rise = line("rise time", "Closed loop");
-    assert!(rise.contains("0.01206") && rise.contains("0.0119"), "{rise}");
+    assert!(
+        rise.contains("0.01206") && rise.contains("0.0119"),
+        "{rise}"
+    );
     let gm = line("gain margin (dB)", "Open-loop");
     assert!(gm.contains("-16.82") && gm.contains("-16.9"), "{gm}");
-    let hw = laser(&["analyze", "--kp", "0.033", "--ki", "0.0495", "--kd", "7.59e-4", "--n", "1"]);
+    let hw = laser(&[
+        "analyze", "--kp", "0.033", "--ki", "0.0495", "--kd", "7.59e-4", "--n", "1",
+    ]);
     let hw = String::from_utf8_lossy(&hw.stdout);
     assert!(hw.contains("Experiment"), "{hw}");
     assert!(hw.contains("62.5") && hw.contains("62"), "{hw}");
@@ -143,12 +275,19 @@ fn another_parameter_file_changes_the_result() {
     let dir = scratch("other_params");
     let text = std::fs::read_to_string(repo_root().join("config/paper.toml")).expect("paper.toml");
     let path = dir.join("heavy.toml");
-    std::fs::write(&path, text.replacen("j_kg_m2 = 1.1e-5", "j_kg_m2 = 2.2e-5", 1)).expect("write");
+    std::fs::write(
+        &path,
+        text.replacen("j_kg_m2 = 1.1e-5", "j_kg_m2 = 2.2e-5", 1),
+    )
+    .expect("write");
     let path = path.to_str().expect("utf-8 path");
     let heavy = laser_json(&["analyze", "--json", "--config", path]);
     let paper = laser_json(&["analyze", "--json"]);
     // Doubling J lowers the mechanical corner: slower speed step.
-    assert!(num(&heavy, "plant.velocity_step.rise_time_s") > num(&paper, "plant.velocity_step.rise_time_s"));
+    assert!(
+        num(&heavy, "plant.velocity_step.rise_time_s")
+            > num(&paper, "plant.velocity_step.rise_time_s")
+    );
     // Pitch still has the paper's parameters.
     let pitch = laser_json(&["analyze", "--json", "--config", path, "--axis", "pitch"]);
     assert_eq!(pitch["plant"], paper["plant"]);
@@ -161,12 +300,36 @@ fn bad_config_files_are_named_in_one_line() {
     let dir = scratch("bad_configs");
     let text = std::fs::read_to_string(repo_root().join("config/paper.toml")).expect("paper.toml");
     let cases = [
-        ("unknown.toml", text.replacen("la_h", "la_henry", 1), "la_henry"),
-        ("missing.toml", text.replacen("kt_nm_per_a = 0.0678", "", 1), "kt_nm_per_a"),
-        ("negative.toml", text.replacen("ra_ohm = 1.3", "ra_ohm = -1.3", 1), "yaw.plant.ra_ohm"),
-        ("nan.toml", text.replacen("amp_gain = 3.1", "amp_gain = nan", 1), "yaw.plant.amp_gain"),
-        ("syntax.toml", text.replacen("[yaw.plant]", "[yaw.plant", 1), "syntax.toml"),
-        ("badgain.toml", text.replacen("ki = 0.139", "ki = -0.139", 1), "yaw.gains.ki"),
+        (
+            "unknown.toml",
+            text.replacen("la_h", "la_henry", 1),
+            "la_henry",
+        ),
+        (
+            "missing.toml",
+            text.replacen("kt_nm_per_a = 0.0678", "", 1),
+            "kt_nm_per_a",
+        ),
+        (
+            "negative.toml",
+            text.replacen("ra_ohm = 1.3", "ra_ohm = -1.3", 1),
+            "yaw.plant.ra_ohm",
+        ),
+        (
+            "nan.toml",
+            text.replacen("amp_gain = 3.1", "amp_gain = nan", 1),
+            "yaw.plant.amp_gain",
+        ),
+        (
+            "syntax.toml",
+            text.replacen("[yaw.plant]", "[yaw.plant", 1),
+            "syntax.toml",
+        ),
+        (
+            "badgain.toml",
+            text.replacen("ki = 0.139", "ki = -0.139", 1),
+            "yaw.gains.ki",
+        ),
     ];
     for (name, body, needle) in cases {
         let path = dir.join(name);
@@ -175,7 +338,10 @@ fn bad_config_files_are_named_in_one_line() {
         assert_one_line_error(&["analyze", "--config", path], needle);
         assert_one_line_error(&["analyze", "--config", path], name);
     }
-    assert_one_line_error(&["analyze", "--config", "/nonexistent/params.toml"], "/nonexistent/params.toml");
+    assert_one_line_error(
+        &["analyze", "--config", "/nonexistent/params.toml"],
+        "/nonexistent/params.toml",
+    );
 }
 
 #[test]
@@ -187,7 +353,10 @@ fn bad_gains_and_axes_are_refused_in_one_line() {
     assert_one_line_error(&["analyze", "--kp", "inf"], "kp");
     assert_one_line_error(&["analyze", "--axis", "roll"], "roll");
     assert_one_line_error(&["analyze", "--delay-ms", "-3"], "delay_ms");
-    assert_one_line_error(&["analyze", "--kp", "0", "--ki", "0", "--kd", "0"], "all zero");
+    assert_one_line_error(
+        &["analyze", "--kp", "0", "--ki", "0", "--kd", "0"],
+        "all zero",
+    );
 }
 
 #[test]

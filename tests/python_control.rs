@@ -7,7 +7,7 @@
 use std::io::Write;
 use std::process::{Command, Stdio};
 
-use serde_json::{json, Value};
+use serde_json::{Value, json};
 use twin::{Axis, Gains, PlantParams};
 
 use crate::support::repo_root;
@@ -26,7 +26,10 @@ fn python() -> String {
 
 /// python-control's figures for each case.
 fn reference(cases: &[(PlantParams, Gains)]) -> Vec<Value> {
-    let input: Vec<Value> = cases.iter().map(|(p, g)| json!({"plant": p, "gains": g})).collect();
+    let input: Vec<Value> = cases
+        .iter()
+        .map(|(p, g)| json!({"plant": p, "gains": g}))
+        .collect();
     let mut child = Command::new(python())
         .arg(repo_root().join("tests/python/reference.py"))
         .stdin(Stdio::piped())
@@ -87,7 +90,11 @@ fn cases() -> Vec<(PlantParams, Gains)> {
         }
         let g = Gains {
             kp: d.log_uniform(1e-3, 0.5),
-            ki: if d.unit() < 0.1 { 0.0 } else { d.log_uniform(1e-3, 5.0) },
+            ki: if d.unit() < 0.1 {
+                0.0
+            } else {
+                d.log_uniform(1e-3, 5.0)
+            },
             kd: d.log_uniform(1e-5, 2e-2),
             n: d.log_uniform(0.5, 5e3),
         };
@@ -103,39 +110,81 @@ impl Mismatches {
         match (ours.as_f64(), theirs.as_f64()) {
             (None, None) => {}
             (Some(a), Some(b)) if (a - b).abs() <= rel * b.abs() + abs => {}
-            _ => self.0.push(format!("{what}: ours {ours}, python-control {theirs}")),
+            _ => self
+                .0
+                .push(format!("{what}: ours {ours}, python-control {theirs}")),
         }
     }
 
     fn step(&mut self, what: &str, ours: &Value, theirs: &Value) {
         if ours.is_null() || theirs.is_null() {
             if ours.is_null() != theirs.is_null() {
-                self.0.push(format!("{what}: ours {ours}, python-control {theirs}"));
+                self.0
+                    .push(format!("{what}: ours {ours}, python-control {theirs}"));
             }
             return;
         }
-        for key in ["rise_time_s", "settling_time_s", "overshoot_pct", "peak", "peak_time_s", "steady_state"] {
-            self.close(&format!("{what}.{key}"), &ours[key], &theirs[key], 5e-3, 1e-9);
+        for key in [
+            "rise_time_s",
+            "settling_time_s",
+            "overshoot_pct",
+            "peak",
+            "peak_time_s",
+            "steady_state",
+        ] {
+            self.close(
+                &format!("{what}.{key}"),
+                &ours[key],
+                &theirs[key],
+                5e-3,
+                1e-9,
+            );
         }
     }
 
     fn margins(&mut self, what: &str, ours: &Value, theirs: &Value) {
-        self.close(&format!("{what}.gain_margin_db"), &ours["gain_margin_db"], &theirs["gain_margin_db"], 0.0, 0.05);
-        self.close(&format!("{what}.phase_margin_deg"), &ours["phase_margin_deg"], &theirs["phase_margin_deg"], 0.0, 0.1);
+        self.close(
+            &format!("{what}.gain_margin_db"),
+            &ours["gain_margin_db"],
+            &theirs["gain_margin_db"],
+            0.0,
+            0.05,
+        );
+        self.close(
+            &format!("{what}.phase_margin_deg"),
+            &ours["phase_margin_deg"],
+            &theirs["phase_margin_deg"],
+            0.0,
+            0.1,
+        );
         for key in ["phase_crossover_hz", "gain_crossover_hz"] {
-            self.close(&format!("{what}.{key}"), &ours[key], &theirs[key], 5e-3, 1e-9);
+            self.close(
+                &format!("{what}.{key}"),
+                &ours[key],
+                &theirs[key],
+                5e-3,
+                1e-9,
+            );
         }
     }
 
     fn poles(&mut self, what: &str, ours: &Value, theirs: &Value) {
         let parse = |v: &Value| -> Vec<(f64, f64)> {
             v.as_array()
-                .map(|a| a.iter().filter_map(|p| Some((p[0].as_f64()?, p[1].as_f64()?))).collect())
+                .map(|a| {
+                    a.iter()
+                        .filter_map(|p| Some((p[0].as_f64()?, p[1].as_f64()?)))
+                        .collect()
+                })
                 .unwrap_or_default()
         };
         let (ours, theirs) = (parse(ours), parse(theirs));
         if ours.len() != theirs.len() {
-            self.0.push(format!("{what}: {} poles, python-control {}", ours.len(), theirs.len()));
+            self.0.push(format!(
+                "{what}: {} poles, python-control {}",
+                ours.len(),
+                theirs.len()
+            ));
             return;
         }
         for (re, im) in &theirs {
@@ -145,7 +194,9 @@ impl Mismatches {
                 .map(|(a, b)| (a - re).hypot(b - im))
                 .fold(f64::INFINITY, f64::min);
             if nearest > 1e-6 * scale {
-                self.0.push(format!("{what}: python-control pole {re}{im:+}j not among ours"));
+                self.0.push(format!(
+                    "{what}: python-control pole {re}{im:+}j not among ours"
+                ));
             }
         }
     }
@@ -158,9 +209,14 @@ fn analysis_agrees_with_python_control_on_random_loops() {
     let mut bad = Mismatches(Vec::new());
     let mut unstable = 0;
     for (i, ((p, g), theirs)) in cases.iter().zip(&refs).enumerate() {
-        let ours = serde_json::to_value(twin::analyze(Axis::Yaw, p, g, 0.0).expect("analysis")).expect("json");
+        let ours = serde_json::to_value(twin::analyze(Axis::Yaw, p, g, 0.0).expect("analysis"))
+            .expect("json");
         let at = |s: &str| format!("case {i} ({g:?}) {s}");
-        bad.step(&at("velocity_step"), &ours["plant"]["velocity_step"], &theirs["plant"]["velocity_step"]);
+        bad.step(
+            &at("velocity_step"),
+            &ours["plant"]["velocity_step"],
+            &theirs["plant"]["velocity_step"],
+        );
         for key in ["peak", "peak_time_s"] {
             bad.close(
                 &at(&format!("velocity_impulse.{key}")),
@@ -170,18 +226,43 @@ fn analysis_agrees_with_python_control_on_random_loops() {
                 0.0,
             );
         }
-        bad.margins(&at("open_loop_margins"), &ours["plant"]["open_loop_margins"], &theirs["plant"]["open_loop_margins"]);
-        bad.margins(&at("closed_loop.margins"), &ours["closed_loop"]["margins"], &theirs["closed_loop"]["margins"]);
-        bad.poles(&at("closed_loop.poles"), &ours["closed_loop"]["poles"], &theirs["closed_loop"]["poles"]);
+        bad.margins(
+            &at("open_loop_margins"),
+            &ours["plant"]["open_loop_margins"],
+            &theirs["plant"]["open_loop_margins"],
+        );
+        bad.margins(
+            &at("closed_loop.margins"),
+            &ours["closed_loop"]["margins"],
+            &theirs["closed_loop"]["margins"],
+        );
+        bad.poles(
+            &at("closed_loop.poles"),
+            &ours["closed_loop"]["poles"],
+            &theirs["closed_loop"]["poles"],
+        );
         if ours["closed_loop"]["stable"] != theirs["closed_loop"]["stable"] {
             bad.0.push(at("closed_loop.stable differs"));
         }
         if theirs["closed_loop"]["stable"] == false {
             unstable += 1;
         }
-        bad.step(&at("closed_loop.step"), &ours["closed_loop"]["step"], &theirs["closed_loop"]["step"]);
+        bad.step(
+            &at("closed_loop.step"),
+            &ours["closed_loop"]["step"],
+            &theirs["closed_loop"]["step"],
+        );
     }
-    assert!(bad.0.is_empty(), "{} mismatches:\n{}", bad.0.len(), bad.0.join("\n"));
+    assert!(
+        bad.0.is_empty(),
+        "{} mismatches:\n{}",
+        bad.0.len(),
+        bad.0.join("\n")
+    );
     // The draw covers both kinds of loop.
-    assert!(unstable > 5 && unstable < cases.len() - 5, "{unstable} unstable of {}", cases.len());
+    assert!(
+        unstable > 5 && unstable < cases.len() - 5,
+        "{unstable} unstable of {}",
+        cases.len()
+    );
 }

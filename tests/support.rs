@@ -14,7 +14,11 @@ pub fn laser(args: &[&str]) -> Output {
 /// The standard output of a successful run, parsed as JSON.
 pub fn laser_json(args: &[&str]) -> serde_json::Value {
     let out = laser(args);
-    assert!(out.status.success(), "laser {args:?} failed: {}", String::from_utf8_lossy(&out.stderr));
+    assert!(
+        out.status.success(),
+        "laser {args:?} failed: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     serde_json::from_slice(&out.stdout).expect("valid JSON")
 }
 

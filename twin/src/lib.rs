@@ -9,5 +9,5 @@ pub mod blocks;
 pub mod model;
 pub mod params;
 
-pub use model::{analyze, loop_margins, Analysis, LoopAnalysis, LoopModel, PlantAnalysis};
+pub use model::{Analysis, LoopAnalysis, LoopModel, PlantAnalysis, analyze, loop_margins};
 pub use params::{Axis, Config, Gains, PlantParams, ScreenParams};

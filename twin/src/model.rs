@@ -5,8 +5,8 @@ use nalgebra::Complex;
 use serde::{Deserialize, Serialize};
 
 use crate::analysis::{
-    delay_margin_s, impulse_peak, margins, margins_with_delay, step_metrics, Margins, Peak, Result, StepInfo,
-    TransferFunction,
+    Margins, Peak, Result, StepInfo, TransferFunction, delay_margin_s, impulse_peak, margins,
+    margins_with_delay, step_metrics,
 };
 use crate::blocks::{Gear, MotorGimbal, Pidf, ServoAmplifier};
 use crate::params::{Axis, Gains, InvalidValue, PlantParams};
@@ -16,13 +16,19 @@ use crate::params::{Axis, Gains, InvalidValue, PlantParams};
 #[must_use]
 pub fn velocity_plant(p: &PlantParams) -> TransferFunction {
     let amp = ServoAmplifier::new(p.amp_gain, p.amp_tau_s, p.amp_limit_v);
-    amp.transfer_function().series(&MotorGimbal::new(p).transfer_function())
+    amp.transfer_function()
+        .series(&MotorGimbal::new(p).transfer_function())
 }
 
 /// The plant from command voltage `v_c` to laser angle theta (eq. 63/64).
 #[must_use]
 pub fn position_plant(p: &PlantParams) -> TransferFunction {
-    velocity_plant(p).series(&Gear { ratio: p.gear_ratio }.transfer_function())
+    velocity_plant(p).series(
+        &Gear {
+            ratio: p.gear_ratio,
+        }
+        .transfer_function(),
+    )
 }
 
 /// A feedback loop: controller and plant in series, unity negative feedback,
@@ -92,7 +98,11 @@ pub fn analyze_loop(l: &LoopModel) -> Result<LoopAnalysis> {
     poles.sort_by(|a, b| b.norm().total_cmp(&a.norm()).then(b.im.total_cmp(&a.im)));
     let stable = poles.iter().all(|p| p.re < 0.0);
     let step = if stable { step_metrics(&closed)? } else { None };
-    let delay_margin_ms = if stable { delay_margin_s(&open)?.map(|s| s * 1e3) } else { None };
+    let delay_margin_ms = if stable {
+        delay_margin_s(&open)?.map(|s| s * 1e3)
+    } else {
+        None
+    };
     Ok(LoopAnalysis {
         stable,
         poles: poles.iter().map(|p: &Complex<f64>| [p.re, p.im]).collect(),
@@ -167,12 +177,20 @@ pub fn analyze(axis: Axis, plant: &PlantParams, gains: &Gains, delay_ms: f64) ->
 
 /// Margins of one axis's loop without and with a delay of `delay_ms`: the
 /// fast path for live gain editing.
-pub fn loop_margins(plant: &PlantParams, gains: &Gains, delay_ms: f64) -> Result<(Margins, Margins)> {
+pub fn loop_margins(
+    plant: &PlantParams,
+    gains: &Gains,
+    delay_ms: f64,
+) -> Result<(Margins, Margins)> {
     plant.validate()?;
     gains.validate()?;
     check_delay(delay_ms)?;
     let open = LoopModel::paper(plant, gains).open_loop();
     let without = margins(&open)?;
-    let with = if delay_ms == 0.0 { without } else { margins_with_delay(&open, delay_ms * 1e-3)? };
+    let with = if delay_ms == 0.0 {
+        without
+    } else {
+        margins_with_delay(&open, delay_ms * 1e-3)?
+    };
     Ok((without, with))
 }

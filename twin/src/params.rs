@@ -451,27 +451,39 @@ mod tests {
             .filter(|l| !l.starts_with("kb_v_s_per_rad"))
             .map(|l| format!("{l}\n"))
             .collect();
-        let msg = Config::from_toml(&text, "x.toml").expect_err("missing").to_string();
+        let msg = Config::from_toml(&text, "x.toml")
+            .expect_err("missing")
+            .to_string();
         assert!(msg.contains("kb_v_s_per_rad"), "{msg}");
         assert!(msg.contains("x.toml"), "{msg}");
     }
 
     #[test]
     fn non_positive_and_non_finite_values_are_refused() {
-        for (from, to) in [("ra_ohm = 1.3", "ra_ohm = -1.3"), ("ra_ohm = 1.3", "ra_ohm = nan"), ("ra_ohm = 1.3", "ra_ohm = 0.0")] {
+        for (from, to) in [
+            ("ra_ohm = 1.3", "ra_ohm = -1.3"),
+            ("ra_ohm = 1.3", "ra_ohm = nan"),
+            ("ra_ohm = 1.3", "ra_ohm = 0.0"),
+        ] {
             let text = PAPER_TOML.replacen(from, to, 1);
-            let msg = Config::from_toml(&text, "x.toml").expect_err("bad value").to_string();
+            let msg = Config::from_toml(&text, "x.toml")
+                .expect_err("bad value")
+                .to_string();
             assert!(msg.contains("x.toml: yaw.plant.ra_ohm"), "{msg}");
         }
         let text = PAPER_TOML.replacen("distance_m = 3.6", "distance_m = inf", 1);
-        let msg = Config::from_toml(&text, "x.toml").expect_err("inf").to_string();
+        let msg = Config::from_toml(&text, "x.toml")
+            .expect_err("inf")
+            .to_string();
         assert!(msg.contains("screen.distance_m"), "{msg}");
     }
 
     #[test]
     fn wrong_type_is_refused() {
         let text = PAPER_TOML.replacen("gear_ratio = 90.0", "gear_ratio = \"ninety\"", 1);
-        let msg = Config::from_toml(&text, "x.toml").expect_err("type").to_string();
+        let msg = Config::from_toml(&text, "x.toml")
+            .expect_err("type")
+            .to_string();
         assert!(msg.contains("[yaw.plant]"), "{msg}");
     }
 
@@ -480,11 +492,28 @@ mod tests {
         assert!(Gains::PAPER_TUNED.validate().is_ok());
         assert!(Gains::PAPER_HARDWARE.validate().is_ok());
         let bad = [
-            Gains { kp: f64::NAN, ..Gains::PAPER_TUNED },
-            Gains { ki: -1.0, ..Gains::PAPER_TUNED },
-            Gains { n: 0.0, ..Gains::PAPER_TUNED },
-            Gains { kd: f64::INFINITY, ..Gains::PAPER_TUNED },
-            Gains { kp: 0.0, ki: 0.0, kd: 0.0, n: 1.0 },
+            Gains {
+                kp: f64::NAN,
+                ..Gains::PAPER_TUNED
+            },
+            Gains {
+                ki: -1.0,
+                ..Gains::PAPER_TUNED
+            },
+            Gains {
+                n: 0.0,
+                ..Gains::PAPER_TUNED
+            },
+            Gains {
+                kd: f64::INFINITY,
+                ..Gains::PAPER_TUNED
+            },
+            Gains {
+                kp: 0.0,
+                ki: 0.0,
+                kd: 0.0,
+                n: 1.0,
+            },
         ];
         for g in bad {
             assert!(g.validate().is_err(), "{g:?} accepted");

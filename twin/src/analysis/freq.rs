@@ -14,9 +14,9 @@ use std::f64::consts::PI;
 use nalgebra::Complex;
 use serde::{Deserialize, Serialize};
 
+use super::Result;
 use super::poly::Poly;
 use super::tf::TransferFunction;
-use super::Result;
 
 /// Gain and phase margins of a loop, with their crossover frequencies.
 /// A field is `None` where the loop has no such crossing.
@@ -256,10 +256,8 @@ fn delayed_phase_crossovers(l: &TransferFunction, delay_s: f64, gain_w: &[f64]) 
                 }
             }
         }
-        if let Some(b) = best_gain {
-            if w1 > asymptotic && f1.norm() < b.min(1.0 / b) {
-                break;
-            }
+        if best_gain.is_some_and(|b| w1 > asymptotic && f1.norm() < b.min(1.0 / b)) {
+            break;
         }
         // Longer log steps where the loop's own phase hardly moves, shorter
         // where it turns (the delay's turn is bounded by the linear step).
@@ -295,8 +293,16 @@ mod tests {
         let k = 0.5;
         let l = tf(&[k], &[1.0, 2.0, 1.0, 0.0]);
         let m = margins(&l).expect("margins");
-        assert_relative_eq!(m.gain_margin_db.expect("gm"), 20.0 * 4f64.log10(), epsilon = 1e-9);
-        assert_relative_eq!(m.phase_crossover_hz.expect("wpc"), 1.0 / (2.0 * PI), epsilon = 1e-9);
+        assert_relative_eq!(
+            m.gain_margin_db.expect("gm"),
+            20.0 * 4f64.log10(),
+            epsilon = 1e-9
+        );
+        assert_relative_eq!(
+            m.phase_crossover_hz.expect("wpc"),
+            1.0 / (2.0 * PI),
+            epsilon = 1e-9
+        );
         // Gain crossover: w (1 + w^2) = K, phase margin 180 - 90 - 2 atan(w).
         let wc = m.gain_crossover_hz.expect("wgc") * 2.0 * PI;
         assert_relative_eq!(wc * (1.0 + wc * wc), k, epsilon = 1e-12);
@@ -311,8 +317,16 @@ mod tests {
         assert_eq!(m.phase_crossover_hz, None);
         // |L| = 1 at w = sqrt(99); phase -atan(w).
         let wc = 99f64.sqrt();
-        assert_relative_eq!(m.gain_crossover_hz.expect("wgc"), wc / (2.0 * PI), epsilon = 1e-12);
-        assert_relative_eq!(m.phase_margin_deg.expect("pm"), 180.0 - wc.atan().to_degrees(), epsilon = 1e-9);
+        assert_relative_eq!(
+            m.gain_crossover_hz.expect("wgc"),
+            wc / (2.0 * PI),
+            epsilon = 1e-12
+        );
+        assert_relative_eq!(
+            m.phase_margin_deg.expect("pm"),
+            180.0 - wc.atan().to_degrees(),
+            epsilon = 1e-9
+        );
     }
 
     #[test]
@@ -339,7 +353,11 @@ mod tests {
         let wp = m.phase_crossover_hz.expect("wpc") * 2.0 * PI;
         assert_relative_eq!(wp.atan() + wp * t, PI, epsilon = 1e-9);
         let gm = (1.0 + wp * wp).sqrt() / 10.0;
-        assert_relative_eq!(m.gain_margin_db.expect("gm"), 20.0 * gm.log10(), epsilon = 1e-9);
+        assert_relative_eq!(
+            m.gain_margin_db.expect("gm"),
+            20.0 * gm.log10(),
+            epsilon = 1e-9
+        );
     }
 
     #[test]
@@ -347,8 +365,16 @@ mod tests {
         let l = tf(&[0.5], &[1.0, 2.0, 1.0, 0.0]);
         let m0 = margins(&l).expect("m0");
         let m = margins_with_delay(&l, 1e-9).expect("m");
-        assert_relative_eq!(m.gain_margin_db.expect("gm"), m0.gain_margin_db.expect("gm0"), epsilon = 1e-6);
-        assert_relative_eq!(m.phase_margin_deg.expect("pm"), m0.phase_margin_deg.expect("pm0"), epsilon = 1e-6);
+        assert_relative_eq!(
+            m.gain_margin_db.expect("gm"),
+            m0.gain_margin_db.expect("gm0"),
+            epsilon = 1e-6
+        );
+        assert_relative_eq!(
+            m.phase_margin_deg.expect("pm"),
+            m0.phase_margin_deg.expect("pm0"),
+            epsilon = 1e-6
+        );
     }
 
     #[test]
@@ -357,7 +383,11 @@ mod tests {
         let m = margins(&l).expect("m");
         let wc = m.gain_crossover_hz.expect("wgc") * 2.0 * PI;
         let want = m.phase_margin_deg.expect("pm").to_radians() / wc;
-        assert_relative_eq!(delay_margin_s(&l).expect("dm").expect("some"), want, epsilon = 1e-12);
+        assert_relative_eq!(
+            delay_margin_s(&l).expect("dm").expect("some"),
+            want,
+            epsilon = 1e-12
+        );
         // At that delay the phase margin is zero.
         let at = margins_with_delay(&l, want).expect("m");
         assert_relative_eq!(at.phase_margin_deg.expect("pm").abs(), 0.0, epsilon = 1e-9);
@@ -373,6 +403,10 @@ mod tests {
         assert!(last.phase_deg < -260.0 && last.phase_deg > -270.0);
         // |1/(jw + 1)^3| in dB is -30 log10(1 + w^2).
         let w0 = 2.0 * PI * 0.01;
-        assert_relative_eq!(pts[0].magnitude_db, -30.0 * (1.0 + w0 * w0).log10(), epsilon = 1e-12);
+        assert_relative_eq!(
+            pts[0].magnitude_db,
+            -30.0 * (1.0 + w0 * w0).log10(),
+            epsilon = 1e-12
+        );
     }
 }

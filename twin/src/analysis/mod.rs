@@ -8,14 +8,14 @@ mod tf;
 mod time;
 
 pub use freq::{
-    bode, delay_margin_s, gain_crossovers, log_space, margins, margins_with_delay, phase_crossovers, BodePoint,
-    Margins,
+    BodePoint, Margins, bode, delay_margin_s, gain_crossovers, log_space, margins,
+    margins_with_delay, phase_crossovers,
 };
 pub use poly::Poly;
 pub use tf::TransferFunction;
 pub use time::{
-    default_grid, impulse_peak, impulse_response, step_info, step_metrics, step_response, Peak, ResponseKind,
-    StepInfo, TimeGrid, SETTLING_BAND,
+    Peak, ResponseKind, SETTLING_BAND, StepInfo, TimeGrid, default_grid, impulse_peak,
+    impulse_response, step_info, step_metrics, step_response,
 };
 
 use thiserror::Error;
@@ -49,7 +49,13 @@ pub type Result<T> = std::result::Result<T, AnalysisError>;
 /// A root of `f` in `[a, b]`, where `f(a) = fa` and `f(b) = fb` differ in
 /// sign: regula falsi with the Illinois modification (superlinear, and never
 /// leaves the bracket).
-pub(crate) fn refine_root(f: impl Fn(f64) -> f64, mut a: f64, mut b: f64, mut fa: f64, mut fb: f64) -> f64 {
+pub(crate) fn refine_root(
+    f: impl Fn(f64) -> f64,
+    mut a: f64,
+    mut b: f64,
+    mut fa: f64,
+    mut fb: f64,
+) -> f64 {
     if fb == 0.0 {
         return b;
     }
@@ -84,4 +90,3 @@ pub(crate) fn refine_root(f: impl Fn(f64) -> f64, mut a: f64, mut b: f64, mut fa
     }
     (a * fb - b * fa) / (fb - fa)
 }
-

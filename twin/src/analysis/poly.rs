@@ -179,7 +179,11 @@ impl Poly {
             (1..=n)
                 .map(|k| {
                     let ratio = (c(n - k) / c(n)).abs();
-                    if k == n { (ratio / 2.0).powf(1.0 / k as f64) } else { ratio.powf(1.0 / k as f64) }
+                    if k == n {
+                        (ratio / 2.0).powf(1.0 / k as f64)
+                    } else {
+                        ratio.powf(1.0 / k as f64)
+                    }
                 })
                 .fold(0.0, f64::max)
                 * 2.0
@@ -233,7 +237,7 @@ pub fn balance(a: &mut DMatrix<f64>) -> Vec<f64> {
     let mut scale = vec![1.0; n];
     for _ in 0..MAX_SWEEPS {
         let mut changed = false;
-        for i in 0..n {
+        for (i, scale_i) in scale.iter_mut().enumerate() {
             let mut c = a.column(i).norm();
             let mut r = a.row(i).norm();
             if c == 0.0 || r == 0.0 || !c.is_finite() || !r.is_finite() {
@@ -258,7 +262,7 @@ pub fn balance(a: &mut DMatrix<f64>) -> Vec<f64> {
             if c + r >= FACTOR * s {
                 continue;
             }
-            scale[i] *= f;
+            *scale_i *= f;
             changed = true;
             for v in a.row_mut(i).iter_mut() {
                 *v /= f;
@@ -326,14 +330,24 @@ mod tests {
             assert_relative_eq!(*got, want, epsilon = 1e-12);
         }
         // s^2 + 2 s + 5: -1 +/- 2j
-        let r = Poly::from_descending(&[1.0, 2.0, 5.0]).roots().expect("roots");
-        assert!(r.iter().all(|z| (z.re + 1.0).abs() < 1e-12 && (z.im.abs() - 2.0).abs() < 1e-12));
+        let r = Poly::from_descending(&[1.0, 2.0, 5.0])
+            .roots()
+            .expect("roots");
+        assert!(
+            r.iter()
+                .all(|z| (z.re + 1.0).abs() < 1e-12 && (z.im.abs() - 2.0).abs() < 1e-12)
+        );
     }
 
     #[test]
     fn zero_roots_are_exact() {
-        let r = Poly::from_descending(&[1.0, 2.0, 0.0, 0.0]).roots().expect("roots");
-        assert_eq!(r.iter().filter(|z| **z == Complex::new(0.0, 0.0)).count(), 2);
+        let r = Poly::from_descending(&[1.0, 2.0, 0.0, 0.0])
+            .roots()
+            .expect("roots");
+        assert_eq!(
+            r.iter().filter(|z| **z == Complex::new(0.0, 0.0)).count(),
+            2
+        );
         assert_eq!(r.len(), 3);
     }
 
@@ -356,7 +370,8 @@ mod tests {
 
     #[test]
     fn balancing_is_a_similarity_that_evens_norms() {
-        let mut a = DMatrix::from_row_slice(3, 3, &[1.0, 1e4, 1e8, 1e-4, 2.0, 1e4, 1e-8, 1e-4, 3.0]);
+        let mut a =
+            DMatrix::from_row_slice(3, 3, &[1.0, 1e4, 1e8, 1e-4, 2.0, 1e4, 1e-8, 1e-4, 3.0]);
         let before = a.clone();
         let d = balance(&mut a);
         for i in 0..3 {
@@ -378,7 +393,7 @@ mod tests {
             .mul(&Poly::new(vec![0.0, 1.0]));
         let (lo, hi) = p.root_magnitude_bounds().expect("bounds");
         assert!(lo <= 0.01 && lo > 0.001, "{lo}");
-        assert!(hi >= 20.0 && hi < 200.0, "{hi}");
+        assert!((20.0..200.0).contains(&hi), "{hi}");
         assert_eq!(Poly::constant(3.0).root_magnitude_bounds(), None);
     }
 

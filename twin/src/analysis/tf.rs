@@ -180,7 +180,10 @@ mod tests {
 
     #[test]
     fn dc_gain_is_none_with_an_integrator() {
-        assert_eq!(lag(3.0).series(&TransferFunction::gain(2.0)).dc_gain(), Some(2.0));
+        assert_eq!(
+            lag(3.0).series(&TransferFunction::gain(2.0)).dc_gain(),
+            Some(2.0)
+        );
         let int = TransferFunction::from_descending(&[1.0], &[1.0, 0.0]).expect("tf");
         assert_eq!(int.dc_gain(), None);
     }

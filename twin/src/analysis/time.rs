@@ -76,7 +76,11 @@ pub fn default_grid(tf: &TransferFunction, kind: ResponseKind) -> Result<TimeGri
 }
 
 /// [`default_grid`] with the poles of `tf` already known.
-fn grid_for_poles(tf: &TransferFunction, poles: &[Complex<f64>], kind: ResponseKind) -> Result<TimeGrid> {
+fn grid_for_poles(
+    tf: &TransferFunction,
+    poles: &[Complex<f64>],
+    kind: ResponseKind,
+) -> Result<TimeGrid> {
     let (t_final_s, dt_s) = ideal_horizon_and_step(tf, poles.to_vec(), kind);
     let points = (t_final_s / dt_s).ceil() + 1.0;
     let len = if points.is_finite() {
@@ -87,7 +91,11 @@ fn grid_for_poles(tf: &TransferFunction, poles: &[Complex<f64>], kind: ResponseK
     Ok(TimeGrid::new(t_final_s, len))
 }
 
-fn ideal_horizon_and_step(tf: &TransferFunction, mut poles: Vec<Complex<f64>>, kind: ResponseKind) -> (f64, f64) {
+fn ideal_horizon_and_step(
+    tf: &TransferFunction,
+    mut poles: Vec<Complex<f64>>,
+    kind: ResponseKind,
+) -> (f64, f64) {
     const DEFAULT_T_FINAL_S: f64 = 5.0;
     const DEFAULT_DT_S: f64 = 0.1;
     const TOTAL_CYCLES: f64 = 5.0;
@@ -280,9 +288,13 @@ impl Modal {
         let scale = poles.iter().map(|p| p.norm()).fold(0.0, f64::max);
         let distinct = poles.iter().enumerate().all(|(i, p)| {
             p.norm() > 1e-9 * scale
-                && poles.iter().skip(i + 1).all(|q| (p - q).norm() > 1e-4 * p.norm().max(q.norm()))
+                && poles
+                    .iter()
+                    .skip(i + 1)
+                    .all(|q| (p - q).norm() > 1e-4 * p.norm().max(q.norm()))
         });
-        let pairs_up = poles.iter().filter(|p| p.im > 0.0).count() == poles.iter().filter(|p| p.im < 0.0).count();
+        let pairs_up = poles.iter().filter(|p| p.im > 0.0).count()
+            == poles.iter().filter(|p| p.im < 0.0).count();
         if !distinct || !pairs_up {
             return None;
         }
@@ -298,12 +310,19 @@ impl Modal {
                 (p, r, if p.im > 0.0 { 2.0 } else { 1.0 })
             })
             .collect();
-        let finite = modes.iter().all(|(_, r, _)| r.re.is_finite() && r.im.is_finite());
+        let finite = modes
+            .iter()
+            .all(|(_, r, _)| r.re.is_finite() && r.im.is_finite());
         finite.then_some(Self { d, modes })
     }
 
     /// `sum w Re(c_i e^{p_i t_k})` on the grid, for coefficients `c_i`.
-    fn sample(&self, coef: impl Fn(Complex<f64>, Complex<f64>) -> Complex<f64>, grid: &TimeGrid, offset: f64) -> Vec<f64> {
+    fn sample(
+        &self,
+        coef: impl Fn(Complex<f64>, Complex<f64>) -> Complex<f64>,
+        grid: &TimeGrid,
+        offset: f64,
+    ) -> Vec<f64> {
         let h = grid.dt_s();
         let mut terms: Vec<(Complex<f64>, Complex<f64>, f64)> = self
             .modes
@@ -329,7 +348,12 @@ impl Modal {
 
     fn step(&self, grid: &TimeGrid) -> Vec<f64> {
         // y(t) = d + sum r/p (e^{pt} - 1)
-        let offset = self.d - self.modes.iter().map(|(p, r, w)| w * (r / p).re).sum::<f64>();
+        let offset = self.d
+            - self
+                .modes
+                .iter()
+                .map(|(p, r, w)| w * (r / p).re)
+                .sum::<f64>();
         self.sample(|p, r| r / p, grid, offset)
     }
 
@@ -351,7 +375,11 @@ pub fn step_response(tf: &TransferFunction, grid: &TimeGrid) -> Result<Vec<f64>>
     step_response_with_poles(tf, &tf.poles()?, grid)
 }
 
-fn step_response_with_poles(tf: &TransferFunction, poles: &[Complex<f64>], grid: &TimeGrid) -> Result<Vec<f64>> {
+fn step_response_with_poles(
+    tf: &TransferFunction,
+    poles: &[Complex<f64>],
+    grid: &TimeGrid,
+) -> Result<Vec<f64>> {
     if let Some(m) = Modal::new(tf, poles) {
         return check_finite(m.step(grid));
     }
@@ -432,7 +460,14 @@ pub fn impulse_peak(tf: &TransferFunction) -> Result<Peak> {
     }
     let t = super::refine_root(rate, a, b, ra, rb);
     let peak = m.impulse_at(t, 0).abs();
-    Ok(if peak >= sampled.peak { Peak { peak, peak_time_s: t } } else { sampled })
+    Ok(if peak >= sampled.peak {
+        Peak {
+            peak,
+            peak_time_s: t,
+        }
+    } else {
+        sampled
+    })
 }
 
 /// Step metrics with python-control's `step_info` definitions.
@@ -479,18 +514,28 @@ pub fn step_info(t: &[f64], y: &[f64], y_final: f64) -> Option<StepInfo> {
     let settling_time_s = t.get(settled).copied();
     let y_os = y.iter().map(|v| sgn * v).fold(f64::NEG_INFINITY, f64::max);
     let dy = y_os.abs() - y_final.abs();
-    let overshoot_pct = if dy > 0.0 { (100.0 * dy / y_final).abs() } else { 0.0 };
+    let overshoot_pct = if dy > 0.0 {
+        (100.0 * dy / y_final).abs()
+    } else {
+        0.0
+    };
     let y_us = y
         .iter()
         .copied()
         .min_by(|a, b| (sgn * a).total_cmp(&(sgn * b)))
         .unwrap_or(0.0);
-    let undershoot_pct = if sgn * y_us < 0.0 { -100.0 * y_us / y_final } else { 0.0 };
+    let undershoot_pct = if sgn * y_us < 0.0 {
+        -100.0 * y_us / y_final
+    } else {
+        0.0
+    };
     let (peak_k, peak) = y
         .iter()
         .map(|v| v.abs())
         .enumerate()
-        .fold((0, f64::NEG_INFINITY), |best, (k, v)| if v > best.1 { (k, v) } else { best });
+        .fold((0, f64::NEG_INFINITY), |best, (k, v)| {
+            if v > best.1 { (k, v) } else { best }
+        });
     Some(StepInfo {
         rise_time_s,
         settling_time_s,
@@ -534,8 +579,16 @@ mod tests {
         let y = step_response(&g, &grid).expect("step");
         let t: Vec<f64> = (0..grid.len).map(|k| grid.time(k)).collect();
         let info = step_info(&t, &y, 3.0).expect("info");
-        assert_relative_eq!(info.rise_time_s.expect("rise"), 9f64.ln() * tau, max_relative = 1e-4);
-        assert_relative_eq!(info.settling_time_s.expect("settle"), 50f64.ln() * tau, max_relative = 1e-4);
+        assert_relative_eq!(
+            info.rise_time_s.expect("rise"),
+            9f64.ln() * tau,
+            max_relative = 1e-4
+        );
+        assert_relative_eq!(
+            info.settling_time_s.expect("settle"),
+            50f64.ln() * tau,
+            max_relative = 1e-4
+        );
         assert_eq!(info.overshoot_pct, 0.0);
         assert_relative_eq!(info.steady_state, 3.0);
     }
@@ -553,7 +606,11 @@ mod tests {
         let wd = wn * (1.0 - zeta * zeta).sqrt();
         let os = 100.0 * (-std::f64::consts::PI * zeta / (1.0 - zeta * zeta).sqrt()).exp();
         assert_relative_eq!(info.overshoot_pct, os, max_relative = 1e-6);
-        assert_relative_eq!(info.peak_time_s, std::f64::consts::PI / wd, max_relative = 1e-4);
+        assert_relative_eq!(
+            info.peak_time_s,
+            std::f64::consts::PI / wd,
+            max_relative = 1e-4
+        );
         assert_relative_eq!(info.peak, 1.0 + os / 100.0, max_relative = 1e-8);
     }
 
@@ -613,7 +670,11 @@ mod tests {
         let p = impulse_peak(&g).expect("peak");
         let tp = 5f64.ln() / 4.0;
         assert_relative_eq!(p.peak_time_s, tp, max_relative = 1e-6);
-        assert_relative_eq!(p.peak, ((-tp).exp() - (-5.0 * tp).exp()) / 4.0, max_relative = 1e-9);
+        assert_relative_eq!(
+            p.peak,
+            ((-tp).exp() - (-5.0 * tp).exp()) / 4.0,
+            max_relative = 1e-9
+        );
     }
 
     #[test]

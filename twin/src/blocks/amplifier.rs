@@ -18,7 +18,12 @@ impl ServoAmplifier {
     /// An amplifier at rest.
     #[must_use]
     pub fn new(gain: f64, tau_s: f64, limit_v: Option<f64>) -> Self {
-        Self { gain, tau_s, limit_v, v_out: 0.0 }
+        Self {
+            gain,
+            tau_s,
+            limit_v,
+            v_out: 0.0,
+        }
     }
 
     /// The linear model, `v_pwm / v_c`.
@@ -58,7 +63,11 @@ mod tests {
             amp.step(1e-3, 1.0);
             t += 1e-3;
         }
-        assert_relative_eq!(amp.v_out, 3.1 * (1.0 - (-t / 0.05f64).exp()), max_relative = 1e-12);
+        assert_relative_eq!(
+            amp.v_out,
+            3.1 * (1.0 - (-t / 0.05f64).exp()),
+            max_relative = 1e-12
+        );
         assert!(!amp.saturated());
     }
 

@@ -17,7 +17,11 @@ impl Pidf {
     /// A controller at rest.
     #[must_use]
     pub fn new(gains: Gains) -> Self {
-        Self { gains, integral_v: 0.0, filtered_error: 0.0 }
+        Self {
+            gains,
+            integral_v: 0.0,
+            filtered_error: 0.0,
+        }
     }
 
     /// The linear model, `v_c / e`, over the common denominator
@@ -69,12 +73,21 @@ mod tests {
         assert_relative_eq!((tf.eval(s) - want).norm(), 0.0, epsilon = 1e-12);
         let pd = Gains { ki: 0.0, ..g };
         let want = pd.kp + pd.kd * s / (s / pd.n + 1.0);
-        assert_relative_eq!((Pidf::new(pd).transfer_function().eval(s) - want).norm(), 0.0, epsilon = 1e-12);
+        assert_relative_eq!(
+            (Pidf::new(pd).transfer_function().eval(s) - want).norm(),
+            0.0,
+            epsilon = 1e-12
+        );
     }
 
     #[test]
     fn constant_error_ramps_the_integrator() {
-        let g = Gains { kp: 2.0, ki: 3.0, kd: 0.0, n: 100.0 };
+        let g = Gains {
+            kp: 2.0,
+            ki: 3.0,
+            kd: 0.0,
+            n: 100.0,
+        };
         let mut c = Pidf::new(g);
         let mut u = 0.0;
         for _ in 0..1000 {
@@ -87,12 +100,21 @@ mod tests {
     #[test]
     fn derivative_of_a_step_decays_at_rate_n() {
         // Kd s/(s/N + 1) on a unit step: Kd N e^{-N t}.
-        let g = Gains { kp: 0.0, ki: 0.0, kd: 0.01, n: 50.0 };
+        let g = Gains {
+            kp: 0.0,
+            ki: 0.0,
+            kd: 0.01,
+            n: 50.0,
+        };
         let mut c = Pidf::new(g);
         let dt = 1e-3;
         for k in 0..100 {
             let u = c.update(dt, 1.0, true);
-            assert_relative_eq!(u, 0.01 * 50.0 * (-50.0 * dt * f64::from(k)).exp(), max_relative = 1e-12);
+            assert_relative_eq!(
+                u,
+                0.01 * 50.0 * (-50.0 * dt * f64::from(k)).exp(),
+                max_relative = 1e-12
+            );
         }
     }
 

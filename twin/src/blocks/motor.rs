@@ -51,7 +51,11 @@ impl MotorGimbal {
         let (j, b, la, ra) = (self.j_kg_m2, self.b_nm_s_per_rad, self.la_h, self.ra_ohm);
         TransferFunction::from_parts(
             &[self.kt_nm_per_a],
-            &[j * la, j * ra + b * la, b * ra + self.kt_nm_per_a * self.kb_v_s_per_rad],
+            &[
+                j * la,
+                j * ra + b * la,
+                b * ra + self.kt_nm_per_a * self.kb_v_s_per_rad,
+            ],
         )
     }
 
@@ -69,8 +73,11 @@ impl MotorGimbal {
 
     fn derivative(&self, s: MotorState, v: f64, load_nm: f64) -> MotorState {
         MotorState {
-            current_a: (v - self.ra_ohm * s.current_a - self.kb_v_s_per_rad * s.omega_rad_s) / self.la_h,
-            omega_rad_s: (self.kt_nm_per_a * s.current_a - self.b_nm_s_per_rad * s.omega_rad_s - load_nm)
+            current_a: (v - self.ra_ohm * s.current_a - self.kb_v_s_per_rad * s.omega_rad_s)
+                / self.la_h,
+            omega_rad_s: (self.kt_nm_per_a * s.current_a
+                - self.b_nm_s_per_rad * s.omega_rad_s
+                - load_nm)
                 / self.j_kg_m2,
         }
     }
@@ -99,9 +106,15 @@ impl MotorGimbal {
             let k3 = self.derivative(add(s, k2, h / 2.0), v, load_nm);
             let k4 = self.derivative(add(s, k3, h), v, load_nm);
             self.state = MotorState {
-                current_a: s.current_a + h / 6.0 * (k1.current_a + 2.0 * k2.current_a + 2.0 * k3.current_a + k4.current_a),
+                current_a: s.current_a
+                    + h / 6.0
+                        * (k1.current_a + 2.0 * k2.current_a + 2.0 * k3.current_a + k4.current_a),
                 omega_rad_s: s.omega_rad_s
-                    + h / 6.0 * (k1.omega_rad_s + 2.0 * k2.omega_rad_s + 2.0 * k3.omega_rad_s + k4.omega_rad_s),
+                    + h / 6.0
+                        * (k1.omega_rad_s
+                            + 2.0 * k2.omega_rad_s
+                            + 2.0 * k3.omega_rad_s
+                            + k4.omega_rad_s),
             };
         }
         self.state.omega_rad_s
@@ -129,7 +142,7 @@ mod tests {
 
     #[test]
     fn simulation_matches_transfer_function_step() {
-        use crate::analysis::{step_response, TimeGrid};
+        use crate::analysis::{TimeGrid, step_response};
         let mut m = MotorGimbal::new(&PlantParams::PAPER);
         let grid = TimeGrid::new(0.02, 201);
         let y = step_response(&m.transfer_function(), &grid).expect("step");

@@ -24,7 +24,10 @@ impl Sensor {
     /// A sensor for this screen, not quantising.
     #[must_use]
     pub fn new(screen: ScreenParams) -> Self {
-        Self { screen, quantise: false }
+        Self {
+            screen,
+            quantise: false,
+        }
     }
 
     /// Where a laser at angle `theta_rad` (0 = screen centre) puts the dot,
@@ -81,7 +84,11 @@ mod tests {
         let s = Sensor::new(ScreenParams::PAPER);
         let theta = 0.01;
         let m = s.measure(theta).expect("on screen");
-        assert_relative_eq!(m.position_cm, 15.15 + 360.0 * theta.tan(), max_relative = 1e-12);
+        assert_relative_eq!(
+            m.position_cm,
+            15.15 + 360.0 * theta.tan(),
+            max_relative = 1e-12
+        );
         assert_relative_eq!(s.angle_of(m.position_cm), theta, max_relative = 1e-12);
     }
 
