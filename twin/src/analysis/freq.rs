@@ -181,7 +181,7 @@ pub fn margins_with_delay(l: &TransferFunction, delay_s: f64) -> Result<Margins>
         return margins(l);
     }
     let gain_w = gain_crossovers(l)?;
-    let phase_w = delayed_phase_crossovers(l, delay_s, &gain_w);
+    let phase_w = delayed_phase_crossovers(l, delay_s, &gain_w)?;
     Ok(select(
         &phase_w,
         |w| l.freq_response(w).norm(),
@@ -202,7 +202,11 @@ pub fn delay_margin_s(l: &TransferFunction) -> Result<Option<f64>> {
 }
 
 /// Frequencies (rad/s) where `L(jw) e^{-jwT}` crosses the negative real axis.
-fn delayed_phase_crossovers(l: &TransferFunction, delay_s: f64, gain_w: &[f64]) -> Vec<f64> {
+fn delayed_phase_crossovers(
+    l: &TransferFunction,
+    delay_s: f64,
+    gain_w: &[f64],
+) -> Result<Vec<f64>> {
     let at = |w: f64| l.freq_response(w) * Complex::from_polar(1.0, -w * delay_s);
     let mut out = Vec::new();
     if l.den().coeff(0) != 0.0 && at(0.0).re <= 0.0 {
@@ -210,10 +214,11 @@ fn delayed_phase_crossovers(l: &TransferFunction, delay_s: f64, gain_w: &[f64]) 
     }
     // Frequency range: a decade either side of every corner and crossover,
     // and far enough that the delay alone turns the phase several times.
-    let mut corners: Vec<f64> = [l.num(), l.den()]
-        .iter()
-        .filter_map(|p| p.root_magnitude_bounds())
-        .flat_map(|(lo, hi)| [lo, hi])
+    let mut corners: Vec<f64> = l
+        .poles()?
+        .into_iter()
+        .chain(l.zeros()?)
+        .map(|p| p.norm())
         .chain(gain_w.iter().copied())
         .filter(|w| *w > 0.0 && w.is_finite())
         .collect();
@@ -221,13 +226,13 @@ fn delayed_phase_crossovers(l: &TransferFunction, delay_s: f64, gain_w: &[f64]) 
     let lo = corners.iter().copied().fold(f64::INFINITY, f64::min) * 1e-2;
     let hi = corners.iter().copied().fold(0.0, f64::max) * 1e2;
     debug_assert!(lo > 0.0 && hi > lo);
-    // Log steps of 0.5 % to 8 %, by how fast the phase turns, and linear
-    // steps of at most 1/8 turn of the delay, so that no crossing is
+    // Log steps of 0.5 % to 15 %, by how fast the phase turns, and linear
+    // steps of at most a quarter turn of the delay, so that no crossing is
     // stepped over.
     const MIN_RATIO: f64 = 1.005;
-    const MAX_RATIO: f64 = 1.08;
+    const MAX_RATIO: f64 = 1.15;
     let mut ratio = 1.02;
-    let max_lin = PI / 4.0 / delay_s;
+    let max_lin = PI / 2.0 / delay_s;
     // Beyond three times the fastest corner |L| only falls, so once it is
     // below the best crossing's gain (and below 1), no later crossing has a
     // smaller margin.
@@ -243,8 +248,8 @@ fn delayed_phase_crossovers(l: &TransferFunction, delay_s: f64, gain_w: &[f64]) 
         let w1 = (w0 * ratio).min(w0 + max_lin);
         let l1 = l.freq_response(w1);
         let f1 = l1 * Complex::from_polar(1.0, -w1 * delay_s);
-        // A sign change of Im on the negative real side (Re < 0 at both
-        // ends: the steps are too short for the phase to turn by 90 deg).
+        // A sign change of Im on the negative real side: a step turns by
+        // less than half a turn, so one of its ends then has Re < 0.
         if (f0.im.signum() != f1.im.signum() || f1.im == 0.0) && (f0.re < 0.0 || f1.re < 0.0) {
             let w = super::refine_root(|w| at(w).im, w0, w1, f0.im, f1.im);
             let g = at(w);
@@ -271,7 +276,7 @@ fn delayed_phase_crossovers(l: &TransferFunction, delay_s: f64, gain_w: &[f64]) 
         l0 = l1;
         f0 = f1;
     }
-    out
+    Ok(out)
 }
 
 /// Upper bound on the grid steps of the delayed phase-crossover search.

@@ -167,33 +167,6 @@ impl Poly {
         m
     }
 
-    /// Bounds `(lo, hi)` on the magnitudes of the non-zero roots (Fujiwara's
-    /// bound, within a factor of about two of the extreme roots); `None`
-    /// without non-zero roots.
-    #[must_use]
-    pub fn root_magnitude_bounds(&self) -> Option<(f64, f64)> {
-        let zeros = self.coeffs.iter().take_while(|&&c| c == 0.0).count();
-        let core = self.coeffs.get(zeros..)?;
-        let n = core.len().checked_sub(1).filter(|&n| n > 0)?;
-        let fujiwara = |c: &dyn Fn(usize) -> f64| {
-            (1..=n)
-                .map(|k| {
-                    let ratio = (c(n - k) / c(n)).abs();
-                    if k == n {
-                        (ratio / 2.0).powf(1.0 / k as f64)
-                    } else {
-                        ratio.powf(1.0 / k as f64)
-                    }
-                })
-                .fold(0.0, f64::max)
-                * 2.0
-        };
-        let hi = fujiwara(&|i| core[i]);
-        // The reversed polynomial has the reciprocal roots.
-        let lo = 1.0 / fujiwara(&|i| core[n - i]);
-        (lo.is_finite() && hi.is_finite() && lo > 0.0).then_some((lo, hi))
-    }
-
     /// The roots, from the eigenvalues of the balanced companion matrix.
     ///
     /// Zero roots (trailing zero coefficients) come out exactly zero, as in
@@ -382,19 +355,6 @@ mod tests {
             let (c, r) = (a.column(i).norm(), a.row(i).norm());
             assert!(c / r < 4.0 && r / c < 4.0, "row {i}: {c} vs {r}");
         }
-    }
-
-    #[test]
-    fn root_bounds_enclose_the_roots() {
-        // (s + 0.01)(s + 3)(s^2 + 2 s + 400) s
-        let p = Poly::new(vec![0.01, 1.0])
-            .mul(&Poly::new(vec![3.0, 1.0]))
-            .mul(&Poly::new(vec![400.0, 2.0, 1.0]))
-            .mul(&Poly::new(vec![0.0, 1.0]));
-        let (lo, hi) = p.root_magnitude_bounds().expect("bounds");
-        assert!(lo <= 0.01 && lo > 0.001, "{lo}");
-        assert!((20.0..200.0).contains(&hi), "{hi}");
-        assert_eq!(Poly::constant(3.0).root_magnitude_bounds(), None);
     }
 
     #[test]

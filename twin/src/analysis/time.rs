@@ -529,13 +529,13 @@ pub fn step_info(t: &[f64], y: &[f64], y_final: f64) -> Option<StepInfo> {
     } else {
         0.0
     };
-    let (peak_k, peak) = y
-        .iter()
-        .map(|v| v.abs())
-        .enumerate()
-        .fold((0, f64::NEG_INFINITY), |best, (k, v)| {
-            if v > best.1 { (k, v) } else { best }
-        });
+    let (peak_k, peak) =
+        y.iter()
+            .map(|v| v.abs())
+            .enumerate()
+            .fold((0, f64::NEG_INFINITY), |best, (k, v)| {
+                if v > best.1 { (k, v) } else { best }
+            });
     Some(StepInfo {
         rise_time_s,
         settling_time_s,
