@@ -186,6 +186,14 @@ fn step_rows(out: &mut String, s: Option<&StepInfo>, paper: Option<&Published>) 
     row(out, "steady state", s.map(|s| s.steady_state), None);
 }
 
+fn section(out: &mut String, title: &str) {
+    let _ = writeln!(
+        out,
+        "\n{title}\n  {:<34} {:>12} {:>12}",
+        "", "computed", "paper"
+    );
+}
+
 /// The readable report, laid out like the paper's tables.
 #[must_use]
 pub fn report(a: &Analysis, plant: &PlantParams) -> String {
@@ -209,11 +217,7 @@ pub fn report(a: &Analysis, plant: &PlantParams) -> String {
     let _ = writeln!(
         out,
         "{} axis   Kp = {}  Ki = {}  Kd = {}  N = {}   ({set})",
-        a.axis,
-        fmt_num(g.kp),
-        fmt_num(g.ki),
-        fmt_num(g.kd),
-        fmt_num(g.n)
+        a.axis, g.kp, g.ki, g.kd, g.n
     );
     if !paper_plant {
         let _ = writeln!(
@@ -221,11 +225,7 @@ pub fn report(a: &Analysis, plant: &PlantParams) -> String {
             "plant parameters differ from the paper's Table I: no published values shown"
         );
     }
-    let _ = writeln!(
-        out,
-        "\n{:<36} {:>12} {:>12}",
-        "Open-loop plant (Table II)", "computed", "paper"
-    );
+    section(&mut out, "Open-loop plant (Table II)");
     let p = &a.plant;
     let pp = |v: f64| paper_plant.then_some(v);
     let _ = writeln!(out, " v_c -> omega, unit step (rad/s)");
@@ -291,10 +291,9 @@ pub fn report(a: &Analysis, plant: &PlantParams) -> String {
     );
 
     let c = &a.closed_loop;
-    let _ = writeln!(
-        out,
-        "\n{:<36} {:>12} {:>12}",
-        "Closed loop, unity feedback (Tables III-IV)", "computed", "paper"
+    section(
+        &mut out,
+        "Closed loop, unity feedback on theta (Tables III-IV)",
     );
     let _ = writeln!(
         out,
@@ -308,7 +307,9 @@ pub fn report(a: &Analysis, plant: &PlantParams) -> String {
         let _ = writeln!(out, "  (no step response: the closed loop is unstable)");
     }
     margin_rows(&mut out, &c.margins, published);
-    row(&mut out, "delay margin (ms)", c.delay_margin_ms, None);
+    if c.stable {
+        row(&mut out, "delay margin (ms)", c.delay_margin_ms, None);
+    }
     let poles: Vec<String> = c
         .poles
         .iter()
