@@ -323,8 +323,9 @@ impl Config {
 }
 
 fn line_of(text: &str, at: usize) -> usize {
-    text.as_bytes()[..at.min(text.len())]
+    text.as_bytes()
         .iter()
+        .take(at)
         .filter(|&&b| b == b'\n')
         .count()
         + 1
@@ -332,7 +333,8 @@ fn line_of(text: &str, at: usize) -> usize {
 
 /// The `[table]` header in force at byte `at`.
 fn table_at(text: &str, at: usize) -> Option<String> {
-    text[..at.min(text.len())]
+    text.get(..at)
+        .unwrap_or(text)
         .lines()
         .rev()
         .map(str::trim)
