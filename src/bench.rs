@@ -30,7 +30,8 @@ pub struct Figure {
     pub min_us: f64,
     /// Runs per round.
     pub batch: usize,
-    /// The target, microseconds.
+    /// The target, microseconds (100 us per plant step is real time at
+    /// 10 kHz).
     pub target_us: f64,
 }
 
@@ -106,6 +107,17 @@ pub fn run(args: &Args) -> Result<()> {
         min_us: min,
         batch,
         target_us: 20.0,
+    });
+
+    let mut sim = twin::sim::Sim::new(&twin::Config::default())?;
+    sim.set_aim(Axis::Yaw, 16.0)?;
+    let (median, min, batch) = time_it(args.rounds, || sim.step());
+    figures.push(Figure {
+        name: "simulate: one 10 kHz plant step of both axes",
+        median_us: median,
+        min_us: min,
+        batch,
+        target_us: 100.0,
     });
 
     if args.json {

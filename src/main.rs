@@ -3,6 +3,7 @@
 mod analyze;
 mod bench;
 mod config;
+mod simulate;
 
 use std::process::ExitCode;
 
@@ -21,7 +22,10 @@ struct Cli {
 enum Command {
     /// Stability margins and step metrics of one axis, beside the paper's.
     Analyze(analyze::Args),
-    /// Time the analysis (and, later, the rest of the tool).
+    /// Run the twin headless through a step of the aim point and report
+    /// the step metrics of the simulated response.
+    Simulate(simulate::Args),
+    /// Time the analysis and the simulation.
     Bench(bench::Args),
 }
 
@@ -45,6 +49,7 @@ fn main() -> ExitCode {
     };
     let result = match cli.command {
         Command::Analyze(args) => analyze::run(&args),
+        Command::Simulate(args) => simulate::run(&args),
         Command::Bench(args) => bench::run(&args),
     };
     match result {

@@ -369,3 +369,78 @@ fn bench_reports_each_figure() {
         assert!(f["name"].as_str().is_some_and(|n| !n.is_empty()), "{f}");
     }
 }
+
+#[test]
+fn simulate_agrees_with_analyze_on_the_paper_profile() {
+    let sim = laser_json(&[
+        "simulate",
+        "--json",
+        "--step-cm",
+        "0.5",
+        "--duration",
+        "1.5",
+    ]);
+    let lin = laser_json(&["analyze", "--json"]);
+    for key in ["rise_time_s", "settling_time_s", "overshoot_pct"] {
+        let (s, l) = (
+            num(&sim, &format!("step.{key}")),
+            num(&lin, &format!("closed_loop.step.{key}")),
+        );
+        assert_relative_eq!(s, l, max_relative = 0.01);
+    }
+    assert_relative_eq!(num(&sim, "step.steady_state"), 0.5, max_relative = 1e-9);
+    assert_eq!(sim["timing"]["profile"], "paper");
+}
+
+#[test]
+fn simulate_writes_every_plant_step_to_csv() {
+    let dir = scratch("simulate_csv");
+    let path = dir.join("run.csv");
+    let p = path.to_str().expect("utf-8 path");
+    let out = laser(&[
+        "simulate",
+        "--axis",
+        "pitch",
+        "--duration",
+        "0.1",
+        "--csv",
+        p,
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let text = std::fs::read_to_string(&path).expect("csv");
+    let mut lines = text.lines();
+    assert!(
+        lines
+            .next()
+            .expect("header")
+            .starts_with("t_s,aim_cm,dot_cm")
+    );
+    // 0.1 s at 10 kHz, both ends included.
+    assert_eq!(lines.clone().count(), 1001);
+    let last: Vec<&str> = lines.last().expect("rows").split(',').collect();
+    assert_relative_eq!(last[0].parse::<f64>().expect("t"), 0.1, epsilon = 1e-9);
+    assert_relative_eq!(last[1].parse::<f64>().expect("aim"), 15.65, epsilon = 1e-9);
+}
+
+#[test]
+fn simulate_says_when_the_dot_leaves_the_screen() {
+    let out = laser(&["simulate", "--profile", "webcam"]);
+    assert!(out.status.success());
+    let text = String::from_utf8_lossy(&out.stdout);
+    assert!(text.contains("left the screen"), "{text}");
+    let j = laser_json(&["simulate", "--profile", "webcam", "--json"]);
+    assert!(j["step"].is_null());
+    assert!(j["left_screen_s"].as_f64().is_some_and(|t| t > 0.0));
+}
+
+#[test]
+fn simulate_refuses_bad_input_in_one_line() {
+    assert_one_line_error(&["simulate", "--profile", "fast"], "fast");
+    assert_one_line_error(&["simulate", "--duration", "-1"], "duration_s");
+    assert_one_line_error(&["simulate", "--step-cm", "40"], "aim_cm");
+    assert_one_line_error(&["simulate", "--kd", "nan"], "kd");
+}

@@ -8,6 +8,7 @@ pub mod analysis;
 pub mod blocks;
 pub mod model;
 pub mod params;
+pub mod sim;
 
 pub use model::{Analysis, LoopAnalysis, LoopModel, PlantAnalysis, analyze, loop_margins};
 pub use params::{Axis, Config, Gains, PlantParams, ScreenParams};

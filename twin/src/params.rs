@@ -265,6 +265,9 @@ pub struct Config {
     pub yaw: AxisConfig,
     /// Inner (vertical) axis.
     pub pitch: AxisConfig,
+    /// Simulation profile and sampling; the `paper` profile when left out.
+    #[serde(default)]
+    pub sim: crate::sim::SimParams,
 }
 
 /// The parameter file shipped as `config/paper.toml`.
@@ -309,6 +312,7 @@ impl Config {
     /// Checks every value, naming the first bad one by its TOML path.
     pub fn validate(&self) -> Result<(), InvalidValue> {
         self.screen.validate().map_err(|e| e.within("screen"))?;
+        self.sim.resolve()?;
         for axis in Axis::ALL {
             let a = self.axis(axis);
             a.plant

@@ -15,7 +15,7 @@ pub use poly::Poly;
 pub use tf::TransferFunction;
 pub use time::{
     Peak, ResponseKind, SETTLING_BAND, StepInfo, TimeGrid, default_grid, impulse_peak,
-    impulse_response, step_info, step_metrics, step_response,
+    impulse_response, step_info, step_info_interpolated, step_metrics, step_response,
 };
 
 use thiserror::Error;

@@ -547,6 +547,42 @@ pub fn step_info(t: &[f64], y: &[f64], y_final: f64) -> Option<StepInfo> {
     })
 }
 
+/// [`step_info`] with the rise and settling instants interpolated linearly
+/// between samples, for finely sampled records (simulations, measurements)
+/// whose metrics should not carry the sampling period.
+#[must_use]
+pub fn step_info_interpolated(t: &[f64], y: &[f64], y_final: f64) -> Option<StepInfo> {
+    let mut info = step_info(t, y, y_final)?;
+    let sgn = y_final.signum();
+    // First time y reaches `level` of the final value, between samples.
+    let first_at = |level: f64| {
+        let g = |k: usize| sgn * (y[k] - level * y_final);
+        let k = (0..y.len()).find(|&k| g(k) >= 0.0)?;
+        if k == 0 {
+            return Some(t[0]);
+        }
+        let (a, b) = (g(k - 1), g(k));
+        Some(t[k - 1] + (t[k] - t[k - 1]) * (-a) / (b - a))
+    };
+    info.rise_time_s = match (first_at(0.1), first_at(0.9)) {
+        (Some(lo), Some(hi)) => Some(hi - lo),
+        _ => None,
+    };
+    let outside = |k: usize| (y[k] / y_final - 1.0).abs() - SETTLING_BAND;
+    info.settling_time_s = match y
+        .iter()
+        .rposition(|&v| (v / y_final - 1.0).abs() >= SETTLING_BAND)
+    {
+        None => Some(t[0]),
+        Some(k) if k + 1 == y.len() => None,
+        Some(k) => {
+            let (a, b) = (outside(k), outside(k + 1));
+            Some(t[k] + (t[k + 1] - t[k]) * a / (a - b))
+        }
+    };
+    Some(info)
+}
+
 /// Step metrics of a transfer function on python-control's default time
 /// vector; `None` when it has no finite non-zero DC gain.
 pub fn step_metrics(tf: &TransferFunction) -> Result<Option<StepInfo>> {
@@ -591,6 +627,28 @@ mod tests {
         );
         assert_eq!(info.overshoot_pct, 0.0);
         assert_relative_eq!(info.steady_state, 3.0);
+    }
+
+    #[test]
+    fn interpolated_metrics_do_not_carry_the_sampling() {
+        // A coarse record of 1 - exp(-t/tau): interpolation recovers
+        // ln(9) tau to well within one sample.
+        let tau = 0.05;
+        let grid = TimeGrid::new(0.5, 501);
+        let g = tf(&[1.0], &[tau, 1.0]);
+        let y = step_response(&g, &grid).expect("step");
+        let t: Vec<f64> = (0..grid.len).map(|k| grid.time(k)).collect();
+        let info = step_info_interpolated(&t, &y, 1.0).expect("info");
+        assert_relative_eq!(
+            info.rise_time_s.expect("rise"),
+            9f64.ln() * tau,
+            max_relative = 1e-3
+        );
+        assert_relative_eq!(
+            info.settling_time_s.expect("settle"),
+            50f64.ln() * tau,
+            max_relative = 1e-3
+        );
     }
 
     #[test]

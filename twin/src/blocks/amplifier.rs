@@ -32,6 +32,17 @@ impl ServoAmplifier {
         TransferFunction::from_parts(&[self.gain], &[self.tau_s, 1.0])
     }
 
+    /// Rate of change of the output for output `v_out` and command `v_c`,
+    /// V/s (zero while pushing against the limit).
+    #[must_use]
+    pub fn rate(&self, v_out: f64, v_c: f64) -> f64 {
+        let r = (self.gain * v_c - v_out) / self.tau_s;
+        match self.limit_v {
+            Some(l) if (v_out >= l && r > 0.0) || (v_out <= -l && r < 0.0) => 0.0,
+            _ => r,
+        }
+    }
+
     /// Advances by `dt_s` with `v_c` held, exactly; returns `v_pwm`, V.
     pub fn step(&mut self, dt_s: f64, v_c: f64) -> f64 {
         let target = self.gain * v_c;

@@ -71,7 +71,10 @@ impl MotorGimbal {
         self.kt_nm_per_a * self.state.current_a
     }
 
-    fn derivative(&self, s: MotorState, v: f64, load_nm: f64) -> MotorState {
+    /// Rates of change of current and speed for voltage `v` and load
+    /// torque `load_nm`.
+    #[must_use]
+    pub fn derivative(&self, s: MotorState, v: f64, load_nm: f64) -> MotorState {
         MotorState {
             current_a: (v - self.ra_ohm * s.current_a - self.kb_v_s_per_rad * s.omega_rad_s)
                 / self.la_h,

@@ -1,0 +1,166 @@
+//! `laser simulate`: a headless run of a step of the aim point.
+
+use std::fmt::Write as _;
+use std::io::Write as _;
+use std::path::PathBuf;
+
+use anyhow::{Context, Result};
+use serde::Serialize;
+use twin::analysis::StepInfo;
+use twin::sim::{Profile, StepRun, Timing, run_step};
+use twin::{Axis, Gains};
+
+use crate::analyze::{GainArgs, parse_axis};
+use crate::config::ConfigArgs;
+
+/// Arguments of `laser simulate`.
+#[derive(Debug, Clone, clap::Args)]
+pub struct Args {
+    /// Axis to step: yaw or pitch.
+    #[arg(long, default_value = "yaw", value_parser = parse_axis)]
+    pub axis: Axis,
+    /// Size of the aim-point step from the centre, cm.
+    #[arg(
+        long,
+        value_name = "X",
+        default_value_t = 0.5,
+        allow_negative_numbers = true
+    )]
+    pub step_cm: f64,
+    /// Simulated time, s.
+    #[arg(
+        long,
+        value_name = "S",
+        default_value_t = 2.0,
+        allow_negative_numbers = true
+    )]
+    pub duration: f64,
+    /// Sampling profile (paper, dspace, webcam); the parameter file's when
+    /// left out.
+    #[arg(long, value_parser = |s: &str| s.parse::<Profile>())]
+    pub profile: Option<Profile>,
+    #[command(flatten)]
+    pub config: ConfigArgs,
+    #[command(flatten)]
+    pub gains: GainArgs,
+    /// Print the result as JSON.
+    #[arg(long)]
+    pub json: bool,
+    /// Also write every plant step of the stepped axis to this CSV file.
+    #[arg(long, value_name = "FILE")]
+    pub csv: Option<PathBuf>,
+}
+
+#[derive(Debug, Serialize)]
+struct Output<'a> {
+    axis: Axis,
+    gains: Gains,
+    step_cm: f64,
+    duration_s: f64,
+    timing: &'a Timing,
+    step: Option<StepInfo>,
+    left_screen_s: Option<f64>,
+}
+
+/// Runs `laser simulate`.
+pub fn run(args: &Args) -> Result<()> {
+    let mut config = args.config.load()?;
+    if let Some(p) = args.profile {
+        config.sim.profile = p;
+    }
+    let gains = args.gains.apply(config.axis(args.axis).gains)?;
+    config.axis_mut(args.axis).gains = gains;
+    let timing = config.sim.resolve().context("invalid [sim] parameters")?;
+    let run =
+        run_step(&config, args.axis, args.step_cm, args.duration).context("cannot simulate")?;
+    if let Some(path) = &args.csv {
+        write_csv(path, &run).with_context(|| format!("cannot write {}", path.display()))?;
+    }
+    let out = Output {
+        axis: args.axis,
+        gains,
+        step_cm: args.step_cm,
+        duration_s: args.duration,
+        timing: &timing,
+        step: run.metrics,
+        left_screen_s: run.left_screen_s,
+    };
+    if args.json {
+        println!("{}", serde_json::to_string_pretty(&out)?);
+    } else {
+        print!("{}", report(&out));
+    }
+    Ok(())
+}
+
+fn write_csv(path: &PathBuf, run: &StepRun) -> Result<()> {
+    let file = std::fs::File::create(path)?;
+    let mut w = std::io::BufWriter::new(file);
+    writeln!(
+        w,
+        "t_s,aim_cm,dot_cm,measured_cm,error_cm,theta_rad,omega_rad_s,v_c,v_pwm,current_a,saturated,on_screen"
+    )?;
+    let opt = |v: Option<f64>| v.map(|v| v.to_string()).unwrap_or_default();
+    for (t, s) in &run.samples {
+        writeln!(
+            w,
+            "{t},{},{},{},{},{},{},{},{},{},{},{}",
+            s.aim_cm,
+            opt(s.dot_cm),
+            opt(s.measured_cm),
+            opt(s.error_cm),
+            s.theta_rad,
+            s.omega_rad_s,
+            s.v_c,
+            s.v_pwm,
+            s.current_a,
+            s.saturated,
+            s.on_screen
+        )?;
+    }
+    w.flush()?;
+    Ok(())
+}
+
+fn report(o: &Output<'_>) -> String {
+    let t = o.timing;
+    let mut out = String::new();
+    let _ = writeln!(
+        out,
+        "{} axis, {} cm step, {} s simulated   Kp = {}  Ki = {}  Kd = {}  N = {}",
+        o.axis, o.step_cm, o.duration_s, o.gains.kp, o.gains.ki, o.gains.kd, o.gains.n
+    );
+    let _ = writeln!(
+        out,
+        "profile {}: plant {:.0} Hz, controller {:.0} Hz{}, camera {:.1} fps, latency {:.1} ms{}",
+        t.profile.name(),
+        1.0 / t.plant_dt_s,
+        1.0 / t.controller_dt_s(),
+        if t.continuous() { " (continuous)" } else { "" },
+        1.0 / t.camera_dt_s(),
+        t.camera_latency_s() * 1e3,
+        if t.quantise { ", whole pixels" } else { "" }
+    );
+    if let Some(t) = o.left_screen_s {
+        let _ = writeln!(
+            out,
+            "the dot left the screen at t = {t:.4} s: no step metrics"
+        );
+        return out;
+    }
+    let Some(s) = o.step else {
+        let _ = writeln!(
+            out,
+            "no step metrics: the response did not reach its final value"
+        );
+        return out;
+    };
+    let cell = |v: Option<f64>| v.map_or_else(|| "none".into(), |v| format!("{v:.5}"));
+    let _ = writeln!(out, "  rise time 10-90 % (s)   {}", cell(s.rise_time_s));
+    let _ = writeln!(out, "  settling time 2 % (s)   {}", cell(s.settling_time_s));
+    let _ = writeln!(out, "  overshoot (%)           {:.4}", s.overshoot_pct);
+    let _ = writeln!(out, "  peak (cm)               {:.5}", s.peak);
+    let _ = writeln!(out, "  peak time (s)           {:.5}", s.peak_time_s);
+    let _ = writeln!(out, "  steady state (cm)       {:.5}", s.steady_state);
+    out
+}

@@ -1,0 +1,498 @@
+//! The real-time engine of the twin: the complete plant, camera and
+//! controller of both axes, advanced one plant step at a time.
+//!
+//! The plant (amplifier, armature, gimbal, gear) is integrated with RK4 at
+//! the plant rate; the controller is sampled at its own rate and holds its
+//! output in between; the camera takes frames at its own rate and hands each
+//! to the controller after its latency. The controller acts on the angular
+//! pointing error reconstructed from pixel positions,
+//! `atan((P_aim - c)/d) - atan((P_dot - c)/d)`, so that the linearised loop
+//! is the paper's unity-feedback loop and its gains keep their meaning.
+
+mod noise;
+mod timing;
+
+use std::collections::VecDeque;
+
+use serde::{Deserialize, Serialize};
+
+pub use noise::Noise;
+pub use timing::{PLANT_RATE_HZ, Profile, SimParams, Timing};
+
+use crate::blocks::{Measurement, MotorGimbal, MotorState, Pidf, Sensor, ServoAmplifier};
+use crate::params::{Axis, Config, Gains, InvalidValue, PlantParams};
+
+/// The plant of one axis: amplifier output, armature current, motor speed
+/// and shaft angle.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+struct PlantState {
+    v_pwm: f64,
+    motor: MotorState,
+    shaft_rad: f64,
+}
+
+/// One axis: plant, camera pipeline and controller.
+#[derive(Debug, Clone)]
+struct AxisSim {
+    amp: ServoAmplifier,
+    motor: MotorGimbal,
+    gear_ratio: f64,
+    plant: PlantState,
+    sensor: Sensor,
+    controller: Pidf,
+    v_c: f64,
+    aim_cm: f64,
+    /// Frames taken and not yet delivered: (plant step when delivered, what).
+    frames: VecDeque<(u64, Option<Measurement>)>,
+    /// The newest delivered frame.
+    measured: Option<Measurement>,
+}
+
+impl AxisSim {
+    fn new(p: &PlantParams, gains: Gains, sensor: Sensor) -> Self {
+        let aim_cm = sensor.screen.centre_cm();
+        Self {
+            amp: ServoAmplifier::new(p.amp_gain, p.amp_tau_s, p.amp_limit_v),
+            motor: MotorGimbal::new(p),
+            gear_ratio: p.gear_ratio,
+            plant: PlantState::default(),
+            measured: sensor.measure(0.0),
+            sensor,
+            controller: Pidf::new(gains),
+            v_c: 0.0,
+            aim_cm,
+            frames: VecDeque::new(),
+        }
+    }
+
+    fn theta_rad(&self) -> f64 {
+        self.gear_ratio * self.plant.shaft_rad
+    }
+
+    fn rates(&self, s: PlantState, v_c: f64) -> PlantState {
+        PlantState {
+            v_pwm: self.amp.rate(s.v_pwm, v_c),
+            motor: self.motor.derivative(s.motor, s.v_pwm, 0.0),
+            shaft_rad: s.motor.omega_rad_s,
+        }
+    }
+
+    /// RK4 over one plant step with the command held.
+    fn integrate(&mut self, dt: f64) {
+        let add = |a: PlantState, k: PlantState, h: f64| PlantState {
+            v_pwm: a.v_pwm + h * k.v_pwm,
+            motor: MotorState {
+                current_a: a.motor.current_a + h * k.motor.current_a,
+                omega_rad_s: a.motor.omega_rad_s + h * k.motor.omega_rad_s,
+            },
+            shaft_rad: a.shaft_rad + h * k.shaft_rad,
+        };
+        let s = self.plant;
+        let k1 = self.rates(s, self.v_c);
+        let k2 = self.rates(add(s, k1, dt / 2.0), self.v_c);
+        let k3 = self.rates(add(s, k2, dt / 2.0), self.v_c);
+        let k4 = self.rates(add(s, k3, dt), self.v_c);
+        let mut next = s;
+        for (k, w) in [(k1, 1.0), (k2, 2.0), (k3, 2.0), (k4, 1.0)] {
+            next = add(next, k, dt * w / 6.0);
+        }
+        if let Some(l) = self.amp.limit_v {
+            next.v_pwm = next.v_pwm.clamp(-l, l);
+        }
+        self.plant = next;
+        self.amp.v_out = next.v_pwm;
+    }
+
+    /// RK4 over one plant step with the controller integrated alongside,
+    /// in continuous time, on the ideal camera's error `theta_ref - theta`.
+    fn integrate_with_controller(&mut self, dt: f64, integrate: bool) {
+        let theta_ref = self.sensor.angle_of(self.aim_cm);
+        let Gains { kp, ki, kd, n } = self.controller.gains;
+        // (plant, integral, filtered error)
+        type Full = (PlantState, f64, f64);
+        let command = |s: &Full| {
+            let e = theta_ref - self.gear_ratio * s.0.shaft_rad;
+            (e, kp * e + s.1 + kd * n * (e - s.2))
+        };
+        let rates = |s: &Full| -> Full {
+            let (e, v_c) = command(s);
+            (
+                self.rates(s.0, v_c),
+                if integrate { ki * e } else { 0.0 },
+                n * (e - s.2),
+            )
+        };
+        let add = |a: &Full, k: &Full, h: f64| -> Full {
+            (
+                PlantState {
+                    v_pwm: a.0.v_pwm + h * k.0.v_pwm,
+                    motor: MotorState {
+                        current_a: a.0.motor.current_a + h * k.0.motor.current_a,
+                        omega_rad_s: a.0.motor.omega_rad_s + h * k.0.motor.omega_rad_s,
+                    },
+                    shaft_rad: a.0.shaft_rad + h * k.0.shaft_rad,
+                },
+                a.1 + h * k.1,
+                a.2 + h * k.2,
+            )
+        };
+        let s: Full = (
+            self.plant,
+            self.controller.integral_v,
+            self.controller.filtered_error,
+        );
+        let k1 = rates(&s);
+        let k2 = rates(&add(&s, &k1, dt / 2.0));
+        let k3 = rates(&add(&s, &k2, dt / 2.0));
+        let k4 = rates(&add(&s, &k3, dt));
+        let mut next = s;
+        for (k, w) in [(k1, 1.0), (k2, 2.0), (k3, 2.0), (k4, 1.0)] {
+            next = add(&next, &k, dt * w / 6.0);
+        }
+        if let Some(l) = self.amp.limit_v {
+            next.0.v_pwm = next.0.v_pwm.clamp(-l, l);
+        }
+        self.plant = next.0;
+        self.amp.v_out = next.0.v_pwm;
+        self.controller.integral_v = next.1;
+        self.controller.filtered_error = next.2;
+        self.v_c = command(&next).1;
+    }
+
+    fn saturated(&self) -> bool {
+        self.amp.saturated()
+    }
+
+    /// Whether the integrator should hold: saturated in the error's direction.
+    fn winding(&self, error: f64) -> bool {
+        self.saturated() && error.signum() == self.plant.v_pwm.signum()
+    }
+}
+
+/// What one axis looks like at an instant (published on the bus).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct AxisState {
+    /// Aim point, cm from the screen's lower-left corner.
+    pub aim_cm: f64,
+    /// Aim point, camera px.
+    pub aim_px: f64,
+    /// Where the controller last saw the dot, cm (`None`: not seen).
+    pub measured_cm: Option<f64>,
+    /// Where the controller last saw the dot, px.
+    pub measured_px: Option<f64>,
+    /// Where the dot really is, cm (`None`: off the screen).
+    pub dot_cm: Option<f64>,
+    /// Pixel error as the controller sees it, aim - measured, cm.
+    pub error_cm: Option<f64>,
+    /// The same error, px.
+    pub error_px: Option<f64>,
+    /// Laser angle, rad (0 points at the centre).
+    pub theta_rad: f64,
+    /// Motor speed, rad/s.
+    pub omega_rad_s: f64,
+    /// Controller output (amplifier command), V.
+    pub v_c: f64,
+    /// Amplifier output, V.
+    pub v_pwm: f64,
+    /// Armature current, A.
+    pub current_a: f64,
+    /// Whether the amplifier is at its voltage limit.
+    pub saturated: bool,
+    /// Whether the camera sees the dot.
+    pub on_screen: bool,
+}
+
+/// The twin's state at an instant.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct SimState {
+    /// Simulated time, s.
+    pub t_s: f64,
+    /// Plant steps taken since the start or the last reset.
+    pub step: u64,
+    /// Horizontal axis.
+    pub yaw: AxisState,
+    /// Vertical axis.
+    pub pitch: AxisState,
+}
+
+/// The twin of both axes.
+#[derive(Debug, Clone)]
+pub struct Sim {
+    config: Config,
+    timing: Timing,
+    axes: [AxisSim; 2],
+    noise: Noise,
+    step: u64,
+}
+
+impl Sim {
+    /// A twin at rest, pointing at the centre, with these parameters.
+    pub fn new(config: &Config) -> Result<Self, InvalidValue> {
+        config.validate()?;
+        let timing = config.sim.resolve()?;
+        let sensor = Sensor {
+            screen: config.screen,
+            quantise: timing.quantise,
+        };
+        let axes = Axis::ALL.map(|a| {
+            let c = config.axis(a);
+            AxisSim::new(&c.plant, c.gains, sensor.clone())
+        });
+        Ok(Self {
+            config: *config,
+            timing,
+            axes,
+            noise: Noise::new(timing.seed),
+            step: 0,
+        })
+    }
+
+    /// The sampling in force.
+    #[must_use]
+    pub fn timing(&self) -> &Timing {
+        &self.timing
+    }
+
+    /// The parameters in force (with the gains now in use).
+    #[must_use]
+    pub fn config(&self) -> &Config {
+        &self.config
+    }
+
+    /// Simulated time, s.
+    #[must_use]
+    pub fn time_s(&self) -> f64 {
+        self.step as f64 * self.timing.plant_dt_s
+    }
+
+    fn axis(&self, a: Axis) -> &AxisSim {
+        &self.axes[a as usize]
+    }
+
+    /// New gains for one axis; the controller keeps its state (bumpless).
+    pub fn set_gains(&mut self, axis: Axis, gains: Gains) -> Result<(), InvalidValue> {
+        gains.validate()?;
+        self.axes[axis as usize].controller.gains = gains;
+        self.config.axis_mut(axis).gains = gains;
+        Ok(())
+    }
+
+    /// Moves the aim point of one axis, cm; it must be on the screen.
+    pub fn set_aim(&mut self, axis: Axis, aim_cm: f64) -> Result<(), InvalidValue> {
+        let size = self.config.screen.size_cm;
+        if !(aim_cm.is_finite() && (0.0..=size).contains(&aim_cm)) {
+            return Err(InvalidValue {
+                key: format!("{axis}.aim_cm"),
+                value: aim_cm,
+                reason: "must be on the screen (0 to its size)",
+            });
+        }
+        self.axes[axis as usize].aim_cm = aim_cm;
+        Ok(())
+    }
+
+    /// The aim point of one axis, cm.
+    #[must_use]
+    pub fn aim_cm(&self, axis: Axis) -> f64 {
+        self.axis(axis).aim_cm
+    }
+
+    /// The laser angle that puts the dot at `position_cm` on `axis`, rad.
+    #[must_use]
+    pub fn sensor_angle(&self, axis: Axis, position_cm: f64) -> f64 {
+        self.axis(axis).sensor.angle_of(position_cm)
+    }
+
+    /// Back to rest at the centre, with the present gains.
+    pub fn reset(&mut self) {
+        let config = self.config;
+        if let Ok(fresh) = Self::new(&config) {
+            *self = fresh;
+        }
+    }
+
+    /// Advances both axes by one plant step.
+    pub fn step(&mut self) {
+        let t = self.timing;
+        let k = self.step;
+        for i in 0..2 {
+            if k % u64::from(t.camera_every) == 0 {
+                let theta = self.axes[i].theta_rad();
+                let frame = self.frame(i, theta);
+                let ax = &mut self.axes[i];
+                ax.frames
+                    .push_back((k + u64::from(t.camera_latency_steps), frame));
+            }
+            let ax = &mut self.axes[i];
+            while ax.frames.front().is_some_and(|(due, _)| *due <= k) {
+                if let Some((_, m)) = ax.frames.pop_front() {
+                    ax.measured = m;
+                }
+            }
+            let error = ax
+                .measured
+                .map(|m| ax.sensor.angle_of(ax.aim_cm) - ax.sensor.angle_of(m.position_cm));
+            match error {
+                // Ideal camera at the plant rate: the controller is part of
+                // the continuous loop, as in the paper.
+                Some(e) if t.continuous() => {
+                    let integrate = !ax.winding(e);
+                    ax.integrate_with_controller(t.plant_dt_s, integrate);
+                    continue;
+                }
+                // Conditional integration: the integrator holds while the
+                // amplifier is saturated in the direction of the error.
+                Some(e) if k % u64::from(t.controller_every) == 0 => {
+                    let integrate = !ax.winding(e);
+                    ax.v_c = ax.controller.update(t.controller_dt_s(), e, integrate);
+                }
+                // Between samples, or no measurement: the output is held.
+                _ => {}
+            }
+            ax.integrate(t.plant_dt_s);
+        }
+        self.step += 1;
+    }
+
+    /// Advances by `n` plant steps.
+    pub fn run(&mut self, n: u64) {
+        for _ in 0..n {
+            self.step();
+        }
+    }
+
+    /// What the camera reports for axis `i` at angle `theta`.
+    fn frame(&mut self, i: usize, theta: f64) -> Option<Measurement> {
+        let sensor = &self.axes[i].sensor;
+        let cm = sensor.dot_position_cm(theta)?;
+        let noise_cm = if self.timing.noise_px > 0.0 {
+            self.noise.gaussian() * self.timing.noise_px * sensor.screen.cm_per_px()
+        } else {
+            0.0
+        };
+        // Measure the noisy position through the sensor's own rules
+        // (screen edges, quantisation).
+        sensor.measure(sensor.angle_of(cm + noise_cm))
+    }
+
+    /// The state of both axes now.
+    #[must_use]
+    pub fn state(&self) -> SimState {
+        let axis = |a: Axis| {
+            let ax = self.axis(a);
+            let px = ax.sensor.screen.cm_per_px();
+            let theta = ax.theta_rad();
+            let dot = ax
+                .sensor
+                .measure(theta)
+                .map(|_| ())
+                .and(ax.sensor.dot_position_cm(theta));
+            AxisState {
+                aim_cm: ax.aim_cm,
+                aim_px: ax.aim_cm / px,
+                measured_cm: ax.measured.map(|m| m.position_cm),
+                measured_px: ax.measured.map(|m| m.position_px),
+                dot_cm: dot,
+                error_cm: ax.measured.map(|m| ax.aim_cm - m.position_cm),
+                error_px: ax.measured.map(|m| (ax.aim_cm - m.position_cm) / px),
+                theta_rad: theta,
+                omega_rad_s: ax.plant.motor.omega_rad_s,
+                v_c: ax.v_c,
+                v_pwm: ax.plant.v_pwm,
+                current_a: ax.plant.motor.current_a,
+                saturated: ax.saturated(),
+                on_screen: ax.measured.is_some(),
+            }
+        };
+        SimState {
+            t_s: self.time_s(),
+            step: self.step,
+            yaw: axis(Axis::Yaw),
+            pitch: axis(Axis::Pitch),
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests;
+
+/// A headless run of a step of the aim point on one axis.
+#[derive(Debug, Clone)]
+pub struct StepRun {
+    /// The axis stepped.
+    pub axis: Axis,
+    /// Size of the aim step, cm.
+    pub step_cm: f64,
+    /// Every plant step: simulated time (s) and the stepped axis's state.
+    pub samples: Vec<(f64, AxisState)>,
+    /// Step metrics of the dot's displacement, cm (final value: the step);
+    /// `None` if the dot left the screen.
+    pub metrics: Option<crate::analysis::StepInfo>,
+    /// When the dot first left the screen, s (`None`: it never did).
+    pub left_screen_s: Option<f64>,
+}
+
+/// Steps the aim point of `axis` by `step_cm` from the centre at t = 0 and
+/// runs for `duration_s`, as fast as possible.
+pub fn run_step(
+    config: &Config,
+    axis: Axis,
+    step_cm: f64,
+    duration_s: f64,
+) -> Result<StepRun, InvalidValue> {
+    if !(duration_s.is_finite() && duration_s > 0.0 && duration_s <= 3600.0) {
+        return Err(InvalidValue {
+            key: "duration_s".into(),
+            value: duration_s,
+            reason: "must be positive and at most an hour",
+        });
+    }
+    if !step_cm.is_finite() || step_cm == 0.0 {
+        return Err(InvalidValue {
+            key: "step_cm".into(),
+            value: step_cm,
+            reason: "must be a non-zero number",
+        });
+    }
+    let mut sim = Sim::new(config)?;
+    let start = sim.aim_cm(axis);
+    sim.set_aim(axis, start + step_cm)?;
+    let n = (duration_s / sim.timing().plant_dt_s).round() as u64;
+    let d_cm = 100.0 * config.screen.distance_m;
+    let mut samples = Vec::with_capacity(n as usize + 1);
+    let mut t = Vec::with_capacity(n as usize + 1);
+    let mut y = Vec::with_capacity(n as usize + 1);
+    for k in 0..=n {
+        let state = sim.state();
+        let ax = match axis {
+            Axis::Yaw => state.yaw,
+            Axis::Pitch => state.pitch,
+        };
+        t.push(state.t_s);
+        // The dot's displacement, on or off the screen.
+        y.push(d_cm * ax.theta_rad.tan());
+        samples.push((state.t_s, ax));
+        if k < n {
+            sim.step();
+        }
+    }
+    // The loop has an integrator (the gear), so the dot ends where it is
+    // aimed: the final value is the commanded displacement.
+    let y_final = d_cm * sim.sensor_angle(axis, start + step_cm).tan();
+    let left_screen_s = samples
+        .iter()
+        .find(|(_, s)| s.dot_cm.is_none())
+        .map(|(t, _)| *t);
+    let metrics = if left_screen_s.is_some() {
+        None
+    } else {
+        crate::analysis::step_info_interpolated(&t, &y, y_final)
+    };
+    Ok(StepRun {
+        axis,
+        step_cm,
+        samples,
+        metrics,
+        left_screen_s,
+    })
+}
