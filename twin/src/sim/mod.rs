@@ -316,7 +316,7 @@ impl Sim {
         let t = self.timing;
         let k = self.step;
         for i in 0..2 {
-            if k % u64::from(t.camera_every) == 0 {
+            if k.is_multiple_of(u64::from(t.camera_every)) {
                 let theta = self.axes[i].theta_rad();
                 let frame = self.frame(i, theta);
                 let ax = &mut self.axes[i];
@@ -342,7 +342,7 @@ impl Sim {
                 }
                 // Conditional integration: the integrator holds while the
                 // amplifier is saturated in the direction of the error.
-                Some(e) if k % u64::from(t.controller_every) == 0 => {
+                Some(e) if k.is_multiple_of(u64::from(t.controller_every)) => {
                     let integrate = !ax.winding(e);
                     ax.v_c = ax.controller.update(t.controller_dt_s(), e, integrate);
                 }
