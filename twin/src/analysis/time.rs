@@ -251,6 +251,22 @@ impl StateSpace {
         (phi, gamma)
     }
 
+    /// Samples the response from `x0` on `grid`, with a unit step input
+    /// (`step`) or none.
+    fn sample(&self, grid: &TimeGrid, mut x: Vec<f64>, step: bool) -> Vec<f64> {
+        let (phi, gamma) = self.discretise(grid.dt_s());
+        let gamma: &[f64] = if step { &gamma } else { &[] };
+        let d = if step { self.d } else { 0.0 };
+        let mut scratch = vec![0.0; self.n()];
+        (0..grid.len)
+            .map(|_| {
+                let y = self.output(&x) + d;
+                advance(&phi, gamma, &mut x, &mut scratch);
+                y
+            })
+            .collect()
+    }
+
     fn output(&self, x: &[f64]) -> f64 {
         self.c.iter().zip(x).map(|(c, x)| c * x).sum()
     }
@@ -384,16 +400,7 @@ fn step_response_with_poles(
         return check_finite(m.step(grid));
     }
     let ss = StateSpace::from_tf(tf)?;
-    let n = ss.n();
-    let (phi, gamma) = ss.discretise(grid.dt_s());
-    let mut x = vec![0.0; n];
-    let mut scratch = vec![0.0; n];
-    let mut y = Vec::with_capacity(grid.len);
-    for _ in 0..grid.len {
-        y.push(ss.output(&x) + ss.d);
-        advance(&phi, &gamma, &mut x, &mut scratch);
-    }
-    check_finite(y)
+    check_finite(ss.sample(grid, vec![0.0; ss.n()], true))
 }
 
 /// The unit impulse response sampled on `grid` (a direct term's impulse at
@@ -403,16 +410,8 @@ pub fn impulse_response(tf: &TransferFunction, grid: &TimeGrid) -> Result<Vec<f6
         return check_finite(m.impulse(grid));
     }
     let ss = StateSpace::from_tf(tf)?;
-    let n = ss.n();
-    let (phi, _) = ss.discretise(grid.dt_s());
-    let mut x = ss.b.clone();
-    let mut scratch = vec![0.0; n];
-    let mut y = Vec::with_capacity(grid.len);
-    for _ in 0..grid.len {
-        y.push(ss.output(&x));
-        advance(&phi, &[], &mut x, &mut scratch);
-    }
-    check_finite(y)
+    // The impulse response is the free response from x(0) = B.
+    check_finite(ss.sample(grid, ss.b.clone(), false))
 }
 
 fn check_finite(y: Vec<f64>) -> Result<Vec<f64>> {

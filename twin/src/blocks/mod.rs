@@ -8,10 +8,12 @@ mod amplifier;
 mod controller;
 mod gear;
 mod motor;
+mod rk4;
 mod sensor;
 
 pub use amplifier::ServoAmplifier;
 pub use controller::Pidf;
 pub use gear::Gear;
 pub use motor::{MotorGimbal, MotorState};
+pub use rk4::rk4;
 pub use sensor::{Measurement, Sensor};

@@ -98,26 +98,22 @@ impl MotorGimbal {
     pub fn step(&mut self, dt_s: f64, v: f64, load_nm: f64) -> f64 {
         let substeps = (dt_s * self.fastest_rate() / 0.1).ceil().clamp(1.0, 1e6) as usize;
         let h = dt_s / substeps as f64;
-        let add = |a: MotorState, b: MotorState, k: f64| MotorState {
-            current_a: a.current_a + k * b.current_a,
-            omega_rad_s: a.omega_rad_s + k * b.omega_rad_s,
-        };
         for _ in 0..substeps {
             let s = self.state;
-            let k1 = self.derivative(s, v, load_nm);
-            let k2 = self.derivative(add(s, k1, h / 2.0), v, load_nm);
-            let k3 = self.derivative(add(s, k2, h / 2.0), v, load_nm);
-            let k4 = self.derivative(add(s, k3, h), v, load_nm);
+            let [current_a, omega_rad_s] = super::rk4([s.current_a, s.omega_rad_s], h, |x| {
+                let d = self.derivative(
+                    MotorState {
+                        current_a: x[0],
+                        omega_rad_s: x[1],
+                    },
+                    v,
+                    load_nm,
+                );
+                [d.current_a, d.omega_rad_s]
+            });
             self.state = MotorState {
-                current_a: s.current_a
-                    + h / 6.0
-                        * (k1.current_a + 2.0 * k2.current_a + 2.0 * k3.current_a + k4.current_a),
-                omega_rad_s: s.omega_rad_s
-                    + h / 6.0
-                        * (k1.omega_rad_s
-                            + 2.0 * k2.omega_rad_s
-                            + 2.0 * k3.omega_rad_s
-                            + k4.omega_rad_s),
+                current_a,
+                omega_rad_s,
             };
         }
         self.state.omega_rad_s

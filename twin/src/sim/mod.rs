@@ -19,7 +19,7 @@ use serde::{Deserialize, Serialize};
 pub use noise::Noise;
 pub use timing::{PLANT_RATE_HZ, Profile, SimParams, Timing};
 
-use crate::blocks::{Measurement, MotorGimbal, MotorState, Pidf, Sensor, ServoAmplifier};
+use crate::blocks::{Measurement, MotorGimbal, MotorState, Pidf, Sensor, ServoAmplifier, rk4};
 use crate::params::{Axis, Config, Gains, InvalidValue, PlantParams};
 
 /// The plant of one axis: amplifier output, armature current, motor speed
@@ -69,38 +69,38 @@ impl AxisSim {
         self.gear_ratio * self.plant.shaft_rad
     }
 
-    fn rates(&self, s: PlantState, v_c: f64) -> PlantState {
-        PlantState {
-            v_pwm: self.amp.rate(s.v_pwm, v_c),
-            motor: self.motor.derivative(s.motor, s.v_pwm, 0.0),
-            shaft_rad: s.motor.omega_rad_s,
-        }
+    /// Rates of the plant states `[v_pwm, current, omega, shaft angle]`.
+    fn rates(&self, x: &[f64], v_c: f64) -> [f64; 4] {
+        let motor = MotorState {
+            current_a: x[1],
+            omega_rad_s: x[2],
+        };
+        let d = self.motor.derivative(motor, x[0], 0.0);
+        [self.amp.rate(x[0], v_c), d.current_a, d.omega_rad_s, x[2]]
+    }
+
+    fn set_plant(&mut self, x: &[f64]) {
+        let v_pwm = self.amp.limit_v.map_or(x[0], |l| x[0].clamp(-l, l));
+        self.plant = PlantState {
+            v_pwm,
+            motor: MotorState {
+                current_a: x[1],
+                omega_rad_s: x[2],
+            },
+            shaft_rad: x[3],
+        };
+        self.amp.v_out = v_pwm;
+    }
+
+    fn plant_array(&self) -> [f64; 4] {
+        let p = &self.plant;
+        [p.v_pwm, p.motor.current_a, p.motor.omega_rad_s, p.shaft_rad]
     }
 
     /// RK4 over one plant step with the command held.
     fn integrate(&mut self, dt: f64) {
-        let add = |a: PlantState, k: PlantState, h: f64| PlantState {
-            v_pwm: a.v_pwm + h * k.v_pwm,
-            motor: MotorState {
-                current_a: a.motor.current_a + h * k.motor.current_a,
-                omega_rad_s: a.motor.omega_rad_s + h * k.motor.omega_rad_s,
-            },
-            shaft_rad: a.shaft_rad + h * k.shaft_rad,
-        };
-        let s = self.plant;
-        let k1 = self.rates(s, self.v_c);
-        let k2 = self.rates(add(s, k1, dt / 2.0), self.v_c);
-        let k3 = self.rates(add(s, k2, dt / 2.0), self.v_c);
-        let k4 = self.rates(add(s, k3, dt), self.v_c);
-        let mut next = s;
-        for (k, w) in [(k1, 1.0), (k2, 2.0), (k3, 2.0), (k4, 1.0)] {
-            next = add(next, k, dt * w / 6.0);
-        }
-        if let Some(l) = self.amp.limit_v {
-            next.v_pwm = next.v_pwm.clamp(-l, l);
-        }
-        self.plant = next;
-        self.amp.v_out = next.v_pwm;
+        let x = rk4(self.plant_array(), dt, |x| self.rates(x, self.v_c));
+        self.set_plant(&x);
     }
 
     /// RK4 over one plant step with the controller integrated alongside,
@@ -108,55 +108,37 @@ impl AxisSim {
     fn integrate_with_controller(&mut self, dt: f64, integrate: bool) {
         let theta_ref = self.sensor.angle_of(self.aim_cm);
         let Gains { kp, ki, kd, n } = self.controller.gains;
-        // (plant, integral, filtered error)
-        type Full = (PlantState, f64, f64);
-        let command = |s: &Full| {
-            let e = theta_ref - self.gear_ratio * s.0.shaft_rad;
-            (e, kp * e + s.1 + kd * n * (e - s.2))
+        let gear_ratio = self.gear_ratio;
+        // States: the plant's four, then integral and filtered error.
+        let command = move |x: &[f64; 6]| {
+            let e = theta_ref - gear_ratio * x[3];
+            (e, kp * e + x[4] + kd * n * (e - x[5]))
         };
-        let rates = |s: &Full| -> Full {
-            let (e, v_c) = command(s);
-            (
-                self.rates(s.0, v_c),
-                if integrate { ki * e } else { 0.0 },
-                n * (e - s.2),
-            )
-        };
-        let add = |a: &Full, k: &Full, h: f64| -> Full {
-            (
-                PlantState {
-                    v_pwm: a.0.v_pwm + h * k.0.v_pwm,
-                    motor: MotorState {
-                        current_a: a.0.motor.current_a + h * k.0.motor.current_a,
-                        omega_rad_s: a.0.motor.omega_rad_s + h * k.0.motor.omega_rad_s,
-                    },
-                    shaft_rad: a.0.shaft_rad + h * k.0.shaft_rad,
-                },
-                a.1 + h * k.1,
-                a.2 + h * k.2,
-            )
-        };
-        let s: Full = (
-            self.plant,
+        let [p0, p1, p2, p3] = self.plant_array();
+        let start = [
+            p0,
+            p1,
+            p2,
+            p3,
             self.controller.integral_v,
             self.controller.filtered_error,
-        );
-        let k1 = rates(&s);
-        let k2 = rates(&add(&s, &k1, dt / 2.0));
-        let k3 = rates(&add(&s, &k2, dt / 2.0));
-        let k4 = rates(&add(&s, &k3, dt));
-        let mut next = s;
-        for (k, w) in [(k1, 1.0), (k2, 2.0), (k3, 2.0), (k4, 1.0)] {
-            next = add(&next, &k, dt * w / 6.0);
-        }
-        if let Some(l) = self.amp.limit_v {
-            next.0.v_pwm = next.0.v_pwm.clamp(-l, l);
-        }
-        self.plant = next.0;
-        self.amp.v_out = next.0.v_pwm;
-        self.controller.integral_v = next.1;
-        self.controller.filtered_error = next.2;
-        self.v_c = command(&next).1;
+        ];
+        let x = rk4(start, dt, |x| {
+            let (e, v_c) = command(x);
+            let [a, b, c, d] = self.rates(x, v_c);
+            [
+                a,
+                b,
+                c,
+                d,
+                if integrate { ki * e } else { 0.0 },
+                n * (e - x[5]),
+            ]
+        });
+        self.set_plant(&x);
+        self.controller.integral_v = x[4];
+        self.controller.filtered_error = x[5];
+        self.v_c = command(&x).1;
     }
 
     fn saturated(&self) -> bool {
