@@ -335,15 +335,21 @@ fn line_of(text: &str, at: usize) -> usize {
         + 1
 }
 
-/// The `[table]` header in force at byte `at`.
+/// The `[table]` header in force at byte `at` (the line holding `at`
+/// included, since a table's own errors point at its header).
 fn table_at(text: &str, at: usize) -> Option<String> {
-    text.get(..at)
+    let end = text
+        .get(at..)
+        .and_then(|rest| rest.find('\n'))
+        .map_or(text.len(), |i| at + i);
+    text.get(..end)
         .unwrap_or(text)
         .lines()
         .rev()
-        .map(str::trim)
-        .find(|l| l.starts_with('[') && l.contains(']'))
-        .map(|l| l.trim_matches(|c| c == '[' || c == ']').trim().to_owned())
+        .map(str::trim_start)
+        .find(|l| l.starts_with('['))
+        .and_then(|l| l.split(']').next())
+        .map(|l| l.trim_start_matches('[').trim().to_owned())
 }
 
 /// A value that is out of its allowed range.
@@ -482,6 +488,20 @@ mod tests {
             .expect_err("inf")
             .to_string();
         assert!(msg.contains("screen.distance_m"), "{msg}");
+    }
+
+    #[test]
+    fn missing_key_names_its_own_table() {
+        let text = "[sim]   # comment\nprofile = \"paper\"\n[yaw.plant]\n";
+        let msg = Config::from_toml(text, "x.toml")
+            .expect_err("missing")
+            .to_string();
+        assert!(msg.contains("[yaw.plant]"), "{msg}");
+        let text = PAPER_TOML.replacen("profile = \"paper\"", "profile = \"fast\"", 1);
+        let msg = Config::from_toml(&text, "x.toml")
+            .expect_err("variant")
+            .to_string();
+        assert!(msg.contains("[sim]: unknown variant `fast`"), "{msg}");
     }
 
     #[test]
