@@ -3,7 +3,7 @@
 use approx::assert_relative_eq;
 use serde_json::Value;
 
-use crate::support::{laser, laser_json, repo_root, scratch};
+use crate::support::{MARGIN_KEYS, STEP_KEYS, laser, laser_json, repo_root, scratch};
 
 fn num(v: &Value, path: &str) -> f64 {
     let mut cur = v;
@@ -174,22 +174,8 @@ fn json_has_exactly_the_documented_shape() {
     for key in ["kp", "ki", "kd", "n"] {
         assert!(a["gains"][key].is_f64(), "gains.{key}");
     }
-    let step_keys = [
-        "rise_time_s",
-        "settling_time_s",
-        "overshoot_pct",
-        "peak",
-        "peak_time_s",
-        "steady_state",
-    ];
-    let margin_keys = [
-        "gain_margin_db",
-        "phase_crossover_hz",
-        "phase_margin_deg",
-        "gain_crossover_hz",
-    ];
     for step in [&a["plant"]["velocity_step"], &a["closed_loop"]["step"]] {
-        for key in step_keys {
+        for key in STEP_KEYS {
             assert!(step[key].is_f64(), "{key} in {step}");
         }
     }
@@ -198,7 +184,7 @@ fn json_has_exactly_the_documented_shape() {
         &a["closed_loop"]["margins"],
         &a["margins_with_delay"],
     ] {
-        for key in margin_keys {
+        for key in MARGIN_KEYS {
             assert!(m[key].is_f64(), "{key} in {m}");
         }
     }

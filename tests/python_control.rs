@@ -10,7 +10,7 @@ use std::process::{Command, Stdio};
 use serde_json::{Value, json};
 use twin::{Axis, Gains, PlantParams};
 
-use crate::support::repo_root;
+use crate::support::{STEP_KEYS, repo_root};
 
 fn python() -> String {
     if let Ok(p) = std::env::var("LASER_TEST_PYTHON") {
@@ -124,14 +124,7 @@ impl Mismatches {
             }
             return;
         }
-        for key in [
-            "rise_time_s",
-            "settling_time_s",
-            "overshoot_pct",
-            "peak",
-            "peak_time_s",
-            "steady_state",
-        ] {
+        for key in STEP_KEYS {
             self.close(
                 &format!("{what}.{key}"),
                 &ours[key],

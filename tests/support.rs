@@ -34,3 +34,21 @@ pub fn scratch(name: &str) -> PathBuf {
 pub fn repo_root() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR"))
 }
+
+/// The fields of a STEP object in `laser analyze --json`.
+pub const STEP_KEYS: [&str; 6] = [
+    "rise_time_s",
+    "settling_time_s",
+    "overshoot_pct",
+    "peak",
+    "peak_time_s",
+    "steady_state",
+];
+
+/// The fields of a MARGINS object in `laser analyze --json`.
+pub const MARGIN_KEYS: [&str; 4] = [
+    "gain_margin_db",
+    "phase_crossover_hz",
+    "phase_margin_deg",
+    "gain_crossover_hz",
+];
