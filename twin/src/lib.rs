@@ -6,6 +6,7 @@
 
 pub mod analysis;
 pub mod blocks;
+pub mod bus;
 pub mod model;
 pub mod params;
 pub mod sim;

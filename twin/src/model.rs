@@ -74,7 +74,7 @@ impl LoopModel {
 }
 
 /// What the analysis of a loop finds.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 pub struct LoopAnalysis {
     /// Whether every closed-loop pole is in the open left half-plane.
     pub stable: bool,
@@ -113,7 +113,7 @@ pub fn analyze_loop(l: &LoopModel) -> Result<LoopAnalysis> {
 }
 
 /// Open-loop figures of the plant (the paper's Table II).
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 pub struct PlantAnalysis {
     /// Unit step of `v_c -> omega`, rad/s per V.
     pub velocity_step: Option<StepInfo>,
@@ -124,7 +124,7 @@ pub struct PlantAnalysis {
 }
 
 /// Everything `laser analyze` reports for one axis.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 pub struct Analysis {
     /// The axis analysed.
     pub axis: Axis,

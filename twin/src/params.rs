@@ -8,7 +8,7 @@ use serde::{Deserialize, Serialize};
 use thiserror::Error;
 
 /// One of the two gimbal axes.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(rename_all = "lowercase")]
 pub enum Axis {
     /// Outer gimbal, moves the dot horizontally (x).
@@ -56,7 +56,7 @@ impl FromStr for Axis {
 
 /// Physical parameters of one axis: servo amplifier, DC torque motor,
 /// gimbal and gear. Defaults are Table I of the paper.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct PlantParams {
     /// Power amplifier gain A0, V/V. Default 3.1.
@@ -143,7 +143,7 @@ impl PlantParams {
 }
 
 /// The screen the laser points at and the camera that watches it.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct ScreenParams {
     /// Side of the square screen, cm. Default 30.3.
@@ -189,7 +189,7 @@ impl ScreenParams {
 }
 
 /// Gains of the PIDF controller `Kp + Ki/s + Kd s/(s/N + 1)`.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct Gains {
     /// Proportional gain Kp, V/rad.
@@ -244,7 +244,7 @@ impl Gains {
 }
 
 /// Everything the twin needs to know about one axis.
-#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct AxisConfig {
     /// Plant parameters.
@@ -255,7 +255,7 @@ pub struct AxisConfig {
 }
 
 /// The whole parameter file: screen and both axes.
-#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct Config {
     /// Screen and camera; the paper's when left out.

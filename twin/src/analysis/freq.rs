@@ -20,7 +20,7 @@ use super::tf::TransferFunction;
 
 /// Gain and phase margins of a loop, with their crossover frequencies.
 /// A field is `None` where the loop has no such crossing.
-#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize, schemars::JsonSchema)]
 pub struct Margins {
     /// Gain margin, dB: how much the loop gain may grow before the phase
     /// crossover reaches -1 (negative when it already has).
@@ -35,7 +35,7 @@ pub struct Margins {
 }
 
 /// A point of a Bode plot.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 pub struct BodePoint {
     /// Frequency, Hz.
     pub freq_hz: f64,

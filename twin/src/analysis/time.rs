@@ -423,7 +423,7 @@ fn check_finite(y: Vec<f64>) -> Result<Vec<f64>> {
 }
 
 /// The largest absolute value of a response and when it occurs.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 pub struct Peak {
     /// Peak absolute value, in the output's unit.
     pub peak: f64,
@@ -470,7 +470,7 @@ pub fn impulse_peak(tf: &TransferFunction) -> Result<Peak> {
 }
 
 /// Step metrics with python-control's `step_info` definitions.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 pub struct StepInfo {
     /// Time from 10 % to 90 % of the final value, s (None if not reached).
     pub rise_time_s: Option<f64>,

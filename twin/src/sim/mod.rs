@@ -10,6 +10,7 @@
 //! is the paper's unity-feedback loop and its gains keep their meaning.
 
 mod noise;
+mod pacer;
 mod timing;
 
 use std::collections::VecDeque;
@@ -17,6 +18,7 @@ use std::collections::VecDeque;
 use serde::{Deserialize, Serialize};
 
 pub use noise::Noise;
+pub use pacer::Pacer;
 pub use timing::{PLANT_RATE_HZ, Profile, SimParams, Timing};
 
 use crate::blocks::{Measurement, MotorGimbal, MotorState, Pidf, Sensor, ServoAmplifier, rk4};
@@ -152,7 +154,7 @@ impl AxisSim {
 }
 
 /// What one axis looks like at an instant (published on the bus).
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 pub struct AxisState {
     /// Aim point, cm from the screen's lower-left corner.
     pub aim_cm: f64,
@@ -185,7 +187,7 @@ pub struct AxisState {
 }
 
 /// The twin's state at an instant.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 pub struct SimState {
     /// Simulated time, s.
     pub t_s: f64,
@@ -285,12 +287,23 @@ impl Sim {
         self.axis(axis).sensor.angle_of(position_cm)
     }
 
-    /// Back to rest at the centre, with the present gains.
+    /// Back to rest at the centre, with the present gains; time goes on.
     pub fn reset(&mut self) {
         let config = self.config;
         if let Ok(fresh) = Self::new(&config) {
+            let step = self.step;
             *self = fresh;
+            self.step = step;
         }
+    }
+
+    /// Replaces the parameters: rest at the centre with the new ones; time
+    /// goes on.
+    pub fn restart_with(&mut self, config: &Config) -> Result<(), InvalidValue> {
+        let step = self.step;
+        *self = Self::new(config)?;
+        self.step = step;
+        Ok(())
     }
 
     /// Advances both axes by one plant step.

@@ -224,7 +224,7 @@ fn reset_returns_to_rest_with_the_new_gains() {
     sim.run(100);
     sim.reset();
     let s = sim.state();
-    assert_eq!(s.step, 0);
+    assert_eq!(s.step, 100, "time goes on through a reset");
     assert_eq!(s.yaw.theta_rad, 0.0);
     assert_eq!(sim.config().yaw.gains, Gains::PAPER_HARDWARE);
 }

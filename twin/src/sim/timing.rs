@@ -6,7 +6,9 @@ use serde::{Deserialize, Serialize};
 use crate::params::InvalidValue;
 
 /// A named set of sampling choices.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[derive(
+    Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize, schemars::JsonSchema,
+)]
 #[serde(rename_all = "lowercase")]
 pub enum Profile {
     /// Controller and camera at the plant rate, no latency, sub-pixel
@@ -47,7 +49,7 @@ impl std::str::FromStr for Profile {
 
 /// The `[sim]` table of the parameter file: a profile, and any of its
 /// choices overridden one by one.
-#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct SimParams {
     /// The profile the other fields override. Default `paper`.
@@ -73,7 +75,7 @@ pub struct SimParams {
 pub const PLANT_RATE_HZ: f64 = 10_000.0;
 
 /// Resolved sampling of a simulation, in plant steps.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 pub struct Timing {
     /// The profile these choices started from.
     pub profile: Profile,
@@ -122,6 +124,17 @@ impl Timing {
     #[must_use]
     pub fn camera_latency_s(&self) -> f64 {
         self.plant_dt_s * f64::from(self.camera_latency_steps)
+    }
+
+    /// The pure delay that stands for this sampling in the linear analysis,
+    /// ms: the camera latency plus half of each zero-order hold (camera
+    /// frame and controller sample); 0 when the loop is continuous.
+    #[must_use]
+    pub fn equivalent_delay_ms(&self) -> f64 {
+        if self.continuous() {
+            return 0.0;
+        }
+        1e3 * (self.camera_latency_s() + 0.5 * (self.camera_dt_s() + self.controller_dt_s()))
     }
 }
 

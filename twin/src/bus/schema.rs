@@ -1,0 +1,76 @@
+//! JSON Schemas of the published payloads, generated from their types, so
+//! that recordings and other tools can describe every field.
+
+use schemars::{JsonSchema, schema_for};
+
+use super::keys::ROOT;
+use super::messages::{StateMsg, TwinInfo};
+use crate::model::Analysis;
+
+/// The schema of one payload type.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Schema {
+    /// Name of the type, as recordings name the schema (`laser.TwinState`).
+    pub name: &'static str,
+    /// The JSON Schema, as JSON text.
+    pub json: String,
+}
+
+fn schema<T: JsonSchema>(name: &'static str) -> Schema {
+    let json = serde_json::to_string_pretty(&schema_for!(T))
+        .unwrap_or_else(|e| format!("{{\"description\": \"schema unavailable: {e}\"}}"));
+    Schema { name, json }
+}
+
+/// The published payloads: (key below `laser/<unit>/`, schema).
+#[must_use]
+pub fn published() -> Vec<(&'static str, Schema)> {
+    vec![
+        ("twin/state", schema::<StateMsg>("laser.TwinState")),
+        ("twin/info", schema::<TwinInfo>("laser.TwinInfo")),
+        ("twin/analysis/<axis>", schema::<Analysis>("laser.Analysis")),
+    ]
+}
+
+/// The schema of what is published on `key`, if the key is one of ours.
+#[must_use]
+pub fn for_key(key: &str) -> Option<Schema> {
+    let mut chunks = key.split('/');
+    if chunks.next() != Some(ROOT) {
+        return None;
+    }
+    let _unit = chunks.next()?;
+    let rest: Vec<&str> = chunks.collect();
+    match rest.as_slice() {
+        ["twin", "state"] => Some(schema::<StateMsg>("laser.TwinState")),
+        ["twin", "info"] => Some(schema::<TwinInfo>("laser.TwinInfo")),
+        ["twin", "analysis", axis] if axis.parse::<crate::Axis>().is_ok() => {
+            Some(schema::<Analysis>("laser.Analysis"))
+        }
+        _ => None,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn state_schema_describes_every_axis_field() {
+        let s = for_key("laser/gm6/twin/state").expect("our key");
+        assert_eq!(s.name, "laser.TwinState");
+        let v: serde_json::Value = serde_json::from_str(&s.json).expect("JSON");
+        let text = v.to_string();
+        for field in ["seq", "t_s", "error_px", "on_screen", "v_pwm", "current_a"] {
+            assert!(text.contains(&format!("\"{field}\"")), "{field} missing");
+        }
+    }
+
+    #[test]
+    fn keys_that_are_not_ours_have_no_schema() {
+        assert!(for_key("laser/gm6/twin/analysis/yaw").is_some());
+        assert!(for_key("laser/gm6/twin/analysis/roll").is_none());
+        assert!(for_key("other/gm6/twin/state").is_none());
+        assert!(for_key("laser/gm6/twin/state/x").is_none());
+    }
+}
