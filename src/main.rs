@@ -2,7 +2,9 @@
 
 mod analyze;
 mod bench;
+mod bus;
 mod config;
+mod node;
 mod simulate;
 
 use std::process::ExitCode;
@@ -25,6 +27,8 @@ enum Command {
     /// Run the twin headless through a step of the aim point and report
     /// the step metrics of the simulated response.
     Simulate(simulate::Args),
+    /// Run the twin of both axes in real time and publish it on the bus.
+    Twin(node::Args),
     /// Time the analysis and the simulation.
     Bench(bench::Args),
 }
@@ -50,6 +54,7 @@ fn main() -> ExitCode {
     let result = match cli.command {
         Command::Analyze(args) => analyze::run(&args),
         Command::Simulate(args) => simulate::run(&args),
+        Command::Twin(args) => node::run(&args),
         Command::Bench(args) => bench::run(&args),
     };
     match result {

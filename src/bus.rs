@@ -1,0 +1,170 @@
+//! Connection flags shared by every subcommand that uses the bus, and the
+//! Zenoh session they open.
+
+use std::path::PathBuf;
+
+use anyhow::{Context, Result};
+use twin::bus::{DEFAULT_UNIT, Keys};
+
+/// Zenoh's three roles.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum Role {
+    /// Talk directly to other peers (the default).
+    Peer,
+    /// Go through a router.
+    Client,
+    /// Route for others.
+    Router,
+}
+
+impl Role {
+    fn name(self) -> &'static str {
+        match self {
+            Role::Peer => "peer",
+            Role::Client => "client",
+            Role::Router => "router",
+        }
+    }
+}
+
+/// How to reach the bus: the flags of zenoh's own examples, plus the unit.
+#[derive(Debug, Clone, Default, clap::Args)]
+pub struct BusArgs {
+    /// The gimbal's unit name: every key lives under `laser/<unit>`.
+    #[arg(long, value_name = "NAME", default_value = DEFAULT_UNIT)]
+    pub unit: String,
+    /// Zenoh role: peer, client or router.
+    #[arg(short, long, value_enum, value_name = "ROLE")]
+    pub mode: Option<Role>,
+    /// Endpoint to connect to, such as tcp/192.168.1.5:7447 (repeatable).
+    #[arg(short = 'e', long = "connect", value_name = "ENDPOINT")]
+    pub connect: Vec<String>,
+    /// Endpoint to listen on, such as tcp/0.0.0.0:7447 (repeatable).
+    #[arg(short = 'l', long = "listen", value_name = "ENDPOINT")]
+    pub listen: Vec<String>,
+    /// Zenoh configuration file (JSON5); the flags above override it.
+    #[arg(short = 'c', long = "zenoh-config", value_name = "FILE")]
+    pub zenoh_config: Option<PathBuf>,
+    /// Any Zenoh setting as KEY:VALUE, VALUE in JSON5, such as
+    /// `--cfg 'scouting/gossip/enabled:false'` (repeatable).
+    #[arg(long = "cfg", value_name = "KEY:VALUE")]
+    pub cfg: Vec<String>,
+    /// Do not look for peers by multicast (only the endpoints given).
+    #[arg(long)]
+    pub no_multicast_scouting: bool,
+}
+
+impl BusArgs {
+    /// The keys of the unit.
+    pub fn keys(&self) -> Result<Keys> {
+        Ok(Keys::new(&self.unit)?)
+    }
+
+    /// Opens a Zenoh session as the flags say.
+    pub async fn open(&self) -> Result<zenoh::Session> {
+        let config = zenoh::Config::try_from(self)?;
+        zenoh::open(config)
+            .await
+            .map_err(|e| anyhow::anyhow!("{e}"))
+            .context("cannot open the Zenoh session")
+    }
+}
+
+fn insert(config: &mut zenoh::Config, key: &str, json5: &str) -> Result<()> {
+    config
+        .insert_json5(key, json5)
+        .map_err(|e| anyhow::anyhow!("{e}"))
+        .with_context(|| format!("invalid Zenoh setting {key} = {json5}"))
+}
+
+fn endpoints(list: &[String]) -> Result<String> {
+    Ok(serde_json::to_string(list)?)
+}
+
+impl TryFrom<&BusArgs> for zenoh::Config {
+    type Error = anyhow::Error;
+
+    fn try_from(args: &BusArgs) -> Result<Self> {
+        let mut config = match &args.zenoh_config {
+            Some(path) => zenoh::Config::from_file(path)
+                .map_err(|e| anyhow::anyhow!("{e}"))
+                .with_context(|| format!("cannot read Zenoh configuration {}", path.display()))?,
+            None => zenoh::Config::default(),
+        };
+        if let Some(role) = args.mode {
+            insert(&mut config, "mode", &format!("\"{}\"", role.name()))?;
+        }
+        if !args.connect.is_empty() {
+            insert(&mut config, "connect/endpoints", &endpoints(&args.connect)?)?;
+        }
+        if !args.listen.is_empty() {
+            insert(&mut config, "listen/endpoints", &endpoints(&args.listen)?)?;
+        }
+        if args.no_multicast_scouting {
+            insert(&mut config, "scouting/multicast/enabled", "false")?;
+        }
+        for setting in &args.cfg {
+            let (key, value) = setting
+                .split_once(':')
+                .with_context(|| format!("--cfg {setting}: expected KEY:VALUE"))?;
+            insert(&mut config, key, value)?;
+        }
+        Ok(config)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn args() -> BusArgs {
+        BusArgs {
+            unit: DEFAULT_UNIT.into(),
+            ..BusArgs::default()
+        }
+    }
+
+    #[test]
+    fn flags_become_zenoh_settings() {
+        let a = BusArgs {
+            mode: Some(Role::Client),
+            connect: vec!["tcp/127.0.0.1:7447".into()],
+            listen: vec!["tcp/127.0.0.1:0".into()],
+            no_multicast_scouting: true,
+            cfg: vec!["scouting/gossip/enabled:false".into()],
+            ..args()
+        };
+        let c = zenoh::Config::try_from(&a).expect("valid flags");
+        let get = |k: &str| c.get_json(k).expect(k);
+        assert_eq!(get("mode"), "\"client\"");
+        assert!(get("connect/endpoints").contains("tcp/127.0.0.1:7447"));
+        assert!(get("listen/endpoints").contains("tcp/127.0.0.1:0"));
+        assert_eq!(get("scouting/multicast/enabled"), "false");
+        assert_eq!(get("scouting/gossip/enabled"), "false");
+    }
+
+    #[test]
+    fn bad_flags_are_errors_not_panics() {
+        let bad_endpoint = BusArgs {
+            connect: vec!["nonsense".into()],
+            ..args()
+        };
+        assert!(zenoh::Config::try_from(&bad_endpoint).is_err());
+        let bad_cfg = BusArgs {
+            cfg: vec!["no-colon".into()],
+            ..args()
+        };
+        let e = zenoh::Config::try_from(&bad_cfg).expect_err("no colon");
+        assert!(e.to_string().contains("KEY:VALUE"), "{e}");
+        let missing = BusArgs {
+            zenoh_config: Some("/nonexistent/zenoh.json5".into()),
+            ..args()
+        };
+        assert!(zenoh::Config::try_from(&missing).is_err());
+        let unit = BusArgs {
+            unit: "a/b".into(),
+            ..args()
+        };
+        assert!(unit.keys().is_err());
+    }
+}

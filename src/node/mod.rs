@@ -1,0 +1,303 @@
+//! `laser twin`: the twin of both axes in real time on the bus.
+//!
+//! Three threads: the real-time loop (owns the simulation), the publisher
+//! (serialises and puts states) and the command server (checks requests,
+//! analyses, replies). Zenoh's queryable callbacks only queue requests.
+
+mod commands;
+mod engine;
+
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::mpsc::{TrySendError, sync_channel};
+use std::sync::{Arc, Mutex, PoisonError};
+use std::thread;
+use std::time::Duration;
+
+use anyhow::{Context, Result, bail};
+use twin::Axis;
+use twin::bus::{Command, ErrorReply, Keys, Mode, StateMsg};
+use twin::sim::Sim;
+use zenoh::Wait;
+use zenoh::bytes::Encoding;
+use zenoh::key_expr::KeyExpr;
+use zenoh::qos::CongestionControl;
+
+use crate::bus::BusArgs;
+use crate::config::ConfigArgs;
+use commands::{Published, Server, send_reply, to_json};
+use engine::{Clock, Engine, SystemClock};
+
+/// Highest state rate, Hz.
+const MAX_STATE_RATE_HZ: f64 = 1000.0;
+
+/// Arguments of `laser twin`.
+#[derive(Debug, Clone, clap::Args)]
+pub struct Args {
+    #[command(flatten)]
+    pub bus: BusArgs,
+    #[command(flatten)]
+    pub config: ConfigArgs,
+    /// Rate of `twin/state` messages, Hz (at most 1000).
+    #[arg(long, value_name = "HZ", default_value_t = 200.0)]
+    pub rate_hz: f64,
+    /// Start paused (resume with `cmd/run`).
+    #[arg(long)]
+    pub paused: bool,
+    /// Stop after this many seconds (default: until Ctrl-C or SIGTERM).
+    #[arg(long, value_name = "S")]
+    pub duration: Option<f64>,
+}
+
+/// The twin, running: drop or call [`Twin::stop`] to stop it.
+pub struct Twin {
+    session: zenoh::Session,
+    threads: Vec<thread::JoinHandle<()>>,
+    stop: Arc<AtomicBool>,
+    _queryables: Vec<zenoh::query::Queryable<()>>,
+    _token: zenoh::liveliness::LivelinessToken,
+}
+
+fn zerr(e: zenoh::Error) -> anyhow::Error {
+    anyhow::anyhow!("{e}")
+}
+
+/// Starts the twin on `session`.
+pub fn start(
+    session: zenoh::Session,
+    keys: &Keys,
+    config: twin::Config,
+    state_rate_hz: f64,
+    mode: Mode,
+) -> Result<Twin> {
+    if !(state_rate_hz.is_finite() && state_rate_hz > 0.0 && state_rate_hz <= MAX_STATE_RATE_HZ) {
+        bail!("--rate-hz {state_rate_hz}: must be above 0 and at most {MAX_STATE_RATE_HZ}");
+    }
+    let sim = Sim::new(&config).context("invalid parameters")?;
+    let timing = *sim.timing();
+    let clock = SystemClock::new();
+
+    // Loop -> publisher: about 4 s of states at the highest rate.
+    let (state_tx, state_rx) = sync_channel::<StateMsg>(4096);
+    let (loop_tx, loop_rx) = sync_channel(64);
+    let (request_tx, request_rx) = sync_channel(256);
+    let stop = Arc::new(AtomicBool::new(false));
+
+    let published = Arc::new(Mutex::new(Published::default()));
+    let server = Server {
+        session: session.clone(),
+        keys: keys.clone(),
+        loop_tx: loop_tx.clone(),
+        published: published.clone(),
+        config,
+        timing,
+        mode,
+        t_s: sim.time_s(),
+        state_rate_hz,
+    };
+    server.publish_all()?;
+
+    let publisher = session
+        .declare_publisher(keys.state())
+        .encoding(Encoding::APPLICATION_JSON)
+        .congestion_control(CongestionControl::Drop)
+        .wait()
+        .map_err(zerr)?;
+    let mut threads = Vec::new();
+    let stamp = session.clone();
+    threads.push(
+        thread::Builder::new()
+            .name("twin-publish".into())
+            .spawn(move || {
+                for msg in state_rx {
+                    let json = to_json(&msg);
+                    if let Err(e) = publisher.put(json).timestamp(stamp.new_timestamp()).wait() {
+                        eprintln!("laser twin: cannot publish a state: {e}");
+                    }
+                }
+            })?,
+    );
+    let stop_loop = stop.clone();
+    let stop_server = stop.clone();
+    let engine = Engine::new(sim, state_rate_hz, mode, clock.now(), state_tx);
+    threads.push(
+        thread::Builder::new()
+            .name("twin-loop".into())
+            .spawn(move || {
+                let counters = engine.run_loop(&clock, &loop_rx, &stop_loop);
+                if counters.dropped > 0 || counters.slips > 0 {
+                    eprintln!(
+                        "laser twin: {} state messages dropped (publisher behind), {} times \
+                         fell behind the clock and skipped ahead",
+                        counters.dropped, counters.slips
+                    );
+                }
+            })?,
+    );
+    threads.push(
+        thread::Builder::new()
+            .name("twin-commands".into())
+            .spawn(move || server.serve(&request_rx, &stop_server))?,
+    );
+
+    let mut queryables = Vec::new();
+    for command in Command::ALL {
+        let tx = request_tx.clone();
+        let q = session
+            .declare_queryable(keys.cmd(command))
+            .callback(move |query| match tx.try_send((command, query)) {
+                Ok(()) => {}
+                Err(TrySendError::Full((_, query))) => send_reply(
+                    &query,
+                    to_json(&ErrorReply::new(
+                        "the twin is busy: too many requests waiting",
+                    )),
+                ),
+                Err(TrySendError::Disconnected(_)) => {}
+            })
+            .wait()
+            .map_err(zerr)?;
+        queryables.push(q);
+    }
+    drop(request_tx);
+
+    let info = published.clone();
+    queryables.push(
+        session
+            .declare_queryable(keys.info())
+            .callback(move |query| {
+                let json = info
+                    .lock()
+                    .unwrap_or_else(PoisonError::into_inner)
+                    .info
+                    .clone();
+                send_reply(&query, json);
+            })
+            .wait()
+            .map_err(zerr)?,
+    );
+    let analyses = published;
+    let keys_for_analysis = keys.clone();
+    queryables.push(
+        session
+            .declare_queryable(keys.analysis_all())
+            .callback(move |query| {
+                for axis in Axis::ALL {
+                    let key = keys_for_analysis.analysis(axis);
+                    let Ok(ke) = KeyExpr::try_from(key) else {
+                        continue;
+                    };
+                    if query.key_expr().intersects(&ke) {
+                        let json = analyses
+                            .lock()
+                            .unwrap_or_else(PoisonError::into_inner)
+                            .analyses[axis as usize]
+                            .clone();
+                        let sent = query
+                            .reply(ke, json)
+                            .encoding(Encoding::APPLICATION_JSON)
+                            .wait();
+                        if let Err(e) = sent {
+                            eprintln!("laser twin: cannot reply on {}: {e}", query.key_expr());
+                        }
+                    }
+                }
+            })
+            .wait()
+            .map_err(zerr)?,
+    );
+
+    let token = session
+        .liveliness()
+        .declare_token(keys.alive_twin())
+        .wait()
+        .map_err(zerr)?;
+    drop(loop_tx);
+    Ok(Twin {
+        session,
+        threads,
+        stop,
+        _queryables: queryables,
+        _token: token,
+    })
+}
+
+impl Twin {
+    /// Stops the threads and closes the session.
+    pub fn stop(mut self) -> Result<()> {
+        // Queryables go first, so that no request waits on a stopped loop.
+        self._queryables.clear();
+        self.stop.store(true, Ordering::Relaxed);
+        for t in std::mem::take(&mut self.threads) {
+            if t.join().is_err() {
+                eprintln!("laser twin: a thread panicked");
+            }
+        }
+        self.session.close().wait().map_err(zerr)?;
+        Ok(())
+    }
+}
+
+/// Runs `laser twin` until Ctrl-C, SIGTERM or `--duration`.
+pub fn run(args: &Args) -> Result<()> {
+    let keys = args.bus.keys()?;
+    let config = args.config.load()?;
+    if let Some(d) = args.duration
+        && !(d.is_finite() && d > 0.0)
+    {
+        bail!("--duration {d}: must be a positive number of seconds");
+    }
+    let runtime = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .enable_all()
+        .build()
+        .context("cannot start the async runtime")?;
+    runtime.block_on(async {
+        let session = args.bus.open().await?;
+        let mode = if args.paused {
+            Mode::Paused
+        } else {
+            Mode::Running
+        };
+        let zid = session.zid();
+        let twin = start(session, &keys, config, args.rate_hz, mode)?;
+        eprintln!(
+            "laser twin: unit {} on {}/** (zenoh id {zid}), state at {} Hz{}",
+            keys.unit(),
+            keys.prefix(),
+            args.rate_hz,
+            if args.paused { ", paused" } else { "" }
+        );
+        let reason = wait_for_stop(args.duration).await;
+        eprintln!("laser twin: {reason}, stopping");
+        tokio::task::spawn_blocking(move || twin.stop()).await?
+    })
+}
+
+/// Waits for Ctrl-C, SIGTERM or the end of `duration`; says which.
+async fn wait_for_stop(duration: Option<f64>) -> &'static str {
+    let timer = async {
+        match duration {
+            Some(s) => tokio::time::sleep(Duration::from_secs_f64(s)).await,
+            None => std::future::pending().await,
+        }
+    };
+    let term = async {
+        #[cfg(unix)]
+        {
+            use tokio::signal::unix::{SignalKind, signal};
+            match signal(SignalKind::terminate()) {
+                Ok(mut s) => {
+                    s.recv().await;
+                }
+                Err(_) => std::future::pending().await,
+            }
+        }
+        #[cfg(not(unix))]
+        std::future::pending::<()>().await;
+    };
+    tokio::select! {
+        _ = tokio::signal::ctrl_c() => "interrupted",
+        () = term => "terminated",
+        () = timer => "duration reached",
+    }
+}
