@@ -310,7 +310,10 @@ mod tests {
         );
         assert_eq!(answers.recv().expect("reply").expect("ok").step, 125);
         e.apply(Control::Run(RunAction::Resume, None, tx.clone()), ms(700));
-        assert_eq!(answers.recv().expect("reply").expect("ok").mode, Mode::Running);
+        assert_eq!(
+            answers.recv().expect("reply").expect("ok").mode,
+            Mode::Running
+        );
         e.advance(ms(701));
         assert_eq!(e.step(), 135, "resumes from where it was, in real time");
         e.apply(Control::Run(RunAction::StepOnce, Some(0), tx), ms(702));

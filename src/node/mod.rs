@@ -38,13 +38,18 @@ pub struct Args {
     #[command(flatten)]
     pub config: ConfigArgs,
     /// Rate of `twin/state` messages, Hz (at most 1000).
-    #[arg(long, value_name = "HZ", default_value_t = 200.0)]
+    #[arg(
+        long,
+        value_name = "HZ",
+        default_value_t = 200.0,
+        allow_negative_numbers = true
+    )]
     pub rate_hz: f64,
     /// Start paused (resume with `cmd/run`).
     #[arg(long)]
     pub paused: bool,
     /// Stop after this many seconds (default: until Ctrl-C or SIGTERM).
-    #[arg(long, value_name = "S")]
+    #[arg(long, value_name = "S", allow_negative_numbers = true)]
     pub duration: Option<f64>,
 }
 
@@ -61,6 +66,13 @@ fn zerr(e: zenoh::Error) -> anyhow::Error {
     anyhow::anyhow!("{e}")
 }
 
+fn check_rate(state_rate_hz: f64) -> Result<()> {
+    if !(state_rate_hz.is_finite() && state_rate_hz > 0.0 && state_rate_hz <= MAX_STATE_RATE_HZ) {
+        bail!("--rate-hz {state_rate_hz}: must be above 0 and at most {MAX_STATE_RATE_HZ}");
+    }
+    Ok(())
+}
+
 /// Starts the twin on `session`.
 pub fn start(
     session: zenoh::Session,
@@ -69,9 +81,7 @@ pub fn start(
     state_rate_hz: f64,
     mode: Mode,
 ) -> Result<Twin> {
-    if !(state_rate_hz.is_finite() && state_rate_hz > 0.0 && state_rate_hz <= MAX_STATE_RATE_HZ) {
-        bail!("--rate-hz {state_rate_hz}: must be above 0 and at most {MAX_STATE_RATE_HZ}");
-    }
+    check_rate(state_rate_hz)?;
     let sim = Sim::new(&config).context("invalid parameters")?;
     let timing = *sim.timing();
     let clock = SystemClock::new();
@@ -241,6 +251,8 @@ impl Twin {
 pub fn run(args: &Args) -> Result<()> {
     let keys = args.bus.keys()?;
     let config = args.config.load()?;
+    check_rate(args.rate_hz)?;
+    let zenoh_config = zenoh::Config::try_from(&args.bus)?;
     if let Some(d) = args.duration
         && !(d.is_finite() && d > 0.0)
     {
@@ -252,7 +264,10 @@ pub fn run(args: &Args) -> Result<()> {
         .build()
         .context("cannot start the async runtime")?;
     runtime.block_on(async {
-        let session = args.bus.open().await?;
+        let session = zenoh::open(zenoh_config)
+            .await
+            .map_err(zerr)
+            .context("cannot open the Zenoh session")?;
         let mode = if args.paused {
             Mode::Paused
         } else {

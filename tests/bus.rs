@@ -1,0 +1,189 @@
+//! Helpers for tests on the bus: a `laser twin` process on its own
+//! loopback port and unit, and Zenoh sessions that talk only to it.
+
+use std::net::TcpListener;
+use std::process::{Child, Command, Stdio};
+use std::sync::atomic::{AtomicU32, Ordering};
+use std::time::Duration;
+
+use serde_json::Value;
+use twin::bus::Keys;
+use zenoh::sample::SampleKind;
+
+/// Longest wait for anything on the bus.
+pub const TIMEOUT: Duration = Duration::from_secs(20);
+
+/// A free loopback port (the listener is closed again at once).
+pub fn free_port() -> u16 {
+    let l = TcpListener::bind("127.0.0.1:0").expect("bind a loopback port");
+    l.local_addr().expect("local address").port()
+}
+
+/// A unit name no other test uses.
+pub fn unique_unit(name: &str) -> String {
+    static N: AtomicU32 = AtomicU32::new(0);
+    format!(
+        "t{}-{}-{name}",
+        std::process::id(),
+        N.fetch_add(1, Ordering::Relaxed)
+    )
+}
+
+/// A `laser twin` process, killed when dropped.
+pub struct TwinProcess {
+    child: Child,
+    pub endpoint: String,
+    pub keys: Keys,
+}
+
+impl TwinProcess {
+    /// Starts `laser twin` listening on its own port, with `extra` flags.
+    pub fn start(name: &str, extra: &[&str]) -> Self {
+        let unit = unique_unit(name);
+        let endpoint = format!("tcp/127.0.0.1:{}", free_port());
+        let child = Command::new(env!("CARGO_BIN_EXE_laser"))
+            .args([
+                "twin",
+                "--unit",
+                &unit,
+                "-l",
+                &endpoint,
+                "--no-multicast-scouting",
+            ])
+            .args(extra)
+            .stdin(Stdio::null())
+            .stdout(Stdio::null())
+            .stderr(Stdio::inherit())
+            .spawn()
+            .expect("laser twin starts");
+        Self {
+            child,
+            endpoint,
+            keys: Keys::new(&unit).expect("valid unit"),
+        }
+    }
+
+    /// The process, to signal or wait for.
+    pub fn child(&mut self) -> &mut Child {
+        &mut self.child
+    }
+}
+
+impl Drop for TwinProcess {
+    fn drop(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+}
+
+/// A client session connected to `endpoint` only.
+pub async fn client(endpoint: &str) -> zenoh::Session {
+    let mut c = zenoh::Config::default();
+    for (k, v) in [
+        ("mode", "\"client\"".to_owned()),
+        ("connect/endpoints", format!("[\"{endpoint}\"]")),
+        ("scouting/multicast/enabled", "false".to_owned()),
+    ] {
+        c.insert_json5(k, &v).expect("valid setting");
+    }
+    // The twin may still be starting: try until it listens.
+    let deadline = tokio::time::Instant::now() + TIMEOUT;
+    loop {
+        match zenoh::open(c.clone()).await {
+            Ok(s) => return s,
+            Err(e) if tokio::time::Instant::now() > deadline => panic!("cannot connect: {e}"),
+            Err(_) => tokio::time::sleep(Duration::from_millis(100)).await,
+        }
+    }
+}
+
+/// Waits until the twin's liveliness token is seen.
+pub async fn wait_alive(s: &zenoh::Session, keys: &Keys) {
+    let deadline = tokio::time::Instant::now() + TIMEOUT;
+    while tokio::time::Instant::now() < deadline {
+        let replies = s
+            .liveliness()
+            .get(keys.alive_twin())
+            .timeout(Duration::from_secs(1))
+            .await
+            .expect("liveliness get");
+        while let Ok(r) = replies.recv_async().await {
+            if r.result().is_ok() {
+                return;
+            }
+        }
+        tokio::time::sleep(Duration::from_millis(100)).await;
+    }
+    panic!("the twin did not come alive on {}", keys.alive_twin());
+}
+
+/// A connected session with the twin alive.
+pub async fn connect(twin: &TwinProcess) -> zenoh::Session {
+    let s = client(&twin.endpoint).await;
+    wait_alive(&s, &twin.keys).await;
+    s
+}
+
+/// The JSON replies to a get on `key` with `payload`.
+pub async fn get_all(s: &zenoh::Session, key: &str, payload: Option<&str>) -> Vec<(String, Value)> {
+    let mut get = s.get(key).timeout(Duration::from_secs(10));
+    if let Some(p) = payload {
+        get = get.payload(p.to_owned());
+    }
+    let replies = get.await.expect("get");
+    let mut out = Vec::new();
+    while let Ok(r) = replies.recv_async().await {
+        let sample = r.result().expect("a reply, not an error");
+        let text = sample
+            .payload()
+            .try_to_string()
+            .expect("UTF-8")
+            .into_owned();
+        let v = serde_json::from_str(&text).unwrap_or_else(|e| panic!("{key}: {e}: {text}"));
+        out.push((sample.key_expr().to_string(), v));
+    }
+    out
+}
+
+/// The one JSON reply to a get.
+pub async fn get_one(s: &zenoh::Session, key: &str, payload: Option<&str>) -> Value {
+    let mut all = get_all(s, key, payload).await;
+    assert_eq!(all.len(), 1, "one reply on {key}: {all:?}");
+    all.remove(0).1
+}
+
+/// A subscriber's samples as JSON, with a timeout on each.
+pub struct Json(
+    pub zenoh::pubsub::Subscriber<zenoh::handlers::FifoChannelHandler<zenoh::sample::Sample>>,
+);
+
+impl Json {
+    pub async fn new(s: &zenoh::Session, key: &str) -> Self {
+        Self(
+            s.declare_subscriber(key.to_owned())
+                .await
+                .expect("subscriber"),
+        )
+    }
+
+    /// The next sample's payload.
+    pub async fn next(&self) -> Value {
+        let sample = tokio::time::timeout(TIMEOUT, self.0.recv_async())
+            .await
+            .expect("a sample in time")
+            .expect("subscriber open");
+        assert_eq!(sample.kind(), SampleKind::Put);
+        let text = sample.payload().try_to_string().expect("UTF-8");
+        serde_json::from_str(&text).expect("JSON payload")
+    }
+
+    /// Samples until one satisfies `f`, which it returns.
+    pub async fn until(&self, mut f: impl FnMut(&Value) -> bool) -> Value {
+        loop {
+            let v = self.next().await;
+            if f(&v) {
+                return v;
+            }
+        }
+    }
+}

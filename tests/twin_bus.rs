@@ -1,0 +1,428 @@
+//! `laser twin` on a real Zenoh bus: state stream, commands, analyses,
+//! bad input, shutdown.
+
+use std::time::Duration;
+
+use serde_json::{Value, json};
+use twin::bus::{Command, StateMsg, TwinInfo};
+use zenoh::Wait;
+use zenoh::sample::SampleKind;
+
+use crate::bus::{Json, TIMEOUT, TwinProcess, connect, get_all, get_one};
+use crate::support::{MARGIN_KEYS, laser, laser_json};
+
+fn f(v: &Value, path: &str) -> f64 {
+    v.pointer(path)
+        .and_then(Value::as_f64)
+        .unwrap_or_else(|| panic!("{path} is not a number in {v}"))
+}
+
+#[tokio::test(flavor = "multi_thread")]
+async fn state_streams_at_its_rate_without_gaps_and_in_its_schema() {
+    let twin = TwinProcess::start("stream", &["--rate-hz", "500"]);
+    let s = connect(&twin).await;
+    let sub = Json::new(&s, &twin.keys.state()).await;
+    let mut msgs = Vec::new();
+    for _ in 0..300 {
+        let v = sub.next().await;
+        // Every field the issue lists, with the types it says.
+        let m: StateMsg = serde_json::from_value(v.clone()).expect("a StateMsg");
+        for axis in ["yaw", "pitch"] {
+            for key in [
+                "aim_cm",
+                "aim_px",
+                "measured_cm",
+                "measured_px",
+                "error_cm",
+                "error_px",
+            ] {
+                assert!(v[axis].get(key).is_some(), "{axis}.{key} missing");
+            }
+        }
+        msgs.push(m);
+    }
+    for w in msgs.windows(2) {
+        assert_eq!(w[1].seq, w[0].seq + 1, "no gaps");
+        // 500 Hz on the sim clock: 2 ms, 20 plant steps apart.
+        assert_eq!(w[1].step, w[0].step + 20);
+        assert!((w[1].t_s - w[0].t_s - 0.002).abs() < 1e-9);
+    }
+    // At rest, pointing at the centre.
+    let last = msgs.last().expect("messages");
+    assert_eq!(last.yaw.error_px, Some(0.0));
+    assert!(last.pitch.on_screen);
+    drop(sub);
+    s.close().await.expect("close");
+}
+
+#[tokio::test(flavor = "multi_thread")]
+async fn gains_command_replies_with_the_analysis_and_publishes_it() {
+    let twin = TwinProcess::start("gains", &[]);
+    let s = connect(&twin).await;
+    let published = Json::new(&s, &twin.keys.analysis(twin::Axis::Yaw)).await;
+    let info_sub = Json::new(&s, &twin.keys.info()).await;
+
+    let request = json!({"axis": "yaw", "kp": 0.0153, "ki": 0.00346, "kd": 1.1e-5, "n": 384.5});
+    let reply = get_one(
+        &s,
+        &twin.keys.cmd(Command::Gains),
+        Some(&request.to_string()),
+    )
+    .await;
+    assert_eq!(reply["ok"], true, "{reply}");
+    assert_eq!(reply["gains"]["kp"], 0.0153);
+
+    // The same figures as `laser analyze` with those gains.
+    let cli = laser_json(&[
+        "analyze", "--json", "--kp", "0.0153", "--ki", "0.00346", "--kd", "1.1e-5", "--n", "384.5",
+    ]);
+    for key in MARGIN_KEYS {
+        let path = format!("/closed_loop/margins/{key}");
+        assert_eq!(
+            reply["analysis"].pointer(&path),
+            cli.pointer(&path),
+            "{key}"
+        );
+    }
+    assert_eq!(
+        reply["analysis"]["closed_loop"]["step"],
+        cli["closed_loop"]["step"]
+    );
+
+    // Published on the analysis key, and answered there on a get.
+    let pushed = published.until(|v| v["gains"]["kp"] == 0.0153).await;
+    assert_eq!(pushed["axis"], "yaw");
+    let got = get_one(&s, &twin.keys.analysis(twin::Axis::Yaw), None).await;
+    assert_eq!(got, reply["analysis"]);
+    let both = get_all(&s, &twin.keys.analysis_all(), None).await;
+    let mut axes: Vec<&str> = both
+        .iter()
+        .map(|(_, v)| v["axis"].as_str().unwrap_or("?"))
+        .collect();
+    axes.sort_unstable();
+    assert_eq!(axes, ["pitch", "yaw"]);
+
+    // The info follows, and leaves the other axis alone.
+    let info = info_sub
+        .until(|v| v["config"]["yaw"]["gains"]["kp"] == 0.0153)
+        .await;
+    let info: TwinInfo = serde_json::from_value(info).expect("a TwinInfo");
+    assert_eq!(info.config.pitch.gains, twin::Gains::PAPER_TUNED);
+
+    // Gains left out keep their value.
+    let reply = get_one(
+        &s,
+        &twin.keys.cmd(Command::Gains),
+        Some(r#"{"axis": "yaw", "kd": 2e-5}"#),
+    )
+    .await;
+    assert_eq!(
+        reply["gains"],
+        json!({"kp": 0.0153, "ki": 0.00346, "kd": 2e-5, "n": 384.5})
+    );
+    s.close().await.expect("close");
+}
+
+#[tokio::test(flavor = "multi_thread")]
+async fn bad_requests_are_refused_with_a_reason_and_the_twin_runs_on() {
+    let twin = TwinProcess::start("bad", &["--rate-hz", "1000"]);
+    let s = connect(&twin).await;
+    let sub = Json::new(&s, &twin.keys.state()).await;
+    let first = sub.next().await;
+    let (done, stop) = tokio::sync::oneshot::channel::<()>();
+    let collector = tokio::spawn(async move {
+        let mut seen = vec![first];
+        tokio::pin!(stop);
+        loop {
+            tokio::select! {
+                v = sub.next() => seen.push(v),
+                _ = &mut stop => return seen,
+            }
+        }
+    });
+    let cases: [(Command, &str, &str); 18] = [
+        (Command::Gains, "{\"axis\": \"yaw\", \"kp\": ", "EOF"),
+        (Command::Gains, "not json", "invalid request"),
+        (
+            Command::Gains,
+            r#"{"axis": "yaw", "kq": 1}"#,
+            "unknown field `kq`",
+        ),
+        (
+            Command::Gains,
+            r#"{"axis": "roll", "kp": 1}"#,
+            "unknown variant `roll`",
+        ),
+        (
+            Command::Gains,
+            r#"{"axis": "yaw", "kp": NaN}"#,
+            "expected value",
+        ),
+        (
+            Command::Gains,
+            r#"{"axis": "yaw", "kp": 1e999}"#,
+            "out of range",
+        ),
+        (
+            Command::Gains,
+            r#"{"axis": "yaw", "kp": -0.01}"#,
+            "kp = -0.01: must not be negative",
+        ),
+        (Command::Gains, r#"{"axis": "yaw", "n": 0}"#, "n = 0"),
+        (Command::Gains, "", "empty payload"),
+        (
+            Command::Aim,
+            r#"{"x_cm": 31}"#,
+            "yaw.aim_cm = 31: must be on the screen",
+        ),
+        (
+            Command::Aim,
+            r#"{"x_cm": 16, "y_cm": -2}"#,
+            "pitch.aim_cm = -2",
+        ),
+        (Command::Aim, "{}", "give x_cm, y_cm or both"),
+        (
+            Command::Step,
+            r#"{"axis": "pitch", "step_cm": 20}"#,
+            "must be on the screen",
+        ),
+        (
+            Command::Run,
+            r#"{"action": "stop"}"#,
+            "unknown variant `stop`",
+        ),
+        (
+            Command::Run,
+            r#"{"action": "step_once", "steps": 0}"#,
+            "steps = 0",
+        ),
+        (
+            Command::Params,
+            r#"{"toml": "[yaw.plant]\nra_ohm = -1"}"#,
+            "cmd/params",
+        ),
+        (
+            Command::Params,
+            r#"{"toml": "", "config": null}"#,
+            "missing field",
+        ),
+        (Command::Params, "[1, 2]", "invalid request"),
+    ];
+    for (command, payload, reason) in cases {
+        let reply = get_one(&s, &twin.keys.cmd(command), Some(payload)).await;
+        assert_eq!(reply["ok"], false, "{command} {payload}: {reply}");
+        let error = reply["error"].as_str().expect("a reason");
+        assert!(
+            error.contains(reason),
+            "{command} {payload}: `{error}` lacks `{reason}`"
+        );
+    }
+    // Nothing changed: the aim point is still the centre (the refused aim
+    // with a good x and a bad y moved neither) and the gains are the
+    // paper's.
+    let info: TwinInfo =
+        serde_json::from_value(get_one(&s, &twin.keys.info(), None).await).expect("info");
+    assert_eq!(info.config.yaw.gains, twin::Gains::PAPER_TUNED);
+    tokio::time::sleep(Duration::from_millis(50)).await;
+    let _ = done.send(());
+    let seen = collector.await.expect("collector");
+    let centre = info.config.screen.size_cm / 2.0;
+    assert!(
+        seen.iter()
+            .all(|v| f(v, "/yaw/aim_cm") == centre && f(v, "/pitch/aim_cm") == centre)
+    );
+    // The stream never stopped and lost nothing.
+    assert!(seen.len() > 10, "{} states", seen.len());
+    for w in seen.windows(2) {
+        assert_eq!(
+            f(&w[1], "/seq"),
+            f(&w[0], "/seq") + 1.0,
+            "a gap in the stream"
+        );
+    }
+    s.close().await.expect("close");
+}
+
+#[tokio::test(flavor = "multi_thread")]
+async fn aim_and_step_commands_move_the_dot_there() {
+    let twin = TwinProcess::start("aim", &[]);
+    let s = connect(&twin).await;
+    let sub = Json::new(&s, &twin.keys.state()).await;
+    let reply = get_one(&s, &twin.keys.cmd(Command::Aim), Some(r#"{"x_cm": 16.0}"#)).await;
+    assert_eq!(reply["ok"], true, "{reply}");
+    assert_eq!(reply["aim"], json!({"x_cm": 16.0, "y_cm": 15.15}));
+    let t0 = f(&reply, "/t_s");
+    // The tuned loop settles in about 0.24 s (PAPER.md): within 2 % of the
+    // 0.85 cm step, half a second of sim time later.
+    let settled = sub.until(|v| f(v, "/t_s") > t0 + 0.5).await;
+    assert!(
+        (f(&settled, "/yaw/measured_cm") - 16.0).abs() < 0.02 * 0.85,
+        "{settled}"
+    );
+    assert!(f(&settled, "/yaw/error_px").abs() < 0.02 * 0.85 / (30.3 / 480.0));
+    assert_eq!(f(&settled, "/pitch/theta_rad"), 0.0, "pitch did not move");
+
+    let reply = get_one(
+        &s,
+        &twin.keys.cmd(Command::Step),
+        Some(r#"{"axis": "pitch", "step_cm": -1.5}"#),
+    )
+    .await;
+    assert_eq!(reply["aim"], json!({"x_cm": 16.0, "y_cm": 13.65}));
+    let t1 = f(&reply, "/t_s");
+    // Mid-step the error is large, and it overshoots (8 % for the tuned
+    // gains) before settling.
+    let early = sub.until(|v| f(v, "/t_s") > t1 + 0.005).await;
+    assert!(f(&early, "/pitch/error_cm") < -0.5, "{early}");
+    let mut lowest = f64::INFINITY;
+    let done = sub
+        .until(|v| {
+            lowest = lowest.min(f(v, "/pitch/measured_cm"));
+            f(v, "/t_s") > t1 + 0.6
+        })
+        .await;
+    assert!(
+        lowest < 13.65 - 0.05,
+        "overshoot below the aim point, lowest {lowest}"
+    );
+    assert!((f(&done, "/pitch/measured_cm") - 13.65).abs() < 0.03);
+    s.close().await.expect("close");
+}
+
+#[tokio::test(flavor = "multi_thread")]
+async fn run_commands_pause_single_step_resume_and_reset() {
+    let twin = TwinProcess::start("run", &["--rate-hz", "100"]);
+    let s = connect(&twin).await;
+    let run = |payload: &'static str| {
+        let s = &s;
+        let key = twin.keys.cmd(Command::Run);
+        async move { get_one(s, &key, Some(payload)).await }
+    };
+    let sub = Json::new(&s, &twin.keys.state()).await;
+    get_one(&s, &twin.keys.cmd(Command::Aim), Some(r#"{"x_cm": 20}"#)).await;
+    let paused = run(r#"{"action": "pause"}"#).await;
+    assert_eq!(paused["mode"], "paused", "{paused}");
+    let info = get_one(&s, &twin.keys.info(), None).await;
+    assert_eq!(info["mode"], "paused");
+    let t = f(&paused, "/t_s");
+    tokio::time::sleep(Duration::from_millis(300)).await;
+    let stepped = run(r#"{"action": "step_once", "steps": 250}"#).await;
+    assert_eq!(
+        stepped["step"].as_u64(),
+        paused["step"].as_u64().map(|k| k + 250),
+        "{stepped}"
+    );
+    assert!(
+        (f(&stepped, "/t_s") - t - 0.025).abs() < 1e-9,
+        "paused: only the 250 steps"
+    );
+    // The state published for the single step says where it is.
+    let shown = sub.until(|v| v["step"] == stepped["step"]).await;
+    assert_eq!(shown["mode"], "paused");
+
+    let resumed = run(r#"{"action": "resume"}"#).await;
+    assert_eq!(resumed["mode"], "running");
+    let moving = sub
+        .until(|v| f(v, "/t_s") > f(&resumed, "/t_s") + 0.05)
+        .await;
+    assert_eq!(moving["mode"], "running");
+    assert!(f(&moving, "/yaw/theta_rad") > 0.0);
+
+    let reset = run(r#"{"action": "reset"}"#).await;
+    assert!(
+        f(&reset, "/t_s") >= f(&moving, "/t_s"),
+        "time goes on through a reset"
+    );
+    let rest = sub.until(|v| f(v, "/t_s") > f(&reset, "/t_s")).await;
+    assert!(
+        f(&rest, "/yaw/aim_cm") - 15.15 < 1e-12 && f(&rest, "/yaw/theta_rad").abs() < 1e-6,
+        "{rest}"
+    );
+    s.close().await.expect("close");
+}
+
+#[tokio::test(flavor = "multi_thread")]
+async fn params_command_loads_a_parameter_file_and_reanalyses() {
+    let twin = TwinProcess::start("params", &[]);
+    let s = connect(&twin).await;
+    let key = twin.keys.cmd(Command::Params);
+    let current = get_one(&s, &key, None).await;
+    assert_eq!(current["config"]["sim"]["profile"], "paper");
+    let text = std::fs::read_to_string(crate::support::repo_root().join("config/paper.toml"))
+        .expect("paper.toml")
+        .replace("profile = \"paper\"", "profile = \"dspace\"");
+    assert!(text.contains("dspace"), "the profile line was replaced");
+    let analysis = Json::new(&s, &twin.keys.analysis(twin::Axis::Pitch)).await;
+    let reply = get_one(&s, &key, Some(&json!({"toml": text}).to_string())).await;
+    assert_eq!(reply["ok"], true, "{reply}");
+    let info = get_one(&s, &twin.keys.info(), None).await;
+    // dSPACE: a 1 kHz controller and a 10 kHz camera, each half a period.
+    assert!((f(&info, "/delay_ms") - 0.55).abs() < 1e-9, "{info}");
+    let pushed = analysis.until(|v| v["delay_ms"] != 0.0).await;
+    assert!((f(&pushed, "/delay_ms") - 0.55).abs() < 1e-9);
+    // The same parameters as JSON.
+    let reply = get_one(
+        &s,
+        &key,
+        Some(&json!({"config": reply["config"]}).to_string()),
+    )
+    .await;
+    assert_eq!(reply["ok"], true, "{reply}");
+    s.close().await.expect("close");
+}
+
+#[tokio::test(flavor = "multi_thread")]
+async fn sigterm_stops_the_twin_cleanly_and_its_token_goes() {
+    let mut twin = TwinProcess::start("term", &[]);
+    let s = connect(&twin).await;
+    let alive = s
+        .liveliness()
+        .declare_subscriber(twin.keys.alive_twin())
+        .history(true)
+        .await
+        .expect("liveliness subscriber");
+    let first = tokio::time::timeout(TIMEOUT, alive.recv_async())
+        .await
+        .expect("token")
+        .expect("open");
+    assert_eq!(first.kind(), SampleKind::Put);
+    let pid = twin.child().id().to_string();
+    let killed = std::process::Command::new("kill")
+        .args(["-TERM", &pid])
+        .status()
+        .expect("kill");
+    assert!(killed.success());
+    let gone = tokio::time::timeout(TIMEOUT, alive.recv_async())
+        .await
+        .expect("token loss")
+        .expect("open");
+    assert_eq!(gone.kind(), SampleKind::Delete);
+    let child = twin.child();
+    let status = tokio::task::block_in_place(|| child.wait()).expect("wait");
+    assert!(status.success(), "exit status {status}");
+    let _ = s.close().wait();
+}
+
+#[test]
+fn bad_twin_flags_are_one_line_errors() {
+    for (args, reason) in [
+        (&["twin", "--rate-hz", "5000"][..], "--rate-hz 5000"),
+        (&["twin", "--unit", "a/b"], "invalid unit name `a/b`"),
+        (
+            &["twin", "-e", "nonsense"],
+            "invalid Zenoh setting connect/endpoints",
+        ),
+        (&["twin", "-m", "satellite"], "invalid value 'satellite'"),
+        (&["twin", "--duration", "-1"], "--duration -1"),
+        (
+            &["twin", "-c", "/nonexistent/zenoh.json5"],
+            "cannot read Zenoh configuration",
+        ),
+    ] {
+        let out = laser(args);
+        assert!(!out.status.success(), "{args:?} succeeded");
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(err.contains(reason), "{args:?}: {err}");
+        assert_eq!(err.trim().lines().count(), 1, "{args:?}: {err}");
+    }
+}
