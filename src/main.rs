@@ -5,6 +5,7 @@ mod bench;
 mod bus;
 mod config;
 mod node;
+mod schema;
 mod simulate;
 
 use std::process::ExitCode;
@@ -29,6 +30,8 @@ enum Command {
     Simulate(simulate::Args),
     /// Run the twin of both axes in real time and publish it on the bus.
     Twin(node::Args),
+    /// Print the JSON Schemas of the bus payloads.
+    Schema(schema::Args),
     /// Time the analysis and the simulation.
     Bench(bench::Args),
 }
@@ -55,6 +58,7 @@ fn main() -> ExitCode {
         Command::Analyze(args) => analyze::run(&args),
         Command::Simulate(args) => simulate::run(&args),
         Command::Twin(args) => node::run(&args),
+        Command::Schema(args) => schema::run(&args),
         Command::Bench(args) => bench::run(&args),
     };
     match result {

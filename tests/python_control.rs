@@ -10,19 +10,7 @@ use std::process::{Command, Stdio};
 use serde_json::{Value, json};
 use twin::{Axis, Gains, PlantParams};
 
-use crate::support::{STEP_KEYS, repo_root};
-
-fn python() -> String {
-    if let Ok(p) = std::env::var("LASER_TEST_PYTHON") {
-        return p;
-    }
-    let venv = repo_root().join(".venv/bin/python");
-    assert!(
-        venv.exists(),
-        "no Python for the reference tests: run tests/setup.sh (or set LASER_TEST_PYTHON)"
-    );
-    venv.to_string_lossy().into_owned()
-}
+use crate::support::{STEP_KEYS, python, repo_root};
 
 /// python-control's figures for each case.
 fn reference(cases: &[(PlantParams, Gains)]) -> Vec<Value> {

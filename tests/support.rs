@@ -30,6 +30,20 @@ pub fn scratch(name: &str) -> PathBuf {
     dir
 }
 
+/// The Python of the test environment (tests/setup.sh makes .venv), or
+/// `LASER_TEST_PYTHON`.
+pub fn python() -> String {
+    if let Ok(p) = std::env::var("LASER_TEST_PYTHON") {
+        return p;
+    }
+    let venv = repo_root().join(".venv/bin/python");
+    assert!(
+        venv.exists(),
+        "no Python for the interoperability tests: run tests/setup.sh (or set LASER_TEST_PYTHON)"
+    );
+    venv.to_string_lossy().into_owned()
+}
+
 /// The repository root.
 pub fn repo_root() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR"))

@@ -426,3 +426,75 @@ fn bad_twin_flags_are_one_line_errors() {
         assert_eq!(err.trim().lines().count(), 1, "{args:?}: {err}");
     }
 }
+
+#[test]
+fn a_python_client_subscribes_and_commands_the_twin() {
+    let twin = TwinProcess::start("python", &[]);
+    let out = std::process::Command::new(crate::support::python())
+        .arg(crate::support::repo_root().join("tests/python/bus_client.py"))
+        .args([&twin.endpoint, twin.keys.unit()])
+        .arg(crate::support::repo_root().join("docs/schemas"))
+        .output()
+        .expect("python runs");
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let v: Value = serde_json::from_slice(&out.stdout).expect("JSON summary");
+    assert_eq!(v["alive"], json!([twin.keys.alive_twin()]));
+    let seq: Vec<u64> = v["seq"]
+        .as_array()
+        .expect("seq")
+        .iter()
+        .filter_map(Value::as_u64)
+        .collect();
+    assert_eq!(seq.len(), 50);
+    assert!(seq.windows(2).all(|w| w[1] == w[0] + 1), "{seq:?}");
+    assert_eq!(v["state_encoding"], "application/json");
+    assert_eq!(v["last_state"]["pitch"]["on_screen"], true);
+    let reply = &v["gains_reply"][0];
+    assert_eq!(reply["ok"], true, "{reply}");
+    assert_eq!(reply["gains"]["kp"], 0.03);
+    assert_eq!(v["bad_reply"][0]["ok"], false);
+    assert!(
+        v["bad_reply"][0]["error"]
+            .as_str()
+            .is_some_and(|e| e.contains("kp = -1"))
+    );
+    assert_eq!(
+        v["analysis"][0]["gains"]["kp"], 0.03,
+        "the get sees the new gains"
+    );
+    assert_eq!(v["analysis"][0], reply["analysis"]);
+    // Every payload it saw matched the published JSON Schema.
+    assert_eq!(v["validated"], 50 + 1 + 1 + 1 + 1);
+}
+
+#[test]
+fn docs_schemas_are_the_generated_ones() {
+    let dir = crate::support::scratch("schemas");
+    let out = laser(&["schema", "--write", &dir.to_string_lossy()]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let committed = crate::support::repo_root().join("docs/schemas");
+    let mut names = Vec::new();
+    for entry in std::fs::read_dir(&dir).expect("generated") {
+        let name = entry.expect("entry").file_name();
+        let fresh = std::fs::read_to_string(dir.join(&name)).expect("fresh");
+        let kept = std::fs::read_to_string(committed.join(&name)).unwrap_or_default();
+        assert!(
+            fresh == kept,
+            "docs/schemas/{name:?} is stale: run `laser schema --write docs/schemas`"
+        );
+        names.push(name);
+    }
+    assert_eq!(
+        names.len(),
+        std::fs::read_dir(&committed).expect("docs/schemas").count()
+    );
+    assert!(names.len() >= 13);
+}

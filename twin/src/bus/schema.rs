@@ -1,10 +1,14 @@
 //! JSON Schemas of the published payloads, generated from their types, so
 //! that recordings and other tools can describe every field.
 
-use schemars::{JsonSchema, schema_for};
+use schemars::JsonSchema;
+use schemars::generate::SchemaSettings;
 
 use super::keys::ROOT;
-use super::messages::{StateMsg, TwinInfo};
+use super::messages::{
+    AimReply, AimRequest, ErrorReply, GainsReply, GainsRequest, ParamsReply, ParamsRequest,
+    RunReply, RunRequest, StateMsg, StepRequest, TwinInfo,
+};
 use crate::model::Analysis;
 
 /// The schema of one payload type.
@@ -16,8 +20,13 @@ pub struct Schema {
     pub json: String,
 }
 
+/// Subschemas are written in place, without `$ref`, so that simple
+/// readers (plotting tools) see every field where it is.
 fn schema<T: JsonSchema>(name: &'static str) -> Schema {
-    let json = serde_json::to_string_pretty(&schema_for!(T))
+    let generator = SchemaSettings::draft2020_12()
+        .with(|s| s.inline_subschemas = true)
+        .into_generator();
+    let json = serde_json::to_string_pretty(&generator.into_root_schema_for::<T>())
         .unwrap_or_else(|e| format!("{{\"description\": \"schema unavailable: {e}\"}}"));
     Schema { name, json }
 }
@@ -30,6 +39,26 @@ pub fn published() -> Vec<(&'static str, Schema)> {
         ("twin/info", schema::<TwinInfo>("laser.TwinInfo")),
         ("twin/analysis/<axis>", schema::<Analysis>("laser.Analysis")),
     ]
+}
+
+/// Every payload of the bus, published ones first, then the requests and
+/// replies of the commands.
+#[must_use]
+pub fn all() -> Vec<Schema> {
+    let mut out: Vec<Schema> = published().into_iter().map(|(_, s)| s).collect();
+    out.extend([
+        schema::<GainsRequest>("laser.GainsRequest"),
+        schema::<GainsReply>("laser.GainsReply"),
+        schema::<AimRequest>("laser.AimRequest"),
+        schema::<StepRequest>("laser.StepRequest"),
+        schema::<AimReply>("laser.AimReply"),
+        schema::<RunRequest>("laser.RunRequest"),
+        schema::<RunReply>("laser.RunReply"),
+        schema::<ParamsRequest>("laser.ParamsRequest"),
+        schema::<ParamsReply>("laser.ParamsReply"),
+        schema::<ErrorReply>("laser.ErrorReply"),
+    ]);
+    out
 }
 
 /// The schema of what is published on `key`, if the key is one of ours.

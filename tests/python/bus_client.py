@@ -1,0 +1,68 @@
+"""A Python client of the twin's bus, as a user would write one with
+eclipse-zenoh: subscribe to the state, send a gains command, read the
+analysis. Prints what it saw as one JSON object.
+
+Every payload is checked against the JSON Schema the project publishes
+for it (docs/schemas).
+
+usage: bus_client.py ENDPOINT UNIT SCHEMA_DIR
+"""
+
+import json
+import pathlib
+import sys
+
+import jsonschema
+import zenoh
+
+
+def validator(schema_dir: pathlib.Path, name: str):
+    schema = json.loads((schema_dir / f"laser.{name}.json").read_text())
+    return jsonschema.Draft202012Validator(schema).validate
+
+
+def main() -> None:
+    endpoint, unit, schema_dir = sys.argv[1], sys.argv[2], pathlib.Path(sys.argv[3])
+    check = {n: validator(schema_dir, n) for n in ["TwinState", "TwinInfo", "Analysis", "GainsReply", "ErrorReply"]}
+    prefix = f"laser/{unit}"
+    conf = zenoh.Config()
+    conf.insert_json5("mode", '"client"')
+    conf.insert_json5("connect/endpoints", json.dumps([endpoint]))
+    conf.insert_json5("scouting/multicast/enabled", "false")
+    out = {}
+    with zenoh.open(conf) as session:
+        alive = list(session.liveliness().get(f"{prefix}/alive/twin", timeout=10.0))
+        out["alive"] = [str(r.ok.key_expr) for r in alive if r.ok is not None]
+
+        sub = session.declare_subscriber(f"{prefix}/twin/state")
+        states = [json.loads(sub.recv().payload.to_string()) for _ in range(50)]
+        for s in states:
+            check["TwinState"](s)
+        out["seq"] = [s["seq"] for s in states]
+        out["t_s"] = [s["t_s"] for s in states]
+        out["last_state"] = states[-1]
+        out["state_encoding"] = str(sub.recv().encoding)
+
+        request = json.dumps({"axis": "pitch", "kp": 0.03})
+        replies = list(session.get(f"{prefix}/twin/cmd/gains", payload=request, timeout=10.0))
+        out["gains_reply"] = [json.loads(r.ok.payload.to_string()) for r in replies if r.ok]
+        bad = list(session.get(f"{prefix}/twin/cmd/gains", payload='{"axis": "pitch", "kp": -1}', timeout=10.0))
+        out["bad_reply"] = [json.loads(r.ok.payload.to_string()) for r in bad if r.ok]
+
+        analysis = list(session.get(f"{prefix}/twin/analysis/pitch", timeout=10.0))
+        out["analysis"] = [json.loads(r.ok.payload.to_string()) for r in analysis if r.ok]
+        info = [json.loads(r.ok.payload.to_string()) for r in session.get(f"{prefix}/twin/info", timeout=10.0) if r.ok]
+        for a in out["analysis"]:
+            check["Analysis"](a)
+        for r in out["gains_reply"]:
+            check["GainsReply"](r)
+        for r in out["bad_reply"]:
+            check["ErrorReply"](r)
+        for i in info:
+            check["TwinInfo"](i)
+        out["validated"] = len(states) + len(out["analysis"]) + len(out["gains_reply"]) + len(out["bad_reply"]) + len(info)
+    print(json.dumps(out))
+
+
+if __name__ == "__main__":
+    main()
