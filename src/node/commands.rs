@@ -143,7 +143,7 @@ impl Server {
     fn gains(&mut self, payload: Option<&[u8]>) -> Result<String, String> {
         let r: GainsRequest = parse_request(
             payload,
-            r#"{"axis": "yaw", "kp": 0.0153, "ki": 0.00346, "kd": 1.1e-5, "n": 384.5}"#,
+            r#"{"axis": "yaw", "kp": 0.0375, "ki": 0.139, "kd": 0.0016, "n": 343.64}"#,
         )
         .map_err(|e| e.to_string())?;
         let gains = r.apply(self.config.axis(r.axis).gains);
