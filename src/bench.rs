@@ -7,6 +7,8 @@ use anyhow::Result;
 use serde::Serialize;
 use twin::{Axis, Gains, PlantParams};
 
+use crate::node::engine::Engine;
+
 /// Arguments of `laser bench`.
 #[derive(Debug, Clone, clap::Args)]
 pub struct Args {
@@ -118,6 +120,36 @@ pub fn run(args: &Args) -> Result<()> {
         min_us: min,
         batch,
         target_us: 100.0,
+    });
+
+    let state = twin::bus::StateMsg::new(0, twin::bus::Mode::Running, &sim.state());
+    let (median, min, batch) = time_it(args.rounds, || {
+        let _ = black_box(serde_json::to_vec(black_box(&state)));
+    });
+    figures.push(Figure {
+        name: "twin: encode one state message as JSON",
+        median_us: median,
+        min_us: min,
+        batch,
+        target_us: 50.0,
+    });
+
+    let (tx, rx) = std::sync::mpsc::sync_channel(16);
+    let mut sim = twin::sim::Sim::new(&twin::Config::default())?;
+    sim.set_aim(Axis::Yaw, 16.0)?;
+    let mut engine = Engine::new(sim, 1000.0, twin::bus::Mode::Running, Duration::ZERO, tx);
+    let mut now = Duration::ZERO;
+    let (median, min, batch) = time_it(args.rounds, || {
+        now += Duration::from_millis(1);
+        engine.advance(now);
+        while rx.try_recv().is_ok() {}
+    });
+    figures.push(Figure {
+        name: "twin loop: 1 ms of both axes and a state message",
+        median_us: median,
+        min_us: min,
+        batch,
+        target_us: 1000.0,
     });
 
     if args.json {

@@ -5,7 +5,7 @@
 //! analyses, replies). Zenoh's queryable callbacks only queue requests.
 
 mod commands;
-mod engine;
+pub mod engine;
 
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::mpsc::{TrySendError, sync_channel};
