@@ -187,3 +187,25 @@ impl Json {
         }
     }
 }
+
+/// Reads a subscriber in the background (so that its queue never fills
+/// and holds up the session) until the returned sender fires.
+pub fn collect(
+    sub: Json,
+) -> (
+    tokio::sync::oneshot::Sender<()>,
+    tokio::task::JoinHandle<Vec<Value>>,
+) {
+    let (done, stop) = tokio::sync::oneshot::channel::<()>();
+    let task = tokio::spawn(async move {
+        let mut seen = Vec::new();
+        tokio::pin!(stop);
+        loop {
+            tokio::select! {
+                v = sub.next() => seen.push(v),
+                _ = &mut stop => return seen,
+            }
+        }
+    });
+    (done, task)
+}

@@ -129,17 +129,7 @@ async fn bad_requests_are_refused_with_a_reason_and_the_twin_runs_on() {
     let s = connect(&twin).await;
     let sub = Json::new(&s, &twin.keys.state()).await;
     let first = sub.next().await;
-    let (done, stop) = tokio::sync::oneshot::channel::<()>();
-    let collector = tokio::spawn(async move {
-        let mut seen = vec![first];
-        tokio::pin!(stop);
-        loop {
-            tokio::select! {
-                v = sub.next() => seen.push(v),
-                _ = &mut stop => return seen,
-            }
-        }
-    });
+    let (done, collector) = crate::bus::collect(sub);
     let cases: [(Command, &str, &str); 18] = [
         (Command::Gains, "{\"axis\": \"yaw\", \"kp\": ", "EOF"),
         (Command::Gains, "not json", "invalid request"),
@@ -225,7 +215,8 @@ async fn bad_requests_are_refused_with_a_reason_and_the_twin_runs_on() {
     assert_eq!(info.config.yaw.gains, twin::Gains::PAPER_TUNED);
     tokio::time::sleep(Duration::from_millis(50)).await;
     let _ = done.send(());
-    let seen = collector.await.expect("collector");
+    let mut seen = collector.await.expect("collector");
+    seen.insert(0, first);
     let centre = info.config.screen.size_cm / 2.0;
     assert!(
         seen.iter()
@@ -497,4 +488,73 @@ fn docs_schemas_are_the_generated_ones() {
         std::fs::read_dir(&committed).expect("docs/schemas").count()
     );
     assert!(names.len() >= 13);
+}
+
+#[tokio::test(flavor = "multi_thread")]
+async fn a_flood_of_requests_neither_stops_nor_gaps_the_stream() {
+    let twin = TwinProcess::start("flood", &["--rate-hz", "1000"]);
+    let s = connect(&twin).await;
+    let sub = Json::new(&s, &twin.keys.state()).await;
+    let (done, collector) = crate::bus::collect(sub);
+    let key = twin.keys.cmd(Command::Gains);
+    let mut asks = Vec::new();
+    for i in 0..400 {
+        let s = s.clone();
+        let key = key.clone();
+        // Half good, half bad.
+        let payload = if i % 2 == 0 {
+            format!(r#"{{"axis": "yaw", "kp": {}}}"#, 0.03 + 1e-5 * f64::from(i))
+        } else {
+            r#"{"axis": "yaw", "kp": -1}"#.to_owned()
+        };
+        asks.push(tokio::spawn(async move {
+            get_all(&s, &key, Some(&payload)).await
+        }));
+    }
+    let mut answered = 0;
+    for a in asks {
+        for (_, reply) in a.await.expect("task") {
+            assert!(reply["ok"].is_boolean(), "{reply}");
+            answered += 1;
+        }
+    }
+    // Every request got an answer (accepted, refused or `busy`).
+    assert_eq!(answered, 400);
+    tokio::time::sleep(Duration::from_millis(100)).await;
+    let _ = done.send(());
+    let seen = collector.await.expect("collector");
+    assert!(seen.len() > 50, "{} states", seen.len());
+    for w in seen.windows(2) {
+        assert_eq!(
+            f(&w[1], "/seq"),
+            f(&w[0], "/seq") + 1.0,
+            "a gap in the stream during the flood"
+        );
+        assert!((f(&w[1], "/t_s") - f(&w[0], "/t_s") - 0.001).abs() < 1e-9);
+    }
+    s.close().await.expect("close");
+}
+
+#[tokio::test(flavor = "multi_thread")]
+async fn two_units_share_one_network_without_cross_talk() {
+    let a = TwinProcess::start("unit-a", &["--rate-hz", "100"]);
+    let b_args = ["--rate-hz", "500", "-e", a.endpoint.as_str()];
+    let b = TwinProcess::start("unit-b", &b_args);
+    let s = connect(&a).await;
+    crate::bus::wait_alive(&s, &b.keys).await;
+    let sub_a = Json::new(&s, &a.keys.state()).await;
+    let sub_b = Json::new(&s, &b.keys.state()).await;
+    for _ in 0..20 {
+        let (va, vb) = (sub_a.next().await, sub_b.next().await);
+        // 100 Hz and 500 Hz: every message of each is on its own grid.
+        assert_eq!(va["step"].as_u64().map(|k| k % 100), Some(0), "{va}");
+        assert_eq!(vb["step"].as_u64().map(|k| k % 20), Some(0), "{vb}");
+    }
+    let reply = get_one(&s, &b.keys.cmd(Command::Aim), Some(r#"{"x_cm": 10}"#)).await;
+    assert_eq!(reply["ok"], true);
+    let moved = sub_b.until(|v| f(v, "/yaw/aim_cm") == 10.0).await;
+    assert_eq!(moved["yaw"]["aim_cm"], 10.0);
+    let still = sub_a.next().await;
+    assert_eq!(still["yaw"]["aim_cm"], 15.15, "unit a did not move");
+    s.close().await.expect("close");
 }
