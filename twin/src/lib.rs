@@ -11,5 +11,7 @@ pub mod model;
 pub mod params;
 pub mod sim;
 
-pub use model::{Analysis, LoopAnalysis, LoopModel, PlantAnalysis, analyze, loop_margins};
+pub use model::{
+    Analysis, LoopAnalysis, LoopModel, PlantAnalysis, Preview, analyze, loop_margins, preview,
+};
 pub use params::{Axis, Config, Gains, PlantParams, ScreenParams};

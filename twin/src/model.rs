@@ -5,8 +5,8 @@ use nalgebra::Complex;
 use serde::{Deserialize, Serialize};
 
 use crate::analysis::{
-    Margins, Peak, Result, StepInfo, TransferFunction, delay_margin_s, impulse_peak, margins,
-    margins_with_delay, step_metrics,
+    BodePoint, Margins, Peak, Result, StepInfo, TimeGrid, TransferFunction, bode, delay_margin_s,
+    impulse_peak, log_space, margins, margins_with_delay, step_metrics, step_response,
 };
 use crate::blocks::{Gear, MotorGimbal, Pidf, ServoAmplifier};
 use crate::params::{Axis, Gains, InvalidValue, PlantParams};
@@ -193,4 +193,120 @@ pub fn loop_margins(
         margins_with_delay(&open, delay_ms * 1e-3)?
     };
     Ok((without, with))
+}
+
+/// What the dashboard shows for gains being edited: margins with and
+/// without the sensor delay, closed-loop step metrics, and the curves to
+/// draw.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Preview {
+    /// The gains previewed.
+    pub gains: Gains,
+    /// Whether the closed loop is stable.
+    pub stable: bool,
+    /// Margins of the loop without delay.
+    pub margins: Margins,
+    /// Margins with the sensor delay.
+    pub margins_with_delay: Margins,
+    /// The delay assumed, ms.
+    pub delay_ms: f64,
+    /// Closed-loop step metrics (`None` when unstable).
+    pub step: Option<StepInfo>,
+    /// Closed-loop unit step response `(t_s, y)`, on a window long enough to
+    /// settle (empty when unstable).
+    pub step_curve: Vec<(f64, f64)>,
+    /// Bode points of the loop without the delay, 0.1 Hz to 1 kHz.
+    pub bode: Vec<BodePoint>,
+    /// Bode points of the loop with the delay (phase differs).
+    pub bode_with_delay: Vec<BodePoint>,
+}
+
+/// The preview of one axis's loop for `gains`, with `points` samples per
+/// curve.
+pub fn preview(
+    plant: &PlantParams,
+    gains: &Gains,
+    delay_ms: f64,
+    points: usize,
+) -> Result<Preview> {
+    plant.validate()?;
+    gains.validate()?;
+    check_delay(delay_ms)?;
+    let l = LoopModel::paper(plant, gains);
+    let open = l.open_loop();
+    let closed = open.unity_feedback()?;
+    let poles = closed.poles()?;
+    let stable = poles.iter().all(|p| p.re < 0.0);
+    let margins = margins(&open)?;
+    let margins_with_delay = if delay_ms == 0.0 {
+        margins
+    } else {
+        margins_with_delay(&open, delay_ms * 1e-3)?
+    };
+    let (step, step_curve) = if stable {
+        let info = step_metrics(&closed)?;
+        // Twice the settling time (or 0.5 s) shows the whole transient.
+        let horizon = info
+            .and_then(|i| i.settling_time_s)
+            .map_or(0.5, |t| (2.0 * t).clamp(0.02, 20.0));
+        let grid = TimeGrid::new(horizon, points.max(2));
+        let y = step_response(&closed, &grid)?;
+        let curve = (0..grid.len).map(|k| (grid.time(k), y[k])).collect();
+        (info, curve)
+    } else {
+        (None, Vec::new())
+    };
+    let freqs = log_space(0.1, 1000.0, points.max(2));
+    Ok(Preview {
+        gains: *gains,
+        stable,
+        margins,
+        margins_with_delay,
+        delay_ms,
+        step,
+        step_curve,
+        bode: bode(&open, 0.0, &freqs),
+        bode_with_delay: bode(&open, delay_ms * 1e-3, &freqs),
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn preview_agrees_with_the_full_analysis() {
+        let (p, g) = (PlantParams::PAPER, Gains::PAPER_TUNED);
+        let full = analyze(Axis::Yaw, &p, &g, 33.0).expect("analysis");
+        let pv = preview(&p, &g, 33.0, 200).expect("preview");
+        assert!(pv.stable);
+        assert_eq!(pv.margins, full.closed_loop.margins);
+        assert_eq!(pv.margins_with_delay, full.margins_with_delay);
+        assert_eq!(pv.step, full.closed_loop.step);
+        // The curve settles on 1 (unity feedback with an integrator).
+        let last = pv.step_curve.last().expect("curve").1;
+        assert!((last - 1.0).abs() < 0.02, "{last}");
+        // The Bode magnitude crosses 0 dB at the gain crossover.
+        let wc = pv.margins.gain_crossover_hz.expect("crossover");
+        let near = pv
+            .bode
+            .iter()
+            .min_by(|a, b| (a.freq_hz - wc).abs().total_cmp(&(b.freq_hz - wc).abs()))
+            .expect("points");
+        assert!(near.magnitude_db.abs() < 1.0, "{near:?}");
+        // The delay only moves the phase: 33 ms is 360 deg at 30.3 Hz.
+        let i = pv.bode.iter().position(|b| b.freq_hz > 30.0).expect("30 Hz");
+        let lag = pv.bode[i].phase_deg - pv.bode_with_delay[i].phase_deg;
+        assert!((lag - 360.0 * pv.bode[i].freq_hz * 0.033).abs() < 1e-6, "{lag}");
+        assert_eq!(pv.bode[i].magnitude_db, pv.bode_with_delay[i].magnitude_db);
+    }
+
+    #[test]
+    fn preview_of_an_unstable_loop_has_no_step() {
+        let g = Gains { kp: 1.0, ..Gains::PAPER_TUNED };
+        let pv = preview(&PlantParams::PAPER, &g, 0.0, 50).expect("preview");
+        assert!(!pv.stable);
+        assert!(pv.step.is_none() && pv.step_curve.is_empty());
+        assert_eq!(pv.bode.len(), 50);
+    }
 }
