@@ -18,7 +18,8 @@ pub enum Role {
 }
 
 impl Role {
-    fn name(self) -> &'static str {
+    /// The name Zenoh uses.
+    pub fn name(self) -> &'static str {
         match self {
             Role::Peer => "peer",
             Role::Client => "client",

@@ -4,6 +4,7 @@ mod analyze;
 mod bench;
 mod bus;
 mod config;
+mod dashboard;
 mod node;
 mod schema;
 mod simulate;
@@ -14,11 +15,21 @@ use clap::{Parser, Subcommand};
 
 /// Digital twin, analysis and tools for a two-axis gimbaled laser pointing
 /// system.
+///
+/// With no subcommand: a twin and its dashboard in one process.
 #[derive(Debug, Parser)]
-#[command(name = "laser", version, about, propagate_version = true)]
+#[command(
+    name = "laser",
+    version,
+    about,
+    propagate_version = true,
+    args_conflicts_with_subcommands = true
+)]
 struct Cli {
     #[command(subcommand)]
-    command: Command,
+    command: Option<Command>,
+    #[command(flatten)]
+    main: dashboard::MainArgs,
 }
 
 #[derive(Debug, Subcommand)]
@@ -30,6 +41,8 @@ enum Command {
     Simulate(simulate::Args),
     /// Run the twin of both axes in real time and publish it on the bus.
     Twin(node::Args),
+    /// The dashboard, for a twin anywhere on the bus.
+    Tui(dashboard::TuiArgs),
     /// Print the JSON Schemas of the bus payloads.
     Schema(schema::Args),
     /// Time the analysis and the simulation.
@@ -55,11 +68,13 @@ fn main() -> ExitCode {
         }
     };
     let result = match cli.command {
-        Command::Analyze(args) => analyze::run(&args),
-        Command::Simulate(args) => simulate::run(&args),
-        Command::Twin(args) => node::run(&args),
-        Command::Schema(args) => schema::run(&args),
-        Command::Bench(args) => bench::run(&args),
+        None => dashboard::run_main(&cli.main),
+        Some(Command::Tui(args)) => dashboard::run_tui(&args),
+        Some(Command::Analyze(args)) => analyze::run(&args),
+        Some(Command::Simulate(args)) => simulate::run(&args),
+        Some(Command::Twin(args)) => node::run(&args),
+        Some(Command::Schema(args)) => schema::run(&args),
+        Some(Command::Bench(args)) => bench::run(&args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

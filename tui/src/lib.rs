@@ -1,1 +1,17 @@
-//! Terminal dashboard for the laser twin (to come).
+//! Terminal dashboard of the laser twin, used over SSH: pixel error,
+//! stability margins, step and Bode plots, and live gain editing that goes
+//! to the twin over the bus.
+//!
+//! The state ([`app::App`]) is plain data changed by keys and bus events;
+//! panels borrow it to draw ([`ui`]); [`run`] ties a terminal and a Zenoh
+//! session to it.
+
+pub mod app;
+pub mod bus;
+pub mod editor;
+pub mod history;
+pub mod run;
+pub mod ui;
+
+pub use app::{Action, App, BusEvent};
+pub use run::{Options, run};

@@ -295,15 +295,25 @@ mod tests {
             .expect("points");
         assert!(near.magnitude_db.abs() < 1.0, "{near:?}");
         // The delay only moves the phase: 33 ms is 360 deg at 30.3 Hz.
-        let i = pv.bode.iter().position(|b| b.freq_hz > 30.0).expect("30 Hz");
+        let i = pv
+            .bode
+            .iter()
+            .position(|b| b.freq_hz > 30.0)
+            .expect("30 Hz");
         let lag = pv.bode[i].phase_deg - pv.bode_with_delay[i].phase_deg;
-        assert!((lag - 360.0 * pv.bode[i].freq_hz * 0.033).abs() < 1e-6, "{lag}");
+        assert!(
+            (lag - 360.0 * pv.bode[i].freq_hz * 0.033).abs() < 1e-6,
+            "{lag}"
+        );
         assert_eq!(pv.bode[i].magnitude_db, pv.bode_with_delay[i].magnitude_db);
     }
 
     #[test]
     fn preview_of_an_unstable_loop_has_no_step() {
-        let g = Gains { kp: 1.0, ..Gains::PAPER_TUNED };
+        let g = Gains {
+            kp: 1.0,
+            ..Gains::PAPER_TUNED
+        };
         let pv = preview(&PlantParams::PAPER, &g, 0.0, 50).expect("preview");
         assert!(!pv.stable);
         assert!(pv.step.is_none() && pv.step_curve.is_empty());

@@ -1,0 +1,94 @@
+//! Ring buffers of what the twin published, for the plots.
+
+use std::collections::VecDeque;
+
+use twin::bus::StateMsg;
+
+/// Longest window of history kept, s of sim time.
+pub const MAX_WINDOW_S: f64 = 60.0;
+
+/// One sample of both axes' pixel error.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ErrorSample {
+    /// Sim time, s.
+    pub t_s: f64,
+    /// Pixel error of yaw (x) and pitch (y), cm; `None` without a
+    /// measurement.
+    pub error_cm: [Option<f64>; 2],
+}
+
+/// The recent past: pixel errors over the window, and a trail of the dot.
+#[derive(Debug, Clone, Default)]
+pub struct History {
+    errors: VecDeque<ErrorSample>,
+    trail: VecDeque<(f64, [Option<f64>; 2])>,
+    window_s: f64,
+}
+
+/// How long the dot's trail is, s.
+const TRAIL_S: f64 = 0.4;
+
+impl History {
+    /// An empty history keeping `window_s` of errors.
+    #[must_use]
+    pub fn new(window_s: f64) -> Self {
+        Self {
+            window_s: window_s.clamp(0.5, MAX_WINDOW_S),
+            ..Self::default()
+        }
+    }
+
+    /// The window length, s.
+    #[must_use]
+    pub fn window_s(&self) -> f64 {
+        self.window_s
+    }
+
+    /// Adds a state; a time that goes backwards (a replay, a new twin)
+    /// starts the history again.
+    pub fn push(&mut self, s: &StateMsg) {
+        if self.errors.back().is_some_and(|e| s.t_s < e.t_s) {
+            self.errors.clear();
+            self.trail.clear();
+        }
+        self.errors.push_back(ErrorSample {
+            t_s: s.t_s,
+            error_cm: [s.yaw.error_cm, s.pitch.error_cm],
+        });
+        while self
+            .errors
+            .front()
+            .is_some_and(|e| e.t_s < s.t_s - self.window_s)
+        {
+            self.errors.pop_front();
+        }
+        self.trail
+            .push_back((s.t_s, [s.yaw.dot_cm, s.pitch.dot_cm]));
+        while self.trail.front().is_some_and(|p| p.0 < s.t_s - TRAIL_S) {
+            self.trail.pop_front();
+        }
+    }
+
+    /// The errors in the window, oldest first.
+    pub fn errors(&self) -> impl Iterator<Item = &ErrorSample> {
+        self.errors.iter()
+    }
+
+    /// The newest sim time, s.
+    #[must_use]
+    pub fn latest_t_s(&self) -> Option<f64> {
+        self.errors.back().map(|e| e.t_s)
+    }
+
+    /// Recent dot positions `(x_cm, y_cm)` where the dot was on the screen,
+    /// oldest first.
+    pub fn trail(&self) -> impl Iterator<Item = (f64, f64)> + '_ {
+        self.trail.iter().filter_map(|(_, p)| Some((p[0]?, p[1]?)))
+    }
+
+    /// Forgets everything.
+    pub fn clear(&mut self) {
+        self.errors.clear();
+        self.trail.clear();
+    }
+}

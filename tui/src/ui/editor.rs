@@ -1,0 +1,99 @@
+//! The gain editor: live and pending gains of one axis, and the predicted
+//! loop of the pending ones.
+
+use ratatui::buffer::Buffer;
+use ratatui::layout::Rect;
+use ratatui::text::{Line, Span};
+use ratatui::widgets::{Paragraph, Widget};
+
+use super::{Theme, gain, num};
+use crate::app::App;
+use crate::editor::{Field, Note};
+
+/// The editor panel.
+pub struct EditorPanel<'a>(pub &'a App);
+
+impl Widget for &EditorPanel<'_> {
+    fn render(self, area: Rect, buf: &mut Buffer) {
+        let app = self.0;
+        let t = Theme::of(app);
+        let e = &app.editor;
+        let axis = e.axis;
+        let live = app.live_gains(axis);
+        let pending = e.pending(axis, live);
+        let title = format!("gains: {axis}  (a: axis)");
+        let mut lines = vec![Line::from(Span::styled(
+            format!("  {:<4}{:>10}  {:>10}", "", "live", "edit"),
+            t.dim(),
+        ))];
+        for f in Field::ALL {
+            let selected = f == e.field;
+            let edit = match (&e.input, pending) {
+                (Some(text), _) if selected => format!("{text}_"),
+                (_, Some(p)) if Field::get(f, &p) != Field::get(f, &live) => gain(f.get(&p)),
+                _ => String::new(),
+            };
+            let marker = if selected { "> " } else { "  " };
+            let row = Line::from(vec![
+                Span::raw(marker),
+                Span::styled(
+                    format!("{:<4}", f.label()),
+                    if selected { t.selected() } else { t.dim() },
+                ),
+                Span::raw(format!("{:>10}  ", gain(f.get(&live)))),
+                Span::styled(format!("{edit:>10}"), t.pending()),
+            ]);
+            lines.push(row);
+        }
+        match (&app.previews[axis as usize], pending.is_some()) {
+            (Some(Ok(p)), true) => {
+                let stable = if p.stable { "" } else { "UNSTABLE " };
+                lines.push(Line::from(vec![
+                    Span::styled("edit ", t.pending()),
+                    Span::styled(stable, t.bad()),
+                    Span::raw(format!(
+                        "PM {}  GM {}",
+                        num(p.margins.phase_margin_deg, 1, "°"),
+                        num(p.margins.gain_margin_db, 2, "dB")
+                    )),
+                ]));
+                let step = p.step.as_ref();
+                let delayed = if p.delay_ms > 0.0 {
+                    format!(
+                        "  PMd {}",
+                        num(p.margins_with_delay.phase_margin_deg, 1, "°")
+                    )
+                } else {
+                    String::new()
+                };
+                lines.push(Line::from(format!(
+                    "     rise {}  OS {}{delayed}",
+                    num(step.and_then(|s| s.rise_time_s).map(|s| s * 1e3), 1, "ms"),
+                    num(step.map(|s| s.overshoot_pct), 1, "%"),
+                )));
+            }
+            (Some(Err(why)), true) => {
+                lines.push(Line::from(Span::styled(
+                    format!("edit: cannot analyse: {why}"),
+                    t.bad(),
+                )));
+                lines.push(Line::from(""));
+            }
+            _ => {
+                lines.push(Line::from(Span::styled(
+                    "+ - 1%   ] [ 10%   e type",
+                    t.dim(),
+                )));
+                lines.push(Line::from(Span::styled("Enter send   Esc cancel", t.dim())));
+            }
+        }
+        lines.push(match &e.note {
+            Some(Note::Refused(why)) => Line::from(Span::styled(why.clone(), t.bad())),
+            Some(Note::Info(what)) => Line::from(Span::styled(what.clone(), t.good())),
+            None => Line::from(""),
+        });
+        Paragraph::new(lines)
+            .block(t.block(&title))
+            .render(area, buf);
+    }
+}

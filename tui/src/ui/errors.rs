@@ -1,0 +1,107 @@
+//! Pixel error of yaw (x) and pitch (y) over a sliding window.
+
+use ratatui::buffer::Buffer;
+use ratatui::layout::{Constraint, Layout, Rect};
+use ratatui::text::{Line, Span};
+use ratatui::widgets::Widget;
+
+use super::plot::{Plot, Rule, Series};
+use super::{Theme, num};
+use crate::app::App;
+
+/// The error panel.
+pub struct ErrorPanel<'a>(pub &'a App);
+
+impl Widget for &ErrorPanel<'_> {
+    fn render(self, area: Rect, buf: &mut Buffer) {
+        let app = self.0;
+        let t = Theme::of(app);
+        let scale = if app.in_px {
+            1.0 / app.config().screen.cm_per_px()
+        } else {
+            1.0
+        };
+        let unit = if app.in_px { "px" } else { "cm" };
+        let window = app.history.window_s();
+        let title = format!("pixel error ({unit}), last {window:.0} s");
+        let block = t.block(&title);
+        let inner = block.inner(area);
+        block.render(area, buf);
+        if inner.height < 3 || inner.width < 12 {
+            return;
+        }
+        let [legend, body] =
+            Layout::vertical([Constraint::Length(1), Constraint::Min(0)]).areas(inner);
+        let now = app.state.as_ref();
+        let digits = if app.in_px { 2 } else { 4 };
+        Line::from(vec![
+            Span::styled("x (yaw) ", t.yaw()),
+            Span::raw(num(
+                now.and_then(|s| s.yaw.error_cm).map(|e| e * scale),
+                digits,
+                "",
+            )),
+            Span::raw("   "),
+            Span::styled("y (pitch) ", t.pitch()),
+            Span::raw(num(
+                now.and_then(|s| s.pitch.error_cm).map(|e| e * scale),
+                digits,
+                "",
+            )),
+        ])
+        .render(legend, buf);
+
+        let series: [Vec<(f64, f64)>; 2] = [0, 1].map(|i| {
+            app.history
+                .errors()
+                .filter_map(|e| Some((e.t_s, e.error_cm[i]? * scale)))
+                .collect()
+        });
+        let peak = series
+            .iter()
+            .flatten()
+            .map(|p| p.1.abs())
+            .fold(0.0, f64::max);
+        let floor = if app.in_px { 1.0 } else { 0.05 };
+        let y_max = (peak * 1.1).max(floor);
+        let t1 = app.history.latest_t_s().unwrap_or(window);
+        let labels = [
+            format!("{y_max:+.3}"),
+            "0".to_owned(),
+            format!("{:+.3}", -y_max),
+        ];
+        let label_w = labels.iter().map(String::len).max().unwrap_or(1) as u16 + 1;
+        let [axis, plot_area] =
+            Layout::horizontal([Constraint::Length(label_w), Constraint::Min(0)]).areas(body);
+        if body.height >= 3 {
+            let mid = axis.y + axis.height / 2;
+            buf.set_string(axis.x, axis.y, &labels[0], t.dim());
+            buf.set_string(axis.x, mid, &labels[1], t.dim());
+            buf.set_string(axis.x, axis.y + axis.height - 1, &labels[2], t.dim());
+        }
+        let plot = Plot {
+            series: vec![
+                Series {
+                    points: &series[0],
+                    style: t.yaw(),
+                    ascii: 'x',
+                },
+                Series {
+                    points: &series[1],
+                    style: t.pitch(),
+                    ascii: 'y',
+                },
+            ],
+            rules: vec![Rule {
+                vertical: false,
+                at: 0.0,
+                style: t.dim(),
+            }],
+            x: (t1 - window, t1),
+            y: (-y_max, y_max),
+            log_x: false,
+            ascii: t.ascii,
+        };
+        (&plot).render(plot_area, buf);
+    }
+}

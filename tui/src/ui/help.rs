@@ -1,0 +1,61 @@
+//! The keys.
+
+use ratatui::buffer::Buffer;
+use ratatui::layout::Rect;
+use ratatui::text::Line;
+use ratatui::widgets::{Clear, Paragraph, Widget};
+
+use super::Theme;
+use crate::app::App;
+
+/// The help overlay.
+pub struct HelpPanel<'a>(pub &'a App);
+
+/// The keys and what they do.
+pub const KEYS: &[(&str, &str)] = &[
+    ("a / y / p", "edit the other axis / yaw / pitch"),
+    ("Up Down j k", "pick a gain"),
+    ("+ -", "nudge the gain by 1 %"),
+    ("] [", "nudge the gain by 10 %"),
+    ("e", "type a value (Enter sends, Esc cancels)"),
+    ("Enter", "send the pending gains to the twin"),
+    ("Esc", "drop the pending gains"),
+    ("Left Right", "move the aim point in x (0.5 cm)"),
+    ("K J / PgUp PgDn", "move the aim point in y"),
+    ("c", "aim at the centre"),
+    ("s / S", "step the aim point +1 / -1 cm on the axis"),
+    ("Space", "pause / resume the twin"),
+    ("n", "advance a paused twin by 10 ms"),
+    ("r", "reset the twin to rest"),
+    ("u", "pixel error in cm or px"),
+    ("Tab 1 2", "overview / loop (step and Bode)"),
+    ("?", "this help (any key closes it)"),
+    ("q Ctrl-C", "quit"),
+];
+
+/// Where the overlay goes in `area`.
+#[must_use]
+pub fn area(area: Rect) -> Rect {
+    let w = area.width.min(62);
+    let h = area.height.min(KEYS.len() as u16 + 1);
+    Rect::new(
+        area.x + (area.width - w) / 2,
+        area.y + (area.height - h) / 2,
+        w,
+        h,
+    )
+}
+
+impl Widget for &HelpPanel<'_> {
+    fn render(self, area: Rect, buf: &mut Buffer) {
+        let t = Theme::of(self.0);
+        Clear.render(area, buf);
+        let lines: Vec<Line> = KEYS
+            .iter()
+            .map(|(k, what)| Line::from(format!("{k:>16}  {what}")))
+            .collect();
+        Paragraph::new(lines)
+            .block(t.block("keys"))
+            .render(area, buf);
+    }
+}

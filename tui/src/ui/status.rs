@@ -1,0 +1,72 @@
+//! The status line: twin alive, unit, mode, sim time and real-time factor,
+//! Zenoh role and peers, hardware, recording.
+
+use ratatui::buffer::Buffer;
+use ratatui::layout::Rect;
+use ratatui::text::{Line, Span};
+use ratatui::widgets::Widget;
+use twin::bus::Mode;
+
+use super::Theme;
+use crate::app::App;
+use crate::editor::Note;
+
+/// The status line.
+pub struct StatusLine<'a>(pub &'a App);
+
+impl Widget for &StatusLine<'_> {
+    fn render(self, area: Rect, buf: &mut Buffer) {
+        let app = self.0;
+        let t = Theme::of(app);
+        let sep = Span::styled(if t.ascii { " | " } else { " │ " }, t.dim());
+        let mut spans = Vec::new();
+        if app.twin_alive() {
+            spans.push(Span::styled(if t.ascii { "* " } else { "● " }, t.good()));
+            spans.push(Span::raw(format!("twin {}", app.unit)));
+            let mode = match app.mode() {
+                Some(Mode::Running) => "running",
+                Some(Mode::Paused) => "PAUSED",
+                None => "waiting",
+            };
+            spans.push(Span::raw(format!(" {mode}")));
+            if let Some(s) = &app.state {
+                spans.push(Span::raw(format!(" t={:.2}s", s.t_s)));
+            }
+            if let Some(r) = app.rtf {
+                spans.push(Span::raw(format!(" x{r:.2}")));
+            }
+        } else {
+            spans.push(Span::styled(if t.ascii { "o " } else { "○ " }, t.bad()));
+            spans.push(Span::styled(
+                format!("no twin on laser/{}", app.unit),
+                t.bad(),
+            ));
+        }
+        spans.push(sep.clone());
+        let (role, peers) = &app.zenoh;
+        let role = if role.is_empty() { "zenoh" } else { role };
+        spans.push(Span::raw(format!(
+            "{role} {peers} peer{}",
+            if *peers == 1 { "" } else { "s" }
+        )));
+        spans.push(sep.clone());
+        spans.push(if app.presence.bridge {
+            Span::styled("hw live", t.good())
+        } else {
+            Span::styled("hw none", t.dim())
+        });
+        spans.push(sep.clone());
+        spans.push(if app.presence.recorder {
+            Span::styled("REC", t.bad())
+        } else {
+            Span::styled("rec off", t.dim())
+        });
+        spans.push(sep);
+        match &app.status {
+            Some(Note::Refused(why)) => spans.push(Span::styled(why.clone(), t.bad())),
+            Some(Note::Info(what)) => spans.push(Span::raw(what.clone())),
+            None => spans.push(Span::styled("? keys", t.dim())),
+        }
+        Line::from(spans).render(area, buf);
+    }
+}
