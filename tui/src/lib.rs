@@ -9,6 +9,7 @@
 pub mod app;
 pub mod bus;
 pub mod editor;
+pub mod fixture;
 pub mod history;
 pub mod run;
 pub mod ui;

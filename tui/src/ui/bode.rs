@@ -63,14 +63,14 @@ impl Widget for &BodePanel<'_> {
         let mut spans = vec![Span::raw(format!(
             "GM {}  PM {}",
             gm(&p.margins),
-            pm(&p.margins)
+            pm(&p.margins, t)
         ))];
         if p.delay_ms > 0.0 {
             spans.push(Span::styled(
                 format!(
                     "  with {:.1} ms: PM {}",
                     p.delay_ms,
-                    pm(&p.margins_with_delay)
+                    pm(&p.margins_with_delay, t)
                 ),
                 t.dim(),
             ));
@@ -164,7 +164,7 @@ impl Widget for &BodePanel<'_> {
             ascii: t.ascii,
         };
         (&plot).render(ph_plot, buf);
-        buf.set_string(ph_lab.x, ph_lab.y, format!("{:.0}°", ph_y.1), t.dim());
+        buf.set_string(ph_lab.x, ph_lab.y, format!("{:.0}{}", ph_y.1, t.deg()), t.dim());
         buf.set_string(
             ph_lab.x,
             ph_lab.y + ph_lab.height.saturating_sub(1),

@@ -53,7 +53,7 @@ impl Widget for &EditorPanel<'_> {
                     Span::styled(stable, t.bad()),
                     Span::raw(format!(
                         "PM {}  GM {}",
-                        num(p.margins.phase_margin_deg, 1, "°"),
+                        num(p.margins.phase_margin_deg, 1, t.deg()),
                         num(p.margins.gain_margin_db, 2, "dB")
                     )),
                 ]));
@@ -61,7 +61,7 @@ impl Widget for &EditorPanel<'_> {
                 let delayed = if p.delay_ms > 0.0 {
                     format!(
                         "  PMd {}",
-                        num(p.margins_with_delay.phase_margin_deg, 1, "°")
+                        num(p.margins_with_delay.phase_margin_deg, 1, t.deg())
                     )
                 } else {
                     String::new()

@@ -22,10 +22,10 @@ pub fn gm(m: &Margins) -> String {
     }
 }
 
-/// `60.4 deg @ 14.7 Hz`.
-pub fn pm(m: &Margins) -> String {
+/// `60.4°@14.7Hz` (`60.4d@14.7Hz` in ASCII).
+pub fn pm(m: &Margins, t: Theme) -> String {
     match m.phase_margin_deg {
-        Some(deg) => format!("{deg:.1}°@{}", num(m.gain_crossover_hz, 1, "Hz")),
+        Some(deg) => format!("{deg:.1}{}@{}", t.deg(), num(m.gain_crossover_hz, 1, "Hz")),
         None => "inf".to_owned(),
     }
 }
@@ -34,7 +34,7 @@ fn ms(v: Option<f64>) -> String {
     num(v.map(|s| s * 1e3), 1, " ms")
 }
 
-fn column(a: Option<&Analysis>) -> [String; 8] {
+fn column(a: Option<&Analysis>, t: Theme) -> [String; 8] {
     let Some(a) = a else {
         return std::array::from_fn(|_| "-".to_owned());
     };
@@ -43,12 +43,12 @@ fn column(a: Option<&Analysis>) -> [String; 8] {
     [
         if c.stable { "yes".into() } else { "NO".into() },
         gm(&c.margins),
-        pm(&c.margins),
+        pm(&c.margins, t),
         ms(step.and_then(|s| s.rise_time_s)),
         ms(step.and_then(|s| s.settling_time_s)),
         num(step.map(|s| s.overshoot_pct), 1, " %"),
         gm(&a.margins_with_delay),
-        pm(&a.margins_with_delay),
+        pm(&a.margins_with_delay, t),
     ]
 }
 
@@ -57,8 +57,8 @@ impl Widget for &MarginsPanel<'_> {
         let app = self.0;
         let t = Theme::of(app);
         let title = format!("live loop (delay {:.2} ms)", app.delay_ms());
-        let yaw = column(app.analyses[0].as_ref());
-        let pitch = column(app.analyses[1].as_ref());
+        let yaw = column(app.analyses[0].as_ref(), t);
+        let pitch = column(app.analyses[1].as_ref(), t);
         let labels = [
             "stable",
             "GM",

@@ -109,6 +109,11 @@ impl Theme {
         Style::new().add_modifier(Modifier::REVERSED)
     }
 
+    /// The degree sign, or `d` in ASCII.
+    pub fn deg(self) -> &'static str {
+        if self.ascii { "d" } else { "°" }
+    }
+
     /// A bordered block with a title.
     pub fn block(self, title: &str) -> Block<'static> {
         let b = Block::bordered().title(format!(" {title} "));
@@ -123,7 +128,15 @@ impl Theme {
 /// A number with a unit, or a dash.
 pub fn num(v: Option<f64>, digits: usize, unit: &str) -> String {
     match v {
-        Some(v) if v.is_finite() => format!("{v:.digits$}{unit}"),
+        Some(v) if v.is_finite() => {
+            let text = format!("{v:.digits$}");
+            // No "-0.000": a value that rounds to zero is shown as zero.
+            let text = match text.strip_prefix('-') {
+                Some(rest) if rest.bytes().all(|b| b == b'0' || b == b'.') => rest.to_owned(),
+                _ => text,
+            };
+            format!("{text}{unit}")
+        }
         _ => "-".to_owned(),
     }
 }
@@ -197,3 +210,6 @@ fn overview_bottom(frame: &mut Frame, app: &App, area: Rect) {
     frame.render_widget(&MarginsPanel(app), margins);
     frame.render_widget(&EditorPanel(app), editor);
 }
+
+#[cfg(test)]
+mod tests;

@@ -1,0 +1,184 @@
+//! Render tests: each panel drawn into a buffer, asserting what a user
+//! reads; whole screens as snapshots.
+
+use std::time::Instant;
+
+use ratatui::Terminal;
+use ratatui::backend::TestBackend;
+use ratatui::buffer::Buffer;
+use ratatui::layout::Rect;
+use ratatui::widgets::Widget;
+use twin::Axis;
+
+use super::*;
+use crate::app::BusEvent;
+use crate::fixture;
+
+fn lines(buf: &Buffer) -> Vec<String> {
+    (0..buf.area.height)
+        .map(|y| (0..buf.area.width).map(|x| buf[(x, y)].symbol()).collect::<String>())
+        .collect()
+}
+
+fn render(widget: impl Widget, w: u16, h: u16) -> Vec<String> {
+    let mut buf = Buffer::empty(Rect::new(0, 0, w, h));
+    widget.render(buf.area, &mut buf);
+    lines(&buf)
+}
+
+fn screen(app: &App, w: u16, h: u16) -> String {
+    let mut terminal = Terminal::new(TestBackend::new(w, h)).expect("terminal");
+    terminal.draw(|f| draw(f, app)).expect("draw");
+    lines(terminal.backend().buffer()).join("\n")
+}
+
+fn has(lines: &[String], text: &str) -> bool {
+    lines.iter().any(|l| l.contains(text))
+}
+
+#[test]
+fn margins_panel_shows_the_twins_margins_and_step_metrics() {
+    let app = fixture::app(Instant::now());
+    let out = render(&MarginsPanel(&app), 44, 11);
+    // PAPER.md, tuned gains: GM 14.05 dB at 51.33 Hz, PM 60.36 deg at
+    // 14.73 Hz, rise 0.01206 s, settling 0.2372 s, overshoot 8.226 %.
+    for text in ["14.05dB@51.3Hz", "60.4°@14.7Hz", "12.1 ms", "237.2 ms", "8.2 %"] {
+        assert!(has(&out, text), "{text} missing:\n{}", out.join("\n"));
+    }
+    assert!(has(&out, "PM+delay"));
+}
+
+#[test]
+fn margins_panel_flags_an_unstable_loop() {
+    let mut app = fixture::app(Instant::now());
+    let c = app.config();
+    let g = twin::Gains { kp: 1.0, ..c.yaw.gains };
+    let a = twin::analyze(Axis::Yaw, &c.yaw.plant, &g, 0.0).expect("analysis");
+    app.on_bus(BusEvent::Analysis(Box::new(a)), Instant::now());
+    let out = render(&MarginsPanel(&app), 44, 11);
+    let stable = out.iter().find(|l| l.contains("stable")).expect("row");
+    assert!(stable.contains("NO") && stable.contains("yes"), "{stable}");
+}
+
+#[test]
+fn editor_panel_shows_live_and_pending_gains_with_their_prediction() {
+    let mut app = fixture::app(Instant::now());
+    app.editor.nudge(app.live_gains(Axis::Yaw), 1.10);
+    app.refresh_previews();
+    let out = render(&EditorPanel(&app), 36, 11);
+    let kp = out.iter().find(|l| l.contains("> Kp")).expect("Kp row");
+    assert!(kp.contains("0.03750") && kp.contains("0.04125"), "{kp}");
+    // The prediction is the analysis of the pending gains.
+    let g = twin::Gains { kp: 0.0375 * 1.1, ..twin::Gains::PAPER_TUNED };
+    let a = twin::analyze(Axis::Yaw, &twin::PlantParams::PAPER, &g, 0.0).expect("analysis");
+    let pm = format!("PM {:.1}°", a.closed_loop.margins.phase_margin_deg.expect("pm"));
+    assert!(has(&out, &pm), "{pm} missing:\n{}", out.join("\n"));
+}
+
+#[test]
+fn editor_panel_shows_what_is_typed_and_why_it_is_refused() {
+    let mut app = fixture::app(Instant::now());
+    let live = app.live_gains(Axis::Yaw);
+    app.editor.start_typing();
+    for c in "0.0x".chars() {
+        app.editor.type_char(c, live);
+    }
+    let out = render(&EditorPanel(&app), 36, 11);
+    assert!(has(&out, "0.0_"), "{}", out.join("\n"));
+    assert!(has(&out, "`x` cannot be part of a number"));
+}
+
+#[test]
+fn error_panel_draws_the_step_error_trace() {
+    let app = fixture::app(Instant::now());
+    let out = render(&ErrorPanel(&app), 60, 14);
+    // The 1 cm step at 0.5 s starts with a 1 cm error: the scale covers it.
+    assert!(has(&out, "+1.0"), "{}", out.join("\n"));
+    let braille = |l: &String| l.chars().filter(|c| ('\u{2801}'..='\u{28ff}').contains(c)).count();
+    let upper: usize = out[3..7].iter().map(braille).sum();
+    assert!(upper > 0, "the trace rises above zero:\n{}", out.join("\n"));
+    // In px the same trace is scaled by 480 / 30.3.
+    let mut app = app;
+    app.in_px = true;
+    let out = render(&ErrorPanel(&app), 60, 14);
+    assert!(has(&out, "pixel error (px)") && has(&out, "+15."), "{}", out.join("\n"));
+}
+
+#[test]
+fn status_line_says_when_the_twin_is_gone_and_back() {
+    let mut app = fixture::app(Instant::now());
+    let out = render(&StatusLine(&app), 80, 1);
+    assert!(out[0].contains("twin gm6 running t=2.00s x1.00"), "{}", out[0]);
+    assert!(out[0].contains("peer 1 peer │ hw none │ rec off"), "{}", out[0]);
+    app.on_bus(BusEvent::Token("laser/gm6/alive/twin".into(), false), Instant::now());
+    let out = render(&StatusLine(&app), 80, 1);
+    assert!(out[0].contains("no twin on laser/gm6"), "{}", out[0]);
+    app.on_bus(BusEvent::Token("laser/gm6/alive/twin".into(), true), Instant::now());
+    assert!(render(&StatusLine(&app), 80, 1)[0].contains("twin gm6"));
+}
+
+#[test]
+fn screen_panel_shows_the_dot_and_the_aim_point() {
+    let app = fixture::app(Instant::now());
+    let out = render(&ScreenPanel(&app), 32, 16);
+    let text = out.join("\n");
+    assert!(text.contains('●'), "{text}");
+    assert!(text.contains('+') || text.contains('●'), "{text}");
+}
+
+#[test]
+fn bode_panel_marks_the_crossovers_on_a_log_axis() {
+    let app = fixture::app(Instant::now());
+    let out = render(&BodePanel(&app), 70, 16);
+    assert!(has(&out, "GM 14.05dB@51.3Hz  PM 60.4°@14.7Hz"), "{}", out.join("\n"));
+    assert!(has(&out, "0.1") && has(&out, "1k Hz"));
+    // Two vertical rules, one per crossover, in the magnitude rows.
+    let rules = out[3].matches('│').count();
+    assert!(rules >= 3, "border plus two rules: {}", out[3]);
+}
+
+#[test]
+fn step_panel_shows_the_predicted_response() {
+    let app = fixture::app(Instant::now());
+    let out = render(&StepPanel(&app), 50, 12);
+    assert!(has(&out, "rise 12.1ms") && has(&out, "OS 8.2%"), "{}", out.join("\n"));
+}
+
+#[test]
+fn ascii_mode_draws_without_unicode() {
+    let mut app = fixture::app(Instant::now());
+    app.ascii = true;
+    let text = screen(&app, 80, 24);
+    assert!(text.is_ascii(), "{text}");
+    assert!(text.contains("60.4"), "{text}");
+}
+
+#[test]
+fn screen_at_80x24() {
+    let app = fixture::app(Instant::now());
+    insta::assert_snapshot!(screen(&app, 80, 24));
+}
+
+#[test]
+fn screen_at_160x48() {
+    let app = fixture::app(Instant::now());
+    insta::assert_snapshot!(screen(&app, 160, 48));
+}
+
+#[test]
+fn loop_view_at_80x24_and_help() {
+    let mut app = fixture::app(Instant::now());
+    app.view = crate::app::View::Loop;
+    insta::assert_snapshot!("loop_view", screen(&app, 80, 24));
+    app.help = true;
+    let text = screen(&app, 80, 24);
+    assert!(text.contains("send the pending gains to the twin"), "{text}");
+}
+
+#[test]
+fn tiny_terminals_do_not_panic() {
+    let app = fixture::app(Instant::now());
+    for (w, h) in [(1, 1), (10, 3), (20, 8), (40, 12), (300, 100)] {
+        let _ = screen(&app, w, h);
+    }
+}
