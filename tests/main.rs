@@ -4,4 +4,5 @@ mod analyze_cli;
 mod bus;
 mod python_control;
 mod support;
+mod tui_pty;
 mod twin_bus;
