@@ -24,22 +24,38 @@ pub struct Args {
 /// One measured figure.
 #[derive(Debug, Clone, Serialize)]
 pub struct Figure {
-    /// What was timed.
+    /// What was measured.
     pub name: &'static str,
-    /// Median time of one run, microseconds.
-    pub median_us: f64,
-    /// Fastest round's time of one run, microseconds.
-    pub min_us: f64,
-    /// Runs per round.
+    /// Median over the rounds (time of one run, or the measured rate).
+    pub median: f64,
+    /// Best round: the fastest time, or the lowest rate.
+    pub min: f64,
+    /// Unit of `median`, `min` and `target`: `us` or `KB/s`.
+    pub unit: &'static str,
+    /// Runs per round (1 for rates).
     pub batch: usize,
-    /// The target, microseconds (100 us per plant step is real time at
+    /// The target, an upper bound (100 us per plant step is real time at
     /// 10 kHz).
-    pub target_us: f64,
+    pub target: f64,
+}
+
+impl Figure {
+    /// A timing, in microseconds.
+    pub fn us(name: &'static str, (median, min, batch): (f64, f64, usize), target: f64) -> Self {
+        Self {
+            name,
+            median,
+            min,
+            unit: "us",
+            batch,
+            target,
+        }
+    }
 }
 
 /// Times `f`: a batch size that makes a round last about 20 ms, then
 /// `rounds` rounds; returns (median, min) per run.
-fn time_it(rounds: usize, mut f: impl FnMut()) -> (f64, f64, usize) {
+pub fn time_it(rounds: usize, mut f: impl FnMut()) -> (f64, f64, usize) {
     let start = Instant::now();
     let mut calib = 0usize;
     while start.elapsed() < Duration::from_millis(20) || calib < 3 {
@@ -67,7 +83,7 @@ pub fn run(args: &Args) -> Result<()> {
     // Fail early (and clearly) if the analysis itself fails.
     twin::analyze(Axis::Yaw, &plant, &gains, 33.0)?;
     let mut figures = Vec::new();
-    let (median, min, batch) = time_it(args.rounds, || {
+    let timed = time_it(args.rounds, || {
         let _ = black_box(twin::analyze(
             Axis::Yaw,
             black_box(&plant),
@@ -75,99 +91,85 @@ pub fn run(args: &Args) -> Result<()> {
             33.0,
         ));
     });
-    figures.push(Figure {
-        name: "analyze: full analysis of one axis (33 ms delay)",
-        median_us: median,
-        min_us: min,
-        batch,
-        target_us: 200.0,
-    });
-    let (median, min, batch) = time_it(args.rounds, || {
+    figures.push(Figure::us(
+        "analyze: full analysis of one axis (33 ms delay)",
+        timed,
+        200.0,
+    ));
+    let timed = time_it(args.rounds, || {
         let _ = black_box(twin::loop_margins(
             black_box(&plant),
             black_box(&gains),
             0.0,
         ));
     });
-    figures.push(Figure {
-        name: "margins: gain and phase margins of one loop",
-        median_us: median,
-        min_us: min,
-        batch,
-        target_us: 20.0,
-    });
-    let (median, min, batch) = time_it(args.rounds, || {
+    figures.push(Figure::us(
+        "margins: gain and phase margins of one loop",
+        timed,
+        20.0,
+    ));
+    let timed = time_it(args.rounds, || {
         let _ = black_box(twin::loop_margins(
             black_box(&plant),
             black_box(&gains),
             33.0,
         ));
     });
-    figures.push(Figure {
-        name: "margins: with and without a 33 ms delay",
-        median_us: median,
-        min_us: min,
-        batch,
-        target_us: 20.0,
-    });
+    figures.push(Figure::us(
+        "margins: with and without a 33 ms delay",
+        timed,
+        20.0,
+    ));
 
     let mut sim = twin::sim::Sim::new(&twin::Config::default())?;
     sim.set_aim(Axis::Yaw, 16.0)?;
-    let (median, min, batch) = time_it(args.rounds, || sim.step());
-    figures.push(Figure {
-        name: "simulate: one 10 kHz plant step of both axes",
-        median_us: median,
-        min_us: min,
-        batch,
-        target_us: 100.0,
-    });
+    let timed = time_it(args.rounds, || sim.step());
+    figures.push(Figure::us(
+        "simulate: one 10 kHz plant step of both axes",
+        timed,
+        100.0,
+    ));
 
     let state = twin::bus::StateMsg::new(0, twin::bus::Mode::Running, &sim.state());
-    let (median, min, batch) = time_it(args.rounds, || {
+    let timed = time_it(args.rounds, || {
         let _ = black_box(serde_json::to_vec(black_box(&state)));
     });
-    figures.push(Figure {
-        name: "twin: encode one state message as JSON",
-        median_us: median,
-        min_us: min,
-        batch,
-        target_us: 50.0,
-    });
+    figures.push(Figure::us(
+        "twin: encode one state message as JSON",
+        timed,
+        50.0,
+    ));
 
     let (tx, rx) = std::sync::mpsc::sync_channel(16);
     let mut sim = twin::sim::Sim::new(&twin::Config::default())?;
     sim.set_aim(Axis::Yaw, 16.0)?;
     let mut engine = Engine::new(sim, 1000.0, twin::bus::Mode::Running, Duration::ZERO, tx);
     let mut now = Duration::ZERO;
-    let (median, min, batch) = time_it(args.rounds, || {
+    let timed = time_it(args.rounds, || {
         now += Duration::from_millis(1);
         engine.advance(now);
         while rx.try_recv().is_ok() {}
     });
-    figures.push(Figure {
-        name: "twin loop: 1 ms of both axes and a state message",
-        median_us: median,
-        min_us: min,
-        batch,
-        target_us: 1000.0,
-    });
+    figures.push(Figure::us(
+        "twin loop: 1 ms of both axes and a state message",
+        timed,
+        1000.0,
+    ));
+
+    figures.extend(crate::bench_tui::figures(args.rounds)?);
 
     if args.json {
         println!("{}", serde_json::to_string_pretty(&figures)?);
     } else {
         println!(
-            "{:<52} {:>12} {:>12} {:>10}",
-            "figure", "median (us)", "min (us)", "target"
+            "{:<56} {:>10} {:>10} {:>12}",
+            "figure", "median", "best", "target"
         );
         for f in &figures {
-            let mark = if f.median_us <= f.target_us {
-                "ok"
-            } else {
-                "OVER"
-            };
+            let mark = if f.median <= f.target { "ok" } else { "OVER" };
             println!(
-                "{:<52} {:>12.2} {:>12.2} {:>7.0} {mark}",
-                f.name, f.median_us, f.min_us, f.target_us
+                "{:<56} {:>10.2} {:>10.2} {:>7.0} {:<4} {mark}",
+                f.name, f.median, f.min, f.target, f.unit
             );
         }
     }

@@ -4,5 +4,6 @@ mod analyze_cli;
 mod bus;
 mod python_control;
 mod support;
+mod tui_bus;
 mod tui_pty;
 mod twin_bus;

@@ -26,7 +26,12 @@ impl Pty {
     /// terminal's modes after it.
     fn start(name: &str) -> Self {
         let pair = native_pty_system()
-            .openpty(PtySize { rows: ROWS, cols: COLS, pixel_width: 0, pixel_height: 0 })
+            .openpty(PtySize {
+                rows: ROWS,
+                cols: COLS,
+                pixel_width: 0,
+                pixel_height: 0,
+            })
             .expect("a pseudo-terminal");
         let laser = env!("CARGO_BIN_EXE_laser");
         let unit = unique_unit(name);
@@ -57,7 +62,12 @@ impl Pty {
                 r.lock().expect("raw").extend_from_slice(&buf[..n]);
             }
         });
-        Self { screen, raw, writer, child }
+        Self {
+            screen,
+            raw,
+            writer,
+            child,
+        }
     }
 
     fn contents(&self) -> String {
@@ -72,7 +82,10 @@ impl Pty {
             if f(&text) {
                 return text;
             }
-            assert!(Instant::now() < deadline, "waited for {what}; the screen:\n{text}");
+            assert!(
+                Instant::now() < deadline,
+                "waited for {what}; the screen:\n{text}"
+            );
             std::thread::sleep(Duration::from_millis(50));
         }
     }
@@ -106,7 +119,10 @@ impl Drop for Pty {
 }
 
 fn pm_text(kp: f64) -> String {
-    let g = Gains { kp, ..Gains::PAPER_TUNED };
+    let g = Gains {
+        kp,
+        ..Gains::PAPER_TUNED
+    };
     let a = twin::analyze(Axis::Yaw, &PlantParams::PAPER, &g, 0.0).expect("analysis");
     let m = a.closed_loop.margins;
     format!(
@@ -121,9 +137,15 @@ fn pm_text(kp: f64) -> String {
 fn assert_restored(pty: &Pty, after: &str) {
     assert!(after.starts_with("EXIT=0"), "{after}");
     let modes = after.replace('\n', " ");
-    assert!(modes.contains(" icanon") && modes.contains(" echo"), "raw mode left on: {modes}");
+    assert!(
+        modes.contains(" icanon") && modes.contains(" echo"),
+        "raw mode left on: {modes}"
+    );
     let screen = pty.screen.lock().expect("screen");
-    assert!(!screen.screen().alternate_screen(), "still on the alternate screen");
+    assert!(
+        !screen.screen().alternate_screen(),
+        "still on the alternate screen"
+    );
     assert!(!screen.screen().hide_cursor(), "cursor left hidden");
 }
 
@@ -133,13 +155,16 @@ fn editing_yaw_kp_shows_the_new_phase_margin_and_quit_restores_the_terminal() {
     let before = pm_text(0.0375);
     let after = pm_text(0.0375 * 1.1);
     assert_ne!(before, after);
-    pty.wait_for("the tuned phase margin", |s| s.contains(&before) && s.contains("twin "));
+    pty.wait_for("the tuned phase margin", |s| {
+        s.contains(&before) && s.contains("twin ")
+    });
     // `]` nudges Kp by 10 %; the panel previews it before it is sent.
     pty.send(b"]");
     pty.wait_for("the pending Kp", |s| s.contains("0.04125"));
     pty.send(b"\r");
     let screen = pty.wait_for("the new phase margin from the twin", |s| {
-        s.lines().any(|l| l.contains("PM ") && l.contains(&after) && l.contains(&before))
+        s.lines()
+            .any(|l| l.contains("PM ") && l.contains(&after) && l.contains(&before))
     });
     assert!(screen.contains("yaw gains accepted"), "{screen}");
     pty.send(b"q");
@@ -161,5 +186,8 @@ fn without_a_terminal_laser_says_so_and_fails() {
     let out = crate::support::laser(&["--no-multicast-scouting", "-l", "tcp/127.0.0.1:0"]);
     assert!(!out.status.success());
     let err = String::from_utf8_lossy(&out.stderr);
-    assert!(err.contains("needs a terminal") && err.contains("laser twin"), "{err}");
+    assert!(
+        err.contains("needs a terminal") && err.contains("laser twin"),
+        "{err}"
+    );
 }

@@ -120,6 +120,8 @@ pub struct App {
     pub last_state_at: Option<Instant>,
     /// The last thing the bus said that the user should see.
     pub status: Option<Note>,
+    /// The aim point being typed (`g`), as `x y` in cm.
+    pub aim_input: Option<String>,
     /// Something changed since the last draw.
     pub dirty: bool,
     /// The user asked to quit.
@@ -149,6 +151,7 @@ impl App {
             rtf_mark: None,
             last_state_at: None,
             status: None,
+            aim_input: None,
             dirty: true,
             quit: false,
         }
@@ -318,6 +321,72 @@ impl App {
         }))
     }
 
+    /// Reads `x y` (or `x,y`) in cm, both on the screen.
+    pub fn parse_aim(&self, text: &str) -> Result<AimPoint, String> {
+        let size = self.config().screen.size_cm;
+        let parts: Vec<&str> = text
+            .split(|c: char| c == ',' || c.is_whitespace())
+            .filter(|p| !p.is_empty())
+            .collect();
+        let [x, y] = parts.as_slice() else {
+            return Err(format!("`{text}`: type two numbers, x and y in cm"));
+        };
+        let read = |name: &str, v: &str| -> Result<f64, String> {
+            let v: f64 = v
+                .parse()
+                .map_err(|_| format!("{name} = `{v}` is not a number"))?;
+            if (0.0..=size).contains(&v) {
+                Ok(v)
+            } else {
+                Err(format!(
+                    "{name} = {v}: must be on the screen (0 to {size} cm)"
+                ))
+            }
+        };
+        Ok(AimPoint {
+            x_cm: read("x", x)?,
+            y_cm: read("y", y)?,
+        })
+    }
+
+    fn aim_key(&mut self, key: KeyEvent) -> Option<Action> {
+        let input = self.aim_input.get_or_insert_with(String::new);
+        match key.code {
+            KeyCode::Esc => {
+                self.aim_input = None;
+                self.status = None;
+                return None;
+            }
+            KeyCode::Enter => {
+                let text = input.clone();
+                return match self.parse_aim(&text) {
+                    Ok(p) => {
+                        self.aim_input = None;
+                        self.status = None;
+                        Some(Action::SendAim(p))
+                    }
+                    Err(why) => {
+                        self.status = Some(Note::Refused(why));
+                        None
+                    }
+                };
+            }
+            KeyCode::Backspace => {
+                input.pop();
+            }
+            KeyCode::Char(c) if c.is_ascii_digit() || matches!(c, '.' | ' ' | ',' | '-') => {
+                input.push(c);
+            }
+            _ => {}
+        }
+        let shown = format!(
+            "aim at x y (cm): {}_",
+            self.aim_input.as_deref().unwrap_or("")
+        );
+        self.status = Some(Note::Info(shown));
+        None
+    }
+
     /// What a key does.
     pub fn handle_key(&mut self, key: KeyEvent) -> Option<Action> {
         if key.kind == KeyEventKind::Release {
@@ -331,6 +400,9 @@ impl App {
         }
         let axis = self.editor.axis;
         let live = self.live_gains(axis);
+        if self.aim_input.is_some() {
+            return self.aim_key(key);
+        }
         if self.editor.input.is_some() {
             let action = match key.code {
                 KeyCode::Enter => self
@@ -445,6 +517,11 @@ impl App {
                     y_cm: centre,
                 }))
             }
+            KeyCode::Char('g') => {
+                self.aim_input = Some(String::new());
+                self.status = Some(Note::Info("aim at x y (cm): ".into()));
+                None
+            }
             KeyCode::Char('s') => Some(Action::SendStep(axis, STEP_CM)),
             KeyCode::Char('S') => Some(Action::SendStep(axis, -STEP_CM)),
             KeyCode::Char(' ') => Some(Action::Run(
@@ -485,12 +562,21 @@ mod tests {
     #[test]
     fn typing_a_gain_and_enter_sends_it_to_the_twin() {
         let mut app = fixture::app(Instant::now());
-        assert!(type_keys(&mut app, "e0.05").is_empty(), "nothing sent while typing");
+        assert!(
+            type_keys(&mut app, "e0.05").is_empty(),
+            "nothing sent while typing"
+        );
         let sent = app.handle_key(key(KeyCode::Enter));
-        let expected = Gains { kp: 0.05, ..Gains::PAPER_TUNED };
+        let expected = Gains {
+            kp: 0.05,
+            ..Gains::PAPER_TUNED
+        };
         assert_eq!(sent, Some(Action::SendGains(Axis::Yaw, expected)));
         // The preview follows what was typed.
-        let p = app.previews[0].as_ref().and_then(|p| p.as_ref().ok()).expect("preview");
+        let p = app.previews[0]
+            .as_ref()
+            .and_then(|p| p.as_ref().ok())
+            .expect("preview");
         assert_eq!(p.gains, expected);
     }
 
@@ -526,11 +612,22 @@ mod tests {
         let Some(Action::SendGains(axis, g)) = app.handle_key(key(KeyCode::Enter)) else {
             panic!("gains sent");
         };
-        app.on_bus(BusEvent::Reply(Asked::Gains(axis), Err("kp = 9: too much".into())), Instant::now());
-        assert_eq!(app.editor.note, Some(Note::Refused("refused by the twin: kp = 9: too much".into())));
+        app.on_bus(
+            BusEvent::Reply(Asked::Gains(axis), Err("kp = 9: too much".into())),
+            Instant::now(),
+        );
+        assert_eq!(
+            app.editor.note,
+            Some(Note::Refused(
+                "refused by the twin: kp = 9: too much".into()
+            ))
+        );
         assert_eq!(app.live_gains(axis), Gains::PAPER_TUNED, "nothing changed");
         let reply = serde_json::json!({"ok": true, "axis": "yaw", "gains": g});
-        app.on_bus(BusEvent::Reply(Asked::Gains(axis), Ok(reply)), Instant::now());
+        app.on_bus(
+            BusEvent::Reply(Asked::Gains(axis), Ok(reply)),
+            Instant::now(),
+        );
         assert_eq!(app.live_gains(axis), g);
         assert_eq!(app.editor.pending(axis, g), None);
     }
@@ -540,9 +637,15 @@ mod tests {
         let mut app = fixture::app(Instant::now());
         let mut config = fixture::paper();
         config.pitch.gains.kp = 0.02;
-        app.on_bus(BusEvent::Info(Box::new(fixture::info(&config, 2.0))), Instant::now());
+        app.on_bus(
+            BusEvent::Info(Box::new(fixture::info(&config, 2.0))),
+            Instant::now(),
+        );
         assert_eq!(app.live_gains(Axis::Pitch).kp, 0.02);
-        let p = app.previews[1].as_ref().and_then(|p| p.as_ref().ok()).expect("preview");
+        let p = app.previews[1]
+            .as_ref()
+            .and_then(|p| p.as_ref().ok())
+            .expect("preview");
         assert_eq!(p.gains.kp, 0.02, "the preview is of the new live gains");
     }
 
@@ -552,10 +655,16 @@ mod tests {
         let a = app.aim();
         assert_eq!(
             app.handle_key(key(KeyCode::Right)),
-            Some(Action::SendAim(AimPoint { x_cm: a.x_cm + AIM_STEP_CM, y_cm: a.y_cm }))
+            Some(Action::SendAim(AimPoint {
+                x_cm: a.x_cm + AIM_STEP_CM,
+                y_cm: a.y_cm
+            }))
         );
         type_keys(&mut app, "p");
-        assert_eq!(type_keys(&mut app, "S"), vec![Action::SendStep(Axis::Pitch, -STEP_CM)]);
+        assert_eq!(
+            type_keys(&mut app, "S"),
+            vec![Action::SendStep(Axis::Pitch, -STEP_CM)]
+        );
         assert_eq!(
             type_keys(&mut app, " "),
             vec![Action::Run(RunAction::Pause, None)]
@@ -567,7 +676,37 @@ mod tests {
         }
         assert_eq!(
             far.handle_key(key(KeyCode::Right)),
-            Some(Action::SendAim(AimPoint { x_cm: 30.3, y_cm: a.y_cm }))
+            Some(Action::SendAim(AimPoint {
+                x_cm: 30.3,
+                y_cm: a.y_cm
+            }))
+        );
+    }
+
+    #[test]
+    fn typed_coordinates_move_the_aim_point_and_bad_ones_are_refused() {
+        let mut app = fixture::app(Instant::now());
+        assert!(type_keys(&mut app, "g20 10.5").is_empty());
+        assert_eq!(
+            app.handle_key(key(KeyCode::Enter)),
+            Some(Action::SendAim(AimPoint {
+                x_cm: 20.0,
+                y_cm: 10.5
+            }))
+        );
+        type_keys(&mut app, "g40 1");
+        assert_eq!(app.handle_key(key(KeyCode::Enter)), None);
+        assert!(
+            matches!(&app.status, Some(Note::Refused(m)) if m.contains("x = 40")),
+            "{:?}",
+            app.status
+        );
+        app.handle_key(key(KeyCode::Esc));
+        type_keys(&mut app, "g5");
+        assert_eq!(
+            app.handle_key(key(KeyCode::Enter)),
+            None,
+            "one number is not a point"
         );
     }
 

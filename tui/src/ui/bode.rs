@@ -164,7 +164,12 @@ impl Widget for &BodePanel<'_> {
             ascii: t.ascii,
         };
         (&plot).render(ph_plot, buf);
-        buf.set_string(ph_lab.x, ph_lab.y, format!("{:.0}{}", ph_y.1, t.deg()), t.dim());
+        buf.set_string(
+            ph_lab.x,
+            ph_lab.y,
+            format!("{:.0}{}", ph_y.1, t.deg()),
+            t.dim(),
+        );
         buf.set_string(
             ph_lab.x,
             ph_lab.y + ph_lab.height.saturating_sub(1),

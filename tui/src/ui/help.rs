@@ -23,6 +23,7 @@ pub const KEYS: &[(&str, &str)] = &[
     ("Left Right", "move the aim point in x (0.5 cm)"),
     ("K J / PgUp PgDn", "move the aim point in y"),
     ("c", "aim at the centre"),
+    ("g", "type the aim point, x y in cm"),
     ("s / S", "step the aim point +1 / -1 cm on the axis"),
     ("Space", "pause / resume the twin"),
     ("n", "advance a paused twin by 10 ms"),
@@ -37,7 +38,7 @@ pub const KEYS: &[(&str, &str)] = &[
 #[must_use]
 pub fn area(area: Rect) -> Rect {
     let w = area.width.min(62);
-    let h = area.height.min(KEYS.len() as u16 + 1);
+    let h = area.height.min(KEYS.len() as u16 + 2);
     Rect::new(
         area.x + (area.width - w) / 2,
         area.y + (area.height - h) / 2,

@@ -16,7 +16,11 @@ use crate::fixture;
 
 fn lines(buf: &Buffer) -> Vec<String> {
     (0..buf.area.height)
-        .map(|y| (0..buf.area.width).map(|x| buf[(x, y)].symbol()).collect::<String>())
+        .map(|y| {
+            (0..buf.area.width)
+                .map(|x| buf[(x, y)].symbol())
+                .collect::<String>()
+        })
         .collect()
 }
 
@@ -42,7 +46,13 @@ fn margins_panel_shows_the_twins_margins_and_step_metrics() {
     let out = render(&MarginsPanel(&app), 44, 11);
     // PAPER.md, tuned gains: GM 14.05 dB at 51.33 Hz, PM 60.36 deg at
     // 14.73 Hz, rise 0.01206 s, settling 0.2372 s, overshoot 8.226 %.
-    for text in ["14.05dB@51.3Hz", "60.4°@14.7Hz", "12.1 ms", "237.2 ms", "8.2 %"] {
+    for text in [
+        "14.05dB@51.3Hz",
+        "60.4°@14.7Hz",
+        "12.1 ms",
+        "237.2 ms",
+        "8.2 %",
+    ] {
         assert!(has(&out, text), "{text} missing:\n{}", out.join("\n"));
     }
     assert!(has(&out, "PM+delay"));
@@ -52,7 +62,10 @@ fn margins_panel_shows_the_twins_margins_and_step_metrics() {
 fn margins_panel_flags_an_unstable_loop() {
     let mut app = fixture::app(Instant::now());
     let c = app.config();
-    let g = twin::Gains { kp: 1.0, ..c.yaw.gains };
+    let g = twin::Gains {
+        kp: 1.0,
+        ..c.yaw.gains
+    };
     let a = twin::analyze(Axis::Yaw, &c.yaw.plant, &g, 0.0).expect("analysis");
     app.on_bus(BusEvent::Analysis(Box::new(a)), Instant::now());
     let out = render(&MarginsPanel(&app), 44, 11);
@@ -69,9 +82,15 @@ fn editor_panel_shows_live_and_pending_gains_with_their_prediction() {
     let kp = out.iter().find(|l| l.contains("> Kp")).expect("Kp row");
     assert!(kp.contains("0.03750") && kp.contains("0.04125"), "{kp}");
     // The prediction is the analysis of the pending gains.
-    let g = twin::Gains { kp: 0.0375 * 1.1, ..twin::Gains::PAPER_TUNED };
+    let g = twin::Gains {
+        kp: 0.0375 * 1.1,
+        ..twin::Gains::PAPER_TUNED
+    };
     let a = twin::analyze(Axis::Yaw, &twin::PlantParams::PAPER, &g, 0.0).expect("analysis");
-    let pm = format!("PM {:.1}°", a.closed_loop.margins.phase_margin_deg.expect("pm"));
+    let pm = format!(
+        "PM {:.1}°",
+        a.closed_loop.margins.phase_margin_deg.expect("pm")
+    );
     assert!(has(&out, &pm), "{pm} missing:\n{}", out.join("\n"));
 }
 
@@ -94,26 +113,48 @@ fn error_panel_draws_the_step_error_trace() {
     let out = render(&ErrorPanel(&app), 60, 14);
     // The 1 cm step at 0.5 s starts with a 1 cm error: the scale covers it.
     assert!(has(&out, "+1.0"), "{}", out.join("\n"));
-    let braille = |l: &String| l.chars().filter(|c| ('\u{2801}'..='\u{28ff}').contains(c)).count();
+    let braille = |l: &String| {
+        l.chars()
+            .filter(|c| ('\u{2801}'..='\u{28ff}').contains(c))
+            .count()
+    };
     let upper: usize = out[3..7].iter().map(braille).sum();
     assert!(upper > 0, "the trace rises above zero:\n{}", out.join("\n"));
     // In px the same trace is scaled by 480 / 30.3.
     let mut app = app;
     app.in_px = true;
     let out = render(&ErrorPanel(&app), 60, 14);
-    assert!(has(&out, "pixel error (px)") && has(&out, "+15."), "{}", out.join("\n"));
+    assert!(
+        has(&out, "pixel error (px)") && has(&out, "+15."),
+        "{}",
+        out.join("\n")
+    );
 }
 
 #[test]
 fn status_line_says_when_the_twin_is_gone_and_back() {
     let mut app = fixture::app(Instant::now());
     let out = render(&StatusLine(&app), 80, 1);
-    assert!(out[0].contains("twin gm6 running t=2.00s x1.00"), "{}", out[0]);
-    assert!(out[0].contains("peer 1 peer │ hw none │ rec off"), "{}", out[0]);
-    app.on_bus(BusEvent::Token("laser/gm6/alive/twin".into(), false), Instant::now());
+    assert!(
+        out[0].contains("twin gm6 running t=2.00s x1.00"),
+        "{}",
+        out[0]
+    );
+    assert!(
+        out[0].contains("peer 1 peer │ hw none │ rec off"),
+        "{}",
+        out[0]
+    );
+    app.on_bus(
+        BusEvent::Token("laser/gm6/alive/twin".into(), false),
+        Instant::now(),
+    );
     let out = render(&StatusLine(&app), 80, 1);
     assert!(out[0].contains("no twin on laser/gm6"), "{}", out[0]);
-    app.on_bus(BusEvent::Token("laser/gm6/alive/twin".into(), true), Instant::now());
+    app.on_bus(
+        BusEvent::Token("laser/gm6/alive/twin".into(), true),
+        Instant::now(),
+    );
     assert!(render(&StatusLine(&app), 80, 1)[0].contains("twin gm6"));
 }
 
@@ -130,7 +171,11 @@ fn screen_panel_shows_the_dot_and_the_aim_point() {
 fn bode_panel_marks_the_crossovers_on_a_log_axis() {
     let app = fixture::app(Instant::now());
     let out = render(&BodePanel(&app), 70, 16);
-    assert!(has(&out, "GM 14.05dB@51.3Hz  PM 60.4°@14.7Hz"), "{}", out.join("\n"));
+    assert!(
+        has(&out, "GM 14.05dB@51.3Hz  PM 60.4°@14.7Hz"),
+        "{}",
+        out.join("\n")
+    );
     assert!(has(&out, "0.1") && has(&out, "1k Hz"));
     // Two vertical rules, one per crossover, in the magnitude rows.
     let rules = out[3].matches('│').count();
@@ -141,7 +186,11 @@ fn bode_panel_marks_the_crossovers_on_a_log_axis() {
 fn step_panel_shows_the_predicted_response() {
     let app = fixture::app(Instant::now());
     let out = render(&StepPanel(&app), 50, 12);
-    assert!(has(&out, "rise 12.1ms") && has(&out, "OS 8.2%"), "{}", out.join("\n"));
+    assert!(
+        has(&out, "rise 12.1ms") && has(&out, "OS 8.2%"),
+        "{}",
+        out.join("\n")
+    );
 }
 
 #[test]
@@ -172,7 +221,10 @@ fn loop_view_at_80x24_and_help() {
     insta::assert_snapshot!("loop_view", screen(&app, 80, 24));
     app.help = true;
     let text = screen(&app, 80, 24);
-    assert!(text.contains("send the pending gains to the twin"), "{text}");
+    assert!(
+        text.contains("send the pending gains to the twin"),
+        "{text}"
+    );
 }
 
 #[test]

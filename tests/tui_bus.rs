@@ -1,0 +1,167 @@
+//! The dashboard's bus client against real `laser twin` processes: a twin
+//! that goes away shows as gone and is picked up when it returns; two
+//! dashboards see each other's edits.
+
+use std::time::{Duration, Instant};
+
+use tokio::sync::mpsc;
+use tui::app::{Action, App, BusEvent};
+use tui::bus::Bus;
+use twin::bus::Keys;
+use twin::{Axis, Gains};
+
+use crate::bus::{TIMEOUT, free_port, unique_unit};
+use crate::support::scratch;
+
+/// A peer session listening on its own port, that twins connect to.
+async fn hub(port: u16) -> zenoh::Session {
+    let mut c = zenoh::Config::default();
+    for (k, v) in [
+        ("mode", "\"peer\"".to_owned()),
+        ("listen/endpoints", format!("[\"tcp/127.0.0.1:{port}\"]")),
+        ("scouting/multicast/enabled", "false".to_owned()),
+    ] {
+        c.insert_json5(k, &v).expect("setting");
+    }
+    zenoh::open(c).await.expect("session")
+}
+
+fn spawn_twin(unit: &str, port: u16, extra: &[&str]) -> std::process::Child {
+    std::process::Command::new(env!("CARGO_BIN_EXE_laser"))
+        .args([
+            "twin",
+            "--unit",
+            unit,
+            "-e",
+            &format!("tcp/127.0.0.1:{port}"),
+        ])
+        .args(["--no-multicast-scouting", "-l", "tcp/127.0.0.1:0"])
+        .args(extra)
+        .stdin(std::process::Stdio::null())
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .expect("laser twin")
+}
+
+/// Feeds bus events to `app` until `done` holds.
+async fn until(
+    app: &mut App,
+    rx: &mut mpsc::Receiver<BusEvent>,
+    what: &str,
+    done: impl Fn(&App) -> bool,
+) {
+    let deadline = tokio::time::Instant::now() + TIMEOUT;
+    while !done(app) {
+        let left = deadline.saturating_duration_since(tokio::time::Instant::now());
+        match tokio::time::timeout(left, rx.recv()).await {
+            Ok(Some(e)) => app.on_bus(e, Instant::now()),
+            _ => panic!("waited for {what}"),
+        }
+    }
+}
+
+#[tokio::test(flavor = "multi_thread")]
+async fn a_twin_that_goes_is_shown_gone_and_is_picked_up_when_it_returns() {
+    let port = free_port();
+    let session = hub(port).await;
+    let unit = unique_unit("tui-back");
+    let keys = Keys::new(&unit).expect("unit");
+    let (tx, mut rx) = mpsc::channel(8192);
+    let bus = Bus::start(session.clone(), keys.clone(), tx)
+        .await
+        .expect("bus");
+    let mut app = App::new(&unit, 5.0);
+    assert!(!app.twin_alive());
+
+    let mut first = spawn_twin(&unit, port, &[]);
+    until(&mut app, &mut rx, "the twin, its info and analyses", |a| {
+        a.twin_alive()
+            && a.info.is_some()
+            && a.analyses.iter().all(Option::is_some)
+            && a.state.is_some()
+    })
+    .await;
+    assert_eq!(app.live_gains(Axis::Yaw), Gains::PAPER_TUNED);
+
+    first.kill().expect("kill");
+    let _ = first.wait();
+    until(&mut app, &mut rx, "the twin gone", |a| !a.twin_alive()).await;
+
+    // It comes back with other gains: the dashboard asks again.
+    let dir = scratch("tui-back");
+    let text = std::fs::read_to_string(crate::support::repo_root().join("config/paper.toml"))
+        .expect("paper.toml");
+    let path = dir.join("other.toml");
+    std::fs::write(&path, text.replace("kp = 0.0375", "kp = 0.02")).expect("write");
+    let mut second = spawn_twin(&unit, port, &["--config", &path.to_string_lossy()]);
+    until(&mut app, &mut rx, "the twin back with its new gains", |a| {
+        a.twin_alive() && a.live_gains(Axis::Yaw).kp == 0.02
+    })
+    .await;
+    let yaw = app.analyses[0].as_ref().expect("analysis");
+    assert_eq!(yaw.gains.kp, 0.02, "the analysis is the new twin's");
+    drop(bus);
+    let _ = second.kill();
+    let _ = second.wait();
+    session.close().await.expect("close");
+}
+
+#[tokio::test(flavor = "multi_thread")]
+async fn two_dashboards_see_each_others_edits() {
+    let port = free_port();
+    let session = hub(port).await;
+    let unit = unique_unit("tui-two");
+    let keys = Keys::new(&unit).expect("unit");
+    let mut twin = spawn_twin(&unit, port, &[]);
+    let (tx1, mut rx1) = mpsc::channel(8192);
+    let (tx2, mut rx2) = mpsc::channel(8192);
+    let one = Bus::start(session.clone(), keys.clone(), tx1)
+        .await
+        .expect("bus 1");
+    let two = Bus::start(session.clone(), keys.clone(), tx2)
+        .await
+        .expect("bus 2");
+    let (mut a1, mut a2) = (App::new(&unit, 5.0), App::new(&unit, 5.0));
+    until(&mut a1, &mut rx1, "dashboard 1 ready", |a| {
+        a.twin_alive() && a.info.is_some()
+    })
+    .await;
+    until(&mut a2, &mut rx2, "dashboard 2 ready", |a| {
+        a.twin_alive() && a.info.is_some()
+    })
+    .await;
+
+    let g = Gains {
+        kd: 0.002,
+        ..Gains::PAPER_TUNED
+    };
+    one.send(Action::SendGains(Axis::Pitch, g));
+    until(&mut a1, &mut rx1, "the reply to dashboard 1", |a| {
+        a.live_gains(Axis::Pitch) == g
+    })
+    .await;
+    until(&mut a2, &mut rx2, "the edit seen by dashboard 2", |a| {
+        a.live_gains(Axis::Pitch) == g && a.analyses[1].as_ref().is_some_and(|x| x.gains == g)
+    })
+    .await;
+    // A refused edit is shown to the one who sent it.
+    two.send(Action::SendGains(
+        Axis::Yaw,
+        Gains {
+            n: -1.0,
+            ..Gains::PAPER_TUNED
+        },
+    ));
+    until(
+        &mut a2,
+        &mut rx2,
+        "the refusal",
+        |a| matches!(&a.editor.note, Some(tui::editor::Note::Refused(m)) if m.contains("n = -1")),
+    )
+    .await;
+    tokio::time::sleep(Duration::from_millis(10)).await;
+    let _ = twin.kill();
+    let _ = twin.wait();
+    drop((one, two));
+    session.close().await.expect("close");
+}
