@@ -58,7 +58,11 @@ fn terminal_rate(step_every_s: Option<f64>) -> Result<f64> {
         if let Some(every) = step_every_s {
             let period = (every * 200.0) as u64;
             if k.is_multiple_of(period) {
-                let side = if (k / period).is_multiple_of(2) { 1.0 } else { -1.0 };
+                let side = if (k / period).is_multiple_of(2) {
+                    1.0
+                } else {
+                    -1.0
+                };
                 sim.set_aim(Axis::Yaw, centre + side)?;
             }
         }

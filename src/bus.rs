@@ -66,15 +66,28 @@ impl BusArgs {
         let config = zenoh::Config::try_from(self)?;
         zenoh::open(config)
             .await
-            .map_err(|e| anyhow::anyhow!("{e}"))
+            .map_err(|e| zerr(&e))
             .context("cannot open the Zenoh session")
     }
+}
+
+/// A Zenoh error as one readable line, without the source location
+/// Zenoh appends.
+pub fn zerr(e: &dyn std::fmt::Display) -> anyhow::Error {
+    let text = e.to_string();
+    let text = text
+        .split(" at /")
+        .next()
+        .unwrap_or(&text)
+        .trim_end()
+        .to_owned();
+    anyhow::anyhow!("{text}")
 }
 
 fn insert(config: &mut zenoh::Config, key: &str, json5: &str) -> Result<()> {
     config
         .insert_json5(key, json5)
-        .map_err(|e| anyhow::anyhow!("{e}"))
+        .map_err(|e| zerr(&e))
         .with_context(|| format!("invalid Zenoh setting {key} = {json5}"))
 }
 
@@ -88,7 +101,7 @@ impl TryFrom<&BusArgs> for zenoh::Config {
     fn try_from(args: &BusArgs) -> Result<Self> {
         let mut config = match &args.zenoh_config {
             Some(path) => zenoh::Config::from_file(path)
-                .map_err(|e| anyhow::anyhow!("{e}"))
+                .map_err(|e| zerr(&e))
                 .with_context(|| format!("cannot read Zenoh configuration {}", path.display()))?,
             None => zenoh::Config::default(),
         };

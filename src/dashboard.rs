@@ -96,7 +96,7 @@ pub fn run_tui(args: &TuiArgs) -> Result<()> {
     runtime()?.block_on(async {
         let session = args.bus.open().await?;
         tui::run(session.clone(), keys, options).await?;
-        session.close().await.map_err(|e| anyhow::anyhow!("{e}"))?;
+        session.close().await.map_err(|e| crate::bus::zerr(&e))?;
         Ok(())
     })
 }

@@ -351,7 +351,9 @@ fn bench_reports_each_figure() {
     let figures = figures.as_array().expect("a list of figures");
     assert!(figures.len() >= 2);
     for f in figures {
-        assert!(f["median_us"].as_f64().is_some_and(|t| t > 0.0), "{f}");
+        assert!(f["median"].as_f64().is_some_and(|t| t > 0.0), "{f}");
+        assert!(f["unit"] == "us" || f["unit"] == "KB/s", "{f}");
+        assert!(f["target"].as_f64().is_some_and(|t| t > 0.0), "{f}");
         assert!(f["name"].as_str().is_some_and(|n| !n.is_empty()), "{f}");
     }
 }

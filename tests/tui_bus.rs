@@ -94,12 +94,17 @@ async fn a_twin_that_goes_is_shown_gone_and_is_picked_up_when_it_returns() {
     let path = dir.join("other.toml");
     std::fs::write(&path, text.replace("kp = 0.0375", "kp = 0.02")).expect("write");
     let mut second = spawn_twin(&unit, port, &["--config", &path.to_string_lossy()]);
-    until(&mut app, &mut rx, "the twin back with its new gains", |a| {
-        a.twin_alive() && a.live_gains(Axis::Yaw).kp == 0.02
-    })
+    until(
+        &mut app,
+        &mut rx,
+        "the twin back with its new gains and analysis",
+        |a| {
+            a.twin_alive()
+                && a.live_gains(Axis::Yaw).kp == 0.02
+                && a.analyses[0].as_ref().is_some_and(|x| x.gains.kp == 0.02)
+        },
+    )
     .await;
-    let yaw = app.analyses[0].as_ref().expect("analysis");
-    assert_eq!(yaw.gains.kp, 0.02, "the analysis is the new twin's");
     drop(bus);
     let _ = second.kill();
     let _ = second.wait();

@@ -63,7 +63,7 @@ pub struct Twin {
 }
 
 fn zerr(e: zenoh::Error) -> anyhow::Error {
-    anyhow::anyhow!("{e}")
+    crate::bus::zerr(&e)
 }
 
 fn check_rate(state_rate_hz: f64) -> Result<()> {

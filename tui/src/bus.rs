@@ -29,7 +29,8 @@ fn decode<T: DeserializeOwned>(sample: &Sample) -> Result<T, String> {
 }
 
 fn zerr(e: zenoh::Error) -> anyhow::Error {
-    anyhow::anyhow!("{e}")
+    let text = e.to_string();
+    anyhow::anyhow!("{}", text.split(" at /").next().unwrap_or(&text).trim_end())
 }
 
 /// A subscriber whose samples become events; unreadable ones are reported.
