@@ -1,1 +1,34 @@
-//! MCAP recording and replay of the laser bus (to come).
+//! MCAP recordings of the laser twin's bus: writing them ([`Recorder`]),
+//! reading them back, also when truncated ([`read`]), and the timing of a
+//! replay ([`replay`]). No networking here: the programs feed samples in
+//! and publish what comes out.
+
+pub mod read;
+pub mod replay;
+pub mod write;
+
+pub use read::{Recording, scan};
+pub use write::{Incoming, RecordOptions, Recorder};
+
+/// What can go wrong with a recording.
+#[derive(Debug, thiserror::Error)]
+pub enum Error {
+    /// The file cannot be read or written.
+    #[error("{0}: {1}")]
+    Io(String, std::io::Error),
+    /// The file is not MCAP.
+    #[error("{0}: not an MCAP file (it does not start with the MCAP magic bytes)")]
+    NotMcap(String),
+    /// The MCAP library refused something.
+    #[error("MCAP: {0}")]
+    Mcap(#[from] mcap::McapError),
+    /// A bug.
+    #[error("internal error: {0}")]
+    Internal(String),
+}
+
+/// Results of this crate.
+pub type Result<T> = std::result::Result<T, Error>;
+
+#[cfg(test)]
+mod tests;

@@ -1,0 +1,181 @@
+//! Writing and reading back: complete, killed, truncated, damaged and
+//! foreign files.
+
+use std::collections::BTreeMap;
+use std::path::PathBuf;
+
+use twin::bus::{Mode, StateMsg};
+use twin::sim::Sim;
+
+use crate::read::End;
+use crate::{Error, Incoming, RecordOptions, Recorder, Recording, scan};
+
+fn tmp(name: &str) -> PathBuf {
+    let dir = std::env::temp_dir().join(format!("laser-rec-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).expect("tmp dir");
+    dir.join(name)
+}
+
+/// `n` state messages at 200 Hz, as the twin publishes them.
+fn states(n: u64) -> Vec<Incoming> {
+    let mut sim = Sim::new(&twin::Config::default()).expect("sim");
+    let t0 = 1_700_000_000_000_000_000u64;
+    (0..n)
+        .map(|k| {
+            sim.run(50);
+            let msg = StateMsg::new(k, Mode::Running, &sim.state());
+            Incoming {
+                key: "laser/gm6/twin/state".into(),
+                payload: serde_json::to_vec(&msg).expect("json"),
+                log_time_ns: t0 + k * 5_000_000,
+                publish_time_ns: t0 + k * 5_000_000 - 1000,
+            }
+        })
+        .collect()
+}
+
+fn write(path: &PathBuf, msgs: &[Incoming], finish: bool, flush_every: usize) -> Vec<u8> {
+    let mut r = Recorder::create(path, &RecordOptions::default()).expect("create");
+    r.metadata("laser.session", BTreeMap::from([("unit".to_owned(), "gm6".to_owned())]))
+        .expect("metadata");
+    for (i, m) in msgs.iter().enumerate() {
+        r.write(m).expect("write");
+        if (i + 1) % flush_every == 0 {
+            r.flush().expect("flush");
+        }
+    }
+    r.write(&Incoming {
+        key: "elsewhere/raw".into(),
+        payload: vec![0xde, 0xad],
+        log_time_ns: msgs.last().map_or(0, |m| m.log_time_ns),
+        publish_time_ns: 0,
+    })
+    .expect("unknown payload");
+    if finish {
+        r.finish().expect("finish");
+    } else {
+        r.flush().expect("flush");
+        // The process dies here: no summary, no footer.
+        std::mem::forget(r);
+    }
+    std::fs::read(path).expect("read back")
+}
+
+#[test]
+fn a_finished_recording_reads_back_whole_with_its_schemas() {
+    let path = tmp("whole.mcap");
+    let msgs = states(400);
+    write(&path, &msgs, true, 100);
+    let rec = Recording::open(&path, true).expect("open");
+    assert_eq!(rec.end, End::Complete);
+    assert_eq!(rec.message_count, 401);
+    let state = rec.channel_id("laser/gm6/twin/state").expect("state channel");
+    let ch = &rec.channels[&state];
+    assert_eq!((ch.count, ch.missing_seq, ch.message_encoding.as_str()), (400, 0, "json"));
+    assert!((ch.rate_hz().expect("rate") - 200.0).abs() < 1e-9);
+    assert_eq!(ch.max_gap_ns, 5_000_000);
+    let schema = &rec.schemas[&ch.schema_id];
+    assert_eq!((schema.name.as_str(), schema.encoding.as_str()), ("laser.TwinState", "jsonschema"));
+    let raw = &rec.channels[&rec.channel_id("elsewhere/raw").expect("raw channel")];
+    assert_eq!((raw.schema_id, raw.message_encoding.as_str()), (0, "application/octet-stream"));
+    assert_eq!(rec.metadata[0].0, "laser.session");
+    // Payloads come back byte for byte, in order.
+    let back: Vec<&[u8]> = rec.messages.iter().filter(|m| m.channel == state).map(|m| &m.data[..]).collect();
+    assert!(back.iter().zip(&msgs).all(|(a, b)| *a == &b.payload[..]));
+}
+
+#[test]
+fn a_killed_recorder_leaves_everything_up_to_its_last_flush() {
+    let path = tmp("killed.mcap");
+    let msgs = states(1000);
+    write(&path, &msgs, false, 200);
+    let rec = Recording::open(&path, false).expect("open");
+    assert!(matches!(rec.end, End::Broken { .. }), "{:?}", rec.end);
+    // Everything was flushed before the kill.
+    assert_eq!(rec.message_count, 1001);
+}
+
+#[test]
+fn a_truncated_file_reads_up_to_the_break() {
+    let path = tmp("cut.mcap");
+    let msgs = states(1000);
+    let bytes = write(&path, &msgs, true, 100);
+    let mut last = 0;
+    for cut in [bytes.len() * 3 / 4, bytes.len() / 2, bytes.len() / 4] {
+        let rec = scan(&bytes[..cut], true).expect("scan");
+        let End::Broken { reason, .. } = &rec.end else { panic!("cut at {cut} reads as complete") };
+        assert!(!reason.is_empty());
+        let n = rec.message_count;
+        assert!(n > 0 && n < 1000, "cut at {cut}: {n} messages");
+        assert!(last == 0 || n < last, "less file, fewer messages");
+        last = n;
+        // What was read is the start of what was written.
+        let state = rec.channel_id("laser/gm6/twin/state").expect("state");
+        let got: Vec<&Vec<u8>> = rec.messages.iter().filter(|m| m.channel == state).map(|m| &m.data).collect();
+        assert!(got.iter().zip(&msgs).all(|(a, b)| **a == b.payload));
+    }
+}
+
+#[test]
+fn a_damaged_chunk_is_reported_and_what_precedes_it_kept() {
+    let path = tmp("damaged.mcap");
+    let msgs = states(1000);
+    let mut bytes = write(&path, &msgs, true, 100);
+    // Flip bytes in the middle of the sixth chunk's compressed data.
+    let summary = mcap::read::Summary::read(&bytes).expect("summary").expect("indexed");
+    let chunk = &summary.chunk_indexes[5];
+    let mid = (chunk.chunk_start_offset + chunk.chunk_length / 2) as usize;
+    for b in &mut bytes[mid..mid + 16] {
+        *b ^= 0x5a;
+    }
+    let rec = scan(&bytes, false).expect("scan");
+    let End::Broken { reason, .. } = &rec.end else { panic!("damage not seen") };
+    assert_eq!(rec.message_count, 500, "the five chunks before it ({reason})");
+}
+
+#[test]
+fn a_file_that_is_not_mcap_is_refused_by_name() {
+    let path = tmp("notes.txt");
+    std::fs::write(&path, "just some text").expect("write");
+    let e = Recording::open(&path, false).expect_err("not MCAP");
+    assert!(matches!(e, Error::NotMcap(_)));
+    assert!(e.to_string().contains("notes.txt: not an MCAP file"), "{e}");
+    let e = Recording::open(&tmp("missing.mcap"), false).expect_err("missing");
+    assert!(e.to_string().contains("missing.mcap"), "{e}");
+    assert!(scan(b"", false).is_err());
+}
+
+#[test]
+fn seq_gaps_in_the_state_stream_are_counted() {
+    let path = tmp("gaps.mcap");
+    let mut msgs = states(100);
+    msgs.remove(50);
+    msgs.remove(10);
+    msgs.remove(10);
+    write(&path, &msgs, true, 1000);
+    let rec = Recording::open(&path, false).expect("open");
+    let ch = &rec.channels[&rec.channel_id("laser/gm6/twin/state").expect("state")];
+    assert_eq!(ch.missing_seq, 3);
+    assert_eq!(ch.max_gap_ns, 15_000_000);
+}
+
+#[test]
+fn damage_anywhere_is_an_error_never_a_crash() {
+    let path = tmp("fuzz.mcap");
+    let bytes = write(&path, &states(300), true, 50);
+    let mut broken = 0;
+    // A deterministic walk over the file: flip one byte at each position.
+    let mut pos = 7usize;
+    while pos < bytes.len() {
+        let mut b = bytes.clone();
+        b[pos] ^= 0xff;
+        match scan(&b, true) {
+            Ok(rec) => broken += usize::from(rec.end != End::Complete),
+            Err(e) => assert!(!e.to_string().is_empty()),
+        }
+        // Cut there too.
+        let _ = scan(&bytes[..pos], false);
+        pos += 97;
+    }
+    assert!(broken > 0, "some damage must be noticed");
+}
