@@ -31,9 +31,11 @@ impl Role {
 /// How to reach the bus: the flags of zenoh's own examples, plus the unit.
 #[derive(Debug, Clone, Default, clap::Args)]
 pub struct BusArgs {
-    /// The gimbal's unit name: every key lives under `laser/<unit>`.
-    #[arg(long, value_name = "NAME", default_value = DEFAULT_UNIT)]
-    pub unit: String,
+    /// The gimbal's unit name: every key lives under `laser/<unit>`
+    /// [default: gm6]. For `laser replay`: publish under this unit instead
+    /// of the recorded one.
+    #[arg(long, value_name = "NAME")]
+    pub unit: Option<String>,
     /// Zenoh role: peer, client or router.
     #[arg(short, long, value_enum, value_name = "ROLE")]
     pub mode: Option<Role>,
@@ -58,7 +60,7 @@ pub struct BusArgs {
 impl BusArgs {
     /// The keys of the unit.
     pub fn keys(&self) -> Result<Keys> {
-        Ok(Keys::new(&self.unit)?)
+        Ok(Keys::new(self.unit.as_deref().unwrap_or(DEFAULT_UNIT))?)
     }
 
     /// Opens a Zenoh session as the flags say.
@@ -133,7 +135,7 @@ mod tests {
 
     fn args() -> BusArgs {
         BusArgs {
-            unit: DEFAULT_UNIT.into(),
+            unit: None,
             ..BusArgs::default()
         }
     }
@@ -176,7 +178,7 @@ mod tests {
         };
         assert!(zenoh::Config::try_from(&missing).is_err());
         let unit = BusArgs {
-            unit: "a/b".into(),
+            unit: Some("a/b".into()),
             ..args()
         };
         assert!(unit.keys().is_err());

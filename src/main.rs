@@ -6,7 +6,10 @@ mod bench_tui;
 mod bus;
 mod config;
 mod dashboard;
+mod info;
 mod node;
+mod record;
+mod replay;
 mod schema;
 mod simulate;
 
@@ -44,6 +47,13 @@ enum Command {
     Twin(node::Args),
     /// The dashboard, for a twin anywhere on the bus.
     Tui(dashboard::TuiArgs),
+    /// What a recording holds: duration, channels, rates, gaps, schemas,
+    /// metadata (also for a file cut short).
+    Info(info::Args),
+    /// Record the bus to an MCAP file.
+    Record(record::Args),
+    /// Publish a recording back onto the bus with its original spacing.
+    Replay(replay::Args),
     /// Print the JSON Schemas of the bus payloads.
     Schema(schema::Args),
     /// Time the analysis and the simulation.
@@ -74,6 +84,9 @@ fn main() -> ExitCode {
         Some(Command::Analyze(args)) => analyze::run(&args),
         Some(Command::Simulate(args)) => simulate::run(&args),
         Some(Command::Twin(args)) => node::run(&args),
+        Some(Command::Record(args)) => record::run(&args),
+        Some(Command::Info(args)) => info::run(&args),
+        Some(Command::Replay(args)) => replay::run(&args),
         Some(Command::Schema(args)) => schema::run(&args),
         Some(Command::Bench(args)) => bench::run(&args),
     };

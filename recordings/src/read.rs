@@ -166,7 +166,10 @@ impl Recording {
     /// The channel id of `topic`.
     #[must_use]
     pub fn channel_id(&self, topic: &str) -> Option<u16> {
-        self.channels.iter().find(|(_, c)| c.topic == topic).map(|(id, _)| *id)
+        self.channels
+            .iter()
+            .find(|(_, c)| c.topic == topic)
+            .map(|(id, _)| *id)
     }
 
     /// Duration from the first to the last message, s.

@@ -72,7 +72,11 @@ pub fn plan<'a>(
             let t = (m.log_time_ns - t0) as f64 * 1e-9;
             let in_range = t >= options.start_s && options.end_s.is_none_or(|e| t <= e);
             (in_range && keep(topic)).then(|| Planned {
-                at_s: if speed.is_finite() { (t - options.start_s) / speed } else { 0.0 },
+                at_s: if speed.is_finite() {
+                    (t - options.start_s) / speed
+                } else {
+                    0.0
+                },
                 key: with_unit(topic, options.unit.as_deref()),
                 message: m,
             })
@@ -86,8 +90,14 @@ mod tests {
 
     #[test]
     fn the_unit_is_replaced_in_our_keys_only() {
-        assert_eq!(with_unit("laser/gm6/twin/state", Some("lab")), "laser/lab/twin/state");
+        assert_eq!(
+            with_unit("laser/gm6/twin/state", Some("lab")),
+            "laser/lab/twin/state"
+        );
         assert_eq!(with_unit("other/gm6/x", Some("lab")), "other/gm6/x");
-        assert_eq!(with_unit("laser/gm6/twin/state", None), "laser/gm6/twin/state");
+        assert_eq!(
+            with_unit("laser/gm6/twin/state", None),
+            "laser/gm6/twin/state"
+        );
     }
 }

@@ -36,8 +36,11 @@ fn states(n: u64) -> Vec<Incoming> {
 
 fn write(path: &PathBuf, msgs: &[Incoming], finish: bool, flush_every: usize) -> Vec<u8> {
     let mut r = Recorder::create(path, &RecordOptions::default()).expect("create");
-    r.metadata("laser.session", BTreeMap::from([("unit".to_owned(), "gm6".to_owned())]))
-        .expect("metadata");
+    r.metadata(
+        "laser.session",
+        BTreeMap::from([("unit".to_owned(), "gm6".to_owned())]),
+    )
+    .expect("metadata");
     for (i, m) in msgs.iter().enumerate() {
         r.write(m).expect("write");
         if (i + 1) % flush_every == 0 {
@@ -69,18 +72,34 @@ fn a_finished_recording_reads_back_whole_with_its_schemas() {
     let rec = Recording::open(&path, true).expect("open");
     assert_eq!(rec.end, End::Complete);
     assert_eq!(rec.message_count, 401);
-    let state = rec.channel_id("laser/gm6/twin/state").expect("state channel");
+    let state = rec
+        .channel_id("laser/gm6/twin/state")
+        .expect("state channel");
     let ch = &rec.channels[&state];
-    assert_eq!((ch.count, ch.missing_seq, ch.message_encoding.as_str()), (400, 0, "json"));
+    assert_eq!(
+        (ch.count, ch.missing_seq, ch.message_encoding.as_str()),
+        (400, 0, "json")
+    );
     assert!((ch.rate_hz().expect("rate") - 200.0).abs() < 1e-9);
     assert_eq!(ch.max_gap_ns, 5_000_000);
     let schema = &rec.schemas[&ch.schema_id];
-    assert_eq!((schema.name.as_str(), schema.encoding.as_str()), ("laser.TwinState", "jsonschema"));
+    assert_eq!(
+        (schema.name.as_str(), schema.encoding.as_str()),
+        ("laser.TwinState", "jsonschema")
+    );
     let raw = &rec.channels[&rec.channel_id("elsewhere/raw").expect("raw channel")];
-    assert_eq!((raw.schema_id, raw.message_encoding.as_str()), (0, "application/octet-stream"));
+    assert_eq!(
+        (raw.schema_id, raw.message_encoding.as_str()),
+        (0, "application/octet-stream")
+    );
     assert_eq!(rec.metadata[0].0, "laser.session");
     // Payloads come back byte for byte, in order.
-    let back: Vec<&[u8]> = rec.messages.iter().filter(|m| m.channel == state).map(|m| &m.data[..]).collect();
+    let back: Vec<&[u8]> = rec
+        .messages
+        .iter()
+        .filter(|m| m.channel == state)
+        .map(|m| &m.data[..])
+        .collect();
     assert!(back.iter().zip(&msgs).all(|(a, b)| *a == &b.payload[..]));
 }
 
@@ -103,7 +122,9 @@ fn a_truncated_file_reads_up_to_the_break() {
     let mut last = 0;
     for cut in [bytes.len() * 3 / 4, bytes.len() / 2, bytes.len() / 4] {
         let rec = scan(&bytes[..cut], true).expect("scan");
-        let End::Broken { reason, .. } = &rec.end else { panic!("cut at {cut} reads as complete") };
+        let End::Broken { reason, .. } = &rec.end else {
+            panic!("cut at {cut} reads as complete")
+        };
         assert!(!reason.is_empty());
         let n = rec.message_count;
         assert!(n > 0 && n < 1000, "cut at {cut}: {n} messages");
@@ -111,7 +132,12 @@ fn a_truncated_file_reads_up_to_the_break() {
         last = n;
         // What was read is the start of what was written.
         let state = rec.channel_id("laser/gm6/twin/state").expect("state");
-        let got: Vec<&Vec<u8>> = rec.messages.iter().filter(|m| m.channel == state).map(|m| &m.data).collect();
+        let got: Vec<&Vec<u8>> = rec
+            .messages
+            .iter()
+            .filter(|m| m.channel == state)
+            .map(|m| &m.data)
+            .collect();
         assert!(got.iter().zip(&msgs).all(|(a, b)| **a == b.payload));
     }
 }
@@ -122,15 +148,22 @@ fn a_damaged_chunk_is_reported_and_what_precedes_it_kept() {
     let msgs = states(1000);
     let mut bytes = write(&path, &msgs, true, 100);
     // Flip bytes in the middle of the sixth chunk's compressed data.
-    let summary = mcap::read::Summary::read(&bytes).expect("summary").expect("indexed");
+    let summary = mcap::read::Summary::read(&bytes)
+        .expect("summary")
+        .expect("indexed");
     let chunk = &summary.chunk_indexes[5];
     let mid = (chunk.chunk_start_offset + chunk.chunk_length / 2) as usize;
     for b in &mut bytes[mid..mid + 16] {
         *b ^= 0x5a;
     }
     let rec = scan(&bytes, false).expect("scan");
-    let End::Broken { reason, .. } = &rec.end else { panic!("damage not seen") };
-    assert_eq!(rec.message_count, 500, "the five chunks before it ({reason})");
+    let End::Broken { reason, .. } = &rec.end else {
+        panic!("damage not seen")
+    };
+    assert_eq!(
+        rec.message_count, 500,
+        "the five chunks before it ({reason})"
+    );
 }
 
 #[test]

@@ -90,7 +90,11 @@ impl Recorder {
                     let id = match self.schemas.get(s.name) {
                         Some(&id) => id,
                         None => {
-                            let id = self.writer.add_schema(s.name, SCHEMA_ENCODING, s.json.as_bytes())?;
+                            let id = self.writer.add_schema(
+                                s.name,
+                                SCHEMA_ENCODING,
+                                s.json.as_bytes(),
+                            )?;
                             self.schemas.insert(s.name, id);
                             id
                         }
@@ -99,10 +103,14 @@ impl Recorder {
                 }
                 // Not one of ours: recorded without a schema, as JSON when
                 // it is JSON.
-                None if serde_json::from_slice::<serde::de::IgnoredAny>(payload).is_ok() => (0, JSON),
+                None if serde_json::from_slice::<serde::de::IgnoredAny>(payload).is_ok() => {
+                    (0, JSON)
+                }
                 None => (0, "application/octet-stream"),
             };
-            let id = self.writer.add_channel(schema_id, key, encoding, &BTreeMap::new())?;
+            let id = self
+                .writer
+                .add_channel(schema_id, key, encoding, &BTreeMap::new())?;
             self.channels.insert(
                 key.to_owned(),
                 ChannelState {
@@ -158,7 +166,10 @@ impl Recorder {
     /// Messages written per key.
     #[must_use]
     pub fn counts(&self) -> BTreeMap<String, u64> {
-        self.channels.iter().map(|(k, c)| (k.clone(), c.count)).collect()
+        self.channels
+            .iter()
+            .map(|(k, c)| (k.clone(), c.count))
+            .collect()
     }
 
     /// Writes the summary and footer: the file is complete.

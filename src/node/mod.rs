@@ -289,7 +289,7 @@ pub fn run(args: &Args) -> Result<()> {
 }
 
 /// Waits for Ctrl-C, SIGTERM or the end of `duration`; says which.
-async fn wait_for_stop(duration: Option<f64>) -> &'static str {
+pub async fn wait_for_stop(duration: Option<f64>) -> &'static str {
     let timer = async {
         match duration {
             Some(s) => tokio::time::sleep(Duration::from_secs_f64(s)).await,

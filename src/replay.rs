@@ -1,0 +1,170 @@
+//! `laser replay`: a recording back onto the bus, with its original
+//! spacing.
+
+use std::path::PathBuf;
+use std::time::Duration;
+
+use anyhow::{Context, Result, bail};
+use recordings::Recording;
+use recordings::read::End;
+use recordings::replay::{ReplayOptions, plan};
+use zenoh::bytes::Encoding;
+use zenoh::key_expr::KeyExpr;
+
+use crate::bus::{BusArgs, zerr};
+
+/// Arguments of `laser replay`.
+#[derive(Debug, Clone, clap::Args)]
+pub struct Args {
+    /// The MCAP file.
+    pub file: PathBuf,
+    #[command(flatten)]
+    pub bus: BusArgs,
+    /// Speed: a factor (2 = twice as fast) or `max`.
+    #[arg(long, value_name = "X|max", default_value = "1", value_parser = parse_speed)]
+    pub speed: Speed,
+    /// Start again at the end, until stopped.
+    #[arg(long = "loop")]
+    pub repeat: bool,
+    /// Start this many seconds into the recording.
+    #[arg(
+        long,
+        value_name = "S",
+        default_value_t = 0.0,
+        allow_negative_numbers = true
+    )]
+    pub start: f64,
+    /// Stop this many seconds into the recording.
+    #[arg(long, value_name = "S", allow_negative_numbers = true)]
+    pub end: Option<f64>,
+    /// Only the keys matching this expression.
+    #[arg(long, value_name = "EXPR")]
+    pub keys: Option<String>,
+}
+
+/// How fast to replay.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Speed {
+    /// This many times real time.
+    Factor(f64),
+    /// As fast as possible.
+    Max,
+}
+
+fn parse_speed(s: &str) -> Result<Speed, String> {
+    if s == "max" {
+        return Ok(Speed::Max);
+    }
+    match s.parse::<f64>() {
+        Ok(v) if v.is_finite() && v > 0.0 => Ok(Speed::Factor(v)),
+        _ => Err(format!("`{s}`: a positive factor or `max`")),
+    }
+}
+
+/// Runs `laser replay`.
+pub fn run(args: &Args) -> Result<()> {
+    if let Some(unit) = &args.bus.unit {
+        twin::bus::Keys::new(unit)?;
+    }
+    if !(args.start.is_finite() && args.start >= 0.0) {
+        bail!("--start {}: must be 0 or more seconds", args.start);
+    }
+    if let Some(end) = args.end
+        && !(end.is_finite() && end > args.start)
+    {
+        bail!("--end {end}: must be after --start");
+    }
+    let filter = args
+        .keys
+        .as_deref()
+        .map(|k| {
+            KeyExpr::try_from(k.to_owned())
+                .map_err(|e| zerr(&e))
+                .with_context(|| format!("--keys {k}"))
+        })
+        .transpose()?;
+    let rec = Recording::open(&args.file, true)?;
+    if let End::Broken { reason } = &rec.end {
+        eprintln!(
+            "laser replay: {}: {reason}; replaying what was read",
+            args.file.display()
+        );
+    }
+    let options = ReplayOptions {
+        speed: match args.speed {
+            Speed::Factor(v) => Some(v),
+            Speed::Max => None,
+        },
+        start_s: args.start,
+        end_s: args.end,
+        unit: args.bus.unit.clone(),
+    };
+    let keep = |topic: &str| {
+        filter
+            .as_ref()
+            .is_none_or(|f| KeyExpr::try_from(topic).is_ok_and(|t| f.intersects(&t)))
+    };
+    let planned = plan(&rec, &options, keep);
+    if planned.is_empty() {
+        bail!(
+            "nothing to replay in {} with these options",
+            args.file.display()
+        );
+    }
+    let json: Vec<bool> = planned
+        .iter()
+        .map(|p| {
+            rec.channels
+                .get(&p.message.channel)
+                .is_some_and(|c| c.message_encoding == "json")
+        })
+        .collect();
+    let zenoh_config = zenoh::Config::try_from(&args.bus)?;
+    let runtime = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .enable_all()
+        .build()?;
+    runtime.block_on(async {
+        let session = zenoh::open(zenoh_config)
+            .await
+            .map_err(|e| zerr(&e))
+            .context("cannot open the Zenoh session")?;
+        // Give subscribers that discover us a moment to join.
+        tokio::time::sleep(Duration::from_millis(300)).await;
+        let mut rounds = 0u64;
+        let stopped = loop {
+            let start = tokio::time::Instant::now();
+            let send = async {
+                for (p, is_json) in planned.iter().zip(&json) {
+                    tokio::time::sleep_until(start + Duration::from_secs_f64(p.at_s)).await;
+                    let mut put = session.put(&p.key, p.message.data.clone());
+                    if *is_json {
+                        put = put.encoding(Encoding::APPLICATION_JSON);
+                    }
+                    put.await.map_err(|e| zerr(&e))?;
+                }
+                Ok::<_, anyhow::Error>(())
+            };
+            tokio::select! {
+                r = send => r?,
+                why = crate::node::wait_for_stop(None) => break Some(why),
+            }
+            rounds += 1;
+            if !args.repeat {
+                break None;
+            }
+        };
+        eprintln!(
+            "laser replay: {} messages{}{}",
+            planned.len(),
+            if rounds > 1 {
+                format!(", {rounds} times")
+            } else {
+                String::new()
+            },
+            stopped.map_or(String::new(), |w| format!(" ({w})"))
+        );
+        session.close().await.map_err(|e| zerr(&e))?;
+        Ok(())
+    })
+}
