@@ -3,6 +3,7 @@
 mod analyze_cli;
 mod bus;
 mod python_control;
+mod record_cli;
 mod support;
 mod tui_bus;
 mod tui_pty;
