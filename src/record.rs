@@ -75,7 +75,6 @@ pub struct Recording {
     writer: Option<std::thread::JoinHandle<Result<Summary>>>,
     _subscriber: zenoh::pubsub::Subscriber<()>,
     _token: zenoh::liveliness::LivelinessToken,
-    dropped: Dropped,
 }
 
 /// What a finished recording holds.
@@ -273,7 +272,7 @@ pub async fn start(
         .map_err(|e| zerr(&e))?;
     let stop = Arc::new(AtomicBool::new(false));
     let s = stop.clone();
-    let d = dropped.clone();
+    let d = dropped;
     let info_key = keys.info();
     let gains = info.map(|i| [i.config.yaw.gains, i.config.pitch.gains]);
     let writer = std::thread::Builder::new()
@@ -289,20 +288,10 @@ pub async fn start(
         writer: Some(writer),
         _subscriber: subscriber,
         _token: token,
-        dropped,
     })
 }
 
 impl Recording {
-    /// Messages dropped so far.
-    pub fn dropped(&self) -> u64 {
-        self.dropped
-            .lock()
-            .unwrap_or_else(PoisonError::into_inner)
-            .values()
-            .sum()
-    }
-
     /// Stops, writes what is queued and finishes the file.
     pub fn stop(mut self) -> Result<Summary> {
         // Dropping the subscriber closes the queue once it is drained.

@@ -39,7 +39,11 @@ fn python_reads(path: &std::path::Path) -> Value {
         .arg(path)
         .output()
         .expect("python runs");
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     serde_json::from_slice(&out.stdout).expect("JSON")
 }
 
@@ -64,12 +68,21 @@ async fn record_then_replay_gives_the_same_messages_in_order_with_their_spacing(
     let mut twin = laser_on(port, &unit, &["twin"]).spawn().expect("twin");
     let keys = twin::bus::Keys::new(&unit).expect("unit");
     crate::bus::wait_alive(&s, &keys).await;
-    let mut rec = laser_on(port, &unit, &["record", "-o", &file.to_string_lossy(), "--duration", "2"])
-        .spawn()
-        .expect("record");
+    let mut rec = laser_on(
+        port,
+        &unit,
+        &["record", "-o", &file.to_string_lossy(), "--duration", "2"],
+    )
+    .spawn()
+    .expect("record");
     // A gains change while recording is noted in the metadata.
     tokio::time::sleep(Duration::from_millis(800)).await;
-    let reply = crate::bus::get_one(&s, &keys.cmd(twin::bus::Command::Gains), Some(r#"{"axis": "yaw", "kp": 0.03}"#)).await;
+    let reply = crate::bus::get_one(
+        &s,
+        &keys.cmd(twin::bus::Command::Gains),
+        Some(r#"{"axis": "yaw", "kp": 0.03}"#),
+    )
+    .await;
     assert_eq!(reply["ok"], true);
     let status = tokio::task::block_in_place(|| wait_exit(&mut rec, "laser record"));
     assert!(status.success(), "record failed");
@@ -80,7 +93,12 @@ async fn record_then_replay_gives_the_same_messages_in_order_with_their_spacing(
     assert_eq!(info["complete"], true, "{info}");
     let state_key = keys.state();
     let channel = |topic: &str| {
-        info["channels"].as_array().expect("channels").iter().find(|c| c["topic"] == topic).cloned()
+        info["channels"]
+            .as_array()
+            .expect("channels")
+            .iter()
+            .find(|c| c["topic"] == topic)
+            .cloned()
     };
     let state = channel(&state_key).expect("a state channel");
     let n = state["messages"].as_u64().expect("count");
@@ -88,7 +106,12 @@ async fn record_then_replay_gives_the_same_messages_in_order_with_their_spacing(
     assert_eq!(state["schema"]["name"], "laser.TwinState");
     assert_eq!(state["missing_seq"], 0);
     assert!(channel(&keys.info()).is_some() && channel(&keys.analysis(twin::Axis::Yaw)).is_some());
-    let names: Vec<&str> = info["metadata"].as_array().expect("metadata").iter().filter_map(|m| m["name"].as_str()).collect();
+    let names: Vec<&str> = info["metadata"]
+        .as_array()
+        .expect("metadata")
+        .iter()
+        .filter_map(|m| m["name"].as_str())
+        .collect();
     assert_eq!(names.first(), Some(&"laser.session"));
     assert!(names.contains(&"laser.gains"), "{names:?}");
 
@@ -96,7 +119,9 @@ async fn record_then_replay_gives_the_same_messages_in_order_with_their_spacing(
     let new_unit = unique_unit("replayed");
     let new_keys = twin::bus::Keys::new(&new_unit).expect("unit");
     let sub = Json::new(&s, &new_keys.state()).await;
-    let mut replay = laser_on(port, &new_unit, &["replay", &file.to_string_lossy()]).spawn().expect("replay");
+    let mut replay = laser_on(port, &new_unit, &["replay", &file.to_string_lossy()])
+        .spawn()
+        .expect("replay");
     let mut got = Vec::new();
     let mut arrivals = Vec::new();
     while got.len() < n as usize {
@@ -107,7 +132,8 @@ async fn record_then_replay_gives_the_same_messages_in_order_with_their_spacing(
     assert!(status.success());
     let rec = recordings::Recording::open(&file, true).expect("open");
     let id = rec.channel_id(&state_key).expect("state");
-    let recorded: Vec<&recordings::read::Message> = rec.messages.iter().filter(|m| m.channel == id).collect();
+    let recorded: Vec<&recordings::read::Message> =
+        rec.messages.iter().filter(|m| m.channel == id).collect();
     for (a, b) in got.iter().zip(&recorded) {
         let b: Value = serde_json::from_slice(&b.data).expect("json");
         assert_eq!(a, &b, "same messages, same order");
@@ -132,8 +158,19 @@ fn a_killed_recorder_leaves_a_file_readable_up_to_the_break() {
     let file = dir.join("killed.mcap");
     // The recorder runs its own twin (the demo) so that it needs no hub.
     let mut rec = Command::new(env!("CARGO_BIN_EXE_laser"))
-        .args(["record", "--demo", "-o", &file.to_string_lossy(), "--unit", &unit])
-        .args(["-l", &format!("tcp/127.0.0.1:{port}"), "--no-multicast-scouting"])
+        .args([
+            "record",
+            "--demo",
+            "-o",
+            &file.to_string_lossy(),
+            "--unit",
+            &unit,
+        ])
+        .args([
+            "-l",
+            &format!("tcp/127.0.0.1:{port}"),
+            "--no-multicast-scouting",
+        ])
         .stdin(Stdio::null())
         .stderr(Stdio::null())
         .spawn()
@@ -142,12 +179,23 @@ fn a_killed_recorder_leaves_a_file_readable_up_to_the_break() {
     rec.kill().expect("SIGKILL");
     let _ = rec.wait();
     let out = laser(&["info", &file.to_string_lossy()]);
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     let text = String::from_utf8_lossy(&out.stdout);
     assert!(text.contains("INCOMPLETE"), "{text}");
     let info = laser_json(&["info", "--json", &file.to_string_lossy()]);
-    let state = info["channels"].as_array().expect("channels").iter()
-        .find(|c| c["topic"].as_str().is_some_and(|t| t.ends_with("/twin/state")))
+    let state = info["channels"]
+        .as_array()
+        .expect("channels")
+        .iter()
+        .find(|c| {
+            c["topic"]
+                .as_str()
+                .is_some_and(|t| t.ends_with("/twin/state"))
+        })
         .cloned()
         .expect("state channel");
     // 3 s at 200 Hz, flushed every 0.5 s: at most about a second lost.
@@ -156,7 +204,11 @@ fn a_killed_recorder_leaves_a_file_readable_up_to_the_break() {
     let py = python_reads(&file);
     assert_eq!(py["complete"], false);
     let topic = format!("laser/{unit}/twin/state");
-    assert_eq!(py["topics"][&topic]["count"].as_u64(), Some(n), "Python reads as many: {py}");
+    assert_eq!(
+        py["topics"][&topic]["count"].as_u64(),
+        Some(n),
+        "Python reads as many: {py}"
+    );
 }
 
 #[test]
@@ -169,28 +221,59 @@ fn python_mcap_finds_the_schemas_and_decodes_the_payloads() {
     assert_eq!(state["schema_encoding"], "jsonschema");
     assert_eq!(state["schema_has_properties"], true);
     assert_eq!(state["encoding"], "json");
-    assert!(state["count"].as_u64().is_some_and(|n| n >= 1900), "{state}");
-    assert_eq!(py["topics"]["laser/gm6/twin/info"]["schema"], "laser.TwinInfo");
-    assert!(py["metadata"].as_array().is_some_and(|m| m.iter().any(|n| n == "laser.session")));
-    assert_eq!(py["decoded"].as_u64(), py["topics"].as_object().map(|t| t.values().filter_map(|v| v["count"].as_u64()).sum()));
+    assert!(
+        state["count"].as_u64().is_some_and(|n| n >= 1900),
+        "{state}"
+    );
+    assert_eq!(
+        py["topics"]["laser/gm6/twin/info"]["schema"],
+        "laser.TwinInfo"
+    );
+    assert!(
+        py["metadata"]
+            .as_array()
+            .is_some_and(|m| m.iter().any(|n| n == "laser.session"))
+    );
+    assert_eq!(
+        py["decoded"].as_u64(),
+        py["topics"]
+            .as_object()
+            .map(|t| t.values().filter_map(|v| v["count"].as_u64()).sum())
+    );
 }
 
 #[test]
 fn the_sample_recording_is_a_step_of_each_axis_with_the_tuned_gains() {
     let file = repo_root().join("recordings/sample.mcap");
     let rec = recordings::Recording::open(&file, true).expect("sample");
-    assert!((9.0..=11.0).contains(&rec.duration_s()), "{} s", rec.duration_s());
+    assert!(
+        (9.0..=11.0).contains(&rec.duration_s()),
+        "{} s",
+        rec.duration_s()
+    );
     let id = rec.channel_id("laser/gm6/twin/state").expect("state");
-    let states: Vec<twin::bus::StateMsg> = rec.messages.iter().filter(|m| m.channel == id)
-        .map(|m| serde_json::from_slice(&m.data).expect("a TwinState")).collect();
+    let states: Vec<twin::bus::StateMsg> = rec
+        .messages
+        .iter()
+        .filter(|m| m.channel == id)
+        .map(|m| serde_json::from_slice(&m.data).expect("a TwinState"))
+        .collect();
     let first = states.first().expect("states");
     let last = states.last().expect("states");
     assert!((last.yaw.aim_cm - first.yaw.aim_cm - 1.0).abs() < 1e-9);
     assert!((last.pitch.aim_cm - first.pitch.aim_cm - 1.0).abs() < 1e-9);
-    assert!((last.yaw.measured_cm.expect("seen") - last.yaw.aim_cm).abs() < 0.01, "yaw settled");
+    assert!(
+        (last.yaw.measured_cm.expect("seen") - last.yaw.aim_cm).abs() < 0.01,
+        "yaw settled"
+    );
     let info: twin::bus::TwinInfo = serde_json::from_slice(
-        &rec.messages.iter().find(|m| rec.channels[&m.channel].topic.ends_with("/twin/info")).expect("info").data,
-    ).expect("info");
+        &rec.messages
+            .iter()
+            .find(|m| rec.channels[&m.channel].topic.ends_with("/twin/info"))
+            .expect("info")
+            .data,
+    )
+    .expect("info");
     assert_eq!(info.config.yaw.gains, twin::Gains::PAPER_TUNED);
 }
 

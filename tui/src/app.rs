@@ -9,6 +9,7 @@ use twin::{Analysis, Axis, Config, Gains, Preview};
 
 use crate::editor::{Editor, Note};
 use crate::history::History;
+use crate::replay::{ReplayCmd, ReplayStatus};
 
 /// Points per preview curve.
 const PREVIEW_POINTS: usize = 160;
@@ -30,6 +31,10 @@ pub enum Action {
     SendStep(Axis, f64),
     /// `cmd/run`.
     Run(RunAction, Option<u64>),
+    /// Start or stop recording the bus.
+    ToggleRecording,
+    /// Drive the replay of a recording.
+    Replay(ReplayCmd),
 }
 
 /// Which command a reply answers.
@@ -60,6 +65,10 @@ pub enum BusEvent {
     BadPayload(String, String),
     /// The Zenoh session: role and number of peers and routers.
     Zenoh(String, usize),
+    /// Where the replay of a recording is.
+    Replay(ReplayStatus),
+    /// Something the user should read in the status line.
+    Note(Note),
 }
 
 /// What the main view shows.
@@ -122,6 +131,10 @@ pub struct App {
     pub status: Option<Note>,
     /// The aim point being typed (`g`), as `x y` in cm.
     pub aim_input: Option<String>,
+    /// Driven by a recording, not a twin: where the replay is.
+    pub replay: Option<ReplayStatus>,
+    /// This dashboard is recording the bus.
+    pub recording: bool,
     /// Something changed since the last draw.
     pub dirty: bool,
     /// The user asked to quit.
@@ -152,6 +165,8 @@ impl App {
             last_state_at: None,
             status: None,
             aim_input: None,
+            replay: None,
+            recording: false,
             dirty: true,
             quit: false,
         }
@@ -252,6 +267,8 @@ impl App {
                 )));
             }
             BusEvent::Zenoh(mode, peers) => self.zenoh = (mode, peers),
+            BusEvent::Replay(status) => self.replay = Some(status),
+            BusEvent::Note(note) => self.status = Some(note),
         }
     }
 
@@ -430,6 +447,35 @@ impl App {
             self.help = false;
             return None;
         }
+        if self.replay.is_some() {
+            let replay = match key.code {
+                KeyCode::Char(' ') => Some(ReplayCmd::Toggle),
+                KeyCode::Left => Some(ReplayCmd::Seek(-1.0)),
+                KeyCode::Right => Some(ReplayCmd::Seek(1.0)),
+                KeyCode::PageUp => Some(ReplayCmd::Seek(10.0)),
+                KeyCode::PageDown => Some(ReplayCmd::Seek(-10.0)),
+                KeyCode::Home => Some(ReplayCmd::Seek(-f64::INFINITY)),
+                KeyCode::Char('>') => Some(ReplayCmd::Speed(2.0)),
+                KeyCode::Char('<') => Some(ReplayCmd::Speed(0.5)),
+                _ => None,
+            };
+            if let Some(r) = replay {
+                return Some(Action::Replay(r));
+            }
+            if matches!(
+                key.code,
+                KeyCode::Enter
+                    | KeyCode::Char(
+                        's' | 'S' | 'c' | 'g' | 'n' | 'r' | 'R' | 'H' | 'L' | 'K' | 'J'
+                    )
+            ) && self.editor.input.is_none()
+            {
+                self.status = Some(Note::Refused(
+                    "replaying a recording: there is no twin to command".into(),
+                ));
+                return None;
+            }
+        }
         let action = match key.code {
             KeyCode::Char('q') => {
                 self.quit = true;
@@ -533,6 +579,7 @@ impl App {
                 None,
             )),
             KeyCode::Char('n') => Some(Action::Run(RunAction::StepOnce, Some(100))),
+            KeyCode::Char('R') => Some(Action::ToggleRecording),
             KeyCode::Char('r') => Some(Action::Run(RunAction::Reset, None)),
             _ => {
                 self.dirty = false;

@@ -149,6 +149,8 @@ impl Bus {
                 Asked::Run,
                 serde_json::json!(RunRequest { action, steps }),
             ),
+            // Not for the twin.
+            Action::ToggleRecording | Action::Replay(_) => return,
         };
         let key = self.keys.cmd(command);
         let session = self.session.clone();

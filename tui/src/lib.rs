@@ -11,8 +11,9 @@ pub mod bus;
 pub mod editor;
 pub mod fixture;
 pub mod history;
+pub mod replay;
 pub mod run;
 pub mod ui;
 
 pub use app::{Action, App, BusEvent};
-pub use run::{Options, run};
+pub use run::{Options, RecordControl, run, run_replay};

@@ -10,9 +10,66 @@ use ratatui::DefaultTerminal;
 use tokio::sync::mpsc;
 use twin::bus::Keys;
 
-use crate::app::{App, BusEvent};
+use crate::app::{Action, App, BusEvent};
 use crate::bus::Bus;
+use crate::editor::Note;
+use crate::replay::{self, ReplayCmd};
 use crate::ui;
+
+/// Starts and stops a recording of the bus for the dashboard (`R`).
+pub trait RecordControl: Send {
+    /// Starts recording if not recording, else stops; says what happened.
+    fn toggle(&mut self) -> Result<String, String>;
+    /// Whether a recording is running.
+    fn active(&self) -> bool;
+}
+
+/// Where events come from and commands go.
+enum Source<'a> {
+    Bus(&'a Bus, Option<Box<dyn RecordControl>>),
+    Replay(mpsc::Sender<ReplayCmd>),
+}
+
+impl Source<'_> {
+    fn act(&mut self, app: &mut App, action: Action) {
+        match (self, action) {
+            (Source::Bus(_, recorder), Action::ToggleRecording) => {
+                let note = match recorder {
+                    Some(r) => match r.toggle() {
+                        Ok(what) => Note::Info(what),
+                        Err(why) => Note::Refused(why),
+                    },
+                    None => Note::Refused("this dashboard cannot record".into()),
+                };
+                app.recording = recorder.as_ref().is_some_and(|r| r.active());
+                app.status = Some(note);
+            }
+            (Source::Bus(..), Action::Replay(_)) => {}
+            (Source::Bus(bus, _), action) => bus.send(action),
+            (Source::Replay(cmds), Action::Replay(cmd)) => {
+                let _ = cmds.try_send(cmd);
+            }
+            (Source::Replay(_), _) => {
+                app.status = Some(Note::Refused(
+                    "replaying a recording: there is no twin to command".into(),
+                ));
+            }
+        }
+    }
+
+    async fn peers(&self) -> Option<usize> {
+        match self {
+            Source::Bus(bus, _) => Some(bus.peers().await),
+            Source::Replay(_) => None,
+        }
+    }
+
+    fn refresh(&self) {
+        if let Source::Bus(bus, _) = self {
+            bus.refresh();
+        }
+    }
+}
 
 /// How the dashboard looks and behaves.
 #[derive(Debug, Clone)]
@@ -44,32 +101,99 @@ pub fn color_wanted() -> bool {
     std::env::var_os("NO_COLOR").is_none_or(|v| v.is_empty())
 }
 
-/// Runs the dashboard on `session` until the user quits; the terminal is
-/// restored on every way out (quit, error, panic).
-pub async fn run(session: zenoh::Session, keys: Keys, options: Options) -> Result<()> {
+fn check(options: &Options) -> Result<()> {
     if !std::io::stdout().is_terminal() || !std::io::stdin().is_terminal() {
         bail!("the dashboard needs a terminal (for the twin alone, run `laser twin`)");
     }
     if !(options.fps.is_finite() && options.fps > 0.0 && options.fps <= 240.0) {
         bail!("--fps {}: must be above 0 and at most 240", options.fps);
     }
-    let (tx, rx) = mpsc::channel(8192);
-    let bus = Bus::start(session, keys.clone(), tx).await?;
-    let mut app = App::new(keys.unit(), options.window_s);
+    Ok(())
+}
+
+fn new_app(unit: &str, options: &Options) -> App {
+    let mut app = App::new(unit, options.window_s);
     app.ascii = options.ascii;
     app.color = color_wanted();
     app.zenoh.0.clone_from(&options.role);
     app.refresh_previews();
+    app
+}
+
+/// Runs the dashboard on `session` until the user quits; the terminal is
+/// restored on every way out (quit, error, panic). `recorder`, if given,
+/// records the bus on `R`.
+pub async fn run(
+    session: zenoh::Session,
+    keys: Keys,
+    options: Options,
+    recorder: Option<Box<dyn RecordControl>>,
+) -> Result<()> {
+    check(&options)?;
+    let (tx, rx) = mpsc::channel(8192);
+    let bus = Bus::start(session, keys.clone(), tx).await?;
+    let mut app = new_app(keys.unit(), &options);
+    let mut source = Source::Bus(&bus, recorder);
     let mut terminal = ratatui::try_init().context("cannot set up the terminal")?;
-    let result = event_loop(&mut terminal, &mut app, &bus, rx, &options).await;
+    let result = event_loop(&mut terminal, &mut app, &mut source, rx, &options).await;
+    // A recording still running is finished before leaving.
+    if let Source::Bus(_, Some(r)) = &mut source
+        && r.active()
+    {
+        let _ = r.toggle();
+    }
     ratatui::try_restore().context("cannot restore the terminal")?;
+    result
+}
+
+/// Runs the dashboard on a recording: play, pause, seek, speed; no twin.
+pub async fn run_replay(rec: &recordings::Recording, name: &str, options: Options) -> Result<()> {
+    check(&options)?;
+    let events = replay::events(rec);
+    if events.is_empty() {
+        bail!("{name}: no twin messages to show");
+    }
+    let unit = rec
+        .channels
+        .values()
+        .find_map(|c| {
+            c.topic
+                .strip_prefix("laser/")?
+                .split('/')
+                .next()
+                .map(str::to_owned)
+        })
+        .unwrap_or_default();
+    let (tx, rx) = mpsc::channel(8192);
+    let (cmd_tx, cmd_rx) = mpsc::channel(64);
+    let player = tokio::spawn(replay::play(
+        name.to_owned(),
+        events,
+        options.window_s,
+        tx,
+        cmd_rx,
+    ));
+    let mut app = new_app(&unit, &options);
+    app.replay = Some(replay::ReplayStatus {
+        name: name.to_owned(),
+        position_s: 0.0,
+        duration_s: rec.duration_s(),
+        playing: true,
+        speed: 1.0,
+    });
+    let mut source = Source::Replay(cmd_tx);
+    let mut terminal = ratatui::try_init().context("cannot set up the terminal")?;
+    let result = event_loop(&mut terminal, &mut app, &mut source, rx, &options).await;
+    ratatui::try_restore().context("cannot restore the terminal")?;
+    drop(source);
+    player.abort();
     result
 }
 
 async fn event_loop(
     terminal: &mut DefaultTerminal,
     app: &mut App,
-    bus: &Bus,
+    source: &mut Source<'_>,
     mut rx: mpsc::Receiver<BusEvent>,
     options: &Options,
 ) -> Result<()> {
@@ -86,8 +210,9 @@ async fn event_loop(
                 }
             }
             _ = slow.tick() => {
-                let peers = bus.peers().await;
-                if app.zenoh.1 != peers {
+                if let Some(peers) = source.peers().await
+                    && app.zenoh.1 != peers
+                {
                     app.zenoh.1 = peers;
                     app.dirty = true;
                 }
@@ -101,13 +226,13 @@ async fn event_loop(
                     app.on_bus(e, Instant::now());
                 }
                 if back {
-                    bus.refresh();
+                    source.refresh();
                 }
             }
             key = keys.next() => match key {
                 Some(Ok(Event::Key(k))) => {
                     if let Some(action) = app.handle_key(k) {
-                        bus.send(action);
+                        source.act(app, action);
                     }
                 }
                 Some(Ok(Event::Resize(..))) => app.dirty = true,

@@ -29,6 +29,11 @@ pub const KEYS: &[(&str, &str)] = &[
     ("n", "advance a paused twin by 10 ms"),
     ("r", "reset the twin to rest"),
     ("u", "pixel error in cm or px"),
+    ("R", "start / stop recording the bus (to recordings/)"),
+    (
+        "replay: Space",
+        "play / pause; Left Right 1 s, PgUp PgDn 10 s, < > speed",
+    ),
     ("Tab 1 2", "overview / loop (step and Bode)"),
     ("?", "this help (any key closes it)"),
     ("q Ctrl-C", "quit"),

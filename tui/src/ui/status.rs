@@ -20,7 +20,14 @@ impl Widget for &StatusLine<'_> {
         let t = Theme::of(app);
         let sep = Span::styled(if t.ascii { " | " } else { " │ " }, t.dim());
         let mut spans = Vec::new();
-        if app.twin_alive() {
+        if let Some(r) = &app.replay {
+            let state = if r.playing { "playing" } else { "paused" };
+            spans.push(Span::styled(if t.ascii { "> " } else { "▶ " }, t.good()));
+            spans.push(Span::raw(format!(
+                "replay {} {:.1}/{:.1}s x{} {state}",
+                r.name, r.position_s, r.duration_s, r.speed
+            )));
+        } else if app.twin_alive() {
             spans.push(Span::styled(if t.ascii { "* " } else { "● " }, t.good()));
             spans.push(Span::raw(format!("twin {}", app.unit)));
             let mode = match app.mode() {
@@ -43,6 +50,13 @@ impl Widget for &StatusLine<'_> {
             ));
         }
         spans.push(sep.clone());
+        if app.replay.is_some() {
+            spans.push(Span::styled("from a recording", t.dim()));
+            spans.push(sep);
+            push_note(app, t, &mut spans);
+            Line::from(spans).render(area, buf);
+            return;
+        }
         let (role, peers) = &app.zenoh;
         let role = if role.is_empty() { "zenoh" } else { role };
         spans.push(Span::raw(format!(
@@ -56,17 +70,23 @@ impl Widget for &StatusLine<'_> {
             Span::styled("hw none", t.dim())
         });
         spans.push(sep.clone());
-        spans.push(if app.presence.recorder {
+        spans.push(if app.recording {
+            Span::styled("REC (R stops)", t.bad())
+        } else if app.presence.recorder {
             Span::styled("REC", t.bad())
         } else {
             Span::styled("rec off", t.dim())
         });
         spans.push(sep);
-        match &app.status {
-            Some(Note::Refused(why)) => spans.push(Span::styled(why.clone(), t.bad())),
-            Some(Note::Info(what)) => spans.push(Span::raw(what.clone())),
-            None => spans.push(Span::styled("? keys", t.dim())),
-        }
+        push_note(app, t, &mut spans);
         Line::from(spans).render(area, buf);
+    }
+}
+
+fn push_note(app: &App, t: Theme, spans: &mut Vec<Span<'static>>) {
+    match &app.status {
+        Some(Note::Refused(why)) => spans.push(Span::styled(why.clone(), t.bad())),
+        Some(Note::Info(what)) => spans.push(Span::raw(what.clone())),
+        None => spans.push(Span::styled("? keys", t.dim())),
     }
 }

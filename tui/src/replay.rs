@@ -1,0 +1,197 @@
+//! The dashboard driven from a recording instead of a twin: the
+//! recording's messages become bus events, paced by their log times, with
+//! play, pause, seek and speed.
+
+use std::time::Duration;
+
+use tokio::sync::mpsc::{Receiver, Sender};
+use tokio::time::Instant;
+use twin::Analysis;
+use twin::bus::{StateMsg, TwinInfo};
+
+use crate::app::BusEvent;
+
+/// What the user asks of the player.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum ReplayCmd {
+    /// Play or pause.
+    Toggle,
+    /// Jump by this many seconds (negative: back).
+    Seek(f64),
+    /// Multiply the speed by this.
+    Speed(f64),
+}
+
+/// Where the player is.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ReplayStatus {
+    /// The file's name.
+    pub name: String,
+    /// Position in the recording, s.
+    pub position_s: f64,
+    /// Length of the recording, s.
+    pub duration_s: f64,
+    /// Playing (else paused).
+    pub playing: bool,
+    /// Speed factor.
+    pub speed: f64,
+}
+
+/// Slowest and fastest speeds.
+const SPEEDS: (f64, f64) = (1.0 / 16.0, 64.0);
+
+/// A recording's messages as events, with their times from its start, s.
+#[must_use]
+pub fn events(rec: &recordings::Recording) -> Vec<(f64, BusEvent)> {
+    let Some((t0, _)) = rec.span_ns else {
+        return Vec::new();
+    };
+    let mut out: Vec<(f64, BusEvent)> = rec
+        .messages
+        .iter()
+        .filter_map(|m| {
+            let topic = &rec.channels.get(&m.channel)?.topic;
+            let t = (m.log_time_ns.saturating_sub(t0)) as f64 * 1e-9;
+            let event = if topic.ends_with("/twin/state") {
+                BusEvent::State(Box::new(serde_json::from_slice::<StateMsg>(&m.data).ok()?))
+            } else if topic.ends_with("/twin/info") {
+                BusEvent::Info(Box::new(serde_json::from_slice::<TwinInfo>(&m.data).ok()?))
+            } else if topic.contains("/twin/analysis/") {
+                BusEvent::Analysis(Box::new(serde_json::from_slice::<Analysis>(&m.data).ok()?))
+            } else {
+                return None;
+            };
+            Some((t, event))
+        })
+        .collect();
+    out.sort_by(|a, b| a.0.total_cmp(&b.0));
+    out
+}
+
+/// Plays `events` into `tx` until the commands channel closes.
+pub async fn play(
+    name: String,
+    events: Vec<(f64, BusEvent)>,
+    window_s: f64,
+    tx: Sender<BusEvent>,
+    mut cmds: Receiver<ReplayCmd>,
+) {
+    let duration_s = events.last().map_or(0.0, |e| e.0);
+    let mut next = 0usize;
+    let mut playing = true;
+    let mut speed = 1.0;
+    // Recording time `anchor.1` was at wall instant `anchor.0`.
+    let mut anchor = (Instant::now(), 0.0f64);
+    let position = |anchor: (Instant, f64), playing: bool, speed: f64| {
+        if playing {
+            (anchor.1 + anchor.0.elapsed().as_secs_f64() * speed).min(duration_s)
+        } else {
+            anchor.1
+        }
+    };
+    let mut status_tick = tokio::time::interval(Duration::from_millis(250));
+    loop {
+        let pos = position(anchor, playing, speed);
+        let status = ReplayStatus {
+            name: name.clone(),
+            position_s: pos,
+            duration_s,
+            playing: playing && next < events.len(),
+            speed,
+        };
+        let due = events
+            .get(next)
+            .filter(|_| playing)
+            .map(|(t, _)| anchor.0 + Duration::from_secs_f64(((t - anchor.1) / speed).max(0.0)));
+        tokio::select! {
+            () = async {
+                match due {
+                    Some(d) => tokio::time::sleep_until(d).await,
+                    None => std::future::pending().await,
+                }
+            } => {
+                if let Some((_, e)) = events.get(next) {
+                    if tx.send(e.clone()).await.is_err() {
+                        return;
+                    }
+                    next += 1;
+                }
+            }
+            _ = status_tick.tick() => {
+                if tx.send(BusEvent::Replay(status)).await.is_err() {
+                    return;
+                }
+            }
+            cmd = cmds.recv() => {
+                let Some(cmd) = cmd else { return };
+                match cmd {
+                    ReplayCmd::Toggle => {
+                        anchor = (Instant::now(), pos);
+                        playing = !playing;
+                        if playing && next >= events.len() {
+                            // At the end: play again from the start.
+                            anchor = (Instant::now(), 0.0);
+                            next = replay_from(&events, 0.0, window_s, &tx).await;
+                        }
+                    }
+                    ReplayCmd::Speed(f) => {
+                        anchor = (Instant::now(), pos);
+                        speed = (speed * f).clamp(SPEEDS.0, SPEEDS.1);
+                    }
+                    ReplayCmd::Seek(ds) => {
+                        let to = (pos + ds).clamp(0.0, duration_s);
+                        anchor = (Instant::now(), to);
+                        next = replay_from(&events, to, window_s, &tx).await;
+                    }
+                }
+                let status = ReplayStatus {
+                    name: name.clone(),
+                    position_s: position(anchor, playing, speed),
+                    duration_s,
+                    playing: playing && next < events.len(),
+                    speed,
+                };
+                if tx.send(BusEvent::Replay(status)).await.is_err() {
+                    return;
+                }
+            }
+        }
+    }
+}
+
+/// After a seek to `to_s`: the last info and analyses before it and the
+/// states of the window before it go out at once; returns the index of
+/// the next event to play.
+async fn replay_from(
+    events: &[(f64, BusEvent)],
+    to_s: f64,
+    window_s: f64,
+    tx: &Sender<BusEvent>,
+) -> usize {
+    let next = events.partition_point(|(t, _)| *t < to_s);
+    let mut latest: Vec<&BusEvent> = Vec::new();
+    for (_, e) in &events[..next] {
+        if !matches!(e, BusEvent::State(_)) {
+            latest.retain(|x| !same_kind(x, e));
+            latest.push(e);
+        }
+    }
+    for e in latest {
+        let _ = tx.send(e.clone()).await;
+    }
+    let from = events.partition_point(|(t, _)| *t < to_s - window_s);
+    for (_, e) in &events[from..next] {
+        if matches!(e, BusEvent::State(_)) {
+            let _ = tx.send(e.clone()).await;
+        }
+    }
+    next
+}
+
+fn same_kind(a: &BusEvent, b: &BusEvent) -> bool {
+    match (a, b) {
+        (BusEvent::Info(_), BusEvent::Info(_)) => true,
+        (BusEvent::Analysis(x), BusEvent::Analysis(y)) => x.axis == y.axis,
+        _ => false,
+    }
+}
