@@ -758,6 +758,32 @@ mod tests {
     }
 
     #[test]
+    fn in_a_replay_keys_drive_the_player_and_commands_are_refused() {
+        let mut app = fixture::app(Instant::now());
+        app.replay = Some(ReplayStatus {
+            name: "sample.mcap".into(),
+            position_s: 1.0,
+            duration_s: 10.0,
+            playing: true,
+            speed: 1.0,
+        });
+        assert_eq!(type_keys(&mut app, " "), vec![Action::Replay(ReplayCmd::Toggle)]);
+        assert_eq!(app.handle_key(key(KeyCode::Left)), Some(Action::Replay(ReplayCmd::Seek(-1.0))));
+        assert_eq!(type_keys(&mut app, ">"), vec![Action::Replay(ReplayCmd::Speed(2.0))]);
+        assert!(type_keys(&mut app, "s").is_empty());
+        assert!(matches!(&app.status, Some(Note::Refused(m)) if m.contains("no twin")));
+        // The editor still previews.
+        type_keys(&mut app, "]");
+        assert!(app.editor.pending(Axis::Yaw, app.live_gains(Axis::Yaw)).is_some());
+    }
+
+    #[test]
+    fn r_asks_to_record() {
+        let mut app = fixture::app(Instant::now());
+        assert_eq!(type_keys(&mut app, "R"), vec![Action::ToggleRecording]);
+    }
+
+    #[test]
     fn ctrl_c_and_q_quit() {
         let mut app = fixture::app(Instant::now());
         app.handle_key(KeyEvent::new(KeyCode::Char('c'), KeyModifiers::CONTROL));

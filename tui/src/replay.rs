@@ -195,3 +195,91 @@ fn same_kind(a: &BusEvent, b: &BusEvent) -> bool {
         _ => false,
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::fixture;
+
+    fn recording() -> recordings::Recording {
+        let path = std::env::temp_dir().join(format!("tui-replay-{}.mcap", std::process::id()));
+        let mut w = recordings::Recorder::create(&path, &recordings::RecordOptions::default()).expect("create");
+        let config = fixture::paper();
+        let info = serde_json::to_vec(&fixture::info(&config, 0.0)).expect("json");
+        let t0 = 1_000_000_000_000u64;
+        w.write(&recordings::Incoming {
+            key: "laser/gm6/twin/info".into(),
+            payload: info,
+            log_time_ns: t0,
+            publish_time_ns: t0,
+        })
+        .expect("write");
+        for (k, s) in fixture::states(&config, 2.0).iter().enumerate() {
+            let t = t0 + k as u64 * 5_000_000;
+            w.write(&recordings::Incoming {
+                key: "laser/gm6/twin/state".into(),
+                payload: serde_json::to_vec(s).expect("json"),
+                log_time_ns: t,
+                publish_time_ns: t,
+            })
+            .expect("write");
+        }
+        w.finish().expect("finish");
+        recordings::Recording::open(&path, true).expect("open")
+    }
+
+    #[test]
+    fn a_recording_becomes_events_in_time_order() {
+        let rec = recording();
+        let ev = events(&rec);
+        assert_eq!(ev.len(), 401);
+        assert!(matches!(ev[0].1, BusEvent::Info(_)));
+        assert!(ev.windows(2).all(|w| w[0].0 <= w[1].0));
+        assert!((ev.last().map_or(0.0, |e| e.0) - 2.0).abs() < 0.01);
+    }
+
+    #[tokio::test(start_paused = true)]
+    async fn the_player_plays_pauses_and_seeks() {
+        let rec = recording();
+        let ev = events(&rec);
+        let (tx, mut rx) = tokio::sync::mpsc::channel(8192);
+        let (cmd, cmds) = tokio::sync::mpsc::channel(8);
+        let player = tokio::spawn(play("t.mcap".into(), ev, 5.0, tx, cmds));
+        // One second of (paused, virtual) time plays about 200 states.
+        tokio::time::sleep(Duration::from_millis(1000)).await;
+        let mut states = 0;
+        let mut last_t = 0.0;
+        while let Ok(e) = rx.try_recv() {
+            if let BusEvent::State(s) = e {
+                states += 1;
+                last_t = s.t_s;
+            }
+        }
+        assert!((195..=205).contains(&states), "{states}");
+        cmd.send(ReplayCmd::Toggle).await.expect("pause");
+        tokio::time::sleep(Duration::from_millis(500)).await;
+        let mut paused_states = 0;
+        let mut status = None;
+        while let Ok(e) = rx.try_recv() {
+            match e {
+                BusEvent::State(_) => paused_states += 1,
+                BusEvent::Replay(s) => status = Some(s),
+                _ => {}
+            }
+        }
+        assert!(paused_states <= 1, "{paused_states} states while paused");
+        let status = status.expect("status");
+        assert!(!status.playing && (status.position_s - 1.0).abs() < 0.02, "{status:?}");
+        // Back 0.5 s: the window before the new position comes at once.
+        cmd.send(ReplayCmd::Seek(-0.5)).await.expect("seek");
+        tokio::time::sleep(Duration::from_millis(10)).await;
+        let mut newest = 0.0;
+        while let Ok(e) = rx.try_recv() {
+            if let BusEvent::State(s) = e {
+                newest = s.t_s;
+            }
+        }
+        assert!(newest < last_t && (newest - 0.5).abs() < 0.02, "{newest} after seeking back from {last_t}");
+        player.abort();
+    }
+}

@@ -234,3 +234,18 @@ fn tiny_terminals_do_not_panic() {
         let _ = screen(&app, w, h);
     }
 }
+
+#[test]
+fn status_line_in_a_replay_shows_the_player() {
+    let mut app = fixture::app(Instant::now());
+    app.replay = Some(crate::replay::ReplayStatus {
+        name: "sample.mcap".into(),
+        position_s: 3.25,
+        duration_s: 10.0,
+        playing: false,
+        speed: 2.0,
+    });
+    let out = render(&StatusLine(&app), 80, 1);
+    assert!(out[0].contains("replay sample.mcap 3.2/10.0s x2 paused"), "{}", out[0]);
+    assert!(out[0].contains("from a recording"), "{}", out[0]);
+}
