@@ -30,13 +30,24 @@ pub struct Figure {
     pub median: f64,
     /// Best round: the fastest time, or the lowest rate.
     pub min: f64,
-    /// Unit of `median`, `min` and `target`: `us` or `KB/s`.
+    /// Unit of `median`, `min` and `target`: `us`, `KB/s` or `msg/s`.
     pub unit: &'static str,
     /// Runs per round (1 for rates).
     pub batch: usize,
-    /// The target, an upper bound (100 us per plant step is real time at
-    /// 10 kHz).
+    /// The target: an upper bound for times and byte rates (100 us per
+    /// plant step is real time at 10 kHz), a lower bound for `msg/s`.
     pub target: f64,
+}
+
+impl Figure {
+    /// Whether the figure meets its target.
+    pub fn ok(&self) -> bool {
+        if self.unit == "msg/s" {
+            self.median >= self.target
+        } else {
+            self.median <= self.target
+        }
+    }
 }
 
 impl Figure {
@@ -157,6 +168,7 @@ pub fn run(args: &Args) -> Result<()> {
     ));
 
     figures.extend(crate::bench_tui::figures(args.rounds)?);
+    figures.extend(crate::bench_rec::figures()?);
 
     if args.json {
         println!("{}", serde_json::to_string_pretty(&figures)?);
@@ -166,9 +178,9 @@ pub fn run(args: &Args) -> Result<()> {
             "figure", "median", "best", "target"
         );
         for f in &figures {
-            let mark = if f.median <= f.target { "ok" } else { "OVER" };
+            let mark = if f.ok() { "ok" } else { "MISSED" };
             println!(
-                "{:<56} {:>10.2} {:>10.2} {:>7.0} {:<4} {mark}",
+                "{:<56} {:>10.2} {:>10.2} {:>9.0} {:<5} {mark}",
                 f.name, f.median, f.min, f.target, f.unit
             );
         }

@@ -78,20 +78,6 @@ impl LookArgs {
     }
 }
 
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn recordings_are_named_by_utc_date_and_time() {
-        let t = UNIX_EPOCH + std::time::Duration::from_secs(1_797_139_036);
-        assert_eq!(utc_stamp(t), "20261213-051716"); // date -u -d @1797139036
-        assert_eq!(utc_stamp(UNIX_EPOCH), "19700101-000000");
-        let leap = UNIX_EPOCH + std::time::Duration::from_secs(951_782_400); // 2000-02-29
-        assert_eq!(utc_stamp(leap), "20000229-000000");
-    }
-}
-
 fn need_terminal() -> Result<()> {
     if !(std::io::stdout().is_terminal() && std::io::stdin().is_terminal()) {
         bail!(
@@ -224,4 +210,18 @@ pub fn run_main(args: &MainArgs) -> Result<()> {
         tokio::task::spawn_blocking(move || twin.stop()).await??;
         shown
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn recordings_are_named_by_utc_date_and_time() {
+        let t = UNIX_EPOCH + std::time::Duration::from_secs(1_797_139_036);
+        assert_eq!(utc_stamp(t), "20261213-051716"); // date -u -d @1797139036
+        assert_eq!(utc_stamp(UNIX_EPOCH), "19700101-000000");
+        let leap = UNIX_EPOCH + std::time::Duration::from_secs(951_782_400); // 2000-02-29
+        assert_eq!(utc_stamp(leap), "20000229-000000");
+    }
 }

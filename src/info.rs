@@ -110,7 +110,7 @@ fn report(rec: &Recording, name: &str) -> String {
             let v = if v.len() > 100 {
                 format!(
                     "{}... ({} bytes)",
-                    &v[..v.floor_char_boundary(100)],
+                    v.chars().take(100).collect::<String>(),
                     v.len()
                 )
             } else {

@@ -2,7 +2,7 @@
 
 use std::collections::BTreeMap;
 use std::path::PathBuf;
-use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::mpsc::{Receiver, RecvTimeoutError, SyncSender, TrySendError, sync_channel};
 use std::sync::{Arc, Mutex, PoisonError};
 use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
@@ -75,6 +75,7 @@ pub struct Recording {
     writer: Option<std::thread::JoinHandle<Result<Summary>>>,
     _subscriber: zenoh::pubsub::Subscriber<()>,
     _token: zenoh::liveliness::LivelinessToken,
+    received: Arc<AtomicU64>,
 }
 
 /// What a finished recording holds.
@@ -254,9 +255,12 @@ pub async fn start(
     let (tx, rx): (SyncSender<Incoming>, _) = sync_channel(1 << 16);
     let dropped: Dropped = Arc::default();
     let d = dropped.clone();
+    let received = Arc::new(AtomicU64::new(0));
+    let r = received.clone();
     let subscriber = session
         .declare_subscriber(expr.to_owned())
         .callback(move |sample| {
+            r.fetch_add(1, Ordering::Relaxed);
             let m = incoming(&sample);
             match tx.try_send(m) {
                 Ok(()) => {}
@@ -288,10 +292,16 @@ pub async fn start(
         writer: Some(writer),
         _subscriber: subscriber,
         _token: token,
+        received,
     })
 }
 
 impl Recording {
+    /// Samples received so far (written or dropped).
+    pub fn received(&self) -> u64 {
+        self.received.load(Ordering::Relaxed)
+    }
+
     /// Stops, writes what is queued and finishes the file.
     pub fn stop(mut self) -> Result<Summary> {
         // Dropping the subscriber closes the queue once it is drained.

@@ -767,14 +767,27 @@ mod tests {
             playing: true,
             speed: 1.0,
         });
-        assert_eq!(type_keys(&mut app, " "), vec![Action::Replay(ReplayCmd::Toggle)]);
-        assert_eq!(app.handle_key(key(KeyCode::Left)), Some(Action::Replay(ReplayCmd::Seek(-1.0))));
-        assert_eq!(type_keys(&mut app, ">"), vec![Action::Replay(ReplayCmd::Speed(2.0))]);
+        assert_eq!(
+            type_keys(&mut app, " "),
+            vec![Action::Replay(ReplayCmd::Toggle)]
+        );
+        assert_eq!(
+            app.handle_key(key(KeyCode::Left)),
+            Some(Action::Replay(ReplayCmd::Seek(-1.0)))
+        );
+        assert_eq!(
+            type_keys(&mut app, ">"),
+            vec![Action::Replay(ReplayCmd::Speed(2.0))]
+        );
         assert!(type_keys(&mut app, "s").is_empty());
         assert!(matches!(&app.status, Some(Note::Refused(m)) if m.contains("no twin")));
         // The editor still previews.
         type_keys(&mut app, "]");
-        assert!(app.editor.pending(Axis::Yaw, app.live_gains(Axis::Yaw)).is_some());
+        assert!(
+            app.editor
+                .pending(Axis::Yaw, app.live_gains(Axis::Yaw))
+                .is_some()
+        );
     }
 
     #[test]

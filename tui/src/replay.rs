@@ -203,7 +203,8 @@ mod tests {
 
     fn recording() -> recordings::Recording {
         let path = std::env::temp_dir().join(format!("tui-replay-{}.mcap", std::process::id()));
-        let mut w = recordings::Recorder::create(&path, &recordings::RecordOptions::default()).expect("create");
+        let mut w = recordings::Recorder::create(&path, &recordings::RecordOptions::default())
+            .expect("create");
         let config = fixture::paper();
         let info = serde_json::to_vec(&fixture::info(&config, 0.0)).expect("json");
         let t0 = 1_000_000_000_000u64;
@@ -269,7 +270,10 @@ mod tests {
         }
         assert!(paused_states <= 1, "{paused_states} states while paused");
         let status = status.expect("status");
-        assert!(!status.playing && (status.position_s - 1.0).abs() < 0.02, "{status:?}");
+        assert!(
+            !status.playing && (status.position_s - 1.0).abs() < 0.02,
+            "{status:?}"
+        );
         // Back 0.5 s: the window before the new position comes at once.
         cmd.send(ReplayCmd::Seek(-0.5)).await.expect("seek");
         tokio::time::sleep(Duration::from_millis(10)).await;
@@ -279,7 +283,10 @@ mod tests {
                 newest = s.t_s;
             }
         }
-        assert!(newest < last_t && (newest - 0.5).abs() < 0.02, "{newest} after seeking back from {last_t}");
+        assert!(
+            newest < last_t && (newest - 0.5).abs() < 0.02,
+            "{newest} after seeking back from {last_t}"
+        );
         player.abort();
     }
 }

@@ -246,6 +246,10 @@ fn status_line_in_a_replay_shows_the_player() {
         speed: 2.0,
     });
     let out = render(&StatusLine(&app), 80, 1);
-    assert!(out[0].contains("replay sample.mcap 3.2/10.0s x2 paused"), "{}", out[0]);
+    assert!(
+        out[0].contains("replay sample.mcap 3.2/10.0s x2 paused"),
+        "{}",
+        out[0]
+    );
     assert!(out[0].contains("from a recording"), "{}", out[0]);
 }
