@@ -19,6 +19,9 @@ pub struct Args {
     /// round is reported.
     #[arg(long, default_value_t = 31)]
     pub rounds: usize,
+    /// A quick look: a tenth of the messages for the recording figures.
+    #[arg(long)]
+    pub quick: bool,
 }
 
 /// One measured figure.
@@ -168,7 +171,7 @@ pub fn run(args: &Args) -> Result<()> {
     ));
 
     figures.extend(crate::bench_tui::figures(args.rounds)?);
-    figures.extend(crate::bench_rec::figures()?);
+    figures.extend(crate::bench_rec::figures(if args.quick { 10 } else { 1 })?);
 
     if args.json {
         println!("{}", serde_json::to_string_pretty(&figures)?);

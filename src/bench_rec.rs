@@ -170,9 +170,9 @@ fn through_zenoh(payloads: &[Vec<u8>], rate_hz: f64) -> Result<(Duration, u64, u
     })
 }
 
-/// The figures.
-pub fn figures() -> Result<Vec<Figure>> {
-    let payloads = state_payloads(200_000)?;
+/// The figures, with `1/divide` of the messages.
+pub fn figures(divide: usize) -> Result<Vec<Figure>> {
+    let payloads = state_payloads(200_000 / divide.max(1))?;
     let path = scratch_file("write.mcap");
     let elapsed = write_file(&path, &payloads)?;
     let mut out = vec![rate(
@@ -199,9 +199,10 @@ pub fn figures() -> Result<Vec<Figure>> {
 
     // The highest offered rate recorded whole, one second at each.
     let mut best: Option<Figure> = None;
-    for offered in [25_000.0, 50_000.0, 100_000.0, 200_000.0] {
-        let n = offered as usize;
+    for offered in [5_000.0, 25_000.0, 50_000.0, 100_000.0, 200_000.0] {
+        let n = (offered as usize / divide.max(1)).min(payloads.len());
         let (elapsed, got, dropped) = through_zenoh(&payloads[..n], offered)?;
+        let elapsed = elapsed.max(Duration::from_nanos(1));
         if dropped > 0 || got < n as u64 {
             break;
         }

@@ -347,12 +347,15 @@ fn bad_gains_and_axes_are_refused_in_one_line() {
 
 #[test]
 fn bench_reports_each_figure() {
-    let figures = laser_json(&["bench", "--json", "--rounds", "3"]);
+    let figures = laser_json(&["bench", "--json", "--rounds", "3", "--quick"]);
     let figures = figures.as_array().expect("a list of figures");
     assert!(figures.len() >= 2);
     for f in figures {
         assert!(f["median"].as_f64().is_some_and(|t| t > 0.0), "{f}");
-        assert!(f["unit"] == "us" || f["unit"] == "KB/s", "{f}");
+        assert!(
+            ["us", "KB/s", "msg/s"].contains(&f["unit"].as_str().unwrap_or("")),
+            "{f}"
+        );
         assert!(f["target"].as_f64().is_some_and(|t| t > 0.0), "{f}");
         assert!(f["name"].as_str().is_some_and(|n| !n.is_empty()), "{f}");
     }
