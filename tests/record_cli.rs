@@ -300,3 +300,44 @@ fn files_that_are_not_recordings_or_are_damaged_give_clear_errors() {
     assert!(info["problem"].as_str().is_some_and(|p| !p.is_empty()));
     assert!(info["messages"].as_u64().is_some_and(|n| n > 0));
 }
+
+#[test]
+fn sigterm_finishes_the_recording_cleanly() {
+    let port = free_port();
+    let unit = unique_unit("term");
+    let dir = scratch("term");
+    let file = dir.join("term.mcap");
+    let mut rec = Command::new(env!("CARGO_BIN_EXE_laser"))
+        .args([
+            "record",
+            "--demo",
+            "-o",
+            &file.to_string_lossy(),
+            "--unit",
+            &unit,
+        ])
+        .args([
+            "-l",
+            &format!("tcp/127.0.0.1:{port}"),
+            "--no-multicast-scouting",
+        ])
+        .stdin(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .expect("record");
+    std::thread::sleep(Duration::from_millis(1500));
+    let pid = rec.id().to_string();
+    assert!(
+        Command::new("kill")
+            .args(["-TERM", &pid])
+            .status()
+            .expect("kill")
+            .success()
+    );
+    let status = wait_exit(&mut rec, "laser record after SIGTERM");
+    assert!(status.success(), "{status}");
+    let info = laser_json(&["info", "--json", &file.to_string_lossy()]);
+    assert_eq!(info["complete"], true, "{info}");
+    let py = python_reads(&file);
+    assert_eq!(py["complete"], true);
+}

@@ -212,3 +212,31 @@ fn damage_anywhere_is_an_error_never_a_crash() {
     }
     assert!(broken > 0, "some damage must be noticed");
 }
+
+#[test]
+fn a_replay_plan_keeps_spacing_scaled_by_speed_within_its_range() {
+    use crate::replay::{ReplayOptions, plan};
+    let path = tmp("plan.mcap");
+    write(&path, &states(400), true, 100);
+    let rec = Recording::open(&path, true).expect("open");
+    let all = plan(&rec, &ReplayOptions::default(), |_| true);
+    assert_eq!(all.len(), 401);
+    // 200 Hz: 5 ms apart at speed 1.
+    assert!((all[2].at_s - all[1].at_s - 0.005).abs() < 1e-9);
+    let fast = ReplayOptions {
+        speed: Some(2.0),
+        start_s: 0.5,
+        end_s: Some(1.0),
+        unit: Some("lab".into()),
+    };
+    let part = plan(&rec, &fast, |t| t.ends_with("/twin/state"));
+    assert_eq!(part.len(), 101, "0.5 s to 1.0 s at 200 Hz");
+    assert!(part[0].at_s.abs() < 1e-9, "starts at once");
+    assert!((part[1].at_s - 0.0025).abs() < 1e-9, "twice as fast");
+    assert!(part.iter().all(|p| p.key == "laser/lab/twin/state"));
+    let max = ReplayOptions {
+        speed: None,
+        ..ReplayOptions::default()
+    };
+    assert!(plan(&rec, &max, |_| true).iter().all(|p| p.at_s == 0.0));
+}
