@@ -140,6 +140,47 @@ impl Keys {
         format!("{}/alive/twin", self.prefix)
     }
 
+    /// `laser/<unit>/hw/amp/<axis>`: an amplifier's telemetry.
+    #[must_use]
+    pub fn hw_amp(&self, axis: Axis) -> String {
+        format!("{}/hw/amp/{axis}", self.prefix)
+    }
+
+    /// `laser/<unit>/hw/camera`: the camera's blob tracker.
+    #[must_use]
+    pub fn hw_camera(&self) -> String {
+        format!("{}/hw/camera", self.prefix)
+    }
+
+    /// `laser/<unit>/hw/**`: all hardware telemetry.
+    #[must_use]
+    pub fn hw_all(&self) -> String {
+        format!("{}/hw/**", self.prefix)
+    }
+
+    /// `laser/<unit>/bridge/status`.
+    #[must_use]
+    pub fn bridge_status(&self) -> String {
+        format!("{}/bridge/status", self.prefix)
+    }
+
+    /// `laser/<unit>/bridge/residual`.
+    #[must_use]
+    pub fn bridge_residual(&self) -> String {
+        format!("{}/bridge/residual", self.prefix)
+    }
+
+    /// `laser/<unit>/alive/bridge/<source>`: a live source of the bridge
+    /// (`source` is made key-safe).
+    #[must_use]
+    pub fn alive_bridge(&self, source: &str) -> String {
+        let safe: String = source
+            .chars()
+            .map(|c| if c.is_ascii_alphanumeric() || matches!(c, '-' | '_' | '.') { c } else { '_' })
+            .collect();
+        format!("{}/alive/bridge/{safe}", self.prefix)
+    }
+
     /// `laser/<unit>/alive/**`: every liveliness token of the unit.
     #[must_use]
     pub fn alive_all(&self) -> String {

@@ -1,6 +1,7 @@
 //! The twin's bus, without the transport: key expressions, payload types
 //! and their JSON Schemas. The Zenoh sessions live in the programs.
 
+pub mod hw;
 pub mod keys;
 pub mod messages;
 pub mod schema;

@@ -4,6 +4,7 @@
 use schemars::JsonSchema;
 use schemars::generate::SchemaSettings;
 
+use super::hw::{BridgeStatus, HwAmp, HwCamera, Residual};
 use super::keys::ROOT;
 use super::messages::{
     AimReply, AimRequest, ErrorReply, GainsReply, GainsRequest, ParamsReply, ParamsRequest,
@@ -38,6 +39,10 @@ pub fn published() -> Vec<(&'static str, Schema)> {
         ("twin/state", schema::<StateMsg>("laser.TwinState")),
         ("twin/info", schema::<TwinInfo>("laser.TwinInfo")),
         ("twin/analysis/<axis>", schema::<Analysis>("laser.Analysis")),
+        ("hw/amp/<axis>", schema::<HwAmp>("laser.HwAmp")),
+        ("hw/camera", schema::<HwCamera>("laser.HwCamera")),
+        ("bridge/status", schema::<BridgeStatus>("laser.BridgeStatus")),
+        ("bridge/residual", schema::<Residual>("laser.Residual")),
     ]
 }
 
@@ -76,6 +81,12 @@ pub fn for_key(key: &str) -> Option<Schema> {
         ["twin", "analysis", axis] if axis.parse::<crate::Axis>().is_ok() => {
             Some(schema::<Analysis>("laser.Analysis"))
         }
+        ["hw", "amp", axis] if axis.parse::<crate::Axis>().is_ok() => {
+            Some(schema::<HwAmp>("laser.HwAmp"))
+        }
+        ["hw", "camera"] => Some(schema::<HwCamera>("laser.HwCamera")),
+        ["bridge", "status"] => Some(schema::<BridgeStatus>("laser.BridgeStatus")),
+        ["bridge", "residual"] => Some(schema::<Residual>("laser.Residual")),
         _ => None,
     }
 }

@@ -48,6 +48,8 @@ struct AxisSim {
     frames: VecDeque<(u64, Option<Measurement>)>,
     /// The newest delivered frame.
     measured: Option<Measurement>,
+    /// A command from outside that replaces the controller's, V.
+    command_override: Option<f64>,
 }
 
 impl AxisSim {
@@ -64,6 +66,7 @@ impl AxisSim {
             v_c: 0.0,
             aim_cm,
             frames: VecDeque::new(),
+            command_override: None,
         }
     }
 
@@ -287,6 +290,14 @@ impl Sim {
         self.axis(axis).sensor.angle_of(position_cm)
     }
 
+    /// Drives the plant of `axis` with this amplifier command instead of
+    /// its controller's (`None`: the controller again). Used to follow real
+    /// hardware: the measured command goes in, the model's response comes
+    /// out.
+    pub fn set_command_override(&mut self, axis: Axis, v_c: Option<f64>) {
+        self.axes[axis as usize].command_override = v_c.filter(|v| v.is_finite());
+    }
+
     /// Back to rest at the centre, with the present gains; time goes on.
     pub fn reset(&mut self) {
         let config = self.config;
@@ -323,6 +334,11 @@ impl Sim {
                 if let Some((_, m)) = ax.frames.pop_front() {
                     ax.measured = m;
                 }
+            }
+            if let Some(v) = ax.command_override {
+                ax.v_c = v;
+                ax.integrate(t.plant_dt_s);
+                continue;
             }
             let error = ax
                 .measured

@@ -228,3 +228,22 @@ fn reset_returns_to_rest_with_the_new_gains() {
     assert_eq!(s.yaw.theta_rad, 0.0);
     assert_eq!(sim.config().yaw.gains, Gains::PAPER_HARDWARE);
 }
+
+#[test]
+fn a_command_override_drives_the_plant_open_loop() {
+    let mut sim = Sim::new(&paper()).expect("sim");
+    sim.set_command_override(Axis::Yaw, Some(1e-4));
+    sim.run(1000);
+    let s = sim.state();
+    assert_eq!(s.yaw.v_c, 1e-4);
+    assert!(s.yaw.omega_rad_s > 0.0, "the motor turns with the command");
+    assert_eq!(s.pitch.omega_rad_s, 0.0, "pitch untouched");
+    // The same command sequence gives the same response (deterministic).
+    let mut again = Sim::new(&paper()).expect("sim");
+    again.set_command_override(Axis::Yaw, Some(1e-4));
+    again.run(1000);
+    assert_eq!(again.state().yaw.theta_rad, s.yaw.theta_rad);
+    sim.set_command_override(Axis::Yaw, None);
+    sim.run(10);
+    assert_ne!(sim.state().yaw.v_c, 1e-4, "the controller is back");
+}
