@@ -1,0 +1,151 @@
+//! An emulated gimbal that stands in for the hardware: its own plant
+//! (parameters that may differ from the twin's), a PIDF on a 1 kHz
+//! real-time target, amplifier telemetry at 1 kHz, and a 30 fps camera
+//! with noise, one frame of latency and dropped frames.
+
+use std::collections::VecDeque;
+
+use twin::bus::hw::{HwAmp, HwCamera};
+use twin::sim::{Noise, Profile, Sim};
+use twin::{Axis, Config};
+
+use crate::decode::Sample;
+
+/// How the emulated hardware differs from the twin.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct EmulatorOptions {
+    /// Factor on the gimbal inertia of both axes (1: the twin's plant).
+    pub inertia_scale: f64,
+    /// Camera position noise, px (standard deviation).
+    pub noise_px: f64,
+    /// Camera frame rate, Hz.
+    pub camera_fps: f64,
+    /// Frames of latency before a frame is reported.
+    pub latency_frames: u32,
+    /// Probability that a frame is lost.
+    pub drop_probability: f64,
+    /// Seed of noise and drops.
+    pub seed: u64,
+    /// Hardware clock at the start, s.
+    pub clock_origin_s: f64,
+}
+
+impl Default for EmulatorOptions {
+    fn default() -> Self {
+        Self {
+            inertia_scale: 1.2,
+            noise_px: 0.3,
+            camera_fps: 30.0,
+            latency_frames: 1,
+            drop_probability: 0.02,
+            seed: 1,
+            clock_origin_s: 1000.0,
+        }
+    }
+}
+
+/// The emulated gimbal.
+#[derive(Debug, Clone)]
+pub struct Emulator {
+    sim: Sim,
+    options: EmulatorOptions,
+    amp_every: u64,
+    camera_every: u64,
+    frame: u64,
+    pending: VecDeque<(u64, HwCamera)>,
+    noise: Noise,
+}
+
+impl Emulator {
+    /// An emulated gimbal from the twin's parameters, changed as `options`
+    /// say; its controller runs at 1 kHz (the dSPACE profile).
+    pub fn new(config: &Config, options: EmulatorOptions) -> Result<Self, twin::params::InvalidValue> {
+        let mut c = *config;
+        for axis in Axis::ALL {
+            c.axis_mut(axis).plant.j_kg_m2 *= options.inertia_scale;
+        }
+        c.sim = twin::sim::SimParams {
+            profile: Profile::Dspace,
+            ..twin::sim::SimParams::default()
+        };
+        let sim = Sim::new(&c)?;
+        let rate = 1.0 / sim.timing().plant_dt_s;
+        let camera_every = ((rate / options.camera_fps).round() as u64).max(1);
+        Ok(Self {
+            amp_every: u64::from(sim.timing().controller_every),
+            camera_every,
+            sim,
+            options,
+            frame: 0,
+            pending: VecDeque::new(),
+            noise: Noise::new(options.seed),
+        })
+    }
+
+    /// Moves the emulated aim point.
+    pub fn set_aim(&mut self, axis: Axis, aim_cm: f64) -> Result<(), twin::params::InvalidValue> {
+        self.sim.set_aim(axis, aim_cm)
+    }
+
+    /// Hardware time now, s.
+    #[must_use]
+    pub fn t_s(&self) -> f64 {
+        self.options.clock_origin_s + self.sim.time_s()
+    }
+
+    /// Runs `steps` plant steps and returns the telemetry they produce, in
+    /// the order the hardware sends it.
+    pub fn advance(&mut self, steps: u64) -> Vec<Sample> {
+        let mut out = Vec::new();
+        let px = self.sim.config().screen.cm_per_px();
+        for _ in 0..steps {
+            let k = self.sim.state().step;
+            let before = self.sim.state();
+            if k.is_multiple_of(self.camera_every) {
+                self.frame += 1;
+                let lost = self.noise.uniform() < self.options.drop_probability;
+                if !lost {
+                    let mut pos = |cm: Option<f64>| {
+                        cm.map(|c| c / px + self.options.noise_px * self.noise.gaussian())
+                    };
+                    let (x, y) = (pos(before.yaw.dot_cm), pos(before.pitch.dot_cm));
+                    let found = x.is_some() && y.is_some();
+                    let frame = HwCamera {
+                        t_s: self.t_s(),
+                        frame: self.frame,
+                        x_px: x.filter(|_| found),
+                        y_px: y.filter(|_| found),
+                        found,
+                    };
+                    let due = k + self.camera_every * u64::from(self.options.latency_frames);
+                    self.pending.push_back((due, frame));
+                }
+            }
+            while self.pending.front().is_some_and(|(due, _)| *due <= k) {
+                if let Some((_, f)) = self.pending.pop_front() {
+                    out.push(Sample::Camera(f));
+                }
+            }
+            let t_s = self.t_s();
+            self.sim.step();
+            if k.is_multiple_of(self.amp_every) {
+                // The command the target computed now, with the speed,
+                // current and output measured now.
+                let after = self.sim.state();
+                for (axis, b, a) in [(Axis::Yaw, before.yaw, after.yaw), (Axis::Pitch, before.pitch, after.pitch)] {
+                    out.push(Sample::Amp(
+                        axis,
+                        HwAmp {
+                            t_s,
+                            v_cmd: a.v_c,
+                            v_out: b.v_pwm,
+                            current_a: b.current_a,
+                            omega_rad_s: b.omega_rad_s,
+                        },
+                    ));
+                }
+            }
+        }
+        out
+    }
+}

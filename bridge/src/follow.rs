@@ -1,0 +1,128 @@
+//! Follow mode: the model's plant driven by the measured amplifier
+//! command; measured minus predicted is the residual (the paper's model
+//! check, Figs. 19-21, live).
+
+use std::collections::VecDeque;
+
+use twin::bus::hw::{AxisResidual, BridgeMode, HwAmp, HwCamera, Residual};
+use twin::sim::Sim;
+use twin::{Axis, Config};
+
+use crate::decode::Sample;
+
+/// The model that follows the hardware.
+#[derive(Debug, Clone)]
+pub struct Follower {
+    sim: Sim,
+    config: Config,
+    /// Hardware time of sim time 0, s.
+    origin_s: Option<f64>,
+    last: [AxisResidual; 2],
+    /// The model's dot positions (hardware time, x px, y px) over the last
+    /// second, for camera frames that arrive late.
+    track: VecDeque<(f64, Option<f64>, Option<f64>)>,
+}
+
+/// How much of the model's track is kept, s.
+const TRACK_S: f64 = 1.0;
+
+impl Follower {
+    /// A follower with the model's parameters (at rest, centred).
+    pub fn new(config: &Config) -> Result<Self, twin::params::InvalidValue> {
+        Ok(Self {
+            sim: Sim::new(config)?,
+            config: *config,
+            origin_s: None,
+            last: [AxisResidual::default(); 2],
+            track: VecDeque::new(),
+        })
+    }
+
+    /// Brings the model to hardware time `t_s`; a clock that jumps back
+    /// restarts it.
+    fn advance_to(&mut self, t_s: f64) {
+        let origin = *self.origin_s.get_or_insert(t_s);
+        let dt = self.sim.timing().plant_dt_s;
+        let target = ((t_s - origin) / dt).round();
+        let now = self.sim.state().step as f64;
+        if target < now {
+            if let Ok(fresh) = Sim::new(&self.config) {
+                self.sim = fresh;
+            }
+            self.origin_s = Some(t_s);
+            self.track.clear();
+            return;
+        }
+        // A long silence is not simulated step by step beyond a minute.
+        let n = (target - now).min(60.0 / dt) as u64;
+        self.sim.run(n);
+        let s = self.sim.state();
+        let px = self.config.screen.cm_per_px();
+        if self.track.back().is_none_or(|b| b.0 < t_s) {
+            self.track.push_back((t_s, s.yaw.dot_cm.map(|c| c / px), s.pitch.dot_cm.map(|c| c / px)));
+        }
+        while self.track.front().is_some_and(|f| f.0 < t_s - TRACK_S) {
+            self.track.pop_front();
+        }
+    }
+
+    /// The model's dot at hardware time `t_s`, px (linear between the
+    /// tracked points).
+    fn dot_at(&self, t_s: f64) -> (Option<f64>, Option<f64>) {
+        let i = self.track.partition_point(|p| p.0 < t_s);
+        match (i.checked_sub(1).and_then(|j| self.track.get(j)), self.track.get(i)) {
+            (Some(a), Some(b)) if b.0 > a.0 => {
+                let u = (t_s - a.0) / (b.0 - a.0);
+                let lerp = |x: Option<f64>, y: Option<f64>| x.zip(y).map(|(x, y)| x + u * (y - x));
+                (lerp(a.1, b.1), lerp(a.2, b.2))
+            }
+            (_, Some(b)) => (b.1, b.2),
+            (Some(a), None) => (a.1, a.2),
+            (None, None) => (None, None),
+        }
+    }
+
+    fn amp(&mut self, axis: Axis, a: &HwAmp) -> Residual {
+        self.advance_to(a.t_s);
+        let predicted = self.sim.state();
+        let p = predicted.yaw;
+        let p = if axis == Axis::Yaw { p } else { predicted.pitch };
+        let r = &mut self.last[axis as usize];
+        r.omega_measured = Some(a.omega_rad_s);
+        r.omega_predicted = Some(p.omega_rad_s);
+        r.omega_residual = Some(a.omega_rad_s - p.omega_rad_s);
+        // The measured command drives the plant from here on (held).
+        self.sim.set_command_override(axis, Some(a.v_cmd));
+        self.residual(a.t_s)
+    }
+
+    fn camera(&mut self, c: &HwCamera) -> Residual {
+        // Frames arrive after their capture: compare with the model then.
+        let (x, y) = self.dot_at(c.t_s);
+        for (axis, measured) in [(Axis::Yaw, c.x_px), (Axis::Pitch, c.y_px)] {
+            let predicted = if axis == Axis::Yaw { x } else { y };
+            let r = &mut self.last[axis as usize];
+            r.px_measured = measured;
+            r.px_predicted = predicted;
+            r.px_residual = measured.zip(predicted).map(|(m, p)| m - p);
+        }
+        self.residual(c.t_s)
+    }
+
+    fn residual(&self, t_s: f64) -> Residual {
+        Residual {
+            t_s,
+            mode: BridgeMode::Follow,
+            yaw: self.last[0],
+            pitch: self.last[1],
+        }
+    }
+
+    /// Takes in one sample and returns the residual after it.
+    pub fn take(&mut self, sample: &Sample) -> Residual {
+        match sample {
+            Sample::Amp(axis, a) => self.amp(*axis, a),
+            Sample::Camera(c) => self.camera(c),
+        }
+    }
+}
