@@ -4,6 +4,7 @@ mod analyze;
 mod bench;
 mod bench_rec;
 mod bench_tui;
+mod bridge_cmd;
 mod bus;
 mod config;
 mod dashboard;
@@ -51,6 +52,9 @@ enum Command {
     /// What a recording holds: duration, channels, rates, gaps, schemas,
     /// metadata (also for a file cut short).
     Info(info::Args),
+    /// Real amplifier and camera telemetry onto the bus, compared with the
+    /// model; `--emulate` stands in for the hardware.
+    Bridge(bridge_cmd::Args),
     /// Record the bus to an MCAP file.
     Record(record::Args),
     /// Publish a recording back onto the bus with its original spacing.
@@ -86,6 +90,7 @@ fn main() -> ExitCode {
         Some(Command::Simulate(args)) => simulate::run(&args),
         Some(Command::Twin(args)) => node::run(&args),
         Some(Command::Record(args)) => record::run(&args),
+        Some(Command::Bridge(args)) => bridge_cmd::run(&args),
         Some(Command::Info(args)) => info::run(&args),
         Some(Command::Replay(args)) => replay::run(&args),
         Some(Command::Schema(args)) => schema::run(&args),
@@ -97,5 +102,15 @@ fn main() -> ExitCode {
             eprintln!("error: {e:#}");
             ExitCode::FAILURE
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use clap::CommandFactory;
+
+    #[test]
+    fn the_command_line_is_consistent() {
+        super::Cli::command().debug_assert();
     }
 }

@@ -282,8 +282,11 @@ impl Layout {
                 out.push(Sample::Amp(axis, HwAmp { t_s, v_cmd, v_out, current_a, omega_rad_s }));
             }
         }
+        // Frame number 0 means "no camera frame in this packet" (frames
+        // count from 1).
         if let (Some(frame), Some(x), Some(y), Some(found)) =
             (get(Field::Frame), get(Field::XPx), get(Field::YPx), get(Field::Found))
+            && frame != 0.0
         {
             if !(frame.is_finite() && frame >= 0.0 && frame.fract() == 0.0) {
                 return Err(DecodeError::NonFinite { field: "frame", value: frame });
