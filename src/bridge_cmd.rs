@@ -167,17 +167,26 @@ fn layout_of(names: &[String]) -> Result<Layout> {
 }
 
 fn load_file(path: &Path) -> Result<BridgeFile> {
-    let text = std::fs::read_to_string(path).with_context(|| format!("cannot read {}", path.display()))?;
+    let text =
+        std::fs::read_to_string(path).with_context(|| format!("cannot read {}", path.display()))?;
     toml::from_str(&text).map_err(|e| anyhow::anyhow!("{}: {}", path.display(), e.message()))
 }
 
 /// Reads a CSV trace: its layout from the header, its rows decoded.
 fn read_csv(path: &Path) -> Result<Vec<Result<Vec<Sample>, decode::DecodeError>>> {
-    let text = std::fs::read_to_string(path).with_context(|| format!("cannot read {}", path.display()))?;
+    let text =
+        std::fs::read_to_string(path).with_context(|| format!("cannot read {}", path.display()))?;
     let mut lines = text.lines().filter(|l| !l.trim().is_empty());
-    let header: Vec<&str> = lines.next().context("an empty CSV trace")?.split(',').collect();
-    let layout = Layout::new(&header).map_err(|e| anyhow::anyhow!("{}: header: {e}", path.display()))?;
-    Ok(lines.map(|l| layout.text(&l.split(',').collect::<Vec<_>>())).collect())
+    let header: Vec<&str> = lines
+        .next()
+        .context("an empty CSV trace")?
+        .split(',')
+        .collect();
+    let layout =
+        Layout::new(&header).map_err(|e| anyhow::anyhow!("{}: header: {e}", path.display()))?;
+    Ok(lines
+        .map(|l| layout.text(&l.split(',').collect::<Vec<_>>()))
+        .collect())
 }
 
 /// The sources' names, for the start-up line.
@@ -213,12 +222,26 @@ pub fn run(args: &Args) -> Result<()> {
         let layout = layout_of(u.layout.as_deref().unwrap_or_default())?;
         udp.push((u.bind, u.format, layout));
     }
-    udp.extend(args.udp_json.iter().map(|a| (*a, UdpFormat::Json, cli_layout.clone())));
-    udp.extend(args.udp_binary.iter().map(|a| (*a, UdpFormat::Binary, cli_layout.clone())));
-    let mut csv: Vec<(PathBuf, bool)> = file.csv.iter().map(|c| (c.path.clone(), c.realtime.unwrap_or(true))).collect();
+    udp.extend(
+        args.udp_json
+            .iter()
+            .map(|a| (*a, UdpFormat::Json, cli_layout.clone())),
+    );
+    udp.extend(
+        args.udp_binary
+            .iter()
+            .map(|a| (*a, UdpFormat::Binary, cli_layout.clone())),
+    );
+    let mut csv: Vec<(PathBuf, bool)> = file
+        .csv
+        .iter()
+        .map(|c| (c.path.clone(), c.realtime.unwrap_or(true)))
+        .collect();
     csv.extend(args.csv.iter().map(|p| (p.clone(), !args.csv_fast)));
-    let traces: Vec<(PathBuf, bool, Vec<_>)> =
-        csv.into_iter().map(|(p, rt)| Ok((p.clone(), rt, read_csv(&p)?))).collect::<Result<_>>()?;
+    let traces: Vec<(PathBuf, bool, Vec<_>)> = csv
+        .into_iter()
+        .map(|(p, rt)| Ok((p.clone(), rt, read_csv(&p)?)))
+        .collect::<Result<_>>()?;
     let zenoh_in = file.zenoh.unwrap_or(true);
     let duration = args.duration;
     if let Some(d) = duration
@@ -227,9 +250,15 @@ pub fn run(args: &Args) -> Result<()> {
         bail!("--duration {d}: must be a positive number of seconds");
     }
     let zenoh_config = zenoh::Config::try_from(&args.bus)?;
-    let runtime = tokio::runtime::Builder::new_multi_thread().worker_threads(2).enable_all().build()?;
+    let runtime = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .enable_all()
+        .build()?;
     runtime.block_on(async move {
-        let session = zenoh::open(zenoh_config).await.map_err(|e| zerr(&e)).context("cannot open the Zenoh session")?;
+        let session = zenoh::open(zenoh_config)
+            .await
+            .map_err(|e| zerr(&e))
+            .context("cannot open the Zenoh session")?;
         let start = Instant::now();
         let timeout = Duration::from_secs_f64(stale);
         let mut names = Names(Vec::new());
@@ -245,18 +274,38 @@ pub fn run(args: &Args) -> Result<()> {
         let mut sockets = Vec::new();
         for (addr, format, layout) in udp {
             let id = sources.len();
-            let kind = if format == UdpFormat::Json { "udp-json" } else { "udp-binary" };
+            let kind = if format == UdpFormat::Json {
+                "udp-json"
+            } else {
+                "udp-binary"
+            };
             let name = format!("{kind}:{addr}");
-            let socket = tokio::net::UdpSocket::bind(addr).await.with_context(|| format!("cannot listen on {addr}"))?;
+            let socket = tokio::net::UdpSocket::bind(addr)
+                .await
+                .with_context(|| format!("cannot listen on {addr}"))?;
             names.0.push(name.clone());
             sources.push(Source::new(&name, timeout, max_rate));
             let tx = tx.clone();
             sockets.push((layout, format));
             tokio::spawn(async move {
                 let mut buf = vec![0u8; 65_536];
-                while let Ok(n) = socket.recv(&mut buf).await {
+                loop {
+                    let n = match socket.recv_from(&mut buf).await {
+                        Ok((n, _)) => n,
+                        // An ICMP error from an earlier send, or an
+                        // interrupted call: the socket goes on.
+                        Err(e) if e.kind() != std::io::ErrorKind::NotConnected => {
+                            eprintln!("laser bridge: {addr}: {e}");
+                            continue;
+                        }
+                        Err(_) => break,
+                    };
                     let bytes = buf[..n].to_vec();
-                    let raw = if format == UdpFormat::Json { Raw::Json(bytes) } else { Raw::Binary(bytes) };
+                    let raw = if format == UdpFormat::Json {
+                        Raw::Json(bytes)
+                    } else {
+                        Raw::Binary(bytes)
+                    };
                     if tx.send(Input { source: id, raw }).await.is_err() {
                         break;
                     }
@@ -265,10 +314,8 @@ pub fn run(args: &Args) -> Result<()> {
         }
         let layouts: Vec<Option<Layout>> = {
             let mut v = vec![None; sources.len()];
-            let mut k = usize::from(zenoh_in);
-            for (layout, _) in sockets {
+            for (k, (layout, _)) in (usize::from(zenoh_in)..).zip(sockets) {
                 v[k] = Some(layout);
-                k += 1;
             }
             v
         };
@@ -281,17 +328,34 @@ pub fn run(args: &Args) -> Result<()> {
             layouts.push(None);
             let tx = tx.clone();
             tokio::spawn(async move {
-                let _ = tx.send(Input { source: id, raw: Raw::Restart }).await;
-                let t0 = rows.iter().find_map(|r| r.as_ref().ok().and_then(|s| s.first().map(Sample::t_s)));
+                let _ = tx
+                    .send(Input {
+                        source: id,
+                        raw: Raw::Restart,
+                    })
+                    .await;
+                let t0 = rows
+                    .iter()
+                    .find_map(|r| r.as_ref().ok().and_then(|s| s.first().map(Sample::t_s)));
                 let begun = tokio::time::Instant::now();
                 for row in rows {
                     if realtime
                         && let (Some(t0), Ok(s)) = (t0, &row)
                         && let Some(t) = s.first().map(Sample::t_s)
                     {
-                        tokio::time::sleep_until(begun + Duration::from_secs_f64((t - t0).max(0.0))).await;
+                        tokio::time::sleep_until(
+                            begun + Duration::from_secs_f64((t - t0).max(0.0)),
+                        )
+                        .await;
                     }
-                    if tx.send(Input { source: id, raw: Raw::Decoded(row) }).await.is_err() {
+                    if tx
+                        .send(Input {
+                            source: id,
+                            raw: Raw::Decoded(row),
+                        })
+                        .await
+                        .is_err()
+                    {
                         break;
                     }
                 }
@@ -304,11 +368,19 @@ pub fn run(args: &Args) -> Result<()> {
         }
         eprintln!(
             "laser bridge: {} mode on {}/**, sources: {}",
-            if mode == BridgeMode::Follow { "follow" } else { "shadow" },
+            if mode == BridgeMode::Follow {
+                "follow"
+            } else {
+                "shadow"
+            },
             keys.prefix(),
             names.0.join(", ")
         );
-        let mut status = tokio::time::interval(Duration::from_secs(1));
+        // Presence is checked four times per timeout; the status goes out
+        // once a second and at each change.
+        let mut status = tokio::time::interval(
+            (timeout / 4).clamp(Duration::from_millis(20), Duration::from_secs(1)),
+        );
         let stop = crate::node::wait_for_stop(duration);
         tokio::pin!(stop);
         loop {
@@ -317,7 +389,7 @@ pub fn run(args: &Args) -> Result<()> {
                     Some(i) => core.take(i, start.elapsed()).await,
                     None => std::future::pending::<()>().await,
                 },
-                _ = status.tick() => core.status(start.elapsed()).await,
+                _ = status.tick() => core.check(start.elapsed(), Duration::from_secs(1)).await,
                 why = &mut stop => {
                     eprintln!("laser bridge: {why}, stopping");
                     break;
@@ -347,7 +419,9 @@ async fn zenoh_inputs(
             session
                 .declare_subscriber(keys.hw_amp(axis))
                 .callback(move |s| {
-                    if s.attachment().is_some_and(|a| a.to_bytes().as_ref() == BRIDGED) {
+                    if s.attachment()
+                        .is_some_and(|a| a.to_bytes().as_ref() == BRIDGED)
+                    {
                         return;
                     }
                     let decoded = serde_json::from_slice::<HwAmp>(&s.payload().to_bytes())
@@ -356,7 +430,10 @@ async fn zenoh_inputs(
                             let s = Sample::Amp(axis, a);
                             s.check().map(|()| vec![s])
                         });
-                    let _ = tx.try_send(Input { source: id, raw: Raw::Decoded(decoded) });
+                    let _ = tx.try_send(Input {
+                        source: id,
+                        raw: Raw::Decoded(decoded),
+                    });
                 })
                 .await
                 .map_err(|e| zerr(&e))?,
@@ -367,7 +444,9 @@ async fn zenoh_inputs(
         session
             .declare_subscriber(keys.hw_camera())
             .callback(move |s| {
-                if s.attachment().is_some_and(|a| a.to_bytes().as_ref() == BRIDGED) {
+                if s.attachment()
+                    .is_some_and(|a| a.to_bytes().as_ref() == BRIDGED)
+                {
                     return;
                 }
                 let decoded = serde_json::from_slice::<HwCamera>(&s.payload().to_bytes())
@@ -376,7 +455,10 @@ async fn zenoh_inputs(
                         let s = Sample::Camera(c);
                         s.check().map(|()| vec![s])
                     });
-                let _ = tx.try_send(Input { source: id, raw: Raw::Decoded(decoded) });
+                let _ = tx.try_send(Input {
+                    source: id,
+                    raw: Raw::Decoded(decoded),
+                });
             })
             .await
             .map_err(|e| zerr(&e))?,
@@ -391,6 +473,9 @@ const BRIDGED: &[u8] = b"laser-bridge";
 /// Residuals go out at most this often (plus one per camera frame).
 const RESIDUAL_EVERY_S: f64 = 0.005;
 
+/// The twin's dot (x px, y px), from its state stream.
+type TwinDot = std::sync::Arc<std::sync::Mutex<Option<(Option<f64>, Option<f64>)>>>;
+
 struct Core {
     session: zenoh::Session,
     keys: Keys,
@@ -400,12 +485,13 @@ struct Core {
     follower: Follower,
     tokens: Vec<Option<zenoh::liveliness::LivelinessToken>>,
     last_residual_s: f64,
-    twin_dot_px: std::sync::Arc<std::sync::Mutex<Option<(Option<f64>, Option<f64>)>>>,
+    twin_dot_px: TwinDot,
     cm_per_px: f64,
     /// The source whose telemetry the model follows: the first to be
     /// live, until it goes stale.
     primary: Option<usize>,
     model: twin::Config,
+    last_status: Duration,
 }
 
 impl Core {
@@ -430,11 +516,16 @@ impl Core {
             cm_per_px: model.screen.cm_per_px(),
             primary: None,
             model: *model,
+            last_status: Duration::ZERO,
         })
     }
 
     /// Shadow mode: the twin's dot, from its state stream.
-    async fn shadow_input(&self, session: &zenoh::Session, keys: &Keys) -> Result<zenoh::pubsub::Subscriber<()>> {
+    async fn shadow_input(
+        &self,
+        session: &zenoh::Session,
+        keys: &Keys,
+    ) -> Result<zenoh::pubsub::Subscriber<()>> {
         let latest = self.twin_dot_px.clone();
         let px = self.cm_per_px;
         session
@@ -443,7 +534,10 @@ impl Core {
                 if let Ok(st) = serde_json::from_slice::<StateMsg>(&s.payload().to_bytes())
                     && let Ok(mut l) = latest.lock()
                 {
-                    *l = Some((st.yaw.dot_cm.map(|c| c / px), st.pitch.dot_cm.map(|c| c / px)));
+                    *l = Some((
+                        st.yaw.dot_cm.map(|c| c / px),
+                        st.pitch.dot_cm.map(|c| c / px),
+                    ));
                 }
             })
             .await
@@ -474,7 +568,9 @@ impl Core {
             Raw::Json(bytes) => json_line(&bytes).map(|s| vec![s]),
             Raw::Binary(bytes) => match &self.layouts[id] {
                 Some(layout) => layout.binary(&bytes),
-                None => Err(decode::DecodeError::Malformed("no layout for binary frames".into())),
+                None => Err(decode::DecodeError::Malformed(
+                    "no layout for binary frames".into(),
+                )),
             },
             Raw::Decoded(d) => d,
         };
@@ -484,8 +580,11 @@ impl Core {
         };
         if was != Presence::Live {
             self.presence_changed(id, Presence::Live).await;
+            self.status(now).await;
         }
-        let primary_live = self.primary.is_some_and(|p| self.sources[p].presence(now) == Presence::Live);
+        let primary_live = self
+            .primary
+            .is_some_and(|p| self.sources[p].presence(now) == Presence::Live);
         if !primary_live && self.primary != Some(id) {
             // Another clock: the model starts again from rest.
             self.primary = Some(id);
@@ -513,7 +612,10 @@ impl Core {
             };
             if let Some(r) = residual {
                 let camera = matches!(s, Sample::Camera(_));
-                if camera || r.t_s - self.last_residual_s >= RESIDUAL_EVERY_S || r.t_s < self.last_residual_s {
+                if camera
+                    || r.t_s - self.last_residual_s >= RESIDUAL_EVERY_S
+                    || r.t_s < self.last_residual_s
+                {
                     self.last_residual_s = r.t_s;
                     if let Ok(json) = serde_json::to_vec(&r) {
                         self.put(&self.keys.bridge_residual(), json, false).await;
@@ -532,7 +634,12 @@ impl Core {
             px_residual: m.zip(p).map(|(m, p)| m - p),
             ..Default::default()
         };
-        Some(Residual { t_s: c.t_s, mode: BridgeMode::Shadow, yaw: axis(c.x_px, x), pitch: axis(c.y_px, y) })
+        Some(Residual {
+            t_s: c.t_s,
+            mode: BridgeMode::Shadow,
+            yaw: axis(c.x_px, x),
+            pitch: axis(c.y_px, y),
+        })
     }
 
     async fn presence_changed(&mut self, id: usize, now: Presence) {
@@ -549,13 +656,24 @@ impl Core {
         }
     }
 
-    async fn status(&mut self, now: Duration) {
+    /// Sources that went stale lose their token; the status goes out when
+    /// one did or when `every` has passed since the last.
+    async fn check(&mut self, now: Duration, every: Duration) {
+        let mut changed = false;
         for id in 0..self.sources.len() {
             let p = self.sources[id].presence(now);
             if p != Presence::Live && self.tokens[id].is_some() {
                 self.presence_changed(id, p).await;
+                changed = true;
             }
         }
+        if changed || now.saturating_sub(self.last_status) >= every {
+            self.status(now).await;
+        }
+    }
+
+    async fn status(&mut self, now: Duration) {
+        self.last_status = now;
         let status = BridgeStatus {
             mode: self.mode,
             uptime_s: now.as_secs_f64(),
@@ -578,7 +696,9 @@ enum Target {
 fn parse_target(to: &str) -> Result<(&str, Option<&str>)> {
     match to.split_once(':') {
         None if to == "zenoh" => Ok(("zenoh", None)),
-        Some((kind @ ("udp-json" | "udp-binary" | "csv"), rest)) if !rest.is_empty() => Ok((kind, Some(rest))),
+        Some((kind @ ("udp-json" | "udp-binary" | "csv"), rest)) if !rest.is_empty() => {
+            Ok((kind, Some(rest)))
+        }
         _ => bail!("--to {to}: expected zenoh, udp-json:ADDR, udp-binary:ADDR or csv:FILE"),
     }
 }
@@ -589,8 +709,16 @@ fn emulate(args: &Args) -> Result<()> {
     let model = args.model.load()?;
     let (kind, rest) = parse_target(&args.to)?;
     for (name, v, ok) in [
-        ("--inertia-scale", args.inertia_scale, args.inertia_scale.is_finite() && args.inertia_scale > 0.0),
-        ("--noise-px", args.noise_px, args.noise_px.is_finite() && args.noise_px >= 0.0),
+        (
+            "--inertia-scale",
+            args.inertia_scale,
+            args.inertia_scale.is_finite() && args.inertia_scale > 0.0,
+        ),
+        (
+            "--noise-px",
+            args.noise_px,
+            args.noise_px.is_finite() && args.noise_px >= 0.0,
+        ),
         ("--drop", args.drop, (0.0..=1.0).contains(&args.drop)),
     ] {
         if !ok {
@@ -604,19 +732,33 @@ fn emulate(args: &Args) -> Result<()> {
         ..EmulatorOptions::default()
     };
     let mut emu = Emulator::new(&model, options)?;
-    let duration = args.duration.unwrap_or(if args.fast { 10.0 } else { f64::INFINITY });
+    let duration = args
+        .duration
+        .unwrap_or(if args.fast { 10.0 } else { f64::INFINITY });
     let zenoh_config = zenoh::Config::try_from(&args.bus)?;
     let layout = layout_of(&args.layout)?;
-    let runtime = tokio::runtime::Builder::new_multi_thread().worker_threads(2).enable_all().build()?;
+    let runtime = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .enable_all()
+        .build()?;
     runtime.block_on(async move {
-        let session = zenoh::open(zenoh_config).await.map_err(|e| zerr(&e)).context("cannot open the Zenoh session")?;
+        let session = zenoh::open(zenoh_config)
+            .await
+            .map_err(|e| zerr(&e))
+            .context("cannot open the Zenoh session")?;
         let mut target = match (kind, rest) {
             ("zenoh", _) => Target::Zenoh(session.clone(), keys.clone()),
             ("udp-json" | "udp-binary", Some(addr)) => {
-                let addr: SocketAddr = addr.parse().with_context(|| format!("--to {kind}:{addr}: not an address"))?;
+                let addr: SocketAddr = addr
+                    .parse()
+                    .with_context(|| format!("--to {kind}:{addr}: not an address"))?;
                 let socket = tokio::net::UdpSocket::bind("0.0.0.0:0").await?;
                 socket.connect(addr).await?;
-                if kind == "udp-json" { Target::UdpJson(socket) } else { Target::UdpBinary(socket, layout.clone()) }
+                if kind == "udp-json" {
+                    Target::UdpJson(socket)
+                } else {
+                    Target::UdpBinary(socket, layout.clone())
+                }
             }
             ("csv", Some(path)) => {
                 use std::io::Write as _;
@@ -624,7 +766,10 @@ fn emulate(args: &Args) -> Result<()> {
                     std::fs::File::create(path).with_context(|| format!("cannot write {path}"))?,
                 );
                 writeln!(w, "{}", decode::FULL_LAYOUT.join(","))?;
-                Target::Csv(w, Layout::new(&decode::FULL_LAYOUT).map_err(anyhow::Error::msg)?)
+                Target::Csv(
+                    w,
+                    Layout::new(&decode::FULL_LAYOUT).map_err(anyhow::Error::msg)?,
+                )
             }
             _ => bail!("--to {}: not understood", args.to),
         };
@@ -644,7 +789,10 @@ fn emulate(args: &Args) -> Result<()> {
             .await
             .map_err(|e| zerr(&e))?;
         let centre = model.screen.centre_cm();
-        eprintln!("laser bridge: emulating a gimbal (inertia x{}) to {}", args.inertia_scale, args.to);
+        eprintln!(
+            "laser bridge: emulating a gimbal (inertia x{}) to {}",
+            args.inertia_scale, args.to
+        );
         let begun = tokio::time::Instant::now();
         let mut tick = tokio::time::interval(Duration::from_millis(1));
         tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Burst);
@@ -662,12 +810,19 @@ fn emulate(args: &Args) -> Result<()> {
                     }
                 }
             }
-            let twin_aim = aim.lock().ok().and_then(|l| *l).filter(|(at, ..)| at.elapsed() < Duration::from_secs(1));
+            let twin_aim = aim
+                .lock()
+                .ok()
+                .and_then(|l| *l)
+                .filter(|(at, ..)| at.elapsed() < Duration::from_secs(1));
             let (x, y) = match twin_aim {
                 Some((_, x, y)) => (x, y),
                 None => {
                     let phase = (ms / 1000) % 4;
-                    (centre + if phase == 1 || phase == 2 { 1.0 } else { 0.0 }, centre + if phase >= 2 { 1.0 } else { 0.0 })
+                    (
+                        centre + if phase == 1 || phase == 2 { 1.0 } else { 0.0 },
+                        centre + if phase >= 2 { 1.0 } else { 0.0 },
+                    )
                 }
             };
             let _ = emu.set_aim(Axis::Yaw, x);
@@ -675,7 +830,7 @@ fn emulate(args: &Args) -> Result<()> {
             let samples = emu.advance(steps_per_ms);
             send(&mut target, &samples).await?;
             ms += 1;
-            if args.fast && ms % 1000 == 0 {
+            if args.fast && ms.is_multiple_of(1000) {
                 tokio::task::yield_now().await;
             }
         }
@@ -712,15 +867,21 @@ async fn send(target: &mut Target, samples: &[Sample]) -> Result<()> {
         Target::UdpJson(socket) => {
             for s in samples {
                 let v = match s {
-                    Sample::Amp(axis, a) => serde_json::json!({"type": "amp", "axis": axis, "t_s": a.t_s, "v_cmd": a.v_cmd, "v_out": a.v_out, "current_a": a.current_a, "omega_rad_s": a.omega_rad_s}),
-                    Sample::Camera(c) => serde_json::json!({"type": "camera", "t_s": c.t_s, "frame": c.frame, "x_px": c.x_px, "y_px": c.y_px, "found": c.found}),
+                    Sample::Amp(axis, a) => {
+                        serde_json::json!({"type": "amp", "axis": axis, "t_s": a.t_s, "v_cmd": a.v_cmd, "v_out": a.v_out, "current_a": a.current_a, "omega_rad_s": a.omega_rad_s})
+                    }
+                    Sample::Camera(c) => {
+                        serde_json::json!({"type": "camera", "t_s": c.t_s, "frame": c.frame, "x_px": c.x_px, "y_px": c.y_px, "found": c.found})
+                    }
                 };
                 let _ = socket.send(v.to_string().as_bytes()).await;
             }
         }
         Target::UdpBinary(socket, layout) => {
             for frame in frames(samples) {
-                let _ = socket.send(&decode::to_bytes(&layout.pack(frame.0, frame.1, frame.2))).await;
+                let _ = socket
+                    .send(&decode::to_bytes(&layout.pack(frame.0, frame.1, frame.2)))
+                    .await;
             }
         }
         Target::Csv(w, layout) => {
@@ -743,16 +904,14 @@ fn frames(samples: &[Sample]) -> Vec<(f64, [Option<HwAmp>; 2], Option<HwCamera>)
     for s in samples {
         match s {
             Sample::Camera(c) => camera = Some(*c),
-            Sample::Amp(axis, a) => {
-                match out.last_mut() {
-                    Some(f) if f.0 == a.t_s => f.1[*axis as usize] = Some(*a),
-                    _ => {
-                        let mut amps = [None, None];
-                        amps[*axis as usize] = Some(*a);
-                        out.push((a.t_s, amps, camera.take()));
-                    }
+            Sample::Amp(axis, a) => match out.last_mut() {
+                Some(f) if f.0 == a.t_s => f.1[*axis as usize] = Some(*a),
+                _ => {
+                    let mut amps = [None, None];
+                    amps[*axis as usize] = Some(*a);
+                    out.push((a.t_s, amps, camera.take()));
                 }
-            }
+            },
         }
     }
     out

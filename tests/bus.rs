@@ -177,14 +177,19 @@ impl Json {
         serde_json::from_str(&text).expect("JSON payload")
     }
 
-    /// Samples until one satisfies `f`, which it returns.
+    /// Samples until one satisfies `f`, which it returns (within
+    /// [`TIMEOUT`] in all).
     pub async fn until(&self, mut f: impl FnMut(&Value) -> bool) -> Value {
-        loop {
+        let deadline = tokio::time::Instant::now() + TIMEOUT;
+        let mut last = Value::Null;
+        while tokio::time::Instant::now() < deadline {
             let v = self.next().await;
             if f(&v) {
                 return v;
             }
+            last = v;
         }
+        panic!("no sample satisfied the condition in time; the last was {last}");
     }
 }
 

@@ -1,6 +1,7 @@
 //! Cross-crate tests of the `laser` tool, in one test binary.
 
 mod analyze_cli;
+mod bridge_cli;
 mod bus;
 mod python_control;
 mod record_cli;

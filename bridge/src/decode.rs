@@ -60,7 +60,10 @@ impl Sample {
             }
         };
         match fields.into_iter().find(|(_, v)| !v.is_finite()) {
-            Some((name, v)) => Err(DecodeError::NonFinite { field: name, value: v }),
+            Some((name, v)) => Err(DecodeError::NonFinite {
+                field: name,
+                value: v,
+            }),
             None => Ok(()),
         }
     }
@@ -120,13 +123,36 @@ pub fn json_line(bytes: &[u8]) -> Result<Sample, DecodeError> {
     let line: JsonLine =
         serde_json::from_slice(bytes).map_err(|e| DecodeError::Malformed(e.to_string()))?;
     let s = match line {
-        JsonLine::Amp { axis, t_s, v_cmd, v_out, current_a, omega_rad_s } => Sample::Amp(
+        JsonLine::Amp {
             axis,
-            HwAmp { t_s, v_cmd, v_out, current_a, omega_rad_s },
+            t_s,
+            v_cmd,
+            v_out,
+            current_a,
+            omega_rad_s,
+        } => Sample::Amp(
+            axis,
+            HwAmp {
+                t_s,
+                v_cmd,
+                v_out,
+                current_a,
+                omega_rad_s,
+            },
         ),
-        JsonLine::Camera { t_s, frame, x_px, y_px, found } => {
-            Sample::Camera(HwCamera { t_s, frame, x_px, y_px, found })
-        }
+        JsonLine::Camera {
+            t_s,
+            frame,
+            x_px,
+            y_px,
+            found,
+        } => Sample::Camera(HwCamera {
+            t_s,
+            frame,
+            x_px,
+            y_px,
+            found,
+        }),
     };
     s.check()?;
     Ok(s)
@@ -195,16 +221,26 @@ impl Layout {
     /// fields of an axis if it has one, and frame, x, y and found for the
     /// camera if it has one.
     pub fn new(names: &[&str]) -> Result<Self, String> {
-        let fields = names.iter().map(|n| n.trim().parse()).collect::<Result<Vec<Field>, _>>()?;
+        let fields = names
+            .iter()
+            .map(|n| n.trim().parse())
+            .collect::<Result<Vec<Field>, _>>()?;
         let has = |f: Field| fields.contains(&f);
         if !has(Field::Time) {
             return Err("the layout needs a t_s field".into());
         }
         for axis in Axis::ALL {
-            let amp = [Field::VCmd(axis), Field::VOut(axis), Field::Current(axis), Field::Omega(axis)];
+            let amp = [
+                Field::VCmd(axis),
+                Field::VOut(axis),
+                Field::Current(axis),
+                Field::Omega(axis),
+            ];
             let n = amp.iter().filter(|f| has(**f)).count();
             if n != 0 && n != 4 {
-                return Err(format!("the layout has some but not all of {axis}'s amplifier fields"));
+                return Err(format!(
+                    "the layout has some but not all of {axis}'s amplifier fields"
+                ));
             }
         }
         let cam = [Field::Frame, Field::XPx, Field::YPx, Field::Found];
@@ -231,7 +267,11 @@ impl Layout {
     pub fn binary(&self, bytes: &[u8]) -> Result<Vec<Sample>, DecodeError> {
         let want = 8 * self.fields.len();
         if bytes.len() != want {
-            return Err(DecodeError::WrongSize { got: bytes.len(), want, fields: self.fields.len() });
+            return Err(DecodeError::WrongSize {
+                got: bytes.len(),
+                want,
+                fields: self.fields.len(),
+            });
         }
         let values: Vec<f64> = bytes
             .chunks_exact(8)
@@ -260,7 +300,9 @@ impl Layout {
                 match c {
                     "true" => Ok(1.0),
                     "false" => Ok(0.0),
-                    _ => c.parse::<f64>().map_err(|_| DecodeError::Malformed(format!("`{c}` is not a number"))),
+                    _ => c
+                        .parse::<f64>()
+                        .map_err(|_| DecodeError::Malformed(format!("`{c}` is not a number"))),
                 }
             })
             .collect::<Result<Vec<f64>, _>>()?;
@@ -279,17 +321,32 @@ impl Layout {
                 get(Field::Current(axis)),
                 get(Field::Omega(axis)),
             ) {
-                out.push(Sample::Amp(axis, HwAmp { t_s, v_cmd, v_out, current_a, omega_rad_s }));
+                out.push(Sample::Amp(
+                    axis,
+                    HwAmp {
+                        t_s,
+                        v_cmd,
+                        v_out,
+                        current_a,
+                        omega_rad_s,
+                    },
+                ));
             }
         }
         // Frame number 0 means "no camera frame in this packet" (frames
         // count from 1).
-        if let (Some(frame), Some(x), Some(y), Some(found)) =
-            (get(Field::Frame), get(Field::XPx), get(Field::YPx), get(Field::Found))
-            && frame != 0.0
+        if let (Some(frame), Some(x), Some(y), Some(found)) = (
+            get(Field::Frame),
+            get(Field::XPx),
+            get(Field::YPx),
+            get(Field::Found),
+        ) && frame != 0.0
         {
             if !(frame.is_finite() && frame >= 0.0 && frame.fract() == 0.0) {
-                return Err(DecodeError::NonFinite { field: "frame", value: frame });
+                return Err(DecodeError::NonFinite {
+                    field: "frame",
+                    value: frame,
+                });
             }
             let found = found != 0.0;
             out.push(Sample::Camera(HwCamera {

@@ -59,7 +59,10 @@ pub struct Emulator {
 impl Emulator {
     /// An emulated gimbal from the twin's parameters, changed as `options`
     /// say; its controller runs at 1 kHz (the dSPACE profile).
-    pub fn new(config: &Config, options: EmulatorOptions) -> Result<Self, twin::params::InvalidValue> {
+    pub fn new(
+        config: &Config,
+        options: EmulatorOptions,
+    ) -> Result<Self, twin::params::InvalidValue> {
         let mut c = *config;
         for axis in Axis::ALL {
             c.axis_mut(axis).plant.j_kg_m2 *= options.inertia_scale;
@@ -132,7 +135,10 @@ impl Emulator {
                 // The command the target computed now, with the speed,
                 // current and output measured now.
                 let after = self.sim.state();
-                for (axis, b, a) in [(Axis::Yaw, before.yaw, after.yaw), (Axis::Pitch, before.pitch, after.pitch)] {
+                for (axis, b, a) in [
+                    (Axis::Yaw, before.yaw, after.yaw),
+                    (Axis::Pitch, before.pitch, after.pitch),
+                ] {
                     out.push(Sample::Amp(
                         axis,
                         HwAmp {

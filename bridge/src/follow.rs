@@ -59,7 +59,11 @@ impl Follower {
         let s = self.sim.state();
         let px = self.config.screen.cm_per_px();
         if self.track.back().is_none_or(|b| b.0 < t_s) {
-            self.track.push_back((t_s, s.yaw.dot_cm.map(|c| c / px), s.pitch.dot_cm.map(|c| c / px)));
+            self.track.push_back((
+                t_s,
+                s.yaw.dot_cm.map(|c| c / px),
+                s.pitch.dot_cm.map(|c| c / px),
+            ));
         }
         while self.track.front().is_some_and(|f| f.0 < t_s - TRACK_S) {
             self.track.pop_front();
@@ -70,7 +74,10 @@ impl Follower {
     /// tracked points).
     fn dot_at(&self, t_s: f64) -> (Option<f64>, Option<f64>) {
         let i = self.track.partition_point(|p| p.0 < t_s);
-        match (i.checked_sub(1).and_then(|j| self.track.get(j)), self.track.get(i)) {
+        match (
+            i.checked_sub(1).and_then(|j| self.track.get(j)),
+            self.track.get(i),
+        ) {
             (Some(a), Some(b)) if b.0 > a.0 => {
                 let u = (t_s - a.0) / (b.0 - a.0);
                 let lerp = |x: Option<f64>, y: Option<f64>| x.zip(y).map(|(x, y)| x + u * (y - x));
@@ -86,7 +93,11 @@ impl Follower {
         self.advance_to(a.t_s);
         let predicted = self.sim.state();
         let p = predicted.yaw;
-        let p = if axis == Axis::Yaw { p } else { predicted.pitch };
+        let p = if axis == Axis::Yaw {
+            p
+        } else {
+            predicted.pitch
+        };
         let r = &mut self.last[axis as usize];
         r.omega_measured = Some(a.omega_rad_s);
         r.omega_predicted = Some(p.omega_rad_s);

@@ -102,7 +102,11 @@ impl Source {
     /// One message received at `now`: its decoded samples, checked, or why
     /// not. A message that decodes to several samples (a frame of both
     /// axes and the camera) is accepted or refused whole.
-    pub fn take(&mut self, now: Duration, decoded: Result<Vec<Sample>, DecodeError>) -> Result<Vec<Sample>, Refusal> {
+    pub fn take(
+        &mut self,
+        now: Duration,
+        decoded: Result<Vec<Sample>, DecodeError>,
+    ) -> Result<Vec<Sample>, Refusal> {
         if !self.take_token(now) {
             return Err(self.refuse(Refusal::Flood));
         }
@@ -111,7 +115,10 @@ impl Source {
             if let Some(prev) = self.last_t[s.stream()]
                 && s.t_s() <= prev
             {
-                return Err(self.refuse(Refusal::OutOfOrder { previous_s: prev, t_s: s.t_s() }));
+                return Err(self.refuse(Refusal::OutOfOrder {
+                    previous_s: prev,
+                    t_s: s.t_s(),
+                }));
             }
         }
         for s in &samples {
@@ -146,7 +153,9 @@ impl Source {
             accepted: self.accepted,
             rejected: self.rejected,
             last_error: self.last_error.clone(),
-            age_s: self.last_accepted.map(|t| now.saturating_sub(t).as_secs_f64()),
+            age_s: self
+                .last_accepted
+                .map(|t| now.saturating_sub(t).as_secs_f64()),
         }
     }
 }

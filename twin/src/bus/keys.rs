@@ -176,7 +176,13 @@ impl Keys {
     pub fn alive_bridge(&self, source: &str) -> String {
         let safe: String = source
             .chars()
-            .map(|c| if c.is_ascii_alphanumeric() || matches!(c, '-' | '_' | '.') { c } else { '_' })
+            .map(|c| {
+                if c.is_ascii_alphanumeric() || matches!(c, '-' | '_' | '.') {
+                    c
+                } else {
+                    '_'
+                }
+            })
             .collect();
         format!("{}/alive/bridge/{safe}", self.prefix)
     }

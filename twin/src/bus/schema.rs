@@ -41,7 +41,10 @@ pub fn published() -> Vec<(&'static str, Schema)> {
         ("twin/analysis/<axis>", schema::<Analysis>("laser.Analysis")),
         ("hw/amp/<axis>", schema::<HwAmp>("laser.HwAmp")),
         ("hw/camera", schema::<HwCamera>("laser.HwCamera")),
-        ("bridge/status", schema::<BridgeStatus>("laser.BridgeStatus")),
+        (
+            "bridge/status",
+            schema::<BridgeStatus>("laser.BridgeStatus"),
+        ),
         ("bridge/residual", schema::<Residual>("laser.Residual")),
     ]
 }

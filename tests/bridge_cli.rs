@@ -1,0 +1,416 @@
+//! `laser bridge` and its emulator on a real bus: each input path, the
+//! presence of a source, follow-mode residuals, bad input.
+
+use std::net::UdpSocket;
+use std::process::{Child, Command, Stdio};
+use std::time::Duration;
+
+use serde_json::Value;
+use twin::bus::Keys;
+
+use crate::bus::{Json, TIMEOUT, free_port, unique_unit};
+use crate::support::scratch;
+
+async fn hub(port: u16) -> zenoh::Session {
+    let mut c = zenoh::Config::default();
+    for (k, v) in [
+        ("mode", "\"peer\"".to_owned()),
+        ("listen/endpoints", format!("[\"tcp/127.0.0.1:{port}\"]")),
+        ("scouting/multicast/enabled", "false".to_owned()),
+    ] {
+        c.insert_json5(k, &v).expect("setting");
+    }
+    zenoh::open(c).await.expect("session")
+}
+
+/// `laser bridge ARGS` on the hub's bus, killed when dropped.
+struct Proc(Child);
+
+impl Drop for Proc {
+    fn drop(&mut self) {
+        let _ = self.0.kill();
+        let _ = self.0.wait();
+    }
+}
+
+fn bridge(port: u16, unit: &str, args: &[&str]) -> Proc {
+    Proc(
+        Command::new(env!("CARGO_BIN_EXE_laser"))
+            .arg("bridge")
+            .args(["--unit", unit, "-e", &format!("tcp/127.0.0.1:{port}")])
+            .args(["--no-multicast-scouting", "-l", "tcp/127.0.0.1:0"])
+            .args(args)
+            .stdin(Stdio::null())
+            .stderr(Stdio::null())
+            .spawn()
+            .expect("laser bridge"),
+    )
+}
+
+/// An emulator whose plant is the twin's, without noise or drops.
+const EXACT: [&str; 7] = [
+    "--emulate",
+    "--inertia-scale",
+    "1",
+    "--noise-px",
+    "0",
+    "--drop",
+    "0",
+];
+
+fn free_udp() -> String {
+    let s = UdpSocket::bind("127.0.0.1:0").expect("udp");
+    s.local_addr().expect("addr").to_string()
+}
+
+fn source<'a>(status: &'a Value, name: &str) -> &'a Value {
+    status["sources"]
+        .as_array()
+        .and_then(|s| {
+            s.iter()
+                .find(|x| x["name"].as_str().is_some_and(|n| n.starts_with(name)))
+        })
+        .unwrap_or_else(|| panic!("no source {name} in {status}"))
+}
+
+/// Residuals until `n` with an omega residual (they come at 200 Hz); the
+/// largest |residual| relative to the largest |measured omega|.
+async fn relative_residual(sub: &Json, n: usize) -> f64 {
+    let (mut worst, mut scale, mut seen) = (0.0f64, 0.0f64, 0);
+    while seen < n {
+        let r = sub.next().await;
+        if let (Some(res), Some(m)) = (
+            r["yaw"]["omega_residual"].as_f64(),
+            r["yaw"]["omega_measured"].as_f64(),
+        ) {
+            worst = worst.max(res.abs());
+            scale = scale.max(m.abs());
+            seen += 1;
+        }
+    }
+    assert!(scale > 0.0, "the emulated gimbal moved");
+    worst / scale
+}
+
+async fn path_reaches_the_bus(input: &[&str], to: String, republished: bool) {
+    let port = free_port();
+    let s = hub(port).await;
+    let unit = unique_unit("path");
+    let keys = Keys::new(&unit).expect("unit");
+    let status = Json::new(&s, &keys.bridge_status()).await;
+    let residual = Json::new(&s, &keys.bridge_residual()).await;
+    let _b = bridge(port, &unit, input);
+    // The bridge is up when it reports its status.
+    status.next().await;
+    let mut args = EXACT.to_vec();
+    args.extend(["--to", &to, "--duration", "3"]);
+    let _e = bridge(port, &unit, &args);
+    // Values arrive intact: following the same plant, measured and
+    // predicted speeds agree to rounding.
+    let rel = relative_residual(&residual, 300).await;
+    assert!(rel < 1e-9, "{to}: residual {rel} of the speed");
+    drop(residual);
+    // (A subscriber left unread would fill and hold up the session.)
+    let amp = Json::new(&s, &keys.hw_amp(twin::Axis::Yaw)).await;
+    let a = amp.next().await;
+    drop(amp);
+    for field in ["t_s", "v_cmd", "v_out", "current_a", "omega_rad_s"] {
+        assert!(
+            a[field].as_f64().is_some_and(f64::is_finite),
+            "{field} in {a}"
+        );
+    }
+    let st = status
+        .until(|v| {
+            v["sources"].as_array().is_some_and(|s| {
+                s.iter().any(|x| {
+                    x["presence"] == "live" && x["accepted"].as_u64().is_some_and(|n| n > 100)
+                })
+            })
+        })
+        .await;
+    let live: Vec<&Value> = st["sources"]
+        .as_array()
+        .expect("sources")
+        .iter()
+        .filter(|x| x["presence"] == "live")
+        .collect();
+    assert_eq!(live.len(), 1, "{st}");
+    assert!(live[0]["accepted"].as_u64().is_some_and(|n| n > 100));
+    assert_eq!(
+        live[0]["rejected"],
+        serde_json::json!({"malformed": 0, "non_finite": 0, "out_of_order": 0, "flood": 0})
+    );
+    assert_eq!(
+        live[0]["name"].as_str().is_some_and(|n| n != "zenoh"),
+        republished,
+        "{st}"
+    );
+    s.close().await.expect("close");
+}
+
+#[tokio::test(flavor = "multi_thread")]
+async fn the_emulator_reaches_the_bus_over_zenoh() {
+    path_reaches_the_bus(&[], "zenoh".into(), false).await;
+}
+
+#[tokio::test(flavor = "multi_thread")]
+async fn the_emulator_reaches_the_bus_over_udp_json() {
+    let addr = free_udp();
+    path_reaches_the_bus(&["--udp-json", &addr], format!("udp-json:{addr}"), true).await;
+}
+
+#[tokio::test(flavor = "multi_thread")]
+async fn the_emulator_reaches_the_bus_over_udp_binary() {
+    let addr = free_udp();
+    path_reaches_the_bus(&["--udp-binary", &addr], format!("udp-binary:{addr}"), true).await;
+}
+
+#[tokio::test(flavor = "multi_thread")]
+async fn a_csv_trace_is_replayed_onto_the_bus() {
+    let dir = scratch("bridge-csv");
+    let file = dir.join("trace.csv");
+    let port = free_port();
+    let unit = unique_unit("csv");
+    let out = Command::new(env!("CARGO_BIN_EXE_laser"))
+        .arg("bridge")
+        .args(EXACT)
+        .args([
+            "--fast",
+            "--duration",
+            "2",
+            "--to",
+            &format!("csv:{}", file.display()),
+        ])
+        .args([
+            "--unit",
+            &unit,
+            "--no-multicast-scouting",
+            "-l",
+            &format!("tcp/127.0.0.1:{port}"),
+        ])
+        .output()
+        .expect("emulate to csv");
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let text = std::fs::read_to_string(&file).expect("trace");
+    let rows = text.lines().count() - 1;
+    assert_eq!(rows, 2000, "a frame per millisecond");
+    let hub_port = free_port();
+    let s = hub(hub_port).await;
+    let keys = Keys::new(&unit).expect("unit");
+    let residual = Json::new(&s, &keys.bridge_residual()).await;
+    let status = Json::new(&s, &keys.bridge_status()).await;
+    let _b = bridge(hub_port, &unit, &["--csv", &file.to_string_lossy()]);
+    let rel = relative_residual(&residual, 300).await;
+    assert!(rel < 1e-9, "csv: residual {rel}");
+    let st = status
+        .until(|v| source(v, "csv:")["accepted"].as_u64() == Some(rows as u64))
+        .await;
+    assert_eq!(source(&st, "csv:")["rejected"]["malformed"], 0);
+    s.close().await.expect("close");
+}
+
+#[tokio::test(flavor = "multi_thread")]
+async fn a_source_goes_absent_live_stale_live() {
+    let port = free_port();
+    let s = hub(port).await;
+    let unit = unique_unit("presence");
+    let keys = Keys::new(&unit).expect("unit");
+    let addr = free_udp();
+    let status = Json::new(&s, &keys.bridge_status()).await;
+    let tokens = s
+        .liveliness()
+        .declare_subscriber(format!("{}/alive/bridge/**", keys.prefix()))
+        .await
+        .expect("tokens");
+    let _b = bridge(port, &unit, &["--udp-json", &addr, "--stale-s", "0.5"]);
+    let first = status.next().await;
+    assert_eq!(source(&first, "udp-json")["presence"], "absent");
+    let sock = UdpSocket::bind("127.0.0.1:0").expect("udp");
+    let mut t = 0.0;
+    let mut send = |n: usize| {
+        for _ in 0..n {
+            t += 0.001;
+            let m = format!(
+                r#"{{"type": "amp", "axis": "yaw", "t_s": {t}, "v_cmd": 0, "v_out": 0, "current_a": 0, "omega_rad_s": 0}}"#
+            );
+            sock.send_to(m.as_bytes(), &addr).expect("send");
+        }
+    };
+    send(50);
+    status
+        .until(|v| source(v, "udp-json")["presence"] == "live")
+        .await;
+    let up = tokio::time::timeout(TIMEOUT, tokens.recv_async())
+        .await
+        .expect("token")
+        .expect("open");
+    assert_eq!(up.kind(), zenoh::sample::SampleKind::Put);
+    assert!(
+        up.key_expr().as_str().contains("udp-json"),
+        "{}",
+        up.key_expr()
+    );
+    // Silence: stale within its timeout (and the status tick).
+    let stale = status
+        .until(|v| source(v, "udp-json")["presence"] == "stale")
+        .await;
+    assert!(
+        source(&stale, "udp-json")["age_s"]
+            .as_f64()
+            .is_some_and(|a| a > 0.5)
+    );
+    let down = tokio::time::timeout(TIMEOUT, tokens.recv_async())
+        .await
+        .expect("token")
+        .expect("open");
+    assert_eq!(down.kind(), zenoh::sample::SampleKind::Delete);
+    send(10);
+    // Back: accepted again (and live until its timeout).
+    status
+        .until(|v| source(v, "udp-json")["accepted"].as_u64() == Some(60))
+        .await;
+    let back = tokio::time::timeout(TIMEOUT, tokens.recv_async())
+        .await
+        .expect("token")
+        .expect("open");
+    assert_eq!(back.kind(), zenoh::sample::SampleKind::Put);
+    s.close().await.expect("close");
+}
+
+#[tokio::test(flavor = "multi_thread")]
+async fn follow_residual_is_zero_for_the_same_plant_and_grows_for_another() {
+    let port = free_port();
+    let s = hub(port).await;
+    let mut results = Vec::new();
+    for scale in ["1", "1.5"] {
+        let unit = unique_unit("follow");
+        let keys = Keys::new(&unit).expect("unit");
+        let status = Json::new(&s, &keys.bridge_status()).await;
+        let residual = Json::new(&s, &keys.bridge_residual()).await;
+        let _b = bridge(port, &unit, &[]);
+        status.next().await;
+        let _e = bridge(
+            port,
+            &unit,
+            &[
+                "--emulate",
+                "--inertia-scale",
+                scale,
+                "--noise-px",
+                "0",
+                "--drop",
+                "0",
+                "--duration",
+                "4",
+            ],
+        );
+        results.push(relative_residual(&residual, 400).await);
+    }
+    assert!(results[0] < 1e-9, "same plant: {}", results[0]);
+    assert!(results[1] > 0.02, "50 % more inertia: {}", results[1]);
+    s.close().await.expect("close");
+}
+
+#[tokio::test(flavor = "multi_thread")]
+async fn bad_input_is_counted_per_source_and_never_passed_on() {
+    let port = free_port();
+    let s = hub(port).await;
+    let unit = unique_unit("bad");
+    let keys = Keys::new(&unit).expect("unit");
+    let (json_addr, bin_addr) = (free_udp(), free_udp());
+    let status = Json::new(&s, &keys.bridge_status()).await;
+    let amp = Json::new(&s, &keys.hw_amp(twin::Axis::Yaw)).await;
+    let (done, collected) = crate::bus::collect(amp);
+    let _b = bridge(
+        port,
+        &unit,
+        &[
+            "--udp-json",
+            &json_addr,
+            "--udp-binary",
+            &bin_addr,
+            "--max-rate-hz",
+            "200",
+        ],
+    );
+    status.next().await;
+    let sock = UdpSocket::bind("127.0.0.1:0").expect("udp");
+    let good = |t: f64| {
+        format!(
+            r#"{{"type": "amp", "axis": "yaw", "t_s": {t}, "v_cmd": 0.5, "v_out": 0, "current_a": 0, "omega_rad_s": 1}}"#
+        )
+    };
+    let json_bad: Vec<Vec<u8>> = vec![
+        b"\x00\x01garbage".to_vec(),
+        br#"{"type": "amp", "axis": "yaw"}"#.to_vec(),
+        br#"{"type": "amp", "axis": "roll", "t_s": 1, "v_cmd": 0, "v_out": 0, "current_a": 0, "omega_rad_s": 0}"#.to_vec(),
+    ];
+    for m in &json_bad {
+        sock.send_to(m, &json_addr).expect("send");
+    }
+    sock.send_to(good(2.0).as_bytes(), &json_addr)
+        .expect("send");
+    sock.send_to(good(2.0).as_bytes(), &json_addr)
+        .expect("send"); // repeated
+    sock.send_to(good(1.0).as_bytes(), &json_addr)
+        .expect("send"); // back in time
+    let layout = bridge::Layout::new(&bridge::FULL_LAYOUT).expect("layout");
+    let mut nan = layout.pack(1.0, [None, None], None);
+    nan[4] = f64::NAN;
+    sock.send_to(&bridge::decode::to_bytes(&nan), &bin_addr)
+        .expect("send");
+    sock.send_to(&[0u8; 12], &bin_addr).expect("send"); // wrong size
+    std::thread::sleep(Duration::from_millis(300));
+    // A flood: 2000 good messages at once against a limit of 200 a second.
+    for k in 0..2000 {
+        sock.send_to(good(3.0 + f64::from(k) * 1e-3).as_bytes(), &json_addr)
+            .expect("send");
+    }
+    let st = status
+        .until(|v| {
+            source(v, "udp-json")["rejected"]["flood"]
+                .as_u64()
+                .is_some_and(|f| f > 0)
+        })
+        .await;
+    let j = source(&st, "udp-json");
+    assert_eq!(j["rejected"]["malformed"], 3, "{j}");
+    assert_eq!(j["rejected"]["out_of_order"], 2, "{j}");
+    let accepted = j["accepted"].as_u64().expect("accepted");
+    let flood = j["rejected"]["flood"].as_u64().expect("flood");
+    // The kernel may drop part of such a burst before the bridge sees it;
+    // of what arrives, all beyond the budget is refused.
+    assert!(flood > 0 && accepted <= 1 + 200 + 20, "{j}");
+    let b = source(&st, "udp-binary");
+    assert_eq!(
+        (
+            b["rejected"]["non_finite"].as_u64(),
+            b["rejected"]["malformed"].as_u64(),
+            b["accepted"].as_u64()
+        ),
+        (Some(1), Some(1), Some(0)),
+        "{b}"
+    );
+    assert!(j["last_error"].as_str().is_some_and(|e| !e.is_empty()));
+    tokio::time::sleep(Duration::from_millis(300)).await;
+    let _ = done.send(());
+    let passed = collected.await.expect("collector");
+    // Only accepted samples reached the bus, each once, in time order.
+    assert_eq!(
+        passed.len() as u64,
+        accepted,
+        "{} on the bus, {accepted} accepted",
+        passed.len()
+    );
+    assert!(
+        passed
+            .windows(2)
+            .all(|w| w[1]["t_s"].as_f64() > w[0]["t_s"].as_f64())
+    );
+    s.close().await.expect("close");
+}
