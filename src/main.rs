@@ -14,6 +14,7 @@ mod record;
 mod replay;
 mod schema;
 mod simulate;
+mod validate;
 
 use std::process::ExitCode;
 
@@ -55,6 +56,9 @@ enum Command {
     /// Real amplifier and camera telemetry onto the bus, compared with the
     /// model; `--emulate` stands in for the hardware.
     Bridge(bridge_cmd::Args),
+    /// The twin against the real gimbal, from a recording of both: step
+    /// metrics side by side and the fit, per gain set.
+    Validate(validate::Args),
     /// Record the bus to an MCAP file.
     Record(record::Args),
     /// Publish a recording back onto the bus with its original spacing.
@@ -91,6 +95,7 @@ fn main() -> ExitCode {
         Some(Command::Twin(args)) => node::run(&args),
         Some(Command::Record(args)) => record::run(&args),
         Some(Command::Bridge(args)) => bridge_cmd::run(&args),
+        Some(Command::Validate(args)) => validate::run(&args),
         Some(Command::Info(args)) => info::run(&args),
         Some(Command::Replay(args)) => replay::run(&args),
         Some(Command::Schema(args)) => schema::run(&args),

@@ -414,3 +414,75 @@ async fn bad_input_is_counted_per_source_and_never_passed_on() {
     );
     s.close().await.expect("close");
 }
+
+#[test]
+fn validate_reports_real_and_twin_step_metrics_from_a_recording() {
+    let dir = scratch("validate");
+    let file = dir.join("run.mcap");
+    let port = free_port();
+    let unit = unique_unit("validate");
+    // A twin stepping both axes (the demo), recorded, with the emulated
+    // gimbal following its aim point.
+    let mut rec = Command::new(env!("CARGO_BIN_EXE_laser"))
+        .args([
+            "record",
+            "--demo",
+            "-o",
+            &file.to_string_lossy(),
+            "--unit",
+            &unit,
+        ])
+        .args([
+            "-l",
+            &format!("tcp/127.0.0.1:{port}"),
+            "--no-multicast-scouting",
+        ])
+        .stdin(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .expect("record");
+    std::thread::sleep(Duration::from_millis(300));
+    let emu = Command::new(env!("CARGO_BIN_EXE_laser"))
+        .args(["bridge", "--emulate", "--duration", "10.5", "--unit", &unit])
+        .args([
+            "-e",
+            &format!("tcp/127.0.0.1:{port}"),
+            "-l",
+            "tcp/127.0.0.1:0",
+            "--no-multicast-scouting",
+        ])
+        .stdin(Stdio::null())
+        .stderr(Stdio::null())
+        .status()
+        .expect("emulator");
+    assert!(emu.success());
+    assert!(rec.wait().expect("record").success());
+    let tests = crate::support::laser_json(&["validate", "--json", &file.to_string_lossy()]);
+    let tests = tests.as_array().expect("tests");
+    let axes: Vec<&str> = tests.iter().filter_map(|t| t["axis"].as_str()).collect();
+    assert_eq!(axes, ["yaw", "pitch"], "{tests:?}");
+    for t in tests {
+        assert!((t["step_cm"].as_f64().expect("step") - 1.0).abs() < 1e-9);
+        // The twin's response is the paper's loop: rise about 12 ms
+        // (PAPER.md: 0.01206 s), overshoot about 8 %.
+        let rise = t["twin"]["rise_time_s"].as_f64().expect("twin rise");
+        assert!((rise - 0.0121).abs() < 0.003, "{t}");
+        assert!(t["real"]["rise_time_s"].as_f64().is_some(), "{t}");
+        assert!(
+            t["frames"].as_u64().is_some_and(|n| n > 50),
+            "30 fps over the window: {t}"
+        );
+        let fit = t["nrmse_pct"].as_f64().expect("fit");
+        assert!(fit > 0.0 && fit < 50.0, "{t}");
+    }
+    let text = crate::support::laser(&["validate", &file.to_string_lossy()]);
+    assert!(String::from_utf8_lossy(&text.stdout).contains("2 step tests"));
+    let none = crate::support::laser(&[
+        "validate",
+        &crate::support::repo_root()
+            .join("recordings/sample.mcap")
+            .to_string_lossy(),
+    ]);
+    assert!(!none.status.success());
+    assert!(String::from_utf8_lossy(&none.stderr).contains("no hw/camera"));
+}
