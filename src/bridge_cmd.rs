@@ -97,7 +97,7 @@ pub enum ModeArg {
 pub struct BridgeFile {
     /// `follow` (default) or `shadow`.
     #[serde(default)]
-    pub mode: BridgeMode,
+    pub compare: BridgeMode,
     /// Take hardware telemetry published on the bus (default true).
     pub zenoh: Option<bool>,
     /// Seconds without data before a source is stale (default 1).
@@ -206,7 +206,7 @@ pub fn run(args: &Args) -> Result<()> {
     let mode = match args.compare {
         Some(ModeArg::Follow) => BridgeMode::Follow,
         Some(ModeArg::Shadow) => BridgeMode::Shadow,
-        None => file.mode,
+        None => file.compare,
     };
     let stale = args.stale_s.or(file.stale_s).unwrap_or(1.0);
     let max_rate = args.max_rate_hz.or(file.max_rate_hz).unwrap_or(20_000.0);
@@ -915,4 +915,29 @@ fn frames(samples: &[Sample]) -> Vec<(f64, [Option<HwAmp>; 2], Option<HwCamera>)
         }
     }
     out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_readme_example_configuration_loads() {
+        let readme = include_str!("../README.md");
+        let start = readme
+            .find("compare = \"follow\"")
+            .expect("example in README");
+        let end = start + readme[start..].find("```").expect("end of example");
+        let file: BridgeFile = toml::from_str(&readme[start..end]).expect("valid bridge.toml");
+        assert_eq!(file.compare, BridgeMode::Follow);
+        assert_eq!(file.udp.len(), 1);
+        assert_eq!(file.udp[0].format, UdpFormat::Binary);
+        let layout = file.udp[0].layout.clone().unwrap_or_default();
+        assert!(layout_of(&layout).is_ok());
+        assert_eq!(file.csv[0].path, PathBuf::from("amp-trace.csv"));
+        assert!(
+            toml::from_str::<BridgeFile>("comapre = \"follow\"").is_err(),
+            "typos are refused"
+        );
+    }
 }
