@@ -4,6 +4,7 @@
 use std::time::{Duration, Instant};
 
 use crossterm::event::{KeyCode, KeyEvent, KeyEventKind, KeyModifiers};
+use twin::bus::hw::{HwCamera, Residual};
 use twin::bus::{AimPoint, Mode, RunAction, StateMsg, TwinInfo};
 use twin::{Analysis, Axis, Config, Gains, Preview};
 
@@ -69,6 +70,10 @@ pub enum BusEvent {
     Replay(ReplayStatus),
     /// Something the user should read in the status line.
     Note(Note),
+    /// A frame of the real gimbal's camera (`hw/camera`).
+    Camera(HwCamera),
+    /// The bridge's comparison of hardware and model.
+    Residual(Residual),
 }
 
 /// What the main view shows.
@@ -135,6 +140,12 @@ pub struct App {
     pub replay: Option<ReplayStatus>,
     /// This dashboard is recording the bus.
     pub recording: bool,
+    /// The real dot, from the newest camera frame: (x cm, y cm).
+    pub real_dot: Option<(f64, f64)>,
+    /// The bridge's newest residual.
+    pub residual: Option<Residual>,
+    /// Liveliness tokens of the bridge's live sources.
+    pub bridge_sources: std::collections::BTreeSet<String>,
     /// Something changed since the last draw.
     pub dirty: bool,
     /// The user asked to quit.
@@ -167,6 +178,9 @@ impl App {
             aim_input: None,
             replay: None,
             recording: false,
+            real_dot: None,
+            residual: None,
+            bridge_sources: std::collections::BTreeSet::new(),
             dirty: true,
             quit: false,
         }
@@ -255,7 +269,16 @@ impl App {
                         self.rtf_mark = None;
                     }
                 } else if rest.starts_with("bridge") {
-                    self.presence.bridge = present;
+                    if present {
+                        self.bridge_sources.insert(rest.to_owned());
+                    } else {
+                        self.bridge_sources.remove(rest);
+                    }
+                    self.presence.bridge = !self.bridge_sources.is_empty();
+                    if !self.presence.bridge {
+                        self.real_dot = None;
+                        self.residual = None;
+                    }
                 } else if rest.starts_with("recorder") {
                     self.presence.recorder = present;
                 }
@@ -269,6 +292,8 @@ impl App {
             BusEvent::Zenoh(mode, peers) => self.zenoh = (mode, peers),
             BusEvent::Replay(status) => self.replay = Some(status),
             BusEvent::Note(note) => self.status = Some(note),
+            BusEvent::Camera(c) => self.on_camera(&c),
+            BusEvent::Residual(r) => self.residual = Some(r),
         }
     }
 
@@ -295,6 +320,18 @@ impl App {
             (Asked::Run, Err(why)) => {
                 self.status = Some(Note::Refused(format!("run command refused: {why}")));
             }
+        }
+    }
+
+    /// A real camera frame: the real dot, and its pixel error against the
+    /// twin's aim point at the twin's newest time.
+    fn on_camera(&mut self, c: &HwCamera) {
+        let px = self.config().screen.cm_per_px();
+        let (x, y) = (c.x_px.map(|v| v * px), c.y_px.map(|v| v * px));
+        self.real_dot = x.zip(y);
+        if let Some(s) = &self.state {
+            let e = [x.map(|x| s.yaw.aim_cm - x), y.map(|y| s.pitch.aim_cm - y)];
+            self.history.push_real(s.t_s, e);
         }
     }
 

@@ -7,6 +7,7 @@ use anyhow::Result;
 use serde::de::DeserializeOwned;
 use tokio::sync::mpsc::Sender;
 use twin::Analysis;
+use twin::bus::hw::{HwCamera, Residual};
 use twin::bus::{Command, Keys, RunRequest, StateMsg, StepRequest, TwinInfo};
 use zenoh::sample::{Sample, SampleKind};
 
@@ -75,6 +76,14 @@ impl Bus {
             subscribe::<Analysis>(&session, keys.analysis_all(), &events, |a| {
                 BusEvent::Analysis(Box::new(a))
             })
+            .await?,
+            subscribe::<HwCamera>(&session, keys.hw_camera(), &events, BusEvent::Camera).await?,
+            subscribe::<Residual>(
+                &session,
+                keys.bridge_residual(),
+                &events,
+                BusEvent::Residual,
+            )
             .await?,
         ];
         let tx = events.clone();

@@ -21,6 +21,8 @@ pub struct ErrorSample {
 #[derive(Debug, Clone, Default)]
 pub struct History {
     errors: VecDeque<ErrorSample>,
+    /// The real gimbal's pixel error (camera frames), on the twin's clock.
+    real: VecDeque<ErrorSample>,
     trail: VecDeque<(f64, [Option<f64>; 2])>,
     window_s: f64,
 }
@@ -50,6 +52,7 @@ impl History {
         if self.errors.back().is_some_and(|e| s.t_s < e.t_s) {
             self.errors.clear();
             self.trail.clear();
+            self.real.clear();
         }
         self.errors.push_back(ErrorSample {
             t_s: s.t_s,
@@ -67,6 +70,26 @@ impl History {
         while self.trail.front().is_some_and(|p| p.0 < s.t_s - TRAIL_S) {
             self.trail.pop_front();
         }
+    }
+
+    /// Adds the real gimbal's error at the twin's time `t_s`, cm.
+    pub fn push_real(&mut self, t_s: f64, error_cm: [Option<f64>; 2]) {
+        if self.real.back().is_some_and(|e| t_s < e.t_s) {
+            self.real.clear();
+        }
+        self.real.push_back(ErrorSample { t_s, error_cm });
+        while self
+            .real
+            .front()
+            .is_some_and(|e| e.t_s < t_s - self.window_s)
+        {
+            self.real.pop_front();
+        }
+    }
+
+    /// The real gimbal's errors in the window, oldest first.
+    pub fn real(&self) -> impl Iterator<Item = &ErrorSample> {
+        self.real.iter()
     }
 
     /// The errors in the window, oldest first.
@@ -90,5 +113,6 @@ impl History {
     pub fn clear(&mut self) {
         self.errors.clear();
         self.trail.clear();
+        self.real.clear();
     }
 }

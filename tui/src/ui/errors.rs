@@ -34,7 +34,7 @@ impl Widget for &ErrorPanel<'_> {
             Layout::vertical([Constraint::Length(1), Constraint::Min(0)]).areas(inner);
         let now = app.state.as_ref();
         let digits = if app.in_px { 2 } else { 4 };
-        Line::from(vec![
+        let mut legend_spans = vec![
             Span::styled("x (yaw) ", t.yaw()),
             Span::raw(num(
                 now.and_then(|s| s.yaw.error_cm).map(|e| e * scale),
@@ -48,8 +48,11 @@ impl Widget for &ErrorPanel<'_> {
                 digits,
                 "",
             )),
-        ])
-        .render(legend, buf);
+        ];
+        if app.history.real().next().is_some() {
+            legend_spans.push(Span::styled("   real: dim", t.dim()));
+        }
+        Line::from(legend_spans).render(legend, buf);
 
         let series: [Vec<(f64, f64)>; 2] = [0, 1].map(|i| {
             app.history
@@ -57,8 +60,15 @@ impl Widget for &ErrorPanel<'_> {
                 .filter_map(|e| Some((e.t_s, e.error_cm[i]? * scale)))
                 .collect()
         });
+        let real: [Vec<(f64, f64)>; 2] = [0, 1].map(|i| {
+            app.history
+                .real()
+                .filter_map(|e| Some((e.t_s, e.error_cm[i]? * scale)))
+                .collect()
+        });
         let peak = series
             .iter()
+            .chain(real.iter())
             .flatten()
             .map(|p| p.1.abs())
             .fold(0.0, f64::max);
@@ -81,6 +91,16 @@ impl Widget for &ErrorPanel<'_> {
         }
         let plot = Plot {
             series: vec![
+                Series {
+                    points: &real[0],
+                    style: t.dim(),
+                    ascii: '+',
+                },
+                Series {
+                    points: &real[1],
+                    style: t.dim(),
+                    ascii: '+',
+                },
                 Series {
                     points: &series[0],
                     style: t.yaw(),

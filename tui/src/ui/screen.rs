@@ -17,7 +17,17 @@ impl Widget for &ScreenPanel<'_> {
         let app = self.0;
         let t = Theme::of(app);
         let size = app.config().screen.size_cm;
-        let block = t.block("screen");
+        let title = match (&app.real_dot, app.residual.as_ref()) {
+            (Some(_), Some(r)) => format!(
+                "screen  {} real  res x{} y{} px",
+                if t.ascii { "R" } else { "◆" },
+                super::num(r.yaw.px_residual, 1, ""),
+                super::num(r.pitch.px_residual, 1, "")
+            ),
+            (Some(_), None) => format!("screen  {} real", if t.ascii { "R" } else { "◆" }),
+            _ => "screen".to_owned(),
+        };
+        let block = t.block(&title);
         let inner = block.inner(area);
         block.render(area, buf);
         if inner.width < 2 || inner.height < 2 {
@@ -48,6 +58,13 @@ impl Widget for &ScreenPanel<'_> {
         let aim = app.aim();
         if let Some(p) = cell(aim.x_cm, aim.y_cm) {
             buf[p].set_char('+').set_style(t.pending());
+        }
+        if let Some((x, y)) = app.real_dot
+            && let Some(p) = cell(x, y)
+        {
+            buf[p]
+                .set_char(if t.ascii { 'R' } else { '◆' })
+                .set_style(t.good());
         }
         if let Some(s) = &app.state
             && let (Some(x), Some(y)) = (s.yaw.dot_cm, s.pitch.dot_cm)

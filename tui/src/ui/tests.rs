@@ -253,3 +253,74 @@ fn status_line_in_a_replay_shows_the_player() {
     );
     assert!(out[0].contains("from a recording"), "{}", out[0]);
 }
+
+#[test]
+fn with_a_bridge_the_real_dot_its_error_and_the_residual_are_shown() {
+    use twin::bus::hw::{AxisResidual, BridgeMode, HwCamera, Residual};
+    let mut app = fixture::app(Instant::now());
+    let now = Instant::now();
+    app.on_bus(
+        BusEvent::Token("laser/gm6/alive/bridge/udp-json_1".into(), true),
+        now,
+    );
+    app.on_bus(
+        BusEvent::Token("laser/gm6/alive/bridge/zenoh".into(), true),
+        now,
+    );
+    app.on_bus(
+        BusEvent::Token("laser/gm6/alive/bridge/zenoh".into(), false),
+        now,
+    );
+    assert!(app.presence.bridge, "one source is still live");
+    // The real dot 5 cm left of the centre, on a 30.3 cm screen.
+    let frame = HwCamera {
+        t_s: 1.0,
+        frame: 1,
+        x_px: Some(10.15 / (30.3 / 480.0)),
+        y_px: Some(240.0),
+        found: true,
+    };
+    app.on_bus(BusEvent::Camera(frame), now);
+    let r = AxisResidual {
+        px_residual: Some(0.25),
+        ..AxisResidual::default()
+    };
+    app.on_bus(
+        BusEvent::Residual(Residual {
+            t_s: 1.0,
+            mode: BridgeMode::Follow,
+            yaw: r,
+            pitch: r,
+        }),
+        now,
+    );
+    let out = render(&ScreenPanel(&app), 40, 20);
+    assert!(
+        out[0].contains("◆ real  res x0.2 y0.2 px") || out[0].contains("◆ real  res x0.3 y0.3 px"),
+        "{}",
+        out[0]
+    );
+    let diamond = out
+        .iter()
+        .skip(1)
+        .position(|l| l.contains('◆'))
+        .expect("real dot drawn")
+        + 1;
+    let dot = out
+        .iter()
+        .position(|l| l.contains('●'))
+        .expect("twin dot drawn");
+    assert_eq!(diamond, dot, "same height (y = 15.15 cm)");
+    let (dc, tc) = (
+        out[diamond].find('◆').expect("◆"),
+        out[dot].find('●').expect("●"),
+    );
+    assert!(dc < tc, "the real dot is left of the twin's");
+    let errors = render(&ErrorPanel(&app), 60, 14);
+    assert!(errors[1].contains("real: dim"), "{}", errors[1]);
+    app.on_bus(
+        BusEvent::Token("laser/gm6/alive/bridge/udp-json_1".into(), false),
+        now,
+    );
+    assert!(!app.presence.bridge && app.real_dot.is_none());
+}
