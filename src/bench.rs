@@ -172,6 +172,11 @@ pub fn run(args: &Args) -> Result<()> {
 
     figures.extend(crate::bench_tui::figures(args.rounds)?);
     figures.extend(crate::bench_rec::figures(if args.quick { 10 } else { 1 })?);
+    figures.extend(crate::bench_bridge::figures(if args.quick {
+        10
+    } else {
+        1
+    })?);
 
     if args.json {
         println!("{}", serde_json::to_string_pretty(&figures)?);

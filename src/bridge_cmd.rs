@@ -15,6 +15,7 @@ use tokio::sync::mpsc;
 use twin::Axis;
 use twin::bus::hw::{BridgeMode, BridgeStatus, HwAmp, HwCamera, Presence, Residual};
 use twin::bus::{Keys, StateMsg};
+use zenoh::Wait;
 use zenoh::bytes::Encoding;
 
 use crate::bus::{BusArgs, zerr};
@@ -280,9 +281,7 @@ pub fn run(args: &Args) -> Result<()> {
                 "udp-binary"
             };
             let name = format!("{kind}:{addr}");
-            let socket = tokio::net::UdpSocket::bind(addr)
-                .await
-                .with_context(|| format!("cannot listen on {addr}"))?;
+            let socket = udp_socket(addr).with_context(|| format!("cannot listen on {addr}"))?;
             names.0.push(name.clone());
             sources.push(Source::new(&name, timeout, max_rate));
             let tx = tx.clone();
@@ -404,6 +403,21 @@ pub fn run(args: &Args) -> Result<()> {
     })
 }
 
+/// A UDP socket with a receive buffer large enough for bursts (4 MiB, or
+/// what the system allows).
+fn udp_socket(addr: SocketAddr) -> Result<tokio::net::UdpSocket> {
+    let domain = if addr.is_ipv4() {
+        socket2::Domain::IPV4
+    } else {
+        socket2::Domain::IPV6
+    };
+    let s = socket2::Socket::new(domain, socket2::Type::DGRAM, Some(socket2::Protocol::UDP))?;
+    let _ = s.set_recv_buffer_size(4 << 20);
+    s.set_nonblocking(true)?;
+    s.bind(&addr.into())?;
+    Ok(tokio::net::UdpSocket::from_std(s.into())?)
+}
+
 /// Subscribers that take the hardware telemetry published on the bus
 /// (but not what this bridge republishes itself).
 async fn zenoh_inputs(
@@ -492,6 +506,7 @@ struct Core {
     primary: Option<usize>,
     model: twin::Config,
     last_status: Duration,
+    publishers: std::collections::HashMap<String, zenoh::pubsub::Publisher<'static>>,
 }
 
 impl Core {
@@ -517,6 +532,7 @@ impl Core {
             primary: None,
             model: *model,
             last_status: Duration::ZERO,
+            publishers: std::collections::HashMap::new(),
         })
     }
 
@@ -544,16 +560,33 @@ impl Core {
             .map_err(|e| zerr(&e))
     }
 
-    async fn put(&self, key: &str, json: Vec<u8>, bridged: bool) {
-        let mut put = self
-            .session
-            .put(key, json)
-            .encoding(Encoding::APPLICATION_JSON)
-            .timestamp(self.session.new_timestamp());
+    /// Publishes on `key` through a publisher declared once; a put does
+    /// not wait (congestion drops rather than blocks).
+    async fn put(&mut self, key: &str, json: Vec<u8>, bridged: bool) {
+        if !self.publishers.contains_key(key) {
+            match self
+                .session
+                .declare_publisher(key.to_owned())
+                .encoding(Encoding::APPLICATION_JSON)
+                .await
+            {
+                Ok(p) => {
+                    self.publishers.insert(key.to_owned(), p);
+                }
+                Err(e) => {
+                    eprintln!("laser bridge: cannot publish {key}: {e}");
+                    return;
+                }
+            }
+        }
+        let Some(publisher) = self.publishers.get(key) else {
+            return;
+        };
+        let mut put = publisher.put(json).timestamp(self.session.new_timestamp());
         if bridged {
             put = put.attachment(BRIDGED);
         }
-        if let Err(e) = put.await {
+        if let Err(e) = put.wait() {
             eprintln!("laser bridge: cannot publish {key}: {e}");
         }
     }
@@ -618,7 +651,8 @@ impl Core {
                 {
                     self.last_residual_s = r.t_s;
                     if let Ok(json) = serde_json::to_vec(&r) {
-                        self.put(&self.keys.bridge_residual(), json, false).await;
+                        let key = self.keys.bridge_residual();
+                        self.put(&key, json, false).await;
                     }
                 }
             }
@@ -680,7 +714,8 @@ impl Core {
             sources: self.sources.iter().map(|s| s.status(now)).collect(),
         };
         if let Ok(json) = serde_json::to_vec(&status) {
-            self.put(&self.keys.bridge_status(), json, false).await;
+            let key = self.keys.bridge_status();
+            self.put(&key, json, false).await;
         }
     }
 }

@@ -2,6 +2,7 @@
 
 mod analyze;
 mod bench;
+mod bench_bridge;
 mod bench_rec;
 mod bench_tui;
 mod bridge_cmd;
