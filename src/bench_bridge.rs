@@ -84,10 +84,7 @@ pub fn figures(divide: usize) -> Result<Vec<Figure>> {
             .spawn()
             .context("cannot start laser bridge")?,
     );
-    let runtime = tokio::runtime::Builder::new_multi_thread()
-        .worker_threads(2)
-        .enable_all()
-        .build()?;
+    let runtime = crate::bus::runtime()?;
     runtime.block_on(async {
         let mut c = zenoh::Config::default();
         c.insert_json5("mode", "\"client\"").map_err(|e| zerr(&e))?;

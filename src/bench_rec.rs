@@ -95,10 +95,7 @@ fn through_zenoh(payloads: &[Vec<u8>], rate_hz: f64) -> Result<(Duration, u64, u
         }
         Ok(c)
     };
-    let runtime = tokio::runtime::Builder::new_multi_thread()
-        .worker_threads(2)
-        .enable_all()
-        .build()?;
+    let runtime = crate::bus::runtime()?;
     runtime.block_on(async {
         let rx = zenoh::open(config(true)?)
             .await

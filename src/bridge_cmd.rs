@@ -251,15 +251,9 @@ pub fn run(args: &Args) -> Result<()> {
         bail!("--duration {d}: must be a positive number of seconds");
     }
     let zenoh_config = zenoh::Config::try_from(&args.bus)?;
-    let runtime = tokio::runtime::Builder::new_multi_thread()
-        .worker_threads(2)
-        .enable_all()
-        .build()?;
+    let runtime = crate::bus::runtime()?;
     runtime.block_on(async move {
-        let session = zenoh::open(zenoh_config)
-            .await
-            .map_err(|e| zerr(&e))
-            .context("cannot open the Zenoh session")?;
+        let session = crate::bus::open_session(zenoh_config).await?;
         let start = Instant::now();
         let timeout = Duration::from_secs_f64(stale);
         let mut names = Names(Vec::new());
@@ -772,15 +766,9 @@ fn emulate(args: &Args) -> Result<()> {
         .unwrap_or(if args.fast { 10.0 } else { f64::INFINITY });
     let zenoh_config = zenoh::Config::try_from(&args.bus)?;
     let layout = layout_of(&args.layout)?;
-    let runtime = tokio::runtime::Builder::new_multi_thread()
-        .worker_threads(2)
-        .enable_all()
-        .build()?;
+    let runtime = crate::bus::runtime()?;
     runtime.block_on(async move {
-        let session = zenoh::open(zenoh_config)
-            .await
-            .map_err(|e| zerr(&e))
-            .context("cannot open the Zenoh session")?;
+        let session = crate::bus::open_session(zenoh_config).await?;
         let mut target = match (kind, rest) {
             ("zenoh", _) => Target::Zenoh(session.clone(), keys.clone()),
             ("udp-json" | "udp-binary", Some(addr)) => {

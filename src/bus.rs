@@ -65,11 +65,7 @@ impl BusArgs {
 
     /// Opens a Zenoh session as the flags say.
     pub async fn open(&self) -> Result<zenoh::Session> {
-        let config = zenoh::Config::try_from(self)?;
-        zenoh::open(config)
-            .await
-            .map_err(|e| zerr(&e))
-            .context("cannot open the Zenoh session")
+        open_session(zenoh::Config::try_from(self)?).await
     }
 }
 
@@ -84,6 +80,23 @@ pub fn zerr(e: &dyn std::fmt::Display) -> anyhow::Error {
         .trim_end()
         .to_owned();
     anyhow::anyhow!("{text}")
+}
+
+/// The multi-thread runtime Zenoh needs, two workers.
+pub fn runtime() -> Result<tokio::runtime::Runtime> {
+    tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .enable_all()
+        .build()
+        .context("cannot start the async runtime")
+}
+
+/// Opens a Zenoh session with a checked configuration.
+pub async fn open_session(config: zenoh::Config) -> Result<zenoh::Session> {
+    zenoh::open(config)
+        .await
+        .map_err(|e| zerr(&e))
+        .context("cannot open the Zenoh session")
 }
 
 fn insert(config: &mut zenoh::Config, key: &str, json5: &str) -> Result<()> {

@@ -5,7 +5,7 @@ use std::io::IsTerminal;
 use std::path::{Path, PathBuf};
 use std::time::{SystemTime, UNIX_EPOCH};
 
-use anyhow::{Context, Result, bail};
+use anyhow::{Result, bail};
 use twin::bus::{Keys, Mode};
 
 use crate::bus::BusArgs;
@@ -89,11 +89,7 @@ fn need_terminal() -> Result<()> {
 }
 
 fn runtime() -> Result<tokio::runtime::Runtime> {
-    tokio::runtime::Builder::new_multi_thread()
-        .worker_threads(2)
-        .enable_all()
-        .build()
-        .context("cannot start the async runtime")
+    crate::bus::runtime()
 }
 
 /// `YYYYMMDD-HHMMSS` in UTC.

@@ -358,15 +358,9 @@ pub fn run(args: &Args) -> Result<()> {
         (None, false) => None,
     };
     let zenoh_config = zenoh::Config::try_from(&args.bus)?;
-    let runtime = tokio::runtime::Builder::new_multi_thread()
-        .worker_threads(2)
-        .enable_all()
-        .build()?;
+    let runtime = crate::bus::runtime()?;
     runtime.block_on(async {
-        let session = zenoh::open(zenoh_config)
-            .await
-            .map_err(|e| zerr(&e))
-            .context("cannot open the Zenoh session")?;
+        let session = crate::bus::open_session(zenoh_config).await?;
         let twin = if args.demo {
             let config = twin::Config::from_toml(twin::params::PAPER_TOML, "paper")?;
             Some(crate::node::start(

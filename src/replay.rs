@@ -120,15 +120,9 @@ pub fn run(args: &Args) -> Result<()> {
         })
         .collect();
     let zenoh_config = zenoh::Config::try_from(&args.bus)?;
-    let runtime = tokio::runtime::Builder::new_multi_thread()
-        .worker_threads(2)
-        .enable_all()
-        .build()?;
+    let runtime = crate::bus::runtime()?;
     runtime.block_on(async {
-        let session = zenoh::open(zenoh_config)
-            .await
-            .map_err(|e| zerr(&e))
-            .context("cannot open the Zenoh session")?;
+        let session = crate::bus::open_session(zenoh_config).await?;
         // Give subscribers that discover us a moment to join.
         tokio::time::sleep(Duration::from_millis(300)).await;
         let mut rounds = 0u64;

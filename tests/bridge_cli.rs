@@ -8,20 +8,8 @@ use std::time::Duration;
 use serde_json::Value;
 use twin::bus::Keys;
 
-use crate::bus::{Json, TIMEOUT, free_port, unique_unit};
+use crate::bus::{Json, TIMEOUT, free_port, hub, unique_unit};
 use crate::support::scratch;
-
-async fn hub(port: u16) -> zenoh::Session {
-    let mut c = zenoh::Config::default();
-    for (k, v) in [
-        ("mode", "\"peer\"".to_owned()),
-        ("listen/endpoints", format!("[\"tcp/127.0.0.1:{port}\"]")),
-        ("scouting/multicast/enabled", "false".to_owned()),
-    ] {
-        c.insert_json5(k, &v).expect("setting");
-    }
-    zenoh::open(c).await.expect("session")
-}
 
 /// `laser bridge ARGS` on the hub's bus, killed when dropped.
 struct Proc(Child);

@@ -214,3 +214,17 @@ pub fn collect(
     });
     (done, task)
 }
+
+/// A peer session listening on its own port, that the processes connect
+/// to.
+pub async fn hub(port: u16) -> zenoh::Session {
+    let mut c = zenoh::Config::default();
+    for (k, v) in [
+        ("mode", "\"peer\"".to_owned()),
+        ("listen/endpoints", format!("[\"tcp/127.0.0.1:{port}\"]")),
+        ("scouting/multicast/enabled", "false".to_owned()),
+    ] {
+        c.insert_json5(k, &v).expect("setting");
+    }
+    zenoh::open(c).await.expect("session")
+}

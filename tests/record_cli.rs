@@ -6,21 +6,8 @@ use std::time::{Duration, Instant};
 
 use serde_json::Value;
 
-use crate::bus::{Json, TIMEOUT, free_port, unique_unit};
+use crate::bus::{Json, TIMEOUT, free_port, hub, unique_unit};
 use crate::support::{laser, laser_json, python, repo_root, scratch};
-
-/// A peer session on its own port that the processes connect to.
-async fn hub(port: u16) -> zenoh::Session {
-    let mut c = zenoh::Config::default();
-    for (k, v) in [
-        ("mode", "\"peer\"".to_owned()),
-        ("listen/endpoints", format!("[\"tcp/127.0.0.1:{port}\"]")),
-        ("scouting/multicast/enabled", "false".to_owned()),
-    ] {
-        c.insert_json5(k, &v).expect("setting");
-    }
-    zenoh::open(c).await.expect("session")
-}
 
 fn laser_on(port: u16, unit: &str, args: &[&str]) -> Command {
     let mut c = Command::new(env!("CARGO_BIN_EXE_laser"));

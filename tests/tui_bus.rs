@@ -10,21 +10,8 @@ use tui::bus::Bus;
 use twin::bus::Keys;
 use twin::{Axis, Gains};
 
-use crate::bus::{TIMEOUT, free_port, unique_unit};
+use crate::bus::{TIMEOUT, free_port, hub, unique_unit};
 use crate::support::scratch;
-
-/// A peer session listening on its own port, that twins connect to.
-async fn hub(port: u16) -> zenoh::Session {
-    let mut c = zenoh::Config::default();
-    for (k, v) in [
-        ("mode", "\"peer\"".to_owned()),
-        ("listen/endpoints", format!("[\"tcp/127.0.0.1:{port}\"]")),
-        ("scouting/multicast/enabled", "false".to_owned()),
-    ] {
-        c.insert_json5(k, &v).expect("setting");
-    }
-    zenoh::open(c).await.expect("session")
-}
 
 fn spawn_twin(unit: &str, port: u16, extra: &[&str]) -> std::process::Child {
     std::process::Command::new(env!("CARGO_BIN_EXE_laser"))

@@ -258,16 +258,9 @@ pub fn run(args: &Args) -> Result<()> {
     {
         bail!("--duration {d}: must be a positive number of seconds");
     }
-    let runtime = tokio::runtime::Builder::new_multi_thread()
-        .worker_threads(2)
-        .enable_all()
-        .build()
-        .context("cannot start the async runtime")?;
+    let runtime = crate::bus::runtime()?;
     runtime.block_on(async {
-        let session = zenoh::open(zenoh_config)
-            .await
-            .map_err(zerr)
-            .context("cannot open the Zenoh session")?;
+        let session = crate::bus::open_session(zenoh_config).await?;
         let mode = if args.paused {
             Mode::Paused
         } else {
