@@ -66,7 +66,8 @@ enum Command {
     Replay(replay::Args),
     /// Print the JSON Schemas of the bus payloads.
     Schema(schema::Args),
-    /// Time the analysis and the simulation.
+    /// Performance figures: analysis, simulation, the twin's loop, the
+    /// dashboard, recordings and the bridge.
     Bench(bench::Args),
 }
 
