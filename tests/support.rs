@@ -44,9 +44,12 @@ pub fn python() -> String {
     venv.to_string_lossy().into_owned()
 }
 
-/// The repository root.
+/// The repository root (the tests belong to the `tui` package, which
+/// holds the `laser` binary).
 pub fn repo_root() -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+    let dir = PathBuf::from(env!("CARGO_MANIFEST_DIR"));
+    dir.parent()
+        .map_or(dir.clone(), std::path::Path::to_path_buf)
 }
 
 /// The fields of a STEP object in `laser analyze --json`.

@@ -946,7 +946,7 @@ mod tests {
 
     #[test]
     fn the_readme_example_configuration_loads() {
-        let readme = include_str!("../README.md");
+        let readme = include_str!("../../../../README.md");
         let start = readme
             .find("compare = \"follow\"")
             .expect("example in README");
