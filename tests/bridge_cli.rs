@@ -411,24 +411,7 @@ fn validate_reports_real_and_twin_step_metrics_from_a_recording() {
     let unit = unique_unit("validate");
     // A twin stepping both axes (the demo), recorded, with the emulated
     // gimbal following its aim point.
-    let mut rec = Command::new(env!("CARGO_BIN_EXE_laser"))
-        .args([
-            "record",
-            "--demo",
-            "-o",
-            &file.to_string_lossy(),
-            "--unit",
-            &unit,
-        ])
-        .args([
-            "-l",
-            &format!("tcp/127.0.0.1:{port}"),
-            "--no-multicast-scouting",
-        ])
-        .stdin(Stdio::null())
-        .stderr(Stdio::null())
-        .spawn()
-        .expect("record");
+    let mut rec = crate::bus::demo_recorder(&file, &unit, port);
     std::thread::sleep(Duration::from_millis(300));
     let emu = Command::new(env!("CARGO_BIN_EXE_laser"))
         .args(["bridge", "--emulate", "--duration", "10.5", "--unit", &unit])

@@ -228,3 +228,26 @@ pub async fn hub(port: u16) -> zenoh::Session {
     }
     zenoh::open(c).await.expect("session")
 }
+
+/// `laser record --demo` (a twin of its own, stepped) into `file`, as unit
+/// `unit`, listening on `port` so that others can join.
+pub fn demo_recorder(file: &std::path::Path, unit: &str, port: u16) -> Child {
+    Command::new(env!("CARGO_BIN_EXE_laser"))
+        .args([
+            "record",
+            "--demo",
+            "-o",
+            &file.to_string_lossy(),
+            "--unit",
+            unit,
+        ])
+        .args([
+            "-l",
+            &format!("tcp/127.0.0.1:{port}"),
+            "--no-multicast-scouting",
+        ])
+        .stdin(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .expect("laser record --demo")
+}

@@ -144,24 +144,7 @@ fn a_killed_recorder_leaves_a_file_readable_up_to_the_break() {
     let dir = scratch("killed");
     let file = dir.join("killed.mcap");
     // The recorder runs its own twin (the demo) so that it needs no hub.
-    let mut rec = Command::new(env!("CARGO_BIN_EXE_laser"))
-        .args([
-            "record",
-            "--demo",
-            "-o",
-            &file.to_string_lossy(),
-            "--unit",
-            &unit,
-        ])
-        .args([
-            "-l",
-            &format!("tcp/127.0.0.1:{port}"),
-            "--no-multicast-scouting",
-        ])
-        .stdin(Stdio::null())
-        .stderr(Stdio::null())
-        .spawn()
-        .expect("record");
+    let mut rec = crate::bus::demo_recorder(&file, &unit, port);
     std::thread::sleep(Duration::from_secs(3));
     rec.kill().expect("SIGKILL");
     let _ = rec.wait();
@@ -294,24 +277,7 @@ fn sigterm_finishes_the_recording_cleanly() {
     let unit = unique_unit("term");
     let dir = scratch("term");
     let file = dir.join("term.mcap");
-    let mut rec = Command::new(env!("CARGO_BIN_EXE_laser"))
-        .args([
-            "record",
-            "--demo",
-            "-o",
-            &file.to_string_lossy(),
-            "--unit",
-            &unit,
-        ])
-        .args([
-            "-l",
-            &format!("tcp/127.0.0.1:{port}"),
-            "--no-multicast-scouting",
-        ])
-        .stdin(Stdio::null())
-        .stderr(Stdio::null())
-        .spawn()
-        .expect("record");
+    let mut rec = crate::bus::demo_recorder(&file, &unit, port);
     std::thread::sleep(Duration::from_millis(1500));
     let pid = rec.id().to_string();
     assert!(

@@ -422,56 +422,48 @@ async fn zenoh_inputs(
 ) -> Result<Vec<zenoh::pubsub::Subscriber<()>>> {
     let mut subs = Vec::new();
     for axis in Axis::ALL {
-        let tx = tx.clone();
         subs.push(
-            session
-                .declare_subscriber(keys.hw_amp(axis))
-                .callback(move |s| {
-                    if s.attachment()
-                        .is_some_and(|a| a.to_bytes().as_ref() == BRIDGED)
-                    {
-                        return;
-                    }
-                    let decoded = serde_json::from_slice::<HwAmp>(&s.payload().to_bytes())
-                        .map_err(|e| decode::DecodeError::Malformed(e.to_string()))
-                        .and_then(|a| {
-                            let s = Sample::Amp(axis, a);
-                            s.check().map(|()| vec![s])
-                        });
-                    let _ = tx.try_send(Input {
-                        source: id,
-                        raw: Raw::Decoded(decoded),
-                    });
-                })
-                .await
-                .map_err(|e| zerr(&e))?,
+            hw_input(session, keys.hw_amp(axis), id, tx, move |a: HwAmp| {
+                Sample::Amp(axis, a)
+            })
+            .await?,
         );
     }
-    let tx = tx.clone();
-    subs.push(
-        session
-            .declare_subscriber(keys.hw_camera())
-            .callback(move |s| {
-                if s.attachment()
-                    .is_some_and(|a| a.to_bytes().as_ref() == BRIDGED)
-                {
-                    return;
-                }
-                let decoded = serde_json::from_slice::<HwCamera>(&s.payload().to_bytes())
-                    .map_err(|e| decode::DecodeError::Malformed(e.to_string()))
-                    .and_then(|c| {
-                        let s = Sample::Camera(c);
-                        s.check().map(|()| vec![s])
-                    });
-                let _ = tx.try_send(Input {
-                    source: id,
-                    raw: Raw::Decoded(decoded),
-                });
-            })
-            .await
-            .map_err(|e| zerr(&e))?,
-    );
+    subs.push(hw_input(session, keys.hw_camera(), id, tx, Sample::Camera).await?);
     Ok(subs)
+}
+
+/// A subscriber on one hardware key: payloads decoded as `T`, checked, and
+/// handed to the core (without waiting) as source `id`.
+async fn hw_input<T: serde::de::DeserializeOwned + 'static>(
+    session: &zenoh::Session,
+    key: String,
+    id: usize,
+    tx: &mpsc::Sender<Input>,
+    wrap: impl Fn(T) -> Sample + Send + Sync + 'static,
+) -> Result<zenoh::pubsub::Subscriber<()>> {
+    let tx = tx.clone();
+    session
+        .declare_subscriber(key)
+        .callback(move |s| {
+            if s.attachment()
+                .is_some_and(|a| a.to_bytes().as_ref() == BRIDGED)
+            {
+                return;
+            }
+            let decoded = serde_json::from_slice::<T>(&s.payload().to_bytes())
+                .map_err(|e| decode::DecodeError::Malformed(e.to_string()))
+                .and_then(|v| {
+                    let s = wrap(v);
+                    s.check().map(|()| vec![s])
+                });
+            let _ = tx.try_send(Input {
+                source: id,
+                raw: Raw::Decoded(decoded),
+            });
+        })
+        .await
+        .map_err(|e| zerr(&e))
 }
 
 /// Marks samples this bridge republished, so that its own Zenoh input
