@@ -355,6 +355,7 @@ async fn bad_input_is_counted_per_source_and_never_passed_on() {
     sock.send_to(&[0u8; 12], &bin_addr).expect("send"); // wrong size
     std::thread::sleep(Duration::from_millis(300));
     // A flood: 2000 good messages at once against a limit of 200 a second.
+    let flood_start = std::time::Instant::now();
     for k in 0..2000 {
         sock.send_to(good(3.0 + f64::from(k) * 1e-3).as_bytes(), &json_addr)
             .expect("send");
@@ -372,8 +373,10 @@ async fn bad_input_is_counted_per_source_and_never_passed_on() {
     let accepted = j["accepted"].as_u64().expect("accepted");
     let flood = j["rejected"]["flood"].as_u64().expect("flood");
     // The kernel may drop part of such a burst before the bridge sees it;
-    // of what arrives, all beyond the budget is refused.
-    assert!(flood > 0 && accepted <= 1 + 200 + 20, "{j}");
+    // of what arrives, all beyond the budget (a second's worth, refilled at
+    // 200 a second while the burst lasts) is refused.
+    let refill = (200.0 * flood_start.elapsed().as_secs_f64()).ceil() as u64;
+    assert!(flood > 0 && accepted <= 1 + 200 + refill, "{j}");
     let b = source(&st, "udp-binary");
     assert_eq!(
         (
