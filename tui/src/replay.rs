@@ -202,7 +202,10 @@ mod tests {
     use crate::fixture;
 
     fn recording() -> recordings::Recording {
-        let path = std::env::temp_dir().join(format!("tui-replay-{}.mcap", std::process::id()));
+        // One file per call: the tests run in parallel.
+        static N: std::sync::atomic::AtomicU32 = std::sync::atomic::AtomicU32::new(0);
+        let n = N.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+        let path = std::env::temp_dir().join(format!("tui-replay-{}-{n}.mcap", std::process::id()));
         let mut w = recordings::Recorder::create(&path, &recordings::RecordOptions::default())
             .expect("create");
         let config = fixture::paper();

@@ -153,7 +153,7 @@ pub fn figures(divide: usize) -> Result<Vec<Figure>> {
             .unwrap_or(f64::NAN)
             * 1e6;
         let mut best = 0.0;
-        for rate in [25_000.0, 50_000.0, 100_000.0, 200_000.0] {
+        for rate in [5_000.0, 25_000.0, 50_000.0, 100_000.0, 200_000.0] {
             let n = (rate as usize) / divide.max(1);
             let (got, _) = run(n, rate)?;
             if got < n {
