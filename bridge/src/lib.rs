@@ -2,11 +2,15 @@
 //! from JSON lines, packed f64 frames and CSV traces, checked and counted
 //! per source, the presence of each source, the model that follows the
 //! hardware, and an emulated gimbal for tests and for users without one.
-//! No networking here: the program feeds datagrams and samples in.
+//! The core does no networking: callers feed datagrams and samples in.
+//! With the `app` feature, [`node`] runs the bridge and emulator
+//! processes on the bus.
 
 pub mod decode;
 pub mod emulator;
 pub mod follow;
+#[cfg(feature = "app")]
+pub mod node;
 pub mod source;
 
 pub use decode::{DecodeError, FULL_LAYOUT, Layout, Sample};

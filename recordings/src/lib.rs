@@ -1,8 +1,11 @@
 //! MCAP recordings of the laser twin's bus: writing them ([`Recorder`]),
 //! reading them back, also when truncated ([`read`]), and the timing of a
-//! replay ([`replay`]). No networking here: the programs feed samples in
-//! and publish what comes out.
+//! replay ([`replay`]). The core does no networking: callers feed samples in
+//! and publish what comes out. With the `app` feature, [`node`] runs the
+//! recorder and the replay on the bus.
 
+#[cfg(feature = "app")]
+pub mod node;
 pub mod read;
 pub mod replay;
 pub mod write;

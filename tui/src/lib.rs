@@ -4,10 +4,13 @@
 //!
 //! The state ([`app::App`]) is plain data changed by keys and bus events;
 //! panels borrow it to draw ([`ui`]); [`run`] ties a terminal and a Zenoh
-//! session to it.
+//! session to it; [`dashboard`] is the process (`laser tui`, plain
+//! `laser`).
 
 pub mod app;
+pub mod bench;
 pub mod bus;
+pub mod dashboard;
 pub mod editor;
 pub mod fixture;
 pub mod history;

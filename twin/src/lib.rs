@@ -2,11 +2,20 @@
 //! and Won, "LASER Targeting System PID Control Simulation": its parameters,
 //! its blocks, and the linear analysis that reproduces the paper's tables.
 //!
-//! Pure code: no I/O, no clock. Callers pass time steps and text in.
+//! The core is pure code: no I/O, no clock; callers pass time steps and
+//! text in. With the `app` feature the crate also runs the twin as a
+//! process on the bus ([`node`]), connects to the bus the same way for
+//! every process ([`bus::connect`]) and holds the twin's subcommands
+//! ([`cli`]).
 
 pub mod analysis;
+pub mod bench;
 pub mod blocks;
 pub mod bus;
+#[cfg(feature = "app")]
+pub mod cli;
+#[cfg(feature = "app")]
+pub mod node;
 pub mod model;
 pub mod params;
 pub mod sim;

@@ -1,6 +1,9 @@
 //! The twin's bus, without the transport: key expressions, payload types
-//! and their JSON Schemas. The Zenoh sessions live in the programs.
+//! and their JSON Schemas; with the `app` feature, the connection flags
+//! and the session every process opens ([`connect`]).
 
+#[cfg(feature = "app")]
+pub mod connect;
 pub mod hw;
 pub mod keys;
 pub mod messages;

@@ -1,21 +1,11 @@
 //! `laser`: the command-line tool of the laser-twin project.
+//!
+//! It parses the arguments and hands them to the part that owns the
+//! process: `twin` (the twin, `analyze`, `simulate`, `schema`), `bridge`,
+//! `recordings` (`record`, `replay`, `info`, `validate`) and `tui` (the
+//! dashboard).
 
-mod analyze;
 mod bench;
-mod bench_bridge;
-mod bench_rec;
-mod bench_tui;
-mod bridge_cmd;
-mod bus;
-mod config;
-mod dashboard;
-mod info;
-mod node;
-mod record;
-mod replay;
-mod schema;
-mod simulate;
-mod validate;
 
 use std::process::ExitCode;
 
@@ -37,35 +27,35 @@ struct Cli {
     #[command(subcommand)]
     command: Option<Command>,
     #[command(flatten)]
-    main: dashboard::MainArgs,
+    main: tui::dashboard::MainArgs,
 }
 
 #[derive(Debug, Subcommand)]
 enum Command {
     /// Stability margins and step metrics of one axis, beside the paper's.
-    Analyze(analyze::Args),
+    Analyze(twin::cli::analyze::Args),
     /// Run the twin headless through a step of the aim point and report
     /// the step metrics of the simulated response.
-    Simulate(simulate::Args),
+    Simulate(twin::cli::simulate::Args),
     /// Run the twin of both axes in real time and publish it on the bus.
-    Twin(node::Args),
+    Twin(twin::node::Args),
     /// The dashboard, for a twin anywhere on the bus.
-    Tui(dashboard::TuiArgs),
+    Tui(tui::dashboard::TuiArgs),
     /// What a recording holds: duration, channels, rates, gaps, schemas,
     /// metadata (also for a file cut short).
-    Info(info::Args),
+    Info(recordings::node::info::Args),
     /// Real amplifier and camera telemetry onto the bus, compared with the
     /// model; `--emulate` stands in for the hardware.
-    Bridge(bridge_cmd::Args),
+    Bridge(bridge::node::Args),
     /// The twin against the real gimbal, from a recording of both: step
     /// metrics side by side and the fit, per gain set.
-    Validate(validate::Args),
+    Validate(recordings::node::validate::Args),
     /// Record the bus to an MCAP file.
-    Record(record::Args),
+    Record(recordings::node::record::Args),
     /// Publish a recording back onto the bus with its original spacing.
-    Replay(replay::Args),
+    Replay(recordings::node::play::Args),
     /// Print the JSON Schemas of the bus payloads.
-    Schema(schema::Args),
+    Schema(twin::cli::schema::Args),
     /// Performance figures: analysis, simulation, the twin's loop, the
     /// dashboard, recordings and the bridge.
     Bench(bench::Args),
@@ -90,17 +80,17 @@ fn main() -> ExitCode {
         }
     };
     let result = match cli.command {
-        None => dashboard::run_main(&cli.main),
-        Some(Command::Tui(args)) => dashboard::run_tui(&args),
-        Some(Command::Analyze(args)) => analyze::run(&args),
-        Some(Command::Simulate(args)) => simulate::run(&args),
-        Some(Command::Twin(args)) => node::run(&args),
-        Some(Command::Record(args)) => record::run(&args),
-        Some(Command::Bridge(args)) => bridge_cmd::run(&args),
-        Some(Command::Validate(args)) => validate::run(&args),
-        Some(Command::Info(args)) => info::run(&args),
-        Some(Command::Replay(args)) => replay::run(&args),
-        Some(Command::Schema(args)) => schema::run(&args),
+        None => tui::dashboard::run_main(&cli.main),
+        Some(Command::Tui(args)) => tui::dashboard::run_tui(&args),
+        Some(Command::Analyze(args)) => twin::cli::analyze::run(&args),
+        Some(Command::Simulate(args)) => twin::cli::simulate::run(&args),
+        Some(Command::Twin(args)) => twin::node::run(&args),
+        Some(Command::Record(args)) => recordings::node::record::run(&args),
+        Some(Command::Bridge(args)) => bridge::node::run(&args),
+        Some(Command::Validate(args)) => recordings::node::validate::run(&args),
+        Some(Command::Info(args)) => recordings::node::info::run(&args),
+        Some(Command::Replay(args)) => recordings::node::play::run(&args),
+        Some(Command::Schema(args)) => twin::cli::schema::run(&args),
         Some(Command::Bench(args)) => bench::run(&args),
     };
     match result {

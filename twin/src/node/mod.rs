@@ -4,26 +4,28 @@
 //! (serialises and puts states) and the command server (checks requests,
 //! analyses, replies). Zenoh's queryable callbacks only queue requests.
 
+mod bench;
 mod commands;
-pub mod engine;
+mod engine;
+
+pub use bench::figures;
 
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::mpsc::{TrySendError, sync_channel};
 use std::sync::{Arc, Mutex, PoisonError};
 use std::thread;
-use std::time::Duration;
 
+use crate::Axis;
+use crate::bus::{Command, ErrorReply, Keys, Mode, StateMsg};
+use crate::sim::Sim;
 use anyhow::{Context, Result, bail};
-use twin::Axis;
-use twin::bus::{Command, ErrorReply, Keys, Mode, StateMsg};
-use twin::sim::Sim;
 use zenoh::Wait;
 use zenoh::bytes::Encoding;
 use zenoh::key_expr::KeyExpr;
 use zenoh::qos::CongestionControl;
 
-use crate::bus::BusArgs;
-use crate::config::ConfigArgs;
+use crate::bus::connect::{self, BusArgs, wait_for_stop};
+use crate::cli::ConfigArgs;
 use commands::{Published, Server, send_reply, to_json};
 use engine::{Clock, Engine, SystemClock};
 
@@ -33,8 +35,10 @@ const MAX_STATE_RATE_HZ: f64 = 1000.0;
 /// Arguments of `laser twin`.
 #[derive(Debug, Clone, clap::Args)]
 pub struct Args {
+    /// How to reach the bus.
     #[command(flatten)]
     pub bus: BusArgs,
+    /// The parameter file.
     #[command(flatten)]
     pub config: ConfigArgs,
     /// Rate of `twin/state` messages, Hz (at most 1000).
@@ -63,7 +67,7 @@ pub struct Twin {
 }
 
 fn zerr(e: zenoh::Error) -> anyhow::Error {
-    crate::bus::zerr(&e)
+    connect::zerr(&e)
 }
 
 fn check_rate(state_rate_hz: f64) -> Result<()> {
@@ -77,7 +81,7 @@ fn check_rate(state_rate_hz: f64) -> Result<()> {
 pub fn start(
     session: zenoh::Session,
     keys: &Keys,
-    config: twin::Config,
+    config: crate::Config,
     state_rate_hz: f64,
     mode: Mode,
 ) -> Result<Twin> {
@@ -253,14 +257,13 @@ pub fn run(args: &Args) -> Result<()> {
     let config = args.config.load()?;
     check_rate(args.rate_hz)?;
     let zenoh_config = zenoh::Config::try_from(&args.bus)?;
-    if let Some(d) = args.duration
-        && !(d.is_finite() && d > 0.0)
-    {
-        bail!("--duration {d}: must be a positive number of seconds");
-    }
-    let runtime = crate::bus::runtime()?;
+    let duration = args
+        .duration
+        .map(|d| connect::seconds("--duration", d, connect::MAX_SECONDS))
+        .transpose()?;
+    let runtime = connect::runtime()?;
     runtime.block_on(async {
-        let session = crate::bus::open_session(zenoh_config).await?;
+        let session = connect::open_session(zenoh_config).await?;
         let mode = if args.paused {
             Mode::Paused
         } else {
@@ -275,37 +278,8 @@ pub fn run(args: &Args) -> Result<()> {
             args.rate_hz,
             if args.paused { ", paused" } else { "" }
         );
-        let reason = wait_for_stop(args.duration).await;
+        let reason = wait_for_stop(duration).await;
         eprintln!("laser twin: {reason}, stopping");
         tokio::task::spawn_blocking(move || twin.stop()).await?
     })
-}
-
-/// Waits for Ctrl-C, SIGTERM or the end of `duration`; says which.
-pub async fn wait_for_stop(duration: Option<f64>) -> &'static str {
-    let timer = async {
-        match duration {
-            Some(s) => tokio::time::sleep(Duration::from_secs_f64(s)).await,
-            None => std::future::pending().await,
-        }
-    };
-    let term = async {
-        #[cfg(unix)]
-        {
-            use tokio::signal::unix::{SignalKind, signal};
-            match signal(SignalKind::terminate()) {
-                Ok(mut s) => {
-                    s.recv().await;
-                }
-                Err(_) => std::future::pending().await,
-            }
-        }
-        #[cfg(not(unix))]
-        std::future::pending::<()>().await;
-    };
-    tokio::select! {
-        _ = tokio::signal::ctrl_c() => "interrupted",
-        () = term => "terminated",
-        () = timer => "duration reached",
-    }
 }

@@ -7,14 +7,14 @@ use std::sync::mpsc::{Receiver, RecvTimeoutError, Sender, SyncSender, channel};
 use std::sync::{Arc, Mutex, PoisonError};
 use std::time::Duration;
 
-use anyhow::Result;
-use serde::Serialize;
-use twin::bus::{
+use crate::bus::{
     AimReply, AimRequest, Command, ErrorReply, GainsReply, GainsRequest, Keys, Mode, ParamsReply,
     ParamsRequest, RunReply, RunRequest, StepRequest, TwinInfo, parse_request,
 };
-use twin::sim::{Sim, Timing};
-use twin::{Analysis, Axis, Config};
+use crate::sim::{Sim, Timing};
+use crate::{Analysis, Axis, Config};
+use anyhow::Result;
+use serde::Serialize;
 use zenoh::Wait;
 use zenoh::bytes::Encoding;
 use zenoh::query::Query;
@@ -73,7 +73,7 @@ impl Server {
     /// `timing`.
     fn analyse(axis: Axis, config: &Config, timing: &Timing) -> Result<Analysis, String> {
         let c = config.axis(axis);
-        twin::analyze(axis, &c.plant, &c.gains, timing.equivalent_delay_ms())
+        crate::analyze(axis, &c.plant, &c.gains, timing.equivalent_delay_ms())
             .map_err(|e| format!("cannot analyse the {axis} axis: {e}"))
     }
 

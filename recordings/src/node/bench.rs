@@ -4,14 +4,15 @@
 
 use std::time::{Duration, Instant};
 
+use crate::{Incoming, RecordOptions, Recorder};
 use anyhow::{Context, Result, bail};
-use recordings::{Incoming, RecordOptions, Recorder};
 use twin::bus::{Keys, Mode, StateMsg};
 use twin::sim::Sim;
 use zenoh::Wait;
 use zenoh::qos::CongestionControl;
 
-use crate::bench::Figure;
+use twin::bench::Figure;
+use twin::bus::connect::{self, zerr};
 
 /// State messages as the twin publishes them (a 1 cm step in the middle).
 fn state_payloads(n: usize) -> Result<Vec<Vec<u8>>> {
@@ -35,12 +36,8 @@ fn state_payloads(n: usize) -> Result<Vec<Vec<u8>>> {
 fn rate(name: &'static str, n: usize, elapsed: Duration, target: f64) -> Figure {
     let r = n as f64 / elapsed.as_secs_f64();
     Figure {
-        name,
-        median: r,
-        min: r,
-        unit: "msg/s",
         batch: n,
-        target,
+        ..Figure::at_least(name, r, "msg/s", target)
     }
 }
 
@@ -81,42 +78,38 @@ fn through_zenoh(payloads: &[Vec<u8>], rate_hz: f64) -> Result<(Duration, u64, u
     let config = |listen: bool| -> Result<zenoh::Config> {
         let mut c = zenoh::Config::default();
         c.insert_json5("scouting/multicast/enabled", "false")
-            .map_err(|e| crate::bus::zerr(&e))?;
+            .map_err(|e| zerr(&e))?;
         let key = if listen {
             "listen/endpoints"
         } else {
             "connect/endpoints"
         };
         c.insert_json5(key, &format!("[\"{endpoint}\"]"))
-            .map_err(|e| crate::bus::zerr(&e))?;
+            .map_err(|e| zerr(&e))?;
         if !listen {
             c.insert_json5("listen/endpoints", "[]")
-                .map_err(|e| crate::bus::zerr(&e))?;
+                .map_err(|e| zerr(&e))?;
         }
         Ok(c)
     };
-    let runtime = crate::bus::runtime()?;
+    let runtime = connect::runtime()?;
     runtime.block_on(async {
-        let rx = zenoh::open(config(true)?)
-            .await
-            .map_err(|e| crate::bus::zerr(&e))?;
-        let tx = zenoh::open(config(false)?)
-            .await
-            .map_err(|e| crate::bus::zerr(&e))?;
+        let rx = zenoh::open(config(true)?).await.map_err(|e| zerr(&e))?;
+        let tx = zenoh::open(config(false)?).await.map_err(|e| zerr(&e))?;
         let keys = Keys::new("bench")?;
         let path = scratch_file("zenoh.mcap");
-        let recording = crate::record::start(&rx, &keys, &keys.all(), &path).await?;
+        let recording = super::record::start(&rx, &keys, &keys.all(), &path).await?;
         let publisher = tx
             .declare_publisher(keys.state())
             .congestion_control(CongestionControl::Block)
             .await
-            .map_err(|e| crate::bus::zerr(&e))?;
+            .map_err(|e| zerr(&e))?;
         // Until the subscription has reached the publisher.
         let ready = Instant::now();
         while !publisher
             .matching_status()
             .await
-            .map_err(|e| crate::bus::zerr(&e))?
+            .map_err(|e| zerr(&e))?
             .matching()
         {
             if ready.elapsed() > Duration::from_secs(10) {
@@ -132,10 +125,7 @@ fn through_zenoh(payloads: &[Vec<u8>], rate_hz: f64) -> Result<(Duration, u64, u
                 if let Some(wait) = due.checked_duration_since(Instant::now()) {
                     std::thread::sleep(wait);
                 }
-                publisher
-                    .put(p.clone())
-                    .wait()
-                    .map_err(|e| crate::bus::zerr(&e))?;
+                publisher.put(p.clone()).wait().map_err(|e| zerr(&e))?;
             }
             Ok(())
         });
@@ -161,8 +151,8 @@ fn through_zenoh(payloads: &[Vec<u8>], rate_hz: f64) -> Result<(Duration, u64, u
             eprintln!("kept {}", path.display());
         }
         drop(publisher);
-        tx.close().await.map_err(|e| crate::bus::zerr(&e))?;
-        rx.close().await.map_err(|e| crate::bus::zerr(&e))?;
+        tx.close().await.map_err(|e| zerr(&e))?;
+        rx.close().await.map_err(|e| zerr(&e))?;
         Ok((elapsed, got, dropped))
     })
 }
@@ -181,7 +171,7 @@ pub fn figures(divide: usize) -> Result<Vec<Figure>> {
 
     let bytes = std::fs::read(&path).context("the bench recording")?;
     let start = Instant::now();
-    let n = recordings::read::count_messages(&bytes)?;
+    let n = crate::read::count_messages(&bytes)?;
     let read = start.elapsed();
     let _ = std::fs::remove_file(&path);
     if n != payloads.len() as u64 {
@@ -210,13 +200,11 @@ pub fn figures(divide: usize) -> Result<Vec<Figure>> {
             50_000.0,
         ));
     }
-    out.push(best.unwrap_or(Figure {
-        name: "record: through Zenoh (loopback) to MCAP, none lost",
-        median: 0.0,
-        min: 0.0,
-        unit: "msg/s",
-        batch: 0,
-        target: 50_000.0,
-    }));
+    out.push(best.unwrap_or(Figure::at_least(
+        "record: through Zenoh (loopback) to MCAP, none lost",
+        0.0,
+        "msg/s",
+        50_000.0,
+    )));
     Ok(out)
 }

@@ -10,8 +10,8 @@ use anyhow::{Context, Result};
 use twin::bus::Keys;
 use twin::bus::hw::HwAmp;
 
-use crate::bench::Figure;
-use crate::bus::zerr;
+use twin::bench::Figure;
+use twin::bus::connect::{self, zerr};
 
 /// Received amplifier samples: (t_s as sent, receive time since start).
 type Seen = Arc<Mutex<Vec<(f64, f64)>>>;
@@ -84,7 +84,7 @@ pub fn figures(divide: usize) -> Result<Vec<Figure>> {
             .spawn()
             .context("cannot start laser bridge")?,
     );
-    let runtime = crate::bus::runtime()?;
+    let runtime = connect::runtime()?;
     runtime.block_on(async {
         let mut c = zenoh::Config::default();
         c.insert_json5("mode", "\"client\"").map_err(|e| zerr(&e))?;
@@ -164,21 +164,20 @@ pub fn figures(divide: usize) -> Result<Vec<Figure>> {
         drop(_sub);
         session.close().await.map_err(|e| zerr(&e))?;
         Ok(vec![
+            Figure::at_least(
+                "bridge: UDP datagrams decoded and published, none lost",
+                best,
+                "msg/s",
+                100_000.0,
+            ),
             Figure {
-                name: "bridge: UDP datagrams decoded and published, none lost",
-                median: best,
-                min: best,
-                unit: "msg/s",
-                batch: 1,
-                target: 100_000.0,
-            },
-            Figure {
-                name: "bridge: latency datagram to bus at 10 kHz, p99",
-                median: p99,
-                min: p99,
-                unit: "us",
                 batch: lat.len(),
-                target: 5_000.0,
+                ..Figure::at_most(
+                    "bridge: latency datagram to bus at 10 kHz, p99",
+                    p99,
+                    "us",
+                    1_000.0,
+                )
             },
         ])
     })

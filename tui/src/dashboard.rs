@@ -1,5 +1,6 @@
-//! `laser tui` (the dashboard, for a twin anywhere on the bus) and plain
-//! `laser` (a twin and its dashboard in one process).
+//! The dashboard's processes: `laser tui` (the dashboard, for a twin
+//! anywhere on the bus) and plain `laser` (a twin and its dashboard in one
+//! process).
 
 use std::io::IsTerminal;
 use std::path::{Path, PathBuf};
@@ -8,8 +9,8 @@ use std::time::{SystemTime, UNIX_EPOCH};
 use anyhow::{Result, bail};
 use twin::bus::{Keys, Mode};
 
-use crate::bus::BusArgs;
-use crate::config::ConfigArgs;
+use twin::bus::connect::{self, BusArgs, zerr};
+use twin::cli::ConfigArgs;
 
 /// How the dashboard looks.
 #[derive(Debug, Clone, clap::Args)]
@@ -41,8 +42,10 @@ pub struct LookArgs {
 /// Arguments of `laser tui`.
 #[derive(Debug, Clone, clap::Args)]
 pub struct TuiArgs {
+    /// How to reach the bus.
     #[command(flatten)]
     pub bus: BusArgs,
+    /// How the dashboard looks.
     #[command(flatten)]
     pub look: LookArgs,
     /// Show a recording instead of a live twin (play, pause, seek, speed).
@@ -53,23 +56,26 @@ pub struct TuiArgs {
 /// Arguments of plain `laser`.
 #[derive(Debug, Clone, clap::Args)]
 pub struct MainArgs {
+    /// How to reach the bus.
     #[command(flatten)]
     pub bus: BusArgs,
+    /// The embedded twin's parameter file.
     #[command(flatten)]
     pub config: ConfigArgs,
+    /// How the dashboard looks.
     #[command(flatten)]
     pub look: LookArgs,
 }
 
 impl LookArgs {
-    fn options(&self, bus: &BusArgs) -> Result<tui::Options> {
+    fn options(&self, bus: &BusArgs) -> Result<crate::Options> {
         if !(self.window.is_finite() && (0.5..=60.0).contains(&self.window)) {
             bail!("--window {}: must be 0.5 to 60 s", self.window);
         }
         if !(self.fps.is_finite() && self.fps > 0.0 && self.fps <= 240.0) {
             bail!("--fps {}: must be above 0 and at most 240", self.fps);
         }
-        Ok(tui::Options {
+        Ok(crate::Options {
             ascii: self.ascii,
             fps: self.fps,
             window_s: self.window,
@@ -86,10 +92,6 @@ fn need_terminal() -> Result<()> {
         );
     }
     Ok(())
-}
-
-fn runtime() -> Result<tokio::runtime::Runtime> {
-    crate::bus::runtime()
 }
 
 /// `YYYYMMDD-HHMMSS` in UTC.
@@ -119,10 +121,10 @@ struct DashRecorder {
     session: zenoh::Session,
     keys: Keys,
     dir: PathBuf,
-    current: Option<(PathBuf, crate::record::Recording)>,
+    current: Option<(PathBuf, recordings::node::record::Recording)>,
 }
 
-impl tui::RecordControl for DashRecorder {
+impl crate::RecordControl for DashRecorder {
     fn toggle(&mut self) -> std::result::Result<String, String> {
         if let Some((path, rec)) = self.current.take() {
             let summary =
@@ -138,7 +140,7 @@ impl tui::RecordControl for DashRecorder {
         ));
         let handle = tokio::runtime::Handle::current();
         let rec = tokio::task::block_in_place(|| {
-            handle.block_on(crate::record::start(
+            handle.block_on(recordings::node::record::start(
                 &self.session,
                 &self.keys,
                 &self.keys.all(),
@@ -160,7 +162,7 @@ fn recorder(
     session: &zenoh::Session,
     keys: &Keys,
     dir: &Path,
-) -> Option<Box<dyn tui::RecordControl>> {
+) -> Option<Box<dyn crate::RecordControl>> {
     Some(Box::new(DashRecorder {
         session: session.clone(),
         keys: keys.clone(),
@@ -180,14 +182,14 @@ pub fn run_tui(args: &TuiArgs) -> Result<()> {
             || path.display().to_string(),
             |n| n.to_string_lossy().into_owned(),
         );
-        return runtime()?.block_on(tui::run_replay(&rec, &name, options));
+        return connect::runtime()?.block_on(crate::run_replay(&rec, &name, options));
     }
     need_terminal()?;
-    runtime()?.block_on(async {
+    connect::runtime()?.block_on(async {
         let session = args.bus.open().await?;
         let rec = recorder(&session, &keys, &args.look.record_dir);
-        tui::run(session.clone(), keys, options, rec).await?;
-        session.close().await.map_err(|e| crate::bus::zerr(&e))?;
+        crate::run(session.clone(), keys, options, rec).await?;
+        session.close().await.map_err(|e| zerr(&e))?;
         Ok(())
     })
 }
@@ -198,11 +200,11 @@ pub fn run_main(args: &MainArgs) -> Result<()> {
     let config = args.config.load()?;
     let options = args.look.options(&args.bus)?;
     need_terminal()?;
-    runtime()?.block_on(async {
+    connect::runtime()?.block_on(async {
         let session = args.bus.open().await?;
-        let twin = crate::node::start(session.clone(), &keys, config, 200.0, Mode::Running)?;
+        let twin = twin::node::start(session.clone(), &keys, config, 200.0, Mode::Running)?;
         let rec = recorder(&session, &keys, &args.look.record_dir);
-        let shown = tui::run(session, keys, options, rec).await;
+        let shown = crate::run(session, keys, options, rec).await;
         tokio::task::spawn_blocking(move || twin.stop()).await??;
         shown
     })

@@ -12,8 +12,8 @@
 use std::fmt::Write as _;
 use std::path::PathBuf;
 
+use crate::Recording;
 use anyhow::{Result, bail};
-use recordings::Recording;
 use serde::Serialize;
 use twin::analysis::{StepInfo, step_info_interpolated};
 use twin::bus::hw::HwCamera;
@@ -146,7 +146,7 @@ pub fn validate(rec: &Recording, min_step_cm: f64) -> Result<Vec<StepTest>> {
         bail!("the recording has no messages");
     };
     let secs = |ns: u64| (ns.saturating_sub(t0)) as f64 * 1e-9;
-    let topic = |m: &recordings::read::Message| {
+    let topic = |m: &crate::read::Message| {
         rec.channels
             .get(&m.channel)
             .map(|c| c.topic.as_str())

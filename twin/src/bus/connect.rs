@@ -1,10 +1,11 @@
-//! Connection flags shared by every subcommand that uses the bus, and the
-//! Zenoh session they open.
+//! Connection flags shared by every process that uses the bus, the Zenoh
+//! session they open, the runtime it runs on and how a process is stopped.
 
 use std::path::PathBuf;
+use std::time::Duration;
 
+use crate::bus::{DEFAULT_UNIT, Keys};
 use anyhow::{Context, Result};
-use twin::bus::{DEFAULT_UNIT, Keys};
 
 /// Zenoh's three roles.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
@@ -99,6 +100,48 @@ pub async fn open_session(config: zenoh::Config) -> Result<zenoh::Session> {
         .context("cannot open the Zenoh session")
 }
 
+/// Waits for Ctrl-C, SIGTERM or the end of `duration`; says which.
+pub async fn wait_for_stop(duration: Option<Duration>) -> &'static str {
+    let timer = async {
+        match duration {
+            Some(d) => tokio::time::sleep(d).await,
+            None => std::future::pending().await,
+        }
+    };
+    let term = async {
+        #[cfg(unix)]
+        {
+            use tokio::signal::unix::{SignalKind, signal};
+            match signal(SignalKind::terminate()) {
+                Ok(mut s) => {
+                    s.recv().await;
+                }
+                Err(_) => std::future::pending().await,
+            }
+        }
+        #[cfg(not(unix))]
+        std::future::pending::<()>().await;
+    };
+    tokio::select! {
+        _ = tokio::signal::ctrl_c() => "interrupted",
+        () = term => "terminated",
+        () = timer => "duration reached",
+    }
+}
+
+/// The longest time a flag may give, s (a year): longer values are
+/// refused rather than overflowing a timer.
+pub const MAX_SECONDS: f64 = 365.0 * 24.0 * 3600.0;
+
+/// A time from the command line, checked: finite, above 0 and at most
+/// `max_s` seconds; the error names the flag.
+pub fn seconds(flag: &str, value_s: f64, max_s: f64) -> Result<Duration> {
+    if !(value_s.is_finite() && value_s > 0.0 && value_s <= max_s) {
+        anyhow::bail!("{flag} {value_s}: must be a number of seconds above 0 and at most {max_s}");
+    }
+    Ok(Duration::from_secs_f64(value_s))
+}
+
 fn insert(config: &mut zenoh::Config, key: &str, json5: &str) -> Result<()> {
     config
         .insert_json5(key, json5)
@@ -170,6 +213,18 @@ mod tests {
         assert!(get("listen/endpoints").contains("tcp/127.0.0.1:0"));
         assert_eq!(get("scouting/multicast/enabled"), "false");
         assert_eq!(get("scouting/gossip/enabled"), "false");
+    }
+
+    #[test]
+    fn times_from_flags_are_bounded_not_panics() {
+        assert_eq!(
+            seconds("--duration", 1.5, MAX_SECONDS).expect("valid"),
+            Duration::from_millis(1500)
+        );
+        for bad in [0.0, -1.0, f64::NAN, f64::INFINITY, 1e30] {
+            let e = seconds("--duration", bad, MAX_SECONDS).expect_err("refused");
+            assert!(e.to_string().starts_with("--duration"), "{e}");
+        }
     }
 
     #[test]

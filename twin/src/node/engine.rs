@@ -6,9 +6,9 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::mpsc::{Receiver, RecvTimeoutError, Sender, SyncSender, TrySendError};
 use std::time::{Duration, Instant};
 
-use twin::bus::{AimPoint, MAX_STEP_ONCE, Mode, RunAction, StateMsg};
-use twin::sim::{Pacer, Sim};
-use twin::{Axis, Config, Gains};
+use crate::bus::{AimPoint, MAX_STEP_ONCE, Mode, RunAction, StateMsg};
+use crate::sim::{Pacer, Sim};
+use crate::{Axis, Config, Gains};
 
 /// A clock the loop reads; tests drive their own.
 pub trait Clock {
@@ -267,7 +267,7 @@ mod tests {
     use super::*;
 
     fn engine(rate_hz: f64, capacity: usize) -> (Engine, Receiver<StateMsg>) {
-        let config = Config::from_toml(twin::params::PAPER_TOML, "paper").expect("paper");
+        let config = Config::from_toml(crate::params::PAPER_TOML, "paper").expect("paper");
         let sim = Sim::new(&config).expect("sim");
         let (tx, rx) = sync_channel(capacity);
         (

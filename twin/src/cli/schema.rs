@@ -2,8 +2,8 @@
 
 use std::path::PathBuf;
 
+use crate::bus::schema;
 use anyhow::{Context, Result, bail};
-use twin::bus::schema;
 
 /// Arguments of `laser schema`.
 #[derive(Debug, Clone, clap::Args)]

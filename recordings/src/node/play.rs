@@ -4,20 +4,21 @@
 use std::path::PathBuf;
 use std::time::Duration;
 
+use crate::Recording;
+use crate::read::End;
+use crate::replay::{ReplayOptions, plan};
 use anyhow::{Context, Result, bail};
-use recordings::Recording;
-use recordings::read::End;
-use recordings::replay::{ReplayOptions, plan};
 use zenoh::bytes::Encoding;
 use zenoh::key_expr::KeyExpr;
 
-use crate::bus::{BusArgs, zerr};
+use twin::bus::connect::{self, BusArgs, wait_for_stop, zerr};
 
 /// Arguments of `laser replay`.
 #[derive(Debug, Clone, clap::Args)]
 pub struct Args {
     /// The MCAP file.
     pub file: PathBuf,
+    /// How to reach the bus.
     #[command(flatten)]
     pub bus: BusArgs,
     /// Speed: a factor (2 = twice as fast) or `max`.
@@ -120,9 +121,9 @@ pub fn run(args: &Args) -> Result<()> {
         })
         .collect();
     let zenoh_config = zenoh::Config::try_from(&args.bus)?;
-    let runtime = crate::bus::runtime()?;
+    let runtime = connect::runtime()?;
     runtime.block_on(async {
-        let session = crate::bus::open_session(zenoh_config).await?;
+        let session = connect::open_session(zenoh_config).await?;
         // Give subscribers that discover us a moment to join.
         tokio::time::sleep(Duration::from_millis(300)).await;
         let mut rounds = 0u64;
@@ -141,7 +142,7 @@ pub fn run(args: &Args) -> Result<()> {
             };
             tokio::select! {
                 r = send => r?,
-                why = crate::node::wait_for_stop(None) => break Some(why),
+                why = wait_for_stop(None) => break Some(why),
             }
             rounds += 1;
             if !args.repeat {

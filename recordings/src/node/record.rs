@@ -7,16 +7,17 @@ use std::sync::mpsc::{Receiver, RecvTimeoutError, SyncSender, TrySendError, sync
 use std::sync::{Arc, Mutex, PoisonError};
 use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 
+use crate::{Incoming, RecordOptions, Recorder};
 use anyhow::{Context, Result, bail};
-use recordings::{Incoming, RecordOptions, Recorder};
 use twin::bus::{Command, Keys, Mode, TwinInfo};
 use zenoh::sample::Sample;
 
-use crate::bus::{BusArgs, zerr};
+use twin::bus::connect::{self, BusArgs, wait_for_stop, zerr};
 
 /// Arguments of `laser record`.
 #[derive(Debug, Clone, clap::Args)]
 pub struct Args {
+    /// How to reach the bus.
     #[command(flatten)]
     pub bus: BusArgs,
     /// The MCAP file to write.
@@ -350,20 +351,17 @@ pub fn run(args: &Args) -> Result<()> {
         .map_err(|e| zerr(&e))
         .with_context(|| format!("--keys {expr}"))?;
     let duration = match (args.duration, args.demo) {
-        (Some(d), _) if !(d.is_finite() && d > 0.0) => {
-            bail!("--duration {d}: must be a positive number of seconds")
-        }
-        (Some(d), _) => Some(d),
-        (None, true) => Some(10.0),
+        (Some(d), _) => Some(connect::seconds("--duration", d, connect::MAX_SECONDS)?),
+        (None, true) => Some(Duration::from_secs(10)),
         (None, false) => None,
     };
     let zenoh_config = zenoh::Config::try_from(&args.bus)?;
-    let runtime = crate::bus::runtime()?;
+    let runtime = connect::runtime()?;
     runtime.block_on(async {
-        let session = crate::bus::open_session(zenoh_config).await?;
+        let session = connect::open_session(zenoh_config).await?;
         let twin = if args.demo {
             let config = twin::Config::from_toml(twin::params::PAPER_TOML, "paper")?;
-            Some(crate::node::start(
+            Some(twin::node::start(
                 session.clone(),
                 &keys,
                 config,
@@ -380,7 +378,7 @@ pub fn run(args: &Args) -> Result<()> {
         );
         let reason = if args.demo {
             let start = tokio::time::Instant::now();
-            let total = Duration::from_secs_f64(duration.unwrap_or(10.0));
+            let total = duration.unwrap_or(Duration::from_secs(10));
             tokio::select! {
                 r = async {
                     demo_script(&session, &keys, start).await?;
@@ -388,10 +386,10 @@ pub fn run(args: &Args) -> Result<()> {
                     Ok::<_, anyhow::Error>("")
                 } => r?,
                 () = tokio::time::sleep_until(start + total) => "duration reached",
-                r = crate::node::wait_for_stop(None) => r,
+                r = wait_for_stop(None) => r,
             }
         } else {
-            crate::node::wait_for_stop(duration).await
+            wait_for_stop(duration).await
         };
         let summary = tokio::task::spawn_blocking(move || recording.stop()).await??;
         eprintln!("laser record: {reason}; {}", summary.line(&args.output));

@@ -3,9 +3,9 @@
 use std::fmt::Write as _;
 use std::path::PathBuf;
 
+use crate::Recording;
+use crate::read::End;
 use anyhow::Result;
-use recordings::Recording;
-use recordings::read::End;
 use serde_json::json;
 
 /// Arguments of `laser info`.

@@ -2,11 +2,11 @@
 
 use std::fmt::Write as _;
 
+use crate::analysis::{Margins, StepInfo};
+use crate::{Analysis, Axis, Config, Gains, PlantParams};
 use anyhow::{Context, Result};
-use twin::analysis::{Margins, StepInfo};
-use twin::{Analysis, Axis, Config, Gains, PlantParams};
 
-use crate::config::ConfigArgs;
+use super::ConfigArgs;
 
 /// Arguments of `laser analyze`.
 #[derive(Debug, Clone, clap::Args)]
@@ -14,8 +14,10 @@ pub struct Args {
     /// Axis to analyse: yaw or pitch.
     #[arg(long, default_value = "yaw", value_parser = parse_axis)]
     pub axis: Axis,
+    /// The parameter file.
     #[command(flatten)]
     pub config: ConfigArgs,
+    /// Gains in place of the file's.
     #[command(flatten)]
     pub gains: GainArgs,
     /// Pure sensor (camera) delay for `margins_with_delay`, ms.
@@ -84,7 +86,7 @@ pub fn run(args: &Args) -> Result<()> {
 pub fn analyze(args: &Args, config: &Config) -> Result<Analysis> {
     let axis = config.axis(args.axis);
     let gains = args.gains.apply(axis.gains)?;
-    twin::analyze(args.axis, &axis.plant, &gains, args.delay_ms)
+    crate::analyze(args.axis, &axis.plant, &gains, args.delay_ms)
         .with_context(|| format!("cannot analyse the {} axis", args.axis))
 }
 

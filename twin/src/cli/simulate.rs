@@ -4,14 +4,14 @@ use std::fmt::Write as _;
 use std::io::Write as _;
 use std::path::PathBuf;
 
+use crate::analysis::StepInfo;
+use crate::sim::{Profile, StepRun, Timing, run_step};
+use crate::{Axis, Gains};
 use anyhow::{Context, Result};
 use serde::Serialize;
-use twin::analysis::StepInfo;
-use twin::sim::{Profile, StepRun, Timing, run_step};
-use twin::{Axis, Gains};
 
-use crate::analyze::{GainArgs, parse_axis};
-use crate::config::ConfigArgs;
+use super::ConfigArgs;
+use super::analyze::{GainArgs, parse_axis};
 
 /// Arguments of `laser simulate`.
 #[derive(Debug, Clone, clap::Args)]
@@ -39,8 +39,10 @@ pub struct Args {
     /// left out.
     #[arg(long, value_parser = |s: &str| s.parse::<Profile>())]
     pub profile: Option<Profile>,
+    /// The parameter file.
     #[command(flatten)]
     pub config: ConfigArgs,
+    /// Gains in place of the file's.
     #[command(flatten)]
     pub gains: GainArgs,
     /// Print the result as JSON.

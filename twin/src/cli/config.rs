@@ -2,8 +2,8 @@
 
 use std::path::{Path, PathBuf};
 
+use crate::params::{Config, PAPER_TOML};
 use anyhow::{Context, Result};
-use twin::params::{Config, PAPER_TOML};
 
 /// `--config FILE`, with the paper's parameters built in as the default.
 #[derive(Debug, Clone, clap::Args)]

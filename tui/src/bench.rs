@@ -6,16 +6,16 @@ use std::sync::Arc;
 use std::sync::atomic::{AtomicUsize, Ordering};
 use std::time::{Duration, Instant};
 
+use crate::{App, BusEvent, fixture};
 use anyhow::Result;
 use ratatui::backend::{CrosstermBackend, TestBackend};
 use ratatui::layout::Rect;
 use ratatui::{Terminal, TerminalOptions, Viewport};
-use tui::{App, BusEvent, fixture};
 use twin::Axis;
 use twin::bus::{Mode, StateMsg};
 use twin::sim::Sim;
 
-use crate::bench::{Figure, time_it};
+use twin::bench::{Figure, time_it};
 
 /// A writer that only counts.
 #[derive(Default, Clone)]
@@ -72,7 +72,7 @@ fn terminal_rate(step_every_s: Option<f64>) -> Result<f64> {
             start + Duration::from_secs_f64(s.t_s),
         );
         if k.is_multiple_of(10) {
-            terminal.draw(|f| tui::ui::draw(f, &app))?;
+            terminal.draw(|f| crate::ui::draw(f, &app))?;
         }
         if k == 200 {
             counted_from = Some(count.0.load(Ordering::Relaxed));
@@ -96,7 +96,7 @@ pub fn figures(rounds: usize) -> Result<Vec<Figure>> {
         let s = states[k % states.len()];
         k += 1;
         app.on_bus(BusEvent::State(Box::new(s)), start);
-        let _ = terminal.draw(|f| tui::ui::draw(f, &app));
+        let _ = terminal.draw(|f| crate::ui::draw(f, &app));
     });
     out.push(Figure::us(
         "dashboard: render a full frame at 200x60",
@@ -111,14 +111,7 @@ pub fn figures(rounds: usize) -> Result<Vec<Figure>> {
         ),
     ] {
         let rate = terminal_rate(every)?;
-        out.push(Figure {
-            name,
-            median: rate,
-            min: rate,
-            unit: "KB/s",
-            batch: 1,
-            target: 30.0,
-        });
+        out.push(Figure::at_most(name, rate, "KB/s", 30.0));
     }
     Ok(out)
 }

@@ -1,0 +1,264 @@
+//! `laser bridge`: hardware telemetry from Zenoh, UDP (JSON lines or
+//! packed f64 frames) and CSV traces onto the bus, checked and counted per
+//! source, with the model following the hardware; `laser bridge
+//! --emulate`: an emulated gimbal that sends such telemetry.
+//!
+//! The inputs ([`inputs`]) only read and hand raw data to one core task
+//! (`core`), which decodes, checks, republishes and compares.
+
+mod bench;
+mod config;
+mod core;
+mod emulate;
+mod inputs;
+
+use std::net::SocketAddr;
+use std::path::PathBuf;
+use std::time::{Duration, Instant};
+
+use anyhow::{Context, Result, bail};
+use tokio::sync::mpsc;
+use twin::bus::connect::{self, BusArgs, wait_for_stop, zerr};
+use twin::bus::hw::BridgeMode;
+use twin::cli::ConfigArgs;
+
+pub use bench::figures;
+pub use config::{BridgeFile, CsvInput, UdpFormat, UdpInput};
+
+use crate::{Layout, Sample, Source};
+use config::{layout_of, load_file, read_csv};
+use core::Core;
+use inputs::Input;
+
+/// Arguments of `laser bridge`.
+#[derive(Debug, Clone, clap::Args)]
+pub struct Args {
+    /// How to reach the bus.
+    #[command(flatten)]
+    pub bus: BusArgs,
+    /// The model's parameter file.
+    #[command(flatten)]
+    pub model: ConfigArgs,
+    /// Inputs, mode and limits (TOML); the flags below add to it.
+    #[arg(long = "bridge-config", value_name = "FILE")]
+    pub bridge_config: Option<PathBuf>,
+    /// How to compare hardware and model: follow (the model driven by the
+    /// measured command) or shadow (the twin's own closed loop).
+    #[arg(long, value_enum, value_name = "MODE")]
+    pub compare: Option<ModeArg>,
+    /// Receive JSON-line datagrams on this address (repeatable).
+    #[arg(long, value_name = "ADDR")]
+    pub udp_json: Vec<SocketAddr>,
+    /// Receive packed little-endian f64 frames on this address (repeatable;
+    /// the layout is `--layout`).
+    #[arg(long, value_name = "ADDR")]
+    pub udp_binary: Vec<SocketAddr>,
+    /// Field layout of the binary frames, comma separated [default: t_s,
+    /// yaw.v_cmd, yaw.v_out, yaw.current_a, yaw.omega_rad_s, pitch.*,
+    /// camera.frame, camera.x_px, camera.y_px, camera.found].
+    #[arg(long, value_name = "FIELDS", value_delimiter = ',')]
+    pub layout: Vec<String>,
+    /// Replay a CSV trace (header row of field names) by its time.
+    #[arg(long, value_name = "FILE")]
+    pub csv: Vec<PathBuf>,
+    /// Replay CSV traces as fast as possible instead of by their time.
+    #[arg(long)]
+    pub csv_fast: bool,
+    /// Seconds without data after which a source is stale.
+    #[arg(long, value_name = "S")]
+    pub stale_s: Option<f64>,
+    /// Most messages a second taken from one source.
+    #[arg(long, value_name = "HZ")]
+    pub max_rate_hz: Option<f64>,
+    /// Stop after this many seconds.
+    #[arg(long, value_name = "S")]
+    pub duration: Option<f64>,
+    /// Be the hardware: run an emulated gimbal and send its telemetry.
+    #[arg(long)]
+    pub emulate: bool,
+    /// Where the emulator sends: zenoh, udp-json:ADDR, udp-binary:ADDR or
+    /// csv:FILE.
+    #[arg(long, value_name = "TARGET", default_value = "zenoh")]
+    pub to: String,
+    /// Emulator: factor on the gimbal inertia (1: the twin's plant).
+    #[arg(long, value_name = "X", default_value_t = 1.2)]
+    pub inertia_scale: f64,
+    /// Emulator: camera noise, px.
+    #[arg(long, value_name = "PX", default_value_t = 0.3)]
+    pub noise_px: f64,
+    /// Emulator: probability that a camera frame is lost.
+    #[arg(long, value_name = "P", default_value_t = 0.02)]
+    pub drop: f64,
+    /// Emulator: run as fast as possible (for `--to csv:FILE`).
+    #[arg(long)]
+    pub fast: bool,
+}
+
+/// `--mode`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum ModeArg {
+    /// Drive the model with the measured command.
+    Follow,
+    /// Compare with the twin's own closed loop.
+    Shadow,
+}
+
+/// What `laser bridge` was asked to do, checked.
+struct Plan {
+    mode: BridgeMode,
+    stale: Duration,
+    max_rate_hz: f64,
+    zenoh_in: bool,
+    udp: Vec<(SocketAddr, UdpFormat, Layout)>,
+    csv: Vec<(PathBuf, bool, Vec<Result<Vec<Sample>, crate::DecodeError>>)>,
+    duration: Option<Duration>,
+}
+
+impl Plan {
+    /// The flags and the bridge file, merged (the flags win) and checked.
+    fn new(args: &Args) -> Result<Self> {
+        let file = match &args.bridge_config {
+            Some(p) => load_file(p)?,
+            None => BridgeFile::default(),
+        };
+        let mode = match args.compare {
+            Some(ModeArg::Follow) => BridgeMode::Follow,
+            Some(ModeArg::Shadow) => BridgeMode::Shadow,
+            None => file.compare,
+        };
+        let stale = args.stale_s.or(file.stale_s).unwrap_or(1.0);
+        let stale = connect::seconds("stale_s =", stale, 3600.0)?;
+        let max_rate_hz = args.max_rate_hz.or(file.max_rate_hz).unwrap_or(20_000.0);
+        if !(max_rate_hz.is_finite() && max_rate_hz >= 1.0) {
+            bail!("max_rate_hz = {max_rate_hz}: must be at least 1");
+        }
+        let cli_layout = layout_of(&args.layout)?;
+        let mut udp = Vec::new();
+        for u in &file.udp {
+            let layout = layout_of(u.layout.as_deref().unwrap_or_default())?;
+            udp.push((u.bind, u.format, layout));
+        }
+        let json = args.udp_json.iter().map(|a| (*a, UdpFormat::Json));
+        let binary = args.udp_binary.iter().map(|a| (*a, UdpFormat::Binary));
+        udp.extend(json.chain(binary).map(|(a, f)| (a, f, cli_layout.clone())));
+        let mut csv: Vec<(PathBuf, bool)> = file
+            .csv
+            .iter()
+            .map(|c| (c.path.clone(), c.realtime.unwrap_or(true)))
+            .collect();
+        csv.extend(args.csv.iter().map(|p| (p.clone(), !args.csv_fast)));
+        let csv = csv
+            .into_iter()
+            .map(|(p, rt)| Ok((p.clone(), rt, read_csv(&p)?)))
+            .collect::<Result<_>>()?;
+        let duration = args
+            .duration
+            .map(|d| connect::seconds("--duration", d, connect::MAX_SECONDS))
+            .transpose()?;
+        Ok(Self {
+            mode,
+            stale,
+            max_rate_hz,
+            zenoh_in: file.zenoh.unwrap_or(true),
+            udp,
+            csv,
+            duration,
+        })
+    }
+}
+
+/// Runs `laser bridge` (or the emulator, with `--emulate`).
+pub fn run(args: &Args) -> Result<()> {
+    if args.emulate {
+        return emulate::run(args);
+    }
+    let keys = args.bus.keys()?;
+    let model = args.model.load()?;
+    let plan = Plan::new(args)?;
+    let zenoh_config = zenoh::Config::try_from(&args.bus)?;
+    let runtime = connect::runtime()?;
+    runtime.block_on(async move {
+        let session = connect::open_session(zenoh_config).await?;
+        let result = serve(&session, &keys, &model, plan).await;
+        session.close().await.map_err(|e| zerr(&e))?;
+        result
+    })
+}
+
+/// Starts every input and runs the core until stopped.
+async fn serve(
+    session: &zenoh::Session,
+    keys: &twin::bus::Keys,
+    model: &twin::Config,
+    plan: Plan,
+) -> Result<()> {
+    let start = Instant::now();
+    let mut names = Vec::new();
+    let mut sources = Vec::new();
+    let mut layouts = Vec::new();
+    let (tx, mut rx) = mpsc::channel::<Input>(inputs::QUEUE);
+    let mut keep = Vec::new();
+    if plan.zenoh_in {
+        names.push("zenoh".to_owned());
+        keep.extend(inputs::zenoh(session, keys, sources.len(), &tx).await?);
+        sources.push(Source::new("zenoh", plan.stale, plan.max_rate_hz));
+        layouts.push(None);
+    }
+    for (addr, format, layout) in plan.udp {
+        let name = format!("{}:{addr}", format.name());
+        let socket =
+            inputs::udp_socket(addr).with_context(|| format!("cannot listen on {addr}"))?;
+        inputs::spawn_udp(socket, addr, format, sources.len(), tx.clone());
+        names.push(name.clone());
+        sources.push(Source::new(&name, plan.stale, plan.max_rate_hz));
+        layouts.push(Some(layout));
+    }
+    for (path, realtime, rows) in plan.csv {
+        let name = format!("csv:{}", path.display());
+        inputs::spawn_csv(rows, realtime, sources.len(), tx.clone());
+        names.push(name.clone());
+        sources.push(Source::new(&name, plan.stale, f64::INFINITY));
+        layouts.push(None);
+    }
+    drop(tx);
+    let mut core = Core::new(session, keys, plan.mode, model, sources, layouts)?;
+    if plan.mode == BridgeMode::Shadow {
+        keep.push(core.shadow_input(session, keys).await?);
+    }
+    eprintln!(
+        "laser bridge: {} mode on {}/**, sources: {}",
+        mode_name(plan.mode),
+        keys.prefix(),
+        names.join(", ")
+    );
+    // Presence is checked four times per timeout; the status goes out
+    // once a second and at each change.
+    let mut status = tokio::time::interval(
+        (plan.stale / 4).clamp(Duration::from_millis(20), Duration::from_secs(1)),
+    );
+    let stop = wait_for_stop(plan.duration);
+    tokio::pin!(stop);
+    loop {
+        tokio::select! {
+            input = rx.recv() => match input {
+                Some(i) => core.take(i, start.elapsed()).await,
+                None => std::future::pending::<()>().await,
+            },
+            _ = status.tick() => core.check(start.elapsed(), Duration::from_secs(1)).await,
+            why = &mut stop => {
+                eprintln!("laser bridge: {why}, stopping");
+                break;
+            }
+        }
+    }
+    core.status(start.elapsed()).await;
+    drop(keep);
+    Ok(())
+}
+
+fn mode_name(mode: BridgeMode) -> &'static str {
+    match mode {
+        BridgeMode::Follow => "follow",
+        BridgeMode::Shadow => "shadow",
+    }
+}

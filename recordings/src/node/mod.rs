@@ -1,0 +1,12 @@
+//! The recordings' processes and subcommands: `laser record` (the bus
+//! into an MCAP file), `laser replay` (a file back onto the bus), `laser
+//! info` and `laser validate` (what a file holds, and the twin against the
+//! gimbal in it), and their bench figures.
+
+mod bench;
+pub mod info;
+pub mod play;
+pub mod record;
+pub mod validate;
+
+pub use bench::figures;

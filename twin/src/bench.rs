@@ -1,0 +1,184 @@
+//! Performance figures of the pure core for `laser bench`, and the
+//! [`Figure`] every part reports its own in.
+
+use std::hint::black_box;
+use std::time::{Duration, Instant};
+
+use serde::Serialize;
+
+use crate::{Axis, Gains, PlantParams};
+
+/// Errors of a bench run (the analysis or the simulation refused).
+pub type BenchError = Box<dyn std::error::Error + Send + Sync>;
+
+/// One measured figure.
+#[derive(Debug, Clone, Serialize)]
+pub struct Figure {
+    /// What was measured.
+    pub name: &'static str,
+    /// Median over the rounds (time of one run, or the measured rate).
+    pub median: f64,
+    /// Best round: the fastest time, or the lowest rate.
+    pub min: f64,
+    /// Unit of `median`, `min` and `target`: `us`, `ms`, `KB/s`, `msg/s`,
+    /// `steps/s` or `msg` (a count).
+    pub unit: &'static str,
+    /// Runs per round (1 for rates and one-run figures).
+    pub batch: usize,
+    /// The target, a bound on `median`: upper or lower as `better` says.
+    pub target: f64,
+    /// Which way is better: `lower` (times, byte rates, losses) or
+    /// `higher` (message and step rates).
+    pub better: Better,
+}
+
+/// Which way a figure is better.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Better {
+    /// Lower is better: the target is an upper bound.
+    Lower,
+    /// Higher is better: the target is a lower bound.
+    Higher,
+}
+
+impl Figure {
+    /// Whether the figure meets its target.
+    pub fn ok(&self) -> bool {
+        match self.better {
+            Better::Higher => self.median >= self.target,
+            Better::Lower => self.median <= self.target,
+        }
+    }
+
+    /// A timing, in microseconds, from [`time_it`].
+    pub fn us(name: &'static str, (median, min, batch): (f64, f64, usize), target: f64) -> Self {
+        Self {
+            name,
+            median,
+            min,
+            unit: "us",
+            batch,
+            target,
+            better: Better::Lower,
+        }
+    }
+
+    /// One measured value where lower is better (`min` is the value too).
+    pub fn at_most(name: &'static str, value: f64, unit: &'static str, target: f64) -> Self {
+        Self {
+            name,
+            median: value,
+            min: value,
+            unit,
+            batch: 1,
+            target,
+            better: Better::Lower,
+        }
+    }
+
+    /// One measured rate where higher is better (`min` is the rate too).
+    pub fn at_least(name: &'static str, value: f64, unit: &'static str, target: f64) -> Self {
+        Self {
+            better: Better::Higher,
+            ..Self::at_most(name, value, unit, target)
+        }
+    }
+}
+
+/// Times `f`: a batch size that makes a round last about 20 ms, then
+/// `rounds` rounds; returns (median, min) per run.
+pub fn time_it(rounds: usize, mut f: impl FnMut()) -> (f64, f64, usize) {
+    let start = Instant::now();
+    let mut calib = 0usize;
+    while start.elapsed() < Duration::from_millis(20) || calib < 3 {
+        f();
+        calib += 1;
+    }
+    let batch = calib.max(1);
+    let mut per_run: Vec<f64> = (0..rounds.max(1))
+        .map(|_| {
+            let t = Instant::now();
+            for _ in 0..batch {
+                f();
+            }
+            t.elapsed().as_secs_f64() * 1e6 / batch as f64
+        })
+        .collect();
+    per_run.sort_by(f64::total_cmp);
+    (per_run[per_run.len() / 2], per_run[0], batch)
+}
+
+/// The analysis and simulation figures.
+pub fn figures(rounds: usize) -> Result<Vec<Figure>, BenchError> {
+    let plant = PlantParams::PAPER;
+    let gains = Gains::PAPER_TUNED;
+    // Fail early (and clearly) if the analysis itself fails.
+    crate::analyze(Axis::Yaw, &plant, &gains, 33.0)?;
+    let mut figures = Vec::new();
+    let timed = time_it(rounds, || {
+        let _ = black_box(crate::analyze(
+            Axis::Yaw,
+            black_box(&plant),
+            black_box(&gains),
+            33.0,
+        ));
+    });
+    figures.push(Figure::us(
+        "analyze: full analysis of one axis (33 ms delay)",
+        timed,
+        200.0,
+    ));
+    let timed = time_it(rounds, || {
+        let _ = black_box(crate::loop_margins(
+            black_box(&plant),
+            black_box(&gains),
+            0.0,
+        ));
+    });
+    figures.push(Figure::us(
+        "margins: gain and phase margins of one loop",
+        timed,
+        20.0,
+    ));
+    let timed = time_it(rounds, || {
+        let _ = black_box(crate::loop_margins(
+            black_box(&plant),
+            black_box(&gains),
+            33.0,
+        ));
+    });
+    figures.push(Figure::us(
+        "margins: with and without a 33 ms delay",
+        timed,
+        20.0,
+    ));
+
+    let mut sim = crate::sim::Sim::new(&crate::Config::default())?;
+    sim.set_aim(Axis::Yaw, 16.0)?;
+    let timed = time_it(rounds, || sim.step());
+    // 20 M axis-steps/s on one core: 0.1 us per step of both axes.
+    figures.push(Figure::us(
+        "simulate: one 10 kHz plant step of both axes",
+        timed,
+        0.1,
+    ));
+    figures.push(Figure::at_least(
+        "simulate: axis-steps per second on one core",
+        2.0e6 / timed.0,
+        "steps/s",
+        20.0e6,
+    ));
+
+    let state = crate::bus::StateMsg::new(0, crate::bus::Mode::Running, &sim.state());
+    let timed = time_it(rounds, || {
+        let _ = black_box(serde_json::to_vec(black_box(&state)));
+    });
+    figures.push(Figure::us(
+        "twin: encode one state message as JSON",
+        timed,
+        50.0,
+    ));
+
+    Ok(figures)
+}

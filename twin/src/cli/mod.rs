@@ -1,0 +1,11 @@
+//! The twin's subcommands that need no bus: `laser analyze`, `laser
+//! simulate`, `laser schema`, and the parameter file flag every process
+//! shares.
+
+pub mod analyze;
+mod config;
+pub mod schema;
+pub mod simulate;
+
+pub use analyze::{GainArgs, parse_axis};
+pub use config::ConfigArgs;
