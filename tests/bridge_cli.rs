@@ -431,16 +431,21 @@ fn validate_reports_real_and_twin_step_metrics_from_a_recording() {
         .expect("emulator");
     assert!(emu.success());
     assert!(rec.wait().expect("record").success());
-    let tests = crate::support::laser_json(&["validate", "--json", &file.to_string_lossy()]);
-    let tests = tests.as_array().expect("tests");
+    let v = crate::support::laser_json(&["validate", "--json", &file.to_string_lossy()]);
+    assert_eq!(v["unit"], unit.as_str());
+    assert_eq!(v["aligned_from"], "hw/amp");
+    // The emulator delivers each frame one frame (33 ms) late.
+    let latency = v["camera_latency_ms"]["median"].as_f64().expect("latency");
+    assert!(latency > 20.0, "{v}");
+    let tests = v["tests"].as_array().expect("tests");
     let axes: Vec<&str> = tests.iter().filter_map(|t| t["axis"].as_str()).collect();
     assert_eq!(axes, ["yaw", "pitch"], "{tests:?}");
     for t in tests {
         assert!((t["step_cm"].as_f64().expect("step") - 1.0).abs() < 1e-9);
-        // The twin's response is the paper's loop: rise about 12 ms
-        // (PAPER.md: 0.01206 s), overshoot about 8 %.
+        // The twin's response is the paper's loop, on its own simulated
+        // time: rise 12 ms (PAPER.md: 0.01206 s; states at 200 Hz).
         let rise = t["twin"]["rise_time_s"].as_f64().expect("twin rise");
-        assert!((rise - 0.0121).abs() < 0.003, "{t}");
+        assert!((rise - 0.01206).abs() < 0.001, "{t}");
         assert!(t["real"]["rise_time_s"].as_f64().is_some(), "{t}");
         assert!(
             t["frames"].as_u64().is_some_and(|n| n > 50),

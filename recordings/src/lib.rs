@@ -8,6 +8,7 @@
 pub mod node;
 pub mod read;
 pub mod replay;
+pub mod validate;
 pub mod write;
 
 pub use read::{Recording, scan};
