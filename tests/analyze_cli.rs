@@ -349,14 +349,28 @@ fn bad_gains_and_axes_are_refused_in_one_line() {
 fn bench_reports_each_figure() {
     let figures = laser_json(&["bench", "--json", "--rounds", "3", "--quick"]);
     let figures = figures.as_array().expect("a list of figures");
-    assert!(figures.len() >= 2);
+    let names: Vec<&str> = figures.iter().filter_map(|f| f["name"].as_str()).collect();
+    for wanted in [
+        "simulate: axis-steps per second on one core",
+        "twin loop: wake-up lateness at 1 kHz, p99",
+        "bus: states lost at 1 kHz to another session (TCP loopback)",
+        "bus: state latency from its timestamp, p99",
+        "bridge: latency datagram to bus at 10 kHz, p99",
+    ] {
+        assert!(names.contains(&wanted), "{wanted} missing from {names:?}");
+    }
     for f in figures {
-        assert!(f["median"].as_f64().is_some_and(|t| t > 0.0), "{f}");
+        let unit = f["unit"].as_str().unwrap_or("");
         assert!(
-            ["us", "KB/s", "msg/s"].contains(&f["unit"].as_str().unwrap_or("")),
+            ["us", "KB/s", "msg/s", "steps/s", "msg"].contains(&unit),
             "{f}"
         );
-        assert!(f["target"].as_f64().is_some_and(|t| t > 0.0), "{f}");
+        let better = f["better"].as_str().unwrap_or("");
+        assert!(["lower", "higher"].contains(&better), "{f}");
+        // Counts (lost messages) may be 0; everything else was measured.
+        let floor = if unit == "msg" { 0.0 } else { f64::MIN_POSITIVE };
+        assert!(f["median"].as_f64().is_some_and(|v| v >= floor), "{f}");
+        assert!(f["target"].as_f64().is_some_and(|t| t >= 0.0), "{f}");
         assert!(f["name"].as_str().is_some_and(|n| !n.is_empty()), "{f}");
     }
 }

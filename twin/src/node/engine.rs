@@ -57,12 +57,61 @@ pub enum Control {
 }
 
 /// Counters the loop keeps about itself.
-#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+#[derive(Debug, Clone, Default, PartialEq, Eq)]
 pub struct Counters {
     /// State messages not handed over because the publisher was behind.
     pub dropped: u64,
     /// Times the loop fell more than `MAX_LAG` behind and skipped ahead.
     pub slips: u64,
+    /// How late the loop woke for each state message it slept for.
+    pub lateness: Lateness,
+}
+
+/// Wake-up lateness, in 1 us bins up to 10 ms (later ones in the last).
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Lateness {
+    bins: Vec<u32>,
+    count: u64,
+}
+
+impl Default for Lateness {
+    fn default() -> Self {
+        Self {
+            bins: vec![0; 10_001],
+            count: 0,
+        }
+    }
+}
+
+impl Lateness {
+    /// Counts one wake-up `late` after it was due.
+    pub fn record(&mut self, late: Duration) {
+        let us = usize::try_from(late.as_micros()).unwrap_or(usize::MAX);
+        let last = self.bins.len() - 1;
+        self.bins[us.min(last)] += 1;
+        self.count += 1;
+    }
+
+    /// Wake-ups counted.
+    pub fn count(&self) -> u64 {
+        self.count
+    }
+
+    /// The `q` quantile (0 to 1), us; `None` before any wake-up.
+    pub fn quantile_us(&self, q: f64) -> Option<f64> {
+        if self.count == 0 {
+            return None;
+        }
+        let rank = ((self.count - 1) as f64 * q.clamp(0.0, 1.0)).round() as u64;
+        let mut seen = 0u64;
+        for (us, n) in self.bins.iter().enumerate() {
+            seen += u64::from(*n);
+            if seen > rank {
+                return Some(us as f64);
+            }
+        }
+        Some((self.bins.len() - 1) as f64)
+    }
 }
 
 pub struct Engine {
@@ -137,13 +186,19 @@ impl Engine {
         }
     }
 
-    /// How long until the next state message is due (while running).
-    pub fn wait(&self, now: Duration) -> Duration {
+    /// When the next state message is due (`None` while paused).
+    fn next_due(&self) -> Option<Duration> {
         if self.mode == Mode::Paused {
-            return Duration::from_millis(100);
+            return None;
         }
         let next = (self.step() / self.publish_every + 1) * self.publish_every;
-        self.pacer.due_at(next).saturating_sub(now)
+        Some(self.pacer.due_at(next))
+    }
+
+    /// How long until the next state message is due (while running).
+    pub fn wait(&self, now: Duration) -> Duration {
+        self.next_due()
+            .map_or(Duration::from_millis(100), |due| due.saturating_sub(now))
     }
 
     fn snapshot(&self) -> Snapshot {
@@ -243,7 +298,9 @@ impl Engine {
     ) -> Counters {
         while !stop.load(Ordering::Relaxed) {
             self.advance(clock.now());
-            match commands.recv_timeout(self.wait(clock.now())) {
+            let now = clock.now();
+            let due = self.next_due().filter(|due| *due > now);
+            match commands.recv_timeout(self.wait(now)) {
                 Ok(c) => {
                     let now = clock.now();
                     self.advance(now);
@@ -252,7 +309,11 @@ impl Engine {
                         self.apply(c, clock.now());
                     }
                 }
-                Err(RecvTimeoutError::Timeout) => {}
+                Err(RecvTimeoutError::Timeout) => {
+                    if let Some(due) = due {
+                        self.counters.lateness.record(clock.now().saturating_sub(due));
+                    }
+                }
                 Err(RecvTimeoutError::Disconnected) => break,
             }
         }

@@ -27,6 +27,7 @@ use zenoh::qos::CongestionControl;
 use crate::bus::connect::{self, BusArgs, wait_for_stop};
 use crate::cli::ConfigArgs;
 use commands::{Published, Server, send_reply, to_json};
+pub use engine::{Counters, Lateness};
 use engine::{Clock, Engine, SystemClock};
 
 /// Highest state rate, Hz.
@@ -61,6 +62,7 @@ pub struct Args {
 pub struct Twin {
     session: zenoh::Session,
     threads: Vec<thread::JoinHandle<()>>,
+    engine: Option<thread::JoinHandle<Counters>>,
     stop: Arc<AtomicBool>,
     _queryables: Vec<zenoh::query::Queryable<()>>,
     _token: zenoh::liveliness::LivelinessToken,
@@ -133,20 +135,9 @@ pub fn start(
     let stop_loop = stop.clone();
     let stop_server = stop.clone();
     let engine = Engine::new(sim, state_rate_hz, mode, clock.now(), state_tx);
-    threads.push(
-        thread::Builder::new()
-            .name("twin-loop".into())
-            .spawn(move || {
-                let counters = engine.run_loop(&clock, &loop_rx, &stop_loop);
-                if counters.dropped > 0 || counters.slips > 0 {
-                    eprintln!(
-                        "laser twin: {} state messages dropped (publisher behind), {} times \
-                         fell behind the clock and skipped ahead",
-                        counters.dropped, counters.slips
-                    );
-                }
-            })?,
-    );
+    let engine = thread::Builder::new()
+        .name("twin-loop".into())
+        .spawn(move || engine.run_loop(&clock, &loop_rx, &stop_loop))?;
     threads.push(
         thread::Builder::new()
             .name("twin-commands".into())
@@ -229,6 +220,7 @@ pub fn start(
     Ok(Twin {
         session,
         threads,
+        engine: Some(engine),
         stop,
         _queryables: queryables,
         _token: token,
@@ -236,18 +228,41 @@ pub fn start(
 }
 
 impl Twin {
-    /// Stops the threads and closes the session.
-    pub fn stop(mut self) -> Result<()> {
+    /// Stops the threads and closes the session; says what the loop
+    /// counted when it dropped or slipped.
+    pub fn stop(self) -> Result<()> {
+        let counters = self.stop_with_counters()?;
+        if counters.dropped > 0 || counters.slips > 0 {
+            eprintln!(
+                "laser twin: {} state messages dropped (publisher behind), {} times fell \
+                 behind the clock and skipped ahead",
+                counters.dropped, counters.slips
+            );
+        }
+        Ok(())
+    }
+
+    /// Stops the threads and closes the session; returns what the loop
+    /// counted.
+    pub fn stop_with_counters(mut self) -> Result<Counters> {
         // Queryables go first, so that no request waits on a stopped loop.
         self._queryables.clear();
         self.stop.store(true, Ordering::Relaxed);
+        let counters = match self.engine.take().map(thread::JoinHandle::join) {
+            Some(Ok(c)) => c,
+            Some(Err(_)) => {
+                eprintln!("laser twin: the loop panicked");
+                Counters::default()
+            }
+            None => Counters::default(),
+        };
         for t in std::mem::take(&mut self.threads) {
             if t.join().is_err() {
                 eprintln!("laser twin: a thread panicked");
             }
         }
         self.session.close().wait().map_err(zerr)?;
-        Ok(())
+        Ok(counters)
     }
 }
 
