@@ -368,7 +368,11 @@ fn bench_reports_each_figure() {
         let better = f["better"].as_str().unwrap_or("");
         assert!(["lower", "higher"].contains(&better), "{f}");
         // Counts (lost messages) may be 0; everything else was measured.
-        let floor = if unit == "msg" { 0.0 } else { f64::MIN_POSITIVE };
+        let floor = if unit == "msg" {
+            0.0
+        } else {
+            f64::MIN_POSITIVE
+        };
         assert!(f["median"].as_f64().is_some_and(|v| v >= floor), "{f}");
         assert!(f["target"].as_f64().is_some_and(|t| t >= 0.0), "{f}");
         assert!(f["name"].as_str().is_some_and(|n| !n.is_empty()), "{f}");

@@ -438,14 +438,39 @@ fn validate_reports_real_and_twin_step_metrics_from_a_recording() {
     let latency = v["camera_latency_ms"]["median"].as_f64().expect("latency");
     assert!(latency > 20.0, "{v}");
     let tests = v["tests"].as_array().expect("tests");
+    // The demo: yaw +1 cm at 1 s, pitch +1 cm at 4 s, yaw kp 0.03 at 7 s,
+    // yaw -1 cm at 8 s (the emulator stops at about 10.8 s).
     let axes: Vec<&str> = tests.iter().filter_map(|t| t["axis"].as_str()).collect();
-    assert_eq!(axes, ["yaw", "pitch"], "{tests:?}");
+    assert_eq!(axes, ["yaw", "pitch", "yaw"], "{tests:?}");
+    let steps: Vec<f64> = tests
+        .iter()
+        .filter_map(|t| t["step_cm"].as_f64())
+        .map(|cm| (cm * 1e6).round() / 1e6)
+        .collect();
+    assert_eq!(steps, [1.0, 1.0, -1.0]);
+    assert_eq!(tests[0]["ended_by"], "gains changed");
+    assert_eq!(tests[2]["gains"]["kp"], 0.03);
     for t in tests {
-        assert!((t["step_cm"].as_f64().expect("step") - 1.0).abs() < 1e-9);
-        // The twin's response is the paper's loop, on its own simulated
-        // time: rise 12 ms (PAPER.md: 0.01206 s; states at 200 Hz).
+        // The twin's response, on its own simulated time, is its loop's
+        // (states at 200 Hz): `laser analyze` with the same gains.
+        let g = &t["gains"];
+        let lin = crate::support::laser_json(&[
+            "analyze",
+            "--json",
+            "--kp",
+            &g["kp"].to_string(),
+            "--ki",
+            &g["ki"].to_string(),
+            "--kd",
+            &g["kd"].to_string(),
+            "--n",
+            &g["n"].to_string(),
+        ]);
+        let expected = lin["closed_loop"]["step"]["rise_time_s"]
+            .as_f64()
+            .expect("rise");
         let rise = t["twin"]["rise_time_s"].as_f64().expect("twin rise");
-        assert!((rise - 0.01206).abs() < 0.001, "{t}");
+        assert!((rise - expected).abs() < 0.001, "{rise} vs {expected}: {t}");
         assert!(t["real"]["rise_time_s"].as_f64().is_some(), "{t}");
         assert!(
             t["frames"].as_u64().is_some_and(|n| n > 50),
@@ -455,13 +480,8 @@ fn validate_reports_real_and_twin_step_metrics_from_a_recording() {
         assert!(fit > 0.0 && fit < 50.0, "{t}");
     }
     let text = crate::support::laser(&["validate", &file.to_string_lossy()]);
-    assert!(String::from_utf8_lossy(&text.stdout).contains("2 step tests"));
-    let none = crate::support::laser(&[
-        "validate",
-        &crate::support::repo_root()
-            .join("recordings/sample.mcap")
-            .to_string_lossy(),
-    ]);
-    assert!(!none.status.success());
-    assert!(String::from_utf8_lossy(&none.stderr).contains("no hw/camera"));
+    assert!(String::from_utf8_lossy(&text.stdout).contains("3 step tests"));
+    let zero = crate::support::laser(&["validate", "--min-step-cm", "0", &file.to_string_lossy()]);
+    assert!(!zero.status.success());
+    assert!(String::from_utf8_lossy(&zero.stderr).contains("--min-step-cm 0: must be a positive"));
 }

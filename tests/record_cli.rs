@@ -213,38 +213,62 @@ fn python_mcap_finds_the_schemas_and_decodes_the_payloads() {
 }
 
 #[test]
-fn the_sample_recording_is_a_step_of_each_axis_with_the_tuned_gains() {
+fn the_sample_recording_holds_the_demo_the_bridge_and_the_emulated_gimbal() {
     let file = repo_root().join("recordings/sample.mcap");
     let rec = recordings::Recording::open(&file, true).expect("sample");
     assert!(
-        (9.0..=11.0).contains(&rec.duration_s()),
+        (11.0..=13.5).contains(&rec.duration_s()),
         "{} s",
         rec.duration_s()
     );
-    let id = rec.channel_id("laser/gm6/twin/state").expect("state");
-    let states: Vec<twin::bus::StateMsg> = rec
-        .messages
-        .iter()
-        .filter(|m| m.channel == id)
-        .map(|m| serde_json::from_slice(&m.data).expect("a TwinState"))
-        .collect();
-    let first = states.first().expect("states");
-    let last = states.last().expect("states");
-    assert!((last.yaw.aim_cm - first.yaw.aim_cm - 1.0).abs() < 1e-9);
-    assert!((last.pitch.aim_cm - first.pitch.aim_cm - 1.0).abs() < 1e-9);
-    assert!(
-        (last.yaw.measured_cm.expect("seen") - last.yaw.aim_cm).abs() < 0.01,
-        "yaw settled"
-    );
-    let info: twin::bus::TwinInfo = serde_json::from_slice(
-        &rec.messages
+    let decoded = |topic: &str| -> Vec<serde_json::Value> {
+        let id = rec.channel_id(topic).unwrap_or_else(|| panic!("{topic}"));
+        rec.messages
             .iter()
-            .find(|m| rec.channels[&m.channel].topic.ends_with("/twin/info"))
-            .expect("info")
-            .data,
-    )
-    .expect("info");
-    assert_eq!(info.config.yaw.gains, twin::Gains::PAPER_TUNED);
+            .filter(|m| m.channel == id)
+            .map(|m| serde_json::from_slice(&m.data).expect("JSON"))
+            .collect()
+    };
+    let states: Vec<twin::bus::StateMsg> = decoded("laser/gm6/twin/state")
+        .into_iter()
+        .map(|v| serde_json::from_value(v).expect("a TwinState"))
+        .collect();
+    let (first, last) = (
+        states.first().expect("states"),
+        states.last().expect("states"),
+    );
+    // Yaw out and back, pitch out.
+    assert!((last.yaw.aim_cm - first.yaw.aim_cm).abs() < 1e-9);
+    assert!((last.pitch.aim_cm - first.pitch.aim_cm - 1.0).abs() < 1e-9);
+    let kp: Vec<f64> = decoded("laser/gm6/twin/info")
+        .iter()
+        .filter_map(|i| i["config"]["yaw"]["gains"]["kp"].as_f64())
+        .collect();
+    assert_eq!(kp.first(), Some(&twin::Gains::PAPER_TUNED.kp), "{kp:?}");
+    assert_eq!(kp.last(), Some(&0.03), "one gain change: {kp:?}");
+    // The emulated gimbal through the bridge.
+    assert!(decoded("laser/gm6/hw/amp/yaw").len() > 5000);
+    assert!(decoded("laser/gm6/hw/camera").len() > 250);
+    let status = decoded("laser/gm6/bridge/status");
+    assert!(
+        status.iter().any(|s| s["sources"][0]["presence"] == "live"),
+        "{status:?}"
+    );
+    assert!(!decoded("laser/gm6/bridge/residual").is_empty());
+    assert!(rec.bytes < 4_000_000, "a few MB at most: {}", rec.bytes);
+    // validate finds the three steps, in their segments.
+    let v = laser_json(&["validate", "--json", &file.to_string_lossy()]);
+    let ended: Vec<&str> = v["tests"]
+        .as_array()
+        .expect("tests")
+        .iter()
+        .filter_map(|t| t["ended_by"].as_str())
+        .collect();
+    assert_eq!(
+        ended,
+        ["gains changed", "end of data", "end of data"],
+        "{v}"
+    );
 }
 
 #[test]

@@ -29,8 +29,10 @@ pub struct Args {
     /// Stop after this many seconds (default: until Ctrl-C or SIGTERM).
     #[arg(long, value_name = "S", allow_negative_numbers = true)]
     pub duration: Option<f64>,
-    /// Run a twin of its own and record it through a 1 cm step of each
-    /// axis (yaw at 1 s, pitch at 5 s): the sample recording.
+    /// Run a twin of its own and record it through a script (12 s): a 1 cm
+    /// step of yaw at 1 s and of pitch at 4 s, yaw kp 0.03 at 7 s, yaw
+    /// back at 8 s. With `laser bridge` and its emulator beside it: the
+    /// sample recording (recordings/make-sample.sh).
     #[arg(long)]
     pub demo: bool,
 }
@@ -317,17 +319,28 @@ impl Recording {
     }
 }
 
-/// The demo: a 1 cm step of yaw at 1 s and of pitch at 5 s after `start`.
+/// The demo's script, s after the start: a 1 cm step of yaw at 1 s and
+/// of pitch at 4 s, a softer yaw gain at 7 s, and yaw back at 8 s.
+const DEMO: [(f64, Command, &str); 4] = [
+    (1.0, Command::Step, r#"{"axis": "yaw", "step_cm": 1.0}"#),
+    (4.0, Command::Step, r#"{"axis": "pitch", "step_cm": 1.0}"#),
+    (7.0, Command::Gains, r#"{"axis": "yaw", "kp": 0.03}"#),
+    (8.0, Command::Step, r#"{"axis": "yaw", "step_cm": -1.0}"#),
+];
+
+/// How long the demo records by default, s.
+const DEMO_S: u64 = 12;
+
+/// Runs the demo's script against the twin.
 async fn demo_script(
     session: &zenoh::Session,
     keys: &Keys,
     start: tokio::time::Instant,
 ) -> Result<()> {
-    for (at_s, axis) in [(1.0, "yaw"), (5.0, "pitch")] {
+    for (at_s, command, payload) in DEMO {
         tokio::time::sleep_until(start + Duration::from_secs_f64(at_s)).await;
-        let payload = format!(r#"{{"axis": "{axis}", "step_cm": 1.0}}"#);
         let replies = session
-            .get(keys.cmd(Command::Step))
+            .get(keys.cmd(command))
             .payload(payload)
             .timeout(Duration::from_secs(2))
             .await
@@ -336,9 +349,13 @@ async fn demo_script(
             .recv_async()
             .await
             .map_err(|_| anyhow::anyhow!("the demo twin did not answer"))?;
-        reply
+        let sample = reply
             .result()
-            .map_err(|_| anyhow::anyhow!("the demo twin refused the step"))?;
+            .map_err(|_| anyhow::anyhow!("the demo twin refused {payload}"))?;
+        let answer: serde_json::Value = serde_json::from_slice(&sample.payload().to_bytes())?;
+        if answer["ok"] != true {
+            bail!("the demo twin refused {payload}: {answer}");
+        }
     }
     Ok(())
 }
@@ -352,7 +369,7 @@ pub fn run(args: &Args) -> Result<()> {
         .with_context(|| format!("--keys {expr}"))?;
     let duration = match (args.duration, args.demo) {
         (Some(d), _) => Some(connect::seconds("--duration", d, connect::MAX_SECONDS)?),
-        (None, true) => Some(Duration::from_secs(10)),
+        (None, true) => Some(Duration::from_secs(DEMO_S)),
         (None, false) => None,
     };
     let zenoh_config = zenoh::Config::try_from(&args.bus)?;
@@ -378,7 +395,7 @@ pub fn run(args: &Args) -> Result<()> {
         );
         let reason = if args.demo {
             let start = tokio::time::Instant::now();
-            let total = duration.unwrap_or(Duration::from_secs(10));
+            let total = duration.unwrap_or(Duration::from_secs(DEMO_S));
             tokio::select! {
                 r = async {
                     demo_script(&session, &keys, start).await?;
