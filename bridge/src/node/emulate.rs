@@ -3,6 +3,7 @@
 //! UDP or to a CSV file.
 
 use std::net::SocketAddr;
+use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result, bail};
@@ -35,11 +36,8 @@ fn parse_target(to: &str) -> Result<(&str, Option<&str>)> {
     }
 }
 
-/// Runs `laser bridge --emulate`.
-pub fn run(args: &Args) -> Result<()> {
-    let keys = args.bus.keys()?;
-    let model = args.model.load()?;
-    let (kind, rest) = parse_target(&args.to)?;
+/// The emulator's options from the flags, checked.
+fn options(args: &Args) -> Result<EmulatorOptions> {
     for (name, v, ok) in [
         (
             "--inertia-scale",
@@ -57,76 +55,125 @@ pub fn run(args: &Args) -> Result<()> {
             bail!("{name} {v}: out of range");
         }
     }
-    let options = EmulatorOptions {
+    Ok(EmulatorOptions {
         inertia_scale: args.inertia_scale,
         noise_px: args.noise_px,
         drop_probability: args.drop,
         ..EmulatorOptions::default()
+    })
+}
+
+/// Opens where the emulator sends.
+async fn open_target(
+    to: (&str, Option<&str>),
+    session: &zenoh::Session,
+    keys: &Keys,
+    layout: &Layout,
+) -> Result<Target> {
+    Ok(match to {
+        ("zenoh", _) => Target::Zenoh(session.clone(), keys.clone()),
+        (kind @ ("udp-json" | "udp-binary"), Some(addr)) => {
+            let addr: SocketAddr = addr
+                .parse()
+                .with_context(|| format!("--to {kind}:{addr}: not an address"))?;
+            let socket = tokio::net::UdpSocket::bind("0.0.0.0:0").await?;
+            socket.connect(addr).await?;
+            if kind == "udp-json" {
+                Target::UdpJson(socket)
+            } else {
+                Target::UdpBinary(socket, layout.clone())
+            }
+        }
+        ("csv", Some(path)) => {
+            use std::io::Write as _;
+            let mut w = std::io::BufWriter::new(
+                std::fs::File::create(path).with_context(|| format!("cannot write {path}"))?,
+            );
+            writeln!(w, "{}", decode::FULL_LAYOUT.join(","))?;
+            Target::Csv(
+                w,
+                Layout::new(&decode::FULL_LAYOUT).map_err(anyhow::Error::msg)?,
+            )
+        }
+        (kind, _) => bail!("--to {kind}: not understood"),
+    })
+}
+
+/// The twin's latest aim point and when it came.
+type TwinAim = Arc<Mutex<Option<(Instant, f64, f64)>>>;
+
+/// Follows the twin's aim point from its state stream.
+async fn follow_twin(
+    session: &zenoh::Session,
+    keys: &Keys,
+) -> Result<(zenoh::pubsub::Subscriber<()>, TwinAim)> {
+    let aim = TwinAim::default();
+    let a = aim.clone();
+    let sub = session
+        .declare_subscriber(keys.state())
+        .callback(move |s| {
+            if let Ok(st) = serde_json::from_slice::<StateMsg>(&s.payload().to_bytes())
+                && let Ok(mut l) = a.lock()
+            {
+                *l = Some((Instant::now(), st.yaw.aim_cm, st.pitch.aim_cm));
+            }
+        })
+        .await
+        .map_err(|e| zerr(&e))?;
+    Ok((sub, aim))
+}
+
+/// The aim point at `ms` into the run: the twin's when it spoke within the
+/// last second, else a step by itself, 1 cm on yaw every 2 s and on pitch
+/// in between.
+fn aim_at(aim: &TwinAim, ms: u64, centre: f64) -> (f64, f64) {
+    let twin = aim
+        .lock()
+        .ok()
+        .and_then(|l| *l)
+        .filter(|(at, ..)| at.elapsed() < Duration::from_secs(1));
+    match twin {
+        Some((_, x, y)) => (x, y),
+        None => {
+            let phase = (ms / 1000) % 4;
+            (
+                centre + if phase == 1 || phase == 2 { 1.0 } else { 0.0 },
+                centre + if phase >= 2 { 1.0 } else { 0.0 },
+            )
+        }
+    }
+}
+
+/// Runs `laser bridge --emulate`.
+pub fn run(args: &Args) -> Result<()> {
+    let keys = args.bus.keys()?;
+    let model = args.model.load()?;
+    let to = parse_target(&args.to)?;
+    let mut emu = Emulator::new(&model, options(args)?)?;
+    let duration_s = match args.duration {
+        Some(d) => connect::seconds("--duration", d, connect::MAX_SECONDS)?.as_secs_f64(),
+        None if args.fast => 10.0,
+        None => f64::INFINITY,
     };
-    let mut emu = Emulator::new(&model, options)?;
-    let duration = args
-        .duration
-        .unwrap_or(if args.fast { 10.0 } else { f64::INFINITY });
     let zenoh_config = zenoh::Config::try_from(&args.bus)?;
     let layout = layout_of(&args.layout)?;
     let runtime = connect::runtime()?;
     runtime.block_on(async move {
         let session = connect::open_session(zenoh_config).await?;
-        let mut target = match (kind, rest) {
-            ("zenoh", _) => Target::Zenoh(session.clone(), keys.clone()),
-            ("udp-json" | "udp-binary", Some(addr)) => {
-                let addr: SocketAddr = addr
-                    .parse()
-                    .with_context(|| format!("--to {kind}:{addr}: not an address"))?;
-                let socket = tokio::net::UdpSocket::bind("0.0.0.0:0").await?;
-                socket.connect(addr).await?;
-                if kind == "udp-json" {
-                    Target::UdpJson(socket)
-                } else {
-                    Target::UdpBinary(socket, layout.clone())
-                }
-            }
-            ("csv", Some(path)) => {
-                use std::io::Write as _;
-                let mut w = std::io::BufWriter::new(
-                    std::fs::File::create(path).with_context(|| format!("cannot write {path}"))?,
-                );
-                writeln!(w, "{}", decode::FULL_LAYOUT.join(","))?;
-                Target::Csv(
-                    w,
-                    Layout::new(&decode::FULL_LAYOUT).map_err(anyhow::Error::msg)?,
-                )
-            }
-            _ => bail!("--to {}: not understood", args.to),
-        };
-        // Follow the twin's aim point when there is one, else step by
-        // itself: 1 cm on yaw every 2 s, and on pitch in between.
-        let aim = std::sync::Arc::new(std::sync::Mutex::new(None::<(Instant, f64, f64)>));
-        let a = aim.clone();
-        let _twin = session
-            .declare_subscriber(keys.state())
-            .callback(move |s| {
-                if let Ok(st) = serde_json::from_slice::<StateMsg>(&s.payload().to_bytes())
-                    && let Ok(mut l) = a.lock()
-                {
-                    *l = Some((Instant::now(), st.yaw.aim_cm, st.pitch.aim_cm));
-                }
-            })
-            .await
-            .map_err(|e| zerr(&e))?;
+        let mut target = open_target(to, &session, &keys, &layout).await?;
+        let (twin, aim) = follow_twin(&session, &keys).await?;
         let centre = model.screen.centre_cm();
         eprintln!(
             "laser bridge: emulating a gimbal (inertia x{}) to {}",
             args.inertia_scale, args.to
         );
-        let begun = tokio::time::Instant::now();
         let mut tick = tokio::time::interval(Duration::from_millis(1));
         tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Burst);
         let steps_per_ms = (1e-3 / emu_dt(&emu)).round() as u64;
         let stop = wait_for_stop(None);
         tokio::pin!(stop);
         let mut ms = 0u64;
-        while (ms as f64) * 1e-3 < duration {
+        while (ms as f64) * 1e-3 < duration_s {
             if !args.fast {
                 tokio::select! {
                     _ = tick.tick() => {}
@@ -136,25 +183,10 @@ pub fn run(args: &Args) -> Result<()> {
                     }
                 }
             }
-            let twin_aim = aim
-                .lock()
-                .ok()
-                .and_then(|l| *l)
-                .filter(|(at, ..)| at.elapsed() < Duration::from_secs(1));
-            let (x, y) = match twin_aim {
-                Some((_, x, y)) => (x, y),
-                None => {
-                    let phase = (ms / 1000) % 4;
-                    (
-                        centre + if phase == 1 || phase == 2 { 1.0 } else { 0.0 },
-                        centre + if phase >= 2 { 1.0 } else { 0.0 },
-                    )
-                }
-            };
+            let (x, y) = aim_at(&aim, ms, centre);
             let _ = emu.set_aim(Axis::Yaw, x);
             let _ = emu.set_aim(Axis::Pitch, y);
-            let samples = emu.advance(steps_per_ms);
-            send(&mut target, &samples).await?;
+            send(&mut target, &emu.advance(steps_per_ms)).await?;
             ms += 1;
             if args.fast && ms.is_multiple_of(1000) {
                 tokio::task::yield_now().await;
@@ -164,8 +196,7 @@ pub fn run(args: &Args) -> Result<()> {
             use std::io::Write as _;
             w.flush()?;
         }
-        let _ = begun;
-        drop(_twin);
+        drop(twin);
         session.close().await.map_err(|e| zerr(&e))?;
         Ok(())
     })

@@ -6,7 +6,7 @@ use std::time::{Duration, Instant, SystemTime};
 
 use anyhow::Result;
 
-use super::engine::Engine;
+use super::engine::{Counters, Engine};
 use crate::Axis;
 use crate::bench::{Figure, time_it};
 use crate::bus::connect;
@@ -39,14 +39,20 @@ pub fn figures(rounds: usize, divide: usize) -> Result<Vec<Figure>> {
 /// `divide` 10): messages lost (by `seq`), latency from each sample's
 /// timestamp to its arrival, and the loop's wake-up lateness meanwhile.
 pub fn bus_figures(divide: usize) -> Result<Vec<Figure>> {
+    let (seen, counters) = measure_bus(10.0 / divide.max(1) as f64)?;
+    Ok(bus_report(&seen, &counters))
+}
+
+/// Each state that arrived (its `seq`, its latency in us) and the loop's
+/// counters, after `seconds` of the twin at 1 kHz.
+fn measure_bus(seconds: f64) -> Result<(Vec<(u64, f64)>, Counters)> {
     let port = std::net::TcpListener::bind("127.0.0.1:0")?
         .local_addr()?
         .port();
     let endpoint = format!("tcp/127.0.0.1:{port}");
     let keys = crate::bus::Keys::new(&format!("bench{}", std::process::id()))?;
     let runtime = connect::runtime()?;
-    let seconds = 10.0 / divide.max(1) as f64;
-    let (seen, counters) = runtime.block_on(async {
+    runtime.block_on(async {
         let twin_side = connect::open_session(session_config(&endpoint, true)?).await?;
         let sub_side = connect::open_session(session_config(&endpoint, false)?).await?;
         let seen: Arc<Mutex<Vec<(u64, f64)>>> = Arc::default();
@@ -89,7 +95,10 @@ pub fn bus_figures(divide: usize) -> Result<Vec<Figure>> {
         drop(sub);
         sub_side.close().await.map_err(|e| connect::zerr(&e))?;
         anyhow::Ok((seen, counters))
-    })?;
+    })
+}
+
+fn bus_report(seen: &[(u64, f64)], counters: &Counters) -> Vec<Figure> {
     let first = seen.iter().map(|s| s.0).min().unwrap_or(0);
     let last = seen.iter().map(|s| s.0).max().unwrap_or(0);
     let lost = (last - first + 1).saturating_sub(seen.len() as u64);
@@ -103,7 +112,7 @@ pub fn bus_figures(divide: usize) -> Result<Vec<Figure>> {
     };
     let late = |p: f64| counters.lateness.quantile_us(p).unwrap_or(f64::NAN);
     let n = usize::try_from(counters.lateness.count()).unwrap_or(usize::MAX);
-    Ok(vec![
+    vec![
         Figure {
             batch: n,
             ..Figure::at_most(
@@ -149,7 +158,7 @@ pub fn bus_figures(divide: usize) -> Result<Vec<Figure>> {
                 1000.0,
             )
         },
-    ])
+    ]
 }
 
 /// A peer on loopback only: listening (the twin) or connecting.

@@ -311,7 +311,9 @@ impl Engine {
                 }
                 Err(RecvTimeoutError::Timeout) => {
                     if let Some(due) = due {
-                        self.counters.lateness.record(clock.now().saturating_sub(due));
+                        self.counters
+                            .lateness
+                            .record(clock.now().saturating_sub(due));
                     }
                 }
                 Err(RecvTimeoutError::Disconnected) => break,

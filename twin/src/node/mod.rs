@@ -27,8 +27,8 @@ use zenoh::qos::CongestionControl;
 use crate::bus::connect::{self, BusArgs, wait_for_stop};
 use crate::cli::ConfigArgs;
 use commands::{Published, Server, send_reply, to_json};
-pub use engine::{Counters, Lateness};
 use engine::{Clock, Engine, SystemClock};
+pub use engine::{Counters, Lateness};
 
 /// Highest state rate, Hz.
 const MAX_STATE_RATE_HZ: f64 = 1000.0;
