@@ -60,24 +60,20 @@ def all_margins(sys_):
 
 def margins_with_delay(loop, delay_s):
     """Smallest margins of loop(s) e^{-s T}, from its frequency response."""
-    w = np.logspace(-1, 5, 200001)
+    w = np.logspace(-1, 4.5, 20001)
+    resp = np.asarray(loop(1j * w)) * np.exp(-1j * w * delay_s)
 
     def h(x):
         return complex(loop(1j * x)) * np.exp(-1j * x * delay_s)
 
-    resp = np.array([h(x) for x in w])
-    ph = np.unwrap(np.angle(resp))
-    mag = np.abs(resp)
     gms, pms = [], []
-    for k in np.where(np.diff(np.sign(np.sin(ph))))[0]:
-        # phase crossings: Im(h) = 0 with Re(h) < 0
+    for k in np.where(np.diff(np.sign(resp.imag)))[0]:
         x = brentq(lambda v: h(v).imag, w[k], w[k + 1])
-        if h(x).real < 0:
+        if h(x).real < 0:  # a phase crossing
             gms.append((-20 * math.log10(abs(h(x))), x * HZ))
-    for k in np.where(np.diff(np.sign(mag - 1)))[0]:
+    for k in np.where(np.diff(np.sign(np.abs(resp) - 1)))[0]:
         x = brentq(lambda v: abs(h(v)) - 1, w[k], w[k + 1])
-        pm = (math.degrees(np.angle(h(x))) % 360) - 180
-        pms.append((pm, x * HZ))
+        pms.append(((math.degrees(np.angle(h(x))) % 360) - 180, x * HZ))
     return min(gms, key=lambda g: abs(g[0])), min(pms, key=lambda p: abs(p[0]))
 
 

@@ -57,13 +57,19 @@ fn parse_speed(s: &str) -> Result<Speed, String> {
         return Ok(Speed::Max);
     }
     match s.parse::<f64>() {
-        Ok(v) if v.is_finite() && v > 0.0 => Ok(Speed::Factor(v)),
-        _ => Err(format!("`{s}`: a positive factor or `max`")),
+        Ok(v) if (MIN_SPEED..=MAX_SPEED).contains(&v) => Ok(Speed::Factor(v)),
+        _ => Err(format!(
+            "`{s}`: a factor from {MIN_SPEED} to {MAX_SPEED}, or `max`"
+        )),
     }
 }
 
-/// Runs `laser replay`.
-pub fn run(args: &Args) -> Result<()> {
+/// Slowest and fastest replay factors (`max` goes faster still).
+const MIN_SPEED: f64 = 1e-3;
+const MAX_SPEED: f64 = 1e6;
+
+/// The replay's options and key filter from the flags, checked.
+fn options(args: &Args) -> Result<(ReplayOptions, Option<KeyExpr<'static>>)> {
     if let Some(unit) = &args.bus.unit {
         twin::bus::Keys::new(unit)?;
     }
@@ -84,13 +90,6 @@ pub fn run(args: &Args) -> Result<()> {
                 .with_context(|| format!("--keys {k}"))
         })
         .transpose()?;
-    let rec = Recording::open(&args.file, true)?;
-    if let End::Broken { reason } = &rec.end {
-        eprintln!(
-            "laser replay: {}: {reason}; replaying what was read",
-            args.file.display()
-        );
-    }
     let options = ReplayOptions {
         speed: match args.speed {
             Speed::Factor(v) => Some(v),
@@ -100,26 +99,79 @@ pub fn run(args: &Args) -> Result<()> {
         end_s: args.end,
         unit: args.bus.unit.clone(),
     };
+    Ok((options, filter))
+}
+
+/// One message to put: its key (checked), payload, encoding and when.
+struct Put<'a> {
+    key: KeyExpr<'static>,
+    data: &'a [u8],
+    json: bool,
+    at: Duration,
+}
+
+/// Publishes the planned messages once, each at its time.
+async fn play_once(session: &zenoh::Session, puts: &[Put<'_>]) -> Result<()> {
+    let start = tokio::time::Instant::now();
+    for p in puts {
+        if let Some(at) = start.checked_add(p.at) {
+            tokio::time::sleep_until(at).await;
+        }
+        let mut put = session.put(&p.key, p.data.to_vec());
+        if p.json {
+            put = put.encoding(Encoding::APPLICATION_JSON);
+        }
+        put.await.map_err(|e| zerr(&e))?;
+    }
+    Ok(())
+}
+
+/// Runs `laser replay`.
+pub fn run(args: &Args) -> Result<()> {
+    let (options, filter) = options(args)?;
+    let rec = Recording::open(&args.file, true)?;
+    if let End::Broken { reason } = &rec.end {
+        eprintln!(
+            "laser replay: {}: {reason}; replaying what was read",
+            args.file.display()
+        );
+    }
     let keep = |topic: &str| {
         filter
             .as_ref()
             .is_none_or(|f| KeyExpr::try_from(topic).is_ok_and(|t| f.intersects(&t)))
     };
     let planned = plan(&rec, &options, keep);
-    if planned.is_empty() {
+    // Topics that are not Zenoh keys (`/imu` in a ROS or Foxglove file)
+    // are skipped and counted.
+    let mut skipped = std::collections::BTreeMap::<String, u64>::new();
+    let puts: Vec<Put<'_>> = planned
+        .iter()
+        .filter_map(|p| match KeyExpr::try_from(p.key.clone()) {
+            Ok(key) => Some(Put {
+                key,
+                data: &p.message.data,
+                json: rec
+                    .channels
+                    .get(&p.message.channel)
+                    .is_some_and(|c| c.message_encoding == "json"),
+                at: Duration::try_from_secs_f64(p.at_s).unwrap_or(Duration::MAX),
+            }),
+            Err(_) => {
+                *skipped.entry(p.key.clone()).or_default() += 1;
+                None
+            }
+        })
+        .collect();
+    for (topic, n) in &skipped {
+        eprintln!("laser replay: skipping {n} messages on `{topic}`: not a Zenoh key");
+    }
+    if puts.is_empty() {
         bail!(
             "nothing to replay in {} with these options",
             args.file.display()
         );
     }
-    let json: Vec<bool> = planned
-        .iter()
-        .map(|p| {
-            rec.channels
-                .get(&p.message.channel)
-                .is_some_and(|c| c.message_encoding == "json")
-        })
-        .collect();
     let zenoh_config = zenoh::Config::try_from(&args.bus)?;
     let runtime = connect::runtime()?;
     runtime.block_on(async {
@@ -128,20 +180,8 @@ pub fn run(args: &Args) -> Result<()> {
         tokio::time::sleep(Duration::from_millis(300)).await;
         let mut rounds = 0u64;
         let stopped = loop {
-            let start = tokio::time::Instant::now();
-            let send = async {
-                for (p, is_json) in planned.iter().zip(&json) {
-                    tokio::time::sleep_until(start + Duration::from_secs_f64(p.at_s)).await;
-                    let mut put = session.put(&p.key, p.message.data.clone());
-                    if *is_json {
-                        put = put.encoding(Encoding::APPLICATION_JSON);
-                    }
-                    put.await.map_err(|e| zerr(&e))?;
-                }
-                Ok::<_, anyhow::Error>(())
-            };
             tokio::select! {
-                r = send => r?,
+                r = play_once(&session, &puts) => r?,
                 why = wait_for_stop(None) => break Some(why),
             }
             rounds += 1;
@@ -151,7 +191,7 @@ pub fn run(args: &Args) -> Result<()> {
         };
         eprintln!(
             "laser replay: {} messages{}{}",
-            planned.len(),
+            puts.len(),
             if rounds > 1 {
                 format!(", {rounds} times")
             } else {
