@@ -4,6 +4,7 @@
 
 use std::time::Duration;
 
+use tokio::sync::mpsc::error::SendError;
 use tokio::sync::mpsc::{Receiver, Sender};
 use tokio::time::Instant;
 use twin::Analysis;
@@ -76,84 +77,132 @@ pub async fn play(
     tx: Sender<BusEvent>,
     mut cmds: Receiver<ReplayCmd>,
 ) {
-    let duration_s = events.last().map_or(0.0, |e| e.0);
-    let mut next = 0usize;
-    let mut playing = true;
-    let mut speed = 1.0;
-    // Recording time `anchor.1` was at wall instant `anchor.0`.
-    let mut anchor = (Instant::now(), 0.0f64);
-    let position = |anchor: (Instant, f64), playing: bool, speed: f64| {
-        if playing {
-            (anchor.1 + anchor.0.elapsed().as_secs_f64() * speed).min(duration_s)
-        } else {
-            anchor.1
-        }
-    };
+    let mut player = Player::new(name, events, window_s, tx);
     let mut status_tick = tokio::time::interval(Duration::from_millis(250));
     loop {
-        let pos = position(anchor, playing, speed);
-        let status = ReplayStatus {
-            name: name.clone(),
-            position_s: pos,
-            duration_s,
-            playing: playing && next < events.len(),
-            speed,
-        };
-        let due = events
-            .get(next)
-            .filter(|_| playing)
-            .map(|(t, _)| anchor.0 + Duration::from_secs_f64(((t - anchor.1) / speed).max(0.0)));
-        tokio::select! {
-            () = async {
-                match due {
-                    Some(d) => tokio::time::sleep_until(d).await,
-                    None => std::future::pending().await,
-                }
-            } => {
-                if let Some((_, e)) = events.get(next) {
-                    if tx.send(e.clone()).await.is_err() {
-                        return;
-                    }
-                    next += 1;
-                }
-            }
-            _ = status_tick.tick() => {
-                if tx.send(BusEvent::Replay(status)).await.is_err() {
-                    return;
-                }
-            }
+        let pos = player.position();
+        let due = player.due();
+        let sent = tokio::select! {
+            () = sleep_until(due) => player.send_next().await,
+            _ = status_tick.tick() => player.send_status(pos).await,
             cmd = cmds.recv() => {
                 let Some(cmd) = cmd else { return };
-                match cmd {
-                    ReplayCmd::Toggle => {
-                        anchor = (Instant::now(), pos);
-                        playing = !playing;
-                        if playing && next >= events.len() {
-                            // At the end: play again from the start.
-                            anchor = (Instant::now(), 0.0);
-                            next = replay_from(&events, 0.0, window_s, &tx).await;
-                        }
-                    }
-                    ReplayCmd::Speed(f) => {
-                        anchor = (Instant::now(), pos);
-                        speed = (speed * f).clamp(SPEEDS.0, SPEEDS.1);
-                    }
-                    ReplayCmd::Seek(ds) => {
-                        let to = (pos + ds).clamp(0.0, duration_s);
-                        anchor = (Instant::now(), to);
-                        next = replay_from(&events, to, window_s, &tx).await;
-                    }
+                player.command(cmd, pos).await;
+                player.send_status(player.position()).await
+            }
+        };
+        if sent.is_err() {
+            return;
+        }
+    }
+}
+
+/// Waits until `due`, or for ever without it.
+async fn sleep_until(due: Option<Instant>) {
+    match due {
+        Some(d) => tokio::time::sleep_until(d).await,
+        None => std::future::pending().await,
+    }
+}
+
+/// The player of a recording: its events, where it is and how fast it
+/// goes.
+struct Player {
+    name: String,
+    events: Vec<(f64, BusEvent)>,
+    /// How much history a seek sends at once, s.
+    window_s: f64,
+    tx: Sender<BusEvent>,
+    /// The time of the last event, s.
+    duration_s: f64,
+    /// The index of the next event to send.
+    next: usize,
+    playing: bool,
+    speed: f64,
+    /// Recording time `anchor.1` was at wall instant `anchor.0`.
+    anchor: (Instant, f64),
+}
+
+impl Player {
+    fn new(
+        name: String,
+        events: Vec<(f64, BusEvent)>,
+        window_s: f64,
+        tx: Sender<BusEvent>,
+    ) -> Self {
+        Self {
+            name,
+            duration_s: events.last().map_or(0.0, |e| e.0),
+            events,
+            window_s,
+            tx,
+            next: 0,
+            playing: true,
+            speed: 1.0,
+            anchor: (Instant::now(), 0.0),
+        }
+    }
+
+    /// The position in the recording now, s.
+    fn position(&self) -> f64 {
+        if self.playing {
+            (self.anchor.1 + self.anchor.0.elapsed().as_secs_f64() * self.speed)
+                .min(self.duration_s)
+        } else {
+            self.anchor.1
+        }
+    }
+
+    /// When the next event is due, unless paused or at the end.
+    fn due(&self) -> Option<Instant> {
+        let (anchor, speed) = (self.anchor, self.speed);
+        self.events
+            .get(self.next)
+            .filter(|_| self.playing)
+            .map(|(t, _)| anchor.0 + Duration::from_secs_f64(((t - anchor.1) / speed).max(0.0)))
+    }
+
+    /// Sends the next event.
+    async fn send_next(&mut self) -> Result<(), SendError<BusEvent>> {
+        if let Some((_, e)) = self.events.get(self.next) {
+            self.tx.send(e.clone()).await?;
+            self.next += 1;
+        }
+        Ok(())
+    }
+
+    /// Sends where the player is, at `position_s`.
+    async fn send_status(&self, position_s: f64) -> Result<(), SendError<BusEvent>> {
+        let status = ReplayStatus {
+            name: self.name.clone(),
+            position_s,
+            duration_s: self.duration_s,
+            playing: self.playing && self.next < self.events.len(),
+            speed: self.speed,
+        };
+        self.tx.send(BusEvent::Replay(status)).await
+    }
+
+    /// Does what the user asked, the player being at `pos` s.
+    async fn command(&mut self, cmd: ReplayCmd, pos: f64) {
+        match cmd {
+            ReplayCmd::Toggle => {
+                self.anchor = (Instant::now(), pos);
+                self.playing = !self.playing;
+                if self.playing && self.next >= self.events.len() {
+                    // At the end: play again from the start.
+                    self.anchor = (Instant::now(), 0.0);
+                    self.next = replay_from(&self.events, 0.0, self.window_s, &self.tx).await;
                 }
-                let status = ReplayStatus {
-                    name: name.clone(),
-                    position_s: position(anchor, playing, speed),
-                    duration_s,
-                    playing: playing && next < events.len(),
-                    speed,
-                };
-                if tx.send(BusEvent::Replay(status)).await.is_err() {
-                    return;
-                }
+            }
+            ReplayCmd::Speed(f) => {
+                self.anchor = (Instant::now(), pos);
+                self.speed = (self.speed * f).clamp(SPEEDS.0, SPEEDS.1);
+            }
+            ReplayCmd::Seek(ds) => {
+                let to = (pos + ds).clamp(0.0, self.duration_s);
+                self.anchor = (Instant::now(), to);
+                self.next = replay_from(&self.events, to, self.window_s, &self.tx).await;
             }
         }
     }

@@ -5,8 +5,9 @@ use nalgebra::Complex;
 use serde::{Deserialize, Serialize};
 
 use crate::analysis::{
-    BodePoint, Margins, Peak, Result, StepInfo, TimeGrid, TransferFunction, bode, delay_margin_s,
-    impulse_peak, log_space, margins, margins_with_delay, step_metrics, step_response,
+    BodePoint, DelayedStability, MAX_DELAY_S, Margins, Peak, Result, StepInfo, TimeGrid,
+    TransferFunction, bode, delay_margin_s, delayed_stability, impulse_peak, log_space, margins,
+    step_metrics, step_response,
 };
 use crate::blocks::{Gear, MotorGimbal, Pidf, ServoAmplifier};
 use crate::params::{Axis, Gains, InvalidValue, PlantParams};
@@ -71,6 +72,11 @@ impl LoopModel {
     pub fn closed_loop(&self) -> Result<TransferFunction> {
         self.open_loop().unity_feedback()
     }
+
+    /// Stability and margins of the loop with its delay.
+    pub fn delayed_stability(&self) -> Result<DelayedStability> {
+        delayed_stability(&self.open_loop(), self.delay_s)
+    }
 }
 
 /// What the analysis of a loop finds.
@@ -90,7 +96,7 @@ pub struct LoopAnalysis {
 }
 
 /// Analyses any unity-feedback loop (ignoring its delay; see
-/// [`margins_with_delay`] for that).
+/// [`LoopModel::delayed_stability`] for that).
 pub fn analyze_loop(l: &LoopModel) -> Result<LoopAnalysis> {
     let open = l.open_loop();
     let closed = open.unity_feedback()?;
@@ -132,28 +138,38 @@ pub struct Analysis {
     pub gains: Gains,
     /// The open-loop plant.
     pub plant: PlantAnalysis,
-    /// The closed loop, unity feedback on theta.
+    /// The closed loop, unity feedback on theta, without the delay.
     pub closed_loop: LoopAnalysis,
-    /// The measurement delay assumed for `margins_with_delay`, ms.
+    /// The measurement delay assumed for `closed_loop_with_delay`, ms.
     pub delay_ms: f64,
-    /// Margins of the loop with that delay.
+    /// Headline margins of the loop with that delay (the same values as
+    /// `closed_loop_with_delay.margins`).
     pub margins_with_delay: Margins,
+    /// Stability, margins and every crossing of the loop with the delay.
+    pub closed_loop_with_delay: DelayedStability,
 }
+
+/// The longest measurement delay analysed, ms ([`MAX_DELAY_S`]).
+pub const MAX_DELAY_MS: f64 = MAX_DELAY_S * 1e3;
 
 fn check_delay(delay_ms: f64) -> std::result::Result<(), InvalidValue> {
-    if delay_ms.is_finite() && delay_ms >= 0.0 {
-        Ok(())
+    let reason = if !delay_ms.is_finite() || delay_ms < 0.0 {
+        "must be a finite number, not negative"
+    } else if delay_ms > MAX_DELAY_MS {
+        "must be at most 1000 ms (1 s)"
     } else {
-        Err(InvalidValue {
-            key: "delay_ms".into(),
-            value: delay_ms,
-            reason: "must be a finite number, not negative",
-        })
-    }
+        return Ok(());
+    };
+    Err(InvalidValue {
+        key: "delay_ms".into(),
+        value: delay_ms,
+        reason,
+    })
 }
 
-/// The complete analysis of one axis: plant, closed loop, and margins with
-/// a measurement delay of `delay_ms`.
+/// The complete analysis of one axis: plant, closed loop, and stability and
+/// margins with a measurement delay of `delay_ms` (at most
+/// [`MAX_DELAY_MS`]).
 pub fn analyze(axis: Axis, plant: &PlantParams, gains: &Gains, delay_ms: f64) -> Result<Analysis> {
     plant.validate()?;
     gains.validate()?;
@@ -161,6 +177,7 @@ pub fn analyze(axis: Axis, plant: &PlantParams, gains: &Gains, delay_ms: f64) ->
     let velocity = velocity_plant(plant);
     let position = position_plant(plant);
     let l = LoopModel::paper(plant, gains).with_delay(delay_ms * 1e-3);
+    let with_delay = l.delayed_stability()?;
     Ok(Analysis {
         axis,
         gains: *gains,
@@ -171,12 +188,14 @@ pub fn analyze(axis: Axis, plant: &PlantParams, gains: &Gains, delay_ms: f64) ->
         },
         closed_loop: analyze_loop(&l)?,
         delay_ms,
-        margins_with_delay: margins_with_delay(&l.open_loop(), l.delay_s)?,
+        margins_with_delay: with_delay.margins,
+        closed_loop_with_delay: with_delay,
     })
 }
 
-/// Margins of one axis's loop without and with a delay of `delay_ms`: the
-/// fast path for live gain editing.
+/// Margins of one axis's loop without and with a delay of `delay_ms` (the
+/// latter as [`DelayedStability::margins`] defines them): the fast path for
+/// live gain editing.
 pub fn loop_margins(
     plant: &PlantParams,
     gains: &Gains,
@@ -187,11 +206,7 @@ pub fn loop_margins(
     check_delay(delay_ms)?;
     let open = LoopModel::paper(plant, gains).open_loop();
     let without = margins(&open)?;
-    let with = if delay_ms == 0.0 {
-        without
-    } else {
-        margins_with_delay(&open, delay_ms * 1e-3)?
-    };
+    let with = delayed_stability(&open, delay_ms * 1e-3)?.margins;
     Ok((without, with))
 }
 
@@ -202,12 +217,15 @@ pub fn loop_margins(
 pub struct Preview {
     /// The gains previewed.
     pub gains: Gains,
-    /// Whether the closed loop is stable.
+    /// Whether the closed loop is stable (without the delay).
     pub stable: bool,
     /// Margins of the loop without delay.
     pub margins: Margins,
-    /// Margins with the sensor delay.
+    /// Headline margins with the sensor delay (the same values as
+    /// `closed_loop_with_delay.margins`).
     pub margins_with_delay: Margins,
+    /// Stability, margins and every crossing with the sensor delay.
+    pub closed_loop_with_delay: DelayedStability,
     /// The delay assumed, ms.
     pub delay_ms: f64,
     /// Closed-loop step metrics (`None` when unstable).
@@ -238,11 +256,7 @@ pub fn preview(
     let poles = closed.poles()?;
     let stable = poles.iter().all(|p| p.re < 0.0);
     let margins = margins(&open)?;
-    let margins_with_delay = if delay_ms == 0.0 {
-        margins
-    } else {
-        margins_with_delay(&open, delay_ms * 1e-3)?
-    };
+    let with_delay = delayed_stability(&open, delay_ms * 1e-3)?;
     let (step, step_curve) = if stable {
         let info = step_metrics(&closed)?;
         // Twice the settling time (or 0.5 s) shows the whole transient.
@@ -261,7 +275,8 @@ pub fn preview(
         gains: *gains,
         stable,
         margins,
-        margins_with_delay,
+        margins_with_delay: with_delay.margins,
+        closed_loop_with_delay: with_delay,
         delay_ms,
         step,
         step_curve,
@@ -282,6 +297,8 @@ mod tests {
         assert!(pv.stable);
         assert_eq!(pv.margins, full.closed_loop.margins);
         assert_eq!(pv.margins_with_delay, full.margins_with_delay);
+        assert_eq!(pv.closed_loop_with_delay, full.closed_loop_with_delay);
+        assert_eq!(full.margins_with_delay, full.closed_loop_with_delay.margins);
         assert_eq!(pv.step, full.closed_loop.step);
         // The curve settles on 1 (unity feedback with an integrator).
         let last = pv.step_curve.last().expect("curve").1;
@@ -318,5 +335,61 @@ mod tests {
         assert!(!pv.stable);
         assert!(pv.step.is_none() && pv.step_curve.is_empty());
         assert_eq!(pv.bode.len(), 50);
+    }
+
+    #[test]
+    fn webcam_delay_is_reported_unstable_beside_the_stable_delay_free_loop() {
+        let (p, g) = (PlantParams::PAPER, Gains::PAPER_TUNED);
+        let a = analyze(Axis::Yaw, &p, &g, 50.45).expect("analysis");
+        assert!(a.closed_loop.stable);
+        let d = &a.closed_loop_with_delay;
+        assert!(!d.stable);
+        assert_eq!(d.unstable_poles, 2);
+        assert_eq!(a.margins_with_delay, d.margins);
+        // Delay margin 11.386 ms (python-control's PM 60.36 deg at 14.73 Hz).
+        let left = d.delay_left_ms.expect("left");
+        assert!((left - (11.386 - 50.45)).abs() < 0.01, "{left}");
+        assert!(d.margins.gain_margin_db.expect("gm") < 0.0);
+        assert!(d.margins.phase_margin_deg.expect("pm") < -180.0);
+    }
+
+    #[test]
+    fn delayed_stability_json_has_the_documented_shape() {
+        let (p, g) = (PlantParams::PAPER, Gains::PAPER_TUNED);
+        let a = analyze(Axis::Pitch, &p, &g, 50.45).expect("analysis");
+        let v = serde_json::to_value(&a).expect("json");
+        let d = &v["closed_loop_with_delay"];
+        assert_eq!(d["stable"], false);
+        assert_eq!(d["unstable_poles"], 2);
+        assert_eq!(d["delay_ms"], 50.45);
+        assert!(d["delay_left_ms"].is_f64());
+        for key in [
+            "gain_margin_db",
+            "phase_crossover_hz",
+            "phase_margin_deg",
+            "gain_crossover_hz",
+        ] {
+            assert!(d["margins"][key].is_f64(), "{key}");
+        }
+        assert_eq!(d["margins"], v["margins_with_delay"]);
+        let gain = d["all"]["gain"].as_array().expect("gain");
+        assert!(gain.len() > 2);
+        assert!(gain.iter().all(|x| x["hz"].is_f64() && x["db"].is_f64()));
+        let phase = d["all"]["phase"].as_array().expect("phase");
+        assert!(phase.iter().all(|x| x["hz"].is_f64() && x["deg"].is_f64()));
+        // What the bus carries reads back the same.
+        let back: Analysis = serde_json::from_value(v).expect("read back");
+        assert_eq!(back, a);
+    }
+
+    #[test]
+    fn delays_above_the_bound_are_refused() {
+        let (p, g) = (PlantParams::PAPER, Gains::PAPER_TUNED);
+        for delay_ms in [1e12, MAX_DELAY_MS * 1.001, f64::NAN, -1.0] {
+            assert!(analyze(Axis::Yaw, &p, &g, delay_ms).is_err(), "{delay_ms}");
+            assert!(preview(&p, &g, delay_ms, 20).is_err(), "{delay_ms}");
+            assert!(loop_margins(&p, &g, delay_ms).is_err(), "{delay_ms}");
+        }
+        assert!(loop_margins(&p, &g, MAX_DELAY_MS).is_ok());
     }
 }

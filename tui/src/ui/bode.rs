@@ -5,6 +5,7 @@ use ratatui::buffer::Buffer;
 use ratatui::layout::{Constraint, Layout, Rect};
 use ratatui::text::{Line, Span};
 use ratatui::widgets::Widget;
+use twin::Preview;
 
 use super::Theme;
 use super::margins::{gm, pm};
@@ -16,6 +17,9 @@ pub struct BodePanel<'a>(pub &'a App);
 
 const F_LO: f64 = 0.1;
 const F_HI: f64 = 1000.0;
+
+/// Width of the y labels left of the plots, cells.
+const LABEL_W: u16 = 6;
 
 /// Decade labels under a log axis of `width` cells.
 fn decade_ticks(width: u16) -> String {
@@ -53,130 +57,18 @@ impl Widget for &BodePanel<'_> {
         let Some(Ok(p)) = &app.previews[axis as usize] else {
             return;
         };
-        let [legend, mag_area, phase_area, ticks] = Layout::vertical([
+        let [legend_area, mag_area, phase_area, ticks] = Layout::vertical([
             Constraint::Length(1),
             Constraint::Fill(1),
             Constraint::Fill(1),
             Constraint::Length(1),
         ])
         .areas(inner);
-        let mut spans = vec![Span::raw(format!(
-            "GM {}  PM {}",
-            gm(&p.margins),
-            pm(&p.margins, t)
-        ))];
-        if p.delay_ms > 0.0 {
-            spans.push(Span::styled(
-                format!(
-                    "  with {:.1} ms: PM {}",
-                    p.delay_ms,
-                    pm(&p.margins_with_delay, t)
-                ),
-                t.dim(),
-            ));
-        }
-        Line::from(spans).render(legend, buf);
-        let mag: Vec<(f64, f64)> = p.bode.iter().map(|b| (b.freq_hz, b.magnitude_db)).collect();
-        let phase: Vec<(f64, f64)> = p.bode.iter().map(|b| (b.freq_hz, b.phase_deg)).collect();
-        let phase_d: Vec<(f64, f64)> = p
-            .bode_with_delay
-            .iter()
-            .map(|b| (b.freq_hz, b.phase_deg))
-            .collect();
-        let range = |pts: &[(f64, f64)], must: f64| {
-            let lo = pts.iter().map(|q| q.1).fold(must, f64::min);
-            let hi = pts.iter().map(|q| q.1).fold(must, f64::max);
-            let pad = 0.05 * (hi - lo).max(1.0);
-            (lo - pad, hi + pad)
-        };
-        let mut rules = Vec::new();
-        if let Some(f) = p.margins.gain_crossover_hz {
-            rules.push(Rule {
-                vertical: true,
-                at: f,
-                style: t.good(),
-            });
-        }
-        if let Some(f) = p.margins.phase_crossover_hz {
-            rules.push(Rule {
-                vertical: true,
-                at: f,
-                style: t.bad(),
-            });
-        }
-        let label_w = 6;
-        let split = |r: Rect| {
-            Layout::horizontal([Constraint::Length(label_w), Constraint::Min(0)]).areas::<2>(r)
-        };
-        let (mag_y, [mag_lab, mag_plot]) = (range(&mag, 0.0), split(mag_area));
-        let mut mag_rules = rules.clone();
-        mag_rules.push(Rule {
-            vertical: false,
-            at: 0.0,
-            style: t.dim(),
-        });
-        let plot = Plot {
-            series: vec![Series {
-                points: &mag,
-                style: t.yaw(),
-                ascii: '*',
-            }],
-            rules: mag_rules,
-            x: (F_LO, F_HI),
-            y: mag_y,
-            log_x: true,
-            ascii: t.ascii,
-        };
-        (&plot).render(mag_plot, buf);
-        buf.set_string(mag_lab.x, mag_lab.y, format!("{:.0}dB", mag_y.1), t.dim());
-        buf.set_string(
-            mag_lab.x,
-            mag_lab.y + mag_lab.height.saturating_sub(1),
-            format!("{:.0}", mag_y.0),
-            t.dim(),
-        );
-
-        let (ph_y, [ph_lab, ph_plot]) = (range(&phase, -180.0), split(phase_area));
-        let ph_y = (ph_y.0.min(range(&phase_d, -180.0).0.max(-720.0)), ph_y.1);
-        let mut ph_rules = rules;
-        ph_rules.push(Rule {
-            vertical: false,
-            at: -180.0,
-            style: t.dim(),
-        });
-        let plot = Plot {
-            series: vec![
-                Series {
-                    points: &phase_d,
-                    style: t.dim(),
-                    ascii: '.',
-                },
-                Series {
-                    points: &phase,
-                    style: t.pitch(),
-                    ascii: '*',
-                },
-            ],
-            rules: ph_rules,
-            x: (F_LO, F_HI),
-            y: ph_y,
-            log_x: true,
-            ascii: t.ascii,
-        };
-        (&plot).render(ph_plot, buf);
-        buf.set_string(
-            ph_lab.x,
-            ph_lab.y,
-            format!("{:.0}{}", ph_y.1, t.deg()),
-            t.dim(),
-        );
-        buf.set_string(
-            ph_lab.x,
-            ph_lab.y + ph_lab.height.saturating_sub(1),
-            format!("{:.0}", ph_y.0),
-            t.dim(),
-        );
-        let ticks_plot = split(ticks)[1];
+        legend(p, t).render(legend_area, buf);
+        let rules = crossovers(p, t);
+        magnitude(p, rules.clone(), t, mag_area, buf);
+        phase(p, rules, t, phase_area, buf);
+        let [_, ticks_plot] = split(ticks);
         buf.set_string(
             ticks_plot.x,
             ticks_plot.y,
@@ -184,4 +76,144 @@ impl Widget for &BodePanel<'_> {
             t.dim(),
         );
     }
+}
+
+/// The margins above the plots, and the phase margin with the delay.
+fn legend(p: &Preview, t: Theme) -> Line<'static> {
+    let mut spans = vec![Span::raw(format!(
+        "GM {}  PM {}",
+        gm(&p.margins),
+        pm(&p.margins, t)
+    ))];
+    if p.delay_ms > 0.0 {
+        spans.push(Span::styled(
+            format!(
+                "  with {:.1} ms: PM {}",
+                p.delay_ms,
+                pm(&p.margins_with_delay, t)
+            ),
+            t.dim(),
+        ));
+    }
+    Line::from(spans)
+}
+
+/// Vertical lines at the gain and phase crossovers, on both plots.
+fn crossovers(p: &Preview, t: Theme) -> Vec<Rule> {
+    let mut rules = Vec::new();
+    if let Some(f) = p.margins.gain_crossover_hz {
+        rules.push(Rule {
+            vertical: true,
+            at: f,
+            style: t.good(),
+        });
+    }
+    if let Some(f) = p.margins.phase_crossover_hz {
+        rules.push(Rule {
+            vertical: true,
+            at: f,
+            style: t.bad(),
+        });
+    }
+    rules
+}
+
+/// The magnitude plot, dB, with its 0 dB line.
+fn magnitude(p: &Preview, mut rules: Vec<Rule>, t: Theme, area: Rect, buf: &mut Buffer) {
+    let mag: Vec<(f64, f64)> = p.bode.iter().map(|b| (b.freq_hz, b.magnitude_db)).collect();
+    let (y, [labels, plot_area]) = (y_range(&mag, 0.0), split(area));
+    rules.push(Rule {
+        vertical: false,
+        at: 0.0,
+        style: t.dim(),
+    });
+    let plot = Plot {
+        series: vec![Series {
+            points: &mag,
+            style: t.yaw(),
+            ascii: '*',
+        }],
+        rules,
+        x: (F_LO, F_HI),
+        y,
+        log_x: true,
+        ascii: t.ascii,
+    };
+    (&plot).render(plot_area, buf);
+    y_labels(
+        labels,
+        &format!("{:.0}dB", y.1),
+        &format!("{:.0}", y.0),
+        t,
+        buf,
+    );
+}
+
+/// The phase plot, degrees, without and with the delay, with its -180°
+/// line.
+fn phase(p: &Preview, mut rules: Vec<Rule>, t: Theme, area: Rect, buf: &mut Buffer) {
+    let phase: Vec<(f64, f64)> = p.bode.iter().map(|b| (b.freq_hz, b.phase_deg)).collect();
+    let phase_d: Vec<(f64, f64)> = p
+        .bode_with_delay
+        .iter()
+        .map(|b| (b.freq_hz, b.phase_deg))
+        .collect();
+    let (y, [labels, plot_area]) = (y_range(&phase, -180.0), split(area));
+    let y = (y.0.min(y_range(&phase_d, -180.0).0.max(-720.0)), y.1);
+    rules.push(Rule {
+        vertical: false,
+        at: -180.0,
+        style: t.dim(),
+    });
+    let plot = Plot {
+        series: vec![
+            Series {
+                points: &phase_d,
+                style: t.dim(),
+                ascii: '.',
+            },
+            Series {
+                points: &phase,
+                style: t.pitch(),
+                ascii: '*',
+            },
+        ],
+        rules,
+        x: (F_LO, F_HI),
+        y,
+        log_x: true,
+        ascii: t.ascii,
+    };
+    (&plot).render(plot_area, buf);
+    y_labels(
+        labels,
+        &format!("{:.0}{}", y.1, t.deg()),
+        &format!("{:.0}", y.0),
+        t,
+        buf,
+    );
+}
+
+/// The y range of `pts` that also holds `must`, with a margin.
+fn y_range(pts: &[(f64, f64)], must: f64) -> (f64, f64) {
+    let lo = pts.iter().map(|q| q.1).fold(must, f64::min);
+    let hi = pts.iter().map(|q| q.1).fold(must, f64::max);
+    let pad = 0.05 * (hi - lo).max(1.0);
+    (lo - pad, hi + pad)
+}
+
+/// A row split into the y labels' column and the plot.
+fn split(r: Rect) -> [Rect; 2] {
+    Layout::horizontal([Constraint::Length(LABEL_W), Constraint::Min(0)]).areas(r)
+}
+
+/// The top and bottom of a plot's y range, in its labels' column.
+fn y_labels(area: Rect, top: &str, bottom: &str, t: Theme, buf: &mut Buffer) {
+    buf.set_string(area.x, area.y, top, t.dim());
+    buf.set_string(
+        area.x,
+        area.y + area.height.saturating_sub(1),
+        bottom,
+        t.dim(),
+    );
 }

@@ -5,10 +5,11 @@ use ratatui::buffer::Buffer;
 use ratatui::layout::Rect;
 use ratatui::text::{Line, Span};
 use ratatui::widgets::{Paragraph, Widget};
+use twin::{Gains, Preview};
 
 use super::{Theme, gain, num};
 use crate::app::App;
-use crate::editor::{Field, Note};
+use crate::editor::{Editor, Field, Note};
 
 /// The editor panel.
 pub struct EditorPanel<'a>(pub &'a App);
@@ -22,56 +23,9 @@ impl Widget for &EditorPanel<'_> {
         let live = app.live_gains(axis);
         let pending = e.pending(axis, live);
         let title = format!("gains: {axis}  (a: axis)");
-        let mut lines = vec![Line::from(Span::styled(
-            format!("  {:<4}{:>10}  {:>10}", "", "live", "edit"),
-            t.dim(),
-        ))];
-        for f in Field::ALL {
-            let selected = f == e.field;
-            let edit = match (&e.input, pending) {
-                (Some(text), _) if selected => format!("{text}_"),
-                (_, Some(p)) if Field::get(f, &p) != Field::get(f, &live) => gain(f.get(&p)),
-                _ => String::new(),
-            };
-            let marker = if selected { "> " } else { "  " };
-            let row = Line::from(vec![
-                Span::raw(marker),
-                Span::styled(
-                    format!("{:<4}", f.label()),
-                    if selected { t.selected() } else { t.dim() },
-                ),
-                Span::raw(format!("{:>10}  ", gain(f.get(&live)))),
-                Span::styled(format!("{edit:>10}"), t.pending()),
-            ]);
-            lines.push(row);
-        }
+        let mut lines = gain_rows(e, live, pending, t);
         match (&app.previews[axis as usize], pending.is_some()) {
-            (Some(Ok(p)), true) => {
-                let stable = if p.stable { "" } else { "UNSTABLE " };
-                lines.push(Line::from(vec![
-                    Span::styled("edit ", t.pending()),
-                    Span::styled(stable, t.bad()),
-                    Span::raw(format!(
-                        "PM {}  GM {}",
-                        num(p.margins.phase_margin_deg, 1, t.deg()),
-                        num(p.margins.gain_margin_db, 2, "dB")
-                    )),
-                ]));
-                let step = p.step.as_ref();
-                let delayed = if p.delay_ms > 0.0 {
-                    format!(
-                        "  PMd {}",
-                        num(p.margins_with_delay.phase_margin_deg, 1, t.deg())
-                    )
-                } else {
-                    String::new()
-                };
-                lines.push(Line::from(format!(
-                    "     rise {}  OS {}{delayed}",
-                    num(step.and_then(|s| s.rise_time_s).map(|s| s * 1e3), 1, "ms"),
-                    num(step.map(|s| s.overshoot_pct), 1, "%"),
-                )));
-            }
+            (Some(Ok(p)), true) => lines.extend(prediction(p, t)),
             (Some(Err(why)), true) => {
                 lines.push(Line::from(Span::styled(
                     format!("edit: cannot analyse: {why}"),
@@ -96,4 +50,62 @@ impl Widget for &EditorPanel<'_> {
             .block(t.block(&title))
             .render(area, buf);
     }
+}
+
+/// A header and one row per gain: live, and edited where it differs (or
+/// what is being typed).
+fn gain_rows(e: &Editor, live: Gains, pending: Option<Gains>, t: Theme) -> Vec<Line<'static>> {
+    let mut lines = vec![Line::from(Span::styled(
+        format!("  {:<4}{:>10}  {:>10}", "", "live", "edit"),
+        t.dim(),
+    ))];
+    for f in Field::ALL {
+        let selected = f == e.field;
+        let edit = match (&e.input, pending) {
+            (Some(text), _) if selected => format!("{text}_"),
+            (_, Some(p)) if Field::get(f, &p) != Field::get(f, &live) => gain(f.get(&p)),
+            _ => String::new(),
+        };
+        let marker = if selected { "> " } else { "  " };
+        let row = Line::from(vec![
+            Span::raw(marker),
+            Span::styled(
+                format!("{:<4}", f.label()),
+                if selected { t.selected() } else { t.dim() },
+            ),
+            Span::raw(format!("{:>10}  ", gain(f.get(&live)))),
+            Span::styled(format!("{edit:>10}"), t.pending()),
+        ]);
+        lines.push(row);
+    }
+    lines
+}
+
+/// The predicted loop of the edited gains: margins, rise and overshoot.
+fn prediction(p: &Preview, t: Theme) -> [Line<'static>; 2] {
+    let stable = if p.stable { "" } else { "UNSTABLE " };
+    let margins = Line::from(vec![
+        Span::styled("edit ", t.pending()),
+        Span::styled(stable, t.bad()),
+        Span::raw(format!(
+            "PM {}  GM {}",
+            num(p.margins.phase_margin_deg, 1, t.deg()),
+            num(p.margins.gain_margin_db, 2, "dB")
+        )),
+    ]);
+    let step = p.step.as_ref();
+    let delayed = if p.delay_ms > 0.0 {
+        format!(
+            "  PMd {}",
+            num(p.margins_with_delay.phase_margin_deg, 1, t.deg())
+        )
+    } else {
+        String::new()
+    };
+    let response = Line::from(format!(
+        "     rise {}  OS {}{delayed}",
+        num(step.and_then(|s| s.rise_time_s).map(|s| s * 1e3), 1, "ms"),
+        num(step.map(|s| s.overshoot_pct), 1, "%"),
+    ));
+    [margins, response]
 }

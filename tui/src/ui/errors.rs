@@ -8,6 +8,7 @@ use ratatui::widgets::Widget;
 use super::plot::{Plot, Rule, Series};
 use super::{Theme, num};
 use crate::app::App;
+use crate::history::ErrorSample;
 
 /// The error panel.
 pub struct ErrorPanel<'a>(pub &'a App);
@@ -30,42 +31,12 @@ impl Widget for &ErrorPanel<'_> {
         if inner.height < 3 || inner.width < 12 {
             return;
         }
-        let [legend, body] =
+        let [legend_area, body] =
             Layout::vertical([Constraint::Length(1), Constraint::Min(0)]).areas(inner);
-        let now = app.state.as_ref();
-        let digits = if app.in_px { 2 } else { 4 };
-        let mut legend_spans = vec![
-            Span::styled("x (yaw) ", t.yaw()),
-            Span::raw(num(
-                now.and_then(|s| s.yaw.error_cm).map(|e| e * scale),
-                digits,
-                "",
-            )),
-            Span::raw("   "),
-            Span::styled("y (pitch) ", t.pitch()),
-            Span::raw(num(
-                now.and_then(|s| s.pitch.error_cm).map(|e| e * scale),
-                digits,
-                "",
-            )),
-        ];
-        if app.history.real().next().is_some() {
-            legend_spans.push(Span::styled("   real: dim", t.dim()));
-        }
-        Line::from(legend_spans).render(legend, buf);
+        legend(app, t, scale).render(legend_area, buf);
 
-        let series: [Vec<(f64, f64)>; 2] = [0, 1].map(|i| {
-            app.history
-                .errors()
-                .filter_map(|e| Some((e.t_s, e.error_cm[i]? * scale)))
-                .collect()
-        });
-        let real: [Vec<(f64, f64)>; 2] = [0, 1].map(|i| {
-            app.history
-                .real()
-                .filter_map(|e| Some((e.t_s, e.error_cm[i]? * scale)))
-                .collect()
-        });
+        let series = [0, 1].map(|i| trace(app.history.errors(), i, scale));
+        let real = [0, 1].map(|i| trace(app.history.real(), i, scale));
         let peak = series
             .iter()
             .chain(real.iter())
@@ -75,20 +46,7 @@ impl Widget for &ErrorPanel<'_> {
         let floor = if app.in_px { 1.0 } else { 0.05 };
         let y_max = (peak * 1.1).max(floor);
         let t1 = app.history.latest_t_s().unwrap_or(window);
-        let labels = [
-            format!("{y_max:+.3}"),
-            "0".to_owned(),
-            format!("{:+.3}", -y_max),
-        ];
-        let label_w = labels.iter().map(String::len).max().unwrap_or(1) as u16 + 1;
-        let [axis, plot_area] =
-            Layout::horizontal([Constraint::Length(label_w), Constraint::Min(0)]).areas(body);
-        if body.height >= 3 {
-            let mid = axis.y + axis.height / 2;
-            buf.set_string(axis.x, axis.y, &labels[0], t.dim());
-            buf.set_string(axis.x, mid, &labels[1], t.dim());
-            buf.set_string(axis.x, axis.y + axis.height - 1, &labels[2], t.dim());
-        }
+        let plot_area = y_axis(y_max, body, t, buf);
         let plot = Plot {
             series: vec![
                 Series {
@@ -124,4 +82,61 @@ impl Widget for &ErrorPanel<'_> {
         };
         (&plot).render(plot_area, buf);
     }
+}
+
+/// The newest error of each axis, and a note when the real gimbal's is
+/// drawn too.
+fn legend(app: &App, t: Theme, scale: f64) -> Line<'static> {
+    let now = app.state.as_ref();
+    let digits = if app.in_px { 2 } else { 4 };
+    let mut spans = vec![
+        Span::styled("x (yaw) ", t.yaw()),
+        Span::raw(num(
+            now.and_then(|s| s.yaw.error_cm).map(|e| e * scale),
+            digits,
+            "",
+        )),
+        Span::raw("   "),
+        Span::styled("y (pitch) ", t.pitch()),
+        Span::raw(num(
+            now.and_then(|s| s.pitch.error_cm).map(|e| e * scale),
+            digits,
+            "",
+        )),
+    ];
+    if app.history.real().next().is_some() {
+        spans.push(Span::styled("   real: dim", t.dim()));
+    }
+    Line::from(spans)
+}
+
+/// The error of axis `i` (0 yaw, 1 pitch) over time, times `scale`.
+fn trace<'a>(
+    samples: impl Iterator<Item = &'a ErrorSample>,
+    i: usize,
+    scale: f64,
+) -> Vec<(f64, f64)> {
+    samples
+        .filter_map(|e| Some((e.t_s, e.error_cm[i]? * scale)))
+        .collect()
+}
+
+/// Labels `+y_max`, 0 and `-y_max` left of the plot; returns the plot's
+/// area.
+fn y_axis(y_max: f64, body: Rect, t: Theme, buf: &mut Buffer) -> Rect {
+    let labels = [
+        format!("{y_max:+.3}"),
+        "0".to_owned(),
+        format!("{:+.3}", -y_max),
+    ];
+    let label_w = labels.iter().map(String::len).max().unwrap_or(1) as u16 + 1;
+    let [axis, plot_area] =
+        Layout::horizontal([Constraint::Length(label_w), Constraint::Min(0)]).areas(body);
+    if body.height >= 3 {
+        let mid = axis.y + axis.height / 2;
+        buf.set_string(axis.x, axis.y, &labels[0], t.dim());
+        buf.set_string(axis.x, mid, &labels[1], t.dim());
+        buf.set_string(axis.x, axis.y + axis.height - 1, &labels[2], t.dim());
+    }
+    plot_area
 }

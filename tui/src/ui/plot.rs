@@ -78,6 +78,107 @@ impl Plot<'_> {
         let sy = ((v * (h - 1.0)).round() as u16).min(area.height * sub.1 - 1);
         Some((sx, sy))
     }
+
+    /// Draws `rule` across the whole plot.
+    fn draw_rule(&self, rule: &Rule, area: Rect, sub: (u16, u16), buf: &mut Buffer) {
+        let (ch, cells): (&str, Vec<(u16, u16)>) = if rule.vertical {
+            let Some((sx, _)) = self.map(area, sub, rule.at, self.y.0) else {
+                return;
+            };
+            let col = sx / sub.0;
+            (
+                if self.ascii { "|" } else { "│" },
+                (0..area.height).map(|r| (col, r)).collect(),
+            )
+        } else {
+            let xmid = if self.log_x {
+                self.x.0
+            } else {
+                0.5 * (self.x.0 + self.x.1)
+            };
+            let Some((_, sy)) = self.map(area, sub, xmid, rule.at) else {
+                return;
+            };
+            let row = sy / sub.1;
+            (
+                if self.ascii { "-" } else { "┈" },
+                (0..area.width).map(|c| (c, row)).collect(),
+            )
+        };
+        for (c, r) in cells {
+            buf[(area.x + c, area.y + r)]
+                .set_symbol(ch)
+                .set_style(rule.style);
+        }
+    }
+
+    /// The dots of `series`, per cell row by row: Braille bits, or 1 for a
+    /// cell hit in ASCII mode.
+    fn dots(&self, series: &Series, area: Rect, sub: (u16, u16)) -> Vec<u8> {
+        let mut dots = vec![0u8; usize::from(area.width) * usize::from(area.height)];
+        let mut plot = |sx: u16, sy: u16| {
+            let (c, r) = (sx / sub.0, sy / sub.1);
+            let i = usize::from(r) * usize::from(area.width) + usize::from(c);
+            dots[i] |= if self.ascii {
+                1
+            } else {
+                BRAILLE[usize::from(sx % 2)][usize::from(sy % 4)]
+            };
+        };
+        // Join consecutive points so that steep parts stay connected.
+        let mut prev: Option<(u16, u16)> = None;
+        for &(x, y) in series.points {
+            let Some(p) = self.map(area, sub, x, y) else {
+                prev = None;
+                continue;
+            };
+            match prev {
+                Some(q) => {
+                    let (dx, dy) = (
+                        i32::from(p.0) - i32::from(q.0),
+                        i32::from(p.1) - i32::from(q.1),
+                    );
+                    let n = dx.abs().max(dy.abs()).max(1);
+                    for k in 1..=n {
+                        let sx = i32::from(q.0) + dx * k / n;
+                        let sy = i32::from(q.1) + dy * k / n;
+                        plot(sx as u16, sy as u16);
+                    }
+                }
+                None => plot(p.0, p.1),
+            }
+            prev = Some(p);
+        }
+        dots
+    }
+
+    /// Sets the cells that `dots` hit in the style of `series`.
+    fn paint(&self, series: &Series, dots: &[u8], area: Rect, buf: &mut Buffer) {
+        for (i, &bits) in dots.iter().enumerate() {
+            if bits == 0 {
+                continue;
+            }
+            let c = (i % usize::from(area.width)) as u16;
+            let r = (i / usize::from(area.width)) as u16;
+            let cell = &mut buf[(area.x + c, area.y + r)];
+            if self.ascii {
+                cell.set_char(series.ascii);
+            } else {
+                // Merge with dots of earlier series in the same cell.
+                let old = cell.symbol().chars().next().map_or(0, |ch| {
+                    let v = u32::from(ch);
+                    if (0x2800..=0x28ff).contains(&v) {
+                        (v - 0x2800) as u8
+                    } else {
+                        0
+                    }
+                });
+                let ch = char::from_u32(0x2800 + u32::from(bits | old)).unwrap_or('⣿');
+                cell.set_char(ch);
+            }
+            cell.set_style(series.style);
+        }
+    }
 }
 
 impl Widget for &Plot<'_> {
@@ -87,95 +188,11 @@ impl Widget for &Plot<'_> {
         }
         let sub = if self.ascii { (1, 1) } else { (2, 4) };
         for rule in &self.rules {
-            let (ch, cells): (&str, Vec<(u16, u16)>) = if rule.vertical {
-                let Some((sx, _)) = self.map(area, sub, rule.at, self.y.0) else {
-                    continue;
-                };
-                let col = sx / sub.0;
-                (
-                    if self.ascii { "|" } else { "│" },
-                    (0..area.height).map(|r| (col, r)).collect(),
-                )
-            } else {
-                let xmid = if self.log_x {
-                    self.x.0
-                } else {
-                    0.5 * (self.x.0 + self.x.1)
-                };
-                let Some((_, sy)) = self.map(area, sub, xmid, rule.at) else {
-                    continue;
-                };
-                let row = sy / sub.1;
-                (
-                    if self.ascii { "-" } else { "┈" },
-                    (0..area.width).map(|c| (c, row)).collect(),
-                )
-            };
-            for (c, r) in cells {
-                buf[(area.x + c, area.y + r)]
-                    .set_symbol(ch)
-                    .set_style(rule.style);
-            }
+            self.draw_rule(rule, area, sub, buf);
         }
         for series in &self.series {
-            let mut dots = vec![0u8; usize::from(area.width) * usize::from(area.height)];
-            let mut plot = |sx: u16, sy: u16| {
-                let (c, r) = (sx / sub.0, sy / sub.1);
-                let i = usize::from(r) * usize::from(area.width) + usize::from(c);
-                dots[i] |= if self.ascii {
-                    1
-                } else {
-                    BRAILLE[usize::from(sx % 2)][usize::from(sy % 4)]
-                };
-            };
-            // Join consecutive points so that steep parts stay connected.
-            let mut prev: Option<(u16, u16)> = None;
-            for &(x, y) in series.points {
-                let Some(p) = self.map(area, sub, x, y) else {
-                    prev = None;
-                    continue;
-                };
-                match prev {
-                    Some(q) => {
-                        let (dx, dy) = (
-                            i32::from(p.0) - i32::from(q.0),
-                            i32::from(p.1) - i32::from(q.1),
-                        );
-                        let n = dx.abs().max(dy.abs()).max(1);
-                        for k in 1..=n {
-                            let sx = i32::from(q.0) + dx * k / n;
-                            let sy = i32::from(q.1) + dy * k / n;
-                            plot(sx as u16, sy as u16);
-                        }
-                    }
-                    None => plot(p.0, p.1),
-                }
-                prev = Some(p);
-            }
-            for (i, &bits) in dots.iter().enumerate() {
-                if bits == 0 {
-                    continue;
-                }
-                let c = (i % usize::from(area.width)) as u16;
-                let r = (i / usize::from(area.width)) as u16;
-                let cell = &mut buf[(area.x + c, area.y + r)];
-                if self.ascii {
-                    cell.set_char(series.ascii);
-                } else {
-                    // Merge with dots of earlier series in the same cell.
-                    let old = cell.symbol().chars().next().map_or(0, |ch| {
-                        let v = u32::from(ch);
-                        if (0x2800..=0x28ff).contains(&v) {
-                            (v - 0x2800) as u8
-                        } else {
-                            0
-                        }
-                    });
-                    let ch = char::from_u32(0x2800 + u32::from(bits | old)).unwrap_or('⣿');
-                    cell.set_char(ch);
-                }
-                cell.set_style(series.style);
-            }
+            let dots = self.dots(series, area, sub);
+            self.paint(series, &dots, area, buf);
         }
     }
 }

@@ -5,13 +5,13 @@
 //! `stability_margins` finds them: phase crossovers are the real roots of
 //! `Im L(jw) = 0` where `Re L(jw) <= 0`, gain crossovers the real roots of
 //! `|L(jw)| = 1`, and of several crossings the one with the smallest margin
-//! is reported. With a delay `e^{-sT}` the magnitude is unchanged, so the
-//! gain crossovers are the same; the phase crossovers of the transcendental
-//! loop are bracketed on a dense grid and refined by bisection.
+//! is reported ([`margins`]). With a delay `e^{-sT}` the margins are read
+//! on the continuously unwrapped phase instead, so that worse is lower
+//! ([`margins_with_delay`], and [`super::delayed_stability`] for the
+//! verdict and every crossing).
 
 use std::f64::consts::PI;
 
-use nalgebra::Complex;
 use serde::{Deserialize, Serialize};
 
 use super::Result;
@@ -23,12 +23,14 @@ use super::tf::TransferFunction;
 #[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize, schemars::JsonSchema)]
 pub struct Margins {
     /// Gain margin, dB: how much the loop gain may grow before the phase
-    /// crossover reaches -1 (negative when it already has).
+    /// crossover reaches -1 (negative when it already has). From
+    /// [`margins_with_delay`], read at the lowest-frequency crossing.
     pub gain_margin_db: Option<f64>,
     /// Frequency where the phase crosses -180 deg, Hz.
     pub phase_crossover_hz: Option<f64>,
     /// Phase margin, deg: distance of the phase from -180 deg at the gain
-    /// crossover, in [-180, 180).
+    /// crossover; in [-180, 180) from [`margins`], unwrapped (any value,
+    /// lower is worse) from [`margins_with_delay`].
     pub phase_margin_deg: Option<f64>,
     /// Frequency where the loop gain crosses 1 (0 dB), Hz.
     pub gain_crossover_hz: Option<f64>,
@@ -46,7 +48,8 @@ pub struct BodePoint {
 }
 
 /// The frequency response of `l * e^{-s delay_s}` at `freqs_hz`, with the
-/// phase unwrapped from the lowest frequency.
+/// phase unwrapped from the lowest frequency: L's own phase unwrapped point
+/// to point, less `w delay_s` (which may turn any amount between points).
 #[must_use]
 pub fn bode(l: &TransferFunction, delay_s: f64, freqs_hz: &[f64]) -> Vec<BodePoint> {
     let mut out = Vec::with_capacity(freqs_hz.len());
@@ -54,7 +57,7 @@ pub fn bode(l: &TransferFunction, delay_s: f64, freqs_hz: &[f64]) -> Vec<BodePoi
     for &f in freqs_hz {
         let w = 2.0 * PI * f;
         let g = l.freq_response(w);
-        let raw = g.arg() - w * delay_s;
+        let raw = g.arg();
         let phase = match prev {
             None => raw,
             Some(p) => raw - 2.0 * PI * ((raw - p) / (2.0 * PI)).round(),
@@ -63,7 +66,7 @@ pub fn bode(l: &TransferFunction, delay_s: f64, freqs_hz: &[f64]) -> Vec<BodePoi
         out.push(BodePoint {
             freq_hz: f,
             magnitude_db: 20.0 * g.norm().log10(),
-            phase_deg: phase.to_degrees(),
+            phase_deg: (phase - w * delay_s).to_degrees(),
         });
     }
     out
@@ -105,6 +108,18 @@ pub fn gain_crossovers(l: &TransferFunction) -> Result<Vec<f64>> {
     frequencies_from_squares(&test, false)
 }
 
+/// The frequencies (rad/s) where `|L(jw)| = gain`.
+pub(super) fn magnitude_crossings(l: &TransferFunction, gain: f64) -> Result<Vec<f64>> {
+    let (nr, ni) = l.num().split_imaginary_axis();
+    let (dr, di) = l.den().split_imaginary_axis();
+    let x = Poly::new(vec![0.0, 1.0]);
+    let test = nr
+        .mul(&nr)
+        .add(&x.mul(&ni.mul(&ni)))
+        .sub(&dr.mul(&dr).add(&x.mul(&di.mul(&di))).scale(gain * gain));
+    frequencies_from_squares(&test, false)
+}
+
 /// The phase crossover frequencies (rad/s) of `l`: where `L(jw)` is real
 /// and not positive (w = 0 included when `L(0)` is finite).
 pub fn phase_crossovers(l: &TransferFunction) -> Result<Vec<f64>> {
@@ -125,7 +140,7 @@ pub fn phase_crossovers(l: &TransferFunction) -> Result<Vec<f64>> {
 }
 
 /// Phase margin (deg, in [-180, 180)) of a loop whose phase is `arg_rad`.
-fn phase_margin_deg(arg_rad: f64) -> f64 {
+pub(super) fn phase_margin_deg(arg_rad: f64) -> f64 {
     arg_rad.to_degrees().rem_euclid(360.0) - 180.0
 }
 
@@ -175,19 +190,14 @@ pub fn margins(l: &TransferFunction) -> Result<Margins> {
     ))
 }
 
-/// Gain and phase margins of `l * e^{-s delay_s}`, a loop with a pure delay.
+/// Gain and phase margins of `l * e^{-s delay_s}`, a loop with a pure
+/// delay, defined so that worse is lower: the phase is unwrapped
+/// continuously from 0 Hz (the delay included), the gain margin is read at
+/// the lowest-frequency crossing of -180 deg (or -540, ...), the phase
+/// margin is the worst over the gain crossovers. See
+/// [`super::delayed_stability`].
 pub fn margins_with_delay(l: &TransferFunction, delay_s: f64) -> Result<Margins> {
-    if delay_s == 0.0 {
-        return margins(l);
-    }
-    let gain_w = gain_crossovers(l)?;
-    let phase_w = delayed_phase_crossovers(l, delay_s, &gain_w)?;
-    Ok(select(
-        &phase_w,
-        |w| l.freq_response(w).norm(),
-        &gain_w,
-        |w| phase_margin_deg(l.freq_response(w).arg() - w * delay_s),
-    ))
+    Ok(super::delayed_stability(l, delay_s)?.margins)
 }
 
 /// How long a pure delay the loop tolerates before it loses stability, s:
@@ -200,87 +210,6 @@ pub fn delay_margin_s(l: &TransferFunction) -> Result<Option<f64>> {
         .map(|w| (l.freq_response(w).arg() + PI).rem_euclid(2.0 * PI) / w)
         .min_by(f64::total_cmp))
 }
-
-/// Frequencies (rad/s) where `L(jw) e^{-jwT}` crosses the negative real axis.
-fn delayed_phase_crossovers(
-    l: &TransferFunction,
-    delay_s: f64,
-    gain_w: &[f64],
-) -> Result<Vec<f64>> {
-    let at = |w: f64| l.freq_response(w) * Complex::from_polar(1.0, -w * delay_s);
-    let mut out = Vec::new();
-    if l.den().coeff(0) != 0.0 && at(0.0).re <= 0.0 {
-        out.push(0.0);
-    }
-    // Frequency range: a decade either side of every corner and crossover,
-    // and far enough that the delay alone turns the phase several times.
-    let mut corners: Vec<f64> = l
-        .poles()?
-        .into_iter()
-        .chain(l.zeros()?)
-        .map(|p| p.norm())
-        .chain(gain_w.iter().copied())
-        .filter(|w| *w > 0.0 && w.is_finite())
-        .collect();
-    corners.push(1.0 / delay_s);
-    let lo = corners.iter().copied().fold(f64::INFINITY, f64::min) * 1e-2;
-    let hi = corners.iter().copied().fold(0.0, f64::max) * 1e2;
-    debug_assert!(lo > 0.0 && hi > lo);
-    // Log steps of 0.5 % to 15 %, by how fast the phase turns, and linear
-    // steps of at most a quarter turn of the delay, so that no crossing is
-    // stepped over.
-    const MIN_RATIO: f64 = 1.005;
-    const MAX_RATIO: f64 = 1.15;
-    let mut ratio = 1.02;
-    let max_lin = PI / 2.0 / delay_s;
-    // Beyond three times the fastest corner |L| only falls, so once it is
-    // below the best crossing's gain (and below 1), no later crossing has a
-    // smaller margin.
-    let asymptotic = hi * 3e-2;
-    let mut best_gain: Option<f64> = None;
-    let mut w0 = lo;
-    let mut l0 = l.freq_response(w0);
-    let mut f0 = l0 * Complex::from_polar(1.0, -w0 * delay_s);
-    for _ in 0..MAX_DELAY_GRID_STEPS {
-        if w0 >= hi {
-            break;
-        }
-        let w1 = (w0 * ratio).min(w0 + max_lin);
-        let l1 = l.freq_response(w1);
-        let f1 = l1 * Complex::from_polar(1.0, -w1 * delay_s);
-        // A sign change of Im on the negative real side: a step turns by
-        // less than half a turn, so one of its ends then has Re < 0.
-        if (f0.im.signum() != f1.im.signum() || f1.im == 0.0) && (f0.re < 0.0 || f1.re < 0.0) {
-            let w = super::refine_root(|w| at(w).im, w0, w1, f0.im, f1.im);
-            let g = at(w);
-            if g.re <= 0.0 {
-                out.push(w);
-                let gain = g.norm();
-                if best_gain.is_none_or(|b| gain.ln().abs() < b.ln().abs()) {
-                    best_gain = Some(gain);
-                }
-            }
-        }
-        if best_gain.is_some_and(|b| w1 > asymptotic && f1.norm() < b.min(1.0 / b)) {
-            break;
-        }
-        // Longer log steps where the loop's own phase hardly moves, shorter
-        // where it turns (the delay's turn is bounded by the linear step).
-        let turn = (l1 / l0).arg().abs();
-        if turn < 0.02 {
-            ratio = (1.0 + (ratio - 1.0) * 1.5).min(MAX_RATIO);
-        } else if turn > 0.1 {
-            ratio = (1.0 + (ratio - 1.0) * 0.5).max(MIN_RATIO);
-        }
-        w0 = w1;
-        l0 = l1;
-        f0 = f1;
-    }
-    Ok(out)
-}
-
-/// Upper bound on the grid steps of the delayed phase-crossover search.
-const MAX_DELAY_GRID_STEPS: usize = 200_000;
 
 #[cfg(test)]
 mod tests {
@@ -396,6 +325,25 @@ mod tests {
         // At that delay the phase margin is zero.
         let at = margins_with_delay(&l, want).expect("m");
         assert_relative_eq!(at.phase_margin_deg.expect("pm").abs(), 0.0, epsilon = 1e-9);
+    }
+
+    #[test]
+    fn delayed_bode_phase_is_the_loop_phase_less_w_t() {
+        // The webcam's 50.45 ms turns the phase 18 times by 1 kHz, several
+        // turns between neighbouring points of a 160-point plot.
+        let l = tf(&[1.0], &[1.0, 3.0, 3.0, 1.0]);
+        let freqs = log_space(0.1, 1000.0, 160);
+        let t = 0.05045;
+        let (plain, delayed) = (bode(&l, 0.0, &freqs), bode(&l, t, &freqs));
+        for (a, b) in plain.iter().zip(&delayed) {
+            assert_relative_eq!(
+                b.phase_deg,
+                a.phase_deg - 360.0 * a.freq_hz * t,
+                max_relative = 1e-12
+            );
+            assert_eq!(a.magnitude_db, b.magnitude_db);
+        }
+        assert!(delayed.windows(2).all(|w| w[1].phase_deg < w[0].phase_deg));
     }
 
     #[test]

@@ -1,12 +1,17 @@
 //! Linear analysis, written once for any loop: transfer functions, poles,
 //! time responses with python-control's step metrics, frequency responses
-//! and stability margins.
+//! and stability margins, with and without a pure delay in the loop.
 
+mod delay;
 mod freq;
 mod poly;
 mod tf;
 mod time;
 
+pub use delay::{
+    AllMargins, DelayedStability, GainMarginPoint, LISTED_GAIN_FLOOR_DB, MAX_DELAY_S,
+    PhaseMarginPoint, check_delay_s, delayed_stability,
+};
 pub use freq::{
     BodePoint, Margins, bode, delay_margin_s, gain_crossovers, log_space, margins,
     margins_with_delay, phase_crossovers,
@@ -37,6 +42,15 @@ pub enum AnalysisError {
     NoConvergence {
         /// Degree of the polynomial.
         degree: usize,
+    },
+    /// A proper loop whose gain does not fall below 1 at high frequency: with
+    /// a delay its closed loop has infinitely many unstable poles.
+    #[error(
+        "the loop gain tends to {gain} (not below 1) at high frequency: with a delay the closed loop is unstable"
+    )]
+    NoRollOff {
+        /// `|L(j w)|` as `w -> infinity`.
+        gain: f64,
     },
     /// An input that is out of range (gains, parameters, delay).
     #[error(transparent)]

@@ -1,0 +1,342 @@
+//! The dashboard's state: what the twin said, what the user is editing, and
+//! what a key does.
+
+mod keys;
+mod presence;
+
+use std::time::{Duration, Instant};
+
+use twin::bus::hw::{HwCamera, Residual};
+use twin::bus::{AimPoint, Mode, RunAction, StateMsg, TwinInfo};
+use twin::{Analysis, Axis, Config, Gains, Preview};
+
+use crate::editor::{Editor, Note};
+use crate::history::History;
+use crate::replay::{ReplayCmd, ReplayStatus};
+
+pub use presence::Presence;
+
+/// Points per preview curve.
+const PREVIEW_POINTS: usize = 160;
+
+/// How far a key moves the aim point, cm.
+pub const AIM_STEP_CM: f64 = 0.5;
+
+/// The size of the step a key sends, cm.
+pub const STEP_CM: f64 = 1.0;
+
+/// What the dashboard asks the bus to do.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Action {
+    /// `cmd/gains` for one axis.
+    SendGains(Axis, Gains),
+    /// `cmd/aim`.
+    SendAim(AimPoint),
+    /// `cmd/step`.
+    SendStep(Axis, f64),
+    /// `cmd/run`.
+    Run(RunAction, Option<u64>),
+    /// Start or stop recording the bus.
+    ToggleRecording,
+    /// Drive the replay of a recording.
+    Replay(ReplayCmd),
+}
+
+/// Which command a reply answers.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Asked {
+    /// Gains for an axis.
+    Gains(Axis),
+    /// The aim point or a step.
+    Aim,
+    /// A run command.
+    Run,
+}
+
+/// What the bus tells the dashboard.
+#[derive(Debug, Clone, PartialEq)]
+pub enum BusEvent {
+    /// A `twin/state` message.
+    State(Box<StateMsg>),
+    /// A `twin/info` message.
+    Info(Box<TwinInfo>),
+    /// A `twin/analysis/<axis>` message.
+    Analysis(Box<Analysis>),
+    /// A liveliness token of the unit appeared (`true`) or went.
+    Token(String, bool),
+    /// A reply to a command: the accepted JSON or the reason of a refusal.
+    Reply(Asked, Result<serde_json::Value, String>),
+    /// A payload that could not be read.
+    BadPayload(String, String),
+    /// The Zenoh session: role and number of peers and routers.
+    Zenoh(String, usize),
+    /// Where the replay of a recording is.
+    Replay(ReplayStatus),
+    /// Something the user should read in the status line.
+    Note(Note),
+    /// A frame of the real gimbal's camera (`hw/camera`).
+    Camera(HwCamera),
+    /// The bridge's comparison of hardware and model.
+    Residual(Residual),
+}
+
+/// What the main view shows.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum View {
+    /// Screen, pixel error, margins, editor.
+    Overview,
+    /// Predicted step response and Bode plot of the edited loop.
+    Loop,
+}
+
+/// The dashboard's state.
+#[derive(Debug, Clone)]
+pub struct App {
+    /// The unit watched.
+    pub unit: String,
+    /// The newest state.
+    pub state: Option<StateMsg>,
+    /// The newest info (gains, parameters, mode).
+    pub info: Option<TwinInfo>,
+    /// The twin's analyses of its live gains.
+    pub analyses: [Option<Analysis>; 2],
+    /// Pixel error and trail.
+    pub history: History,
+    /// The gain editor.
+    pub editor: Editor,
+    /// Preview of the edited gains, per axis.
+    pub previews: [Option<Result<Preview, String>>; 2],
+    /// The view.
+    pub view: View,
+    /// Show errors in px (else cm).
+    pub in_px: bool,
+    /// Show the keys.
+    pub help: bool,
+    /// Plain ASCII drawing.
+    pub ascii: bool,
+    /// Colours (off with NO_COLOR).
+    pub color: bool,
+    /// Who is on the bus.
+    pub presence: Presence,
+    /// Zenoh role and peer count.
+    pub zenoh: (String, usize),
+    /// Real-time factor: sim time over wall time, measured on arrivals.
+    pub rtf: Option<f64>,
+    rtf_mark: Option<(Instant, f64)>,
+    /// When the last state arrived.
+    pub last_state_at: Option<Instant>,
+    /// The last thing the bus said that the user should see.
+    pub status: Option<Note>,
+    /// The aim point being typed (`g`), as `x y` in cm.
+    pub aim_input: Option<String>,
+    /// Driven by a recording, not a twin: where the replay is.
+    pub replay: Option<ReplayStatus>,
+    /// This dashboard is recording the bus.
+    pub recording: bool,
+    /// The real dot, from the newest camera frame: (x cm, y cm).
+    pub real_dot: Option<(f64, f64)>,
+    /// The bridge's newest residual.
+    pub residual: Option<Residual>,
+    /// Liveliness tokens of the bridge's live sources.
+    pub bridge_sources: std::collections::BTreeSet<String>,
+    /// Something changed since the last draw.
+    pub dirty: bool,
+    /// The user asked to quit.
+    pub quit: bool,
+}
+
+impl App {
+    /// A dashboard for `unit`, before anything arrives.
+    #[must_use]
+    pub fn new(unit: &str, window_s: f64) -> Self {
+        Self {
+            unit: unit.to_owned(),
+            state: None,
+            info: None,
+            analyses: [None, None],
+            history: History::new(window_s),
+            editor: Editor::default(),
+            previews: [None, None],
+            view: View::Overview,
+            in_px: false,
+            help: false,
+            ascii: false,
+            color: true,
+            presence: Presence::default(),
+            zenoh: (String::new(), 0),
+            rtf: None,
+            rtf_mark: None,
+            last_state_at: None,
+            status: None,
+            aim_input: None,
+            replay: None,
+            recording: false,
+            real_dot: None,
+            residual: None,
+            bridge_sources: std::collections::BTreeSet::new(),
+            dirty: true,
+            quit: false,
+        }
+    }
+
+    /// The live gains of `axis` (the twin's, or the paper's before it
+    /// says).
+    #[must_use]
+    pub fn live_gains(&self, axis: Axis) -> Gains {
+        self.info
+            .as_ref()
+            .map_or(Gains::PAPER_TUNED, |i| i.config.axis(axis).gains)
+    }
+
+    /// The parameters the previews use.
+    #[must_use]
+    pub fn config(&self) -> Config {
+        self.info
+            .as_ref()
+            .map_or_else(Config::default, |i| i.config)
+    }
+
+    /// The sensor delay the twin's analyses assume, ms.
+    #[must_use]
+    pub fn delay_ms(&self) -> f64 {
+        self.info.as_ref().map_or(0.0, |i| i.delay_ms)
+    }
+
+    /// Whether the twin is there and talking.
+    #[must_use]
+    pub fn twin_alive(&self) -> bool {
+        self.presence.twin
+    }
+
+    /// The mode the twin is in.
+    #[must_use]
+    pub fn mode(&self) -> Option<Mode> {
+        self.state
+            .map(|s| s.mode)
+            .or(self.info.as_ref().map(|i| i.mode))
+    }
+
+    /// Recomputes the previews of the gains shown in the editor.
+    pub fn refresh_previews(&mut self) {
+        let config = self.config();
+        let delay = self.delay_ms();
+        for axis in Axis::ALL {
+            let gains = self.editor.gains(axis, self.live_gains(axis));
+            let fresh = match &self.previews[axis as usize] {
+                Some(Ok(p)) => p.gains != gains || p.delay_ms != delay,
+                _ => true,
+            };
+            if fresh {
+                self.previews[axis as usize] = Some(
+                    twin::preview(&config.axis(axis).plant, &gains, delay, PREVIEW_POINTS)
+                        .map_err(|e| e.to_string()),
+                );
+            }
+        }
+    }
+
+    /// Takes in what the bus said, received at `now`.
+    pub fn on_bus(&mut self, event: BusEvent, now: Instant) {
+        self.dirty = true;
+        match event {
+            BusEvent::State(s) => {
+                self.history.push(&s);
+                self.measure_rtf(s.t_s, now);
+                self.state = Some(*s);
+                self.last_state_at = Some(now);
+            }
+            BusEvent::Info(info) => {
+                self.info = Some(*info);
+                self.refresh_previews();
+            }
+            BusEvent::Analysis(a) => {
+                let axis = a.axis;
+                self.analyses[axis as usize] = Some(*a);
+            }
+            BusEvent::Token(key, present) => self.on_token(&key, present),
+            BusEvent::Reply(asked, reply) => self.on_reply(asked, reply),
+            BusEvent::BadPayload(key, error) => {
+                self.status = Some(Note::Refused(format!(
+                    "unreadable message on {key}: {error}"
+                )));
+            }
+            BusEvent::Zenoh(mode, peers) => self.zenoh = (mode, peers),
+            BusEvent::Replay(status) => self.replay = Some(status),
+            BusEvent::Note(note) => self.status = Some(note),
+            BusEvent::Camera(c) => self.on_camera(&c),
+            BusEvent::Residual(r) => self.residual = Some(r),
+        }
+    }
+
+    fn on_reply(&mut self, asked: Asked, reply: Result<serde_json::Value, String>) {
+        match (asked, reply) {
+            (Asked::Gains(axis), Ok(v)) => {
+                let gains = serde_json::from_value::<Gains>(v["gains"].clone());
+                match gains {
+                    Ok(g) => {
+                        if let Some(info) = &mut self.info {
+                            info.config.axis_mut(axis).gains = g;
+                        }
+                        self.editor.accepted(axis, g);
+                        self.refresh_previews();
+                    }
+                    Err(e) => self.editor.refused(format!("unreadable reply: {e}")),
+                }
+            }
+            (Asked::Gains(_), Err(why)) => self.editor.refused(why),
+            (Asked::Aim | Asked::Run, Ok(_)) => self.status = None,
+            (Asked::Aim, Err(why)) => {
+                self.status = Some(Note::Refused(format!("aim refused: {why}")));
+            }
+            (Asked::Run, Err(why)) => {
+                self.status = Some(Note::Refused(format!("run command refused: {why}")));
+            }
+        }
+    }
+
+    /// A real camera frame: the real dot, and its pixel error against the
+    /// twin's aim point at the twin's newest time.
+    fn on_camera(&mut self, c: &HwCamera) {
+        let px = self.config().screen.cm_per_px();
+        let (x, y) = (c.x_px.map(|v| v * px), c.y_px.map(|v| v * px));
+        self.real_dot = x.zip(y);
+        if let Some(s) = &self.state {
+            let e = [x.map(|x| s.yaw.aim_cm - x), y.map(|y| s.pitch.aim_cm - y)];
+            self.history.push_real(s.t_s, e);
+        }
+    }
+
+    /// Sim time over wall time, over about a second of arrivals.
+    fn measure_rtf(&mut self, t_s: f64, now: Instant) {
+        match self.rtf_mark {
+            Some((_, t0)) if t_s < t0 => self.rtf_mark = Some((now, t_s)),
+            Some((at, t0)) => {
+                let wall = now.duration_since(at);
+                if wall >= Duration::from_secs(1) {
+                    self.rtf = Some((t_s - t0) / wall.as_secs_f64());
+                    self.rtf_mark = Some((now, t_s));
+                }
+            }
+            None => self.rtf_mark = Some((now, t_s)),
+        }
+    }
+
+    /// The aim point now.
+    #[must_use]
+    pub fn aim(&self) -> AimPoint {
+        let centre = self.config().screen.centre_cm();
+        self.state.map_or(
+            AimPoint {
+                x_cm: centre,
+                y_cm: centre,
+            },
+            |s| AimPoint {
+                x_cm: s.yaw.aim_cm,
+                y_cm: s.pitch.aim_cm,
+            },
+        )
+    }
+}
+
+#[cfg(test)]
+mod tests;

@@ -1,0 +1,230 @@
+//! The keys and bus events a user would notice.
+
+use std::time::Instant;
+
+use crossterm::event::{KeyCode, KeyEvent, KeyModifiers};
+use twin::bus::{AimPoint, RunAction};
+use twin::{Axis, Gains};
+
+use super::*;
+use crate::editor::Note;
+use crate::fixture;
+use crate::replay::{ReplayCmd, ReplayStatus};
+
+fn key(c: KeyCode) -> KeyEvent {
+    KeyEvent::new(c, KeyModifiers::NONE)
+}
+
+fn type_keys(app: &mut App, text: &str) -> Vec<Action> {
+    text.chars()
+        .filter_map(|c| app.handle_key(key(KeyCode::Char(c))))
+        .collect()
+}
+
+#[test]
+fn typing_a_gain_and_enter_sends_it_to_the_twin() {
+    let mut app = fixture::app(Instant::now());
+    assert!(
+        type_keys(&mut app, "e0.05").is_empty(),
+        "nothing sent while typing"
+    );
+    let sent = app.handle_key(key(KeyCode::Enter));
+    let expected = Gains {
+        kp: 0.05,
+        ..Gains::PAPER_TUNED
+    };
+    assert_eq!(sent, Some(Action::SendGains(Axis::Yaw, expected)));
+    // The preview follows what was typed.
+    let p = app.previews[0]
+        .as_ref()
+        .and_then(|p| p.as_ref().ok())
+        .expect("preview");
+    assert_eq!(p.gains, expected);
+}
+
+#[test]
+fn nudging_pitch_kd_and_escape_sends_nothing() {
+    let mut app = fixture::app(Instant::now());
+    type_keys(&mut app, "p");
+    app.handle_key(key(KeyCode::Down));
+    app.handle_key(key(KeyCode::Down));
+    assert_eq!(app.editor.field, crate::editor::Field::Kd);
+    type_keys(&mut app, "]]-");
+    let g = app.editor.gains(Axis::Pitch, app.live_gains(Axis::Pitch));
+    assert!((g.kd - 0.0016 * 1.1 * 1.1 / 1.01).abs() < 1e-12, "{}", g.kd);
+    app.handle_key(key(KeyCode::Esc));
+    assert_eq!(app.handle_key(key(KeyCode::Enter)), None);
+}
+
+#[test]
+fn invalid_entries_are_refused_in_the_editor() {
+    let mut app = fixture::app(Instant::now());
+    type_keys(&mut app, "e-");
+    assert_eq!(app.handle_key(key(KeyCode::Enter)), None);
+    assert!(matches!(&app.editor.note, Some(Note::Refused(m)) if m.contains("not a number")));
+    app.handle_key(key(KeyCode::Backspace));
+    type_keys(&mut app, "1e9x");
+    assert!(matches!(&app.editor.note, Some(Note::Refused(m)) if m.contains("`x`")));
+}
+
+#[test]
+fn a_rejected_command_is_shown_and_an_accepted_one_goes_live() {
+    let mut app = fixture::app(Instant::now());
+    type_keys(&mut app, "]");
+    let Some(Action::SendGains(axis, g)) = app.handle_key(key(KeyCode::Enter)) else {
+        panic!("gains sent");
+    };
+    app.on_bus(
+        BusEvent::Reply(Asked::Gains(axis), Err("kp = 9: too much".into())),
+        Instant::now(),
+    );
+    assert_eq!(
+        app.editor.note,
+        Some(Note::Refused(
+            "refused by the twin: kp = 9: too much".into()
+        ))
+    );
+    assert_eq!(app.live_gains(axis), Gains::PAPER_TUNED, "nothing changed");
+    let reply = serde_json::json!({"ok": true, "axis": "yaw", "gains": g});
+    app.on_bus(
+        BusEvent::Reply(Asked::Gains(axis), Ok(reply)),
+        Instant::now(),
+    );
+    assert_eq!(app.live_gains(axis), g);
+    assert_eq!(app.editor.pending(axis, g), None);
+}
+
+#[test]
+fn gains_changed_by_someone_else_appear() {
+    let mut app = fixture::app(Instant::now());
+    let mut config = fixture::paper();
+    config.pitch.gains.kp = 0.02;
+    app.on_bus(
+        BusEvent::Info(Box::new(fixture::info(&config, 2.0))),
+        Instant::now(),
+    );
+    assert_eq!(app.live_gains(Axis::Pitch).kp, 0.02);
+    let p = app.previews[1]
+        .as_ref()
+        .and_then(|p| p.as_ref().ok())
+        .expect("preview");
+    assert_eq!(p.gains.kp, 0.02, "the preview is of the new live gains");
+}
+
+#[test]
+fn aim_keys_move_the_aim_point_and_steps_go_to_the_edited_axis() {
+    let mut app = fixture::app(Instant::now());
+    let a = app.aim();
+    assert_eq!(
+        app.handle_key(key(KeyCode::Right)),
+        Some(Action::SendAim(AimPoint {
+            x_cm: a.x_cm + AIM_STEP_CM,
+            y_cm: a.y_cm
+        }))
+    );
+    type_keys(&mut app, "p");
+    assert_eq!(
+        type_keys(&mut app, "S"),
+        vec![Action::SendStep(Axis::Pitch, -STEP_CM)]
+    );
+    assert_eq!(
+        type_keys(&mut app, " "),
+        vec![Action::Run(RunAction::Pause, None)]
+    );
+    // The aim point never leaves the screen.
+    let mut far = app.clone();
+    if let Some(s) = &mut far.state {
+        s.yaw.aim_cm = 30.3;
+    }
+    assert_eq!(
+        far.handle_key(key(KeyCode::Right)),
+        Some(Action::SendAim(AimPoint {
+            x_cm: 30.3,
+            y_cm: a.y_cm
+        }))
+    );
+}
+
+#[test]
+fn typed_coordinates_move_the_aim_point_and_bad_ones_are_refused() {
+    let mut app = fixture::app(Instant::now());
+    assert!(type_keys(&mut app, "g20 10.5").is_empty());
+    assert_eq!(
+        app.handle_key(key(KeyCode::Enter)),
+        Some(Action::SendAim(AimPoint {
+            x_cm: 20.0,
+            y_cm: 10.5
+        }))
+    );
+    type_keys(&mut app, "g40 1");
+    assert_eq!(app.handle_key(key(KeyCode::Enter)), None);
+    assert!(
+        matches!(&app.status, Some(Note::Refused(m)) if m.contains("x = 40")),
+        "{:?}",
+        app.status
+    );
+    app.handle_key(key(KeyCode::Esc));
+    type_keys(&mut app, "g5");
+    assert_eq!(
+        app.handle_key(key(KeyCode::Enter)),
+        None,
+        "one number is not a point"
+    );
+}
+
+#[test]
+fn in_a_replay_keys_drive_the_player_and_commands_are_refused() {
+    let mut app = fixture::app(Instant::now());
+    app.replay = Some(ReplayStatus {
+        name: "sample.mcap".into(),
+        position_s: 1.0,
+        duration_s: 10.0,
+        playing: true,
+        speed: 1.0,
+    });
+    assert_eq!(
+        type_keys(&mut app, " "),
+        vec![Action::Replay(ReplayCmd::Toggle)]
+    );
+    assert_eq!(
+        app.handle_key(key(KeyCode::Left)),
+        Some(Action::Replay(ReplayCmd::Seek(-1.0)))
+    );
+    assert_eq!(
+        type_keys(&mut app, ">"),
+        vec![Action::Replay(ReplayCmd::Speed(2.0))]
+    );
+    assert!(type_keys(&mut app, "s").is_empty());
+    assert!(matches!(&app.status, Some(Note::Refused(m)) if m.contains("no twin")));
+    // The editor still previews.
+    type_keys(&mut app, "]");
+    assert!(
+        app.editor
+            .pending(Axis::Yaw, app.live_gains(Axis::Yaw))
+            .is_some()
+    );
+}
+
+#[test]
+fn r_asks_to_record() {
+    let mut app = fixture::app(Instant::now());
+    assert_eq!(type_keys(&mut app, "R"), vec![Action::ToggleRecording]);
+}
+
+#[test]
+fn ctrl_c_and_q_quit() {
+    let mut app = fixture::app(Instant::now());
+    app.handle_key(KeyEvent::new(KeyCode::Char('c'), KeyModifiers::CONTROL));
+    assert!(app.quit);
+    let mut app = fixture::app(Instant::now());
+    type_keys(&mut app, "q");
+    assert!(app.quit);
+}
+
+#[test]
+fn the_real_time_factor_is_measured_on_arrivals() {
+    // The fixture's states arrive exactly in real time.
+    let app = fixture::app(Instant::now());
+    let rtf = app.rtf.expect("measured");
+    assert!((rtf - 1.0).abs() < 1e-6, "{rtf}");
+}
