@@ -453,3 +453,36 @@ fn simulate_refuses_bad_input_in_one_line() {
     assert_one_line_error(&["simulate", "--step-cm", "40"], "aim_cm");
     assert_one_line_error(&["simulate", "--kd", "nan"], "kd");
 }
+
+#[test]
+fn a_delay_beyond_the_delay_margin_is_reported_unstable_with_negative_margins() {
+    // The webcam profile's delay (camera latency plus half the frame and
+    // controller periods) against the tuned loop's 11.39 ms delay margin.
+    let j = laser_json(&["analyze", "--json", "--delay-ms", "50.45"]);
+    let d = &j["closed_loop_with_delay"];
+    assert_eq!(d["stable"], false, "{d}");
+    assert_eq!(d["unstable_poles"], 2, "{d}");
+    let left = d["delay_left_ms"].as_f64().expect("delay left");
+    assert_relative_eq!(left, 11.386 - 50.45, epsilon = 0.01);
+    // PM at 14.73 Hz falls by 360 f T: 60.36 - 267.4 deg.
+    let pm = d["margins"]["phase_margin_deg"].as_f64().expect("pm");
+    assert_relative_eq!(pm, 60.363 - 360.0 * 14.726 * 0.05045, epsilon = 0.1);
+    // The first phase crossing, where |L| > 1 (python-control on a Pade(14)
+    // approximation: -11.107 dB at 4.1535 Hz).
+    let gm = d["margins"]["gain_margin_db"].as_f64().expect("gm");
+    assert_relative_eq!(gm, -11.107, epsilon = 0.01);
+    assert_eq!(j["margins_with_delay"], d["margins"]);
+    assert!(d["all"]["gain"].as_array().is_some_and(|g| g.len() >= 2), "{d}");
+    let out = laser(&["analyze", "--delay-ms", "50.45"]);
+    let text = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        text.contains("UNSTABLE: the delay exceeds the delay margin (11.39 ms) by 39.06 ms"),
+        "{text}"
+    );
+    // Inside the margin: stable, with the delay still in hand.
+    let j = laser_json(&["analyze", "--json", "--delay-ms", "5"]);
+    let d = &j["closed_loop_with_delay"];
+    assert_eq!(d["stable"], true);
+    assert_relative_eq!(d["delay_left_ms"].as_f64().expect("left"), 6.386, epsilon = 0.01);
+    assert_one_line_error(&["analyze", "--delay-ms", "1e12"], "delay");
+}

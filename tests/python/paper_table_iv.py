@@ -92,152 +92,165 @@ def fmt_s(st):
             f"overshoot {st[2]:.3f} %  peak {st[3]:.4f}")
 
 
-def main():
-    vel, P = plant()
-    print("== Table II, the open-loop plant (Table I values)")
-    si = ct.step_info(vel)
-    print(f"v_c -> omega step: rise {si['RiseTime']:.4f} s, settling "
-          f"{si['SettlingTime']:.4f} s, overshoot {si['Overshoot']:.1f} %, "
-          f"peak {si['Peak']:.2f}, DC gain {ct.dcgain(vel):.3f} rad/s"
-          "   (paper: 0.11, 0.198, 0, 31.65)")
+def exact_rise(closed):
+    """10-90 % rise time on a dense grid (step_info's is read off samples)."""
+    t = np.linspace(0, 0.2, 200001)
+    _, y = ct.step_response(closed, t)
+    return t[np.argmax(y >= 0.9)] - t[np.argmax(y >= 0.1)]
+
+
+def impulse_peak(vel):
     t = np.linspace(0, 0.03, 30001)
     _, y = ct.impulse_response(vel, t)
     k = int(np.argmax(y))
-    print(f"v_c -> omega impulse: peak {y[k]:.1f} rad/s at {t[k]:.5f} s"
-          "   (paper: 585 at 0.0067)")
-    print(f"Gc = 1: {fmt_m(margins(P))}"
-          "   (paper: -16.9 at 14.7, -28.7 at 37.1)")
+    return y[k], t[k]
 
-    print("\n== Tables III-IV as printed vs the open loop L = Gc P")
-    paper = {TUNED: "GM 11.8, PM 120 at 15 Hz; rise 0.0119, settling 0.2, "
-                    "overshoot 8.47, peak 1.08",
-             HARDWARE: "GM 9.33, PM 17 at 9.55 Hz; rise 0.027, settling 0.54, "
-                       "overshoot 62, peak 1.62"}
-    for name, g in (("tuned", TUNED), ("hardware", HARDWARE)):
+
+def table_ii(label, vel, P):
+    si = ct.step_info(vel)
+    peak, tpk = impulse_peak(vel)
+    print(f"{label}: step rise {si['RiseTime']:.4f} s, settling "
+          f"{si['SettlingTime']:.4f} s, overshoot {si['Overshoot']:.1f} %, "
+          f"peak {si['Peak']:.2f}, final value {ct.dcgain(vel):.2f} rad/s; "
+          f"impulse peak {peak:.1f} rad/s at {tpk:.5f} s")
+    print(f"    Gc = 1: {fmt_m(margins(P))}")
+
+
+def main():
+    vel, P = plant()
+    b_fit = brentq(lambda b: ct.dcgain(plant(b=b)[0]) - 31.65, 1e-3, 2e-3)
+    vel_b, Pb = plant(b=b_fit)
+    both = (("tuned", TUNED), ("hardware", HARDWARE))
+
+    print("== 1. Table II, the open-loop plant")
+    print("paper: step rise 0.11 s, settling 0.198 s, overshoot 0, peak 31.65 "
+          "rad/s; impulse 585 rad/s at 0.0067 s")
+    print("    Gc = 1: GM -16.9 dB at 14.7 Hz, PM -28.7 deg at 37.1 Hz")
+    table_ii("Table I", vel, P)
+    table_ii(f"b = {b_fit:.6f} (final value 31.65)", vel_b, Pb)
+    print(f"    margin(feedback(P, 1)) for comparison: {fmt_m(margins(ct.feedback(P, 1)))}")
+
+    print("\n== 2. Tables III-IV: the loop L = Gc P and the closed loop T = L/(1+L)")
+    print("paper, tuned   : GM 11.8 dB, PM 120 deg, crossover 15 Hz; rise 0.0119 s, "
+          "settling 0.2 s, overshoot 8.47 %, peak 1.08")
+    print("paper, hardware: GM 9.33 dB, PM 17 deg, crossover 9.55 Hz; rise 0.027 s, "
+          "settling 0.54 s, overshoot 62 %, peak 1.62")
+    for plabel, p in (("Table I", P), (f"b = {b_fit:.6f}", Pb)):
+        print(f"-- plant: {plabel}")
+        for name, g in both:
+            L = pidf(*g) * p
+            T = ct.feedback(L, 1)
+            print(f"{name:8s} margin(L): {fmt_m(margins(L))}")
+            print(f"{name:8s} margin(T): {fmt_m(margins(T))}")
+            print(f"{name:8s} step of T: {fmt_s(step(T))}")
+        _, _, pm, fc = margins(pidf(*TUNED) * p)
+        print(f"tuned    delay margin of L: {math.radians(pm) / (2 * math.pi * fc) * 1e3:.2f} ms")
+
+    print("\n== 3. margin(T) against margin(L), the same phase crossover")
+    for name, g in both:
         L = pidf(*g) * P
-        print(f"{name:8s} L: {fmt_m(margins(L))}")
-        print(f"{name:8s} T: {fmt_s(step(ct.feedback(L, 1)))}")
-        print(f"{'':8s} paper: {paper[g]}")
+        gm_l = 10 ** (margins(L)[0] / 20)
+        print(f"{name:8s} GM of T = 20 log10(GM of L - 1) = "
+              f"{20 * math.log10(gm_l - 1):.3f} dB")
+    print("with PM of L = 60 deg, |1 + L| = 2 sin(30 deg) = 1 at the crossover: "
+          "T crosses 0 dB there too, at phase -60 deg, so PM of T = 120 deg")
 
-    print("\n== H1: PM printed as 180 - PM (the phase of L at its crossover)")
-    for name, g in (("tuned", TUNED), ("hardware", HARDWARE)):
+    print("\n== 4. Kd within its printed rounding (0.0016 = 0.00155..0.00165)")
+    for kd in (0.00155, 0.0016, 0.00165):
+        T = ct.feedback(pidf(TUNED[0], TUNED[1], kd, TUNED[3]) * P, 1)
+        print(f"Kd {kd:.5f}, Table I: margin(T) {fmt_m(margins(T))}; "
+              f"overshoot {step(T)[2]:.3f} %")
+    rounded = [pidf(kp, ki, TUNED[2], TUNED[3]) * P
+               for kp in (0.03745, 0.03755) for ki in (0.1385, 0.1395)]
+    pm_t = [margins(ct.feedback(L, 1))[2] for L in rounded]
+    pm_l = [margins(L)[2] for L in rounded]
+    print(f"Kp, Ki over their rounding intervals: PM of T {min(pm_t):.2f} - "
+          f"{max(pm_t):.2f} deg, PM of L {min(pm_l):.2f} - {max(pm_l):.2f} deg")
+
+    def pm_l(kd):
+        return margins(pidf(TUNED[0], TUNED[1], kd, TUNED[3]) * Pb)[2]
+
+    kd_fit = brentq(lambda kd: pm_l(kd) - 60.0, 0.0015, 0.0018)
+    L = pidf(TUNED[0], TUNED[1], kd_fit, TUNED[3]) * Pb
+    T = ct.feedback(L, 1)
+    print(f"b = {b_fit:.6f}, Kd = {kd_fit:.6f} (PM of L = 60 deg, pidtune's target):")
+    print(f"    margin(L): {fmt_m(margins(L))}")
+    print(f"    margin(T): {fmt_m(margins(T))}")
+    print(f"    step of T: {fmt_s(step(T))}; rise on a dense grid {exact_rise(T):.5f} s")
+    print(f"Table I, Kd = 0.0016: rise on a dense grid "
+          f"{exact_rise(ct.feedback(pidf(*TUNED) * P, 1)):.5f} s")
+
+    print("\n== 5. Figs. 17 and 23 (phase axis 0 to -360 deg, magnitude axis top 50 dB)")
+    w01 = 0.2j * math.pi
+    f = np.logspace(-1, 4, 50001)
+    for name, g in both:
+        L = pidf(*g) * P
+        T = ct.feedback(L, 1)
+        ph_l = np.degrees(np.unwrap(np.angle(L(2j * math.pi * f))))
+        print(f"{name:8s} L: {20 * math.log10(abs(L(w01))):.1f} dB and "
+              f"{math.degrees(np.angle(L(w01))):.1f} deg at 0.1 Hz, phase at most "
+              f"{ph_l.max():.1f} deg;  T: at most "
+              f"{20 * np.log10(np.abs(T(2j * math.pi * f)).max()):.2f} dB, "
+              f"{math.degrees(np.angle(T(w01))):.1f} deg at 0.1 Hz")
+    print(f"plant (Fig. 15, axes 100 dB / -90 deg): {20 * math.log10(abs(P(w01))):.1f} dB, "
+          f"{math.degrees(np.angle(P(w01))):.1f} deg at 0.1 Hz")
+
+    print("\n== 6. Other explanations, tested")
+    for name, g in both:
         L = pidf(*g) * P
         _, _, pm, fc = margins(L)
-        ph = math.degrees(np.angle(complex(L(2j * math.pi * fc))))
-        print(f"{name:8s} phase of L at {fc:.2f} Hz = {ph:.2f} deg, "
-              f"180 - PM = {180 - pm:.2f}   (paper: {120 if g == TUNED else 17})")
-
-    print("\n== H2: allmargin: every crossing of L")
-    for name, g in (("tuned", TUNED), ("hardware", HARDWARE)):
+        print(f"{name:8s} 180 - PM of L = {180 - pm:.2f} deg  (paper: "
+              f"{120 if g == TUNED else 17})")
+    for name, g in both:
         gms, pms = all_margins(pidf(*g) * P)
-        print(f"{name:8s} phase crossings (dB, Hz): "
+        print(f"{name:8s} allmargin(L): phase crossings (dB, Hz) "
               + ", ".join(f"({a:.2f}, {b:.2f})" for a, b in gms)
-              + "; gain crossings (deg, Hz): "
+              + "; gain crossings (deg, Hz) "
               + ", ".join(f"({a:.2f}, {b:.2f})" for a, b in pms))
-
-    print("\n== H3: GM read off |L| at another frequency")
-    f = np.logspace(-1, 4, 200001)
     for name, g, gm in (("tuned", TUNED, 11.8), ("hardware", HARDWARE, 9.33)):
-        L = pidf(*g) * P
-        h = L(2j * math.pi * f)
-        db = 20 * np.log10(np.abs(h))
-        k = np.where(np.diff(np.sign(db + gm)))[0]
-        print(f"{name:8s} |L| = -{gm} dB at {', '.join(f'{x:.2f}' for x in f[k])} Hz, "
-              f"phase there {', '.join(f'{math.degrees(np.angle(x)):.1f}' for x in h[k])} deg")
-
-    print("\n== H4: margins of another loop: a delay, the camera, the sensor gain")
-    Lt = pidf(*TUNED) * P
-    Lh = pidf(*HARDWARE) * P
-    gm_t = lambda T: margins_with_delay(Lt, T)[0][0] - 11.8
-    T1 = brentq(gm_t, 0.0, 0.005)
-    (g1, f1), (p1, c1) = margins_with_delay(Lt, T1)
-    print(f"tuned, delay {T1 * 1e3:.3f} ms (GM -> 11.8): GM {g1:.2f} dB at {f1:.2f} Hz, "
-          f"PM {p1:.2f} deg at {c1:.2f} Hz")
-    T2 = brentq(lambda T: margins_with_delay(Lh, T)[0][0] - 9.33, 0.0, 0.005)
-    (g2, f2), (p2, c2) = margins_with_delay(Lh, T2)
-    print(f"hardware, delay {T2 * 1e3:.3f} ms (GM -> 9.33): GM {g2:.2f} dB at {f2:.2f} Hz, "
-          f"PM {p2:.2f} deg at {c2:.2f} Hz")
-    (g3, f3), (p3, c3) = margins_with_delay(Lt, 1 / 30)
-    print(f"tuned, one 30 fps camera frame (33.3 ms): GM {g3:.2f} dB, PM {p3:.2f} deg "
-          "(unstable)")
-    print(f"tuned, sensor gain d = 3.6 m in the loop: {fmt_m(margins(3.6 * Lt))}")
+        h = pidf(*g)(2j * math.pi * f) * P(2j * math.pi * f)
+        k = np.where(np.diff(np.sign(20 * np.log10(np.abs(h)) + gm)))[0]
+        print(f"{name:8s} |L| = -{gm} dB at {', '.join(f'{x:.2f}' for x in f[k])} Hz")
+    Lt, Lh = pidf(*TUNED) * P, pidf(*HARDWARE) * P
+    for name, L, gm in (("tuned", Lt, 11.8), ("hardware", Lh, 9.33)):
+        d = brentq(lambda T: margins_with_delay(L, T)[0][0] - gm, 0.0, 0.005)
+        (g1, f1), (p1, c1) = margins_with_delay(L, d)
+        print(f"{name:8s} with a {d * 1e3:.3f} ms delay (GM -> {gm}): GM {g1:.2f} dB "
+              f"at {f1:.2f} Hz, PM {p1:.2f} deg at {c1:.2f} Hz")
+    (g3, _), (p3, _) = margins_with_delay(Lt, 1 / 30)
+    print(f"tuned    with one 30 fps camera frame (33.3 ms): GM {g3:.2f} dB, "
+          f"PM {p3:.2f} deg: unstable")
+    print(f"tuned    with the sensor's d = 3.6 m in the loop: {fmt_m(margins(3.6 * Lt))}")
     k = 10 ** ((margins(Lt)[0] - 11.8) / 20)
-    print(f"tuned, loop gain x{k:.3f} (GM -> 11.8): {fmt_m(margins(k * Lt))}")
-
-    print("\n== H5: margins of the closed loop T = feedback(L, 1), i.e. margin(T)")
-    for name, g in (("tuned", TUNED), ("hardware", HARDWARE)):
-        T = ct.feedback(pidf(*g) * P, 1)
-        gms, pms = all_margins(T)
-        print(f"{name:8s} T: {fmt_m(margins(T))}   "
-              f"({len(gms)} phase, {len(pms)} gain crossing(s) besides DC)")
-    for name, g in (("tuned", TUNED), ("hardware", HARDWARE)):
-        L = pidf(*g) * P
-        ff = np.array([0.1])
-        print(f"{name:8s} at 0.1 Hz: |L| {20 * np.log10(abs(L(2j * math.pi * ff)[0])):.1f} dB, "
-              f"phase L {math.degrees(np.angle(L(2j * math.pi * ff)[0])):.1f} deg; "
-              f"|T| peak {20 * np.log10(np.abs(ct.feedback(L, 1)(2j * math.pi * f)).max()):.2f} dB, "
-              f"phase T at 0.1 Hz {math.degrees(np.angle(ct.feedback(L, 1)(2j * math.pi * ff)[0])):.1f} deg")
-    print(f"plant    at 0.1 Hz: |P| {20 * np.log10(abs(P(0.2j * math.pi))):.1f} dB, "
-          f"phase {math.degrees(np.angle(P(0.2j * math.pi))):.1f} deg")
-
-    print("\n== H6: plant variants")
-    for label, change in (("eq. (53) with tau_m 3.1 ms, tau_e 1.1 ms",
+    print(f"tuned    loop gain x {k:.3f} (GM -> 11.8): {fmt_m(margins(k * Lt))}")
+    for label, change in (("eq. (53), tau_m 3.1 ms, tau_e 1.1 ms",
                            dict(tau_m=3.1e-3, tau_e=1.1e-3)),
-                          ("b = 0 (eq. 38, no damping)", dict(b=0.0))):
+                          ("b = 0 (eq. 38)", dict(b=0.0))):
         v, Pv = plant(**change)
-        print(f"{label}: DC {ct.dcgain(v):.2f} rad/s; Gc = 1 {fmt_m(margins(Pv))}")
-        for name, g in (("tuned", TUNED), ("hardware", HARDWARE)):
-            print(f"    {name:8s} L: {fmt_m(margins(pidf(*g) * Pv))}")
-    b_fit = brentq(lambda b: ct.dcgain(plant(b=b)[0]) - 31.65, 1e-3, 2e-3)
-    v, Pb = plant(b=b_fit)
-    t = np.linspace(0, 0.03, 30001)
-    _, y = ct.impulse_response(v, t)
-    k = int(np.argmax(y))
-    si = ct.step_info(v)
-    print(f"b = {b_fit:.6f} (DC gain 31.65 rad/s, Table II's peak): "
-          f"rise {si['RiseTime']:.4f} s, settling {si['SettlingTime']:.4f} s, "
-          f"impulse {y[k]:.1f} rad/s at {t[k]:.4f} s")
-    print(f"    Gc = 1   : {fmt_m(margins(Pb))}")
-    for name, g in (("tuned", TUNED), ("hardware", HARDWARE)):
-        L = pidf(*g) * Pb
-        T = ct.feedback(L, 1)
-        print(f"    {name:8s} L: {fmt_m(margins(L))}")
-        print(f"    {name:8s} margin(T): {fmt_m(margins(T))}")
-        print(f"    {name:8s} T: {fmt_s(step(T))}")
+        print(f"{label}: final value {ct.dcgain(v):.2f} rad/s, Gc = 1 "
+              f"{fmt_m(margins(Pv))}")
+        for name, g in both:
+            print(f"    {name:8s} margin(L): {fmt_m(margins(pidf(*g) * Pv))}")
+    print("final value 31.65 rad/s by one other Table I parameter:")
+    for name in ("A0", "kb", "Ra", "kt"):
+        x0 = TABLE_I[name]
+        x = brentq(lambda v: ct.dcgain(plant(**{name: v})[0]) - 31.65,
+                   0.8 * x0, 1.2 * x0)
+        _, Pv = plant(**{name: x})
+        mt = margins(ct.feedback(pidf(*HARDWARE) * Pv, 1))
+        print(f"    {name} {(x / x0 - 1) * 100:+.2f} %: Gc = 1 phase crossover "
+              f"{margins(Pv)[1]:.2f} Hz; hardware margin(T) {fmt_m(mt)}")
 
-    print("\n== H7: rounding of the printed gains (tuned set)")
-    for kd in (0.00155, 0.0016, 0.00165):
-        g = (TUNED[0], TUNED[1], kd, TUNED[3])
-        T = ct.feedback(pidf(*g) * P, 1)
-        print(f"Kd {kd:.5f}: margin(T) {fmt_m(margins(T))}; {fmt_s(step(T))}")
-    spread = []
-    for kp in (0.03745, 0.03755):
-        for ki in (0.1385, 0.1395):
-            T = ct.feedback(pidf(kp, ki, TUNED[2], TUNED[3]) * P, 1)
-            spread.append(margins(T)[2])
-    print(f"Kp, Ki over their rounding intervals: PM of T {min(spread):.2f} - "
-          f"{max(spread):.2f} deg")
-
-    def pm_t(kd, p=Pb):
-        return margins(ct.feedback(pidf(TUNED[0], TUNED[1], kd, TUNED[3]) * p, 1))[2]
-
-    kd_fit = brentq(lambda kd: pm_t(kd) - 120.0, 0.0015, 0.0018)
-    T = ct.feedback(pidf(TUNED[0], TUNED[1], kd_fit, TUNED[3]) * Pb, 1)
-    print(f"b = {b_fit:.6f} and Kd = {kd_fit:.6f} (PM of T -> 120): "
-          f"margin(T) {fmt_m(margins(T))}")
-    print(f"    {fmt_s(step(T))}")
-
-    print("\n== Settling time of the tuned loop (printed 0.2 s)")
+    print("\n== 7. Settling time of the tuned loop (printed 0.2 s)")
     T = ct.feedback(pidf(*TUNED) * P, 1)
     t = np.linspace(0, 1.5, 150001)
     _, y = ct.step_response(T, t)
-    for tt in (0.1, 0.2, 0.237):
-        print(f"y({tt}) = {np.interp(tt, t, y):.4f}")
+    print(", ".join(f"y({tt}) = {np.interp(tt, t, y):.4f}" for tt in (0.1, 0.2, 0.237)))
     for band in (0.02, 0.0234, 0.025):
         out = np.where(np.abs(y - 1) > band)[0]
         print(f"settling time, {band * 100:.2f} % band: {t[out[-1] + 1]:.4f} s")
-    print("closed-loop poles:", ", ".join(f"{z:.2f}" for z in T.poles()))
-    print("closed-loop zeros:", ", ".join(f"{z:.2f}" for z in T.zeros()))
+    print("slowest closed-loop pole", f"{min(T.poles(), key=abs).real:.3f}",
+          "and zero", f"{min(T.zeros(), key=abs).real:.3f}", "rad/s")
 
 
 if __name__ == "__main__":

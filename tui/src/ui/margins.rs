@@ -1,5 +1,7 @@
 //! Margins and step metrics of both axes for the live gains, as the twin
-//! analysed them, with and without the sensor delay.
+//! analysed them, with and without the sensor delay. With a delay, the
+//! verdict with it comes first: the title says when the loop is unstable
+//! with the delay in force and what its delay margin is.
 
 use ratatui::buffer::Buffer;
 use ratatui::layout::{Constraint, Rect};
@@ -39,24 +41,70 @@ fn column(a: Option<&Analysis>, t: Theme) -> [String; 8] {
         return std::array::from_fn(|_| "-".to_owned());
     };
     let c = &a.closed_loop;
+    let d = &a.closed_loop_with_delay;
     let step = c.step.as_ref();
+    let stable = match (a.delay_ms > 0.0, c.stable, d.stable) {
+        (false, true, _) | (true, true, true) => "yes".to_owned(),
+        (true, true, false) => format!("NO ({} poles)", d.unstable_poles),
+        (_, false, _) => "NO".to_owned(),
+    };
     [
-        if c.stable { "yes".into() } else { "NO".into() },
+        stable,
         gm(&c.margins),
         pm(&c.margins, t),
         ms(step.and_then(|s| s.rise_time_s)),
         ms(step.and_then(|s| s.settling_time_s)),
         num(step.map(|s| s.overshoot_pct), 1, " %"),
-        gm(&a.margins_with_delay),
-        pm(&a.margins_with_delay, t),
+        gm(&d.margins),
+        pm(&d.margins, t),
     ]
+}
+
+/// The panel's title: with a delay, the verdict with it (`UNSTABLE with
+/// 50.5 ms: delay margin 11.4 ms`, naming the axis when only one is) or
+/// the delay still in hand.
+fn title(app: &App) -> (String, bool) {
+    let delay = app.delay_ms();
+    if delay <= 0.0 {
+        return ("live loop".to_owned(), false);
+    }
+    let axes: Vec<(&str, &Analysis)> = ["yaw", "pitch"]
+        .into_iter()
+        .zip(&app.analyses)
+        .filter_map(|(n, a)| Some((n, a.as_ref()?)))
+        .collect();
+    let margin = |a: &Analysis| {
+        let d = &a.closed_loop_with_delay;
+        d.delay_left_ms.map_or(String::new(), |left| {
+            format!(": delay margin {:.1} ms", left + d.delay_ms)
+        })
+    };
+    let unstable: Vec<&(&str, &Analysis)> = axes
+        .iter()
+        .filter(|(_, a)| !a.closed_loop_with_delay.stable)
+        .collect();
+    match unstable.as_slice() {
+        [] => {
+            let left = axes
+                .iter()
+                .filter_map(|(_, a)| a.closed_loop_with_delay.delay_left_ms)
+                .min_by(f64::total_cmp);
+            let left = left.map_or(String::new(), |l| format!(", {l:.1} ms in hand"));
+            (format!("live loop (delay {delay:.2} ms{left})"), false)
+        }
+        [(name, a)] if axes.len() == 2 => (
+            format!("{name} UNSTABLE with {delay:.1} ms{}", margin(a)),
+            true,
+        ),
+        [(_, a), ..] => (format!("UNSTABLE with {delay:.1} ms{}", margin(a)), true),
+    }
 }
 
 impl Widget for &MarginsPanel<'_> {
     fn render(self, area: Rect, buf: &mut Buffer) {
         let app = self.0;
         let t = Theme::of(app);
-        let title = format!("live loop (delay {:.2} ms)", app.delay_ms());
+        let (title, alarm) = title(app);
         let yaw = column(app.analyses[0].as_ref(), t);
         let pitch = column(app.analyses[1].as_ref(), t);
         let labels = [
@@ -71,7 +119,7 @@ impl Widget for &MarginsPanel<'_> {
         ];
         let rows = labels.iter().enumerate().map(|(i, l)| {
             let style = |s: &str| {
-                if s == "NO" || s.starts_with('-') && s.len() > 1 {
+                if s.starts_with("NO") || s.starts_with('-') && s.len() > 1 {
                     t.bad()
                 } else {
                     ratatui::style::Style::new()
@@ -98,7 +146,11 @@ impl Widget for &MarginsPanel<'_> {
         )
         .header(header)
         .column_spacing(1)
-        .block(t.block(&title))
+        .block(if alarm {
+            t.block(&title).title_style(t.bad())
+        } else {
+            t.block(&title)
+        })
         .render(area, buf);
     }
 }

@@ -20,7 +20,8 @@ pub struct Args {
     /// Gains in place of the file's.
     #[command(flatten)]
     pub gains: GainArgs,
-    /// Pure sensor (camera) delay for `margins_with_delay`, ms.
+    /// Pure sensor (camera) delay, ms (0 to 1000): the loop's stability
+    /// and margins with it (`closed_loop_with_delay`).
     #[arg(
         long,
         value_name = "T",
@@ -199,8 +200,20 @@ fn section(out: &mut String, title: &str) {
 /// The readable report, laid out like the paper's tables.
 #[must_use]
 pub fn report(a: &Analysis, plant: &PlantParams) -> String {
-    let g = a.gains;
     let paper_plant = *plant == PlantParams::PAPER;
+    let mut out = String::new();
+    let published = header(&mut out, a, paper_plant);
+    plant_section(&mut out, &a.plant, paper_plant);
+    closed_loop_section(&mut out, a, published);
+    if a.delay_ms > 0.0 {
+        delay_section(&mut out, &a.closed_loop_with_delay);
+    }
+    out
+}
+
+/// The gains line; the paper's column for them, when it has one.
+fn header(out: &mut String, a: &Analysis, paper_plant: bool) -> Option<&'static Published> {
+    let g = a.gains;
     let (set, published) = if g == Gains::PAPER_TUNED {
         (
             "the paper's tuned gains, \"Simulation\" column",
@@ -215,9 +228,8 @@ pub fn report(a: &Analysis, plant: &PlantParams) -> String {
         ("gains not in the paper", None)
     };
     let published = published.filter(|_| paper_plant);
-    let mut out = String::new();
     let _ = writeln!(
-        out,
+        *out,
         "{} axis   Kp = {}  Ki = {}  Kd = {}  N = {}   ({set})",
         a.axis, g.kp, g.ki, g.kd, g.n
     );
@@ -227,90 +239,92 @@ pub fn report(a: &Analysis, plant: &PlantParams) -> String {
             "plant parameters differ from the paper's Table I: no published values shown"
         );
     }
-    section(&mut out, "Open-loop plant (Table II)");
-    let p = &a.plant;
+    published
+}
+
+fn plant_section(out: &mut String, p: &crate::PlantAnalysis, paper_plant: bool) {
+    section(out, "Open-loop plant (Table II)");
     let pp = |v: f64| paper_plant.then_some(v);
-    let _ = writeln!(out, " v_c -> omega, unit step (rad/s)");
+    let _ = writeln!(*out, " v_c -> omega, unit step (rad/s)");
     let vs = p.velocity_step.as_ref();
     row(
-        &mut out,
+        out,
         "rise time 10-90 % (s)",
         vs.and_then(|s| s.rise_time_s),
         pp(0.11),
     );
     row(
-        &mut out,
+        out,
         "settling time 2 % (s)",
         vs.and_then(|s| s.settling_time_s),
         pp(0.198),
     );
     row(
-        &mut out,
+        out,
         "overshoot (%)",
         vs.map(|s| s.overshoot_pct),
         pp(0.0),
     );
-    row(&mut out, "peak (rad/s)", vs.map(|s| s.peak), pp(31.65));
+    row(out, "peak (rad/s)", vs.map(|s| s.peak), pp(31.65));
     row(
-        &mut out,
+        out,
         "steady state (rad/s)",
         vs.map(|s| s.steady_state),
         None,
     );
-    let _ = writeln!(out, " v_c -> omega, unit impulse");
+    let _ = writeln!(*out, " v_c -> omega, unit impulse");
     row(
-        &mut out,
+        out,
         "peak (rad/s)",
         Some(p.velocity_impulse.peak),
         pp(585.0),
     );
     row(
-        &mut out,
+        out,
         "peak time (s)",
         Some(p.velocity_impulse.peak_time_s),
         pp(0.0067),
     );
-    let _ = writeln!(out, " v_c -> theta with Gc = 1");
+    let _ = writeln!(*out, " v_c -> theta with Gc = 1");
     let ol = &p.open_loop_margins;
-    row(&mut out, "gain margin (dB)", ol.gain_margin_db, pp(-16.9));
+    row(out, "gain margin (dB)", ol.gain_margin_db, pp(-16.9));
     row(
-        &mut out,
+        out,
         "  at phase crossover (Hz)",
         ol.phase_crossover_hz,
         pp(14.7),
     );
     row(
-        &mut out,
+        out,
         "phase margin (deg)",
         ol.phase_margin_deg,
         pp(-28.7),
     );
     row(
-        &mut out,
+        out,
         "  at gain crossover (Hz)",
         ol.gain_crossover_hz,
         pp(37.1),
     );
+}
 
+fn closed_loop_section(out: &mut String, a: &Analysis, published: Option<&Published>) {
     let c = &a.closed_loop;
-    section(
-        &mut out,
-        "Closed loop, unity feedback on theta (Tables III-IV)",
-    );
+    section(out, "Closed loop, unity feedback on theta (Tables III-IV)");
     let _ = writeln!(
-        out,
+        *out,
         "  {:<34} {:>12}",
         "stable",
         if c.stable { "yes" } else { "NO" }
     );
     if c.stable {
-        step_rows(&mut out, c.step.as_ref(), published);
+        step_rows(out, c.step.as_ref(), published);
     } else {
-        let _ = writeln!(out, "  (no step response: the closed loop is unstable)");
+        let _ = writeln!(*out, "  (no step response: the closed loop is unstable)");
     }
-    margin_rows(&mut out, &c.margins, published);
+    margin_rows(out, &c.margins, published);
     if c.stable {
-        row(&mut out, "delay margin (ms)", c.delay_margin_ms, None);
+        row(out, "delay margin (ms)", c.delay_margin_ms, None);
     }
     let poles: Vec<String> = c
         .poles
@@ -328,12 +342,53 @@ pub fn report(a: &Analysis, plant: &PlantParams) -> String {
             }
         })
         .collect();
-    let _ = writeln!(out, "  poles (rad/s): {}", poles.join(", "));
-    if a.delay_ms > 0.0 {
-        let _ = writeln!(out, "\nWith a {} ms sensor delay", fmt_num(a.delay_ms));
-        margin_rows(&mut out, &a.margins_with_delay, None);
-    }
-    out
+    let _ = writeln!(*out, "  poles (rad/s): {}", poles.join(", "));
+}
+
+/// The loop with its delay: the verdict in words first, then the margins
+/// (unwrapped: worse is lower) and every crossing.
+fn delay_section(out: &mut String, d: &crate::analysis::DelayedStability) {
+    let _ = writeln!(*out, "\nWith a {} ms sensor delay", fmt_num(d.delay_ms));
+    let verdict = match (d.stable, d.delay_left_ms) {
+        (true, Some(left)) => format!(
+            "stable: {} ms of delay still in hand (delay margin {} ms)",
+            fmt_num(left),
+            fmt_num(left + d.delay_ms)
+        ),
+        (true, None) => "stable".to_owned(),
+        (false, Some(left)) => format!(
+            "UNSTABLE: the delay exceeds the delay margin ({} ms) by {} ms; {} closed-loop poles \
+             in the right half-plane",
+            fmt_num(left + d.delay_ms),
+            fmt_num(-left),
+            d.unstable_poles
+        ),
+        (false, None) => format!(
+            "UNSTABLE: {} closed-loop poles in the right half-plane",
+            d.unstable_poles
+        ),
+    };
+    let _ = writeln!(*out, "  {verdict}");
+    margin_rows(out, &d.margins, None);
+    let list = |v: Vec<String>| {
+        if v.is_empty() {
+            "none".to_owned()
+        } else {
+            v.join(", ")
+        }
+    };
+    let gains = d
+        .all
+        .gain
+        .iter()
+        .map(|g| format!("{} dB @ {} Hz", fmt_num(g.db), fmt_num(g.hz)));
+    let phases = d
+        .all
+        .phase
+        .iter()
+        .map(|p| format!("{} deg @ {} Hz", fmt_num(p.deg), fmt_num(p.hz)));
+    let _ = writeln!(*out, "  every gain margin: {}", list(gains.collect()));
+    let _ = writeln!(*out, "  every phase margin: {}", list(phases.collect()));
 }
 
 #[cfg(test)]
