@@ -81,9 +81,15 @@ fn gain_rows(e: &Editor, live: Gains, pending: Option<Gains>, t: Theme) -> Vec<L
     lines
 }
 
-/// The predicted loop of the edited gains: margins, rise and overshoot.
+/// The predicted loop of the edited gains: the verdict with the delay in
+/// force first, margins, rise and overshoot.
 fn prediction(p: &Preview, t: Theme) -> [Line<'static>; 2] {
-    let stable = if p.stable { "" } else { "UNSTABLE " };
+    let d = &p.closed_loop_with_delay;
+    let stable = match (p.stable, p.delay_ms > 0.0 && !d.stable) {
+        (false, _) => "UNSTABLE ".to_owned(),
+        (true, true) => format!("UNSTABLE with {:.1} ms ", p.delay_ms),
+        (true, false) => String::new(),
+    };
     let margins = Line::from(vec![
         Span::styled("edit ", t.pending()),
         Span::styled(stable, t.bad()),
@@ -97,7 +103,7 @@ fn prediction(p: &Preview, t: Theme) -> [Line<'static>; 2] {
     let delayed = if p.delay_ms > 0.0 {
         format!(
             "  PMd {}",
-            num(p.margins_with_delay.phase_margin_deg, 1, t.deg())
+            num(d.margins.phase_margin_deg, 1, t.deg())
         )
     } else {
         String::new()

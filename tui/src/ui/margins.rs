@@ -61,8 +61,8 @@ fn column(a: Option<&Analysis>, t: Theme) -> [String; 8] {
 }
 
 /// The panel's title: with a delay, the verdict with it (`UNSTABLE with
-/// 50.5 ms: delay margin 11.4 ms`, naming the axis when only one is) or
-/// the delay still in hand.
+/// 50.5 ms: margin 11.4 ms`, the delay margin; `yaw UNSTABLE, 50.5 ms: ..`
+/// when only one axis is) or the delay still in hand.
 fn title(app: &App) -> (String, bool) {
     let delay = app.delay_ms();
     if delay <= 0.0 {
@@ -76,7 +76,7 @@ fn title(app: &App) -> (String, bool) {
     let margin = |a: &Analysis| {
         let d = &a.closed_loop_with_delay;
         d.delay_left_ms.map_or(String::new(), |left| {
-            format!(": delay margin {:.1} ms", left + d.delay_ms)
+            format!(": margin {:.1} ms", left + d.delay_ms)
         })
     };
     let unstable: Vec<&(&str, &Analysis)> = axes
@@ -93,7 +93,7 @@ fn title(app: &App) -> (String, bool) {
             (format!("live loop (delay {delay:.2} ms{left})"), false)
         }
         [(name, a)] if axes.len() == 2 => (
-            format!("{name} UNSTABLE with {delay:.1} ms{}", margin(a)),
+            format!("{name} UNSTABLE, {delay:.1} ms{}", margin(a)),
             true,
         ),
         [(_, a), ..] => (format!("UNSTABLE with {delay:.1} ms{}", margin(a)), true),

@@ -73,6 +73,55 @@ fn margins_panel_flags_an_unstable_loop() {
     assert!(stable.contains("NO") && stable.contains("yes"), "{stable}");
 }
 
+/// A dashboard on a twin with the `webcam` profile: its analyses assume
+/// the camera's 50.45 ms delay.
+fn webcam_app() -> App {
+    let start = Instant::now();
+    let mut config = fixture::paper();
+    config.sim.profile = twin::sim::Profile::Webcam;
+    let info = fixture::info(&config, 0.0);
+    let mut app = App::new("gm6", 5.0);
+    app.color = false;
+    app.on_bus(BusEvent::Token("laser/gm6/alive/twin".into(), true), start);
+    app.on_bus(BusEvent::Info(Box::new(info.clone())), start);
+    for axis in Axis::ALL {
+        let c = config.axis(axis);
+        let a = twin::analyze(axis, &c.plant, &c.gains, info.delay_ms).expect("analysis");
+        app.on_bus(BusEvent::Analysis(Box::new(a)), start);
+    }
+    app
+}
+
+#[test]
+fn margins_panel_puts_the_verdict_with_the_delay_first() {
+    let app = webcam_app();
+    assert!((app.delay_ms() - 50.45).abs() < 0.01, "{}", app.delay_ms());
+    let out = render(&MarginsPanel(&app), 44, 11);
+    // Delay margin 11.39 ms: the tuned loop is unstable with 50.45 ms.
+    assert!(
+        out[0].contains("UNSTABLE with 50.5 ms: margin 11.4 ms"),
+        "{}",
+        out.join("\n")
+    );
+    let stable = out.iter().find(|l| l.contains("stable")).expect("row");
+    assert!(stable.contains("NO (2 poles)"), "{stable}");
+    // Margins that are worse are lower: no positive margin for it.
+    let pm = out.iter().find(|l| l.contains("PM+delay")).expect("row");
+    assert!(pm.contains("-207.1"), "{pm}");
+    let gm = out.iter().find(|l| l.contains("GM+delay")).expect("row");
+    assert!(gm.contains("-11.11dB@4.2Hz"), "{gm}");
+    insta::assert_snapshot!("webcam_margins", out.join("\n"));
+}
+
+#[test]
+fn editor_preview_says_when_the_edit_is_unstable_with_the_delay() {
+    let mut app = webcam_app();
+    app.editor.nudge(app.live_gains(Axis::Yaw), 1.10);
+    app.refresh_previews();
+    let out = render(&EditorPanel(&app), 40, 11);
+    assert!(has(&out, "UNSTABLE with 50.5 ms"), "{}", out.join("\n"));
+}
+
 #[test]
 fn editor_panel_shows_live_and_pending_gains_with_their_prediction() {
     let mut app = fixture::app(Instant::now());
