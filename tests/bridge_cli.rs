@@ -451,8 +451,9 @@ fn validate_reports_real_and_twin_step_metrics_from_a_recording() {
     assert_eq!(tests[0]["ended_by"], "gains changed");
     assert_eq!(tests[2]["gains"]["kp"], 0.03);
     for t in tests {
-        // The twin's response, on its own simulated time, is its loop's
-        // (states at 200 Hz): `laser analyze` with the same gains.
+        // The twin's response, on its own simulated time, is its loop's:
+        // `laser analyze` with the same gains (states at 200 Hz: the 10 %
+        // crossing falls inside the first 5 ms, interpolated linearly).
         let g = &t["gains"];
         let lin = crate::support::laser_json(&[
             "analyze",
@@ -470,7 +471,7 @@ fn validate_reports_real_and_twin_step_metrics_from_a_recording() {
             .as_f64()
             .expect("rise");
         let rise = t["twin"]["rise_time_s"].as_f64().expect("twin rise");
-        assert!((rise - expected).abs() < 0.001, "{rise} vs {expected}: {t}");
+        assert!((rise - expected).abs() < 0.002, "{rise} vs {expected}: {t}");
         assert!(t["real"]["rise_time_s"].as_f64().is_some(), "{t}");
         assert!(
             t["frames"].as_u64().is_some_and(|n| n > 50),

@@ -86,8 +86,8 @@ pub struct Latency {
 pub struct StepTest {
     /// The axis.
     pub axis: Axis,
-    /// When the aim point stepped, s of twin time (the first state with
-    /// the new aim point).
+    /// When the aim point stepped, s of twin time: the last state with the
+    /// old aim point (the step came within one state period after it).
     pub at_s: f64,
     /// The step, cm.
     pub step_cm: f64,
@@ -219,6 +219,13 @@ impl Series {
         }
     }
 
+    /// The value of the last sample at or before `t`: where the series
+    /// was when something happened at `t`.
+    fn last_at(&self, t: f64) -> Option<f64> {
+        let i = self.t.partition_point(|x| *x <= t);
+        i.checked_sub(1).map(|k| self.v[k])
+    }
+
     /// The samples in `[from, to)`.
     fn window(&self, from: f64, to: f64) -> impl Iterator<Item = (f64, f64)> + '_ {
         let a = self.t.partition_point(|x| *x < from);
@@ -299,13 +306,15 @@ fn window_end(s: &Streams, axis: Axis, at: f64, next_step: Option<f64>) -> (f64,
         next_step.unwrap_or(last),
         next_step.map_or("end of data", |_| "next step"),
     );
-    let config = config_at(&s.infos, at);
+    // A change of this axis's gains or plant, or of what both share.
+    let relevant = |c: &Config| (*c.axis(axis), c.screen, c.sim);
+    let config = config_at(&s.infos, at).map(relevant);
     if let Some(i) = s
         .infos
         .iter()
-        .find(|i| i.t_s > at && Some(&i.config) != config)
+        .find(|i| i.t_s > at && Some(relevant(&i.config)) != config)
     {
-        let gains_changed = config.is_none_or(|c| c.axis(axis).gains != i.config.axis(axis).gains);
+        let gains_changed = config.is_none_or(|c| c.0.gains != i.config.axis(axis).gains);
         let why = if gains_changed {
             "gains changed"
         } else {
@@ -344,13 +353,16 @@ fn axis_tests(s: &Streams, axis: Axis, hw_offset_s: f64, min_step: f64) -> Vec<S
             .iter()
             .filter_map(|f| Some((f.1.t_s - hw_offset_s, pick(&f.1)? * cm_per_px))),
     );
-    // Steps: where the aim point changes between two states.
+    // Steps: where the aim point changes between two states. The step
+    // happened after the first of them (the last with the old aim point),
+    // which is where both responses start: rise and overshoot are exact,
+    // settling may count up to one state period more.
     let aim = |st: &StateMsg| st.axis(axis).aim_cm;
     let steps: Vec<(f64, f64)> = s
         .states
         .windows(2)
         .filter(|w| (aim(&w[1].1) - aim(&w[0].1)).abs() >= min_step)
-        .map(|w| (w[1].1.t_s, aim(&w[1].1) - aim(&w[0].1)))
+        .map(|w| (w[0].1.t_s, aim(&w[1].1) - aim(&w[0].1)))
         .collect();
     let mut tests = Vec::new();
     for (k, &(at, step)) in steps.iter().enumerate() {
@@ -358,21 +370,25 @@ fn axis_tests(s: &Streams, axis: Axis, hw_offset_s: f64, min_step: f64) -> Vec<S
         if end - at < 0.1 {
             continue;
         }
-        // Displacement from where each was at the step.
-        let (Some(real0), Some(twin0)) = (real.at(at), twin.at(at)) else {
+        // Displacement from where each was at the step: the twin has a state
+        // there; the camera's last frame before it is where the real dot
+        // was.
+        let (Some(real0), Some(twin0)) = (real.last_at(at), twin.at(at)) else {
             continue;
         };
         let (twin_t, twin_y): (Vec<f64>, Vec<f64>) = twin
             .window(at, end)
             .map(|(t, v)| (t - at, v - twin0))
             .unzip();
-        let (real_t, real_y): (Vec<f64>, Vec<f64>) = real
-            .window(at, end)
-            .map(|(t, v)| (t - at, v - real0))
+        let frames: Vec<(f64, f64)> = real.window(at, end).collect();
+        let (real_t, real_y): (Vec<f64>, Vec<f64>) = std::iter::once((0.0, 0.0))
+            .chain(frames.iter().map(|(t, v)| (t - at, v - real0)))
             .unzip();
-        let both: Vec<f64> = twin
-            .window(at, end)
-            .filter_map(|(t, v)| Some(real.at(t)? - real0 - (v - twin0)))
+        // Compared at the camera's frames, the finely sampled twin
+        // interpolated there.
+        let both: Vec<f64> = frames
+            .iter()
+            .filter_map(|(t, v)| Some(v - real0 - (twin.at(*t)? - twin0)))
             .collect();
         let nrmse_pct = (!both.is_empty()).then(|| {
             let mse = both.iter().map(|d| d * d).sum::<f64>() / both.len() as f64;
@@ -388,7 +404,7 @@ fn axis_tests(s: &Streams, axis: Axis, hw_offset_s: f64, min_step: f64) -> Vec<S
             real: step_info_interpolated(&real_t, &real_y, step),
             twin: step_info_interpolated(&twin_t, &twin_y, step),
             nrmse_pct,
-            frames: real_t.len(),
+            frames: frames.len(),
         });
     }
     tests

@@ -228,7 +228,8 @@ fn a_gain_change_ends_the_window_and_later_steps_carry_the_new_gains() {
     let v = run(&s, "gains.mcap");
     assert_eq!(v.tests.len(), 2, "{v:?}");
     assert_eq!(v.tests[0].ended_by, "gains changed");
-    assert_relative_eq!(v.tests[0].window_s, 0.7, epsilon = 1e-9);
+    // From the last state before the step (0.495 s) to the change (1.2 s).
+    assert_relative_eq!(v.tests[0].window_s, 0.705, epsilon = 1e-9);
     assert_eq!(v.tests[0].gains, Some(Gains::PAPER_TUNED));
     assert_eq!(v.tests[1].gains, Some(new));
     // From centre + 1 to centre - 1.

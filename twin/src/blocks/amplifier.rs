@@ -32,6 +32,13 @@ impl ServoAmplifier {
         TransferFunction::from_parts(&[self.gain], &[self.tau_s, 1.0])
     }
 
+    /// The unlimited lag in state space, `dv_out/dt = a v_out + b v_c`:
+    /// `(a, b)`, 1/s.
+    #[must_use]
+    pub fn state_space(&self) -> (f64, f64) {
+        (-1.0 / self.tau_s, self.gain / self.tau_s)
+    }
+
     /// Rate of change of the output for output `v_out` and command `v_c`,
     /// V/s (zero while pushing against the limit).
     #[must_use]

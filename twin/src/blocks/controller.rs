@@ -11,6 +11,9 @@ pub struct Pidf {
     pub integral_v: f64,
     /// Derivative filter state: the error low-passed at N rad/s, rad.
     pub filtered_error: f64,
+    /// The error at the previous sample, rad (the sampled form
+    /// interpolates between samples).
+    pub last_error: f64,
 }
 
 impl Pidf {
@@ -21,6 +24,7 @@ impl Pidf {
             gains,
             integral_v: 0.0,
             filtered_error: 0.0,
+            last_error: 0.0,
         }
     }
 
@@ -37,17 +41,31 @@ impl Pidf {
         TransferFunction::from_parts(&[kp / n + kd, kp + ki / n, ki], &[1.0 / n, 1.0, 0.0])
     }
 
-    /// The output for error `error` (rad), then advances the states by
-    /// `dt_s` with the error held: the exact zero-order-hold form of the
-    /// continuous controller. With `integrate` false the integrator holds
+    /// The output for the error `error` (rad) sampled now, `dt_s` after
+    /// the previous sample; with `integrate` false the integrator holds
     /// (anti-windup, or no measurement).
+    ///
+    /// The derivative term is exact for an error that changes linearly
+    /// between samples (the ramp-invariant form of `Kd s/(s/N + 1)`): its
+    /// pole is the exact `e^{-N dt}`, it is stable for any `N dt`, and for a
+    /// filter much faster than the sampling it becomes the backward
+    /// difference `Kd (e_k - e_{k-1})/dt`. (The step-invariant form would
+    /// weigh the derivative `N dt/(1 - e^{-N dt})` times too much, 30 times
+    /// at `N dt = 30`.) The integral adds `Ki e dt` after the output.
     pub fn update(&mut self, dt_s: f64, error: f64, integrate: bool) -> f64 {
         let Gains { kp, ki, kd, n } = self.gains;
-        let u = kp * error + self.integral_v + kd * n * (error - self.filtered_error);
+        let x = n * dt_s;
+        // The high-passed error `e - filtered`: its old value decays, and a
+        // ramp's change passes in the share `(1 - e^{-x})/x`.
+        let pass = if x > 0.0 { -(-x).exp_m1() / x } else { 1.0 };
+        let high =
+            (-x).exp() * (self.last_error - self.filtered_error) + pass * (error - self.last_error);
+        self.filtered_error = error - high;
+        self.last_error = error;
+        let u = kp * error + self.integral_v + kd * n * high;
         if integrate {
             self.integral_v += ki * error * dt_s;
         }
-        self.filtered_error += (1.0 - (-n * dt_s).exp()) * (error - self.filtered_error);
         u
     }
 
@@ -55,6 +73,7 @@ impl Pidf {
     pub fn reset(&mut self) {
         self.integral_v = 0.0;
         self.filtered_error = 0.0;
+        self.last_error = 0.0;
     }
 }
 
@@ -98,8 +117,36 @@ mod tests {
     }
 
     #[test]
+    fn derivative_of_a_ramp_is_exact_at_any_filter_speed() {
+        // Kd s/(s/N + 1) on the ramp e = r t: Kd r (1 - e^{-N t}) (closed
+        // form), sampled at 1 ms, for a filter slower and much faster than
+        // the sampling.
+        for n in [50.0, 3e4] {
+            let g = Gains {
+                kp: 0.0,
+                ki: 0.0,
+                kd: 0.01,
+                n,
+            };
+            let mut c = Pidf::new(g);
+            let (dt, r) = (1e-3, 2.0);
+            for k in 0..100 {
+                let t = dt * f64::from(k);
+                let u = c.update(dt, r * t, true);
+                assert_relative_eq!(
+                    u,
+                    0.01 * r * -(-n * t).exp_m1(),
+                    max_relative = 1e-12,
+                    epsilon = 1e-15
+                );
+            }
+        }
+    }
+
+    #[test]
     fn derivative_of_a_step_decays_at_rate_n() {
-        // Kd s/(s/N + 1) on a unit step: Kd N e^{-N t}.
+        // A unit step seen first at sample 0 (a ramp over the sample before
+        // it): Kd (1 - e^{-N dt})/dt, then decaying as e^{-N t}.
         let g = Gains {
             kp: 0.0,
             ki: 0.0,
@@ -107,12 +154,13 @@ mod tests {
             n: 50.0,
         };
         let mut c = Pidf::new(g);
-        let dt = 1e-3;
+        let dt: f64 = 1e-3;
+        let first = 0.01 * -(-50.0 * dt).exp_m1() / dt;
         for k in 0..100 {
             let u = c.update(dt, 1.0, true);
             assert_relative_eq!(
                 u,
-                0.01 * 50.0 * (-50.0 * dt * f64::from(k)).exp(),
+                first * (-50.0 * dt * f64::from(k)).exp(),
                 max_relative = 1e-12
             );
         }

@@ -71,6 +71,20 @@ impl MotorGimbal {
         self.kt_nm_per_a * self.state.current_a
     }
 
+    /// The model in state space: `d[i, omega]/dt = A [i, omega] + B [v,
+    /// T_load]`, as `(A, B)`.
+    #[must_use]
+    pub fn state_space(&self) -> ([[f64; 2]; 2], [[f64; 2]; 2]) {
+        let (la, j) = (self.la_h, self.j_kg_m2);
+        (
+            [
+                [-self.ra_ohm / la, -self.kb_v_s_per_rad / la],
+                [self.kt_nm_per_a / j, -self.b_nm_s_per_rad / j],
+            ],
+            [[1.0 / la, 0.0], [0.0, -1.0 / j]],
+        )
+    }
+
     /// Rates of change of current and speed for voltage `v` and load
     /// torque `load_nm`.
     #[must_use]
@@ -149,6 +163,27 @@ mod tests {
             let got = m.step(grid.dt_s(), 1.0, 0.0);
             assert_relative_eq!(got, y[k], max_relative = 1e-6, epsilon = 1e-9);
             let _ = want;
+        }
+    }
+
+    #[test]
+    fn exact_step_of_the_state_space_matches_transfer_function_step() {
+        // The state-space model advanced by its exact discretisation passes
+        // through the transfer function's step response, at a 2 ms step
+        // (longer than tau_e) as at 0.1 ms.
+        use crate::analysis::{TimeGrid, step_response};
+        use crate::blocks::Zoh;
+        let m = MotorGimbal::new(&PlantParams::PAPER);
+        let (a, b) = m.state_space();
+        for (dt, n) in [(1e-4, 400), (2e-3, 20)] {
+            let zoh = Zoh::new(&a, &b, dt);
+            let grid = TimeGrid::new(dt * f64::from(n), n as usize + 1);
+            let want = step_response(&m.transfer_function(), &grid).expect("step");
+            let mut x = [0.0; 2];
+            for y in want.iter().skip(1) {
+                x = zoh.step(&x, &[1.0, 0.0]);
+                assert_relative_eq!(x[1], *y, max_relative = 1e-9, epsilon = 1e-9);
+            }
         }
     }
 

@@ -37,7 +37,11 @@ impl Sensor {
         if !theta_rad.is_finite() || theta_rad.abs() >= std::f64::consts::FRAC_PI_2 {
             return None;
         }
-        Some(self.screen.centre_cm() + 100.0 * self.screen.distance_m * theta_rad.tan())
+        Some(self.position_cm(theta_rad))
+    }
+
+    fn position_cm(&self, theta_rad: f64) -> f64 {
+        self.screen.centre_cm() + 100.0 * self.screen.distance_m * theta_rad.tan()
     }
 
     /// What the camera reports for angle `theta_rad`; `None` when the dot is
@@ -48,14 +52,32 @@ impl Sensor {
         if !(0.0..=self.screen.size_cm).contains(&cm) {
             return None;
         }
+        Some(self.report(cm))
+    }
+
+    /// What the camera reports for angle `theta_rad` when the dot is known
+    /// to be on the screen (the screen's edges are not checked).
+    #[must_use]
+    pub fn reading(&self, theta_rad: f64) -> Measurement {
+        self.report(self.position_cm(theta_rad))
+    }
+
+    fn report(&self, cm: f64) -> Measurement {
         let mut px = cm / self.screen.cm_per_px();
         if self.quantise {
             px = px.round();
         }
-        Some(Measurement {
+        Measurement {
             position_cm: px * self.screen.cm_per_px(),
             position_px: px,
-        })
+        }
+    }
+
+    /// The angle at which the dot reaches either edge of the screen, rad
+    /// (the screen is centred on the laser's zero).
+    #[must_use]
+    pub fn edge_angle_rad(&self) -> f64 {
+        self.angle_of(self.screen.size_cm)
     }
 
     /// The laser angle that puts the dot at `position_cm`, rad (the inverse
@@ -111,5 +133,9 @@ mod tests {
         assert!(s.measure(-0.043).is_none());
         assert!(s.measure(2.0).is_none());
         assert!(s.measure(f64::NAN).is_none());
+        let edge = s.edge_angle_rad();
+        assert_relative_eq!(edge, (15.15f64 / 360.0).atan(), max_relative = 1e-15);
+        assert!(s.measure(edge * (1.0 - 1e-9)).is_some());
+        assert!(s.measure(-edge * (1.0 + 1e-9)).is_none());
     }
 }

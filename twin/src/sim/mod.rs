@@ -1,19 +1,22 @@
 //! The real-time engine of the twin: the complete plant, camera and
 //! controller of both axes, advanced one plant step at a time.
 //!
-//! The plant (amplifier, armature, gimbal, gear) is integrated with RK4 at
-//! the plant rate; the controller is sampled at its own rate and holds its
-//! output in between; the camera takes frames at its own rate and hands each
-//! to the controller after its latency. The controller acts on the angular
-//! pointing error reconstructed from pixel positions,
-//! `atan((P_aim - c)/d) - atan((P_dot - c)/d)`, so that the linearised loop
-//! is the paper's unity-feedback loop and its gains keep their meaning.
+//! The plant (amplifier, armature, gimbal, gear) is linear and advanced by
+//! its exact discretisation at the plant rate; the controller is sampled at
+//! its own rate and holds its output in between; the camera takes frames at
+//! its own rate and hands each to the controller after its latency. The
+//! controller acts on the angular pointing error reconstructed from pixel
+//! positions, `atan((P_aim - c)/d) - atan((P_dot - c)/d)`, so that the
+//! linearised loop is the paper's unity-feedback loop and its gains keep
+//! their meaning. With an ideal camera at the plant rate (the `paper`
+//! profile) that reconstruction undoes the sensor's tan() exactly, the loop
+//! is linear while the dot is on the screen, and the whole loop with its
+//! continuous controller is discretised exactly (see the `axis` module).
 
+mod axis;
 mod noise;
 mod pacer;
 mod timing;
-
-use std::collections::VecDeque;
 
 use serde::{Deserialize, Serialize};
 
@@ -21,140 +24,9 @@ pub use noise::Noise;
 pub use pacer::Pacer;
 pub use timing::{PLANT_RATE_HZ, Profile, SimParams, Timing};
 
-use crate::blocks::{Measurement, MotorGimbal, MotorState, Pidf, Sensor, ServoAmplifier, rk4};
-use crate::params::{Axis, Config, Gains, InvalidValue, PlantParams};
-
-/// The plant of one axis: amplifier output, armature current, motor speed
-/// and shaft angle.
-#[derive(Debug, Clone, Copy, PartialEq, Default)]
-struct PlantState {
-    v_pwm: f64,
-    motor: MotorState,
-    shaft_rad: f64,
-}
-
-/// One axis: plant, camera pipeline and controller.
-#[derive(Debug, Clone)]
-struct AxisSim {
-    amp: ServoAmplifier,
-    motor: MotorGimbal,
-    gear_ratio: f64,
-    plant: PlantState,
-    sensor: Sensor,
-    controller: Pidf,
-    v_c: f64,
-    aim_cm: f64,
-    /// Frames taken and not yet delivered: (plant step when delivered, what).
-    frames: VecDeque<(u64, Option<Measurement>)>,
-    /// The newest delivered frame.
-    measured: Option<Measurement>,
-    /// A command from outside that replaces the controller's, V.
-    command_override: Option<f64>,
-}
-
-impl AxisSim {
-    fn new(p: &PlantParams, gains: Gains, sensor: Sensor) -> Self {
-        let aim_cm = sensor.screen.centre_cm();
-        Self {
-            amp: ServoAmplifier::new(p.amp_gain, p.amp_tau_s, p.amp_limit_v),
-            motor: MotorGimbal::new(p),
-            gear_ratio: p.gear_ratio,
-            plant: PlantState::default(),
-            measured: sensor.measure(0.0),
-            sensor,
-            controller: Pidf::new(gains),
-            v_c: 0.0,
-            aim_cm,
-            frames: VecDeque::new(),
-            command_override: None,
-        }
-    }
-
-    fn theta_rad(&self) -> f64 {
-        self.gear_ratio * self.plant.shaft_rad
-    }
-
-    /// Rates of the plant states `[v_pwm, current, omega, shaft angle]`.
-    fn rates(&self, x: &[f64], v_c: f64) -> [f64; 4] {
-        let motor = MotorState {
-            current_a: x[1],
-            omega_rad_s: x[2],
-        };
-        let d = self.motor.derivative(motor, x[0], 0.0);
-        [self.amp.rate(x[0], v_c), d.current_a, d.omega_rad_s, x[2]]
-    }
-
-    fn set_plant(&mut self, x: &[f64]) {
-        let v_pwm = self.amp.limit_v.map_or(x[0], |l| x[0].clamp(-l, l));
-        self.plant = PlantState {
-            v_pwm,
-            motor: MotorState {
-                current_a: x[1],
-                omega_rad_s: x[2],
-            },
-            shaft_rad: x[3],
-        };
-        self.amp.v_out = v_pwm;
-    }
-
-    fn plant_array(&self) -> [f64; 4] {
-        let p = &self.plant;
-        [p.v_pwm, p.motor.current_a, p.motor.omega_rad_s, p.shaft_rad]
-    }
-
-    /// RK4 over one plant step with the command held.
-    fn integrate(&mut self, dt: f64) {
-        let x = rk4(self.plant_array(), dt, |x| self.rates(x, self.v_c));
-        self.set_plant(&x);
-    }
-
-    /// RK4 over one plant step with the controller integrated alongside,
-    /// in continuous time, on the ideal camera's error `theta_ref - theta`.
-    fn integrate_with_controller(&mut self, dt: f64, integrate: bool) {
-        let theta_ref = self.sensor.angle_of(self.aim_cm);
-        let Gains { kp, ki, kd, n } = self.controller.gains;
-        let gear_ratio = self.gear_ratio;
-        // States: the plant's four, then integral and filtered error.
-        let command = move |x: &[f64; 6]| {
-            let e = theta_ref - gear_ratio * x[3];
-            (e, kp * e + x[4] + kd * n * (e - x[5]))
-        };
-        let [p0, p1, p2, p3] = self.plant_array();
-        let start = [
-            p0,
-            p1,
-            p2,
-            p3,
-            self.controller.integral_v,
-            self.controller.filtered_error,
-        ];
-        let x = rk4(start, dt, |x| {
-            let (e, v_c) = command(x);
-            let [a, b, c, d] = self.rates(x, v_c);
-            [
-                a,
-                b,
-                c,
-                d,
-                if integrate { ki * e } else { 0.0 },
-                n * (e - x[5]),
-            ]
-        });
-        self.set_plant(&x);
-        self.controller.integral_v = x[4];
-        self.controller.filtered_error = x[5];
-        self.v_c = command(&x).1;
-    }
-
-    fn saturated(&self) -> bool {
-        self.amp.saturated()
-    }
-
-    /// Whether the integrator should hold: saturated in the error's direction.
-    fn winding(&self, error: f64) -> bool {
-        self.saturated() && error.signum() == self.plant.v_pwm.signum()
-    }
-}
+use crate::blocks::Sensor;
+use crate::params::{Axis, Config, Gains, InvalidValue};
+use axis::AxisSim;
 
 /// What one axis looks like at an instant (published on the bus).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
@@ -223,7 +95,13 @@ impl Sim {
         };
         let axes = Axis::ALL.map(|a| {
             let c = config.axis(a);
-            AxisSim::new(&c.plant, c.gains, sensor.clone())
+            AxisSim::new(
+                &c.plant,
+                c.gains,
+                sensor.clone(),
+                timing.plant_dt_s,
+                timing.continuous(),
+            )
         });
         Ok(Self {
             config: *config,
@@ -259,7 +137,7 @@ impl Sim {
     /// New gains for one axis; the controller keeps its state (bumpless).
     pub fn set_gains(&mut self, axis: Axis, gains: Gains) -> Result<(), InvalidValue> {
         gains.validate()?;
-        self.axes[axis as usize].controller.gains = gains;
+        self.axes[axis as usize].set_gains(gains);
         self.config.axis_mut(axis).gains = gains;
         Ok(())
     }
@@ -274,7 +152,7 @@ impl Sim {
                 reason: "must be on the screen (0 to its size)",
             });
         }
-        self.axes[axis as usize].aim_cm = aim_cm;
+        self.axes[axis as usize].set_aim(aim_cm);
         Ok(())
     }
 
@@ -321,46 +199,15 @@ impl Sim {
     pub fn step(&mut self) {
         let t = self.timing;
         let k = self.step;
+        let due = |every: u32| every == 1 || k.is_multiple_of(u64::from(every));
+        let camera_due = due(t.camera_every);
+        let controller_due = due(t.controller_every);
         for i in 0..2 {
-            if k.is_multiple_of(u64::from(t.camera_every)) {
-                let theta = self.axes[i].theta_rad();
-                let frame = self.frame(i, theta);
-                let ax = &mut self.axes[i];
-                ax.frames
-                    .push_back((k + u64::from(t.camera_latency_steps), frame));
+            if camera_due {
+                let frame = self.frame(i);
+                self.axes[i].receive(k, t.camera_latency_steps, frame);
             }
-            let ax = &mut self.axes[i];
-            while ax.frames.front().is_some_and(|(due, _)| *due <= k) {
-                if let Some((_, m)) = ax.frames.pop_front() {
-                    ax.measured = m;
-                }
-            }
-            if let Some(v) = ax.command_override {
-                ax.v_c = v;
-                ax.integrate(t.plant_dt_s);
-                continue;
-            }
-            let error = ax
-                .measured
-                .map(|m| ax.sensor.angle_of(ax.aim_cm) - ax.sensor.angle_of(m.position_cm));
-            match error {
-                // Ideal camera at the plant rate: the controller is part of
-                // the continuous loop, as in the paper.
-                Some(e) if t.continuous() => {
-                    let integrate = !ax.winding(e);
-                    ax.integrate_with_controller(t.plant_dt_s, integrate);
-                    continue;
-                }
-                // Conditional integration: the integrator holds while the
-                // amplifier is saturated in the direction of the error.
-                Some(e) if k.is_multiple_of(u64::from(t.controller_every)) => {
-                    let integrate = !ax.winding(e);
-                    ax.v_c = ax.controller.update(t.controller_dt_s(), e, integrate);
-                }
-                // Between samples, or no measurement: the output is held.
-                _ => {}
-            }
-            ax.integrate(t.plant_dt_s);
+            self.axes[i].advance(k, controller_due, t.controller_dt_s());
         }
         self.step += 1;
     }
@@ -372,18 +219,21 @@ impl Sim {
         }
     }
 
-    /// What the camera reports for axis `i` at angle `theta`.
-    fn frame(&mut self, i: usize, theta: f64) -> Option<Measurement> {
-        let sensor = &self.axes[i].sensor;
+    /// What the camera reports for axis `i` now: the laser angle
+    /// reconstructed from the dot's position (`None`: not seen).
+    fn frame(&mut self, i: usize) -> Option<f64> {
+        let ax = &self.axes[i];
+        let theta = ax.theta_rad();
+        if self.timing.noise_px == 0.0 {
+            return ax.see(theta);
+        }
+        let sensor = &ax.sensor;
         let cm = sensor.dot_position_cm(theta)?;
-        let noise_cm = if self.timing.noise_px > 0.0 {
-            self.noise.gaussian() * self.timing.noise_px * sensor.screen.cm_per_px()
-        } else {
-            0.0
-        };
+        let noise_cm = self.noise.gaussian() * self.timing.noise_px * sensor.screen.cm_per_px();
         // Measure the noisy position through the sensor's own rules
         // (screen edges, quantisation).
-        sensor.measure(sensor.angle_of(cm + noise_cm))
+        let m = sensor.measure(sensor.angle_of(cm + noise_cm))?;
+        Some(sensor.angle_of(m.position_cm))
     }
 
     /// The state of both axes now.
@@ -393,6 +243,7 @@ impl Sim {
             let ax = self.axis(a);
             let px = ax.sensor.screen.cm_per_px();
             let theta = ax.theta_rad();
+            let measured = ax.measured.map(|angle| ax.sensor.reading(angle));
             let dot = ax
                 .sensor
                 .measure(theta)
@@ -401,16 +252,16 @@ impl Sim {
             AxisState {
                 aim_cm: ax.aim_cm,
                 aim_px: ax.aim_cm / px,
-                measured_cm: ax.measured.map(|m| m.position_cm),
-                measured_px: ax.measured.map(|m| m.position_px),
+                measured_cm: measured.map(|m| m.position_cm),
+                measured_px: measured.map(|m| m.position_px),
                 dot_cm: dot,
-                error_cm: ax.measured.map(|m| ax.aim_cm - m.position_cm),
-                error_px: ax.measured.map(|m| (ax.aim_cm - m.position_cm) / px),
+                error_cm: measured.map(|m| ax.aim_cm - m.position_cm),
+                error_px: measured.map(|m| (ax.aim_cm - m.position_cm) / px),
                 theta_rad: theta,
-                omega_rad_s: ax.plant.motor.omega_rad_s,
+                omega_rad_s: ax.x[axis::OMEGA],
                 v_c: ax.v_c,
-                v_pwm: ax.plant.v_pwm,
-                current_a: ax.plant.motor.current_a,
+                v_pwm: ax.v_pwm(),
+                current_a: ax.x[axis::CURRENT],
                 saturated: ax.saturated(),
                 on_screen: ax.measured.is_some(),
             }

@@ -1,8 +1,9 @@
 use approx::assert_relative_eq;
 
 use super::*;
-use crate::analysis::step_metrics;
+use crate::analysis::{StepInfo, TimeGrid, step_metrics, step_response};
 use crate::model::LoopModel;
+use crate::params::PlantParams;
 
 fn paper() -> Config {
     Config::default()
@@ -89,7 +90,7 @@ fn sampled_controller_and_late_camera_change_the_response() {
         .metrics
         .expect("m");
     // Sampling at 1 kHz with the held output adds lag: more overshoot
-    // (13 % instead of 8 %), still a well-damped loop.
+    // (11 % instead of 8 %), still a well-damped loop.
     assert!(
         dspace.overshoot_pct > paper.overshoot_pct + 2.0,
         "{dspace:?}"
@@ -246,4 +247,244 @@ fn a_command_override_drives_the_plant_open_loop() {
     sim.set_command_override(Axis::Yaw, None);
     sim.run(10);
     assert_ne!(sim.state().yaw.v_c, 1e-4, "the controller is back");
+}
+
+/// The step metrics of the yaw axis's linear loop, as `laser analyze`
+/// computes them (python-control's definitions and time grid).
+fn linear_metrics(c: &Config) -> StepInfo {
+    let cl = LoopModel::paper(&c.yaw.plant, &c.yaw.gains)
+        .closed_loop()
+        .expect("closed loop");
+    step_metrics(&cl).expect("step").expect("stable")
+}
+
+/// Steps the yaw aim by 0.5 cm and checks that the dot stays on the screen
+/// and passes through the linear loop's step response (the analysis's
+/// own, from its poles) at every plant step, to 1e-9 of the step: the
+/// paper profile discretises that loop exactly. Returns the metrics.
+fn assert_follows_linear_loop(c: &Config, duration_s: f64) -> StepInfo {
+    let run = run_step(c, Axis::Yaw, 0.5, duration_s).expect("run");
+    assert_eq!(run.left_screen_s, None, "the dot left the screen");
+    let cl = LoopModel::paper(&c.yaw.plant, &c.yaw.gains)
+        .closed_loop()
+        .expect("closed loop");
+    let n = run.samples.len();
+    let grid = TimeGrid::new(run.samples[n - 1].0, n);
+    let y = step_response(&cl, &grid).expect("response");
+    let theta_ref = (0.5 / (100.0 * c.screen.distance_m)).atan();
+    for ((t, s), y) in run.samples.iter().zip(&y) {
+        let off = (s.theta_rad - theta_ref * y).abs() / theta_ref;
+        assert!(
+            off < 1e-9,
+            "at {t} s the simulation is {off:e} of the step off"
+        );
+    }
+    run.metrics.expect("metrics")
+}
+
+/// Simulated metrics against the analysis's. The responses agree to 1e-9
+/// (above); the metrics differ by how each samples them: the analysis on
+/// python-control's grid, the simulation interpolating its plant steps.
+fn assert_metrics_near(sim: &StepInfo, lin: &StepInfo, max_relative: f64) {
+    assert_relative_eq!(
+        sim.rise_time_s.expect("rise"),
+        lin.rise_time_s.expect("rise"),
+        max_relative = max_relative
+    );
+    assert_relative_eq!(
+        sim.overshoot_pct,
+        lin.overshoot_pct,
+        max_relative = max_relative
+    );
+    if let (Some(sim), Some(lin)) = (sim.settling_time_s, lin.settling_time_s) {
+        assert_relative_eq!(sim, lin, max_relative = max_relative);
+    }
+}
+
+#[test]
+fn fast_derivative_filter_simulates_like_its_analysis() {
+    // N = 3e4 rad/s: N dt = 3 at 10 kHz, beyond any explicit integrator's
+    // stability at one step per plant step. The analysis finds a stable
+    // loop with 75 degrees of phase margin and 3.8 % overshoot.
+    let mut c = paper();
+    c.yaw.gains.n = 3e4;
+    let sim = assert_follows_linear_loop(&c, 1.5);
+    assert_metrics_near(&sim, &linear_metrics(&c), 0.02);
+    assert!(sim.settling_time_s.expect("settles") < 0.3, "{sim:?}");
+}
+
+#[test]
+fn small_armature_inductance_simulates_like_its_analysis() {
+    // La = 20 uH: the electrical pole is at 65 000 1/s, 6.5 per plant step.
+    let mut c = paper();
+    c.yaw.plant.la_h = 2e-5;
+    let sim = assert_follows_linear_loop(&c, 1.5);
+    assert_metrics_near(&sim, &linear_metrics(&c), 0.02);
+}
+
+#[test]
+fn slow_plant_rates_pass_through_the_linear_response() {
+    // Exact at every plant step however long the step; the metrics then
+    // carry only the interpolation between the samples.
+    for rate_hz in [250.0, 100.0, 20.0] {
+        let mut c = paper();
+        c.sim.plant_rate_hz = Some(rate_hz);
+        let sim = assert_follows_linear_loop(&c, 1.5);
+        assert_relative_eq!(sim.steady_state, 0.5, max_relative = 1e-3);
+        if rate_hz == 250.0 {
+            // 4 ms samples of a 12 ms rise: within 6 % (python-control's
+            // 0.01206 s, 0.2372 s and 8.226 %).
+            assert_metrics_near(&sim, &linear_metrics(&c), 0.06);
+        }
+    }
+}
+
+#[test]
+fn sampled_controller_with_a_fast_derivative_filter_converges_to_the_continuous_loop() {
+    // N = 3e4 rad/s sampled at 1 to 5 kHz: N dt = 30 to 6, and the
+    // controller's derivative is close to the backward difference. The
+    // loop stays stable, as the analysis with the sampling's delay says
+    // (72 degrees of phase margin at 1 kHz), and its response approaches
+    // the continuous loop's as the sampling gets faster.
+    let mut c = paper();
+    c.yaw.gains.n = 3e4;
+    let continuous = run_step(&c, Axis::Yaw, 0.5, 1.5)
+        .expect("run")
+        .metrics
+        .expect("metrics");
+    let rise = continuous.rise_time_s.expect("rise");
+    let mut last_gap = f64::INFINITY;
+    for rate_hz in [1000.0, 2000.0, 5000.0] {
+        let mut c = with_profile(Profile::Dspace);
+        c.yaw.gains.n = 3e4;
+        c.sim.controller_rate_hz = Some(rate_hz);
+        let run = run_step(&c, Axis::Yaw, 0.5, 1.5).expect("run");
+        assert_eq!(run.left_screen_s, None, "{rate_hz} Hz");
+        let sampled = run.metrics.expect("metrics");
+        assert!(
+            sampled.settling_time_s.expect("settles") < 0.3,
+            "{sampled:?}"
+        );
+        assert!(
+            (sampled.overshoot_pct - continuous.overshoot_pct).abs() < 0.5,
+            "{rate_hz} Hz: {sampled:?} against {continuous:?}"
+        );
+        let gap = (sampled.rise_time_s.expect("rise") - rise).abs() / rise;
+        assert!(gap < last_gap, "{rate_hz} Hz: rise time {gap} off");
+        last_gap = gap;
+    }
+    assert!(last_gap < 0.03, "at 5 kHz the rise time is {last_gap} off");
+}
+
+#[test]
+fn simulation_and_analysis_agree_on_stability_for_random_loops() {
+    // Every plant value and gain scaled by a random factor over a decade
+    // (0.32 to 3.2), and a plant rate from 100 Hz to 10 kHz, seeded: the
+    // exact discretisation makes the rate irrelevant to stability. The
+    // analysis decides stability from the
+    // closed-loop poles; the simulation of a 0.1 cm step must either settle
+    // on the aim (stable) or lose the dot (unstable) within a time the
+    // slowest pole allows for. Loops too close to the stability boundary
+    // to tell in seconds are skipped.
+    let mut rng = Noise::new(20_240_611);
+    let mut scale = |v: f64| v * 10f64.powf(rng.uniform() - 0.5);
+    let (mut stable, mut unstable) = (0, 0);
+    for case in 0..60 {
+        let mut c = paper();
+        let p = &mut c.yaw.plant;
+        for v in [
+            &mut p.amp_gain,
+            &mut p.amp_tau_s,
+            &mut p.ra_ohm,
+            &mut p.la_h,
+            &mut p.j_kg_m2,
+            &mut p.kb_v_s_per_rad,
+            &mut p.kt_nm_per_a,
+            &mut p.b_nm_s_per_rad,
+            &mut p.gear_ratio,
+        ] {
+            *v = scale(*v);
+        }
+        let g = &mut c.yaw.gains;
+        for v in [&mut g.kp, &mut g.ki, &mut g.kd, &mut g.n] {
+            *v = scale(*v);
+        }
+        let rate_hz = 1e3 * scale(1.0).powi(2);
+        c.sim.plant_rate_hz = Some(rate_hz);
+        let poles = LoopModel::paper(&c.yaw.plant, &c.yaw.gains)
+            .closed_loop()
+            .expect("closed loop")
+            .poles()
+            .expect("poles");
+        let sigma = poles.iter().map(|p| p.re).fold(f64::NEG_INFINITY, f64::max);
+        if sigma.abs() < 1.5 {
+            continue;
+        }
+        let mut sim = Sim::new(&c).expect("the checks accept the loop");
+        sim.set_aim(Axis::Yaw, 15.25).expect("aim");
+        let theta_ref = sim.sensor_angle(Axis::Yaw, 15.25);
+        let steps = (12.0 / sigma.abs()).min(4.0) / sim.timing().plant_dt_s;
+        let mut lost = false;
+        for _ in 0..steps as u64 {
+            sim.step();
+            lost |= sim.axes[0].measured.is_none();
+        }
+        let error = (sim.state().yaw.theta_rad - theta_ref).abs() / theta_ref;
+        let settled = !lost && error < 0.01;
+        assert!(
+            settled != lost,
+            "case {case}: neither settled nor lost (error {error:e})"
+        );
+        assert_eq!(
+            settled,
+            sigma < 0.0,
+            "case {case}: slowest pole {sigma} 1/s, simulation at {rate_hz} Hz settled: {settled} ({c:?})"
+        );
+        if settled {
+            stable += 1;
+        } else {
+            unstable += 1;
+        }
+    }
+    assert!(
+        stable >= 5 && unstable >= 5,
+        "{stable} stable, {unstable} unstable"
+    );
+}
+
+#[test]
+fn limited_amplifier_saturates_alike_at_any_plant_rate() {
+    // A 10 cm step against a 20 uV limit: saturated for most of a second.
+    // The limit's events are resolved in sub-steps of a 500th of the
+    // amplifier's lag, so slow plant rates see the same response at their
+    // samples as the default 10 kHz.
+    let response = |rate_hz: f64| {
+        let mut c = paper();
+        c.yaw.plant.amp_limit_v = Some(2e-5);
+        c.sim.plant_rate_hz = Some(rate_hz);
+        let mut sim = Sim::new(&c).expect("sim");
+        sim.set_aim(Axis::Yaw, 25.0).expect("aim");
+        let every = (rate_hz / 50.0).round() as u64;
+        (0..100)
+            .map(|_| {
+                sim.run(every);
+                let s = sim.state().yaw;
+                assert!(s.v_pwm.abs() <= 2e-5 * (1.0 + 1e-12));
+                s.theta_rad
+            })
+            .collect::<Vec<_>>()
+    };
+    let fine = response(1e4);
+    for rate_hz in [1000.0, 250.0, 50.0] {
+        for (k, (a, b)) in response(rate_hz).iter().zip(&fine).enumerate() {
+            assert!(
+                (a - b).abs() < 1e-9,
+                "{rate_hz} Hz at {} ms: {a} against {b}",
+                20 * (k + 1)
+            );
+        }
+    }
+    // And it settles on the aim.
+    let aim = (9.85f64 / 360.0).atan();
+    assert_relative_eq!(fine[99], aim, max_relative = 0.01);
 }

@@ -96,12 +96,14 @@ pub struct Timing {
 }
 
 impl Timing {
-    /// Whether the controller sees an ideal camera at the plant rate (no
-    /// latency, quantisation or noise), so that it can run in continuous
-    /// time with the plant.
+    /// Whether the controller runs in continuous time with the plant: the
+    /// `paper` profile with its controller and an ideal camera (no latency,
+    /// quantisation or noise) at the plant rate. The other profiles sample
+    /// their controller even at the plant rate.
     #[must_use]
     pub fn continuous(&self) -> bool {
-        self.controller_every == 1
+        self.profile == Profile::Paper
+            && self.controller_every == 1
             && self.camera_every == 1
             && self.camera_latency_steps == 0
             && !self.quantise
@@ -150,9 +152,20 @@ fn rate(key: &str, v: f64) -> Result<f64, InvalidValue> {
     }
 }
 
-/// Plant steps per period of `rate_hz` (at least one).
+/// Plant steps per period of `rate_hz`, which must not be faster than the
+/// plant (the controller and the camera act on plant steps).
 fn steps(plant_rate_hz: f64, rate_hz: f64, key: &str) -> Result<u32, InvalidValue> {
-    let n = (plant_rate_hz / rate(key, rate_hz)?).round();
+    let ratio = plant_rate_hz / rate(key, rate_hz)?;
+    // The allowance keeps rates equal up to rounding from being refused.
+    if ratio < 1.0 - 1e-9 {
+        return Err(InvalidValue {
+            key: key.to_owned(),
+            value: rate_hz,
+            reason: "is faster than sim.plant_rate_hz: the controller and the camera act on \
+                     plant steps, so their rates must be at most the plant rate",
+        });
+    }
+    let n = ratio.round();
     if n > f64::from(u32::MAX) {
         return Err(InvalidValue {
             key: key.to_owned(),
@@ -192,6 +205,14 @@ impl SimParams {
             });
         }
         let latency_steps = (latency_ms * 1e-3 * plant).round();
+        if latency_ms > 0.0 && latency_steps == 0.0 {
+            return Err(InvalidValue {
+                key: "sim.camera_latency_ms".into(),
+                value: latency_ms,
+                reason: "is shorter than half a plant step and would be lost: must be 0 or \
+                         at least half of 1/sim.plant_rate_hz",
+            });
+        }
         if latency_steps > 1e9 {
             return Err(InvalidValue {
                 key: "sim.camera_latency_ms".into(),
@@ -294,5 +315,55 @@ mod tests {
             assert!(p.resolve().is_err(), "{p:?}");
         }
         assert!("fast".parse::<Profile>().is_err());
+    }
+
+    #[test]
+    fn sampling_faster_than_the_plant_is_refused() {
+        // dSPACE's 1 kHz controller on a 250 Hz plant would silently run at
+        // 250 Hz (and then as the paper's continuous controller).
+        let slow_plant = SimParams {
+            profile: Profile::Dspace,
+            plant_rate_hz: Some(250.0),
+            ..SimParams::default()
+        };
+        let e = slow_plant
+            .resolve()
+            .expect_err("controller faster than the plant");
+        assert_eq!(e.key, "sim.controller_rate_hz");
+        assert_eq!(e.value, 1000.0);
+        assert!(e.to_string().contains("at most the plant rate"), "{e}");
+        let fast_camera = SimParams {
+            camera_rate_hz: Some(20_000.0),
+            ..SimParams::default()
+        };
+        let e = fast_camera
+            .resolve()
+            .expect_err("camera faster than the plant");
+        assert_eq!(e.key, "sim.camera_rate_hz");
+        let lost_latency = SimParams {
+            camera_latency_ms: Some(0.04),
+            ..SimParams::default()
+        };
+        let e = lost_latency
+            .resolve()
+            .expect_err("latency below half a step");
+        assert_eq!(e.key, "sim.camera_latency_ms");
+        // At the plant rate, and the paper profile at any plant rate, is
+        // fine; only the paper profile runs its controller continuously.
+        for p in [
+            SimParams {
+                profile: Profile::Dspace,
+                plant_rate_hz: Some(1000.0),
+                ..SimParams::default()
+            },
+            SimParams {
+                plant_rate_hz: Some(20.0),
+                ..SimParams::default()
+            },
+        ] {
+            let t = p.resolve().expect("accepted");
+            assert_eq!(t.controller_every, 1);
+            assert_eq!(t.continuous(), p.profile == Profile::Paper);
+        }
     }
 }
