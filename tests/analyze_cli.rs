@@ -472,7 +472,10 @@ fn a_delay_beyond_the_delay_margin_is_reported_unstable_with_negative_margins() 
     let gm = d["margins"]["gain_margin_db"].as_f64().expect("gm");
     assert_relative_eq!(gm, -11.107, epsilon = 0.01);
     assert_eq!(j["margins_with_delay"], d["margins"]);
-    assert!(d["all"]["gain"].as_array().is_some_and(|g| g.len() >= 2), "{d}");
+    assert!(
+        d["all"]["gain"].as_array().is_some_and(|g| g.len() >= 2),
+        "{d}"
+    );
     let out = laser(&["analyze", "--delay-ms", "50.45"]);
     let text = String::from_utf8_lossy(&out.stdout);
     assert!(
@@ -483,6 +486,10 @@ fn a_delay_beyond_the_delay_margin_is_reported_unstable_with_negative_margins() 
     let j = laser_json(&["analyze", "--json", "--delay-ms", "5"]);
     let d = &j["closed_loop_with_delay"];
     assert_eq!(d["stable"], true);
-    assert_relative_eq!(d["delay_left_ms"].as_f64().expect("left"), 6.386, epsilon = 0.01);
+    assert_relative_eq!(
+        d["delay_left_ms"].as_f64().expect("left"),
+        6.386,
+        epsilon = 0.01
+    );
     assert_one_line_error(&["analyze", "--delay-ms", "1e12"], "delay");
 }

@@ -323,8 +323,8 @@ fn sigterm_finishes_the_recording_cleanly() {
 fn replay_skips_topics_that_are_not_keys_and_refuses_silly_speeds() {
     let dir = scratch("foreign_topics");
     let file = dir.join("foreign.mcap");
-    let mut r = recordings::Recorder::create(&file, &recordings::RecordOptions::default())
-        .expect("create");
+    let mut r =
+        recordings::Recorder::create(&file, &recordings::RecordOptions::default()).expect("create");
     let unit = unique_unit("foreign");
     for k in 0..20u64 {
         for key in [format!("laser/{unit}/twin/note"), "/imu".to_owned()] {
@@ -342,7 +342,10 @@ fn replay_skips_topics_that_are_not_keys_and_refuses_silly_speeds() {
     let out = laser(&["replay", &f, "--speed", "max", "--no-multicast-scouting"]);
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(out.status.success(), "{err}");
-    assert!(err.contains("skipping 20 messages on `/imu`: not a Zenoh key"), "{err}");
+    assert!(
+        err.contains("skipping 20 messages on `/imu`: not a Zenoh key"),
+        "{err}"
+    );
     assert!(err.contains("laser replay: 20 messages"), "{err}");
     for speed in ["1e-30", "0", "nan", "1e300"] {
         let out = laser(&["replay", &f, "--speed", speed]);

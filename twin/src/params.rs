@@ -208,6 +208,12 @@ impl Default for Gains {
     }
 }
 
+/// Highest derivative filter coefficient N accepted, rad/s: beyond it the
+/// loop's polynomials lose the precision the crossings need (N = 1e12
+/// gives a spurious gain crossover at 0.56 Hz), and a filter that fast is
+/// an ideal derivative for this plant anyway (its poles are below 1e4 rad/s).
+pub const MAX_N: f64 = 1e9;
+
 impl Gains {
     /// The paper's tuned gains ("Simulation" column).
     pub const PAPER_TUNED: Self = Self {
@@ -232,6 +238,14 @@ impl Gains {
         non_negative("ki", self.ki)?;
         non_negative("kd", self.kd)?;
         positive("n", self.n)?;
+        if self.n > MAX_N {
+            return Err(InvalidValue {
+                key: "n".into(),
+                value: self.n,
+                reason: "is above 1e9 rad/s: a derivative filter that fast is an ideal \
+                         derivative for this plant, and its analysis loses precision",
+            });
+        }
         if self.kp == 0.0 && self.ki == 0.0 && self.kd == 0.0 {
             return Err(InvalidValue {
                 key: "kp".into(),
@@ -540,10 +554,20 @@ mod tests {
                 kd: 0.0,
                 n: 1.0,
             },
+            // A spurious gain crossover at 0.56 Hz in the analysis.
+            Gains {
+                n: 1e12,
+                ..Gains::PAPER_TUNED
+            },
         ];
         for g in bad {
             assert!(g.validate().is_err(), "{g:?} accepted");
         }
+        let fastest = Gains {
+            n: MAX_N,
+            ..Gains::PAPER_TUNED
+        };
+        assert!(fastest.validate().is_ok());
     }
 
     #[test]

@@ -32,15 +32,22 @@ fn free_port() -> Result<u16> {
         .port())
 }
 
-/// Sends `n` JSON datagrams at `rate_hz`, paced by sleeping: the sender
-/// sleeps until the next datagram is due, then sends every datagram due
-/// by then (so it does not take a core from the bridge by spinning);
-/// `t_s` is each datagram's send time.
+/// How the sender waits for a datagram's time.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Pacing {
+    /// Sleeps until the next is due, then sends all that are due: it
+    /// leaves the cores to the bridge.
+    Sleep,
+    /// Spins on a core until each is due, as a busy sender would.
+    Spin,
+}
+
+/// Sends `n` JSON datagrams at `rate_hz`; `t_s` is each datagram's send
+/// time.
 fn offer(
     socket: &UdpSocket,
     to: &str,
-    n: usize,
-    rate_hz: f64,
+    (n, rate_hz, pacing): (usize, f64, Pacing),
     start: Instant,
     t_base: f64,
 ) -> Result<()> {
@@ -48,9 +55,18 @@ fn offer(
     let mut k = 0;
     while k < n {
         let due = begun + Duration::from_secs_f64(k as f64 / rate_hz);
-        let now = Instant::now();
-        if due > now {
-            std::thread::sleep(due - now);
+        match pacing {
+            Pacing::Sleep => {
+                let now = Instant::now();
+                if due > now {
+                    std::thread::sleep(due - now);
+                }
+            }
+            Pacing::Spin => {
+                while Instant::now() < due {
+                    std::hint::spin_loop();
+                }
+            }
         }
         let sent_by = begun.elapsed().as_secs_f64();
         while k < n && k as f64 / rate_hz <= sent_by {
@@ -114,14 +130,16 @@ struct Probe {
 impl Probe {
     /// Offers `n` datagrams at `rate`; returns how many came back and
     /// their latencies, s.
-    fn run(&self, n: usize, rate: f64) -> Result<(usize, Vec<f64>)> {
+    fn run(&self, n: usize, rate: f64, pacing: Pacing) -> Result<(usize, Vec<f64>)> {
         if let Ok(mut v) = self.seen.lock() {
             v.clear();
         }
         // The send times go on increasing from run to run (the bridge
         // checks the order).
         let first = self.start.elapsed().as_secs_f64();
-        tokio::task::block_in_place(|| offer(&self.socket, &self.to, n, rate, self.start, 0.0))?;
+        tokio::task::block_in_place(|| {
+            offer(&self.socket, &self.to, (n, rate, pacing), self.start, 0.0)
+        })?;
         std::thread::sleep(Duration::from_millis(500));
         let v = self.seen.lock().map(|v| v.clone()).unwrap_or_default();
         let got: Vec<&(f64, f64)> = v.iter().filter(|(t, _)| *t >= first).collect();
@@ -137,7 +155,13 @@ impl Probe {
                 ready.elapsed() < Duration::from_secs(20),
                 "the bridge never answered"
             );
-            offer(&self.socket, &self.to, 1, 1000.0, self.start, 0.0)?;
+            offer(
+                &self.socket,
+                &self.to,
+                (1, 1000.0, Pacing::Sleep),
+                self.start,
+                0.0,
+            )?;
             tokio::time::sleep(Duration::from_millis(20)).await;
         }
         tokio::time::sleep(Duration::from_millis(200)).await;
@@ -178,12 +202,16 @@ pub fn figures(divide: usize) -> Result<Vec<Figure>> {
             seen,
         };
         probe.warm_up().await?;
-        let (_, mut lat) = probe.run(10_000 / divide.max(1), 10_000.0)?;
+        let n10k = 10_000 / divide.max(1);
+        let (_, mut lat) = probe.run(n10k, 10_000.0, Pacing::Sleep)?;
         lat.sort_by(f64::total_cmp);
+        // The same with a sender that spins on one of the cores.
+        let (_, mut spun) = probe.run(n10k, 10_000.0, Pacing::Spin)?;
+        spun.sort_by(f64::total_cmp);
         let mut best = 0.0;
         for rate in [5_000.0, 25_000.0, 50_000.0, 100_000.0, 200_000.0] {
             let n = (rate as usize) / divide.max(1);
-            let (got, _) = probe.run(n, rate)?;
+            let (got, _) = probe.run(n, rate, Pacing::Spin)?;
             if got < n {
                 break;
             }
@@ -191,21 +219,20 @@ pub fn figures(divide: usize) -> Result<Vec<Figure>> {
         }
         drop(sub);
         session.close().await.map_err(|e| zerr(&e))?;
-        Ok(report(best, &lat))
+        Ok(report(best, &lat, &spun))
     })
 }
 
-fn report(best_rate: f64, sorted_latency_s: &[f64]) -> Vec<Figure> {
-    let lat = sorted_latency_s;
-    let q = |p: f64| {
+fn report(best_rate: f64, paced_s: &[f64], spun_s: &[f64]) -> Vec<Figure> {
+    let q = |lat: &[f64], p: f64| {
         lat.get(((lat.len().saturating_sub(1)) as f64 * p).round() as usize)
             .copied()
             .unwrap_or(f64::NAN)
             * 1e6
     };
-    let latency = |name, value| Figure {
+    let latency = |name, lat: &[f64], p| Figure {
         batch: lat.len(),
-        ..Figure::at_most(name, value, "us", 1_000.0)
+        ..Figure::at_most(name, q(lat, p), "us", 1_000.0)
     };
     vec![
         Figure::at_least(
@@ -214,7 +241,25 @@ fn report(best_rate: f64, sorted_latency_s: &[f64]) -> Vec<Figure> {
             "msg/s",
             100_000.0,
         ),
-        latency("bridge: latency datagram to bus at 10 kHz, p50", q(0.5)),
-        latency("bridge: latency datagram to bus at 10 kHz, p99", q(0.99)),
+        latency(
+            "bridge: latency datagram to bus at 10 kHz, p50",
+            paced_s,
+            0.5,
+        ),
+        latency(
+            "bridge: latency datagram to bus at 10 kHz, p99",
+            paced_s,
+            0.99,
+        ),
+        Figure {
+            // Not the bridge's own figure: what a sender spinning on one
+            // of the two cores costs it (a loose bound).
+            target: 10_000.0,
+            ..latency(
+                "bridge: the same, the sender spinning on a core, p99",
+                spun_s,
+                0.99,
+            )
+        },
     ]
 }

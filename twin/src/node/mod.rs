@@ -11,7 +11,7 @@ mod engine;
 pub use bench::figures;
 
 use std::sync::atomic::{AtomicBool, Ordering};
-use std::sync::mpsc::{TrySendError, sync_channel};
+use std::sync::mpsc::{Receiver, SyncSender, TrySendError, sync_channel};
 use std::sync::{Arc, Mutex, PoisonError};
 use std::thread;
 
@@ -23,6 +23,7 @@ use zenoh::Wait;
 use zenoh::bytes::Encoding;
 use zenoh::key_expr::KeyExpr;
 use zenoh::qos::CongestionControl;
+use zenoh::query::Query;
 
 use crate::bus::connect::{self, BusArgs, wait_for_stop};
 use crate::cli::ConfigArgs;
@@ -112,26 +113,7 @@ pub fn start(
     };
     server.publish_all()?;
 
-    let publisher = session
-        .declare_publisher(keys.state())
-        .encoding(Encoding::APPLICATION_JSON)
-        .congestion_control(CongestionControl::Drop)
-        .wait()
-        .map_err(zerr)?;
-    let mut threads = Vec::new();
-    let stamp = session.clone();
-    threads.push(
-        thread::Builder::new()
-            .name("twin-publish".into())
-            .spawn(move || {
-                for msg in state_rx {
-                    let json = to_json(&msg);
-                    if let Err(e) = publisher.put(json).timestamp(stamp.new_timestamp()).wait() {
-                        eprintln!("laser twin: cannot publish a state: {e}");
-                    }
-                }
-            })?,
-    );
+    let mut threads = vec![spawn_publisher(&session, keys, state_rx)?];
     let stop_loop = stop.clone();
     let stop_server = stop.clone();
     let engine = Engine::new(sim, state_rate_hz, mode, clock.now(), state_tx);
@@ -144,9 +126,62 @@ pub fn start(
             .spawn(move || server.serve(&request_rx, &stop_server))?,
     );
 
+    let mut queryables = command_queryables(&session, keys, &request_tx)?;
+    drop(request_tx);
+    queryables.extend(published_queryables(&session, keys, &published)?);
+
+    let token = session
+        .liveliness()
+        .declare_token(keys.alive_twin())
+        .wait()
+        .map_err(zerr)?;
+    drop(loop_tx);
+    Ok(Twin {
+        session,
+        threads,
+        engine: Some(engine),
+        stop,
+        _queryables: queryables,
+        _token: token,
+    })
+}
+
+/// The publisher thread: serialises the loop's states and puts them,
+/// timestamped, dropping rather than blocking on congestion.
+fn spawn_publisher(
+    session: &zenoh::Session,
+    keys: &Keys,
+    states: Receiver<StateMsg>,
+) -> Result<thread::JoinHandle<()>> {
+    let publisher = session
+        .declare_publisher(keys.state())
+        .encoding(Encoding::APPLICATION_JSON)
+        .congestion_control(CongestionControl::Drop)
+        .wait()
+        .map_err(zerr)?;
+    let stamp = session.clone();
+    Ok(thread::Builder::new()
+        .name("twin-publish".into())
+        .spawn(move || {
+            for msg in states {
+                let json = to_json(&msg);
+                if let Err(e) = publisher.put(json).timestamp(stamp.new_timestamp()).wait() {
+                    eprintln!("laser twin: cannot publish a state: {e}");
+                }
+            }
+        })?)
+}
+
+/// One queryable per command: its callback only queues the query for the
+/// server (and refuses at once when too many wait).
+fn command_queryables(
+    session: &zenoh::Session,
+    keys: &Keys,
+    requests: &SyncSender<(Command, Query)>,
+) -> Result<Vec<zenoh::query::Queryable<()>>> {
     let mut queryables = Vec::new();
     for command in Command::ALL {
-        let tx = request_tx.clone();
+        let tx = requests.clone();
         let q = session
             .declare_queryable(keys.cmd(command))
             .callback(move |query| match tx.try_send((command, query)) {
@@ -163,68 +198,58 @@ pub fn start(
             .map_err(zerr)?;
         queryables.push(q);
     }
-    drop(request_tx);
+    Ok(queryables)
+}
 
+/// Queryables that answer with what was last published: `twin/info` and
+/// `twin/analysis/<axis>`.
+fn published_queryables(
+    session: &zenoh::Session,
+    keys: &Keys,
+    published: &Arc<Mutex<Published>>,
+) -> Result<Vec<zenoh::query::Queryable<()>>> {
     let info = published.clone();
-    queryables.push(
-        session
-            .declare_queryable(keys.info())
-            .callback(move |query| {
-                let json = info
-                    .lock()
-                    .unwrap_or_else(PoisonError::into_inner)
-                    .info
-                    .clone();
-                send_reply(&query, json);
-            })
-            .wait()
-            .map_err(zerr)?,
-    );
-    let analyses = published;
-    let keys_for_analysis = keys.clone();
-    queryables.push(
-        session
-            .declare_queryable(keys.analysis_all())
-            .callback(move |query| {
-                for axis in Axis::ALL {
-                    let key = keys_for_analysis.analysis(axis);
-                    let Ok(ke) = KeyExpr::try_from(key) else {
-                        continue;
-                    };
-                    if query.key_expr().intersects(&ke) {
-                        let json = analyses
-                            .lock()
-                            .unwrap_or_else(PoisonError::into_inner)
-                            .analyses[axis as usize]
-                            .clone();
-                        let sent = query
-                            .reply(ke, json)
-                            .encoding(Encoding::APPLICATION_JSON)
-                            .wait();
-                        if let Err(e) = sent {
-                            eprintln!("laser twin: cannot reply on {}: {e}", query.key_expr());
-                        }
-                    }
-                }
-            })
-            .wait()
-            .map_err(zerr)?,
-    );
-
-    let token = session
-        .liveliness()
-        .declare_token(keys.alive_twin())
+    let info = session
+        .declare_queryable(keys.info())
+        .callback(move |query| {
+            let json = info
+                .lock()
+                .unwrap_or_else(PoisonError::into_inner)
+                .info
+                .clone();
+            send_reply(&query, json);
+        })
         .wait()
         .map_err(zerr)?;
-    drop(loop_tx);
-    Ok(Twin {
-        session,
-        threads,
-        engine: Some(engine),
-        stop,
-        _queryables: queryables,
-        _token: token,
-    })
+    let analyses = published.clone();
+    let keys_for_analysis = keys.clone();
+    let analysis = session
+        .declare_queryable(keys.analysis_all())
+        .callback(move |query| {
+            for axis in Axis::ALL {
+                let key = keys_for_analysis.analysis(axis);
+                let Ok(ke) = KeyExpr::try_from(key) else {
+                    continue;
+                };
+                if query.key_expr().intersects(&ke) {
+                    let json = analyses
+                        .lock()
+                        .unwrap_or_else(PoisonError::into_inner)
+                        .analyses[axis as usize]
+                        .clone();
+                    let sent = query
+                        .reply(ke, json)
+                        .encoding(Encoding::APPLICATION_JSON)
+                        .wait();
+                    if let Err(e) = sent {
+                        eprintln!("laser twin: cannot reply on {}: {e}", query.key_expr());
+                    }
+                }
+            }
+        })
+        .wait()
+        .map_err(zerr)?;
+    Ok(vec![info, analysis])
 }
 
 impl Twin {
