@@ -413,24 +413,24 @@ fn validate_reports_real_and_twin_step_metrics_from_a_recording() {
     let port = free_port();
     let unit = unique_unit("validate");
     // A twin stepping both axes (the demo), recorded, with the emulated
-    // gimbal following its aim point.
-    let mut rec = crate::bus::demo_recorder(&file, &unit, port);
-    std::thread::sleep(Duration::from_millis(300));
-    let emu = Command::new(env!("CARGO_BIN_EXE_laser"))
-        .args(["bridge", "--emulate", "--duration", "10.5", "--unit", &unit])
+    // gimbal following its aim point. The emulator listens first and waits
+    // at the centre for the twin, which joins it.
+    let mut emu = Command::new(env!("CARGO_BIN_EXE_laser"))
+        .args(["bridge", "--emulate", "--duration", "13", "--unit", &unit])
         .args([
-            "-e",
-            &format!("tcp/127.0.0.1:{port}"),
             "-l",
-            "tcp/127.0.0.1:0",
+            &format!("tcp/127.0.0.1:{port}"),
             "--no-multicast-scouting",
         ])
         .stdin(Stdio::null())
         .stderr(Stdio::null())
-        .status()
+        .spawn()
         .expect("emulator");
-    assert!(emu.success());
+    std::thread::sleep(Duration::from_millis(1000));
+    let mut rec = crate::bus::demo_recorder_joining(&file, &unit, port);
     assert!(rec.wait().expect("record").success());
+    let _ = emu.kill();
+    let _ = emu.wait();
     let v = crate::support::laser_json(&["validate", "--json", &file.to_string_lossy()]);
     assert_eq!(v["unit"], unit.as_str());
     assert_eq!(v["aligned_from"], "hw/amp");
@@ -439,7 +439,7 @@ fn validate_reports_real_and_twin_step_metrics_from_a_recording() {
     assert!(latency > 20.0, "{v}");
     let tests = v["tests"].as_array().expect("tests");
     // The demo: yaw +1 cm at 1 s, pitch +1 cm at 4 s, yaw kp 0.03 at 7 s,
-    // yaw -1 cm at 8 s (the emulator stops at about 10.8 s).
+    // yaw -1 cm at 8 s.
     let axes: Vec<&str> = tests.iter().filter_map(|t| t["axis"].as_str()).collect();
     assert_eq!(axes, ["yaw", "pitch", "yaw"], "{tests:?}");
     let steps: Vec<f64> = tests

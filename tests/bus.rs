@@ -232,6 +232,24 @@ pub async fn hub(port: u16) -> zenoh::Session {
 /// `laser record --demo` (a twin of its own, stepped) into `file`, as unit
 /// `unit`, listening on `port` so that others can join.
 pub fn demo_recorder(file: &std::path::Path, unit: &str, port: u16) -> Child {
+    demo_recorder_with(file, unit, &["-l", &format!("tcp/127.0.0.1:{port}")])
+}
+
+/// The same, joining a peer that listens on `port`.
+pub fn demo_recorder_joining(file: &std::path::Path, unit: &str, port: u16) -> Child {
+    demo_recorder_with(
+        file,
+        unit,
+        &[
+            "-e",
+            &format!("tcp/127.0.0.1:{port}"),
+            "-l",
+            "tcp/127.0.0.1:0",
+        ],
+    )
+}
+
+fn demo_recorder_with(file: &std::path::Path, unit: &str, endpoints: &[&str]) -> Child {
     Command::new(env!("CARGO_BIN_EXE_laser"))
         .args([
             "record",
@@ -241,11 +259,8 @@ pub fn demo_recorder(file: &std::path::Path, unit: &str, port: u16) -> Child {
             "--unit",
             unit,
         ])
-        .args([
-            "-l",
-            &format!("tcp/127.0.0.1:{port}"),
-            "--no-multicast-scouting",
-        ])
+        .args(endpoints)
+        .arg("--no-multicast-scouting")
         .stdin(Stdio::null())
         .stderr(Stdio::null())
         .spawn()

@@ -250,10 +250,13 @@ fn the_sample_recording_holds_the_demo_the_bridge_and_the_emulated_gimbal() {
     assert!(decoded("laser/gm6/hw/amp/yaw").len() > 5000);
     assert!(decoded("laser/gm6/hw/camera").len() > 250);
     let status = decoded("laser/gm6/bridge/status");
-    assert!(
-        status.iter().any(|s| s["sources"][0]["presence"] == "live"),
-        "{status:?}"
-    );
+    let udp_live = |s: &&serde_json::Value| {
+        s["sources"].as_array().is_some_and(|v| {
+            v.iter()
+                .any(|src| src["name"] == "udp-json:127.0.0.1:19870" && src["presence"] == "live")
+        })
+    };
+    assert!(status.iter().any(|s| udp_live(&s)), "{status:?}");
     assert!(!decoded("laser/gm6/bridge/residual").is_empty());
     assert!(rec.bytes < 4_000_000, "a few MB at most: {}", rec.bytes);
     // validate finds the three steps, in their segments.

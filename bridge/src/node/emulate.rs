@@ -123,9 +123,13 @@ async fn follow_twin(
     Ok((sub, aim))
 }
 
+/// How long the emulator waits at the centre for a twin before it steps
+/// by itself, ms.
+const WAIT_FOR_TWIN_MS: u64 = 3000;
+
 /// The aim point at `ms` into the run: the twin's when it spoke within the
-/// last second, else a step by itself, 1 cm on yaw every 2 s and on pitch
-/// in between.
+/// last second; else, after waiting [`WAIT_FOR_TWIN_MS`] at the centre for
+/// one, a step by itself, 1 cm on yaw every 2 s and on pitch in between.
 fn aim_at(aim: &TwinAim, ms: u64, centre: f64) -> (f64, f64) {
     let twin = aim
         .lock()
@@ -134,8 +138,9 @@ fn aim_at(aim: &TwinAim, ms: u64, centre: f64) -> (f64, f64) {
         .filter(|(at, ..)| at.elapsed() < Duration::from_secs(1));
     match twin {
         Some((_, x, y)) => (x, y),
+        None if ms < WAIT_FOR_TWIN_MS => (centre, centre),
         None => {
-            let phase = (ms / 1000) % 4;
+            let phase = ((ms - WAIT_FOR_TWIN_MS) / 1000) % 4;
             (
                 centre + if phase == 1 || phase == 2 { 1.0 } else { 0.0 },
                 centre + if phase >= 2 { 1.0 } else { 0.0 },
