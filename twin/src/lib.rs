@@ -14,9 +14,9 @@ pub mod blocks;
 pub mod bus;
 #[cfg(feature = "app")]
 pub mod cli;
+pub mod model;
 #[cfg(feature = "app")]
 pub mod node;
-pub mod model;
 pub mod params;
 pub mod sim;
 

@@ -103,6 +103,9 @@ pub enum ModeArg {
     Shadow,
 }
 
+/// One row of a CSV trace, decoded.
+type Row = Result<Vec<Sample>, crate::DecodeError>;
+
 /// What `laser bridge` was asked to do, checked.
 struct Plan {
     mode: BridgeMode,
@@ -110,7 +113,7 @@ struct Plan {
     max_rate_hz: f64,
     zenoh_in: bool,
     udp: Vec<(SocketAddr, UdpFormat, Layout)>,
-    csv: Vec<(PathBuf, bool, Vec<Result<Vec<Sample>, crate::DecodeError>>)>,
+    csv: Vec<(PathBuf, bool, Vec<Row>)>,
     duration: Option<Duration>,
 }
 

@@ -101,10 +101,7 @@ fn prediction(p: &Preview, t: Theme) -> [Line<'static>; 2] {
     ]);
     let step = p.step.as_ref();
     let delayed = if p.delay_ms > 0.0 {
-        format!(
-            "  PMd {}",
-            num(d.margins.phase_margin_deg, 1, t.deg())
-        )
+        format!("  PMd {}", num(d.margins.phase_margin_deg, 1, t.deg()))
     } else {
         String::new()
     };

@@ -92,10 +92,9 @@ fn title(app: &App) -> (String, bool) {
             let left = left.map_or(String::new(), |l| format!(", {l:.1} ms in hand"));
             (format!("live loop (delay {delay:.2} ms{left})"), false)
         }
-        [(name, a)] if axes.len() == 2 => (
-            format!("{name} UNSTABLE, {delay:.1} ms{}", margin(a)),
-            true,
-        ),
+        [(name, a)] if axes.len() == 2 => {
+            (format!("{name} UNSTABLE, {delay:.1} ms{}", margin(a)), true)
+        }
         [(_, a), ..] => (format!("UNSTABLE with {delay:.1} ms{}", margin(a)), true),
     }
 }

@@ -259,12 +259,7 @@ fn plant_section(out: &mut String, p: &crate::PlantAnalysis, paper_plant: bool) 
         vs.and_then(|s| s.settling_time_s),
         pp(0.198),
     );
-    row(
-        out,
-        "overshoot (%)",
-        vs.map(|s| s.overshoot_pct),
-        pp(0.0),
-    );
+    row(out, "overshoot (%)", vs.map(|s| s.overshoot_pct), pp(0.0));
     row(out, "peak (rad/s)", vs.map(|s| s.peak), pp(31.65));
     row(
         out,
@@ -294,12 +289,7 @@ fn plant_section(out: &mut String, p: &crate::PlantAnalysis, paper_plant: bool) 
         ol.phase_crossover_hz,
         pp(14.7),
     );
-    row(
-        out,
-        "phase margin (deg)",
-        ol.phase_margin_deg,
-        pp(-28.7),
-    );
+    row(out, "phase margin (deg)", ol.phase_margin_deg, pp(-28.7));
     row(
         out,
         "  at gain crossover (Hz)",
