@@ -19,9 +19,8 @@ rm -f "$OUT"
 "$LASER" bridge --udp-json "$UDP" --no-multicast-scouting -l "tcp/127.0.0.1:$PORT" &
 BRIDGE=$!
 sleep 0.5
-# The emulator waits at the centre for its first second, by then the twin
-# is there and it follows the twin's aim point.
-"$LASER" bridge --emulate --to "udp-json:$UDP" --duration 13 $BUS -l tcp/127.0.0.1:0 &
+# The emulator waits at the centre for the twin, then follows its aim point.
+"$LASER" bridge --emulate --wait-s 5 --to "udp-json:$UDP" --duration 13 $BUS -l tcp/127.0.0.1:0 &
 EMU=$!
 sleep 0.3
 "$LASER" record --demo -o "$OUT" $BUS -l tcp/127.0.0.1:0

@@ -367,6 +367,11 @@ async fn bad_input_is_counted_per_source_and_never_passed_on() {
                 .is_some_and(|f| f > 0)
         })
         .await;
+    // A status at least a second later, when the burst has been taken.
+    let first = st["uptime_s"].as_f64().expect("uptime");
+    let st = status
+        .until(|v| v["uptime_s"].as_f64().is_some_and(|t| t > first + 1.0))
+        .await;
     let j = source(&st, "udp-json");
     assert_eq!(j["rejected"]["malformed"], 3, "{j}");
     assert_eq!(j["rejected"]["out_of_order"], 2, "{j}");
@@ -416,7 +421,8 @@ fn validate_reports_real_and_twin_step_metrics_from_a_recording() {
     // gimbal following its aim point. The emulator listens first and waits
     // at the centre for the twin, which joins it.
     let mut emu = Command::new(env!("CARGO_BIN_EXE_laser"))
-        .args(["bridge", "--emulate", "--duration", "13", "--unit", &unit])
+        .args(["bridge", "--emulate", "--duration", "13", "--wait-s", "5"])
+        .args(["--unit", &unit])
         .args([
             "-l",
             &format!("tcp/127.0.0.1:{port}"),

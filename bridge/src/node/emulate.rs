@@ -123,14 +123,10 @@ async fn follow_twin(
     Ok((sub, aim))
 }
 
-/// How long the emulator waits at the centre for a twin before it steps
-/// by itself, ms.
-const WAIT_FOR_TWIN_MS: u64 = 3000;
-
 /// The aim point at `ms` into the run: the twin's when it spoke within the
-/// last second; else, after waiting [`WAIT_FOR_TWIN_MS`] at the centre for
-/// one, a step by itself, 1 cm on yaw every 2 s and on pitch in between.
-fn aim_at(aim: &TwinAim, ms: u64, centre: f64) -> (f64, f64) {
+/// last second; else, after waiting `wait_ms` at the centre for one, a
+/// step by itself, 1 cm on yaw every 2 s and on pitch in between.
+fn aim_at(aim: &TwinAim, ms: u64, wait_ms: u64, centre: f64) -> (f64, f64) {
     let twin = aim
         .lock()
         .ok()
@@ -138,9 +134,10 @@ fn aim_at(aim: &TwinAim, ms: u64, centre: f64) -> (f64, f64) {
         .filter(|(at, ..)| at.elapsed() < Duration::from_secs(1));
     match twin {
         Some((_, x, y)) => (x, y),
-        None if ms < WAIT_FOR_TWIN_MS => (centre, centre),
+        None if ms < wait_ms => (centre, centre),
         None => {
-            let phase = ((ms - WAIT_FOR_TWIN_MS) / 1000) % 4;
+            // The first step comes as the wait ends.
+            let phase = ((ms - wait_ms) / 1000 + 1) % 4;
             (
                 centre + if phase == 1 || phase == 2 { 1.0 } else { 0.0 },
                 centre + if phase >= 2 { 1.0 } else { 0.0 },
@@ -160,6 +157,8 @@ pub fn run(args: &Args) -> Result<()> {
         None if args.fast => 10.0,
         None => f64::INFINITY,
     };
+    let wait_ms = connect::seconds("--wait-s", args.wait_s.max(1e-3), 3600.0)?.as_millis();
+    let wait_ms = u64::try_from(wait_ms).unwrap_or(u64::MAX);
     let zenoh_config = zenoh::Config::try_from(&args.bus)?;
     let layout = layout_of(&args.layout)?;
     let runtime = connect::runtime()?;
@@ -188,7 +187,7 @@ pub fn run(args: &Args) -> Result<()> {
                     }
                 }
             }
-            let (x, y) = aim_at(&aim, ms, centre);
+            let (x, y) = aim_at(&aim, ms, wait_ms, centre);
             let _ = emu.set_aim(Axis::Yaw, x);
             let _ = emu.set_aim(Axis::Pitch, y);
             send(&mut target, &emu.advance(steps_per_ms)).await?;

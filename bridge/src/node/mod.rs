@@ -89,6 +89,10 @@ pub struct Args {
     /// Emulator: probability that a camera frame is lost.
     #[arg(long, value_name = "P", default_value_t = 0.02)]
     pub drop: f64,
+    /// Emulator: seconds to wait at the centre for a twin before stepping
+    /// by itself.
+    #[arg(long, value_name = "S", default_value_t = 1.0)]
+    pub wait_s: f64,
     /// Emulator: run as fast as possible (for `--to csv:FILE`).
     #[arg(long)]
     pub fast: bool,
