@@ -493,3 +493,41 @@ fn a_delay_beyond_the_delay_margin_is_reported_unstable_with_negative_margins() 
     );
     assert_one_line_error(&["analyze", "--delay-ms", "1e12"], "delay");
 }
+
+#[test]
+fn sampled_profiles_are_analysed_exactly_beside_the_equivalent_delay() {
+    // dspace with N = 1e4: python-control's c2d of the loop at 1 kHz with
+    // the controller's recursion (twin/src/analysis/sampled.rs): stable,
+    // |z| 0.99509, GM 15.71 dB at 71.14 Hz, PM 69.84 deg at 14.47 Hz.
+    let a = laser_json(&["analyze", "--json", "--profile", "dspace", "--n", "1e4"]);
+    let s = &a["closed_loop_sampled"];
+    assert_eq!(s["stable"], true, "{s}");
+    assert_relative_eq!(num(s, "max_pole_magnitude"), 0.995_091, epsilon = 1e-5);
+    assert_relative_eq!(num(s, "margins.gain_margin_db"), 15.711, epsilon = 0.01);
+    assert_relative_eq!(num(s, "margins.phase_margin_deg"), 69.842, epsilon = 0.01);
+    assert_relative_eq!(num(s, "controller_rate_hz"), 1000.0, epsilon = 1e-9);
+    // The webcam loop is periodic (ten frames per 333 controller samples)
+    // and unstable with the tuned gains.
+    let a = laser_json(&["analyze", "--json", "--profile", "webcam"]);
+    let s = &a["closed_loop_sampled"];
+    assert_eq!(s["stable"], false, "{s}");
+    assert_eq!(s["frames_per_period"], 10);
+    assert!(num(s, "margins.gain_margin_db") < 0.0, "{s}");
+    let out = laser(&["analyze", "--profile", "webcam"]);
+    let text = String::from_utf8_lossy(&out.stdout);
+    assert!(text.contains("Sampled loop, exact"), "{text}");
+    assert!(text.contains("UNSTABLE"), "{text}");
+    // The paper profile's loop is continuous: no sampled section.
+    let a = laser_json(&["analyze", "--json", "--profile", "paper"]);
+    assert!(a.get("closed_loop_sampled").is_none());
+}
+
+#[test]
+fn simulate_bounds_every_value_from_outside() {
+    assert_one_line_error(&["simulate", "--duration", "1e30"], "duration_s");
+    assert_one_line_error(&["simulate", "--n", "1e12"], "n = 1000000000000");
+    // A long run no longer keeps every step: 200 s of the paper profile
+    // (2e6 steps) runs in bounded memory.
+    let j = laser_json(&["simulate", "--json", "--duration", "200"]);
+    assert!(j["step"]["settling_time_s"].as_f64().is_some(), "{j}");
+}

@@ -35,8 +35,10 @@ fn bridge(port: u16, unit: &str, args: &[&str]) -> Proc {
     )
 }
 
-/// An emulator whose plant is the twin's, without noise or drops.
-const EXACT: [&str; 7] = [
+/// An emulator whose plant is the twin's, without noise or drops, that
+/// steps by itself after a second (waiting for no twin) and a second at
+/// the centre: the bridge's subscriptions are up before the gimbal moves.
+const EXACT: [&str; 9] = [
     "--emulate",
     "--inertia-scale",
     "1",
@@ -44,6 +46,8 @@ const EXACT: [&str; 7] = [
     "0",
     "--drop",
     "0",
+    "--wait-s",
+    "1",
 ];
 
 fn free_udp() -> String {
@@ -61,8 +65,9 @@ fn source<'a>(status: &'a Value, name: &str) -> &'a Value {
         .unwrap_or_else(|| panic!("no source {name} in {status}"))
 }
 
-/// Residuals until `n` with an omega residual (they come at 200 Hz); the
-/// largest |residual| relative to the largest |measured omega|.
+/// Residuals until `n` with an omega residual once the gimbal moves (they
+/// come at 200 Hz); the largest |residual| relative to the largest
+/// |measured omega|.
 async fn relative_residual(sub: &Json, n: usize) -> f64 {
     let (mut worst, mut scale, mut seen) = (0.0f64, 0.0f64, 0);
     while seen < n {
@@ -71,6 +76,9 @@ async fn relative_residual(sub: &Json, n: usize) -> f64 {
             r["yaw"]["omega_residual"].as_f64(),
             r["yaw"]["omega_measured"].as_f64(),
         ) {
+            if scale == 0.0 && m == 0.0 {
+                continue;
+            }
             worst = worst.max(res.abs());
             scale = scale.max(m.abs());
             seen += 1;
@@ -91,7 +99,7 @@ async fn path_reaches_the_bus(input: &[&str], to: String, republished: bool) {
     // The bridge is up when it reports its status.
     status.next().await;
     let mut args = EXACT.to_vec();
-    args.extend(["--to", &to, "--duration", "3"]);
+    args.extend(["--to", &to, "--duration", "4"]);
     let _e = bridge(port, &unit, &args);
     // Values arrive intact: following the same plant, measured and
     // predicted speeds agree to rounding.
@@ -127,8 +135,9 @@ async fn path_reaches_the_bus(input: &[&str], to: String, republished: bool) {
     assert!(live[0]["accepted"].as_u64().is_some_and(|n| n > 100));
     assert_eq!(
         live[0]["rejected"],
-        serde_json::json!({"malformed": 0, "non_finite": 0, "out_of_order": 0, "flood": 0})
+        serde_json::json!({"malformed": 0, "non_finite": 0, "out_of_order": 0, "flood": 0, "queue_full": 0})
     );
+    assert_eq!(live[0]["restarts"], 0, "{st}");
     assert_eq!(
         live[0]["name"].as_str().is_some_and(|n| n != "zenoh"),
         republished,
@@ -166,7 +175,7 @@ async fn a_csv_trace_is_replayed_onto_the_bus() {
         .args([
             "--fast",
             "--duration",
-            "2",
+            "4",
             "--to",
             &format!("csv:{}", file.display()),
         ])
@@ -186,7 +195,7 @@ async fn a_csv_trace_is_replayed_onto_the_bus() {
     );
     let text = std::fs::read_to_string(&file).expect("trace");
     let rows = text.lines().count() - 1;
-    assert_eq!(rows, 2000, "a frame per millisecond");
+    assert_eq!(rows, 4000, "a frame per millisecond");
     let hub_port = free_port();
     let s = hub(hub_port).await;
     let keys = Keys::new(&unit).expect("unit");
@@ -293,8 +302,10 @@ async fn follow_residual_is_zero_for_the_same_plant_and_grows_for_another() {
                 "0",
                 "--drop",
                 "0",
+                "--wait-s",
+                "1",
                 "--duration",
-                "4",
+                "5",
             ],
         );
         results.push(relative_residual(&residual, 400).await);
@@ -337,6 +348,8 @@ async fn bad_input_is_counted_per_source_and_never_passed_on() {
         b"\x00\x01garbage".to_vec(),
         br#"{"type": "amp", "axis": "yaw"}"#.to_vec(),
         br#"{"type": "amp", "axis": "roll", "t_s": 1, "v_cmd": 0, "v_out": 0, "current_a": 0, "omega_rad_s": 0}"#.to_vec(),
+        // Not found, yet with a position.
+        br#"{"type": "camera", "t_s": 1, "frame": 1, "x_px": 3, "y_px": 3, "found": false}"#.to_vec(),
     ];
     for m in &json_bad {
         sock.send_to(m, &json_addr).expect("send");
@@ -345,8 +358,8 @@ async fn bad_input_is_counted_per_source_and_never_passed_on() {
         .expect("send");
     sock.send_to(good(2.0).as_bytes(), &json_addr)
         .expect("send"); // repeated
-    sock.send_to(good(1.0).as_bytes(), &json_addr)
-        .expect("send"); // back in time
+    sock.send_to(good(1.5).as_bytes(), &json_addr)
+        .expect("send"); // back in time (by less than a restart)
     let layout = bridge::Layout::new(&bridge::FULL_LAYOUT).expect("layout");
     let mut nan = layout.pack(1.0, [None, None], None);
     nan[4] = f64::NAN;
@@ -373,7 +386,7 @@ async fn bad_input_is_counted_per_source_and_never_passed_on() {
         .until(|v| v["uptime_s"].as_f64().is_some_and(|t| t > first + 1.0))
         .await;
     let j = source(&st, "udp-json");
-    assert_eq!(j["rejected"]["malformed"], 3, "{j}");
+    assert_eq!(j["rejected"]["malformed"], 4, "{j}");
     assert_eq!(j["rejected"]["out_of_order"], 2, "{j}");
     let accepted = j["accepted"].as_u64().expect("accepted");
     let flood = j["rejected"]["flood"].as_u64().expect("flood");
@@ -408,6 +421,149 @@ async fn bad_input_is_counted_per_source_and_never_passed_on() {
             .windows(2)
             .all(|w| w[1]["t_s"].as_f64() > w[0]["t_s"].as_f64())
     );
+    s.close().await.expect("close");
+}
+
+fn yaw_amp(t: f64) -> String {
+    format!(
+        r#"{{"type": "amp", "axis": "yaw", "t_s": {t:e}, "v_cmd": 0.001, "v_out": 0.003, "current_a": 0.0001, "omega_rad_s": 0.5}}"#
+    )
+}
+
+#[tokio::test(flavor = "multi_thread")]
+async fn clock_jumps_over_udp_restart_the_stream_and_the_model_without_a_stall() {
+    let port = free_port();
+    let s = hub(port).await;
+    let unit = unique_unit("clock");
+    let keys = Keys::new(&unit).expect("unit");
+    let addr = free_udp();
+    let status = Json::new(&s, &keys.bridge_status()).await;
+    let residual = Json::new(&s, &keys.bridge_residual()).await;
+    let _b = bridge(port, &unit, &["--udp-json", &addr, "--stale-s", "60"]);
+    status.next().await;
+    let sock = UdpSocket::bind("127.0.0.1:0").expect("udp");
+    // 1 kHz runs, each after a jump: one sample a billion seconds ahead,
+    // back to where it was (a restart), an hour's gap, back to 0 (a
+    // target that restarted).
+    let runs = [
+        (1000.0, 100),
+        (1e12, 1),
+        (1000.2, 200),
+        (4600.0, 200),
+        (0.001, 200),
+    ];
+    for (t0, n) in runs {
+        let sent = std::time::Instant::now();
+        for k in 0..n {
+            let t = t0 + f64::from(k) * 1e-3;
+            sock.send_to(yaw_amp(t).as_bytes(), &addr).expect("send");
+        }
+        // The model follows at once: no catching up on the gap.
+        let r = residual
+            .until(|r| {
+                r["t_s"].as_f64().is_some_and(|t| t >= t0 && t < t0 + 1.0)
+                    && r["yaw"]["omega_residual"]
+                        .as_f64()
+                        .is_some_and(f64::is_finite)
+            })
+            .await;
+        assert!(
+            sent.elapsed() < Duration::from_secs(3),
+            "run at {t0}: its residual after {:?}: {r}",
+            sent.elapsed()
+        );
+    }
+    let st = status
+        .until(|v| source(v, "udp-json")["accepted"].as_u64() == Some(701))
+        .await;
+    let j = source(&st, "udp-json");
+    assert_eq!(j["restarts"], 2, "{j}");
+    assert_eq!(j["rejected"]["out_of_order"], 0, "{j}");
+    assert_eq!(j["presence"], "live", "{j}");
+    s.close().await.expect("close");
+}
+
+#[tokio::test(flavor = "multi_thread")]
+async fn a_csv_row_far_in_the_future_neither_stops_the_trace_nor_locks_it_out() {
+    let dir = scratch("bridge-csv-far");
+    let file = dir.join("trace.csv");
+    let mut text = String::from("t_s,yaw.v_cmd,yaw.v_out,yaw.current_a,yaw.omega_rad_s\n");
+    let row = |t: f64| format!("{t},0.001,0.003,0.0001,0.5\n");
+    text.extend((1..=100).map(|k| row(f64::from(k) * 1e-3)));
+    // One corrupt row (a time in ns, say): a timer of 1e20 s panicked.
+    text.push_str("1e20,0,0,0,0\n");
+    text.extend((101..=200).map(|k| row(f64::from(k) * 1e-3)));
+    std::fs::write(&file, text).expect("trace");
+    let port = free_port();
+    let s = hub(port).await;
+    let unit = unique_unit("csvfar");
+    let keys = Keys::new(&unit).expect("unit");
+    let status = Json::new(&s, &keys.bridge_status()).await;
+    let _b = bridge(port, &unit, &["--csv", &file.to_string_lossy()]);
+    let st = status
+        .until(|v| source(v, "csv:")["accepted"].as_u64() == Some(201))
+        .await;
+    let c = source(&st, "csv:");
+    assert_eq!(c["restarts"], 1, "{c}");
+    assert_eq!(c["rejected"]["out_of_order"], 0, "{c}");
+    s.close().await.expect("close");
+}
+
+#[tokio::test(flavor = "multi_thread")]
+async fn shadow_residuals_lose_their_prediction_when_the_twin_stops() {
+    let port = free_port();
+    let s = hub(port).await;
+    let hub_endpoint = format!("tcp/127.0.0.1:{port}");
+    let twin = crate::bus::TwinProcess::start("shadow", &["-e", &hub_endpoint]);
+    let unit = twin.keys.unit().to_owned();
+    let keys = twin.keys.clone();
+    let addr = free_udp();
+    let status = Json::new(&s, &keys.bridge_status()).await;
+    let residual = Json::new(&s, &keys.bridge_residual()).await;
+    let _b = bridge(
+        port,
+        &unit,
+        &[
+            "--compare",
+            "shadow",
+            "--udp-json",
+            &addr,
+            "--stale-s",
+            "0.5",
+        ],
+    );
+    status.next().await;
+    // A gimbal at rest at the centre: 30 fps camera frames, each with an
+    // amplifier sample of the same time (the clock the frames align on).
+    let sender = tokio::spawn(async move {
+        let sock = UdpSocket::bind("127.0.0.1:0").expect("udp");
+        let begun = std::time::Instant::now();
+        for frame in 1u64.. {
+            let t = 100.0 + begun.elapsed().as_secs_f64();
+            let cam = format!(
+                r#"{{"type": "camera", "t_s": {t}, "frame": {frame}, "x_px": 240, "y_px": 240, "found": true}}"#
+            );
+            let _ = sock.send_to(yaw_amp(t).as_bytes(), &addr);
+            let _ = sock.send_to(cam.as_bytes(), &addr);
+            tokio::time::sleep(Duration::from_millis(33)).await;
+        }
+    });
+    let predicted = |r: &Value| r["yaw"]["px_predicted"].as_f64();
+    let r = residual
+        .until(|r| r["mode"] == "shadow" && predicted(r).is_some())
+        .await;
+    assert!(predicted(&r).is_some_and(f64::is_finite), "{r}");
+    drop(twin);
+    // Before: compared with the twin's last dot for ever.
+    residual
+        .until(|r| predicted(r).is_none() && r["yaw"]["px_measured"].as_f64().is_some())
+        .await;
+    for _ in 0..5 {
+        let r = residual.next().await;
+        assert!(predicted(&r).is_none(), "the twin is gone: {r}");
+        assert!(r["yaw"]["px_residual"].is_null(), "{r}");
+    }
+    sender.abort();
     s.close().await.expect("close");
 }
 
@@ -487,7 +643,8 @@ fn validate_reports_real_and_twin_step_metrics_from_a_recording() {
         assert!(fit > 0.0 && fit < 50.0, "{t}");
     }
     let text = crate::support::laser(&["validate", &file.to_string_lossy()]);
-    assert!(String::from_utf8_lossy(&text.stdout).contains("3 step tests"));
+    let text = String::from_utf8_lossy(&text.stdout);
+    assert!(text.contains("3 step tests"), "{text}");
     let zero = crate::support::laser(&["validate", "--min-step-cm", "0", &file.to_string_lossy()]);
     assert!(!zero.status.success());
     assert!(String::from_utf8_lossy(&zero.stderr).contains("--min-step-cm 0: must be a positive"));

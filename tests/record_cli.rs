@@ -357,3 +357,45 @@ fn replay_skips_topics_that_are_not_keys_and_refuses_silly_speeds() {
         assert!(err.contains("a factor from"), "{speed}: {err}");
     }
 }
+
+#[test]
+fn record_never_overwrites_a_file_without_force() {
+    let dir = scratch("no-overwrite");
+    let file = dir.join("kept.mcap");
+    std::fs::write(&file, "an earlier recording").expect("write");
+    let f = file.to_string_lossy();
+    let bus = ["--no-multicast-scouting", "-l", "tcp/127.0.0.1:0"];
+    let mut args = vec!["record", "-o", &f, "--duration", "0.3"];
+    args.extend(bus);
+    let out = laser(&args);
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        err.contains(&format!(
+            "{f} exists: not overwriting it (--force replaces it)"
+        )),
+        "{err}"
+    );
+    assert_eq!(
+        std::fs::read(&file).expect("read"),
+        b"an earlier recording",
+        "untouched"
+    );
+    args.push("--force");
+    let out = laser(&args);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{err}");
+    assert!(err.contains("received = "), "the summary adds up: {err}");
+    let info = laser_json(&["info", "--json", &f]);
+    assert_eq!(info["complete"], true, "{info}");
+}
+
+#[test]
+fn info_on_an_endless_device_stops_at_once() {
+    let start = Instant::now();
+    let out = laser(&["info", "/dev/zero"]);
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("/dev/zero: not an MCAP file"), "{err}");
+    assert!(start.elapsed() < Duration::from_secs(5));
+}

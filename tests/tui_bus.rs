@@ -2,11 +2,12 @@
 //! that goes away shows as gone and is picked up when it returns; two
 //! dashboards see each other's edits.
 
+use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 use tokio::sync::mpsc;
 use tui::app::{Action, App, BusEvent};
-use tui::bus::Bus;
+use tui::bus::{Bus, Latest};
 use twin::bus::Keys;
 use twin::{Axis, Gains};
 
@@ -30,18 +31,40 @@ fn spawn_twin(unit: &str, port: u16, extra: &[&str]) -> std::process::Child {
         .expect("laser twin")
 }
 
+/// The dashboard's two ways in: the queue of states and the lossless
+/// path of presence, info and analyses.
+struct Events {
+    rx: mpsc::Receiver<BusEvent>,
+    latest: Arc<Latest>,
+}
+
+async fn start(session: &zenoh::Session, keys: &Keys, capacity: usize) -> (Bus, Events) {
+    let (tx, rx) = mpsc::channel(capacity);
+    let latest = Arc::new(Latest::default());
+    let bus = Bus::start(session.clone(), keys.clone(), tx, latest.clone())
+        .await
+        .expect("bus");
+    (bus, Events { rx, latest })
+}
+
 /// Feeds bus events to `app` until `done` holds.
-async fn until(
-    app: &mut App,
-    rx: &mut mpsc::Receiver<BusEvent>,
-    what: &str,
-    done: impl Fn(&App) -> bool,
-) {
+async fn until(app: &mut App, ev: &mut Events, what: &str, done: impl Fn(&App) -> bool) {
     let deadline = tokio::time::Instant::now() + TIMEOUT;
     while !done(app) {
         let left = deadline.saturating_duration_since(tokio::time::Instant::now());
-        match tokio::time::timeout(left, rx.recv()).await {
-            Ok(Some(e)) => app.on_bus(e, Instant::now()),
+        let got = tokio::time::timeout(left, async {
+            tokio::select! {
+                e = ev.rx.recv() => e.into_iter().collect::<Vec<_>>(),
+                () = ev.latest.ready() => ev.latest.take(),
+            }
+        })
+        .await;
+        match got {
+            Ok(events) if !events.is_empty() => {
+                for e in events {
+                    app.on_bus(e, Instant::now());
+                }
+            }
             _ => panic!("waited for {what}"),
         }
     }
@@ -53,10 +76,7 @@ async fn a_twin_that_goes_is_shown_gone_and_is_picked_up_when_it_returns() {
     let session = hub(port).await;
     let unit = unique_unit("tui-back");
     let keys = Keys::new(&unit).expect("unit");
-    let (tx, mut rx) = mpsc::channel(8192);
-    let bus = Bus::start(session.clone(), keys.clone(), tx)
-        .await
-        .expect("bus");
+    let (bus, mut rx) = start(&session, &keys, 8192).await;
     let mut app = App::new(&unit, 5.0);
     assert!(!app.twin_alive());
 
@@ -105,14 +125,8 @@ async fn two_dashboards_see_each_others_edits() {
     let unit = unique_unit("tui-two");
     let keys = Keys::new(&unit).expect("unit");
     let mut twin = spawn_twin(&unit, port, &[]);
-    let (tx1, mut rx1) = mpsc::channel(8192);
-    let (tx2, mut rx2) = mpsc::channel(8192);
-    let one = Bus::start(session.clone(), keys.clone(), tx1)
-        .await
-        .expect("bus 1");
-    let two = Bus::start(session.clone(), keys.clone(), tx2)
-        .await
-        .expect("bus 2");
+    let (one, mut rx1) = start(&session, &keys, 8192).await;
+    let (two, mut rx2) = start(&session, &keys, 8192).await;
     let (mut a1, mut a2) = (App::new(&unit, 5.0), App::new(&unit, 5.0));
     until(&mut a1, &mut rx1, "dashboard 1 ready", |a| {
         a.twin_alive() && a.info.is_some()
@@ -155,5 +169,58 @@ async fn two_dashboards_see_each_others_edits() {
     let _ = twin.kill();
     let _ = twin.wait();
     drop((one, two));
+    session.close().await.expect("close");
+}
+
+#[tokio::test(flavor = "multi_thread")]
+async fn a_flood_of_states_cannot_push_out_presence_and_two_recorders_count_as_two() {
+    let port = free_port();
+    let session = hub(port).await;
+    let unit = unique_unit("tui-flood");
+    let keys = Keys::new(&unit).expect("unit");
+    // A small queue that nobody reads while the flood comes.
+    let (bus, mut ev) = start(&session, &keys, 16).await;
+    let peer = crate::bus::client(&format!("tcp/127.0.0.1:{port}")).await;
+    let token = |name: &str| format!("{}/alive/recorder/{name}", keys.prefix());
+    let a = peer
+        .liveliness()
+        .declare_token(token("a"))
+        .await
+        .expect("token a");
+    let _b = peer
+        .liveliness()
+        .declare_token(token("b"))
+        .await
+        .expect("token b");
+    let config = tui::fixture::paper();
+    let states: Vec<String> = tui::fixture::states(&config, 5.0)
+        .iter()
+        .map(|s| serde_json::to_string(s).expect("json"))
+        .collect();
+    let publisher = peer
+        .declare_publisher(keys.state())
+        .await
+        .expect("publisher");
+    for s in &states {
+        publisher.put(s.clone()).await.expect("put");
+    }
+    a.undeclare().await.expect("undeclare a");
+    for s in &states {
+        publisher.put(s.clone()).await.expect("put");
+    }
+    tokio::time::sleep(Duration::from_millis(500)).await;
+    let mut app = App::new(&unit, 5.0);
+    until(&mut app, &mut ev, "one recorder left", |a| {
+        a.presence.recorders.len() == 1 && a.state.is_some()
+    })
+    .await;
+    assert!(app.presence.recorder);
+    assert!(
+        app.presence.recorders.iter().all(|r| r.ends_with("/b")),
+        "{:?}",
+        app.presence.recorders
+    );
+    drop(bus);
+    peer.close().await.expect("close peer");
     session.close().await.expect("close");
 }

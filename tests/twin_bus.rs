@@ -130,7 +130,7 @@ async fn bad_requests_are_refused_with_a_reason_and_the_twin_runs_on() {
     let sub = Json::new(&s, &twin.keys.state()).await;
     let first = sub.next().await;
     let (done, collector) = crate::bus::collect(sub);
-    let cases: [(Command, &str, &str); 18] = [
+    let cases: [(Command, &str, &str); 19] = [
         (Command::Gains, "{\"axis\": \"yaw\", \"kp\": ", "EOF"),
         (Command::Gains, "not json", "invalid request"),
         (
@@ -185,6 +185,12 @@ async fn bad_requests_are_refused_with_a_reason_and_the_twin_runs_on() {
             Command::Run,
             r#"{"action": "step_once", "steps": 0}"#,
             "steps = 0",
+        ),
+        // Bounded by what the loop does between two plant steps in 50 ms.
+        (
+            Command::Run,
+            r#"{"action": "step_once", "steps": 10000000}"#,
+            "steps = 10000000: must be 1 to 100000",
         ),
         (
             Command::Params,
@@ -556,5 +562,155 @@ async fn two_units_share_one_network_without_cross_talk() {
     assert_eq!(moved["yaw"]["aim_cm"], 10.0);
     let still = sub_a.next().await;
     assert_eq!(still["yaw"]["aim_cm"], 15.15, "unit a did not move");
+    s.close().await.expect("close");
+}
+
+#[tokio::test(flavor = "multi_thread")]
+async fn a_new_plant_rate_keeps_real_time_and_time_goes_on() {
+    let twin = TwinProcess::start("plant-rate", &[]);
+    let s = connect(&twin).await;
+    let sub = Json::new(&s, &twin.keys.state()).await;
+    let text = std::fs::read_to_string(crate::support::repo_root().join("config/paper.toml"))
+        .expect("paper.toml")
+        .replace(
+            "profile = \"paper\"",
+            "profile = \"paper\"\nplant_rate_hz = 2500.0",
+        );
+    assert!(
+        text.contains("plant_rate_hz = 2500.0"),
+        "the line was added"
+    );
+    // A second in, so that a jump in time would show.
+    let before = sub.until(|v| f(v, "/t_s") > 1.0).await;
+    let reply = get_one(
+        &s,
+        &twin.keys.cmd(Command::Params),
+        Some(&json!({"toml": text}).to_string()),
+    )
+    .await;
+    assert_eq!(reply["ok"], true, "{reply}");
+    let info: TwinInfo =
+        serde_json::from_value(get_one(&s, &twin.keys.info(), None).await).expect("info");
+    assert_eq!(info.timing.plant_dt_s, 4e-4);
+    // 200 Hz is 12.5 plant steps at 2.5 kHz: every 13th, 192.3 Hz.
+    assert!(
+        (info.state_rate_hz - 2500.0 / 13.0).abs() < 1e-9,
+        "{}",
+        info.state_rate_hz
+    );
+    // The first message 13 plant steps after the one before it.
+    let mut prev: Option<u64> = None;
+    let first = sub
+        .until(|v| {
+            let k = v["step"].as_u64();
+            let hit = matches!((prev, k), (Some(p), Some(k)) if k == p + 13);
+            prev = k;
+            hit
+        })
+        .await;
+    // No jump in time: the new step goes on from where the old one was
+    // (t_s = step x dt would have jumped by more than 3 s).
+    assert!(
+        f(&first, "/t_s") - f(&before, "/t_s") < 0.5,
+        "t_s jumped from {} to {}",
+        before["t_s"],
+        first["t_s"]
+    );
+    let wall = std::time::Instant::now();
+    let later = sub.until(|v| f(v, "/t_s") > f(&first, "/t_s") + 1.0).await;
+    let wall_s = wall.elapsed().as_secs_f64();
+    let sim_s = f(&later, "/t_s") - f(&first, "/t_s");
+    // In real time, not 4x faster.
+    assert!(
+        (sim_s / wall_s - 1.0).abs() < 0.15,
+        "{sim_s} s of sim time in {wall_s} s"
+    );
+    s.close().await.expect("close");
+}
+
+#[tokio::test(flavor = "multi_thread")]
+async fn a_diverging_twin_says_so_and_keeps_its_payloads_valid() {
+    let twin = TwinProcess::start("diverge", &["--rate-hz", "1000"]);
+    let s = connect(&twin).await;
+    let sub = Json::new(&s, &twin.keys.state()).await;
+    // Accepted by the checks and the analysis, beyond what the simulation
+    // can hold in numbers.
+    let reply = get_one(
+        &s,
+        &twin.keys.cmd(Command::Gains),
+        Some(r#"{"axis": "pitch", "kp": 1e100, "ki": 0, "kd": 0}"#),
+    )
+    .await;
+    assert_eq!(reply["ok"], true, "{reply}");
+    get_one(&s, &twin.keys.cmd(Command::Aim), Some(r#"{"y_cm": 16}"#)).await;
+    let diverged = sub.until(|v| v["diverged"] == true).await;
+    // A typed reader reads it: every number is a number.
+    let state: StateMsg = serde_json::from_value(diverged.clone()).expect("a StateMsg");
+    assert!(state.is_finite(), "{diverged}");
+    assert_eq!(diverged["mode"], "paused");
+    let info: TwinInfo =
+        serde_json::from_value(get_one(&s, &twin.keys.info(), None).await).expect("info");
+    assert!(
+        info.diverged && info.mode == twin::bus::Mode::Paused,
+        "{info:?}"
+    );
+    let resume = get_one(
+        &s,
+        &twin.keys.cmd(Command::Run),
+        Some(r#"{"action": "resume"}"#),
+    )
+    .await;
+    assert!(
+        resume["error"]
+            .as_str()
+            .is_some_and(|e| e.starts_with("the simulation diverged at t_s = ")),
+        "{resume}"
+    );
+    // A reset and good gains bring it back.
+    get_one(
+        &s,
+        &twin.keys.cmd(Command::Gains),
+        Some(r#"{"axis": "pitch", "kp": 0.0375, "ki": 0.139, "kd": 0.0016}"#),
+    )
+    .await;
+    let reset = get_one(
+        &s,
+        &twin.keys.cmd(Command::Run),
+        Some(r#"{"action": "reset"}"#),
+    )
+    .await;
+    assert_eq!(reset["ok"], true, "{reset}");
+    let resumed = get_one(
+        &s,
+        &twin.keys.cmd(Command::Run),
+        Some(r#"{"action": "resume"}"#),
+    )
+    .await;
+    assert_eq!(resumed["mode"], "running", "{resumed}");
+    let info: TwinInfo =
+        serde_json::from_value(get_one(&s, &twin.keys.info(), None).await).expect("info");
+    assert!(!info.diverged);
+    s.close().await.expect("close");
+}
+
+#[tokio::test(flavor = "multi_thread")]
+async fn the_state_rate_in_the_info_is_the_one_sent() {
+    let twin = TwinProcess::start("rate", &["--rate-hz", "300"]);
+    let s = connect(&twin).await;
+    let sub = Json::new(&s, &twin.keys.state()).await;
+    let info: TwinInfo =
+        serde_json::from_value(get_one(&s, &twin.keys.info(), None).await).expect("info");
+    // 10 kHz / 300 Hz is 33.3 plant steps: every 34th, 294.1 Hz.
+    assert!(
+        (info.state_rate_hz - 10_000.0 / 34.0).abs() < 1e-9,
+        "{}",
+        info.state_rate_hz
+    );
+    let (a, b) = (sub.next().await, sub.next().await);
+    let steps = b["step"]
+        .as_u64()
+        .zip(a["step"].as_u64())
+        .map(|(b, a)| b - a);
+    assert_eq!(steps, Some(34), "{a} {b}");
     s.close().await.expect("close");
 }

@@ -38,7 +38,8 @@ impl Sample {
         }
     }
 
-    /// Checks every number is finite.
+    /// Checks every number is finite, and that a camera frame has a
+    /// position exactly when it found the dot.
     pub fn check(&self) -> Result<(), DecodeError> {
         let fields: Vec<(&'static str, f64)> = match self {
             Sample::Amp(_, a) => vec![
@@ -59,13 +60,31 @@ impl Sample {
                 v
             }
         };
-        match fields.into_iter().find(|(_, v)| !v.is_finite()) {
-            Some((name, v)) => Err(DecodeError::NonFinite {
+        if let Some((name, v)) = fields.into_iter().find(|(_, v)| !v.is_finite()) {
+            return Err(DecodeError::NonFinite {
                 field: name,
                 value: v,
-            }),
-            None => Ok(()),
+            });
         }
+        if let Sample::Camera(c) = self {
+            for (name, v) in [("x_px", c.x_px), ("y_px", c.y_px)] {
+                match (c.found, v) {
+                    (false, Some(v)) => {
+                        return Err(DecodeError::Malformed(format!(
+                            "found = false with {name} = {v}: a dot not found has no \
+                             position (x_px and y_px null)"
+                        )));
+                    }
+                    (true, None) => {
+                        return Err(DecodeError::Malformed(format!(
+                            "found = true with {name} = null: a dot found has a position"
+                        )));
+                    }
+                    _ => {}
+                }
+            }
+        }
+        Ok(())
     }
 }
 
@@ -154,6 +173,24 @@ pub fn json_line(bytes: &[u8]) -> Result<Sample, DecodeError> {
             found,
         }),
     };
+    s.check()?;
+    Ok(s)
+}
+
+/// Decodes a `hw/amp/<axis>` payload from the bus (`laser.HwAmp`).
+pub fn bus_amp(axis: Axis, bytes: &[u8]) -> Result<Sample, DecodeError> {
+    let a: HwAmp =
+        serde_json::from_slice(bytes).map_err(|e| DecodeError::Malformed(e.to_string()))?;
+    let s = Sample::Amp(axis, a);
+    s.check()?;
+    Ok(s)
+}
+
+/// Decodes a `hw/camera` payload from the bus (`laser.HwCamera`).
+pub fn bus_camera(bytes: &[u8]) -> Result<Sample, DecodeError> {
+    let c: HwCamera =
+        serde_json::from_slice(bytes).map_err(|e| DecodeError::Malformed(e.to_string()))?;
+    let s = Sample::Camera(c);
     s.check()?;
     Ok(s)
 }

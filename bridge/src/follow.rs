@@ -21,10 +21,22 @@ pub struct Follower {
     /// The model's dot positions (hardware time, x px, y px) over the last
     /// second, for camera frames that arrive late.
     track: VecDeque<(f64, Option<f64>, Option<f64>)>,
+    /// The last measured command of each axis, V (held).
+    commands: [Option<f64>; 2],
+    /// Times the model started again.
+    restarts: u64,
 }
 
 /// How much of the model's track is kept, s.
 const TRACK_S: f64 = 1.0;
+
+/// A silence longer than this between two samples is not simulated: the
+/// model starts again at the next sample instead of catching up, s.
+pub const MAX_GAP_S: f64 = 1.0;
+
+/// Most plant steps one sample may cost (the gap in steps at high plant
+/// rates); a longer gap starts the model again too.
+pub const MAX_STEPS_PER_SAMPLE: f64 = 50_000.0;
 
 impl Follower {
     /// A follower with the model's parameters (at rest, centred).
@@ -35,27 +47,53 @@ impl Follower {
             origin_s: None,
             last: [AxisResidual::default(); 2],
             track: VecDeque::new(),
+            commands: [None; 2],
+            restarts: 0,
         })
     }
 
-    /// Brings the model to hardware time `t_s`; a clock that jumps back
-    /// restarts it.
+    /// Times the model started again: its clock went back, or a gap of
+    /// more than [`MAX_GAP_S`] (or [`MAX_STEPS_PER_SAMPLE`] steps).
+    #[must_use]
+    pub fn restarts(&self) -> u64 {
+        self.restarts
+    }
+
+    /// The model's simulated time since it last started, s.
+    #[must_use]
+    pub fn model_time_s(&self) -> f64 {
+        self.sim.time_s()
+    }
+
+    /// Starts the model again at rest from hardware time `t_s`, driven by
+    /// the last measured commands.
+    fn start_again(&mut self, t_s: f64) {
+        if let Ok(fresh) = Sim::new(&self.config) {
+            self.sim = fresh;
+        }
+        for axis in Axis::ALL {
+            self.sim
+                .set_command_override(axis, self.commands[axis as usize]);
+        }
+        self.origin_s = Some(t_s);
+        self.track.clear();
+        self.restarts += 1;
+    }
+
+    /// Brings the model to hardware time `t_s`; a clock that jumps back,
+    /// or forward by more than [`MAX_GAP_S`], starts it again (a bounded
+    /// amount of work per sample, whatever the time says).
     fn advance_to(&mut self, t_s: f64) {
         let origin = *self.origin_s.get_or_insert(t_s);
         let dt = self.sim.timing().plant_dt_s;
         let target = ((t_s - origin) / dt).round();
         let now = self.sim.state().step as f64;
-        if target < now {
-            if let Ok(fresh) = Sim::new(&self.config) {
-                self.sim = fresh;
-            }
-            self.origin_s = Some(t_s);
-            self.track.clear();
-            return;
+        let steps = target - now;
+        if !(steps >= 0.0 && steps * dt <= MAX_GAP_S && steps <= MAX_STEPS_PER_SAMPLE) {
+            self.start_again(t_s);
+        } else {
+            self.sim.run(steps as u64);
         }
-        // A long silence is not simulated step by step beyond a minute.
-        let n = (target - now).min(60.0 / dt) as u64;
-        self.sim.run(n);
         let s = self.sim.state();
         let px = self.config.screen.cm_per_px();
         if self.track.back().is_none_or(|b| b.0 < t_s) {
@@ -103,6 +141,7 @@ impl Follower {
         r.omega_predicted = Some(p.omega_rad_s);
         r.omega_residual = Some(a.omega_rad_s - p.omega_rad_s);
         // The measured command drives the plant from here on (held).
+        self.commands[axis as usize] = Some(a.v_cmd);
         self.sim.set_command_override(axis, Some(a.v_cmd));
         self.residual(a.t_s)
     }

@@ -1,7 +1,9 @@
 //! The bridge between the real gimbal and the twin: telemetry decoded
 //! from JSON lines, packed f64 frames and CSV traces, checked and counted
-//! per source, the presence of each source, the model that follows the
-//! hardware, and an emulated gimbal for tests and for users without one.
+//! per source (clocks that restart included), the presence of each
+//! source, the model that follows the hardware, the twin's dot for shadow
+//! comparisons, and an emulated gimbal for tests and for users without
+//! one.
 //! The core does no networking: callers feed datagrams and samples in.
 //! With the `app` feature, [`node`] runs the bridge and emulator
 //! processes on the bus.
@@ -11,12 +13,16 @@ pub mod emulator;
 pub mod follow;
 #[cfg(feature = "app")]
 pub mod node;
+pub mod shadow;
 pub mod source;
 
 pub use decode::{DecodeError, FULL_LAYOUT, Layout, Sample};
 pub use emulator::{Emulator, EmulatorOptions};
 pub use follow::Follower;
-pub use source::{Refusal, Source};
+pub use shadow::Shadow;
+pub use source::{Accepted, Refusal, Source};
 
+#[cfg(test)]
+mod proptests;
 #[cfg(test)]
 mod tests;

@@ -35,6 +35,36 @@ impl std::fmt::Display for Refusal {
     }
 }
 
+/// A stream whose time jumps back by more than this has restarted its
+/// clock (a real-time target started again, or the one sample before was
+/// far in the future): the source starts again at once, s.
+pub const RESTART_BACK_S: f64 = 1.0;
+
+/// This many samples of one stream in a row that are in order among
+/// themselves but not after the last accepted one are a restarted clock
+/// too (one that went back by less than [`RESTART_BACK_S`]).
+pub const RESTART_RUN: u32 = 32;
+
+/// What a source passed on from one message.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Accepted {
+    /// The message's samples, checked.
+    pub samples: Vec<Sample>,
+    /// Whether its clock restarted with this message: every stream of the
+    /// source starts again from it, and so must the model that follows it.
+    pub restarted: bool,
+}
+
+/// The time order of one stream (yaw, pitch or camera).
+#[derive(Debug, Clone, Copy, Default)]
+struct Stream {
+    /// The last accepted time, s.
+    last_t: Option<f64>,
+    /// Samples refused in a row as behind `last_t` but in order among
+    /// themselves: the last one's time, s, and how many.
+    behind: Option<(f64, u32)>,
+}
+
 /// An input's bookkeeping.
 #[derive(Debug, Clone)]
 pub struct Source {
@@ -43,9 +73,10 @@ pub struct Source {
     max_rate_hz: f64,
     accepted: u64,
     rejected: Rejected,
+    restarts: u64,
     last_error: Option<String>,
     last_accepted: Option<Duration>,
-    last_t: [Option<f64>; 3],
+    streams: [Stream; 3],
     /// Token bucket for the rate limit: tokens and when last filled.
     bucket: (f64, Duration),
 }
@@ -62,9 +93,10 @@ impl Source {
             max_rate_hz,
             accepted: 0,
             rejected: Rejected::default(),
+            restarts: 0,
             last_error: None,
             last_accepted: None,
-            last_t: [None; 3],
+            streams: [Stream::default(); 3],
             bucket: (max_rate_hz, Duration::ZERO),
         }
     }
@@ -86,6 +118,15 @@ impl Source {
         why
     }
 
+    /// Counts `n` messages of this source that were dropped before they
+    /// reached it (a full queue).
+    pub fn count_queue_full(&mut self, n: u64) {
+        if n > 0 {
+            self.rejected.queue_full += n;
+            self.last_error = Some(format!("{n} dropped: the bridge's input queue was full"));
+        }
+    }
+
     fn take_token(&mut self, now: Duration) -> bool {
         let (tokens, at) = self.bucket;
         let refill = now.saturating_sub(at).as_secs_f64() * self.max_rate_hz;
@@ -99,34 +140,65 @@ impl Source {
         }
     }
 
-    /// One message received at `now`: its decoded samples, checked, or why
-    /// not. A message that decodes to several samples (a frame of both
-    /// axes and the camera) is accepted or refused whole.
+    /// One message received at `now`: its samples, decoded by `decode`
+    /// only once it is within the rate limit (a flood costs no parsing),
+    /// and checked; or why not. A message that decodes to several samples
+    /// (a frame of both axes and the camera) is accepted or refused whole.
+    /// A time not after the previous one of its stream is refused, unless
+    /// the clock restarted (see [`RESTART_BACK_S`] and [`RESTART_RUN`]).
     pub fn take(
         &mut self,
         now: Duration,
-        decoded: Result<Vec<Sample>, DecodeError>,
-    ) -> Result<Vec<Sample>, Refusal> {
+        decode: impl FnOnce() -> Result<Vec<Sample>, DecodeError>,
+    ) -> Result<Accepted, Refusal> {
         if !self.take_token(now) {
             return Err(self.refuse(Refusal::Flood));
         }
-        let samples = decoded.map_err(|e| self.refuse(Refusal::Decode(e)))?;
+        let samples = decode().map_err(|e| self.refuse(Refusal::Decode(e)))?;
+        let mut restarted = false;
+        let mut behind = None;
+        let mut runs = self.streams.map(|s| s.behind);
         for s in &samples {
-            if let Some(prev) = self.last_t[s.stream()]
-                && s.t_s() <= prev
-            {
-                return Err(self.refuse(Refusal::OutOfOrder {
-                    previous_s: prev,
-                    t_s: s.t_s(),
-                }));
+            let (t, i) = (s.t_s(), s.stream());
+            let Some(prev) = self.streams[i].last_t else {
+                continue;
+            };
+            if t > prev {
+                continue;
+            }
+            if prev - t > RESTART_BACK_S {
+                restarted = true;
+                continue;
+            }
+            let run = match runs[i] {
+                Some((last, n)) if t > last => n + 1,
+                _ => 1,
+            };
+            runs[i] = Some((t, run));
+            if run >= RESTART_RUN {
+                restarted = true;
+            } else {
+                behind.get_or_insert((prev, t));
             }
         }
+        if restarted {
+            self.restarts += 1;
+            self.streams = [Stream::default(); 3];
+        } else if let Some((previous_s, t_s)) = behind {
+            for (s, run) in self.streams.iter_mut().zip(runs) {
+                s.behind = run;
+            }
+            return Err(self.refuse(Refusal::OutOfOrder { previous_s, t_s }));
+        }
         for s in &samples {
-            self.last_t[s.stream()] = Some(s.t_s());
+            self.streams[s.stream()] = Stream {
+                last_t: Some(s.t_s()),
+                behind: None,
+            };
         }
         self.accepted += 1;
         self.last_accepted = Some(now);
-        Ok(samples)
+        Ok(Accepted { samples, restarted })
     }
 
     /// Absent, live or stale at `now`.
@@ -139,9 +211,10 @@ impl Source {
         }
     }
 
-    /// Forgets the time order (a hardware clock that restarted).
+    /// Forgets the time order (a trace read again from its top); not
+    /// counted as a restart.
     pub fn restart_clock(&mut self) {
-        self.last_t = [None; 3];
+        self.streams = [Stream::default(); 3];
     }
 
     /// The status published on `bridge/status`.
@@ -156,6 +229,7 @@ impl Source {
             age_s: self
                 .last_accepted
                 .map(|t| now.saturating_sub(t).as_secs_f64()),
+            restarts: self.restarts,
         }
     }
 }

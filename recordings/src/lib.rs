@@ -20,6 +20,12 @@ pub enum Error {
     /// The file cannot be read or written.
     #[error("{0}: {1}")]
     Io(String, std::io::Error),
+    /// The file exists, and recordings never replace one.
+    #[error("{0} exists: not overwriting it")]
+    Exists(String),
+    /// The recording has as many keys as it may hold.
+    #[error("more than {0} keys: samples on further keys are not recorded")]
+    TooManyKeys(usize),
     /// The file is not MCAP.
     #[error("{0}: not an MCAP file (it does not start with the MCAP magic bytes)")]
     NotMcap(String),

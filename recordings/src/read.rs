@@ -3,6 +3,8 @@
 //! broke.
 
 use std::collections::BTreeMap;
+use std::fs::File;
+use std::io::{BufReader, Read};
 use std::path::Path;
 
 use mcap::McapResult;
@@ -101,42 +103,61 @@ pub struct Recording {
     pub end: End,
 }
 
-/// The records of a file, chunks opened, each chunk's CRC checked before
-/// its records are trusted, and no record longer than the limit (so a
-/// damaged length cannot make the reader allocate without bound).
-struct Records<'a> {
-    buf: &'a [u8],
+/// The records of a file or of memory, chunks opened, each chunk's CRC
+/// checked before its records are trusted, and no record longer than the
+/// limit (so a damaged length cannot make the reader allocate without
+/// bound). It reads as the parser asks, one record (or chunk) at a time.
+struct Records<R> {
+    src: R,
     reader: LinearReader,
+    /// A read failed: the error, once.
+    failed: Option<std::io::Error>,
 }
 
-impl<'a> Records<'a> {
-    fn new(buf: &'a [u8]) -> Self {
+impl<R: Read> Records<R> {
+    /// Records of `src`, a source of `size` bytes (0: unknown).
+    fn new(src: R, size: u64) -> Self {
         // A record inside a chunk can be larger than the file (compression);
         // allow a generous factor, within reason.
-        let limit = buf.len().saturating_mul(64).clamp(1 << 20, 1 << 30);
+        let size = usize::try_from(size).unwrap_or(usize::MAX);
+        let limit = size.saturating_mul(64).clamp(1 << 20, 1 << 30);
         let options = LinearReaderOptions::default()
             .with_skip_end_magic(true)
             .with_validate_chunk_crcs(true)
             .with_prevalidate_chunk_crcs(true)
             .with_record_length_limit(limit);
         Self {
-            buf,
+            src,
             reader: LinearReader::new_with_options(options),
+            failed: None,
         }
     }
 }
 
-impl Iterator for Records<'_> {
+impl<R: Read> Iterator for Records<R> {
     type Item = McapResult<Record<'static>>;
 
     fn next(&mut self) -> Option<Self::Item> {
+        if let Some(e) = self.failed.take() {
+            return Some(Err(e.into()));
+        }
         while let Some(event) = self.reader.next_event() {
             match event {
                 Ok(LinearReadEvent::ReadRequest(need)) => {
-                    let n = need.min(self.buf.len());
-                    self.reader.insert(n).copy_from_slice(&self.buf[..n]);
+                    // At most 1 MiB at a time: the reader asks for a whole
+                    // chunk, and the file may be shorter than it says.
+                    let buf = self.reader.insert(need.min(1 << 20));
+                    let n = loop {
+                        match self.src.read(buf) {
+                            Ok(n) => break n,
+                            Err(e) if e.kind() == std::io::ErrorKind::Interrupted => {}
+                            Err(e) => {
+                                self.reader.notify_read(0);
+                                return Some(Err(e.into()));
+                            }
+                        }
+                    };
                     self.reader.notify_read(n);
-                    self.buf = &self.buf[n..];
                 }
                 Ok(LinearReadEvent::Record { data, opcode }) => {
                     return Some(parse_record(opcode, data).map(Record::into_owned));
@@ -153,61 +174,142 @@ struct Seq {
     seq: u64,
 }
 
-impl Recording {
-    /// Reads a file; `keep_messages` keeps the payloads (for replay).
-    pub fn open(path: &Path, keep_messages: bool) -> Result<Self> {
-        let bytes = std::fs::read(path).map_err(|e| Error::Io(path.display().to_string(), e))?;
-        scan(&bytes, keep_messages).map_err(|e| match e {
-            Error::NotMcap(_) => Error::NotMcap(path.display().to_string()),
+/// A recording read as a stream, record by record, from a file or from
+/// memory: messages come out one at a time, and what was read so far
+/// (schemas, channels, metadata, counts, how the file ends) is at hand in
+/// [`Stream::recording`]. Memory stays at about one chunk, whatever the
+/// length of the file.
+pub struct Stream<'a> {
+    records: Records<Box<dyn Read + Send + 'a>>,
+    rec: Recording,
+    complete: bool,
+    done: bool,
+}
+
+impl Stream<'static> {
+    /// Opens a file to stream it.
+    pub fn open(path: &Path) -> Result<Self> {
+        let name = || path.display().to_string();
+        let file = File::open(path).map_err(|e| Error::Io(name(), e))?;
+        let meta = file.metadata().map_err(|e| Error::Io(name(), e))?;
+        if meta.is_dir() {
+            return Err(Error::Io(
+                name(),
+                std::io::Error::other("a directory, not a file"),
+            ));
+        }
+        // A regular file is read to its length at the start (not what is
+        // appended meanwhile); other files (a pipe, a device) only if they
+        // start as MCAP does, which /dev/zero never does.
+        let size = meta.is_file().then_some(meta.len());
+        let src = BufReader::with_capacity(1 << 16, file);
+        Self::new(src, size).map_err(|e| match e {
+            Error::NotMcap(_) => Error::NotMcap(name()),
+            Error::Io(_, e) => Error::Io(name(), e),
             e => e,
         })
     }
-
-    /// The channel id of `topic`.
-    #[must_use]
-    pub fn channel_id(&self, topic: &str) -> Option<u16> {
-        self.channels
-            .iter()
-            .find(|(_, c)| c.topic == topic)
-            .map(|(id, _)| *id)
-    }
-
-    /// Duration from the first to the last message, s.
-    #[must_use]
-    pub fn duration_s(&self) -> f64 {
-        self.span_ns.map_or(0.0, |(a, b)| (b - a) as f64 * 1e-9)
-    }
 }
 
-/// Reads a recording from memory, record by record, to its end or its
-/// first damaged record.
-pub fn scan(bytes: &[u8], keep_messages: bool) -> Result<Recording> {
-    if !bytes.starts_with(MAGIC) {
-        return Err(Error::NotMcap("input".into()));
+impl<'a> Stream<'a> {
+    /// Streams a recording in memory.
+    pub fn from_bytes(bytes: &'a [u8]) -> Result<Self> {
+        Stream::new(bytes, Some(bytes.len() as u64))
     }
-    let mut rec = Recording {
-        bytes: bytes.len() as u64,
-        schemas: BTreeMap::new(),
-        channels: BTreeMap::new(),
-        metadata: Vec::new(),
-        messages: Vec::new(),
-        message_count: 0,
-        span_ns: None,
-        end: End::Broken {
-            reason: "no summary or footer: the recording was not finished".into(),
-        },
-    };
-    let mut complete = false;
-    for record in Records::new(bytes) {
-        let record = match record {
-            Ok(r) => r,
-            Err(e) => {
-                rec.end = End::Broken {
-                    reason: e.to_string(),
-                };
-                return Ok(rec);
+
+    /// Streams `src`, `size` bytes long if known; refuses what does not
+    /// start as MCAP does.
+    pub fn new(mut src: impl Read + Send + 'a, size: Option<u64>) -> Result<Self> {
+        let mut magic = [0u8; MAGIC.len()];
+        let mut got = 0;
+        while got < magic.len() {
+            match src.read(&mut magic[got..]) {
+                Ok(0) => break,
+                Ok(n) => got += n,
+                Err(e) if e.kind() == std::io::ErrorKind::Interrupted => {}
+                Err(e) => return Err(Error::Io("input".into(), e)),
             }
+        }
+        if magic[..got] != *MAGIC {
+            return Err(Error::NotMcap("input".into()));
+        }
+        let limit = size.map_or(u64::MAX, |s| s.saturating_sub(MAGIC.len() as u64));
+        let chained = std::io::Cursor::new(magic).chain(src.take(limit));
+        let rec = Recording {
+            bytes: size.unwrap_or(0),
+            schemas: BTreeMap::new(),
+            channels: BTreeMap::new(),
+            metadata: Vec::new(),
+            messages: Vec::new(),
+            message_count: 0,
+            span_ns: None,
+            end: End::Broken {
+                reason: "no summary or footer: the recording was not finished".into(),
+            },
         };
+        let src: Box<dyn Read + Send + 'a> = Box::new(chained);
+        Ok(Stream {
+            records: Records::new(src, size.unwrap_or(0)),
+            rec,
+            complete: false,
+            done: false,
+        })
+    }
+
+    /// What was read so far; [`Recording::end`] is final once
+    /// [`Stream::next_message`] has returned `None`.
+    #[must_use]
+    pub fn recording(&self) -> &Recording {
+        &self.rec
+    }
+
+    /// The topic and message encoding of channel `id`, as read so far.
+    #[must_use]
+    pub fn channel(&self, id: u16) -> Option<&ChannelInfo> {
+        self.rec.channels.get(&id)
+    }
+
+    /// The next message, or `None` at the end of the file or at its first
+    /// damaged record (then [`Recording::end`] says which).
+    pub fn next_message(&mut self) -> Option<Message> {
+        while !self.done {
+            let Some(record) = self.records.next() else {
+                self.done = true;
+                if self.complete {
+                    self.rec.end = End::Complete;
+                }
+                break;
+            };
+            let record = match record {
+                Ok(r) => r,
+                Err(e) => {
+                    self.done = true;
+                    self.rec.end = End::Broken {
+                        reason: e.to_string(),
+                    };
+                    break;
+                }
+            };
+            if let Some(m) = self.take(record) {
+                return Some(m);
+            }
+        }
+        None
+    }
+
+    /// Reads to the end; the summary of the whole file, with its messages
+    /// when `keep_messages`.
+    pub fn finish(mut self, keep_messages: bool) -> Recording {
+        while let Some(m) = self.next_message() {
+            if keep_messages {
+                self.rec.messages.push(m);
+            }
+        }
+        self.rec
+    }
+
+    fn take(&mut self, record: Record<'static>) -> Option<Message> {
+        let rec = &mut self.rec;
         match record {
             Record::Schema { header, data } => {
                 rec.schemas.insert(
@@ -244,32 +346,57 @@ pub fn scan(bytes: &[u8], keep_messages: bool) -> Result<Recording> {
                     if c.topic.ends_with("/twin/state")
                         && let Ok(Seq { seq }) = serde_json::from_slice(&data)
                     {
+                        // Crafted seqs near u64::MAX must not wrap.
                         if let Some(prev) = c.last_seq
-                            && seq > prev + 1
+                            && seq > prev.saturating_add(1)
                         {
-                            c.missing_seq += seq - prev - 1;
+                            c.missing_seq = c.missing_seq.saturating_add(seq - prev - 1);
                         }
                         c.last_seq = Some(seq);
                     }
                 }
-                if keep_messages {
-                    rec.messages.push(Message {
-                        channel: header.channel_id,
-                        log_time_ns: header.log_time,
-                        publish_time_ns: header.publish_time,
-                        data: data.into_owned(),
-                    });
-                }
+                return Some(Message {
+                    channel: header.channel_id,
+                    log_time_ns: header.log_time,
+                    publish_time_ns: header.publish_time,
+                    data: data.into_owned(),
+                });
             }
             Record::Metadata(m) => rec.metadata.push((m.name, m.metadata)),
-            Record::DataEnd(_) | Record::Footer(_) => complete = true,
+            Record::DataEnd(_) | Record::Footer(_) => self.complete = true,
             _ => {}
         }
+        None
     }
-    if complete {
-        rec.end = End::Complete;
+}
+
+impl Recording {
+    /// Reads a file; `keep_messages` keeps the payloads (for replay). The
+    /// file is streamed: without `keep_messages` memory stays small.
+    pub fn open(path: &Path, keep_messages: bool) -> Result<Self> {
+        Ok(Stream::open(path)?.finish(keep_messages))
     }
-    Ok(rec)
+
+    /// The channel id of `topic`.
+    #[must_use]
+    pub fn channel_id(&self, topic: &str) -> Option<u16> {
+        self.channels
+            .iter()
+            .find(|(_, c)| c.topic == topic)
+            .map(|(id, _)| *id)
+    }
+
+    /// Duration from the first to the last message, s.
+    #[must_use]
+    pub fn duration_s(&self) -> f64 {
+        self.span_ns.map_or(0.0, |(a, b)| (b - a) as f64 * 1e-9)
+    }
+}
+
+/// Reads a recording from memory, record by record, to its end or its
+/// first damaged record.
+pub fn scan(bytes: &[u8], keep_messages: bool) -> Result<Recording> {
+    Ok(Stream::from_bytes(bytes)?.finish(keep_messages))
 }
 
 /// Counts the messages of a recording in memory without keeping them: the
@@ -279,7 +406,7 @@ pub fn count_messages(bytes: &[u8]) -> Result<u64> {
         return Err(Error::NotMcap("input".into()));
     }
     let mut n = 0;
-    for r in Records::new(bytes) {
+    for r in Records::new(bytes, bytes.len() as u64) {
         if let Record::Message { .. } = r? {
             n += 1;
         }

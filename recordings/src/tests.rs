@@ -240,3 +240,162 @@ fn a_replay_plan_keeps_spacing_scaled_by_speed_within_its_range() {
     };
     assert!(plan(&rec, &max, |_| true).iter().all(|p| p.at_s == 0.0));
 }
+
+#[test]
+fn a_recording_never_replaces_a_file_and_unique_names_get_a_number() {
+    let dir = tmp("unique");
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).expect("dir");
+    let path = dir.join("kept.mcap");
+    std::fs::write(&path, "precious").expect("write");
+    let e = Recorder::create_new(&path, &RecordOptions::default())
+        .err()
+        .expect("refused");
+    assert!(matches!(e, Error::Exists(_)), "{e}");
+    assert!(e.to_string().contains("kept.mcap exists"), "{e}");
+    assert_eq!(std::fs::read(&path).expect("read"), b"precious");
+    // Two recordings in one second: two files.
+    let names: Vec<String> = (0..3)
+        .map(|_| {
+            let (p, r) =
+                Recorder::create_unique(&dir, "20261214-120000-gm6", &RecordOptions::default())
+                    .expect("unique");
+            r.finish().expect("finish");
+            p.file_name().expect("name").to_string_lossy().into_owned()
+        })
+        .collect();
+    assert_eq!(
+        names,
+        [
+            "20261214-120000-gm6.mcap",
+            "20261214-120000-gm6-2.mcap",
+            "20261214-120000-gm6-3.mcap"
+        ]
+    );
+}
+
+#[test]
+fn a_file_streams_with_the_same_result_as_reading_it_whole() {
+    let path = tmp("stream.mcap");
+    let bytes = write(&path, &states(2000), true, 100);
+    let whole = scan(&bytes, true).expect("scan");
+    let mut stream = crate::read::Stream::open(&path).expect("open");
+    let mut n = 0;
+    while let Some(m) = stream.next_message() {
+        assert_eq!(m, whole.messages[n]);
+        n += 1;
+    }
+    assert_eq!(n, 2001);
+    assert_eq!(stream.recording().end, End::Complete);
+    assert_eq!(stream.recording().channels, whole.channels);
+    // Cut short, as a file still being written: read to the break.
+    let cut = tmp("stream-cut.mcap");
+    std::fs::write(&cut, &bytes[..bytes.len() / 2]).expect("write");
+    let rec = Recording::open(&cut, false).expect("open");
+    assert!(matches!(rec.end, End::Broken { .. }));
+    assert_eq!(
+        rec.message_count,
+        scan(&bytes[..bytes.len() / 2], false)
+            .expect("scan")
+            .message_count
+    );
+}
+
+#[test]
+fn devices_that_never_end_are_refused_at_once() {
+    // `laser info /dev/zero` used to read for ever.
+    let start = std::time::Instant::now();
+    let e = Recording::open(std::path::Path::new("/dev/zero"), false).expect_err("not MCAP");
+    assert!(e.to_string().contains("/dev/zero: not an MCAP file"), "{e}");
+    let e = Recording::open(std::path::Path::new("/dev/urandom"), false).expect_err("not MCAP");
+    assert!(matches!(e, Error::NotMcap(_)));
+    assert!(start.elapsed() < std::time::Duration::from_secs(1));
+}
+
+#[test]
+fn crafted_seqs_near_the_top_do_not_wrap() {
+    let path = tmp("seqs.mcap");
+    let msgs: Vec<Incoming> = [u64::MAX - 1, u64::MAX, 0, u64::MAX]
+        .iter()
+        .enumerate()
+        .map(|(k, seq)| Incoming {
+            key: "laser/gm6/twin/state".into(),
+            payload: format!(r#"{{"seq": {seq}}}"#).into_bytes(),
+            log_time_ns: k as u64,
+            publish_time_ns: 0,
+        })
+        .collect();
+    let bytes = write(&path, &msgs, true, 1000);
+    let rec = scan(&bytes, false).expect("scan");
+    let ch = &rec.channels[&rec.channel_id("laser/gm6/twin/state").expect("state")];
+    assert_eq!(ch.missing_seq, u64::MAX - 1, "one jump from 0 to the top");
+}
+
+mod properties {
+    //! Outside data: random bytes and random damage of a good file.
+    use proptest::prelude::*;
+
+    use super::*;
+
+    fn good() -> &'static [u8] {
+        static GOOD: std::sync::OnceLock<Vec<u8>> = std::sync::OnceLock::new();
+        GOOD.get_or_init(|| write(&tmp("prop.mcap"), &states(300), true, 50))
+    }
+
+    proptest! {
+        #![proptest_config(ProptestConfig::with_cases(256))]
+
+        #[test]
+        fn random_bytes_after_the_magic_give_a_reason_never_a_panic(
+            tail in proptest::collection::vec(any::<u8>(), 0..4096)
+        ) {
+            let mut bytes = b"\x89MCAP0\r\n".to_vec();
+            bytes.extend(tail);
+            let rec = scan(&bytes, true).expect("MCAP magic");
+            if let End::Broken { reason } = &rec.end {
+                prop_assert!(!reason.is_empty());
+            }
+            // Nothing larger than the input is kept.
+            let kept: usize = rec.messages.iter().map(|m| m.data.len()).sum();
+            prop_assert!(kept <= bytes.len() * 64);
+        }
+
+        #[test]
+        fn random_bytes_are_refused_or_read_never_a_panic(
+            bytes in proptest::collection::vec(any::<u8>(), 0..2048)
+        ) {
+            match scan(&bytes, false) {
+                Ok(_) => prop_assert!(bytes.starts_with(b"\x89MCAP0\r\n")),
+                Err(e) => prop_assert!(!e.to_string().is_empty()),
+            }
+        }
+
+        #[test]
+        fn damage_to_a_good_file_is_reported_with_a_reason(
+            edits in proptest::collection::vec((any::<prop::sample::Index>(), any::<u8>()), 1..16),
+            cut in any::<prop::sample::Index>(),
+            do_cut in any::<bool>(),
+        ) {
+            let mut bytes = good().to_vec();
+            for (at, v) in &edits {
+                let i = at.index(bytes.len());
+                bytes[i] ^= v | 1;
+            }
+            if do_cut {
+                bytes.truncate(cut.index(bytes.len()));
+            }
+            let n_good = scan(good(), false).expect("good").message_count;
+            match scan(&bytes, true) {
+                Ok(rec) => {
+                    if let End::Broken { reason } = &rec.end {
+                        prop_assert!(!reason.is_empty());
+                    }
+                    // Damage never invents messages beyond what a file of
+                    // this size can hold.
+                    prop_assert!(rec.message_count <= n_good + bytes.len() as u64);
+                }
+                Err(e) => prop_assert!(!e.to_string().is_empty()),
+            }
+        }
+    }
+}

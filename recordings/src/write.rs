@@ -3,9 +3,9 @@
 //! recorder that dies loses at most the last chunk.
 
 use std::collections::{BTreeMap, HashMap};
-use std::fs::File;
+use std::fs::{File, OpenOptions};
 use std::io::BufWriter;
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
 use mcap::records::{MessageHeader, Metadata};
 use mcap::{Compression, WriteOptions, Writer};
@@ -39,13 +39,21 @@ pub struct RecordOptions {
     pub chunk_size: u64,
     /// zstd level. Default 3.
     pub compression_level: u32,
+    /// Most keys (MCAP channels) in one file; samples on further keys are
+    /// refused with [`Error::TooManyKeys`]. Default 4096 (MCAP allows at
+    /// most 65 535).
+    pub max_channels: usize,
 }
+
+/// The default of [`RecordOptions::max_channels`].
+pub const MAX_CHANNELS: usize = 4096;
 
 impl Default for RecordOptions {
     fn default() -> Self {
         Self {
             chunk_size: 256 * 1024,
             compression_level: 3,
+            max_channels: MAX_CHANNELS,
         }
     }
 }
@@ -62,12 +70,63 @@ pub struct Recorder {
     channels: HashMap<String, ChannelState>,
     schemas: HashMap<&'static str, u16>,
     messages: u64,
+    max_channels: usize,
 }
 
+/// How many numbered names [`Recorder::create_unique`] tries.
+const UNIQUE_TRIES: u32 = 1000;
+
 impl Recorder {
-    /// Creates (or replaces) the file at `path`.
+    /// Creates the file at `path`, or replaces the file there (tests,
+    /// scratch files). Recordings of the bus use [`Recorder::create_new`].
     pub fn create(path: &Path, options: &RecordOptions) -> Result<Self> {
         let file = File::create(path).map_err(|e| Error::Io(path.display().to_string(), e))?;
+        Self::on(file, options)
+    }
+
+    /// Creates the file at `path`; a file already there is never touched
+    /// ([`Error::Exists`]).
+    pub fn create_new(path: &Path, options: &RecordOptions) -> Result<Self> {
+        let file = OpenOptions::new()
+            .write(true)
+            .create_new(true)
+            .open(path)
+            .map_err(|e| match e.kind() {
+                std::io::ErrorKind::AlreadyExists => Error::Exists(path.display().to_string()),
+                _ => Error::Io(path.display().to_string(), e),
+            })?;
+        Self::on(file, options)
+    }
+
+    /// Creates `<dir>/<stem>.mcap`, or `<stem>-2.mcap`, `<stem>-3.mcap`, ...
+    /// when taken (two recordings in one second, two dashboards in one
+    /// directory); returns the path it created.
+    pub fn create_unique(
+        dir: &Path,
+        stem: &str,
+        options: &RecordOptions,
+    ) -> Result<(PathBuf, Self)> {
+        for n in 1..=UNIQUE_TRIES {
+            let name = if n == 1 {
+                format!("{stem}.mcap")
+            } else {
+                format!("{stem}-{n}.mcap")
+            };
+            let path = dir.join(name);
+            match Self::create_new(&path, options) {
+                Ok(r) => return Ok((path, r)),
+                Err(Error::Exists(_)) => {}
+                Err(e) => return Err(e),
+            }
+        }
+        Err(Error::Exists(
+            dir.join(format!("{stem}-{UNIQUE_TRIES}.mcap"))
+                .display()
+                .to_string(),
+        ))
+    }
+
+    fn on(file: File, options: &RecordOptions) -> Result<Self> {
         let writer = WriteOptions::new()
             .compression(Some(Compression::Zstd))
             .compression_level(options.compression_level)
@@ -80,11 +139,15 @@ impl Recorder {
             channels: HashMap::new(),
             schemas: HashMap::new(),
             messages: 0,
+            max_channels: options.max_channels.min(usize::from(u16::MAX)),
         })
     }
 
     fn channel_for(&mut self, key: &str, payload: &[u8]) -> Result<&mut ChannelState> {
         if !self.channels.contains_key(key) {
+            if self.channels.len() >= self.max_channels {
+                return Err(Error::TooManyKeys(self.max_channels));
+            }
             let (schema_id, encoding) = match twin::bus::schema::for_key(key) {
                 Some(s) => {
                     let id = match self.schemas.get(s.name) {
@@ -125,7 +188,9 @@ impl Recorder {
             .ok_or_else(|| Error::Internal("channel vanished".into()))
     }
 
-    /// Writes one sample.
+    /// Writes one sample; a sample on a key past
+    /// [`RecordOptions::max_channels`] is refused ([`Error::TooManyKeys`])
+    /// and the file stays good.
     pub fn write(&mut self, m: &Incoming) -> Result<()> {
         let ch = self.channel_for(&m.key, &m.payload)?;
         let header = MessageHeader {

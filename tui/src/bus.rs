@@ -1,10 +1,13 @@
 //! The dashboard's side of the bus: subscriptions that turn samples into
 //! events, and commands sent without blocking the screen.
 
+use std::collections::{BTreeMap, VecDeque};
+use std::sync::{Arc, Mutex, PoisonError};
 use std::time::Duration;
 
 use anyhow::Result;
 use serde::de::DeserializeOwned;
+use tokio::sync::Notify;
 use tokio::sync::mpsc::Sender;
 use twin::Analysis;
 use twin::bus::hw::{HwCamera, Residual};
@@ -20,8 +23,82 @@ const REPLY_TIMEOUT: Duration = Duration::from_secs(5);
 pub struct Bus {
     session: zenoh::Session,
     keys: Keys,
-    events: Sender<BusEvent>,
+    latest: Arc<Latest>,
     _subscribers: Vec<zenoh::pubsub::Subscriber<()>>,
+}
+
+/// Most distinct liveliness keys held between two takes; a peer that
+/// declares more at once loses the rest.
+const MAX_TOKENS: usize = 1024;
+
+/// Most other events (replies, unreadable info) held between two takes.
+const MAX_OTHER: usize = 256;
+
+#[derive(Debug, Default)]
+struct Pending {
+    tokens: BTreeMap<String, bool>,
+    info: Option<BusEvent>,
+    analyses: [Option<BusEvent>; 2],
+    other: VecDeque<BusEvent>,
+}
+
+/// The path of the events a flood of states must not push out: presence
+/// (the newest of each token), info and analyses (the newest of each),
+/// replies. Bounded by coalescing, so it never blocks a callback and
+/// never grows with the rate of the bus.
+#[derive(Debug, Default)]
+pub struct Latest {
+    pending: Mutex<Pending>,
+    notify: Notify,
+}
+
+impl Latest {
+    /// Holds `event` until the next [`Latest::take`]; a newer event of the
+    /// same kind (the same token, info, an axis's analysis) replaces it.
+    pub fn push(&self, event: BusEvent) {
+        {
+            let mut p = self.pending.lock().unwrap_or_else(PoisonError::into_inner);
+            match event {
+                BusEvent::Token(key, present) => {
+                    if p.tokens.len() < MAX_TOKENS || p.tokens.contains_key(&key) {
+                        p.tokens.insert(key, present);
+                    }
+                }
+                e @ BusEvent::Info(_) => p.info = Some(e),
+                BusEvent::Analysis(a) => {
+                    let axis = a.axis as usize;
+                    p.analyses[axis] = Some(BusEvent::Analysis(a));
+                }
+                e => {
+                    if p.other.len() >= MAX_OTHER {
+                        p.other.pop_front();
+                    }
+                    p.other.push_back(e);
+                }
+            }
+        }
+        self.notify.notify_one();
+    }
+
+    /// Everything held, oldest kinds first: presence, info, analyses,
+    /// the rest.
+    pub fn take(&self) -> Vec<BusEvent> {
+        let p = std::mem::take(&mut *self.pending.lock().unwrap_or_else(PoisonError::into_inner));
+        let mut out: Vec<BusEvent> = p
+            .tokens
+            .into_iter()
+            .map(|(k, present)| BusEvent::Token(k, present))
+            .collect();
+        out.extend(p.info);
+        out.extend(p.analyses.into_iter().flatten());
+        out.extend(p.other);
+        out
+    }
+
+    /// Waits until something is held.
+    pub async fn ready(&self) {
+        self.notify.notified().await;
+    }
 }
 
 fn decode<T: DeserializeOwned>(sample: &Sample) -> Result<T, String> {
@@ -34,14 +111,35 @@ fn zerr(e: zenoh::Error) -> anyhow::Error {
     anyhow::anyhow!("{}", text.split(" at /").next().unwrap_or(&text).trim_end())
 }
 
+/// Where a subscriber's events go.
+#[derive(Clone)]
+enum To {
+    /// The queue of frequent samples: when full, the screen is behind and
+    /// the newest will come.
+    Queue(Sender<BusEvent>),
+    /// The path that is never pushed out by them.
+    Latest(Arc<Latest>),
+}
+
+impl To {
+    fn send(&self, event: BusEvent) {
+        match self {
+            // Nothing here may block the session.
+            To::Queue(tx) => {
+                let _ = tx.try_send(event);
+            }
+            To::Latest(l) => l.push(event),
+        }
+    }
+}
+
 /// A subscriber whose samples become events; unreadable ones are reported.
 async fn subscribe<T: DeserializeOwned + 'static>(
     session: &zenoh::Session,
     key: String,
-    events: &Sender<BusEvent>,
+    to: To,
     wrap: fn(T) -> BusEvent,
 ) -> Result<zenoh::pubsub::Subscriber<()>> {
-    let tx = events.clone();
     session
         .declare_subscriber(key)
         .callback(move |sample| {
@@ -49,51 +147,51 @@ async fn subscribe<T: DeserializeOwned + 'static>(
                 Ok(v) => wrap(v),
                 Err(e) => BusEvent::BadPayload(sample.key_expr().to_string(), e),
             };
-            // A full queue means the screen is behind: the newest states
-            // will come; nothing here may block the session.
-            let _ = tx.try_send(event);
+            to.send(event);
         })
         .await
         .map_err(zerr)
 }
 
 impl Bus {
-    /// Subscribes to the unit's state, info, analyses and liveliness.
+    /// Subscribes to the unit's state, info, analyses and liveliness:
+    /// states, camera frames and residuals go to `events` (dropped when it
+    /// is full), presence, info and analyses to `latest` (never dropped
+    /// for them).
     pub async fn start(
         session: zenoh::Session,
         keys: Keys,
         events: Sender<BusEvent>,
+        latest: Arc<Latest>,
     ) -> Result<Self> {
+        let queue = To::Queue(events);
+        let lossless = To::Latest(latest.clone());
         let mut subscribers = vec![
-            subscribe::<StateMsg>(&session, keys.state(), &events, |s| {
+            subscribe::<StateMsg>(&session, keys.state(), queue.clone(), |s| {
                 BusEvent::State(Box::new(s))
             })
             .await?,
-            subscribe::<TwinInfo>(&session, keys.info(), &events, |i| {
+            subscribe::<TwinInfo>(&session, keys.info(), lossless.clone(), |i| {
                 BusEvent::Info(Box::new(i))
             })
             .await?,
-            subscribe::<Analysis>(&session, keys.analysis_all(), &events, |a| {
+            subscribe::<Analysis>(&session, keys.analysis_all(), lossless.clone(), |a| {
                 BusEvent::Analysis(Box::new(a))
             })
             .await?,
-            subscribe::<HwCamera>(&session, keys.hw_camera(), &events, BusEvent::Camera).await?,
-            subscribe::<Residual>(
-                &session,
-                keys.bridge_residual(),
-                &events,
-                BusEvent::Residual,
-            )
-            .await?,
+            subscribe::<HwCamera>(&session, keys.hw_camera(), queue.clone(), BusEvent::Camera)
+                .await?,
+            subscribe::<Residual>(&session, keys.bridge_residual(), queue, BusEvent::Residual)
+                .await?,
         ];
-        let tx = events.clone();
+        let l = latest.clone();
         let tokens = session
             .liveliness()
             .declare_subscriber(keys.alive_all())
             .history(true)
             .callback(move |sample| {
                 let present = sample.kind() == SampleKind::Put;
-                let _ = tx.try_send(BusEvent::Token(sample.key_expr().to_string(), present));
+                l.push(BusEvent::Token(sample.key_expr().to_string(), present));
             })
             .await
             .map_err(zerr)?;
@@ -101,7 +199,7 @@ impl Bus {
         let bus = Self {
             session,
             keys,
-            events,
+            latest,
             _subscribers: subscribers,
         };
         bus.refresh();
@@ -113,7 +211,7 @@ impl Bus {
     pub fn refresh(&self) {
         for key in [self.keys.info(), self.keys.analysis_all()] {
             let session = self.session.clone();
-            let tx = self.events.clone();
+            let latest = self.latest.clone();
             tokio::spawn(async move {
                 let Ok(replies) = session.get(key).timeout(REPLY_TIMEOUT).await else {
                     return;
@@ -127,7 +225,7 @@ impl Bus {
                     };
                     let event = event
                         .unwrap_or_else(|e| BusEvent::BadPayload(sample.key_expr().to_string(), e));
-                    let _ = tx.send(event).await;
+                    latest.push(event);
                 }
             });
         }
@@ -163,10 +261,10 @@ impl Bus {
         };
         let key = self.keys.cmd(command);
         let session = self.session.clone();
-        let tx = self.events.clone();
+        let latest = self.latest.clone();
         tokio::spawn(async move {
             let outcome = ask(&session, &key, payload.to_string()).await;
-            let _ = tx.send(BusEvent::Reply(asked, outcome)).await;
+            latest.push(BusEvent::Reply(asked, outcome));
         });
     }
 }
@@ -200,5 +298,41 @@ async fn ask(
             .as_str()
             .unwrap_or("refused without a reason")
             .to_owned())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::fixture;
+
+    #[test]
+    fn the_lossless_path_keeps_the_newest_of_each_kind_and_stays_small() {
+        let latest = Latest::default();
+        let config = fixture::paper();
+        for t in 0..1000 {
+            latest.push(BusEvent::Info(Box::new(fixture::info(
+                &config,
+                f64::from(t),
+            ))));
+            latest.push(BusEvent::Token("laser/u/alive/twin".into(), t % 2 == 0));
+        }
+        // A peer declaring tokens in a flood cannot grow it without bound.
+        for k in 0..10_000 {
+            latest.push(BusEvent::Token(format!("laser/u/alive/bridge/{k}"), true));
+        }
+        let events = latest.take();
+        assert!(events.len() <= MAX_TOKENS + 1, "{}", events.len());
+        // The twin's last word (gone) and the newest info are there.
+        assert!(events.contains(&BusEvent::Token("laser/u/alive/twin".into(), false)));
+        let infos: Vec<f64> = events
+            .iter()
+            .filter_map(|e| match e {
+                BusEvent::Info(i) => Some(i.t_s),
+                _ => None,
+            })
+            .collect();
+        assert_eq!(infos, [999.0]);
+        assert!(latest.take().is_empty(), "taken once");
     }
 }

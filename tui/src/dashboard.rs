@@ -6,7 +6,7 @@ use std::io::IsTerminal;
 use std::path::{Path, PathBuf};
 use std::time::{SystemTime, UNIX_EPOCH};
 
-use anyhow::{Result, bail};
+use anyhow::{Context, Result, bail};
 use twin::bus::{Keys, Mode};
 
 use twin::bus::connect::{self, BusArgs, zerr};
@@ -116,45 +116,175 @@ fn utc_stamp(t: SystemTime) -> String {
     )
 }
 
-/// `R` in the dashboard: a recording of the unit's keys into a directory.
+/// A recording started or stopped off the UI thread: the answer, once.
+type Pending<T> = tokio::sync::oneshot::Receiver<std::result::Result<T, String>>;
+
+/// Where the dashboard's recording is.
+enum RecState {
+    Idle,
+    /// Asking the twin for its info and opening the file.
+    Starting(Pending<(PathBuf, recordings::node::record::Recording)>),
+    Recording {
+        path: PathBuf,
+        rec: recordings::node::record::Recording,
+        /// Write errors already told.
+        errors_told: u64,
+    },
+    /// Writing what is queued and finishing the file.
+    Stopping(Pending<String>),
+}
+
+/// `R` in the dashboard: a recording of the unit's keys into a directory,
+/// started and stopped on tasks of their own so that the screen never
+/// waits on the bus or the disk.
 struct DashRecorder {
     session: zenoh::Session,
     keys: Keys,
     dir: PathBuf,
-    current: Option<(PathBuf, recordings::node::record::Recording)>,
+    state: RecState,
+}
+
+/// Starts a recording in `dir` named by the time and unit, never over
+/// another file.
+async fn start_recording(
+    session: zenoh::Session,
+    keys: Keys,
+    dir: PathBuf,
+) -> Result<(PathBuf, recordings::node::record::Recording)> {
+    std::fs::create_dir_all(&dir).with_context(|| format!("cannot create {}", dir.display()))?;
+    let stem = format!("{}-{}", utc_stamp(SystemTime::now()), keys.unit());
+    let (path, file) =
+        recordings::Recorder::create_unique(&dir, &stem, &recordings::RecordOptions::default())?;
+    let rec = recordings::node::record::start(&session, &keys, &keys.all(), file).await?;
+    Ok((path, rec))
+}
+
+fn stopped(
+    path: &Path,
+    rec: recordings::node::record::Recording,
+) -> std::result::Result<String, String> {
+    let summary = rec.stop().map_err(|e| format!("{e:#}"))?;
+    let line = format!("recorded {}", summary.line(path));
+    if summary.error.is_some() {
+        Err(line)
+    } else {
+        Ok(line)
+    }
+}
+
+impl DashRecorder {
+    fn begin_stop(&mut self, path: PathBuf, rec: recordings::node::record::Recording) -> String {
+        let (tx, rx) = tokio::sync::oneshot::channel();
+        let what = format!("finishing {}", path.display());
+        tokio::task::spawn_blocking(move || {
+            let _ = tx.send(stopped(&path, rec));
+        });
+        self.state = RecState::Stopping(rx);
+        what
+    }
 }
 
 impl crate::RecordControl for DashRecorder {
     fn toggle(&mut self) -> std::result::Result<String, String> {
-        if let Some((path, rec)) = self.current.take() {
-            let summary =
-                tokio::task::block_in_place(|| rec.stop()).map_err(|e| format!("{e:#}"))?;
-            return Ok(format!("recorded {}", summary.line(&path)));
+        match std::mem::replace(&mut self.state, RecState::Idle) {
+            RecState::Idle => {
+                let (tx, rx) = tokio::sync::oneshot::channel();
+                let (session, keys, dir) =
+                    (self.session.clone(), self.keys.clone(), self.dir.clone());
+                tokio::spawn(async move {
+                    let started = start_recording(session, keys, dir)
+                        .await
+                        .map_err(|e| format!("{e:#}"));
+                    let _ = tx.send(started);
+                });
+                self.state = RecState::Starting(rx);
+                Ok(format!("starting a recording in {}", self.dir.display()))
+            }
+            RecState::Recording { path, rec, .. } => Ok(self.begin_stop(path, rec)),
+            s @ RecState::Starting(_) => {
+                self.state = s;
+                Err("a recording is starting: R again once it runs".into())
+            }
+            s @ RecState::Stopping(_) => {
+                self.state = s;
+                Err("the last recording is still being finished".into())
+            }
         }
-        std::fs::create_dir_all(&self.dir)
-            .map_err(|e| format!("cannot create {}: {e}", self.dir.display()))?;
-        let path = self.dir.join(format!(
-            "{}-{}.mcap",
-            utc_stamp(SystemTime::now()),
-            self.keys.unit()
-        ));
-        let handle = tokio::runtime::Handle::current();
-        let rec = tokio::task::block_in_place(|| {
-            handle.block_on(recordings::node::record::start(
-                &self.session,
-                &self.keys,
-                &self.keys.all(),
-                &path,
-            ))
-        })
-        .map_err(|e| format!("{e:#}"))?;
-        let what = format!("recording to {}", path.display());
-        self.current = Some((path, rec));
-        Ok(what)
     }
 
     fn active(&self) -> bool {
-        self.current.is_some()
+        matches!(self.state, RecState::Recording { .. })
+    }
+
+    fn poll(&mut self) -> Option<std::result::Result<String, String>> {
+        use tokio::sync::oneshot::error::TryRecvError;
+        match &mut self.state {
+            RecState::Idle => None,
+            RecState::Starting(rx) => match rx.try_recv() {
+                Err(TryRecvError::Empty) => None,
+                Ok(Ok((path, rec))) => {
+                    let what = format!("recording to {}", path.display());
+                    self.state = RecState::Recording {
+                        path,
+                        rec,
+                        errors_told: 0,
+                    };
+                    Some(Ok(what))
+                }
+                Ok(Err(why)) => {
+                    self.state = RecState::Idle;
+                    Some(Err(format!("cannot record: {why}")))
+                }
+                Err(TryRecvError::Closed) => {
+                    self.state = RecState::Idle;
+                    Some(Err("the recording did not start".into()))
+                }
+            },
+            RecState::Recording {
+                path,
+                rec,
+                errors_told,
+            } => {
+                let (e, n) = rec.status().error?;
+                (n > *errors_told).then(|| {
+                    *errors_told = n;
+                    Err(format!("cannot write {} ({n} errors): {e}", path.display()))
+                })
+            }
+            RecState::Stopping(rx) => match rx.try_recv() {
+                Err(TryRecvError::Empty) => None,
+                Ok(done) => {
+                    self.state = RecState::Idle;
+                    Some(done)
+                }
+                Err(TryRecvError::Closed) => {
+                    self.state = RecState::Idle;
+                    Some(Err("the recording was not finished".into()))
+                }
+            },
+        }
+    }
+
+    fn finish(&mut self) -> Option<std::result::Result<String, String>> {
+        let handle = tokio::runtime::Handle::current();
+        let wait = |rx| tokio::task::block_in_place(|| handle.block_on(rx));
+        let running = match std::mem::replace(&mut self.state, RecState::Idle) {
+            RecState::Idle => return None,
+            RecState::Starting(rx) => match wait(rx) {
+                Ok(Ok(running)) => running,
+                Ok(Err(why)) => return Some(Err(why)),
+                Err(_) => return None,
+            },
+            RecState::Recording { path, rec, .. } => (path, rec),
+            RecState::Stopping(rx) => {
+                return Some(
+                    tokio::task::block_in_place(|| handle.block_on(rx))
+                        .unwrap_or_else(|_| Err("the recording was not finished".into())),
+                );
+            }
+        };
+        let (path, rec) = running;
+        Some(tokio::task::block_in_place(|| stopped(&path, rec)))
     }
 }
 
@@ -167,7 +297,7 @@ fn recorder(
         session: session.clone(),
         keys: keys.clone(),
         dir: dir.to_owned(),
-        current: None,
+        state: RecState::Idle,
     }))
 }
 
@@ -176,13 +306,14 @@ pub fn run_tui(args: &TuiArgs) -> Result<()> {
     let keys = args.bus.keys()?;
     let options = args.look.options(&args.bus)?;
     if let Some(path) = &args.replay {
-        let rec = recordings::Recording::open(path, true)?;
+        // Streamed: the payloads are not kept, only what is shown.
+        let (events, rec) = crate::replay::events_of_stream(recordings::read::Stream::open(path)?);
         need_terminal()?;
         let name = path.file_name().map_or_else(
             || path.display().to_string(),
             |n| n.to_string_lossy().into_owned(),
         );
-        return connect::runtime()?.block_on(crate::run_replay(&rec, &name, options));
+        return connect::runtime()?.block_on(crate::run_replay(events, &rec, &name, options));
     }
     need_terminal()?;
     connect::runtime()?.block_on(async {
@@ -213,6 +344,102 @@ pub fn run_main(args: &MainArgs) -> Result<()> {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::RecordControl;
+
+    async fn session(listen: &str, connect: &str) -> zenoh::Session {
+        let mut c = zenoh::Config::default();
+        c.insert_json5("scouting/multicast/enabled", "false")
+            .expect("config");
+        c.insert_json5("listen/endpoints", &format!(r#"["{listen}"]"#))
+            .expect("config");
+        c.insert_json5("connect/endpoints", connect)
+            .expect("config");
+        zenoh::open(c).await.expect("session")
+    }
+
+    /// A session on a port of its own, and a peer of it with a twin that
+    /// never answers (its queries are held, not replied to).
+    async fn with_a_silent_twin(
+        keys: &Keys,
+    ) -> (zenoh::Session, zenoh::Session, zenoh::query::Queryable<()>) {
+        let port = std::net::TcpListener::bind("127.0.0.1:0")
+            .and_then(|l| l.local_addr())
+            .expect("a free port")
+            .port();
+        let endpoint = format!("tcp/127.0.0.1:{port}");
+        let ours = session(&endpoint, "[]").await;
+        let theirs = session("tcp/127.0.0.1:0", &format!(r#"["{endpoint}"]"#)).await;
+        let held = std::sync::Arc::new(std::sync::Mutex::new(Vec::new()));
+        let silent = theirs
+            .declare_queryable(format!("{}/twin/**", keys.prefix()))
+            .callback(move |q| {
+                held.lock()
+                    .unwrap_or_else(std::sync::PoisonError::into_inner)
+                    .push(q)
+            })
+            .await
+            .expect("queryable");
+        // Until our session sees it.
+        for _ in 0..200 {
+            if ours.info().peers_zid().await.count() > 0 {
+                break;
+            }
+            tokio::time::sleep(std::time::Duration::from_millis(10)).await;
+        }
+        tokio::time::sleep(std::time::Duration::from_millis(200)).await;
+        (ours, theirs, silent)
+    }
+
+    /// Polls `r` until it says something, at most 15 s.
+    async fn told(r: &mut DashRecorder) -> std::result::Result<String, String> {
+        for _ in 0..1500 {
+            if let Some(said) = r.poll() {
+                return said;
+            }
+            tokio::time::sleep(std::time::Duration::from_millis(10)).await;
+        }
+        panic!("the recorder said nothing");
+    }
+
+    #[tokio::test(flavor = "multi_thread")]
+    async fn r_never_waits_on_a_twin_that_does_not_answer() {
+        let dir = std::env::temp_dir().join(format!("laser-dash-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        let keys = Keys::new("dash").expect("unit");
+        let (session, other, _silent) = with_a_silent_twin(&keys).await;
+        let mut r = DashRecorder {
+            session: session.clone(),
+            keys,
+            dir: dir.clone(),
+            state: RecState::Idle,
+        };
+        let mut paths = Vec::new();
+        for _ in 0..2 {
+            let asked = std::time::Instant::now();
+            let said = r.toggle().expect("starting");
+            assert!(said.starts_with("starting a recording in"), "{said}");
+            assert!(
+                asked.elapsed() < std::time::Duration::from_millis(100),
+                "R returns at once: {:?}",
+                asked.elapsed()
+            );
+            assert!(r.toggle().is_err(), "R again while it starts is refused");
+            let said = told(&mut r).await.expect("started");
+            assert!(r.active(), "{said}");
+            paths.push(said.trim_start_matches("recording to ").to_owned());
+            r.toggle().expect("stopping");
+            let said = told(&mut r).await.expect("finished");
+            assert!(said.contains("received = "), "{said}");
+            assert!(!r.active());
+        }
+        assert_ne!(paths[0], paths[1], "two files");
+        for p in &paths {
+            let rec = recordings::Recording::open(Path::new(p), false).expect("a recording");
+            assert_eq!(rec.end, recordings::read::End::Complete, "{p}");
+        }
+        other.close().await.expect("close");
+        session.close().await.expect("close");
+    }
 
     #[test]
     fn recordings_are_named_by_utc_date_and_time() {

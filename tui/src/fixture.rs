@@ -31,6 +31,7 @@ pub fn info(config: &Config, t_s: f64) -> TwinInfo {
         mode: Mode::Running,
         t_s,
         state_rate_hz: 200.0,
+        diverged: false,
         delay_ms: timing.equivalent_delay_ms(),
         timing,
         config: *config,

@@ -7,6 +7,13 @@ use twin::bus::StateMsg;
 /// Longest window of history kept, s of sim time.
 pub const MAX_WINDOW_S: f64 = 60.0;
 
+/// Most samples kept per series, whatever their times say (a paused twin,
+/// a publisher repeating one time): 60 s at 1 kHz.
+pub const MAX_POINTS: usize = 60_000;
+
+/// Most real-camera samples kept: 60 s at about 130 fps.
+pub const MAX_REAL_POINTS: usize = 8192;
+
 /// One sample of both axes' pixel error.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct ErrorSample {
@@ -21,8 +28,9 @@ pub struct ErrorSample {
 #[derive(Debug, Clone, Default)]
 pub struct History {
     errors: VecDeque<ErrorSample>,
-    /// The real gimbal's pixel error (camera frames), on the twin's clock.
-    real: VecDeque<ErrorSample>,
+    /// The real gimbal's pixel error (camera frames), on the twin's clock,
+    /// with each frame's own capture time (s, the camera's clock).
+    real: VecDeque<(f64, ErrorSample)>,
     trail: VecDeque<(f64, [Option<f64>; 2])>,
     window_s: f64,
 }
@@ -65,23 +73,36 @@ impl History {
         {
             self.errors.pop_front();
         }
+        while self.errors.len() > MAX_POINTS {
+            self.errors.pop_front();
+        }
         self.trail
             .push_back((s.t_s, [s.yaw.dot_cm, s.pitch.dot_cm]));
-        while self.trail.front().is_some_and(|p| p.0 < s.t_s - TRAIL_S) {
+        while self.trail.front().is_some_and(|p| p.0 < s.t_s - TRAIL_S)
+            || self.trail.len() > MAX_POINTS
+        {
             self.trail.pop_front();
         }
     }
 
-    /// Adds the real gimbal's error at the twin's time `t_s`, cm.
-    pub fn push_real(&mut self, t_s: f64, error_cm: [Option<f64>; 2]) {
-        if self.real.back().is_some_and(|e| t_s < e.t_s) {
+    /// Adds the real gimbal's error, cm, drawn at the twin's time `t_s`
+    /// and kept by the frame's own capture time `camera_t_s` (s): with the
+    /// twin paused or gone its time stands still, the camera's does not.
+    pub fn push_real(&mut self, t_s: f64, camera_t_s: f64, error_cm: [Option<f64>; 2]) {
+        if self
+            .real
+            .back()
+            .is_some_and(|(c, e)| t_s < e.t_s || camera_t_s < *c)
+        {
             self.real.clear();
         }
-        self.real.push_back(ErrorSample { t_s, error_cm });
+        self.real
+            .push_back((camera_t_s, ErrorSample { t_s, error_cm }));
         while self
             .real
             .front()
-            .is_some_and(|e| e.t_s < t_s - self.window_s)
+            .is_some_and(|(c, e)| *c < camera_t_s - self.window_s || e.t_s < t_s - self.window_s)
+            || self.real.len() > MAX_REAL_POINTS
         {
             self.real.pop_front();
         }
@@ -89,7 +110,7 @@ impl History {
 
     /// The real gimbal's errors in the window, oldest first.
     pub fn real(&self) -> impl Iterator<Item = &ErrorSample> {
-        self.real.iter()
+        self.real.iter().map(|(_, e)| e)
     }
 
     /// The errors in the window, oldest first.
@@ -114,5 +135,38 @@ impl History {
         self.errors.clear();
         self.trail.clear();
         self.real.clear();
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn real_frames_with_the_twin_paused_stay_within_the_window() {
+        let mut h = History::new(5.0);
+        // The twin stands at t = 12 s; the camera goes on at 30 fps for
+        // an hour.
+        for k in 0..108_000u32 {
+            h.push_real(12.0, f64::from(k) / 30.0, [Some(0.1), None]);
+        }
+        let n = h.real().count();
+        assert!(n <= 5 * 30 + 1, "{n} frames kept for a 5 s window");
+        // A camera that floods frames at one capture time is bounded too.
+        for _ in 0..100_000 {
+            h.push_real(12.0, 4000.0, [None, None]);
+        }
+        assert!(h.real().count() <= MAX_REAL_POINTS);
+    }
+
+    #[test]
+    fn repeated_state_times_do_not_grow_the_history() {
+        let config = crate::fixture::paper();
+        let s = crate::fixture::states(&config, 0.01)[0];
+        let mut h = History::new(5.0);
+        for _ in 0..(MAX_POINTS + 1000) {
+            h.push(&s);
+        }
+        assert_eq!(h.errors().count(), MAX_POINTS);
     }
 }

@@ -8,6 +8,7 @@ use tokio::sync::mpsc::error::SendError;
 use tokio::sync::mpsc::{Receiver, Sender};
 use tokio::time::Instant;
 use twin::Analysis;
+use twin::bus::hw::{HwCamera, Residual};
 use twin::bus::{StateMsg, TwinInfo};
 
 use crate::app::BusEvent;
@@ -41,32 +42,87 @@ pub struct ReplayStatus {
 /// Slowest and fastest speeds.
 const SPEEDS: (f64, f64) = (1.0 / 16.0, 64.0);
 
+/// The event of one recorded message on `topic`, if the dashboard shows
+/// it: the twin's state, info and analyses, and a bridge's camera frames
+/// and residuals (the real dot and the comparison).
+fn event_of(topic: &str, data: &[u8]) -> Option<BusEvent> {
+    Some(if topic.ends_with("/twin/state") {
+        BusEvent::State(Box::new(serde_json::from_slice::<StateMsg>(data).ok()?))
+    } else if topic.ends_with("/twin/info") {
+        BusEvent::Info(Box::new(serde_json::from_slice::<TwinInfo>(data).ok()?))
+    } else if topic.contains("/twin/analysis/") {
+        BusEvent::Analysis(Box::new(serde_json::from_slice::<Analysis>(data).ok()?))
+    } else if topic.ends_with("/hw/camera") {
+        BusEvent::Camera(serde_json::from_slice::<HwCamera>(data).ok()?)
+    } else if topic.ends_with("/bridge/residual") {
+        BusEvent::Residual(serde_json::from_slice::<Residual>(data).ok()?)
+    } else {
+        return None;
+    })
+}
+
+/// Collects the events of a recording, message by message.
+#[derive(Default)]
+struct Collect {
+    t0: Option<u64>,
+    out: Vec<(f64, BusEvent)>,
+    /// The bridge's presence, told once (liveliness is not recorded; its
+    /// data is).
+    bridge: bool,
+}
+
+impl Collect {
+    fn push(&mut self, topic: &str, log_time_ns: u64, data: &[u8]) {
+        let Some(event) = event_of(topic, data) else {
+            return;
+        };
+        let t0 = *self.t0.get_or_insert(log_time_ns);
+        let t = log_time_ns.saturating_sub(t0) as f64 * 1e-9;
+        if !self.bridge && matches!(event, BusEvent::Camera(_) | BusEvent::Residual(_)) {
+            self.bridge = true;
+            let prefix = topic.split('/').take(2).collect::<Vec<_>>().join("/");
+            self.out
+                .push((t, BusEvent::Token(format!("{prefix}/alive/bridge"), true)));
+        }
+        self.out.push((t, event));
+    }
+
+    fn done(mut self) -> Vec<(f64, BusEvent)> {
+        // Stable: a bridge's token stays before its first frame.
+        self.out.sort_by(|a, b| a.0.total_cmp(&b.0));
+        self.out
+    }
+}
+
 /// A recording's messages as events, with their times from its start, s.
 #[must_use]
 pub fn events(rec: &recordings::Recording) -> Vec<(f64, BusEvent)> {
-    let Some((t0, _)) = rec.span_ns else {
-        return Vec::new();
+    let mut c = Collect {
+        t0: rec.span_ns.map(|s| s.0),
+        ..Collect::default()
     };
-    let mut out: Vec<(f64, BusEvent)> = rec
-        .messages
-        .iter()
-        .filter_map(|m| {
-            let topic = &rec.channels.get(&m.channel)?.topic;
-            let t = (m.log_time_ns.saturating_sub(t0)) as f64 * 1e-9;
-            let event = if topic.ends_with("/twin/state") {
-                BusEvent::State(Box::new(serde_json::from_slice::<StateMsg>(&m.data).ok()?))
-            } else if topic.ends_with("/twin/info") {
-                BusEvent::Info(Box::new(serde_json::from_slice::<TwinInfo>(&m.data).ok()?))
-            } else if topic.contains("/twin/analysis/") {
-                BusEvent::Analysis(Box::new(serde_json::from_slice::<Analysis>(&m.data).ok()?))
-            } else {
-                return None;
-            };
-            Some((t, event))
-        })
-        .collect();
-    out.sort_by(|a, b| a.0.total_cmp(&b.0));
-    out
+    for m in &rec.messages {
+        if let Some(ch) = rec.channels.get(&m.channel) {
+            c.push(&ch.topic, m.log_time_ns, &m.data);
+        }
+    }
+    c.done()
+}
+
+/// The events of a recording read as a stream (the payloads are not kept,
+/// only what the dashboard shows), and what the file held.
+#[must_use]
+pub fn events_of_stream(
+    mut stream: recordings::read::Stream<'_>,
+) -> (Vec<(f64, BusEvent)>, recordings::Recording) {
+    let mut c = Collect::default();
+    while let Some(m) = stream.next_message() {
+        if let Some(ch) = stream.channel(m.channel) {
+            let topic = ch.topic.clone();
+            c.push(&topic, m.log_time_ns, &m.data);
+        }
+    }
+    (c.done(), stream.finish(false))
 }
 
 /// Plays `events` into `tx` until the commands channel closes.
@@ -220,7 +276,7 @@ async fn replay_from(
     let next = events.partition_point(|(t, _)| *t < to_s);
     let mut latest: Vec<&BusEvent> = Vec::new();
     for (_, e) in &events[..next] {
-        if !matches!(e, BusEvent::State(_)) {
+        if !streamed(e) {
             latest.retain(|x| !same_kind(x, e));
             latest.push(e);
         }
@@ -230,16 +286,26 @@ async fn replay_from(
     }
     let from = events.partition_point(|(t, _)| *t < to_s - window_s);
     for (_, e) in &events[from..next] {
-        if matches!(e, BusEvent::State(_)) {
+        if streamed(e) {
             let _ = tx.send(e.clone()).await;
         }
     }
     next
 }
 
+/// Events that come as a stream (a seek sends those of the window before
+/// it), not as the newest of their kind.
+fn streamed(e: &BusEvent) -> bool {
+    matches!(
+        e,
+        BusEvent::State(_) | BusEvent::Camera(_) | BusEvent::Residual(_)
+    )
+}
+
 fn same_kind(a: &BusEvent, b: &BusEvent) -> bool {
     match (a, b) {
         (BusEvent::Info(_), BusEvent::Info(_)) => true,
+        (BusEvent::Token(x, _), BusEvent::Token(y, _)) => x == y,
         (BusEvent::Analysis(x), BusEvent::Analysis(y)) => x.axis == y.axis,
         _ => false,
     }
@@ -289,6 +355,38 @@ mod tests {
         assert!(matches!(ev[0].1, BusEvent::Info(_)));
         assert!(ev.windows(2).all(|w| w[0].0 <= w[1].0));
         assert!((ev.last().map_or(0.0, |e| e.0) - 2.0).abs() < 0.01);
+    }
+
+    #[test]
+    fn a_bridge_recording_replays_the_real_dot_and_the_residual() {
+        let sample =
+            std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../recordings/sample.mcap");
+        let stream = recordings::read::Stream::open(&sample).expect("sample");
+        let (ev, rec) = events_of_stream(stream);
+        assert_eq!(rec.end, recordings::read::End::Complete);
+        let count = |f: fn(&BusEvent) -> bool| ev.iter().filter(|(_, e)| f(e)).count();
+        assert!(count(|e| matches!(e, BusEvent::Camera(_))) > 250);
+        assert!(count(|e| matches!(e, BusEvent::Residual(_))) > 0);
+        assert!(count(|e| matches!(e, BusEvent::State(_))) > 1900);
+        // The bridge is shown present before its first frame.
+        let token = ev
+            .iter()
+            .position(
+                |(_, e)| matches!(e, BusEvent::Token(k, true) if k == "laser/gm6/alive/bridge"),
+            )
+            .expect("a bridge token");
+        let first = ev
+            .iter()
+            .position(|(_, e)| matches!(e, BusEvent::Camera(_) | BusEvent::Residual(_)))
+            .expect("hardware data");
+        assert!(token < first);
+        // Played into the dashboard, the real dot shows.
+        let mut app = crate::App::new("gm6", 5.0);
+        for (_, e) in ev {
+            app.on_bus(e, std::time::Instant::now());
+        }
+        assert!(app.presence.bridge && app.real_dot.is_some() && app.residual.is_some());
+        assert!(app.history.real().count() > 0);
     }
 
     #[tokio::test(start_paused = true)]

@@ -1,6 +1,7 @@
 //! The terminal loop: keys, bus events and a redraw tick in one `select!`.
 
 use std::io::IsTerminal;
+use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result, bail};
@@ -11,17 +12,30 @@ use tokio::sync::mpsc;
 use twin::bus::Keys;
 
 use crate::app::{Action, App, BusEvent};
-use crate::bus::Bus;
+use crate::bus::{Bus, Latest};
 use crate::editor::Note;
 use crate::replay::{self, ReplayCmd};
 use crate::ui;
 
-/// Starts and stops a recording of the bus for the dashboard (`R`).
+/// Starts and stops a recording of the bus for the dashboard (`R`),
+/// without making the screen wait: what takes time is told later by
+/// [`RecordControl::poll`].
 pub trait RecordControl: Send {
-    /// Starts recording if not recording, else stops; says what happened.
+    /// Starts recording if not recording, else stops; says what it does
+    /// (or why not) at once.
     fn toggle(&mut self) -> Result<String, String>;
     /// Whether a recording is running.
     fn active(&self) -> bool;
+    /// What happened since the last call: a recording started, was
+    /// finished, or cannot be written. Called on every frame.
+    fn poll(&mut self) -> Option<Result<String, String>> {
+        None
+    }
+    /// Finishes a recording that runs or is starting, waiting for the
+    /// file (when the dashboard quits).
+    fn finish(&mut self) -> Option<Result<String, String>> {
+        self.active().then(|| self.toggle())
+    }
 }
 
 /// Where events come from and commands go.
@@ -67,6 +81,20 @@ impl Source<'_> {
     fn refresh(&self) {
         if let Source::Bus(bus, _) = self {
             bus.refresh();
+        }
+    }
+
+    /// What the recorder has to say since the last frame.
+    fn poll(&mut self, app: &mut App) {
+        if let Source::Bus(_, Some(r)) = self
+            && let Some(said) = r.poll()
+        {
+            app.status = Some(match said {
+                Ok(what) => Note::Info(what),
+                Err(why) => Note::Refused(why),
+            });
+            app.recording = r.active();
+            app.dirty = true;
         }
     }
 }
@@ -131,28 +159,34 @@ pub async fn run(
 ) -> Result<()> {
     check(&options)?;
     let (tx, rx) = mpsc::channel(8192);
-    let bus = Bus::start(session, keys.clone(), tx).await?;
+    let latest = Arc::new(Latest::default());
+    let bus = Bus::start(session, keys.clone(), tx, latest.clone()).await?;
     let mut app = new_app(keys.unit(), &options);
     let mut source = Source::Bus(&bus, recorder);
     let mut terminal = ratatui::try_init().context("cannot set up the terminal")?;
-    let result = event_loop(&mut terminal, &mut app, &mut source, rx, &options).await;
-    // A recording still running is finished before leaving.
-    if let Source::Bus(_, Some(r)) = &mut source
-        && r.active()
-    {
-        let _ = r.toggle();
+    let result = event_loop(&mut terminal, &mut app, &mut source, rx, &latest, &options).await;
+    // A recording still running (or starting) is finished before leaving.
+    if let Source::Bus(_, Some(r)) = &mut source {
+        let _ = r.finish();
     }
     ratatui::try_restore().context("cannot restore the terminal")?;
     result
 }
 
-/// Runs the dashboard on a recording: play, pause, seek, speed; no twin.
-pub async fn run_replay(rec: &recordings::Recording, name: &str, options: Options) -> Result<()> {
+/// Runs the dashboard on a recording (its events and what the file
+/// held): play, pause, seek, speed; no twin.
+pub async fn run_replay(
+    events: Vec<(f64, BusEvent)>,
+    rec: &recordings::Recording,
+    name: &str,
+    options: Options,
+) -> Result<()> {
     check(&options)?;
-    let events = replay::events(rec);
     if events.is_empty() {
         bail!("{name}: no twin messages to show");
     }
+    // The player's length: up to the last event it shows.
+    let duration_s = events.last().map_or(0.0, |e| e.0);
     let unit = rec
         .channels
         .values()
@@ -177,13 +211,14 @@ pub async fn run_replay(rec: &recordings::Recording, name: &str, options: Option
     app.replay = Some(replay::ReplayStatus {
         name: name.to_owned(),
         position_s: 0.0,
-        duration_s: rec.duration_s(),
+        duration_s,
         playing: true,
         speed: 1.0,
     });
     let mut source = Source::Replay(cmd_tx);
     let mut terminal = ratatui::try_init().context("cannot set up the terminal")?;
-    let result = event_loop(&mut terminal, &mut app, &mut source, rx, &options).await;
+    let latest = Latest::default();
+    let result = event_loop(&mut terminal, &mut app, &mut source, rx, &latest, &options).await;
     ratatui::try_restore().context("cannot restore the terminal")?;
     drop(source);
     player.abort();
@@ -195,6 +230,7 @@ async fn event_loop(
     app: &mut App,
     source: &mut Source<'_>,
     mut rx: mpsc::Receiver<BusEvent>,
+    latest: &Latest,
     options: &Options,
 ) -> Result<()> {
     let mut keys = EventStream::new();
@@ -204,6 +240,7 @@ async fn event_loop(
     loop {
         tokio::select! {
             _ = frame.tick() => {
+                source.poll(app);
                 if app.dirty {
                     terminal.draw(|f| ui::draw(f, app)).context("cannot draw")?;
                     app.dirty = false;
@@ -215,6 +252,16 @@ async fn event_loop(
                 {
                     app.zenoh.1 = peers;
                     app.dirty = true;
+                }
+            }
+            () = latest.ready() => {
+                let mut back = false;
+                for event in latest.take() {
+                    back |= matches!(&event, BusEvent::Token(k, true) if k.ends_with("/alive/twin"));
+                    app.on_bus(event, Instant::now());
+                }
+                if back {
+                    source.refresh();
                 }
             }
             event = rx.recv() => {

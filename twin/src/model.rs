@@ -5,9 +5,9 @@ use nalgebra::Complex;
 use serde::{Deserialize, Serialize};
 
 use crate::analysis::{
-    BodePoint, DelayedStability, MAX_DELAY_S, Margins, Peak, Result, StepInfo, TimeGrid,
-    TransferFunction, bode, delay_margin_s, delayed_stability, impulse_peak, log_space, margins,
-    step_metrics, step_response,
+    BodePoint, DelayedStability, MAX_DELAY_S, Margins, Peak, Result, SampledStability, StepInfo,
+    TimeGrid, TransferFunction, bode, delay_margin_s, delayed_stability, impulse_peak, log_space,
+    margins, sampled_stability, step_metrics, step_response,
 };
 use crate::blocks::{Gear, MotorGimbal, Pidf, ServoAmplifier};
 use crate::params::{Axis, Gains, InvalidValue, PlantParams};
@@ -147,6 +147,13 @@ pub struct Analysis {
     pub margins_with_delay: Margins,
     /// Stability, margins and every crossing of the loop with the delay.
     pub closed_loop_with_delay: DelayedStability,
+    /// The sampled loop analysed exactly as the simulation samples it (ZOH
+    /// plant, the controller's recursion, the camera's frames and latency);
+    /// `None` when the analysis was not given the sampling, or the loop is
+    /// continuous (the `paper` profile). Where it is present it, not the
+    /// equivalent delay of `closed_loop_with_delay`, is the verdict.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub closed_loop_sampled: Option<SampledStability>,
 }
 
 /// The longest measurement delay analysed, ms ([`MAX_DELAY_S`]).
@@ -190,7 +197,30 @@ pub fn analyze(axis: Axis, plant: &PlantParams, gains: &Gains, delay_ms: f64) ->
         delay_ms,
         margins_with_delay: with_delay.margins,
         closed_loop_with_delay: with_delay,
+        closed_loop_sampled: None,
     })
+}
+
+/// The complete analysis of one axis as the twin runs it with `timing`:
+/// [`analyze`] with the timing's equivalent delay (capped at
+/// [`MAX_DELAY_MS`]), and, unless the loop is continuous, the exact
+/// sampled loop ([`sampled_stability`]) in `closed_loop_sampled`.
+pub fn analyze_timed(
+    axis: Axis,
+    plant: &PlantParams,
+    gains: &Gains,
+    timing: &crate::sim::Timing,
+) -> Result<Analysis> {
+    let mut a = analyze(
+        axis,
+        plant,
+        gains,
+        timing.equivalent_delay_ms().min(MAX_DELAY_MS),
+    )?;
+    if !timing.continuous() {
+        a.closed_loop_sampled = Some(sampled_stability(plant, gains, timing)?);
+    }
+    Ok(a)
 }
 
 /// Margins of one axis's loop without and with a delay of `delay_ms` (the

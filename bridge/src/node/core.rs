@@ -3,25 +3,41 @@
 //! status, and compares the hardware with the model.
 
 use std::collections::HashMap;
+use std::sync::atomic::Ordering;
 use std::sync::{Arc, Mutex};
-use std::time::Duration;
+use std::time::{Duration, Instant};
 
 use anyhow::Result;
 use twin::bus::connect::zerr;
-use twin::bus::hw::{AxisResidual, BridgeMode, BridgeStatus, Presence, Residual};
+use twin::bus::hw::{BridgeMode, BridgeStatus, Presence, Residual};
 use twin::bus::{Keys, StateMsg};
 use zenoh::Wait;
 use zenoh::bytes::Encoding;
 
-use super::inputs::{BRIDGED, Input, Raw};
-use crate::decode::{DecodeError, json_line};
-use crate::{Follower, Layout, Sample, Source};
+use super::inputs::{BRIDGED, BusKey, Drops, Input, Raw};
+use crate::decode::{DecodeError, bus_amp, bus_camera, json_line};
+use crate::{Follower, Layout, Sample, Shadow, Source};
 
 /// Residuals go out at most this often (plus one per camera frame).
 const RESIDUAL_EVERY_S: f64 = 0.005;
 
-/// The twin's dot (x px, y px), from its state stream.
-type TwinDot = Arc<Mutex<Option<(Option<f64>, Option<f64>)>>>;
+/// The twin's dot over its last seconds, from its state stream.
+type TwinDot = Arc<Mutex<Shadow>>;
+
+/// Decodes what an input handed over (after the rate limit).
+fn decode(raw: Raw, layout: Option<&Layout>) -> Result<Vec<Sample>, DecodeError> {
+    match raw {
+        Raw::Json(bytes) => json_line(&bytes).map(|s| vec![s]),
+        Raw::Binary(bytes) => match layout {
+            Some(layout) => layout.binary(&bytes),
+            None => Err(DecodeError::Malformed("no layout for binary frames".into())),
+        },
+        Raw::Bus(BusKey::Amp(axis), bytes) => bus_amp(axis, &bytes).map(|s| vec![s]),
+        Raw::Bus(BusKey::Camera, bytes) => bus_camera(&bytes).map(|s| vec![s]),
+        Raw::Decoded(d) => d,
+        Raw::Restart => Ok(Vec::new()),
+    }
+}
 
 pub struct Core {
     session: zenoh::Session,
@@ -40,6 +56,10 @@ pub struct Core {
     model: twin::Config,
     last_status: Duration,
     publishers: HashMap<String, zenoh::pubsub::Publisher<'static>>,
+    /// What the inputs dropped (a full queue), not yet counted.
+    drops: Drops,
+    /// Whether the twin's dot was fresh at the last shadow comparison.
+    twin_live: bool,
 }
 
 impl Core {
@@ -50,8 +70,10 @@ impl Core {
         model: &twin::Config,
         sources: Vec<Source>,
         layouts: Vec<Option<Layout>>,
+        (stale, drops): (Duration, Drops),
     ) -> Result<Self> {
         Ok(Self {
+            twin_dot_px: Arc::new(Mutex::new(Shadow::new(sources.len(), stale))),
             session: session.clone(),
             keys: keys.clone(),
             mode,
@@ -60,33 +82,39 @@ impl Core {
             layouts,
             follower: Follower::new(model)?,
             last_residual_s: f64::NEG_INFINITY,
-            twin_dot_px: Arc::default(),
             cm_per_px: model.screen.cm_per_px(),
             primary: None,
             model: *model,
             last_status: Duration::ZERO,
             publishers: HashMap::new(),
+            drops,
+            twin_live: true,
         })
     }
 
-    /// Shadow mode: the twin's dot, from its state stream.
+    /// Shadow mode: the twin's dot, from its state stream, with its time
+    /// and when it arrived (`start` is the core's time 0).
     pub async fn shadow_input(
         &self,
         session: &zenoh::Session,
         keys: &Keys,
+        start: Instant,
     ) -> Result<zenoh::pubsub::Subscriber<()>> {
-        let latest = self.twin_dot_px.clone();
+        let shadow = self.twin_dot_px.clone();
         let px = self.cm_per_px;
         session
             .declare_subscriber(keys.state())
             .callback(move |s| {
+                let now = start.elapsed();
                 if let Ok(st) = serde_json::from_slice::<StateMsg>(&s.payload().to_bytes())
-                    && let Ok(mut l) = latest.lock()
+                    && let Ok(mut shadow) = shadow.lock()
                 {
-                    *l = Some((
+                    shadow.twin_state(
+                        now,
+                        st.t_s,
                         st.yaw.dot_cm.map(|c| c / px),
                         st.pitch.dot_cm.map(|c| c / px),
-                    ));
+                    );
                 }
             })
             .await
@@ -126,22 +154,27 @@ impl Core {
 
     pub async fn take(&mut self, input: Input, now: Duration) {
         let id = input.source;
-        let decoded = match input.raw {
-            Raw::Restart => {
-                self.sources[id].restart_clock();
-                return;
-            }
-            Raw::Json(bytes) => json_line(&bytes).map(|s| vec![s]),
-            Raw::Binary(bytes) => match &self.layouts[id] {
-                Some(layout) => layout.binary(&bytes),
-                None => Err(DecodeError::Malformed("no layout for binary frames".into())),
-            },
-            Raw::Decoded(d) => d,
-        };
+        if let Raw::Restart = input.raw {
+            self.sources[id].restart_clock();
+            return;
+        }
         let was = self.sources[id].presence(now);
-        let Ok(samples) = self.sources[id].take(now, decoded) else {
+        let layout = self.layouts[id].as_ref();
+        let Ok(accepted) = self.sources[id].take(now, || decode(input.raw, layout)) else {
             return;
         };
+        let samples = accepted.samples;
+        if accepted.restarted {
+            // The hardware's clock started again: so does the model.
+            if self.primary == Some(id)
+                && let Ok(f) = Follower::new(&self.model)
+            {
+                self.follower = f;
+            }
+            if let Ok(mut shadow) = self.twin_dot_px.lock() {
+                shadow.restart_source(id);
+            }
+        }
         if was != Presence::Live {
             self.presence_changed(id, Presence::Live).await;
             self.status(now).await;
@@ -172,7 +205,7 @@ impl Core {
             let residual = match self.mode {
                 BridgeMode::Follow if follow => Some(self.follower.take(s)),
                 BridgeMode::Follow => None,
-                BridgeMode::Shadow => self.shadow(s),
+                BridgeMode::Shadow => self.shadow(id, now, s),
             };
             if let Some(r) = residual {
                 let camera = matches!(s, Sample::Camera(_));
@@ -190,21 +223,32 @@ impl Core {
         }
     }
 
-    fn shadow(&self, s: &Sample) -> Option<Residual> {
-        let Sample::Camera(c) = s else { return None };
-        let (x, y) = (*self.twin_dot_px.lock().ok()?)?;
-        let axis = |m: Option<f64>, p: Option<f64>| AxisResidual {
-            px_measured: m,
-            px_predicted: p,
-            px_residual: m.zip(p).map(|(m, p)| m - p),
-            ..Default::default()
+    /// Shadow mode: a camera frame against the twin's dot at its capture
+    /// time (none once the twin's dot has expired, which is said once).
+    fn shadow(&mut self, id: usize, now: Duration, s: &Sample) -> Option<Residual> {
+        let mut shadow = self.twin_dot_px.lock().ok()?;
+        let c = match s {
+            Sample::Camera(c) => c,
+            Sample::Amp(_, a) => {
+                shadow.amp(id, now, a.t_s);
+                return None;
+            }
         };
-        Some(Residual {
-            t_s: c.t_s,
-            mode: BridgeMode::Shadow,
-            yaw: axis(c.x_px, x),
-            pitch: axis(c.y_px, y),
-        })
+        let live = shadow.twin_live(now);
+        let residual = shadow.camera(id, now, c);
+        drop(shadow);
+        if live != self.twin_live {
+            self.twin_live = live;
+            if live {
+                eprintln!("laser bridge: the twin's state is back: shadow residuals resume");
+            } else {
+                eprintln!(
+                    "laser bridge: no twin state within the stale time: shadow residuals \
+                     have no prediction"
+                );
+            }
+        }
+        Some(residual)
     }
 
     async fn presence_changed(&mut self, id: usize, now: Presence) {
@@ -239,6 +283,9 @@ impl Core {
 
     pub async fn status(&mut self, now: Duration) {
         self.last_status = now;
+        for (source, dropped) in self.sources.iter_mut().zip(self.drops.iter()) {
+            source.count_queue_full(dropped.swap(0, Ordering::Relaxed));
+        }
         let status = BridgeStatus {
             mode: self.mode,
             uptime_s: now.as_secs_f64(),

@@ -124,14 +124,16 @@ async fn follow_twin(
 }
 
 /// The aim point at `ms` into the run: the twin's when it spoke within the
-/// last second; else, after waiting `wait_ms` at the centre for one, a
-/// step by itself, 1 cm on yaw every 2 s and on pitch in between.
+/// last `wait_ms` (at least a second); else, after waiting `wait_ms` at the
+/// centre for one, a step by itself, 1 cm on yaw every 2 s and on pitch in
+/// between.
 fn aim_at(aim: &TwinAim, ms: u64, wait_ms: u64, centre: f64) -> (f64, f64) {
+    let patience = Duration::from_millis(wait_ms.max(1000));
     let twin = aim
         .lock()
         .ok()
         .and_then(|l| *l)
-        .filter(|(at, ..)| at.elapsed() < Duration::from_secs(1));
+        .filter(|(at, ..)| at.elapsed() < patience);
     match twin {
         Some((_, x, y)) => (x, y),
         None if ms < wait_ms => (centre, centre),

@@ -1,7 +1,12 @@
 //! The inputs: each reads its transport and hands raw data to the core
-//! without decoding it (the core decodes after the rate limit).
+//! without decoding it (the core decodes after the rate limit). The queue
+//! to the core is bounded by count and by bytes; what does not fit is
+//! dropped at once and counted for its source (`queue_full`), so that a
+//! core that falls behind never blocks an input or grows memory.
 
 use std::net::SocketAddr;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicU64, AtomicUsize, Ordering};
 use std::time::Duration;
 
 use anyhow::Result;
@@ -9,18 +14,33 @@ use tokio::sync::mpsc;
 use twin::Axis;
 use twin::bus::Keys;
 use twin::bus::connect::zerr;
-use twin::bus::hw::{HwAmp, HwCamera};
 
 use super::config::UdpFormat;
 use crate::Sample;
-use crate::decode::{self, DecodeError};
+use crate::decode::DecodeError;
 
 /// Inputs queued for the core, at most.
 pub const QUEUE: usize = 1 << 16;
 
+/// Bytes queued for the core, at most (datagrams and payloads, plus
+/// [`OVERHEAD`] each).
+pub const QUEUE_BYTES: usize = 16 << 20;
+
+/// What one queued input costs besides its bytes, bytes.
+const OVERHEAD: usize = 64;
+
 /// Marks samples this bridge republished, so that its own Zenoh input
 /// does not take them again.
 pub const BRIDGED: &[u8] = b"laser-bridge";
+
+/// Which hardware key a bus payload came from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum BusKey {
+    /// `hw/amp/<axis>`.
+    Amp(Axis),
+    /// `hw/camera`.
+    Camera,
+}
 
 /// What an input hands the core.
 pub enum Raw {
@@ -28,7 +48,9 @@ pub enum Raw {
     Json(Vec<u8>),
     /// A packed f64 frame.
     Binary(Vec<u8>),
-    /// Already decoded (CSV rows, bus payloads).
+    /// A payload from a hardware key on the bus.
+    Bus(BusKey, Vec<u8>),
+    /// Already decoded (CSV rows).
     Decoded(Result<Vec<Sample>, DecodeError>),
     /// A CSV trace started again from its top.
     Restart,
@@ -40,6 +62,106 @@ pub struct Input {
     pub source: usize,
     /// What came in.
     pub raw: Raw,
+}
+
+impl Input {
+    /// What it costs in the queue, bytes.
+    fn cost(&self) -> usize {
+        OVERHEAD
+            + match &self.raw {
+                Raw::Json(b) | Raw::Binary(b) | Raw::Bus(_, b) => b.len(),
+                Raw::Decoded(Ok(s)) => s.len() * std::mem::size_of::<Sample>(),
+                Raw::Decoded(Err(_)) | Raw::Restart => 0,
+            }
+    }
+}
+
+/// Inputs dropped per source because the queue was full, not yet counted
+/// by the core.
+pub type Drops = Arc<[AtomicU64]>;
+
+/// The inputs' end of the queue to the core.
+#[derive(Clone)]
+pub struct Queue {
+    tx: mpsc::Sender<Input>,
+    bytes: Arc<AtomicUsize>,
+    drops: Drops,
+}
+
+/// The core's end of the queue.
+pub struct Inbox {
+    rx: mpsc::Receiver<Input>,
+    bytes: Arc<AtomicUsize>,
+    /// What the inputs dropped.
+    pub drops: Drops,
+}
+
+/// A queue for `sources` inputs.
+pub fn queue(sources: usize) -> (Queue, Inbox) {
+    let (tx, rx) = mpsc::channel(QUEUE);
+    let bytes = Arc::new(AtomicUsize::new(0));
+    let drops: Drops = (0..sources).map(|_| AtomicU64::new(0)).collect();
+    (
+        Queue {
+            tx,
+            bytes: bytes.clone(),
+            drops: drops.clone(),
+        },
+        Inbox { rx, bytes, drops },
+    )
+}
+
+impl Queue {
+    /// Hands `input` to the core without waiting, or drops and counts it
+    /// when the queue is full (by count or by bytes). False when the core
+    /// is gone.
+    pub fn offer(&self, input: Input) -> bool {
+        let (id, cost) = (input.source, input.cost());
+        let drop = |drops: &Drops| {
+            if let Some(d) = drops.get(id) {
+                d.fetch_add(1, Ordering::Relaxed);
+            }
+        };
+        if self.bytes.fetch_add(cost, Ordering::Relaxed) + cost > QUEUE_BYTES {
+            self.bytes.fetch_sub(cost, Ordering::Relaxed);
+            drop(&self.drops);
+            return true;
+        }
+        match self.tx.try_send(input) {
+            Ok(()) => true,
+            Err(e) => {
+                self.bytes.fetch_sub(cost, Ordering::Relaxed);
+                match e {
+                    mpsc::error::TrySendError::Full(_) => {
+                        drop(&self.drops);
+                        true
+                    }
+                    mpsc::error::TrySendError::Closed(_) => false,
+                }
+            }
+        }
+    }
+
+    /// Hands `input` to the core, waiting for room (a file, which can
+    /// wait). False when the core is gone.
+    pub async fn send(&self, input: Input) -> bool {
+        let cost = input.cost();
+        self.bytes.fetch_add(cost, Ordering::Relaxed);
+        if self.tx.send(input).await.is_err() {
+            self.bytes.fetch_sub(cost, Ordering::Relaxed);
+            return false;
+        }
+        true
+    }
+}
+
+impl Inbox {
+    /// The next input, or `None` when every input has stopped.
+    pub async fn recv(&mut self) -> Option<Input> {
+        let input = self.rx.recv().await?;
+        self.bytes.fetch_sub(input.cost(), Ordering::Relaxed);
+        Some(input)
+    }
 }
 
 /// A UDP socket with a receive buffer large enough for bursts (4 MiB, or
@@ -63,7 +185,7 @@ pub fn spawn_udp(
     addr: SocketAddr,
     format: UdpFormat,
     id: usize,
-    tx: mpsc::Sender<Input>,
+    queue: Queue,
 ) {
     tokio::spawn(async move {
         let mut buf = vec![0u8; 65_536];
@@ -83,7 +205,9 @@ pub fn spawn_udp(
                 UdpFormat::Json => Raw::Json(bytes),
                 UdpFormat::Binary => Raw::Binary(bytes),
             };
-            if tx.send(Input { source: id, raw }).await.is_err() {
+            // Never waits: a datagram that does not fit is counted, not
+            // left to the kernel to drop unseen.
+            if !queue.offer(Input { source: id, raw }) {
                 break;
             }
         }
@@ -103,14 +227,14 @@ pub fn spawn_csv(
     rows: Vec<Result<Vec<Sample>, DecodeError>>,
     realtime: bool,
     id: usize,
-    tx: mpsc::Sender<Input>,
+    queue: Queue,
 ) {
     tokio::spawn(async move {
         let restart = Input {
             source: id,
             raw: Raw::Restart,
         };
-        if tx.send(restart).await.is_err() {
+        if !queue.send(restart).await {
             return;
         }
         let t0 = rows
@@ -129,7 +253,7 @@ pub fn spawn_csv(
                 source: id,
                 raw: Raw::Decoded(row),
             };
-            if tx.send(input).await.is_err() {
+            if !queue.send(input).await {
                 break;
             }
         }
@@ -142,32 +266,27 @@ pub async fn zenoh(
     session: &zenoh::Session,
     keys: &Keys,
     id: usize,
-    tx: &mpsc::Sender<Input>,
+    queue: &Queue,
 ) -> Result<Vec<zenoh::pubsub::Subscriber<()>>> {
     let mut subs = Vec::new();
     for axis in Axis::ALL {
-        let amp = hw_input(session, keys.hw_amp(axis), id, tx, move |a: HwAmp| {
-            Sample::Amp(axis, a)
-        });
-        subs.push(amp.await?);
+        subs.push(hw_input(session, keys.hw_amp(axis), BusKey::Amp(axis), id, queue).await?);
     }
-    let camera = hw_input(session, keys.hw_camera(), id, tx, |c: HwCamera| {
-        Sample::Camera(c)
-    });
-    subs.push(camera.await?);
+    subs.push(hw_input(session, keys.hw_camera(), BusKey::Camera, id, queue).await?);
     Ok(subs)
 }
 
-/// A subscriber on one hardware key: payloads decoded as `T`, checked, and
-/// handed to the core (without waiting) as source `id`.
-async fn hw_input<T: serde::de::DeserializeOwned + 'static>(
+/// A subscriber on one hardware key: payloads handed to the core as they
+/// are (it decodes them after the rate limit), without waiting, as source
+/// `id`.
+async fn hw_input(
     session: &zenoh::Session,
     key: String,
+    kind: BusKey,
     id: usize,
-    tx: &mpsc::Sender<Input>,
-    wrap: impl Fn(T) -> Sample + Send + Sync + 'static,
+    queue: &Queue,
 ) -> Result<zenoh::pubsub::Subscriber<()>> {
-    let tx = tx.clone();
+    let queue = queue.clone();
     session
         .declare_subscriber(key)
         .callback(move |s| {
@@ -176,15 +295,10 @@ async fn hw_input<T: serde::de::DeserializeOwned + 'static>(
             {
                 return;
             }
-            let decoded = serde_json::from_slice::<T>(&s.payload().to_bytes())
-                .map_err(|e| decode::DecodeError::Malformed(e.to_string()))
-                .and_then(|v| {
-                    let s = wrap(v);
-                    s.check().map(|()| vec![s])
-                });
-            let _ = tx.try_send(Input {
+            let bytes = s.payload().to_bytes().into_owned();
+            queue.offer(Input {
                 source: id,
-                raw: Raw::Decoded(decoded),
+                raw: Raw::Bus(kind, bytes),
             });
         })
         .await
@@ -194,6 +308,40 @@ async fn hw_input<T: serde::de::DeserializeOwned + 'static>(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    fn datagram(n: usize) -> Input {
+        Input {
+            source: 1,
+            raw: Raw::Json(vec![b' '; n]),
+        }
+    }
+
+    #[test]
+    fn a_full_queue_drops_and_counts_by_bytes_and_by_count() {
+        let (q, mut inbox) = queue(2);
+        // 64 KiB datagrams: the byte budget, not the count, is the bound.
+        let big = 65_000;
+        let fit = QUEUE_BYTES / (big + OVERHEAD);
+        for _ in 0..fit + 10 {
+            assert!(q.offer(datagram(big)));
+        }
+        assert_eq!(inbox.drops[1].load(Ordering::Relaxed), 10);
+        assert_eq!(inbox.drops[0].load(Ordering::Relaxed), 0);
+        assert!(inbox.bytes.load(Ordering::Relaxed) <= QUEUE_BYTES);
+        // Taking one makes room for one.
+        let rt = tokio::runtime::Builder::new_current_thread()
+            .build()
+            .expect("runtime");
+        assert!(rt.block_on(inbox.recv()).is_some());
+        assert!(q.offer(datagram(big)));
+        assert_eq!(inbox.drops[1].load(Ordering::Relaxed), 10);
+        // Small ones: the count is the bound.
+        let (q, inbox) = queue(2);
+        for _ in 0..QUEUE + 5 {
+            q.offer(datagram(10));
+        }
+        assert_eq!(inbox.drops[1].load(Ordering::Relaxed), 5);
+    }
 
     #[test]
     fn rows_far_in_the_future_or_past_are_not_timer_panics() {

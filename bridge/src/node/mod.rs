@@ -17,7 +17,6 @@ use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result, bail};
-use tokio::sync::mpsc;
 use twin::bus::connect::{self, BusArgs, wait_for_stop, zerr};
 use twin::bus::hw::BridgeMode;
 use twin::cli::ConfigArgs;
@@ -28,7 +27,6 @@ pub use config::{BridgeFile, CsvInput, UdpFormat, UdpInput};
 use crate::{Layout, Sample, Source};
 use config::{layout_of, load_file, read_csv};
 use core::Core;
-use inputs::Input;
 
 /// Arguments of `laser bridge`.
 #[derive(Debug, Clone, clap::Args)]
@@ -90,7 +88,8 @@ pub struct Args {
     #[arg(long, value_name = "P", default_value_t = 0.02)]
     pub drop: f64,
     /// Emulator: seconds to wait at the centre for a twin before stepping
-    /// by itself.
+    /// by itself, and how long a twin may go quiet before it is gone (at
+    /// least 1 s).
     #[arg(long, value_name = "S", default_value_t = 1.0)]
     pub wait_s: f64,
     /// Emulator: run as fast as possible (for `--to csv:FILE`).
@@ -203,11 +202,12 @@ async fn serve(
     let mut names = Vec::new();
     let mut sources = Vec::new();
     let mut layouts = Vec::new();
-    let (tx, mut rx) = mpsc::channel::<Input>(inputs::QUEUE);
+    let count = usize::from(plan.zenoh_in) + plan.udp.len() + plan.csv.len();
+    let (queue, mut inbox) = inputs::queue(count);
     let mut keep = Vec::new();
     if plan.zenoh_in {
         names.push("zenoh".to_owned());
-        keep.extend(inputs::zenoh(session, keys, sources.len(), &tx).await?);
+        keep.extend(inputs::zenoh(session, keys, sources.len(), &queue).await?);
         sources.push(Source::new("zenoh", plan.stale, plan.max_rate_hz));
         layouts.push(None);
     }
@@ -215,22 +215,31 @@ async fn serve(
         let name = format!("{}:{addr}", format.name());
         let socket =
             inputs::udp_socket(addr).with_context(|| format!("cannot listen on {addr}"))?;
-        inputs::spawn_udp(socket, addr, format, sources.len(), tx.clone());
+        inputs::spawn_udp(socket, addr, format, sources.len(), queue.clone());
         names.push(name.clone());
         sources.push(Source::new(&name, plan.stale, plan.max_rate_hz));
         layouts.push(Some(layout));
     }
     for (path, realtime, rows) in plan.csv {
         let name = format!("csv:{}", path.display());
-        inputs::spawn_csv(rows, realtime, sources.len(), tx.clone());
+        inputs::spawn_csv(rows, realtime, sources.len(), queue.clone());
         names.push(name.clone());
         sources.push(Source::new(&name, plan.stale, f64::INFINITY));
         layouts.push(None);
     }
-    drop(tx);
-    let mut core = Core::new(session, keys, plan.mode, model, sources, layouts)?;
+    drop(queue);
+    let drops = inbox.drops.clone();
+    let mut core = Core::new(
+        session,
+        keys,
+        plan.mode,
+        model,
+        sources,
+        layouts,
+        (plan.stale, drops),
+    )?;
     if plan.mode == BridgeMode::Shadow {
-        keep.push(core.shadow_input(session, keys).await?);
+        keep.push(core.shadow_input(session, keys, start).await?);
     }
     eprintln!(
         "laser bridge: {} mode on {}/**, sources: {}",
@@ -247,7 +256,7 @@ async fn serve(
     tokio::pin!(stop);
     loop {
         tokio::select! {
-            input = rx.recv() => match input {
+            input = inbox.recv() => match input {
                 Some(i) => core.take(i, start.elapsed()).await,
                 None => std::future::pending::<()>().await,
             },

@@ -98,7 +98,13 @@ fn through_zenoh(payloads: &[Vec<u8>], rate_hz: f64) -> Result<(Duration, u64, u
         let tx = zenoh::open(config(false)?).await.map_err(|e| zerr(&e))?;
         let keys = Keys::new("bench")?;
         let path = scratch_file("zenoh.mcap");
-        let recording = super::record::start(&rx, &keys, &keys.all(), &path).await?;
+        let recording = super::record::start(
+            &rx,
+            &keys,
+            &keys.all(),
+            Recorder::create(&path, &RecordOptions::default())?,
+        )
+        .await?;
         let publisher = tx
             .declare_publisher(keys.state())
             .congestion_control(CongestionControl::Block)

@@ -4,9 +4,10 @@
 use std::path::PathBuf;
 use std::time::Duration;
 
-use crate::Recording;
-use crate::read::End;
-use crate::replay::{ReplayOptions, plan};
+use std::collections::BTreeMap;
+
+use crate::read::{End, Stream};
+use crate::replay::{ReplayOptions, with_unit};
 use anyhow::{Context, Result, bail};
 use zenoh::bytes::Encoding;
 use zenoh::key_expr::KeyExpr;
@@ -103,75 +104,116 @@ fn options(args: &Args) -> Result<(ReplayOptions, Option<KeyExpr<'static>>)> {
 }
 
 /// One message to put: its key (checked), payload, encoding and when.
-struct Put<'a> {
+struct Put {
     key: KeyExpr<'static>,
-    data: &'a [u8],
+    data: Vec<u8>,
     json: bool,
     at: Duration,
 }
 
-/// Publishes the planned messages once, each at its time.
-async fn play_once(session: &zenoh::Session, puts: &[Put<'_>]) -> Result<()> {
+/// What one pass over the file found besides the messages put.
+#[derive(Debug, Default)]
+struct Pass {
+    /// Messages on topics that are not Zenoh keys, per topic.
+    skipped: BTreeMap<String, u64>,
+    /// How the file ends, when it is broken.
+    broken: Option<String>,
+}
+
+/// How many messages the reading thread may be ahead of the publisher.
+const AHEAD: usize = 1024;
+
+/// Reads the file as a stream on a thread of its own and hands the
+/// messages to put, in file order, to `tx`; memory stays at about a chunk
+/// of the file and `AHEAD` messages.
+fn read_pass(
+    path: &std::path::Path,
+    options: &ReplayOptions,
+    filter: Option<&KeyExpr<'static>>,
+    tx: &tokio::sync::mpsc::Sender<Put>,
+) -> Result<Pass> {
+    let mut stream = Stream::open(path)?;
+    let mut pass = Pass::default();
+    let speed = options.speed.unwrap_or(f64::INFINITY);
+    let mut t0 = None;
+    while let Some(m) = stream.next_message() {
+        let Some(channel) = stream.channel(m.channel) else {
+            continue;
+        };
+        let t0 = *t0.get_or_insert(m.log_time_ns);
+        let t = m.log_time_ns.saturating_sub(t0) as f64 * 1e-9;
+        if t < options.start_s || options.end_s.is_some_and(|e| t > e) {
+            continue;
+        }
+        let topic = &channel.topic;
+        let wanted = filter
+            .is_none_or(|f| KeyExpr::try_from(topic.as_str()).is_ok_and(|k| f.intersects(&k)));
+        if !wanted {
+            continue;
+        }
+        let key = with_unit(topic, options.unit.as_deref());
+        // Topics that are not Zenoh keys (`/imu` in a ROS or Foxglove
+        // file) are skipped and counted.
+        let Ok(key) = KeyExpr::try_from(key) else {
+            *pass.skipped.entry(topic.clone()).or_default() += 1;
+            continue;
+        };
+        let at_s = if speed.is_finite() {
+            (t - options.start_s) / speed
+        } else {
+            0.0
+        };
+        let put = Put {
+            key,
+            data: m.data,
+            json: channel.message_encoding == "json",
+            at: Duration::try_from_secs_f64(at_s).unwrap_or(Duration::MAX),
+        };
+        if tx.blocking_send(put).is_err() {
+            // The publisher stopped.
+            break;
+        }
+    }
+    if let End::Broken { reason } = &stream.recording().end {
+        pass.broken = Some(reason.clone());
+    }
+    Ok(pass)
+}
+
+/// Publishes one pass over the file, each message at its time; returns
+/// the number put and what the pass found.
+async fn play_once(
+    session: &zenoh::Session,
+    path: &std::path::Path,
+    options: &ReplayOptions,
+    filter: Option<&KeyExpr<'static>>,
+) -> Result<(u64, Pass)> {
+    let (tx, mut rx) = tokio::sync::mpsc::channel::<Put>(AHEAD);
+    let (path, options, filter) = (path.to_owned(), options.clone(), filter.cloned());
+    let reader =
+        tokio::task::spawn_blocking(move || read_pass(&path, &options, filter.as_ref(), &tx));
     let start = tokio::time::Instant::now();
-    for p in puts {
+    let mut n = 0;
+    while let Some(p) = rx.recv().await {
         if let Some(at) = start.checked_add(p.at) {
             tokio::time::sleep_until(at).await;
         }
-        let mut put = session.put(&p.key, p.data.to_vec());
+        let mut put = session.put(&p.key, p.data);
         if p.json {
             put = put.encoding(Encoding::APPLICATION_JSON);
         }
         put.await.map_err(|e| zerr(&e))?;
+        n += 1;
     }
-    Ok(())
+    let pass = reader.await??;
+    Ok((n, pass))
 }
 
 /// Runs `laser replay`.
 pub fn run(args: &Args) -> Result<()> {
     let (options, filter) = options(args)?;
-    let rec = Recording::open(&args.file, true)?;
-    if let End::Broken { reason } = &rec.end {
-        eprintln!(
-            "laser replay: {}: {reason}; replaying what was read",
-            args.file.display()
-        );
-    }
-    let keep = |topic: &str| {
-        filter
-            .as_ref()
-            .is_none_or(|f| KeyExpr::try_from(topic).is_ok_and(|t| f.intersects(&t)))
-    };
-    let planned = plan(&rec, &options, keep);
-    // Topics that are not Zenoh keys (`/imu` in a ROS or Foxglove file)
-    // are skipped and counted.
-    let mut skipped = std::collections::BTreeMap::<String, u64>::new();
-    let puts: Vec<Put<'_>> = planned
-        .iter()
-        .filter_map(|p| match KeyExpr::try_from(p.key.clone()) {
-            Ok(key) => Some(Put {
-                key,
-                data: &p.message.data,
-                json: rec
-                    .channels
-                    .get(&p.message.channel)
-                    .is_some_and(|c| c.message_encoding == "json"),
-                at: Duration::try_from_secs_f64(p.at_s).unwrap_or(Duration::MAX),
-            }),
-            Err(_) => {
-                *skipped.entry(p.key.clone()).or_default() += 1;
-                None
-            }
-        })
-        .collect();
-    for (topic, n) in &skipped {
-        eprintln!("laser replay: skipping {n} messages on `{topic}`: not a Zenoh key");
-    }
-    if puts.is_empty() {
-        bail!(
-            "nothing to replay in {} with these options",
-            args.file.display()
-        );
-    }
+    // A missing or foreign file is refused before the bus is opened.
+    drop(Stream::open(&args.file)?);
     let zenoh_config = zenoh::Config::try_from(&args.bus)?;
     let runtime = connect::runtime()?;
     runtime.block_on(async {
@@ -179,10 +221,29 @@ pub fn run(args: &Args) -> Result<()> {
         // Give subscribers that discover us a moment to join.
         tokio::time::sleep(Duration::from_millis(300)).await;
         let mut rounds = 0u64;
+        let mut put = 0;
         let stopped = loop {
-            tokio::select! {
-                r = play_once(&session, &puts) => r?,
+            let (n, pass) = tokio::select! {
+                r = play_once(&session, &args.file, &options, filter.as_ref()) => r?,
                 why = wait_for_stop(None) => break Some(why),
+            };
+            if rounds == 0 {
+                for (topic, n) in &pass.skipped {
+                    eprintln!("laser replay: skipping {n} messages on `{topic}`: not a Zenoh key");
+                }
+                if let Some(reason) = &pass.broken {
+                    eprintln!(
+                        "laser replay: {}: {reason}; replayed what was read",
+                        args.file.display()
+                    );
+                }
+                if n == 0 {
+                    bail!(
+                        "nothing to replay in {} with these options",
+                        args.file.display()
+                    );
+                }
+                put = n;
             }
             rounds += 1;
             if !args.repeat {
@@ -190,8 +251,7 @@ pub fn run(args: &Args) -> Result<()> {
             }
         };
         eprintln!(
-            "laser replay: {} messages{}{}",
-            puts.len(),
+            "laser replay: {put} messages{}{}",
             if rounds > 1 {
                 format!(", {rounds} times")
             } else {

@@ -26,6 +26,10 @@ pub struct Args {
     /// Key expression to record (default `laser/<unit>/**`).
     #[arg(long, value_name = "EXPR")]
     pub keys: Option<String>,
+    /// Replace FILE if it exists (without this, an existing file is never
+    /// touched).
+    #[arg(long)]
+    pub force: bool,
     /// Stop after this many seconds (default: until Ctrl-C or SIGTERM).
     #[arg(long, value_name = "S", allow_negative_numbers = true)]
     pub duration: Option<f64>,
@@ -69,39 +73,136 @@ fn incoming(sample: &Sample) -> Incoming {
     }
 }
 
-/// Messages dropped because the writer was behind, per key.
-type Dropped = Arc<Mutex<BTreeMap<String, u64>>>;
+/// Where the samples of a recording went, shared by the subscriber's
+/// callback and the writer thread: every sample received is written or
+/// dropped, and each drop is counted under its reason.
+#[derive(Debug, Default)]
+struct Shared {
+    /// Samples taken in by the callback.
+    received: u64,
+    /// Samples dropped, by reason (the key, for a writer behind).
+    dropped: BTreeMap<String, u64>,
+    /// The first error of the file, and how many there were.
+    error: Option<(String, u64)>,
+    /// The writer has finished: the callback takes nothing more.
+    closed: bool,
+}
+
+/// Keys named one by one in the drop counts; past these, drops of a
+/// writer behind go under one reason (the counts stay small).
+const DROP_KEYS: usize = 256;
+
+/// The reason of samples dropped on keys past [`DROP_KEYS`].
+const BEHIND_OTHER: &str = "(writer behind, other keys)";
+
+/// The reason of samples dropped on keys past the channel limit.
+fn over_limit(max: usize) -> String {
+    format!("(keys past the limit of {max})")
+}
+
+/// The reason of samples dropped because the file could not be written.
+const WRITE_ERROR: &str = "(write error)";
+
+impl Shared {
+    fn drop_one(&mut self, reason: &str) {
+        if let Some(n) = self.dropped.get_mut(reason) {
+            *n += 1;
+        } else {
+            self.dropped.insert(reason.to_owned(), 1);
+        }
+    }
+
+    fn behind(&mut self, key: &str) {
+        if self.dropped.contains_key(key) || self.dropped.len() < DROP_KEYS {
+            self.drop_one(key);
+        } else {
+            self.drop_one(BEHIND_OTHER);
+        }
+    }
+
+    fn failed(&mut self, e: &crate::Error) {
+        match &mut self.error {
+            Some((_, n)) => *n += 1,
+            None => self.error = Some((chain(e), 1)),
+        }
+    }
+}
+
+/// An error with its causes: `MCAP: I/O error ...: No space left on device`.
+fn chain(e: &dyn std::error::Error) -> String {
+    let mut s = e.to_string();
+    let mut cause = e.source();
+    while let Some(c) = cause {
+        let text = c.to_string();
+        if !s.ends_with(&text) {
+            s.push_str(": ");
+            s.push_str(&text);
+        }
+        cause = c.source();
+    }
+    s
+}
+
+fn lock(shared: &Mutex<Shared>) -> std::sync::MutexGuard<'_, Shared> {
+    shared.lock().unwrap_or_else(PoisonError::into_inner)
+}
 
 /// A recording in progress: a subscriber feeding a writer thread.
 pub struct Recording {
     stop: Arc<AtomicBool>,
-    writer: Option<std::thread::JoinHandle<Result<Summary>>>,
+    writer: Option<std::thread::JoinHandle<Summary>>,
     _subscriber: zenoh::pubsub::Subscriber<()>,
     _token: zenoh::liveliness::LivelinessToken,
-    received: Arc<AtomicU64>,
+    shared: Arc<Mutex<Shared>>,
+}
+
+/// How a recording is doing, while it runs.
+#[derive(Debug, Clone, Default, PartialEq, Eq)]
+pub struct Status {
+    /// Samples received so far.
+    pub received: u64,
+    /// Samples dropped so far, all reasons.
+    pub dropped: u64,
+    /// The first error writing the file, and how many there were.
+    pub error: Option<(String, u64)>,
 }
 
 /// What a finished recording holds.
 #[derive(Debug, Clone, Default)]
 pub struct Summary {
+    /// Samples received: written plus dropped.
+    pub received: u64,
     /// Messages written, per key.
     pub counts: BTreeMap<String, u64>,
-    /// Messages dropped, per key.
+    /// Messages dropped, by reason: a key (the writer was behind), or a
+    /// reason in brackets.
     pub dropped: BTreeMap<String, u64>,
+    /// The first error writing the file, and how many there were.
+    pub error: Option<(String, u64)>,
 }
 
 impl Summary {
+    /// Messages written.
+    #[must_use]
+    pub fn written(&self) -> u64 {
+        self.counts.values().sum()
+    }
+
     /// One line for the user.
     pub fn line(&self, path: &std::path::Path) -> String {
-        let n: u64 = self.counts.values().sum();
+        let n = self.written();
         let lost: u64 = self.dropped.values().sum();
         let mut s = format!(
-            "{n} messages on {} keys in {}",
+            "{n} messages on {} keys in {}; {} received = {n} written + {lost} dropped",
             self.counts.len(),
-            path.display()
+            path.display(),
+            self.received,
         );
         if lost > 0 {
-            s.push_str(&format!(", {lost} dropped: {:?}", self.dropped));
+            s.push_str(&format!(" {:?}", self.dropped));
+        }
+        if let Some((e, count)) = &self.error {
+            s.push_str(&format!("; {count} write errors, the first: {e}"));
         }
         s
     }
@@ -154,68 +255,109 @@ fn gains_metadata(info: &TwinInfo, log_time_ns: u64) -> BTreeMap<String, String>
     m
 }
 
+/// The writer thread's side: the file, and where its failures are told.
+struct Writer<'a> {
+    rec: Recorder,
+    shared: &'a Mutex<Shared>,
+    info_key: &'a str,
+    gains: Option<[twin::Gains; 2]>,
+}
+
+impl Writer<'_> {
+    /// Writes one sample, or counts it as dropped with its reason; a
+    /// failure never stops the writer.
+    fn take(&mut self, m: &Incoming) {
+        if m.key == self.info_key
+            && let Ok(info) = serde_json::from_slice::<TwinInfo>(&m.payload)
+        {
+            let now = [info.config.yaw.gains, info.config.pitch.gains];
+            if self.gains != Some(now) {
+                match self
+                    .rec
+                    .metadata("laser.gains", gains_metadata(&info, m.log_time_ns))
+                {
+                    Ok(()) => self.gains = Some(now),
+                    Err(e) => lock(self.shared).failed(&e),
+                }
+            }
+        }
+        match self.rec.write(m) {
+            Ok(()) => {}
+            Err(crate::Error::TooManyKeys(max)) => {
+                lock(self.shared).drop_one(&over_limit(max));
+            }
+            Err(e) => {
+                let mut s = lock(self.shared);
+                s.failed(&e);
+                s.drop_one(WRITE_ERROR);
+            }
+        }
+    }
+
+    fn flush(&mut self) {
+        if let Err(e) = self.rec.flush() {
+            lock(self.shared).failed(&e);
+        }
+    }
+}
+
 fn write_loop(
-    mut rec: Recorder,
+    rec: Recorder,
     rx: &Receiver<Incoming>,
     stop: &AtomicBool,
-    dropped: &Dropped,
+    shared: &Mutex<Shared>,
     info_key: &str,
-    mut gains: Option<[twin::Gains; 2]>,
-) -> Result<Summary> {
+    gains: Option<[twin::Gains; 2]>,
+) -> Summary {
+    let mut w = Writer {
+        rec,
+        shared,
+        info_key,
+        gains,
+    };
     let mut last_flush = Instant::now();
-    let mut reported = 0;
     loop {
         match rx.recv_timeout(Duration::from_millis(100)) {
-            Ok(m) => {
-                if m.key == info_key
-                    && let Ok(info) = serde_json::from_slice::<TwinInfo>(&m.payload)
-                {
-                    let now = [info.config.yaw.gains, info.config.pitch.gains];
-                    if gains != Some(now) {
-                        rec.metadata("laser.gains", gains_metadata(&info, m.log_time_ns))?;
-                        gains = Some(now);
-                    }
-                }
-                rec.write(&m)?;
-            }
+            Ok(m) => w.take(&m),
             Err(RecvTimeoutError::Timeout) => {}
             Err(RecvTimeoutError::Disconnected) => break,
         }
         if last_flush.elapsed() >= FLUSH_EVERY {
-            rec.flush()?;
+            w.flush();
             last_flush = Instant::now();
-            let lost: u64 = dropped
-                .lock()
-                .unwrap_or_else(PoisonError::into_inner)
-                .values()
-                .sum();
-            if lost > reported {
-                eprintln!("laser record: behind, {lost} messages dropped so far");
-                reported = lost;
-            }
         }
-        if stop.load(Ordering::Relaxed) && rx.try_recv().is_err() {
+        if stop.load(Ordering::Relaxed) {
             break;
         }
     }
-    // What is still queued goes in too.
+    // Close the door first (the callback checks it under the lock), then
+    // everything that got in is written: nothing is lost uncounted.
+    lock(shared).closed = true;
     while let Ok(m) = rx.try_recv() {
-        rec.write(&m)?;
+        w.take(&m);
     }
-    let dropped = dropped
-        .lock()
-        .unwrap_or_else(PoisonError::into_inner)
-        .clone();
+    let Writer { mut rec, .. } = w;
+    let dropped = lock(shared).dropped.clone();
     if !dropped.is_empty() {
         let m = dropped
             .iter()
             .map(|(k, n)| (k.clone(), n.to_string()))
             .collect();
-        rec.metadata("laser.dropped", m)?;
+        if let Err(e) = rec.metadata("laser.dropped", m) {
+            lock(shared).failed(&e);
+        }
     }
     let counts = rec.counts();
-    rec.finish()?;
-    Ok(Summary { counts, dropped })
+    if let Err(e) = rec.finish() {
+        lock(shared).failed(&e);
+    }
+    let s = lock(shared);
+    Summary {
+        received: s.received,
+        counts,
+        dropped: s.dropped.clone(),
+        error: s.error.clone(),
+    }
 }
 
 /// What the twin says now about itself (info and analyses), as samples
@@ -235,59 +377,76 @@ async fn twin_snapshot(session: &zenoh::Session, keys: &Keys) -> Vec<Incoming> {
     out
 }
 
-/// Starts recording `expr` into `path`.
+/// Creates the file of a recording: a new one, or with `force` one that
+/// replaces what is there.
+pub fn create(path: &std::path::Path, force: bool) -> Result<Recorder> {
+    let options = RecordOptions::default();
+    let made = if force {
+        Recorder::create(path, &options)
+    } else {
+        Recorder::create_new(path, &options)
+    };
+    match made {
+        Ok(r) => Ok(r),
+        Err(crate::Error::Exists(p)) => {
+            bail!("{p} exists: not overwriting it (--force replaces it)")
+        }
+        Err(e) => Err(e).with_context(|| format!("cannot record to {}", path.display())),
+    }
+}
+
+/// Numbers the recorders of this process, for their liveliness tokens.
+static RECORDERS: AtomicU64 = AtomicU64::new(0);
+
+/// Starts recording `expr` into `rec` (a file just created).
 pub async fn start(
     session: &zenoh::Session,
     keys: &Keys,
     expr: &str,
-    path: &std::path::Path,
+    mut rec: Recorder,
 ) -> Result<Recording> {
-    let rec = Recorder::create(path, &RecordOptions::default())
-        .with_context(|| format!("cannot record to {}", path.display()))?;
     let snapshot = twin_snapshot(session, keys).await;
     let info: Option<TwinInfo> = snapshot
         .iter()
         .find(|m| m.key == keys.info())
         .and_then(|m| serde_json::from_slice(&m.payload).ok());
-    let mut rec = rec;
     rec.metadata("laser.session", session_metadata(keys, expr, info.as_ref()))?;
     for m in &snapshot {
         rec.write(m)?;
     }
     rec.flush()?;
     let (tx, rx): (SyncSender<Incoming>, _) = sync_channel(1 << 16);
-    let dropped: Dropped = Arc::default();
-    let d = dropped.clone();
-    let received = Arc::new(AtomicU64::new(0));
-    let r = received.clone();
+    let shared: Arc<Mutex<Shared>> = Arc::default();
+    let sh = shared.clone();
     let subscriber = session
         .declare_subscriber(expr.to_owned())
         .callback(move |sample| {
-            r.fetch_add(1, Ordering::Relaxed);
             let m = incoming(&sample);
+            let mut s = lock(&sh);
+            if s.closed {
+                return;
+            }
+            s.received += 1;
             match tx.try_send(m) {
                 Ok(()) => {}
-                Err(TrySendError::Full(m) | TrySendError::Disconnected(m)) => {
-                    *d.lock()
-                        .unwrap_or_else(PoisonError::into_inner)
-                        .entry(m.key)
-                        .or_default() += 1;
-                }
+                Err(TrySendError::Full(m) | TrySendError::Disconnected(m)) => s.behind(&m.key),
             }
         })
         .await
         .map_err(|e| zerr(&e))?;
     let stop = Arc::new(AtomicBool::new(false));
-    let s = stop.clone();
-    let d = dropped;
+    let st = stop.clone();
+    let sh = shared.clone();
     let info_key = keys.info();
     let gains = info.map(|i| [i.config.yaw.gains, i.config.pitch.gains]);
     let writer = std::thread::Builder::new()
         .name("record-writer".into())
-        .spawn(move || write_loop(rec, &rx, &s, &d, &info_key, gains))?;
+        .spawn(move || write_loop(rec, &rx, &st, &sh, &info_key, gains))?;
+    // One token per recorder, so that two recorders count as two.
+    let n = RECORDERS.fetch_add(1, Ordering::Relaxed);
     let token = session
         .liveliness()
-        .declare_token(format!("{}/alive/recorder", keys.prefix()))
+        .declare_token(keys.alive_recorder(&format!("{}-{n}", session.zid())))
         .await
         .map_err(|e| zerr(&e))?;
     Ok(Recording {
@@ -295,27 +454,57 @@ pub async fn start(
         writer: Some(writer),
         _subscriber: subscriber,
         _token: token,
-        received,
+        shared,
     })
 }
 
 impl Recording {
     /// Samples received so far (written or dropped).
     pub fn received(&self) -> u64 {
-        self.received.load(Ordering::Relaxed)
+        lock(&self.shared).received
     }
 
-    /// Stops, writes what is queued and finishes the file.
+    /// How the recording is doing: received, dropped, write errors.
+    pub fn status(&self) -> Status {
+        let s = lock(&self.shared);
+        Status {
+            received: s.received,
+            dropped: s.dropped.values().sum(),
+            error: s.error.clone(),
+        }
+    }
+
+    /// Stops, writes everything received and finishes the file.
     pub fn stop(mut self) -> Result<Summary> {
-        // Dropping the subscriber closes the queue once it is drained.
         self.stop.store(true, Ordering::Relaxed);
         let writer = self.writer.take();
         drop(self);
         match writer.map(std::thread::JoinHandle::join) {
-            Some(Ok(r)) => r,
+            Some(Ok(summary)) => Ok(summary),
             Some(Err(_)) => bail!("the recording thread panicked"),
             None => bail!("already stopped"),
         }
+    }
+}
+
+/// Tells on stderr, as it happens, of drops and write errors.
+async fn watch(recording: &Recording) {
+    let mut seen = Status::default();
+    loop {
+        tokio::time::sleep(FLUSH_EVERY).await;
+        let now = recording.status();
+        if now.dropped > seen.dropped {
+            eprintln!(
+                "laser record: {} messages dropped so far (of {} received)",
+                now.dropped, now.received
+            );
+        }
+        if let Some((e, n)) = &now.error
+            && seen.error.as_ref().is_none_or(|(_, m)| m != n)
+        {
+            eprintln!("laser record: cannot write the file ({n} errors so far): {e}");
+        }
+        seen = now;
     }
 }
 
@@ -376,6 +565,7 @@ pub fn run(args: &Args) -> Result<()> {
     let runtime = connect::runtime()?;
     runtime.block_on(async {
         let session = connect::open_session(zenoh_config).await?;
+        let file = create(&args.output, args.force)?;
         let twin = if args.demo {
             let config = twin::Config::from_toml(twin::params::PAPER_TOML, "paper")?;
             Some(twin::node::start(
@@ -388,7 +578,14 @@ pub fn run(args: &Args) -> Result<()> {
         } else {
             None
         };
-        let recording = start(&session, &keys, &expr, &args.output).await?;
+        let recording = match start(&session, &keys, &expr, file).await {
+            Ok(r) => r,
+            Err(e) => {
+                // The file was ours, and holds nothing worth keeping.
+                let _ = std::fs::remove_file(&args.output);
+                return Err(e);
+            }
+        };
         eprintln!(
             "laser record: recording {expr} to {}",
             args.output.display()
@@ -404,16 +601,145 @@ pub fn run(args: &Args) -> Result<()> {
                 } => r?,
                 () = tokio::time::sleep_until(start + total) => "duration reached",
                 r = wait_for_stop(None) => r,
+                () = watch(&recording) => "",
             }
         } else {
-            wait_for_stop(duration).await
+            tokio::select! {
+                r = wait_for_stop(duration) => r,
+                () = watch(&recording) => "",
+            }
         };
         let summary = tokio::task::spawn_blocking(move || recording.stop()).await??;
         eprintln!("laser record: {reason}; {}", summary.line(&args.output));
+        let failed = summary.error.is_some();
         if let Some(t) = twin {
             tokio::task::spawn_blocking(move || t.stop()).await??;
         }
         session.close().await.map_err(|e| zerr(&e))?;
+        if failed {
+            bail!(
+                "the recording in {} is incomplete: it could not be written",
+                args.output.display()
+            );
+        }
         Ok(())
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn sample(key: &str, k: u64) -> Incoming {
+        Incoming {
+            key: key.to_owned(),
+            payload: format!(r#"{{"k": {k}}}"#).into_bytes(),
+            log_time_ns: 1_000_000_000 + k,
+            publish_time_ns: 1_000_000_000 + k,
+        }
+    }
+
+    fn scratch(name: &str) -> std::path::PathBuf {
+        let dir = std::env::temp_dir().join(format!("laser-record-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).expect("tmp dir");
+        dir.join(name)
+    }
+
+    /// Runs the writer over `msgs`, sent as the callback would, with `stop`
+    /// set from the start when `stopped`.
+    fn record(rec: Recorder, msgs: Vec<Incoming>, stopped: bool) -> Summary {
+        let (tx, rx) = sync_channel(1 << 16);
+        let shared = Mutex::new(Shared::default());
+        let stop = AtomicBool::new(stopped);
+        let (stop, shared) = (&stop, &shared);
+        std::thread::scope(|scope| {
+            let writer =
+                scope.spawn(move || write_loop(rec, &rx, stop, shared, "x/twin/info", None));
+            for m in msgs {
+                lock(shared).received += 1;
+                tx.send(m).expect("queued");
+            }
+            drop(tx);
+            writer.join().expect("the writer ran")
+        })
+    }
+
+    #[test]
+    fn stopping_writes_everything_still_queued() {
+        let path = scratch("stop.mcap");
+        let rec = Recorder::create(&path, &RecordOptions::default()).expect("create");
+        let msgs: Vec<Incoming> = (0..20_000)
+            .map(|k| sample("laser/u/twin/state", k))
+            .collect();
+        // Stopped before the writer takes the first: all 20 000 are queued.
+        let (tx, rx) = sync_channel(1 << 16);
+        for m in msgs {
+            tx.send(m).expect("queued");
+        }
+        let shared = Mutex::new(Shared {
+            received: 20_000,
+            ..Shared::default()
+        });
+        let summary = write_loop(rec, &rx, &AtomicBool::new(true), &shared, "i", None);
+        assert_eq!(summary.written(), 20_000, "{summary:?}");
+        assert_eq!(summary.received, summary.written());
+        assert!(lock(&shared).closed, "nothing more is taken in");
+        let back = crate::Recording::open(&path, false).expect("read back");
+        assert_eq!(back.message_count, 20_000);
+        assert!(
+            summary
+                .line(&path)
+                .contains("20000 received = 20000 written + 0 dropped")
+        );
+    }
+
+    #[test]
+    fn keys_past_the_limit_are_dropped_and_counted_while_the_rest_is_written() {
+        let path = scratch("keys.mcap");
+        let options = RecordOptions {
+            max_channels: 64,
+            ..RecordOptions::default()
+        };
+        let rec = Recorder::create(&path, &options).expect("create");
+        let state = "laser/u/twin/state";
+        let mut msgs: Vec<Incoming> = (0..100).map(|k| sample(state, k)).collect();
+        // More distinct keys than MCAP can hold (65 535 channels).
+        msgs.extend((0..70_000).map(|k| sample(&format!("laser/u/junk/{k}"), k)));
+        msgs.extend((100..200).map(|k| sample(state, k)));
+        let summary = record(rec, msgs, false);
+        let limit = 64;
+        assert_eq!(summary.error, None);
+        assert_eq!(summary.counts[state], 200, "the known key is all there");
+        assert_eq!(summary.counts.len() as u64, limit);
+        assert_eq!(summary.written(), 200 + limit - 1);
+        assert_eq!(
+            summary.dropped.get(&over_limit(64)),
+            Some(&(70_000 - (limit - 1)))
+        );
+        let lost: u64 = summary.dropped.values().sum();
+        assert_eq!(summary.received, summary.written() + lost);
+        let back = crate::Recording::open(&path, false).expect("read back");
+        assert_eq!(back.end, crate::read::End::Complete);
+        assert_eq!(back.message_count, summary.written());
+    }
+
+    #[test]
+    fn a_full_disk_is_reported_and_the_writer_goes_on() {
+        // /dev/full: every write fails with ENOSPC.
+        let rec = Recorder::create(std::path::Path::new("/dev/full"), &RecordOptions::default())
+            .expect("open /dev/full");
+        let msgs: Vec<Incoming> = (0..5_000)
+            .map(|k| sample("laser/u/twin/state", k))
+            .collect();
+        let summary = record(rec, msgs, false);
+        let (error, n) = summary.error.clone().expect("the error is reported");
+        assert!(n >= 1 && error.contains("space"), "{error}");
+        let lost: u64 = summary.dropped.values().sum();
+        assert_eq!(summary.received, summary.written() + lost, "{summary:?}");
+        assert!(
+            summary
+                .line(std::path::Path::new("f"))
+                .contains("write errors")
+        );
+    }
 }

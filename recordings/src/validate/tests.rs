@@ -68,6 +68,7 @@ impl Session {
                 mode: Mode::Running,
                 t_s,
                 state_rate_hz: 200.0,
+                diverged: false,
                 delay_ms: 0.0,
                 timing: config.sim.resolve().expect("timing"),
                 config: *config,

@@ -302,7 +302,7 @@ impl App {
         self.real_dot = x.zip(y);
         if let Some(s) = &self.state {
             let e = [x.map(|x| s.yaw.aim_cm - x), y.map(|y| s.pitch.aim_cm - y)];
-            self.history.push_real(s.t_s, e);
+            self.history.push_real(s.t_s, c.t_s, e);
         }
     }
 

@@ -1,10 +1,12 @@
 //! Linear analysis, written once for any loop: transfer functions, poles,
 //! time responses with python-control's step metrics, frequency responses
-//! and stability margins, with and without a pure delay in the loop.
+//! and stability margins, with and without a pure delay in the loop, and
+//! the sampled loop exactly as the simulation samples it.
 
 mod delay;
 mod freq;
 mod poly;
+mod sampled;
 mod tf;
 mod time;
 
@@ -17,9 +19,10 @@ pub use freq::{
     margins_with_delay, phase_crossovers,
 };
 pub use poly::Poly;
+pub use sampled::{MAX_PERIOD_SAMPLES, MAX_SAMPLED_STATES, SampledStability, sampled_stability};
 pub use tf::TransferFunction;
 pub use time::{
-    Peak, ResponseKind, SETTLING_BAND, StepInfo, TimeGrid, default_grid, impulse_peak,
+    Peak, ResponseKind, SETTLING_BAND, StepInfo, StepTracker, TimeGrid, default_grid, impulse_peak,
     impulse_response, step_info, step_info_interpolated, step_metrics, step_response,
 };
 

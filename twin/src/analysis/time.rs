@@ -582,6 +582,131 @@ pub fn step_info_interpolated(t: &[f64], y: &[f64], y_final: f64) -> Option<Step
     Some(info)
 }
 
+/// [`step_info_interpolated`] computed sample by sample, without keeping
+/// the record: the same values for the same samples, in constant memory.
+#[derive(Debug, Clone)]
+pub struct StepTracker {
+    y_final: f64,
+    sgn: f64,
+    first: Option<f64>,
+    prev: Option<(f64, f64)>,
+    rise_lo: Option<f64>,
+    rise_hi: Option<f64>,
+    /// The last sample was outside the settling band: its time and excess.
+    outside: Option<(f64, f64)>,
+    /// When the response last entered the band for good so far.
+    settled_at: Option<f64>,
+    ever_outside: bool,
+    y_os: f64,
+    y_us: Option<f64>,
+    peak: (f64, f64),
+}
+
+impl StepTracker {
+    /// A tracker for a step whose final value is `y_final`.
+    #[must_use]
+    pub fn new(y_final: f64) -> Self {
+        Self {
+            y_final,
+            sgn: y_final.signum(),
+            first: None,
+            prev: None,
+            rise_lo: None,
+            rise_hi: None,
+            outside: None,
+            settled_at: None,
+            ever_outside: false,
+            y_os: f64::NEG_INFINITY,
+            y_us: None,
+            peak: (0.0, f64::NEG_INFINITY),
+        }
+    }
+
+    /// Takes the sample `y` at time `t_s` (times ascending).
+    pub fn push(&mut self, t_s: f64, y: f64) {
+        let (yf, sgn) = (self.y_final, self.sgn);
+        if self.first.is_none() {
+            self.first = Some(t_s);
+            self.peak.0 = t_s;
+        }
+        let crossing = |level: f64, prev: Option<(f64, f64)>| {
+            let g = |v: f64| sgn * (v - level * yf);
+            match prev {
+                None => t_s,
+                Some((tp, yp)) => {
+                    let (a, b) = (g(yp), g(y));
+                    tp + (t_s - tp) * (-a) / (b - a)
+                }
+            }
+        };
+        if self.rise_lo.is_none() && sgn * (y - 0.1 * yf) >= 0.0 {
+            self.rise_lo = Some(crossing(0.1, self.prev));
+        }
+        if self.rise_hi.is_none() && sgn * (y - 0.9 * yf) >= 0.0 {
+            self.rise_hi = Some(crossing(0.9, self.prev));
+        }
+        let excess = (y / yf - 1.0).abs() - SETTLING_BAND;
+        if let Some((tp, a)) = self.outside.take() {
+            self.settled_at = Some(tp + (t_s - tp) * a / (a - excess));
+        }
+        if (y / yf - 1.0).abs() >= SETTLING_BAND {
+            self.outside = Some((t_s, excess));
+            self.ever_outside = true;
+        }
+        self.y_os = self.y_os.max(sgn * y);
+        if self
+            .y_us
+            .is_none_or(|u| (sgn * y).total_cmp(&(sgn * u)).is_lt())
+        {
+            self.y_us = Some(y);
+        }
+        if y.abs() > self.peak.1 {
+            self.peak = (t_s, y.abs());
+        }
+        self.prev = Some((t_s, y));
+    }
+
+    /// The metrics of the samples taken, as [`step_info_interpolated`]
+    /// gives them; `None` for no samples or a zero or non-finite final
+    /// value.
+    #[must_use]
+    pub fn finish(&self) -> Option<StepInfo> {
+        let yf = self.y_final;
+        let t0 = self.first?;
+        if !yf.is_finite() || yf == 0.0 {
+            return None;
+        }
+        let dy = self.y_os.abs() - yf.abs();
+        let y_us = self.y_us.unwrap_or(0.0);
+        Some(StepInfo {
+            rise_time_s: match (self.rise_lo, self.rise_hi) {
+                (Some(lo), Some(hi)) => Some(hi - lo),
+                _ => None,
+            },
+            settling_time_s: if self.outside.is_some() {
+                None
+            } else if self.ever_outside {
+                self.settled_at
+            } else {
+                Some(t0)
+            },
+            overshoot_pct: if dy > 0.0 {
+                (100.0 * dy / yf).abs()
+            } else {
+                0.0
+            },
+            peak: self.peak.1,
+            peak_time_s: self.peak.0,
+            steady_state: yf,
+            undershoot_pct: if self.sgn * y_us < 0.0 {
+                -100.0 * y_us / yf
+            } else {
+                0.0
+            },
+        })
+    }
+}
+
 /// Step metrics of a transfer function on python-control's default time
 /// vector; `None` when it has no finite non-zero DC gain.
 pub fn step_metrics(tf: &TransferFunction) -> Result<Option<StepInfo>> {
@@ -602,6 +727,52 @@ mod tests {
 
     fn tf(num: &[f64], den: &[f64]) -> TransferFunction {
         TransferFunction::from_descending(num, den).expect("tf")
+    }
+
+    #[test]
+    fn streamed_step_metrics_equal_the_whole_record_s() {
+        // Records that settle, ring to the end, start settled, fall
+        // negative, or hold a NaN: the tracker gives the same metrics as
+        // step_info_interpolated on the kept record.
+        let t: Vec<f64> = (0..2000).map(|k| f64::from(k) * 1e-3).collect();
+        let records: Vec<(Vec<f64>, f64)> = vec![
+            (
+                t.iter()
+                    .map(|&t| 1.0 - (-8.0 * t).exp() * (30.0 * t).cos())
+                    .collect(),
+                1.0,
+            ),
+            (
+                t.iter().map(|&t| 1.0 + 0.5 * (40.0 * t).sin()).collect(),
+                1.0,
+            ),
+            (t.iter().map(|_| -2.0).collect(), -2.0),
+            (
+                t.iter()
+                    .map(|&t| -3.0 * (1.0 - (-5.0 * t).exp()) + 0.2 * (90.0 * t).sin())
+                    .collect(),
+                -3.0,
+            ),
+            (
+                t.iter()
+                    .map(|&t| if t == 0.5 { f64::NAN } else { t })
+                    .collect(),
+                1.0,
+            ),
+        ];
+        for (y, y_final) in records {
+            let mut tracker = StepTracker::new(y_final);
+            for (&t, &y) in t.iter().zip(&y) {
+                tracker.push(t, y);
+            }
+            let want = step_info_interpolated(&t, &y, y_final);
+            let got = tracker.finish();
+            assert_eq!(format!("{got:?}"), format!("{want:?}"));
+        }
+        assert_eq!(StepTracker::new(1.0).finish(), None);
+        let mut zero = StepTracker::new(0.0);
+        zero.push(0.0, 1.0);
+        assert_eq!(zero.finish(), None);
     }
 
     #[test]

@@ -59,13 +59,17 @@ pub struct Rejected {
     pub out_of_order: u64,
     /// Over the source's rate limit.
     pub flood: u64,
+    /// Dropped before the bridge's core looked at it: its queue was full
+    /// (the core behind, or more queued bytes than the bridge holds).
+    #[serde(default)]
+    pub queue_full: u64,
 }
 
 impl Rejected {
     /// All refused messages.
     #[must_use]
     pub fn total(&self) -> u64 {
-        self.malformed + self.non_finite + self.out_of_order + self.flood
+        self.malformed + self.non_finite + self.out_of_order + self.flood + self.queue_full
     }
 }
 
@@ -84,6 +88,10 @@ pub struct SourceStatus {
     pub last_error: Option<String>,
     /// Seconds since the last accepted message (`null`: never).
     pub age_s: Option<f64>,
+    /// Times its clock restarted (jumped back far, or went on behind the
+    /// last accepted time): its streams and the model started again.
+    #[serde(default)]
+    pub restarts: u64,
 }
 
 /// How the bridge compares the hardware with the model.

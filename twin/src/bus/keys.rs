@@ -170,6 +170,13 @@ impl Keys {
         format!("{}/bridge/residual", self.prefix)
     }
 
+    /// `laser/<unit>/alive/recorder/<id>`: a running recorder (`id`: its
+    /// Zenoh id and a number, so that two recorders count as two).
+    #[must_use]
+    pub fn alive_recorder(&self, id: &str) -> String {
+        format!("{}/alive/recorder/{id}", self.prefix)
+    }
+
     /// `laser/<unit>/alive/bridge/<source>`: a live source of the bridge
     /// (`source` is made key-safe).
     #[must_use]

@@ -40,6 +40,11 @@ pub struct StateMsg {
     pub yaw: AxisState,
     /// Vertical axis (y on the screen).
     pub pitch: AxisState,
+    /// The simulation diverged (a state became infinite or NaN): the twin
+    /// is paused and shows its last finite state until `cmd/run` `reset`
+    /// or `cmd/params`. False when absent.
+    #[serde(default)]
+    pub diverged: bool,
 }
 
 impl StateMsg {
@@ -53,7 +58,15 @@ impl StateMsg {
             step: state.step,
             yaw: state.yaw,
             pitch: state.pitch,
+            diverged: false,
         }
+    }
+
+    /// Whether every number of the message is finite, so that it reads
+    /// back as the schema says (JSON has no NaN: serde writes `null`).
+    #[must_use]
+    pub fn is_finite(&self) -> bool {
+        self.t_s.is_finite() && finite_axis(&self.yaw) && finite_axis(&self.pitch)
     }
 
     /// The state of one axis.
@@ -64,6 +77,30 @@ impl StateMsg {
             Axis::Pitch => &self.pitch,
         }
     }
+}
+
+/// Whether every number of an axis's state is finite (options that are
+/// `None` count as finite).
+fn finite_axis(a: &AxisState) -> bool {
+    let optional = [
+        a.measured_cm,
+        a.measured_px,
+        a.dot_cm,
+        a.error_cm,
+        a.error_px,
+    ];
+    [
+        a.aim_cm,
+        a.aim_px,
+        a.theta_rad,
+        a.omega_rad_s,
+        a.v_c,
+        a.v_pwm,
+        a.current_a,
+    ]
+    .iter()
+    .chain(optional.iter().flatten())
+    .all(|v| v.is_finite())
 }
 
 /// `twin/info`: what the twin runs with; published at start and whenever
@@ -78,8 +115,13 @@ pub struct TwinInfo {
     pub mode: Mode,
     /// Simulated time when this was published, s.
     pub t_s: f64,
-    /// Rate of `twin/state`, Hz.
+    /// Rate of `twin/state`, Hz: the plant rate over the whole number of
+    /// plant steps between two messages (at most the rate asked for).
     pub state_rate_hz: f64,
+    /// The simulation diverged: the twin is paused at its last finite
+    /// state until `cmd/run` `reset` or `cmd/params`. False when absent.
+    #[serde(default)]
+    pub diverged: bool,
     /// The sensor delay the published analyses assume, ms: the camera
     /// latency plus half the camera and controller periods (zero-order
     /// holds); 0 for the `paper` profile.
@@ -195,12 +237,18 @@ pub enum RunAction {
 pub struct RunRequest {
     /// What to do.
     pub action: RunAction,
-    /// Plant steps for `step_once`; default 1, at most 10 000 000.
+    /// Plant steps for `step_once`; default 1, at most [`MAX_STEP_ONCE`]
+    /// (fewer when an amplifier limit cuts plant steps into sub-steps).
     pub steps: Option<u64>,
 }
 
-/// Most plant steps one `step_once` may ask for (1000 s at 10 kHz).
-pub const MAX_STEP_ONCE: u64 = 10_000_000;
+/// Most plant sub-steps one `step_once` may ask for: 100 000, 10 s at the
+/// default 10 kHz. The loop does them between two plant steps, so they are
+/// bounded by time: at `laser bench`'s 0.05 us per plant step of both axes
+/// they take 5 ms, and 50 ms on a machine ten times slower (an unoptimised
+/// build is slower still: about 0.5 s). A limited amplifier cuts each plant step into sub-steps
+/// (up to 1000), and then fewer plant steps are allowed.
+pub const MAX_STEP_ONCE: u64 = 100_000;
 
 /// `cmd/run` reply.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, JsonSchema)]

@@ -2,7 +2,8 @@
 
 use std::fmt::Write as _;
 
-use crate::analysis::{Margins, StepInfo};
+use crate::analysis::{Margins, SampledStability, StepInfo, sampled_stability};
+use crate::sim::Profile;
 use crate::{Analysis, Axis, Config, Gains, PlantParams};
 use anyhow::{Context, Result};
 
@@ -29,6 +30,13 @@ pub struct Args {
         allow_negative_numbers = true
     )]
     pub delay_ms: f64,
+    /// Sampling profile (paper, dspace, webcam) in place of the parameter
+    /// file's `[sim]` one. Unless the loop is continuous (`paper`), the
+    /// sampled loop is also analysed exactly as the simulation runs it
+    /// (`closed_loop_sampled`: ZOH plant, the controller's recursion, the
+    /// camera's frames and latency).
+    #[arg(long, value_parser = |s: &str| s.parse::<Profile>())]
+    pub profile: Option<Profile>,
     /// Print the analysis as JSON.
     #[arg(long)]
     pub json: bool,
@@ -87,8 +95,21 @@ pub fn run(args: &Args) -> Result<()> {
 pub fn analyze(args: &Args, config: &Config) -> Result<Analysis> {
     let axis = config.axis(args.axis);
     let gains = args.gains.apply(axis.gains)?;
-    crate::analyze(args.axis, &axis.plant, &gains, args.delay_ms)
-        .with_context(|| format!("cannot analyse the {} axis", args.axis))
+    let mut sim = config.sim;
+    if let Some(p) = args.profile {
+        sim.profile = p;
+    }
+    let timing = sim.resolve().context("invalid [sim] parameters")?;
+    let mut a = crate::analyze(args.axis, &axis.plant, &gains, args.delay_ms)
+        .with_context(|| format!("cannot analyse the {} axis", args.axis))?;
+    if !timing.continuous() {
+        a.closed_loop_sampled = Some(
+            sampled_stability(&axis.plant, &gains, &timing).with_context(|| {
+                format!("cannot analyse the sampled loop of the {} axis", args.axis)
+            })?,
+        );
+    }
+    Ok(a)
 }
 
 /// Published values of the paper, for the column beside the computed ones.
@@ -208,7 +229,46 @@ pub fn report(a: &Analysis, plant: &PlantParams) -> String {
     if a.delay_ms > 0.0 {
         delay_section(&mut out, &a.closed_loop_with_delay);
     }
+    if let Some(s) = &a.closed_loop_sampled {
+        sampled_section(&mut out, s);
+    }
     out
+}
+
+/// The sampled loop: rates, the verdict from the poles, the margins.
+fn sampled_section(out: &mut String, s: &SampledStability) {
+    let _ = writeln!(
+        *out,
+        "\nSampled loop, exact: plant {} Hz, controller {} Hz, camera {} fps, latency {} ms",
+        fmt_num(s.plant_rate_hz),
+        fmt_num(s.controller_rate_hz),
+        fmt_num(s.camera_rate_hz),
+        fmt_num(s.camera_latency_ms)
+    );
+    let verdict = if s.stable {
+        "stable".to_owned()
+    } else {
+        format!(
+            "UNSTABLE: {} poles outside the unit circle",
+            s.unstable_poles
+        )
+    };
+    let _ = writeln!(
+        *out,
+        "  {verdict}; largest pole |z| = {} per {} ms ({} per controller sample)",
+        fmt_num(s.max_pole_magnitude),
+        fmt_num(s.period_s * 1e3),
+        fmt_num(s.max_pole_magnitude_per_sample)
+    );
+    if !s.frequency_response {
+        let _ = writeln!(
+            *out,
+            "  periodic loop ({} frames per {} controller samples): gain margins from the poles, \
+             no phase margin",
+            s.frames_per_period, s.samples_per_period
+        );
+    }
+    margin_rows(out, &s.margins, None);
 }
 
 /// The gains line; the paper's column for them, when it has one.

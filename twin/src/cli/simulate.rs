@@ -5,7 +5,7 @@ use std::io::Write as _;
 use std::path::PathBuf;
 
 use crate::analysis::StepInfo;
-use crate::sim::{Profile, StepRun, Timing, run_step};
+use crate::sim::{AxisState, Profile, Timing, run_step_streaming};
 use crate::{Axis, Gains};
 use anyhow::{Context, Result};
 use serde::Serialize;
@@ -27,7 +27,8 @@ pub struct Args {
         allow_negative_numbers = true
     )]
     pub step_cm: f64,
-    /// Simulated time, s.
+    /// Simulated time, s (positive, at most 3600, and at most 2e8 plant
+    /// steps).
     #[arg(
         long,
         value_name = "S",
@@ -48,7 +49,8 @@ pub struct Args {
     /// Print the result as JSON.
     #[arg(long)]
     pub json: bool,
-    /// Also write every plant step of the stepped axis to this CSV file.
+    /// Also write every plant step of the stepped axis to this CSV file
+    /// (streamed as the run goes: any duration fits in memory).
     #[arg(long, value_name = "FILE")]
     pub csv: Option<PathBuf>,
 }
@@ -73,10 +75,19 @@ pub fn run(args: &Args) -> Result<()> {
     let gains = args.gains.apply(config.axis(args.axis).gains)?;
     config.axis_mut(args.axis).gains = gains;
     let timing = config.sim.resolve().context("invalid [sim] parameters")?;
-    let run =
-        run_step(&config, args.axis, args.step_cm, args.duration).context("cannot simulate")?;
-    if let Some(path) = &args.csv {
-        write_csv(path, &run).with_context(|| format!("cannot write {}", path.display()))?;
+    // The CSV is written while the run streams: nothing is kept.
+    let mut csv = match &args.csv {
+        Some(path) => Some(CsvSink::create(path)?),
+        None => None,
+    };
+    let run = run_step_streaming(&config, args.axis, args.step_cm, args.duration, |t, s| {
+        if let Some(sink) = csv.as_mut() {
+            sink.row(t, s);
+        }
+    })
+    .context("cannot simulate")?;
+    if let Some(sink) = csv {
+        sink.finish()?;
     }
     let out = Output {
         axis: args.axis,
@@ -95,17 +106,38 @@ pub fn run(args: &Args) -> Result<()> {
     Ok(())
 }
 
-fn write_csv(path: &PathBuf, run: &StepRun) -> Result<()> {
-    let file = std::fs::File::create(path)?;
-    let mut w = std::io::BufWriter::new(file);
-    writeln!(
-        w,
-        "t_s,aim_cm,dot_cm,measured_cm,error_cm,theta_rad,omega_rad_s,v_c,v_pwm,current_a,saturated,on_screen"
-    )?;
-    let opt = |v: Option<f64>| v.map(|v| v.to_string()).unwrap_or_default();
-    for (t, s) in &run.samples {
-        writeln!(
-            w,
+/// The CSV file of `--csv`, written row by row; the first write error is
+/// kept and reported at the end.
+struct CsvSink {
+    path: PathBuf,
+    w: std::io::BufWriter<std::fs::File>,
+    error: Option<std::io::Error>,
+}
+
+impl CsvSink {
+    fn create(path: &PathBuf) -> Result<Self> {
+        let file = std::fs::File::create(path)
+            .with_context(|| format!("cannot write {}", path.display()))?;
+        let mut sink = Self {
+            path: path.clone(),
+            w: std::io::BufWriter::new(file),
+            error: None,
+        };
+        let header = "t_s,aim_cm,dot_cm,measured_cm,error_cm,theta_rad,omega_rad_s,v_c,v_pwm,\
+                      current_a,saturated,on_screen";
+        if let Err(e) = writeln!(sink.w, "{header}") {
+            sink.error = Some(e);
+        }
+        Ok(sink)
+    }
+
+    fn row(&mut self, t: f64, s: &AxisState) {
+        if self.error.is_some() {
+            return;
+        }
+        let opt = |v: Option<f64>| v.map(|v| v.to_string()).unwrap_or_default();
+        let written = writeln!(
+            self.w,
             "{t},{},{},{},{},{},{},{},{},{},{},{}",
             s.aim_cm,
             opt(s.dot_cm),
@@ -118,10 +150,19 @@ fn write_csv(path: &PathBuf, run: &StepRun) -> Result<()> {
             s.current_a,
             s.saturated,
             s.on_screen
-        )?;
+        );
+        if let Err(e) = written {
+            self.error = Some(e);
+        }
     }
-    w.flush()?;
-    Ok(())
+
+    fn finish(mut self) -> Result<()> {
+        let flushed = self.w.flush();
+        match self.error.take().map_or(flushed, Err) {
+            Ok(()) => Ok(()),
+            Err(e) => Err(e).with_context(|| format!("cannot write {}", self.path.display())),
+        }
+    }
 }
 
 fn report(o: &Output<'_>) -> String {

@@ -3,15 +3,15 @@
 //! off the loop.
 
 use std::sync::atomic::{AtomicBool, Ordering};
-use std::sync::mpsc::{Receiver, RecvTimeoutError, Sender, SyncSender, channel};
+use std::sync::mpsc::{Receiver, RecvTimeoutError, SyncSender, TrySendError};
 use std::sync::{Arc, Mutex, PoisonError};
 use std::time::Duration;
 
 use crate::bus::{
-    AimReply, AimRequest, Command, ErrorReply, GainsReply, GainsRequest, Keys, Mode, ParamsReply,
+    AimReply, AimRequest, Command, ErrorReply, GainsReply, GainsRequest, Keys, ParamsReply,
     ParamsRequest, RunReply, RunRequest, StepRequest, TwinInfo, parse_request,
 };
-use crate::sim::{Sim, Timing};
+use crate::sim::Sim;
 use crate::{Analysis, Axis, Config};
 use anyhow::Result;
 use serde::Serialize;
@@ -19,10 +19,10 @@ use zenoh::Wait;
 use zenoh::bytes::Encoding;
 use zenoh::query::Query;
 
-use super::engine::{Control, Outcome, Snapshot};
+use super::engine::{Control, Request, Snapshot};
 
-/// How long a command may wait for the loop.
-const LOOP_TIMEOUT: Duration = Duration::from_secs(2);
+/// How long a command may wait for the loop to take it.
+pub const LOOP_TIMEOUT: Duration = Duration::from_secs(2);
 
 /// What the twin tells askers without asking the loop: the info and the
 /// analyses, as JSON, kept up to date by the command server.
@@ -43,88 +43,182 @@ pub fn to_json<T: Serialize>(value: &T) -> String {
     })
 }
 
-pub struct Server {
-    pub session: zenoh::Session,
-    pub keys: Keys,
-    pub loop_tx: SyncSender<Control>,
-    pub published: SharedPublished,
-    pub config: Config,
-    pub timing: Timing,
-    pub mode: Mode,
-    pub t_s: f64,
-    pub state_rate_hz: f64,
+/// Where the server puts what it publishes: the Zenoh session, or a
+/// test's recorder.
+pub trait Sink {
+    /// Puts `json` on `key`; a failure is reported, not returned (the
+    /// next change publishes again).
+    fn put(&self, key: &str, json: &str);
 }
 
-impl Server {
-    fn info(&self) -> TwinInfo {
-        TwinInfo {
-            unit: self.keys.unit().to_owned(),
-            version: env!("CARGO_PKG_VERSION").to_owned(),
-            mode: self.mode,
-            t_s: self.t_s,
-            state_rate_hz: self.state_rate_hz,
-            delay_ms: self.timing.equivalent_delay_ms(),
-            timing: self.timing,
-            config: self.config,
-        }
-    }
-
-    /// The analysis of one axis with `config`, for the sensor delay of
-    /// `timing`.
-    fn analyse(axis: Axis, config: &Config, timing: &Timing) -> Result<Analysis, String> {
-        let c = config.axis(axis);
-        crate::analyze(axis, &c.plant, &c.gains, timing.equivalent_delay_ms())
-            .map_err(|e| format!("cannot analyse the {axis} axis: {e}"))
-    }
-
-    /// Publishes the info and, when `axes` is not empty, the analyses of
-    /// those axes.
-    pub fn publish(&self, axes: &[(Axis, &Analysis)]) {
-        let info = to_json(&self.info());
-        self.put(&self.keys.info(), &info);
-        let mut p = self
-            .published
-            .lock()
-            .unwrap_or_else(PoisonError::into_inner);
-        p.info = info;
-        for (axis, analysis) in axes {
-            let json = to_json(analysis);
-            self.put(&self.keys.analysis(*axis), &json);
-            p.analyses[*axis as usize] = json;
-        }
-    }
-
+impl Sink for zenoh::Session {
     fn put(&self, key: &str, json: &str) {
-        let sent = self
-            .session
-            .put(key, json)
+        let sent = zenoh::Session::put(self, key, json)
             .encoding(Encoding::APPLICATION_JSON)
-            .timestamp(self.session.new_timestamp())
+            .timestamp(self.new_timestamp())
             .wait();
         if let Err(e) = sent {
             eprintln!("laser twin: cannot publish {key}: {e}");
         }
     }
+}
+
+pub struct Server<S: Sink = zenoh::Session> {
+    pub sink: S,
+    pub keys: Keys,
+    pub loop_tx: SyncSender<Control>,
+    /// What the loop says when it changes by itself.
+    pub events: Receiver<Snapshot>,
+    pub published: SharedPublished,
+    /// The loop's view, as of its newest answer or event.
+    pub view: Snapshot,
+    /// The view whose info was last published.
+    pub shown: Option<Snapshot>,
+    /// How long a command waits for the loop to take it.
+    pub loop_timeout: Duration,
+}
+
+/// Whether two views give different infos (time aside).
+fn info_differs(a: &Snapshot, b: &Snapshot) -> bool {
+    (a.mode, a.diverged, a.config, a.timing, a.state_rate_hz)
+        != (b.mode, b.diverged, b.config, b.timing, b.state_rate_hz)
+}
+
+impl<S: Sink> Server<S> {
+    /// A server for a loop whose view is `view` now.
+    pub fn new(
+        sink: S,
+        keys: Keys,
+        loop_tx: SyncSender<Control>,
+        events: Receiver<Snapshot>,
+        view: Snapshot,
+    ) -> Self {
+        Self {
+            sink,
+            keys,
+            loop_tx,
+            events,
+            published: SharedPublished::default(),
+            view,
+            shown: None,
+            loop_timeout: LOOP_TIMEOUT,
+        }
+    }
+
+    fn info(&self) -> TwinInfo {
+        let v = &self.view;
+        TwinInfo {
+            unit: self.keys.unit().to_owned(),
+            version: env!("CARGO_PKG_VERSION").to_owned(),
+            mode: v.mode,
+            t_s: v.t_s,
+            state_rate_hz: v.state_rate_hz,
+            diverged: v.diverged,
+            delay_ms: v.timing.equivalent_delay_ms(),
+            timing: v.timing,
+            config: v.config,
+        }
+    }
+
+    /// The analysis of one axis with `config`: the continuous loop with
+    /// the equivalent delay of its sampling and, for sampled profiles, the
+    /// exact sampled loop (left out, with the reason on stderr, when its
+    /// rates cannot be lifted).
+    fn analyse(
+        axis: Axis,
+        config: &Config,
+        timing: &crate::sim::Timing,
+    ) -> Result<Analysis, String> {
+        let c = config.axis(axis);
+        crate::model::analyze_timed(axis, &c.plant, &c.gains, timing).or_else(|sampled| {
+            let delay_ms = timing.equivalent_delay_ms().min(crate::model::MAX_DELAY_MS);
+            let a = crate::analyze(axis, &c.plant, &c.gains, delay_ms)
+                .map_err(|e| format!("cannot analyse the {axis} axis: {e}"))?;
+            eprintln!("laser twin: no exact sampled analysis of the {axis} axis: {sampled}");
+            Ok(a)
+        })
+    }
+
+    /// Publishes the info and, when `axes` is not empty, the analyses of
+    /// those axes: what a get answers is updated first, then they are put.
+    pub fn publish(&mut self, axes: &[(Axis, &Analysis)]) {
+        let info = to_json(&self.info());
+        let analyses: Vec<(Axis, String)> =
+            axes.iter().map(|(axis, a)| (*axis, to_json(a))).collect();
+        {
+            let mut p = self
+                .published
+                .lock()
+                .unwrap_or_else(PoisonError::into_inner);
+            p.info.clone_from(&info);
+            for (axis, json) in &analyses {
+                p.analyses[*axis as usize].clone_from(json);
+            }
+        }
+        self.shown = Some(self.view);
+        self.sink.put(&self.keys.info(), &info);
+        for (axis, json) in &analyses {
+            self.sink.put(&self.keys.analysis(*axis), json);
+        }
+    }
 
     /// The analyses of both axes for the present config, published.
-    pub fn publish_all(&self) -> Result<()> {
-        let analyse = |axis| Self::analyse(axis, &self.config, &self.timing);
-        let yaw = analyse(Axis::Yaw).map_err(anyhow::Error::msg)?;
-        let pitch = analyse(Axis::Pitch).map_err(anyhow::Error::msg)?;
+    pub fn publish_all(&mut self) -> Result<()> {
+        let (config, timing) = (self.view.config, self.view.timing);
+        let yaw = Self::analyse(Axis::Yaw, &config, &timing).map_err(anyhow::Error::msg)?;
+        let pitch = Self::analyse(Axis::Pitch, &config, &timing).map_err(anyhow::Error::msg)?;
         self.publish(&[(Axis::Yaw, &yaw), (Axis::Pitch, &pitch)]);
         Ok(())
     }
 
-    /// Asks the loop and waits for its answer.
-    fn ask(&mut self, make: impl FnOnce(Sender<Outcome>) -> Control) -> Result<Snapshot, String> {
-        let (tx, rx) = channel();
-        self.loop_tx
-            .send(make(tx))
-            .map_err(|_| "the twin is shutting down".to_owned())?;
-        let s = rx
-            .recv_timeout(LOOP_TIMEOUT)
-            .map_err(|_| "the twin's loop did not answer in time".to_owned())??;
-        self.t_s = s.t_s;
+    /// Takes a newer view of the loop.
+    fn update(&mut self, s: Snapshot) {
+        if s.revision > self.view.revision {
+            self.view = s;
+        }
+    }
+
+    /// Takes in what the loop said by itself, and publishes the info if it
+    /// changed.
+    pub fn sync(&mut self) {
+        while let Ok(s) = self.events.try_recv() {
+            self.update(s);
+        }
+        if self
+            .shown
+            .is_none_or(|shown| info_differs(&shown, &self.view))
+        {
+            self.publish(&[]);
+        }
+    }
+
+    /// Asks the loop and waits for its answer. A command the loop has not
+    /// taken within `loop_timeout` is abandoned: refused, and never
+    /// applied; one it took is waited for, since it is being applied.
+    fn ask(&mut self, request: Request) -> Result<Snapshot, String> {
+        let (control, ticket, answer) = Control::new(request);
+        self.loop_tx.try_send(control).map_err(|e| match e {
+            TrySendError::Full(_) => {
+                "the twin's loop is behind: too many commands wait for it; this one was not \
+                 applied"
+                    .to_owned()
+            }
+            TrySendError::Disconnected(_) => "the twin is shutting down".to_owned(),
+        })?;
+        let shutting_down = || "the twin is shutting down".to_owned();
+        let outcome = match answer.recv_timeout(self.loop_timeout) {
+            Ok(outcome) => outcome,
+            Err(RecvTimeoutError::Timeout) if ticket.abandon() => {
+                return Err(format!(
+                    "the twin's loop did not take the command within {} s: it was not applied",
+                    self.loop_timeout.as_secs_f64()
+                ));
+            }
+            Err(RecvTimeoutError::Timeout) => answer.recv().map_err(|_| shutting_down())?,
+            Err(RecvTimeoutError::Disconnected) => return Err(shutting_down()),
+        };
+        let s = outcome?;
+        self.update(s);
         Ok(s)
     }
 
@@ -137,6 +231,7 @@ impl Server {
             Command::Run => self.run(payload),
             Command::Params => self.params(payload),
         };
+        self.sync();
         reply.unwrap_or_else(|e| to_json(&ErrorReply::new(e)))
     }
 
@@ -146,18 +241,17 @@ impl Server {
             r#"{"axis": "yaw", "kp": 0.0375, "ki": 0.139, "kd": 0.0016, "n": 343.64}"#,
         )
         .map_err(|e| e.to_string())?;
-        let gains = r.apply(self.config.axis(r.axis).gains);
+        let gains = r.apply(self.view.config.axis(r.axis).gains);
         gains.validate().map_err(|e| e.to_string())?;
-        let mut next = self.config;
+        let mut next = self.view.config;
         next.axis_mut(r.axis).gains = gains;
-        let analysis = Self::analyse(r.axis, &next, &self.timing)?;
-        self.ask(|tx| Control::Gains(r.axis, gains, tx))?;
-        self.config = next;
+        let analysis = Self::analyse(r.axis, &next, &self.view.timing)?;
+        let s = self.ask(Request::Gains(r.axis, gains))?;
         self.publish(&[(r.axis, &analysis)]);
         Ok(to_json(&GainsReply {
             ok: true,
             axis: r.axis,
-            gains,
+            gains: s.config.axis(r.axis).gains,
             analysis,
         }))
     }
@@ -168,7 +262,7 @@ impl Server {
         if r.x_cm.is_none() && r.y_cm.is_none() {
             return Err("give x_cm, y_cm or both".into());
         }
-        let s = self.ask(|tx| Control::Aim(r.x_cm, r.y_cm, tx))?;
+        let s = self.ask(Request::Aim(r.x_cm, r.y_cm))?;
         Ok(to_json(&AimReply {
             ok: true,
             aim: s.aim,
@@ -179,7 +273,7 @@ impl Server {
     fn step(&mut self, payload: Option<&[u8]>) -> Result<String, String> {
         let r: StepRequest = parse_request(payload, r#"{"axis": "yaw", "step_cm": 1.0}"#)
             .map_err(|e| e.to_string())?;
-        let s = self.ask(|tx| Control::Step(r.axis, r.step_cm, tx))?;
+        let s = self.ask(Request::Step(r.axis, r.step_cm))?;
         Ok(to_json(&AimReply {
             ok: true,
             aim: s.aim,
@@ -190,11 +284,7 @@ impl Server {
     fn run(&mut self, payload: Option<&[u8]>) -> Result<String, String> {
         let r: RunRequest =
             parse_request(payload, r#"{"action": "pause"}"#).map_err(|e| e.to_string())?;
-        let s = self.ask(|tx| Control::Run(r.action, r.steps, tx))?;
-        if s.mode != self.mode {
-            self.mode = s.mode;
-            self.publish(&[]);
-        }
+        let s = self.ask(Request::Run(r.action, r.steps))?;
         Ok(to_json(&RunReply {
             ok: true,
             mode: s.mode,
@@ -208,7 +298,7 @@ impl Server {
         if empty {
             return Ok(to_json(&ParamsReply {
                 ok: true,
-                config: self.config,
+                config: self.view.config,
             }));
         }
         let r: ParamsRequest =
@@ -224,17 +314,19 @@ impl Server {
         let timing = *Sim::new(&config).map_err(|e| e.to_string())?.timing();
         let yaw = Self::analyse(Axis::Yaw, &config, &timing)?;
         let pitch = Self::analyse(Axis::Pitch, &config, &timing)?;
-        self.ask(|tx| Control::Restart(Box::new(config), tx))?;
-        self.config = config;
-        self.timing = timing;
+        let s = self.ask(Request::Restart(Box::new(config)))?;
         self.publish(&[(Axis::Yaw, &yaw), (Axis::Pitch, &pitch)]);
-        Ok(to_json(&ParamsReply { ok: true, config }))
+        Ok(to_json(&ParamsReply {
+            ok: true,
+            config: s.config,
+        }))
     }
 
     /// Serves requests until `stop` is set or every queryable is gone.
     pub fn serve(mut self, requests: &Receiver<(Command, Query)>, stop: &AtomicBool) {
         while !stop.load(Ordering::Relaxed) {
-            match requests.recv_timeout(Duration::from_millis(100)) {
+            self.sync();
+            match requests.recv_timeout(Duration::from_millis(20)) {
                 Ok((command, query)) => {
                     let payload = query.payload().map(|p| p.to_bytes().into_owned());
                     let reply = self.handle(command, payload.as_deref());
@@ -257,3 +349,6 @@ pub fn send_reply(query: &Query, json: String) {
         eprintln!("laser twin: cannot reply on {}: {e}", query.key_expr());
     }
 }
+
+#[cfg(test)]
+mod tests;

@@ -1,13 +1,19 @@
 //! The real-time loop: owns the simulation, paces it against the clock,
 //! applies commands between steps and hands states to the publisher. It
 //! never waits on the network.
+//!
+//! A command is applied only when the loop takes it before its asker gives
+//! up on it (see [`Ticket`]), and every answer carries the loop's whole
+//! view ([`Snapshot`]), so that the command server shows what the loop
+//! runs. A state that is not finite pauses the twin at its last finite one.
 
-use std::sync::atomic::{AtomicBool, Ordering};
-use std::sync::mpsc::{Receiver, RecvTimeoutError, Sender, SyncSender, TrySendError};
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, AtomicU8, Ordering};
+use std::sync::mpsc::{Receiver, RecvTimeoutError, Sender, SyncSender, TrySendError, channel};
 use std::time::{Duration, Instant};
 
 use crate::bus::{AimPoint, MAX_STEP_ONCE, Mode, RunAction, StateMsg};
-use crate::sim::{Pacer, Sim};
+use crate::sim::{Pacer, Sim, SimState, Timing};
 use crate::{Axis, Config, Gains};
 
 /// A clock the loop reads; tests drive their own.
@@ -35,25 +41,88 @@ impl Clock for SystemClock {
 /// up (after the process was stopped or starved) and restarts from now.
 const MAX_LAG: Duration = Duration::from_millis(500);
 
-/// What the twin looks like after a command.
+/// What the twin looks like, as the loop sees it: sent with every answer,
+/// and whenever it changes by itself (a divergence), so that the command
+/// server's view is the loop's.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Snapshot {
+    /// One more for each snapshot the loop makes: the newest one wins.
+    pub revision: u64,
     pub mode: Mode,
+    /// The simulation diverged; the twin shows its last finite state.
+    pub diverged: bool,
+    /// Simulated time, s.
     pub t_s: f64,
     pub step: u64,
     pub aim: AimPoint,
+    /// The parameters in force, with the gains in use.
+    pub config: Config,
+    pub timing: Timing,
+    /// The real rate of state messages, Hz.
+    pub state_rate_hz: f64,
 }
 
 pub type Outcome = Result<Snapshot, String>;
 
-/// A command for the loop, with where to send its outcome.
+/// A command for the loop.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Request {
+    Gains(Axis, Gains),
+    Aim(Option<f64>, Option<f64>),
+    Step(Axis, f64),
+    Run(RunAction, Option<u64>),
+    Restart(Box<Config>),
+}
+
+const PENDING: u8 = 0;
+const TAKEN: u8 = 1;
+const ABANDONED: u8 = 2;
+
+/// Who decides a command's fate: the loop takes it (and then applies it
+/// and answers) or its asker abandons it first (and then the loop drops
+/// it unapplied); never both.
+#[derive(Debug, Clone, Default)]
+pub struct Ticket(Arc<AtomicU8>);
+
+impl Ticket {
+    /// The loop's side: true when the asker still waits, and the command
+    /// is to be applied.
+    pub fn take(&self) -> bool {
+        self.0
+            .compare_exchange(PENDING, TAKEN, Ordering::AcqRel, Ordering::Acquire)
+            .is_ok()
+    }
+
+    /// The asker's side: true when the loop had not taken the command (it
+    /// never will); false when the loop is applying it.
+    pub fn abandon(&self) -> bool {
+        self.0
+            .compare_exchange(PENDING, ABANDONED, Ordering::AcqRel, Ordering::Acquire)
+            .is_ok()
+    }
+}
+
+/// A command with its ticket and where to send its outcome.
 #[derive(Debug)]
-pub enum Control {
-    Gains(Axis, Gains, Sender<Outcome>),
-    Aim(Option<f64>, Option<f64>, Sender<Outcome>),
-    Step(Axis, f64, Sender<Outcome>),
-    Run(RunAction, Option<u64>, Sender<Outcome>),
-    Restart(Box<Config>, Sender<Outcome>),
+pub struct Control {
+    pub request: Request,
+    pub ticket: Ticket,
+    pub reply: Sender<Outcome>,
+}
+
+impl Control {
+    /// A control for `request`, with the asker's copy of its ticket and the
+    /// receiver of its outcome.
+    pub fn new(request: Request) -> (Self, Ticket, Receiver<Outcome>) {
+        let (reply, answer) = channel();
+        let ticket = Ticket::default();
+        let control = Self {
+            request,
+            ticket: ticket.clone(),
+            reply,
+        };
+        (control, ticket, answer)
+    }
 }
 
 /// Counters the loop keeps about itself.
@@ -114,14 +183,32 @@ impl Lateness {
     }
 }
 
+/// Plant steps between two state messages: the fewest that keep the rate
+/// at most `state_rate_hz`.
+fn publish_every(state_rate_hz: f64, plant_dt_s: f64) -> u64 {
+    let ratio = 1.0 / (state_rate_hz * plant_dt_s);
+    // The allowance keeps a whole ratio (10 kHz / 500 Hz) from needing one
+    // more step.
+    ((ratio * (1.0 - 1e-9)).ceil() as u64).max(1)
+}
+
 pub struct Engine {
     sim: Sim,
     pacer: Pacer,
     mode: Mode,
+    /// The state rate asked for, Hz.
+    state_rate_hz: f64,
     /// Plant steps between state messages.
     publish_every: u64,
     seq: u64,
     out: SyncSender<StateMsg>,
+    /// Where the loop says that it changed by itself.
+    events: Option<Sender<Snapshot>>,
+    revision: u64,
+    /// The newest state with every number finite: what a diverged twin
+    /// shows.
+    last_finite: SimState,
+    diverged: bool,
     pub counters: Counters,
 }
 
@@ -134,31 +221,68 @@ impl Engine {
         out: SyncSender<StateMsg>,
     ) -> Self {
         let dt = sim.timing().plant_dt_s;
-        let publish_every = ((1.0 / (state_rate_hz * dt)).round() as u64).max(1);
         let pacer = Pacer::new(dt, now, sim.state().step);
         Self {
+            publish_every: publish_every(state_rate_hz, dt),
+            last_finite: sim.state(),
             sim,
             pacer,
             mode,
-            publish_every,
+            state_rate_hz,
             seq: 0,
             out,
+            events: None,
+            revision: 0,
+            diverged: false,
             counters: Counters::default(),
         }
+    }
+
+    /// Says on `events` when the twin changes by itself.
+    #[must_use]
+    pub fn with_events(mut self, events: Sender<Snapshot>) -> Self {
+        self.events = Some(events);
+        self
     }
 
     fn step(&self) -> u64 {
         self.sim.state().step
     }
 
+    /// The real state rate, Hz.
+    fn real_state_rate_hz(&self) -> f64 {
+        1.0 / (self.publish_every as f64 * self.sim.timing().plant_dt_s)
+    }
+
     fn publish(&mut self) {
-        let msg = StateMsg::new(self.seq, self.mode, &self.sim.state());
+        if !self.diverged {
+            let state = self.sim.state();
+            if StateMsg::new(0, self.mode, &state).is_finite() {
+                self.last_finite = state;
+            } else {
+                self.diverge();
+            }
+        }
+        let mut msg = StateMsg::new(self.seq, self.mode, &self.last_finite);
+        msg.diverged = self.diverged;
         self.seq += 1;
         match self.out.try_send(msg) {
             Ok(()) => {}
             Err(TrySendError::Full(_)) => self.counters.dropped += 1,
             // The publisher has stopped: so are we, shortly.
             Err(TrySendError::Disconnected(_)) => {}
+        }
+    }
+
+    /// The simulation gave a number that is not finite: pause at the last
+    /// finite state and say so.
+    fn diverge(&mut self) {
+        self.diverged = true;
+        self.mode = Mode::Paused;
+        let snapshot = self.snapshot();
+        if let Some(events) = &self.events {
+            // A server that has stopped has nothing to update.
+            let _ = events.send(snapshot);
         }
     }
 
@@ -183,6 +307,10 @@ impl Engine {
         }
         for _ in step..self.pacer.target_step(now) {
             self.tick();
+            // Diverged.
+            if self.mode == Mode::Paused {
+                break;
+            }
         }
     }
 
@@ -195,54 +323,114 @@ impl Engine {
         Some(self.pacer.due_at(next))
     }
 
-    /// How long until the next state message is due (while running).
+    /// How long until the next state message is due, at most 100 ms (so
+    /// that a slow plant rate still lets the loop see `stop`).
     pub fn wait(&self, now: Duration) -> Duration {
+        let most = Duration::from_millis(100);
         self.next_due()
-            .map_or(Duration::from_millis(100), |due| due.saturating_sub(now))
+            .map_or(most, |due| due.saturating_sub(now).min(most))
     }
 
-    fn snapshot(&self) -> Snapshot {
-        let s = self.sim.state();
+    /// The twin as the loop sees it now (with the last revision made).
+    pub fn view(&self) -> Snapshot {
+        let (t_s, step, aim) = if self.diverged {
+            let s = &self.last_finite;
+            (s.t_s, s.step, (s.yaw.aim_cm, s.pitch.aim_cm))
+        } else {
+            let aim = (self.sim.aim_cm(Axis::Yaw), self.sim.aim_cm(Axis::Pitch));
+            (self.sim.time_s(), self.sim.state().step, aim)
+        };
         Snapshot {
+            revision: self.revision,
             mode: self.mode,
-            t_s: s.t_s,
-            step: s.step,
+            diverged: self.diverged,
+            t_s,
+            step,
             aim: AimPoint {
-                x_cm: s.yaw.aim_cm,
-                y_cm: s.pitch.aim_cm,
+                x_cm: aim.0,
+                y_cm: aim.1,
             },
+            config: *self.sim.config(),
+            timing: *self.sim.timing(),
+            state_rate_hz: self.real_state_rate_hz(),
         }
     }
 
-    /// Applies a command at the present step and returns what it did.
+    /// A new revision of the view.
+    fn snapshot(&mut self) -> Snapshot {
+        self.revision += 1;
+        self.view()
+    }
+
+    /// Applies a command at the present step and answers what it did;
+    /// drops it unapplied when its asker has given up on it.
     pub fn apply(&mut self, control: Control, now: Duration) {
-        let (outcome, reply) = match control {
-            Control::Gains(axis, gains, reply) => (
-                self.sim.set_gains(axis, gains).map_err(|e| e.to_string()),
-                reply,
-            ),
-            Control::Aim(x, y, reply) => (self.aim(x, y), reply),
-            Control::Step(axis, step_cm, reply) => {
-                let aim = self.sim.aim_cm(axis) + step_cm;
-                let (x, y) = match axis {
-                    Axis::Yaw => (Some(aim), None),
-                    Axis::Pitch => (None, Some(aim)),
-                };
-                (self.aim(x, y), reply)
-            }
-            Control::Run(action, steps, reply) => (self.run(action, steps, now), reply),
-            Control::Restart(config, reply) => (
-                self.sim.restart_with(&config).map_err(|e| e.to_string()),
-                reply,
-            ),
-        };
+        let Control {
+            request,
+            ticket,
+            reply,
+        } = control;
+        if !ticket.take() {
+            return;
+        }
+        let outcome = self.carry_out(request, now);
         // A paused twin shows what a command did at once; a running one
         // shows it in its next message.
         if outcome.is_ok() && self.mode == Mode::Paused {
             self.publish();
         }
-        // The asker may have given up waiting; nothing to do then.
-        let _ = reply.send(outcome.map(|()| self.snapshot()));
+        let outcome = outcome.map(|()| self.snapshot());
+        // The asker waits for a command the loop took; if it is gone, so
+        // is the twin.
+        let _ = reply.send(outcome);
+    }
+
+    fn carry_out(&mut self, request: Request, now: Duration) -> Result<(), String> {
+        match request {
+            Request::Gains(axis, gains) => {
+                self.sim.set_gains(axis, gains).map_err(|e| e.to_string())
+            }
+            Request::Aim(x, y) => {
+                self.refuse_if_diverged("an aim point")?;
+                self.aim(x, y)
+            }
+            Request::Step(axis, step_cm) => {
+                self.refuse_if_diverged("a step")?;
+                let aim = self.sim.aim_cm(axis) + step_cm;
+                let (x, y) = match axis {
+                    Axis::Yaw => (Some(aim), None),
+                    Axis::Pitch => (None, Some(aim)),
+                };
+                self.aim(x, y)
+            }
+            Request::Run(action, steps) => self.run(action, steps, now),
+            Request::Restart(config) => {
+                self.sim.restart_with(&config).map_err(|e| e.to_string())?;
+                self.restarted(now);
+                Ok(())
+            }
+        }
+    }
+
+    /// After a reset or new parameters: no divergence, and the pacing and
+    /// the state messages on the (possibly new) plant step from now.
+    fn restarted(&mut self, now: Duration) {
+        self.diverged = false;
+        self.last_finite = self.sim.state();
+        let dt = self.sim.timing().plant_dt_s;
+        self.publish_every = publish_every(self.state_rate_hz, dt);
+        self.pacer = Pacer::new(dt, now, self.step());
+    }
+
+    fn refuse_if_diverged(&self, what: &str) -> Result<(), String> {
+        if self.diverged {
+            return Err(format!(
+                "the simulation diverged at t_s = {} (a state became infinite or NaN): {what} \
+                 is refused until `cmd/run` `reset` or new parameters (`cmd/params`)",
+                self.last_finite.t_s
+            ));
+        }
+        Ok(())
     }
 
     /// Moves the aim point: both coordinates are checked before either
@@ -266,6 +454,7 @@ impl Engine {
         match action {
             RunAction::Pause => self.mode = Mode::Paused,
             RunAction::Resume => {
+                self.refuse_if_diverged("resuming")?;
                 if self.mode == Mode::Paused {
                     self.mode = Mode::Running;
                     self.pacer.rebase(now, self.step());
@@ -273,29 +462,58 @@ impl Engine {
             }
             RunAction::Reset => {
                 self.sim.reset();
-                self.pacer.rebase(now, self.step());
+                self.restarted(now);
             }
             RunAction::StepOnce => {
                 let n = steps.unwrap_or(1);
-                if !(1..=MAX_STEP_ONCE).contains(&n) {
-                    return Err(format!("steps = {n}: must be 1 to {MAX_STEP_ONCE}"));
+                let most = self.most_steps_at_once();
+                if !(1..=most).contains(&n) {
+                    return Err(self.steps_refusal(n, most));
                 }
+                self.refuse_if_diverged("stepping")?;
                 self.mode = Mode::Paused;
                 for _ in 0..n {
                     self.tick();
+                    if self.diverged {
+                        break;
+                    }
                 }
             }
         }
         Ok(())
     }
 
+    /// Most plant steps one `step_once` may take with these parameters:
+    /// [`MAX_STEP_ONCE`] sub-steps.
+    fn most_steps_at_once(&self) -> u64 {
+        (MAX_STEP_ONCE / u64::from(self.sim.substeps().max(1))).max(1)
+    }
+
+    fn steps_refusal(&self, n: u64, most: u64) -> String {
+        let substeps = self.sim.substeps();
+        if substeps <= 1 {
+            format!(
+                "steps = {n}: must be 1 to {most} (the plant steps the loop surely does \
+                 within 50 ms)"
+            )
+        } else {
+            format!(
+                "steps = {n}: must be 1 to {most} with these parameters (the loop surely \
+                 does {MAX_STEP_ONCE} sub-steps within 50 ms, and a limited amplifier cuts \
+                 each plant step into {substeps})"
+            )
+        }
+    }
+
     /// Runs until `stop` is set or the command channel closes.
     pub fn run_loop(
-        mut self,
+        &mut self,
         clock: &impl Clock,
         commands: &Receiver<Control>,
         stop: &AtomicBool,
-    ) -> Counters {
+    ) {
+        // Simulated time starts with the loop.
+        self.pacer.rebase(clock.now(), self.step());
         while !stop.load(Ordering::Relaxed) {
             self.advance(clock.now());
             let now = clock.now();
@@ -319,101 +537,8 @@ impl Engine {
                 Err(RecvTimeoutError::Disconnected) => break,
             }
         }
-        self.counters
     }
 }
 
 #[cfg(test)]
-mod tests {
-    use std::sync::mpsc::{channel, sync_channel};
-
-    use super::*;
-
-    fn engine(rate_hz: f64, capacity: usize) -> (Engine, Receiver<StateMsg>) {
-        let config = Config::from_toml(crate::params::PAPER_TOML, "paper").expect("paper");
-        let sim = Sim::new(&config).expect("sim");
-        let (tx, rx) = sync_channel(capacity);
-        (
-            Engine::new(sim, rate_hz, Mode::Running, Duration::ZERO, tx),
-            rx,
-        )
-    }
-
-    fn ms(v: u64) -> Duration {
-        Duration::from_millis(v)
-    }
-
-    #[test]
-    fn states_are_published_on_the_sim_time_grid_without_gaps() {
-        let (mut e, rx) = engine(200.0, 1000);
-        for t in (0..1000).step_by(3).chain([1000]) {
-            e.advance(ms(t));
-        }
-        let msgs: Vec<StateMsg> = rx.try_iter().collect();
-        assert_eq!(msgs.len(), 200, "one second at 200 Hz");
-        for (i, m) in msgs.iter().enumerate() {
-            assert_eq!(m.seq, i as u64);
-            assert!((m.t_s - 0.005 * (i + 1) as f64).abs() < 1e-9, "{}", m.t_s);
-        }
-    }
-
-    #[test]
-    fn pause_stops_the_clock_and_step_once_advances_by_hand() {
-        let (mut e, rx) = engine(1000.0, 1000);
-        e.advance(ms(10));
-        let (tx, answers) = channel();
-        e.apply(Control::Run(RunAction::Pause, None, tx.clone()), ms(10));
-        e.advance(ms(500));
-        let paused = answers.recv().expect("reply").expect("ok");
-        assert_eq!((paused.mode, paused.step), (Mode::Paused, 100));
-        assert_eq!(e.step(), 100, "no steps while paused");
-        e.apply(
-            Control::Run(RunAction::StepOnce, Some(25), tx.clone()),
-            ms(600),
-        );
-        assert_eq!(answers.recv().expect("reply").expect("ok").step, 125);
-        e.apply(Control::Run(RunAction::Resume, None, tx.clone()), ms(700));
-        assert_eq!(
-            answers.recv().expect("reply").expect("ok").mode,
-            Mode::Running
-        );
-        e.advance(ms(701));
-        assert_eq!(e.step(), 135, "resumes from where it was, in real time");
-        e.apply(Control::Run(RunAction::StepOnce, Some(0), tx), ms(702));
-        assert!(answers.recv().expect("reply").is_err());
-        let seqs: Vec<u64> = rx.try_iter().map(|m| m.seq).collect();
-        assert_eq!(seqs, (0..seqs.len() as u64).collect::<Vec<_>>());
-    }
-
-    #[test]
-    fn an_aim_point_off_the_screen_changes_nothing() {
-        let (mut e, _rx) = engine(200.0, 1000);
-        let (tx, answers) = channel();
-        e.apply(Control::Aim(Some(20.0), Some(-1.0), tx.clone()), ms(0));
-        let err = answers.recv().expect("reply").expect_err("off screen");
-        assert!(err.contains("pitch.aim_cm"), "{err}");
-        assert_eq!(e.sim.aim_cm(Axis::Yaw), e.sim.config().screen.centre_cm());
-        e.apply(Control::Step(Axis::Yaw, 1.0, tx), ms(0));
-        let s = answers.recv().expect("reply").expect("ok");
-        assert!((s.aim.x_cm - (e.sim.config().screen.centre_cm() + 1.0)).abs() < 1e-12);
-    }
-
-    #[test]
-    fn a_stalled_loop_skips_ahead_instead_of_racing() {
-        let (mut e, _rx) = engine(200.0, 1000);
-        e.advance(ms(10));
-        e.advance(ms(5000));
-        assert_eq!(e.counters.slips, 1);
-        assert_eq!(e.step(), 100, "no burst of 49 900 steps");
-        e.advance(ms(5001));
-        assert_eq!(e.step(), 110);
-    }
-
-    #[test]
-    fn a_publisher_that_falls_behind_is_counted_not_waited_for() {
-        let (mut e, rx) = engine(1000.0, 10);
-        e.advance(ms(50));
-        assert_eq!(rx.try_iter().count(), 10);
-        assert_eq!(e.counters.dropped, 40);
-    }
-}
+mod tests;

@@ -11,7 +11,7 @@ mod engine;
 pub use bench::figures;
 
 use std::sync::atomic::{AtomicBool, Ordering};
-use std::sync::mpsc::{Receiver, SyncSender, TrySendError, sync_channel};
+use std::sync::mpsc::{Receiver, SyncSender, TrySendError, channel, sync_channel};
 use std::sync::{Arc, Mutex, PoisonError};
 use std::thread;
 
@@ -61,6 +61,8 @@ pub struct Args {
 
 /// The twin, running: drop or call [`Twin::stop`] to stop it.
 pub struct Twin {
+    /// The real rate of state messages, Hz.
+    pub state_rate_hz: f64,
     session: zenoh::Session,
     threads: Vec<thread::JoinHandle<()>>,
     engine: Option<thread::JoinHandle<Counters>>,
@@ -90,7 +92,6 @@ pub fn start(
 ) -> Result<Twin> {
     check_rate(state_rate_hz)?;
     let sim = Sim::new(&config).context("invalid parameters")?;
-    let timing = *sim.timing();
     let clock = SystemClock::new();
 
     // Loop -> publisher: about 4 s of states at the highest rate.
@@ -99,27 +100,29 @@ pub fn start(
     let (request_tx, request_rx) = sync_channel(256);
     let stop = Arc::new(AtomicBool::new(false));
 
-    let published = Arc::new(Mutex::new(Published::default()));
-    let server = Server {
-        session: session.clone(),
-        keys: keys.clone(),
-        loop_tx: loop_tx.clone(),
-        published: published.clone(),
-        config,
-        timing,
-        mode,
-        t_s: sim.time_s(),
-        state_rate_hz,
-    };
+    let (event_tx, event_rx) = channel();
+    let mut engine =
+        Engine::new(sim, state_rate_hz, mode, clock.now(), state_tx).with_events(event_tx);
+    let mut server = Server::new(
+        session.clone(),
+        keys.clone(),
+        loop_tx.clone(),
+        event_rx,
+        engine.view(),
+    );
+    let published = server.published.clone();
     server.publish_all()?;
+    let real_rate_hz = server.view.state_rate_hz;
 
     let mut threads = vec![spawn_publisher(&session, keys, state_rx)?];
     let stop_loop = stop.clone();
     let stop_server = stop.clone();
-    let engine = Engine::new(sim, state_rate_hz, mode, clock.now(), state_tx);
     let engine = thread::Builder::new()
         .name("twin-loop".into())
-        .spawn(move || engine.run_loop(&clock, &loop_rx, &stop_loop))?;
+        .spawn(move || {
+            engine.run_loop(&clock, &loop_rx, &stop_loop);
+            engine.counters
+        })?;
     threads.push(
         thread::Builder::new()
             .name("twin-commands".into())
@@ -137,6 +140,7 @@ pub fn start(
         .map_err(zerr)?;
     drop(loop_tx);
     Ok(Twin {
+        state_rate_hz: real_rate_hz,
         session,
         threads,
         engine: Some(engine),
@@ -315,7 +319,7 @@ pub fn run(args: &Args) -> Result<()> {
             "laser twin: unit {} on {}/** (zenoh id {zid}), state at {} Hz{}",
             keys.unit(),
             keys.prefix(),
-            args.rate_hz,
+            (twin.state_rate_hz * 10.0).round() / 10.0,
             if args.paused { ", paused" } else { "" }
         );
         let reason = wait_for_stop(duration).await;

@@ -48,7 +48,7 @@ fn substeps(p: &PlantParams, dt_s: f64) -> u32 {
 
 /// The plant of one axis, `dx/dt = A x + B v_c` with `x = [v_pwm, i,
 /// omega, shaft angle]`, the amplifier unlimited.
-fn plant_model(p: &PlantParams) -> ([[f64; 4]; 4], [[f64; 1]; 4]) {
+pub(crate) fn plant_model(p: &PlantParams) -> ([[f64; 4]; 4], [[f64; 1]; 4]) {
     let (a_amp, b_amp) = ServoAmplifier::new(p.amp_gain, p.amp_tau_s, None).state_space();
     // The armature sees the amplifier's output; the shaft angle integrates
     // the speed.
@@ -234,6 +234,11 @@ impl AxisSim {
         self.aim_rad = self.sensor.angle_of(aim_cm);
     }
 
+    /// Sub-steps per plant step.
+    pub(super) fn substeps(&self) -> u32 {
+        self.substeps
+    }
+
     /// Laser angle, rad.
     pub(super) fn theta_rad(&self) -> f64 {
         self.params.gear_ratio * self.x[SHAFT]
@@ -303,8 +308,20 @@ impl AxisSim {
                 self.v_c = self.controller.update(controller_dt_s, e, integrating);
                 self.plant_step();
             }
-            // Between samples, or no measurement: the output is held.
-            _ => self.plant_step(),
+            // Between samples: the output is held.
+            Some(_) => self.plant_step(),
+            // The dot is lost: at its next sample the controller zeroes its
+            // command and its integrator holds. Holding a non-zero command
+            // would drive the integrating plant (the gear) further away for
+            // ever; with none the amplifier's lag brings the gimbal to rest
+            // where it is, and the controller resumes from its held state
+            // when the camera sees the dot again.
+            None => {
+                if controller_due || self.closed.is_some() {
+                    self.v_c = 0.0;
+                }
+                self.plant_step();
+            }
         }
     }
 

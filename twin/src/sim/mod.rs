@@ -4,7 +4,10 @@
 //! The plant (amplifier, armature, gimbal, gear) is linear and advanced by
 //! its exact discretisation at the plant rate; the controller is sampled at
 //! its own rate and holds its output in between; the camera takes frames at
-//! its own rate and hands each to the controller after its latency. The
+//! its own rate and hands each to the controller after its latency. When
+//! the camera loses the dot, the controller zeroes its command at its next
+//! sample and holds its integrator, so that the gimbal comes to rest (a
+//! held non-zero command would drive the integrating plant away for ever). The
 //! controller acts on the angular pointing error reconstructed from pixel
 //! positions, `atan((P_aim - c)/d) - atan((P_dot - c)/d)`, so that the
 //! linearised loop is the paper's unity-feedback loop and its gains keep
@@ -22,11 +25,12 @@ use serde::{Deserialize, Serialize};
 
 pub use noise::Noise;
 pub use pacer::Pacer;
-pub use timing::{PLANT_RATE_HZ, Profile, SimParams, Timing};
+pub use timing::{MAX_PLANT_RATE_HZ, MIN_PLANT_RATE_HZ, PLANT_RATE_HZ, Profile, SimParams, Timing};
 
 use crate::blocks::Sensor;
 use crate::params::{Axis, Config, Gains, InvalidValue};
 use axis::AxisSim;
+pub(crate) use axis::plant_model;
 
 /// What one axis looks like at an instant (published on the bus).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
@@ -82,6 +86,10 @@ pub struct Sim {
     axes: [AxisSim; 2],
     noise: Noise,
     step: u64,
+    /// Simulated time at `origin_step`, s: a new plant step starts from
+    /// the time reached, so that time goes on.
+    origin_s: f64,
+    origin_step: u64,
 }
 
 impl Sim {
@@ -109,6 +117,8 @@ impl Sim {
             axes,
             noise: Noise::new(timing.seed),
             step: 0,
+            origin_s: 0.0,
+            origin_step: 0,
         })
     }
 
@@ -127,7 +137,14 @@ impl Sim {
     /// Simulated time, s.
     #[must_use]
     pub fn time_s(&self) -> f64 {
-        self.step as f64 * self.timing.plant_dt_s
+        self.origin_s + (self.step - self.origin_step) as f64 * self.timing.plant_dt_s
+    }
+
+    /// Sub-steps per plant step of the busier axis: 1 unless a limited
+    /// amplifier cuts plant steps finer (the work of one plant step).
+    #[must_use]
+    pub fn substeps(&self) -> u32 {
+        self.axes.iter().map(AxisSim::substeps).max().unwrap_or(1)
     }
 
     fn axis(&self, a: Axis) -> &AxisSim {
@@ -176,22 +193,26 @@ impl Sim {
         self.axes[axis as usize].command_override = v_c.filter(|v| v.is_finite());
     }
 
-    /// Back to rest at the centre, with the present gains; time goes on.
+    /// Back to rest at the centre, with the present gains; time goes on,
+    /// and so does the noise (a reset does not replay the same noise).
     pub fn reset(&mut self) {
         let config = self.config;
         if let Ok(fresh) = Self::new(&config) {
-            let step = self.step;
+            let (step, origin_s, origin_step) = (self.step, self.origin_s, self.origin_step);
+            let noise = std::mem::replace(&mut self.noise, Noise::new(0));
             *self = fresh;
-            self.step = step;
+            (self.step, self.origin_s, self.origin_step, self.noise) =
+                (step, origin_s, origin_step, noise);
         }
     }
 
-    /// Replaces the parameters: rest at the centre with the new ones; time
-    /// goes on.
+    /// Replaces the parameters: rest at the centre with the new ones (the
+    /// noise from their seed); time goes on from where it was, at the new
+    /// plant step.
     pub fn restart_with(&mut self, config: &Config) -> Result<(), InvalidValue> {
-        let step = self.step;
+        let (step, t_s) = (self.step, self.time_s());
         *self = Self::new(config)?;
-        self.step = step;
+        (self.step, self.origin_s, self.origin_step) = (step, t_s, step);
         Ok(())
     }
 
@@ -278,6 +299,17 @@ impl Sim {
 #[cfg(test)]
 mod tests;
 
+/// Most samples a [`StepRun`] keeps: longer runs keep every `stride`-th
+/// plant step (and the last), so that a run's memory stays bounded.
+pub const MAX_KEPT_SAMPLES: usize = 100_001;
+
+/// Most plant steps of one headless run (about a minute and a half of
+/// work at the default plant rate in a release build).
+pub const MAX_RUN_STEPS: f64 = 2e8;
+
+/// Longest headless run, s.
+pub const MAX_RUN_S: f64 = 3600.0;
+
 /// A headless run of a step of the aim point on one axis.
 #[derive(Debug, Clone)]
 pub struct StepRun {
@@ -285,24 +317,47 @@ pub struct StepRun {
     pub axis: Axis,
     /// Size of the aim step, cm.
     pub step_cm: f64,
-    /// Every plant step: simulated time (s) and the stepped axis's state.
+    /// Simulated time (s) and the stepped axis's state: every plant step
+    /// for runs of up to [`MAX_KEPT_SAMPLES`] steps, else every
+    /// `stride`-th one and the last (use [`run_step_streaming`] to see
+    /// every step).
     pub samples: Vec<(f64, AxisState)>,
-    /// Step metrics of the dot's displacement, cm (final value: the step);
-    /// `None` if the dot left the screen.
+    /// Plant steps between kept samples (1: every step kept).
+    pub stride: u64,
+    /// Step metrics of the dot's displacement, cm (final value: the step),
+    /// computed on every plant step while the run streams; `None` if the
+    /// dot left the screen.
+    pub metrics: Option<crate::analysis::StepInfo>,
+    /// When the dot first left the screen, s (`None`: it never did).
+    pub left_screen_s: Option<f64>,
+}
+
+/// What a streamed run reports at its end (the samples went to the
+/// caller).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct StepSummary {
+    /// Plant steps simulated.
+    pub steps: u64,
+    /// Step metrics of the dot's displacement, cm; `None` if the dot left
+    /// the screen.
     pub metrics: Option<crate::analysis::StepInfo>,
     /// When the dot first left the screen, s (`None`: it never did).
     pub left_screen_s: Option<f64>,
 }
 
 /// Steps the aim point of `axis` by `step_cm` from the centre at t = 0 and
-/// runs for `duration_s`, as fast as possible.
-pub fn run_step(
+/// runs for `duration_s` (at most [`MAX_RUN_S`] and [`MAX_RUN_STEPS`] plant
+/// steps, at least one), as fast as possible, handing every plant step's
+/// time and state of that axis to `each` as it goes: nothing is kept, and
+/// the metrics are computed while streaming ([`crate::analysis::StepTracker`]).
+pub fn run_step_streaming(
     config: &Config,
     axis: Axis,
     step_cm: f64,
     duration_s: f64,
-) -> Result<StepRun, InvalidValue> {
-    if !(duration_s.is_finite() && duration_s > 0.0 && duration_s <= 3600.0) {
+    mut each: impl FnMut(f64, &AxisState),
+) -> Result<StepSummary, InvalidValue> {
+    if !(duration_s.is_finite() && duration_s > 0.0 && duration_s <= MAX_RUN_S) {
         return Err(InvalidValue {
             key: "duration_s".into(),
             value: duration_s,
@@ -319,42 +374,90 @@ pub fn run_step(
     let mut sim = Sim::new(config)?;
     let start = sim.aim_cm(axis);
     sim.set_aim(axis, start + step_cm)?;
-    let n = (duration_s / sim.timing().plant_dt_s).round() as u64;
+    let steps = (duration_s / sim.timing().plant_dt_s).round();
+    if steps < 1.0 {
+        return Err(InvalidValue {
+            key: "duration_s".into(),
+            value: duration_s,
+            reason: "is shorter than one plant step (1/sim.plant_rate_hz)",
+        });
+    }
+    if steps > MAX_RUN_STEPS {
+        return Err(InvalidValue {
+            key: "duration_s".into(),
+            value: duration_s,
+            reason: "needs more than 2e8 plant steps: shorten it or lower sim.plant_rate_hz",
+        });
+    }
+    let n = steps as u64;
     let d_cm = 100.0 * config.screen.distance_m;
-    let mut samples = Vec::with_capacity(n as usize + 1);
-    let mut t = Vec::with_capacity(n as usize + 1);
-    let mut y = Vec::with_capacity(n as usize + 1);
+    // The loop has an integrator (the gear), so the dot ends where it is
+    // aimed: the final value is the commanded displacement.
+    let y_final = d_cm * sim.sensor_angle(axis, start + step_cm).tan();
+    let mut tracker = crate::analysis::StepTracker::new(y_final);
+    let mut left_screen_s = None;
     for k in 0..=n {
         let state = sim.state();
         let ax = match axis {
             Axis::Yaw => state.yaw,
             Axis::Pitch => state.pitch,
         };
-        t.push(state.t_s);
         // The dot's displacement, on or off the screen.
-        y.push(d_cm * ax.theta_rad.tan());
-        samples.push((state.t_s, ax));
+        tracker.push(state.t_s, d_cm * ax.theta_rad.tan());
+        if left_screen_s.is_none() && ax.dot_cm.is_none() {
+            left_screen_s = Some(state.t_s);
+        }
+        each(state.t_s, &ax);
         if k < n {
             sim.step();
         }
     }
-    // The loop has an integrator (the gear), so the dot ends where it is
-    // aimed: the final value is the commanded displacement.
-    let y_final = d_cm * sim.sensor_angle(axis, start + step_cm).tan();
-    let left_screen_s = samples
-        .iter()
-        .find(|(_, s)| s.dot_cm.is_none())
-        .map(|(t, _)| *t);
-    let metrics = if left_screen_s.is_some() {
-        None
+    Ok(StepSummary {
+        steps: n,
+        metrics: if left_screen_s.is_some() {
+            None
+        } else {
+            tracker.finish()
+        },
+        left_screen_s,
+    })
+}
+
+/// [`run_step_streaming`], keeping a bounded record of the samples (see
+/// [`StepRun::samples`]).
+pub fn run_step(
+    config: &Config,
+    axis: Axis,
+    step_cm: f64,
+    duration_s: f64,
+) -> Result<StepRun, InvalidValue> {
+    // The number of steps, to choose the stride; checked again below.
+    let dt = config.sim.resolve()?.plant_dt_s;
+    let n = (duration_s / dt).round();
+    let stride = if n.is_finite() && n >= 1.0 {
+        ((n + 1.0) / MAX_KEPT_SAMPLES as f64).ceil().max(1.0) as u64
     } else {
-        crate::analysis::step_info_interpolated(&t, &y, y_final)
+        1
     };
+    let mut samples = Vec::new();
+    let mut k = 0u64;
+    let mut last = None;
+    let summary = run_step_streaming(config, axis, step_cm, duration_s, |t, s| {
+        if k.is_multiple_of(stride) {
+            samples.push((t, *s));
+            last = None;
+        } else {
+            last = Some((t, *s));
+        }
+        k += 1;
+    })?;
+    samples.extend(last);
     Ok(StepRun {
         axis,
         step_cm,
         samples,
-        metrics,
-        left_screen_s,
+        stride,
+        metrics: summary.metrics,
+        left_screen_s: summary.left_screen_s,
     })
 }

@@ -1,4 +1,9 @@
 //! Reproducible Gaussian noise from a seed.
+//!
+//! The twin draws one stream from its seed: a reset of the twin continues
+//! that stream (so it does not replay the noise it already drew), and only
+//! new parameters start it again from their seed. The same seed and the
+//! same commands give the same run.
 
 /// A seeded source of standard normal samples (splitmix64 and Box-Muller):
 /// the same seed gives the same run.

@@ -43,7 +43,9 @@ impl Pacer {
     #[must_use]
     pub fn due_at(&self, step: u64) -> Duration {
         let ahead = step.saturating_sub(self.origin_step) as f64 * self.plant_dt_s;
-        self.origin + Duration::from_secs_f64(ahead)
+        // Saturates rather than panics for a step beyond what a Duration
+        // holds.
+        Duration::try_from_secs_f64(ahead).map_or(Duration::MAX, |d| self.origin.saturating_add(d))
     }
 
     /// How far simulated time at `step` is behind the clock at `now`, s
@@ -57,6 +59,15 @@ impl Pacer {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_step_beyond_what_a_duration_holds_is_due_at_the_end_of_time() {
+        // A one-second plant step a hundred billion billion steps ahead
+        // (1e20 s) does not fit a Duration: due never, not a panic.
+        let p = Pacer::new(1.0, Duration::ZERO, 0);
+        assert_eq!(p.due_at(u64::MAX), Duration::MAX);
+        assert_eq!(p.due_at(3), Duration::from_secs(3));
+    }
 
     const DT: f64 = 1e-4;
 

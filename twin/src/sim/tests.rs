@@ -488,3 +488,217 @@ fn limited_amplifier_saturates_alike_at_any_plant_rate() {
     let aim = (9.85f64 / 360.0).atan();
     assert_relative_eq!(fine[99], aim, max_relative = 0.01);
 }
+
+/// Whether a 3 cm step on yaw settles on the aim (true) or loses the dot
+/// (false) within `duration_s`; `None` if neither.
+fn settles(c: &Config, duration_s: f64) -> Option<bool> {
+    let run = run_step(c, Axis::Yaw, 3.0, duration_s).expect("run");
+    if run.left_screen_s.is_some() {
+        return Some(false);
+    }
+    let last = run.samples.last().expect("samples").1;
+    let aim = (3.0 / (100.0 * c.screen.distance_m)).atan();
+    let error = (last.theta_rad - aim).abs() / aim;
+    // Whole pixels (webcam) leave up to a pixel or two: 2 % of the step.
+    (error < 0.05).then_some(true)
+}
+
+#[test]
+fn sampled_simulation_and_analysis_agree_on_stability_for_random_loops() {
+    // For each profile, random plants and gains the checks accept (every
+    // value scaled by 0.32 to 3.2, seeded): the simulation of a 3 cm step
+    // settles exactly when the analysis says stable: the exact sampled
+    // analysis for dspace and webcam, the continuous one for paper. Loops
+    // whose slowest mode grows or decays slower than e-fold in 0.4 s are
+    // too close to the boundary to tell in seconds and are skipped; each
+    // profile must show both verdicts.
+    let mut rng = Noise::new(0x5A3D_2026);
+    let mut scale = |v: f64, decades: f64| v * 10f64.powf(decades * (rng.uniform() - 0.5));
+    for profile in Profile::ALL {
+        let (mut stable, mut unstable, mut tried) = (0, 0, 0);
+        while (stable < 4 || unstable < 4) && tried < 300 {
+            tried += 1;
+            let mut c = with_profile(profile);
+            let p = &mut c.yaw.plant;
+            for v in [
+                &mut p.amp_gain,
+                &mut p.amp_tau_s,
+                &mut p.ra_ohm,
+                &mut p.la_h,
+                &mut p.j_kg_m2,
+                &mut p.kb_v_s_per_rad,
+                &mut p.kt_nm_per_a,
+                &mut p.b_nm_s_per_rad,
+                &mut p.gear_ratio,
+            ] {
+                *v = scale(*v, 1.0);
+            }
+            // Webcam loops need much lower gains to be stable.
+            let g_decades = if profile == Profile::Webcam { 2.0 } else { 1.0 };
+            let shift = if profile == Profile::Webcam {
+                0.05
+            } else {
+                1.0
+            };
+            let g = &mut c.yaw.gains;
+            for v in [&mut g.kp, &mut g.ki, &mut g.kd] {
+                *v = shift * scale(*v, g_decades);
+            }
+            g.n = scale(g.n, 1.0);
+            // Every other loop with its own rates: a controller of 200 Hz
+            // to 2 kHz; a webcam of 15 to 120 fps, its latency up to two
+            // frames (any fraction of the controller's period).
+            if tried % 2 == 0 && profile != Profile::Paper {
+                c.sim.controller_rate_hz = Some(scale(632.0, 1.0));
+                if profile == Profile::Webcam {
+                    let fps = scale(42.4, 0.9);
+                    c.sim.camera_rate_hz = Some(fps);
+                    c.sim.camera_latency_ms = Some(2e3 / fps * scale(0.32, 1.0).min(1.0));
+                }
+            }
+            if c.validate().is_err() {
+                continue;
+            }
+            let timing = c.sim.resolve().expect("timing");
+            let (plant, gains) = (c.yaw.plant, c.yaw.gains);
+            // The analysis's verdict and its slowest mode's rate, 1/s.
+            let (verdict, rate) = if timing.continuous() {
+                let poles = LoopModel::paper(&plant, &gains)
+                    .closed_loop()
+                    .expect("closed loop")
+                    .poles()
+                    .expect("poles");
+                let sigma = poles.iter().map(|p| p.re).fold(f64::NEG_INFINITY, f64::max);
+                (sigma < 0.0, sigma)
+            } else {
+                let s = crate::analysis::sampled_stability(&plant, &gains, &timing)
+                    .expect("sampled analysis");
+                (s.stable, s.max_pole_magnitude.ln() / s.period_s)
+            };
+            if rate.abs() < 2.5 || (verdict && stable >= 4) || (!verdict && unstable >= 4) {
+                continue;
+            }
+            let settled = settles(&c, 4.0);
+            assert_eq!(
+                settled,
+                Some(verdict),
+                "{profile:?}: analysis stable {verdict} (slowest mode {rate} 1/s), simulation \
+                 settled {settled:?}: {c:?}"
+            );
+            if verdict {
+                stable += 1;
+            } else {
+                unstable += 1;
+            }
+        }
+        assert!(
+            stable >= 4 && unstable >= 4,
+            "{profile:?}: {stable} stable, {unstable} unstable in {tried} tries"
+        );
+    }
+}
+
+#[test]
+fn dspace_with_a_fast_derivative_filter_is_stable_in_the_analysis_and_the_simulation() {
+    // The issue's case, N = 1e4 on the dspace profile: the exact sampled
+    // analysis (python-control: |z| 0.99509, see analysis::sampled) says
+    // stable, and the simulated step settles.
+    let mut c = with_profile(Profile::Dspace);
+    c.yaw.gains.n = 1e4;
+    let timing = c.sim.resolve().expect("timing");
+    let s =
+        crate::analysis::sampled_stability(&c.yaw.plant, &c.yaw.gains, &timing).expect("analysis");
+    assert!(s.stable && s.max_pole_magnitude < 0.996, "{s:?}");
+    let run = run_step(&c, Axis::Yaw, 0.5, 1.5).expect("run");
+    assert_eq!(run.left_screen_s, None);
+    let m = run.metrics.expect("metrics");
+    assert!(m.settling_time_s.is_some_and(|t| t < 0.5), "{m:?}");
+    // The analysis published with the timing carries the verdict.
+    let a = crate::model::analyze_timed(Axis::Yaw, &c.yaw.plant, &c.yaw.gains, &timing)
+        .expect("analysis");
+    assert_eq!(a.closed_loop_sampled.as_ref().map(|s| s.stable), Some(true));
+}
+
+#[test]
+fn losing_the_dot_leaves_the_gimbal_at_rest() {
+    // A 15 cm step (aim 30.15 cm, 0.15 cm inside the edge): the overshoot
+    // carries the dot off the screen at about 21 ms. A held command drove
+    // theta to 0.71 rad by 3 s, growing; with the command zeroed the
+    // gimbal coasts to rest within the amplifier's lag and stays there.
+    let run = run_step(&paper(), Axis::Yaw, 15.0, 3.0).expect("run");
+    let lost = run.left_screen_s.expect("the dot leaves the screen");
+    assert!(lost < 0.1, "{lost}");
+    let theta_at = |t: f64| {
+        run.samples
+            .iter()
+            .find(|(ts, _)| *ts >= t)
+            .expect("sample")
+            .1
+            .theta_rad
+    };
+    let end = run.samples.last().expect("samples").1;
+    // Bounded: within a few degrees of the edge (0.042 rad), and still.
+    assert!(end.theta_rad.abs() < 0.1, "{}", end.theta_rad);
+    assert!((theta_at(1.5) - end.theta_rad).abs() < 1e-6);
+    assert!(end.omega_rad_s.abs() < 1e-6 && end.v_c == 0.0);
+    let peak = run
+        .samples
+        .iter()
+        .map(|(_, s)| s.theta_rad.abs())
+        .fold(0.0, f64::max);
+    assert!(peak < 0.1, "{peak}");
+    // The same on a sampled controller.
+    let run = run_step(&with_profile(Profile::Dspace), Axis::Yaw, 15.0, 3.0).expect("run");
+    assert!(run.left_screen_s.is_some());
+    let end = run.samples.last().expect("samples").1;
+    assert!(end.theta_rad.abs() < 0.1 && end.omega_rad_s.abs() < 1e-6);
+}
+
+#[test]
+fn long_runs_keep_a_bounded_record_and_stream_every_step() {
+    // 12 s at 10 kHz: 120 001 samples, kept every second one.
+    let c = paper();
+    let run = run_step(&c, Axis::Yaw, 0.5, 12.0).expect("run");
+    assert_eq!(run.stride, 2);
+    assert!(run.samples.len() <= MAX_KEPT_SAMPLES);
+    assert_relative_eq!(run.samples.last().expect("last").0, 12.0, epsilon = 1e-9);
+    let mut count = 0u64;
+    let mut t = Vec::new();
+    let mut y = Vec::new();
+    let summary = run_step_streaming(&c, Axis::Yaw, 0.5, 1.0, |ts, s| {
+        count += 1;
+        t.push(ts);
+        y.push(360.0 * s.theta_rad.tan());
+    })
+    .expect("run");
+    assert_eq!(count, 10_001);
+    assert_eq!(summary.steps, 10_000);
+    // The streamed metrics are those of the whole record.
+    let y_final = 360.0 * (0.5f64 / 360.0).atan().tan();
+    assert_eq!(
+        summary.metrics,
+        crate::analysis::step_info_interpolated(&t, &y, y_final)
+    );
+}
+
+#[test]
+fn runs_out_of_bounds_are_refused_with_a_reason() {
+    let c = paper();
+    for d in [1e30, 0.0, -1.0, f64::NAN, 3600.5] {
+        assert!(run_step(&c, Axis::Yaw, 0.5, d).is_err(), "{d}");
+    }
+    let mut slow = paper();
+    slow.sim.plant_rate_hz = Some(1.0);
+    let e = run_step(&slow, Axis::Yaw, 0.5, 0.2).expect_err("below one step");
+    assert!(e.to_string().contains("one plant step"), "{e}");
+    let mut fast = paper();
+    fast.sim.plant_rate_hz = Some(1e7);
+    let e = run_step(&fast, Axis::Yaw, 0.5, 3600.0).expect_err("too many steps");
+    assert!(e.to_string().contains("2e8 plant steps"), "{e}");
+    for rate in [1e-30, 0.5, 1e12] {
+        let mut c = paper();
+        c.sim.plant_rate_hz = Some(rate);
+        let e = c.sim.resolve().expect_err("rate");
+        assert_eq!(e.key, "sim.plant_rate_hz", "{rate}");
+    }
+}

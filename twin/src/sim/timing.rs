@@ -74,6 +74,16 @@ pub struct SimParams {
 /// Default plant integration rate, Hz.
 pub const PLANT_RATE_HZ: f64 = 10_000.0;
 
+/// Slowest plant rate accepted, Hz: a plant step of a second is already
+/// twenty amplifier time constants (the exact discretisation stays right,
+/// but the camera and the controller cannot be slower than the plant).
+pub const MIN_PLANT_RATE_HZ: f64 = 1.0;
+
+/// Fastest plant rate accepted, Hz: a 0.1 us step, a hundred times finer
+/// than the armature's fastest pole needs; beyond it a second of simulated
+/// time costs minutes of work.
+pub const MAX_PLANT_RATE_HZ: f64 = 1e7;
+
 /// Resolved sampling of a simulation, in plant steps.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 pub struct Timing {
@@ -130,7 +140,10 @@ impl Timing {
 
     /// The pure delay that stands for this sampling in the linear analysis,
     /// ms: the camera latency plus half of each zero-order hold (camera
-    /// frame and controller sample); 0 when the loop is continuous.
+    /// frame and controller sample); 0 when the loop is continuous. An
+    /// approximation that misses sampled-loop instability: the exact
+    /// verdict is [`crate::analysis::sampled_stability`] (and
+    /// [`crate::model::analyze_timed`]).
     #[must_use]
     pub fn equivalent_delay_ms(&self) -> f64 {
         if self.continuous() {
@@ -183,6 +196,13 @@ impl SimParams {
             "sim.plant_rate_hz",
             self.plant_rate_hz.unwrap_or(PLANT_RATE_HZ),
         )?;
+        if !(MIN_PLANT_RATE_HZ..=MAX_PLANT_RATE_HZ).contains(&plant) {
+            return Err(InvalidValue {
+                key: "sim.plant_rate_hz".into(),
+                value: plant,
+                reason: "must be between 1 Hz and 1e7 Hz (10 MHz)",
+            });
+        }
         let (controller, camera, latency_ms, quantise) = match self.profile {
             Profile::Paper => (plant, plant, 0.0, false),
             Profile::Dspace => (1000.0, plant, 0.0, false),

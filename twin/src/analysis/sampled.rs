@@ -1,0 +1,736 @@
+//! The sampled loop analysed exactly, as the simulation runs it: the plant
+//! discretised with a zero-order hold on the plant steps between events,
+//! the controller's own discrete recursion ([`crate::blocks::Pidf::update`]),
+//! and the camera taking a frame every `camera_every` plant steps that
+//! reaches the controller `camera_latency_steps` later and is held until
+//! the next one arrives.
+//!
+//! The loop is periodic with the common period `P = lcm(controller_every,
+//! camera_every)` plant steps. It is lifted over that period: the state at
+//! the start of one period maps linearly to the state at the start of the
+//! next, and the loop is broken at the camera's measurements used in the
+//! period (the frames some controller sample reads). The closed-loop
+//! verdict is exact for any rates: every eigenvalue of the lifted
+//! closed-loop state matrix inside the unit circle.
+//!
+//! When the period holds one measurement (the camera's period divides the
+//! controller's, as in the `dspace` profile, or the controller's divides
+//! the camera's), the lifted loop is a single-input single-output discrete
+//! loop `L(z)` at the rate `1/P`, and its margins are read on the unit
+//! circle up to the Nyquist frequency `1/(2P)` with the definitions of
+//! [`super::delayed_stability`]: phase unwrapped continuously from 0 Hz,
+//! worse is lower, every crossing listed. Otherwise (the `webcam` profile:
+//! 30 fps against a 1 kHz controller is a ten-frame period) the loop has no
+//! single frequency response; the gain margins are then the exact factors
+//! by which the measurement may be scaled before the lifted loop loses
+//! stability (found on its eigenvalues), and no phase margin is given.
+
+use std::collections::BTreeMap;
+use std::f64::consts::{FRAC_PI_2, PI, TAU};
+
+use nalgebra::{Complex, DMatrix};
+use serde::{Deserialize, Serialize};
+
+use super::delay::{AllMargins, GainMarginPoint, PhaseMarginPoint};
+use super::freq::Margins;
+use super::{AnalysisError, Result};
+use crate::blocks::Zoh;
+use crate::params::{Gains, InvalidValue, PlantParams};
+use crate::sim::Timing;
+
+/// Most states of the lifted loop (plant, controller and frames in flight)
+/// analysed; a longer camera latency against the sampling is refused.
+pub const MAX_SAMPLED_STATES: usize = 300;
+
+/// Most controller samples in one common period of camera and controller.
+pub const MAX_PERIOD_SAMPLES: u64 = 1_000_000;
+
+/// Most measurements in one common period (a periodic loop's inputs).
+const MAX_PERIOD_FRAMES: usize = 200;
+
+/// Stability and margins of the sampled loop, exactly as the simulation
+/// samples it.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
+pub struct SampledStability {
+    /// Whether every closed-loop pole of the lifted discrete loop is inside
+    /// the unit circle.
+    pub stable: bool,
+    /// Largest pole magnitude of the lifted closed loop over one period
+    /// `period_s` (for the `dspace` profile the period is one 1 kHz
+    /// controller sample).
+    pub max_pole_magnitude: f64,
+    /// The same per controller sample, `max_pole_magnitude^(1/samples)`.
+    pub max_pole_magnitude_per_sample: f64,
+    /// Closed-loop poles outside the unit circle.
+    pub unstable_poles: usize,
+    /// Headline margins (as [`super::DelayedStability::margins`] defines
+    /// them); for a periodic loop only the gain margin.
+    pub margins: Margins,
+    /// Every crossing (for a periodic loop: every gain factor, as dB, at
+    /// which the lifted loop changes stability, with `hz` 0).
+    pub all: AllMargins,
+    /// Whether the margins come from a frequency response (one measurement
+    /// per period); false for a periodic loop.
+    pub frequency_response: bool,
+    /// Plant step of the simulation, Hz.
+    pub plant_rate_hz: f64,
+    /// Controller sampling rate, Hz.
+    pub controller_rate_hz: f64,
+    /// Camera frame rate, Hz.
+    pub camera_rate_hz: f64,
+    /// Camera latency, ms.
+    pub camera_latency_ms: f64,
+    /// Common period of camera and controller, s.
+    pub period_s: f64,
+    /// Controller samples per period.
+    pub samples_per_period: u64,
+    /// Camera measurements the controller uses per period.
+    pub frames_per_period: usize,
+    /// States of the lifted loop.
+    pub states: usize,
+}
+
+/// The plant of one axis, `dx/dt = A x + B v_c`, `x = [v_pwm, i, omega,
+/// shaft angle]` (the simulation's own matrices).
+fn plant(p: &PlantParams) -> ([[f64; 4]; 4], [[f64; 1]; 4]) {
+    crate::sim::plant_model(p)
+}
+
+/// The loop lifted over one period, broken at the measurements: `z+ = A z
+/// + B u`, `y = C z + D u`, with `u` the measurements the controller reads
+/// (instead of the angles the camera saw) and `y` those angles.
+struct Lifted {
+    a: DMatrix<f64>,
+    b: DMatrix<f64>,
+    c: DMatrix<f64>,
+    d: DMatrix<f64>,
+    period_steps: u64,
+    samples: u64,
+}
+
+fn gcd(a: u64, b: u64) -> u64 {
+    if b == 0 { a } else { gcd(b, a % b) }
+}
+
+fn refuse(key: &str, value: f64, reason: &'static str) -> AnalysisError {
+    AnalysisError::Invalid(InvalidValue {
+        key: key.to_owned(),
+        value,
+        reason,
+    })
+}
+
+/// The frame schedule: which camera frames the controller reads.
+struct Schedule {
+    ek: i64,
+    ec: i64,
+    latency: i64,
+}
+
+impl Schedule {
+    /// The frame (its plant step) the controller reads at step `j`: the
+    /// newest one delivered, `latency` steps after it was taken.
+    fn read_at(&self, j: i64) -> i64 {
+        (j - self.latency).div_euclid(self.ec) * self.ec
+    }
+
+    /// Frames taken in `[lo, hi)` that some controller sample reads,
+    /// ascending.
+    fn used_frames(&self, lo: i64, hi: i64) -> Vec<i64> {
+        let mut out = Vec::new();
+        if self.ec >= self.ek {
+            let mut c = lo.div_euclid(self.ec) * self.ec;
+            if c < lo {
+                c += self.ec;
+            }
+            while c < hi {
+                // Read by a controller sample in [c + L, c + L + ec).
+                let first = (c + self.latency).div_euclid(self.ek) * self.ek;
+                let first = if first < c + self.latency {
+                    first + self.ek
+                } else {
+                    first
+                };
+                if first < c + self.latency + self.ec {
+                    out.push(c);
+                }
+                c += self.ec;
+            }
+        } else {
+            let mut j = (lo + self.latency).div_euclid(self.ek) * self.ek;
+            while j < hi + self.latency + self.ec {
+                let c = self.read_at(j);
+                if (lo..hi).contains(&c) && out.last() != Some(&c) {
+                    out.push(c);
+                }
+                j += self.ek;
+            }
+        }
+        out
+    }
+}
+
+/// Lifts the sampled loop over its period (see the module's docs).
+fn lift(p: &PlantParams, g: &Gains, t: &Timing) -> Result<Lifted> {
+    let ek = u64::from(t.controller_every.max(1));
+    let ec = u64::from(t.camera_every.max(1));
+    let latency = u64::from(t.camera_latency_steps);
+    let period = ek / gcd(ek, ec) * ec;
+    let samples = period / ek;
+    if samples > MAX_PERIOD_SAMPLES {
+        return Err(refuse(
+            "sim.camera_rate_hz",
+            1.0 / t.camera_dt_s(),
+            "and the controller's rate have a common period of more than a million controller \
+             samples: the sampled loop is not analysed (choose rates whose ratio is a simpler \
+             fraction)",
+        ));
+    }
+    // Frames in flight: about latency / max(ec, ek) of them.
+    if latency / ec.max(ek) > MAX_SAMPLED_STATES as u64 {
+        return Err(refuse(
+            "sim.camera_latency_ms",
+            t.camera_latency_s() * 1e3,
+            "spans more than 300 controller samples or camera frames: the sampled loop would \
+             have too many states to analyse",
+        ));
+    }
+    let s = Schedule {
+        ek: ek as i64,
+        ec: ec as i64,
+        latency: latency as i64,
+    };
+    let period_i = period as i64;
+    // Frames taken before the period and read in it or later.
+    // (The controller's sample at step 0 reads the oldest of them.)
+    let pre: Vec<i64> = s.used_frames(s.read_at(0), 0);
+    let inside = s.used_frames(0, period_i);
+    if inside.len() > MAX_PERIOD_FRAMES || 7 + pre.len() > MAX_SAMPLED_STATES {
+        return Err(refuse(
+            "sim.camera_rate_hz",
+            1.0 / t.camera_dt_s(),
+            "gives the sampled loop too many measurements per common period with the \
+             controller to analyse",
+        ));
+    }
+    let n = 7 + pre.len();
+    let m = inside.len();
+    let width = n + m;
+    let unit = |i: usize| {
+        let mut r = vec![0.0; width];
+        r[i] = 1.0;
+        r
+    };
+    let combine = |terms: &[(f64, &Vec<f64>)]| -> Vec<f64> {
+        let mut r = vec![0.0; width];
+        for (k, row) in terms {
+            if *k != 0.0 {
+                for (x, y) in r.iter_mut().zip(row.iter()) {
+                    *x += k * y;
+                }
+            }
+        }
+        r
+    };
+    let mut x: [Vec<f64>; 4] = std::array::from_fn(unit);
+    let (mut integral, mut high, mut last_e) = (unit(4), unit(5), unit(6));
+    let mut v_c = vec![0.0; width];
+    let mut frames: BTreeMap<i64, Vec<f64>> = pre
+        .iter()
+        .enumerate()
+        .map(|(i, &c)| (c, unit(7 + i)))
+        .collect();
+    let mut outputs: Vec<Vec<f64>> = Vec::with_capacity(m);
+
+    let (ap, bp) = plant(p);
+    let kg = p.gear_ratio;
+    let dt = t.plant_dt_s;
+    let dt_c = t.controller_dt_s();
+    let Gains { kp, ki, kd, n: nf } = *g;
+    let xf = nf * dt_c;
+    let decay = (-xf).exp();
+    let pass = if xf > 0.0 { -(-xf).exp_m1() / xf } else { 1.0 };
+    let mut zohs: BTreeMap<i64, Zoh<4, 1>> = BTreeMap::new();
+    let mut advance = |x: &mut [Vec<f64>; 4], v_c: &Vec<f64>, steps: i64| {
+        if steps <= 0 {
+            return;
+        }
+        let z = zohs
+            .entry(steps)
+            .or_insert_with(|| Zoh::new(&ap, &bp, dt * steps as f64));
+        let old = x.clone();
+        for (i, row) in x.iter_mut().enumerate() {
+            *row = combine(&[
+                (z.phi[i][0], &old[0]),
+                (z.phi[i][1], &old[1]),
+                (z.phi[i][2], &old[2]),
+                (z.phi[i][3], &old[3]),
+                (z.gamma[i][0], v_c),
+            ]);
+        }
+    };
+
+    // Events in time order: a frame is taken before a controller sample
+    // at the same step (the simulation's order).
+    let mut events: Vec<(i64, bool)> = inside.iter().map(|&c| (c, true)).collect();
+    events.extend((0..samples as i64).map(|i| (i * s.ek, false)));
+    events.sort_by_key(|&(time, frame)| (time, !frame));
+    let mut now = 0;
+    for (time, is_frame) in events {
+        advance(&mut x, &v_c, time - now);
+        now = time;
+        if is_frame {
+            let k = outputs.len();
+            outputs.push(combine(&[(kg, &x[3])]));
+            frames.insert(time, unit(n + k));
+        } else {
+            let read = s.read_at(time);
+            let measured = frames.get(&read).ok_or(AnalysisError::NonFinite(
+                "the sampled loop's frame schedule (a frame read before it was taken)",
+            ))?;
+            let e = combine(&[(-1.0, measured)]);
+            let new_high = combine(&[(decay, &high), (pass, &e), (-pass, &last_e)]);
+            v_c = combine(&[(kp, &e), (1.0, &integral), (kd * nf, &new_high)]);
+            high = new_high;
+            integral = combine(&[(1.0, &integral), (ki * dt_c, &e)]);
+            last_e = e;
+            frames.retain(|&c, _| c >= read);
+        }
+    }
+    advance(&mut x, &v_c, period_i - now);
+    let mut rows: Vec<Vec<f64>> = x.to_vec();
+    rows.extend([integral, high, last_e]);
+    for &c in &pre {
+        let row = frames.get(&(c + period_i)).ok_or(AnalysisError::NonFinite(
+            "the sampled loop's frame schedule (not periodic)",
+        ))?;
+        rows.push(row.clone());
+    }
+    let a = DMatrix::from_fn(n, n, |i, j| rows[i][j]);
+    let b = DMatrix::from_fn(n, m, |i, j| rows[i][n + j]);
+    let c = DMatrix::from_fn(m, n, |i, j| outputs[i][j]);
+    let d = DMatrix::from_fn(m, m, |i, j| outputs[i][n + j]);
+    if a.iter().chain(b.iter()).any(|v| !v.is_finite()) {
+        return Err(AnalysisError::NonFinite("the lifted sampled loop"));
+    }
+    Ok(Lifted {
+        a,
+        b,
+        c,
+        d,
+        period_steps: period,
+        samples,
+    })
+}
+
+impl Lifted {
+    /// The closed-loop state matrix with the measurements scaled by `k`:
+    /// `u = k y`.
+    fn closed(&self, k: f64) -> Option<DMatrix<f64>> {
+        let m = self.d.nrows();
+        let i_kd = DMatrix::<f64>::identity(m, m) - &self.d * k;
+        let inv = i_kd.try_inverse()?;
+        Some(&self.a + &self.b * (inv * &self.c) * k)
+    }
+
+    /// `T(z) = C (zI - A)^{-1} B + D` for one measurement, at `z = e^{j theta}`.
+    fn response(&self, theta: f64) -> Complex<f64> {
+        let n = self.a.nrows();
+        let z = Complex::from_polar(1.0, theta);
+        let m = DMatrix::<Complex<f64>>::from_fn(n, n, |i, j| {
+            let diag = if i == j { z } else { Complex::new(0.0, 0.0) };
+            diag - Complex::new(self.a[(i, j)], 0.0)
+        });
+        let rhs = DMatrix::<Complex<f64>>::from_fn(n, 1, |i, _| Complex::new(self.b[(i, 0)], 0.0));
+        let Some(x) = m.lu().solve(&rhs) else {
+            return Complex::new(f64::INFINITY, 0.0);
+        };
+        let mut out = Complex::new(self.d[(0, 0)], 0.0);
+        for i in 0..n {
+            out += x[(i, 0)] * self.c[(0, i)];
+        }
+        out
+    }
+}
+
+fn eigen(m: &DMatrix<f64>) -> Vec<Complex<f64>> {
+    m.complex_eigenvalues().iter().copied().collect()
+}
+
+fn spectral_radius(m: &DMatrix<f64>) -> f64 {
+    eigen(m).iter().map(|z| z.norm()).fold(0.0, f64::max)
+}
+
+/// Stability and margins of the sampled loop of one axis with `timing`
+/// (see the module's docs). For a continuous timing (the `paper` profile)
+/// the loop is sampled at the plant rate all the same.
+pub fn sampled_stability(
+    plant: &PlantParams,
+    gains: &Gains,
+    timing: &Timing,
+) -> Result<SampledStability> {
+    plant.validate()?;
+    gains.validate()?;
+    let lifted = lift(plant, gains, timing)?;
+    let closed = lifted
+        .closed(1.0)
+        .ok_or(AnalysisError::NonFinite("the closed sampled loop"))?;
+    let poles = eigen(&closed);
+    let max_pole = poles.iter().map(|z| z.norm()).fold(0.0, f64::max);
+    if !max_pole.is_finite() {
+        return Err(AnalysisError::NonFinite("the sampled loop's poles"));
+    }
+    let unstable_poles = poles.iter().filter(|z| z.norm() >= 1.0).count();
+    let stable = unstable_poles == 0;
+    let period_s = timing.plant_dt_s * lifted.period_steps as f64;
+    let frames = lifted.d.nrows();
+    let (margins, all, frequency_response) = if frames == 1 {
+        let (m, a) = frequency_margins(&lifted, gains, period_s, stable);
+        (m, a, true)
+    } else {
+        let (m, a) = gain_factor_margins(&lifted, stable);
+        (m, a, false)
+    };
+    Ok(SampledStability {
+        stable,
+        max_pole_magnitude: max_pole,
+        max_pole_magnitude_per_sample: max_pole.powf(1.0 / lifted.samples as f64),
+        unstable_poles,
+        margins,
+        all,
+        frequency_response,
+        plant_rate_hz: 1.0 / timing.plant_dt_s,
+        controller_rate_hz: 1.0 / timing.controller_dt_s(),
+        camera_rate_hz: 1.0 / timing.camera_dt_s(),
+        camera_latency_ms: timing.camera_latency_s() * 1e3,
+        period_s,
+        samples_per_period: lifted.samples,
+        frames_per_period: frames,
+        states: lifted.a.nrows(),
+    })
+}
+
+/// Points of the search over `theta` in `(0, pi]`.
+const GRID_POINTS: usize = 4000;
+
+/// The margins of a loop with one measurement per period, read on the
+/// unit circle (`theta = 2 pi f period_s`, up to Nyquist).
+fn frequency_margins(
+    lifted: &Lifted,
+    gains: &Gains,
+    period_s: f64,
+    stable: bool,
+) -> (Margins, AllMargins) {
+    // L = -T: the measurement enters the error with a minus sign.
+    let l = |theta: f64| -lifted.response(theta);
+    // Plant integrator, and the controller's when Ki > 0: the phase starts
+    // at -90 deg per integrator.
+    let start = -FRAC_PI_2 * if gains.ki > 0.0 { 2.0 } else { 1.0 };
+    let hz = |theta: f64| theta / (TAU * period_s);
+    let on_branch = |raw: f64, near: f64| raw + TAU * ((near - raw) / TAU).round();
+    // A log grid refined where the phase or the gain turns fast.
+    let lo = 1e-7f64;
+    let eval = |theta: f64, prev_phase: f64| {
+        let g = l(theta);
+        (theta, g.norm().ln(), on_branch(g.arg(), prev_phase))
+    };
+    let mut pts: Vec<(f64, f64, f64)> = vec![eval(lo, start)];
+    for k in 1..GRID_POINTS {
+        let theta = if k + 1 == GRID_POINTS {
+            PI
+        } else {
+            lo * (PI / lo).powf(k as f64 / (GRID_POINTS - 1) as f64)
+        };
+        // Points between the last one and `theta`, halving the step while
+        // the phase turns by more than 0.3 rad or the gain by 0.5 neper.
+        let mut targets = vec![theta];
+        while let Some(&target) = targets.last() {
+            let prev = *pts.last().unwrap_or(&(lo, 0.0, start));
+            let next = eval(target, prev.2);
+            let fast = (next.2 - prev.2).abs() > 0.3 || (next.1 - prev.1).abs() > 0.5;
+            if fast && target - prev.0 > 1e-9 * target && targets.len() < 60 {
+                targets.push(0.5 * (prev.0 + target));
+            } else {
+                pts.push(next);
+                targets.pop();
+            }
+        }
+    }
+    let bisect =
+        |mut a: (f64, f64, f64), mut b: (f64, f64, f64), f: &dyn Fn(&(f64, f64, f64)) -> f64| {
+            for _ in 0..60 {
+                let mid = eval(0.5 * (a.0 + b.0), a.2);
+                if (f(&mid) > 0.0) == (f(&a) > 0.0) {
+                    a = mid;
+                } else {
+                    b = mid;
+                }
+            }
+            if f(&a).abs() < f(&b).abs() { a } else { b }
+        };
+    let mut all = AllMargins::default();
+    for w in pts.windows(2) {
+        let (a, b) = (w[0], w[1]);
+        if (a.1 > 0.0) != (b.1 > 0.0) {
+            let r = bisect(a, b, &|p| p.1);
+            all.phase.push(PhaseMarginPoint {
+                hz: hz(r.0),
+                deg: 180.0 + r.2.to_degrees(),
+            });
+        }
+        // Levels -180 + 360 k between the two phases.
+        let (plo, phi) = (a.2.min(b.2), a.2.max(b.2));
+        let first = ((plo - PI) / TAU).ceil();
+        let last = ((phi - PI) / TAU).floor();
+        let mut k = first;
+        while k <= last {
+            let level = PI + TAU * k;
+            if (a.2 > level) != (b.2 > level) {
+                let r = bisect(a, b, &|p| p.2 - level);
+                let gm = -20.0 * r.1 / std::f64::consts::LN_10;
+                if gm.is_finite() {
+                    all.gain.push(GainMarginPoint {
+                        hz: hz(r.0),
+                        db: gm,
+                    });
+                }
+            }
+            k += 1.0;
+        }
+    }
+    // The curve ends on the real axis at Nyquist: a crossing there if the
+    // phase is on a level.
+    if let Some(end) = pts.last() {
+        let kk = (end.2 - PI) / TAU;
+        if (kk - kk.round()).abs() < 1e-6 && all.gain.last().is_none_or(|g| g.hz < hz(PI) * 0.999) {
+            all.gain.push(GainMarginPoint {
+                hz: hz(PI),
+                db: -20.0 * end.1 / std::f64::consts::LN_10,
+            });
+        }
+    }
+    let mut margins = Margins::default();
+    let headline = if stable {
+        all.gain.first()
+    } else {
+        all.gain.iter().find(|p| p.db < 0.0)
+    };
+    if let Some(p) = headline {
+        margins.gain_margin_db = Some(p.db);
+        margins.phase_crossover_hz = Some(p.hz);
+    }
+    if let Some(p) = all.phase.iter().min_by(|a, b| a.deg.total_cmp(&b.deg)) {
+        margins.phase_margin_deg = Some(p.deg);
+        margins.gain_crossover_hz = Some(p.hz);
+    }
+    (margins, all)
+}
+
+/// The gain factors (as dB, `hz` 0) at which a periodic loop changes
+/// stability, from the eigenvalues of the lifted loop with its
+/// measurements scaled: the headline is the nearest one above 1 for a
+/// stable loop (how much the gain may grow), the nearest below 1 for an
+/// unstable one (negative dB).
+fn gain_factor_margins(lifted: &Lifted, stable: bool) -> (Margins, AllMargins) {
+    let radius = |k: f64| {
+        lifted
+            .closed(k)
+            .map_or(f64::INFINITY, |m| spectral_radius(&m))
+    };
+    // Factors from 1e-3 to 1e3 (-60 to +60 dB).
+    let steps = 240;
+    let factor = |i: usize| 10f64.powf(-3.0 + 6.0 * i as f64 / steps as f64);
+    let mut all = AllMargins::default();
+    let mut prev = (factor(0), radius(factor(0)) < 1.0);
+    for i in 1..=steps {
+        let k = factor(i);
+        let now = (k, radius(k) < 1.0);
+        if now.1 != prev.1 {
+            let (mut a, mut b) = (prev.0, now.0);
+            for _ in 0..50 {
+                let m = (a * b).sqrt();
+                if (radius(m) < 1.0) == prev.1 {
+                    a = m;
+                } else {
+                    b = m;
+                }
+            }
+            all.gain.push(GainMarginPoint {
+                hz: 0.0,
+                db: 20.0 * (a * b).sqrt().log10(),
+            });
+        }
+        prev = now;
+    }
+    let mut margins = Margins::default();
+    let pick = if stable {
+        all.gain.iter().find(|p| p.db > 0.0)
+    } else {
+        all.gain.iter().rev().find(|p| p.db < 0.0)
+    };
+    if let Some(p) = pick {
+        margins.gain_margin_db = Some(p.db);
+        margins.phase_crossover_hz = None;
+    }
+    (margins, all)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::sim::{Profile, SimParams};
+    use approx::assert_relative_eq;
+
+    fn timing(profile: Profile) -> Timing {
+        SimParams {
+            profile,
+            ..SimParams::default()
+        }
+        .resolve()
+        .expect("timing")
+    }
+
+    fn with_n(n: f64) -> Gains {
+        Gains {
+            n,
+            ..Gains::PAPER_TUNED
+        }
+    }
+
+    #[test]
+    fn dspace_loop_matches_python_control_c2d() {
+        // python-control 0.10: c2d(P, 1 ms, 'zoh') in series with the
+        // z-domain form of Pidf::update, C(z) = Kp + Ki T z^-1/(1 - z^-1)
+        // + Kd N p (1 - z^-1)/(1 - a z^-1), a = e^{-N T}, p = (1 - a)/(N T);
+        // feedback(L, 1).poles() and margin(L). (N = 1e4 was unstable, |z|
+        // 1.07, with the step-invariant derivative the simulation used
+        // before; the ramp-invariant one is stable at any N T.)
+        let cases = [
+            (
+                343.64,
+                0.995_066_68,
+                4.156_196,
+                286.152_6,
+                57.599_59,
+                92.527_01,
+            ),
+            (
+                1e4,
+                0.995_091_25,
+                6.103_060,
+                446.959_7,
+                69.842_03,
+                90.886_64,
+            ),
+        ];
+        for (n, pole, gm, wpc, pm, wgc) in cases {
+            let s = sampled_stability(&PlantParams::PAPER, &with_n(n), &timing(Profile::Dspace))
+                .expect("analysis");
+            assert!(s.stable, "N = {n}");
+            assert!(s.frequency_response);
+            assert_eq!((s.samples_per_period, s.frames_per_period), (1, 1));
+            assert_relative_eq!(s.controller_rate_hz, 1000.0, max_relative = 1e-12);
+            assert_relative_eq!(s.max_pole_magnitude, pole, max_relative = 1e-7);
+            let m = s.margins;
+            assert_relative_eq!(
+                m.gain_margin_db.expect("gm"),
+                20.0 * f64::log10(gm),
+                epsilon = 1e-3
+            );
+            assert_relative_eq!(
+                m.phase_crossover_hz.expect("wpc"),
+                wpc / TAU,
+                max_relative = 1e-4
+            );
+            assert_relative_eq!(m.phase_margin_deg.expect("pm"), pm, epsilon = 1e-3);
+            assert_relative_eq!(
+                m.gain_crossover_hz.expect("wgc"),
+                wgc / TAU,
+                max_relative = 1e-4
+            );
+        }
+    }
+
+    #[test]
+    fn dspace_loop_response_approaches_the_continuous_one_at_low_frequency() {
+        let (p, g) = (PlantParams::PAPER, Gains::PAPER_TUNED);
+        let lifted = lift(&p, &g, &timing(Profile::Dspace)).expect("lift");
+        let continuous = crate::model::LoopModel::paper(&p, &g).open_loop();
+        // 1 Hz at 1 kHz: the gain within 0.5 %, and the sampling lags by
+        // less than one sample (the hold's half sample, the controller's
+        // integrator's half sample).
+        let w = TAU;
+        let l = -lifted.response(w * 1e-3);
+        let c = continuous.freq_response(w);
+        assert_relative_eq!(l.norm(), c.norm(), max_relative = 5e-3);
+        let lag = (c.arg() - l.arg()).to_degrees();
+        assert!(lag > 0.0 && lag < 360.0 * 1e-3, "{lag}");
+    }
+
+    #[test]
+    fn webcam_loop_is_periodic_and_unstable_with_the_tuned_gains() {
+        let t = timing(Profile::Webcam);
+        let s = sampled_stability(&PlantParams::PAPER, &Gains::PAPER_TUNED, &t).expect("analysis");
+        // 30 fps = 333 plant steps against 10: a period of 3330 steps, ten
+        // frames and 333 controller samples.
+        assert_eq!((s.samples_per_period, s.frames_per_period), (333, 10));
+        assert!(!s.frequency_response);
+        assert!(!s.stable && s.max_pole_magnitude > 1.0);
+        // Worse is lower: the measurement must be scaled down to stabilise.
+        assert!(
+            s.margins.gain_margin_db.expect("gm") < 0.0,
+            "{:?}",
+            s.margins
+        );
+        let low = Gains {
+            kp: 0.1 * Gains::PAPER_TUNED.kp,
+            ki: 0.1 * Gains::PAPER_TUNED.ki,
+            kd: 0.0,
+            ..Gains::PAPER_TUNED
+        };
+        let s = sampled_stability(&PlantParams::PAPER, &low, &t).expect("analysis");
+        assert!(s.stable && s.margins.gain_margin_db.expect("gm") > 0.0);
+    }
+
+    #[test]
+    fn frame_latency_adds_whole_samples_of_delay() {
+        // dspace with a 3 ms camera latency (30 plant steps): three samples
+        // of delay at 1 kHz, each -360 f T deg of phase at the crossover.
+        let base = timing(Profile::Dspace);
+        let late = SimParams {
+            profile: Profile::Dspace,
+            camera_latency_ms: Some(3.0),
+            ..SimParams::default()
+        }
+        .resolve()
+        .expect("timing");
+        let (p, g) = (PlantParams::PAPER, Gains::PAPER_TUNED);
+        let a = sampled_stability(&p, &g, &base).expect("base");
+        let b = sampled_stability(&p, &g, &late).expect("late");
+        assert_eq!(b.states, a.states + 3);
+        let (fa, fb) = (
+            a.margins.gain_crossover_hz.expect("wgc"),
+            b.margins.gain_crossover_hz.expect("wgc"),
+        );
+        assert_relative_eq!(fa, fb, max_relative = 1e-9);
+        assert_relative_eq!(
+            b.margins.phase_margin_deg.expect("pm"),
+            a.margins.phase_margin_deg.expect("pm") - 360.0 * fa * 3e-3,
+            epsilon = 1e-6
+        );
+    }
+
+    #[test]
+    fn latencies_too_long_to_lift_are_refused_with_a_reason() {
+        let t = SimParams {
+            profile: Profile::Dspace,
+            camera_latency_ms: Some(900.0),
+            ..SimParams::default()
+        }
+        .resolve()
+        .expect("timing");
+        let e = sampled_stability(&PlantParams::PAPER, &Gains::PAPER_TUNED, &t)
+            .expect_err("too many states");
+        assert!(e.to_string().contains("too many states"), "{e}");
+    }
+}

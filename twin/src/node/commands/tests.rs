@@ -1,0 +1,354 @@
+use std::sync::mpsc::{channel, sync_channel};
+use std::thread;
+
+use proptest::prelude::*;
+use serde_json::{Value, json};
+
+use super::*;
+use crate::bus::{MAX_STEP_ONCE, Mode, StateMsg};
+use crate::node::engine::{Engine, SystemClock};
+use crate::{Gains, params::PAPER_TOML};
+
+/// Records what the server puts, and whether a get would have answered
+/// the same info at that moment.
+#[derive(Clone, Default)]
+struct Recorder {
+    puts: Arc<Mutex<Vec<(String, String)>>>,
+    published: SharedPublished,
+    /// Infos put while a get still answered an older one.
+    stale: Arc<Mutex<u32>>,
+}
+
+impl Sink for Recorder {
+    fn put(&self, key: &str, json: &str) {
+        if key.ends_with("twin/info") {
+            let answered = self.published.lock().expect("published").info.clone();
+            if answered != json {
+                *self.stale.lock().expect("stale") += 1;
+            }
+        }
+        let mut puts = self.puts.lock().expect("puts");
+        puts.push((key.to_owned(), json.to_owned()));
+    }
+}
+
+struct Rig {
+    engine: Engine,
+    server: Server<Recorder>,
+    sink: Recorder,
+    loop_rx: Receiver<Control>,
+    /// The loop's state messages (the newest are dropped when full).
+    states: Receiver<StateMsg>,
+}
+
+fn paper() -> Config {
+    Config::from_toml(PAPER_TOML, "paper").expect("paper")
+}
+
+fn rig(config: &Config, mode: Mode) -> Rig {
+    let sim = Sim::new(config).expect("sim");
+    let (state_tx, states) = sync_channel(64);
+    let (loop_tx, loop_rx) = sync_channel(64);
+    let (event_tx, event_rx) = channel();
+    let engine = Engine::new(sim, 200.0, mode, Duration::ZERO, state_tx).with_events(event_tx);
+    let sink = Recorder::default();
+    let keys = Keys::new("test").expect("unit");
+    let mut server = Server::new(sink.clone(), keys, loop_tx, event_rx, engine.view());
+    server.published = sink.published.clone();
+    server.publish_all().expect("analyses");
+    Rig {
+        engine,
+        server,
+        sink,
+        loop_rx,
+        states,
+    }
+}
+
+/// Runs the loop on its own thread while `f` talks to the server; gives
+/// the engine back.
+fn with_loop(r: &mut Rig, f: impl FnOnce(&mut Server<Recorder>)) {
+    let stop = Arc::new(AtomicBool::new(false));
+    let (mut engine, loop_rx) = (
+        std::mem::replace(&mut r.engine, idle_engine()),
+        std::mem::replace(&mut r.loop_rx, sync_channel(1).1),
+    );
+    let stop_loop = stop.clone();
+    let running = thread::spawn(move || {
+        engine.run_loop(&SystemClock::new(), &loop_rx, &stop_loop);
+        (engine, loop_rx)
+    });
+    f(&mut r.server);
+    stop.store(true, Ordering::Relaxed);
+    (r.engine, r.loop_rx) = running.join().expect("the loop did not panic");
+    r.server.sync();
+}
+
+fn idle_engine() -> Engine {
+    let sim = Sim::new(&paper()).expect("sim");
+    Engine::new(sim, 200.0, Mode::Paused, Duration::ZERO, sync_channel(1).0)
+}
+
+fn reply(json: &str) -> Value {
+    serde_json::from_str(json).expect("a JSON reply")
+}
+
+/// What `twin/info` says, time aside.
+fn info_part(s: &Snapshot) -> (Mode, bool, Config, crate::sim::Timing, f64) {
+    (s.mode, s.diverged, s.config, s.timing, s.state_rate_hz)
+}
+
+#[test]
+fn a_command_the_loop_does_not_take_in_time_is_refused_and_never_applied() {
+    let mut r = rig(&paper(), Mode::Running);
+    r.server.loop_timeout = Duration::from_millis(10);
+    // The loop is busy elsewhere: nobody takes the command in time.
+    let refused = reply(
+        &r.server
+            .handle(Command::Gains, Some(br#"{"axis": "yaw", "kp": 0.02}"#)),
+    );
+    assert_eq!(refused["ok"], false);
+    assert_eq!(
+        refused["error"],
+        "the twin's loop did not take the command within 0.01 s: it was not applied"
+    );
+    // When the loop gets to it, it drops it.
+    for control in r.loop_rx.try_iter() {
+        r.engine.apply(control, Duration::from_secs(3));
+    }
+    assert_eq!(r.engine.view().config.yaw.gains, Gains::PAPER_TUNED);
+    assert_eq!(info_part(&r.engine.view()), info_part(&r.server.view));
+    // A later partial request builds on what the loop really runs.
+    with_loop(&mut r, |server| {
+        let ok = reply(&server.handle(Command::Gains, Some(br#"{"axis": "yaw", "ki": 0.2}"#)));
+        assert_eq!(ok["ok"], true, "{ok}");
+        assert_eq!(ok["gains"]["kp"], Gains::PAPER_TUNED.kp);
+    });
+    assert_eq!(info_part(&r.engine.view()), info_part(&r.server.view));
+}
+
+#[test]
+fn twin_info_is_answered_new_before_it_is_put() {
+    let mut r = rig(&paper(), Mode::Running);
+    with_loop(&mut r, |server| {
+        let paused = reply(&server.handle(Command::Run, Some(br#"{"action": "pause"}"#)));
+        assert_eq!(paused["mode"], "paused");
+    });
+    let puts = r.sink.puts.lock().expect("puts").clone();
+    let last_info = puts
+        .iter()
+        .rev()
+        .find(|(k, _)| k.ends_with("twin/info"))
+        .expect("an info");
+    assert!(
+        last_info.1.contains(r#""mode":"paused""#),
+        "{}",
+        last_info.1
+    );
+    assert_eq!(*r.sink.stale.lock().expect("stale"), 0);
+}
+
+#[test]
+fn a_divergence_reaches_the_info_and_the_state_rate_is_the_real_one() {
+    let mut r = rig(&paper(), Mode::Paused);
+    with_loop(&mut r, |server| {
+        let gains = json!({"axis": "pitch", "kp": 1e100, "ki": 0.0, "kd": 0.0});
+        let ok = reply(&server.handle(Command::Gains, Some(gains.to_string().as_bytes())));
+        assert_eq!(ok["ok"], true, "{ok}");
+        server.handle(Command::Aim, Some(br#"{"y_cm": 16}"#));
+        let stepped = reply(&server.handle(
+            Command::Run,
+            Some(br#"{"action": "step_once", "steps": 1000}"#),
+        ));
+        assert_eq!(stepped["ok"], true, "{stepped}");
+        let refused = reply(&server.handle(Command::Run, Some(br#"{"action": "resume"}"#)));
+        assert!(
+            refused["error"]
+                .as_str()
+                .is_some_and(|e| e.contains("diverged")),
+            "{refused}"
+        );
+    });
+    let info: TwinInfo =
+        serde_json::from_str(&r.sink.published.lock().expect("p").info).expect("info");
+    assert!(info.diverged && info.mode == Mode::Paused, "{info:?}");
+    assert_eq!(info.state_rate_hz, 200.0);
+}
+
+// Random requests: every field of every request type, and bytes.
+
+fn number() -> impl Strategy<Value = f64> {
+    prop_oneof![
+        Just(0.0),
+        Just(1.0),
+        Just(-1.0),
+        Just(1e300),
+        Just(1e-300),
+        Just(f64::NAN),
+        -50.0..50.0f64,
+        (-8.0..8.0f64).prop_map(|e| 10f64.powf(e)),
+        any::<f64>(),
+    ]
+}
+
+fn maybe<T: std::fmt::Debug + Clone>(
+    s: impl Strategy<Value = T>,
+) -> impl Strategy<Value = Option<T>> {
+    prop::option::weighted(0.7, s)
+}
+
+fn axis() -> impl Strategy<Value = &'static str> {
+    prop_oneof![Just("yaw"), Just("pitch"), Just("roll")]
+}
+
+/// Puts the present fields into a JSON object (a NaN becomes `null`).
+fn object(fields: Vec<(&str, Option<Value>)>) -> String {
+    let map: serde_json::Map<String, Value> = fields
+        .into_iter()
+        .filter_map(|(k, v)| v.map(|v| (k.to_owned(), v)))
+        .collect();
+    Value::Object(map).to_string()
+}
+
+fn gains_request() -> impl Strategy<Value = String> {
+    (
+        axis(),
+        maybe(number()),
+        maybe(number()),
+        maybe(number()),
+        maybe(number()),
+    )
+        .prop_map(|(a, kp, ki, kd, n)| {
+            object(vec![
+                ("axis", Some(json!(a))),
+                ("kp", kp.map(|v| json!(v))),
+                ("ki", ki.map(|v| json!(v))),
+                ("kd", kd.map(|v| json!(v))),
+                ("n", n.map(|v| json!(v))),
+            ])
+        })
+}
+
+fn aim_request() -> impl Strategy<Value = String> {
+    (maybe(number()), maybe(number())).prop_map(|(x, y)| {
+        object(vec![
+            ("x_cm", x.map(|v| json!(v))),
+            ("y_cm", y.map(|v| json!(v))),
+        ])
+    })
+}
+
+fn step_request() -> impl Strategy<Value = String> {
+    (axis(), number())
+        .prop_map(|(a, s)| object(vec![("axis", Some(json!(a))), ("step_cm", Some(json!(s)))]))
+}
+
+fn run_request() -> impl Strategy<Value = String> {
+    let action = prop_oneof![
+        Just("pause"),
+        Just("resume"),
+        Just("reset"),
+        Just("step_once"),
+        Just("stop")
+    ];
+    let steps = prop_oneof![0..2000u64, Just(MAX_STEP_ONCE + 1), any::<u64>()];
+    (action, maybe(steps)).prop_map(|(a, n)| {
+        object(vec![
+            ("action", Some(json!(a))),
+            ("steps", n.map(|v| json!(v))),
+        ])
+    })
+}
+
+/// The paper's parameters with one value changed, as JSON or TOML.
+fn params_request() -> impl Strategy<Value = String> {
+    let paths = prop::sample::select(vec![
+        "/sim/plant_rate_hz",
+        "/sim/controller_rate_hz",
+        "/sim/camera_rate_hz",
+        "/sim/camera_latency_ms",
+        "/sim/noise_px",
+        "/yaw/plant/amp_gain",
+        "/yaw/plant/amp_tau_s",
+        "/yaw/plant/amp_limit_v",
+        "/yaw/plant/la_h",
+        "/pitch/plant/gear_ratio",
+        "/pitch/gains/kp",
+        "/pitch/gains/n",
+        "/screen/size_cm",
+        "/screen/resolution_px",
+    ]);
+    let profile = prop_oneof![Just("paper"), Just("dspace"), Just("webcam")];
+    // Plant rates the pacer can follow: from 1 Hz to 100 kHz.
+    let value = prop_oneof![number(), (0.0..5.0f64).prop_map(|e| 10f64.powf(e))];
+    prop_oneof![
+        (paths, value, profile).prop_map(|(path, v, profile)| {
+            let mut config = serde_json::to_value(paper()).expect("json");
+            config["sim"]["profile"] = json!(profile);
+            let (parent, key) = path.rsplit_once('/').expect("a path");
+            if let Some(Value::Object(table)) = config.pointer_mut(parent) {
+                table.insert(key.to_owned(), json!(v));
+            }
+            json!({"config": config}).to_string()
+        }),
+        ".{0,40}".prop_map(|text| json!({"toml": text}).to_string()),
+        Just(String::new()),
+    ]
+}
+
+fn request() -> impl Strategy<Value = (Command, Vec<u8>)> {
+    let bytes = prop::collection::vec(any::<u8>(), 0..48);
+    let command = prop::sample::select(Command::ALL.to_vec());
+    prop_oneof![
+        gains_request().prop_map(|p| (Command::Gains, p.into_bytes())),
+        aim_request().prop_map(|p| (Command::Aim, p.into_bytes())),
+        step_request().prop_map(|p| (Command::Step, p.into_bytes())),
+        run_request().prop_map(|p| (Command::Run, p.into_bytes())),
+        params_request().prop_map(|p| (Command::Params, p.into_bytes())),
+        (command, bytes),
+    ]
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig::with_cases(40))]
+
+    #[test]
+    fn random_requests_are_applied_or_refused_with_a_reason_and_views_agree(
+        requests in prop::collection::vec(request(), 1..6),
+    ) {
+        let mut r = rig(&paper(), Mode::Paused);
+        let mut replies = Vec::new();
+        with_loop(&mut r, |server| {
+            for (command, payload) in &requests {
+                let before = server.view;
+                let answer = reply(&server.handle(*command, Some(payload)));
+                if answer["ok"] == false {
+                    // Refused: nothing changed.
+                    assert_eq!((before.config, before.timing), (server.view.config, server.view.timing));
+                }
+                replies.push(answer);
+            }
+        });
+        for answer in &replies {
+            let refused_with_reason = answer["ok"] == false
+                && answer["error"].as_str().is_some_and(|e| !e.is_empty());
+            prop_assert!(answer["ok"] == true || refused_with_reason, "{answer}");
+        }
+        let (lp, sv) = (r.engine.view(), r.server.view);
+        prop_assert_eq!(info_part(&lp), info_part(&sv));
+        if lp.mode == Mode::Paused {
+            prop_assert_eq!((lp.t_s, lp.step, lp.aim), (sv.t_s, sv.step, sv.aim));
+        }
+        // Every state message reads back as its schema says.
+        for state in r.states.try_iter() {
+            prop_assert!(state.is_finite(), "{:?}", state);
+        }
+        // What a get on twin/info answers is the loop's view.
+        let info: TwinInfo = serde_json::from_str(&r.sink.published.lock().expect("p").info)
+            .expect("info");
+        prop_assert_eq!(
+            (info.mode, info.diverged, info.config, info.timing, info.state_rate_hz),
+            info_part(&lp)
+        );
+    }
+}
