@@ -105,7 +105,11 @@ fn json_fields() -> impl Strategy<Value = String> {
 }
 
 proptest! {
-    #![proptest_config(ProptestConfig::with_cases(512))]
+    #![proptest_config(ProptestConfig {
+        // A fixed seed: the same cases on every run.
+        rng_seed: proptest::test_runner::RngSeed::Fixed(0x1A5E_2026),
+        ..ProptestConfig::with_cases(512)
+    })]
 
     #[test]
     fn random_bytes_never_panic_any_decoder(bytes in prop::collection::vec(any::<u8>(), 0..400)) {
@@ -163,7 +167,11 @@ proptest! {
 }
 
 proptest! {
-    #![proptest_config(ProptestConfig::with_cases(64))]
+    #![proptest_config(ProptestConfig {
+        // A fixed seed: the same cases on every run.
+        rng_seed: proptest::test_runner::RngSeed::Fixed(0x1A5E_2026),
+        ..ProptestConfig::with_cases(64)
+    })]
 
     /// Any sequence of times: the source never passes on a time that is
     /// not after the last one of its stream, unless it counts a restart,

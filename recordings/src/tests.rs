@@ -343,7 +343,11 @@ mod properties {
     }
 
     proptest! {
-        #![proptest_config(ProptestConfig::with_cases(256))]
+        #![proptest_config(ProptestConfig {
+        // A fixed seed: the same cases on every run.
+        rng_seed: proptest::test_runner::RngSeed::Fixed(0x1A5E_2026),
+        ..ProptestConfig::with_cases(256)
+    })]
 
         #[test]
         fn random_bytes_after_the_magic_give_a_reason_never_a_panic(

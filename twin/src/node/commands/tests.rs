@@ -310,7 +310,11 @@ fn request() -> impl Strategy<Value = (Command, Vec<u8>)> {
 }
 
 proptest! {
-    #![proptest_config(ProptestConfig::with_cases(40))]
+    #![proptest_config(ProptestConfig {
+        // A fixed seed: the same cases on every run.
+        rng_seed: proptest::test_runner::RngSeed::Fixed(0x1A5E_2026),
+        ..ProptestConfig::with_cases(40)
+    })]
 
     #[test]
     fn random_requests_are_applied_or_refused_with_a_reason_and_views_agree(
