@@ -116,11 +116,7 @@ impl Follower {
             i.checked_sub(1).and_then(|j| self.track.get(j)),
             self.track.get(i),
         ) {
-            (Some(a), Some(b)) if b.0 > a.0 => {
-                let u = (t_s - a.0) / (b.0 - a.0);
-                let lerp = |x: Option<f64>, y: Option<f64>| x.zip(y).map(|(x, y)| x + u * (y - x));
-                (lerp(a.1, b.1), lerp(a.2, b.2))
-            }
+            (Some(a), Some(b)) if b.0 > a.0 => between(a, b, t_s),
             (_, Some(b)) => (b.1, b.2),
             (Some(a), None) => (a.1, a.2),
             (None, None) => (None, None),
@@ -175,4 +171,16 @@ impl Follower {
             Sample::Camera(c) => self.camera(c),
         }
     }
+}
+
+/// A dot `(t_s, x_px, y_px)` at `t_s` between two tracked ones `a` and `b`
+/// (`a.0 < b.0`), linearly.
+pub(crate) fn between(
+    a: &(f64, Option<f64>, Option<f64>),
+    b: &(f64, Option<f64>, Option<f64>),
+    t_s: f64,
+) -> (Option<f64>, Option<f64>) {
+    let u = (t_s - a.0) / (b.0 - a.0);
+    let lerp = |x: Option<f64>, y: Option<f64>| x.zip(y).map(|(x, y)| x + u * (y - x));
+    (lerp(a.1, b.1), lerp(a.2, b.2))
 }

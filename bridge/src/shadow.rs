@@ -149,11 +149,7 @@ impl Shadow {
             i.checked_sub(1).and_then(|j| self.track.get(j)),
             self.track.get(i),
         ) {
-            (Some(a), Some(b)) if b.0 > a.0 => {
-                let u = (t_s - a.0) / (b.0 - a.0);
-                let lerp = |x: Option<f64>, y: Option<f64>| x.zip(y).map(|(x, y)| x + u * (y - x));
-                (lerp(a.1, b.1), lerp(a.2, b.2))
-            }
+            (Some(a), Some(b)) if b.0 > a.0 => crate::follow::between(a, b, t_s),
             (Some(a), _) => (a.1, a.2),
             (None, Some(b)) if b.0 - t_s <= EDGE_S => (b.1, b.2),
             _ => (None, None),
