@@ -14,11 +14,13 @@ pub mod blocks;
 pub mod bus;
 #[cfg(feature = "app")]
 pub mod cli;
+pub mod guard;
 pub mod model;
 #[cfg(feature = "app")]
 pub mod node;
 pub mod params;
 pub mod sim;
+pub mod tune;
 
 pub use model::{
     Analysis, LoopAnalysis, LoopModel, PlantAnalysis, Preview, analyze, loop_margins, preview,

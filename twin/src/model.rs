@@ -159,7 +159,7 @@ pub struct Analysis {
 /// The longest measurement delay analysed, ms ([`MAX_DELAY_S`]).
 pub const MAX_DELAY_MS: f64 = MAX_DELAY_S * 1e3;
 
-fn check_delay(delay_ms: f64) -> std::result::Result<(), InvalidValue> {
+pub(crate) fn check_delay(delay_ms: f64) -> std::result::Result<(), InvalidValue> {
     let reason = if !delay_ms.is_finite() || delay_ms < 0.0 {
         "must be a finite number, not negative"
     } else if delay_ms > MAX_DELAY_MS {

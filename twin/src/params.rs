@@ -282,6 +282,10 @@ pub struct Config {
     /// Simulation profile and sampling; the `paper` profile when left out.
     #[serde(default)]
     pub sim: crate::sim::SimParams,
+    /// What a gain change must keep before it reaches a loop; the defaults
+    /// when left out.
+    #[serde(default)]
+    pub guard: crate::guard::GuardParams,
 }
 
 /// The parameter file shipped as `config/paper.toml`.
@@ -327,6 +331,7 @@ impl Config {
     pub fn validate(&self) -> Result<(), InvalidValue> {
         self.screen.validate().map_err(|e| e.within("screen"))?;
         self.sim.resolve()?;
+        self.guard.validate().map_err(|e| e.within("guard"))?;
         for axis in Axis::ALL {
             let a = self.axis(axis);
             a.plant

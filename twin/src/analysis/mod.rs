@@ -7,6 +7,7 @@ mod delay;
 mod freq;
 mod poly;
 mod sampled;
+mod sensitivity;
 mod tf;
 mod time;
 
@@ -20,6 +21,7 @@ pub use freq::{
 };
 pub use poly::Poly;
 pub use sampled::{MAX_PERIOD_SAMPLES, MAX_SAMPLED_STATES, SampledStability, sampled_stability};
+pub use sensitivity::{SensitivityPeak, sensitivity_peak};
 pub use tf::TransferFunction;
 pub use time::{
     Peak, ResponseKind, SETTLING_BAND, StepInfo, StepTracker, TimeGrid, default_grid, impulse_peak,

@@ -37,6 +37,9 @@ enum Command {
     /// Run the twin headless through a step of the aim point and report
     /// the step metrics of the simulated response.
     Simulate(twin::cli::simulate::Args),
+    /// PIDF gains for one axis: a target phase margin with the sensor
+    /// delay, the crossover the constraints allow, and why.
+    Tune(twin::cli::tune::Args),
     /// Run the twin of both axes in real time and publish it on the bus.
     Twin(twin::node::Args),
     /// The dashboard, for a twin anywhere on the bus.
@@ -84,6 +87,7 @@ fn main() -> ExitCode {
         Some(Command::Tui(args)) => tui::dashboard::run_tui(&args),
         Some(Command::Analyze(args)) => twin::cli::analyze::run(&args),
         Some(Command::Simulate(args)) => twin::cli::simulate::run(&args),
+        Some(Command::Tune(args)) => twin::cli::tune::run(&args),
         Some(Command::Twin(args)) => twin::node::run(&args),
         Some(Command::Record(args)) => recordings::node::record::run(&args),
         Some(Command::Bridge(args)) => bridge::node::run(&args),

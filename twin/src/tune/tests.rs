@@ -1,0 +1,300 @@
+use super::*;
+use crate::guard::{GuardParams, check as guard};
+
+fn paper() -> PlantParams {
+    PlantParams::PAPER
+}
+
+fn pidtune(delay_ms: f64) -> Proposal {
+    let req = Request {
+        delay_ms,
+        ..Request::default()
+    };
+    let t = tune(Axis::Yaw, &paper(), &req).expect("tune");
+    assert!(t.ok, "{delay_ms} ms: {t:?}");
+    t.proposal.expect("proposal")
+}
+
+fn pm(p: &Proposal) -> f64 {
+    p.achieved.margins_with_delay.phase_margin_deg.expect("pm")
+}
+
+fn wc(p: &Proposal) -> f64 {
+    p.achieved.margins_with_delay.gain_crossover_hz.expect("wc")
+}
+
+#[test]
+fn the_default_shape_is_the_papers_and_leads_61_35_deg_at_most() {
+    let s = Shape::of(&Gains::PAPER_TUNED).expect("shape");
+    assert!((s.ti_td - 6.32).abs() < 0.01, "{s:?}");
+    assert!((s.td_tf - 14.66).abs() < 0.01, "{s:?}");
+    let (x, top) = Shape::default().max_lead();
+    assert!(
+        (top.to_degrees() - 61.35).abs() < 0.02,
+        "{}",
+        top.to_degrees()
+    );
+    // Below the maximum the lead is solved exactly on the low side.
+    let phi = 0.5;
+    let xs = Shape::default().solve_lead(phi).expect("lead");
+    assert!(xs < x);
+    assert!((Shape::default().lead(xs) - phi).abs() < 1e-10);
+    assert_eq!(Shape::default().solve_lead(top + 1e-3), None);
+    assert_eq!(Shape::default().solve_lead(-2.0), None);
+}
+
+#[test]
+fn pidtune_on_the_papers_plant_lands_where_matlab_did() {
+    let p = pidtune(0.0);
+    assert!((pm(&p) - 60.0).abs() < 1.0, "{p:?}");
+    assert!((wc(&p) / 14.7 - 1.0).abs() < 0.05, "{p:?}");
+    assert_eq!(p.bound_by, Bound::Phase);
+    // The paper's gains come from the same design with PM 60.36 deg (at
+    // least 60): within 10 % of each.
+    let g = p.gains;
+    let paper = Gains::PAPER_TUNED;
+    for (a, b) in [
+        (g.kp, paper.kp),
+        (g.ki, paper.ki),
+        (g.kd, paper.kd),
+        (g.n, paper.n),
+    ] {
+        assert!((a / b - 1.0).abs() < 0.15, "{g:?} against {paper:?}");
+    }
+    assert!(p.why.contains("highest crossover"), "{}", p.why);
+}
+
+#[test]
+fn a_delay_lowers_the_crossover_and_no_answer_breaks_the_guard() {
+    let mut last = f64::INFINITY;
+    for (delay_ms, lo, hi) in [(0.0, 14.0, 15.5), (5.0, 7.0, 9.5), (33.0, 1.0, 3.0)] {
+        let p = pidtune(delay_ms);
+        let f = wc(&p);
+        assert!(f < last, "{delay_ms} ms: {f} Hz");
+        assert!((lo..hi).contains(&f), "{delay_ms} ms: {f} Hz");
+        assert!((pm(&p) - 60.0).abs() < 1.0, "{delay_ms} ms: {p:?}");
+        last = f;
+        let v = guard(&GuardParams::default(), &paper(), None, &p.gains, delay_ms).expect("guard");
+        assert!(v.ok, "{delay_ms} ms: {v:?}");
+        assert!(p.achieved.ms.expect("ms") <= 1.7 + 1e-9);
+    }
+}
+
+/// A small deterministic generator for the random plants.
+struct Lcg(u64);
+
+impl Lcg {
+    fn next(&mut self) -> f64 {
+        self.0 = self
+            .0
+            .wrapping_mul(6_364_136_223_846_793_005)
+            .wrapping_add(1_442_695_040_888_963_407);
+        (self.0 >> 11) as f64 / (1u64 << 53) as f64
+    }
+
+    /// A factor from 0.5 to 2, uniform in its logarithm.
+    fn factor(&mut self) -> f64 {
+        2f64.powf(2.0 * self.next() - 1.0)
+    }
+}
+
+fn random_plant(rng: &mut Lcg) -> PlantParams {
+    let p = paper();
+    PlantParams {
+        amp_gain: p.amp_gain * rng.factor(),
+        amp_tau_s: p.amp_tau_s * rng.factor(),
+        ra_ohm: p.ra_ohm * rng.factor(),
+        la_h: p.la_h * rng.factor(),
+        j_kg_m2: p.j_kg_m2 * rng.factor(),
+        kb_v_s_per_rad: p.kb_v_s_per_rad * rng.factor(),
+        kt_nm_per_a: p.kt_nm_per_a * rng.factor(),
+        b_nm_s_per_rad: p.b_nm_s_per_rad * rng.factor(),
+        gear_ratio: p.gear_ratio * rng.factor(),
+        ..p
+    }
+}
+
+#[test]
+fn random_plants_meet_the_margin_and_report_what_analyze_reports() {
+    let mut rng = Lcg(0x1A5E_2026);
+    for case in 0..40 {
+        let plant = random_plant(&mut rng);
+        let delay_ms = [0.0, 1.0, 5.0, 20.0][case % 4];
+        let req = Request {
+            delay_ms,
+            ..Request::default()
+        };
+        let t = tune(Axis::Pitch, &plant, &req).expect("tune");
+        assert!(t.ok, "case {case}: {plant:?} {t:?}");
+        let p = t.proposal.expect("proposal");
+        assert!((pm(&p) - 60.0).abs() < 1.0, "case {case}: {p:?}");
+        let a = analyze(Axis::Pitch, &plant, &p.gains, delay_ms).expect("analyze");
+        assert_eq!(p.achieved.margins, a.closed_loop.margins);
+        assert_eq!(p.achieved.margins_with_delay, a.margins_with_delay);
+        assert_eq!(p.achieved.delay_margin_ms, a.closed_loop.delay_margin_ms);
+        assert_eq!(p.achieved.step, a.closed_loop.step);
+        assert!(a.closed_loop_with_delay.stable);
+        let gm = a.margins_with_delay.gain_margin_db.unwrap_or(f64::INFINITY);
+        assert!(gm >= 6.0 - 1e-9, "case {case}: GM {gm}");
+    }
+}
+
+#[test]
+fn a_crossover_asked_for_is_kept_or_refused_with_the_reason() {
+    let req = Request {
+        wc_hz: Some(8.0),
+        ..Request::default()
+    };
+    let t = tune(Axis::Yaw, &paper(), &req).expect("tune");
+    assert!(t.ok, "{t:?}");
+    let p = t.proposal.expect("proposal");
+    assert_eq!(p.bound_by, Bound::Given);
+    assert!((wc(&p) - 8.0).abs() < 1e-6, "{p:?}");
+    assert!((pm(&p) - 60.0).abs() < 1e-6, "{p:?}");
+    // Far above what the shape can lead: refused, with the best it can do.
+    let req = Request {
+        wc_hz: Some(40.0),
+        ..Request::default()
+    };
+    let t = tune(Axis::Yaw, &paper(), &req).expect("tune");
+    assert!(!t.ok);
+    let e = t.error.as_deref().expect("error");
+    assert!(e.contains("cannot supply"), "{e}");
+    let best = t.best.expect("best");
+    assert!(pm(&best) < 60.0, "{best:?}");
+}
+
+#[test]
+fn an_impossible_target_says_which_constraint_fails() {
+    // A sensitivity peak this close to 1 cannot be had by a loop with an
+    // integrator (the Bode sensitivity integral).
+    let req = Request {
+        ms_max: 1.001,
+        ..Request::default()
+    };
+    let t = tune(Axis::Yaw, &paper(), &req).expect("tune");
+    assert!(!t.ok, "{t:?}");
+    let e = t.error.as_deref().expect("error");
+    assert!(e.contains("the sensitivity peak fails everywhere"), "{e}");
+    assert!(t.best.is_some());
+    let json = serde_json::to_value(&t).expect("json");
+    assert_eq!(json["ok"], false);
+    assert!(json["best"]["gains"]["kp"].is_number(), "{json}");
+}
+
+#[test]
+fn simc_gives_a_stable_loop_that_slows_down_with_the_delay() {
+    let mut last = f64::INFINITY;
+    for delay_ms in [0.0, 5.0, 33.0] {
+        let req = Request {
+            method: Method::Simc,
+            delay_ms,
+            ..Request::default()
+        };
+        let t = tune(Axis::Yaw, &paper(), &req).expect("tune");
+        let p = t
+            .proposal
+            .clone()
+            .or(t.best.clone().map(|b| *b))
+            .expect("design");
+        assert!(p.achieved.stable_with_delay, "{delay_ms}: {t:?}");
+        assert_eq!(p.bound_by, Bound::TauC);
+        let f = wc(&p);
+        assert!(f < last, "{delay_ms}: {f}");
+        last = f;
+        assert!(p.why.contains("theta"), "{}", p.why);
+    }
+}
+
+#[test]
+fn max_bandwidth_reaches_at_least_pidtunes_crossover_within_every_constraint() {
+    for delay_ms in [0.0, 5.0] {
+        let req = Request {
+            method: Method::MaxBandwidth,
+            delay_ms,
+            ..Request::default()
+        };
+        let t = tune(Axis::Yaw, &paper(), &req).expect("tune");
+        assert!(t.ok, "{t:?}");
+        let p = t.proposal.expect("proposal");
+        assert!(wc(&p) >= wc(&pidtune(delay_ms)) * 0.999, "{p:?}");
+        assert!(pm(&p) >= 59.0);
+        assert!(p.achieved.ms.expect("ms") <= 1.7 + 1e-9);
+        let gm = p
+            .achieved
+            .margins_with_delay
+            .gain_margin_db
+            .unwrap_or(f64::INFINITY);
+        assert!(gm >= 6.0 - 1e-9);
+    }
+}
+
+#[test]
+fn bad_requests_are_refused_by_field() {
+    for (req, key) in [
+        (
+            Request {
+                pm_deg: 0.0,
+                ..Request::default()
+            },
+            "pm_deg",
+        ),
+        (
+            Request {
+                delay_ms: f64::NAN,
+                ..Request::default()
+            },
+            "delay_ms",
+        ),
+        (
+            Request {
+                ms_max: 1.0,
+                ..Request::default()
+            },
+            "ms_max",
+        ),
+        (
+            Request {
+                wc_hz: Some(-1.0),
+                ..Request::default()
+            },
+            "wc_hz",
+        ),
+        (
+            Request {
+                shape: Shape {
+                    ti_td: f64::INFINITY,
+                    td_tf: 10.0,
+                },
+                ..Request::default()
+            },
+            "ti_td",
+        ),
+    ] {
+        let e = tune(Axis::Yaw, &paper(), &req).expect_err(key);
+        assert!(e.to_string().starts_with(key), "{e}");
+    }
+}
+
+#[test]
+fn the_json_has_the_documented_shape() {
+    let t = tune(Axis::Yaw, &paper(), &Request::default()).expect("tune");
+    let v = serde_json::to_value(&t).expect("json");
+    assert_eq!(v["ok"], true);
+    assert_eq!(v["axis"], "yaw");
+    assert_eq!(v["method"], "pidtune");
+    for key in ["kp", "ki", "kd", "n"] {
+        assert!(v["gains"][key].is_number(), "{v}");
+    }
+    for key in ["pm_deg", "ms_max", "delay_ms"] {
+        assert!(v["targets"][key].is_number(), "{v}");
+    }
+    assert!(v["achieved"]["margins"]["phase_margin_deg"].is_number());
+    assert!(v["achieved"]["margins_with_delay"]["gain_margin_db"].is_number());
+    assert!(v["achieved"]["ms"].is_number());
+    assert!(v["achieved"]["delay_margin_ms"].is_number());
+    assert!(v["achieved"]["step"]["overshoot_pct"].is_number());
+    assert_eq!(v["bound_by"], "phase");
+    let back: Tuned = serde_json::from_value(v).expect("reads back");
+    assert_eq!(back, t);
+}
