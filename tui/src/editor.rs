@@ -157,6 +157,13 @@ impl Editor {
         }
     }
 
+    /// Gains proposed for `axis` (by the tuner): pending, not sent.
+    pub fn propose(&mut self, axis: Axis, gains: Gains) {
+        self.axis = axis;
+        self.input = None;
+        self.pending[axis as usize] = Some(gains);
+    }
+
     /// Starts typing a value for the selected gain.
     pub fn start_typing(&mut self) {
         self.input = Some(String::new());

@@ -186,6 +186,7 @@ impl App {
             KeyCode::Char(']') => self.editor.nudge(live, 1.10),
             KeyCode::Char('[') => self.editor.nudge(live, 1.0 / 1.10),
             KeyCode::Char('e') => self.editor.start_typing(),
+            KeyCode::Char('t') => self.tune(),
             KeyCode::Esc => self.editor.cancel(),
             _ => return false,
         }

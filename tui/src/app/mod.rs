@@ -106,6 +106,9 @@ pub struct App {
     pub editor: Editor,
     /// Preview of the edited gains, per axis.
     pub previews: [Option<Result<Preview, String>>; 2],
+    /// The gain guard's verdict on the edited gains, per axis (checked
+    /// against the live gains with the delay in force).
+    pub verdicts: [Option<Result<twin::guard::Verdict, String>>; 2],
     /// The view.
     pub view: View,
     /// Show errors in px (else cm).
@@ -157,6 +160,7 @@ impl App {
             history: History::new(window_s),
             editor: Editor::default(),
             previews: [None, None],
+            verdicts: [None, None],
             view: View::Overview,
             in_px: false,
             help: false,
@@ -232,7 +236,59 @@ impl App {
                         .map_err(|e| e.to_string()),
                 );
             }
+            let live = self.live_gains(axis);
+            let fresh = match &self.verdicts[axis as usize] {
+                Some(Ok(v)) => v.gains != gains || v.delay_ms != delay,
+                _ => true,
+            };
+            if self.editor.pending(axis, live).is_none() {
+                self.verdicts[axis as usize] = None;
+            } else if fresh {
+                let c = config.axis(axis);
+                self.verdicts[axis as usize] = Some(
+                    twin::guard::check(&config.guard, &c.plant, Some(&live), &gains, delay)
+                        .map_err(|e| e.to_string()),
+                );
+            }
         }
+    }
+
+    /// `t`: the tuner's proposal for the edited axis, with the delay in
+    /// force, put in the editor as pending gains (sent only on Enter).
+    pub fn tune(&mut self) {
+        let axis = self.editor.axis;
+        let config = self.config();
+        let req = twin::tune::Request {
+            delay_ms: self.delay_ms(),
+            ..twin::tune::Request::default()
+        };
+        let note = match twin::tune::tune(axis, &config.axis(axis).plant, &req) {
+            Err(e) => Note::Refused(format!("cannot tune {axis}: {e}")),
+            Ok(t) => match (&t.proposal, &t.best) {
+                (Some(p), _) => {
+                    self.editor.propose(axis, p.gains);
+                    Note::Info(format!(
+                        "tuned {axis}: PM {} at {}, bound by {}; Enter sends, Esc drops",
+                        crate::ui::num(p.achieved.margins_with_delay.phase_margin_deg, 1, " deg"),
+                        crate::ui::num(p.achieved.margins_with_delay.gain_crossover_hz, 2, " Hz"),
+                        p.bound_by
+                    ))
+                }
+                (None, Some(b)) => {
+                    self.editor.propose(axis, b.gains);
+                    Note::Refused(format!(
+                        "tune {axis}: {}; the best found is in the editor",
+                        t.error.as_deref().unwrap_or("targets not met")
+                    ))
+                }
+                (None, None) => Note::Refused(format!(
+                    "tune {axis}: {}",
+                    t.error.as_deref().unwrap_or("no design")
+                )),
+            },
+        };
+        self.editor.note = Some(note);
+        self.refresh_previews();
     }
 
     /// Takes in what the bus said, received at `now`.

@@ -228,3 +228,41 @@ fn the_real_time_factor_is_measured_on_arrivals() {
     let rtf = app.rtf.expect("measured");
     assert!((rtf - 1.0).abs() < 1e-6, "{rtf}");
 }
+
+#[test]
+fn t_puts_the_tuners_proposal_in_the_editor_and_sends_nothing_until_enter() {
+    let mut app = fixture::app(Instant::now());
+    if let Some(info) = app.info.as_mut() {
+        info.delay_ms = 5.0;
+    }
+    type_keys(&mut app, "p");
+    assert!(type_keys(&mut app, "t").is_empty(), "t sends nothing");
+    let live = app.live_gains(Axis::Pitch);
+    let proposed = app.editor.pending(Axis::Pitch, live).expect("a proposal");
+    let p = app.previews[Axis::Pitch as usize]
+        .as_ref()
+        .and_then(|p| p.as_ref().ok())
+        .expect("preview");
+    assert_eq!(p.gains, proposed);
+    let pm = p
+        .closed_loop_with_delay
+        .margins
+        .phase_margin_deg
+        .expect("pm");
+    assert!((pm - 60.0).abs() < 1.0, "{pm}");
+    let note = match &app.editor.note {
+        Some(Note::Info(text)) => text.clone(),
+        other => panic!("{other:?}"),
+    };
+    assert!(note.starts_with("tuned pitch: PM 60.0 deg at 8.29 Hz"), "{note}");
+    // The guard judged it against the live gains: a large step in each.
+    let v = app.verdicts[Axis::Pitch as usize]
+        .as_ref()
+        .and_then(|v| v.as_ref().ok())
+        .expect("verdict");
+    assert!(v.violations.iter().any(|x| x.rule == "max_ratio"), "{v:?}");
+    assert_eq!(
+        app.handle_key(key(KeyCode::Enter)),
+        Some(Action::SendGains(Axis::Pitch, proposed))
+    );
+}

@@ -25,7 +25,10 @@ impl Widget for &EditorPanel<'_> {
         let title = format!("gains: {axis}  (a: axis)");
         let mut lines = gain_rows(e, live, pending, t);
         match (&app.previews[axis as usize], pending.is_some()) {
-            (Some(Ok(p)), true) => lines.extend(prediction(p, t)),
+            (Some(Ok(p)), true) => {
+                lines.extend(prediction(p, t));
+                lines.push(guard_line(app, axis, t));
+            }
             (Some(Err(why)), true) => {
                 lines.push(Line::from(Span::styled(
                     format!("edit: cannot analyse: {why}"),
@@ -38,7 +41,10 @@ impl Widget for &EditorPanel<'_> {
                     "+ - 1%   ] [ 10%   e type",
                     t.dim(),
                 )));
-                lines.push(Line::from(Span::styled("Enter send   Esc cancel", t.dim())));
+                lines.push(Line::from(Span::styled(
+                    "t tune   Enter send   Esc cancel",
+                    t.dim(),
+                )));
             }
         }
         lines.push(match &e.note {
@@ -49,6 +55,30 @@ impl Widget for &EditorPanel<'_> {
         Paragraph::new(lines)
             .block(t.block(&title))
             .render(area, buf);
+    }
+}
+
+/// The guard's verdict on the edited gains: what it would refuse, and
+/// whether it applies to the twin at all.
+fn guard_line(app: &App, axis: twin::Axis, t: Theme) -> Line<'static> {
+    let covers_twin = app.config().guard.covers(twin::guard::Target::Twin);
+    let scope = if covers_twin { "guard" } else { "guard (hw)" };
+    match &app.verdicts[axis as usize] {
+        Some(Ok(v)) => match v.error() {
+            None => Line::from(vec![
+                Span::styled(format!("{scope}: "), t.dim()),
+                Span::styled("passes", t.good()),
+            ]),
+            Some(e) => Line::from(vec![
+                Span::styled(format!("{scope}: "), t.dim()),
+                Span::styled(
+                    e.trim_start_matches("guard: ").to_owned(),
+                    if covers_twin { t.bad() } else { t.pending() },
+                ),
+            ]),
+        },
+        Some(Err(why)) => Line::from(Span::styled(format!("{scope}: {why}"), t.bad())),
+        None => Line::from(""),
     }
 }
 

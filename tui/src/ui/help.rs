@@ -18,6 +18,10 @@ pub const KEYS: &[(&str, &str)] = &[
     ("+ -", "nudge the gain by 1 %"),
     ("] [", "nudge the gain by 10 %"),
     ("e", "type a value (Enter sends, Esc cancels)"),
+    (
+        "t",
+        "tune the axis (PM 60 deg with the delay): a preview, Enter sends",
+    ),
     ("Enter", "send the pending gains to the twin"),
     ("Esc", "drop the pending gains"),
     ("Left Right", "move the aim point in x (0.5 cm)"),
