@@ -356,13 +356,16 @@ fn bench_reports_each_figure() {
         "bus: states lost at 1 kHz to another session (TCP loopback)",
         "bus: state latency from its timestamp, p99",
         "bridge: latency datagram to bus at 10 kHz, p99",
+        "bridge: request to hardware echo through the bridge, p99",
+        "tune: pidtune of one axis, 5 ms delay",
+        "guard: check one gain change (5 ms delay)",
     ] {
         assert!(names.contains(&wanted), "{wanted} missing from {names:?}");
     }
     for f in figures {
         let unit = f["unit"].as_str().unwrap_or("");
         assert!(
-            ["us", "KB/s", "msg/s", "steps/s", "msg"].contains(&unit),
+            ["us", "ms", "KB/s", "msg/s", "steps/s", "msg"].contains(&unit),
             "{f}"
         );
         let better = f["better"].as_str().unwrap_or("");

@@ -1,7 +1,9 @@
 //! An emulated gimbal that stands in for the hardware: its own plant
 //! (parameters that may differ from the twin's), a PIDF on a 1 kHz
 //! real-time target, amplifier telemetry at 1 kHz, and a 30 fps camera
-//! with noise, one frame of latency and dropped frames.
+//! with noise, one frame of latency and dropped frames. Its controller
+//! takes new gains as the real one does, and its loop may have more delay
+//! than the twin's (to make a plant that gains safe on paper destabilise).
 
 use std::collections::VecDeque;
 
@@ -28,6 +30,9 @@ pub struct EmulatorOptions {
     pub seed: u64,
     /// Hardware clock at the start, s.
     pub clock_origin_s: f64,
+    /// Extra delay in the loop, ms: the controller sees the dot this late
+    /// (0: the 1 kHz sampling only).
+    pub delay_ms: f64,
 }
 
 impl Default for EmulatorOptions {
@@ -40,6 +45,7 @@ impl Default for EmulatorOptions {
             drop_probability: 0.02,
             seed: 1,
             clock_origin_s: 1000.0,
+            delay_ms: 0.0,
         }
     }
 }
@@ -69,6 +75,11 @@ impl Emulator {
         }
         c.sim = twin::sim::SimParams {
             profile: Profile::Dspace,
+            camera_latency_ms: Some(options.delay_ms),
+            // The controller sees the camera's noise too (a loop at rest
+            // is never exactly at rest).
+            noise_px: Some(options.noise_px),
+            seed: Some(options.seed.wrapping_add(1)),
             ..twin::sim::SimParams::default()
         };
         let sim = Sim::new(&c)?;
@@ -88,6 +99,22 @@ impl Emulator {
     /// Moves the emulated aim point.
     pub fn set_aim(&mut self, axis: Axis, aim_cm: f64) -> Result<(), twin::params::InvalidValue> {
         self.sim.set_aim(axis, aim_cm)
+    }
+
+    /// New gains for the controller of one axis (bumpless), as the real
+    /// controller takes them.
+    pub fn set_gains(
+        &mut self,
+        axis: Axis,
+        gains: twin::Gains,
+    ) -> Result<(), twin::params::InvalidValue> {
+        self.sim.set_gains(axis, gains)
+    }
+
+    /// The gains in force on one axis.
+    #[must_use]
+    pub fn gains(&self, axis: Axis) -> twin::Gains {
+        self.sim.config().axis(axis).gains
     }
 
     /// Hardware time now, s.

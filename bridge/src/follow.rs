@@ -5,7 +5,7 @@
 use std::collections::VecDeque;
 
 use twin::bus::hw::{AxisResidual, BridgeMode, HwAmp, HwCamera, Residual};
-use twin::sim::Sim;
+use twin::sim::{PlantState, Sim};
 use twin::{Axis, Config};
 
 use crate::decode::Sample;
@@ -23,6 +23,10 @@ pub struct Follower {
     track: VecDeque<(f64, Option<f64>, Option<f64>)>,
     /// The last measured command of each axis, V (held).
     commands: [Option<f64>; 2],
+    /// The last amplifier sample of each axis: where the model starts again.
+    amps: [Option<HwAmp>; 2],
+    /// The last position the camera saw the dot at, px per axis.
+    seen_px: [Option<f64>; 2],
     /// Times the model started again.
     restarts: u64,
 }
@@ -48,6 +52,8 @@ impl Follower {
             last: [AxisResidual::default(); 2],
             track: VecDeque::new(),
             commands: [None; 2],
+            amps: [None; 2],
+            seen_px: [None; 2],
             restarts: 0,
         })
     }
@@ -65,15 +71,35 @@ impl Follower {
         self.sim.time_s()
     }
 
-    /// Starts the model again at rest from hardware time `t_s`, driven by
-    /// the last measured commands.
+    /// Starts the model again from hardware time `t_s` where the hardware
+    /// was last measured (amplifier output, current and speed from its
+    /// telemetry, the angle from the camera's last dot, else the model's),
+    /// driven by the last measured commands.
     fn start_again(&mut self, t_s: f64) {
+        let before = self.sim.state();
         if let Ok(fresh) = Sim::new(&self.config) {
             self.sim = fresh;
         }
+        let px = self.config.screen.cm_per_px();
         for axis in Axis::ALL {
-            self.sim
-                .set_command_override(axis, self.commands[axis as usize]);
+            let i = axis as usize;
+            self.sim.set_command_override(axis, self.commands[i]);
+            let Some(a) = self.amps[i] else { continue };
+            let theta_rad = match self.seen_px[i] {
+                Some(p) => self.sim.sensor_angle(axis, p * px),
+                None if axis == Axis::Yaw => before.yaw.theta_rad,
+                None => before.pitch.theta_rad,
+            };
+            // A state the model refuses (not finite) leaves it at rest.
+            let _ = self.sim.set_plant_state(
+                axis,
+                PlantState {
+                    v_pwm: a.v_out,
+                    current_a: a.current_a,
+                    omega_rad_s: a.omega_rad_s,
+                    theta_rad,
+                },
+            );
         }
         self.origin_s = Some(t_s);
         self.track.clear();
@@ -138,6 +164,7 @@ impl Follower {
         r.omega_residual = Some(a.omega_rad_s - p.omega_rad_s);
         // The measured command drives the plant from here on (held).
         self.commands[axis as usize] = Some(a.v_cmd);
+        self.amps[axis as usize] = Some(*a);
         self.sim.set_command_override(axis, Some(a.v_cmd));
         self.residual(a.t_s)
     }
@@ -146,6 +173,9 @@ impl Follower {
         // Frames arrive after their capture: compare with the model then.
         let (x, y) = self.dot_at(c.t_s);
         for (axis, measured) in [(Axis::Yaw, c.x_px), (Axis::Pitch, c.y_px)] {
+            if measured.is_some() {
+                self.seen_px[axis as usize] = measured;
+            }
             let predicted = if axis == Axis::Yaw { x } else { y };
             let r = &mut self.last[axis as usize];
             r.px_measured = measured;

@@ -15,12 +15,14 @@ pub mod follow;
 pub mod node;
 pub mod shadow;
 pub mod source;
+pub mod watch;
 
 pub use decode::{DecodeError, FULL_LAYOUT, Layout, Sample};
 pub use emulator::{Emulator, EmulatorOptions};
 pub use follow::Follower;
 pub use shadow::Shadow;
 pub use source::{Accepted, Refusal, Source};
+pub use watch::{Outcome, Watch, WatchParams};
 
 #[cfg(test)]
 mod proptests;

@@ -2,8 +2,8 @@
 
 use std::time::Duration;
 
-use twin::Axis;
 use twin::bus::hw::Presence;
+use twin::{Axis, Gains};
 
 use crate::decode::{self, json_line, to_bytes};
 use crate::*;
@@ -364,7 +364,6 @@ fn a_gap_in_the_samples_starts_the_model_again_instead_of_simulating_it() {
     let before = f.model_time_s();
     assert!((before - 0.049).abs() < 1e-9, "{before}");
     // An hour's gap: before, 60 s of plant simulated for this one sample.
-    let begun = std::time::Instant::now();
     let r = f.take(&amp_at(Axis::Yaw, 4600.0));
     assert!(f.model_time_s() < 1e-9, "{}", f.model_time_s());
     assert_eq!(f.restarts(), 1);
@@ -377,11 +376,41 @@ fn a_gap_in_the_samples_starts_the_model_again_instead_of_simulating_it() {
     f.take(&amp_at(Axis::Yaw, 0.9));
     assert_eq!(f.restarts(), 4, "0.9 s is simulated");
     assert!((f.model_time_s() - 0.9).abs() < 1e-6);
+}
+
+#[test]
+fn after_a_gap_the_model_starts_where_the_hardware_was_measured() {
+    let mut f = Follower::new(&paper()).expect("follower");
+    let moving = |t_s: f64| {
+        Sample::Amp(
+            Axis::Yaw,
+            twin::bus::hw::HwAmp {
+                t_s,
+                v_cmd: 0.5,
+                v_out: 1.2,
+                current_a: 0.2,
+                omega_rad_s: 3.0,
+            },
+        )
+    };
+    for t in yaw_run(1000.0, 20) {
+        f.take(&moving(t));
+    }
+    f.take(&Sample::Camera(camera_at(1000.02, 300.0)));
+    // Two seconds of silence: the model starts again, from the last
+    // measurement, not from rest at the centre.
+    let r = f.take(&moving(1002.0));
+    assert_eq!(f.restarts(), 1);
+    let residual = r.yaw.omega_residual.expect("residual");
     assert!(
-        begun.elapsed() < Duration::from_secs(2),
-        "{:?}",
-        begun.elapsed()
+        residual.abs() < 1e-9,
+        "the model's speed is the measured one: {residual}"
     );
+    // A frame right after sees the model's dot where the camera last saw
+    // the real one (1 ms of motion later).
+    let r = f.take(&Sample::Camera(camera_at(1002.0, 300.0)));
+    let px = r.yaw.px_predicted.expect("the model's dot");
+    assert!((px - 300.0).abs() < 0.5, "{px}");
 }
 
 /// Each input path's decoder of one yaw sample at `t_s` (a CSV row, a JSON
@@ -543,4 +572,59 @@ fn shadow_compares_at_the_capture_time_on_the_twins_clock_and_expires() {
     assert_eq!((r.yaw.px_predicted, r.yaw.px_residual), (None, None));
     assert_eq!(r.yaw.px_measured, Some(300.0));
     assert!(!shadow.twin_live(t(600)));
+}
+
+/// Gains the guard passes on the paper's model (PM 49 deg, delay margin
+/// 6.3 ms with no delay: `laser analyze --kp 0.05 --kd 0.0025`).
+const BOLD: Gains = Gains {
+    kp: 0.05,
+    ki: 0.139,
+    kd: 0.0025,
+    n: 343.64,
+};
+
+/// The watch's outcome for an emulator with `delay_ms` of extra loop
+/// delay after a change to `gains` at rest on the centre.
+fn watched(delay_ms: f64, gains: Gains) -> crate::Outcome {
+    let options = EmulatorOptions {
+        inertia_scale: 1.0,
+        delay_ms,
+        ..EmulatorOptions::default()
+    };
+    let mut emu = Emulator::new(&paper(), options).expect("emulator");
+    emu.advance(5_000);
+    for axis in Axis::ALL {
+        emu.set_gains(axis, gains).expect("gains");
+    }
+    let mut watch = crate::Watch::new(crate::WatchParams::default());
+    for _ in 0..100 {
+        for s in emu.advance(1000) {
+            if let Some(o) = watch.take(&s) {
+                return o;
+            }
+        }
+    }
+    panic!("the watch never ended")
+}
+
+#[test]
+fn a_delay_the_paper_model_lacks_makes_guard_passing_gains_trip_the_watch() {
+    let paper_plant = paper().yaw.plant;
+    let verdict = twin::guard::check(
+        &twin::guard::GuardParams::default(),
+        &paper_plant,
+        Some(&Gains::PAPER_TUNED),
+        &BOLD,
+        0.0,
+    )
+    .expect("guard");
+    assert!(verdict.ok, "{:?}", verdict.error());
+    // With 9 ms more (the paper's tuned gains keep 11.4 ms in hand, these
+    // 6.3 ms) the emulated loop grows an oscillation.
+    assert!(matches!(watched(9.0, BOLD), crate::Outcome::Tripped(_)));
+    assert!(matches!(
+        watched(9.0, Gains::PAPER_TUNED),
+        crate::Outcome::Healthy { .. }
+    ));
+    assert!(matches!(watched(0.0, BOLD), crate::Outcome::Healthy { .. }));
 }

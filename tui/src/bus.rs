@@ -10,7 +10,7 @@ use serde::de::DeserializeOwned;
 use tokio::sync::Notify;
 use tokio::sync::mpsc::Sender;
 use twin::Analysis;
-use twin::bus::hw::{HwCamera, Residual};
+use twin::bus::hw::{HwCamera, HwEvent, HwGains, Residual};
 use twin::bus::{Command, Keys, RunRequest, StateMsg, StepRequest, TwinInfo};
 use zenoh::sample::{Sample, SampleKind};
 
@@ -183,6 +183,17 @@ impl Bus {
                 .await?,
             subscribe::<Residual>(&session, keys.bridge_residual(), queue, BusEvent::Residual)
                 .await?,
+            subscribe::<HwGains>(
+                &session,
+                keys.hw_gains(),
+                lossless.clone(),
+                BusEvent::HwGains,
+            )
+            .await?,
+            subscribe::<HwEvent>(&session, keys.hw_events(), lossless.clone(), |e| {
+                BusEvent::HwEvent(Box::new(e))
+            })
+            .await?,
         ];
         let l = latest.clone();
         let tokens = session
@@ -239,6 +250,17 @@ impl Bus {
 
     /// Sends a command; its reply comes back as an event.
     pub fn send(&self, action: Action) {
+        if let Action::SendHwGains(axis, g) = action {
+            let payload =
+                serde_json::json!({"axis": axis, "kp": g.kp, "ki": g.ki, "kd": g.kd, "n": g.n});
+            self.ask_in_background(
+                self.keys.hw_cmd_gains(),
+                Asked::HwGains(axis),
+                payload,
+                "no bridge answered",
+            );
+            return;
+        }
         let (command, asked, payload) = match action {
             Action::SendGains(axis, g) => (
                 Command::Gains,
@@ -257,13 +279,23 @@ impl Bus {
                 serde_json::json!(RunRequest { action, steps }),
             ),
             // Not for the twin.
-            Action::ToggleRecording | Action::Replay(_) => return,
+            Action::ToggleRecording | Action::Replay(_) | Action::SendHwGains(..) => return,
         };
-        let key = self.keys.cmd(command);
+        self.ask_in_background(self.keys.cmd(command), asked, payload, "no twin answered");
+    }
+
+    /// A get whose reply comes back as an event.
+    fn ask_in_background(
+        &self,
+        key: String,
+        asked: Asked,
+        payload: serde_json::Value,
+        nobody: &'static str,
+    ) {
         let session = self.session.clone();
         let latest = self.latest.clone();
         tokio::spawn(async move {
-            let outcome = ask(&session, &key, payload.to_string()).await;
+            let outcome = ask(&session, &key, payload.to_string(), nobody).await;
             latest.push(BusEvent::Reply(asked, outcome));
         });
     }
@@ -274,6 +306,7 @@ async fn ask(
     session: &zenoh::Session,
     key: &str,
     payload: String,
+    nobody: &str,
 ) -> Result<serde_json::Value, String> {
     let replies = session
         .get(key)
@@ -282,7 +315,7 @@ async fn ask(
         .await
         .map_err(|e| format!("cannot send: {e}"))?;
     let Ok(reply) = replies.recv_async().await else {
-        return Err("no twin answered".into());
+        return Err(nobody.into());
     };
     let sample = reply.result().map_err(|e| {
         format!(

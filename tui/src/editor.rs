@@ -230,6 +230,12 @@ impl Editor {
         Some((self.axis, g))
     }
 
+    /// Drops everything pending, on both axes.
+    pub fn clear(&mut self) {
+        self.input = None;
+        self.pending = [None, None];
+    }
+
     /// Esc: drops what is typed and pending for the axis.
     pub fn cancel(&mut self) {
         self.input = None;

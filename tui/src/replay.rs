@@ -8,7 +8,7 @@ use tokio::sync::mpsc::error::SendError;
 use tokio::sync::mpsc::{Receiver, Sender};
 use tokio::time::Instant;
 use twin::Analysis;
-use twin::bus::hw::{HwCamera, Residual};
+use twin::bus::hw::{HwCamera, HwEvent, HwGains, Residual};
 use twin::bus::{StateMsg, TwinInfo};
 
 use crate::app::BusEvent;
@@ -44,7 +44,8 @@ const SPEEDS: (f64, f64) = (1.0 / 16.0, 64.0);
 
 /// The event of one recorded message on `topic`, if the dashboard shows
 /// it: the twin's state, info and analyses, and a bridge's camera frames
-/// and residuals (the real dot and the comparison).
+/// and residuals (the real dot and the comparison), the real controller's
+/// gains and the bridge's roll-backs.
 fn event_of(topic: &str, data: &[u8]) -> Option<BusEvent> {
     Some(if topic.ends_with("/twin/state") {
         BusEvent::State(Box::new(serde_json::from_slice::<StateMsg>(data).ok()?))
@@ -56,6 +57,10 @@ fn event_of(topic: &str, data: &[u8]) -> Option<BusEvent> {
         BusEvent::Camera(serde_json::from_slice::<HwCamera>(data).ok()?)
     } else if topic.ends_with("/bridge/residual") {
         BusEvent::Residual(serde_json::from_slice::<Residual>(data).ok()?)
+    } else if topic.ends_with("/hw/gains") {
+        BusEvent::HwGains(serde_json::from_slice::<HwGains>(data).ok()?)
+    } else if topic.ends_with("/hw/events") {
+        BusEvent::HwEvent(Box::new(serde_json::from_slice::<HwEvent>(data).ok()?))
     } else {
         return None;
     })

@@ -180,5 +180,47 @@ pub fn figures(rounds: usize) -> Result<Vec<Figure>, BenchError> {
         50.0,
     ));
 
+    figures.extend(tune_figures(rounds)?);
+    Ok(figures)
+}
+
+/// The tuner and the guard: what a key press (`t`) and a gain request
+/// cost.
+fn tune_figures(rounds: usize) -> Result<Vec<Figure>, BenchError> {
+    use crate::guard::{GuardParams, check};
+    use crate::tune::{Request, tune};
+    let plant = PlantParams::PAPER;
+    let mut figures = Vec::new();
+    for (name, delay_ms) in [
+        ("tune: pidtune of one axis, no delay", 0.0),
+        ("tune: pidtune of one axis, 5 ms delay", 5.0),
+    ] {
+        let req = Request {
+            delay_ms,
+            ..Request::default()
+        };
+        tune(Axis::Yaw, &plant, &req)?;
+        let timed = time_it(rounds, || {
+            let _ = black_box(tune(Axis::Yaw, black_box(&plant), black_box(&req)));
+        });
+        figures.push(Figure::us(name, timed, 5000.0));
+    }
+    let (from, to) = (Gains::PAPER_TUNED, Gains::PAPER_HARDWARE);
+    let params = GuardParams::default();
+    check(&params, &plant, Some(&from), &to, 5.0)?;
+    let timed = time_it(rounds, || {
+        let _ = black_box(check(
+            &params,
+            black_box(&plant),
+            Some(&from),
+            black_box(&to),
+            5.0,
+        ));
+    });
+    figures.push(Figure::us(
+        "guard: check one gain change (5 ms delay)",
+        timed,
+        500.0,
+    ));
     Ok(figures)
 }

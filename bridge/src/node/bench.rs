@@ -1,7 +1,8 @@
 //! Bridge figures for `laser bench`: UDP datagrams decoded and published
 //! per second with none lost, and the latency they add (p50, p99),
 //! measured against a `laser bridge` process on TCP loopback with a
-//! sender paced by sleeping.
+//! sender paced by sleeping; and the time from a `hw/cmd/gains` request to
+//! its reply, the emulated controller's echo come back (p99).
 
 use std::net::UdpSocket;
 use std::sync::{Arc, Mutex};
@@ -82,8 +83,8 @@ fn offer(
 }
 
 /// Starts `laser bridge` (this executable) with a UDP JSON input on `udp`,
-/// listening for Zenoh on `port`.
-fn start_bridge(unit: &str, port: u16, udp: &str) -> Result<Bridge> {
+/// listening for Zenoh on `port`, and `extra` flags.
+fn start_bridge(unit: &str, port: u16, udp: &str, extra: &[&str]) -> Result<Bridge> {
     let exe = std::env::current_exe().context("the laser binary")?;
     let child = std::process::Command::new(exe)
         .args(["bridge", "--unit", unit])
@@ -93,6 +94,7 @@ fn start_bridge(unit: &str, port: u16, udp: &str) -> Result<Bridge> {
             "--no-multicast-scouting",
         ])
         .args(["--udp-json", udp, "--max-rate-hz", "1e9"])
+        .args(extra)
         .stdin(std::process::Stdio::null())
         .stderr(std::process::Stdio::null())
         .spawn()
@@ -176,7 +178,34 @@ pub fn figures(divide: usize) -> Result<Vec<Figure>> {
     let udp = UdpSocket::bind("127.0.0.1:0")?.local_addr()?.to_string();
     let unit = format!("bench{}", std::process::id());
     let keys = Keys::new(&unit)?;
-    let _bridge = start_bridge(&unit, port, &udp)?;
+    // Gains go to an emulated controller over UDP (and the bus), with the
+    // guard's rate rule lifted so that requests can follow each other.
+    let gains_udp = UdpSocket::bind("127.0.0.1:0")?.local_addr()?.to_string();
+    let dir = std::env::temp_dir().join(format!("laser-bench-{}", std::process::id()));
+    std::fs::create_dir_all(&dir)?;
+    let params = dir.join("params.toml");
+    std::fs::write(
+        &params,
+        format!(
+            "{}\n[guard]\nmax_changes_per_s = 1e9\n",
+            twin::params::PAPER_TOML
+        ),
+    )?;
+    let params = params.to_string_lossy().into_owned();
+    let _bridge = start_bridge(
+        &unit,
+        port,
+        &udp,
+        &[
+            "--config",
+            &params,
+            "--udp-out",
+            &gains_udp,
+            "--ack-timeout-s",
+            "5",
+        ],
+    )?;
+    let _controller = start_emulator(&unit, port, &gains_udp, &params)?;
     let runtime = connect::runtime()?;
     runtime.block_on(async {
         let session = client(port).await?;
@@ -218,18 +247,98 @@ pub fn figures(divide: usize) -> Result<Vec<Figure>> {
             best = rate;
         }
         drop(sub);
+        let mut acked = gains_round_trips(&session, &keys, (200 / divide.max(1)).max(20)).await?;
+        acked.sort_by(f64::total_cmp);
         session.close().await.map_err(|e| zerr(&e))?;
-        Ok(report(best, &lat, &spun))
+        let mut figures = report(best, &lat, &spun);
+        figures.push(Figure {
+            batch: acked.len(),
+            ..Figure::at_most(
+                "bridge: request to hardware echo through the bridge, p99",
+                quantile(&acked, 0.99) * 1e3,
+                "ms",
+                20.0,
+            )
+        });
+        let _ = std::fs::remove_dir_all(&dir);
+        Ok(figures)
     })
 }
 
-fn report(best_rate: f64, paced_s: &[f64], spun_s: &[f64]) -> Vec<Figure> {
-    let q = |lat: &[f64], p: f64| {
-        lat.get(((lat.len().saturating_sub(1)) as f64 * p).round() as usize)
-            .copied()
-            .unwrap_or(f64::NAN)
-            * 1e6
+/// `laser bridge --emulate` taking gains on `udp`, joining the bridge on
+/// `port`.
+fn start_emulator(unit: &str, port: u16, udp: &str, params: &str) -> Result<Bridge> {
+    let exe = std::env::current_exe().context("the laser binary")?;
+    let child = std::process::Command::new(exe)
+        .args(["bridge", "--emulate", "--unit", unit, "--config", params])
+        .args([
+            "-e",
+            &format!("tcp/127.0.0.1:{port}"),
+            "-l",
+            "tcp/127.0.0.1:0",
+        ])
+        .args([
+            "--no-multicast-scouting",
+            "--gains-udp",
+            udp,
+            "--wait-s",
+            "3600",
+        ])
+        .stdin(std::process::Stdio::null())
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .context("cannot start the emulated controller")?;
+    Ok(Bridge(child))
+}
+
+/// `n` gains requests one after another (kp between two close values),
+/// each answered once the controller's echo is back; their times, s.
+async fn gains_round_trips(session: &zenoh::Session, keys: &Keys, n: usize) -> Result<Vec<f64>> {
+    let ask = |kp: f64| async move {
+        let begun = Instant::now();
+        let replies = session
+            .get(keys.hw_cmd_gains())
+            .payload(format!(r#"{{"axis": "yaw", "kp": {kp}}}"#))
+            .timeout(Duration::from_secs(10))
+            .await
+            .map_err(|e| zerr(&e))?;
+        let reply = replies.recv_async().await.ok();
+        let elapsed = begun.elapsed().as_secs_f64();
+        let ok = reply
+            .and_then(|r| r.result().ok().map(|s| s.payload().to_bytes().into_owned()))
+            .and_then(|b| serde_json::from_slice::<serde_json::Value>(&b).ok())
+            .is_some_and(|v| v["ok"] == true);
+        anyhow::Ok((ok, elapsed))
     };
+    // The emulator and its route to the bridge may still be starting.
+    let ready = Instant::now();
+    while !ask(0.0375).await?.0 {
+        anyhow::ensure!(
+            ready.elapsed() < Duration::from_secs(20),
+            "the bridge's hw/cmd/gains never got an echo from the emulated controller"
+        );
+        tokio::time::sleep(Duration::from_millis(100)).await;
+    }
+    let mut times = Vec::with_capacity(n);
+    for k in 0..n {
+        let kp = if k % 2 == 0 { 0.038 } else { 0.0375 };
+        let (ok, s) = ask(kp).await?;
+        anyhow::ensure!(ok, "a gains request through the bridge was refused");
+        times.push(s);
+    }
+    Ok(times)
+}
+
+/// The `p` quantile of sorted `values` (NaN for none).
+fn quantile(values: &[f64], p: f64) -> f64 {
+    values
+        .get(((values.len().saturating_sub(1)) as f64 * p).round() as usize)
+        .copied()
+        .unwrap_or(f64::NAN)
+}
+
+fn report(best_rate: f64, paced_s: &[f64], spun_s: &[f64]) -> Vec<Figure> {
+    let q = |lat: &[f64], p: f64| quantile(lat, p) * 1e6;
     let latency = |name, lat: &[f64], p| Figure {
         batch: lat.len(),
         ..Figure::at_most(name, q(lat, p), "us", 1_000.0)

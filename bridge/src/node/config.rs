@@ -29,18 +29,42 @@ pub struct BridgeFile {
     /// CSV traces.
     #[serde(default)]
     pub csv: Vec<CsvInput>,
+    /// The loop delay the gain guard assumes for the hardware, ms (default:
+    /// the parameter file's `[sim]` equivalent delay).
+    pub delay_ms: Option<f64>,
+    /// Seconds of hardware time a gain change is watched for (default 3).
+    pub watch_s: Option<f64>,
+    /// Longest wait for the controller's echo of new gains, s (default 1).
+    pub ack_timeout_s: Option<f64>,
 }
 
-/// A `[[udp]]` table.
+/// A `[[udp]]` table: an input (`bind`, `format`), or with `direction =
+/// "out"` the controller's `address` that gains and aim points go to.
 #[derive(Debug, Clone, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct UdpInput {
-    /// Address to bind, `0.0.0.0:9870`.
-    pub bind: SocketAddr,
-    /// `json` or `binary`.
-    pub format: UdpFormat,
+    /// `in` (default): telemetry comes in; `out`: commands go out.
+    #[serde(default)]
+    pub direction: Direction,
+    /// Address to bind, `0.0.0.0:9870` (inputs).
+    pub bind: Option<SocketAddr>,
+    /// The controller's address (`direction = "out"`).
+    pub address: Option<SocketAddr>,
+    /// `json` or `binary` (inputs; an output is JSON).
+    pub format: Option<UdpFormat>,
     /// Field names of binary frames.
     pub layout: Option<Vec<String>>,
+}
+
+/// Which way a `[[udp]]` table goes.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Direction {
+    /// Telemetry in.
+    #[default]
+    In,
+    /// Gains and aim points out, to the controller.
+    Out,
 }
 
 /// Datagram format.
@@ -118,13 +142,36 @@ mod tests {
         let file: BridgeFile = toml::from_str(&readme[start..end]).expect("valid bridge.toml");
         assert_eq!(file.compare, BridgeMode::Follow);
         assert_eq!(file.udp.len(), 1);
-        assert_eq!(file.udp[0].format, UdpFormat::Binary);
+        assert_eq!(file.udp[0].format, Some(UdpFormat::Binary));
         let layout = file.udp[0].layout.clone().unwrap_or_default();
         assert!(layout_of(&layout).is_ok());
         assert_eq!(file.csv[0].path, PathBuf::from("amp-trace.csv"));
         assert!(
             toml::from_str::<BridgeFile>("comapre = \"follow\"").is_err(),
             "typos are refused"
+        );
+        let out: BridgeFile = toml::from_str(
+            "watch_s = 5\n[[udp]]\ndirection = \"out\"\naddress = \"192.168.1.9:9871\"\n",
+        )
+        .expect("an output");
+        assert_eq!(out.udp[0].direction, Direction::Out);
+        assert_eq!(out.watch_s, Some(5.0));
+    }
+
+    #[test]
+    fn the_tuning_guide_example_configuration_loads() {
+        let guide = include_str!("../../../docs/tuning.md");
+        let start = guide.find("```toml\n").expect("example in docs/tuning.md") + 8;
+        let end = start + guide[start..].find("```").expect("end of example");
+        let file: BridgeFile = toml::from_str(&guide[start..end]).expect("valid bridge.toml");
+        assert_eq!(file.udp[0].direction, Direction::Out);
+        assert_eq!(
+            file.udp[0].address,
+            "192.168.1.20:9871".parse::<SocketAddr>().ok()
+        );
+        assert_eq!(
+            (file.watch_s, file.ack_timeout_s, file.delay_ms),
+            (Some(3.0), Some(1.0), Some(8.5))
         );
     }
 }

@@ -152,16 +152,18 @@ impl Core {
         }
     }
 
-    pub async fn take(&mut self, input: Input, now: Duration) {
+    /// Takes one input; the samples accepted from the source the model
+    /// follows (the hardware's telemetry for the gain watch).
+    pub async fn take(&mut self, input: Input, now: Duration) -> Vec<Sample> {
         let id = input.source;
         if let Raw::Restart = input.raw {
             self.sources[id].restart_clock();
-            return;
+            return Vec::new();
         }
         let was = self.sources[id].presence(now);
         let layout = self.layouts[id].as_ref();
         let Ok(accepted) = self.sources[id].take(now, || decode(input.raw, layout)) else {
-            return;
+            return Vec::new();
         };
         let samples = accepted.samples;
         if accepted.restarted {
@@ -221,6 +223,7 @@ impl Core {
                 }
             }
         }
+        if follow { samples } else { Vec::new() }
     }
 
     /// Shadow mode: a camera frame against the twin's dot at its capture

@@ -1,6 +1,9 @@
 //! `laser bridge --emulate`: an emulated gimbal that follows the twin's
-//! aim point (or steps by itself) and sends its telemetry to the bus, to
-//! UDP or to a CSV file.
+//! aim point (or steps by itself, or goes where `hw/controller/aim` says)
+//! and sends its telemetry to the bus, to UDP or to a CSV file. It plays the
+//! real controller: it takes gains on `hw/controller/gains` and as UDP
+//! datagrams (`--gains-udp`), applies them, and echoes the gains in force on
+//! `hw/gains` and to the datagram's sender.
 
 use std::net::SocketAddr;
 use std::sync::{Arc, Mutex};
@@ -9,7 +12,9 @@ use std::time::{Duration, Instant};
 use anyhow::{Context, Result, bail};
 use twin::Axis;
 use twin::bus::connect::{self, wait_for_stop, zerr};
-use twin::bus::hw::{HwAmp, HwCamera};
+use twin::bus::hw::{
+    ControllerDatagram, HwAmp, HwCamera, HwControllerAim, HwControllerGains, HwGains,
+};
 use twin::bus::{Keys, StateMsg};
 use zenoh::bytes::Encoding;
 
@@ -50,6 +55,12 @@ fn options(args: &Args) -> Result<EmulatorOptions> {
             args.noise_px.is_finite() && args.noise_px >= 0.0,
         ),
         ("--drop", args.drop, (0.0..=1.0).contains(&args.drop)),
+        (
+            "--delay-ms",
+            args.delay_ms.unwrap_or(0.0),
+            args.delay_ms
+                .is_none_or(|d| d.is_finite() && (0.0..=1000.0).contains(&d)),
+        ),
     ] {
         if !ok {
             bail!("{name} {v}: out of range");
@@ -59,6 +70,7 @@ fn options(args: &Args) -> Result<EmulatorOptions> {
         inertia_scale: args.inertia_scale,
         noise_px: args.noise_px,
         drop_probability: args.drop,
+        delay_ms: args.delay_ms.unwrap_or(0.0),
         ..EmulatorOptions::default()
     })
 }
@@ -148,6 +160,146 @@ fn aim_at(aim: &TwinAim, ms: u64, wait_ms: u64, centre: f64) -> (f64, f64) {
     }
 }
 
+/// A command for the emulated controller, and the UDP sender to echo to.
+enum Control {
+    Gains(HwControllerGains, Option<SocketAddr>),
+    Aim(HwControllerAim),
+}
+
+/// Commands queued for the loop, at most.
+const CONTROL_QUEUE: usize = 1024;
+
+type ControlTx = tokio::sync::mpsc::Sender<Control>;
+
+/// Takes gains and aim points from the bus (`hw/controller/*`).
+async fn control_from_bus(
+    session: &zenoh::Session,
+    keys: &Keys,
+    tx: &ControlTx,
+) -> Result<Vec<zenoh::pubsub::Subscriber<()>>> {
+    let t = tx.clone();
+    let gains = session
+        .declare_subscriber(keys.hw_controller_gains())
+        .callback(move |s| {
+            match serde_json::from_slice::<HwControllerGains>(&s.payload().to_bytes()) {
+                Ok(g) => {
+                    let _ = t.try_send(Control::Gains(g, None));
+                }
+                Err(e) => eprintln!("laser bridge: emulator: bad hw/controller/gains: {e}"),
+            }
+        })
+        .await
+        .map_err(|e| zerr(&e))?;
+    let t = tx.clone();
+    let aim = session
+        .declare_subscriber(keys.hw_controller_aim())
+        .callback(move |s| {
+            match serde_json::from_slice::<HwControllerAim>(&s.payload().to_bytes()) {
+                Ok(a) => {
+                    let _ = t.try_send(Control::Aim(a));
+                }
+                Err(e) => eprintln!("laser bridge: emulator: bad hw/controller/aim: {e}"),
+            }
+        })
+        .await
+        .map_err(|e| zerr(&e))?;
+    Ok(vec![gains, aim])
+}
+
+/// Takes gains and aim datagrams on `socket`; echoes go back through it.
+fn control_from_udp(socket: Arc<tokio::net::UdpSocket>, tx: ControlTx) {
+    tokio::spawn(async move {
+        let mut buf = vec![0u8; 65_536];
+        loop {
+            let (n, from) = match socket.recv_from(&mut buf).await {
+                Ok(r) => r,
+                Err(e) if e.kind() != std::io::ErrorKind::NotConnected => continue,
+                Err(_) => break,
+            };
+            let control = match serde_json::from_slice::<ControllerDatagram>(&buf[..n]) {
+                Ok(ControllerDatagram::Gains(g)) => Control::Gains(g, Some(from)),
+                Ok(ControllerDatagram::Aim(a)) => Control::Aim(a),
+                Err(e) => {
+                    eprintln!("laser bridge: emulator: bad datagram from {from}: {e}");
+                    continue;
+                }
+            };
+            if tx.send(control).await.is_err() {
+                break;
+            }
+        }
+    });
+}
+
+/// The emulated controller's side: what it was told, and where it echoes.
+struct Controller {
+    rx: tokio::sync::mpsc::Receiver<Control>,
+    udp: Option<Arc<tokio::net::UdpSocket>>,
+    /// The aim point commanded on `hw/controller/aim` (it wins over the
+    /// twin's and the emulator's own steps).
+    aim: Option<(f64, f64)>,
+    last_seq: Option<u64>,
+}
+
+impl Controller {
+    /// Applies what came since the last call; echoes each gains command.
+    async fn apply(
+        &mut self,
+        emu: &mut Emulator,
+        session: &zenoh::Session,
+        keys: &Keys,
+        now_aim: (f64, f64),
+    ) {
+        while let Ok(c) = self.rx.try_recv() {
+            match c {
+                Control::Gains(g, from) => {
+                    if let Err(e) = emu.set_gains(g.axis, g.gains) {
+                        eprintln!("laser bridge: emulator: gains refused: {e}");
+                    } else {
+                        self.last_seq = Some(g.seq);
+                    }
+                    self.echo(emu, session, keys, Some(g.seq), from).await;
+                }
+                Control::Aim(a) => {
+                    let (x, y) = self.aim.unwrap_or(now_aim);
+                    self.aim = Some((a.x_cm.unwrap_or(x), a.y_cm.unwrap_or(y)));
+                }
+            }
+        }
+    }
+
+    /// The gains in force, on `hw/gains` and to `to`.
+    async fn echo(
+        &self,
+        emu: &Emulator,
+        session: &zenoh::Session,
+        keys: &Keys,
+        seq: Option<u64>,
+        to: Option<SocketAddr>,
+    ) {
+        let echo = HwGains {
+            seq: seq.or(self.last_seq),
+            t_s: Some(emu.t_s()),
+            yaw: emu.gains(Axis::Yaw),
+            pitch: emu.gains(Axis::Pitch),
+        };
+        let Ok(json) = serde_json::to_vec(&echo) else {
+            return;
+        };
+        if let (Some(socket), Some(to)) = (&self.udp, to) {
+            let _ = socket.send_to(&json, to).await;
+        }
+        if let Err(e) = session
+            .put(keys.hw_gains(), json)
+            .encoding(Encoding::APPLICATION_JSON)
+            .timestamp(session.new_timestamp())
+            .await
+        {
+            eprintln!("laser bridge: emulator: cannot publish hw/gains: {e}");
+        }
+    }
+}
+
 /// Runs `laser bridge --emulate`.
 pub fn run(args: &Args) -> Result<()> {
     let keys = args.bus.keys()?;
@@ -168,10 +320,35 @@ pub fn run(args: &Args) -> Result<()> {
         let session = connect::open_session(zenoh_config).await?;
         let mut target = open_target(to, &session, &keys, &layout).await?;
         let (twin, aim) = follow_twin(&session, &keys).await?;
+        let (tx, rx) = tokio::sync::mpsc::channel(CONTROL_QUEUE);
+        let bus_control = control_from_bus(&session, &keys, &tx).await?;
+        let udp = match args.gains_udp {
+            Some(addr) => {
+                let socket = Arc::new(
+                    tokio::net::UdpSocket::bind(addr)
+                        .await
+                        .with_context(|| format!("--gains-udp {addr}: cannot listen"))?,
+                );
+                control_from_udp(socket.clone(), tx.clone());
+                Some(socket)
+            }
+            None => None,
+        };
+        drop(tx);
+        let mut controller = Controller {
+            rx,
+            udp,
+            aim: None,
+            last_seq: None,
+        };
+        // The gains in force at start, for whoever listens already.
+        controller.echo(&emu, &session, &keys, None, None).await;
         let centre = model.screen.centre_cm();
         eprintln!(
-            "laser bridge: emulating a gimbal (inertia x{}) to {}",
-            args.inertia_scale, args.to
+            "laser bridge: emulating a gimbal (inertia x{}, {} ms more delay) to {}",
+            args.inertia_scale,
+            args.delay_ms.unwrap_or(0.0),
+            args.to
         );
         let mut tick = tokio::time::interval(Duration::from_millis(1));
         tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Burst);
@@ -190,6 +367,8 @@ pub fn run(args: &Args) -> Result<()> {
                 }
             }
             let (x, y) = aim_at(&aim, ms, wait_ms, centre);
+            controller.apply(&mut emu, &session, &keys, (x, y)).await;
+            let (x, y) = controller.aim.unwrap_or((x, y));
             let _ = emu.set_aim(Axis::Yaw, x);
             let _ = emu.set_aim(Axis::Pitch, y);
             send(&mut target, &emu.advance(steps_per_ms)).await?;
@@ -203,6 +382,7 @@ pub fn run(args: &Args) -> Result<()> {
             w.flush()?;
         }
         drop(twin);
+        drop(bus_control);
         session.close().await.map_err(|e| zerr(&e))?;
         Ok(())
     })

@@ -8,6 +8,7 @@
 
 mod bench;
 mod config;
+mod control;
 mod core;
 mod emulate;
 mod inputs;
@@ -24,9 +25,10 @@ use twin::cli::ConfigArgs;
 pub use bench::figures;
 pub use config::{BridgeFile, CsvInput, UdpFormat, UdpInput};
 
-use crate::{Layout, Sample, Source};
-use config::{layout_of, load_file, read_csv};
+use crate::{Layout, Sample, Source, WatchParams};
+use config::{Direction, layout_of, load_file, read_csv};
 use core::Core;
+use twin::Axis;
 
 /// Arguments of `laser bridge`.
 #[derive(Debug, Clone, clap::Args)]
@@ -95,6 +97,26 @@ pub struct Args {
     /// Emulator: run as fast as possible (for `--to csv:FILE`).
     #[arg(long)]
     pub fast: bool,
+    /// Send gains and aim points to the real controller as JSON datagrams
+    /// at this address too (they always go on `hw/controller/*`).
+    #[arg(long, value_name = "ADDR")]
+    pub udp_out: Option<SocketAddr>,
+    /// The loop delay the gain guard assumes for the hardware, ms [default:
+    /// the parameter file's `[sim]` equivalent delay]. Emulator: extra loop
+    /// delay of the emulated gimbal, ms [default: 0].
+    #[arg(long, value_name = "MS")]
+    pub delay_ms: Option<f64>,
+    /// Seconds of hardware time a gain change is watched for before it
+    /// counts as good [default: 3].
+    #[arg(long, value_name = "S")]
+    pub watch_s: Option<f64>,
+    /// Longest wait for the controller's echo of new gains, s [default: 1].
+    #[arg(long, value_name = "S")]
+    pub ack_timeout_s: Option<f64>,
+    /// Emulator: take gains and aim points as JSON datagrams on this
+    /// address, and echo the gains to their sender.
+    #[arg(long, value_name = "ADDR")]
+    pub gains_udp: Option<SocketAddr>,
 }
 
 /// `--mode`.
@@ -118,11 +140,12 @@ struct Plan {
     udp: Vec<(SocketAddr, UdpFormat, Layout)>,
     csv: Vec<(PathBuf, bool, Vec<Row>)>,
     duration: Option<Duration>,
+    control: control::ControlPlan,
 }
 
 impl Plan {
     /// The flags and the bridge file, merged (the flags win) and checked.
-    fn new(args: &Args) -> Result<Self> {
+    fn new(args: &Args, model: &twin::Config) -> Result<Self> {
         let file = match &args.bridge_config {
             Some(p) => load_file(p)?,
             None => BridgeFile::default(),
@@ -140,9 +163,32 @@ impl Plan {
         }
         let cli_layout = layout_of(&args.layout)?;
         let mut udp = Vec::new();
+        let mut udp_out = Vec::new();
         for u in &file.udp {
-            let layout = layout_of(u.layout.as_deref().unwrap_or_default())?;
-            udp.push((u.bind, u.format, layout));
+            match (u.direction, u.bind, u.address, u.format) {
+                (Direction::In, Some(bind), None, Some(format)) => {
+                    let layout = layout_of(u.layout.as_deref().unwrap_or_default())?;
+                    udp.push((bind, format, layout));
+                }
+                (Direction::In, ..) => {
+                    bail!("[[udp]]: an input needs `bind` and `format` (and no `address`)")
+                }
+                (Direction::Out, None, Some(address), None | Some(UdpFormat::Json))
+                    if u.layout.is_none() =>
+                {
+                    udp_out.push(address);
+                }
+                (Direction::Out, ..) => bail!(
+                    "[[udp]] direction = \"out\": needs the controller's `address` (JSON; no \
+                     `bind` or `layout`)"
+                ),
+            }
+        }
+        udp_out.extend(args.udp_out);
+        if udp_out.len() > 1 {
+            bail!(
+                "more than one UDP output (--udp-out, [[udp]] direction = \"out\"): one controller"
+            );
         }
         let json = args.udp_json.iter().map(|a| (*a, UdpFormat::Json));
         let binary = args.udp_binary.iter().map(|a| (*a, UdpFormat::Binary));
@@ -161,6 +207,27 @@ impl Plan {
             .duration
             .map(|d| connect::seconds("--duration", d, connect::MAX_SECONDS))
             .transpose()?;
+        let delay_ms = match args.delay_ms.or(file.delay_ms) {
+            Some(d) if d.is_finite() && (0.0..=1000.0).contains(&d) => d,
+            Some(d) => bail!("delay_ms = {d}: must be 0 to 1000"),
+            None => model.sim.resolve()?.equivalent_delay_ms(),
+        };
+        let window = args.watch_s.or(file.watch_s).unwrap_or(3.0);
+        let window = connect::seconds("watch_s =", window, 3600.0)?.as_secs_f64();
+        let ack = args.ack_timeout_s.or(file.ack_timeout_s).unwrap_or(1.0);
+        let ack_timeout = connect::seconds("ack_timeout_s =", ack, 60.0)?;
+        let amp_limit_v = Axis::ALL
+            .iter()
+            .filter_map(|a| model.axis(*a).plant.amp_limit_v)
+            .min_by(f64::total_cmp);
+        let control = control::ControlPlan {
+            udp_out: udp_out.first().copied(),
+            delay_ms,
+            watch: WatchParams::default()
+                .window_s(window)
+                .amp_limit_v(amp_limit_v),
+            ack_timeout,
+        };
         Ok(Self {
             mode,
             stale,
@@ -169,6 +236,7 @@ impl Plan {
             udp,
             csv,
             duration,
+            control,
         })
     }
 }
@@ -180,7 +248,7 @@ pub fn run(args: &Args) -> Result<()> {
     }
     let keys = args.bus.keys()?;
     let model = args.model.load()?;
-    let plan = Plan::new(args)?;
+    let plan = Plan::new(args, &model)?;
     let zenoh_config = zenoh::Config::try_from(&args.bus)?;
     let runtime = connect::runtime()?;
     runtime.block_on(async move {
@@ -229,6 +297,8 @@ async fn serve(
     }
     drop(queue);
     let drops = inbox.drops.clone();
+    let (mut control, listeners, mut commands) =
+        control::Control::new(session, keys, model, plan.control, start).await?;
     let mut core = Core::new(
         session,
         keys,
@@ -242,10 +312,15 @@ async fn serve(
         keep.push(core.shadow_input(session, keys, start).await?);
     }
     eprintln!(
-        "laser bridge: {} mode on {}/**, sources: {}",
+        "laser bridge: {} mode on {}/**, sources: {}; gains to the controller on {}{}",
         mode_name(plan.mode),
         keys.prefix(),
-        names.join(", ")
+        names.join(", "),
+        keys.hw_controller_gains(),
+        plan.control
+            .udp_out
+            .map(|a| format!(" and udp-json:{a}"))
+            .unwrap_or_default()
     );
     // Presence is checked four times per timeout; the status goes out
     // once a second and at each change.
@@ -257,9 +332,14 @@ async fn serve(
     loop {
         tokio::select! {
             input = inbox.recv() => match input {
-                Some(i) => core.take(i, start.elapsed()).await,
+                Some(i) => {
+                    let followed = core.take(i, start.elapsed()).await;
+                    control.samples(&followed).await;
+                }
                 None => std::future::pending::<()>().await,
             },
+            Some(c) = commands.recv() => control.take(c).await,
+            () = ack_due(control.deadline()) => control.timeout().await,
             _ = status.tick() => core.check(start.elapsed(), Duration::from_secs(1)).await,
             why = &mut stop => {
                 eprintln!("laser bridge: {why}, stopping");
@@ -269,7 +349,16 @@ async fn serve(
     }
     core.status(start.elapsed()).await;
     drop(keep);
+    drop(listeners);
     Ok(())
+}
+
+/// When the pending gains request is due (never without one).
+async fn ack_due(deadline: Option<tokio::time::Instant>) {
+    match deadline {
+        Some(at) => tokio::time::sleep_until(at).await,
+        None => std::future::pending().await,
+    }
 }
 
 fn mode_name(mode: BridgeMode) -> &'static str {

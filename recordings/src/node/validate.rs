@@ -7,8 +7,8 @@ use std::path::PathBuf;
 use anyhow::Result;
 use twin::analysis::StepInfo;
 
-use crate::Recording;
-use crate::validate::{StepTest, ValidateOptions, Validation, validate};
+use crate::read::{End, Stream};
+use crate::validate::{Gathered, StepTest, ValidateOptions, Validation, validate_gathered};
 
 /// Arguments of `laser validate`.
 #[derive(Debug, Clone, clap::Args)]
@@ -33,12 +33,26 @@ pub struct Args {
 
 /// Runs `laser validate`.
 pub fn run(args: &Args) -> Result<()> {
-    let rec = Recording::open(&args.file, true)?;
     let options = ValidateOptions {
         unit: args.unit.clone(),
         min_step_cm: args.min_step_cm,
     };
-    let v = validate(&rec, &options)?;
+    // Streamed: only a few numbers per state and frame are kept, not the
+    // messages.
+    let mut stream = Stream::open(&args.file)?;
+    let mut gathered = Gathered::new();
+    while let Some(m) = stream.next_message() {
+        if let Some(c) = stream.channel(m.channel) {
+            gathered.take(&c.topic, m.log_time_ns, &m.data);
+        }
+    }
+    if let End::Broken { reason } = &stream.recording().end {
+        eprintln!(
+            "laser validate: {} is cut short ({reason}): validating what was read",
+            args.file.display()
+        );
+    }
+    let v = validate_gathered(gathered, &options)?;
     if args.json {
         println!("{}", serde_json::to_string_pretty(&v)?);
     } else {

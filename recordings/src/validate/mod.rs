@@ -108,13 +108,42 @@ pub struct StepTest {
     pub frames: usize,
 }
 
+/// What validation keeps of one twin state: the twin's time and mode,
+/// and per axis the aim point and the measured dot, cm.
+#[derive(Debug, Clone, Copy)]
+struct State {
+    t_s: f64,
+    mode: Mode,
+    aim_cm: [f64; 2],
+    measured_cm: [Option<f64>; 2],
+}
+
+impl State {
+    fn of(st: &StateMsg) -> Self {
+        Self {
+            t_s: st.t_s,
+            mode: st.mode,
+            aim_cm: [st.yaw.aim_cm, st.pitch.aim_cm],
+            measured_cm: [st.yaw.measured_cm, st.pitch.measured_cm],
+        }
+    }
+}
+
+/// What validation keeps of one camera frame.
+#[derive(Debug, Clone, Copy)]
+struct Frame {
+    t_s: f64,
+    x_px: Option<f64>,
+    y_px: Option<f64>,
+}
+
 /// The streams of one unit, each with its receive time (s since the
-/// epoch) and its own stamp.
+/// epoch) and its own stamp; of the amplifiers only their least delay.
 #[derive(Default)]
 struct Streams {
-    states: Vec<(f64, StateMsg)>,
-    amps: Vec<(f64, f64)>,
-    frames: Vec<(f64, HwCamera)>,
+    states: Vec<(f64, State)>,
+    amp_delay: Option<f64>,
+    frames: Vec<(f64, Frame)>,
     infos: Vec<TwinInfo>,
 }
 
@@ -124,57 +153,97 @@ fn unit_of(topic: &str) -> Option<(&str, &str)> {
     rest.split_once('/')
 }
 
-fn units(rec: &Recording) -> Vec<String> {
-    let mut units: Vec<String> = rec
-        .channels
-        .values()
-        .filter_map(|c| unit_of(&c.topic))
-        .filter(|(_, rest)| *rest == "twin/state")
-        .map(|(u, _)| u.to_owned())
-        .collect();
-    units.sort();
-    units.dedup();
-    units
+/// The recording taken in one message at a time (from a file streamed, or
+/// from memory), keeping only what validation needs of each unit: a few
+/// numbers per state and frame, not the messages.
+#[derive(Default)]
+pub struct Gathered {
+    units: std::collections::BTreeMap<String, Streams>,
 }
 
-fn gather(rec: &Recording, unit: &str) -> Streams {
-    let mut s = Streams::default();
-    for m in &rec.messages {
-        let Some((u, rest)) = rec.channels.get(&m.channel).and_then(|c| unit_of(&c.topic)) else {
-            continue;
+impl Gathered {
+    /// Nothing taken yet.
+    #[must_use]
+    pub fn new() -> Self {
+        Self::default()
+    }
+
+    /// Takes one message on `topic`, received at `log_time_ns`; what is
+    /// not ours or cannot be read is left out.
+    pub fn take(&mut self, topic: &str, log_time_ns: u64, data: &[u8]) {
+        let Some((unit, rest)) = unit_of(topic) else {
+            return;
         };
-        if u != unit {
-            continue;
-        }
-        let log_s = m.log_time_ns as f64 * 1e-9;
+        let log_s = log_time_ns as f64 * 1e-9;
+        let known = self.units.contains_key(unit);
+        // A unit exists once its twin has spoken; before that, keep only
+        // what may belong to a twin to come.
+        let s = if known {
+            self.units.get_mut(unit)
+        } else {
+            match rest {
+                "twin/state" | "hw/camera" | "twin/info" => {
+                    Some(self.units.entry(unit.to_owned()).or_default())
+                }
+                r if r.starts_with("hw/amp/") => {
+                    Some(self.units.entry(unit.to_owned()).or_default())
+                }
+                _ => None,
+            }
+        };
+        let Some(s) = s else { return };
         match rest {
             "twin/state" => {
-                if let Ok(st) = serde_json::from_slice::<StateMsg>(&m.data) {
-                    s.states.push((log_s, st));
+                if let Ok(st) = serde_json::from_slice::<StateMsg>(data) {
+                    s.states.push((log_s, State::of(&st)));
                 }
             }
             "hw/camera" => {
-                if let Ok(c) = serde_json::from_slice::<HwCamera>(&m.data) {
-                    s.frames.push((log_s, c));
+                if let Ok(c) = serde_json::from_slice::<HwCamera>(data) {
+                    let f = Frame {
+                        t_s: c.t_s,
+                        x_px: c.x_px,
+                        y_px: c.y_px,
+                    };
+                    s.frames.push((log_s, f));
                 }
             }
             "twin/info" => {
-                if let Ok(i) = serde_json::from_slice::<TwinInfo>(&m.data) {
+                if let Ok(i) = serde_json::from_slice::<TwinInfo>(data) {
                     s.infos.push(i);
                 }
             }
             r if r.starts_with("hw/amp/") => {
-                if let Ok(a) = serde_json::from_slice::<HwAmp>(&m.data) {
-                    s.amps.push((log_s, a.t_s));
+                if let Ok(a) = serde_json::from_slice::<HwAmp>(data) {
+                    let d = log_s - a.t_s;
+                    if d.is_finite() && s.amp_delay.is_none_or(|m| d < m) {
+                        s.amp_delay = Some(d);
+                    }
                 }
             }
             _ => {}
         }
     }
-    s.states.sort_by(|a, b| a.1.t_s.total_cmp(&b.1.t_s));
-    s.frames.sort_by(|a, b| a.1.t_s.total_cmp(&b.1.t_s));
-    s.infos.sort_by(|a, b| a.t_s.total_cmp(&b.t_s));
-    s
+
+    /// The units whose twin was recorded.
+    fn units(&self) -> Vec<String> {
+        self.units
+            .iter()
+            .filter(|(_, s)| !s.states.is_empty())
+            .map(|(u, _)| u.clone())
+            .collect()
+    }
+}
+
+/// A recording in memory, gathered.
+fn gather(rec: &Recording) -> Gathered {
+    let mut g = Gathered::new();
+    for m in &rec.messages {
+        if let Some(c) = rec.channels.get(&m.channel) {
+            g.take(&c.topic, m.log_time_ns, &m.data);
+        }
+    }
+    g
 }
 
 /// The smallest receive-minus-stamp difference: the clock's offset from
@@ -242,11 +311,22 @@ impl Series {
 /// # Errors
 /// A bad option, no twin, several units and none chosen, or no camera.
 pub fn validate(rec: &Recording, options: &ValidateOptions) -> Result<Validation, ValidateError> {
+    validate_gathered(gather(rec), options)
+}
+
+/// Validates one unit of a recording taken in with [`Gathered::take`].
+///
+/// # Errors
+/// A bad option, no twin, several units and none chosen, or no camera.
+pub fn validate_gathered(
+    mut gathered: Gathered,
+    options: &ValidateOptions,
+) -> Result<Validation, ValidateError> {
     let min_step = options.min_step_cm;
     if !(min_step.is_finite() && min_step > 0.0) {
         return Err(ValidateError::BadMinStep(min_step.to_string()));
     }
-    let all = units(rec);
+    let all = gathered.units();
     let unit = match (&options.unit, all.as_slice()) {
         (_, []) => return Err(ValidateError::NoTwin),
         (Some(u), _) if all.contains(u) => u.clone(),
@@ -254,12 +334,15 @@ pub fn validate(rec: &Recording, options: &ValidateOptions) -> Result<Validation
         (None, [one]) => one.clone(),
         (None, _) => return Err(ValidateError::SeveralUnits(all.join(", "))),
     };
-    let s = gather(rec, &unit);
+    let mut s = gathered.units.remove(&unit).unwrap_or_default();
+    s.states.sort_by(|a, b| a.1.t_s.total_cmp(&b.1.t_s));
+    s.frames.sort_by(|a, b| a.1.t_s.total_cmp(&b.1.t_s));
+    s.infos.sort_by(|a, b| a.t_s.total_cmp(&b.t_s));
     if s.frames.is_empty() {
         return Err(ValidateError::NoCamera(unit));
     }
     let twin_delay = least_delay(s.states.iter().map(|(l, st)| (*l, st.t_s))).unwrap_or(0.0);
-    let amp_delay = least_delay(s.amps.iter().copied());
+    let amp_delay = s.amp_delay;
     let camera_delay = least_delay(s.frames.iter().map(|(l, c)| (*l, c.t_s)));
     let (hw_delay, aligned_from) = match amp_delay {
         Some(d) => (d, "hw/amp"),
@@ -345,9 +428,9 @@ fn axis_tests(s: &Streams, axis: Axis, hw_offset_s: f64, min_step: f64) -> Vec<S
     let twin = Series::new(
         s.states
             .iter()
-            .filter_map(|st| Some((st.1.t_s, st.1.axis(axis).measured_cm?))),
+            .filter_map(|st| Some((st.1.t_s, st.1.measured_cm[axis as usize]?))),
     );
-    let pick = |c: &HwCamera| if axis == Axis::Yaw { c.x_px } else { c.y_px };
+    let pick = |c: &Frame| if axis == Axis::Yaw { c.x_px } else { c.y_px };
     let real = Series::new(
         s.frames
             .iter()
@@ -357,7 +440,7 @@ fn axis_tests(s: &Streams, axis: Axis, hw_offset_s: f64, min_step: f64) -> Vec<S
     // happened after the first of them (the last with the old aim point),
     // which is where both responses start: rise and overshoot are exact,
     // settling may count up to one state period more.
-    let aim = |st: &StateMsg| st.axis(axis).aim_cm;
+    let aim = |st: &State| st.aim_cm[axis as usize];
     let steps: Vec<(f64, f64)> = s
         .states
         .windows(2)

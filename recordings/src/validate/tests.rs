@@ -11,7 +11,7 @@ use twin::bus::{Mode, StateMsg, TwinInfo};
 use twin::sim::Sim;
 use twin::{Axis, Config, Gains};
 
-use super::{ValidateError, ValidateOptions, Validation, validate};
+use super::{Gathered, ValidateError, ValidateOptions, Validation, validate, validate_gathered};
 use crate::{Incoming, RecordOptions, Recorder, Recording};
 
 /// Receive times start here, ns since the epoch.
@@ -310,4 +310,24 @@ fn units_are_not_mixed() {
     let v = validate(&rec, &o).expect("gm7");
     assert_eq!(v.tests.len(), 1);
     assert_relative_eq!(v.tests[0].step_cm, -2.0, epsilon = 1e-9);
+}
+
+#[test]
+fn a_file_streamed_message_by_message_validates_as_the_whole_file_does() {
+    let s = Session::new(|_| 0.0);
+    let rec = s.recording("streamed.mcap");
+    let whole = validate(&rec, &options()).expect("validates");
+    let dir = std::env::temp_dir().join(format!("laser-validate-{}", std::process::id()));
+    let mut stream = crate::read::Stream::open(&dir.join("streamed.mcap")).expect("open");
+    let mut gathered = Gathered::new();
+    while let Some(m) = stream.next_message() {
+        let topic = stream.channel(m.channel).expect("channel").topic.clone();
+        gathered.take(&topic, m.log_time_ns, &m.data);
+    }
+    let streamed = validate_gathered(gathered, &options()).expect("validates");
+    assert_eq!(
+        serde_json::to_string(&whole).expect("json"),
+        serde_json::to_string(&streamed).expect("json")
+    );
+    assert!(!streamed.tests.is_empty());
 }

@@ -85,7 +85,14 @@ impl App {
         None
     }
 
-    /// What a key does.
+    /// Gains sent where edits go.
+    fn send_gains(&self, axis: Axis, gains: twin::Gains) -> Action {
+        match self.target {
+            super::Target::Twin => Action::SendGains(axis, gains),
+            super::Target::Hardware => Action::SendHwGains(axis, gains),
+        }
+    }
+
     /// What a key does.
     pub fn handle_key(&mut self, key: KeyEvent) -> Option<Action> {
         if key.kind == KeyEventKind::Release {
@@ -133,10 +140,7 @@ impl App {
     fn typing_key(&mut self, code: KeyCode) -> Option<Action> {
         let live = self.live_gains(self.editor.axis);
         match code {
-            KeyCode::Enter => self
-                .editor
-                .commit(live)
-                .map(|(a, g)| Action::SendGains(a, g)),
+            KeyCode::Enter => self.editor.commit(live).map(|(a, g)| self.send_gains(a, g)),
             KeyCode::Esc => {
                 self.editor.cancel();
                 None
@@ -201,7 +205,11 @@ impl App {
             KeyCode::Enter => self
                 .editor
                 .commit(self.live_gains(axis))
-                .map(|(a, g)| Action::SendGains(a, g)),
+                .map(|(a, g)| self.send_gains(a, g)),
+            KeyCode::Char('h') => {
+                self.toggle_target();
+                None
+            }
             KeyCode::Left | KeyCode::Char('H') => self.move_aim(-AIM_STEP_CM, 0.0),
             KeyCode::Right | KeyCode::Char('L') => self.move_aim(AIM_STEP_CM, 0.0),
             KeyCode::Char('K') | KeyCode::PageUp => self.move_aim(0.0, AIM_STEP_CM),
@@ -259,6 +267,6 @@ fn commands_the_twin(code: KeyCode) -> bool {
     matches!(
         code,
         KeyCode::Enter
-            | KeyCode::Char('s' | 'S' | 'c' | 'g' | 'n' | 'r' | 'R' | 'H' | 'L' | 'K' | 'J')
+            | KeyCode::Char('s' | 'S' | 'c' | 'g' | 'n' | 'r' | 'R' | 'H' | 'L' | 'K' | 'J' | 'h')
     )
 }

@@ -1,12 +1,13 @@
 //! The dashboard's state: what the twin said, what the user is editing, and
 //! what a key does.
 
+mod hardware;
 mod keys;
 mod presence;
 
 use std::time::{Duration, Instant};
 
-use twin::bus::hw::{HwCamera, Residual};
+use twin::bus::hw::{AxisGains, HwCamera, HwEvent, HwGains, Residual};
 use twin::bus::{AimPoint, Mode, RunAction, StateMsg, TwinInfo};
 use twin::{Analysis, Axis, Config, Gains, Preview};
 
@@ -14,6 +15,7 @@ use crate::editor::{Editor, Note};
 use crate::history::History;
 use crate::replay::{ReplayCmd, ReplayStatus};
 
+pub use hardware::Target;
 pub use presence::Presence;
 
 /// Points per preview curve.
@@ -30,6 +32,9 @@ pub const STEP_CM: f64 = 1.0;
 pub enum Action {
     /// `cmd/gains` for one axis.
     SendGains(Axis, Gains),
+    /// `hw/cmd/gains` for one axis: to the real controller, through the
+    /// bridge and its guard.
+    SendHwGains(Axis, Gains),
     /// `cmd/aim`.
     SendAim(AimPoint),
     /// `cmd/step`.
@@ -47,6 +52,8 @@ pub enum Action {
 pub enum Asked {
     /// Gains for an axis.
     Gains(Axis),
+    /// Gains for an axis of the real controller.
+    HwGains(Axis),
     /// The aim point or a step.
     Aim,
     /// A run command.
@@ -78,6 +85,11 @@ pub enum BusEvent {
     Camera(HwCamera),
     /// The bridge's comparison of hardware and model.
     Residual(Residual),
+    /// The real controller's gains in force (`hw/gains`).
+    HwGains(HwGains),
+    /// What the bridge's watch of a hardware gain change decided
+    /// (`hw/events`).
+    HwEvent(Box<HwEvent>),
 }
 
 /// What the main view shows.
@@ -142,6 +154,12 @@ pub struct App {
     pub residual: Option<Residual>,
     /// Liveliness tokens of the bridge's live sources.
     pub bridge_sources: std::collections::BTreeSet<String>,
+    /// Where edited gains go.
+    pub target: Target,
+    /// The real controller's gains in force, as it last echoed them.
+    pub hw_gains: Option<AxisGains>,
+    /// The newest decision of the bridge's watch.
+    pub hw_event: Option<HwEvent>,
     /// Something changed since the last draw.
     pub dirty: bool,
     /// The user asked to quit.
@@ -178,15 +196,27 @@ impl App {
             real_dot: None,
             residual: None,
             bridge_sources: std::collections::BTreeSet::new(),
+            target: Target::Twin,
+            hw_gains: None,
+            hw_event: None,
             dirty: true,
             quit: false,
         }
     }
 
-    /// The live gains of `axis` (the twin's, or the paper's before it
-    /// says).
+    /// The gains of `axis` in force where edits go: the twin's (the
+    /// paper's before it says), or the real controller's.
     #[must_use]
     pub fn live_gains(&self, axis: Axis) -> Gains {
+        match (self.target, &self.hw_gains) {
+            (Target::Hardware, Some(hw)) => *hw.axis(axis),
+            _ => self.twin_gains(axis),
+        }
+    }
+
+    /// The twin's gains of `axis` (the paper's before it says).
+    #[must_use]
+    pub fn twin_gains(&self, axis: Axis) -> Gains {
         self.info
             .as_ref()
             .map_or(Gains::PAPER_TUNED, |i| i.config.axis(axis).gains)
@@ -321,6 +351,8 @@ impl App {
             BusEvent::Note(note) => self.status = Some(note),
             BusEvent::Camera(c) => self.on_camera(&c),
             BusEvent::Residual(r) => self.residual = Some(r),
+            BusEvent::HwGains(g) => self.on_hw_gains(&g),
+            BusEvent::HwEvent(e) => self.on_hw_event(*e),
         }
     }
 
@@ -340,6 +372,7 @@ impl App {
                 }
             }
             (Asked::Gains(_), Err(why)) => self.editor.refused(why),
+            (Asked::HwGains(axis), reply) => self.on_hw_reply(axis, reply),
             (Asked::Aim | Asked::Run, Ok(_)) => self.status = None,
             (Asked::Aim, Err(why)) => {
                 self.status = Some(Note::Refused(format!("aim refused: {why}")));

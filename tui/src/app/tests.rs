@@ -254,7 +254,10 @@ fn t_puts_the_tuners_proposal_in_the_editor_and_sends_nothing_until_enter() {
         Some(Note::Info(text)) => text.clone(),
         other => panic!("{other:?}"),
     };
-    assert!(note.starts_with("tuned pitch: PM 60.0 deg at 8.29 Hz"), "{note}");
+    assert!(
+        note.starts_with("tuned pitch: PM 60.0 deg at 8.29 Hz"),
+        "{note}"
+    );
     // The guard judged it against the live gains: a large step in each.
     let v = app.verdicts[Axis::Pitch as usize]
         .as_ref()
@@ -265,4 +268,69 @@ fn t_puts_the_tuners_proposal_in_the_editor_and_sends_nothing_until_enter() {
         app.handle_key(key(KeyCode::Enter)),
         Some(Action::SendGains(Axis::Pitch, proposed))
     );
+}
+
+#[test]
+fn gains_go_to_the_hardware_only_with_a_controller_and_a_roll_back_shows_at_once() {
+    use twin::bus::hw::{AxisGains, HwEvent, HwEventKind, HwGains, HwTrip};
+    let now = Instant::now();
+    let mut app = fixture::app(now);
+    // No bridge: the toggle is refused and edits stay with the twin.
+    assert_eq!(app.handle_key(key(KeyCode::Char('h'))), None);
+    assert_eq!(app.target, Target::Twin);
+    assert!(matches!(&app.editor.note, Some(Note::Refused(_))));
+    let hw = Gains::PAPER_HARDWARE;
+    app.on_bus(BusEvent::Token("laser/gm6/alive/bridge/udp-json".into(), true), now);
+    app.on_bus(
+        BusEvent::HwGains(HwGains {
+            seq: Some(1),
+            t_s: Some(1000.0),
+            yaw: hw,
+            pitch: hw,
+        }),
+        now,
+    );
+    app.handle_key(key(KeyCode::Char('h')));
+    assert_eq!(app.target, Target::Hardware);
+    // Edits start from the hardware's gains and go to the bridge.
+    assert_eq!(app.live_gains(Axis::Yaw), hw);
+    app.handle_key(key(KeyCode::Char(']')));
+    let sent = app.handle_key(key(KeyCode::Enter));
+    let want = Gains {
+        kp: hw.kp * 1.1,
+        ..hw
+    };
+    assert_eq!(sent, Some(Action::SendHwGains(Axis::Yaw, want)));
+    // The watch rolls back: the status line says so, the gains in force are
+    // the old ones.
+    let both = |g| AxisGains { yaw: g, pitch: hw };
+    app.on_bus(
+        BusEvent::HwEvent(Box::new(HwEvent {
+            kind: HwEventKind::RolledBack,
+            t_s: 1003.0,
+            watched_from_t_s: 1001.0,
+            unix_time_s: 0.0,
+            trip: Some(HwTrip {
+                rule: "rms_growth".into(),
+                axis: Some(Axis::Yaw),
+                value: 3.2,
+                limit: 2.0,
+                message: "yaw pixel-error RMS grew x3.2 > x2".into(),
+            }),
+            before: both(want),
+            after: both(hw),
+        })),
+        now,
+    );
+    match &app.status {
+        Some(Note::Refused(text)) => {
+            assert!(text.starts_with("HARDWARE ROLLED BACK: yaw pixel-error RMS"), "{text}");
+        }
+        other => panic!("{other:?}"),
+    }
+    assert_eq!(app.live_gains(Axis::Yaw), hw);
+    // Back to the twin: its own gains again.
+    app.handle_key(key(KeyCode::Char('h')));
+    assert_eq!(app.target, Target::Twin);
+    assert_eq!(app.live_gains(Axis::Yaw), Gains::PAPER_TUNED);
 }

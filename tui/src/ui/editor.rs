@@ -8,7 +8,7 @@ use ratatui::widgets::{Paragraph, Widget};
 use twin::{Gains, Preview};
 
 use super::{Theme, gain, num};
-use crate::app::App;
+use crate::app::{App, Target};
 use crate::editor::{Editor, Field, Note};
 
 /// The editor panel.
@@ -22,8 +22,14 @@ impl Widget for &EditorPanel<'_> {
         let axis = e.axis;
         let live = app.live_gains(axis);
         let pending = e.pending(axis, live);
-        let title = format!("gains: {axis}  (a: axis)");
-        let mut lines = gain_rows(e, live, pending, t);
+        let title = match app.target {
+            Target::Twin => format!("gains: {axis} -> twin  (a: axis)"),
+            Target::Hardware => format!("gains: {axis} -> HARDWARE  (a, h)"),
+        };
+        let mut lines = match &app.hw_gains {
+            Some(hw) => gain_rows_with_hardware(e, app, *hw.axis(axis), pending, t),
+            None => gain_rows(e, live, pending, t),
+        };
         match (&app.previews[axis as usize], pending.is_some()) {
             (Some(Ok(p)), true) => {
                 lines.extend(prediction(p, t));
@@ -107,6 +113,47 @@ fn gain_rows(e: &Editor, live: Gains, pending: Option<Gains>, t: Theme) -> Vec<L
             Span::styled(format!("{edit:>10}"), t.pending()),
         ]);
         lines.push(row);
+    }
+    lines
+}
+
+/// With the real controller's gains known: the twin's and the hardware's
+/// in force side by side, and the edit (against the target's).
+fn gain_rows_with_hardware(
+    e: &Editor,
+    app: &App,
+    hw: Gains,
+    pending: Option<Gains>,
+    t: Theme,
+) -> Vec<Line<'static>> {
+    let axis = e.axis;
+    let twin = app.twin_gains(axis);
+    let live = app.live_gains(axis);
+    let mut lines = vec![Line::from(Span::styled(
+        format!("  {:<4}{:>9} {:>9} {:>9}", "", "twin", "hw", "edit"),
+        t.dim(),
+    ))];
+    for f in Field::ALL {
+        let selected = f == e.field;
+        let edit = match (&e.input, pending) {
+            (Some(text), _) if selected => format!("{text}_"),
+            (_, Some(p)) if Field::get(f, &p) != Field::get(f, &live) => gain(f.get(&p)),
+            _ => String::new(),
+        };
+        let differs = f.get(&hw) != f.get(&twin);
+        lines.push(Line::from(vec![
+            Span::raw(if selected { "> " } else { "  " }),
+            Span::styled(
+                format!("{:<4}", f.label()),
+                if selected { t.selected() } else { t.dim() },
+            ),
+            Span::raw(format!("{:>9} ", gain(f.get(&twin)))),
+            Span::styled(
+                format!("{:>9} ", gain(f.get(&hw))),
+                if differs { t.pending() } else { t.dim() },
+            ),
+            Span::styled(format!("{edit:>9}"), t.pending()),
+        ]));
     }
     lines
 }

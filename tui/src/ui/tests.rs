@@ -271,7 +271,7 @@ fn loop_view_at_80x24_and_help() {
     app.help = true;
     let text = screen(&app, 80, 24);
     assert!(
-        text.contains("send the pending gains to the twin"),
+        text.contains("send the pending gains (twin or hardware)") && text.contains("quit"),
         "{text}"
     );
 }

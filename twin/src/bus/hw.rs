@@ -1,8 +1,12 @@
 //! Payloads of the hardware side: what amplifiers and the camera report,
-//! and what the bridge makes of them.
+//! what the bridge makes of them, and the gains and aim points it sends to
+//! the real controller.
 
 use schemars::JsonSchema;
 use serde::{Deserialize, Serialize};
+
+use crate::guard::Violation;
+use crate::params::{Axis, Gains};
 
 /// `hw/amp/<axis>`: one sample of a servo amplifier's telemetry.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, JsonSchema)]
@@ -147,4 +151,247 @@ pub struct Residual {
     pub yaw: AxisResidual,
     /// Vertical axis.
     pub pitch: AxisResidual,
+}
+
+/// The gains of both axes.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, JsonSchema)]
+#[serde(deny_unknown_fields)]
+pub struct AxisGains {
+    /// Horizontal axis.
+    pub yaw: Gains,
+    /// Vertical axis.
+    pub pitch: Gains,
+}
+
+impl AxisGains {
+    /// The gains of one axis.
+    #[must_use]
+    pub fn axis(&self, axis: Axis) -> &Gains {
+        match axis {
+            Axis::Yaw => &self.yaw,
+            Axis::Pitch => &self.pitch,
+        }
+    }
+
+    /// The gains of one axis, mutably.
+    pub fn axis_mut(&mut self, axis: Axis) -> &mut Gains {
+        match axis {
+            Axis::Yaw => &mut self.yaw,
+            Axis::Pitch => &mut self.pitch,
+        }
+    }
+}
+
+/// `hw/controller/gains`, and a `{"type": "gains", ..}` UDP datagram: new
+/// gains of one axis for the real controller, sent by the bridge.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, JsonSchema)]
+#[serde(deny_unknown_fields)]
+pub struct HwControllerGains {
+    /// Number of the command, increasing; the controller's echo names it.
+    pub seq: u64,
+    /// The axis whose gains change.
+    pub axis: Axis,
+    /// Every gain of that axis.
+    pub gains: Gains,
+}
+
+/// `hw/controller/aim`, and a `{"type": "aim", ..}` UDP datagram: a new aim
+/// point for the real controller; a coordinate left out stays.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, JsonSchema)]
+#[serde(deny_unknown_fields)]
+pub struct HwControllerAim {
+    /// Number of the command, increasing.
+    pub seq: u64,
+    /// Horizontal position (yaw), cm from the screen's left edge.
+    pub x_cm: Option<f64>,
+    /// Vertical position (pitch), cm from the screen's bottom edge.
+    pub y_cm: Option<f64>,
+}
+
+/// A datagram from the bridge to a controller over UDP: one JSON object
+/// with `"type": "gains"` or `"type": "aim"` and the fields of
+/// [`HwControllerGains`] or [`HwControllerAim`].
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, JsonSchema)]
+#[serde(tag = "type", rename_all = "lowercase")]
+pub enum ControllerDatagram {
+    /// New gains of one axis.
+    Gains(HwControllerGains),
+    /// A new aim point.
+    Aim(HwControllerAim),
+}
+
+/// `hw/gains`, and the UDP reply to a gains datagram: the gains in force at
+/// the real controller, as it echoes them after each change (and whenever
+/// it likes, say at start).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, JsonSchema)]
+#[serde(deny_unknown_fields)]
+pub struct HwGains {
+    /// The `seq` of the last gains command applied (`null`: none, or a
+    /// controller that does not number them).
+    #[serde(default)]
+    pub seq: Option<u64>,
+    /// Hardware time at which these gains took effect, s (the amplifiers'
+    /// clock; `null` when not known).
+    #[serde(default)]
+    pub t_s: Option<f64>,
+    /// Horizontal axis.
+    pub yaw: Gains,
+    /// Vertical axis.
+    pub pitch: Gains,
+}
+
+impl HwGains {
+    /// The gains of both axes.
+    #[must_use]
+    pub fn gains(&self) -> AxisGains {
+        AxisGains {
+            yaw: self.yaw,
+            pitch: self.pitch,
+        }
+    }
+}
+
+/// `hw/cmd/gains` reply: the controller echoed the new gains.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, JsonSchema)]
+pub struct HwGainsReply {
+    /// Always true.
+    pub ok: bool,
+    /// The axis that changed.
+    pub axis: Axis,
+    /// The gains in force at the controller, as it echoed them.
+    pub applied: AxisGains,
+    /// From forwarding the request to the controller's echo, ms (the
+    /// bridge's clock).
+    pub acked_in_ms: f64,
+    /// The loop delay the guard assumed, ms.
+    pub delay_ms: f64,
+    /// Seconds of hardware time the bridge now watches the response for
+    /// before these gains count as good.
+    pub watch_s: f64,
+}
+
+/// `hw/cmd/aim` reply: the aim point was sent to the controller.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, JsonSchema)]
+pub struct HwAimReply {
+    /// Always true.
+    pub ok: bool,
+    /// What was sent (a coordinate left out stays).
+    pub sent: HwControllerAim,
+}
+
+/// The reply to a refused `hw/cmd/gains` or `hw/cmd/aim` request: nothing
+/// was forwarded (or, on a timeout, no echo came).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+pub struct HwRefusal {
+    /// Always false.
+    pub ok: bool,
+    /// Why.
+    pub error: String,
+    /// The guard's rules that the request broke (left out when the guard
+    /// was not the reason).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub violations: Vec<Violation>,
+}
+
+impl HwRefusal {
+    /// A refusal that is not the guard's.
+    #[must_use]
+    pub fn new(error: impl Into<String>) -> Self {
+        Self {
+            ok: false,
+            error: error.into(),
+            violations: Vec::new(),
+        }
+    }
+}
+
+/// What the watch of a hardware gain change decided.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, JsonSchema)]
+#[serde(rename_all = "snake_case")]
+pub enum HwEventKind {
+    /// The response stayed healthy for the window: the gains are the new
+    /// last good set.
+    Kept,
+    /// A rule tripped: the last good gains were sent back.
+    RolledBack,
+}
+
+/// What tripped the watch.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+pub struct HwTrip {
+    /// `rms_growth`, `limit_cycle`, `amp_limit` or `dot_lost`.
+    pub rule: String,
+    /// The axis it saw it on (`null` for the camera's dot as a whole).
+    pub axis: Option<Axis>,
+    /// The measured value (see `message` for its unit).
+    pub value: f64,
+    /// The limit it passed.
+    pub limit: f64,
+    /// The rule and the numbers, in words.
+    pub message: String,
+}
+
+/// `hw/events`: the end of the watch of a hardware gain change.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+pub struct HwEvent {
+    /// Kept or rolled back.
+    pub kind: HwEventKind,
+    /// Hardware time of the decision, s (the telemetry's clock).
+    pub t_s: f64,
+    /// Hardware time the watch began, s.
+    pub watched_from_t_s: f64,
+    /// Wall-clock time of the decision at the bridge, s since 1970.
+    pub unix_time_s: f64,
+    /// What tripped (`null` when kept).
+    pub trip: Option<HwTrip>,
+    /// The gains watched.
+    pub before: AxisGains,
+    /// The gains in force after the decision: the same when kept, the last
+    /// good set sent back when rolled back.
+    pub after: AxisGains,
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn controller_datagrams_carry_their_type_and_refuse_unknown_fields() {
+        let g = ControllerDatagram::Gains(HwControllerGains {
+            seq: 3,
+            axis: Axis::Pitch,
+            gains: Gains::PAPER_TUNED,
+        });
+        let text = serde_json::to_string(&g).expect("JSON");
+        assert!(
+            text.starts_with(r#"{"type":"gains","seq":3,"axis":"pitch""#),
+            "{text}"
+        );
+        assert_eq!(
+            serde_json::from_str::<ControllerDatagram>(&text).ok(),
+            Some(g)
+        );
+        let aim: ControllerDatagram =
+            serde_json::from_str(r#"{"type": "aim", "seq": 1, "x_cm": 16.0, "y_cm": null}"#)
+                .expect("aim");
+        assert!(matches!(aim, ControllerDatagram::Aim(a) if a.x_cm == Some(16.0)));
+        for bad in [
+            r#"{"type": "gains", "seq": 1, "axis": "yaw", "gains": {"kp": 1, "ki": 0, "kd": 0, "n": 1}, "x": 1}"#,
+            r#"{"type": "reset", "seq": 1}"#,
+        ] {
+            assert!(
+                serde_json::from_str::<ControllerDatagram>(bad).is_err(),
+                "{bad}"
+            );
+        }
+    }
+
+    #[test]
+    fn an_echo_without_seq_or_time_reads() {
+        let g = serde_json::to_string(&Gains::PAPER_TUNED).expect("JSON");
+        let echo: HwGains =
+            serde_json::from_str(&format!(r#"{{"yaw": {g}, "pitch": {g}}}"#)).expect("echo");
+        assert_eq!((echo.seq, echo.t_s), (None, None));
+        assert_eq!(echo.gains().axis(Axis::Pitch), &Gains::PAPER_TUNED);
+    }
 }

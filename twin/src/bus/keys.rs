@@ -35,16 +35,19 @@ pub enum Command {
     Run,
     /// `cmd/params`: load a whole parameter set.
     Params,
+    /// `cmd/tune`: PIDF gains proposed for one axis (nothing changes).
+    Tune,
 }
 
 impl Command {
     /// Every command.
-    pub const ALL: [Command; 5] = [
+    pub const ALL: [Command; 6] = [
         Command::Gains,
         Command::Aim,
         Command::Step,
         Command::Run,
         Command::Params,
+        Command::Tune,
     ];
 
     /// The last chunk of the command's key.
@@ -56,6 +59,7 @@ impl Command {
             Command::Step => "step",
             Command::Run => "run",
             Command::Params => "params",
+            Command::Tune => "tune",
         }
     }
 }
@@ -152,7 +156,51 @@ impl Keys {
         format!("{}/hw/camera", self.prefix)
     }
 
-    /// `laser/<unit>/hw/**`: all hardware telemetry.
+    /// `laser/<unit>/hw/cmd/gains`: the bridge's queryable that takes new
+    /// gains for the real controller, checks them with the guard and
+    /// forwards them.
+    #[must_use]
+    pub fn hw_cmd_gains(&self) -> String {
+        format!("{}/hw/cmd/gains", self.prefix)
+    }
+
+    /// `laser/<unit>/hw/cmd/aim`: the bridge's queryable that forwards a
+    /// new aim point to the real controller.
+    #[must_use]
+    pub fn hw_cmd_aim(&self) -> String {
+        format!("{}/hw/cmd/aim", self.prefix)
+    }
+
+    /// `laser/<unit>/hw/controller/gains`: gains the bridge sends to a
+    /// controller that speaks Zenoh.
+    #[must_use]
+    pub fn hw_controller_gains(&self) -> String {
+        format!("{}/hw/controller/gains", self.prefix)
+    }
+
+    /// `laser/<unit>/hw/controller/aim`: an aim point the bridge sends to a
+    /// controller that speaks Zenoh.
+    #[must_use]
+    pub fn hw_controller_aim(&self) -> String {
+        format!("{}/hw/controller/aim", self.prefix)
+    }
+
+    /// `laser/<unit>/hw/gains`: the gains in force at the real controller,
+    /// as it echoes them.
+    #[must_use]
+    pub fn hw_gains(&self) -> String {
+        format!("{}/hw/gains", self.prefix)
+    }
+
+    /// `laser/<unit>/hw/events`: what the bridge's watch of a hardware gain
+    /// change decided (kept, or rolled back and why).
+    #[must_use]
+    pub fn hw_events(&self) -> String {
+        format!("{}/hw/events", self.prefix)
+    }
+
+    /// `laser/<unit>/hw/**`: all hardware telemetry, with the commands,
+    /// gains and events of the real controller.
     #[must_use]
     pub fn hw_all(&self) -> String {
         format!("{}/hw/**", self.prefix)
@@ -230,6 +278,10 @@ mod tests {
         assert_eq!(k.analysis(Axis::Pitch), "laser/gm6/twin/analysis/pitch");
         assert_eq!(k.cmd(Command::Gains), "laser/gm6/twin/cmd/gains");
         assert_eq!(k.alive_twin(), "laser/gm6/alive/twin");
+        assert_eq!(k.hw_cmd_gains(), "laser/gm6/hw/cmd/gains");
+        assert_eq!(k.hw_controller_gains(), "laser/gm6/hw/controller/gains");
+        assert_eq!(k.hw_gains(), "laser/gm6/hw/gains");
+        assert_eq!(k.hw_events(), "laser/gm6/hw/events");
         assert_eq!(
             Keys::new("lab-2").map(|k| k.all()),
             Ok("laser/lab-2/**".into())

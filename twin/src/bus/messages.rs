@@ -286,12 +286,16 @@ pub struct ParamsReply {
 }
 
 /// The reply to a refused request.
-#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize, JsonSchema)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
 pub struct ErrorReply {
     /// Always false.
     pub ok: bool,
     /// Why the request was refused.
     pub error: String,
+    /// The gain guard's rules that the request broke (left out when the
+    /// guard was not the reason).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub violations: Vec<crate::guard::Violation>,
 }
 
 impl ErrorReply {
@@ -301,6 +305,64 @@ impl ErrorReply {
         Self {
             ok: false,
             error: error.into(),
+            violations: Vec::new(),
+        }
+    }
+}
+
+/// `cmd/tune` request: what to tune for; every field but `axis` may be
+/// left out (the defaults of `laser tune`; the delay is the twin's own).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+#[serde(deny_unknown_fields)]
+pub struct TuneRequest {
+    /// The axis to tune.
+    pub axis: Axis,
+    /// `pidtune` (default), `simc` or `max-bandwidth`.
+    #[serde(default)]
+    pub method: Option<crate::tune::Method>,
+    /// Target phase margin with the delay, deg (default 60).
+    #[serde(default)]
+    pub pm_deg: Option<f64>,
+    /// The crossover, Hz (default: the highest the constraints allow).
+    #[serde(default)]
+    pub wc_hz: Option<f64>,
+    /// Sensor delay, ms (default: the twin's equivalent delay).
+    #[serde(default)]
+    pub delay_ms: Option<f64>,
+    /// Largest sensitivity peak (default 1.7).
+    #[serde(default)]
+    pub ms_max: Option<f64>,
+    /// Smallest gain margin with the delay, dB (default 6).
+    #[serde(default)]
+    pub min_gm_db: Option<f64>,
+    /// The shape's `Ti/Td` (default 6.32).
+    #[serde(default)]
+    pub ti_td: Option<f64>,
+    /// The shape's `Td/Tf` (default 14.66).
+    #[serde(default)]
+    pub td_tf: Option<f64>,
+    /// SIMC's `tau_c`, ms (default: the effective dead time).
+    #[serde(default)]
+    pub tau_c_ms: Option<f64>,
+}
+
+impl TuneRequest {
+    /// The tuner's request, with `delay_ms` where the request has none.
+    #[must_use]
+    pub fn to_request(&self, delay_ms: f64) -> crate::tune::Request {
+        let d = crate::tune::Request::default();
+        crate::tune::Request {
+            method: self.method.unwrap_or(d.method),
+            pm_deg: self.pm_deg.unwrap_or(d.pm_deg),
+            wc_hz: self.wc_hz,
+            delay_ms: self.delay_ms.unwrap_or(delay_ms),
+            ms_max: self.ms_max.unwrap_or(d.ms_max),
+            min_gm_db: self.min_gm_db.unwrap_or(d.min_gm_db),
+            shape: crate::tune::Shape {
+                ti_td: self.ti_td.unwrap_or(d.shape.ti_td),
+                td_tf: self.td_tf.unwrap_or(d.shape.td_tf),
+            },
+            tau_c_ms: self.tau_c_ms,
         }
     }
 }

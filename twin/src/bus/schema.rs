@@ -4,11 +4,14 @@
 use schemars::JsonSchema;
 use schemars::generate::SchemaSettings;
 
-use super::hw::{BridgeStatus, HwAmp, HwCamera, Residual};
+use super::hw::{
+    BridgeStatus, ControllerDatagram, HwAimReply, HwAmp, HwCamera, HwControllerAim,
+    HwControllerGains, HwEvent, HwGains, HwGainsReply, HwRefusal, Residual,
+};
 use super::keys::ROOT;
 use super::messages::{
     AimReply, AimRequest, ErrorReply, GainsReply, GainsRequest, ParamsReply, ParamsRequest,
-    RunReply, RunRequest, StateMsg, StepRequest, TwinInfo,
+    RunReply, RunRequest, StateMsg, StepRequest, TuneRequest, TwinInfo,
 };
 use crate::model::Analysis;
 
@@ -46,6 +49,16 @@ pub fn published() -> Vec<(&'static str, Schema)> {
             schema::<BridgeStatus>("laser.BridgeStatus"),
         ),
         ("bridge/residual", schema::<Residual>("laser.Residual")),
+        ("hw/gains", schema::<HwGains>("laser.HwGains")),
+        ("hw/events", schema::<HwEvent>("laser.HwEvent")),
+        (
+            "hw/controller/gains",
+            schema::<HwControllerGains>("laser.HwControllerGains"),
+        ),
+        (
+            "hw/controller/aim",
+            schema::<HwControllerAim>("laser.HwControllerAim"),
+        ),
     ]
 }
 
@@ -65,6 +78,12 @@ pub fn all() -> Vec<Schema> {
         schema::<ParamsRequest>("laser.ParamsRequest"),
         schema::<ParamsReply>("laser.ParamsReply"),
         schema::<ErrorReply>("laser.ErrorReply"),
+        schema::<TuneRequest>("laser.TuneRequest"),
+        schema::<crate::tune::Tuned>("laser.TuneReply"),
+        schema::<HwGainsReply>("laser.HwGainsReply"),
+        schema::<HwAimReply>("laser.HwAimReply"),
+        schema::<HwRefusal>("laser.HwRefusal"),
+        schema::<ControllerDatagram>("laser.ControllerDatagram"),
     ]);
     out
 }
@@ -90,6 +109,12 @@ pub fn for_key(key: &str) -> Option<Schema> {
         ["hw", "camera"] => Some(schema::<HwCamera>("laser.HwCamera")),
         ["bridge", "status"] => Some(schema::<BridgeStatus>("laser.BridgeStatus")),
         ["bridge", "residual"] => Some(schema::<Residual>("laser.Residual")),
+        ["hw", "gains"] => Some(schema::<HwGains>("laser.HwGains")),
+        ["hw", "events"] => Some(schema::<HwEvent>("laser.HwEvent")),
+        ["hw", "controller", "gains"] => {
+            Some(schema::<HwControllerGains>("laser.HwControllerGains"))
+        }
+        ["hw", "controller", "aim"] => Some(schema::<HwControllerAim>("laser.HwControllerAim")),
         _ => None,
     }
 }

@@ -9,8 +9,9 @@ use std::time::Duration;
 
 use crate::bus::{
     AimReply, AimRequest, Command, ErrorReply, GainsReply, GainsRequest, Keys, ParamsReply,
-    ParamsRequest, RunReply, RunRequest, StepRequest, TwinInfo, parse_request,
+    ParamsRequest, RunReply, RunRequest, StepRequest, TuneRequest, TwinInfo, parse_request,
 };
+use crate::guard::{self, Target};
 use crate::sim::Sim;
 use crate::{Analysis, Axis, Config};
 use anyhow::Result;
@@ -230,9 +231,50 @@ impl<S: Sink> Server<S> {
             Command::Step => self.step(payload),
             Command::Run => self.run(payload),
             Command::Params => self.params(payload),
+            Command::Tune => self.tune(payload),
         };
         self.sync();
         reply.unwrap_or_else(|e| to_json(&ErrorReply::new(e)))
+    }
+
+    /// The guard's refusal of `gains` for `axis`, when the parameter file's
+    /// `[guard]` covers the twin (`applies_to = "all"`).
+    fn guard(&self, axis: Axis, gains: &crate::Gains) -> Result<Option<String>, String> {
+        let config = &self.view.config;
+        if !config.guard.covers(Target::Twin) {
+            return Ok(None);
+        }
+        let c = config.axis(axis);
+        let delay_ms = self
+            .view
+            .timing
+            .equivalent_delay_ms()
+            .min(crate::model::MAX_DELAY_MS);
+        let v = guard::check(&config.guard, &c.plant, Some(&c.gains), gains, delay_ms)
+            .map_err(|e| format!("guard: cannot check the {axis} axis: {e}"))?;
+        Ok(v.error().map(|error| {
+            to_json(&ErrorReply {
+                ok: false,
+                error,
+                violations: v.violations,
+            })
+        }))
+    }
+
+    /// Gains proposed by the tuner for the twin's plant and delay; nothing
+    /// changes.
+    fn tune(&mut self, payload: Option<&[u8]>) -> Result<String, String> {
+        let r: TuneRequest = parse_request(payload, r#"{"axis": "yaw", "pm_deg": 60}"#)
+            .map_err(|e| e.to_string())?;
+        let delay_ms = self
+            .view
+            .timing
+            .equivalent_delay_ms()
+            .min(crate::model::MAX_DELAY_MS);
+        let plant = self.view.config.axis(r.axis).plant;
+        let t = crate::tune::tune(r.axis, &plant, &r.to_request(delay_ms))
+            .map_err(|e| format!("cannot tune the {} axis: {e}", r.axis))?;
+        Ok(to_json(&t))
     }
 
     fn gains(&mut self, payload: Option<&[u8]>) -> Result<String, String> {
@@ -243,6 +285,9 @@ impl<S: Sink> Server<S> {
         .map_err(|e| e.to_string())?;
         let gains = r.apply(self.view.config.axis(r.axis).gains);
         gains.validate().map_err(|e| e.to_string())?;
+        if let Some(refusal) = self.guard(r.axis, &gains)? {
+            return Ok(refusal);
+        }
         let mut next = self.view.config;
         next.axis_mut(r.axis).gains = gains;
         let analysis = Self::analyse(r.axis, &next, &self.view.timing)?;

@@ -228,6 +228,16 @@ impl AxisSim {
         }
     }
 
+    /// Puts the plant where `s` says (checked by the caller).
+    pub(super) fn set_plant(&mut self, s: &super::PlantState) {
+        self.x = [
+            s.v_pwm,
+            s.current_a,
+            s.omega_rad_s,
+            s.theta_rad / self.params.gear_ratio,
+        ];
+    }
+
     /// Moves the aim point (checked by the caller), cm.
     pub(super) fn set_aim(&mut self, aim_cm: f64) {
         self.aim_cm = aim_cm;

@@ -65,6 +65,19 @@ pub struct AxisState {
     pub on_screen: bool,
 }
 
+/// Where one axis's plant is: to start a model where real hardware is.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PlantState {
+    /// Amplifier output, V.
+    pub v_pwm: f64,
+    /// Armature current, A.
+    pub current_a: f64,
+    /// Motor speed, rad/s.
+    pub omega_rad_s: f64,
+    /// Laser angle, rad.
+    pub theta_rad: f64,
+}
+
 /// The twin's state at an instant.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 pub struct SimState {
@@ -191,6 +204,35 @@ impl Sim {
     /// out.
     pub fn set_command_override(&mut self, axis: Axis, v_c: Option<f64>) {
         self.axes[axis as usize].command_override = v_c.filter(|v| v.is_finite());
+    }
+
+    /// Puts the plant of `axis` in state `s` (every value finite; the angle
+    /// within half a turn), as measured on real hardware; the controller
+    /// and the camera pipeline are left as they are.
+    pub fn set_plant_state(&mut self, axis: Axis, s: PlantState) -> Result<(), InvalidValue> {
+        for (key, v) in [
+            ("v_pwm", s.v_pwm),
+            ("current_a", s.current_a),
+            ("omega_rad_s", s.omega_rad_s),
+            ("theta_rad", s.theta_rad),
+        ] {
+            if !v.is_finite() {
+                return Err(InvalidValue {
+                    key: key.into(),
+                    value: v,
+                    reason: "must be a finite number",
+                });
+            }
+        }
+        if s.theta_rad.abs() > std::f64::consts::FRAC_PI_2 {
+            return Err(InvalidValue {
+                key: "theta_rad".into(),
+                value: s.theta_rad,
+                reason: "must be within +-pi/2 (the laser points at the screen)",
+            });
+        }
+        self.axes[axis as usize].set_plant(&s);
+        Ok(())
     }
 
     /// Back to rest at the centre, with the present gains; time goes on,

@@ -175,6 +175,81 @@ fn a_divergence_reaches_the_info_and_the_state_rate_is_the_real_one() {
     assert_eq!(info.state_rate_hz, 200.0);
 }
 
+#[test]
+fn tune_proposes_gains_for_the_twins_delay_and_changes_nothing() {
+    let mut webcam = paper();
+    webcam.sim.profile = crate::sim::Profile::Webcam;
+    let mut r = rig(&webcam, Mode::Paused);
+    let before = r.server.view.config;
+    let t = reply(
+        &r.server
+            .handle(Command::Tune, Some(br#"{"axis": "pitch"}"#)),
+    );
+    assert_eq!(t["ok"], true, "{t}");
+    assert_eq!(t["axis"], "pitch");
+    let delay = r.server.view.timing.equivalent_delay_ms();
+    assert_eq!(t["targets"]["delay_ms"], delay);
+    let pm = t["achieved"]["margins_with_delay"]["phase_margin_deg"]
+        .as_f64()
+        .expect("pm");
+    assert!((pm - 60.0).abs() < 1.0, "{t}");
+    let wc = t["achieved"]["margins_with_delay"]["gain_crossover_hz"]
+        .as_f64()
+        .expect("wc");
+    assert!(wc < 4.0, "a 50 ms loop crosses low: {t}");
+    assert_eq!(r.server.view.config, before);
+    for (bad, why) in [
+        (r#"{"axis": "roll"}"#.as_bytes(), "roll"),
+        (br#"{"axis": "yaw", "pm_deg": "nan"}"#, "expected f64"),
+        (br#"{"axis": "yaw", "pm_deg": 120}"#, "pm_deg"),
+        (br#"{"axis": "yaw", "delay_ms": 1e9}"#, "delay_ms"),
+        (br#"{"axis": "yaw", "speed": 1}"#, "speed"),
+    ] {
+        let e = reply(&r.server.handle(Command::Tune, Some(bad)));
+        assert_eq!(e["ok"], false, "{e}");
+        assert!(e["error"].as_str().is_some_and(|e| e.contains(why)), "{e}");
+    }
+}
+
+#[test]
+fn a_guard_that_covers_the_twin_refuses_with_every_rule_and_applies_nothing() {
+    let mut guarded = paper();
+    guarded.guard.applies_to = crate::guard::AppliesTo::All;
+    let mut r = rig(&guarded, Mode::Running);
+    with_loop(&mut r, |server| {
+        // The paper's hardware gains: PM 17.9 deg, Ms above 2, and kd
+        // halved with N from 343.64 to 1.
+        let hw = json!({"axis": "yaw", "kp": 0.033, "ki": 0.0495, "kd": 7.59e-4, "n": 1.0});
+        let refused = reply(&server.handle(Command::Gains, Some(hw.to_string().as_bytes())));
+        assert_eq!(refused["ok"], false, "{refused}");
+        let error = refused["error"].as_str().expect("error");
+        assert!(error.starts_with("guard: PM 17."), "{error}");
+        let rules: Vec<&str> = refused["violations"]
+            .as_array()
+            .expect("violations")
+            .iter()
+            .filter_map(|v| v["rule"].as_str())
+            .collect();
+        assert!(
+            rules.contains(&"min_pm_deg") && rules.contains(&"max_ms"),
+            "{rules:?}"
+        );
+        assert!(rules.contains(&"max_ratio"), "{rules:?}");
+        // A small step passes.
+        let ok = reply(&server.handle(Command::Gains, Some(br#"{"axis": "yaw", "kp": 0.04}"#)));
+        assert_eq!(ok["ok"], true, "{ok}");
+    });
+    assert_eq!(r.engine.view().config.yaw.gains.kp, 0.04);
+    assert_eq!(r.engine.view().config.yaw.gains.n, Gains::PAPER_TUNED.n);
+    // By default the guard is for the hardware only: the twin takes them.
+    let mut r = rig(&paper(), Mode::Running);
+    with_loop(&mut r, |server| {
+        let hw = json!({"axis": "yaw", "kp": 0.033, "ki": 0.0495, "kd": 7.59e-4, "n": 1.0});
+        let ok = reply(&server.handle(Command::Gains, Some(hw.to_string().as_bytes())));
+        assert_eq!(ok["ok"], true, "{ok}");
+    });
+}
+
 // Random requests: every field of every request type, and bytes.
 
 fn number() -> impl Strategy<Value = f64> {

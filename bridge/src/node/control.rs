@@ -1,0 +1,513 @@
+//! Gains and aim points for the real controller: `hw/cmd/gains` and
+//! `hw/cmd/aim` checked (the gain guard on the bridge's model, the rate
+//! rule), forwarded on the bus (`hw/controller/*`) and over UDP, the
+//! controller's echo awaited, and each change watched on the telemetry
+//! that follows it: rolled back to the last good gains when the watch
+//! trips, kept as the new last good set when it does not.
+
+use std::net::SocketAddr;
+use std::sync::Arc;
+use std::time::{Duration, Instant, SystemTime};
+
+use anyhow::{Context, Result};
+use tokio::sync::mpsc;
+use twin::Axis;
+use twin::bus::Keys;
+use twin::bus::connect::zerr;
+use twin::bus::hw::{
+    AxisGains, ControllerDatagram, HwAimReply, HwControllerAim, HwControllerGains, HwEvent,
+    HwEventKind, HwGains, HwGainsReply, HwRefusal, HwTrip,
+};
+use twin::bus::messages::{AimRequest, GainsRequest, parse_request};
+use twin::guard::{self, RateLimit, Target};
+use zenoh::bytes::Encoding;
+use zenoh::query::Query;
+
+use crate::Sample;
+use crate::watch::{Outcome, Watch, WatchParams};
+
+/// What the queryables and the echo listeners hand the serve loop.
+pub enum ControlInput {
+    /// A get on `hw/cmd/gains`.
+    Gains(Query),
+    /// A get on `hw/cmd/aim`.
+    Aim(Query),
+    /// The controller's echo (bus or UDP).
+    Echo(HwGains),
+}
+
+/// Inputs queued for the serve loop, at most (more are refused at once).
+const QUEUE: usize = 256;
+
+/// How gains reach the controller, checked.
+#[derive(Debug, Clone, Copy)]
+pub struct ControlPlan {
+    /// The controller's UDP address, if it takes datagrams.
+    pub udp_out: Option<SocketAddr>,
+    /// The loop delay the guard assumes, ms.
+    pub delay_ms: f64,
+    /// How the response to a change is judged.
+    pub watch: WatchParams,
+    /// Longest wait for the controller's echo.
+    pub ack_timeout: Duration,
+}
+
+/// A forwarded gains request waiting for the controller's echo.
+struct Pending {
+    query: Query,
+    seq: u64,
+    axis: Axis,
+    gains: twin::Gains,
+    sent: Instant,
+}
+
+/// A change being watched.
+struct Watching {
+    watch: Watch,
+    /// The gains watched.
+    gains: AxisGains,
+}
+
+/// Keeps the queryables and listeners alive.
+pub struct Listeners {
+    _queryables: Vec<zenoh::query::Queryable<()>>,
+    _echo: zenoh::pubsub::Subscriber<()>,
+}
+
+pub struct Control {
+    session: zenoh::Session,
+    keys: Keys,
+    plan: ControlPlan,
+    model: twin::Config,
+    udp: Option<Arc<tokio::net::UdpSocket>>,
+    start: Instant,
+    seq: u64,
+    rate: RateLimit,
+    /// The gains in force at the controller, as last echoed.
+    in_force: Option<AxisGains>,
+    /// What a trip goes back to: the gains echoed while nothing was in
+    /// flight, or a watched set that survived its window (the parameter
+    /// file's until then).
+    last_good: AxisGains,
+    pending: Option<Pending>,
+    watching: Option<Watching>,
+}
+
+/// `laser bridge`'s example of a gains request.
+const GAINS_EXAMPLE: &str =
+    r#"{"axis": "yaw", "kp": 0.0375, "ki": 0.139, "kd": 0.0016, "n": 343.64}"#;
+
+impl Control {
+    /// Declares the queryables and the echo listeners; `rx` is where what
+    /// they take arrives.
+    pub async fn new(
+        session: &zenoh::Session,
+        keys: &Keys,
+        model: &twin::Config,
+        plan: ControlPlan,
+        start: Instant,
+    ) -> Result<(Self, Listeners, mpsc::Receiver<ControlInput>)> {
+        let (tx, rx) = mpsc::channel(QUEUE);
+        let mut queryables = Vec::new();
+        for (key, gains) in [(keys.hw_cmd_gains(), true), (keys.hw_cmd_aim(), false)] {
+            let tx = tx.clone();
+            let q = session
+                .declare_queryable(key)
+                .callback(move |query| {
+                    let input = if gains {
+                        ControlInput::Gains(query)
+                    } else {
+                        ControlInput::Aim(query)
+                    };
+                    if let Err(mpsc::error::TrySendError::Full(
+                        ControlInput::Gains(q) | ControlInput::Aim(q),
+                    )) = tx.try_send(input)
+                    {
+                        reply_now(
+                            &q,
+                            &HwRefusal::new("the bridge is busy: too many requests waiting"),
+                        );
+                    }
+                })
+                .await
+                .map_err(|e| zerr(&e))?;
+            queryables.push(q);
+        }
+        let echo_tx = tx.clone();
+        let echo = session
+            .declare_subscriber(keys.hw_gains())
+            .callback(move |s| {
+                if let Ok(g) = serde_json::from_slice::<HwGains>(&s.payload().to_bytes()) {
+                    let _ = echo_tx.try_send(ControlInput::Echo(g));
+                }
+            })
+            .await
+            .map_err(|e| zerr(&e))?;
+        let udp = match plan.udp_out {
+            Some(to) => {
+                let any: SocketAddr = if to.is_ipv4() {
+                    "0.0.0.0:0".parse()?
+                } else {
+                    "[::]:0".parse()?
+                };
+                let socket = Arc::new(
+                    tokio::net::UdpSocket::bind(any)
+                        .await
+                        .with_context(|| format!("a socket to send to {to}"))?,
+                );
+                spawn_udp_echo(socket.clone(), tx.clone());
+                Some(socket)
+            }
+            None => None,
+        };
+        let gains = AxisGains {
+            yaw: model.yaw.gains,
+            pitch: model.pitch.gains,
+        };
+        let control = Self {
+            session: session.clone(),
+            keys: keys.clone(),
+            plan,
+            model: *model,
+            udp,
+            start,
+            seq: 0,
+            rate: RateLimit::new(),
+            in_force: None,
+            last_good: gains,
+            pending: None,
+            watching: None,
+        };
+        let listeners = Listeners {
+            _queryables: queryables,
+            _echo: echo,
+        };
+        Ok((control, listeners, rx))
+    }
+
+    /// When the pending request times out, if one is pending.
+    pub fn deadline(&self) -> Option<tokio::time::Instant> {
+        self.pending
+            .as_ref()
+            .map(|p| (p.sent + self.plan.ack_timeout).into())
+    }
+
+    pub async fn take(&mut self, input: ControlInput) {
+        match input {
+            ControlInput::Gains(query) => {
+                let payload = query.payload().map(|p| p.to_bytes().into_owned());
+                match self.gains(payload.as_deref()).await {
+                    Ok((seq, axis, gains)) => {
+                        self.pending = Some(Pending {
+                            query,
+                            seq,
+                            axis,
+                            gains,
+                            sent: Instant::now(),
+                        });
+                    }
+                    Err(refusal) => reply(&query, &refusal).await,
+                }
+            }
+            ControlInput::Aim(q) => {
+                let payload = q.payload().map(|p| p.to_bytes().into_owned());
+                match self.aim(payload.as_deref()).await {
+                    Ok(r) => reply(&q, &r).await,
+                    Err(refusal) => reply(&q, &refusal).await,
+                }
+            }
+            ControlInput::Echo(g) => self.echo(g).await,
+        }
+    }
+
+    /// Checks a gains request and forwards it (its seq, axis and gains),
+    /// or refuses it and forwards nothing.
+    async fn gains(
+        &mut self,
+        payload: Option<&[u8]>,
+    ) -> Result<(u64, Axis, twin::Gains), HwRefusal> {
+        if let Some(p) = &self.pending {
+            return Err(HwRefusal::new(format!(
+                "a gain change (seq {}) is waiting for the controller's echo: nothing was sent",
+                p.seq
+            )));
+        }
+        let r: GainsRequest =
+            parse_request(payload, GAINS_EXAMPLE).map_err(|e| HwRefusal::new(e.to_string()))?;
+        let from = *self.in_force.unwrap_or(self.last_good).axis(r.axis);
+        let to = r.apply(from);
+        to.validate().map_err(|e| HwRefusal::new(e.to_string()))?;
+        let guard = self.model.guard;
+        if guard.covers(Target::Hardware) {
+            let plant = self.model.axis(r.axis).plant;
+            let verdict = guard::check(&guard, &plant, Some(&from), &to, self.plan.delay_ms)
+                .map_err(|e| HwRefusal::new(format!("guard: cannot analyse the loop: {e}")))?;
+            if let Some(error) = verdict.error() {
+                return Err(HwRefusal {
+                    ok: false,
+                    error,
+                    violations: verdict.violations,
+                });
+            }
+            let now_s = self.start.elapsed().as_secs_f64();
+            self.rate
+                .admit(now_s, guard.max_changes_per_s)
+                .map_err(|v| HwRefusal {
+                    ok: false,
+                    error: format!("guard: {}", v.message),
+                    violations: vec![v],
+                })?;
+        }
+        // A new change ends the watch of the last: its set never becomes
+        // the last good one.
+        self.watching = None;
+        let seq = self.send_gains(r.axis, to).await;
+        Ok((seq, r.axis, to))
+    }
+
+    /// Forwards gains of one axis on every path; their `seq`.
+    async fn send_gains(&mut self, axis: Axis, gains: twin::Gains) -> u64 {
+        self.seq += 1;
+        let msg = HwControllerGains {
+            seq: self.seq,
+            axis,
+            gains,
+        };
+        self.forward(
+            &self.keys.hw_controller_gains(),
+            &ControllerDatagram::Gains(msg),
+        )
+        .await;
+        self.seq
+    }
+
+    /// On the bus (the payload without its `type`) and over UDP (with it).
+    async fn forward(&self, key: &str, msg: &ControllerDatagram) {
+        let bus = match msg {
+            ControllerDatagram::Gains(g) => serde_json::to_vec(g),
+            ControllerDatagram::Aim(a) => serde_json::to_vec(a),
+        };
+        if let Ok(json) = bus
+            && let Err(e) = self
+                .session
+                .put(key, json)
+                .encoding(Encoding::APPLICATION_JSON)
+                .timestamp(self.session.new_timestamp())
+                .await
+        {
+            eprintln!("laser bridge: cannot publish {key}: {e}");
+        }
+        if let (Some(socket), Some(to), Ok(json)) =
+            (&self.udp, self.plan.udp_out, serde_json::to_vec(msg))
+            && let Err(e) = socket.send_to(&json, to).await
+        {
+            eprintln!("laser bridge: cannot send to the controller at {to}: {e}");
+        }
+    }
+
+    async fn aim(&mut self, payload: Option<&[u8]>) -> Result<HwAimReply, HwRefusal> {
+        let r: AimRequest = parse_request(payload, r#"{"x_cm": 16.0, "y_cm": 15.15}"#)
+            .map_err(|e| HwRefusal::new(e.to_string()))?;
+        if r.x_cm.is_none() && r.y_cm.is_none() {
+            return Err(HwRefusal::new("give x_cm, y_cm or both"));
+        }
+        let size = self.model.screen.size_cm;
+        for (name, v) in [("x_cm", r.x_cm), ("y_cm", r.y_cm)] {
+            if let Some(v) = v
+                && !(v.is_finite() && (0.0..=size).contains(&v))
+            {
+                return Err(HwRefusal::new(format!(
+                    "{name} = {v}: must be on the screen (0 to {size} cm)"
+                )));
+            }
+        }
+        self.seq += 1;
+        let sent = HwControllerAim {
+            seq: self.seq,
+            x_cm: r.x_cm,
+            y_cm: r.y_cm,
+        };
+        self.forward(
+            &self.keys.hw_controller_aim(),
+            &ControllerDatagram::Aim(sent),
+        )
+        .await;
+        if let Some(w) = &mut self.watching {
+            w.watch.aim_changed();
+        }
+        Ok(HwAimReply { ok: true, sent })
+    }
+
+    async fn echo(&mut self, echo: HwGains) {
+        let gains = echo.gains();
+        self.in_force = Some(gains);
+        let answers = self.pending.as_ref().is_some_and(|p| match echo.seq {
+            Some(seq) => seq == p.seq,
+            None => *gains.axis(p.axis) == p.gains,
+        });
+        if answers && let Some(p) = self.pending.take() {
+            if *gains.axis(p.axis) != p.gains {
+                let refusal = HwRefusal::new(format!(
+                    "the controller echoed other {} gains than sent: {:?} (sent {:?})",
+                    p.axis,
+                    gains.axis(p.axis),
+                    p.gains
+                ));
+                reply(&p.query, &refusal).await;
+                return;
+            }
+            let ok = HwGainsReply {
+                ok: true,
+                axis: p.axis,
+                applied: gains,
+                acked_in_ms: p.sent.elapsed().as_secs_f64() * 1e3,
+                delay_ms: self.plan.delay_ms,
+                watch_s: self.plan.watch.window_s,
+            };
+            reply(&p.query, &ok).await;
+            self.watching = Some(Watching {
+                watch: Watch::new(self.plan.watch),
+                gains,
+            });
+        } else if self.pending.is_none() && self.watching.is_none() {
+            // The controller's gains as they are, nothing in flight.
+            self.last_good = gains;
+        }
+    }
+
+    /// The pending request had no echo in time.
+    pub async fn timeout(&mut self) {
+        if let Some(p) = self.pending.take() {
+            let refusal = HwRefusal::new(format!(
+                "no echo of the {} gains (seq {}) from the controller within {} s: they may \
+                 or may not be in force (see hw/gains)",
+                p.axis,
+                p.seq,
+                self.plan.ack_timeout.as_secs_f64()
+            ));
+            reply(&p.query, &refusal).await;
+        }
+    }
+
+    /// Telemetry from the source the bridge follows, for the watch.
+    pub async fn samples(&mut self, samples: &[Sample]) {
+        let Some(w) = &mut self.watching else {
+            return;
+        };
+        let Some(outcome) = samples.iter().find_map(|s| w.watch.take(s)) else {
+            return;
+        };
+        let from_s = w.watch.from_s().unwrap_or(f64::NAN);
+        let watched = w.gains;
+        self.watching = None;
+        let event = match outcome {
+            Outcome::Healthy { to_s, .. } => {
+                self.last_good = watched;
+                HwEvent {
+                    kind: HwEventKind::Kept,
+                    t_s: to_s,
+                    watched_from_t_s: from_s,
+                    unix_time_s: unix_now(),
+                    trip: None,
+                    before: watched,
+                    after: watched,
+                }
+            }
+            Outcome::Tripped(t) => {
+                let good = self.last_good;
+                for axis in Axis::ALL {
+                    if watched.axis(axis) != good.axis(axis) {
+                        self.send_gains(axis, *good.axis(axis)).await;
+                    }
+                }
+                eprintln!(
+                    "laser bridge: {}: the last good gains were sent back",
+                    t.message
+                );
+                HwEvent {
+                    kind: HwEventKind::RolledBack,
+                    t_s: t.t_s,
+                    watched_from_t_s: from_s,
+                    unix_time_s: unix_now(),
+                    trip: Some(HwTrip {
+                        rule: t.rule.name().to_owned(),
+                        axis: t.axis,
+                        value: t.value,
+                        limit: t.limit,
+                        message: t.message,
+                    }),
+                    before: watched,
+                    after: good,
+                }
+            }
+        };
+        if let Ok(json) = serde_json::to_vec(&event) {
+            let key = self.keys.hw_events();
+            if let Err(e) = self
+                .session
+                .put(&key, json)
+                .encoding(Encoding::APPLICATION_JSON)
+                .timestamp(self.session.new_timestamp())
+                .await
+            {
+                eprintln!("laser bridge: cannot publish {key}: {e}");
+            }
+        }
+    }
+}
+
+fn unix_now() -> f64 {
+    SystemTime::now()
+        .duration_since(SystemTime::UNIX_EPOCH)
+        .map_or(f64::NAN, |d| d.as_secs_f64())
+}
+
+/// Echoes that come back to the sending socket (only the controller knows
+/// its ephemeral port).
+fn spawn_udp_echo(socket: Arc<tokio::net::UdpSocket>, tx: mpsc::Sender<ControlInput>) {
+    tokio::spawn(async move {
+        let mut buf = vec![0u8; 65_536];
+        loop {
+            let (n, from) = match socket.recv_from(&mut buf).await {
+                Ok(r) => r,
+                // An ICMP error from a send to a controller not listening.
+                Err(_) => {
+                    tokio::time::sleep(Duration::from_millis(10)).await;
+                    continue;
+                }
+            };
+            match serde_json::from_slice::<HwGains>(&buf[..n]) {
+                Ok(g) => {
+                    if tx.send(ControlInput::Echo(g)).await.is_err() {
+                        break;
+                    }
+                }
+                Err(e) => eprintln!("laser bridge: bad echo from {from}: {e}"),
+            }
+        }
+    });
+}
+
+async fn reply<T: serde::Serialize>(query: &Query, body: &T) {
+    let Ok(json) = serde_json::to_string(body) else {
+        return;
+    };
+    if let Err(e) = query
+        .reply(query.key_expr().clone(), json)
+        .encoding(Encoding::APPLICATION_JSON)
+        .await
+    {
+        eprintln!("laser bridge: cannot reply on {}: {e}", query.key_expr());
+    }
+}
+
+/// Replies from a callback, without waiting on a runtime.
+fn reply_now<T: serde::Serialize>(query: &Query, body: &T) {
+    use zenoh::Wait;
+    if let Ok(json) = serde_json::to_string(body) {
+        let _ = query
+            .reply(query.key_expr().clone(), json)
+            .encoding(Encoding::APPLICATION_JSON)
+            .wait();
+    }
+}
