@@ -49,7 +49,7 @@ enum Command {
     Info(recordings::node::info::Args),
     /// Real amplifier and camera telemetry onto the bus, compared with the
     /// model; `--emulate` stands in for the hardware.
-    Bridge(bridge::node::Args),
+    Bridge(Box<bridge::node::Args>),
     /// The twin against the real gimbal, from a recording of both: step
     /// metrics side by side and the fit, per gain set.
     Validate(recordings::node::validate::Args),
