@@ -67,7 +67,7 @@ impl App {
                     self.editor.accepted(axis, *applied.axis(axis));
                 }
                 self.editor.note = Some(Note::Info(format!(
-                    "hardware runs the new {axis} gains (echo in {} ms); watching for {} s",
+                    "hw took {axis} gains in {} ms; watching {} s",
                     v["acked_in_ms"]
                         .as_f64()
                         .map_or("?".into(), |ms| format!("{ms:.1}")),
@@ -86,14 +86,24 @@ impl App {
     pub(super) fn on_hw_event(&mut self, e: HwEvent) {
         self.hw_gains = Some(e.after);
         let note = match (e.kind, &e.trip) {
-            (HwEventKind::RolledBack, Some(trip)) => Note::Refused(format!(
-                "HARDWARE ROLLED BACK: {}; the last good gains are back",
-                trip.message
-            )),
+            (HwEventKind::RolledBack, Some(trip)) => {
+                // The editor's line is short: the rule and its numbers.
+                self.editor.note = Some(Note::Refused(format!(
+                    "ROLLED BACK: {} {} (limit {})",
+                    trip.rule,
+                    crate::ui::num(Some(trip.value), 2, ""),
+                    crate::ui::num(Some(trip.limit), 2, "")
+                )));
+                Note::Refused(format!(
+                    "HARDWARE ROLLED BACK: {}; the last good gains are back",
+                    trip.message
+                ))
+            }
             (HwEventKind::RolledBack, None) => {
                 Note::Refused("HARDWARE ROLLED BACK to the last good gains".into())
             }
             (HwEventKind::Kept, _) => {
+                self.editor.note = Some(Note::Info("hw: the new gains held; kept".into()));
                 Note::Info("hardware: the new gains held through the watch; kept".into())
             }
         };
