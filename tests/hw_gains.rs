@@ -362,6 +362,9 @@ async fn guard_passing_gains_that_destabilise_a_slower_loop_are_rolled_back_in_t
     let udp = free_udp();
     let events = Json::new(&s, &keys.hw_events()).await;
     let echoes = Json::new(&s, &keys.hw_gains()).await;
+    // A dashboard watches too.
+    let (dashboard, mut dash_events) = crate::tui_bus::start(&s, &keys, 8192).await;
+    let mut app = tui::app::App::new(&unit, 5.0);
     // 9 ms more loop delay than the paper's model has: its tuned gains keep
     // 11.4 ms in hand, these 6.3 ms (`laser analyze --kp 0.05 --kd 0.0025`).
     let _e = emulator(port, &unit, &udp, &["--duration", "60", "--delay-ms", "9"]);
@@ -396,5 +399,13 @@ async fn guard_passing_gains_that_destabilise_a_slower_loop_are_rolled_back_in_t
         .until(|v| v["yaw"]["kp"].as_f64() == Some(PAPER[0]) && v["seq"].as_u64() > Some(1))
         .await;
     assert_eq!(gains_of(&back["yaw"]), PAPER, "{back}");
+    // The dashboard says so at once, and shows the gains sent back.
+    crate::tui_bus::until(&mut app, &mut dash_events, "the dashboard's notice", |a| {
+        matches!(&a.status, Some(tui::editor::Note::Refused(m)) if m.starts_with("HARDWARE ROLLED BACK"))
+    })
+    .await;
+    let shown = app.hw_gains.expect("the hardware's gains").yaw;
+    assert_eq!([shown.kp, shown.ki, shown.kd, shown.n], PAPER);
+    drop(dashboard);
     s.close().await.expect("close");
 }

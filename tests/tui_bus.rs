@@ -33,12 +33,12 @@ fn spawn_twin(unit: &str, port: u16, extra: &[&str]) -> std::process::Child {
 
 /// The dashboard's two ways in: the queue of states and the lossless
 /// path of presence, info and analyses.
-struct Events {
+pub struct Events {
     rx: mpsc::Receiver<BusEvent>,
     latest: Arc<Latest>,
 }
 
-async fn start(session: &zenoh::Session, keys: &Keys, capacity: usize) -> (Bus, Events) {
+pub async fn start(session: &zenoh::Session, keys: &Keys, capacity: usize) -> (Bus, Events) {
     let (tx, rx) = mpsc::channel(capacity);
     let latest = Arc::new(Latest::default());
     let bus = Bus::start(session.clone(), keys.clone(), tx, latest.clone())
@@ -48,7 +48,7 @@ async fn start(session: &zenoh::Session, keys: &Keys, capacity: usize) -> (Bus, 
 }
 
 /// Feeds bus events to `app` until `done` holds.
-async fn until(app: &mut App, ev: &mut Events, what: &str, done: impl Fn(&App) -> bool) {
+pub async fn until(app: &mut App, ev: &mut Events, what: &str, done: impl Fn(&App) -> bool) {
     let deadline = tokio::time::Instant::now() + TIMEOUT;
     while !done(app) {
         let left = deadline.saturating_duration_since(tokio::time::Instant::now());
