@@ -202,7 +202,15 @@ async fn gains_through_the_bridge_are_echoed_applied_and_kept_after_the_window()
     let _b = laser_bridge(
         port,
         &unit,
-        &["--udp-out", &udp, "--watch-s", "1", "--ack-timeout-s", "10"],
+        &[
+            "--udp-out",
+            &udp,
+            "--watch-s",
+            "1",
+            "--ack-timeout-s",
+            "10",
+            "--camera-not-in-loop",
+        ],
     );
     ready(&s, &keys).await;
     let r = gains(&s, &keys, r#"{"axis": "yaw", "kp": 0.045}"#).await;
@@ -234,7 +242,7 @@ async fn bad_and_unsafe_requests_are_refused_with_a_reason_and_nothing_is_forwar
     let keys = Keys::new(&unit).expect("unit");
     let udp = free_udp();
     let _e = emulator(port, &unit, &udp, &["--duration", "60"]);
-    let _b = laser_bridge(port, &unit, &["--udp-out", &udp]);
+    let _b = laser_bridge(port, &unit, &["--udp-out", &udp, "--camera-not-in-loop"]);
     ready(&s, &keys).await;
     let (stop_fwd, forwarded) = collect(Json::new(&s, &keys.hw_controller_gains()).await);
     let (stop_echo, echoed) = collect(Json::new(&s, &keys.hw_gains()).await);
@@ -302,7 +310,19 @@ async fn a_flood_of_gain_requests_is_limited_by_the_rate_rule() {
     let keys = Keys::new(&unit).expect("unit");
     let udp = free_udp();
     let _e = emulator(port, &unit, &udp, &["--duration", "60"]);
-    let _b = laser_bridge(port, &unit, &["--udp-out", &udp, "--ack-timeout-s", "10"]);
+    // The emulated controller closes its loop on a sensor of its own, not
+    // on the 30 fps camera whose latency the bridge measures.
+    let _b = laser_bridge(
+        port,
+        &unit,
+        &[
+            "--udp-out",
+            &udp,
+            "--ack-timeout-s",
+            "10",
+            "--camera-not-in-loop",
+        ],
+    );
     ready(&s, &keys).await;
     let forwarded = Json::new(&s, &keys.hw_controller_gains()).await;
     let (stop_fwd, forwarded) = collect(forwarded);
@@ -368,7 +388,19 @@ async fn guard_passing_gains_that_destabilise_a_slower_loop_are_rolled_back_in_t
     // 9 ms more loop delay than the paper's model has: its tuned gains keep
     // 11.4 ms in hand, these 6.3 ms (`laser analyze --kp 0.05 --kd 0.0025`).
     let _e = emulator(port, &unit, &udp, &["--duration", "60", "--delay-ms", "9"]);
-    let _b = laser_bridge(port, &unit, &["--udp-out", &udp, "--ack-timeout-s", "10"]);
+    // The emulated controller closes its loop on a sensor of its own, not
+    // on the 30 fps camera whose latency the bridge measures.
+    let _b = laser_bridge(
+        port,
+        &unit,
+        &[
+            "--udp-out",
+            &udp,
+            "--ack-timeout-s",
+            "10",
+            "--camera-not-in-loop",
+        ],
+    );
     ready(&s, &keys).await;
     let r = gains(&s, &keys, r#"{"axis": "yaw", "kp": 0.05, "kd": 0.0025}"#).await;
     assert_eq!(r["ok"], true, "the guard passes them on paper: {r}");
@@ -407,5 +439,38 @@ async fn guard_passing_gains_that_destabilise_a_slower_loop_are_rolled_back_in_t
     let shown = app.hw_gains.expect("the hardware's gains").yaw;
     assert_eq!([shown.kp, shown.ki, shown.kd, shown.n], PAPER);
     drop(dashboard);
+    s.close().await.expect("close");
+}
+
+#[tokio::test(flavor = "multi_thread")]
+async fn the_cameras_latency_measured_by_the_bridge_enters_the_guards_delay() {
+    let port = free_port();
+    let s = hub(port).await;
+    let unit = unique_unit("hwlat");
+    let keys = Keys::new(&unit).expect("unit");
+    let udp = free_udp();
+    // The emulated camera reports each frame one frame (33 ms) late; the
+    // parameter file says no delay at all.
+    let _e = emulator(port, &unit, &udp, &["--duration", "60"]);
+    let _b = laser_bridge(port, &unit, &["--udp-out", &udp, "--ack-timeout-s", "10"]);
+    ready(&s, &keys).await;
+    let camera = Json::new(&s, &keys.hw_camera()).await;
+    for _ in 0..12 {
+        camera.next().await;
+    }
+    drop(camera);
+    // A small step of the paper's gains, safe without delay (11.4 ms in
+    // hand), is refused: with the camera's 33 ms the loop is unstable.
+    let r = gains(&s, &keys, r#"{"axis": "yaw", "kp": 0.038}"#).await;
+    assert_eq!(r["ok"], false, "{r}");
+    let error = r["error"].as_str().expect("error");
+    assert!(error.starts_with("guard: unstable with 3"), "{error}");
+    let delay: f64 = error
+        .trim_start_matches("guard: unstable with ")
+        .split(' ')
+        .next()
+        .and_then(|d| d.parse().ok())
+        .expect("the delay in the message");
+    assert!((25.0..45.0).contains(&delay), "{error}");
     s.close().await.expect("close");
 }

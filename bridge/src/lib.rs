@@ -11,6 +11,7 @@
 pub mod decode;
 pub mod emulator;
 pub mod follow;
+pub mod latency;
 #[cfg(feature = "app")]
 pub mod node;
 pub mod shadow;

@@ -203,6 +203,8 @@ pub fn figures(divide: usize) -> Result<Vec<Figure>> {
             &gains_udp,
             "--ack-timeout-s",
             "5",
+            // The emulator closes its loop on its own sensor.
+            "--camera-not-in-loop",
         ],
     )?;
     let _controller = start_emulator(&unit, port, &gains_udp, &params)?;

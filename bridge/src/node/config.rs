@@ -36,6 +36,10 @@ pub struct BridgeFile {
     pub watch_s: Option<f64>,
     /// Longest wait for the controller's echo of new gains, s (default 1).
     pub ack_timeout_s: Option<f64>,
+    /// The controller's loop is not closed through the camera: its latency
+    /// as measured does not enter the guard's delay (default false).
+    #[serde(default)]
+    pub camera_not_in_loop: bool,
 }
 
 /// A `[[udp]]` table: an input (`bind`, `format`), or with `direction =

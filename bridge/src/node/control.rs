@@ -44,8 +44,11 @@ const QUEUE: usize = 256;
 pub struct ControlPlan {
     /// The controller's UDP address, if it takes datagrams.
     pub udp_out: Option<SocketAddr>,
-    /// The loop delay the guard assumes, ms.
+    /// The loop delay configured for the guard, ms.
     pub delay_ms: f64,
+    /// Whether the controller's loop is closed through the camera: then
+    /// the camera's latency as measured here is a floor on the delay.
+    pub camera_in_loop: bool,
     /// How the response to a change is judged.
     pub watch: WatchParams,
     /// Longest wait for the controller's echo.
@@ -91,6 +94,8 @@ pub struct Control {
     last_good: AxisGains,
     pending: Option<Pending>,
     watching: Option<Watching>,
+    /// The camera's latency as the bridge sees it.
+    latency: crate::latency::CameraLatency,
 }
 
 /// `laser bridge`'s example of a gains request.
@@ -177,6 +182,7 @@ impl Control {
             last_good: gains,
             pending: None,
             watching: None,
+            latency: crate::latency::CameraLatency::new(),
         };
         let listeners = Listeners {
             _queryables: queryables,
@@ -240,7 +246,7 @@ impl Control {
         let guard = self.model.guard;
         if guard.covers(Target::Hardware) {
             let plant = self.model.axis(r.axis).plant;
-            let verdict = guard::check(&guard, &plant, Some(&from), &to, self.plan.delay_ms)
+            let verdict = guard::check(&guard, &plant, Some(&from), &to, self.delay_ms())
                 .map_err(|e| HwRefusal::new(format!("guard: cannot analyse the loop: {e}")))?;
             if let Some(error) = verdict.error() {
                 return Err(HwRefusal {
@@ -361,7 +367,7 @@ impl Control {
                 axis: p.axis,
                 applied: gains,
                 acked_in_ms: p.sent.elapsed().as_secs_f64() * 1e3,
-                delay_ms: self.plan.delay_ms,
+                delay_ms: self.delay_ms(),
                 watch_s: self.plan.watch.window_s,
             };
             reply(&p.query, &ok).await;
@@ -390,7 +396,21 @@ impl Control {
     }
 
     /// Telemetry from the source the bridge follows, for the watch.
-    pub async fn samples(&mut self, samples: &[Sample]) {
+    /// The loop delay the guard assumes, ms: the configured one, or the
+    /// camera's latency as measured here, whichever is larger.
+    fn delay_ms(&self) -> f64 {
+        let measured = self.latency.ms().filter(|_| self.plan.camera_in_loop);
+        measured
+            .map_or(self.plan.delay_ms, |m| m.max(self.plan.delay_ms))
+            .min(twin::model::MAX_DELAY_MS)
+    }
+
+    /// Takes the followed source's samples, received at `received_s` (the
+    /// bridge's clock): the camera's latency, and the watch of a change.
+    pub async fn samples(&mut self, samples: &[Sample], received_s: f64) {
+        for s in samples {
+            self.latency.take(received_s, s);
+        }
         let Some(w) = &mut self.watching else {
             return;
         };

@@ -117,6 +117,11 @@ pub struct Args {
     /// address, and echo the gains to their sender.
     #[arg(long, value_name = "ADDR")]
     pub gains_udp: Option<SocketAddr>,
+    /// The controller's loop is not closed through the camera (an encoder,
+    /// or a sensor of its own): the camera's latency measured here does not
+    /// enter the guard's delay.
+    #[arg(long)]
+    pub camera_not_in_loop: bool,
 }
 
 /// `--mode`.
@@ -220,9 +225,11 @@ impl Plan {
             .iter()
             .filter_map(|a| model.axis(*a).plant.amp_limit_v)
             .min_by(f64::total_cmp);
+        let camera_in_loop = !(args.camera_not_in_loop || file.camera_not_in_loop);
         let control = control::ControlPlan {
             udp_out: udp_out.first().copied(),
             delay_ms,
+            camera_in_loop,
             watch: WatchParams::default()
                 .window_s(window)
                 .amp_limit_v(amp_limit_v),
@@ -333,8 +340,9 @@ async fn serve(
         tokio::select! {
             input = inbox.recv() => match input {
                 Some(i) => {
-                    let followed = core.take(i, start.elapsed()).await;
-                    control.samples(&followed).await;
+                    let now = start.elapsed();
+                    let followed = core.take(i, now).await;
+                    control.samples(&followed, now.as_secs_f64()).await;
                 }
                 None => std::future::pending::<()>().await,
             },
