@@ -3,6 +3,7 @@
 mod analyze_cli;
 mod bridge_cli;
 mod bus;
+mod fuzz_corpus;
 mod hw_gains;
 mod python_control;
 mod record_cli;

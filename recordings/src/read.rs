@@ -7,10 +7,10 @@ use std::fs::File;
 use std::io::{BufReader, Read};
 use std::path::Path;
 
-use mcap::McapResult;
 use mcap::read::parse_record;
-use mcap::records::Record;
+use mcap::records::{Record, op};
 use mcap::sans_io::{LinearReadEvent, LinearReader, LinearReaderOptions};
+use mcap::{McapError, McapResult};
 
 use crate::{Error, Result};
 
@@ -160,13 +160,93 @@ impl<R: Read> Iterator for Records<R> {
                     self.reader.notify_read(n);
                 }
                 Ok(LinearReadEvent::Record { data, opcode }) => {
-                    return Some(parse_record(opcode, data).map(Record::into_owned));
+                    return Some(
+                        check_strings(opcode, data)
+                            .and_then(|()| parse_record(opcode, data))
+                            .map(Record::into_owned),
+                    );
                 }
                 Err(e) => return Some(Err(e)),
             }
         }
         None
     }
+}
+
+/// One part of a record's body, up to its last string.
+enum Part {
+    /// So many bytes of fixed-size fields.
+    Fixed(usize),
+    /// A block with its length in bytes (a `u32`) in front.
+    Block,
+    /// A string: its length (a `u32`), then its bytes.
+    Str,
+    /// A map of strings to strings, its length in bytes (a `u32`) in front.
+    StrMap,
+}
+
+/// Checks that every string of a record fits in the record. The MCAP
+/// crate reserves a string's declared length before it reads the string,
+/// so a damaged length (up to 4 GiB) would be allocated whole; such a
+/// record is refused before it is parsed. A body too short for its fixed
+/// fields is left to the parser to refuse.
+fn check_strings(opcode: u8, body: &[u8]) -> McapResult<()> {
+    use Part::{Block, Fixed, Str, StrMap};
+    let parts: &[Part] = match opcode {
+        op::HEADER => &[Str, Str],
+        op::SCHEMA => &[Fixed(2), Str, Str],
+        op::CHANNEL => &[Fixed(4), Str, Str, StrMap],
+        op::CHUNK_INDEX => &[Fixed(32), Block, Fixed(8), Str],
+        op::ATTACHMENT => &[Fixed(16), Str, Str],
+        op::ATTACHMENT_INDEX => &[Fixed(40), Str, Str],
+        op::METADATA => &[Str, StrMap],
+        op::METADATA_INDEX => &[Fixed(16), Str],
+        _ => return Ok(()),
+    };
+    let len_at = |at: usize| {
+        body.get(at..at + 4)
+            .map(|b| u32::from_le_bytes([b[0], b[1], b[2], b[3]]) as usize)
+    };
+    // The end of the string at `at`; `None` when the body ends first.
+    let string = |at: usize| -> McapResult<Option<usize>> {
+        let Some(len) = len_at(at) else {
+            return Ok(None);
+        };
+        if len > body.len() - (at + 4) {
+            return Err(McapError::RecordTooLarge {
+                opcode,
+                len: len as u64,
+            });
+        }
+        Ok(Some(at + 4 + len))
+    };
+    let mut at = 0;
+    for part in parts {
+        let end = match part {
+            Fixed(n) => Some(at + n),
+            Block => len_at(at).map(|len| at + 4 + len),
+            Str => string(at)?,
+            StrMap => {
+                let end = len_at(at).map(|len| at + 4 + len);
+                let mut p = at + 4;
+                while end.is_some_and(|end| p < end) {
+                    match string(p)? {
+                        Some(q) => match string(q)? {
+                            Some(r) => p = r,
+                            None => break,
+                        },
+                        None => break,
+                    }
+                }
+                end
+            }
+        };
+        match end {
+            Some(end) if end <= body.len() => at = end,
+            _ => return Ok(()),
+        }
+    }
+    Ok(())
 }
 
 #[derive(serde::Deserialize)]
@@ -412,4 +492,51 @@ pub fn count_messages(bytes: &[u8]) -> Result<u64> {
         }
     }
     Ok(n)
+}
+
+#[cfg(test)]
+mod strings {
+    use super::*;
+
+    fn record(opcode: u8, body: &[u8]) -> Vec<u8> {
+        let mut r = vec![opcode];
+        r.extend_from_slice(&(body.len() as u64).to_le_bytes());
+        r.extend_from_slice(body);
+        r
+    }
+
+    fn string(s: &[u8]) -> Vec<u8> {
+        let mut b = (s.len() as u32).to_le_bytes().to_vec();
+        b.extend_from_slice(s);
+        b
+    }
+
+    /// A recording with a header and one metadata record of this name and
+    /// no entries.
+    fn with_metadata(name: &[u8]) -> Vec<u8> {
+        let mut file = MAGIC.to_vec();
+        file.extend(record(op::HEADER, &[string(b""), string(b"")].concat()));
+        let body = [name.to_vec(), 0u32.to_le_bytes().to_vec()].concat();
+        file.extend(record(op::METADATA, &body));
+        file
+    }
+
+    #[test]
+    fn a_string_longer_than_its_record_is_refused_with_its_length() {
+        let good = scan(&with_metadata(&string(b"laser.session")), false).expect("mcap");
+        assert_eq!(
+            good.metadata,
+            vec![("laser.session".into(), BTreeMap::new())]
+        );
+        // A name that says it is 4 GiB long, in a record of 9 bytes: the
+        // MCAP crate would reserve the 4 GiB before finding it short.
+        let mut name = (u32::MAX - 15).to_le_bytes().to_vec();
+        name.push(b'x');
+        let bad = scan(&with_metadata(&name), false).expect("mcap");
+        assert!(bad.metadata.is_empty());
+        match bad.end {
+            End::Broken { reason } => assert!(reason.contains("4294967280"), "{reason}"),
+            End::Complete => panic!("a damaged record read as complete"),
+        }
+    }
 }
