@@ -9,6 +9,7 @@
 //! ([`cli`]).
 
 pub mod analysis;
+pub mod base;
 pub mod bench;
 pub mod blocks;
 pub mod bus;

@@ -154,6 +154,10 @@ pub struct Analysis {
     /// equivalent delay of `closed_loop_with_delay`, is the verdict.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub closed_loop_sampled: Option<SampledStability>,
+    /// How the loop rejects base motion, and the jitter of a base profile
+    /// (`laser analyze --base SPEC`); left out without one.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub disturbance: Option<crate::base::Disturbance>,
 }
 
 /// The longest measurement delay analysed, ms ([`MAX_DELAY_S`]).
@@ -198,6 +202,7 @@ pub fn analyze(axis: Axis, plant: &PlantParams, gains: &Gains, delay_ms: f64) ->
         margins_with_delay: with_delay.margins,
         closed_loop_with_delay: with_delay,
         closed_loop_sampled: None,
+        disturbance: None,
     })
 }
 

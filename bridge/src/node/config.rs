@@ -165,7 +165,10 @@ mod tests {
     #[test]
     fn the_tuning_guide_example_configuration_loads() {
         let guide = include_str!("../../../docs/tuning.md");
-        let start = guide.find("```toml\n").expect("example in docs/tuning.md") + 8;
+        let at = guide
+            .find("Where the controller is, in `bridge.toml`:")
+            .expect("the bridge.toml example in docs/tuning.md");
+        let start = at + guide[at..].find("```toml\n").expect("its TOML") + 8;
         let end = start + guide[start..].find("```").expect("end of example");
         let file: BridgeFile = toml::from_str(&guide[start..end]).expect("valid bridge.toml");
         assert_eq!(file.udp[0].direction, Direction::Out);

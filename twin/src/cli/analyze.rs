@@ -37,9 +37,29 @@ pub struct Args {
     /// camera's frames and latency).
     #[arg(long, value_parser = |s: &str| s.parse::<Profile>())]
     pub profile: Option<Profile>,
+    /// Base motion: how the loop rejects it and the pointing jitter of
+    /// this profile (`still`, `sine:axis=z,f=2,deg=1`,
+    /// `sines:axis=z,f=1;3,deg=0.5;0.2`,
+    /// `random:axis=y,lo=1,hi=20,rms_dps=1,seed=3`), from the linear model
+    /// with the delay; the `disturbance` section.
+    #[arg(long, value_name = "SPEC", value_parser = parse_base)]
+    pub base: Option<crate::base::BaseMotion>,
     /// Print the analysis as JSON.
     #[arg(long)]
     pub json: bool,
+}
+
+/// A base profile for the linear analysis (a measured series is for the
+/// simulation).
+pub fn parse_base(s: &str) -> Result<crate::base::BaseMotion, String> {
+    match s.parse::<crate::base::BaseSpec>() {
+        Ok(crate::base::BaseSpec::Motion(m)) => Ok(m),
+        Ok(crate::base::BaseSpec::Csv(_)) => Err(
+            "csv: a measured series is simulated (laser simulate --base csv:FILE), not analysed"
+                .into(),
+        ),
+        Err(e) => Err(e.to_string()),
+    }
 }
 
 /// `--kp --ki --kd --n`: gains that replace the parameter file's.
@@ -102,6 +122,19 @@ pub fn analyze(args: &Args, config: &Config) -> Result<Analysis> {
     let timing = sim.resolve().context("invalid [sim] parameters")?;
     let mut a = crate::analyze(args.axis, &axis.plant, &gains, args.delay_ms)
         .with_context(|| format!("cannot analyse the {} axis", args.axis))?;
+    if let Some(base) = &args.base {
+        a.disturbance = Some(
+            crate::base::disturbance(
+                args.axis,
+                &axis.plant,
+                &gains,
+                args.delay_ms,
+                &config.screen,
+                base,
+            )
+            .with_context(|| format!("cannot analyse base motion on the {} axis", args.axis))?,
+        );
+    }
     if !timing.continuous() {
         a.closed_loop_sampled = Some(
             sampled_stability(&axis.plant, &gains, &timing).with_context(|| {
@@ -232,7 +265,62 @@ pub fn report(a: &Analysis, plant: &PlantParams) -> String {
     if let Some(s) = &a.closed_loop_sampled {
         sampled_section(&mut out, s);
     }
+    if let Some(d) = &a.disturbance {
+        disturbance_section(&mut out, d);
+    }
     out
+}
+
+/// Base motion: rejection, and the jitter of the profile.
+fn disturbance_section(out: &mut String, d: &crate::base::Disturbance) {
+    let _ = writeln!(
+        *out,
+        "\nBase motion {} (linear model, the base angle an output disturbance, {} ms delay)",
+        d.profile,
+        fmt_num(d.delay_ms)
+    );
+    let _ = writeln!(
+        *out,
+        "  sensitivity peak Ms {} at {} Hz; |S| below -3 dB up to {} Hz",
+        cell(d.ms),
+        cell(d.ms_hz),
+        cell(d.rejection_bandwidth_hz)
+    );
+    let picks: Vec<String> = d
+        .rejection
+        .iter()
+        .step_by(5)
+        .map(|p| format!("{} Hz {} dB", fmt_num(p.hz), fmt_num(p.db)))
+        .collect();
+    let _ = writeln!(*out, "  |S| (error over base angle): {}", picks.join(", "));
+    match (&d.jitter, d.acts_on) {
+        (Some(j), _) => {
+            let _ = writeln!(
+                *out,
+                "  jitter on {}: RMS {} px ({} cm, {} urad), peak {} px ({} cm, {} urad)",
+                d.axis,
+                fmt_num(j.rms_px),
+                fmt_num(j.rms_cm),
+                fmt_num(j.rms_urad),
+                fmt_num(j.peak_px),
+                fmt_num(j.peak_cm),
+                fmt_num(j.peak_urad)
+            );
+        }
+        (None, Some(other)) if other != d.axis => {
+            let _ = writeln!(
+                *out,
+                "  the profile moves the {other} axis: analyse it with --axis {other}"
+            );
+        }
+        (None, None) if d.profile.axis().is_some() => {
+            let _ = writeln!(*out, "  roll about the line of sight does not move the dot");
+        }
+        (None, _) if d.ms.is_none() => {
+            let _ = writeln!(*out, "  no jitter figure: the loop is unstable");
+        }
+        (None, _) => {}
+    }
 }
 
 /// The sampled loop: rates, the verdict from the poles, the margins.

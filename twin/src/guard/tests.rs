@@ -204,3 +204,16 @@ fn the_table_reads_from_toml_with_defaults() {
     assert_eq!(p.min_gm_db, 6.0);
     assert!(toml::from_str::<GuardParams>("min_pm = 50").is_err());
 }
+
+#[test]
+fn the_tuning_guides_guard_table_is_the_defaults() {
+    let guide = include_str!("../../../docs/tuning.md");
+    let at = guide.find("[guard]\n").expect("the [guard] example in docs/tuning.md");
+    let end = at + guide[at..].find("```").expect("its end");
+    #[derive(serde::Deserialize)]
+    struct File {
+        guard: GuardParams,
+    }
+    let file: File = toml::from_str(&guide[at..end]).expect("a valid [guard] table");
+    assert_eq!(file.guard, GuardParams::default());
+}

@@ -1,0 +1,380 @@
+//! Base motion: how the platform under the gimbal turns. Profiles (still,
+//! sines of the base's attitude about one of its axes, band-limited random
+//! rates, a measured series), one spec syntax for the command line, the
+//! `[base]` table and the bus, and the base's rate and angular
+//! acceleration at any time. Pure: a series is given as samples, not read.
+
+mod disturbance;
+mod spec;
+
+use std::f64::consts::TAU;
+use std::fmt;
+
+use serde::{Deserialize, Serialize};
+
+pub use disturbance::{Disturbance, Jitter, MagnitudePoint, disturbance};
+pub use spec::{BaseSpec, SpecError};
+
+/// Most sine components of one profile.
+pub const MAX_SINES: usize = 8;
+
+/// Lines of a random profile (equal power each, phases from the seed).
+pub const RANDOM_LINES: usize = 64;
+
+/// An axis of the base: x (roll, along the line of sight at rest), y
+/// (pitch), z (yaw).
+#[derive(
+    Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize, schemars::JsonSchema,
+)]
+#[serde(rename_all = "lowercase")]
+pub enum BaseAxis {
+    /// Roll: about the line of sight at rest; it does not move the dot.
+    X,
+    /// Pitch: moves the dot vertically (the pitch axis's disturbance).
+    Y,
+    /// Yaw: moves the dot horizontally (the yaw axis's disturbance).
+    #[default]
+    Z,
+}
+
+impl BaseAxis {
+    /// Index into `[x, y, z]`.
+    #[must_use]
+    pub fn index(self) -> usize {
+        match self {
+            BaseAxis::X => 0,
+            BaseAxis::Y => 1,
+            BaseAxis::Z => 2,
+        }
+    }
+
+    /// The gimbal axis whose loop this base axis disturbs (none for roll).
+    #[must_use]
+    pub fn disturbs(self) -> Option<crate::Axis> {
+        match self {
+            BaseAxis::X => None,
+            BaseAxis::Y => Some(crate::Axis::Pitch),
+            BaseAxis::Z => Some(crate::Axis::Yaw),
+        }
+    }
+
+    fn name(self) -> &'static str {
+        match self {
+            BaseAxis::X => "x",
+            BaseAxis::Y => "y",
+            BaseAxis::Z => "z",
+        }
+    }
+}
+
+impl fmt::Display for BaseAxis {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+/// One sine of the base's attitude: `deg sin(2 pi f t)`.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
+pub struct Sine {
+    /// Frequency, Hz.
+    pub hz: f64,
+    /// Amplitude of the angle, deg.
+    pub deg: f64,
+}
+
+/// How the base moves (a profile that needs no samples; a measured series
+/// is [`BaseSeries`]).
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub enum BaseMotion {
+    /// The base does not move (the paper's case).
+    #[default]
+    Still,
+    /// A sum of sines of the attitude about one base axis.
+    Sines {
+        /// The axis.
+        axis: BaseAxis,
+        /// How many of `parts` are used.
+        count: usize,
+        /// The sines.
+        parts: [Sine; MAX_SINES],
+    },
+    /// Band-limited random rates about one base axis: flat from `lo_hz` to
+    /// `hi_hz` with `rms_dps` of rate, as [`RANDOM_LINES`] lines of equal
+    /// power with phases drawn from `seed`.
+    Random {
+        /// The axis.
+        axis: BaseAxis,
+        /// Lowest frequency, Hz.
+        lo_hz: f64,
+        /// Highest frequency, Hz.
+        hi_hz: f64,
+        /// RMS of the rate, deg/s.
+        rms_dps: f64,
+        /// Seed of the phases.
+        seed: u64,
+    },
+}
+
+/// The base's angular rate and acceleration at an instant, in the base's
+/// own frame, rad/s and rad/s^2.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct BaseRates {
+    /// Angular rate `[p, q, r]`.
+    pub w: [f64; 3],
+    /// Its derivative.
+    pub dw: [f64; 3],
+}
+
+/// One line of a profile's angle: frequency, amplitude (rad) and phase
+/// (rad) of `amp sin(2 pi hz t + phase)`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Line {
+    /// Frequency, Hz.
+    pub hz: f64,
+    /// Amplitude of the angle, rad.
+    pub rad: f64,
+    /// Phase, rad.
+    pub phase: f64,
+}
+
+impl BaseMotion {
+    /// One sine about `axis`.
+    #[must_use]
+    pub fn sine(axis: BaseAxis, hz: f64, deg: f64) -> Self {
+        let mut parts = [Sine { hz: 0.0, deg: 0.0 }; MAX_SINES];
+        parts[0] = Sine { hz, deg };
+        BaseMotion::Sines {
+            axis,
+            count: 1,
+            parts,
+        }
+    }
+
+    /// The axis it turns about (`None` when still).
+    #[must_use]
+    pub fn axis(&self) -> Option<BaseAxis> {
+        match self {
+            BaseMotion::Still => None,
+            BaseMotion::Sines { axis, .. } | BaseMotion::Random { axis, .. } => Some(*axis),
+        }
+    }
+
+    /// The angle about the axis as a sum of lines.
+    #[must_use]
+    pub fn lines(&self) -> Vec<Line> {
+        match *self {
+            BaseMotion::Still => Vec::new(),
+            BaseMotion::Sines { count, parts, .. } => parts[..count.min(MAX_SINES)]
+                .iter()
+                .map(|s| Line {
+                    hz: s.hz,
+                    rad: s.deg.to_radians(),
+                    phase: 0.0,
+                })
+                .collect(),
+            BaseMotion::Random {
+                lo_hz,
+                hi_hz,
+                rms_dps,
+                seed,
+                ..
+            } => {
+                // Lines at the centres of equal bands; each carries an equal
+                // share of the rate's power: rate amplitude a = rms sqrt(2/N),
+                // angle amplitude a / (2 pi f).
+                let n = RANDOM_LINES;
+                let a = rms_dps.to_radians() * (2.0 / n as f64).sqrt();
+                let mut rng = SplitMix(seed);
+                (0..n)
+                    .map(|k| {
+                        let hz = lo_hz + (hi_hz - lo_hz) * (k as f64 + 0.5) / n as f64;
+                        Line {
+                            hz,
+                            rad: a / (TAU * hz),
+                            phase: TAU * rng.unit(),
+                        }
+                    })
+                    .collect()
+            }
+        }
+    }
+
+    /// The base's angle about its axis at `t_s`, rad.
+    #[must_use]
+    pub fn angle(&self, t_s: f64) -> f64 {
+        self.lines()
+            .iter()
+            .map(|l| l.rad * (TAU * l.hz * t_s + l.phase).sin())
+            .sum()
+    }
+
+    /// The base's rate and acceleration at `t_s`. A rotation about one
+    /// fixed base axis has its body rate along that axis.
+    #[must_use]
+    pub fn rates(&self, t_s: f64) -> BaseRates {
+        let Some(axis) = self.axis() else {
+            return BaseRates::default();
+        };
+        let (mut w, mut dw) = (0.0, 0.0);
+        for l in self.lines() {
+            let om = TAU * l.hz;
+            let arg = om * t_s + l.phase;
+            w += l.rad * om * arg.cos();
+            dw -= l.rad * om * om * arg.sin();
+        }
+        let mut r = BaseRates::default();
+        r.w[axis.index()] = w;
+        r.dw[axis.index()] = dw;
+        r
+    }
+
+    /// Checks every number: frequencies positive and below 1 kHz,
+    /// amplitudes finite and at most 45 deg, bands ordered.
+    pub fn validate(&self) -> Result<(), crate::params::InvalidValue> {
+        let bad = |key: &str, value: f64, reason| {
+            Err(crate::params::InvalidValue {
+                key: key.into(),
+                value,
+                reason,
+            })
+        };
+        match *self {
+            BaseMotion::Still => Ok(()),
+            BaseMotion::Sines { count, parts, .. } => {
+                if count == 0 || count > MAX_SINES {
+                    return bad("f", count as f64, "give 1 to 8 sines");
+                }
+                for s in &parts[..count] {
+                    if !(s.hz.is_finite() && s.hz > 0.0 && s.hz <= 1000.0) {
+                        return bad("f", s.hz, "must be above 0 and at most 1000 Hz");
+                    }
+                    if !(s.deg.is_finite() && s.deg.abs() <= 45.0) {
+                        return bad("deg", s.deg, "must be a finite angle of at most 45 deg");
+                    }
+                }
+                Ok(())
+            }
+            BaseMotion::Random {
+                lo_hz,
+                hi_hz,
+                rms_dps,
+                ..
+            } => {
+                if !(lo_hz.is_finite() && lo_hz > 0.0 && lo_hz <= 1000.0) {
+                    return bad("lo", lo_hz, "must be above 0 and at most 1000 Hz");
+                }
+                if !(hi_hz.is_finite() && hi_hz > lo_hz && hi_hz <= 1000.0) {
+                    return bad("hi", hi_hz, "must be above lo and at most 1000 Hz");
+                }
+                if !(rms_dps.is_finite() && rms_dps >= 0.0 && rms_dps <= 1000.0) {
+                    return bad("rms_dps", rms_dps, "must be 0 to 1000 deg/s");
+                }
+                Ok(())
+            }
+        }
+    }
+}
+
+/// A measured series of base rates (an IMU on the platform, a CSV trace),
+/// interpolated linearly; the acceleration from the neighbouring samples.
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct BaseSeries {
+    t: Vec<f64>,
+    w: Vec<[f64; 3]>,
+}
+
+impl BaseSeries {
+    /// A series from samples `(t_s, [p, q, r] rad/s)`, times increasing
+    /// and every value finite.
+    pub fn new(samples: Vec<(f64, [f64; 3])>) -> Result<Self, SpecError> {
+        if samples.len() < 2 {
+            return Err(SpecError::Series("needs at least two samples".into()));
+        }
+        for (k, (t, w)) in samples.iter().enumerate() {
+            if !t.is_finite() || w.iter().any(|v| !v.is_finite()) {
+                return Err(SpecError::Series(format!(
+                    "sample {k}: not a finite number"
+                )));
+            }
+            if k > 0 && *t <= samples[k - 1].0 {
+                return Err(SpecError::Series(format!(
+                    "sample {k}: t_s = {t} is not after {}",
+                    samples[k - 1].0
+                )));
+            }
+        }
+        let (t, w) = samples.into_iter().unzip();
+        Ok(Self { t, w })
+    }
+
+    /// Reads `t_s,p,q,r` rows (rad/s; a header row of names first; `#`
+    /// comments and blank lines skipped).
+    pub fn from_csv(text: &str) -> Result<Self, SpecError> {
+        let mut rows = Vec::new();
+        for (n, line) in text.lines().enumerate() {
+            let line = line.trim();
+            if line.is_empty() || line.starts_with('#') {
+                continue;
+            }
+            let cells: Vec<&str> = line.split(',').map(str::trim).collect();
+            let numbers: Result<Vec<f64>, _> = cells.iter().map(|c| c.parse::<f64>()).collect();
+            match numbers {
+                Ok(v) if v.len() == 4 => rows.push((v[0], [v[1], v[2], v[3]])),
+                Ok(v) => {
+                    return Err(SpecError::Series(format!(
+                        "line {}: {} values, expected 4 (t_s,p,q,r)",
+                        n + 1,
+                        v.len()
+                    )));
+                }
+                Err(_) if rows.is_empty() && cells.len() == 4 => {} // the header
+                Err(_) => {
+                    return Err(SpecError::Series(format!(
+                        "line {}: `{line}` is not four numbers",
+                        n + 1
+                    )));
+                }
+            }
+        }
+        Self::new(rows)
+    }
+
+    /// The rates at `t_s` (held before the first and after the last
+    /// sample).
+    #[must_use]
+    pub fn rates(&self, t_s: f64) -> BaseRates {
+        let n = self.t.len();
+        let i = self.t.partition_point(|&x| x <= t_s).clamp(1, n - 1);
+        let (t0, t1) = (self.t[i - 1], self.t[i]);
+        let u = ((t_s - t0) / (t1 - t0)).clamp(0.0, 1.0);
+        let (a, b) = (self.w[i - 1], self.w[i]);
+        let inside = (t0..=t1).contains(&t_s);
+        let mut r = BaseRates::default();
+        for k in 0..3 {
+            r.w[k] = a[k] + u * (b[k] - a[k]);
+            r.dw[k] = if inside {
+                (b[k] - a[k]) / (t1 - t0)
+            } else {
+                0.0
+            };
+        }
+        r
+    }
+}
+
+/// A small generator for the random profile's phases (SplitMix64).
+struct SplitMix(u64);
+
+impl SplitMix {
+    fn unit(&mut self) -> f64 {
+        self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
+        let mut z = self.0;
+        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+        z ^= z >> 31;
+        (z >> 11) as f64 / (1u64 << 53) as f64
+    }
+}
+
+#[cfg(test)]
+mod tests;
