@@ -266,7 +266,7 @@ impl BaseMotion {
                 if !(hi_hz.is_finite() && hi_hz > lo_hz && hi_hz <= 1000.0) {
                     return bad("hi", hi_hz, "must be above lo and at most 1000 Hz");
                 }
-                if !(rms_dps.is_finite() && rms_dps >= 0.0 && rms_dps <= 1000.0) {
+                if !(rms_dps.is_finite() && (0.0..=1000.0).contains(&rms_dps)) {
                     return bad("rms_dps", rms_dps, "must be 0 to 1000 deg/s");
                 }
                 Ok(())
