@@ -365,7 +365,7 @@ fn bench_reports_each_figure() {
     for f in figures {
         let unit = f["unit"].as_str().unwrap_or("");
         assert!(
-            ["us", "ms", "KB/s", "msg/s", "steps/s", "msg"].contains(&unit),
+            ["us", "ms", "KB/s", "msg/s", "steps/s", "msg", "x"].contains(&unit),
             "{f}"
         );
         let better = f["better"].as_str().unwrap_or("");

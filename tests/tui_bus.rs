@@ -59,13 +59,15 @@ pub async fn until(app: &mut App, ev: &mut Events, what: &str, done: impl Fn(&Ap
             }
         })
         .await;
+        // A wake-up may find nothing: its events were taken with an
+        // earlier one. Only the deadline ends the wait.
         match got {
-            Ok(events) if !events.is_empty() => {
+            Ok(events) => {
                 for e in events {
                     app.on_bus(e, Instant::now());
                 }
             }
-            _ => panic!("waited for {what}"),
+            Err(_) => panic!("waited for {what}"),
         }
     }
 }

@@ -21,7 +21,7 @@ pub struct Figure {
     /// Best round: the fastest time, or the lowest rate.
     pub min: f64,
     /// Unit of `median`, `min` and `target`: `us`, `ms`, `KB/s`, `msg/s`,
-    /// `steps/s` or `msg` (a count).
+    /// `steps/s`, `msg` (a count) or `x` (a multiple of real time).
     pub unit: &'static str,
     /// Runs per round (1 for rates and one-run figures).
     pub batch: usize,
@@ -181,6 +181,53 @@ pub fn figures(rounds: usize) -> Result<Vec<Figure>, BenchError> {
     ));
 
     figures.extend(tune_figures(rounds)?);
+    figures.extend(crate::gimbal::bench_figures(rounds));
+    figures.extend(base_figures(rounds)?);
+    Ok(figures)
+}
+
+/// Base motion: the analysis's disturbance section, and the whole twin on
+/// a moving base against real time.
+fn base_figures(rounds: usize) -> Result<Vec<Figure>, BenchError> {
+    use crate::base::{BaseAxis, BaseMotion, disturbance};
+    let plant = PlantParams::PAPER;
+    let gains = Gains::PAPER_TUNED;
+    let screen = crate::ScreenParams::PAPER;
+    let mut figures = Vec::new();
+    for (name, m) in [
+        (
+            "base: disturbance section, 2 Hz sine (5 ms delay)",
+            BaseMotion::sine(BaseAxis::Z, 2.0, 1.0),
+        ),
+        (
+            "base: disturbance section, random 1-20 Hz (5 ms delay)",
+            "random:axis=z,lo=1,hi=20,rms_dps=1,seed=3".parse::<BaseMotion>()?,
+        ),
+    ] {
+        disturbance(Axis::Yaw, &plant, &gains, 5.0, &screen, &m)?;
+        let timed = time_it(rounds, || {
+            let _ = black_box(disturbance(
+                Axis::Yaw,
+                black_box(&plant),
+                &gains,
+                5.0,
+                &screen,
+                &m,
+            ));
+        });
+        figures.push(Figure::us(name, timed, 1000.0));
+    }
+    let mut config = crate::Config::default();
+    config.base.profile = BaseMotion::sine(BaseAxis::Z, 2.0, 1.0);
+    let mut sim = crate::sim::Sim::new(&config)?;
+    let timed = time_it(rounds, || sim.step());
+    // Real time is one 10 kHz step per 100 us.
+    figures.push(Figure::at_least(
+        "base: the whole twin on a moving base, times real time",
+        100.0 / timed.0,
+        "x",
+        200.0,
+    ));
     Ok(figures)
 }
 

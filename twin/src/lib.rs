@@ -15,6 +15,7 @@ pub mod blocks;
 pub mod bus;
 #[cfg(feature = "app")]
 pub mod cli;
+pub mod gimbal;
 pub mod guard;
 pub mod model;
 #[cfg(feature = "app")]

@@ -286,6 +286,13 @@ pub struct Config {
     /// when left out.
     #[serde(default)]
     pub guard: crate::guard::GuardParams,
+    /// How the base moves; still when left out.
+    #[serde(default)]
+    pub base: crate::base::BaseParams,
+    /// The gimbals' bodies and the gear convention of the coupled model
+    /// (used when the base moves); the paper's (no bodies) when left out.
+    #[serde(default)]
+    pub gimbal: crate::gimbal::GimbalParams,
 }
 
 /// The parameter file shipped as `config/paper.toml`.
@@ -332,6 +339,10 @@ impl Config {
         self.screen.validate().map_err(|e| e.within("screen"))?;
         self.sim.resolve()?;
         self.guard.validate().map_err(|e| e.within("guard"))?;
+        self.base
+            .profile
+            .validate()
+            .map_err(|e| e.within("base.profile"))?;
         for axis in Axis::ALL {
             let a = self.axis(axis);
             a.plant
@@ -341,6 +352,8 @@ impl Config {
                 .validate()
                 .map_err(|e| e.within(&format!("{axis}.gains")))?;
         }
+        // The bodies against each drive's lumped inertia (keys `gimbal.*`).
+        self.gimbal.bodies(&self.yaw.plant, &self.pitch.plant)?;
         Ok(())
     }
 }

@@ -280,7 +280,10 @@ fn gains_go_to_the_hardware_only_with_a_controller_and_a_roll_back_shows_at_once
     assert_eq!(app.target, Target::Twin);
     assert!(matches!(&app.editor.note, Some(Note::Refused(_))));
     let hw = Gains::PAPER_HARDWARE;
-    app.on_bus(BusEvent::Token("laser/gm6/alive/bridge/udp-json".into(), true), now);
+    app.on_bus(
+        BusEvent::Token("laser/gm6/alive/bridge/udp-json".into(), true),
+        now,
+    );
     app.on_bus(
         BusEvent::HwGains(HwGains {
             seq: Some(1),
@@ -324,7 +327,10 @@ fn gains_go_to_the_hardware_only_with_a_controller_and_a_roll_back_shows_at_once
     );
     match &app.status {
         Some(Note::Refused(text)) => {
-            assert!(text.starts_with("HARDWARE ROLLED BACK: yaw pixel-error RMS"), "{text}");
+            assert!(
+                text.starts_with("HARDWARE ROLLED BACK: yaw pixel-error RMS"),
+                "{text}"
+            );
         }
         other => panic!("{other:?}"),
     }

@@ -29,7 +29,10 @@ pub const KEYS: &[(&str, &str)] = &[
     ("r", "reset the twin to rest"),
     ("u", "pixel error in cm or px"),
     ("R", "start / stop recording the bus (to recordings/)"),
-    ("replay: Space", "play / pause; Left Right 1 s, PgUp PgDn 10 s"),
+    (
+        "replay: Space",
+        "play / pause; Left Right 1 s, PgUp PgDn 10 s",
+    ),
     ("replay: < >", "slower / faster"),
     ("Tab 1 2", "overview / loop (step and Bode)"),
     ("?", "this help (any key closes it)"),

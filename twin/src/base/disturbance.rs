@@ -179,16 +179,27 @@ fn jitter(
             let hi = lines.iter().map(|l| l.0).fold(0.0, f64::max);
             let window = (2.0 / lo).clamp(2.0, 20.0);
             let n = ((window * hi * 16.0) as usize).clamp(64, PEAK_SAMPLES);
-            (0..n)
-                .map(|k| {
-                    let t = window * k as f64 / n as f64;
-                    lines
-                        .iter()
-                        .map(|(hz, a, ph)| a * (TAU * hz * t + ph).sin())
-                        .sum::<f64>()
-                        .abs()
+            // Each line as a phasor turned by its own step: no sin() per
+            // sample.
+            let dt = window / n as f64;
+            let mut phasors: Vec<(Complex<f64>, Complex<f64>)> = lines
+                .iter()
+                .map(|(hz, a, ph)| {
+                    (
+                        Complex::from_polar(*a, *ph),
+                        Complex::from_polar(1.0, TAU * hz * dt),
+                    )
                 })
-                .fold(0.0, f64::max)
+                .collect();
+            let mut peak = 0.0f64;
+            for _ in 0..n {
+                let v: f64 = phasors.iter().map(|(z, _)| z.im).sum();
+                peak = peak.max(v.abs());
+                for (z, turn) in &mut phasors {
+                    *z *= *turn;
+                }
+            }
+            peak
         }
     };
     // A small angle at the centre moves the dot by d times the angle.

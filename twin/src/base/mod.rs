@@ -115,6 +115,19 @@ pub enum BaseMotion {
     },
 }
 
+/// The `[base]` table: how the platform moves, and whether the measured
+/// base rates are fed forward into the gimbal rates.
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize, schemars::JsonSchema)]
+#[serde(deny_unknown_fields, default)]
+pub struct BaseParams {
+    /// The profile (see [`BaseSpec`] for the syntax); `still` when left
+    /// out.
+    pub profile: BaseMotion,
+    /// Indirect stabilisation: the base rates, as an IMU on the platform
+    /// measures them, fed forward into the gimbal rate commands.
+    pub feedforward: bool,
+}
+
 /// The base's angular rate and acceleration at an instant, in the base's
 /// own frame, rad/s and rad/s^2.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]

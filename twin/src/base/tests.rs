@@ -214,3 +214,27 @@ mod rejection {
         );
     }
 }
+
+#[test]
+fn the_parameter_files_base_table_reads_and_refuses_with_its_place() {
+    use crate::params::{Config, PAPER_TOML};
+    let text =
+        format!("{PAPER_TOML}\n[base]\nprofile = \"sine:axis=z,f=2,deg=1\"\nfeedforward = true\n");
+    let c = Config::from_toml(&text, "base.toml").expect("config");
+    assert_eq!(c.base.profile, BaseMotion::sine(BaseAxis::Z, 2.0, 1.0));
+    assert!(c.base.feedforward);
+    assert_eq!(
+        Config::from_toml(PAPER_TOML, "paper").expect("paper").base,
+        BaseParams::default()
+    );
+    for (table, why) in [
+        ("[base]\nprofile = \"sine:axis=z,f=2\"\n", "missing `deg`"),
+        ("[base]\nprofile = \"csv:imu.csv\"\n", "command line"),
+        ("[base]\nprofle = \"still\"\n", "unknown field"),
+    ] {
+        let e = Config::from_toml(&format!("{PAPER_TOML}\n{table}"), "base.toml")
+            .expect_err(table)
+            .to_string();
+        assert!(e.contains(why) && e.contains("base"), "{table}: {e}");
+    }
+}

@@ -45,6 +45,10 @@ pub struct StateMsg {
     /// or `cmd/params`. False when absent.
     #[serde(default)]
     pub diverged: bool,
+    /// The base's rate and attitude, when it moves (the coupled gimbal);
+    /// absent on a still base.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub base: Option<crate::sim::BaseState>,
 }
 
 impl StateMsg {
@@ -59,6 +63,7 @@ impl StateMsg {
             yaw: state.yaw,
             pitch: state.pitch,
             diverged: false,
+            base: state.base,
         }
     }
 
@@ -66,7 +71,15 @@ impl StateMsg {
     /// back as the schema says (JSON has no NaN: serde writes `null`).
     #[must_use]
     pub fn is_finite(&self) -> bool {
-        self.t_s.is_finite() && finite_axis(&self.yaw) && finite_axis(&self.pitch)
+        self.t_s.is_finite()
+            && finite_axis(&self.yaw)
+            && finite_axis(&self.pitch)
+            && self.base.is_none_or(|b| {
+                b.rate_dps
+                    .iter()
+                    .chain(&b.attitude_deg)
+                    .all(|v| v.is_finite())
+            })
     }
 
     /// The state of one axis.

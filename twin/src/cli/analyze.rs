@@ -41,7 +41,8 @@ pub struct Args {
     /// this profile (`still`, `sine:axis=z,f=2,deg=1`,
     /// `sines:axis=z,f=1;3,deg=0.5;0.2`,
     /// `random:axis=y,lo=1,hi=20,rms_dps=1,seed=3`), from the linear model
-    /// with the delay; the `disturbance` section.
+    /// with the delay; the `disturbance` section [default: the parameter
+    /// file's `[base]` profile].
     #[arg(long, value_name = "SPEC", value_parser = parse_base)]
     pub base: Option<crate::base::BaseMotion>,
     /// Print the analysis as JSON.
@@ -55,7 +56,7 @@ pub fn parse_base(s: &str) -> Result<crate::base::BaseMotion, String> {
     match s.parse::<crate::base::BaseSpec>() {
         Ok(crate::base::BaseSpec::Motion(m)) => Ok(m),
         Ok(crate::base::BaseSpec::Csv(_)) => Err(
-            "csv: a measured series is simulated (laser simulate --base csv:FILE), not analysed"
+            "csv: a measured series is for laser simulate --base csv:FILE; here give a profile"
                 .into(),
         ),
         Err(e) => Err(e.to_string()),
@@ -122,7 +123,9 @@ pub fn analyze(args: &Args, config: &Config) -> Result<Analysis> {
     let timing = sim.resolve().context("invalid [sim] parameters")?;
     let mut a = crate::analyze(args.axis, &axis.plant, &gains, args.delay_ms)
         .with_context(|| format!("cannot analyse the {} axis", args.axis))?;
-    if let Some(base) = &args.base {
+    let from_file =
+        (config.base.profile != crate::base::BaseMotion::Still).then_some(config.base.profile);
+    if let Some(base) = &args.base.or(from_file) {
         a.disturbance = Some(
             crate::base::disturbance(
                 args.axis,

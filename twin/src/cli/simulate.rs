@@ -53,6 +53,111 @@ pub struct Args {
     /// (streamed as the run goes: any duration fits in memory).
     #[arg(long, value_name = "FILE")]
     pub csv: Option<PathBuf>,
+    /// Move the base instead of stepping the aim point (`sine:axis=z,f=2,deg=1`,
+    /// `sines:..`, `random:..`, `csv:FILE` of `t_s,p,q,r` in rad/s): the
+    /// coupled gimbal on the moving base, the aim at the centre, the
+    /// jitter of each axis over the second half of the run beside the
+    /// linear model's.
+    #[arg(long, value_name = "SPEC", value_parser = |s: &str| s.parse::<crate::base::BaseSpec>().map_err(|e| e.to_string()))]
+    pub base: Option<crate::base::BaseSpec>,
+}
+
+/// `--base`: the source of the base's motion (a file is read here).
+pub fn base_source(spec: &crate::base::BaseSpec) -> Result<crate::sim::BaseSource> {
+    Ok(match spec {
+        crate::base::BaseSpec::Motion(m) => crate::sim::BaseSource::Motion(*m),
+        crate::base::BaseSpec::Csv(path) => {
+            let text = std::fs::read_to_string(path)
+                .with_context(|| format!("cannot read the base series {path}"))?;
+            let series =
+                crate::base::BaseSeries::from_csv(&text).with_context(|| format!("in {path}"))?;
+            crate::sim::BaseSource::Series(series)
+        }
+    })
+}
+
+#[derive(Debug, Serialize)]
+struct BaseOutput {
+    base: String,
+    run: crate::sim::BaseRun,
+    /// The linear model's jitter for the axis the profile moves.
+    predicted: Option<crate::base::Disturbance>,
+}
+
+/// `laser simulate --base`.
+fn run_base(args: &Args, config: &crate::Config, spec: &crate::base::BaseSpec) -> Result<()> {
+    let source = base_source(spec)?;
+    let run = crate::sim::run_on_base(config, source, args.duration).context("cannot simulate")?;
+    let predicted = match spec {
+        crate::base::BaseSpec::Motion(m) => {
+            match m.axis().and_then(crate::base::BaseAxis::disturbs) {
+                Some(axis) => {
+                    let delay = config
+                        .sim
+                        .resolve()?
+                        .equivalent_delay_ms()
+                        .min(crate::model::MAX_DELAY_MS);
+                    let c = config.axis(axis);
+                    Some(crate::base::disturbance(
+                        axis,
+                        &c.plant,
+                        &c.gains,
+                        delay,
+                        &config.screen,
+                        m,
+                    )?)
+                }
+                None => None,
+            }
+        }
+        crate::base::BaseSpec::Csv(_) => None,
+    };
+    let base = match spec {
+        crate::base::BaseSpec::Motion(m) => m.to_string(),
+        crate::base::BaseSpec::Csv(p) => format!("csv:{p}"),
+    };
+    let out = BaseOutput {
+        base,
+        run,
+        predicted,
+    };
+    if args.json {
+        println!("{}", serde_json::to_string_pretty(&out)?);
+        return Ok(());
+    }
+    let mut text = format!(
+        "base {}: {} s simulated (the coupled gimbal), jitter from {} s on\n",
+        out.base, out.run.duration_s, out.run.measured_from_s
+    );
+    for (name, j) in [("yaw", out.run.yaw), ("pitch", out.run.pitch)] {
+        match j {
+            Some(j) => {
+                let _ = writeln!(
+                    text,
+                    "  {name:<5} RMS {:.4} px ({:.4} cm, {:.1} urad), peak {:.4} px ({:.4} cm, {:.1} urad)",
+                    j.rms_px, j.rms_cm, j.rms_urad, j.peak_px, j.peak_cm, j.peak_urad
+                );
+            }
+            None => {
+                let _ = writeln!(
+                    text,
+                    "  {name:<5} the dot left the screen at {:?} s",
+                    out.run.left_screen_s
+                );
+            }
+        }
+    }
+    if let Some(d) = &out.predicted
+        && let Some(j) = d.jitter
+    {
+        let _ = writeln!(
+            text,
+            "  linear model ({}, S times the base angle): RMS {:.4} px, peak {:.4} px",
+            d.axis, j.rms_px, j.peak_px
+        );
+    }
+    print!("{text}");
+    Ok(())
 }
 
 #[derive(Debug, Serialize)]
@@ -75,6 +180,9 @@ pub fn run(args: &Args) -> Result<()> {
     let gains = args.gains.apply(config.axis(args.axis).gains)?;
     config.axis_mut(args.axis).gains = gains;
     let timing = config.sim.resolve().context("invalid [sim] parameters")?;
+    if let Some(spec) = &args.base {
+        return run_base(args, &config, spec);
+    }
     // The CSV is written while the run streams: nothing is kept.
     let mut csv = match &args.csv {
         Some(path) => Some(CsvSink::create(path)?),

@@ -208,7 +208,9 @@ fn the_table_reads_from_toml_with_defaults() {
 #[test]
 fn the_tuning_guides_guard_table_is_the_defaults() {
     let guide = include_str!("../../../docs/tuning.md");
-    let at = guide.find("[guard]\n").expect("the [guard] example in docs/tuning.md");
+    let at = guide
+        .find("[guard]\n")
+        .expect("the [guard] example in docs/tuning.md");
     let end = at + guide[at..].find("```").expect("its end");
     #[derive(serde::Deserialize)]
     struct File {

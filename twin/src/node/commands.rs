@@ -131,13 +131,29 @@ impl<S: Sink> Server<S> {
         timing: &crate::sim::Timing,
     ) -> Result<Analysis, String> {
         let c = config.axis(axis);
-        crate::model::analyze_timed(axis, &c.plant, &c.gains, timing).or_else(|sampled| {
-            let delay_ms = timing.equivalent_delay_ms().min(crate::model::MAX_DELAY_MS);
-            let a = crate::analyze(axis, &c.plant, &c.gains, delay_ms)
-                .map_err(|e| format!("cannot analyse the {axis} axis: {e}"))?;
-            eprintln!("laser twin: no exact sampled analysis of the {axis} axis: {sampled}");
-            Ok(a)
-        })
+        let mut a =
+            crate::model::analyze_timed(axis, &c.plant, &c.gains, timing).or_else(|sampled| {
+                let delay_ms = timing.equivalent_delay_ms().min(crate::model::MAX_DELAY_MS);
+                let a = crate::analyze(axis, &c.plant, &c.gains, delay_ms)
+                    .map_err(|e| format!("cannot analyse the {axis} axis: {e}"))?;
+                eprintln!("laser twin: no exact sampled analysis of the {axis} axis: {sampled}");
+                Ok::<_, String>(a)
+            })?;
+        // A moving base: how this loop rejects it, and its jitter.
+        if config.base.profile != crate::base::BaseMotion::Still {
+            a.disturbance = Some(
+                crate::base::disturbance(
+                    axis,
+                    &c.plant,
+                    &c.gains,
+                    a.delay_ms,
+                    &config.screen,
+                    &config.base.profile,
+                )
+                .map_err(|e| format!("cannot analyse base motion on the {axis} axis: {e}"))?,
+            );
+        }
+        Ok(a)
     }
 
     /// Publishes the info and, when `axes` is not empty, the analyses of

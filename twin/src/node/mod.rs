@@ -57,6 +57,11 @@ pub struct Args {
     /// Stop after this many seconds (default: until Ctrl-C or SIGTERM).
     #[arg(long, value_name = "S", allow_negative_numbers = true)]
     pub duration: Option<f64>,
+    /// Move the base (`sine:axis=z,f=2,deg=1`, `sines:..`, `random:..`) in
+    /// place of the parameter file's `[base]` profile: the coupled gimbal
+    /// on the moving base.
+    #[arg(long, value_name = "SPEC", value_parser = crate::cli::analyze::parse_base)]
+    pub base: Option<crate::base::BaseMotion>,
 }
 
 /// The twin, running: drop or call [`Twin::stop`] to stop it.
@@ -298,7 +303,10 @@ impl Twin {
 /// Runs `laser twin` until Ctrl-C, SIGTERM or `--duration`.
 pub fn run(args: &Args) -> Result<()> {
     let keys = args.bus.keys()?;
-    let config = args.config.load()?;
+    let mut config = args.config.load()?;
+    if let Some(base) = args.base {
+        config.base.profile = base;
+    }
     check_rate(args.rate_hz)?;
     let zenoh_config = zenoh::Config::try_from(&args.bus)?;
     let duration = args

@@ -183,6 +183,13 @@ pub(super) struct AxisSim {
     pub(super) measured: Option<f64>,
     /// A command from outside that replaces the controller's, V.
     pub(super) command_override: Option<f64>,
+    /// The plant is stepped outside (the coupled gimbal on a moving base):
+    /// this axis only computes its command, with the controller sampled
+    /// every plant step when it is continuous.
+    pub(super) external: bool,
+    /// The angle the dot is seen at when the plant is outside (the line of
+    /// sight from the moving base), rad.
+    pub(super) seen_rad: Option<f64>,
 }
 
 impl AxisSim {
@@ -214,6 +221,8 @@ impl AxisSim {
             frames: VecDeque::new(),
             measured: None,
             command_override: None,
+            external: false,
+            seen_rad: None,
             sensor,
         };
         ax.measured = ax.see(0.0);
@@ -249,9 +258,28 @@ impl AxisSim {
         self.substeps
     }
 
-    /// Laser angle, rad.
+    /// Laser angle, rad: where the dot is seen (on a moving base, the line
+    /// of sight's, not the gimbal's relative angle).
     pub(super) fn theta_rad(&self) -> f64 {
+        self.seen_rad
+            .unwrap_or(self.params.gear_ratio * self.x[SHAFT])
+    }
+
+    /// The gimbal's angle relative to its carrier, rad.
+    pub(super) fn relative_rad(&self) -> f64 {
         self.params.gear_ratio * self.x[SHAFT]
+    }
+
+    /// The gimbal's rate relative to its carrier, rad/s.
+    pub(super) fn relative_rate(&self) -> f64 {
+        self.params.gear_ratio * self.x[OMEGA]
+    }
+
+    /// The plant as stepped outside: its state, and the angle the dot is
+    /// seen at.
+    pub(super) fn set_outside(&mut self, x: [f64; 4], seen_rad: f64) {
+        self.x = x;
+        self.seen_rad = Some(seen_rad);
     }
 
     /// Amplifier output, V.
@@ -307,10 +335,18 @@ impl AxisSim {
             self.plant_step();
             return;
         }
+        // With the plant outside, a continuous controller is sampled every
+        // plant step.
+        let (controller_due, controller_dt_s) = if self.external && self.closed.is_some() {
+            (true, self.h_s * f64::from(self.substeps))
+        } else {
+            (controller_due, controller_dt_s)
+        };
+        let closed = self.closed.is_some() && !self.external;
         match self.measured.map(|angle| self.aim_rad - angle) {
             // Ideal camera at the plant rate: the controller is part of the
             // continuous loop, as in the paper.
-            Some(_) if self.closed.is_some() => self.loop_step(),
+            Some(_) if closed => self.loop_step(),
             // Conditional integration: the integrator holds while the
             // amplifier is saturated in the direction of the error.
             Some(e) if controller_due => {
@@ -327,7 +363,7 @@ impl AxisSim {
             // where it is, and the controller resumes from its held state
             // when the camera sees the dot again.
             None => {
-                if controller_due || self.closed.is_some() {
+                if controller_due || closed {
                     self.v_c = 0.0;
                 }
                 self.plant_step();
@@ -340,6 +376,9 @@ impl AxisSim {
     /// command is replaced by the one that takes its lag exactly there),
     /// and stays there while the command pushes beyond it.
     fn plant_step(&mut self) {
+        if self.external {
+            return;
+        }
         let Some(l) = self.params.amp_limit_v else {
             self.x = self.plant.step(&self.x, &[self.v_c]);
             return;

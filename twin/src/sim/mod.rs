@@ -17,6 +17,7 @@
 //! continuous controller is discretised exactly (see the `axis` module).
 
 mod axis;
+mod coupled;
 mod noise;
 mod pacer;
 mod timing;
@@ -31,6 +32,8 @@ use crate::blocks::Sensor;
 use crate::params::{Axis, Config, Gains, InvalidValue};
 use axis::AxisSim;
 pub(crate) use axis::plant_model;
+use coupled::Coupled;
+pub use coupled::{BaseRun, BaseSource, BaseState, MeasuredJitter, run_on_base};
 
 /// What one axis looks like at an instant (published on the bus).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
@@ -89,6 +92,9 @@ pub struct SimState {
     pub yaw: AxisState,
     /// Vertical axis.
     pub pitch: AxisState,
+    /// The base, when it moves (the coupled gimbal).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub base: Option<BaseState>,
 }
 
 /// The twin of both axes.
@@ -103,6 +109,8 @@ pub struct Sim {
     /// the time reached, so that time goes on.
     origin_s: f64,
     origin_step: u64,
+    /// The coupled gimbal, when the base moves.
+    coupled: Option<Coupled>,
 }
 
 impl Sim {
@@ -124,7 +132,7 @@ impl Sim {
                 timing.continuous(),
             )
         });
-        Ok(Self {
+        let mut sim = Self {
             config: *config,
             timing,
             axes,
@@ -132,7 +140,44 @@ impl Sim {
             step: 0,
             origin_s: 0.0,
             origin_step: 0,
-        })
+            coupled: None,
+        };
+        if config.base.profile != crate::base::BaseMotion::Still {
+            sim.set_base(BaseSource::Motion(config.base.profile))?;
+        }
+        Ok(sim)
+    }
+
+    /// Moves the base as `base` says from now on: the two axes become one
+    /// coupled plant (the gimbals on the moving base), started where the
+    /// axes are. A still profile brings back the decoupled axes.
+    pub fn set_base(&mut self, base: BaseSource) -> Result<(), InvalidValue> {
+        if let BaseSource::Motion(m) = &base {
+            m.validate()?;
+            if *m == crate::base::BaseMotion::Still {
+                self.coupled = None;
+                for ax in &mut self.axes {
+                    ax.external = false;
+                    ax.seen_rad = None;
+                }
+                return Ok(());
+            }
+        }
+        let mut c = Coupled::new(&self.config, base)?;
+        let angles = [self.axes[0].relative_rad(), self.axes[1].relative_rad()];
+        let rates = [self.axes[0].relative_rate(), self.axes[1].relative_rate()];
+        c.plant.set_gimbal(angles, rates);
+        for ax in &mut self.axes {
+            ax.external = true;
+        }
+        self.coupled = Some(c);
+        Ok(())
+    }
+
+    /// The base's source, when it moves.
+    #[must_use]
+    pub fn base(&self) -> Option<&BaseSource> {
+        self.coupled.as_ref().map(|c| &c.base)
     }
 
     /// The sampling in force.
@@ -242,9 +287,13 @@ impl Sim {
         if let Ok(fresh) = Self::new(&config) {
             let (step, origin_s, origin_step) = (self.step, self.origin_s, self.origin_step);
             let noise = std::mem::replace(&mut self.noise, Noise::new(0));
+            let base = self.coupled.take().map(|c| c.base);
             *self = fresh;
             (self.step, self.origin_s, self.origin_step, self.noise) =
                 (step, origin_s, origin_step, noise);
+            if let Some(b) = base {
+                let _ = self.set_base(b);
+            }
         }
     }
 
@@ -271,6 +320,15 @@ impl Sim {
                 self.axes[i].receive(k, t.camera_latency_steps, frame);
             }
             self.axes[i].advance(k, controller_due, t.controller_dt_s());
+        }
+        if let Some(c) = &mut self.coupled {
+            let t_s = self.origin_s + (k - self.origin_step) as f64 * t.plant_dt_s;
+            let v = c.step(t_s, t.plant_dt_s, [self.axes[0].v_c, self.axes[1].v_c]);
+            let seen = c.seen_angles([&self.axes[0].sensor, &self.axes[1].sensor]);
+            for (i, axis) in Axis::ALL.into_iter().enumerate() {
+                self.axes[i].set_outside(c.axis_state(axis), seen[i]);
+                self.axes[i].v_c = v[i];
+            }
         }
         self.step += 1;
     }
@@ -334,6 +392,7 @@ impl Sim {
             step: self.step,
             yaw: axis(Axis::Yaw),
             pitch: axis(Axis::Pitch),
+            base: self.coupled.as_ref().map(Coupled::state),
         }
     }
 }
@@ -385,6 +444,29 @@ pub struct StepSummary {
     pub metrics: Option<crate::analysis::StepInfo>,
     /// When the dot first left the screen, s (`None`: it never did).
     pub left_screen_s: Option<f64>,
+}
+
+/// The plant steps of a run of `duration_s` at steps of `dt_s`, checked
+/// as `laser simulate` checks them.
+pub(crate) fn check_duration(duration_s: f64, dt_s: f64) -> Result<u64, InvalidValue> {
+    let bad = |reason| InvalidValue {
+        key: "duration_s".into(),
+        value: duration_s,
+        reason,
+    };
+    if !(duration_s.is_finite() && duration_s > 0.0 && duration_s <= MAX_RUN_S) {
+        return Err(bad("must be positive and at most an hour"));
+    }
+    let steps = (duration_s / dt_s).round();
+    if steps < 1.0 {
+        return Err(bad("is shorter than one plant step (1/sim.plant_rate_hz)"));
+    }
+    if steps > MAX_RUN_STEPS {
+        return Err(bad(
+            "needs more than 2e8 plant steps: shorten it or lower sim.plant_rate_hz",
+        ));
+    }
+    Ok(steps as u64)
 }
 
 /// Steps the aim point of `axis` by `step_cm` from the centre at t = 0 and

@@ -702,3 +702,94 @@ fn runs_out_of_bounds_are_refused_with_a_reason() {
         assert_eq!(e.key, "sim.plant_rate_hz", "{rate}");
     }
 }
+
+mod base_motion {
+    use super::*;
+    use crate::base::{BaseAxis, BaseMotion, disturbance};
+
+    fn on_base(profile: BaseMotion) -> Config {
+        let mut c = paper();
+        c.base.profile = profile;
+        c
+    }
+
+    /// RMS and peak of the dot's distance from the aim point on `axis`, cm,
+    /// over `measure_s` after `settle_s`.
+    fn jitter_cm(config: &Config, axis: Axis, settle_s: f64, measure_s: f64) -> (f64, f64) {
+        let mut sim = Sim::new(config).expect("sim");
+        let dt = sim.timing().plant_dt_s;
+        sim.run((settle_s / dt).round() as u64);
+        let n = (measure_s / dt).round() as u64;
+        let (mut sum, mut peak) = (0.0, 0.0f64);
+        for _ in 0..n {
+            sim.step();
+            let s = sim.state();
+            let a = if axis == Axis::Yaw { s.yaw } else { s.pitch };
+            let e = a.dot_cm.expect("on the screen") - a.aim_cm;
+            sum += e * e;
+            peak = peak.max(e.abs());
+        }
+        ((sum / n as f64).sqrt(), peak)
+    }
+
+    #[test]
+    fn a_2_hz_base_sine_shakes_the_dot_as_the_sensitivity_says() {
+        for (axis, base_axis) in [(Axis::Yaw, BaseAxis::Z), (Axis::Pitch, BaseAxis::Y)] {
+            let m = BaseMotion::sine(base_axis, 2.0, 1.0);
+            let config = on_base(m);
+            let want = disturbance(
+                axis,
+                &config.axis(axis).plant,
+                &config.axis(axis).gains,
+                0.0,
+                &config.screen,
+                &m,
+            )
+            .expect("analysis")
+            .jitter
+            .expect("jitter");
+            // Whole periods after the transient.
+            let (rms, peak) = jitter_cm(&config, axis, 2.0, 2.0);
+            assert!(
+                (rms / want.rms_cm - 1.0).abs() < 0.03,
+                "{axis}: {rms} against {}",
+                want.rms_cm
+            );
+            assert!(
+                (peak / want.peak_cm - 1.0).abs() < 0.03,
+                "{axis}: {peak} against {}",
+                want.peak_cm
+            );
+        }
+    }
+
+    #[test]
+    fn the_base_moves_only_its_own_axis_at_the_centre_and_shows_in_the_state() {
+        let config = on_base(BaseMotion::sine(BaseAxis::Z, 2.0, 1.0));
+        let (cross, _) = jitter_cm(&config, Axis::Pitch, 1.0, 1.0);
+        assert!(
+            cross < 1e-6,
+            "yaw base motion leaks {cross} cm into pitch at the centre"
+        );
+        let mut sim = Sim::new(&config).expect("sim");
+        sim.run(1250);
+        let b = sim.state().base.expect("base state");
+        // 0.125 s into 1 deg at 2 Hz: the attitude is at its peak.
+        assert!((b.attitude_deg[2] - 1.0).abs() < 1e-3, "{b:?}");
+        assert!(b.rate_dps[2].abs() < 0.1, "{b:?}");
+        assert!(Sim::new(&paper()).expect("still").state().base.is_none());
+    }
+
+    #[test]
+    fn feeding_the_base_rates_forward_cuts_the_jitter() {
+        let m = BaseMotion::sine(BaseAxis::Z, 2.0, 1.0);
+        let plain = on_base(m);
+        let mut ff = plain;
+        ff.base.feedforward = true;
+        let (without, _) = jitter_cm(&plain, Axis::Yaw, 2.0, 1.0);
+        let (with, _) = jitter_cm(&ff, Axis::Yaw, 2.0, 1.0);
+        // Through the drive's steady gain, lagged by the amplifier (50 ms):
+        // at 2 Hz about 44 % less.
+        assert!(with < 0.7 * without, "{with} against {without}");
+    }
+}
