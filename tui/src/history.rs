@@ -118,6 +118,25 @@ impl History {
         self.errors.iter()
     }
 
+    /// RMS of each axis's error over the last `span_s` of sim time, cm
+    /// (`None` without samples).
+    #[must_use]
+    pub fn rms_cm(&self, span_s: f64) -> [Option<f64>; 2] {
+        let Some(t1) = self.latest_t_s() else {
+            return [None, None];
+        };
+        std::array::from_fn(|i| {
+            let (sum, n) = self
+                .errors
+                .iter()
+                .rev()
+                .take_while(|e| e.t_s >= t1 - span_s)
+                .filter_map(|e| e.error_cm[i])
+                .fold((0.0, 0usize), |(s, n), e| (s + e * e, n + 1));
+            (n > 0).then(|| (sum / n as f64).sqrt())
+        })
+    }
+
     /// The newest sim time, s.
     #[must_use]
     pub fn latest_t_s(&self) -> Option<f64> {
@@ -157,6 +176,25 @@ mod tests {
             h.push_real(12.0, 4000.0, [None, None]);
         }
         assert!(h.real().count() <= MAX_REAL_POINTS);
+    }
+
+    #[test]
+    fn the_jitter_is_the_rms_of_the_last_span_of_errors() {
+        let config = crate::fixture::paper();
+        let s = crate::fixture::states(&config, 0.01)[0];
+        let mut h = History::new(5.0);
+        assert_eq!(h.rms_cm(1.0), [None, None]);
+        // 3 s of a 0.5 cm square wave on yaw, nothing seen on pitch.
+        for k in 0..300 {
+            let mut m = s;
+            m.t_s = f64::from(k) * 0.01;
+            m.yaw.error_cm = Some(if k % 2 == 0 { 0.5 } else { -0.5 });
+            m.pitch.error_cm = None;
+            h.push(&m);
+        }
+        let [x, y] = h.rms_cm(1.0);
+        assert!((x.expect("yaw") - 0.5).abs() < 1e-12);
+        assert_eq!(y, None);
     }
 
     #[test]

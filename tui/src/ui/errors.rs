@@ -24,7 +24,19 @@ impl Widget for &ErrorPanel<'_> {
         };
         let unit = if app.in_px { "px" } else { "cm" };
         let window = app.history.window_s();
-        let title = format!("pixel error ({unit}), last {window:.0} s");
+        let mut title = format!("pixel error ({unit}), last {window:.0} s");
+        // On a moving base: the profile and each axis's jitter over the
+        // last second.
+        if app.state.is_some_and(|s| s.base.is_some()) {
+            let [x, y] = app
+                .history
+                .rms_cm(1.0)
+                .map(|v| num(v.map(|v| v * scale), 2, ""));
+            title = format!(
+                "error ({unit}) {window:.0} s | base {} RMS x {x} y {y}",
+                app.config().base.profile
+            );
+        }
         let block = t.block(&title);
         let inner = block.inner(area);
         block.render(area, buf);

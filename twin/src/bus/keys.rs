@@ -37,17 +37,20 @@ pub enum Command {
     Params,
     /// `cmd/tune`: PIDF gains proposed for one axis (nothing changes).
     Tune,
+    /// `cmd/base`: how the base moves.
+    Base,
 }
 
 impl Command {
     /// Every command.
-    pub const ALL: [Command; 6] = [
+    pub const ALL: [Command; 7] = [
         Command::Gains,
         Command::Aim,
         Command::Step,
         Command::Run,
         Command::Params,
         Command::Tune,
+        Command::Base,
     ];
 
     /// The last chunk of the command's key.
@@ -60,6 +63,7 @@ impl Command {
             Command::Run => "run",
             Command::Params => "params",
             Command::Tune => "tune",
+            Command::Base => "base",
         }
     }
 }

@@ -323,6 +323,27 @@ impl ErrorReply {
     }
 }
 
+/// `cmd/base` request: the base profile (the spec syntax of `--base`, not
+/// `csv:`) and, optionally, the feed-forward of the base rates.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+#[serde(deny_unknown_fields)]
+pub struct BaseRequest {
+    /// `still`, `sine:axis=z,f=2,deg=1`, `sines:..` or `random:..`.
+    pub profile: crate::base::BaseMotion,
+    /// Feed the base rates forward (unchanged when left out).
+    #[serde(default)]
+    pub feedforward: Option<bool>,
+}
+
+/// `cmd/base` reply: the `[base]` table now in force.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+pub struct BaseReply {
+    /// Always true.
+    pub ok: bool,
+    /// The base in force.
+    pub base: crate::base::BaseParams,
+}
+
 /// `cmd/tune` request: what to tune for; every field but `axis` may be
 /// left out (the defaults of `laser tune`; the delay is the twin's own).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]

@@ -79,6 +79,8 @@ pub fn all() -> Vec<Schema> {
         schema::<ParamsReply>("laser.ParamsReply"),
         schema::<ErrorReply>("laser.ErrorReply"),
         schema::<TuneRequest>("laser.TuneRequest"),
+        schema::<super::messages::BaseRequest>("laser.BaseRequest"),
+        schema::<super::messages::BaseReply>("laser.BaseReply"),
         schema::<crate::tune::Tuned>("laser.TuneReply"),
         schema::<HwGainsReply>("laser.HwGainsReply"),
         schema::<HwAimReply>("laser.HwAimReply"),

@@ -8,8 +8,9 @@ use std::sync::{Arc, Mutex, PoisonError};
 use std::time::Duration;
 
 use crate::bus::{
-    AimReply, AimRequest, Command, ErrorReply, GainsReply, GainsRequest, Keys, ParamsReply,
-    ParamsRequest, RunReply, RunRequest, StepRequest, TuneRequest, TwinInfo, parse_request,
+    AimReply, AimRequest, BaseReply, BaseRequest, Command, ErrorReply, GainsReply, GainsRequest,
+    Keys, ParamsReply, ParamsRequest, RunReply, RunRequest, StepRequest, TuneRequest, TwinInfo,
+    parse_request,
 };
 use crate::guard::{self, Target};
 use crate::sim::Sim;
@@ -248,6 +249,7 @@ impl<S: Sink> Server<S> {
             Command::Run => self.run(payload),
             Command::Params => self.params(payload),
             Command::Tune => self.tune(payload),
+            Command::Base => self.base(payload),
         };
         self.sync();
         reply.unwrap_or_else(|e| to_json(&ErrorReply::new(e)))
@@ -274,6 +276,28 @@ impl<S: Sink> Server<S> {
                 error,
                 violations: v.violations,
             })
+        }))
+    }
+
+    /// A new base profile: the analyses with it first, then the loop.
+    fn base(&mut self, payload: Option<&[u8]>) -> Result<String, String> {
+        let r: BaseRequest = parse_request(
+            payload,
+            r#"{"profile": "sine:axis=z,f=2,deg=1", "feedforward": false}"#,
+        )
+        .map_err(|e| e.to_string())?;
+        let mut next = self.view.config;
+        next.base.profile = r.profile;
+        if let Some(ff) = r.feedforward {
+            next.base.feedforward = ff;
+        }
+        let yaw = Self::analyse(Axis::Yaw, &next, &self.view.timing)?;
+        let pitch = Self::analyse(Axis::Pitch, &next, &self.view.timing)?;
+        let s = self.ask(Request::Base(next.base))?;
+        self.publish(&[(Axis::Yaw, &yaw), (Axis::Pitch, &pitch)]);
+        Ok(to_json(&BaseReply {
+            ok: true,
+            base: s.config.base,
         }))
     }
 

@@ -72,6 +72,7 @@ pub enum Request {
     Step(Axis, f64),
     Run(RunAction, Option<u64>),
     Restart(Box<Config>),
+    Base(crate::base::BaseParams),
 }
 
 const PENDING: u8 = 0;
@@ -409,6 +410,7 @@ impl Engine {
                 self.restarted(now);
                 Ok(())
             }
+            Request::Base(params) => self.sim.set_base_params(params).map_err(|e| e.to_string()),
         }
     }
 

@@ -174,6 +174,16 @@ impl Sim {
         Ok(())
     }
 
+    /// The `[base]` table from now on: its profile (the coupled gimbal
+    /// when the base moves) and the feed-forward.
+    pub fn set_base_params(&mut self, params: crate::base::BaseParams) -> Result<(), InvalidValue> {
+        params.profile.validate()?;
+        let before = self.config.base;
+        self.config.base = params;
+        self.set_base(BaseSource::Motion(params.profile))
+            .inspect_err(|_| self.config.base = before)
+    }
+
     /// The base's source, when it moves.
     #[must_use]
     pub fn base(&self) -> Option<&BaseSource> {

@@ -250,6 +250,52 @@ fn a_guard_that_covers_the_twin_refuses_with_every_rule_and_applies_nothing() {
     });
 }
 
+#[test]
+fn cmd_base_moves_the_base_and_the_analyses_say_what_it_does() {
+    let mut r = rig(&paper(), Mode::Running);
+    with_loop(&mut r, |server| {
+        let ok = reply(&server.handle(
+            Command::Base,
+            Some(br#"{"profile": "sine:axis=z,f=2,deg=1", "feedforward": true}"#),
+        ));
+        assert_eq!(ok["ok"], true, "{ok}");
+        assert_eq!(ok["base"]["profile"], "sine:axis=z,f=2,deg=1");
+        assert_eq!(ok["base"]["feedforward"], true);
+        for (bad, why) in [
+            (r#"{"profile": "csv:imu.csv"}"#.as_bytes(), "command line"),
+            (br#"{"profile": "sine:axis=z,f=2"}"#, "missing `deg`"),
+            (br#"{"profile": "still", "speed": 1}"#, "unknown field"),
+            (
+                br#"{"profile": "still", "feedforward": "yes"}"#,
+                "invalid type",
+            ),
+            (br#"{}"#, "missing field `profile`"),
+        ] {
+            let e = reply(&server.handle(Command::Base, Some(bad)));
+            assert_eq!(e["ok"], false, "{e}");
+            assert!(e["error"].as_str().is_some_and(|e| e.contains(why)), "{e}");
+        }
+    });
+    let view = r.engine.view();
+    assert_eq!(
+        view.config.base.profile.to_string(),
+        "sine:axis=z,f=2,deg=1"
+    );
+    assert_eq!(info_part(&view), info_part(&r.server.view));
+    let yaw: Analysis =
+        serde_json::from_str(&r.sink.published.lock().expect("p").analyses[0]).expect("analysis");
+    let d = yaw.disturbance.expect("a disturbance section");
+    assert!(d.jitter.is_some_and(|j| j.rms_px > 1.0), "{d:?}");
+    // Still again: the decoupled axes, no section.
+    with_loop(&mut r, |server| {
+        let ok = reply(&server.handle(Command::Base, Some(br#"{"profile": "still"}"#)));
+        assert_eq!(ok["ok"], true, "{ok}");
+    });
+    let yaw: Analysis =
+        serde_json::from_str(&r.sink.published.lock().expect("p").analyses[0]).expect("analysis");
+    assert!(yaw.disturbance.is_none());
+}
+
 // Random requests: every field of every request type, and bytes.
 
 fn number() -> impl Strategy<Value = f64> {
