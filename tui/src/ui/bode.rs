@@ -85,6 +85,7 @@ fn legend(p: &Preview, t: Theme) -> Line<'static> {
         gm(&p.margins),
         pm(&p.margins, t)
     ))];
+    spans.push(Span::styled("  dim: |S|", t.dim()));
     if p.delay_ms > 0.0 {
         spans.push(Span::styled(
             format!(
@@ -118,9 +119,26 @@ fn crossovers(p: &Preview, t: Theme) -> Vec<Rule> {
     rules
 }
 
-/// The magnitude plot, dB, with its 0 dB line.
+/// `|S| = 1/|1 + L e^{-sT}|` in dB at the points of the delayed loop: how
+/// much of a disturbance at the output (base motion) is left.
+fn sensitivity_db(p: &Preview) -> Vec<(f64, f64)> {
+    p.bode_with_delay
+        .iter()
+        .map(|b| {
+            // |1 + m e^{j phi}|^2 = 1 + 2 m cos phi + m^2.
+            let m = 10f64.powf(b.magnitude_db / 20.0);
+            let sq = 1.0 + 2.0 * m * b.phase_deg.to_radians().cos() + m * m;
+            (b.freq_hz, -10.0 * sq.log10())
+        })
+        .filter(|q| q.1.is_finite())
+        .collect()
+}
+
+/// The magnitude plot, dB, with its 0 dB line: the loop, and dimmer the
+/// sensitivity `|S|` with the delay.
 fn magnitude(p: &Preview, mut rules: Vec<Rule>, t: Theme, area: Rect, buf: &mut Buffer) {
     let mag: Vec<(f64, f64)> = p.bode.iter().map(|b| (b.freq_hz, b.magnitude_db)).collect();
+    let s = sensitivity_db(p);
     let (y, [labels, plot_area]) = (y_range(&mag, 0.0), split(area));
     rules.push(Rule {
         vertical: false,
@@ -128,11 +146,18 @@ fn magnitude(p: &Preview, mut rules: Vec<Rule>, t: Theme, area: Rect, buf: &mut 
         style: t.dim(),
     });
     let plot = Plot {
-        series: vec![Series {
-            points: &mag,
-            style: t.yaw(),
-            ascii: '*',
-        }],
+        series: vec![
+            Series {
+                points: &s,
+                style: t.dim(),
+                ascii: '.',
+            },
+            Series {
+                points: &mag,
+                style: t.yaw(),
+                ascii: '*',
+            },
+        ],
         rules,
         x: (F_LO, F_HI),
         y,
