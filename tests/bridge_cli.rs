@@ -575,9 +575,11 @@ fn validate_reports_real_and_twin_step_metrics_from_a_recording() {
     let unit = unique_unit("validate");
     // A twin stepping both axes (the demo), recorded, with the emulated
     // gimbal following its aim point. The emulator listens first and waits
-    // at the centre for the twin, which joins it.
+    // at the centre for the twin, which joins it; it runs until the
+    // recording is done (however long the twin takes to start on a busy
+    // machine), then it is stopped.
     let mut emu = Command::new(env!("CARGO_BIN_EXE_laser"))
-        .args(["bridge", "--emulate", "--duration", "13", "--wait-s", "5"])
+        .args(["bridge", "--emulate", "--duration", "120", "--wait-s", "5"])
         .args(["--unit", &unit])
         .args([
             "-l",

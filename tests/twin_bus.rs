@@ -714,3 +714,53 @@ async fn the_state_rate_in_the_info_is_the_one_sent() {
     assert_eq!(steps, Some(34), "{a} {b}");
     s.close().await.expect("close");
 }
+
+#[tokio::test(flavor = "multi_thread")]
+async fn a_live_imu_on_the_bus_moves_the_twins_base() {
+    let twin = TwinProcess::start("imu", &["--base", "imu", "--rate-hz", "100"]);
+    let s = connect(&twin).await;
+    let states = Json::new(&s, &twin.keys.state()).await;
+    let first = states.next().await;
+    assert!(
+        first["base"].is_object(),
+        "a live base from the start: {first}"
+    );
+    // Unreadable and non-finite samples are refused; the twin goes on.
+    for bad in [
+        r#"{"t_s": 1.0}"#,
+        r#"{"t_s": 1.0, "p_rad_s": 0, "q_rad_s": 0, "r_rad_s": 1e999}"#,
+    ] {
+        s.put(twin.keys.hw_imu(), bad).await.expect("put");
+    }
+    // The platform turns at 0.1 rad/s about z: the state says so, and its
+    // attitude grows.
+    let publish = {
+        let s = s.clone();
+        let key = twin.keys.hw_imu();
+        tokio::spawn(async move {
+            for k in 0..2000u32 {
+                let imu = serde_json::json!({
+                    "t_s": 100.0 + f64::from(k) * 0.01,
+                    "p_rad_s": 0.0, "q_rad_s": 0.0, "r_rad_s": 0.1,
+                });
+                if s.put(&key, imu.to_string()).await.is_err() {
+                    break;
+                }
+                tokio::time::sleep(std::time::Duration::from_millis(10)).await;
+            }
+        })
+    };
+    let turning = states
+        .until(|v| {
+            v["base"]["rate_dps"][2]
+                .as_f64()
+                .is_some_and(|r| (r - 0.1f64.to_degrees()).abs() < 1e-9)
+                && v["base"]["attitude_deg"][2]
+                    .as_f64()
+                    .is_some_and(|a| a > 0.5)
+        })
+        .await;
+    assert!(turning["yaw"]["dot_cm"].is_number(), "{turning}");
+    publish.abort();
+    s.close().await.expect("close");
+}

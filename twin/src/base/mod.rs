@@ -98,6 +98,9 @@ pub enum BaseMotion {
         /// The sines.
         parts: [Sine; MAX_SINES],
     },
+    /// The rates an IMU on the platform measures, live (`hw/imu` on the
+    /// bus): the twin holds the newest sample.
+    Imu,
     /// Band-limited random rates about one base axis: flat from `lo_hz` to
     /// `hi_hz` with `rms_dps` of rate, as [`RANDOM_LINES`] lines of equal
     /// power with phases drawn from `seed`.
@@ -167,7 +170,7 @@ impl BaseMotion {
     #[must_use]
     pub fn axis(&self) -> Option<BaseAxis> {
         match self {
-            BaseMotion::Still => None,
+            BaseMotion::Still | BaseMotion::Imu => None,
             BaseMotion::Sines { axis, .. } | BaseMotion::Random { axis, .. } => Some(*axis),
         }
     }
@@ -176,7 +179,7 @@ impl BaseMotion {
     #[must_use]
     pub fn lines(&self) -> Vec<Line> {
         match *self {
-            BaseMotion::Still => Vec::new(),
+            BaseMotion::Still | BaseMotion::Imu => Vec::new(),
             BaseMotion::Sines { count, parts, .. } => parts[..count.min(MAX_SINES)]
                 .iter()
                 .map(|s| Line {
@@ -252,7 +255,7 @@ impl BaseMotion {
             })
         };
         match *self {
-            BaseMotion::Still => Ok(()),
+            BaseMotion::Still | BaseMotion::Imu => Ok(()),
             BaseMotion::Sines { count, parts, .. } => {
                 if count == 0 || count > MAX_SINES {
                     return bad("f", count as f64, "give 1 to 8 sines");

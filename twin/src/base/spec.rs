@@ -7,6 +7,8 @@
 //! - `sines:axis=z,f=1;3,deg=0.5;0.2`: a sum of sines (up to 8)
 //! - `random:axis=y,lo=1,hi=20,rms_dps=1,seed=3`: band-limited random
 //!   rates, flat from `lo` to `hi` Hz, `rms_dps` deg/s RMS
+//! - `imu`: the rates an IMU on the platform publishes on `hw/imu`, live
+//!   (the twin only)
 //! - `csv:FILE`: measured rates, rows `t_s,p,q,r` in rad/s (the command
 //!   line only: a file is read by the process, not by the model)
 
@@ -23,7 +25,7 @@ pub enum SpecError {
     /// Not one of the kinds.
     #[error(
         "`{0}`: a base profile is still, sine:axis=z,f=2,deg=1, sines:axis=z,f=1;3,deg=0.5;0.2, \
-         random:axis=y,lo=1,hi=20,rms_dps=1,seed=3 or csv:FILE"
+         random:axis=y,lo=1,hi=20,rms_dps=1,seed=3, imu or csv:FILE"
     )]
     Kind(String),
     /// A field that is missing, unknown, repeated or not a number.
@@ -127,6 +129,7 @@ impl FromStr for BaseMotion {
         let (kind, body) = s.split_once(':').unwrap_or((s, ""));
         let motion = match kind {
             "still" if body.is_empty() => BaseMotion::Still,
+            "imu" if body.is_empty() => BaseMotion::Imu,
             "sine" | "sines" => {
                 let p = pairs(s, body, &["axis", "f", "deg"])?;
                 let list = |key: &str| -> Result<Vec<f64>, SpecError> {
@@ -185,6 +188,7 @@ impl fmt::Display for BaseMotion {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         match self {
             BaseMotion::Still => f.write_str("still"),
+            BaseMotion::Imu => f.write_str("imu"),
             BaseMotion::Sines { axis, count, parts } => {
                 let parts = &parts[..(*count).min(MAX_SINES)];
                 let join = |g: fn(&Sine) -> f64| {

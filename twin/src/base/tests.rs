@@ -4,6 +4,7 @@ use super::*;
 fn specs_read_and_print_the_same() {
     for text in [
         "still",
+        "imu",
         "sine:axis=z,f=2,deg=1",
         "sines:axis=z,f=1;3,deg=0.5;0.2",
         "random:axis=y,lo=1,hi=20,rms_dps=1,seed=3",

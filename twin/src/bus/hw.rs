@@ -24,6 +24,32 @@ pub struct HwAmp {
     pub omega_rad_s: f64,
 }
 
+/// `hw/imu`: one sample of an IMU on the platform: the base's angular
+/// rate in the base's frame (x along the line of sight at rest, y to the
+/// right, z down).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, JsonSchema)]
+#[serde(deny_unknown_fields)]
+pub struct HwImu {
+    /// Hardware time, s (any origin, increasing).
+    pub t_s: f64,
+    /// Roll rate p (about x), rad/s.
+    pub p_rad_s: f64,
+    /// Pitch rate q (about y), rad/s.
+    pub q_rad_s: f64,
+    /// Yaw rate r (about z), rad/s.
+    pub r_rad_s: f64,
+}
+
+impl HwImu {
+    /// Whether every number is finite.
+    #[must_use]
+    pub fn is_finite(&self) -> bool {
+        [self.t_s, self.p_rad_s, self.q_rad_s, self.r_rad_s]
+            .iter()
+            .all(|v| v.is_finite())
+    }
+}
+
 /// `hw/camera`: one frame of the camera's blob tracker.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, JsonSchema)]
 #[serde(deny_unknown_fields)]

@@ -154,6 +154,12 @@ impl Keys {
         format!("{}/hw/amp/{axis}", self.prefix)
     }
 
+    /// `laser/<unit>/hw/imu`: an IMU on the platform (the base's rates).
+    #[must_use]
+    pub fn hw_imu(&self) -> String {
+        format!("{}/hw/imu", self.prefix)
+    }
+
     /// `laser/<unit>/hw/camera`: the camera's blob tracker.
     #[must_use]
     pub fn hw_camera(&self) -> String {

@@ -44,6 +44,7 @@ pub fn published() -> Vec<(&'static str, Schema)> {
         ("twin/analysis/<axis>", schema::<Analysis>("laser.Analysis")),
         ("hw/amp/<axis>", schema::<HwAmp>("laser.HwAmp")),
         ("hw/camera", schema::<HwCamera>("laser.HwCamera")),
+        ("hw/imu", schema::<super::hw::HwImu>("laser.HwImu")),
         (
             "bridge/status",
             schema::<BridgeStatus>("laser.BridgeStatus"),
@@ -109,6 +110,7 @@ pub fn for_key(key: &str) -> Option<Schema> {
             Some(schema::<HwAmp>("laser.HwAmp"))
         }
         ["hw", "camera"] => Some(schema::<HwCamera>("laser.HwCamera")),
+        ["hw", "imu"] => Some(schema::<super::hw::HwImu>("laser.HwImu")),
         ["bridge", "status"] => Some(schema::<BridgeStatus>("laser.BridgeStatus")),
         ["bridge", "residual"] => Some(schema::<Residual>("laser.Residual")),
         ["hw", "gains"] => Some(schema::<HwGains>("laser.HwGains")),

@@ -65,6 +65,12 @@ pub struct Args {
 /// `--base`: the source of the base's motion (a file is read here).
 pub fn base_source(spec: &crate::base::BaseSpec) -> Result<crate::sim::BaseSource> {
     Ok(match spec {
+        crate::base::BaseSpec::Motion(crate::base::BaseMotion::Imu) => {
+            anyhow::bail!(
+                "--base imu: the rates of a live IMU on the bus are for `laser twin`; simulate a \
+                 recorded series with csv:FILE"
+            )
+        }
         crate::base::BaseSpec::Motion(m) => crate::sim::BaseSource::Motion(*m),
         crate::base::BaseSpec::Csv(path) => {
             let text = std::fs::read_to_string(path)

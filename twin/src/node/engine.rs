@@ -211,6 +211,9 @@ pub struct Engine {
     last_finite: SimState,
     diverged: bool,
     pub counters: Counters,
+    /// An IMU on the platform (`hw/imu`), for a live base.
+    imu: Option<Receiver<crate::bus::hw::HwImu>>,
+    last_imu: Option<crate::bus::hw::HwImu>,
 }
 
 impl Engine {
@@ -236,6 +239,8 @@ impl Engine {
             revision: 0,
             diverged: false,
             counters: Counters::default(),
+            imu: None,
+            last_imu: None,
         }
     }
 
@@ -244,6 +249,36 @@ impl Engine {
     pub fn with_events(mut self, events: Sender<Snapshot>) -> Self {
         self.events = Some(events);
         self
+    }
+
+    /// Takes the base's rates from an IMU's samples (`[base] profile =
+    /// "imu"`).
+    pub fn with_imu(mut self, imu: Receiver<crate::bus::hw::HwImu>) -> Self {
+        self.imu = Some(imu);
+        self
+    }
+
+    /// The newest IMU sample to the simulation: its rates, and their
+    /// derivative from the sample before (on the IMU's own clock).
+    fn take_imu(&mut self) {
+        let Some(rx) = &self.imu else { return };
+        let Some(newest) = rx.try_iter().last() else {
+            return;
+        };
+        let w = [newest.p_rad_s, newest.q_rad_s, newest.r_rad_s];
+        let dw = match self.last_imu {
+            Some(prev) if newest.t_s > prev.t_s => {
+                let dt = newest.t_s - prev.t_s;
+                [
+                    (w[0] - prev.p_rad_s) / dt,
+                    (w[1] - prev.q_rad_s) / dt,
+                    (w[2] - prev.r_rad_s) / dt,
+                ]
+            }
+            _ => [0.0; 3],
+        };
+        self.last_imu = Some(newest);
+        let _ = self.sim.set_live_base(crate::base::BaseRates { w, dw });
     }
 
     fn step(&self) -> u64 {
@@ -297,6 +332,7 @@ impl Engine {
 
     /// Brings simulated time up to the clock.
     pub fn advance(&mut self, now: Duration) {
+        self.take_imu();
         if self.mode == Mode::Paused {
             return;
         }

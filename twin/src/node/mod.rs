@@ -73,7 +73,39 @@ pub struct Twin {
     engine: Option<thread::JoinHandle<Counters>>,
     stop: Arc<AtomicBool>,
     _queryables: Vec<zenoh::query::Queryable<()>>,
+    _imu: zenoh::pubsub::Subscriber<()>,
     _token: zenoh::liveliness::LivelinessToken,
+}
+
+/// `hw/imu` into the loop (used when the base is live, `[base] profile =
+/// "imu"`). Unreadable or non-finite samples are refused and counted, and
+/// said on stderr (the first, then every thousandth); a full queue drops
+/// the sample (the loop takes the newest anyway).
+fn imu_subscriber(
+    session: &zenoh::Session,
+    keys: &Keys,
+    tx: std::sync::mpsc::SyncSender<crate::bus::hw::HwImu>,
+) -> Result<zenoh::pubsub::Subscriber<()>> {
+    let refused = Arc::new(std::sync::atomic::AtomicU64::new(0));
+    session
+        .declare_subscriber(keys.hw_imu())
+        .callback(move |sample| {
+            let bytes = sample.payload().to_bytes();
+            match serde_json::from_slice::<crate::bus::hw::HwImu>(&bytes) {
+                Ok(imu) if imu.is_finite() => {
+                    let _ = tx.try_send(imu);
+                }
+                other => {
+                    let n = refused.fetch_add(1, Ordering::Relaxed) + 1;
+                    if n == 1 || n.is_multiple_of(1000) {
+                        let why = other.map_or_else(|e| e.to_string(), |_| "not finite".into());
+                        eprintln!("laser twin: hw/imu sample refused ({n} so far): {why}");
+                    }
+                }
+            }
+        })
+        .wait()
+        .map_err(zerr)
 }
 
 fn zerr(e: zenoh::Error) -> anyhow::Error {
@@ -106,8 +138,11 @@ pub fn start(
     let stop = Arc::new(AtomicBool::new(false));
 
     let (event_tx, event_rx) = channel();
-    let mut engine =
-        Engine::new(sim, state_rate_hz, mode, clock.now(), state_tx).with_events(event_tx);
+    let (imu_tx, imu_rx) = sync_channel(256);
+    let mut engine = Engine::new(sim, state_rate_hz, mode, clock.now(), state_tx)
+        .with_events(event_tx)
+        .with_imu(imu_rx);
+    let imu = imu_subscriber(&session, keys, imu_tx)?;
     let mut server = Server::new(
         session.clone(),
         keys.clone(),
@@ -151,6 +186,7 @@ pub fn start(
         engine: Some(engine),
         stop,
         _queryables: queryables,
+        _imu: imu,
         _token: token,
     })
 }

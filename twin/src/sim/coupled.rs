@@ -19,6 +19,8 @@ pub enum BaseSource {
     Motion(BaseMotion),
     /// A measured series.
     Series(BaseSeries),
+    /// Live rates (an IMU on the bus): the newest, held.
+    Live(BaseRates),
 }
 
 impl BaseSource {
@@ -28,6 +30,7 @@ impl BaseSource {
         match self {
             BaseSource::Motion(m) => m.rates(t_s),
             BaseSource::Series(s) => s.rates(t_s),
+            BaseSource::Live(r) => *r,
         }
     }
 }

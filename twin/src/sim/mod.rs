@@ -142,8 +142,12 @@ impl Sim {
             origin_step: 0,
             coupled: None,
         };
-        if config.base.profile != crate::base::BaseMotion::Still {
-            sim.set_base(BaseSource::Motion(config.base.profile))?;
+        match config.base.profile {
+            crate::base::BaseMotion::Still => {}
+            crate::base::BaseMotion::Imu => {
+                sim.set_base(BaseSource::Live(crate::base::BaseRates::default()))?;
+            }
+            m => sim.set_base(BaseSource::Motion(m))?,
         }
         Ok(sim)
     }
@@ -180,8 +184,30 @@ impl Sim {
         params.profile.validate()?;
         let before = self.config.base;
         self.config.base = params;
-        self.set_base(BaseSource::Motion(params.profile))
+        let source = match params.profile {
+            crate::base::BaseMotion::Imu => BaseSource::Live(crate::base::BaseRates::default()),
+            m => BaseSource::Motion(m),
+        };
+        self.set_base(source)
             .inspect_err(|_| self.config.base = before)
+    }
+
+    /// The newest rates of a live base (an IMU); ignored unless the base
+    /// is live. Rates that are not finite are refused.
+    pub fn set_live_base(&mut self, rates: crate::base::BaseRates) -> Result<(), InvalidValue> {
+        if let Some(bad) = rates.w.iter().chain(&rates.dw).find(|v| !v.is_finite()) {
+            return Err(InvalidValue {
+                key: "hw/imu".into(),
+                value: *bad,
+                reason: "a base rate must be a finite number",
+            });
+        }
+        if let Some(c) = &mut self.coupled
+            && let BaseSource::Live(r) = &mut c.base
+        {
+            *r = rates;
+        }
+        Ok(())
     }
 
     /// The base's source, when it moves.
