@@ -46,6 +46,53 @@ pub struct BaseState {
     pub attitude_deg: [f64; 3],
     /// Whether the base rates are fed forward into the gimbal rates.
     pub feedforward: bool,
+    /// Each axis's pointing jitter: the RMS of the dot's distance from the
+    /// aim point over the last second of sim time, cm (`[yaw, pitch]`;
+    /// `None` before any sample, or while the dot is off the screen).
+    pub jitter_rms_cm: [Option<f64>; 2],
+}
+
+/// Blocks of the running jitter: 100 of 10 ms make its second.
+const JITTER_BLOCKS: usize = 100;
+
+/// The RMS of a signal over the last second, from sums of squares per
+/// 10 ms block.
+#[derive(Debug, Clone, Default)]
+pub(super) struct RunningRms {
+    blocks: std::collections::VecDeque<(f64, u32)>,
+    current: (f64, u32),
+    per_block: u32,
+}
+
+impl RunningRms {
+    fn new(steps_per_s: f64) -> Self {
+        Self {
+            per_block: ((steps_per_s / JITTER_BLOCKS as f64).round() as u32).max(1),
+            ..Self::default()
+        }
+    }
+
+    fn push(&mut self, v: Option<f64>) {
+        if let Some(v) = v.filter(|v| v.is_finite()) {
+            self.current.0 += v * v;
+        }
+        self.current.1 += 1;
+        if self.current.1 >= self.per_block {
+            if self.blocks.len() == JITTER_BLOCKS {
+                self.blocks.pop_front();
+            }
+            self.blocks.push_back(self.current);
+            self.current = (0.0, 0);
+        }
+    }
+
+    fn rms(&self) -> Option<f64> {
+        let (sum, n) = self
+            .blocks
+            .iter()
+            .fold((0.0, 0u32), |(s, n), b| (s + b.0, n + b.1));
+        (n > 0).then(|| (sum / f64::from(n)).sqrt())
+    }
 }
 
 /// The coupled plant and its base.
@@ -58,6 +105,11 @@ pub(super) struct Coupled {
     /// the drive's steady speed per volt, through the gear.
     volts_per_rate: [f64; 2],
     gear: [f64; 2],
+    /// The running jitter of each axis.
+    pub(super) jitter: [RunningRms; 2],
+    /// The dot was off the screen within the last second, per axis.
+    lost_for: [u32; 2],
+    steps_per_s: u32,
 }
 
 impl Coupled {
@@ -76,7 +128,30 @@ impl Coupled {
             feedforward: config.base.feedforward,
             volts_per_rate: [1.0 / per_volt(yaw), 1.0 / per_volt(pitch)],
             gear: [yaw.gear_ratio, pitch.gear_ratio],
+            jitter: [RunningRms::default(), RunningRms::default()],
+            lost_for: [0; 2],
+            steps_per_s: 0,
         })
+    }
+
+    /// Sets the plant rate the running jitter counts its second in.
+    pub(super) fn with_rate(mut self, steps_per_s: f64) -> Self {
+        self.jitter = [RunningRms::new(steps_per_s), RunningRms::new(steps_per_s)];
+        self.steps_per_s = steps_per_s.round().max(1.0) as u32;
+        self
+    }
+
+    /// One plant step's pointing error of each axis, cm (`None`: the dot
+    /// is off the screen).
+    pub(super) fn record_error(&mut self, errors: [Option<f64>; 2]) {
+        for i in 0..2 {
+            self.jitter[i].push(errors[i]);
+            self.lost_for[i] = if errors[i].is_none() {
+                self.steps_per_s
+            } else {
+                self.lost_for[i].saturating_sub(1)
+            };
+        }
     }
 
     /// Advances by `dt_s` from sim time `t_s` with the controllers'
@@ -138,6 +213,13 @@ impl Coupled {
             rate_dps: [w.x.to_degrees(), w.y.to_degrees(), w.z.to_degrees()],
             attitude_deg: [roll.to_degrees(), pitch.to_degrees(), yaw.to_degrees()],
             feedforward: self.feedforward,
+            jitter_rms_cm: std::array::from_fn(|i| {
+                if self.lost_for[i] > 0 {
+                    None
+                } else {
+                    self.jitter[i].rms()
+                }
+            }),
         }
     }
 }

@@ -167,7 +167,7 @@ impl Sim {
                 return Ok(());
             }
         }
-        let mut c = Coupled::new(&self.config, base)?;
+        let mut c = Coupled::new(&self.config, base)?.with_rate(1.0 / self.timing.plant_dt_s);
         let angles = [self.axes[0].relative_rad(), self.axes[1].relative_rad()];
         let rates = [self.axes[0].relative_rate(), self.axes[1].relative_rate()];
         c.plant.set_gimbal(angles, rates);
@@ -365,6 +365,14 @@ impl Sim {
                 self.axes[i].set_outside(c.axis_state(axis), seen[i]);
                 self.axes[i].v_c = v[i];
             }
+            let errors = std::array::from_fn(|i| {
+                let ax = &self.axes[i];
+                ax.sensor
+                    .dot_position_cm(ax.theta_rad())
+                    .filter(|_| ax.sensor.measure(ax.theta_rad()).is_some())
+                    .map(|d| d - ax.aim_cm)
+            });
+            c.record_error(errors);
         }
         self.step += 1;
     }

@@ -777,6 +777,13 @@ mod base_motion {
         // 0.125 s into 1 deg at 2 Hz: the attitude is at its peak.
         assert!((b.attitude_deg[2] - 1.0).abs() < 1e-3, "{b:?}");
         assert!(b.rate_dps[2].abs() < 0.1, "{b:?}");
+        // After 3 s the running jitter of the last second is the analysed
+        // RMS (0.617 cm on yaw), none on pitch.
+        sim.run(30_000 - 1250);
+        let b = sim.state().base.expect("base state");
+        let yaw = b.jitter_rms_cm[0].expect("yaw jitter");
+        assert!((yaw / 0.6165 - 1.0).abs() < 0.03, "{b:?}");
+        assert!(b.jitter_rms_cm[1].expect("pitch jitter") < 1e-6, "{b:?}");
         assert!(Sim::new(&paper()).expect("still").state().base.is_none());
     }
 
