@@ -144,12 +144,12 @@ impl Coupled {
     /// One plant step's pointing error of each axis, cm (`None`: the dot
     /// is off the screen).
     pub(super) fn record_error(&mut self, errors: [Option<f64>; 2]) {
-        for i in 0..2 {
-            self.jitter[i].push(errors[i]);
-            self.lost_for[i] = if errors[i].is_none() {
+        for ((jitter, lost), e) in self.jitter.iter_mut().zip(&mut self.lost_for).zip(errors) {
+            jitter.push(e);
+            *lost = if e.is_none() {
                 self.steps_per_s
             } else {
-                self.lost_for[i].saturating_sub(1)
+                lost.saturating_sub(1)
             };
         }
     }
