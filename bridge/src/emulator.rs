@@ -60,6 +60,9 @@ pub struct Emulator {
     frame: u64,
     pending: VecDeque<(u64, HwCamera)>,
     noise: Noise,
+    /// Time the hardware's clock went on without the gimbal simulated (a
+    /// host too busy to keep up), s.
+    skipped_s: f64,
 }
 
 impl Emulator {
@@ -93,7 +96,17 @@ impl Emulator {
             frame: 0,
             pending: VecDeque::new(),
             noise: Noise::new(options.seed),
+            skipped_s: 0.0,
         })
+    }
+
+    /// Lets the hardware's clock go on by `s` seconds without simulating:
+    /// what a real-time target that missed its deadlines reports (its
+    /// stamps stay on the wall clock; the gimbal holds meanwhile).
+    pub fn skip(&mut self, s: f64) {
+        if s.is_finite() && s > 0.0 {
+            self.skipped_s += s;
+        }
     }
 
     /// Moves the emulated aim point.
@@ -120,7 +133,7 @@ impl Emulator {
     /// Hardware time now, s.
     #[must_use]
     pub fn t_s(&self) -> f64 {
-        self.options.clock_origin_s + self.sim.time_s()
+        self.options.clock_origin_s + self.skipped_s + self.sim.time_s()
     }
 
     /// Runs `steps` plant steps and returns the telemetry they produce, in

@@ -356,6 +356,7 @@ pub fn run(args: &Args) -> Result<()> {
         let stop = wait_for_stop(None);
         tokio::pin!(stop);
         let mut ms = 0u64;
+        let begun = std::time::Instant::now();
         while (ms as f64) * 1e-3 < duration_s {
             if !args.fast {
                 tokio::select! {
@@ -364,6 +365,16 @@ pub fn run(args: &Args) -> Result<()> {
                         eprintln!("laser bridge: {why}, stopping");
                         break;
                     }
+                }
+                // Its clock is the wall clock: a host too busy to keep up
+                // (more than 100 ms behind) skips ahead, as a real-time
+                // target that misses deadlines does, instead of running
+                // late for ever.
+                let wall_ms = u64::try_from(begun.elapsed().as_millis()).unwrap_or(u64::MAX);
+                if wall_ms > ms + 100 {
+                    emu.skip((wall_ms - ms) as f64 * 1e-3);
+                    ms = wall_ms;
+                    tick.reset();
                 }
             }
             let (x, y) = aim_at(&aim, ms, wait_ms, centre);

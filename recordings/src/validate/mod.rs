@@ -418,6 +418,9 @@ fn window_end(s: &Streams, axis: Axis, at: f64, next_step: Option<f64>) -> (f64,
     end
 }
 
+/// How long before a step the real dot's starting point is taken, s.
+const REAL_BEFORE_S: f64 = 0.1;
+
 fn axis_tests(s: &Streams, axis: Axis, hw_offset_s: f64, min_step: f64) -> Vec<StepTest> {
     let cm_per_px = s
         .infos
@@ -454,9 +457,14 @@ fn axis_tests(s: &Streams, axis: Axis, hw_offset_s: f64, min_step: f64) -> Vec<S
             continue;
         }
         // Displacement from where each was at the step: the twin has a state
-        // there; the camera's last frame before it is where the real dot
-        // was.
-        let (Some(real0), Some(twin0)) = (real.last_at(at), twin.at(at)) else {
+        // there; the real dot is where the camera last saw it a little
+        // before (the clocks are aligned from receive times, which a busy
+        // recorder can put tens of ms off: a frame just before the step
+        // may already show the real response).
+        let before = steps
+            .get(k.wrapping_sub(1))
+            .map_or(REAL_BEFORE_S, |p| REAL_BEFORE_S.min(0.5 * (at - p.0)));
+        let (Some(real0), Some(twin0)) = (real.last_at(at - before), twin.at(at)) else {
             continue;
         };
         let (twin_t, twin_y): (Vec<f64>, Vec<f64>) = twin

@@ -31,6 +31,9 @@ struct Session {
     gains_at: Option<(f64, Gains)>,
     info_at_start: bool,
     camera: bool,
+    /// Every twin state reaches the recorder this much later (a busy
+    /// publisher), s.
+    twin_late_s: f64,
 }
 
 impl Session {
@@ -42,6 +45,7 @@ impl Session {
             gains_at: None,
             info_at_start: true,
             camera: true,
+            twin_late_s: 0.0,
         }
     }
 
@@ -105,7 +109,7 @@ impl Session {
                     "twin/state",
                     serde_json::to_vec(&msg).expect("json"),
                     t,
-                    0.001,
+                    0.001 + self.twin_late_s,
                 );
             }
             if step % 10 == 0 {
@@ -330,4 +334,19 @@ fn a_file_streamed_message_by_message_validates_as_the_whole_file_does() {
         serde_json::to_string(&streamed).expect("json")
     );
     assert!(!streamed.tests.is_empty());
+}
+
+#[test]
+fn twin_states_that_always_arrive_late_still_give_the_real_response() {
+    // The alignment then puts the real response 40 ms early: the frame
+    // just before the step already shows it.
+    let s = Session {
+        twin_late_s: 0.040,
+        ..Session::new(|_| 0.0)
+    };
+    let v = run(&s, "late.mcap");
+    let t = &v.tests[0];
+    let real = t.real.expect("real metrics");
+    assert!(real.rise_time_s.is_some(), "{t:?}");
+    assert!(t.nrmse_pct.expect("fit") < 50.0, "{t:?}");
 }
