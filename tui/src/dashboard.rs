@@ -62,6 +62,10 @@ pub struct MainArgs {
     /// The embedded twin's parameter file.
     #[command(flatten)]
     pub config: ConfigArgs,
+    /// Move the embedded twin's base (`sine:axis=z,f=2,deg=1`, `sines:..`,
+    /// `random:..`, `imu`) in place of the parameter file's `[base]`.
+    #[arg(long, value_name = "SPEC", value_parser = twin::cli::analyze::parse_base)]
+    pub base: Option<twin::base::BaseMotion>,
     /// How the dashboard looks.
     #[command(flatten)]
     pub look: LookArgs,
@@ -328,7 +332,10 @@ pub fn run_tui(args: &TuiArgs) -> Result<()> {
 /// Runs plain `laser`: an embedded twin and the dashboard.
 pub fn run_main(args: &MainArgs) -> Result<()> {
     let keys = args.bus.keys()?;
-    let config = args.config.load()?;
+    let mut config = args.config.load()?;
+    if let Some(base) = args.base {
+        config.base.profile = base;
+    }
     let options = args.look.options(&args.bus)?;
     need_terminal()?;
     connect::runtime()?.block_on(async {

@@ -33,7 +33,7 @@ impl Widget for &ErrorPanel<'_> {
                 .rms_cm(1.0)
                 .map(|v| num(v.map(|v| v * scale), 2, ""));
             title = format!(
-                "error ({unit}) {window:.0} s | base {} RMS x {x} y {y}",
+                "base {}: jitter RMS x {x} y {y} {unit}",
                 app.config().base.profile
             );
         }
