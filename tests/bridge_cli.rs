@@ -2,38 +2,14 @@
 //! presence of a source, follow-mode residuals, bad input.
 
 use std::net::UdpSocket;
-use std::process::{Child, Command, Stdio};
+use std::process::{Command, Stdio};
 use std::time::Duration;
 
 use serde_json::Value;
 use twin::bus::Keys;
 
-use crate::bus::{Json, TIMEOUT, free_port, hub, unique_unit};
+use crate::bus::{Json, TIMEOUT, free_port, hub, laser_bridge as bridge, unique_unit};
 use crate::support::scratch;
-
-/// `laser bridge ARGS` on the hub's bus, killed when dropped.
-struct Proc(Child);
-
-impl Drop for Proc {
-    fn drop(&mut self) {
-        let _ = self.0.kill();
-        let _ = self.0.wait();
-    }
-}
-
-fn bridge(port: u16, unit: &str, args: &[&str]) -> Proc {
-    Proc(
-        Command::new(env!("CARGO_BIN_EXE_laser"))
-            .arg("bridge")
-            .args(["--unit", unit, "-e", &format!("tcp/127.0.0.1:{port}")])
-            .args(["--no-multicast-scouting", "-l", "tcp/127.0.0.1:0"])
-            .args(args)
-            .stdin(Stdio::null())
-            .stderr(Stdio::null())
-            .spawn()
-            .expect("laser bridge"),
-    )
-}
 
 /// An emulator whose plant is the twin's, without noise or drops, that
 /// steps by itself after a second (waiting for no twin) and a second at

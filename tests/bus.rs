@@ -266,3 +266,28 @@ fn demo_recorder_with(file: &std::path::Path, unit: &str, endpoints: &[&str]) ->
         .spawn()
         .expect("laser record --demo")
 }
+
+/// A `laser bridge` process on a hub's bus, killed when dropped.
+pub struct BridgeProcess(Child);
+
+impl Drop for BridgeProcess {
+    fn drop(&mut self) {
+        let _ = self.0.kill();
+        let _ = self.0.wait();
+    }
+}
+
+/// `laser bridge ARGS` for `unit`, connected to the hub on `port`.
+pub fn laser_bridge(port: u16, unit: &str, args: &[&str]) -> BridgeProcess {
+    BridgeProcess(
+        Command::new(env!("CARGO_BIN_EXE_laser"))
+            .arg("bridge")
+            .args(["--unit", unit, "-e", &format!("tcp/127.0.0.1:{port}")])
+            .args(["--no-multicast-scouting", "-l", "tcp/127.0.0.1:0"])
+            .args(args)
+            .stdin(Stdio::null())
+            .stderr(Stdio::null())
+            .spawn()
+            .expect("laser bridge"),
+    )
+}

@@ -4,37 +4,14 @@
 //! the response the watch sees goes bad.
 
 use std::net::UdpSocket;
-use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
 use serde_json::{Value, json};
 use twin::bus::Keys;
 
-use crate::bus::{Json, TIMEOUT, collect, free_port, hub, unique_unit};
-
-/// A `laser bridge` process on the hub's bus, killed when dropped.
-struct Proc(Child);
-
-impl Drop for Proc {
-    fn drop(&mut self) {
-        let _ = self.0.kill();
-        let _ = self.0.wait();
-    }
-}
-
-fn laser_bridge(port: u16, unit: &str, args: &[&str]) -> Proc {
-    Proc(
-        Command::new(env!("CARGO_BIN_EXE_laser"))
-            .arg("bridge")
-            .args(["--unit", unit, "-e", &format!("tcp/127.0.0.1:{port}")])
-            .args(["--no-multicast-scouting", "-l", "tcp/127.0.0.1:0"])
-            .args(args)
-            .stdin(Stdio::null())
-            .stderr(Stdio::null())
-            .spawn()
-            .expect("laser bridge"),
-    )
-}
+use crate::bus::{
+    BridgeProcess as Proc, Json, TIMEOUT, collect, free_port, hub, laser_bridge, unique_unit,
+};
 
 fn free_udp() -> String {
     let s = UdpSocket::bind("127.0.0.1:0").expect("udp");

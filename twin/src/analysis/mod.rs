@@ -65,6 +65,34 @@ pub enum AnalysisError {
 /// Result of an analysis step.
 pub type Result<T> = std::result::Result<T, AnalysisError>;
 
+/// The maximum of a unimodal `f` on `[a, b]` by golden-section search, to
+/// a bracket of `tol`.
+pub(crate) fn golden_max(f: impl Fn(f64) -> f64, mut a: f64, mut b: f64, tol: f64) -> f64 {
+    let g = (5f64.sqrt() - 1.0) / 2.0;
+    let mut c = b - g * (b - a);
+    let mut d = a + g * (b - a);
+    let (mut fc, mut fd) = (f(c), f(d));
+    for _ in 0..200 {
+        if (b - a).abs() <= tol {
+            break;
+        }
+        if fc > fd {
+            b = d;
+            d = c;
+            fd = fc;
+            c = b - g * (b - a);
+            fc = f(c);
+        } else {
+            a = c;
+            c = d;
+            fc = fd;
+            d = a + g * (b - a);
+            fd = f(d);
+        }
+    }
+    0.5 * (a + b)
+}
+
 /// A root of `f` in `[a, b]`, where `f(a) = fa` and `f(b) = fb` differ in
 /// sign: regula falsi with the Illinois modification (superlinear, and never
 /// leaves the bracket).

@@ -64,7 +64,7 @@ pub fn sensitivity_peak(l: &TransferFunction, delay_s: f64) -> Result<Option<Sen
         .unwrap_or(0);
     let lo = ws[i.saturating_sub(1)];
     let hi = ws[(i + 1).min(ws.len() - 1)];
-    let refined = golden_max(&s_abs, lo, hi);
+    let refined = super::golden_max(s_abs, lo, hi, 1e-12 * hi.abs());
     let (ms, w_peak) = if s_abs(refined) >= values[i] {
         (s_abs(refined), refined)
     } else {
@@ -104,33 +104,6 @@ fn scan_range(l: &TransferFunction) -> (f64, f64) {
         w_hi *= 10.0;
     }
     (w_lo, w_hi)
-}
-
-/// The maximum of a unimodal `f` on `[a, b]` by golden-section search.
-fn golden_max(f: &impl Fn(f64) -> f64, mut a: f64, mut b: f64) -> f64 {
-    let g = (5f64.sqrt() - 1.0) / 2.0;
-    let mut c = b - g * (b - a);
-    let mut d = a + g * (b - a);
-    let (mut fc, mut fd) = (f(c), f(d));
-    for _ in 0..80 {
-        if (b - a).abs() <= 1e-12 * b.abs() {
-            break;
-        }
-        if fc > fd {
-            b = d;
-            d = c;
-            fd = fc;
-            c = b - g * (b - a);
-            fc = f(c);
-        } else {
-            a = c;
-            c = d;
-            fc = fd;
-            d = a + g * (b - a);
-            fd = f(d);
-        }
-    }
-    0.5 * (a + b)
 }
 
 #[cfg(test)]

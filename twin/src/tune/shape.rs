@@ -81,28 +81,13 @@ impl Shape {
     #[must_use]
     pub fn max_lead(&self) -> (f64, f64) {
         // Golden section on ln x.
-        let f = |u: f64| self.lead(u.exp());
-        let g = (5f64.sqrt() - 1.0) / 2.0;
-        let (mut a, mut b) = ((1e-6f64).ln(), (1e6f64).ln());
-        let mut c = b - g * (b - a);
-        let mut d = a + g * (b - a);
-        let (mut fc, mut fd) = (f(c), f(d));
-        while b - a > 1e-12 {
-            if fc > fd {
-                b = d;
-                d = c;
-                fd = fc;
-                c = b - g * (b - a);
-                fc = f(c);
-            } else {
-                a = c;
-                c = d;
-                fc = fd;
-                d = a + g * (b - a);
-                fd = f(d);
-            }
-        }
-        let x = (0.5 * (a + b)).exp();
+        let u = crate::analysis::golden_max(
+            |u: f64| self.lead(u.exp()),
+            (1e-6f64).ln(),
+            (1e6f64).ln(),
+            1e-12,
+        );
+        let x = u.exp();
         (x, self.lead(x))
     }
 
