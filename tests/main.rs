@@ -5,6 +5,7 @@ mod bridge_cli;
 mod bus;
 mod fuzz_corpus;
 mod hw_gains;
+mod identify;
 mod python_control;
 mod record_cli;
 mod support;

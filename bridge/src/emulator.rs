@@ -33,6 +33,12 @@ pub struct EmulatorOptions {
     /// Extra delay in the loop, ms: the controller sees the dot this late
     /// (0: the 1 kHz sampling only).
     pub delay_ms: f64,
+    /// The plant of each axis (yaw, pitch), in place of the twin's with
+    /// its inertia scaled (`--plant FILE`).
+    pub plant: Option<[twin::PlantParams; 2]>,
+    /// Time from capture until a frame is reported, ms, in place of
+    /// `latency_frames` (a `--plant` file's `[sim] camera_latency_ms`).
+    pub camera_latency_ms: Option<f64>,
 }
 
 impl Default for EmulatorOptions {
@@ -46,6 +52,8 @@ impl Default for EmulatorOptions {
             seed: 1,
             clock_origin_s: 1000.0,
             delay_ms: 0.0,
+            plant: None,
+            camera_latency_ms: None,
         }
     }
 }
@@ -57,6 +65,8 @@ pub struct Emulator {
     options: EmulatorOptions,
     amp_every: u64,
     camera_every: u64,
+    /// Plant steps from capture until a frame is reported.
+    latency_steps: u64,
     frame: u64,
     pending: VecDeque<(u64, HwCamera)>,
     noise: Noise,
@@ -74,7 +84,11 @@ impl Emulator {
     ) -> Result<Self, twin::params::InvalidValue> {
         let mut c = *config;
         for axis in Axis::ALL {
-            c.axis_mut(axis).plant.j_kg_m2 *= options.inertia_scale;
+            let plant = &mut c.axis_mut(axis).plant;
+            match options.plant {
+                Some(p) => *plant = p[axis as usize],
+                None => plant.j_kg_m2 *= options.inertia_scale,
+            }
         }
         c.sim = twin::sim::SimParams {
             profile: Profile::Dspace,
@@ -88,7 +102,12 @@ impl Emulator {
         let sim = Sim::new(&c)?;
         let rate = 1.0 / sim.timing().plant_dt_s;
         let camera_every = ((rate / options.camera_fps).round() as u64).max(1);
+        let latency_steps = match options.camera_latency_ms {
+            Some(ms) => (ms * 1e-3 * rate).round().max(0.0) as u64,
+            None => camera_every * u64::from(options.latency_frames),
+        };
         Ok(Self {
+            latency_steps,
             amp_every: u64::from(sim.timing().controller_every),
             camera_every,
             sim,
@@ -122,6 +141,12 @@ impl Emulator {
         gains: twin::Gains,
     ) -> Result<(), twin::params::InvalidValue> {
         self.sim.set_gains(axis, gains)
+    }
+
+    /// The extra delay in the emulated controller's loop, ms.
+    #[must_use]
+    pub fn delay_ms(&self) -> f64 {
+        self.options.delay_ms
     }
 
     /// The gains in force on one axis.
@@ -160,7 +185,7 @@ impl Emulator {
                         y_px: y.filter(|_| found),
                         found,
                     };
-                    let due = k + self.camera_every * u64::from(self.options.latency_frames);
+                    let due = k + self.latency_steps;
                     self.pending.push_back((due, frame));
                 }
             }

@@ -4,10 +4,12 @@
 //! and publish what comes out. With the `app` feature, [`node`] runs the
 //! recorder and the replay on the bus.
 
+pub mod frf;
 #[cfg(feature = "app")]
 pub mod node;
 pub mod read;
 pub mod replay;
+pub mod telemetry;
 pub mod validate;
 pub mod write;
 

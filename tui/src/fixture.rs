@@ -35,6 +35,7 @@ pub fn info(config: &Config, t_s: f64) -> TwinInfo {
         delay_ms: timing.equivalent_delay_ms(),
         timing,
         config: *config,
+        model: twin::bus::ModelInfo::default(),
     }
 }
 

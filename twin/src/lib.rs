@@ -15,14 +15,18 @@ pub mod blocks;
 pub mod bus;
 #[cfg(feature = "app")]
 pub mod cli;
+pub mod excite;
+pub mod frf;
 pub mod gimbal;
 pub mod guard;
+pub mod ident;
 pub mod model;
 #[cfg(feature = "app")]
 pub mod node;
 pub mod params;
 pub mod sim;
 pub mod tune;
+pub mod utc;
 
 pub use model::{
     Analysis, LoopAnalysis, LoopModel, PlantAnalysis, Preview, analyze, loop_margins, preview,

@@ -320,6 +320,38 @@ pub fn preview(
     })
 }
 
+/// The largest gain from an excitation to the amplifier's output over a
+/// band, with the loop closed (and its delay): V per rad of aim point for
+/// `at_command = false` (`A C / (1 + L)`), V per V of command for `true`
+/// (`A / (1 + L)`). What a signal of a given peak asks of the amplifier,
+/// line by line.
+#[must_use]
+pub fn excitation_gain_to_amplifier(
+    p: &PlantParams,
+    gains: &Gains,
+    delay_s: f64,
+    band_hz: [f64; 2],
+    at_command: bool,
+) -> f64 {
+    let amp = ServoAmplifier::new(p.amp_gain, p.amp_tau_s, None).transfer_function();
+    let l = LoopModel::paper(p, gains).open_loop();
+    let c = Pidf::new(*gains).transfer_function();
+    log_space(band_hz[0], band_hz[1], 200)
+        .into_iter()
+        .map(|f| {
+            let w = 2.0 * std::f64::consts::PI * f;
+            let delay = Complex::from_polar(1.0, -w * delay_s);
+            let s = Complex::new(1.0, 0.0) / (Complex::new(1.0, 0.0) + l.freq_response(w) * delay);
+            let g = amp.freq_response(w) * s;
+            if at_command {
+                g.norm()
+            } else {
+                (g * c.freq_response(w)).norm()
+            }
+        })
+        .fold(0.0, f64::max)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -66,11 +66,24 @@ fn options(args: &Args) -> Result<EmulatorOptions> {
             bail!("{name} {v}: out of range");
         }
     }
+    let (plant, camera_latency_ms) = match &args.plant {
+        Some(path) => {
+            let text = std::fs::read_to_string(path)
+                .with_context(|| format!("--plant {}: cannot read it", path.display()))?;
+            let c = twin::Config::from_toml(&text, &path.display().to_string())?;
+            (Some([c.yaw.plant, c.pitch.plant]), c.sim.camera_latency_ms)
+        }
+        None => (None, None),
+    };
     Ok(EmulatorOptions {
+        plant,
+        camera_latency_ms,
         inertia_scale: args.inertia_scale,
         noise_px: args.noise_px,
         drop_probability: args.drop,
-        delay_ms: args.delay_ms.unwrap_or(0.0),
+        // The camera of a `--plant` file closes the loop: its latency is the
+        // controller's delay too, unless --delay-ms says otherwise.
+        delay_ms: args.delay_ms.or(camera_latency_ms).unwrap_or(0.0),
         ..EmulatorOptions::default()
     })
 }
@@ -344,10 +357,13 @@ pub fn run(args: &Args) -> Result<()> {
         // The gains in force at start, for whoever listens already.
         controller.echo(&emu, &session, &keys, None, None).await;
         let centre = model.screen.centre_cm();
+        let plant = args.plant.as_ref().map_or_else(
+            || format!("inertia x{}", args.inertia_scale),
+            |p| format!("plant of {}", p.display()),
+        );
         eprintln!(
-            "laser bridge: emulating a gimbal (inertia x{}, {} ms more delay) to {}",
-            args.inertia_scale,
-            args.delay_ms.unwrap_or(0.0),
+            "laser bridge: emulating a gimbal ({plant}, {} ms more delay) to {}",
+            emu.delay_ms(),
             args.to
         );
         let mut tick = tokio::time::interval(Duration::from_millis(1));

@@ -83,6 +83,12 @@ pub struct Args {
     /// Emulator: factor on the gimbal inertia (1: the twin's plant).
     #[arg(long, value_name = "X", default_value_t = 1.2)]
     pub inertia_scale: f64,
+    /// Emulator: the gimbal's own plant, a parameter file (config/paper.toml's
+    /// format): its plants of both axes, and its `[sim] camera_latency_ms` as
+    /// the time from capture until a frame is reported (in place of
+    /// `--inertia-scale` and one frame of latency).
+    #[arg(long, value_name = "FILE")]
+    pub plant: Option<PathBuf>,
     /// Emulator: camera noise, px.
     #[arg(long, value_name = "PX", default_value_t = 0.3)]
     pub noise_px: f64,

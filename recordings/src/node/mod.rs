@@ -4,6 +4,8 @@
 //! gimbal in it), and their bench figures.
 
 mod bench;
+pub mod frf;
+pub mod identify;
 pub mod info;
 pub mod play;
 pub mod record;

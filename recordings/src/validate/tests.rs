@@ -76,6 +76,7 @@ impl Session {
                 delay_ms: 0.0,
                 timing: config.sim.resolve().expect("timing"),
                 config: *config,
+                model: twin::bus::ModelInfo::default(),
             };
             serde_json::to_vec(&info).expect("json")
         };

@@ -39,11 +39,13 @@ pub enum Command {
     Tune,
     /// `cmd/base`: how the base moves.
     Base,
+    /// `cmd/excite`: start or stop an excitation experiment.
+    Excite,
 }
 
 impl Command {
     /// Every command.
-    pub const ALL: [Command; 7] = [
+    pub const ALL: [Command; 8] = [
         Command::Gains,
         Command::Aim,
         Command::Step,
@@ -51,6 +53,7 @@ impl Command {
         Command::Params,
         Command::Tune,
         Command::Base,
+        Command::Excite,
     ];
 
     /// The last chunk of the command's key.
@@ -64,6 +67,7 @@ impl Command {
             Command::Params => "params",
             Command::Tune => "tune",
             Command::Base => "base",
+            Command::Excite => "excite",
         }
     }
 }
@@ -134,6 +138,18 @@ impl Keys {
     #[must_use]
     pub fn analysis_all(&self) -> String {
         format!("{}/twin/analysis/*", self.prefix)
+    }
+
+    /// `laser/<unit>/twin/excite`: the excitation running, or the last.
+    #[must_use]
+    pub fn excite(&self) -> String {
+        format!("{}/twin/excite", self.prefix)
+    }
+
+    /// `laser/<unit>/twin/frf/<axis>`: a measured frequency response.
+    #[must_use]
+    pub fn frf(&self, axis: Axis) -> String {
+        format!("{}/twin/frf/{axis}", self.prefix)
     }
 
     /// `laser/<unit>/twin/cmd/<command>`.

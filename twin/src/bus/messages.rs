@@ -143,6 +143,49 @@ pub struct TwinInfo {
     pub timing: Timing,
     /// The parameters in force, with the present gains.
     pub config: Config,
+    /// Which model the twin runs (`paper` when absent).
+    #[serde(default)]
+    pub model: ModelInfo,
+}
+
+/// Which model a twin runs: the paper's Table I, or a parameter file
+/// (for one written by `laser identify`: what it was fitted from and how
+/// well).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+pub struct ModelInfo {
+    /// `paper` (built in), the parameter file's path, or `cmd/params`.
+    pub name: String,
+    /// The `# identified:` line of a fitted file: the axis, the
+    /// recording, when, and the fit of each signal.
+    #[serde(default)]
+    pub fitted: Option<String>,
+}
+
+impl Default for ModelInfo {
+    fn default() -> Self {
+        Self {
+            name: "paper".into(),
+            fitted: None,
+        }
+    }
+}
+
+/// The line a fitted parameter file starts its comment with.
+pub const FITTED_MARK: &str = "# identified:";
+
+impl ModelInfo {
+    /// The model of a parameter file named `name` with this text.
+    #[must_use]
+    pub fn of_file(name: &str, text: &str) -> Self {
+        Self {
+            name: name.to_owned(),
+            fitted: text
+                .lines()
+                .take_while(|l| l.starts_with('#') || l.trim().is_empty())
+                .find_map(|l| l.strip_prefix(FITTED_MARK))
+                .map(|rest| rest.trim().to_owned()),
+        }
+    }
 }
 
 /// `cmd/gains` request: new gains for one axis; gains left out keep their

@@ -4,6 +4,7 @@
 
 #[cfg(feature = "app")]
 pub mod connect;
+pub mod excite;
 pub mod hw;
 pub mod keys;
 pub mod messages;

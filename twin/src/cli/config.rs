@@ -27,6 +27,20 @@ impl ConfigArgs {
     }
 }
 
+impl ConfigArgs {
+    /// Which model the file gives: `paper` when built in; the path, and
+    /// for a fitted file its `# identified:` line, otherwise.
+    pub fn model(&self) -> crate::bus::ModelInfo {
+        match &self.config {
+            None => crate::bus::ModelInfo::default(),
+            Some(path) => crate::bus::ModelInfo::of_file(
+                &path.display().to_string(),
+                &std::fs::read_to_string(path).unwrap_or_default(),
+            ),
+        }
+    }
+}
+
 fn load_file(path: &Path) -> Result<Config> {
     let text =
         std::fs::read_to_string(path).with_context(|| format!("cannot read {}", path.display()))?;

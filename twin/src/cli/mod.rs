@@ -4,6 +4,7 @@
 
 pub mod analyze;
 mod config;
+pub mod excite;
 pub mod schema;
 pub mod simulate;
 pub mod tune;

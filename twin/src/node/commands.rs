@@ -78,6 +78,10 @@ pub struct Server<S: Sink = zenoh::Session> {
     pub shown: Option<Snapshot>,
     /// How long a command waits for the loop to take it.
     pub loop_timeout: Duration,
+    /// The excitation last described on `twin/excite`.
+    excite: Option<excite::Described>,
+    /// Which model the twin runs.
+    pub model: crate::bus::ModelInfo,
 }
 
 /// Whether two views give different infos (time aside).
@@ -104,6 +108,8 @@ impl<S: Sink> Server<S> {
             view,
             shown: None,
             loop_timeout: LOOP_TIMEOUT,
+            excite: None,
+            model: crate::bus::ModelInfo::default(),
         }
     }
 
@@ -119,6 +125,7 @@ impl<S: Sink> Server<S> {
             delay_ms: v.timing.equivalent_delay_ms(),
             timing: v.timing,
             config: v.config,
+            model: self.model.clone(),
         }
     }
 
@@ -202,6 +209,9 @@ impl<S: Sink> Server<S> {
         while let Ok(s) = self.events.try_recv() {
             self.update(s);
         }
+        let view = self.view;
+        self.describe_end(&view);
+        self.describe_again();
         if self
             .shown
             .is_none_or(|shown| info_differs(&shown, &self.view))
@@ -250,6 +260,7 @@ impl<S: Sink> Server<S> {
             Command::Params => self.params(payload),
             Command::Tune => self.tune(payload),
             Command::Base => self.base(payload),
+            Command::Excite => self.excite(payload),
         };
         self.sync();
         reply.unwrap_or_else(|e| to_json(&ErrorReply::new(e)))
@@ -388,11 +399,12 @@ impl<S: Sink> Server<S> {
         }
         let r: ParamsRequest =
             parse_request(payload, r#"{"toml": "<parameter file>"}"#).map_err(|e| e.to_string())?;
-        let config = match (r.toml, r.config) {
-            (Some(text), None) => {
-                Config::from_toml(&text, "cmd/params").map_err(|e| e.to_string())?
-            }
-            (None, Some(config)) => config,
+        let (config, model) = match (r.toml, r.config) {
+            (Some(text), None) => (
+                Config::from_toml(&text, "cmd/params").map_err(|e| e.to_string())?,
+                crate::bus::ModelInfo::of_file("cmd/params", &text),
+            ),
+            (None, Some(config)) => (config, crate::bus::ModelInfo::of_file("cmd/params", "")),
             _ => return Err("give exactly one of `toml` and `config`".into()),
         };
         // Building the simulation checks everything, including `[sim]`.
@@ -400,6 +412,7 @@ impl<S: Sink> Server<S> {
         let yaw = Self::analyse(Axis::Yaw, &config, &timing)?;
         let pitch = Self::analyse(Axis::Pitch, &config, &timing)?;
         let s = self.ask(Request::Restart(Box::new(config)))?;
+        self.model = model;
         self.publish(&[(Axis::Yaw, &yaw), (Axis::Pitch, &pitch)]);
         Ok(to_json(&ParamsReply {
             ok: true,
@@ -435,5 +448,6 @@ pub fn send_reply(query: &Query, json: String) {
     }
 }
 
+mod excite;
 #[cfg(test)]
 mod tests;

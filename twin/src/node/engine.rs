@@ -12,8 +12,9 @@ use std::sync::atomic::{AtomicBool, AtomicU8, Ordering};
 use std::sync::mpsc::{Receiver, RecvTimeoutError, Sender, SyncSender, TrySendError, channel};
 use std::time::{Duration, Instant};
 
+use crate::bus::excite::{AxisChoice, Inject};
 use crate::bus::{AimPoint, MAX_STEP_ONCE, Mode, RunAction, StateMsg};
-use crate::sim::{Pacer, Sim, SimState, Timing};
+use crate::sim::{Injection, Pacer, Sim, SimState, Timing};
 use crate::{Axis, Config, Gains};
 
 /// A clock the loop reads; tests drive their own.
@@ -60,12 +61,37 @@ pub struct Snapshot {
     pub timing: Timing,
     /// The real rate of state messages, Hz.
     pub state_rate_hz: f64,
+    /// The excitation running.
+    pub excite: Option<ExciteRun>,
+    /// How the last excitation ended (`None` while none has ended).
+    pub excite_ended: Option<(u64, &'static str)>,
+}
+
+/// An excitation to run: the signal, where it goes in and its scale.
+#[derive(Debug, Clone)]
+pub struct ExcitePlan {
+    pub excitation: crate::excite::Excitation,
+    pub axes: AxisChoice,
+    pub inject: Inject,
+    /// V of command per cm of signal (`Inject::Command`); 1 otherwise.
+    pub scale: f64,
+}
+
+/// An excitation as the loop runs it.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ExciteRun {
+    /// One more for each excitation started, from 1.
+    pub seq: u64,
+    /// Twin time it started, s.
+    pub start_s: f64,
+    /// Twin time it ends, s.
+    pub end_s: f64,
 }
 
 pub type Outcome = Result<Snapshot, String>;
 
 /// A command for the loop.
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, Clone)]
 pub enum Request {
     Gains(Axis, Gains),
     Aim(Option<f64>, Option<f64>),
@@ -73,6 +99,8 @@ pub enum Request {
     Run(RunAction, Option<u64>),
     Restart(Box<Config>),
     Base(crate::base::BaseParams),
+    /// Start an excitation (one running is replaced), or end it.
+    Excite(Option<Box<ExcitePlan>>),
 }
 
 const PENDING: u8 = 0;
@@ -214,6 +242,10 @@ pub struct Engine {
     /// An IMU on the platform (`hw/imu`), for a live base.
     imu: Option<Receiver<crate::bus::hw::HwImu>>,
     last_imu: Option<crate::bus::hw::HwImu>,
+    /// The excitation running.
+    excite: Option<(ExcitePlan, ExciteRun)>,
+    excite_seq: u64,
+    excite_ended: Option<(u64, &'static str)>,
 }
 
 impl Engine {
@@ -241,6 +273,9 @@ impl Engine {
             counters: Counters::default(),
             imu: None,
             last_imu: None,
+            excite: None,
+            excite_seq: 0,
+            excite_ended: None,
         }
     }
 
@@ -322,8 +357,72 @@ impl Engine {
         }
     }
 
+    /// The excitation's value for the step to come on the axes it drives;
+    /// at its end, the axes are let go and the server is told.
+    fn excite(&mut self) {
+        let Some((plan, run)) = &self.excite else {
+            return;
+        };
+        let t = self.sim.time_s();
+        if t >= run.end_s {
+            let seq = run.seq;
+            self.end_excite("finished");
+            self.excite_ended = Some((seq, "finished"));
+            let snapshot = self.snapshot();
+            if let Some(events) = &self.events {
+                let _ = events.send(snapshot);
+            }
+            return;
+        }
+        let x = plan.excitation.value(t - run.start_s);
+        let injection = match plan.inject {
+            Inject::Aim => Injection::Aim(x),
+            Inject::Command => Injection::Command(x * plan.scale),
+        };
+        for axis in plan.axes.axes() {
+            // Checked when it started: a finite signal on a sampled
+            // controller.
+            let _ = self.sim.set_injection(axis, injection);
+        }
+    }
+
+    /// Lets the axes go: no excitation from now on.
+    fn end_excite(&mut self, why: &'static str) {
+        if let Some((_, run)) = self.excite.take() {
+            self.excite_ended = Some((run.seq, why));
+            for axis in Axis::ALL {
+                let _ = self.sim.set_injection(axis, Injection::None);
+            }
+        }
+    }
+
+    /// Starts an excitation now (ending one that runs), after checking
+    /// that the twin takes its first value.
+    fn start_excite(&mut self, plan: ExcitePlan) -> Result<(), String> {
+        self.refuse_if_diverged("an excitation")?;
+        let probe = match plan.inject {
+            Inject::Aim => Injection::Aim(0.0),
+            Inject::Command => Injection::Command(plan.scale),
+        };
+        self.sim
+            .clone()
+            .set_injection(Axis::Yaw, probe)
+            .map_err(|e| e.to_string())?;
+        self.end_excite("stopped");
+        self.excite_seq += 1;
+        let start_s = self.sim.time_s();
+        let run = ExciteRun {
+            seq: self.excite_seq,
+            start_s,
+            end_s: start_s + plan.excitation.duration_s(),
+        };
+        self.excite = Some((plan, run));
+        Ok(())
+    }
+
     /// One plant step, and a state message when one is due.
     fn tick(&mut self) {
+        self.excite();
         self.sim.step();
         if self.step().is_multiple_of(self.publish_every) {
             self.publish();
@@ -390,6 +489,8 @@ impl Engine {
             config: *self.sim.config(),
             timing: *self.sim.timing(),
             state_rate_hz: self.real_state_rate_hz(),
+            excite: self.excite.as_ref().map(|(_, run)| *run),
+            excite_ended: self.excite_ended,
         }
     }
 
@@ -443,10 +544,16 @@ impl Engine {
             Request::Run(action, steps) => self.run(action, steps, now),
             Request::Restart(config) => {
                 self.sim.restart_with(&config).map_err(|e| e.to_string())?;
+                self.end_excite("parameters");
                 self.restarted(now);
                 Ok(())
             }
             Request::Base(params) => self.sim.set_base_params(params).map_err(|e| e.to_string()),
+            Request::Excite(Some(plan)) => self.start_excite(*plan),
+            Request::Excite(None) => {
+                self.end_excite("stopped");
+                Ok(())
+            }
         }
     }
 
@@ -499,6 +606,7 @@ impl Engine {
                 }
             }
             RunAction::Reset => {
+                self.end_excite("reset");
                 self.sim.reset();
                 self.restarted(now);
             }

@@ -16,7 +16,7 @@ use std::sync::{Arc, Mutex, PoisonError};
 use std::thread;
 
 use crate::Axis;
-use crate::bus::{Command, ErrorReply, Keys, Mode, StateMsg};
+use crate::bus::{Command, ErrorReply, Keys, Mode, ModelInfo, StateMsg};
 use crate::sim::Sim;
 use anyhow::{Context, Result, bail};
 use zenoh::Wait;
@@ -119,11 +119,30 @@ fn check_rate(state_rate_hz: f64) -> Result<()> {
     Ok(())
 }
 
-/// Starts the twin on `session`.
+/// Starts the twin of the paper's model (or any `config`) on `session`.
 pub fn start(
     session: zenoh::Session,
     keys: &Keys,
     config: crate::Config,
+    state_rate_hz: f64,
+    mode: Mode,
+) -> Result<Twin> {
+    start_model(
+        session,
+        keys,
+        config,
+        ModelInfo::default(),
+        state_rate_hz,
+        mode,
+    )
+}
+
+/// Starts the twin on `session`, saying which model it runs.
+pub fn start_model(
+    session: zenoh::Session,
+    keys: &Keys,
+    config: crate::Config,
+    model: ModelInfo,
     state_rate_hz: f64,
     mode: Mode,
 ) -> Result<Twin> {
@@ -150,6 +169,7 @@ pub fn start(
         event_rx,
         engine.view(),
     );
+    server.model = model;
     let published = server.published.clone();
     server.publish_all()?;
     let real_rate_hz = server.view.state_rate_hz;
@@ -336,6 +356,14 @@ impl Twin {
     }
 }
 
+/// The model, in a few words.
+fn twin_model_line(m: &ModelInfo) -> String {
+    match &m.fitted {
+        Some(f) => format!("{} ({f})", m.name),
+        None => m.name.clone(),
+    }
+}
+
 /// Runs `laser twin` until Ctrl-C, SIGTERM or `--duration`.
 pub fn run(args: &Args) -> Result<()> {
     let keys = args.bus.keys()?;
@@ -358,10 +386,18 @@ pub fn run(args: &Args) -> Result<()> {
             Mode::Running
         };
         let zid = session.zid();
-        let twin = start(session, &keys, config, args.rate_hz, mode)?;
+        let twin = start_model(
+            session,
+            &keys,
+            config,
+            args.config.model(),
+            args.rate_hz,
+            mode,
+        )?;
         eprintln!(
-            "laser twin: unit {} on {}/** (zenoh id {zid}), state at {} Hz{}",
+            "laser twin: unit {} on {}/** (zenoh id {zid}), model {}, state at {} Hz{}",
             keys.unit(),
+            twin_model_line(&args.config.model()),
             keys.prefix(),
             (twin.state_rate_hz * 10.0).round() / 10.0,
             if args.paused { ", paused" } else { "" }

@@ -171,7 +171,15 @@ pub(super) struct AxisSim {
     pub(super) controller: Pidf,
     /// The command the plant is driven with, V.
     pub(super) v_c: f64,
+    /// The aim point the loop follows (the one set, plus an excitation
+    /// added to it), cm.
     pub(super) aim_cm: f64,
+    /// The aim point set, cm.
+    pub(super) aim_set_cm: f64,
+    /// An excitation added to the aim point, cm.
+    aim_offset_cm: f64,
+    /// An excitation added to the controller's output at its samples, V.
+    pub(super) command_offset_v: f64,
     /// The laser angle that puts the dot on the aim point, rad.
     aim_rad: f64,
     /// Frames taken and not yet delivered: (plant step when delivered, the
@@ -218,6 +226,9 @@ impl AxisSim {
             v_c: 0.0,
             aim_rad: sensor.angle_of(aim_cm),
             aim_cm,
+            aim_set_cm: aim_cm,
+            aim_offset_cm: 0.0,
+            command_offset_v: 0.0,
             frames: VecDeque::new(),
             measured: None,
             command_override: None,
@@ -249,8 +260,32 @@ impl AxisSim {
 
     /// Moves the aim point (checked by the caller), cm.
     pub(super) fn set_aim(&mut self, aim_cm: f64) {
-        self.aim_cm = aim_cm;
-        self.aim_rad = self.sensor.angle_of(aim_cm);
+        self.aim_set_cm = aim_cm;
+        self.follow_aim();
+    }
+
+    /// Adds an excitation to the aim point (checked by the caller), cm.
+    pub(super) fn set_aim_offset(&mut self, offset_cm: f64) {
+        self.aim_offset_cm = offset_cm;
+        self.follow_aim();
+    }
+
+    /// The excitation added now (cm to the aim point or V to the
+    /// command), when there is one.
+    pub(super) fn excite(&self) -> Option<f64> {
+        if self.command_offset_v != 0.0 {
+            Some(self.command_offset_v)
+        } else {
+            (self.aim_offset_cm != 0.0).then_some(self.aim_offset_cm)
+        }
+    }
+
+    /// The aim point followed: the one set plus the excitation, kept on
+    /// the screen.
+    fn follow_aim(&mut self) {
+        let size = self.sensor.screen.size_cm;
+        self.aim_cm = (self.aim_set_cm + self.aim_offset_cm).clamp(0.0, size);
+        self.aim_rad = self.sensor.angle_of(self.aim_cm);
     }
 
     /// Sub-steps per plant step.
@@ -351,7 +386,8 @@ impl AxisSim {
             // amplifier is saturated in the direction of the error.
             Some(e) if controller_due => {
                 let integrating = !self.winding(e);
-                self.v_c = self.controller.update(controller_dt_s, e, integrating);
+                self.v_c =
+                    self.controller.update(controller_dt_s, e, integrating) + self.command_offset_v;
                 self.plant_step();
             }
             // Between samples: the output is held.

@@ -66,6 +66,21 @@ pub struct AxisState {
     pub saturated: bool,
     /// Whether the camera sees the dot.
     pub on_screen: bool,
+    /// The excitation added now: cm to the aim point, or V to the
+    /// controller's output (see `twin/excite`); absent without one.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub excite: Option<f64>,
+}
+
+/// An excitation added to one axis (see [`Sim::set_injection`]).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Injection {
+    /// Nothing added.
+    None,
+    /// Added to the aim point, cm.
+    Aim(f64),
+    /// Added to the controller's output, V.
+    Command(f64),
 }
 
 /// Where one axis's plant is: to start a model where real hardware is.
@@ -267,10 +282,44 @@ impl Sim {
         Ok(())
     }
 
-    /// The aim point of one axis, cm.
+    /// The aim point set on one axis, cm (without an excitation).
     #[must_use]
     pub fn aim_cm(&self, axis: Axis) -> f64 {
-        self.axis(axis).aim_cm
+        self.axis(axis).aim_set_cm
+    }
+
+    /// Adds an excitation to one axis from now on (`Injection::None` ends
+    /// it): to the aim point the loop follows (kept on the screen), or to
+    /// the controller's output at its samples. A continuous controller
+    /// (the paper's profile) has no samples to add to: a command
+    /// excitation needs a sampled one.
+    pub fn set_injection(&mut self, axis: Axis, injection: Injection) -> Result<(), InvalidValue> {
+        let (aim_cm, command_v) = match injection {
+            Injection::None => (0.0, 0.0),
+            Injection::Aim(cm) => (cm, 0.0),
+            Injection::Command(v) => (0.0, v),
+        };
+        for (key, v) in [("excite.aim_cm", aim_cm), ("excite.command_v", command_v)] {
+            if !v.is_finite() {
+                return Err(InvalidValue {
+                    key: key.into(),
+                    value: v,
+                    reason: "an excitation must be a finite number",
+                });
+            }
+        }
+        if command_v != 0.0 && self.timing.continuous() {
+            return Err(InvalidValue {
+                key: "excite.inject".into(),
+                value: command_v,
+                reason: "a command excitation needs a sampled controller ([sim] profile dspace \
+                         or webcam); the continuous one has no samples to add it to",
+            });
+        }
+        let ax = &mut self.axes[axis as usize];
+        ax.set_aim_offset(aim_cm);
+        ax.command_offset_v = command_v;
+        Ok(())
     }
 
     /// The laser angle that puts the dot at `position_cm` on `axis`, rad.
@@ -429,6 +478,7 @@ impl Sim {
                 current_a: ax.x[axis::CURRENT],
                 saturated: ax.saturated(),
                 on_screen: ax.measured.is_some(),
+                excite: ax.excite(),
             }
         };
         SimState {

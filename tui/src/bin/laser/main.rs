@@ -42,6 +42,9 @@ enum Command {
     Tune(twin::cli::tune::Args),
     /// Run the twin of both axes in real time and publish it on the bus.
     Twin(twin::node::Args),
+    /// Start or stop an excitation experiment on a running twin (a
+    /// multisine, chirp, PRBS or steps on the aim point or the command).
+    Excite(twin::cli::excite::Args),
     /// The dashboard, for a twin anywhere on the bus.
     Tui(tui::dashboard::TuiArgs),
     /// What a recording holds: duration, channels, rates, gaps, schemas,
@@ -53,6 +56,12 @@ enum Command {
     /// The twin against the real gimbal, from a recording of both: step
     /// metrics side by side and the fit, per gain set.
     Validate(recordings::node::validate::Args),
+    /// The plant of one axis and the camera's latency from a recording's
+    /// telemetry (grey-box), and with -o a parameter file of this unit.
+    Identify(recordings::node::identify::Args),
+    /// The measured frequency response of a recorded excitation, beside
+    /// the model's, with the margins read off the measured loop.
+    Frf(recordings::node::frf::Args),
     /// Record the bus to an MCAP file.
     Record(recordings::node::record::Args),
     /// Publish a recording back onto the bus with its original spacing.
@@ -89,9 +98,12 @@ fn main() -> ExitCode {
         Some(Command::Simulate(args)) => twin::cli::simulate::run(&args),
         Some(Command::Tune(args)) => twin::cli::tune::run(&args),
         Some(Command::Twin(args)) => twin::node::run(&args),
+        Some(Command::Excite(args)) => twin::cli::excite::run(&args),
         Some(Command::Record(args)) => recordings::node::record::run(&args),
         Some(Command::Bridge(args)) => bridge::node::run(&args),
         Some(Command::Validate(args)) => recordings::node::validate::run(&args),
+        Some(Command::Identify(args)) => recordings::node::identify::run(&args),
+        Some(Command::Frf(args)) => recordings::node::frf::run(&args),
         Some(Command::Info(args)) => recordings::node::info::run(&args),
         Some(Command::Replay(args)) => recordings::node::play::run(&args),
         Some(Command::Schema(args)) => twin::cli::schema::run(&args),

@@ -296,6 +296,87 @@ fn cmd_base_moves_the_base_and_the_analyses_say_what_it_does() {
     assert!(yaw.disturbance.is_none());
 }
 
+#[test]
+fn cmd_excite_starts_describes_and_stops_an_experiment() {
+    let mut r = rig(&paper(), Mode::Running);
+    with_loop(&mut r, |server| {
+        let ok = reply(&server.handle(
+            Command::Excite,
+            Some(br#"{"axis": "yaw", "band_hz": [1, 20], "amplitude_cm": 0.5, "periods": 3}"#),
+        ));
+        assert_eq!(ok["ok"], true, "{ok}");
+        let m = &ok["excite"];
+        assert_eq!(m["active"], true);
+        assert_eq!(m["spec"]["signal"], "multisine");
+        let lines = m["lines_hz"].as_array().expect("lines");
+        assert!(lines.len() >= 8, "{m}");
+        assert!(
+            (m["end_s"].as_f64().expect("end") - m["start_s"].as_f64().expect("start") - 4.0).abs()
+                < 1e-9
+        );
+        for (bad, why) in [
+            (&br#"{"amplitude_cm": 11}"#[..], "leaves the screen"),
+            (br#"{"band_hz": [20, 1]}"#, "band"),
+            (br#"{"inject": "command"}"#, "sampled controller"),
+            (br#"{"axis": "roll"}"#, "unknown variant"),
+            (br#"{"amplitude": 1}"#, "unknown field"),
+        ] {
+            let e = reply(&server.handle(Command::Excite, Some(bad)));
+            assert_eq!(e["ok"], false, "{bad:?}: {e}");
+            assert!(
+                e["error"].as_str().is_some_and(|e| e.contains(why)),
+                "{why}: {e}"
+            );
+        }
+        let stopped = reply(&server.handle(Command::Excite, Some(br#"{"stop": true}"#)));
+        assert_eq!(stopped["ok"], true, "{stopped}");
+        assert_eq!(stopped["excite"]["active"], false);
+        assert_eq!(stopped["excite"]["ended_by"], "stopped");
+        let again = reply(&server.handle(Command::Excite, Some(br#"{"stop": true}"#)));
+        assert!(
+            again["error"]
+                .as_str()
+                .is_some_and(|e| e.contains("no excitation")),
+            "{again}"
+        );
+    });
+    let puts = r.sink.puts.lock().expect("puts");
+    let described: Vec<Value> = puts
+        .iter()
+        .filter(|(k, _)| k == "laser/test/twin/excite")
+        .map(|(_, j)| reply(j))
+        .collect();
+    assert_eq!(
+        described.first().map(|m| m["active"].clone()),
+        Some(json!(true))
+    );
+    assert_eq!(
+        described.last().map(|m| m["ended_by"].clone()),
+        Some(json!("stopped"))
+    );
+}
+
+#[test]
+fn cmd_excite_keeps_a_limited_amplifier_inside_its_limit() {
+    let mut config = paper();
+    config.yaw.plant.amp_limit_v = Some(5e-4);
+    let mut r = rig(&config, Mode::Running);
+    with_loop(&mut r, |server| {
+        let e = reply(&server.handle(Command::Excite, Some(br#"{"amplitude_cm": 2}"#)));
+        assert!(
+            e["error"]
+                .as_str()
+                .is_some_and(|e| e.contains("past its limit")),
+            "{e}"
+        );
+        let ok = reply(&server.handle(
+            Command::Excite,
+            Some(br#"{"amplitude_cm": 0.01, "band_hz": [0.5, 2]}"#),
+        ));
+        assert_eq!(ok["ok"], true, "{ok}");
+    });
+}
+
 // Random requests: every field of every request type, and bytes.
 
 fn number() -> impl Strategy<Value = f64> {

@@ -285,3 +285,123 @@ fn a_diverged_twin_pauses_at_its_last_finite_state_and_says_so() {
     let s = ask(&mut e, Request::Run(RunAction::Resume, None), ms(100)).expect("resume");
     assert_eq!(s.mode, Mode::Running);
 }
+
+fn plan(spec: crate::excite::ExciteSpec, inject: Inject, scale: f64) -> Box<ExcitePlan> {
+    Box::new(ExcitePlan {
+        excitation: crate::excite::Excitation::new(&spec).expect("excitation"),
+        axes: AxisChoice::Yaw,
+        inject,
+        scale,
+    })
+}
+
+#[test]
+fn an_aim_excitation_moves_the_followed_aim_point_and_ends_by_itself() {
+    let (events_tx, events) = std::sync::mpsc::channel();
+    let (e, rx) = engine(1000.0, 10_000);
+    let mut e = e.with_events(events_tx);
+    let spec = crate::excite::ExciteSpec {
+        band_hz: [2.0, 20.0],
+        amplitude_cm: 0.5,
+        periods: 2,
+        ..crate::excite::ExciteSpec::default()
+    };
+    let exc = crate::excite::Excitation::new(&spec).expect("excitation");
+    let length_s = exc.duration_s();
+    assert!(
+        (length_s - 1.5).abs() < 1e-9,
+        "three periods of 0.5 s: {length_s}"
+    );
+    let view = ask(
+        &mut e,
+        Request::Excite(Some(plan(spec, Inject::Aim, 1.0))),
+        ms(0),
+    )
+    .expect("started");
+    let run = view.excite.expect("running");
+    assert_eq!(run.seq, 1);
+    for t in 1..=2000 {
+        e.advance(ms(t));
+    }
+    let states: Vec<StateMsg> = rx.try_iter().collect();
+    let centre = paper().screen.centre_cm();
+    let mut largest = 0.0_f64;
+    for s in &states {
+        let t = s.t_s - run.start_s;
+        if t < length_s - 1e-3 {
+            // The state shows the excitation of the step before it.
+            let x = s.yaw.excite.expect("an excitation");
+            assert!((s.yaw.aim_cm - (centre + x)).abs() < 1e-9);
+            assert!((x - exc.value(t - 1e-4)).abs() < 1e-9, "t {t}: {x}");
+            largest = largest.max(x.abs());
+            assert_eq!(s.pitch.excite, None);
+            assert_eq!(s.pitch.aim_cm, centre);
+        } else if t > length_s + 1e-3 {
+            assert_eq!(s.yaw.excite, None, "t {t}");
+            assert_eq!(s.yaw.aim_cm, centre);
+        }
+    }
+    assert!(largest > 0.4 && largest <= 0.5 + 1e-9, "{largest}");
+    // The set aim point never moved, and the loop said it was over.
+    assert_eq!(e.view().aim.x_cm, centre);
+    assert_eq!(e.view().excite, None);
+    assert_eq!(e.view().excite_ended, Some((1, "finished")));
+    assert!(
+        events
+            .try_iter()
+            .any(|s| s.excite.is_none() && s.excite_ended.is_some())
+    );
+}
+
+#[test]
+fn a_command_excitation_needs_a_sampled_controller_and_adds_to_its_output() {
+    let spec = crate::excite::ExciteSpec {
+        band_hz: [1.0, 10.0],
+        amplitude_cm: 1.0,
+        periods: 1,
+        ..crate::excite::ExciteSpec::default()
+    };
+    let (mut e, _rx) = engine(1000.0, 10_000);
+    let err = ask(
+        &mut e,
+        Request::Excite(Some(plan(spec.clone(), Inject::Command, 0.01))),
+        ms(0),
+    )
+    .expect_err("the paper's controller is continuous");
+    assert!(err.contains("sampled controller"), "{err}");
+    assert_eq!(e.view().excite, None);
+
+    let mut dspace = paper();
+    dspace.sim.profile = Profile::Dspace;
+    let (mut e, rx) = engine_with(&dspace, 1000.0, 10_000);
+    ask(
+        &mut e,
+        Request::Excite(Some(plan(spec, Inject::Command, 0.01))),
+        ms(0),
+    )
+    .expect("started");
+    for t in 1..=300 {
+        e.advance(ms(t));
+    }
+    let states: Vec<StateMsg> = rx.try_iter().collect();
+    // The dot was at rest on the aim point: the controller's output is
+    // the excitation, and it moves the dot.
+    let seen: Vec<f64> = states.iter().filter_map(|s| s.yaw.excite).collect();
+    assert!(seen.iter().any(|v| v.abs() > 0.005), "{seen:?}");
+    assert!(
+        states
+            .iter()
+            .all(|s| s.yaw.aim_cm == dspace.screen.centre_cm())
+    );
+    assert!(states.iter().any(|s| {
+        s.yaw
+            .dot_cm
+            .is_some_and(|d| (d - dspace.screen.centre_cm()).abs() > 1e-3)
+    }));
+    // Stopped: the output is the controller's again.
+    ask(&mut e, Request::Excite(None), ms(300)).expect("stopped");
+    assert_eq!(e.view().excite_ended, Some((1, "stopped")));
+    e.advance(ms(310));
+    let after: Vec<StateMsg> = rx.try_iter().collect();
+    assert!(after.iter().all(|s| s.yaw.excite.is_none()));
+}

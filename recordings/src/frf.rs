@@ -1,0 +1,565 @@
+//! The measured frequency response of a recorded excitation experiment
+//! (`laser frf`): which excitation (`twin/excite`), the signals around the
+//! loop in its window, and per excited line the closed loop `T = y/r`, the
+//! loop `L` derived from it (or `L = -c/u` for a command excitation), the
+//! plant, and beside them the model's loop for the same gains and delay.
+//!
+//! `twin`: the twin's own states, on its clock. `hw`: the amplifier's
+//! telemetry (`v_cmd -> omega_rad_s`, the plant measured on the
+//! hardware's clock; the loop is that plant with the twin's controller,
+//! gear and delay) and, where the camera is fast enough, `T` from the
+//! twin's aim point to the camera's dot.
+
+use std::collections::BTreeMap;
+
+use serde::Serialize;
+use twin::bus::excite::{ExciteMsg, Inject};
+use twin::bus::{StateMsg, TwinInfo};
+use twin::excite::{Excitation, Signal};
+use twin::frf::{self, FrfPoint, LineSpectra, MeasuredMargins};
+use twin::model::LoopModel;
+use twin::{Axis, Config, Gains};
+
+use crate::telemetry::{Telemetry, split_topic};
+
+/// Where the response is measured.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize)]
+#[serde(rename_all = "lowercase")]
+#[cfg_attr(feature = "app", derive(clap::ValueEnum))]
+pub enum Source {
+    /// The twin's states.
+    #[default]
+    Twin,
+    /// The hardware's telemetry.
+    Hw,
+}
+
+/// What `laser frf` measures.
+#[derive(Debug, Clone)]
+pub struct FrfOptions {
+    /// The unit; `None`: the only one with an excitation.
+    pub unit: Option<String>,
+    /// The axis.
+    pub axis: Axis,
+    /// Twin or hardware.
+    pub source: Source,
+    /// Which excitation (`seq` of `twin/excite`); `None`: the last one
+    /// that drove the axis.
+    pub excite: Option<u64>,
+}
+
+/// One twin state, what the response needs of it (per axis).
+#[derive(Debug, Clone, Copy)]
+struct State {
+    log_s: f64,
+    t_s: f64,
+    aim_cm: [f64; 2],
+    measured_cm: [Option<f64>; 2],
+    theta_rad: [f64; 2],
+    v_c: [f64; 2],
+    excite: [Option<f64>; 2],
+}
+
+#[derive(Debug, Default)]
+struct UnitTwin {
+    excites: BTreeMap<u64, ExciteMsg>,
+    states: Vec<State>,
+    infos: Vec<TwinInfo>,
+}
+
+/// A recording taken in one message at a time.
+#[derive(Debug, Default)]
+pub struct Gathered {
+    units: BTreeMap<String, UnitTwin>,
+    /// The hardware's telemetry.
+    pub telemetry: Telemetry,
+}
+
+impl Gathered {
+    /// Takes one message.
+    pub fn take(&mut self, topic: &str, log_time_ns: u64, data: &[u8]) {
+        self.telemetry.take(topic, log_time_ns, data);
+        let Some((unit, rest)) = split_topic(topic) else {
+            return;
+        };
+        let log_s = log_time_ns as f64 * 1e-9;
+        match rest {
+            "twin/excite" => {
+                if let Ok(m) = serde_json::from_slice::<ExciteMsg>(data) {
+                    let u = self.units.entry(unit.to_owned()).or_default();
+                    // The newest word on each excitation (its end, once
+                    // it has ended).
+                    let keep = u
+                        .excites
+                        .get(&m.seq)
+                        .is_none_or(|old| old.active || !m.active);
+                    if keep {
+                        u.excites.insert(m.seq, m);
+                    }
+                }
+            }
+            "twin/state" => {
+                if let Ok(s) = serde_json::from_slice::<StateMsg>(data) {
+                    let u = self.units.entry(unit.to_owned()).or_default();
+                    u.states.push(State {
+                        log_s,
+                        t_s: s.t_s,
+                        aim_cm: [s.yaw.aim_cm, s.pitch.aim_cm],
+                        measured_cm: [s.yaw.measured_cm, s.pitch.measured_cm],
+                        theta_rad: [s.yaw.theta_rad, s.pitch.theta_rad],
+                        v_c: [s.yaw.v_c, s.pitch.v_c],
+                        excite: [s.yaw.excite, s.pitch.excite],
+                    });
+                }
+            }
+            "twin/info" => {
+                if let Ok(i) = serde_json::from_slice::<TwinInfo>(data) {
+                    self.units.entry(unit.to_owned()).or_default().infos.push(i);
+                }
+            }
+            _ => {}
+        }
+    }
+}
+
+/// The model's loop at one line.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct ModelPoint {
+    /// Magnitude, dB.
+    pub mag_db: f64,
+    /// Phase, deg (unwrapped along the lines).
+    pub phase_deg: f64,
+}
+
+/// One excited frequency.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct Line {
+    /// Frequency, Hz.
+    pub freq_hz: f64,
+    /// The closed loop from the aim point to the measured dot.
+    pub closed: Option<FrfPoint>,
+    /// The loop (with its delay).
+    pub open: FrfPoint,
+    /// The plant: command to laser angle (rad/V) for `twin`, command to
+    /// motor speed (rad/s/V) for `hw`.
+    pub plant: Option<FrfPoint>,
+    /// The model's loop for the same gains and delay.
+    pub model: ModelPoint,
+}
+
+/// The model's margins for the same gains and delay.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct ModelMargins {
+    /// Phase margin, deg.
+    pub phase_margin_deg: Option<f64>,
+    /// Gain crossover, Hz.
+    pub crossover_hz: Option<f64>,
+    /// Gain margin, dB.
+    pub gain_margin_db: Option<f64>,
+    /// Phase crossover, Hz.
+    pub phase_crossover_hz: Option<f64>,
+}
+
+/// A measured frequency response, with the model's beside it.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct FrfResult {
+    /// The unit.
+    pub unit: String,
+    /// The axis.
+    pub axis: Axis,
+    /// Twin or hardware.
+    pub source: Source,
+    /// The excitation.
+    pub excite: ExciteMsg,
+    /// The gains in force.
+    pub gains: Gains,
+    /// The loop delay of the model (the twin's equivalent delay), ms.
+    pub delay_ms: f64,
+    /// Per excited frequency.
+    pub lines: Vec<Line>,
+    /// Margins read off the measured loop.
+    pub measured: MeasuredMargins,
+    /// The model's margins (exact, with the delay).
+    pub model: ModelMargins,
+    /// What the user should know about this measurement.
+    pub notes: Vec<String>,
+}
+
+/// Why a response cannot be measured.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+pub enum FrfError {
+    /// Nothing to measure from.
+    #[error("{0}")]
+    Missing(String),
+}
+
+fn missing(s: impl Into<String>) -> FrfError {
+    FrfError::Missing(s.into())
+}
+
+/// A state's series of one signal: `(t_s, value)`.
+fn series(states: &[State], f: impl Fn(&State) -> Option<f64>) -> Vec<(f64, f64)> {
+    states.iter().filter_map(|s| Some((s.t_s, f(s)?))).collect()
+}
+
+/// The least receive-minus-stamp difference of a stream.
+fn least(pairs: impl Iterator<Item = (f64, f64)>) -> Option<f64> {
+    pairs
+        .map(|(log_s, t_s)| log_s - t_s)
+        .filter(|d| d.is_finite())
+        .min_by(f64::total_cmp)
+}
+
+/// Spectra of a series over the excitation's measured periods, or Welch
+/// responses for a broadband signal.
+struct Window<'a> {
+    exc: &'a Excitation,
+    t0_s: f64,
+    t1_s: f64,
+}
+
+impl Window<'_> {
+    fn lines(&self, s: &[(f64, f64)]) -> Option<LineSpectra> {
+        let period = self.exc.period_s()?;
+        frf::line_spectra(
+            s,
+            self.t0_s,
+            period,
+            self.exc.spec().periods,
+            self.exc.lines_hz(),
+        )
+    }
+
+    /// `num / den`: per line for a multisine, by Welch through `reference`
+    /// otherwise.
+    fn ratio(
+        &self,
+        reference: &[(f64, f64)],
+        num: &[(f64, f64)],
+        den: &[(f64, f64)],
+    ) -> Option<Vec<FrfPoint>> {
+        if self.exc.spec().signal == Signal::Multisine {
+            Some(frf::ratio(&self.lines(num)?, &self.lines(den)?))
+        } else {
+            let band = self.exc.spec().band_hz;
+            let v = frf::welch_ratio(reference, num, den, self.t0_s, self.t1_s, band, 30);
+            (!v.is_empty()).then_some(v)
+        }
+    }
+
+    /// `-c / u`.
+    fn loop_from_input(
+        &self,
+        reference: &[(f64, f64)],
+        c: &[(f64, f64)],
+        u: &[(f64, f64)],
+    ) -> Option<Vec<FrfPoint>> {
+        if self.exc.spec().signal == Signal::Multisine {
+            Some(frf::loop_from_input(&self.lines(c)?, &self.lines(u)?))
+        } else {
+            let neg: Vec<(f64, f64)> = c.iter().map(|(t, v)| (*t, -v)).collect();
+            self.ratio(reference, &neg, u)
+        }
+    }
+}
+
+/// The value of `points` at `freq_hz` (the nearest point within 0.5 %).
+fn at(points: &[FrfPoint], freq_hz: f64) -> Option<FrfPoint> {
+    points
+        .iter()
+        .find(|p| (p.freq_hz / freq_hz - 1.0).abs() < 5e-3)
+        .copied()
+}
+
+/// Measures the response of one excitation.
+///
+/// # Errors
+/// No excitation of the axis, no states or telemetry over its window, or
+/// a window the signals do not cover.
+pub fn measure(g: &Gathered, options: &FrfOptions) -> Result<FrfResult, FrfError> {
+    let axis = options.axis;
+    let with_excite: Vec<&String> = g
+        .units
+        .iter()
+        .filter(|(_, u)| !u.excites.is_empty())
+        .map(|(n, _)| n)
+        .collect();
+    let unit = match (&options.unit, with_excite.as_slice()) {
+        (Some(u), _) => u.clone(),
+        (None, [one]) => (*one).clone(),
+        (None, []) => {
+            return Err(missing(
+                "no twin/excite in the recording: run an excitation (`laser excite`) while \
+                 recording",
+            ));
+        }
+        (None, many) => {
+            return Err(missing(format!(
+                "the recording holds excitations of the units {}: choose one with --unit",
+                many.iter()
+                    .map(|u| u.as_str())
+                    .collect::<Vec<_>>()
+                    .join(", ")
+            )));
+        }
+    };
+    let u = g
+        .units
+        .get(&unit)
+        .ok_or_else(|| missing(format!("no twin/excite of unit {unit} in the recording")))?;
+    let msg = match options.excite {
+        Some(seq) => u
+            .excites
+            .get(&seq)
+            .ok_or_else(|| missing(format!("no excitation {seq} of unit {unit}")))?,
+        None => u
+            .excites
+            .values()
+            .rev()
+            .find(|m| m.axis.covers(axis))
+            .ok_or_else(|| missing(format!("no excitation of the {axis} axis of unit {unit}")))?,
+    };
+    if !msg.axis.covers(axis) {
+        return Err(missing(format!(
+            "excitation {} drove {:?}, not the {axis} axis",
+            msg.seq, msg.axis
+        )));
+    }
+    let exc =
+        Excitation::new(&msg.spec).map_err(|e| missing(format!("excitation {}: {e}", msg.seq)))?;
+    let mut notes = Vec::new();
+    if msg.ended_by.as_deref().is_some_and(|w| w != "finished") {
+        notes.push(format!(
+            "the excitation ended early ({}): only what it ran is measured",
+            msg.ended_by.as_deref().unwrap_or_default()
+        ));
+    }
+    let info = u
+        .infos
+        .iter()
+        .rev()
+        .find(|i| i.t_s <= msg.start_s + 1e-9)
+        .or_else(|| u.infos.first())
+        .ok_or_else(|| {
+            missing(format!(
+                "no twin/info of unit {unit}: the gains are unknown"
+            ))
+        })?;
+    let config: Config = info.config;
+    if u.infos.iter().any(|i| {
+        i.t_s > msg.start_s
+            && i.t_s < msg.end_s
+            && i.config.axis(axis).gains != config.axis(axis).gains
+    }) {
+        notes.push("the gains changed during the excitation: the response mixes two loops".into());
+    }
+    let delay_ms = info.delay_ms;
+    let c = config.axis(axis);
+    let (t0_s, t1_s) = match exc.period_s() {
+        Some(p) => (
+            msg.start_s + exc.settle_s(),
+            msg.start_s + exc.settle_s() + p * f64::from(msg.spec.periods),
+        ),
+        None => (msg.start_s + exc.settle_s(), msg.end_s),
+    };
+    let i = axis as usize;
+    let (closed, open, plant) = match options.source {
+        Source::Twin => twin_response(u, &exc, i, msg.inject, t0_s, t1_s)?,
+        Source::Hw => hw_response(
+            g, u, &unit, &config, &exc, axis, t0_s, t1_s, delay_ms, &mut notes,
+        )?,
+    };
+    if open.is_empty() {
+        return Err(missing(
+            "no line could be measured in the excitation's window",
+        ));
+    }
+    // The model's loop at the measured frequencies.
+    let l = LoopModel::paper(&c.plant, &c.gains).open_loop();
+    let freqs: Vec<f64> = open.iter().map(|p| p.freq_hz).collect();
+    let bode = twin::analysis::bode(&l, delay_ms * 1e-3, &freqs);
+    let lines = open
+        .iter()
+        .zip(&bode)
+        .map(|(p, b)| Line {
+            freq_hz: p.freq_hz,
+            closed: closed.as_deref().and_then(|t| at(t, p.freq_hz)),
+            open: *p,
+            plant: plant.as_deref().and_then(|g| at(g, p.freq_hz)),
+            model: ModelPoint {
+                mag_db: b.magnitude_db,
+                phase_deg: b.phase_deg,
+            },
+        })
+        .collect();
+    let measured = frf::margins(&open);
+    let model = twin::model::loop_margins(&c.plant, &c.gains, delay_ms)
+        .map(|(_, with)| ModelMargins {
+            phase_margin_deg: with.phase_margin_deg,
+            crossover_hz: with.gain_crossover_hz,
+            gain_margin_db: with.gain_margin_db,
+            phase_crossover_hz: with.phase_crossover_hz,
+        })
+        .map_err(|e| missing(format!("cannot analyse the model: {e}")))?;
+    if let (Some(hi), Some(top)) = (measured.crossover_hz, freqs.last())
+        && hi > *top
+    {
+        notes.push("the crossover is above the highest line".into());
+    }
+    if measured.gain_crossovers_hz.is_empty() {
+        notes.push(format!(
+            "|L| does not cross 1 between {:.3} and {:.3} Hz: widen the band for the margins",
+            freqs[0],
+            freqs[freqs.len() - 1]
+        ));
+    }
+    Ok(FrfResult {
+        unit,
+        axis,
+        source: options.source,
+        excite: msg.clone(),
+        gains: c.gains,
+        delay_ms,
+        lines,
+        measured,
+        model,
+        notes,
+    })
+}
+
+type Responses = (Option<Vec<FrfPoint>>, Vec<FrfPoint>, Option<Vec<FrfPoint>>);
+
+fn twin_response(
+    u: &UnitTwin,
+    exc: &Excitation,
+    i: usize,
+    inject: Inject,
+    t0_s: f64,
+    t1_s: f64,
+) -> Result<Responses, FrfError> {
+    let states = &u.states;
+    if states.is_empty() {
+        return Err(missing("no twin/state in the recording"));
+    }
+    let w = Window { exc, t0_s, t1_s };
+    let r = series(states, |s| Some(s.aim_cm[i]));
+    let y = series(states, |s| s.measured_cm[i]);
+    let v = series(states, |s| Some(s.v_c[i]));
+    let theta = series(states, |s| Some(s.theta_rad[i]));
+    let d = series(states, |s| Some(s.excite[i].unwrap_or(0.0)));
+    let not_covered = || {
+        missing(format!(
+            "the twin's states do not cover the excitation's window ({t0_s:.3} to {t1_s:.3} s \
+             of twin time): record the whole excitation"
+        ))
+    };
+    match inject {
+        Inject::Aim => {
+            let t = w.ratio(&r, &y, &r).ok_or_else(not_covered)?;
+            let l = frf::loop_from_closed(&t);
+            let p = w.ratio(&r, &theta, &v);
+            Ok((Some(t), l, p))
+        }
+        Inject::Command => {
+            let c = series(states, |s| Some(s.v_c[i] - s.excite[i].unwrap_or(0.0)));
+            let l = w.loop_from_input(&d, &c, &v).ok_or_else(not_covered)?;
+            let p = w.ratio(&d, &theta, &v);
+            Ok((None, l, p))
+        }
+    }
+}
+
+#[allow(clippy::too_many_arguments)]
+fn hw_response(
+    g: &Gathered,
+    u: &UnitTwin,
+    unit: &str,
+    config: &Config,
+    exc: &Excitation,
+    axis: Axis,
+    t0_s: f64,
+    t1_s: f64,
+    delay_ms: f64,
+    notes: &mut Vec<String>,
+) -> Result<Responses, FrfError> {
+    let (_, hw) = g
+        .telemetry
+        .unit(Some(unit))
+        .map_err(|e| missing(format!("{e}: --source hw needs the amplifier's telemetry")))?;
+    let amp = hw.amp_sorted(axis);
+    // Twin time to hardware time, from the least delayed messages of each.
+    let twin_offset = least(u.states.iter().map(|s| (s.log_s, s.t_s)))
+        .ok_or_else(|| missing("no twin/state to place the excitation on the hardware's clock"))?;
+    let hw_offset = hw
+        .amp_least_delay_s
+        .ok_or_else(|| missing("no hw/amp telemetry with receive times"))?;
+    let shift = twin_offset - hw_offset;
+    let (a, b) = (t0_s + shift, t1_s + shift);
+    let w = Window {
+        exc,
+        t0_s: a,
+        t1_s: b,
+    };
+    let v: Vec<(f64, f64)> = amp.iter().map(|s| (s.t_s, s.v_cmd)).collect();
+    let omega: Vec<(f64, f64)> = amp.iter().map(|s| (s.t_s, s.omega_rad_s)).collect();
+    let gv = w.ratio(&v, &omega, &v).ok_or_else(|| {
+        missing(format!(
+            "the amplifier's telemetry does not cover the excitation's window ({a:.3} to \
+             {b:.3} s of hardware time)"
+        ))
+    })?;
+    // The loop: the measured plant with the twin's controller, gear and
+    // delay.
+    let c = config.axis(axis);
+    let controller = twin::blocks::Pidf::new(c.gains).transfer_function();
+    let mut open: Vec<FrfPoint> = gv
+        .iter()
+        .map(|p| {
+            let wr = 2.0 * std::f64::consts::PI * p.freq_hz;
+            let s = nalgebra::Complex::new(0.0, wr);
+            let delay = nalgebra::Complex::from_polar(1.0, -wr * delay_ms * 1e-3);
+            let l = controller.freq_response(wr) * p.value() * c.plant.gear_ratio / s * delay;
+            let mut q = FrfPoint::from_complex(p.freq_hz, l);
+            q.coherence = p.coherence;
+            q.std_mag_db = p.std_mag_db;
+            q
+        })
+        .collect();
+    for k in 1..open.len() {
+        let prev = open[k - 1].phase_deg;
+        open[k].phase_deg -= 360.0 * ((open[k].phase_deg - prev) / 360.0).round();
+    }
+    notes.push(format!(
+        "the loop is the measured plant (v_cmd -> omega) with the twin's controller, the gear \
+         and the twin's delay of {delay_ms:.2} ms"
+    ));
+    // The closed loop through the camera, on lines it samples well.
+    let screen = config.screen;
+    let px: Vec<(f64, f64)> = hw
+        .camera_px(axis)
+        .into_iter()
+        .map(|(t, p)| (t, p * screen.cm_per_px()))
+        .collect();
+    let closed = if px.len() > 10 {
+        let span = px[px.len() - 1].0 - px[0].0;
+        let fps = (px.len() - 1) as f64 / span.max(1e-9);
+        let r: Vec<(f64, f64)> = u
+            .states
+            .iter()
+            .map(|s| (s.t_s + shift, s.aim_cm[axis as usize]))
+            .collect();
+        let t = w.ratio(&r, &px, &r).map(|t| {
+            t.into_iter()
+                .filter(|p| p.freq_hz < 0.4 * fps)
+                .collect::<Vec<_>>()
+        });
+        notes.push(format!(
+            "the closed loop through the camera ({fps:.0} fps) is given below {:.1} Hz",
+            0.4 * fps
+        ));
+        t
+    } else {
+        None
+    };
+    Ok((closed, open, Some(gv)))
+}

@@ -1,0 +1,296 @@
+//! `laser identify`: the plant of one axis and the camera's latency
+//! estimated from a recording's amplifier telemetry and camera frames
+//! (grey-box, see [`twin::ident`]), and with `-o` a parameter file of this
+//! unit that `laser twin --config` and the others take.
+
+use std::fmt::Write as _;
+use std::path::{Path, PathBuf};
+
+use anyhow::{Context, Result, bail};
+use twin::cli::{ConfigArgs, parse_axis};
+use twin::ident::{AmpSeries, CameraSeries, IdentOptions, Identified, Param, identify};
+use twin::{Axis, Config};
+
+use crate::read::{End, Stream};
+use crate::telemetry::Telemetry;
+
+/// Arguments of `laser identify`.
+#[derive(Debug, Clone, clap::Args)]
+pub struct Args {
+    /// A recording with `hw/amp/<axis>` (and `hw/camera` for the latency).
+    pub file: PathBuf,
+    /// The axis to identify: yaw or pitch.
+    #[arg(long, default_value = "yaw", value_parser = parse_axis)]
+    pub axis: Axis,
+    /// The unit (needed when the file holds several).
+    #[arg(long, value_name = "NAME")]
+    pub unit: Option<String>,
+    /// Parameters kept at the start file's values, such as
+    /// `--fix la_h,amp_tau_s`.
+    #[arg(long, value_name = "KEY,..", value_delimiter = ',')]
+    pub fix: Vec<String>,
+    /// Fit the torque constant and the back-emf constant apart (by default
+    /// Kt = Kb, as in SI units they are for one motor).
+    #[arg(long)]
+    pub free_kt_kb: bool,
+    /// The start file: initial values, the gear, the other axis, `[screen]`
+    /// and `[sim]` of the written file.
+    #[command(flatten)]
+    pub config: ConfigArgs,
+    /// Write the fitted parameter file here (never over an existing file).
+    #[arg(short = 'o', long = "output", value_name = "FITTED.toml")]
+    pub output: Option<PathBuf>,
+    /// Print as JSON.
+    #[arg(long)]
+    pub json: bool,
+}
+
+/// The telemetry of a recording, streamed.
+fn read(file: &Path) -> Result<Telemetry> {
+    let mut stream = Stream::open(file)?;
+    let mut t = Telemetry::default();
+    while let Some(m) = stream.next_message() {
+        if let Some(c) = stream.channel(m.channel) {
+            t.take(&c.topic, m.log_time_ns, &m.data);
+        }
+    }
+    if let End::Broken { reason } = &stream.recording().end {
+        eprintln!(
+            "laser identify: {} is cut short ({reason}): using what was read",
+            file.display()
+        );
+    }
+    Ok(t)
+}
+
+/// Runs `laser identify`.
+pub fn run(args: &Args) -> Result<()> {
+    let start = args.config.load()?;
+    let mut fixed = std::collections::BTreeSet::new();
+    for key in &args.fix {
+        fixed.insert(
+            key.trim()
+                .parse::<Param>()
+                .map_err(|e| anyhow::anyhow!("--fix: {e}"))?,
+        );
+    }
+    if let Some(out) = &args.output
+        && out.exists()
+    {
+        bail!("-o {}: exists: not overwriting it", out.display());
+    }
+    let telemetry = read(&args.file)?;
+    let (unit, t) = telemetry
+        .unit(args.unit.as_deref())
+        .map_err(anyhow::Error::msg)?;
+    let amp = t.amp_sorted(args.axis);
+    if amp.is_empty() {
+        bail!(
+            "no hw/amp/{} telemetry of unit {unit} in {}",
+            args.axis,
+            args.file.display()
+        );
+    }
+    let series = AmpSeries {
+        t_s: amp.iter().map(|a| a.t_s).collect(),
+        v_cmd: amp.iter().map(|a| a.v_cmd).collect(),
+        v_out: amp.iter().map(|a| a.v_out).collect(),
+        current_a: amp.iter().map(|a| a.current_a).collect(),
+        omega_rad_s: amp.iter().map(|a| a.omega_rad_s).collect(),
+    };
+    let px = t.camera_px(args.axis);
+    let camera = (!px.is_empty()).then(|| CameraSeries {
+        t_s: px.iter().map(|p| p.0).collect(),
+        px: px.iter().map(|p| p.1).collect(),
+        delivery_s: t.camera_delivery_s(),
+    });
+    let options = IdentOptions {
+        fixed,
+        tie_kt_kb: !args.free_kt_kb,
+        ..IdentOptions::default()
+    };
+    let found = identify(
+        &series,
+        camera.as_ref(),
+        &start.axis(args.axis).plant,
+        &options,
+    )
+    .with_context(|| format!("cannot identify the {} axis of unit {unit}", args.axis))?;
+    if args.json {
+        let mut v = serde_json::to_value(&found)?;
+        v["axis"] = serde_json::json!(args.axis);
+        v["unit"] = serde_json::json!(unit);
+        println!("{}", serde_json::to_string_pretty(&v)?);
+    } else {
+        print!("{}", report(&found, args.axis, unit, &args.file));
+    }
+    if let Some(out) = &args.output {
+        let text = fitted_file(&start, args.axis, &found, &args.file, now_s())?;
+        write_new(out, &text)?;
+        eprintln!("laser identify: wrote {}", out.display());
+    }
+    Ok(())
+}
+
+fn now_s() -> u64 {
+    std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map_or(0, |d| d.as_secs())
+}
+
+fn write_new(path: &Path, text: &str) -> Result<()> {
+    use std::io::Write as _;
+    let mut f = std::fs::OpenOptions::new()
+        .write(true)
+        .create_new(true)
+        .open(path)
+        .with_context(|| format!("-o {}: cannot create it", path.display()))?;
+    f.write_all(text.as_bytes())
+        .with_context(|| format!("-o {}: cannot write it", path.display()))?;
+    Ok(())
+}
+
+/// The parameter file of this unit: the start file with the fitted axis's
+/// plant and the camera's latency in `[sim]`, under a comment that says
+/// from which recording, when and how well.
+///
+/// # Errors
+/// The fitted values do not make a valid parameter file.
+pub fn fitted_file(
+    start: &Config,
+    axis: Axis,
+    found: &Identified,
+    recording: &Path,
+    now_s: u64,
+) -> Result<String> {
+    let mut config = *start;
+    config.axis_mut(axis).plant = found.plant;
+    if let Some(l) = &found.camera_latency_ms {
+        config.sim.camera_latency_ms = Some((l.value * 100.0).round() / 100.0);
+    }
+    config
+        .validate()
+        .context("the fitted parameters do not make a valid parameter file")?;
+    let body = toml::to_string(&config).context("cannot write the parameter file")?;
+    let mut head = String::new();
+    let fit: Vec<String> = found
+        .fit_pct
+        .iter()
+        .map(|(signal, pct)| format!("{signal} {pct:.2} %"))
+        .collect();
+    let _ = writeln!(
+        head,
+        "{} {axis} from {} on {}; fit {}",
+        twin::bus::FITTED_MARK,
+        recording.display(),
+        twin::utc::readable(now_s),
+        fit.join(", ")
+    );
+    let _ = writeln!(
+        head,
+        "# Parameters of this unit: the {axis} plant identified by `laser identify` from\n\
+         # {} on {}.",
+        recording.display(),
+        twin::utc::readable(now_s)
+    );
+    let _ = writeln!(
+        head,
+        "# {} samples. Fit (normalised RMS error):",
+        found.samples
+    );
+    for (signal, pct) in &found.fit_pct {
+        let _ = writeln!(head, "#   {signal}: {pct:.2} %");
+    }
+    let _ = writeln!(head, "# Estimates (value +- standard deviation):");
+    for (key, e) in &found.params {
+        let std = e.std.map_or_else(String::new, |s| format!(" +- {s:.4e}"));
+        let flag = if e.fixed {
+            " (fixed)"
+        } else if e.identifiable {
+            ""
+        } else {
+            " (not identifiable from this recording)"
+        };
+        let _ = writeln!(head, "#   {} = {:.6e}{std}{flag}", key.key(), e.value);
+    }
+    if let Some(l) = &found.camera_latency_ms {
+        let std = l.std.map_or_else(String::new, |s| format!(" +- {s:.2}"));
+        let _ = writeln!(head, "#   camera latency = {:.2} ms{std}", l.value);
+    }
+    let _ = writeln!(
+        head,
+        "# The other axis, [screen] and [sim] are the start file's.\n"
+    );
+    // The file must read back as what was fitted.
+    Config::from_toml(&format!("{head}{body}"), "the fitted file")
+        .context("the written parameter file does not read back")?;
+    Ok(format!("{head}{body}"))
+}
+
+/// The estimates as a table.
+fn report(found: &Identified, axis: Axis, unit: &str, file: &Path) -> String {
+    let mut s = String::new();
+    let _ = writeln!(
+        s,
+        "{}: unit {unit}, {axis} axis, {} samples",
+        file.display(),
+        found.samples
+    );
+    let _ = writeln!(
+        s,
+        "{:<16} {:>14} {:>12} {:>8}  ",
+        "parameter", "value", "std", "std %"
+    );
+    for (key, e) in &found.params {
+        let (std, pct) = e.std.map_or_else(
+            || ("-".to_owned(), "-".to_owned()),
+            |sd| {
+                (
+                    format!("{sd:.3e}"),
+                    format!("{:.2}", 100.0 * sd / e.value.abs()),
+                )
+            },
+        );
+        let flag = if e.fixed {
+            "fixed".to_owned()
+        } else if e.identifiable {
+            String::new()
+        } else {
+            format!(
+                "NOT IDENTIFIABLE{}",
+                e.note
+                    .as_ref()
+                    .map_or_else(String::new, |n| format!(": {n}"))
+            )
+        };
+        let _ = writeln!(
+            s,
+            "{:<16} {:>14} {std:>12} {pct:>8}  {flag}",
+            key.key(),
+            format!("{:.6e}", e.value)
+        );
+    }
+    match &found.camera_latency_ms {
+        Some(l) => {
+            let std = l.std.map_or_else(|| "-".to_owned(), |v| format!("{v:.2}"));
+            let _ = writeln!(
+                s,
+                "{:<16} {:>14} {:>12}",
+                "camera latency",
+                format!("{:.2} ms", l.value),
+                format!("{std} ms")
+            );
+        }
+        None => {
+            let _ = writeln!(s, "camera latency: no camera frames of this axis");
+        }
+    }
+    let _ = writeln!(s, "fit (normalised RMS error):");
+    for (signal, pct) in &found.fit_pct {
+        let _ = writeln!(s, "  {signal:<12} {pct:>7.2} %");
+    }
+    for w in &found.warnings {
+        let _ = writeln!(s, "warning: {w}");
+    }
+    s
+}

@@ -1,0 +1,230 @@
+//! The hardware's telemetry taken out of a recording, per unit: each
+//! amplifier's samples and the camera's frames on the hardware's clock,
+//! with what the recording's log times say about delivery. What
+//! identification and the measured frequency response start from.
+//!
+//! Any MCAP file whose topics end in `hw/amp/<axis>` and `hw/camera`
+//! with the documented JSON payloads works: `laser/<unit>/hw/..` names
+//! the unit; a topic with no `laser/<unit>/` before `hw/` belongs to the
+//! unit named by whatever comes before it (`""` when nothing does).
+
+use std::collections::BTreeMap;
+
+use twin::Axis;
+use twin::bus::hw::{HwAmp, HwCamera};
+
+/// The unit and the rest of a topic that holds telemetry.
+#[must_use]
+pub fn split_topic(topic: &str) -> Option<(&str, &str)> {
+    if let Some(rest) = topic.strip_prefix("laser/") {
+        return rest.split_once('/');
+    }
+    let at = topic.find("hw/")?;
+    (at == 0 || topic.as_bytes()[at - 1] == b'/')
+        .then(|| (topic[..at].trim_matches('/'), &topic[at..]))
+}
+
+/// The telemetry of one unit.
+#[derive(Debug, Clone, Default)]
+pub struct UnitTelemetry {
+    /// Amplifier samples per axis (yaw, pitch), in the order recorded.
+    pub amp: [Vec<HwAmp>; 2],
+    /// Camera frames with their receive time (s since the epoch).
+    pub frames: Vec<(f64, HwCamera)>,
+    /// The least receive-minus-stamp difference of the amplifiers' samples,
+    /// s: the clock offset plus the least delivery seen.
+    pub amp_least_delay_s: Option<f64>,
+    /// The same for the camera's frames, s.
+    pub camera_least_delay_s: Option<f64>,
+    /// Messages on telemetry topics that could not be read.
+    pub unreadable: u64,
+}
+
+impl UnitTelemetry {
+    /// How much later than the amplifiers' samples the camera's frames
+    /// reach the recorder at best, s (the camera's delivery delay beyond
+    /// the amplifiers'; 0 when either is missing).
+    #[must_use]
+    pub fn camera_delivery_s(&self) -> f64 {
+        match (self.camera_least_delay_s, self.amp_least_delay_s) {
+            (Some(c), Some(a)) => (c - a).max(0.0),
+            _ => 0.0,
+        }
+    }
+
+    /// The amplifier samples of `axis`, sorted by their stamps, a repeated
+    /// stamp kept once.
+    #[must_use]
+    pub fn amp_sorted(&self, axis: Axis) -> Vec<HwAmp> {
+        let mut v = self.amp[axis as usize].clone();
+        v.sort_by(|a, b| a.t_s.total_cmp(&b.t_s));
+        v.dedup_by(|b, a| b.t_s == a.t_s);
+        v
+    }
+
+    /// The camera's positions of `axis` (x for yaw, y for pitch), px, at
+    /// their stamps, sorted; frames without the dot are left out.
+    #[must_use]
+    pub fn camera_px(&self, axis: Axis) -> Vec<(f64, f64)> {
+        let mut v: Vec<(f64, f64)> = self
+            .frames
+            .iter()
+            .filter(|(_, f)| f.found)
+            .filter_map(|(_, f)| {
+                let px = match axis {
+                    Axis::Yaw => f.x_px,
+                    Axis::Pitch => f.y_px,
+                }?;
+                (f.t_s.is_finite() && px.is_finite()).then_some((f.t_s, px))
+            })
+            .collect();
+        v.sort_by(|a, b| a.0.total_cmp(&b.0));
+        v.dedup_by(|b, a| b.0 == a.0);
+        v
+    }
+}
+
+/// Telemetry gathered one message at a time.
+#[derive(Debug, Clone, Default)]
+pub struct Telemetry {
+    /// Per unit.
+    pub units: BTreeMap<String, UnitTelemetry>,
+}
+
+fn least(slot: &mut Option<f64>, d: f64) {
+    if d.is_finite() && slot.is_none_or(|m| d < m) {
+        *slot = Some(d);
+    }
+}
+
+impl Telemetry {
+    /// Takes one message; what is not telemetry is left out.
+    pub fn take(&mut self, topic: &str, log_time_ns: u64, data: &[u8]) {
+        let Some((unit, rest)) = split_topic(topic) else {
+            return;
+        };
+        let axis = match rest {
+            "hw/amp/yaw" => Some(Axis::Yaw),
+            "hw/amp/pitch" => Some(Axis::Pitch),
+            "hw/camera" => None,
+            _ => return,
+        };
+        let log_s = log_time_ns as f64 * 1e-9;
+        let u = self.units.entry(unit.to_owned()).or_default();
+        match axis {
+            Some(axis) => match serde_json::from_slice::<HwAmp>(data) {
+                Ok(a) => {
+                    least(&mut u.amp_least_delay_s, log_s - a.t_s);
+                    u.amp[axis as usize].push(a);
+                }
+                Err(_) => u.unreadable += 1,
+            },
+            None => match serde_json::from_slice::<HwCamera>(data) {
+                Ok(c) => {
+                    least(&mut u.camera_least_delay_s, log_s - c.t_s);
+                    u.frames.push((log_s, c));
+                }
+                Err(_) => u.unreadable += 1,
+            },
+        }
+    }
+
+    /// The unit asked for, or the only one with amplifier samples.
+    ///
+    /// # Errors
+    /// No telemetry, several units and none chosen, or no such unit.
+    pub fn unit(&self, unit: Option<&str>) -> Result<(&str, &UnitTelemetry), String> {
+        let with_amp: Vec<&String> = self
+            .units
+            .iter()
+            .filter(|(_, t)| t.amp.iter().any(|a| !a.is_empty()))
+            .map(|(u, _)| u)
+            .collect();
+        let names = || {
+            with_amp
+                .iter()
+                .map(|u| format!("`{u}`"))
+                .collect::<Vec<_>>()
+                .join(", ")
+        };
+        match unit {
+            Some(u) => self
+                .units
+                .get_key_value(u)
+                .filter(|(_, t)| t.amp.iter().any(|a| !a.is_empty()))
+                .map(|(k, t)| (k.as_str(), t))
+                .ok_or_else(|| {
+                    if with_amp.is_empty() {
+                        format!("no hw/amp telemetry in the recording (unit {u})")
+                    } else {
+                        format!(
+                            "no hw/amp telemetry of unit {u} (the recording holds {})",
+                            names()
+                        )
+                    }
+                }),
+            None => match with_amp.as_slice() {
+                [] => Err(
+                    "no hw/amp/<axis> telemetry in the recording: nothing to identify \
+                           from (record the bridge's or the hardware's hw/** keys)"
+                        .into(),
+                ),
+                [one] => Ok((one.as_str(), &self.units[*one])),
+                _ => Err(format!(
+                    "the recording holds the units {}: choose one with --unit",
+                    names()
+                )),
+            },
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn topics_name_their_unit_with_or_without_our_prefix() {
+        assert_eq!(
+            split_topic("laser/gm6/hw/amp/yaw"),
+            Some(("gm6", "hw/amp/yaw"))
+        );
+        assert_eq!(
+            split_topic("/lab/u2/hw/camera"),
+            Some(("lab/u2", "hw/camera"))
+        );
+        assert_eq!(split_topic("hw/camera"), Some(("", "hw/camera")));
+        assert_eq!(split_topic("/rosout"), None);
+        assert_eq!(split_topic("shw/camera"), None);
+    }
+
+    #[test]
+    fn delivery_is_the_cameras_least_delay_beyond_the_amplifiers() {
+        let mut t = Telemetry::default();
+        let amp = |t_s: f64| {
+            format!(
+                r#"{{"t_s": {t_s}, "v_cmd": 0.1, "v_out": 0.3, "current_a": 0.01, "omega_rad_s": 1.0}}"#
+            )
+        };
+        let cam = |t_s: f64| {
+            format!(r#"{{"t_s": {t_s}, "frame": 1, "x_px": 240.0, "y_px": 240.0, "found": true}}"#)
+        };
+        // Receive times: amplifiers 2 ms after their stamps at best, the
+        // camera 35 ms.
+        t.take("laser/u/hw/amp/yaw", 10_002_000_000, amp(10.0).as_bytes());
+        t.take("laser/u/hw/amp/yaw", 10_010_000_000, amp(10.001).as_bytes());
+        t.take("laser/u/hw/camera", 10_035_000_000, cam(10.0).as_bytes());
+        t.take("laser/u/hw/camera", 10_090_000_000, cam(10.033).as_bytes());
+        t.take("laser/u/hw/camera", 10_100_000_000, b"{not json");
+        let (name, u) = t.unit(None).expect("one unit");
+        assert_eq!(name, "u");
+        approx::assert_abs_diff_eq!(u.camera_delivery_s(), 0.033, epsilon = 1e-6);
+        assert_eq!(u.unreadable, 1);
+        assert_eq!(u.camera_px(Axis::Yaw).len(), 2);
+        assert!(
+            t.unit(Some("other"))
+                .expect_err("no such unit")
+                .contains("`u`")
+        );
+    }
+}

@@ -1,0 +1,249 @@
+//! A twin of this unit: an emulated gimbal with a plant of its own
+//! (`--plant`), an excitation from the twin, a real recording of both;
+//! `laser identify` gives back the gimbal's plant and camera latency, and
+//! `laser frf` measures the twin's loop and the gimbal's.
+
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+use serde_json::Value;
+use twin::Axis;
+use twin::bus::Keys;
+
+use crate::bus::{Json, TIMEOUT, free_port, hub, laser_bridge, unique_unit};
+use crate::support::{laser, laser_json, scratch};
+
+/// The gimbal on the bench: every plant parameter off the paper's, and a
+/// camera 5 ms late.
+const HW: [(&str, &str); 9] = [
+    ("amp_gain = 3.1", "amp_gain = 3.6"),
+    ("amp_tau_s = 0.05", "amp_tau_s = 0.04"),
+    ("ra_ohm = 1.3", "ra_ohm = 1.6"),
+    ("la_h = 1.4e-3", "la_h = 1.1e-3"),
+    ("j_kg_m2 = 1.1e-5", "j_kg_m2 = 1.5e-5"),
+    ("kb_v_s_per_rad = 0.0678", "kb_v_s_per_rad = 0.061"),
+    ("kt_nm_per_a = 0.0678", "kt_nm_per_a = 0.061"),
+    ("b_nm_s_per_rad = 0.0016", "b_nm_s_per_rad = 0.0021"),
+    ("# camera_latency_ms = 33.3", "camera_latency_ms = 5.0"),
+];
+
+fn process(args: &[&str]) -> Child {
+    Command::new(env!("CARGO_BIN_EXE_laser"))
+        .args(args)
+        .stdin(Stdio::null())
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .expect("laser starts")
+}
+
+fn wait_exit(child: &mut Child, what: &str) {
+    let deadline = Instant::now() + TIMEOUT;
+    while child.try_wait().expect("wait").is_none() {
+        assert!(Instant::now() < deadline, "{what} did not exit");
+        std::thread::sleep(Duration::from_millis(20));
+    }
+}
+
+async fn ask(s: &zenoh::Session, key: &str, payload: &str) -> Value {
+    let replies = s
+        .get(key)
+        .payload(payload.to_owned())
+        .timeout(TIMEOUT)
+        .await
+        .expect("get");
+    let r = replies.recv_async().await.expect("a reply");
+    let text = r
+        .result()
+        .expect("not an error")
+        .payload()
+        .try_to_string()
+        .expect("UTF-8")
+        .into_owned();
+    serde_json::from_str(&text).expect("JSON")
+}
+
+#[tokio::test(flavor = "multi_thread")]
+async fn an_excited_recording_gives_back_the_gimbals_plant_and_both_loops() {
+    let dir = scratch("identify");
+    let paper = std::fs::read_to_string(crate::support::repo_root().join("config/paper.toml"))
+        .expect("paper.toml");
+    let hw_text = HW.iter().fold(paper, |t, (a, b)| t.replace(a, b));
+    let hw_file = dir.join("hw.toml");
+    std::fs::write(&hw_file, &hw_text).expect("write hw.toml");
+    let hw = twin::Config::from_toml(&hw_text, "hw.toml").expect("a valid plant file");
+    let port = free_port();
+    let s = hub(port).await;
+    let unit = unique_unit("ident");
+    let keys = Keys::new(&unit).expect("unit");
+    let hub_ep = format!("tcp/127.0.0.1:{port}");
+    let bus = [
+        "--unit",
+        &unit,
+        "-e",
+        &hub_ep,
+        "-l",
+        "tcp/127.0.0.1:0",
+        "--no-multicast-scouting",
+    ];
+    let mut twin_args = vec!["twin"];
+    twin_args.extend(bus);
+    let mut twin = process(&twin_args);
+    let hw_path = hw_file.to_string_lossy().into_owned();
+    let _emu = laser_bridge(
+        port,
+        &unit,
+        &[
+            "--emulate",
+            "--plant",
+            &hw_path,
+            "--drop",
+            "0",
+            "--wait-s",
+            "1",
+        ],
+    );
+    let file = dir.join("excited.mcap");
+    let file_s = file.to_string_lossy().into_owned();
+    let mut rec_args = vec!["record", "-o", &file_s];
+    rec_args.extend(bus);
+    let mut rec = process(&rec_args);
+
+    // The gimbal's telemetry flows and the recorder is there.
+    let amp = Json::new(&s, &keys.hw_amp(Axis::Yaw)).await;
+    amp.next().await;
+    let deadline = Instant::now() + TIMEOUT;
+    loop {
+        let replies = s
+            .liveliness()
+            .get(format!("{}/alive/recorder/**", keys.prefix()))
+            .await
+            .expect("liveliness");
+        if replies.recv_async().await.is_ok() {
+            break;
+        }
+        assert!(Instant::now() < deadline, "the recorder did not come alive");
+        tokio::time::sleep(Duration::from_millis(100)).await;
+    }
+    drop(amp);
+
+    let described = Json::new(&s, &keys.excite()).await;
+    let started = ask(
+        &s,
+        &keys.cmd(twin::bus::Command::Excite),
+        r#"{"axis": "yaw", "band_hz": [1, 20], "amplitude_cm": 1, "periods": 3}"#,
+    )
+    .await;
+    assert_eq!(started["ok"], true, "{started}");
+    let seq = started["excite"]["seq"].clone();
+    let ended = described
+        .until(|m| m["seq"] == seq && m["active"] == false)
+        .await;
+    assert_eq!(ended["ended_by"], "finished", "{ended}");
+    let pid = rec.id().to_string();
+    assert!(
+        Command::new("kill")
+            .args(["-TERM", &pid])
+            .status()
+            .expect("kill")
+            .success()
+    );
+    wait_exit(&mut rec, "laser record");
+    let _ = twin.kill();
+    let _ = twin.wait();
+
+    // The plant: the emulator's amplifier telemetry is exact, so every
+    // parameter comes back; the camera's latency within a millisecond.
+    let fitted = dir.join("fitted.toml");
+    let found = laser_json(&[
+        "identify",
+        &file_s,
+        "--axis",
+        "yaw",
+        "--json",
+        "-o",
+        &fitted.to_string_lossy(),
+    ]);
+    let truth = hw.yaw.plant;
+    for (key, value) in [
+        ("amp_gain", truth.amp_gain),
+        ("amp_tau_s", truth.amp_tau_s),
+        ("ra_ohm", truth.ra_ohm),
+        ("la_h", truth.la_h),
+        ("j_kg_m2", truth.j_kg_m2),
+        ("b_nm_s_per_rad", truth.b_nm_s_per_rad),
+        ("kt_nm_per_a", truth.kt_nm_per_a),
+        ("kb_v_s_per_rad", truth.kb_v_s_per_rad),
+    ] {
+        let e = &found["params"][key];
+        let got = e["value"].as_f64().expect("a value");
+        assert!(
+            (got / value - 1.0).abs() < 0.01,
+            "{key}: {got} for {value}: {found}"
+        );
+        assert_eq!(e["identifiable"], true, "{key}: {e}");
+    }
+    let latency = found["camera_latency_ms"]["value"]
+        .as_f64()
+        .expect("latency");
+    assert!(
+        (latency - 5.0).abs() < 1.5,
+        "camera latency {latency} ms for 5"
+    );
+    assert!(
+        found["fit_pct"]["omega_rad_s"].as_f64().expect("fit") < 1.0,
+        "{found}"
+    );
+    // The fitted file is a parameter file the others take.
+    let text = std::fs::read_to_string(&fitted).expect("fitted file");
+    assert!(text.starts_with("# identified: yaw from"), "{text}");
+    let analysed = laser_json(&["analyze", "--config", &fitted.to_string_lossy(), "--json"]);
+    assert!(analysed.is_object(), "{analysed}");
+    let again = twin::Config::from_toml(&text, "fitted").expect("reads back");
+    assert!((again.yaw.plant.j_kg_m2 / truth.j_kg_m2 - 1.0).abs() < 0.01);
+    assert_eq!(
+        again.pitch.plant,
+        twin::Config::from_toml(twin::params::PAPER_TOML, "p")
+            .expect("paper")
+            .pitch
+            .plant
+    );
+
+    // The twin's loop, measured from its states, is the model's.
+    let twin_frf = laser_json(&["frf", &file_s, "--json"]);
+    let model_pm = twin_frf["model"]["phase_margin_deg"]
+        .as_f64()
+        .expect("model PM");
+    let pm = twin_frf["measured"]["phase_margin_deg"]
+        .as_f64()
+        .expect("measured PM");
+    assert!(
+        (pm - model_pm).abs() < 2.0,
+        "twin PM {pm} against the model's {model_pm}"
+    );
+    // The gimbal's loop (its measured plant with the twin's controller)
+    // is the loop of its own plant, not the paper's.
+    let hw_frf = laser_json(&["frf", &file_s, "--json", "--source", "hw"]);
+    let hw_pm = hw_frf["measured"]["phase_margin_deg"]
+        .as_f64()
+        .expect("hw PM");
+    let gains = twin::Gains::PAPER_TUNED;
+    let (own, _) = twin::model::loop_margins(&truth, &gains, 0.0).expect("margins");
+    let own_pm = own.phase_margin_deg.expect("a PM");
+    assert!(
+        (hw_pm - own_pm).abs() < 3.0,
+        "gimbal PM {hw_pm} against its plant's {own_pm}"
+    );
+    assert!(
+        (hw_pm - model_pm).abs() > 5.0,
+        "the gimbal differs from the paper: {hw_pm} {model_pm}"
+    );
+
+    // What the user reads.
+    let out = laser(&["identify", &file_s]);
+    let text = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        text.contains("camera latency") && text.contains("kt_nm_per_a"),
+        "{text}"
+    );
+}

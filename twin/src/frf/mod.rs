@@ -1,0 +1,554 @@
+//! Frequency responses measured from time series: per-line spectra of a
+//! periodic multisine over whole periods, Welch estimates for broadband
+//! signals, the loop recovered from closed-loop measurements, and its
+//! margins read off the measured points.
+//!
+//! Samples come as `(t_s, value)` pairs in time order, at any rate and not
+//! necessarily uniform (twin states at 100-200 Hz, amplifier telemetry at
+//! 1 kHz, a few dropped samples); they are interpolated linearly onto a
+//! uniform grid first ([`resample`]). Samples with a non-finite time or
+//! value are skipped, so they count as a gap. Nothing here panics on such
+//! input: a series that cannot be used gives `None` or no points.
+
+use std::f64::consts::PI;
+
+use nalgebra::Complex;
+use serde::{Deserialize, Serialize};
+
+mod fft;
+#[cfg(test)]
+mod tests;
+
+/// Widest gap between samples that [`resample`] interpolates across, in
+/// grid steps.
+pub const MAX_GAP_STEPS: f64 = 5.0;
+/// Coherence below which [`margins`] ignores a point.
+pub const MIN_COHERENCE: f64 = 0.8;
+/// Fewest grid points per period in [`line_spectra`].
+pub const MIN_POINTS_PER_PERIOD: usize = 256;
+/// Most grid points [`line_spectra`] and [`welch_ratio`] resample a
+/// series onto (they use fewer, coarser points beyond it).
+pub const MAX_GRID_POINTS: usize = 1 << 24;
+/// Welch segments hold at least this many bins up to the band's low end.
+pub const MIN_BINS_TO_LOW_END: f64 = 4.0;
+
+/// The usable samples of `series`: finite, and each later than the last
+/// one kept.
+fn clean(series: &[(f64, f64)]) -> impl Iterator<Item = (f64, f64)> + '_ {
+    let mut last = f64::NEG_INFINITY;
+    series.iter().copied().filter(move |&(t, x)| {
+        let keep = t.is_finite() && x.is_finite() && t > last;
+        if keep {
+            last = t;
+        }
+        keep
+    })
+}
+
+/// The median spacing of the usable samples, s; `None` with fewer than two.
+fn median_spacing(series: &[(f64, f64)]) -> Option<f64> {
+    let times: Vec<f64> = clean(series).map(|(t, _)| t).collect();
+    let mut steps: Vec<f64> = times.windows(2).map(|w| w[1] - w[0]).collect();
+    if steps.is_empty() {
+        return None;
+    }
+    let mid = steps.len() / 2;
+    let (_, m, _) = steps.select_nth_unstable_by(mid, f64::total_cmp);
+    Some(*m)
+}
+
+/// `series` interpolated linearly at `t0_s + i dt_s`, `i = 0..n`. `None`
+/// when the grid reaches outside the samples, a gap wider than
+/// [`MAX_GAP_STEPS`] `dt_s` lies inside it, or `dt_s` or `n` is unusable.
+#[must_use]
+pub fn resample(series: &[(f64, f64)], t0_s: f64, dt_s: f64, n: usize) -> Option<Vec<f64>> {
+    if n == 0 || !t0_s.is_finite() || !dt_s.is_finite() || dt_s <= 0.0 {
+        return None;
+    }
+    let max_gap = MAX_GAP_STEPS * dt_s;
+    // Grid times are allowed a rounding error past the first and last sample.
+    let slack = 1e-9 * dt_s;
+    let mut samples = clean(series).peekable();
+    let (mut a, mut b) = (samples.next()?, samples.next());
+    let mut out = Vec::with_capacity(n);
+    for i in 0..n {
+        let t = t0_s + i as f64 * dt_s;
+        if t < a.0 - slack {
+            return None;
+        }
+        loop {
+            match b {
+                Some(next) if next.0 < t => {
+                    a = next;
+                    b = samples.next();
+                }
+                _ => break,
+            }
+        }
+        let x = match b {
+            Some(next) => {
+                if next.0 - a.0 > max_gap {
+                    return None;
+                }
+                let s = ((t - a.0) / (next.0 - a.0)).clamp(0.0, 1.0);
+                a.1 + s * (next.1 - a.1)
+            }
+            None if t <= a.0 + slack => a.1,
+            None => return None,
+        };
+        out.push(x);
+    }
+    Some(out)
+}
+
+/// Complex amplitudes of a periodic signal at its lines, period by period.
+#[derive(Debug, Clone, PartialEq)]
+pub struct LineSpectra {
+    /// The lines, Hz.
+    pub lines_hz: Vec<f64>,
+    /// `periods[p][k]`: amplitude of line `k` in period `p` (units of the
+    /// signal; `x = Re(X e^{j 2 pi f t})` for a cosine `x`).
+    pub periods: Vec<Vec<Complex<f64>>>,
+}
+
+/// The amplitudes `X(f_k) = (2/N) sum x[n] e^{-j 2 pi f_k n dt}` of each
+/// of `periods` whole periods of `series` from `t0_s`, on a uniform grid
+/// of `N` points a period (at least [`MIN_POINTS_PER_PERIOD`], at least 8
+/// a period of the highest line, and as fine as the samples). Lines that
+/// are whole harmonics of `1 / period_s` sit on bins: no leakage, no window.
+/// `None` when the series does not cover the periods or the arguments are
+/// unusable.
+#[must_use]
+pub fn line_spectra(
+    series: &[(f64, f64)],
+    t0_s: f64,
+    period_s: f64,
+    periods: u32,
+    lines_hz: &[f64],
+) -> Option<LineSpectra> {
+    if !period_s.is_finite()
+        || period_s <= 0.0
+        || periods == 0
+        || lines_hz.is_empty()
+        || lines_hz.iter().any(|f| !f.is_finite() || *f < 0.0)
+    {
+        return None;
+    }
+    let f_max = lines_hz.iter().copied().fold(0.0, f64::max);
+    let periods_n = periods as usize;
+    let cap = (MAX_GRID_POINTS / periods_n).max(1);
+    let needed = ((8.0 * f_max * period_s).ceil() as usize).max(MIN_POINTS_PER_PERIOD);
+    let native = median_spacing(series).map_or(0, |dt| (period_s / dt).round() as usize);
+    let n = needed.max(native.min(cap));
+    let dt = period_s / n as f64;
+    let x = resample(series, t0_s, dt, n * periods_n)?;
+    // e^{-j 2 pi i / N}: the twiddles of the lines that sit on bins.
+    let table: Vec<Complex<f64>> = (0..n)
+        .map(|i| Complex::from_polar(1.0, -2.0 * PI * i as f64 / n as f64))
+        .collect();
+    let scale = 2.0 / n as f64;
+    let spectra = x
+        .chunks_exact(n)
+        .map(|chunk| {
+            lines_hz
+                .iter()
+                .map(|&f| {
+                    let k = f * period_s;
+                    let sum: Complex<f64> = if (k - k.round()).abs() < 1e-9 {
+                        let k = k.round() as usize % n;
+                        chunk
+                            .iter()
+                            .enumerate()
+                            .map(|(i, &v)| table[(k * i) % n] * v)
+                            .sum()
+                    } else {
+                        chunk
+                            .iter()
+                            .enumerate()
+                            .map(|(i, &v)| Complex::from_polar(v, -2.0 * PI * f * i as f64 * dt))
+                            .sum()
+                    };
+                    sum * scale
+                })
+                .collect()
+        })
+        .collect();
+    Some(LineSpectra {
+        lines_hz: lines_hz.to_vec(),
+        periods: spectra,
+    })
+}
+
+/// One point of a measured frequency response.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
+pub struct FrfPoint {
+    /// Frequency, Hz.
+    pub freq_hz: f64,
+    /// Real part of the response.
+    pub re: f64,
+    /// Imaginary part of the response.
+    pub im: f64,
+    /// Magnitude, dB.
+    pub mag_db: f64,
+    /// Phase, deg, unwrapped along the points from the lowest frequency
+    /// (which is in (-180, 180] unless the points came with a phase).
+    pub phase_deg: f64,
+    /// Coherence of the estimate, 0 to 1; `None` where there was a single
+    /// period or segment to estimate it from.
+    pub coherence: Option<f64>,
+    /// Standard deviation of `mag_db` (of the averaged estimate), dB;
+    /// `None` where it could not be estimated.
+    pub std_mag_db: Option<f64>,
+}
+
+impl FrfPoint {
+    /// The point of response `h` at `freq_hz`, its phase the principal one.
+    #[must_use]
+    pub fn from_complex(freq_hz: f64, h: Complex<f64>) -> Self {
+        Self {
+            freq_hz,
+            re: h.re,
+            im: h.im,
+            mag_db: 20.0 * h.norm().log10(),
+            phase_deg: h.arg().to_degrees(),
+            coherence: None,
+            std_mag_db: None,
+        }
+    }
+
+    /// The point of magnitude `mag_db` and phase `phase_deg` (kept as
+    /// given, unwrapped or not) at `freq_hz`: a computed Bode point.
+    #[must_use]
+    pub fn from_polar(freq_hz: f64, mag_db: f64, phase_deg: f64) -> Self {
+        let h = Complex::from_polar(10f64.powf(mag_db / 20.0), phase_deg.to_radians());
+        Self {
+            freq_hz,
+            re: h.re,
+            im: h.im,
+            mag_db,
+            phase_deg,
+            coherence: None,
+            std_mag_db: None,
+        }
+    }
+
+    /// The response as a complex number.
+    #[must_use]
+    pub fn value(&self) -> Complex<f64> {
+        Complex::new(self.re, self.im)
+    }
+}
+
+/// `phase_deg` moved by whole turns to within half a turn of `near_deg`.
+fn unwrap_near(phase_deg: f64, near_deg: f64) -> f64 {
+    phase_deg - 360.0 * ((phase_deg - near_deg) / 360.0).round()
+}
+
+/// Unwraps the phases of `points` in place, the first kept as it is.
+fn unwrap_phases(points: &mut [FrfPoint]) {
+    for i in 1..points.len() {
+        points[i].phase_deg = unwrap_near(points[i].phase_deg, points[i - 1].phase_deg);
+    }
+}
+
+/// Per-line ratio `num / den` over the periods both have, `sign` times.
+fn line_ratio(num: &LineSpectra, den: &LineSpectra, sign: f64) -> Vec<FrfPoint> {
+    let periods = num.periods.len().min(den.periods.len());
+    let lines = num.lines_hz.len().min(den.lines_hz.len());
+    let mut out = Vec::with_capacity(lines);
+    for k in 0..lines {
+        let pairs: Vec<(Complex<f64>, Complex<f64>)> = (0..periods)
+            .filter_map(|p| Some((*num.periods[p].get(k)?, *den.periods[p].get(k)?)))
+            .filter(|(y, x)| y.is_finite() && x.is_finite() && x.norm_sqr() > 0.0)
+            .collect();
+        if pairs.is_empty() {
+            continue;
+        }
+        let count = pairs.len() as f64;
+        let h: Complex<f64> = pairs.iter().map(|(y, x)| y / x).sum::<Complex<f64>>() / count * sign;
+        if !h.is_finite() || h.norm_sqr() == 0.0 {
+            continue;
+        }
+        let mut point = FrfPoint::from_complex(num.lines_hz[k], h);
+        if pairs.len() >= 2 {
+            let cross: Complex<f64> = pairs.iter().map(|(y, x)| y * x.conj()).sum();
+            let xx: f64 = pairs.iter().map(|(_, x)| x.norm_sqr()).sum();
+            let yy: f64 = pairs.iter().map(|(y, _)| y.norm_sqr()).sum();
+            let coherence = cross.norm_sqr() / (xx * yy);
+            point.coherence = coherence.is_finite().then_some(coherence.min(1.0));
+            let db: Vec<f64> = pairs
+                .iter()
+                .map(|(y, x)| 20.0 * (y / x).norm().log10())
+                .collect();
+            let mean = db.iter().sum::<f64>() / count;
+            let var = db.iter().map(|d| (d - mean).powi(2)).sum::<f64>() / (count - 1.0);
+            let std = (var / count).sqrt();
+            point.std_mag_db = std.is_finite().then_some(std);
+        }
+        out.push(point);
+    }
+    unwrap_phases(&mut out);
+    out
+}
+
+/// The response `H = num / den` at each line: the mean over periods of
+/// the per-period ratios, the standard deviation of their magnitude (of
+/// the mean, dB) and the coherence `|sum Y X*|^2 / (sum |X|^2 sum |Y|^2)`
+/// over periods. Lines are paired by index and take `num`'s frequencies;
+/// lines where `den` is zero are left out.
+#[must_use]
+pub fn ratio(num: &LineSpectra, den: &LineSpectra) -> Vec<FrfPoint> {
+    line_ratio(num, den, 1.0)
+}
+
+/// The loop `L = T / (1 - T)` from a measured complementary sensitivity
+/// `T` (reference to output in unity negative feedback). Coherence is kept;
+/// the magnitude's standard deviation is scaled by `1 / |1 - T|` (to first
+/// order in the magnitude).
+#[must_use]
+pub fn loop_from_closed(t: &[FrfPoint]) -> Vec<FrfPoint> {
+    let mut out: Vec<FrfPoint> = t
+        .iter()
+        .filter_map(|p| {
+            let h = p.value();
+            let s = Complex::new(1.0, 0.0) - h;
+            let l = h / s;
+            if !l.is_finite() || l.norm_sqr() == 0.0 {
+                return None;
+            }
+            let mut q = FrfPoint::from_complex(p.freq_hz, l);
+            // arg L = arg T - arg (1 - T), near T's own (unwrapped) phase.
+            q.phase_deg = unwrap_near(q.phase_deg, p.phase_deg - s.arg().to_degrees());
+            q.coherence = p.coherence;
+            q.std_mag_db = p.std_mag_db.map(|d| d / s.norm());
+            Some(q)
+        })
+        .collect();
+    unwrap_phases(&mut out);
+    out
+}
+
+/// The loop `L = -C / U` per line, averaged over periods, from the
+/// controller's output `c` and the plant input `u = c + d` with `d`
+/// injected between them. Coherence is that of `c` with `u`.
+#[must_use]
+pub fn loop_from_input(c: &LineSpectra, u: &LineSpectra) -> Vec<FrfPoint> {
+    line_ratio(c, u, -1.0)
+}
+
+/// `H1 = S_ry / S_rr`: the response from `reference` to `output` by
+/// Welch's method (see [`welch_ratio`]).
+#[must_use]
+pub fn welch(
+    reference: &[(f64, f64)],
+    output: &[(f64, f64)],
+    t0_s: f64,
+    t1_s: f64,
+    band_hz: [f64; 2],
+    points: usize,
+) -> Vec<FrfPoint> {
+    welch_ratio(reference, output, reference, t0_s, t1_s, band_hz, points)
+}
+
+/// `S_rn / S_rd` by Welch's method from `t0_s` to `t1_s`: the response
+/// from `den` to `num` through the reference `r` they both respond to. In
+/// closed loop with `r` the injection `d`, `y` the output and `u` the plant
+/// input, `welch_ratio(d, y, u)` is the plant `G = S_dy / S_du`, unbiased by
+/// the noise that feeds back into `u`.
+///
+/// The series are resampled at the finer of their own median spacing and
+/// `1 / (8 hi)`, cut into Hann-windowed segments overlapping by half (a
+/// power of two long, with at least [`MIN_BINS_TO_LOW_END`] bins up to
+/// `lo`), each segment's mean removed. Each bin in the band goes to the
+/// nearest (in log) of `points` log-spaced frequencies, whose spectra are
+/// summed; a point's frequency is the geometric mean of its bins. Bins
+/// where the reference has no energy are dropped, and so are points
+/// without bins. Coherence is that of `num` with the reference; the
+/// standard deviation of the magnitude is `sqrt((1 - g^2) / (2 n g^2))`
+/// (in dB) over the `n` bins and segments averaged, with the same term for
+/// `den`'s coherence `g_d` added under the root (0 when `den` is the
+/// reference). Neighbouring bins and overlapping segments are not
+/// independent, so it is a lower bound. Empty when the series do not cover `t0_s..t1_s`, the span is
+/// shorter than one segment, or the arguments are unusable.
+#[must_use]
+pub fn welch_ratio(
+    reference: &[(f64, f64)],
+    num: &[(f64, f64)],
+    den: &[(f64, f64)],
+    t0_s: f64,
+    t1_s: f64,
+    band_hz: [f64; 2],
+    points: usize,
+) -> Vec<FrfPoint> {
+    let [lo, hi] = band_hz;
+    if !(t0_s.is_finite() && t1_s.is_finite() && t1_s > t0_s)
+        || !(lo.is_finite() && hi.is_finite() && lo > 0.0 && hi > lo)
+        || points == 0
+    {
+        return Vec::new();
+    }
+    let Some(spacing) = [reference, num, den]
+        .into_iter()
+        .map(median_spacing)
+        .try_fold(0.0, |m, s| s.map(|s| f64::max(m, s)))
+    else {
+        return Vec::new();
+    };
+    let span = t1_s - t0_s;
+    let dt = spacing
+        .min(1.0 / (8.0 * hi))
+        .max(span / MAX_GRID_POINTS as f64);
+    let n = (span / dt).floor() as usize + 1;
+    let (Some(r), Some(y), Some(u)) = (
+        resample(reference, t0_s, dt, n),
+        resample(num, t0_s, dt, n),
+        resample(den, t0_s, dt, n),
+    ) else {
+        return Vec::new();
+    };
+    let len = ((MIN_BINS_TO_LOW_END / (lo * dt)).ceil() as usize).next_power_of_two();
+    if len < 4 || len > n {
+        return Vec::new();
+    }
+    let spectra = fft::CrossSpectra::welch(&r, &y, &u, len);
+    let df = 1.0 / (len as f64 * dt);
+    let targets = crate::analysis::log_space(lo, hi, points);
+    let log_targets: Vec<f64> = targets.iter().map(|f| f.ln()).collect();
+    let first = (lo / df).ceil() as usize;
+    let last = ((hi / df).floor() as usize).min(len / 2);
+    let floor = 1e-12 * (first..=last).map(|i| spectra.rr[i]).fold(0.0, f64::max);
+    let mut groups: Vec<Vec<usize>> = vec![Vec::new(); targets.len()];
+    for i in first.max(1)..=last {
+        if spectra.rr[i] <= floor || spectra.rd[i].norm_sqr() == 0.0 {
+            continue;
+        }
+        let lf = (i as f64 * df).ln();
+        let nearest = log_targets
+            .iter()
+            .enumerate()
+            .min_by(|a, b| (a.1 - lf).abs().total_cmp(&(b.1 - lf).abs()))
+            .map(|(j, _)| j);
+        if let Some(j) = nearest {
+            groups[j].push(i);
+        }
+    }
+    let mut out: Vec<FrfPoint> = groups
+        .iter()
+        .filter(|g| !g.is_empty())
+        .filter_map(|g| {
+            let rn: Complex<f64> = g.iter().map(|&i| spectra.rn[i]).sum();
+            let rd: Complex<f64> = g.iter().map(|&i| spectra.rd[i]).sum();
+            let rr: f64 = g.iter().map(|&i| spectra.rr[i]).sum();
+            let nn: f64 = g.iter().map(|&i| spectra.nn[i]).sum();
+            let dd: f64 = g.iter().map(|&i| spectra.dd[i]).sum();
+            let h = rn / rd;
+            if !h.is_finite() || h.norm_sqr() == 0.0 {
+                return None;
+            }
+            let log_f = g.iter().map(|&i| (i as f64 * df).ln()).sum::<f64>() / g.len() as f64;
+            let mut p = FrfPoint::from_complex(log_f.exp(), h);
+            let averages = (g.len() * spectra.segments) as f64;
+            if averages >= 2.0 {
+                let coh = (rn.norm_sqr() / (rr * nn)).min(1.0);
+                let coh_den = (rd.norm_sqr() / (rr * dd)).min(1.0);
+                if coh.is_finite() && coh_den.is_finite() {
+                    p.coherence = Some(coh);
+                    let var = |g2: f64| (1.0 - g2) / (2.0 * averages * g2);
+                    let rel = (var(coh) + var(coh_den)).sqrt();
+                    p.std_mag_db = rel.is_finite().then_some(20.0 / 10f64.ln() * rel);
+                }
+            }
+            Some(p)
+        })
+        .collect();
+    unwrap_phases(&mut out);
+    out
+}
+
+/// Margins read off a measured loop `L`.
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize, schemars::JsonSchema)]
+pub struct MeasuredMargins {
+    /// Every frequency where `|L|` crosses 1 between two points, Hz,
+    /// ascending.
+    pub gain_crossovers_hz: Vec<f64>,
+    /// The phase margin at each gain crossover, deg, in [-180, 180).
+    pub phase_margins_deg: Vec<f64>,
+    /// The worst (lowest) of `phase_margins_deg`, deg.
+    pub phase_margin_deg: Option<f64>,
+    /// The gain crossover of `phase_margin_deg`, Hz.
+    pub crossover_hz: Option<f64>,
+    /// Gain margin, dB: `-20 log10 |L|` where the phase crosses -180 deg
+    /// (mod 360); of several crossings the one nearest 0 dB, as
+    /// python-control picks it.
+    pub gain_margin_db: Option<f64>,
+    /// Frequency of that phase crossing, Hz.
+    pub phase_crossover_hz: Option<f64>,
+}
+
+/// The margins of a measured loop: the crossings of `|L| = 1` and of
+/// -180 deg (mod 360) between neighbouring points, with `log |L|` and the
+/// unwrapped phase interpolated linearly in `log f`. Points with a known
+/// coherence below [`MIN_COHERENCE`], and non-finite ones, are skipped.
+#[must_use]
+pub fn margins(points: &[FrfPoint]) -> MeasuredMargins {
+    let mut kept: Vec<FrfPoint> = points
+        .iter()
+        .filter(|p| {
+            p.freq_hz.is_finite()
+                && p.freq_hz > 0.0
+                && p.mag_db.is_finite()
+                && p.phase_deg.is_finite()
+                && p.coherence.is_none_or(|c| c >= MIN_COHERENCE)
+        })
+        .copied()
+        .collect();
+    kept.sort_by(|a, b| a.freq_hz.total_cmp(&b.freq_hz));
+    unwrap_phases(&mut kept);
+    let mut out = MeasuredMargins::default();
+    let mut best_gm: Option<(f64, f64)> = None;
+    for w in kept.windows(2) {
+        let (a, b) = (&w[0], &w[1]);
+        let (la, lb) = (a.freq_hz.ln(), b.freq_hz.ln());
+        let at = |s: f64| ((la + s * (lb - la)).exp(), s);
+        if (a.mag_db >= 0.0) != (b.mag_db >= 0.0) {
+            let (f, s) = at(a.mag_db / (a.mag_db - b.mag_db));
+            let phase = a.phase_deg + s * (b.phase_deg - a.phase_deg);
+            out.gain_crossovers_hz.push(f);
+            out.phase_margins_deg.push(phase.rem_euclid(360.0) - 180.0);
+        }
+        // Turns above -180 deg: a crossing wherever its floor changes.
+        let (qa, qb) = (
+            ((a.phase_deg + 180.0) / 360.0).floor(),
+            ((b.phase_deg + 180.0) / 360.0).floor(),
+        );
+        let (from, to) = if qb > qa {
+            (qa + 1.0, qb)
+        } else {
+            (qb + 1.0, qa)
+        };
+        let mut turn = from;
+        while turn <= to {
+            let target = 360.0 * turn - 180.0;
+            let (f, s) = at((target - a.phase_deg) / (b.phase_deg - a.phase_deg));
+            let gm = -(a.mag_db + s * (b.mag_db - a.mag_db));
+            if gm.is_finite() && best_gm.is_none_or(|(g, _)| gm.abs() < g.abs()) {
+                best_gm = Some((gm, f));
+            }
+            turn += 1.0;
+        }
+    }
+    if let Some((i, &pm)) = out
+        .phase_margins_deg
+        .iter()
+        .enumerate()
+        .min_by(|a, b| a.1.total_cmp(b.1))
+    {
+        out.phase_margin_deg = Some(pm);
+        out.crossover_hz = Some(out.gain_crossovers_hz[i]);
+    }
+    if let Some((gm, f)) = best_gm {
+        out.gain_margin_db = Some(gm);
+        out.phase_crossover_hz = Some(f);
+    }
+    out
+}

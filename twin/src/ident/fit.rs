@@ -1,0 +1,343 @@
+//! The output-error fit: which parameters are fitted, the weighted
+//! residuals of the blocks, and the standard deviations at the optimum.
+
+use std::collections::{BTreeMap, BTreeSet};
+
+use nalgebra::DVector;
+
+use super::data::{Prepared, std_dev};
+use super::lm::{self, LmError, LmOptions, LmReport};
+use super::model::{simulate_amp, simulate_motor};
+use super::{IdentOptions, Param};
+use crate::params::PlantParams;
+
+/// Which parameters are fitted, held or fixed.
+#[derive(Debug, Clone)]
+pub(super) struct Plan {
+    /// Fitted over their logarithms; with the tie, Kt follows Kb and is
+    /// not in this list.
+    pub free: Vec<Param>,
+    /// Not fixed, but kept at the start file's value because these data
+    /// cannot determine them, with the reason.
+    pub held: BTreeMap<Param, String>,
+    /// Fixed by the caller (or tied to a fixed one).
+    pub fixed: BTreeSet<Param>,
+    /// Kt = Kb.
+    pub tie: bool,
+}
+
+impl Plan {
+    /// The plan for these options and channels.
+    pub fn new(options: &IdentOptions, has_v: bool, has_i: bool) -> Self {
+        let tie = options.tie_kt_kb;
+        let mut fixed = options.fixed.clone();
+        if tie && (fixed.contains(&Param::Kt) || fixed.contains(&Param::Kb)) {
+            fixed.extend([Param::Kt, Param::Kb]);
+        }
+        let mut held = BTreeMap::new();
+        if !has_i {
+            for p in [Param::Ra, Param::La] {
+                if !fixed.contains(&p) {
+                    held.insert(
+                        p,
+                        "no current telemetry: Ra and La are not separable; kept from the \
+                         start file"
+                            .to_owned(),
+                    );
+                }
+            }
+        }
+        if !tie
+            && [Param::Kt, Param::J, Param::B]
+                .iter()
+                .all(|p| !fixed.contains(p))
+        {
+            held.insert(
+                Param::J,
+                "without tie_kt_kb, Kt, J and b are separable only up to a common scale: J \
+                 kept from the start file"
+                    .to_owned(),
+            );
+        }
+        // Without v_out the voltage's scale is free: A0, Ra, La, Kb (and,
+        // tied, Kt, J, b) scale together unless one of them is known.
+        let mut scale_group = vec![Param::AmpGain, Param::Ra, Param::La, Param::Kb];
+        if tie {
+            scale_group.extend([Param::Kt, Param::J, Param::B]);
+        }
+        if !has_v
+            && scale_group
+                .iter()
+                .all(|p| !fixed.contains(p) && !held.contains_key(p))
+        {
+            held.insert(
+                Param::AmpGain,
+                "no amplifier output telemetry: the voltage's scale is not identifiable; \
+                 amp_gain kept from the start file"
+                    .to_owned(),
+            );
+        }
+        let free = Param::ALL
+            .into_iter()
+            .filter(|p| !fixed.contains(p) && !held.contains_key(p))
+            .filter(|p| !(tie && *p == Param::Kt))
+            .collect();
+        Self {
+            free,
+            held,
+            fixed,
+            tie,
+        }
+    }
+
+    /// Whether the fit changes `p` (directly or through the tie).
+    pub fn is_free(&self, p: Param) -> bool {
+        let p = if self.tie && p == Param::Kt {
+            Param::Kb
+        } else {
+            p
+        };
+        self.free.contains(&p)
+    }
+
+    /// The start file with the tie applied to fixed values: a fixed Kt or
+    /// Kb gives its value to the other.
+    pub fn base(&self, start: &PlantParams, options: &IdentOptions) -> PlantParams {
+        let mut p = *start;
+        if self.tie {
+            if options.fixed.contains(&Param::Kt) {
+                p.kb_v_s_per_rad = p.kt_nm_per_a;
+            } else {
+                p.kt_nm_per_a = p.kb_v_s_per_rad;
+            }
+        }
+        p
+    }
+
+    /// `p` with `free` set from their log-parameters `x`, the tie applied.
+    fn set(&self, free: &[Param], p: &PlantParams, x: &DVector<f64>) -> PlantParams {
+        let mut p = *p;
+        for (q, v) in free.iter().zip(x.iter()) {
+            q.set(&mut p, v.exp());
+        }
+        if self.tie {
+            p.kt_nm_per_a = p.kb_v_s_per_rad;
+        }
+        p
+    }
+}
+
+/// A measured channel the fit compares with the model.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord)]
+pub(super) enum Channel {
+    /// Amplifier output, V.
+    V,
+    /// Armature current, A.
+    I,
+    /// Motor speed, rad/s.
+    W,
+}
+
+impl Channel {
+    /// The key of the channel in reports.
+    pub fn key(self) -> &'static str {
+        match self {
+            Channel::V => "v_out",
+            Channel::I => "current_a",
+            Channel::W => "omega_rad_s",
+        }
+    }
+
+    fn measured<'a>(self, data: &Prepared<'a>) -> &'a [f64] {
+        match self {
+            Channel::V => &data.amp.v_out,
+            Channel::I => &data.amp.current_a,
+            Channel::W => &data.amp.omega_rad_s,
+        }
+    }
+}
+
+/// Which part of the plant a fit compares with the data.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub(super) enum Blocks {
+    /// The amplifier from the measured command against the measured
+    /// output.
+    Amp,
+    /// The motor from the measured output against the measured current
+    /// and speed.
+    Motor,
+    /// The whole plant from the measured command against every measured
+    /// channel.
+    Chain,
+}
+
+impl Blocks {
+    /// The parameters of these blocks.
+    fn holds(self, p: Param) -> bool {
+        let amp = matches!(p, Param::AmpGain | Param::AmpTau);
+        match self {
+            Blocks::Amp => amp,
+            Blocks::Motor => !amp,
+            Blocks::Chain => true,
+        }
+    }
+}
+
+/// The model's errors (measured minus simulated) on the measured channels
+/// of `blocks`, at every sample after each segment's first.
+pub(super) fn errors(p: &PlantParams, data: &Prepared, blocks: Blocks) -> Vec<(Channel, Vec<f64>)> {
+    let v_sim = (blocks != Blocks::Motor || !data.has_v).then(|| simulate_amp(p, data));
+    let motor = match (&v_sim, blocks) {
+        (_, Blocks::Amp) => None,
+        (Some(v), Blocks::Chain) => Some(simulate_motor(p, data, v)),
+        (Some(v), Blocks::Motor) if !data.has_v => Some(simulate_motor(p, data, v)),
+        _ => Some(simulate_motor(p, data, &data.amp.v_out)),
+    };
+    let mut channels: Vec<(Channel, &Vec<f64>)> = Vec::new();
+    if let (true, Some(v)) = (data.has_v && blocks != Blocks::Motor, &v_sim) {
+        channels.push((Channel::V, v));
+    }
+    if let Some([i, w]) = &motor {
+        if data.has_i {
+            channels.push((Channel::I, i));
+        }
+        channels.push((Channel::W, w));
+    }
+    channels
+        .into_iter()
+        .map(|(channel, sim)| {
+            let m = channel.measured(data);
+            let e = data
+                .segments
+                .iter()
+                .flat_map(|s| s.start + 1..s.end)
+                .map(|k| m[k] - sim[k])
+                .collect();
+            (channel, e)
+        })
+        .collect()
+}
+
+fn rms(e: &[f64]) -> f64 {
+    (e.iter().map(|v| v * v).sum::<f64>() / e.len() as f64).sqrt()
+}
+
+/// Standard deviations of fitted log-parameters (`None`: not determined).
+type LogStds = Vec<(Param, Option<f64>)>;
+
+/// One output-error fit of the free parameters of `blocks` from `p`,
+/// twice: weighted first by each channel's spread, then by its noise
+/// level at the first optimum (the RMS of its errors). Returns the plant
+/// at the optimum and the standard deviations of the parameters fitted.
+fn fit_blocks(
+    plan: &Plan,
+    p: &PlantParams,
+    data: &Prepared,
+    blocks: Blocks,
+) -> Result<(PlantParams, LogStds), LmError> {
+    let free: Vec<Param> = plan
+        .free
+        .iter()
+        .copied()
+        .filter(|q| blocks.holds(*q))
+        .collect();
+    if free.is_empty() {
+        return Ok((*p, Vec::new()));
+    }
+    let mut sigma: BTreeMap<Channel, f64> = errors(p, data, blocks)
+        .iter()
+        .map(|(c, _)| (*c, std_dev(c.measured(data))))
+        .collect();
+    let spread = sigma.clone();
+    let mut x = DVector::from_iterator(free.len(), free.iter().map(|q| q.get(p).ln()));
+    for pass in 0..2 {
+        let residuals = |x: &DVector<f64>| {
+            let e = errors(&plan.set(&free, p, x), data, blocks);
+            let n = e.iter().map(|(_, v)| v.len()).sum();
+            Some(DVector::from_iterator(
+                n,
+                e.iter().flat_map(|(c, v)| {
+                    let s = sigma[c];
+                    v.iter().map(move |r| r / s)
+                }),
+            ))
+        };
+        let report = lm::minimise(residuals, x, &LmOptions::new().max_iterations(60))?;
+        x = report.x.clone();
+        if pass == 1 {
+            let std = free.iter().copied().zip(log_std(&report)).collect();
+            return Ok((plan.set(&free, p, &x), std));
+        }
+        for (c, e) in errors(&plan.set(&free, p, &x), data, blocks) {
+            // A floor keeps noiseless data from dividing by zero.
+            sigma.insert(c, rms(&e).max(1e-12 * spread[&c]).max(f64::MIN_POSITIVE));
+        }
+    }
+    Ok((plan.set(&free, p, &x), Vec::new()))
+}
+
+/// The output-error fit from `start`: block by block when `v_out` is
+/// measured (the amplifier first, whose lag shapes the motor's drive
+/// between samples), the whole plant from the command otherwise. Returns
+/// the fitted plant and the standard deviations of the free
+/// log-parameters.
+pub(super) fn output_error(
+    plan: &Plan,
+    start: &PlantParams,
+    data: &Prepared,
+) -> Result<(PlantParams, BTreeMap<Param, Option<f64>>), LmError> {
+    let mut std = BTreeMap::new();
+    let mut p = *start;
+    let blocks: &[Blocks] = if data.has_v {
+        &[Blocks::Amp, Blocks::Motor]
+    } else {
+        &[Blocks::Chain]
+    };
+    for b in blocks {
+        let (fitted, s) = fit_blocks(plan, &p, data, *b)?;
+        p = fitted;
+        std.extend(s);
+    }
+    Ok((p, std))
+}
+
+/// Standard deviations of the log-parameters, `sigma^2 (J^T J)^-1` with
+/// `sigma^2` the residual variance; `None` for a parameter along a
+/// direction the residuals do not depend on. The Jacobian's columns are
+/// scaled to unit length first, so that the test for such directions
+/// does not depend on the parameters' sensitivities.
+pub(super) fn log_std(report: &LmReport) -> Vec<Option<f64>> {
+    let (m, n) = report.jacobian.shape();
+    if n == 0 {
+        return Vec::new();
+    }
+    let sigma2 = report.cost / (m.saturating_sub(n).max(1)) as f64;
+    let norms: Vec<f64> = report.jacobian.column_iter().map(|c| c.norm()).collect();
+    let mut scaled = report.jacobian.clone();
+    for (j, norm) in norms.iter().enumerate() {
+        if *norm > 0.0 {
+            scaled.column_mut(j).scale_mut(1.0 / norm);
+        }
+    }
+    let svd = scaled.svd(false, true);
+    let Some(vt) = svd.v_t else {
+        return vec![None; n];
+    };
+    let mut var = vec![0.0; n];
+    let mut unknown: Vec<bool> = norms.iter().map(|n| *n == 0.0).collect();
+    for (k, s) in svd.singular_values.iter().enumerate() {
+        for j in 0..n {
+            let v = vt[(k, j)];
+            if *s <= 1e-8 {
+                unknown[j] |= v.abs() > 1e-3;
+            } else {
+                var[j] += v * v / (s * s);
+            }
+        }
+    }
+    var.iter()
+        .zip(norms)
+        .zip(unknown)
+        .map(|((v, norm), u)| (!u).then(|| (v * sigma2).sqrt() / norm))
+        .collect()
+}

@@ -1,0 +1,286 @@
+//! Grey-box identification of one axis's plant from a servo amplifier's
+//! telemetry, and of the camera's latency from its frames.
+//!
+//! The model is the simulator's (amplifier lag, armature, mechanics,
+//! gear). An equation-error least-squares fit on the discretised
+//! equations starts an output-error fit by Levenberg-Marquardt over the
+//! log-parameters: the amplifier simulated from the measured command
+//! against the measured output, the motor simulated from the measured
+//! output against the measured current and speed. Each estimate comes
+//! with its standard deviation and says whether the data determine it.
+//! The camera's latency and scale come from variable projection against
+//! the laser angle integrated from the measured speed.
+
+mod camera;
+mod data;
+mod fit;
+pub mod lm;
+mod model;
+mod param;
+mod report;
+#[cfg(test)]
+mod tests;
+
+use std::collections::{BTreeMap, BTreeSet};
+
+use serde::Serialize;
+use thiserror::Error;
+
+pub use data::{MIN_FRAMES, MIN_SAMPLES};
+pub use param::{Param, UnknownParam};
+pub use report::{Estimate, Identified, LatencyEstimate};
+
+use crate::params::{InvalidValue, PlantParams};
+use fit::{Channel, Plan};
+
+/// Telemetry of one axis's amplifier: sample `k` at hardware time
+/// `t_s[k]` holds the output, current and speed measured then, and the
+/// command applied (held) from then to the next sample. About 1 kHz.
+#[derive(Debug, Clone, Default, PartialEq, Serialize)]
+pub struct AmpSeries {
+    /// Hardware time of each sample, s (increasing).
+    pub t_s: Vec<f64>,
+    /// Amplifier command held from this sample to the next, V.
+    pub v_cmd: Vec<f64>,
+    /// Amplifier output voltage, V (all one value: not measured).
+    pub v_out: Vec<f64>,
+    /// Armature current, A (all one value: not measured).
+    pub current_a: Vec<f64>,
+    /// Motor speed, rad/s.
+    pub omega_rad_s: Vec<f64>,
+}
+
+/// Camera frames of one axis.
+#[derive(Debug, Clone, Default, PartialEq, Serialize)]
+pub struct CameraSeries {
+    /// Stamp of each frame on the telemetry's clock, s (increasing).
+    pub t_s: Vec<f64>,
+    /// Position of the dot along this axis, px (any offset, scale and
+    /// sign).
+    pub px: Vec<f64>,
+    /// Delivery delay measured elsewhere (stamp to use), added to the
+    /// latency, s. Default 0.
+    pub delivery_s: f64,
+}
+/// What [`identify`] fits and how.
+#[derive(Debug, Clone, PartialEq)]
+pub struct IdentOptions {
+    /// Parameters kept at the start file's values. Default none.
+    pub fixed: BTreeSet<Param>,
+    /// Fit one constant for Kt and Kb (equal in SI units). Default true.
+    pub tie_kt_kb: bool,
+    /// Longest camera latency searched, s. Default 0.2.
+    pub max_latency_s: f64,
+}
+
+impl Default for IdentOptions {
+    fn default() -> Self {
+        Self {
+            fixed: BTreeSet::new(),
+            tie_kt_kb: true,
+            max_latency_s: 0.2,
+        }
+    }
+}
+
+impl IdentOptions {
+    /// The defaults.
+    #[must_use]
+    pub fn new() -> Self {
+        Self::default()
+    }
+
+    /// Keeps `param` at the start file's value.
+    #[must_use]
+    pub fn fix(mut self, param: Param) -> Self {
+        self.fixed.insert(param);
+        self
+    }
+
+    /// Sets [`IdentOptions::tie_kt_kb`].
+    #[must_use]
+    pub fn tie_kt_kb(mut self, tie: bool) -> Self {
+        self.tie_kt_kb = tie;
+        self
+    }
+
+    /// Sets [`IdentOptions::max_latency_s`], s.
+    #[must_use]
+    pub fn max_latency_s(mut self, max_latency_s: f64) -> Self {
+        self.max_latency_s = max_latency_s;
+        self
+    }
+}
+/// Telemetry or frames that cannot be identified from.
+#[derive(Debug, Clone, PartialEq, Error)]
+pub enum IdentError {
+    /// Too short a record.
+    #[error("{got} usable telemetry samples; at least {need} are needed")]
+    TooFewSamples {
+        /// Samples given (or left in segments long enough to use).
+        got: usize,
+        /// Fewest accepted.
+        need: usize,
+    },
+    /// A channel of another length than `t_s`.
+    #[error("{field} has {len} values but t_s has {expected}")]
+    LengthMismatch {
+        /// The channel.
+        field: &'static str,
+        /// Its length.
+        len: usize,
+        /// The length of the time stamps.
+        expected: usize,
+    },
+    /// A value that is not a finite number.
+    #[error("{field}[{index}] is {value}: every value must be a finite number")]
+    NonFinite {
+        /// The channel.
+        field: &'static str,
+        /// The sample, 0-based.
+        index: usize,
+        /// The value.
+        value: f64,
+    },
+    /// Time stamps that do not increase.
+    #[error("{field}[{index}] = {t_s} s is not after the previous stamp {previous} s")]
+    NotIncreasing {
+        /// The stamps' channel.
+        field: &'static str,
+        /// The sample, 0-based.
+        index: usize,
+        /// Its stamp, s.
+        t_s: f64,
+        /// The stamp before it, s.
+        previous: f64,
+    },
+    /// A channel the fit needs is constant.
+    #[error("{field} is constant ({value}) throughout: nothing excites the plant")]
+    NoExcitation {
+        /// The channel.
+        field: &'static str,
+        /// Its only value.
+        value: f64,
+    },
+    /// Too few frames inside the telemetry.
+    #[error(
+        "{got} camera frames lie at least {max_latency_ms} ms inside the telemetry; at least \
+         {need} are needed"
+    )]
+    TooFewFrames {
+        /// Frames usable.
+        got: usize,
+        /// Fewest accepted.
+        need: usize,
+        /// Longest latency searched, ms.
+        max_latency_ms: f64,
+    },
+    /// An option out of its range.
+    #[error("{key} = {value}: {reason}")]
+    InvalidOption {
+        /// The option.
+        key: &'static str,
+        /// Its value.
+        value: f64,
+        /// What is wrong with it.
+        reason: &'static str,
+    },
+    /// The start file's plant is not valid.
+    #[error("start plant: {0}")]
+    InvalidStart(#[from] InvalidValue),
+    /// The output-error fit could not start.
+    #[error("output-error fit: {0}")]
+    Fit(#[from] lm::LmError),
+}
+/// Estimates the plant of one axis from its amplifier's telemetry, and the
+/// camera's latency and scale from its frames, starting from `start` (whose
+/// amplifier limit and gear ratio are kept).
+///
+/// # Errors
+///
+/// Telemetry that is too short, of unequal lengths, not finite, not
+/// increasing in time or without excitation; camera frames likewise or too
+/// few inside the telemetry; an invalid start plant.
+pub fn identify(
+    amp: &AmpSeries,
+    camera: Option<&CameraSeries>,
+    start: &PlantParams,
+    options: &IdentOptions,
+) -> Result<Identified, IdentError> {
+    start.validate()?;
+    let data = data::Prepared::new(amp)?;
+    if let Some(c) = camera {
+        data::check_camera(c)?;
+    }
+    if !(options.max_latency_s.is_finite() && options.max_latency_s >= 2e-3) {
+        return Err(IdentError::InvalidOption {
+            key: "max_latency_s",
+            value: options.max_latency_s,
+            reason: "must be a finite number of at least 0.002 s (two grid steps)",
+        });
+    }
+    let mut warnings = Vec::new();
+    for (measured, field) in [(data.has_v, "v_out"), (data.has_i, "current_a")] {
+        if !measured {
+            warnings.push(format!(
+                "{field} is constant throughout: taken as not measured"
+            ));
+        }
+    }
+    if data.dropped > 0 {
+        warnings.push(format!(
+            "{} samples in segments shorter than 3 samples were left out",
+            data.dropped
+        ));
+    }
+    if data.segments.len() > 1 {
+        warnings.push(format!(
+            "the telemetry has {} gaps (intervals over 1.5 x the median {:.3} ms): each \
+             segment restarts from its measured state",
+            data.segments.len() - 1,
+            data.median_dt_s * 1e3
+        ));
+    }
+    let plan = Plan::new(options, data.has_v, data.has_i);
+    let base = plan.base(start, options);
+    let guess = model::equation_error(&data, &base, |p| plan.is_free(p), plan.tie, &mut warnings);
+    let (plant, log_std) = fit::output_error(&plan, &guess, &data)?;
+    let params = report::estimates(&plan, &plant, &log_std, data.has_i);
+    let mut fit_pct = BTreeMap::new();
+    for (channel, e) in fit::errors(&plant, &data, fit::Blocks::Chain) {
+        let measured = match channel {
+            Channel::V => &amp.v_out,
+            Channel::I => &amp.current_a,
+            Channel::W => &amp.omega_rad_s,
+        };
+        let rms = (e.iter().map(|v| v * v).sum::<f64>() / e.len() as f64).sqrt();
+        fit_pct.insert(channel.key(), 100.0 * rms / data::std_dev(measured));
+    }
+    let mut camera_latency_ms = None;
+    let mut camera_scale_px_per_rad = None;
+    if let Some(c) = camera {
+        let fit = camera::fit(&data, start.gear_ratio, c, options.max_latency_s)?;
+        if fit.at_edge {
+            warnings.push(format!(
+                "the camera's shift against the amplifiers' telemetry lies on the edge of the \
+                 search range (-50 to {} ms): the latency is not measured",
+                options.max_latency_s * 1e3
+            ));
+        }
+        camera_latency_ms = Some(LatencyEstimate {
+            value: (fit.latency_s + c.delivery_s) * 1e3,
+            std: fit.std_s.map(|s| s * 1e3),
+        });
+        camera_scale_px_per_rad = Some(fit.scale_px_per_rad);
+        fit_pct.insert("camera_px", fit.fit_pct);
+    }
+    Ok(Identified {
+        samples: data.segments.iter().map(ExactSizeIterator::len).sum(),
+        params,
+        camera_latency_ms,
+        camera_scale_px_per_rad,
+        fit_pct,
+        plant,
+        warnings,
+    })
+}
