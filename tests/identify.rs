@@ -37,6 +37,16 @@ fn process(args: &[&str]) -> Child {
         .expect("laser starts")
 }
 
+/// A process killed when dropped (a failing test leaves none behind).
+struct Killed(Child);
+
+impl Drop for Killed {
+    fn drop(&mut self) {
+        let _ = self.0.kill();
+        let _ = self.0.wait();
+    }
+}
+
 fn wait_exit(child: &mut Child, what: &str) {
     let deadline = Instant::now() + TIMEOUT;
     while child.try_wait().expect("wait").is_none() {
@@ -88,7 +98,9 @@ async fn an_excited_recording_gives_back_the_gimbals_plant_and_both_loops() {
     ];
     let mut twin_args = vec!["twin"];
     twin_args.extend(bus);
-    let mut twin = process(&twin_args);
+    let twin = Killed(process(&twin_args));
+    // The recorder asks the twin for its info when it starts.
+    crate::bus::wait_alive(&s, &keys).await;
     let hw_path = hw_file.to_string_lossy().into_owned();
     let _emu = laser_bridge(
         port,
@@ -107,7 +119,7 @@ async fn an_excited_recording_gives_back_the_gimbals_plant_and_both_loops() {
     let file_s = file.to_string_lossy().into_owned();
     let mut rec_args = vec!["record", "-o", &file_s];
     rec_args.extend(bus);
-    let mut rec = process(&rec_args);
+    let mut rec = Killed(process(&rec_args));
 
     // The gimbal's telemetry flows and the recorder is there.
     let amp = Json::new(&s, &keys.hw_amp(Axis::Yaw)).await;
@@ -140,7 +152,7 @@ async fn an_excited_recording_gives_back_the_gimbals_plant_and_both_loops() {
         .until(|m| m["seq"] == seq && m["active"] == false)
         .await;
     assert_eq!(ended["ended_by"], "finished", "{ended}");
-    let pid = rec.id().to_string();
+    let pid = rec.0.id().to_string();
     assert!(
         Command::new("kill")
             .args(["-TERM", &pid])
@@ -148,12 +160,17 @@ async fn an_excited_recording_gives_back_the_gimbals_plant_and_both_loops() {
             .expect("kill")
             .success()
     );
-    wait_exit(&mut rec, "laser record");
-    let _ = twin.kill();
-    let _ = twin.wait();
+    wait_exit(&mut rec.0, "laser record");
+    drop(twin);
 
     // The plant: the emulator's amplifier telemetry is exact, so every
     // parameter comes back; the camera's latency within a millisecond.
+    // Started from the paper's plant on a 1 kHz twin.
+    let start = dir.join("start.toml");
+    let start_text =
+        twin::params::PAPER_TOML.replace("profile = \"paper\"", "profile = \"dspace\"");
+    assert!(start_text.contains("profile = \"dspace\""));
+    std::fs::write(&start, start_text).expect("write start.toml");
     let fitted = dir.join("fitted.toml");
     let found = laser_json(&[
         "identify",
@@ -161,6 +178,8 @@ async fn an_excited_recording_gives_back_the_gimbals_plant_and_both_loops() {
         "--axis",
         "yaw",
         "--json",
+        "--config",
+        &start.to_string_lossy(),
         "-o",
         &fitted.to_string_lossy(),
     ]);
@@ -222,13 +241,23 @@ async fn an_excited_recording_gives_back_the_gimbals_plant_and_both_loops() {
         "twin PM {pm} against the model's {model_pm}"
     );
     // The gimbal's loop (its measured plant with the twin's controller)
-    // is the loop of its own plant, not the paper's.
-    let hw_frf = laser_json(&["frf", &file_s, "--json", "--source", "hw"]);
+    // is the loop of its own plant, not the paper's: with the camera's
+    // latency in it, and the telemetry's 1 kHz sampling (half a period of
+    // hold).
+    let hw_frf = laser_json(&[
+        "frf",
+        &file_s,
+        "--json",
+        "--source",
+        "hw",
+        "--delay-ms",
+        "5",
+    ]);
     let hw_pm = hw_frf["measured"]["phase_margin_deg"]
         .as_f64()
         .expect("hw PM");
     let gains = twin::Gains::PAPER_TUNED;
-    let (own, _) = twin::model::loop_margins(&truth, &gains, 0.0).expect("margins");
+    let (_, own) = twin::model::loop_margins(&truth, &gains, 5.5).expect("margins");
     let own_pm = own.phase_margin_deg.expect("a PM");
     assert!(
         (hw_pm - own_pm).abs() < 3.0,

@@ -34,6 +34,17 @@ pub enum Source {
     Hw,
 }
 
+impl Source {
+    /// `twin` or `hw`.
+    #[must_use]
+    pub fn name(self) -> &'static str {
+        match self {
+            Source::Twin => "twin",
+            Source::Hw => "hw",
+        }
+    }
+}
+
 /// What `laser frf` measures.
 #[derive(Debug, Clone)]
 pub struct FrfOptions {
@@ -46,6 +57,9 @@ pub struct FrfOptions {
     /// Which excitation (`seq` of `twin/excite`); `None`: the last one
     /// that drove the axis.
     pub excite: Option<u64>,
+    /// `hw`: the delay in the hardware's loop beyond what the amplifier's
+    /// telemetry shows (its camera's latency), ms; `None`: the twin's.
+    pub hw_delay_ms: Option<f64>,
 }
 
 /// One twin state, what the response needs of it (per axis).
@@ -321,8 +335,9 @@ pub fn measure(g: &Gathered, options: &FrfOptions) -> Result<FrfResult, FrfError
     };
     if !msg.axis.covers(axis) {
         return Err(missing(format!(
-            "excitation {} drove {:?}, not the {axis} axis",
-            msg.seq, msg.axis
+            "excitation {} drove {}, not the {axis} axis",
+            msg.seq,
+            msg.axis.name()
         )));
     }
     let exc =
@@ -365,9 +380,10 @@ pub fn measure(g: &Gathered, options: &FrfOptions) -> Result<FrfResult, FrfError
     let i = axis as usize;
     let (closed, open, plant) = match options.source {
         Source::Twin => twin_response(u, &exc, i, msg.inject, t0_s, t1_s)?,
-        Source::Hw => hw_response(
-            g, u, &unit, &config, &exc, axis, t0_s, t1_s, delay_ms, &mut notes,
-        )?,
+        Source::Hw => {
+            let d = options.hw_delay_ms.unwrap_or(delay_ms);
+            hw_response(g, u, &unit, &config, &exc, axis, t0_s, t1_s, d, &mut notes)?
+        }
     };
     if open.is_empty() {
         return Err(missing(
@@ -530,8 +546,8 @@ fn hw_response(
         open[k].phase_deg -= 360.0 * ((open[k].phase_deg - prev) / 360.0).round();
     }
     notes.push(format!(
-        "the loop is the measured plant (v_cmd -> omega) with the twin's controller, the gear \
-         and the twin's delay of {delay_ms:.2} ms"
+        "the loop is the measured plant (v_cmd -> omega, with the telemetry's own sampling) \
+         with the twin's controller, the gear and a delay of {delay_ms:.2} ms (--delay-ms)"
     ));
     // The closed loop through the camera, on lines it samples well.
     let screen = config.screen;

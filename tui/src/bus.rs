@@ -14,7 +14,8 @@ use twin::bus::hw::{HwCamera, HwEvent, HwGains, Residual};
 use twin::bus::{Command, Keys, RunRequest, StateMsg, StepRequest, TwinInfo};
 use zenoh::sample::{Sample, SampleKind};
 
-use crate::app::{Action, Asked, BusEvent};
+use crate::app::{Action, Asked, BusEvent, MeasuredLoop};
+use twin::bus::excite::ExciteMsg;
 
 /// How long a command waits for the twin's reply.
 const REPLY_TIMEOUT: Duration = Duration::from_secs(5);
@@ -194,6 +195,17 @@ impl Bus {
                 BusEvent::HwEvent(Box::new(e))
             })
             .await?,
+            subscribe::<ExciteMsg>(&session, keys.excite(), lossless.clone(), |m| {
+                BusEvent::Excite(Box::new(m))
+            })
+            .await?,
+            subscribe::<MeasuredLoop>(
+                &session,
+                format!("{}/twin/frf/*", keys.prefix()),
+                lossless.clone(),
+                |m| BusEvent::Frf(Box::new(m)),
+            )
+            .await?,
         ];
         let l = latest.clone();
         let tokens = session
@@ -277,6 +289,16 @@ impl Bus {
                 Command::Run,
                 Asked::Run,
                 serde_json::json!(RunRequest { action, steps }),
+            ),
+            Action::Excite(axis) => (
+                Command::Excite,
+                Asked::Excite,
+                serde_json::json!({"axis": axis}),
+            ),
+            Action::StopExcite => (
+                Command::Excite,
+                Asked::Excite,
+                serde_json::json!({"stop": true}),
             ),
             // Not for the twin.
             Action::ToggleRecording | Action::Replay(_) | Action::SendHwGains(..) => return,

@@ -31,6 +31,11 @@ pub struct Args {
     /// axis].
     #[arg(long, value_name = "N")]
     pub excite: Option<u64>,
+    /// `--source hw`: the delay in the hardware's loop that the amplifier's
+    /// telemetry does not show (the camera's latency, as `laser identify`
+    /// measures it), ms [default: the twin's delay].
+    #[arg(long, value_name = "MS")]
+    pub delay_ms: Option<f64>,
     /// Print as JSON.
     #[arg(long)]
     pub json: bool,
@@ -67,7 +72,16 @@ pub fn run(args: &Args) -> Result<()> {
         axis: args.axis,
         source: args.source,
         excite: args.excite,
+        hw_delay_ms: args.delay_ms,
     };
+    if let Some(d) = args.delay_ms
+        && !(d.is_finite() && (0.0..=twin::model::MAX_DELAY_MS).contains(&d))
+    {
+        anyhow::bail!(
+            "--delay-ms {d}: must be 0 to {} ms",
+            twin::model::MAX_DELAY_MS
+        );
+    }
     let r = measure(&g, &options).map_err(anyhow::Error::msg)?;
     let json = serde_json::to_string_pretty(&r)?;
     if args.json {
@@ -114,13 +128,13 @@ fn report(r: &FrfResult) -> String {
     let e = &r.excite;
     let _ = writeln!(
         s,
-        "unit {}, {} axis, {:?} source: excitation {} ({} on the {:?}, {}-{} Hz), gains kp {} ki {} kd {} n {}, delay {:.2} ms",
+        "unit {}, {} axis, {} source: excitation {} ({} on the {}, {}-{} Hz), gains kp {} ki {} kd {} n {}, delay {:.2} ms",
         r.unit,
         r.axis,
-        r.source,
+        r.source.name(),
         e.seq,
         e.spec.signal.name(),
-        e.inject,
+        e.inject.name(),
         e.spec.band_hz[0],
         e.spec.band_hz[1],
         r.gains.kp,

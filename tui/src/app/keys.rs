@@ -238,6 +238,8 @@ impl App {
             )),
             KeyCode::Char('n') => Some(Action::Run(RunAction::StepOnce, Some(100))),
             KeyCode::Char('R') => Some(Action::ToggleRecording),
+            KeyCode::Char('x') => Some(Action::Excite(axis)),
+            KeyCode::Char('X') => Some(Action::StopExcite),
             KeyCode::Char('r') => Some(Action::Run(RunAction::Reset, None)),
             _ => {
                 self.dirty = false;
@@ -267,6 +269,8 @@ fn commands_the_twin(code: KeyCode) -> bool {
     matches!(
         code,
         KeyCode::Enter
-            | KeyCode::Char('s' | 'S' | 'c' | 'g' | 'n' | 'r' | 'R' | 'H' | 'L' | 'K' | 'J' | 'h')
+            | KeyCode::Char(
+                's' | 'S' | 'c' | 'g' | 'n' | 'r' | 'R' | 'H' | 'L' | 'K' | 'J' | 'h' | 'x' | 'X'
+            )
     )
 }

@@ -3,6 +3,7 @@
 
 mod hardware;
 mod keys;
+mod measured;
 mod presence;
 
 use std::time::{Duration, Instant};
@@ -16,6 +17,7 @@ use crate::history::History;
 use crate::replay::{ReplayCmd, ReplayStatus};
 
 pub use hardware::Target;
+pub use measured::MeasuredLoop;
 pub use presence::Presence;
 
 /// Points per preview curve.
@@ -45,6 +47,10 @@ pub enum Action {
     ToggleRecording,
     /// Drive the replay of a recording.
     Replay(ReplayCmd),
+    /// `cmd/excite`: the default multisine on one axis's aim point.
+    Excite(Axis),
+    /// `cmd/excite` `{"stop": true}`.
+    StopExcite,
 }
 
 /// Which command a reply answers.
@@ -58,6 +64,8 @@ pub enum Asked {
     Aim,
     /// A run command.
     Run,
+    /// An excitation started or stopped.
+    Excite,
 }
 
 /// What the bus tells the dashboard.
@@ -90,6 +98,10 @@ pub enum BusEvent {
     /// What the bridge's watch of a hardware gain change decided
     /// (`hw/events`).
     HwEvent(Box<HwEvent>),
+    /// An excitation experiment (`twin/excite`).
+    Excite(Box<twin::bus::excite::ExciteMsg>),
+    /// A measured frequency response (`twin/frf/<axis>`).
+    Frf(Box<MeasuredLoop>),
 }
 
 /// What the main view shows.
@@ -160,6 +172,10 @@ pub struct App {
     pub hw_gains: Option<AxisGains>,
     /// The newest decision of the bridge's watch.
     pub hw_event: Option<HwEvent>,
+    /// The newest word on an excitation.
+    pub excite: Option<twin::bus::excite::ExciteMsg>,
+    /// The newest measured loop of each axis.
+    pub measured: [Option<MeasuredLoop>; 2],
     /// Something changed since the last draw.
     pub dirty: bool,
     /// The user asked to quit.
@@ -199,6 +215,8 @@ impl App {
             target: Target::Twin,
             hw_gains: None,
             hw_event: None,
+            excite: None,
+            measured: [None, None],
             dirty: true,
             quit: false,
         }
@@ -353,7 +371,18 @@ impl App {
             BusEvent::Residual(r) => self.residual = Some(r),
             BusEvent::HwGains(g) => self.on_hw_gains(&g),
             BusEvent::HwEvent(e) => self.on_hw_event(*e),
+            BusEvent::Excite(m) => self.excite = Some(*m),
+            BusEvent::Frf(m) => {
+                let axis = m.axis as usize;
+                self.measured[axis] = Some(*m);
+            }
         }
+    }
+
+    /// The excitation running, if any.
+    #[must_use]
+    pub fn exciting(&self) -> Option<&twin::bus::excite::ExciteMsg> {
+        self.excite.as_ref().filter(|m| m.active)
     }
 
     fn on_reply(&mut self, asked: Asked, reply: Result<serde_json::Value, String>) {
@@ -379,6 +408,28 @@ impl App {
             }
             (Asked::Run, Err(why)) => {
                 self.status = Some(Note::Refused(format!("run command refused: {why}")));
+            }
+            (Asked::Excite, Ok(v)) => {
+                if let Ok(m) =
+                    serde_json::from_value::<twin::bus::excite::ExciteMsg>(v["excite"].clone())
+                {
+                    self.status = Some(Note::Info(if m.active {
+                        format!(
+                            "exciting {}: {} lines {}-{} Hz for {:.1} s (X stops)",
+                            m.axis.name(),
+                            m.lines_hz.len(),
+                            m.spec.band_hz[0],
+                            m.spec.band_hz[1],
+                            m.end_s - m.start_s
+                        )
+                    } else {
+                        "excitation stopped".to_owned()
+                    }));
+                    self.excite = Some(m);
+                }
+            }
+            (Asked::Excite, Err(why)) => {
+                self.status = Some(Note::Refused(format!("excitation refused: {why}")));
             }
         }
     }

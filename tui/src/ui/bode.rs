@@ -10,7 +10,7 @@ use twin::Preview;
 use super::Theme;
 use super::margins::{gm, pm};
 use super::plot::{Plot, Rule, Series};
-use crate::app::App;
+use crate::app::{App, MeasuredLoop};
 
 /// The Bode panel.
 pub struct BodePanel<'a>(pub &'a App);
@@ -64,10 +64,11 @@ impl Widget for &BodePanel<'_> {
             Constraint::Length(1),
         ])
         .areas(inner);
-        legend(p, t).render(legend_area, buf);
+        let measured = app.measured[axis as usize].as_ref();
+        legend(p, measured, t).render(legend_area, buf);
         let rules = crossovers(p, t);
-        magnitude(p, rules.clone(), t, mag_area, buf);
-        phase(p, rules, t, phase_area, buf);
+        magnitude(p, measured, rules.clone(), t, mag_area, buf);
+        phase(p, measured, rules, t, phase_area, buf);
         let [_, ticks_plot] = split(ticks);
         buf.set_string(
             ticks_plot.x,
@@ -78,8 +79,26 @@ impl Widget for &BodePanel<'_> {
     }
 }
 
-/// The margins above the plots, and the phase margin with the delay.
-fn legend(p: &Preview, t: Theme) -> Line<'static> {
+/// Marks the measured points over a plot drawn in `area`.
+fn mark(
+    plot: &Plot,
+    area: Rect,
+    points: impl Iterator<Item = (f64, f64)>,
+    t: Theme,
+    buf: &mut Buffer,
+) {
+    for (f, v) in points {
+        if let Some(cell) = plot.cell_of(area, f, v) {
+            buf[cell]
+                .set_symbol(if t.ascii { "o" } else { "●" })
+                .set_style(t.bad());
+        }
+    }
+}
+
+/// The margins above the plots, the phase margin with the delay, and a
+/// measured loop's.
+fn legend(p: &Preview, measured: Option<&MeasuredLoop>, t: Theme) -> Line<'static> {
     let mut spans = vec![Span::raw(format!(
         "GM {}  PM {}",
         gm(&p.margins),
@@ -94,6 +113,19 @@ fn legend(p: &Preview, t: Theme) -> Line<'static> {
                 pm(&p.margins_with_delay, t)
             ),
             t.dim(),
+        ));
+    }
+    if let Some(m) = measured {
+        spans.push(Span::styled(
+            format!(
+                "  {} measured ({} #{}): PM {} at {}",
+                if t.ascii { "o" } else { "●" },
+                m.source,
+                m.excite,
+                crate::ui::num(m.phase_margin_deg, 1, t.deg()),
+                crate::ui::num(m.crossover_hz, 2, " Hz"),
+            ),
+            t.bad(),
         ));
     }
     Line::from(spans)
@@ -136,7 +168,14 @@ fn sensitivity_db(p: &Preview) -> Vec<(f64, f64)> {
 
 /// The magnitude plot, dB, with its 0 dB line: the loop, and dimmer the
 /// sensitivity `|S|` with the delay.
-fn magnitude(p: &Preview, mut rules: Vec<Rule>, t: Theme, area: Rect, buf: &mut Buffer) {
+fn magnitude(
+    p: &Preview,
+    measured: Option<&MeasuredLoop>,
+    mut rules: Vec<Rule>,
+    t: Theme,
+    area: Rect,
+    buf: &mut Buffer,
+) {
     let mag: Vec<(f64, f64)> = p.bode.iter().map(|b| (b.freq_hz, b.magnitude_db)).collect();
     let s = sensitivity_db(p);
     let (y, [labels, plot_area]) = (y_range(&mag, 0.0), split(area));
@@ -165,6 +204,15 @@ fn magnitude(p: &Preview, mut rules: Vec<Rule>, t: Theme, area: Rect, buf: &mut 
         ascii: t.ascii,
     };
     (&plot).render(plot_area, buf);
+    if let Some(m) = measured {
+        mark(
+            &plot,
+            plot_area,
+            m.points.iter().map(|q| (q.0, q.1)),
+            t,
+            buf,
+        );
+    }
     y_labels(
         labels,
         &format!("{:.0}dB", y.1),
@@ -176,7 +224,14 @@ fn magnitude(p: &Preview, mut rules: Vec<Rule>, t: Theme, area: Rect, buf: &mut 
 
 /// The phase plot, degrees, without and with the delay, with its -180°
 /// line.
-fn phase(p: &Preview, mut rules: Vec<Rule>, t: Theme, area: Rect, buf: &mut Buffer) {
+fn phase(
+    p: &Preview,
+    measured: Option<&MeasuredLoop>,
+    mut rules: Vec<Rule>,
+    t: Theme,
+    area: Rect,
+    buf: &mut Buffer,
+) {
     let phase: Vec<(f64, f64)> = p.bode.iter().map(|b| (b.freq_hz, b.phase_deg)).collect();
     let phase_d: Vec<(f64, f64)> = p
         .bode_with_delay
@@ -210,6 +265,21 @@ fn phase(p: &Preview, mut rules: Vec<Rule>, t: Theme, area: Rect, buf: &mut Buff
         ascii: t.ascii,
     };
     (&plot).render(plot_area, buf);
+    if let Some(m) = measured {
+        // The measured phase, moved by whole turns next to the model's
+        // delayed one (phases unwrapped from different starts).
+        let model = |f: f64| {
+            phase_d
+                .iter()
+                .min_by(|a, b| (a.0 / f).ln().abs().total_cmp(&(b.0 / f).ln().abs()))
+                .map_or(-180.0, |q| q.1)
+        };
+        let pts = m.points.iter().map(|q| {
+            let near = model(q.0);
+            (q.0, q.2 - 360.0 * ((q.2 - near) / 360.0).round())
+        });
+        mark(&plot, plot_area, pts, t, buf);
+    }
     y_labels(
         labels,
         &format!("{:.0}{}", y.1, t.deg()),

@@ -79,6 +79,14 @@ impl Plot<'_> {
         Some((sx, sy))
     }
 
+    /// The cell of `area` where a data point falls, `None` outside.
+    #[must_use]
+    pub fn cell_of(&self, area: Rect, x: f64, y: f64) -> Option<(u16, u16)> {
+        let sub = if self.ascii { (1, 1) } else { (2, 4) };
+        let (sx, sy) = self.map(area, sub, x, y)?;
+        Some((area.x + sx / sub.0, area.y + sy / sub.1))
+    }
+
     /// Draws `rule` across the whole plot.
     fn draw_rule(&self, rule: &Rule, area: Rect, sub: (u16, u16), buf: &mut Buffer) {
         let (ch, cells): (&str, Vec<(u16, u16)>) = if rule.vertical {

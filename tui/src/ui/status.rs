@@ -42,6 +42,21 @@ impl Widget for &StatusLine<'_> {
             if let Some(r) = app.rtf {
                 spans.push(Span::raw(format!(" x{r:.2}")));
             }
+            if let Some(info) = &app.info {
+                let m = &info.model;
+                spans.push(Span::styled(format!(" model {}", m.name), t.dim()));
+                if let Some(f) = &m.fitted {
+                    // The fit figures, after `fit`.
+                    let fit = f.split_once("; fit ").map_or(f.as_str(), |(_, fit)| fit);
+                    spans.push(Span::styled(format!(" (fit {fit})"), t.dim()));
+                }
+            }
+            if let Some(e) = app.exciting() {
+                spans.push(Span::styled(
+                    format!(" EXCITING {} until t={:.1}s", e.axis.name(), e.end_s),
+                    t.bad(),
+                ));
+            }
         } else {
             spans.push(Span::styled(if t.ascii { "o " } else { "○ " }, t.bad()));
             spans.push(Span::styled(

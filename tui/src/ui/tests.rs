@@ -271,7 +271,9 @@ fn loop_view_at_80x24_and_help() {
     app.help = true;
     let text = screen(&app, 80, 24);
     assert!(
-        text.contains("send the pending gains (twin or hardware)") && text.contains("quit"),
+        text.contains("send / drop the pending gains")
+            && text.contains("excite the axis")
+            && text.contains("quit"),
         "{text}"
     );
 }
@@ -372,4 +374,67 @@ fn with_a_bridge_the_real_dot_its_error_and_the_residual_are_shown() {
         now,
     );
     assert!(!app.presence.bridge && app.real_dot.is_none());
+}
+
+#[test]
+fn a_measured_loop_is_marked_over_the_models_bode_plot() {
+    let mut app = fixture::app(Instant::now());
+    // The paper's loop at a multisine's lines, as `laser frf` publishes it.
+    let config = fixture::paper();
+    let l = twin::LoopModel::paper(&config.yaw.plant, &config.yaw.gains).open_loop();
+    let freqs = [0.5, 1.5, 2.5, 4.5, 7.5, 12.5, 19.5, 35.5, 60.5];
+    let lines: Vec<serde_json::Value> = twin::analysis::bode(&l, 0.0, &freqs)
+        .iter()
+        .map(|b| {
+            serde_json::json!({"freq_hz": b.freq_hz, "open": {"mag_db": b.magnitude_db, "phase_deg": b.phase_deg, "coherence": 0.99}})
+        })
+        .collect();
+    let json = serde_json::json!({
+        "axis": "yaw", "source": "hw", "excite": {"seq": 3}, "lines": lines,
+        "measured": {"phase_margin_deg": 60.2, "crossover_hz": 14.66}
+    });
+    let m: crate::app::MeasuredLoop = serde_json::from_value(json).expect("a measured loop");
+    app.on_bus(BusEvent::Frf(Box::new(m)), Instant::now());
+    let out = render(&BodePanel(&app), 100, 16);
+    let text = out.join("\n");
+    assert!(
+        has(&out, "measured (hw #3): PM 60.2° at 14.66 Hz"),
+        "{text}"
+    );
+    // One mark per line on each plot (a few may share a cell).
+    let marks = text.matches('●').count();
+    assert!(
+        marks >= 2 * freqs.len() - 2 && marks <= 2 * freqs.len() + 1,
+        "{marks}: {text}"
+    );
+    // Lines without coherence enough are not drawn; a response without
+    // any usable line is refused.
+    let bad = serde_json::json!({"axis": "yaw", "source": "hw", "excite": {"seq": 1},
+        "lines": [{"freq_hz": 1.0, "open": {"mag_db": 1.0, "phase_deg": -90.0, "coherence": 0.2}}]});
+    assert!(serde_json::from_value::<crate::app::MeasuredLoop>(bad).is_err());
+}
+
+#[test]
+fn the_status_line_names_the_model_and_an_excitation_running() {
+    let mut app = fixture::app(Instant::now());
+    if let Some(info) = &mut app.info {
+        info.model = twin::bus::ModelInfo::of_file(
+            "lab1.toml",
+            "# identified: yaw from rec.mcap on 2026-12-15 04:13:59 UTC; fit v_out 0.00 %, omega_rad_s 0.10 %\n[screen]\n",
+        );
+    }
+    let text = screen(&app, 160, 48);
+    assert!(
+        text.contains("model lab1.toml (fit v_out 0.00 %, omega_rad_s 0.10 %)"),
+        "{text}"
+    );
+    let start: twin::bus::excite::ExciteMsg = serde_json::from_value(serde_json::json!({
+        "seq": 1, "active": true, "axis": "yaw", "inject": "aim",
+        "spec": {"signal": "multisine", "band_hz": [0.5, 20.0], "amplitude_cm": 1.0, "periods": 6, "duration_s": null, "seed": 1},
+        "amplitude_v": null, "start_s": 2.0, "end_s": 16.0, "period_s": 2.0, "settle_s": 2.0,
+        "lines_hz": [0.5, 1.5], "ended_by": null
+    }))
+    .expect("an excitation");
+    app.on_bus(BusEvent::Excite(Box::new(start)), Instant::now());
+    assert!(screen(&app, 160, 48).contains("EXCITING yaw until t=16.0s"));
 }

@@ -31,6 +31,16 @@ impl AxisChoice {
         )
     }
 
+    /// `yaw`, `pitch` or `both`.
+    #[must_use]
+    pub fn name(self) -> &'static str {
+        match self {
+            AxisChoice::Yaw => "yaw",
+            AxisChoice::Pitch => "pitch",
+            AxisChoice::Both => "both",
+        }
+    }
+
     /// The axes driven.
     #[must_use]
     pub fn axes(self) -> Vec<Axis> {
@@ -63,6 +73,17 @@ pub enum Inject {
     /// Added to the controller's output (in V), at its samples: the plant
     /// and the loop `L = -c/u` are measured inside the loop.
     Command,
+}
+
+impl Inject {
+    /// `aim` or `command`.
+    #[must_use]
+    pub fn name(self) -> &'static str {
+        match self {
+            Inject::Aim => "aim",
+            Inject::Command => "command",
+        }
+    }
 }
 
 impl std::str::FromStr for Inject {

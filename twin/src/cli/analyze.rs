@@ -139,11 +139,16 @@ pub fn analyze(args: &Args, config: &Config) -> Result<Analysis> {
         );
     }
     if !timing.continuous() {
-        a.closed_loop_sampled = Some(
-            sampled_stability(&axis.plant, &gains, &timing).with_context(|| {
-                format!("cannot analyse the sampled loop of the {} axis", args.axis)
-            })?,
-        );
+        // The continuous loop with the equivalent delay stands in for a
+        // sampled loop too large to lift, as in the twin.
+        match sampled_stability(&axis.plant, &gains, &timing) {
+            Ok(sampled) => a.closed_loop_sampled = Some(sampled),
+            Err(e) => eprintln!(
+                "laser analyze: no exact sampled analysis of the {} axis ({e}); the continuous \
+                 loop with its equivalent delay is given",
+                args.axis
+            ),
+        }
     }
     Ok(a)
 }

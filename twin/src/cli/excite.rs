@@ -93,18 +93,18 @@ pub fn describe(m: &ExciteMsg) -> String {
         Some(v) => format!("{v:.4} V on the command"),
         None => format!("{} cm on the aim point", s.amplitude_cm),
     };
+    let inject = m.inject.name();
     let mut out = format!(
-        "excitation {}: {} {:?} {}-{} Hz, {amplitude}, axis {:?}, t = {:.3} .. {:.3} s of twin time",
+        "excitation {}: {} on the {inject}, {}-{} Hz, {amplitude}, axis {}, t = {:.3} .. {:.3} s \
+         of twin time",
         m.seq,
         s.signal.name(),
-        m.inject,
         s.band_hz[0],
         s.band_hz[1],
-        m.axis,
+        m.axis.name(),
         m.start_s,
         m.end_s,
-    )
-    .to_lowercase();
+    );
     if let Some(p) = m.period_s {
         out.push_str(&format!(
             "\n  {} lines, period {p:.3} s, {} periods measured after {:.3} s",
