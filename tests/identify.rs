@@ -152,6 +152,19 @@ async fn an_excited_recording_gives_back_the_gimbals_plant_and_both_loops() {
         .until(|m| m["seq"] == seq && m["active"] == false)
         .await;
     assert_eq!(ended["ended_by"], "finished", "{ended}");
+    // Two steps of the aim point, for `laser validate`, once the gimbal
+    // has come to rest.
+    tokio::time::sleep(Duration::from_millis(1000)).await;
+    for step in [1.0, -1.0] {
+        let r = ask(
+            &s,
+            &keys.cmd(twin::bus::Command::Step),
+            &format!(r#"{{"axis": "yaw", "step_cm": {step}}}"#),
+        )
+        .await;
+        assert_eq!(r["ok"], true, "{r}");
+        tokio::time::sleep(Duration::from_millis(1500)).await;
+    }
     let pid = rec.0.id().to_string();
     assert!(
         Command::new("kill")
@@ -267,6 +280,32 @@ async fn an_excited_recording_gives_back_the_gimbals_plant_and_both_loops() {
         (hw_pm - model_pm).abs() > 5.0,
         "the gimbal differs from the paper: {hw_pm} {model_pm}"
     );
+
+    // The fitted model has the gimbal's underdamped loop (PM about 18 deg
+    // with the camera's latency), which the paper's twin does not; the
+    // camera's 30 fps frames see the overshoot too. (The NRMSE of each
+    // at the frames depends on where the frames fall on a 27 ms peak.)
+    let v = laser_json(&[
+        "validate",
+        &file_s,
+        "--json",
+        "--config",
+        &fitted.to_string_lossy(),
+    ]);
+    let tests = v["tests"].as_array().expect("tests");
+    let yaw: Vec<&Value> = tests.iter().filter(|t| t["axis"] == "yaw").collect();
+    assert_eq!(yaw.len(), 2, "the two steps, not the excitation: {v}");
+    for t in yaw {
+        let os = |k: &str| t[k]["overshoot_pct"].as_f64().unwrap_or(f64::NAN);
+        assert!(
+            os("model") > 50.0 && os("twin") < 15.0 && os("real") > 20.0,
+            "{t}"
+        );
+        assert!(
+            t["model_nrmse_pct"].as_f64().is_some_and(f64::is_finite),
+            "{t}"
+        );
+    }
 
     // What the user reads.
     let out = laser(&["identify", &file_s]);

@@ -12,38 +12,15 @@
 
 use std::collections::BTreeMap;
 
-use serde::Serialize;
 use twin::bus::excite::{ExciteMsg, Inject};
+pub use twin::bus::frf::{FrfResult, Line, ModelMargins, ModelPoint, Source};
 use twin::bus::{StateMsg, TwinInfo};
 use twin::excite::{Excitation, Signal};
-use twin::frf::{self, FrfPoint, LineSpectra, MeasuredMargins};
+use twin::frf::{self, FrfPoint, LineSpectra};
 use twin::model::LoopModel;
-use twin::{Axis, Config, Gains};
+use twin::{Axis, Config};
 
 use crate::telemetry::{Telemetry, split_topic};
-
-/// Where the response is measured.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize)]
-#[serde(rename_all = "lowercase")]
-#[cfg_attr(feature = "app", derive(clap::ValueEnum))]
-pub enum Source {
-    /// The twin's states.
-    #[default]
-    Twin,
-    /// The hardware's telemetry.
-    Hw,
-}
-
-impl Source {
-    /// `twin` or `hw`.
-    #[must_use]
-    pub fn name(self) -> &'static str {
-        match self {
-            Source::Twin => "twin",
-            Source::Hw => "hw",
-        }
-    }
-}
 
 /// What `laser frf` measures.
 #[derive(Debug, Clone)]
@@ -134,69 +111,6 @@ impl Gathered {
             _ => {}
         }
     }
-}
-
-/// The model's loop at one line.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
-pub struct ModelPoint {
-    /// Magnitude, dB.
-    pub mag_db: f64,
-    /// Phase, deg (unwrapped along the lines).
-    pub phase_deg: f64,
-}
-
-/// One excited frequency.
-#[derive(Debug, Clone, PartialEq, Serialize)]
-pub struct Line {
-    /// Frequency, Hz.
-    pub freq_hz: f64,
-    /// The closed loop from the aim point to the measured dot.
-    pub closed: Option<FrfPoint>,
-    /// The loop (with its delay).
-    pub open: FrfPoint,
-    /// The plant: command to laser angle (rad/V) for `twin`, command to
-    /// motor speed (rad/s/V) for `hw`.
-    pub plant: Option<FrfPoint>,
-    /// The model's loop for the same gains and delay.
-    pub model: ModelPoint,
-}
-
-/// The model's margins for the same gains and delay.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
-pub struct ModelMargins {
-    /// Phase margin, deg.
-    pub phase_margin_deg: Option<f64>,
-    /// Gain crossover, Hz.
-    pub crossover_hz: Option<f64>,
-    /// Gain margin, dB.
-    pub gain_margin_db: Option<f64>,
-    /// Phase crossover, Hz.
-    pub phase_crossover_hz: Option<f64>,
-}
-
-/// A measured frequency response, with the model's beside it.
-#[derive(Debug, Clone, PartialEq, Serialize)]
-pub struct FrfResult {
-    /// The unit.
-    pub unit: String,
-    /// The axis.
-    pub axis: Axis,
-    /// Twin or hardware.
-    pub source: Source,
-    /// The excitation.
-    pub excite: ExciteMsg,
-    /// The gains in force.
-    pub gains: Gains,
-    /// The loop delay of the model (the twin's equivalent delay), ms.
-    pub delay_ms: f64,
-    /// Per excited frequency.
-    pub lines: Vec<Line>,
-    /// Margins read off the measured loop.
-    pub measured: MeasuredMargins,
-    /// The model's margins (exact, with the delay).
-    pub model: ModelMargins,
-    /// What the user should know about this measurement.
-    pub notes: Vec<String>,
 }
 
 /// Why a response cannot be measured.

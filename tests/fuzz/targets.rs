@@ -475,6 +475,7 @@ pub fn recordings_mcap(data: &[u8]) {
     let options = ValidateOptions {
         unit: None,
         min_step_cm: 0.05,
+        model: None,
     };
     match validate(&kept, &options) {
         Ok(v) => {

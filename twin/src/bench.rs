@@ -183,7 +183,93 @@ pub fn figures(rounds: usize) -> Result<Vec<Figure>, BenchError> {
     figures.extend(tune_figures(rounds)?);
     figures.extend(crate::gimbal::bench_figures(rounds));
     figures.extend(base_figures(rounds)?);
+    figures.extend(ident_figures()?);
     Ok(figures)
+}
+
+/// The median of three runs of `f`, ms (for work that takes long enough
+/// that one run is a measurement).
+fn three_runs_ms(mut f: impl FnMut()) -> f64 {
+    let mut ms: Vec<f64> = (0..3)
+        .map(|_| {
+            let t = Instant::now();
+            f();
+            t.elapsed().as_secs_f64() * 1e3
+        })
+        .collect();
+    ms.sort_by(f64::total_cmp);
+    ms[1]
+}
+
+/// Identification and measured responses: what `laser identify`, `laser
+/// frf` and `cmd/excite` cost on a recording's worth of data.
+fn ident_figures() -> Result<Vec<Figure>, BenchError> {
+    use crate::excite::{Excitation, ExciteSpec};
+    use crate::ident::{IdentOptions, identify};
+    let mut config = crate::Config::default();
+    config.sim.profile = crate::sim::Profile::Dspace;
+    let p = &mut config.yaw.plant;
+    p.j_kg_m2 *= 1.3;
+    p.ra_ohm *= 0.8;
+    let (amp, camera) = crate::ident::synthetic::closed_loop_yaw(&config, 10.0, 7)?;
+    let camera = crate::ident::CameraSeries {
+        delivery_s: 0.0,
+        ..camera
+    };
+    let options = IdentOptions::default();
+    identify(&amp, Some(&camera), &PlantParams::PAPER, &options)?;
+    let fit_ms = three_runs_ms(|| {
+        let _ = black_box(identify(
+            black_box(&amp),
+            Some(&camera),
+            &PlantParams::PAPER,
+            &options,
+        ));
+    });
+    let spec = ExciteSpec {
+        band_hz: [0.5, 50.0],
+        ..ExciteSpec::default()
+    };
+    let build_ms = three_runs_ms(|| {
+        let _ = black_box(Excitation::new(black_box(&spec)));
+    });
+    let exc = Excitation::new(&spec)?;
+    let period = exc.period_s().unwrap_or(2.0);
+    let series: Vec<(f64, f64)> = (0..14_000)
+        .map(|k| {
+            let t = k as f64 * 1e-3;
+            (t, exc.value(t))
+        })
+        .collect();
+    let lines_ms = three_runs_ms(|| {
+        let _ = black_box(crate::frf::line_spectra(
+            black_box(&series),
+            period,
+            period,
+            6,
+            exc.lines_hz(),
+        ));
+    });
+    Ok(vec![
+        Figure::at_most(
+            "identify: grey-box fit of 10 s of 1 kHz telemetry and 300 frames (LS start, output-error LM, camera latency)",
+            fit_ms,
+            "ms",
+            2000.0,
+        ),
+        Figure::at_most(
+            "excite: build a multisine of 0.5-50 Hz (crest factor lowered)",
+            build_ms,
+            "ms",
+            500.0,
+        ),
+        Figure::at_most(
+            "frf: line spectra of 6 periods of 1 kHz data",
+            lines_ms,
+            "ms",
+            100.0,
+        ),
+    ])
 }
 
 /// Base motion: the analysis's disturbance section, and the whole twin on

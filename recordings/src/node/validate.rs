@@ -29,13 +29,29 @@ pub struct Args {
         allow_negative_numbers = true
     )]
     pub min_step_cm: f64,
+    /// Another model to compare with the gimbal too, such as a file fitted
+    /// by `laser identify`: each step simulated with it (and the gains in
+    /// force), its NRMSE beside the twin's.
+    #[arg(long, value_name = "FILE")]
+    pub config: Option<PathBuf>,
 }
 
 /// Runs `laser validate`.
 pub fn run(args: &Args) -> Result<()> {
+    let model = args
+        .config
+        .as_ref()
+        .map(|path| {
+            twin::cli::ConfigArgs {
+                config: Some(path.clone()),
+            }
+            .load()
+        })
+        .transpose()?;
     let options = ValidateOptions {
         unit: args.unit.clone(),
         min_step_cm: args.min_step_cm,
+        model,
     };
     // Streamed: only a few numbers per state and frame are kept, not the
     // messages.
@@ -90,6 +106,37 @@ fn row(s: &mut String, t: &StepTest) {
             .map_or_else(|| "-".into(), |v| format!("{v:.1}")),
         t.ended_by,
     );
+    if let Some(m) = t.model_nrmse_pct {
+        let _ = writeln!(
+            s,
+            "{:<6} {:>8} {:>7}  {:>9} {:>9}  {:>9} {:>9}  {:>7} {:>7}  {:>7.1}  (--config model)",
+            "",
+            "",
+            "",
+            "",
+            ms(t.model.and_then(|i| i.rise_time_s)),
+            "",
+            ms(t.model.and_then(|i| i.settling_time_s)),
+            "",
+            os(t.model.as_ref()),
+            m,
+        );
+    }
+}
+
+/// The median of the NRMSEs `f` picks, and how many tests have one.
+fn median_of(v: &Validation, f: impl Fn(&StepTest) -> Option<f64>) -> Option<(f64, usize)> {
+    let mut x: Vec<f64> = v
+        .tests
+        .iter()
+        .filter_map(f)
+        .filter(|x| x.is_finite())
+        .collect();
+    if x.is_empty() {
+        return None;
+    }
+    x.sort_by(f64::total_cmp);
+    Some((x[x.len() / 2], x.len()))
 }
 
 fn report(v: &Validation, name: &str) -> String {
@@ -126,6 +173,16 @@ fn report(v: &Validation, name: &str) -> String {
     }
     if v.tests.is_empty() {
         s.push_str("no aim steps with both twin and camera data\n");
+    }
+    if let (Some((twin, n)), Some((model, m))) = (
+        median_of(v, |t| t.nrmse_pct),
+        median_of(v, |t| t.model_nrmse_pct),
+    ) {
+        let _ = writeln!(
+            s,
+            "\nmedian NRMSE against the gimbal: twin {twin:.1} % ({n} tests), --config model \
+             {model:.1} % ({m} tests)"
+        );
     }
     s
 }

@@ -49,6 +49,10 @@ pub struct ValidateOptions {
     pub unit: Option<String>,
     /// Smallest aim step taken as a test, cm.
     pub min_step_cm: f64,
+    /// Another model to compare with the real gimbal too (a parameter file
+    /// fitted by `laser identify`): each step simulated with it and the
+    /// gains in force.
+    pub model: Option<Config>,
 }
 
 /// The result for one unit.
@@ -94,7 +98,7 @@ pub struct StepTest {
     /// Length of the response compared, s.
     pub window_s: f64,
     /// What ended the window: `next step`, `gains changed`, `parameters
-    /// changed`, `paused` or `end of data`.
+    /// changed`, `paused`, `excitation` or `end of data`.
     pub ended_by: &'static str,
     /// The gains in force (`null` when no `twin/info` came before).
     pub gains: Option<Gains>,
@@ -104,6 +108,13 @@ pub struct StepTest {
     pub twin: Option<StepInfo>,
     /// RMS of real minus twin over the window, as % of the step.
     pub nrmse_pct: Option<f64>,
+    /// Step metrics of the other model's response (`--config`).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub model: Option<StepInfo>,
+    /// RMS of real minus the other model over the window, as % of the
+    /// step (`--config`).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub model_nrmse_pct: Option<f64>,
     /// Camera frames in the window.
     pub frames: usize,
 }
@@ -116,6 +127,8 @@ struct State {
     mode: Mode,
     aim_cm: [f64; 2],
     measured_cm: [Option<f64>; 2],
+    /// An excitation moves the aim point (its changes are not steps).
+    excited: [bool; 2],
 }
 
 impl State {
@@ -125,6 +138,7 @@ impl State {
             mode: st.mode,
             aim_cm: [st.yaw.aim_cm, st.pitch.aim_cm],
             measured_cm: [st.yaw.measured_cm, st.pitch.measured_cm],
+            excited: [st.yaw.excite.is_some(), st.pitch.excite.is_some()],
         }
     }
 }
@@ -365,7 +379,13 @@ pub fn validate_gathered(
     });
     let mut tests = Vec::new();
     for axis in Axis::ALL {
-        tests.extend(axis_tests(&s, axis, hw_clock_offset_s, min_step));
+        tests.extend(axis_tests(
+            &s,
+            axis,
+            hw_clock_offset_s,
+            min_step,
+            options.model.as_ref(),
+        ));
     }
     tests.sort_by(|a, b| a.at_s.total_cmp(&b.at_s));
     Ok(Validation {
@@ -415,13 +435,63 @@ fn window_end(s: &Streams, axis: Axis, at: f64, next_step: Option<f64>) -> (f64,
     {
         end = (p.1.t_s, "paused");
     }
+    if let Some(p) = s
+        .states
+        .iter()
+        .find(|st| st.1.t_s > at && st.1.excited[axis as usize])
+        && p.1.t_s < end.0
+    {
+        end = (p.1.t_s, "excitation");
+    }
     end
 }
 
 /// How long before a step the real dot's starting point is taken, s.
 const REAL_BEFORE_S: f64 = 0.1;
 
-fn axis_tests(s: &Streams, axis: Axis, hw_offset_s: f64, min_step: f64) -> Vec<StepTest> {
+/// The response of `model` with `gains` to a step of `step_cm` on `axis`
+/// over `window_s`: the dot's displacement, cm, every 1 ms (where it is,
+/// as the camera's capture stamps say, not where its controller last saw
+/// it).
+fn model_response(
+    model: &Config,
+    gains: Gains,
+    axis: Axis,
+    step_cm: f64,
+    window_s: f64,
+) -> Option<Series> {
+    let mut c = *model;
+    c.axis_mut(axis).gains = gains;
+    let centre = c.screen.centre_cm();
+    let mut points = Vec::new();
+    let mut next_s = 0.0;
+    twin::sim::run_step_streaming(&c, axis, step_cm, window_s, |t, st| {
+        if t >= next_s {
+            next_s = t + 1e-3;
+            if let Some(d) = st.dot_cm {
+                points.push((t, d - centre));
+            }
+        }
+    })
+    .ok()?;
+    Some(Series::new(points.into_iter()))
+}
+
+/// RMS of `diffs` as % of `step`.
+fn nrmse(diffs: &[f64], step: f64) -> Option<f64> {
+    (!diffs.is_empty()).then(|| {
+        let mse = diffs.iter().map(|d| d * d).sum::<f64>() / diffs.len() as f64;
+        100.0 * mse.sqrt() / step.abs()
+    })
+}
+
+fn axis_tests(
+    s: &Streams,
+    axis: Axis,
+    hw_offset_s: f64,
+    min_step: f64,
+    model: Option<&Config>,
+) -> Vec<StepTest> {
     let cm_per_px = s
         .infos
         .first()
@@ -448,6 +518,9 @@ fn axis_tests(s: &Streams, axis: Axis, hw_offset_s: f64, min_step: f64) -> Vec<S
         .states
         .windows(2)
         .filter(|w| (aim(&w[1].1) - aim(&w[0].1)).abs() >= min_step)
+        // An excitation moves the aim point by itself, and its last value
+        // falls back to the set point as it ends.
+        .filter(|w| !(w[0].1.excited[axis as usize] || w[1].1.excited[axis as usize]))
         .map(|w| (w[0].1.t_s, aim(&w[1].1) - aim(&w[0].1)))
         .collect();
     let mut tests = Vec::new();
@@ -481,9 +554,20 @@ fn axis_tests(s: &Streams, axis: Axis, hw_offset_s: f64, min_step: f64) -> Vec<S
             .iter()
             .filter_map(|(t, v)| Some(v - real0 - (twin.at(*t)? - twin0)))
             .collect();
-        let nrmse_pct = (!both.is_empty()).then(|| {
-            let mse = both.iter().map(|d| d * d).sum::<f64>() / both.len() as f64;
-            100.0 * mse.sqrt() / step.abs()
+        let nrmse_pct = nrmse(&both, step);
+        let gains = config_at(&s.infos, at).map(|c| c.axis(axis).gains);
+        let other = model
+            .zip(gains)
+            .and_then(|(m, g)| model_response(m, g, axis, step, end - at));
+        let (model_info, model_nrmse_pct) = other.map_or((None, None), |m| {
+            let diffs: Vec<f64> = frames
+                .iter()
+                .filter_map(|(t, v)| Some(v - real0 - m.at(t - at)?))
+                .collect();
+            (
+                step_info_interpolated(&m.t, &m.v, step),
+                nrmse(&diffs, step),
+            )
         });
         tests.push(StepTest {
             axis,
@@ -491,10 +575,12 @@ fn axis_tests(s: &Streams, axis: Axis, hw_offset_s: f64, min_step: f64) -> Vec<S
             step_cm: step,
             window_s: end - at,
             ended_by,
-            gains: config_at(&s.infos, at).map(|c| c.axis(axis).gains),
+            gains,
             real: step_info_interpolated(&real_t, &real_y, step),
             twin: step_info_interpolated(&twin_t, &twin_y, step),
             nrmse_pct,
+            model: model_info,
+            model_nrmse_pct,
             frames: frames.len(),
         });
     }

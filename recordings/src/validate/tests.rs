@@ -167,6 +167,7 @@ fn options() -> ValidateOptions {
     ValidateOptions {
         unit: None,
         min_step_cm: 0.2,
+        model: None,
     }
 }
 

@@ -126,7 +126,8 @@ pub struct TwinInfo {
     pub version: String,
     /// Running or paused.
     pub mode: Mode,
-    /// Simulated time when this was published, s.
+    /// Simulated time of the twin's last change or command, s (the info
+    /// is put at each change and again every 2 s).
     pub t_s: f64,
     /// Rate of `twin/state`, Hz: the plant rate over the whole number of
     /// plant steps between two messages (at most the rate asked for).

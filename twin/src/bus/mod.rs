@@ -5,6 +5,7 @@
 #[cfg(feature = "app")]
 pub mod connect;
 pub mod excite;
+pub mod frf;
 pub mod hw;
 pub mod keys;
 pub mod messages;

@@ -42,6 +42,14 @@ pub fn published() -> Vec<(&'static str, Schema)> {
         ("twin/state", schema::<StateMsg>("laser.TwinState")),
         ("twin/info", schema::<TwinInfo>("laser.TwinInfo")),
         ("twin/analysis/<axis>", schema::<Analysis>("laser.Analysis")),
+        (
+            "twin/excite",
+            schema::<super::excite::ExciteMsg>("laser.Excite"),
+        ),
+        (
+            "twin/frf/<axis>",
+            schema::<super::frf::FrfResult>("laser.Frf"),
+        ),
         ("hw/amp/<axis>", schema::<HwAmp>("laser.HwAmp")),
         ("hw/camera", schema::<HwCamera>("laser.HwCamera")),
         ("hw/imu", schema::<super::hw::HwImu>("laser.HwImu")),
@@ -83,6 +91,8 @@ pub fn all() -> Vec<Schema> {
         schema::<super::messages::BaseRequest>("laser.BaseRequest"),
         schema::<super::messages::BaseReply>("laser.BaseReply"),
         schema::<crate::tune::Tuned>("laser.TuneReply"),
+        schema::<super::excite::ExciteRequest>("laser.ExciteRequest"),
+        schema::<super::excite::ExciteReply>("laser.ExciteReply"),
         schema::<HwGainsReply>("laser.HwGainsReply"),
         schema::<HwAimReply>("laser.HwAimReply"),
         schema::<HwRefusal>("laser.HwRefusal"),
@@ -103,6 +113,10 @@ pub fn for_key(key: &str) -> Option<Schema> {
     match rest.as_slice() {
         ["twin", "state"] => Some(schema::<StateMsg>("laser.TwinState")),
         ["twin", "info"] => Some(schema::<TwinInfo>("laser.TwinInfo")),
+        ["twin", "excite"] => Some(schema::<super::excite::ExciteMsg>("laser.Excite")),
+        ["twin", "frf", axis] if axis.parse::<crate::Axis>().is_ok() => {
+            Some(schema::<super::frf::FrfResult>("laser.Frf"))
+        }
         ["twin", "analysis", axis] if axis.parse::<crate::Axis>().is_ok() => {
             Some(schema::<Analysis>("laser.Analysis"))
         }

@@ -18,6 +18,7 @@ pub mod lm;
 mod model;
 mod param;
 mod report;
+pub mod synthetic;
 #[cfg(test)]
 mod tests;
 

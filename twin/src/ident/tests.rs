@@ -3,8 +3,8 @@ use std::sync::OnceLock;
 use approx::assert_relative_eq;
 
 use super::*;
-use crate::params::{Axis, Config};
-use crate::sim::{Noise, Profile, Sim};
+use crate::params::Config;
+use crate::sim::{Noise, Profile};
 
 /// A plant off the paper's in every parameter (x0.7 to x1.6), Kt = Kb.
 fn truth() -> PlantParams {
@@ -39,45 +39,11 @@ fn record(seconds: f64) -> Record {
     let mut config = Config::default();
     config.sim.profile = Profile::Dspace;
     config.yaw.plant = truth();
-    let mut sim = Sim::new(&config).expect("valid config");
-    let every = u64::from(sim.timing().controller_every);
-    let dt = sim.timing().plant_dt_s;
-    let steps = (seconds / dt).round() as u64;
-    let aim_every = (0.3 / dt).round() as u64;
-    let centre = config.screen.centre_cm();
-    let cm_per_px = config.screen.cm_per_px();
-    let mut noise = Noise::new(3);
-    let mut amp = AmpSeries::default();
-    let mut camera = CameraSeries::default();
-    let mut frame = -1.0;
-    for k in 0..steps {
-        if k % aim_every == 0 {
-            let aim = centre + 5.0 * (2.0 * noise.uniform() - 1.0);
-            sim.set_aim(Axis::Yaw, aim).expect("on screen");
-        }
-        let t = k as f64 * dt;
-        let frame_due = (t * 30.0).floor() > frame;
-        let sample_due = k % every == 0;
-        let before = (frame_due || sample_due).then(|| sim.state());
-        if let (true, Some(b)) = (frame_due, &before) {
-            frame = (t * 30.0).floor();
-            camera.t_s.push(b.t_s);
-            camera.px.push(b.yaw.dot_cm.expect("on screen") / cm_per_px);
-        }
-        sim.step();
-        if let (true, Some(b)) = (sample_due, before) {
-            let after = sim.state();
-            amp.t_s.push(b.t_s);
-            amp.v_cmd.push(after.yaw.v_c);
-            amp.v_out.push(b.yaw.v_pwm);
-            amp.current_a.push(b.yaw.current_a);
-            amp.omega_rad_s.push(b.yaw.omega_rad_s);
-        }
-    }
+    let (amp, camera) = synthetic::closed_loop_yaw(&config, seconds, 3).expect("valid config");
     Record {
         amp,
         camera,
-        scale_px_per_rad: 100.0 * config.screen.distance_m / cm_per_px,
+        scale_px_per_rad: 100.0 * config.screen.distance_m / config.screen.cm_per_px(),
     }
 }
 

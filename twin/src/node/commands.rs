@@ -23,6 +23,9 @@ use zenoh::query::Query;
 
 use super::engine::{Control, Request, Snapshot};
 
+/// How often the info is put again when nothing changed.
+const INFO_AGAIN: Duration = Duration::from_secs(2);
+
 /// How long a command may wait for the loop to take it.
 pub const LOOP_TIMEOUT: Duration = Duration::from_secs(2);
 
@@ -76,6 +79,8 @@ pub struct Server<S: Sink = zenoh::Session> {
     pub view: Snapshot,
     /// The view whose info was last published.
     pub shown: Option<Snapshot>,
+    /// When the info was last put.
+    shown_at: Option<std::time::Instant>,
     /// How long a command waits for the loop to take it.
     pub loop_timeout: Duration,
     /// The excitation last described on `twin/excite`.
@@ -107,6 +112,7 @@ impl<S: Sink> Server<S> {
             published: SharedPublished::default(),
             view,
             shown: None,
+            shown_at: None,
             loop_timeout: LOOP_TIMEOUT,
             excite: None,
             model: crate::bus::ModelInfo::default(),
@@ -181,6 +187,7 @@ impl<S: Sink> Server<S> {
             }
         }
         self.shown = Some(self.view);
+        self.shown_at = Some(std::time::Instant::now());
         self.sink.put(&self.keys.info(), &info);
         for (axis, json) in &analyses {
             self.sink.put(&self.keys.analysis(*axis), json);
@@ -215,6 +222,9 @@ impl<S: Sink> Server<S> {
         if self
             .shown
             .is_none_or(|shown| info_differs(&shown, &self.view))
+            // Again now and then, for a recorder or a dashboard that came
+            // after the last change.
+            || self.shown_at.is_none_or(|at| at.elapsed() >= INFO_AGAIN)
         {
             self.publish(&[]);
         }
