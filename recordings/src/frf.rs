@@ -144,18 +144,34 @@ struct Window<'a> {
     exc: &'a Excitation,
     t0_s: f64,
     t1_s: f64,
+    /// Whole periods in the window (a multisine's).
+    periods: u32,
+    /// Periods left out of the last ratio: a gap in the data (a telemetry
+    /// stream that stopped, or a host that fell behind).
+    skipped: std::cell::Cell<u32>,
 }
 
 impl Window<'_> {
-    fn lines(&self, s: &[(f64, f64)]) -> Option<LineSpectra> {
+    /// The line spectra of `num` and `den` over the periods both cover
+    /// without a gap.
+    fn lines(&self, num: &[(f64, f64)], den: &[(f64, f64)]) -> Option<(LineSpectra, LineSpectra)> {
         let period = self.exc.period_s()?;
-        frf::line_spectra(
-            s,
-            self.t0_s,
-            period,
-            self.exc.spec().periods,
-            self.exc.lines_hz(),
-        )
+        let lines = self.exc.lines_hz();
+        let empty = || LineSpectra {
+            lines_hz: lines.to_vec(),
+            periods: Vec::new(),
+        };
+        let (mut a, mut b) = (empty(), empty());
+        for p in 0..self.periods {
+            let t0 = self.t0_s + f64::from(p) * period;
+            let one = |s: &[(f64, f64)]| frf::line_spectra(s, t0, period, 1, lines);
+            if let (Some(mut x), Some(mut y)) = (one(num), one(den)) {
+                a.periods.append(&mut x.periods);
+                b.periods.append(&mut y.periods);
+            }
+        }
+        self.skipped.set(self.periods - a.periods.len() as u32);
+        (!a.periods.is_empty()).then_some((a, b))
     }
 
     /// `num / den`: per line for a multisine, by Welch through `reference`
@@ -167,7 +183,8 @@ impl Window<'_> {
         den: &[(f64, f64)],
     ) -> Option<Vec<FrfPoint>> {
         if self.exc.spec().signal == Signal::Multisine {
-            Some(frf::ratio(&self.lines(num)?, &self.lines(den)?))
+            let (y, x) = self.lines(num, den)?;
+            Some(frf::ratio(&y, &x))
         } else {
             let band = self.exc.spec().band_hz;
             let v = frf::welch_ratio(reference, num, den, self.t0_s, self.t1_s, band, 30);
@@ -183,10 +200,22 @@ impl Window<'_> {
         u: &[(f64, f64)],
     ) -> Option<Vec<FrfPoint>> {
         if self.exc.spec().signal == Signal::Multisine {
-            Some(frf::loop_from_input(&self.lines(c)?, &self.lines(u)?))
+            let (c, u) = self.lines(c, u)?;
+            Some(frf::loop_from_input(&c, &u))
         } else {
             let neg: Vec<(f64, f64)> = c.iter().map(|(t, v)| (*t, -v)).collect();
             self.ratio(reference, &neg, u)
+        }
+    }
+
+    /// What the user should know about the periods used.
+    fn note(&self, notes: &mut Vec<String>, what: &str) {
+        let skipped = self.skipped.get();
+        if skipped > 0 {
+            notes.push(format!(
+                "{what}: {skipped} of {} periods left out for gaps in the data",
+                self.periods
+            ));
         }
     }
 }
@@ -240,11 +269,17 @@ pub fn measure(g: &Gathered, options: &FrfOptions) -> Result<FrfResult, FrfError
             .excites
             .get(&seq)
             .ok_or_else(|| missing(format!("no excitation {seq} of unit {unit}")))?,
+        // The last that ran a whole measured period (or its whole length).
         None => u
             .excites
             .values()
             .rev()
-            .find(|m| m.axis.covers(axis))
+            .filter(|m| m.axis.covers(axis))
+            .find(|m| match m.period_s {
+                Some(p) => m.end_s - m.start_s - m.settle_s >= p * (1.0 - 1e-6),
+                None => m.ended_by.as_deref().is_none_or(|w| w == "finished"),
+            })
+            .or_else(|| u.excites.values().rev().find(|m| m.axis.covers(axis)))
             .ok_or_else(|| missing(format!("no excitation of the {axis} axis of unit {unit}")))?,
     };
     if !msg.axis.covers(axis) {
@@ -284,24 +319,46 @@ pub fn measure(g: &Gathered, options: &FrfOptions) -> Result<FrfResult, FrfError
     }
     let delay_ms = info.delay_ms;
     let c = config.axis(axis);
-    let (t0_s, t1_s) = match exc.period_s() {
-        Some(p) => (
-            msg.start_s + exc.settle_s(),
-            msg.start_s + exc.settle_s() + p * f64::from(msg.spec.periods),
-        ),
-        None => (msg.start_s + exc.settle_s(), msg.end_s),
+    // An excitation stopped early: the whole periods it ran.
+    let (t0_s, t1_s, periods) = match exc.period_s() {
+        Some(p) => {
+            let t0 = msg.start_s + exc.settle_s();
+            let ran = ((msg.end_s - t0) / p + 1e-6).floor().max(0.0);
+            let periods = (ran as u32).min(msg.spec.periods);
+            if periods == 0 {
+                return Err(missing(format!(
+                    "excitation {} ended ({}) before a whole period after settling: nothing \
+                     to measure",
+                    msg.seq,
+                    msg.ended_by.as_deref().unwrap_or("finished")
+                )));
+            }
+            (t0, t0 + p * f64::from(periods), periods)
+        }
+        None => (msg.start_s + exc.settle_s(), msg.end_s, 0),
     };
     let i = axis as usize;
     let (closed, open, plant) = match options.source {
-        Source::Twin => twin_response(u, &exc, i, msg.inject, t0_s, t1_s)?,
+        Source::Twin => twin_response(u, &exc, i, msg.inject, (t0_s, t1_s, periods), &mut notes)?,
         Source::Hw => {
             let d = options.hw_delay_ms.unwrap_or(delay_ms);
-            hw_response(g, u, &unit, &config, &exc, axis, t0_s, t1_s, d, &mut notes)?
+            hw_response(
+                g,
+                u,
+                &unit,
+                &config,
+                &exc,
+                axis,
+                (t0_s, t1_s, periods),
+                d,
+                &mut notes,
+            )?
         }
     };
     if open.is_empty() {
         return Err(missing(
-            "no line could be measured in the excitation's window",
+            "no line could be measured in the excitation's window: the signals do not move at \
+             its lines",
         ));
     }
     // The model's loop at the measured frequencies.
@@ -364,14 +421,20 @@ fn twin_response(
     exc: &Excitation,
     i: usize,
     inject: Inject,
-    t0_s: f64,
-    t1_s: f64,
+    (t0_s, t1_s, periods): (f64, f64, u32),
+    notes: &mut Vec<String>,
 ) -> Result<Responses, FrfError> {
     let states = &u.states;
     if states.is_empty() {
         return Err(missing("no twin/state in the recording"));
     }
-    let w = Window { exc, t0_s, t1_s };
+    let w = Window {
+        exc,
+        t0_s,
+        t1_s,
+        periods,
+        skipped: std::cell::Cell::new(0),
+    };
     let r = series(states, |s| Some(s.aim_cm[i]));
     let y = series(states, |s| s.measured_cm[i]);
     let v = series(states, |s| Some(s.v_c[i]));
@@ -386,6 +449,7 @@ fn twin_response(
     match inject {
         Inject::Aim => {
             let t = w.ratio(&r, &y, &r).ok_or_else(not_covered)?;
+            w.note(notes, "the twin's states");
             let l = frf::loop_from_closed(&t);
             let p = w.ratio(&r, &theta, &v);
             Ok((Some(t), l, p))
@@ -393,6 +457,7 @@ fn twin_response(
         Inject::Command => {
             let c = series(states, |s| Some(s.v_c[i] - s.excite[i].unwrap_or(0.0)));
             let l = w.loop_from_input(&d, &c, &v).ok_or_else(not_covered)?;
+            w.note(notes, "the twin's states");
             let p = w.ratio(&d, &theta, &v);
             Ok((None, l, p))
         }
@@ -407,8 +472,7 @@ fn hw_response(
     config: &Config,
     exc: &Excitation,
     axis: Axis,
-    t0_s: f64,
-    t1_s: f64,
+    (t0_s, t1_s, periods): (f64, f64, u32),
     delay_ms: f64,
     notes: &mut Vec<String>,
 ) -> Result<Responses, FrfError> {
@@ -429,15 +493,24 @@ fn hw_response(
         exc,
         t0_s: a,
         t1_s: b,
+        periods,
+        skipped: std::cell::Cell::new(0),
     };
     let v: Vec<(f64, f64)> = amp.iter().map(|s| (s.t_s, s.v_cmd)).collect();
     let omega: Vec<(f64, f64)> = amp.iter().map(|s| (s.t_s, s.omega_rad_s)).collect();
     let gv = w.ratio(&v, &omega, &v).ok_or_else(|| {
         missing(format!(
             "the amplifier's telemetry does not cover the excitation's window ({a:.3} to \
-             {b:.3} s of hardware time)"
+             {b:.3} s of hardware time) without a gap in every period"
         ))
     })?;
+    w.note(notes, "the amplifier's telemetry");
+    if gv.is_empty() {
+        return Err(missing(
+            "the amplifier's command and speed do not move at the excitation's lines in its \
+             window: the gimbal did not follow the excitation (at rest, or the dot lost)",
+        ));
+    }
     // The loop: the measured plant with the twin's controller, gear and
     // delay.
     let c = config.axis(axis);

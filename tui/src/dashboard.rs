@@ -323,7 +323,14 @@ pub fn run_main(args: &MainArgs) -> Result<()> {
     need_terminal()?;
     connect::runtime()?.block_on(async {
         let session = args.bus.open().await?;
-        let twin = twin::node::start(session.clone(), &keys, config, 200.0, Mode::Running)?;
+        let twin = twin::node::start_model(
+            session.clone(),
+            &keys,
+            config,
+            args.config.model(),
+            200.0,
+            Mode::Running,
+        )?;
         let rec = recorder(&session, &keys, &args.look.record_dir);
         let shown = crate::run(session, keys, options, rec).await;
         tokio::task::spawn_blocking(move || twin.stop()).await??;

@@ -104,6 +104,18 @@ fn legend(p: &Preview, measured: Option<&MeasuredLoop>, t: Theme) -> Line<'stati
         gm(&p.margins),
         pm(&p.margins, t)
     ))];
+    if let Some(m) = measured {
+        spans.push(Span::styled(
+            format!(
+                "  {} {} measured: PM {} at {}",
+                if t.ascii { "o" } else { "●" },
+                m.source,
+                crate::ui::num(m.phase_margin_deg, 1, t.deg()),
+                crate::ui::num(m.crossover_hz, 2, " Hz"),
+            ),
+            t.bad(),
+        ));
+    }
     spans.push(Span::styled("  dim: |S|", t.dim()));
     if p.delay_ms > 0.0 {
         spans.push(Span::styled(
@@ -113,19 +125,6 @@ fn legend(p: &Preview, measured: Option<&MeasuredLoop>, t: Theme) -> Line<'stati
                 pm(&p.margins_with_delay, t)
             ),
             t.dim(),
-        ));
-    }
-    if let Some(m) = measured {
-        spans.push(Span::styled(
-            format!(
-                "  {} measured ({} #{}): PM {} at {}",
-                if t.ascii { "o" } else { "●" },
-                m.source,
-                m.excite,
-                crate::ui::num(m.phase_margin_deg, 1, t.deg()),
-                crate::ui::num(m.crossover_hz, 2, " Hz"),
-            ),
-            t.bad(),
         ));
     }
     Line::from(spans)

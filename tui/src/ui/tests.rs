@@ -397,10 +397,7 @@ fn a_measured_loop_is_marked_over_the_models_bode_plot() {
     app.on_bus(BusEvent::Frf(Box::new(m)), Instant::now());
     let out = render(&BodePanel(&app), 100, 16);
     let text = out.join("\n");
-    assert!(
-        has(&out, "measured (hw #3): PM 60.2° at 14.66 Hz"),
-        "{text}"
-    );
+    assert!(has(&out, "● hw measured: PM 60.2° at 14.66 Hz"), "{text}");
     // One mark per line on each plot (a few may share a cell).
     let marks = text.matches('●').count();
     assert!(
