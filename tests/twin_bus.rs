@@ -464,8 +464,21 @@ fn a_python_client_subscribes_and_commands_the_twin() {
         "the get sees the new gains"
     );
     assert_eq!(v["analysis"][0], reply["analysis"]);
+    // The excitation it started ran its 1 s on the twin's clock and
+    // ended by itself.
+    let started = &v["excite_reply"][0];
+    assert_eq!(started["ok"], true, "{started}");
+    let end = &v["excite_end"];
+    assert_eq!(end["seq"], started["excite"]["seq"]);
+    assert_eq!(end["ended_by"], "finished", "{end}");
+    let length = end["end_s"].as_f64().expect("end") - end["start_s"].as_f64().expect("start");
+    assert!(
+        (length - 1.0).abs() < 1e-9,
+        "one settling period and one measured at 2 Hz: {length}"
+    );
     // Every payload it saw matched the published JSON Schema.
-    assert_eq!(v["validated"], 50 + 1 + 1 + 1 + 1);
+    let excite_msgs = v["validated"].as_u64().expect("count") - (50 + 1 + 1 + 1 + 1 + 1);
+    assert!(excite_msgs >= 1, "its end at least: {v}");
 }
 
 #[test]

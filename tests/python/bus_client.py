@@ -1,6 +1,7 @@
 """A Python client of the twin's bus, as a user would write one with
 eclipse-zenoh: subscribe to the state, send a gains command, read the
-analysis. Prints what it saw as one JSON object.
+analysis, run a short excitation and follow it on twin/excite. Prints what
+it saw as one JSON object.
 
 Every payload is checked against the JSON Schema the project publishes
 for it (docs/schemas).
@@ -23,7 +24,7 @@ def validator(schema_dir: pathlib.Path, name: str):
 
 def main() -> None:
     endpoint, unit, schema_dir = sys.argv[1], sys.argv[2], pathlib.Path(sys.argv[3])
-    check = {n: validator(schema_dir, n) for n in ["TwinState", "TwinInfo", "Analysis", "GainsReply", "ErrorReply"]}
+    check = {n: validator(schema_dir, n) for n in ["TwinState", "TwinInfo", "Analysis", "GainsReply", "ErrorReply", "Excite", "ExciteReply"]}
     prefix = f"laser/{unit}"
     conf = zenoh.Config()
     conf.insert_json5("mode", '"client"')
@@ -60,7 +61,22 @@ def main() -> None:
             check["ErrorReply"](r)
         for i in info:
             check["TwinInfo"](i)
-        out["validated"] = len(states) + len(out["analysis"]) + len(out["gains_reply"]) + len(out["bad_reply"]) + len(info)
+        # A short excitation, followed to its end.
+        excite_sub = session.declare_subscriber(f"{prefix}/twin/excite")
+        request = json.dumps({"axis": "yaw", "band_hz": [2, 20], "amplitude_cm": 0.5, "periods": 1})
+        started = [json.loads(r.ok.payload.to_string()) for r in session.get(f"{prefix}/twin/cmd/excite", payload=request, timeout=10.0) if r.ok]
+        for r in started:
+            check["ExciteReply"](r)
+        out["excite_reply"] = started
+        excited = []
+        while True:
+            m = json.loads(excite_sub.recv().payload.to_string())
+            check["Excite"](m)
+            excited.append(m)
+            if not m["active"]:
+                break
+        out["excite_end"] = excited[-1]
+        out["validated"] = len(started) + len(excited) + len(states) + len(out["analysis"]) + len(out["gains_reply"]) + len(out["bad_reply"]) + len(info)
     print(json.dumps(out))
 
 
