@@ -45,7 +45,7 @@ const SPEEDS: (f64, f64) = (1.0 / 16.0, 64.0);
 /// The event of one recorded message on `topic`, if the dashboard shows
 /// it: the twin's state, info and analyses, and a bridge's camera frames
 /// and residuals (the real dot and the comparison), the real controller's
-/// gains and the bridge's roll-backs.
+/// gains and the bridge's roll-backs, excitations and measured responses.
 fn event_of(topic: &str, data: &[u8]) -> Option<BusEvent> {
     Some(if topic.ends_with("/twin/state") {
         BusEvent::State(Box::new(serde_json::from_slice::<StateMsg>(data).ok()?))
@@ -61,6 +61,10 @@ fn event_of(topic: &str, data: &[u8]) -> Option<BusEvent> {
         BusEvent::HwGains(serde_json::from_slice::<HwGains>(data).ok()?)
     } else if topic.ends_with("/hw/events") {
         BusEvent::HwEvent(Box::new(serde_json::from_slice::<HwEvent>(data).ok()?))
+    } else if topic.ends_with("/twin/excite") {
+        BusEvent::Excite(Box::new(serde_json::from_slice(data).ok()?))
+    } else if topic.contains("/twin/frf/") {
+        BusEvent::Frf(Box::new(serde_json::from_slice(data).ok()?))
     } else {
         return None;
     })
@@ -350,6 +354,26 @@ mod tests {
         }
         w.finish().expect("finish");
         recordings::Recording::open(&path, true).expect("open")
+    }
+
+    #[test]
+    fn recorded_excitations_and_measured_responses_are_replayed() {
+        let frf = br#"{"axis": "pitch", "source": "twin", "excite": {"seq": 2},
+            "lines": [{"freq_hz": 2.5, "open": {"mag_db": 15.4, "phase_deg": -107.6, "coherence": 1.0}}],
+            "measured": {"phase_margin_deg": 60.2, "crossover_hz": 14.7}}"#;
+        match event_of("laser/gm6/twin/frf/pitch", frf) {
+            Some(BusEvent::Frf(m)) => {
+                assert_eq!(
+                    (m.axis, m.excite, m.points.len()),
+                    (twin::Axis::Pitch, 2, 1)
+                );
+            }
+            other => panic!("{other:?}"),
+        }
+        assert!(
+            event_of("laser/gm6/twin/excite", b"{}").is_none(),
+            "unreadable: left out"
+        );
     }
 
     #[test]
