@@ -315,3 +315,75 @@ async fn an_excited_recording_gives_back_the_gimbals_plant_and_both_loops() {
         "{text}"
     );
 }
+
+/// Another lab's recording: written by Python's `mcap` with its own topic
+/// names, no schemas, a camera that stamps frames when they arrive
+/// (12 ms after capture).
+#[test]
+fn a_recording_from_another_tool_with_its_own_topics_is_identified() {
+    let dir = scratch("identify-foreign");
+    let mut config = twin::Config::from_toml(twin::params::PAPER_TOML, "paper").expect("paper");
+    config.sim.profile = twin::sim::Profile::Dspace;
+    let p = &mut config.yaw.plant;
+    p.amp_gain *= 0.8;
+    p.j_kg_m2 *= 1.4;
+    p.b_nm_s_per_rad *= 1.2;
+    p.la_h *= 0.7;
+    let truth = config.yaw.plant;
+    let (amp, camera) =
+        twin::ident::synthetic::closed_loop_yaw(&config, 6.0, 5).expect("telemetry");
+    let mut lines = String::new();
+    for k in 0..amp.t_s.len() {
+        lines.push_str(
+            &serde_json::json!({"topic": "hw/amp/yaw", "t_s": 50.0 + amp.t_s[k], "v_cmd": amp.v_cmd[k],
+                "v_out": amp.v_out[k], "current_a": amp.current_a[k], "omega_rad_s": amp.omega_rad_s[k]})
+            .to_string(),
+        );
+        lines.push('\n');
+    }
+    for (frame, (t, px)) in camera.t_s.iter().zip(&camera.px).enumerate() {
+        lines.push_str(
+            &serde_json::json!({"topic": "hw/camera", "t_s": 50.0 + t + 0.012, "frame": frame,
+                "x_px": px, "y_px": 240.0, "found": true})
+            .to_string(),
+        );
+        lines.push('\n');
+    }
+    let jsonl = dir.join("telemetry.jsonl");
+    std::fs::write(&jsonl, lines).expect("write");
+    let file = dir.join("foreign.mcap");
+    let out = Command::new(crate::support::python())
+        .arg(crate::support::repo_root().join("tests/python/write_foreign_mcap.py"))
+        .args([&jsonl, &file])
+        .output()
+        .expect("python runs");
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let file_s = file.to_string_lossy().into_owned();
+    let found = laser_json(&["identify", &file_s, "--unit", "rig", "--json"]);
+    assert_eq!(found["unit"], "rig", "{found}");
+    for (key, value) in [
+        ("amp_gain", truth.amp_gain),
+        ("j_kg_m2", truth.j_kg_m2),
+        ("b_nm_s_per_rad", truth.b_nm_s_per_rad),
+        ("la_h", truth.la_h),
+    ] {
+        let got = found["params"][key]["value"].as_f64().expect("a value");
+        assert!((got / value - 1.0).abs() < 0.01, "{key}: {got} for {value}");
+    }
+    let latency = found["camera_latency_ms"]["value"]
+        .as_f64()
+        .expect("latency");
+    assert!(
+        (latency - 12.0).abs() < 1.0,
+        "stamped on arrival 12 ms late: {latency}"
+    );
+    // Without --unit it is the only unit; a unit it does not hold is named.
+    let out = laser(&["identify", &file_s, "--unit", "other"]);
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("`rig`"), "{err}");
+}
