@@ -164,7 +164,13 @@ impl Window<'_> {
         let (mut a, mut b) = (empty(), empty());
         for p in 0..self.periods {
             let t0 = self.t0_s + f64::from(p) * period;
-            let one = |s: &[(f64, f64)]| frf::line_spectra(s, t0, period, 1, lines);
+            // Only the samples about this period: the cost stays that of
+            // the window, not of the whole recording.
+            let one = |s: &[(f64, f64)]| {
+                let a = s.partition_point(|q| q.0 < t0 - 1.0);
+                let b = s.partition_point(|q| q.0 <= t0 + period + 1.0);
+                frf::line_spectra(&s[a..b.max(a)], t0, period, 1, lines)
+            };
             if let (Some(mut x), Some(mut y)) = (one(num), one(den)) {
                 a.periods.append(&mut x.periods);
                 b.periods.append(&mut y.periods);
@@ -228,6 +234,16 @@ fn at(points: &[FrfPoint], freq_hz: f64) -> Option<FrfPoint> {
         .copied()
 }
 
+/// Until when an excitation ran in the recording: its end, or for one
+/// still running when the recording stopped, the last state.
+fn ran_until(m: &ExciteMsg, last_state_s: f64) -> f64 {
+    if m.active {
+        m.end_s.min(last_state_s)
+    } else {
+        m.end_s
+    }
+}
+
 /// Measures the response of one excitation.
 ///
 /// # Errors
@@ -264,6 +280,11 @@ pub fn measure(g: &Gathered, options: &FrfOptions) -> Result<FrfResult, FrfError
         .units
         .get(&unit)
         .ok_or_else(|| missing(format!("no twin/excite of unit {unit} in the recording")))?;
+    let last_t = u
+        .states
+        .iter()
+        .map(|s| s.t_s)
+        .fold(f64::NEG_INFINITY, f64::max);
     let msg = match options.excite {
         Some(seq) => u
             .excites
@@ -276,7 +297,7 @@ pub fn measure(g: &Gathered, options: &FrfOptions) -> Result<FrfResult, FrfError
             .rev()
             .filter(|m| m.axis.covers(axis))
             .find(|m| match m.period_s {
-                Some(p) => m.end_s - m.start_s - m.settle_s >= p * (1.0 - 1e-6),
+                Some(p) => ran_until(m, last_t) - m.start_s - m.settle_s >= p * (1.0 - 1e-6),
                 None => m.ended_by.as_deref().is_none_or(|w| w == "finished"),
             })
             .or_else(|| u.excites.values().rev().find(|m| m.axis.covers(axis)))
@@ -292,6 +313,22 @@ pub fn measure(g: &Gathered, options: &FrfOptions) -> Result<FrfResult, FrfError
     let exc =
         Excitation::new(&msg.spec).map_err(|e| missing(format!("excitation {}: {e}", msg.seq)))?;
     let mut notes = Vec::new();
+    let end_s = ran_until(msg, last_t);
+    if msg.active {
+        notes.push(
+            "the recording ends before the excitation: only the whole periods it holds are \
+             measured"
+                .into(),
+        );
+    }
+    if options.source == Source::Hw && msg.inject == Inject::Command {
+        return Err(missing(format!(
+            "excitation {} went into the twin's controller output (inject command): the \
+             hardware follows only the twin's aim point, so it was not excited; measure it with \
+             --source twin, or excite the aim point",
+            msg.seq
+        )));
+    }
     if msg.ended_by.as_deref().is_some_and(|w| w != "finished") {
         notes.push(format!(
             "the excitation ended early ({}): only what it ran is measured",
@@ -323,7 +360,7 @@ pub fn measure(g: &Gathered, options: &FrfOptions) -> Result<FrfResult, FrfError
     let (t0_s, t1_s, periods) = match exc.period_s() {
         Some(p) => {
             let t0 = msg.start_s + exc.settle_s();
-            let ran = ((msg.end_s - t0) / p + 1e-6).floor().max(0.0);
+            let ran = ((end_s - t0) / p + 1e-6).floor().max(0.0);
             let periods = (ran as u32).min(msg.spec.periods);
             if periods == 0 {
                 return Err(missing(format!(
@@ -335,7 +372,7 @@ pub fn measure(g: &Gathered, options: &FrfOptions) -> Result<FrfResult, FrfError
             }
             (t0, t0 + p * f64::from(periods), periods)
         }
-        None => (msg.start_s + exc.settle_s(), msg.end_s, 0),
+        None => (msg.start_s + exc.settle_s(), end_s, 0),
     };
     let i = axis as usize;
     let (closed, open, plant) = match options.source {
@@ -439,7 +476,6 @@ fn twin_response(
     let y = series(states, |s| s.measured_cm[i]);
     let v = series(states, |s| Some(s.v_c[i]));
     let theta = series(states, |s| Some(s.theta_rad[i]));
-    let d = series(states, |s| Some(s.excite[i].unwrap_or(0.0)));
     let not_covered = || {
         missing(format!(
             "the twin's states do not cover the excitation's window ({t0_s:.3} to {t1_s:.3} s \
@@ -455,7 +491,15 @@ fn twin_response(
             Ok((Some(t), l, p))
         }
         Inject::Command => {
-            let c = series(states, |s| Some(s.v_c[i] - s.excite[i].unwrap_or(0.0)));
+            // While the dot is lost the controller's output is zeroed:
+            // those states are gaps, not the loop.
+            let seen = |s: &State| s.measured_cm[i].is_some();
+            let c = series(states, |s| {
+                seen(s).then(|| s.v_c[i] - s.excite[i].unwrap_or(0.0))
+            });
+            let v = series(states, |s| seen(s).then_some(s.v_c[i]));
+            let theta = series(states, |s| seen(s).then_some(s.theta_rad[i]));
+            let d = series(states, |s| seen(s).then(|| s.excite[i].unwrap_or(0.0)));
             let l = w.loop_from_input(&d, &c, &v).ok_or_else(not_covered)?;
             w.note(notes, "the twin's states");
             let p = w.ratio(&d, &theta, &v);
@@ -481,12 +525,33 @@ fn hw_response(
         .unit(Some(unit))
         .map_err(|e| missing(format!("{e}: --source hw needs the amplifier's telemetry")))?;
     let amp = hw.amp_sorted(axis);
-    // Twin time to hardware time, from the least delayed messages of each.
-    let twin_offset = least(u.states.iter().map(|s| (s.log_s, s.t_s)))
-        .ok_or_else(|| missing("no twin/state to place the excitation on the hardware's clock"))?;
+    // Twin time to hardware time, from the least delayed messages of each
+    // about the window (twin time stops while the twin is paused, so an
+    // offset from before a pause would be wrong after it).
+    let near: Vec<&State> = u
+        .states
+        .iter()
+        .filter(|s| s.t_s >= t0_s - 1.0 && s.t_s <= t1_s + 1.0)
+        .collect();
+    let twin_offset = least(near.iter().map(|s| (s.log_s, s.t_s))).ok_or_else(|| {
+        missing("no twin/state about the excitation to place it on the hardware's clock")
+    })?;
+    let (log0, log1) = near
+        .iter()
+        .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), s| {
+            (a.min(s.log_s), b.max(s.log_s))
+        });
     let hw_offset = hw
-        .amp_least_delay_s
-        .ok_or_else(|| missing("no hw/amp telemetry with receive times"))?;
+        .amp_delay_between(axis, log0, log1)
+        .ok_or_else(|| missing("no hw/amp telemetry received during the excitation"))?;
+    let span = log1 - log0;
+    if span > (t1_s - t0_s + 2.0) * 1.5 {
+        notes.push(
+            "the twin paused or fell behind during the excitation: its window on the \
+             hardware's clock is uncertain"
+                .into(),
+        );
+    }
     let shift = twin_offset - hw_offset;
     let (a, b) = (t0_s + shift, t1_s + shift);
     let w = Window {
@@ -556,13 +621,73 @@ fn hw_response(
                 .filter(|p| p.freq_hz < 0.4 * fps)
                 .collect::<Vec<_>>()
         });
-        notes.push(format!(
-            "the closed loop through the camera ({fps:.0} fps) is given below {:.1} Hz",
-            0.4 * fps
-        ));
+        if t.is_some() {
+            notes.push(format!(
+                "the closed loop through the camera ({fps:.0} fps) is given below {:.1} Hz",
+                0.4 * fps
+            ));
+        }
         t
     } else {
         None
     };
     Ok((closed, open, Some(gv)))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn excite(seq: u64, inject: &str, active: bool, start_s: f64, end_s: f64) -> Vec<u8> {
+        serde_json::to_vec(&serde_json::json!({
+            "seq": seq, "active": active, "axis": "yaw", "inject": inject,
+            "spec": {"signal": "multisine", "band_hz": [1.0, 20.0], "amplitude_cm": 1.0, "periods": 4, "duration_s": null, "seed": 1},
+            "amplitude_v": null, "start_s": start_s, "end_s": end_s, "period_s": 1.0, "settle_s": 1.0,
+            "lines_hz": [1.0, 3.0], "ended_by": if active { None } else { Some("finished") }
+        }))
+        .expect("json")
+    }
+
+    fn options(source: Source) -> FrfOptions {
+        FrfOptions {
+            unit: None,
+            axis: Axis::Yaw,
+            source,
+            excite: None,
+            hw_delay_ms: None,
+        }
+    }
+
+    #[test]
+    fn the_hardware_is_not_measured_with_an_excitation_it_never_got() {
+        let mut g = Gathered::default();
+        g.take(
+            "laser/u/twin/excite",
+            0,
+            &excite(1, "command", false, 1.0, 6.0),
+        );
+        let e = measure(&g, &options(Source::Hw)).expect_err("not excited");
+        assert!(e.to_string().contains("inject command"), "{e}");
+    }
+
+    #[test]
+    fn an_excitation_the_recording_cut_short_is_measured_on_its_whole_periods_only() {
+        let mut g = Gathered::default();
+        // Still running at the last state (t = 3.5 s): one whole period
+        // after the settling one, not four.
+        g.take("laser/u/twin/excite", 0, &excite(1, "aim", true, 1.0, 6.0));
+        let e = measure(&g, &options(Source::Twin)).expect_err("no info");
+        assert!(e.to_string().contains("no twin/info"), "{e}");
+        let end = ran_until(
+            &serde_json::from_slice(&excite(1, "aim", true, 1.0, 6.0)).expect("msg"),
+            3.5,
+        );
+        assert_eq!(end, 3.5);
+        let done: ExciteMsg =
+            serde_json::from_slice(&excite(2, "aim", false, 1.0, 6.0)).expect("msg");
+        assert_eq!(ran_until(&done, 3.5), 6.0);
+        // Nothing of a unit without excitations.
+        let e = measure(&Gathered::default(), &options(Source::Twin)).expect_err("empty");
+        assert!(e.to_string().contains("no twin/excite"), "{e}");
+    }
 }

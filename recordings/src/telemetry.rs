@@ -29,6 +29,8 @@ pub fn split_topic(topic: &str) -> Option<(&str, &str)> {
 pub struct UnitTelemetry {
     /// Amplifier samples per axis (yaw, pitch), in the order recorded.
     pub amp: [Vec<HwAmp>; 2],
+    /// Their receive times, s since the epoch (one per sample of `amp`).
+    pub amp_log_s: [Vec<f64>; 2],
     /// Camera frames with their receive time (s since the epoch).
     pub frames: Vec<(f64, HwCamera)>,
     /// The least receive-minus-stamp difference of the amplifiers' samples,
@@ -60,6 +62,20 @@ impl UnitTelemetry {
         v.sort_by(|a, b| a.t_s.total_cmp(&b.t_s));
         v.dedup_by(|b, a| b.t_s == a.t_s);
         v
+    }
+
+    /// The least receive-minus-stamp difference of the amplifier samples
+    /// of `axis` received between `from_log_s` and `to_log_s`: the clock
+    /// offset near then.
+    #[must_use]
+    pub fn amp_delay_between(&self, axis: Axis, from_log_s: f64, to_log_s: f64) -> Option<f64> {
+        self.amp[axis as usize]
+            .iter()
+            .zip(&self.amp_log_s[axis as usize])
+            .filter(|(_, l)| (from_log_s..=to_log_s).contains(*l))
+            .map(|(a, l)| l - a.t_s)
+            .filter(|d| d.is_finite())
+            .min_by(f64::total_cmp)
     }
 
     /// The camera's positions of `axis` (x for yaw, y for pitch), px, at
@@ -116,6 +132,7 @@ impl Telemetry {
                 Ok(a) => {
                     least(&mut u.amp_least_delay_s, log_s - a.t_s);
                     u.amp[axis as usize].push(a);
+                    u.amp_log_s[axis as usize].push(log_s);
                 }
                 Err(_) => u.unreadable += 1,
             },

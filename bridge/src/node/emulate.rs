@@ -71,7 +71,16 @@ fn options(args: &Args) -> Result<EmulatorOptions> {
             let text = std::fs::read_to_string(path)
                 .with_context(|| format!("--plant {}: cannot read it", path.display()))?;
             let c = twin::Config::from_toml(&text, &path.display().to_string())?;
-            (Some([c.yaw.plant, c.pitch.plant]), c.sim.camera_latency_ms)
+            let latency = c.sim.camera_latency_ms;
+            if let Some(ms) = latency
+                && !(0.0..=1000.0).contains(&ms)
+            {
+                bail!(
+                    "--plant {}: [sim] camera_latency_ms = {ms}: the emulator takes 0 to 1000 ms",
+                    path.display()
+                );
+            }
+            (Some([c.yaw.plant, c.pitch.plant]), latency)
         }
         None => (None, None),
     };

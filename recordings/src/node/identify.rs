@@ -166,7 +166,11 @@ pub fn fitted_file(
     let mut config = *start;
     config.axis_mut(axis).plant = found.plant;
     if let Some(l) = &found.camera_latency_ms {
-        config.sim.camera_latency_ms = Some((l.value * 100.0).round() / 100.0);
+        // A camera on a clock a little ahead can show a shift below zero;
+        // the twin's latency cannot be.
+        let ms = (l.value * 100.0).round() / 100.0;
+        let step_ms = 500.0 / config.sim.plant_rate_hz.unwrap_or(10_000.0);
+        config.sim.camera_latency_ms = Some(if ms < step_ms { 0.0 } else { ms });
     }
     config
         .validate()

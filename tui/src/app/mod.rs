@@ -382,7 +382,11 @@ impl App {
     /// The excitation running, if any.
     #[must_use]
     pub fn exciting(&self) -> Option<&twin::bus::excite::ExciteMsg> {
-        self.excite.as_ref().filter(|m| m.active)
+        // Not past its end (a twin that stopped cannot say it ended).
+        let now = self.state.map_or(f64::NEG_INFINITY, |s| s.t_s);
+        self.excite
+            .as_ref()
+            .filter(|m| m.active && now <= m.end_s + 1.0)
     }
 
     fn on_reply(&mut self, asked: Asked, reply: Result<serde_json::Value, String>) {

@@ -179,8 +179,8 @@ pub struct ExciteMsg {
     pub settle_s: f64,
     /// A multisine's lines, Hz.
     pub lines_hz: Vec<f64>,
-    /// Why it ended: `finished`, `stopped`, `reset` or `parameters`
-    /// (`null` while it runs).
+    /// Why it ended: `finished`, `stopped`, `replaced` (by another),
+    /// `reset` or `parameters` (`null` while it runs).
     pub ended_by: Option<String>,
 }
 

@@ -158,8 +158,16 @@ pub fn run(args: &Args) -> Result<()> {
             return Ok(());
         }
         let seq = started.excite.seq;
+        // Twin time runs at about wall time: twice the length and 10 s more
+        // is plenty.
+        let length_s = (started.excite.end_s - started.excite.start_s).max(0.0);
+        let deadline = tokio::time::sleep(Duration::from_secs_f64(2.0 * length_s + 10.0));
+        tokio::pin!(deadline);
         loop {
             tokio::select! {
+                () = &mut deadline => {
+                    bail!("no end of excitation {seq} seen on {} in time (is the twin still running?)", keys.excite());
+                }
                 s = subscriber.recv_async() => {
                     let Ok(s) = s else { bail!("the bus closed before the excitation ended") };
                     let Ok(m) = serde_json::from_slice::<ExciteMsg>(&s.payload().to_bytes()) else {

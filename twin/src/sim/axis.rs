@@ -180,6 +180,9 @@ pub(super) struct AxisSim {
     aim_offset_cm: f64,
     /// An excitation added to the controller's output at its samples, V.
     pub(super) command_offset_v: f64,
+    /// The command excitation in the output held now: the offset taken at
+    /// the last controller sample (none while the dot is lost), V.
+    applied_offset_v: Option<f64>,
     /// The laser angle that puts the dot on the aim point, rad.
     aim_rad: f64,
     /// Frames taken and not yet delivered: (plant step when delivered, the
@@ -229,6 +232,7 @@ impl AxisSim {
             aim_set_cm: aim_cm,
             aim_offset_cm: 0.0,
             command_offset_v: 0.0,
+            applied_offset_v: None,
             frames: VecDeque::new(),
             measured: None,
             command_override: None,
@@ -273,8 +277,9 @@ impl AxisSim {
     /// The excitation added now (cm to the aim point or V to the
     /// command), when there is one.
     pub(super) fn excite(&self) -> Option<f64> {
-        if self.command_offset_v != 0.0 {
-            Some(self.command_offset_v)
+        if self.command_offset_v != 0.0 || self.applied_offset_v.is_some_and(|v| v != 0.0) {
+            // What the held output holds, not what the next sample will.
+            self.applied_offset_v
         } else {
             (self.aim_offset_cm != 0.0).then_some(self.aim_offset_cm)
         }
@@ -388,6 +393,7 @@ impl AxisSim {
                 let integrating = !self.winding(e);
                 self.v_c =
                     self.controller.update(controller_dt_s, e, integrating) + self.command_offset_v;
+                self.applied_offset_v = Some(self.command_offset_v);
                 self.plant_step();
             }
             // Between samples: the output is held.
@@ -401,6 +407,7 @@ impl AxisSim {
             None => {
                 if controller_due || closed {
                     self.v_c = 0.0;
+                    self.applied_offset_v = None;
                 }
                 self.plant_step();
             }

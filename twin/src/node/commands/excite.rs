@@ -7,7 +7,7 @@ use std::time::{Duration, Instant};
 use crate::Axis;
 use crate::bus::excite::{ExciteMsg, ExciteReply, ExciteRequest, Inject};
 use crate::bus::parse_request;
-use crate::excite::Excitation;
+use crate::excite::{Excitation, ExciteSpec};
 
 use super::super::engine::{ExcitePlan, Request, Snapshot};
 use super::{Server, Sink, to_json};
@@ -50,14 +50,34 @@ impl<S: Sink> Server<S> {
             };
         }
         let spec = r.spec();
+        // The cheap checks first: building a multisine lowers its crest
+        // factor, which takes a while.
+        spec.check().map_err(|e| e.to_string())?;
+        let (axes_scale, amplitude_v) = self.check_plan(&r, &spec)?;
         let excitation = Excitation::new(&spec).map_err(|e| e.to_string())?;
-        let (plan, amplitude_v) = self.plan(&r, excitation)?;
+        let plan = ExcitePlan {
+            excitation,
+            axes: r.axis,
+            inject: r.inject,
+            scale: axes_scale,
+        };
         let lines_hz = plan.excitation.lines_hz().to_vec();
+        let spec = plan.excitation.spec().clone();
         let (period_s, settle_s) = (plan.excitation.period_s(), plan.excitation.settle_s());
         let s = self.ask(Request::Excite(Some(Box::new(plan))))?;
         let run = s
             .excite
             .ok_or_else(|| "the twin's loop did not start the excitation".to_owned())?;
+        // The one it replaced ended as this one started.
+        if let Some(d) = &mut self.excite
+            && d.msg.active
+        {
+            d.msg.active = false;
+            d.msg.ended_by = Some("replaced".into());
+            d.msg.end_s = run.start_s.min(d.msg.end_s);
+            let json = to_json(&d.msg);
+            self.sink.put(&self.keys.excite(), &json);
+        }
         let msg = ExciteMsg {
             seq: run.seq,
             active: true,
@@ -85,17 +105,41 @@ impl<S: Sink> Server<S> {
 
     /// The loop's plan for a request, checked: the dot stays on the screen
     /// and the amplifier inside its limit on every driven axis.
-    fn plan(
+    /// Returns the scale (V of command per cm of signal; 1 for the aim
+    /// point) and a command excitation's peak, V.
+    fn check_plan(
         &self,
         r: &ExciteRequest,
-        excitation: Excitation,
-    ) -> Result<(ExcitePlan, Option<f64>), String> {
+        spec: &ExciteSpec,
+    ) -> Result<(f64, Option<f64>), String> {
         let config = &self.view.config;
         let screen = &config.screen;
         let delay_s = self.view.timing.equivalent_delay_ms() * 1e-3;
-        let band = excitation.spec().band_hz;
-        let peak_cm = excitation.spec().amplitude_cm;
+        let band = spec.band_hz;
+        let peak_cm = spec.amplitude_cm;
+        // The states carry the response: lines they sample too coarsely
+        // cannot be measured from a recording of them.
+        let rate = self.view.state_rate_hz;
+        if band[1] > 0.4 * rate {
+            return Err(format!(
+                "band_hz up to {} Hz: the twin publishes its states at {rate:.0} Hz, which \
+                 measures lines up to {:.0} Hz (0.4 times the rate); lower the band or raise \
+                 `laser twin --rate-hz`",
+                band[1],
+                0.4 * rate
+            ));
+        }
         let axes = r.axis.axes();
+        if r.inject == Inject::Command
+            && r.amplitude_v.is_none()
+            && axes.len() > 1
+            && config.yaw.gains.kp != config.pitch.gains.kp
+        {
+            return Err(
+                "axis both with inject command: the axes' Kp differ, so give amplitude_v (V)"
+                    .into(),
+            );
+        }
         let mut amplitude_v = None;
         for &axis in &axes {
             let c = config.axis(axis);
@@ -148,15 +192,7 @@ impl<S: Sink> Server<S> {
             Inject::Aim => 1.0,
             Inject::Command => amplitude_v.unwrap_or(0.0) / peak_cm,
         };
-        Ok((
-            ExcitePlan {
-                excitation,
-                axes: r.axis,
-                inject: r.inject,
-                scale,
-            },
-            amplitude_v,
-        ))
+        Ok((scale, amplitude_v))
     }
 
     /// Describes the end of the excitation last described, once the loop

@@ -357,6 +357,32 @@ fn cmd_excite_starts_describes_and_stops_an_experiment() {
 }
 
 #[test]
+fn an_excitation_replaced_by_another_is_described_as_ended() {
+    let mut r = rig(&paper(), Mode::Running);
+    with_loop(&mut r, |server| {
+        for _ in 0..2 {
+            let ok = reply(&server.handle(Command::Excite, Some(br#"{"band_hz": [1, 20]}"#)));
+            assert_eq!(ok["ok"], true, "{ok}");
+        }
+        let e = reply(&server.handle(Command::Excite, Some(br#"{"band_hz": [1, 90]}"#)));
+        assert!(
+            e["error"].as_str().is_some_and(|e| e.contains("200 Hz")),
+            "{e}"
+        );
+    });
+    let puts = r.sink.puts.lock().expect("puts");
+    let first_last = puts
+        .iter()
+        .rev()
+        .filter(|(k, _)| k == "laser/test/twin/excite")
+        .map(|(_, j)| reply(j))
+        .find(|m| m["seq"] == 1)
+        .expect("the first excitation");
+    assert_eq!(first_last["active"], false, "{first_last}");
+    assert_eq!(first_last["ended_by"], "replaced");
+}
+
+#[test]
 fn cmd_excite_keeps_a_limited_amplifier_inside_its_limit() {
     let mut config = paper();
     config.yaw.plant.amp_limit_v = Some(5e-4);

@@ -388,6 +388,7 @@ fn a_command_excitation_needs_a_sampled_controller_and_adds_to_its_output() {
     // the excitation, and it moves the dot.
     let seen: Vec<f64> = states.iter().filter_map(|s| s.yaw.excite).collect();
     assert!(seen.iter().any(|v| v.abs() > 0.005), "{seen:?}");
+
     assert!(
         states
             .iter()
@@ -403,5 +404,35 @@ fn a_command_excitation_needs_a_sampled_controller_and_adds_to_its_output() {
     assert_eq!(e.view().excite_ended, Some((1, "stopped")));
     e.advance(ms(310));
     let after: Vec<StateMsg> = rx.try_iter().collect();
-    assert!(after.iter().all(|s| s.yaw.excite.is_none()));
+    // The output held until the next sample still holds it.
+    assert!(
+        after.iter().skip(2).all(|s| s.yaw.excite.is_none()),
+        "{:?}",
+        after.iter().map(|s| s.yaw.excite).collect::<Vec<_>>()
+    );
+    assert!(after.len() > 5);
+}
+
+#[test]
+fn a_state_reports_the_command_excitation_its_held_output_holds() {
+    let mut dspace = paper();
+    dspace.sim.profile = Profile::Dspace;
+    let mut sim = Sim::new(&dspace).expect("sim");
+    let every = u64::from(sim.timing().controller_every);
+    assert_eq!(every, 10, "a 1 kHz controller on a 10 kHz plant");
+    sim.set_injection(Axis::Yaw, crate::sim::Injection::Command(0.01))
+        .expect("sampled");
+    sim.step();
+    let held = sim.state().yaw;
+    assert_eq!(held.excite, Some(0.01));
+    // A new value between samples is not in the output until the next one.
+    sim.set_injection(Axis::Yaw, crate::sim::Injection::Command(0.02))
+        .expect("sampled");
+    for _ in 1..every {
+        sim.step();
+        let s = sim.state().yaw;
+        assert_eq!((s.excite, s.v_c), (Some(0.01), held.v_c));
+    }
+    sim.step();
+    assert_eq!(sim.state().yaw.excite, Some(0.02));
 }
