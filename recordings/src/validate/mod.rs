@@ -446,6 +446,9 @@ fn window_end(s: &Streams, axis: Axis, at: f64, next_step: Option<f64>) -> (f64,
     end
 }
 
+/// Longest stretch of a step simulated with another model, s.
+const MODEL_WINDOW_S: f64 = 10.0;
+
 /// How long before a step the real dot's starting point is taken, s.
 const REAL_BEFORE_S: f64 = 0.1;
 
@@ -558,7 +561,9 @@ fn axis_tests(
         let gains = config_at(&s.infos, at).map(|c| c.axis(axis).gains);
         let other = model
             .zip(gains)
-            .and_then(|(m, g)| model_response(m, g, axis, step, end - at));
+            // A step's response is over within seconds; the rest of a long
+            // window costs simulation and adds nothing.
+            .and_then(|(m, g)| model_response(m, g, axis, step, (end - at).min(MODEL_WINDOW_S)));
         let (model_info, model_nrmse_pct) = other.map_or((None, None), |m| {
             let diffs: Vec<f64> = frames
                 .iter()

@@ -37,6 +37,8 @@ struct ExciteIn {
 #[derive(Debug, Clone, PartialEq, Deserialize)]
 struct FrfIn {
     axis: Axis,
+    #[serde(default)]
+    gains: Option<twin::Gains>,
     source: String,
     excite: ExciteIn,
     lines: Vec<LineIn>,
@@ -63,6 +65,8 @@ pub struct MeasuredLoop {
     pub crossover_hz: Option<f64>,
     /// Gain margin, dB.
     pub gain_margin_db: Option<f64>,
+    /// The gains it was measured with.
+    pub gains: Option<twin::Gains>,
 }
 
 impl TryFrom<FrfIn> for MeasuredLoop {
@@ -91,6 +95,7 @@ impl TryFrom<FrfIn> for MeasuredLoop {
             phase_margin_deg: f.measured.phase_margin_deg.filter(|v| v.is_finite()),
             crossover_hz: f.measured.crossover_hz.filter(|v| v.is_finite()),
             gain_margin_db: f.measured.gain_margin_db.filter(|v| v.is_finite()),
+            gains: f.gains,
         })
     }
 }

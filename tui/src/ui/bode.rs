@@ -65,10 +65,13 @@ impl Widget for &BodePanel<'_> {
         ])
         .areas(inner);
         let measured = app.measured[axis as usize].as_ref();
-        legend(p, measured, t).render(legend_area, buf);
+        // Measured with other gains than the curves show: drawn dim.
+        let stale = measured.is_some_and(|m| m.gains.is_some_and(|g| g != p.gains));
+        legend(p, measured, stale, t).render(legend_area, buf);
         let rules = crossovers(p, t);
-        magnitude(p, measured, rules.clone(), t, mag_area, buf);
-        phase(p, measured, rules, t, phase_area, buf);
+        let mark_style = if stale { t.dim() } else { t.bad() };
+        magnitude(p, measured, mark_style, rules.clone(), t, mag_area, buf);
+        phase(p, measured, mark_style, rules, t, phase_area, buf);
         let [_, ticks_plot] = split(ticks);
         buf.set_string(
             ticks_plot.x,
@@ -84,6 +87,7 @@ fn mark(
     plot: &Plot,
     area: Rect,
     points: impl Iterator<Item = (f64, f64)>,
+    style: ratatui::style::Style,
     t: Theme,
     buf: &mut Buffer,
 ) {
@@ -91,14 +95,14 @@ fn mark(
         if let Some(cell) = plot.cell_of(area, f, v) {
             buf[cell]
                 .set_symbol(if t.ascii { "o" } else { "●" })
-                .set_style(t.bad());
+                .set_style(style);
         }
     }
 }
 
 /// The margins above the plots, the phase margin with the delay, and a
 /// measured loop's.
-fn legend(p: &Preview, measured: Option<&MeasuredLoop>, t: Theme) -> Line<'static> {
+fn legend(p: &Preview, measured: Option<&MeasuredLoop>, stale: bool, t: Theme) -> Line<'static> {
     let mut spans = vec![Span::raw(format!(
         "GM {}  PM {}",
         gm(&p.margins),
@@ -107,13 +111,14 @@ fn legend(p: &Preview, measured: Option<&MeasuredLoop>, t: Theme) -> Line<'stati
     if let Some(m) = measured {
         spans.push(Span::styled(
             format!(
-                "  {} {} measured: PM {} at {}",
+                "  {} {} measured{}: PM {} at {}",
                 if t.ascii { "o" } else { "●" },
                 m.source,
+                if stale { " (other gains)" } else { "" },
                 crate::ui::num(m.phase_margin_deg, 1, t.deg()),
                 crate::ui::num(m.crossover_hz, 2, " Hz"),
             ),
-            t.bad(),
+            if stale { t.dim() } else { t.bad() },
         ));
     }
     spans.push(Span::styled("  dim: |S|", t.dim()));
@@ -170,6 +175,7 @@ fn sensitivity_db(p: &Preview) -> Vec<(f64, f64)> {
 fn magnitude(
     p: &Preview,
     measured: Option<&MeasuredLoop>,
+    mark_style: ratatui::style::Style,
     mut rules: Vec<Rule>,
     t: Theme,
     area: Rect,
@@ -208,6 +214,7 @@ fn magnitude(
             &plot,
             plot_area,
             m.points.iter().map(|q| (q.0, q.1)),
+            mark_style,
             t,
             buf,
         );
@@ -226,6 +233,7 @@ fn magnitude(
 fn phase(
     p: &Preview,
     measured: Option<&MeasuredLoop>,
+    mark_style: ratatui::style::Style,
     mut rules: Vec<Rule>,
     t: Theme,
     area: Rect,
@@ -277,7 +285,7 @@ fn phase(
             let near = model(q.0);
             (q.0, q.2 - 360.0 * ((q.2 - near) / 360.0).round())
         });
-        mark(&plot, plot_area, pts, t, buf);
+        mark(&plot, plot_area, pts, mark_style, t, buf);
     }
     y_labels(
         labels,

@@ -404,6 +404,19 @@ fn a_measured_loop_is_marked_over_the_models_bode_plot() {
         marks >= 2 * freqs.len() - 2 && marks <= 2 * freqs.len() + 1,
         "{marks}: {text}"
     );
+    // Measured with other gains than the editor's: said so.
+    if let Some(m) = &mut app.measured[0] {
+        m.gains = Some(twin::Gains {
+            kp: 0.03,
+            ..twin::Gains::PAPER_TUNED
+        });
+    }
+    let out = render(&BodePanel(&app), 100, 16);
+    assert!(
+        has(&out, "hw measured (other gains): PM 60.2°"),
+        "{}",
+        out.join("\n")
+    );
     // Lines without coherence enough are not drawn; a response without
     // any usable line is refused.
     let bad = serde_json::json!({"axis": "yaw", "source": "hw", "excite": {"seq": 1},
