@@ -43,11 +43,43 @@ pub struct UnitTelemetry {
 }
 
 impl UnitTelemetry {
-    /// How much later than the amplifiers' samples the camera's frames
-    /// reach the recorder at best, s (the camera's delivery delay beyond
-    /// the amplifiers'; 0 when either is missing).
+    /// How long after capture a camera frame reaches the recorder beyond
+    /// what the amplifiers' samples take, s: for each frame, the newest
+    /// amplifier sample received with it (within 50 ms before it) is that
+    /// much newer than the frame; the median over frames. Both travel the
+    /// same way to the recorder, so a busy recorder delays both alike.
+    /// Without such pairs, the least frame delay less the least sample
+    /// delay; 0 when either stream is missing.
     #[must_use]
     pub fn camera_delivery_s(&self) -> f64 {
+        let mut amp: Vec<(f64, f64)> = self
+            .amp
+            .iter()
+            .zip(&self.amp_log_s)
+            .flat_map(|(a, l)| l.iter().copied().zip(a.iter().map(|s| s.t_s)))
+            .filter(|(l, t)| l.is_finite() && t.is_finite())
+            .collect();
+        amp.sort_by(|a, b| a.0.total_cmp(&b.0));
+        // The newest stamp received up to each receive time.
+        let mut newest = Vec::with_capacity(amp.len());
+        let mut top = f64::NEG_INFINITY;
+        for (l, t) in &amp {
+            top = top.max(*t);
+            newest.push((*l, top));
+        }
+        let mut d: Vec<f64> = self
+            .frames
+            .iter()
+            .filter_map(|(log_c, f)| {
+                let i = newest.partition_point(|q| q.0 <= *log_c);
+                let (log_a, t_a) = *newest.get(i.checked_sub(1)?)?;
+                (log_c - log_a <= 0.05 && f.t_s.is_finite()).then_some(t_a - f.t_s)
+            })
+            .collect();
+        if d.len() >= 3 {
+            d.sort_by(f64::total_cmp);
+            return d[d.len() / 2].max(0.0);
+        }
         match (self.camera_least_delay_s, self.amp_least_delay_s) {
             (Some(c), Some(a)) => (c - a).max(0.0),
             _ => 0.0,
@@ -243,5 +275,34 @@ mod tests {
                 .expect_err("no such unit")
                 .contains("`u`")
         );
+    }
+
+    #[test]
+    fn a_busy_recorder_delays_frames_and_samples_alike_and_the_delivery_stays() {
+        // Telemetry at 1 kHz; frames taken every 33 ms and sent 5 ms later;
+        // the recorder takes what was sent in bursts, 0 to 40 ms late.
+        let mut t = Telemetry::default();
+        let mut late_ms = 7u64;
+        for k in 0..3000u64 {
+            if k % 50 == 0 {
+                late_ms = (late_ms * 37 + 11) % 41;
+            }
+            let log_ns = 100_000_000_000 + (k + late_ms) * 1_000_000;
+            let t_s = k as f64 * 1e-3;
+            if k >= 5 && (k - 5) % 33 == 0 {
+                let c = format!(
+                    r#"{{"t_s": {}, "frame": {k}, "x_px": 1.0, "y_px": 1.0, "found": true}}"#,
+                    t_s - 0.005
+                );
+                t.take("laser/u/hw/camera", log_ns, c.as_bytes());
+            }
+            let a = format!(
+                r#"{{"t_s": {t_s}, "v_cmd": 0.1, "v_out": 0.3, "current_a": 0.01, "omega_rad_s": 1.0}}"#
+            );
+            t.take("laser/u/hw/amp/yaw", log_ns, a.as_bytes());
+        }
+        let (_, u) = t.unit(None).expect("one unit");
+        // The frame goes with the sample sent just before it.
+        approx::assert_abs_diff_eq!(u.camera_delivery_s(), 0.004, epsilon = 1.01e-3);
     }
 }
