@@ -397,8 +397,8 @@ pub fn run(args: &Args) -> Result<()> {
         eprintln!(
             "laser twin: unit {} on {}/** (zenoh id {zid}), model {}, state at {} Hz{}",
             keys.unit(),
-            twin_model_line(&args.config.model()),
             keys.prefix(),
+            twin_model_line(&args.config.model()),
             (twin.state_rate_hz * 10.0).round() / 10.0,
             if args.paused { ", paused" } else { "" }
         );
