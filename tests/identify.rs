@@ -11,7 +11,7 @@ use twin::Axis;
 use twin::bus::Keys;
 
 use crate::bus::{Json, TIMEOUT, free_port, hub, laser_bridge, unique_unit};
-use crate::support::{laser, laser_json, scratch};
+use crate::support::{laser, laser_json, scratch, wait_exit};
 
 /// The gimbal on the bench: every plant parameter off the paper's, and a
 /// camera 5 ms late.
@@ -44,14 +44,6 @@ impl Drop for Killed {
     fn drop(&mut self) {
         let _ = self.0.kill();
         let _ = self.0.wait();
-    }
-}
-
-fn wait_exit(child: &mut Child, what: &str) {
-    let deadline = Instant::now() + TIMEOUT;
-    while child.try_wait().expect("wait").is_none() {
-        assert!(Instant::now() < deadline, "{what} did not exit");
-        std::thread::sleep(Duration::from_millis(20));
     }
 }
 

@@ -6,8 +6,8 @@ use std::time::{Duration, Instant};
 
 use serde_json::Value;
 
-use crate::bus::{Json, TIMEOUT, free_port, hub, unique_unit};
-use crate::support::{laser, laser_json, python, repo_root, scratch};
+use crate::bus::{Json, free_port, hub, unique_unit};
+use crate::support::{laser, laser_json, python, repo_root, scratch, wait_exit};
 
 fn laser_on(port: u16, unit: &str, args: &[&str]) -> Command {
     let mut c = Command::new(env!("CARGO_BIN_EXE_laser"));
@@ -32,17 +32,6 @@ fn python_reads(path: &std::path::Path) -> Value {
         String::from_utf8_lossy(&out.stderr)
     );
     serde_json::from_slice(&out.stdout).expect("JSON")
-}
-
-fn wait_exit(child: &mut std::process::Child, what: &str) -> std::process::ExitStatus {
-    let deadline = Instant::now() + TIMEOUT;
-    loop {
-        if let Some(s) = child.try_wait().expect("wait") {
-            return s;
-        }
-        assert!(Instant::now() < deadline, "{what} did not exit");
-        std::thread::sleep(Duration::from_millis(20));
-    }
 }
 
 #[tokio::test(flavor = "multi_thread")]

@@ -69,3 +69,15 @@ pub const MARGIN_KEYS: [&str; 4] = [
     "phase_margin_deg",
     "gain_crossover_hz",
 ];
+
+/// Waits for `child` to exit, at most [`crate::bus::TIMEOUT`].
+pub fn wait_exit(child: &mut std::process::Child, what: &str) -> std::process::ExitStatus {
+    let deadline = std::time::Instant::now() + crate::bus::TIMEOUT;
+    loop {
+        if let Some(s) = child.try_wait().expect("wait") {
+            return s;
+        }
+        assert!(std::time::Instant::now() < deadline, "{what} did not exit");
+        std::thread::sleep(std::time::Duration::from_millis(20));
+    }
+}

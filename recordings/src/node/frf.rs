@@ -122,6 +122,25 @@ fn point(p: Option<&FrfPoint>) -> String {
     )
 }
 
+/// One line of margins: PM at its crossover, GM at its phase crossover.
+fn margins_line(
+    s: &mut String,
+    what: &str,
+    pm: Option<f64>,
+    wc: Option<f64>,
+    gm: Option<f64>,
+    w180: Option<f64>,
+) {
+    let _ = writeln!(
+        s,
+        "{what} PM {} deg at {} Hz, GM {} dB at {} Hz",
+        opt(pm, 2),
+        opt(wc, 3),
+        opt(gm, 2),
+        opt(w180, 3)
+    );
+}
+
 /// The lines and margins as a table.
 fn report(r: &FrfResult) -> String {
     let mut s = String::new();
@@ -162,22 +181,22 @@ fn report(r: &FrfResult) -> String {
         );
     }
     let m = &r.measured;
-    let _ = writeln!(
-        s,
-        "measured: PM {} deg at {} Hz, GM {} dB at {} Hz",
-        opt(m.phase_margin_deg, 2),
-        opt(m.crossover_hz, 3),
-        opt(m.gain_margin_db, 2),
-        opt(m.phase_crossover_hz, 3)
+    margins_line(
+        &mut s,
+        "measured:",
+        m.phase_margin_deg,
+        m.crossover_hz,
+        m.gain_margin_db,
+        m.phase_crossover_hz,
     );
     let d = &r.model;
-    let _ = writeln!(
-        s,
-        "model:    PM {} deg at {} Hz, GM {} dB at {} Hz",
-        opt(d.phase_margin_deg, 2),
-        opt(d.crossover_hz, 3),
-        opt(d.gain_margin_db, 2),
-        opt(d.phase_crossover_hz, 3)
+    margins_line(
+        &mut s,
+        "model:   ",
+        d.phase_margin_deg,
+        d.crossover_hz,
+        d.gain_margin_db,
+        d.phase_crossover_hz,
     );
     for n in &r.notes {
         let _ = writeln!(s, "note: {n}");
