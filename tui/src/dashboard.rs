@@ -7,7 +7,7 @@ use std::path::{Path, PathBuf};
 use std::time::{SystemTime, UNIX_EPOCH};
 
 use anyhow::{Context, Result, bail};
-use twin::bus::{Keys, Mode};
+use twin::bus::Keys;
 
 use twin::bus::connect::{self, BusArgs, zerr};
 use twin::cli::ConfigArgs;
@@ -327,9 +327,10 @@ pub fn run_main(args: &MainArgs) -> Result<()> {
             session.clone(),
             &keys,
             config,
-            args.config.model(),
-            200.0,
-            Mode::Running,
+            twin::node::Setup {
+                model: args.config.model(),
+                ..twin::node::Setup::default()
+            },
         )?;
         let rec = recorder(&session, &keys, &args.look.record_dir);
         let shown = crate::run(session, keys, options, rec).await;

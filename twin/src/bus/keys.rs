@@ -41,11 +41,13 @@ pub enum Command {
     Base,
     /// `cmd/excite`: start or stop an excitation experiment.
     Excite,
+    /// `cmd/lock`: take, release or show the gain lock.
+    Lock,
 }
 
 impl Command {
     /// Every command.
-    pub const ALL: [Command; 8] = [
+    pub const ALL: [Command; 9] = [
         Command::Gains,
         Command::Aim,
         Command::Step,
@@ -54,6 +56,7 @@ impl Command {
         Command::Tune,
         Command::Base,
         Command::Excite,
+        Command::Lock,
     ];
 
     /// The last chunk of the command's key.
@@ -68,6 +71,7 @@ impl Command {
             Command::Tune => "tune",
             Command::Base => "base",
             Command::Excite => "excite",
+            Command::Lock => "lock",
         }
     }
 }
@@ -156,6 +160,18 @@ impl Keys {
     #[must_use]
     pub fn cmd(&self, command: Command) -> String {
         format!("{}/twin/cmd/{command}", self.prefix)
+    }
+
+    /// `laser/<unit>/twin/lock`: who holds the gain lock.
+    #[must_use]
+    pub fn lock(&self) -> String {
+        format!("{}/twin/lock", self.prefix)
+    }
+
+    /// `laser/<unit>/twin/changes`: the change log, one change a sample.
+    #[must_use]
+    pub fn changes(&self) -> String {
+        format!("{}/twin/changes", self.prefix)
     }
 
     /// `laser/<unit>/alive/twin`: the twin's liveliness token.

@@ -8,6 +8,7 @@ pub mod excite;
 pub mod frf;
 pub mod hw;
 pub mod keys;
+pub mod lock;
 pub mod messages;
 pub mod schema;
 

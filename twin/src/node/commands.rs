@@ -35,6 +35,10 @@ pub const LOOP_TIMEOUT: Duration = Duration::from_secs(2);
 pub struct Published {
     pub info: String,
     pub analyses: [String; 2],
+    /// The gain lock (`twin/lock`).
+    pub lock: String,
+    /// The newest changes, oldest first (`twin/changes`).
+    pub changes: Vec<String>,
 }
 
 pub type SharedPublished = Arc<Mutex<Published>>;
@@ -87,6 +91,8 @@ pub struct Server<S: Sink = zenoh::Session> {
     excite: Option<excite::Described>,
     /// Which model the twin runs.
     pub model: crate::bus::ModelInfo,
+    /// The gain lock and the change log.
+    pub editing: editing::Editing,
 }
 
 /// Whether two views give different infos (time aside).
@@ -116,6 +122,7 @@ impl<S: Sink> Server<S> {
             loop_timeout: LOOP_TIMEOUT,
             excite: None,
             model: crate::bus::ModelInfo::default(),
+            editing: editing::Editing::default(),
         }
     }
 
@@ -192,6 +199,10 @@ impl<S: Sink> Server<S> {
         for (axis, json) in &analyses {
             self.sink.put(&self.keys.analysis(*axis), json);
         }
+        if axes.is_empty() {
+            // With the info, now and then: who holds the lock.
+            self.publish_lock();
+        }
     }
 
     /// The analyses of both axes for the present config, published.
@@ -219,6 +230,7 @@ impl<S: Sink> Server<S> {
         let view = self.view;
         self.describe_end(&view);
         self.describe_again();
+        self.lapse();
         if self
             .shown
             .is_none_or(|shown| info_differs(&shown, &self.view))
@@ -260,8 +272,20 @@ impl<S: Sink> Server<S> {
         Ok(s)
     }
 
-    /// Handles one request and returns the JSON reply.
+    /// Handles one request and returns the JSON reply. Its author is the
+    /// request's `by` (anonymous without one); a change is refused while
+    /// someone else holds the lock, and logged when accepted.
     pub fn handle(&mut self, command: Command, payload: Option<&[u8]>) -> String {
+        let (by, payload) = match editing_split(payload) {
+            Ok(split) => split,
+            Err(e) => return to_json(&ErrorReply::new(e)),
+        };
+        let payload = payload.as_deref();
+        let changes = editing::changes_the_twin(command, payload);
+        if changes && let Err(why) = self.admit(&by) {
+            return to_json(&ErrorReply::new(why));
+        }
+        let before = self.view.config;
         let reply = match command {
             Command::Gains => self.gains(payload),
             Command::Aim => self.aim(payload),
@@ -271,7 +295,22 @@ impl<S: Sink> Server<S> {
             Command::Tune => self.tune(payload),
             Command::Base => self.base(payload),
             Command::Excite => self.excite(payload),
+            Command::Lock => self.lock(&by, payload),
         };
+        // An accepted change: `ok` in the reply (the guard refuses with an
+        // `ok: false` reply of its own).
+        if changes
+            && let Ok(json) = &reply
+            && serde_json::from_str::<serde_json::Value>(json).is_ok_and(|v| v["ok"] == true)
+        {
+            let what = editing::describe(
+                command,
+                payload.unwrap_or_default(),
+                &before,
+                &self.view.config,
+            );
+            self.accepted(&by, command, what);
+        }
         self.sync();
         reply.unwrap_or_else(|e| to_json(&ErrorReply::new(e)))
     }
@@ -458,6 +497,17 @@ pub fn send_reply(query: &Query, json: String) {
     }
 }
 
+mod editing;
 mod excite;
+
+pub use editing::IDLE_TIMEOUT;
+
+/// The request's author and the request without it.
+fn editing_split(
+    payload: Option<&[u8]>,
+) -> Result<(crate::bus::lock::Who, Option<Vec<u8>>), String> {
+    let (by, rest) = crate::bus::lock::split_by(payload)?;
+    Ok((by.unwrap_or_else(crate::bus::lock::Who::anonymous), rest))
+}
 #[cfg(test)]
 mod tests;

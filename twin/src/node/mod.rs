@@ -62,6 +62,14 @@ pub struct Args {
     /// on the moving base.
     #[arg(long, value_name = "SPEC", value_parser = crate::cli::analyze::parse_base)]
     pub base: Option<crate::base::BaseMotion>,
+    /// How long the gain lock lasts without a change from its holder, s.
+    #[arg(
+        long,
+        value_name = "S",
+        default_value_t = commands::IDLE_TIMEOUT.as_secs_f64(),
+        allow_negative_numbers = true
+    )]
+    pub lock_idle: f64,
 }
 
 /// The twin, running: drop or call [`Twin::stop`] to stop it.
@@ -131,21 +139,51 @@ pub fn start(
         session,
         keys,
         config,
-        ModelInfo::default(),
-        state_rate_hz,
-        mode,
+        Setup {
+            state_rate_hz,
+            mode,
+            ..Setup::default()
+        },
     )
 }
 
-/// Starts the twin on `session`, saying which model it runs.
+/// How a twin starts, beside its parameters.
+#[derive(Debug, Clone)]
+pub struct Setup {
+    /// Which model it runs (shown in `twin/info`).
+    pub model: ModelInfo,
+    /// Rate of `twin/state`, Hz.
+    pub state_rate_hz: f64,
+    /// Running or paused.
+    pub mode: Mode,
+    /// How long the gain lock lasts without a change from its holder.
+    pub lock_idle: std::time::Duration,
+}
+
+impl Default for Setup {
+    fn default() -> Self {
+        Self {
+            model: ModelInfo::default(),
+            state_rate_hz: 200.0,
+            mode: Mode::Running,
+            lock_idle: commands::IDLE_TIMEOUT,
+        }
+    }
+}
+
+/// Starts the twin on `session` as `setup` says.
 pub fn start_model(
     session: zenoh::Session,
     keys: &Keys,
     config: crate::Config,
-    model: ModelInfo,
-    state_rate_hz: f64,
-    mode: Mode,
+    setup: Setup,
 ) -> Result<Twin> {
+    let Setup {
+        model,
+        state_rate_hz,
+        mode,
+        lock_idle,
+    } = setup;
     check_rate(state_rate_hz)?;
     let sim = Sim::new(&config).context("invalid parameters")?;
     let clock = SystemClock::new();
@@ -170,6 +208,7 @@ pub fn start_model(
         engine.view(),
     );
     server.model = model;
+    server.editing.idle_timeout = lock_idle;
     let published = server.published.clone();
     server.publish_all()?;
     let real_rate_hz = server.view.state_rate_hz;
@@ -314,7 +353,37 @@ fn published_queryables(
         })
         .wait()
         .map_err(zerr)?;
-    Ok(vec![info, analysis])
+    let lock = published.clone();
+    let lock = session
+        .declare_queryable(keys.lock())
+        .callback(move |query| {
+            let json = lock
+                .lock()
+                .unwrap_or_else(PoisonError::into_inner)
+                .lock
+                .clone();
+            send_reply(&query, json);
+        })
+        .wait()
+        .map_err(zerr)?;
+    // The kept changes, one reply each, oldest first (ask without
+    // consolidation to get them all).
+    let changes = published.clone();
+    let changes = session
+        .declare_queryable(keys.changes())
+        .callback(move |query| {
+            let all = changes
+                .lock()
+                .unwrap_or_else(PoisonError::into_inner)
+                .changes
+                .clone();
+            for json in all {
+                send_reply(&query, json);
+            }
+        })
+        .wait()
+        .map_err(zerr)?;
+    Ok(vec![info, analysis, lock, changes])
 }
 
 impl Twin {
@@ -390,9 +459,12 @@ pub fn run(args: &Args) -> Result<()> {
             session,
             &keys,
             config,
-            args.config.model(),
-            args.rate_hz,
-            mode,
+            Setup {
+                model: args.config.model(),
+                state_rate_hz: args.rate_hz,
+                mode,
+                lock_idle: connect::seconds("--lock-idle", args.lock_idle, connect::MAX_SECONDS)?,
+            },
         )?;
         eprintln!(
             "laser twin: unit {} on {}/** (zenoh id {zid}), model {}, state at {} Hz{}",

@@ -584,3 +584,170 @@ proptest! {
         );
     }
 }
+
+/// A request from `name` (its id `key:<name>`).
+fn by(name: &str, request: &str) -> Vec<u8> {
+    let mut v: Value = serde_json::from_str(request).expect("request");
+    v["by"] = json!({"name": name, "id": format!("key:{name}"), "from": "test"});
+    v.to_string().into_bytes()
+}
+
+/// The changes put on `twin/changes`, as `name command: what`.
+fn changes(sink: &Recorder) -> Vec<String> {
+    sink.puts
+        .lock()
+        .expect("puts")
+        .iter()
+        .filter(|(k, _)| k.ends_with("twin/changes"))
+        .map(|(_, json)| {
+            let c: crate::bus::lock::Change = serde_json::from_str(json).expect("a change");
+            format!("{} {}: {}", c.by.name, c.command, c.what)
+        })
+        .collect()
+}
+
+#[test]
+fn one_editor_at_a_time_the_others_are_told_who_and_since_when() {
+    let mut r = rig(&paper(), Mode::Running);
+    with_loop(&mut r, |server| {
+        // Ann's first change takes the free lock.
+        let ok = reply(&server.handle(
+            Command::Gains,
+            Some(&by("ann", r#"{"axis": "yaw", "kp": 0.05}"#)),
+        ));
+        assert_eq!(ok["ok"], true, "{ok}");
+        // Bob's changes are refused and change nothing; reading is not.
+        for (command, request) in [
+            (Command::Gains, r#"{"axis": "yaw", "kp": 0.01}"#),
+            (Command::Aim, r#"{"x_cm": 10}"#),
+            (Command::Step, r#"{"axis": "yaw", "step_cm": 1}"#),
+            (Command::Run, r#"{"action": "pause"}"#),
+            (Command::Params, r#"{"toml": "x"}"#),
+            (Command::Lock, r#"{"action": "take"}"#),
+            (Command::Lock, r#"{"action": "release"}"#),
+        ] {
+            let e = reply(&server.handle(command, Some(&by("bob", request))));
+            assert_eq!(e["ok"], false, "{command}: {e}");
+            let why = e["error"].as_str().expect("a reason");
+            assert!(why.starts_with("locked by ann since "), "{why}");
+            assert!(
+                why.ends_with(" UTC; bob changes nothing until it is released or lapses"),
+                "{why}"
+            );
+        }
+        assert_eq!(server.view.config.yaw.gains.kp, 0.05);
+        assert_eq!(server.view.mode, Mode::Running);
+        let read = reply(&server.handle(Command::Params, Some(&by("bob", "{}"))));
+        assert_eq!(read["ok"], true, "{read}");
+        let tuned = reply(&server.handle(Command::Tune, Some(&by("bob", r#"{"axis": "yaw"}"#))));
+        assert_ne!(tuned["ok"], false, "{tuned}");
+        let shown = reply(&server.handle(Command::Lock, Some(&by("bob", r#"{"action": "show"}"#))));
+        assert_eq!(shown["lock"]["holder"]["name"], "ann");
+        // Anonymous requests are someone else too.
+        let e = reply(&server.handle(Command::Gains, Some(br#"{"axis": "yaw", "kp": 0.02}"#)));
+        assert!(
+            e["error"]
+                .as_str()
+                .expect("why")
+                .starts_with("locked by ann"),
+            "{e}"
+        );
+        // Ann releases: Bob edits, and holds it.
+        let released =
+            reply(&server.handle(Command::Lock, Some(&by("ann", r#"{"action": "release"}"#))));
+        assert_eq!(released["lock"]["holder"], Value::Null, "{released}");
+        let ok = reply(&server.handle(
+            Command::Gains,
+            Some(&by("bob", r#"{"axis": "pitch", "ki": 0.2}"#)),
+        ));
+        assert_eq!(ok["ok"], true, "{ok}");
+        let e = reply(&server.handle(Command::Aim, Some(&by("ann", r#"{"x_cm": 10}"#))));
+        assert!(
+            e["error"]
+                .as_str()
+                .expect("why")
+                .starts_with("locked by bob"),
+            "{e}"
+        );
+    });
+    assert_eq!(
+        changes(&r.sink),
+        [
+            "ann lock: taken by the first change",
+            "ann gains: yaw Kp 0.0375 -> 0.05",
+            "ann lock: released",
+            "bob lock: taken by the first change",
+            "bob gains: pitch Ki 0.139 -> 0.2",
+        ]
+    );
+    // Who holds it is published.
+    let puts = r.sink.puts.lock().expect("puts").clone();
+    let (_, last) = puts
+        .iter()
+        .rev()
+        .find(|(k, _)| k.ends_with("twin/lock"))
+        .expect("a lock");
+    let lock: crate::bus::lock::LockMsg = serde_json::from_str(last).expect("lock");
+    assert_eq!(lock.holder.map(|h| h.id), Some("key:bob".to_owned()));
+    assert!(lock.expires_unix_s > lock.since_unix_s);
+}
+
+#[test]
+fn a_lock_left_idle_lapses_and_refused_changes_are_not_logged() {
+    let mut r = rig(&paper(), Mode::Running);
+    r.server.editing.idle_timeout = Duration::from_millis(300);
+    with_loop(&mut r, |server| {
+        let taken = reply(&server.handle(Command::Lock, Some(&by("ann", r#"{"action": "take"}"#))));
+        assert_eq!(taken["lock"]["holder"]["name"], "ann", "{taken}");
+        // A refused change from the holder (bad gains) renews nothing and
+        // is not on the log.
+        let bad = reply(&server.handle(
+            Command::Gains,
+            Some(&by("ann", r#"{"axis": "yaw", "kp": -1}"#)),
+        ));
+        assert_eq!(bad["ok"], false);
+        let e = reply(&server.handle(Command::Aim, Some(&by("bob", r#"{"x_cm": 12}"#))));
+        assert_eq!(e["ok"], false);
+        // Ann's crashed dashboard never releases it: it lapses.
+        let deadline = std::time::Instant::now() + Duration::from_secs(30);
+        loop {
+            std::thread::sleep(Duration::from_millis(50));
+            let ok = reply(&server.handle(Command::Aim, Some(&by("bob", r#"{"x_cm": 12}"#))));
+            if ok["ok"] == true {
+                break;
+            }
+            assert!(
+                std::time::Instant::now() < deadline,
+                "the lock never lapsed: {ok}"
+            );
+        }
+        assert_eq!(server.view.aim.x_cm, 12.0);
+    });
+    assert_eq!(
+        changes(&r.sink),
+        [
+            "ann lock: taken",
+            "ann lock: lapsed after 0.3 s without a change",
+            "bob lock: taken by the first change",
+            "bob aim: {\"x_cm\":12}",
+        ]
+    );
+}
+
+#[test]
+fn a_bad_author_is_refused_with_the_form_expected() {
+    let mut r = rig(&paper(), Mode::Running);
+    let e = reply(&r.server.handle(
+        Command::Gains,
+        Some(br#"{"axis": "yaw", "kp": 0.05, "by": 3}"#),
+    ));
+    assert_eq!(e["ok"], false);
+    assert!(
+        e["error"]
+            .as_str()
+            .expect("why")
+            .starts_with("invalid `by`"),
+        "{e}"
+    );
+    assert!(changes(&r.sink).is_empty());
+}
