@@ -8,6 +8,7 @@ mod hw_gains;
 mod identify;
 mod python_control;
 mod record_cli;
+mod security;
 mod support;
 mod tui_bus;
 mod tui_pty;

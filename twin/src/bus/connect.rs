@@ -56,6 +56,15 @@ pub struct BusArgs {
     /// Do not look for peers by multicast (only the endpoints given).
     #[arg(long)]
     pub no_multicast_scouting: bool,
+    /// The Zenoh account to log in to a router with (its access policy
+    /// decides what this process may do); implies `--mode client` unless
+    /// a mode is given. Needs `--password-file`.
+    #[arg(long, value_name = "NAME", requires = "password_file")]
+    pub user: Option<String>,
+    /// A file whose first line is the account's password (kept out of
+    /// the command line, where `ps` shows it).
+    #[arg(long, value_name = "FILE", requires = "user")]
+    pub password_file: Option<PathBuf>,
 }
 
 impl BusArgs {
@@ -68,6 +77,41 @@ impl BusArgs {
     pub async fn open(&self) -> Result<zenoh::Session> {
         open_session(zenoh::Config::try_from(self)?).await
     }
+
+    /// Who this process's commands come from: the Zenoh account when
+    /// one is given (`--user`, or the configuration file's), else the
+    /// local user.
+    #[must_use]
+    pub fn who(&self, from: &str) -> crate::bus::lock::Who {
+        let configured = || {
+            let path = self.zenoh_config.as_ref()?;
+            let config = zenoh::Config::from_file(path).ok()?;
+            let user = config.get_json("transport/auth/usrpwd/user").ok()?;
+            serde_json::from_str::<Option<String>>(&user).ok()?
+        };
+        match self.user.clone().or_else(configured) {
+            Some(user) => crate::bus::lock::Who::zenoh_user(&user, from),
+            None => crate::bus::lock::Who::local(from),
+        }
+    }
+}
+
+/// The password in the first line of `path`, checked.
+fn read_password(path: &std::path::Path) -> Result<String> {
+    let text = std::fs::read_to_string(path)
+        .with_context(|| format!("--password-file {}: cannot read it", path.display()))?;
+    let password = text
+        .lines()
+        .next()
+        .unwrap_or_default()
+        .trim_end_matches('\r');
+    if password.is_empty() {
+        anyhow::bail!(
+            "--password-file {}: its first line is empty",
+            path.display()
+        );
+    }
+    Ok(password.to_owned())
 }
 
 /// A Zenoh error as one readable line, without the source location
@@ -163,8 +207,21 @@ impl TryFrom<&BusArgs> for zenoh::Config {
                 .with_context(|| format!("cannot read Zenoh configuration {}", path.display()))?,
             None => zenoh::Config::default(),
         };
-        if let Some(role) = args.mode {
+        if let Some(role) = args.mode.or(args.user.as_ref().map(|_| Role::Client)) {
             insert(&mut config, "mode", &format!("\"{}\"", role.name()))?;
+        }
+        if let (Some(user), Some(file)) = (&args.user, &args.password_file) {
+            let password = read_password(file)?;
+            // Not through `insert`: its error would repeat the password.
+            config
+                .insert_json5("transport/auth/usrpwd/user", &serde_json::to_string(user)?)
+                .and_then(|()| {
+                    config.insert_json5(
+                        "transport/auth/usrpwd/password",
+                        &serde_json::to_string(&password)?,
+                    )
+                })
+                .map_err(|_| anyhow::anyhow!("--user {user}: cannot set the Zenoh account"))?;
         }
         if !args.connect.is_empty() {
             insert(&mut config, "connect/endpoints", &endpoints(&args.connect)?)?;

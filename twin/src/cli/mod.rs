@@ -5,6 +5,7 @@
 pub mod analyze;
 mod config;
 pub mod excite;
+pub mod router;
 pub mod schema;
 pub mod simulate;
 pub mod tune;

@@ -42,6 +42,9 @@ enum Command {
     Tune(twin::cli::tune::Args),
     /// Run the twin of both axes in real time and publish it on the bus.
     Twin(twin::node::Args),
+    /// A Zenoh router in this process (the same file as `zenohd -c`):
+    /// authentication and access control for a secured bus.
+    Router(twin::cli::router::Args),
     /// Start or stop an excitation experiment on a running twin (a
     /// multisine, chirp, PRBS or steps on the aim point or the command).
     Excite(twin::cli::excite::Args),
@@ -98,6 +101,7 @@ fn main() -> ExitCode {
         Some(Command::Simulate(args)) => twin::cli::simulate::run(&args),
         Some(Command::Tune(args)) => twin::cli::tune::run(&args),
         Some(Command::Twin(args)) => twin::node::run(&args),
+        Some(Command::Router(args)) => twin::cli::router::run(&args),
         Some(Command::Excite(args)) => twin::cli::excite::run(&args),
         Some(Command::Record(args)) => recordings::node::record::run(&args),
         Some(Command::Bridge(args)) => bridge::node::run(&args),

@@ -1,0 +1,266 @@
+//! The secured bus: `laser router` with the shipped configuration
+//! (config/zenoh/router.json5: user/password and the access policy), a
+//! twin logged in as `twin`, and clients of the `operator` and `guest`
+//! accounts (Rust here, Python's eclipse-zenoh in tests/python).
+
+use std::process::{Child, Command, Stdio};
+use std::time::Duration;
+
+use serde_json::{Value, json};
+use twin::bus::Keys;
+
+use crate::bus::{Json, TIMEOUT, free_port, get_all, get_one, unique_unit, wait_alive};
+use crate::support::{repo_root, scratch};
+
+/// A `laser router` on the shipped configuration, on its own port.
+pub struct Router {
+    child: Child,
+    pub endpoint: String,
+}
+
+impl Router {
+    pub fn start() -> Self {
+        let endpoint = format!("tcp/127.0.0.1:{}", free_port());
+        let child = Command::new(env!("CARGO_BIN_EXE_laser"))
+            .current_dir(repo_root())
+            .args(["router", "-c", "config/zenoh/router.json5", "-l", &endpoint])
+            .stdin(Stdio::null())
+            .stdout(Stdio::null())
+            .stderr(Stdio::inherit())
+            .spawn()
+            .expect("laser router starts");
+        // Listening before anyone connects (a twin gives up at once).
+        let addr = endpoint.trim_start_matches("tcp/").to_owned();
+        let deadline = std::time::Instant::now() + TIMEOUT;
+        while std::net::TcpStream::connect(&addr).is_err() {
+            assert!(
+                std::time::Instant::now() < deadline,
+                "the router never listened"
+            );
+            std::thread::sleep(Duration::from_millis(50));
+        }
+        Self { child, endpoint }
+    }
+}
+
+impl Drop for Router {
+    fn drop(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+}
+
+/// A child process killed when dropped.
+struct Killed(Child);
+
+impl Drop for Killed {
+    fn drop(&mut self) {
+        let _ = self.0.kill();
+        let _ = self.0.wait();
+    }
+}
+
+/// The password of `user` in the shipped credentials.
+fn password(user: &str) -> String {
+    let text = std::fs::read_to_string(repo_root().join("config/zenoh/credentials.txt"))
+        .expect("credentials");
+    text.lines()
+        .find_map(|l| l.strip_prefix(&format!("{user}:")))
+        .expect("a shipped account")
+        .to_owned()
+}
+
+/// The shipped client configuration of `role`, aimed at `endpoint`.
+fn client_config(role: &str, endpoint: &str) -> zenoh::Config {
+    let path = repo_root().join(format!("config/zenoh/client-{role}.json5"));
+    let mut c = zenoh::Config::from_file(&path).expect("a shipped client configuration");
+    c.insert_json5("connect/endpoints", &format!("[\"{endpoint}\"]"))
+        .expect("endpoint");
+    c
+}
+
+/// Opens `config`, trying until the router listens.
+async fn open(config: zenoh::Config) -> zenoh::Session {
+    let deadline = tokio::time::Instant::now() + TIMEOUT;
+    loop {
+        match zenoh::open(config.clone()).await {
+            Ok(s) => return s,
+            Err(e) if tokio::time::Instant::now() > deadline => panic!("cannot connect: {e}"),
+            Err(_) => tokio::time::sleep(Duration::from_millis(100)).await,
+        }
+    }
+}
+
+/// A twin logged in as `twin`, through the router only.
+fn secured_twin(router: &Router, unit: &str) -> Killed {
+    let dir = scratch(&format!("secure-{unit}"));
+    let file = dir.join("twin.password");
+    std::fs::write(&file, format!("{}\n", password("twin"))).expect("password file");
+    let child = Command::new(env!("CARGO_BIN_EXE_laser"))
+        .args(["twin", "--unit", unit, "--user", "twin", "--password-file"])
+        .arg(&file)
+        .args(["-e", &router.endpoint, "--no-multicast-scouting"])
+        .stdin(Stdio::null())
+        .stdout(Stdio::null())
+        .stderr(Stdio::inherit())
+        .spawn()
+        .expect("laser twin starts");
+    Killed(child)
+}
+
+#[tokio::test(flavor = "multi_thread")]
+async fn the_operator_commands_guests_only_watch_and_strangers_are_refused() {
+    let router = Router::start();
+    let unit = unique_unit("secure");
+    let keys = Keys::new(&unit).expect("unit");
+    let _twin = secured_twin(&router, &unit);
+    let operator = open(client_config("operator", &router.endpoint)).await;
+    let guest = open(client_config("guest", &router.endpoint)).await;
+    wait_alive(&guest, &keys).await;
+
+    // The guest receives state; so does the operator.
+    let guest_states = Json::new(&guest, &keys.state()).await;
+    let operator_states = Json::new(&operator, &keys.state()).await;
+    let first = guest_states.next().await;
+    assert!(first["seq"].is_u64(), "{first}");
+
+    // The operator's gain change is applied.
+    let request = json!({"axis": "yaw", "kp": 0.05}).to_string();
+    let reply = get_one(
+        &operator,
+        &keys.cmd(twin::bus::Command::Gains),
+        Some(&request),
+    )
+    .await;
+    assert_eq!(reply["ok"], true, "{reply}");
+
+    // The guest's gets no reply at all, and the gains do not move.
+    let request = json!({"axis": "yaw", "kp": 0.01}).to_string();
+    let replies = get_all(&guest, &keys.cmd(twin::bus::Command::Gains), Some(&request)).await;
+    assert!(
+        replies.is_empty(),
+        "a guest's command was answered: {replies:?}"
+    );
+    let run = json!({"action": "pause"}).to_string();
+    assert!(
+        get_all(&guest, &keys.cmd(twin::bus::Command::Run), Some(&run))
+            .await
+            .is_empty()
+    );
+    // What the guest may ask: the info, the lock and the change log.
+    let info = get_one(&guest, &keys.info(), None).await;
+    assert_eq!(info["config"]["yaw"]["gains"]["kp"], 0.05, "{info}");
+    assert_eq!(info["mode"], "running");
+    let changes = get_all(&guest, &keys.changes(), None).await;
+    let gains: Vec<&Value> = changes
+        .iter()
+        .map(|(_, c)| c)
+        .filter(|c| c["command"] == "gains")
+        .collect();
+    assert_eq!(gains.len(), 1, "{changes:?}");
+    assert_eq!(gains[0]["what"], "yaw Kp 0.0375 -> 0.05");
+
+    // The guest's fake state never reaches a subscriber.
+    let fake = json!({"seq": 999_999_999_u64, "fake": true}).to_string();
+    for _ in 0..20 {
+        guest
+            .put(keys.state(), fake.clone())
+            .await
+            .expect("put is sent");
+        tokio::time::sleep(Duration::from_millis(20)).await;
+    }
+    // The twin's own states go on arriving past the fake ones.
+    let mut seen = 0;
+    while seen < 200 {
+        let v = operator_states.next().await;
+        assert!(v.get("fake").is_none(), "a guest's fake state arrived: {v}");
+        seen += 1;
+    }
+    // The guest's publishing on a command key reaches nobody either: its
+    // queryable is never asked.
+    let asked = std::sync::Arc::new(std::sync::atomic::AtomicU32::new(0));
+    let counter = asked.clone();
+    let _fake_twin = guest
+        .declare_queryable(keys.cmd(twin::bus::Command::Aim))
+        .callback(move |_| {
+            counter.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+        })
+        .await
+        .expect("declared (and dropped by the router)");
+    let aim = json!({"x_cm": 15}).to_string();
+    let replies = get_all(&operator, &keys.cmd(twin::bus::Command::Aim), Some(&aim)).await;
+    assert_eq!(replies.len(), 1, "only the twin answers: {replies:?}");
+    assert_eq!(asked.load(std::sync::atomic::Ordering::Relaxed), 0);
+
+    // No credentials, a wrong password: no session at all.
+    let mut anonymous = client_config("guest", &router.endpoint);
+    anonymous
+        .insert_json5("transport/auth/usrpwd", "{}")
+        .expect("no account");
+    assert!(
+        zenoh::open(anonymous).await.is_err(),
+        "opened without an account"
+    );
+    let mut wrong = client_config("operator", &router.endpoint);
+    wrong
+        .insert_json5("transport/auth/usrpwd/password", "\"not-the-password\"")
+        .expect("password");
+    assert!(
+        zenoh::open(wrong).await.is_err(),
+        "opened with a wrong password"
+    );
+    // And `laser` says why, without the password.
+    let dir = scratch("secure-wrong");
+    let file = dir.join("pw");
+    std::fs::write(&file, "not-the-password\n").expect("file");
+    let out = Command::new(env!("CARGO_BIN_EXE_laser"))
+        .args([
+            "excite",
+            "--unit",
+            &unit,
+            "--stop",
+            "--user",
+            "operator",
+            "--password-file",
+        ])
+        .arg(&file)
+        .args(["-e", &router.endpoint, "--no-multicast-scouting"])
+        .output()
+        .expect("laser runs");
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success());
+    assert!(err.contains("cannot open the Zenoh session"), "{err}");
+    assert!(!err.contains("not-the-password"), "{err}");
+
+    operator.close().await.expect("close");
+    guest.close().await.expect("close");
+}
+
+#[test]
+fn a_python_guest_and_operator_meet_the_same_policy() {
+    let router = Router::start();
+    let unit = unique_unit("pysecure");
+    let _twin = secured_twin(&router, &unit);
+    let out = Command::new(crate::support::python())
+        .arg(repo_root().join("tests/python/secure_client.py"))
+        .args([&router.endpoint, &unit])
+        .arg(repo_root().join("config/zenoh"))
+        .output()
+        .expect("python runs");
+    assert!(
+        out.status.success(),
+        "the Python clients failed:\n{}\n{}",
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let said = String::from_utf8_lossy(&out.stdout);
+    for line in [
+        "guest receives state",
+        "operator kp applied",
+        "guest command: no reply",
+        "guest fake state: not delivered",
+        "wrong password: refused",
+    ] {
+        assert!(said.contains(line), "missing `{line}` in:\n{said}");
+    }
+}
