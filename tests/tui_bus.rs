@@ -41,7 +41,8 @@ pub struct Events {
 pub async fn start(session: &zenoh::Session, keys: &Keys, capacity: usize) -> (Bus, Events) {
     let (tx, rx) = mpsc::channel(capacity);
     let latest = Arc::new(Latest::default());
-    let bus = Bus::start(session.clone(), keys.clone(), tx, latest.clone())
+    let who = twin::bus::lock::Who::local("test");
+    let bus = Bus::start(session.clone(), keys.clone(), who, tx, latest.clone())
         .await
         .expect("bus");
     (bus, Events { rx, latest })

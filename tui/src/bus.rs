@@ -16,6 +16,7 @@ use zenoh::sample::{Sample, SampleKind};
 
 use crate::app::{Action, Asked, BusEvent, MeasuredLoop};
 use twin::bus::excite::ExciteMsg;
+use twin::bus::lock::{Change, LockAction, LockMsg, LockRequest, Who, with_by};
 
 /// How long a command waits for the twin's reply.
 const REPLY_TIMEOUT: Duration = Duration::from_secs(5);
@@ -25,6 +26,8 @@ pub struct Bus {
     session: zenoh::Session,
     keys: Keys,
     latest: Arc<Latest>,
+    /// Who the commands come from.
+    by: Who,
     _subscribers: Vec<zenoh::pubsub::Subscriber<()>>,
 }
 
@@ -162,6 +165,7 @@ impl Bus {
     pub async fn start(
         session: zenoh::Session,
         keys: Keys,
+        by: Who,
         events: Sender<BusEvent>,
         latest: Arc<Latest>,
     ) -> Result<Self> {
@@ -206,6 +210,18 @@ impl Bus {
                 |m| BusEvent::Frf(Box::new(m)),
             )
             .await?,
+            subscribe::<LockMsg>(&session, keys.lock(), lossless.clone(), |l| {
+                BusEvent::Lock(Box::new(l))
+            })
+            .await?,
+            subscribe::<Change>(&session, keys.changes(), lossless.clone(), |c| {
+                BusEvent::Change(Box::new(c))
+            })
+            .await?,
+            subscribe::<Change>(&session, keys.hw_changes(), lossless.clone(), |c| {
+                BusEvent::Change(Box::new(c))
+            })
+            .await?,
         ];
         let l = latest.clone();
         let tokens = session
@@ -223,6 +239,7 @@ impl Bus {
             session,
             keys,
             latest,
+            by,
             _subscribers: subscribers,
         };
         bus.refresh();
@@ -232,17 +249,34 @@ impl Bus {
     /// Asks the twin for its info and analyses (at start, and when it
     /// comes back).
     pub fn refresh(&self) {
-        for key in [self.keys.info(), self.keys.analysis_all()] {
+        let keys = [
+            self.keys.info(),
+            self.keys.analysis_all(),
+            self.keys.lock(),
+            self.keys.changes(),
+        ];
+        for key in keys {
             let session = self.session.clone();
             let latest = self.latest.clone();
             tokio::spawn(async move {
-                let Ok(replies) = session.get(key).timeout(REPLY_TIMEOUT).await else {
+                // Every reply: the change log comes as one per change.
+                let replies = session
+                    .get(key)
+                    .consolidation(zenoh::query::ConsolidationMode::None)
+                    .timeout(REPLY_TIMEOUT)
+                    .await;
+                let Ok(replies) = replies else {
                     return;
                 };
                 while let Ok(reply) = replies.recv_async().await {
                     let Ok(sample) = reply.result() else { continue };
-                    let event = if sample.key_expr().as_str().ends_with("/twin/info") {
+                    let key = sample.key_expr().as_str();
+                    let event = if key.ends_with("/twin/info") {
                         decode::<TwinInfo>(sample).map(|i| BusEvent::Info(Box::new(i)))
+                    } else if key.ends_with("/twin/lock") {
+                        decode::<LockMsg>(sample).map(|l| BusEvent::Lock(Box::new(l)))
+                    } else if key.ends_with("/twin/changes") {
+                        decode::<Change>(sample).map(|c| BusEvent::Change(Box::new(c)))
                     } else {
                         decode::<Analysis>(sample).map(|a| BusEvent::Analysis(Box::new(a)))
                     };
@@ -300,10 +334,31 @@ impl Bus {
                 Asked::Excite,
                 serde_json::json!({"stop": true}),
             ),
+            Action::Lock(action) => (
+                Command::Lock,
+                Asked::Lock,
+                serde_json::json!(LockRequest { action }),
+            ),
             // Not for the twin.
             Action::ToggleRecording | Action::Replay(_) | Action::SendHwGains(..) => return,
         };
         self.ask_in_background(self.keys.cmd(command), asked, payload, "no twin answered");
+    }
+
+    /// Gives the gain lock back if this dashboard holds it (when it
+    /// quits); waits for the twin's answer, at most the reply timeout.
+    pub async fn release_lock(&self, held: bool) {
+        if !held {
+            return;
+        }
+        let payload = with_by(
+            serde_json::json!(LockRequest {
+                action: LockAction::Release
+            }),
+            Some(&self.by),
+        );
+        let key = self.keys.cmd(Command::Lock);
+        let _ = ask(&self.session, &key, payload.to_string(), "no twin answered").await;
     }
 
     /// A get whose reply comes back as an event.
@@ -316,6 +371,7 @@ impl Bus {
     ) {
         let session = self.session.clone();
         let latest = self.latest.clone();
+        let payload = with_by(payload, Some(&self.by));
         tokio::spawn(async move {
             let outcome = ask(&session, &key, payload.to_string(), nobody).await;
             latest.push(BusEvent::Reply(asked, outcome));

@@ -72,7 +72,8 @@ pub struct MainArgs {
 }
 
 impl LookArgs {
-    fn options(&self, bus: &BusArgs) -> Result<crate::Options> {
+    /// The dashboard's options from these flags, checked.
+    pub fn options(&self, bus: &BusArgs) -> Result<crate::Options> {
         if !(self.window.is_finite() && (0.5..=60.0).contains(&self.window)) {
             bail!("--window {}: must be 0.5 to 60 s", self.window);
         }
@@ -83,7 +84,12 @@ impl LookArgs {
             ascii: self.ascii,
             fps: self.fps,
             window_s: self.window,
-            role: bus.mode.map_or("peer", |m| m.name()).to_owned(),
+            role: bus
+                .mode
+                .or(bus.user.as_ref().map(|_| connect::Role::Client))
+                .map_or("peer", |m| m.name())
+                .to_owned(),
+            who: Some(bus.who("laser tui")),
         })
     }
 }

@@ -16,7 +16,8 @@ pub mod fixture;
 pub mod history;
 pub mod replay;
 pub mod run;
+pub mod serve;
 pub mod ui;
 
 pub use app::{Action, App, BusEvent};
-pub use run::{Options, RecordControl, run, run_replay};
+pub use run::{Options, RecordControl, Screen, run, run_replay};

@@ -7,9 +7,11 @@ use std::time::{Duration, Instant};
 use anyhow::{Context, Result, bail};
 use crossterm::event::{Event, EventStream};
 use futures::StreamExt;
-use ratatui::DefaultTerminal;
+use ratatui::Terminal;
+use ratatui::backend::Backend;
 use tokio::sync::mpsc;
 use twin::bus::Keys;
+use twin::bus::lock::Who;
 
 use crate::app::{Action, App, BusEvent};
 use crate::bus::{Bus, Latest};
@@ -71,9 +73,11 @@ impl Source<'_> {
         }
     }
 
-    async fn peers(&self) -> Option<usize> {
+    /// The bus, when there is one (borrowed alone: the recorder is not
+    /// shared across an await).
+    fn bus(&self) -> Option<&Bus> {
         match self {
-            Source::Bus(bus, _) => Some(bus.peers().await),
+            Source::Bus(bus, _) => Some(bus),
             Source::Replay(_) => None,
         }
     }
@@ -110,6 +114,9 @@ pub struct Options {
     pub window_s: f64,
     /// The Zenoh role shown in the status line.
     pub role: String,
+    /// Who this dashboard's commands come from (the local user when not
+    /// given).
+    pub who: Option<Who>,
 }
 
 impl Default for Options {
@@ -119,6 +126,7 @@ impl Default for Options {
             fps: 20.0,
             window_s: 5.0,
             role: "peer".into(),
+            who: None,
         }
     }
 }
@@ -158,18 +166,62 @@ pub async fn run(
     recorder: Option<Box<dyn RecordControl>>,
 ) -> Result<()> {
     check(&options)?;
+    let mut terminal = ratatui::try_init().context("cannot set up the terminal")?;
+    let screen = Screen {
+        terminal: &mut terminal,
+        input: EventStream::new(),
+        ready: &|| true,
+        sized_by_events: false,
+    };
+    let result = run_on(session, keys, options, recorder, screen).await;
+    ratatui::try_restore().context("cannot restore the terminal")?;
+    result
+}
+
+/// A terminal the dashboard draws on and reads keys from: the local one,
+/// or an SSH session's.
+pub struct Screen<'a, B: Backend, I> {
+    /// The terminal.
+    pub terminal: &'a mut Terminal<B>,
+    /// Its keys and sizes.
+    pub input: I,
+    /// Whether the last frame is out (a frame is skipped while it is not).
+    pub ready: &'a (dyn Fn() -> bool + Sync),
+    /// Whether the terminal takes its size from the resize events (a
+    /// fixed viewport) rather than asking the tty.
+    pub sized_by_events: bool,
+}
+
+/// The dashboard on `screen` for the twin of `keys`, until the user
+/// quits or the input ends; gives the gain lock back if it holds it.
+pub async fn run_on<B, I>(
+    session: zenoh::Session,
+    keys: Keys,
+    options: Options,
+    recorder: Option<Box<dyn RecordControl>>,
+    mut screen: Screen<'_, B, I>,
+) -> Result<()>
+where
+    B: Backend,
+    B::Error: Send + Sync + 'static,
+    I: futures::Stream<Item = std::io::Result<Event>> + Unpin,
+{
     let (tx, rx) = mpsc::channel(8192);
     let latest = Arc::new(Latest::default());
-    let bus = Bus::start(session, keys.clone(), tx, latest.clone()).await?;
+    let who = options
+        .who
+        .clone()
+        .unwrap_or_else(|| Who::local("laser tui"));
+    let bus = Bus::start(session, keys.clone(), who.clone(), tx, latest.clone()).await?;
     let mut app = new_app(keys.unit(), &options);
+    app.me = Some(who);
     let mut source = Source::Bus(&bus, recorder);
-    let mut terminal = ratatui::try_init().context("cannot set up the terminal")?;
-    let result = event_loop(&mut terminal, &mut app, &mut source, rx, &latest, &options).await;
+    let result = event_loop(&mut screen, &mut app, &mut source, rx, &latest, &options).await;
     // A recording still running (or starting) is finished before leaving.
     if let Source::Bus(_, Some(r)) = &mut source {
         let _ = r.finish();
     }
-    ratatui::try_restore().context("cannot restore the terminal")?;
+    bus.release_lock(app.holds_lock()).await;
     result
 }
 
@@ -218,22 +270,32 @@ pub async fn run_replay(
     let mut source = Source::Replay(cmd_tx);
     let mut terminal = ratatui::try_init().context("cannot set up the terminal")?;
     let latest = Latest::default();
-    let result = event_loop(&mut terminal, &mut app, &mut source, rx, &latest, &options).await;
+    let mut screen = Screen {
+        terminal: &mut terminal,
+        input: EventStream::new(),
+        ready: &|| true,
+        sized_by_events: false,
+    };
+    let result = event_loop(&mut screen, &mut app, &mut source, rx, &latest, &options).await;
     ratatui::try_restore().context("cannot restore the terminal")?;
     drop(source);
     player.abort();
     result
 }
 
-async fn event_loop(
-    terminal: &mut DefaultTerminal,
+async fn event_loop<B, I>(
+    screen: &mut Screen<'_, B, I>,
     app: &mut App,
     source: &mut Source<'_>,
     mut rx: mpsc::Receiver<BusEvent>,
     latest: &Latest,
     options: &Options,
-) -> Result<()> {
-    let mut keys = EventStream::new();
+) -> Result<()>
+where
+    B: Backend,
+    B::Error: Send + Sync + 'static,
+    I: futures::Stream<Item = std::io::Result<Event>> + Unpin,
+{
     let mut frame = tokio::time::interval(Duration::from_secs_f64(1.0 / options.fps));
     frame.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
     let mut slow = tokio::time::interval(Duration::from_secs(1));
@@ -241,13 +303,19 @@ async fn event_loop(
         tokio::select! {
             _ = frame.tick() => {
                 source.poll(app);
-                if app.dirty {
-                    terminal.draw(|f| ui::draw(f, app)).context("cannot draw")?;
+                // A frame still on its way: this one waits for the next tick.
+                if app.dirty && (screen.ready)() {
+                    screen.terminal.draw(|f| ui::draw(f, app)).context("cannot draw")?;
                     app.dirty = false;
                 }
             }
             _ = slow.tick() => {
-                if let Some(peers) = source.peers().await
+                let bus = source.bus();
+                let peers = match bus {
+                    Some(bus) => Some(bus.peers().await),
+                    None => None,
+                };
+                if let Some(peers) = peers
                     && app.zenoh.1 != peers
                 {
                     app.zenoh.1 = peers;
@@ -276,13 +344,21 @@ async fn event_loop(
                     source.refresh();
                 }
             }
-            key = keys.next() => match key {
+            key = screen.input.next() => match key {
                 Some(Ok(Event::Key(k))) => {
                     if let Some(action) = app.handle_key(k) {
                         source.act(app, action);
                     }
                 }
-                Some(Ok(Event::Resize(..))) => app.dirty = true,
+                Some(Ok(Event::Resize(w, h))) => {
+                    if screen.sized_by_events {
+                        screen
+                            .terminal
+                            .resize(ratatui::layout::Rect::new(0, 0, w, h))
+                            .context("cannot resize")?;
+                    }
+                    app.dirty = true;
+                }
                 Some(Ok(_)) => {}
                 Some(Err(e)) => return Err(e).context("cannot read the terminal"),
                 None => break,

@@ -18,6 +18,7 @@ use twin::bus::hw::{
     AxisGains, ControllerDatagram, HwAimReply, HwControllerAim, HwControllerGains, HwEvent,
     HwEventKind, HwGains, HwGainsReply, HwRefusal, HwTrip,
 };
+use twin::bus::lock::{Change, LockMsg, Who, split_by};
 use twin::bus::messages::{AimRequest, GainsRequest, parse_request};
 use twin::guard::{self, RateLimit, Target};
 use zenoh::bytes::Encoding;
@@ -75,7 +76,11 @@ struct Watching {
 pub struct Listeners {
     _queryables: Vec<zenoh::query::Queryable<()>>,
     _echo: zenoh::pubsub::Subscriber<()>,
+    _lock: zenoh::pubsub::Subscriber<()>,
 }
+
+/// The twin's gain lock, as it last said.
+type SharedLock = Arc<std::sync::Mutex<Option<LockMsg>>>;
 
 pub struct Control {
     session: zenoh::Session,
@@ -96,6 +101,11 @@ pub struct Control {
     watching: Option<Watching>,
     /// The camera's latency as the bridge sees it.
     latency: crate::latency::CameraLatency,
+    /// The twin's gain lock: hardware commands from anyone but its holder
+    /// are refused too.
+    lock: SharedLock,
+    /// The last change published on `hw/changes`.
+    changes: u64,
 }
 
 /// `laser bridge`'s example of a gains request.
@@ -148,6 +158,19 @@ impl Control {
             })
             .await
             .map_err(|e| zerr(&e))?;
+        let lock = SharedLock::default();
+        let held = lock.clone();
+        let lock_sub = session
+            .declare_subscriber(keys.lock())
+            .callback(move |s| {
+                if let Ok(l) = serde_json::from_slice::<LockMsg>(&s.payload().to_bytes()) {
+                    *held
+                        .lock()
+                        .unwrap_or_else(std::sync::PoisonError::into_inner) = Some(l);
+                }
+            })
+            .await
+            .map_err(|e| zerr(&e))?;
         let udp = match plan.udp_out {
             Some(to) => {
                 let any: SocketAddr = if to.is_ipv4() {
@@ -183,10 +206,13 @@ impl Control {
             pending: None,
             watching: None,
             latency: crate::latency::CameraLatency::new(),
+            lock,
+            changes: 0,
         };
         let listeners = Listeners {
             _queryables: queryables,
             _echo: echo,
+            _lock: lock_sub,
         };
         Ok((control, listeners, rx))
     }
@@ -198,12 +224,73 @@ impl Control {
             .map(|p| (p.sent + self.plan.ack_timeout).into())
     }
 
+    /// The author of a command and the command without it, or why it is
+    /// refused: someone else holds the twin's gain lock (unlapsed).
+    fn author(&self, query: &Query) -> Result<(Who, Option<Vec<u8>>), HwRefusal> {
+        let payload = query.payload().map(|p| p.to_bytes().into_owned());
+        let (by, rest) = split_by(payload.as_deref()).map_err(HwRefusal::new)?;
+        let by = by.unwrap_or_else(Who::anonymous);
+        let lock = self
+            .lock
+            .lock()
+            .unwrap_or_else(std::sync::PoisonError::into_inner)
+            .clone();
+        let now = SystemTime::now()
+            .duration_since(SystemTime::UNIX_EPOCH)
+            .map_or(0.0, |d| d.as_secs_f64());
+        if let Some(l) = lock
+            && let Some(holder) = &l.holder
+            && holder.id != by.id
+            && l.expires_unix_s.is_none_or(|e| e > now)
+        {
+            return Err(HwRefusal::new(format!(
+                "{}; the hardware takes commands from the holder only",
+                l.describe().unwrap_or_default()
+            )));
+        }
+        Ok((by, rest))
+    }
+
+    /// An accepted hardware command on `hw/changes`.
+    async fn log(&mut self, by: Who, command: &str, what: String) {
+        self.changes += 1;
+        let change = Change {
+            unit: self.keys.unit().to_owned(),
+            seq: self.changes,
+            unix_s: SystemTime::now()
+                .duration_since(SystemTime::UNIX_EPOCH)
+                .map_or(0.0, |d| d.as_secs_f64()),
+            t_s: self.start.elapsed().as_secs_f64(),
+            by,
+            command: command.to_owned(),
+            what,
+        };
+        let key = self.keys.hw_changes();
+        if let Ok(json) = serde_json::to_vec(&change)
+            && let Err(e) = self
+                .session
+                .put(&key, json)
+                .encoding(Encoding::APPLICATION_JSON)
+                .await
+        {
+            eprintln!("laser bridge: cannot publish {key}: {e}");
+        }
+    }
+
     pub async fn take(&mut self, input: ControlInput) {
         match input {
             ControlInput::Gains(query) => {
-                let payload = query.payload().map(|p| p.to_bytes().into_owned());
+                let (by, payload) = match self.author(&query) {
+                    Ok(a) => a,
+                    Err(refusal) => return reply(&query, &refusal).await,
+                };
                 match self.gains(payload.as_deref()).await {
                     Ok((seq, axis, gains)) => {
+                        let what = format!(
+                            "{axis} Kp {} Ki {} Kd {} N {} sent to the controller (seq {seq})",
+                            gains.kp, gains.ki, gains.kd, gains.n
+                        );
+                        self.log(by, "hw gains", what).await;
                         self.pending = Some(Pending {
                             query,
                             seq,
@@ -216,9 +303,21 @@ impl Control {
                 }
             }
             ControlInput::Aim(q) => {
-                let payload = q.payload().map(|p| p.to_bytes().into_owned());
+                let (by, payload) = match self.author(&q) {
+                    Ok(a) => a,
+                    Err(refusal) => return reply(&q, &refusal).await,
+                };
                 match self.aim(payload.as_deref()).await {
-                    Ok(r) => reply(&q, &r).await,
+                    Ok(r) => {
+                        let what = format!(
+                            "aim x {} y {} cm (seq {})",
+                            r.sent.x_cm.map_or("-".into(), |v| v.to_string()),
+                            r.sent.y_cm.map_or("-".into(), |v| v.to_string()),
+                            r.sent.seq
+                        );
+                        self.log(by, "hw aim", what).await;
+                        reply(&q, &r).await;
+                    }
                     Err(refusal) => reply(&q, &refusal).await,
                 }
             }

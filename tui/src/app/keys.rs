@@ -112,8 +112,9 @@ impl App {
             self.refresh_previews();
             return action;
         }
-        if self.help {
+        if self.help || self.show_changes {
             self.help = false;
+            self.show_changes = false;
             return None;
         }
         if self.replay.is_some() {
@@ -162,6 +163,7 @@ impl App {
         match code {
             KeyCode::Char('q') => self.quit = true,
             KeyCode::Char('?') => self.help = true,
+            KeyCode::Char('w') => self.show_changes = true,
             KeyCode::Tab => {
                 self.view = match self.view {
                     View::Overview => View::Loop,
@@ -240,6 +242,11 @@ impl App {
             KeyCode::Char('R') => Some(Action::ToggleRecording),
             KeyCode::Char('x') => Some(Action::Excite(axis)),
             KeyCode::Char('X') => Some(Action::StopExcite),
+            KeyCode::Char('l') => Some(Action::Lock(if self.holds_lock() {
+                twin::bus::lock::LockAction::Release
+            } else {
+                twin::bus::lock::LockAction::Take
+            })),
             KeyCode::Char('r') => Some(Action::Run(RunAction::Reset, None)),
             _ => {
                 self.dirty = false;
@@ -270,7 +277,20 @@ fn commands_the_twin(code: KeyCode) -> bool {
         code,
         KeyCode::Enter
             | KeyCode::Char(
-                's' | 'S' | 'c' | 'g' | 'n' | 'r' | 'R' | 'H' | 'L' | 'K' | 'J' | 'h' | 'x' | 'X'
+                's' | 'S'
+                    | 'c'
+                    | 'g'
+                    | 'n'
+                    | 'r'
+                    | 'R'
+                    | 'H'
+                    | 'L'
+                    | 'K'
+                    | 'J'
+                    | 'h'
+                    | 'x'
+                    | 'X'
+                    | 'l'
             )
     )
 }

@@ -51,6 +51,8 @@ pub enum Action {
     Excite(Axis),
     /// `cmd/excite` `{"stop": true}`.
     StopExcite,
+    /// `cmd/lock`: take or release the gain lock.
+    Lock(twin::bus::lock::LockAction),
 }
 
 /// Which command a reply answers.
@@ -66,6 +68,8 @@ pub enum Asked {
     Run,
     /// An excitation started or stopped.
     Excite,
+    /// The gain lock taken or released.
+    Lock,
 }
 
 /// What the bus tells the dashboard.
@@ -102,7 +106,14 @@ pub enum BusEvent {
     Excite(Box<twin::bus::excite::ExciteMsg>),
     /// A measured frequency response (`twin/frf/<axis>`).
     Frf(Box<MeasuredLoop>),
+    /// Who holds the gain lock (`twin/lock`).
+    Lock(Box<twin::bus::lock::LockMsg>),
+    /// An accepted change (`twin/changes`).
+    Change(Box<twin::bus::lock::Change>),
 }
+
+/// How many changes the dashboard keeps.
+pub const KEPT_CHANGES: usize = 50;
 
 /// What the main view shows.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -176,6 +187,14 @@ pub struct App {
     pub excite: Option<twin::bus::excite::ExciteMsg>,
     /// The newest measured loop of each axis.
     pub measured: [Option<MeasuredLoop>; 2],
+    /// Who this dashboard's commands come from.
+    pub me: Option<twin::bus::lock::Who>,
+    /// Who holds the gain lock, as the twin last said.
+    pub lock: Option<twin::bus::lock::LockMsg>,
+    /// The newest changes, oldest first.
+    pub changes: std::collections::VecDeque<twin::bus::lock::Change>,
+    /// Show the change log.
+    pub show_changes: bool,
     /// Something changed since the last draw.
     pub dirty: bool,
     /// The user asked to quit.
@@ -217,6 +236,10 @@ impl App {
             hw_event: None,
             excite: None,
             measured: [None, None],
+            me: None,
+            lock: None,
+            changes: std::collections::VecDeque::new(),
+            show_changes: false,
             dirty: true,
             quit: false,
         }
@@ -376,6 +399,38 @@ impl App {
                 let axis = m.axis as usize;
                 self.measured[axis] = Some(*m);
             }
+            BusEvent::Lock(l) => self.lock = Some(*l),
+            BusEvent::Change(c) => self.on_change(*c),
+        }
+    }
+
+    /// A change, in order of the twin's count (a change both received and
+    /// asked for is kept once; a twin that restarted counts again).
+    fn on_change(&mut self, c: twin::bus::lock::Change) {
+        if self
+            .changes
+            .iter()
+            .any(|k| k.seq == c.seq && k.unix_s == c.unix_s)
+        {
+            return;
+        }
+        let at = self
+            .changes
+            .iter()
+            .rposition(|k| (k.unix_s, k.seq) < (c.unix_s, c.seq))
+            .map_or(0, |i| i + 1);
+        self.changes.insert(at, c);
+        while self.changes.len() > KEPT_CHANGES {
+            self.changes.pop_front();
+        }
+    }
+
+    /// Whether this dashboard holds the gain lock.
+    #[must_use]
+    pub fn holds_lock(&self) -> bool {
+        match (&self.me, self.lock.as_ref().and_then(|l| l.holder.as_ref())) {
+            (Some(me), Some(holder)) => me.id == holder.id,
+            _ => false,
         }
     }
 
@@ -435,6 +490,18 @@ impl App {
             (Asked::Excite, Err(why)) => {
                 self.status = Some(Note::Refused(format!("excitation refused: {why}")));
             }
+            (Asked::Lock, Ok(v)) => {
+                if let Ok(l) = serde_json::from_value::<twin::bus::lock::LockMsg>(v["lock"].clone())
+                {
+                    self.lock = Some(l);
+                }
+                self.status = Some(Note::Info(if self.holds_lock() {
+                    "you hold the gain lock (l releases it)".to_owned()
+                } else {
+                    "the gain lock is free".to_owned()
+                }));
+            }
+            (Asked::Lock, Err(why)) => self.status = Some(Note::Refused(why)),
         }
     }
 

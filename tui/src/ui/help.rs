@@ -27,14 +27,14 @@ pub const KEYS: &[(&str, &str)] = &[
     ("Space / n", "pause, resume / advance paused by 10 ms"),
     ("r", "reset the twin to rest"),
     ("x / X", "excite the axis (multisine on its aim) / stop"),
-    ("u", "pixel error in cm or px"),
+    ("l / w", "take or release the gain lock / who changed what"),
     ("R", "start / stop recording the bus (to recordings/)"),
     (
         "replay: Space",
         "play / pause; Left Right 1 s, PgUp PgDn 10 s",
     ),
     ("replay: < >", "slower / faster"),
-    ("Tab 1 2", "overview / loop (step and Bode)"),
+    ("u / Tab 1 2", "cm or px / overview, loop (step and Bode)"),
     ("?", "this help (any key closes it)"),
     ("q Ctrl-C", "quit"),
 ];

@@ -2,6 +2,7 @@
 //! borrows the app.
 
 mod bode;
+mod changes;
 mod editor;
 mod errors;
 mod help;
@@ -20,6 +21,7 @@ use ratatui::widgets::Block;
 use crate::app::{App, View};
 
 pub use bode::BodePanel;
+pub use changes::ChangesPanel;
 pub use editor::EditorPanel;
 pub use errors::ErrorPanel;
 pub use help::HelpPanel;
@@ -189,6 +191,9 @@ pub fn draw(frame: &mut Frame, app: &App) {
             }
         }
         overview_bottom(frame, app, bottom);
+    }
+    if app.show_changes {
+        frame.render_widget(&ChangesPanel(app), changes::area(area));
     }
     if app.help {
         frame.render_widget(&HelpPanel(app), help::area(area));

@@ -1,5 +1,5 @@
 //! The status line: twin alive, unit, mode, sim time and real-time factor,
-//! Zenoh role and peers, hardware, recording.
+//! Zenoh role and peers, the gain lock's holder, hardware, recording.
 
 use ratatui::buffer::Buffer;
 use ratatui::layout::Rect;
@@ -71,6 +71,16 @@ impl Widget for &StatusLine<'_> {
             push_note(app, t, &mut spans);
             Line::from(spans).render(area, buf);
             return;
+        }
+        // The gain lock when someone holds it (a free lock takes no room;
+        // since when is in the change log, `w`).
+        if let Some(holder) = app.lock.as_ref().and_then(|l| l.holder.as_ref()) {
+            if app.holds_lock() {
+                spans.push(Span::styled("lock: you", t.good()));
+            } else {
+                spans.push(Span::styled(format!("lock: {}", holder.name), t.bad()));
+            }
+            spans.push(sep.clone());
         }
         let (role, peers) = &app.zenoh;
         let role = if role.is_empty() { "zenoh" } else { role };

@@ -448,3 +448,81 @@ fn the_status_line_names_the_model_and_an_excitation_running() {
     app.on_bus(BusEvent::Excite(Box::new(start)), Instant::now());
     assert!(screen(&app, 160, 48).contains("EXCITING yaw until t=16.0s"));
 }
+
+#[test]
+fn the_lock_holder_is_on_the_status_line_and_the_changes_with_their_authors() {
+    use twin::bus::lock::{Change, LockMsg, Who};
+    let mut app = fixture::app(Instant::now());
+    let ann = Who {
+        name: "Ann".into(),
+        id: "SHA256:ann".into(),
+        from: "ssh".into(),
+    };
+    app.me = Some(Who {
+        name: "Bob".into(),
+        id: "SHA256:bob".into(),
+        from: "ssh".into(),
+    });
+    let lock = LockMsg {
+        unit: "gm6".into(),
+        holder: Some(ann.clone()),
+        since_unix_s: Some(1_797_224_400.0),
+        expires_unix_s: Some(1_797_224_520.0),
+        idle_timeout_s: 120.0,
+    };
+    app.on_bus(BusEvent::Lock(Box::new(lock.clone())), Instant::now());
+    let out = render(&StatusLine(&app), 80, 1);
+    assert!(out[0].contains("│ lock: Ann │ peer 1 peer"), "{}", out[0]);
+    // Two changes, the second received first: shown in order, once.
+    let change = |seq: u64, what: &str| Change {
+        unit: "gm6".into(),
+        seq,
+        unix_s: 1_797_224_400.0 + seq as f64,
+        t_s: 1.0,
+        by: ann.clone(),
+        command: "gains".into(),
+        what: what.into(),
+    };
+    for c in [
+        change(2, "yaw Kp 0.04 -> 0.05"),
+        change(1, "yaw Kp 0.0375 -> 0.04"),
+        change(2, "yaw Kp 0.04 -> 0.05"),
+    ] {
+        app.on_bus(BusEvent::Change(Box::new(c)), Instant::now());
+    }
+    app.show_changes = true;
+    let text = screen(&app, 80, 24);
+    assert!(text.contains("locked by Ann since 05:00:00 UTC"), "{text}");
+    let first = text
+        .find("05:00:01 UTC Ann gains: yaw Kp 0.0375 -> 0.04")
+        .expect("first change");
+    let second = text
+        .find("05:00:02 UTC Ann gains: yaw Kp 0.04 -> 0.05")
+        .expect("second change");
+    assert!(first < second, "{text}");
+    assert_eq!(text.matches("0.04 -> 0.05").count(), 1, "{text}");
+    // Any key closes it; `l` takes the lock when someone else holds it
+    // (the twin says no), releases it when this dashboard does.
+    assert_eq!(
+        app.handle_key(crossterm::event::KeyCode::Char('z').into()),
+        None
+    );
+    assert!(!app.show_changes);
+    use twin::bus::lock::LockAction;
+    assert_eq!(
+        app.handle_key(crossterm::event::KeyCode::Char('l').into()),
+        Some(crate::Action::Lock(LockAction::Take))
+    );
+    app.on_bus(
+        BusEvent::Lock(Box::new(LockMsg {
+            holder: app.me.clone(),
+            ..lock
+        })),
+        Instant::now(),
+    );
+    assert!(render(&StatusLine(&app), 80, 1)[0].contains("lock: you"));
+    assert_eq!(
+        app.handle_key(crossterm::event::KeyCode::Char('l').into()),
+        Some(crate::Action::Lock(LockAction::Release))
+    );
+}

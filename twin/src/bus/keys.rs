@@ -174,6 +174,13 @@ impl Keys {
         format!("{}/twin/changes", self.prefix)
     }
 
+    /// `laser/<unit>/hw/changes`: the hardware commands the bridge
+    /// accepted, with their authors.
+    #[must_use]
+    pub fn hw_changes(&self) -> String {
+        format!("{}/hw/changes", self.prefix)
+    }
+
     /// `laser/<unit>/alive/twin`: the twin's liveliness token.
     #[must_use]
     pub fn alive_twin(&self) -> String {

@@ -50,6 +50,12 @@ pub fn published() -> Vec<(&'static str, Schema)> {
             "twin/frf/<axis>",
             schema::<super::frf::FrfResult>("laser.Frf"),
         ),
+        ("twin/lock", schema::<super::lock::LockMsg>("laser.Lock")),
+        (
+            "twin/changes",
+            schema::<super::lock::Change>("laser.Change"),
+        ),
+        ("hw/changes", schema::<super::lock::Change>("laser.Change")),
         ("hw/amp/<axis>", schema::<HwAmp>("laser.HwAmp")),
         ("hw/camera", schema::<HwCamera>("laser.HwCamera")),
         ("hw/imu", schema::<super::hw::HwImu>("laser.HwImu")),
@@ -93,6 +99,8 @@ pub fn all() -> Vec<Schema> {
         schema::<crate::tune::Tuned>("laser.TuneReply"),
         schema::<super::excite::ExciteRequest>("laser.ExciteRequest"),
         schema::<super::excite::ExciteReply>("laser.ExciteReply"),
+        schema::<super::lock::LockRequest>("laser.LockRequest"),
+        schema::<super::lock::LockReply>("laser.LockReply"),
         schema::<HwGainsReply>("laser.HwGainsReply"),
         schema::<HwAimReply>("laser.HwAimReply"),
         schema::<HwRefusal>("laser.HwRefusal"),
@@ -114,6 +122,8 @@ pub fn for_key(key: &str) -> Option<Schema> {
         ["twin", "state"] => Some(schema::<StateMsg>("laser.TwinState")),
         ["twin", "info"] => Some(schema::<TwinInfo>("laser.TwinInfo")),
         ["twin", "excite"] => Some(schema::<super::excite::ExciteMsg>("laser.Excite")),
+        ["twin", "lock"] => Some(schema::<super::lock::LockMsg>("laser.Lock")),
+        ["twin" | "hw", "changes"] => Some(schema::<super::lock::Change>("laser.Change")),
         ["twin", "frf", axis] if axis.parse::<crate::Axis>().is_ok() => {
             Some(schema::<super::frf::FrfResult>("laser.Frf"))
         }

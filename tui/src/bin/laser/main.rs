@@ -50,6 +50,9 @@ enum Command {
     Excite(twin::cli::excite::Args),
     /// The dashboard, for a twin anywhere on the bus.
     Tui(tui::dashboard::TuiArgs),
+    /// Dashboards over SSH: each connection its own, on one shared twin,
+    /// public keys only, with the gain lock and every change attributed.
+    Serve(Box<tui::serve::Args>),
     /// What a recording holds: duration, channels, rates, gaps, schemas,
     /// metadata (also for a file cut short).
     Info(recordings::node::info::Args),
@@ -97,6 +100,7 @@ fn main() -> ExitCode {
     let result = match cli.command {
         None => tui::dashboard::run_main(&cli.main),
         Some(Command::Tui(args)) => tui::dashboard::run_tui(&args),
+        Some(Command::Serve(args)) => tui::serve::run(&args),
         Some(Command::Analyze(args)) => twin::cli::analyze::run(&args),
         Some(Command::Simulate(args)) => twin::cli::simulate::run(&args),
         Some(Command::Tune(args)) => twin::cli::tune::run(&args),

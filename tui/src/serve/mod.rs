@@ -1,0 +1,244 @@
+//! `laser serve --ssh`: a built-in SSH server where each connection gets
+//! its own dashboard on one shared twin (embedded, or `--unit` on the
+//! bus). Public keys only, from an OpenSSH `authorized_keys` file re-read
+//! at each login; the key's comment is the person's name, its SHA-256
+//! fingerprint their identity for the gain lock and the change log.
+
+pub mod input;
+pub mod session;
+
+use std::net::SocketAddr;
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::sync::atomic::{AtomicU64, AtomicUsize};
+use std::time::Duration;
+
+use anyhow::{Context, Result, bail};
+use russh::keys::ssh_key::{AuthorizedKeys, HashAlg, LineEnding, PrivateKey};
+use russh::server::Server as _;
+use russh::{MethodKind, MethodSet};
+use twin::bus::connect::{self, BusArgs};
+use twin::cli::ConfigArgs;
+
+use crate::dashboard::LookArgs;
+pub use session::Shared;
+
+/// Where `laser serve --ssh` listens when no address is given: this
+/// machine only.
+pub const DEFAULT_ADDR: &str = "127.0.0.1:2222";
+
+/// Arguments of `laser serve`.
+#[derive(Debug, Clone, clap::Args)]
+pub struct Args {
+    /// Serve dashboards over SSH on ADDR (host:port) [default:
+    /// 127.0.0.1:2222, this machine only].
+    #[arg(
+        long,
+        value_name = "ADDR",
+        num_args = 0..=1,
+        default_missing_value = DEFAULT_ADDR,
+        required = true
+    )]
+    pub ssh: Option<String>,
+    /// The OpenSSH `authorized_keys` file of the people who may log in
+    /// (re-read at each login; the comment is the name shown). Required.
+    #[arg(long, value_name = "FILE")]
+    pub authorized_keys: Option<PathBuf>,
+    /// The server's host key (OpenSSH format); created (0600) when
+    /// missing [default: ~/.local/state/laser/ssh_host_ed25519_key].
+    #[arg(long, value_name = "FILE")]
+    pub host_key: Option<PathBuf>,
+    /// How to reach the bus. With `--unit`, the dashboards watch that
+    /// unit's twin on the bus; without, an embedded twin runs here.
+    #[command(flatten)]
+    pub bus: BusArgs,
+    /// The embedded twin's parameter file.
+    #[command(flatten)]
+    pub config: ConfigArgs,
+    /// How the dashboards look (per session: `--fps` caps each one's
+    /// frames).
+    #[command(flatten)]
+    pub look: LookArgs,
+    /// How long the embedded twin's gain lock lasts without a change, s.
+    #[arg(
+        long,
+        value_name = "S",
+        default_value_t = twin::node::Setup::default().lock_idle.as_secs_f64(),
+        allow_negative_numbers = true
+    )]
+    pub lock_idle: f64,
+    /// Stop after this many seconds (default: until Ctrl-C or SIGTERM).
+    #[arg(long, value_name = "S", allow_negative_numbers = true)]
+    pub duration: Option<f64>,
+}
+
+/// The default host key's path.
+fn default_host_key() -> PathBuf {
+    let state = std::env::var_os("XDG_STATE_HOME")
+        .map(PathBuf::from)
+        .or_else(|| std::env::var_os("HOME").map(|h| PathBuf::from(h).join(".local/state")))
+        .unwrap_or_else(|| PathBuf::from("."));
+    state.join("laser/ssh_host_ed25519_key")
+}
+
+/// The host key at `path`, created (Ed25519, 0600) when there is none.
+pub fn host_key(path: &Path) -> Result<PrivateKey> {
+    if path.exists() {
+        return PrivateKey::read_openssh_file(path)
+            .with_context(|| format!("cannot read the host key {}", path.display()));
+    }
+    if let Some(dir) = path.parent()
+        && !dir.as_os_str().is_empty()
+    {
+        std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
+    }
+    let key = PrivateKey::random(&mut rand::rng(), russh::keys::Algorithm::Ed25519)
+        .context("cannot make a host key")?;
+    key.write_openssh_file(path, LineEnding::LF)
+        .with_context(|| format!("cannot write the host key {}", path.display()))?;
+    #[cfg(unix)]
+    {
+        use std::os::unix::fs::PermissionsExt;
+        std::fs::set_permissions(path, std::fs::Permissions::from_mode(0o600))
+            .with_context(|| format!("cannot make {} private", path.display()))?;
+    }
+    eprintln!("laser serve: created the host key {}", path.display());
+    Ok(key)
+}
+
+/// Checks the authorized-keys file now (it is read again at each login):
+/// how many keys it lists.
+fn check_authorized_keys(path: Option<&Path>) -> Result<(PathBuf, usize)> {
+    let Some(path) = path else {
+        bail!(
+            "--authorized-keys FILE is required: the OpenSSH authorized_keys file of the people \
+             who may log in (nobody logs in without a key)"
+        );
+    };
+    let keys = AuthorizedKeys::read_file(path)
+        .with_context(|| format!("--authorized-keys {}: cannot read it", path.display()))?;
+    if keys.is_empty() {
+        bail!("--authorized-keys {}: it lists no key", path.display());
+    }
+    Ok((path.to_owned(), keys.len()))
+}
+
+/// The SSH server's settings: public keys only.
+pub fn ssh_config(key: PrivateKey) -> russh::server::Config {
+    russh::server::Config {
+        keys: vec![key],
+        methods: MethodSet::from(&[MethodKind::PublicKey][..]),
+        auth_rejection_time: Duration::from_millis(300),
+        auth_rejection_time_initial: Some(Duration::ZERO),
+        inactivity_timeout: Some(Duration::from_secs(3600)),
+        keepalive_interval: Some(Duration::from_secs(30)),
+        nodelay: true,
+        ..russh::server::Config::default()
+    }
+}
+
+/// Makes a handler per connection.
+pub struct Server(pub Arc<Shared>);
+
+impl russh::server::Server for Server {
+    type Handler = session::Conn;
+
+    fn new_client(&mut self, peer: Option<SocketAddr>) -> session::Conn {
+        session::Conn::new(self.0.clone(), peer)
+    }
+
+    fn handle_session_error(&mut self, error: anyhow::Error) {
+        eprintln!("laser serve: a session ended on an error: {error:#}");
+    }
+}
+
+/// Serves dashboards on `listener` until the returned handle shuts it
+/// down (or the future is dropped).
+pub fn serve<'a>(
+    server: &'a mut Server,
+    key: PrivateKey,
+    listener: &'a tokio::net::TcpListener,
+) -> russh::server::RunningServer<impl Future<Output = std::io::Result<()>> + Unpin + Send + 'a> {
+    server.run_on_socket(Arc::new(ssh_config(key)), listener)
+}
+
+/// Runs `laser serve` until Ctrl-C, SIGTERM or `--duration`.
+pub fn run(args: &Args) -> Result<()> {
+    let addr = args.ssh.as_deref().unwrap_or(DEFAULT_ADDR);
+    let (authorized, count) = check_authorized_keys(args.authorized_keys.as_deref())?;
+    let host_key_path = args.host_key.clone().unwrap_or_else(default_host_key);
+    let key = host_key(&host_key_path)?;
+    let fingerprint = key.public_key().fingerprint(HashAlg::Sha256);
+    let embedded = args.bus.unit.is_none();
+    let keys = args.bus.keys()?;
+    let config = if embedded {
+        Some(args.config.load()?)
+    } else {
+        None
+    };
+    let mut options = args.look.options(&args.bus)?;
+    options.who = None;
+    let lock_idle = connect::seconds("--lock-idle", args.lock_idle, connect::MAX_SECONDS)?;
+    let duration = args
+        .duration
+        .map(|d| connect::seconds("--duration", d, connect::MAX_SECONDS))
+        .transpose()?;
+    connect::runtime()?.block_on(async {
+        let listener = tokio::net::TcpListener::bind(addr)
+            .await
+            .with_context(|| format!("--ssh {addr}: cannot listen there"))?;
+        let session = args.bus.open().await?;
+        let twin = match config {
+            Some(config) => Some(twin::node::start_model(
+                session.clone(),
+                &keys,
+                config,
+                twin::node::Setup {
+                    model: args.config.model(),
+                    lock_idle,
+                    ..twin::node::Setup::default()
+                },
+            )?),
+            None => None,
+        };
+        let shared = Arc::new(Shared {
+            session: session.clone(),
+            keys: keys.clone(),
+            options,
+            authorized_keys: authorized.clone(),
+            running: AtomicUsize::new(0),
+            bytes_sent: AtomicU64::new(0),
+            frames_sent: AtomicU64::new(0),
+        });
+        let local = listener.local_addr().map_or(addr.to_owned(), |a| a.to_string());
+        eprintln!(
+            "laser serve: SSH on {local} (host key {fingerprint}), {count} keys in {}, \
+             the twin of {} {}",
+            authorized.display(),
+            keys.unit(),
+            if embedded { "(embedded)" } else { "on the bus" }
+        );
+        if !listener
+            .local_addr()
+            .is_ok_and(|a| a.ip().is_loopback())
+        {
+            eprintln!("laser serve: listening beyond this machine: anyone who reaches {local} may try a key");
+        }
+        let mut server = Server(shared);
+        let server = serve(&mut server, key, &listener);
+        let stop = server.handle();
+        tokio::select! {
+            done = server => done.context("the SSH server stopped")?,
+            reason = connect::wait_for_stop(duration) => {
+                eprintln!("laser serve: {reason}, stopping");
+                stop.shutdown(reason.to_owned());
+            }
+        }
+        if let Some(twin) = twin {
+            tokio::task::spawn_blocking(move || twin.stop()).await??;
+        } else {
+            session.close().await.map_err(|e| connect::zerr(&e))?;
+        }
+        Ok(())
+    })
+}
