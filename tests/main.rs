@@ -9,6 +9,7 @@ mod identify;
 mod python_control;
 mod record_cli;
 mod security;
+mod ssh;
 mod support;
 mod tui_bus;
 mod tui_pty;

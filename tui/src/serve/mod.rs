@@ -4,6 +4,7 @@
 //! at each login; the key's comment is the person's name, its SHA-256
 //! fingerprint their identity for the gain lock and the change log.
 
+pub mod client;
 pub mod input;
 pub mod session;
 
@@ -148,7 +149,16 @@ impl russh::server::Server for Server {
     }
 
     fn handle_session_error(&mut self, error: anyhow::Error) {
-        eprintln!("laser serve: a session ended on an error: {error:#}");
+        // A client that connects and goes (a port probe, a refused key)
+        // is not worth a line.
+        let quiet = match error.downcast_ref::<russh::Error>() {
+            Some(russh::Error::Disconnect) => true,
+            Some(russh::Error::IO(e)) => e.kind() == std::io::ErrorKind::UnexpectedEof,
+            _ => false,
+        };
+        if !quiet {
+            eprintln!("laser serve: a session ended on an error: {error:#}");
+        }
     }
 }
 

@@ -1,0 +1,353 @@
+//! `laser serve --ssh`, headless: russh clients log in with their keys and
+//! read their dashboards through a terminal emulator (vt100). Two people
+//! share one twin: the lock, a refused edit, the log, a window change, a
+//! stranger's key, a session killed mid-frame; and OpenSSH's client in a
+//! real pty.
+
+use std::io::{Read, Write};
+use std::path::Path;
+use std::process::{Child, Command, Stdio};
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+
+use russh::ChannelMsg;
+use russh::keys::{Algorithm, PrivateKey};
+use tui::serve::client;
+
+use crate::bus::{TIMEOUT, free_port};
+use crate::support::scratch;
+
+/// A key pair, its private half written for OpenSSH's client.
+fn key(dir: &Path, name: &str) -> PrivateKey {
+    let key = PrivateKey::random(&mut rand::rng(), Algorithm::Ed25519).expect("a key");
+    let path = dir.join(name);
+    key.write_openssh_file(&path, russh::keys::ssh_key::LineEnding::LF)
+        .expect("key file");
+    #[cfg(unix)]
+    {
+        use std::os::unix::fs::PermissionsExt;
+        std::fs::set_permissions(&path, std::fs::Permissions::from_mode(0o600)).expect("0600");
+    }
+    key
+}
+
+/// An authorized_keys line: the key and the person's name.
+fn line(key: &PrivateKey, name: &str) -> String {
+    let public = key.public_key().to_openssh().expect("openssh");
+    format!("{public} {name}\n")
+}
+
+/// `laser serve --ssh` on its own ports, killed when dropped.
+struct Server {
+    child: Child,
+    addr: std::net::SocketAddr,
+}
+
+impl Server {
+    fn start(dir: &Path, authorized: &Path) -> Self {
+        let port = free_port();
+        let addr: std::net::SocketAddr = format!("127.0.0.1:{port}").parse().expect("addr");
+        let zenoh = format!("tcp/127.0.0.1:{}", free_port());
+        let child = Command::new(env!("CARGO_BIN_EXE_laser"))
+            .args(["serve", "--ssh", &addr.to_string(), "--authorized-keys"])
+            .arg(authorized)
+            .arg("--host-key")
+            .arg(dir.join("host_key"))
+            .args(["-l", &zenoh, "--no-multicast-scouting", "--fps", "20"])
+            .stdin(Stdio::null())
+            .stdout(Stdio::null())
+            .stderr(Stdio::inherit())
+            .spawn()
+            .expect("laser serve starts");
+        let deadline = Instant::now() + TIMEOUT;
+        while std::net::TcpStream::connect(addr).is_err() {
+            assert!(Instant::now() < deadline, "laser serve never listened");
+            std::thread::sleep(Duration::from_millis(50));
+        }
+        Self { child, addr }
+    }
+
+    fn running(&mut self) -> bool {
+        self.child.try_wait().expect("wait").is_none()
+    }
+}
+
+impl Drop for Server {
+    fn drop(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+}
+
+/// One person's dashboard, as their terminal shows it.
+struct Viewer {
+    client: client::Client,
+    screen: vt100::Parser,
+    closed: bool,
+}
+
+impl Viewer {
+    async fn login(addr: std::net::SocketAddr, key: &PrivateKey, cols: u16, rows: u16) -> Self {
+        let client = client::connect(addr, key.clone(), "lab", cols.into(), rows.into())
+            .await
+            .expect("logged in");
+        Self {
+            client,
+            screen: vt100::Parser::new(rows, cols, 0),
+            closed: false,
+        }
+    }
+
+    fn text(&self) -> String {
+        self.screen.screen().contents()
+    }
+
+    /// Reads the channel until the screen satisfies `f` (or the server
+    /// closes it, when `f` says so): the screen then, or a failure with
+    /// the screen.
+    async fn until(&mut self, what: &str, f: impl Fn(&str, bool) -> bool) -> String {
+        let deadline = tokio::time::Instant::now() + TIMEOUT * 2;
+        loop {
+            if f(&self.text(), self.closed) {
+                return self.text();
+            }
+            let msg = tokio::time::timeout_at(deadline, self.client.channel.wait()).await;
+            match msg {
+                Err(_) => panic!("no {what} in time; the screen:\n{}", self.text()),
+                Ok(Some(ChannelMsg::Data { data })) => self.screen.process(&data),
+                Ok(Some(ChannelMsg::Eof | ChannelMsg::Close) | None) => {
+                    self.closed = true;
+                    if !f(&self.text(), true) {
+                        panic!("closed before {what}; the screen:\n{}", self.text());
+                    }
+                }
+                Ok(Some(_)) => {}
+            }
+        }
+    }
+
+    async fn keys(&mut self, bytes: &[u8]) {
+        self.client
+            .channel
+            .data_bytes(bytes.to_vec())
+            .await
+            .expect("keys sent");
+    }
+
+    /// The row of the margins panel that starts with `label`.
+    fn row(&self, label: &str) -> String {
+        self.text()
+            .lines()
+            .find_map(|l| {
+                let at = l.find(&format!("│{label} "))?;
+                Some(l[at..].split("││").next().unwrap_or_default().to_owned())
+            })
+            .unwrap_or_default()
+    }
+}
+
+#[tokio::test(flavor = "multi_thread")]
+async fn people_share_one_twin_with_one_editor_at_a_time() {
+    let dir = scratch("ssh-share");
+    let (ann, bob, eve) = (key(&dir, "ann"), key(&dir, "bob"), key(&dir, "eve"));
+    let authorized = dir.join("authorized_keys");
+    std::fs::write(&authorized, line(&ann, "Ann Operator") + &line(&bob, "Bob")).expect("keys");
+    let mut server = Server::start(&dir, &authorized);
+
+    let mut a = Viewer::login(server.addr, &ann, 80, 24).await;
+    let mut b = Viewer::login(server.addr, &bob, 80, 24).await;
+    for v in [&mut a, &mut b] {
+        v.until("the twin", |s, _| {
+            s.contains("twin gm6 running") && s.contains("PM ")
+        })
+        .await;
+    }
+    let pm_before = b.row("PM");
+
+    // Ann takes the lock and raises yaw's Kp by 10 %.
+    a.keys(b"l").await;
+    a.until("the lock", |s, _| s.contains("lock: you")).await;
+    a.keys(b"]\r").await;
+    a.until("the accepted gains", |s, _| s.contains("Kp     0.04125"))
+        .await;
+    let pm_after = a.row("PM");
+    assert_ne!(pm_after, pm_before, "the margins moved");
+    // Bob sees Ann's margins and that she holds the lock.
+    b.until("Ann's margins and lock", |s, _| {
+        s.contains("lock: Ann Operator") && s.contains(&pm_after)
+    })
+    .await;
+    // His edit is refused, and the gains stay.
+    b.keys(b"]\r").await;
+    b.until("the refusal", |s, _| {
+        s.contains("refused by the twin: locked by Ann")
+    })
+    .await;
+    assert!(b.text().contains("Kp     0.04125"), "{}", b.text());
+    // The log says who did what.
+    b.keys(b"w").await;
+    b.until("the log", |s, _| {
+        s.contains("Ann Operator gains: yaw Kp 0.0375 -> 0.04125")
+    })
+    .await;
+    b.keys(b"w").await;
+
+    // Ann quits: her session ends, her lock goes with it, Bob can edit.
+    a.keys(b"q").await;
+    a.until("Ann's session to end", |_, closed| closed).await;
+    b.until("the lock released", |s, _| !s.contains("lock: Ann"))
+        .await;
+    b.keys(b"]\r").await;
+    b.until("Bob's gains accepted", |s, _| {
+        s.contains("yaw gains accepted")
+    })
+    .await;
+
+    // A window change redraws at the new size.
+    b.client
+        .channel
+        .window_change(100, 30, 0, 0)
+        .await
+        .expect("resize");
+    b.screen.screen_mut().set_size(30, 100);
+    b.until("the 100x30 screen", |s, _| {
+        let rows: Vec<&str> = s.lines().collect();
+        rows.len() == 30 && rows[29].starts_with('└') && rows.iter().any(|r| r.chars().count() > 90)
+    })
+    .await;
+
+    // A key not in authorized_keys is refused.
+    let stranger = client::connect(server.addr, eve.clone(), "lab", 80, 24).await;
+    assert!(stranger.is_err(), "a stranger logged in");
+    // A key added to the file works at the next login, without a restart.
+    let mut lines = std::fs::read_to_string(&authorized).expect("keys");
+    lines.push_str(&line(&eve, "Eve"));
+    std::fs::write(&authorized, lines).expect("keys");
+    let mut e = Viewer::login(server.addr, &eve, 80, 24).await;
+    e.until("Eve's twin", |s, _| s.contains("twin gm6 running"))
+        .await;
+
+    // Eve's connection dies mid-frame: Bob's dashboard and the twin go on.
+    let _ = e.client.channel.wait().await;
+    drop(e);
+    let t = |s: &str| -> f64 {
+        s.split("t=")
+            .nth(1)
+            .and_then(|r| r.split('s').next())
+            .and_then(|v| v.parse().ok())
+            .unwrap_or(f64::NAN)
+    };
+    let before = t(&b.text());
+    b.until("the twin's clock going on", |s, _| t(s) > before + 1.0)
+        .await;
+    assert!(server.running(), "the server stopped");
+}
+
+#[test]
+fn openssh_logs_in_and_quits_with_its_terminal_given_back() {
+    let Ok(ssh) = which("ssh") else {
+        eprintln!("no OpenSSH client here: skipped");
+        return;
+    };
+    let dir = scratch("ssh-openssh");
+    let ann = key(&dir, "ann");
+    let authorized = dir.join("authorized_keys");
+    std::fs::write(&authorized, line(&ann, "Ann Operator")).expect("keys");
+    let server = Server::start(&dir, &authorized);
+    let pair = portable_pty::native_pty_system()
+        .openpty(portable_pty::PtySize {
+            rows: 24,
+            cols: 80,
+            pixel_width: 0,
+            pixel_height: 0,
+        })
+        .expect("a pty");
+    let mut cmd = portable_pty::CommandBuilder::new(ssh);
+    let port = server.addr.port().to_string();
+    let key_path = dir.join("ann");
+    cmd.args([
+        "-p",
+        &port,
+        "-i",
+        key_path.to_str().expect("path"),
+        "-o",
+        "StrictHostKeyChecking=no",
+        "-o",
+        "UserKnownHostsFile=/dev/null",
+        "-o",
+        "BatchMode=yes",
+        "-o",
+        "LogLevel=ERROR",
+        "-t",
+        "ann@127.0.0.1",
+    ]);
+    cmd.env("TERM", "xterm-256color");
+    let mut child = pair.slave.spawn_command(cmd).expect("ssh starts");
+    drop(pair.slave);
+    let mut reader = pair.master.try_clone_reader().expect("reader");
+    let mut writer = pair.master.take_writer().expect("writer");
+    let screen = Arc::new(Mutex::new((
+        vt100::Parser::new(24, 80, 0),
+        Vec::<u8>::new(),
+    )));
+    let s = screen.clone();
+    std::thread::spawn(move || {
+        let _master = pair.master;
+        let mut buf = [0u8; 8192];
+        while let Ok(n) = reader.read(&mut buf) {
+            if n == 0 {
+                break;
+            }
+            let mut s = s.lock().expect("screen");
+            s.0.process(&buf[..n]);
+            s.1.extend_from_slice(&buf[..n]);
+        }
+    });
+    let wait = |what: &str, f: &dyn Fn(&str) -> bool| {
+        let deadline = Instant::now() + TIMEOUT * 2;
+        loop {
+            let text = screen.lock().expect("screen").0.screen().contents();
+            if f(&text) {
+                return;
+            }
+            assert!(Instant::now() < deadline, "no {what}; the screen:\n{text}");
+            std::thread::sleep(Duration::from_millis(50));
+        }
+    };
+    wait("the dashboard", &|s| {
+        s.contains("twin gm6 running") && s.contains("PM ")
+    });
+    writer.write_all(b"q").expect("q");
+    writer.flush().expect("flush");
+    let deadline = Instant::now() + TIMEOUT;
+    let status = loop {
+        if let Some(s) = child.try_wait().expect("wait") {
+            break s;
+        }
+        assert!(Instant::now() < deadline, "ssh did not end");
+        std::thread::sleep(Duration::from_millis(50));
+    };
+    assert!(status.success(), "ssh exited with {status:?}");
+    let raw = screen.lock().expect("screen").1.clone();
+    let text = String::from_utf8_lossy(&raw);
+    // Back on the main screen, with the cursor.
+    let left = text
+        .rfind("\x1b[?1049l")
+        .expect("left the alternate screen");
+    assert!(left > text.rfind("\x1b[?1049h").expect("entered it"));
+    assert!(
+        text[left..].contains("\x1b[?25h"),
+        "the cursor is shown again"
+    );
+}
+
+/// The path of `program` on `PATH`.
+fn which(program: &str) -> Result<std::path::PathBuf, ()> {
+    std::env::var_os("PATH")
+        .and_then(|paths| {
+            std::env::split_paths(&paths)
+                .map(|d| d.join(program))
+                .find(|p| p.is_file())
+        })
+        .ok_or(())
+}
