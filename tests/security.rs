@@ -117,6 +117,23 @@ async fn the_operator_commands_guests_only_watch_and_strangers_are_refused() {
     let operator = open(client_config("operator", &router.endpoint)).await;
     let guest = open(client_config("guest", &router.endpoint)).await;
     wait_alive(&guest, &keys).await;
+    // A recorder on the guest account, through the router.
+    let dir = scratch(&format!("secure-rec-{unit}"));
+    let recording = dir.join("secured.mcap");
+    let mut recorder = Killed(
+        Command::new(env!("CARGO_BIN_EXE_laser"))
+            .current_dir(repo_root())
+            .args(["record", "-o"])
+            .arg(&recording)
+            .args(["--unit", &unit, "-c", "config/zenoh/client-guest.json5"])
+            .args(["-e", &router.endpoint, "--duration", "120"])
+            .stdin(Stdio::null())
+            .stdout(Stdio::null())
+            .stderr(Stdio::inherit())
+            .spawn()
+            .expect("laser record starts"),
+    );
+    wait_recorder(&guest, &keys).await;
 
     // The guest receives state; so does the operator.
     let guest_states = Json::new(&guest, &keys.state()).await;
@@ -125,7 +142,8 @@ async fn the_operator_commands_guests_only_watch_and_strangers_are_refused() {
     assert!(first["seq"].is_u64(), "{first}");
 
     // The operator's gain change is applied.
-    let request = json!({"axis": "yaw", "kp": 0.05}).to_string();
+    let by = json!({"name": "Olga", "id": "zenoh:operator", "from": "test"});
+    let request = json!({"axis": "yaw", "kp": 0.05, "by": by}).to_string();
     let reply = get_one(
         &operator,
         &keys.cmd(twin::bus::Command::Gains),
@@ -159,6 +177,10 @@ async fn the_operator_commands_guests_only_watch_and_strangers_are_refused() {
         .collect();
     assert_eq!(gains.len(), 1, "{changes:?}");
     assert_eq!(gains[0]["what"], "yaw Kp 0.0375 -> 0.05");
+    assert_eq!(gains[0]["by"]["name"], "Olga");
+    // Who holds the lock now, for everyone to see.
+    let lock = get_one(&guest, &keys.lock(), None).await;
+    assert_eq!(lock["holder"]["id"], "zenoh:operator", "{lock}");
 
     // The guest's fake state never reaches a subscriber.
     let fake = json!({"seq": 999_999_999_u64, "fake": true}).to_string();
@@ -232,8 +254,53 @@ async fn the_operator_commands_guests_only_watch_and_strangers_are_refused() {
     assert!(err.contains("cannot open the Zenoh session"), "{err}");
     assert!(!err.contains("not-the-password"), "{err}");
 
+    // The recording holds the change log: `laser info` lists it.
+    let pid = recorder.0.id().to_string();
+    Command::new("kill")
+        .args(["-TERM", &pid])
+        .status()
+        .expect("kill");
+    let status = crate::support::wait_exit(&mut recorder.0, "laser record");
+    assert!(status.success(), "laser record: {status:?}");
+    let info = crate::support::laser(&["info", &recording.to_string_lossy()]);
+    let text = String::from_utf8_lossy(&info.stdout);
+    assert!(
+        text.contains("Olga (zenoh:operator) [test]  gains: yaw Kp 0.0375 -> 0.05"),
+        "{text}{}",
+        String::from_utf8_lossy(&info.stderr)
+    );
+    let json = crate::support::laser_json(&["info", "--json", &recording.to_string_lossy()]);
+    let logged: Vec<&Value> = json["changes"]
+        .as_array()
+        .expect("changes")
+        .iter()
+        .filter(|c| c["command"] == "gains")
+        .collect();
+    assert_eq!(logged.len(), 1, "{json}");
+
     operator.close().await.expect("close");
     guest.close().await.expect("close");
+}
+
+/// Waits until a recorder of `keys`'s unit holds its liveliness token.
+async fn wait_recorder(s: &zenoh::Session, keys: &Keys) {
+    let deadline = tokio::time::Instant::now() + TIMEOUT;
+    let key = format!("{}/alive/recorder/*", keys.prefix());
+    while tokio::time::Instant::now() < deadline {
+        let replies = s
+            .liveliness()
+            .get(&key)
+            .timeout(Duration::from_secs(1))
+            .await
+            .expect("liveliness get");
+        while let Ok(r) = replies.recv_async().await {
+            if r.result().is_ok() {
+                return;
+            }
+        }
+        tokio::time::sleep(Duration::from_millis(100)).await;
+    }
+    panic!("no recorder on {key}");
 }
 
 #[test]

@@ -7,6 +7,7 @@ use crate::Recording;
 use crate::read::End;
 use anyhow::Result;
 use serde_json::json;
+use twin::bus::lock::Change;
 
 /// Arguments of `laser info`.
 #[derive(Debug, Clone, clap::Args)]
@@ -18,15 +19,99 @@ pub struct Args {
     pub json: bool,
 }
 
+/// Most changes listed (the newest); a longer log says how many more.
+const MAX_CHANGES: usize = 1000;
+
+/// The changes a recording holds (`twin/changes`, `hw/changes`), in the
+/// order recorded: the newest [`MAX_CHANGES`], how many in all, and how
+/// many could not be read.
+#[derive(Debug, Default)]
+pub struct Changes {
+    /// The newest, oldest first.
+    pub kept: std::collections::VecDeque<Change>,
+    /// How many the recording holds.
+    pub total: u64,
+    /// How many of them could not be read.
+    pub unreadable: u64,
+}
+
+/// Reads `path` once: its summary and its change log.
+pub fn read(path: &std::path::Path) -> Result<(Recording, Changes)> {
+    let mut stream = crate::read::Stream::open(path)?;
+    let mut changes = Changes::default();
+    while let Some(m) = stream.next_message() {
+        let is_change = stream.channel(m.channel).is_some_and(|c| {
+            c.topic.ends_with("/twin/changes") || c.topic.ends_with("/hw/changes")
+        });
+        if !is_change {
+            continue;
+        }
+        changes.total += 1;
+        match serde_json::from_slice::<Change>(&m.data) {
+            Ok(c) => {
+                if changes.kept.len() == MAX_CHANGES {
+                    changes.kept.pop_front();
+                }
+                changes.kept.push_back(c);
+            }
+            Err(_) => changes.unreadable += 1,
+        }
+    }
+    Ok((stream.finish(false), changes))
+}
+
 /// Runs `laser info`.
 pub fn run(args: &Args) -> Result<()> {
-    let rec = Recording::open(&args.file, false)?;
+    let (rec, changes) = read(&args.file)?;
     if args.json {
-        println!("{}", serde_json::to_string_pretty(&to_json(&rec))?);
+        let mut v = to_json(&rec);
+        v["changes"] = json!(changes.kept);
+        v["changes_total"] = json!(changes.total);
+        v["changes_unreadable"] = json!(changes.unreadable);
+        println!("{}", serde_json::to_string_pretty(&v)?);
     } else {
         print!("{}", report(&rec, &args.file.display().to_string()));
+        print!("{}", changes_report(&changes));
     }
     Ok(())
+}
+
+/// The change log, one line each: when, who (and from where), what.
+fn changes_report(changes: &Changes) -> String {
+    let mut s = String::new();
+    if changes.total == 0 {
+        return s;
+    }
+    let _ = writeln!(s, "\nchanges ({}):", changes.total);
+    let shown = changes.kept.len() as u64;
+    if shown < changes.total - changes.unreadable {
+        let _ = writeln!(
+            s,
+            "  ({} older ones not listed)",
+            changes.total - changes.unreadable - shown
+        );
+    }
+    for c in &changes.kept {
+        let from = if c.by.from.is_empty() {
+            String::new()
+        } else {
+            format!(" [{}]", c.by.from)
+        };
+        let _ = writeln!(
+            s,
+            "  {} {}  {} ({}){from}  {}: {}",
+            twin::utc::readable(c.unix_s.max(0.0) as u64),
+            c.unit,
+            c.by.name,
+            c.by.id,
+            c.command,
+            c.what
+        );
+    }
+    if changes.unreadable > 0 {
+        let _ = writeln!(s, "  {} unreadable", changes.unreadable);
+    }
+    s
 }
 
 fn to_json(rec: &Recording) -> serde_json::Value {
