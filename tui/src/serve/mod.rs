@@ -4,6 +4,7 @@
 //! at each login; the key's comment is the person's name, its SHA-256
 //! fingerprint their identity for the gain lock and the change log.
 
+pub mod bench;
 pub mod client;
 pub mod input;
 pub mod session;
@@ -219,6 +220,7 @@ pub fn run(args: &Args) -> Result<()> {
             running: AtomicUsize::new(0),
             bytes_sent: AtomicU64::new(0),
             frames_sent: AtomicU64::new(0),
+            log_logins: true,
         });
         let local = listener.local_addr().map_or(addr.to_owned(), |a| a.to_string());
         eprintln!(

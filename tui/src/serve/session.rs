@@ -41,6 +41,8 @@ pub struct Shared {
     pub bytes_sent: AtomicU64,
     /// Frames sent so far.
     pub frames_sent: AtomicU64,
+    /// Say each login and refusal on stderr.
+    pub log_logins: bool,
 }
 
 /// Key events queued for one dashboard, at most (more are dropped: a

@@ -17,16 +17,35 @@ pub struct Args {
     /// the bus, recording and bridge figures.
     #[arg(long)]
     pub quick: bool,
+    /// Only these parts: analysis, twin, dashboard, ssh, recordings,
+    /// bridge (repeatable; all by default).
+    #[arg(long, value_name = "PART", value_parser = ["analysis", "twin", "dashboard", "ssh", "recordings", "bridge"])]
+    pub only: Vec<String>,
 }
 
 /// Runs `laser bench`.
 pub fn run(args: &Args) -> Result<()> {
     let divide = if args.quick { 10 } else { 1 };
-    let mut figures = twin::bench::figures(args.rounds).map_err(|e| anyhow::anyhow!("{e}"))?;
-    figures.extend(twin::node::figures(args.rounds, divide)?);
-    figures.extend(tui::bench::figures(args.rounds)?);
-    figures.extend(recordings::node::figures(divide)?);
-    figures.extend(bridge::node::figures(divide)?);
+    let wanted = |part: &str| args.only.is_empty() || args.only.iter().any(|p| p == part);
+    let mut figures = Vec::new();
+    if wanted("analysis") {
+        figures.extend(twin::bench::figures(args.rounds).map_err(|e| anyhow::anyhow!("{e}"))?);
+    }
+    if wanted("twin") {
+        figures.extend(twin::node::figures(args.rounds, divide)?);
+    }
+    if wanted("dashboard") {
+        figures.extend(tui::bench::figures(args.rounds)?);
+    }
+    if wanted("ssh") {
+        figures.extend(tui::serve::bench::figures(divide)?);
+    }
+    if wanted("recordings") {
+        figures.extend(recordings::node::figures(divide)?);
+    }
+    if wanted("bridge") {
+        figures.extend(bridge::node::figures(divide)?);
+    }
     if args.json {
         println!("{}", serde_json::to_string_pretty(&figures)?);
     } else {
