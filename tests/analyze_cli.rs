@@ -359,13 +359,15 @@ fn bench_reports_each_figure() {
         "bridge: request to hardware echo through the bridge, p99",
         "tune: pidtune of one axis, 5 ms delay",
         "guard: check one gain change (5 ms delay)",
+        "ssh: the same with 20 sessions at 20 fps (worse of 2)",
+        "ssh: bytes per session per second (80x24, 20 fps)",
     ] {
         assert!(names.contains(&wanted), "{wanted} missing from {names:?}");
     }
     for f in figures {
         let unit = f["unit"].as_str().unwrap_or("");
         assert!(
-            ["us", "ms", "KB/s", "msg/s", "steps/s", "msg", "x"].contains(&unit),
+            ["us", "ms", "KB/s", "msg/s", "steps/s", "msg", "x", "fps"].contains(&unit),
             "{f}"
         );
         let better = f["better"].as_str().unwrap_or("");

@@ -291,7 +291,7 @@ fn openssh_logs_in_and_quits_with_its_terminal_given_back() {
         Vec::<u8>::new(),
     )));
     let s = screen.clone();
-    std::thread::spawn(move || {
+    let reading = std::thread::spawn(move || {
         let _master = pair.master;
         let mut buf = [0u8; 8192];
         while let Ok(n) = reader.read(&mut buf) {
@@ -328,6 +328,12 @@ fn openssh_logs_in_and_quits_with_its_terminal_given_back() {
         std::thread::sleep(Duration::from_millis(50));
     };
     assert!(status.success(), "ssh exited with {status:?}");
+    // Everything the client wrote, up to the pty's end.
+    let deadline = Instant::now() + TIMEOUT;
+    while !reading.is_finished() {
+        assert!(Instant::now() < deadline, "the pty never ended");
+        std::thread::sleep(Duration::from_millis(20));
+    }
     let raw = screen.lock().expect("screen").1.clone();
     let text = String::from_utf8_lossy(&raw);
     // Back on the main screen, with the cursor.
@@ -350,4 +356,36 @@ fn which(program: &str) -> Result<std::path::PathBuf, ()> {
                 .find(|p| p.is_file())
         })
         .ok_or(())
+}
+
+#[test]
+fn serve_refuses_to_start_without_keys_and_binds_to_this_machine_by_default() {
+    let out = crate::support::laser(&["serve", "--ssh"]);
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("--authorized-keys FILE is required"), "{err}");
+    let dir = scratch("ssh-nokeys");
+    let empty = dir.join("authorized_keys");
+    std::fs::write(&empty, "# nobody yet\n").expect("file");
+    let out = crate::support::laser(&[
+        "serve",
+        "--ssh",
+        "--authorized-keys",
+        &empty.to_string_lossy(),
+    ]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("it lists no key"), "{err}");
+    let missing = dir.join("none");
+    let out = crate::support::laser(&[
+        "serve",
+        "--ssh",
+        "--authorized-keys",
+        &missing.to_string_lossy(),
+    ]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("cannot read it"), "{err}");
+    // The default address is the loopback one.
+    let help = crate::support::laser(&["serve", "--help"]);
+    assert!(String::from_utf8_lossy(&help.stdout).contains("127.0.0.1:2222"));
+    assert_eq!(tui::serve::DEFAULT_ADDR, "127.0.0.1:2222");
 }

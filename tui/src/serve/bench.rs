@@ -87,9 +87,9 @@ pub fn figures(divide: usize) -> Result<Vec<Figure>> {
         ),
         Figure::at_most(
             "ssh: bytes per session per second (80x24, 20 fps)",
-            bytes,
-            "B/s",
-            100_000.0,
+            bytes / 1000.0,
+            "KB/s",
+            100.0,
         ),
     ])
 }

@@ -122,7 +122,9 @@ pub fn describe(m: &ExciteMsg) -> String {
 /// Runs `laser excite`.
 pub fn run(args: &Args) -> Result<()> {
     let keys = args.bus.keys()?;
-    let request = serde_json::to_string(&args.request())?;
+    let by = args.bus.who("laser excite");
+    let request =
+        crate::bus::lock::with_by(serde_json::to_value(args.request())?, Some(&by)).to_string();
     runtime()?.block_on(async {
         let session = args.bus.open().await?;
         let subscriber = session
@@ -181,7 +183,8 @@ pub fn run(args: &Args) -> Result<()> {
                     }
                 }
                 _ = tokio::signal::ctrl_c() => {
-                    let stop = serde_json::to_string(&ExciteRequest { stop: true, ..ExciteRequest::default() })?;
+                    let stop = serde_json::to_value(ExciteRequest { stop: true, ..ExciteRequest::default() })?;
+                    let stop = crate::bus::lock::with_by(stop, Some(&by)).to_string();
                     let _ = session.get(&key).payload(stop).timeout(Duration::from_secs(5)).await;
                     bail!("interrupted: the excitation was stopped");
                 }
