@@ -347,10 +347,7 @@ impl Bus {
 
     /// Gives the gain lock back if this dashboard holds it (when it
     /// quits); waits for the twin's answer, at most the reply timeout.
-    pub async fn release_lock(&self, held: bool) {
-        if !held {
-            return;
-        }
+    pub async fn release_lock(&self) {
         let payload = with_by(
             serde_json::json!(LockRequest {
                 action: LockAction::Release
@@ -372,8 +369,16 @@ impl Bus {
         let session = self.session.clone();
         let latest = self.latest.clone();
         let payload = with_by(payload, Some(&self.by));
+        // On a secured bus a denied command gets no reply at all: say so.
+        let nobody = match self.by.id.strip_prefix("zenoh:") {
+            Some(account) => format!(
+                "{nobody}: it is gone, or the router does not let the `{account}` account send \
+                 commands"
+            ),
+            None => nobody.to_owned(),
+        };
         tokio::spawn(async move {
-            let outcome = ask(&session, &key, payload.to_string(), nobody).await;
+            let outcome = ask(&session, &key, payload.to_string(), &nobody).await;
             latest.push(BusEvent::Reply(asked, outcome));
         });
     }

@@ -221,7 +221,9 @@ where
     if let Source::Bus(_, Some(r)) = &mut source {
         let _ = r.finish();
     }
-    bus.release_lock(app.holds_lock()).await;
+    // Asked even when the last word says another holds it (that word may
+    // be stale); the twin refuses a release from anyone but the holder.
+    bus.release_lock().await;
     result
 }
 

@@ -181,6 +181,20 @@ pub fn run(args: &Args) -> Result<()> {
     let key = host_key(&host_key_path)?;
     let fingerprint = key.public_key().fingerprint(HashAlg::Sha256);
     let embedded = args.bus.unit.is_none();
+    // With no bus flag, the embedded twin is not put on the network: the
+    // SSH logins are the way in (a peer on the LAN could command it).
+    let private = embedded
+        && args.bus.mode.is_none()
+        && args.bus.connect.is_empty()
+        && args.bus.listen.is_empty()
+        && args.bus.zenoh_config.is_none()
+        && args.bus.cfg.is_empty()
+        && args.bus.user.is_none();
+    let mut bus = args.bus.clone();
+    if private {
+        bus.listen = vec!["tcp/127.0.0.1:0".into()];
+        bus.no_multicast_scouting = true;
+    }
     let keys = args.bus.keys()?;
     let config = if embedded {
         Some(args.config.load()?)
@@ -198,7 +212,7 @@ pub fn run(args: &Args) -> Result<()> {
         let listener = tokio::net::TcpListener::bind(addr)
             .await
             .with_context(|| format!("--ssh {addr}: cannot listen there"))?;
-        let session = args.bus.open().await?;
+        let session = bus.open().await?;
         let twin = match config {
             Some(config) => Some(twin::node::start_model(
                 session.clone(),
@@ -230,6 +244,12 @@ pub fn run(args: &Args) -> Result<()> {
             keys.unit(),
             if embedded { "(embedded)" } else { "on the bus" }
         );
+        if private {
+            eprintln!(
+                "laser serve: the twin is on no network (give -l, -e or a router's client \
+                 configuration to share it)"
+            );
+        }
         if !listener
             .local_addr()
             .is_ok_and(|a| a.ip().is_loopback())

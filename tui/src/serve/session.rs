@@ -49,6 +49,16 @@ pub struct Shared {
 /// client typing faster than the screen reads).
 const INPUT_QUEUE: usize = 256;
 
+/// Dashboards one connection may open at once.
+const SHELLS_PER_CONNECTION: usize = 4;
+
+/// Dashboards the server runs at once.
+pub const MAX_DASHBOARDS: usize = 64;
+
+/// The largest terminal drawn, columns and rows (a bigger one is drawn
+/// in its top left corner).
+const MAX_SIZE: (u32, u32) = (400, 200);
+
 /// Bytes that give a client's terminal back: the main screen, the cursor.
 const RESTORE: &[u8] = b"\x1b[?1049l\x1b[?25h\x1b[0m";
 
@@ -68,6 +78,16 @@ pub fn authorize(
     else {
         return Ok(None);
     };
+    // `from=`, `command=`, `restrict`, `expiry-time`...: not enforced
+    // here, so such a key is refused rather than given more than it says.
+    if !entry.config_opts().is_empty() {
+        return Err(format!(
+            "the key's line in {} has options ({}), which laser serve does not enforce: give it \
+             a line without options",
+            authorized_keys.display(),
+            entry.config_opts().iter().collect::<Vec<_>>().join(",")
+        ));
+    }
     let comment = entry.public_key().comment().as_str_lossy().trim();
     let name = if comment.is_empty() { user } else { comment };
     let from = peer.map_or_else(|| "ssh".to_owned(), |p| format!("ssh {p}"));
@@ -206,11 +226,23 @@ impl Handler for Conn {
         channel: ChannelId,
         session: &mut Session,
     ) -> Result<(), Self::Error> {
-        let (Some(who), Some(chan)) = (self.who.clone(), self.channels.get_mut(&channel)) else {
+        let Some(who) = self.who.clone() else {
             session.channel_failure(channel)?;
             return Ok(());
         };
-        if chan.input.is_some() {
+        let open = self.channels.values().filter(|c| c.input.is_some()).count();
+        let running = self.shared.running.load(Ordering::Acquire);
+        let Some(chan) = self.channels.get_mut(&channel) else {
+            session.channel_failure(channel)?;
+            return Ok(());
+        };
+        if chan.input.is_some() || open >= SHELLS_PER_CONNECTION || running >= MAX_DASHBOARDS {
+            if running >= MAX_DASHBOARDS {
+                eprintln!(
+                    "laser serve: {MAX_DASHBOARDS} dashboards already run: {} refused",
+                    who.name
+                );
+            }
             session.channel_failure(channel)?;
             return Ok(());
         }
@@ -297,8 +329,8 @@ impl Handler for Conn {
 
 /// A terminal size from a client, in the range a dashboard can draw.
 fn clamp_size(cols: u32, rows: u32) -> (u16, u16) {
-    let c = u16::try_from(cols.clamp(1, 1000)).unwrap_or(80);
-    let r = u16::try_from(rows.clamp(1, 1000)).unwrap_or(24);
+    let c = u16::try_from(cols.clamp(1, MAX_SIZE.0)).unwrap_or(80);
+    let r = u16::try_from(rows.clamp(1, MAX_SIZE.1)).unwrap_or(24);
     (c, r)
 }
 
@@ -384,14 +416,18 @@ async fn dashboard(
                 ready: &ready,
                 sized_by_events: true,
             };
-            crate::run::run_on(
+            // A panic in one dashboard ends that session only, with the
+            // terminal given back.
+            let run = crate::run::run_on(
                 shared.session.clone(),
                 shared.keys.clone(),
                 options,
                 None,
                 screen,
-            )
-            .await
+            );
+            futures::FutureExt::catch_unwind(std::panic::AssertUnwindSafe(run))
+                .await
+                .unwrap_or_else(|_| Err(anyhow::anyhow!("the dashboard failed (a bug)")))
         }
         Err(e) => Err(anyhow::Error::from(e)),
     };

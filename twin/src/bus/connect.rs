@@ -187,10 +187,21 @@ pub fn seconds(flag: &str, value_s: f64, max_s: f64) -> Result<Duration> {
 }
 
 fn insert(config: &mut zenoh::Config, key: &str, json5: &str) -> Result<()> {
+    // A password is never repeated in an error.
+    let secret = key.contains("password");
     config
         .insert_json5(key, json5)
-        .map_err(|e| zerr(&e))
-        .with_context(|| format!("invalid Zenoh setting {key} = {json5}"))
+        .map_err(|e| {
+            if secret {
+                anyhow::anyhow!("not a valid value")
+            } else {
+                zerr(&e)
+            }
+        })
+        .with_context(|| {
+            let shown = if secret { "(hidden)" } else { json5 };
+            format!("invalid Zenoh setting {key} = {shown}")
+        })
 }
 
 fn endpoints(list: &[String]) -> Result<String> {

@@ -282,7 +282,8 @@ impl<S: Sink> Server<S> {
         };
         let payload = payload.as_deref();
         let changes = editing::changes_the_twin(command, payload);
-        if changes && let Err(why) = self.admit(&by) {
+        let locked = editing::needs_the_lock(command, payload);
+        if locked && let Err(why) = self.admit(&by) {
             return to_json(&ErrorReply::new(why));
         }
         let before = self.view.config;
@@ -309,7 +310,7 @@ impl<S: Sink> Server<S> {
                 &before,
                 &self.view.config,
             );
-            self.accepted(&by, command, what);
+            self.accepted(&by, command, what, locked);
         }
         self.sync();
         reply.unwrap_or_else(|e| to_json(&ErrorReply::new(e)))

@@ -94,15 +94,39 @@ impl Editing {
     }
 }
 
-/// Whether a command changes the twin (and so needs the lock). A
-/// parameter request without a payload only reads them; `cmd/lock`
-/// checks the lock itself.
+/// Whether a command changes the twin (and is logged). A parameter
+/// request without a payload only reads them; `cmd/lock` logs itself.
 pub fn changes_the_twin(command: Command, payload: Option<&[u8]>) -> bool {
     match command {
         Command::Tune | Command::Lock => false,
         Command::Params => payload.is_some_and(|p| !p.iter().all(u8::is_ascii_whitespace)),
         _ => true,
     }
+}
+
+/// Whether a change needs the lock: all but stopping an excitation and
+/// pausing, which anyone may do at any time (they make the twin safer,
+/// and a lock must never stand in their way).
+pub fn needs_the_lock(command: Command, payload: Option<&[u8]>) -> bool {
+    if !changes_the_twin(command, payload) {
+        return false;
+    }
+    let field = |name: &str| {
+        payload
+            .and_then(|p| serde_json::from_slice::<serde_json::Value>(p).ok())
+            .and_then(|v| v.get(name).cloned())
+    };
+    match command {
+        Command::Excite => field("stop") != Some(serde_json::Value::Bool(true)),
+        Command::Run => field("action") != Some(serde_json::Value::from("pause")),
+        _ => true,
+    }
+}
+
+/// Whether `who` may hold the lock: not a request that says nothing of
+/// its author (anyone could be behind it).
+fn may_hold(who: &Who) -> bool {
+    who.id != Who::anonymous().id
 }
 
 impl<S: Sink> Server<S> {
@@ -115,24 +139,32 @@ impl<S: Sink> Server<S> {
         }
     }
 
-    /// An accepted change from `who`: the lock is taken (when free) or
-    /// renewed, and the change logged and published.
-    pub(super) fn accepted(&mut self, who: &Who, command: Command, what: String) {
+    /// An accepted change from `who`: when it needed the lock, the lock
+    /// is taken (when free, by a named author) or renewed; the change is
+    /// logged and published.
+    pub(super) fn accepted(&mut self, who: &Who, command: Command, what: String, locked: bool) {
         match &mut self.editing.held {
             Some(h) if h.who.id == who.id => h.last = Instant::now(),
             Some(_) => {}
-            None => {
+            None if locked && may_hold(who) => {
                 self.take(who);
                 self.log(who, "lock", "taken by the first change".into());
             }
+            None => {}
         }
         self.log(who, command.name(), what);
     }
 
+    /// `who` holds the lock from now (since when it first took it, when
+    /// it holds it already).
     fn take(&mut self, who: &Who) {
+        let since_unix_s = match &self.editing.held {
+            Some(h) if h.who.id == who.id => h.since_unix_s,
+            _ => unix_now(),
+        };
         self.editing.held = Some(Held {
             who: who.clone(),
-            since_unix_s: unix_now(),
+            since_unix_s,
             last: Instant::now(),
         });
         self.publish_lock();
@@ -160,6 +192,9 @@ impl<S: Sink> Server<S> {
         match r.action {
             LockAction::Show => {}
             LockAction::Take => {
+                if !may_hold(who) {
+                    return Err("say who you are to take the lock: add \"by\": {\"name\": .., \"id\": ..} to the request".into());
+                }
                 if let Some(why) = self.editing.refusal(&unit, who) {
                     return Err(why);
                 }
@@ -256,7 +291,11 @@ pub fn describe(
         }
         return "gains unchanged".into();
     }
-    let text = String::from_utf8_lossy(request);
+    // Compact JSON, whatever its spacing was.
+    let text = serde_json::from_slice::<serde_json::Value>(request).map_or_else(
+        |_| String::from_utf8_lossy(request).into_owned(),
+        |v| v.to_string(),
+    );
     let text: String = text.split_whitespace().collect::<Vec<_>>().join(" ");
     if text.chars().count() > 160 {
         // A parameter file: its size, not its text.

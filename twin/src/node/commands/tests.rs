@@ -621,7 +621,7 @@ fn one_editor_at_a_time_the_others_are_told_who_and_since_when() {
             (Command::Gains, r#"{"axis": "yaw", "kp": 0.01}"#),
             (Command::Aim, r#"{"x_cm": 10}"#),
             (Command::Step, r#"{"axis": "yaw", "step_cm": 1}"#),
-            (Command::Run, r#"{"action": "pause"}"#),
+            (Command::Run, r#"{"action": "reset"}"#),
             (Command::Params, r#"{"toml": "x"}"#),
             (Command::Lock, r#"{"action": "take"}"#),
             (Command::Lock, r#"{"action": "release"}"#),
@@ -643,6 +643,13 @@ fn one_editor_at_a_time_the_others_are_told_who_and_since_when() {
         assert_ne!(tuned["ok"], false, "{tuned}");
         let shown = reply(&server.handle(Command::Lock, Some(&by("bob", r#"{"action": "show"}"#))));
         assert_eq!(shown["lock"]["holder"]["name"], "ann");
+        // Anyone may pause, and stop an excitation: never locked out.
+        let paused =
+            reply(&server.handle(Command::Run, Some(&by("bob", r#"{"action": "pause"}"#))));
+        assert_eq!(paused["ok"], true, "{paused}");
+        let resumed =
+            reply(&server.handle(Command::Run, Some(&by("ann", r#"{"action": "resume"}"#))));
+        assert_eq!(resumed["ok"], true, "{resumed}");
         // Anonymous requests are someone else too.
         let e = reply(&server.handle(Command::Gains, Some(br#"{"axis": "yaw", "kp": 0.02}"#)));
         assert!(
@@ -675,6 +682,8 @@ fn one_editor_at_a_time_the_others_are_told_who_and_since_when() {
         [
             "ann lock: taken by the first change",
             "ann gains: yaw Kp 0.0375 -> 0.05",
+            "bob run: {\"action\":\"pause\"}",
+            "ann run: {\"action\":\"resume\"}",
             "ann lock: released",
             "bob lock: taken by the first change",
             "bob gains: pitch Ki 0.139 -> 0.2",
@@ -730,6 +739,34 @@ fn a_lock_left_idle_lapses_and_refused_changes_are_not_logged() {
             "ann lock: lapsed after 0.3 s without a change",
             "bob lock: taken by the first change",
             "bob aim: {\"x_cm\":12}",
+        ]
+    );
+}
+
+#[test]
+fn anonymous_changes_go_through_a_free_lock_but_never_hold_it() {
+    let mut r = rig(&paper(), Mode::Running);
+    with_loop(&mut r, |server| {
+        let ok = reply(&server.handle(Command::Aim, Some(br#"{"x_cm": 12}"#)));
+        assert_eq!(ok["ok"], true, "{ok}");
+        let e = reply(&server.handle(Command::Lock, Some(br#"{"action": "take"}"#)));
+        assert!(
+            e["error"]
+                .as_str()
+                .expect("why")
+                .starts_with("say who you are"),
+            "{e}"
+        );
+        // Still free: a named author takes it with the next change.
+        let ok = reply(&server.handle(Command::Aim, Some(&by("ann", r#"{"x_cm": 13}"#))));
+        assert_eq!(ok["ok"], true, "{ok}");
+    });
+    assert_eq!(
+        changes(&r.sink),
+        [
+            "anonymous aim: {\"x_cm\":12}",
+            "ann lock: taken by the first change",
+            "ann aim: {\"x_cm\":13}",
         ]
     );
 }
