@@ -371,10 +371,7 @@ impl Bus {
         let payload = with_by(payload, Some(&self.by));
         // On a secured bus a denied command gets no reply at all: say so.
         let nobody = match self.by.id.strip_prefix("zenoh:") {
-            Some(account) => format!(
-                "{nobody}: it is gone, or the router does not let the `{account}` account send \
-                 commands"
-            ),
+            Some(account) => format!("no reply: `{account}` may not command here, or {nobody}"),
             None => nobody.to_owned(),
         };
         tokio::spawn(async move {

@@ -84,11 +84,12 @@ impl LookArgs {
             ascii: self.ascii,
             fps: self.fps,
             window_s: self.window,
-            role: bus
-                .mode
-                .or(bus.user.as_ref().map(|_| connect::Role::Client))
-                .map_or("peer", |m| m.name())
-                .to_owned(),
+            // The role the session will have: the flags', or the file's.
+            role: zenoh::Config::try_from(bus)
+                .ok()
+                .and_then(|c| c.get_json("mode").ok())
+                .and_then(|m| serde_json::from_str::<String>(&m).ok())
+                .unwrap_or_else(|| "peer".to_owned()),
             who: Some(bus.who("laser tui")),
         })
     }
