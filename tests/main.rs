@@ -3,6 +3,7 @@
 mod analyze_cli;
 mod bridge_cli;
 mod bus;
+mod fleet;
 mod fuzz_corpus;
 mod hw_gains;
 mod identify;

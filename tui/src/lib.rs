@@ -13,6 +13,7 @@ pub mod bus;
 pub mod dashboard;
 pub mod editor;
 pub mod fixture;
+pub mod fleet;
 pub mod history;
 pub mod replay;
 pub mod run;

@@ -50,6 +50,9 @@ enum Command {
     Excite(twin::cli::excite::Args),
     /// The dashboard, for a twin anywhere on the bus.
     Tui(tui::dashboard::TuiArgs),
+    /// Every unit on the bus in one table: alive, mode, gains, margins,
+    /// pixel error, hardware, recorders, lock (`--watch`, `--json`).
+    Fleet(Box<tui::fleet::cli::Args>),
     /// Dashboards over SSH: each connection its own, on one shared twin,
     /// public keys only, with the gain lock and every change attributed.
     Serve(Box<tui::serve::Args>),
@@ -101,6 +104,7 @@ fn main() -> ExitCode {
         None => tui::dashboard::run_main(&cli.main),
         Some(Command::Tui(args)) => tui::dashboard::run_tui(&args),
         Some(Command::Serve(args)) => tui::serve::run(&args),
+        Some(Command::Fleet(args)) => tui::fleet::cli::run(&args),
         Some(Command::Analyze(args)) => twin::cli::analyze::run(&args),
         Some(Command::Simulate(args)) => twin::cli::simulate::run(&args),
         Some(Command::Tune(args)) => twin::cli::tune::run(&args),

@@ -1,0 +1,231 @@
+//! `laser fleet`: every unit on the bus in one table (or JSON), once or
+//! refreshed in place.
+
+use std::fmt::Write as _;
+use std::sync::{Arc, Mutex, PoisonError};
+use std::time::Duration;
+
+use anyhow::Result;
+use serde::de::DeserializeOwned;
+use twin::Analysis;
+use twin::bus::connect::{self, BusArgs, zerr};
+use twin::bus::lock::LockMsg;
+use twin::bus::{StateMsg, TwinInfo};
+use zenoh::sample::{Sample, SampleKind};
+
+use super::{Fleet, Row};
+
+/// Arguments of `laser fleet`.
+#[derive(Debug, Clone, clap::Args)]
+pub struct Args {
+    /// How to reach the bus (`--unit` is not used: every unit is listed).
+    #[command(flatten)]
+    pub bus: BusArgs,
+    /// Print JSON (with `--watch`, one line per refresh).
+    #[arg(long)]
+    pub json: bool,
+    /// Refresh every second, in place, until Ctrl-C.
+    #[arg(long)]
+    pub watch: bool,
+    /// How long to listen before the first table, s (a second of state
+    /// gives the error RMS).
+    #[arg(
+        long,
+        value_name = "S",
+        default_value_t = 1.5,
+        allow_negative_numbers = true
+    )]
+    pub wait: f64,
+}
+
+type Shared = Arc<Mutex<Fleet>>;
+
+fn decode<T: DeserializeOwned>(sample: &Sample) -> Option<T> {
+    serde_json::from_slice(&sample.payload().to_bytes()).ok()
+}
+
+/// Feeds `fleet` with what `sample` says.
+fn take(fleet: &Shared, sample: &Sample) {
+    let key = sample.key_expr().as_str();
+    let mut f = fleet.lock().unwrap_or_else(PoisonError::into_inner);
+    if key.ends_with("/twin/state") {
+        if let Some(s) = decode::<StateMsg>(sample) {
+            f.on_state(key, &s);
+        }
+    } else if key.ends_with("/twin/info") {
+        if let Some(i) = decode::<TwinInfo>(sample) {
+            f.on_info(i);
+        }
+    } else if key.ends_with("/twin/lock") {
+        if let Some(l) = decode::<LockMsg>(sample) {
+            f.on_lock(l);
+        }
+    } else if key.contains("/twin/analysis/")
+        && let Some(a) = decode::<Analysis>(sample)
+    {
+        f.on_analysis(key, a);
+    }
+}
+
+/// Listens to every unit: their tokens, infos, analyses, locks, states.
+async fn watch(
+    session: &zenoh::Session,
+    fleet: &Shared,
+) -> Result<Vec<zenoh::pubsub::Subscriber<()>>> {
+    let f = fleet.clone();
+    let tokens = session
+        .liveliness()
+        .declare_subscriber("laser/*/alive/**")
+        .history(true)
+        .callback(move |s| {
+            let present = s.kind() == SampleKind::Put;
+            f.lock()
+                .unwrap_or_else(PoisonError::into_inner)
+                .on_token(s.key_expr().as_str(), present);
+        })
+        .await
+        .map_err(|e| zerr(&e))?;
+    let mut subs = vec![tokens];
+    for key in [
+        "laser/*/twin/state",
+        "laser/*/twin/info",
+        "laser/*/twin/analysis/*",
+        "laser/*/twin/lock",
+    ] {
+        let f = fleet.clone();
+        subs.push(
+            session
+                .declare_subscriber(key)
+                .callback(move |s| take(&f, &s))
+                .await
+                .map_err(|e| zerr(&e))?,
+        );
+    }
+    Ok(subs)
+}
+
+/// Asks every twin what it publishes now and then (after the tokens
+/// arrived, so that the answers find their units).
+async fn ask(session: &zenoh::Session, fleet: &Shared) {
+    for key in [
+        "laser/*/twin/info",
+        "laser/*/twin/analysis/*",
+        "laser/*/twin/lock",
+    ] {
+        let Ok(replies) = session
+            .get(key)
+            .consolidation(zenoh::query::ConsolidationMode::None)
+            .timeout(Duration::from_secs(3))
+            .await
+        else {
+            continue;
+        };
+        while let Ok(r) = replies.recv_async().await {
+            if let Ok(s) = r.result() {
+                take(fleet, s);
+            }
+        }
+    }
+}
+
+fn num(v: Option<f64>, digits: usize) -> String {
+    v.filter(|x| x.is_finite())
+        .map_or_else(|| "-".to_owned(), |x| format!("{x:.digits$}"))
+}
+
+/// The table: a line per unit.
+#[must_use]
+pub fn table(rows: &[Row]) -> String {
+    let mut s = format!(
+        "{:<20} {:<5} {:<7} {:>9} {:>9} {:>9} {:>13} {:>13} {:>6} {:>8} {:<4} {:<3} {:<12} {}\n",
+        "unit",
+        "alive",
+        "mode",
+        "t s",
+        "Kp yaw",
+        "Kp pitch",
+        "PM yaw/pitch",
+        "GM yaw/pitch",
+        "delay",
+        "err px",
+        "hw",
+        "rec",
+        "lock",
+        "trouble"
+    );
+    for r in rows {
+        let mode = r.mode.map_or("-", |m| match m {
+            twin::bus::Mode::Running => "running",
+            twin::bus::Mode::Paused => "paused",
+        });
+        let kp = |i: usize| {
+            r.gains
+                .map_or_else(|| "-".to_owned(), |g| format!("{:.5}", g[i].kp))
+        };
+        let pair = |v: [Option<f64>; 2], d: usize| format!("{}/{}", num(v[0], d), num(v[1], d));
+        let _ = writeln!(
+            s,
+            "{:<20} {:<5} {:<7} {:>9} {:>9} {:>9} {:>13} {:>13} {:>6} {:>8} {:<4} {:<3} {:<12} {}",
+            r.unit,
+            if r.alive { "yes" } else { "NO" },
+            mode,
+            num(r.t_s, 2),
+            kp(0),
+            kp(1),
+            pair(r.pm_deg, 1),
+            pair(r.gm_db, 1),
+            num(r.delay_ms, 1),
+            num(r.error_rms_px, 2),
+            if r.hardware { "live" } else { "-" },
+            r.recorders,
+            r.lock.as_deref().unwrap_or("-"),
+            r.trouble.as_deref().unwrap_or("")
+        );
+    }
+    if rows.is_empty() {
+        s.push_str("(no unit on the bus)\n");
+    }
+    s
+}
+
+/// Runs `laser fleet`.
+pub fn run(args: &Args) -> Result<()> {
+    let wait = connect::seconds("--wait", args.wait, 60.0)?;
+    let config = zenoh::Config::try_from(&args.bus)?;
+    connect::runtime()?.block_on(async {
+        let session = connect::open_session(config).await?;
+        let fleet = Shared::default();
+        let subs = watch(&session, &fleet).await?;
+        tokio::time::sleep(Duration::from_millis(300)).await;
+        ask(&session, &fleet).await;
+        tokio::time::sleep(wait.saturating_sub(Duration::from_millis(300))).await;
+        loop {
+            let rows = fleet.lock().unwrap_or_else(PoisonError::into_inner).rows();
+            if args.json {
+                let text = serde_json::to_string(&rows)?;
+                if args.watch {
+                    println!("{text}");
+                } else {
+                    println!("{}", serde_json::to_string_pretty(&rows)?);
+                }
+            } else if args.watch {
+                // In place: home, clear, the table.
+                print!("\x1b[H\x1b[2J{}", table(&rows));
+            } else {
+                print!("{}", table(&rows));
+            }
+            if !args.watch {
+                break;
+            }
+            tokio::select! {
+                () = tokio::time::sleep(Duration::from_secs(1)) => {}
+                _ = tokio::signal::ctrl_c() => break,
+            }
+            // A twin that came since: its info and analyses.
+            ask(&session, &fleet).await;
+        }
+        drop(subs);
+        session.close().await.map_err(|e| zerr(&e))?;
+        Ok(())
+    })
+}

@@ -1,0 +1,306 @@
+//! The lab's units as the bus shows them: found by their liveliness
+//! tokens (`laser/*/alive/**`), with each twin's info, analyses, lock and
+//! the last second of its pixel error. Pure: events in, rows out.
+
+pub mod cli;
+
+use std::collections::{BTreeMap, BTreeSet, VecDeque};
+
+use serde::Serialize;
+use twin::bus::lock::LockMsg;
+use twin::bus::{Mode, StateMsg, TwinInfo};
+use twin::{Analysis, Axis, Gains};
+
+/// A phase margin (with the delay in force) below which a unit is in
+/// trouble, deg.
+pub const LOW_PM_DEG: f64 = 30.0;
+
+/// The pixel error RMS above which a unit is in trouble, px.
+pub const LARGE_ERROR_PX: f64 = 20.0;
+
+/// What the bus said of one unit.
+#[derive(Debug, Clone, Default)]
+struct Unit {
+    twin: bool,
+    bridges: BTreeSet<String>,
+    recorders: BTreeSet<String>,
+    info: Option<TwinInfo>,
+    analyses: [Option<Analysis>; 2],
+    lock: Option<LockMsg>,
+    /// The last second of sim time: (t_s, squared pixel error of both
+    /// axes), only while the dot is on the screen.
+    errors: VecDeque<(f64, f64)>,
+    last_t_s: Option<f64>,
+}
+
+/// The units seen, by name.
+#[derive(Debug, Clone, Default)]
+pub struct Fleet {
+    units: BTreeMap<String, Unit>,
+}
+
+/// One unit's line of the fleet table (and of `laser fleet --json`).
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct Row {
+    /// The unit.
+    pub unit: String,
+    /// Its twin's liveliness token is there.
+    pub alive: bool,
+    /// Running or paused.
+    pub mode: Option<Mode>,
+    /// The twin's clock, s.
+    pub t_s: Option<f64>,
+    /// The gains of yaw and pitch.
+    pub gains: Option<[Gains; 2]>,
+    /// Phase margin of yaw and pitch with the delay in force, deg.
+    pub pm_deg: [Option<f64>; 2],
+    /// Gain margin of yaw and pitch with the delay in force, dB.
+    pub gm_db: [Option<f64>; 2],
+    /// Whether each loop is stable with the delay.
+    pub stable: [Option<bool>; 2],
+    /// The delay in force, ms.
+    pub delay_ms: Option<f64>,
+    /// RMS of the pixel error (both axes) over the last second of sim
+    /// time, px.
+    pub error_rms_px: Option<f64>,
+    /// A bridge to real hardware is there.
+    pub hardware: bool,
+    /// Recorders running.
+    pub recorders: usize,
+    /// Who holds the gain lock.
+    pub lock: Option<String>,
+    /// Why this unit needs a look, if it does.
+    pub trouble: Option<String>,
+}
+
+impl Row {
+    /// The worst phase margin of the two axes (an unstable loop's counts
+    /// as minus infinity), for sorting.
+    #[must_use]
+    pub fn worst_pm(&self) -> f64 {
+        (0..2)
+            .map(|i| match (self.stable[i], self.pm_deg[i]) {
+                (Some(false), _) => f64::NEG_INFINITY,
+                (_, Some(pm)) => pm,
+                _ => f64::INFINITY,
+            })
+            .fold(f64::INFINITY, f64::min)
+    }
+}
+
+/// The unit of a key `laser/<unit>/...`.
+fn unit_of(key: &str) -> Option<&str> {
+    let mut chunks = key.split('/');
+    (chunks.next() == Some(twin::bus::keys::ROOT)).then_some(())?;
+    chunks.next().filter(|u| !u.is_empty())
+}
+
+impl Fleet {
+    /// A liveliness token appeared or went. A unit with no token left is
+    /// forgotten.
+    pub fn on_token(&mut self, key: &str, present: bool) {
+        let Some(name) = unit_of(key) else { return };
+        let Some((_, rest)) = key.split_once("/alive/") else {
+            return;
+        };
+        let unit = self.units.entry(name.to_owned()).or_default();
+        let set = |s: &mut BTreeSet<String>| {
+            if present {
+                s.insert(rest.to_owned());
+            } else {
+                s.remove(rest);
+            }
+        };
+        if rest == "twin" {
+            unit.twin = present;
+            if !present {
+                unit.errors.clear();
+            }
+        } else if rest.starts_with("bridge/") {
+            set(&mut unit.bridges);
+        } else if rest.starts_with("recorder/") {
+            set(&mut unit.recorders);
+        }
+        if !unit.twin && unit.bridges.is_empty() && unit.recorders.is_empty() {
+            self.units.remove(name);
+        }
+    }
+
+    /// A unit's `twin/info`.
+    pub fn on_info(&mut self, info: TwinInfo) {
+        if let Some(u) = self.units.get_mut(&info.unit) {
+            u.info = Some(info);
+        }
+    }
+
+    /// A `twin/analysis/<axis>` on `key`.
+    pub fn on_analysis(&mut self, key: &str, a: Analysis) {
+        if let Some(u) = unit_of(key).and_then(|n| self.units.get_mut(n)) {
+            let axis = a.axis as usize;
+            u.analyses[axis] = Some(a);
+        }
+    }
+
+    /// A `twin/lock`.
+    pub fn on_lock(&mut self, lock: LockMsg) {
+        if let Some(u) = self.units.get_mut(&lock.unit) {
+            u.lock = Some(lock);
+        }
+    }
+
+    /// A `twin/state` on `key`: its pixel error joins the last second.
+    pub fn on_state(&mut self, key: &str, s: &StateMsg) {
+        let Some(u) = unit_of(key).and_then(|n| self.units.get_mut(n)) else {
+            return;
+        };
+        // A twin that restarted (its clock went back) starts again.
+        if u.last_t_s.is_some_and(|t| s.t_s < t) {
+            u.errors.clear();
+        }
+        u.last_t_s = Some(s.t_s);
+        if let (Some(x), Some(y)) = (s.yaw.error_px, s.pitch.error_px)
+            && x.is_finite()
+            && y.is_finite()
+        {
+            u.errors.push_back((s.t_s, x * x + y * y));
+        }
+        while u.errors.front().is_some_and(|(t, _)| *t < s.t_s - 1.0) {
+            u.errors.pop_front();
+        }
+    }
+
+    /// One row per unit, by name.
+    #[must_use]
+    pub fn rows(&self) -> Vec<Row> {
+        self.units
+            .iter()
+            .map(|(name, u)| {
+                let pick = |f: &dyn Fn(&Analysis) -> Option<f64>| {
+                    [Axis::Yaw, Axis::Pitch].map(|a| u.analyses[a as usize].as_ref().and_then(f))
+                };
+                let pm_deg = pick(&|a| a.closed_loop_with_delay.margins.phase_margin_deg);
+                let gm_db = pick(&|a| a.closed_loop_with_delay.margins.gain_margin_db);
+                let stable = [Axis::Yaw, Axis::Pitch].map(|a| {
+                    u.analyses[a as usize]
+                        .as_ref()
+                        .map(|x| x.closed_loop_with_delay.stable)
+                });
+                let error_rms_px = (!u.errors.is_empty()).then(|| {
+                    (u.errors.iter().map(|e| e.1).sum::<f64>() / u.errors.len() as f64).sqrt()
+                });
+                let mut row = Row {
+                    unit: name.clone(),
+                    alive: u.twin,
+                    mode: u.info.as_ref().map(|i| i.mode),
+                    t_s: u.last_t_s.or(u.info.as_ref().map(|i| i.t_s)),
+                    gains: u
+                        .info
+                        .as_ref()
+                        .map(|i| [i.config.yaw.gains, i.config.pitch.gains]),
+                    pm_deg,
+                    gm_db,
+                    stable,
+                    delay_ms: u.info.as_ref().map(|i| i.delay_ms),
+                    error_rms_px,
+                    hardware: !u.bridges.is_empty(),
+                    recorders: u.recorders.len(),
+                    lock: u
+                        .lock
+                        .as_ref()
+                        .and_then(|l| l.holder.as_ref())
+                        .map(|h| h.name.clone()),
+                    trouble: None,
+                };
+                row.trouble = trouble(&row, u.info.as_ref().is_some_and(|i| i.diverged));
+                row
+            })
+            .collect()
+    }
+}
+
+/// Why a unit needs a look: no twin, diverged, an unstable or thin loop,
+/// a large error.
+fn trouble(row: &Row, diverged: bool) -> Option<String> {
+    if !row.alive {
+        return Some("no twin".into());
+    }
+    if diverged {
+        return Some("diverged".into());
+    }
+    for (i, axis) in ["yaw", "pitch"].iter().enumerate() {
+        if row.stable[i] == Some(false) {
+            return Some(format!("{axis} unstable"));
+        }
+        if let Some(pm) = row.pm_deg[i]
+            && pm < LOW_PM_DEG
+        {
+            return Some(format!("{axis} PM {pm:.1} deg"));
+        }
+    }
+    match row.error_rms_px {
+        Some(e) if e > LARGE_ERROR_PX => Some(format!("error {e:.1} px")),
+        _ => None,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::fixture;
+
+    #[test]
+    fn units_come_and_go_with_their_tokens_and_carry_their_own_figures() {
+        let mut fleet = Fleet::default();
+        let config = fixture::paper();
+        for unit in ["a", "b"] {
+            fleet.on_token(&format!("laser/{unit}/alive/twin"), true);
+            let mut info = fixture::info(&config, 2.0);
+            info.unit = unit.into();
+            fleet.on_info(info);
+        }
+        fleet.on_token("laser/b/alive/recorder/x-0", true);
+        let rows = fleet.rows();
+        assert_eq!(
+            rows.iter().map(|r| r.unit.as_str()).collect::<Vec<_>>(),
+            ["a", "b"]
+        );
+        assert_eq!(rows[1].recorders, 1);
+        // The twin of b goes: b stays (its recorder runs), in trouble.
+        fleet.on_token("laser/b/alive/twin", false);
+        let b = &fleet.rows()[1];
+        assert!(!b.alive);
+        assert_eq!(b.trouble.as_deref(), Some("no twin"));
+        fleet.on_token("laser/b/alive/recorder/x-0", false);
+        assert_eq!(fleet.rows().len(), 1, "b is forgotten");
+        // Not ours, or no unit: ignored.
+        fleet.on_token("other/c/alive/twin", true);
+        fleet.on_token("laser//alive/twin", true);
+        assert_eq!(fleet.rows().len(), 1);
+    }
+
+    #[test]
+    fn the_error_is_the_rms_of_the_last_second_and_a_restart_starts_again() {
+        let mut fleet = Fleet::default();
+        fleet.on_token("laser/a/alive/twin", true);
+        let mut s = fixture::states(&fixture::paper(), 0.1)[0];
+        for k in 0..400 {
+            s.t_s = f64::from(k) * 0.005;
+            // 3 px and 4 px: 5 px of error, for the last second only.
+            let e = if s.t_s > 0.9 {
+                (3.0, 4.0)
+            } else {
+                (30.0, 40.0)
+            };
+            s.yaw.error_px = Some(e.0);
+            s.pitch.error_px = Some(e.1);
+            fleet.on_state("laser/a/twin/state", &s);
+        }
+        let rms = fleet.rows()[0].error_rms_px.expect("an error");
+        assert!((rms - 5.0).abs() < 1e-9, "{rms}");
+        s.t_s = 0.1;
+        s.yaw.error_px = Some(0.0);
+        s.pitch.error_px = Some(0.0);
+        fleet.on_state("laser/a/twin/state", &s);
+        assert_eq!(fleet.rows()[0].error_rms_px, Some(0.0));
+    }
+}
