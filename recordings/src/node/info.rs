@@ -114,6 +114,26 @@ fn changes_report(changes: &Changes) -> String {
     s
 }
 
+/// The channels by unit (the second chunk of `laser/<unit>/...`; other
+/// topics under `(other)`), each unit's by topic.
+fn by_unit(rec: &Recording) -> std::collections::BTreeMap<String, Vec<&crate::read::ChannelInfo>> {
+    let mut units: std::collections::BTreeMap<String, Vec<&crate::read::ChannelInfo>> =
+        std::collections::BTreeMap::new();
+    for c in rec.channels.values() {
+        let unit = c
+            .topic
+            .strip_prefix("laser/")
+            .and_then(|rest| rest.split('/').next())
+            .filter(|u| !u.is_empty())
+            .unwrap_or("(other)");
+        units.entry(unit.to_owned()).or_default().push(c);
+    }
+    for channels in units.values_mut() {
+        channels.sort_by(|a, b| a.topic.cmp(&b.topic));
+    }
+    units
+}
+
 fn to_json(rec: &Recording) -> serde_json::Value {
     let channels: Vec<_> = rec
         .channels
@@ -142,6 +162,11 @@ fn to_json(rec: &Recording) -> serde_json::Value {
         "complete": complete,
         "problem": problem,
         "channels": channels,
+        "units": by_unit(rec).iter().map(|(u, cs)| json!({
+            "unit": u,
+            "channels": cs.len(),
+            "messages": cs.iter().map(|c| c.count).sum::<u64>(),
+        })).collect::<Vec<_>>(),
         "metadata": rec.metadata.iter().map(|(n, m)| json!({"name": n, "entries": m})).collect::<Vec<_>>(),
     })
 }
@@ -166,27 +191,39 @@ fn report(rec: &Recording, name: &str) -> String {
             );
         }
     }
+    // By unit (`laser/<unit>/...`): a fleet's recording holds several.
+    let units = by_unit(rec);
     let _ = writeln!(s, "\nchannels:");
-    let _ = writeln!(
-        s,
-        "  {:<36} {:>8} {:>9} {:>10} {:>8}  schema",
-        "topic", "messages", "rate Hz", "max gap s", "missing"
-    );
-    for c in rec.channels.values() {
-        let schema = rec.schemas.get(&c.schema_id).map_or_else(
-            || format!("none ({})", c.message_encoding),
-            |x| format!("{} ({})", x.name, x.encoding),
-        );
+    for (unit, channels) in &units {
+        if units.len() > 1 {
+            let messages: u64 = channels.iter().map(|c| c.count).sum();
+            let _ = writeln!(
+                s,
+                "  unit {unit}: {} channels, {messages} messages",
+                channels.len()
+            );
+        }
         let _ = writeln!(
             s,
-            "  {:<36} {:>8} {:>9} {:>10.4} {:>8}  {schema}",
-            c.topic,
-            c.count,
-            c.rate_hz()
-                .map_or_else(|| "-".to_owned(), |r| format!("{r:.1}")),
-            c.max_gap_ns as f64 * 1e-9,
-            c.missing_seq,
+            "  {:<36} {:>8} {:>9} {:>10} {:>8}  schema",
+            "topic", "messages", "rate Hz", "max gap s", "missing"
         );
+        for c in channels {
+            let schema = rec.schemas.get(&c.schema_id).map_or_else(
+                || format!("none ({})", c.message_encoding),
+                |x| format!("{} ({})", x.name, x.encoding),
+            );
+            let _ = writeln!(
+                s,
+                "  {:<36} {:>8} {:>9} {:>10.4} {:>8}  {schema}",
+                c.topic,
+                c.count,
+                c.rate_hz()
+                    .map_or_else(|| "-".to_owned(), |r| format!("{r:.1}")),
+                c.max_gap_ns as f64 * 1e-9,
+                c.missing_seq,
+            );
+        }
     }
     let _ = writeln!(s, "\nmetadata:");
     for (name, m) in &rec.metadata {
