@@ -301,13 +301,39 @@ pub fn run_tui(args: &TuiArgs) -> Result<()> {
     let options = args.look.options(&args.bus)?;
     if let Some(path) = &args.replay {
         // Streamed: the payloads are not kept, only what is shown.
-        let (events, rec) = crate::replay::events_of_stream(recordings::read::Stream::open(path)?);
+        let unit = args.bus.unit.as_deref();
+        let (events, rec) =
+            crate::replay::events_of_unit(recordings::read::Stream::open(path)?, unit);
+        // A fleet's recording: one unit at a time, picked with --unit.
+        let units = crate::replay::units(&rec);
+        match unit {
+            None if units.len() > 1 => bail!(
+                "{} holds {} units ({}): pick one with --unit",
+                path.display(),
+                units.len(),
+                units.join(", ")
+            ),
+            Some(u) if !units.iter().any(|x| x == u) => bail!(
+                "{} holds no unit {u} (it holds {})",
+                path.display(),
+                if units.is_empty() {
+                    "none".to_owned()
+                } else {
+                    units.join(", ")
+                }
+            ),
+            _ => {}
+        }
         need_terminal()?;
         let name = path.file_name().map_or_else(
             || path.display().to_string(),
             |n| n.to_string_lossy().into_owned(),
         );
-        return connect::runtime()?.block_on(crate::run_replay(events, &rec, &name, options));
+        let unit = unit
+            .map(str::to_owned)
+            .or_else(|| units.first().cloned())
+            .unwrap_or_default();
+        return connect::runtime()?.block_on(crate::run_replay(events, &unit, &name, options));
     }
     need_terminal()?;
     connect::runtime()?.block_on(async {

@@ -122,16 +122,49 @@ pub fn events(rec: &recordings::Recording) -> Vec<(f64, BusEvent)> {
 /// only what the dashboard shows), and what the file held.
 #[must_use]
 pub fn events_of_stream(
-    mut stream: recordings::read::Stream<'_>,
+    stream: recordings::read::Stream<'_>,
 ) -> (Vec<(f64, BusEvent)>, recordings::Recording) {
+    events_of_unit(stream, None)
+}
+
+/// The same, of one unit's topics only (`laser/<unit>/...`) when `unit`
+/// is given: a fleet's recording holds several.
+#[must_use]
+pub fn events_of_unit(
+    mut stream: recordings::read::Stream<'_>,
+    unit: Option<&str>,
+) -> (Vec<(f64, BusEvent)>, recordings::Recording) {
+    let prefix = unit.map(|u| format!("laser/{u}/"));
     let mut c = Collect::default();
     while let Some(m) = stream.next_message() {
-        if let Some(ch) = stream.channel(m.channel) {
+        if let Some(ch) = stream.channel(m.channel)
+            && prefix
+                .as_ref()
+                .is_none_or(|p| ch.topic.starts_with(p.as_str()))
+        {
             let topic = ch.topic.clone();
             c.push(&topic, m.log_time_ns, &m.data);
         }
     }
     (c.done(), stream.finish(false))
+}
+
+/// The units a recording's topics name (`laser/<unit>/...`), sorted.
+#[must_use]
+pub fn units(rec: &recordings::Recording) -> Vec<String> {
+    let set: std::collections::BTreeSet<String> = rec
+        .channels
+        .values()
+        .filter_map(|c| {
+            c.topic
+                .strip_prefix("laser/")?
+                .split('/')
+                .next()
+                .filter(|u| !u.is_empty())
+                .map(str::to_owned)
+        })
+        .collect();
+    set.into_iter().collect()
 }
 
 /// Plays `events` into `tx` until the commands channel closes.

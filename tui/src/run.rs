@@ -227,11 +227,11 @@ where
     result
 }
 
-/// Runs the dashboard on a recording (its events and what the file
-/// held): play, pause, seek, speed; no twin.
+/// Runs the dashboard on a recording's events of `unit`: play, pause,
+/// seek, speed; no twin.
 pub async fn run_replay(
     events: Vec<(f64, BusEvent)>,
-    rec: &recordings::Recording,
+    unit: &str,
     name: &str,
     options: Options,
 ) -> Result<()> {
@@ -241,17 +241,6 @@ pub async fn run_replay(
     }
     // The player's length: up to the last event it shows.
     let duration_s = events.last().map_or(0.0, |e| e.0);
-    let unit = rec
-        .channels
-        .values()
-        .find_map(|c| {
-            c.topic
-                .strip_prefix("laser/")?
-                .split('/')
-                .next()
-                .map(str::to_owned)
-        })
-        .unwrap_or_default();
     let (tx, rx) = mpsc::channel(8192);
     let (cmd_tx, cmd_rx) = mpsc::channel(64);
     let player = tokio::spawn(replay::play(
@@ -261,7 +250,7 @@ pub async fn run_replay(
         tx,
         cmd_rx,
     ));
-    let mut app = new_app(&unit, &options);
+    let mut app = new_app(unit, &options);
     app.replay = Some(replay::ReplayStatus {
         name: name.to_owned(),
         position_s: 0.0,
