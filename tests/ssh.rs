@@ -170,8 +170,22 @@ async fn people_share_one_twin_with_one_editor_at_a_time() {
     a.keys(b"]\r").await;
     a.until("the accepted gains", |s, _| s.contains("Kp     0.04125"))
         .await;
-    let pm_after = a.row("PM");
-    assert_ne!(pm_after, pm_before, "the margins moved");
+    // The new analysis follows the reply.
+    let moved = |v: &Viewer| {
+        let row = v.row("PM");
+        (!row.is_empty() && row != pm_before).then_some(row)
+    };
+    let deadline = Instant::now() + TIMEOUT * 2;
+    while moved(&a).is_none() {
+        assert!(
+            Instant::now() < deadline,
+            "the margins never moved:\n{}",
+            a.text()
+        );
+        let before = a.text();
+        a.until("the new margins", |s, _| s != before).await;
+    }
+    let pm_after = moved(&a).expect("moved");
     // Bob sees Ann's margins and that she holds the lock.
     b.until("Ann's margins and lock", |s, _| {
         s.contains("lock: Ann Operator") && s.contains(&pm_after)
