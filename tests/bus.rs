@@ -99,11 +99,16 @@ pub async fn client(endpoint: &str) -> zenoh::Session {
 
 /// Waits until the twin's liveliness token is seen.
 pub async fn wait_alive(s: &zenoh::Session, keys: &Keys) {
+    wait_token(s, &keys.alive_twin(), "the twin").await;
+}
+
+/// Waits until a liveliness token on `key` (a key expression) is seen.
+pub async fn wait_token(s: &zenoh::Session, key: &str, what: &str) {
     let deadline = tokio::time::Instant::now() + TIMEOUT;
     while tokio::time::Instant::now() < deadline {
         let replies = s
             .liveliness()
-            .get(keys.alive_twin())
+            .get(key)
             .timeout(Duration::from_secs(1))
             .await
             .expect("liveliness get");
@@ -114,7 +119,7 @@ pub async fn wait_alive(s: &zenoh::Session, keys: &Keys) {
         }
         tokio::time::sleep(Duration::from_millis(100)).await;
     }
-    panic!("the twin did not come alive on {}", keys.alive_twin());
+    panic!("{what} did not come alive on {key}");
 }
 
 /// A connected session with the twin alive.

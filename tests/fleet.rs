@@ -2,47 +2,17 @@
 //! five twins in client mode with their own units and gains, multicast
 //! off; one killed goes, one started comes.
 
-use std::process::{Child, Command, Stdio};
-use std::time::{Duration, Instant};
+use std::process::{Command, Stdio};
+use std::time::Instant;
 
 use serde_json::{Value, json};
 use twin::bus::Keys;
 
 use crate::bus::{TIMEOUT, free_port, get_one, unique_unit, wait_alive};
-use crate::support::{laser, repo_root};
-
-/// A child killed when dropped.
-struct Killed(Child);
-
-impl Drop for Killed {
-    fn drop(&mut self) {
-        let _ = self.0.kill();
-        let _ = self.0.wait();
-    }
-}
+use crate::support::{Killed, laser, laser_router};
 
 fn router(endpoint: &str) -> Killed {
-    let child = Command::new(env!("CARGO_BIN_EXE_laser"))
-        .current_dir(repo_root())
-        .args([
-            "router",
-            "-c",
-            "config/zenoh/fleet-router.json5",
-            "-l",
-            endpoint,
-        ])
-        .stdin(Stdio::null())
-        .stdout(Stdio::null())
-        .stderr(Stdio::null())
-        .spawn()
-        .expect("laser router");
-    let addr = endpoint.trim_start_matches("tcp/");
-    let deadline = Instant::now() + TIMEOUT;
-    while std::net::TcpStream::connect(addr).is_err() {
-        assert!(Instant::now() < deadline, "the router never listened");
-        std::thread::sleep(Duration::from_millis(50));
-    }
-    Killed(child)
+    laser_router("config/zenoh/fleet-router.json5", endpoint)
 }
 
 fn twin(unit: &str, endpoint: &str) -> Killed {

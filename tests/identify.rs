@@ -11,7 +11,7 @@ use twin::Axis;
 use twin::bus::Keys;
 
 use crate::bus::{Json, TIMEOUT, free_port, hub, laser_bridge, unique_unit};
-use crate::support::{laser, laser_json, scratch, wait_exit};
+use crate::support::{Killed, laser, laser_json, scratch, wait_exit};
 
 /// The gimbal on the bench: every plant parameter off the paper's, and a
 /// camera 5 ms late.
@@ -35,16 +35,6 @@ fn process(args: &[&str]) -> Child {
         .stderr(Stdio::null())
         .spawn()
         .expect("laser starts")
-}
-
-/// A process killed when dropped (a failing test leaves none behind).
-struct Killed(Child);
-
-impl Drop for Killed {
-    fn drop(&mut self) {
-        let _ = self.0.kill();
-        let _ = self.0.wait();
-    }
 }
 
 async fn ask(s: &zenoh::Session, key: &str, payload: &str) -> Value {

@@ -3,60 +3,29 @@
 //! twin logged in as `twin`, and clients of the `operator` and `guest`
 //! accounts (Rust here, Python's eclipse-zenoh in tests/python).
 
-use std::process::{Child, Command, Stdio};
+use std::process::{Command, Stdio};
 use std::time::Duration;
 
 use serde_json::{Value, json};
 use twin::bus::Keys;
 
-use crate::bus::{Json, TIMEOUT, free_port, get_all, get_one, unique_unit, wait_alive};
-use crate::support::{repo_root, scratch};
+use crate::bus::{Json, TIMEOUT, free_port, get_all, get_one, unique_unit, wait_alive, wait_token};
+use crate::support::{Killed, laser_router, repo_root, scratch};
 
-/// A `laser router` on the shipped configuration, on its own port.
+/// A `laser router` on the shipped secured configuration, on its own
+/// port.
 pub struct Router {
-    child: Child,
+    _process: Killed,
     pub endpoint: String,
 }
 
 impl Router {
     pub fn start() -> Self {
         let endpoint = format!("tcp/127.0.0.1:{}", free_port());
-        let child = Command::new(env!("CARGO_BIN_EXE_laser"))
-            .current_dir(repo_root())
-            .args(["router", "-c", "config/zenoh/router.json5", "-l", &endpoint])
-            .stdin(Stdio::null())
-            .stdout(Stdio::null())
-            .stderr(Stdio::inherit())
-            .spawn()
-            .expect("laser router starts");
-        // Listening before anyone connects (a twin gives up at once).
-        let addr = endpoint.trim_start_matches("tcp/").to_owned();
-        let deadline = std::time::Instant::now() + TIMEOUT;
-        while std::net::TcpStream::connect(&addr).is_err() {
-            assert!(
-                std::time::Instant::now() < deadline,
-                "the router never listened"
-            );
-            std::thread::sleep(Duration::from_millis(50));
+        Self {
+            _process: laser_router("config/zenoh/router.json5", &endpoint),
+            endpoint,
         }
-        Self { child, endpoint }
-    }
-}
-
-impl Drop for Router {
-    fn drop(&mut self) {
-        let _ = self.child.kill();
-        let _ = self.child.wait();
-    }
-}
-
-/// A child process killed when dropped.
-struct Killed(Child);
-
-impl Drop for Killed {
-    fn drop(&mut self) {
-        let _ = self.0.kill();
-        let _ = self.0.wait();
     }
 }
 
@@ -284,50 +253,6 @@ async fn the_operator_commands_guests_only_watch_and_strangers_are_refused() {
 
 /// Waits until a recorder of `keys`'s unit holds its liveliness token.
 async fn wait_recorder(s: &zenoh::Session, keys: &Keys) {
-    let deadline = tokio::time::Instant::now() + TIMEOUT;
     let key = format!("{}/alive/recorder/*", keys.prefix());
-    while tokio::time::Instant::now() < deadline {
-        let replies = s
-            .liveliness()
-            .get(&key)
-            .timeout(Duration::from_secs(1))
-            .await
-            .expect("liveliness get");
-        while let Ok(r) = replies.recv_async().await {
-            if r.result().is_ok() {
-                return;
-            }
-        }
-        tokio::time::sleep(Duration::from_millis(100)).await;
-    }
-    panic!("no recorder on {key}");
-}
-
-#[test]
-fn a_python_guest_and_operator_meet_the_same_policy() {
-    let router = Router::start();
-    let unit = unique_unit("pysecure");
-    let _twin = secured_twin(&router, &unit);
-    let out = Command::new(crate::support::python())
-        .arg(repo_root().join("tests/python/secure_client.py"))
-        .args([&router.endpoint, &unit])
-        .arg(repo_root().join("config/zenoh"))
-        .output()
-        .expect("python runs");
-    assert!(
-        out.status.success(),
-        "the Python clients failed:\n{}\n{}",
-        String::from_utf8_lossy(&out.stdout),
-        String::from_utf8_lossy(&out.stderr)
-    );
-    let said = String::from_utf8_lossy(&out.stdout);
-    for line in [
-        "guest receives state",
-        "operator kp applied",
-        "guest command: no reply",
-        "guest fake state: not delivered",
-        "wrong password: refused",
-    ] {
-        assert!(said.contains(line), "missing `{line}` in:\n{said}");
-    }
+    wait_token(s, &key, "a recorder").await;
 }

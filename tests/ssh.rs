@@ -59,11 +59,7 @@ impl Server {
             .stderr(Stdio::inherit())
             .spawn()
             .expect("laser serve starts");
-        let deadline = Instant::now() + TIMEOUT;
-        while std::net::TcpStream::connect(addr).is_err() {
-            assert!(Instant::now() < deadline, "laser serve never listened");
-            std::thread::sleep(Duration::from_millis(50));
-        }
+        crate::support::wait_listening(&addr.to_string(), "laser serve");
         Self { child, addr }
     }
 

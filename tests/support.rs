@@ -81,3 +81,41 @@ pub fn wait_exit(child: &mut std::process::Child, what: &str) -> std::process::E
         std::thread::sleep(std::time::Duration::from_millis(20));
     }
 }
+
+/// A child process killed when dropped (a failing test leaves none behind).
+pub struct Killed(pub std::process::Child);
+
+impl Drop for Killed {
+    fn drop(&mut self) {
+        let _ = self.0.kill();
+        let _ = self.0.wait();
+    }
+}
+
+/// Waits until something accepts TCP connections on `addr` (host:port).
+pub fn wait_listening(addr: &str, what: &str) {
+    let deadline = std::time::Instant::now() + crate::bus::TIMEOUT;
+    while std::net::TcpStream::connect(addr).is_err() {
+        assert!(
+            std::time::Instant::now() < deadline,
+            "{what} never listened on {addr}"
+        );
+        std::thread::sleep(std::time::Duration::from_millis(50));
+    }
+}
+
+/// `laser router -c CONFIG` (a file of config/zenoh/) listening on
+/// `endpoint`, once it listens: a client started before gives up at once.
+pub fn laser_router(config: &str, endpoint: &str) -> Killed {
+    let child = Command::new(env!("CARGO_BIN_EXE_laser"))
+        .current_dir(repo_root())
+        .args(["router", "-c", config, "-l", endpoint])
+        .stdin(std::process::Stdio::null())
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::inherit())
+        .spawn()
+        .expect("laser router starts");
+    let router = Killed(child);
+    wait_listening(endpoint.trim_start_matches("tcp/"), "laser router");
+    router
+}
