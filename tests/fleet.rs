@@ -10,6 +10,7 @@ use twin::bus::Keys;
 
 use crate::bus::{TIMEOUT, free_port, get_one, unique_unit, wait_alive};
 use crate::support::{Killed, laser, laser_router};
+use crate::tui_pty::Pty;
 
 fn router(endpoint: &str) -> Killed {
     laser_router("config/zenoh/fleet-router.json5", endpoint)
@@ -69,36 +70,48 @@ fn fleet_until(
     }
 }
 
-#[tokio::test(flavor = "multi_thread")]
-async fn the_fleet_lists_every_unit_with_its_own_margins_as_they_come_and_go() {
-    let endpoint = format!("tcp/127.0.0.1:{}", free_port());
-    let _router = router(&endpoint);
-    let units: Vec<String> = (0..6).map(|i| unique_unit(&format!("fleet{i}"))).collect();
-    let mut twins: Vec<Option<Killed>> = units[..5]
-        .iter()
-        .map(|u| Some(twin(u, &endpoint)))
-        .collect();
-    // Each its own Kp on yaw.
-    let s = crate::bus::client(&endpoint).await;
+/// The yaw Kp the lab gives its unit `i`.
+fn kp_of_unit(i: usize) -> f64 {
+    0.02 + 0.01 * i as f64
+}
+
+/// A twin for each of `units` through the router at `endpoint`, each
+/// with the yaw Kp of its place; the phase margin (with the delay) each
+/// answered.
+async fn lab(
+    s: &zenoh::Session,
+    endpoint: &str,
+    units: &[String],
+) -> (Vec<Option<Killed>>, Vec<Value>) {
+    let twins = units.iter().map(|u| Some(twin(u, endpoint))).collect();
     let mut pm = Vec::new();
-    for (i, u) in units[..5].iter().enumerate() {
+    for (i, u) in units.iter().enumerate() {
         let keys = Keys::new(u).expect("unit");
-        wait_alive(&s, &keys).await;
-        let kp = 0.02 + 0.01 * i as f64;
+        wait_alive(s, &keys).await;
         let reply = get_one(
-            &s,
+            s,
             &keys.cmd(twin::bus::Command::Gains),
-            Some(&json!({"axis": "yaw", "kp": kp}).to_string()),
+            Some(&json!({"axis": "yaw", "kp": kp_of_unit(i)}).to_string()),
         )
         .await;
         assert_eq!(reply["ok"], true, "{reply}");
         pm.push(reply["analysis"]["closed_loop_with_delay"]["margins"]["phase_margin_deg"].clone());
     }
+    (twins, pm)
+}
+
+#[tokio::test(flavor = "multi_thread")]
+async fn the_fleet_lists_every_unit_with_its_own_margins_as_they_come_and_go() {
+    let endpoint = format!("tcp/127.0.0.1:{}", free_port());
+    let _router = router(&endpoint);
+    let units: Vec<String> = (0..6).map(|i| unique_unit(&format!("fleet{i}"))).collect();
+    let s = crate::bus::client(&endpoint).await;
+    let (mut twins, pm) = lab(&s, &endpoint, &units[..5]).await;
     let kp_of = |r: &Value| {
         units
             .iter()
             .position(|u| r["unit"] == u.as_str())
-            .map(|i| 0.02 + 0.01 * i as f64)
+            .map(kp_of_unit)
     };
     let rows = fleet_until(&endpoint, &units, "five units with their gains", |rows| {
         rows.len() == 5
@@ -130,5 +143,76 @@ async fn the_fleet_lists_every_unit_with_its_own_margins_as_they_come_and_go() {
         rows.iter()
             .any(|r| r["unit"] == units[5].as_str() && r["pm_deg"][0].is_number())
     });
+    let _ = s.close().await;
+}
+
+/// The dashboard's fleet view over a lab, in a real terminal at 80x24:
+/// `f` lists the five units with their margins, Enter on one switches the
+/// dashboard to it (its name in the status line, its gains and margins in
+/// the panels), and it can go back.
+#[tokio::test(flavor = "multi_thread")]
+async fn the_dashboards_fleet_view_lists_the_units_and_enter_switches_to_one() {
+    let endpoint = format!("tcp/127.0.0.1:{}", free_port());
+    let _router = router(&endpoint);
+    let units: Vec<String> = (0..5).map(|i| unique_unit(&format!("view{i}"))).collect();
+    let s = crate::bus::client(&endpoint).await;
+    let (_twins, pm) = lab(&s, &endpoint, &units).await;
+    let laser = env!("CARGO_BIN_EXE_laser");
+    let mut pty = Pty::spawn(
+        &format!(
+            "'{laser}' tui --unit {} -m client -e {endpoint} --no-multicast-scouting",
+            units[0]
+        ),
+        24,
+        80,
+    );
+    pty.wait_for("the first unit's dashboard", |t| {
+        t.contains(&format!("twin {}", units[0])) && t.contains("0.02000")
+    });
+    pty.send(b"f");
+    let pm_row = |i: usize| format!("{:.1}/", pm[i].as_f64().expect("a margin"));
+    let screen = pty.wait_for("the five units with their margins", |t| {
+        t.contains("fleet: 5 units")
+            && (0..5).all(|i| {
+                t.lines()
+                    .any(|l| l.contains(&units[i][..10]) && l.contains(&pm_row(i)))
+            })
+    });
+    assert!(
+        screen.contains(&format!("{}: running", units[0])),
+        "the watched unit is selected:\n{screen}"
+    );
+    // Down until unit 3 is selected (the order is by name).
+    let target = &units[3];
+    for _ in 0..units.len() {
+        if pty.contents().contains(&format!("{target}: running")) {
+            break;
+        }
+        let before = pty.contents();
+        pty.send(b"j");
+        pty.wait_for("the selection to move", |t| t != before);
+    }
+    pty.send(b"\r");
+    let pm3 = format!("{:.1}°@", pm[3].as_f64().expect("a margin"));
+    let screen = pty.wait_for("the dashboard of unit 3 with its gains and margin", |t| {
+        t.contains(&format!("twin {target}")) && t.contains("0.05000") && t.contains(&pm3)
+    });
+    assert!(!screen.contains("fleet:"), "the list closed:\n{screen}");
+    // And back to the first, by the same list.
+    pty.send(b"f");
+    pty.wait_for("the list again", |t| {
+        t.contains(&format!("{target}: running"))
+    });
+    pty.send(b"\x1b[H");
+    pty.wait_for("the first row selected", |t| {
+        t.contains(&format!("{}: running", units[0]))
+    });
+    pty.send(b"\r");
+    pty.wait_for("the first unit again", |t| {
+        t.contains(&format!("twin {}", units[0])) && t.contains("0.02000")
+    });
+    pty.send(b"q");
+    let after = pty.finish();
+    crate::tui_pty::assert_restored(&pty, &after);
     let _ = s.close().await;
 }

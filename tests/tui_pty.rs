@@ -14,7 +14,7 @@ use crate::bus::{free_port, unique_unit};
 const ROWS: u16 = 30;
 const COLS: u16 = 100;
 
-struct Pty {
+pub struct Pty {
     screen: Arc<Mutex<vt100::Parser>>,
     raw: Arc<Mutex<Vec<u8>>>,
     writer: Box<dyn Write + Send>,
@@ -25,20 +25,28 @@ impl Pty {
     /// Runs `laser` on its own unit and port, then `stty -a` to show the
     /// terminal's modes after it.
     fn start(name: &str) -> Self {
+        let laser = env!("CARGO_BIN_EXE_laser");
+        let unit = unique_unit(name);
+        let endpoint = format!("tcp/127.0.0.1:{}", free_port());
+        Self::spawn(
+            &format!("'{laser}' --unit {unit} -l {endpoint} --no-multicast-scouting"),
+            ROWS,
+            COLS,
+        )
+    }
+
+    /// Runs the shell command `line` in a terminal of `rows` x `cols`,
+    /// then `stty -a` to show the terminal's modes after it.
+    pub fn spawn(line: &str, rows: u16, cols: u16) -> Self {
         let pair = native_pty_system()
             .openpty(PtySize {
-                rows: ROWS,
-                cols: COLS,
+                rows,
+                cols,
                 pixel_width: 0,
                 pixel_height: 0,
             })
             .expect("a pseudo-terminal");
-        let laser = env!("CARGO_BIN_EXE_laser");
-        let unit = unique_unit(name);
-        let endpoint = format!("tcp/127.0.0.1:{}", free_port());
-        let script = format!(
-            "'{laser}' --unit {unit} -l {endpoint} --no-multicast-scouting; echo EXIT=$?; stty -a; echo DONE"
-        );
+        let script = format!("{line}; echo EXIT=$?; stty -a; echo DONE");
         let mut cmd = CommandBuilder::new("sh");
         cmd.args(["-c", &script]);
         cmd.env("TERM", "xterm-256color");
@@ -47,7 +55,7 @@ impl Pty {
         drop(pair.slave);
         let mut reader = pair.master.try_clone_reader().expect("reader");
         let writer = pair.master.take_writer().expect("writer");
-        let screen = Arc::new(Mutex::new(vt100::Parser::new(ROWS, COLS, 0)));
+        let screen = Arc::new(Mutex::new(vt100::Parser::new(rows, cols, 0)));
         let raw = Arc::new(Mutex::new(Vec::new()));
         let (s, r) = (screen.clone(), raw.clone());
         std::thread::spawn(move || {
@@ -70,12 +78,12 @@ impl Pty {
         }
     }
 
-    fn contents(&self) -> String {
+    pub fn contents(&self) -> String {
         self.screen.lock().expect("screen").screen().contents()
     }
 
     /// Waits until the screen satisfies `f`, or fails with the screen.
-    fn wait_for(&self, what: &str, f: impl Fn(&str) -> bool) -> String {
+    pub fn wait_for(&self, what: &str, f: impl Fn(&str) -> bool) -> String {
         let deadline = Instant::now() + Duration::from_secs(60);
         loop {
             let text = self.contents();
@@ -90,13 +98,13 @@ impl Pty {
         }
     }
 
-    fn send(&mut self, bytes: &[u8]) {
+    pub fn send(&mut self, bytes: &[u8]) {
         self.writer.write_all(bytes).expect("write");
         self.writer.flush().expect("flush");
     }
 
     /// Waits for the process and the `stty -a` after it; returns that text.
-    fn finish(&mut self) -> String {
+    pub fn finish(&mut self) -> String {
         let deadline = Instant::now() + Duration::from_secs(30);
         loop {
             let raw = String::from_utf8_lossy(&self.raw.lock().expect("raw")).into_owned();
@@ -134,7 +142,7 @@ fn pm_text(kp: f64) -> String {
 
 /// The terminal after `laser` is back to normal: main screen, cooked
 /// mode with echo, cursor shown, and `laser` exited 0.
-fn assert_restored(pty: &Pty, after: &str) {
+pub fn assert_restored(pty: &Pty, after: &str) {
     assert!(after.starts_with("EXIT=0"), "{after}");
     let modes = after.replace('\n', " ");
     assert!(

@@ -288,6 +288,12 @@ impl Bus {
         }
     }
 
+    /// The session it runs on.
+    #[must_use]
+    pub fn session(&self) -> &zenoh::Session {
+        &self.session
+    }
+
     /// The number of peers and routers the session sees.
     pub async fn peers(&self) -> usize {
         let info = self.session.info();

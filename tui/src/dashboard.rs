@@ -259,6 +259,10 @@ impl crate::RecordControl for DashRecorder {
         }
     }
 
+    fn retarget(&mut self, keys: &Keys) {
+        self.keys = keys.clone();
+    }
+
     fn finish(&mut self) -> Option<std::result::Result<String, String>> {
         let handle = tokio::runtime::Handle::current();
         let wait = |rx| tokio::task::block_in_place(|| handle.block_on(rx));

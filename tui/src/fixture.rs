@@ -7,7 +7,7 @@ use std::time::{Duration, Instant};
 use twin::bus::{Mode, StateMsg, TwinInfo};
 use twin::params::PAPER_TOML;
 use twin::sim::Sim;
-use twin::{Axis, Config};
+use twin::{Axis, Config, Gains};
 
 use crate::app::{App, BusEvent};
 
@@ -80,4 +80,44 @@ pub fn app(start: Instant) -> App {
         app.on_bus(BusEvent::State(Box::new(s)), at);
     }
     app
+}
+
+/// `n` units as the fleet lists them: `unit-00`, `unit-01`, ... with the
+/// paper's gains scaled up unit by unit (a thinner margin and a larger
+/// error the higher the number); every seventh without its twin.
+#[must_use]
+pub fn fleet_rows(n: usize) -> Vec<crate::fleet::Row> {
+    (0..n)
+        .map(|i| {
+            let k = i as f64;
+            let mut yaw = Gains::PAPER_TUNED;
+            yaw.kp *= 1.0 + 0.1 * k;
+            let alive = i % 7 != 6;
+            let pm = 60.0 - k;
+            let mut row = crate::fleet::Row {
+                unit: format!("unit-{i:02}"),
+                alive,
+                mode: Some(twin::bus::Mode::Running),
+                t_s: Some(100.0 + k),
+                gains: Some([yaw, Gains::PAPER_TUNED]),
+                pm_deg: [Some(pm), Some(60.36)],
+                gm_db: [Some(14.0 - 0.2 * k), Some(14.05)],
+                stable: [Some(true), Some(true)],
+                delay_ms: Some(0.0),
+                error_rms_px: Some(0.5 * k),
+                hardware: i % 5 == 0,
+                recorders: i % 3,
+                lock: (i == 4).then(|| "Ann".to_owned()),
+                trouble: None,
+            };
+            row.trouble = if !alive {
+                Some("no twin".into())
+            } else if pm < crate::fleet::LOW_PM_DEG {
+                Some(format!("yaw PM {pm:.1} deg"))
+            } else {
+                None
+            };
+            row
+        })
+        .collect()
 }

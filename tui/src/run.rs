@@ -16,6 +16,7 @@ use twin::bus::lock::Who;
 use crate::app::{Action, App, BusEvent};
 use crate::bus::{Bus, Latest};
 use crate::editor::Note;
+use crate::fleet::watch::Watch;
 use crate::replay::{self, ReplayCmd};
 use crate::ui;
 
@@ -38,18 +39,26 @@ pub trait RecordControl: Send {
     fn finish(&mut self) -> Option<Result<String, String>> {
         self.active().then(|| self.toggle())
     }
+    /// Records `keys`' unit from the next start on (the dashboard
+    /// switched units; a recording running was finished before).
+    fn retarget(&mut self, _keys: &Keys) {}
 }
 
-/// Where events come from and commands go.
+/// Where events come from and commands go: a unit's bus (with the
+/// dashboard's recorder and, while the fleet view is open, every unit's
+/// figures), or a recording's player.
 enum Source<'a> {
-    Bus(&'a Bus, Option<Box<dyn RecordControl>>),
+    Bus(&'a Bus, Option<Box<dyn RecordControl>>, Option<Watch>),
     Replay(mpsc::Sender<ReplayCmd>),
 }
+
+/// How long the fleet's twins have to answer what the view asks.
+const FLEET_ASK: Duration = Duration::from_secs(3);
 
 impl Source<'_> {
     fn act(&mut self, app: &mut App, action: Action) {
         match (self, action) {
-            (Source::Bus(_, recorder), Action::ToggleRecording) => {
+            (Source::Bus(_, recorder, _), Action::ToggleRecording) => {
                 let note = match recorder {
                     Some(r) => match r.toggle() {
                         Ok(what) => Note::Info(what),
@@ -61,7 +70,7 @@ impl Source<'_> {
                 app.status = Some(note);
             }
             (Source::Bus(..), Action::Replay(_)) => {}
-            (Source::Bus(bus, _), action) => bus.send(action),
+            (Source::Bus(bus, ..), action) => bus.send(action),
             (Source::Replay(cmds), Action::Replay(cmd)) => {
                 let _ = cmds.try_send(cmd);
             }
@@ -77,20 +86,58 @@ impl Source<'_> {
     /// shared across an await).
     fn bus(&self) -> Option<&Bus> {
         match self {
-            Source::Bus(bus, _) => Some(bus),
+            Source::Bus(bus, ..) => Some(bus),
             Source::Replay(_) => None,
         }
     }
 
     fn refresh(&self) {
-        if let Source::Bus(bus, _) = self {
+        if let Source::Bus(bus, ..) = self {
             bus.refresh();
+        }
+    }
+
+    /// Starts listening to every unit when the fleet view opens, stops
+    /// when it closes.
+    async fn sync_fleet(&mut self, app: &mut App) {
+        let Source::Bus(bus, _, watch) = self else {
+            return;
+        };
+        match (app.fleet.is_some(), watch.is_some()) {
+            (true, false) => match Watch::start(bus.session()).await {
+                Ok(w) => {
+                    w.ask_in_background(FLEET_ASK);
+                    *watch = Some(w);
+                }
+                Err(e) => {
+                    app.fleet = None;
+                    app.status = Some(Note::Refused(format!("cannot list the units: {e:#}")));
+                }
+            },
+            (false, true) => *watch = None,
+            _ => {}
+        }
+    }
+
+    /// The fleet's rows to the view; asks the twins again when one is
+    /// listed without its figures (a unit that just came).
+    fn fleet_tick(&self, app: &mut App, ask: bool) {
+        if let Source::Bus(_, _, Some(w)) = self {
+            let rows = w.rows();
+            if ask
+                && rows
+                    .iter()
+                    .any(|r| r.alive && (r.gains.is_none() || r.pm_deg[0].is_none()))
+            {
+                w.ask_in_background(FLEET_ASK);
+            }
+            app.on_fleet(rows, Instant::now());
         }
     }
 
     /// What the recorder has to say since the last frame.
     fn poll(&mut self, app: &mut App) {
-        if let Source::Bus(_, Some(r)) = self
+        if let Source::Bus(_, Some(r), _) = self
             && let Some(said) = r.poll()
         {
             app.status = Some(match said {
@@ -206,25 +253,65 @@ where
     B::Error: Send + Sync + 'static,
     I: futures::Stream<Item = std::io::Result<Event>> + Unpin,
 {
-    let (tx, rx) = mpsc::channel(8192);
-    let latest = Arc::new(Latest::default());
     let who = options
         .who
         .clone()
         .unwrap_or_else(|| Who::local("laser tui"));
-    let bus = Bus::start(session, keys.clone(), who.clone(), tx, latest.clone()).await?;
-    let mut app = new_app(keys.unit(), &options);
-    app.me = Some(who);
-    let mut source = Source::Bus(&bus, recorder);
-    let result = event_loop(&mut screen, &mut app, &mut source, rx, &latest, &options).await;
-    // A recording still running (or starting) is finished before leaving.
-    if let Source::Bus(_, Some(r)) = &mut source {
-        let _ = r.finish();
+    let (mut keys, mut recorder) = (keys, recorder);
+    let (mut sort, mut said) = (crate::fleet::SortBy::default(), None);
+    loop {
+        // A unit's own subscriptions and queues: nothing of the last one
+        // arrives after a switch.
+        let (tx, rx) = mpsc::channel(8192);
+        let latest = Arc::new(Latest::default());
+        let bus = Bus::start(
+            session.clone(),
+            keys.clone(),
+            who.clone(),
+            tx,
+            latest.clone(),
+        )
+        .await?;
+        let mut app = new_app(keys.unit(), &options);
+        app.me = Some(who.clone());
+        app.fleet_sort = sort;
+        app.status = said.take();
+        let mut source = Source::Bus(&bus, recorder.take(), None);
+        let result = event_loop(&mut screen, &mut app, &mut source, rx, &latest, &options).await;
+        if let Source::Bus(_, r, _) = source {
+            recorder = r;
+        }
+        // Asked even when the last word says another holds it (that word
+        // may be stale); the twin refuses a release from anyone but the
+        // holder.
+        bus.release_lock().await;
+        drop(bus);
+        let next = match (&result, app.switch_to.take()) {
+            (Ok(()), Some(unit)) => Keys::new(&unit).map_err(|e| (unit, e)),
+            _ => {
+                // A recording still running (or starting) is finished
+                // before leaving.
+                if let Some(r) = &mut recorder {
+                    let _ = r.finish();
+                }
+                return result;
+            }
+        };
+        sort = app.fleet_sort;
+        match next {
+            Ok(next) => {
+                if let Some(r) = &mut recorder {
+                    said = r.finish().map(|done| match done {
+                        Ok(what) => Note::Info(what),
+                        Err(why) => Note::Refused(why),
+                    });
+                    r.retarget(&next);
+                }
+                keys = next;
+            }
+            Err((unit, e)) => said = Some(Note::Refused(format!("cannot watch {unit}: {e}"))),
+        }
     }
-    // Asked even when the last word says another holds it (that word may
-    // be stale); the twin refuses a release from anyone but the holder.
-    bus.release_lock().await;
-    result
 }
 
 /// Runs the dashboard on a recording's events of `unit`: play, pause,
@@ -290,8 +377,15 @@ where
     let mut frame = tokio::time::interval(Duration::from_secs_f64(1.0 / options.fps));
     frame.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
     let mut slow = tokio::time::interval(Duration::from_secs(1));
+    let mut fleet = tokio::time::interval(Duration::from_millis(500));
+    let mut fleet_ticks = 0u64;
     loop {
         tokio::select! {
+            _ = fleet.tick(), if app.fleet.is_some() => {
+                fleet_ticks += 1;
+                // Every 2 s, the figures of units that came since.
+                source.fleet_tick(app, fleet_ticks.is_multiple_of(4));
+            }
             _ = frame.tick() => {
                 source.poll(app);
                 // A frame still on its way: this one waits for the next tick.
@@ -355,9 +449,10 @@ where
                 None => break,
             },
         }
-        if app.quit {
+        if app.quit || app.switch_to.is_some() {
             break;
         }
+        source.sync_fleet(app).await;
     }
     Ok(())
 }

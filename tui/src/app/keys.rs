@@ -112,6 +112,10 @@ impl App {
             self.refresh_previews();
             return action;
         }
+        if self.fleet.is_some() {
+            self.fleet_key(key.code);
+            return None;
+        }
         if self.help || self.show_changes {
             self.help = false;
             self.show_changes = false;
@@ -164,6 +168,12 @@ impl App {
             KeyCode::Char('q') => self.quit = true,
             KeyCode::Char('?') => self.help = true,
             KeyCode::Char('w') => self.show_changes = true,
+            KeyCode::Char('f') if self.replay.is_some() => {
+                self.status = Some(Note::Refused(
+                    "replaying a recording of one unit (--unit picks another)".into(),
+                ));
+            }
+            KeyCode::Char('f') => self.open_fleet(std::time::Instant::now()),
             KeyCode::Tab => {
                 self.view = match self.view {
                     View::Overview => View::Loop,

@@ -1,6 +1,7 @@
 //! The dashboard's state: what the twin said, what the user is editing, and
 //! what a key does.
 
+mod fleet;
 mod hardware;
 mod keys;
 mod measured;
@@ -16,6 +17,7 @@ use crate::editor::{Editor, Note};
 use crate::history::History;
 use crate::replay::{ReplayCmd, ReplayStatus};
 
+pub use fleet::FleetView;
 pub use hardware::Target;
 pub use measured::MeasuredLoop;
 pub use presence::Presence;
@@ -195,6 +197,13 @@ pub struct App {
     pub changes: std::collections::VecDeque<twin::bus::lock::Change>,
     /// Show the change log.
     pub show_changes: bool,
+    /// The fleet view, when open (`f`).
+    pub fleet: Option<FleetView>,
+    /// The order the fleet view lists units in (kept when it closes).
+    pub fleet_sort: crate::fleet::SortBy,
+    /// The unit the user chose in the fleet view: the dashboard switches
+    /// to it.
+    pub switch_to: Option<String>,
     /// Something changed since the last draw.
     pub dirty: bool,
     /// The user asked to quit.
@@ -240,6 +249,9 @@ impl App {
             lock: None,
             changes: std::collections::VecDeque::new(),
             show_changes: false,
+            fleet: None,
+            fleet_sort: crate::fleet::SortBy::Name,
+            switch_to: None,
             dirty: true,
             quit: false,
         }

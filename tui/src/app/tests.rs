@@ -340,3 +340,116 @@ fn gains_go_to_the_hardware_only_with_a_controller_and_a_roll_back_shows_at_once
     assert_eq!(app.target, Target::Twin);
     assert_eq!(app.live_gains(Axis::Yaw), Gains::PAPER_TUNED);
 }
+
+#[test]
+fn the_fleet_view_sorts_keeps_the_selection_on_its_unit_and_enter_switches() {
+    let now = Instant::now();
+    let mut app = fixture::app(now);
+    app.unit = "unit-03".into();
+    assert_eq!(app.handle_key(key(KeyCode::Char('f'))), None);
+    assert!(app.fleet.is_some(), "f opens it");
+    app.on_fleet(Vec::new(), now);
+    assert!(
+        !app.fleet.as_ref().is_some_and(|v| v.heard),
+        "still listening"
+    );
+    app.on_fleet(fixture::fleet_rows(12), now);
+    let view = app.fleet.as_ref().expect("open");
+    assert_eq!(
+        view.selected.as_deref(),
+        Some("unit-03"),
+        "the watched unit"
+    );
+    // Worst margin first: unit-11 (49 deg), then down to unit-00 (60).
+    app.handle_key(key(KeyCode::Char('s')));
+    let view = app.fleet.as_ref().expect("open");
+    assert_eq!(view.sort, crate::fleet::SortBy::Margin);
+    assert_eq!(view.rows[0].unit, "unit-11");
+    assert_eq!(
+        view.selected_index(),
+        Some(8),
+        "unit-03 moved, still selected"
+    );
+    // Largest error first, then by name again.
+    app.handle_key(key(KeyCode::Char('s')));
+    assert_eq!(app.fleet.as_ref().expect("open").rows[0].unit, "unit-11");
+    app.handle_key(key(KeyCode::Char('s')));
+    let view = app.fleet.as_ref().expect("open");
+    assert_eq!(view.rows[0].unit, "unit-00");
+    // Down twice, End, PgUp: clamped to the list.
+    app.handle_key(key(KeyCode::Down));
+    app.handle_key(key(KeyCode::Char('j')));
+    assert_eq!(
+        app.fleet
+            .as_ref()
+            .and_then(|v| v.selected.clone())
+            .as_deref(),
+        Some("unit-05")
+    );
+    app.handle_key(key(KeyCode::End));
+    app.handle_key(key(KeyCode::Down));
+    assert_eq!(
+        app.fleet
+            .as_ref()
+            .and_then(|v| v.selected.clone())
+            .as_deref(),
+        Some("unit-11")
+    );
+    app.handle_key(key(KeyCode::PageUp));
+    assert_eq!(
+        app.fleet
+            .as_ref()
+            .and_then(|v| v.selected.clone())
+            .as_deref(),
+        Some("unit-01")
+    );
+    // The selected unit goes: the first row is selected.
+    let rows: Vec<_> = fixture::fleet_rows(12)
+        .into_iter()
+        .filter(|r| r.unit != "unit-01")
+        .collect();
+    app.on_fleet(rows, now);
+    assert_eq!(
+        app.fleet
+            .as_ref()
+            .and_then(|v| v.selected.clone())
+            .as_deref(),
+        Some("unit-00")
+    );
+    // Keys of the main view do nothing while the list is open.
+    assert_eq!(app.handle_key(key(KeyCode::Char('r'))), None);
+    // Enter: the dashboard switches to the unit, the view closes.
+    app.handle_key(key(KeyCode::Down));
+    assert_eq!(app.handle_key(key(KeyCode::Enter)), None);
+    assert!(app.fleet.is_none());
+    assert_eq!(app.switch_to.as_deref(), Some("unit-02"));
+    // Enter on the watched unit, or Esc, only closes; the order is kept.
+    app.switch_to = None;
+    app.fleet_sort = crate::fleet::SortBy::Error;
+    app.handle_key(key(KeyCode::Char('f')));
+    app.on_fleet(fixture::fleet_rows(12), now);
+    assert_eq!(
+        app.fleet.as_ref().map(|v| v.sort),
+        Some(crate::fleet::SortBy::Error)
+    );
+    app.handle_key(key(KeyCode::Enter));
+    assert!(app.fleet.is_none() && app.switch_to.is_none());
+    app.handle_key(key(KeyCode::Char('f')));
+    app.handle_key(key(KeyCode::Esc));
+    assert!(app.fleet.is_none() && app.switch_to.is_none() && !app.quit);
+}
+
+#[test]
+fn the_fleet_view_is_refused_in_a_replay() {
+    let mut app = fixture::app(Instant::now());
+    app.replay = Some(ReplayStatus {
+        name: "r.mcap".into(),
+        position_s: 0.0,
+        duration_s: 1.0,
+        playing: true,
+        speed: 1.0,
+    });
+    app.handle_key(key(KeyCode::Char('f')));
+    assert!(app.fleet.is_none());
+    assert!(matches!(&app.status, Some(Note::Refused(why)) if why.contains("--unit")));
+}

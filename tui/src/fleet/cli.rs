@@ -2,18 +2,13 @@
 //! refreshed in place.
 
 use std::fmt::Write as _;
-use std::sync::{Arc, Mutex, PoisonError};
 use std::time::Duration;
 
 use anyhow::Result;
-use serde::de::DeserializeOwned;
-use twin::Analysis;
 use twin::bus::connect::{self, BusArgs, zerr};
-use twin::bus::lock::LockMsg;
-use twin::bus::{StateMsg, TwinInfo};
-use zenoh::sample::{Sample, SampleKind};
 
-use super::{Fleet, Row};
+use super::watch::Watch;
+use super::{Row, SortBy};
 
 /// Arguments of `laser fleet`.
 #[derive(Debug, Clone, clap::Args)]
@@ -36,97 +31,14 @@ pub struct Args {
         allow_negative_numbers = true
     )]
     pub wait: f64,
+    /// The order of the units: by name, worst phase margin first, or
+    /// largest pixel error first.
+    #[arg(long, value_enum, default_value_t = SortBy::Name)]
+    pub sort: SortBy,
 }
 
-type Shared = Arc<Mutex<Fleet>>;
-
-fn decode<T: DeserializeOwned>(sample: &Sample) -> Option<T> {
-    serde_json::from_slice(&sample.payload().to_bytes()).ok()
-}
-
-/// Feeds `fleet` with what `sample` says.
-fn take(fleet: &Shared, sample: &Sample) {
-    let key = sample.key_expr().as_str();
-    let mut f = fleet.lock().unwrap_or_else(PoisonError::into_inner);
-    if key.ends_with("/twin/state") {
-        if let Some(s) = decode::<StateMsg>(sample) {
-            f.on_state(key, &s);
-        }
-    } else if key.ends_with("/twin/info") {
-        if let Some(i) = decode::<TwinInfo>(sample) {
-            f.on_info(i);
-        }
-    } else if key.ends_with("/twin/lock") {
-        if let Some(l) = decode::<LockMsg>(sample) {
-            f.on_lock(l);
-        }
-    } else if key.contains("/twin/analysis/")
-        && let Some(a) = decode::<Analysis>(sample)
-    {
-        f.on_analysis(key, a);
-    }
-}
-
-/// Listens to every unit: their tokens, infos, analyses, locks, states.
-async fn watch(
-    session: &zenoh::Session,
-    fleet: &Shared,
-) -> Result<Vec<zenoh::pubsub::Subscriber<()>>> {
-    let f = fleet.clone();
-    let tokens = session
-        .liveliness()
-        .declare_subscriber("laser/*/alive/**")
-        .history(true)
-        .callback(move |s| {
-            let present = s.kind() == SampleKind::Put;
-            f.lock()
-                .unwrap_or_else(PoisonError::into_inner)
-                .on_token(s.key_expr().as_str(), present);
-        })
-        .await
-        .map_err(|e| zerr(&e))?;
-    let mut subs = vec![tokens];
-    for key in [
-        "laser/*/twin/state",
-        "laser/*/twin/info",
-        "laser/*/twin/analysis/*",
-        "laser/*/twin/lock",
-    ] {
-        let f = fleet.clone();
-        subs.push(
-            session
-                .declare_subscriber(key)
-                .callback(move |s| take(&f, &s))
-                .await
-                .map_err(|e| zerr(&e))?,
-        );
-    }
-    Ok(subs)
-}
-
-/// Asks every twin what it publishes now and then (after the tokens
-/// arrived, so that the answers find their units).
-async fn ask(session: &zenoh::Session, fleet: &Shared) {
-    for key in [
-        "laser/*/twin/info",
-        "laser/*/twin/analysis/*",
-        "laser/*/twin/lock",
-    ] {
-        let Ok(replies) = session
-            .get(key)
-            .consolidation(zenoh::query::ConsolidationMode::None)
-            .timeout(Duration::from_secs(3))
-            .await
-        else {
-            continue;
-        };
-        while let Ok(r) = replies.recv_async().await {
-            if let Ok(s) = r.result() {
-                take(fleet, s);
-            }
-        }
-    }
-}
+/// How long the twins have to answer what is asked of them.
+const ASK_TIMEOUT: Duration = Duration::from_secs(3);
 
 fn num(v: Option<f64>, digits: usize) -> String {
     v.filter(|x| x.is_finite())
@@ -194,13 +106,13 @@ pub fn run(args: &Args) -> Result<()> {
     let config = zenoh::Config::try_from(&args.bus)?;
     connect::runtime()?.block_on(async {
         let session = connect::open_session(config).await?;
-        let fleet = Shared::default();
-        let subs = watch(&session, &fleet).await?;
+        let watch = Watch::start(&session).await?;
         tokio::time::sleep(Duration::from_millis(300)).await;
-        ask(&session, &fleet).await;
+        watch.ask(ASK_TIMEOUT).await;
         tokio::time::sleep(wait.saturating_sub(Duration::from_millis(300))).await;
         loop {
-            let rows = fleet.lock().unwrap_or_else(PoisonError::into_inner).rows();
+            let mut rows = watch.rows();
+            args.sort.sort(&mut rows);
             if args.json {
                 let text = serde_json::to_string(&rows)?;
                 if args.watch {
@@ -222,9 +134,9 @@ pub fn run(args: &Args) -> Result<()> {
                 _ = tokio::signal::ctrl_c() => break,
             }
             // A twin that came since: its info and analyses.
-            ask(&session, &fleet).await;
+            watch.ask(ASK_TIMEOUT).await;
         }
-        drop(subs);
+        drop(watch);
         session.close().await.map_err(|e| zerr(&e))?;
         Ok(())
     })

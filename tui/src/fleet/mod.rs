@@ -3,6 +3,7 @@
 //! the last second of its pixel error. Pure: events in, rows out.
 
 pub mod cli;
+pub mod watch;
 
 use std::collections::{BTreeMap, BTreeSet, VecDeque};
 
@@ -85,6 +86,64 @@ impl Row {
                 _ => f64::INFINITY,
             })
             .fold(f64::INFINITY, f64::min)
+    }
+}
+
+/// The order of the fleet's rows.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, clap::ValueEnum)]
+pub enum SortBy {
+    /// By unit name.
+    #[default]
+    Name,
+    /// Worst phase margin first (an unstable loop first of all; units
+    /// without an analysis last).
+    Margin,
+    /// Largest pixel error first (units without one last).
+    Error,
+}
+
+impl SortBy {
+    /// The next order (the dashboard's `s`).
+    #[must_use]
+    pub fn next(self) -> Self {
+        match self {
+            Self::Name => Self::Margin,
+            Self::Margin => Self::Error,
+            Self::Error => Self::Name,
+        }
+    }
+
+    /// What the order is, for a title.
+    #[must_use]
+    pub fn describe(self) -> &'static str {
+        match self {
+            Self::Name => "by name",
+            Self::Margin => "worst margin first",
+            Self::Error => "largest error first",
+        }
+    }
+
+    /// Puts `rows` in this order; ties by name.
+    pub fn sort(self, rows: &mut [Row]) {
+        match self {
+            Self::Name => rows.sort_by(|a, b| a.unit.cmp(&b.unit)),
+            Self::Margin => rows.sort_by(|a, b| {
+                a.worst_pm()
+                    .total_cmp(&b.worst_pm())
+                    .then_with(|| a.unit.cmp(&b.unit))
+            }),
+            Self::Error => rows.sort_by(|a, b| {
+                let e = |r: &Row| r.error_rms_px.filter(|e| e.is_finite());
+                // Larger first, none last.
+                match (e(a), e(b)) {
+                    (Some(x), Some(y)) => y.total_cmp(&x),
+                    (Some(_), None) => std::cmp::Ordering::Less,
+                    (None, Some(_)) => std::cmp::Ordering::Greater,
+                    (None, None) => std::cmp::Ordering::Equal,
+                }
+                .then_with(|| a.unit.cmp(&b.unit))
+            }),
+        }
     }
 }
 

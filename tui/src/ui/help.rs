@@ -35,7 +35,7 @@ pub const KEYS: &[(&str, &str)] = &[
     ),
     ("replay: < >", "slower / faster"),
     ("u / Tab 1 2", "cm or px / overview, loop (step and Bode)"),
-    ("?", "this help (any key closes it)"),
+    ("f / ?", "every unit (Enter watches one) / this help"),
     ("q Ctrl-C", "quit"),
 ];
 

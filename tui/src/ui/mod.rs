@@ -5,6 +5,7 @@ mod bode;
 mod changes;
 mod editor;
 mod errors;
+mod fleet;
 mod help;
 mod margins;
 pub mod plot;
@@ -24,6 +25,7 @@ pub use bode::BodePanel;
 pub use changes::ChangesPanel;
 pub use editor::EditorPanel;
 pub use errors::ErrorPanel;
+pub use fleet::FleetPanel;
 pub use help::HelpPanel;
 pub use margins::MarginsPanel;
 pub use screen::ScreenPanel;
@@ -165,7 +167,9 @@ pub fn draw(frame: &mut Frame, app: &App) {
     let area = frame.area();
     let [status, body] = Layout::vertical([Constraint::Length(1), Constraint::Min(0)]).areas(area);
     frame.render_widget(&StatusLine(app), status);
-    if large(area) {
+    if app.fleet.is_some() {
+        frame.render_widget(&FleetPanel(app), body);
+    } else if large(area) {
         let [top, middle, bottom] = Layout::vertical([
             Constraint::Percentage(40),
             Constraint::Percentage(32),

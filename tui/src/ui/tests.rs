@@ -526,3 +526,67 @@ fn the_lock_holder_is_on_the_status_line_and_the_changes_with_their_authors() {
         Some(crate::Action::Lock(LockAction::Release))
     );
 }
+
+#[test]
+fn the_fleet_view_lists_fifty_units_at_80x24_and_scrolls_to_the_selection() {
+    let now = Instant::now();
+    let mut app = fixture::app(now);
+    app.unit = "unit-02".into();
+    app.open_fleet(now);
+    app.on_fleet(fixture::fleet_rows(50), now);
+    let text = screen(&app, 80, 24);
+    insta::assert_snapshot!("fleet_view_80x24", text);
+    assert!(text.contains("fleet: 50 units"), "{text}");
+    assert!(
+        text.contains("* unit-02"),
+        "the watched unit is starred:\n{text}"
+    );
+    // unit-02 is selected: the line under the table tells the rest.
+    assert!(text.contains("unit-02: running t=102.0s"), "{text}");
+    // 40 rows down: scrolled, the selection in view, the header kept.
+    for _ in 0..40 {
+        app.handle_key(crossterm::event::KeyEvent::from(
+            crossterm::event::KeyCode::Down,
+        ));
+    }
+    let text = screen(&app, 80, 24);
+    assert!(
+        text.contains("unit-42") && !text.contains("unit-05 "),
+        "{text}"
+    );
+    assert!(
+        text.contains("PM y/p") && text.contains("[43/50]"),
+        "{text}"
+    );
+    assert!(text.contains("yaw PM 29.0 deg"), "trouble shown:\n{text}");
+    // The units in trouble are drawn bold red.
+    app.color = true;
+    app.handle_key(crossterm::event::KeyEvent::from(
+        crossterm::event::KeyCode::Home,
+    ));
+    let mut terminal = Terminal::new(TestBackend::new(80, 24)).expect("terminal");
+    terminal.draw(|f| draw(f, &app)).expect("draw");
+    let buf = terminal.backend().buffer();
+    let row_of = |name: &str| {
+        (0..24).find(|&y| {
+            (0..80)
+                .map(|x| buf[(x, y)].symbol())
+                .collect::<String>()
+                .contains(name)
+        })
+    };
+    let y = row_of("unit-06").expect("unit-06 shown (no twin)");
+    let x = (0..80)
+        .find(|&x| buf[(x, y)].symbol() == "u")
+        .expect("its name");
+    assert_eq!(buf[(x, y)].fg, ratatui::style::Color::Red);
+    let y = row_of("unit-05").expect("unit-05 shown");
+    assert_ne!(
+        buf[(x, y)].fg,
+        ratatui::style::Color::Red,
+        "a unit in no trouble"
+    );
+    // Wide terminals show the lock and the recorders in the table too.
+    let wide = screen(&app, 140, 30);
+    assert!(wide.contains("lock") && wide.contains("delay"), "{wide}");
+}
