@@ -216,3 +216,93 @@ async fn the_dashboards_fleet_view_lists_the_units_and_enter_switches_to_one() {
     crate::tui_pty::assert_restored(&pty, &after);
     let _ = s.close().await;
 }
+
+/// A dashboard that joins 5 s after its twin (through the router, client
+/// mode, multicast off) gets the last seconds of states at once from the
+/// twin's cache: its error plot starts 4.5 s or more of sim time before
+/// the moment it joined, before any newer state.
+#[tokio::test(flavor = "multi_thread")]
+async fn a_late_dashboard_gets_the_last_seconds_of_history_at_once() {
+    let endpoint = format!("tcp/127.0.0.1:{}", free_port());
+    let _router = router(&endpoint);
+    let unit = unique_unit("late");
+    let keys = Keys::new(&unit).expect("unit");
+    let _twin = twin(&unit, &endpoint);
+    let s = crate::bus::client(&endpoint).await;
+    wait_alive(&s, &keys).await;
+    // The twin's clock, as a plain subscriber sees it.
+    let newest = std::sync::Arc::new(std::sync::Mutex::new(0.0_f64));
+    let n = newest.clone();
+    let _clock = s
+        .declare_subscriber(keys.state())
+        .callback(move |sample| {
+            if let Ok(st) =
+                serde_json::from_slice::<twin::bus::StateMsg>(&sample.payload().to_bytes())
+            {
+                *n.lock().expect("clock") = st.t_s;
+            }
+        })
+        .await
+        .expect("subscriber");
+    let clock_at = |t: f64| {
+        let newest = newest.clone();
+        async move {
+            let deadline = Instant::now() + TIMEOUT * 2;
+            while *newest.lock().expect("clock") < t {
+                assert!(
+                    Instant::now() < deadline,
+                    "the twin's clock never reached {t} s"
+                );
+                tokio::time::sleep(std::time::Duration::from_millis(20)).await;
+            }
+        }
+    };
+    // A step at 4 s, so that the history holds an error to plot.
+    clock_at(4.0).await;
+    let reply = get_one(
+        &s,
+        &keys.cmd(twin::bus::Command::Step),
+        Some(&json!({"axis": "yaw", "step_cm": 1.0}).to_string()),
+    )
+    .await;
+    assert_eq!(reply["ok"], true, "{reply}");
+    clock_at(6.5).await;
+    // The dashboard's session and bus, as `laser tui` opens them.
+    let late = crate::bus::client(&endpoint).await;
+    let joined_at = *newest.lock().expect("clock");
+    let (_bus, mut events) = crate::tui_bus::start(&late, &keys, 8192).await;
+    let mut app = tui::App::new(&unit, 5.0);
+    crate::tui_bus::until(&mut app, &mut events, "the first state", |a| {
+        a.state.is_some()
+    })
+    .await;
+    let first = app.history.errors().next().expect("a sample").t_s;
+    assert!(
+        first <= joined_at - 4.5,
+        "the plot starts at t={first:.3} s, joined at t={joined_at:.3} s: no history"
+    );
+    // What came at once spans the seconds before the join.
+    crate::tui_bus::until(&mut app, &mut events, "the states up to the join", |a| {
+        a.history.latest_t_s().is_some_and(|t| t >= joined_at)
+    })
+    .await;
+    let before: Vec<f64> = app
+        .history
+        .errors()
+        .map(|e| e.t_s)
+        .filter(|t| *t <= joined_at)
+        .collect();
+    assert!(
+        before.len() >= 300,
+        "{} states of the 5 s before the join",
+        before.len()
+    );
+    assert!(
+        app.history
+            .errors()
+            .any(|e| e.t_s <= joined_at && e.error_cm[0].is_some_and(|x| x.abs() > 1e-3)),
+        "the step's error is in the history"
+    );
+    let _ = late.close().await;
+    let _ = s.close().await;
+}

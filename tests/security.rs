@@ -246,7 +246,33 @@ async fn the_operator_commands_guests_only_watch_and_strangers_are_refused() {
         .filter(|c| c["command"] == "gains")
         .collect();
     assert_eq!(logged.len(), 1, "{json}");
+    // A guest's dashboard that joins late gets the last seconds of state
+    // at once: the twin's cache, through the router's policy. (The
+    // subscribers nobody reads any more go first: a full queue holds its
+    // session, and the router's blocking messages with it.)
+    drop(guest_states);
+    drop(operator_states);
+    let late = open(client_config("guest", &router.endpoint)).await;
+    let clock = Json::new(&late, &keys.state()).await;
+    let joined_at = clock
+        .until(|v| v["t_s"].as_f64().is_some_and(|t| t >= 3.0))
+        .await["t_s"]
+        .as_f64()
+        .expect("t_s");
+    drop(clock);
+    let (_bus, mut events) = crate::tui_bus::start(&late, &keys, 8192).await;
+    let mut app = tui::App::new(&unit, 5.0);
+    crate::tui_bus::until(&mut app, &mut events, "the first state", |a| {
+        a.state.is_some()
+    })
+    .await;
+    let first = app.history.errors().next().expect("a sample").t_s;
+    assert!(
+        first <= joined_at - 2.0,
+        "the guest's plot starts at t={first:.2} s, joined at t={joined_at:.2} s: no history"
+    );
     // (Closing may time out on a loaded machine; the processes go anyway.)
+    let _ = late.close().await;
     let _ = operator.close().await;
     let _ = guest.close().await;
 }

@@ -42,7 +42,7 @@ pub async fn start(session: &zenoh::Session, keys: &Keys, capacity: usize) -> (B
     let (tx, rx) = mpsc::channel(capacity);
     let latest = Arc::new(Latest::default());
     let who = twin::bus::lock::Who::local("test");
-    let bus = Bus::start(session.clone(), keys.clone(), who, tx, latest.clone())
+    let bus = Bus::start(session.clone(), keys.clone(), who, tx, latest.clone(), 5.0)
         .await
         .expect("bus");
     (bus, Events { rx, latest })

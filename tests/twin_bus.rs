@@ -412,6 +412,11 @@ fn bad_twin_flags_are_one_line_errors() {
         (&["twin", "-m", "satellite"], "invalid value 'satellite'"),
         (&["twin", "--duration", "-1"], "--duration -1"),
         (
+            &["twin", "--history", "-1"],
+            "--history -1: must be 0 to 60 s",
+        ),
+        (&["twin", "--history", "NaN"], "--history NaN"),
+        (
             &["twin", "-c", "/nonexistent/zenoh.json5"],
             "cannot read Zenoh configuration",
         ),

@@ -29,6 +29,8 @@ pub struct Bus {
     /// Who the commands come from.
     by: Who,
     _subscribers: Vec<zenoh::pubsub::Subscriber<()>>,
+    _states: zenoh_ext::AdvancedSubscriber<()>,
+    _missed: zenoh_ext::SampleMissListener<()>,
 }
 
 /// Most distinct liveliness keys held between two takes; a peer that
@@ -43,6 +45,8 @@ struct Pending {
     tokens: BTreeMap<String, bool>,
     info: Option<BusEvent>,
     analyses: [Option<BusEvent>; 2],
+    /// States the twin published that never came, since the last take.
+    missed: u64,
     other: VecDeque<BusEvent>,
 }
 
@@ -73,6 +77,7 @@ impl Latest {
                     let axis = a.axis as usize;
                     p.analyses[axis] = Some(BusEvent::Analysis(a));
                 }
+                BusEvent::Missed(n) => p.missed = p.missed.saturating_add(n),
                 e => {
                     if p.other.len() >= MAX_OTHER {
                         p.other.pop_front();
@@ -95,6 +100,9 @@ impl Latest {
             .collect();
         out.extend(p.info);
         out.extend(p.analyses.into_iter().flatten());
+        if p.missed > 0 {
+            out.push(BusEvent::Missed(p.missed));
+        }
         out.extend(p.other);
         out
     }
@@ -157,25 +165,70 @@ async fn subscribe<T: DeserializeOwned + 'static>(
         .map_err(zerr)
 }
 
+/// The twin's states through Zenoh's advanced subscriber: the last
+/// `history_s` of them from the twin's cache at once, then live; the
+/// states it never got are counted.
+async fn subscribe_states(
+    session: &zenoh::Session,
+    keys: &Keys,
+    to: To,
+    latest: Arc<Latest>,
+    history_s: f64,
+) -> Result<(
+    zenoh_ext::AdvancedSubscriber<()>,
+    zenoh_ext::SampleMissListener<()>,
+)> {
+    use zenoh_ext::{AdvancedSubscriberBuilderExt, HistoryConfig};
+    let key = keys.state();
+    // Not `detect_late_publishers`: its query for a twin already there
+    // races the first one, and the state delivered between them drops the
+    // history as duplicates (zenoh-ext 1.10). A twin that comes later has
+    // no past to give.
+    let history = HistoryConfig::default();
+    // Zenoh refuses an age of zero.
+    let history = if history_s > 0.0 {
+        history.max_age(history_s)
+    } else {
+        history.max_samples(1)
+    };
+    let states = session
+        .declare_subscriber(key)
+        .history(history)
+        .callback(move |sample| {
+            let event = match decode::<StateMsg>(&sample) {
+                Ok(s) => BusEvent::State(Box::new(s)),
+                Err(e) => BusEvent::BadPayload(sample.key_expr().to_string(), e),
+            };
+            to.send(event);
+        })
+        .await
+        .map_err(zerr)?;
+    let missed = states
+        .sample_miss_listener()
+        .callback(move |miss| latest.push(BusEvent::Missed(u64::from(miss.nb()))))
+        .await
+        .map_err(zerr)?;
+    Ok((states, missed))
+}
+
 impl Bus {
     /// Subscribes to the unit's state, info, analyses and liveliness:
-    /// states, camera frames and residuals go to `events` (dropped when it
-    /// is full), presence, info and analyses to `latest` (never dropped
-    /// for them).
+    /// states (the last `history_s` of them first), camera frames and
+    /// residuals go to `events` (dropped when it is full), presence, info
+    /// and analyses to `latest` (never dropped for them).
     pub async fn start(
         session: zenoh::Session,
         keys: Keys,
         by: Who,
         events: Sender<BusEvent>,
         latest: Arc<Latest>,
+        history_s: f64,
     ) -> Result<Self> {
         let queue = To::Queue(events);
         let lossless = To::Latest(latest.clone());
+        let (states, missed) =
+            subscribe_states(&session, &keys, queue.clone(), latest.clone(), history_s).await?;
         let mut subscribers = vec![
-            subscribe::<StateMsg>(&session, keys.state(), queue.clone(), |s| {
-                BusEvent::State(Box::new(s))
-            })
-            .await?,
             subscribe::<TwinInfo>(&session, keys.info(), lossless.clone(), |i| {
                 BusEvent::Info(Box::new(i))
             })
@@ -241,6 +294,8 @@ impl Bus {
             latest,
             by,
             _subscribers: subscribers,
+            _states: states,
+            _missed: missed,
         };
         bus.refresh();
         Ok(bus)
@@ -453,5 +508,10 @@ mod tests {
             .collect();
         assert_eq!(infos, [999.0]);
         assert!(latest.take().is_empty(), "taken once");
+        // Misses add up to one event.
+        for n in [2, 5, 1] {
+            latest.push(BusEvent::Missed(n));
+        }
+        assert_eq!(latest.take(), [BusEvent::Missed(8)]);
     }
 }

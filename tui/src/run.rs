@@ -270,6 +270,7 @@ where
             who.clone(),
             tx,
             latest.clone(),
+            options.window_s,
         )
         .await?;
         let mut app = new_app(keys.unit(), &options);

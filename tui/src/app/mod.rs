@@ -112,6 +112,9 @@ pub enum BusEvent {
     Lock(Box<twin::bus::lock::LockMsg>),
     /// An accepted change (`twin/changes`).
     Change(Box<twin::bus::lock::Change>),
+    /// States the twin published that this dashboard never got (Zenoh's
+    /// sample miss detection), since the last word.
+    Missed(u64),
 }
 
 /// How many changes the dashboard keeps.
@@ -197,6 +200,8 @@ pub struct App {
     pub changes: std::collections::VecDeque<twin::bus::lock::Change>,
     /// Show the change log.
     pub show_changes: bool,
+    /// States the twin published that never arrived here.
+    pub missed_states: u64,
     /// The fleet view, when open (`f`).
     pub fleet: Option<FleetView>,
     /// The order the fleet view lists units in (kept when it closes).
@@ -249,6 +254,7 @@ impl App {
             lock: None,
             changes: std::collections::VecDeque::new(),
             show_changes: false,
+            missed_states: 0,
             fleet: None,
             fleet_sort: crate::fleet::SortBy::Name,
             switch_to: None,
@@ -413,6 +419,7 @@ impl App {
             }
             BusEvent::Lock(l) => self.lock = Some(*l),
             BusEvent::Change(c) => self.on_change(*c),
+            BusEvent::Missed(n) => self.missed_states = self.missed_states.saturating_add(n),
         }
     }
 
@@ -535,7 +542,11 @@ impl App {
             Some((_, t0)) if t_s < t0 => self.rtf_mark = Some((now, t_s)),
             Some((at, t0)) => {
                 let wall = now.duration_since(at);
-                if wall >= Duration::from_secs(1) {
+                // A burst (a late joiner's history): the clock starts
+                // after it.
+                if t_s - t0 > 10.0 * wall.as_secs_f64() + 0.1 {
+                    self.rtf_mark = Some((now, t_s));
+                } else if wall >= Duration::from_secs(1) {
                     self.rtf = Some((t_s - t0) / wall.as_secs_f64());
                     self.rtf_mark = Some((now, t_s));
                 }

@@ -37,6 +37,10 @@ impl Widget for &ErrorPanel<'_> {
                 app.config().base.profile
             );
         }
+        // Zenoh's miss detection: states the twin sent that never came.
+        if app.missed_states > 0 {
+            title.push_str(&format!(", {} missed", app.missed_states));
+        }
         let block = t.block(&title);
         let inner = block.inner(area);
         block.render(area, buf);

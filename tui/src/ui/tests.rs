@@ -590,3 +590,15 @@ fn the_fleet_view_lists_fifty_units_at_80x24_and_scrolls_to_the_selection() {
     let wide = screen(&app, 140, 30);
     assert!(wide.contains("lock") && wide.contains("delay"), "{wide}");
 }
+
+#[test]
+fn states_the_twin_sent_that_never_came_are_counted_over_the_error_plot() {
+    let now = Instant::now();
+    let mut app = fixture::app(now);
+    let text = screen(&app, 80, 24);
+    assert!(!text.contains("missed"), "{text}");
+    app.on_bus(BusEvent::Missed(3), now);
+    app.on_bus(BusEvent::Missed(4), now);
+    let text = screen(&app, 80, 24);
+    assert!(text.contains("last 5 s, 7 missed"), "{text}");
+}

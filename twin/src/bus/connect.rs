@@ -243,6 +243,9 @@ impl TryFrom<&BusArgs> for zenoh::Config {
         if args.no_multicast_scouting {
             insert(&mut config, "scouting/multicast/enabled", "false")?;
         }
+        // Samples stamped by the session's clock (the twin's states, for
+        // a late joiner's history by age and the recorder's publish time).
+        insert(&mut config, "timestamping/enabled", "true")?;
         for setting in &args.cfg {
             let (key, value) = setting
                 .split_once(':')
@@ -281,6 +284,7 @@ mod tests {
         assert!(get("listen/endpoints").contains("tcp/127.0.0.1:0"));
         assert_eq!(get("scouting/multicast/enabled"), "false");
         assert_eq!(get("scouting/gossip/enabled"), "false");
+        assert_eq!(get("timestamping/enabled"), "true");
     }
 
     #[test]

@@ -70,7 +70,22 @@ pub struct Args {
         allow_negative_numbers = true
     )]
     pub lock_idle: f64,
+    /// How much state history a late dashboard gets at once, s (the
+    /// publisher's cache; 0 keeps none).
+    #[arg(
+        long,
+        value_name = "S",
+        default_value_t = HISTORY_S,
+        allow_negative_numbers = true
+    )]
+    pub history: f64,
 }
+
+/// The state history kept for late joiners by default, s.
+pub const HISTORY_S: f64 = 5.0;
+
+/// The longest state history kept, s.
+pub const MAX_HISTORY_S: f64 = 60.0;
 
 /// The twin, running: drop or call [`Twin::stop`] to stop it.
 pub struct Twin {
@@ -127,6 +142,13 @@ fn check_rate(state_rate_hz: f64) -> Result<()> {
     Ok(())
 }
 
+fn check_history(history_s: f64) -> Result<()> {
+    if !(history_s.is_finite() && (0.0..=MAX_HISTORY_S).contains(&history_s)) {
+        bail!("--history {history_s}: must be 0 to {MAX_HISTORY_S} s");
+    }
+    Ok(())
+}
+
 /// Starts the twin of the paper's model (or any `config`) on `session`.
 pub fn start(
     session: zenoh::Session,
@@ -158,6 +180,9 @@ pub struct Setup {
     pub mode: Mode,
     /// How long the gain lock lasts without a change from its holder.
     pub lock_idle: std::time::Duration,
+    /// The state history the publisher keeps for late joiners, s (0:
+    /// none).
+    pub history_s: f64,
 }
 
 impl Default for Setup {
@@ -167,6 +192,7 @@ impl Default for Setup {
             state_rate_hz: 200.0,
             mode: Mode::Running,
             lock_idle: commands::IDLE_TIMEOUT,
+            history_s: HISTORY_S,
         }
     }
 }
@@ -183,8 +209,10 @@ pub fn start_model(
         state_rate_hz,
         mode,
         lock_idle,
+        history_s,
     } = setup;
     check_rate(state_rate_hz)?;
+    check_history(history_s)?;
     let sim = Sim::new(&config).context("invalid parameters")?;
     let clock = SystemClock::new();
 
@@ -213,7 +241,10 @@ pub fn start_model(
     server.publish_all()?;
     let real_rate_hz = server.view.state_rate_hz;
 
-    let mut threads = vec![spawn_publisher(&session, keys, state_rx)?];
+    // The states of the last `history_s` at the rate the loop really
+    // publishes.
+    let history = (history_s * real_rate_hz).ceil() as usize;
+    let mut threads = vec![spawn_publisher(&session, keys, state_rx, history)?];
     let stop_loop = stop.clone();
     let stop_server = stop.clone();
     let engine = thread::Builder::new()
@@ -251,25 +282,39 @@ pub fn start_model(
 }
 
 /// The publisher thread: serialises the loop's states and puts them,
-/// timestamped, dropping rather than blocking on congestion.
+/// dropping rather than blocking on congestion. Zenoh's advanced
+/// publisher: each state carries its sequence number (a subscriber that
+/// asks is told of the states it missed), the last `history` states are
+/// kept for late joiners (a get on `twin/state/@adv/**` answers them),
+/// and the publisher is announced by liveliness so that a subscriber
+/// that was there first asks it too. States are stamped by the session's
+/// clock when it has one (`timestamping/enabled`, set by every `laser`
+/// process).
 fn spawn_publisher(
     session: &zenoh::Session,
     keys: &Keys,
     states: Receiver<StateMsg>,
+    history: usize,
 ) -> Result<thread::JoinHandle<()>> {
-    let publisher = session
+    use zenoh_ext::{AdvancedPublisherBuilderExt, CacheConfig, MissDetectionConfig};
+    let builder = session
         .declare_publisher(keys.state())
         .encoding(Encoding::APPLICATION_JSON)
         .congestion_control(CongestionControl::Drop)
-        .wait()
-        .map_err(zerr)?;
-    let stamp = session.clone();
+        .sample_miss_detection(MissDetectionConfig::default())
+        .publisher_detection();
+    let builder = if history > 0 {
+        builder.cache(CacheConfig::default().max_samples(history))
+    } else {
+        builder
+    };
+    let publisher = builder.wait().map_err(zerr)?;
     Ok(thread::Builder::new()
         .name("twin-publish".into())
         .spawn(move || {
             for msg in states {
                 let json = to_json(&msg);
-                if let Err(e) = publisher.put(json).timestamp(stamp.new_timestamp()).wait() {
+                if let Err(e) = publisher.put(json).wait() {
                     eprintln!("laser twin: cannot publish a state: {e}");
                 }
             }
@@ -441,6 +486,7 @@ pub fn run(args: &Args) -> Result<()> {
         config.base.profile = base;
     }
     check_rate(args.rate_hz)?;
+    check_history(args.history)?;
     let zenoh_config = zenoh::Config::try_from(&args.bus)?;
     let duration = args
         .duration
@@ -464,6 +510,7 @@ pub fn run(args: &Args) -> Result<()> {
                 state_rate_hz: args.rate_hz,
                 mode,
                 lock_idle: connect::seconds("--lock-idle", args.lock_idle, connect::MAX_SECONDS)?,
+                history_s: args.history,
             },
         )?;
         eprintln!(
