@@ -21,7 +21,8 @@ pub struct Figure {
     /// Best round: the fastest time, or the lowest rate.
     pub min: f64,
     /// Unit of `median`, `min` and `target`: `us`, `ms`, `KB/s`, `msg/s`,
-    /// `steps/s`, `msg` (a count) or `x` (a multiple of real time).
+    /// `steps/s`, `msg` (a count), `units` (a count of units), `% core`
+    /// (CPU) or `x` (a multiple of real time).
     pub unit: &'static str,
     /// Runs per round (1 for rates and one-run figures).
     pub batch: usize,

@@ -22,6 +22,9 @@ pub struct FleetView {
     pub heard: bool,
     /// When the view opened.
     pub opened: Option<Instant>,
+    /// The selected unit has been listed (until then, units arriving one
+    /// by one do not take the selection from the watched unit).
+    pub found: bool,
     /// The first row shown (the panel moves it to keep the selection in
     /// view).
     pub offset: std::cell::Cell<usize>,
@@ -40,6 +43,7 @@ impl FleetView {
         if self.rows.is_empty() {
             return;
         }
+        self.found = true;
         let last = self.rows.len() - 1;
         let i = self
             .selected_index()
@@ -84,7 +88,10 @@ impl App {
         if view.rows != rows || view.heard != heard {
             view.rows = rows;
             view.heard = heard;
-            if view.selected_index().is_none() {
+            if view.selected_index().is_some() {
+                view.found = true;
+            } else if view.found || view.selected.is_none() {
+                // The selected unit went: the first row.
                 view.select(0);
             }
             self.dirty = true;
@@ -111,7 +118,8 @@ impl App {
                 view.rows = rows;
             }
             KeyCode::Enter => {
-                let chosen = view.selected.clone();
+                // Only a unit listed.
+                let chosen = view.selected_index().map(|i| view.rows[i].unit.clone());
                 self.fleet = None;
                 match chosen {
                     Some(unit) if unit != self.unit => self.switch_to = Some(unit),

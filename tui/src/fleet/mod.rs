@@ -2,6 +2,7 @@
 //! tokens (`laser/*/alive/**`), with each twin's info, analyses, lock and
 //! the last second of its pixel error. Pure: events in, rows out.
 
+pub mod bench;
 pub mod cli;
 pub mod watch;
 

@@ -18,8 +18,8 @@ pub struct Args {
     #[arg(long)]
     pub quick: bool,
     /// Only these parts: analysis, twin, dashboard, ssh, recordings,
-    /// bridge (repeatable; all by default).
-    #[arg(long, value_name = "PART", value_parser = ["analysis", "twin", "dashboard", "ssh", "recordings", "bridge"])]
+    /// bridge, fleet (repeatable; all by default).
+    #[arg(long, value_name = "PART", value_parser = ["analysis", "twin", "dashboard", "ssh", "recordings", "bridge", "fleet"])]
     pub only: Vec<String>,
 }
 
@@ -45,6 +45,9 @@ pub fn run(args: &Args) -> Result<()> {
     }
     if wanted("bridge") {
         figures.extend(bridge::node::figures(divide)?);
+    }
+    if wanted("fleet") {
+        figures.extend(tui::fleet::bench::figures(divide)?);
     }
     if args.json {
         println!("{}", serde_json::to_string_pretty(&figures)?);
