@@ -23,8 +23,9 @@ use super::Fleet;
 use crate::App;
 
 /// The counts of units tried, in order; the run stops at the first that
-/// loses a state or draws a frame in 2 ms or more.
-const COUNTS: [usize; 9] = [1, 2, 4, 8, 12, 16, 24, 32, 48];
+/// loses a state (a slow frame alone does not stop it: the count with no
+/// loss is a figure of its own).
+const COUNTS: [usize; 11] = [1, 2, 4, 8, 12, 16, 24, 32, 48, 64, 96];
 
 /// The longest fleet frame allowed, ms.
 const FRAME_MS: f64 = 2.0;
@@ -243,10 +244,9 @@ pub async fn steps(seconds: f64) -> Result<Vec<Step>> {
         }
         tokio::time::sleep(Duration::from_secs(1)).await;
         let step = measure(&router, &dashboard, &recorder_session, &dir, n, seconds).await?;
-        let failed =
-            step.lost_dashboard > 0 || step.lost_recorder > 0 || step.frame_p99_ms >= FRAME_MS;
+        let lost = step.lost_dashboard > 0 || step.lost_recorder > 0;
         steps.push(step);
-        if failed {
+        if lost {
             break;
         }
     }
@@ -354,10 +354,20 @@ pub fn figures(divide: usize) -> Result<Vec<Figure>> {
         Some(s) => (s.units, s),
         None => (0, steps.first().context("no step measured")?),
     };
+    let no_loss = steps
+        .iter()
+        .rfind(|s| s.lost_dashboard == 0 && s.lost_recorder == 0)
+        .map_or(0, |s| s.units);
     Ok(vec![
         Figure::at_least(
             "fleet: units at 200 Hz on one router, no loss, frames < 2 ms",
             count as f64,
+            "units",
+            8.0,
+        ),
+        Figure::at_least(
+            "fleet: units with no state lost (frames aside; the last count tried)",
+            no_loss as f64,
             "units",
             8.0,
         ),
@@ -368,7 +378,7 @@ pub fn figures(divide: usize) -> Result<Vec<Figure>> {
             5.0,
         ),
         Figure::at_least(
-            "fleet: states delivered per second (dashboard + recorder)",
+            "fleet: states delivered per second there (dashboard + recorder)",
             best.delivered_per_s,
             "msg/s",
             best.units as f64 * 2.0 * 200.0 * 0.95,
