@@ -31,9 +31,16 @@ fn twin(unit: &str, endpoint: &str) -> Killed {
 
 /// `laser fleet --json` through the router: the rows of our units.
 fn fleet(endpoint: &str, units: &[String]) -> Vec<Value> {
+    fleet_sorted(endpoint, units, "name")
+}
+
+/// The same, in the order `sort` asks.
+fn fleet_sorted(endpoint: &str, units: &[String], sort: &str) -> Vec<Value> {
     let out = laser(&[
         "fleet",
         "--json",
+        "--sort",
+        sort,
         "--wait",
         "1.5",
         "-m",
@@ -132,6 +139,21 @@ async fn the_fleet_lists_every_unit_with_its_own_margins_as_they_come_and_go() {
     let distinct: std::collections::BTreeSet<String> =
         rows.iter().map(|r| r["pm_deg"][0].to_string()).collect();
     assert_eq!(distinct.len(), 5, "five different margins");
+    // Worst margin first (the lower of yaw's and pitch's), ties by name:
+    // the largest Kp leads; the two whose yaw margin is above pitch's
+    // 60.4 deg tie on pitch.
+    let by_margin = fleet_sorted(&endpoint, &units, "margin");
+    let order: Vec<&str> = by_margin
+        .iter()
+        .filter_map(|r| r["unit"].as_str())
+        .collect();
+    let mut tied = [units[0].as_str(), units[1].as_str()];
+    tied.sort_unstable();
+    let expected: Vec<&str> = [units[4].as_str(), units[3].as_str(), units[2].as_str()]
+        .into_iter()
+        .chain(tied)
+        .collect();
+    assert_eq!(order, expected, "worst margin first");
     // One killed goes; one started comes.
     twins[2] = None;
     let gone = units[2].clone();
