@@ -361,19 +361,25 @@ fn bench_reports_each_figure() {
         "guard: check one gain change (5 ms delay)",
         "ssh: the same with 20 sessions at 20 fps (worse of 2)",
         "ssh: bytes per session per second (80x24, 20 fps)",
+        "fleet: units at 200 Hz on one router, no loss, frames < 2 ms",
+        "fleet: router CPU per unit at that count",
     ] {
         assert!(names.contains(&wanted), "{wanted} missing from {names:?}");
     }
     for f in figures {
         let unit = f["unit"].as_str().unwrap_or("");
         assert!(
-            ["us", "ms", "KB/s", "msg/s", "steps/s", "msg", "x", "fps"].contains(&unit),
+            [
+                "us", "ms", "KB/s", "msg/s", "steps/s", "msg", "x", "fps", "units", "% core"
+            ]
+            .contains(&unit),
             "{f}"
         );
         let better = f["better"].as_str().unwrap_or("");
         assert!(["lower", "higher"].contains(&better), "{f}");
-        // Counts (lost messages) may be 0; everything else was measured.
-        let floor = if unit == "msg" {
+        // Counts (lost messages, units that passed in a debug build) may
+        // be 0; everything else was measured.
+        let floor = if unit == "msg" || unit == "units" {
             0.0
         } else {
             f64::MIN_POSITIVE

@@ -127,8 +127,9 @@ fn zerr(e: zenoh::Error) -> anyhow::Error {
 #[derive(Clone)]
 enum To {
     /// The queue of frequent samples: when full, the screen is behind and
-    /// the newest will come.
-    Queue(Sender<BusEvent>),
+    /// the newest will come (a state dropped there is counted as missed
+    /// on the lossless path).
+    Queue(Sender<BusEvent>, Arc<Latest>),
     /// The path that is never pushed out by them.
     Latest(Arc<Latest>),
 }
@@ -137,8 +138,12 @@ impl To {
     fn send(&self, event: BusEvent) {
         match self {
             // Nothing here may block the session.
-            To::Queue(tx) => {
-                let _ = tx.try_send(event);
+            To::Queue(tx, latest) => {
+                if let Err(tokio::sync::mpsc::error::TrySendError::Full(BusEvent::State(_))) =
+                    tx.try_send(event)
+                {
+                    latest.push(BusEvent::Missed(1));
+                }
             }
             To::Latest(l) => l.push(event),
         }
@@ -224,7 +229,7 @@ impl Bus {
         latest: Arc<Latest>,
         history_s: f64,
     ) -> Result<Self> {
-        let queue = To::Queue(events);
+        let queue = To::Queue(events, latest.clone());
         let lossless = To::Latest(latest.clone());
         let (states, missed) =
             subscribe_states(&session, &keys, queue.clone(), latest.clone(), history_s).await?;
@@ -409,14 +414,30 @@ impl Bus {
     /// Gives the gain lock back if this dashboard holds it (when it
     /// quits); waits for the twin's answer, at most the reply timeout.
     pub async fn release_lock(&self) {
+        let (key, payload) = self.release_request();
+        let _ = ask(&self.session, &key, payload, "no twin answered").await;
+    }
+
+    /// [`Bus::release_lock`] on a task of its own (a dashboard that
+    /// switches units does not wait for the twin it leaves).
+    pub fn release_lock_in_background(&self) {
+        let (key, payload) = self.release_request();
+        let session = self.session.clone();
+        tokio::spawn(async move {
+            let _ = ask(&session, &key, payload, "no twin answered").await;
+        });
+    }
+
+    /// The key and payload of a release of the gain lock by this
+    /// dashboard.
+    fn release_request(&self) -> (String, String) {
         let payload = with_by(
             serde_json::json!(LockRequest {
                 action: LockAction::Release
             }),
             Some(&self.by),
         );
-        let key = self.keys.cmd(Command::Lock);
-        let _ = ask(&self.session, &key, payload.to_string(), "no twin answered").await;
+        (self.keys.cmd(Command::Lock), payload.to_string())
     }
 
     /// A get whose reply comes back as an event.

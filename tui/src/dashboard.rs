@@ -91,6 +91,7 @@ impl LookArgs {
                 .and_then(|m| serde_json::from_str::<String>(&m).ok())
                 .unwrap_or_else(|| "peer".to_owned()),
             who: Some(bus.who("laser tui")),
+            switch_units: true,
         })
     }
 }

@@ -127,7 +127,7 @@ impl Source<'_> {
             if ask
                 && rows
                     .iter()
-                    .any(|r| r.alive && (r.gains.is_none() || r.pm_deg[0].is_none()))
+                    .any(|r| r.alive && (r.gains.is_none() || r.stable.iter().any(Option::is_none)))
             {
                 w.ask_in_background(FLEET_ASK);
             }
@@ -164,6 +164,9 @@ pub struct Options {
     /// Who this dashboard's commands come from (the local user when not
     /// given).
     pub who: Option<Who>,
+    /// Whether Enter in the fleet view may switch to another unit (else
+    /// the list is only shown).
+    pub switch_units: bool,
 }
 
 impl Default for Options {
@@ -174,6 +177,7 @@ impl Default for Options {
             window_s: 5.0,
             role: "peer".into(),
             who: None,
+            switch_units: true,
         }
     }
 }
@@ -199,6 +203,7 @@ fn new_app(unit: &str, options: &Options) -> App {
     app.ascii = options.ascii;
     app.color = color_wanted();
     app.zenoh.0.clone_from(&options.role);
+    app.may_switch = options.switch_units;
     app.refresh_previews();
     app
 }
@@ -259,12 +264,15 @@ where
         .unwrap_or_else(|| Who::local("laser tui"));
     let (mut keys, mut recorder) = (keys, recorder);
     let (mut sort, mut said) = (crate::fleet::SortBy::default(), None);
+    // The unit watched before a switch, to go back to if the new one
+    // cannot be subscribed to.
+    let mut previous: Option<Keys> = None;
     loop {
         // A unit's own subscriptions and queues: nothing of the last one
         // arrives after a switch.
         let (tx, rx) = mpsc::channel(8192);
         let latest = Arc::new(Latest::default());
-        let bus = Bus::start(
+        let started = Bus::start(
             session.clone(),
             keys.clone(),
             who.clone(),
@@ -272,7 +280,19 @@ where
             latest.clone(),
             options.window_s,
         )
-        .await?;
+        .await;
+        let bus = match (started, previous.take()) {
+            (Ok(bus), _) => bus,
+            (Err(e), Some(back)) => {
+                said = Some(Note::Refused(format!(
+                    "cannot watch {}: {e:#}",
+                    keys.unit()
+                )));
+                keys = back;
+                continue;
+            }
+            (Err(e), None) => return Err(e),
+        };
         let mut app = new_app(keys.unit(), &options);
         app.me = Some(who.clone());
         app.fleet_sort = sort;
@@ -282,14 +302,13 @@ where
         if let Source::Bus(_, r, _) = source {
             recorder = r;
         }
-        // Asked even when the last word says another holds it (that word
-        // may be stale); the twin refuses a release from anyone but the
-        // holder.
-        bus.release_lock().await;
-        drop(bus);
-        let next = match (&result, app.switch_to.take()) {
-            (Ok(()), Some(unit)) => Keys::new(&unit).map_err(|e| (unit, e)),
+        let next = match (&result, app.switch_to.take().map(|u| Keys::new(&u))) {
+            (Ok(()), Some(Ok(next))) => next,
             _ => {
+                // Asked even when the last word says another holds it
+                // (that word may be stale); the twin refuses a release
+                // from anyone but the holder.
+                bus.release_lock().await;
                 // A recording still running (or starting) is finished
                 // before leaving.
                 if let Some(r) = &mut recorder {
@@ -298,20 +317,19 @@ where
                 return result;
             }
         };
+        // Switching: the lock of the unit left is given back without
+        // holding the screen.
+        bus.release_lock_in_background();
+        drop(bus);
         sort = app.fleet_sort;
-        match next {
-            Ok(next) => {
-                if let Some(r) = &mut recorder {
-                    said = r.finish().map(|done| match done {
-                        Ok(what) => Note::Info(what),
-                        Err(why) => Note::Refused(why),
-                    });
-                    r.retarget(&next);
-                }
-                keys = next;
-            }
-            Err((unit, e)) => said = Some(Note::Refused(format!("cannot watch {unit}: {e}"))),
+        if let Some(r) = &mut recorder {
+            said = r.finish().map(|done| match done {
+                Ok(what) => Note::Info(what),
+                Err(why) => Note::Refused(why),
+            });
+            r.retarget(&next);
         }
+        previous = Some(std::mem::replace(&mut keys, next));
     }
 }
 
@@ -379,13 +397,16 @@ where
     frame.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
     let mut slow = tokio::time::interval(Duration::from_secs(1));
     let mut fleet = tokio::time::interval(Duration::from_millis(500));
+    // Not polled while the view is closed: no burst of ticks on opening.
+    fleet.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
     let mut fleet_ticks = 0u64;
     loop {
         tokio::select! {
             _ = fleet.tick(), if app.fleet.is_some() => {
                 fleet_ticks += 1;
-                // Every 2 s, the figures of units that came since.
-                source.fleet_tick(app, fleet_ticks.is_multiple_of(4));
+                // Half a second after opening (the tokens are in), then
+                // every 2 s: the figures of units that came since.
+                source.fleet_tick(app, fleet_ticks % 4 == 2);
             }
             _ = frame.tick() => {
                 source.poll(app);
@@ -449,6 +470,12 @@ where
                 Some(Err(e)) => return Err(e).context("cannot read the terminal"),
                 None => break,
             },
+        }
+        if let Some(unit) = &app.switch_to
+            && let Err(e) = Keys::new(unit)
+        {
+            app.status = Some(Note::Refused(format!("cannot watch {unit}: {e}")));
+            app.switch_to = None;
         }
         if app.quit || app.switch_to.is_some() {
             break;

@@ -120,10 +120,18 @@ impl App {
             KeyCode::Enter => {
                 // Only a unit listed.
                 let chosen = view.selected_index().map(|i| view.rows[i].unit.clone());
-                self.fleet = None;
                 match chosen {
-                    Some(unit) if unit != self.unit => self.switch_to = Some(unit),
-                    _ => {}
+                    Some(unit) if unit != self.unit && !self.may_switch => {
+                        self.status = Some(crate::editor::Note::Refused(format!(
+                            "this server shows {} only (laser serve --one-unit)",
+                            self.unit
+                        )));
+                    }
+                    Some(unit) if unit != self.unit => {
+                        self.fleet = None;
+                        self.switch_to = Some(unit);
+                    }
+                    _ => self.fleet = None,
                 }
             }
             _ => {}

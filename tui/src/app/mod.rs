@@ -209,6 +209,9 @@ pub struct App {
     /// The unit the user chose in the fleet view: the dashboard switches
     /// to it.
     pub switch_to: Option<String>,
+    /// Whether the fleet view may switch units (`laser serve --one-unit`
+    /// keeps each session on its unit).
+    pub may_switch: bool,
     /// Something changed since the last draw.
     pub dirty: bool,
     /// The user asked to quit.
@@ -258,6 +261,7 @@ impl App {
             fleet: None,
             fleet_sort: crate::fleet::SortBy::Name,
             switch_to: None,
+            may_switch: true,
             dirty: true,
             quit: false,
         }

@@ -440,6 +440,25 @@ fn the_fleet_view_sorts_keeps_the_selection_on_its_unit_and_enter_switches() {
 }
 
 #[test]
+fn a_dashboard_kept_on_one_unit_lists_the_fleet_but_does_not_switch() {
+    let now = Instant::now();
+    let mut app = fixture::app(now);
+    app.unit = "unit-03".into();
+    app.may_switch = false;
+    app.handle_key(key(KeyCode::Char('f')));
+    app.on_fleet(fixture::fleet_rows(12), now);
+    app.handle_key(key(KeyCode::Down));
+    app.handle_key(key(KeyCode::Enter));
+    assert!(app.switch_to.is_none());
+    assert!(app.fleet.is_some(), "the list stays open");
+    assert!(matches!(&app.status, Some(Note::Refused(why)) if why.contains("--one-unit")));
+    // Its own unit: Enter closes the list.
+    app.handle_key(key(KeyCode::Up));
+    app.handle_key(key(KeyCode::Enter));
+    assert!(app.fleet.is_none() && app.switch_to.is_none());
+}
+
+#[test]
 fn the_fleet_view_is_refused_in_a_replay() {
     let mut app = fixture::app(Instant::now());
     app.replay = Some(ReplayStatus {

@@ -12,7 +12,7 @@ use std::process::{Child, Command, Stdio};
 use std::sync::{Arc, Mutex, PoisonError};
 use std::time::{Duration, Instant};
 
-use anyhow::{Context, Result, bail};
+use anyhow::{Context, Result};
 use ratatui::Terminal;
 use ratatui::backend::TestBackend;
 use twin::bench::Figure;
@@ -200,76 +200,123 @@ fn percentile(mut v: Vec<f64>, p: f64) -> f64 {
     v[i.min(v.len() - 1)]
 }
 
-/// Runs the counts in turn, `seconds` of measurement each, until one
-/// fails; every step measured.
-pub async fn steps(seconds: f64) -> Result<Vec<Step>> {
-    let port = std::net::TcpListener::bind("127.0.0.1:0")?
-        .local_addr()?
-        .port();
-    let endpoint = format!("tcp/127.0.0.1:{port}");
-    let router = Router::start(&endpoint)?;
-    let prefix = format!("fleetbench{}", std::process::id());
-    let watcher = open(&endpoint).await?;
-    let dashboard = Dashboard::start(&watcher).await?;
-    let mut twins = Vec::new();
-    let mut steps = Vec::new();
-    let dir = std::env::temp_dir().join(format!("laser-fleet-bench-{}", std::process::id()));
-    std::fs::create_dir_all(&dir)?;
-    let recorder_session = open(&endpoint).await?;
-    for &n in &COUNTS {
-        while twins.len() < n {
-            let keys = Keys::new(&format!("{prefix}-{:02}", twins.len()))?;
-            let session = open(&endpoint).await?;
-            let twin = twin::node::start_model(
+/// The bench's lab: a router, the dashboard and recorder sessions, and
+/// the twins added so far.
+struct Lab {
+    endpoint: String,
+    prefix: String,
+    router: Router,
+    watcher: zenoh::Session,
+    dashboard: Dashboard,
+    recorder: zenoh::Session,
+    dir: std::path::PathBuf,
+    twins: Vec<twin::node::Twin>,
+}
+
+impl Lab {
+    async fn start() -> Result<Self> {
+        let port = std::net::TcpListener::bind("127.0.0.1:0")?
+            .local_addr()?
+            .port();
+        let endpoint = format!("tcp/127.0.0.1:{port}");
+        let router = Router::start(&endpoint)?;
+        let watcher = open(&endpoint).await?;
+        let dashboard = Dashboard::start(&watcher).await?;
+        let recorder = open(&endpoint).await?;
+        let dir = std::env::temp_dir().join(format!("laser-fleet-bench-{}", std::process::id()));
+        std::fs::create_dir_all(&dir)?;
+        Ok(Self {
+            prefix: format!("fleetbench{}", std::process::id()),
+            endpoint,
+            router,
+            watcher,
+            dashboard,
+            recorder,
+            dir,
+            twins: Vec::new(),
+        })
+    }
+
+    /// Twins up to `n`, each on its own session; whether the dashboard
+    /// lists them all within 20 s (then a second to settle).
+    async fn grow(&mut self, n: usize) -> Result<bool> {
+        while self.twins.len() < n {
+            let keys = Keys::new(&format!("{}-{:02}", self.prefix, self.twins.len()))?;
+            let session = open(&self.endpoint).await?;
+            self.twins.push(twin::node::start_model(
                 session,
                 &keys,
                 twin::Config::default(),
                 twin::node::Setup::default(),
-            )?;
-            twins.push(twin);
+            )?);
         }
-        // Until every twin is listed, then a second to settle.
         let deadline = Instant::now() + Duration::from_secs(20);
-        while lock(&dashboard.fleet)
-            .rows()
-            .iter()
-            .filter(|r| r.alive)
-            .count()
-            < n
-        {
+        let alive = |d: &Dashboard| lock(&d.fleet).rows().iter().filter(|r| r.alive).count();
+        while alive(&self.dashboard) < n {
             if Instant::now() > deadline {
-                bail!("the dashboard never saw {n} twins");
+                return Ok(false);
             }
             tokio::time::sleep(Duration::from_millis(50)).await;
         }
         tokio::time::sleep(Duration::from_secs(1)).await;
-        let step = measure(&router, &dashboard, &recorder_session, &dir, n, seconds).await?;
-        let lost = step.lost_dashboard > 0 || step.lost_recorder > 0;
-        steps.push(step);
-        if lost {
-            break;
+        Ok(true)
+    }
+
+    /// Stops every twin (a twin left running would publish into a
+    /// closed session), then the rest.
+    async fn stop(self) -> Result<()> {
+        for twin in self.twins {
+            tokio::task::spawn_blocking(move || twin.stop()).await??;
+        }
+        drop(self.dashboard);
+        let _ = self.watcher.close().await;
+        let _ = self.recorder.close().await;
+        drop(self.router);
+        let _ = std::fs::remove_dir_all(&self.dir);
+        Ok(())
+    }
+}
+
+/// Runs `counts` in turn, `seconds` of measurement each, until one loses
+/// a state (or its twins are not all seen in time); every step measured.
+pub async fn steps(counts: &[usize], seconds: f64) -> Result<Vec<Step>> {
+    let mut lab = Lab::start().await?;
+    let mut steps = Vec::new();
+    let mut measured = Ok(());
+    for &n in counts {
+        match lab.grow(n).await {
+            Ok(true) => {}
+            Ok(false) => {
+                // The machine is full: the counts so far are the answer.
+                eprintln!("fleet: the dashboard did not see {n} twins in 20 s; stopping there");
+                break;
+            }
+            Err(e) => {
+                measured = Err(e);
+                break;
+            }
+        }
+        match measure(&lab, n, seconds).await {
+            Ok(step) => {
+                let lost = step.lost_dashboard > 0 || step.lost_recorder > 0;
+                steps.push(step);
+                if lost {
+                    break;
+                }
+            }
+            Err(e) => {
+                measured = Err(e);
+                break;
+            }
         }
     }
-    for twin in twins {
-        tokio::task::spawn_blocking(move || twin.stop()).await??;
-    }
-    drop(dashboard);
-    let _ = watcher.close().await;
-    let _ = recorder_session.close().await;
-    drop(router);
-    let _ = std::fs::remove_dir_all(&dir);
-    Ok(steps)
+    lab.stop().await?;
+    measured.map(|()| steps)
 }
 
 /// One measurement of `n` units for `seconds`.
-async fn measure(
-    router: &Router,
-    dashboard: &Dashboard,
-    session: &zenoh::Session,
-    dir: &std::path::Path,
-    n: usize,
-    seconds: f64,
-) -> Result<Step> {
+async fn measure(lab: &Lab, n: usize, seconds: f64) -> Result<Step> {
+    let (router, dashboard, session, dir) = (&lab.router, &lab.dashboard, &lab.recorder, &lab.dir);
     let path = dir.join(format!("{n}.mcap"));
     let file = recordings::Recorder::create(&path, &recordings::RecordOptions::default())?;
     let keys = Keys::new("fleetbench")?;
@@ -332,8 +379,13 @@ async fn measure(
 /// at that count the router's CPU per unit, the messages delivered and
 /// the frame time; every step is printed on stderr as it is measured.
 pub fn figures(divide: usize) -> Result<Vec<Figure>> {
-    let seconds = (5.0 / divide.max(1) as f64).max(1.0);
-    let steps = connect::runtime()?.block_on(steps(seconds))?;
+    // `--quick`: up to 8 units, a second each.
+    let (counts, seconds) = if divide > 1 {
+        (&COUNTS[..4], 1.0)
+    } else {
+        (&COUNTS[..], 5.0)
+    };
+    let steps = connect::runtime()?.block_on(steps(counts, seconds))?;
     for s in &steps {
         eprintln!(
             "fleet: {:>2} units: lost {} (dashboard) {} (recorder), frame p99 {:.2} ms, router {:.1} % CPU, {:.0} states/s delivered, {:.0} B/state",
@@ -346,9 +398,12 @@ pub fn figures(divide: usize) -> Result<Vec<Figure>> {
             s.state_bytes
         );
     }
+    // Every count up to it passed (a noisy frame at one count is not
+    // made up for by a lucky one above).
     let good = steps
         .iter()
-        .rfind(|s| s.lost_dashboard == 0 && s.lost_recorder == 0 && s.frame_p99_ms < FRAME_MS);
+        .take_while(|s| s.lost_dashboard == 0 && s.lost_recorder == 0 && s.frame_p99_ms < FRAME_MS)
+        .last();
     // None: even one unit failed; its figures, and a count of 0.
     let (count, best) = match good {
         Some(s) => (s.units, s),
@@ -356,7 +411,8 @@ pub fn figures(divide: usize) -> Result<Vec<Figure>> {
     };
     let no_loss = steps
         .iter()
-        .rfind(|s| s.lost_dashboard == 0 && s.lost_recorder == 0)
+        .take_while(|s| s.lost_dashboard == 0 && s.lost_recorder == 0)
+        .last()
         .map_or(0, |s| s.units);
     Ok(vec![
         Figure::at_least(

@@ -39,24 +39,28 @@ fn decode<T: DeserializeOwned>(sample: &Sample) -> Option<T> {
 /// (the unit's own dashboard says why).
 fn take(fleet: &Shared, sample: &Sample) {
     let key = sample.key_expr().as_str();
-    let mut f = fleet.lock().unwrap_or_else(PoisonError::into_inner);
+    // Decoded before the lock: the screen reads the rows under it.
     if key.ends_with("/twin/state") {
         if let Some(s) = decode::<StateMsg>(sample) {
-            f.on_state(key, &s);
+            lock(fleet).on_state(key, &s);
         }
     } else if key.ends_with("/twin/info") {
         if let Some(i) = decode::<TwinInfo>(sample) {
-            f.on_info(i);
+            lock(fleet).on_info(i);
         }
     } else if key.ends_with("/twin/lock") {
         if let Some(l) = decode::<LockMsg>(sample) {
-            f.on_lock(l);
+            lock(fleet).on_lock(l);
         }
     } else if key.contains("/twin/analysis/")
         && let Some(a) = decode::<Analysis>(sample)
     {
-        f.on_analysis(key, a);
+        lock(fleet).on_analysis(key, a);
     }
+}
+
+fn lock(fleet: &Shared) -> std::sync::MutexGuard<'_, Fleet> {
+    fleet.lock().unwrap_or_else(PoisonError::into_inner)
 }
 
 impl Watch {

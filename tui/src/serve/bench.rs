@@ -117,6 +117,7 @@ async fn run(sessions: usize, seconds: f64) -> Result<Run> {
     for (k, v) in [
         ("listen/endpoints", r#"["tcp/127.0.0.1:0"]"#),
         ("scouting/multicast/enabled", "false"),
+        ("timestamping/enabled", "true"),
     ] {
         config.insert_json5(k, v).map_err(|e| connect::zerr(&e))?;
     }

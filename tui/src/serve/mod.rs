@@ -69,6 +69,11 @@ pub struct Args {
         allow_negative_numbers = true
     )]
     pub lock_idle: f64,
+    /// Keep every session on this server's unit: the fleet view lists the
+    /// others but Enter does not switch (an SSH key then commands one
+    /// unit, whatever the server's Zenoh account may reach).
+    #[arg(long)]
+    pub one_unit: bool,
     /// Stop after this many seconds (default: until Ctrl-C or SIGTERM).
     #[arg(long, value_name = "S", allow_negative_numbers = true)]
     pub duration: Option<f64>,
@@ -203,6 +208,7 @@ pub fn run(args: &Args) -> Result<()> {
     };
     let mut options = args.look.options(&args.bus)?;
     options.who = None;
+    options.switch_units = !args.one_unit;
     let lock_idle = connect::seconds("--lock-idle", args.lock_idle, connect::MAX_SECONDS)?;
     let duration = args
         .duration

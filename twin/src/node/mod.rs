@@ -296,26 +296,36 @@ fn spawn_publisher(
     states: Receiver<StateMsg>,
     history: usize,
 ) -> Result<thread::JoinHandle<()>> {
-    use zenoh_ext::{AdvancedPublisherBuilderExt, CacheConfig, MissDetectionConfig};
+    use zenoh_ext::{AdvancedPublisherBuilderExt, CacheConfig, MissDetectionConfig, RepliesConfig};
     let builder = session
         .declare_publisher(keys.state())
         .encoding(Encoding::APPLICATION_JSON)
         .congestion_control(CongestionControl::Drop)
         .sample_miss_detection(MissDetectionConfig::default())
         .publisher_detection();
-    let builder = if history > 0 {
-        builder.cache(CacheConfig::default().max_samples(history))
-    } else {
-        builder
-    };
+    // The cache's replies drop rather than block: zenoh-ext holds the
+    // cache while it answers, and every put waits for it.
+    let builder =
+        if history > 0 {
+            builder.cache(CacheConfig::default().max_samples(history).replies_config(
+                RepliesConfig::default().congestion_control(CongestionControl::Drop),
+            ))
+        } else {
+            builder
+        };
     let publisher = builder.wait().map_err(zerr)?;
     Ok(thread::Builder::new()
         .name("twin-publish".into())
         .spawn(move || {
+            let mut failed = 0u64;
             for msg in states {
                 let json = to_json(&msg);
                 if let Err(e) = publisher.put(json).wait() {
-                    eprintln!("laser twin: cannot publish a state: {e}");
+                    // The first, then every thousandth.
+                    failed += 1;
+                    if failed == 1 || failed.is_multiple_of(1000) {
+                        eprintln!("laser twin: cannot publish a state ({failed} so far): {e}");
+                    }
                 }
             }
         })?)
