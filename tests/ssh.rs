@@ -213,6 +213,19 @@ async fn people_share_one_twin_with_one_editor_at_a_time() {
     })
     .await;
 
+    // The fleet view over SSH: the server's one unit, starred; Esc goes
+    // back to the dashboard.
+    b.keys(b"f").await;
+    b.until("the fleet view", |s, _| {
+        s.contains("fleet: 1 unit") && s.contains("* gm6") && s.contains("gm6: running")
+    })
+    .await;
+    b.keys(b"\x1b").await;
+    b.until("the dashboard again", |s, _| {
+        !s.contains("fleet:") && s.contains("PM ")
+    })
+    .await;
+
     // A window change redraws at the new size.
     b.client
         .channel
