@@ -292,13 +292,7 @@ async fn a_late_dashboard_gets_the_last_seconds_of_history_at_once() {
     // The dashboard's session and bus, as `laser tui` opens them.
     let late = crate::bus::client(&endpoint).await;
     let joined_at = *newest.lock().expect("clock");
-    let (_bus, mut events) = crate::tui_bus::start(&late, &keys, 8192).await;
-    let mut app = tui::App::new(&unit, 5.0);
-    crate::tui_bus::until(&mut app, &mut events, "the first state", |a| {
-        a.state.is_some()
-    })
-    .await;
-    let first = app.history.errors().next().expect("a sample").t_s;
+    let (_bus, mut events, mut app, first) = crate::tui_bus::join(&late, &keys).await;
     assert!(
         first <= joined_at - 4.5,
         "the plot starts at t={first:.3} s, joined at t={joined_at:.3} s: no history"

@@ -260,13 +260,7 @@ async fn the_operator_commands_guests_only_watch_and_strangers_are_refused() {
         .as_f64()
         .expect("t_s");
     drop(clock);
-    let (_bus, mut events) = crate::tui_bus::start(&late, &keys, 8192).await;
-    let mut app = tui::App::new(&unit, 5.0);
-    crate::tui_bus::until(&mut app, &mut events, "the first state", |a| {
-        a.state.is_some()
-    })
-    .await;
-    let first = app.history.errors().next().expect("a sample").t_s;
+    let (_bus, _events, _app, first) = crate::tui_bus::join(&late, &keys).await;
     assert!(
         first <= joined_at - 2.0,
         "the guest's plot starts at t={first:.2} s, joined at t={joined_at:.2} s: no history"

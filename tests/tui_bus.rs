@@ -73,6 +73,19 @@ pub async fn until(app: &mut App, ev: &mut Events, what: &str, done: impl Fn(&Ap
     }
 }
 
+/// A dashboard's bus and app on `keys` joining now, fed until its first
+/// state: the sim time its error plot starts at.
+pub async fn join(session: &zenoh::Session, keys: &Keys) -> (Bus, Events, App, f64) {
+    let (bus, mut events) = start(session, keys, 8192).await;
+    let mut app = App::new(keys.unit(), 5.0);
+    until(&mut app, &mut events, "the first state", |a| {
+        a.state.is_some()
+    })
+    .await;
+    let first = app.history.errors().next().expect("a sample").t_s;
+    (bus, events, app, first)
+}
+
 #[tokio::test(flavor = "multi_thread")]
 async fn a_twin_that_goes_is_shown_gone_and_is_picked_up_when_it_returns() {
     let port = free_port();
