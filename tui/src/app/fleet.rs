@@ -101,6 +101,8 @@ impl App {
     /// A key while the fleet view is open.
     pub(super) fn fleet_key(&mut self, code: KeyCode) {
         let Some(view) = &mut self.fleet else { return };
+        // A word said under the list lasts until the next key.
+        self.status = None;
         match code {
             KeyCode::Esc | KeyCode::Char('f') => self.fleet = None,
             KeyCode::Char('q') => self.quit = true,

@@ -452,6 +452,16 @@ fn a_dashboard_kept_on_one_unit_lists_the_fleet_but_does_not_switch() {
     assert!(app.switch_to.is_none());
     assert!(app.fleet.is_some(), "the list stays open");
     assert!(matches!(&app.status, Some(Note::Refused(why)) if why.contains("--one-unit")));
+    let text = {
+        let mut terminal =
+            ratatui::Terminal::new(ratatui::backend::TestBackend::new(80, 24)).expect("terminal");
+        terminal.draw(|f| crate::ui::draw(f, &app)).expect("draw");
+        format!("{:?}", terminal.backend().buffer())
+    };
+    assert!(
+        text.contains("this server shows unit-03 only"),
+        "said under the list: {text}"
+    );
     // Its own unit: Enter closes the list.
     app.handle_key(key(KeyCode::Up));
     app.handle_key(key(KeyCode::Enter));

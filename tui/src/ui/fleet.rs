@@ -11,6 +11,7 @@ use ratatui::widgets::{Cell, Paragraph, Row, StatefulWidget, Table, TableState, 
 
 use super::{Theme, num};
 use crate::app::{App, FleetView};
+use crate::editor::Note;
 use crate::fleet;
 
 /// The fleet view.
@@ -151,9 +152,14 @@ impl Widget for &FleetPanel<'_> {
             if view.rows.len() == 1 { "" } else { "s" },
             view.sort.describe()
         );
-        let block = t
-            .block(&title)
-            .title_bottom(" Enter watch | s sort | Up Down PgUp PgDn | Esc back ");
+        // What the last key got, in place of the keys (the status line is
+        // full at 80 columns).
+        let bottom = match &app.status {
+            Some(Note::Refused(why)) => Line::from(Span::styled(format!(" {why} "), t.bad())),
+            Some(Note::Info(what)) => Line::from(format!(" {what} ")),
+            None => Line::from(" Enter watch | s sort | Up Down PgUp PgDn | Esc back "),
+        };
+        let block = t.block(&title).title_bottom(bottom);
         let inner = block.inner(area);
         block.render(area, buf);
         let [table_area, detail_area] =
