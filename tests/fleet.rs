@@ -168,6 +168,20 @@ async fn the_fleet_lists_every_unit_with_its_own_margins_as_they_come_and_go() {
     let _ = s.close().await;
 }
 
+/// The unit the fleet view's line under the list names (the selected
+/// one): `│[3/5] unit: running t=..` or `│unit: running t=..`.
+fn selected(screen: &str) -> Option<String> {
+    screen.lines().find_map(|l| {
+        let inner = l.strip_prefix('│')?;
+        let inner = match inner.strip_prefix('[') {
+            Some(rest) => rest.split_once("] ")?.1,
+            None => inner,
+        };
+        let (unit, rest) = inner.split_once(": ")?;
+        (rest.contains(" t=") && !unit.contains(' ')).then(|| unit.to_owned())
+    })
+}
+
 /// The dashboard's fleet view over a lab, in a real terminal at 80x24:
 /// `f` lists the five units with their margins, Enter on one switches the
 /// dashboard to it (its name in the status line, its gains and margins in
@@ -204,16 +218,21 @@ async fn the_dashboards_fleet_view_lists_the_units_and_enter_switches_to_one() {
         screen.contains(&format!("{}: running", units[0])),
         "the watched unit is selected:\n{screen}"
     );
-    // Down until unit 3 is selected (the order is by name).
+    // Down until unit 3 is selected (the order is by name), one row at a
+    // time: each key waits for the line under the list to name another
+    // unit (the clock alone redraws the screen).
     let target = &units[3];
     for _ in 0..units.len() {
-        if pty.contents().contains(&format!("{target}: running")) {
+        let before = selected(&pty.contents());
+        if before.as_deref() == Some(target.as_str()) {
             break;
         }
-        let before = pty.contents();
         pty.send(b"j");
-        pty.wait_for("the selection to move", |t| t != before);
+        pty.wait_for("the selection to move", |t| {
+            selected(t).is_some_and(|s| Some(&s) != before.as_ref())
+        });
     }
+    assert_eq!(selected(&pty.contents()).as_deref(), Some(target.as_str()));
     pty.send(b"\r");
     let pm3 = format!("{:.1}°@", pm[3].as_f64().expect("a margin"));
     let screen = pty.wait_for("the dashboard of unit 3 with its gains and margin", |t| {
