@@ -20,6 +20,23 @@ fn laser_on(port: u16, unit: &str, args: &[&str]) -> Command {
     c
 }
 
+/// The recorder's last line says `R received = W written + D dropped`,
+/// and R = W + D.
+fn assert_adds_up(stderr: &str) {
+    let sum = stderr
+        .split("; ")
+        .find(|p| p.contains(" received = "))
+        .unwrap_or_else(|| panic!("no summary: {stderr}"));
+    let numbers: Vec<u64> = sum
+        .split_whitespace()
+        .filter_map(|w| w.parse().ok())
+        .collect();
+    assert!(
+        numbers.len() >= 3 && numbers[0] == numbers[1] + numbers[2],
+        "the summary adds up: {sum}"
+    );
+}
+
 fn python_reads(path: &std::path::Path) -> Value {
     let out = Command::new(python())
         .arg(repo_root().join("tests/python/mcap_check.py"))
@@ -64,6 +81,11 @@ async fn record_then_replay_gives_the_same_messages_in_order_with_their_spacing(
     assert!(status.success(), "record failed");
     let _ = twin.kill();
     let _ = twin.wait();
+    // What the recorder said, with the twin's snapshot written first.
+    let mut said = String::new();
+    std::io::Read::read_to_string(&mut rec.stderr.take().expect("stderr"), &mut said)
+        .expect("stderr");
+    assert_adds_up(&said);
 
     let info = laser_json(&["info", "--json", &file.to_string_lossy()]);
     assert_eq!(info["complete"], true, "{info}");
@@ -378,7 +400,7 @@ fn record_never_overwrites_a_file_without_force() {
     let out = laser(&args);
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(out.status.success(), "{err}");
-    assert!(err.contains("received = "), "the summary adds up: {err}");
+    assert_adds_up(&err);
     let info = laser_json(&["info", "--json", &f]);
     assert_eq!(info["complete"], true, "{info}");
 }

@@ -78,7 +78,8 @@ fn incoming(sample: &Sample) -> Incoming {
 /// dropped, and each drop is counted under its reason.
 #[derive(Debug, Default)]
 struct Shared {
-    /// Samples taken in by the callback.
+    /// Samples taken in: the twin's snapshot asked at the start, then
+    /// every one the callback got.
     received: u64,
     /// Samples dropped, by reason (the key, for a writer behind).
     dropped: BTreeMap<String, u64>,
@@ -416,7 +417,11 @@ pub async fn start(
     }
     rec.flush()?;
     let (tx, rx): (SyncSender<Incoming>, _) = sync_channel(1 << 16);
-    let shared: Arc<Mutex<Shared>> = Arc::default();
+    // The snapshot asked of the twin counts as received: it is written.
+    let shared = Arc::new(Mutex::new(Shared {
+        received: snapshot.len() as u64,
+        ..Shared::default()
+    }));
     let sh = shared.clone();
     let subscriber = session
         .declare_subscriber(expr.to_owned())
