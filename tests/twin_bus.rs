@@ -432,12 +432,14 @@ fn bad_twin_flags_are_one_line_errors() {
 #[test]
 fn a_python_client_subscribes_and_commands_the_twin() {
     let twin = TwinProcess::start("python", &[]);
-    let out = std::process::Command::new(crate::support::python())
-        .arg(crate::support::repo_root().join("tests/python/bus_client.py"))
-        .args([&twin.endpoint, twin.keys.unit()])
-        .arg(crate::support::repo_root().join("docs/schemas"))
-        .output()
-        .expect("python runs");
+    let out = crate::support::output_within(
+        std::process::Command::new(crate::support::python())
+            .arg(crate::support::repo_root().join("tests/python/bus_client.py"))
+            .args([&twin.endpoint, twin.keys.unit()])
+            .arg(crate::support::repo_root().join("docs/schemas")),
+        "the Python bus client",
+        std::time::Duration::from_secs(120),
+    );
     assert!(
         out.status.success(),
         "{}",

@@ -12,6 +12,7 @@ usage: bus_client.py ENDPOINT UNIT SCHEMA_DIR
 import json
 import pathlib
 import sys
+import time
 
 import jsonschema
 import zenoh
@@ -20,6 +21,18 @@ import zenoh
 def validator(schema_dir: pathlib.Path, name: str):
     schema = json.loads((schema_dir / f"laser.{name}.json").read_text())
     return jsonschema.Draft202012Validator(schema).validate
+
+
+def recv(sub, what: str, timeout_s: float = 30.0):
+    """The next sample, or a clear failure after `timeout_s`."""
+    deadline = time.monotonic() + timeout_s
+    while True:
+        sample = sub.try_recv()
+        if sample is not None:
+            return sample
+        if time.monotonic() > deadline:
+            sys.exit(f"no {what} in {timeout_s} s")
+        time.sleep(0.002)
 
 
 def main() -> None:
@@ -36,13 +49,13 @@ def main() -> None:
         out["alive"] = [str(r.ok.key_expr) for r in alive if r.ok is not None]
 
         sub = session.declare_subscriber(f"{prefix}/twin/state")
-        states = [json.loads(sub.recv().payload.to_string()) for _ in range(50)]
+        states = [json.loads(recv(sub, "state").payload.to_string()) for _ in range(50)]
         for s in states:
             check["TwinState"](s)
         out["seq"] = [s["seq"] for s in states]
         out["t_s"] = [s["t_s"] for s in states]
         out["last_state"] = states[-1]
-        out["state_encoding"] = str(sub.recv().encoding)
+        out["state_encoding"] = str(recv(sub, "state").encoding)
 
         request = json.dumps({"axis": "pitch", "kp": 0.03})
         replies = list(session.get(f"{prefix}/twin/cmd/gains", payload=request, timeout=10.0))
@@ -68,9 +81,11 @@ def main() -> None:
         for r in started:
             check["ExciteReply"](r)
         out["excite_reply"] = started
+        if not started:
+            sys.exit(f"the excitation was not started: {request}")
         excited = []
         while True:
-            m = json.loads(excite_sub.recv().payload.to_string())
+            m = json.loads(recv(excite_sub, "twin/excite until its end").payload.to_string())
             check["Excite"](m)
             excited.append(m)
             if not m["active"]:

@@ -62,8 +62,12 @@ pub trait Sink {
 
 impl Sink for zenoh::Session {
     fn put(&self, key: &str, json: &str) {
+        // Rare and each one matters (info, analyses, lock, changes, an
+        // excitation's start and end): never dropped on a busy link; the
+        // command thread waits, the loop never does.
         let sent = zenoh::Session::put(self, key, json)
             .encoding(Encoding::APPLICATION_JSON)
+            .congestion_control(zenoh::qos::CongestionControl::Block)
             .timestamp(self.new_timestamp())
             .wait();
         if let Err(e) = sent {
