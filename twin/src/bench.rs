@@ -171,18 +171,8 @@ pub fn figures(rounds: usize) -> Result<Vec<Figure>, BenchError> {
         20.0e6,
     ));
 
-    let state = crate::bus::StateMsg::new(0, crate::bus::Mode::Running, &sim.state());
-    let timed = time_it(rounds, || {
-        let _ = black_box(serde_json::to_vec(black_box(&state)));
-    });
-    figures.push(Figure::us(
-        "twin: encode one state message as JSON",
-        timed,
-        50.0,
-    ));
-
     figures.extend(tune_figures(rounds)?);
-    figures.extend(crate::gimbal::bench_figures(rounds));
+    figures.extend(gimbal_figures(rounds));
     figures.extend(base_figures(rounds)?);
     figures.extend(ident_figures()?);
     Ok(figures)
@@ -357,4 +347,60 @@ fn tune_figures(rounds: usize) -> Result<Vec<Figure>, BenchError> {
         500.0,
     ));
     Ok(figures)
+}
+
+/// Plant steps per timed run of the bench.
+const BENCH_STEPS: usize = 1000;
+
+/// The coupled plant's speed: 10 kHz plant steps of both axes on a base
+/// turning about all three axes (1 deg/s-class rates at 2 Hz), with the
+/// paper's drives and the default gimbal.
+fn gimbal_figures(rounds: usize) -> Vec<Figure> {
+    let p = crate::PlantParams::PAPER;
+    let Ok(mut plant) =
+        crate::gimbal::CoupledPlant::new(&p, &p, &crate::gimbal::GimbalParams::PAPER)
+    else {
+        return Vec::new();
+    };
+    let dt_s = 1e-4;
+    let w = std::f64::consts::TAU * 2.0;
+    let base: Vec<crate::gimbal::BaseSample> = (0..BENCH_STEPS)
+        .map(|k| {
+            let t = k as f64 * dt_s;
+            let (s, c) = (w * t).sin_cos();
+            crate::gimbal::BaseSample {
+                w_b: nalgebra::Vector3::new(0.02 * s, 0.03 * c, 0.01 * s),
+                dw_b: nalgebra::Vector3::new(0.02 * w * c, -0.03 * w * s, 0.01 * w * c),
+            }
+        })
+        .collect();
+    let timed = time_it(rounds, || {
+        for (k, b) in base.iter().enumerate() {
+            let v = if k < BENCH_STEPS / 2 { 0.1 } else { -0.1 };
+            plant.step(black_box(dt_s), black_box([v, -v]), *b);
+        }
+        black_box(plant.angles_rad());
+    });
+    vec![Figure::at_least(
+        "coupled: plant steps per second on one core",
+        BENCH_STEPS as f64 / (timed.0 * 1e-6),
+        "steps/s",
+        2.0e6,
+    )]
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn bench_reports_the_coupled_step_rate() {
+        let figures = gimbal_figures(1);
+        assert_eq!(figures.len(), 1);
+        assert_eq!(
+            figures[0].name,
+            "coupled: plant steps per second on one core"
+        );
+        assert!(figures[0].median > 0.0 && figures[0].median.is_finite());
+    }
 }

@@ -6,7 +6,6 @@
 mod delay;
 mod freq;
 mod poly;
-mod sampled;
 mod sensitivity;
 mod tf;
 mod time;
@@ -20,7 +19,6 @@ pub use freq::{
     margins_with_delay, phase_crossovers,
 };
 pub use poly::Poly;
-pub use sampled::{MAX_PERIOD_SAMPLES, MAX_SAMPLED_STATES, SampledStability, sampled_stability};
 pub use sensitivity::{SensitivityPeak, sensitivity_peak};
 pub use tf::TransferFunction;
 pub use time::{

@@ -2,7 +2,8 @@
 
 use std::fmt::Write as _;
 
-use crate::analysis::{Margins, SampledStability, StepInfo, sampled_stability};
+use crate::analysis::{Margins, StepInfo};
+use crate::model::{SampledStability, sampled_stability};
 use crate::sim::Profile;
 use crate::{Analysis, Axis, Config, Gains, PlantParams};
 use anyhow::{Context, Result};

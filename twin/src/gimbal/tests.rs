@@ -439,7 +439,7 @@ fn still_round_gimbal_follows_the_exact_zoh_axis() {
     let dt = 1e-4;
     let params = [PlantParams::PAPER, other_plant()];
     let zoh = params.map(|p| {
-        let (a, b) = crate::sim::plant_model(&p);
+        let (a, b) = crate::model::plant_model(&p);
         Zoh::new(&a, &b, dt)
     });
     for v in [[1.0, 0.0], [0.0, 1.0], [1.0, -0.5]] {
@@ -748,15 +748,4 @@ fn bad_parameters_are_refused_with_their_key() {
     assert_eq!(g.outer, d.outer);
     assert_eq!(g.inner.jxz_kg_m2, 1e-4);
     assert_eq!(toml::from_str::<GimbalParams>("").expect("empty"), d);
-}
-
-#[test]
-fn bench_reports_the_coupled_step_rate() {
-    let figures = bench_figures(1);
-    assert_eq!(figures.len(), 1);
-    assert_eq!(
-        figures[0].name,
-        "coupled: plant steps per second on one core"
-    );
-    assert!(figures[0].median > 0.0 && figures[0].median.is_finite());
 }

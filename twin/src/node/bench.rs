@@ -18,6 +18,15 @@ pub fn figures(rounds: usize, divide: usize) -> Result<Vec<Figure>> {
     let (tx, rx) = std::sync::mpsc::sync_channel(16);
     let mut sim = crate::sim::Sim::new(&crate::Config::default())?;
     sim.set_aim(Axis::Yaw, 16.0)?;
+    let state = StateMsg::new(0, Mode::Running, &sim.state());
+    let timed = time_it(rounds, || {
+        let _ = std::hint::black_box(serde_json::to_vec(std::hint::black_box(&state)));
+    });
+    figures.push(Figure::us(
+        "twin: encode one state message as JSON",
+        timed,
+        50.0,
+    ));
     let mut engine = Engine::new(sim, 1000.0, Mode::Running, Duration::ZERO, tx);
     let mut now = Duration::ZERO;
     let timed = time_it(rounds, || {

@@ -13,6 +13,7 @@
 use std::collections::VecDeque;
 
 use crate::blocks::{MotorGimbal, Pidf, Sensor, ServoAmplifier, Zoh};
+use crate::model::plant_model;
 use crate::params::{Gains, PlantParams};
 
 /// Index of the amplifier output v_pwm (V) in the plant state.
@@ -44,24 +45,6 @@ fn substeps(p: &PlantParams, dt_s: f64) -> u32 {
     // The allowance keeps a step of exactly tau/500 from needing two.
     let n = (dt_s * LIMITED_SUBSTEPS_PER_TAU / p.amp_tau_s * (1.0 - 1e-9)).ceil();
     n.clamp(1.0, MAX_SUBSTEPS) as u32
-}
-
-/// The plant of one axis, `dx/dt = A x + B v_c` with `x = [v_pwm, i,
-/// omega, shaft angle]`, the amplifier unlimited.
-pub(crate) fn plant_model(p: &PlantParams) -> ([[f64; 4]; 4], [[f64; 1]; 4]) {
-    let (a_amp, b_amp) = ServoAmplifier::new(p.amp_gain, p.amp_tau_s, None).state_space();
-    // The armature sees the amplifier's output; the shaft angle integrates
-    // the speed.
-    let ([[aii, aiw], [awi, aww]], [[biv, _], [bwv, _]]) = MotorGimbal::new(p).state_space();
-    (
-        [
-            [a_amp, 0.0, 0.0, 0.0],
-            [biv, aii, aiw, 0.0],
-            [bwv, awi, aww, 0.0],
-            [0.0, 0.0, 1.0, 0.0],
-        ],
-        [[b_amp], [0.0], [0.0], [0.0]],
-    )
 }
 
 /// The PIDF output as a row on the loop state `[plant, integral_v,

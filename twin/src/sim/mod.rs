@@ -20,18 +20,18 @@ mod axis;
 mod coupled;
 mod noise;
 mod pacer;
-mod timing;
 
 use serde::{Deserialize, Serialize};
 
+pub use crate::params::sim::{
+    MAX_PLANT_RATE_HZ, MIN_PLANT_RATE_HZ, PLANT_RATE_HZ, Profile, SimParams, Timing,
+};
 pub use noise::Noise;
 pub use pacer::Pacer;
-pub use timing::{MAX_PLANT_RATE_HZ, MIN_PLANT_RATE_HZ, PLANT_RATE_HZ, Profile, SimParams, Timing};
 
 use crate::blocks::Sensor;
 use crate::params::{Axis, Config, Gains, InvalidValue};
 use axis::AxisSim;
-pub(crate) use axis::plant_model;
 use coupled::Coupled;
 pub use coupled::{BaseRun, BaseSource, BaseState, MeasuredJitter, run_on_base};
 

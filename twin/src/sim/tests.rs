@@ -571,7 +571,7 @@ fn sampled_simulation_and_analysis_agree_on_stability_for_random_loops() {
                 let sigma = poles.iter().map(|p| p.re).fold(f64::NEG_INFINITY, f64::max);
                 (sigma < 0.0, sigma)
             } else {
-                let s = crate::analysis::sampled_stability(&plant, &gains, &timing)
+                let s = crate::model::sampled_stability(&plant, &gains, &timing)
                     .expect("sampled analysis");
                 (s.stable, s.max_pole_magnitude.ln() / s.period_s)
             };
@@ -606,8 +606,7 @@ fn dspace_with_a_fast_derivative_filter_is_stable_in_the_analysis_and_the_simula
     let mut c = with_profile(Profile::Dspace);
     c.yaw.gains.n = 1e4;
     let timing = c.sim.resolve().expect("timing");
-    let s =
-        crate::analysis::sampled_stability(&c.yaw.plant, &c.yaw.gains, &timing).expect("analysis");
+    let s = crate::model::sampled_stability(&c.yaw.plant, &c.yaw.gains, &timing).expect("analysis");
     assert!(s.stable && s.max_pole_magnitude < 0.996, "{s:?}");
     let run = run_step(&c, Axis::Yaw, 0.5, 1.5).expect("run");
     assert_eq!(run.left_screen_s, None);

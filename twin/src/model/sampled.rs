@@ -18,7 +18,7 @@
 //! the camera's), the lifted loop is a single-input single-output discrete
 //! loop `L(z)` at the rate `1/P`, and its margins are read on the unit
 //! circle up to the Nyquist frequency `1/(2P)` with the definitions of
-//! [`super::delayed_stability`]: phase unwrapped continuously from 0 Hz,
+//! [`crate::analysis::delayed_stability`]: phase unwrapped continuously from 0 Hz,
 //! worse is lower, every crossing listed. Otherwise (the `webcam` profile:
 //! 30 fps against a 1 kHz controller is a ten-frame period) the loop has no
 //! single frequency response; the gain margins are then the exact factors
@@ -31,12 +31,12 @@ use std::f64::consts::{FRAC_PI_2, PI, TAU};
 use nalgebra::{Complex, DMatrix};
 use serde::{Deserialize, Serialize};
 
-use super::delay::{AllMargins, GainMarginPoint, PhaseMarginPoint};
-use super::freq::Margins;
-use super::{AnalysisError, Result};
+use crate::analysis::{
+    AllMargins, AnalysisError, GainMarginPoint, Margins, PhaseMarginPoint, Result,
+};
 use crate::blocks::Zoh;
+use crate::params::sim::Timing;
 use crate::params::{Gains, InvalidValue, PlantParams};
-use crate::sim::Timing;
 
 /// Most states of the lifted loop (plant, controller and frames in flight)
 /// analysed; a longer camera latency against the sampling is refused.
@@ -63,7 +63,7 @@ pub struct SampledStability {
     pub max_pole_magnitude_per_sample: f64,
     /// Closed-loop poles outside the unit circle.
     pub unstable_poles: usize,
-    /// Headline margins (as [`super::DelayedStability::margins`] defines
+    /// Headline margins (as [`crate::analysis::DelayedStability::margins`] defines
     /// them); for a periodic loop only the gain margin.
     pub margins: Margins,
     /// Every crossing (for a periodic loop: every gain factor, as dB, at
@@ -93,7 +93,7 @@ pub struct SampledStability {
 /// The plant of one axis, `dx/dt = A x + B v_c`, `x = [v_pwm, i, omega,
 /// shaft angle]` (the simulation's own matrices).
 fn plant(p: &PlantParams) -> ([[f64; 4]; 4], [[f64; 1]; 4]) {
-    crate::sim::plant_model(p)
+    super::plant_model(p)
 }
 
 /// The loop lifted over one period, broken at the measurements: `z+ = A z
@@ -578,7 +578,7 @@ fn gain_factor_margins(lifted: &Lifted, stable: bool) -> (Margins, AllMargins) {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::sim::{Profile, SimParams};
+    use crate::params::sim::{Profile, SimParams};
     use approx::assert_relative_eq;
 
     fn timing(profile: Profile) -> Timing {

@@ -5,12 +5,17 @@ use nalgebra::Complex;
 use serde::{Deserialize, Serialize};
 
 use crate::analysis::{
-    BodePoint, DelayedStability, MAX_DELAY_S, Margins, Peak, Result, SampledStability, StepInfo,
-    TimeGrid, TransferFunction, bode, delay_margin_s, delayed_stability, impulse_peak, log_space,
-    margins, sampled_stability, step_metrics, step_response,
+    BodePoint, DelayedStability, MAX_DELAY_S, Margins, Peak, Result, StepInfo, TimeGrid,
+    TransferFunction, bode, delay_margin_s, delayed_stability, impulse_peak, log_space, margins,
+    step_metrics, step_response,
 };
 use crate::blocks::{Gear, MotorGimbal, Pidf, ServoAmplifier};
 use crate::params::{Axis, Gains, InvalidValue, PlantParams};
+
+pub mod disturbance;
+mod sampled;
+
+pub use sampled::{MAX_PERIOD_SAMPLES, MAX_SAMPLED_STATES, SampledStability, sampled_stability};
 
 /// The plant from command voltage `v_c` to motor speed omega (amplifier,
 /// armature circuit and gimbal).
@@ -157,7 +162,7 @@ pub struct Analysis {
     /// How the loop rejects base motion, and the jitter of a base profile
     /// (`laser analyze --base SPEC`); left out without one.
     #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub disturbance: Option<crate::base::Disturbance>,
+    pub disturbance: Option<disturbance::Disturbance>,
 }
 
 /// The longest measurement delay analysed, ms ([`MAX_DELAY_S`]).
@@ -214,7 +219,7 @@ pub fn analyze_timed(
     axis: Axis,
     plant: &PlantParams,
     gains: &Gains,
-    timing: &crate::sim::Timing,
+    timing: &crate::params::sim::Timing,
 ) -> Result<Analysis> {
     let mut a = analyze(
         axis,
@@ -459,4 +464,22 @@ mod tests {
         }
         assert!(loop_margins(&p, &g, MAX_DELAY_MS).is_ok());
     }
+}
+
+/// The plant of one axis, `dx/dt = A x + B v_c` with `x = [v_pwm, i,
+/// omega, shaft angle]`, the amplifier unlimited.
+pub(crate) fn plant_model(p: &PlantParams) -> ([[f64; 4]; 4], [[f64; 1]; 4]) {
+    let (a_amp, b_amp) = ServoAmplifier::new(p.amp_gain, p.amp_tau_s, None).state_space();
+    // The armature sees the amplifier's output; the shaft angle integrates
+    // the speed.
+    let ([[aii, aiw], [awi, aww]], [[biv, _], [bwv, _]]) = MotorGimbal::new(p).state_space();
+    (
+        [
+            [a_amp, 0.0, 0.0, 0.0],
+            [biv, aii, aiw, 0.0],
+            [bwv, awi, aww, 0.0],
+            [0.0, 0.0, 1.0, 0.0],
+        ],
+        [[b_amp], [0.0], [0.0], [0.0]],
+    )
 }

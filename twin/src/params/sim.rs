@@ -142,7 +142,7 @@ impl Timing {
     /// ms: the camera latency plus half of each zero-order hold (camera
     /// frame and controller sample); 0 when the loop is continuous. An
     /// approximation that misses sampled-loop instability: the exact
-    /// verdict is [`crate::analysis::sampled_stability`] (and
+    /// verdict is [`crate::model::sampled_stability`] (and
     /// [`crate::model::analyze_timed`]).
     #[must_use]
     pub fn equivalent_delay_ms(&self) -> f64 {

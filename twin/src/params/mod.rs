@@ -1,4 +1,6 @@
-//! Parameters of the gimbal, its screen and its controllers, with Table I of
+//! The parameter file's types, one module per section of the file: the
+//! bottom of the crate, which every other module reads. Parameters of the
+//! gimbal, its screen and its controllers, with Table I of
 //! the paper as the default, and their TOML form.
 
 use std::fmt;
@@ -6,6 +8,18 @@ use std::str::FromStr;
 
 use serde::{Deserialize, Serialize};
 use thiserror::Error;
+
+pub mod base;
+pub mod gains;
+pub mod gimbal;
+pub mod guard;
+pub mod plant;
+pub mod screen;
+pub mod sim;
+
+pub use gains::{Gains, MAX_N};
+pub use plant::PlantParams;
+pub use screen::ScreenParams;
 
 /// One of the two gimbal axes.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize, schemars::JsonSchema)]
@@ -54,209 +68,6 @@ impl FromStr for Axis {
     }
 }
 
-/// Physical parameters of one axis: servo amplifier, DC torque motor,
-/// gimbal and gear. Defaults are Table I of the paper.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
-#[serde(deny_unknown_fields)]
-pub struct PlantParams {
-    /// Power amplifier gain A0, V/V. Default 3.1.
-    pub amp_gain: f64,
-    /// Amplifier time constant tau_a, s. Default 0.05.
-    pub amp_tau_s: f64,
-    /// Amplifier output voltage limit, V; `None` (the default) is unlimited.
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub amp_limit_v: Option<f64>,
-    /// Armature resistance Ra, ohm. Default 1.3.
-    pub ra_ohm: f64,
-    /// Armature inductance La, H. Default 1.4e-3.
-    pub la_h: f64,
-    /// Moment of inertia J of motor and gimbal, kg m^2. Default 1.1e-5.
-    pub j_kg_m2: f64,
-    /// Back-emf constant kb, V/(rad/s). Default 0.0678.
-    pub kb_v_s_per_rad: f64,
-    /// Torque constant kt, N m/A. Default 0.0678.
-    pub kt_nm_per_a: f64,
-    /// Viscous damping b, N m s/rad. Default 0.0016.
-    pub b_nm_s_per_rad: f64,
-    /// Gear ratio kg from motor speed to laser angle rate. Default 90.
-    pub gear_ratio: f64,
-}
-
-impl Default for PlantParams {
-    fn default() -> Self {
-        Self::PAPER
-    }
-}
-
-impl PlantParams {
-    /// Table I of the paper.
-    pub const PAPER: Self = Self {
-        amp_gain: 3.1,
-        amp_tau_s: 0.05,
-        amp_limit_v: None,
-        ra_ohm: 1.3,
-        la_h: 1.4e-3,
-        j_kg_m2: 1.1e-5,
-        kb_v_s_per_rad: 0.0678,
-        kt_nm_per_a: 0.0678,
-        b_nm_s_per_rad: 0.0016,
-        gear_ratio: 90.0,
-    };
-
-    /// Electrical time constant tau_e = La/Ra, s (1.08 ms for Table I).
-    #[must_use]
-    pub fn tau_e_s(&self) -> f64 {
-        self.la_h / self.ra_ohm
-    }
-
-    /// Mechanical time constant tau_m = Ra J/(kt kb), s (3.11 ms for Table I).
-    #[must_use]
-    pub fn tau_m_s(&self) -> f64 {
-        self.ra_ohm * self.j_kg_m2 / (self.kt_nm_per_a * self.kb_v_s_per_rad)
-    }
-
-    /// Each value with its key, for validation and reports.
-    fn fields(&self) -> [(&'static str, Option<f64>); 10] {
-        [
-            ("amp_gain", Some(self.amp_gain)),
-            ("amp_tau_s", Some(self.amp_tau_s)),
-            ("amp_limit_v", self.amp_limit_v),
-            ("ra_ohm", Some(self.ra_ohm)),
-            ("la_h", Some(self.la_h)),
-            ("j_kg_m2", Some(self.j_kg_m2)),
-            ("kb_v_s_per_rad", Some(self.kb_v_s_per_rad)),
-            ("kt_nm_per_a", Some(self.kt_nm_per_a)),
-            ("b_nm_s_per_rad", Some(self.b_nm_s_per_rad)),
-            ("gear_ratio", Some(self.gear_ratio)),
-        ]
-    }
-
-    /// Checks that every value is finite and positive.
-    pub fn validate(&self) -> Result<(), InvalidValue> {
-        for (key, value) in self.fields() {
-            if let Some(v) = value {
-                positive(key, v)?;
-            }
-        }
-        Ok(())
-    }
-}
-
-/// The screen the laser points at and the camera that watches it.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
-#[serde(deny_unknown_fields)]
-pub struct ScreenParams {
-    /// Side of the square screen, cm. Default 30.3.
-    pub size_cm: f64,
-    /// Camera resolution along each side, px. Default 480.
-    pub resolution_px: f64,
-    /// Distance from the laser to the screen d, m. Default 3.6.
-    pub distance_m: f64,
-}
-
-impl Default for ScreenParams {
-    fn default() -> Self {
-        Self::PAPER
-    }
-}
-
-impl ScreenParams {
-    /// The paper's screen: 30.3 cm, 480 px, 3.6 m away.
-    pub const PAPER: Self = Self {
-        size_cm: 30.3,
-        resolution_px: 480.0,
-        distance_m: 3.6,
-    };
-
-    /// The centre of the screen (the default aim point), cm.
-    #[must_use]
-    pub fn centre_cm(&self) -> f64 {
-        self.size_cm / 2.0
-    }
-
-    /// Centimetres per camera pixel.
-    #[must_use]
-    pub fn cm_per_px(&self) -> f64 {
-        self.size_cm / self.resolution_px
-    }
-
-    /// Checks that every value is finite and positive.
-    pub fn validate(&self) -> Result<(), InvalidValue> {
-        positive("size_cm", self.size_cm)?;
-        positive("resolution_px", self.resolution_px)?;
-        positive("distance_m", self.distance_m)
-    }
-}
-
-/// Gains of the PIDF controller `Kp + Ki/s + Kd s/(s/N + 1)`.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
-#[serde(deny_unknown_fields)]
-pub struct Gains {
-    /// Proportional gain Kp, V/rad.
-    pub kp: f64,
-    /// Integral gain Ki, V/(rad s).
-    pub ki: f64,
-    /// Derivative gain Kd, V s/rad.
-    pub kd: f64,
-    /// Derivative filter coefficient N, rad/s (the filter pole).
-    pub n: f64,
-}
-
-impl Default for Gains {
-    fn default() -> Self {
-        Self::PAPER_TUNED
-    }
-}
-
-/// Highest derivative filter coefficient N accepted, rad/s: beyond it the
-/// loop's polynomials lose the precision the crossings need (N = 1e12
-/// gives a spurious gain crossover at 0.56 Hz), and a filter that fast is
-/// an ideal derivative for this plant anyway (its poles are below 1e4 rad/s).
-pub const MAX_N: f64 = 1e9;
-
-impl Gains {
-    /// The paper's tuned gains ("Simulation" column).
-    pub const PAPER_TUNED: Self = Self {
-        kp: 0.0375,
-        ki: 0.139,
-        kd: 0.0016,
-        n: 343.64,
-    };
-
-    /// The gains the paper used on the hardware ("Experiment" column).
-    pub const PAPER_HARDWARE: Self = Self {
-        kp: 0.033,
-        ki: 0.0495,
-        kd: 7.59e-4,
-        n: 1.0,
-    };
-
-    /// Checks that the gains are finite, not negative, N positive, and not
-    /// all of Kp, Ki, Kd zero (which would be no controller at all).
-    pub fn validate(&self) -> Result<(), InvalidValue> {
-        non_negative("kp", self.kp)?;
-        non_negative("ki", self.ki)?;
-        non_negative("kd", self.kd)?;
-        positive("n", self.n)?;
-        if self.n > MAX_N {
-            return Err(InvalidValue {
-                key: "n".into(),
-                value: self.n,
-                reason: "is above 1e9 rad/s: a derivative filter that fast is an ideal \
-                         derivative for this plant, and its analysis loses precision",
-            });
-        }
-        if self.kp == 0.0 && self.ki == 0.0 && self.kd == 0.0 {
-            return Err(InvalidValue {
-                key: "kp".into(),
-                value: 0.0,
-                reason: "kp, ki and kd are all zero: at least one must be positive",
-            });
-        }
-        Ok(())
-    }
-}
-
 /// Everything the twin needs to know about one axis.
 #[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(deny_unknown_fields)]
@@ -281,22 +92,22 @@ pub struct Config {
     pub pitch: AxisConfig,
     /// Simulation profile and sampling; the `paper` profile when left out.
     #[serde(default)]
-    pub sim: crate::sim::SimParams,
+    pub sim: sim::SimParams,
     /// What a gain change must keep before it reaches a loop; the defaults
     /// when left out.
     #[serde(default)]
-    pub guard: crate::guard::GuardParams,
+    pub guard: guard::GuardParams,
     /// How the base moves; still when left out.
     #[serde(default)]
-    pub base: crate::base::BaseParams,
+    pub base: base::BaseParams,
     /// The gimbals' bodies and the gear convention of the coupled model
     /// (used when the base moves); the paper's (no bodies) when left out.
     #[serde(default)]
-    pub gimbal: crate::gimbal::GimbalParams,
+    pub gimbal: gimbal::GimbalParams,
 }
 
 /// The parameter file shipped as `config/paper.toml`.
-pub const PAPER_TOML: &str = include_str!("../../config/paper.toml");
+pub const PAPER_TOML: &str = include_str!("../../../config/paper.toml");
 
 impl Config {
     /// The configuration of one axis.

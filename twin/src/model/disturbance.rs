@@ -8,9 +8,9 @@ use std::f64::consts::TAU;
 use nalgebra::Complex;
 use serde::{Deserialize, Serialize};
 
-use super::BaseMotion;
+use super::{LoopModel, check_delay};
 use crate::analysis::{Result, log_space, sensitivity_peak};
-use crate::model::{LoopModel, check_delay};
+use crate::params::base::{BaseAxis, BaseMotion};
 use crate::params::{Axis, Gains, PlantParams, ScreenParams};
 
 /// A point of a magnitude curve.
@@ -117,7 +117,7 @@ pub fn disturbance(
     } else {
         None
     };
-    let acts_on = motion.axis().and_then(super::BaseAxis::disturbs);
+    let acts_on = motion.axis().and_then(BaseAxis::disturbs);
     let jitter = (stable && acts_on == Some(axis)).then(|| jitter(motion, screen, &s_of));
     Ok(Disturbance {
         profile: *motion,

@@ -1,0 +1,55 @@
+//! The `[guard]` table: what a gain change must keep before it reaches a
+//! loop (checked in `crate::guard`).
+
+use serde::{Deserialize, Serialize};
+
+/// Which loops the guard checks.
+#[derive(
+    Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize, schemars::JsonSchema,
+)]
+#[serde(rename_all = "lowercase")]
+pub enum AppliesTo {
+    /// Only changes that go to the real controller (the default).
+    #[default]
+    Hardware,
+    /// The twin's changes as well.
+    All,
+    /// None: every change goes through unchecked.
+    None,
+}
+
+/// The `[guard]` table.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
+#[serde(deny_unknown_fields, default)]
+pub struct GuardParams {
+    /// Smallest gain margin with the delay, dB.
+    pub min_gm_db: f64,
+    /// Smallest phase margin with the delay, deg.
+    pub min_pm_deg: f64,
+    /// Smallest delay still in hand on top of the delay in force, ms.
+    pub min_delay_margin_ms: f64,
+    /// Largest sensitivity peak `Ms = max |1/(1 + L)|` with the delay.
+    pub max_ms: f64,
+    /// Largest factor by which one gain may change in one request (up or
+    /// down; `inf` for no limit). A term switched on or off is an unbounded
+    /// change.
+    pub max_ratio: f64,
+    /// Most accepted changes in any one second (`inf` for no limit).
+    pub max_changes_per_s: f64,
+    /// Which loops the guard checks.
+    pub applies_to: AppliesTo,
+}
+
+impl Default for GuardParams {
+    fn default() -> Self {
+        Self {
+            min_gm_db: 6.0,
+            min_pm_deg: 45.0,
+            min_delay_margin_ms: 5.0,
+            max_ms: 2.0,
+            max_ratio: 2.0,
+            max_changes_per_s: 2.0,
+            applies_to: AppliesTo::Hardware,
+        }
+    }
+}
