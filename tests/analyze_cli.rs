@@ -26,7 +26,7 @@ fn assert_one_line_error(args: &[&str], needle: &str) {
 
 #[test]
 fn tuned_gains_reproduce_python_control_figures() {
-    // Values of the "computed with python-control 0.10" table in PAPER.md.
+    // Values of the "computed with python-control 0.10" table in docs/paper.md.
     let a = laser_json(&["analyze", "--json"]);
     assert_eq!(a["axis"], "yaw");
     assert_relative_eq!(

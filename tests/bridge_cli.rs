@@ -5,8 +5,8 @@ use std::net::UdpSocket;
 use std::process::{Command, Stdio};
 use std::time::Duration;
 
+use laser_bus::Keys;
 use serde_json::Value;
-use twin::bus::Keys;
 
 use crate::bus::{Json, TIMEOUT, free_port, hub, laser_bridge as bridge, unique_unit};
 use crate::support::scratch;

@@ -6,8 +6,8 @@ use std::process::{Child, Command, Stdio};
 use std::sync::atomic::{AtomicU32, Ordering};
 use std::time::Duration;
 
+use laser_bus::Keys;
 use serde_json::Value;
-use twin::bus::Keys;
 use zenoh::sample::SampleKind;
 
 /// Longest wait for anything on the bus.

@@ -5,8 +5,8 @@
 use std::process::{Command, Stdio};
 use std::time::Instant;
 
+use laser_bus::Keys;
 use serde_json::{Value, json};
-use twin::bus::Keys;
 
 use crate::bus::{TIMEOUT, free_port, get_one, unique_unit, wait_alive};
 use crate::support::{Killed, laser, laser_router};
@@ -97,7 +97,7 @@ async fn lab(
         wait_alive(s, &keys).await;
         let reply = get_one(
             s,
-            &keys.cmd(twin::bus::Command::Gains),
+            &keys.cmd(laser_bus::Command::Gains),
             Some(&json!({"axis": "yaw", "kp": kp_of_unit(i)}).to_string()),
         )
         .await;
@@ -278,7 +278,7 @@ async fn a_late_dashboard_gets_the_last_seconds_of_history_at_once() {
         .declare_subscriber(keys.state())
         .callback(move |sample| {
             if let Ok(st) =
-                serde_json::from_slice::<twin::bus::StateMsg>(&sample.payload().to_bytes())
+                serde_json::from_slice::<laser_bus::StateMsg>(&sample.payload().to_bytes())
             {
                 *n.lock().expect("clock") = st.t_s;
             }
@@ -302,7 +302,7 @@ async fn a_late_dashboard_gets_the_last_seconds_of_history_at_once() {
     clock_at(4.0).await;
     let reply = get_one(
         &s,
-        &keys.cmd(twin::bus::Command::Step),
+        &keys.cmd(laser_bus::Command::Step),
         Some(&json!({"axis": "yaw", "step_cm": 1.0}).to_string()),
     )
     .await;

@@ -7,7 +7,7 @@
 mod targets;
 
 use std::panic::{AssertUnwindSafe, catch_unwind};
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 
 /// Mutations of one target's corpus, and the longest corpus file they
 /// start from: a few thousand, about a second in a debug build. Parameter
@@ -25,8 +25,8 @@ fn plan(target: &str) -> (usize, usize) {
 const MAX_LEN: usize = 64 * 1024;
 
 fn corpus(target: &str) -> Vec<(PathBuf, Vec<u8>)> {
-    let dir = Path::new(env!("CARGO_MANIFEST_DIR"))
-        .join("../tests/fuzz/corpus")
+    let dir = crate::support::repo_root()
+        .join("tests/fuzz/corpus")
         .join(target);
     let mut files: Vec<(PathBuf, Vec<u8>)> = std::fs::read_dir(&dir)
         .unwrap_or_else(|e| panic!("{}: {e}", dir.display()))

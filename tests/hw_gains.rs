@@ -6,8 +6,8 @@
 use std::net::UdpSocket;
 use std::time::{Duration, Instant};
 
+use laser_bus::Keys;
 use serde_json::{Value, json};
-use twin::bus::Keys;
 
 use crate::bus::{
     BridgeProcess as Proc, Json, TIMEOUT, collect, free_port, hub, laser_bridge, unique_unit,

@@ -6,9 +6,9 @@
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
+use laser_bus::Keys;
 use serde_json::Value;
 use twin::Axis;
-use twin::bus::Keys;
 
 use crate::bus::{Json, TIMEOUT, free_port, hub, laser_bridge, unique_unit};
 use crate::support::{Killed, laser, laser_json, scratch, wait_exit};
@@ -124,7 +124,7 @@ async fn an_excited_recording_gives_back_the_gimbals_plant_and_both_loops() {
     let described = Json::new(&s, &keys.excite()).await;
     let started = ask(
         &s,
-        &keys.cmd(twin::bus::Command::Excite),
+        &keys.cmd(laser_bus::Command::Excite),
         r#"{"axis": "yaw", "band_hz": [2, 20], "amplitude_cm": 1, "periods": 8}"#,
     )
     .await;
@@ -140,7 +140,7 @@ async fn an_excited_recording_gives_back_the_gimbals_plant_and_both_loops() {
     for step in [1.0, -1.0] {
         let r = ask(
             &s,
-            &keys.cmd(twin::bus::Command::Step),
+            &keys.cmd(laser_bus::Command::Step),
             &format!(r#"{{"axis": "yaw", "step_cm": {step}}}"#),
         )
         .await;

@@ -59,7 +59,7 @@ async fn record_then_replay_gives_the_same_messages_in_order_with_their_spacing(
     let dir = scratch("record-replay");
     let file = dir.join("run.mcap");
     let mut twin = laser_on(port, &unit, &["twin"]).spawn().expect("twin");
-    let keys = twin::bus::Keys::new(&unit).expect("unit");
+    let keys = laser_bus::Keys::new(&unit).expect("unit");
     crate::bus::wait_alive(&s, &keys).await;
     let mut rec = laser_on(
         port,
@@ -72,7 +72,7 @@ async fn record_then_replay_gives_the_same_messages_in_order_with_their_spacing(
     tokio::time::sleep(Duration::from_millis(800)).await;
     let reply = crate::bus::get_one(
         &s,
-        &keys.cmd(twin::bus::Command::Gains),
+        &keys.cmd(laser_bus::Command::Gains),
         Some(r#"{"axis": "yaw", "kp": 0.03}"#),
     )
     .await;
@@ -119,7 +119,7 @@ async fn record_then_replay_gives_the_same_messages_in_order_with_their_spacing(
 
     // Replay under another unit; a subscriber sees what was recorded.
     let new_unit = unique_unit("replayed");
-    let new_keys = twin::bus::Keys::new(&new_unit).expect("unit");
+    let new_keys = laser_bus::Keys::new(&new_unit).expect("unit");
     let sub = Json::new(&s, &new_keys.state()).await;
     let mut replay = laser_on(port, &new_unit, &["replay", &file.to_string_lossy()])
         .spawn()
@@ -244,7 +244,7 @@ fn the_sample_recording_holds_the_demo_the_bridge_and_the_emulated_gimbal() {
             .map(|m| serde_json::from_slice(&m.data).expect("JSON"))
             .collect()
     };
-    let states: Vec<twin::bus::StateMsg> = decoded("laser/gm6/twin/state")
+    let states: Vec<laser_bus::StateMsg> = decoded("laser/gm6/twin/state")
         .into_iter()
         .map(|v| serde_json::from_value(v).expect("a TwinState"))
         .collect();

@@ -6,8 +6,8 @@
 use std::process::{Command, Stdio};
 use std::time::Duration;
 
+use laser_bus::Keys;
 use serde_json::{Value, json};
-use twin::bus::Keys;
 
 use crate::bus::{Json, TIMEOUT, free_port, get_all, get_one, unique_unit, wait_alive, wait_token};
 use crate::support::{Killed, laser_router, repo_root, scratch};
@@ -115,7 +115,7 @@ async fn the_operator_commands_guests_only_watch_and_strangers_are_refused() {
     let request = json!({"axis": "yaw", "kp": 0.05, "by": by}).to_string();
     let reply = get_one(
         &operator,
-        &keys.cmd(twin::bus::Command::Gains),
+        &keys.cmd(laser_bus::Command::Gains),
         Some(&request),
     )
     .await;
@@ -123,14 +123,14 @@ async fn the_operator_commands_guests_only_watch_and_strangers_are_refused() {
 
     // The guest's gets no reply at all, and the gains do not move.
     let request = json!({"axis": "yaw", "kp": 0.01}).to_string();
-    let replies = get_all(&guest, &keys.cmd(twin::bus::Command::Gains), Some(&request)).await;
+    let replies = get_all(&guest, &keys.cmd(laser_bus::Command::Gains), Some(&request)).await;
     assert!(
         replies.is_empty(),
         "a guest's command was answered: {replies:?}"
     );
     let run = json!({"action": "pause"}).to_string();
     assert!(
-        get_all(&guest, &keys.cmd(twin::bus::Command::Run), Some(&run))
+        get_all(&guest, &keys.cmd(laser_bus::Command::Run), Some(&run))
             .await
             .is_empty()
     );
@@ -172,14 +172,14 @@ async fn the_operator_commands_guests_only_watch_and_strangers_are_refused() {
     let asked = std::sync::Arc::new(std::sync::atomic::AtomicU32::new(0));
     let counter = asked.clone();
     let _fake_twin = guest
-        .declare_queryable(keys.cmd(twin::bus::Command::Aim))
+        .declare_queryable(keys.cmd(laser_bus::Command::Aim))
         .callback(move |_| {
             counter.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
         })
         .await
         .expect("declared (and dropped by the router)");
     let aim = json!({"x_cm": 15}).to_string();
-    let replies = get_all(&operator, &keys.cmd(twin::bus::Command::Aim), Some(&aim)).await;
+    let replies = get_all(&operator, &keys.cmd(laser_bus::Command::Aim), Some(&aim)).await;
     assert_eq!(replies.len(), 1, "only the twin answers: {replies:?}");
     assert_eq!(asked.load(std::sync::atomic::Ordering::Relaxed), 0);
 

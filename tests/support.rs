@@ -44,12 +44,10 @@ pub fn python() -> String {
     venv.to_string_lossy().into_owned()
 }
 
-/// The repository root (the tests belong to the `tui` package, which
-/// holds the `laser` binary).
+/// The repository root (the tests belong to the `laser` package, in
+/// `tui/laser/`, which holds the `laser` binary).
 pub fn repo_root() -> PathBuf {
-    let dir = PathBuf::from(env!("CARGO_MANIFEST_DIR"));
-    dir.parent()
-        .map_or(dir.clone(), std::path::Path::to_path_buf)
+    PathBuf::from(concat!(env!("CARGO_MANIFEST_DIR"), "/../.."))
 }
 
 /// The fields of a STEP object in `laser analyze --json`.

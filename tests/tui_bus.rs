@@ -5,10 +5,10 @@
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
+use laser_bus::Keys;
 use tokio::sync::mpsc;
 use tui::app::{Action, App, BusEvent};
 use tui::bus::{Bus, Latest};
-use twin::bus::Keys;
 use twin::{Axis, Gains};
 
 use crate::bus::{TIMEOUT, free_port, hub, unique_unit};
@@ -41,7 +41,7 @@ pub struct Events {
 pub async fn start(session: &zenoh::Session, keys: &Keys, capacity: usize) -> (Bus, Events) {
     let (tx, rx) = mpsc::channel(capacity);
     let latest = Arc::new(Latest::default());
-    let who = twin::bus::lock::Who::local("test");
+    let who = laser_kit::local_who("test");
     let bus = Bus::start(session.clone(), keys.clone(), who, tx, latest.clone(), 5.0)
         .await
         .expect("bus");

@@ -3,8 +3,8 @@
 
 use std::time::Duration;
 
+use laser_bus::{Command, StateMsg, TwinInfo};
 use serde_json::{Value, json};
-use twin::bus::{Command, StateMsg, TwinInfo};
 use zenoh::Wait;
 use zenoh::sample::SampleKind;
 
@@ -249,7 +249,7 @@ async fn aim_and_step_commands_move_the_dot_there() {
     assert_eq!(reply["ok"], true, "{reply}");
     assert_eq!(reply["aim"], json!({"x_cm": 16.0, "y_cm": 15.15}));
     let t0 = f(&reply, "/t_s");
-    // The tuned loop settles in about 0.24 s (PAPER.md): within 2 % of the
+    // The tuned loop settles in about 0.24 s (docs/paper.md): within 2 % of the
     // 0.85 cm step, half a second of sim time later.
     let settled = sub.until(|v| f(v, "/t_s") > t0 + 0.5).await;
     assert!(
@@ -671,7 +671,7 @@ async fn a_diverging_twin_says_so_and_keeps_its_payloads_valid() {
     let info: TwinInfo =
         serde_json::from_value(get_one(&s, &twin.keys.info(), None).await).expect("info");
     assert!(
-        info.diverged && info.mode == twin::bus::Mode::Paused,
+        info.diverged && info.mode == laser_bus::Mode::Paused,
         "{info:?}"
     );
     let resume = get_one(

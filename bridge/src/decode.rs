@@ -4,10 +4,10 @@
 
 use std::str::FromStr;
 
+use laser_bus::hw::{HwAmp, HwCamera};
 use serde::Deserialize;
 use thiserror::Error;
 use twin::Axis;
-use twin::bus::hw::{HwAmp, HwCamera};
 
 /// One decoded piece of telemetry.
 #[derive(Debug, Clone, Copy, PartialEq)]

@@ -7,7 +7,7 @@
 
 use std::collections::VecDeque;
 
-use twin::bus::hw::{HwAmp, HwCamera};
+use laser_bus::hw::{HwAmp, HwCamera};
 use twin::sim::{Noise, Profile, Sim};
 use twin::{Axis, Config};
 

@@ -4,7 +4,7 @@
 
 use std::collections::VecDeque;
 
-use twin::bus::hw::{AxisResidual, BridgeMode, HwAmp, HwCamera, Residual};
+use laser_bus::hw::{AxisResidual, BridgeMode, HwAmp, HwCamera, Residual};
 use twin::sim::{PlantState, Sim};
 use twin::{Axis, Config};
 

@@ -81,8 +81,8 @@ impl CameraLatency {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use laser_bus::hw::{HwAmp, HwCamera};
     use twin::Axis;
-    use twin::bus::hw::{HwAmp, HwCamera};
 
     fn amp(t_s: f64) -> Sample {
         Sample::Amp(

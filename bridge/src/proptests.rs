@@ -195,7 +195,7 @@ proptest! {
         let mut restarts = 0;
         for (k, t) in times.into_iter().enumerate() {
             let now = Duration::from_millis(k as u64);
-            let s = Sample::Amp(Axis::Yaw, twin::bus::hw::HwAmp {
+            let s = Sample::Amp(Axis::Yaw, laser_bus::hw::HwAmp {
                 t_s: t, v_cmd: 0.01, v_out: 0.0, current_a: 0.0, omega_rad_s: 0.1,
             });
             match src.take(now, || Ok(vec![s])) {

@@ -10,7 +10,7 @@
 use std::collections::VecDeque;
 use std::time::Duration;
 
-use twin::bus::hw::{AxisResidual, BridgeMode, HwCamera, Residual};
+use laser_bus::hw::{AxisResidual, BridgeMode, HwCamera, Residual};
 
 /// How much of the twin's dot is kept, s of its time.
 const HISTORY_S: f64 = 2.0;

@@ -3,7 +3,7 @@
 
 use std::time::Duration;
 
-use twin::bus::hw::{Presence, Rejected, SourceStatus};
+use laser_bus::hw::{Presence, Rejected, SourceStatus};
 
 use crate::decode::{DecodeError, Sample};
 

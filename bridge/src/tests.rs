@@ -2,7 +2,7 @@
 
 use std::time::Duration;
 
-use twin::bus::hw::Presence;
+use laser_bus::hw::Presence;
 use twin::{Axis, Gains};
 
 use crate::decode::{self, json_line, to_bytes};
@@ -260,7 +260,7 @@ fn the_emulator_sends_1_khz_amplifiers_and_a_late_30_fps_camera_with_drops() {
 fn amp_at(axis: Axis, t_s: f64) -> Sample {
     Sample::Amp(
         axis,
-        twin::bus::hw::HwAmp {
+        laser_bus::hw::HwAmp {
             t_s,
             v_cmd: 0.01,
             v_out: 0.03,
@@ -384,7 +384,7 @@ fn after_a_gap_the_model_starts_where_the_hardware_was_measured() {
     let moving = |t_s: f64| {
         Sample::Amp(
             Axis::Yaw,
-            twin::bus::hw::HwAmp {
+            laser_bus::hw::HwAmp {
                 t_s,
                 v_cmd: 0.5,
                 v_out: 1.2,
@@ -522,8 +522,8 @@ fn json_cameras_must_have_a_position_exactly_when_they_found_the_dot() {
     );
 }
 
-fn camera_at(t_s: f64, x_px: f64) -> twin::bus::hw::HwCamera {
-    twin::bus::hw::HwCamera {
+fn camera_at(t_s: f64, x_px: f64) -> laser_bus::hw::HwCamera {
+    laser_bus::hw::HwCamera {
         t_s,
         frame: 1,
         x_px: Some(x_px),

@@ -15,8 +15,8 @@
 //! Pure code: every time is the samples' own (hardware) time; there is no
 //! clock here.
 
+use laser_bus::hw::HwCamera;
 use twin::Axis;
-use twin::bus::hw::HwCamera;
 
 use crate::Sample;
 
@@ -444,7 +444,7 @@ fn strongest_line(points: &[(f64, f64)], span_s: f64, min_hz: f64) -> Option<Lin
 #[cfg(test)]
 mod tests {
     use super::*;
-    use twin::bus::hw::HwAmp;
+    use laser_bus::hw::HwAmp;
     use twin::sim::Noise;
 
     const FPS: f64 = 30.0;

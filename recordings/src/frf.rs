@@ -12,9 +12,9 @@
 
 use std::collections::BTreeMap;
 
-use twin::bus::excite::{ExciteMsg, Inject};
-pub use twin::bus::frf::{FrfResult, Line, ModelMargins, ModelPoint, Source};
-use twin::bus::{StateMsg, TwinInfo};
+use laser_bus::excite::{ExciteMsg, Inject};
+pub use laser_bus::frf::{FrfResult, Line, ModelMargins, ModelPoint, Source};
+use laser_bus::{StateMsg, TwinInfo};
 use twin::excite::{Excitation, Signal};
 use twin::frf::{self, FrfPoint, LineSpectra};
 use twin::model::LoopModel;

@@ -10,8 +10,8 @@
 
 use std::collections::BTreeMap;
 
+use laser_bus::hw::{HwAmp, HwCamera};
 use twin::Axis;
-use twin::bus::hw::{HwAmp, HwCamera};
 
 /// The unit and the rest of a topic that holds telemetry.
 #[must_use]

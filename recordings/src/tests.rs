@@ -4,7 +4,7 @@
 use std::collections::BTreeMap;
 use std::path::PathBuf;
 
-use twin::bus::{Mode, StateMsg};
+use laser_bus::{Mode, StateMsg};
 use twin::sim::Sim;
 
 use crate::read::End;

@@ -148,7 +148,7 @@ impl Recorder {
             if self.channels.len() >= self.max_channels {
                 return Err(Error::TooManyKeys(self.max_channels));
             }
-            let (schema_id, encoding) = match twin::bus::schema::for_key(key) {
+            let (schema_id, encoding) = match laser_bus::schema::for_key(key) {
                 Some(s) => {
                     let id = match self.schemas.get(s.name) {
                         Some(&id) => id,

@@ -17,12 +17,12 @@ use std::time::Duration;
 
 use bridge::decode::{self, FULL_LAYOUT, Layout, Sample};
 use bridge::{Refusal, Source};
-use recordings::read::{End, Recording, Stream};
-use recordings::validate::{ValidateOptions, validate};
-use twin::bus::{
+use laser_bus::{
     AimRequest, Command, GainsRequest, MAX_STEP_ONCE, ParamsRequest, RunAction, RunRequest,
     StepRequest, parse_request,
 };
+use recordings::read::{End, Recording, Stream};
+use recordings::validate::{ValidateOptions, validate};
 use twin::sim::{Sim, Timing};
 use twin::{Axis, Config};
 
@@ -296,7 +296,7 @@ type Handler = fn(Option<&[u8]>) -> Result<(), String>;
 /// The twin's commands fuzzed, with their handlers. Each does what the
 /// command server and the real-time loop do with one request, without
 /// the bus: the payload read with `parse_request` (as every handler of
-/// `twin::node::commands::Server` does), checked as the server checks it,
+/// `twin_node::commands::Server` does), checked as the server checks it,
 /// then applied to a twin as the loop applies it. The server itself needs
 /// the `app` feature (Zenoh); these are its parsing and checking, with the
 /// same public functions.

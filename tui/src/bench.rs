@@ -8,11 +8,11 @@ use std::time::{Duration, Instant};
 
 use crate::{App, BusEvent, fixture};
 use anyhow::Result;
+use laser_bus::{Mode, StateMsg};
 use ratatui::backend::{CrosstermBackend, TestBackend};
 use ratatui::layout::Rect;
 use ratatui::{Terminal, TerminalOptions, Viewport};
 use twin::Axis;
-use twin::bus::{Mode, StateMsg};
 use twin::sim::Sim;
 
 use twin::bench::{Figure, time_it};

@@ -6,17 +6,17 @@ use std::sync::{Arc, Mutex, PoisonError};
 use std::time::Duration;
 
 use anyhow::Result;
+use laser_bus::hw::{HwCamera, HwEvent, HwGains, Residual};
+use laser_bus::{Command, Keys, RunRequest, StateMsg, StepRequest, TwinInfo};
 use serde::de::DeserializeOwned;
 use tokio::sync::Notify;
 use tokio::sync::mpsc::Sender;
 use twin::Analysis;
-use twin::bus::hw::{HwCamera, HwEvent, HwGains, Residual};
-use twin::bus::{Command, Keys, RunRequest, StateMsg, StepRequest, TwinInfo};
 use zenoh::sample::{Sample, SampleKind};
 
 use crate::app::{Action, Asked, BusEvent, MeasuredLoop};
-use twin::bus::excite::ExciteMsg;
-use twin::bus::lock::{Change, LockAction, LockMsg, LockRequest, Who, with_by};
+use laser_bus::excite::ExciteMsg;
+use laser_bus::lock::{Change, LockAction, LockMsg, LockRequest, Who, with_by};
 
 /// How long a command waits for the twin's reply.
 const REPLY_TIMEOUT: Duration = Duration::from_secs(5);

@@ -7,10 +7,10 @@ use std::path::{Path, PathBuf};
 use std::time::{SystemTime, UNIX_EPOCH};
 
 use anyhow::{Context, Result, bail};
-use twin::bus::Keys;
+use laser_bus::Keys;
 
-use twin::bus::connect::{self, BusArgs, zerr};
-use twin::cli::ConfigArgs;
+use laser_kit::ConfigArgs;
+use laser_kit::connect::{self, BusArgs, zerr};
 
 /// How the dashboard looks.
 #[derive(Debug, Clone, clap::Args)]
@@ -64,7 +64,7 @@ pub struct MainArgs {
     pub config: ConfigArgs,
     /// Move the embedded twin's base (`sine:axis=z,f=2,deg=1`, `sines:..`,
     /// `random:..`, `imu`) in place of the parameter file's `[base]`.
-    #[arg(long, value_name = "SPEC", value_parser = twin::cli::analyze::parse_base)]
+    #[arg(long, value_name = "SPEC", value_parser = twin_node::cli::analyze::parse_base)]
     pub base: Option<twin::base::BaseMotion>,
     /// How the dashboard looks.
     #[command(flatten)]
@@ -361,13 +361,13 @@ pub fn run_main(args: &MainArgs) -> Result<()> {
     need_terminal()?;
     connect::runtime()?.block_on(async {
         let session = args.bus.open().await?;
-        let twin = twin::node::start_model(
+        let twin = twin_node::start_model(
             session.clone(),
             &keys,
             config,
-            twin::node::Setup {
+            twin_node::Setup {
                 model: args.config.model(),
-                ..twin::node::Setup::default()
+                ..twin_node::Setup::default()
             },
         )?;
         let rec = recorder(&session, &keys, &args.look.record_dir);

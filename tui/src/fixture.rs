@@ -4,7 +4,7 @@
 
 use std::time::{Duration, Instant};
 
-use twin::bus::{Mode, StateMsg, TwinInfo};
+use laser_bus::{Mode, StateMsg, TwinInfo};
 use twin::params::PAPER_TOML;
 use twin::sim::Sim;
 use twin::{Axis, Config, Gains};
@@ -35,7 +35,7 @@ pub fn info(config: &Config, t_s: f64) -> TwinInfo {
         delay_ms: timing.equivalent_delay_ms(),
         timing,
         config: *config,
-        model: twin::bus::ModelInfo::default(),
+        model: laser_bus::ModelInfo::default(),
     }
 }
 
@@ -97,7 +97,7 @@ pub fn fleet_rows(n: usize) -> Vec<crate::fleet::Row> {
             let mut row = crate::fleet::Row {
                 unit: format!("unit-{i:02}"),
                 alive,
-                mode: Some(twin::bus::Mode::Running),
+                mode: Some(laser_bus::Mode::Running),
                 t_s: Some(100.0 + k),
                 gains: Some([yaw, Gains::PAPER_TUNED]),
                 pm_deg: [Some(pm), Some(60.36)],

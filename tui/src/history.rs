@@ -2,7 +2,7 @@
 
 use std::collections::VecDeque;
 
-use twin::bus::StateMsg;
+use laser_bus::StateMsg;
 
 /// Longest window of history kept, s of sim time.
 pub const MAX_WINDOW_S: f64 = 60.0;

@@ -4,12 +4,12 @@
 
 use std::time::Duration;
 
+use laser_bus::hw::{HwCamera, HwEvent, HwGains, Residual};
+use laser_bus::{StateMsg, TwinInfo};
 use tokio::sync::mpsc::error::SendError;
 use tokio::sync::mpsc::{Receiver, Sender};
 use tokio::time::Instant;
 use twin::Analysis;
-use twin::bus::hw::{HwCamera, HwEvent, HwGains, Residual};
-use twin::bus::{StateMsg, TwinInfo};
 
 use crate::app::BusEvent;
 

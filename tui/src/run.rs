@@ -7,11 +7,11 @@ use std::time::{Duration, Instant};
 use anyhow::{Context, Result, bail};
 use crossterm::event::{Event, EventStream};
 use futures::StreamExt;
+use laser_bus::Keys;
+use laser_bus::lock::Who;
 use ratatui::Terminal;
 use ratatui::backend::Backend;
 use tokio::sync::mpsc;
-use twin::bus::Keys;
-use twin::bus::lock::Who;
 
 use crate::app::{Action, App, BusEvent};
 use crate::bus::{Bus, Latest};
@@ -261,7 +261,7 @@ where
     let who = options
         .who
         .clone()
-        .unwrap_or_else(|| Who::local("laser tui"));
+        .unwrap_or_else(|| laser_kit::local_who("laser tui"));
     let (mut keys, mut recorder) = (keys, recorder);
     let (mut sort, mut said) = (crate::fleet::SortBy::default(), None);
     // The unit watched before a switch, to go back to if the new one

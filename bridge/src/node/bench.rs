@@ -9,11 +9,11 @@ use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result};
-use twin::bus::Keys;
-use twin::bus::hw::HwAmp;
+use laser_bus::Keys;
+use laser_bus::hw::HwAmp;
 
+use laser_kit::connect::{self, zerr};
 use twin::bench::Figure;
-use twin::bus::connect::{self, zerr};
 
 /// Received amplifier samples: (t_s as sent, receive time since start).
 type Seen = Arc<Mutex<Vec<(f64, f64)>>>;

@@ -4,8 +4,8 @@ use std::net::SocketAddr;
 use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result};
+use laser_bus::hw::BridgeMode;
 use serde::Deserialize;
-use twin::bus::hw::BridgeMode;
 
 use crate::decode::{self, DecodeError};
 use crate::{Layout, Sample};
@@ -137,11 +137,11 @@ mod tests {
     use super::*;
 
     #[test]
-    fn the_readme_example_configuration_loads() {
-        let readme = include_str!("../../../README.md");
+    fn the_cli_reference_example_configuration_loads() {
+        let readme = include_str!("../../../docs/cli.md");
         let start = readme
             .find("compare = \"follow\"")
-            .expect("example in README");
+            .expect("example in docs/cli.md");
         let end = start + readme[start..].find("```").expect("end of example");
         let file: BridgeFile = toml::from_str(&readme[start..end]).expect("valid bridge.toml");
         assert_eq!(file.compare, BridgeMode::Follow);

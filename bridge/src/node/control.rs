@@ -10,16 +10,16 @@ use std::sync::Arc;
 use std::time::{Duration, Instant, SystemTime};
 
 use anyhow::{Context, Result};
-use tokio::sync::mpsc;
-use twin::Axis;
-use twin::bus::Keys;
-use twin::bus::connect::zerr;
-use twin::bus::hw::{
+use laser_bus::Keys;
+use laser_bus::hw::{
     AxisGains, ControllerDatagram, HwAimReply, HwControllerAim, HwControllerGains, HwEvent,
     HwEventKind, HwGains, HwGainsReply, HwRefusal, HwTrip,
 };
-use twin::bus::lock::{Change, LockMsg, Who, split_by};
-use twin::bus::messages::{AimRequest, GainsRequest, parse_request};
+use laser_bus::lock::{Change, LockMsg, Who, split_by};
+use laser_bus::messages::{AimRequest, GainsRequest, parse_request};
+use laser_kit::connect::zerr;
+use tokio::sync::mpsc;
+use twin::Axis;
 use twin::guard::{self, RateLimit, Target};
 use zenoh::bytes::Encoding;
 use zenoh::query::Query;

@@ -8,9 +8,9 @@ use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
 use anyhow::Result;
-use twin::bus::connect::zerr;
-use twin::bus::hw::{BridgeMode, BridgeStatus, Presence, Residual};
-use twin::bus::{Keys, StateMsg};
+use laser_bus::hw::{BridgeMode, BridgeStatus, Presence, Residual};
+use laser_bus::{Keys, StateMsg};
+use laser_kit::connect::zerr;
 use zenoh::Wait;
 use zenoh::bytes::Encoding;
 

@@ -10,12 +10,12 @@ use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result, bail};
-use twin::Axis;
-use twin::bus::connect::{self, wait_for_stop, zerr};
-use twin::bus::hw::{
+use laser_bus::hw::{
     ControllerDatagram, HwAmp, HwCamera, HwControllerAim, HwControllerGains, HwGains,
 };
-use twin::bus::{Keys, StateMsg};
+use laser_bus::{Keys, StateMsg};
+use laser_kit::connect::{self, wait_for_stop, zerr};
+use twin::Axis;
 use zenoh::bytes::Encoding;
 
 use super::Args;

@@ -10,10 +10,10 @@ use std::sync::atomic::{AtomicU64, AtomicUsize, Ordering};
 use std::time::Duration;
 
 use anyhow::Result;
+use laser_bus::Keys;
+use laser_kit::connect::zerr;
 use tokio::sync::mpsc;
 use twin::Axis;
-use twin::bus::Keys;
-use twin::bus::connect::zerr;
 
 use super::config::UdpFormat;
 use crate::Sample;

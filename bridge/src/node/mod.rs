@@ -18,9 +18,9 @@ use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result, bail};
-use twin::bus::connect::{self, BusArgs, wait_for_stop, zerr};
-use twin::bus::hw::BridgeMode;
-use twin::cli::ConfigArgs;
+use laser_bus::hw::BridgeMode;
+use laser_kit::ConfigArgs;
+use laser_kit::connect::{self, BusArgs, wait_for_stop, zerr};
 
 pub use bench::figures;
 pub use config::{BridgeFile, CsvInput, UdpFormat, UdpInput};
@@ -275,7 +275,7 @@ pub fn run(args: &Args) -> Result<()> {
 /// Starts every input and runs the core until stopped.
 async fn serve(
     session: &zenoh::Session,
-    keys: &twin::bus::Keys,
+    keys: &laser_bus::Keys,
     model: &twin::Config,
     plan: Plan,
 ) -> Result<()> {

@@ -6,13 +6,13 @@ use std::time::{Duration, Instant};
 
 use crate::{Incoming, RecordOptions, Recorder};
 use anyhow::{Context, Result, bail};
-use twin::bus::{Keys, Mode, StateMsg};
+use laser_bus::{Keys, Mode, StateMsg};
 use twin::sim::Sim;
 use zenoh::Wait;
 use zenoh::qos::CongestionControl;
 
+use laser_kit::connect::{self, zerr};
 use twin::bench::Figure;
-use twin::bus::connect::{self, zerr};
 
 /// State messages as the twin publishes them (a 1 cm step in the middle).
 fn state_payloads(n: usize) -> Result<Vec<Vec<u8>>> {

@@ -7,8 +7,7 @@ use std::fmt::Write as _;
 use std::path::PathBuf;
 
 use anyhow::{Context, Result};
-use twin::bus::connect::{BusArgs, runtime, zerr};
-use twin::cli::parse_axis;
+use laser_kit::connect::{BusArgs, runtime, zerr};
 use twin::{Axis, frf::FrfPoint};
 use zenoh::bytes::Encoding;
 
@@ -22,10 +21,10 @@ pub struct Args {
     /// (and the hardware's telemetry for `--source hw`).
     pub file: PathBuf,
     /// The axis: yaw or pitch.
-    #[arg(long, default_value = "yaw", value_parser = parse_axis)]
+    #[arg(long, default_value = "yaw", value_parser = laser_kit::axis())]
     pub axis: Axis,
     /// Measure the twin's loop or the hardware's.
-    #[arg(long, value_enum, default_value_t = Source::Twin)]
+    #[arg(long, default_value_t = Source::Twin, value_parser = laser_kit::one_of::<Source>(&Source::NAMES))]
     pub source: Source,
     /// Which excitation (`seq` of `twin/excite`) [default: the last of the
     /// axis].
@@ -94,7 +93,7 @@ pub fn run(args: &Args) -> Result<()> {
             .with_context(|| format!("cannot write {}", path.display()))?;
     }
     if args.publish {
-        let keys = twin::bus::Keys::new(&r.unit)?;
+        let keys = laser_bus::Keys::new(&r.unit)?;
         let key = keys.frf(r.axis);
         runtime()?.block_on(async {
             let session = args.bus.open().await?;

@@ -7,7 +7,7 @@ use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result, bail};
-use twin::cli::{ConfigArgs, parse_axis};
+use laser_kit::ConfigArgs;
 use twin::ident::{AmpSeries, CameraSeries, IdentOptions, Identified, Param, identify};
 use twin::{Axis, Config};
 
@@ -20,7 +20,7 @@ pub struct Args {
     /// A recording with `hw/amp/<axis>` (and `hw/camera` for the latency).
     pub file: PathBuf,
     /// The axis to identify: yaw or pitch.
-    #[arg(long, default_value = "yaw", value_parser = parse_axis)]
+    #[arg(long, default_value = "yaw", value_parser = laser_kit::axis())]
     pub axis: Axis,
     /// The unit (needed when the file holds several).
     #[arg(long, value_name = "NAME")]
@@ -185,7 +185,7 @@ pub fn fitted_file(
     let _ = writeln!(
         head,
         "{} {axis} from {} on {}; fit {}",
-        twin::bus::FITTED_MARK,
+        laser_bus::FITTED_MARK,
         recording.display(),
         twin::utc::readable(now_s),
         fit.join(", ")

@@ -6,8 +6,8 @@ use std::path::PathBuf;
 use crate::Recording;
 use crate::read::End;
 use anyhow::Result;
+use laser_bus::lock::Change;
 use serde_json::json;
-use twin::bus::lock::Change;
 
 /// Arguments of `laser info`.
 #[derive(Debug, Clone, clap::Args)]

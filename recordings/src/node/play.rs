@@ -12,7 +12,7 @@ use anyhow::{Context, Result, bail};
 use zenoh::bytes::Encoding;
 use zenoh::key_expr::KeyExpr;
 
-use twin::bus::connect::{self, BusArgs, wait_for_stop, zerr};
+use laser_kit::connect::{self, BusArgs, wait_for_stop, zerr};
 
 /// Arguments of `laser replay`.
 #[derive(Debug, Clone, clap::Args)]
@@ -72,7 +72,7 @@ const MAX_SPEED: f64 = 1e6;
 /// The replay's options and key filter from the flags, checked.
 fn options(args: &Args) -> Result<(ReplayOptions, Option<KeyExpr<'static>>)> {
     if let Some(unit) = &args.bus.unit {
-        twin::bus::Keys::new(unit)?;
+        laser_bus::Keys::new(unit)?;
     }
     if !(args.start.is_finite() && args.start >= 0.0) {
         bail!("--start {}: must be 0 or more seconds", args.start);

@@ -9,10 +9,10 @@ use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 
 use crate::{Incoming, RecordOptions, Recorder};
 use anyhow::{Context, Result, bail};
-use twin::bus::{Command, Keys, Mode, TwinInfo};
+use laser_bus::{Command, Keys, Mode, TwinInfo};
 use zenoh::sample::Sample;
 
-use twin::bus::connect::{self, BusArgs, wait_for_stop, zerr};
+use laser_kit::connect::{self, BusArgs, wait_for_stop, zerr};
 
 /// Arguments of `laser record`.
 #[derive(Debug, Clone, clap::Args)]
@@ -573,7 +573,7 @@ pub fn run(args: &Args) -> Result<()> {
         let file = create(&args.output, args.force)?;
         let twin = if args.demo {
             let config = twin::Config::from_toml(twin::params::PAPER_TOML, "paper")?;
-            Some(twin::node::start(
+            Some(twin_node::start(
                 session.clone(),
                 &keys,
                 config,

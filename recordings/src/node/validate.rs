@@ -42,7 +42,7 @@ pub fn run(args: &Args) -> Result<()> {
         .config
         .as_ref()
         .map(|path| {
-            twin::cli::ConfigArgs {
+            laser_kit::ConfigArgs {
                 config: Some(path.clone()),
             }
             .load()

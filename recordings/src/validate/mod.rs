@@ -14,10 +14,10 @@
 //! window ends at the next step, the next change of gains or parameters,
 //! a pause, or the end of the data.
 
+use laser_bus::hw::{HwAmp, HwCamera};
+use laser_bus::{Mode, StateMsg, TwinInfo};
 use serde::Serialize;
 use twin::analysis::{StepInfo, step_info_interpolated};
-use twin::bus::hw::{HwAmp, HwCamera};
-use twin::bus::{Mode, StateMsg, TwinInfo};
 use twin::{Axis, Config, Gains, ScreenParams};
 
 use crate::Recording;

@@ -6,8 +6,8 @@
 use std::path::PathBuf;
 
 use approx::assert_relative_eq;
-use twin::bus::hw::{HwAmp, HwCamera};
-use twin::bus::{Mode, StateMsg, TwinInfo};
+use laser_bus::hw::{HwAmp, HwCamera};
+use laser_bus::{Mode, StateMsg, TwinInfo};
 use twin::sim::Sim;
 use twin::{Axis, Config, Gains};
 
@@ -76,7 +76,7 @@ impl Session {
                 delay_ms: 0.0,
                 timing: config.sim.resolve().expect("timing"),
                 config: *config,
-                model: twin::bus::ModelInfo::default(),
+                model: laser_bus::ModelInfo::default(),
             };
             serde_json::to_vec(&info).expect("json")
         };
@@ -193,7 +193,7 @@ fn twin_metrics_come_from_sim_time_whatever_the_load() {
         "the twin's metrics do not see the receive times"
     );
     let twin = q.twin.expect("twin metrics");
-    // PAPER.md (python-control): rise 0.01206 s, overshoot 8.226 % for the
+    // docs/paper.md (python-control): rise 0.01206 s, overshoot 8.226 % for the
     // tuned gains; the states come at 200 Hz (interpolated).
     assert_relative_eq!(twin.rise_time_s.expect("rise"), 0.01206, epsilon = 1e-3);
     assert_relative_eq!(twin.overshoot_pct, 8.226, epsilon = 0.5);

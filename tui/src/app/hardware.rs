@@ -1,8 +1,8 @@
 //! Gains to the real controller: the edit target, the gains in force at
 //! the hardware, and what the bridge's watch decided.
 
+use laser_bus::hw::{HwEvent, HwEventKind, HwGains};
 use twin::Axis;
-use twin::bus::hw::{HwEvent, HwEventKind, HwGains};
 
 use super::App;
 use crate::editor::Note;
@@ -61,7 +61,7 @@ impl App {
         match reply {
             Ok(v) => {
                 if let Ok(applied) =
-                    serde_json::from_value::<twin::bus::hw::AxisGains>(v["applied"].clone())
+                    serde_json::from_value::<laser_bus::hw::AxisGains>(v["applied"].clone())
                 {
                     self.hw_gains = Some(applied);
                     self.editor.accepted(axis, *applied.axis(axis));

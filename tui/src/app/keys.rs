@@ -2,8 +2,8 @@
 //! and the commands of the main views.
 
 use crossterm::event::{KeyCode, KeyEvent, KeyEventKind, KeyModifiers};
+use laser_bus::{AimPoint, Mode, RunAction};
 use twin::Axis;
-use twin::bus::{AimPoint, Mode, RunAction};
 
 use super::{AIM_STEP_CM, Action, App, STEP_CM, View};
 use crate::editor::Note;
@@ -253,9 +253,9 @@ impl App {
             KeyCode::Char('x') => Some(Action::Excite(axis)),
             KeyCode::Char('X') => Some(Action::StopExcite),
             KeyCode::Char('l') => Some(Action::Lock(if self.holds_lock() {
-                twin::bus::lock::LockAction::Release
+                laser_bus::lock::LockAction::Release
             } else {
-                twin::bus::lock::LockAction::Take
+                laser_bus::lock::LockAction::Take
             })),
             KeyCode::Char('r') => Some(Action::Run(RunAction::Reset, None)),
             _ => {

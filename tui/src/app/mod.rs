@@ -9,8 +9,8 @@ mod presence;
 
 use std::time::{Duration, Instant};
 
-use twin::bus::hw::{AxisGains, HwCamera, HwEvent, HwGains, Residual};
-use twin::bus::{AimPoint, Mode, RunAction, StateMsg, TwinInfo};
+use laser_bus::hw::{AxisGains, HwCamera, HwEvent, HwGains, Residual};
+use laser_bus::{AimPoint, Mode, RunAction, StateMsg, TwinInfo};
 use twin::{Analysis, Axis, Config, Gains, Preview};
 
 use crate::editor::{Editor, Note};
@@ -54,7 +54,7 @@ pub enum Action {
     /// `cmd/excite` `{"stop": true}`.
     StopExcite,
     /// `cmd/lock`: take or release the gain lock.
-    Lock(twin::bus::lock::LockAction),
+    Lock(laser_bus::lock::LockAction),
 }
 
 /// Which command a reply answers.
@@ -105,13 +105,13 @@ pub enum BusEvent {
     /// (`hw/events`).
     HwEvent(Box<HwEvent>),
     /// An excitation experiment (`twin/excite`).
-    Excite(Box<twin::bus::excite::ExciteMsg>),
+    Excite(Box<laser_bus::excite::ExciteMsg>),
     /// A measured frequency response (`twin/frf/<axis>`).
     Frf(Box<MeasuredLoop>),
     /// Who holds the gain lock (`twin/lock`).
-    Lock(Box<twin::bus::lock::LockMsg>),
+    Lock(Box<laser_bus::lock::LockMsg>),
     /// An accepted change (`twin/changes`).
-    Change(Box<twin::bus::lock::Change>),
+    Change(Box<laser_bus::lock::Change>),
     /// States the twin published that this dashboard never got (Zenoh's
     /// sample miss detection), since the last word.
     Missed(u64),
@@ -189,15 +189,15 @@ pub struct App {
     /// The newest decision of the bridge's watch.
     pub hw_event: Option<HwEvent>,
     /// The newest word on an excitation.
-    pub excite: Option<twin::bus::excite::ExciteMsg>,
+    pub excite: Option<laser_bus::excite::ExciteMsg>,
     /// The newest measured loop of each axis.
     pub measured: [Option<MeasuredLoop>; 2],
     /// Who this dashboard's commands come from.
-    pub me: Option<twin::bus::lock::Who>,
+    pub me: Option<laser_bus::lock::Who>,
     /// Who holds the gain lock, as the twin last said.
-    pub lock: Option<twin::bus::lock::LockMsg>,
+    pub lock: Option<laser_bus::lock::LockMsg>,
     /// The newest changes, oldest first.
-    pub changes: std::collections::VecDeque<twin::bus::lock::Change>,
+    pub changes: std::collections::VecDeque<laser_bus::lock::Change>,
     /// Show the change log.
     pub show_changes: bool,
     /// States the twin published that never arrived here.
@@ -429,7 +429,7 @@ impl App {
 
     /// A change, in order of the twin's count (a change both received and
     /// asked for is kept once; a twin that restarted counts again).
-    fn on_change(&mut self, c: twin::bus::lock::Change) {
+    fn on_change(&mut self, c: laser_bus::lock::Change) {
         if self
             .changes
             .iter()
@@ -459,7 +459,7 @@ impl App {
 
     /// The excitation running, if any.
     #[must_use]
-    pub fn exciting(&self) -> Option<&twin::bus::excite::ExciteMsg> {
+    pub fn exciting(&self) -> Option<&laser_bus::excite::ExciteMsg> {
         // Not past its end (a twin that stopped cannot say it ended).
         let now = self.state.map_or(f64::NEG_INFINITY, |s| s.t_s);
         self.excite
@@ -493,7 +493,7 @@ impl App {
             }
             (Asked::Excite, Ok(v)) => {
                 if let Ok(m) =
-                    serde_json::from_value::<twin::bus::excite::ExciteMsg>(v["excite"].clone())
+                    serde_json::from_value::<laser_bus::excite::ExciteMsg>(v["excite"].clone())
                 {
                     self.status = Some(Note::Info(if m.active {
                         format!(
@@ -514,7 +514,7 @@ impl App {
                 self.status = Some(Note::Refused(format!("excitation refused: {why}")));
             }
             (Asked::Lock, Ok(v)) => {
-                if let Ok(l) = serde_json::from_value::<twin::bus::lock::LockMsg>(v["lock"].clone())
+                if let Ok(l) = serde_json::from_value::<laser_bus::lock::LockMsg>(v["lock"].clone())
                 {
                     self.lock = Some(l);
                 }

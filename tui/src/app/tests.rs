@@ -3,7 +3,7 @@
 use std::time::Instant;
 
 use crossterm::event::{KeyCode, KeyEvent, KeyModifiers};
-use twin::bus::{AimPoint, RunAction};
+use laser_bus::{AimPoint, RunAction};
 use twin::{Axis, Gains};
 
 use super::*;
@@ -272,7 +272,7 @@ fn t_puts_the_tuners_proposal_in_the_editor_and_sends_nothing_until_enter() {
 
 #[test]
 fn gains_go_to_the_hardware_only_with_a_controller_and_a_roll_back_shows_at_once() {
-    use twin::bus::hw::{AxisGains, HwEvent, HwEventKind, HwGains, HwTrip};
+    use laser_bus::hw::{AxisGains, HwEvent, HwEventKind, HwGains, HwTrip};
     let now = Instant::now();
     let mut app = fixture::app(now);
     // No bridge: the toggle is refused and edits stay with the twin.

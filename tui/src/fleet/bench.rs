@@ -13,11 +13,11 @@ use std::sync::{Arc, Mutex, PoisonError};
 use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result};
+use laser_bus::{Keys, StateMsg};
+use laser_kit::connect::{self, BusArgs, Role};
 use ratatui::Terminal;
 use ratatui::backend::TestBackend;
 use twin::bench::Figure;
-use twin::bus::connect::{self, BusArgs, Role};
-use twin::bus::{Keys, StateMsg};
 
 use super::Fleet;
 use crate::App;
@@ -210,7 +210,7 @@ struct Lab {
     dashboard: Dashboard,
     recorder: zenoh::Session,
     dir: std::path::PathBuf,
-    twins: Vec<twin::node::Twin>,
+    twins: Vec<twin_node::Twin>,
 }
 
 impl Lab {
@@ -243,11 +243,11 @@ impl Lab {
         while self.twins.len() < n {
             let keys = Keys::new(&format!("{}-{:02}", self.prefix, self.twins.len()))?;
             let session = open(&self.endpoint).await?;
-            self.twins.push(twin::node::start_model(
+            self.twins.push(twin_node::start_model(
                 session,
                 &keys,
                 twin::Config::default(),
-                twin::node::Setup::default(),
+                twin_node::Setup::default(),
             )?);
         }
         let deadline = Instant::now() + Duration::from_secs(20);

@@ -5,7 +5,7 @@ use std::fmt::Write as _;
 use std::time::Duration;
 
 use anyhow::Result;
-use twin::bus::connect::{self, BusArgs, zerr};
+use laser_kit::connect::{self, BusArgs, zerr};
 
 use super::watch::Watch;
 use super::{Row, SortBy};
@@ -67,8 +67,8 @@ pub fn table(rows: &[Row]) -> String {
     );
     for r in rows {
         let mode = r.mode.map_or("-", |m| match m {
-            twin::bus::Mode::Running => "running",
-            twin::bus::Mode::Paused => "paused",
+            laser_bus::Mode::Running => "running",
+            laser_bus::Mode::Paused => "paused",
         });
         let kp = |i: usize| {
             r.gains

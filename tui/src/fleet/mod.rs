@@ -8,9 +8,9 @@ pub mod watch;
 
 use std::collections::{BTreeMap, BTreeSet, VecDeque};
 
+use laser_bus::lock::LockMsg;
+use laser_bus::{Mode, StateMsg, TwinInfo};
 use serde::Serialize;
-use twin::bus::lock::LockMsg;
-use twin::bus::{Mode, StateMsg, TwinInfo};
 use twin::{Analysis, Axis, Gains};
 
 /// A phase margin (with the delay in force) below which a unit is in
@@ -151,7 +151,7 @@ impl SortBy {
 /// The unit of a key `laser/<unit>/...`.
 fn unit_of(key: &str) -> Option<&str> {
     let mut chunks = key.split('/');
-    (chunks.next() == Some(twin::bus::keys::ROOT)).then_some(())?;
+    (chunks.next() == Some(laser_bus::keys::ROOT)).then_some(())?;
     chunks.next().filter(|u| !u.is_empty())
 }
 

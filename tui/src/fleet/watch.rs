@@ -6,11 +6,11 @@ use std::sync::{Arc, Mutex, PoisonError};
 use std::time::Duration;
 
 use anyhow::Result;
+use laser_bus::lock::LockMsg;
+use laser_bus::{StateMsg, TwinInfo};
+use laser_kit::connect::zerr;
 use serde::de::DeserializeOwned;
 use twin::Analysis;
-use twin::bus::connect::zerr;
-use twin::bus::lock::LockMsg;
-use twin::bus::{StateMsg, TwinInfo};
 use zenoh::sample::{Sample, SampleKind};
 
 use super::{Fleet, Row};

@@ -7,11 +7,11 @@ use std::sync::atomic::{AtomicU64, AtomicUsize, Ordering};
 use std::time::Duration;
 
 use anyhow::{Context, Result};
+use laser_bus::{Command, Keys, Mode};
+use laser_kit::connect;
 use russh::ChannelMsg;
 use russh::keys::{Algorithm, PrivateKey};
 use twin::bench::Figure;
-use twin::bus::connect;
-use twin::bus::{Command, Keys, Mode};
 
 use super::{Server, Shared, client, serve};
 
@@ -159,7 +159,7 @@ async fn run(sessions: usize, seconds: f64) -> Result<Run> {
                 }),
             ));
         }
-        let twin = twin::node::start(
+        let twin = twin_node::start(
             session.clone(),
             &keys,
             twin::Config::default(),

@@ -16,11 +16,11 @@ use std::sync::atomic::{AtomicU64, AtomicUsize};
 use std::time::Duration;
 
 use anyhow::{Context, Result, bail};
+use laser_kit::ConfigArgs;
+use laser_kit::connect::{self, BusArgs};
 use russh::keys::ssh_key::{AuthorizedKeys, HashAlg, LineEnding, PrivateKey};
 use russh::server::Server as _;
 use russh::{MethodKind, MethodSet};
-use twin::bus::connect::{self, BusArgs};
-use twin::cli::ConfigArgs;
 
 use crate::dashboard::LookArgs;
 pub use session::Shared;
@@ -65,7 +65,7 @@ pub struct Args {
     #[arg(
         long,
         value_name = "S",
-        default_value_t = twin::node::Setup::default().lock_idle.as_secs_f64(),
+        default_value_t = twin_node::Setup::default().lock_idle.as_secs_f64(),
         allow_negative_numbers = true
     )]
     pub lock_idle: f64,
@@ -220,14 +220,14 @@ pub fn run(args: &Args) -> Result<()> {
             .with_context(|| format!("--ssh {addr}: cannot listen there"))?;
         let session = bus.open().await?;
         let twin = match config {
-            Some(config) => Some(twin::node::start_model(
+            Some(config) => Some(twin_node::start_model(
                 session.clone(),
                 &keys,
                 config,
-                twin::node::Setup {
+                twin_node::Setup {
                     model: args.config.model(),
                     lock_idle,
-                    ..twin::node::Setup::default()
+                    ..twin_node::Setup::default()
                 },
             )?),
             None => None,

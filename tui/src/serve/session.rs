@@ -12,14 +12,14 @@ use std::sync::atomic::{AtomicU64, AtomicUsize, Ordering};
 use anyhow::Result;
 use crossterm::event::Event;
 use futures::channel::mpsc;
+use laser_bus::Keys;
+use laser_bus::lock::Who;
 use ratatui::backend::CrosstermBackend;
 use ratatui::layout::Rect;
 use ratatui::{Terminal, TerminalOptions, Viewport};
 use russh::keys::ssh_key::{AuthorizedKeys, HashAlg, PublicKey};
 use russh::server::{Auth, ChannelOpenHandle, Handle, Handler, Msg, Session, VerifiedPublicKey};
 use russh::{Channel, ChannelId};
-use twin::bus::Keys;
-use twin::bus::lock::Who;
 
 use super::input::Decoder;
 use crate::{Options, Screen};

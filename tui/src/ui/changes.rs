@@ -45,7 +45,7 @@ impl Widget for &ChangesPanel<'_> {
         }
         lines.extend(app.changes.iter().skip(skip).map(|c| {
             Line::from(vec![
-                Span::raw(format!("{} ", twin::bus::lock::clock_utc(c.unix_s))),
+                Span::raw(format!("{} ", laser_bus::lock::clock_utc(c.unix_s))),
                 Span::styled(format!("{} ", c.by.name), t.good()),
                 Span::raw(format!("{}: {}", c.command, c.what)),
             ])

@@ -35,8 +35,8 @@ fn kp(r: &fleet::Row) -> String {
 
 fn mode(r: &fleet::Row) -> &'static str {
     match r.mode {
-        Some(twin::bus::Mode::Running) => "running",
-        Some(twin::bus::Mode::Paused) => "PAUSED",
+        Some(laser_bus::Mode::Running) => "running",
+        Some(laser_bus::Mode::Paused) => "PAUSED",
         None => "-",
     }
 }

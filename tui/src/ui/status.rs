@@ -1,11 +1,11 @@
 //! The status line: twin alive, unit, mode, sim time and real-time factor,
 //! Zenoh role and peers, the gain lock's holder, hardware, recording.
 
+use laser_bus::Mode;
 use ratatui::buffer::Buffer;
 use ratatui::layout::Rect;
 use ratatui::text::{Line, Span};
 use ratatui::widgets::Widget;
-use twin::bus::Mode;
 
 use super::Theme;
 use crate::app::App;

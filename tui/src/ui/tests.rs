@@ -44,7 +44,7 @@ fn has(lines: &[String], text: &str) -> bool {
 fn margins_panel_shows_the_twins_margins_and_step_metrics() {
     let app = fixture::app(Instant::now());
     let out = render(&MarginsPanel(&app), 44, 11);
-    // PAPER.md, tuned gains: GM 14.05 dB at 51.33 Hz, PM 60.36 deg at
+    // docs/paper.md, tuned gains: GM 14.05 dB at 51.33 Hz, PM 60.36 deg at
     // 14.73 Hz, rise 0.01206 s, settling 0.2372 s, overshoot 8.226 %.
     for text in [
         "14.05dB@51.3Hz",
@@ -307,7 +307,7 @@ fn status_line_in_a_replay_shows_the_player() {
 
 #[test]
 fn with_a_bridge_the_real_dot_its_error_and_the_residual_are_shown() {
-    use twin::bus::hw::{AxisResidual, BridgeMode, HwCamera, Residual};
+    use laser_bus::hw::{AxisResidual, BridgeMode, HwCamera, Residual};
     let mut app = fixture::app(Instant::now());
     let now = Instant::now();
     app.on_bus(
@@ -428,7 +428,7 @@ fn a_measured_loop_is_marked_over_the_models_bode_plot() {
 fn the_status_line_names_the_model_and_an_excitation_running() {
     let mut app = fixture::app(Instant::now());
     if let Some(info) = &mut app.info {
-        info.model = twin::bus::ModelInfo::of_file(
+        info.model = laser_bus::ModelInfo::of_file(
             "lab1.toml",
             "# identified: yaw from rec.mcap on 2026-12-15 04:13:59 UTC; fit v_out 0.00 %, omega_rad_s 0.10 %\n[screen]\n",
         );
@@ -438,7 +438,7 @@ fn the_status_line_names_the_model_and_an_excitation_running() {
         text.contains("model lab1.toml (fit v_out 0.00 %, omega_rad_s 0.10 %)"),
         "{text}"
     );
-    let start: twin::bus::excite::ExciteMsg = serde_json::from_value(serde_json::json!({
+    let start: laser_bus::excite::ExciteMsg = serde_json::from_value(serde_json::json!({
         "seq": 1, "active": true, "axis": "yaw", "inject": "aim",
         "spec": {"signal": "multisine", "band_hz": [0.5, 20.0], "amplitude_cm": 1.0, "periods": 6, "duration_s": null, "seed": 1},
         "amplitude_v": null, "start_s": 2.0, "end_s": 16.0, "period_s": 2.0, "settle_s": 2.0,
@@ -451,7 +451,7 @@ fn the_status_line_names_the_model_and_an_excitation_running() {
 
 #[test]
 fn the_lock_holder_is_on_the_status_line_and_the_changes_with_their_authors() {
-    use twin::bus::lock::{Change, LockMsg, Who};
+    use laser_bus::lock::{Change, LockMsg, Who};
     let mut app = fixture::app(Instant::now());
     let ann = Who {
         name: "Ann".into(),
@@ -508,7 +508,7 @@ fn the_lock_holder_is_on_the_status_line_and_the_changes_with_their_authors() {
         None
     );
     assert!(!app.show_changes);
-    use twin::bus::lock::LockAction;
+    use laser_bus::lock::LockAction;
     assert_eq!(
         app.handle_key(crossterm::event::KeyCode::Char('l').into()),
         Some(crate::Action::Lock(LockAction::Take))

@@ -188,7 +188,7 @@ fn margins_of_the_paper_loop_on_ten_lines_a_decade_match_the_paper() {
     .to_vec();
     for freqs in [ten_a_decade(), lines] {
         let m = margins(&bode_points(&paper_loop().open_loop(), &freqs));
-        // PAPER.md (python-control): PM 60.36 deg at 14.73 Hz, GM 14.05 dB
+        // docs/paper.md (python-control): PM 60.36 deg at 14.73 Hz, GM 14.05 dB
         // at 51.33 Hz.
         assert_eq!(m.gain_crossovers_hz.len(), 1, "{m:?}");
         let pm = m.phase_margin_deg.expect("pm");

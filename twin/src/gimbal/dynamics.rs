@@ -1,5 +1,5 @@
 //! The rigid-body dynamics of the two gimbals and their motor rotors on a
-//! rotating base, in the vector (Newton-Euler) form of GIMBAL.md.
+//! rotating base, in the vector (Newton-Euler) form of docs/gimbal.md.
 //!
 //! Angles `q = [psi, theta]` (yaw of the outer body A relative to the base
 //! B, `R_BA = Rz(psi)`; pitch of the inner body E relative to A, `R_AE =
@@ -15,7 +15,7 @@ pub struct Rotor {
     /// Rotor inertia about its spin axis, kg m^2 (its transverse inertia,
     /// if any, belongs to the body that carries the stator).
     pub j_kg_m2: f64,
-    /// Motor radians per gimbal radian, `n` of GIMBAL.md: `1 / gear_ratio`
+    /// Motor radians per gimbal radian, `n` of docs/gimbal.md: `1 / gear_ratio`
     /// in the paper's convention, `gear_ratio` for a physical reduction.
     pub n: f64,
     /// Whether the rotor turns with its carrier in inertial space (its
@@ -39,7 +39,7 @@ impl Rotor {
 /// its own body's frame. Products of inertia are the off-diagonal entries
 /// of the matrix as they stand: `J[(0, 1)] = D_xy = -integral(x y dm)` (the
 /// tensor's sign; texts that call `integral(x y dm)` the product of inertia
-/// have the opposite sign). This is the convention of GIMBAL.md's closed
+/// have the opposite sign). This is the convention of docs/gimbal.md's closed
 /// form for `M`.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Bodies {
@@ -60,13 +60,13 @@ pub struct Bodies {
 /// base turning at `w_b` with `dw_b`: `[tau_psi, tau_theta]`, N m, at the
 /// gimbal side of the gears (`n` times the rotor-side torque).
 ///
-/// GIMBAL.md's vector form: `w_A`, `w_E` and their derivatives from the
+/// docs/gimbal.md's vector form: `w_A`, `w_E` and their derivatives from the
 /// base rate, `h = J dw + w x (J w)` per body, `tau_theta = e_y . h_E`,
 /// `tau_psi = e_z . (h_A + Ry(theta) h_E)`; plus the rotors' axial
 /// equations through their gears (`n J_m (dw_c + n ddq)` with `dw_c` the
 /// carrier's inertial acceleration along the axis) and, on the yaw axis,
 /// the pitch rotor's spin carried by A (`e_z . (w_A x h_r e_y)`). With both
-/// rotors of zero inertia it is GIMBAL.md's form exactly.
+/// rotors of zero inertia it is docs/gimbal.md's form exactly.
 #[must_use]
 pub fn inverse_dynamics(
     bodies: &Bodies,
@@ -106,7 +106,7 @@ pub fn inverse_dynamics(
 
 /// The bias `n = ID(q, dq, 0, w_b, dw_b)` (Coriolis, centrifugal and the
 /// base's feed-through) and the mass matrix by unit accelerations, `M[:, j]
-/// = ID(q, dq, e_j, w_b, dw_b) - n`, as GIMBAL.md computes them.
+/// = ID(q, dq, e_j, w_b, dw_b) - n`, as docs/gimbal.md computes them.
 #[must_use]
 pub fn bias_and_mass(
     bodies: &Bodies,

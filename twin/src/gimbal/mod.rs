@@ -1,4 +1,4 @@
-//! The coupled two-axis gimbal on a moving base (GIMBAL.md, after
+//! The coupled two-axis gimbal on a moving base (docs/gimbal.md, after
 //! Ekstrand 2001): both gimbal bodies with full inertia matrices, both
 //! drives (amplifier, armature, motor, gear) joined to them, and the
 //! base's rotation, which enters through the bodies' inertial rates and

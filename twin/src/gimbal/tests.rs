@@ -114,7 +114,7 @@ fn free_motion(
 
 #[test]
 fn closed_form_mass_matrix_matches_inverse_dynamics() {
-    // GIMBAL.md's closed form (J_A's products do not enter), plus the
+    // docs/gimbal.md's closed form (J_A's products do not enter), plus the
     // rotors' reflected inertias n^2 J_m on the diagonal.
     let mut rng = Rng(1);
     for _ in 0..200 {
@@ -151,7 +151,7 @@ fn closed_form_mass_matrix_matches_inverse_dynamics() {
 
 #[test]
 fn one_pass_bias_and_mass_match_the_literal_vector_form() {
-    // The plant's right-hand side against GIMBAL.md's recipe (three calls
+    // The plant's right-hand side against docs/gimbal.md's recipe (three calls
     // of the inverse dynamics), on random states with full inertias.
     let mut rng = Rng(2);
     for _ in 0..200 {
@@ -579,7 +579,7 @@ fn base_attitude_integrates_the_base_rate() {
 
 #[test]
 fn each_drive_follows_the_gear_and_motor_equation() {
-    // GIMBAL.md: (J_L + n^2 J_m) ddq + n^2 b dq = n kt i - (J_L + n J_m)
+    // docs/gimbal.md: (J_L + n^2 J_m) ddq + n^2 b dq = n kt i - (J_L + n J_m)
     // dw_c, with the stator's carrier turning at w_c along the axis (the
     // base's r for yaw, A's y rate for pitch), and La di/dt = v - Ra i - kb
     // n dq; in both gear conventions.

@@ -357,6 +357,24 @@ pub fn excitation_gain_to_amplifier(
         .fold(0.0, f64::max)
 }
 
+/// The plant of one axis, `dx/dt = A x + B v_c` with `x = [v_pwm, i,
+/// omega, shaft angle]`, the amplifier unlimited.
+pub(crate) fn plant_model(p: &PlantParams) -> ([[f64; 4]; 4], [[f64; 1]; 4]) {
+    let (a_amp, b_amp) = ServoAmplifier::new(p.amp_gain, p.amp_tau_s, None).state_space();
+    // The armature sees the amplifier's output; the shaft angle integrates
+    // the speed.
+    let ([[aii, aiw], [awi, aww]], [[biv, _], [bwv, _]]) = MotorGimbal::new(p).state_space();
+    (
+        [
+            [a_amp, 0.0, 0.0, 0.0],
+            [biv, aii, aiw, 0.0],
+            [bwv, awi, aww, 0.0],
+            [0.0, 0.0, 1.0, 0.0],
+        ],
+        [[b_amp], [0.0], [0.0], [0.0]],
+    )
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -464,22 +482,4 @@ mod tests {
         }
         assert!(loop_margins(&p, &g, MAX_DELAY_MS).is_ok());
     }
-}
-
-/// The plant of one axis, `dx/dt = A x + B v_c` with `x = [v_pwm, i,
-/// omega, shaft angle]`, the amplifier unlimited.
-pub(crate) fn plant_model(p: &PlantParams) -> ([[f64; 4]; 4], [[f64; 1]; 4]) {
-    let (a_amp, b_amp) = ServoAmplifier::new(p.amp_gain, p.amp_tau_s, None).state_space();
-    // The armature sees the amplifier's output; the shaft angle integrates
-    // the speed.
-    let ([[aii, aiw], [awi, aww]], [[biv, _], [bwv, _]]) = MotorGimbal::new(p).state_space();
-    (
-        [
-            [a_amp, 0.0, 0.0, 0.0],
-            [biv, aii, aiw, 0.0],
-            [bwv, awi, aww, 0.0],
-            [0.0, 0.0, 1.0, 0.0],
-        ],
-        [[b_amp], [0.0], [0.0], [0.0]],
-    )
 }

@@ -12,7 +12,7 @@
 
 use std::collections::VecDeque;
 
-use crate::blocks::{MotorGimbal, Pidf, Sensor, ServoAmplifier, Zoh};
+use crate::blocks::{Pidf, Sensor, Zoh};
 use crate::model::plant_model;
 use crate::params::{Gains, PlantParams};
 
@@ -474,7 +474,7 @@ impl AxisSim {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::blocks::rk4;
+    use crate::blocks::{MotorGimbal, ServoAmplifier, rk4};
     use approx::assert_relative_eq;
 
     #[test]

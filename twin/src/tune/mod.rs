@@ -34,7 +34,6 @@ use crate::params::{Axis, Gains, InvalidValue, PlantParams};
     Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize, schemars::JsonSchema,
 )]
 #[serde(rename_all = "kebab-case")]
-#[cfg_attr(feature = "app", derive(clap::ValueEnum))]
 pub enum Method {
     /// A target phase margin at the highest crossover the shape and the
     /// constraints allow.
@@ -45,6 +44,26 @@ pub enum Method {
     /// The highest crossover over a family of shapes that keeps the phase
     /// margin, the gain margin and the sensitivity peak.
     MaxBandwidth,
+}
+
+impl Method {
+    /// The names of the methods, as files and the command line spell them.
+    pub const NAMES: [&'static str; 3] = ["pidtune", "simc", "max-bandwidth"];
+}
+
+impl std::str::FromStr for Method {
+    type Err = String;
+
+    fn from_str(s: &str) -> std::result::Result<Self, Self::Err> {
+        match s {
+            "pidtune" => Ok(Method::Pidtune),
+            "simc" => Ok(Method::Simc),
+            "max-bandwidth" => Ok(Method::MaxBandwidth),
+            _ => Err(format!(
+                "unknown method `{s}` (expected pidtune, simc or max-bandwidth)"
+            )),
+        }
+    }
 }
 
 impl fmt::Display for Method {

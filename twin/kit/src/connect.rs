@@ -1,0 +1,326 @@
+//! Connection flags shared by every process that uses the bus, the Zenoh
+//! session they open, the runtime it runs on and how a process is stopped.
+
+use std::path::PathBuf;
+use std::time::Duration;
+
+use anyhow::{Context, Result};
+use laser_bus::{DEFAULT_UNIT, Keys};
+
+/// Zenoh's three roles.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum Role {
+    /// Talk directly to other peers (the default).
+    Peer,
+    /// Go through a router.
+    Client,
+    /// Route for others.
+    Router,
+}
+
+impl Role {
+    /// The name Zenoh uses.
+    pub fn name(self) -> &'static str {
+        match self {
+            Role::Peer => "peer",
+            Role::Client => "client",
+            Role::Router => "router",
+        }
+    }
+}
+
+/// How to reach the bus: the flags of zenoh's own examples, plus the unit.
+#[derive(Debug, Clone, Default, clap::Args)]
+pub struct BusArgs {
+    /// The gimbal's unit name: every key lives under `laser/<unit>`
+    /// [default: gm6]. For `laser replay`: publish under this unit instead
+    /// of the recorded one.
+    #[arg(long, value_name = "NAME")]
+    pub unit: Option<String>,
+    /// Zenoh role: peer, client or router.
+    #[arg(short, long, value_enum, value_name = "ROLE")]
+    pub mode: Option<Role>,
+    /// Endpoint to connect to, such as tcp/192.168.1.5:7447 (repeatable).
+    #[arg(short = 'e', long = "connect", value_name = "ENDPOINT")]
+    pub connect: Vec<String>,
+    /// Endpoint to listen on, such as tcp/0.0.0.0:7447 (repeatable).
+    #[arg(short = 'l', long = "listen", value_name = "ENDPOINT")]
+    pub listen: Vec<String>,
+    /// Zenoh configuration file (JSON5); the flags above override it.
+    #[arg(short = 'c', long = "zenoh-config", value_name = "FILE")]
+    pub zenoh_config: Option<PathBuf>,
+    /// Any Zenoh setting as KEY:VALUE, VALUE in JSON5, such as
+    /// `--cfg 'scouting/gossip/enabled:false'` (repeatable).
+    #[arg(long = "cfg", value_name = "KEY:VALUE")]
+    pub cfg: Vec<String>,
+    /// Do not look for peers by multicast (only the endpoints given).
+    #[arg(long)]
+    pub no_multicast_scouting: bool,
+    /// The Zenoh account to log in to a router with (its access policy
+    /// decides what this process may do); implies `--mode client` unless
+    /// a mode is given. Needs `--password-file`.
+    #[arg(long, value_name = "NAME", requires = "password_file")]
+    pub user: Option<String>,
+    /// A file whose first line is the account's password (kept out of
+    /// the command line, where `ps` shows it).
+    #[arg(long, value_name = "FILE", requires = "user")]
+    pub password_file: Option<PathBuf>,
+}
+
+impl BusArgs {
+    /// The keys of the unit.
+    pub fn keys(&self) -> Result<Keys> {
+        Ok(Keys::new(self.unit.as_deref().unwrap_or(DEFAULT_UNIT))?)
+    }
+
+    /// Opens a Zenoh session as the flags say.
+    pub async fn open(&self) -> Result<zenoh::Session> {
+        open_session(zenoh::Config::try_from(self)?).await
+    }
+
+    /// Who this process's commands come from: the Zenoh account when
+    /// one is given (`--user`, or the configuration file's), else the
+    /// local user.
+    #[must_use]
+    pub fn who(&self, from: &str) -> laser_bus::lock::Who {
+        let configured = || {
+            let path = self.zenoh_config.as_ref()?;
+            let config = zenoh::Config::from_file(path).ok()?;
+            let user = config.get_json("transport/auth/usrpwd/user").ok()?;
+            serde_json::from_str::<Option<String>>(&user).ok()?
+        };
+        match self.user.clone().or_else(configured) {
+            Some(user) => laser_bus::lock::Who::zenoh_user(&user, from),
+            None => crate::local_who(from),
+        }
+    }
+}
+
+/// The password in the first line of `path`, checked.
+fn read_password(path: &std::path::Path) -> Result<String> {
+    let text = std::fs::read_to_string(path)
+        .with_context(|| format!("--password-file {}: cannot read it", path.display()))?;
+    let password = text
+        .lines()
+        .next()
+        .unwrap_or_default()
+        .trim_end_matches('\r');
+    if password.is_empty() {
+        anyhow::bail!(
+            "--password-file {}: its first line is empty",
+            path.display()
+        );
+    }
+    Ok(password.to_owned())
+}
+
+/// A Zenoh error as one readable line, without the source location
+/// Zenoh appends.
+pub fn zerr(e: &dyn std::fmt::Display) -> anyhow::Error {
+    let text = e.to_string();
+    let text = text
+        .split(" at /")
+        .next()
+        .unwrap_or(&text)
+        .trim_end()
+        .to_owned();
+    anyhow::anyhow!("{text}")
+}
+
+/// The multi-thread runtime Zenoh needs, two workers.
+pub fn runtime() -> Result<tokio::runtime::Runtime> {
+    tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .enable_all()
+        .build()
+        .context("cannot start the async runtime")
+}
+
+/// Opens a Zenoh session with a checked configuration.
+pub async fn open_session(config: zenoh::Config) -> Result<zenoh::Session> {
+    zenoh::open(config)
+        .await
+        .map_err(|e| zerr(&e))
+        .context("cannot open the Zenoh session")
+}
+
+/// Waits for Ctrl-C, SIGTERM or the end of `duration`; says which.
+pub async fn wait_for_stop(duration: Option<Duration>) -> &'static str {
+    let timer = async {
+        match duration {
+            Some(d) => tokio::time::sleep(d).await,
+            None => std::future::pending().await,
+        }
+    };
+    let term = async {
+        #[cfg(unix)]
+        {
+            use tokio::signal::unix::{SignalKind, signal};
+            match signal(SignalKind::terminate()) {
+                Ok(mut s) => {
+                    s.recv().await;
+                }
+                Err(_) => std::future::pending().await,
+            }
+        }
+        #[cfg(not(unix))]
+        std::future::pending::<()>().await;
+    };
+    tokio::select! {
+        _ = tokio::signal::ctrl_c() => "interrupted",
+        () = term => "terminated",
+        () = timer => "duration reached",
+    }
+}
+
+/// The longest time a flag may give, s (a year): longer values are
+/// refused rather than overflowing a timer.
+pub const MAX_SECONDS: f64 = 365.0 * 24.0 * 3600.0;
+
+/// A time from the command line, checked: finite, above 0 and at most
+/// `max_s` seconds; the error names the flag.
+pub fn seconds(flag: &str, value_s: f64, max_s: f64) -> Result<Duration> {
+    if !(value_s.is_finite() && value_s > 0.0 && value_s <= max_s) {
+        anyhow::bail!("{flag} {value_s}: must be a number of seconds above 0 and at most {max_s}");
+    }
+    Ok(Duration::from_secs_f64(value_s))
+}
+
+fn insert(config: &mut zenoh::Config, key: &str, json5: &str) -> Result<()> {
+    // A password is never repeated in an error.
+    let secret = key.contains("password");
+    config
+        .insert_json5(key, json5)
+        .map_err(|e| {
+            if secret {
+                anyhow::anyhow!("not a valid value")
+            } else {
+                zerr(&e)
+            }
+        })
+        .with_context(|| {
+            let shown = if secret { "(hidden)" } else { json5 };
+            format!("invalid Zenoh setting {key} = {shown}")
+        })
+}
+
+fn endpoints(list: &[String]) -> Result<String> {
+    Ok(serde_json::to_string(list)?)
+}
+
+impl TryFrom<&BusArgs> for zenoh::Config {
+    type Error = anyhow::Error;
+
+    fn try_from(args: &BusArgs) -> Result<Self> {
+        let mut config = match &args.zenoh_config {
+            Some(path) => zenoh::Config::from_file(path)
+                .map_err(|e| zerr(&e))
+                .with_context(|| format!("cannot read Zenoh configuration {}", path.display()))?,
+            None => zenoh::Config::default(),
+        };
+        if let Some(role) = args.mode.or(args.user.as_ref().map(|_| Role::Client)) {
+            insert(&mut config, "mode", &format!("\"{}\"", role.name()))?;
+        }
+        if let (Some(user), Some(file)) = (&args.user, &args.password_file) {
+            let password = read_password(file)?;
+            // Not through `insert`: its error would repeat the password.
+            config
+                .insert_json5("transport/auth/usrpwd/user", &serde_json::to_string(user)?)
+                .and_then(|()| {
+                    config.insert_json5(
+                        "transport/auth/usrpwd/password",
+                        &serde_json::to_string(&password)?,
+                    )
+                })
+                .map_err(|_| anyhow::anyhow!("--user {user}: cannot set the Zenoh account"))?;
+        }
+        if !args.connect.is_empty() {
+            insert(&mut config, "connect/endpoints", &endpoints(&args.connect)?)?;
+        }
+        if !args.listen.is_empty() {
+            insert(&mut config, "listen/endpoints", &endpoints(&args.listen)?)?;
+        }
+        if args.no_multicast_scouting {
+            insert(&mut config, "scouting/multicast/enabled", "false")?;
+        }
+        // Samples stamped by the session's clock (the twin's states, for
+        // a late joiner's history by age and the recorder's publish time).
+        insert(&mut config, "timestamping/enabled", "true")?;
+        for setting in &args.cfg {
+            let (key, value) = setting
+                .split_once(':')
+                .with_context(|| format!("--cfg {setting}: expected KEY:VALUE"))?;
+            insert(&mut config, key, value)?;
+        }
+        Ok(config)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn args() -> BusArgs {
+        BusArgs {
+            unit: None,
+            ..BusArgs::default()
+        }
+    }
+
+    #[test]
+    fn flags_become_zenoh_settings() {
+        let a = BusArgs {
+            mode: Some(Role::Client),
+            connect: vec!["tcp/127.0.0.1:7447".into()],
+            listen: vec!["tcp/127.0.0.1:0".into()],
+            no_multicast_scouting: true,
+            cfg: vec!["scouting/gossip/enabled:false".into()],
+            ..args()
+        };
+        let c = zenoh::Config::try_from(&a).expect("valid flags");
+        let get = |k: &str| c.get_json(k).expect(k);
+        assert_eq!(get("mode"), "\"client\"");
+        assert!(get("connect/endpoints").contains("tcp/127.0.0.1:7447"));
+        assert!(get("listen/endpoints").contains("tcp/127.0.0.1:0"));
+        assert_eq!(get("scouting/multicast/enabled"), "false");
+        assert_eq!(get("scouting/gossip/enabled"), "false");
+        assert_eq!(get("timestamping/enabled"), "true");
+    }
+
+    #[test]
+    fn times_from_flags_are_bounded_not_panics() {
+        assert_eq!(
+            seconds("--duration", 1.5, MAX_SECONDS).expect("valid"),
+            Duration::from_millis(1500)
+        );
+        for bad in [0.0, -1.0, f64::NAN, f64::INFINITY, 1e30] {
+            let e = seconds("--duration", bad, MAX_SECONDS).expect_err("refused");
+            assert!(e.to_string().starts_with("--duration"), "{e}");
+        }
+    }
+
+    #[test]
+    fn bad_flags_are_errors_not_panics() {
+        let bad_endpoint = BusArgs {
+            connect: vec!["nonsense".into()],
+            ..args()
+        };
+        assert!(zenoh::Config::try_from(&bad_endpoint).is_err());
+        let bad_cfg = BusArgs {
+            cfg: vec!["no-colon".into()],
+            ..args()
+        };
+        let e = zenoh::Config::try_from(&bad_cfg).expect_err("no colon");
+        assert!(e.to_string().contains("KEY:VALUE"), "{e}");
+        let missing = BusArgs {
+            zenoh_config: Some("/nonexistent/zenoh.json5".into()),
+            ..args()
+        };
+        assert!(zenoh::Config::try_from(&missing).is_err());
+        let unit = BusArgs {
+            unit: Some("a/b".into()),
+            ..args()
+        };
+        assert!(unit.keys().is_err());
+    }
+}

@@ -1,0 +1,94 @@
+//! `laser router`: Zenoh's router hosted in our process, with the same
+//! configuration file as `zenohd` (authentication, access control). For
+//! the embedded default and the tests; a lab may run `zenohd -c` on the
+//! same file instead.
+
+use std::path::PathBuf;
+
+use anyhow::{Context, Result};
+
+use laser_kit::connect::{self, BusArgs, Role, zerr};
+
+/// Arguments of `laser router`.
+#[derive(Debug, Clone, clap::Args)]
+pub struct Args {
+    /// The router's Zenoh configuration (JSON5), as for `zenohd -c`:
+    /// `config/zenoh/router.json5` is the secured one.
+    #[arg(short = 'c', long = "config", value_name = "FILE")]
+    pub config: Option<PathBuf>,
+    /// Endpoint to listen on, such as tcp/0.0.0.0:7447 (repeatable; in
+    /// place of the file's).
+    #[arg(short = 'l', long = "listen", value_name = "ENDPOINT")]
+    pub listen: Vec<String>,
+    /// Any Zenoh setting as KEY:VALUE, VALUE in JSON5 (repeatable).
+    #[arg(long = "cfg", value_name = "KEY:VALUE")]
+    pub cfg: Vec<String>,
+    /// Stop after this many seconds (default: until Ctrl-C or SIGTERM).
+    #[arg(long, value_name = "S", allow_negative_numbers = true)]
+    pub duration: Option<f64>,
+}
+
+/// What the router's configuration protects, in a few words (never a
+/// password).
+fn protection(config: &zenoh::Config) -> Vec<String> {
+    let get = |key: &str| config.get_json(key).ok();
+    let mut said = Vec::new();
+    let dictionary = get("transport/auth/usrpwd/dictionary_file")
+        .and_then(|v| serde_json::from_str::<Option<String>>(&v).ok().flatten());
+    match dictionary {
+        Some(file) => said.push(format!("user/password from {file}")),
+        None => {
+            said.push("warning: no authentication, any process that reaches it may join".to_owned())
+        }
+    }
+    let acl_on = get("access_control/enabled").is_some_and(|v| v == "true");
+    if acl_on {
+        let rules = get("access_control/rules")
+            .and_then(|v| serde_json::from_str::<Vec<serde_json::Value>>(&v).ok())
+            .map_or(0, |r| r.len());
+        let default = get("access_control/default_permission").unwrap_or_default();
+        said.push(format!(
+            "access control on ({rules} rules, default {})",
+            default.trim_matches('"')
+        ));
+    } else {
+        said.push("warning: access control off, every session may do anything".to_owned());
+    }
+    said
+}
+
+/// Runs the router until Ctrl-C, SIGTERM or `--duration`.
+pub fn run(args: &Args) -> Result<()> {
+    let bus = BusArgs {
+        mode: Some(Role::Router),
+        listen: args.listen.clone(),
+        zenoh_config: args.config.clone(),
+        cfg: args.cfg.clone(),
+        ..BusArgs::default()
+    };
+    let config = zenoh::Config::try_from(&bus)?;
+    let said = protection(&config);
+    let listening = config
+        .get_json("listen/endpoints")
+        .unwrap_or_else(|_| "?".into());
+    let duration = args
+        .duration
+        .map(|d| connect::seconds("--duration", d, connect::MAX_SECONDS))
+        .transpose()?;
+    connect::runtime()?.block_on(async {
+        // Zenoh's own error names the rule or file at fault.
+        let session = zenoh::open(config)
+            .await
+            .map_err(|e| zerr(&e))
+            .context("cannot start the router")?;
+        eprintln!(
+            "laser router: zenoh id {}, listening on {}; {}",
+            session.zid(),
+            listening,
+            said.join("; ")
+        );
+        let reason = connect::wait_for_stop(duration).await;
+        eprintln!("laser router: {reason}, stopping");
+        session.close().await.map_err(|e| zerr(&e))
+    })
+}

@@ -1,0 +1,323 @@
+//! `laser simulate`: a headless run of a step of the aim point.
+
+use std::fmt::Write as _;
+use std::io::Write as _;
+use std::path::PathBuf;
+
+use anyhow::{Context, Result};
+use serde::Serialize;
+use twin::analysis::StepInfo;
+use twin::sim::{AxisState, Profile, Timing, run_step_streaming};
+use twin::{Axis, Gains};
+
+use super::analyze::GainArgs;
+use laser_kit::ConfigArgs;
+
+/// Arguments of `laser simulate`.
+#[derive(Debug, Clone, clap::Args)]
+pub struct Args {
+    /// Axis to step: yaw or pitch.
+    #[arg(long, default_value = "yaw", value_parser = laser_kit::axis())]
+    pub axis: Axis,
+    /// Size of the aim-point step from the centre, cm.
+    #[arg(
+        long,
+        value_name = "X",
+        default_value_t = 0.5,
+        allow_negative_numbers = true
+    )]
+    pub step_cm: f64,
+    /// Simulated time, s (positive, at most 3600, and at most 2e8 plant
+    /// steps).
+    #[arg(
+        long,
+        value_name = "S",
+        default_value_t = 2.0,
+        allow_negative_numbers = true
+    )]
+    pub duration: f64,
+    /// Sampling profile (paper, dspace, webcam); the parameter file's when
+    /// left out.
+    #[arg(long, value_parser = |s: &str| s.parse::<Profile>())]
+    pub profile: Option<Profile>,
+    /// The parameter file.
+    #[command(flatten)]
+    pub config: ConfigArgs,
+    /// Gains in place of the file's.
+    #[command(flatten)]
+    pub gains: GainArgs,
+    /// Print the result as JSON.
+    #[arg(long)]
+    pub json: bool,
+    /// Also write every plant step of the stepped axis to this CSV file
+    /// (streamed as the run goes: any duration fits in memory).
+    #[arg(long, value_name = "FILE")]
+    pub csv: Option<PathBuf>,
+    /// Move the base instead of stepping the aim point (`sine:axis=z,f=2,deg=1`,
+    /// `sines:..`, `random:..`, `csv:FILE` of `t_s,p,q,r` in rad/s): the
+    /// coupled gimbal on the moving base, the aim at the centre, the
+    /// jitter of each axis over the second half of the run beside the
+    /// linear model's.
+    #[arg(long, value_name = "SPEC", value_parser = |s: &str| s.parse::<twin::base::BaseSpec>().map_err(|e| e.to_string()))]
+    pub base: Option<twin::base::BaseSpec>,
+}
+
+/// `--base`: the source of the base's motion (a file is read here).
+pub fn base_source(spec: &twin::base::BaseSpec) -> Result<twin::sim::BaseSource> {
+    Ok(match spec {
+        twin::base::BaseSpec::Motion(twin::base::BaseMotion::Imu) => {
+            anyhow::bail!(
+                "--base imu: the rates of a live IMU on the bus are for `laser twin`; simulate a \
+                 recorded series with csv:FILE"
+            )
+        }
+        twin::base::BaseSpec::Motion(m) => twin::sim::BaseSource::Motion(*m),
+        twin::base::BaseSpec::Csv(path) => {
+            let text = std::fs::read_to_string(path)
+                .with_context(|| format!("cannot read the base series {path}"))?;
+            let series =
+                twin::base::BaseSeries::from_csv(&text).with_context(|| format!("in {path}"))?;
+            twin::sim::BaseSource::Series(series)
+        }
+    })
+}
+
+#[derive(Debug, Serialize)]
+struct BaseOutput {
+    base: String,
+    run: twin::sim::BaseRun,
+    /// The linear model's jitter for the axis the profile moves.
+    predicted: Option<twin::base::Disturbance>,
+}
+
+/// `laser simulate --base`.
+fn run_base(args: &Args, config: &twin::Config, spec: &twin::base::BaseSpec) -> Result<()> {
+    let source = base_source(spec)?;
+    let run = twin::sim::run_on_base(config, source, args.duration).context("cannot simulate")?;
+    let predicted = match spec {
+        twin::base::BaseSpec::Motion(m) => {
+            match m.axis().and_then(twin::base::BaseAxis::disturbs) {
+                Some(axis) => {
+                    let delay = config
+                        .sim
+                        .resolve()?
+                        .equivalent_delay_ms()
+                        .min(twin::model::MAX_DELAY_MS);
+                    let c = config.axis(axis);
+                    Some(twin::base::disturbance(
+                        axis,
+                        &c.plant,
+                        &c.gains,
+                        delay,
+                        &config.screen,
+                        m,
+                    )?)
+                }
+                None => None,
+            }
+        }
+        twin::base::BaseSpec::Csv(_) => None,
+    };
+    let base = match spec {
+        twin::base::BaseSpec::Motion(m) => m.to_string(),
+        twin::base::BaseSpec::Csv(p) => format!("csv:{p}"),
+    };
+    let out = BaseOutput {
+        base,
+        run,
+        predicted,
+    };
+    if args.json {
+        println!("{}", serde_json::to_string_pretty(&out)?);
+        return Ok(());
+    }
+    let mut text = format!(
+        "base {}: {} s simulated (the coupled gimbal), jitter from {} s on\n",
+        out.base, out.run.duration_s, out.run.measured_from_s
+    );
+    for (name, j) in [("yaw", out.run.yaw), ("pitch", out.run.pitch)] {
+        match j {
+            Some(j) => {
+                let _ = writeln!(
+                    text,
+                    "  {name:<5} RMS {:.4} px ({:.4} cm, {:.1} urad), peak {:.4} px ({:.4} cm, {:.1} urad)",
+                    j.rms_px, j.rms_cm, j.rms_urad, j.peak_px, j.peak_cm, j.peak_urad
+                );
+            }
+            None => {
+                let _ = writeln!(
+                    text,
+                    "  {name:<5} the dot left the screen at {:?} s",
+                    out.run.left_screen_s
+                );
+            }
+        }
+    }
+    if let Some(d) = &out.predicted
+        && let Some(j) = d.jitter
+    {
+        let _ = writeln!(
+            text,
+            "  linear model ({}, S times the base angle): RMS {:.4} px, peak {:.4} px",
+            d.axis, j.rms_px, j.peak_px
+        );
+    }
+    print!("{text}");
+    Ok(())
+}
+
+#[derive(Debug, Serialize)]
+struct Output<'a> {
+    axis: Axis,
+    gains: Gains,
+    step_cm: f64,
+    duration_s: f64,
+    timing: &'a Timing,
+    step: Option<StepInfo>,
+    left_screen_s: Option<f64>,
+}
+
+/// Runs `laser simulate`.
+pub fn run(args: &Args) -> Result<()> {
+    let mut config = args.config.load()?;
+    if let Some(p) = args.profile {
+        config.sim.profile = p;
+    }
+    let gains = args.gains.apply(config.axis(args.axis).gains)?;
+    config.axis_mut(args.axis).gains = gains;
+    let timing = config.sim.resolve().context("invalid [sim] parameters")?;
+    if let Some(spec) = &args.base {
+        return run_base(args, &config, spec);
+    }
+    // The CSV is written while the run streams: nothing is kept.
+    let mut csv = match &args.csv {
+        Some(path) => Some(CsvSink::create(path)?),
+        None => None,
+    };
+    let run = run_step_streaming(&config, args.axis, args.step_cm, args.duration, |t, s| {
+        if let Some(sink) = csv.as_mut() {
+            sink.row(t, s);
+        }
+    })
+    .context("cannot simulate")?;
+    if let Some(sink) = csv {
+        sink.finish()?;
+    }
+    let out = Output {
+        axis: args.axis,
+        gains,
+        step_cm: args.step_cm,
+        duration_s: args.duration,
+        timing: &timing,
+        step: run.metrics,
+        left_screen_s: run.left_screen_s,
+    };
+    if args.json {
+        println!("{}", serde_json::to_string_pretty(&out)?);
+    } else {
+        print!("{}", report(&out));
+    }
+    Ok(())
+}
+
+/// The CSV file of `--csv`, written row by row; the first write error is
+/// kept and reported at the end.
+struct CsvSink {
+    path: PathBuf,
+    w: std::io::BufWriter<std::fs::File>,
+    error: Option<std::io::Error>,
+}
+
+impl CsvSink {
+    fn create(path: &PathBuf) -> Result<Self> {
+        let file = std::fs::File::create(path)
+            .with_context(|| format!("cannot write {}", path.display()))?;
+        let mut sink = Self {
+            path: path.clone(),
+            w: std::io::BufWriter::new(file),
+            error: None,
+        };
+        let header = "t_s,aim_cm,dot_cm,measured_cm,error_cm,theta_rad,omega_rad_s,v_c,v_pwm,\
+                      current_a,saturated,on_screen";
+        if let Err(e) = writeln!(sink.w, "{header}") {
+            sink.error = Some(e);
+        }
+        Ok(sink)
+    }
+
+    fn row(&mut self, t: f64, s: &AxisState) {
+        if self.error.is_some() {
+            return;
+        }
+        let opt = |v: Option<f64>| v.map(|v| v.to_string()).unwrap_or_default();
+        let written = writeln!(
+            self.w,
+            "{t},{},{},{},{},{},{},{},{},{},{},{}",
+            s.aim_cm,
+            opt(s.dot_cm),
+            opt(s.measured_cm),
+            opt(s.error_cm),
+            s.theta_rad,
+            s.omega_rad_s,
+            s.v_c,
+            s.v_pwm,
+            s.current_a,
+            s.saturated,
+            s.on_screen
+        );
+        if let Err(e) = written {
+            self.error = Some(e);
+        }
+    }
+
+    fn finish(mut self) -> Result<()> {
+        let flushed = self.w.flush();
+        match self.error.take().map_or(flushed, Err) {
+            Ok(()) => Ok(()),
+            Err(e) => Err(e).with_context(|| format!("cannot write {}", self.path.display())),
+        }
+    }
+}
+
+fn report(o: &Output<'_>) -> String {
+    let t = o.timing;
+    let mut out = String::new();
+    let _ = writeln!(
+        out,
+        "{} axis, {} cm step, {} s simulated   Kp = {}  Ki = {}  Kd = {}  N = {}",
+        o.axis, o.step_cm, o.duration_s, o.gains.kp, o.gains.ki, o.gains.kd, o.gains.n
+    );
+    let _ = writeln!(
+        out,
+        "profile {}: plant {:.0} Hz, controller {:.0} Hz{}, camera {:.1} fps, latency {:.1} ms{}",
+        t.profile.name(),
+        1.0 / t.plant_dt_s,
+        1.0 / t.controller_dt_s(),
+        if t.continuous() { " (continuous)" } else { "" },
+        1.0 / t.camera_dt_s(),
+        t.camera_latency_s() * 1e3,
+        if t.quantise { ", whole pixels" } else { "" }
+    );
+    if let Some(t) = o.left_screen_s {
+        let _ = writeln!(
+            out,
+            "the dot left the screen at t = {t:.4} s: no step metrics"
+        );
+        return out;
+    }
+    let Some(s) = o.step else {
+        let _ = writeln!(
+            out,
+            "no step metrics: the response did not reach its final value"
+        );
+        return out;
+    };
+    let cell = |v: Option<f64>| v.map_or_else(|| "none".into(), |v| format!("{v:.5}"));
+    let _ = writeln!(out, "  rise time 10-90 % (s)   {}", cell(s.rise_time_s));
+    let _ = writeln!(out, "  settling time 2 % (s)   {}", cell(s.settling_time_s));
+    let _ = writeln!(out, "  overshoot (%)           {:.4}", s.overshoot_pct);
+    let _ = writeln!(out, "  peak (cm)               {:.5}", s.peak);
+    let _ = writeln!(out, "  peak time (s)           {:.5}", s.peak_time_s);
+    let _ = writeln!(out, "  steady state (cm)       {:.5}", s.steady_state);
+    out
+}

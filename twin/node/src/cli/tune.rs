@@ -1,0 +1,208 @@
+//! `laser tune`: PIDF gains for one axis, with the evidence.
+
+use std::fmt::Write as _;
+
+use anyhow::{Context, Result, bail};
+
+use twin::analysis::Margins;
+use twin::tune::{Method, Request, Shape, Tuned, tune};
+use twin::{Axis, Config};
+
+use laser_kit::ConfigArgs;
+
+/// Arguments of `laser tune`.
+#[derive(Debug, Clone, clap::Args)]
+pub struct Args {
+    /// Axis to tune: yaw or pitch.
+    #[arg(long, default_value = "yaw", value_parser = laser_kit::axis())]
+    pub axis: Axis,
+    /// The parameter file (its plant is tuned).
+    #[command(flatten)]
+    pub config: ConfigArgs,
+    /// Design method.
+    #[arg(long, default_value_t = Method::Pidtune, value_parser = laser_kit::one_of::<Method>(&Method::NAMES))]
+    pub method: Method,
+    /// Target phase margin with the delay, deg.
+    #[arg(
+        long = "pm",
+        value_name = "DEG",
+        default_value_t = 60.0,
+        allow_negative_numbers = true
+    )]
+    pub pm_deg: f64,
+    /// The crossover, Hz, or `auto` (the highest the constraints allow).
+    #[arg(long = "wc-hz", alias = "wc", value_name = "HZ|auto", default_value = "auto", value_parser = parse_wc)]
+    pub wc_hz: Wc,
+    /// Sensor delay in the loop, ms [default: the parameter file's `[sim]`
+    /// equivalent delay, 0 for the paper profile].
+    #[arg(long, value_name = "T", allow_negative_numbers = true)]
+    pub delay_ms: Option<f64>,
+    /// Largest sensitivity peak Ms.
+    #[arg(long, value_name = "X", default_value_t = 1.7)]
+    pub ms_max: f64,
+    /// Smallest gain margin with the delay, dB.
+    #[arg(
+        long,
+        value_name = "DB",
+        default_value_t = 6.0,
+        allow_negative_numbers = true
+    )]
+    pub min_gm_db: f64,
+    /// The controller's shape: integral time over derivative time.
+    #[arg(long, value_name = "R", default_value_t = Shape::PIDTUNE_PAPER.ti_td)]
+    pub ti_td: f64,
+    /// The controller's shape: derivative time over the filter's.
+    #[arg(long, value_name = "A", default_value_t = Shape::PIDTUNE_PAPER.td_tf)]
+    pub td_tf: f64,
+    /// SIMC's closed-loop time constant, ms [default: the effective dead
+    /// time, "tight"].
+    #[arg(long, value_name = "MS")]
+    pub tau_c_ms: Option<f64>,
+    /// Print the answer as JSON.
+    #[arg(long)]
+    pub json: bool,
+}
+
+/// `--wc-hz`: a frequency or `auto`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Wc(pub Option<f64>);
+
+fn parse_wc(s: &str) -> Result<Wc, String> {
+    if s == "auto" {
+        return Ok(Wc(None));
+    }
+    s.parse::<f64>()
+        .map(|v| Wc(Some(v)))
+        .map_err(|_| format!("`{s}` is neither a frequency in Hz nor `auto`"))
+}
+
+/// Runs `laser tune`.
+pub fn run(args: &Args) -> Result<()> {
+    let config = args.config.load()?;
+    let t = answer(args, &config)?;
+    if args.json {
+        println!("{}", serde_json::to_string_pretty(&t)?);
+    } else {
+        print!("{}", report(&t));
+    }
+    if let Some(e) = &t.error {
+        bail!("the targets cannot be met: {e}");
+    }
+    Ok(())
+}
+
+/// The request the arguments make.
+pub fn request(args: &Args, config: &Config) -> Result<Request> {
+    let delay_ms = match args.delay_ms {
+        Some(d) => d,
+        None => config
+            .sim
+            .resolve()
+            .context("invalid [sim] parameters")?
+            .equivalent_delay_ms(),
+    };
+    Ok(Request {
+        method: args.method,
+        pm_deg: args.pm_deg,
+        wc_hz: args.wc_hz.0,
+        delay_ms,
+        ms_max: args.ms_max,
+        min_gm_db: args.min_gm_db,
+        shape: Shape {
+            ti_td: args.ti_td,
+            td_tf: args.td_tf,
+        },
+        tau_c_ms: args.tau_c_ms,
+    })
+}
+
+/// The tuner's answer for the arguments.
+pub fn answer(args: &Args, config: &Config) -> Result<Tuned> {
+    let req = request(args, config)?;
+    tune(args.axis, &config.axis(args.axis).plant, &req)
+        .with_context(|| format!("cannot tune the {} axis", args.axis))
+}
+
+fn num(v: Option<f64>, unit: &str) -> String {
+    v.map_or_else(|| "none".to_owned(), |v| format!("{v:.4} {unit}"))
+}
+
+fn margins(out: &mut String, label: &str, m: &Margins) {
+    let _ = writeln!(
+        out,
+        "  {label:<18} GM {} at {}, PM {} at {}",
+        num(m.gain_margin_db, "dB"),
+        num(m.phase_crossover_hz, "Hz"),
+        num(m.phase_margin_deg, "deg"),
+        num(m.gain_crossover_hz, "Hz"),
+    );
+}
+
+/// The answer in words.
+#[must_use]
+pub fn report(t: &Tuned) -> String {
+    let mut out = String::new();
+    let p = match (&t.proposal, &t.best) {
+        (Some(p), _) => p,
+        (None, Some(b)) => {
+            let _ = writeln!(out, "NOT MET: {}", t.error.as_deref().unwrap_or(""));
+            let _ = writeln!(out, "best found:");
+            b
+        }
+        (None, None) => {
+            let _ = writeln!(out, "NOT MET: {}", t.error.as_deref().unwrap_or(""));
+            return out;
+        }
+    };
+    let g = p.gains;
+    let _ = writeln!(
+        out,
+        "{} axis, {}: kp = {:.6}  ki = {:.6}  kd = {:.6e}  n = {:.3}",
+        p.axis, p.method, g.kp, g.ki, g.kd, g.n
+    );
+    let _ = writeln!(
+        out,
+        "targets: PM {} deg, GM >= {} dB, Ms <= {}, delay {} ms, crossover {}",
+        p.targets.pm_deg,
+        p.targets.min_gm_db,
+        p.targets.ms_max,
+        p.targets.delay_ms,
+        p.targets
+            .wc_hz
+            .map_or_else(|| "auto".to_owned(), |w| format!("{w} Hz")),
+    );
+    let _ = writeln!(out, "why: {}", p.why);
+    let a = &p.achieved;
+    margins(&mut out, "without delay", &a.margins);
+    margins(&mut out, "with the delay", &a.margins_with_delay);
+    let _ = writeln!(
+        out,
+        "  {:<18} {}; Ms {}; delay margin {}",
+        "",
+        if a.stable_with_delay {
+            "stable with the delay"
+        } else {
+            "UNSTABLE with the delay"
+        },
+        a.ms.map_or_else(|| "none".to_owned(), |v| format!("{v:.3}")),
+        num(a.delay_margin_ms, "ms"),
+    );
+    if let Some(s) = &a.step {
+        let _ = writeln!(
+            out,
+            "  {:<18} rise {} s, settling {} s, overshoot {:.2} %",
+            "step",
+            s.rise_time_s
+                .map_or_else(|| "none".to_owned(), |v| format!("{v:.4}")),
+            s.settling_time_s
+                .map_or_else(|| "none".to_owned(), |v| format!("{v:.4}")),
+            s.overshoot_pct
+        );
+    }
+    let _ = writeln!(
+        out,
+        "shape: Ti/Td {:.3}, Td/Tf {:.3}; the crossover is bound by {}",
+        p.shape.ti_td, p.shape.td_tf, p.bound_by
+    );
+    out
+}

@@ -1,0 +1,518 @@
+//! The command server: reads and checks requests from the bus, asks the
+//! real-time loop to apply them and replies. Analyses are computed here,
+//! off the loop.
+
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::mpsc::{Receiver, RecvTimeoutError, SyncSender, TrySendError};
+use std::sync::{Arc, Mutex, PoisonError};
+use std::time::Duration;
+
+use anyhow::Result;
+use laser_bus::{
+    AimReply, AimRequest, BaseReply, BaseRequest, Command, ErrorReply, GainsReply, GainsRequest,
+    Keys, ParamsReply, ParamsRequest, RunReply, RunRequest, StepRequest, TuneRequest, TwinInfo,
+    parse_request,
+};
+use serde::Serialize;
+use twin::guard::{self, Target};
+use twin::sim::Sim;
+use twin::{Analysis, Axis, Config};
+use zenoh::Wait;
+use zenoh::bytes::Encoding;
+use zenoh::query::Query;
+
+use super::engine::{Control, Request, Snapshot};
+
+/// How often the info is put again when nothing changed.
+const INFO_AGAIN: Duration = Duration::from_secs(2);
+
+/// How long a command may wait for the loop to take it.
+pub const LOOP_TIMEOUT: Duration = Duration::from_secs(2);
+
+/// What the twin tells askers without asking the loop: the info and the
+/// analyses, as JSON, kept up to date by the command server.
+#[derive(Debug, Default)]
+pub struct Published {
+    pub info: String,
+    pub analyses: [String; 2],
+    /// The gain lock (`twin/lock`).
+    pub lock: String,
+    /// The newest changes, oldest first (`twin/changes`).
+    pub changes: Vec<String>,
+}
+
+pub type SharedPublished = Arc<Mutex<Published>>;
+
+/// Serialises a reply; our types always serialise, but a failure still
+/// gets an answer.
+pub fn to_json<T: Serialize>(value: &T) -> String {
+    serde_json::to_string(value).unwrap_or_else(|e| {
+        serde_json::to_string(&ErrorReply::new(format!("cannot encode the reply: {e}")))
+            .unwrap_or_default()
+    })
+}
+
+/// Where the server puts what it publishes: the Zenoh session, or a
+/// test's recorder.
+pub trait Sink {
+    /// Puts `json` on `key`; a failure is reported, not returned (the
+    /// next change publishes again).
+    fn put(&self, key: &str, json: &str);
+}
+
+impl Sink for zenoh::Session {
+    fn put(&self, key: &str, json: &str) {
+        // Rare and each one matters (info, analyses, lock, changes, an
+        // excitation's start and end): never dropped on a busy link; the
+        // command thread waits, the loop never does.
+        let sent = zenoh::Session::put(self, key, json)
+            .encoding(Encoding::APPLICATION_JSON)
+            .congestion_control(zenoh::qos::CongestionControl::Block)
+            .timestamp(self.new_timestamp())
+            .wait();
+        if let Err(e) = sent {
+            eprintln!("laser twin: cannot publish {key}: {e}");
+        }
+    }
+}
+
+pub struct Server<S: Sink = zenoh::Session> {
+    pub sink: S,
+    pub keys: Keys,
+    pub loop_tx: SyncSender<Control>,
+    /// What the loop says when it changes by itself.
+    pub events: Receiver<Snapshot>,
+    pub published: SharedPublished,
+    /// The loop's view, as of its newest answer or event.
+    pub view: Snapshot,
+    /// The view whose info was last published.
+    pub shown: Option<Snapshot>,
+    /// When the info was last put.
+    shown_at: Option<std::time::Instant>,
+    /// How long a command waits for the loop to take it.
+    pub loop_timeout: Duration,
+    /// The excitation last described on `twin/excite`.
+    excite: Option<excite::Described>,
+    /// Which model the twin runs.
+    pub model: laser_bus::ModelInfo,
+    /// The gain lock and the change log.
+    pub editing: editing::Editing,
+}
+
+/// Whether two views give different infos (time aside).
+fn info_differs(a: &Snapshot, b: &Snapshot) -> bool {
+    (a.mode, a.diverged, a.config, a.timing, a.state_rate_hz)
+        != (b.mode, b.diverged, b.config, b.timing, b.state_rate_hz)
+}
+
+impl<S: Sink> Server<S> {
+    /// A server for a loop whose view is `view` now.
+    pub fn new(
+        sink: S,
+        keys: Keys,
+        loop_tx: SyncSender<Control>,
+        events: Receiver<Snapshot>,
+        view: Snapshot,
+    ) -> Self {
+        Self {
+            sink,
+            keys,
+            loop_tx,
+            events,
+            published: SharedPublished::default(),
+            view,
+            shown: None,
+            shown_at: None,
+            loop_timeout: LOOP_TIMEOUT,
+            excite: None,
+            model: laser_bus::ModelInfo::default(),
+            editing: editing::Editing::default(),
+        }
+    }
+
+    fn info(&self) -> TwinInfo {
+        let v = &self.view;
+        TwinInfo {
+            unit: self.keys.unit().to_owned(),
+            version: env!("CARGO_PKG_VERSION").to_owned(),
+            mode: v.mode,
+            t_s: v.t_s,
+            state_rate_hz: v.state_rate_hz,
+            diverged: v.diverged,
+            delay_ms: v.timing.equivalent_delay_ms(),
+            timing: v.timing,
+            config: v.config,
+            model: self.model.clone(),
+        }
+    }
+
+    /// The analysis of one axis with `config`: the continuous loop with
+    /// the equivalent delay of its sampling and, for sampled profiles, the
+    /// exact sampled loop (left out, with the reason on stderr, when its
+    /// rates cannot be lifted).
+    fn analyse(
+        axis: Axis,
+        config: &Config,
+        timing: &twin::sim::Timing,
+    ) -> Result<Analysis, String> {
+        let c = config.axis(axis);
+        let mut a =
+            twin::model::analyze_timed(axis, &c.plant, &c.gains, timing).or_else(|sampled| {
+                let delay_ms = timing.equivalent_delay_ms().min(twin::model::MAX_DELAY_MS);
+                let a = twin::analyze(axis, &c.plant, &c.gains, delay_ms)
+                    .map_err(|e| format!("cannot analyse the {axis} axis: {e}"))?;
+                eprintln!("laser twin: no exact sampled analysis of the {axis} axis: {sampled}");
+                Ok::<_, String>(a)
+            })?;
+        // A moving base: how this loop rejects it, and its jitter.
+        if config.base.profile != twin::base::BaseMotion::Still {
+            a.disturbance = Some(
+                twin::base::disturbance(
+                    axis,
+                    &c.plant,
+                    &c.gains,
+                    a.delay_ms,
+                    &config.screen,
+                    &config.base.profile,
+                )
+                .map_err(|e| format!("cannot analyse base motion on the {axis} axis: {e}"))?,
+            );
+        }
+        Ok(a)
+    }
+
+    /// Publishes the info and, when `axes` is not empty, the analyses of
+    /// those axes: what a get answers is updated first, then they are put.
+    pub fn publish(&mut self, axes: &[(Axis, &Analysis)]) {
+        let info = to_json(&self.info());
+        let analyses: Vec<(Axis, String)> =
+            axes.iter().map(|(axis, a)| (*axis, to_json(a))).collect();
+        {
+            let mut p = self
+                .published
+                .lock()
+                .unwrap_or_else(PoisonError::into_inner);
+            p.info.clone_from(&info);
+            for (axis, json) in &analyses {
+                p.analyses[*axis as usize].clone_from(json);
+            }
+        }
+        self.shown = Some(self.view);
+        self.shown_at = Some(std::time::Instant::now());
+        self.sink.put(&self.keys.info(), &info);
+        for (axis, json) in &analyses {
+            self.sink.put(&self.keys.analysis(*axis), json);
+        }
+        if axes.is_empty() {
+            // With the info, now and then: who holds the lock.
+            self.publish_lock();
+        }
+    }
+
+    /// The analyses of both axes for the present config, published.
+    pub fn publish_all(&mut self) -> Result<()> {
+        let (config, timing) = (self.view.config, self.view.timing);
+        let yaw = Self::analyse(Axis::Yaw, &config, &timing).map_err(anyhow::Error::msg)?;
+        let pitch = Self::analyse(Axis::Pitch, &config, &timing).map_err(anyhow::Error::msg)?;
+        self.publish(&[(Axis::Yaw, &yaw), (Axis::Pitch, &pitch)]);
+        Ok(())
+    }
+
+    /// Takes a newer view of the loop.
+    fn update(&mut self, s: Snapshot) {
+        if s.revision > self.view.revision {
+            self.view = s;
+        }
+    }
+
+    /// Takes in what the loop said by itself, and publishes the info if it
+    /// changed.
+    pub fn sync(&mut self) {
+        while let Ok(s) = self.events.try_recv() {
+            self.update(s);
+        }
+        let view = self.view;
+        self.describe_end(&view);
+        self.describe_again();
+        self.lapse();
+        if self
+            .shown
+            .is_none_or(|shown| info_differs(&shown, &self.view))
+            // Again now and then, for a recorder or a dashboard that came
+            // after the last change.
+            || self.shown_at.is_none_or(|at| at.elapsed() >= INFO_AGAIN)
+        {
+            self.publish(&[]);
+        }
+    }
+
+    /// Asks the loop and waits for its answer. A command the loop has not
+    /// taken within `loop_timeout` is abandoned: refused, and never
+    /// applied; one it took is waited for, since it is being applied.
+    fn ask(&mut self, request: Request) -> Result<Snapshot, String> {
+        let (control, ticket, answer) = Control::new(request);
+        self.loop_tx.try_send(control).map_err(|e| match e {
+            TrySendError::Full(_) => {
+                "the twin's loop is behind: too many commands wait for it; this one was not \
+                 applied"
+                    .to_owned()
+            }
+            TrySendError::Disconnected(_) => "the twin is shutting down".to_owned(),
+        })?;
+        let shutting_down = || "the twin is shutting down".to_owned();
+        let outcome = match answer.recv_timeout(self.loop_timeout) {
+            Ok(outcome) => outcome,
+            Err(RecvTimeoutError::Timeout) if ticket.abandon() => {
+                return Err(format!(
+                    "the twin's loop did not take the command within {} s: it was not applied",
+                    self.loop_timeout.as_secs_f64()
+                ));
+            }
+            Err(RecvTimeoutError::Timeout) => answer.recv().map_err(|_| shutting_down())?,
+            Err(RecvTimeoutError::Disconnected) => return Err(shutting_down()),
+        };
+        let s = outcome?;
+        self.update(s);
+        Ok(s)
+    }
+
+    /// Handles one request and returns the JSON reply. Its author is the
+    /// request's `by` (anonymous without one); a change is refused while
+    /// someone else holds the lock, and logged when accepted.
+    pub fn handle(&mut self, command: Command, payload: Option<&[u8]>) -> String {
+        let (by, payload) = match editing_split(payload) {
+            Ok(split) => split,
+            Err(e) => return to_json(&ErrorReply::new(e)),
+        };
+        let payload = payload.as_deref();
+        let changes = editing::changes_the_twin(command, payload);
+        let locked = editing::needs_the_lock(command, payload);
+        if locked && let Err(why) = self.admit(&by) {
+            return to_json(&ErrorReply::new(why));
+        }
+        let before = self.view.config;
+        let reply = match command {
+            Command::Gains => self.gains(payload),
+            Command::Aim => self.aim(payload),
+            Command::Step => self.step(payload),
+            Command::Run => self.run(payload),
+            Command::Params => self.params(payload),
+            Command::Tune => self.tune(payload),
+            Command::Base => self.base(payload),
+            Command::Excite => self.excite(payload),
+            Command::Lock => self.lock(&by, payload),
+        };
+        // An accepted change: `ok` in the reply (the guard refuses with an
+        // `ok: false` reply of its own).
+        if changes
+            && let Ok(json) = &reply
+            && serde_json::from_str::<serde_json::Value>(json).is_ok_and(|v| v["ok"] == true)
+        {
+            let what = editing::describe(
+                command,
+                payload.unwrap_or_default(),
+                &before,
+                &self.view.config,
+            );
+            self.accepted(&by, command, what, locked);
+        }
+        self.sync();
+        reply.unwrap_or_else(|e| to_json(&ErrorReply::new(e)))
+    }
+
+    /// The guard's refusal of `gains` for `axis`, when the parameter file's
+    /// `[guard]` covers the twin (`applies_to = "all"`).
+    fn guard(&self, axis: Axis, gains: &twin::Gains) -> Result<Option<String>, String> {
+        let config = &self.view.config;
+        if !config.guard.covers(Target::Twin) {
+            return Ok(None);
+        }
+        let c = config.axis(axis);
+        let delay_ms = self
+            .view
+            .timing
+            .equivalent_delay_ms()
+            .min(twin::model::MAX_DELAY_MS);
+        let v = guard::check(&config.guard, &c.plant, Some(&c.gains), gains, delay_ms)
+            .map_err(|e| format!("guard: cannot check the {axis} axis: {e}"))?;
+        Ok(v.error().map(|error| {
+            to_json(&ErrorReply {
+                ok: false,
+                error,
+                violations: v.violations,
+            })
+        }))
+    }
+
+    /// A new base profile: the analyses with it first, then the loop.
+    fn base(&mut self, payload: Option<&[u8]>) -> Result<String, String> {
+        let r: BaseRequest = parse_request(
+            payload,
+            r#"{"profile": "sine:axis=z,f=2,deg=1", "feedforward": false}"#,
+        )
+        .map_err(|e| e.to_string())?;
+        let mut next = self.view.config;
+        next.base.profile = r.profile;
+        if let Some(ff) = r.feedforward {
+            next.base.feedforward = ff;
+        }
+        let yaw = Self::analyse(Axis::Yaw, &next, &self.view.timing)?;
+        let pitch = Self::analyse(Axis::Pitch, &next, &self.view.timing)?;
+        let s = self.ask(Request::Base(next.base))?;
+        self.publish(&[(Axis::Yaw, &yaw), (Axis::Pitch, &pitch)]);
+        Ok(to_json(&BaseReply {
+            ok: true,
+            base: s.config.base,
+        }))
+    }
+
+    /// Gains proposed by the tuner for the twin's plant and delay; nothing
+    /// changes.
+    fn tune(&mut self, payload: Option<&[u8]>) -> Result<String, String> {
+        let r: TuneRequest = parse_request(payload, r#"{"axis": "yaw", "pm_deg": 60}"#)
+            .map_err(|e| e.to_string())?;
+        let delay_ms = self
+            .view
+            .timing
+            .equivalent_delay_ms()
+            .min(twin::model::MAX_DELAY_MS);
+        let plant = self.view.config.axis(r.axis).plant;
+        let t = twin::tune::tune(r.axis, &plant, &r.to_request(delay_ms))
+            .map_err(|e| format!("cannot tune the {} axis: {e}", r.axis))?;
+        Ok(to_json(&t))
+    }
+
+    fn gains(&mut self, payload: Option<&[u8]>) -> Result<String, String> {
+        let r: GainsRequest = parse_request(
+            payload,
+            r#"{"axis": "yaw", "kp": 0.0375, "ki": 0.139, "kd": 0.0016, "n": 343.64}"#,
+        )
+        .map_err(|e| e.to_string())?;
+        let gains = r.apply(self.view.config.axis(r.axis).gains);
+        gains.validate().map_err(|e| e.to_string())?;
+        if let Some(refusal) = self.guard(r.axis, &gains)? {
+            return Ok(refusal);
+        }
+        let mut next = self.view.config;
+        next.axis_mut(r.axis).gains = gains;
+        let analysis = Self::analyse(r.axis, &next, &self.view.timing)?;
+        let s = self.ask(Request::Gains(r.axis, gains))?;
+        self.publish(&[(r.axis, &analysis)]);
+        Ok(to_json(&GainsReply {
+            ok: true,
+            axis: r.axis,
+            gains: s.config.axis(r.axis).gains,
+            analysis,
+        }))
+    }
+
+    fn aim(&mut self, payload: Option<&[u8]>) -> Result<String, String> {
+        let r: AimRequest = parse_request(payload, r#"{"x_cm": 16.0, "y_cm": 15.15}"#)
+            .map_err(|e| e.to_string())?;
+        if r.x_cm.is_none() && r.y_cm.is_none() {
+            return Err("give x_cm, y_cm or both".into());
+        }
+        let s = self.ask(Request::Aim(r.x_cm, r.y_cm))?;
+        Ok(to_json(&AimReply {
+            ok: true,
+            aim: s.aim,
+            t_s: s.t_s,
+        }))
+    }
+
+    fn step(&mut self, payload: Option<&[u8]>) -> Result<String, String> {
+        let r: StepRequest = parse_request(payload, r#"{"axis": "yaw", "step_cm": 1.0}"#)
+            .map_err(|e| e.to_string())?;
+        let s = self.ask(Request::Step(r.axis, r.step_cm))?;
+        Ok(to_json(&AimReply {
+            ok: true,
+            aim: s.aim,
+            t_s: s.t_s,
+        }))
+    }
+
+    fn run(&mut self, payload: Option<&[u8]>) -> Result<String, String> {
+        let r: RunRequest =
+            parse_request(payload, r#"{"action": "pause"}"#).map_err(|e| e.to_string())?;
+        let s = self.ask(Request::Run(r.action, r.steps))?;
+        Ok(to_json(&RunReply {
+            ok: true,
+            mode: s.mode,
+            t_s: s.t_s,
+            step: s.step,
+        }))
+    }
+
+    fn params(&mut self, payload: Option<&[u8]>) -> Result<String, String> {
+        let empty = payload.is_none_or(|p| p.iter().all(u8::is_ascii_whitespace));
+        if empty {
+            return Ok(to_json(&ParamsReply {
+                ok: true,
+                config: self.view.config,
+            }));
+        }
+        let r: ParamsRequest =
+            parse_request(payload, r#"{"toml": "<parameter file>"}"#).map_err(|e| e.to_string())?;
+        let (config, model) = match (r.toml, r.config) {
+            (Some(text), None) => (
+                Config::from_toml(&text, "cmd/params").map_err(|e| e.to_string())?,
+                laser_bus::ModelInfo::of_file("cmd/params", &text),
+            ),
+            (None, Some(config)) => (config, laser_bus::ModelInfo::of_file("cmd/params", "")),
+            _ => return Err("give exactly one of `toml` and `config`".into()),
+        };
+        // Building the simulation checks everything, including `[sim]`.
+        let timing = *Sim::new(&config).map_err(|e| e.to_string())?.timing();
+        let yaw = Self::analyse(Axis::Yaw, &config, &timing)?;
+        let pitch = Self::analyse(Axis::Pitch, &config, &timing)?;
+        let s = self.ask(Request::Restart(Box::new(config)))?;
+        self.model = model;
+        self.publish(&[(Axis::Yaw, &yaw), (Axis::Pitch, &pitch)]);
+        Ok(to_json(&ParamsReply {
+            ok: true,
+            config: s.config,
+        }))
+    }
+
+    /// Serves requests until `stop` is set or every queryable is gone.
+    pub fn serve(mut self, requests: &Receiver<(Command, Query)>, stop: &AtomicBool) {
+        while !stop.load(Ordering::Relaxed) {
+            self.sync();
+            match requests.recv_timeout(Duration::from_millis(20)) {
+                Ok((command, query)) => {
+                    let payload = query.payload().map(|p| p.to_bytes().into_owned());
+                    let reply = self.handle(command, payload.as_deref());
+                    send_reply(&query, reply);
+                }
+                Err(RecvTimeoutError::Timeout) => {}
+                Err(RecvTimeoutError::Disconnected) => break,
+            }
+        }
+    }
+}
+
+/// Replies to a query on its own key.
+pub fn send_reply(query: &Query, json: String) {
+    let sent = query
+        .reply(query.key_expr().clone(), json)
+        .encoding(Encoding::APPLICATION_JSON)
+        .wait();
+    if let Err(e) = sent {
+        eprintln!("laser twin: cannot reply on {}: {e}", query.key_expr());
+    }
+}
+
+mod editing;
+mod excite;
+
+pub use editing::IDLE_TIMEOUT;
+
+/// The request's author and the request without it.
+fn editing_split(
+    payload: Option<&[u8]>,
+) -> Result<(laser_bus::lock::Who, Option<Vec<u8>>), String> {
+    let (by, rest) = laser_bus::lock::split_by(payload)?;
+    Ok((by.unwrap_or_else(laser_bus::lock::Who::anonymous), rest))
+}
+#[cfg(test)]
+mod tests;

@@ -1,0 +1,306 @@
+//! Who may change the twin: the gain lock (`cmd/lock`, `twin/lock`) and
+//! the change log (`twin/changes`).
+//!
+//! Every changing command comes with its author (`by`, or anonymous).
+//! One author at a time holds the lock: the first accepted change takes
+//! it when it is free, `cmd/lock` takes or releases it, and it lapses
+//! after `idle_timeout` without a change from its holder. Commands that
+//! change something from anyone else are refused with who holds it and
+//! since when.
+
+use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
+
+use laser_bus::lock::{Change, LockAction, LockMsg, LockReply, LockRequest, Who};
+use laser_bus::{Command, parse_request};
+
+use super::{Server, Sink, to_json};
+
+/// How long a lock lasts without a change from its holder by default.
+pub const IDLE_TIMEOUT: Duration = Duration::from_secs(120);
+
+/// How many changes the twin keeps for late askers.
+pub const KEPT_CHANGES: usize = 100;
+
+fn unix_now() -> f64 {
+    SystemTime::now()
+        .duration_since(UNIX_EPOCH)
+        .map_or(0.0, |d| d.as_secs_f64())
+}
+
+/// The lock's holder.
+#[derive(Debug, Clone)]
+struct Held {
+    who: Who,
+    since_unix_s: f64,
+    /// The holder's last change or take.
+    last: Instant,
+}
+
+/// The lock and the change log.
+#[derive(Debug)]
+pub struct Editing {
+    held: Option<Held>,
+    /// How long a lock lasts without a change.
+    pub idle_timeout: Duration,
+    /// The last change's number.
+    seq: u64,
+}
+
+impl Default for Editing {
+    fn default() -> Self {
+        Self {
+            held: None,
+            idle_timeout: IDLE_TIMEOUT,
+            seq: 0,
+        }
+    }
+}
+
+impl Editing {
+    /// The lock as published.
+    pub fn msg(&self, unit: &str) -> LockMsg {
+        LockMsg {
+            unit: unit.to_owned(),
+            holder: self.held.as_ref().map(|h| h.who.clone()),
+            since_unix_s: self.held.as_ref().map(|h| h.since_unix_s),
+            expires_unix_s: self.held.as_ref().map(|h| {
+                let left = self.idle_timeout.saturating_sub(h.last.elapsed());
+                unix_now() + left.as_secs_f64()
+            }),
+            idle_timeout_s: self.idle_timeout.as_secs_f64(),
+        }
+    }
+
+    /// The refusal for `who`, when someone else holds the lock.
+    fn refusal(&self, unit: &str, who: &Who) -> Option<String> {
+        let held = self.held.as_ref()?;
+        (held.who.id != who.id).then(|| {
+            let lock = self.msg(unit);
+            format!(
+                "{}; {} changes nothing until it is released or lapses",
+                lock.describe().unwrap_or_default(),
+                who.name
+            )
+        })
+    }
+
+    /// Whether the lock lapsed (and is now free).
+    fn lapse(&mut self) -> Option<Held> {
+        let idle = self
+            .held
+            .as_ref()
+            .is_some_and(|h| h.last.elapsed() >= self.idle_timeout);
+        if idle { self.held.take() } else { None }
+    }
+}
+
+/// Whether a command changes the twin (and is logged). A parameter
+/// request without a payload only reads them; `cmd/lock` logs itself.
+pub fn changes_the_twin(command: Command, payload: Option<&[u8]>) -> bool {
+    match command {
+        Command::Tune | Command::Lock => false,
+        Command::Params => payload.is_some_and(|p| !p.iter().all(u8::is_ascii_whitespace)),
+        _ => true,
+    }
+}
+
+/// Whether a change needs the lock: all but stopping an excitation and
+/// pausing, which anyone may do at any time (they make the twin safer,
+/// and a lock must never stand in their way).
+pub fn needs_the_lock(command: Command, payload: Option<&[u8]>) -> bool {
+    if !changes_the_twin(command, payload) {
+        return false;
+    }
+    let field = |name: &str| {
+        payload
+            .and_then(|p| serde_json::from_slice::<serde_json::Value>(p).ok())
+            .and_then(|v| v.get(name).cloned())
+    };
+    match command {
+        Command::Excite => field("stop") != Some(serde_json::Value::Bool(true)),
+        Command::Run => field("action") != Some(serde_json::Value::from("pause")),
+        _ => true,
+    }
+}
+
+/// Whether `who` may hold the lock: not a request that says nothing of
+/// its author (anyone could be behind it).
+fn may_hold(who: &Who) -> bool {
+    who.id != Who::anonymous().id
+}
+
+impl<S: Sink> Server<S> {
+    /// Refuses a change from `who` while someone else holds the lock.
+    pub(super) fn admit(&mut self, who: &Who) -> Result<(), String> {
+        self.lapse();
+        match self.editing.refusal(self.keys.unit(), who) {
+            Some(why) => Err(why),
+            None => Ok(()),
+        }
+    }
+
+    /// An accepted change from `who`: when it needed the lock, the lock
+    /// is taken (when free, by a named author) or renewed; the change is
+    /// logged and published.
+    pub(super) fn accepted(&mut self, who: &Who, command: Command, what: String, locked: bool) {
+        match &mut self.editing.held {
+            Some(h) if h.who.id == who.id => h.last = Instant::now(),
+            Some(_) => {}
+            None if locked && may_hold(who) => {
+                self.take(who);
+                self.log(who, "lock", "taken by the first change".into());
+            }
+            None => {}
+        }
+        self.log(who, command.name(), what);
+    }
+
+    /// `who` holds the lock from now (since when it first took it, when
+    /// it holds it already).
+    fn take(&mut self, who: &Who) {
+        let since_unix_s = match &self.editing.held {
+            Some(h) if h.who.id == who.id => h.since_unix_s,
+            _ => unix_now(),
+        };
+        self.editing.held = Some(Held {
+            who: who.clone(),
+            since_unix_s,
+            last: Instant::now(),
+        });
+        self.publish_lock();
+    }
+
+    /// Frees a lock left idle too long; says so on the log.
+    pub(super) fn lapse(&mut self) {
+        if let Some(h) = self.editing.lapse() {
+            let idle = self.editing.idle_timeout.as_secs_f64();
+            self.publish_lock();
+            self.log(
+                &h.who,
+                "lock",
+                format!("lapsed after {idle} s without a change"),
+            );
+        }
+    }
+
+    /// `cmd/lock`: take, release or show.
+    pub(super) fn lock(&mut self, who: &Who, payload: Option<&[u8]>) -> Result<String, String> {
+        let r: LockRequest =
+            parse_request(payload, r#"{"action": "take"}"#).map_err(|e| e.to_string())?;
+        self.lapse();
+        let unit = self.keys.unit().to_owned();
+        match r.action {
+            LockAction::Show => {}
+            LockAction::Take => {
+                if !may_hold(who) {
+                    return Err("say who you are to take the lock: add \"by\": {\"name\": .., \"id\": ..} to the request".into());
+                }
+                if let Some(why) = self.editing.refusal(&unit, who) {
+                    return Err(why);
+                }
+                let renewed = self.editing.held.is_some();
+                self.take(who);
+                if !renewed {
+                    self.log(who, "lock", "taken".into());
+                }
+            }
+            LockAction::Release => match &self.editing.held {
+                None => {}
+                Some(h) if h.who.id == who.id => {
+                    self.editing.held = None;
+                    self.publish_lock();
+                    self.log(who, "lock", "released".into());
+                }
+                Some(_) => {
+                    return Err(self.editing.refusal(&unit, who).unwrap_or_default());
+                }
+            },
+        }
+        Ok(to_json(&LockReply {
+            ok: true,
+            lock: self.editing.msg(&unit),
+        }))
+    }
+
+    /// Puts the lock on `twin/lock` (and keeps it for gets).
+    pub(super) fn publish_lock(&mut self) {
+        let json = to_json(&self.editing.msg(self.keys.unit()));
+        self.published
+            .lock()
+            .unwrap_or_else(std::sync::PoisonError::into_inner)
+            .lock
+            .clone_from(&json);
+        self.sink.put(&self.keys.lock(), &json);
+    }
+
+    /// One change on the log and on `twin/changes`.
+    fn log(&mut self, who: &Who, command: &str, what: String) {
+        self.editing.seq += 1;
+        let change = Change {
+            unit: self.keys.unit().to_owned(),
+            seq: self.editing.seq,
+            unix_s: unix_now(),
+            t_s: self.view.t_s,
+            by: who.clone(),
+            command: command.to_owned(),
+            what,
+        };
+        let json = to_json(&change);
+        {
+            let mut p = self
+                .published
+                .lock()
+                .unwrap_or_else(std::sync::PoisonError::into_inner);
+            if p.changes.len() == KEPT_CHANGES {
+                p.changes.remove(0);
+            }
+            p.changes.push(json.clone());
+        }
+        self.sink.put(&self.keys.changes(), &json);
+    }
+}
+
+/// What a change did, in one line: the gains that moved (old -> new),
+/// or the request itself.
+pub fn describe(
+    command: Command,
+    request: &[u8],
+    before: &twin::Config,
+    after: &twin::Config,
+) -> String {
+    if command == Command::Gains {
+        let moved: Vec<String> = twin::Axis::ALL
+            .iter()
+            .filter_map(|&axis| {
+                let (a, b) = (before.axis(axis).gains, after.axis(axis).gains);
+                let parts: Vec<String> = [
+                    ("Kp", a.kp, b.kp),
+                    ("Ki", a.ki, b.ki),
+                    ("Kd", a.kd, b.kd),
+                    ("N", a.n, b.n),
+                ]
+                .iter()
+                .filter(|(_, x, y)| x != y)
+                .map(|(name, x, y)| format!("{name} {x} -> {y}"))
+                .collect();
+                (!parts.is_empty()).then(|| format!("{axis} {}", parts.join(", ")))
+            })
+            .collect();
+        if !moved.is_empty() {
+            return moved.join("; ");
+        }
+        return "gains unchanged".into();
+    }
+    // Compact JSON, whatever its spacing was.
+    let text = serde_json::from_slice::<serde_json::Value>(request).map_or_else(
+        |_| String::from_utf8_lossy(request).into_owned(),
+        |v| v.to_string(),
+    );
+    let text: String = text.split_whitespace().collect::<Vec<_>>().join(" ");
+    if text.chars().count() > 160 {
+        // A parameter file: its size, not its text.
+        format!("{} bytes", request.len())
+    } else {
+        text
+    }
+}
