@@ -14,6 +14,7 @@ pub mod dashboard;
 pub mod editor;
 pub mod fixture;
 pub mod fleet;
+pub mod format;
 pub mod history;
 pub mod replay;
 pub mod run;

@@ -13,31 +13,7 @@ use twin::Analysis;
 
 use crate::app::BusEvent;
 
-/// What the user asks of the player.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub enum ReplayCmd {
-    /// Play or pause.
-    Toggle,
-    /// Jump by this many seconds (negative: back).
-    Seek(f64),
-    /// Multiply the speed by this.
-    Speed(f64),
-}
-
-/// Where the player is.
-#[derive(Debug, Clone, PartialEq)]
-pub struct ReplayStatus {
-    /// The file's name.
-    pub name: String,
-    /// Position in the recording, s.
-    pub position_s: f64,
-    /// Length of the recording, s.
-    pub duration_s: f64,
-    /// Playing (else paused).
-    pub playing: bool,
-    /// Speed factor.
-    pub speed: f64,
-}
+pub use crate::app::player::{ReplayCmd, ReplayStatus};
 
 /// Slowest and fastest speeds.
 const SPEEDS: (f64, f64) = (1.0 / 16.0, 64.0);

@@ -91,8 +91,8 @@ impl App {
                 self.editor.note = Some(Note::Refused(format!(
                     "ROLLED BACK: {} {} (limit {})",
                     trip.rule,
-                    crate::ui::num(Some(trip.value), 2, ""),
-                    crate::ui::num(Some(trip.limit), 2, "")
+                    crate::format::num(Some(trip.value), 2, ""),
+                    crate::format::num(Some(trip.limit), 2, "")
                 )));
                 Note::Refused(format!(
                     "HARDWARE ROLLED BACK: {}; the last good gains are back",

@@ -5,9 +5,9 @@ use crossterm::event::{KeyCode, KeyEvent, KeyEventKind, KeyModifiers};
 use laser_bus::{AimPoint, Mode, RunAction};
 use twin::Axis;
 
+use super::player::ReplayCmd;
 use super::{AIM_STEP_CM, Action, App, STEP_CM, View};
 use crate::editor::Note;
-use crate::replay::ReplayCmd;
 
 impl App {
     fn move_aim(&self, dx: f64, dy: f64) -> Option<Action> {

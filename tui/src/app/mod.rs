@@ -5,6 +5,7 @@ mod fleet;
 mod hardware;
 mod keys;
 mod measured;
+pub mod player;
 mod presence;
 
 use std::time::{Duration, Instant};
@@ -15,7 +16,7 @@ use twin::{Analysis, Axis, Config, Gains, Preview};
 
 use crate::editor::{Editor, Note};
 use crate::history::History;
-use crate::replay::{ReplayCmd, ReplayStatus};
+use player::{ReplayCmd, ReplayStatus};
 
 pub use fleet::FleetView;
 pub use hardware::Target;
@@ -362,8 +363,16 @@ impl App {
                     self.editor.propose(axis, p.gains);
                     Note::Info(format!(
                         "tuned {axis}: PM {} at {}, bound by {}; Enter sends, Esc drops",
-                        crate::ui::num(p.achieved.margins_with_delay.phase_margin_deg, 1, " deg"),
-                        crate::ui::num(p.achieved.margins_with_delay.gain_crossover_hz, 2, " Hz"),
+                        crate::format::num(
+                            p.achieved.margins_with_delay.phase_margin_deg,
+                            1,
+                            " deg"
+                        ),
+                        crate::format::num(
+                            p.achieved.margins_with_delay.gain_crossover_hz,
+                            2,
+                            " Hz"
+                        ),
                         p.bound_by
                     ))
                 }
