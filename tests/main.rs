@@ -7,6 +7,7 @@ mod fleet;
 mod fuzz_corpus;
 mod hw_gains;
 mod identify;
+mod layering;
 mod python_control;
 mod record_cli;
 mod security;

@@ -4,6 +4,9 @@
 
 use serde::{Deserialize, Serialize};
 
+#[cfg(doc)]
+use crate::base::BaseSpec;
+
 /// Most sine components of one profile.
 pub const MAX_SINES: usize = 8;
 
@@ -76,7 +79,7 @@ pub enum BaseMotion {
 #[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(deny_unknown_fields, default)]
 pub struct BaseParams {
-    /// The profile (see [`BaseSpec`](crate::base::BaseSpec) for the syntax); `still` when left
+    /// The profile (see [`BaseSpec`] for the syntax); `still` when left
     /// out.
     pub profile: BaseMotion,
     /// Indirect stabilisation: the base rates, as an IMU on the platform
