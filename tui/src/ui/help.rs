@@ -39,10 +39,21 @@ pub const KEYS: &[(&str, &str)] = &[
     ("q Ctrl-C", "quit"),
 ];
 
-/// Where the overlay goes in `area`.
+/// Width of the keys' column, characters.
+const KEY_WIDTH: usize = 16;
+
+/// Where the overlay goes in `area`: wide enough for its longest line
+/// (68 columns with the frame: the whole help fits 80x24).
 #[must_use]
 pub fn area(area: Rect) -> Rect {
-    let w = area.width.min(62);
+    let longest = KEYS
+        .iter()
+        .map(|(_, what)| KEY_WIDTH + 2 + what.chars().count())
+        .max()
+        .unwrap_or(0);
+    let w = area
+        .width
+        .min(u16::try_from(longest + 2).unwrap_or(u16::MAX));
     let h = area.height.min(KEYS.len() as u16 + 2);
     Rect::new(
         area.x + (area.width - w) / 2,
@@ -58,7 +69,7 @@ impl Widget for &HelpPanel<'_> {
         Clear.render(area, buf);
         let lines: Vec<Line> = KEYS
             .iter()
-            .map(|(k, what)| Line::from(format!("{k:>16}  {what}")))
+            .map(|(k, what)| Line::from(format!("{k:>KEY_WIDTH$}  {what}")))
             .collect();
         Paragraph::new(lines)
             .block(t.block("keys"))

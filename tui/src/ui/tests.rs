@@ -270,12 +270,11 @@ fn loop_view_at_80x24_and_help() {
     insta::assert_snapshot!("loop_view", screen(&app, 80, 24));
     app.help = true;
     let text = screen(&app, 80, 24);
-    assert!(
-        text.contains("send / drop the pending gains")
-            && text.contains("excite the axis")
-            && text.contains("quit"),
-        "{text}"
-    );
+    // Every key and every line of what it does, whole, at 80x24.
+    for (key, what) in crate::ui::help::KEYS {
+        let line = format!("{key:>16}  {what}");
+        assert!(text.contains(&line), "`{line}` is cut:\n{text}");
+    }
 }
 
 #[test]
