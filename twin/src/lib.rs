@@ -9,7 +9,7 @@
 //! [`model`] (the paper's loop of one axis, its exact sampled form, the
 //! disturbance analysis), [`sim`], [`gimbal`] and [`base`], then
 //! measurement and design ([`excite`], [`frf`], [`ident`], [`tune`],
-//! [`guard`]) and [`bench`] on top. The bus contract is the `laser-bus`
+//! [`guard`]) and [`bench`](mod@bench) on top. The bus contract is the `laser-bus`
 //! crate, the twin process `twin-node` (docs/architecture.md).
 //!
 //! # Start here

@@ -37,7 +37,7 @@ pub struct LatencyEstimate {
     pub std: Option<f64>,
 }
 
-/// What [`identify`] found.
+/// What [`identify`](super::identify) found.
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct Identified {
     /// Telemetry samples used.
