@@ -241,12 +241,21 @@ async fn bad_and_unsafe_requests_are_refused_with_a_reason_and_nothing_is_forwar
         let error = r["error"].as_str().expect("error");
         assert!(error.contains(reason), "{request}: {error}");
         assert!(r.get("violations").is_none(), "{r}");
+        if error.starts_with("kp = ") {
+            assert_eq!(
+                (&r["kind"], &r["field"]),
+                (&json!("invalid_value"), &json!("kp"))
+            );
+        } else {
+            assert_eq!(r["kind"], "bad_request", "{r}");
+        }
     }
     // Ten times the gain: the guard refuses, with its rules.
     let r = gains(&s, &keys, r#"{"axis": "pitch", "kp": 0.375, "kd": 0.016}"#).await;
     assert_eq!(r["ok"], false, "{r}");
     let error = r["error"].as_str().expect("error");
     assert!(error.starts_with("guard: "), "{error}");
+    assert_eq!(r["kind"], "guard", "{r}");
     let rules: Vec<&str> = r["violations"]
         .as_array()
         .expect("violations")
@@ -268,6 +277,10 @@ async fn bad_and_unsafe_requests_are_refused_with_a_reason_and_nothing_is_forwar
     assert!(
         a["error"].as_str().is_some_and(|e| e.contains("x_cm = 40")),
         "{a}"
+    );
+    assert_eq!(
+        (&a["kind"], &a["field"]),
+        (&json!("invalid_value"), &json!("x_cm"))
     );
     // Nothing went to the controller, and its gains stayed.
     tokio::time::sleep(Duration::from_millis(500)).await;

@@ -466,6 +466,32 @@ fn a_python_client_subscribes_and_commands_the_twin() {
             .as_str()
             .is_some_and(|e| e.contains("kp = -1"))
     );
+    // Each refusal says its kind, and the client acted on it: Bob waits
+    // for the lock's holder, Ann fixes her value or her request.
+    assert_eq!(v["bad_reply"][0]["kind"], "invalid_value");
+    let refusals = &v["refusals"];
+    assert_eq!(refusals[0]["kind"], "locked", "{refusals}");
+    assert_eq!(refusals[0]["holder"]["id"], "python:ann", "{refusals}");
+    assert!(
+        refusals[0]["error"]
+            .as_str()
+            .is_some_and(|e| e.starts_with("locked by Ann since ")),
+        "{refusals}"
+    );
+    assert_eq!(
+        (&refusals[1]["kind"], &refusals[1]["field"]),
+        (&json!("invalid_value"), &json!("kp")),
+        "{refusals}"
+    );
+    assert_eq!(
+        refusals[2]["kind"], "bad_request",
+        "NaN is not JSON: {refusals}"
+    );
+    assert_eq!(
+        v["next_steps"],
+        json!(["wait for Ann", "fix kp", "fix the request"])
+    );
+    assert_eq!(v["bob_after_release"], "done");
     assert_eq!(
         v["analysis"][0]["gains"]["kp"], 0.03,
         "the get sees the new gains"
@@ -484,7 +510,7 @@ fn a_python_client_subscribes_and_commands_the_twin() {
         "one settling period and one measured at 2 Hz: {length}"
     );
     // Every payload it saw matched the published JSON Schema.
-    let excite_msgs = v["validated"].as_u64().expect("count") - (50 + 1 + 1 + 1 + 1 + 1);
+    let excite_msgs = v["validated"].as_u64().expect("count") - (50 + 1 + 1 + 3 + 1 + 1 + 1);
     assert!(excite_msgs >= 1, "its end at least: {v}");
 }
 

@@ -10,13 +10,13 @@ use std::sync::Arc;
 use std::time::{Duration, Instant, SystemTime};
 
 use anyhow::{Context, Result};
-use laser_bus::Keys;
 use laser_bus::hw::{
     AxisGains, ControllerDatagram, HwAimReply, HwControllerAim, HwControllerGains, HwEvent,
-    HwEventKind, HwGains, HwGainsReply, HwRefusal, HwTrip,
+    HwEventKind, HwGains, HwGainsReply, HwTrip,
 };
 use laser_bus::lock::{Change, LockMsg, Who, split_by};
 use laser_bus::messages::{AimRequest, GainsRequest, parse_request};
+use laser_bus::{Keys, Refusal};
 use laser_kit::connect::zerr;
 use tokio::sync::mpsc;
 use twin::Axis;
@@ -138,10 +138,7 @@ impl Control {
                         ControlInput::Gains(q) | ControlInput::Aim(q),
                     )) = tx.try_send(input)
                     {
-                        reply_now(
-                            &q,
-                            &HwRefusal::new("the bridge is busy: too many requests waiting"),
-                        );
+                        reply_now(&q, &Refusal::QueueFull { server: "bridge" }.reply());
                     }
                 })
                 .await
@@ -226,9 +223,9 @@ impl Control {
 
     /// The author of a command and the command without it, or why it is
     /// refused: someone else holds the twin's gain lock (unlapsed).
-    fn author(&self, query: &Query) -> Result<(Who, Option<Vec<u8>>), HwRefusal> {
+    fn author(&self, query: &Query) -> Result<(Who, Option<Vec<u8>>), Refusal> {
         let payload = query.payload().map(|p| p.to_bytes().into_owned());
-        let (by, rest) = split_by(payload.as_deref()).map_err(HwRefusal::new)?;
+        let (by, rest) = split_by(payload.as_deref())?;
         let by = by.unwrap_or_else(Who::anonymous);
         let lock = self
             .lock
@@ -243,10 +240,10 @@ impl Control {
             && holder.id != by.id
             && l.expires_unix_s.is_none_or(|e| e > now)
         {
-            return Err(HwRefusal::new(format!(
-                "{}; the hardware takes commands from the holder only",
-                l.describe().unwrap_or_default()
-            )));
+            return Err(Refusal::HardwareLocked {
+                holder: holder.clone(),
+                since_unix_s: l.since_unix_s,
+            });
         }
         Ok((by, rest))
     }
@@ -282,7 +279,7 @@ impl Control {
             ControlInput::Gains(query) => {
                 let (by, payload) = match self.author(&query) {
                     Ok(a) => a,
-                    Err(refusal) => return reply(&query, &refusal).await,
+                    Err(refusal) => return reply(&query, &refusal.reply()).await,
                 };
                 match self.gains(payload.as_deref()).await {
                     Ok((seq, axis, gains)) => {
@@ -299,13 +296,13 @@ impl Control {
                             sent: Instant::now(),
                         });
                     }
-                    Err(refusal) => reply(&query, &refusal).await,
+                    Err(refusal) => reply(&query, &refusal.reply()).await,
                 }
             }
             ControlInput::Aim(q) => {
                 let (by, payload) = match self.author(&q) {
                     Ok(a) => a,
-                    Err(refusal) => return reply(&q, &refusal).await,
+                    Err(refusal) => return reply(&q, &refusal.reply()).await,
                 };
                 match self.aim(payload.as_deref()).await {
                     Ok(r) => {
@@ -318,7 +315,7 @@ impl Control {
                         self.log(by, "hw aim", what).await;
                         reply(&q, &r).await;
                     }
-                    Err(refusal) => reply(&q, &refusal).await,
+                    Err(refusal) => reply(&q, &refusal.reply()).await,
                 }
             }
             ControlInput::Echo(g) => self.echo(g).await,
@@ -327,39 +324,30 @@ impl Control {
 
     /// Checks a gains request and forwards it (its seq, axis and gains),
     /// or refuses it and forwards nothing.
-    async fn gains(
-        &mut self,
-        payload: Option<&[u8]>,
-    ) -> Result<(u64, Axis, twin::Gains), HwRefusal> {
+    async fn gains(&mut self, payload: Option<&[u8]>) -> Result<(u64, Axis, twin::Gains), Refusal> {
         if let Some(p) = &self.pending {
-            return Err(HwRefusal::new(format!(
-                "a gain change (seq {}) is waiting for the controller's echo: nothing was sent",
-                p.seq
-            )));
+            return Err(Refusal::EchoPending { seq: p.seq });
         }
-        let r: GainsRequest =
-            parse_request(payload, GAINS_EXAMPLE).map_err(|e| HwRefusal::new(e.to_string()))?;
+        let r: GainsRequest = parse_request(payload, GAINS_EXAMPLE)?;
         let from = *self.in_force.unwrap_or(self.last_good).axis(r.axis);
         let to = r.apply(from);
-        to.validate().map_err(|e| HwRefusal::new(e.to_string()))?;
+        to.validate()?;
         let guard = self.model.guard;
         if guard.covers(Target::Hardware) {
             let plant = self.model.axis(r.axis).plant;
             let verdict = guard::check(&guard, &plant, Some(&from), &to, self.delay_ms())
-                .map_err(|e| HwRefusal::new(format!("guard: cannot analyse the loop: {e}")))?;
-            if let Some(error) = verdict.error() {
-                return Err(HwRefusal {
-                    ok: false,
-                    error,
+                .map_err(|e| Refusal::analysis("guard: cannot analyse the loop", e))?;
+            if let Some(message) = verdict.error() {
+                return Err(Refusal::Guard {
+                    message,
                     violations: verdict.violations,
                 });
             }
             let now_s = self.start.elapsed().as_secs_f64();
             self.rate
                 .admit(now_s, guard.max_changes_per_s)
-                .map_err(|v| HwRefusal {
-                    ok: false,
-                    error: format!("guard: {}", v.message),
+                .map_err(|v| Refusal::Guard {
+                    message: format!("guard: {}", v.message),
                     violations: vec![v],
                 })?;
         }
@@ -410,20 +398,20 @@ impl Control {
         }
     }
 
-    async fn aim(&mut self, payload: Option<&[u8]>) -> Result<HwAimReply, HwRefusal> {
-        let r: AimRequest = parse_request(payload, r#"{"x_cm": 16.0, "y_cm": 15.15}"#)
-            .map_err(|e| HwRefusal::new(e.to_string()))?;
+    async fn aim(&mut self, payload: Option<&[u8]>) -> Result<HwAimReply, Refusal> {
+        let r: AimRequest = parse_request(payload, r#"{"x_cm": 16.0, "y_cm": 15.15}"#)?;
         if r.x_cm.is_none() && r.y_cm.is_none() {
-            return Err(HwRefusal::new("give x_cm, y_cm or both"));
+            return Err(Refusal::Incomplete("give x_cm, y_cm or both"));
         }
         let size = self.model.screen.size_cm;
         for (name, v) in [("x_cm", r.x_cm), ("y_cm", r.y_cm)] {
             if let Some(v) = v
                 && !(v.is_finite() && (0.0..=size).contains(&v))
             {
-                return Err(HwRefusal::new(format!(
-                    "{name} = {v}: must be on the screen (0 to {size} cm)"
-                )));
+                return Err(Refusal::OutOfRange {
+                    field: name,
+                    message: format!("{name} = {v}: must be on the screen (0 to {size} cm)"),
+                });
             }
         }
         self.seq += 1;
@@ -452,13 +440,12 @@ impl Control {
         });
         if answers && let Some(p) = self.pending.take() {
             if *gains.axis(p.axis) != p.gains {
-                let refusal = HwRefusal::new(format!(
-                    "the controller echoed other {} gains than sent: {:?} (sent {:?})",
-                    p.axis,
-                    gains.axis(p.axis),
-                    p.gains
-                ));
-                reply(&p.query, &refusal).await;
+                let refusal = Refusal::EchoDiffers {
+                    axis: p.axis,
+                    echoed: *gains.axis(p.axis),
+                    sent: p.gains,
+                };
+                reply(&p.query, &refusal.reply()).await;
                 return;
             }
             let ok = HwGainsReply {
@@ -483,14 +470,12 @@ impl Control {
     /// The pending request had no echo in time.
     pub async fn timeout(&mut self) {
         if let Some(p) = self.pending.take() {
-            let refusal = HwRefusal::new(format!(
-                "no echo of the {} gains (seq {}) from the controller within {} s: they may \
-                 or may not be in force (see hw/gains)",
-                p.axis,
-                p.seq,
-                self.plan.ack_timeout.as_secs_f64()
-            ));
-            reply(&p.query, &refusal).await;
+            let refusal = Refusal::NoEcho {
+                axis: p.axis,
+                seq: p.seq,
+                after_s: self.plan.ack_timeout.as_secs_f64(),
+            };
+            reply(&p.query, &refusal.reply()).await;
         }
     }
 

@@ -5,7 +5,6 @@
 use schemars::JsonSchema;
 use serde::{Deserialize, Serialize};
 
-use twin::guard::Violation;
 use twin::params::{Axis, Gains};
 
 /// `hw/amp/<axis>`: one sample of a servo amplifier's telemetry.
@@ -303,32 +302,6 @@ pub struct HwAimReply {
     pub ok: bool,
     /// What was sent (a coordinate left out stays).
     pub sent: HwControllerAim,
-}
-
-/// The reply to a refused `hw/cmd/gains` or `hw/cmd/aim` request: nothing
-/// was forwarded (or, on a timeout, no echo came).
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
-pub struct HwRefusal {
-    /// Always false.
-    pub ok: bool,
-    /// Why.
-    pub error: String,
-    /// The guard's rules that the request broke (left out when the guard
-    /// was not the reason).
-    #[serde(default, skip_serializing_if = "Vec::is_empty")]
-    pub violations: Vec<Violation>,
-}
-
-impl HwRefusal {
-    /// A refusal that is not the guard's.
-    #[must_use]
-    pub fn new(error: impl Into<String>) -> Self {
-        Self {
-            ok: false,
-            error: error.into(),
-            violations: Vec::new(),
-        }
-    }
 }
 
 /// What the watch of a hardware gain change decided.

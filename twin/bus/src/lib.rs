@@ -9,7 +9,9 @@ pub mod hw;
 pub mod keys;
 pub mod lock;
 pub mod messages;
+pub mod refusal;
 pub mod schema;
 
 pub use keys::{BadUnit, Command, DEFAULT_UNIT, Keys};
 pub use messages::*;
+pub use refusal::{Refusal, RefusalKind};

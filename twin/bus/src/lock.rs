@@ -8,6 +8,8 @@
 use schemars::JsonSchema;
 use serde::{Deserialize, Serialize};
 
+use crate::refusal::Refusal;
+
 /// Longest name, identity or origin kept from a request, in characters.
 pub const MAX_WHO_LEN: usize = 96;
 
@@ -149,11 +151,15 @@ impl LockMsg {
     #[must_use]
     pub fn describe(&self) -> Option<String> {
         let who = self.holder.as_ref()?;
-        let since = self
-            .since_unix_s
-            .map_or_else(String::new, |s| format!(" since {}", clock_utc(s)));
-        Some(format!("locked by {}{since}", who.name))
+        Some(locked_by(who, self.since_unix_s))
     }
+}
+
+/// `locked by <name> since HH:MM:SS UTC` (without `since` when unknown).
+#[must_use]
+pub fn locked_by(holder: &Who, since_unix_s: Option<f64>) -> String {
+    let since = since_unix_s.map_or_else(String::new, |s| format!(" since {}", clock_utc(s)));
+    format!("locked by {}{since}", holder.name)
 }
 
 /// `HH:MM:SS UTC` of seconds since 1970.
@@ -218,8 +224,8 @@ impl Change {
 /// Takes the `by` member out of a request's JSON object, leaving the
 /// rest for the command's own parser. A payload that is not a JSON
 /// object is left as it is (its parser says what is wrong); a `by` that
-/// is not a [`Who`] is an error.
-pub fn split_by(payload: Option<&[u8]>) -> Result<(Option<Who>, Option<Vec<u8>>), String> {
+/// is not a [`Who`] is refused.
+pub fn split_by(payload: Option<&[u8]>) -> Result<(Option<Who>, Option<Vec<u8>>), Refusal> {
     let Some(bytes) = payload else {
         return Ok((None, None));
     };
@@ -230,13 +236,11 @@ pub fn split_by(payload: Option<&[u8]>) -> Result<(Option<Who>, Option<Vec<u8>>)
     let Some(by) = map.remove("by") else {
         return Ok((None, Some(bytes.to_vec())));
     };
-    let who: Who = serde_json::from_value(by).map_err(|e| {
-        format!("invalid `by` (expected {{\"name\": .., \"id\": .., \"from\": ..}}): {e}")
-    })?;
+    let who: Who = serde_json::from_value(by).map_err(|e| Refusal::InvalidBy(e.to_string()))?;
     let rest = if map.is_empty() {
         Vec::new()
     } else {
-        serde_json::to_vec(&map).map_err(|e| e.to_string())?
+        serde_json::to_vec(&map).map_err(|e| Refusal::Internal(e.to_string()))?
     };
     Ok((Some(who.cleaned()), Some(rest)))
 }
@@ -271,7 +275,13 @@ mod tests {
         for p in [&b"kp=1"[..], br#"{"kp": 1}"#, b"[1]"] {
             assert_eq!(split_by(Some(p)).expect("kept"), (None, Some(p.to_vec())));
         }
-        assert!(split_by(Some(br#"{"by": "me"}"#)).is_err());
+        let bad = split_by(Some(br#"{"by": "me"}"#)).expect_err("not an author");
+        assert_eq!(bad.kind(), crate::refusal::RefusalKind::BadRequest);
+        assert!(
+            bad.to_string()
+                .starts_with("invalid `by` (expected {\"name\": .., \"id\": .., \"from\": ..}): "),
+            "{bad}"
+        );
     }
 
     #[test]

@@ -2,7 +2,7 @@
 //!
 //! Requests reject unknown fields, so that a misspelt field is an error
 //! rather than silently ignored. Every reply carries `ok`; a refused
-//! request gets [`ErrorReply`] with the reason.
+//! request gets [`ErrorReply`] with the reason and its kind.
 
 use schemars::JsonSchema;
 use serde::de::DeserializeOwned;
@@ -342,29 +342,27 @@ pub struct ParamsReply {
     pub config: Config,
 }
 
-/// The reply to a refused request.
+/// The reply to a refused request: a twin's `cmd/*`, or a bridge's
+/// `hw/cmd/*` (then nothing was forwarded, or no good echo came).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
 pub struct ErrorReply {
     /// Always false.
     pub ok: bool,
-    /// Why the request was refused.
+    /// Why the request was refused, in words.
     pub error: String,
+    /// What kind of refusal: what a client can act on.
+    pub kind: crate::refusal::RefusalKind,
+    /// The field or parameter whose value is refused (`kp`,
+    /// `yaw.aim_cm`); only with kind `invalid_value`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub field: Option<String>,
+    /// Who holds the gain lock; only with kind `locked`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub holder: Option<crate::lock::Who>,
     /// The gain guard's rules that the request broke (left out when the
     /// guard was not the reason).
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub violations: Vec<twin::guard::Violation>,
-}
-
-impl ErrorReply {
-    /// A refusal with its reason.
-    #[must_use]
-    pub fn new(error: impl Into<String>) -> Self {
-        Self {
-            ok: false,
-            error: error.into(),
-            violations: Vec::new(),
-        }
-    }
 }
 
 /// `cmd/base` request: the base profile (the spec syntax of `--base`, not

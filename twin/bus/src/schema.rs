@@ -6,7 +6,7 @@ use schemars::generate::SchemaSettings;
 
 use super::hw::{
     BridgeStatus, ControllerDatagram, HwAimReply, HwAmp, HwCamera, HwControllerAim,
-    HwControllerGains, HwEvent, HwGains, HwGainsReply, HwRefusal, Residual,
+    HwControllerGains, HwEvent, HwGains, HwGainsReply, Residual,
 };
 use super::keys::ROOT;
 use super::messages::{
@@ -103,7 +103,8 @@ pub fn all() -> Vec<Schema> {
         schema::<super::lock::LockReply>("laser.LockReply"),
         schema::<HwGainsReply>("laser.HwGainsReply"),
         schema::<HwAimReply>("laser.HwAimReply"),
-        schema::<HwRefusal>("laser.HwRefusal"),
+        // The bridge refuses with the same object as the twin.
+        schema::<ErrorReply>("laser.HwRefusal"),
         schema::<ControllerDatagram>("laser.ControllerDatagram"),
     ]);
     out

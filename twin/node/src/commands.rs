@@ -9,8 +9,8 @@ use std::time::Duration;
 
 use anyhow::Result;
 use laser_bus::{
-    AimReply, AimRequest, BaseReply, BaseRequest, Command, ErrorReply, GainsReply, GainsRequest,
-    Keys, ParamsReply, ParamsRequest, RunReply, RunRequest, StepRequest, TuneRequest, TwinInfo,
+    AimReply, AimRequest, BaseReply, BaseRequest, Command, GainsReply, GainsRequest, Keys,
+    ParamsReply, ParamsRequest, Refusal, RunReply, RunRequest, StepRequest, TuneRequest, TwinInfo,
     parse_request,
 };
 use serde::Serialize;
@@ -47,7 +47,7 @@ pub type SharedPublished = Arc<Mutex<Published>>;
 /// gets an answer.
 pub fn to_json<T: Serialize>(value: &T) -> String {
     serde_json::to_string(value).unwrap_or_else(|e| {
-        serde_json::to_string(&ErrorReply::new(format!("cannot encode the reply: {e}")))
+        serde_json::to_string(&Refusal::Internal(format!("cannot encode the reply: {e}")).reply())
             .unwrap_or_default()
     })
 }
@@ -154,15 +154,15 @@ impl<S: Sink> Server<S> {
         axis: Axis,
         config: &Config,
         timing: &twin::sim::Timing,
-    ) -> Result<Analysis, String> {
+    ) -> Result<Analysis, Refusal> {
         let c = config.axis(axis);
         let mut a =
             twin::model::analyze_timed(axis, &c.plant, &c.gains, timing).or_else(|sampled| {
                 let delay_ms = timing.equivalent_delay_ms().min(twin::model::MAX_DELAY_MS);
                 let a = twin::analyze(axis, &c.plant, &c.gains, delay_ms)
-                    .map_err(|e| format!("cannot analyse the {axis} axis: {e}"))?;
+                    .map_err(|e| Refusal::analysis(format!("cannot analyse the {axis} axis"), e))?;
                 eprintln!("laser twin: no exact sampled analysis of the {axis} axis: {sampled}");
-                Ok::<_, String>(a)
+                Ok::<_, Refusal>(a)
             })?;
         // A moving base: how this loop rejects it, and its jitter.
         if config.base.profile != twin::base::BaseMotion::Still {
@@ -175,7 +175,9 @@ impl<S: Sink> Server<S> {
                     &config.screen,
                     &config.base.profile,
                 )
-                .map_err(|e| format!("cannot analyse base motion on the {axis} axis: {e}"))?,
+                .map_err(|e| {
+                    Refusal::analysis(format!("cannot analyse base motion on the {axis} axis"), e)
+                })?,
             );
         }
         Ok(a)
@@ -212,8 +214,8 @@ impl<S: Sink> Server<S> {
     /// The analyses of both axes for the present config, published.
     pub fn publish_all(&mut self) -> Result<()> {
         let (config, timing) = (self.view.config, self.view.timing);
-        let yaw = Self::analyse(Axis::Yaw, &config, &timing).map_err(anyhow::Error::msg)?;
-        let pitch = Self::analyse(Axis::Pitch, &config, &timing).map_err(anyhow::Error::msg)?;
+        let yaw = Self::analyse(Axis::Yaw, &config, &timing)?;
+        let pitch = Self::analyse(Axis::Pitch, &config, &timing)?;
         self.publish(&[(Axis::Yaw, &yaw), (Axis::Pitch, &pitch)]);
         Ok(())
     }
@@ -249,27 +251,21 @@ impl<S: Sink> Server<S> {
     /// Asks the loop and waits for its answer. A command the loop has not
     /// taken within `loop_timeout` is abandoned: refused, and never
     /// applied; one it took is waited for, since it is being applied.
-    fn ask(&mut self, request: Request) -> Result<Snapshot, String> {
+    fn ask(&mut self, request: Request) -> Result<Snapshot, Refusal> {
         let (control, ticket, answer) = Control::new(request);
         self.loop_tx.try_send(control).map_err(|e| match e {
-            TrySendError::Full(_) => {
-                "the twin's loop is behind: too many commands wait for it; this one was not \
-                 applied"
-                    .to_owned()
-            }
-            TrySendError::Disconnected(_) => "the twin is shutting down".to_owned(),
+            TrySendError::Full(_) => Refusal::LoopBehind,
+            TrySendError::Disconnected(_) => Refusal::ShuttingDown,
         })?;
-        let shutting_down = || "the twin is shutting down".to_owned();
         let outcome = match answer.recv_timeout(self.loop_timeout) {
             Ok(outcome) => outcome,
             Err(RecvTimeoutError::Timeout) if ticket.abandon() => {
-                return Err(format!(
-                    "the twin's loop did not take the command within {} s: it was not applied",
-                    self.loop_timeout.as_secs_f64()
-                ));
+                return Err(Refusal::LoopTimeout {
+                    after_s: self.loop_timeout.as_secs_f64(),
+                });
             }
-            Err(RecvTimeoutError::Timeout) => answer.recv().map_err(|_| shutting_down())?,
-            Err(RecvTimeoutError::Disconnected) => return Err(shutting_down()),
+            Err(RecvTimeoutError::Timeout) => answer.recv().map_err(|_| Refusal::ShuttingDown)?,
+            Err(RecvTimeoutError::Disconnected) => return Err(Refusal::ShuttingDown),
         };
         let s = outcome?;
         self.update(s);
@@ -282,13 +278,13 @@ impl<S: Sink> Server<S> {
     pub fn handle(&mut self, command: Command, payload: Option<&[u8]>) -> String {
         let (by, payload) = match editing_split(payload) {
             Ok(split) => split,
-            Err(e) => return to_json(&ErrorReply::new(e)),
+            Err(refusal) => return to_json(&refusal.reply()),
         };
         let payload = payload.as_deref();
         let changes = editing::changes_the_twin(command, payload);
         let locked = editing::needs_the_lock(command, payload);
-        if locked && let Err(why) = self.admit(&by) {
-            return to_json(&ErrorReply::new(why));
+        if locked && let Err(refusal) = self.admit(&by) {
+            return to_json(&refusal.reply());
         }
         let before = self.view.config;
         let reply = match command {
@@ -302,12 +298,8 @@ impl<S: Sink> Server<S> {
             Command::Excite => self.excite(payload),
             Command::Lock => self.lock(&by, payload),
         };
-        // An accepted change: `ok` in the reply (the guard refuses with an
-        // `ok: false` reply of its own).
-        if changes
-            && let Ok(json) = &reply
-            && serde_json::from_str::<serde_json::Value>(json).is_ok_and(|v| v["ok"] == true)
-        {
+        // An accepted change.
+        if changes && reply.is_ok() {
             let what = editing::describe(
                 command,
                 payload.unwrap_or_default(),
@@ -317,15 +309,15 @@ impl<S: Sink> Server<S> {
             self.accepted(&by, command, what, locked);
         }
         self.sync();
-        reply.unwrap_or_else(|e| to_json(&ErrorReply::new(e)))
+        reply.unwrap_or_else(|refusal| to_json(&refusal.reply()))
     }
 
     /// The guard's refusal of `gains` for `axis`, when the parameter file's
     /// `[guard]` covers the twin (`applies_to = "all"`).
-    fn guard(&self, axis: Axis, gains: &twin::Gains) -> Result<Option<String>, String> {
+    fn guard(&self, axis: Axis, gains: &twin::Gains) -> Result<(), Refusal> {
         let config = &self.view.config;
         if !config.guard.covers(Target::Twin) {
-            return Ok(None);
+            return Ok(());
         }
         let c = config.axis(axis);
         let delay_ms = self
@@ -334,23 +326,22 @@ impl<S: Sink> Server<S> {
             .equivalent_delay_ms()
             .min(twin::model::MAX_DELAY_MS);
         let v = guard::check(&config.guard, &c.plant, Some(&c.gains), gains, delay_ms)
-            .map_err(|e| format!("guard: cannot check the {axis} axis: {e}"))?;
-        Ok(v.error().map(|error| {
-            to_json(&ErrorReply {
-                ok: false,
-                error,
+            .map_err(|e| Refusal::analysis(format!("guard: cannot check the {axis} axis"), e))?;
+        match v.error() {
+            Some(message) => Err(Refusal::Guard {
+                message,
                 violations: v.violations,
-            })
-        }))
+            }),
+            None => Ok(()),
+        }
     }
 
     /// A new base profile: the analyses with it first, then the loop.
-    fn base(&mut self, payload: Option<&[u8]>) -> Result<String, String> {
+    fn base(&mut self, payload: Option<&[u8]>) -> Result<String, Refusal> {
         let r: BaseRequest = parse_request(
             payload,
             r#"{"profile": "sine:axis=z,f=2,deg=1", "feedforward": false}"#,
-        )
-        .map_err(|e| e.to_string())?;
+        )?;
         let mut next = self.view.config;
         next.base.profile = r.profile;
         if let Some(ff) = r.feedforward {
@@ -368,9 +359,8 @@ impl<S: Sink> Server<S> {
 
     /// Gains proposed by the tuner for the twin's plant and delay; nothing
     /// changes.
-    fn tune(&mut self, payload: Option<&[u8]>) -> Result<String, String> {
-        let r: TuneRequest = parse_request(payload, r#"{"axis": "yaw", "pm_deg": 60}"#)
-            .map_err(|e| e.to_string())?;
+    fn tune(&mut self, payload: Option<&[u8]>) -> Result<String, Refusal> {
+        let r: TuneRequest = parse_request(payload, r#"{"axis": "yaw", "pm_deg": 60}"#)?;
         let delay_ms = self
             .view
             .timing
@@ -378,21 +368,18 @@ impl<S: Sink> Server<S> {
             .min(twin::model::MAX_DELAY_MS);
         let plant = self.view.config.axis(r.axis).plant;
         let t = twin::tune::tune(r.axis, &plant, &r.to_request(delay_ms))
-            .map_err(|e| format!("cannot tune the {} axis: {e}", r.axis))?;
+            .map_err(|e| Refusal::analysis(format!("cannot tune the {} axis", r.axis), e))?;
         Ok(to_json(&t))
     }
 
-    fn gains(&mut self, payload: Option<&[u8]>) -> Result<String, String> {
+    fn gains(&mut self, payload: Option<&[u8]>) -> Result<String, Refusal> {
         let r: GainsRequest = parse_request(
             payload,
             r#"{"axis": "yaw", "kp": 0.0375, "ki": 0.139, "kd": 0.0016, "n": 343.64}"#,
-        )
-        .map_err(|e| e.to_string())?;
+        )?;
         let gains = r.apply(self.view.config.axis(r.axis).gains);
-        gains.validate().map_err(|e| e.to_string())?;
-        if let Some(refusal) = self.guard(r.axis, &gains)? {
-            return Ok(refusal);
-        }
+        gains.validate()?;
+        self.guard(r.axis, &gains)?;
         let mut next = self.view.config;
         next.axis_mut(r.axis).gains = gains;
         let analysis = Self::analyse(r.axis, &next, &self.view.timing)?;
@@ -406,11 +393,10 @@ impl<S: Sink> Server<S> {
         }))
     }
 
-    fn aim(&mut self, payload: Option<&[u8]>) -> Result<String, String> {
-        let r: AimRequest = parse_request(payload, r#"{"x_cm": 16.0, "y_cm": 15.15}"#)
-            .map_err(|e| e.to_string())?;
+    fn aim(&mut self, payload: Option<&[u8]>) -> Result<String, Refusal> {
+        let r: AimRequest = parse_request(payload, r#"{"x_cm": 16.0, "y_cm": 15.15}"#)?;
         if r.x_cm.is_none() && r.y_cm.is_none() {
-            return Err("give x_cm, y_cm or both".into());
+            return Err(Refusal::Incomplete("give x_cm, y_cm or both"));
         }
         let s = self.ask(Request::Aim(r.x_cm, r.y_cm))?;
         Ok(to_json(&AimReply {
@@ -420,9 +406,8 @@ impl<S: Sink> Server<S> {
         }))
     }
 
-    fn step(&mut self, payload: Option<&[u8]>) -> Result<String, String> {
-        let r: StepRequest = parse_request(payload, r#"{"axis": "yaw", "step_cm": 1.0}"#)
-            .map_err(|e| e.to_string())?;
+    fn step(&mut self, payload: Option<&[u8]>) -> Result<String, Refusal> {
+        let r: StepRequest = parse_request(payload, r#"{"axis": "yaw", "step_cm": 1.0}"#)?;
         let s = self.ask(Request::Step(r.axis, r.step_cm))?;
         Ok(to_json(&AimReply {
             ok: true,
@@ -431,9 +416,8 @@ impl<S: Sink> Server<S> {
         }))
     }
 
-    fn run(&mut self, payload: Option<&[u8]>) -> Result<String, String> {
-        let r: RunRequest =
-            parse_request(payload, r#"{"action": "pause"}"#).map_err(|e| e.to_string())?;
+    fn run(&mut self, payload: Option<&[u8]>) -> Result<String, Refusal> {
+        let r: RunRequest = parse_request(payload, r#"{"action": "pause"}"#)?;
         let s = self.ask(Request::Run(r.action, r.steps))?;
         Ok(to_json(&RunReply {
             ok: true,
@@ -443,7 +427,7 @@ impl<S: Sink> Server<S> {
         }))
     }
 
-    fn params(&mut self, payload: Option<&[u8]>) -> Result<String, String> {
+    fn params(&mut self, payload: Option<&[u8]>) -> Result<String, Refusal> {
         let empty = payload.is_none_or(|p| p.iter().all(u8::is_ascii_whitespace));
         if empty {
             return Ok(to_json(&ParamsReply {
@@ -451,18 +435,21 @@ impl<S: Sink> Server<S> {
                 config: self.view.config,
             }));
         }
-        let r: ParamsRequest =
-            parse_request(payload, r#"{"toml": "<parameter file>"}"#).map_err(|e| e.to_string())?;
+        let r: ParamsRequest = parse_request(payload, r#"{"toml": "<parameter file>"}"#)?;
         let (config, model) = match (r.toml, r.config) {
             (Some(text), None) => (
-                Config::from_toml(&text, "cmd/params").map_err(|e| e.to_string())?,
+                Config::from_toml(&text, "cmd/params")?,
                 laser_bus::ModelInfo::of_file("cmd/params", &text),
             ),
             (None, Some(config)) => (config, laser_bus::ModelInfo::of_file("cmd/params", "")),
-            _ => return Err("give exactly one of `toml` and `config`".into()),
+            _ => {
+                return Err(Refusal::Incomplete(
+                    "give exactly one of `toml` and `config`",
+                ));
+            }
         };
         // Building the simulation checks everything, including `[sim]`.
-        let timing = *Sim::new(&config).map_err(|e| e.to_string())?.timing();
+        let timing = *Sim::new(&config)?.timing();
         let yaw = Self::analyse(Axis::Yaw, &config, &timing)?;
         let pitch = Self::analyse(Axis::Pitch, &config, &timing)?;
         let s = self.ask(Request::Restart(Box::new(config)))?;
@@ -510,7 +497,7 @@ pub use editing::IDLE_TIMEOUT;
 /// The request's author and the request without it.
 fn editing_split(
     payload: Option<&[u8]>,
-) -> Result<(laser_bus::lock::Who, Option<Vec<u8>>), String> {
+) -> Result<(laser_bus::lock::Who, Option<Vec<u8>>), Refusal> {
     let (by, rest) = laser_bus::lock::split_by(payload)?;
     Ok((by.unwrap_or_else(laser_bus::lock::Who::anonymous), rest))
 }

@@ -13,7 +13,7 @@ use std::sync::mpsc::{Receiver, RecvTimeoutError, Sender, SyncSender, TrySendErr
 use std::time::{Duration, Instant};
 
 use laser_bus::excite::{AxisChoice, Inject};
-use laser_bus::{AimPoint, MAX_STEP_ONCE, Mode, RunAction, StateMsg};
+use laser_bus::{AimPoint, MAX_STEP_ONCE, Mode, Refusal, RunAction, StateMsg};
 use twin::sim::{Injection, Pacer, Sim, SimState, Timing};
 use twin::{Axis, Config, Gains};
 
@@ -88,7 +88,7 @@ pub struct ExciteRun {
     pub end_s: f64,
 }
 
-pub type Outcome = Result<Snapshot, String>;
+pub type Outcome = Result<Snapshot, Refusal>;
 
 /// A command for the loop.
 #[derive(Debug, Clone)]
@@ -398,16 +398,13 @@ impl Engine {
 
     /// Starts an excitation now (ending one that runs), after checking
     /// that the twin takes its first value.
-    fn start_excite(&mut self, plan: ExcitePlan) -> Result<(), String> {
+    fn start_excite(&mut self, plan: ExcitePlan) -> Result<(), Refusal> {
         self.refuse_if_diverged("an excitation")?;
         let probe = match plan.inject {
             Inject::Aim => Injection::Aim(0.0),
             Inject::Command => Injection::Command(plan.scale),
         };
-        self.sim
-            .clone()
-            .set_injection(Axis::Yaw, probe)
-            .map_err(|e| e.to_string())?;
+        self.sim.clone().set_injection(Axis::Yaw, probe)?;
         self.end_excite("stopped");
         self.excite_seq += 1;
         let start_s = self.sim.time_s();
@@ -523,11 +520,9 @@ impl Engine {
         let _ = reply.send(outcome);
     }
 
-    fn carry_out(&mut self, request: Request, now: Duration) -> Result<(), String> {
+    fn carry_out(&mut self, request: Request, now: Duration) -> Result<(), Refusal> {
         match request {
-            Request::Gains(axis, gains) => {
-                self.sim.set_gains(axis, gains).map_err(|e| e.to_string())
-            }
+            Request::Gains(axis, gains) => Ok(self.sim.set_gains(axis, gains)?),
             Request::Aim(x, y) => {
                 self.refuse_if_diverged("an aim point")?;
                 self.aim(x, y)
@@ -543,12 +538,12 @@ impl Engine {
             }
             Request::Run(action, steps) => self.run(action, steps, now),
             Request::Restart(config) => {
-                self.sim.restart_with(&config).map_err(|e| e.to_string())?;
+                self.sim.restart_with(&config)?;
                 self.end_excite("parameters");
                 self.restarted(now);
                 Ok(())
             }
-            Request::Base(params) => self.sim.set_base_params(params).map_err(|e| e.to_string()),
+            Request::Base(params) => Ok(self.sim.set_base_params(params)?),
             Request::Excite(Some(plan)) => self.start_excite(*plan),
             Request::Excite(None) => {
                 self.end_excite("stopped");
@@ -567,35 +562,34 @@ impl Engine {
         self.pacer = Pacer::new(dt, now, self.step());
     }
 
-    fn refuse_if_diverged(&self, what: &str) -> Result<(), String> {
+    fn refuse_if_diverged(&self, what: &'static str) -> Result<(), Refusal> {
         if self.diverged {
-            return Err(format!(
-                "the simulation diverged at t_s = {} (a state became infinite or NaN): {what} \
-                 is refused until `cmd/run` `reset` or new parameters (`cmd/params`)",
-                self.last_finite.t_s
-            ));
+            return Err(Refusal::Diverged {
+                t_s: self.last_finite.t_s,
+                what,
+            });
         }
         Ok(())
     }
 
     /// Moves the aim point: both coordinates are checked before either
     /// changes.
-    fn aim(&mut self, x_cm: Option<f64>, y_cm: Option<f64>) -> Result<(), String> {
+    fn aim(&mut self, x_cm: Option<f64>, y_cm: Option<f64>) -> Result<(), Refusal> {
         let mut trial = self.sim.clone();
         for (axis, v) in [(Axis::Yaw, x_cm), (Axis::Pitch, y_cm)] {
             if let Some(v) = v {
-                trial.set_aim(axis, v).map_err(|e| e.to_string())?;
+                trial.set_aim(axis, v)?;
             }
         }
         for (axis, v) in [(Axis::Yaw, x_cm), (Axis::Pitch, y_cm)] {
             if let Some(v) = v {
-                self.sim.set_aim(axis, v).map_err(|e| e.to_string())?;
+                self.sim.set_aim(axis, v)?;
             }
         }
         Ok(())
     }
 
-    fn run(&mut self, action: RunAction, steps: Option<u64>, now: Duration) -> Result<(), String> {
+    fn run(&mut self, action: RunAction, steps: Option<u64>, now: Duration) -> Result<(), Refusal> {
         match action {
             RunAction::Pause => self.mode = Mode::Paused,
             RunAction::Resume => {
@@ -635,9 +629,9 @@ impl Engine {
         (MAX_STEP_ONCE / u64::from(self.sim.substeps().max(1))).max(1)
     }
 
-    fn steps_refusal(&self, n: u64, most: u64) -> String {
+    fn steps_refusal(&self, n: u64, most: u64) -> Refusal {
         let substeps = self.sim.substeps();
-        if substeps <= 1 {
+        let message = if substeps <= 1 {
             format!(
                 "steps = {n}: must be 1 to {most} (the plant steps the loop surely does \
                  within 50 ms)"
@@ -648,6 +642,10 @@ impl Engine {
                  does {MAX_STEP_ONCE} sub-steps within 50 ms, and a limited amplifier cuts \
                  each plant step into {substeps})"
             )
+        };
+        Refusal::OutOfRange {
+            field: "steps",
+            message,
         }
     }
 

@@ -19,7 +19,7 @@ use std::sync::{Arc, Mutex, PoisonError};
 use std::thread;
 
 use anyhow::{Context, Result, bail};
-use laser_bus::{Command, ErrorReply, Keys, Mode, ModelInfo, StateMsg};
+use laser_bus::{Command, Keys, Mode, ModelInfo, Refusal, StateMsg};
 use twin::Axis;
 use twin::sim::Sim;
 use zenoh::Wait;
@@ -350,9 +350,7 @@ fn command_queryables(
                 Ok(()) => {}
                 Err(TrySendError::Full((_, query))) => send_reply(
                     &query,
-                    to_json(&ErrorReply::new(
-                        "the twin is busy: too many requests waiting",
-                    )),
+                    to_json(&Refusal::QueueFull { server: "twin" }.reply()),
                 ),
                 Err(TrySendError::Disconnected(_)) => {}
             })

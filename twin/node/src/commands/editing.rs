@@ -11,7 +11,7 @@
 use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 
 use laser_bus::lock::{Change, LockAction, LockMsg, LockReply, LockRequest, Who};
-use laser_bus::{Command, parse_request};
+use laser_bus::{Command, Refusal, parse_request};
 
 use super::{Server, Sink, to_json};
 
@@ -72,15 +72,12 @@ impl Editing {
     }
 
     /// The refusal for `who`, when someone else holds the lock.
-    fn refusal(&self, unit: &str, who: &Who) -> Option<String> {
+    fn refusal(&self, who: &Who) -> Option<Refusal> {
         let held = self.held.as_ref()?;
-        (held.who.id != who.id).then(|| {
-            let lock = self.msg(unit);
-            format!(
-                "{}; {} changes nothing until it is released or lapses",
-                lock.describe().unwrap_or_default(),
-                who.name
-            )
+        (held.who.id != who.id).then(|| Refusal::Locked {
+            holder: held.who.clone(),
+            since_unix_s: Some(held.since_unix_s),
+            asker: who.name.clone(),
         })
     }
 
@@ -131,10 +128,10 @@ fn may_hold(who: &Who) -> bool {
 
 impl<S: Sink> Server<S> {
     /// Refuses a change from `who` while someone else holds the lock.
-    pub(super) fn admit(&mut self, who: &Who) -> Result<(), String> {
+    pub(super) fn admit(&mut self, who: &Who) -> Result<(), Refusal> {
         self.lapse();
-        match self.editing.refusal(self.keys.unit(), who) {
-            Some(why) => Err(why),
+        match self.editing.refusal(who) {
+            Some(refusal) => Err(refusal),
             None => Ok(()),
         }
     }
@@ -184,19 +181,18 @@ impl<S: Sink> Server<S> {
     }
 
     /// `cmd/lock`: take, release or show.
-    pub(super) fn lock(&mut self, who: &Who, payload: Option<&[u8]>) -> Result<String, String> {
-        let r: LockRequest =
-            parse_request(payload, r#"{"action": "take"}"#).map_err(|e| e.to_string())?;
+    pub(super) fn lock(&mut self, who: &Who, payload: Option<&[u8]>) -> Result<String, Refusal> {
+        let r: LockRequest = parse_request(payload, r#"{"action": "take"}"#)?;
         self.lapse();
         let unit = self.keys.unit().to_owned();
         match r.action {
             LockAction::Show => {}
             LockAction::Take => {
                 if !may_hold(who) {
-                    return Err("say who you are to take the lock: add \"by\": {\"name\": .., \"id\": ..} to the request".into());
+                    return Err(Refusal::Anonymous);
                 }
-                if let Some(why) = self.editing.refusal(&unit, who) {
-                    return Err(why);
+                if let Some(refusal) = self.editing.refusal(who) {
+                    return Err(refusal);
                 }
                 let renewed = self.editing.held.is_some();
                 self.take(who);
@@ -211,8 +207,12 @@ impl<S: Sink> Server<S> {
                     self.publish_lock();
                     self.log(who, "lock", "released".into());
                 }
-                Some(_) => {
-                    return Err(self.editing.refusal(&unit, who).unwrap_or_default());
+                Some(h) => {
+                    return Err(Refusal::Locked {
+                        holder: h.who.clone(),
+                        since_unix_s: Some(h.since_unix_s),
+                        asker: who.name.clone(),
+                    });
                 }
             },
         }

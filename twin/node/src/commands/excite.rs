@@ -5,7 +5,7 @@
 use std::time::{Duration, Instant};
 
 use laser_bus::excite::{ExciteMsg, ExciteReply, ExciteRequest, Inject};
-use laser_bus::parse_request;
+use laser_bus::{Refusal, parse_request};
 use twin::Axis;
 use twin::excite::{Excitation, ExciteSpec};
 
@@ -31,12 +31,11 @@ fn on_screen(aim_cm: f64, peak_cm: f64, size_cm: f64) -> bool {
 }
 
 impl<S: Sink> Server<S> {
-    pub(super) fn excite(&mut self, payload: Option<&[u8]>) -> Result<String, String> {
+    pub(super) fn excite(&mut self, payload: Option<&[u8]>) -> Result<String, Refusal> {
         let r: ExciteRequest = parse_request(
             payload,
             r#"{"axis": "yaw", "signal": "multisine", "band_hz": [0.5, 20], "amplitude_cm": 1.0}"#,
-        )
-        .map_err(|e| e.to_string())?;
+        )?;
         if r.stop {
             let running = self.view.excite.is_some();
             let s = self.ask(Request::Excite(None))?;
@@ -46,15 +45,15 @@ impl<S: Sink> Server<S> {
                     ok: true,
                     excite: d.msg.clone(),
                 })),
-                _ => Err("no excitation runs".into()),
+                _ => Err(Refusal::NotRunning),
             };
         }
         let spec = r.spec();
         // The cheap checks first: building a multisine lowers its crest
         // factor, which takes a while.
-        spec.check().map_err(|e| e.to_string())?;
+        spec.check()?;
         let (axes_scale, amplitude_v) = self.check_plan(&r, &spec)?;
-        let excitation = Excitation::new(&spec).map_err(|e| e.to_string())?;
+        let excitation = Excitation::new(&spec)?;
         let plan = ExcitePlan {
             excitation,
             axes: r.axis,
@@ -65,9 +64,9 @@ impl<S: Sink> Server<S> {
         let spec = plan.excitation.spec().clone();
         let (period_s, settle_s) = (plan.excitation.period_s(), plan.excitation.settle_s());
         let s = self.ask(Request::Excite(Some(Box::new(plan))))?;
-        let run = s
-            .excite
-            .ok_or_else(|| "the twin's loop did not start the excitation".to_owned())?;
+        let run = s.excite.ok_or_else(|| {
+            Refusal::Internal("the twin's loop did not start the excitation".to_owned())
+        })?;
         // The one it replaced ended as this one started.
         if let Some(d) = &mut self.excite
             && d.msg.active
@@ -111,7 +110,7 @@ impl<S: Sink> Server<S> {
         &self,
         r: &ExciteRequest,
         spec: &ExciteSpec,
-    ) -> Result<(f64, Option<f64>), String> {
+    ) -> Result<(f64, Option<f64>), Refusal> {
         let config = &self.view.config;
         let screen = &config.screen;
         let delay_s = self.view.timing.equivalent_delay_ms() * 1e-3;
@@ -121,13 +120,16 @@ impl<S: Sink> Server<S> {
         // cannot be measured from a recording of them.
         let rate = self.view.state_rate_hz;
         if band[1] > 0.4 * rate {
-            return Err(format!(
-                "band_hz up to {} Hz: the twin publishes its states at {rate:.0} Hz, which \
-                 measures lines up to {:.0} Hz (0.4 times the rate); lower the band or raise \
-                 `laser twin --rate-hz`",
-                band[1],
-                0.4 * rate
-            ));
+            return Err(Refusal::OutOfRange {
+                field: "band_hz",
+                message: format!(
+                    "band_hz up to {} Hz: the twin publishes its states at {rate:.0} Hz, which \
+                     measures lines up to {:.0} Hz (0.4 times the rate); lower the band or \
+                     raise `laser twin --rate-hz`",
+                    band[1],
+                    0.4 * rate
+                ),
+            });
         }
         let axes = r.axis.axes();
         if r.inject == Inject::Command
@@ -135,10 +137,12 @@ impl<S: Sink> Server<S> {
             && axes.len() > 1
             && config.yaw.gains.kp != config.pitch.gains.kp
         {
-            return Err(
-                "axis both with inject command: the axes' Kp differ, so give amplitude_v (V)"
-                    .into(),
-            );
+            return Err(Refusal::OutOfRange {
+                field: "amplitude_v",
+                message: "axis both with inject command: the axes' Kp differ, so give \
+                          amplitude_v (V)"
+                    .to_owned(),
+            });
         }
         let mut amplitude_v = None;
         for &axis in &axes {
@@ -148,44 +152,54 @@ impl<S: Sink> Server<S> {
                 Axis::Pitch => self.view.aim.y_cm,
             };
             let peak_rad = (peak_cm / (100.0 * screen.distance_m)).atan();
-            let (to_amp, what) = match r.inject {
+            let (to_amp, what, field) = match r.inject {
                 Inject::Aim => {
                     if !on_screen(aim, peak_cm, screen.size_cm) {
-                        return Err(format!(
-                            "amplitude_cm {peak_cm}: the {axis} aim point {aim:.2} cm with 1.5 \
-                             times the peak on either side leaves the screen (0 to {} cm); move \
-                             the aim point to the centre or lower the amplitude",
-                            screen.size_cm
-                        ));
+                        return Err(Refusal::OutOfRange {
+                            field: "amplitude_cm",
+                            message: format!(
+                                "amplitude_cm {peak_cm}: the {axis} aim point {aim:.2} cm with \
+                                 1.5 times the peak on either side leaves the screen (0 to {} \
+                                 cm); move the aim point to the centre or lower the amplitude",
+                                screen.size_cm
+                            ),
+                        });
                     }
                     let g = twin::model::excitation_gain_to_amplifier(
                         &c.plant, &c.gains, delay_s, band, false,
                     );
-                    (g * peak_rad, "aim")
+                    (g * peak_rad, "aim", "amplitude_cm")
                 }
                 Inject::Command => {
                     let v = r.amplitude_v.unwrap_or(c.gains.kp * peak_rad);
                     if !(v.is_finite() && v > 0.0) {
-                        return Err(format!(
-                            "amplitude_v {v}: must be a positive number of V (the {axis} axis's \
-                             Kp is {}; give amplitude_v)",
-                            c.gains.kp
-                        ));
+                        return Err(Refusal::OutOfRange {
+                            field: "amplitude_v",
+                            message: format!(
+                                "amplitude_v {v}: must be a positive number of V (the {axis} \
+                                 axis's Kp is {}; give amplitude_v)",
+                                c.gains.kp
+                            ),
+                        });
                     }
                     amplitude_v = Some(v);
                     let g = twin::model::excitation_gain_to_amplifier(
                         &c.plant, &c.gains, delay_s, band, true,
                     );
-                    (g * v, "command")
+                    (g * v, "command", "amplitude_v")
                 }
             };
             if let Some(limit) = c.plant.amp_limit_v
                 && to_amp > limit
             {
-                return Err(format!(
-                    "the {what} excitation would drive the {axis} amplifier to about {to_amp:.2} \
-                     V in its band, past its limit of {limit} V: lower the amplitude"
-                ));
+                return Err(Refusal::OutOfRange {
+                    field,
+                    message: format!(
+                        "the {what} excitation would drive the {axis} amplifier to about \
+                         {to_amp:.2} V in its band, past its limit of {limit} V: lower the \
+                         amplitude"
+                    ),
+                });
             }
         }
         let scale = match r.inject {

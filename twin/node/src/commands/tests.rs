@@ -112,6 +112,7 @@ fn a_command_the_loop_does_not_take_in_time_is_refused_and_never_applied() {
         refused["error"],
         "the twin's loop did not take the command within 0.01 s: it was not applied"
     );
+    assert_eq!(refused["kind"], "busy", "worth trying again");
     // When the loop gets to it, it drops it.
     for control in r.loop_rx.try_iter() {
         r.engine.apply(control, Duration::from_secs(3));
@@ -168,6 +169,7 @@ fn a_divergence_reaches_the_info_and_the_state_rate_is_the_real_one() {
                 .is_some_and(|e| e.contains("diverged")),
             "{refused}"
         );
+        assert_eq!(refused["kind"], "diverged", "{refused}");
     });
     let info: TwinInfo =
         serde_json::from_str(&r.sink.published.lock().expect("p").info).expect("info");
@@ -198,16 +200,32 @@ fn tune_proposes_gains_for_the_twins_delay_and_changes_nothing() {
         .expect("wc");
     assert!(wc < 4.0, "a 50 ms loop crosses low: {t}");
     assert_eq!(r.server.view.config, before);
-    for (bad, why) in [
-        (r#"{"axis": "roll"}"#.as_bytes(), "roll"),
-        (br#"{"axis": "yaw", "pm_deg": "nan"}"#, "expected f64"),
-        (br#"{"axis": "yaw", "pm_deg": 120}"#, "pm_deg"),
-        (br#"{"axis": "yaw", "delay_ms": 1e9}"#, "delay_ms"),
-        (br#"{"axis": "yaw", "speed": 1}"#, "speed"),
+    for (bad, why, kind) in [
+        (r#"{"axis": "roll"}"#.as_bytes(), "roll", "bad_request"),
+        (
+            br#"{"axis": "yaw", "pm_deg": "nan"}"#,
+            "expected f64",
+            "bad_request",
+        ),
+        (
+            br#"{"axis": "yaw", "pm_deg": 120}"#,
+            "pm_deg",
+            "invalid_value",
+        ),
+        (
+            br#"{"axis": "yaw", "delay_ms": 1e9}"#,
+            "delay_ms",
+            "invalid_value",
+        ),
+        (br#"{"axis": "yaw", "speed": 1}"#, "speed", "bad_request"),
     ] {
         let e = reply(&r.server.handle(Command::Tune, Some(bad)));
         assert_eq!(e["ok"], false, "{e}");
         assert!(e["error"].as_str().is_some_and(|e| e.contains(why)), "{e}");
+        assert_eq!(e["kind"], kind, "{e}");
+        if kind == "invalid_value" {
+            assert_eq!(e["field"], why, "{e}");
+        }
     }
 }
 
@@ -222,6 +240,7 @@ fn a_guard_that_covers_the_twin_refuses_with_every_rule_and_applies_nothing() {
         let hw = json!({"axis": "yaw", "kp": 0.033, "ki": 0.0495, "kd": 7.59e-4, "n": 1.0});
         let refused = reply(&server.handle(Command::Gains, Some(hw.to_string().as_bytes())));
         assert_eq!(refused["ok"], false, "{refused}");
+        assert_eq!(refused["kind"], "guard", "{refused}");
         let error = refused["error"].as_str().expect("error");
         assert!(error.starts_with("guard: PM 17."), "{error}");
         let rules: Vec<&str> = refused["violations"]
@@ -314,12 +333,20 @@ fn cmd_excite_starts_describes_and_stops_an_experiment() {
             (m["end_s"].as_f64().expect("end") - m["start_s"].as_f64().expect("start") - 4.0).abs()
                 < 1e-9
         );
-        for (bad, why) in [
-            (&br#"{"amplitude_cm": 11}"#[..], "leaves the screen"),
-            (br#"{"band_hz": [20, 1]}"#, "band"),
-            (br#"{"inject": "command"}"#, "sampled controller"),
-            (br#"{"axis": "roll"}"#, "unknown variant"),
-            (br#"{"amplitude": 1}"#, "unknown field"),
+        for (bad, why, field) in [
+            (
+                &br#"{"amplitude_cm": 11}"#[..],
+                "leaves the screen",
+                Some("amplitude_cm"),
+            ),
+            (br#"{"band_hz": [20, 1]}"#, "band", Some("band_hz")),
+            (
+                br#"{"inject": "command"}"#,
+                "sampled controller",
+                Some("excite.inject"),
+            ),
+            (br#"{"axis": "roll"}"#, "unknown variant", None),
+            (br#"{"amplitude": 1}"#, "unknown field", None),
         ] {
             let e = reply(&server.handle(Command::Excite, Some(bad)));
             assert_eq!(e["ok"], false, "{bad:?}: {e}");
@@ -327,6 +354,16 @@ fn cmd_excite_starts_describes_and_stops_an_experiment() {
                 e["error"].as_str().is_some_and(|e| e.contains(why)),
                 "{why}: {e}"
             );
+            match field {
+                Some(field) => {
+                    assert_eq!(
+                        (&e["kind"], &e["field"]),
+                        (&json!("invalid_value"), &json!(field)),
+                        "{e}"
+                    );
+                }
+                None => assert_eq!(e["kind"], "bad_request", "{e}"),
+            }
         }
         let stopped = reply(&server.handle(Command::Excite, Some(br#"{"stop": true}"#)));
         assert_eq!(stopped["ok"], true, "{stopped}");
@@ -339,6 +376,7 @@ fn cmd_excite_starts_describes_and_stops_an_experiment() {
                 .is_some_and(|e| e.contains("no excitation")),
             "{again}"
         );
+        assert_eq!(again["kind"], "not_running", "{again}");
     });
     let puts = r.sink.puts.lock().expect("puts");
     let described: Vec<Value> = puts
@@ -563,7 +601,8 @@ proptest! {
         });
         for answer in &replies {
             let refused_with_reason = answer["ok"] == false
-                && answer["error"].as_str().is_some_and(|e| !e.is_empty());
+                && answer["error"].as_str().is_some_and(|e| !e.is_empty())
+                && serde_json::from_value::<laser_bus::RefusalKind>(answer["kind"].clone()).is_ok();
             prop_assert!(answer["ok"] == true || refused_with_reason, "{answer}");
         }
         let (lp, sv) = (r.engine.view(), r.server.view);
@@ -630,6 +669,8 @@ fn one_editor_at_a_time_the_others_are_told_who_and_since_when() {
             assert_eq!(e["ok"], false, "{command}: {e}");
             let why = e["error"].as_str().expect("a reason");
             assert!(why.starts_with("locked by ann since "), "{why}");
+            assert_eq!(e["kind"], "locked", "{e}");
+            assert_eq!(e["holder"]["id"], "key:ann", "{e}");
             assert!(
                 why.ends_with(" UTC; bob changes nothing until it is released or lapses"),
                 "{why}"
@@ -757,6 +798,7 @@ fn anonymous_changes_go_through_a_free_lock_but_never_hold_it() {
                 .starts_with("say who you are"),
             "{e}"
         );
+        assert_eq!(e["kind"], "anonymous", "{e}");
         // Still free: a named author takes it with the next change.
         let ok = reply(&server.handle(Command::Aim, Some(&by("ann", r#"{"x_cm": 13}"#))));
         assert_eq!(ok["ok"], true, "{ok}");
@@ -786,5 +828,6 @@ fn a_bad_author_is_refused_with_the_form_expected() {
             .starts_with("invalid `by`"),
         "{e}"
     );
+    assert_eq!(e["kind"], "bad_request", "{e}");
     assert!(changes(&r.sink).is_empty());
 }

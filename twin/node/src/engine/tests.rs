@@ -1,6 +1,7 @@
 use std::sync::mpsc::sync_channel;
 
 use super::*;
+use laser_bus::RefusalKind;
 use twin::sim::Profile;
 
 fn paper() -> Config {
@@ -60,9 +61,11 @@ fn pause_stops_the_clock_and_step_once_advances_by_hand() {
     e.advance(ms(701));
     assert_eq!(e.step(), 135, "resumes from where it was, in real time");
     let zero = ask(&mut e, Request::Run(RunAction::StepOnce, Some(0)), ms(702));
-    assert!(
-        zero.expect_err("refused")
-            .starts_with("steps = 0: must be 1 to")
+    let zero = zero.expect_err("refused");
+    assert!(zero.to_string().starts_with("steps = 0: must be 1 to"));
+    assert_eq!(
+        (zero.kind(), zero.field()),
+        (RefusalKind::InvalidValue, Some("steps"))
     );
     let seqs: Vec<u64> = rx.try_iter().map(|m| m.seq).collect();
     assert_eq!(seqs, (0..seqs.len() as u64).collect::<Vec<_>>());
@@ -72,7 +75,7 @@ fn pause_stops_the_clock_and_step_once_advances_by_hand() {
 fn an_aim_point_off_the_screen_changes_nothing() {
     let (mut e, _rx) = engine(200.0, 1000);
     let err = ask(&mut e, Request::Aim(Some(20.0), Some(-1.0)), ms(0)).expect_err("off screen");
-    assert!(err.contains("pitch.aim_cm"), "{err}");
+    assert_eq!(err.field(), Some("pitch.aim_cm"), "{err}");
     assert_eq!(e.sim.aim_cm(Axis::Yaw), e.sim.config().screen.centre_cm());
     let s = ask(&mut e, Request::Step(Axis::Yaw, 1.0), ms(0)).expect("ok");
     assert!((s.aim.x_cm - (e.sim.config().screen.centre_cm() + 1.0)).abs() < 1e-12);
@@ -128,7 +131,7 @@ fn step_once_is_bounded_by_what_the_loop_does_in_50_ms() {
         ms(0),
     );
     assert_eq!(
-        too_many.expect_err("refused"),
+        too_many.expect_err("refused").to_string(),
         "steps = 100001: must be 1 to 100000 (the plant steps the loop surely does within \
          50 ms)"
     );
@@ -153,7 +156,7 @@ fn step_once_is_bounded_by_what_the_loop_does_in_50_ms() {
     let (mut e, _rx) = engine_with(&config, 200.0, 1000);
     let err = ask(&mut e, Request::Run(RunAction::StepOnce, Some(101)), ms(0));
     assert_eq!(
-        err.expect_err("refused"),
+        err.expect_err("refused").to_string(),
         "steps = 101: must be 1 to 100 with these parameters (the loop surely does 100000 \
          sub-steps within 50 ms, and a limited amplifier cuts each plant step into 1000)"
     );
@@ -268,8 +271,10 @@ fn a_diverged_twin_pauses_at_its_last_finite_state_and_says_so() {
         Request::Aim(Some(15.0), None),
     ] {
         let err = ask(&mut e, refused, ms(100)).expect_err("refused");
+        assert_eq!(err.kind(), RefusalKind::Diverged);
         assert!(
-            err.starts_with("the simulation diverged at t_s = "),
+            err.to_string()
+                .starts_with("the simulation diverged at t_s = "),
             "{err}"
         );
     }
@@ -368,7 +373,7 @@ fn a_command_excitation_needs_a_sampled_controller_and_adds_to_its_output() {
         ms(0),
     )
     .expect_err("the paper's controller is continuous");
-    assert!(err.contains("sampled controller"), "{err}");
+    assert!(err.to_string().contains("sampled controller"), "{err}");
     assert_eq!(e.view().excite, None);
 
     let mut dspace = paper();
