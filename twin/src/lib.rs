@@ -88,6 +88,7 @@ pub mod ident;
 pub mod model;
 pub mod params;
 pub mod sim;
+pub mod stats;
 pub mod tune;
 pub mod utc;
 

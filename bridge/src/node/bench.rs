@@ -234,11 +234,9 @@ pub fn figures(divide: usize) -> Result<Vec<Figure>> {
         };
         probe.warm_up().await?;
         let n10k = 10_000 / divide.max(1);
-        let (_, mut lat) = probe.run(n10k, 10_000.0, Pacing::Sleep)?;
-        lat.sort_by(f64::total_cmp);
+        let (_, lat) = probe.run(n10k, 10_000.0, Pacing::Sleep)?;
         // The same with a sender that spins on one of the cores.
-        let (_, mut spun) = probe.run(n10k, 10_000.0, Pacing::Spin)?;
-        spun.sort_by(f64::total_cmp);
+        let (_, spun) = probe.run(n10k, 10_000.0, Pacing::Spin)?;
         let mut best = 0.0;
         for rate in [5_000.0, 25_000.0, 50_000.0, 100_000.0, 200_000.0] {
             let n = (rate as usize) / divide.max(1);
@@ -249,15 +247,14 @@ pub fn figures(divide: usize) -> Result<Vec<Figure>> {
             best = rate;
         }
         drop(sub);
-        let mut acked = gains_round_trips(&session, &keys, (200 / divide.max(1)).max(20)).await?;
-        acked.sort_by(f64::total_cmp);
+        let acked = gains_round_trips(&session, &keys, (200 / divide.max(1)).max(20)).await?;
         session.close().await.map_err(|e| zerr(&e))?;
         let mut figures = report(best, &lat, &spun);
         figures.push(Figure {
             batch: acked.len(),
             ..Figure::at_most(
                 "bridge: request to hardware echo through the bridge, p99",
-                quantile(&acked, 0.99) * 1e3,
+                percentile(&acked, 0.99) * 1e3,
                 "ms",
                 20.0,
             )
@@ -331,16 +328,13 @@ async fn gains_round_trips(session: &zenoh::Session, keys: &Keys, n: usize) -> R
     Ok(times)
 }
 
-/// The `p` quantile of sorted `values` (NaN for none).
-fn quantile(values: &[f64], p: f64) -> f64 {
-    values
-        .get(((values.len().saturating_sub(1)) as f64 * p).round() as usize)
-        .copied()
-        .unwrap_or(f64::NAN)
+/// The `q` percentile of `values` (NaN for none).
+fn percentile(values: &[f64], q: f64) -> f64 {
+    twin::stats::percentile(values, q).unwrap_or(f64::NAN)
 }
 
 fn report(best_rate: f64, paced_s: &[f64], spun_s: &[f64]) -> Vec<Figure> {
-    let q = |lat: &[f64], p: f64| quantile(lat, p) * 1e6;
+    let q = |lat: &[f64], p: f64| percentile(lat, p) * 1e6;
     let latency = |name, lat: &[f64], p| Figure {
         batch: lat.len(),
         ..Figure::at_most(name, q(lat, p), "us", 1_000.0)

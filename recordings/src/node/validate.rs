@@ -126,17 +126,13 @@ fn row(s: &mut String, t: &StepTest) {
 
 /// The median of the NRMSEs `f` picks, and how many tests have one.
 fn median_of(v: &Validation, f: impl Fn(&StepTest) -> Option<f64>) -> Option<(f64, usize)> {
-    let mut x: Vec<f64> = v
+    let x: Vec<f64> = v
         .tests
         .iter()
         .filter_map(f)
         .filter(|x| x.is_finite())
         .collect();
-    if x.is_empty() {
-        return None;
-    }
-    x.sort_by(f64::total_cmp);
-    Some((x[x.len() / 2], x.len()))
+    twin::stats::median(&x).map(|m| (m, x.len()))
 }
 
 fn report(v: &Validation, name: &str) -> String {

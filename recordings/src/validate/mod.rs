@@ -18,6 +18,7 @@ use laser_bus::hw::{HwAmp, HwCamera};
 use laser_bus::{Mode, StateMsg, TwinInfo};
 use serde::Serialize;
 use twin::analysis::{StepInfo, step_info_interpolated};
+use twin::stats::percentile;
 use twin::{Axis, Config, Gains, ScreenParams};
 
 use crate::Recording;
@@ -269,11 +270,6 @@ fn least_delay(pairs: impl Iterator<Item = (f64, f64)>) -> Option<f64> {
         .min_by(f64::total_cmp)
 }
 
-fn percentile(sorted: &[f64], q: f64) -> f64 {
-    let k = ((sorted.len() - 1) as f64 * q).round() as usize;
-    sorted[k.min(sorted.len() - 1)]
-}
-
 /// A time series, interpolated linearly between its samples.
 struct Series {
     t: Vec<f64>,
@@ -363,19 +359,18 @@ pub fn validate_gathered(
         None => (camera_delay.unwrap_or(twin_delay), "hw/camera"),
     };
     let hw_clock_offset_s = twin_delay - hw_delay;
-    let camera_latency_ms = amp_delay.map(|amp| {
-        let mut lat: Vec<f64> = s
+    let camera_latency_ms = amp_delay.and_then(|amp| {
+        let lat: Vec<f64> = s
             .frames
             .iter()
             .map(|(l, c)| (l - c.t_s - amp) * 1e3)
             .filter(|d| d.is_finite())
             .collect();
-        lat.sort_by(f64::total_cmp);
-        Latency {
-            median: percentile(&lat, 0.5),
-            p99: percentile(&lat, 0.99),
+        Some(Latency {
+            median: percentile(&lat, 0.5)?,
+            p99: percentile(&lat, 0.99)?,
             frames: lat.len(),
-        }
+        })
     });
     let mut tests = Vec::new();
     for axis in Axis::ALL {

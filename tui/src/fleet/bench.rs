@@ -191,15 +191,6 @@ async fn open(endpoint: &str) -> Result<zenoh::Session> {
     }
 }
 
-fn percentile(mut v: Vec<f64>, p: f64) -> f64 {
-    if v.is_empty() {
-        return f64::NAN;
-    }
-    v.sort_by(f64::total_cmp);
-    let i = ((v.len() - 1) as f64 * p).round() as usize;
-    v[i.min(v.len() - 1)]
-}
-
 /// The bench's lab: a router, the dashboard and recorder sessions, and
 /// the twins added so far.
 struct Lab {
@@ -368,7 +359,7 @@ async fn measure(lab: &Lab, n: usize, seconds: f64) -> Result<Step> {
         units: n,
         lost_dashboard,
         lost_recorder,
-        frame_p99_ms: percentile(frames, 0.99),
+        frame_p99_ms: twin::stats::percentile(&frames, 0.99).unwrap_or(f64::NAN),
         router_cpu_pct: 100.0 * cpu / wall,
         delivered_per_s: (dashboard_states + recorded_states) as f64 / wall,
         state_bytes: bytes as f64 / count.max(1) as f64,

@@ -210,8 +210,8 @@ async fn run(sessions: usize, seconds: f64) -> Result<Run> {
         }
         let n = per.len().max(1) as f64;
         anyhow::Ok(Run {
-            late_p50_us: counters.lateness.quantile_us(0.5).unwrap_or(f64::NAN),
-            late_p99_us: counters.lateness.quantile_us(0.99).unwrap_or(f64::NAN),
+            late_p50_us: counters.lateness.percentile_us(0.5).unwrap_or(f64::NAN),
+            late_p99_us: counters.lateness.percentile_us(0.99).unwrap_or(f64::NAN),
             bytes_per_s: per.iter().map(|p| p.0).sum::<f64>() / n,
             min_fps: per.iter().map(|p| p.1).fold(f64::INFINITY, f64::min),
         })

@@ -119,7 +119,7 @@ fn bus_report(seen: &[(u64, f64)], counters: &Counters) -> Vec<Figure> {
             .copied()
             .unwrap_or(f64::NAN)
     };
-    let late = |p: f64| counters.lateness.quantile_us(p).unwrap_or(f64::NAN);
+    let late = |p: f64| counters.lateness.percentile_us(p).unwrap_or(f64::NAN);
     let n = usize::try_from(counters.lateness.count()).unwrap_or(usize::MAX);
     vec![
         Figure {

@@ -195,12 +195,10 @@ impl Lateness {
         self.count
     }
 
-    /// The `q` quantile (0 to 1), us; `None` before any wake-up.
-    pub fn quantile_us(&self, q: f64) -> Option<f64> {
-        if self.count == 0 {
-            return None;
-        }
-        let rank = ((self.count - 1) as f64 * q.clamp(0.0, 1.0)).round() as u64;
+    /// The `q` percentile (0 to 1, the wake-up at [`twin::stats::rank`]),
+    /// us; `None` before any wake-up.
+    pub fn percentile_us(&self, q: f64) -> Option<f64> {
+        let rank = twin::stats::rank(usize::try_from(self.count).ok()?, q)? as u64;
         let mut seen = 0u64;
         for (us, n) in self.bins.iter().enumerate() {
             seen += u64::from(*n);

@@ -48,13 +48,8 @@ fn clean(series: &[(f64, f64)]) -> impl Iterator<Item = (f64, f64)> + '_ {
 /// The median spacing of the usable samples, s; `None` with fewer than two.
 fn median_spacing(series: &[(f64, f64)]) -> Option<f64> {
     let times: Vec<f64> = clean(series).map(|(t, _)| t).collect();
-    let mut steps: Vec<f64> = times.windows(2).map(|w| w[1] - w[0]).collect();
-    if steps.is_empty() {
-        return None;
-    }
-    let mid = steps.len() / 2;
-    let (_, m, _) = steps.select_nth_unstable_by(mid, f64::total_cmp);
-    Some(*m)
+    let steps: Vec<f64> = times.windows(2).map(|w| w[1] - w[0]).collect();
+    crate::stats::median(&steps)
 }
 
 /// `series` interpolated linearly at `t0_s + i dt_s`, `i = 0..n`. `None`

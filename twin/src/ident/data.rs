@@ -75,12 +75,6 @@ pub(super) fn varies(values: &[f64]) -> bool {
         .is_some_and(|a| values.iter().any(|v| v != a))
 }
 
-/// The median of `values` (which must not be empty).
-pub(super) fn median(mut values: Vec<f64>) -> f64 {
-    values.sort_by(f64::total_cmp);
-    values[values.len() / 2]
-}
-
 /// Standard deviation about the mean.
 pub(super) fn std_dev(values: &[f64]) -> f64 {
     let n = values.len() as f64;
@@ -121,7 +115,9 @@ impl<'a> Prepared<'a> {
                 });
             }
         }
-        let median_dt_s = median(amp.t_s.windows(2).map(|w| w[1] - w[0]).collect());
+        let steps: Vec<f64> = amp.t_s.windows(2).map(|w| w[1] - w[0]).collect();
+        // At least MIN_SAMPLES samples, so there are steps.
+        let median_dt_s = crate::stats::median(&steps).unwrap_or(f64::NAN);
         let mut segments = Vec::new();
         let mut dropped = 0;
         let mut start = 0;
