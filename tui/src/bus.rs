@@ -14,7 +14,7 @@ use tokio::sync::mpsc::Sender;
 use twin::Analysis;
 use zenoh::sample::{Sample, SampleKind};
 
-use crate::app::{Action, Asked, BusEvent, MeasuredLoop};
+use crate::app::{Action, Asked, BusEvent, MeasuredLoop, Refused};
 use laser_bus::excite::ExciteMsg;
 use laser_bus::lock::{Change, LockAction, LockMsg, LockRequest, Who, with_by};
 
@@ -463,36 +463,33 @@ impl Bus {
     }
 }
 
-/// A get with a JSON payload: the reply if `ok`, else the reason.
+/// A get with a JSON payload: the reply if `ok`, else the refusal.
 async fn ask(
     session: &zenoh::Session,
     key: &str,
     payload: String,
     nobody: &str,
-) -> Result<serde_json::Value, String> {
+) -> Result<serde_json::Value, Refused> {
     let replies = session
         .get(key)
         .payload(payload)
         .timeout(REPLY_TIMEOUT)
         .await
-        .map_err(|e| format!("cannot send: {e}"))?;
+        .map_err(|e| Refused::unanswered(format!("cannot send: {e}")))?;
     let Ok(reply) = replies.recv_async().await else {
-        return Err(nobody.into());
+        return Err(Refused::unanswered(nobody));
     };
     let sample = reply.result().map_err(|e| {
-        format!(
+        Refused::unanswered(format!(
             "error reply: {}",
             e.payload().try_to_string().unwrap_or_default()
-        )
+        ))
     })?;
-    let v: serde_json::Value = decode(sample)?;
+    let v: serde_json::Value = decode(sample).map_err(Refused::unanswered)?;
     if v["ok"] == true {
         Ok(v)
     } else {
-        Err(v["error"]
-            .as_str()
-            .unwrap_or("refused without a reason")
-            .to_owned())
+        Err(Refused::from_reply(&v))
     }
 }
 

@@ -4,7 +4,7 @@
 use laser_bus::hw::{HwEvent, HwEventKind, HwGains};
 use twin::Axis;
 
-use super::App;
+use super::{App, Refused};
 use crate::editor::Note;
 
 /// Where edited gains go.
@@ -57,7 +57,7 @@ impl App {
     }
 
     /// The bridge's answer to gains sent to the hardware.
-    pub(super) fn on_hw_reply(&mut self, axis: Axis, reply: Result<serde_json::Value, String>) {
+    pub(super) fn on_hw_reply(&mut self, axis: Axis, reply: Result<serde_json::Value, Refused>) {
         match reply {
             Ok(v) => {
                 if let Ok(applied) =
@@ -76,6 +76,7 @@ impl App {
                 self.refresh_previews();
             }
             Err(why) => {
+                let why = why.advice();
                 self.editor.note = Some(Note::Refused(format!("refused by the bridge: {why}")));
             }
         }

@@ -7,6 +7,7 @@ mod keys;
 mod measured;
 pub mod player;
 mod presence;
+mod refused;
 
 use std::time::{Duration, Instant};
 
@@ -22,6 +23,7 @@ pub use fleet::FleetView;
 pub use hardware::Target;
 pub use measured::MeasuredLoop;
 pub use presence::Presence;
+pub use refused::Refused;
 
 /// Points per preview curve.
 const PREVIEW_POINTS: usize = 160;
@@ -86,8 +88,8 @@ pub enum BusEvent {
     Analysis(Box<Analysis>),
     /// A liveliness token of the unit appeared (`true`) or went.
     Token(String, bool),
-    /// A reply to a command: the accepted JSON or the reason of a refusal.
-    Reply(Asked, Result<serde_json::Value, String>),
+    /// A reply to a command: the accepted JSON or the refusal.
+    Reply(Asked, Result<serde_json::Value, Refused>),
     /// A payload that could not be read.
     BadPayload(String, String),
     /// The Zenoh session: role and number of peers and routers.
@@ -476,7 +478,10 @@ impl App {
             .filter(|m| m.active && now <= m.end_s + 1.0)
     }
 
-    fn on_reply(&mut self, asked: Asked, reply: Result<serde_json::Value, String>) {
+    fn on_reply(&mut self, asked: Asked, reply: Result<serde_json::Value, Refused>) {
+        if let Err(refused) = &reply {
+            self.learn_holder(refused);
+        }
         match (asked, reply) {
             (Asked::Gains(axis), Ok(v)) => {
                 let gains = serde_json::from_value::<Gains>(v["gains"].clone());
@@ -491,13 +496,14 @@ impl App {
                     Err(e) => self.editor.refused(format!("unreadable reply: {e}")),
                 }
             }
-            (Asked::Gains(_), Err(why)) => self.editor.refused(why),
+            (Asked::Gains(_), Err(why)) => self.editor.refused(why.advice()),
             (Asked::HwGains(axis), reply) => self.on_hw_reply(axis, reply),
             (Asked::Aim | Asked::Run, Ok(_)) => self.status = None,
             (Asked::Aim, Err(why)) => {
-                self.status = Some(Note::Refused(format!("aim refused: {why}")));
+                self.status = Some(Note::Refused(format!("aim refused: {}", why.advice())));
             }
             (Asked::Run, Err(why)) => {
+                let why = why.advice();
                 self.status = Some(Note::Refused(format!("run command refused: {why}")));
             }
             (Asked::Excite, Ok(v)) => {
@@ -520,6 +526,7 @@ impl App {
                 }
             }
             (Asked::Excite, Err(why)) => {
+                let why = why.advice();
                 self.status = Some(Note::Refused(format!("excitation refused: {why}")));
             }
             (Asked::Lock, Ok(v)) => {
@@ -533,7 +540,7 @@ impl App {
                     "the gain lock is free".to_owned()
                 }));
             }
-            (Asked::Lock, Err(why)) => self.status = Some(Note::Refused(why)),
+            (Asked::Lock, Err(why)) => self.status = Some(Note::Refused(why.advice())),
         }
     }
 

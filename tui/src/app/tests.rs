@@ -75,7 +75,12 @@ fn a_rejected_command_is_shown_and_an_accepted_one_goes_live() {
         panic!("gains sent");
     };
     app.on_bus(
-        BusEvent::Reply(Asked::Gains(axis), Err("kp = 9: too much".into())),
+        BusEvent::Reply(
+            Asked::Gains(axis),
+            Err(Refused::from_reply(&serde_json::json!({
+                "ok": false, "error": "kp = 9: too much", "kind": "invalid_value", "field": "kp",
+            }))),
+        ),
         Instant::now(),
     );
     assert_eq!(
@@ -92,6 +97,61 @@ fn a_rejected_command_is_shown_and_an_accepted_one_goes_live() {
     );
     assert_eq!(app.live_gains(axis), g);
     assert_eq!(app.editor.pending(axis, g), None);
+}
+
+#[test]
+fn a_refusal_is_read_by_its_kind_a_lock_names_its_holder_and_busy_asks_again() {
+    let mut app = fixture::app(Instant::now());
+    let free = laser_bus::lock::LockMsg {
+        unit: "gm6".into(),
+        holder: None,
+        since_unix_s: None,
+        expires_unix_s: None,
+        idle_timeout_s: 120.0,
+    };
+    app.on_bus(BusEvent::Lock(Box::new(free)), Instant::now());
+    let locked = serde_json::json!({
+        "ok": false,
+        "error": "locked by Ann since 10:41:07 UTC; Bob changes nothing until it is released or lapses",
+        "kind": "locked",
+        "holder": {"name": "Ann", "id": "SHA256:ann", "from": "ssh"},
+    });
+    app.on_bus(
+        BusEvent::Reply(Asked::Aim, Err(Refused::from_reply(&locked))),
+        Instant::now(),
+    );
+    let holder = app.lock.as_ref().and_then(|l| l.holder.as_ref());
+    assert_eq!(
+        holder.map(|h| h.name.as_str()),
+        Some("Ann"),
+        "the status line names her"
+    );
+    assert!(
+        matches!(&app.status, Some(Note::Refused(m)) if m.starts_with("aim refused: locked by Ann")),
+        "{:?}",
+        app.status
+    );
+    let busy = serde_json::json!({
+        "ok": false, "error": "the twin is busy: too many requests waiting", "kind": "busy",
+    });
+    app.on_bus(
+        BusEvent::Reply(Asked::Run, Err(Refused::from_reply(&busy))),
+        Instant::now(),
+    );
+    assert_eq!(
+        app.status,
+        Some(Note::Refused(
+            "run command refused: the twin is busy: too many requests waiting; try again in a \
+             moment"
+                .into()
+        ))
+    );
+    // Nobody answered: no kind, the words as they are.
+    app.on_bus(
+        BusEvent::Reply(Asked::Lock, Err(Refused::unanswered("no twin answered"))),
+        Instant::now(),
+    );
+    assert_eq!(app.status, Some(Note::Refused("no twin answered".into())));
 }
 
 #[test]
