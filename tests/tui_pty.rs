@@ -199,3 +199,79 @@ fn without_a_terminal_laser_says_so_and_fails() {
         "{err}"
     );
 }
+
+/// The rows of the screen, as drawn.
+fn rows(pty: &Pty) -> Vec<String> {
+    pty.screen
+        .lock()
+        .expect("screen")
+        .screen()
+        .rows(0, COLS)
+        .collect()
+}
+
+#[tokio::test(flavor = "multi_thread")]
+async fn a_warning_of_the_embedded_twin_shows_in_the_status_line_only_and_goes_to_the_log_file() {
+    let state = crate::support::scratch("pty-log");
+    let laser = env!("CARGO_BIN_EXE_laser");
+    let unit = unique_unit("log");
+    let endpoint = format!("tcp/127.0.0.1:{}", free_port());
+    // The default log file is under XDG_STATE_HOME.
+    let mut pty = Pty::spawn(
+        &format!(
+            "XDG_STATE_HOME='{}' '{laser}' --unit {unit} -l {endpoint} --no-multicast-scouting",
+            state.display()
+        ),
+        ROWS,
+        COLS,
+    );
+    tokio::task::block_in_place(|| {
+        pty.wait_for("the dashboard", |s| {
+            s.contains("live loop") && s.contains("twin ")
+        })
+    });
+    // An unreadable `hw/imu` sample, which the twin refuses with a
+    // warning; put again until the status line says it (the first puts
+    // may come before the twin's subscriber is known here; only the first
+    // refusal is logged).
+    let s = crate::bus::client(&endpoint).await;
+    let keys = laser_bus::Keys::new(&unit).expect("unit");
+    let deadline = Instant::now() + Duration::from_secs(60);
+    let screen = loop {
+        s.put(keys.hw_imu(), r#"{"t_s": 1.0}"#).await.expect("put");
+        let screen = rows(&pty);
+        if screen[0].contains("warning: hw/imu sample refused") {
+            break screen;
+        }
+        assert!(
+            Instant::now() < deadline,
+            "no warning in the status line; the screen:\n{}",
+            screen.join("\n")
+        );
+        tokio::time::sleep(Duration::from_millis(200)).await;
+    };
+    let elsewhere: Vec<&String> = screen[1..]
+        .iter()
+        .filter(|r| r.contains("refused") || r.contains("hw/imu"))
+        .collect();
+    assert!(
+        elsewhere.is_empty(),
+        "only the status line says it; the screen:\n{}",
+        screen.join("\n")
+    );
+    s.close().await.expect("close");
+    pty.send(b"q");
+    let stty = tokio::task::block_in_place(|| pty.finish());
+    assert_restored(&pty, &stty);
+    // Nothing of the log on the terminal after either.
+    assert!(!pty.contents().contains("refused"), "{}", pty.contents());
+    let log = std::fs::read_to_string(state.join("laser/laser.log")).expect("the log file");
+    let line = log
+        .lines()
+        .find(|l| l.contains("hw/imu sample refused"))
+        .unwrap_or_else(|| panic!("the warning is not in the log:\n{log}"));
+    assert!(
+        line.contains(" WARN laser[") && line.contains("twin_node"),
+        "{line}"
+    );
+}

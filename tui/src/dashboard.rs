@@ -51,6 +51,9 @@ pub struct TuiArgs {
     /// Show a recording instead of a live twin (play, pause, seek, speed).
     #[arg(long, value_name = "FILE")]
     pub replay: Option<PathBuf>,
+    /// Where the log goes.
+    #[command(flatten)]
+    pub log: laser_kit::log::FileArgs,
 }
 
 /// Arguments of plain `laser`.
@@ -69,6 +72,9 @@ pub struct MainArgs {
     /// How the dashboard looks.
     #[command(flatten)]
     pub look: LookArgs,
+    /// Where the log goes.
+    #[command(flatten)]
+    pub log: laser_kit::log::FileArgs,
 }
 
 impl LookArgs {
@@ -92,6 +98,7 @@ impl LookArgs {
                 .unwrap_or_else(|| "peer".to_owned()),
             who: Some(bus.who("laser tui")),
             switch_units: true,
+            log: None,
         })
     }
 }
@@ -300,10 +307,12 @@ fn recorder(
     }))
 }
 
-/// Runs `laser tui`.
-pub fn run_tui(args: &TuiArgs) -> Result<()> {
+/// Runs `laser tui`; `log` is the process's warnings and errors, for the
+/// status line.
+pub fn run_tui(args: &TuiArgs, log: Option<laser_kit::log::Feed>) -> Result<()> {
     let keys = args.bus.keys()?;
-    let options = args.look.options(&args.bus)?;
+    let mut options = args.look.options(&args.bus)?;
+    options.log = log;
     if let Some(path) = &args.replay {
         // Streamed: the payloads are not kept, only what is shown.
         let unit = args.bus.unit.as_deref();
@@ -350,14 +359,16 @@ pub fn run_tui(args: &TuiArgs) -> Result<()> {
     })
 }
 
-/// Runs plain `laser`: an embedded twin and the dashboard.
-pub fn run_main(args: &MainArgs) -> Result<()> {
+/// Runs plain `laser`: an embedded twin and the dashboard; `log` is the
+/// process's warnings and errors (the twin's too), for the status line.
+pub fn run_main(args: &MainArgs, log: Option<laser_kit::log::Feed>) -> Result<()> {
     let keys = args.bus.keys()?;
     let mut config = args.config.load()?;
     if let Some(base) = args.base {
         config.base.profile = base;
     }
-    let options = args.look.options(&args.bus)?;
+    let mut options = args.look.options(&args.bus)?;
+    options.log = log;
     need_terminal()?;
     connect::runtime()?.block_on(async {
         let session = args.bus.open().await?;

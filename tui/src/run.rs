@@ -167,6 +167,9 @@ pub struct Options {
     /// Whether Enter in the fleet view may switch to another unit (else
     /// the list is only shown).
     pub switch_units: bool,
+    /// This process's warnings and errors, for the status line (its log
+    /// goes elsewhere, not to the terminal drawn on).
+    pub log: Option<laser_kit::log::Feed>,
 }
 
 impl Default for Options {
@@ -178,6 +181,7 @@ impl Default for Options {
             role: "peer".into(),
             who: None,
             switch_units: true,
+            log: None,
         }
     }
 }
@@ -400,6 +404,7 @@ where
     // Not polled while the view is closed: no burst of ticks on opening.
     fleet.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
     let mut fleet_ticks = 0u64;
+    let mut log = options.log.as_ref().map(laser_kit::log::Feed::reader);
     loop {
         tokio::select! {
             _ = fleet.tick(), if app.fleet.is_some() => {
@@ -410,6 +415,11 @@ where
             }
             _ = frame.tick() => {
                 source.poll(app);
+                let now = Instant::now();
+                if let Some(logged) = log.as_mut().and_then(laser_kit::log::Reader::newest) {
+                    app.on_logged(logged, now);
+                }
+                app.expire_logged(now);
                 // A frame still on its way: this one waits for the next tick.
                 if app.dirty && (screen.ready)() {
                     screen.terminal.draw(|f| ui::draw(f, app)).context("cannot draw")?;

@@ -270,7 +270,7 @@ impl Control {
                 .encoding(Encoding::APPLICATION_JSON)
                 .await
         {
-            eprintln!("laser bridge: cannot publish {key}: {e}");
+            tracing::warn!(%key, error = %e, "cannot publish");
         }
     }
 
@@ -388,13 +388,13 @@ impl Control {
                 .timestamp(self.session.new_timestamp())
                 .await
         {
-            eprintln!("laser bridge: cannot publish {key}: {e}");
+            tracing::warn!(%key, error = %e, "cannot publish");
         }
         if let (Some(socket), Some(to), Ok(json)) =
             (&self.udp, self.plan.udp_out, serde_json::to_vec(msg))
             && let Err(e) = socket.send_to(&json, to).await
         {
-            eprintln!("laser bridge: cannot send to the controller at {to}: {e}");
+            tracing::warn!(%to, error = %e, "cannot send to the controller");
         }
     }
 
@@ -524,10 +524,7 @@ impl Control {
                         self.send_gains(axis, *good.axis(axis)).await;
                     }
                 }
-                eprintln!(
-                    "laser bridge: {}: the last good gains were sent back",
-                    t.message
-                );
+                tracing::warn!("{}: the last good gains were sent back", t.message);
                 HwEvent {
                     kind: HwEventKind::RolledBack,
                     t_s: t.t_s,
@@ -554,7 +551,7 @@ impl Control {
                 .timestamp(self.session.new_timestamp())
                 .await
             {
-                eprintln!("laser bridge: cannot publish {key}: {e}");
+                tracing::warn!(%key, error = %e, "cannot publish");
             }
         }
     }
@@ -586,7 +583,7 @@ fn spawn_udp_echo(socket: Arc<tokio::net::UdpSocket>, tx: mpsc::Sender<ControlIn
                         break;
                     }
                 }
-                Err(e) => eprintln!("laser bridge: bad echo from {from}: {e}"),
+                Err(e) => tracing::warn!(%from, error = %e, "bad echo"),
             }
         }
     });
@@ -601,7 +598,7 @@ async fn reply<T: serde::Serialize>(query: &Query, body: &T) {
         .encoding(Encoding::APPLICATION_JSON)
         .await
     {
-        eprintln!("laser bridge: cannot reply on {}: {e}", query.key_expr());
+        tracing::warn!(key = %query.key_expr(), error = %e, "cannot reply");
     }
 }
 

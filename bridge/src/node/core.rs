@@ -135,7 +135,7 @@ impl Core {
                     self.publishers.insert(key.to_owned(), p);
                 }
                 Err(e) => {
-                    eprintln!("laser bridge: cannot publish {key}: {e}");
+                    tracing::warn!(%key, error = %e, "cannot publish");
                     return;
                 }
             }
@@ -148,7 +148,7 @@ impl Core {
             put = put.attachment(BRIDGED);
         }
         if let Err(e) = put.wait() {
-            eprintln!("laser bridge: cannot publish {key}: {e}");
+            tracing::warn!(%key, error = %e, "cannot publish");
         }
     }
 
@@ -243,11 +243,10 @@ impl Core {
         if live != self.twin_live {
             self.twin_live = live;
             if live {
-                eprintln!("laser bridge: the twin's state is back: shadow residuals resume");
+                tracing::info!("the twin's state is back: shadow residuals resume");
             } else {
-                eprintln!(
-                    "laser bridge: no twin state within the stale time: shadow residuals \
-                     have no prediction"
+                tracing::warn!(
+                    "no twin state within the stale time: shadow residuals have no prediction"
                 );
             }
         }
@@ -260,7 +259,7 @@ impl Core {
                 let key = self.keys.alive_bridge(self.sources[id].name());
                 match self.session.liveliness().declare_token(key).await {
                     Ok(t) => self.tokens[id] = Some(t),
-                    Err(e) => eprintln!("laser bridge: cannot declare a liveliness token: {e}"),
+                    Err(e) => tracing::warn!(error = %e, "cannot declare a liveliness token"),
                 }
             }
             Presence::Live => {}

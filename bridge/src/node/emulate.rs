@@ -207,7 +207,7 @@ async fn control_from_bus(
                 Ok(g) => {
                     let _ = t.try_send(Control::Gains(g, None));
                 }
-                Err(e) => eprintln!("laser bridge: emulator: bad hw/controller/gains: {e}"),
+                Err(e) => tracing::warn!(error = %e, "emulator: bad hw/controller/gains"),
             }
         })
         .await
@@ -220,7 +220,7 @@ async fn control_from_bus(
                 Ok(a) => {
                     let _ = t.try_send(Control::Aim(a));
                 }
-                Err(e) => eprintln!("laser bridge: emulator: bad hw/controller/aim: {e}"),
+                Err(e) => tracing::warn!(error = %e, "emulator: bad hw/controller/aim"),
             }
         })
         .await
@@ -242,7 +242,7 @@ fn control_from_udp(socket: Arc<tokio::net::UdpSocket>, tx: ControlTx) {
                 Ok(ControllerDatagram::Gains(g)) => Control::Gains(g, Some(from)),
                 Ok(ControllerDatagram::Aim(a)) => Control::Aim(a),
                 Err(e) => {
-                    eprintln!("laser bridge: emulator: bad datagram from {from}: {e}");
+                    tracing::warn!(%from, error = %e, "emulator: bad datagram");
                     continue;
                 }
             };
@@ -276,7 +276,7 @@ impl Controller {
             match c {
                 Control::Gains(g, from) => {
                     if let Err(e) = emu.set_gains(g.axis, g.gains) {
-                        eprintln!("laser bridge: emulator: gains refused: {e}");
+                        tracing::warn!(error = %e, "emulator: gains refused");
                     } else {
                         self.last_seq = Some(g.seq);
                     }
@@ -317,7 +317,7 @@ impl Controller {
             .timestamp(session.new_timestamp())
             .await
         {
-            eprintln!("laser bridge: emulator: cannot publish hw/gains: {e}");
+            tracing::warn!(error = %e, "emulator: cannot publish hw/gains");
         }
     }
 }
@@ -370,8 +370,8 @@ pub fn run(args: &Args) -> Result<()> {
             || format!("inertia x{}", args.inertia_scale),
             |p| format!("plant of {}", p.display()),
         );
-        eprintln!(
-            "laser bridge: emulating a gimbal ({plant}, {} ms more delay) to {}",
+        tracing::info!(
+            "emulating a gimbal ({plant}, {} ms more delay) to {}",
             emu.delay_ms(),
             args.to
         );
@@ -387,7 +387,7 @@ pub fn run(args: &Args) -> Result<()> {
                 tokio::select! {
                     _ = tick.tick() => {}
                     why = &mut stop => {
-                        eprintln!("laser bridge: {why}, stopping");
+                        tracing::info!("{why}, stopping");
                         break;
                     }
                 }

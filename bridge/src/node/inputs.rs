@@ -195,7 +195,7 @@ pub fn spawn_udp(
                 // An ICMP error from an earlier send, or an interrupted
                 // call: the socket goes on.
                 Err(e) if e.kind() != std::io::ErrorKind::NotConnected => {
-                    eprintln!("laser bridge: {addr}: {e}");
+                    tracing::warn!(%addr, error = %e, "cannot read the socket");
                     continue;
                 }
                 Err(_) => break,

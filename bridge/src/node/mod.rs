@@ -324,8 +324,8 @@ async fn serve(
     if plan.mode == BridgeMode::Shadow {
         keep.push(core.shadow_input(session, keys, start).await?);
     }
-    eprintln!(
-        "laser bridge: {} mode on {}/**, sources: {}; gains to the controller on {}{}",
+    tracing::info!(
+        "{} mode on {}/**, sources: {}; gains to the controller on {}{}",
         mode_name(plan.mode),
         keys.prefix(),
         names.join(", "),
@@ -356,7 +356,7 @@ async fn serve(
             () = ack_due(control.deadline()) => control.timeout().await,
             _ = status.tick() => core.check(start.elapsed(), Duration::from_secs(1)).await,
             why = &mut stop => {
-                eprintln!("laser bridge: {why}, stopping");
+                tracing::info!("{why}, stopping");
                 break;
             }
         }

@@ -154,7 +154,7 @@ fn through_zenoh(payloads: &[Vec<u8>], rate_hz: f64) -> Result<(Duration, u64, u
         if std::env::var_os("LASER_BENCH_KEEP").is_none() {
             let _ = std::fs::remove_file(&path);
         } else {
-            eprintln!("kept {}", path.display());
+            tracing::info!("kept {}", path.display());
         }
         drop(publisher);
         tx.close().await.map_err(|e| zerr(&e))?;

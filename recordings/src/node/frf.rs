@@ -61,8 +61,8 @@ pub fn run(args: &Args) -> Result<()> {
         }
     }
     if let End::Broken { reason } = &stream.recording().end {
-        eprintln!(
-            "laser frf: {} is cut short ({reason}): using what was read",
+        tracing::warn!(
+            "{} is cut short ({reason}): using what was read",
             args.file.display()
         );
     }
@@ -103,7 +103,7 @@ pub fn run(args: &Args) -> Result<()> {
                 .await
                 .map_err(|e| zerr(&e))?;
             session.close().await.map_err(|e| zerr(&e))?;
-            eprintln!("laser frf: published on {key}");
+            tracing::info!("published on {key}");
             anyhow::Ok(())
         })?;
     }

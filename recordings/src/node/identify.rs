@@ -55,8 +55,8 @@ fn read(file: &Path) -> Result<Telemetry> {
         }
     }
     if let End::Broken { reason } = &stream.recording().end {
-        eprintln!(
-            "laser identify: {} is cut short ({reason}): using what was read",
+        tracing::warn!(
+            "{} is cut short ({reason}): using what was read",
             file.display()
         );
     }
@@ -127,7 +127,7 @@ pub fn run(args: &Args) -> Result<()> {
     if let Some(out) = &args.output {
         let text = fitted_file(&start, args.axis, &found, &args.file, now_s())?;
         write_new(out, &text)?;
-        eprintln!("laser identify: wrote {}", out.display());
+        tracing::info!("wrote {}", out.display());
     }
     Ok(())
 }

@@ -229,13 +229,10 @@ pub fn run(args: &Args) -> Result<()> {
             };
             if rounds == 0 {
                 for (topic, n) in &pass.skipped {
-                    eprintln!("laser replay: skipping {n} messages on `{topic}`: not a Zenoh key");
+                    tracing::warn!("skipping {n} messages on `{topic}`: not a Zenoh key");
                 }
                 if let Some(reason) = &pass.broken {
-                    eprintln!(
-                        "laser replay: {}: {reason}; replayed what was read",
-                        args.file.display()
-                    );
+                    tracing::warn!("{}: {reason}; replayed what was read", args.file.display());
                 }
                 if n == 0 {
                     bail!(
@@ -250,8 +247,8 @@ pub fn run(args: &Args) -> Result<()> {
                 break None;
             }
         };
-        eprintln!(
-            "laser replay: {put} messages{}{}",
+        tracing::info!(
+            "{put} messages{}{}",
             if rounds > 1 {
                 format!(", {rounds} times")
             } else {

@@ -492,22 +492,23 @@ impl Recording {
     }
 }
 
-/// Tells on stderr, as it happens, of drops and write errors.
+/// Logs drops and write errors as they happen.
 async fn watch(recording: &Recording) {
     let mut seen = Status::default();
     loop {
         tokio::time::sleep(FLUSH_EVERY).await;
         let now = recording.status();
         if now.dropped > seen.dropped {
-            eprintln!(
-                "laser record: {} messages dropped so far (of {} received)",
-                now.dropped, now.received
+            tracing::warn!(
+                "{} messages dropped so far (of {} received)",
+                now.dropped,
+                now.received
             );
         }
         if let Some((e, n)) = &now.error
             && seen.error.as_ref().is_none_or(|(_, m)| m != n)
         {
-            eprintln!("laser record: cannot write the file ({n} errors so far): {e}");
+            tracing::error!(so_far = n, error = %e, "cannot write the file");
         }
         seen = now;
     }
@@ -591,10 +592,7 @@ pub fn run(args: &Args) -> Result<()> {
                 return Err(e);
             }
         };
-        eprintln!(
-            "laser record: recording {expr} to {}",
-            args.output.display()
-        );
+        tracing::info!("recording {expr} to {}", args.output.display());
         let reason = if args.demo {
             let start = tokio::time::Instant::now();
             let total = duration.unwrap_or(Duration::from_secs(DEMO_S));
@@ -615,7 +613,7 @@ pub fn run(args: &Args) -> Result<()> {
             }
         };
         let summary = tokio::task::spawn_blocking(move || recording.stop()).await??;
-        eprintln!("laser record: {reason}; {}", summary.line(&args.output));
+        tracing::info!("{reason}; {}", summary.line(&args.output));
         let failed = summary.error.is_some();
         if let Some(t) = twin {
             tokio::task::spawn_blocking(move || t.stop()).await??;

@@ -63,8 +63,8 @@ pub fn run(args: &Args) -> Result<()> {
         }
     }
     if let End::Broken { reason } = &stream.recording().end {
-        eprintln!(
-            "laser validate: {} is cut short ({reason}): validating what was read",
+        tracing::warn!(
+            "{} is cut short ({reason}): validating what was read",
             args.file.display()
         );
     }

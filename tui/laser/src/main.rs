@@ -9,7 +9,8 @@ mod bench;
 
 use std::process::ExitCode;
 
-use clap::{Parser, Subcommand};
+use clap::{CommandFactory, FromArgMatches, Parser, Subcommand};
+use laser_kit::log::{self, Feed};
 
 /// Digital twin, analysis and tools for a two-axis gimbaled laser pointing
 /// system.
@@ -20,6 +21,8 @@ use clap::{Parser, Subcommand};
     name = "laser",
     version,
     about,
+    after_help = "Logs: on stderr, or in a file for the dashboard (--log-file); \
+                  RUST_LOG filters them (RUST_LOG=debug, RUST_LOG=zenoh=debug).",
     propagate_version = true,
     args_conflicts_with_subcommands = true
 )]
@@ -82,9 +85,35 @@ enum Command {
     Bench(bench::Args),
 }
 
+/// The arguments, and the command's name (`laser twin`).
+fn parse() -> Result<(Cli, String), clap::Error> {
+    let matches = Cli::command().try_get_matches()?;
+    let name = matches
+        .subcommand_name()
+        .map_or_else(|| "laser".to_owned(), |s| format!("laser {s}"));
+    Ok((Cli::from_arg_matches(&matches)?, name))
+}
+
+/// Installs the subscriber this command's events go to: a file when it
+/// draws on the terminal (plain `laser`, `laser tui`), else stderr; the
+/// warnings and errors also to the feed returned, for the dashboards.
+fn logging(cli: &Cli, name: &str) -> anyhow::Result<Option<Feed>> {
+    let file = match &cli.command {
+        None => cli.main.log.file(),
+        Some(Command::Tui(args)) => args.log.file(),
+        Some(Command::Serve(_)) => return Ok(Some(log::to_stderr_and_feed(name))),
+        Some(_) => {
+            log::to_stderr(name);
+            return Ok(None);
+        }
+    };
+    let (_, feed) = log::to_file(name, file.as_deref())?;
+    Ok(Some(feed))
+}
+
 fn main() -> ExitCode {
-    let cli = match Cli::try_parse() {
-        Ok(cli) => cli,
+    let (cli, name) = match parse() {
+        Ok(parsed) => parsed,
         Err(e) if !e.use_stderr() => {
             // --help and --version.
             let _ = e.print();
@@ -100,10 +129,18 @@ fn main() -> ExitCode {
             return ExitCode::from(2);
         }
     };
+    let feed = match logging(&cli, &name) {
+        Ok(feed) => feed,
+        Err(e) => {
+            eprintln!("error: {e:#}");
+            return ExitCode::FAILURE;
+        }
+    };
+    let to_file = matches!(cli.command, None | Some(Command::Tui(_)));
     let result = match cli.command {
-        None => tui::dashboard::run_main(&cli.main),
-        Some(Command::Tui(args)) => tui::dashboard::run_tui(&args),
-        Some(Command::Serve(args)) => tui::serve::run(&args),
+        None => tui::dashboard::run_main(&cli.main, feed),
+        Some(Command::Tui(args)) => tui::dashboard::run_tui(&args, feed),
+        Some(Command::Serve(args)) => tui::serve::run(&args, feed),
         Some(Command::Fleet(args)) => tui::fleet::cli::run(&args),
         Some(Command::Analyze(args)) => twin_node::cli::analyze::run(&args),
         Some(Command::Simulate(args)) => twin_node::cli::simulate::run(&args),
@@ -124,6 +161,11 @@ fn main() -> ExitCode {
     match result {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
+            // The terminal is restored by now: the reason goes there (and
+            // to the log file, beside what led to it).
+            if to_file {
+                tracing::error!("{e:#}");
+            }
             eprintln!("error: {e:#}");
             ExitCode::FAILURE
         }

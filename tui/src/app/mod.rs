@@ -4,6 +4,7 @@
 mod fleet;
 mod hardware;
 mod keys;
+mod logged;
 mod measured;
 pub mod player;
 mod presence;
@@ -21,6 +22,7 @@ use player::{ReplayCmd, ReplayStatus};
 
 pub use fleet::FleetView;
 pub use hardware::Target;
+pub use logged::{LOGGED_FOR, Logged};
 pub use measured::MeasuredLoop;
 pub use presence::Presence;
 pub use refused::Refused;
@@ -173,6 +175,9 @@ pub struct App {
     pub last_state_at: Option<Instant>,
     /// The last thing the bus said that the user should see.
     pub status: Option<Note>,
+    /// The newest warning or error of this process's log, while it is
+    /// shown.
+    pub logged: Option<Logged>,
     /// The aim point being typed (`g`), as `x y` in cm.
     pub aim_input: Option<String>,
     /// Driven by a recording, not a twin: where the replay is.
@@ -245,6 +250,7 @@ impl App {
             rtf_mark: None,
             last_state_at: None,
             status: None,
+            logged: None,
             aim_input: None,
             replay: None,
             recording: false,

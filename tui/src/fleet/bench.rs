@@ -279,7 +279,9 @@ pub async fn steps(counts: &[usize], seconds: f64) -> Result<Vec<Step>> {
             Ok(true) => {}
             Ok(false) => {
                 // The machine is full: the counts so far are the answer.
-                eprintln!("fleet: the dashboard did not see {n} twins in 20 s; stopping there");
+                tracing::warn!(
+                    "fleet: the dashboard did not see {n} twins in 20 s; stopping there"
+                );
                 break;
             }
             Err(e) => {
@@ -368,7 +370,7 @@ async fn measure(lab: &Lab, n: usize, seconds: f64) -> Result<Step> {
 
 /// The figures: the largest count with no loss and frames under 2 ms, and
 /// at that count the router's CPU per unit, the messages delivered and
-/// the frame time; every step is printed on stderr as it is measured.
+/// the frame time; every step is logged as it is measured.
 pub fn figures(divide: usize) -> Result<Vec<Figure>> {
     // `--quick`: up to 8 units, a second each.
     let (counts, seconds) = if divide > 1 {
@@ -378,7 +380,7 @@ pub fn figures(divide: usize) -> Result<Vec<Figure>> {
     };
     let steps = connect::runtime()?.block_on(steps(counts, seconds))?;
     for s in &steps {
-        eprintln!(
+        tracing::info!(
             "fleet: {:>2} units: lost {} (dashboard) {} (recorder), frame p99 {:.2} ms, router {:.1} % CPU, {:.0} states/s delivered, {:.0} B/state",
             s.units,
             s.lost_dashboard,

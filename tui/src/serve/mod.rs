@@ -109,7 +109,7 @@ pub fn host_key(path: &Path) -> Result<PrivateKey> {
         std::fs::set_permissions(path, std::fs::Permissions::from_mode(0o600))
             .with_context(|| format!("cannot make {} private", path.display()))?;
     }
-    eprintln!("laser serve: created the host key {}", path.display());
+    tracing::info!("created the host key {}", path.display());
     Ok(key)
 }
 
@@ -163,7 +163,7 @@ impl russh::server::Server for Server {
             _ => false,
         };
         if !quiet {
-            eprintln!("laser serve: a session ended on an error: {error:#}");
+            tracing::warn!("a session ended on an error: {error:#}");
         }
     }
 }
@@ -178,8 +178,9 @@ pub fn serve<'a>(
     server.run_on_socket(Arc::new(ssh_config(key)), listener)
 }
 
-/// Runs `laser serve` until Ctrl-C, SIGTERM or `--duration`.
-pub fn run(args: &Args) -> Result<()> {
+/// Runs `laser serve` until Ctrl-C, SIGTERM or `--duration`; every
+/// session's status line shows the warnings and errors of `log`.
+pub fn run(args: &Args, log: Option<laser_kit::log::Feed>) -> Result<()> {
     let addr = args.ssh.as_deref().unwrap_or(DEFAULT_ADDR);
     let (authorized, count) = check_authorized_keys(args.authorized_keys.as_deref())?;
     let host_key_path = args.host_key.clone().unwrap_or_else(default_host_key);
@@ -209,6 +210,7 @@ pub fn run(args: &Args) -> Result<()> {
     let mut options = args.look.options(&args.bus)?;
     options.who = None;
     options.switch_units = !args.one_unit;
+    options.log = log;
     let lock_idle = connect::seconds("--lock-idle", args.lock_idle, connect::MAX_SECONDS)?;
     let duration = args
         .duration
@@ -242,25 +244,26 @@ pub fn run(args: &Args) -> Result<()> {
             frames_sent: AtomicU64::new(0),
             log_logins: true,
         });
-        let local = listener.local_addr().map_or(addr.to_owned(), |a| a.to_string());
-        eprintln!(
-            "laser serve: SSH on {local} (host key {fingerprint}), {count} keys in {}, \
+        let local = listener
+            .local_addr()
+            .map_or(addr.to_owned(), |a| a.to_string());
+        tracing::info!(
+            "SSH on {local} (host key {fingerprint}), {count} keys in {}, \
              the twin of {} {}",
             authorized.display(),
             keys.unit(),
             if embedded { "(embedded)" } else { "on the bus" }
         );
         if private {
-            eprintln!(
-                "laser serve: the twin is on no network (give -l, -e or a router's client \
+            tracing::info!(
+                "the twin is on no network (give -l, -e or a router's client \
                  configuration to share it)"
             );
         }
-        if !listener
-            .local_addr()
-            .is_ok_and(|a| a.ip().is_loopback())
-        {
-            eprintln!("laser serve: listening beyond this machine: anyone who reaches {local} may try a key");
+        if !listener.local_addr().is_ok_and(|a| a.ip().is_loopback()) {
+            tracing::warn!(
+                "listening beyond this machine: anyone who reaches {local} may try a key"
+            );
         }
         let mut server = Server(shared);
         let server = serve(&mut server, key, &listener);
@@ -268,7 +271,7 @@ pub fn run(args: &Args) -> Result<()> {
         tokio::select! {
             done = server => done.context("the SSH server stopped")?,
             reason = connect::wait_for_stop(duration) => {
-                eprintln!("laser serve: {reason}, stopping");
+                tracing::info!("{reason}, stopping");
                 stop.shutdown(reason.to_owned());
             }
         }

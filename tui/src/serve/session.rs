@@ -41,7 +41,7 @@ pub struct Shared {
     pub bytes_sent: AtomicU64,
     /// Frames sent so far.
     pub frames_sent: AtomicU64,
-    /// Say each login and refusal on stderr.
+    /// Log each login and each key refused.
     pub log_logins: bool,
 }
 
@@ -160,24 +160,26 @@ impl Handler for Conn {
             self.peer,
         ) {
             Ok(Some(who)) => {
-                eprintln!(
-                    "laser serve: {} ({}) logged in from {}",
-                    who.name, who.id, who.from
-                );
+                if self.shared.log_logins {
+                    tracing::info!("{} ({}) logged in from {}", who.name, who.id, who.from);
+                }
                 self.who = Some(who);
                 Ok(Auth::Accept)
             }
             Ok(None) => {
-                eprintln!(
-                    "laser serve: refused a key not in {} ({}) from {}",
-                    self.shared.authorized_keys.display(),
-                    key.public_key.fingerprint(HashAlg::Sha256),
-                    self.peer.map_or_else(|| "?".into(), |p| p.to_string())
-                );
+                // Info, not a warning: a client tries each of its keys.
+                if self.shared.log_logins {
+                    tracing::info!(
+                        "refused a key not in {} ({}) from {}",
+                        self.shared.authorized_keys.display(),
+                        key.public_key.fingerprint(HashAlg::Sha256),
+                        self.peer.map_or_else(|| "?".into(), |p| p.to_string())
+                    );
+                }
                 Ok(Auth::reject())
             }
             Err(why) => {
-                eprintln!("laser serve: {why}; login refused");
+                tracing::warn!("{why}; login refused");
                 Ok(Auth::reject())
             }
         }
@@ -238,8 +240,8 @@ impl Handler for Conn {
         };
         if chan.input.is_some() || open >= SHELLS_PER_CONNECTION || running >= MAX_DASHBOARDS {
             if running >= MAX_DASHBOARDS {
-                eprintln!(
-                    "laser serve: {MAX_DASHBOARDS} dashboards already run: {} refused",
+                tracing::warn!(
+                    "{MAX_DASHBOARDS} dashboards already run: {} refused",
                     who.name
                 );
             }
@@ -436,7 +438,7 @@ async fn dashboard(
     let mut bye = RESTORE.to_vec();
     if let Err(e) = &outcome {
         bye.extend_from_slice(format!("laser serve: {e:#}\r\n").as_bytes());
-        eprintln!("laser serve: {}'s dashboard ended: {e:#}", who.name);
+        tracing::warn!("{}'s dashboard ended: {e:#}", who.name);
     }
     let _ = handle.data(channel, bye).await;
     let _ = handle

@@ -1,5 +1,6 @@
 //! The status line: twin alive, unit, mode, sim time and real-time factor,
-//! Zenoh role and peers, the gain lock's holder, hardware, recording.
+//! the newest warning of the log, Zenoh role and peers, the gain lock's
+//! holder, hardware, recording.
 
 use laser_bus::Mode;
 use ratatui::buffer::Buffer;
@@ -65,6 +66,7 @@ impl Widget for &StatusLine<'_> {
             ));
         }
         spans.push(sep.clone());
+        push_logged(app, t, &mut spans, area.width, &sep);
         if app.replay.is_some() {
             spans.push(Span::styled("from a recording", t.dim()));
             spans.push(sep);
@@ -106,6 +108,56 @@ impl Widget for &StatusLine<'_> {
         push_note(app, t, &mut spans);
         Line::from(spans).render(area, buf);
     }
+}
+
+/// The newest warning or error of the log, cut to what is left of the
+/// line (what follows it shows if there is room).
+fn push_logged(
+    app: &App,
+    t: Theme,
+    spans: &mut Vec<Span<'static>>,
+    width: u16,
+    sep: &Span<'static>,
+) {
+    let Some(logged) = &app.logged else {
+        return;
+    };
+    let (tag, style) = if logged.is_error() {
+        ("error: ", t.bad())
+    } else {
+        ("warning: ", t.pending())
+    };
+    let used: usize = spans.iter().map(Span::width).sum();
+    let left = usize::from(width).saturating_sub(used);
+    let text = cut(&format!("{tag}{}", logged.event.text), left, t.ascii);
+    spans.push(Span::styled(text, style));
+    spans.push(sep.clone());
+}
+
+/// `text` in at most `width` columns, its end replaced by an ellipsis
+/// when it is longer.
+fn cut(text: &str, width: usize, ascii: bool) -> String {
+    let columns = |s: &str| Span::raw(s).width();
+    if columns(text) <= width {
+        return text.to_owned();
+    }
+    let ellipsis = if ascii { "..." } else { "…" };
+    let room = width.saturating_sub(columns(ellipsis));
+    let mut out = String::new();
+    let mut used = 0;
+    for c in text.chars() {
+        let mut b = [0; 4];
+        let w = columns(c.encode_utf8(&mut b));
+        if used + w > room {
+            break;
+        }
+        used += w;
+        out.push(c);
+    }
+    if width >= columns(ellipsis) {
+        out.push_str(ellipsis);
+    }
+    out
 }
 
 fn push_note(app: &App, t: Theme, spans: &mut Vec<Span<'static>>) {

@@ -424,6 +424,66 @@ fn a_measured_loop_is_marked_over_the_models_bode_plot() {
 }
 
 #[test]
+fn a_warning_of_the_log_shows_in_the_status_line_cut_to_the_width_for_a_while() {
+    let t0 = Instant::now();
+    let mut app = fixture::app(t0);
+    let text = "hw/imu sample refused so_far=1 error=missing field `p_rad_s` at line 1 column 12";
+    app.on_logged(
+        laser_kit::log::Logged {
+            level: tracing::Level::WARN,
+            text: text.into(),
+        },
+        t0,
+    );
+    // Wide: all of it, after the twin and before the rest.
+    let wide = render(&StatusLine(&app), 200, 1);
+    assert!(
+        wide[0].contains(&format!(
+            "x1.00 model paper │ warning: {text} │ peer 1 peer"
+        )),
+        "{}",
+        wide[0]
+    );
+    // At 80 columns: what fits, and an ellipsis that ends the line.
+    let narrow = render(&StatusLine(&app), 80, 1);
+    assert!(
+        narrow[0].contains("│ warning: hw/imu sample refused"),
+        "{}",
+        narrow[0]
+    );
+    assert!(narrow[0].ends_with('…'), "{}", narrow[0]);
+    assert!(!narrow[0].contains("peer 1 peer"), "{}", narrow[0]);
+    // In ASCII, three dots.
+    app.ascii = true;
+    assert!(render(&StatusLine(&app), 80, 1)[0].ends_with("..."));
+    app.ascii = false;
+    // Shown for LOGGED_FOR, then the line is as before.
+    app.expire_logged(t0 + crate::app::LOGGED_FOR / 2);
+    assert!(render(&StatusLine(&app), 80, 1)[0].contains("warning: "));
+    app.expire_logged(t0 + crate::app::LOGGED_FOR);
+    let after = render(&StatusLine(&app), 80, 1);
+    assert!(!after[0].contains("warning"), "{}", after[0]);
+    assert!(after[0].contains("peer 1 peer"), "{}", after[0]);
+    // An error says so, in the colour of bad news.
+    app.color = true;
+    app.on_logged(
+        laser_kit::log::Logged {
+            level: tracing::Level::ERROR,
+            text: "cannot write the file".into(),
+        },
+        t0,
+    );
+    let mut buf = Buffer::empty(Rect::new(0, 0, 120, 1));
+    (&StatusLine(&app)).render(buf.area, &mut buf);
+    let line = lines(&buf)[0].clone();
+    let at = line
+        .find("error: cannot write the file")
+        .unwrap_or_else(|| panic!("{line}"));
+    let column = u16::try_from(line[..at].chars().count()).expect("a column");
+    assert_eq!(buf[(column, 0)].fg, ratatui::style::Color::Red);
+}
+
+#[test]
 fn the_status_line_names_the_model_and_an_excitation_running() {
     let mut app = fixture::app(Instant::now());
     if let Some(info) = &mut app.info {

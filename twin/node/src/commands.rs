@@ -71,7 +71,7 @@ impl Sink for zenoh::Session {
             .timestamp(self.new_timestamp())
             .wait();
         if let Err(e) = sent {
-            eprintln!("laser twin: cannot publish {key}: {e}");
+            tracing::warn!(%key, error = %e, "cannot publish");
         }
     }
 }
@@ -148,7 +148,7 @@ impl<S: Sink> Server<S> {
 
     /// The analysis of one axis with `config`: the continuous loop with
     /// the equivalent delay of its sampling and, for sampled profiles, the
-    /// exact sampled loop (left out, with the reason on stderr, when its
+    /// exact sampled loop (left out, with a warning that says why, when its
     /// rates cannot be lifted).
     fn analyse(
         axis: Axis,
@@ -161,7 +161,7 @@ impl<S: Sink> Server<S> {
                 let delay_ms = timing.equivalent_delay_ms().min(twin::model::MAX_DELAY_MS);
                 let a = twin::analyze(axis, &c.plant, &c.gains, delay_ms)
                     .map_err(|e| Refusal::analysis(format!("cannot analyse the {axis} axis"), e))?;
-                eprintln!("laser twin: no exact sampled analysis of the {axis} axis: {sampled}");
+                tracing::warn!("no exact sampled analysis of the {axis} axis: {sampled}");
                 Ok::<_, Refusal>(a)
             })?;
         // A moving base: how this loop rejects it, and its jitter.
@@ -485,7 +485,7 @@ pub fn send_reply(query: &Query, json: String) {
         .encoding(Encoding::APPLICATION_JSON)
         .wait();
     if let Err(e) = sent {
-        eprintln!("laser twin: cannot reply on {}: {e}", query.key_expr());
+        tracing::warn!(key = %query.key_expr(), error = %e, "cannot reply");
     }
 }
 

@@ -105,7 +105,7 @@ pub struct Twin {
 
 /// `hw/imu` into the loop (used when the base is live, `[base] profile =
 /// "imu"`). Unreadable or non-finite samples are refused and counted, and
-/// said on stderr (the first, then every thousandth); a full queue drops
+/// logged as warnings (the first, then every thousandth); a full queue drops
 /// the sample (the loop takes the newest anyway).
 fn imu_subscriber(
     session: &zenoh::Session,
@@ -125,7 +125,7 @@ fn imu_subscriber(
                     let n = refused.fetch_add(1, Ordering::Relaxed) + 1;
                     if n == 1 || n.is_multiple_of(1000) {
                         let why = other.map_or_else(|e| e.to_string(), |_| "not finite".into());
-                        eprintln!("laser twin: hw/imu sample refused ({n} so far): {why}");
+                        tracing::warn!(so_far = n, error = %why, "hw/imu sample refused");
                     }
                 }
             }
@@ -327,7 +327,7 @@ fn spawn_publisher(
                     // The first, then every thousandth.
                     failed += 1;
                     if failed == 1 || failed.is_multiple_of(1000) {
-                        eprintln!("laser twin: cannot publish a state ({failed} so far): {e}");
+                        tracing::warn!(so_far = failed, error = %e, "cannot publish a state");
                     }
                 }
             }
@@ -402,7 +402,7 @@ fn published_queryables(
                         .encoding(Encoding::APPLICATION_JSON)
                         .wait();
                     if let Err(e) = sent {
-                        eprintln!("laser twin: cannot reply on {}: {e}", query.key_expr());
+                        tracing::warn!(key = %query.key_expr(), error = %e, "cannot reply");
                     }
                 }
             }
@@ -448,10 +448,11 @@ impl Twin {
     pub fn stop(self) -> Result<()> {
         let counters = self.stop_with_counters()?;
         if counters.dropped > 0 || counters.slips > 0 {
-            eprintln!(
-                "laser twin: {} state messages dropped (publisher behind), {} times fell \
-                 behind the clock and skipped ahead",
-                counters.dropped, counters.slips
+            tracing::warn!(
+                "{} state messages dropped (publisher behind), {} times fell behind the clock \
+                 and skipped ahead",
+                counters.dropped,
+                counters.slips
             );
         }
         Ok(())
@@ -466,14 +467,14 @@ impl Twin {
         let counters = match self.engine.take().map(thread::JoinHandle::join) {
             Some(Ok(c)) => c,
             Some(Err(_)) => {
-                eprintln!("laser twin: the loop panicked");
+                tracing::error!("the loop panicked");
                 Counters::default()
             }
             None => Counters::default(),
         };
         for t in std::mem::take(&mut self.threads) {
             if t.join().is_err() {
-                eprintln!("laser twin: a thread panicked");
+                tracing::error!("a thread panicked");
             }
         }
         self.session.close().wait().map_err(zerr)?;
@@ -524,8 +525,8 @@ pub fn run(args: &Args) -> Result<()> {
                 history_s: args.history,
             },
         )?;
-        eprintln!(
-            "laser twin: unit {} on {}/** (zenoh id {zid}), model {}, state at {} Hz{}",
+        tracing::info!(
+            "unit {} on {}/** (zenoh id {zid}), model {}, state at {} Hz{}",
             keys.unit(),
             keys.prefix(),
             twin_model_line(&args.config.model()),
@@ -533,7 +534,7 @@ pub fn run(args: &Args) -> Result<()> {
             if args.paused { ", paused" } else { "" }
         );
         let reason = wait_for_stop(duration).await;
-        eprintln!("laser twin: {reason}, stopping");
+        tracing::info!("{reason}, stopping");
         tokio::task::spawn_blocking(move || twin.stop()).await?
     })
 }

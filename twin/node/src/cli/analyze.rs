@@ -139,9 +139,9 @@ pub fn analyze(args: &Args, config: &Config) -> Result<Analysis> {
         // sampled loop too large to lift, as in the twin.
         match sampled_stability(&axis.plant, &gains, &timing) {
             Ok(sampled) => a.closed_loop_sampled = Some(sampled),
-            Err(e) => eprintln!(
-                "laser analyze: no exact sampled analysis of the {} axis ({e}); the continuous \
-                 loop with its equivalent delay is given",
+            Err(e) => tracing::warn!(
+                "no exact sampled analysis of the {} axis ({e}); the continuous loop with its \
+                 equivalent delay is given",
                 args.axis
             ),
         }

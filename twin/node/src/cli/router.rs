@@ -81,14 +81,14 @@ pub fn run(args: &Args) -> Result<()> {
             .await
             .map_err(|e| zerr(&e))
             .context("cannot start the router")?;
-        eprintln!(
-            "laser router: zenoh id {}, listening on {}; {}",
+        tracing::info!(
+            "zenoh id {}, listening on {}; {}",
             session.zid(),
             listening,
             said.join("; ")
         );
         let reason = connect::wait_for_stop(duration).await;
-        eprintln!("laser router: {reason}, stopping");
+        tracing::info!("{reason}, stopping");
         session.close().await.map_err(|e| zerr(&e))
     })
 }
