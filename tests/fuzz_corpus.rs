@@ -9,6 +9,8 @@ mod targets;
 use std::panic::{AssertUnwindSafe, catch_unwind};
 use std::path::PathBuf;
 
+use twin::rng::Rng;
+
 /// Mutations of one target's corpus, and the longest corpus file they
 /// start from: a few thousand, about a second in a debug build. Parameter
 /// files that choose a sampled profile take a second each to analyse
@@ -41,23 +43,6 @@ fn corpus(target: &str) -> Vec<(PathBuf, Vec<u8>)> {
     files
 }
 
-/// xorshift64*: a fixed sequence from a fixed seed, no dependency.
-struct Rng(u64);
-
-impl Rng {
-    fn next(&mut self) -> u64 {
-        self.0 ^= self.0 >> 12;
-        self.0 ^= self.0 << 25;
-        self.0 ^= self.0 >> 27;
-        self.0.wrapping_mul(0x2545_F491_4F6C_DD1D)
-    }
-
-    /// A number in `0..n` (`n` > 0).
-    fn below(&mut self, n: usize) -> usize {
-        (self.next() % n as u64) as usize
-    }
-}
-
 /// Bytes that matter to the decoders: JSON and CSV punctuation, digits,
 /// signs, exponents, line ends, and bytes that are not UTF-8.
 const INTERESTING: &[u8] = b"{}[]\":,.-+eE0123456789\n\r \t\0\xff\x80";
@@ -74,7 +59,7 @@ fn mutate(rng: &mut Rng, input: &[u8], other: &[u8]) -> Vec<u8> {
             }
             1 if len > 0 => {
                 let i = rng.below(len);
-                out[i] = rng.next() as u8;
+                out[i] = rng.next_u64() as u8;
             }
             2 => {
                 let b = INTERESTING[rng.below(INTERESTING.len())];
@@ -93,7 +78,7 @@ fn mutate(rng: &mut Rng, input: &[u8], other: &[u8]) -> Vec<u8> {
                     0 => u64::MAX,
                     1 => f64::NAN.to_bits(),
                     2 => f64::INFINITY.to_bits(),
-                    _ => rng.next(),
+                    _ => rng.next_u64(),
                 };
                 for (k, b) in v.to_le_bytes().into_iter().enumerate() {
                     if let Some(x) = out.get_mut(i + k) {
@@ -150,7 +135,7 @@ fn every_fuzz_corpus_input_and_its_mutations_keep_the_targets_properties() {
         let (mutations, longest) = plan(target);
         let seeds: Vec<&(PathBuf, Vec<u8>)> =
             files.iter().filter(|(_, b)| b.len() <= longest).collect();
-        let mut rng = Rng(0x1A5E_2026_F022_u64 ^ target.len() as u64);
+        let mut rng = Rng::new(0x1A5E_2026_F022_u64 ^ target.len() as u64);
         for k in 0..mutations {
             let (path, input) = seeds[rng.below(seeds.len())];
             let (_, other) = seeds[rng.below(seeds.len())];

@@ -8,6 +8,7 @@ use std::io::Write;
 use std::process::{Command, Stdio};
 
 use serde_json::{Value, json};
+use twin::rng::Rng;
 use twin::{Axis, Gains, PlantParams};
 
 use crate::support::{STEP_KEYS, python, repo_root};
@@ -35,29 +36,12 @@ fn reference(cases: &[(PlantParams, Gains)]) -> Vec<Value> {
     serde_json::from_slice(&out.stdout).expect("reference JSON")
 }
 
-/// splitmix64: reproducible draws without a dependency.
-struct Draw(u64);
-
-impl Draw {
-    fn unit(&mut self) -> f64 {
-        self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
-        let mut z = self.0;
-        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-        (z ^ (z >> 31)) as f64 / u64::MAX as f64
-    }
-
-    fn log_uniform(&mut self, lo: f64, hi: f64) -> f64 {
-        10f64.powf(lo.log10() + (hi.log10() - lo.log10()) * self.unit())
-    }
-}
-
 fn cases() -> Vec<(PlantParams, Gains)> {
     let mut out = vec![
         (PlantParams::PAPER, Gains::PAPER_TUNED),
         (PlantParams::PAPER, Gains::PAPER_HARDWARE),
     ];
-    let mut d = Draw(0x1A5E_2026);
+    let mut d = Rng::new(0x1A5E_2026);
     while out.len() < 48 {
         let mut p = PlantParams::PAPER;
         if out.len() % 2 == 0 {

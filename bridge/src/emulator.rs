@@ -8,7 +8,8 @@
 use std::collections::VecDeque;
 
 use laser_bus::hw::{HwAmp, HwCamera};
-use twin::sim::{Noise, Profile, Sim};
+use twin::rng::Noise;
+use twin::sim::{Profile, Sim};
 use twin::{Axis, Config};
 
 use crate::decode::Sample;

@@ -445,7 +445,7 @@ fn strongest_line(points: &[(f64, f64)], span_s: f64, min_hz: f64) -> Option<Lin
 mod tests {
     use super::*;
     use laser_bus::hw::HwAmp;
-    use twin::sim::Noise;
+    use twin::rng::Noise;
 
     const FPS: f64 = 30.0;
 

@@ -87,6 +87,7 @@ pub mod guard;
 pub mod ident;
 pub mod model;
 pub mod params;
+pub mod rng;
 pub mod sim;
 pub mod stats;
 pub mod tune;

@@ -8,6 +8,7 @@ use std::path::PathBuf;
 use approx::assert_relative_eq;
 use laser_bus::hw::{HwAmp, HwCamera};
 use laser_bus::{Mode, StateMsg, TwinInfo};
+use twin::rng::Rng;
 use twin::sim::Sim;
 use twin::{Axis, Config, Gains};
 
@@ -177,8 +178,7 @@ fn run(s: &Session, name: &str) -> Validation {
 
 /// Up to 40 ms more, scattered: a machine busy with other work.
 fn loaded(k: u64) -> f64 {
-    let x = k.wrapping_mul(0x9E37_79B9_7F4A_7C15) >> 11;
-    0.040 * (x as f64 / (1u64 << 53) as f64)
+    0.040 * Rng::new(k).unit()
 }
 
 #[test]

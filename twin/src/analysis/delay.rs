@@ -524,25 +524,8 @@ mod tests {
     use crate::analysis::Poly;
     use crate::model::LoopModel;
     use crate::params::{Gains, PlantParams};
+    use crate::rng::Rng;
     use approx::assert_relative_eq;
-
-    /// splitmix64: a seeded generator for reproducible random loops.
-    struct Rng(u64);
-
-    impl Rng {
-        fn next(&mut self) -> f64 {
-            self.0 = self.0.wrapping_add(0x9e37_79b9_7f4a_7c15);
-            let mut z = self.0;
-            z = (z ^ (z >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
-            z = (z ^ (z >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
-            (z ^ (z >> 31)) as f64 / u64::MAX as f64
-        }
-
-        /// Log-uniform in [lo, hi].
-        fn log_uniform(&mut self, lo: f64, hi: f64) -> f64 {
-            (lo.ln() + (hi.ln() - lo.ln()) * self.next()).exp()
-        }
-    }
 
     /// The paper plant with every parameter scaled by 0.4-2.5, and the tuned
     /// gains scaled by 0.1-10 (N by 0.1-10 too).
@@ -714,7 +697,7 @@ mod tests {
 
     #[test]
     fn verdict_matches_pade_brute_force_for_random_loops() {
-        let mut rng = Rng(7);
+        let mut rng = Rng::new(7);
         let (mut loops, mut cases, mut unsure, mut unstable) = (0, 0, 0, 0);
         while loops < 40 {
             let (plant, gains) = random_loop(&mut rng);
@@ -726,7 +709,7 @@ mod tests {
                 continue;
             }
             loops += 1;
-            for f in [0.5, 0.9, 1.1, 1.5, 2.5, 5.0 * rng.next()] {
+            for f in [0.5, 0.9, 1.1, 1.5, 2.5, 5.0 * rng.unit()] {
                 let t = (f * dm).min(MAX_DELAY_S);
                 let d = delayed_stability(&l, t).expect("analysis");
                 if f < 1.0 {
@@ -746,7 +729,7 @@ mod tests {
 
     #[test]
     fn verdict_without_delay_matches_closed_loop_poles() {
-        let mut rng = Rng(11);
+        let mut rng = Rng::new(11);
         let mut unstable = 0;
         for _ in 0..100 {
             let (plant, gains) = random_loop(&mut rng);
@@ -762,7 +745,7 @@ mod tests {
 
     #[test]
     fn phase_margin_falls_by_360_f_t_at_every_crossover() {
-        let mut rng = Rng(3);
+        let mut rng = Rng::new(3);
         let mut loops: Vec<TransferFunction> = (0..40)
             .map(|_| {
                 let (plant, gains) = random_loop(&mut rng);
@@ -772,7 +755,7 @@ mod tests {
         loops.extend([flexible_mode(), conditionally_stable(3.0)]);
         for l in loops {
             let at_zero = delayed_stability(&l, 0.0).expect("t = 0").all.phase;
-            let t = 0.3 * rng.next();
+            let t = 0.3 * rng.unit();
             let with = delayed_stability(&l, t).expect("analysis").all.phase;
             assert_eq!(with.len(), at_zero.len());
             for (a, b) in at_zero.iter().zip(&with) {
@@ -800,12 +783,12 @@ mod tests {
 
     #[test]
     fn unstable_verdict_never_comes_with_a_positive_margin() {
-        let mut rng = Rng(5);
+        let mut rng = Rng::new(5);
         for _ in 0..80 {
             let (plant, gains) = random_loop(&mut rng);
             let l = LoopModel::paper(&plant, &gains).open_loop();
             for _ in 0..4 {
-                assert_no_positive_margin_when_unstable(&l, 0.2 * rng.next().powi(2));
+                assert_no_positive_margin_when_unstable(&l, 0.2 * rng.unit().powi(2));
             }
         }
         for k in [0.5, 3.0, 20.0] {

@@ -118,7 +118,7 @@ impl BaseMotion {
                 // angle amplitude a / (2 pi f).
                 let n = RANDOM_LINES;
                 let a = rms_dps.to_radians() * (2.0 / n as f64).sqrt();
-                let mut rng = SplitMix(seed);
+                let mut rng = crate::rng::Rng::new(seed);
                 (0..n)
                     .map(|k| {
                         let hz = lo_hz + (hi_hz - lo_hz) * (k as f64 + 0.5) / n as f64;
@@ -293,20 +293,6 @@ impl BaseSeries {
             };
         }
         r
-    }
-}
-
-/// A small generator for the random profile's phases (SplitMix64).
-struct SplitMix(u64);
-
-impl SplitMix {
-    fn unit(&mut self) -> f64 {
-        self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
-        let mut z = self.0;
-        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-        z ^= z >> 31;
-        (z >> 11) as f64 / (1u64 << 53) as f64
     }
 }
 

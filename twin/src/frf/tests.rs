@@ -1,6 +1,7 @@
 use super::*;
 use crate::analysis::{bode, log_space};
 use crate::excite::{Excitation, ExciteSpec, Signal};
+use crate::rng::Rng;
 use crate::{Gains, LoopModel, PlantParams};
 use approx::assert_relative_eq;
 
@@ -20,19 +21,6 @@ fn lag(f_hz: f64) -> Complex<f64> {
 /// Wrapped difference of two phases, deg.
 fn phase_diff(a: f64, b: f64) -> f64 {
     (a - b + 180.0).rem_euclid(360.0) - 180.0
-}
-
-/// A reproducible uniform noise in [-1, 1) (xorshift64*).
-struct Noise(u64);
-
-impl Noise {
-    fn next(&mut self) -> f64 {
-        self.0 ^= self.0 >> 12;
-        self.0 ^= self.0 << 25;
-        self.0 ^= self.0 >> 27;
-        let x = self.0.wrapping_mul(0x2545_f491_4f6c_dd1d) >> 11;
-        x as f64 / (1u64 << 52) as f64 - 1.0
-    }
 }
 
 /// The excitation sampled at [`FS_HZ`] and the lag's exact response to its
@@ -109,10 +97,10 @@ fn noise_lowers_the_coherence_and_widens_the_spread() {
     let e = multisine();
     let (x, y) = simulate(&e);
     let clean = ratio(&spectra(&e, &y), &spectra(&e, &x));
-    let mut noise = Noise(7);
+    let mut noise = Rng::new(7);
     let measured: Vec<(f64, f64)> = y
         .iter()
-        .map(|&(t, v)| (t, v + 0.5 * noise.next()))
+        .map(|&(t, v)| (t, v + 0.5 * noise.range(-1.0, 1.0)))
         .collect();
     let noisy = ratio(&spectra(&e, &measured), &spectra(&e, &x));
     assert_eq!(noisy.len(), clean.len());
@@ -136,14 +124,14 @@ fn slower_jittered_samples_with_dropouts_give_the_same_lines() {
     // 97th sample lost; the input as 1 kHz telemetry.
     let e = multisine();
     let (x, y) = simulate(&e);
-    let mut noise = Noise(3);
+    let mut noise = Rng::new(3);
     let slow: Vec<(f64, f64)> = y
         .iter()
         .step_by(5)
         .enumerate()
         .filter(|(i, _)| i % 97 != 50)
         .filter_map(|(_, &(t, _))| {
-            let t = t + 0.5e-3 * noise.next();
+            let t = t + 0.5e-3 * noise.range(-1.0, 1.0);
             // The lag's output at the jittered time, from the 1 kHz run.
             let s = resample(&y, t, 1e-3, 1)?;
             Some((t, s[0]))
@@ -324,13 +312,13 @@ fn welch_ratio_against_the_injection_is_unbiased_by_feedback_noise() {
         ..ExciteSpec::default()
     })
     .expect("prbs");
-    let mut noise = Noise(11);
+    let mut noise = Rng::new(11);
     let (mut d, mut u, mut y) = (Vec::new(), Vec::new(), Vec::new());
     let mut state = 0.0;
     for i in 0..240_000 {
         let t = f64::from(i) * dt;
         let di = e.value(t);
-        let measured = state + 0.5 * noise.next();
+        let measured = state + 0.5 * noise.range(-1.0, 1.0);
         let ui = di - k * measured;
         d.push((t, di));
         u.push((t, ui));

@@ -5,24 +5,24 @@ use super::plant::{advance_attitude, amplifier_profile, rk4_staged};
 use super::*;
 use crate::blocks::{MotorGimbal, MotorState, Sensor, ServoAmplifier, Zoh};
 use crate::params::{PlantParams, ScreenParams};
+use crate::rng::Rng;
 
-/// A small deterministic generator (splitmix64), so that the random
-/// states are the same on every run.
-struct Rng(u64);
+/// Random states and bodies from a seed, the same on every run.
+struct Draw(Rng);
 
-impl Rng {
+impl Draw {
+    fn new(seed: u64) -> Self {
+        Self(Rng::new(seed))
+    }
+
+    /// Uniform in `[0, 1)`.
     fn next(&mut self) -> f64 {
-        self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
-        let mut z = self.0;
-        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-        z ^= z >> 31;
-        (z >> 11) as f64 / (1u64 << 53) as f64
+        self.0.unit()
     }
 
     /// Uniform in `[lo, hi)`.
     fn range(&mut self, lo: f64, hi: f64) -> f64 {
-        lo + (hi - lo) * self.next()
+        self.0.range(lo, hi)
     }
 
     fn vec2(&mut self, a: f64) -> Vector2<f64> {
@@ -116,7 +116,7 @@ fn free_motion(
 fn closed_form_mass_matrix_matches_inverse_dynamics() {
     // docs/gimbal.md's closed form (J_A's products do not enter), plus the
     // rotors' reflected inertias n^2 J_m on the diagonal.
-    let mut rng = Rng(1);
+    let mut rng = Draw::new(1);
     for _ in 0..200 {
         let mut b = rng.bodies();
         let with_rotors = rng.next() < 0.5;
@@ -153,7 +153,7 @@ fn closed_form_mass_matrix_matches_inverse_dynamics() {
 fn one_pass_bias_and_mass_match_the_literal_vector_form() {
     // The plant's right-hand side against docs/gimbal.md's recipe (three calls
     // of the inverse dynamics), on random states with full inertias.
-    let mut rng = Rng(2);
+    let mut rng = Draw::new(2);
     for _ in 0..200 {
         let b = rng.bodies();
         let (q, dq) = (rng.vec2(3.0), rng.vec2(3.0));
@@ -173,7 +173,7 @@ fn newton_euler_matches_lagrange_on_random_states() {
     // (exact for a quadratic), the rest by fourth-order differences with
     // steps of 2e-3: truncation ~1e-13 and rounding ~1e-12 for quantities
     // of order 1, so the torques (of order 1-10) must agree to 1e-8.
-    let mut rng = Rng(3);
+    let mut rng = Draw::new(3);
     for _ in 0..100 {
         let b = rng.bodies();
         let (q, dq, ddq) = (rng.vec2(3.0), rng.vec2(2.0), rng.vec2(2.0));
@@ -204,7 +204,7 @@ fn kinetic_energy_is_constant_on_a_still_base() {
     // No torque, no friction, full inertias and rotors: 1/2 dq^T M dq over
     // 20 s (2e4 RK4 steps of 1 ms, motion of order 1 rad/s) must stay to
     // 1e-11 of itself (measured 1.6e-14).
-    let mut rng = Rng(4);
+    let mut rng = Draw::new(4);
     let b = rng.bodies();
     let energy = |q: &Vector2<f64>, dq: &Vector2<f64>| 0.5 * dq.dot(&(mass_matrix(&b, q) * dq));
     let (q0, dq0) = (Vector2::new(0.3, -0.4), Vector2::new(1.3, -0.9));
@@ -288,7 +288,7 @@ fn base_rate_feed_forward_keeps_the_line_of_sight_still() {
     // three axes keeps the laser's room direction (and so the dot) fixed:
     // to 1e-12 rad over 5 s of 1 ms RK4 steps (measured 3e-15), while without them it turns
     // by more than 0.1 rad.
-    let mut rng = Rng(5);
+    let mut rng = Draw::new(5);
     for _ in 0..200 {
         let q = Vector2::new(rng.range(-3.0, 3.0), rng.range(-1.4, 1.4));
         let w = rng.vec3(2.0);
@@ -507,7 +507,7 @@ fn still_base_dot_matches_the_sensor() {
     let sensor = Sensor::new(screen);
     let p = PlantParams::PAPER;
     let mut plant = CoupledPlant::new(&p, &p, &GimbalParams::default()).expect("valid");
-    let mut rng = Rng(6);
+    let mut rng = Draw::new(6);
     for k in 0..100 {
         let psi = if k == 0 { 0.0 } else { rng.range(-0.04, 0.04) };
         let theta = rng.range(-0.04, 0.04);
@@ -583,7 +583,7 @@ fn each_drive_follows_the_gear_and_motor_equation() {
     // dw_c, with the stator's carrier turning at w_c along the axis (the
     // base's r for yaw, A's y rate for pitch), and La di/dt = v - Ra i - kb
     // n dq; in both gear conventions.
-    let mut rng = Rng(7);
+    let mut rng = Draw::new(7);
     let p = PlantParams::PAPER;
     let conventions = [
         GimbalParams::PAPER,

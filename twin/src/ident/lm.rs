@@ -234,7 +234,7 @@ where
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::sim::Noise;
+    use crate::rng::Noise;
     use approx::assert_relative_eq;
 
     #[test]

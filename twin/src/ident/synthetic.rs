@@ -3,7 +3,8 @@
 
 use super::{AmpSeries, CameraSeries};
 use crate::params::{Axis, Config, InvalidValue};
-use crate::sim::{Noise, Sim};
+use crate::rng::Noise;
+use crate::sim::Sim;
 
 /// `seconds` of the closed loop of `config` with the yaw aim point
 /// stepped every 0.3 s within 5 cm of the centre (from `seed`): the

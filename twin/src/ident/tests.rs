@@ -4,7 +4,8 @@ use approx::assert_relative_eq;
 
 use super::*;
 use crate::params::Config;
-use crate::sim::{Noise, Profile};
+use crate::rng::Noise;
+use crate::sim::Profile;
 
 /// A plant off the paper's in every parameter (x0.7 to x1.6), Kt = Kb.
 fn truth() -> PlantParams {

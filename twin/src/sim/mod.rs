@@ -18,7 +18,6 @@
 
 mod axis;
 mod coupled;
-mod noise;
 mod pacer;
 
 use serde::{Deserialize, Serialize};
@@ -26,11 +25,11 @@ use serde::{Deserialize, Serialize};
 pub use crate::params::sim::{
     MAX_PLANT_RATE_HZ, MIN_PLANT_RATE_HZ, PLANT_RATE_HZ, Profile, SimParams, Timing,
 };
-pub use noise::Noise;
 pub use pacer::Pacer;
 
 use crate::blocks::Sensor;
 use crate::params::{Axis, Config, Gains, InvalidValue};
+use crate::rng::Noise;
 use axis::AxisSim;
 use coupled::Coupled;
 pub use coupled::{BaseRun, BaseSource, BaseState, MeasuredJitter, run_on_base};

@@ -1,5 +1,6 @@
 use super::*;
 use crate::guard::{GuardParams, check as guard};
+use crate::rng::Rng;
 
 fn paper() -> PlantParams {
     PlantParams::PAPER
@@ -80,43 +81,28 @@ fn a_delay_lowers_the_crossover_and_no_answer_breaks_the_guard() {
     }
 }
 
-/// A small deterministic generator for the random plants.
-struct Lcg(u64);
-
-impl Lcg {
-    fn next(&mut self) -> f64 {
-        self.0 = self
-            .0
-            .wrapping_mul(6_364_136_223_846_793_005)
-            .wrapping_add(1_442_695_040_888_963_407);
-        (self.0 >> 11) as f64 / (1u64 << 53) as f64
-    }
-
-    /// A factor from 0.5 to 2, uniform in its logarithm.
-    fn factor(&mut self) -> f64 {
-        2f64.powf(2.0 * self.next() - 1.0)
-    }
-}
-
-fn random_plant(rng: &mut Lcg) -> PlantParams {
+/// The paper's plant with every value scaled by a factor from 0.5 to 2,
+/// uniform in its logarithm.
+fn random_plant(rng: &mut Rng) -> PlantParams {
     let p = paper();
+    let mut factor = || rng.log_uniform(0.5, 2.0);
     PlantParams {
-        amp_gain: p.amp_gain * rng.factor(),
-        amp_tau_s: p.amp_tau_s * rng.factor(),
-        ra_ohm: p.ra_ohm * rng.factor(),
-        la_h: p.la_h * rng.factor(),
-        j_kg_m2: p.j_kg_m2 * rng.factor(),
-        kb_v_s_per_rad: p.kb_v_s_per_rad * rng.factor(),
-        kt_nm_per_a: p.kt_nm_per_a * rng.factor(),
-        b_nm_s_per_rad: p.b_nm_s_per_rad * rng.factor(),
-        gear_ratio: p.gear_ratio * rng.factor(),
+        amp_gain: p.amp_gain * factor(),
+        amp_tau_s: p.amp_tau_s * factor(),
+        ra_ohm: p.ra_ohm * factor(),
+        la_h: p.la_h * factor(),
+        j_kg_m2: p.j_kg_m2 * factor(),
+        kb_v_s_per_rad: p.kb_v_s_per_rad * factor(),
+        kt_nm_per_a: p.kt_nm_per_a * factor(),
+        b_nm_s_per_rad: p.b_nm_s_per_rad * factor(),
+        gear_ratio: p.gear_ratio * factor(),
         ..p
     }
 }
 
 #[test]
 fn random_plants_meet_the_margin_and_report_what_analyze_reports() {
-    let mut rng = Lcg(0x1A5E_2026);
+    let mut rng = Rng::new(0x1A5E_2026);
     for case in 0..40 {
         let plant = random_plant(&mut rng);
         let delay_ms = [0.0, 1.0, 5.0, 20.0][case % 4];
