@@ -542,6 +542,38 @@ fn docs_schemas_are_the_generated_ones() {
     assert!(names.len() >= 13);
 }
 
+#[test]
+fn a_reader_that_stops_after_one_line_ends_laser_schema_quietly() {
+    use std::io::{BufRead, Read};
+    use std::process::{Command, Stdio};
+    // Ten times the largest schema: more than a pipe holds, so `laser` is
+    // still writing when the reader goes (`laser schema .. | head -1`).
+    let mut child = Command::new(env!("CARGO_BIN_EXE_laser"))
+        .arg("schema")
+        .args(["laser.TwinInfo"; 10])
+        .stdin(Stdio::null())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("laser schema runs");
+    let mut stderr = child.stderr.take().expect("stderr");
+    let said = std::thread::spawn(move || {
+        let mut text = String::new();
+        let _ = stderr.read_to_string(&mut text);
+        text
+    });
+    let mut stdout = std::io::BufReader::new(child.stdout.take().expect("stdout"));
+    let mut first = String::new();
+    stdout.read_line(&mut first).expect("a line");
+    assert_eq!(first, "{\n");
+    drop(stdout);
+    let status = crate::support::wait_exit(&mut child, "laser schema");
+    let said = said.join().expect("stderr read");
+    assert!(!said.contains("panicked"), "{said}");
+    assert!(said.is_empty(), "nothing to report: {said}");
+    assert!(status.success(), "{status}: {said}");
+}
+
 #[tokio::test(flavor = "multi_thread")]
 async fn a_flood_of_requests_neither_stops_nor_gaps_the_stream() {
     let twin = TwinProcess::start("flood", &["--rate-hz", "1000"]);

@@ -13,6 +13,7 @@ use zenoh::bytes::Encoding;
 
 use crate::frf::{FrfOptions, FrfResult, Gathered, Source, measure};
 use crate::read::{End, Stream};
+use laser_kit::{out, outln};
 
 /// Arguments of `laser frf`.
 #[derive(Debug, Clone, clap::Args)]
@@ -84,9 +85,9 @@ pub fn run(args: &Args) -> Result<()> {
     let r = measure(&g, &options).map_err(anyhow::Error::msg)?;
     let json = serde_json::to_string_pretty(&r)?;
     if args.json {
-        println!("{json}");
+        outln!("{json}")?;
     } else {
-        print!("{}", report(&r));
+        out!("{}", report(&r))?;
     }
     if let Some(path) = &args.csv {
         std::fs::write(path, csv(&r))

@@ -13,6 +13,7 @@ use twin::{Axis, Config};
 
 use crate::read::{End, Stream};
 use crate::telemetry::Telemetry;
+use laser_kit::{out, outln};
 
 /// Arguments of `laser identify`.
 #[derive(Debug, Clone, clap::Args)]
@@ -120,9 +121,9 @@ pub fn run(args: &Args) -> Result<()> {
         let mut v = serde_json::to_value(&found)?;
         v["axis"] = serde_json::json!(args.axis);
         v["unit"] = serde_json::json!(unit);
-        println!("{}", serde_json::to_string_pretty(&v)?);
+        outln!("{}", serde_json::to_string_pretty(&v)?)?;
     } else {
-        print!("{}", report(&found, args.axis, unit, &args.file));
+        out!("{}", report(&found, args.axis, unit, &args.file))?;
     }
     if let Some(out) = &args.output {
         let text = fitted_file(&start, args.axis, &found, &args.file, now_s())?;

@@ -7,6 +7,7 @@ use crate::Recording;
 use crate::read::End;
 use anyhow::Result;
 use laser_bus::lock::Change;
+use laser_kit::{out, outln};
 use serde_json::json;
 
 /// Arguments of `laser info`.
@@ -68,10 +69,10 @@ pub fn run(args: &Args) -> Result<()> {
         v["changes"] = json!(changes.kept);
         v["changes_total"] = json!(changes.total);
         v["changes_unreadable"] = json!(changes.unreadable);
-        println!("{}", serde_json::to_string_pretty(&v)?);
+        outln!("{}", serde_json::to_string_pretty(&v)?)?;
     } else {
-        print!("{}", report(&rec, &args.file.display().to_string()));
-        print!("{}", changes_report(&changes));
+        out!("{}", report(&rec, &args.file.display().to_string()))?;
+        out!("{}", changes_report(&changes))?;
     }
     Ok(())
 }

@@ -9,6 +9,7 @@ use twin::analysis::StepInfo;
 
 use crate::read::{End, Stream};
 use crate::validate::{Gathered, StepTest, ValidateOptions, Validation, validate_gathered};
+use laser_kit::{out, outln};
 
 /// Arguments of `laser validate`.
 #[derive(Debug, Clone, clap::Args)]
@@ -70,9 +71,9 @@ pub fn run(args: &Args) -> Result<()> {
     }
     let v = validate_gathered(gathered, &options)?;
     if args.json {
-        println!("{}", serde_json::to_string_pretty(&v)?);
+        outln!("{}", serde_json::to_string_pretty(&v)?)?;
     } else {
-        print!("{}", report(&v, &args.file.display().to_string()));
+        out!("{}", report(&v, &args.file.display().to_string()))?;
     }
     Ok(())
 }

@@ -1,6 +1,7 @@
 //! `laser bench`: every part's performance figures, measured here.
 
 use anyhow::Result;
+use laser_kit::{out, outln};
 use twin::bench::Figure;
 
 /// Arguments of `laser bench`.
@@ -50,9 +51,9 @@ pub fn run(args: &Args) -> Result<()> {
         figures.extend(tui::fleet::bench::figures(divide)?);
     }
     if args.json {
-        println!("{}", serde_json::to_string_pretty(&figures)?);
+        outln!("{}", serde_json::to_string_pretty(&figures)?)?;
     } else {
-        print!("{}", table(&figures));
+        out!("{}", table(&figures))?;
     }
     Ok(())
 }

@@ -160,6 +160,8 @@ fn main() -> ExitCode {
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,
+        // The reader took what it wanted (`laser schema | head -1`).
+        Err(e) if laser_kit::out::is_closed_pipe(&e) => ExitCode::SUCCESS,
         Err(e) => {
             // The terminal is restored by now: the reason goes there (and
             // to the log file, beside what led to it).

@@ -9,6 +9,7 @@ use laser_kit::connect::{self, BusArgs, zerr};
 
 use super::watch::Watch;
 use super::{Row, SortBy};
+use laser_kit::{out, outln};
 
 /// Arguments of `laser fleet`.
 #[derive(Debug, Clone, clap::Args)]
@@ -116,15 +117,15 @@ pub fn run(args: &Args) -> Result<()> {
             if args.json {
                 let text = serde_json::to_string(&rows)?;
                 if args.watch {
-                    println!("{text}");
+                    outln!("{text}")?;
                 } else {
-                    println!("{}", serde_json::to_string_pretty(&rows)?);
+                    outln!("{}", serde_json::to_string_pretty(&rows)?)?;
                 }
             } else if args.watch {
                 // In place: home, clear, the table.
-                print!("\x1b[H\x1b[2J{}", table(&rows));
+                out!("\x1b[H\x1b[2J{}", table(&rows))?;
             } else {
-                print!("{}", table(&rows));
+                out!("{}", table(&rows))?;
             }
             if !args.watch {
                 break;

@@ -1,10 +1,12 @@
 //! What every laser process shares: the Zenoh session and its flags
 //! ([`connect`]), the parameter-file flag ([`ConfigArgs`]), who this
-//! process acts for ([`local_who`]) and where its diagnostics go ([`log`]).
+//! process acts for ([`local_who`]), where its diagnostics go ([`log`])
+//! and how its output goes to a pipe that may close ([`out`]).
 
 mod config;
 pub mod connect;
 pub mod log;
+pub mod out;
 
 pub use config::ConfigArgs;
 

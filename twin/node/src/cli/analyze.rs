@@ -9,6 +9,7 @@ use twin::sim::Profile;
 use twin::{Analysis, Axis, Config, Gains, PlantParams};
 
 use laser_kit::ConfigArgs;
+use laser_kit::{out, outln};
 
 /// Arguments of `laser analyze`.
 #[derive(Debug, Clone, clap::Args)]
@@ -100,10 +101,10 @@ pub fn run(args: &Args) -> Result<()> {
     let config = args.config.load()?;
     let analysis = analyze(args, &config)?;
     if args.json {
-        println!("{}", serde_json::to_string_pretty(&analysis)?);
+        outln!("{}", serde_json::to_string_pretty(&analysis)?)?;
     } else {
         let plant = config.axis(args.axis).plant;
-        print!("{}", report(&analysis, &plant));
+        out!("{}", report(&analysis, &plant))?;
     }
     Ok(())
 }

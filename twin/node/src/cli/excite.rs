@@ -8,6 +8,7 @@ use anyhow::{Result, bail};
 
 use laser_bus::excite::{AxisChoice, ExciteMsg, ExciteReply, ExciteRequest, Inject};
 use laser_kit::connect::{BusArgs, runtime, zerr};
+use laser_kit::outln;
 use twin::excite::Signal;
 
 /// Arguments of `laser excite`.
@@ -152,9 +153,9 @@ pub fn run(args: &Args) -> Result<()> {
         }
         let started: ExciteReply = serde_json::from_value(v)?;
         if args.json {
-            println!("{}", serde_json::to_string_pretty(&started)?);
+            outln!("{}", serde_json::to_string_pretty(&started)?)?;
         } else {
-            println!("{}", describe(&started.excite));
+            outln!("{}", describe(&started.excite))?;
         }
         if !args.wait || args.stop {
             return Ok(());
@@ -177,7 +178,7 @@ pub fn run(args: &Args) -> Result<()> {
                     };
                     if m.seq == seq && !m.active {
                         if !args.json {
-                            println!("  ended: {}", m.ended_by.as_deref().unwrap_or("finished"));
+                            outln!("  ended: {}", m.ended_by.as_deref().unwrap_or("finished"))?;
                         }
                         return Ok(());
                     }

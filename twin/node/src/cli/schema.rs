@@ -4,6 +4,7 @@ use std::path::PathBuf;
 
 use anyhow::{Context, Result, bail};
 use laser_bus::schema;
+use laser_kit::outln;
 
 /// Arguments of `laser schema`.
 #[derive(Debug, Clone, clap::Args)]
@@ -30,7 +31,7 @@ pub fn run(args: &Args) -> Result<()> {
     }
     if args.which.is_empty() {
         for s in &all {
-            println!("{}", s.name);
+            outln!("{}", s.name)?;
         }
         return Ok(());
     }
@@ -41,7 +42,7 @@ pub fn run(args: &Args) -> Result<()> {
             .cloned()
             .or_else(|| schema::for_key(which));
         match found {
-            Some(s) => println!("{}", s.json),
+            Some(s) => outln!("{}", s.json)?,
             None => bail!("no schema named or published on `{which}` (see `laser schema`)"),
         }
     }

@@ -12,6 +12,7 @@ use twin::{Axis, Gains};
 
 use super::analyze::GainArgs;
 use laser_kit::ConfigArgs;
+use laser_kit::{out, outln};
 
 /// Arguments of `laser simulate`.
 #[derive(Debug, Clone, clap::Args)]
@@ -128,7 +129,7 @@ fn run_base(args: &Args, config: &twin::Config, spec: &twin::base::BaseSpec) -> 
         predicted,
     };
     if args.json {
-        println!("{}", serde_json::to_string_pretty(&out)?);
+        outln!("{}", serde_json::to_string_pretty(&out)?)?;
         return Ok(());
     }
     let mut text = format!(
@@ -162,7 +163,7 @@ fn run_base(args: &Args, config: &twin::Config, spec: &twin::base::BaseSpec) -> 
             d.axis, j.rms_px, j.peak_px
         );
     }
-    print!("{text}");
+    out!("{text}")?;
     Ok(())
 }
 
@@ -213,9 +214,9 @@ pub fn run(args: &Args) -> Result<()> {
         left_screen_s: run.left_screen_s,
     };
     if args.json {
-        println!("{}", serde_json::to_string_pretty(&out)?);
+        outln!("{}", serde_json::to_string_pretty(&out)?)?;
     } else {
-        print!("{}", report(&out));
+        out!("{}", report(&out))?;
     }
     Ok(())
 }

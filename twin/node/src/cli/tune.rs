@@ -9,6 +9,7 @@ use twin::tune::{Method, Request, Shape, Tuned, tune};
 use twin::{Axis, Config};
 
 use laser_kit::ConfigArgs;
+use laser_kit::{out, outln};
 
 /// Arguments of `laser tune`.
 #[derive(Debug, Clone, clap::Args)]
@@ -81,9 +82,9 @@ pub fn run(args: &Args) -> Result<()> {
     let config = args.config.load()?;
     let t = answer(args, &config)?;
     if args.json {
-        println!("{}", serde_json::to_string_pretty(&t)?);
+        outln!("{}", serde_json::to_string_pretty(&t)?)?;
     } else {
-        print!("{}", report(&t));
+        out!("{}", report(&t))?;
     }
     if let Some(e) = &t.error {
         bail!("the targets cannot be met: {e}");
