@@ -4,6 +4,7 @@
 //! the sampled loop exactly as the simulation samples it.
 
 mod delay;
+mod discrete;
 mod freq;
 mod poly;
 mod sensitivity;
@@ -14,6 +15,7 @@ pub use delay::{
     AllMargins, DelayedStability, GainMarginPoint, LISTED_GAIN_FLOOR_DB, MAX_DELAY_S,
     PhaseMarginPoint, check_delay_s, delayed_stability,
 };
+pub use discrete::discretize;
 pub use freq::{
     BodePoint, Margins, bode, delay_margin_s, gain_crossovers, log_space, margins,
     margins_with_delay, phase_crossovers,

@@ -11,6 +11,7 @@
 use nalgebra::{Complex, DMatrix};
 use serde::{Deserialize, Serialize};
 
+use super::discrete::discretize;
 use super::poly::balance;
 use super::tf::TransferFunction;
 use super::{AnalysisError, Result};
@@ -229,32 +230,20 @@ impl StateSpace {
         self.b.len()
     }
 
-    /// `(exp(A h), integral_0^h exp(A s) ds B)`, row-major.
-    fn discretise(&self, h: f64) -> (Vec<f64>, Vec<f64>) {
+    /// `(exp(A h), integral_0^h exp(A s) ds B)` ([`discretize`]),
+    /// row-major.
+    fn step_matrices(&self, h: f64) -> (Vec<f64>, Vec<f64>) {
         let n = self.n();
-        let mut m = DMatrix::<f64>::zeros(n + 1, n + 1);
-        for i in 0..n {
-            for j in 0..n {
-                m[(i, j)] = self.a[(i, j)] * h;
-            }
-            m[(i, n)] = self.b[i] * h;
-        }
-        let e = m.exp();
-        let mut phi = vec![0.0; n * n];
-        let mut gamma = vec![0.0; n];
-        for i in 0..n {
-            for j in 0..n {
-                phi[i * n + j] = e[(i, j)];
-            }
-            gamma[i] = e[(i, n)];
-        }
-        (phi, gamma)
+        let b = DMatrix::from_column_slice(n, 1, &self.b);
+        let (phi, gamma) = discretize(&self.a, &b, h);
+        let phi = (0..n * n).map(|k| phi[(k / n, k % n)]).collect();
+        (phi, gamma.as_slice().to_vec())
     }
 
     /// Samples the response from `x0` on `grid`, with a unit step input
     /// (`step`) or none.
     fn sample(&self, grid: &TimeGrid, mut x: Vec<f64>, step: bool) -> Vec<f64> {
-        let (phi, gamma) = self.discretise(grid.dt_s());
+        let (phi, gamma) = self.step_matrices(grid.dt_s());
         let gamma: &[f64] = if step { &gamma } else { &[] };
         let d = if step { self.d } else { 0.0 };
         let mut scratch = vec![0.0; self.n()];
@@ -880,7 +869,7 @@ mod tests {
         let grid = default_grid(&g, ResponseKind::Step).expect("grid");
         let modal = Modal::new(&g, &poles).expect("distinct poles").step(&grid);
         let ss = StateSpace::from_tf(&g).expect("ss");
-        let (phi, gamma) = ss.discretise(grid.dt_s());
+        let (phi, gamma) = ss.step_matrices(grid.dt_s());
         let mut x = vec![0.0; ss.n()];
         let mut scratch = x.clone();
         for (k, m) in modal.iter().enumerate() {

@@ -1,5 +1,7 @@
 use nalgebra::DMatrix;
 
+use crate::analysis::discretize;
+
 /// A linear block `dx/dt = A x + B u` advanced exactly over a fixed step
 /// with its input `u` held (zero-order hold): `x+ = Phi x + Gamma u`.
 ///
@@ -14,23 +16,16 @@ pub struct Zoh<const N: usize, const M: usize> {
 }
 
 impl<const N: usize, const M: usize> Zoh<N, M> {
-    /// The exact discretisation of `(A, B)` for a step of `dt_s`, from the
-    /// exponential of the augmented matrix `[[A, B], [0, 0]] dt` (Van Loan).
+    /// The exact discretisation of `(A, B)` for a step of `dt_s`
+    /// ([`discretize`]).
     #[must_use]
     pub fn new(a: &[[f64; N]; N], b: &[[f64; M]; N], dt_s: f64) -> Self {
-        let mut m = DMatrix::<f64>::zeros(N + M, N + M);
-        for i in 0..N {
-            for j in 0..N {
-                m[(i, j)] = a[i][j] * dt_s;
-            }
-            for j in 0..M {
-                m[(i, N + j)] = b[i][j] * dt_s;
-            }
-        }
-        let e = m.exp();
+        let a = DMatrix::from_fn(N, N, |i, j| a[i][j]);
+        let b = DMatrix::from_fn(N, M, |i, j| b[i][j]);
+        let (phi, gamma) = discretize(&a, &b, dt_s);
         Self {
-            phi: std::array::from_fn(|i| std::array::from_fn(|j| e[(i, j)])),
-            gamma: std::array::from_fn(|i| std::array::from_fn(|j| e[(i, N + j)])),
+            phi: std::array::from_fn(|i| std::array::from_fn(|j| phi[(i, j)])),
+            gamma: std::array::from_fn(|i| std::array::from_fn(|j| gamma[(i, j)])),
         }
     }
 
