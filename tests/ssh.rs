@@ -41,6 +41,8 @@ fn line(key: &PrivateKey, name: &str) -> String {
 struct Server {
     child: Child,
     addr: std::net::SocketAddr,
+    /// Where its embedded twin listens on Zenoh.
+    zenoh: String,
 }
 
 impl Server {
@@ -60,7 +62,7 @@ impl Server {
             .spawn()
             .expect("laser serve starts");
         crate::support::wait_listening(&addr.to_string(), "laser serve");
-        Self { child, addr }
+        Self { child, addr, zenoh }
     }
 
     fn running(&mut self) -> bool {
@@ -264,6 +266,44 @@ async fn people_share_one_twin_with_one_editor_at_a_time() {
     b.until("the twin's clock going on", |s, _| t(s) > before + 1.0)
         .await;
     assert!(server.running(), "the server stopped");
+}
+
+#[tokio::test(flavor = "multi_thread")]
+async fn every_session_shows_the_servers_warnings_in_its_status_line() {
+    let dir = scratch("ssh-log");
+    let (ann, bob) = (key(&dir, "ann"), key(&dir, "bob"));
+    let authorized = dir.join("authorized_keys");
+    std::fs::write(&authorized, line(&ann, "Ann") + &line(&bob, "Bob")).expect("keys");
+    let server = Server::start(&dir, &authorized);
+    let mut a = Viewer::login(server.addr, &ann, 100, 24).await;
+    let mut b = Viewer::login(server.addr, &bob, 100, 24).await;
+    for v in [&mut a, &mut b] {
+        v.until("the twin", |s, _| s.contains("twin gm6 running"))
+            .await;
+    }
+    // Unreadable `hw/imu` samples on the server's bus until they are
+    // known there: the embedded twin refuses the first with a warning.
+    let s = crate::bus::client(&server.zenoh).await;
+    let imu = laser_bus::Keys::new("gm6").expect("unit").hw_imu();
+    let put = {
+        let s = s.clone();
+        tokio::spawn(async move {
+            loop {
+                let _ = s.put(&imu, "{}").await;
+                tokio::time::sleep(Duration::from_millis(200)).await;
+            }
+        })
+    };
+    for v in [&mut a, &mut b] {
+        v.until("the warning in the status line", |s, _| {
+            s.lines()
+                .next()
+                .is_some_and(|l| l.contains("warning: hw/imu sample refused"))
+        })
+        .await;
+    }
+    put.abort();
+    s.close().await.expect("close");
 }
 
 #[test]

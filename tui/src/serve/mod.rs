@@ -159,7 +159,10 @@ impl russh::server::Server for Server {
         // is not worth a line.
         let quiet = match error.downcast_ref::<russh::Error>() {
             Some(russh::Error::Disconnect) => true,
-            Some(russh::Error::IO(e)) => e.kind() == std::io::ErrorKind::UnexpectedEof,
+            Some(russh::Error::IO(e)) => matches!(
+                e.kind(),
+                std::io::ErrorKind::UnexpectedEof | std::io::ErrorKind::ConnectionReset
+            ),
             _ => false,
         };
         if !quiet {
