@@ -24,6 +24,9 @@ pub struct MagnitudePoint {
 
 /// The pointing jitter a profile causes: the line-of-sight error, on the
 /// screen and as an angle.
+// One type for the jitter the linear model predicts (here) and the one a
+// simulation measures (`sim::BaseRun`); its doc comments are the schema's
+// descriptions of the analysis.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 pub struct Jitter {
     /// RMS, camera px.

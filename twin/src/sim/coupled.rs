@@ -6,7 +6,7 @@
 
 use nalgebra::Vector3;
 
-use crate::base::{BaseMotion, BaseRates, BaseSeries};
+use crate::base::{BaseMotion, BaseRates, BaseSeries, Jitter};
 use crate::blocks::Sensor;
 use crate::gimbal::{BaseSample, CoupledPlant, feed_forward_rates};
 use crate::model::velocity_plant;
@@ -224,24 +224,6 @@ impl Coupled {
     }
 }
 
-/// The pointing jitter of one axis over a run: the dot's distance from the
-/// aim point.
-#[derive(Debug, Clone, Copy, PartialEq, Default, serde::Serialize, schemars::JsonSchema)]
-pub struct MeasuredJitter {
-    /// RMS, camera px.
-    pub rms_px: f64,
-    /// Largest, px.
-    pub peak_px: f64,
-    /// RMS, cm.
-    pub rms_cm: f64,
-    /// Largest, cm.
-    pub peak_cm: f64,
-    /// RMS of the line-of-sight angle error, urad.
-    pub rms_urad: f64,
-    /// Largest, urad.
-    pub peak_urad: f64,
-}
-
 /// A run on a moving base.
 #[derive(Debug, Clone, serde::Serialize)]
 pub struct BaseRun {
@@ -250,10 +232,11 @@ pub struct BaseRun {
     /// The jitter is measured from this time on (the transient before it
     /// is left out), s.
     pub measured_from_s: f64,
-    /// Jitter of yaw and pitch (`None` when the dot left the screen).
-    pub yaw: Option<MeasuredJitter>,
+    /// Jitter of yaw and pitch, measured: the dot's distance from the aim
+    /// point (`None` when the dot left the screen).
+    pub yaw: Option<Jitter>,
     /// Jitter of pitch.
-    pub pitch: Option<MeasuredJitter>,
+    pub pitch: Option<Jitter>,
     /// The time the dot left the screen, if it did, s.
     pub left_screen_s: Option<f64>,
 }
@@ -297,7 +280,7 @@ pub fn run_on_base(
     let jitter = |i: usize| {
         let (rms, peak) = ((sums[i] / n).sqrt(), peaks[i]);
         let urad = |cm: f64| (cm / (100.0 * screen.distance_m)).atan() * 1e6;
-        MeasuredJitter {
+        Jitter {
             rms_px: rms / screen.cm_per_px(),
             peak_px: peak / screen.cm_per_px(),
             rms_cm: rms,

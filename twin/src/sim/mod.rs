@@ -32,7 +32,7 @@ use crate::params::{Axis, Config, Gains, InvalidValue};
 use crate::rng::Noise;
 use axis::AxisSim;
 use coupled::Coupled;
-pub use coupled::{BaseRun, BaseSource, BaseState, MeasuredJitter, run_on_base};
+pub use coupled::{BaseRun, BaseSource, BaseState, run_on_base};
 
 /// What one axis looks like at an instant (published on the bus).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
