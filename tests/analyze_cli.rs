@@ -346,6 +346,23 @@ fn bad_gains_and_axes_are_refused_in_one_line() {
 }
 
 #[test]
+fn bad_choices_are_refused_in_one_line_that_names_the_choices() {
+    assert_one_line_error(
+        &["analyze", "--axis", "roll"],
+        "[possible values: yaw, pitch]",
+    );
+    assert_one_line_error(
+        &["analyze", "--profile", "fast"],
+        "[possible values: paper, dspace, webcam]",
+    );
+    assert_one_line_error(
+        &["analyze", "--base", "csv:imu.csv"],
+        "a measured series is for laser simulate --base csv:FILE",
+    );
+    assert_one_line_error(&["analyze", "--base", "wobble"], "a base profile is still");
+}
+
+#[test]
 fn bench_reports_each_figure() {
     let figures = laser_json(&["bench", "--json", "--rounds", "3", "--quick"]);
     let figures = figures.as_array().expect("a list of figures");

@@ -67,7 +67,7 @@ pub struct MainArgs {
     pub config: ConfigArgs,
     /// Move the embedded twin's base (`sine:axis=z,f=2,deg=1`, `sines:..`,
     /// `random:..`, `imu`) in place of the parameter file's `[base]`.
-    #[arg(long, value_name = "SPEC", value_parser = twin_node::cli::analyze::parse_base)]
+    #[arg(long, value_name = "SPEC")]
     pub base: Option<twin::base::BaseMotion>,
     /// How the dashboard looks.
     #[command(flatten)]

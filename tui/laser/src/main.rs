@@ -121,11 +121,13 @@ fn main() -> ExitCode {
         }
         Err(e) => {
             let text = e.to_string();
-            let first = text
-                .lines()
-                .find(|l| !l.trim().is_empty())
-                .unwrap_or("invalid arguments");
-            eprintln!("{first} (see `laser --help`)");
+            let mut lines = text.lines().map(str::trim).filter(|l| !l.is_empty());
+            let first = lines.next().unwrap_or("invalid arguments");
+            // A flag with a fixed set of values lists them on a line of its own.
+            match lines.find(|l| l.starts_with("[possible values:")) {
+                Some(values) => eprintln!("{first} {values} (see `laser --help`)"),
+                None => eprintln!("{first} (see `laser --help`)"),
+            }
             return ExitCode::from(2);
         }
     };

@@ -63,7 +63,7 @@ pub struct Args {
     /// Move the base (`sine:axis=z,f=2,deg=1`, `sines:..`, `random:..`) in
     /// place of the parameter file's `[base]` profile: the coupled gimbal
     /// on the moving base.
-    #[arg(long, value_name = "SPEC", value_parser = crate::cli::analyze::parse_base)]
+    #[arg(long, value_name = "SPEC")]
     pub base: Option<twin::base::BaseMotion>,
     /// How long the gain lock lasts without a change from its holder, s.
     #[arg(

@@ -128,6 +128,12 @@ impl FromStr for BaseMotion {
         let s = s.trim();
         let (kind, body) = s.split_once(':').unwrap_or((s, ""));
         let motion = match kind {
+            "csv" => {
+                return Err(field(
+                    s,
+                    "a measured series is for laser simulate --base csv:FILE; here give a profile",
+                ));
+            }
             "still" if body.is_empty() => BaseMotion::Still,
             "imu" if body.is_empty() => BaseMotion::Imu,
             "sine" | "sines" => {

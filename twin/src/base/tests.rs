@@ -21,6 +21,14 @@ fn specs_read_and_print_the_same() {
 }
 
 #[test]
+fn a_measured_series_is_no_profile() {
+    // `--base` of the analysis, the twin and the dashboard takes a profile;
+    // only the simulation reads a file.
+    let e = "csv:imu.csv".parse::<BaseMotion>().expect_err("csv");
+    assert!(e.to_string().contains("laser simulate --base csv:FILE"), "{e}");
+}
+
+#[test]
 fn bad_specs_say_what_is_wrong() {
     for (text, why) in [
         ("wobble", "a base profile is still"),

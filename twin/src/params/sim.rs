@@ -25,14 +25,14 @@ impl Profile {
     /// All profiles, for help texts.
     pub const ALL: [Profile; 3] = [Profile::Paper, Profile::Dspace, Profile::Webcam];
 
+    /// Their names, in the order of [`Profile::ALL`] (the command line's
+    /// choices).
+    pub const NAMES: [&'static str; 3] = ["paper", "dspace", "webcam"];
+
     /// The lowercase name used in files and on the command line.
     #[must_use]
     pub fn name(self) -> &'static str {
-        match self {
-            Profile::Paper => "paper",
-            Profile::Dspace => "dspace",
-            Profile::Webcam => "webcam",
-        }
+        Self::NAMES[self as usize]
     }
 }
 

@@ -37,7 +37,7 @@ pub struct Args {
     /// sampled loop is also analysed exactly as the simulation runs it
     /// (`closed_loop_sampled`: ZOH plant, the controller's recursion, the
     /// camera's frames and latency).
-    #[arg(long, value_parser = |s: &str| s.parse::<Profile>())]
+    #[arg(long, value_parser = laser_kit::one_of::<Profile>(&Profile::NAMES))]
     pub profile: Option<Profile>,
     /// Base motion: how the loop rejects it and the pointing jitter of
     /// this profile (`still`, `sine:axis=z,f=2,deg=1`,
@@ -45,24 +45,11 @@ pub struct Args {
     /// `random:axis=y,lo=1,hi=20,rms_dps=1,seed=3`), from the linear model
     /// with the delay; the `disturbance` section [default: the parameter
     /// file's `[base]` profile].
-    #[arg(long, value_name = "SPEC", value_parser = parse_base)]
+    #[arg(long, value_name = "SPEC")]
     pub base: Option<twin::base::BaseMotion>,
     /// Print the analysis as JSON.
     #[arg(long)]
     pub json: bool,
-}
-
-/// A base profile for the linear analysis (a measured series is for the
-/// simulation).
-pub fn parse_base(s: &str) -> Result<twin::base::BaseMotion, String> {
-    match s.parse::<twin::base::BaseSpec>() {
-        Ok(twin::base::BaseSpec::Motion(m)) => Ok(m),
-        Ok(twin::base::BaseSpec::Csv(_)) => Err(
-            "csv: a measured series is for laser simulate --base csv:FILE; here give a profile"
-                .into(),
-        ),
-        Err(e) => Err(e.to_string()),
-    }
 }
 
 /// `--kp --ki --kd --n`: gains that replace the parameter file's.

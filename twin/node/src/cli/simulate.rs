@@ -39,7 +39,7 @@ pub struct Args {
     pub duration: f64,
     /// Sampling profile (paper, dspace, webcam); the parameter file's when
     /// left out.
-    #[arg(long, value_parser = |s: &str| s.parse::<Profile>())]
+    #[arg(long, value_parser = laser_kit::one_of::<Profile>(&Profile::NAMES))]
     pub profile: Option<Profile>,
     /// The parameter file.
     #[command(flatten)]
@@ -59,7 +59,7 @@ pub struct Args {
     /// coupled gimbal on the moving base, the aim at the centre, the
     /// jitter of each axis over the second half of the run beside the
     /// linear model's.
-    #[arg(long, value_name = "SPEC", value_parser = |s: &str| s.parse::<twin::base::BaseSpec>().map_err(|e| e.to_string()))]
+    #[arg(long, value_name = "SPEC")]
     pub base: Option<twin::base::BaseSpec>,
 }
 
