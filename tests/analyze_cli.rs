@@ -523,7 +523,7 @@ fn a_delay_beyond_the_delay_margin_is_reported_unstable_with_negative_margins() 
 }
 
 #[test]
-fn sampled_profiles_are_analysed_exactly_beside_the_equivalent_delay() {
+fn sampled_profiles_are_analyzed_exactly_beside_the_equivalent_delay() {
     // dspace with N = 1e4: python-control's c2d of the loop at 1 kHz with
     // the controller's recursion (twin/src/analysis/sampled.rs): stable,
     // |z| 0.99509, GM 15.71 dB at 71.14 Hz, PM 69.84 deg at 14.47 Hz.

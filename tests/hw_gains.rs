@@ -364,7 +364,7 @@ async fn a_flood_of_gain_requests_is_limited_by_the_rate_rule() {
 }
 
 #[tokio::test(flavor = "multi_thread")]
-async fn guard_passing_gains_that_destabilise_a_slower_loop_are_rolled_back_in_the_window() {
+async fn guard_passing_gains_that_destabilize_a_slower_loop_are_rolled_back_in_the_window() {
     let port = free_port();
     let s = hub(port).await;
     let unit = unique_unit("hwtrip");

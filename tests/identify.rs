@@ -215,8 +215,8 @@ async fn an_excited_recording_gives_back_the_gimbals_plant_and_both_loops() {
     // The fitted file is a parameter file the others take.
     let text = std::fs::read_to_string(&fitted).expect("fitted file");
     assert!(text.starts_with("# identified: yaw from"), "{text}");
-    let analysed = laser_json(&["analyze", "--config", &fitted.to_string_lossy(), "--json"]);
-    assert!(analysed.is_object(), "{analysed}");
+    let analyzed = laser_json(&["analyze", "--config", &fitted.to_string_lossy(), "--json"]);
+    assert!(analyzed.is_object(), "{analyzed}");
     let again = twin::Config::from_toml(&text, "fitted").expect("reads back");
     assert!((again.yaw.plant.j_kg_m2 / truth.j_kg_m2 - 1.0).abs() < 0.01);
     assert_eq!(

@@ -223,10 +223,10 @@ async fn bad_requests_are_refused_with_a_reason_and_the_twin_runs_on() {
     let _ = done.send(());
     let mut seen = collector.await.expect("collector");
     seen.insert(0, first);
-    let centre = info.config.screen.size_cm / 2.0;
+    let center = info.config.screen.size_cm / 2.0;
     assert!(
         seen.iter()
-            .all(|v| f(v, "/yaw/aim_cm") == centre && f(v, "/pitch/aim_cm") == centre)
+            .all(|v| f(v, "/yaw/aim_cm") == center && f(v, "/pitch/aim_cm") == center)
     );
     // The stream never stopped and lost nothing.
     assert!(seen.len() > 10, "{} states", seen.len());
@@ -339,7 +339,7 @@ async fn run_commands_pause_single_step_resume_and_reset() {
 }
 
 #[tokio::test(flavor = "multi_thread")]
-async fn params_command_loads_a_parameter_file_and_reanalyses() {
+async fn params_command_loads_a_parameter_file_and_reanalyzes() {
     let twin = TwinProcess::start("params", &[]);
     let s = connect(&twin).await;
     let key = twin.keys.cmd(Command::Params);

@@ -170,11 +170,11 @@ fn run_follow(inertia_scale: f64) -> (f64, f64, f64) {
     };
     let mut emu = Emulator::new(&config, options).expect("emulator");
     let mut follow = Follower::new(&config).expect("follower");
-    let centre = config.screen.centre_cm();
+    let center = config.screen.center_cm();
     let (mut sq_res, mut sq_meas, mut px_worst) = (0.0, 0.0, 0.0f64);
     for k in 0..10 {
         // A 1 cm step every 0.1 s, back and forth.
-        let aim = if k % 2 == 0 { centre + 1.0 } else { centre };
+        let aim = if k % 2 == 0 { center + 1.0 } else { center };
         emu.set_aim(Axis::Yaw, aim).expect("aim");
         for s in emu.advance(1000) {
             let r = follow.take(&s);

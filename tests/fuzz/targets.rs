@@ -233,7 +233,7 @@ fn paper() -> &'static (Config, Sim) {
 /// sampled loop, or the equivalent delay when that cannot be had. Its
 /// numbers may be infinite (no crossover: an infinite margin), but it
 /// always encodes as JSON.
-fn analyse(axis: Axis, config: &Config, timing: &Timing) -> Result<(), String> {
+fn analyze(axis: Axis, config: &Config, timing: &Timing) -> Result<(), String> {
     let c = config.axis(axis);
     let a = twin::model::analyze_timed(axis, &c.plant, &c.gains, timing).or_else(|_| {
         let delay_ms = timing.equivalent_delay_ms().min(twin::model::MAX_DELAY_MS);
@@ -320,7 +320,7 @@ fn gains(payload: Option<&[u8]>) -> Result<(), String> {
     assert!(gains.n > 0.0 && gains.n <= twin::params::MAX_N, "{gains:?}");
     let mut next = *config;
     next.axis_mut(r.axis).gains = gains;
-    analyse(r.axis, &next, paper_sim.timing())?;
+    analyze(r.axis, &next, paper_sim.timing())?;
     let mut sim = paper_sim.clone();
     sim.set_gains(r.axis, gains).map_err(|e| e.to_string())?;
     sim.run(8);
@@ -386,7 +386,7 @@ fn params(payload: Option<&[u8]>) -> Result<(), String> {
     );
     assert_timing(built.timing());
     for axis in Axis::ALL {
-        analyse(axis, &next, built.timing())?;
+        analyze(axis, &next, built.timing())?;
     }
     let mut sim = paper().1.clone();
     sim.restart_with(&next).map_err(|e| e.to_string())?;

@@ -50,7 +50,7 @@ fn terminal_rate(step_every_s: Option<f64>) -> Result<f64> {
             viewport: Viewport::Fixed(area),
         },
     )?;
-    let centre = config.screen.centre_cm();
+    let center = config.screen.center_cm();
     let mut counted_from = None;
     for k in 0..2200u64 {
         sim.run(50);
@@ -63,7 +63,7 @@ fn terminal_rate(step_every_s: Option<f64>) -> Result<f64> {
                 } else {
                     -1.0
                 };
-                sim.set_aim(Axis::Yaw, centre + side)?;
+                sim.set_aim(Axis::Yaw, center + side)?;
             }
         }
         let msg = StateMsg::new(k, Mode::Running, &s);

@@ -45,12 +45,12 @@ pub fn states(config: &Config, seconds: f64) -> Vec<StateMsg> {
     let Ok(mut sim) = Sim::new(config) else {
         return Vec::new();
     };
-    let centre = config.screen.centre_cm();
+    let center = config.screen.center_cm();
     let mut out = Vec::new();
     let mut seq = 0;
     while sim.time_s() < seconds - 1e-9 {
         if (sim.time_s() - 0.5).abs() < 1e-9 {
-            let _ = sim.set_aim(Axis::Yaw, centre + 1.0);
+            let _ = sim.set_aim(Axis::Yaw, center + 1.0);
         }
         sim.run(50);
         out.push(StateMsg::new(seq, Mode::Running, &sim.state()));

@@ -42,7 +42,7 @@
 //!
 //! let config = twin::Config::default();
 //! let mut sim = Sim::new(&config)?;
-//! let aim_cm = config.screen.centre_cm() + 1.0;
+//! let aim_cm = config.screen.center_cm() + 1.0;
 //! sim.set_aim(Axis::Yaw, aim_cm)?;
 //! while sim.time_s() < 0.5 {
 //!     sim.step();

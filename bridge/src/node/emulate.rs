@@ -161,7 +161,7 @@ async fn follow_twin(
 /// last `wait_ms` (at least a second); else, after waiting `wait_ms` at the
 /// centre for one, a step by itself, 1 cm on yaw every 2 s and on pitch in
 /// between.
-fn aim_at(aim: &TwinAim, ms: u64, wait_ms: u64, centre: f64) -> (f64, f64) {
+fn aim_at(aim: &TwinAim, ms: u64, wait_ms: u64, center: f64) -> (f64, f64) {
     let patience = Duration::from_millis(wait_ms.max(1000));
     let twin = aim
         .lock()
@@ -170,13 +170,13 @@ fn aim_at(aim: &TwinAim, ms: u64, wait_ms: u64, centre: f64) -> (f64, f64) {
         .filter(|(at, ..)| at.elapsed() < patience);
     match twin {
         Some((_, x, y)) => (x, y),
-        None if ms < wait_ms => (centre, centre),
+        None if ms < wait_ms => (center, center),
         None => {
             // The first step comes as the wait ends.
             let phase = ((ms - wait_ms) / 1000 + 1) % 4;
             (
-                centre + if phase == 1 || phase == 2 { 1.0 } else { 0.0 },
-                centre + if phase >= 2 { 1.0 } else { 0.0 },
+                center + if phase == 1 || phase == 2 { 1.0 } else { 0.0 },
+                center + if phase >= 2 { 1.0 } else { 0.0 },
             )
         }
     }
@@ -365,7 +365,7 @@ pub fn run(args: &Args) -> Result<()> {
         };
         // The gains in force at start, for whoever listens already.
         controller.echo(&emu, &session, &keys, None, None).await;
-        let centre = model.screen.centre_cm();
+        let center = model.screen.center_cm();
         let plant = args.plant.as_ref().map_or_else(
             || format!("inertia x{}", args.inertia_scale),
             |p| format!("plant of {}", p.display()),
@@ -402,7 +402,7 @@ pub fn run(args: &Args) -> Result<()> {
                     tick.reset();
                 }
             }
-            let (x, y) = aim_at(&aim, ms, wait_ms, centre);
+            let (x, y) = aim_at(&aim, ms, wait_ms, center);
             controller.apply(&mut emu, &session, &keys, (x, y)).await;
             let (x, y) = controller.aim.unwrap_or((x, y));
             let _ = emu.set_aim(Axis::Yaw, x);

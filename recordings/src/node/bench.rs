@@ -17,11 +17,11 @@ use twin::bench::Figure;
 /// State messages as the twin publishes them (a 1 cm step in the middle).
 fn state_payloads(n: usize) -> Result<Vec<Vec<u8>>> {
     let mut sim = Sim::new(&twin::Config::default())?;
-    let centre = sim.config().screen.centre_cm();
+    let center = sim.config().screen.center_cm();
     (0..n)
         .map(|k| {
             if k == n / 2 {
-                sim.set_aim(twin::Axis::Yaw, centre + 1.0)?;
+                sim.set_aim(twin::Axis::Yaw, center + 1.0)?;
             }
             sim.run(50);
             Ok(serde_json::to_vec(&StateMsg::new(

@@ -460,14 +460,14 @@ fn model_response(
 ) -> Option<Series> {
     let mut c = *model;
     c.axis_mut(axis).gains = gains;
-    let centre = c.screen.centre_cm();
+    let center = c.screen.center_cm();
     let mut points = Vec::new();
     let mut next_s = 0.0;
     twin::sim::run_step_streaming(&c, axis, step_cm, window_s, |t, st| {
         if t >= next_s {
             next_s = t + 1e-3;
             if let Some(d) = st.dot_cm {
-                points.push((t, d - centre));
+                points.push((t, d - center));
             }
         }
     })

@@ -54,7 +54,7 @@ impl Session {
         let config = Config::default();
         let mut twin = Sim::new(&config).expect("twin");
         let mut gimbal = Sim::new(&config).expect("gimbal");
-        let centre = config.screen.centre_cm();
+        let center = config.screen.center_cm();
         let (mut out, mut k) = (Vec::new(), 0u64);
         let mut push = |key: &str, json: Vec<u8>, stamp_s: f64, latency_s: f64| {
             let log_s = stamp_s + latency_s + (self.delay)(k);
@@ -84,13 +84,13 @@ impl Session {
         if self.info_at_start {
             push("twin/info", info(0.0, &config), 0.0, 0.001);
         }
-        let mut aims = vec![centre; 1];
+        let mut aims = vec![center; 1];
         let mut frame = 0;
         for step in 0..30_000u64 {
             let t = step as f64 * 1e-4;
             for &(at, size) in &self.steps {
                 if step == (at * 1e4).round() as u64 {
-                    twin.set_aim(Axis::Yaw, centre + size).expect("aim");
+                    twin.set_aim(Axis::Yaw, center + size).expect("aim");
                 }
             }
             if let Some((at, g)) = self.gains_at

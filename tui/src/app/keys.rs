@@ -227,10 +227,10 @@ impl App {
             KeyCode::Char('K') | KeyCode::PageUp => self.move_aim(0.0, AIM_STEP_CM),
             KeyCode::Char('J') | KeyCode::PageDown => self.move_aim(0.0, -AIM_STEP_CM),
             KeyCode::Char('c') => {
-                let centre = self.config().screen.centre_cm();
+                let center = self.config().screen.center_cm();
                 Some(Action::SendAim(AimPoint {
-                    x_cm: centre,
-                    y_cm: centre,
+                    x_cm: center,
+                    y_cm: center,
                 }))
             }
             KeyCode::Char('g') => {

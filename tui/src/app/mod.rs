@@ -584,11 +584,11 @@ impl App {
     /// The aim point now.
     #[must_use]
     pub fn aim(&self) -> AimPoint {
-        let centre = self.config().screen.centre_cm();
+        let center = self.config().screen.center_cm();
         self.state.map_or(
             AimPoint {
-                x_cm: centre,
-                y_cm: centre,
+                x_cm: center,
+                y_cm: center,
             },
             |s| AimPoint {
                 x_cm: s.yaw.aim_cm,

@@ -150,7 +150,7 @@ impl<S: Sink> Server<S> {
     /// the equivalent delay of its sampling and, for sampled profiles, the
     /// exact sampled loop (left out, with a warning that says why, when its
     /// rates cannot be lifted).
-    fn analyse(
+    fn analyze(
         axis: Axis,
         config: &Config,
         timing: &twin::sim::Timing,
@@ -214,8 +214,8 @@ impl<S: Sink> Server<S> {
     /// The analyses of both axes for the present config, published.
     pub fn publish_all(&mut self) -> Result<()> {
         let (config, timing) = (self.view.config, self.view.timing);
-        let yaw = Self::analyse(Axis::Yaw, &config, &timing)?;
-        let pitch = Self::analyse(Axis::Pitch, &config, &timing)?;
+        let yaw = Self::analyze(Axis::Yaw, &config, &timing)?;
+        let pitch = Self::analyze(Axis::Pitch, &config, &timing)?;
         self.publish(&[(Axis::Yaw, &yaw), (Axis::Pitch, &pitch)]);
         Ok(())
     }
@@ -347,8 +347,8 @@ impl<S: Sink> Server<S> {
         if let Some(ff) = r.feedforward {
             next.base.feedforward = ff;
         }
-        let yaw = Self::analyse(Axis::Yaw, &next, &self.view.timing)?;
-        let pitch = Self::analyse(Axis::Pitch, &next, &self.view.timing)?;
+        let yaw = Self::analyze(Axis::Yaw, &next, &self.view.timing)?;
+        let pitch = Self::analyze(Axis::Pitch, &next, &self.view.timing)?;
         let s = self.ask(Request::Base(next.base))?;
         self.publish(&[(Axis::Yaw, &yaw), (Axis::Pitch, &pitch)]);
         Ok(to_json(&BaseReply {
@@ -382,7 +382,7 @@ impl<S: Sink> Server<S> {
         self.guard(r.axis, &gains)?;
         let mut next = self.view.config;
         next.axis_mut(r.axis).gains = gains;
-        let analysis = Self::analyse(r.axis, &next, &self.view.timing)?;
+        let analysis = Self::analyze(r.axis, &next, &self.view.timing)?;
         let s = self.ask(Request::Gains(r.axis, gains))?;
         self.publish(&[(r.axis, &analysis)]);
         Ok(to_json(&GainsReply {
@@ -450,8 +450,8 @@ impl<S: Sink> Server<S> {
         };
         // Building the simulation checks everything, including `[sim]`.
         let timing = *Sim::new(&config)?.timing();
-        let yaw = Self::analyse(Axis::Yaw, &config, &timing)?;
-        let pitch = Self::analyse(Axis::Pitch, &config, &timing)?;
+        let yaw = Self::analyze(Axis::Yaw, &config, &timing)?;
+        let pitch = Self::analyze(Axis::Pitch, &config, &timing)?;
         let s = self.ask(Request::Restart(Box::new(config)))?;
         self.model = model;
         self.publish(&[(Axis::Yaw, &yaw), (Axis::Pitch, &pitch)]);

@@ -17,7 +17,7 @@ pub struct Sensor {
     pub screen: ScreenParams,
     /// Round positions to whole pixels, as a blob tracker without
     /// sub-pixel centroids does.
-    pub quantise: bool,
+    pub quantize: bool,
 }
 
 impl Sensor {
@@ -26,7 +26,7 @@ impl Sensor {
     pub fn new(screen: ScreenParams) -> Self {
         Self {
             screen,
-            quantise: false,
+            quantize: false,
         }
     }
 
@@ -41,7 +41,7 @@ impl Sensor {
     }
 
     fn position_cm(&self, theta_rad: f64) -> f64 {
-        self.screen.centre_cm() + 100.0 * self.screen.distance_m * theta_rad.tan()
+        self.screen.center_cm() + 100.0 * self.screen.distance_m * theta_rad.tan()
     }
 
     /// What the camera reports for angle `theta_rad`; `None` when the dot is
@@ -64,7 +64,7 @@ impl Sensor {
 
     fn report(&self, cm: f64) -> Measurement {
         let mut px = cm / self.screen.cm_per_px();
-        if self.quantise {
+        if self.quantize {
             px = px.round();
         }
         Measurement {
@@ -84,7 +84,7 @@ impl Sensor {
     /// of the sensor, used to turn pixel positions into pointing error).
     #[must_use]
     pub fn angle_of(&self, position_cm: f64) -> f64 {
-        ((position_cm - self.screen.centre_cm()) / (100.0 * self.screen.distance_m)).atan()
+        ((position_cm - self.screen.center_cm()) / (100.0 * self.screen.distance_m)).atan()
     }
 }
 
@@ -94,7 +94,7 @@ mod tests {
     use approx::assert_relative_eq;
 
     #[test]
-    fn zero_angle_is_the_centre() {
+    fn zero_angle_is_the_center() {
         let s = Sensor::new(ScreenParams::PAPER);
         let m = s.measure(0.0).expect("on screen");
         assert_relative_eq!(m.position_cm, 15.15);
@@ -115,9 +115,9 @@ mod tests {
     }
 
     #[test]
-    fn quantisation_rounds_to_whole_pixels() {
+    fn quantization_rounds_to_whole_pixels() {
         let mut s = Sensor::new(ScreenParams::PAPER);
-        s.quantise = true;
+        s.quantize = true;
         let m = s.measure(0.001).expect("on screen");
         assert_eq!(m.position_px, m.position_px.round());
         // 0.001 rad is 0.36 cm = 5.7 px right of centre.

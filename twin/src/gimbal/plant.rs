@@ -430,6 +430,6 @@ pub fn dot_on_plane_m(u: &Vector3<f64>, distance_m: f64) -> Option<Vector2<f64>>
 #[must_use]
 pub fn screen_cm(u: &Vector3<f64>, screen: &ScreenParams) -> Option<[f64; 2]> {
     let dot = dot_on_plane_m(u, screen.distance_m)?;
-    let c = screen.centre_cm();
+    let c = screen.center_cm();
     Some([c + 100.0 * dot.x, c - 100.0 * dot.y])
 }

@@ -515,7 +515,7 @@ fn still_base_dot_matches_the_sensor() {
         let [x, y] = plant.screen_cm(&screen).expect("towards the screen");
         let want_x = sensor.dot_position_cm(psi).expect("on the plane");
         assert_relative_eq!(x, want_x, epsilon = 1e-12);
-        let want_y = screen.centre_cm() + 360.0 * theta.tan() / psi.cos();
+        let want_y = screen.center_cm() + 360.0 * theta.tan() / psi.cos();
         assert_relative_eq!(y, want_y, epsilon = 1e-12);
         if psi == 0.0 {
             assert_relative_eq!(
@@ -535,7 +535,7 @@ fn still_base_dot_matches_the_sensor() {
         plant.step(1e-4, [0.1, 0.1], BaseSample::STILL);
     }
     let [x, y] = plant.screen_cm(&screen).expect("on");
-    assert!(x > screen.centre_cm() && y > screen.centre_cm(), "{x} {y}");
+    assert!(x > screen.center_cm() && y > screen.center_cm(), "{x} {y}");
     plant.set_gimbal([0.0, 2.0], [0.0; 2]);
     assert!(plant.dot_m(3.6).is_none(), "pointing away");
 }

@@ -24,7 +24,7 @@ pub fn closed_loop_yaw(
     let dt = sim.timing().plant_dt_s;
     let steps = (seconds / dt).round().max(0.0) as u64;
     let aim_every = ((0.3 / dt).round() as u64).max(1);
-    let centre = config.screen.centre_cm();
+    let center = config.screen.center_cm();
     let cm_per_px = config.screen.cm_per_px();
     let mut noise = Noise::new(seed);
     let mut amp = AmpSeries::default();
@@ -32,7 +32,7 @@ pub fn closed_loop_yaw(
     let mut frame = -1.0;
     for k in 0..steps {
         if k % aim_every == 0 {
-            let aim = centre + 5.0 * (2.0 * noise.uniform() - 1.0);
+            let aim = center + 5.0 * (2.0 * noise.uniform() - 1.0);
             sim.set_aim(Axis::Yaw, aim)?;
         }
         let t = k as f64 * dt;

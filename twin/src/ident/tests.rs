@@ -376,7 +376,7 @@ fn parameter_keys_parse_and_unknown_ones_list_the_valid_keys() {
 }
 
 #[test]
-fn report_serialises_with_parameters_keyed_by_their_file_keys() {
+fn report_serializes_with_parameters_keyed_by_their_file_keys() {
     let r = clean();
     let options = IdentOptions::new().fix(Param::AmpGain);
     let id = identify(&r.amp, Some(&r.camera), &PlantParams::PAPER, &options).expect("fits");

@@ -32,7 +32,7 @@ impl ScreenParams {
 
     /// The centre of the screen (the default aim point), cm.
     #[must_use]
-    pub fn centre_cm(&self) -> f64 {
+    pub fn center_cm(&self) -> f64 {
         self.size_cm / 2.0
     }
 

@@ -64,7 +64,8 @@ pub struct SimParams {
     /// Camera and image-processing latency, ms.
     pub camera_latency_ms: Option<f64>,
     /// Round the camera's positions to whole pixels.
-    pub quantise: Option<bool>,
+    #[serde(rename = "quantise")]
+    pub quantize: Option<bool>,
     /// Standard deviation of the camera's position noise, px. Default 0.
     pub noise_px: Option<f64>,
     /// Seed of the noise, so that runs are reproducible. Default 0.
@@ -98,7 +99,8 @@ pub struct Timing {
     /// Plant steps from a frame to its measurement reaching the controller.
     pub camera_latency_steps: u32,
     /// Whether positions are rounded to whole pixels.
-    pub quantise: bool,
+    #[serde(rename = "quantise")]
+    pub quantize: bool,
     /// Position noise, px (standard deviation).
     pub noise_px: f64,
     /// Noise seed.
@@ -116,7 +118,7 @@ impl Timing {
             && self.controller_every == 1
             && self.camera_every == 1
             && self.camera_latency_steps == 0
-            && !self.quantise
+            && !self.quantize
             && self.noise_px == 0.0
     }
 
@@ -203,7 +205,7 @@ impl SimParams {
                 reason: "must be between 1 Hz and 1e7 Hz (10 MHz)",
             });
         }
-        let (controller, camera, latency_ms, quantise) = match self.profile {
+        let (controller, camera, latency_ms, quantize) = match self.profile {
             Profile::Paper => (plant, plant, 0.0, false),
             Profile::Dspace => (1000.0, plant, 0.0, false),
             Profile::Webcam => (1000.0, 30.0, 1000.0 / 30.0, true),
@@ -254,7 +256,7 @@ impl SimParams {
                 "sim.camera_rate_hz",
             )?,
             camera_latency_steps: latency_steps as u32,
-            quantise: self.quantise.unwrap_or(quantise),
+            quantize: self.quantize.unwrap_or(quantize),
             noise_px,
             seed: self.seed.unwrap_or(0),
         })
@@ -276,7 +278,7 @@ mod tests {
             ),
             (1, 1, 0)
         );
-        assert!(!paper.quantise);
+        assert!(!paper.quantize);
         let dspace = SimParams {
             profile: Profile::Dspace,
             ..SimParams::default()
@@ -293,7 +295,7 @@ mod tests {
         .expect("webcam");
         assert_eq!(webcam.camera_every, 333);
         assert_eq!(webcam.camera_latency_steps, 333);
-        assert!(webcam.quantise);
+        assert!(webcam.quantize);
     }
 
     #[test]
@@ -301,7 +303,7 @@ mod tests {
         let t = SimParams {
             profile: Profile::Webcam,
             camera_latency_ms: Some(5.0),
-            quantise: Some(false),
+            quantize: Some(false),
             controller_rate_hz: Some(2000.0),
             ..SimParams::default()
         }
@@ -309,7 +311,7 @@ mod tests {
         .expect("timing");
         assert_eq!(t.camera_latency_steps, 50);
         assert_eq!(t.controller_every, 5);
-        assert!(!t.quantise);
+        assert!(!t.quantize);
     }
 
     #[test]

@@ -199,7 +199,7 @@ impl AxisSim {
         let (a, b) = plant_model(p);
         let substeps = substeps(p, dt_s);
         let h_s = dt_s / f64::from(substeps);
-        let aim_cm = sensor.screen.centre_cm();
+        let aim_cm = sensor.screen.center_cm();
         let mut ax = Self {
             params: *p,
             on_screen_rad: sensor.edge_angle_rad() * (1.0 - 1e-9),
@@ -314,11 +314,11 @@ impl AxisSim {
     /// angle reconstructed from the reported position. The ideal camera's
     /// reconstruction is the angle itself, with no tan() or atan() needed.
     pub(super) fn see(&self, theta_rad: f64) -> Option<f64> {
-        if !self.sensor.quantise && theta_rad.abs() < self.on_screen_rad {
+        if !self.sensor.quantize && theta_rad.abs() < self.on_screen_rad {
             return Some(theta_rad);
         }
         let m = self.sensor.measure(theta_rad)?;
-        Some(if self.sensor.quantise {
+        Some(if self.sensor.quantize {
             self.sensor.angle_of(m.position_cm)
         } else {
             theta_rad

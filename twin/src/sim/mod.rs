@@ -134,7 +134,7 @@ impl Sim {
         let timing = config.sim.resolve()?;
         let sensor = Sensor {
             screen: config.screen,
-            quantise: timing.quantise,
+            quantize: timing.quantize,
         };
         let axes = Axis::ALL.map(|a| {
             let c = config.axis(a);

@@ -763,7 +763,7 @@ mod base_motion {
     }
 
     #[test]
-    fn the_base_moves_only_its_own_axis_at_the_centre_and_shows_in_the_state() {
+    fn the_base_moves_only_its_own_axis_at_the_center_and_shows_in_the_state() {
         let config = on_base(BaseMotion::sine(BaseAxis::Z, 2.0, 1.0));
         let (cross, _) = jitter_cm(&config, Axis::Pitch, 1.0, 1.0);
         assert!(

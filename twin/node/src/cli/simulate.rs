@@ -297,7 +297,7 @@ fn report(o: &Output<'_>) -> String {
         if t.continuous() { " (continuous)" } else { "" },
         1.0 / t.camera_dt_s(),
         t.camera_latency_s() * 1e3,
-        if t.quantise { ", whole pixels" } else { "" }
+        if t.quantize { ", whole pixels" } else { "" }
     );
     if let Some(t) = o.left_screen_s {
         let _ = writeln!(

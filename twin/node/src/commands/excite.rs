@@ -160,7 +160,7 @@ impl<S: Sink> Server<S> {
                             message: format!(
                                 "amplitude_cm {peak_cm}: the {axis} aim point {aim:.2} cm with \
                                  1.5 times the peak on either side leaves the screen (0 to {} \
-                                 cm); move the aim point to the centre or lower the amplitude",
+                                 cm); move the aim point to the center or lower the amplitude",
                                 screen.size_cm
                             ),
                         });

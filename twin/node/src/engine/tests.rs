@@ -76,9 +76,9 @@ fn an_aim_point_off_the_screen_changes_nothing() {
     let (mut e, _rx) = engine(200.0, 1000);
     let err = ask(&mut e, Request::Aim(Some(20.0), Some(-1.0)), ms(0)).expect_err("off screen");
     assert_eq!(err.field(), Some("pitch.aim_cm"), "{err}");
-    assert_eq!(e.sim.aim_cm(Axis::Yaw), e.sim.config().screen.centre_cm());
+    assert_eq!(e.sim.aim_cm(Axis::Yaw), e.sim.config().screen.center_cm());
     let s = ask(&mut e, Request::Step(Axis::Yaw, 1.0), ms(0)).expect("ok");
-    assert!((s.aim.x_cm - (e.sim.config().screen.centre_cm() + 1.0)).abs() < 1e-12);
+    assert!((s.aim.x_cm - (e.sim.config().screen.center_cm() + 1.0)).abs() < 1e-12);
 }
 
 #[test]
@@ -329,26 +329,26 @@ fn an_aim_excitation_moves_the_followed_aim_point_and_ends_by_itself() {
         e.advance(ms(t));
     }
     let states: Vec<StateMsg> = rx.try_iter().collect();
-    let centre = paper().screen.centre_cm();
+    let center = paper().screen.center_cm();
     let mut largest = 0.0_f64;
     for s in &states {
         let t = s.t_s - run.start_s;
         if t < length_s - 1e-3 {
             // The state shows the excitation of the step before it.
             let x = s.yaw.excite.expect("an excitation");
-            assert!((s.yaw.aim_cm - (centre + x)).abs() < 1e-9);
+            assert!((s.yaw.aim_cm - (center + x)).abs() < 1e-9);
             assert!((x - exc.value(t - 1e-4)).abs() < 1e-9, "t {t}: {x}");
             largest = largest.max(x.abs());
             assert_eq!(s.pitch.excite, None);
-            assert_eq!(s.pitch.aim_cm, centre);
+            assert_eq!(s.pitch.aim_cm, center);
         } else if t > length_s + 1e-3 {
             assert_eq!(s.yaw.excite, None, "t {t}");
-            assert_eq!(s.yaw.aim_cm, centre);
+            assert_eq!(s.yaw.aim_cm, center);
         }
     }
     assert!(largest > 0.4 && largest <= 0.5 + 1e-9, "{largest}");
     // The set aim point never moved, and the loop said it was over.
-    assert_eq!(e.view().aim.x_cm, centre);
+    assert_eq!(e.view().aim.x_cm, center);
     assert_eq!(e.view().excite, None);
     assert_eq!(e.view().excite_ended, Some((1, "finished")));
     assert!(
@@ -397,12 +397,12 @@ fn a_command_excitation_needs_a_sampled_controller_and_adds_to_its_output() {
     assert!(
         states
             .iter()
-            .all(|s| s.yaw.aim_cm == dspace.screen.centre_cm())
+            .all(|s| s.yaw.aim_cm == dspace.screen.center_cm())
     );
     assert!(states.iter().any(|s| {
         s.yaw
             .dot_cm
-            .is_some_and(|d| (d - dspace.screen.centre_cm()).abs() > 1e-3)
+            .is_some_and(|d| (d - dspace.screen.center_cm()).abs() > 1e-3)
     }));
     // Stopped: the output is the controller's again.
     ask(&mut e, Request::Excite(None), ms(300)).expect("stopped");
