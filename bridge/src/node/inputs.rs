@@ -1,8 +1,8 @@
-//! The inputs: each reads its transport and hands raw data to the core
-//! without decoding it (the core decodes after the rate limit). The queue
-//! to the core is bounded by count and by bytes; what does not fit is
+//! The inputs: each reads its transport and hands raw data to the hub
+//! without decoding it (the hub decodes after the rate limit). The queue
+//! to the hub is bounded by count and by bytes; what does not fit is
 //! dropped at once and counted for its source (`queue_full`), so that a
-//! core that falls behind never blocks an input or grows memory.
+//! hub that falls behind never blocks an input or grows memory.
 
 use std::net::SocketAddr;
 use std::sync::Arc;
@@ -19,10 +19,10 @@ use super::config::UdpFormat;
 use crate::Sample;
 use crate::decode::DecodeError;
 
-/// Inputs queued for the core, at most.
+/// Inputs queued for the hub, at most.
 pub const QUEUE: usize = 1 << 16;
 
-/// Bytes queued for the core, at most (datagrams and payloads, plus
+/// Bytes queued for the hub, at most (datagrams and payloads, plus
 /// [`OVERHEAD`] each).
 pub const QUEUE_BYTES: usize = 16 << 20;
 
@@ -42,7 +42,7 @@ pub enum BusKey {
     Camera,
 }
 
-/// What an input hands the core.
+/// What an input hands the hub.
 pub enum Raw {
     /// A JSON-line datagram.
     Json(Vec<u8>),
@@ -77,10 +77,10 @@ impl Input {
 }
 
 /// Inputs dropped per source because the queue was full, not yet counted
-/// by the core.
+/// by the hub.
 pub type Drops = Arc<[AtomicU64]>;
 
-/// The inputs' end of the queue to the core.
+/// The inputs' end of the queue to the hub.
 #[derive(Clone)]
 pub struct Queue {
     tx: mpsc::Sender<Input>,
@@ -88,7 +88,7 @@ pub struct Queue {
     drops: Drops,
 }
 
-/// The core's end of the queue.
+/// The hub's end of the queue.
 pub struct Inbox {
     rx: mpsc::Receiver<Input>,
     bytes: Arc<AtomicUsize>,
@@ -112,8 +112,8 @@ pub fn queue(sources: usize) -> (Queue, Inbox) {
 }
 
 impl Queue {
-    /// Hands `input` to the core without waiting, or drops and counts it
-    /// when the queue is full (by count or by bytes). False when the core
+    /// Hands `input` to the hub without waiting, or drops and counts it
+    /// when the queue is full (by count or by bytes). False when the hub
     /// is gone.
     pub fn offer(&self, input: Input) -> bool {
         let (id, cost) = (input.source, input.cost());
@@ -142,8 +142,8 @@ impl Queue {
         }
     }
 
-    /// Hands `input` to the core, waiting for room (a file, which can
-    /// wait). False when the core is gone.
+    /// Hands `input` to the hub, waiting for room (a file, which can
+    /// wait). False when the hub is gone.
     pub async fn send(&self, input: Input) -> bool {
         let cost = input.cost();
         self.bytes.fetch_add(cost, Ordering::Relaxed);
@@ -179,7 +179,7 @@ pub fn udp_socket(addr: SocketAddr) -> Result<tokio::net::UdpSocket> {
     Ok(tokio::net::UdpSocket::from_std(s.into())?)
 }
 
-/// Reads datagrams from `socket` until the core is gone.
+/// Reads datagrams from `socket` until the hub is gone.
 pub fn spawn_udp(
     socket: tokio::net::UdpSocket,
     addr: SocketAddr,
@@ -221,7 +221,7 @@ fn due_after(t0_s: f64, t_s: f64) -> Option<Duration> {
     Duration::try_from_secs_f64(t_s - t0_s).ok()
 }
 
-/// Feeds a CSV trace's rows, by their time or as fast as the core takes
+/// Feeds a CSV trace's rows, by their time or as fast as the hub takes
 /// them.
 pub fn spawn_csv(
     rows: Vec<Result<Vec<Sample>, DecodeError>>,
@@ -276,7 +276,7 @@ pub async fn zenoh(
     Ok(subs)
 }
 
-/// A subscriber on one hardware key: payloads handed to the core as they
+/// A subscriber on one hardware key: payloads handed to the hub as they
 /// are (it decodes them after the rate limit), without waiting, as source
 /// `id`.
 async fn hw_input(

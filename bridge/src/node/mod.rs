@@ -3,14 +3,14 @@
 //! source, with the model following the hardware; `laser bridge
 //! --emulate`: an emulated gimbal that sends such telemetry.
 //!
-//! The inputs ([`inputs`]) only read and hand raw data to one core task
-//! (`core`), which decodes, checks, republishes and compares.
+//! The inputs ([`inputs`]) only read and hand raw data to one task, the
+//! hub (`hub`), which decodes, checks, republishes and compares.
 
 mod bench;
 mod config;
 mod control;
-mod core;
 mod emulate;
+mod hub;
 mod inputs;
 
 use std::net::SocketAddr;
@@ -27,7 +27,7 @@ pub use config::{BridgeFile, CsvInput, UdpFormat, UdpInput};
 
 use crate::{Layout, Sample, Source, WatchParams};
 use config::{Direction, layout_of, load_file, read_csv};
-use core::Core;
+use hub::Hub;
 use twin::Axis;
 
 /// Arguments of `laser bridge`.
@@ -272,7 +272,7 @@ pub fn run(args: &Args) -> Result<()> {
     })
 }
 
-/// Starts every input and runs the core until stopped.
+/// Starts every input and runs the hub until stopped.
 async fn serve(
     session: &zenoh::Session,
     keys: &laser_bus::Keys,
@@ -312,7 +312,7 @@ async fn serve(
     let drops = inbox.drops.clone();
     let (mut control, listeners, mut commands) =
         control::Control::new(session, keys, model, plan.control, start).await?;
-    let mut core = Core::new(
+    let mut hub = Hub::new(
         session,
         keys,
         plan.mode,
@@ -322,7 +322,7 @@ async fn serve(
         (plan.stale, drops),
     )?;
     if plan.mode == BridgeMode::Shadow {
-        keep.push(core.shadow_input(session, keys, start).await?);
+        keep.push(hub.shadow_input(session, keys, start).await?);
     }
     tracing::info!(
         "{} mode on {}/**, sources: {}; gains to the controller on {}{}",
@@ -347,21 +347,21 @@ async fn serve(
             input = inbox.recv() => match input {
                 Some(i) => {
                     let now = start.elapsed();
-                    let followed = core.take(i, now).await;
+                    let followed = hub.take(i, now).await;
                     control.samples(&followed, now.as_secs_f64()).await;
                 }
                 None => std::future::pending::<()>().await,
             },
             Some(c) = commands.recv() => control.take(c).await,
             () = ack_due(control.deadline()) => control.timeout().await,
-            _ = status.tick() => core.check(start.elapsed(), Duration::from_secs(1)).await,
+            _ = status.tick() => hub.check(start.elapsed(), Duration::from_secs(1)).await,
             why = &mut stop => {
                 tracing::info!("{why}, stopping");
                 break;
             }
         }
     }
-    core.status(start.elapsed()).await;
+    hub.status(start.elapsed()).await;
     drop(keep);
     drop(listeners);
     Ok(())

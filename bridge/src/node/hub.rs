@@ -1,4 +1,4 @@
-//! The bridge's core: one task that decodes, checks and counts each
+//! The bridge's hub: one task that decodes, checks and counts each
 //! input per source, republishes it, keeps presence tokens and the
 //! status, and compares the hardware with the model.
 
@@ -39,7 +39,7 @@ fn decode(raw: Raw, layout: Option<&Layout>) -> Result<Vec<Sample>, DecodeError>
     }
 }
 
-pub struct Core {
+pub struct Hub {
     session: zenoh::Session,
     keys: Keys,
     mode: BridgeMode,
@@ -62,7 +62,7 @@ pub struct Core {
     twin_live: bool,
 }
 
-impl Core {
+impl Hub {
     pub fn new(
         session: &zenoh::Session,
         keys: &Keys,
@@ -93,7 +93,7 @@ impl Core {
     }
 
     /// Shadow mode: the twin's dot, from its state stream, with its time
-    /// and when it arrived (`start` is the core's time 0).
+    /// and when it arrived (`start` is the hub's time 0).
     pub async fn shadow_input(
         &self,
         session: &zenoh::Session,
