@@ -136,12 +136,158 @@ pub fn runtime() -> Result<tokio::runtime::Runtime> {
         .context("cannot start the async runtime")
 }
 
-/// Opens a Zenoh session with a checked configuration.
+/// Opens a Zenoh session with a checked configuration. A client whose
+/// routers are not there yet (started before them, or while one
+/// restarts) waits until one of its endpoints answers, rather than give
+/// up at once as Zenoh does; a router that answers and refuses (a wrong
+/// password) is an error at once.
 pub async fn open_session(config: zenoh::Config) -> Result<zenoh::Session> {
-    zenoh::open(config)
-        .await
-        .map_err(|e| zerr(&e))
-        .context("cannot open the Zenoh session")
+    let routers = awaited_routers(&config);
+    loop {
+        if !routers.is_empty() {
+            wait_for_router(&routers).await;
+        }
+        let e = match zenoh::open(config.clone()).await {
+            Ok(session) => return Ok(session),
+            Err(e) => zerr(&e),
+        };
+        // The router went between the probe and the open: wait again.
+        if routers.is_empty() || answering(&routers).await.is_some() {
+            return Err(e).context("cannot open the Zenoh session");
+        }
+    }
+}
+
+/// How often a client waiting for a router says so again.
+const WAITING_SAID_EVERY: Duration = Duration::from_secs(30);
+
+/// The longest pause between two looks for a router.
+const WAITING_PAUSE_MAX: Duration = Duration::from_secs(1);
+
+/// A router endpoint that can be tried without Zenoh: something listens
+/// on it or not.
+#[derive(Debug, Clone, PartialEq, Eq)]
+enum Probe {
+    /// `tcp/` and `tls/`: a host and port.
+    Tcp(String),
+    /// `unixsock-stream/`: a socket file.
+    Unix(PathBuf),
+}
+
+/// The probe of a Zenoh endpoint (`proto/address?metadata#config`), if
+/// its protocol has one.
+fn probe_of(endpoint: &str) -> Option<Probe> {
+    let locator = endpoint.split(['?', '#']).next()?;
+    let (proto, address) = locator.split_once('/')?;
+    match proto {
+        "tcp" | "tls" => Some(Probe::Tcp(address.to_owned())),
+        "unixsock-stream" => Some(Probe::Unix(PathBuf::from(address))),
+        _ => None,
+    }
+}
+
+/// The endpoints a client waits on: its `connect/endpoints` (a list, or
+/// the list for clients), when it is a client and every one of them can
+/// be probed (else Zenoh's own behaviour applies).
+fn awaited_routers(config: &zenoh::Config) -> Vec<(String, Probe)> {
+    let get = |key: &str| {
+        config
+            .get_json(key)
+            .ok()
+            .and_then(|v| serde_json::from_str::<serde_json::Value>(&v).ok())
+    };
+    if get("mode").as_ref().and_then(|m| m.as_str()) != Some("client") {
+        return Vec::new();
+    }
+    let endpoints = match get("connect/endpoints") {
+        Some(serde_json::Value::Object(by_mode)) => by_mode.get("client").cloned(),
+        other => other,
+    };
+    let mut names = Vec::new();
+    for e in endpoints
+        .as_ref()
+        .and_then(|v| v.as_array())
+        .into_iter()
+        .flatten()
+    {
+        match e {
+            serde_json::Value::String(s) => names.push(s.clone()),
+            // A group of locators: {"strategy": .., "locators": [..]}.
+            other => names.extend(
+                other["locators"]
+                    .as_array()
+                    .into_iter()
+                    .flatten()
+                    .filter_map(|l| l.as_str().map(str::to_owned)),
+            ),
+        }
+    }
+    let probes: Option<Vec<(String, Probe)>> = names
+        .into_iter()
+        .map(|n| probe_of(&n).map(|p| (n, p)))
+        .collect();
+    probes.unwrap_or_default()
+}
+
+/// Whether something listens at `probe` (a connection is made and
+/// dropped at once).
+fn listens(probe: &Probe) -> bool {
+    match probe {
+        Probe::Tcp(address) => {
+            use std::net::ToSocketAddrs;
+            address.to_socket_addrs().is_ok_and(|mut addrs| {
+                addrs.any(|a| {
+                    std::net::TcpStream::connect_timeout(&a, Duration::from_secs(1)).is_ok()
+                })
+            })
+        }
+        #[cfg(unix)]
+        Probe::Unix(path) => std::os::unix::net::UnixStream::connect(path).is_ok(),
+        #[cfg(not(unix))]
+        Probe::Unix(_) => true,
+    }
+}
+
+/// The first of `routers` that something listens on.
+async fn answering(routers: &[(String, Probe)]) -> Option<String> {
+    let routers = routers.to_vec();
+    tokio::task::spawn_blocking(move || {
+        routers
+            .into_iter()
+            .find_map(|(name, probe)| listens(&probe).then_some(name))
+    })
+    .await
+    .ok()
+    .flatten()
+}
+
+/// Waits until one of `routers` answers; says so when it has to wait,
+/// and again every [`WAITING_SAID_EVERY`].
+async fn wait_for_router(routers: &[(String, Probe)]) {
+    let started = tokio::time::Instant::now();
+    let mut said: Option<tokio::time::Instant> = None;
+    let mut pause = Duration::from_millis(100);
+    loop {
+        if let Some(name) = answering(routers).await {
+            if said.is_some() {
+                tracing::info!(
+                    "a router answers at {name} after {:.0} s: connecting",
+                    started.elapsed().as_secs_f64()
+                );
+            }
+            return;
+        }
+        if said.is_none_or(|t| t.elapsed() >= WAITING_SAID_EVERY) {
+            let names: Vec<&str> = routers.iter().map(|(n, _)| n.as_str()).collect();
+            tracing::warn!(
+                "no router answers at {}: waiting for one (Ctrl-C stops)",
+                names.join(", ")
+            );
+            said = Some(tokio::time::Instant::now());
+        }
+        tokio::time::sleep(pause).await;
+        pause = (pause * 2).min(WAITING_PAUSE_MAX);
+    }
 }
 
 /// Waits for Ctrl-C, SIGTERM or the end of `duration`; says which.
@@ -285,6 +431,108 @@ mod tests {
         assert_eq!(get("scouting/multicast/enabled"), "false");
         assert_eq!(get("scouting/gossip/enabled"), "false");
         assert_eq!(get("timestamping/enabled"), "true");
+    }
+
+    #[test]
+    fn a_client_waits_on_the_endpoints_it_can_probe() {
+        assert_eq!(
+            probe_of("tcp/127.0.0.1:7447"),
+            Some(Probe::Tcp("127.0.0.1:7447".into()))
+        );
+        assert_eq!(
+            probe_of("tls/[::1]:7447?prio=1-7#iface=lo"),
+            Some(Probe::Tcp("[::1]:7447".into()))
+        );
+        assert_eq!(
+            probe_of("unixsock-stream//tmp/zenoh.sock"),
+            Some(Probe::Unix("/tmp/zenoh.sock".into()))
+        );
+        assert_eq!(probe_of("udp/127.0.0.1:7447"), None);
+        let config = |mode: Role, connect: &[&str]| {
+            zenoh::Config::try_from(&BusArgs {
+                mode: Some(mode),
+                connect: connect.iter().map(|s| (*s).to_owned()).collect(),
+                no_multicast_scouting: true,
+                ..args()
+            })
+            .expect("valid flags")
+        };
+        let two = ["tcp/127.0.0.1:1", "tcp/127.0.0.1:2"];
+        let waited: Vec<String> = awaited_routers(&config(Role::Client, &two))
+            .into_iter()
+            .map(|(n, _)| n)
+            .collect();
+        assert_eq!(waited, two);
+        // A peer does not wait (Zenoh retries its endpoints itself), nor
+        // a client with an endpoint that cannot be probed.
+        assert!(awaited_routers(&config(Role::Peer, &two)).is_empty());
+        assert!(
+            awaited_routers(&config(
+                Role::Client,
+                &["tcp/127.0.0.1:1", "udp/127.0.0.1:2"]
+            ))
+            .is_empty()
+        );
+        // The list for clients of a mode-dependent one.
+        let mut by_mode = config(Role::Client, &[]);
+        by_mode
+            .insert_json5(
+                "connect/endpoints",
+                r#"{router: ["tcp/127.0.0.1:3"], client: ["tcp/127.0.0.1:4"]}"#,
+            )
+            .expect("by mode");
+        let waited: Vec<String> = awaited_routers(&by_mode)
+            .into_iter()
+            .map(|(n, _)| n)
+            .collect();
+        assert_eq!(waited, ["tcp/127.0.0.1:4"]);
+    }
+
+    /// A router on `endpoint`, in this process.
+    async fn router(endpoint: &str) -> zenoh::Session {
+        let config = zenoh::Config::try_from(&BusArgs {
+            mode: Some(Role::Router),
+            listen: vec![endpoint.to_owned()],
+            no_multicast_scouting: true,
+            ..args()
+        })
+        .expect("router flags");
+        zenoh::open(config).await.expect("the router starts")
+    }
+
+    fn free_endpoint() -> String {
+        let port = std::net::TcpListener::bind("127.0.0.1:0")
+            .and_then(|l| l.local_addr())
+            .expect("a free port")
+            .port();
+        format!("tcp/127.0.0.1:{port}")
+    }
+
+    #[tokio::test(flavor = "multi_thread")]
+    async fn a_client_started_before_its_router_waits_for_it() {
+        let (down, later) = (free_endpoint(), free_endpoint());
+        let client = zenoh::Config::try_from(&BusArgs {
+            mode: Some(Role::Client),
+            connect: vec![down, later.clone()],
+            no_multicast_scouting: true,
+            ..args()
+        })
+        .expect("client flags");
+        let opening = tokio::spawn(open_session(client));
+        // No router at either endpoint: Zenoh alone fails at once.
+        tokio::time::sleep(Duration::from_secs(1)).await;
+        assert!(!opening.is_finished(), "the client gave up");
+        // The second endpoint's router comes: the client connects to it.
+        let router = router(&later).await;
+        let session = tokio::time::timeout(Duration::from_secs(60), opening)
+            .await
+            .expect("connected once the router came")
+            .expect("the task ran")
+            .expect("a session");
+        let routers = session.info().routers_zid().await.count();
+        assert_eq!(routers, 1, "connected to the router");
+        session.close().await.expect("close");
+        router.close().await.expect("close");
     }
 
     #[test]
