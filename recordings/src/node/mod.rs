@@ -7,8 +7,8 @@ mod bench;
 pub mod frf;
 pub mod identify;
 pub mod info;
-pub mod play;
 pub mod record;
+pub mod replay;
 pub mod validate;
 
 pub use bench::figures;

@@ -77,7 +77,7 @@ enum Command {
     /// Record the bus to an MCAP file.
     Record(recordings::node::record::Args),
     /// Publish a recording back onto the bus with its original spacing.
-    Replay(recordings::node::play::Args),
+    Replay(recordings::node::replay::Args),
     /// Print the JSON Schemas of the bus payloads.
     Schema(twin_node::cli::schema::Args),
     /// Performance figures: analysis, simulation, the twin's loop, the
@@ -156,7 +156,7 @@ fn main() -> ExitCode {
         Some(Command::Identify(args)) => recordings::node::identify::run(&args),
         Some(Command::Frf(args)) => recordings::node::frf::run(&args),
         Some(Command::Info(args)) => recordings::node::info::run(&args),
-        Some(Command::Replay(args)) => recordings::node::play::run(&args),
+        Some(Command::Replay(args)) => recordings::node::replay::run(&args),
         Some(Command::Schema(args)) => twin_node::cli::schema::run(&args),
         Some(Command::Bench(args)) => bench::run(&args),
     };
