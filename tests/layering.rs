@@ -9,7 +9,13 @@ use serde_json::Value;
 
 /// What a process needs and a pure crate must never reach.
 const PROCESS_STACK: [&str; 7] = [
-    "zenoh", "tokio", "clap", "anyhow", "crossterm", "russh", "mcap",
+    "zenoh",
+    "tokio",
+    "clap",
+    "anyhow",
+    "crossterm",
+    "russh",
+    "mcap",
 ];
 
 /// The crates that are pure as a whole.
@@ -38,7 +44,10 @@ impl Graph {
         let mut optional: HashMap<(String, String), bool> = HashMap::new();
         for p in meta["packages"].as_array().into_iter().flatten() {
             let id = p["id"].as_str().unwrap_or_default().to_owned();
-            name.insert(id.clone(), p["name"].as_str().unwrap_or_default().to_owned());
+            name.insert(
+                id.clone(),
+                p["name"].as_str().unwrap_or_default().to_owned(),
+            );
             for d in p["dependencies"].as_array().into_iter().flatten() {
                 if d["kind"].is_null() {
                     let dep = d["name"].as_str().unwrap_or_default().to_owned();
@@ -100,7 +109,9 @@ impl Graph {
         while let Some(id) = queue.pop_front() {
             let member = self.members.contains(id);
             for (dep, optional) in self.deps.get(id).into_iter().flatten() {
-                if (*optional && member && !with_optional) || dep == start || parent.contains_key(dep)
+                if (*optional && member && !with_optional)
+                    || dep == start
+                    || parent.contains_key(dep)
                 {
                     continue;
                 }
@@ -116,9 +127,7 @@ impl Graph {
                 at = up;
             }
             chain.reverse();
-            chains
-                .entry(self.name[reached].clone())
-                .or_insert(chain);
+            chains.entry(self.name[reached].clone()).or_insert(chain);
         }
         chains
     }
@@ -132,7 +141,10 @@ fn violations(meta: &Value) -> Vec<String> {
     let mut forbid = |package: &str, with_optional: bool, banned: &[&str], why: &str| {
         for (reached, chain) in graph.reach(package, with_optional) {
             if banned.contains(&reached.as_str()) {
-                found.push(format!("{package} reaches {reached} ({why}): {}", chain.join(" -> ")));
+                found.push(format!(
+                    "{package} reaches {reached} ({why}): {}",
+                    chain.join(" -> ")
+                ));
             }
         }
     };
@@ -146,11 +158,21 @@ fn violations(meta: &Value) -> Vec<String> {
             .collect();
         forbid(package, false, &banned, "its core without `app`");
     }
-    forbid("tui", true, &["bridge"], "the dashboard never uses the bridge");
+    forbid(
+        "tui",
+        true,
+        &["bridge"],
+        "the dashboard never uses the bridge",
+    );
     for id in &graph.members {
         let package = graph.name[id].clone();
         if package != BINARY {
-            forbid(&package, true, &[BINARY], "a library never reaches the binary");
+            forbid(
+                &package,
+                true,
+                &[BINARY],
+                "a library never reaches the binary",
+            );
         }
     }
     found
@@ -198,7 +220,11 @@ fn with_arrow(meta: &Value, from: &str, to: &str) -> Value {
 #[test]
 fn the_crates_keep_their_walls() {
     let found = violations(&metadata());
-    assert!(found.is_empty(), "arrows that must not exist:\n{}", found.join("\n"));
+    assert!(
+        found.is_empty(),
+        "arrows that must not exist:\n{}",
+        found.join("\n")
+    );
 }
 
 #[test]
@@ -206,10 +232,26 @@ fn a_wrong_arrow_is_found_with_the_chain_that_makes_it() {
     let meta = metadata();
     // Each of the walls, broken once.
     let cases = [
-        ("twin", "zenoh", "twin reaches zenoh (a pure crate): twin -> zenoh"),
-        ("laser-bus", "laser-kit", "laser-bus reaches clap (a pure crate): laser-bus -> laser-kit -> clap"),
-        ("tui", "bridge", "tui reaches bridge (the dashboard never uses the bridge): tui -> bridge"),
-        ("recordings", "laser", "recordings reaches laser (a library never reaches the binary): recordings -> laser"),
+        (
+            "twin",
+            "zenoh",
+            "twin reaches zenoh (a pure crate): twin -> zenoh",
+        ),
+        (
+            "laser-bus",
+            "laser-kit",
+            "laser-bus reaches clap (a pure crate): laser-bus -> laser-kit -> clap",
+        ),
+        (
+            "tui",
+            "bridge",
+            "tui reaches bridge (the dashboard never uses the bridge): tui -> bridge",
+        ),
+        (
+            "recordings",
+            "laser",
+            "recordings reaches laser (a library never reaches the binary): recordings -> laser",
+        ),
     ];
     for (from, to, expected) in cases {
         let found = violations(&with_arrow(&meta, from, to));
@@ -218,8 +260,14 @@ fn a_wrong_arrow_is_found_with_the_chain_that_makes_it() {
             "{from} -> {to}: expected `{expected}` among {found:#?}"
         );
     }
-    // A pure core through a dependency its manifest does not make optional
-    // (the real bridge reaches tokio only through `app`).
-    let found = violations(&with_arrow(&meta, "bridge", "tokio"));
-    assert!(found.iter().any(|f| f.starts_with("bridge reaches tokio (its core without `app`)")), "{found:#?}");
+    // A pure core through a dependency its manifest does not declare
+    // optional (the real bridge reaches tokio, but only through `app`,
+    // which the first test shows is allowed).
+    let found = violations(&with_arrow(&meta, "bridge", "crossterm"));
+    assert!(
+        found
+            .iter()
+            .any(|f| f == "bridge reaches crossterm (its core without `app`): bridge -> crossterm"),
+        "{found:#?}"
+    );
 }
