@@ -73,20 +73,20 @@ async fn gains_command_replies_with_the_analysis_and_publishes_it() {
     assert_eq!(reply["gains"]["kp"], 0.0153);
 
     // The same figures as `laser analyze` with those gains.
-    let cli = laser_json(&[
+    let analyzed = laser_json(&[
         "analyze", "--json", "--kp", "0.0153", "--ki", "0.00346", "--kd", "1.1e-5", "--n", "384.5",
     ]);
     for key in MARGIN_KEYS {
         let path = format!("/closed_loop/margins/{key}");
         assert_eq!(
             reply["analysis"].pointer(&path),
-            cli.pointer(&path),
+            analyzed.pointer(&path),
             "{key}"
         );
     }
     assert_eq!(
         reply["analysis"]["closed_loop"]["step"],
-        cli["closed_loop"]["step"]
+        analyzed["closed_loop"]["step"]
     );
 
     // Published on the analysis key, and answered there on a get.

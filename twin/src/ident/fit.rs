@@ -262,7 +262,7 @@ fn fit_blocks(
                 }),
             ))
         };
-        let report = lm::minimise(residuals, x, &LmOptions::new().max_iterations(60))?;
+        let report = lm::minimize(residuals, x, &LmOptions::new().max_iterations(60))?;
         x = report.x.clone();
         if pass == 1 {
             let std = free.iter().copied().zip(log_std(&report)).collect();

@@ -5,7 +5,7 @@
 use nalgebra::{DMatrix, DVector};
 use thiserror::Error;
 
-/// Stopping rules and step sizes of [`minimise`].
+/// Stopping rules and step sizes of [`minimize`].
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct LmOptions {
     /// Most Jacobian evaluations (iterations). Default 100.
@@ -142,7 +142,7 @@ where
 /// # Errors
 ///
 /// Residuals that are not finite at `x0`, or fewer than the parameters.
-pub fn minimise<F>(mut f: F, x0: DVector<f64>, options: &LmOptions) -> Result<LmReport, LmError>
+pub fn minimize<F>(mut f: F, x0: DVector<f64>, options: &LmOptions) -> Result<LmReport, LmError>
 where
     F: FnMut(&DVector<f64>) -> Option<DVector<f64>>,
 {
@@ -247,7 +247,7 @@ mod tests {
             ]))
         };
         let report =
-            minimise(f, DVector::from_vec(vec![-1.2, 1.0]), &LmOptions::new()).expect("solves");
+            minimize(f, DVector::from_vec(vec![-1.2, 1.0]), &LmOptions::new()).expect("solves");
         assert_relative_eq!(report.x[0], 1.0, epsilon = 1e-6);
         assert_relative_eq!(report.x[1], 1.0, epsilon = 1e-6);
         assert!(report.cost < 1e-12, "cost {}", report.cost);
@@ -274,7 +274,7 @@ mod tests {
             ))
         };
         let report =
-            minimise(f, DVector::from_vec(vec![1.0, 0.5, 0.0]), &LmOptions::new()).expect("solves");
+            minimize(f, DVector::from_vec(vec![1.0, 0.5, 0.0]), &LmOptions::new()).expect("solves");
         let sigma2 = report.cost / (200.0 - 3.0);
         assert_relative_eq!(sigma2.sqrt(), 0.01, max_relative = 0.2);
         let cov = report
@@ -297,7 +297,7 @@ mod tests {
     #[test]
     fn fewer_residuals_than_parameters_is_refused() {
         let f = |p: &DVector<f64>| Some(DVector::from_vec(vec![p[0] + p[1]]));
-        let e = minimise(f, DVector::from_vec(vec![0.0, 0.0]), &LmOptions::new());
+        let e = minimize(f, DVector::from_vec(vec![0.0, 0.0]), &LmOptions::new());
         assert_eq!(
             e.expect_err("underdetermined"),
             LmError::Underdetermined {
