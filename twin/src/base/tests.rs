@@ -25,7 +25,10 @@ fn a_measured_series_is_no_profile() {
     // `--base` of the analysis, the twin and the dashboard takes a profile;
     // only the simulation reads a file.
     let e = "csv:imu.csv".parse::<BaseMotion>().expect_err("csv");
-    assert!(e.to_string().contains("laser simulate --base csv:FILE"), "{e}");
+    assert!(
+        e.to_string().contains("laser simulate --base csv:FILE"),
+        "{e}"
+    );
 }
 
 #[test]
