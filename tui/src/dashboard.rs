@@ -51,10 +51,19 @@ pub struct TuiArgs {
     /// Show a recording instead of a live twin (play, pause, seek, speed).
     #[arg(long, value_name = "FILE")]
     pub replay: Option<PathBuf>,
+    /// No terminal: the dashboard draws into a 120x40 screen in memory
+    /// and prints what it shows (twin, states, missed, frames, lock) as a
+    /// JSON line every second on stdout, until Ctrl-C or SIGTERM (for
+    /// soak and fault tests, and monitoring).
+    #[arg(long, conflicts_with = "replay")]
+    pub headless: bool,
     /// Where the log goes.
     #[command(flatten)]
     pub log: laser_kit::log::FileArgs,
 }
+
+/// The screen of `laser tui --headless`: columns, rows.
+const HEADLESS_SIZE: (u16, u16) = (120, 40);
 
 /// Arguments of plain `laser`.
 #[derive(Debug, Clone, clap::Args)]
@@ -99,6 +108,7 @@ impl LookArgs {
             who: Some(bus.who("laser tui")),
             switch_units: true,
             log: None,
+            shown: None,
         })
     }
 }
@@ -348,6 +358,14 @@ pub fn run_tui(args: &TuiArgs, log: Option<laser_kit::log::Feed>) -> Result<()> 
             .or_else(|| units.first().cloned())
             .unwrap_or_default();
         return connect::runtime()?.block_on(crate::run_replay(events, &unit, &name, options));
+    }
+    if args.headless {
+        return connect::runtime()?.block_on(async {
+            let session = args.bus.open().await?;
+            let shown = crate::headless::run(session.clone(), keys, options, HEADLESS_SIZE).await;
+            session.close().await.map_err(|e| zerr(&e))?;
+            shown
+        });
     }
     need_terminal()?;
     connect::runtime()?.block_on(async {

@@ -170,6 +170,9 @@ pub struct Options {
     /// This process's warnings and errors, for the status line (its log
     /// goes elsewhere, not to the terminal drawn on).
     pub log: Option<laser_kit::log::Feed>,
+    /// Where a dashboard with no terminal reports what it shows, each
+    /// frame tick.
+    pub shown: Option<Arc<std::sync::Mutex<crate::headless::Shown>>>,
 }
 
 impl Default for Options {
@@ -182,6 +185,7 @@ impl Default for Options {
             who: None,
             switch_units: true,
             log: None,
+            shown: None,
         }
     }
 }
@@ -384,6 +388,16 @@ pub async fn run_replay(
     result
 }
 
+/// A state for the report of a dashboard with no terminal.
+fn count_state(options: &Options, event: &BusEvent) {
+    if let (Some(shown), BusEvent::State(_)) = (&options.shown, event) {
+        shown
+            .lock()
+            .unwrap_or_else(std::sync::PoisonError::into_inner)
+            .state();
+    }
+}
+
 async fn event_loop<B, I>(
     screen: &mut Screen<'_, B, I>,
     app: &mut App,
@@ -421,9 +435,13 @@ where
                 }
                 app.expire_logged(now);
                 // A frame still on its way: this one waits for the next tick.
-                if app.dirty && (screen.ready)() {
+                let draw = app.dirty && (screen.ready)();
+                if draw {
                     screen.terminal.draw(|f| ui::draw(f, app)).context("cannot draw")?;
                     app.dirty = false;
+                }
+                if let Some(shown) = &options.shown {
+                    shown.lock().unwrap_or_else(std::sync::PoisonError::into_inner).frame(app, draw);
                 }
             }
             _ = slow.tick() => {
@@ -452,9 +470,11 @@ where
             event = rx.recv() => {
                 let Some(event) = event else { break };
                 let back = matches!(&event, BusEvent::Token(k, true) if k.ends_with("/alive/twin"));
+                count_state(options, &event);
                 app.on_bus(event, Instant::now());
                 // Take everything waiting before the next draw.
                 while let Ok(e) = rx.try_recv() {
+                    count_state(options, &e);
                     app.on_bus(e, Instant::now());
                 }
                 if back {

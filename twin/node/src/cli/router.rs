@@ -20,6 +20,12 @@ pub struct Args {
     /// place of the file's).
     #[arg(short = 'l', long = "listen", value_name = "ENDPOINT")]
     pub listen: Vec<String>,
+    /// Another router to connect to, such as tcp/192.168.1.6:7447
+    /// (repeatable; with the file's): meshed routers carry each other's
+    /// units, and a router keeps trying one that is not there yet or
+    /// went.
+    #[arg(short = 'e', long = "connect", value_name = "ENDPOINT")]
+    pub connect: Vec<String>,
     /// Any Zenoh setting as KEY:VALUE, VALUE in JSON5 (repeatable).
     #[arg(long = "cfg", value_name = "KEY:VALUE")]
     pub cfg: Vec<String>,
@@ -62,6 +68,7 @@ pub fn run(args: &Args) -> Result<()> {
     let bus = BusArgs {
         mode: Some(Role::Router),
         listen: args.listen.clone(),
+        connect: args.connect.clone(),
         zenoh_config: args.config.clone(),
         cfg: args.cfg.clone(),
         ..BusArgs::default()
@@ -71,6 +78,12 @@ pub fn run(args: &Args) -> Result<()> {
     let listening = config
         .get_json("listen/endpoints")
         .unwrap_or_else(|_| "?".into());
+    let meshed = config
+        .get_json("connect/endpoints")
+        .ok()
+        .filter(|e| e != "[]")
+        .map(|e| format!(", routers {e}"))
+        .unwrap_or_default();
     let duration = args
         .duration
         .map(|d| connect::seconds("--duration", d, connect::MAX_SECONDS))
@@ -82,9 +95,10 @@ pub fn run(args: &Args) -> Result<()> {
             .map_err(|e| zerr(&e))
             .context("cannot start the router")?;
         tracing::info!(
-            "zenoh id {}, listening on {}; {}",
+            "zenoh id {}, listening on {}{}; {}",
             session.zid(),
             listening,
+            meshed,
             said.join("; ")
         );
         let reason = connect::wait_for_stop(duration).await;
