@@ -262,7 +262,8 @@ fn ratio_violations(max_ratio: f64, from: &Gains, to: &Gains) -> Vec<Violation> 
 }
 
 /// The rate rule: at most `max_changes_per_s` accepted changes in any
-/// window of one second, on the caller's clock.
+/// window of one second, on the caller's clock; below one a second, one
+/// change in any window of `1/max_changes_per_s` seconds.
 #[derive(Debug, Clone, Default)]
 pub struct RateLimit {
     accepted: VecDeque<f64>,
@@ -279,22 +280,40 @@ impl RateLimit {
     /// counts it, or refuses it without counting. Call it only for a change
     /// that passed every other rule.
     pub fn admit(&mut self, now_s: f64, max_per_s: f64) -> std::result::Result<(), Violation> {
-        while self.accepted.front().is_some_and(|&t| now_s - t >= 1.0) {
+        self.check(now_s, max_per_s)?;
+        self.accepted.push_back(now_s);
+        // A bound whatever the limit: older entries are dropped in check.
+        if self.accepted.len() > 100_000 {
+            self.accepted.pop_front();
+        }
+        Ok(())
+    }
+
+    /// Whether a change at `now_s` would be admitted, counting nothing: a
+    /// change the rule refuses can be refused before it is analysed.
+    pub fn check(&mut self, now_s: f64, max_per_s: f64) -> std::result::Result<(), Violation> {
+        // Below one a second the window is one period: 0.5 a second is
+        // one change in any 2 s.
+        let (window_s, allowed) = if max_per_s < 1.0 {
+            (1.0 / max_per_s, 1.0)
+        } else {
+            (1.0, max_per_s)
+        };
+        while self
+            .accepted
+            .front()
+            .is_some_and(|&t| now_s - t >= window_s)
+        {
             self.accepted.pop_front();
         }
         let recent = self.accepted.len() as f64;
-        if recent + 1.0 > max_per_s {
+        if recent + 1.0 > allowed {
             return Err(Violation::new(
                 "max_changes_per_s",
                 recent + 1.0,
                 max_per_s,
-                format!("{} changes within 1 s > {max_per_s}", recent + 1.0),
+                format!("{} changes within {window_s} s > {allowed}", recent + 1.0),
             ));
-        }
-        self.accepted.push_back(now_s);
-        // A bound whatever the limit: older entries are dropped above.
-        if self.accepted.len() > 100_000 {
-            self.accepted.pop_front();
         }
         Ok(())
     }

@@ -1,6 +1,12 @@
 //! The peak of the sensitivity function `S = 1/(1 + L e^{-sT})`: how close
 //! the Nyquist curve comes to -1, the robustness figure a tuner bounds.
+//!
+//! The scan costs at most [`MAX_POINTS`] evaluations of `L` whatever the
+//! loop: it is fine (against the delay's rotation) only where `|L|` is not
+//! negligible, and beyond a budget it reads the envelope `1/(1 - |L|)`,
+//! which bounds `|S|` and which the delay's rotation reaches once a turn.
 
+use std::cell::Cell;
 use std::f64::consts::{PI, TAU};
 
 use nalgebra::Complex;
@@ -29,51 +35,137 @@ const PER_DECADE: f64 = 200.0;
 /// Points per half-turn of the delay's phase (`pi / T` rad/s).
 const PER_DELAY_TURN: f64 = 16.0;
 
+/// Most evaluations of the loop's frequency response one peak costs, for
+/// any loop and delay.
+pub const MAX_POINTS: usize = 1_000_000;
+
+/// Delay turns scanned finely on each side of the envelope's peak.
+const LOCAL_TURNS: f64 = 4.0;
+
 /// The sensitivity peak of `l * e^{-s delay_s}` under unity negative
 /// feedback, over `w > 0`. Meaningful for a stable closed loop only (an
 /// unstable one has no finite sensitivity to speak of); `None` for a loop
 /// of zero gain.
 pub fn sensitivity_peak(l: &TransferFunction, delay_s: f64) -> Result<Option<SensitivityPeak>> {
+    Ok(scan(l, delay_s)?.0)
+}
+
+/// The peak and how many times the scan evaluated `L(jw)`.
+pub(crate) fn scan(l: &TransferFunction, delay_s: f64) -> Result<(Option<SensitivityPeak>, usize)> {
     check_delay_s(delay_s)?;
     if l.num().is_zero() {
-        return Ok(None);
+        return Ok((None, 0));
     }
+    let points = Cell::new(0usize);
+    let at = |w: f64| -> Complex<f64> {
+        points.set(points.get() + 1);
+        l.freq_response(w)
+    };
     let s_abs = |w: f64| -> f64 {
-        let lw = l.freq_response(w) * Complex::from_polar(1.0, -w * delay_s);
+        let lw = at(w) * Complex::from_polar(1.0, -w * delay_s);
         1.0 / (Complex::new(1.0, 0.0) + lw).norm()
     };
     let (w_lo, w_hi) = scan_range(l);
     let ratio = 10f64.powf(1.0 / PER_DECADE);
+    // The loop's gain on a log grid: where it is negligible for good, and
+    // the envelope of |S| beyond each point.
+    let mut log_w = vec![w_lo];
+    while let Some(&w) = log_w.last() {
+        if w >= w_hi {
+            break;
+        }
+        log_w.push(w * ratio);
+    }
+    let gains: Vec<f64> = log_w.iter().map(|&w| at(w).norm()).collect();
+    let envelope = |g: f64| {
+        if g < 1.0 {
+            1.0 / (1.0 - g)
+        } else {
+            f64::INFINITY
+        }
+    };
+    let mut beyond = vec![0.0f64; log_w.len() + 1];
+    for k in (0..log_w.len()).rev() {
+        beyond[k] = beyond[k + 1].max(envelope(gains[k]));
+    }
+    let w_end = match gains.iter().rposition(|&g| g >= NEGLIGIBLE_GAIN) {
+        None => w_lo,
+        Some(k) if k + 1 == log_w.len() => log_w[k],
+        Some(k) => {
+            // Bisection on the magnitude between the last point above the
+            // negligible gain and the next.
+            let (mut a, mut b) = (log_w[k], log_w[k + 1]);
+            for _ in 0..60 {
+                let mid = 0.5 * (a + b);
+                if at(mid).norm() >= NEGLIGIBLE_GAIN {
+                    a = mid;
+                } else {
+                    b = mid;
+                }
+                if b - a <= 1e-12 * b {
+                    break;
+                }
+            }
+            b
+        }
+    };
     let max_linear = if delay_s > 0.0 {
         PI / delay_s / PER_DELAY_TURN
     } else {
         f64::INFINITY
     };
+    let budget = MAX_POINTS.saturating_sub(points.get() + 2_000);
     // March up in steps that are fine both on a log scale and against the
-    // delay's rotation, then refine around the best point.
-    let mut ws = vec![w_lo];
-    while let Some(&w) = ws.last() {
-        if w >= w_hi {
+    // delay's rotation, as far as |L| matters (or the budget lasts), then
+    // refine around the best point between its neighbours.
+    let mut best = (w_lo, s_abs(w_lo));
+    let mut around = (w_lo, w_lo);
+    let (mut w, mut k_log, mut marched, mut open) = (w_lo, 0usize, 1usize, true);
+    let mut budget_hit = false;
+    while w < w_hi {
+        let next = (w * ratio).min(w + max_linear);
+        let value = s_abs(next);
+        marched += 1;
+        if open {
+            around.1 = next;
+            open = false;
+        }
+        if value >= best.1 {
+            best = (next, value);
+            around = (w, next);
+            open = true;
+        }
+        w = next;
+        while k_log < log_w.len() && log_w[k_log] < w {
+            k_log += 1;
+        }
+        if marched > budget || (marched == budget && !open) {
+            budget_hit = w < w_hi;
             break;
         }
-        ws.push((w * ratio).min(w + max_linear));
+        // Past the end of |L| nothing further can beat the best.
+        if !open && w >= w_end && beyond[k_log] <= best.1 {
+            break;
+        }
     }
-    let values: Vec<f64> = ws.iter().map(|&w| s_abs(w)).collect();
-    let i = (0..values.len())
-        .max_by(|&a, &b| values[a].total_cmp(&values[b]))
-        .unwrap_or(0);
-    let lo = ws[i.saturating_sub(1)];
-    let hi = ws[(i + 1).min(ws.len() - 1)];
-    let refined = super::golden_max(s_abs, lo, hi, 1e-12 * hi.abs());
-    let (ms, w_peak) = if s_abs(refined) >= values[i] {
-        (s_abs(refined), refined)
-    } else {
-        (values[i], ws[i])
-    };
-    Ok(Some(SensitivityPeak {
-        ms,
-        hz: w_peak / TAU,
-    }))
+    let refined = super::golden_max(s_abs, around.0, around.1, 1e-12 * around.1.abs());
+    let value = s_abs(refined);
+    if value >= best.1 {
+        best = (refined, value);
+    }
+    if budget_hit
+        && let Some(peak) = far_peak(&at, &s_abs, (&log_w, &gains), k_log, w, delay_s)
+        && peak.1 > best.1
+    {
+        best = peak;
+    }
+    Ok((
+        Some(SensitivityPeak {
+            ms: best.1,
+            hz: best.0 / TAU,
+        }),
+        points.get(),
+    ))
 }
 
 /// From well below the loop's slowest corner to where `|L|` has fallen
@@ -104,6 +196,55 @@ fn scan_range(l: &TransferFunction) -> (f64, f64) {
         w_hi *= 10.0;
     }
     (w_lo, w_hi)
+}
+
+/// Where the fine march stopped for its budget (at `w_from`, the log grid's
+/// point `k_from` on): the largest `|S|` near the largest envelope
+/// `1/(1 - |L|)` of the log points from there, when the envelope can win.
+/// Up there a delay turn is a sliver of a log step, so the envelope is what
+/// the rotation reaches, once a turn.
+fn far_peak(
+    at: &impl Fn(f64) -> Complex<f64>,
+    s_abs: &impl Fn(f64) -> f64,
+    (log_w, gains): (&[f64], &[f64]),
+    k_from: usize,
+    w_from: f64,
+    delay_s: f64,
+) -> Option<(f64, f64)> {
+    let envelope = |g: f64| {
+        if g < 1.0 {
+            1.0 / (1.0 - g)
+        } else {
+            f64::INFINITY
+        }
+    };
+    let k = (k_from..log_w.len()).max_by(|&a, &b| gains[a].total_cmp(&gains[b]))?;
+    let (a, b) = (
+        log_w[k.saturating_sub(1).max(k_from)],
+        log_w[(k + 1).min(log_w.len() - 1)],
+    );
+    let w_env = if envelope(gains[k]).is_finite() && b > a {
+        super::golden_max(|w| at(w).norm(), a, b, 1e-9 * b)
+    } else {
+        log_w[k]
+    };
+    // A few turns each side, 2 x PER_DELAY_TURN points a turn.
+    let turn = TAU / delay_s;
+    let lo = (w_env - LOCAL_TURNS * turn).max(w_from);
+    let hi = w_env + LOCAL_TURNS * turn;
+    let n = (2.0 * LOCAL_TURNS * 2.0 * PER_DELAY_TURN) as usize;
+    let step = (hi - lo) / n as f64;
+    let (i, v) = (0..=n)
+        .map(|i| (i, s_abs(lo + step * i as f64)))
+        .max_by(|a, b| a.1.total_cmp(&b.1))?;
+    let centre = lo + step * i as f64;
+    let refined = super::golden_max(s_abs, centre - step, centre + step, 1e-12 * hi);
+    let value = s_abs(refined);
+    Some(if value >= v {
+        (refined, value)
+    } else {
+        (centre, v)
+    })
 }
 
 #[cfg(test)]
@@ -164,6 +305,60 @@ mod tests {
         let (ms, _) = brute(&l, 0.0);
         assert_relative_eq!(p.ms, ms, max_relative = 1e-7);
         assert!((p.ms - 1.47).abs() < 0.01, "{p:?}");
+    }
+
+    /// The paper's plant under a PIDF with a derivative filter pole far
+    /// above anything the loop does.
+    fn fast_filter(kd: f64, n: f64) -> TransferFunction {
+        use crate::model::LoopModel;
+        use crate::params::{Gains, PlantParams};
+        let g = Gains {
+            kd,
+            n,
+            ..Gains::PAPER_TUNED
+        };
+        LoopModel::paper(&PlantParams::PAPER, &g).open_loop()
+    }
+
+    #[test]
+    fn a_filter_pole_far_up_costs_no_more_than_where_the_loop_gain_matters() {
+        // N = 1e7 rad/s and 20 ms: the filter's corner is 1e7, but |L| is
+        // negligible from a few hundred rad/s on. A scan to ten times the
+        // fastest corner in steps of pi/(16 T) would be 1e7 points.
+        let l = fast_filter(1e-6, 1e7);
+        let delay_s = 0.02;
+        let (peak, points) = scan(&l, delay_s).expect("ms");
+        let peak = peak.expect("peak");
+        assert!(points < 20_000, "{points} points");
+        // The same peak as a dense scan of the range where |L| matters.
+        let mut best = 0.0f64;
+        for i in 0..400_000 {
+            let w = 10f64.powf(-3.0 + 7.0 * f64::from(i) / 400_000.0);
+            let lw = l.freq_response(w) * Complex::from_polar(1.0, -w * delay_s);
+            best = best.max(1.0 / (1.0 + lw).norm());
+        }
+        assert_relative_eq!(peak.ms, best, max_relative = 1e-6);
+        // N = 1e9 with 5 ms: 2.5e8 points once, and GBs.
+        let (_, points) = scan(&fast_filter(1e-6, 1e9), 0.005).expect("ms");
+        assert!(points < 20_000, "{points} points");
+    }
+
+    #[test]
+    fn a_loop_gain_that_never_falls_off_is_scanned_within_the_budget_and_found() {
+        // L = 0.1 + 0.3 w0^2/(s^2 + s w0 + w0^2) with w0 = 1e8 rad/s: |L|
+        // stays above 0.1 for ever and peaks near w0, where a 10 ms delay
+        // turns a billion times a decade. There |S| peaks at the envelope
+        // 1/(1 - |L|), which the rotation meets once a turn.
+        let w0 = 1e8;
+        let l = tf(&[0.1, 0.1 * w0, 0.4 * w0 * w0], &[1.0, w0, w0 * w0]);
+        let delay_s = 0.01;
+        let (peak, points) = scan(&l, delay_s).expect("ms");
+        let peak = peak.expect("peak");
+        assert!(points <= MAX_POINTS, "{points} points");
+        let envelope = |u: f64| 1.0 / (1.0 - l.freq_response(u.exp()).norm());
+        let u = crate::analysis::golden_max(envelope, (1e7f64).ln(), (1e9f64).ln(), 1e-12);
+        assert_relative_eq!(peak.ms, envelope(u), max_relative = 1e-6);
+        assert_relative_eq!(peak.hz, u.exp() / TAU, max_relative = 1e-3);
     }
 
     #[test]

@@ -143,6 +143,33 @@ fn the_rate_rule_admits_its_count_in_any_second() {
 }
 
 #[test]
+fn a_rate_below_one_a_second_admits_one_change_per_its_period() {
+    // Half a change a second: one change in any 2 s, not none for ever.
+    let mut r = RateLimit::new();
+    assert!(r.admit(10.0, 0.5).is_ok());
+    let refused = r.admit(11.5, 0.5).expect_err("second within 2 s");
+    assert_eq!(refused.rule, "max_changes_per_s");
+    assert_eq!(refused.message, "2 changes within 2 s > 1");
+    assert!(r.admit(12.0, 0.5).is_ok());
+    // A tenth: one in any 10 s.
+    let mut r = RateLimit::new();
+    assert!(r.admit(0.0, 0.1).is_ok());
+    assert!(r.admit(9.9, 0.1).is_err());
+    assert!(r.admit(10.0, 0.1).is_ok());
+}
+
+#[test]
+fn the_rate_rule_can_be_asked_without_counting() {
+    let mut r = RateLimit::new();
+    assert!(r.admit(0.0, 1.0).is_ok());
+    let refused = r.check(0.5, 1.0).expect_err("within the second");
+    assert_eq!(refused.message, "2 changes within 1 s > 1");
+    assert!(r.check(1.0, 1.0).is_ok());
+    // Asking counted nothing: the change at 1.0 is still admitted.
+    assert!(r.admit(1.0, 1.0).is_ok());
+}
+
+#[test]
 fn bad_limits_and_inputs_are_refused() {
     let g = Gains::PAPER_TUNED;
     for (params, key) in [
