@@ -32,11 +32,11 @@ pub struct Args {
         allow_negative_numbers = true
     )]
     pub delay_ms: f64,
-    /// Sampling profile (paper, dspace, webcam) in place of the parameter
-    /// file's `[sim]` one. Unless the loop is continuous (`paper`), the
-    /// sampled loop is also analysed exactly as the simulation runs it
-    /// (`closed_loop_sampled`: ZOH plant, the controller's recursion, the
-    /// camera's frames and latency).
+    /// Sampling profile in place of the parameter file's `[sim]` one.
+    /// Unless the loop is continuous (`paper`), the sampled loop is also
+    /// analysed exactly as the simulation runs it (`closed_loop_sampled`:
+    /// ZOH plant, the controller's recursion, the camera's frames and
+    /// latency).
     #[arg(long, value_parser = laser_kit::one_of::<Profile>(&Profile::NAMES))]
     pub profile: Option<Profile>,
     /// Base motion: how the loop rejects it and the pointing jitter of

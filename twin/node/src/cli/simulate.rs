@@ -37,8 +37,7 @@ pub struct Args {
         allow_negative_numbers = true
     )]
     pub duration: f64,
-    /// Sampling profile (paper, dspace, webcam); the parameter file's when
-    /// left out.
+    /// Sampling profile; the parameter file's when left out.
     #[arg(long, value_parser = laser_kit::one_of::<Profile>(&Profile::NAMES))]
     pub profile: Option<Profile>,
     /// The parameter file.
