@@ -237,13 +237,13 @@ fn far_peak(
     let (i, v) = (0..=n)
         .map(|i| (i, s_abs(lo + step * i as f64)))
         .max_by(|a, b| a.1.total_cmp(&b.1))?;
-    let centre = lo + step * i as f64;
-    let refined = super::golden_max(s_abs, centre - step, centre + step, 1e-12 * hi);
+    let center = lo + step * i as f64;
+    let refined = super::golden_max(s_abs, center - step, center + step, 1e-12 * hi);
     let value = s_abs(refined);
     Some(if value >= v {
         (refined, value)
     } else {
-        (centre, v)
+        (center, v)
     })
 }
 
