@@ -1,7 +1,7 @@
 //! Frequency responses measured from time series: per-line spectra of a
 //! periodic multisine over whole periods, Welch estimates for broadband
 //! signals, the loop recovered from closed-loop measurements, and its
-//! margins read off the measured points.
+//! margins and stability read off the measured points.
 //!
 //! Samples come as `(t_s, value)` pairs in time order, at any rate and not
 //! necessarily uniform (twin states at 100-200 Hz, amplifier telemetry at
@@ -57,10 +57,20 @@ fn median_spacing(series: &[(f64, f64)]) -> Option<f64> {
 /// [`MAX_GAP_STEPS`] `dt_s` lies inside it, or `dt_s` or `n` is unusable.
 #[must_use]
 pub fn resample(series: &[(f64, f64)], t0_s: f64, dt_s: f64, n: usize) -> Option<Vec<f64>> {
+    resample_within(series, t0_s, dt_s, n, MAX_GAP_STEPS * dt_s)
+}
+
+/// [`resample`] with gaps up to `max_gap` s bridged.
+fn resample_within(
+    series: &[(f64, f64)],
+    t0_s: f64,
+    dt_s: f64,
+    n: usize,
+    max_gap: f64,
+) -> Option<Vec<f64>> {
     if n == 0 || !t0_s.is_finite() || !dt_s.is_finite() || dt_s <= 0.0 {
         return None;
     }
-    let max_gap = MAX_GAP_STEPS * dt_s;
     // Grid times are allowed a rounding error past the first and last sample.
     let slack = 1e-9 * dt_s;
     let mut samples = clean(series).peekable();
@@ -246,6 +256,43 @@ fn unwrap_phases(points: &mut [FrfPoint]) {
     }
 }
 
+/// Whether [`margins`] reads a point: finite, at a positive frequency,
+/// and with no coherence known below [`MIN_COHERENCE`].
+fn readable(p: &FrfPoint) -> bool {
+    p.freq_hz.is_finite()
+        && p.freq_hz > 0.0
+        && p.mag_db.is_finite()
+        && p.phase_deg.is_finite()
+        && p.coherence.is_none_or(|c| c >= MIN_COHERENCE)
+}
+
+/// Puts the phases of `points` on the branch [`margins`] reads them on:
+/// unwrapped along the points it reads, the first of them within half a
+/// turn of `near_deg` at its index (another estimate of the same response,
+/// continuous from 0 Hz: the model's). A point it skips (an incoherent
+/// line, whose phase says little) is put near the last point read before
+/// it, or near `near_deg` before the first, so that it cannot move the
+/// branch of those after it. Points beyond `near_deg` take the last value
+/// of `near_deg`.
+pub fn unwrap_on_branch(points: &mut [FrfPoint], near_deg: &[f64]) {
+    let mut last: Option<f64> = None;
+    for (i, p) in points.iter_mut().enumerate() {
+        if !p.phase_deg.is_finite() {
+            continue;
+        }
+        let Some(near) = last.or_else(|| near_deg.get(i).or(near_deg.last()).copied()) else {
+            return;
+        };
+        if !near.is_finite() {
+            continue;
+        }
+        p.phase_deg = unwrap_near(p.phase_deg, near);
+        if readable(p) {
+            last = Some(p.phase_deg);
+        }
+    }
+}
+
 /// Per-line ratio `num / den` over the periods both have, `sign` times.
 fn line_ratio(num: &LineSpectra, den: &LineSpectra, sign: f64) -> Vec<FrfPoint> {
     let periods = num.periods.len().min(den.periods.len());
@@ -294,6 +341,81 @@ fn line_ratio(num: &LineSpectra, den: &LineSpectra, sign: f64) -> Vec<FrfPoint> 
 #[must_use]
 pub fn ratio(num: &LineSpectra, den: &LineSpectra) -> Vec<FrfPoint> {
     line_ratio(num, den, 1.0)
+}
+
+/// The response `H = (num / ref) / (den / ref)` at each line, through the
+/// reference `ref` both respond to: each of `num` and `den` is averaged
+/// over periods as its ratio to the reference, and `H` is the ratio of the
+/// two means. In closed loop with `ref` the excitation, `num` the plant's
+/// output and `den` its input, this is the plant, and what is not periodic
+/// with the excitation (a disturbance, noise that feeds back into the
+/// input) averages out instead of biasing it toward the disturbance's own
+/// path as `ratio(num, den)` does.
+///
+/// The coherence is the product of `num`'s and `den`'s with the reference
+/// over periods (`|sum Y R*|^2 / (sum |R|^2 sum |Y|^2)`); the standard
+/// deviation of the magnitude is `sqrt((1 - g^2) / (2 P g^2))` dB over the
+/// `P` periods for each of the two coherences `g`, added under the root,
+/// as [`welch_ratio`] gives it. Lines are paired by index and take `num`'s
+/// frequencies; lines where the reference or `den` has no response are
+/// left out.
+#[must_use]
+pub fn ratio_through(
+    reference: &LineSpectra,
+    num: &LineSpectra,
+    den: &LineSpectra,
+) -> Vec<FrfPoint> {
+    let periods = reference
+        .periods
+        .len()
+        .min(num.periods.len())
+        .min(den.periods.len());
+    let lines = reference
+        .lines_hz
+        .len()
+        .min(num.lines_hz.len())
+        .min(den.lines_hz.len());
+    let mut out = Vec::with_capacity(lines);
+    for k in 0..lines {
+        let triples: Vec<[Complex<f64>; 3]> = (0..periods)
+            .filter_map(|p| {
+                Some([
+                    *reference.periods[p].get(k)?,
+                    *num.periods[p].get(k)?,
+                    *den.periods[p].get(k)?,
+                ])
+            })
+            .filter(|t| t.iter().all(|x| x.is_finite()) && t[0].norm_sqr() > 0.0)
+            .collect();
+        if triples.is_empty() {
+            continue;
+        }
+        let count = triples.len() as f64;
+        let mean = |j: usize| triples.iter().map(|t| t[j] / t[0]).sum::<Complex<f64>>() / count;
+        let h = mean(1) / mean(2);
+        if !h.is_finite() || h.norm_sqr() == 0.0 {
+            continue;
+        }
+        let mut point = FrfPoint::from_complex(num.lines_hz[k], h);
+        if triples.len() >= 2 {
+            let rr: f64 = triples.iter().map(|t| t[0].norm_sqr()).sum();
+            let coherence = |j: usize| {
+                let cross: Complex<f64> = triples.iter().map(|t| t[j] * t[0].conj()).sum();
+                let yy: f64 = triples.iter().map(|t| t[j].norm_sqr()).sum();
+                (cross.norm_sqr() / (rr * yy)).min(1.0)
+            };
+            let (gn, gd) = (coherence(1), coherence(2));
+            if gn.is_finite() && gd.is_finite() {
+                point.coherence = Some(gn * gd);
+                let var = |g2: f64| (1.0 - g2) / (2.0 * count * g2);
+                let rel = (var(gn) + var(gd)).sqrt();
+                point.std_mag_db = rel.is_finite().then_some(20.0 / 10f64.ln() * rel);
+            }
+        }
+        out.push(point);
+    }
+    unwrap_phases(&mut out);
+    out
 }
 
 /// The loop `L = T / (1 - T)` from a measured complementary sensitivity
@@ -351,20 +473,24 @@ pub fn welch(
 /// input, `welch_ratio(d, y, u)` is the plant `G = S_dy / S_du`, unbiased by
 /// the noise that feeds back into `u`.
 ///
-/// The series are resampled at the finer of their own median spacing and
-/// `1 / (8 hi)`, cut into Hann-windowed segments overlapping by half (a
-/// power of two long, with at least [`MIN_BINS_TO_LOW_END`] bins up to
-/// `lo`), each segment's mean removed. Each bin in the band goes to the
-/// nearest (in log) of `points` log-spaced frequencies, whose spectra are
-/// summed; a point's frequency is the geometric mean of its bins. Bins
-/// where the reference has no energy are dropped, and so are points
-/// without bins. Coherence is that of `num` with the reference; the
-/// standard deviation of the magnitude is `sqrt((1 - g^2) / (2 n g^2))`
-/// (in dB) over the `n` bins and segments averaged, with the same term for
-/// `den`'s coherence `g_d` added under the root (0 when `den` is the
-/// reference). Neighbouring bins and overlapping segments are not
-/// independent, so it is a lower bound. Empty when the series do not cover `t0_s..t1_s`, the span is
-/// shorter than one segment, or the arguments are unusable.
+/// The series are resampled at the finest of their median spacings (a
+/// slower series is interpolated, a faster one not decimated without a
+/// filter) or `1 / (8 hi)` if that is finer, each bridging gaps of up to
+/// [`MAX_GAP_STEPS`] of its own median spacing, and cut into Hann-windowed
+/// segments overlapping by half (a power of two long, with at least
+/// [`MIN_BINS_TO_LOW_END`] bins up to `lo`), each segment's mean removed.
+/// Each bin in the band goes to the nearest (in log) of `points`
+/// log-spaced frequencies, whose spectra are summed; a point's frequency
+/// is the geometric mean of its bins. Bins where the reference has no
+/// energy are dropped, and so are points without bins. Coherence is the
+/// product of `num`'s and `den`'s with the reference (`num`'s alone when
+/// `den` is the reference); the standard deviation of the magnitude is
+/// `sqrt((1 - g^2) / (2 n g^2))` (in dB) over the `n` bins and segments
+/// averaged for `num`'s coherence `g`, with the same term for `den`'s
+/// coherence `g_d` added under the root (0 when `den` is the reference).
+/// Neighbouring bins and overlapping segments are not independent, so it
+/// is a lower bound. Empty when the series do not cover `t0_s..t1_s`, the
+/// span is shorter than one segment, or the arguments are unusable.
 #[must_use]
 pub fn welch_ratio(
     reference: &[(f64, f64)],
@@ -382,23 +508,25 @@ pub fn welch_ratio(
     {
         return Vec::new();
     }
-    let Some(spacing) = [reference, num, den]
-        .into_iter()
-        .map(median_spacing)
-        .try_fold(0.0, |m, s| s.map(|s| f64::max(m, s)))
-    else {
+    let (Some(sr), Some(sn), Some(sd)) = (
+        median_spacing(reference),
+        median_spacing(num),
+        median_spacing(den),
+    ) else {
         return Vec::new();
     };
     let span = t1_s - t0_s;
-    let dt = spacing
+    let dt = sr
+        .min(sn)
+        .min(sd)
         .min(1.0 / (8.0 * hi))
         .max(span / MAX_GRID_POINTS as f64);
     let n = (span / dt).floor() as usize + 1;
-    let (Some(r), Some(y), Some(u)) = (
-        resample(reference, t0_s, dt, n),
-        resample(num, t0_s, dt, n),
-        resample(den, t0_s, dt, n),
-    ) else {
+    // Each series bridges gaps of a few of its own samples.
+    let on_grid =
+        |s: &[(f64, f64)], own: f64| resample_within(s, t0_s, dt, n, MAX_GAP_STEPS * own.max(dt));
+    let (Some(r), Some(y), Some(u)) = (on_grid(reference, sr), on_grid(num, sn), on_grid(den, sd))
+    else {
         return Vec::new();
     };
     let len = ((MIN_BINS_TO_LOW_END / (lo * dt)).ceil() as usize).next_power_of_two();
@@ -447,7 +575,7 @@ pub fn welch_ratio(
                 let coh = (rn.norm_sqr() / (rr * nn)).min(1.0);
                 let coh_den = (rd.norm_sqr() / (rr * dd)).min(1.0);
                 if coh.is_finite() && coh_den.is_finite() {
-                    p.coherence = Some(coh);
+                    p.coherence = Some(coh * coh_den);
                     let var = |g2: f64| (1.0 - g2) / (2.0 * averages * g2);
                     let rel = (var(coh) + var(coh_den)).sqrt();
                     p.std_mag_db = rel.is_finite().then_some(20.0 / 10f64.ln() * rel);
@@ -460,47 +588,84 @@ pub fn welch_ratio(
     out
 }
 
-/// Margins read off a measured loop `L`.
+/// Margins read off a measured loop `L`, defined as the model's with a
+/// delay ([`crate::analysis::DelayedStability`]): phase margins are
+/// `180 + phase` with the phase unwrapped (any value, lower is worse), and
+/// the headline gain margin is read where the verdict says it matters.
 #[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize, schemars::JsonSchema)]
 pub struct MeasuredMargins {
     /// Every frequency where `|L|` crosses 1 between two points, Hz,
     /// ascending.
     pub gain_crossovers_hz: Vec<f64>,
-    /// The phase margin at each gain crossover, deg, in [-180, 180).
+    /// The phase margin at each gain crossover, deg: `180 + phase`, the
+    /// phase unwrapped along the points from the lowest one, so it may be
+    /// below -180 (as [`crate::analysis::PhaseMarginPoint`] defines it).
     pub phase_margins_deg: Vec<f64>,
     /// The worst (lowest) of `phase_margins_deg`, deg.
     pub phase_margin_deg: Option<f64>,
     /// The gain crossover of `phase_margin_deg`, Hz.
     pub crossover_hz: Option<f64>,
     /// Gain margin, dB: `-20 log10 |L|` where the phase crosses -180 deg
-    /// (mod 360); of several crossings the one nearest 0 dB, as
-    /// python-control picks it.
+    /// (or -540, ..., or +180, ...): at the lowest-frequency crossing, or
+    /// for a loop the verdict calls unstable at the lowest-frequency one
+    /// where `|L| > 1` (none if there is none).
     pub gain_margin_db: Option<f64>,
     /// Frequency of that phase crossing, Hz.
     pub phase_crossover_hz: Option<f64>,
+    /// Whether the closed loop is stable, by the Nyquist criterion on the
+    /// points (see [`margins`]); none where they cannot tell: no gain
+    /// crossover between them, `|L| < 1` at the lowest point or `|L| > 1`
+    /// at the highest.
+    #[serde(default)]
+    pub stable: Option<bool>,
+    /// Closed-loop poles in the right half-plane by the same count.
+    #[serde(default)]
+    pub unstable_poles: Option<usize>,
+}
+
+/// Which band between the levels `180 + 360 k` deg a phase (deg) is in.
+fn band(phase_deg: f64) -> i64 {
+    ((phase_deg - 180.0) / 360.0).floor() as i64
+}
+
+/// Closed-loop poles in the right half-plane from the phases (deg) at the
+/// gain crossovers of a loop with `|L| > 1` below the first and `|L| < 1`
+/// above the last: the count of [`crate::analysis::delayed_stability`],
+/// for a loop with no open-loop poles in the right half-plane and a
+/// positive gain (or integrators) at 0 Hz. `None` if it comes out
+/// negative (points no such loop has).
+fn nyquist_count(crossing_phases_deg: &[f64]) -> Option<usize> {
+    let (&first, rest) = crossing_phases_deg.split_first()?;
+    // From 0 Hz (through the indentation, its mirror) to the first crossover.
+    let mut n = band(-first) - band(first);
+    for pair in rest.chunks_exact(2) {
+        n += 2 * (band(pair[0]) - band(pair[1]));
+    }
+    usize::try_from(n).ok()
 }
 
 /// The margins of a measured loop: the crossings of `|L| = 1` and of
 /// -180 deg (mod 360) between neighbouring points, with `log |L|` and the
-/// unwrapped phase interpolated linearly in `log f`. Points with a known
-/// coherence below [`MIN_COHERENCE`], and non-finite ones, are skipped.
+/// phase interpolated linearly in `log f`. Points with a known coherence
+/// below [`MIN_COHERENCE`], and non-finite ones, are skipped.
+///
+/// The phases are taken as the points carry them: unwrapped along the
+/// points by their maker (as [`ratio`], [`welch_ratio`] and the loops
+/// built from them give them), the lowest on the branch that is continuous
+/// from 0 Hz ([`unwrap_on_branch`] puts them there). The verdict counts
+/// the net crossings of -180 deg (mod 360) where `|L| > 1` as
+/// [`crate::analysis::delayed_stability`] does, assuming what points
+/// cannot show: no unstable open-loop poles, `|L| > 1` below the lowest
+/// point and `|L| < 1` above the highest (so it is given only when the
+/// points start above 1 and end below it).
 #[must_use]
 pub fn margins(points: &[FrfPoint]) -> MeasuredMargins {
-    let mut kept: Vec<FrfPoint> = points
-        .iter()
-        .filter(|p| {
-            p.freq_hz.is_finite()
-                && p.freq_hz > 0.0
-                && p.mag_db.is_finite()
-                && p.phase_deg.is_finite()
-                && p.coherence.is_none_or(|c| c >= MIN_COHERENCE)
-        })
-        .copied()
-        .collect();
+    let mut kept: Vec<FrfPoint> = points.iter().filter(|p| readable(p)).copied().collect();
     kept.sort_by(|a, b| a.freq_hz.total_cmp(&b.freq_hz));
-    unwrap_phases(&mut kept);
     let mut out = MeasuredMargins::default();
-    let mut best_gm: Option<(f64, f64)> = None;
+    let mut crossing_phases = Vec::new();
+    // (gain margin dB, frequency Hz) at each phase crossing, ascending.
+    let mut gains: Vec<(f64, f64)> = Vec::new();
     for w in kept.windows(2) {
         let (a, b) = (&w[0], &w[1]);
         let (la, lb) = (a.freq_hz.ln(), b.freq_hz.ln());
@@ -509,7 +674,8 @@ pub fn margins(points: &[FrfPoint]) -> MeasuredMargins {
             let (f, s) = at(a.mag_db / (a.mag_db - b.mag_db));
             let phase = a.phase_deg + s * (b.phase_deg - a.phase_deg);
             out.gain_crossovers_hz.push(f);
-            out.phase_margins_deg.push(phase.rem_euclid(360.0) - 180.0);
+            out.phase_margins_deg.push(180.0 + phase);
+            crossing_phases.push(phase);
         }
         // Turns above -180 deg: a crossing wherever its floor changes.
         let (qa, qb) = (
@@ -526,11 +692,21 @@ pub fn margins(points: &[FrfPoint]) -> MeasuredMargins {
             let target = 360.0 * turn - 180.0;
             let (f, s) = at((target - a.phase_deg) / (b.phase_deg - a.phase_deg));
             let gm = -(a.mag_db + s * (b.mag_db - a.mag_db));
-            if gm.is_finite() && best_gm.is_none_or(|(g, _)| gm.abs() < g.abs()) {
-                best_gm = Some((gm, f));
+            if gm.is_finite() {
+                gains.push((gm, f));
             }
             turn += 1.0;
         }
+    }
+    gains.sort_by(|a, b| a.1.total_cmp(&b.1));
+    let (first, last) = (kept.first(), kept.last());
+    if let (Some(first), Some(last)) = (first, last)
+        && !out.gain_crossovers_hz.is_empty()
+        && first.mag_db > 0.0
+        && last.mag_db < 0.0
+    {
+        out.unstable_poles = nyquist_count(&crossing_phases);
+        out.stable = out.unstable_poles.map(|n| n == 0);
     }
     if let Some((i, &pm)) = out
         .phase_margins_deg
@@ -541,7 +717,14 @@ pub fn margins(points: &[FrfPoint]) -> MeasuredMargins {
         out.phase_margin_deg = Some(pm);
         out.crossover_hz = Some(out.gain_crossovers_hz[i]);
     }
-    if let Some((gm, f)) = best_gm {
+    // An unstable loop has no room to grow its gain: its margin is where
+    // it is already negative.
+    let headline = if out.stable == Some(false) {
+        gains.iter().find(|(gm, _)| *gm < 0.0)
+    } else {
+        gains.first()
+    };
+    if let Some(&(gm, f)) = headline {
         out.gain_margin_db = Some(gm);
         out.phase_crossover_hz = Some(f);
     }

@@ -417,3 +417,299 @@ fn non_finite_samples_are_skipped_not_fatal() {
     let nan = FrfPoint::from_complex(1.0, Complex::new(f64::NAN, 0.0));
     assert_eq!(margins(&[nan, nan]), MeasuredMargins::default());
 }
+
+/// The paper loop with a delay of `delay_ms` at `freqs_hz`, as measured
+/// points (the phase the model's own, continuous from 0 Hz).
+fn delayed_points(delay_ms: f64, freqs_hz: &[f64]) -> Vec<FrfPoint> {
+    bode(&paper_loop().open_loop(), delay_ms * 1e-3, freqs_hz)
+        .iter()
+        .map(|b| FrfPoint::from_polar(b.freq_hz, b.magnitude_db, b.phase_deg))
+        .collect()
+}
+
+/// The odd harmonics of 0.5 Hz up to 100 Hz: a multisine's lines, 1 Hz
+/// apart.
+fn odd_lines() -> Vec<f64> {
+    (0..100).map(|k| 0.5 + f64::from(k)).collect()
+}
+
+#[test]
+fn the_measured_phase_margin_of_a_delayed_loop_is_unwrapped_like_the_models() {
+    // 50.45 ms (a webcam's latency): PM 60.36 - 360 x 14.73 x 0.05045 =
+    // -207 deg, not the +153 deg it wraps to.
+    for delay_ms in [0.0, 5.0, 11.0, 20.0, 50.45, 120.0] {
+        let m = margins(&delayed_points(delay_ms, &odd_lines()));
+        let model = crate::analysis::delayed_stability(&paper_loop().open_loop(), delay_ms * 1e-3)
+            .expect("model");
+        let want = model.margins.phase_margin_deg.expect("model PM");
+        let pm = m.phase_margin_deg.expect("measured PM");
+        // Linear interpolation in log f between lines 1 Hz apart: well
+        // under a degree at 14.7 Hz.
+        assert!((pm - want).abs() < 1.0, "{delay_ms} ms: PM {pm} vs {want}");
+        assert_eq!(m.phase_margins_deg.len(), model.all.phase.len(), "{m:?}");
+        for (got, p) in m.phase_margins_deg.iter().zip(&model.all.phase) {
+            assert!((got - p.deg).abs() < 1.0, "{delay_ms} ms: {m:?} vs {p:?}");
+        }
+    }
+}
+
+/// `(s^2 + 2 zz w s + w^2) / (s^2 + 2 zp w s + w^2)` at `f_hz`: a
+/// resonance of `zz / zp` at its frequency, flat elsewhere.
+fn resonance(f_hz: f64, zz: f64, zp: f64) -> crate::analysis::TransferFunction {
+    let w = 2.0 * PI * f_hz;
+    crate::analysis::TransferFunction::from_descending(
+        &[1.0, 2.0 * zz * w, w * w],
+        &[1.0, 2.0 * zp * w, w * w],
+    )
+    .expect("resonance")
+}
+
+#[test]
+fn the_measured_verdict_is_the_models_for_delayed_and_resonant_loops() {
+    let plain = paper_loop().open_loop();
+    // A 20 dB resonance at 40 Hz lifts |L| above 1 again: three gain
+    // crossovers, the band between the last two counted twice (its
+    // mirror). Unstable without a delay, stable with 8 ms (whose phase
+    // margins are 20, -41 and -155 deg: delayed_stability).
+    let resonant = plain.series(&resonance(40.0, 0.05, 0.005));
+    // Lines 0.1 Hz apart, 0.5 to 100 Hz (a 10 s multisine's).
+    let dense: Vec<f64> = (5..1000).map(|k| 0.1 * f64::from(k)).collect();
+    let mut seen = [false; 2];
+    for l in [&plain, &resonant] {
+        for delay_ms in [0.0, 2.0, 5.0, 8.0, 15.0, 20.0, 30.0, 50.45, 120.0] {
+            let points: Vec<FrfPoint> = bode(l, delay_ms * 1e-3, &dense)
+                .iter()
+                .map(|b| FrfPoint::from_polar(b.freq_hz, b.magnitude_db, b.phase_deg))
+                .collect();
+            let m = margins(&points);
+            let model = crate::analysis::delayed_stability(l, delay_ms * 1e-3).expect("model");
+            assert_eq!(
+                m.stable,
+                Some(model.stable),
+                "{delay_ms} ms: {m:?} vs {model:?}"
+            );
+            assert_eq!(
+                m.unstable_poles,
+                Some(model.unstable_poles),
+                "{delay_ms} ms"
+            );
+            assert_eq!(m.gain_crossovers_hz.len(), model.all.phase.len(), "{m:?}");
+            assert_eq!(m.gain_crossovers_hz.len(), if l == &plain { 1 } else { 3 });
+            seen[usize::from(model.stable)] = true;
+            // An unstable loop never reads a healthy phase margin.
+            let pm = m.phase_margin_deg.expect("PM");
+            assert!(model.stable || pm < 0.0, "{delay_ms} ms: PM {pm}");
+            // The headline gain margin is read where the model reads it.
+            let (gm, want) = (m.gain_margin_db, model.margins.gain_margin_db);
+            match (gm, want) {
+                (Some(gm), Some(want)) => {
+                    assert!((gm - want).abs() < 0.5, "{delay_ms} ms: GM {gm} vs {want}");
+                    assert!(model.stable || gm < 0.0, "{delay_ms} ms: GM {gm}");
+                }
+                _ => assert_eq!(gm.is_some(), want.is_some(), "{delay_ms} ms: {m:?}"),
+            }
+        }
+    }
+    assert_eq!(seen, [true, true], "stable and unstable loops both tried");
+}
+
+#[test]
+fn points_that_cannot_tell_give_no_verdict() {
+    let all = delayed_points(0.0, &odd_lines());
+    assert_eq!(margins(&all).stable, Some(true));
+    // Below the crossover only, above it only, and a band starting where
+    // |L| < 1 already.
+    let below: Vec<FrfPoint> = all.iter().filter(|p| p.freq_hz < 12.0).copied().collect();
+    let above: Vec<FrfPoint> = all.iter().filter(|p| p.freq_hz > 20.0).copied().collect();
+    for points in [&below, &above] {
+        let m = margins(points);
+        assert_eq!((m.stable, m.unstable_poles), (None, None), "{m:?}");
+    }
+}
+
+#[test]
+fn lines_through_the_reference_lose_a_disturbance_that_is_not_periodic() {
+    // Per line and period, the lag G under v = K (r - y), y = G (v + d),
+    // r the same each period and d a disturbance at the plant input off
+    // the lines' harmonics, its phase turning by 3/8 of a turn a period:
+    // y = G (K r + d) / (1 + G K), v = K (r - y).
+    let (k, periods) = (4.0, 8);
+    let lines = log_space(0.5, 20.0, 16);
+    let r = |i: usize| Complex::from_polar(1.0, 0.3 * i as f64);
+    let d = |p: usize, i: usize| Complex::from_polar(20.0, 0.7 * i as f64 + 0.75 * PI * p as f64);
+    let (mut rs, mut ys, mut vs) = (Vec::new(), Vec::new(), Vec::new());
+    for p in 0..periods {
+        let (mut rp, mut yp, mut vp) = (Vec::new(), Vec::new(), Vec::new());
+        for (i, &f) in lines.iter().enumerate() {
+            let g = lag(f);
+            let y = g * (r(i) * k + d(p, i)) / (g * k + 1.0);
+            rp.push(r(i));
+            yp.push(y);
+            vp.push((r(i) - y) * k);
+        }
+        rs.push(rp);
+        ys.push(yp);
+        vs.push(vp);
+    }
+    let spectra = |periods| LineSpectra {
+        lines_hz: lines.clone(),
+        periods,
+    };
+    let (r, y, v) = (spectra(rs), spectra(ys), spectra(vs));
+    // y / v per period leans toward the disturbance's own path, -1/K, and
+    // passes the coherence gate (y and v move together).
+    let naive = ratio(&y, &v);
+    let through = ratio_through(&r, &y, &v);
+    assert_eq!(through.len(), lines.len());
+    for (n, t) in naive.iter().zip(&through) {
+        let g = lag(t.freq_hz);
+        assert!((n.value() - g).norm() > 0.5 * g.norm(), "{n:?}");
+        assert!(n.coherence.expect("coherence") > MIN_COHERENCE, "{n:?}");
+        // Over whole turns of the disturbance it cancels.
+        assert_relative_eq!(t.re, g.re, epsilon = 1e-9);
+        assert_relative_eq!(t.im, g.im, epsilon = 1e-9);
+        // ...and its coherence with the reference says how much of the
+        // signals it was.
+        assert!(t.coherence.expect("coherence") < 0.5, "{t:?}");
+        assert!(t.std_mag_db.expect("std") > 1.0, "{t:?}");
+    }
+    // Without a disturbance the two agree.
+    let clean = |x: &LineSpectra, f: &dyn Fn(usize, f64) -> Complex<f64>| LineSpectra {
+        lines_hz: lines.clone(),
+        periods: x
+            .periods
+            .iter()
+            .map(|p| (0..p.len()).map(|i| f(i, lines[i])).collect())
+            .collect(),
+    };
+    let rr = |i: usize| Complex::from_polar(1.0, 0.3 * i as f64);
+    let y0 = clean(&r, &|i, f| lag(f) * rr(i) * k / (lag(f) * k + 1.0));
+    let v0 = clean(&r, &|i, f| {
+        (rr(i) - lag(f) * rr(i) * k / (lag(f) * k + 1.0)) * k
+    });
+    for (a, b) in ratio(&y0, &v0).iter().zip(&ratio_through(&r, &y0, &v0)) {
+        assert_relative_eq!(a.mag_db, b.mag_db, epsilon = 1e-9);
+        assert_relative_eq!(a.phase_deg, b.phase_deg, epsilon = 1e-9);
+        assert_relative_eq!(b.coherence.expect("coherence"), 1.0, epsilon = 1e-9);
+    }
+}
+
+#[test]
+fn welch_through_the_excitation_is_not_fooled_by_a_disturbance_at_the_plant_input() {
+    // The ZOH lag of the test above under u = d - K y, with a torque-like
+    // disturbance w (a 3.3 Hz sine and noise) added at its input:
+    // y[n+1] = a y[n] + (1 - a) (u[n] + w[n]). w reaches u through the
+    // loop, so y and u move together at 3.3 Hz: S_uy / S_uu reads the
+    // disturbance's path -1/K there, coherently.
+    let (k, dt) = (4.0, 1.0 / FS_HZ);
+    let a = (-dt / TAU_S).exp();
+    let e = Excitation::new(&ExciteSpec {
+        signal: Signal::Prbs,
+        duration_s: Some(120.0),
+        ..ExciteSpec::default()
+    })
+    .expect("prbs");
+    let mut noise = Rng::new(5);
+    let (mut d, mut u, mut y) = (Vec::new(), Vec::new(), Vec::new());
+    let mut state = 0.0;
+    for i in 0..120_000 {
+        let t = f64::from(i) * dt;
+        let di = e.value(t);
+        let ui = di - k * state;
+        let wi = 3.0 * (2.0 * PI * 3.3 * t).sin() + 0.3 * noise.range(-1.0, 1.0);
+        d.push((t, di));
+        u.push((t, ui));
+        y.push((t, state));
+        state = a * state + (1.0 - a) * (ui + wi);
+    }
+    let g = |f: f64| {
+        let z = Complex::from_polar(1.0, 2.0 * PI * f * dt);
+        Complex::new(1.0 - a, 0.0) / (z - a)
+    };
+    let error_db = |p: &FrfPoint| (p.mag_db - 20.0 * g(p.freq_hz).norm().log10()).abs();
+    let coherent = |p: &&FrfPoint| p.coherence.is_some_and(|c| c >= MIN_COHERENCE);
+    let band = [0.5, 20.0];
+    let naive = welch(&u, &y, 0.0, 119.0, band, 20);
+    let fooled: Vec<&FrfPoint> = naive
+        .iter()
+        .filter(coherent)
+        .filter(|p| error_db(p) > 3.0)
+        .collect();
+    assert!(!fooled.is_empty(), "{naive:?}");
+    let good = welch_ratio(&d, &y, &u, 0.0, 119.0, band, 20);
+    assert!(good.iter().filter(coherent).count() >= 15, "{good:?}");
+    for p in good.iter().filter(coherent) {
+        assert!(error_db(p) < 1.0, "{p:?}");
+    }
+}
+
+#[test]
+fn points_put_on_the_models_branch_read_the_models_margins() {
+    let lines = odd_lines();
+    let bad = [3, 4, 40];
+    let mut truth = delayed_points(50.45, &lines);
+    for i in bad {
+        truth[i].coherence = Some(0.1);
+    }
+    let want = margins(&truth);
+    let model: Vec<f64> = truth.iter().map(|p| p.phase_deg).collect();
+    // As a measurement gives them: principal phases, three incoherent
+    // lines with phases of their own among them.
+    let mut points: Vec<FrfPoint> = truth
+        .iter()
+        .map(|p| FrfPoint {
+            phase_deg: FrfPoint::from_complex(p.freq_hz, p.value()).phase_deg,
+            ..*p
+        })
+        .collect();
+    for i in bad {
+        points[i].phase_deg += 170.0;
+    }
+    assert_ne!(margins(&points).phase_margin_deg, want.phase_margin_deg);
+    // The model's phase, a quarter turn off, is near enough.
+    let near: Vec<f64> = model.iter().map(|d| d + 90.0).collect();
+    unwrap_on_branch(&mut points, &near);
+    let got = margins(&points);
+    assert_relative_eq!(
+        got.phase_margin_deg.expect("PM"),
+        want.phase_margin_deg.expect("PM"),
+        epsilon = 1e-9
+    );
+    assert_relative_eq!(
+        got.gain_margin_db.expect("GM"),
+        want.gain_margin_db.expect("GM"),
+        epsilon = 1e-9
+    );
+    assert_eq!((got.stable, got.unstable_poles), (Some(false), Some(2)));
+    for (i, (p, m)) in points.iter().zip(&model).enumerate() {
+        if !bad.contains(&i) {
+            assert!((p.phase_deg - m).abs() < 1e-6, "{i}: {p:?} vs {m}");
+        }
+    }
+    unwrap_on_branch(&mut [], &[]);
+}
+
+#[test]
+fn welch_through_a_slower_reference_keeps_the_telemetrys_rate() {
+    // A 10 s chirp (the whole of a short excitation), the reference as the
+    // twin's 200 Hz states, input and output as 1 kHz telemetry: a
+    // segment of four bins up to 0.5 Hz (8.2 s at 1 kHz) fits, and the
+    // fast series are not decimated onto the slow one's grid.
+    let e = Excitation::new(&ExciteSpec {
+        signal: Signal::Chirp,
+        duration_s: Some(10.0),
+        ..ExciteSpec::default()
+    })
+    .expect("chirp");
+    let (x, y) = simulate(&e);
+    let slow: Vec<(f64, f64)> = x.iter().step_by(5).copied().collect();
+    let h = welch_ratio(&slow, &y, &x, 0.0, 9.99, [0.5, 20.0], 30);
+    assert!(h.len() >= 20, "{} points", h.len());
+    // The chirp passes 15 Hz in its last 0.8 s, where the last segment's
+    // window fades out: the same with the 1 kHz reference.
+    for p in h.iter().filter(|p| p.freq_hz < 15.0) {
+        let g = lag(p.freq_hz);
+        assert!((p.mag_db - 20.0 * g.norm().log10()).abs() < 0.5, "{p:?}");
+        assert!((p.phase_deg - g.arg().to_degrees()).abs() < 3.0, "{p:?}");
+    }
+}
