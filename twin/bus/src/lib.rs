@@ -11,6 +11,7 @@ pub mod lock;
 pub mod messages;
 pub mod refusal;
 pub mod schema;
+pub mod text;
 
 pub use keys::{BadUnit, Command, DEFAULT_UNIT, Keys};
 pub use messages::*;

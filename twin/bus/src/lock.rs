@@ -69,14 +69,16 @@ impl Who {
         .cleaned()
     }
 
-    /// The same, with control characters removed and each field cut to
+    /// The same, without the characters that do not show as themselves
+    /// (control and format characters: escapes, zero widths, bidi
+    /// overrides and isolates; [`crate::text`]) and each field cut to
     /// [`MAX_WHO_LEN`] characters (what a client sends ends up in logs
     /// and on other people's screens); an empty id is `anonymous`.
     #[must_use]
     pub fn cleaned(self) -> Self {
         fn clean(s: &str) -> String {
             s.chars()
-                .filter(|c| !c.is_control())
+                .filter(|&c| !crate::text::is_hidden(c))
                 .take(MAX_WHO_LEN)
                 .collect::<String>()
                 .trim()
@@ -302,6 +304,23 @@ mod tests {
         }
         .cleaned();
         assert_eq!(nobody.id, "anonymous");
+    }
+
+    #[test]
+    fn names_lose_bidi_controls_and_invisible_characters() {
+        // An override that turns what follows around, a zero-width space,
+        // an isolate, a byte order mark and a line separator: the name
+        // reads as it is.
+        let w = Who::local(
+            "Ann\u{202e}\u{200b}(admin)\u{2066}x\u{2069}\u{feff}",
+            "lab\u{200f}pc",
+            "laser\u{2028}tui",
+        );
+        assert_eq!(w.name, "Ann(admin)x");
+        assert_eq!(w.id, "local:Ann(admin)x@labpc");
+        assert_eq!(w.from, "lasertui");
+        let z = Who::zenoh_user("\u{200d}ops\u{202c}", "bus");
+        assert_eq!((z.name.as_str(), z.id.as_str()), ("ops", "zenoh:ops"));
     }
 
     #[test]
