@@ -439,6 +439,8 @@ impl TuneRequest {
                 td_tf: self.td_tf.unwrap_or(d.shape.td_tf),
             },
             tau_c_ms: self.tau_c_ms,
+            // The server's own controller.
+            controller_rate_hz: None,
         }
     }
 }

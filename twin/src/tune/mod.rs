@@ -99,6 +99,11 @@ pub struct Request {
     /// SIMC's closed-loop time constant, ms (default: the plant's effective
     /// dead time, the "tight" setting).
     pub tau_c_ms: Option<f64>,
+    /// The sampling rate of the controller the gains are for, Hz: its
+    /// derivative filter's pole `N` stays below the controller's Nyquist
+    /// frequency, `pi x rate` rad/s (default: no bound but the largest `N`
+    /// accepted).
+    pub controller_rate_hz: Option<f64>,
 }
 
 impl Default for Request {
@@ -112,6 +117,7 @@ impl Default for Request {
             min_gm_db: 6.0,
             shape: Shape::default(),
             tau_c_ms: None,
+            controller_rate_hz: None,
         }
     }
 }
@@ -149,6 +155,15 @@ impl Request {
             && !(t.is_finite() && t > 0.0 && t <= 1e6)
         {
             return bad("tau_c_ms", t, "must be positive and at most 1e6 ms");
+        }
+        if let Some(f) = self.controller_rate_hz
+            && !(f.is_finite() && f > 0.0 && f <= 1e7)
+        {
+            return bad(
+                "controller_rate_hz",
+                f,
+                "must be positive and at most 1e7 Hz",
+            );
         }
         self.shape.validate()
     }
@@ -206,6 +221,9 @@ pub enum Bound {
     Given,
     /// The SIMC rule's time constant.
     TauC,
+    /// The controller's sampling: the derivative filter's pole stays below
+    /// its Nyquist frequency.
+    Sampling,
 }
 
 impl fmt::Display for Bound {
@@ -226,6 +244,9 @@ impl Bound {
             Bound::PhaseMargin => "the phase margin at another crossover",
             Bound::Given => "the crossover asked for",
             Bound::TauC => "SIMC's tau_c",
+            Bound::Sampling => {
+                "the controller's sampling (the derivative filter below its Nyquist frequency)"
+            }
         }
     }
 }
@@ -305,7 +326,7 @@ impl Tuned {
 pub fn tune(axis: Axis, plant: &PlantParams, req: &Request) -> Result<Tuned> {
     plant.validate()?;
     req.validate()?;
-    let model = search::Model::new(plant, req.delay_ms * 1e-3)?;
+    let model = search::Model::new(plant, req.delay_ms * 1e-3, req.controller_rate_hz)?;
     let design = match req.method {
         Method::Pidtune => search::pidtune(&model, req, req.shape),
         Method::MaxBandwidth => search::max_bandwidth(&model, req),

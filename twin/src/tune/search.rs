@@ -27,10 +27,19 @@ pub(super) struct Model {
     zeros: Vec<Complex<f64>>,
     negative: bool,
     pub(super) delay_s: f64,
+    /// Largest derivative filter pole, rad/s: the controller's Nyquist
+    /// frequency, or `MAX_N`.
+    pub(super) max_n: f64,
+    /// The controller's rate it comes from, Hz.
+    controller_rate_hz: Option<f64>,
 }
 
 impl Model {
-    pub(super) fn new(plant: &PlantParams, delay_s: f64) -> Result<Self> {
+    pub(super) fn new(
+        plant: &PlantParams,
+        delay_s: f64,
+        controller_rate_hz: Option<f64>,
+    ) -> Result<Self> {
         let tf = position_plant(plant);
         let poles = tf.poles()?;
         let zeros = tf.zeros()?;
@@ -42,6 +51,8 @@ impl Model {
             zeros,
             negative,
             delay_s,
+            max_n: controller_rate_hz.map_or(MAX_N, |f| (PI * f).min(MAX_N)),
+            controller_rate_hz,
         })
     }
 
@@ -80,12 +91,36 @@ impl Model {
     /// The gains of `shape` that put the gain crossover at `w` with the
     /// controller's lead `lead` (`x = w Td` found from it).
     fn gains_at(&self, shape: &Shape, w: f64, x: f64) -> Option<Gains> {
+        self.gains_or_why(shape, w, x).ok()
+    }
+
+    /// The same, or why there are none: a filter pole the controller
+    /// cannot sample (`Bound::Sampling`), or no valid gains.
+    fn gains_or_why(&self, shape: &Shape, w: f64, x: f64) -> std::result::Result<Gains, Why> {
         let td = x / w;
         let kp = 1.0 / (self.gain(w) * shape.response(x).norm());
         let g = shape.gains(kp, td);
-        (g.validate().is_ok() && g.n <= MAX_N).then_some(g)
+        if g.validate().is_err() || g.n > MAX_N {
+            return Err((Bound::Phase, "no valid gains".to_owned()));
+        }
+        if g.n > self.max_n {
+            return Err((Bound::Sampling, self.too_fast(g.n)));
+        }
+        Ok(g)
+    }
+
+    /// A filter pole above the controller's Nyquist frequency, in words.
+    pub(super) fn too_fast(&self, n: f64) -> String {
+        format!(
+            "N {n:.4e} rad/s is above the Nyquist frequency of the {} Hz controller ({:.1} rad/s)",
+            self.controller_rate_hz.unwrap_or(f64::NAN),
+            self.max_n
+        )
     }
 }
+
+/// A broken constraint and the reason, in words.
+type Why = (Bound, String);
 
 /// What a candidate achieves against the constraints.
 struct Assessment {
@@ -120,20 +155,28 @@ fn assess(m: &Model, req: &Request, g: &Gains) -> Result<Assessment> {
     Ok(Assessment { fail })
 }
 
-/// Why `g` breaks a constraint (stability, GM, Ms; the phase margin only
-/// for a method that targets it), or `None`.
+/// Why `g` breaks a constraint (stability, GM, the phase margin at every
+/// crossover as a floor, Ms), or `None`.
 pub(super) fn check(m: &Model, req: &Request, g: &Gains) -> Result<Option<String>> {
-    let relaxed = Request {
-        pm_deg: f64::NEG_INFINITY,
-        ..*req
-    };
-    Ok(assess(m, &relaxed, g)?.fail.map(|(_, r)| r))
+    Ok(assess(m, req, g)?.fail.map(|(_, r)| r))
+}
+
+/// The candidate at `w` for the target margin.
+fn candidate(m: &Model, req: &Request, shape: &Shape, w: f64) -> Option<Gains> {
+    candidate_or_why(m, req, shape, w).ok()
 }
 
 /// The candidate at `w` for the target margin, or why there is none.
-fn candidate(m: &Model, req: &Request, shape: &Shape, w: f64) -> Option<Gains> {
-    let x = shape.solve_lead(m.needed(w, req.pm_deg.to_radians()))?;
-    m.gains_at(shape, w, x)
+fn candidate_or_why(
+    m: &Model,
+    req: &Request,
+    shape: &Shape,
+    w: f64,
+) -> std::result::Result<Gains, Why> {
+    let x = shape
+        .solve_lead(m.needed(w, req.pm_deg.to_radians()))
+        .ok_or((Bound::Phase, "the shape cannot supply the phase".to_owned()))?;
+    m.gains_or_why(shape, w, x)
 }
 
 /// Whether a shape whose largest lead is `top` can supply the phase the
@@ -174,15 +217,19 @@ pub(super) fn pidtune(m: &Model, req: &Request, shape: Shape) -> Result<Design> 
             failure: None,
         })
     };
-    let Some(g) = candidate(m, req, &shape, w_phase) else {
-        return Ok(design_failure(
-            shape,
-            w_phase,
-            "no gains at the phase bound",
-        ));
+    let (at_phase, first) = match candidate_or_why(m, req, &shape, w_phase) {
+        Ok(g) => (Some(g), assess(m, req, &g)?.fail),
+        // A filter pole too fast for the controller: lower the crossover.
+        Err(why @ (Bound::Sampling, _)) => (None, Some(why)),
+        Err(_) => {
+            return Ok(design_failure(
+                shape,
+                w_phase,
+                "no gains at the phase bound",
+            ));
+        }
     };
-    let first = assess(m, req, &g)?;
-    let Some((mut bound, mut reason)) = first.fail else {
+    let Some((mut bound, mut reason)) = first else {
         let why = format!(
             "{:.4} Hz is the highest crossover at which {lead_words} can supply the {:.2} deg \
              needed for PM {} deg with {} ms of delay; GM, Ms and stability hold there",
@@ -192,7 +239,7 @@ pub(super) fn pidtune(m: &Model, req: &Request, shape: Shape) -> Result<Design> 
             req.delay_ms
         );
         return Ok(design(w_phase, Bound::Phase, why).unwrap_or(Design {
-            gains: Some(g),
+            gains: at_phase,
             wc: w_phase,
             shape,
             bound_by: Bound::Phase,
@@ -208,8 +255,14 @@ pub(super) fn pidtune(m: &Model, req: &Request, shape: Shape) -> Result<Design> 
         if !feasible(m, req, top, w) {
             continue;
         }
-        let Some(g) = candidate(m, req, &shape, w) else {
-            continue;
+        let g = match candidate_or_why(m, req, &shape, w) {
+            Ok(g) => g,
+            Err(f @ (Bound::Sampling, _)) => {
+                upper = w;
+                (bound, reason) = f;
+                continue;
+            }
+            Err(_) => continue,
         };
         match assess(m, req, &g)?.fail {
             None => {
@@ -242,9 +295,10 @@ pub(super) fn pidtune(m: &Model, req: &Request, shape: Shape) -> Result<Design> 
     };
     for _ in 0..BISECTIONS {
         let mid = (lower * upper).sqrt();
-        let fail = match candidate(m, req, &shape, mid) {
-            Some(g) if feasible(m, req, top, mid) => assess(m, req, &g)?.fail,
-            _ => Some((Bound::Phase, "the shape cannot supply the phase".to_owned())),
+        let fail = match candidate_or_why(m, req, &shape, mid) {
+            Ok(g) if feasible(m, req, top, mid) => assess(m, req, &g)?.fail,
+            Ok(_) => Some((Bound::Phase, "the shape cannot supply the phase".to_owned())),
+            Err(why) => Some(why),
         };
         match fail {
             None => lower = mid,
@@ -302,7 +356,15 @@ fn given(
     lead_words: &str,
 ) -> Result<Design> {
     let need = m.needed(w, req.pm_deg.to_radians());
-    if let Some(g) = candidate(m, req, &shape, w) {
+    let found = candidate_or_why(m, req, &shape, w);
+    if let Err((Bound::Sampling, why)) = &found {
+        let failure = format!(
+            "at {:.4} Hz the shape's derivative filter cannot be sampled: {why}",
+            w / TAU
+        );
+        return Ok(design_failure(shape, w, &failure));
+    }
+    if let Ok(g) = found {
         let fail = assess(m, req, &g)?.fail;
         return Ok(Design {
             gains: Some(g),

@@ -71,7 +71,8 @@ pub(super) fn design(m: &Model, req: &Request) -> Result<Design> {
     let tau_d = r.tau2;
     // Series Kc (1 + 1/(tau_I s)) (1 + tau_D s) in the parallel form.
     let kp = kc * (1.0 + tau_d / tau_i);
-    let n = (1.0 / (FILTER_OF_THETA * r.theta)).min(MAX_N);
+    let wanted_n = 1.0 / (FILTER_OF_THETA * r.theta);
+    let n = wanted_n.min(MAX_N).min(m.max_n);
     let gains = Gains {
         kp,
         ki: kc / tau_i,
@@ -79,6 +80,8 @@ pub(super) fn design(m: &Model, req: &Request) -> Result<Design> {
         n,
     };
     let (mut fail, design_wc) = (None, 1.0 / (tau_c + r.theta));
+    // SIMC has no phase-margin knob: the target is a floor it meets or
+    // not (`tau_c` raises the margin).
     let check = super::search::check(m, req, &gains)?;
     if let Some(reason) = check {
         fail = Some(format!("the SIMC gains break a constraint: {reason}"));
@@ -91,7 +94,7 @@ pub(super) fn design(m: &Model, req: &Request) -> Result<Design> {
         why: format!(
             "SIMC on k' = {:.4} rad/s/V, tau2 = {:.2} ms, theta = {:.3} ms (half rule, {} ms of \
              delay): tau_c = {:.3} ms{}, Kc = {kc:.5}, tau_I = {:.2} ms, tau_D = {:.2} ms, the \
-             filter at theta/10",
+             filter at {}",
             r.k,
             r.tau2 * 1e3,
             r.theta * 1e3,
@@ -100,6 +103,13 @@ pub(super) fn design(m: &Model, req: &Request) -> Result<Design> {
             if tight { " (tight: tau_c = theta)" } else { "" },
             tau_i * 1e3,
             tau_d * 1e3,
+            if n < wanted_n.min(MAX_N) {
+                format!(
+                    "the controller's Nyquist frequency ({n:.1} rad/s; theta/10 would be {wanted_n:.1})"
+                )
+            } else {
+                "theta/10".to_owned()
+            },
         ),
         failure: fail,
     })

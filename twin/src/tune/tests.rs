@@ -1,3 +1,5 @@
+use std::f64::consts::PI;
+
 use super::*;
 use crate::guard::{GuardParams, check as guard};
 use crate::rng::Rng;
@@ -190,6 +192,117 @@ fn simc_gives_a_stable_loop_that_slows_down_with_the_delay() {
         last = f;
         assert!(p.why.contains("theta"), "{}", p.why);
     }
+}
+
+#[test]
+fn simc_does_not_say_a_phase_margin_it_misses_is_met() {
+    // SIMC has no phase-margin knob: a target it misses is reported as not
+    // met, with the margin it has.
+    let req = Request {
+        method: Method::Simc,
+        pm_deg: 85.0,
+        ms_max: 3.0,
+        ..Request::default()
+    };
+    let t = tune(Axis::Yaw, &paper(), &req).expect("tune");
+    assert!(!t.ok, "{t:?}");
+    let e = t.error.as_deref().expect("why");
+    assert!(e.contains("PM") && e.contains("< 85"), "{e}");
+    let best = t.best.as_deref().expect("the SIMC gains");
+    assert!(pm(best) < 85.0);
+    // One it meets is met.
+    let t = tune(
+        Axis::Yaw,
+        &paper(),
+        &Request {
+            pm_deg: 30.0,
+            ..req
+        },
+    )
+    .expect("tune");
+    assert!(t.ok, "{t:?}");
+}
+
+#[test]
+fn the_derivative_filter_stays_below_the_controllers_nyquist_rate() {
+    // Td/Tf 100 asks for a filter pole above what a 200 Hz controller
+    // samples at the crossover the phase allows: the crossover comes down
+    // until N is below pi x 200 Hz, and the answer says the sampling
+    // bound it.
+    let req = Request {
+        delay_ms: 5.0,
+        shape: Shape {
+            td_tf: 100.0,
+            ..Shape::default()
+        },
+        controller_rate_hz: Some(200.0),
+        ..Request::default()
+    };
+    let t = tune(Axis::Yaw, &paper(), &req).expect("tune");
+    let p = t.proposal.as_ref().or(t.best.as_deref()).expect("a design");
+    assert!(t.ok, "{t:?}");
+    assert!(p.gains.n <= PI * 200.0, "{:?}", p.gains);
+    assert_eq!(p.bound_by, Bound::Sampling, "{t:?}");
+    assert!(p.why.contains("Nyquist"), "{}", p.why);
+    // Td/Tf 1e6 cannot be sampled at any crossover: refused, with why.
+    let t = tune(
+        Axis::Yaw,
+        &paper(),
+        &Request {
+            shape: Shape {
+                td_tf: 1e6,
+                ..Shape::default()
+            },
+            ..req
+        },
+    )
+    .expect("tune");
+    assert!(!t.ok);
+    let e = t.error.as_deref().expect("why");
+    assert!(
+        e.contains("Nyquist frequency of the 200 Hz controller"),
+        "{e}"
+    );
+    // Without a rate the filter may go up to MAX_N.
+    let free = tune(
+        Axis::Yaw,
+        &paper(),
+        &Request {
+            controller_rate_hz: None,
+            ..req
+        },
+    )
+    .expect("tune");
+    let f = free
+        .proposal
+        .as_ref()
+        .or(free.best.as_deref())
+        .expect("a design");
+    assert!(f.gains.n > PI * 200.0, "{:?}", f.gains);
+    // SIMC's filter too.
+    let simc = tune(
+        Axis::Yaw,
+        &paper(),
+        &Request {
+            method: Method::Simc,
+            controller_rate_hz: Some(100.0),
+            ..Request::default()
+        },
+    )
+    .expect("tune");
+    let s = simc
+        .proposal
+        .as_ref()
+        .or(simc.best.as_deref())
+        .expect("gains");
+    assert!(s.gains.n <= PI * 100.0, "{:?}", s.gains);
+    // A rate that is no rate is refused.
+    let bad = Request {
+        controller_rate_hz: Some(0.0),
+        ..Request::default()
+    };
+    let e = tune(Axis::Yaw, &paper(), &bad).expect_err("refused");
+    assert!(e.to_string().contains("controller_rate_hz"), "{e}");
 }
 
 #[test]

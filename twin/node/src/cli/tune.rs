@@ -94,14 +94,10 @@ pub fn run(args: &Args) -> Result<()> {
 
 /// The request the arguments make.
 pub fn request(args: &Args, config: &Config) -> Result<Request> {
-    let delay_ms = match args.delay_ms {
-        Some(d) => d,
-        None => config
-            .sim
-            .resolve()
-            .context("invalid [sim] parameters")?
-            .equivalent_delay_ms(),
-    };
+    let timing = config.sim.resolve().context("invalid [sim] parameters")?;
+    let delay_ms = args
+        .delay_ms
+        .unwrap_or_else(|| timing.equivalent_delay_ms());
     Ok(Request {
         method: args.method,
         pm_deg: args.pm_deg,
@@ -114,6 +110,8 @@ pub fn request(args: &Args, config: &Config) -> Result<Request> {
             td_tf: args.td_tf,
         },
         tau_c_ms: args.tau_c_ms,
+        // The derivative filter of the controller `[sim]` runs.
+        controller_rate_hz: Some(1.0 / timing.controller_dt_s()),
     })
 }
 
@@ -163,7 +161,9 @@ pub fn report(t: &Tuned) -> String {
     );
     let _ = writeln!(
         out,
-        "targets: PM {} deg, GM >= {} dB, Ms <= {}, delay {} ms, crossover {}",
+        "targets: PM {}{} deg, GM >= {} dB, Ms <= {}, delay {} ms, crossover {}",
+        // SIMC has no phase-margin knob: the target is a floor.
+        if p.method == Method::Simc { ">= " } else { "" },
         p.targets.pm_deg,
         p.targets.min_gm_db,
         p.targets.ms_max,
