@@ -4,6 +4,7 @@ mod analyze_cli;
 mod bridge_cli;
 mod bus;
 mod fleet;
+mod frf_cli;
 mod fuzz_corpus;
 mod hw_gains;
 mod identify;

@@ -2,13 +2,16 @@
 //! (`laser frf`): which excitation (`twin/excite`), the signals around the
 //! loop in its window, and per excited line the closed loop `T = y/r`, the
 //! loop `L` derived from it (or `L = -c/u` for a command excitation), the
-//! plant, and beside them the model's loop for the same gains and delay.
+//! plant, each through the excitation, and beside them the model's loop for
+//! the same gains and delay; the margins and the stability read off the
+//! measured loop and the model's.
 //!
 //! `twin`: the twin's own states, on its clock. `hw`: the amplifier's
 //! telemetry (`v_cmd -> omega_rad_s`, the plant measured on the
-//! hardware's clock; the loop is that plant with the twin's controller,
-//! gear and delay) and, where the camera is fast enough, `T` from the
-//! twin's aim point to the camera's dot.
+//! hardware's clock through the twin's aim point moved onto it; the loop
+//! is that plant with the twin's controller, gear and delay) and, where
+//! the camera is fast enough, `T` from the twin's aim point to the
+//! camera's dot.
 
 use std::collections::BTreeMap;
 
@@ -138,6 +141,21 @@ fn least(pairs: impl Iterator<Item = (f64, f64)>) -> Option<f64> {
         .min_by(f64::total_cmp)
 }
 
+/// The part of the recording an excitation is measured on (twin time).
+#[derive(Debug, Clone, Copy)]
+struct Span {
+    t0_s: f64,
+    t1_s: f64,
+    /// Whole periods in it (a multisine's).
+    periods: u32,
+    /// How far before and after it a broadband estimate may reach, s: the
+    /// response outlasts the excitation, and Welch's Hann segments weigh a
+    /// record's ends (where a sweep has its lowest and highest
+    /// frequencies) little. Half a segment, less where another excitation
+    /// or other gains begin.
+    around_s: [f64; 2],
+}
+
 /// Spectra of a series over the excitation's measured periods, or Welch
 /// responses for a broadband signal.
 struct Window<'a> {
@@ -146,22 +164,53 @@ struct Window<'a> {
     t1_s: f64,
     /// Whole periods in the window (a multisine's).
     periods: u32,
+    /// See [`Span::around_s`].
+    around_s: [f64; 2],
     /// Periods left out of the last ratio: a gap in the data (a telemetry
     /// stream that stopped, or a host that fell behind).
     skipped: std::cell::Cell<u32>,
 }
 
-impl Window<'_> {
-    /// The line spectra of `num` and `den` over the periods both cover
+impl<'a> Window<'a> {
+    /// The window of `span` moved by `shift_s` (onto another clock).
+    fn new(exc: &'a Excitation, span: Span, shift_s: f64) -> Self {
+        Self {
+            exc,
+            t0_s: span.t0_s + shift_s,
+            t1_s: span.t1_s + shift_s,
+            periods: span.periods,
+            around_s: span.around_s,
+            skipped: std::cell::Cell::new(0),
+        }
+    }
+
+    /// The window a broadband estimate of `series` uses: reaching out by
+    /// [`Span::around_s`] as far as all of them have samples.
+    fn reach(&self, series: &[&[(f64, f64)]]) -> (f64, f64) {
+        let first = series
+            .iter()
+            .filter_map(|s| s.first().map(|p| p.0))
+            .fold(f64::NEG_INFINITY, f64::max);
+        let last = series
+            .iter()
+            .filter_map(|s| s.last().map(|p| p.0))
+            .fold(f64::INFINITY, f64::min);
+        let [before, after] = self.around_s;
+        (
+            (self.t0_s - before).max(first).min(self.t0_s),
+            (self.t1_s + after).min(last).max(self.t1_s),
+        )
+    }
+
+    /// The line spectra of each series over the periods all of them cover
     /// without a gap.
-    fn lines(&self, num: &[(f64, f64)], den: &[(f64, f64)]) -> Option<(LineSpectra, LineSpectra)> {
+    fn lines<const N: usize>(&self, series: [&[(f64, f64)]; N]) -> Option<[LineSpectra; N]> {
         let period = self.exc.period_s()?;
         let lines = self.exc.lines_hz();
-        let empty = || LineSpectra {
+        let mut out: [LineSpectra; N] = std::array::from_fn(|_| LineSpectra {
             lines_hz: lines.to_vec(),
             periods: Vec::new(),
-        };
-        let (mut a, mut b) = (empty(), empty());
+        });
         for p in 0..self.periods {
             let t0 = self.t0_s + f64::from(p) * period;
             // Only the samples about this period: the cost stays that of
@@ -171,17 +220,22 @@ impl Window<'_> {
                 let b = s.partition_point(|q| q.0 <= t0 + period + 1.0);
                 frf::line_spectra(&s[a..b.max(a)], t0, period, 1, lines)
             };
-            if let (Some(mut x), Some(mut y)) = (one(num), one(den)) {
-                a.periods.append(&mut x.periods);
-                b.periods.append(&mut y.periods);
+            let spectra: Option<Vec<LineSpectra>> = series.iter().map(|s| one(s)).collect();
+            if let Some(spectra) = spectra {
+                for (o, mut x) in out.iter_mut().zip(spectra) {
+                    o.periods.append(&mut x.periods);
+                }
             }
         }
-        self.skipped.set(self.periods - a.periods.len() as u32);
-        (!a.periods.is_empty()).then_some((a, b))
+        let got = out[0].periods.len() as u32;
+        self.skipped.set(self.periods - got);
+        (got > 0).then_some(out)
     }
 
-    /// `num / den`: per line for a multisine, by Welch through `reference`
-    /// otherwise.
+    /// `num / den` through the excitation `reference` they both respond
+    /// to: per line `(num / r) / (den / r)` averaged over periods for a
+    /// multisine, `S_r,num / S_r,den` by Welch otherwise. What is not
+    /// periodic with (or correlated with) the excitation averages out.
     fn ratio(
         &self,
         reference: &[(f64, f64)],
@@ -189,29 +243,29 @@ impl Window<'_> {
         den: &[(f64, f64)],
     ) -> Option<Vec<FrfPoint>> {
         if self.exc.spec().signal == Signal::Multisine {
-            let (y, x) = self.lines(num, den)?;
-            Some(frf::ratio(&y, &x))
+            let [r, y, x] = self.lines([reference, num, den])?;
+            Some(frf::ratio_through(&r, &y, &x))
         } else {
             let band = self.exc.spec().band_hz;
-            let v = frf::welch_ratio(reference, num, den, self.t0_s, self.t1_s, band, 30);
+            let welch = |(a, b)| frf::welch_ratio(reference, num, den, a, b, band, 30);
+            // The window itself if the data about it have a gap.
+            let mut v = welch(self.reach(&[reference, num, den]));
+            if v.is_empty() {
+                v = welch((self.t0_s, self.t1_s));
+            }
             (!v.is_empty()).then_some(v)
         }
     }
 
-    /// `-c / u`.
+    /// `-c / u` through the injection `reference`.
     fn loop_from_input(
         &self,
         reference: &[(f64, f64)],
         c: &[(f64, f64)],
         u: &[(f64, f64)],
     ) -> Option<Vec<FrfPoint>> {
-        if self.exc.spec().signal == Signal::Multisine {
-            let (c, u) = self.lines(c, u)?;
-            Some(frf::loop_from_input(&c, &u))
-        } else {
-            let neg: Vec<(f64, f64)> = c.iter().map(|(t, v)| (*t, -v)).collect();
-            self.ratio(reference, &neg, u)
-        }
+        let neg: Vec<(f64, f64)> = c.iter().map(|(t, v)| (*t, -v)).collect();
+        self.ratio(reference, &neg, u)
     }
 
     /// What the user should know about the periods used.
@@ -354,7 +408,6 @@ pub fn measure(g: &Gathered, options: &FrfOptions) -> Result<FrfResult, FrfError
     }) {
         notes.push("the gains changed during the excitation: the response mixes two loops".into());
     }
-    let delay_ms = info.delay_ms;
     let c = config.axis(axis);
     // An excitation stopped early: the whole periods it ran.
     let (t0_s, t1_s, periods) = match exc.period_s() {
@@ -374,23 +427,22 @@ pub fn measure(g: &Gathered, options: &FrfOptions) -> Result<FrfResult, FrfError
         }
         None => (msg.start_s + exc.settle_s(), end_s, 0),
     };
+    let span = Span {
+        t0_s,
+        t1_s,
+        periods,
+        around_s: around(u, msg, &exc, axis, (t0_s, t1_s)),
+    };
     let i = axis as usize;
-    let (closed, open, plant) = match options.source {
-        Source::Twin => twin_response(u, &exc, i, msg.inject, (t0_s, t1_s, periods), &mut notes)?,
-        Source::Hw => {
-            let d = options.hw_delay_ms.unwrap_or(delay_ms);
-            hw_response(
-                g,
-                u,
-                &unit,
-                &config,
-                &exc,
-                axis,
-                (t0_s, t1_s, periods),
-                d,
-                &mut notes,
-            )?
-        }
+    // The delay of the loop measured: the twin's own, or for the hardware
+    // the one it is given. The model beside it has the same.
+    let delay_ms = match options.source {
+        Source::Twin => info.delay_ms,
+        Source::Hw => options.hw_delay_ms.unwrap_or(info.delay_ms),
+    };
+    let (closed, mut open, plant) = match options.source {
+        Source::Twin => twin_response(u, &exc, i, msg.inject, span, &mut notes)?,
+        Source::Hw => hw_response(g, u, &unit, &config, &exc, axis, span, delay_ms, &mut notes)?,
     };
     if open.is_empty() {
         return Err(missing(
@@ -402,6 +454,13 @@ pub fn measure(g: &Gathered, options: &FrfOptions) -> Result<FrfResult, FrfError
     let l = LoopModel::paper(&c.plant, &c.gains).open_loop();
     let freqs: Vec<f64> = open.iter().map(|p| p.freq_hz).collect();
     let bode = twin::analysis::bode(&l, delay_ms * 1e-3, &freqs);
+    // The measured phase on the model's branch (continuous from 0 Hz),
+    // which the margins and the verdict read. The hardware's loop is
+    // already there: its plant is, and the rest is exact.
+    if options.source == Source::Twin {
+        let near: Vec<f64> = bode.iter().map(|b| b.phase_deg).collect();
+        frf::unwrap_on_branch(&mut open, &near);
+    }
     let lines = open
         .iter()
         .zip(&bode)
@@ -417,12 +476,19 @@ pub fn measure(g: &Gathered, options: &FrfOptions) -> Result<FrfResult, FrfError
         })
         .collect();
     let measured = frf::margins(&open);
-    let model = twin::model::loop_margins(&c.plant, &c.gains, delay_ms)
-        .map(|(_, with)| ModelMargins {
-            phase_margin_deg: with.phase_margin_deg,
-            crossover_hz: with.gain_crossover_hz,
-            gain_margin_db: with.gain_margin_db,
-            phase_crossover_hz: with.phase_crossover_hz,
+    let model = c
+        .plant
+        .validate()
+        .and_then(|()| c.gains.validate())
+        .map_err(twin::analysis::AnalysisError::from)
+        .and_then(|()| twin::analysis::delayed_stability(&l, delay_ms * 1e-3))
+        .map(|v| ModelMargins {
+            phase_margin_deg: v.margins.phase_margin_deg,
+            crossover_hz: v.margins.gain_crossover_hz,
+            gain_margin_db: v.margins.gain_margin_db,
+            phase_crossover_hz: v.margins.phase_crossover_hz,
+            stable: Some(v.stable),
+            unstable_poles: Some(v.unstable_poles),
         })
         .map_err(|e| missing(format!("cannot analyse the model: {e}")))?;
     if let (Some(hi), Some(top)) = (measured.crossover_hz, freqs.last())
@@ -436,6 +502,8 @@ pub fn measure(g: &Gathered, options: &FrfOptions) -> Result<FrfResult, FrfError
             freqs[0],
             freqs[freqs.len() - 1]
         ));
+    } else {
+        notes.push(verdict(&measured, &model));
     }
     Ok(FrfResult {
         unit,
@@ -451,6 +519,79 @@ pub fn measure(g: &Gathered, options: &FrfOptions) -> Result<FrfResult, FrfError
     })
 }
 
+/// What the measured lines say of the closed loop's stability, beside the
+/// model's word.
+fn verdict(m: &frf::MeasuredMargins, model: &ModelMargins) -> String {
+    let poles = |n: usize| {
+        if n == 1 {
+            "1 closed-loop pole".to_owned()
+        } else {
+            format!("{n} closed-loop poles")
+        }
+    };
+    let measured = match (m.stable, m.unstable_poles) {
+        (Some(true), _) => {
+            "the measured loop is stable (Nyquist criterion on the lines)".to_owned()
+        }
+        (Some(false), Some(n)) => format!(
+            "the measured loop is UNSTABLE: {} in the right half-plane by the Nyquist criterion \
+             on the lines",
+            poles(n)
+        ),
+        _ => "the lines do not tell whether the measured loop is stable (|L| must be above 1 \
+              at the lowest line and below 1 at the highest)"
+            .to_owned(),
+    };
+    let model = match (model.stable, model.unstable_poles) {
+        (Some(true), _) => "the model's is stable".to_owned(),
+        (Some(false), Some(n)) => format!("the model's is unstable ({})", poles(n)),
+        _ => "the model's is unknown".to_owned(),
+    };
+    format!("{measured}; {model}")
+}
+
+/// [`Span::around_s`] of an excitation measured from `t0_s` to `t1_s`:
+/// half a Welch segment each side for a broadband signal (none for a
+/// multisine), up to the end of the excitation before and the start of
+/// the one after, and to where the axis's gains change.
+fn around(
+    u: &UnitTwin,
+    msg: &ExciteMsg,
+    exc: &Excitation,
+    axis: Axis,
+    (t0_s, t1_s): (f64, f64),
+) -> [f64; 2] {
+    if exc.period_s().is_some() {
+        return [0.0, 0.0];
+    }
+    let half = 0.5 * frf::MIN_BINS_TO_LOW_END / exc.spec().band_hz[0];
+    let (mut from, mut to) = (t0_s - half, t1_s + half);
+    for m in u.excites.values().filter(|m| m.seq != msg.seq) {
+        if m.start_s < msg.start_s {
+            from = from.max(m.end_s);
+        } else {
+            to = to.min(m.start_s);
+        }
+    }
+    // The infos in the order they came: the gains in force at the start
+    // since the first of the run of infos with them, until the next other.
+    let gains = |i: &TwinInfo| i.config.axis(axis).gains;
+    if let Some(k) = u.infos.iter().rposition(|i| i.t_s <= msg.start_s + 1e-9) {
+        let here = gains(&u.infos[k]);
+        let since = u.infos[..k]
+            .iter()
+            .rposition(|i| gains(i) != here)
+            .map(|j| u.infos[j + 1].t_s);
+        if let Some(t) = since {
+            from = from.max(t);
+        }
+        if let Some(i) = u.infos[k + 1..].iter().find(|i| gains(i) != here) {
+            to = to.min(i.t_s);
+        }
+    }
+    [(t0_s - from).max(0.0), (to - t1_s).max(0.0)]
+}
+
 type Responses = (Option<Vec<FrfPoint>>, Vec<FrfPoint>, Option<Vec<FrfPoint>>);
 
 fn twin_response(
@@ -458,20 +599,15 @@ fn twin_response(
     exc: &Excitation,
     i: usize,
     inject: Inject,
-    (t0_s, t1_s, periods): (f64, f64, u32),
+    span: Span,
     notes: &mut Vec<String>,
 ) -> Result<Responses, FrfError> {
     let states = &u.states;
     if states.is_empty() {
         return Err(missing("no twin/state in the recording"));
     }
-    let w = Window {
-        exc,
-        t0_s,
-        t1_s,
-        periods,
-        skipped: std::cell::Cell::new(0),
-    };
+    let Span { t0_s, t1_s, .. } = span;
+    let w = Window::new(exc, span, 0.0);
     let r = series(states, |s| Some(s.aim_cm[i]));
     let y = series(states, |s| s.measured_cm[i]);
     let v = series(states, |s| Some(s.v_c[i]));
@@ -508,6 +644,45 @@ fn twin_response(
     }
 }
 
+/// The hardware's loop from its measured plant `gv` (v_cmd -> omega):
+/// the plant with the twin's controller, the gear and the delay, and the
+/// plant as used. The loop's phase is the plant's (unwrapped along its
+/// coherent lines, on the model plant's branch) plus the others' exact
+/// phases, so that a long delay, which turns the phase by more than half a
+/// turn between lines, is not unwrapped by guess.
+fn hw_loop(
+    mut gv: Vec<FrfPoint>,
+    c: &twin::params::AxisConfig,
+    delay_ms: f64,
+) -> (Vec<FrfPoint>, Vec<FrfPoint>) {
+    let freqs: Vec<f64> = gv.iter().map(|p| p.freq_hz).collect();
+    let near: Vec<f64> = twin::analysis::bode(&twin::model::velocity_plant(&c.plant), 0.0, &freqs)
+        .iter()
+        .map(|b| b.phase_deg)
+        .collect();
+    frf::unwrap_on_branch(&mut gv, &near);
+    let controller = twin::blocks::Pidf::new(c.gains).transfer_function();
+    let open = gv
+        .iter()
+        .map(|p| {
+            let wr = 2.0 * std::f64::consts::PI * p.freq_hz;
+            let s = nalgebra::Complex::new(0.0, wr);
+            // The controller and the gear's integration together: a PIDF's
+            // phase is within +-90 deg and k/s's is +-90, so the principal
+            // value is the continuous one.
+            let known = controller.freq_response(wr) * c.plant.gear_ratio / s;
+            let delay_deg = 360.0 * p.freq_hz * delay_ms * 1e-3;
+            let l = known * p.value();
+            let phase = p.phase_deg + known.arg().to_degrees() - delay_deg;
+            let mut q = FrfPoint::from_polar(p.freq_hz, 20.0 * l.norm().log10(), phase);
+            q.coherence = p.coherence;
+            q.std_mag_db = p.std_mag_db;
+            q
+        })
+        .collect();
+    (gv, open)
+}
+
 #[allow(clippy::too_many_arguments)]
 fn hw_response(
     g: &Gathered,
@@ -516,10 +691,11 @@ fn hw_response(
     config: &Config,
     exc: &Excitation,
     axis: Axis,
-    (t0_s, t1_s, periods): (f64, f64, u32),
+    span: Span,
     delay_ms: f64,
     notes: &mut Vec<String>,
 ) -> Result<Responses, FrfError> {
+    let Span { t0_s, t1_s, .. } = span;
     let (_, hw) = g
         .telemetry
         .unit(Some(unit))
@@ -544,8 +720,7 @@ fn hw_response(
     let hw_offset = hw
         .amp_delay_between(axis, log0, log1)
         .ok_or_else(|| missing("no hw/amp telemetry received during the excitation"))?;
-    let span = log1 - log0;
-    if span > (t1_s - t0_s + 2.0) * 1.5 {
+    if log1 - log0 > (t1_s - t0_s + 2.0) * 1.5 {
         notes.push(
             "the twin paused or fell behind during the excitation: its window on the \
              hardware's clock is uncertain"
@@ -554,52 +729,61 @@ fn hw_response(
     }
     let shift = twin_offset - hw_offset;
     let (a, b) = (t0_s + shift, t1_s + shift);
-    let w = Window {
-        exc,
-        t0_s: a,
-        t1_s: b,
-        periods,
-        skipped: std::cell::Cell::new(0),
-    };
+    let w = Window::new(exc, span, shift);
     let v: Vec<(f64, f64)> = amp.iter().map(|s| (s.t_s, s.v_cmd)).collect();
     let omega: Vec<(f64, f64)> = amp.iter().map(|s| (s.t_s, s.omega_rad_s)).collect();
-    let gv = w.ratio(&v, &omega, &v).ok_or_else(|| {
+    // The excitation: the twin's aim point, on the hardware's clock. The
+    // plant is measured through it, so that what moves v_cmd and omega
+    // together but not with the aim (a disturbance, noise fed back through
+    // the controller) does not bias it toward the disturbance's path.
+    let r: Vec<(f64, f64)> = u
+        .states
+        .iter()
+        .map(|s| (s.t_s + shift, s.aim_cm[axis as usize]))
+        .collect();
+    let not_covered = || {
         missing(format!(
             "the amplifier's telemetry does not cover the excitation's window ({a:.3} to \
              {b:.3} s of hardware time) without a gap in every period"
         ))
-    })?;
+    };
+    let through_aim = w.ratio(&r, &omega, &v).ok_or_else(not_covered)?;
     w.note(notes, "the amplifier's telemetry");
-    if gv.is_empty() {
+    if through_aim.is_empty() {
         return Err(missing(
             "the amplifier's command and speed do not move at the excitation's lines in its \
              window: the gimbal did not follow the excitation (at rest, or the dot lost)",
         ));
     }
-    // The loop: the measured plant with the twin's controller, gear and
-    // delay.
     let c = config.axis(axis);
-    let controller = twin::blocks::Pidf::new(c.gains).transfer_function();
-    let mut open: Vec<FrfPoint> = gv
-        .iter()
-        .map(|p| {
-            let wr = 2.0 * std::f64::consts::PI * p.freq_hz;
-            let s = nalgebra::Complex::new(0.0, wr);
-            let delay = nalgebra::Complex::from_polar(1.0, -wr * delay_ms * 1e-3);
-            let l = controller.freq_response(wr) * p.value() * c.plant.gear_ratio / s * delay;
-            let mut q = FrfPoint::from_complex(p.freq_hz, l);
-            q.coherence = p.coherence;
-            q.std_mag_db = p.std_mag_db;
-            q
-        })
-        .collect();
-    for k in 1..open.len() {
-        let prev = open[k - 1].phase_deg;
-        open[k].phase_deg -= 360.0 * ((open[k].phase_deg - prev) / 360.0).round();
+    let (mut gv, mut open) = hw_loop(through_aim, c, delay_ms);
+    let mut reference = "through the aim point";
+    // Where no gain crossover can be read through the aim point (its
+    // lines there not coherent with it: too little excitation against the
+    // noise fed back into v_cmd, or a hardware clock that is not the
+    // twin's plus a constant, as a host that falls behind and catches up
+    // has), the command and the speed may still be coherent with each
+    // other.
+    if frf::margins(&open).gain_crossovers_hz.is_empty()
+        && let Some(own) = w.ratio(&v, &omega, &v).filter(|g| !g.is_empty())
+    {
+        let (own, own_open) = hw_loop(own, c, delay_ms);
+        if !frf::margins(&own_open).gain_crossovers_hz.is_empty() {
+            notes.push(
+                "no gain crossover can be read through the aim point (its lines there are not \
+                 coherent with it on the hardware's clock): the plant is measured against \
+                 v_cmd itself, which a disturbance at the plant's input biases (toward \
+                 L = -1)"
+                    .into(),
+            );
+            reference = "against v_cmd itself";
+            (gv, open) = (own, own_open);
+        }
     }
     notes.push(format!(
-        "the loop is the measured plant (v_cmd -> omega, with the telemetry's own sampling) \
-         with the twin's controller, the gear and a delay of {delay_ms:.2} ms (--delay-ms)"
+        "the loop is the measured plant (v_cmd -> omega {reference}, with the telemetry's own \
+         sampling) with the twin's controller, the gear and a delay of {delay_ms:.2} ms \
+         (--delay-ms); the model beside it has the same delay"
     ));
     // The closed loop through the camera, on lines it samples well.
     let screen = config.screen;
@@ -611,11 +795,6 @@ fn hw_response(
     let closed = if px.len() > 10 {
         let span = px[px.len() - 1].0 - px[0].0;
         let fps = (px.len() - 1) as f64 / span.max(1e-9);
-        let r: Vec<(f64, f64)> = u
-            .states
-            .iter()
-            .map(|s| (s.t_s + shift, s.aim_cm[axis as usize]))
-            .collect();
         let t = w.ratio(&r, &px, &r).map(|t| {
             t.into_iter()
                 .filter(|p| p.freq_hz < 0.4 * fps)

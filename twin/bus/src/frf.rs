@@ -77,7 +77,8 @@ pub struct Line {
     pub model: ModelPoint,
 }
 
-/// The model's margins for the same gains and delay.
+/// The model's margins for the same gains and delay, as
+/// [`twin::analysis::DelayedStability`] defines them.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, JsonSchema)]
 pub struct ModelMargins {
     /// Phase margin, deg.
@@ -88,6 +89,14 @@ pub struct ModelMargins {
     pub gain_margin_db: Option<f64>,
     /// Phase crossover, Hz.
     pub phase_crossover_hz: Option<f64>,
+    /// Whether the model's closed loop with the delay is stable (Nyquist
+    /// criterion).
+    #[serde(default)]
+    pub stable: Option<bool>,
+    /// The model's closed-loop poles in the right half-plane, with the
+    /// delay.
+    #[serde(default)]
+    pub unstable_poles: Option<usize>,
 }
 
 /// A measured frequency response, with the model's beside it.
@@ -103,7 +112,9 @@ pub struct FrfResult {
     pub excite: ExciteMsg,
     /// The gains in force.
     pub gains: Gains,
-    /// The loop delay of the model (the twin's equivalent delay), ms.
+    /// The loop delay of the measured loop and of the model beside it, ms:
+    /// the twin's equivalent delay, or for `hw` the one given
+    /// (`--delay-ms`, by default the twin's).
     pub delay_ms: f64,
     /// Per excited frequency.
     pub lines: Vec<Line>,
