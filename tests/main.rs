@@ -3,6 +3,7 @@
 mod analyze_cli;
 mod bridge_cli;
 mod bus;
+mod faults;
 mod fleet;
 mod frf_cli;
 mod fuzz_corpus;

@@ -151,7 +151,8 @@ pub fn wait_listening(addr: &str, what: &str) {
 }
 
 /// `laser router -c CONFIG` (a file of config/zenoh/) listening on
-/// `endpoint`, once it listens: a client started before gives up at once.
+/// `endpoint`, once it listens (a `laser` client started before waits
+/// for it; a test's own Zenoh session would give up at once).
 pub fn laser_router(config: &str, endpoint: &str) -> Killed {
     let child = Command::new(env!("CARGO_BIN_EXE_laser"))
         .current_dir(repo_root())

@@ -1,5 +1,7 @@
 //! `laser bench`: every part's performance figures, measured here.
 
+mod soak;
+
 use anyhow::Result;
 use laser_kit::{out, outln};
 use twin::bench::Figure;
@@ -19,15 +21,21 @@ pub struct Args {
     #[arg(long)]
     pub quick: bool,
     /// Only these parts: analysis, twin, dashboard, ssh, recordings,
-    /// bridge, fleet (repeatable; all by default).
-    #[arg(long, value_name = "PART", value_parser = ["analysis", "twin", "dashboard", "ssh", "recordings", "bridge", "fleet"])]
+    /// bridge, fleet (repeatable; all by default), or soak (only when
+    /// named: a lab of processes left running for `--soak-s`).
+    #[arg(long, value_name = "PART", value_parser = ["analysis", "twin", "dashboard", "ssh", "recordings", "bridge", "fleet", "soak"])]
     pub only: Vec<String>,
+    /// How long the soak runs, s (10 minutes by default).
+    #[arg(long, value_name = "S", default_value_t = 600.0)]
+    pub soak_s: f64,
 }
 
 /// Runs `laser bench`.
 pub fn run(args: &Args) -> Result<()> {
     let divide = if args.quick { 10 } else { 1 };
-    let wanted = |part: &str| args.only.is_empty() || args.only.iter().any(|p| p == part);
+    let named = |part: &str| args.only.iter().any(|p| p == part);
+    let wanted = |part: &str| args.only.is_empty() || named(part);
+    let soak_for = laser_kit::connect::seconds("--soak-s", args.soak_s, 7.0 * 24.0 * 3600.0)?;
     let mut figures = Vec::new();
     if wanted("analysis") {
         figures.extend(twin::bench::figures(args.rounds).map_err(|e| anyhow::anyhow!("{e}"))?);
@@ -49,6 +57,9 @@ pub fn run(args: &Args) -> Result<()> {
     }
     if wanted("fleet") {
         figures.extend(tui::fleet::bench::figures(divide)?);
+    }
+    if named("soak") {
+        figures.extend(soak::figures(soak_for.as_secs_f64())?);
     }
     if args.json {
         outln!("{}", serde_json::to_string_pretty(&figures)?)?;
