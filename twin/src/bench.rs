@@ -21,8 +21,9 @@ pub struct Figure {
     /// Best round: the fastest time, or the lowest rate.
     pub min: f64,
     /// Unit of `median`, `min` and `target`: `us`, `ms`, `KB/s`, `msg/s`,
-    /// `steps/s`, `msg` (a count), `units` (a count of units), `% core`
-    /// (CPU) or `x` (a multiple of real time).
+    /// `steps/s`, `msg` (a count), `units` (a count of units), `points`
+    /// (evaluations of a frequency response), `madd` (multiply-adds),
+    /// `% core` (CPU) or `x` (a multiple of real time).
     pub unit: &'static str,
     /// Runs per round (1 for rates and one-run figures).
     pub batch: usize,
@@ -172,6 +173,7 @@ pub fn figures(rounds: usize) -> Result<Vec<Figure>, BenchError> {
     ));
 
     figures.extend(tune_figures(rounds)?);
+    figures.extend(cost_figures()?);
     figures.extend(gimbal_figures(rounds));
     figures.extend(base_figures(rounds)?);
     figures.extend(ident_figures()?);
@@ -346,6 +348,120 @@ fn tune_figures(rounds: usize) -> Result<Vec<Figure>, BenchError> {
         timed,
         500.0,
     ));
+    Ok(figures)
+}
+
+/// The bounded costs: the worst accepted inputs of the analyses a gain
+/// request, a tune or a `[sim]` change start, counted and timed.
+fn cost_figures() -> Result<Vec<Figure>, BenchError> {
+    use crate::analysis::{MAX_SENSITIVITY_POINTS as MAX_POINTS, sensitivity_scan as scan};
+    use crate::model::{LoopModel, MAX_SAMPLED_WORK, sampled_stability, sampled_stability_costed};
+    use crate::params::sim::{Profile, SimParams};
+    use crate::tune::{Request, Shape, tune};
+    let plant = PlantParams::PAPER;
+    let mut figures = Vec::new();
+    // A filter pole at 1e9 rad/s with 5 ms of delay (once 2.5e8 points).
+    let fast = Gains {
+        kd: 1e-6,
+        n: 1e9,
+        ..Gains::PAPER_TUNED
+    };
+    let open = LoopModel::paper(&plant, &fast).open_loop();
+    let (_, points) = scan(&open, 0.005)?;
+    figures.push(Figure::at_most(
+        "cost: sensitivity peak of a loop with N 1e9 and 5 ms of delay, points",
+        points as f64,
+        "points",
+        MAX_POINTS as f64,
+    ));
+    // |L| that never falls off, with a delay: the budget itself.
+    let w0 = 1e8;
+    let flat = crate::analysis::TransferFunction::from_descending(
+        &[0.1, 0.1 * w0, 0.4 * w0 * w0],
+        &[1.0, w0, w0 * w0],
+    )?;
+    let (_, points) = scan(&flat, 0.01)?;
+    let ms = three_runs_ms(|| {
+        let _ = black_box(scan(black_box(&flat), 0.01));
+    });
+    figures.push(Figure::at_most(
+        "cost: sensitivity peak, worst case (|L| never negligible, 10 ms delay), points",
+        points as f64,
+        "points",
+        MAX_POINTS as f64,
+    ));
+    figures.push(Figure::at_most(
+        "cost: sensitivity peak, worst case, time",
+        ms,
+        "ms",
+        500.0,
+    ));
+    let ms = three_runs_ms(|| {
+        let _ = black_box(crate::analyze(Axis::Yaw, &plant, black_box(&fast), 5.0));
+    });
+    figures.push(Figure::at_most(
+        "cost: analyze a loop with N 1e9 and 5 ms of delay",
+        ms,
+        "ms",
+        100.0,
+    ));
+    let req = Request {
+        delay_ms: 100.0,
+        shape: Shape {
+            td_tf: 1e6,
+            ..Shape::default()
+        },
+        controller_rate_hz: Some(1e4),
+        ..Request::default()
+    };
+    let ms = three_runs_ms(|| {
+        let _ = black_box(tune(Axis::Yaw, &plant, black_box(&req)));
+    });
+    figures.push(Figure::at_most(
+        "cost: tune with Td/Tf 1e6 and 100 ms of delay (10 kHz controller)",
+        ms,
+        "ms",
+        500.0,
+    ));
+    // The largest sampled loops accepted: a 1 kHz camera 140 ms late (147
+    // states, one frame a period), and 300 fps against a 1 kHz
+    // controller, 40 ms late (ten frames a period).
+    for (name, rate_hz, latency_ms) in [
+        (
+            "cost: exact sampled analysis, 1 kHz camera 140 ms late (147 states)",
+            1000.0,
+            140.0,
+        ),
+        (
+            "cost: exact sampled analysis, 300 fps 40 ms late against 1 kHz (periodic)",
+            300.0,
+            40.0,
+        ),
+    ] {
+        let timing = SimParams {
+            profile: Profile::Webcam,
+            camera_rate_hz: Some(rate_hz),
+            camera_latency_ms: Some(latency_ms),
+            quantize: Some(false),
+            ..SimParams::default()
+        }
+        .resolve()?;
+        let (_, cost) = sampled_stability_costed(&plant, &Gains::PAPER_TUNED, &timing)?;
+        let ms = three_runs_ms(|| {
+            let _ = black_box(sampled_stability(
+                &plant,
+                &Gains::PAPER_TUNED,
+                black_box(&timing),
+            ));
+        });
+        figures.push(Figure::at_most(name, ms, "ms", 100.0));
+        figures.push(Figure::at_most(
+            "cost: the same, work (multiply-adds, as bounded)",
+            cost.work() as f64,
+            "madd",
+            MAX_SAMPLED_WORK as f64,
+        ));
+    }
     Ok(figures)
 }
 

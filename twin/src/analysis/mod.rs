@@ -21,7 +21,8 @@ pub use freq::{
     margins_with_delay, phase_crossovers,
 };
 pub use poly::Poly;
-pub use sensitivity::{SensitivityPeak, sensitivity_peak};
+pub(crate) use sensitivity::scan as sensitivity_scan;
+pub use sensitivity::{MAX_POINTS as MAX_SENSITIVITY_POINTS, SensitivityPeak, sensitivity_peak};
 pub use tf::TransferFunction;
 pub use time::{
     Peak, ResponseKind, SETTLING_BAND, StepInfo, StepTracker, TimeGrid, default_grid, impulse_peak,

@@ -15,7 +15,10 @@ use crate::params::{Axis, Gains, InvalidValue, PlantParams};
 pub mod disturbance;
 mod sampled;
 
-pub use sampled::{MAX_PERIOD_SAMPLES, MAX_SAMPLED_STATES, SampledStability, sampled_stability};
+pub(crate) use sampled::sampled_stability_costed;
+pub use sampled::{
+    MAX_PERIOD_SAMPLES, MAX_SAMPLED_STATES, MAX_SAMPLED_WORK, SampledStability, sampled_stability,
+};
 
 /// The plant from command voltage `v_c` to motor speed omega (amplifier,
 /// armature circuit and gimbal).

@@ -40,13 +40,29 @@ use crate::params::{Gains, InvalidValue, PlantParams};
 
 /// Most states of the lifted loop (plant, controller and frames in flight)
 /// analysed; a longer camera latency against the sampling is refused.
-pub const MAX_SAMPLED_STATES: usize = 300;
+pub const MAX_SAMPLED_STATES: usize = 150;
+
+/// Most work one analysis of a sampled loop may take, in multiply-adds
+/// (about, as [`work_bound`] counts them before any is done): a loop that
+/// could take more is refused with the reason. Some 3 s on a debug build
+/// and 0.1 s on a release build of the machine of docs/performance.md.
+pub const MAX_SAMPLED_WORK: u64 = 60_000_000;
+
+/// Most evaluations of a loop's frequency response in its margins.
+const MAX_RESPONSES: usize = 15_000;
+
+/// Most crossings of a periodic loop refined to full precision (more are
+/// given to the search grid's 0.5 dB).
+const MAX_REFINED_CROSSINGS: usize = 10;
 
 /// Most controller samples in one common period of camera and controller.
 pub const MAX_PERIOD_SAMPLES: u64 = 1_000_000;
 
 /// Most measurements in one common period (a periodic loop's inputs).
 const MAX_PERIOD_FRAMES: usize = 200;
+
+/// Gain factors of the periodic loop's search, from 1e-3 to 1e3.
+const GAIN_STEPS: usize = 240;
 
 /// Stability and margins of the sampled loop, exactly as the simulation
 /// samples it.
@@ -106,6 +122,8 @@ struct Lifted {
     d: DMatrix<f64>,
     period_steps: u64,
     samples: u64,
+    /// States before the frames in flight (plant and controller).
+    core: usize,
 }
 
 fn gcd(a: u64, b: u64) -> u64 {
@@ -170,6 +188,26 @@ impl Schedule {
     }
 }
 
+/// The most work (multiply-adds, about) analysing a loop lifted over
+/// `samples` controller samples, with `n` states and `m` measurements per
+/// period, can take: the lift (each event combines a few rows of `n + m`),
+/// the closed loop's eigenvalues, and the margins (on the frequency
+/// response for one measurement, at most [`MAX_RESPONSES`] evaluations of
+/// a 7-state solve fed by the frames in flight; on the eigenvalues of the
+/// loop with its measurements scaled for more).
+pub(crate) fn work_bound(samples: usize, n: usize, m: usize) -> u64 {
+    let (s, n, m) = (samples as u64, n as u64, m as u64);
+    let lift = (s + m) * 8 * (n + m);
+    let solve = 10 * n * n * n + m * m * m + 2 * n * m * m;
+    let margins = if m == 1 {
+        MAX_RESPONSES as u64 * (7 * 7 * 7 + 8 * n)
+    } else {
+        // The grid, and each refined crossing's halvings (to 1e-9).
+        (GAIN_STEPS as u64 + 1 + 27 * MAX_REFINED_CROSSINGS as u64) * solve
+    };
+    lift + solve + margins
+}
+
 /// Lifts the sampled loop over its period (see the module's docs).
 fn lift(p: &PlantParams, g: &Gains, t: &Timing) -> Result<Lifted> {
     let ek = u64::from(t.controller_every.max(1));
@@ -191,7 +229,7 @@ fn lift(p: &PlantParams, g: &Gains, t: &Timing) -> Result<Lifted> {
         return Err(refuse(
             "sim.camera_latency_ms",
             t.camera_latency_s() * 1e3,
-            "spans more than 300 controller samples or camera frames: the sampled loop would \
+            "spans more than 150 controller samples or camera frames: the sampled loop would \
              have too many states to analyse",
         ));
     }
@@ -215,6 +253,23 @@ fn lift(p: &PlantParams, g: &Gains, t: &Timing) -> Result<Lifted> {
     }
     let n = 7 + pre.len();
     let m = inside.len();
+    let work = work_bound(samples as usize, n, m);
+    if work > MAX_SAMPLED_WORK {
+        return Err(AnalysisError::Invalid(InvalidValue {
+            key: "sim".to_owned(),
+            value: work as f64,
+            reason: if m > 1 {
+                "is the work (multiply-adds) the margins of this periodic sampled loop could \
+                 take, with its frames in flight and its measurements per period: more than the \
+                 6e7 analysed (a shorter camera latency, or camera and controller rates that \
+                 divide each other)"
+            } else {
+                "is the work (multiply-adds) this sampled loop's analysis could take, with its \
+                 frames in flight and its controller samples per period: more than the 6e7 \
+                 analysed (a shorter camera latency, or rates closer together)"
+            },
+        }));
+    }
     let width = n + m;
     let unit = |i: usize| {
         let mut r = vec![0.0; width];
@@ -320,6 +375,7 @@ fn lift(p: &PlantParams, g: &Gains, t: &Timing) -> Result<Lifted> {
         d,
         period_steps: period,
         samples,
+        core: 7,
     })
 }
 
@@ -334,23 +390,232 @@ impl Lifted {
     }
 
     /// `T(z) = C (zI - A)^{-1} B + D` for one measurement, at `z = e^{j theta}`.
+    #[cfg(test)]
     fn response(&self, theta: f64) -> Complex<f64> {
-        let n = self.a.nrows();
-        let z = Complex::from_polar(1.0, theta);
-        let m = DMatrix::<Complex<f64>>::from_fn(n, n, |i, j| {
-            let diag = if i == j { z } else { Complex::new(0.0, 0.0) };
-            diag - Complex::new(self.a[(i, j)], 0.0)
-        });
-        let rhs = DMatrix::<Complex<f64>>::from_fn(n, 1, |i, _| Complex::new(self.b[(i, 0)], 0.0));
-        let Some(x) = m.lu().solve(&rhs) else {
-            return Complex::new(f64::INFINITY, 0.0);
-        };
-        let mut out = Complex::new(self.d[(0, 0)], 0.0);
-        for i in 0..n {
-            out += x[(i, 0)] * self.c[(0, i)];
-        }
-        out
+        Response::new(self).at(theta)
     }
+}
+
+/// The frequency response of a loop with one measurement per period,
+/// ready to evaluate: `T(z) = C (zI - A)^{-1} B + D`.
+///
+/// The frames in flight are a delay line: a frame enters from the input,
+/// moves one place each period and leaves when read, so the state matrix
+/// is block upper triangular, `[[A11, A12], [0, A22]]` with `A22`
+/// nilpotent. Then `(zI - A22)^{-1} = sum_k A22^k z^{-k-1}` is finite and
+/// `T` is the core's 7 x 7 solve fed by two polynomials in `1/z`: each
+/// evaluation costs `O(7 p)` for `p` frames in flight, not a dense `n x n`
+/// solve. A matrix without that shape is solved on its Hessenberg form,
+/// `O(n^2)` an evaluation.
+enum Response {
+    Chain {
+        a11: DMatrix<f64>,
+        b1: Vec<f64>,
+        c1: Vec<f64>,
+        d: f64,
+        /// `A12 A22^k b2`, k = 0, 1, ..
+        g: Vec<Vec<f64>>,
+        /// `c2 A22^k b2`.
+        h: Vec<f64>,
+    },
+    Hessenberg {
+        h: DMatrix<f64>,
+        /// `Q^T b`.
+        b: Vec<f64>,
+        /// `c Q`.
+        c: Vec<f64>,
+        d: f64,
+    },
+}
+
+impl Response {
+    fn new(lifted: &Lifted) -> Self {
+        Self::chain(lifted).unwrap_or_else(|| {
+            let (q, h) = lifted.a.clone().hessenberg().unpack();
+            let b = (q.transpose() * lifted.b.column(0))
+                .iter()
+                .copied()
+                .collect();
+            let c = (lifted.c.row(0) * &q).iter().copied().collect();
+            Response::Hessenberg {
+                h,
+                b,
+                c,
+                d: lifted.d[(0, 0)],
+            }
+        })
+    }
+
+    /// The delay-line form, when the lifted matrices have it.
+    fn chain(l: &Lifted) -> Option<Self> {
+        let (n, k) = (l.a.nrows(), l.core);
+        let p = n.checked_sub(k)?;
+        // The frames never depend on the core's state, and move as a
+        // delay line (each row of A22 a unit vector or zero).
+        let lower_zero = (k..n).all(|i| (0..k).all(|j| l.a[(i, j)] == 0.0));
+        let moves: Option<Vec<Option<usize>>> = (k..n)
+            .map(|i| {
+                let ones: Vec<usize> = (k..n).filter(|&j| l.a[(i, j)] != 0.0).collect();
+                match ones.as_slice() {
+                    [] => Some(None),
+                    [j] if l.a[(i, *j)] == 1.0 => Some(Some(*j - k)),
+                    _ => None,
+                }
+            })
+            .collect();
+        let moves = moves?;
+        if !lower_zero {
+            return None;
+        }
+        let b: Vec<f64> = l.b.column(0).iter().copied().collect();
+        let c: Vec<f64> = l.c.row(0).iter().copied().collect();
+        let mut v: Vec<f64> = b[k..].to_vec();
+        let (mut g, mut h) = (Vec::new(), Vec::new());
+        for _ in 0..p {
+            if v.iter().all(|&x| x == 0.0) {
+                break;
+            }
+            g.push(
+                (0..k)
+                    .map(|i| (0..p).map(|j| l.a[(i, k + j)] * v[j]).sum())
+                    .collect(),
+            );
+            h.push((0..p).map(|j| c[k + j] * v[j]).sum());
+            // v <- A22 v.
+            v = moves.iter().map(|m| m.map_or(0.0, |j| v[j])).collect();
+        }
+        // Nilpotent: nothing is left after p periods.
+        if v.iter().any(|&x| x != 0.0) {
+            return None;
+        }
+        Some(Response::Chain {
+            a11: l.a.view((0, 0), (k, k)).into_owned(),
+            b1: b[..k].to_vec(),
+            c1: c[..k].to_vec(),
+            d: l.d[(0, 0)],
+            g,
+            h,
+        })
+    }
+
+    /// Multiply-adds one evaluation takes, about.
+    fn work(&self) -> u64 {
+        match self {
+            Response::Chain { a11, g, .. } => {
+                let k = a11.nrows() as u64;
+                k * k * k + (k + 1) * g.len() as u64
+            }
+            Response::Hessenberg { h, .. } => {
+                let n = h.nrows() as u64;
+                n * n
+            }
+        }
+    }
+
+    /// `T(e^{j theta})`.
+    fn at(&self, theta: f64) -> Complex<f64> {
+        let z = Complex::from_polar(1.0, theta);
+        let zero = Complex::new(0.0, 0.0);
+        match self {
+            Response::Chain {
+                a11,
+                b1,
+                c1,
+                d,
+                g,
+                h,
+            } => {
+                let k = a11.nrows();
+                let w = z.inv();
+                // sum_k v_k w^{k+1} by Horner.
+                let mut u = vec![zero; k];
+                let mut y = zero;
+                for (gk, hk) in g.iter().zip(h).rev() {
+                    for (ui, gi) in u.iter_mut().zip(gk) {
+                        *ui = (*ui + gi) * w;
+                    }
+                    y = (y + hk) * w;
+                }
+                let m = DMatrix::<Complex<f64>>::from_fn(k, k, |i, j| {
+                    let diag = if i == j { z } else { zero };
+                    diag - Complex::new(a11[(i, j)], 0.0)
+                });
+                let rhs =
+                    DMatrix::<Complex<f64>>::from_fn(k, 1, |i, _| u[i] + Complex::new(b1[i], 0.0));
+                let Some(x) = m.lu().solve(&rhs) else {
+                    return Complex::new(f64::INFINITY, 0.0);
+                };
+                let mut out = y + Complex::new(*d, 0.0);
+                for i in 0..k {
+                    out += x[(i, 0)] * c1[i];
+                }
+                out
+            }
+            Response::Hessenberg { h, b, c, d } => {
+                let Some(x) = hessenberg_solve(h, z, b) else {
+                    return Complex::new(f64::INFINITY, 0.0);
+                };
+                x.iter()
+                    .zip(c)
+                    .fold(Complex::new(*d, 0.0), |acc, (xi, ci)| acc + xi * ci)
+            }
+        }
+    }
+}
+
+/// Solves `(zI - H) x = b` for an upper Hessenberg `H`: Gaussian
+/// elimination with the pivot chosen between the two rows that hold each
+/// column's entries, then back substitution; `O(n^2)`. `None` when
+/// singular.
+fn hessenberg_solve(h: &DMatrix<f64>, z: Complex<f64>, b: &[f64]) -> Option<Vec<Complex<f64>>> {
+    let n = h.nrows();
+    let mut m: Vec<Vec<Complex<f64>>> = (0..n)
+        .map(|i| {
+            (0..n)
+                .map(|j| {
+                    let diag = if i == j { z } else { Complex::new(0.0, 0.0) };
+                    if j + 1 < i {
+                        Complex::new(0.0, 0.0)
+                    } else {
+                        diag - Complex::new(h[(i, j)], 0.0)
+                    }
+                })
+                .collect()
+        })
+        .collect();
+    let mut r: Vec<Complex<f64>> = b.iter().map(|&v| Complex::new(v, 0.0)).collect();
+    for k in 0..n.saturating_sub(1) {
+        if m[k + 1][k].norm() > m[k][k].norm() {
+            m.swap(k, k + 1);
+            r.swap(k, k + 1);
+        }
+        if m[k][k].norm() == 0.0 {
+            continue;
+        }
+        let f = m[k + 1][k] / m[k][k];
+        if f != Complex::new(0.0, 0.0) {
+            let (top, bottom) = m.split_at_mut(k + 1);
+            for (x, y) in bottom[0][k..].iter_mut().zip(&top[k][k..]) {
+                *x -= f * y;
+            }
+            let rk = r[k];
+            r[k + 1] -= f * rk;
+        }
+    }
+    let mut x = vec![Complex::new(0.0, 0.0); n];
+    for i in (0..n).rev() {
+        let mut s = r[i];
+        for j in i + 1..n {
+            s -= m[i][j] * x[j];
+        }
+        if m[i][i].norm() == 0.0 {
+            return None;
+        }
+        x[i] = s / m[i][i];
+    }
+    x.iter()
+        .all(|v| v.re.is_finite() && v.im.is_finite())
+        .then_some(x)
 }
 
 fn eigen(m: &DMatrix<f64>) -> Vec<Complex<f64>> {
@@ -361,6 +626,28 @@ fn spectral_radius(m: &DMatrix<f64>) -> f64 {
     eigen(m).iter().map(|z| z.norm()).fold(0.0, f64::max)
 }
 
+/// What analysing a sampled loop cost, in the units it is bounded in.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub(crate) struct SampledCost {
+    /// States of the lifted loop.
+    pub states: usize,
+    /// Evaluations of the loop's frequency response.
+    pub responses: usize,
+    /// Multiply-adds those took, about.
+    pub response_work: u64,
+    /// Eigenvalue problems of the lifted loop's size.
+    pub eigen_solves: usize,
+}
+
+impl SampledCost {
+    /// The whole work, in multiply-adds, about (an eigenvalue problem of
+    /// `n` states is some `10 n^3`).
+    pub fn work(&self) -> u64 {
+        let n = self.states as u64;
+        self.response_work + self.eigen_solves as u64 * 10 * n * n * n
+    }
+}
+
 /// Stability and margins of the sampled loop of one axis with `timing`
 /// (see the module's docs). For a continuous timing (the `paper` profile)
 /// the loop is sampled at the plant rate all the same.
@@ -369,13 +656,28 @@ pub fn sampled_stability(
     gains: &Gains,
     timing: &Timing,
 ) -> Result<SampledStability> {
+    Ok(sampled_stability_costed(plant, gains, timing)?.0)
+}
+
+/// [`sampled_stability`] and what it cost.
+pub(crate) fn sampled_stability_costed(
+    plant: &PlantParams,
+    gains: &Gains,
+    timing: &Timing,
+) -> Result<(SampledStability, SampledCost)> {
     plant.validate()?;
     gains.validate()?;
     let lifted = lift(plant, gains, timing)?;
+    let frames = lifted.d.nrows();
+    let mut cost = SampledCost {
+        states: lifted.a.nrows(),
+        ..SampledCost::default()
+    };
     let closed = lifted
         .closed(1.0)
         .ok_or(AnalysisError::NonFinite("the closed sampled loop"))?;
     let poles = eigen(&closed);
+    cost.eigen_solves += 1;
     let max_pole = poles.iter().map(|z| z.norm()).fold(0.0, f64::max);
     if !max_pole.is_finite() {
         return Err(AnalysisError::NonFinite("the sampled loop's poles"));
@@ -383,35 +685,45 @@ pub fn sampled_stability(
     let unstable_poles = poles.iter().filter(|z| z.norm() >= 1.0).count();
     let stable = unstable_poles == 0;
     let period_s = timing.plant_dt_s * lifted.period_steps as f64;
-    let frames = lifted.d.nrows();
     let (margins, all, frequency_response) = if frames == 1 {
-        let (m, a) = frequency_margins(&lifted, gains, period_s, stable);
+        let (m, a) = frequency_margins(&lifted, gains, period_s, stable, &mut cost)?;
         (m, a, true)
     } else {
-        let (m, a) = gain_factor_margins(&lifted, stable);
+        let (m, a) = gain_factor_margins(&lifted, stable, &mut cost);
         (m, a, false)
     };
-    Ok(SampledStability {
-        stable,
-        max_pole_magnitude: max_pole,
-        max_pole_magnitude_per_sample: max_pole.powf(1.0 / lifted.samples as f64),
-        unstable_poles,
-        margins,
-        all,
-        frequency_response,
-        plant_rate_hz: 1.0 / timing.plant_dt_s,
-        controller_rate_hz: 1.0 / timing.controller_dt_s(),
-        camera_rate_hz: 1.0 / timing.camera_dt_s(),
-        camera_latency_ms: timing.camera_latency_s() * 1e3,
-        period_s,
-        samples_per_period: lifted.samples,
-        frames_per_period: frames,
-        states: lifted.a.nrows(),
-    })
+    Ok((
+        SampledStability {
+            stable,
+            max_pole_magnitude: max_pole,
+            max_pole_magnitude_per_sample: max_pole.powf(1.0 / lifted.samples as f64),
+            unstable_poles,
+            margins,
+            all,
+            frequency_response,
+            plant_rate_hz: 1.0 / timing.plant_dt_s,
+            controller_rate_hz: 1.0 / timing.controller_dt_s(),
+            camera_rate_hz: 1.0 / timing.camera_dt_s(),
+            camera_latency_ms: timing.camera_latency_s() * 1e3,
+            period_s,
+            samples_per_period: lifted.samples,
+            frames_per_period: frames,
+            states: lifted.a.nrows(),
+        },
+        cost,
+    ))
 }
 
 /// Points of the search over `theta` in `(0, pi]`.
 const GRID_POINTS: usize = 4000;
+
+/// Steps of the regula falsi (Illinois) that finds a crossing between two
+/// grid points: it converges in a handful; this bounds the rest.
+const CROSSING_STEPS: usize = 40;
+
+/// Most nested halvings of one grid step where the phase or the gain
+/// turns fast.
+const MAX_HALVINGS: usize = 40;
 
 /// The margins of a loop with one measurement per period, read on the
 /// unit circle (`theta = 2 pi f period_s`, up to Nyquist).
@@ -420,9 +732,15 @@ fn frequency_margins(
     gains: &Gains,
     period_s: f64,
     stable: bool,
-) -> (Margins, AllMargins) {
+    cost: &mut SampledCost,
+) -> Result<(Margins, AllMargins)> {
+    let response = Response::new(lifted);
+    let evaluations = std::cell::Cell::new(0usize);
     // L = -T: the measurement enters the error with a minus sign.
-    let l = |theta: f64| -lifted.response(theta);
+    let l = |theta: f64| {
+        evaluations.set(evaluations.get() + 1);
+        -response.at(theta)
+    };
     // Plant integrator, and the controller's when Ki > 0: the phase starts
     // at -90 deg per integrator.
     let start = -FRAC_PI_2 * if gains.ki > 0.0 { 2.0 } else { 1.0 };
@@ -436,6 +754,14 @@ fn frequency_margins(
     };
     let mut pts: Vec<(f64, f64, f64)> = vec![eval(lo, start)];
     for k in 1..GRID_POINTS {
+        if evaluations.get() >= MAX_RESPONSES {
+            return Err(refuse(
+                "sim",
+                MAX_RESPONSES as f64,
+                "evaluations of the sampled loop's frequency response do not follow it (its \
+                 phase turns too fast): its margins are not analysed",
+            ));
+        }
         let theta = if k + 1 == GRID_POINTS {
             PI
         } else {
@@ -448,7 +774,7 @@ fn frequency_margins(
             let prev = *pts.last().unwrap_or(&(lo, 0.0, start));
             let next = eval(target, prev.2);
             let fast = (next.2 - prev.2).abs() > 0.3 || (next.1 - prev.1).abs() > 0.5;
-            if fast && target - prev.0 > 1e-9 * target && targets.len() < 60 {
+            if fast && target - prev.0 > 1e-9 * target && targets.len() < MAX_HALVINGS {
                 targets.push(0.5 * (prev.0 + target));
             } else {
                 pts.push(next);
@@ -456,14 +782,44 @@ fn frequency_margins(
             }
         }
     }
+    // A sign change of `f` between two neighbouring points, closed in on
+    // by the Illinois form of the regula falsi.
     let bisect =
         |mut a: (f64, f64, f64), mut b: (f64, f64, f64), f: &dyn Fn(&(f64, f64, f64)) -> f64| {
-            for _ in 0..60 {
-                let mid = eval(0.5 * (a.0 + b.0), a.2);
-                if (f(&mid) > 0.0) == (f(&a) > 0.0) {
+            let (mut fa, mut fb) = (f(&a), f(&b));
+            let mut side = 0i8;
+            for _ in 0..CROSSING_STEPS {
+                if (b.0 - a.0).abs() <= 1e-13 * b.0.abs()
+                    || fa == fb
+                    || evaluations.get() >= MAX_RESPONSES
+                {
+                    break;
+                }
+                let t = (a.0 * fb - b.0 * fa) / (fb - fa);
+                let t = if t > a.0.min(b.0) && t < a.0.max(b.0) {
+                    t
+                } else {
+                    0.5 * (a.0 + b.0)
+                };
+                let mid = eval(t, a.2);
+                let fm = f(&mid);
+                if fm == 0.0 {
+                    return mid;
+                }
+                if (fm > 0.0) == (fa > 0.0) {
                     a = mid;
+                    fa = fm;
+                    if side == -1 {
+                        fb *= 0.5;
+                    }
+                    side = -1;
                 } else {
                     b = mid;
+                    fb = fm;
+                    if side == 1 {
+                        fa *= 0.5;
+                    }
+                    side = 1;
                 }
             }
             if f(&a).abs() < f(&b).abs() { a } else { b }
@@ -523,7 +879,9 @@ fn frequency_margins(
         margins.phase_margin_deg = Some(p.deg);
         margins.gain_crossover_hz = Some(p.hz);
     }
-    (margins, all)
+    cost.responses += evaluations.get();
+    cost.response_work += evaluations.get() as u64 * response.work();
+    Ok((margins, all))
 }
 
 /// The gain factors (as dB, `hz` 0) at which a periodic loop changes
@@ -531,14 +889,20 @@ fn frequency_margins(
 /// measurements scaled: the headline is the nearest one above 1 for a
 /// stable loop (how much the gain may grow), the nearest below 1 for an
 /// unstable one (negative dB).
-fn gain_factor_margins(lifted: &Lifted, stable: bool) -> (Margins, AllMargins) {
+fn gain_factor_margins(
+    lifted: &Lifted,
+    stable: bool,
+    cost: &mut SampledCost,
+) -> (Margins, AllMargins) {
+    let solves = std::cell::Cell::new(0usize);
     let radius = |k: f64| {
+        solves.set(solves.get() + 1);
         lifted
             .closed(k)
             .map_or(f64::INFINITY, |m| spectral_radius(&m))
     };
     // Factors from 1e-3 to 1e3 (-60 to +60 dB).
-    let steps = 240;
+    let steps = GAIN_STEPS;
     let factor = |i: usize| 10f64.powf(-3.0 + 6.0 * i as f64 / steps as f64);
     let mut all = AllMargins::default();
     let mut prev = (factor(0), radius(factor(0)) < 1.0);
@@ -546,8 +910,10 @@ fn gain_factor_margins(lifted: &Lifted, stable: bool) -> (Margins, AllMargins) {
         let k = factor(i);
         let now = (k, radius(k) < 1.0);
         if now.1 != prev.1 {
+            // To 1e-9 in the factor (1e-8 dB), the first few.
             let (mut a, mut b) = (prev.0, now.0);
-            for _ in 0..50 {
+            let refine = all.gain.len() < MAX_REFINED_CROSSINGS;
+            while refine && b / a > 1.0 + 1e-9 {
                 let m = (a * b).sqrt();
                 if (radius(m) < 1.0) == prev.1 {
                     a = m;
@@ -562,6 +928,7 @@ fn gain_factor_margins(lifted: &Lifted, stable: bool) -> (Margins, AllMargins) {
         }
         prev = now;
     }
+    cost.eigen_solves += solves.get();
     let mut margins = Margins::default();
     let pick = if stable {
         all.gain.iter().find(|p| p.db > 0.0)
@@ -718,6 +1085,99 @@ mod tests {
             a.margins.phase_margin_deg.expect("pm") - 360.0 * fa * 3e-3,
             epsilon = 1e-6
         );
+    }
+
+    fn camera(rate_hz: f64, latency_ms: f64) -> Timing {
+        SimParams {
+            profile: Profile::Webcam,
+            camera_rate_hz: Some(rate_hz),
+            camera_latency_ms: Some(latency_ms),
+            quantize: Some(false),
+            ..SimParams::default()
+        }
+        .resolve()
+        .expect("timing")
+    }
+
+    /// `C (zI - A)^{-1} B + D` by a dense LU, for comparison.
+    fn dense(l: &Lifted, theta: f64) -> Complex<f64> {
+        let n = l.a.nrows();
+        let z = Complex::from_polar(1.0, theta);
+        let m = DMatrix::<Complex<f64>>::from_fn(n, n, |i, j| {
+            let diag = if i == j { z } else { Complex::new(0.0, 0.0) };
+            diag - Complex::new(l.a[(i, j)], 0.0)
+        });
+        let rhs = DMatrix::<Complex<f64>>::from_fn(n, 1, |i, _| Complex::new(l.b[(i, 0)], 0.0));
+        let x = m.lu().solve(&rhs).expect("regular");
+        (0..n).fold(Complex::new(l.d[(0, 0)], 0.0), |acc, i| {
+            acc + x[(i, 0)] * l.c[(0, i)]
+        })
+    }
+
+    #[test]
+    fn the_frames_in_flight_are_a_delay_line_solved_in_closed_form() {
+        // A 1 kHz camera 100 ms late: 100 frames in flight, 107 states.
+        let l = lift(
+            &PlantParams::PAPER,
+            &Gains::PAPER_TUNED,
+            &camera(1000.0, 100.0),
+        )
+        .expect("lift");
+        assert_eq!(l.a.nrows(), 107);
+        let chain = Response::new(&l);
+        assert!(matches!(chain, Response::Chain { .. }));
+        let (q, h) = l.a.clone().hessenberg().unpack();
+        let hessenberg = Response::Hessenberg {
+            h,
+            b: (q.transpose() * l.b.column(0)).iter().copied().collect(),
+            c: (l.c.row(0) * &q).iter().copied().collect(),
+            d: l.d[(0, 0)],
+        };
+        for theta in [1e-6, 1e-3, 0.1, 0.5, 1.0, 2.0, 3.0, PI] {
+            let want = dense(&l, theta);
+            for got in [chain.at(theta), hessenberg.at(theta)] {
+                assert_relative_eq!(got.re, want.re, epsilon = 1e-9 * want.norm());
+                assert_relative_eq!(got.im, want.im, epsilon = 1e-9 * want.norm());
+            }
+        }
+        // An evaluation is a 7-state solve and the line, not 107^3.
+        assert!(chain.work() < 2_000, "{}", chain.work());
+    }
+
+    #[test]
+    fn every_analysed_loop_costs_at_most_its_bounded_work() {
+        let (p, g) = (PlantParams::PAPER, Gains::PAPER_TUNED);
+        for t in [
+            timing(Profile::Dspace),
+            timing(Profile::Webcam),
+            camera(1000.0, 100.0),
+            camera(1000.0, 120.0),
+            // 300 fps against 1 kHz: ten frames a period, 12 in flight.
+            camera(300.0, 40.0),
+        ] {
+            let (s, cost) = sampled_stability_costed(&p, &g, &t).expect("analysis");
+            assert_eq!(cost.states, s.states);
+            let bound = work_bound(s.samples_per_period as usize, s.states, s.frames_per_period);
+            assert!(cost.work() <= bound, "{cost:?} > {bound}");
+            assert!(bound <= MAX_SAMPLED_WORK, "{bound}");
+            if s.frequency_response {
+                assert_eq!(cost.eigen_solves, 1, "{cost:?}");
+                assert!(cost.responses <= MAX_RESPONSES, "{cost:?}");
+            }
+        }
+    }
+
+    #[test]
+    fn loops_that_would_cost_more_are_refused_before_the_work_with_a_reason() {
+        let (p, g) = (PlantParams::PAPER, Gains::PAPER_TUNED);
+        // 300 fps, 100 ms: a periodic loop of 38 states, whose gain margins
+        // are hundreds of eigenvalue problems.
+        let e = sampled_stability(&p, &g, &camera(300.0, 100.0)).expect_err("too much work");
+        assert!(e.to_string().contains("periodic sampled loop"), "{e}");
+        assert!(e.to_string().contains("6e7"), "{e}");
+        // 290 frames in flight: minutes of dense solves once.
+        let e = sampled_stability(&p, &g, &camera(1000.0, 290.0)).expect_err("too many states");
+        assert!(e.to_string().contains("too many states"), "{e}");
     }
 
     #[test]
