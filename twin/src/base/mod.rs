@@ -162,8 +162,9 @@ impl BaseMotion {
         r
     }
 
-    /// Checks every number: frequencies positive and below 1 kHz,
-    /// amplitudes finite and at most 45 deg, bands ordered.
+    /// Checks every number: frequencies from 1 mHz to 1 kHz (a sines
+    /// profile's lines at most [`MAX_LINE_RATIO`] apart), amplitudes
+    /// finite and at most 45 deg, bands ordered.
     pub fn validate(&self) -> Result<(), crate::params::InvalidValue> {
         let bad = |key: &str, value: f64, reason| {
             Err(crate::params::InvalidValue {
@@ -179,12 +180,31 @@ impl BaseMotion {
                     return bad("f", count as f64, "give 1 to 8 sines");
                 }
                 for s in &parts[..count] {
-                    if !(s.hz.is_finite() && s.hz > 0.0 && s.hz <= 1000.0) {
-                        return bad("f", s.hz, "must be above 0 and at most 1000 Hz");
+                    if !(s.hz.is_finite() && (MIN_HZ..=1000.0).contains(&s.hz)) {
+                        return bad(
+                            "f",
+                            s.hz,
+                            "must be above 0 (at least 0.001 Hz: slower is a tilt, not a vibration) and at most \
+                             1000 Hz",
+                        );
                     }
                     if !(s.deg.is_finite() && s.deg.abs() <= 45.0) {
                         return bad("deg", s.deg, "must be a finite angle of at most 45 deg");
                     }
+                }
+                let hz = parts[..count].iter().map(|s| s.hz);
+                let (lo, hi) = (
+                    hz.clone().fold(f64::INFINITY, f64::min),
+                    hz.fold(0.0, f64::max),
+                );
+                if hi / lo > MAX_LINE_RATIO {
+                    return bad(
+                        "f",
+                        hi,
+                        "is more than 31250 times the slowest line: lines this far apart are not \
+                         analysed (the jitter's peak is sampled 16 times a period of the fastest \
+                         over two of the slowest)",
+                    );
                 }
                 Ok(())
             }
@@ -194,8 +214,13 @@ impl BaseMotion {
                 rms_dps,
                 ..
             } => {
-                if !(lo_hz.is_finite() && lo_hz > 0.0 && lo_hz <= 1000.0) {
-                    return bad("lo", lo_hz, "must be above 0 and at most 1000 Hz");
+                if !(lo_hz.is_finite() && (MIN_HZ..=1000.0).contains(&lo_hz)) {
+                    return bad(
+                        "lo",
+                        lo_hz,
+                        "must be above 0 (at least 0.001 Hz: slower is a tilt, not a vibration) and at most \
+                             1000 Hz",
+                    );
                 }
                 if !(hi_hz.is_finite() && hi_hz > lo_hz && hi_hz <= 1000.0) {
                     return bad("hi", hi_hz, "must be above lo and at most 1000 Hz");
@@ -208,6 +233,14 @@ impl BaseMotion {
         }
     }
 }
+
+/// The slowest base line, Hz.
+pub const MIN_HZ: f64 = 1e-3;
+
+/// Most times the fastest line of a sines profile may be the slowest: its
+/// jitter's peak takes 16 samples a period of the fastest over two periods
+/// of the slowest, at most a million.
+pub const MAX_LINE_RATIO: f64 = 31_250.0;
 
 /// A measured series of base rates (an IMU on the platform, a CSV trace),
 /// interpolated linearly; the acceleration from the neighbouring samples.

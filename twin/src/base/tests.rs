@@ -208,6 +208,38 @@ mod rejection {
     }
 
     #[test]
+    fn the_peak_of_lines_far_apart_is_sampled_finely_and_never_below_the_rms() {
+        // 0.1 Hz at 1 deg and 500 Hz at 0.1 deg: the loop rejects the slow
+        // line and passes the fast one (|S| ~ 1), which alone swings by
+        // its whole amplitude; the peak of the sum is at least that.
+        let m: BaseMotion = "sines:axis=z,f=0.1;500,deg=1;0.1".parse().expect("spec");
+        let d = run(Axis::Yaw, &m, 0.0);
+        let j = d.jitter.expect("jitter");
+        let fast = s_at(500.0, 0.0).norm() * 0.1f64.to_radians() * 1e6;
+        let slow = s_at(0.1, 0.0).norm() * 1f64.to_radians() * 1e6;
+        assert!(j.peak_urad >= j.rms_urad, "{j:?}");
+        assert!(j.peak_urad >= fast * 0.999, "{j:?} against {fast}");
+        assert!(j.peak_urad <= (fast + slow) * 1.000_001, "{j:?}");
+    }
+
+    #[test]
+    fn a_base_frequency_too_low_to_be_a_vibration_is_refused_with_a_reason() {
+        for spec in [
+            "sine:axis=z,f=1e-300,deg=45",
+            "sines:axis=z,f=1e-5;2,deg=1;1",
+        ] {
+            let e = spec.parse::<BaseMotion>().expect_err(spec).to_string();
+            assert!(e.contains("0.001 Hz"), "{spec}: {e}");
+        }
+        // Lines too far apart for their peak to be sampled.
+        let e = "sines:axis=z,f=0.01;1000,deg=1;1"
+            .parse::<BaseMotion>()
+            .expect_err("too wide")
+            .to_string();
+        assert!(e.contains("apart"), "{e}");
+    }
+
+    #[test]
     fn an_unstable_loop_has_no_jitter_and_bad_profiles_are_refused() {
         let m = BaseMotion::sine(BaseAxis::Z, 2.0, 1.0);
         let d = run(Axis::Yaw, &m, 50.0);

@@ -74,8 +74,10 @@ pub struct Disturbance {
 /// Points of the rejection curves.
 const CURVE_POINTS: usize = 31;
 
-/// The error's largest value is searched over this many samples at most.
-const PEAK_SAMPLES: usize = 20_000;
+/// The error's largest value is searched over this many samples at most
+/// (16 a period of the fastest line over two of the slowest, within the
+/// profiles' bound on how far apart their lines are).
+const PEAK_SAMPLES: usize = 1_000_000;
 
 /// The disturbance section for `axis` with `gains` on `plant`, a delay of
 /// `delay_ms` and the base moving as `motion`.
@@ -159,7 +161,10 @@ fn bandwidth(s_of: &impl Fn(f64) -> Complex<f64>) -> Option<f64> {
 
 /// The line-of-sight error of each line of the profile through `S`: its RMS
 /// exactly (lines of distinct frequencies), its largest value from the
-/// summed series (exact for one line).
+/// summed series (exact for one line): sampled 16 times a period of the
+/// fastest line over whole periods of the slowest (at least two, at least
+/// 2 s), never below the RMS (which the sum's peak cannot be below) nor
+/// above the sum of the amplitudes.
 fn jitter(
     motion: &BaseMotion,
     screen: &ScreenParams,
@@ -180,8 +185,9 @@ fn jitter(
         _ => {
             let lo = lines.iter().map(|l| l.0).fold(f64::INFINITY, f64::min);
             let hi = lines.iter().map(|l| l.0).fold(0.0, f64::max);
-            let window = (2.0 / lo).clamp(2.0, 20.0);
-            let n = ((window * hi * 16.0) as usize).clamp(64, PEAK_SAMPLES);
+            let periods = (2.0 * lo).ceil().max(2.0);
+            let window = periods / lo;
+            let n = ((window * hi * 16.0).ceil() as usize).clamp(64, PEAK_SAMPLES);
             // Each line as a phasor turned by its own step: no sin() per
             // sample.
             let dt = window / n as f64;
@@ -195,14 +201,23 @@ fn jitter(
                 })
                 .collect();
             let mut peak = 0.0f64;
-            for _ in 0..n {
+            for k in 0..n {
+                // Again from the exact phase now and then: the rounding of
+                // a million turns adds up.
+                if k % 4096 == 0 && k > 0 {
+                    let t = k as f64 * dt;
+                    for ((z, _), (hz, a, ph)) in phasors.iter_mut().zip(&lines) {
+                        *z = Complex::from_polar(*a, ph + TAU * hz * t);
+                    }
+                }
                 let v: f64 = phasors.iter().map(|(z, _)| z.im).sum();
                 peak = peak.max(v.abs());
                 for (z, turn) in &mut phasors {
                     *z *= *turn;
                 }
             }
-            peak
+            let sum: f64 = lines.iter().map(|(_, a, _)| a.abs()).sum();
+            peak.max(rms).min(sum)
         }
     };
     // A small angle at the centre moves the dot by d times the angle.
