@@ -4,9 +4,6 @@
 
 use serde::{Deserialize, Serialize};
 
-#[cfg(doc)]
-use crate::base::BaseSpec;
-
 /// Most sine components of one profile.
 pub const MAX_SINES: usize = 8;
 
@@ -79,7 +76,8 @@ pub enum BaseMotion {
 #[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(deny_unknown_fields, default)]
 pub struct BaseParams {
-    /// The profile (see [`BaseSpec`] for the syntax); `still` when left
+    /// The profile (in the syntax of `--base`: `still`,
+    /// `sine:axis=z,f=2,deg=1`, `sines:..`, `random:..`); `still` when left
     /// out.
     pub profile: BaseMotion,
     /// Indirect stabilisation: the base rates, as an IMU on the platform
