@@ -96,6 +96,14 @@ impl BusArgs {
     }
 }
 
+/// The largest message a session takes, bytes, unless its
+/// configuration says otherwise (Zenoh's own default, 1 GiB, is held in
+/// memory while it arrives: anyone who may query could send it).
+pub const MAX_MESSAGE_BYTES: u64 = 1 << 20;
+
+/// Zenoh's default largest message, bytes.
+const ZENOH_MAX_MESSAGE_BYTES: u64 = 1 << 30;
+
 /// The password in the first line of `path`, checked.
 fn read_password(path: &std::path::Path) -> Result<String> {
     let text = std::fs::read_to_string(path)
@@ -392,6 +400,19 @@ impl TryFrom<&BusArgs> for zenoh::Config {
         // Samples stamped by the session's clock (the twin's states, for
         // a late joiner's history by age and the recorder's publish time).
         insert(&mut config, "timestamping/enabled", "true")?;
+        // No message of the bus comes near a mebibyte; a file's or a
+        // flag's own limit stays.
+        let max = config
+            .get_json("transport/link/rx/max_message_size")
+            .ok()
+            .and_then(|v| v.parse::<u64>().ok());
+        if max == Some(ZENOH_MAX_MESSAGE_BYTES) {
+            insert(
+                &mut config,
+                "transport/link/rx/max_message_size",
+                &MAX_MESSAGE_BYTES.to_string(),
+            )?;
+        }
         for setting in &args.cfg {
             let (key, value) = setting
                 .split_once(':')
@@ -533,6 +554,22 @@ mod tests {
         assert_eq!(routers, 1, "connected to the router");
         session.close().await.expect("close");
         router.close().await.expect("close");
+    }
+
+    #[test]
+    fn messages_are_capped_at_a_mebibyte_unless_a_setting_says() {
+        let get = |a: &BusArgs| {
+            zenoh::Config::try_from(a)
+                .expect("valid flags")
+                .get_json("transport/link/rx/max_message_size")
+                .expect("set")
+        };
+        assert_eq!(get(&args()), "1048576");
+        let wider = BusArgs {
+            cfg: vec!["transport/link/rx/max_message_size:4194304".into()],
+            ..args()
+        };
+        assert_eq!(get(&wider), "4194304");
     }
 
     #[test]

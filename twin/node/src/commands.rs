@@ -62,12 +62,18 @@ pub trait Sink {
 
 impl Sink for zenoh::Session {
     fn put(&self, key: &str, json: &str) {
-        // Rare and each one matters (info, analyses, lock, changes, an
-        // excitation's start and end): never dropped on a busy link; the
-        // command thread waits, the loop never does.
+        // Rare (info, analyses, lock, changes, an excitation's start and
+        // end), ahead of the states but never waiting for a full queue:
+        // a subscriber that stops reading would hold the command thread
+        // (and, through a router, every message of this session to
+        // anyone) until Zenoh gives it up. What one of them loses comes
+        // again: the info, the analyses and the lock every 2 s, an
+        // excitation once a second and its end for some seconds after;
+        // the change log answers a get.
         let sent = zenoh::Session::put(self, key, json)
             .encoding(Encoding::APPLICATION_JSON)
-            .congestion_control(zenoh::qos::CongestionControl::Block)
+            .congestion_control(zenoh::qos::CongestionControl::Drop)
+            .priority(zenoh::qos::Priority::DataHigh)
             .timestamp(self.new_timestamp())
             .wait();
         if let Err(e) = sent {
@@ -206,7 +212,20 @@ impl<S: Sink> Server<S> {
             self.sink.put(&self.keys.analysis(*axis), json);
         }
         if axes.is_empty() {
-            // With the info, now and then: who holds the lock.
+            // With the info, now and then: the analyses in force (for a
+            // subscriber that lost the last) and who holds the lock.
+            let kept = self
+                .published
+                .lock()
+                .unwrap_or_else(PoisonError::into_inner)
+                .analyses
+                .clone();
+            for axis in Axis::ALL {
+                let json = &kept[axis as usize];
+                if !json.is_empty() {
+                    self.sink.put(&self.keys.analysis(axis), json);
+                }
+            }
             self.publish_lock();
         }
     }

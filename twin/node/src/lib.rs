@@ -90,6 +90,11 @@ pub const HISTORY_S: f64 = 5.0;
 /// The longest state history kept, s.
 pub const MAX_HISTORY_S: f64 = 60.0;
 
+/// The most states the history keeps, whatever its length and the rate:
+/// every history query is answered with all of them (about 600 bytes
+/// each), and every account may ask.
+pub const MAX_HISTORY_STATES: usize = 5000;
+
 /// The twin, running: drop or call [`Twin::stop`] to stop it.
 pub struct Twin {
     /// The real rate of state messages, Hz.
@@ -245,8 +250,17 @@ pub fn start_model(
     let real_rate_hz = server.view.state_rate_hz;
 
     // The states of the last `history_s` at the rate the loop really
-    // publishes.
-    let history = (history_s * real_rate_hz).ceil() as usize;
+    // publishes, at most MAX_HISTORY_STATES.
+    let wanted = (history_s * real_rate_hz).ceil() as usize;
+    let history = wanted.min(MAX_HISTORY_STATES);
+    if history < wanted {
+        tracing::warn!(
+            "--history {history_s} s at {real_rate_hz:.1} Hz would keep {wanted} states; keeping \
+             the last {MAX_HISTORY_STATES} ({:.1} s): every history query is answered with them \
+             all",
+            MAX_HISTORY_STATES as f64 / real_rate_hz
+        );
+    }
     let mut threads = vec![spawn_publisher(&session, keys, state_rx, history)?];
     let stop_loop = stop.clone();
     let stop_server = stop.clone();

@@ -1,6 +1,7 @@
 //! `cmd/excite`: an excitation experiment started, checked against the
 //! screen and the amplifier, and described on `twin/excite` when it
-//! starts, once a second while it runs, and when it ends.
+//! starts, once a second while it runs, and when it ends (then again once
+//! a second, [`END_AGAIN`] times: a subscriber may have lost one).
 
 use std::time::{Duration, Instant};
 
@@ -16,11 +17,16 @@ use super::{Server, Sink, to_json};
 /// that starts late).
 const REPUBLISH: Duration = Duration::from_secs(1);
 
+/// How many times an excitation's end is described again after it.
+pub const END_AGAIN: u32 = 3;
+
 /// The excitation the server last described, and when.
 #[derive(Debug, Clone)]
 pub struct Described {
     pub msg: ExciteMsg,
     pub at: Instant,
+    /// How many more times its end is described (once it ended).
+    pub again: u32,
 }
 
 /// Whether `aim_cm ± peak_cm` stays on a screen of `size_cm`, with room
@@ -95,6 +101,7 @@ impl<S: Sink> Server<S> {
         self.excite = Some(Described {
             msg: msg.clone(),
             at: Instant::now(),
+            again: END_AGAIN,
         });
         Ok(to_json(&ExciteReply {
             ok: true,
@@ -231,10 +238,13 @@ impl<S: Sink> Server<S> {
     }
 
     /// Describes a running excitation again when it was last described a
-    /// while ago.
+    /// while ago, and one that ended [`END_AGAIN`] times.
     pub(super) fn describe_again(&mut self) {
         let Some(d) = &mut self.excite else { return };
-        if d.msg.active && d.at.elapsed() >= REPUBLISH {
+        if (d.msg.active || d.again > 0) && d.at.elapsed() >= REPUBLISH {
+            if !d.msg.active {
+                d.again -= 1;
+            }
             d.at = Instant::now();
             let json = to_json(&d.msg);
             self.sink.put(&self.keys.excite(), &json);
