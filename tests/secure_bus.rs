@@ -489,6 +489,66 @@ async fn what_the_twin_publishes_rarely_comes_again_for_whoever_missed_it() {
     let _ = s.close().await;
 }
 
+/// Every account reads who holds the lock and who changed what, but not
+/// the addresses people came from: `twin/lock` and `twin/changes` (put
+/// and asked) keep `from` without them; the operators' `cmd/lock` reply
+/// keeps the whole record.
+#[tokio::test(flavor = "multi_thread")]
+async fn a_guest_reads_who_changed_what_but_not_from_which_address() {
+    let lab = Secured::start("addresses");
+    let unit = unique_unit("addresses");
+    let keys = Keys::new(&unit).expect("unit");
+    let _twin = lab.twin(&unit, "twin");
+    let operator = lab.open("operator").await;
+    let guest = lab.open("guest").await;
+    wait_alive(&guest, &keys).await;
+    let locks = crate::bus::Json::new(&guest, &keys.lock()).await;
+    let changes = crate::bus::Json::new(&guest, &keys.changes()).await;
+    let ann = json!({"name": "Ann", "id": "SHA256:ann", "from": "ssh 10.0.0.5:51234"});
+    let request = json!({"axis": "yaw", "kp": 0.05, "by": ann}).to_string();
+    let r = crate::bus::get_one(
+        &operator,
+        &keys.cmd(laser_bus::Command::Gains),
+        Some(&request),
+    )
+    .await;
+    assert_eq!(r["ok"], true, "{r}");
+    let hidden = |v: &serde_json::Value| {
+        let text = v.to_string();
+        !text.contains("10.0.0.5") && !text.contains("51234")
+    };
+    let put = changes.until(|c| c["command"] == "gains").await;
+    assert!(hidden(&put), "{put}");
+    assert_eq!(put["by"]["name"], "Ann", "{put}");
+    assert!(
+        put["by"]["from"]
+            .as_str()
+            .is_some_and(|f| f.contains("ssh")),
+        "what kind of origin stays: {put}"
+    );
+    let held = locks.until(|l| l["holder"]["name"] == "Ann").await;
+    assert!(hidden(&held), "{held}");
+    for key in [keys.lock(), keys.changes()] {
+        for (_, v) in get_all(&guest, &key, None).await {
+            assert!(hidden(&v), "{key}: {v}");
+        }
+    }
+    // The operators' own reply keeps it.
+    let shown = crate::bus::get_one(
+        &operator,
+        &keys.cmd(laser_bus::Command::Lock),
+        Some(r#"{"action": "show"}"#),
+    )
+    .await;
+    assert!(
+        shown["lock"]["holder"]["from"]
+            .as_str()
+            .is_some_and(|f| f.contains("10.0.0.5:51234")),
+        "{shown}"
+    );
+    let _ = (operator.close().await, guest.close().await);
+}
+
 /// A history query brings the whole cache: however long `--history` and
 /// fast the states, the cache holds at most 5000 of them (a few MB).
 #[tokio::test(flavor = "multi_thread")]

@@ -84,6 +84,22 @@ pub fn escaped(s: &str) -> Cow<'_, str> {
     Cow::Owned(out)
 }
 
+/// `s` without the network addresses in it (`10.0.0.5:51234`,
+/// `[fe80::1]:22`, `::1`): each word that is an IP address, with or
+/// without a port, goes. What kind of origin it was (`ssh`, `claims
+/// ssh`) stays.
+#[must_use]
+pub fn without_addresses(s: &str) -> String {
+    fn is_address(word: &str) -> bool {
+        let word = word.trim_matches(|c: char| matches!(c, ',' | ';' | '(' | ')'));
+        word.parse::<std::net::SocketAddr>().is_ok() || word.parse::<std::net::IpAddr>().is_ok()
+    }
+    s.split_whitespace()
+        .filter(|w| !is_address(w))
+        .collect::<Vec<_>>()
+        .join(" ")
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -122,5 +138,14 @@ mod tests {
         // A backslash written by the sender cannot pass for a spelled
         // escape.
         assert_eq!(escaped("a\\x1b"), "a\\\\x1b");
+    }
+
+    #[test]
+    fn addresses_go_and_what_they_were_stays() {
+        assert_eq!(without_addresses("ssh 10.0.0.5:51234"), "ssh");
+        assert_eq!(without_addresses("claims ssh [fe80::1]:22"), "claims ssh");
+        assert_eq!(without_addresses("ssh ::1 (lab)"), "ssh (lab)");
+        assert_eq!(without_addresses("laser tui"), "laser tui");
+        assert_eq!(without_addresses("python 3.12"), "python 3.12");
     }
 }

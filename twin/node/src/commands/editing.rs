@@ -120,6 +120,17 @@ pub fn needs_the_lock(command: Command, payload: Option<&[u8]>) -> bool {
     }
 }
 
+/// `who` as every account may read it (`twin/lock`, `twin/changes`): its
+/// `from` without network addresses (`ssh 10.0.0.5:51234` is `ssh`). The
+/// whole record stays in the twin's log and in the replies to the
+/// command keys, which only those who may command receive.
+fn public(who: &Who) -> Who {
+    Who {
+        from: laser_bus::text::without_addresses(&who.from),
+        ..who.clone()
+    }
+}
+
 /// Whether `who` may hold the lock: not a request that says nothing of
 /// its author (anyone could be behind it).
 fn may_hold(who: &Who) -> bool {
@@ -222,9 +233,12 @@ impl<S: Sink> Server<S> {
         }))
     }
 
-    /// Puts the lock on `twin/lock` (and keeps it for gets).
+    /// Puts the lock on `twin/lock` (and keeps it for gets), as every
+    /// account may read it: its holder without addresses.
     pub(super) fn publish_lock(&mut self) {
-        let json = to_json(&self.editing.msg(self.keys.unit()));
+        let mut msg = self.editing.msg(self.keys.unit());
+        msg.holder = msg.holder.as_ref().map(public);
+        let json = to_json(&msg);
         self.published
             .lock()
             .unwrap_or_else(std::sync::PoisonError::into_inner)
@@ -233,15 +247,21 @@ impl<S: Sink> Server<S> {
         self.sink.put(&self.keys.lock(), &json);
     }
 
-    /// One change on the log and on `twin/changes`.
+    /// One change on the log and on `twin/changes` (its author without
+    /// addresses), and in full on the twin's own log.
     fn log(&mut self, who: &Who, command: &str, what: String) {
         self.editing.seq += 1;
+        tracing::info!(
+            "change {} by {who} from {:?}: {command}: {what}",
+            self.editing.seq,
+            who.from
+        );
         let change = Change {
             unit: self.keys.unit().to_owned(),
             seq: self.editing.seq,
             unix_s: unix_now(),
             t_s: self.view.t_s,
-            by: who.clone(),
+            by: public(who),
             command: command.to_owned(),
             what,
         };
