@@ -1,7 +1,9 @@
 //! The secured bus: `laser router` with the shipped configuration
-//! (config/zenoh/router.json5: user/password and the access policy), a
-//! twin logged in as `twin`, and clients of the `operator` and `guest`
-//! accounts (Rust here, Python's eclipse-zenoh in tests/python).
+//! (config/zenoh/router.json5: user/password and the access policy) and a
+//! dictionary of the test's own (the shipped one is an example whose
+//! passwords the router refuses), a twin logged in as `twin`, and clients
+//! of the `operator` and `guest` accounts (Rust here, Python's
+//! eclipse-zenoh in tests/python).
 
 use std::process::{Command, Stdio};
 use std::time::Duration;
@@ -10,10 +12,10 @@ use laser_bus::Keys;
 use serde_json::{Value, json};
 
 use crate::bus::{Json, TIMEOUT, free_port, get_all, get_one, unique_unit, wait_alive, wait_token};
-use crate::support::{Killed, laser_router, repo_root, scratch};
+use crate::support::{Killed, repo_root, scratch};
 
 /// A `laser router` on the shipped secured configuration, on its own
-/// port.
+/// port, with the test's dictionary of the shipped accounts.
 pub struct Router {
     _process: Killed,
     pub endpoint: String,
@@ -21,30 +23,62 @@ pub struct Router {
 
 impl Router {
     pub fn start() -> Self {
-        let endpoint = format!("tcp/127.0.0.1:{}", free_port());
+        let port = free_port();
+        let endpoint = format!("tcp/127.0.0.1:{port}");
+        let dir = scratch(&format!("secured-router-{port}"));
+        let dictionary = dir.join("credentials.txt");
+        let text: String = ["twin", "bridge", "operator", "guest"]
+            .iter()
+            .map(|u| format!("{u}:{}\n", password(u)))
+            .collect();
+        std::fs::write(&dictionary, text).expect("credentials");
+        private(&dictionary);
+        let child = Command::new(env!("CARGO_BIN_EXE_laser"))
+            .current_dir(repo_root())
+            .args(["router", "-c", "config/zenoh/router.json5", "-l", &endpoint])
+            .arg("--cfg")
+            .arg(format!(
+                "transport/auth/usrpwd/dictionary_file:{}",
+                json!(dictionary.to_string_lossy())
+            ))
+            .stdin(Stdio::null())
+            .stdout(Stdio::null())
+            .stderr(Stdio::inherit())
+            .spawn()
+            .expect("laser router starts");
+        let process = Killed(child);
+        crate::support::wait_listening(&format!("127.0.0.1:{port}"), "laser router");
         Self {
-            _process: laser_router("config/zenoh/router.json5", &endpoint),
+            _process: process,
             endpoint,
         }
     }
 }
 
-/// The password of `user` in the shipped credentials.
-fn password(user: &str) -> String {
-    let text = std::fs::read_to_string(repo_root().join("config/zenoh/credentials.txt"))
-        .expect("credentials");
-    text.lines()
-        .find_map(|l| l.strip_prefix(&format!("{user}:")))
-        .expect("a shipped account")
-        .to_owned()
+/// Makes a file of passwords readable by its owner only (as the docs
+/// ask; `laser` warns otherwise).
+fn private(path: &std::path::Path) {
+    use std::os::unix::fs::PermissionsExt as _;
+    std::fs::set_permissions(path, std::fs::Permissions::from_mode(0o600)).expect("chmod");
 }
 
-/// The shipped client configuration of `role`, aimed at `endpoint`.
+/// The password of `user` in the test's dictionary.
+fn password(user: &str) -> String {
+    format!("{user}-secured-{}", std::process::id())
+}
+
+/// The shipped client configuration of `role` with the test's password,
+/// aimed at `endpoint`.
 fn client_config(role: &str, endpoint: &str) -> zenoh::Config {
     let path = repo_root().join(format!("config/zenoh/client-{role}.json5"));
     let mut c = zenoh::Config::from_file(&path).expect("a shipped client configuration");
     c.insert_json5("connect/endpoints", &format!("[\"{endpoint}\"]"))
         .expect("endpoint");
+    c.insert_json5(
+        "transport/auth/usrpwd/password",
+        &json!(password(role)).to_string(),
+    )
+    .expect("password");
     c
 }
 
@@ -65,6 +99,7 @@ fn secured_twin(router: &Router, unit: &str) -> Killed {
     let dir = scratch(&format!("secure-{unit}"));
     let file = dir.join("twin.password");
     std::fs::write(&file, format!("{}\n", password("twin"))).expect("password file");
+    private(&file);
     let child = Command::new(env!("CARGO_BIN_EXE_laser"))
         .args(["twin", "--unit", unit, "--user", "twin", "--password-file"])
         .arg(&file)
@@ -89,12 +124,17 @@ async fn the_operator_commands_guests_only_watch_and_strangers_are_refused() {
     // A recorder on the guest account, through the router.
     let dir = scratch(&format!("secure-rec-{unit}"));
     let recording = dir.join("secured.mcap");
+    let guest_password = dir.join("guest.password");
+    std::fs::write(&guest_password, format!("{}\n", password("guest"))).expect("password file");
+    private(&guest_password);
     let mut recorder = Killed(
         Command::new(env!("CARGO_BIN_EXE_laser"))
             .current_dir(repo_root())
             .args(["record", "-o"])
             .arg(&recording)
             .args(["--unit", &unit, "-c", "config/zenoh/client-guest.json5"])
+            .args(["--user", "guest", "--password-file"])
+            .arg(&guest_password)
             .args(["-e", &router.endpoint, "--duration", "120"])
             .stdin(Stdio::null())
             .stdout(Stdio::null())

@@ -104,10 +104,35 @@ pub const MAX_MESSAGE_BYTES: u64 = 1 << 20;
 /// Zenoh's default largest message, bytes.
 const ZENOH_MAX_MESSAGE_BYTES: u64 = 1 << 30;
 
-/// The password in the first line of `path`, checked.
+/// The permissions of a file that users other than its owner may read
+/// (group or others), in octal; `None` when only its owner may.
+#[must_use]
+pub fn readable_by_others(path: &std::path::Path) -> Option<String> {
+    #[cfg(unix)]
+    {
+        use std::os::unix::fs::PermissionsExt as _;
+        let mode = std::fs::metadata(path).ok()?.permissions().mode();
+        (mode & 0o044 != 0).then(|| format!("{:o}", mode & 0o777))
+    }
+    #[cfg(not(unix))]
+    {
+        let _ = path;
+        None
+    }
+}
+
+/// The password in the first line of `path`, checked (a file others may
+/// read is used, with a warning).
 fn read_password(path: &std::path::Path) -> Result<String> {
     let text = std::fs::read_to_string(path)
         .with_context(|| format!("--password-file {}: cannot read it", path.display()))?;
+    if let Some(mode) = readable_by_others(path) {
+        tracing::warn!(
+            "--password-file {} (mode {mode}) can be read by other users of this machine: \
+             chmod 600 it",
+            path.display()
+        );
+    }
     let password = text
         .lines()
         .next()

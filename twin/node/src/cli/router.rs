@@ -9,6 +9,8 @@ use anyhow::{Context, Result};
 
 use laser_kit::connect::{self, BusArgs, Role, zerr};
 
+mod passwords;
+
 /// Arguments of `laser router`.
 #[derive(Debug, Clone, clap::Args)]
 pub struct Args {
@@ -32,6 +34,10 @@ pub struct Args {
     /// Stop after this many seconds (default: until Ctrl-C or SIGTERM).
     #[arg(long, value_name = "S", allow_negative_numbers = true)]
     pub duration: Option<f64>,
+    /// Start even when an account's password is a shipped example's
+    /// (`CHANGE-ME`) or its own user name (a bench nobody else reaches).
+    #[arg(long)]
+    pub allow_default_passwords: bool,
 }
 
 /// What the router's configuration protects, in a few words (never a
@@ -63,6 +69,17 @@ fn protection(config: &zenoh::Config) -> Vec<String> {
     said
 }
 
+/// The dictionary file of a router configuration, if it has one.
+fn dictionary(config: &zenoh::Config) -> Option<PathBuf> {
+    let v = config
+        .get_json("transport/auth/usrpwd/dictionary_file")
+        .ok()?;
+    serde_json::from_str::<Option<String>>(&v)
+        .ok()
+        .flatten()
+        .map(PathBuf::from)
+}
+
 /// Runs the router until Ctrl-C, SIGTERM or `--duration`.
 pub fn run(args: &Args) -> Result<()> {
     let bus = BusArgs {
@@ -74,6 +91,9 @@ pub fn run(args: &Args) -> Result<()> {
         ..BusArgs::default()
     };
     let config = zenoh::Config::try_from(&bus)?;
+    if let Some(file) = dictionary(&config) {
+        passwords::check_dictionary(&file, args.allow_default_passwords)?;
+    }
     let said = protection(&config);
     let listening = config
         .get_json("listen/endpoints")
