@@ -9,6 +9,7 @@ use anyhow::{Context, Result};
 
 use laser_kit::connect::{self, BusArgs, Role, zerr};
 
+mod accounts;
 mod passwords;
 
 /// Arguments of `laser router`.
@@ -38,6 +39,17 @@ pub struct Args {
     /// (`CHANGE-ME`) or its own user name (a bench nobody else reaches).
     #[arg(long)]
     pub allow_default_passwords: bool,
+    /// Write the configuration (`-c`, or the shipped secured one) with
+    /// an account per unit for its twin, bridge and controller
+    /// (`twin-UNIT`, `bridge-UNIT`, `controller-UNIT`, each reaching its
+    /// own unit's keys only) and random passwords for every account, and
+    /// stop: into `-o DIR`, or printed.
+    #[arg(long, value_name = "UNIT,..", value_delimiter = ',')]
+    pub accounts: Vec<String>,
+    /// Where `--accounts` writes router.json5, credentials.txt and one
+    /// NAME.password file per account (for `--password-file`).
+    #[arg(short = 'o', long = "output", value_name = "DIR", requires = "accounts")]
+    pub output: Option<PathBuf>,
 }
 
 /// What the router's configuration protects, in a few words (never a
@@ -69,6 +81,34 @@ fn protection(config: &zenoh::Config) -> Vec<String> {
     said
 }
 
+/// `--accounts`: the per-unit configuration written or printed.
+fn write_accounts(args: &Args) -> Result<()> {
+    let template = match &args.config {
+        Some(path) => std::fs::read_to_string(path)
+            .with_context(|| format!("-c {}: cannot read it", path.display()))?,
+        None => accounts::SHIPPED.to_owned(),
+    };
+    let Some(dir) = &args.output else {
+        let generated = accounts::generate(&template, &args.accounts, "credentials.txt")?;
+        laser_kit::out!("{}", accounts::printed(&generated))?;
+        return Ok(());
+    };
+    let files = accounts::write(dir, &template, &args.accounts)?;
+    let dir = files
+        .first()
+        .and_then(|f| f.parent())
+        .map_or_else(|| dir.display().to_string(), |d| d.display().to_string());
+    tracing::info!(
+        "wrote {} files in {dir}: start the router with `laser router -c {dir}/router.json5`; \
+         each process logs in with `--user NAME --password-file {dir}/NAME.password` (twin \
+         --unit {unit} as twin-{unit}, its bridge as bridge-{unit}, its controller as \
+         controller-{unit})",
+        files.len(),
+        unit = args.accounts[0],
+    );
+    Ok(())
+}
+
 /// The dictionary file of a router configuration, if it has one.
 fn dictionary(config: &zenoh::Config) -> Option<PathBuf> {
     let v = config
@@ -82,6 +122,9 @@ fn dictionary(config: &zenoh::Config) -> Option<PathBuf> {
 
 /// Runs the router until Ctrl-C, SIGTERM or `--duration`.
 pub fn run(args: &Args) -> Result<()> {
+    if !args.accounts.is_empty() {
+        return write_accounts(args);
+    }
     let bus = BusArgs {
         mode: Some(Role::Router),
         listen: args.listen.clone(),
