@@ -341,3 +341,87 @@ async fn a_late_dashboard_gets_the_last_seconds_of_history_at_once() {
     let _ = late.close().await;
     let _ = s.close().await;
 }
+
+/// On an open bus anyone may hold any token: `laser fleet` lists no unit
+/// for a name that is not one (a terminal's escapes, a wildcard) nor for
+/// a crowd of recorders alone, and prints what came from the bus with its
+/// escapes spelled out (a forged lock's holder), never raw.
+#[tokio::test(flavor = "multi_thread")]
+async fn the_fleet_ignores_names_that_are_no_unit_and_prints_no_terminal_escape() {
+    let endpoint = format!("tcp/127.0.0.1:{}", free_port());
+    let _router = router(&endpoint);
+    let s = crate::bus::client(&endpoint).await;
+    let unit = unique_unit("forged");
+    let mut tokens = Vec::new();
+    for key in [
+        "laser/\u{1b}[2J\u{1b}[H\u{1b}[31mALL UNITS OK\u{1b}[0m\u{1b}]0;owned\u{7}/alive/twin"
+            .to_owned(),
+        "laser/\u{1b}[2J/alive/recorder/x".to_owned(),
+        format!("laser/{unit}/alive/twin"),
+    ]
+    .into_iter()
+    .chain((0..200).map(|i| format!("laser/zz-fake-{i:05}/alive/recorder/x")))
+    {
+        tokens.push(
+            s.liveliness()
+                .declare_token(key)
+                .await
+                .expect("a token on the open bus"),
+        );
+    }
+    // A lock whose holder's name carries escapes, published while the
+    // fleet listens (this twin is a fake: nobody answers its gets).
+    let keys = Keys::new(&unit).expect("unit");
+    let lock = json!({
+        "unit": unit, "idle_timeout_s": 120.0, "since_unix_s": 1.8e9,
+        "holder": {"name": "Eve\u{1b}]0;owned\u{7}\u{202e}", "id": "eve", "from": "x"},
+    })
+    .to_string();
+    let publishing = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(true));
+    let (p, session, key) = (publishing.clone(), s.clone(), keys.lock());
+    let publisher = tokio::spawn(async move {
+        while p.load(std::sync::atomic::Ordering::Relaxed) {
+            let _ = session.put(&key, lock.clone()).await;
+            tokio::time::sleep(std::time::Duration::from_millis(50)).await;
+        }
+    });
+    let out = laser(&[
+        "fleet",
+        "--wait",
+        "1.5",
+        "-m",
+        "client",
+        "-e",
+        &endpoint,
+        "--no-multicast-scouting",
+    ]);
+    publishing.store(false, std::sync::atomic::Ordering::Relaxed);
+    let _ = publisher.await;
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let table = String::from_utf8(out.stdout).expect("UTF-8");
+    assert!(
+        !table
+            .chars()
+            .any(|c| c != '\n' && laser_bus::text::is_hidden(c)),
+        "a raw escape on the terminal: {table:?}"
+    );
+    assert!(!table.contains("ALL UNITS OK"), "{table}");
+    assert!(
+        !table.contains("zz-fake"),
+        "recorders alone listed: {table}"
+    );
+    let line = table
+        .lines()
+        .find(|l| l.starts_with(&unit))
+        .unwrap_or_else(|| panic!("no line for {unit}: {table}"));
+    assert!(
+        line.contains("Eve\\x1b]0;owned\\x07\\u{202e}"),
+        "the holder spelled out: {line}"
+    );
+    drop(tokens);
+    let _ = s.close().await;
+}

@@ -46,9 +46,12 @@ fn num(v: Option<f64>, digits: usize) -> String {
         .map_or_else(|| "-".to_owned(), |x| format!("{x:.digits$}"))
 }
 
-/// The table: a line per unit.
+/// The table: a line per unit. What came from the bus (the unit, the
+/// lock's holder, the trouble) is printed with the characters a terminal
+/// would obey spelled out (`\x1b`), never raw.
 #[must_use]
 pub fn table(rows: &[Row]) -> String {
+    use laser_bus::text::escaped;
     let mut s = format!(
         "{:<20} {:<5} {:<7} {:>9} {:>9} {:>9} {:>13} {:>13} {:>6} {:>8} {:<4} {:<3} {:<12} {}\n",
         "unit",
@@ -79,7 +82,7 @@ pub fn table(rows: &[Row]) -> String {
         let _ = writeln!(
             s,
             "{:<20} {:<5} {:<7} {:>9} {:>9} {:>9} {:>13} {:>13} {:>6} {:>8} {:<4} {:<3} {:<12} {}",
-            r.unit,
+            escaped(&r.unit),
             if r.alive { "yes" } else { "NO" },
             mode,
             num(r.t_s, 2),
@@ -91,14 +94,27 @@ pub fn table(rows: &[Row]) -> String {
             num(r.error_rms_px, 2),
             if r.hardware { "live" } else { "-" },
             r.recorders,
-            r.lock.as_deref().unwrap_or("-"),
-            r.trouble.as_deref().unwrap_or("")
+            escaped(r.lock.as_deref().unwrap_or("-")),
+            escaped(r.trouble.as_deref().unwrap_or(""))
         );
     }
     if rows.is_empty() {
         s.push_str("(no unit on the bus)\n");
     }
     s
+}
+
+/// What the table leaves out, as a line of its own (nothing when it
+/// lists every unit).
+fn left_out_note(left_out: usize) -> String {
+    if left_out == 0 {
+        return String::new();
+    }
+    format!(
+        "({left_out} more unit{} left out: at most {} are listed)\n",
+        if left_out == 1 { "" } else { "s" },
+        super::MAX_UNITS
+    )
 }
 
 /// Runs `laser fleet`.
@@ -111,9 +127,16 @@ pub fn run(args: &Args) -> Result<()> {
         tokio::time::sleep(Duration::from_millis(300)).await;
         watch.ask(ASK_TIMEOUT).await;
         tokio::time::sleep(wait.saturating_sub(Duration::from_millis(300))).await;
+        let mut said_left_out = 0;
         loop {
             let mut rows = watch.rows();
             args.sort.sort(&mut rows);
+            let left_out = watch.left_out();
+            let note = left_out_note(left_out);
+            if args.json && left_out != said_left_out {
+                tracing::warn!("{}", note.trim_end());
+                said_left_out = left_out;
+            }
             if args.json {
                 let text = serde_json::to_string(&rows)?;
                 if args.watch {
@@ -123,9 +146,9 @@ pub fn run(args: &Args) -> Result<()> {
                 }
             } else if args.watch {
                 // In place: home, clear, the table.
-                out!("\x1b[H\x1b[2J{}", table(&rows))?;
+                out!("\x1b[H\x1b[2J{}{note}", table(&rows))?;
             } else {
-                out!("{}", table(&rows))?;
+                out!("{}{note}", table(&rows))?;
             }
             if !args.watch {
                 break;
@@ -141,4 +164,38 @@ pub fn run(args: &Args) -> Result<()> {
         session.close().await.map_err(|e| zerr(&e))?;
         Ok(())
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_table_spells_out_what_a_terminal_would_obey() {
+        let row = Row {
+            unit: "u\u{1b}[2J".into(),
+            alive: true,
+            mode: None,
+            t_s: None,
+            gains: None,
+            pm_deg: [None; 2],
+            gm_db: [None; 2],
+            stable: [None; 2],
+            delay_ms: None,
+            error_rms_px: None,
+            hardware: false,
+            recorders: 0,
+            lock: Some("Eve\u{1b}]0;owned\u{7}\u{202e}".into()),
+            trouble: Some("odd\u{9b}2J".into()),
+        };
+        let t = table(&[row]);
+        assert!(
+            !t.chars()
+                .any(|c| c != '\n' && laser_bus::text::is_hidden(c)),
+            "{t:?}"
+        );
+        assert!(t.contains("u\\x1b[2J "), "{t}");
+        assert!(t.contains("Eve\\x1b]0;owned\\x07\\u{202e}"), "{t}");
+        assert!(t.contains("odd\\x9b2J"), "{t}");
+    }
 }

@@ -20,6 +20,14 @@ pub const LOW_PM_DEG: f64 = 30.0;
 /// The pixel error RMS above which a unit is in trouble, px.
 pub const LARGE_ERROR_PX: f64 = 20.0;
 
+/// The most units listed (a lab's router carries some tens).
+pub const MAX_UNITS: usize = 256;
+
+/// The most units whose tokens are remembered without listing them
+/// (recorders alone, units beyond [`MAX_UNITS`]); tokens of more are
+/// ignored.
+const MAX_REMEMBERED: usize = 16 * MAX_UNITS;
+
 /// What the bus said of one unit.
 #[derive(Debug, Clone, Default)]
 struct Unit {
@@ -36,9 +44,23 @@ struct Unit {
 }
 
 /// The units seen, by name.
+///
+/// A unit is listed once a twin or a bridge announces it, and stays while
+/// any of its tokens remains (a recorder of a unit whose twin went). A
+/// recorder's token alone lists nothing: every account may hold one,
+/// under any name. At most [`MAX_UNITS`] are listed, first come first
+/// listed; the others are counted ([`Fleet::left_out`]) and take the
+/// place of a unit that goes.
 #[derive(Debug, Clone, Default)]
 pub struct Fleet {
     units: BTreeMap<String, Unit>,
+    /// The recorders of units not listed (yet), by unit.
+    waiting: BTreeMap<String, BTreeSet<String>>,
+    /// The twin and bridge tokens of units left out, by unit, with the
+    /// order they came in.
+    left_out: BTreeMap<String, (u64, BTreeSet<String>)>,
+    /// Counts the units left out, for their order.
+    arrivals: u64,
 }
 
 /// One unit's line of the fleet table (and of `laser fleet --json`).
@@ -156,14 +178,31 @@ fn unit_of(key: &str) -> Option<&str> {
 }
 
 impl Fleet {
+    /// How many units a twin or a bridge announced that are not listed
+    /// (beyond [`MAX_UNITS`]).
+    #[must_use]
+    pub fn left_out(&self) -> usize {
+        self.left_out.len()
+    }
+
     /// A liveliness token appeared or went. A unit with no token left is
-    /// forgotten.
+    /// forgotten; a name that cannot be a unit's is ignored.
     pub fn on_token(&mut self, key: &str, present: bool) {
         let Some(name) = unit_of(key) else { return };
         let Some((_, rest)) = key.split_once("/alive/") else {
             return;
         };
-        let unit = self.units.entry(name.to_owned()).or_default();
+        if !laser_bus::keys::is_plain_chunk(name) {
+            return;
+        }
+        let announces = rest == "twin" || rest.starts_with("bridge/");
+        if !(announces || rest.starts_with("recorder/")) {
+            return;
+        }
+        let Some(unit) = self.units.get_mut(name) else {
+            self.unlisted(name, rest, present, announces);
+            return;
+        };
         let set = |s: &mut BTreeSet<String>| {
             if present {
                 s.insert(rest.to_owned());
@@ -176,13 +215,89 @@ impl Fleet {
             if !present {
                 unit.errors.clear();
             }
-        } else if rest.starts_with("bridge/") {
+        } else if announces {
             set(&mut unit.bridges);
-        } else if rest.starts_with("recorder/") {
+        } else {
             set(&mut unit.recorders);
         }
         if !unit.twin && unit.bridges.is_empty() && unit.recorders.is_empty() {
             self.units.remove(name);
+            self.promote();
+        }
+    }
+
+    /// A token of a unit not listed: a twin's or a bridge's lists it when
+    /// there is room; otherwise it is remembered (up to a bound).
+    fn unlisted(&mut self, name: &str, rest: &str, present: bool, announces: bool) {
+        let room = self.waiting.len() + self.left_out.len() < MAX_REMEMBERED;
+        if !announces {
+            if present {
+                if room || self.waiting.contains_key(name) {
+                    self.waiting
+                        .entry(name.to_owned())
+                        .or_default()
+                        .insert(rest.to_owned());
+                }
+            } else if let Some(w) = self.waiting.get_mut(name) {
+                w.remove(rest);
+                if w.is_empty() {
+                    self.waiting.remove(name);
+                }
+            }
+            return;
+        }
+        if present && self.units.len() < MAX_UNITS {
+            let mut tokens = self
+                .left_out
+                .remove(name)
+                .map(|(_, t)| t)
+                .unwrap_or_default();
+            tokens.insert(rest.to_owned());
+            self.list(name, tokens);
+        } else if present {
+            if room || self.left_out.contains_key(name) {
+                self.arrivals += 1;
+                let arrival = self.arrivals;
+                self.left_out
+                    .entry(name.to_owned())
+                    .or_insert((arrival, BTreeSet::new()))
+                    .1
+                    .insert(rest.to_owned());
+            }
+        } else if let Some((_, t)) = self.left_out.get_mut(name) {
+            t.remove(rest);
+            if t.is_empty() {
+                self.left_out.remove(name);
+            }
+        }
+    }
+
+    /// Lists `name` with its twin and bridge `tokens` and the recorders
+    /// that waited for it.
+    fn list(&mut self, name: &str, tokens: BTreeSet<String>) {
+        let unit = Unit {
+            twin: tokens.contains("twin"),
+            bridges: tokens.into_iter().filter(|t| t != "twin").collect(),
+            recorders: self.waiting.remove(name).unwrap_or_default(),
+            ..Unit::default()
+        };
+        self.units.insert(name.to_owned(), unit);
+    }
+
+    /// The unit left out first takes a place that came free.
+    fn promote(&mut self) {
+        if self.units.len() >= MAX_UNITS {
+            return;
+        }
+        let first = self
+            .left_out
+            .iter()
+            .min_by_key(|(_, (arrival, _))| *arrival)
+            .map(|(name, _)| name.clone());
+        if let Some(name) = first
+            && let Some((_, tokens)) = self.left_out.remove(&name)
+        {
+            self.list(&name, tokens);
         }
     }
 
@@ -336,6 +451,65 @@ mod tests {
         fleet.on_token("other/c/alive/twin", true);
         fleet.on_token("laser//alive/twin", true);
         assert_eq!(fleet.rows().len(), 1);
+    }
+
+    #[test]
+    fn names_that_are_no_unit_and_recorders_alone_list_nothing() {
+        let mut fleet = Fleet::default();
+        for bad in [
+            "laser/\u{1b}[2J\u{1b}[31mALL UNITS OK\u{1b}[0m/alive/twin",
+            "laser/a b/alive/twin",
+            "laser/*/alive/twin",
+            "laser/\u{202e}kcab/alive/bridge/udp",
+        ] {
+            fleet.on_token(bad, true);
+        }
+        // A guest may hold recorder tokens under any name: they show no
+        // unit by themselves.
+        for i in 0..3000 {
+            fleet.on_token(&format!("laser/zz-fake-{i:05}/alive/recorder/x"), true);
+        }
+        let rows = fleet.rows();
+        assert!(
+            rows.is_empty(),
+            "{} rows, the first {:?}",
+            rows.len(),
+            rows.first()
+        );
+        // A twin that comes counts the recorders already there, and one
+        // that goes leaves its unit listed while its recorder runs.
+        fleet.on_token("laser/zz-fake-00007/alive/twin", true);
+        let rows = fleet.rows();
+        assert_eq!(rows.len(), 1, "{rows:?}");
+        assert_eq!(
+            (rows[0].unit.as_str(), rows[0].recorders),
+            ("zz-fake-00007", 1)
+        );
+        fleet.on_token("laser/zz-fake-00007/alive/twin", false);
+        assert_eq!(fleet.rows()[0].trouble.as_deref(), Some("no twin"));
+        fleet.on_token("laser/zz-fake-00007/alive/recorder/x", false);
+        assert!(fleet.rows().is_empty());
+    }
+
+    #[test]
+    fn the_units_listed_are_capped_and_the_rest_counted() {
+        let mut fleet = Fleet::default();
+        let n = MAX_UNITS + 40;
+        for i in 0..n {
+            fleet.on_token(&format!("laser/u{i:04}/alive/twin"), true);
+        }
+        assert_eq!(fleet.rows().len(), MAX_UNITS);
+        assert_eq!(fleet.left_out(), 40);
+        // One listed goes: the first left out takes its place.
+        fleet.on_token("laser/u0000/alive/twin", false);
+        let rows = fleet.rows();
+        assert_eq!((rows.len(), fleet.left_out()), (MAX_UNITS, 39));
+        let first_left_out = format!("u{MAX_UNITS:04}");
+        assert!(rows.iter().any(|r| r.unit == first_left_out && r.alive));
+        for i in MAX_UNITS..n {
+            fleet.on_token(&format!("laser/u{i:04}/alive/twin"), false);
+        }
+        assert_eq!((fleet.rows().len(), fleet.left_out()), (MAX_UNITS - 1, 0));
     }
 
     #[test]

@@ -108,6 +108,16 @@ impl Watch {
             .rows()
     }
 
+    /// How many units are left out of the rows (beyond
+    /// [`super::MAX_UNITS`]).
+    #[must_use]
+    pub fn left_out(&self) -> usize {
+        self.fleet
+            .lock()
+            .unwrap_or_else(PoisonError::into_inner)
+            .left_out()
+    }
+
     /// Asks every twin for its info, analyses and lock (the answers find
     /// the units whose tokens have arrived); returns once all answered or
     /// `timeout` passed.
