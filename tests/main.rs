@@ -7,6 +7,7 @@ mod faults;
 mod fleet;
 mod frf_cli;
 mod fuzz_corpus;
+mod hw_echo;
 mod hw_gains;
 mod identify;
 mod layering;

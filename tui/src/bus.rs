@@ -437,7 +437,10 @@ impl Bus {
             }),
             Some(&self.by),
         );
-        (self.keys.cmd(Command::Lock), payload.to_string())
+        (
+            self.by.command_key(&self.keys.cmd(Command::Lock)),
+            payload.to_string(),
+        )
     }
 
     /// A get whose reply comes back as an event.
@@ -451,6 +454,9 @@ impl Bus {
         let session = self.session.clone();
         let latest = self.latest.clone();
         let payload = with_by(payload, Some(&self.by));
+        // Logged in to an account: on its own key, where the server takes
+        // the author from the router's policy rather than from `by`.
+        let key = self.by.command_key(&key);
         // On a secured bus a denied command gets no reply at all: say so.
         let nobody = match self.by.id.strip_prefix("zenoh:") {
             Some(account) => format!("no reply: `{account}` may not command here, or {nobody}"),

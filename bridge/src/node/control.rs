@@ -4,6 +4,11 @@
 //! controller's echo awaited, and each change watched on the telemetry
 //! that follows it: rolled back to the last good gains when the watch
 //! trips, kept as the new last good set when it does not.
+//!
+//! Only the controller's address is heard over UDP, every echoed set is
+//! checked before it counts, and only the parameter file's gains or a set
+//! that survived its watch become the last good set: a rollback never
+//! sends what the bridge has not seen work.
 
 use std::net::SocketAddr;
 use std::sync::Arc;
@@ -14,7 +19,7 @@ use laser_bus::hw::{
     AxisGains, ControllerDatagram, HwAimReply, HwControllerAim, HwControllerGains, HwEvent,
     HwEventKind, HwGains, HwGainsReply, HwTrip,
 };
-use laser_bus::lock::{Change, LockMsg, Who, split_by};
+use laser_bus::lock::{Change, LockMsg, Origin, Who, split_by};
 use laser_bus::messages::{AimRequest, GainsRequest, parse_request};
 use laser_bus::{Keys, Refusal};
 use laser_kit::connect::zerr;
@@ -27,14 +32,24 @@ use zenoh::query::Query;
 use crate::Sample;
 use crate::watch::{Outcome, Watch, WatchParams};
 
-/// What the queryables and the echo listeners hand the serve loop.
+/// What the queryables hand the serve loop: a command, and how it came
+/// (on the plain key, its `by` is only claimed; on `by/<user>`, the
+/// author is that account).
 pub enum ControlInput {
     /// A get on `hw/cmd/gains`.
-    Gains(Query),
+    Gains(Query, Origin),
     /// A get on `hw/cmd/aim`.
-    Aim(Query),
-    /// The controller's echo (bus or UDP).
-    Echo(HwGains),
+    Aim(Query, Origin),
+}
+
+/// Where the serve loop takes what the bridge is told: the commands
+/// (bounded, refused when full) and the controller's echoes, on a channel
+/// of their own that no flood of commands can fill (never dropped).
+pub struct Inputs {
+    /// `hw/cmd/*` requests.
+    pub commands: mpsc::Receiver<ControlInput>,
+    /// The controller's echoes, from the bus and from its UDP address.
+    pub echoes: mpsc::UnboundedReceiver<HwGains>,
 }
 
 /// Inputs queued for the serve loop, at most (more are refused at once).
@@ -68,6 +83,8 @@ struct Pending {
 /// A change being watched.
 struct Watching {
     watch: Watch,
+    /// The axis whose gains changed.
+    axis: Axis,
     /// The gains watched.
     gains: AxisGains,
 }
@@ -79,8 +96,10 @@ pub struct Listeners {
     _lock: zenoh::pubsub::Subscriber<()>,
 }
 
-/// The twin's gain lock, as it last said.
-type SharedLock = Arc<std::sync::Mutex<Option<LockMsg>>>;
+/// The twin's gain lock, as it last said, and when that arrived (on the
+/// bridge's monotonic clock: the twin's wall clock need not agree with
+/// this host's).
+type SharedLock = Arc<std::sync::Mutex<Option<(LockMsg, Instant)>>>;
 
 pub struct Control {
     session: zenoh::Session,
@@ -91,11 +110,11 @@ pub struct Control {
     start: Instant,
     seq: u64,
     rate: RateLimit,
-    /// The gains in force at the controller, as last echoed.
+    /// The gains in force at the controller, as last echoed (a set that
+    /// passed the checks).
     in_force: Option<AxisGains>,
-    /// What a trip goes back to: the gains echoed while nothing was in
-    /// flight, or a watched set that survived its window (the parameter
-    /// file's until then).
+    /// What a trip goes back to: the parameter file's gains, or a watched
+    /// set that survived its window; never an echo alone.
     last_good: AxisGains,
     pending: Option<Pending>,
     watching: Option<Watching>,
@@ -121,36 +140,50 @@ impl Control {
         model: &twin::Config,
         plan: ControlPlan,
         start: Instant,
-    ) -> Result<(Self, Listeners, mpsc::Receiver<ControlInput>)> {
+    ) -> Result<(Self, Listeners, Inputs)> {
         let (tx, rx) = mpsc::channel(QUEUE);
+        let (echo_tx, echoes) = mpsc::unbounded_channel();
         let mut queryables = Vec::new();
-        for (key, gains) in [(keys.hw_cmd_gains(), true), (keys.hw_cmd_aim(), false)] {
-            let tx = tx.clone();
-            let q = session
-                .declare_queryable(key)
-                .callback(move |query| {
-                    let input = if gains {
-                        ControlInput::Gains(query)
-                    } else {
-                        ControlInput::Aim(query)
-                    };
-                    if let Err(mpsc::error::TrySendError::Full(
-                        ControlInput::Gains(q) | ControlInput::Aim(q),
-                    )) = tx.try_send(input)
-                    {
-                        reply_now(&q, &Refusal::QueueFull { server: "bridge" }.reply());
-                    }
-                })
-                .await
-                .map_err(|e| zerr(&e))?;
-            queryables.push(q);
+        for (plain, gains) in [(keys.hw_cmd_gains(), true), (keys.hw_cmd_aim(), false)] {
+            for key in [plain.clone(), laser_bus::keys::by_anyone(&plain)] {
+                let tx = tx.clone();
+                let account = key != plain;
+                let q = session
+                    .declare_queryable(key)
+                    .callback(move |query| {
+                        let origin = if account {
+                            // A wildcard in place of the account names
+                            // nobody: not answered.
+                            match laser_bus::keys::author_of(query.key_expr()) {
+                                Some(user) => Origin::Account(user.to_owned()),
+                                None => return,
+                            }
+                        } else {
+                            Origin::Bus
+                        };
+                        let input = if gains {
+                            ControlInput::Gains(query, origin)
+                        } else {
+                            ControlInput::Aim(query, origin)
+                        };
+                        if let Err(mpsc::error::TrySendError::Full(
+                            ControlInput::Gains(q, _) | ControlInput::Aim(q, _),
+                        )) = tx.try_send(input)
+                        {
+                            reply_now(&q, &Refusal::QueueFull { server: "bridge" }.reply());
+                        }
+                    })
+                    .await
+                    .map_err(|e| zerr(&e))?;
+                queryables.push(q);
+            }
         }
-        let echo_tx = tx.clone();
+        let bus_echo = echo_tx.clone();
         let echo = session
             .declare_subscriber(keys.hw_gains())
             .callback(move |s| {
                 if let Ok(g) = serde_json::from_slice::<HwGains>(&s.payload().to_bytes()) {
-                    let _ = echo_tx.try_send(ControlInput::Echo(g));
+                    let _ = bus_echo.send(g);
                 }
             })
             .await
@@ -163,7 +196,8 @@ impl Control {
                 if let Ok(l) = serde_json::from_slice::<LockMsg>(&s.payload().to_bytes()) {
                     *held
                         .lock()
-                        .unwrap_or_else(std::sync::PoisonError::into_inner) = Some(l);
+                        .unwrap_or_else(std::sync::PoisonError::into_inner) =
+                        Some((l, Instant::now()));
                 }
             })
             .await
@@ -175,12 +209,18 @@ impl Control {
                 } else {
                     "[::]:0".parse()?
                 };
-                let socket = Arc::new(
-                    tokio::net::UdpSocket::bind(any)
-                        .await
-                        .with_context(|| format!("a socket to send to {to}"))?,
-                );
-                spawn_udp_echo(socket.clone(), tx.clone());
+                let socket = tokio::net::UdpSocket::bind(any)
+                    .await
+                    .with_context(|| format!("a socket to send to {to}"))?;
+                // Connected: the kernel hands this socket datagrams from
+                // the controller's address only, so no other sender can
+                // pass for its echo.
+                socket
+                    .connect(to)
+                    .await
+                    .with_context(|| format!("a socket to send to {to}"))?;
+                let socket = Arc::new(socket);
+                spawn_udp_echo(socket.clone(), to, echo_tx.clone());
                 Some(socket)
             }
             None => None,
@@ -211,7 +251,14 @@ impl Control {
             _echo: echo,
             _lock: lock_sub,
         };
-        Ok((control, listeners, rx))
+        Ok((
+            control,
+            listeners,
+            Inputs {
+                commands: rx,
+                echoes,
+            },
+        ))
     }
 
     /// When the pending request times out, if one is pending.
@@ -222,23 +269,23 @@ impl Control {
     }
 
     /// The author of a command and the command without it, or why it is
-    /// refused: someone else holds the twin's gain lock (unlapsed).
-    fn author(&self, query: &Query) -> Result<(Who, Option<Vec<u8>>), Refusal> {
+    /// refused: someone else holds the twin's gain lock (unlapsed: the
+    /// time it had left when its message came, counted on this bridge's
+    /// clock). A claimed author is someone else to a holder whose
+    /// identity was checked.
+    fn author(&self, query: &Query, origin: Origin) -> Result<(Who, Option<Vec<u8>>), Refusal> {
         let payload = query.payload().map(|p| p.to_bytes().into_owned());
         let (by, rest) = split_by(payload.as_deref())?;
-        let by = by.unwrap_or_else(Who::anonymous);
+        let by = origin.author(by);
         let lock = self
             .lock
             .lock()
             .unwrap_or_else(std::sync::PoisonError::into_inner)
             .clone();
-        let now = SystemTime::now()
-            .duration_since(SystemTime::UNIX_EPOCH)
-            .map_or(0.0, |d| d.as_secs_f64());
-        if let Some(l) = lock
+        if let Some((l, received)) = lock
             && let Some(holder) = &l.holder
-            && holder.id != by.id
-            && l.expires_unix_s.is_none_or(|e| e > now)
+            && !by.passes(holder)
+            && received.elapsed().as_secs_f64() < l.lasts_s()
         {
             return Err(Refusal::HardwareLocked {
                 holder: holder.clone(),
@@ -276,8 +323,8 @@ impl Control {
 
     pub async fn take(&mut self, input: ControlInput) {
         match input {
-            ControlInput::Gains(query) => {
-                let (by, payload) = match self.author(&query) {
+            ControlInput::Gains(query, origin) => {
+                let (by, payload) = match self.author(&query, origin) {
                     Ok(a) => a,
                     Err(refusal) => return reply(&query, &refusal.reply()).await,
                 };
@@ -299,8 +346,8 @@ impl Control {
                     Err(refusal) => reply(&query, &refusal.reply()).await,
                 }
             }
-            ControlInput::Aim(q) => {
-                let (by, payload) = match self.author(&q) {
+            ControlInput::Aim(q, origin) => {
+                let (by, payload) = match self.author(&q, origin) {
                     Ok(a) => a,
                     Err(refusal) => return reply(&q, &refusal.reply()).await,
                 };
@@ -318,7 +365,6 @@ impl Control {
                     Err(refusal) => reply(&q, &refusal.reply()).await,
                 }
             }
-            ControlInput::Echo(g) => self.echo(g).await,
         }
     }
 
@@ -392,7 +438,7 @@ impl Control {
         }
         if let (Some(socket), Some(to), Ok(json)) =
             (&self.udp, self.plan.udp_out, serde_json::to_vec(msg))
-            && let Err(e) = socket.send_to(&json, to).await
+            && let Err(e) = socket.send(&json).await
         {
             tracing::warn!(%to, error = %e, "cannot send to the controller");
         }
@@ -431,8 +477,26 @@ impl Control {
         Ok(HwAimReply { ok: true, sent })
     }
 
-    async fn echo(&mut self, echo: HwGains) {
+    /// The controller's echo: the gains in force, and the answer to the
+    /// pending request when it answers it. An echoed set that fails the
+    /// checks (negative, not finite, an `n` out of range) is no
+    /// controller's: ignored, loudly.
+    pub async fn echo(&mut self, echo: HwGains) {
         let gains = echo.gains();
+        if let Some(why) = Axis::ALL.iter().find_map(|&axis| {
+            gains
+                .axis(axis)
+                .validate()
+                .err()
+                .map(|e| format!("{axis} {e}"))
+        }) {
+            tracing::error!(
+                seq = ?echo.seq,
+                "an echo of the controller's gains fails the checks ({why}): ignored, it is \
+                 neither in force nor an answer"
+            );
+            return;
+        }
         self.in_force = Some(gains);
         let answers = self.pending.as_ref().is_some_and(|p| match echo.seq {
             Some(seq) => seq == p.seq,
@@ -459,12 +523,58 @@ impl Control {
             reply(&p.query, &ok).await;
             self.watching = Some(Watching {
                 watch: Watch::new(self.plan.watch),
+                axis: p.axis,
                 gains,
             });
-        } else if self.pending.is_none() && self.watching.is_none() {
-            // The controller's gains as they are, nothing in flight.
-            self.last_good = gains;
         }
+        // An echo that answers nothing is the gains in force, not a good
+        // set: only a watch makes one.
+    }
+
+    /// What a rollback of `axis` sends: the last good set when it passes
+    /// the checks, else the parameter file's (said loudly); `None` when
+    /// neither does. The guard judges it too: a set that breaks its rules
+    /// is said loudly, and still sent (it is the last one seen to work,
+    /// and the one in force has just tripped).
+    fn rollback_target(&self, axis: Axis) -> Option<twin::Gains> {
+        let good = *self.last_good.axis(axis);
+        let target = match good.validate() {
+            Ok(()) => good,
+            Err(e) => {
+                let file = self.model.axis(axis).gains;
+                tracing::error!(
+                    "the last good {axis} gains fail the checks ({e}): the parameter file's are \
+                     sent back instead"
+                );
+                if let Err(e) = file.validate() {
+                    tracing::error!(
+                        "the parameter file's {axis} gains fail the checks too ({e}): nothing is \
+                         sent back, the controller keeps the gains that tripped"
+                    );
+                    return None;
+                }
+                file
+            }
+        };
+        let guard = self.model.guard;
+        if guard.covers(Target::Hardware) {
+            let plant = self.model.axis(axis).plant;
+            match guard::check(&guard, &plant, None, &target, self.delay_ms()) {
+                Ok(v) => {
+                    if let Some(message) = v.error() {
+                        tracing::error!(
+                            "the {axis} gains sent back break the guard's rules ({message}): \
+                             sent anyway, the last set seen to work"
+                        );
+                    }
+                }
+                Err(e) => tracing::error!(
+                    "the {axis} gains sent back cannot be judged by the guard ({e}): sent \
+                     anyway, the last set seen to work"
+                ),
+            }
+        }
+        Some(target)
     }
 
     /// The pending request had no echo in time.
@@ -502,7 +612,7 @@ impl Control {
             return;
         };
         let from_s = w.watch.from_s().unwrap_or(f64::NAN);
-        let watched = w.gains;
+        let (watched, changed) = (w.gains, w.axis);
         self.watching = None;
         let event = match outcome {
             Outcome::Healthy { to_s, .. } => {
@@ -518,13 +628,22 @@ impl Control {
                 }
             }
             Outcome::Tripped(t) => {
-                let good = self.last_good;
-                for axis in Axis::ALL {
-                    if watched.axis(axis) != good.axis(axis) {
-                        self.send_gains(axis, *good.axis(axis)).await;
+                // The axis that changed goes back; the other stays as it
+                // was in force.
+                let mut after = watched;
+                match self.rollback_target(changed) {
+                    Some(target) => {
+                        if *watched.axis(changed) != target {
+                            self.send_gains(changed, target).await;
+                        }
+                        *after.axis_mut(changed) = target;
+                        tracing::warn!(
+                            "{}: the last good {changed} gains were sent back",
+                            t.message
+                        );
                     }
+                    None => tracing::error!("{}: nothing could be sent back", t.message),
                 }
-                tracing::warn!("{}: the last good gains were sent back", t.message);
                 HwEvent {
                     kind: HwEventKind::RolledBack,
                     t_s: t.t_s,
@@ -538,7 +657,7 @@ impl Control {
                         message: t.message,
                     }),
                     before: watched,
-                    after: good,
+                    after,
                 }
             }
         };
@@ -563,9 +682,14 @@ fn unix_now() -> f64 {
         .map_or(f64::NAN, |d| d.as_secs_f64())
 }
 
-/// Echoes that come back to the sending socket (only the controller knows
-/// its ephemeral port).
-fn spawn_udp_echo(socket: Arc<tokio::net::UdpSocket>, tx: mpsc::Sender<ControlInput>) {
+/// Echoes that come back to the sending socket, from the controller's
+/// address `to` only (the socket is connected to it; a datagram from
+/// anywhere else is not taken either).
+fn spawn_udp_echo(
+    socket: Arc<tokio::net::UdpSocket>,
+    to: SocketAddr,
+    tx: mpsc::UnboundedSender<HwGains>,
+) {
     tokio::spawn(async move {
         let mut buf = vec![0u8; 65_536];
         loop {
@@ -577,9 +701,13 @@ fn spawn_udp_echo(socket: Arc<tokio::net::UdpSocket>, tx: mpsc::Sender<ControlIn
                     continue;
                 }
             };
+            if from != to {
+                tracing::warn!(%from, "a datagram from another address than the controller's: ignored");
+                continue;
+            }
             match serde_json::from_slice::<HwGains>(&buf[..n]) {
                 Ok(g) => {
-                    if tx.send(ControlInput::Echo(g)).await.is_err() {
+                    if tx.send(g).is_err() {
                         break;
                     }
                 }

@@ -310,8 +310,14 @@ async fn serve(
     }
     drop(queue);
     let drops = inbox.drops.clone();
-    let (mut control, listeners, mut commands) =
-        control::Control::new(session, keys, model, plan.control, start).await?;
+    let (
+        mut control,
+        listeners,
+        control::Inputs {
+            mut commands,
+            mut echoes,
+        },
+    ) = control::Control::new(session, keys, model, plan.control, start).await?;
     let mut hub = Hub::new(
         session,
         keys,
@@ -344,6 +350,9 @@ async fn serve(
     tokio::pin!(stop);
     loop {
         tokio::select! {
+            // The controller's echoes, on a channel of their own: no
+            // flood of commands or telemetry drops one.
+            Some(echo) = echoes.recv() => control.echo(echo).await,
             input = inbox.recv() => match input {
                 Some(i) => {
                     let now = start.elapsed();

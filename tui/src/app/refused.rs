@@ -71,6 +71,7 @@ impl App {
             // Since when and until when are the twin's to say.
             lock.since_unix_s = None;
             lock.expires_unix_s = None;
+            lock.remaining_s = None;
         }
     }
 }

@@ -107,6 +107,7 @@ fn a_refusal_is_read_by_its_kind_a_lock_names_its_holder_and_busy_asks_again() {
         holder: None,
         since_unix_s: None,
         expires_unix_s: None,
+        remaining_s: None,
         idle_timeout_s: 120.0,
     };
     app.on_bus(BusEvent::Lock(Box::new(free)), Instant::now());

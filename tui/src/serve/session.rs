@@ -96,6 +96,7 @@ pub fn authorize(
             name: name.to_owned(),
             id: key.fingerprint(HashAlg::Sha256).to_string(),
             from,
+            ..Who::anonymous()
         }
         .cleaned(),
     ))

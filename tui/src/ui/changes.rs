@@ -30,11 +30,17 @@ impl Widget for &ChangesPanel<'_> {
         let app = self.0;
         let t = Theme::of(app);
         Clear.render(area, buf);
+        // An author the twin could not check says so.
+        let claimed = |who: &laser_bus::lock::Who| if who.claimed { " (claimed)" } else { "" };
+        let holder = app.lock.as_ref().and_then(|l| l.holder.as_ref());
         let mut lines = vec![match app.lock.as_ref().and_then(|l| l.describe()) {
             Some(held) if app.holds_lock() => {
                 Line::from(Span::styled(format!("{held} (you)"), t.good()))
             }
-            Some(held) => Line::from(Span::styled(held, t.bad())),
+            Some(held) => Line::from(Span::styled(
+                format!("{held}{}", holder.map_or("", claimed)),
+                t.bad(),
+            )),
             None => Line::from(Span::styled("the gain lock is free", t.dim())),
         }];
         // The newest that fit, oldest of them first.
@@ -47,6 +53,7 @@ impl Widget for &ChangesPanel<'_> {
             Line::from(vec![
                 Span::raw(format!("{} ", laser_bus::lock::clock_utc(c.unix_s))),
                 Span::styled(format!("{} ", c.by.name), t.good()),
+                Span::styled(if c.by.claimed { "(claimed) " } else { "" }, t.dim()),
                 Span::raw(format!("{}: {}", c.command, c.what)),
             ])
         }));

@@ -516,17 +516,20 @@ fn the_lock_holder_is_on_the_status_line_and_the_changes_with_their_authors() {
         name: "Ann".into(),
         id: "SHA256:ann".into(),
         from: "ssh".into(),
+        claimed: false,
     };
     app.me = Some(Who {
         name: "Bob".into(),
         id: "SHA256:bob".into(),
         from: "ssh".into(),
+        claimed: false,
     });
     let lock = LockMsg {
         unit: "gm6".into(),
         holder: Some(ann.clone()),
         since_unix_s: Some(1_797_224_400.0),
         expires_unix_s: Some(1_797_224_520.0),
+        remaining_s: Some(120.0),
         idle_timeout_s: 120.0,
     };
     app.on_bus(BusEvent::Lock(Box::new(lock.clone())), Instant::now());
@@ -560,6 +563,18 @@ fn the_lock_holder_is_on_the_status_line_and_the_changes_with_their_authors() {
         .expect("second change");
     assert!(first < second, "{text}");
     assert_eq!(text.matches("0.04 -> 0.05").count(), 1, "{text}");
+    // An author the twin could not check is shown as a claim.
+    let claimed = Change {
+        by: Who::zenoh_user("mallory", "bus").as_claimed(),
+        ..change(3, "pitch Kp 0.0375 -> 0.03")
+    };
+    app.on_bus(BusEvent::Change(Box::new(claimed)), Instant::now());
+    let text = screen(&app, 80, 24);
+    assert!(
+        text.contains("05:00:03 UTC mallory (claimed) gains: pitch Kp 0.0375 -> 0.03"),
+        "{text}"
+    );
+    assert!(text.contains("05:00:01 UTC Ann gains:"), "{text}");
     // Any key closes it; `l` takes the lock when someone else holds it
     // (the twin says no), releases it when this dashboard does.
     assert_eq!(

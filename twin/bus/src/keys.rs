@@ -22,6 +22,39 @@ pub const ROOT: &str = "laser";
 )]
 pub struct BadUnit(pub String);
 
+/// Whether `s` can be one plain chunk of a key: letters, digits, `-`,
+/// `_`, `.` (no wildcard, no `/`, no `$`).
+#[must_use]
+pub fn is_plain_chunk(s: &str) -> bool {
+    !s.is_empty()
+        && s.chars()
+            .all(|c| c.is_ascii_alphanumeric() || matches!(c, '-' | '_' | '.'))
+}
+
+/// A command's key for the Zenoh account `user`: `<key>/by/<user>`. The
+/// router's policy lets only that account query it, so the server takes
+/// the author from it (`zenoh:<user>`) rather than from the request.
+/// `None` when `user` cannot be one chunk of a key.
+#[must_use]
+pub fn by_user(key: &str, user: &str) -> Option<String> {
+    is_plain_chunk(user).then(|| format!("{key}/by/{user}"))
+}
+
+/// `<key>/by/*`: what a server declares to take a command from every
+/// account on its own key.
+#[must_use]
+pub fn by_anyone(key: &str) -> String {
+    format!("{key}/by/*")
+}
+
+/// The account a query on `<key>/by/<user>` comes from: its last chunk,
+/// when that is a plain name (a wildcard names nobody).
+#[must_use]
+pub fn author_of(key: &str) -> Option<&str> {
+    let (_, user) = key.rsplit_once("/by/")?;
+    is_plain_chunk(user).then_some(user)
+}
+
 /// The queryables that take commands.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
 pub enum Command {
@@ -92,8 +125,7 @@ pub struct Keys {
 impl Keys {
     /// The keys of `unit`, which must be a single plain chunk.
     pub fn new(unit: &str) -> Result<Self, BadUnit> {
-        let plain = |c: char| c.is_ascii_alphanumeric() || matches!(c, '-' | '_' | '.');
-        if unit.is_empty() || !unit.chars().all(plain) {
+        if !is_plain_chunk(unit) {
             return Err(BadUnit(unit.to_owned()));
         }
         Ok(Self {
@@ -335,6 +367,24 @@ mod tests {
             Keys::new("lab-2").map(|k| k.all()),
             Ok("laser/lab-2/**".into())
         );
+    }
+
+    #[test]
+    fn an_accounts_command_key_names_it_and_wildcards_name_nobody() {
+        let k = Keys::default();
+        let key = by_user(&k.cmd(Command::Gains), "ann").expect("a plain name");
+        assert_eq!(key, "laser/gm6/twin/cmd/gains/by/ann");
+        assert_eq!(author_of(&key), Some("ann"));
+        assert_eq!(by_anyone(&k.hw_cmd_aim()), "laser/gm6/hw/cmd/aim/by/*");
+        for nobody in [
+            "laser/gm6/twin/cmd/gains/by/*",
+            "laser/gm6/twin/cmd/gains/by/$*a",
+            "laser/gm6/twin/cmd/gains/by/**",
+            "laser/gm6/twin/cmd/gains",
+        ] {
+            assert_eq!(author_of(nobody), None, "{nobody}");
+        }
+        assert_eq!(by_user("k", "ann smith"), None);
     }
 
     #[test]

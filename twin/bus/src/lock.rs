@@ -13,10 +13,12 @@ use crate::refusal::Refusal;
 /// Longest name, identity or origin kept from a request, in characters.
 pub const MAX_WHO_LEN: usize = 96;
 
-/// Who a request comes from, as the client says: an SSH key's comment
-/// and fingerprint, a Zenoh user name, or `local`. The twin cannot check
-/// it (a queryable is not told the session's account): on a secured bus
-/// the router's policy decides who may send commands at all.
+/// Who a request comes from: an SSH key's comment and fingerprint, a
+/// Zenoh user name, or `local`. A queryable is not told the session's
+/// account, so the server takes the author from what it can check (the
+/// `by/<user>` chunk of the key, which the router's policy grants to that
+/// account only, or its own process's SSH sessions) and otherwise marks
+/// the request's own `by` as `claimed`.
 #[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize, JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct Who {
@@ -25,9 +27,62 @@ pub struct Who {
     /// The identity the lock compares: `SHA256:..` for an SSH key,
     /// `zenoh:<user>`, `local:<user>@<host>`, or `anonymous`.
     pub id: String,
-    /// Where from: `ssh 10.0.0.5:51234`, `laser tui`, `python`, `bus`.
+    /// Where from: `ssh 10.0.0.5:51234` (only for the server's own SSH
+    /// sessions), `laser tui`, `python`, `bus`.
     #[serde(default)]
     pub from: String,
+    /// True when nothing but the request says so: its `by`, on the plain
+    /// command key from the bus. A claimed author never passes the lock
+    /// of a holder who was not claimed. Absent when false (set by the
+    /// server: a client's value is not taken).
+    #[serde(default, skip_serializing_if = "is_false")]
+    pub claimed: bool,
+}
+
+#[allow(clippy::trivially_copy_pass_by_ref)]
+fn is_false(b: &bool) -> bool {
+    !*b
+}
+
+/// Where a command reached its server, which decides how far its `by`
+/// is believed.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum Origin {
+    /// From a session of the server's own process (`laser serve`'s SSH
+    /// sessions beside its embedded twin): the `by` is what that process
+    /// checked.
+    InProcess,
+    /// On the plain command key from the bus: the `by` is only claimed.
+    Bus,
+    /// On the command's `by/<user>` key: the router's policy lets only
+    /// that Zenoh account query it, so the author is `zenoh:<user>`.
+    Account(String),
+}
+
+impl Origin {
+    /// The author of a request that came this way with `by` (`None`:
+    /// anonymous).
+    #[must_use]
+    pub fn author(self, by: Option<Who>) -> Who {
+        match self {
+            Origin::InProcess => by.unwrap_or_else(Who::anonymous),
+            Origin::Bus => by.map_or_else(Who::anonymous, Who::as_claimed),
+            Origin::Account(user) => {
+                let from = by.map_or_else(|| "bus".to_owned(), |w| unchecked_from(&w.from));
+                Who::zenoh_user(&user, &from)
+            }
+        }
+    }
+}
+
+/// A `from` the server did not see for itself: an SSH origin is only
+/// what the client says (`claims ssh ..`).
+fn unchecked_from(from: &str) -> String {
+    if from.trim_start().to_ascii_lowercase().starts_with("ssh") {
+        format!("claims {}", from.trim_start())
+    } else {
+        from.to_owned()
+    }
 }
 
 impl Who {
@@ -38,7 +93,47 @@ impl Who {
             name: "anonymous".into(),
             id: "anonymous".into(),
             from: "bus".into(),
+            claimed: false,
         }
+    }
+
+    /// The same, as only the request says it: marked claimed, and an
+    /// SSH origin as claimed too.
+    #[must_use]
+    pub fn as_claimed(self) -> Self {
+        Self {
+            from: unchecked_from(&self.from),
+            claimed: true,
+            ..self
+        }
+        .cleaned()
+    }
+
+    /// The Zenoh account this author is logged in as (`zenoh:<user>`),
+    /// when it can be one chunk of a key.
+    #[must_use]
+    pub fn account(&self) -> Option<&str> {
+        self.id
+            .strip_prefix("zenoh:")
+            .filter(|user| crate::keys::is_plain_chunk(user))
+    }
+
+    /// The key a command from this author goes to: its account's own
+    /// `<key>/by/<user>` when it has one (the server then knows the
+    /// author from the router's policy), else `key` itself (its `by` is
+    /// only claimed).
+    #[must_use]
+    pub fn command_key(&self, key: &str) -> String {
+        self.account()
+            .and_then(|user| crate::keys::by_user(key, user))
+            .unwrap_or_else(|| key.to_owned())
+    }
+
+    /// Whether a request from `self` may act under `holder`'s lock: the
+    /// same identity, and not only claimed when the holder's was checked.
+    #[must_use]
+    pub fn passes(&self, holder: &Who) -> bool {
+        self.id == holder.id && (holder.claimed || !self.claimed)
     }
 
     /// The person `user` on the machine `host` (empty when unknown); the
@@ -54,6 +149,7 @@ impl Who {
             name: user.into(),
             id,
             from: from.into(),
+            claimed: false,
         }
         .cleaned()
     }
@@ -65,6 +161,7 @@ impl Who {
             name: user.into(),
             id: format!("zenoh:{user}"),
             from: from.into(),
+            claimed: false,
         }
         .cleaned()
     }
@@ -94,6 +191,7 @@ impl Who {
                 id
             },
             from: clean(&self.from),
+            claimed: self.claimed,
         }
     }
 }
@@ -140,9 +238,14 @@ pub struct LockMsg {
     #[serde(default)]
     pub since_unix_s: Option<f64>,
     /// When it lapses unless the holder changes something or takes it
-    /// again (seconds since 1970, UTC).
+    /// again (seconds since 1970, UTC, on the twin's clock).
     #[serde(default)]
     pub expires_unix_s: Option<f64>,
+    /// How long it lasts from this message unless the holder changes
+    /// something or takes it again, s: what a reader counts on its own
+    /// clock (the twin's wall clock and the reader's may differ).
+    #[serde(default)]
+    pub remaining_s: Option<f64>,
     /// How long a lock lasts without a change, s.
     pub idle_timeout_s: f64,
 }
@@ -154,6 +257,19 @@ impl LockMsg {
     pub fn describe(&self) -> Option<String> {
         let who = self.holder.as_ref()?;
         Some(locked_by(who, self.since_unix_s))
+    }
+
+    /// How long the lock lasts at most from when this message arrived, s
+    /// (0 when free): `remaining_s`, or the idle timeout from a twin that
+    /// does not say (a lock lasts no longer without a change). Never the
+    /// twin's wall clock, which the reader's need not agree with.
+    #[must_use]
+    pub fn lasts_s(&self) -> f64 {
+        if self.holder.is_none() {
+            return 0.0;
+        }
+        let s = self.remaining_s.unwrap_or(self.idle_timeout_s);
+        if s.is_finite() { s.max(0.0) } else { 0.0 }
     }
 }
 
@@ -292,6 +408,7 @@ mod tests {
             name: "Ann\u{1b}[2J".into(),
             id: "x".repeat(500),
             from: "\n".into(),
+            claimed: false,
         }
         .cleaned();
         assert_eq!(w.name, "Ann[2J");
@@ -301,6 +418,7 @@ mod tests {
             name: String::new(),
             id: " ".into(),
             from: String::new(),
+            claimed: false,
         }
         .cleaned();
         assert_eq!(nobody.id, "anonymous");
@@ -330,6 +448,7 @@ mod tests {
             holder: None,
             since_unix_s: None,
             expires_unix_s: None,
+            remaining_s: None,
             idle_timeout_s: 120.0,
         };
         assert_eq!(free.describe(), None);
@@ -343,5 +462,91 @@ mod tests {
             held.describe().as_deref(),
             Some("locked by ann since 05:00:00 UTC")
         );
+    }
+
+    #[test]
+    fn the_author_is_what_the_server_can_check_and_the_rest_is_claimed() {
+        let said = || {
+            Some(Who {
+                name: "Ann".into(),
+                id: "SHA256:ann".into(),
+                from: "ssh 10.0.0.5:5000".into(),
+                claimed: false,
+            })
+        };
+        // The server's own SSH session: as it says.
+        let own = Origin::InProcess.author(said());
+        assert_eq!(own, said().expect("by"));
+        // The plain key from the bus: claimed, and no SSH origin.
+        let bus = Origin::Bus.author(said());
+        assert!(bus.claimed);
+        assert_eq!(bus.id, "SHA256:ann");
+        assert_eq!(bus.from, "claims ssh 10.0.0.5:5000");
+        // The account's own key: the account, whatever the payload says.
+        let account = Origin::Account("mallory".into()).author(said());
+        assert_eq!(
+            (account.name.as_str(), account.id.as_str(), account.claimed),
+            ("mallory", "zenoh:mallory", false)
+        );
+        assert_eq!(account.from, "claims ssh 10.0.0.5:5000");
+        assert_eq!(Origin::Account("ann".into()).author(None).from, "bus");
+        // Nothing said: anonymous, never claimed.
+        assert_eq!(Origin::Bus.author(None), Who::anonymous());
+        // The claim is the server's to make: a client's is not taken.
+        let json = serde_json::to_value(&bus).expect("json");
+        assert_eq!(json["claimed"], true);
+        assert!(
+            serde_json::to_value(&own)
+                .expect("json")
+                .get("claimed")
+                .is_none()
+        );
+    }
+
+    #[test]
+    fn a_logged_in_author_sends_on_its_accounts_key() {
+        let key = "laser/gm6/twin/cmd/gains";
+        assert_eq!(
+            Who::zenoh_user("ann", "laser tui").command_key(key),
+            "laser/gm6/twin/cmd/gains/by/ann"
+        );
+        assert_eq!(Who::local("ann", "lab", "x").command_key(key), key);
+        assert_eq!(Who::zenoh_user("a b", "x").command_key(key), key);
+        assert_eq!(Who::anonymous().command_key(key), key);
+    }
+
+    #[test]
+    fn a_claimed_author_never_passes_a_checked_holders_lock() {
+        let ann = Who::zenoh_user("ann", "laser tui");
+        let forged = ann.clone().as_claimed();
+        assert!(ann.passes(&ann));
+        assert!(!forged.passes(&ann), "a copied id is not the holder");
+        assert!(forged.passes(&forged), "claimed by claimed: as before");
+        assert!(ann.passes(&forged), "the checked author passes a claim");
+        assert!(!Who::zenoh_user("bob", "x").passes(&ann));
+    }
+
+    #[test]
+    fn a_lock_lasts_what_it_says_is_left_never_the_twins_wall_clock() {
+        let held = LockMsg {
+            unit: "u".into(),
+            holder: Some(Who::zenoh_user("ann", "laser tui")),
+            since_unix_s: Some(1.0),
+            // A twin whose clock is far behind.
+            expires_unix_s: Some(2.0),
+            remaining_s: Some(115.0),
+            idle_timeout_s: 120.0,
+        };
+        assert_eq!(held.lasts_s(), 115.0);
+        let older = LockMsg {
+            remaining_s: None,
+            ..held.clone()
+        };
+        assert_eq!(older.lasts_s(), 120.0, "at most the idle timeout");
+        let free = LockMsg {
+            holder: None,
+            ..held
+        };
+        assert_eq!(free.lasts_s(), 0.0);
     }
 }

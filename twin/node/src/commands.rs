@@ -22,6 +22,8 @@ use zenoh::bytes::Encoding;
 use zenoh::query::Query;
 
 use super::engine::{Control, Request, Snapshot};
+use crate::inbox::Inbox;
+use laser_bus::lock::Origin;
 
 /// How often the info is put again when nothing changed.
 const INFO_AGAIN: Duration = Duration::from_secs(2);
@@ -39,6 +41,9 @@ pub struct Published {
     pub lock: String,
     /// The newest changes, oldest first (`twin/changes`).
     pub changes: Vec<String>,
+    /// Who holds the gain lock: their requests wait in a lane of their
+    /// own.
+    pub holder: Option<laser_bus::lock::Who>,
 }
 
 pub type SharedPublished = Arc<Mutex<Published>>;
@@ -291,12 +296,27 @@ impl<S: Sink> Server<S> {
         Ok(s)
     }
 
-    /// Handles one request and returns the JSON reply. Its author is the
-    /// request's `by` (anonymous without one); a change is refused while
-    /// someone else holds the lock, and logged when accepted.
+    /// Handles one request from this process and returns the JSON
+    /// reply. Its author is the request's `by` (anonymous without one); a
+    /// change is refused while someone else holds the lock, and logged
+    /// when accepted.
+    #[cfg(test)]
     pub fn handle(&mut self, command: Command, payload: Option<&[u8]>) -> String {
-        let (by, payload) = match editing_split(payload) {
-            Ok(split) => split,
+        self.handle_from(command, Origin::InProcess, payload)
+    }
+
+    /// Handles one request that came from `origin`: its author is what
+    /// the origin lets the twin check (the account of a `by/<user>` key,
+    /// the `by` of a request from this process), else the request's `by`
+    /// marked claimed.
+    pub fn handle_from(
+        &mut self,
+        command: Command,
+        origin: Origin,
+        payload: Option<&[u8]>,
+    ) -> String {
+        let (by, payload) = match laser_bus::lock::split_by(payload) {
+            Ok((by, rest)) => (origin.author(by), rest),
             Err(refusal) => return to_json(&refusal.reply()),
         };
         let payload = payload.as_deref();
@@ -480,21 +500,36 @@ impl<S: Sink> Server<S> {
         }))
     }
 
-    /// Serves requests until `stop` is set or every queryable is gone.
-    pub fn serve(mut self, requests: &Receiver<(Command, Query)>, stop: &AtomicBool) {
+    /// Serves requests until `stop` is set or every queryable is gone
+    /// (nothing but the server holds the inbox).
+    pub fn serve(mut self, requests: &Arc<Inbox<Queued>>, stop: &AtomicBool) {
         while !stop.load(Ordering::Relaxed) {
             self.sync();
-            match requests.recv_timeout(Duration::from_millis(20)) {
-                Ok((command, query)) => {
+            match requests.pop(Duration::from_millis(20)) {
+                Some(Queued {
+                    command,
+                    origin,
+                    query,
+                }) => {
                     let payload = query.payload().map(|p| p.to_bytes().into_owned());
-                    let reply = self.handle(command, payload.as_deref());
+                    let reply = self.handle_from(command, origin, payload.as_deref());
                     send_reply(&query, reply);
                 }
-                Err(RecvTimeoutError::Timeout) => {}
-                Err(RecvTimeoutError::Disconnected) => break,
+                None if Arc::strong_count(requests) == 1 => break,
+                None => {}
             }
         }
     }
+}
+
+/// A request waiting for the server, with where it came from.
+pub struct Queued {
+    /// The command its key names.
+    pub command: Command,
+    /// How it reached the twin.
+    pub origin: Origin,
+    /// The query, to read and answer.
+    pub query: Query,
 }
 
 /// Replies to a query on its own key.
@@ -513,12 +548,6 @@ mod excite;
 
 pub use editing::IDLE_TIMEOUT;
 
-/// The request's author and the request without it.
-fn editing_split(
-    payload: Option<&[u8]>,
-) -> Result<(laser_bus::lock::Who, Option<Vec<u8>>), Refusal> {
-    let (by, rest) = laser_bus::lock::split_by(payload)?;
-    Ok((by.unwrap_or_else(laser_bus::lock::Who::anonymous), rest))
-}
+pub use editing::lane;
 #[cfg(test)]
 mod tests;

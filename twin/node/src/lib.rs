@@ -10,11 +10,12 @@ mod bench;
 pub mod cli;
 mod commands;
 mod engine;
+mod inbox;
 
 pub use bench::figures;
 
 use std::sync::atomic::{AtomicBool, Ordering};
-use std::sync::mpsc::{Receiver, SyncSender, TrySendError, channel, sync_channel};
+use std::sync::mpsc::{Receiver, channel, sync_channel};
 use std::sync::{Arc, Mutex, PoisonError};
 use std::thread;
 
@@ -26,11 +27,12 @@ use zenoh::Wait;
 use zenoh::bytes::Encoding;
 use zenoh::key_expr::KeyExpr;
 use zenoh::qos::CongestionControl;
-use zenoh::query::Query;
 
-use commands::{Published, Server, send_reply, to_json};
+use commands::{Published, Queued, Server, send_reply, to_json};
 use engine::{Clock, Engine, SystemClock};
 pub use engine::{Counters, Lateness};
+use inbox::Inbox;
+use laser_bus::lock::Origin;
 use laser_kit::ConfigArgs;
 use laser_kit::connect::{self, BusArgs, wait_for_stop};
 
@@ -227,7 +229,7 @@ pub fn start_model(
     // Loop -> publisher: about 4 s of states at the highest rate.
     let (state_tx, state_rx) = sync_channel::<StateMsg>(4096);
     let (loop_tx, loop_rx) = sync_channel(64);
-    let (request_tx, request_rx) = sync_channel(256);
+    let requests = Arc::new(Inbox::<Queued>::default());
     let stop = Arc::new(AtomicBool::new(false));
 
     let (event_tx, event_rx) = channel();
@@ -270,14 +272,13 @@ pub fn start_model(
             engine.run_loop(&clock, &loop_rx, &stop_loop);
             engine.counters
         })?;
-    threads.push(
-        thread::Builder::new()
-            .name("twin-commands".into())
-            .spawn(move || server.serve(&request_rx, &stop_server))?,
-    );
+    threads.push(thread::Builder::new().name("twin-commands".into()).spawn({
+        let requests = requests.clone();
+        move || server.serve(&requests, &stop_server)
+    })?);
 
-    let mut queryables = command_queryables(&session, keys, &request_tx)?;
-    drop(request_tx);
+    let mut queryables = command_queryables(&session, keys, &requests, &published)?;
+    drop(requests);
     queryables.extend(published_queryables(&session, keys, &published)?);
 
     let token = session
@@ -348,29 +349,80 @@ fn spawn_publisher(
         })?)
 }
 
-/// One queryable per command: its callback only queues the query for the
-/// server (and refuses at once when too many wait).
+/// How a command's queryable takes what it is asked.
+#[derive(Clone, Copy)]
+enum Door {
+    /// The plain key, from other sessions: `by` is only claimed.
+    Bus,
+    /// The plain key, from this process's own sessions (`laser serve`'s
+    /// SSH sessions beside its embedded twin): `by` is theirs.
+    InProcess,
+    /// `<key>/by/<user>`, from anyone: the author is the account.
+    Account,
+}
+
+/// Three queryables per command: the plain key from the bus, the same
+/// from this process, and `by/<user>`. Their callbacks only queue the
+/// query for the server, in the lane its author and command give (and
+/// refuse at once when that lane is full).
 fn command_queryables(
     session: &zenoh::Session,
     keys: &Keys,
-    requests: &SyncSender<(Command, Query)>,
+    requests: &Arc<Inbox<Queued>>,
+    published: &Arc<Mutex<Published>>,
 ) -> Result<Vec<zenoh::query::Queryable<()>>> {
+    use zenoh::sample::Locality;
     let mut queryables = Vec::new();
     for command in Command::ALL {
-        let tx = requests.clone();
-        let q = session
-            .declare_queryable(keys.cmd(command))
-            .callback(move |query| match tx.try_send((command, query)) {
-                Ok(()) => {}
-                Err(TrySendError::Full((_, query))) => send_reply(
-                    &query,
-                    to_json(&Refusal::QueueFull { server: "twin" }.reply()),
-                ),
-                Err(TrySendError::Disconnected(_)) => {}
-            })
-            .wait()
-            .map_err(zerr)?;
-        queryables.push(q);
+        let key = keys.cmd(command);
+        for (door, key, origin) in [
+            (Door::Bus, key.clone(), Locality::Remote),
+            (Door::InProcess, key.clone(), Locality::SessionLocal),
+            (
+                Door::Account,
+                laser_bus::keys::by_anyone(&key),
+                Locality::Any,
+            ),
+        ] {
+            let (inbox, published) = (requests.clone(), published.clone());
+            let q = session
+                .declare_queryable(key)
+                .allowed_origin(origin)
+                .callback(move |query| {
+                    let origin = match door {
+                        Door::Bus => Origin::Bus,
+                        Door::InProcess => Origin::InProcess,
+                        // A wildcard in place of the account names
+                        // nobody: not answered.
+                        Door::Account => match laser_bus::keys::author_of(query.key_expr()) {
+                            Some(user) => Origin::Account(user.to_owned()),
+                            None => return,
+                        },
+                    };
+                    let payload = query.payload().map(|p| p.to_bytes());
+                    let holder = published
+                        .lock()
+                        .unwrap_or_else(PoisonError::into_inner)
+                        .holder
+                        .clone();
+                    let lane =
+                        commands::lane(command, &origin, payload.as_deref(), holder.as_ref());
+                    let queued = Queued {
+                        command,
+                        origin,
+                        query,
+                    };
+                    if let Err(q) = inbox.push(lane, queued) {
+                        send_reply(
+                            &q.query,
+                            to_json(&Refusal::QueueFull { server: "twin" }.reply()),
+                        );
+                    }
+                })
+                .wait()
+                .map_err(zerr)?;
+            queryables.push(q);
+        }
     }
     Ok(queryables)
 }

@@ -132,7 +132,9 @@ pub fn run(args: &Args) -> Result<()> {
             .declare_subscriber(keys.excite())
             .await
             .map_err(|e| zerr(&e))?;
-        let key = keys.cmd(laser_bus::Command::Excite);
+        // Logged in to an account: on its own key (the twin takes the
+        // author from the router's policy).
+        let key = by.command_key(&keys.cmd(laser_bus::Command::Excite));
         let replies = session
             .get(&key)
             .payload(request)

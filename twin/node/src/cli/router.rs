@@ -50,6 +50,100 @@ pub struct Args {
     /// NAME.password file per account (for `--password-file`).
     #[arg(short = 'o', long = "output", value_name = "DIR", requires = "accounts")]
     pub output: Option<PathBuf>,
+    /// A person's own account (repeatable; the credentials file must
+    /// list it): it may command as an operator does, and it alone may
+    /// query the command keys `laser/*/twin/cmd/*/by/NAME` and
+    /// `laser/*/hw/cmd/*/by/NAME`, from which the twin and the bridge
+    /// take the author (`zenoh:NAME`).
+    #[arg(long = "person", value_name = "NAME")]
+    pub people: Vec<String>,
+    /// Print the access control section (with the rules `--person`
+    /// adds), for `zenohd`'s configuration, and stop. No password is in
+    /// it.
+    #[arg(long)]
+    pub print_access_control: bool,
+}
+
+/// The rules an operator's policy has, that a person's gets too: the
+/// plain command keys (where the author is only claimed) and measured
+/// responses.
+const OPERATOR_RULES: [&str; 2] = ["command", "measured"];
+
+/// The rule that lets only `name`'s account query its own command keys.
+#[must_use]
+pub fn person_rule(name: &str) -> serde_json::Value {
+    serde_json::json!({
+        "id": format!("by_{name}"),
+        "permission": "allow",
+        "flows": ["ingress"],
+        "messages": ["query"],
+        "key_exprs": [
+            format!("laser/*/twin/cmd/*/by/{name}"),
+            format!("laser/*/hw/cmd/*/by/{name}"),
+        ],
+    })
+}
+
+/// Adds to `config`'s access control each person's rule, subject and
+/// policy (with the operator's rules the configuration has).
+pub fn add_people(config: &mut zenoh::Config, people: &[String]) -> Result<()> {
+    if people.is_empty() {
+        return Ok(());
+    }
+    let get = |key: &str| -> Result<Vec<serde_json::Value>> {
+        let json = config
+            .get_json(key)
+            .map_err(|e| anyhow::anyhow!("{key}: {e}"))?;
+        Ok(serde_json::from_str::<Option<Vec<serde_json::Value>>>(&json)?.unwrap_or_default())
+    };
+    if config.get_json("access_control/enabled").ok().as_deref() != Some("true") {
+        anyhow::bail!(
+            "--person needs a configuration with access control (config/zenoh/router.json5)"
+        );
+    }
+    let (mut rules, mut subjects, mut policies) = (
+        get("access_control/rules")?,
+        get("access_control/subjects")?,
+        get("access_control/policies")?,
+    );
+    let ids = |list: &[serde_json::Value]| -> Vec<String> {
+        list.iter()
+            .filter_map(|r| r["id"].as_str().map(str::to_owned))
+            .collect()
+    };
+    for name in people {
+        if !laser_bus::keys::is_plain_chunk(name) {
+            anyhow::bail!(
+                "--person {name}: an account name of letters, digits, `-`, `_` or `.` (it is one \
+                 chunk of a key)"
+            );
+        }
+        let subject = format!("person_{name}");
+        if ids(&subjects).contains(&subject) {
+            anyhow::bail!("--person {name}: given twice, or the configuration has it already");
+        }
+        let rule = person_rule(name);
+        let known = ids(&rules);
+        let mut own: Vec<String> = OPERATOR_RULES
+            .iter()
+            .filter(|r| known.iter().any(|k| k == *r))
+            .map(|r| (*r).to_owned())
+            .collect();
+        own.push(rule["id"].as_str().unwrap_or_default().to_owned());
+        rules.push(rule);
+        subjects.push(serde_json::json!({"id": subject, "usernames": [name]}));
+        policies.push(serde_json::json!({"rules": own, "subjects": [subject]}));
+    }
+    for (key, list) in [
+        ("access_control/rules", &rules),
+        ("access_control/subjects", &subjects),
+        ("access_control/policies", &policies),
+    ] {
+        config
+            .insert_json5(key, &serde_json::to_string(list)?)
+            .map_err(|e| anyhow::anyhow!("{key}: {e}"))?;
+    }
+    Ok(())
 }
 
 /// What the router's configuration protects, in a few words (never a
@@ -133,11 +227,26 @@ pub fn run(args: &Args) -> Result<()> {
         cfg: args.cfg.clone(),
         ..BusArgs::default()
     };
-    let config = zenoh::Config::try_from(&bus)?;
+    let mut config = zenoh::Config::try_from(&bus)?;
+    add_people(&mut config, &args.people)?;
+    if args.print_access_control {
+        let section = config
+            .get_json("access_control")
+            .map_err(|e| anyhow::anyhow!("access_control: {e}"))?;
+        let section: serde_json::Value = serde_json::from_str(&section)?;
+        laser_kit::outln!("{}", serde_json::to_string_pretty(&section)?)?;
+        return Ok(());
+    }
     if let Some(file) = dictionary(&config) {
         passwords::check_dictionary(&file, args.allow_default_passwords)?;
     }
-    let said = protection(&config);
+    let mut said = protection(&config);
+    if !args.people.is_empty() {
+        said.push(format!(
+            "people with their own keys: {}",
+            args.people.join(", ")
+        ));
+    }
     let listening = config
         .get_json("listen/endpoints")
         .unwrap_or_else(|_| "?".into());

@@ -14,6 +14,7 @@ use laser_bus::lock::{Change, LockAction, LockMsg, LockReply, LockRequest, Who};
 use laser_bus::{Command, Refusal, parse_request};
 
 use super::{Server, Sink, to_json};
+use crate::inbox::Lane;
 
 /// How long a lock lasts without a change from its holder by default.
 pub const IDLE_TIMEOUT: Duration = Duration::from_secs(120);
@@ -59,22 +60,34 @@ impl Default for Editing {
 impl Editing {
     /// The lock as published.
     pub fn msg(&self, unit: &str) -> LockMsg {
+        // The time left, on the twin's monotonic clock: readers count it
+        // on theirs (`expires_unix_s` is only as right as this host's
+        // wall clock).
+        let left = self
+            .held
+            .as_ref()
+            .map(|h| self.idle_timeout.saturating_sub(h.last.elapsed()));
         LockMsg {
             unit: unit.to_owned(),
             holder: self.held.as_ref().map(|h| h.who.clone()),
             since_unix_s: self.held.as_ref().map(|h| h.since_unix_s),
-            expires_unix_s: self.held.as_ref().map(|h| {
-                let left = self.idle_timeout.saturating_sub(h.last.elapsed());
-                unix_now() + left.as_secs_f64()
-            }),
+            expires_unix_s: left.map(|left| unix_now() + left.as_secs_f64()),
+            remaining_s: left.map(|left| left.as_secs_f64()),
             idle_timeout_s: self.idle_timeout.as_secs_f64(),
         }
     }
 
-    /// The refusal for `who`, when someone else holds the lock.
+    /// Who holds the lock.
+    pub fn holder(&self) -> Option<&Who> {
+        self.held.as_ref().map(|h| &h.who)
+    }
+
+    /// The refusal for `who`, when someone else holds the lock (a claimed
+    /// author with the holder's id is someone else when the holder's id
+    /// was checked).
     fn refusal(&self, who: &Who) -> Option<Refusal> {
         let held = self.held.as_ref()?;
-        (held.who.id != who.id).then(|| Refusal::Locked {
+        (!who.passes(&held.who)).then(|| Refusal::Locked {
             holder: held.who.clone(),
             since_unix_s: Some(held.since_unix_s),
             asker: who.name.clone(),
@@ -120,6 +133,33 @@ pub fn needs_the_lock(command: Command, payload: Option<&[u8]>) -> bool {
     }
 }
 
+/// The lane a request waits in for the server: the holder's own (only a
+/// request that passes the holder's lock gets there), safety (`cmd/lock`,
+/// pausing, stopping an excitation: anyone, at any time), or the rest.
+/// `payload` is the request's, `by` still in it; `holder` as last
+/// published.
+pub fn lane(
+    command: Command,
+    origin: &laser_bus::lock::Origin,
+    payload: Option<&[u8]>,
+    holder: Option<&Who>,
+) -> Lane {
+    let Ok((by, rest)) = laser_bus::lock::split_by(payload) else {
+        return Lane::Other;
+    };
+    let who = origin.clone().author(by);
+    let rest = rest.as_deref();
+    if holder.is_some_and(|h| who.passes(h)) && changes_the_twin(command, rest) {
+        Lane::Holder
+    } else if command == Command::Lock
+        || (changes_the_twin(command, rest) && !needs_the_lock(command, rest))
+    {
+        Lane::Safety
+    } else {
+        Lane::Other
+    }
+}
+
 /// `who` as every account may read it (`twin/lock`, `twin/changes`): its
 /// `from` without network addresses (`ssh 10.0.0.5:51234` is `ssh`). The
 /// whole record stays in the twin's log and in the replies to the
@@ -152,7 +192,14 @@ impl<S: Sink> Server<S> {
     /// logged and published.
     pub(super) fn accepted(&mut self, who: &Who, command: Command, what: String, locked: bool) {
         match &mut self.editing.held {
-            Some(h) if h.who.id == who.id => h.last = Instant::now(),
+            Some(h) if who.passes(&h.who) => {
+                h.last = Instant::now();
+                // The holder, checked now where it was only claimed.
+                if h.who.claimed && !who.claimed {
+                    h.who = who.clone();
+                    self.publish_lock();
+                }
+            }
             Some(_) => {}
             None if locked && may_hold(who) => {
                 self.take(who);
@@ -213,7 +260,7 @@ impl<S: Sink> Server<S> {
             }
             LockAction::Release => match &self.editing.held {
                 None => {}
-                Some(h) if h.who.id == who.id => {
+                Some(h) if who.passes(&h.who) => {
                     self.editing.held = None;
                     self.publish_lock();
                     self.log(who, "lock", "released".into());
@@ -239,11 +286,14 @@ impl<S: Sink> Server<S> {
         let mut msg = self.editing.msg(self.keys.unit());
         msg.holder = msg.holder.as_ref().map(public);
         let json = to_json(&msg);
-        self.published
-            .lock()
-            .unwrap_or_else(std::sync::PoisonError::into_inner)
-            .lock
-            .clone_from(&json);
+        {
+            let mut p = self
+                .published
+                .lock()
+                .unwrap_or_else(std::sync::PoisonError::into_inner);
+            p.lock.clone_from(&json);
+            p.holder = self.editing.holder().cloned();
+        }
         self.sink.put(&self.keys.lock(), &json);
     }
 

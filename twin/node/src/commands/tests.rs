@@ -831,3 +831,138 @@ fn a_bad_author_is_refused_with_the_form_expected() {
     assert_eq!(e["kind"], "bad_request", "{e}");
     assert!(changes(&r.sink).is_empty());
 }
+
+/// The changes put on `twin/changes`, as they were sent.
+fn changes_sent(sink: &Recorder) -> Vec<laser_bus::lock::Change> {
+    sink.puts
+        .lock()
+        .expect("puts")
+        .iter()
+        .filter(|(k, _)| k.ends_with("twin/changes"))
+        .map(|(_, json)| serde_json::from_str(json).expect("a change"))
+        .collect()
+}
+
+#[test]
+fn an_accounts_lock_is_not_passed_by_a_request_that_only_claims_its_id() {
+    let mut r = rig(&paper(), Mode::Running);
+    let ann = || Origin::Account("ann".into());
+    // What anyone can read on `twin/lock`, copied into a request.
+    let as_ann = |request: &str| {
+        let mut v: Value = serde_json::from_str(request).expect("request");
+        v["by"] = json!({"name": "Ann", "id": "zenoh:ann", "from": "ssh 10.0.0.5:5000"});
+        v.to_string().into_bytes()
+    };
+    with_loop(&mut r, |server| {
+        let taken =
+            reply(&server.handle_from(Command::Lock, ann(), Some(br#"{"action": "take"}"#)));
+        assert_eq!(taken["lock"]["holder"]["id"], "zenoh:ann", "{taken}");
+        assert!(taken["lock"]["holder"].get("claimed").is_none(), "{taken}");
+        for (command, request) in [
+            (Command::Gains, r#"{"axis": "yaw", "kp": 0.03}"#),
+            (Command::Lock, r#"{"action": "release"}"#),
+            (Command::Lock, r#"{"action": "take"}"#),
+        ] {
+            let e = reply(&server.handle_from(command, Origin::Bus, Some(&as_ann(request))));
+            assert_eq!(e["kind"], "locked", "{command} as Ann: {e}");
+        }
+        assert_eq!(server.view.config.yaw.gains.kp, 0.0375);
+        // Ann's own account changes, and then gives it back.
+        let ok = reply(&server.handle_from(
+            Command::Gains,
+            ann(),
+            Some(br#"{"axis": "yaw", "kp": 0.04}"#),
+        ));
+        assert_eq!(ok["ok"], true, "{ok}");
+        let released =
+            reply(&server.handle_from(Command::Lock, ann(), Some(br#"{"action": "release"}"#)));
+        assert_eq!(released["lock"]["holder"], Value::Null, "{released}");
+        // Free: the claim goes through, and is logged as a claim.
+        let ok =
+            reply(&server.handle_from(Command::Aim, Origin::Bus, Some(&as_ann(r#"{"x_cm": 12}"#))));
+        assert_eq!(ok["ok"], true, "{ok}");
+        // The claimed holder does not keep Ann's account out.
+        let ok = reply(&server.handle_from(Command::Aim, ann(), Some(br#"{"x_cm": 13}"#)));
+        assert_eq!(ok["ok"], true, "{ok}");
+        let shown = reply(&server.handle(Command::Lock, Some(br#"{"action": "show"}"#)));
+        let holder = &shown["lock"]["holder"];
+        assert!(holder.get("claimed").is_none(), "checked now: {shown}");
+        assert!(
+            shown["lock"]["remaining_s"]
+                .as_f64()
+                .is_some_and(|s| s > 100.0),
+            "{shown}"
+        );
+    });
+    let log = changes_sent(&r.sink);
+    let claimed: Vec<_> = log.iter().filter(|c| c.by.claimed).collect();
+    assert_eq!(claimed.len(), 2, "the claimed lock and aim: {log:?}");
+    for c in &claimed {
+        assert_eq!(c.by.id, "zenoh:ann");
+        assert!(c.by.from.starts_with("claims ssh"), "{c:?}");
+    }
+    // Nothing that came over the bus says it came over SSH.
+    assert!(log.iter().all(|c| !c.by.from.starts_with("ssh")), "{log:?}");
+    let checked: Vec<_> = log.iter().filter(|c| !c.by.claimed).collect();
+    assert!(
+        checked
+            .iter()
+            .all(|c| c.by.id == "zenoh:ann" && c.by.from == "bus"),
+        "{log:?}"
+    );
+}
+
+#[test]
+fn the_holders_requests_and_the_safe_ones_wait_in_lanes_of_their_own() {
+    use crate::inbox::Lane;
+    let ann = laser_bus::lock::Who::zenoh_user("ann", "bus");
+    let holder = Some(&ann);
+    let account = |user: &str| Origin::Account(user.into());
+    let gains = br#"{"axis": "yaw", "kp": 0.04}"#;
+    let lane = |command, origin: &Origin, payload: &[u8], holder| {
+        super::lane(command, origin, Some(payload), holder)
+    };
+    assert_eq!(
+        lane(Command::Gains, &account("ann"), gains, holder),
+        Lane::Holder
+    );
+    assert_eq!(
+        lane(Command::Gains, &account("mallory"), gains, holder),
+        Lane::Other
+    );
+    // Ann's public id, only claimed: not the holder's lane.
+    let forged = by("x", r#"{"axis": "yaw", "kp": 0.04}"#);
+    let forged = String::from_utf8(forged)
+        .expect("utf-8")
+        .replace("key:x", "zenoh:ann");
+    assert_eq!(
+        lane(Command::Gains, &Origin::Bus, forged.as_bytes(), holder),
+        Lane::Other
+    );
+    for (command, payload) in [
+        (Command::Run, &br#"{"action": "pause"}"#[..]),
+        (Command::Excite, br#"{"stop": true}"#),
+        (Command::Lock, br#"{"action": "take"}"#),
+    ] {
+        assert_eq!(
+            lane(command, &account("mallory"), payload, holder),
+            Lane::Safety
+        );
+        assert_eq!(lane(command, &Origin::Bus, payload, None), Lane::Safety);
+    }
+    // Reading is no change: the holder's tuning waits with the rest.
+    let tune = br#"{"axis": "yaw"}"#;
+    assert_eq!(
+        lane(Command::Tune, &account("ann"), tune, holder),
+        Lane::Other
+    );
+    assert_eq!(
+        lane(
+            Command::Run,
+            &account("mallory"),
+            br#"{"action": "resume"}"#,
+            holder
+        ),
+        Lane::Other
+    );
+}
