@@ -20,6 +20,7 @@ pub mod history;
 pub mod replay;
 pub mod run;
 pub mod serve;
+pub mod shown;
 pub mod ui;
 
 pub use app::{Action, App, BusEvent};

@@ -172,7 +172,7 @@ pub struct Options {
     pub log: Option<laser_kit::log::Feed>,
     /// Where a dashboard with no terminal reports what it shows, each
     /// frame tick.
-    pub shown: Option<Arc<std::sync::Mutex<crate::headless::Shown>>>,
+    pub shown: Option<Arc<std::sync::Mutex<crate::shown::Shown>>>,
 }
 
 impl Default for Options {
