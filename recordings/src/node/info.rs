@@ -92,21 +92,24 @@ fn changes_report(changes: &Changes) -> String {
             changes.total - changes.unreadable - shown
         );
     }
+    // What a recording says came from whoever published it: a
+    // terminal's escapes in it are spelled out, never obeyed.
+    let e = laser_bus::text::escaped;
     for c in &changes.kept {
         let from = if c.by.from.is_empty() {
             String::new()
         } else {
-            format!(" [{}]", c.by.from)
+            format!(" [{}]", e(&c.by.from))
         };
         let _ = writeln!(
             s,
             "  {} {}  {} ({}){from}  {}: {}",
             twin::utc::readable(c.unix_s.max(0.0) as u64),
-            c.unit,
-            c.by.name,
-            c.by.id,
-            c.command,
-            c.what
+            e(&c.unit),
+            e(&c.by.name),
+            e(&c.by.id),
+            e(&c.command),
+            e(&c.what)
         );
     }
     if changes.unreadable > 0 {
@@ -243,4 +246,34 @@ fn report(rec: &Recording, name: &str) -> String {
         }
     }
     s
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_change_log_prints_the_escapes_a_recording_holds_spelled_out() {
+        let forged: Change = serde_json::from_value(json!({
+            "unit": "u", "seq": 1, "unix_s": 0.0, "t_s": 0.0, "command": "gains",
+            "by": {"name": "Eve\u{1b}]0;owned\u{7}", "id": "eve", "from": "x\u{1b}[2J"},
+            "what": "yaw Kp 1 -> 2\u{202e}",
+        }))
+        .expect("a change");
+        let mut changes = Changes {
+            total: 1,
+            ..Changes::default()
+        };
+        changes.kept.push_back(forged);
+        let text = changes_report(&changes);
+        assert!(
+            !text.contains('\u{1b}') && !text.contains('\u{202e}'),
+            "{text:?}"
+        );
+        assert!(
+            text.contains("Eve\\x1b]0;owned\\x07 (eve) [x\\x1b[2J]"),
+            "{text}"
+        );
+        assert!(text.contains("gains: yaw Kp 1 -> 2\\u{202e}"), "{text}");
+    }
 }
