@@ -8,7 +8,7 @@
 use schemars::JsonSchema;
 use serde::{Deserialize, Serialize};
 
-use crate::refusal::Refusal;
+use thiserror::Error;
 
 /// Longest name, identity or origin kept from a request, in characters.
 pub const MAX_WHO_LEN: usize = 96;
@@ -339,11 +339,23 @@ impl Change {
     }
 }
 
+/// A request's `by` that cannot be taken out (the command server turns it
+/// into a refusal: `From<ByError> for Refusal`).
+#[derive(Debug, Clone, PartialEq, Eq, Error)]
+pub enum ByError {
+    /// The `by` member is not a [`Who`].
+    #[error("invalid `by` (expected {{\"name\": .., \"id\": .., \"from\": ..}}): {0}")]
+    Invalid(String),
+    /// The rest of the request could not be written back.
+    #[error("{0}")]
+    Internal(String),
+}
+
 /// Takes the `by` member out of a request's JSON object, leaving the
 /// rest for the command's own parser. A payload that is not a JSON
 /// object is left as it is (its parser says what is wrong); a `by` that
 /// is not a [`Who`] is refused.
-pub fn split_by(payload: Option<&[u8]>) -> Result<(Option<Who>, Option<Vec<u8>>), Refusal> {
+pub fn split_by(payload: Option<&[u8]>) -> Result<(Option<Who>, Option<Vec<u8>>), ByError> {
     let Some(bytes) = payload else {
         return Ok((None, None));
     };
@@ -354,11 +366,11 @@ pub fn split_by(payload: Option<&[u8]>) -> Result<(Option<Who>, Option<Vec<u8>>)
     let Some(by) = map.remove("by") else {
         return Ok((None, Some(bytes.to_vec())));
     };
-    let who: Who = serde_json::from_value(by).map_err(|e| Refusal::InvalidBy(e.to_string()))?;
+    let who: Who = serde_json::from_value(by).map_err(|e| ByError::Invalid(e.to_string()))?;
     let rest = if map.is_empty() {
         Vec::new()
     } else {
-        serde_json::to_vec(&map).map_err(|e| Refusal::Internal(e.to_string()))?
+        serde_json::to_vec(&map).map_err(|e| ByError::Internal(e.to_string()))?
     };
     Ok((Some(who.cleaned()), Some(rest)))
 }

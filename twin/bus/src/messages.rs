@@ -7,11 +7,12 @@
 use schemars::JsonSchema;
 use serde::de::DeserializeOwned;
 use serde::{Deserialize, Serialize};
-use thiserror::Error;
 
 use twin::model::Analysis;
 use twin::params::{Axis, Config, Gains};
 use twin::sim::{AxisState, SimState, Timing};
+
+pub use crate::refusal::{ErrorReply, RequestError};
 
 /// Whether the twin's clock is running.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, JsonSchema)]
@@ -342,29 +343,6 @@ pub struct ParamsReply {
     pub config: Config,
 }
 
-/// The reply to a refused request: a twin's `cmd/*`, or a bridge's
-/// `hw/cmd/*` (then nothing was forwarded, or no good echo came).
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
-pub struct ErrorReply {
-    /// Always false.
-    pub ok: bool,
-    /// Why the request was refused, in words.
-    pub error: String,
-    /// What kind of refusal: what a client can act on.
-    pub kind: crate::refusal::RefusalKind,
-    /// The field or parameter whose value is refused (`kp`,
-    /// `yaw.aim_cm`); only with kind `invalid_value`.
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub field: Option<String>,
-    /// Who holds the gain lock; only with kind `locked`.
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub holder: Option<crate::lock::Who>,
-    /// The gain guard's rules that the request broke (left out when the
-    /// guard was not the reason).
-    #[serde(default, skip_serializing_if = "Vec::is_empty")]
-    pub violations: Vec<twin::guard::Violation>,
-}
-
 /// `cmd/base` request: the base profile (the spec syntax of `--base`, not
 /// `csv:`) and, optionally, the feed-forward of the base rates.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
@@ -443,23 +421,6 @@ impl TuneRequest {
             controller_rate_hz: None,
         }
     }
-}
-
-/// A request payload that cannot be read.
-#[derive(Debug, Clone, PartialEq, Eq, Error)]
-pub enum RequestError {
-    /// No payload where one is needed.
-    #[error("empty payload: expected a JSON object, for example {example}")]
-    Empty {
-        /// A valid request.
-        example: &'static str,
-    },
-    /// The payload is not UTF-8 text.
-    #[error("payload is not UTF-8 text")]
-    NotText,
-    /// The payload is not a valid request.
-    #[error("invalid request: {0}")]
-    Invalid(String),
 }
 
 /// Reads a JSON request; `example` is a valid one, for the message.

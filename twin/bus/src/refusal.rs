@@ -14,8 +14,7 @@ use twin::analysis::AnalysisError;
 use twin::guard::Violation;
 use twin::params::{Axis, ConfigError, Gains, InvalidValue};
 
-use crate::lock::{Who, locked_by};
-use crate::messages::{ErrorReply, RequestError};
+use crate::lock::{ByError, Who, locked_by};
 
 /// What kind of refusal an error reply is: what a client can act on
 /// without reading the message.
@@ -324,6 +323,69 @@ impl From<&Refusal> for ErrorReply {
 impl From<Refusal> for ErrorReply {
     fn from(r: Refusal) -> Self {
         r.reply()
+    }
+}
+
+/// The reply to a refused request: a twin's `cmd/*`, or a bridge's
+/// `hw/cmd/*` (then nothing was forwarded, or no good echo came).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+pub struct ErrorReply {
+    /// Always false.
+    pub ok: bool,
+    /// Why the request was refused, in words.
+    pub error: String,
+    /// What kind of refusal: what a client can act on.
+    pub kind: RefusalKind,
+    /// The field or parameter whose value is refused (`kp`,
+    /// `yaw.aim_cm`); only with kind `invalid_value`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub field: Option<String>,
+    /// Who holds the gain lock; only with kind `locked`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub holder: Option<Who>,
+    /// The gain guard's rules that the request broke (left out when the
+    /// guard was not the reason).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub violations: Vec<twin::guard::Violation>,
+}
+
+/// A request payload that cannot be read.
+#[derive(Debug, Clone, PartialEq, Eq, Error)]
+pub enum RequestError {
+    /// No payload where one is needed.
+    #[error("empty payload: expected a JSON object, for example {example}")]
+    Empty {
+        /// A valid request.
+        example: &'static str,
+    },
+    /// The payload is not UTF-8 text.
+    #[error("payload is not UTF-8 text")]
+    NotText,
+    /// The payload is not a valid request.
+    #[error("invalid request: {0}")]
+    Invalid(String),
+}
+
+impl From<ByError> for Refusal {
+    fn from(e: ByError) -> Self {
+        match e {
+            ByError::Invalid(why) => Refusal::InvalidBy(why),
+            ByError::Internal(why) => Refusal::Internal(why),
+        }
+    }
+}
+
+impl ByError {
+    /// What the refusal it makes is.
+    #[must_use]
+    pub fn kind(&self) -> RefusalKind {
+        Refusal::from(self.clone()).kind()
+    }
+
+    /// The reply of the refusal it makes.
+    #[must_use]
+    pub fn reply(&self) -> ErrorReply {
+        Refusal::from(self.clone()).reply()
     }
 }
 
