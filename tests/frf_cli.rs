@@ -13,7 +13,7 @@ use crate::support::{laser, laser_json, python, repo_root, scratch};
 
 /// The measured PM of the recording without a disturbance and without a
 /// delay, deg: the paper's 60.36 less the lag of the 1 kHz controller
-/// (`laser frf` on it gives 57.61; PAPER.md's loop at 1 kHz).
+/// (`laser frf` on it gives 57.61; docs/paper.md's loop at 1 kHz).
 const PM_1KHZ_DEG: f64 = 57.6;
 
 /// Writes a recording with frf_recording.py's `args`.
