@@ -44,16 +44,16 @@ pub const MAX_SAMPLED_STATES: usize = 150;
 
 /// Most work one analysis of a sampled loop may take, in multiply-adds
 /// (about, as [`work_bound`] counts them before any is done): a loop that
-/// could take more is refused with the reason. Some 3 s on a debug build
-/// and 0.1 s on a release build of the machine of docs/performance.md.
-pub const MAX_SAMPLED_WORK: u64 = 60_000_000;
+/// could take more is refused with the reason. Some seconds on a debug
+/// build, a tenth of one on a release build (docs/performance.md).
+pub const MAX_SAMPLED_WORK: u64 = 100_000_000;
 
 /// Most evaluations of a loop's frequency response in its margins.
 const MAX_RESPONSES: usize = 15_000;
 
-/// Most crossings of a periodic loop refined to full precision (more are
-/// given to the search grid's 0.5 dB).
-const MAX_REFINED_CROSSINGS: usize = 10;
+/// Most crossings of a periodic loop refined to full precision, the
+/// nearest to 0 dB first (more are given to the search grid's 0.5 dB).
+const MAX_REFINED_CROSSINGS: usize = 4;
 
 /// Most controller samples in one common period of camera and controller.
 pub const MAX_PERIOD_SAMPLES: u64 = 1_000_000;
@@ -124,6 +124,8 @@ struct Lifted {
     samples: u64,
     /// States before the frames in flight (plant and controller).
     core: usize,
+    /// Whether `d` is strictly lower triangular (frames in time order).
+    d_lower: bool,
 }
 
 fn gcd(a: u64, b: u64) -> u64 {
@@ -198,7 +200,7 @@ impl Schedule {
 pub(crate) fn work_bound(samples: usize, n: usize, m: usize) -> u64 {
     let (s, n, m) = (samples as u64, n as u64, m as u64);
     let lift = (s + m) * 8 * (n + m);
-    let solve = 10 * n * n * n + m * m * m + 2 * n * m * m;
+    let solve = closed_work(n as usize, m as usize, true) + 10 * n * n * n;
     let margins = if m == 1 {
         MAX_RESPONSES as u64 * (7 * 7 * 7 + 8 * n)
     } else {
@@ -206,6 +208,37 @@ pub(crate) fn work_bound(samples: usize, n: usize, m: usize) -> u64 {
         (GAIN_STEPS as u64 + 1 + 27 * MAX_REFINED_CROSSINGS as u64) * solve
     };
     lift + solve + margins
+}
+
+/// The refusal of a loop whose analysis could take `work` multiply-adds,
+/// `m` measurements a period.
+fn too_much_work(work: u64, m: usize) -> AnalysisError {
+    AnalysisError::Invalid(InvalidValue {
+        key: "sim".to_owned(),
+        value: work as f64,
+        reason: if m > 1 {
+            "is the work (multiply-adds) the margins of this periodic sampled loop could take, \
+             with its frames in flight and its measurements per period: more than the 1e8 \
+             analysed (a shorter camera latency, or camera and controller rates that divide \
+             each other)"
+        } else {
+            "is the work (multiply-adds) this sampled loop's analysis could take, with its \
+             frames in flight and its controller samples per period: more than the 1e8 analysed \
+             (a shorter camera latency, or rates closer together)"
+        },
+    })
+}
+
+/// Multiply-adds of one closed-loop matrix with `n` states and `m`
+/// measurements: `A + k B (I - kD)^{-1} C`, the solve triangular or not.
+fn closed_work(n: usize, m: usize, lower: bool) -> u64 {
+    let (n, m) = (n as u64, m as u64);
+    let solve = if lower {
+        m * m * n / 2
+    } else {
+        m * m * m + n * m * m
+    };
+    solve + n * n * m
 }
 
 /// Lifts the sampled loop over its period (see the module's docs).
@@ -255,20 +288,7 @@ fn lift(p: &PlantParams, g: &Gains, t: &Timing) -> Result<Lifted> {
     let m = inside.len();
     let work = work_bound(samples as usize, n, m);
     if work > MAX_SAMPLED_WORK {
-        return Err(AnalysisError::Invalid(InvalidValue {
-            key: "sim".to_owned(),
-            value: work as f64,
-            reason: if m > 1 {
-                "is the work (multiply-adds) the margins of this periodic sampled loop could \
-                 take, with its frames in flight and its measurements per period: more than the \
-                 6e7 analysed (a shorter camera latency, or camera and controller rates that \
-                 divide each other)"
-            } else {
-                "is the work (multiply-adds) this sampled loop's analysis could take, with its \
-                 frames in flight and its controller samples per period: more than the 6e7 \
-                 analysed (a shorter camera latency, or rates closer together)"
-            },
-        }));
+        return Err(too_much_work(work, m));
     }
     let width = n + m;
     let unit = |i: usize| {
@@ -368,6 +388,7 @@ fn lift(p: &PlantParams, g: &Gains, t: &Timing) -> Result<Lifted> {
     if a.iter().chain(b.iter()).any(|v| !v.is_finite()) {
         return Err(AnalysisError::NonFinite("the lifted sampled loop"));
     }
+    let d_lower = (0..m).all(|i| (i..m).all(|j| d[(i, j)] == 0.0));
     Ok(Lifted {
         a,
         b,
@@ -376,6 +397,7 @@ fn lift(p: &PlantParams, g: &Gains, t: &Timing) -> Result<Lifted> {
         period_steps: period,
         samples,
         core: 7,
+        d_lower,
     })
 }
 
@@ -384,9 +406,28 @@ impl Lifted {
     /// `u = k y`.
     fn closed(&self, k: f64) -> Option<DMatrix<f64>> {
         let m = self.d.nrows();
-        let i_kd = DMatrix::<f64>::identity(m, m) - &self.d * k;
-        let inv = i_kd.try_inverse()?;
-        Some(&self.a + &self.b * (inv * &self.c) * k)
+        if !self.d_lower {
+            let i_kd = DMatrix::<f64>::identity(m, m) - &self.d * k;
+            let inv = i_kd.try_inverse()?;
+            return Some(&self.a + &self.b * (inv * &self.c) * k);
+        }
+        // A frame's angle depends only on frames read before it was taken:
+        // D is strictly lower triangular, and X = (I - kD)^{-1} C comes by
+        // forward substitution, O(m^2 n).
+        let mut x = self.c.clone();
+        let cols = x.ncols();
+        for i in 1..m {
+            for j in 0..i {
+                let f = k * self.d[(i, j)];
+                if f != 0.0 {
+                    for col in 0..cols {
+                        let v = x[(j, col)];
+                        x[(i, col)] += f * v;
+                    }
+                }
+            }
+        }
+        Some(&self.a + &self.b * x * k)
     }
 
     /// `T(z) = C (zI - A)^{-1} B + D` for one measurement, at `z = e^{j theta}`.
@@ -635,8 +676,13 @@ pub(crate) struct SampledCost {
     pub responses: usize,
     /// Multiply-adds those took, about.
     pub response_work: u64,
-    /// Eigenvalue problems of the lifted loop's size.
+    /// Eigenvalue problems of the lifted loop's size (each with its
+    /// closed-loop matrix).
     pub eigen_solves: usize,
+    /// Measurements per period.
+    pub frames: usize,
+    /// Whether the closed loops were built by forward substitution.
+    pub lower: bool,
 }
 
 impl SampledCost {
@@ -644,7 +690,8 @@ impl SampledCost {
     /// `n` states is some `10 n^3`).
     pub fn work(&self) -> u64 {
         let n = self.states as u64;
-        self.response_work + self.eigen_solves as u64 * 10 * n * n * n
+        let solve = 10 * n * n * n + closed_work(self.states, self.frames, self.lower);
+        self.response_work + self.eigen_solves as u64 * solve
     }
 }
 
@@ -671,8 +718,19 @@ pub(crate) fn sampled_stability_costed(
     let frames = lifted.d.nrows();
     let mut cost = SampledCost {
         states: lifted.a.nrows(),
+        frames,
+        lower: lifted.d_lower,
         ..SampledCost::default()
     };
+    if !lifted.d_lower {
+        // The bound counted triangular solves; a general one costs more.
+        let extra = (GAIN_STEPS + 2 + 27 * MAX_REFINED_CROSSINGS) as u64
+            * (closed_work(cost.states, frames, false) - closed_work(cost.states, frames, true));
+        let work = work_bound(lifted.samples as usize, cost.states, frames) + extra;
+        if work > MAX_SAMPLED_WORK {
+            return Err(too_much_work(work, frames));
+        }
+    }
     let closed = lifted
         .closed(1.0)
         .ok_or(AnalysisError::NonFinite("the closed sampled loop"))?;
@@ -904,30 +962,42 @@ fn gain_factor_margins(
     // Factors from 1e-3 to 1e3 (-60 to +60 dB).
     let steps = GAIN_STEPS;
     let factor = |i: usize| 10f64.powf(-3.0 + 6.0 * i as f64 / steps as f64);
-    let mut all = AllMargins::default();
+    // The grid first: where the loop changes stability.
+    let mut brackets = Vec::new();
     let mut prev = (factor(0), radius(factor(0)) < 1.0);
     for i in 1..=steps {
         let k = factor(i);
         let now = (k, radius(k) < 1.0);
         if now.1 != prev.1 {
-            // To 1e-9 in the factor (1e-8 dB), the first few.
-            let (mut a, mut b) = (prev.0, now.0);
-            let refine = all.gain.len() < MAX_REFINED_CROSSINGS;
-            while refine && b / a > 1.0 + 1e-9 {
-                let m = (a * b).sqrt();
-                if (radius(m) < 1.0) == prev.1 {
-                    a = m;
-                } else {
-                    b = m;
-                }
-            }
-            all.gain.push(GainMarginPoint {
-                hz: 0.0,
-                db: 20.0 * (a * b).sqrt().log10(),
-            });
+            brackets.push((prev.0, now.0, prev.1));
         }
         prev = now;
     }
+    // Then the crossings nearest to 0 dB, to 1e-9 in the factor (1e-8
+    // dB); the rest at the grid's midpoint.
+    let mut order: Vec<usize> = (0..brackets.len()).collect();
+    order.sort_by(|&a, &b| {
+        let near = |i: usize| (brackets[i].0 * brackets[i].1).ln().abs();
+        near(a).total_cmp(&near(b))
+    });
+    let mut all = AllMargins::default();
+    let mut found = vec![0.0; brackets.len()];
+    for (rank, &i) in order.iter().enumerate() {
+        let (mut a, mut b, was_stable) = brackets[i];
+        while rank < MAX_REFINED_CROSSINGS && b / a > 1.0 + 1e-9 {
+            let m = (a * b).sqrt();
+            if (radius(m) < 1.0) == was_stable {
+                a = m;
+            } else {
+                b = m;
+            }
+        }
+        found[i] = 20.0 * (a * b).sqrt().log10();
+    }
+    all.gain = found
+        .into_iter()
+        .map(|db| GainMarginPoint { hz: 0.0, db })
+        .collect();
     cost.eigen_solves += solves.get();
     let mut margins = Margins::default();
     let pick = if stable {
@@ -1163,6 +1233,8 @@ mod tests {
             if s.frequency_response {
                 assert_eq!(cost.eigen_solves, 1, "{cost:?}");
                 assert!(cost.responses <= MAX_RESPONSES, "{cost:?}");
+            } else {
+                assert!(cost.lower, "frames in time order: {cost:?}");
             }
         }
     }
@@ -1174,7 +1246,7 @@ mod tests {
         // are hundreds of eigenvalue problems.
         let e = sampled_stability(&p, &g, &camera(300.0, 100.0)).expect_err("too much work");
         assert!(e.to_string().contains("periodic sampled loop"), "{e}");
-        assert!(e.to_string().contains("6e7"), "{e}");
+        assert!(e.to_string().contains("1e8"), "{e}");
         // 290 frames in flight: minutes of dense solves once.
         let e = sampled_stability(&p, &g, &camera(1000.0, 290.0)).expect_err("too many states");
         assert!(e.to_string().contains("too many states"), "{e}");
