@@ -233,11 +233,12 @@ pub struct BaseRun {
     /// is left out), s.
     pub measured_from_s: f64,
     /// Jitter of yaw and pitch, measured: the dot's distance from the aim
-    /// point (`None` when the dot left the screen).
+    /// point (`None` when the dot was off the screen in the measured half).
     pub yaw: Option<Jitter>,
     /// Jitter of pitch.
     pub pitch: Option<Jitter>,
-    /// The time the dot left the screen, if it did, s.
+    /// The time the dot first left the screen (the transient included), if
+    /// it did, s.
     pub left_screen_s: Option<f64>,
 }
 
@@ -255,22 +256,23 @@ pub fn run_on_base(
     let steps = super::check_duration(duration_s, dt)?;
     let from = steps / 2;
     let (mut sums, mut peaks) = ([0.0f64; 2], [0.0f64; 2]);
-    let mut left = None;
+    // When the dot first left (from the start, the transient too), and
+    // whether it was off in the measured half.
+    let (mut left, mut off_measured) = (None, false);
     for k in 0..steps {
         sim.step();
-        if k < from {
-            continue;
-        }
         let s = sim.state();
         for (i, a) in [s.yaw, s.pitch].iter().enumerate() {
             match a.dot_cm {
-                Some(d) => {
+                Some(d) if k >= from => {
                     let e = d - a.aim_cm;
                     sums[i] += e * e;
                     peaks[i] = peaks[i].max(e.abs());
                 }
+                Some(_) => {}
                 None => {
                     left.get_or_insert(s.t_s);
+                    off_measured |= k >= from;
                 }
             }
         }
@@ -289,7 +291,7 @@ pub fn run_on_base(
             peak_urad: urad(peak),
         }
     };
-    let on = left.is_none();
+    let on = !off_measured;
     Ok(BaseRun {
         duration_s,
         measured_from_s: from as f64 * dt,

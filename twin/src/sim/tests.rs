@@ -712,6 +712,28 @@ mod base_motion {
         c
     }
 
+    #[test]
+    fn a_base_run_says_when_the_dot_left_even_before_the_measured_half() {
+        // The base turns at 5 rad/s about z for 0.2 s from t = 0.2 s: the
+        // dot leaves the screen at about 0.21 s and stays off. The run
+        // says so whether its measured half starts at 2 s or at 0.3 s.
+        let pulse = |t: f64| if (0.2..0.4).contains(&t) { 5.0 } else { 0.0 };
+        let samples: Vec<(f64, [f64; 3])> = (0..=4000)
+            .map(|k| {
+                let t = f64::from(k) * 1e-3;
+                (t, [0.0, 0.0, pulse(t)])
+            })
+            .collect();
+        let series = crate::base::BaseSeries::new(samples).expect("series");
+        for duration_s in [4.0, 0.6] {
+            let run = run_on_base(&paper(), BaseSource::Series(series.clone()), duration_s)
+                .expect("run");
+            let left = run.left_screen_s.expect("the dot leaves");
+            assert!((0.2..0.25).contains(&left), "{duration_s} s: left at {left}");
+            assert_eq!((run.yaw, run.pitch), (None, None));
+        }
+    }
+
     /// RMS and peak of the dot's distance from the aim point on `axis`, cm,
     /// over `measure_s` after `settle_s`.
     fn jitter_cm(config: &Config, axis: Axis, settle_s: f64, measure_s: f64) -> (f64, f64) {

@@ -60,6 +60,10 @@ pub struct Args {
     /// linear model's.
     #[arg(long, value_name = "SPEC")]
     pub base: Option<twin::base::BaseSpec>,
+    /// Step on the parameter file's `[base]` profile (by default the step
+    /// is on a still base, so that its metrics are the loop's).
+    #[arg(long, conflicts_with = "base")]
+    pub with_base: bool,
 }
 
 /// `--base`: the source of the base's motion (a file is read here).
@@ -131,6 +135,12 @@ fn run_base(args: &Args, config: &twin::Config, spec: &twin::base::BaseSpec) -> 
         outln!("{}", serde_json::to_string_pretty(&out)?)?;
         return Ok(());
     }
+    out!("{}", base_text(&out))?;
+    Ok(())
+}
+
+/// `laser simulate --base` in words.
+fn base_text(out: &BaseOutput) -> String {
     let mut text = format!(
         "base {}: {} s simulated (the coupled gimbal), jitter from {} s on\n",
         out.base, out.run.duration_s, out.run.measured_from_s
@@ -145,13 +155,21 @@ fn run_base(args: &Args, config: &twin::Config, spec: &twin::base::BaseSpec) -> 
                 );
             }
             None => {
+                let when = out.run.left_screen_s.map_or_else(String::new, |t| {
+                    format!(" (it left the screen at {t:.4} s)")
+                });
                 let _ = writeln!(
                     text,
-                    "  {name:<5} the dot left the screen at {:?} s",
-                    out.run.left_screen_s
+                    "  {name:<5} no jitter: the dot was off the screen in the measured half{when}"
                 );
             }
         }
+    }
+    if let (Some(t), Some(_), Some(_)) = (out.run.left_screen_s, out.run.yaw, out.run.pitch) {
+        let _ = writeln!(
+            text,
+            "  the dot left the screen at {t:.4} s, before the measured half, and came back"
+        );
     }
     if let Some(d) = &out.predicted
         && let Some(j) = d.jitter
@@ -162,8 +180,27 @@ fn run_base(args: &Args, config: &twin::Config, spec: &twin::base::BaseSpec) -> 
             d.axis, j.rms_px, j.peak_px
         );
     }
-    out!("{text}")?;
-    Ok(())
+    text
+}
+
+/// Sets a still base for the step unless `with_base`; the note that says
+/// what was done with the parameter file's `[base]` profile, if it has one.
+fn still_for_the_step(config: &mut twin::Config, with_base: bool) -> Option<String> {
+    let profile = config.base.profile;
+    if profile == twin::base::BaseMotion::Still {
+        return None;
+    }
+    if with_base {
+        return Some(format!(
+            "the step is on the parameter file's moving base ({profile}): the metrics include \
+             the base's motion"
+        ));
+    }
+    config.base = twin::base::BaseParams::default();
+    Some(format!(
+        "the parameter file's [base] profile ({profile}) is left out: the step is on a still base \
+         (--with-base steps on it; --base SPEC measures the jitter)"
+    ))
 }
 
 #[derive(Debug, Serialize)]
@@ -175,6 +212,12 @@ struct Output<'a> {
     timing: &'a Timing,
     step: Option<StepInfo>,
     left_screen_s: Option<f64>,
+    /// The base the step ran on (`still`, or the file's profile with
+    /// `--with-base`).
+    base: String,
+    /// What was done with the parameter file's `[base]` profile.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    note: Option<String>,
 }
 
 /// Runs `laser simulate`.
@@ -188,6 +231,10 @@ pub fn run(args: &Args) -> Result<()> {
     let timing = config.sim.resolve().context("invalid [sim] parameters")?;
     if let Some(spec) = &args.base {
         return run_base(args, &config, spec);
+    }
+    let note = still_for_the_step(&mut config, args.with_base);
+    if let Some(n) = &note {
+        tracing::warn!("{n}");
     }
     // The CSV is written while the run streams: nothing is kept.
     let mut csv = match &args.csv {
@@ -211,6 +258,8 @@ pub fn run(args: &Args) -> Result<()> {
         timing: &timing,
         step: run.metrics,
         left_screen_s: run.left_screen_s,
+        base: config.base.profile.to_string(),
+        note,
     };
     if args.json {
         outln!("{}", serde_json::to_string_pretty(&out)?)?;
@@ -298,6 +347,9 @@ fn report(o: &Output<'_>) -> String {
         t.camera_latency_s() * 1e3,
         if t.quantize { ", whole pixels" } else { "" }
     );
+    if let Some(note) = &o.note {
+        let _ = writeln!(out, "note: {note}");
+    }
     if let Some(t) = o.left_screen_s {
         let _ = writeln!(
             out,
@@ -320,4 +372,59 @@ fn report(o: &Output<'_>) -> String {
     let _ = writeln!(out, "  peak time (s)           {:.5}", s.peak_time_s);
     let _ = writeln!(out, "  steady state (cm)       {:.5}", s.steady_state);
     out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn on_a_moving_base() -> twin::Config {
+        let mut c = twin::Config::default();
+        c.base.profile = "sine:axis=z,f=2,deg=1".parse().expect("profile");
+        c
+    }
+
+    #[test]
+    fn a_base_profile_in_the_file_is_left_out_of_the_step_and_said() {
+        let mut c = on_a_moving_base();
+        let note = still_for_the_step(&mut c, false).expect("a note");
+        assert!(
+            note.contains("sine:axis=z,f=2,deg=1") && note.contains("still"),
+            "{note}"
+        );
+        assert_eq!(c.base.profile, twin::base::BaseMotion::Still);
+        // The step's metrics are the loop's (8.2 % overshoot), not the
+        // base's (177 %).
+        let run = run_step_streaming(&c, Axis::Yaw, 0.5, 2.0, |_, _| {}).expect("run");
+        let overshoot = run.metrics.expect("metrics").overshoot_pct;
+        assert!(overshoot < 20.0, "{overshoot}");
+        // Asked for, the base stays, and the note says the metrics hold it.
+        let mut c = on_a_moving_base();
+        let note = still_for_the_step(&mut c, true).expect("a note");
+        assert!(note.contains("include"), "{note}");
+        assert_ne!(c.base.profile, twin::base::BaseMotion::Still);
+        // A still base: nothing to say.
+        assert_eq!(
+            still_for_the_step(&mut twin::Config::default(), false),
+            None
+        );
+    }
+
+    #[test]
+    fn a_base_runs_text_says_when_the_dot_left_in_words() {
+        let out = BaseOutput {
+            base: "csv:pulse.csv".into(),
+            run: twin::sim::BaseRun {
+                duration_s: 4.0,
+                measured_from_s: 2.0,
+                yaw: None,
+                pitch: None,
+                left_screen_s: Some(0.2092),
+            },
+            predicted: None,
+        };
+        let text = base_text(&out);
+        assert!(text.contains("left the screen at 0.2092 s"), "{text}");
+        assert!(!text.contains("Some("), "{text}");
+    }
 }
