@@ -48,7 +48,12 @@ pub struct Args {
     pub accounts: Vec<String>,
     /// Where `--accounts` writes router.json5, credentials.txt and one
     /// NAME.password file per account (for `--password-file`).
-    #[arg(short = 'o', long = "output", value_name = "DIR", requires = "accounts")]
+    #[arg(
+        short = 'o',
+        long = "output",
+        value_name = "DIR",
+        requires = "accounts"
+    )]
     pub output: Option<PathBuf>,
     /// A person's own account (repeatable; the credentials file must
     /// list it): it may command as an operator does, and it alone may
