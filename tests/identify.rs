@@ -3,12 +3,14 @@
 //! `laser identify` gives back the gimbal's plant and camera latency, and
 //! `laser frf` measures the twin's loop and the gimbal's.
 
+use std::path::Path;
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
 use laser_bus::Keys;
 use serde_json::Value;
 use twin::Axis;
+use twin::ident::{AmpSeries, CameraSeries};
 
 use crate::bus::{Json, TIMEOUT, free_port, hub, laser_bridge, unique_unit};
 use crate::support::{Killed, laser, laser_json, scratch, wait_exit};
@@ -302,6 +304,51 @@ async fn an_excited_recording_gives_back_the_gimbals_plant_and_both_loops() {
     );
 }
 
+/// A recording of `amp` and `camera` as another lab's tool writes it
+/// (`tests/python/write_foreign_mcap.py`: topics `/rig/hw/..`, unit
+/// `rig`), 50 s after its clock's start, with the frames stamped
+/// `camera_shift_s` after they were taken and received when stamped;
+/// its path.
+fn foreign_recording(
+    dir: &Path,
+    name: &str,
+    amp: &AmpSeries,
+    camera: &CameraSeries,
+    camera_shift_s: f64,
+) -> String {
+    let mut lines = String::new();
+    for k in 0..amp.t_s.len() {
+        lines.push_str(
+            &serde_json::json!({"topic": "hw/amp/yaw", "t_s": 50.0 + amp.t_s[k], "v_cmd": amp.v_cmd[k],
+                "v_out": amp.v_out[k], "current_a": amp.current_a[k], "omega_rad_s": amp.omega_rad_s[k]})
+            .to_string(),
+        );
+        lines.push('\n');
+    }
+    for (frame, (t, px)) in camera.t_s.iter().zip(&camera.px).enumerate() {
+        lines.push_str(
+            &serde_json::json!({"topic": "hw/camera", "t_s": 50.0 + t + camera_shift_s, "frame": frame,
+                "x_px": px, "y_px": 240.0, "found": true})
+            .to_string(),
+        );
+        lines.push('\n');
+    }
+    let jsonl = dir.join(format!("{name}.jsonl"));
+    std::fs::write(&jsonl, lines).expect("write");
+    let file = dir.join(format!("{name}.mcap"));
+    let out = Command::new(crate::support::python())
+        .arg(crate::support::repo_root().join("tests/python/write_foreign_mcap.py"))
+        .args([&jsonl, &file])
+        .output()
+        .expect("python runs");
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    file.to_string_lossy().into_owned()
+}
+
 /// Another lab's recording: written by Python's `mcap` with its own topic
 /// names, no schemas, a camera that stamps frames when they arrive
 /// (12 ms after capture).
@@ -318,37 +365,7 @@ fn a_recording_from_another_tool_with_its_own_topics_is_identified() {
     let truth = config.yaw.plant;
     let (amp, camera) =
         twin::ident::synthetic::closed_loop_yaw(&config, 6.0, 5).expect("telemetry");
-    let mut lines = String::new();
-    for k in 0..amp.t_s.len() {
-        lines.push_str(
-            &serde_json::json!({"topic": "hw/amp/yaw", "t_s": 50.0 + amp.t_s[k], "v_cmd": amp.v_cmd[k],
-                "v_out": amp.v_out[k], "current_a": amp.current_a[k], "omega_rad_s": amp.omega_rad_s[k]})
-            .to_string(),
-        );
-        lines.push('\n');
-    }
-    for (frame, (t, px)) in camera.t_s.iter().zip(&camera.px).enumerate() {
-        lines.push_str(
-            &serde_json::json!({"topic": "hw/camera", "t_s": 50.0 + t + 0.012, "frame": frame,
-                "x_px": px, "y_px": 240.0, "found": true})
-            .to_string(),
-        );
-        lines.push('\n');
-    }
-    let jsonl = dir.join("telemetry.jsonl");
-    std::fs::write(&jsonl, lines).expect("write");
-    let file = dir.join("foreign.mcap");
-    let out = Command::new(crate::support::python())
-        .arg(crate::support::repo_root().join("tests/python/write_foreign_mcap.py"))
-        .args([&jsonl, &file])
-        .output()
-        .expect("python runs");
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    let file_s = file.to_string_lossy().into_owned();
+    let file_s = foreign_recording(&dir, "foreign", &amp, &camera, 0.012);
     let found = laser_json(&["identify", &file_s, "--unit", "rig", "--json"]);
     assert_eq!(found["unit"], "rig", "{found}");
     for (key, value) in [
@@ -372,4 +389,210 @@ fn a_recording_from_another_tool_with_its_own_topics_is_identified() {
     assert!(!out.status.success());
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(err.contains("`rig`"), "{err}");
+}
+
+/// The twin's closed loop of a plant off the paper's (1 kHz controller),
+/// with `coulomb_nm` of friction and the amplifier limit `limit_v`, and
+/// noise on the speed (0.5 %), the current (1 %), the voltage (0.5 %)
+/// and the frames (0.3 px).
+fn bench_loop(coulomb_nm: f64, limit_v: Option<f64>) -> (AmpSeries, CameraSeries) {
+    let mut config = twin::Config::from_toml(twin::params::PAPER_TOML, "paper").expect("paper");
+    config.sim.profile = twin::sim::Profile::Dspace;
+    let p = &mut config.yaw.plant;
+    p.j_kg_m2 *= 1.3;
+    p.ra_ohm *= 0.8;
+    p.amp_limit_v = limit_v;
+    let (mut amp, mut camera) =
+        twin::ident::synthetic::closed_loop_yaw_with_friction(&config, 5.0, 9, coulomb_nm)
+            .expect("telemetry");
+    let mut noise = twin::rng::Noise::new(17);
+    let mut add = |values: &mut Vec<f64>, fraction: f64| {
+        let n = values.len() as f64;
+        let mean = values.iter().sum::<f64>() / n;
+        let sd = (values.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / n).sqrt();
+        for v in values.iter_mut() {
+            *v += fraction * sd * noise.gaussian();
+        }
+    };
+    add(&mut amp.omega_rad_s, 0.005);
+    add(&mut amp.current_a, 0.01);
+    add(&mut amp.v_out, 0.005);
+    for p in &mut camera.px {
+        *p += 0.3 * noise.gaussian();
+    }
+    (amp, camera)
+}
+
+/// The body of a written parameter file: its lines without the comment
+/// head.
+fn body(text: &str) -> Vec<&str> {
+    text.lines().filter(|l| !l.starts_with('#')).collect()
+}
+
+#[test]
+fn a_latency_the_report_calls_not_measured_is_never_written() {
+    let dir = scratch("identify-latency");
+    let (amp, camera) = bench_loop(0.0, None);
+    // Frames stamped on arrival 300 ms after capture, beyond the default
+    // search of 200 ms.
+    let late = foreign_recording(&dir, "late", &amp, &camera, 0.3);
+    let fitted = dir.join("late.toml");
+    let found = laser_json(&["identify", &late, "--json", "-o", &fitted.to_string_lossy()]);
+    assert_eq!(found["trusted"], true, "{found}");
+    assert_eq!(found["camera_latency_ms"]["measured"], false, "{found}");
+    let text = std::fs::read_to_string(&fitted).expect("fitted file");
+    assert!(
+        !body(&text)
+            .iter()
+            .any(|l| l.starts_with("camera_latency_ms")),
+        "{text}"
+    );
+    assert!(text.contains("not measured"), "{text}");
+    // The frames' rate and quantisation are written all the same.
+    let config = twin::Config::from_toml(&text, "fitted").expect("reads back");
+    let rate = config.sim.camera_rate_hz.expect("camera_rate_hz");
+    assert!((rate - 30.0).abs() < 0.3, "{rate}");
+    assert_eq!(config.sim.quantize, Some(false));
+
+    // A wider search measures it, and it is written.
+    let wide = dir.join("wide.toml");
+    let found = laser_json(&[
+        "identify",
+        &late,
+        "--json",
+        "--max-latency-ms",
+        "400",
+        "-o",
+        &wide.to_string_lossy(),
+    ]);
+    let latency = &found["camera_latency_ms"];
+    assert_eq!(latency["measured"], true, "{found}");
+    let value = latency["value"].as_f64().expect("a latency");
+    assert!((value - 300.0).abs() < 1.0, "{found}");
+    let config = twin::Config::from_toml(&std::fs::read_to_string(&wide).expect("wide"), "wide")
+        .expect("reads back");
+    let written = config.sim.camera_latency_ms.expect("camera_latency_ms");
+    assert!((written - value).abs() < 0.01, "{written} for {value}");
+
+    // A camera clock 20 ms ahead: said, and not written as 0.
+    let ahead = foreign_recording(&dir, "ahead", &amp, &camera, -0.02);
+    let ahead_toml = dir.join("ahead.toml");
+    let found = laser_json(&[
+        "identify",
+        &ahead,
+        "--json",
+        "-o",
+        &ahead_toml.to_string_lossy(),
+    ]);
+    let latency = &found["camera_latency_ms"];
+    assert_eq!(latency["measured"], false, "{found}");
+    assert!(
+        latency["note"]
+            .as_str()
+            .is_some_and(|n| n.contains("ahead")),
+        "{found}"
+    );
+    let text = std::fs::read_to_string(&ahead_toml).expect("fitted file");
+    assert!(
+        !body(&text)
+            .iter()
+            .any(|l| l.starts_with("camera_latency_ms")),
+        "{text}"
+    );
+}
+
+#[test]
+fn unusable_frames_warn_and_the_plant_is_identified_from_the_amplifier() {
+    let dir = scratch("identify-no-camera");
+    let (amp, camera) = bench_loop(0.0, None);
+    // Frames on a clock of their own, 1.7e9 s away.
+    let other = foreign_recording(&dir, "other-clock", &amp, &camera, 1.7e9);
+    let found = laser_json(&["identify", &other, "--json"]);
+    assert!(found["camera_latency_ms"].is_null(), "{found}");
+    let warnings = found["warnings"].to_string();
+    assert!(warnings.contains("not measured"), "{warnings}");
+    let j = found["params"]["j_kg_m2"]["value"].as_f64().expect("J");
+    let truth = twin::params::PlantParams::PAPER.j_kg_m2 * 1.3;
+    assert!((j / truth - 1.0).abs() < 0.01, "{j} for {truth}");
+
+    // --no-camera leaves the frames out and the start file's camera in.
+    let fitted = dir.join("fitted.toml");
+    let found = laser_json(&[
+        "identify",
+        &other,
+        "--json",
+        "--no-camera",
+        "-o",
+        &fitted.to_string_lossy(),
+    ]);
+    assert!(found["camera"].is_null(), "{found}");
+    assert_eq!(found["warnings"], serde_json::json!([]), "{found}");
+    let config = twin::Config::from_toml(&std::fs::read_to_string(&fitted).expect("fitted"), "f")
+        .expect("reads back");
+    assert_eq!(config.sim.camera_rate_hz, None);
+    assert_eq!(config.sim.camera_latency_ms, None);
+}
+
+#[test]
+fn a_flagged_fit_is_not_written_unless_forced_and_a_clip_names_its_limit() {
+    let dir = scratch("identify-flagged");
+    // The amplifier clips at 1 mV; the start file (the paper's) knows no
+    // limit.
+    let (amp, camera) = bench_loop(0.0, Some(1e-3));
+    let clipped = foreign_recording(&dir, "clipped", &amp, &camera, 0.0);
+    let fitted = dir.join("clipped.toml");
+    let out = laser(&["identify", &clipped, "-o", &fitted.to_string_lossy()]);
+    assert!(!out.status.success());
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(stdout.contains("FLAGGED: v_out is clipped"), "{stdout}");
+    assert!(
+        stderr.contains("not written")
+            && stderr.contains("amp_limit_v = 1.0")
+            && stderr.contains("--force"),
+        "{stderr}"
+    );
+    assert!(!fitted.exists());
+    // --force writes it, with the flags in its head.
+    let out = laser(&[
+        "identify",
+        &clipped,
+        "--force",
+        "-o",
+        &fitted.to_string_lossy(),
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let text = std::fs::read_to_string(&fitted).expect("fitted file");
+    assert!(
+        text.contains("# FLAGGED (written with --force): v_out is clipped"),
+        "{text}"
+    );
+    // With the proposed limit in the start file, the fit is trusted.
+    let start = dir.join("limited.toml");
+    let limited =
+        twin::params::PAPER_TOML.replacen("[yaw.plant]", "[yaw.plant]\namp_limit_v = 1.0e-3", 1);
+    assert!(limited.contains("amp_limit_v = 1.0e-3"));
+    std::fs::write(&start, limited).expect("start file");
+    let found = laser_json(&[
+        "identify",
+        &clipped,
+        "--json",
+        "--config",
+        &start.to_string_lossy(),
+    ]);
+    assert_eq!(found["trusted"], true, "{found}");
+
+    // Coulomb friction, which the model lacks: flagged, not written.
+    let (amp, camera) = bench_loop(5e-6, None);
+    let rubbing = foreign_recording(&dir, "friction", &amp, &camera, 0.0);
+    let fitted = dir.join("friction.toml");
+    let out = laser(&["identify", &rubbing, "-o", &fitted.to_string_lossy()]);
+    assert!(!out.status.success());
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(stderr.contains("model does not explain"), "{stderr}");
+    assert!(!fitted.exists());
 }

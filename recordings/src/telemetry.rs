@@ -42,6 +42,18 @@ pub struct UnitTelemetry {
     pub unreadable: u64,
 }
 
+/// How much later than the amplifiers' samples a camera's frames reach
+/// the recorder, and how well that is known.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct Delivery {
+    /// The delay, s (see [`UnitTelemetry::camera_delivery_s`]).
+    pub s: f64,
+    /// Its standard deviation, s: the amplifiers' sample period over
+    /// sqrt(12) (a delay read off samples one period apart) and the
+    /// spread of the frames' differences over sqrt(frames).
+    pub std_s: f64,
+}
+
 impl UnitTelemetry {
     /// How long after capture a camera frame reaches the recorder beyond
     /// what the amplifiers' samples take, s: for each frame, the newest
@@ -52,6 +64,12 @@ impl UnitTelemetry {
     /// delay; 0 when either stream is missing.
     #[must_use]
     pub fn camera_delivery_s(&self) -> f64 {
+        self.camera_delivery().s
+    }
+
+    /// [`UnitTelemetry::camera_delivery_s`] with its standard deviation.
+    #[must_use]
+    pub fn camera_delivery(&self) -> Delivery {
         let mut amp: Vec<(f64, f64)> = self
             .amp
             .iter()
@@ -60,6 +78,24 @@ impl UnitTelemetry {
             .filter(|(l, t)| l.is_finite() && t.is_finite())
             .collect();
         amp.sort_by(|a, b| a.0.total_cmp(&b.0));
+        // The amplifiers' sample period: the median step of one axis's
+        // stamps (the other's samples share the instants).
+        let period_s = self
+            .amp
+            .iter()
+            .filter_map(|a| {
+                let mut t: Vec<f64> = a.iter().map(|s| s.t_s).filter(|t| t.is_finite()).collect();
+                t.sort_by(f64::total_cmp);
+                let steps: Vec<f64> = t
+                    .windows(2)
+                    .map(|w| w[1] - w[0])
+                    .filter(|d| *d > 0.0)
+                    .collect();
+                twin::stats::median(&steps)
+            })
+            .reduce(f64::min)
+            .unwrap_or(0.0);
+        let quantization = period_s / 12f64.sqrt();
         // The newest stamp received up to each receive time.
         let mut newest = Vec::with_capacity(amp.len());
         let mut top = f64::NEG_INFINITY;
@@ -67,7 +103,7 @@ impl UnitTelemetry {
             top = top.max(*t);
             newest.push((*l, top));
         }
-        let mut d: Vec<f64> = self
+        let d: Vec<f64> = self
             .frames
             .iter()
             .filter_map(|(log_c, f)| {
@@ -76,13 +112,23 @@ impl UnitTelemetry {
                 (log_c - log_a <= 0.05 && f.t_s.is_finite()).then_some(t_a - f.t_s)
             })
             .collect();
-        if d.len() >= 3 {
-            d.sort_by(f64::total_cmp);
-            return d[d.len() / 2].max(0.0);
+        if d.len() >= 3
+            && let Some(median) = twin::stats::median(&d)
+        {
+            let deviations: Vec<f64> = d.iter().map(|v| (v - median).abs()).collect();
+            // 1.4826 MAD: the standard deviation of normal differences.
+            let spread = 1.4826 * twin::stats::median(&deviations).unwrap_or(0.0);
+            return Delivery {
+                s: median.max(0.0),
+                std_s: quantization.hypot(spread / (d.len() as f64).sqrt()),
+            };
         }
         match (self.camera_least_delay_s, self.amp_least_delay_s) {
-            (Some(c), Some(a)) => (c - a).max(0.0),
-            _ => 0.0,
+            (Some(c), Some(a)) => Delivery {
+                s: (c - a).max(0.0),
+                std_s: quantization,
+            },
+            _ => Delivery::default(),
         }
     }
 
@@ -304,5 +350,41 @@ mod tests {
         let (_, u) = t.unit(None).expect("one unit");
         // The frame goes with the sample sent just before it.
         approx::assert_abs_diff_eq!(u.camera_delivery_s(), 0.004, epsilon = 1.01e-3);
+    }
+
+    #[test]
+    fn the_delivery_is_known_to_a_sample_period_over_sqrt_12() {
+        // Telemetry at 1 kHz, received 1 ms after its stamps; frames every
+        // 1/30 s (a third of a period apart on the telemetry's grid), sent
+        // 5 ms after capture: what arrives with a frame is 4 to 5 ms
+        // newer than it, and the median, 4.67 ms, is known to 1 ms /
+        // sqrt(12) = 0.29 ms.
+        let mut t = Telemetry::default();
+        let mut messages: Vec<(u64, &str, String)> = Vec::new();
+        for k in 0..3000u64 {
+            let t_s = k as f64 * 1e-3;
+            let a = format!(
+                r#"{{"t_s": {t_s}, "v_cmd": 0.1, "v_out": 0.3, "current_a": 0.01, "omega_rad_s": 1.0}}"#
+            );
+            messages.push((k * 1_000_000 + 1_000_000, "laser/u/hw/amp/yaw", a));
+        }
+        for j in 0..80u64 {
+            let t_s = 0.2 + j as f64 / 30.0;
+            let c = format!(
+                r#"{{"t_s": {t_s}, "frame": {j}, "x_px": 1.0, "y_px": 1.0, "found": true}}"#
+            );
+            let log_ns = ((t_s + 0.006) * 1e9).round() as u64;
+            messages.push((log_ns, "laser/u/hw/camera", c));
+        }
+        messages.sort_by_key(|m| m.0);
+        for (log_ns, topic, payload) in &messages {
+            t.take(topic, *log_ns, payload.as_bytes());
+        }
+        let (_, u) = t.unit(None).expect("one unit");
+        let d = u.camera_delivery();
+        approx::assert_abs_diff_eq!(d.s, 0.00467, epsilon = 0.2e-3);
+        approx::assert_abs_diff_eq!(d.std_s, 1e-3 / 12f64.sqrt(), epsilon = 0.05e-3);
+        assert!((d.s - 0.005).abs() < 2.0 * d.std_s, "{d:?}");
+        assert_eq!(u.camera_delivery_s(), d.s);
     }
 }

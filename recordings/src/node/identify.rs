@@ -34,6 +34,18 @@ pub struct Args {
     /// Kt = Kb, as in SI units they are for one motor).
     #[arg(long)]
     pub free_kt_kb: bool,
+    /// Leave the camera's frames out: the plant alone, and the start
+    /// file's camera in the written file.
+    #[arg(long)]
+    pub no_camera: bool,
+    /// Longest camera latency searched, ms (the search starts at -50 ms).
+    #[arg(long, value_name = "MS", default_value_t = 200.0)]
+    pub max_latency_ms: f64,
+    /// Write FITTED.toml even when the fit is flagged (a model error, a
+    /// clipped amplifier, a parameter that ran off); the flags go into
+    /// its header.
+    #[arg(long)]
+    pub force: bool,
     /// The start file: initial values, the gear, the other axis, `[screen]`
     /// and `[sim]` of the written file.
     #[command(flatten)]
@@ -99,16 +111,22 @@ pub fn run(args: &Args) -> Result<()> {
         current_a: amp.iter().map(|a| a.current_a).collect(),
         omega_rad_s: amp.iter().map(|a| a.omega_rad_s).collect(),
     };
-    let px = t.camera_px(args.axis);
+    let px = if args.no_camera {
+        Vec::new()
+    } else {
+        t.camera_px(args.axis)
+    };
+    let delivery = t.camera_delivery();
     let camera = (!px.is_empty()).then(|| CameraSeries {
         t_s: px.iter().map(|p| p.0).collect(),
         px: px.iter().map(|p| p.1).collect(),
-        delivery_s: t.camera_delivery_s(),
+        delivery_s: delivery.s,
+        delivery_std_s: delivery.std_s,
     });
     let options = IdentOptions {
         fixed,
         tie_kt_kb: !args.free_kt_kb,
-        ..IdentOptions::default()
+        max_latency_s: args.max_latency_ms * 1e-3,
     };
     let found = identify(
         &series,
@@ -121,11 +139,30 @@ pub fn run(args: &Args) -> Result<()> {
         let mut v = serde_json::to_value(&found)?;
         v["axis"] = serde_json::json!(args.axis);
         v["unit"] = serde_json::json!(unit);
+        v["trusted"] = serde_json::json!(found.trusted());
+        let messages: Vec<String> = found.problems.iter().map(ToString::to_string).collect();
+        if let Some(list) = v["problems"].as_array_mut() {
+            for (p, m) in list.iter_mut().zip(messages) {
+                p["message"] = serde_json::json!(m);
+            }
+        }
         outln!("{}", serde_json::to_string_pretty(&v)?)?;
     } else {
         out!("{}", report(&found, args.axis, unit, &args.file))?;
     }
     if let Some(out) = &args.output {
+        if !found.trusted() && !args.force {
+            bail!(
+                "-o {}: not written: the fit is flagged ({}); --force writes it anyway",
+                out.display(),
+                found
+                    .problems
+                    .iter()
+                    .map(ToString::to_string)
+                    .collect::<Vec<_>>()
+                    .join("; ")
+            );
+        }
         let text = fitted_file(&start, args.axis, &found, &args.file, now_s())?;
         write_new(out, &text)?;
         tracing::info!("wrote {}", out.display());
@@ -152,8 +189,9 @@ fn write_new(path: &Path, text: &str) -> Result<()> {
 }
 
 /// The parameter file of this unit: the start file with the fitted axis's
-/// plant and the camera's latency in `[sim]`, under a comment that says
-/// from which recording, when and how well.
+/// plant, and in `[sim]` the camera's frame rate and quantisation and the
+/// latency when measured, under a comment that says from which recording,
+/// when and how well.
 ///
 /// # Errors
 /// The fitted values do not make a valid parameter file.
@@ -166,12 +204,35 @@ pub fn fitted_file(
 ) -> Result<String> {
     let mut config = *start;
     config.axis_mut(axis).plant = found.plant;
-    if let Some(l) = &found.camera_latency_ms {
-        // A camera on a clock a little ahead can show a shift below zero;
-        // the twin's latency cannot be.
-        let ms = (l.value * 100.0).round() / 100.0;
-        let step_ms = 500.0 / config.sim.plant_rate_hz.unwrap_or(10_000.0);
-        config.sim.camera_latency_ms = Some(if ms < step_ms { 0.0 } else { ms });
+    let mut camera_notes = Vec::new();
+    if let Some(c) = &found.camera {
+        config.sim.camera_rate_hz = Some((c.rate_hz * 1e3).round() / 1e3);
+        config.sim.quantize = Some(c.whole_px);
+        camera_notes.push(format!(
+            "camera_rate_hz and quantise from {} frames ({}whole pixels)",
+            c.frames,
+            if c.whole_px { "" } else { "not " }
+        ));
+    }
+    match &found.camera_latency_ms {
+        Some(l) if l.measured => {
+            let ms = (l.value * 100.0).round() / 100.0;
+            // Shorter than half a plant step is no latency to the twin.
+            let step_ms = 500.0 / config.sim.plant_rate_hz.unwrap_or(10_000.0);
+            config.sim.camera_latency_ms = Some(if ms < step_ms { 0.0 } else { ms });
+            if ms < 0.0 {
+                camera_notes.push(format!(
+                    "camera_latency_ms = 0: measured {ms:.2} ms, below 0 within its standard \
+                     deviation"
+                ));
+            }
+        }
+        Some(l) => camera_notes.push(format!(
+            "camera_latency_ms kept from the start file: the latency is not measured ({})",
+            l.note.as_deref().unwrap_or("")
+        )),
+        None => camera_notes
+            .push("camera_latency_ms kept from the start file: no camera fit".to_owned()),
     }
     config
         .validate()
@@ -206,6 +267,9 @@ pub fn fitted_file(
     for (signal, pct) in &found.fit_pct {
         let _ = writeln!(head, "#   {signal}: {pct:.2} %");
     }
+    for p in &found.problems {
+        let _ = writeln!(head, "# FLAGGED (written with --force): {p}");
+    }
     let _ = writeln!(head, "# Estimates (value +- standard deviation):");
     for (key, e) in &found.params {
         let std = e.std.map_or_else(String::new, |s| format!(" +- {s:.4e}"));
@@ -220,11 +284,15 @@ pub fn fitted_file(
     }
     if let Some(l) = &found.camera_latency_ms {
         let std = l.std.map_or_else(String::new, |s| format!(" +- {s:.2}"));
-        let _ = writeln!(head, "#   camera latency = {:.2} ms{std}", l.value);
+        let flag = if l.measured { "" } else { " (not measured)" };
+        let _ = writeln!(head, "#   camera latency = {:.2} ms{std}{flag}", l.value);
+    }
+    for n in &camera_notes {
+        let _ = writeln!(head, "# {n}.");
     }
     let _ = writeln!(
         head,
-        "# The other axis, [screen] and [sim] are the start file's.\n"
+        "# The other axis, [screen] and the rest of [sim] are the start file's.\n"
     );
     // The file must read back as what was fitted.
     Config::from_toml(&format!("{head}{body}"), "the fitted file")
@@ -278,17 +346,42 @@ fn report(found: &Identified, axis: Axis, unit: &str, file: &Path) -> String {
     match &found.camera_latency_ms {
         Some(l) => {
             let std = l.std.map_or_else(|| "-".to_owned(), |v| format!("{v:.2}"));
+            let flag = match (&l.note, l.measured) {
+                (Some(n), false) => format!("NOT MEASURED: {n}"),
+                (Some(n), true) => n.clone(),
+                (None, _) => String::new(),
+            };
             let _ = writeln!(
                 s,
-                "{:<16} {:>14} {:>12}",
+                "{:<16} {:>14} {:>12} {:>8}  {flag}",
                 "camera latency",
                 format!("{:.2} ms", l.value),
-                format!("{std} ms")
+                format!("{std} ms"),
+                ""
             );
+        }
+        None if found.camera.is_some() => {
+            let _ = writeln!(s, "camera latency: not measured (see the warnings)");
         }
         None => {
             let _ = writeln!(s, "camera latency: no camera frames of this axis");
         }
+    }
+    if let Some(c) = &found.camera {
+        let _ = writeln!(
+            s,
+            "camera: {} frames at {:.2} Hz, {}, {} used{}",
+            c.frames,
+            c.rate_hz,
+            if c.whole_px {
+                "whole pixels"
+            } else {
+                "sub-pixel positions"
+            },
+            c.used,
+            c.residual_px
+                .map_or_else(String::new, |r| format!(", residual {r:.2} px"))
+        );
     }
     let _ = writeln!(s, "fit (normalised RMS error):");
     for (signal, pct) in &found.fit_pct {
@@ -296,6 +389,9 @@ fn report(found: &Identified, axis: Axis, unit: &str, file: &Path) -> String {
     }
     for w in &found.warnings {
         let _ = writeln!(s, "warning: {w}");
+    }
+    for p in &found.problems {
+        let _ = writeln!(s, "FLAGGED: {p}");
     }
     s
 }

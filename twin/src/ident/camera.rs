@@ -3,7 +3,7 @@
 //! laser angle integrated from the telemetry's speed.
 
 use super::data::{MIN_FRAMES, Prepared, std_dev};
-use super::{CameraSeries, IdentError};
+use super::{CameraFrames, CameraSeries, IdentError};
 
 /// Spacing of the latency grid, s.
 const GRID_S: f64 = 1e-3;
@@ -20,11 +20,18 @@ pub(super) struct CameraFit {
     pub scale_px_per_rad: f64,
     /// Normalised RMS error of the positions at the optimum, %.
     pub fit_pct: f64,
+    /// RMS of the positions' errors at the optimum, px.
+    pub residual_px: f64,
     /// Frames used.
     pub frames: usize,
-    /// The optimum lies on the edge of the grid.
+    /// The optimum lies within [`EDGE_S`] of an edge of the search: the
+    /// cost may go on falling beyond it.
     pub at_edge: bool,
 }
+
+/// A minimum closer than this to an edge of the search is taken as on
+/// it, s.
+pub(super) const EDGE_S: f64 = 5e-3;
 
 /// Laser angle on the telemetry's samples: the integral of the speed over
 /// each segment from zero at its start, times the gear ratio. Inside a
@@ -86,7 +93,21 @@ fn project(groups: &[Vec<(f64, f64)>]) -> (f64, f64) {
 /// The earliest shift tried, s: a camera on a clock of its own may stamp
 /// its frames a little ahead of the amplifiers' clock, and a shift of 0
 /// (stamps at capture) must lie inside the search, not on its edge.
-const EARLIEST_S: f64 = -0.05;
+pub(super) const EARLIEST_S: f64 = -0.05;
+
+/// The frames' rate and quantisation (`used` 0 and no residual until the
+/// latency is fitted); `None` for fewer than two frames.
+pub(super) fn frames(camera: &CameraSeries) -> Option<CameraFrames> {
+    let steps: Vec<f64> = camera.t_s.windows(2).map(|w| w[1] - w[0]).collect();
+    let period = crate::stats::median(&steps)?;
+    Some(CameraFrames {
+        frames: camera.t_s.len(),
+        used: 0,
+        rate_hz: 1.0 / period,
+        whole_px: camera.px.iter().all(|p| p.fract() == 0.0),
+        residual_px: None,
+    })
+}
 
 /// Fits latency (`EARLIEST_S` to `max_latency_s`), scale and offsets to
 /// the frames.
@@ -136,10 +157,11 @@ pub(super) fn fit(
     let best = (0..sse.len())
         .min_by(|&a, &b| sse[a].total_cmp(&sse[b]))
         .unwrap_or(0);
-    let at_edge = best == 0 || best == n_grid;
+    let margin = (EDGE_S / GRID_S).round() as usize;
+    let at_edge = best <= margin || best + margin >= n_grid;
     let mut latency_s = shift(best);
     let mut curvature = None;
-    if !at_edge {
+    if best > 0 && best < n_grid {
         // Parabolas through three points at 1 ms, then 0.1 ms and 0.01 ms
         // about the last vertex: the cost is not quite a parabola over
         // milliseconds (its cubic term shifts a coarse vertex by about
@@ -161,7 +183,9 @@ pub(super) fn fit(
                 break;
             }
             latency_s += h * (0.5 * (a - c) / second).clamp(-1.0, 1.0);
-            if stage == 1 {
+            // The 1 ms parabola's curvature stands when the 0.1 ms one
+            // is lost in a kink of the interpolated angle.
+            if stage < 2 {
                 curvature = Some(second / (h * h));
             }
         }
@@ -184,6 +208,7 @@ pub(super) fn fit(
         std_s,
         scale_px_per_rad: scale,
         fit_pct: 100.0 * (sse_min / n as f64).sqrt() / spread,
+        residual_px: (sse_min / dof).sqrt(),
         frames: n,
         at_edge,
     })

@@ -5,6 +5,7 @@ use std::collections::{BTreeMap, BTreeSet};
 
 use nalgebra::DVector;
 
+use super::clip::Clip;
 use super::data::{Prepared, std_dev};
 use super::lm::{self, LmError, LmOptions, LmReport};
 use super::model::{simulate_amp, simulate_motor};
@@ -183,9 +184,21 @@ impl Blocks {
     }
 }
 
+/// Each measured channel's noise level (or spread) the fit divides its
+/// errors by, in the channel's unit.
+pub(super) type Weights = BTreeMap<Channel, f64>;
+
 /// The model's errors (measured minus simulated) on the measured channels
-/// of `blocks`, at every sample after each segment's first.
-pub(super) fn errors(p: &PlantParams, data: &Prepared, blocks: Blocks) -> Vec<(Channel, Vec<f64>)> {
+/// of `blocks`, at every sample of each segment. With `weights`, each
+/// segment's simulated start is the one that fits its first samples best
+/// (see [`super::start`]), not the measured one, whose noise would stay
+/// in the model for several time constants.
+pub(super) fn errors(
+    p: &PlantParams,
+    data: &Prepared,
+    blocks: Blocks,
+    weights: Option<&Weights>,
+) -> Vec<(Channel, Vec<f64>)> {
     let v_sim = (blocks != Blocks::Motor || !data.has_v).then(|| simulate_amp(p, data));
     let motor = match (&v_sim, blocks) {
         (_, Blocks::Amp) => None,
@@ -203,19 +216,24 @@ pub(super) fn errors(p: &PlantParams, data: &Prepared, blocks: Blocks) -> Vec<(C
         }
         channels.push((Channel::W, w));
     }
-    channels
+    let mut e: Vec<(Channel, Vec<f64>)> = channels
         .into_iter()
         .map(|(channel, sim)| {
             let m = channel.measured(data);
             let e = data
                 .segments
                 .iter()
-                .flat_map(|s| s.start + 1..s.end)
+                .flat_map(Clone::clone)
                 .map(|k| m[k] - sim[k])
                 .collect();
             (channel, e)
         })
-        .collect()
+        .collect();
+    if let Some(w) = weights {
+        let simulated_v = blocks != Blocks::Motor || !data.has_v;
+        super::start::project(p, data, simulated_v, &mut e, w);
+    }
+    e
 }
 
 fn rms(e: &[f64]) -> f64 {
@@ -228,31 +246,32 @@ type LogStds = Vec<(Param, Option<f64>)>;
 /// One output-error fit of the free parameters of `blocks` from `p`,
 /// twice: weighted first by each channel's spread, then by its noise
 /// level at the first optimum (the RMS of its errors). Returns the plant
-/// at the optimum and the standard deviations of the parameters fitted.
+/// at the optimum, the standard deviations of the parameters fitted and
+/// the weights of the second pass.
 fn fit_blocks(
     plan: &Plan,
     p: &PlantParams,
     data: &Prepared,
     blocks: Blocks,
-) -> Result<(PlantParams, LogStds), LmError> {
+) -> Result<(PlantParams, LogStds, Weights), LmError> {
     let free: Vec<Param> = plan
         .free
         .iter()
         .copied()
         .filter(|q| blocks.holds(*q))
         .collect();
-    if free.is_empty() {
-        return Ok((*p, Vec::new()));
-    }
-    let mut sigma: BTreeMap<Channel, f64> = errors(p, data, blocks)
+    let mut sigma: Weights = errors(p, data, blocks, None)
         .iter()
         .map(|(c, _)| (*c, std_dev(c.measured(data))))
         .collect();
+    if free.is_empty() {
+        return Ok((*p, Vec::new(), sigma));
+    }
     let spread = sigma.clone();
     let mut x = DVector::from_iterator(free.len(), free.iter().map(|q| q.get(p).ln()));
     for pass in 0..2 {
         let residuals = |x: &DVector<f64>| {
-            let e = errors(&plan.set(&free, p, x), data, blocks);
+            let e = errors(&plan.set(&free, p, x), data, blocks, Some(&sigma));
             let n = e.iter().map(|(_, v)| v.len()).sum();
             Some(DVector::from_iterator(
                 n,
@@ -266,39 +285,63 @@ fn fit_blocks(
         x = report.x.clone();
         if pass == 1 {
             let std = free.iter().copied().zip(log_std(&report)).collect();
-            return Ok((plan.set(&free, p, &x), std));
+            return Ok((plan.set(&free, p, &x), std, sigma));
         }
-        for (c, e) in errors(&plan.set(&free, p, &x), data, blocks) {
+        for (c, e) in errors(&plan.set(&free, p, &x), data, blocks, Some(&sigma)) {
             // A floor keeps noiseless data from dividing by zero.
             sigma.insert(c, rms(&e).max(1e-12 * spread[&c]).max(f64::MIN_POSITIVE));
         }
     }
-    Ok((plan.set(&free, p, &x), Vec::new()))
+    Ok((plan.set(&free, p, &x), Vec::new(), sigma))
 }
 
-/// The output-error fit from `start`: block by block when `v_out` is
-/// measured (the amplifier first, whose lag shapes the motor's drive
-/// between samples), the whole plant from the command otherwise. Returns
-/// the fitted plant and the standard deviations of the free
-/// log-parameters.
+/// What the output-error fit found.
+#[derive(Debug, Clone)]
+pub(super) struct Fitted {
+    /// The plant at the optimum (with the detected limit, if any).
+    pub plant: PlantParams,
+    /// Standard deviations of the free log-parameters.
+    pub log_std: BTreeMap<Param, Option<f64>>,
+    /// The last fit's weights: each channel's noise level.
+    pub weights: Weights,
+    /// Where `v_out` is flat at a level the start's amplifier does not
+    /// clip at.
+    pub clip: Option<Clip>,
+}
+
+/// The output-error fit from `start`. With `v_out` measured, the
+/// amplifier is fitted first (and a clip in `v_out` looked for), then the
+/// motor driven by the measured `v_out`: both only start the last fit,
+/// the whole plant simulated from the command against every measured
+/// channel. The motor's input is then the model's amplifier output, not
+/// the measured one, whose noise would bias the armature's parameters;
+/// and the standard deviations are those of all the parameters together.
 pub(super) fn output_error(
     plan: &Plan,
     start: &PlantParams,
     data: &Prepared,
-) -> Result<(PlantParams, BTreeMap<Param, Option<f64>>), LmError> {
-    let mut std = BTreeMap::new();
+) -> Result<Fitted, LmError> {
     let mut p = *start;
-    let blocks: &[Blocks] = if data.has_v {
-        &[Blocks::Amp, Blocks::Motor]
-    } else {
-        &[Blocks::Chain]
-    };
-    for b in blocks {
-        let (fitted, s) = fit_blocks(plan, &p, data, *b)?;
-        p = fitted;
-        std.extend(s);
+    let mut clip = None;
+    if data.has_v {
+        p = fit_blocks(plan, &p, data, Blocks::Amp)?.0;
+        if plan.is_free(Param::AmpGain) && plan.is_free(Param::AmpTau) {
+            clip = super::clip::detect(&p, data);
+        }
+        if let Some(c) = &clip {
+            p.amp_gain = c.amp_gain;
+            p.amp_tau_s = c.amp_tau_s;
+            p.amp_limit_v = Some(c.limit_v);
+        }
+        p = fit_blocks(plan, &p, data, Blocks::Motor)?.0;
     }
-    Ok((p, std))
+    let (plant, log_std, weights) = fit_blocks(plan, &p, data, Blocks::Chain)?;
+    Ok(Fitted {
+        plant,
+        log_std: log_std.into_iter().collect(),
+        weights,
+        clip,
+    })
 }
 
 /// Standard deviations of the log-parameters, `sigma^2 (J^T J)^-1` with

@@ -2,6 +2,7 @@
 //! equation-error least squares that starts the output-error fit.
 
 use std::collections::BTreeMap;
+use std::ops::Range;
 
 use nalgebra::{DMatrix, DVector};
 
@@ -56,6 +57,45 @@ fn motor_step(p: &PlantParams, dt_s: f64) -> Zoh<4, 1> {
     Zoh::new(&a, &[[0.0]; 4], dt_s)
 }
 
+/// The rows of the motor's exact step for i and omega, and 1 -
+/// exp(-dt/tau), by interval length (intervals equal to 1 ns share one).
+type MotorSteps = BTreeMap<i64, ([[f64; 4]; 2], f64)>;
+
+/// Current and speed over the samples `range` from `[i, omega]` at its
+/// first, driven by `v`; `v`, `i` and `w` hold the range's samples only.
+fn run_motor(
+    p: &PlantParams,
+    data: &Prepared,
+    range: Range<usize>,
+    start: [f64; 2],
+    v: &[f64],
+    [i, w]: [&mut [f64]; 2],
+    steps: &mut MotorSteps,
+) {
+    [i[0], w[0]] = start;
+    // The last interval's length and its step.
+    let mut last: Option<(i64, [[f64; 4]; 2], f64)> = None;
+    for (j, k) in (range.start..range.end - 1).enumerate() {
+        let dt = data.dt(k);
+        let key = (dt * 1e9).round() as i64;
+        if last.as_ref().is_none_or(|(k, ..)| *k != key) {
+            let (rows, rise) = *steps.entry(key).or_insert_with(|| {
+                let step = motor_step(p, dt);
+                ([step.phi[0], step.phi[1]], -(-dt / p.amp_tau_s).exp_m1())
+            });
+            last = Some((key, rows, rise));
+        }
+        let Some((_, [pi, pw], rise)) = &last else {
+            continue;
+        };
+        // dv/dt at the sample: c/tau with c = (v+ - v)/(1 - e^(-dt/tau)).
+        let slope = (v[j + 1] - v[j]) / (rise * p.amp_tau_s);
+        let x = [i[j], w[j], v[j], slope];
+        i[j + 1] = pi[0] * x[0] + pi[1] * x[1] + pi[2] * x[2] + pi[3] * x[3];
+        w[j + 1] = pw[0] * x[0] + pw[1] * x[1] + pw[2] * x[2] + pw[3] * x[3];
+    }
+}
+
 /// Current (A) and speed (rad/s) simulated from the amplifier output `v`,
 /// each segment started at the measured speed and at the measured current
 /// (when it is not measured, at the current the voltage and speed drive
@@ -64,37 +104,82 @@ pub(super) fn simulate_motor(p: &PlantParams, data: &Prepared, v: &[f64]) -> [Ve
     let amp = data.amp;
     let n = amp.t_s.len();
     let (mut i, mut w) = (vec![0.0; n], vec![0.0; n]);
-    let mut steps: BTreeMap<i64, Zoh<4, 1>> = BTreeMap::new();
-    // The rows of the step for i and omega, and 1 - exp(-dt/tau), of the
-    // last interval's length.
-    let mut last: Option<(i64, [[f64; 4]; 2], f64)> = None;
+    let mut steps = MotorSteps::new();
     for s in &data.segments {
-        w[s.start] = amp.omega_rad_s[s.start];
-        i[s.start] = if data.has_i {
+        let w0 = amp.omega_rad_s[s.start];
+        let i0 = if data.has_i {
             amp.current_a[s.start]
         } else {
-            (v[s.start] - p.kb_v_s_per_rad * w[s.start]) / p.ra_ohm
+            (v[s.start] - p.kb_v_s_per_rad * w0) / p.ra_ohm
         };
-        for k in s.start..s.end - 1 {
-            let dt = data.dt(k);
-            // Intervals equal to 1 ns share one discretisation.
-            let key = (dt * 1e9).round() as i64;
-            if last.as_ref().is_none_or(|(k, ..)| *k != key) {
-                let step = steps.entry(key).or_insert_with(|| motor_step(p, dt));
-                let rise = -(-dt / p.amp_tau_s).exp_m1();
-                last = Some((key, [step.phi[0], step.phi[1]], rise));
-            }
-            let Some((_, [pi, pw], rise)) = &last else {
-                continue;
-            };
-            // dv/dt at the sample: c/tau with c = (v+ - v)/(1 - e^(-dt/tau)).
-            let slope = (v[k + 1] - v[k]) / (rise * p.amp_tau_s);
-            let x = [i[k], w[k], v[k], slope];
-            i[k + 1] = pi[0] * x[0] + pi[1] * x[1] + pi[2] * x[2] + pi[3] * x[3];
-            w[k + 1] = pw[0] * x[0] + pw[1] * x[1] + pw[2] * x[2] + pw[3] * x[3];
-        }
+        run_motor(
+            p,
+            data,
+            s.clone(),
+            [i0, w0],
+            &v[s.clone()],
+            [&mut i[s.clone()], &mut w[s.clone()]],
+            &mut steps,
+        );
     }
     [i, w]
+}
+
+/// A free response lasts this many of the plant's slowest time constants
+/// (it is then below 1e-6 of its start).
+const SETTLE: f64 = 14.0;
+
+/// How the simulated signals of one segment move per unit of each initial
+/// state, over the samples `range` (the segment's first, until they
+/// settle).
+#[derive(Debug, Clone)]
+pub(super) struct FreeResponse {
+    /// The samples covered.
+    pub range: Range<usize>,
+    /// `[state][signal]`: per unit of the start's amplifier output (V),
+    /// current (A) and speed (rad/s), the amplifier output, current and
+    /// speed over `range`.
+    pub of: [[Vec<f64>; 3]; 3],
+}
+
+/// The free responses of segment `s` (the amplifier's limit left out):
+/// what a start other than the measured one changes.
+pub(super) fn free_response(p: &PlantParams, data: &Prepared, s: &Range<usize>) -> FreeResponse {
+    let electrical = p.la_h / p.ra_ohm;
+    let mechanical =
+        p.j_kg_m2 * p.ra_ohm / (p.b_nm_s_per_rad * p.ra_ohm + p.kt_nm_per_a * p.kb_v_s_per_rad);
+    let slowest = p.amp_tau_s.max(electrical).max(mechanical);
+    let t = &data.amp.t_s;
+    let end = s.start + t[s.clone()].partition_point(|x| *x - t[s.start] <= SETTLE * slowest);
+    let range = s.start..end.clamp(s.start + 1, s.end);
+    let len = range.len();
+    let mut steps = MotorSteps::new();
+    let mut of: [[Vec<f64>; 3]; 3] = Default::default();
+    for (state, signals) in of.iter_mut().enumerate() {
+        let mut v = vec![0.0; len];
+        if state == 0 {
+            v[0] = 1.0;
+            for (j, k) in (range.start..range.end - 1).enumerate() {
+                v[j + 1] = v[j] * (-data.dt(k) / p.amp_tau_s).exp();
+            }
+        }
+        let (mut i, mut w) = (vec![0.0; len], vec![0.0; len]);
+        let start = [
+            f64::from(u8::from(state == 1)),
+            f64::from(u8::from(state == 2)),
+        ];
+        run_motor(
+            p,
+            data,
+            range.clone(),
+            start,
+            &v,
+            [&mut i, &mut w],
+            &mut steps,
+        );
+        *signals = [v, i, w];
+    }
+    FreeResponse { range, of }
 }
 
 /// Linear least squares `y = X theta` (SVD), `None` when it has no

@@ -4,7 +4,7 @@
 use super::{AmpSeries, CameraSeries};
 use crate::params::{Axis, Config, InvalidValue};
 use crate::rng::Noise;
-use crate::sim::Sim;
+use crate::sim::{PlantState, Sim};
 
 /// `seconds` of the closed loop of `config` with the yaw aim point
 /// stepped every 0.3 s within 5 cm of the centre (from `seed`): the
@@ -19,7 +19,24 @@ pub fn closed_loop_yaw(
     seconds: f64,
     seed: u64,
 ) -> Result<(AmpSeries, CameraSeries), InvalidValue> {
+    closed_loop_yaw_with_friction(config, seconds, seed, 0.0)
+}
+
+/// [`closed_loop_yaw`] with Coulomb friction on the yaw motor, which the
+/// twin (and the identification's model) lacks: after each plant step the
+/// speed loses what a torque of `coulomb_nm` (N m) against it takes in
+/// that step, never changing its sign.
+///
+/// # Errors
+/// `config` is not a valid twin.
+pub fn closed_loop_yaw_with_friction(
+    config: &Config,
+    seconds: f64,
+    seed: u64,
+    coulomb_nm: f64,
+) -> Result<(AmpSeries, CameraSeries), InvalidValue> {
     let mut sim = Sim::new(config)?;
+    let slowing = coulomb_nm / config.yaw.plant.j_kg_m2 * sim.timing().plant_dt_s;
     let every = u64::from(sim.timing().controller_every);
     let dt = sim.timing().plant_dt_s;
     let steps = (seconds / dt).round().max(0.0) as u64;
@@ -47,6 +64,19 @@ pub fn closed_loop_yaw(
             }
         }
         sim.step();
+        if slowing > 0.0 {
+            let y = sim.state().yaw;
+            let omega_rad_s = y.omega_rad_s.signum() * (y.omega_rad_s.abs() - slowing).max(0.0);
+            sim.set_plant_state(
+                Axis::Yaw,
+                PlantState {
+                    v_pwm: y.v_pwm,
+                    current_a: y.current_a,
+                    omega_rad_s,
+                    theta_rad: y.theta_rad,
+                },
+            )?;
+        }
         if let (true, Some(b)) = (sample_due, before) {
             let after = sim.state();
             amp.t_s.push(b.t_s);

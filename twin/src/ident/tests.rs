@@ -7,6 +7,8 @@ use crate::params::Config;
 use crate::rng::Noise;
 use crate::sim::Profile;
 
+mod trust;
+
 /// A plant off the paper's in every parameter (x0.7 to x1.6), Kt = Kb.
 fn truth() -> PlantParams {
     let p = PlantParams::PAPER;
