@@ -1,5 +1,6 @@
 //! Checks on the telemetry, its segments, and which channels it measures.
 
+use std::collections::BTreeMap;
 use std::ops::Range;
 
 use super::{AmpSeries, CameraSeries, IdentError};
@@ -189,3 +190,37 @@ pub(super) fn check_camera(camera: &CameraSeries) -> Result<(), IdentError> {
         None => Ok(()),
     }
 }
+
+/// A measured channel the fit compares with the model.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord)]
+pub(super) enum Channel {
+    /// Amplifier output, V.
+    V,
+    /// Armature current, A.
+    I,
+    /// Motor speed, rad/s.
+    W,
+}
+
+impl Channel {
+    /// The key of the channel in reports.
+    pub fn key(self) -> &'static str {
+        match self {
+            Channel::V => "v_out",
+            Channel::I => "current_a",
+            Channel::W => "omega_rad_s",
+        }
+    }
+
+    pub(super) fn measured<'a>(self, data: &Prepared<'a>) -> &'a [f64] {
+        match self {
+            Channel::V => &data.amp.v_out,
+            Channel::I => &data.amp.current_a,
+            Channel::W => &data.amp.omega_rad_s,
+        }
+    }
+}
+
+/// Each measured channel's noise level (or spread) the fit divides its
+/// errors by, in the channel's unit.
+pub(super) type Weights = BTreeMap<Channel, f64>;

@@ -6,7 +6,7 @@ use std::collections::{BTreeMap, BTreeSet};
 use nalgebra::DVector;
 
 use super::clip::Clip;
-use super::data::{Prepared, std_dev};
+use super::data::{Channel, Prepared, Weights, std_dev};
 use super::lm::{self, LmError, LmOptions, LmReport};
 use super::model::{simulate_amp, simulate_motor};
 use super::{IdentOptions, Param};
@@ -128,36 +128,6 @@ impl Plan {
     }
 }
 
-/// A measured channel the fit compares with the model.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord)]
-pub(super) enum Channel {
-    /// Amplifier output, V.
-    V,
-    /// Armature current, A.
-    I,
-    /// Motor speed, rad/s.
-    W,
-}
-
-impl Channel {
-    /// The key of the channel in reports.
-    pub fn key(self) -> &'static str {
-        match self {
-            Channel::V => "v_out",
-            Channel::I => "current_a",
-            Channel::W => "omega_rad_s",
-        }
-    }
-
-    fn measured<'a>(self, data: &Prepared<'a>) -> &'a [f64] {
-        match self {
-            Channel::V => &data.amp.v_out,
-            Channel::I => &data.amp.current_a,
-            Channel::W => &data.amp.omega_rad_s,
-        }
-    }
-}
-
 /// Which part of the plant a fit compares with the data.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub(super) enum Blocks {
@@ -183,10 +153,6 @@ impl Blocks {
         }
     }
 }
-
-/// Each measured channel's noise level (or spread) the fit divides its
-/// errors by, in the channel's unit.
-pub(super) type Weights = BTreeMap<Channel, f64>;
 
 /// The model's errors (measured minus simulated) on the measured channels
 /// of `blocks`, at every sample of each segment. With `weights`, each

@@ -37,7 +37,8 @@ pub use param::{Param, UnknownParam};
 pub use report::{CameraFrames, Estimate, FitProblem, Identified, LatencyEstimate};
 
 use crate::params::{InvalidValue, PlantParams};
-use fit::{Channel, Plan};
+use data::Channel;
+use fit::Plan;
 
 /// Telemetry of one axis's amplifier: sample `k` at hardware time
 /// `t_s[k]` holds the output, current and speed measured then, and the

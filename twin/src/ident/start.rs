@@ -9,7 +9,7 @@
 use nalgebra::{DMatrix, DVector};
 
 use super::data::Prepared;
-use super::fit::{Channel, Weights};
+use super::data::{Channel, Weights};
 use super::model::free_response;
 use crate::params::PlantParams;
 
