@@ -2,7 +2,7 @@
 //! read their dashboards through a terminal emulator (vt100). Two people
 //! share one twin: the lock, a refused edit, the log, a window change, a
 //! stranger's key, a session killed mid-frame; and OpenSSH's client in a
-//! real pty.
+//! real pty. `limits`: what it refuses, caps and logs.
 
 use std::io::{Read, Write};
 use std::path::Path;
@@ -16,6 +16,8 @@ use tui::serve::client;
 
 use crate::bus::{TIMEOUT, free_port};
 use crate::support::scratch;
+
+mod limits;
 
 /// A key pair, its private half written for OpenSSH's client.
 fn key(dir: &Path, name: &str) -> PrivateKey {
@@ -37,36 +39,107 @@ fn line(key: &PrivateKey, name: &str) -> String {
     format!("{public} {name}\n")
 }
 
-/// `laser serve --ssh` on its own ports, killed when dropped.
+/// `laser serve --ssh` on its own ports, killed when dropped; what it
+/// logs is kept (and passed on to the test's stderr).
 struct Server {
     child: Child,
     addr: std::net::SocketAddr,
-    /// Where its embedded twin listens on Zenoh.
+    /// Where its embedded twin listens on Zenoh (none when private).
     zenoh: String,
+    log: Arc<Mutex<String>>,
+}
+
+/// How a test starts `laser serve`, beyond its keys.
+#[derive(Default)]
+struct Launch<'a> {
+    /// More flags.
+    extra: &'a [&'a str],
+    /// No bus flag at all: the embedded twin on no network.
+    private: bool,
+    /// The open-file limit it starts with (soft and hard).
+    nofile: Option<u32>,
 }
 
 impl Server {
     fn start(dir: &Path, authorized: &Path) -> Self {
+        Self::launch(dir, authorized, &Launch::default())
+    }
+
+    fn launch(dir: &Path, authorized: &Path, how: &Launch<'_>) -> Self {
         let port = free_port();
         let addr: std::net::SocketAddr = format!("127.0.0.1:{port}").parse().expect("addr");
-        let zenoh = format!("tcp/127.0.0.1:{}", free_port());
-        let child = Command::new(env!("CARGO_BIN_EXE_laser"))
-            .args(["serve", "--ssh", &addr.to_string(), "--authorized-keys"])
+        let zenoh = if how.private {
+            String::new()
+        } else {
+            format!("tcp/127.0.0.1:{}", free_port())
+        };
+        let laser = env!("CARGO_BIN_EXE_laser");
+        let mut cmd = match how.nofile {
+            Some(n) => {
+                let mut c = Command::new("sh");
+                c.args(["-c", &format!("ulimit -n {n} && exec \"$0\" \"$@\""), laser]);
+                c
+            }
+            None => Command::new(laser),
+        };
+        cmd.args(["serve", "--ssh", &addr.to_string(), "--authorized-keys"])
             .arg(authorized)
             .arg("--host-key")
             .arg(dir.join("host_key"))
-            .args(["-l", &zenoh, "--no-multicast-scouting", "--fps", "20"])
+            .args(["--fps", "20"]);
+        if !how.private {
+            cmd.args(["-l", &zenoh, "--no-multicast-scouting"]);
+        }
+        let mut child = cmd
+            .args(how.extra)
             .stdin(Stdio::null())
             .stdout(Stdio::null())
-            .stderr(Stdio::inherit())
+            .stderr(Stdio::piped())
             .spawn()
             .expect("laser serve starts");
+        let log = Arc::new(Mutex::new(String::new()));
+        let stderr = child.stderr.take().expect("stderr");
+        let kept = log.clone();
+        std::thread::spawn(move || {
+            use std::io::BufRead;
+            for line in std::io::BufReader::new(stderr).lines() {
+                let Ok(line) = line else { break };
+                eprintln!("{line}");
+                let mut log = kept.lock().expect("log");
+                log.push_str(&line);
+                log.push('\n');
+            }
+        });
         crate::support::wait_listening(&addr.to_string(), "laser serve");
-        Self { child, addr, zenoh }
+        Self {
+            child,
+            addr,
+            zenoh,
+            log,
+        }
     }
 
     fn running(&mut self) -> bool {
         self.child.try_wait().expect("wait").is_none()
+    }
+
+    /// What it logged so far.
+    fn log(&self) -> String {
+        self.log.lock().expect("log").clone()
+    }
+
+    /// Waits until its log satisfies `f` (or it exits): the log then.
+    async fn log_until(&mut self, what: &str, f: impl Fn(&str) -> bool) -> String {
+        let deadline = Instant::now() + TIMEOUT * 2;
+        loop {
+            let log = self.log();
+            if f(&log) {
+                return log;
+            }
+            assert!(self.running(), "laser serve exited before {what}:\n{log}");
+            assert!(Instant::now() < deadline, "no {what} in its log:\n{log}");
+            tokio::time::sleep(Duration::from_millis(20)).await;
+        }
     }
 }
 

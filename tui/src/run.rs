@@ -419,6 +419,9 @@ where
     fleet.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
     let mut fleet_ticks = 0u64;
     let mut log = options.log.as_ref().map(laser_kit::log::Feed::reader);
+    // A size from the events, applied when the next frame is drawn: a
+    // storm of window changes while a frame waits costs one redraw.
+    let mut new_size: Option<(u16, u16)> = None;
     loop {
         tokio::select! {
             _ = fleet.tick(), if app.fleet.is_some() => {
@@ -437,6 +440,12 @@ where
                 // A frame still on its way: this one waits for the next tick.
                 let draw = app.dirty && (screen.ready)();
                 if draw {
+                    if let Some((w, h)) = new_size.take() {
+                        screen
+                            .terminal
+                            .resize(ratatui::layout::Rect::new(0, 0, w, h))
+                            .context("cannot resize")?;
+                    }
                     screen.terminal.draw(|f| ui::draw(f, app)).context("cannot draw")?;
                     app.dirty = false;
                 }
@@ -489,10 +498,7 @@ where
                 }
                 Some(Ok(Event::Resize(w, h))) => {
                     if screen.sized_by_events {
-                        screen
-                            .terminal
-                            .resize(ratatui::layout::Rect::new(0, 0, w, h))
-                            .context("cannot resize")?;
+                        new_size = Some((w, h));
                     }
                     app.dirty = true;
                 }

@@ -3,7 +3,7 @@
 //! and without them, and what each session costs on the wire.
 
 use std::sync::Arc;
-use std::sync::atomic::{AtomicU64, AtomicUsize, Ordering};
+use std::sync::atomic::{AtomicU64, Ordering};
 use std::time::Duration;
 
 use anyhow::{Context, Result};
@@ -13,7 +13,7 @@ use russh::ChannelMsg;
 use russh::keys::{Algorithm, PrivateKey};
 use twin::bench::Figure;
 
-use super::{Server, Shared, client, serve};
+use super::{Shared, Stop, client, serve};
 
 /// Sessions served at once (the target of this machine).
 pub const SESSIONS: usize = 20;
@@ -124,20 +124,18 @@ async fn run(sessions: usize, seconds: f64) -> Result<Run> {
     let session = connect::open_session(config).await?;
     let keys = Keys::new(&format!("benchssh{}", std::process::id()))?;
     let shared = Arc::new(Shared {
-        session: session.clone(),
-        keys: keys.clone(),
-        options: crate::Options::default(),
-        authorized_keys: authorized,
-        running: AtomicUsize::new(0),
-        bytes_sent: AtomicU64::new(0),
-        frames_sent: AtomicU64::new(0),
         log_logins: false,
+        ..Shared::new(
+            session.clone(),
+            keys.clone(),
+            crate::Options::default(),
+            authorized,
+        )
     });
     let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await?;
     let addr = listener.local_addr()?;
-    let mut server = Server(shared.clone());
-    let running = serve(&mut server, host, &listener);
-    let stop = running.handle();
+    let stop = Stop::default();
+    let running = serve(shared.clone(), host, &listener, &stop);
     let measured = async {
         // The sessions first (logging in costs), then the twin.
         let mut received = Vec::new();
@@ -220,7 +218,7 @@ async fn run(sessions: usize, seconds: f64) -> Result<Run> {
         done = running => Err(anyhow::anyhow!("the SSH server stopped: {done:?}")),
         r = measured => r,
     };
-    stop.shutdown("bench done".into());
+    stop.shutdown("bench done");
     let _ = std::fs::remove_dir_all(&dir);
     result
 }

@@ -8,6 +8,7 @@ use anyhow::{Context, Result, bail};
 use russh::Channel;
 use russh::client::{self, Handle, Msg};
 use russh::keys::{PrivateKey, PrivateKeyWithHashAlg, PublicKeyOrCertificate};
+use tokio::io::{AsyncRead, AsyncWrite};
 
 /// Trusts the server it reaches (the tests and the bench make it).
 pub struct TrustAny;
@@ -40,10 +41,27 @@ pub async fn connect(
     cols: u32,
     rows: u32,
 ) -> Result<Client> {
-    let config = Arc::new(client::Config::default());
-    let mut handle = client::connect(config, addr, TrustAny)
+    let stream = tokio::net::TcpStream::connect(addr)
         .await
         .with_context(|| format!("cannot reach {addr}"))?;
+    let handle = login(stream, Arc::new(client::Config::default()), key, user).await?;
+    shell(handle, cols, rows).await
+}
+
+/// Logs in as `user` with `key` over `stream` (a connection to the
+/// server); an error when the server refuses the key.
+pub async fn login<S>(
+    stream: S,
+    config: Arc<client::Config>,
+    key: PrivateKey,
+    user: &str,
+) -> Result<Handle<TrustAny>>
+where
+    S: AsyncRead + AsyncWrite + Unpin + Send + 'static,
+{
+    let mut handle = client::connect_stream(config, stream, TrustAny)
+        .await
+        .context("no SSH session")?;
     let hash = handle.best_supported_rsa_hash().await?.flatten();
     let auth = handle
         .authenticate_publickey(user, PrivateKeyWithHashAlg::new(Arc::new(key), hash))
@@ -51,6 +69,12 @@ pub async fn connect(
     if !auth.success() {
         bail!("the server refused the key");
     }
+    Ok(handle)
+}
+
+/// A dashboard on a new channel of `handle`: a `cols` x `rows` pty and a
+/// shell.
+pub async fn shell(handle: Handle<TrustAny>, cols: u32, rows: u32) -> Result<Client> {
     let channel = handle.channel_open_session().await?;
     channel
         .request_pty(false, "xterm-256color", cols, rows, 0, 0, &[])

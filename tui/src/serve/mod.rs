@@ -6,23 +6,25 @@
 
 pub mod bench;
 pub mod client;
+mod dashboard;
+pub mod files;
 pub mod input;
+pub mod listen;
 pub mod session;
 
-use std::net::SocketAddr;
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 use std::sync::Arc;
-use std::sync::atomic::{AtomicU64, AtomicUsize};
 use std::time::Duration;
 
-use anyhow::{Context, Result, bail};
+use anyhow::{Context, Result};
 use laser_kit::ConfigArgs;
 use laser_kit::connect::{self, BusArgs};
-use russh::keys::ssh_key::{AuthorizedKeys, HashAlg, LineEnding, PrivateKey};
-use russh::server::Server as _;
+use russh::keys::ssh_key::{HashAlg, PrivateKey};
 use russh::{MethodKind, MethodSet};
 
 use crate::dashboard::LookArgs;
+pub use files::host_key;
+pub use listen::{Limits, Stop, serve};
 pub use session::Shared;
 
 /// Where `laser serve --ssh` listens when no address is given: this
@@ -77,6 +79,36 @@ pub struct Args {
     /// Stop after this many seconds (default: until Ctrl-C or SIGTERM).
     #[arg(long, value_name = "S", allow_negative_numbers = true)]
     pub duration: Option<f64>,
+    /// How long a connection has to log in (banner, key exchange and
+    /// key), s; it is closed after.
+    #[arg(
+        long,
+        value_name = "S",
+        default_value_t = Limits::default().login_grace.as_secs_f64(),
+        allow_negative_numbers = true
+    )]
+    pub login_grace_s: f64,
+    /// Connections not logged in yet, at most, in all: more are closed
+    /// at once.
+    #[arg(long, value_name = "N", default_value_t = Limits::default().max_startups,
+          value_parser = at_least_one)]
+    pub max_startups: usize,
+    /// The same, from one client address.
+    #[arg(long, value_name = "N", default_value_t = Limits::default().max_startups_per_ip,
+          value_parser = at_least_one)]
+    pub max_startups_per_ip: usize,
+    /// Dashboards at once, at most, in all (4 per connection).
+    #[arg(long, value_name = "N", default_value_t = Limits::default().max_dashboards,
+          value_parser = at_least_one)]
+    pub max_dashboards: usize,
+}
+
+/// A count of at least 1, from the command line.
+fn at_least_one(text: &str) -> Result<usize, String> {
+    match text.parse::<usize>() {
+        Ok(n) if n >= 1 => Ok(n),
+        _ => Err("expected a whole number, at least 1".to_owned()),
+    }
 }
 
 /// The default host key's path.
@@ -86,48 +118,6 @@ fn default_host_key() -> PathBuf {
         .or_else(|| std::env::var_os("HOME").map(|h| PathBuf::from(h).join(".local/state")))
         .unwrap_or_else(|| PathBuf::from("."));
     state.join("laser/ssh_host_ed25519_key")
-}
-
-/// The host key at `path`, created (Ed25519, 0600) when there is none.
-pub fn host_key(path: &Path) -> Result<PrivateKey> {
-    if path.exists() {
-        return PrivateKey::read_openssh_file(path)
-            .with_context(|| format!("cannot read the host key {}", path.display()));
-    }
-    if let Some(dir) = path.parent()
-        && !dir.as_os_str().is_empty()
-    {
-        std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
-    }
-    let key = PrivateKey::random(&mut rand::rng(), russh::keys::Algorithm::Ed25519)
-        .context("cannot make a host key")?;
-    key.write_openssh_file(path, LineEnding::LF)
-        .with_context(|| format!("cannot write the host key {}", path.display()))?;
-    #[cfg(unix)]
-    {
-        use std::os::unix::fs::PermissionsExt;
-        std::fs::set_permissions(path, std::fs::Permissions::from_mode(0o600))
-            .with_context(|| format!("cannot make {} private", path.display()))?;
-    }
-    tracing::info!("created the host key {}", path.display());
-    Ok(key)
-}
-
-/// Checks the authorized-keys file now (it is read again at each login):
-/// how many keys it lists.
-fn check_authorized_keys(path: Option<&Path>) -> Result<(PathBuf, usize)> {
-    let Some(path) = path else {
-        bail!(
-            "--authorized-keys FILE is required: the OpenSSH authorized_keys file of the people \
-             who may log in (nobody logs in without a key)"
-        );
-    };
-    let keys = AuthorizedKeys::read_file(path)
-        .with_context(|| format!("--authorized-keys {}: cannot read it", path.display()))?;
-    if keys.is_empty() {
-        bail!("--authorized-keys {}: it lists no key", path.display());
-    }
-    Ok((path.to_owned(), keys.len()))
 }
 
 /// The SSH server's settings: public keys only.
@@ -144,54 +134,19 @@ pub fn ssh_config(key: PrivateKey) -> russh::server::Config {
     }
 }
 
-/// Makes a handler per connection.
-pub struct Server(pub Arc<Shared>);
-
-impl russh::server::Server for Server {
-    type Handler = session::Conn;
-
-    fn new_client(&mut self, peer: Option<SocketAddr>) -> session::Conn {
-        session::Conn::new(self.0.clone(), peer)
-    }
-
-    fn handle_session_error(&mut self, error: anyhow::Error) {
-        // A client that connects and goes (a port probe, a refused key)
-        // is not worth a line.
-        let quiet = match error.downcast_ref::<russh::Error>() {
-            Some(russh::Error::Disconnect) => true,
-            Some(russh::Error::IO(e)) => matches!(
-                e.kind(),
-                std::io::ErrorKind::UnexpectedEof | std::io::ErrorKind::ConnectionReset
-            ),
-            _ => false,
-        };
-        if !quiet {
-            tracing::warn!("a session ended on an error: {error:#}");
-        }
-    }
-}
-
-/// Serves dashboards on `listener` until the returned handle shuts it
-/// down (or the future is dropped).
-pub fn serve<'a>(
-    server: &'a mut Server,
-    key: PrivateKey,
-    listener: &'a tokio::net::TcpListener,
-) -> russh::server::RunningServer<impl Future<Output = std::io::Result<()>> + Unpin + Send + 'a> {
-    server.run_on_socket(Arc::new(ssh_config(key)), listener)
-}
-
 /// Runs `laser serve` until Ctrl-C, SIGTERM or `--duration`; every
 /// session's status line shows the warnings and errors of `log`.
 pub fn run(args: &Args, log: Option<laser_kit::log::Feed>) -> Result<()> {
     let addr = args.ssh.as_deref().unwrap_or(DEFAULT_ADDR);
-    let (authorized, count) = check_authorized_keys(args.authorized_keys.as_deref())?;
+    listen::raise_open_files_limit();
+    let (authorized, count) = files::authorized_keys(args.authorized_keys.as_deref())?;
     let host_key_path = args.host_key.clone().unwrap_or_else(default_host_key);
     let key = host_key(&host_key_path)?;
     let fingerprint = key.public_key().fingerprint(HashAlg::Sha256);
     let embedded = args.bus.unit.is_none();
-    // With no bus flag, the embedded twin is not put on the network: the
-    // SSH logins are the way in (a peer on the LAN could command it).
+    // With no bus flag, the embedded twin is on no network at all (no
+    // port, no scouting): the SSH logins are the only way in. Its
+    // dashboards share the process's Zenoh session.
     let private = embedded
         && args.bus.mode.is_none()
         && args.bus.connect.is_empty()
@@ -201,9 +156,15 @@ pub fn run(args: &Args, log: Option<laser_kit::log::Feed>) -> Result<()> {
         && args.bus.user.is_none();
     let mut bus = args.bus.clone();
     if private {
-        bus.listen = vec!["tcp/127.0.0.1:0".into()];
+        bus.cfg = vec!["listen/endpoints:[]".into()];
         bus.no_multicast_scouting = true;
     }
+    let limits = Limits {
+        login_grace: connect::seconds("--login-grace-s", args.login_grace_s, 3600.0)?,
+        max_startups: args.max_startups,
+        max_startups_per_ip: args.max_startups_per_ip,
+        max_dashboards: args.max_dashboards,
+    };
     let keys = args.bus.keys()?;
     let config = if embedded {
         Some(args.config.load()?)
@@ -238,14 +199,8 @@ pub fn run(args: &Args, log: Option<laser_kit::log::Feed>) -> Result<()> {
             None => None,
         };
         let shared = Arc::new(Shared {
-            session: session.clone(),
-            keys: keys.clone(),
-            options,
-            authorized_keys: authorized.clone(),
-            running: AtomicUsize::new(0),
-            bytes_sent: AtomicU64::new(0),
-            frames_sent: AtomicU64::new(0),
-            log_logins: true,
+            limits,
+            ..Shared::new(session.clone(), keys.clone(), options, authorized.clone())
         });
         let local = listener
             .local_addr()
@@ -268,14 +223,12 @@ pub fn run(args: &Args, log: Option<laser_kit::log::Feed>) -> Result<()> {
                 "listening beyond this machine: anyone who reaches {local} may try a key"
             );
         }
-        let mut server = Server(shared);
-        let server = serve(&mut server, key, &listener);
-        let stop = server.handle();
+        let stop = Stop::default();
         tokio::select! {
-            done = server => done.context("the SSH server stopped")?,
+            done = serve(shared, key, &listener, &stop) => done.context("the SSH server stopped")?,
             reason = connect::wait_for_stop(duration) => {
                 tracing::info!("{reason}, stopping");
-                stop.shutdown(reason.to_owned());
+                stop.shutdown(reason);
             }
         }
         if let Some(twin) = twin {

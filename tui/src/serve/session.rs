@@ -1,31 +1,33 @@
 //! One SSH connection: public-key authentication against the
 //! authorized-keys file (re-read at each login), and per shell channel a
-//! dashboard of its own on the shared twin, drawn into the channel at a
-//! capped rate.
+//! dashboard of its own on the shared twin. Everything else a client may
+//! ask for (commands, subsystems such as sftp, forwarding, environment
+//! variables) is refused at once, and said in the log.
 
 use std::collections::HashMap;
 use std::net::SocketAddr;
 use std::path::Path;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicU64, AtomicUsize, Ordering};
+use std::time::{Duration, Instant};
 
 use anyhow::Result;
 use crossterm::event::Event;
 use futures::channel::mpsc;
 use laser_bus::Keys;
 use laser_bus::lock::Who;
-use ratatui::backend::CrosstermBackend;
-use ratatui::layout::Rect;
-use ratatui::{Terminal, TerminalOptions, Viewport};
 use russh::keys::ssh_key::{AuthorizedKeys, HashAlg, PublicKey};
-use russh::server::{Auth, ChannelOpenHandle, Handle, Handler, Msg, Session, VerifiedPublicKey};
-use russh::{Channel, ChannelId};
+use russh::server::{Auth, ChannelOpenHandle, Handler, Msg, Session, VerifiedPublicKey};
+use russh::{Channel, ChannelId, ChannelOpenFailure};
+use tokio::sync::watch;
 
+use super::dashboard::{Slot, dashboard};
 use super::input::Decoder;
-use crate::{Options, Screen};
+use super::listen::{Limits, Pending};
+use crate::Options;
 
 /// What every connection shares: the bus, the unit, how dashboards look,
-/// where the keys are, and the counts `laser bench` reads.
+/// where the keys are, the limits, and the counts `laser bench` reads.
 pub struct Shared {
     /// The bus every dashboard uses.
     pub session: zenoh::Session,
@@ -35,7 +37,9 @@ pub struct Shared {
     pub options: Options,
     /// The OpenSSH `authorized_keys` file, read at each login.
     pub authorized_keys: std::path::PathBuf,
-    /// Dashboards running now.
+    /// What the server allows.
+    pub limits: Limits,
+    /// Dashboards running now (or about to).
     pub running: AtomicUsize,
     /// Bytes sent to every client so far.
     pub bytes_sent: AtomicU64,
@@ -45,6 +49,30 @@ pub struct Shared {
     pub log_logins: bool,
 }
 
+impl Shared {
+    /// Dashboards of `keys`' unit on `session`, for the people of
+    /// `authorized_keys`, with the default limits.
+    #[must_use]
+    pub fn new(
+        session: zenoh::Session,
+        keys: Keys,
+        options: Options,
+        authorized_keys: std::path::PathBuf,
+    ) -> Self {
+        Self {
+            session,
+            keys,
+            options,
+            authorized_keys,
+            limits: Limits::default(),
+            running: AtomicUsize::new(0),
+            bytes_sent: AtomicU64::new(0),
+            frames_sent: AtomicU64::new(0),
+            log_logins: true,
+        }
+    }
+}
+
 /// Key events queued for one dashboard, at most (more are dropped: a
 /// client typing faster than the screen reads).
 const INPUT_QUEUE: usize = 256;
@@ -52,24 +80,29 @@ const INPUT_QUEUE: usize = 256;
 /// Dashboards one connection may open at once.
 const SHELLS_PER_CONNECTION: usize = 4;
 
-/// Dashboards the server runs at once.
-pub const MAX_DASHBOARDS: usize = 64;
+/// Channels one connection may have open at once.
+pub const CHANNELS_PER_CONNECTION: usize = 8;
 
 /// The largest terminal drawn, columns and rows (a bigger one is drawn
 /// in its top left corner).
 const MAX_SIZE: (u32, u32) = (400, 200);
 
-/// Bytes that give a client's terminal back: the main screen, the cursor.
-const RESTORE: &[u8] = b"\x1b[?1049l\x1b[?25h\x1b[0m";
+/// Characters of a key's fingerprint in the name of a key without a
+/// comment (`key SHA256:` and 12 of its base64).
+const FINGERPRINT_IN_NAME: usize = "SHA256:".len() + 12;
 
 /// The person behind `key`, if `authorized_keys` lists it: the entry's
-/// comment (else the SSH user name) and the key's SHA-256 fingerprint.
+/// comment (else `key SHA256:…`, never what the client says) and the
+/// key's SHA-256 fingerprint. An error for a key whose line cannot be
+/// honoured, or a file that cannot be trusted.
 pub fn authorize(
     authorized_keys: &Path,
-    user: &str,
     key: &PublicKey,
     peer: Option<SocketAddr>,
 ) -> Result<Option<Who>, String> {
+    if let Some(why) = super::files::untrusted(authorized_keys) {
+        return Err(why);
+    }
     let entries = AuthorizedKeys::read_file(authorized_keys)
         .map_err(|e| format!("cannot read {}: {e}", authorized_keys.display()))?;
     let Some(entry) = entries
@@ -82,19 +115,25 @@ pub fn authorize(
     // here, so such a key is refused rather than given more than it says.
     if !entry.config_opts().is_empty() {
         return Err(format!(
-            "the key's line in {} has options ({}), which laser serve does not enforce: give it \
-             a line without options",
+            "its line in {} has options ({}), which laser serve does not enforce: give it a \
+             line without options",
             authorized_keys.display(),
             entry.config_opts().iter().collect::<Vec<_>>().join(",")
         ));
     }
+    let id = key.fingerprint(HashAlg::Sha256).to_string();
     let comment = entry.public_key().comment().as_str_lossy().trim();
-    let name = if comment.is_empty() { user } else { comment };
+    let name = if comment.is_empty() {
+        let short: String = id.chars().take(FINGERPRINT_IN_NAME).collect();
+        format!("key {short}…")
+    } else {
+        comment.to_owned()
+    };
     let from = peer.map_or_else(|| "ssh".to_owned(), |p| format!("ssh {p}"));
     Ok(Some(
         Who {
-            name: name.to_owned(),
-            id: key.fingerprint(HashAlg::Sha256).to_string(),
+            name,
+            id,
             from,
             ..Who::anonymous()
         }
@@ -104,7 +143,8 @@ pub fn authorize(
 
 /// A channel of this connection.
 struct Chan {
-    size: (u16, u16),
+    /// Its terminal's size, the last the client gave.
+    size: watch::Sender<(u16, u16)>,
     decoder: Decoder,
     /// Where its dashboard reads keys (none before the shell starts or
     /// after it ended).
@@ -119,6 +159,12 @@ pub struct Conn {
     /// Where the client connects from.
     pub peer: Option<SocketAddr>,
     who: Option<Who>,
+    /// Its place among the connections not logged in yet, until it is.
+    pending: Option<Pending>,
+    /// When it logged in.
+    since: Instant,
+    /// Dashboards it opened.
+    dashboards: usize,
     channels: HashMap<ChannelId, Chan>,
 }
 
@@ -130,8 +176,18 @@ impl Conn {
             shared,
             peer,
             who: None,
+            pending: None,
+            since: Instant::now(),
+            dashboards: 0,
             channels: HashMap::new(),
         }
+    }
+
+    /// The same, holding `pending` until it logs in.
+    #[must_use]
+    pub fn pending(mut self, pending: Pending) -> Self {
+        self.pending = Some(pending);
+        self
     }
 
     fn send(&mut self, channel: ChannelId, event: Event) {
@@ -144,6 +200,66 @@ impl Conn {
             let _ = tx.try_send(Ok(event));
         }
     }
+
+    /// Who asks, for the log.
+    fn name(&self) -> &str {
+        self.who
+            .as_ref()
+            .map_or("a client not logged in", |w| &w.name)
+    }
+
+    fn peer(&self) -> String {
+        self.peer.map_or_else(|| "?".into(), |p| p.to_string())
+    }
+
+    /// Refuses a request on `channel`, saying so in the log.
+    fn refuse(&self, channel: ChannelId, what: &str, session: &mut Session) -> Result<()> {
+        tracing::info!("refused {}'s {what}", self.name());
+        session.channel_failure(channel)?;
+        Ok(())
+    }
+}
+
+impl Drop for Conn {
+    fn drop(&mut self) {
+        if let Some(who) = &self.who
+            && self.shared.log_logins
+        {
+            tracing::info!(
+                "{} left after {} with {} ({}, {})",
+                who.name,
+                elapsed(self.since.elapsed()),
+                plural(self.dashboards, "dashboard"),
+                who.id,
+                who.from
+            );
+        }
+    }
+}
+
+/// `n thing` or `n things`.
+pub(crate) fn plural(n: usize, thing: &str) -> String {
+    if n == 1 {
+        format!("1 {thing}")
+    } else {
+        format!("{n} {thing}s")
+    }
+}
+
+/// A time for the log: `12 s`, `3 min 4 s`, `2 h 5 min`.
+pub(crate) fn elapsed(d: Duration) -> String {
+    let s = d.as_secs();
+    match s {
+        0..60 => format!("{s} s"),
+        60..3600 => format!("{} min {} s", s / 60, s % 60),
+        _ => format!("{} h {} min", s / 3600, s % 3600 / 60),
+    }
+}
+
+/// Bytes a client chose, shown in the log: escaped, and cut.
+fn shown(text: &str) -> String {
+    let cut: String = text.chars().take(40).collect();
+    format!("{cut:?}")
 }
 
 impl Handler for Conn {
@@ -151,36 +267,35 @@ impl Handler for Conn {
 
     async fn auth_publickey(
         &mut self,
-        user: &str,
+        _user: &str,
         key: VerifiedPublicKey<'_>,
     ) -> Result<Auth, Self::Error> {
-        match authorize(
-            &self.shared.authorized_keys,
-            user,
-            key.public_key,
-            self.peer,
-        ) {
+        let fingerprint = key.public_key.fingerprint(HashAlg::Sha256);
+        match authorize(&self.shared.authorized_keys, key.public_key, self.peer) {
             Ok(Some(who)) => {
                 if self.shared.log_logins {
                     tracing::info!("{} ({}) logged in from {}", who.name, who.id, who.from);
                 }
                 self.who = Some(who);
+                self.since = Instant::now();
+                if let Some(p) = self.pending.take() {
+                    p.logged_in();
+                }
                 Ok(Auth::Accept)
             }
             Ok(None) => {
                 // Info, not a warning: a client tries each of its keys.
                 if self.shared.log_logins {
                     tracing::info!(
-                        "refused a key not in {} ({}) from {}",
+                        "refused a key not in {} ({fingerprint}) from {}",
                         self.shared.authorized_keys.display(),
-                        key.public_key.fingerprint(HashAlg::Sha256),
-                        self.peer.map_or_else(|| "?".into(), |p| p.to_string())
+                        self.peer()
                     );
                 }
                 Ok(Auth::reject())
             }
             Err(why) => {
-                tracing::warn!("{why}; login refused");
+                tracing::warn!("refused the key {fingerprint} from {}: {why}", self.peer());
                 Ok(Auth::reject())
             }
         }
@@ -192,12 +307,26 @@ impl Handler for Conn {
         reply: ChannelOpenHandle,
         _session: &mut Session,
     ) -> Result<(), Self::Error> {
+        if self.who.is_none() {
+            reply
+                .reject(ChannelOpenFailure::AdministrativelyProhibited)
+                .await;
+            return Ok(());
+        }
+        if self.channels.len() >= CHANNELS_PER_CONNECTION {
+            tracing::info!(
+                "refused {}'s channel: {CHANNELS_PER_CONNECTION} are open on its connection",
+                self.name()
+            );
+            reply.reject(ChannelOpenFailure::ResourceShortage).await;
+            return Ok(());
+        }
         // The channel object is not kept: its messages come to this
         // handler, and an unread one would stall the session.
         self.channels.insert(
             channel.id(),
             Chan {
-                size: (80, 24),
+                size: watch::channel((80, 24)).0,
                 decoder: Decoder::default(),
                 input: None,
             },
@@ -218,7 +347,7 @@ impl Handler for Conn {
         session: &mut Session,
     ) -> Result<(), Self::Error> {
         if let Some(c) = self.channels.get_mut(&channel) {
-            c.size = clamp_size(col_width, row_height);
+            c.size.send_replace(clamp_size(col_width, row_height));
         }
         session.channel_success(channel)?;
         Ok(())
@@ -234,33 +363,40 @@ impl Handler for Conn {
             return Ok(());
         };
         let open = self.channels.values().filter(|c| c.input.is_some()).count();
-        let running = self.shared.running.load(Ordering::Acquire);
         let Some(chan) = self.channels.get_mut(&channel) else {
             session.channel_failure(channel)?;
             return Ok(());
         };
-        if chan.input.is_some() || open >= SHELLS_PER_CONNECTION || running >= MAX_DASHBOARDS {
-            if running >= MAX_DASHBOARDS {
-                tracing::warn!(
-                    "{MAX_DASHBOARDS} dashboards already run: {} refused",
-                    who.name
-                );
-            }
+        if chan.input.is_some() || open >= SHELLS_PER_CONNECTION {
             session.channel_failure(channel)?;
             return Ok(());
         }
+        // The place is taken here, before the next request is read: two
+        // connections asking at once never both get the last one.
+        let Some(slot) = Slot::take(&self.shared) else {
+            tracing::warn!(
+                "{} dashboards already run: {} refused",
+                self.shared.limits.max_dashboards,
+                who.name
+            );
+            session.channel_failure(channel)?;
+            return Ok(());
+        };
+        // A failure here drops the slot: the place is given back.
+        session.channel_success(channel)?;
         let (tx, rx) = mpsc::channel(INPUT_QUEUE);
         chan.input = Some(tx);
-        let size = chan.size;
-        session.channel_success(channel)?;
-        tokio::spawn(dashboard(
-            self.shared.clone(),
-            who,
-            session.handle(),
-            channel,
-            size,
-            rx,
-        ));
+        let sizes = chan.size.subscribe();
+        let size = *sizes.borrow();
+        self.dashboards += 1;
+        tracing::info!(
+            "{}'s dashboard opened ({}x{}), {} running",
+            who.name,
+            size.0,
+            size.1,
+            self.shared.running.load(Ordering::Acquire)
+        );
+        tokio::spawn(dashboard(slot, who, session.handle(), channel, sizes, rx));
         Ok(())
     }
 
@@ -271,8 +407,120 @@ impl Handler for Conn {
         session: &mut Session,
     ) -> Result<(), Self::Error> {
         // A dashboard only: no commands.
+        self.refuse(
+            channel,
+            "command: laser serve runs dashboards only",
+            session,
+        )
+    }
+
+    async fn subsystem_request(
+        &mut self,
+        channel: ChannelId,
+        name: &str,
+        session: &mut Session,
+    ) -> Result<(), Self::Error> {
+        self.refuse(channel, &format!("subsystem {}", shown(name)), session)
+    }
+
+    async fn x11_request(
+        &mut self,
+        channel: ChannelId,
+        _single_connection: bool,
+        _x11_auth_protocol: &str,
+        _x11_auth_cookie: &str,
+        _x11_screen_number: u32,
+        session: &mut Session,
+    ) -> Result<(), Self::Error> {
+        self.refuse(channel, "X11 forwarding", session)
+    }
+
+    async fn agent_request(
+        &mut self,
+        _channel: ChannelId,
+        _session: &mut Session,
+    ) -> Result<bool, Self::Error> {
+        // False: russh answers with a failure.
+        tracing::info!("refused {}'s agent forwarding", self.name());
+        Ok(false)
+    }
+
+    async fn env_request(
+        &mut self,
+        channel: ChannelId,
+        _variable_name: &str,
+        _variable_value: &str,
+        session: &mut Session,
+    ) -> Result<(), Self::Error> {
+        // Not logged: OpenSSH sends LANG and LC_* at every login.
         session.channel_failure(channel)?;
         Ok(())
+    }
+
+    async fn channel_open_direct_tcpip(
+        &mut self,
+        _channel: Channel<Msg>,
+        host_to_connect: &str,
+        port_to_connect: u32,
+        _originator_address: &str,
+        _originator_port: u32,
+        reply: ChannelOpenHandle,
+        _session: &mut Session,
+    ) -> Result<(), Self::Error> {
+        tracing::info!(
+            "refused {}'s forwarding to {}:{port_to_connect}",
+            self.name(),
+            shown(host_to_connect).trim_matches('"')
+        );
+        reply
+            .reject(ChannelOpenFailure::AdministrativelyProhibited)
+            .await;
+        Ok(())
+    }
+
+    async fn channel_open_direct_streamlocal(
+        &mut self,
+        _channel: Channel<Msg>,
+        socket_path: &str,
+        reply: ChannelOpenHandle,
+        _session: &mut Session,
+    ) -> Result<(), Self::Error> {
+        tracing::info!(
+            "refused {}'s forwarding to the socket {}",
+            self.name(),
+            shown(socket_path)
+        );
+        reply
+            .reject(ChannelOpenFailure::AdministrativelyProhibited)
+            .await;
+        Ok(())
+    }
+
+    async fn tcpip_forward(
+        &mut self,
+        address: &str,
+        port: &mut u32,
+        _session: &mut Session,
+    ) -> Result<bool, Self::Error> {
+        tracing::info!(
+            "refused {}'s remote forwarding of {}:{port}",
+            self.name(),
+            shown(address).trim_matches('"')
+        );
+        Ok(false)
+    }
+
+    async fn streamlocal_forward(
+        &mut self,
+        socket_path: &str,
+        _session: &mut Session,
+    ) -> Result<bool, Self::Error> {
+        tracing::info!(
+            "refused {}'s remote forwarding of the socket {}",
+            self.name(),
+            shown(socket_path)
+        );
+        Ok(false)
     }
 
     async fn data(
@@ -300,11 +548,11 @@ impl Handler for Conn {
         _pix_height: u32,
         _session: &mut Session,
     ) -> Result<(), Self::Error> {
-        let size = clamp_size(col_width, row_height);
+        // Only the last size is kept, and the dashboard draws it at its
+        // next frame: a storm of changes costs one redraw.
         if let Some(c) = self.channels.get_mut(&channel) {
-            c.size = size;
+            c.size.send_replace(clamp_size(col_width, row_height));
         }
-        self.send(channel, Event::Resize(size.0, size.1));
         Ok(())
     }
 
@@ -337,115 +585,17 @@ fn clamp_size(cols: u32, rows: u32) -> (u16, u16) {
     (c, r)
 }
 
-/// The channel as the terminal's output: a frame is gathered, and on
-/// flush handed to the task that sends it; `unsent` counts frames on
-/// their way.
-struct ChannelWriter {
-    frames: tokio::sync::mpsc::UnboundedSender<Vec<u8>>,
-    buf: Vec<u8>,
-    unsent: Arc<AtomicUsize>,
-}
+#[cfg(test)]
+mod tests {
+    use super::*;
 
-impl std::io::Write for ChannelWriter {
-    fn write(&mut self, buf: &[u8]) -> std::io::Result<usize> {
-        self.buf.extend_from_slice(buf);
-        Ok(buf.len())
+    #[test]
+    fn times_and_counts_read_as_words() {
+        assert_eq!(elapsed(Duration::from_secs(12)), "12 s");
+        assert_eq!(elapsed(Duration::from_secs(184)), "3 min 4 s");
+        assert_eq!(elapsed(Duration::from_secs(7500)), "2 h 5 min");
+        assert_eq!(plural(1, "dashboard"), "1 dashboard");
+        assert_eq!(plural(0, "dashboard"), "0 dashboards");
+        assert_eq!(shown("sftp\u{1b}[2J"), "\"sftp\\u{1b}[2J\"");
     }
-
-    fn flush(&mut self) -> std::io::Result<()> {
-        if self.buf.is_empty() {
-            return Ok(());
-        }
-        self.unsent.fetch_add(1, Ordering::AcqRel);
-        self.frames
-            .send(std::mem::take(&mut self.buf))
-            .map_err(|_| std::io::Error::new(std::io::ErrorKind::BrokenPipe, "the client is gone"))
-    }
-}
-
-/// One dashboard in one channel, until its user quits or the client
-/// goes; the client's terminal is given back before the channel closes.
-async fn dashboard(
-    shared: Arc<Shared>,
-    who: Who,
-    handle: Handle,
-    channel: ChannelId,
-    size: (u16, u16),
-    input: mpsc::Receiver<std::io::Result<Event>>,
-) {
-    shared.running.fetch_add(1, Ordering::AcqRel);
-    let (frames, mut to_send) = tokio::sync::mpsc::unbounded_channel::<Vec<u8>>();
-    let unsent = Arc::new(AtomicUsize::new(0));
-    let sender = {
-        let (handle, unsent, shared) = (handle.clone(), unsent.clone(), shared.clone());
-        tokio::spawn(async move {
-            while let Some(frame) = to_send.recv().await {
-                let n = frame.len() as u64;
-                let sent = handle.data(channel, frame).await.is_ok();
-                unsent.fetch_sub(1, Ordering::AcqRel);
-                if !sent {
-                    break;
-                }
-                shared.bytes_sent.fetch_add(n, Ordering::Relaxed);
-                shared.frames_sent.fetch_add(1, Ordering::Relaxed);
-            }
-        })
-    };
-    let mut writer = ChannelWriter {
-        frames,
-        buf: Vec::new(),
-        unsent: unsent.clone(),
-    };
-    // The alternate screen, no cursor, cleared.
-    let _ = crossterm::execute!(
-        writer,
-        crossterm::terminal::EnterAlternateScreen,
-        crossterm::cursor::Hide,
-        crossterm::terminal::Clear(crossterm::terminal::ClearType::All)
-    );
-    let mut options = shared.options.clone();
-    options.who = Some(who.clone());
-    let outcome = match Terminal::with_options(
-        CrosstermBackend::new(writer),
-        TerminalOptions {
-            viewport: Viewport::Fixed(Rect::new(0, 0, size.0, size.1)),
-        },
-    ) {
-        Ok(mut terminal) => {
-            let ready = move || unsent.load(Ordering::Acquire) == 0;
-            let screen = Screen {
-                terminal: &mut terminal,
-                input,
-                ready: &ready,
-                sized_by_events: true,
-            };
-            // A panic in one dashboard ends that session only, with the
-            // terminal given back.
-            let run = crate::run::run_on(
-                shared.session.clone(),
-                shared.keys.clone(),
-                options,
-                None,
-                screen,
-            );
-            futures::FutureExt::catch_unwind(std::panic::AssertUnwindSafe(run))
-                .await
-                .unwrap_or_else(|_| Err(anyhow::anyhow!("the dashboard failed (a bug)")))
-        }
-        Err(e) => Err(anyhow::Error::from(e)),
-    };
-    // The frames queued go out first (the terminal held the writer).
-    let _ = sender.await;
-    let mut bye = RESTORE.to_vec();
-    if let Err(e) = &outcome {
-        bye.extend_from_slice(format!("laser serve: {e:#}\r\n").as_bytes());
-        tracing::warn!("{}'s dashboard ended: {e:#}", who.name);
-    }
-    let _ = handle.data(channel, bye).await;
-    let _ = handle
-        .exit_status_request(channel, u32::from(outcome.is_err()))
-        .await;
-    let _ = handle.eof(channel).await;
-    let _ = handle.close(channel).await;
-    shared.running.fetch_sub(1, Ordering::AcqRel);
 }
