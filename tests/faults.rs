@@ -237,6 +237,14 @@ fn recorded_seqs(file: &Path, keys: &Keys) -> (recordings::Recording, Vec<u64>) 
     (rec, seqs)
 }
 
+/// Where `seq` jumps: (before, after).
+fn gaps(seqs: &[u64]) -> Vec<(u64, u64)> {
+    seqs.windows(2)
+        .filter(|w| w[1] != w[0] + 1)
+        .map(|w| (w[0], w[1]))
+        .collect()
+}
+
 /// The runs of twins in a recording: where `seq` starts again.
 fn runs(seqs: &[u64]) -> usize {
     1 + seqs.windows(2).filter(|w| w[1] < w[0]).count()
@@ -442,7 +450,12 @@ async fn clients_wait_for_their_router_and_come_back_when_it_restarts() {
     let bus = client_of(&[&e]);
     let unit = unique_unit("router");
     let keys = Keys::new(&unit).expect("unit");
-    let t = twin(&unit, &bus);
+    // Thirty seconds of states in the twin's cache: longer than the
+    // router is away.
+    let t = Proc::start(
+        "laser twin",
+        &args(&["twin", "--unit", &unit, "--history", "30"], &bus),
+    );
     let mut dash = dashboard(&unit, &bus, &dir.join("dash.log"));
     let mut fleet = fleet(&bus);
     let file = dir.join("router.mcap");
@@ -493,6 +506,13 @@ async fn clients_wait_for_their_router_and_come_back_when_it_restarts() {
         last > num(&lost["seq"]) + 500,
         "states after the restart recorded: last seq {last}, {}",
         lost["seq"]
+    );
+    // The states the twin published while it had no router were asked
+    // again of its cache: the recording has every one, in order.
+    assert!(
+        seqs.windows(2).all(|w| w[1] == w[0] + 1),
+        "a gap in the recording: {:?}",
+        gaps(&seqs)
     );
     drop(t);
 }
@@ -766,7 +786,13 @@ async fn a_lab_of_three_meshed_routers_loses_one_and_its_units_move_over() {
         .map(|n| unique_unit(n))
         .collect();
     let _twins = [
-        twin(&units[0], &client_of(&[&a, &b])),
+        Proc::start(
+            "laser twin",
+            &args(
+                &["twin", "--unit", &units[0], "--history", "30"],
+                &client_of(&[&a, &b]),
+            ),
+        ),
         twin(&units[1], &client_of(&[&b])),
         twin(&units[2], &client_of(&[&c])),
     ];
@@ -832,5 +858,11 @@ async fn a_lab_of_three_meshed_routers_loses_one_and_its_units_move_over() {
     assert!(
         seqs.last().copied().unwrap_or(0) > num(&before["seq"]) + 500,
         "recorded after the move"
+    );
+    // What it published while it moved came from its cache.
+    assert!(
+        seqs.windows(2).all(|w| w[1] == w[0] + 1),
+        "a gap in the recording: {:?}",
+        gaps(&seqs)
     );
 }

@@ -167,7 +167,16 @@ async fn start_recording(
     let stem = format!("{}-{}", utc_stamp(SystemTime::now()), keys.unit());
     let (path, file) =
         recordings::Recorder::create_unique(&dir, &stem, &recordings::RecordOptions::default())?;
-    let rec = recordings::node::record::start(&session, &keys, &keys.all(), file).await?;
+    // A new file every hour, as `laser record`: the writer's index of a
+    // file stays in memory until the file is finished.
+    let parts = recordings::node::record::Parts {
+        every: std::time::Duration::from_secs_f64(recordings::node::record::PART_S),
+        first: path.clone(),
+        force: false,
+    };
+    let rec =
+        recordings::node::record::start_in_parts(&session, &keys, &keys.all(), file, Some(parts))
+            .await?;
     Ok((path, rec))
 }
 

@@ -33,6 +33,17 @@ pub struct Args {
     /// Stop after this many seconds (default: until Ctrl-C or SIGTERM).
     #[arg(long, value_name = "S", allow_negative_numbers = true)]
     pub duration: Option<f64>,
+    /// Start a new file every S seconds: FILE, then FILE's stem with
+    /// `-part2`, `-part3`, ... Each file is complete on its own (the
+    /// session and the twin's info first); the recorder's memory holds
+    /// one file's index, which grows with the file.
+    #[arg(
+        long,
+        value_name = "S",
+        default_value_t = PART_S,
+        allow_negative_numbers = true
+    )]
+    pub split_s: f64,
     /// Run a twin of its own and record it through a script (12 s): a 1 cm
     /// step of yaw at 1 s and of pitch at 4 s, yaw kp 0.03 at 7 s, yaw
     /// back at 8 s. With `laser bridge` and its emulator beside it: the
@@ -44,6 +55,39 @@ pub struct Args {
 /// How long the file may go without a flush: at most this much is lost if
 /// the recorder dies.
 const FLUSH_EVERY: Duration = Duration::from_millis(500);
+
+/// How long one file of a recording lasts by default, s: an MCAP
+/// writer keeps every chunk's index (a few hundred bytes, two to five
+/// chunks a second) until the file is finished.
+pub const PART_S: f64 = 3600.0;
+
+/// A recording cut into files of `every` each, so that no file's index
+/// (kept in memory until the file is finished) grows without bound.
+#[derive(Debug, Clone)]
+pub struct Parts {
+    /// How long each file records, by its messages' receive times.
+    pub every: Duration,
+    /// The first file: the next are its stem with `-part2`, `-part3`, ...
+    pub first: PathBuf,
+    /// Replace files of those names (else one there is never touched).
+    pub force: bool,
+}
+
+/// The path of part `n` (1: the first file itself).
+#[must_use]
+pub fn part_path(first: &std::path::Path, n: u32) -> PathBuf {
+    if n <= 1 {
+        return first.to_owned();
+    }
+    let stem = first
+        .file_stem()
+        .map_or_else(String::new, |s| s.to_string_lossy().into_owned());
+    let name = match first.extension() {
+        Some(ext) => format!("{stem}-part{n}.{}", ext.to_string_lossy()),
+        None => format!("{stem}-part{n}"),
+    };
+    first.with_file_name(name)
+}
 
 fn now_ns() -> u64 {
     SystemTime::now()
@@ -148,13 +192,55 @@ fn lock(shared: &Mutex<Shared>) -> std::sync::MutexGuard<'_, Shared> {
     shared.lock().unwrap_or_else(PoisonError::into_inner)
 }
 
-/// A recording in progress: a subscriber feeding a writer thread.
+/// A recording in progress: subscribers feeding a writer thread.
 pub struct Recording {
     stop: Arc<AtomicBool>,
     writer: Option<std::thread::JoinHandle<Summary>>,
     _subscriber: zenoh::pubsub::Subscriber<()>,
+    /// Boxed: it is large, and a recording is moved about.
+    _states: Option<Box<zenoh_ext::AdvancedSubscriber<()>>>,
     _token: zenoh::liveliness::LivelinessToken,
     shared: Arc<Mutex<Shared>>,
+}
+
+/// Where the subscribers' samples go: the writer's queue, each counted.
+#[derive(Clone)]
+struct Feed {
+    tx: SyncSender<Incoming>,
+    shared: Arc<Mutex<Shared>>,
+}
+
+impl Feed {
+    fn take(&self, sample: &Sample) {
+        let m = incoming(sample);
+        let mut s = lock(&self.shared);
+        if s.closed {
+            return;
+        }
+        s.received += 1;
+        match self.tx.try_send(m) {
+            Ok(()) => {}
+            Err(TrySendError::Full(m) | TrySendError::Disconnected(m)) => s.behind(&m.key),
+        }
+    }
+}
+
+/// How long the recorder waits for a twin's cache to answer for the
+/// states it missed (the states after them wait as long).
+const RECOVERY_TIMEOUT: Duration = Duration::from_secs(5);
+
+/// The twins' states that `expr` records whole: every unit's when it
+/// takes them all (`laser/**`), else the unit's own (`laser/<unit>/**`).
+/// They come through Zenoh's advanced subscriber, which asks a twin's
+/// cache again for the states it missed (a router that restarted, a
+/// client that moved to another router).
+fn states_of(expr: &str, keys: &Keys) -> Option<zenoh::key_expr::KeyExpr<'static>> {
+    let expr = zenoh::key_expr::KeyExpr::try_from(expr.to_owned()).ok()?;
+    let every = format!("{}/*/twin/state", laser_bus::keys::ROOT);
+    [every, keys.state()]
+        .into_iter()
+        .filter_map(|k| zenoh::key_expr::KeyExpr::try_from(k).ok())
+        .find(|k| expr.includes(k))
 }
 
 /// How a recording is doing, while it runs.
@@ -173,13 +259,16 @@ pub struct Status {
 pub struct Summary {
     /// Samples received: written plus dropped.
     pub received: u64,
-    /// Messages written, per key.
+    /// Messages written, per key (once: the twin's info and analyses that
+    /// open each further file are not counted again).
     pub counts: BTreeMap<String, u64>,
     /// Messages dropped, by reason: a key (the writer was behind), or a
     /// reason in brackets.
     pub dropped: BTreeMap<String, u64>,
     /// The first error writing the file, and how many there were.
     pub error: Option<(String, u64)>,
+    /// The files written after the first (`--split-s`).
+    pub more_files: Vec<PathBuf>,
 }
 
 impl Summary {
@@ -193,8 +282,20 @@ impl Summary {
     pub fn line(&self, path: &std::path::Path) -> String {
         let n = self.written();
         let lost: u64 = self.dropped.values().sum();
+        let more = match self.more_files.as_slice() {
+            [] => String::new(),
+            files => format!(
+                " and {} more ({})",
+                files.len(),
+                files
+                    .iter()
+                    .map(|f| f.display().to_string())
+                    .collect::<Vec<_>>()
+                    .join(", ")
+            ),
+        };
         let mut s = format!(
-            "{n} messages on {} keys in {}; {} received = {n} written + {lost} dropped",
+            "{n} messages on {} keys in {}{more}; {} received = {n} written + {lost} dropped",
             self.counts.len(),
             path.display(),
             self.received,
@@ -262,12 +363,109 @@ struct Writer<'a> {
     shared: &'a Mutex<Shared>,
     info_key: &'a str,
     gains: Option<[twin::Gains; 2]>,
+    parts: Option<Cutting>,
+}
+
+/// Where a recording in parts is.
+struct Cutting {
+    parts: Parts,
+    keys: Keys,
+    expr: String,
+    /// The part being written (1: the first file).
+    n: u32,
+    /// When its first message came, ns since the epoch.
+    started_ns: Option<u64>,
+    /// What the parts written so far hold, per key.
+    counts: BTreeMap<String, u64>,
+    /// The messages written again at the start of a part, per key.
+    repeated: BTreeMap<String, u64>,
+    files: Vec<PathBuf>,
+    /// The newest of what a twin says about itself (info, analyses,
+    /// lock), to open the next part with.
+    snapshot: BTreeMap<String, Incoming>,
+}
+
+impl Cutting {
+    fn keep(&mut self, m: &Incoming) {
+        let about = ["/twin/info", "/twin/lock"]
+            .iter()
+            .any(|k| m.key.ends_with(k))
+            || m.key.contains("/twin/analysis/");
+        if about {
+            self.snapshot.insert(m.key.clone(), m.clone());
+        }
+    }
+
+    /// Whether `m` belongs in the next part.
+    fn due(&mut self, m: &Incoming) -> bool {
+        let started = *self.started_ns.get_or_insert(m.log_time_ns);
+        let every = u64::try_from(self.parts.every.as_nanos()).unwrap_or(u64::MAX);
+        m.log_time_ns.saturating_sub(started) >= every
+    }
 }
 
 impl Writer<'_> {
+    /// Finishes this part and goes on in the next, which opens with the
+    /// session and what the twins last said of themselves; a next part
+    /// that cannot be created is said, and this one goes on.
+    fn next_part(&mut self, now_ns: u64) {
+        let Some(c) = self.parts.as_mut() else {
+            return;
+        };
+        let path = part_path(&c.parts.first, c.n + 1);
+        let mut next = match create(&path, c.parts.force) {
+            Ok(r) => r,
+            Err(e) => {
+                tracing::error!("cannot start the next file: {e:#}; going on in this one");
+                c.started_ns = Some(now_ns);
+                return;
+            }
+        };
+        let info = c
+            .snapshot
+            .get(&c.keys.info())
+            .and_then(|m| serde_json::from_slice::<TwinInfo>(&m.payload).ok());
+        let mut session = session_metadata(&c.keys, &c.expr, info.as_ref());
+        if info.is_none() {
+            session.insert("twin_info".into(), "none seen before this file".into());
+        }
+        session.insert("part".into(), (c.n + 1).to_string());
+        session.insert(
+            "previous_part".into(),
+            part_path(&c.parts.first, c.n).display().to_string(),
+        );
+        let opened = next.metadata("laser.session", session).and_then(|()| {
+            c.snapshot.values().try_for_each(|m| next.write(m))?;
+            next.flush()
+        });
+        // Written again, not received again: not counted twice.
+        for m in c.snapshot.values() {
+            *c.repeated.entry(m.key.clone()).or_default() += 1;
+        }
+        if let Err(e) = opened {
+            lock(self.shared).failed(&e);
+        }
+        let done = std::mem::replace(&mut self.rec, next);
+        for (k, n) in done.counts() {
+            *c.counts.entry(k).or_default() += n;
+        }
+        if let Err(e) = done.finish() {
+            lock(self.shared).failed(&e);
+        }
+        c.n += 1;
+        c.started_ns = Some(now_ns);
+        c.files.push(path);
+    }
+
     /// Writes one sample, or counts it as dropped with its reason; a
     /// failure never stops the writer.
     fn take(&mut self, m: &Incoming) {
+        if self.parts.as_mut().is_some_and(|c| c.due(m)) {
+            self.next_part(m.log_time_ns);
+        }
+        if let Some(c) = self.parts.as_mut() {
+            c.keep(m);
+        }
         if m.key == self.info_key
             && let Ok(info) = serde_json::from_slice::<TwinInfo>(&m.payload)
         {
@@ -307,14 +505,15 @@ fn write_loop(
     rx: &Receiver<Incoming>,
     stop: &AtomicBool,
     shared: &Mutex<Shared>,
-    info_key: &str,
-    gains: Option<[twin::Gains; 2]>,
+    (info_key, gains): (&str, Option<[twin::Gains; 2]>),
+    parts: Option<Cutting>,
 ) -> Summary {
     let mut w = Writer {
         rec,
         shared,
         info_key,
         gains,
+        parts,
     };
     let mut last_flush = Instant::now();
     loop {
@@ -337,7 +536,7 @@ fn write_loop(
     while let Ok(m) = rx.try_recv() {
         w.take(&m);
     }
-    let Writer { mut rec, .. } = w;
+    let Writer { mut rec, parts, .. } = w;
     let dropped = lock(shared).dropped.clone();
     if !dropped.is_empty() {
         let m = dropped
@@ -348,7 +547,16 @@ fn write_loop(
             lock(shared).failed(&e);
         }
     }
-    let counts = rec.counts();
+    let (mut counts, repeated, more_files) =
+        parts.map_or_else(Default::default, |c| (c.counts, c.repeated, c.files));
+    for (k, n) in rec.counts() {
+        *counts.entry(k).or_default() += n;
+    }
+    for (k, n) in repeated {
+        if let Some(c) = counts.get_mut(&k) {
+            *c = c.saturating_sub(n);
+        }
+    }
     if let Err(e) = rec.finish() {
         lock(shared).failed(&e);
     }
@@ -358,6 +566,7 @@ fn write_loop(
         counts,
         dropped: s.dropped.clone(),
         error: s.error.clone(),
+        more_files,
     }
 }
 
@@ -399,12 +608,25 @@ pub fn create(path: &std::path::Path, force: bool) -> Result<Recorder> {
 /// Numbers the recorders of this process, for their liveliness tokens.
 static RECORDERS: AtomicU64 = AtomicU64::new(0);
 
-/// Starts recording `expr` into `rec` (a file just created).
+/// Starts recording `expr` into `rec` (a file just created), in one
+/// file.
 pub async fn start(
     session: &zenoh::Session,
     keys: &Keys,
     expr: &str,
+    rec: Recorder,
+) -> Result<Recording> {
+    start_in_parts(session, keys, expr, rec, None).await
+}
+
+/// Starts recording `expr` into `rec` (the file just created at
+/// `parts.first`), going on in a new file every `parts.every`.
+pub async fn start_in_parts(
+    session: &zenoh::Session,
+    keys: &Keys,
+    expr: &str,
     mut rec: Recorder,
+    parts: Option<Parts>,
 ) -> Result<Recording> {
     let snapshot = twin_snapshot(session, keys).await;
     let info: Option<TwinInfo> = snapshot
@@ -422,23 +644,55 @@ pub async fn start(
         received: snapshot.len() as u64,
         ..Shared::default()
     }));
-    let sh = shared.clone();
+    let feed = Feed {
+        tx,
+        shared: shared.clone(),
+    };
+    let states = states_of(expr, keys);
+    let (f, taken) = (feed.clone(), states.clone());
     let subscriber = session
         .declare_subscriber(expr.to_owned())
         .callback(move |sample| {
-            let m = incoming(&sample);
-            let mut s = lock(&sh);
-            if s.closed {
-                return;
-            }
-            s.received += 1;
-            match tx.try_send(m) {
-                Ok(()) => {}
-                Err(TrySendError::Full(m) | TrySendError::Disconnected(m)) => s.behind(&m.key),
+            // The states come through the other subscriber.
+            if taken
+                .as_ref()
+                .is_none_or(|k| !k.intersects(sample.key_expr()))
+            {
+                f.take(&sample);
             }
         })
         .await
         .map_err(|e| zerr(&e))?;
+    let states = match states {
+        Some(k) => {
+            use zenoh_ext::{AdvancedSubscriberBuilderExt, RecoveryConfig};
+            Some(Box::new(
+                session
+                    .declare_subscriber(k)
+                    .recovery(RecoveryConfig::default().heartbeat())
+                    // Later states wait for the answer: not long.
+                    .query_timeout(RECOVERY_TIMEOUT)
+                    .callback(move |sample| feed.take(&sample))
+                    .await
+                    .map_err(|e| zerr(&e))?,
+            ))
+        }
+        None => None,
+    };
+    let cutting = parts.map(|parts| Cutting {
+        parts,
+        keys: keys.clone(),
+        expr: expr.to_owned(),
+        n: 1,
+        started_ns: None,
+        counts: BTreeMap::new(),
+        repeated: BTreeMap::new(),
+        files: Vec::new(),
+        snapshot: snapshot
+            .iter()
+            .map(|m| (m.key.clone(), m.clone()))
+            .collect(),
+    });
     let stop = Arc::new(AtomicBool::new(false));
     let st = stop.clone();
     let sh = shared.clone();
@@ -446,7 +700,7 @@ pub async fn start(
     let gains = info.map(|i| [i.config.yaw.gains, i.config.pitch.gains]);
     let writer = std::thread::Builder::new()
         .name("record-writer".into())
-        .spawn(move || write_loop(rec, &rx, &st, &sh, &info_key, gains))?;
+        .spawn(move || write_loop(rec, &rx, &st, &sh, (&info_key, gains), cutting))?;
     // One token per recorder, so that two recorders count as two.
     let n = RECORDERS.fetch_add(1, Ordering::Relaxed);
     let token = session
@@ -458,6 +712,7 @@ pub async fn start(
         stop,
         writer: Some(writer),
         _subscriber: subscriber,
+        _states: states,
         _token: token,
         shared,
     })
@@ -567,6 +822,11 @@ pub fn run(args: &Args) -> Result<()> {
         (None, true) => Some(Duration::from_secs(DEMO_S)),
         (None, false) => None,
     };
+    let parts = Parts {
+        every: connect::seconds("--split-s", args.split_s, connect::MAX_SECONDS)?,
+        first: args.output.clone(),
+        force: args.force,
+    };
     let zenoh_config = zenoh::Config::try_from(&args.bus)?;
     let runtime = connect::runtime()?;
     runtime.block_on(async {
@@ -584,7 +844,7 @@ pub fn run(args: &Args) -> Result<()> {
         } else {
             None
         };
-        let recording = match start(&session, &keys, &expr, file).await {
+        let recording = match start_in_parts(&session, &keys, &expr, file, Some(parts)).await {
             Ok(r) => r,
             Err(e) => {
                 // The file was ours, and holds nothing worth keeping.
@@ -656,8 +916,8 @@ mod tests {
         let stop = AtomicBool::new(stopped);
         let (stop, shared) = (&stop, &shared);
         std::thread::scope(|scope| {
-            let writer =
-                scope.spawn(move || write_loop(rec, &rx, stop, shared, "x/twin/info", None));
+            let writer = scope
+                .spawn(move || write_loop(rec, &rx, stop, shared, ("x/twin/info", None), None));
             for m in msgs {
                 lock(shared).received += 1;
                 tx.send(m).expect("queued");
@@ -665,6 +925,100 @@ mod tests {
             drop(tx);
             writer.join().expect("the writer ran")
         })
+    }
+
+    #[test]
+    fn the_states_recorded_whole_come_through_the_advanced_subscriber() {
+        let keys = Keys::new("u").expect("unit");
+        let of = |expr: &str| states_of(expr, &keys).map(|k| k.to_string());
+        assert_eq!(of("laser/**").as_deref(), Some("laser/*/twin/state"));
+        assert_eq!(of("laser/u/**").as_deref(), Some("laser/u/twin/state"));
+        assert_eq!(
+            of("laser/u/twin/state").as_deref(),
+            Some("laser/u/twin/state")
+        );
+        // Not the unit's states, or only some of them: the plain
+        // subscriber takes what there is.
+        assert_eq!(of("laser/u/hw/**"), None);
+        assert_eq!(of("laser/v/**"), None);
+        assert_eq!(of("laser/*/twin/info"), None);
+    }
+
+    #[test]
+    fn a_long_recording_goes_on_in_files_each_complete_and_opening_with_the_twin() {
+        let first = scratch("parts.mcap");
+        for n in 1..=4 {
+            let _ = std::fs::remove_file(part_path(&first, n));
+        }
+        let rec = Recorder::create(&first, &RecordOptions::default()).expect("create");
+        let cutting = Cutting {
+            parts: Parts {
+                every: Duration::from_secs(1),
+                first: first.clone(),
+                force: false,
+            },
+            keys: Keys::new("u").expect("unit"),
+            expr: "laser/u/**".into(),
+            n: 1,
+            started_ns: None,
+            counts: BTreeMap::new(),
+            repeated: BTreeMap::new(),
+            files: Vec::new(),
+            snapshot: BTreeMap::new(),
+        };
+        // The lock first, then 2.5 s of states (by their receive times).
+        let mut msgs = vec![sample("laser/u/twin/lock", 0)];
+        msgs.extend((0..250).map(|k| Incoming {
+            log_time_ns: 1_000_000_000 + k * 10_000_000,
+            ..sample("laser/u/twin/state", k)
+        }));
+        let (tx, rx) = sync_channel(1 << 16);
+        for m in msgs {
+            tx.send(m).expect("queued");
+        }
+        drop(tx);
+        let shared = Mutex::new(Shared {
+            received: 251,
+            ..Shared::default()
+        });
+        let summary = write_loop(
+            rec,
+            &rx,
+            &AtomicBool::new(false),
+            &shared,
+            ("laser/u/twin/info", None),
+            Some(cutting),
+        );
+        let files = [part_path(&first, 2), part_path(&first, 3)];
+        assert_eq!(summary.more_files, files);
+        assert!(files[0].to_string_lossy().ends_with("parts-part2.mcap"));
+        assert_eq!(summary.written(), 251, "each message once: {summary:?}");
+        assert!(
+            summary
+                .line(&first)
+                .contains("251 received = 251 written + 0 dropped"),
+            "{}",
+            summary.line(&first)
+        );
+        let mut states = 0;
+        for (n, path) in std::iter::once(&first).chain(&files).enumerate() {
+            let back = crate::Recording::open(path, true).expect("read back");
+            assert_eq!(back.end, crate::read::End::Complete, "{}", path.display());
+            let session = back
+                .metadata
+                .iter()
+                .find(|(name, _)| name == "laser.session");
+            if n > 0 {
+                let (_, m) = session.expect("each file opens with the session");
+                assert_eq!(m.get("part"), Some(&(n + 1).to_string()));
+                // The twin's newest word on itself comes first.
+                let lock = back.channel_id("laser/u/twin/lock").expect("the lock");
+                assert_eq!(back.messages[0].channel, lock);
+            }
+            let id = back.channel_id("laser/u/twin/state").expect("states");
+            states += back.messages.iter().filter(|m| m.channel == id).count();
+        }
+        assert_eq!(states, 250, "every state in one file or another");
     }
 
     #[test]
@@ -683,7 +1037,7 @@ mod tests {
             received: 20_000,
             ..Shared::default()
         });
-        let summary = write_loop(rec, &rx, &AtomicBool::new(true), &shared, "i", None);
+        let summary = write_loop(rec, &rx, &AtomicBool::new(true), &shared, ("i", None), None);
         assert_eq!(summary.written(), 20_000, "{summary:?}");
         assert_eq!(summary.received, summary.written());
         assert!(lock(&shared).closed, "nothing more is taken in");

@@ -6,8 +6,9 @@
 //! time asked: every process's resident memory (`VmRSS` of
 //! `/proc/<pid>/status`) at the start and the end and how fast it grows
 //! after the first minute; the states lost by `seq` (in the recording and
-//! at each dashboard); the dashboards' frame ticks skipped; the file's
-//! size and whether it reads back complete.
+//! at each dashboard); the dashboards' frame ticks skipped; the
+//! recording's size and whether it reads back complete (in files of a
+//! third of the soak each: `laser record --split-s`).
 
 use std::io::{BufRead, BufReader, Read};
 use std::path::{Path, PathBuf};
@@ -284,7 +285,7 @@ fn strings(a: &[&str]) -> Vec<String> {
 }
 
 impl Lab {
-    fn start(exe: &Path) -> Result<Self> {
+    fn start(exe: &Path, soak_s: f64) -> Result<Self> {
         let port = std::net::TcpListener::bind("127.0.0.1:0")?
             .local_addr()?
             .port();
@@ -316,7 +317,15 @@ impl Lab {
                 Part::Twin => strings(&["twin", "--rate-hz", RATE_HZ]),
                 Part::Bridge => strings(&["bridge"]),
                 Part::Emulator => strings(&["bridge", "--emulate"]),
-                Part::Recorder => strings(&["record", "-o", &file.to_string_lossy()]),
+                // Files of a third of the soak: the recorder's memory
+                // holds one file's index.
+                Part::Recorder => strings(&[
+                    "record",
+                    "-o",
+                    &file.to_string_lossy(),
+                    "--split-s",
+                    &format!("{:.0}", (soak_s / 3.0).max(20.0)),
+                ]),
                 Part::Dashboard(i) => {
                     let log = dir.join(format!("dashboard{i}.log"));
                     strings(&["tui", "--headless", "--log-file", &log.to_string_lossy()])
@@ -385,8 +394,68 @@ struct Outcome {
     twin_dropped: u64,
     twin_slips: u64,
     file_mb: f64,
+    files: usize,
     complete: bool,
     fleet_lines: u64,
+}
+
+/// The recording's files read back, in order.
+#[derive(Debug, Default)]
+struct ReadBack {
+    files: usize,
+    bytes: u64,
+    /// Every file complete.
+    complete: bool,
+    /// The twin's states in them all.
+    states: u64,
+    /// States missing by `seq`, across the files too.
+    missing: u64,
+}
+
+/// Reads every file of the recording that starts at `first`, streamed.
+fn read_back(first: &Path) -> Result<ReadBack> {
+    let mut back = ReadBack {
+        complete: true,
+        ..ReadBack::default()
+    };
+    let mut last_seq: Option<u64> = None;
+    for n in 1.. {
+        let path = recordings::node::record::part_path(first, n);
+        if !path.exists() {
+            break;
+        }
+        let mut stream = recordings::read::Stream::open(&path)
+            .with_context(|| format!("cannot read the recording {}", path.display()))?;
+        while let Some(m) = stream.next_message() {
+            let is_state = stream
+                .channel(m.channel)
+                .is_some_and(|c| c.topic.ends_with("/twin/state"));
+            if !is_state {
+                continue;
+            }
+            let Some(seq) = serde_json::from_slice::<Value>(&m.data)
+                .ok()
+                .and_then(|v| v["seq"].as_u64())
+            else {
+                continue;
+            };
+            back.states += 1;
+            if let Some(prev) = last_seq
+                && seq > prev.saturating_add(1)
+            {
+                back.missing += seq - prev - 1;
+            }
+            last_seq = Some(seq);
+        }
+        let rec = stream.finish(false);
+        back.files += 1;
+        back.bytes += rec.bytes;
+        back.complete &= rec.end == recordings::read::End::Complete;
+    }
+    if back.files == 0 {
+        bail!("no recording at {}", first.display());
+    }
+    Ok(back)
 }
 
 /// The numbers before `what` in `text` (`12 state messages dropped`).
@@ -401,7 +470,7 @@ fn number_before(text: &str, what: &str) -> u64 {
 }
 
 fn soak(exe: &Path, soak_s: f64) -> Result<Outcome> {
-    let mut lab = Lab::start(exe)?;
+    let mut lab = Lab::start(exe, soak_s)?;
     let deadline = Instant::now() + UP_WITHIN;
     while !lab.up() {
         if Instant::now() > deadline {
@@ -473,12 +542,7 @@ fn soak(exe: &Path, soak_s: f64) -> Result<Outcome> {
         bail!("laser record failed: {}", recorder.said());
     }
     let dropped_by_recorder = number_before(&recorder.said(), "dropped");
-    let recording = recordings::Recording::open(&lab.file, false)
-        .with_context(|| format!("cannot read the recording {}", lab.file.display()))?;
-    let state = recording
-        .channels
-        .values()
-        .find(|c| c.topic.ends_with("/twin/state"));
+    let files = read_back(&lab.file)?;
     for part in [Part::Bridge, Part::Emulator, Part::Twin] {
         lab.get_mut(part).stop("TERM")?;
     }
@@ -505,8 +569,8 @@ fn soak(exe: &Path, soak_s: f64) -> Result<Outcome> {
             .iter()
             .map(|p| (p.part, memory(&p.rss, warm_s)))
             .collect(),
-        lost_recording: state.map_or(0, |c| c.missing_seq),
-        recorded_states: state.map_or(0, |c| c.count),
+        lost_recording: files.missing,
+        recorded_states: files.states,
         dropped_by_recorder,
         missed_dashboards: delta(&after, "missed").into_iter().max().unwrap_or(0),
         ticks_skipped_pct: ticks
@@ -517,8 +581,9 @@ fn soak(exe: &Path, soak_s: f64) -> Result<Outcome> {
         frames_per_s: frames.iter().copied().min().unwrap_or(0) as f64 / soak_s,
         twin_dropped: number_before(&twin_said, "state messages dropped"),
         twin_slips: number_before(&twin_said, "times fell behind"),
-        file_mb: recording.bytes as f64 / 1e6,
-        complete: recording.end == recordings::read::End::Complete,
+        file_mb: files.bytes as f64 / 1e6,
+        files: files.files,
+        complete: files.complete,
         fleet_lines,
     })
 }
@@ -546,7 +611,7 @@ pub fn figures(soak_s: f64) -> Result<Vec<Figure>> {
     tracing::info!(
         "soak: {} states recorded, {} missing by seq, {} dropped by the recorder; dashboards: {} \
          missed at worst, {:.2} % of frame ticks skipped at worst, {:.1} frames/s at least; twin: \
-         {} dropped, {} slips; file {:.1} MB, {}; {} fleet refreshes",
+         {} dropped, {} slips; {} files, {:.1} MB, {}; {} fleet refreshes",
         o.recorded_states,
         o.lost_recording,
         o.dropped_by_recorder,
@@ -555,6 +620,7 @@ pub fn figures(soak_s: f64) -> Result<Vec<Figure>> {
         o.frames_per_s,
         o.twin_dropped,
         o.twin_slips,
+        o.files,
         o.file_mb,
         if o.complete { "complete" } else { "INCOMPLETE" },
         o.fleet_lines
@@ -594,9 +660,14 @@ pub fn figures(soak_s: f64) -> Result<Vec<Figure>> {
             "msg",
             0.0,
         ),
-        Figure::at_most("soak: recording size", o.file_mb, "MB", f64::INFINITY),
+        Figure::at_most(
+            "soak: recording size (all its files)",
+            o.file_mb,
+            "MB",
+            f64::INFINITY,
+        ),
         Figure::at_least(
-            "soak: recording complete when read back (1 = yes)",
+            "soak: recording's files complete when read back (1 = yes)",
             f64::from(u8::from(o.complete)),
             "x",
             1.0,
