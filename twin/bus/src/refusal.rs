@@ -21,9 +21,10 @@ use crate::lock::{ByError, Who, locked_by};
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize, JsonSchema)]
 #[serde(rename_all = "snake_case")]
 pub enum RefusalKind {
-    /// Too many requests wait, the loop did not take this one in time, or
-    /// a hardware change still waits for its echo: nothing was applied,
-    /// and the same request may succeed a moment later.
+    /// Too many requests wait, the loop did not take this one in time, an
+    /// earlier change is still being analysed, or a hardware change still
+    /// waits for its echo: nothing was applied, and the same request may
+    /// succeed a moment later.
     Busy,
     /// The twin is stopping: nothing was applied.
     ShuttingDown,
@@ -107,6 +108,18 @@ pub enum Refusal {
         /// The waiting change's number.
         seq: u64,
     },
+    /// A change is still being analysed: another waits until it is
+    /// answered.
+    #[error(
+        "an earlier change is still being analysed: this one was not applied (try again when \
+         that one is answered)"
+    )]
+    ChangePending,
+    /// The twin's analyses have too many requests waiting for them.
+    #[error(
+        "the twin's analyses are behind: too many requests wait for them; this one was not applied"
+    )]
+    AnalysesBehind,
     /// The twin is stopping.
     #[error("the twin is shutting down")]
     ShuttingDown,
@@ -232,7 +245,9 @@ impl Refusal {
             Self::QueueFull { .. }
             | Self::LoopBehind
             | Self::LoopTimeout { .. }
-            | Self::EchoPending { .. } => RefusalKind::Busy,
+            | Self::EchoPending { .. }
+            | Self::ChangePending
+            | Self::AnalysesBehind => RefusalKind::Busy,
             Self::ShuttingDown => RefusalKind::ShuttingDown,
             Self::Locked { .. } | Self::HardwareLocked { .. } => RefusalKind::Locked,
             Self::Anonymous => RefusalKind::Anonymous,

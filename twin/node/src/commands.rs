@@ -1,6 +1,8 @@
 //! The command server: reads and checks requests from the bus, asks the
-//! real-time loop to apply them and replies. Analyses are computed here,
-//! off the loop.
+//! real-time loop to apply them and replies. Analyses and tuning are done
+//! off the loop and off this thread ([`work`]): a reply that waits for
+//! them goes out when they are done, and other commands are served
+//! meanwhile.
 
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::mpsc::{Receiver, RecvTimeoutError, SyncSender, TrySendError};
@@ -14,7 +16,6 @@ use laser_bus::{
     parse_request,
 };
 use serde::Serialize;
-use twin::guard::{self, Target};
 use twin::sim::Sim;
 use twin::{Analysis, Axis, Config};
 use zenoh::Wait;
@@ -24,6 +25,7 @@ use zenoh::query::Query;
 use super::engine::{Control, Request, Snapshot};
 use crate::inbox::Inbox;
 use laser_bus::lock::Origin;
+use work::{Done, Job, Then, Waiting, Worker};
 
 /// How often the info is put again when nothing changed.
 const INFO_AGAIN: Duration = Duration::from_secs(2);
@@ -108,6 +110,15 @@ pub struct Server<S: Sink = zenoh::Session> {
     pub model: laser_bus::ModelInfo,
     /// The gain lock and the change log.
     pub editing: editing::Editing,
+    /// The thread that does the work replies wait for (none: the work is
+    /// done on the command thread, as for [`Server::handle_from`]).
+    pub worker: Option<Worker>,
+    /// Requests whose replies wait for the worker, by job.
+    waiting: std::collections::BTreeMap<u64, Waiting>,
+    /// The job that analyses a change, while it runs.
+    changing: Option<u64>,
+    /// The last job's number.
+    jobs: u64,
 }
 
 /// Whether two views give different infos (time aside).
@@ -138,6 +149,10 @@ impl<S: Sink> Server<S> {
             excite: None,
             model: laser_bus::ModelInfo::default(),
             editing: editing::Editing::default(),
+            worker: None,
+            waiting: std::collections::BTreeMap::new(),
+            changing: None,
+            jobs: 0,
         }
     }
 
@@ -157,41 +172,13 @@ impl<S: Sink> Server<S> {
         }
     }
 
-    /// The analysis of one axis with `config`: the continuous loop with
-    /// the equivalent delay of its sampling and, for sampled profiles, the
-    /// exact sampled loop (left out, with a warning that says why, when its
-    /// rates cannot be lifted).
+    /// The analysis of one axis with `config` ([`work::analyze`]).
     fn analyze(
         axis: Axis,
         config: &Config,
         timing: &twin::sim::Timing,
     ) -> Result<Analysis, Refusal> {
-        let c = config.axis(axis);
-        let mut a =
-            twin::model::analyze_timed(axis, &c.plant, &c.gains, timing).or_else(|sampled| {
-                let delay_ms = timing.equivalent_delay_ms().min(twin::model::MAX_DELAY_MS);
-                let a = twin::analyze(axis, &c.plant, &c.gains, delay_ms)
-                    .map_err(|e| Refusal::analysis(format!("cannot analyse the {axis} axis"), e))?;
-                tracing::warn!("no exact sampled analysis of the {axis} axis: {sampled}");
-                Ok::<_, Refusal>(a)
-            })?;
-        // A moving base: how this loop rejects it, and its jitter.
-        if config.base.profile != twin::base::BaseMotion::Still {
-            a.disturbance = Some(
-                twin::base::disturbance(
-                    axis,
-                    &c.plant,
-                    &c.gains,
-                    a.delay_ms,
-                    &config.screen,
-                    &config.base.profile,
-                )
-                .map_err(|e| {
-                    Refusal::analysis(format!("cannot analyse base motion on the {axis} axis"), e)
-                })?,
-            );
-        }
-        Ok(a)
+        work::analyze(axis, config, timing)
     }
 
     /// Publishes the info and, when `axes` is not empty, the analyses of
@@ -308,75 +295,224 @@ impl<S: Sink> Server<S> {
     /// Handles one request that came from `origin`: its author is what
     /// the origin lets the twin check (the account of a `by/<user>` key,
     /// the `by` of a request from this process), else the request's `by`
-    /// marked claimed.
+    /// marked claimed. The work its reply waits for is done here, on the
+    /// calling thread.
+    #[cfg(test)]
     pub fn handle_from(
         &mut self,
         command: Command,
         origin: Origin,
         payload: Option<&[u8]>,
     ) -> String {
+        let slot = Arc::new(Mutex::new(String::new()));
+        let to = slot.clone();
+        self.dispatch_with(
+            command,
+            origin,
+            payload,
+            Box::new(move |json| *to.lock().unwrap_or_else(PoisonError::into_inner) = json),
+            true,
+        );
+        std::mem::take(&mut *slot.lock().unwrap_or_else(PoisonError::into_inner))
+    }
+
+    /// Handles one request and sends its reply through `reply`: at once,
+    /// or, when it waits for an analysis or the tuner, once the worker has
+    /// done it ([`Server::finish_done`]); the other commands are served
+    /// meanwhile.
+    pub fn dispatch(
+        &mut self,
+        command: Command,
+        origin: Origin,
+        payload: Option<&[u8]>,
+        reply: Box<dyn FnOnce(String) + Send>,
+    ) {
+        self.dispatch_with(command, origin, payload, reply, false);
+    }
+
+    fn dispatch_with(
+        &mut self,
+        command: Command,
+        origin: Origin,
+        payload: Option<&[u8]>,
+        reply: Box<dyn FnOnce(String) + Send>,
+        inline: bool,
+    ) {
         let (by, payload) = match laser_bus::lock::split_by(payload) {
             Ok((by, rest)) => (origin.author(by), rest),
-            Err(refusal) => return to_json(&refusal.reply()),
+            Err(refusal) => return reply(to_json(&refusal.reply())),
         };
         let payload = payload.as_deref();
         let changes = editing::changes_the_twin(command, payload);
         let locked = editing::needs_the_lock(command, payload);
         if locked && let Err(refusal) = self.admit(&by) {
-            return to_json(&refusal.reply());
+            return reply(to_json(&refusal.reply()));
         }
         let before = self.view.config;
-        let reply = match command {
+        let begun = match command {
+            Command::Gains | Command::Base | Command::Params
+                if changes && self.changing.is_some() =>
+            {
+                Err(Refusal::ChangePending)
+            }
             Command::Gains => self.gains(payload),
-            Command::Aim => self.aim(payload),
-            Command::Step => self.step(payload),
-            Command::Run => self.run(payload),
+            Command::Aim => self.aim(payload).map(Begun::Now),
+            Command::Step => self.step(payload).map(Begun::Now),
+            Command::Run => self.run(payload).map(Begun::Now),
             Command::Params => self.params(payload),
             Command::Tune => self.tune(payload),
             Command::Base => self.base(payload),
-            Command::Excite => self.excite(payload),
-            Command::Lock => self.lock(&by, payload),
+            Command::Excite => self.excite(payload).map(Begun::Now),
+            Command::Lock => self.lock(&by, payload).map(Begun::Now),
         };
-        // An accepted change.
-        if changes && reply.is_ok() {
-            let what = editing::describe(
-                command,
-                payload.unwrap_or_default(),
-                &before,
-                &self.view.config,
-            );
-            self.accepted(&by, command, what, locked);
+        let (job, then) = match begun {
+            Ok(Begun::Later(job, then)) => (*job, then),
+            Ok(Begun::Now(json)) => {
+                if changes {
+                    self.log_accepted(command, payload, &before, &by, locked);
+                }
+                self.sync();
+                return reply(json);
+            }
+            Err(refusal) => {
+                self.sync();
+                return reply(to_json(&refusal.reply()));
+            }
+        };
+        let waiting = Waiting {
+            then,
+            command,
+            by,
+            locked,
+            payload: payload.unwrap_or_default().to_vec(),
+            before,
+            reply,
+        };
+        let Some(worker) = self.worker.as_ref().filter(|_| !inline) else {
+            let done = job.run();
+            return self.finish(waiting, done);
+        };
+        self.jobs += 1;
+        let id = self.jobs;
+        let change = job.is_change();
+        match worker.submit(id, job) {
+            Ok(()) => {
+                if change {
+                    self.changing = Some(id);
+                }
+                self.waiting.insert(id, waiting);
+            }
+            Err(refusal) => (waiting.reply)(to_json(&refusal.reply())),
         }
-        self.sync();
-        reply.unwrap_or_else(|refusal| to_json(&refusal.reply()))
     }
 
-    /// The guard's refusal of `gains` for `axis`, when the parameter file's
-    /// `[guard]` covers the twin (`applies_to = "all"`).
-    fn guard(&self, axis: Axis, gains: &twin::Gains) -> Result<(), Refusal> {
-        let config = &self.view.config;
-        if !config.guard.covers(Target::Twin) {
-            return Ok(());
+    /// Replies to the requests whose work the worker has finished.
+    pub fn finish_done(&mut self) {
+        while let Some((id, done)) = self.worker.as_ref().and_then(Worker::finished) {
+            if let Some(waiting) = self.waiting.remove(&id) {
+                if self.changing == Some(id) {
+                    self.changing = None;
+                }
+                self.finish(waiting, done);
+            }
         }
-        let c = config.axis(axis);
-        let delay_ms = self
-            .view
-            .timing
-            .equivalent_delay_ms()
-            .min(twin::model::MAX_DELAY_MS);
-        let v = guard::check(&config.guard, &c.plant, Some(&c.gains), gains, delay_ms)
-            .map_err(|e| Refusal::analysis(format!("guard: cannot check the {axis} axis"), e))?;
-        match v.error() {
-            Some(message) => Err(Refusal::Guard {
-                message,
-                violations: v.violations,
-            }),
-            None => Ok(()),
+    }
+
+    /// Applies a change whose analyses are done (or refuses it), logs it
+    /// when accepted, and replies.
+    fn finish(&mut self, w: Waiting, done: Done) {
+        let result = self.complete(w.then, done, &w.by, w.locked);
+        let payload = (!w.payload.is_empty()).then_some(w.payload.as_slice());
+        if result.is_ok() && editing::changes_the_twin(w.command, payload) {
+            self.log_accepted(w.command, payload, &w.before, &w.by, w.locked);
+        }
+        self.sync();
+        (w.reply)(result.unwrap_or_else(|refusal| to_json(&refusal.reply())));
+    }
+
+    /// An accepted change: logged with what it changed.
+    fn log_accepted(
+        &mut self,
+        command: Command,
+        payload: Option<&[u8]>,
+        before: &Config,
+        by: &laser_bus::lock::Who,
+        locked: bool,
+    ) {
+        let what = editing::describe(
+            command,
+            payload.unwrap_or_default(),
+            before,
+            &self.view.config,
+        );
+        self.accepted(by, command, what, locked);
+    }
+
+    /// The reply of a request whose work is `done`: the change asked of
+    /// the loop and the analyses published, or the tuner's answer.
+    fn complete(
+        &mut self,
+        then: Then,
+        done: Done,
+        by: &laser_bus::lock::Who,
+        locked: bool,
+    ) -> Result<String, Refusal> {
+        let analyses = match (then, done) {
+            (Then::Tune, Done::Tuned(t)) => return Ok(to_json(&(*t)?)),
+            (then, Done::Analyzed(a)) => (then, a?),
+            _ => {
+                return Err(Refusal::Internal(
+                    "a job's result does not match its request".into(),
+                ));
+            }
+        };
+        // The lock may have changed hands while the analyses ran.
+        if locked {
+            self.admit(by)?;
+        }
+        let (then, analyses) = analyses;
+        let published: Vec<(Axis, &Analysis)> = analyses.iter().map(|(x, a)| (*x, a)).collect();
+        match then {
+            Then::Gains { axis, gains } => {
+                let s = self.ask(Request::Gains(axis, gains))?;
+                self.publish(&published);
+                let analysis = analyses
+                    .into_iter()
+                    .find(|(x, _)| *x == axis)
+                    .map(|(_, a)| a)
+                    .ok_or_else(|| Refusal::Internal("no analysis of the axis".into()))?;
+                Ok(to_json(&GainsReply {
+                    ok: true,
+                    axis,
+                    gains: s.config.axis(axis).gains,
+                    analysis,
+                }))
+            }
+            Then::Params { config, model } => {
+                let s = self.ask(Request::Restart(config))?;
+                self.model = model;
+                self.publish(&published);
+                Ok(to_json(&ParamsReply {
+                    ok: true,
+                    config: s.config,
+                }))
+            }
+            Then::Base { base } => {
+                let s = self.ask(Request::Base(base))?;
+                self.publish(&published);
+                Ok(to_json(&BaseReply {
+                    ok: true,
+                    base: s.config.base,
+                }))
+            }
+            Then::Tune => Err(Refusal::Internal(
+                "a job's result does not match its request".into(),
+            )),
         }
     }
 
     /// A new base profile: the analyses with it first, then the loop.
-    fn base(&mut self, payload: Option<&[u8]>) -> Result<String, Refusal> {
+    fn base(&mut self, payload: Option<&[u8]>) -> Result<Begun, Refusal> {
         let r: BaseRequest = parse_request(
             payload,
             r#"{"profile": "sine:axis=z,f=2,deg=1", "feedforward": false}"#,
@@ -386,50 +522,64 @@ impl<S: Sink> Server<S> {
         if let Some(ff) = r.feedforward {
             next.base.feedforward = ff;
         }
-        let yaw = Self::analyze(Axis::Yaw, &next, &self.view.timing)?;
-        let pitch = Self::analyze(Axis::Pitch, &next, &self.view.timing)?;
-        let s = self.ask(Request::Base(next.base))?;
-        self.publish(&[(Axis::Yaw, &yaw), (Axis::Pitch, &pitch)]);
-        Ok(to_json(&BaseReply {
-            ok: true,
-            base: s.config.base,
-        }))
+        Ok(Begun::Later(
+            Box::new(Job::Analyze {
+                config: Box::new(next),
+                timing: self.view.timing,
+                axes: Axis::ALL.to_vec(),
+                guard: None,
+            }),
+            Then::Base { base: next.base },
+        ))
     }
 
-    /// Gains proposed by the tuner for the twin's plant and delay; nothing
-    /// changes.
-    fn tune(&mut self, payload: Option<&[u8]>) -> Result<String, Refusal> {
+    /// Gains proposed by the tuner for the twin's plant and delay, with the
+    /// derivative filter the twin's controller can sample; nothing changes.
+    fn tune(&mut self, payload: Option<&[u8]>) -> Result<Begun, Refusal> {
         let r: TuneRequest = parse_request(payload, r#"{"axis": "yaw", "pm_deg": 60}"#)?;
         let delay_ms = self
             .view
             .timing
             .equivalent_delay_ms()
             .min(twin::model::MAX_DELAY_MS);
-        let plant = self.view.config.axis(r.axis).plant;
-        let t = twin::tune::tune(r.axis, &plant, &r.to_request(delay_ms))
-            .map_err(|e| Refusal::analysis(format!("cannot tune the {} axis", r.axis), e))?;
-        Ok(to_json(&t))
+        let request = twin::tune::Request {
+            controller_rate_hz: Some(1.0 / self.view.timing.controller_dt_s()),
+            ..r.to_request(delay_ms)
+        };
+        Ok(Begun::Later(
+            Box::new(Job::Tune {
+                axis: r.axis,
+                plant: self.view.config.axis(r.axis).plant,
+                request,
+            }),
+            Then::Tune,
+        ))
     }
 
-    fn gains(&mut self, payload: Option<&[u8]>) -> Result<String, Refusal> {
+    /// New gains for one axis: the guard's check and the analysis first,
+    /// then the loop.
+    fn gains(&mut self, payload: Option<&[u8]>) -> Result<Begun, Refusal> {
         let r: GainsRequest = parse_request(
             payload,
             r#"{"axis": "yaw", "kp": 0.0375, "ki": 0.139, "kd": 0.0016, "n": 343.64}"#,
         )?;
-        let gains = r.apply(self.view.config.axis(r.axis).gains);
+        let from = self.view.config.axis(r.axis).gains;
+        let gains = r.apply(from);
         gains.validate()?;
-        self.guard(r.axis, &gains)?;
         let mut next = self.view.config;
         next.axis_mut(r.axis).gains = gains;
-        let analysis = Self::analyze(r.axis, &next, &self.view.timing)?;
-        let s = self.ask(Request::Gains(r.axis, gains))?;
-        self.publish(&[(r.axis, &analysis)]);
-        Ok(to_json(&GainsReply {
-            ok: true,
-            axis: r.axis,
-            gains: s.config.axis(r.axis).gains,
-            analysis,
-        }))
+        Ok(Begun::Later(
+            Box::new(Job::Analyze {
+                config: Box::new(next),
+                timing: self.view.timing,
+                axes: vec![r.axis],
+                guard: Some((r.axis, from, gains)),
+            }),
+            Then::Gains {
+                axis: r.axis,
+                gains,
+            },
+        ))
     }
 
     fn aim(&mut self, payload: Option<&[u8]>) -> Result<String, Refusal> {
@@ -466,13 +616,13 @@ impl<S: Sink> Server<S> {
         }))
     }
 
-    fn params(&mut self, payload: Option<&[u8]>) -> Result<String, Refusal> {
+    fn params(&mut self, payload: Option<&[u8]>) -> Result<Begun, Refusal> {
         let empty = payload.is_none_or(|p| p.iter().all(u8::is_ascii_whitespace));
         if empty {
-            return Ok(to_json(&ParamsReply {
+            return Ok(Begun::Now(to_json(&ParamsReply {
                 ok: true,
                 config: self.view.config,
-            }));
+            })));
         }
         let r: ParamsRequest = parse_request(payload, r#"{"toml": "<parameter file>"}"#)?;
         let (config, model) = match (r.toml, r.config) {
@@ -489,37 +639,58 @@ impl<S: Sink> Server<S> {
         };
         // Building the simulation checks everything, including `[sim]`.
         let timing = *Sim::new(&config)?.timing();
-        let yaw = Self::analyze(Axis::Yaw, &config, &timing)?;
-        let pitch = Self::analyze(Axis::Pitch, &config, &timing)?;
-        let s = self.ask(Request::Restart(Box::new(config)))?;
-        self.model = model;
-        self.publish(&[(Axis::Yaw, &yaw), (Axis::Pitch, &pitch)]);
-        Ok(to_json(&ParamsReply {
-            ok: true,
-            config: s.config,
-        }))
+        Ok(Begun::Later(
+            Box::new(Job::Analyze {
+                config: Box::new(config),
+                timing,
+                axes: Axis::ALL.to_vec(),
+                guard: None,
+            }),
+            Then::Params {
+                config: Box::new(config),
+                model,
+            },
+        ))
     }
 
     /// Serves requests until `stop` is set or every queryable is gone
-    /// (nothing but the server holds the inbox).
+    /// (nothing but the server holds the inbox); the work replies wait for
+    /// is done by the worker meanwhile.
     pub fn serve(mut self, requests: &Arc<Inbox<Queued>>, stop: &AtomicBool) {
         while !stop.load(Ordering::Relaxed) {
             self.sync();
-            match requests.pop(Duration::from_millis(20)) {
+            self.finish_done();
+            let wait = if self.waiting.is_empty() { 20 } else { 2 };
+            match requests.pop(Duration::from_millis(wait)) {
                 Some(Queued {
                     command,
                     origin,
                     query,
                 }) => {
                     let payload = query.payload().map(|p| p.to_bytes().into_owned());
-                    let reply = self.handle_from(command, origin, payload.as_deref());
-                    send_reply(&query, reply);
+                    self.dispatch(
+                        command,
+                        origin,
+                        payload.as_deref(),
+                        Box::new(move |json| send_reply(&query, json)),
+                    );
                 }
                 None if Arc::strong_count(requests) == 1 => break,
                 None => {}
             }
         }
+        // Requests still waiting are told; nothing of theirs is applied.
+        for (_, w) in std::mem::take(&mut self.waiting) {
+            (w.reply)(to_json(&Refusal::ShuttingDown.reply()));
+        }
     }
+}
+
+/// What handling a request gives: its reply, or the job its reply waits
+/// for and what to do then.
+enum Begun {
+    Now(String),
+    Later(Box<Job>, Then),
 }
 
 /// A request waiting for the server, with where it came from.
@@ -545,6 +716,7 @@ pub fn send_reply(query: &Query, json: String) {
 
 mod editing;
 mod excite;
+pub mod work;
 
 pub use editing::IDLE_TIMEOUT;
 

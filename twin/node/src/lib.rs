@@ -2,9 +2,10 @@
 //! twin's subcommands ([`cli`]: `analyze`, `simulate`, `tune`, `schema`,
 //! `router`, `excite`).
 //!
-//! Three threads: the real-time loop (owns the simulation), the publisher
-//! (serialises and puts states) and the command server (checks requests,
-//! analyses, replies). Zenoh's queryable callbacks only queue requests.
+//! Four threads: the real-time loop (owns the simulation), the publisher
+//! (serialises and puts states), the command server (checks requests,
+//! replies) and its worker (the analyses of a change, the tuner). Zenoh's
+//! queryable callbacks only queue requests.
 
 mod bench;
 pub mod cli;
@@ -249,6 +250,8 @@ pub fn start_model(
     server.editing.idle_timeout = lock_idle;
     let published = server.published.clone();
     server.publish_all()?;
+    // From now on analyses and tuning are done off the command thread.
+    server.worker = Some(commands::work::Worker::spawn()?);
     let real_rate_hz = server.view.state_rate_hz;
 
     // The states of the last `history_s` at the rate the loop really

@@ -966,3 +966,89 @@ fn the_holders_requests_and_the_safe_ones_wait_in_lanes_of_their_own() {
         Lane::Other
     );
 }
+
+/// Where a dispatched request's reply lands: its name and the reply, in
+/// the order they came.
+type Replies = Arc<Mutex<Vec<(&'static str, Value)>>>;
+
+fn reply_to(replies: &Replies, name: &'static str) -> Box<dyn FnOnce(String) + Send> {
+    let replies = replies.clone();
+    Box::new(move |json: String| {
+        replies.lock().expect("replies").push((name, reply(&json)));
+    })
+}
+
+fn names(replies: &Replies) -> Vec<&'static str> {
+    replies
+        .lock()
+        .expect("replies")
+        .iter()
+        .map(|(n, _)| *n)
+        .collect()
+}
+
+#[test]
+fn a_slow_tune_or_analysis_leaves_the_other_commands_answered_meanwhile() {
+    let mut r = rig(&paper(), Mode::Running);
+    // A worker that holds each job until told: as slow as the test likes.
+    let (go, held) = channel();
+    r.server.worker = Some(work::Worker::gated(held).expect("worker"));
+    let replies = Replies::default();
+    with_loop(&mut r, |server| {
+        let ask = |server: &mut Server<Recorder>, command, payload: &[u8], name| {
+            server.dispatch(
+                command,
+                Origin::InProcess,
+                Some(payload),
+                reply_to(&replies, name),
+            );
+        };
+        ask(server, Command::Tune, br#"{"axis": "yaw"}"#, "tune");
+        ask(
+            server,
+            Command::Gains,
+            br#"{"axis": "yaw", "kp": 0.04}"#,
+            "gains",
+        );
+        // While both wait: the lock is shown, the twin pauses, and another
+        // change is told to try again (each change is analysed on the
+        // parameters it is applied to).
+        ask(server, Command::Lock, br#"{"action": "show"}"#, "lock");
+        ask(server, Command::Run, br#"{"action": "pause"}"#, "pause");
+        ask(
+            server,
+            Command::Gains,
+            br#"{"axis": "yaw", "kp": 0.05}"#,
+            "again",
+        );
+        assert_eq!(names(&replies), ["lock", "pause", "again"]);
+        {
+            let got = replies.lock().expect("replies");
+            assert_eq!(got[0].1["ok"], true, "{}", got[0].1);
+            assert_eq!(got[1].1["mode"], "paused", "{}", got[1].1);
+            assert_eq!(got[2].1["kind"], "busy", "{}", got[2].1);
+        }
+        // Let the worker go: the tuner's answer, then the change.
+        go.send(()).expect("gate");
+        go.send(()).expect("gate");
+        let deadline = std::time::Instant::now() + Duration::from_secs(120);
+        while names(&replies).len() < 5 && std::time::Instant::now() < deadline {
+            server.finish_done();
+            thread::sleep(Duration::from_millis(5));
+        }
+        assert_eq!(names(&replies), ["lock", "pause", "again", "tune", "gains"]);
+        let got = replies.lock().expect("replies");
+        assert!(got[3].1["gains"]["kp"].as_f64().is_some(), "{}", got[3].1);
+        assert_eq!(got[4].1["ok"], true, "{}", got[4].1);
+        assert_eq!(got[4].1["gains"]["kp"], 0.04, "{}", got[4].1);
+    });
+    assert_eq!(r.engine.view().config.yaw.gains.kp, 0.04);
+    // The change is on the log once it was applied.
+    assert!(
+        changes(&r.sink)
+            .iter()
+            .any(|c| c.contains("Kp 0.0375 -> 0.04")),
+        "{:?}",
+        changes(&r.sink)
+    );
+}
