@@ -12,6 +12,18 @@
 //! - `dot_lost`: the camera does not find the dot in several of its last
 //!   frames (it left the screen, or sweeps across its edge).
 //!
+//! An aim change leaves the history in place: the step's transient (the
+//! error for `settle_s` after it) is left out, and each stretch between
+//! aim changes is measured about its own mean, so that a step is no
+//! oscillation and an oscillation that builds while the aim moves is
+//! still seen. When the aim moves so often that nothing can be judged,
+//! the watch waits up to [`NOT_JUDGED_AFTER`] windows and then says so
+//! ([`Outcome::NotJudged`]), never that the response was healthy.
+//!
+//! A spectrum covers the newest few seconds ([`MAX_SPECTRUM_S`], at most
+//! [`MAX_SPECTRUM_POINTS`] frames), so a segment's close costs the same at
+//! the end of an hour's window as at its start.
+//!
 //! Pure code: every time is the samples' own (hardware) time; there is no
 //! clock here.
 
@@ -51,6 +63,9 @@ pub struct WatchParams {
     /// Camera frames without the dot, of the last [`LOST_OF`], that trip.
     /// Default 3.
     pub lost_frames: u32,
+    /// Hardware time after an aim change whose error is the step's
+    /// transient, left out of the oscillation rules, s. Default 0.1.
+    pub settle_s: f64,
 }
 
 impl Default for WatchParams {
@@ -68,6 +83,7 @@ impl Default for WatchParams {
             amp_limit_v: None,
             amp_limit_s: 0.2,
             lost_frames: 3,
+            settle_s: 0.1,
         }
     }
 }
@@ -90,6 +106,22 @@ impl WatchParams {
 
 /// The frames over which lost ones are counted.
 pub const LOST_OF: usize = 10;
+
+/// Windows a watch waits, at most, while nothing can be judged (the aim
+/// moving too often), before it says it could not judge.
+pub const NOT_JUDGED_AFTER: f64 = 4.0;
+
+/// The longest stretch of frames a spectrum covers, s.
+pub const MAX_SPECTRUM_S: f64 = 8.0;
+
+/// Most frames a spectrum takes (the newest).
+pub const MAX_SPECTRUM_POINTS: usize = 1024;
+
+/// Frames a segment needs to be judged.
+const MIN_SEGMENT_POINTS: usize = 4;
+
+/// Segments' RMS kept (the growth rule looks at the last few).
+const KEPT_SEGMENTS: usize = 64;
 
 /// Which rule tripped.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -149,17 +181,31 @@ pub enum Outcome {
         /// The sample that ended the window, s.
         to_s: f64,
     },
+    /// Nothing could be judged (every frame in a step's transient) for
+    /// [`NOT_JUDGED_AFTER`] windows: neither kept nor tripped.
+    NotJudged {
+        /// First sample's time, s.
+        from_s: f64,
+        /// The sample that ended the watch, s.
+        to_s: f64,
+    },
 }
+
+/// A frame's pixel error on one axis: (t_s, px, the stretch between aim
+/// changes it belongs to).
+type Point = (f64, f64, u32);
 
 /// The pixel error of one axis, in segments.
 #[derive(Debug, Clone, Default)]
 struct AxisTrace {
-    /// (t_s, px) since the watch (or the last aim change) began.
-    points: Vec<(f64, f64)>,
-    /// RMS of each completed segment, px.
-    rms: Vec<f64>,
-    /// Where the present segment starts in `points`.
-    segment_start: usize,
+    /// The frames judged (outside a step's transient), the newest
+    /// [`MAX_SPECTRUM_S`] and at most [`MAX_SPECTRUM_POINTS`].
+    points: std::collections::VecDeque<Point>,
+    /// RMS of the last completed segments, px (NaN: too few frames to
+    /// judge).
+    rms: std::collections::VecDeque<f64>,
+    /// The present segment's frames judged.
+    segment: Vec<Point>,
 }
 
 /// Watches one change. Feed it every sample that follows the change, in
@@ -176,6 +222,14 @@ pub struct Watch {
     at_limit_since: [Option<f64>; 2],
     done: bool,
     restart: bool,
+    /// The stretch between aim changes the frames belong to.
+    piece: u32,
+    /// The last aim change's transient ends, hardware time.
+    settle_until: f64,
+    /// Whether a rule of the error's history could be judged yet.
+    judged: bool,
+    /// Point-frequency products of the last spectrum (its cost).
+    pub(crate) spectrum_work: usize,
 }
 
 impl Watch {
@@ -191,11 +245,16 @@ impl Watch {
             at_limit_since: [None, None],
             done: false,
             restart: false,
+            piece: 0,
+            settle_until: f64::NEG_INFINITY,
+            judged: false,
+            spectrum_work: 0,
         }
     }
 
-    /// The aim point moved: the error's history starts again at the next
-    /// sample (a step is not an oscillation). The window does not.
+    /// The aim point moved: from the next sample the error is the step's
+    /// transient for `settle_s`, left out, and a new stretch begins (a
+    /// step is not an oscillation). The history and the window go on.
     pub fn aim_changed(&mut self) {
         self.restart = true;
     }
@@ -215,18 +274,28 @@ impl Watch {
         let from = *self.from_s.get_or_insert(t);
         if self.restart {
             self.restart = false;
-            self.axes = [AxisTrace::default(), AxisTrace::default()];
-            self.segment_t0 = Some(t);
+            self.piece += 1;
+            self.settle_until = t + self.params.settle_s;
         }
         let out = match sample {
             Sample::Amp(axis, a) => self.amp(*axis, t, a.v_out),
             Sample::Camera(c) => self.camera(t, c),
         };
+        let window = self.params.window_s;
         let out = out.map(Outcome::Tripped).or_else(|| {
-            (t - from >= self.params.window_s).then_some(Outcome::Healthy {
-                from_s: from,
-                to_s: t,
-            })
+            if t - from < window {
+                None
+            } else if self.judged {
+                Some(Outcome::Healthy {
+                    from_s: from,
+                    to_s: t,
+                })
+            } else {
+                (t - from >= NOT_JUDGED_AFTER * window).then_some(Outcome::NotJudged {
+                    from_s: from,
+                    to_s: t,
+                })
+            }
         });
         self.done = out.is_some();
         out
@@ -280,12 +349,24 @@ impl Watch {
         };
         let t0 = *self.segment_t0.get_or_insert(t);
         let closes = t - t0 >= self.params.segment_s;
+        let keep = t >= self.settle_until;
         for (a, px) in self.axes.iter_mut().zip([x, y]) {
             if closes {
-                a.rms.push(rms_about_mean(&a.points[a.segment_start..]));
-                a.segment_start = a.points.len();
+                a.rms.push_back(segment_rms(&a.segment));
+                if a.rms.len() > KEPT_SEGMENTS {
+                    a.rms.pop_front();
+                }
+                a.segment.clear();
             }
-            a.points.push((t, px));
+            if keep {
+                a.segment.push((t, px, self.piece));
+                a.points.push_back((t, px, self.piece));
+                while a.points.len() > MAX_SPECTRUM_POINTS
+                    || a.points.front().is_some_and(|p| p.0 < t - MAX_SPECTRUM_S)
+                {
+                    a.points.pop_front();
+                }
+            }
         }
         if !closes {
             return None;
@@ -300,14 +381,18 @@ impl Watch {
         None
     }
 
-    fn growth(&self, axis: Axis, t: f64) -> Option<Trip> {
+    fn growth(&mut self, axis: Axis, t: f64) -> Option<Trip> {
         let p = &self.params;
         let rms = &self.axes[axis as usize].rms;
         let k = p.grow_segments.max(1);
         if rms.len() < k + 1 {
             return None;
         }
-        let tail = &rms[rms.len() - k - 1..];
+        let tail: Vec<f64> = rms.iter().skip(rms.len() - k - 1).copied().collect();
+        if tail.iter().any(|r| r.is_nan()) {
+            return None;
+        }
+        self.judged = true;
         let growing = tail.windows(2).all(|w| w[1] >= p.growth * w[0]);
         let last = *tail.last()?;
         (growing && last >= p.min_rms_px).then(|| Trip {
@@ -329,16 +414,19 @@ impl Watch {
         })
     }
 
-    fn limit_cycle(&self, axis: Axis, t: f64) -> Option<Trip> {
-        let p = &self.params;
+    fn limit_cycle(&mut self, axis: Axis, t: f64) -> Option<Trip> {
+        let p = self.params;
         let points = &self.axes[axis as usize].points;
-        let (first, last) = (points.first()?.0, points.last()?.0);
+        let (first, last) = (points.front()?.0, points.back()?.0);
         let span = last - first;
         if span < p.min_span_s || points.len() < 16 {
             return None;
         }
+        self.judged = true;
         let rate = rates(points);
-        let line = strongest_line(&rate, span, p.min_cycle_hz)?;
+        let (line, work) = strongest_line(&rate, span, p.min_cycle_hz);
+        self.spectrum_work = work;
+        let line = line?;
         let amplitude_px = line.amplitude / (std::f64::consts::TAU * line.freq_hz);
         if line.ratio < p.peak_ratio || amplitude_px < p.min_cycle_px {
             return None;
@@ -364,27 +452,29 @@ impl Watch {
     }
 }
 
-/// RMS of `points`' values about their mean, px (0 for none).
-fn rms_about_mean(points: &[(f64, f64)]) -> f64 {
-    if points.is_empty() {
-        return 0.0;
+/// RMS of a segment's values, each about the mean of its stretch between
+/// aim changes, px (NaN with too few frames to judge).
+fn segment_rms(points: &[Point]) -> f64 {
+    if points.len() < MIN_SEGMENT_POINTS {
+        return f64::NAN;
     }
-    let n = points.len() as f64;
-    let mean = points.iter().map(|p| p.1).sum::<f64>() / n;
-    (points.iter().map(|p| (p.1 - mean).powi(2)).sum::<f64>() / n).sqrt()
+    let mut sum = 0.0;
+    for piece in points.chunk_by(|a, b| a.2 == b.2) {
+        let n = piece.len() as f64;
+        let mean = piece.iter().map(|p| p.1).sum::<f64>() / n;
+        sum += piece.iter().map(|p| (p.1 - mean).powi(2)).sum::<f64>();
+    }
+    (sum / points.len() as f64).sqrt()
 }
 
-/// The rate of change between successive points, px/s, at their midpoints.
-fn rates(points: &[(f64, f64)]) -> Vec<(f64, f64)> {
+/// The rate of change between successive points of the same stretch,
+/// px/s, at their midpoints.
+fn rates(points: &std::collections::VecDeque<Point>) -> Vec<(f64, f64)> {
     points
-        .windows(2)
-        .filter(|w| w[1].0 > w[0].0)
-        .map(|w| {
-            (
-                0.5 * (w[0].0 + w[1].0),
-                (w[1].1 - w[0].1) / (w[1].0 - w[0].0),
-            )
-        })
+        .iter()
+        .zip(points.iter().skip(1))
+        .filter(|(a, b)| b.0 > a.0 && a.2 == b.2)
+        .map(|(a, b)| (0.5 * (a.0 + b.0), (b.1 - a.1) / (b.0 - a.0)))
         .collect()
 }
 
@@ -414,8 +504,9 @@ fn amplitude_at(points: &[(f64, f64)], freq_hz: f64) -> f64 {
 }
 
 /// The strongest line of `points` from `min_hz` to half their mean sample
-/// rate, on a grid of 1/span, against the median of the grid.
-fn strongest_line(points: &[(f64, f64)], span_s: f64, min_hz: f64) -> Option<Line> {
+/// rate, on a grid of 1/span, against the median of the grid; and the
+/// point-frequency products it took (at most `n^2 / 2` for `n` points).
+fn strongest_line(points: &[(f64, f64)], span_s: f64, min_hz: f64) -> (Option<Line>, usize) {
     let df = 1.0 / span_s;
     let nyquist = 0.5 * (points.len() as f64 - 1.0) / span_s;
     let mut spectrum = Vec::new();
@@ -424,6 +515,12 @@ fn strongest_line(points: &[(f64, f64)], span_s: f64, min_hz: f64) -> Option<Lin
         spectrum.push((f, amplitude_at(points, f)));
         f += df;
     }
+    let work = spectrum.len() * points.len();
+    (line_of(&spectrum), work)
+}
+
+/// The largest of a spectrum's lines against its median.
+fn line_of(spectrum: &[(f64, f64)]) -> Option<Line> {
     if spectrum.len() < 5 {
         return None;
     }
@@ -636,5 +733,107 @@ mod tests {
         let o = feed(true);
         assert!(matches!(o, Some(Outcome::Healthy { .. })), "{o:?}");
         assert_eq!(tripped(feed(false)).rule, Rule::RmsGrowth);
+    }
+
+    /// 30 fps frames of `x(t)` with the aim moved every `every_s` (announced,
+    /// and the error stepping by 8 px each time), for up to `s` seconds.
+    fn tracking(
+        params: WatchParams,
+        s: f64,
+        every_s: f64,
+        x: impl Fn(f64) -> f64,
+    ) -> Option<Outcome> {
+        let mut w = Watch::new(params);
+        let mut noise = Noise::new(5);
+        let mut next_aim = every_s;
+        let mut level = 240.0;
+        for k in 0..(s * FPS) as u64 {
+            let t = k as f64 / FPS;
+            if t >= next_aim {
+                next_aim += every_s;
+                level += 8.0;
+                w.aim_changed();
+            }
+            let n = 0.3 * noise.gaussian();
+            if let Some(o) = w.take(&frame(k, Some(level + x(t) + n), 240.0 + n)) {
+                return Some(o);
+            }
+        }
+        None
+    }
+
+    #[test]
+    fn aim_points_every_third_of_a_second_leave_the_oscillation_rules_running() {
+        // A growing oscillation (0.5 px at 3 Hz, doubling every 0.5 s)
+        // while the aim moves every 0.33 s: the error's history is kept
+        // across the aim changes, so the growth is seen.
+        let params = WatchParams {
+            peak_ratio: f64::INFINITY,
+            ..WatchParams::default()
+        };
+        let t = tripped(tracking(params, 3.0, 0.33, |t| {
+            0.5 * (2f64).powf(t / 0.5) * (t * 3.0 * std::f64::consts::TAU).sin()
+        }));
+        assert_eq!(t.rule, Rule::RmsGrowth, "{t:?}");
+        // A sustained limit cycle while tracking trips too.
+        let t = tripped(tracking(WatchParams::default(), 3.0, 0.4, |t| {
+            3.0 * (t * 7.0 * std::f64::consts::TAU).sin()
+        }));
+        assert_eq!(t.rule, Rule::LimitCycle, "{t:?}");
+        // And plain tracking, the steps settled, is healthy.
+        let o = tracking(WatchParams::default(), 4.0, 0.33, |_| 0.0);
+        assert!(matches!(o, Some(Outcome::Healthy { .. })), "{o:?}");
+    }
+
+    #[test]
+    fn aim_points_too_frequent_to_judge_extend_the_window_then_say_so() {
+        // A new aim point every frame: every frame is a step's transient,
+        // nothing can be judged; the watch waits longer, then says it
+        // could not judge (not "healthy").
+        let params = WatchParams::default();
+        let mut w = Watch::new(params);
+        let mut out = None;
+        for k in 0..(20.0 * FPS) as u64 {
+            w.aim_changed();
+            if let Some(o) = w.take(&frame(k, Some(240.0 + k as f64), 240.0)) {
+                out = Some(o);
+                break;
+            }
+        }
+        match out {
+            Some(Outcome::NotJudged { from_s, to_s }) => {
+                let waited = to_s - from_s;
+                assert!(
+                    waited >= NOT_JUDGED_AFTER * params.window_s - 1.0 / FPS,
+                    "{waited}"
+                );
+            }
+            other => panic!("{other:?}"),
+        }
+    }
+
+    #[test]
+    fn a_long_window_costs_the_same_at_its_end_as_at_its_start() {
+        // An hour's window at 30 fps: the spectrum of each segment's close
+        // covers at most the last few seconds, and the points kept stay
+        // bounded, however long the watch has run.
+        let mut w = Watch::new(WatchParams::default().window_s(3600.0));
+        let mut noise = Noise::new(9);
+        let mut early = 0;
+        for k in 0..(600.0 * FPS) as u64 {
+            let n = 0.3 * noise.gaussian();
+            assert_eq!(w.take(&frame(k, Some(240.0 + n), 240.0 + n)), None);
+            if k == (10.0 * FPS) as u64 {
+                early = w.spectrum_work;
+            }
+        }
+        assert!(early > 0);
+        assert!(w.spectrum_work <= early, "{} > {early}", w.spectrum_work);
+        assert!(w.spectrum_work <= MAX_SPECTRUM_POINTS * MAX_SPECTRUM_POINTS / 2);
+        assert!(
+            w.axes[0].points.len() <= MAX_SPECTRUM_POINTS + 64,
+            "{}",
+            w.axes[0].points.len()
+        );
     }
 }

@@ -380,6 +380,15 @@ impl Control {
         to.validate()?;
         let guard = self.model.guard;
         if guard.covers(Target::Hardware) {
+            let rate_refusal = |v: twin::guard::Violation| Refusal::Guard {
+                message: format!("guard: {}", v.message),
+                violations: vec![v],
+            };
+            // The rate first: a change it refuses costs no analysis.
+            let now_s = self.start.elapsed().as_secs_f64();
+            self.rate
+                .check(now_s, guard.max_changes_per_s)
+                .map_err(rate_refusal)?;
             let plant = self.model.axis(r.axis).plant;
             let verdict = guard::check(&guard, &plant, Some(&from), &to, self.delay_ms())
                 .map_err(|e| Refusal::analysis("guard: cannot analyse the loop", e))?;
@@ -389,13 +398,9 @@ impl Control {
                     violations: verdict.violations,
                 });
             }
-            let now_s = self.start.elapsed().as_secs_f64();
             self.rate
                 .admit(now_s, guard.max_changes_per_s)
-                .map_err(|v| Refusal::Guard {
-                    message: format!("guard: {}", v.message),
-                    violations: vec![v],
-                })?;
+                .map_err(rate_refusal)?;
         }
         // A new change ends the watch of the last: its set never becomes
         // the last good one.
@@ -619,6 +624,23 @@ impl Control {
                 self.last_good = watched;
                 HwEvent {
                     kind: HwEventKind::Kept,
+                    t_s: to_s,
+                    watched_from_t_s: from_s,
+                    unix_time_s: unix_now(),
+                    trip: None,
+                    before: watched,
+                    after: watched,
+                }
+            }
+            Outcome::NotJudged { to_s, .. } => {
+                // The aim moved too often for the watch to judge: the set
+                // stays in force but does not become the last good one.
+                tracing::warn!(
+                    "the watch of the {changed} gains could not judge them (the aim moved too \
+                     often): they stay in force, not as the last good set"
+                );
+                HwEvent {
+                    kind: HwEventKind::NotJudged,
                     t_s: to_s,
                     watched_from_t_s: from_s,
                     unix_time_s: unix_now(),

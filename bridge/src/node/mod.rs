@@ -232,6 +232,9 @@ impl Plan {
             .filter_map(|a| model.axis(*a).plant.amp_limit_v)
             .min_by(f64::total_cmp);
         let camera_in_loop = !(args.camera_not_in_loop || file.camera_not_in_loop);
+        if let Some(w) = zero_delay_warning(delay_ms, camera_in_loop) {
+            tracing::warn!("{w}");
+        }
         let control = control::ControlPlan {
             udp_out: udp_out.first().copied(),
             delay_ms,
@@ -252,6 +255,21 @@ impl Plan {
             control,
         })
     }
+}
+
+/// The warning when the gain guard would check the hardware's gains with
+/// no loop delay while the camera closes the loop: a real camera is late
+/// by tens of milliseconds, and the latency measured here sees it only
+/// when the camera stamps its frames at capture.
+fn zero_delay_warning(delay_ms: f64, camera_in_loop: bool) -> Option<String> {
+    (delay_ms == 0.0 && camera_in_loop).then(|| {
+        "the gain guard assumes no loop delay (the parameter file's [sim] gives 0 ms and no \
+         --delay-ms is set) while the camera closes the loop: a camera's latency enters the \
+         check only as measured here, which a camera that stamps its frames on arrival hides. \
+         Give --delay-ms (or delay_ms in the bridge file), or --config the file laser identify \
+         wrote (its [sim] camera_latency_ms), or --camera-not-in-loop"
+            .to_owned()
+    })
 }
 
 /// Runs `laser bridge` (or the emulator, with `--emulate`).
@@ -388,5 +406,21 @@ fn mode_name(mode: BridgeMode) -> &'static str {
     match mode {
         BridgeMode::Follow => "follow",
         BridgeMode::Shadow => "shadow",
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_guard_without_delay_on_a_camera_loop_is_warned_of() {
+        let w = zero_delay_warning(0.0, true).expect("a warning");
+        assert!(
+            w.contains("--delay-ms") && w.contains("camera_latency_ms"),
+            "{w}"
+        );
+        assert_eq!(zero_delay_warning(40.1, true), None);
+        assert_eq!(zero_delay_warning(0.0, false), None);
     }
 }

@@ -107,6 +107,15 @@ impl App {
                 self.editor.note = Some(Note::Info("hw: the new gains held; kept".into()));
                 Note::Info("hardware: the new gains held through the watch; kept".into())
             }
+            (HwEventKind::NotJudged, _) => {
+                self.editor.note =
+                    Some(Note::Refused("hw: not judged (aim moved too often)".into()));
+                Note::Refused(
+                    "hardware: the watch could not judge the new gains (the aim moved too often): \
+                     in force, not the last good set"
+                        .into(),
+                )
+            }
         };
         self.status = Some(note);
         self.hw_event = Some(e);

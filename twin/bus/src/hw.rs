@@ -313,6 +313,10 @@ pub enum HwEventKind {
     Kept,
     /// A rule tripped: the last good gains were sent back.
     RolledBack,
+    /// The aim moved so often that nothing could be judged (every camera
+    /// frame in a step's transient) for four windows: the gains stay in
+    /// force, but do not become the last good set.
+    NotJudged,
 }
 
 /// What tripped the watch.
@@ -333,7 +337,7 @@ pub struct HwTrip {
 /// `hw/events`: the end of the watch of a hardware gain change.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
 pub struct HwEvent {
-    /// Kept or rolled back.
+    /// Kept, rolled back or not judged.
     pub kind: HwEventKind,
     /// Hardware time of the decision, s (the telemetry's clock).
     pub t_s: f64,
