@@ -387,7 +387,8 @@ fn bench_reports_each_figure() {
         let unit = f["unit"].as_str().unwrap_or("");
         assert!(
             [
-                "us", "ms", "KB/s", "msg/s", "steps/s", "msg", "x", "fps", "units", "% core"
+                "us", "ms", "KB/s", "msg/s", "steps/s", "msg", "x", "fps", "units", "% core",
+                "points", "madd"
             ]
             .contains(&unit),
             "{f}"

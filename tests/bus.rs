@@ -76,6 +76,18 @@ impl Drop for TwinProcess {
     }
 }
 
+/// Tasks aborted when dropped: a test that fails leaves none running.
+#[derive(Default)]
+pub struct Tasks(pub Vec<tokio::task::JoinHandle<()>>);
+
+impl Drop for Tasks {
+    fn drop(&mut self) {
+        for t in &self.0 {
+            t.abort();
+        }
+    }
+}
+
 /// A client session connected to `endpoint` only.
 pub async fn client(endpoint: &str) -> zenoh::Session {
     let mut c = zenoh::Config::default();

@@ -667,7 +667,7 @@ async fn a_flood_of_one_operators_requests_keeps_neither_the_holder_nor_a_pause_
     let tune = keys.cmd(Tune);
     let request =
         json!({"axis": "yaw", "by": {"name": "Mallory", "id": "python:mallory"}}).to_string();
-    let mut tasks = Vec::new();
+    let mut tasks = crate::bus::Tasks::default();
     for _ in 0..600 {
         let (s, key, request, flooding, busy) = (
             flooder.clone(),
@@ -676,7 +676,7 @@ async fn a_flood_of_one_operators_requests_keeps_neither_the_holder_nor_a_pause_
             flooding.clone(),
             busy.clone(),
         );
-        tasks.push(tokio::spawn(async move {
+        tasks.0.push(tokio::spawn(async move {
             while flooding.load(Ordering::Relaxed) {
                 let Ok(replies) = s.get(&key).payload(request.clone()).timeout(TIMEOUT).await
                 else {
@@ -724,8 +724,6 @@ async fn a_flood_of_one_operators_requests_keeps_neither_the_holder_nor_a_pause_
     flooding.store(false, Ordering::Relaxed);
     let still_busy = busy.load(Ordering::Relaxed);
     assert!(still_busy > 0);
-    for t in tasks {
-        t.abort();
-    }
+    drop(tasks);
     drop(twin);
 }

@@ -78,7 +78,14 @@ mod tests {
 
     #[test]
     fn nans_are_left_out_and_infinities_count() {
-        let v = [f64::NAN, 2.0, f64::INFINITY, 1.0, f64::NAN, f64::NEG_INFINITY];
+        let v = [
+            f64::NAN,
+            2.0,
+            f64::INFINITY,
+            1.0,
+            f64::NAN,
+            f64::NEG_INFINITY,
+        ];
         // Four values left: -inf, 1, 2, inf.
         assert_eq!(percentile(&v, 0.0), Some(f64::NEG_INFINITY));
         assert_eq!(median(&v), Some(2.0));

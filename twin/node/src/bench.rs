@@ -39,8 +39,41 @@ pub fn figures(rounds: usize, divide: usize) -> Result<Vec<Figure>> {
         timed,
         1000.0,
     ));
+    figures.push(worst_change()?);
     figures.extend(bus_figures(divide)?);
     Ok(figures)
+}
+
+/// The analyses of the costliest parameter change the twin accepts (both
+/// axes; the largest exact sampled loop: a 1 kHz camera 140 ms late, 147
+/// states), as its worker does them: the longest a `cmd/params` reply
+/// waits, the other commands answered meanwhile.
+fn worst_change() -> Result<Figure> {
+    let mut config = twin::Config::default();
+    config.sim.profile = twin::sim::Profile::Webcam;
+    config.sim.camera_rate_hz = Some(1000.0);
+    config.sim.camera_latency_ms = Some(140.0);
+    let timing = config.sim.resolve()?;
+    let job = crate::commands::work::Job::Analyze {
+        config: Box::new(config),
+        timing,
+        axes: Axis::ALL.to_vec(),
+        guard: None,
+    };
+    let mut ms: Vec<f64> = (0..3)
+        .map(|_| {
+            let t = Instant::now();
+            let _ = std::hint::black_box(job.clone().run());
+            t.elapsed().as_secs_f64() * 1e3
+        })
+        .collect();
+    ms.sort_by(f64::total_cmp);
+    Ok(Figure::at_most(
+        "twin: the analyses of the costliest change accepted (both axes, 147-state sampled loop), on the worker",
+        ms[1],
+        "ms",
+        500.0,
+    ))
 }
 
 /// The twin's bus figures: a twin publishing state at 1 kHz to a

@@ -726,10 +726,13 @@ mod base_motion {
             .collect();
         let series = crate::base::BaseSeries::new(samples).expect("series");
         for duration_s in [4.0, 0.6] {
-            let run = run_on_base(&paper(), BaseSource::Series(series.clone()), duration_s)
-                .expect("run");
+            let run =
+                run_on_base(&paper(), BaseSource::Series(series.clone()), duration_s).expect("run");
             let left = run.left_screen_s.expect("the dot leaves");
-            assert!((0.2..0.25).contains(&left), "{duration_s} s: left at {left}");
+            assert!(
+                (0.2..0.25).contains(&left),
+                "{duration_s} s: left at {left}"
+            );
             assert_eq!((run.yaw, run.pitch), (None, None));
         }
     }

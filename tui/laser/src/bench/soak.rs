@@ -5,7 +5,7 @@
 //! --watch`): each a process of its own, a client of the router. For the
 //! time asked: every process's resident memory (`VmRSS` of
 //! `/proc/<pid>/status`) at the start and the end and how fast it grows
-//! after the first minute; the states lost by `seq` (in the recording and
+//! over the second half; the states lost by `seq` (in the recording and
 //! at each dashboard); the dashboards' frame ticks skipped; the
 //! recording's size and whether it reads back complete (in files of a
 //! third of the soak each: `laser record --split-s`).
@@ -84,15 +84,15 @@ impl Part {
     /// The figure of its memory's growth.
     fn growth_figure(self) -> &'static str {
         match self {
-            Part::Router => "soak: router RSS growth after the first minute",
-            Part::Twin => "soak: twin RSS growth after the first minute",
-            Part::Bridge => "soak: bridge RSS growth after the first minute",
-            Part::Emulator => "soak: emulated gimbal RSS growth after the first minute",
-            Part::Recorder => "soak: recorder RSS growth after the first minute",
-            Part::Dashboard(0) => "soak: dashboard 1 RSS growth after the first minute",
-            Part::Dashboard(1) => "soak: dashboard 2 RSS growth after the first minute",
-            Part::Dashboard(_) => "soak: dashboard 3 RSS growth after the first minute",
-            Part::Fleet => "soak: fleet view RSS growth after the first minute",
+            Part::Router => "soak: router RSS growth over the second half",
+            Part::Twin => "soak: twin RSS growth over the second half",
+            Part::Bridge => "soak: bridge RSS growth over the second half",
+            Part::Emulator => "soak: emulated gimbal RSS growth over the second half",
+            Part::Recorder => "soak: recorder RSS growth over the second half",
+            Part::Dashboard(0) => "soak: dashboard 1 RSS growth over the second half",
+            Part::Dashboard(1) => "soak: dashboard 2 RSS growth over the second half",
+            Part::Dashboard(_) => "soak: dashboard 3 RSS growth over the second half",
+            Part::Fleet => "soak: fleet view RSS growth over the second half",
         }
     }
 }
@@ -255,18 +255,18 @@ fn growth_mb_per_h(samples: &[(f64, u64)]) -> f64 {
 #[derive(Debug, Clone, Copy)]
 struct Memory {
     start_mb: f64,
-    warm_mb: f64,
+    half_mb: f64,
     end_mb: f64,
     max_mb: f64,
     growth_mb_per_h: f64,
 }
 
-fn memory(rss: &[(f64, u64)], warm_s: f64) -> Memory {
+fn memory(rss: &[(f64, u64)], half_s: f64) -> Memory {
     let mb = |kb: u64| kb as f64 / 1024.0;
-    let after: Vec<(f64, u64)> = rss.iter().copied().filter(|s| s.0 >= warm_s).collect();
+    let after: Vec<(f64, u64)> = rss.iter().copied().filter(|s| s.0 >= half_s).collect();
     Memory {
         start_mb: rss.first().map_or(0.0, |s| mb(s.1)),
-        warm_mb: after.first().map_or(0.0, |s| mb(s.1)),
+        half_mb: after.first().map_or(0.0, |s| mb(s.1)),
         end_mb: rss.last().map_or(0.0, |s| mb(s.1)),
         max_mb: rss.iter().map(|s| mb(s.1)).fold(0.0, f64::max),
         growth_mb_per_h: growth_mb_per_h(&after),
@@ -548,7 +548,9 @@ fn soak(exe: &Path, soak_s: f64) -> Result<Outcome> {
     }
     let twin_said = lab.get(Part::Twin).said();
     lab.get_mut(Part::Router).stop("TERM")?;
-    let warm_s = (soak_s / 4.0).min(60.0);
+    // What a process needs to fill its caches and queues is taken in
+    // the first half; growth after that does not stop by itself.
+    let half_s = soak_s / 2.0;
     let delta = |v: &[Value], f: &str| -> Vec<u64> {
         v.iter()
             .zip(&before)
@@ -567,7 +569,7 @@ fn soak(exe: &Path, soak_s: f64) -> Result<Outcome> {
         memory: lab
             .procs
             .iter()
-            .map(|p| (p.part, memory(&p.rss, warm_s)))
+            .map(|p| (p.part, memory(&p.rss, half_s)))
             .collect(),
         lost_recording: files.missing,
         recorded_states: files.states,
@@ -594,7 +596,7 @@ pub fn figures(soak_s: f64) -> Result<Vec<Figure>> {
     let exe = std::env::current_exe().context("cannot find the laser binary")?;
     let o = soak(&exe, soak_s)?;
     tracing::info!(
-        "soak: {:.0} s; memory (MB): start, after the first minute, end, max, growth MB/h",
+        "soak: {:.0} s; memory (MB): start, at half time, end, max; growth over the second half, MB/h",
         o.soak_s
     );
     for (part, m) in &o.memory {
@@ -602,7 +604,7 @@ pub fn figures(soak_s: f64) -> Result<Vec<Figure>> {
             "soak: {:<26} {:>6.1} {:>6.1} {:>6.1} {:>6.1} {:>+7.2}",
             part.name(),
             m.start_mb,
-            m.warm_mb,
+            m.half_mb,
             m.end_mb,
             m.max_mb,
             m.growth_mb_per_h

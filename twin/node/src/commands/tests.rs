@@ -1028,7 +1028,8 @@ fn a_slow_tune_or_analysis_leaves_the_other_commands_answered_meanwhile() {
             assert_eq!(got[1].1["mode"], "paused", "{}", got[1].1);
             assert_eq!(got[2].1["kind"], "busy", "{}", got[2].1);
         }
-        // Let the worker go: the tuner's answer, then the change.
+        // Let the worker go: the tuner's answer and the change, each on
+        // its own lane, in whichever order they finish.
         go.send(()).expect("gate");
         go.send(()).expect("gate");
         let deadline = std::time::Instant::now() + Duration::from_secs(120);
@@ -1036,11 +1037,18 @@ fn a_slow_tune_or_analysis_leaves_the_other_commands_answered_meanwhile() {
             server.finish_done();
             thread::sleep(Duration::from_millis(5));
         }
-        assert_eq!(names(&replies), ["lock", "pause", "again", "tune", "gains"]);
+        let mut done = names(&replies);
+        done[3..].sort_unstable();
+        assert_eq!(done, ["lock", "pause", "again", "gains", "tune"]);
         let got = replies.lock().expect("replies");
-        assert!(got[3].1["gains"]["kp"].as_f64().is_some(), "{}", got[3].1);
-        assert_eq!(got[4].1["ok"], true, "{}", got[4].1);
-        assert_eq!(got[4].1["gains"]["kp"], 0.04, "{}", got[4].1);
+        let reply = |name: &str| &got.iter().find(|(n, _)| *n == name).expect(name).1;
+        assert!(
+            reply("tune")["gains"]["kp"].as_f64().is_some(),
+            "{}",
+            reply("tune")
+        );
+        assert_eq!(reply("gains")["ok"], true, "{}", reply("gains"));
+        assert_eq!(reply("gains")["gains"]["kp"], 0.04, "{}", reply("gains"));
     });
     assert_eq!(r.engine.view().config.yaw.gains.kp, 0.04);
     // The change is on the log once it was applied.

@@ -1,12 +1,15 @@
 //! Work a reply waits for, done off the command thread: the analyses of a
 //! change (gains, parameters, a base profile, with the guard's check) and
-//! the tuner. The command server hands each job to one worker thread
-//! through a bounded queue and serves the other commands meanwhile (an aim
-//! point, a pause, the lock); the job's reply goes out when it is done.
+//! the tuner. The command server hands each job to a worker thread
+//! (a change's analyses and the tuner each have their own, so that a full
+//! tuning queue never keeps a change out) and serves the other commands
+//! meanwhile (an aim point, a pause, the lock); the job's reply goes out
+//! when it is done.
 //! While a change is being analysed, another change is refused as busy:
 //! each is analysed on the parameters it will be applied to.
 
-use std::sync::mpsc::{Receiver, SyncSender, TrySendError, channel, sync_channel};
+use std::sync::mpsc::{Receiver, Sender, SyncSender, TrySendError, channel, sync_channel};
+use std::sync::{Arc, Mutex, PoisonError};
 use std::thread;
 
 use laser_bus::{Command, Refusal};
@@ -15,7 +18,8 @@ use twin::sim::Timing;
 use twin::tune::{Request as TuneRequest, Tuned};
 use twin::{Analysis, Axis, Config, Gains, PlantParams};
 
-/// Jobs that may wait for the worker; one more is refused as busy.
+/// Tuning requests that may wait for the tuner; one more is refused as
+/// busy.
 pub const QUEUE: usize = 4;
 
 /// Work a reply waits for.
@@ -139,53 +143,54 @@ pub fn check_guard(
     }
 }
 
-/// The worker thread: takes jobs in order from a queue of [`QUEUE`].
+/// The worker: two threads, each taking its jobs in order. A change's
+/// analyses have a lane of their own (one at a time: the command server
+/// refuses a second change while one is analysed), so that the tuner's
+/// queue, however full, never keeps a change out; tuning requests wait in
+/// a queue of [`QUEUE`].
 pub struct Worker {
-    jobs: Option<SyncSender<(u64, Job)>>,
+    changes: Lane,
+    tunes: Lane,
     done: Receiver<(u64, Done)>,
+}
+
+/// One of the worker's threads and its queue.
+struct Lane {
+    jobs: Option<SyncSender<(u64, Job)>>,
     thread: Option<thread::JoinHandle<()>>,
 }
 
-impl Worker {
-    /// Starts the worker.
-    pub fn spawn() -> std::io::Result<Self> {
-        Self::spawn_with(None)
-    }
+/// A test's hold on the worker: each job waits for a token.
+type Gate = Option<Arc<Mutex<Receiver<()>>>>;
 
-    /// A worker that waits for a token on `gate` before each job: a test
-    /// holds a job for as long as it likes.
-    #[cfg(test)]
-    pub fn gated(gate: Receiver<()>) -> std::io::Result<Self> {
-        Self::spawn_with(Some(gate))
-    }
-
-    fn spawn_with(gate: Option<Receiver<()>>) -> std::io::Result<Self> {
-        let (jobs, queue) = sync_channel::<(u64, Job)>(QUEUE);
-        let (done_tx, done) = channel();
-        let thread = thread::Builder::new()
-            .name("twin-analyses".into())
-            .spawn(move || {
-                for (id, job) in queue {
-                    if let Some(gate) = &gate
-                        && gate.recv().is_err()
-                    {
-                        return;
-                    }
-                    if done_tx.send((id, job.run())).is_err() {
+impl Lane {
+    fn spawn(
+        name: &str,
+        queue: usize,
+        done: Sender<(u64, Done)>,
+        gate: Gate,
+    ) -> std::io::Result<Self> {
+        let (jobs, queue) = sync_channel::<(u64, Job)>(queue);
+        let thread = thread::Builder::new().name(name.into()).spawn(move || {
+            for (id, job) in queue {
+                if let Some(gate) = &gate {
+                    let token = gate.lock().unwrap_or_else(PoisonError::into_inner).recv();
+                    if token.is_err() {
                         return;
                     }
                 }
-            })?;
+                if done.send((id, job.run())).is_err() {
+                    return;
+                }
+            }
+        })?;
         Ok(Self {
             jobs: Some(jobs),
-            done,
             thread: Some(thread),
         })
     }
 
-    /// Queues `job` as `id`, or gives it back when the queue is full or
-    /// the worker is gone.
-    pub fn submit(&self, id: u64, job: Job) -> Result<(), Refusal> {
+    fn submit(&self, id: u64, job: Job) -> Result<(), Refusal> {
         let Some(jobs) = &self.jobs else {
             return Err(Refusal::ShuttingDown);
         };
@@ -194,22 +199,55 @@ impl Worker {
             TrySendError::Disconnected(_) => Refusal::ShuttingDown,
         })
     }
-
-    /// A finished job, if one is.
-    pub fn finished(&self) -> Option<(u64, Done)> {
-        self.done.try_recv().ok()
-    }
 }
 
-impl Drop for Worker {
+impl Drop for Lane {
     fn drop(&mut self) {
-        // The queue closes; the worker ends after the job in hand.
+        // The queue closes; the thread ends after the job in hand.
         self.jobs = None;
         if let Some(t) = self.thread.take()
             && t.join().is_err()
         {
             tracing::error!("the analyses' thread panicked");
         }
+    }
+}
+
+impl Worker {
+    /// Starts the worker.
+    pub fn spawn() -> std::io::Result<Self> {
+        Self::spawn_with(None)
+    }
+
+    /// A worker that waits for a token on `gate` before each job (of
+    /// either lane): a test holds a job for as long as it likes.
+    #[cfg(test)]
+    pub fn gated(gate: Receiver<()>) -> std::io::Result<Self> {
+        Self::spawn_with(Some(Arc::new(Mutex::new(gate))))
+    }
+
+    fn spawn_with(gate: Gate) -> std::io::Result<Self> {
+        let (done_tx, done) = channel();
+        Ok(Self {
+            changes: Lane::spawn("twin-analyses", 1, done_tx.clone(), gate.clone())?,
+            tunes: Lane::spawn("twin-tuner", QUEUE, done_tx, gate)?,
+            done,
+        })
+    }
+
+    /// Queues `job` as `id` in its lane, or gives it back when that lane
+    /// is full or the worker is gone.
+    pub fn submit(&self, id: u64, job: Job) -> Result<(), Refusal> {
+        if job.is_change() {
+            self.changes.submit(id, job)
+        } else {
+            self.tunes.submit(id, job)
+        }
+    }
+
+    /// A finished job, if one is.
+    pub fn finished(&self) -> Option<(u64, Done)> {
+        self.done.try_recv().ok()
     }
 }
 
