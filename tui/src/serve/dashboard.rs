@@ -19,7 +19,7 @@ use russh::ChannelId;
 use russh::server::Handle;
 use tokio::sync::watch;
 
-use super::session::{Shared, elapsed};
+use super::shared::{Shared, elapsed};
 use crate::Screen;
 
 /// Bytes that give a client's terminal back: the main screen, the cursor.

@@ -6,9 +6,8 @@
 //! descriptors, or a connection aborted before it was accepted, pauses
 //! accepting for a moment instead of ending the server.
 
-use std::collections::HashMap;
-use std::net::{IpAddr, SocketAddr};
-use std::sync::{Arc, Mutex};
+use std::net::SocketAddr;
+use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result};
@@ -16,33 +15,9 @@ use russh::keys::ssh_key::PrivateKey;
 use tokio::net::{TcpListener, TcpStream};
 use tokio::sync::{oneshot, watch};
 
-use super::session::{Conn, Shared};
-
-/// What one server allows.
-#[derive(Debug, Clone)]
-pub struct Limits {
-    /// How long a connection has to log in, from its first byte to an
-    /// accepted key [default: 30 s].
-    pub login_grace: Duration,
-    /// Connections not logged in yet, at most, in all [default: 100];
-    /// more are closed at once.
-    pub max_startups: usize,
-    /// The same from one client address [default: 10].
-    pub max_startups_per_ip: usize,
-    /// Dashboards running at once, at most, in all [default: 64].
-    pub max_dashboards: usize,
-}
-
-impl Default for Limits {
-    fn default() -> Self {
-        Self {
-            login_grace: Duration::from_secs(30),
-            max_startups: 100,
-            max_startups_per_ip: 10,
-            max_dashboards: 64,
-        }
-    }
-}
+use super::session::Conn;
+use super::shared::Shared;
+use super::startups::{Full, Pending, Startup, Startups};
 
 /// Ends a running server: every session is told why and closed.
 #[derive(Debug)]
@@ -70,77 +45,6 @@ async fn stopped(stop: &mut watch::Receiver<Option<String>>) -> String {
     match stop.wait_for(Option::is_some).await {
         Ok(reason) => reason.clone().unwrap_or_default(),
         Err(_) => "the server stopped".to_owned(),
-    }
-}
-
-/// The connections not logged in yet, in all and per address.
-#[derive(Default)]
-struct Startups(Mutex<(usize, HashMap<IpAddr, usize>)>);
-
-/// One connection's place among those not logged in yet, given back
-/// when dropped.
-pub struct Startup {
-    startups: Arc<Startups>,
-    ip: IpAddr,
-}
-
-/// Why a connection gets no place.
-enum Full {
-    All(usize),
-    Address(usize),
-}
-
-impl Startups {
-    fn begin(self: &Arc<Self>, ip: IpAddr, limits: &Limits) -> Result<Startup, Full> {
-        let mut counts = self
-            .0
-            .lock()
-            .unwrap_or_else(std::sync::PoisonError::into_inner);
-        let here = counts.1.get(&ip).copied().unwrap_or(0);
-        if counts.0 >= limits.max_startups {
-            return Err(Full::All(limits.max_startups));
-        }
-        if here >= limits.max_startups_per_ip {
-            return Err(Full::Address(limits.max_startups_per_ip));
-        }
-        counts.0 += 1;
-        counts.1.insert(ip, here + 1);
-        Ok(Startup {
-            startups: self.clone(),
-            ip,
-        })
-    }
-}
-
-impl Drop for Startup {
-    fn drop(&mut self) {
-        let mut counts = self
-            .startups
-            .0
-            .lock()
-            .unwrap_or_else(std::sync::PoisonError::into_inner);
-        counts.0 = counts.0.saturating_sub(1);
-        if let Some(n) = counts.1.get_mut(&self.ip) {
-            *n = n.saturating_sub(1);
-            if *n == 0 {
-                counts.1.remove(&self.ip);
-            }
-        }
-    }
-}
-
-/// A connection on its way to logging in: its place, and how the loop
-/// is told that it did.
-pub struct Pending {
-    _startup: Startup,
-    logged_in: oneshot::Sender<()>,
-}
-
-impl Pending {
-    /// The key was accepted: the place is given back, the grace time
-    /// ends.
-    pub fn logged_in(self) {
-        let _ = self.logged_in.send(());
     }
 }
 
@@ -292,10 +196,7 @@ async fn connection(
         );
     };
     let (logged_in, mut in_time) = oneshot::channel();
-    let handler = Conn::new(shared, Some(peer)).pending(Pending {
-        _startup: startup,
-        logged_in,
-    });
+    let handler = Conn::new(shared, Some(peer)).pending(Pending::new(startup, logged_in));
     let started = tokio::select! {
         s = russh::server::start_stream(config, stream, handler) => s,
         () = tokio::time::sleep_until(deadline) => return too_late(),

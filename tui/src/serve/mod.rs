@@ -11,6 +11,8 @@ pub mod files;
 pub mod input;
 pub mod listen;
 pub mod session;
+mod shared;
+mod startups;
 
 use std::path::PathBuf;
 use std::sync::Arc;
@@ -24,8 +26,8 @@ use russh::{MethodKind, MethodSet};
 
 use crate::dashboard::LookArgs;
 pub use files::host_key;
-pub use listen::{Limits, Stop, serve};
-pub use session::Shared;
+pub use listen::{Stop, serve};
+pub use shared::{Limits, Shared};
 
 /// Where `laser serve --ssh` listens when no address is given: this
 /// machine only.

@@ -8,13 +8,12 @@ use std::collections::HashMap;
 use std::net::SocketAddr;
 use std::path::Path;
 use std::sync::Arc;
-use std::sync::atomic::{AtomicU64, AtomicUsize, Ordering};
-use std::time::{Duration, Instant};
+use std::sync::atomic::Ordering;
+use std::time::Instant;
 
 use anyhow::Result;
 use crossterm::event::Event;
 use futures::channel::mpsc;
-use laser_bus::Keys;
 use laser_bus::lock::Who;
 use russh::keys::ssh_key::{AuthorizedKeys, HashAlg, PublicKey};
 use russh::server::{Auth, ChannelOpenHandle, Handler, Msg, Session, VerifiedPublicKey};
@@ -23,55 +22,8 @@ use tokio::sync::watch;
 
 use super::dashboard::{Slot, dashboard};
 use super::input::Decoder;
-use super::listen::{Limits, Pending};
-use crate::Options;
-
-/// What every connection shares: the bus, the unit, how dashboards look,
-/// where the keys are, the limits, and the counts `laser bench` reads.
-pub struct Shared {
-    /// The bus every dashboard uses.
-    pub session: zenoh::Session,
-    /// The unit they watch.
-    pub keys: Keys,
-    /// How they look (each gets its own author).
-    pub options: Options,
-    /// The OpenSSH `authorized_keys` file, read at each login.
-    pub authorized_keys: std::path::PathBuf,
-    /// What the server allows.
-    pub limits: Limits,
-    /// Dashboards running now (or about to).
-    pub running: AtomicUsize,
-    /// Bytes sent to every client so far.
-    pub bytes_sent: AtomicU64,
-    /// Frames sent so far.
-    pub frames_sent: AtomicU64,
-    /// Log each login and each key refused.
-    pub log_logins: bool,
-}
-
-impl Shared {
-    /// Dashboards of `keys`' unit on `session`, for the people of
-    /// `authorized_keys`, with the default limits.
-    #[must_use]
-    pub fn new(
-        session: zenoh::Session,
-        keys: Keys,
-        options: Options,
-        authorized_keys: std::path::PathBuf,
-    ) -> Self {
-        Self {
-            session,
-            keys,
-            options,
-            authorized_keys,
-            limits: Limits::default(),
-            running: AtomicUsize::new(0),
-            bytes_sent: AtomicU64::new(0),
-            frames_sent: AtomicU64::new(0),
-            log_logins: true,
-        }
-    }
-}
+use super::shared::{Shared, elapsed, plural};
+use super::startups::Pending;
 
 /// Key events queued for one dashboard, at most (more are dropped: a
 /// client typing faster than the screen reads).
@@ -234,25 +186,6 @@ impl Drop for Conn {
                 who.from
             );
         }
-    }
-}
-
-/// `n thing` or `n things`.
-pub(crate) fn plural(n: usize, thing: &str) -> String {
-    if n == 1 {
-        format!("1 {thing}")
-    } else {
-        format!("{n} {thing}s")
-    }
-}
-
-/// A time for the log: `12 s`, `3 min 4 s`, `2 h 5 min`.
-pub(crate) fn elapsed(d: Duration) -> String {
-    let s = d.as_secs();
-    match s {
-        0..60 => format!("{s} s"),
-        60..3600 => format!("{} min {} s", s / 60, s % 60),
-        _ => format!("{} h {} min", s / 3600, s % 3600 / 60),
     }
 }
 
@@ -590,12 +523,7 @@ mod tests {
     use super::*;
 
     #[test]
-    fn times_and_counts_read_as_words() {
-        assert_eq!(elapsed(Duration::from_secs(12)), "12 s");
-        assert_eq!(elapsed(Duration::from_secs(184)), "3 min 4 s");
-        assert_eq!(elapsed(Duration::from_secs(7500)), "2 h 5 min");
-        assert_eq!(plural(1, "dashboard"), "1 dashboard");
-        assert_eq!(plural(0, "dashboard"), "0 dashboards");
+    fn what_a_client_chose_is_escaped_in_the_log() {
         assert_eq!(shown("sftp\u{1b}[2J"), "\"sftp\\u{1b}[2J\"");
     }
 }
