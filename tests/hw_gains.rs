@@ -190,9 +190,25 @@ async fn gains_through_the_bridge_are_echoed_applied_and_kept_after_the_window()
         ],
     );
     ready(&s, &keys).await;
-    let r = gains(&s, &keys, r#"{"axis": "yaw", "kp": 0.045}"#).await;
+    let changes = Json::new(&s, &keys.hw_changes()).await;
+    let r = gains(
+        &s,
+        &keys,
+        r#"{"axis": "yaw", "kp": 0.045, "by": {"name": "Ann", "id": "ann", "from": "ssh 10.0.0.5:51234"}}"#,
+    )
+    .await;
     assert_eq!(r["ok"], true, "{r}");
     assert_eq!(r["axis"], "yaw");
+    // The change is on hw/changes, which every account reads, without
+    // where Ann came from.
+    let change = changes.next().await;
+    assert_eq!(change["command"], "hw gains", "{change}");
+    assert_eq!(change["by"]["name"], "Ann", "{change}");
+    let from = change["by"]["from"].as_str().unwrap_or_default();
+    assert!(
+        from.ends_with("ssh") && !from.contains("10.0.0.5"),
+        "{change}"
+    );
     assert_eq!(
         gains_of(&r["applied"]["yaw"]),
         [0.045, PAPER[1], PAPER[2], PAPER[3]],

@@ -295,9 +295,22 @@ impl Control {
         Ok((by, rest))
     }
 
-    /// An accepted hardware command on `hw/changes`.
+    /// An accepted hardware command on `hw/changes`, which every account
+    /// reads: its author's `from` without network addresses (`ssh
+    /// 10.0.0.5:51234` is `ssh`); the whole record goes to the bridge's log.
     async fn log(&mut self, by: Who, command: &str, what: String) {
         self.changes += 1;
+        tracing::info!(
+            "hw change {} by {} ({}) from {:?}: {command}: {what}",
+            self.changes,
+            by.name,
+            by.id,
+            by.from
+        );
+        let by = Who {
+            from: laser_bus::text::without_addresses(&by.from),
+            ..by
+        };
         let change = Change {
             unit: self.keys.unit().to_owned(),
             seq: self.changes,
