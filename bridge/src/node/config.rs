@@ -101,7 +101,7 @@ pub struct CsvInput {
     pub realtime: Option<bool>,
 }
 
-pub fn layout_of(names: &[String]) -> Result<Layout> {
+pub(super) fn layout_of(names: &[String]) -> Result<Layout> {
     if names.is_empty() {
         return Layout::new(&decode::FULL_LAYOUT).map_err(anyhow::Error::msg);
     }
@@ -109,14 +109,14 @@ pub fn layout_of(names: &[String]) -> Result<Layout> {
     Layout::new(&names).map_err(|e| anyhow::anyhow!("--layout: {e}"))
 }
 
-pub fn load_file(path: &Path) -> Result<BridgeFile> {
+pub(super) fn load_file(path: &Path) -> Result<BridgeFile> {
     let text =
         std::fs::read_to_string(path).with_context(|| format!("cannot read {}", path.display()))?;
     toml::from_str(&text).map_err(|e| anyhow::anyhow!("{}: {}", path.display(), e.message()))
 }
 
 /// Reads a CSV trace: its layout from the header, its rows decoded.
-pub fn read_csv(path: &Path) -> Result<Vec<Result<Vec<Sample>, DecodeError>>> {
+pub(super) fn read_csv(path: &Path) -> Result<Vec<Result<Vec<Sample>, DecodeError>>> {
     let text =
         std::fs::read_to_string(path).with_context(|| format!("cannot read {}", path.display()))?;
     let mut lines = text.lines().filter(|l| !l.trim().is_empty());

@@ -35,7 +35,7 @@ use crate::watch::{Outcome, Watch, WatchParams};
 /// What the queryables hand the serve loop: a command, and how it came
 /// (on the plain key, its `by` is only claimed; on `by/<user>`, the
 /// author is that account).
-pub enum ControlInput {
+pub(super) enum ControlInput {
     /// A get on `hw/cmd/gains`.
     Gains(Query, Origin),
     /// A get on `hw/cmd/aim`.
@@ -45,7 +45,7 @@ pub enum ControlInput {
 /// Where the serve loop takes what the bridge is told: the commands
 /// (bounded, refused when full) and the controller's echoes, on a channel
 /// of their own that no flood of commands can fill (never dropped).
-pub struct Inputs {
+pub(super) struct Inputs {
     /// `hw/cmd/*` requests.
     pub commands: mpsc::Receiver<ControlInput>,
     /// The controller's echoes, from the bus and from its UDP address.
@@ -57,7 +57,7 @@ const QUEUE: usize = 256;
 
 /// How gains reach the controller, checked.
 #[derive(Debug, Clone, Copy)]
-pub struct ControlPlan {
+pub(super) struct ControlPlan {
     /// The controller's UDP address, if it takes datagrams.
     pub udp_out: Option<SocketAddr>,
     /// The loop delay configured for the guard, ms.
@@ -90,7 +90,7 @@ struct Watching {
 }
 
 /// Keeps the queryables and listeners alive.
-pub struct Listeners {
+pub(super) struct Listeners {
     _queryables: Vec<zenoh::query::Queryable<()>>,
     _echo: zenoh::pubsub::Subscriber<()>,
     _lock: zenoh::pubsub::Subscriber<()>,
@@ -101,7 +101,7 @@ pub struct Listeners {
 /// this host's).
 type SharedLock = Arc<std::sync::Mutex<Option<(LockMsg, Instant)>>>;
 
-pub struct Control {
+pub(super) struct Control {
     session: zenoh::Session,
     keys: Keys,
     plan: ControlPlan,
@@ -134,7 +134,7 @@ const GAINS_EXAMPLE: &str =
 impl Control {
     /// Declares the queryables and the echo listeners; `rx` is where what
     /// they take arrives.
-    pub async fn new(
+    pub(super) async fn new(
         session: &zenoh::Session,
         keys: &Keys,
         model: &twin::Config,
@@ -262,7 +262,7 @@ impl Control {
     }
 
     /// When the pending request times out, if one is pending.
-    pub fn deadline(&self) -> Option<tokio::time::Instant> {
+    pub(super) fn deadline(&self) -> Option<tokio::time::Instant> {
         self.pending
             .as_ref()
             .map(|p| (p.sent + self.plan.ack_timeout).into())
@@ -334,7 +334,7 @@ impl Control {
         }
     }
 
-    pub async fn take(&mut self, input: ControlInput) {
+    pub(super) async fn take(&mut self, input: ControlInput) {
         match input {
             ControlInput::Gains(query, origin) => {
                 let (by, payload) = match self.author(&query, origin) {
@@ -499,7 +499,7 @@ impl Control {
     /// pending request when it answers it. An echoed set that fails the
     /// checks (negative, not finite, an `n` out of range) is no
     /// controller's: ignored, loudly.
-    pub async fn echo(&mut self, echo: HwGains) {
+    pub(super) async fn echo(&mut self, echo: HwGains) {
         let gains = echo.gains();
         if let Some(why) = Axis::ALL.iter().find_map(|&axis| {
             gains
@@ -596,7 +596,7 @@ impl Control {
     }
 
     /// The pending request had no echo in time.
-    pub async fn timeout(&mut self) {
+    pub(super) async fn timeout(&mut self) {
         if let Some(p) = self.pending.take() {
             let refusal = Refusal::NoEcho {
                 axis: p.axis,
@@ -619,7 +619,7 @@ impl Control {
 
     /// Takes the followed source's samples, received at `received_s` (the
     /// bridge's clock): the camera's latency, and the watch of a change.
-    pub async fn samples(&mut self, samples: &[Sample], received_s: f64) {
+    pub(super) async fn samples(&mut self, samples: &[Sample], received_s: f64) {
         for s in samples {
             self.latency.take(received_s, s);
         }

@@ -323,7 +323,7 @@ impl Controller {
 }
 
 /// Runs `laser bridge --emulate`.
-pub fn run(args: &Args) -> Result<()> {
+pub(super) fn run(args: &Args) -> Result<()> {
     let keys = args.bus.keys()?;
     let model = args.model.load()?;
     let to = parse_target(&args.to)?;

@@ -39,7 +39,7 @@ fn decode(raw: Raw, layout: Option<&Layout>) -> Result<Vec<Sample>, DecodeError>
     }
 }
 
-pub struct Hub {
+pub(super) struct Hub {
     session: zenoh::Session,
     keys: Keys,
     mode: BridgeMode,
@@ -63,7 +63,7 @@ pub struct Hub {
 }
 
 impl Hub {
-    pub fn new(
+    pub(super) fn new(
         session: &zenoh::Session,
         keys: &Keys,
         mode: BridgeMode,
@@ -94,7 +94,7 @@ impl Hub {
 
     /// Shadow mode: the twin's dot, from its state stream, with its time
     /// and when it arrived (`start` is the hub's time 0).
-    pub async fn shadow_input(
+    pub(super) async fn shadow_input(
         &self,
         session: &zenoh::Session,
         keys: &Keys,
@@ -154,7 +154,7 @@ impl Hub {
 
     /// Takes one input; the samples accepted from the source the model
     /// follows (the hardware's telemetry for the gain watch).
-    pub async fn take(&mut self, input: Input, now: Duration) -> Vec<Sample> {
+    pub(super) async fn take(&mut self, input: Input, now: Duration) -> Vec<Sample> {
         let id = input.source;
         if let Raw::Restart = input.raw {
             self.sources[id].restart_clock();
@@ -269,7 +269,7 @@ impl Hub {
 
     /// Sources that went stale lose their token; the status goes out when
     /// one did or when `every` has passed since the last.
-    pub async fn check(&mut self, now: Duration, every: Duration) {
+    pub(super) async fn check(&mut self, now: Duration, every: Duration) {
         let mut changed = false;
         for id in 0..self.sources.len() {
             let p = self.sources[id].presence(now);
@@ -283,7 +283,7 @@ impl Hub {
         }
     }
 
-    pub async fn status(&mut self, now: Duration) {
+    pub(super) async fn status(&mut self, now: Duration) {
         self.last_status = now;
         for (source, dropped) in self.sources.iter_mut().zip(self.drops.iter()) {
             source.count_queue_full(dropped.swap(0, Ordering::Relaxed));

@@ -20,22 +20,22 @@ use crate::Sample;
 use crate::decode::DecodeError;
 
 /// Inputs queued for the hub, at most.
-pub const QUEUE: usize = 1 << 16;
+pub(super) const QUEUE: usize = 1 << 16;
 
 /// Bytes queued for the hub, at most (datagrams and payloads, plus
 /// [`OVERHEAD`] each).
-pub const QUEUE_BYTES: usize = 16 << 20;
+pub(super) const QUEUE_BYTES: usize = 16 << 20;
 
 /// What one queued input costs besides its bytes, bytes.
 const OVERHEAD: usize = 64;
 
 /// Marks samples this bridge republished, so that its own Zenoh input
 /// does not take them again.
-pub const BRIDGED: &[u8] = b"laser-bridge";
+pub(super) const BRIDGED: &[u8] = b"laser-bridge";
 
 /// Which hardware key a bus payload came from.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum BusKey {
+pub(super) enum BusKey {
     /// `hw/amp/<axis>`.
     Amp(Axis),
     /// `hw/camera`.
@@ -43,7 +43,7 @@ pub enum BusKey {
 }
 
 /// What an input hands the hub.
-pub enum Raw {
+pub(super) enum Raw {
     /// A JSON-line datagram.
     Json(Vec<u8>),
     /// A packed f64 frame.
@@ -57,7 +57,7 @@ pub enum Raw {
 }
 
 /// Raw data from source number `source`.
-pub struct Input {
+pub(super) struct Input {
     /// Index of the source.
     pub source: usize,
     /// What came in.
@@ -78,18 +78,18 @@ impl Input {
 
 /// Inputs dropped per source because the queue was full, not yet counted
 /// by the hub.
-pub type Drops = Arc<[AtomicU64]>;
+pub(super) type Drops = Arc<[AtomicU64]>;
 
 /// The inputs' end of the queue to the hub.
 #[derive(Clone)]
-pub struct Queue {
+pub(super) struct Queue {
     tx: mpsc::Sender<Input>,
     bytes: Arc<AtomicUsize>,
     drops: Drops,
 }
 
 /// The hub's end of the queue.
-pub struct Inbox {
+pub(super) struct Inbox {
     rx: mpsc::Receiver<Input>,
     bytes: Arc<AtomicUsize>,
     /// What the inputs dropped.
@@ -97,7 +97,7 @@ pub struct Inbox {
 }
 
 /// A queue for `sources` inputs.
-pub fn queue(sources: usize) -> (Queue, Inbox) {
+pub(super) fn queue(sources: usize) -> (Queue, Inbox) {
     let (tx, rx) = mpsc::channel(QUEUE);
     let bytes = Arc::new(AtomicUsize::new(0));
     let drops: Drops = (0..sources).map(|_| AtomicU64::new(0)).collect();
@@ -115,7 +115,7 @@ impl Queue {
     /// Hands `input` to the hub without waiting, or drops and counts it
     /// when the queue is full (by count or by bytes). False when the hub
     /// is gone.
-    pub fn offer(&self, input: Input) -> bool {
+    pub(super) fn offer(&self, input: Input) -> bool {
         let (id, cost) = (input.source, input.cost());
         let drop = |drops: &Drops| {
             if let Some(d) = drops.get(id) {
@@ -144,7 +144,7 @@ impl Queue {
 
     /// Hands `input` to the hub, waiting for room (a file, which can
     /// wait). False when the hub is gone.
-    pub async fn send(&self, input: Input) -> bool {
+    pub(super) async fn send(&self, input: Input) -> bool {
         let cost = input.cost();
         self.bytes.fetch_add(cost, Ordering::Relaxed);
         if self.tx.send(input).await.is_err() {
@@ -157,7 +157,7 @@ impl Queue {
 
 impl Inbox {
     /// The next input, or `None` when every input has stopped.
-    pub async fn recv(&mut self) -> Option<Input> {
+    pub(super) async fn recv(&mut self) -> Option<Input> {
         let input = self.rx.recv().await?;
         self.bytes.fetch_sub(input.cost(), Ordering::Relaxed);
         Some(input)
@@ -166,7 +166,7 @@ impl Inbox {
 
 /// A UDP socket with a receive buffer large enough for bursts (4 MiB, or
 /// what the system allows).
-pub fn udp_socket(addr: SocketAddr) -> Result<tokio::net::UdpSocket> {
+pub(super) fn udp_socket(addr: SocketAddr) -> Result<tokio::net::UdpSocket> {
     let domain = if addr.is_ipv4() {
         socket2::Domain::IPV4
     } else {
@@ -180,7 +180,7 @@ pub fn udp_socket(addr: SocketAddr) -> Result<tokio::net::UdpSocket> {
 }
 
 /// Reads datagrams from `socket` until the hub is gone.
-pub fn spawn_udp(
+pub(super) fn spawn_udp(
     socket: tokio::net::UdpSocket,
     addr: SocketAddr,
     format: UdpFormat,
@@ -223,7 +223,7 @@ fn due_after(t0_s: f64, t_s: f64) -> Option<Duration> {
 
 /// Feeds a CSV trace's rows, by their time or as fast as the hub takes
 /// them.
-pub fn spawn_csv(
+pub(super) fn spawn_csv(
     rows: Vec<Result<Vec<Sample>, DecodeError>>,
     realtime: bool,
     id: usize,
@@ -262,7 +262,7 @@ pub fn spawn_csv(
 
 /// Subscribers that take the hardware telemetry published on the bus
 /// (but not what this bridge republishes itself).
-pub async fn zenoh(
+pub(super) async fn zenoh(
     session: &zenoh::Session,
     keys: &Keys,
     id: usize,

@@ -8,7 +8,7 @@ use twin::bench::Figure;
 
 /// Arguments of `laser bench`.
 #[derive(Debug, Clone, clap::Args)]
-pub struct Args {
+pub(crate) struct Args {
     /// Print the figures as JSON.
     #[arg(long)]
     pub json: bool,
@@ -31,7 +31,7 @@ pub struct Args {
 }
 
 /// Runs `laser bench`.
-pub fn run(args: &Args) -> Result<()> {
+pub(crate) fn run(args: &Args) -> Result<()> {
     let divide = if args.quick { 10 } else { 1 };
     let named = |part: &str| args.only.iter().any(|p| p == part);
     let wanted = |part: &str| args.only.is_empty() || named(part);

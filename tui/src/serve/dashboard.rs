@@ -32,11 +32,11 @@ const MAX_UNSENT: usize = 4 << 20;
 
 /// A place among the server's dashboards, taken before the shell is
 /// granted and given back when dropped.
-pub struct Slot(Arc<Shared>);
+pub(super) struct Slot(Arc<Shared>);
 
 impl Slot {
     /// A place, if fewer than the limit run.
-    pub fn take(shared: &Arc<Shared>) -> Option<Self> {
+    pub(super) fn take(shared: &Arc<Shared>) -> Option<Self> {
         let max = shared.limits.max_dashboards;
         shared
             .running
@@ -196,7 +196,7 @@ fn events(
 /// One dashboard in one channel, until its user quits or the client
 /// goes; the client's terminal is given back before the channel closes,
 /// and the place in `slot` after.
-pub async fn dashboard(
+pub(super) async fn dashboard(
     slot: Slot,
     who: Who,
     handle: Handle,

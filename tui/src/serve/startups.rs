@@ -12,7 +12,7 @@ use super::shared::Limits;
 
 /// The connections not logged in yet, in all and per address.
 #[derive(Default)]
-pub struct Startups(Mutex<(usize, HashMap<IpAddr, usize>)>);
+pub(super) struct Startups(Mutex<(usize, HashMap<IpAddr, usize>)>);
 
 /// One connection's place among those not logged in yet, given back
 /// when dropped.
@@ -22,7 +22,7 @@ pub struct Startup {
 }
 
 /// Why a connection gets no place.
-pub enum Full {
+pub(super) enum Full {
     /// The cap on all of them.
     All(usize),
     /// The cap per address.
@@ -30,7 +30,7 @@ pub enum Full {
 }
 
 impl Startups {
-    pub fn begin(self: &Arc<Self>, ip: IpAddr, limits: &Limits) -> Result<Startup, Full> {
+    pub(super) fn begin(self: &Arc<Self>, ip: IpAddr, limits: &Limits) -> Result<Startup, Full> {
         let mut counts = self
             .0
             .lock()

@@ -14,7 +14,7 @@ pub struct ChangesPanel<'a>(pub &'a App);
 
 /// Where the overlay goes in `area`: most of it.
 #[must_use]
-pub fn area(area: Rect) -> Rect {
+pub(super) fn area(area: Rect) -> Rect {
     let w = area.width.min(100);
     let h = area.height.saturating_sub(2).max(3).min(area.height);
     Rect::new(

@@ -12,7 +12,7 @@ use crate::app::App;
 pub struct HelpPanel<'a>(pub &'a App);
 
 /// The keys and what they do.
-pub const KEYS: &[(&str, &str)] = &[
+pub(super) const KEYS: &[(&str, &str)] = &[
     ("a / y / p", "edit the other axis / yaw / pitch"),
     ("Up Down j k", "pick a gain"),
     ("+ - / ] [", "nudge the gain by 1 % / 10 %"),
@@ -45,7 +45,7 @@ const KEY_WIDTH: usize = 16;
 /// Where the overlay goes in `area`: wide enough for its longest line
 /// (68 columns with the frame: the whole help fits 80x24).
 #[must_use]
-pub fn area(area: Rect) -> Rect {
+pub(super) fn area(area: Rect) -> Rect {
     let longest = KEYS
         .iter()
         .map(|(_, what)| KEY_WIDTH + 2 + what.chars().count())

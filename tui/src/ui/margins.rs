@@ -17,7 +17,7 @@ use crate::app::App;
 pub struct MarginsPanel<'a>(pub &'a App);
 
 /// `14.05 dB @ 51.3 Hz`.
-pub fn gm(m: &Margins) -> String {
+pub(super) fn gm(m: &Margins) -> String {
     match m.gain_margin_db {
         Some(db) => format!("{db:.2}dB@{}", num(m.phase_crossover_hz, 1, "Hz")),
         None => "inf".to_owned(),
@@ -25,7 +25,7 @@ pub fn gm(m: &Margins) -> String {
 }
 
 /// `60.4°@14.7Hz` (`60.4d@14.7Hz` in ASCII).
-pub fn pm(m: &Margins, t: Theme) -> String {
+pub(super) fn pm(m: &Margins, t: Theme) -> String {
     match m.phase_margin_deg {
         Some(deg) => format!("{deg:.1}{}@{}", t.deg(), num(m.gain_crossover_hz, 1, "Hz")),
         None => "inf".to_owned(),

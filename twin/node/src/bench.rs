@@ -80,7 +80,7 @@ fn worst_change() -> Result<Figure> {
 /// subscriber in another session over TCP loopback for 10 s (1 s with
 /// `divide` 10): messages lost (by `seq`), latency from each sample's
 /// timestamp to its arrival, and the loop's wake-up lateness meanwhile.
-pub fn bus_figures(divide: usize) -> Result<Vec<Figure>> {
+pub(crate) fn bus_figures(divide: usize) -> Result<Vec<Figure>> {
     let (seen, counters) = measure_bus(10.0 / divide.max(1) as f64)?;
     Ok(bus_report(&seen, &counters))
 }

@@ -31,12 +31,12 @@ use work::{Done, Job, Then, Waiting, Worker};
 const INFO_AGAIN: Duration = Duration::from_secs(2);
 
 /// How long a command may wait for the loop to take it.
-pub const LOOP_TIMEOUT: Duration = Duration::from_secs(2);
+pub(crate) const LOOP_TIMEOUT: Duration = Duration::from_secs(2);
 
 /// What the twin tells askers without asking the loop: the info and the
 /// analyses, as JSON, kept up to date by the command server.
 #[derive(Debug, Default)]
-pub struct Published {
+pub(crate) struct Published {
     pub info: String,
     pub analyses: [String; 2],
     /// The gain lock (`twin/lock`).
@@ -48,11 +48,11 @@ pub struct Published {
     pub holder: Option<laser_bus::lock::Who>,
 }
 
-pub type SharedPublished = Arc<Mutex<Published>>;
+pub(crate) type SharedPublished = Arc<Mutex<Published>>;
 
 /// Serialises a reply; our types always serialise, but a failure still
 /// gets an answer.
-pub fn to_json<T: Serialize>(value: &T) -> String {
+pub(crate) fn to_json<T: Serialize>(value: &T) -> String {
     serde_json::to_string(value).unwrap_or_else(|e| {
         serde_json::to_string(&Refusal::Internal(format!("cannot encode the reply: {e}")).reply())
             .unwrap_or_default()
@@ -61,7 +61,7 @@ pub fn to_json<T: Serialize>(value: &T) -> String {
 
 /// Where the server puts what it publishes: the Zenoh session, or a
 /// test's recorder.
-pub trait Sink {
+pub(crate) trait Sink {
     /// Puts `json` on `key`; a failure is reported, not returned (the
     /// next change publishes again).
     fn put(&self, key: &str, json: &str);
@@ -89,7 +89,7 @@ impl Sink for zenoh::Session {
     }
 }
 
-pub struct Server<S: Sink = zenoh::Session> {
+pub(crate) struct Server<S: Sink = zenoh::Session> {
     pub sink: S,
     pub keys: Keys,
     pub loop_tx: SyncSender<Control>,
@@ -129,7 +129,7 @@ fn info_differs(a: &Snapshot, b: &Snapshot) -> bool {
 
 impl<S: Sink> Server<S> {
     /// A server for a loop whose view is `view` now.
-    pub fn new(
+    pub(crate) fn new(
         sink: S,
         keys: Keys,
         loop_tx: SyncSender<Control>,
@@ -183,7 +183,7 @@ impl<S: Sink> Server<S> {
 
     /// Publishes the info and, when `axes` is not empty, the analyses of
     /// those axes: what a get answers is updated first, then they are put.
-    pub fn publish(&mut self, axes: &[(Axis, &Analysis)]) {
+    pub(crate) fn publish(&mut self, axes: &[(Axis, &Analysis)]) {
         let info = to_json(&self.info());
         let analyses: Vec<(Axis, String)> =
             axes.iter().map(|(axis, a)| (*axis, to_json(a))).collect();
@@ -223,7 +223,7 @@ impl<S: Sink> Server<S> {
     }
 
     /// The analyses of both axes for the present config, published.
-    pub fn publish_all(&mut self) -> Result<()> {
+    pub(crate) fn publish_all(&mut self) -> Result<()> {
         let (config, timing) = (self.view.config, self.view.timing);
         let yaw = Self::analyze(Axis::Yaw, &config, &timing)?;
         let pitch = Self::analyze(Axis::Pitch, &config, &timing)?;
@@ -240,7 +240,7 @@ impl<S: Sink> Server<S> {
 
     /// Takes in what the loop said by itself, and publishes the info if it
     /// changed.
-    pub fn sync(&mut self) {
+    pub(crate) fn sync(&mut self) {
         while let Ok(s) = self.events.try_recv() {
             self.update(s);
         }
@@ -288,7 +288,7 @@ impl<S: Sink> Server<S> {
     /// change is refused while someone else holds the lock, and logged
     /// when accepted.
     #[cfg(test)]
-    pub fn handle(&mut self, command: Command, payload: Option<&[u8]>) -> String {
+    pub(crate) fn handle(&mut self, command: Command, payload: Option<&[u8]>) -> String {
         self.handle_from(command, Origin::InProcess, payload)
     }
 
@@ -298,7 +298,7 @@ impl<S: Sink> Server<S> {
     /// marked claimed. The work its reply waits for is done here, on the
     /// calling thread.
     #[cfg(test)]
-    pub fn handle_from(
+    pub(crate) fn handle_from(
         &mut self,
         command: Command,
         origin: Origin,
@@ -320,7 +320,7 @@ impl<S: Sink> Server<S> {
     /// or, when it waits for an analysis or the tuner, once the worker has
     /// done it ([`Server::finish_done`]); the other commands are served
     /// meanwhile.
-    pub fn dispatch(
+    pub(crate) fn dispatch(
         &mut self,
         command: Command,
         origin: Origin,
@@ -407,7 +407,7 @@ impl<S: Sink> Server<S> {
     }
 
     /// Replies to the requests whose work the worker has finished.
-    pub fn finish_done(&mut self) {
+    pub(crate) fn finish_done(&mut self) {
         while let Some((id, done)) = self.worker.as_ref().and_then(Worker::finished) {
             if let Some(waiting) = self.waiting.remove(&id) {
                 if self.changing == Some(id) {
@@ -656,7 +656,7 @@ impl<S: Sink> Server<S> {
     /// Serves requests until `stop` is set or every queryable is gone
     /// (nothing but the server holds the inbox); the work replies wait for
     /// is done by the worker meanwhile.
-    pub fn serve(mut self, requests: &Arc<Inbox<Queued>>, stop: &AtomicBool) {
+    pub(crate) fn serve(mut self, requests: &Arc<Inbox<Queued>>, stop: &AtomicBool) {
         while !stop.load(Ordering::Relaxed) {
             self.sync();
             self.finish_done();
@@ -694,7 +694,7 @@ enum Begun {
 }
 
 /// A request waiting for the server, with where it came from.
-pub struct Queued {
+pub(crate) struct Queued {
     /// The command its key names.
     pub command: Command,
     /// How it reached the twin.
@@ -704,7 +704,7 @@ pub struct Queued {
 }
 
 /// Replies to a query on its own key.
-pub fn send_reply(query: &Query, json: String) {
+pub(crate) fn send_reply(query: &Query, json: String) {
     let sent = query
         .reply(query.key_expr().clone(), json)
         .encoding(Encoding::APPLICATION_JSON)
@@ -716,10 +716,10 @@ pub fn send_reply(query: &Query, json: String) {
 
 mod editing;
 mod excite;
-pub mod work;
+pub(crate) mod work;
 
-pub use editing::IDLE_TIMEOUT;
+pub(crate) use editing::IDLE_TIMEOUT;
 
-pub use editing::lane;
+pub(crate) use editing::lane;
 #[cfg(test)]
 mod tests;

@@ -18,16 +18,16 @@ use twin::sim::{Injection, Pacer, Sim, SimState, Timing};
 use twin::{Axis, Config, Gains};
 
 /// A clock the loop reads; tests drive their own.
-pub trait Clock {
+pub(crate) trait Clock {
     /// Time since some fixed origin.
     fn now(&self) -> Duration;
 }
 
 /// The monotonic system clock.
-pub struct SystemClock(Instant);
+pub(crate) struct SystemClock(Instant);
 
 impl SystemClock {
-    pub fn new() -> Self {
+    pub(crate) fn new() -> Self {
         Self(Instant::now())
     }
 }
@@ -46,7 +46,7 @@ const MAX_LAG: Duration = Duration::from_millis(500);
 /// and whenever it changes by itself (a divergence), so that the command
 /// server's view is the loop's.
 #[derive(Debug, Clone, Copy, PartialEq)]
-pub struct Snapshot {
+pub(crate) struct Snapshot {
     /// One more for each snapshot the loop makes: the newest one wins.
     pub revision: u64,
     pub mode: Mode,
@@ -69,7 +69,7 @@ pub struct Snapshot {
 
 /// An excitation to run: the signal, where it goes in and its scale.
 #[derive(Debug, Clone)]
-pub struct ExcitePlan {
+pub(crate) struct ExcitePlan {
     pub excitation: twin::excite::Excitation,
     pub axes: AxisChoice,
     pub inject: Inject,
@@ -79,7 +79,7 @@ pub struct ExcitePlan {
 
 /// An excitation as the loop runs it.
 #[derive(Debug, Clone, Copy, PartialEq)]
-pub struct ExciteRun {
+pub(crate) struct ExciteRun {
     /// One more for each excitation started, from 1.
     pub seq: u64,
     /// Twin time it started, s.
@@ -88,11 +88,11 @@ pub struct ExciteRun {
     pub end_s: f64,
 }
 
-pub type Outcome = Result<Snapshot, Refusal>;
+pub(crate) type Outcome = Result<Snapshot, Refusal>;
 
 /// A command for the loop.
 #[derive(Debug, Clone)]
-pub enum Request {
+pub(crate) enum Request {
     Gains(Axis, Gains),
     Aim(Option<f64>, Option<f64>),
     Step(Axis, f64),
@@ -111,12 +111,12 @@ const ABANDONED: u8 = 2;
 /// and answers) or its asker abandons it first (and then the loop drops
 /// it unapplied); never both.
 #[derive(Debug, Clone, Default)]
-pub struct Ticket(Arc<AtomicU8>);
+pub(crate) struct Ticket(Arc<AtomicU8>);
 
 impl Ticket {
     /// The loop's side: true when the asker still waits, and the command
     /// is to be applied.
-    pub fn take(&self) -> bool {
+    pub(crate) fn take(&self) -> bool {
         self.0
             .compare_exchange(PENDING, TAKEN, Ordering::AcqRel, Ordering::Acquire)
             .is_ok()
@@ -124,7 +124,7 @@ impl Ticket {
 
     /// The asker's side: true when the loop had not taken the command (it
     /// never will); false when the loop is applying it.
-    pub fn abandon(&self) -> bool {
+    pub(crate) fn abandon(&self) -> bool {
         self.0
             .compare_exchange(PENDING, ABANDONED, Ordering::AcqRel, Ordering::Acquire)
             .is_ok()
@@ -133,7 +133,7 @@ impl Ticket {
 
 /// A command with its ticket and where to send its outcome.
 #[derive(Debug)]
-pub struct Control {
+pub(crate) struct Control {
     pub request: Request,
     pub ticket: Ticket,
     pub reply: Sender<Outcome>,
@@ -142,7 +142,7 @@ pub struct Control {
 impl Control {
     /// A control for `request`, with the asker's copy of its ticket and the
     /// receiver of its outcome.
-    pub fn new(request: Request) -> (Self, Ticket, Receiver<Outcome>) {
+    pub(crate) fn new(request: Request) -> (Self, Ticket, Receiver<Outcome>) {
         let (reply, answer) = channel();
         let ticket = Ticket::default();
         let control = Self {
@@ -219,7 +219,7 @@ fn publish_every(state_rate_hz: f64, plant_dt_s: f64) -> u64 {
     ((ratio * (1.0 - 1e-9)).ceil() as u64).max(1)
 }
 
-pub struct Engine {
+pub(crate) struct Engine {
     sim: Sim,
     pacer: Pacer,
     mode: Mode,
@@ -247,7 +247,7 @@ pub struct Engine {
 }
 
 impl Engine {
-    pub fn new(
+    pub(crate) fn new(
         sim: Sim,
         state_rate_hz: f64,
         mode: Mode,
@@ -279,14 +279,14 @@ impl Engine {
 
     /// Says on `events` when the twin changes by itself.
     #[must_use]
-    pub fn with_events(mut self, events: Sender<Snapshot>) -> Self {
+    pub(crate) fn with_events(mut self, events: Sender<Snapshot>) -> Self {
         self.events = Some(events);
         self
     }
 
     /// Takes the base's rates from an IMU's samples (`[base] profile =
     /// "imu"`).
-    pub fn with_imu(mut self, imu: Receiver<laser_bus::hw::HwImu>) -> Self {
+    pub(crate) fn with_imu(mut self, imu: Receiver<laser_bus::hw::HwImu>) -> Self {
         self.imu = Some(imu);
         self
     }
@@ -425,7 +425,7 @@ impl Engine {
     }
 
     /// Brings simulated time up to the clock.
-    pub fn advance(&mut self, now: Duration) {
+    pub(crate) fn advance(&mut self, now: Duration) {
         self.take_imu();
         if self.mode == Mode::Paused {
             return;
@@ -456,14 +456,14 @@ impl Engine {
 
     /// How long until the next state message is due, at most 100 ms (so
     /// that a slow plant rate still lets the loop see `stop`).
-    pub fn wait(&self, now: Duration) -> Duration {
+    pub(crate) fn wait(&self, now: Duration) -> Duration {
         let most = Duration::from_millis(100);
         self.next_due()
             .map_or(most, |due| due.saturating_sub(now).min(most))
     }
 
     /// The twin as the loop sees it now (with the last revision made).
-    pub fn view(&self) -> Snapshot {
+    pub(crate) fn view(&self) -> Snapshot {
         let (t_s, step, aim) = if self.diverged {
             let s = &self.last_finite;
             (s.t_s, s.step, (s.yaw.aim_cm, s.pitch.aim_cm))
@@ -497,7 +497,7 @@ impl Engine {
 
     /// Applies a command at the present step and answers what it did;
     /// drops it unapplied when its asker has given up on it.
-    pub fn apply(&mut self, control: Control, now: Duration) {
+    pub(crate) fn apply(&mut self, control: Control, now: Duration) {
         let Control {
             request,
             ticket,
@@ -648,7 +648,7 @@ impl Engine {
     }
 
     /// Runs until `stop` is set or the command channel closes.
-    pub fn run_loop(
+    pub(crate) fn run_loop(
         &mut self,
         clock: &impl Clock,
         commands: &Receiver<Control>,

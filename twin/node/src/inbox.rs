@@ -8,7 +8,7 @@ use std::time::Duration;
 
 /// Which lane a request waits in.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum Lane {
+pub(crate) enum Lane {
     /// The gain lock's holder: only they can fill it.
     Holder = 0,
     /// Making the twin safer and the lock itself: `cmd/run` `pause`,
@@ -19,12 +19,12 @@ pub enum Lane {
 }
 
 /// How many requests each lane holds, in [`Lane`] order.
-pub const CAPACITY: [usize; 3] = [32, 32, 256];
+pub(crate) const CAPACITY: [usize; 3] = [32, 32, 256];
 
 /// Requests waiting for the server: the holder's first, then safety,
 /// then the rest, each in the order they came.
 #[derive(Debug)]
-pub struct Inbox<T> {
+pub(crate) struct Inbox<T> {
     lanes: Mutex<[VecDeque<T>; 3]>,
     ready: Condvar,
     capacity: [usize; 3],
@@ -39,7 +39,7 @@ impl<T> Default for Inbox<T> {
 impl<T> Inbox<T> {
     /// An empty inbox whose lanes hold `capacity` requests each.
     #[must_use]
-    pub fn new(capacity: [usize; 3]) -> Self {
+    pub(crate) fn new(capacity: [usize; 3]) -> Self {
         Self {
             lanes: Mutex::new([VecDeque::new(), VecDeque::new(), VecDeque::new()]),
             ready: Condvar::new(),
@@ -48,7 +48,7 @@ impl<T> Inbox<T> {
     }
 
     /// Queues `item` in `lane`; gives it back when that lane is full.
-    pub fn push(&self, lane: Lane, item: T) -> Result<(), T> {
+    pub(crate) fn push(&self, lane: Lane, item: T) -> Result<(), T> {
         let mut lanes = self.lanes.lock().unwrap_or_else(PoisonError::into_inner);
         let queue = &mut lanes[lane as usize];
         if queue.len() >= self.capacity[lane as usize] {
@@ -61,7 +61,7 @@ impl<T> Inbox<T> {
     }
 
     /// The next request by precedence, waiting at most `timeout` for one.
-    pub fn pop(&self, timeout: Duration) -> Option<T> {
+    pub(crate) fn pop(&self, timeout: Duration) -> Option<T> {
         let lanes = self.lanes.lock().unwrap_or_else(PoisonError::into_inner);
         let (mut lanes, _) = self
             .ready

@@ -202,7 +202,7 @@ impl Poly {
 ///
 /// numpy and scipy balance before every eigenvalue problem this way; doing
 /// the same keeps roots and python-control's time-vector choice alike.
-pub fn balance(a: &mut DMatrix<f64>) -> Vec<f64> {
+pub(super) fn balance(a: &mut DMatrix<f64>) -> Vec<f64> {
     const RADIX: f64 = 2.0;
     const FACTOR: f64 = 0.95;
     const MAX_SWEEPS: usize = 200;

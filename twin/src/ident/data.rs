@@ -86,7 +86,7 @@ pub(super) fn std_dev(values: &[f64]) -> f64 {
 impl<'a> Prepared<'a> {
     /// Checks `amp` (lengths, finite values, increasing time, excitation)
     /// and cuts it at its gaps.
-    pub fn new(amp: &'a AmpSeries) -> Result<Self, IdentError> {
+    pub(super) fn new(amp: &'a AmpSeries) -> Result<Self, IdentError> {
         let n = amp.t_s.len();
         let fields = [
             ("v_cmd", &amp.v_cmd),
@@ -150,17 +150,17 @@ impl<'a> Prepared<'a> {
     }
 
     /// Sample pairs `(k, k + 1)` within segments, as the index `k`.
-    pub fn intervals(&self) -> impl Iterator<Item = usize> + '_ {
+    pub(super) fn intervals(&self) -> impl Iterator<Item = usize> + '_ {
         self.segments.iter().flat_map(|s| s.start..s.end - 1)
     }
 
     /// Interval `k` to `k + 1`, s.
-    pub fn dt(&self, k: usize) -> f64 {
+    pub(super) fn dt(&self, k: usize) -> f64 {
         self.amp.t_s[k + 1] - self.amp.t_s[k]
     }
 
     /// The segment that holds time `t_s`, if any.
-    pub fn segment_at(&self, t_s: f64) -> Option<usize> {
+    pub(super) fn segment_at(&self, t_s: f64) -> Option<usize> {
         let t = &self.amp.t_s;
         self.segments
             .iter()
@@ -204,7 +204,7 @@ pub(super) enum Channel {
 
 impl Channel {
     /// The key of the channel in reports.
-    pub fn key(self) -> &'static str {
+    pub(super) fn key(self) -> &'static str {
         match self {
             Channel::V => "v_out",
             Channel::I => "current_a",

@@ -29,7 +29,7 @@ pub(super) struct Plan {
 
 impl Plan {
     /// The plan for these options and channels.
-    pub fn new(options: &IdentOptions, has_v: bool, has_i: bool) -> Self {
+    pub(super) fn new(options: &IdentOptions, has_v: bool, has_i: bool) -> Self {
         let tie = options.tie_kt_kb;
         let mut fixed = options.fixed.clone();
         if tie && (fixed.contains(&Param::Kt) || fixed.contains(&Param::Kb)) {
@@ -92,7 +92,7 @@ impl Plan {
     }
 
     /// Whether the fit changes `p` (directly or through the tie).
-    pub fn is_free(&self, p: Param) -> bool {
+    pub(super) fn is_free(&self, p: Param) -> bool {
         let p = if self.tie && p == Param::Kt {
             Param::Kb
         } else {
@@ -103,7 +103,7 @@ impl Plan {
 
     /// The start file with the tie applied to fixed values: a fixed Kt or
     /// Kb gives its value to the other.
-    pub fn base(&self, start: &PlantParams, options: &IdentOptions) -> PlantParams {
+    pub(super) fn base(&self, start: &PlantParams, options: &IdentOptions) -> PlantParams {
         let mut p = *start;
         if self.tie {
             if options.fixed.contains(&Param::Kt) {

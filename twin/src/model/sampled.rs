@@ -688,7 +688,7 @@ pub(crate) struct SampledCost {
 impl SampledCost {
     /// The whole work, in multiply-adds, about (an eigenvalue problem of
     /// `n` states is some `10 n^3`).
-    pub fn work(&self) -> u64 {
+    pub(crate) fn work(&self) -> u64 {
         let n = self.states as u64;
         let solve = 10 * n * n * n + closed_work(self.states, self.frames, self.lower);
         self.response_work + self.eigen_solves as u64 * solve

@@ -592,7 +592,7 @@ fn soak(exe: &Path, soak_s: f64) -> Result<Outcome> {
 
 /// The soak's figures, after `soak_s` seconds of the lab; every
 /// process's memory is logged as well.
-pub fn figures(soak_s: f64) -> Result<Vec<Figure>> {
+pub(super) fn figures(soak_s: f64) -> Result<Vec<Figure>> {
     let exe = std::env::current_exe().context("cannot find the laser binary")?;
     let o = soak(&exe, soak_s)?;
     tracing::info!(

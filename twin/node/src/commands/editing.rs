@@ -17,10 +17,10 @@ use super::{Server, Sink, to_json};
 use crate::inbox::Lane;
 
 /// How long a lock lasts without a change from its holder by default.
-pub const IDLE_TIMEOUT: Duration = Duration::from_secs(120);
+pub(crate) const IDLE_TIMEOUT: Duration = Duration::from_secs(120);
 
 /// How many changes the twin keeps for late askers.
-pub const KEPT_CHANGES: usize = 100;
+pub(super) const KEPT_CHANGES: usize = 100;
 
 fn unix_now() -> f64 {
     SystemTime::now()
@@ -39,7 +39,7 @@ struct Held {
 
 /// The lock and the change log.
 #[derive(Debug)]
-pub struct Editing {
+pub(crate) struct Editing {
     held: Option<Held>,
     /// How long a lock lasts without a change.
     pub idle_timeout: Duration,
@@ -59,7 +59,7 @@ impl Default for Editing {
 
 impl Editing {
     /// The lock as published.
-    pub fn msg(&self, unit: &str) -> LockMsg {
+    pub(crate) fn msg(&self, unit: &str) -> LockMsg {
         // The time left, on the twin's monotonic clock: readers count it
         // on theirs (`expires_unix_s` is only as right as this host's
         // wall clock).
@@ -78,7 +78,7 @@ impl Editing {
     }
 
     /// Who holds the lock.
-    pub fn holder(&self) -> Option<&Who> {
+    pub(crate) fn holder(&self) -> Option<&Who> {
         self.held.as_ref().map(|h| &h.who)
     }
 
@@ -106,7 +106,7 @@ impl Editing {
 
 /// Whether a command changes the twin (and is logged). A parameter
 /// request without a payload only reads them; `cmd/lock` logs itself.
-pub fn changes_the_twin(command: Command, payload: Option<&[u8]>) -> bool {
+pub(super) fn changes_the_twin(command: Command, payload: Option<&[u8]>) -> bool {
     match command {
         Command::Tune | Command::Lock => false,
         Command::Params => payload.is_some_and(|p| !p.iter().all(u8::is_ascii_whitespace)),
@@ -117,7 +117,7 @@ pub fn changes_the_twin(command: Command, payload: Option<&[u8]>) -> bool {
 /// Whether a change needs the lock: all but stopping an excitation and
 /// pausing, which anyone may do at any time (they make the twin safer,
 /// and a lock must never stand in their way).
-pub fn needs_the_lock(command: Command, payload: Option<&[u8]>) -> bool {
+pub(super) fn needs_the_lock(command: Command, payload: Option<&[u8]>) -> bool {
     if !changes_the_twin(command, payload) {
         return false;
     }
@@ -138,7 +138,7 @@ pub fn needs_the_lock(command: Command, payload: Option<&[u8]>) -> bool {
 /// pausing, stopping an excitation: anyone, at any time), or the rest.
 /// `payload` is the request's, `by` still in it; `holder` as last
 /// published.
-pub fn lane(
+pub(crate) fn lane(
     command: Command,
     origin: &laser_bus::lock::Origin,
     payload: Option<&[u8]>,
@@ -332,7 +332,7 @@ impl<S: Sink> Server<S> {
 
 /// What a change did, in one line: the gains that moved (old -> new),
 /// or the request itself.
-pub fn describe(
+pub(super) fn describe(
     command: Command,
     request: &[u8],
     before: &twin::Config,

@@ -18,11 +18,11 @@ use super::{Server, Sink, to_json};
 const REPUBLISH: Duration = Duration::from_secs(1);
 
 /// How many times an excitation's end is described again after it.
-pub const END_AGAIN: u32 = 3;
+pub(super) const END_AGAIN: u32 = 3;
 
 /// The excitation the server last described, and when.
 #[derive(Debug, Clone)]
-pub struct Described {
+pub(super) struct Described {
     pub msg: ExciteMsg,
     pub at: Instant,
     /// How many more times its end is described (once it ended).

@@ -20,11 +20,11 @@ use twin::{Analysis, Axis, Config, Gains, PlantParams};
 
 /// Tuning requests that may wait for the tuner; one more is refused as
 /// busy.
-pub const QUEUE: usize = 4;
+pub(crate) const QUEUE: usize = 4;
 
 /// Work a reply waits for.
 #[derive(Debug, Clone)]
-pub enum Job {
+pub(crate) enum Job {
     /// The analyses of `axes` with `config`, after the guard's check of
     /// the change `guard` names (axis, from, to; when the guard covers the
     /// twin).
@@ -44,7 +44,7 @@ pub enum Job {
 
 /// A job's result.
 #[derive(Debug)]
-pub enum Done {
+pub(crate) enum Done {
     /// The analyses, in the order asked.
     Analyzed(Result<Vec<(Axis, Analysis)>, Refusal>),
     /// The tuner's answer.
@@ -53,7 +53,7 @@ pub enum Done {
 
 impl Job {
     /// Does the work (on whichever thread calls it).
-    pub fn run(self) -> Done {
+    pub(crate) fn run(self) -> Done {
         match self {
             Job::Analyze {
                 config,
@@ -79,7 +79,7 @@ impl Job {
     }
 
     /// Whether it analyses a change (only one at a time).
-    pub fn is_change(&self) -> bool {
+    pub(crate) fn is_change(&self) -> bool {
         matches!(self, Job::Analyze { .. })
     }
 }
@@ -88,7 +88,7 @@ impl Job {
 /// equivalent delay of its sampling and, for sampled profiles, the exact
 /// sampled loop (left out, with a warning that says why, when its rates
 /// cannot be lifted or its analysis would cost too much).
-pub fn analyze(axis: Axis, config: &Config, timing: &Timing) -> Result<Analysis, Refusal> {
+pub(crate) fn analyze(axis: Axis, config: &Config, timing: &Timing) -> Result<Analysis, Refusal> {
     let c = config.axis(axis);
     let mut a =
         twin::model::analyze_timed(axis, &c.plant, &c.gains, timing).or_else(|sampled| {
@@ -120,7 +120,7 @@ pub fn analyze(axis: Axis, config: &Config, timing: &Timing) -> Result<Analysis,
 /// The guard's refusal of the change of `axis` from `from` to `to` on
 /// `config`'s plant, when its `[guard]` covers the twin (`applies_to =
 /// "all"`).
-pub fn check_guard(
+pub(crate) fn check_guard(
     config: &Config,
     timing: &Timing,
     axis: Axis,
@@ -148,7 +148,7 @@ pub fn check_guard(
 /// refuses a second change while one is analysed), so that the tuner's
 /// queue, however full, never keeps a change out; tuning requests wait in
 /// a queue of [`QUEUE`].
-pub struct Worker {
+pub(crate) struct Worker {
     changes: Lane,
     tunes: Lane,
     done: Receiver<(u64, Done)>,
@@ -215,14 +215,14 @@ impl Drop for Lane {
 
 impl Worker {
     /// Starts the worker.
-    pub fn spawn() -> std::io::Result<Self> {
+    pub(crate) fn spawn() -> std::io::Result<Self> {
         Self::spawn_with(None)
     }
 
     /// A worker that waits for a token on `gate` before each job (of
     /// either lane): a test holds a job for as long as it likes.
     #[cfg(test)]
-    pub fn gated(gate: Receiver<()>) -> std::io::Result<Self> {
+    pub(crate) fn gated(gate: Receiver<()>) -> std::io::Result<Self> {
         Self::spawn_with(Some(Arc::new(Mutex::new(gate))))
     }
 
@@ -237,7 +237,7 @@ impl Worker {
 
     /// Queues `job` as `id` in its lane, or gives it back when that lane
     /// is full or the worker is gone.
-    pub fn submit(&self, id: u64, job: Job) -> Result<(), Refusal> {
+    pub(crate) fn submit(&self, id: u64, job: Job) -> Result<(), Refusal> {
         if job.is_change() {
             self.changes.submit(id, job)
         } else {
@@ -246,14 +246,14 @@ impl Worker {
     }
 
     /// A finished job, if one is.
-    pub fn finished(&self) -> Option<(u64, Done)> {
+    pub(crate) fn finished(&self) -> Option<(u64, Done)> {
         self.done.try_recv().ok()
     }
 }
 
 /// What a change's reply needs once its analyses are done.
 #[derive(Debug)]
-pub enum Then {
+pub(crate) enum Then {
     /// `cmd/gains`.
     Gains { axis: Axis, gains: Gains },
     /// `cmd/params` with a new parameter set.
@@ -268,7 +268,7 @@ pub enum Then {
 }
 
 /// A request whose reply waits for a job, and who asked.
-pub struct Waiting {
+pub(crate) struct Waiting {
     /// What to do when the job is done.
     pub then: Then,
     /// The command.

@@ -19,7 +19,7 @@ use anyhow::{Context, Result, bail};
 use serde_json::{Value, json};
 
 /// The shipped secured router's configuration, the default template.
-pub const SHIPPED: &str = include_str!("../../../../../config/zenoh/router.json5");
+pub(super) const SHIPPED: &str = include_str!("../../../../../config/zenoh/router.json5");
 
 /// The roles whose shared account becomes one per unit.
 const ROLES: [&str; 2] = ["twin", "bridge"];
@@ -36,7 +36,7 @@ const PASSWORD_LEN: usize = 24;
 
 /// A generated configuration.
 #[derive(Debug, Clone)]
-pub struct Accounts {
+pub(super) struct Accounts {
     /// The router's configuration (JSON5).
     pub router: String,
     /// Every account and its password, in the dictionary's order.
@@ -46,7 +46,7 @@ pub struct Accounts {
 impl Accounts {
     /// The dictionary file's text: `user:password` lines.
     #[must_use]
-    pub fn dictionary(&self) -> String {
+    pub(super) fn dictionary(&self) -> String {
         self.passwords
             .iter()
             .map(|(user, password)| format!("{user}:{password}\n"))
@@ -94,7 +94,7 @@ fn strings(v: &Value) -> Vec<String> {
 
 /// The configuration `template` (the text of a router's JSON5 file) with
 /// per-unit accounts for `units`, the dictionary at `dictionary`.
-pub fn generate(template: &str, units: &[String], dictionary: &str) -> Result<Accounts> {
+pub(super) fn generate(template: &str, units: &[String], dictionary: &str) -> Result<Accounts> {
     if units.is_empty() {
         bail!("--accounts: name at least one unit");
     }
@@ -252,7 +252,7 @@ pub fn generate(template: &str, units: &[String], dictionary: &str) -> Result<Ac
 /// Writes `dir/router.json5`, `dir/credentials.txt` (0600) and a password
 /// file per account, `dir/<user>.password` (0600), for `--password-file`;
 /// refuses to replace any of them.
-pub fn write(dir: &Path, template: &str, units: &[String]) -> Result<Vec<PathBuf>> {
+pub(super) fn write(dir: &Path, template: &str, units: &[String]) -> Result<Vec<PathBuf>> {
     std::fs::create_dir_all(dir).with_context(|| format!("-o {}", dir.display()))?;
     let dir = dir
         .canonicalize()
@@ -300,7 +300,7 @@ fn create(path: &Path, text: &str, mode: u32) -> std::io::Result<()> {
 /// What `--accounts` prints without `-o`: the configuration, then the
 /// dictionary as comment lines (to save as `credentials.txt`).
 #[must_use]
-pub fn printed(accounts: &Accounts) -> String {
+pub(super) fn printed(accounts: &Accounts) -> String {
     let mut s = accounts.router.clone();
     s.push_str(
         "// The accounts' dictionary: save these lines without `// ` as the\n\

@@ -8,12 +8,12 @@ use std::path::Path;
 use anyhow::{Result, bail};
 
 /// The mark of the shipped examples' passwords.
-pub const EXAMPLE_MARK: &str = "CHANGE-ME";
+pub(super) const EXAMPLE_MARK: &str = "CHANGE-ME";
 
 /// The accounts of a dictionary whose password anyone could guess: an
 /// example's (it contains [`EXAMPLE_MARK`]) or the user's own name.
 #[must_use]
-pub fn guessable(dictionary: &str) -> Vec<String> {
+pub(super) fn guessable(dictionary: &str) -> Vec<String> {
     dictionary
         .lines()
         .filter_map(|l| l.trim().split_once(':'))
@@ -28,7 +28,7 @@ pub fn guessable(dictionary: &str) -> Vec<String> {
 /// The router's dictionary, checked: refuses a missing one (with what to
 /// do) and guessable passwords unless `allow_guessable`; warns when
 /// others may read it.
-pub fn check_dictionary(file: &Path, allow_guessable: bool) -> Result<()> {
+pub(super) fn check_dictionary(file: &Path, allow_guessable: bool) -> Result<()> {
     let text = match std::fs::read_to_string(file) {
         Ok(text) => text,
         Err(e) => bail!(
