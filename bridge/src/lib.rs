@@ -8,6 +8,7 @@
 //! With the `app` feature, [`node`] runs the bridge and emulator
 //! processes on the bus.
 
+pub mod camera;
 pub mod decode;
 pub mod emulator;
 pub mod follow;
