@@ -11,12 +11,16 @@ pub mod decode;
 pub mod frame;
 pub mod homography;
 pub mod render;
+pub mod source;
+pub mod track;
 
 pub use blob::{Blob, BlobParams, Detection, Miss, detect};
 pub use calib::{Calibration, CalibrationError, CalibrationFile};
 pub use frame::{Frame, FrameError};
 pub use homography::{Homography, HomographyError, Point};
 pub use render::{Look, Truth, render};
+pub use source::SourceSpec;
+pub use track::{Tracked, track};
 
 #[cfg(test)]
 mod tests;

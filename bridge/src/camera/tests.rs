@@ -113,3 +113,40 @@ fn png_and_jpeg_bytes_decode_to_the_frame_and_damage_is_named() {
         "not a PNG or JPEG image"
     );
 }
+
+#[test]
+fn a_tracked_frame_is_on_the_papers_screen_pixels_or_says_why_not() {
+    let cal = camera(-0.08);
+    let mut noise = Noise::new(6);
+    let look = Look::default();
+    let (frame, truth) = render(&look, &cal, &[(20.0, 10.0)], &mut noise).expect("frame");
+    let t = track(&frame, &cal, &BlobParams::default());
+    assert!(t.found, "{t:?}");
+    // 20 cm and 10 cm are 316.8 px and 158.4 px on the paper's screen.
+    assert!(
+        (t.x_px.expect("x") - 20.0 * 480.0 / 30.3).abs() < 0.3,
+        "{t:?}"
+    );
+    assert!((t.y_px.expect("y") - truth.y_px).abs() < 0.3, "{t:?}");
+    // Drawn with another camera's corners, the same dot is off this
+    // calibration's screen.
+    let wide = Calibration::new(
+        CalibrationFile {
+            corners_px: [[42.0, 452.0], [415.0, 440.0], [398.0, 47.0], [65.0, 30.0]],
+            ..*cal.file()
+        },
+        &ScreenParams::PAPER,
+    )
+    .expect("calibration");
+    let (frame, _) = render(&look, &wide, &[(1.0, 15.0)], &mut noise).expect("frame");
+    let t = track(&frame, &cal, &BlobParams::default());
+    assert_eq!(t.reason, Some("off_screen"), "{t:?}");
+    assert!(t.blob.is_some());
+    let small = Frame::filled(320, 240, [180; 3]).expect("frame");
+    let t = track(&small, &cal, &BlobParams::default());
+    assert_eq!(t.reason, Some("size"));
+    assert_eq!(
+        t.why.as_deref(),
+        Some("a 320x240 px frame, but the calibration is for 640x480 px")
+    );
+}
