@@ -128,12 +128,12 @@ pub enum Miss {
     },
     /// The frame is too dark to see the screen.
     Dark {
-        /// The background's median level, DN.
+        /// The level of the brightest twentieth of the frame, DN.
         level_dn: f64,
     },
     /// The screen is so bright in red that the dot cannot add to it.
     Overexposed {
-        /// The background's median red level, DN.
+        /// The red level a quarter of the background reaches, DN.
         level_dn: f64,
     },
 }
@@ -177,11 +177,12 @@ impl std::fmt::Display for Miss {
                 100.0 * second.strength / first.strength.max(f64::MIN_POSITIVE)
             ),
             Miss::Dark { level_dn } => {
-                write!(f, "too dark: the screen's level is {level_dn:.0} DN")
+                write!(f, "too dark: the brightest part of the frame is at {level_dn:.0} DN")
             }
             Miss::Overexposed { level_dn } => write!(
                 f,
-                "overexposed: the screen's red is {level_dn:.0} DN, no room for the dot"
+                "overexposed: a quarter of the frame is at {level_dn:.0} DN of red, no room for \
+                 the dot"
             ),
         }
     }
@@ -192,7 +193,8 @@ impl std::fmt::Display for Miss {
 pub struct Detection {
     /// The dot, or why not.
     pub dot: Result<Blob, Miss>,
-    /// The background's median red level, DN.
+    /// The background's red level at the dot (without one, the frame's
+    /// median), DN.
     pub background_dn: f64,
     /// The red excess's noise std, DN.
     pub noise_dn: f64,
@@ -425,27 +427,38 @@ pub fn detect(frame: &Frame, params: &BlobParams) -> Detection {
     let r = params.background_px.max(3) / 2;
     let red = Plane::of(frame, 0, (0, 0), (w, h));
     let red_bg = red.opening(r);
-    let sampled_median = |v: &mut dyn Iterator<Item = f32>| {
-        let mut v: Vec<f32> = v.step_by(7).collect();
-        f64::from(median(&mut v))
+    // Too dark: even the brightest twentieth of the frame is black. Over-
+    // exposed: a quarter of the background is saturated in red (the
+    // screen, most likely), where the dot cannot add.
+    let quantile = |v: &mut Vec<f32>, q: f64| -> f64 {
+        if v.is_empty() {
+            return 0.0;
+        }
+        let k = ((v.len() - 1) as f64 * q) as usize;
+        f64::from(*v.select_nth_unstable_by(k, f32::total_cmp).1)
     };
-    let background_dn = sampled_median(&mut red_bg.iter().map(|&v| f32::from(v)));
-    let level = (0..3)
-        .map(|c| sampled_median(&mut rgb.iter().skip(c).step_by(3).map(|&v| f32::from(v))))
-        .fold(0.0, f64::max);
+    let mut brightest: Vec<f32> = rgb
+        .chunks_exact(3)
+        .step_by(7)
+        .map(|p| f32::from(p[0].max(p[1]).max(p[2])))
+        .collect();
+    let level = quantile(&mut brightest, 0.95);
+    let mut reds: Vec<f32> = red_bg.iter().step_by(7).map(|&v| f32::from(v)).collect();
+    let saturated = quantile(&mut reds, 0.75);
+    let frame_dn = quantile(&mut reds, 0.5);
     let miss = |dot, noise_dn| Detection {
         dot: Err(dot),
-        background_dn,
+        background_dn: frame_dn,
         noise_dn,
         candidates: 0,
     };
     if level < DARK_DN {
         return miss(Miss::Dark { level_dn: level }, 0.0);
     }
-    if background_dn >= OVEREXPOSED_DN {
+    if saturated >= OVEREXPOSED_DN {
         return miss(
             Miss::Overexposed {
-                level_dn: background_dn,
+                level_dn: saturated,
             },
             0.0,
         );
@@ -580,6 +593,14 @@ pub fn detect(frame: &Frame, params: &BlobParams) -> Detection {
         }
         [first, ..] => Ok(*first),
     };
+    // The background where the dot is, or the frame's median.
+    let background_dn = match &dot {
+        Ok(b) => {
+            let (x, y) = (b.x_img.round() as usize, b.y_img.round() as usize);
+            f64::from(red_bg[y.min(h - 1) * w + x.min(w - 1)])
+        }
+        Err(_) => frame_dn,
+    };
     Detection {
         dot,
         background_dn,
@@ -664,7 +685,7 @@ mod tests {
         assert_eq!(miss.name(), "overexposed");
         assert_eq!(
             miss.to_string(),
-            "overexposed: the screen's red is 255 DN, no room for the dot"
+            "overexposed: a quarter of the frame is at 255 DN of red, no room for the dot"
         );
     }
 

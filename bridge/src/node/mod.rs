@@ -7,6 +7,7 @@
 //! hub (`hub`), which decodes, checks, republishes and compares.
 
 mod bench;
+pub mod camera;
 mod config;
 mod control;
 mod emulate;

@@ -65,6 +65,8 @@ enum Command {
     /// Real amplifier and camera telemetry onto the bus, compared with the
     /// model; `--emulate` stands in for the hardware.
     Bridge(Box<bridge::node::Args>),
+    /// The camera: frames from a folder or the virtual webcam, the laser dot by blob analysis on the screen's pixels, onto the bus.
+    Camera(Box<bridge::node::camera::CameraArgs>),
     /// The twin against the real gimbal, from a recording of both: step
     /// metrics side by side and the fit, per gain set.
     Validate(recordings::node::validate::Args),
@@ -152,6 +154,7 @@ fn main() -> ExitCode {
         Some(Command::Excite(args)) => twin_node::cli::excite::run(&args),
         Some(Command::Record(args)) => recordings::node::record::run(&args),
         Some(Command::Bridge(args)) => bridge::node::run(&args),
+        Some(Command::Camera(args)) => bridge::node::camera::run(&args),
         Some(Command::Validate(args)) => recordings::node::validate::run(&args),
         Some(Command::Identify(args)) => recordings::node::identify::run(&args),
         Some(Command::Frf(args)) => recordings::node::frf::run(&args),
