@@ -3,6 +3,7 @@
 mod analyze_cli;
 mod bridge_cli;
 mod bus;
+mod camera_cli;
 mod faults;
 mod fleet;
 mod frf_cli;

@@ -177,7 +177,10 @@ impl std::fmt::Display for Miss {
                 100.0 * second.strength / first.strength.max(f64::MIN_POSITIVE)
             ),
             Miss::Dark { level_dn } => {
-                write!(f, "too dark: the brightest part of the frame is at {level_dn:.0} DN")
+                write!(
+                    f,
+                    "too dark: the brightest part of the frame is at {level_dn:.0} DN"
+                )
             }
             Miss::Overexposed { level_dn } => write!(
                 f,

@@ -172,7 +172,10 @@ impl Counts {
     }
 
     fn summary(&self) -> String {
-        let mut parts = vec![format!("{} frames, {} with the dot", self.frames, self.found)];
+        let mut parts = vec![format!(
+            "{} frames, {} with the dot",
+            self.frames, self.found
+        )];
         for (name, n) in REASONS.iter().zip(self.missed) {
             if n > 0 {
                 parts.push(format!("{name} {n}"));
@@ -393,7 +396,10 @@ struct Saving {
 impl Saving {
     fn new(dir: &Path) -> Result<Self> {
         std::fs::create_dir(dir).with_context(|| {
-            format!("--save {}: cannot make the folder (it must be new)", dir.display())
+            format!(
+                "--save {}: cannot make the folder (it must be new)",
+                dir.display()
+            )
         })?;
         let file = |name: &str| -> Result<std::io::BufWriter<std::fs::File>> {
             let path = dir.join(name);
@@ -466,7 +472,10 @@ fn load_calibration(path: &Path, screen: &ScreenParams) -> Result<Calibration> {
 /// from `twin/state`, `None` where the dot is off the screen.
 type Dots = Arc<Mutex<VecDeque<(f64, Option<(f64, f64)>)>>>;
 
-fn follow_dot(session: &zenoh::Session, keys: &Keys) -> Result<(Dots, zenoh::pubsub::Subscriber<()>)> {
+fn follow_dot(
+    session: &zenoh::Session,
+    keys: &Keys,
+) -> Result<(Dots, zenoh::pubsub::Subscriber<()>)> {
     let dots: Dots = Arc::default();
     let into = dots.clone();
     let sub = session
@@ -478,7 +487,10 @@ fn follow_dot(session: &zenoh::Session, keys: &Keys) -> Result<(Dots, zenoh::pub
             let dot = state.yaw.dot_cm.zip(state.pitch.dot_cm);
             let mut d = into.lock().unwrap_or_else(PoisonError::into_inner);
             d.push_back((state.t_s, dot));
-            while d.front().is_some_and(|f| state.t_s - f.0 > 1.0 || f.0 > state.t_s) {
+            while d
+                .front()
+                .is_some_and(|f| state.t_s - f.0 > 1.0 || f.0 > state.t_s)
+            {
                 d.pop_front();
             }
         })
@@ -559,8 +571,9 @@ fn read_frames(
                                 15.15 + 8.0 * (tau * 0.2 * t + 1.0).sin(),
                             )
                         };
-                        let path: Vec<(f64, f64)> =
-                            (0..8).map(|k| at(t + period * 0.5 * f64::from(k) / 7.0)).collect();
+                        let path: Vec<(f64, f64)> = (0..8)
+                            .map(|k| at(t + period * 0.5 * f64::from(k) / 7.0))
+                            .collect();
                         (t, Some(path))
                     }
                     Some((dots, _)) => {

@@ -1,0 +1,269 @@
+//! `laser camera`: rendered frames with a known truth through a folder and
+//! the virtual webcam, the bad inputs a lab meets, and the camera on the
+//! bus following a twin's dot.
+
+use std::path::Path;
+use std::process::{Command, Stdio};
+
+use serde_json::Value;
+
+use crate::bus::{Json, TIMEOUT, TwinProcess, connect};
+use crate::support::{laser, scratch};
+
+/// The `--json` lines of a successful run.
+fn lines(args: &[&str]) -> (Vec<Value>, String) {
+    let out = laser(args);
+    let stderr = String::from_utf8_lossy(&out.stderr).into_owned();
+    assert!(out.status.success(), "laser {args:?}: {stderr}");
+    let lines = String::from_utf8_lossy(&out.stdout)
+        .lines()
+        .map(|l| serde_json::from_str(l).expect("a JSON line"))
+        .collect();
+    (lines, stderr)
+}
+
+/// The truth of a saved rendered folder, by frame.
+fn truth(dir: &Path) -> Vec<(f64, f64)> {
+    std::fs::read_to_string(dir.join("truth.csv"))
+        .expect("truth.csv")
+        .lines()
+        .skip(1)
+        .map(|l| {
+            let f: Vec<&str> = l.split(',').collect();
+            (f[1].parse().expect("x_px"), f[2].parse().expect("y_px"))
+        })
+        .collect()
+}
+
+#[test]
+fn rendered_frames_saved_to_a_folder_are_tracked_back_to_their_truth() {
+    let dir = scratch("camera-render").join("frames");
+    let d = dir.to_str().expect("utf-8");
+    // JPEG at quality 80, the dot moving over the screen.
+    let (rendered, _) = lines(&[
+        "camera",
+        "--source",
+        "render",
+        "--offline",
+        "--json",
+        "--frames",
+        "12",
+        "--jpeg",
+        "80",
+        "--save",
+        d,
+    ]);
+    assert_eq!(rendered.len(), 12);
+    let calib = dir.join("calib.toml");
+    let (tracked, stderr) = lines(&[
+        "camera",
+        "--source",
+        &format!("file:{d}"),
+        "--calib",
+        calib.to_str().expect("utf-8"),
+        "--offline",
+        "--json",
+    ]);
+    assert!(stderr.contains("12 frames, 12 with the dot"), "{stderr}");
+    let truth = truth(&dir);
+    let mut sum2 = 0.0;
+    for (i, (line, (x, y))) in tracked.iter().zip(&truth).enumerate() {
+        assert_eq!(line["frame"], i as u64, "{line}");
+        assert_eq!(line["found"], true, "{line}");
+        // The folder's times are the rendered frames' (30 fps).
+        let t = line["t_s"].as_f64().expect("t_s");
+        assert!((t - i as f64 / 30.0).abs() < 1e-9, "{line}");
+        assert_eq!(line["file"], format!("frame-{i:06}.png"));
+        let (fx, fy) = (
+            line["x_px"].as_f64().expect("x"),
+            line["y_px"].as_f64().expect("y"),
+        );
+        sum2 += (fx - x).powi(2) + (fy - y).powi(2);
+        // The same frames give the same answer from the folder as live.
+        assert_eq!(line["x_px"], rendered[i]["x_px"], "{line}");
+    }
+    let rms = (sum2 / truth.len() as f64).sqrt();
+    assert!(rms < 0.5, "RMS {rms} screen px");
+}
+
+#[test]
+fn bad_frames_an_empty_folder_and_wrong_times_are_said_and_the_rest_is_read() {
+    let root = scratch("camera-bad");
+    let dir = root.join("frames");
+    let d = dir.to_str().expect("utf-8");
+    let (_, _) = lines(&[
+        "camera",
+        "--source",
+        "render",
+        "--offline",
+        "--frames",
+        "3",
+        "--save",
+        d,
+    ]);
+    // Frame 1 cut short, and a text file that says it is a PNG.
+    let one = dir.join("frame-000001.png");
+    let bytes = std::fs::read(&one).expect("frame");
+    std::fs::write(&one, &bytes[..bytes.len() / 3]).expect("cut");
+    std::fs::write(dir.join("frame-000001b.png"), b"not an image").expect("text");
+    // Times that disagree with the frames: five frames, three rows.
+    let calib = dir.join("calib.toml");
+    let (out, stderr) = lines(&[
+        "camera",
+        "--source",
+        &format!("file:{d}"),
+        "--calib",
+        calib.to_str().expect("utf-8"),
+        "--offline",
+        "--json",
+        "--fps",
+        "10",
+    ]);
+    assert!(
+        stderr.contains(
+            "timestamps.csv: frame 3 has no time (4 frames); the frames are taken at 10 fps instead"
+        ),
+        "{stderr}"
+    );
+    let reasons: Vec<&str> = out
+        .iter()
+        .map(|l| l["reason"].as_str().unwrap_or("found"))
+        .collect();
+    assert_eq!(reasons, ["found", "decode", "decode", "found"], "{out:?}");
+    assert!(
+        out[1]["why"]
+            .as_str()
+            .is_some_and(|w| w.contains("frame-000001.png: a damaged image")),
+        "{}",
+        out[1]
+    );
+    assert_eq!(
+        out[2]["why"],
+        format!(
+            "{}: not a PNG or JPEG image",
+            dir.join("frame-000001b.png").display()
+        )
+    );
+    assert_eq!(out[3]["t_s"], 0.3);
+    assert!(
+        stderr.contains("4 frames, 2 with the dot, decode 2"),
+        "{stderr}"
+    );
+    // A frame of another size than the calibration: said, not tracked.
+    let mixed = root.join("mixed");
+    std::fs::create_dir(&mixed).expect("dir");
+    std::fs::copy(dir.join("frame-000000.png"), mixed.join("a.png")).expect("copy");
+    let half = image_of_half_size(&dir.join("frame-000002.png"));
+    std::fs::write(mixed.join("b.png"), half).expect("write");
+    let (out, _) = lines(&[
+        "camera",
+        "--source",
+        &format!("file:{}", mixed.display()),
+        "--calib",
+        calib.to_str().expect("utf-8"),
+        "--offline",
+        "--json",
+    ]);
+    assert_eq!(out[1]["reason"], "size", "{}", out[1]);
+    assert_eq!(
+        out[1]["why"],
+        "a 320x240 px frame, but the calibration is for 640x480 px"
+    );
+    // An empty folder, a missing one, and no calibration: one line each.
+    let empty = root.join("empty");
+    std::fs::create_dir(&empty).expect("dir");
+    for (source, flags, said) in [
+        (
+            format!("file:{}", empty.display()),
+            vec!["--corners", "0,0;1,0;1,1;0,1"],
+            "no PNG or JPEG frames in the folder",
+        ),
+        (
+            format!("file:{}", root.join("nowhere").display()),
+            vec!["--corners", "0,0;1,0;1,1;0,1"],
+            "cannot read the folder",
+        ),
+        (
+            format!("file:{d}"),
+            vec![],
+            "where is the screen? Give --corners",
+        ),
+        (
+            "v4l:/dev/video9".to_owned(),
+            vec!["--corners", "0,0;1,0;1,1;0,1"],
+            "this build reads no V4L2 webcam",
+        ),
+    ] {
+        let mut args = vec!["camera", "--offline", "--source", &source];
+        args.extend(flags);
+        let out = laser(&args);
+        assert!(!out.status.success(), "{args:?}");
+        let stderr = String::from_utf8_lossy(&out.stderr);
+        assert!(stderr.contains(said), "{args:?}: {stderr}");
+        assert_eq!(stderr.trim().lines().count(), 1, "{stderr}");
+    }
+}
+
+/// A PNG of half the size of `png` (every other pixel).
+fn image_of_half_size(png: &Path) -> Vec<u8> {
+    let frame = bridge::camera::decode::decode(&std::fs::read(png).expect("png")).expect("frame");
+    let (w, h) = (frame.width() / 2, frame.height() / 2);
+    let mut rgb = Vec::with_capacity(w * h * 3);
+    for y in 0..h {
+        for x in 0..w {
+            rgb.extend(frame.pixel(2 * x, 2 * y));
+        }
+    }
+    let half = bridge::camera::Frame::new(w, h, rgb).expect("frame");
+    bridge::camera::render::encode_png(&half).expect("png")
+}
+
+#[tokio::test(flavor = "multi_thread")]
+async fn the_virtual_webcam_sees_the_twins_dot_and_publishes_it() {
+    let twin = TwinProcess::start("camera", &[]);
+    let s = connect(&twin).await;
+    let camera_key = twin.keys.hw_camera();
+    let samples = Json::new(&s, &camera_key).await;
+    let mut camera = Command::new(env!("CARGO_BIN_EXE_laser"))
+        .args([
+            "camera",
+            "--source",
+            "render",
+            "--unit",
+            twin.keys.unit(),
+            "-e",
+            &twin.endpoint,
+            "--no-multicast-scouting",
+            "--fps",
+            "5",
+        ])
+        .stdin(Stdio::null())
+        .stdout(Stdio::null())
+        .stderr(Stdio::inherit())
+        .spawn()
+        .expect("laser camera starts");
+    // The twin rests at the screen's centre: 240 px on each axis.
+    let deadline = tokio::time::Instant::now() + TIMEOUT;
+    let mut seen = Vec::new();
+    while seen.len() < 3 {
+        assert!(tokio::time::Instant::now() < deadline, "{seen:?}");
+        let v = samples.next().await;
+        if v["found"] == true {
+            seen.push(v);
+        }
+    }
+    let _ = camera.kill();
+    let _ = camera.wait();
+    for v in &seen {
+        let (x, y) = (
+            v["x_px"].as_f64().expect("x"),
+            v["y_px"].as_f64().expect("y"),
+        );
+        assert!((x - 240.0).abs() < 0.5 && (y - 240.0).abs() < 0.5, "{v}");
+        assert!(v["t_s"].as_f64().is_some_and(|t| t > 0.0), "{v}");
+    }
+    assert!(
+        seen.windows(2)
+            .all(|w| w[1]["frame"].as_u64() > w[0]["frame"].as_u64())
+    );
+}
