@@ -11,16 +11,16 @@ use serde_json::Value;
 use zenoh::sample::SampleKind;
 
 /// Longest wait for anything on the bus.
-pub const TIMEOUT: Duration = Duration::from_secs(20);
+pub(crate) const TIMEOUT: Duration = Duration::from_secs(20);
 
 /// A free loopback port (the listener is closed again at once).
-pub fn free_port() -> u16 {
+pub(crate) fn free_port() -> u16 {
     let l = TcpListener::bind("127.0.0.1:0").expect("bind a loopback port");
     l.local_addr().expect("local address").port()
 }
 
 /// A unit name no other test uses.
-pub fn unique_unit(name: &str) -> String {
+pub(crate) fn unique_unit(name: &str) -> String {
     static N: AtomicU32 = AtomicU32::new(0);
     format!(
         "t{}-{}-{name}",
@@ -30,7 +30,7 @@ pub fn unique_unit(name: &str) -> String {
 }
 
 /// A `laser twin` process, killed when dropped.
-pub struct TwinProcess {
+pub(crate) struct TwinProcess {
     child: Child,
     pub endpoint: String,
     pub keys: Keys,
@@ -38,7 +38,7 @@ pub struct TwinProcess {
 
 impl TwinProcess {
     /// Starts `laser twin` listening on its own port, with `extra` flags.
-    pub fn start(name: &str, extra: &[&str]) -> Self {
+    pub(crate) fn start(name: &str, extra: &[&str]) -> Self {
         let unit = unique_unit(name);
         let endpoint = format!("tcp/127.0.0.1:{}", free_port());
         let child = Command::new(env!("CARGO_BIN_EXE_laser"))
@@ -64,7 +64,7 @@ impl TwinProcess {
     }
 
     /// The process, to signal or wait for.
-    pub fn child(&mut self) -> &mut Child {
+    pub(crate) fn child(&mut self) -> &mut Child {
         &mut self.child
     }
 }
@@ -78,7 +78,7 @@ impl Drop for TwinProcess {
 
 /// Tasks aborted when dropped: a test that fails leaves none running.
 #[derive(Default)]
-pub struct Tasks(pub Vec<tokio::task::JoinHandle<()>>);
+pub(crate) struct Tasks(pub Vec<tokio::task::JoinHandle<()>>);
 
 impl Drop for Tasks {
     fn drop(&mut self) {
@@ -89,7 +89,7 @@ impl Drop for Tasks {
 }
 
 /// A client session connected to `endpoint` only.
-pub async fn client(endpoint: &str) -> zenoh::Session {
+pub(crate) async fn client(endpoint: &str) -> zenoh::Session {
     let mut c = zenoh::Config::default();
     for (k, v) in [
         ("mode", "\"client\"".to_owned()),
@@ -110,12 +110,12 @@ pub async fn client(endpoint: &str) -> zenoh::Session {
 }
 
 /// Waits until the twin's liveliness token is seen.
-pub async fn wait_alive(s: &zenoh::Session, keys: &Keys) {
+pub(crate) async fn wait_alive(s: &zenoh::Session, keys: &Keys) {
     wait_token(s, &keys.alive_twin(), "the twin").await;
 }
 
 /// Waits until a liveliness token on `key` (a key expression) is seen.
-pub async fn wait_token(s: &zenoh::Session, key: &str, what: &str) {
+pub(crate) async fn wait_token(s: &zenoh::Session, key: &str, what: &str) {
     let deadline = tokio::time::Instant::now() + TIMEOUT;
     while tokio::time::Instant::now() < deadline {
         let replies = s
@@ -135,14 +135,18 @@ pub async fn wait_token(s: &zenoh::Session, key: &str, what: &str) {
 }
 
 /// A connected session with the twin alive.
-pub async fn connect(twin: &TwinProcess) -> zenoh::Session {
+pub(crate) async fn connect(twin: &TwinProcess) -> zenoh::Session {
     let s = client(&twin.endpoint).await;
     wait_alive(&s, &twin.keys).await;
     s
 }
 
 /// The JSON replies to a get on `key` with `payload`.
-pub async fn get_all(s: &zenoh::Session, key: &str, payload: Option<&str>) -> Vec<(String, Value)> {
+pub(crate) async fn get_all(
+    s: &zenoh::Session,
+    key: &str,
+    payload: Option<&str>,
+) -> Vec<(String, Value)> {
     let mut get = s.get(key).timeout(Duration::from_secs(10));
     if let Some(p) = payload {
         get = get.payload(p.to_owned());
@@ -163,19 +167,19 @@ pub async fn get_all(s: &zenoh::Session, key: &str, payload: Option<&str>) -> Ve
 }
 
 /// The one JSON reply to a get.
-pub async fn get_one(s: &zenoh::Session, key: &str, payload: Option<&str>) -> Value {
+pub(crate) async fn get_one(s: &zenoh::Session, key: &str, payload: Option<&str>) -> Value {
     let mut all = get_all(s, key, payload).await;
     assert_eq!(all.len(), 1, "one reply on {key}: {all:?}");
     all.remove(0).1
 }
 
 /// A subscriber's samples as JSON, with a timeout on each.
-pub struct Json(
+pub(crate) struct Json(
     pub zenoh::pubsub::Subscriber<zenoh::handlers::FifoChannelHandler<zenoh::sample::Sample>>,
 );
 
 impl Json {
-    pub async fn new(s: &zenoh::Session, key: &str) -> Self {
+    pub(crate) async fn new(s: &zenoh::Session, key: &str) -> Self {
         Self(
             s.declare_subscriber(key.to_owned())
                 .await
@@ -184,7 +188,7 @@ impl Json {
     }
 
     /// The next sample's payload.
-    pub async fn next(&self) -> Value {
+    pub(crate) async fn next(&self) -> Value {
         let sample = tokio::time::timeout(TIMEOUT, self.0.recv_async())
             .await
             .expect("a sample in time")
@@ -196,7 +200,7 @@ impl Json {
 
     /// Samples until one satisfies `f`, which it returns (within
     /// [`TIMEOUT`] in all).
-    pub async fn until(&self, mut f: impl FnMut(&Value) -> bool) -> Value {
+    pub(crate) async fn until(&self, mut f: impl FnMut(&Value) -> bool) -> Value {
         let deadline = tokio::time::Instant::now() + TIMEOUT;
         let mut last = Value::Null;
         while tokio::time::Instant::now() < deadline {
@@ -212,7 +216,7 @@ impl Json {
 
 /// Reads a subscriber in the background (so that its queue never fills
 /// and holds up the session) until the returned sender fires.
-pub fn collect(
+pub(crate) fn collect(
     sub: Json,
 ) -> (
     tokio::sync::oneshot::Sender<()>,
@@ -234,7 +238,7 @@ pub fn collect(
 
 /// A peer session listening on its own port, that the processes connect
 /// to.
-pub async fn hub(port: u16) -> zenoh::Session {
+pub(crate) async fn hub(port: u16) -> zenoh::Session {
     let mut c = zenoh::Config::default();
     for (k, v) in [
         ("mode", "\"peer\"".to_owned()),
@@ -248,12 +252,12 @@ pub async fn hub(port: u16) -> zenoh::Session {
 
 /// `laser record --demo` (a twin of its own, stepped) into `file`, as unit
 /// `unit`, listening on `port` so that others can join.
-pub fn demo_recorder(file: &std::path::Path, unit: &str, port: u16) -> Child {
+pub(crate) fn demo_recorder(file: &std::path::Path, unit: &str, port: u16) -> Child {
     demo_recorder_with(file, unit, &["-l", &format!("tcp/127.0.0.1:{port}")])
 }
 
 /// The same, joining a peer that listens on `port`.
-pub fn demo_recorder_joining(file: &std::path::Path, unit: &str, port: u16) -> Child {
+pub(crate) fn demo_recorder_joining(file: &std::path::Path, unit: &str, port: u16) -> Child {
     demo_recorder_with(
         file,
         unit,
@@ -285,7 +289,7 @@ fn demo_recorder_with(file: &std::path::Path, unit: &str, endpoints: &[&str]) ->
 }
 
 /// A `laser bridge` process on a hub's bus, killed when dropped.
-pub struct BridgeProcess(Child);
+pub(crate) struct BridgeProcess(Child);
 
 impl Drop for BridgeProcess {
     fn drop(&mut self) {
@@ -295,7 +299,7 @@ impl Drop for BridgeProcess {
 }
 
 /// `laser bridge ARGS` for `unit`, connected to the hub on `port`.
-pub fn laser_bridge(port: u16, unit: &str, args: &[&str]) -> BridgeProcess {
+pub(crate) fn laser_bridge(port: u16, unit: &str, args: &[&str]) -> BridgeProcess {
     BridgeProcess(
         Command::new(env!("CARGO_BIN_EXE_laser"))
             .arg("bridge")

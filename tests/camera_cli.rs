@@ -84,6 +84,52 @@ fn rendered_frames_saved_to_a_folder_are_tracked_back_to_their_truth() {
     }
     let rms = (sum2 / truth.len() as f64).sqrt();
     assert!(rms < 0.5, "RMS {rms} screen px");
+    // The screen found in the folder's first frame, the dot on it: the
+    // virtual webcam's corners within half a pixel, and its lens.
+    let found = dir.join("found.toml");
+    let f = found.to_str().expect("utf-8");
+    let out = laser(&[
+        "camera",
+        "calibrate",
+        "--source",
+        &format!("file:{d}"),
+        "-o",
+        f,
+        "--json",
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let got: Value = serde_json::from_slice(&out.stdout).expect("JSON");
+    let want = [[142.0, 452.0], [515.0, 440.0], [498.0, 47.0], [165.0, 30.0]];
+    for (g, w) in got["calibration"]["corners_px"]
+        .as_array()
+        .expect("corners")
+        .iter()
+        .zip(want)
+    {
+        let (x, y) = (g[0].as_f64().expect("x"), g[1].as_f64().expect("y"));
+        assert!((x - w[0]).hypot(y - w[1]) < 0.5, "{g} for {w:?}");
+    }
+    let k1 = got["calibration"]["k1"].as_f64().expect("k1");
+    assert!((k1 + 0.08).abs() < 0.02, "{got}");
+    // It is not written over without --force.
+    let again = laser(&[
+        "camera",
+        "calibrate",
+        "--source",
+        &format!("file:{d}"),
+        "-o",
+        f,
+    ]);
+    assert!(!again.status.success());
+    assert!(
+        String::from_utf8_lossy(&again.stderr).contains("exists: give --force"),
+        "{}",
+        String::from_utf8_lossy(&again.stderr)
+    );
 }
 
 #[test]

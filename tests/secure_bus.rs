@@ -18,12 +18,12 @@ use crate::bus::{TIMEOUT, free_port, get_all, unique_unit, wait_alive};
 use crate::support::{Killed, python, repo_root, scratch, wait_listening};
 
 /// The accounts of the shipped policy.
-pub const ACCOUNTS: [&str; 4] = ["twin", "bridge", "operator", "guest"];
+pub(crate) const ACCOUNTS: [&str; 4] = ["twin", "bridge", "operator", "guest"];
 
 /// A `laser router` on a router configuration with a credentials file of
 /// the test's own (every account a password of its own, none of the
 /// shipped examples), and the password files for `--password-file`.
-pub struct Secured {
+pub(crate) struct Secured {
     _router: Killed,
     /// Where clients connect.
     pub endpoint: String,
@@ -34,14 +34,14 @@ pub struct Secured {
 impl Secured {
     /// The shipped secured router (`config/zenoh/router.json5`) for the
     /// shipped accounts.
-    pub fn start(name: &str) -> Self {
+    pub(crate) fn start(name: &str) -> Self {
         Self::with(name, "config/zenoh/router.json5", &ACCOUNTS, "", &[])
     }
 
     /// The router of `config` (relative to the repository's root) for
     /// `accounts`, listening on a loopback port with `listen_options`
     /// (`#so_sndbuf=..`) and `extra` flags.
-    pub fn with(
+    pub(crate) fn with(
         name: &str,
         config: &str,
         accounts: &[&str],
@@ -98,17 +98,17 @@ impl Secured {
     }
 
     /// The password of `user`.
-    pub fn password(&self, user: &str) -> &str {
+    pub(crate) fn password(&self, user: &str) -> &str {
         self.passwords.get(user).expect("an account of the test")
     }
 
     /// The file holding `user`'s password, for `--password-file`.
-    pub fn password_file(&self, user: &str) -> PathBuf {
+    pub(crate) fn password_file(&self, user: &str) -> PathBuf {
         self.dir.join(format!("{user}.password"))
     }
 
     /// A client session's configuration for `user`, to this router only.
-    pub fn config(&self, user: &str) -> zenoh::Config {
+    pub(crate) fn config(&self, user: &str) -> zenoh::Config {
         let mut c = zenoh::Config::default();
         for (k, v) in [
             ("mode", json!("client").to_string()),
@@ -125,14 +125,14 @@ impl Secured {
     }
 
     /// A client session of `user`.
-    pub async fn open(&self, user: &str) -> zenoh::Session {
+    pub(crate) async fn open(&self, user: &str) -> zenoh::Session {
         zenoh::open(self.config(user))
             .await
             .unwrap_or_else(|e| panic!("{user} cannot log in: {e}"))
     }
 
     /// `laser twin --unit UNIT` logged in as `user`, through this router.
-    pub fn twin(&self, unit: &str, user: &str) -> Killed {
+    pub(crate) fn twin(&self, unit: &str, user: &str) -> Killed {
         let child = Command::new(env!("CARGO_BIN_EXE_laser"))
             .args(["twin", "--unit", unit, "--user", user, "--password-file"])
             .arg(self.password_file(user))
@@ -147,7 +147,7 @@ impl Secured {
 }
 
 /// Sets a file's permission bits.
-pub fn set_mode(path: &std::path::Path, mode: u32) {
+pub(crate) fn set_mode(path: &std::path::Path, mode: u32) {
     use std::os::unix::fs::PermissionsExt as _;
     std::fs::set_permissions(path, std::fs::Permissions::from_mode(mode)).expect("chmod");
 }

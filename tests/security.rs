@@ -18,13 +18,13 @@ use crate::support::{Killed, repo_root, scratch};
 
 /// A `laser router` on the shipped secured configuration, on its own
 /// port, with the test's dictionary of the shipped accounts.
-pub struct Router {
+pub(crate) struct Router {
     _process: Killed,
     pub endpoint: String,
 }
 
 impl Router {
-    pub fn start() -> Self {
+    pub(crate) fn start() -> Self {
         let port = free_port();
         let endpoint = format!("tcp/127.0.0.1:{port}");
         let dir = scratch(&format!("secured-router-{port}"));

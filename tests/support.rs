@@ -4,7 +4,7 @@ use std::path::PathBuf;
 use std::process::{Command, Output};
 
 /// Runs the `laser` binary built for this test run.
-pub fn laser(args: &[&str]) -> Output {
+pub(crate) fn laser(args: &[&str]) -> Output {
     Command::new(env!("CARGO_BIN_EXE_laser"))
         .args(args)
         .output()
@@ -12,7 +12,7 @@ pub fn laser(args: &[&str]) -> Output {
 }
 
 /// The standard output of a successful run, parsed as JSON.
-pub fn laser_json(args: &[&str]) -> serde_json::Value {
+pub(crate) fn laser_json(args: &[&str]) -> serde_json::Value {
     let out = laser(args);
     assert!(
         out.status.success(),
@@ -23,7 +23,7 @@ pub fn laser_json(args: &[&str]) -> serde_json::Value {
 }
 
 /// A scratch directory for one test, emptied first.
-pub fn scratch(name: &str) -> PathBuf {
+pub(crate) fn scratch(name: &str) -> PathBuf {
     let dir = PathBuf::from(env!("CARGO_TARGET_TMPDIR")).join(name);
     let _ = std::fs::remove_dir_all(&dir);
     std::fs::create_dir_all(&dir).expect("scratch dir");
@@ -32,7 +32,7 @@ pub fn scratch(name: &str) -> PathBuf {
 
 /// The Python of the test environment (tests/setup.sh makes .venv), or
 /// `LASER_TEST_PYTHON`.
-pub fn python() -> String {
+pub(crate) fn python() -> String {
     if let Ok(p) = std::env::var("LASER_TEST_PYTHON") {
         return p;
     }
@@ -46,12 +46,12 @@ pub fn python() -> String {
 
 /// The repository root (the tests belong to the `laser` package, in
 /// `tui/laser/`, which holds the `laser` binary).
-pub fn repo_root() -> PathBuf {
+pub(crate) fn repo_root() -> PathBuf {
     PathBuf::from(concat!(env!("CARGO_MANIFEST_DIR"), "/../.."))
 }
 
 /// The fields of a STEP object in `laser analyze --json`.
-pub const STEP_KEYS: [&str; 6] = [
+pub(crate) const STEP_KEYS: [&str; 6] = [
     "rise_time_s",
     "settling_time_s",
     "overshoot_pct",
@@ -61,7 +61,7 @@ pub const STEP_KEYS: [&str; 6] = [
 ];
 
 /// The fields of a MARGINS object in `laser analyze --json`.
-pub const MARGIN_KEYS: [&str; 4] = [
+pub(crate) const MARGIN_KEYS: [&str; 4] = [
     "gain_margin_db",
     "phase_crossover_hz",
     "phase_margin_deg",
@@ -69,7 +69,7 @@ pub const MARGIN_KEYS: [&str; 4] = [
 ];
 
 /// Waits for `child` to exit, at most [`crate::bus::TIMEOUT`].
-pub fn wait_exit(child: &mut std::process::Child, what: &str) -> std::process::ExitStatus {
+pub(crate) fn wait_exit(child: &mut std::process::Child, what: &str) -> std::process::ExitStatus {
     let deadline = std::time::Instant::now() + crate::bus::TIMEOUT;
     loop {
         if let Some(s) = child.try_wait().expect("wait") {
@@ -83,7 +83,7 @@ pub fn wait_exit(child: &mut std::process::Child, what: &str) -> std::process::E
 /// Runs `cmd` to its end, its output read as it comes; killed, and the
 /// test failed with what it said, if it runs past `timeout` (a client
 /// that waits forever must not hold the suite).
-pub fn output_within(
+pub(crate) fn output_within(
     cmd: &mut std::process::Command,
     what: &str,
     timeout: std::time::Duration,
@@ -129,7 +129,7 @@ pub fn output_within(
 }
 
 /// A child process killed when dropped (a failing test leaves none behind).
-pub struct Killed(pub std::process::Child);
+pub(crate) struct Killed(pub std::process::Child);
 
 impl Drop for Killed {
     fn drop(&mut self) {
@@ -139,7 +139,7 @@ impl Drop for Killed {
 }
 
 /// Waits until something accepts TCP connections on `addr` (host:port).
-pub fn wait_listening(addr: &str, what: &str) {
+pub(crate) fn wait_listening(addr: &str, what: &str) {
     let deadline = std::time::Instant::now() + crate::bus::TIMEOUT;
     while std::net::TcpStream::connect(addr).is_err() {
         assert!(
@@ -153,7 +153,7 @@ pub fn wait_listening(addr: &str, what: &str) {
 /// `laser router -c CONFIG` (a file of config/zenoh/) listening on
 /// `endpoint`, once it listens (a `laser` client started before waits
 /// for it; a test's own Zenoh session would give up at once).
-pub fn laser_router(config: &str, endpoint: &str) -> Killed {
+pub(crate) fn laser_router(config: &str, endpoint: &str) -> Killed {
     let child = Command::new(env!("CARGO_BIN_EXE_laser"))
         .current_dir(repo_root())
         .args(["router", "-c", config, "-l", endpoint])

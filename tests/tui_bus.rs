@@ -33,12 +33,12 @@ fn spawn_twin(unit: &str, port: u16, extra: &[&str]) -> std::process::Child {
 
 /// The dashboard's two ways in: the queue of states and the lossless
 /// path of presence, info and analyses.
-pub struct Events {
+pub(crate) struct Events {
     rx: mpsc::Receiver<BusEvent>,
     latest: Arc<Latest>,
 }
 
-pub async fn start(session: &zenoh::Session, keys: &Keys, capacity: usize) -> (Bus, Events) {
+pub(crate) async fn start(session: &zenoh::Session, keys: &Keys, capacity: usize) -> (Bus, Events) {
     let (tx, rx) = mpsc::channel(capacity);
     let latest = Arc::new(Latest::default());
     let who = laser_kit::local_who("test");
@@ -49,7 +49,7 @@ pub async fn start(session: &zenoh::Session, keys: &Keys, capacity: usize) -> (B
 }
 
 /// Feeds bus events to `app` until `done` holds.
-pub async fn until(app: &mut App, ev: &mut Events, what: &str, done: impl Fn(&App) -> bool) {
+pub(crate) async fn until(app: &mut App, ev: &mut Events, what: &str, done: impl Fn(&App) -> bool) {
     let deadline = tokio::time::Instant::now() + TIMEOUT;
     while !done(app) {
         let left = deadline.saturating_duration_since(tokio::time::Instant::now());
@@ -75,7 +75,7 @@ pub async fn until(app: &mut App, ev: &mut Events, what: &str, done: impl Fn(&Ap
 
 /// A dashboard's bus and app on `keys` joining now, fed until its first
 /// state: the sim time its error plot starts at.
-pub async fn join(session: &zenoh::Session, keys: &Keys) -> (Bus, Events, App, f64) {
+pub(crate) async fn join(session: &zenoh::Session, keys: &Keys) -> (Bus, Events, App, f64) {
     let (bus, mut events) = start(session, keys, 8192).await;
     let mut app = App::new(keys.unit(), 5.0);
     until(&mut app, &mut events, "the first state", |a| {

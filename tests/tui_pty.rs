@@ -14,7 +14,7 @@ use crate::bus::{free_port, unique_unit};
 const ROWS: u16 = 30;
 const COLS: u16 = 100;
 
-pub struct Pty {
+pub(crate) struct Pty {
     screen: Arc<Mutex<vt100::Parser>>,
     raw: Arc<Mutex<Vec<u8>>>,
     writer: Box<dyn Write + Send>,
@@ -37,7 +37,7 @@ impl Pty {
 
     /// Runs the shell command `line` in a terminal of `rows` x `cols`,
     /// then `stty -a` to show the terminal's modes after it.
-    pub fn spawn(line: &str, rows: u16, cols: u16) -> Self {
+    pub(crate) fn spawn(line: &str, rows: u16, cols: u16) -> Self {
         let pair = native_pty_system()
             .openpty(PtySize {
                 rows,
@@ -78,12 +78,12 @@ impl Pty {
         }
     }
 
-    pub fn contents(&self) -> String {
+    pub(crate) fn contents(&self) -> String {
         self.screen.lock().expect("screen").screen().contents()
     }
 
     /// Waits until the screen satisfies `f`, or fails with the screen.
-    pub fn wait_for(&self, what: &str, f: impl Fn(&str) -> bool) -> String {
+    pub(crate) fn wait_for(&self, what: &str, f: impl Fn(&str) -> bool) -> String {
         let deadline = Instant::now() + Duration::from_secs(60);
         loop {
             let text = self.contents();
@@ -98,13 +98,13 @@ impl Pty {
         }
     }
 
-    pub fn send(&mut self, bytes: &[u8]) {
+    pub(crate) fn send(&mut self, bytes: &[u8]) {
         self.writer.write_all(bytes).expect("write");
         self.writer.flush().expect("flush");
     }
 
     /// Waits for the process and the `stty -a` after it; returns that text.
-    pub fn finish(&mut self) -> String {
+    pub(crate) fn finish(&mut self) -> String {
         let deadline = Instant::now() + Duration::from_secs(30);
         loop {
             let raw = String::from_utf8_lossy(&self.raw.lock().expect("raw")).into_owned();
@@ -142,7 +142,7 @@ fn pm_text(kp: f64) -> String {
 
 /// The terminal after `laser` is back to normal: main screen, cooked
 /// mode with echo, cursor shown, and `laser` exited 0.
-pub fn assert_restored(pty: &Pty, after: &str) {
+pub(crate) fn assert_restored(pty: &Pty, after: &str) {
     assert!(after.starts_with("EXIT=0"), "{after}");
     let modes = after.replace('\n', " ");
     assert!(

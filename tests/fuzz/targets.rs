@@ -27,10 +27,10 @@ use twin::sim::{Sim, Timing};
 use twin::{Axis, Config};
 
 /// A fuzz target: arbitrary bytes in, a panic when a property breaks.
-pub type Target = fn(&[u8]);
+pub(super) type Target = fn(&[u8]);
 
 /// Every target, by the name of its corpus directory.
-pub const TARGETS: [(&str, Target); 5] = [
+pub(super) const TARGETS: [(&str, Target); 5] = [
     ("bridge_json", bridge_json),
     ("bridge_binary", bridge_binary),
     ("bridge_csv", bridge_csv),
@@ -152,7 +152,7 @@ fn first_line(data: &[u8]) -> (&[u8], &[u8]) {
 
 /// A UDP JSON datagram, and the same bytes as a `hw/amp/<axis>` or
 /// `hw/camera` bus payload; then its lines as datagrams of one source.
-pub fn bridge_json(data: &[u8]) {
+pub(super) fn bridge_json(data: &[u8]) {
     assert_decoded(&decode::json_line(data).map(|s| vec![s]), data.len());
     for axis in Axis::ALL {
         let r = decode::bus_amp(axis, data);
@@ -172,7 +172,7 @@ pub fn bridge_json(data: &[u8]) {
 /// names split on commas, as in the configuration; empty: the full
 /// layout), the rest is the frame, then the rest cut into frames of the
 /// layout's size as datagrams of one source.
-pub fn bridge_binary(data: &[u8]) {
+pub(super) fn bridge_binary(data: &[u8]) {
     let (header, frame) = first_line(data);
     let Ok(header) = std::str::from_utf8(header) else {
         return;
@@ -198,7 +198,7 @@ pub fn bridge_binary(data: &[u8]) {
 
 /// A CSV trace read as the bridge reads one: its header is the layout,
 /// every other non-empty line a row, the rows fed in order to one source.
-pub fn bridge_csv(data: &[u8]) {
+pub(super) fn bridge_csv(data: &[u8]) {
     let Ok(text) = std::str::from_utf8(data) else {
         return;
     };
@@ -398,7 +398,7 @@ fn params(payload: Option<&[u8]>) -> Result<(), String> {
 /// A request to the twin: the first line names the command (`gains`,
 /// `aim`, `step`, `run`, `params`), the rest is the payload (none when
 /// there is no rest).
-pub fn twin_request(data: &[u8]) {
+pub(super) fn twin_request(data: &[u8]) {
     let (name, payload) = first_line(data);
     let Some((_, handle)) = COMMANDS
         .iter()
@@ -450,7 +450,7 @@ fn read_all(mut stream: Stream<'_>, input_len: usize) -> Recording {
 /// Arbitrary bytes as an MCAP recording, streamed from memory and from a
 /// source of unknown size; what it holds then validated against the
 /// twin (the payloads of the bus, decoded).
-pub fn recordings_mcap(data: &[u8]) {
+pub(super) fn recordings_mcap(data: &[u8]) {
     let whole = match Stream::from_bytes(data) {
         Ok(s) => read_all(s, data.len()),
         Err(e) => {

@@ -7,6 +7,7 @@
 
 pub mod blob;
 pub mod calib;
+pub mod calibrate;
 pub mod decode;
 pub mod frame;
 pub mod homography;

@@ -37,7 +37,11 @@ use crate::camera::{BlobParams, Frame, decode};
 
 /// Arguments of `laser camera`.
 #[derive(Debug, Clone, clap::Args)]
+#[command(args_conflicts_with_subcommands = true, subcommand_negates_reqs = true)]
 pub struct CameraArgs {
+    /// `calibrate`: find the screen's corners.
+    #[command(subcommand)]
+    pub action: Option<Action>,
     /// How to reach the bus.
     #[command(flatten)]
     pub bus: BusArgs,
@@ -46,8 +50,8 @@ pub struct CameraArgs {
     pub model: ConfigArgs,
     /// Where the frames come from: file:DIR (PNG or JPEG, in name order),
     /// render (the virtual webcam) or v4l:/dev/videoN[:WxH][@FPS][:mjpeg|yuyv].
-    #[arg(long, value_name = "SRC")]
-    pub source: SourceSpec,
+    #[arg(long, value_name = "SRC", required = true)]
+    pub source: Option<SourceSpec>,
     /// The image pixels of the screen's corners at (0,0), (S,0), (S,S)
     /// and (0,S) cm: bottom left, bottom right, top right, top left.
     #[arg(
@@ -89,6 +93,115 @@ pub struct CameraArgs {
     /// `--source file:DIR` reads back.
     #[arg(long, value_name = "DIR")]
     pub save: Option<PathBuf>,
+}
+
+/// What else `laser camera` does.
+#[derive(Debug, Clone, clap::Subcommand)]
+pub enum Action {
+    /// Find the screen's corners and the lens's k1 in a frame of the lit
+    /// screen (no dot needed) and write them to a calibration file.
+    Calibrate(CalibrateArgs),
+}
+
+/// Arguments of `laser camera calibrate`.
+#[derive(Debug, Clone, clap::Args)]
+pub struct CalibrateArgs {
+    /// Where the frame comes from: file:DIR (its first frame, or
+    /// `--frame`) or render (the virtual webcam, with `--corners`).
+    #[arg(long, value_name = "SRC")]
+    pub source: SourceSpec,
+    /// Which frame of the folder, from 0.
+    #[arg(long, value_name = "N", default_value_t = 0)]
+    pub frame: usize,
+    /// The lens's k1 when known (else it is found).
+    #[arg(long, value_name = "K1", allow_hyphen_values = true)]
+    pub k1: Option<f64>,
+    /// The virtual webcam's corners (for `--source render`).
+    #[arg(
+        long,
+        value_name = "X,Y;X,Y;X,Y;X,Y",
+        value_parser = parse_corners,
+        allow_hyphen_values = true
+    )]
+    pub corners: Option<[[f64; 2]; 4]>,
+    /// The calibration file to write.
+    #[arg(short, long, value_name = "FILE")]
+    pub output: PathBuf,
+    /// Write over an existing file.
+    #[arg(long)]
+    pub force: bool,
+    /// What was found, as JSON on stdout.
+    #[arg(long)]
+    pub json: bool,
+}
+
+/// `laser camera calibrate`.
+fn calibrate(args: &CalibrateArgs) -> Result<()> {
+    if args.output.exists() && !args.force {
+        bail!(
+            "{} exists: give --force to write over it",
+            args.output.display()
+        );
+    }
+    let frame = match &args.source {
+        SourceSpec::Dir(dir) => {
+            let (files, _) = folder(dir, 30.0)?;
+            let path = files.get(args.frame).with_context(|| {
+                format!(
+                    "--frame {}: the folder has {} frames",
+                    args.frame,
+                    files.len()
+                )
+            })?;
+            let bytes =
+                std::fs::read(path).with_context(|| format!("cannot read {}", path.display()))?;
+            decode::decode(&bytes).with_context(|| format!("{}", path.display()))?
+        }
+        SourceSpec::Render => {
+            let file = CalibrationFile {
+                corners_px: args.corners.unwrap_or(RENDER_CAMERA.corners_px),
+                ..RENDER_CAMERA
+            };
+            let cal = Calibration::new(file, &ScreenParams::PAPER).context("--corners")?;
+            render(
+                &Look::default(),
+                &cal,
+                &[(-100.0, -100.0)],
+                &mut Noise::new(1),
+            )?
+            .0
+        }
+        SourceSpec::V4l { device, .. } => bail!(
+            "--source v4l:{}: this build reads no V4L2 webcam; save a frame of the screen to a \
+             folder and give file:DIR",
+            device.display()
+        ),
+    };
+    let found = crate::camera::calibrate::find_screen(&frame, args.k1)?;
+    let text = toml::to_string(&found.file)?;
+    std::fs::write(&args.output, &text)
+        .with_context(|| format!("cannot write {}", args.output.display()))?;
+    if args.json {
+        laser_kit::outln!(
+            "{}",
+            serde_json::json!({
+                "calibration": found.file,
+                "edge_rms_px": found.edge_rms_px,
+                "edge_points": found.edge_points,
+                "area_px": found.area_px,
+            })
+        )?;
+    }
+    tracing::info!(
+        "the screen's corners {:?} px, k1 {:.4}, edges straight within {:.2} px RMS ({} points): \
+         {}",
+        found.file.corners_px,
+        found.file.k1,
+        found.edge_rms_px,
+        found.edge_points,
+        args.output.display()
+    );
+    Ok(())
 }
 
 /// `--corners`: four `X,Y` pairs separated by `;`.
@@ -197,6 +310,12 @@ impl Counts {
 
 /// `laser camera`.
 pub fn run(args: &CameraArgs) -> Result<()> {
+    if let Some(Action::Calibrate(c)) = &args.action {
+        return calibrate(c);
+    }
+    let Some(source) = &args.source else {
+        bail!("--source is needed");
+    };
     let fps = args.fps.unwrap_or(30.0);
     if !(fps.is_finite() && fps > 0.0 && fps <= 1000.0) {
         bail!("--fps {fps}: a frame rate from 0 to 1000 Hz");
@@ -207,7 +326,7 @@ pub fn run(args: &CameraArgs) -> Result<()> {
         .transpose()?;
     let model = args.model.load()?;
     let screen = model.screen;
-    let calibration = match (&args.calib, args.corners, &args.source) {
+    let calibration = match (&args.calib, args.corners, source) {
         (Some(path), _, _) => Some(load_calibration(path, &screen)?),
         (None, Some(corners), SourceSpec::Render) => Some(
             Calibration::new(
@@ -224,17 +343,17 @@ pub fn run(args: &CameraArgs) -> Result<()> {
         (None, Some(_), _) => None,
         (None, None, _) => bail!(
             "--source {}: where is the screen? Give --corners X,Y;X,Y;X,Y;X,Y or --calib FILE",
-            describe(&args.source)
+            describe(source)
         ),
     };
-    if let SourceSpec::V4l { device, .. } = &args.source {
+    if let SourceSpec::V4l { device, .. } = source {
         bail!(
             "--source v4l:{}: this build reads no V4L2 webcam; record its frames to a folder \
              (file:DIR) or use the virtual webcam (render)",
             device.display()
         );
     }
-    if args.offline && matches!(args.source, SourceSpec::Render) && args.frames == Some(0) {
+    if args.offline && matches!(source, SourceSpec::Render) && args.frames == Some(0) {
         bail!("--frames 0: nothing to draw");
     }
     let mut saving = match &args.save {
@@ -259,7 +378,7 @@ pub fn run(args: &CameraArgs) -> Result<()> {
             })?;
         (Some(session), Some(keys))
     };
-    let dots = match (&session, &keys, &args.source) {
+    let dots = match (&session, &keys, source) {
         (Some(s), Some(k), SourceSpec::Render) => Some(follow_dot(s, k)?),
         _ => None,
     };
@@ -325,7 +444,7 @@ pub fn run(args: &CameraArgs) -> Result<()> {
         // A folder's frames by their own clock: the capture is when the
         // frame is due after the first.
         let t0 = *first_t.get_or_insert(c.t_s);
-        let latency_ms = (!args.offline && !matches!(args.source, SourceSpec::Render))
+        let latency_ms = (!args.offline && !matches!(source, SourceSpec::Render))
             .then(|| (started.elapsed().as_secs_f64() - (c.t_s - t0)) * 1e3);
         if let (Some(s), Some(k)) = (&session, &keys) {
             let sample = HwCamera {
@@ -510,7 +629,7 @@ fn read_frames(
     tx: &std::sync::mpsc::SyncSender<Captured>,
 ) -> Result<()> {
     let limit = args.frames.unwrap_or(u64::MAX);
-    match &args.source {
+    match args.source.as_ref().context("--source is needed")? {
         SourceSpec::Dir(dir) => {
             let (files, times) = folder(dir, fps)?;
             let started = Instant::now();

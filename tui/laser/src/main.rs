@@ -125,9 +125,14 @@ fn main() -> ExitCode {
             let text = e.to_string();
             let mut lines = text.lines().map(str::trim).filter(|l| !l.is_empty());
             let first = lines.next().unwrap_or("invalid arguments");
-            // A flag with a fixed set of values lists them on a line of its own.
-            match lines.find(|l| l.starts_with("[possible values:")) {
+            // A flag with a fixed set of values lists them on a line of its
+            // own; the arguments missing are on the lines after the first.
+            let rest: Vec<&str> = lines.take_while(|l| !l.starts_with("Usage:")).collect();
+            match rest.iter().find(|l| l.starts_with("[possible values:")) {
                 Some(values) => eprintln!("{first} {values} (see `laser --help`)"),
+                None if first.ends_with("were not provided:") => {
+                    eprintln!("{first} {} (see `laser --help`)", rest.join(", "));
+                }
                 None => eprintln!("{first} (see `laser --help`)"),
             }
             return ExitCode::from(2);
