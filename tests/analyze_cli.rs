@@ -379,6 +379,8 @@ fn bench_reports_each_figure() {
         "ssh: the same with 20 sessions at 20 fps (worse of 2)",
         "ssh: bytes per session per second (80x24, 20 fps)",
         "fleet: units at 200 Hz on one router, no loss, frames < 2 ms",
+        "camera: find the dot in a 640x480 frame",
+        "camera: the same, JPEG quality 80, RMS",
         "fleet: router CPU per unit at that count",
     ] {
         assert!(names.contains(&wanted), "{wanted} missing from {names:?}");
@@ -388,7 +390,7 @@ fn bench_reports_each_figure() {
         assert!(
             [
                 "us", "ms", "KB/s", "msg/s", "steps/s", "msg", "x", "fps", "units", "% core",
-                "points", "madd"
+                "points", "madd", "px"
             ]
             .contains(&unit),
             "{f}"

@@ -21,9 +21,9 @@ pub(crate) struct Args {
     #[arg(long)]
     pub quick: bool,
     /// Only these parts: analysis, twin, dashboard, ssh, recordings,
-    /// bridge, fleet (repeatable; all by default), or soak (only when
+    /// bridge, camera, fleet (repeatable; all by default), or soak (only when
     /// named: a lab of processes left running for `--soak-s`).
-    #[arg(long, value_name = "PART", value_parser = ["analysis", "twin", "dashboard", "ssh", "recordings", "bridge", "fleet", "soak"])]
+    #[arg(long, value_name = "PART", value_parser = ["analysis", "twin", "dashboard", "ssh", "recordings", "bridge", "camera", "fleet", "soak"])]
     pub only: Vec<String>,
     /// How long the soak runs, s (10 minutes by default).
     #[arg(long, value_name = "S", default_value_t = 600.0)]
@@ -54,6 +54,9 @@ pub(crate) fn run(args: &Args) -> Result<()> {
     }
     if wanted("bridge") {
         figures.extend(bridge::node::figures(divide)?);
+    }
+    if wanted("camera") {
+        figures.extend(bridge::node::camera::figures(args.rounds)?);
     }
     if wanted("fleet") {
         figures.extend(tui::fleet::bench::figures(divide)?);
