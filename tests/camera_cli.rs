@@ -313,3 +313,86 @@ async fn the_virtual_webcam_sees_the_twins_dot_and_publishes_it() {
             .all(|w| w[1]["frame"].as_u64() > w[0]["frame"].as_u64())
     );
 }
+
+/// The camera columns of an emulator's CSV trace: frame -> (x, y) for
+/// the frames that found the dot, and how many frames there were.
+fn camera_rows(path: &Path) -> (std::collections::BTreeMap<u64, (f64, f64)>, usize) {
+    let text = std::fs::read_to_string(path).expect("trace");
+    let mut lines = text.lines();
+    let header: Vec<&str> = lines.next().expect("header").split(',').collect();
+    let col = |name: &str| header.iter().position(|h| *h == name).expect(name);
+    let (f, x, y, found) = (
+        col("camera.frame"),
+        col("camera.x_px"),
+        col("camera.y_px"),
+        col("camera.found"),
+    );
+    let (mut seen, mut frames) = (std::collections::BTreeMap::new(), 0);
+    for line in lines {
+        let v: Vec<&str> = line.split(',').collect();
+        let frame: u64 = v[f].parse::<f64>().map_or(0, |n| n as u64);
+        if frame == 0 {
+            continue;
+        }
+        frames += 1;
+        if v[found] == "1" {
+            seen.insert(frame, (v[x].parse().expect("x"), v[y].parse().expect("y")));
+        }
+    }
+    (seen, frames)
+}
+
+#[test]
+fn the_emulated_gimbal_sees_through_the_virtual_webcam() {
+    let dir = scratch("camera-emulate");
+    let run = |camera: &str| {
+        let path = dir.join(format!("{camera}.csv"));
+        let out = laser(&[
+            "bridge",
+            "--emulate",
+            "--fast",
+            "--duration",
+            "6",
+            "--camera",
+            camera,
+            "--to",
+            &format!("csv:{}", path.display()),
+            "--no-multicast-scouting",
+            "-l",
+            &format!("tcp/127.0.0.1:{}", crate::bus::free_port()),
+            "--unit",
+            &crate::bus::unique_unit("emucam"),
+        ]);
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        camera_rows(&path)
+    };
+    // The same gimbal (same seed), its dot given with 0.3 px of noise or
+    // found in rendered frames: the same frames, a fraction of a pixel
+    // apart, while it steps on its own.
+    let (model, n_model) = run("model");
+    let (seen, n_seen) = run("render");
+    assert_eq!(n_model, n_seen);
+    assert!(n_seen >= 10, "{n_seen} frames");
+    assert_eq!(
+        model.keys().collect::<Vec<_>>(),
+        seen.keys().collect::<Vec<_>>()
+    );
+    let d2: Vec<f64> = model
+        .iter()
+        .map(|(k, a)| {
+            let b = seen[k];
+            (a.0 - b.0).powi(2) + (a.1 - b.1).powi(2)
+        })
+        .collect();
+    let rms = (d2.iter().sum::<f64>() / d2.len() as f64).sqrt();
+    assert!(rms < 1.0, "RMS {rms} px");
+    assert!(rms > 0.0, "the rendered camera has noise of its own");
+    let xs: Vec<f64> = seen.values().map(|p| p.0).collect();
+    let spread = xs.iter().copied().fold(f64::NEG_INFINITY, f64::max)
+        - xs.iter().copied().fold(f64::INFINITY, f64::min);
+    assert!(spread > 5.0, "the gimbal stepped: {spread} px");
+}

@@ -40,6 +40,11 @@ pub struct EmulatorOptions {
     /// Time from capture until a frame is reported, ms, in place of
     /// `latency_frames` (a `--plant` file's `[sim] camera_latency_ms`).
     pub camera_latency_ms: Option<f64>,
+    /// See through the virtual webcam (its default camera, with this
+    /// look): each frame is rendered from the gimbal's dot over half a
+    /// frame period and the dot found in it by blob analysis, in place of
+    /// the dot's position with `noise_px` added.
+    pub render: Option<crate::camera::Look>,
 }
 
 impl Default for EmulatorOptions {
@@ -55,8 +60,23 @@ impl Default for EmulatorOptions {
             delay_ms: 0.0,
             plant: None,
             camera_latency_ms: None,
+            render: None,
         }
     }
+}
+
+/// The emulated gimbal's own camera: the virtual webcam and the tracker.
+#[derive(Debug, Clone)]
+struct Seeing {
+    webcam: crate::camera::render::Webcam,
+    table: crate::camera::render::NoiseTable,
+    params: crate::camera::BlobParams,
+    /// The dot over the newest half frame period, cm (None: off the
+    /// screen), one a plant step.
+    exposure: VecDeque<Option<(f64, f64)>>,
+    exposure_steps: usize,
+    /// Frames in which the dot was not found.
+    misses: u64,
 }
 
 /// The emulated gimbal.
@@ -74,6 +94,7 @@ pub struct Emulator {
     /// Time the hardware's clock went on without the gimbal simulated (a
     /// host too busy to keep up), s.
     skipped_s: f64,
+    seeing: Option<Box<Seeing>>,
 }
 
 impl Emulator {
@@ -107,7 +128,30 @@ impl Emulator {
             Some(ms) => (ms * 1e-3 * rate).round().max(0.0) as u64,
             None => camera_every * u64::from(options.latency_frames),
         };
+        let seeing = match options.render {
+            Some(look) => {
+                let calibration = crate::camera::Calibration::new(
+                    crate::camera::render::DEFAULT_CAMERA,
+                    &c.screen,
+                )
+                .map_err(|_| twin::params::InvalidValue {
+                    key: "screen".into(),
+                    value: c.screen.size_cm,
+                    reason: "the virtual webcam cannot see this screen",
+                })?;
+                Some(Box::new(Seeing {
+                    webcam: crate::camera::render::Webcam::new(look, calibration),
+                    table: crate::camera::render::NoiseTable::new(options.seed.wrapping_add(2)),
+                    params: crate::camera::BlobParams::default(),
+                    exposure: VecDeque::new(),
+                    exposure_steps: (camera_every as usize / 2).max(1),
+                    misses: 0,
+                }))
+            }
+            None => None,
+        };
         Ok(Self {
+            seeing,
             latency_steps,
             amp_every: u64::from(sim.timing().controller_every),
             camera_every,
@@ -170,14 +214,27 @@ impl Emulator {
         for _ in 0..steps {
             let k = self.sim.state().step;
             let before = self.sim.state();
+            if let Some(seeing) = self.seeing.as_deref_mut() {
+                seeing
+                    .exposure
+                    .push_back(before.yaw.dot_cm.zip(before.pitch.dot_cm));
+                while seeing.exposure.len() > seeing.exposure_steps {
+                    seeing.exposure.pop_front();
+                }
+            }
             if k.is_multiple_of(self.camera_every) {
                 self.frame += 1;
                 let lost = self.noise.uniform() < self.options.drop_probability;
                 if !lost {
-                    let mut pos = |cm: Option<f64>| {
-                        cm.map(|c| c / px + self.options.noise_px * self.noise.gaussian())
+                    let (x, y) = match self.seeing.as_deref_mut() {
+                        Some(seeing) => seeing.look(&mut self.noise),
+                        None => {
+                            let mut pos = |cm: Option<f64>| {
+                                cm.map(|c| c / px + self.options.noise_px * self.noise.gaussian())
+                            };
+                            (pos(before.yaw.dot_cm), pos(before.pitch.dot_cm))
+                        }
                     };
-                    let (x, y) = (pos(before.yaw.dot_cm), pos(before.pitch.dot_cm));
                     let found = x.is_some() && y.is_some();
                     let frame = HwCamera {
                         t_s: self.t_s(),
@@ -219,5 +276,32 @@ impl Emulator {
             }
         }
         out
+    }
+}
+
+impl Seeing {
+    /// The dot as the camera finds it in a frame rendered from the
+    /// exposure, the paper's screen px (None: not found).
+    fn look(&mut self, noise: &mut Noise) -> (Option<f64>, Option<f64>) {
+        // A dot off the screen for part of the exposure is drawn off it.
+        let path: Option<Vec<(f64, f64)>> = {
+            let n = self.exposure.len();
+            let every = (n / 8).max(1);
+            self.exposure.iter().step_by(every).copied().collect()
+        };
+        let path = path.unwrap_or_else(|| vec![(-100.0, -100.0)]);
+        match self.webcam.frame(&path, noise, &self.table) {
+            Ok((frame, _)) => {
+                let t = crate::camera::track(&frame, self.webcam.calibration(), &self.params);
+                if !t.found {
+                    self.misses += 1;
+                }
+                (t.x_px, t.y_px)
+            }
+            Err(_) => {
+                self.misses += 1;
+                (None, None)
+            }
+        }
     }
 }

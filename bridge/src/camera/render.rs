@@ -12,9 +12,18 @@
 use serde::Serialize;
 use twin::rng::Noise;
 
-use super::calib::Calibration;
+use super::calib::{Calibration, CalibrationFile};
 use super::frame::{Frame, FrameError};
 use super::homography::Point;
+
+/// The virtual webcam's geometry when none is given: a 640x480 camera
+/// below and to the left of the screen's axis, slightly barrel-distorted.
+pub const DEFAULT_CAMERA: CalibrationFile = CalibrationFile {
+    width_px: 640,
+    height_px: 480,
+    corners_px: [[142.0, 452.0], [515.0, 440.0], [498.0, 47.0], [165.0, 30.0]],
+    k1: -0.08,
+};
 
 /// How the virtual camera sees.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -93,86 +102,158 @@ pub enum RenderError {
 
 /// Renders the frame of the dot passing through `path_cm` (screen cm, x
 /// from the left, y from the bottom; evenly over the exposure) as the
-/// camera of `calibration` sees it.
+/// camera of `calibration` sees it, each pixel's noise drawn from `noise`.
 pub fn render(
     look: &Look,
     calibration: &Calibration,
     path_cm: &[Point],
     noise: &mut Noise,
 ) -> Result<(Frame, Truth), RenderError> {
-    if path_cm.is_empty() {
-        return Err(RenderError::NoPath);
+    Webcam::new(*look, *calibration).draw(path_cm, || noise.gaussian())
+}
+
+/// The virtual webcam with what does not change between its frames
+/// worked out once: where each pixel looks on the screen and the lit
+/// screen and wall without the dot.
+#[derive(Debug, Clone)]
+pub struct Webcam {
+    look: Look,
+    calibration: Calibration,
+    /// Per pixel, the paper's screen px it sees (NaN off the screen).
+    screen_px: Vec<(f32, f32)>,
+    /// Per pixel, the lit screen or wall's r g b and the vignetting.
+    backdrop: Vec<[f32; 4]>,
+}
+
+/// Gaussian samples a [`Webcam::frame`] draws its noise from.
+const NOISE_TABLE: usize = 1 << 16;
+
+impl Webcam {
+    /// The webcam of `calibration` with `look`.
+    #[must_use]
+    pub fn new(look: Look, calibration: Calibration) -> Self {
+        let file = calibration.file();
+        let (w, h) = (file.width_px, file.height_px);
+        let side = calibration.screen().resolution_px;
+        let (cx, cy) = ((w as f64 - 1.0) / 2.0, (h as f64 - 1.0) / 2.0);
+        let diag2 = cx * cx + cy * cy;
+        let mut screen_px = Vec::with_capacity(w * h);
+        let mut backdrop = Vec::with_capacity(w * h);
+        for y in 0..h {
+            for x in 0..w {
+                let (fx, fy) = (x as f64, y as f64);
+                let vig = 1.0 - look.vignetting * ((fx - cx).powi(2) + (fy - cy).powi(2)) / diag2;
+                let s = calibration
+                    .to_screen_px((fx, fy))
+                    .filter(|s| (0.0..=side).contains(&s.0) && (0.0..=side).contains(&s.1));
+                let base = match s {
+                    Some(_) => [look.screen_dn * vig; 3],
+                    None => look.wall_dn.map(|v| v * vig),
+                };
+                screen_px.push(s.map_or((f32::NAN, f32::NAN), |s| (s.0 as f32, s.1 as f32)));
+                backdrop.push([base[0] as f32, base[1] as f32, base[2] as f32, vig as f32]);
+            }
+        }
+        Self {
+            look,
+            calibration,
+            screen_px,
+            backdrop,
+        }
     }
-    if path_cm
-        .iter()
-        .any(|p| !(p.0.is_finite() && p.1.is_finite()))
-    {
-        return Err(RenderError::NotFinite);
+
+    /// The calibration it sees through.
+    #[must_use]
+    pub fn calibration(&self) -> &Calibration {
+        &self.calibration
     }
-    let file = calibration.file();
-    let (w, h) = (file.width_px, file.height_px);
-    let screen = calibration.screen();
-    let k = screen.resolution_px / screen.size_cm;
-    let side = screen.resolution_px;
-    // The exposure's positions, in screen px, at most `exposure_samples`.
-    let n = look.exposure_samples.clamp(1, path_cm.len().max(1) * 64);
-    let at = |t: f64| {
-        let f = t * (path_cm.len() - 1) as f64;
-        let (i, u) = (f.floor() as usize, f.fract());
-        let (a, b) = (path_cm[i], path_cm[(i + 1).min(path_cm.len() - 1)]);
-        ((a.0 + (b.0 - a.0) * u) * k, (a.1 + (b.1 - a.1) * u) * k)
-    };
-    let samples: Vec<Point> = (0..n)
-        .map(|i| {
-            at(if n == 1 {
-                0.5
-            } else {
-                i as f64 / (n - 1) as f64
-            })
+
+    /// A frame of the dot along `path_cm`, its noise taken from a table of
+    /// Gaussian samples at a place `noise` picks (fast enough for an
+    /// emulated camera at its frame rate; [`render`] draws each pixel's
+    /// noise afresh).
+    pub fn frame(
+        &self,
+        path_cm: &[Point],
+        noise: &mut Noise,
+        table: &NoiseTable,
+    ) -> Result<(Frame, Truth), RenderError> {
+        let start = (noise.uniform() * NOISE_TABLE as f64) as usize;
+        let stride = 2 * ((noise.uniform() * 4096.0) as usize) + 1;
+        let mut k = start;
+        self.draw(path_cm, || {
+            k = (k + stride) & (NOISE_TABLE - 1);
+            table.0[k]
         })
-        .collect();
-    let centre = (
-        samples.iter().map(|p| p.0).sum::<f64>() / n as f64,
-        samples.iter().map(|p| p.1).sum::<f64>() / n as f64,
-    );
-    let sigma_px = (look.dot_sigma_cm * k).max(1e-3);
-    let reach = 6.0 * sigma_px;
-    let (lo, hi) = samples.iter().fold(
-        (
-            (f64::INFINITY, f64::INFINITY),
-            (f64::NEG_INFINITY, f64::NEG_INFINITY),
-        ),
-        |(lo, hi), p| {
+    }
+
+    fn draw(
+        &self,
+        path_cm: &[Point],
+        mut noise: impl FnMut() -> f64,
+    ) -> Result<(Frame, Truth), RenderError> {
+        if path_cm.is_empty() {
+            return Err(RenderError::NoPath);
+        }
+        if path_cm
+            .iter()
+            .any(|p| !(p.0.is_finite() && p.1.is_finite()))
+        {
+            return Err(RenderError::NotFinite);
+        }
+        let look = &self.look;
+        let calibration = &self.calibration;
+        let file = calibration.file();
+        let (w, h) = (file.width_px, file.height_px);
+        let screen = calibration.screen();
+        let k = screen.resolution_px / screen.size_cm;
+        // The exposure's positions, in screen px, at most
+        // `exposure_samples`.
+        let n = look.exposure_samples.clamp(1, path_cm.len() * 64);
+        let at = |t: f64| {
+            let f = t * (path_cm.len() - 1) as f64;
+            let (i, u) = (f.floor() as usize, f.fract());
+            let (a, b) = (path_cm[i], path_cm[(i + 1).min(path_cm.len() - 1)]);
+            ((a.0 + (b.0 - a.0) * u) * k, (a.1 + (b.1 - a.1) * u) * k)
+        };
+        let samples: Vec<Point> = (0..n)
+            .map(|i| {
+                at(if n == 1 {
+                    0.5
+                } else {
+                    i as f64 / (n - 1) as f64
+                })
+            })
+            .collect();
+        let centre = (
+            samples.iter().map(|p| p.0).sum::<f64>() / n as f64,
+            samples.iter().map(|p| p.1).sum::<f64>() / n as f64,
+        );
+        let sigma_px = (look.dot_sigma_cm * k).max(1e-3);
+        let reach = 6.0 * sigma_px;
+        let (lo, hi) = samples.iter().fold(
             (
-                (lo.0.min(p.0), lo.1.min(p.1)),
-                (hi.0.max(p.0), hi.1.max(p.1)),
-            )
-        },
-    );
-    let (cx, cy) = ((w as f64 - 1.0) / 2.0, (h as f64 - 1.0) / 2.0);
-    let diag2 = cx * cx + cy * cy;
-    let mut rgb = Vec::with_capacity(w * h * 3);
-    for y in 0..h {
-        for x in 0..w {
-            let (fx, fy) = (x as f64, y as f64);
-            let vig = 1.0 - look.vignetting * ((fx - cx).powi(2) + (fy - cy).powi(2)) / diag2;
-            let s = calibration.to_screen_px((fx, fy));
-            let on = s.is_some_and(|s| (0.0..=side).contains(&s.0) && (0.0..=side).contains(&s.1));
-            let mut px = if on {
-                [look.screen_dn * vig; 3]
-            } else {
-                look.wall_dn.map(|v| v * vig)
-            };
-            if let Some(s) = s.filter(|_| on)
-                && s.0 > lo.0 - reach
-                && s.0 < hi.0 + reach
-                && s.1 > lo.1 - reach
-                && s.1 < hi.1 + reach
-            {
+                (f64::INFINITY, f64::INFINITY),
+                (f64::NEG_INFINITY, f64::NEG_INFINITY),
+            ),
+            |(lo, hi), p| {
+                (
+                    (lo.0.min(p.0), lo.1.min(p.1)),
+                    (hi.0.max(p.0), hi.1.max(p.1)),
+                )
+            },
+        );
+        let mut rgb = Vec::with_capacity(w * h * 3);
+        for (s, base) in self.screen_px.iter().zip(&self.backdrop) {
+            let mut px = [f64::from(base[0]), f64::from(base[1]), f64::from(base[2])];
+            let (sx, sy) = (f64::from(s.0), f64::from(s.1));
+            // NaN (off the screen) fails every comparison.
+            if sx > lo.0 - reach && sx < hi.0 + reach && sy > lo.1 - reach && sy < hi.1 + reach {
+                let vig = f64::from(base[3]);
                 let i = samples
                     .iter()
                     .map(|d| {
-                        let d2 = (s.0 - d.0).powi(2) + (s.1 - d.1).powi(2);
+                        let d2 = (sx - d.0).powi(2) + (sy - d.1).powi(2);
                         (-d2 / (2.0 * sigma_px * sigma_px)).exp()
                     })
                     .sum::<f64>()
@@ -183,29 +264,42 @@ pub fn render(
                 px[2] += core;
             }
             for v in px {
-                let noisy = v + look.noise_dn * noise.gaussian();
+                let noisy = v + look.noise_dn * noise();
                 rgb.push(noisy.round().clamp(0.0, 255.0) as u8);
             }
         }
+        let frame = Frame::new(w, h, rgb)?;
+        let frame = match look.jpeg_quality {
+            Some(q) => jpeg_round_trip(&frame, q)?,
+            None => frame,
+        };
+        let image = calibration
+            .screen_px_to_image(centre)
+            .unwrap_or((f64::NAN, f64::NAN));
+        Ok((
+            frame,
+            Truth {
+                x_px: centre.0,
+                y_px: centre.1,
+                x_img: image.0,
+                y_img: image.1,
+                on_screen: calibration.on_screen(centre),
+            },
+        ))
     }
-    let frame = Frame::new(w, h, rgb)?;
-    let frame = match look.jpeg_quality {
-        Some(q) => jpeg_round_trip(&frame, q)?,
-        None => frame,
-    };
-    let image = calibration
-        .screen_px_to_image(centre)
-        .unwrap_or((f64::NAN, f64::NAN));
-    Ok((
-        frame,
-        Truth {
-            x_px: centre.0,
-            y_px: centre.1,
-            x_img: image.0,
-            y_img: image.1,
-            on_screen: calibration.on_screen(centre),
-        },
-    ))
+}
+
+/// Standard normal samples for [`Webcam::frame`].
+#[derive(Debug, Clone)]
+pub struct NoiseTable(Vec<f64>);
+
+impl NoiseTable {
+    /// The table from `seed`.
+    #[must_use]
+    pub fn new(seed: u64) -> Self {
+        let mut n = Noise::new(seed);
+        Self((0..NOISE_TABLE).map(|_| n.gaussian()).collect())
+    }
 }
 
 /// The frame as a JPEG of `quality` would give it back.

@@ -229,14 +229,7 @@ fn parse_corners(text: &str) -> Result<[[f64; 2]; 4], String> {
     Ok([pair(a)?, pair(b)?, pair(c)?, pair(d)?])
 }
 
-/// The virtual webcam's geometry when none is given: a 640x480 camera
-/// below and to the left of the screen's axis, slightly barrel-distorted.
-pub const RENDER_CAMERA: CalibrationFile = CalibrationFile {
-    width_px: 640,
-    height_px: 480,
-    corners_px: [[142.0, 452.0], [515.0, 440.0], [498.0, 47.0], [165.0, 30.0]],
-    k1: -0.08,
-};
+use crate::camera::render::DEFAULT_CAMERA as RENDER_CAMERA;
 
 /// The longest frame queue between the reader and the tracker.
 const QUEUE: usize = 8;

@@ -93,6 +93,7 @@ fn options(args: &Args) -> Result<EmulatorOptions> {
         // The camera of a `--plant` file closes the loop: its latency is the
         // controller's delay too, unless --delay-ms says otherwise.
         delay_ms: args.delay_ms.or(camera_latency_ms).unwrap_or(0.0),
+        render: (args.camera == "render").then(crate::camera::Look::default),
         ..EmulatorOptions::default()
     })
 }

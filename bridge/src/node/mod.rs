@@ -96,6 +96,11 @@ pub struct Args {
     /// Emulator: probability that a camera frame is lost.
     #[arg(long, value_name = "P", default_value_t = 0.02)]
     pub drop: f64,
+    /// Emulator: how its camera sees the dot: model (the dot's position
+    /// with --noise-px added) or render (a frame of the virtual webcam,
+    /// the dot found in it by blob analysis).
+    #[arg(long, value_name = "HOW", value_parser = ["model", "render"], default_value = "model")]
+    pub camera: String,
     /// Emulator: seconds to wait at the centre for a twin before stepping
     /// by itself, and how long a twin may go quiet before it is gone (at
     /// least 1 s).
