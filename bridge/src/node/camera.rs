@@ -763,32 +763,6 @@ fn folder(dir: &Path, fps: f64) -> Result<(Vec<PathBuf>, Vec<f64>)> {
     Ok((files, times))
 }
 
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn corners_are_four_pairs_or_a_sentence_says_what_is_wrong() {
-        assert_eq!(
-            parse_corners("1,2;3,4;5,6;7,8"),
-            Ok([[1.0, 2.0], [3.0, 4.0], [5.0, 6.0], [7.0, 8.0]])
-        );
-        assert_eq!(
-            parse_corners("1,2;3,4;5,6").expect_err("three"),
-            "3 corners given, 4 needed: X,Y;X,Y;X,Y;X,Y"
-        );
-        assert_eq!(
-            parse_corners("1,2;3,4;5,6;7").expect_err("no y"),
-            "corner \"7\" is not X,Y"
-        );
-        assert!(
-            parse_corners("1,2;3,4;5,6;7,inf")
-                .expect_err("inf")
-                .contains("no finite number")
-        );
-    }
-}
-
 /// `laser bench --only camera`: the blob analysis alone and with JPEG
 /// decoding on 640x480 and 1280x720 frames of the virtual webcam (each a
 /// median of `rounds`), and the centre's accuracy against the truth on 40
@@ -868,4 +842,30 @@ pub fn figures(rounds: usize) -> Result<Vec<twin::bench::Figure>> {
         ));
     }
     Ok(out)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn corners_are_four_pairs_or_a_sentence_says_what_is_wrong() {
+        assert_eq!(
+            parse_corners("1,2;3,4;5,6;7,8"),
+            Ok([[1.0, 2.0], [3.0, 4.0], [5.0, 6.0], [7.0, 8.0]])
+        );
+        assert_eq!(
+            parse_corners("1,2;3,4;5,6").expect_err("three"),
+            "3 corners given, 4 needed: X,Y;X,Y;X,Y;X,Y"
+        );
+        assert_eq!(
+            parse_corners("1,2;3,4;5,6;7").expect_err("no y"),
+            "corner \"7\" is not X,Y"
+        );
+        assert!(
+            parse_corners("1,2;3,4;5,6;7,inf")
+                .expect_err("inf")
+                .contains("no finite number")
+        );
+    }
 }
