@@ -396,3 +396,92 @@ fn the_emulated_gimbal_sees_through_the_virtual_webcam() {
         - xs.iter().copied().fold(f64::INFINITY, f64::min);
     assert!(spread > 5.0, "the gimbal stepped: {spread} px");
 }
+
+#[test]
+fn the_dot_is_found_no_worse_than_by_opencvs_threshold_and_moments() {
+    let dir = scratch("camera-opencv").join("frames");
+    let d = dir.to_str().expect("utf-8");
+    let (_, _) = lines(&[
+        "camera",
+        "--source",
+        "render",
+        "--offline",
+        "--frames",
+        "30",
+        "--jpeg",
+        "80",
+        "--seed",
+        "21",
+        "--save",
+        d,
+    ]);
+    let calib = dir.join("calib.toml");
+    let (ours, _) = lines(&[
+        "camera",
+        "--source",
+        &format!("file:{d}"),
+        "--calib",
+        calib.to_str().expect("utf-8"),
+        "--offline",
+        "--json",
+    ]);
+    let script = crate::support::repo_root().join("tests/python/opencv_dot.py");
+    let out = Command::new(crate::support::python())
+        .arg(&script)
+        .arg(&dir)
+        .output()
+        .expect("python runs");
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let theirs: Vec<Value> = String::from_utf8_lossy(&out.stdout)
+        .lines()
+        .map(|l| serde_json::from_str(l).expect("JSON"))
+        .collect();
+    // The image-pixel truth of each frame.
+    let truth: Vec<(f64, f64)> = std::fs::read_to_string(dir.join("truth.csv"))
+        .expect("truth")
+        .lines()
+        .skip(1)
+        .map(|l| {
+            let f: Vec<&str> = l.split(',').collect();
+            (f[3].parse().expect("x_img"), f[4].parse().expect("y_img"))
+        })
+        .collect();
+    let rms = |found: Vec<(f64, f64)>| {
+        assert_eq!(found.len(), truth.len(), "every frame has its dot");
+        let s: f64 = found
+            .iter()
+            .zip(&truth)
+            .map(|(a, t)| (a.0 - t.0).powi(2) + (a.1 - t.1).powi(2))
+            .sum();
+        (s / truth.len() as f64).sqrt()
+    };
+    let ours = rms(ours
+        .iter()
+        .filter(|l| l["found"] == true)
+        .map(|l| {
+            (
+                l["blob"]["x_img"].as_f64().expect("x"),
+                l["blob"]["y_img"].as_f64().expect("y"),
+            )
+        })
+        .collect());
+    let opencv = rms(theirs[..theirs.len() - 1]
+        .iter()
+        .filter(|l| l["found"] == true)
+        .map(|l| {
+            (
+                l["x_img"].as_f64().expect("x"),
+                l["y_img"].as_f64().expect("y"),
+            )
+        })
+        .collect());
+    assert!(ours < 0.35, "ours {ours} px RMS");
+    assert!(
+        ours <= opencv * 1.05,
+        "ours {ours} px RMS, OpenCV's {opencv}"
+    );
+}

@@ -24,7 +24,8 @@
 //!    stretches the dot, a line of glare is stretched far more), and the
 //!    red share (the ring's chroma against the whole red excess).
 //! 5. The centre: the centroid weighted by the red excess, core and ring,
-//!    sub-pixel.
+//!    over the region and 3 px around it (its faint edge weighed the same
+//!    on every side), sub-pixel.
 //! 6. The verdict: the strongest candidate, unless a second is nearly as
 //!    strong and as bright (`rival_ratio`): two candidates of similar
 //!    strength are no dot. A reflection far dimmer than the dot is
@@ -422,6 +423,81 @@ fn fill_holes(members: &mut Vec<usize>, seen: &mut [bool], w: usize) {
     }
 }
 
+/// How far around a dot's strong ring its centre's weights reach, px:
+/// the dot's faint edge is weighed too, the same on every side (a cut at
+/// a low threshold follows the noise).
+const CENTRE_MARGIN_PX: usize = 3;
+/// The strong ring: at least half its strongest chroma (the contour at
+/// half the peak, where the profile is steepest).
+const CENTRE_LEVEL: f32 = 0.5;
+
+/// The centroid of the red channel over `members` and every pixel within
+/// `margin` of one (a disc), weighed by its excess over the median red of
+/// a ring 4 px wide around that disc (the screen right next to the dot:
+/// JPEG's blocks and the light change less over it than over the
+/// background's square); `None` if they weigh nothing.
+fn centre_around(
+    members: &[usize],
+    red: &[u8],
+    w: usize,
+    h: usize,
+    margin: usize,
+) -> Option<(f64, f64)> {
+    const RING_PX: usize = 4;
+    let (mut x0, mut y0, mut x1, mut y1) = (usize::MAX, usize::MAX, 0, 0);
+    for &i in members {
+        let (x, y) = (i % w, i / w);
+        (x0, y0, x1, y1) = (x0.min(x), y0.min(y), x1.max(x), y1.max(y));
+    }
+    let outer = margin + RING_PX;
+    let (x0, y0) = (x0.saturating_sub(outer), y0.saturating_sub(outer));
+    let (x1, y1) = ((x1 + outer).min(w - 1), (y1 + outer).min(h - 1));
+    let bw = x1 - x0 + 1;
+    // The squared distance to the nearest member, up to `outer`.
+    let mut near = vec![usize::MAX; bw * (y1 - y0 + 1)];
+    let o = outer as isize;
+    for &i in members {
+        let (x, y) = ((i % w) as isize, (i / w) as isize);
+        for dy in -o..=o {
+            for dx in -o..=o {
+                let d2 = (dx * dx + dy * dy) as usize;
+                let (nx, ny) = (x + dx, y + dy);
+                if d2 > outer * outer
+                    || nx < x0 as isize
+                    || ny < y0 as isize
+                    || nx > x1 as isize
+                    || ny > y1 as isize
+                {
+                    continue;
+                }
+                let k = (ny as usize - y0) * bw + (nx as usize - x0);
+                near[k] = near[k].min(d2);
+            }
+        }
+    }
+    let at = |k: usize| (y0 + k / bw) * w + x0 + k % bw;
+    let mut ring: Vec<f32> = near
+        .iter()
+        .enumerate()
+        .filter(|(_, d)| **d > margin * margin && **d <= outer * outer)
+        .map(|(k, _)| f32::from(red[at(k)]))
+        .collect();
+    let background = f64::from(median(&mut ring));
+    let (mut sw, mut sx, mut sy) = (0.0, 0.0, 0.0);
+    for (k, _) in near
+        .iter()
+        .enumerate()
+        .filter(|(_, d)| **d <= margin * margin)
+    {
+        let i = at(k);
+        let e = (f64::from(red[i]) - background).max(0.0);
+        sw += e;
+        sx += e * (i % w) as f64;
+        sy += e * (i / w) as f64;
+    }
+    (sw > 0.0).then(|| (sx / sw, sy / sw))
+}
+
 /// Finds the laser dot in `frame`.
 #[must_use]
 pub fn detect(frame: &Frame, params: &BlobParams) -> Detection {
@@ -573,6 +649,18 @@ pub fn detect(frame: &Frame, params: &BlobParams) -> Detection {
         } else if b.red_share < params.min_red_share || s.w <= 0.0 {
             not_red += 1;
         } else {
+            // The centre's region: where the ring is strong (its contour
+            // steep, so the noise hardly moves it), and a disc around.
+            let strong = members.iter().map(|&i| ring[i]).fold(seed, f32::max) * CENTRE_LEVEL;
+            let core: Vec<usize> = members
+                .iter()
+                .copied()
+                .filter(|&i| ring[i] >= strong.max(seed))
+                .collect();
+            let core = if core.is_empty() { &members } else { &core };
+            if let Some((x, y)) = centre_around(core, &red.v, w, h, CENTRE_MARGIN_PX) {
+                (b.x_img, b.y_img) = (x, y);
+            }
             accepted.push(b);
         }
     }
