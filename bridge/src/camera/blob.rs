@@ -252,59 +252,51 @@ impl Plane {
     }
 
     /// The grey-level opening by a square of side `2 r + 1`: erosion
-    /// then dilation, each by rows then by columns.
+    /// then dilation, each by rows then by columns. Each pass takes the
+    /// minimum (or maximum) with the line shifted by 1 to `r` either way,
+    /// whole rows at a time (the compiler's vector instructions do 16 or
+    /// 32 pixels at once): `4 (2 r)` passes over the frame.
     fn opening(&self, r: usize) -> Vec<u8> {
-        let (w, h) = (self.w, self.h);
         let mut a = self.v.clone();
-        let mut b = vec![0u8; w * h];
-        let mut line = Vec::with_capacity(w.max(h));
-        let mut deque = std::collections::VecDeque::with_capacity(w.max(h));
-        for min in [true, false] {
-            for y in 0..h {
-                slide(&a[y * w..(y + 1) * w], &mut line, &mut deque, r, min);
-                b[y * w..(y + 1) * w].copy_from_slice(&line);
-            }
-            let mut column = Vec::with_capacity(h);
-            for x in 0..w {
-                column.clear();
-                column.extend((0..h).map(|y| b[y * w + x]));
-                slide(&column, &mut line, &mut deque, r, min);
-                for (y, &v) in line.iter().enumerate() {
-                    a[y * w + x] = v;
-                }
-            }
-        }
+        let mut b = vec![0u8; self.w * self.h];
+        morph::<true>(&mut a, &mut b, self.w, self.h, r);
+        morph::<false>(&mut a, &mut b, self.w, self.h, r);
         a
     }
 }
 
-/// The minimum (or maximum) of `src` over `[i - r, i + r]` (clipped to
-/// the line) for every `i`, into `out`: a monotonic queue, each value in
-/// and out once.
-fn slide(
-    src: &[u8],
-    out: &mut Vec<u8>,
-    deque: &mut std::collections::VecDeque<usize>,
-    r: usize,
-    min: bool,
-) {
-    out.clear();
-    deque.clear();
-    let n = src.len();
-    let worse = |a: u8, b: u8| if min { a >= b } else { a <= b };
-    let mut next = 0;
-    for i in 0..n {
-        while next < n && next <= i + r {
-            while deque.back().is_some_and(|&j| worse(src[j], src[next])) {
-                deque.pop_back();
+/// The pixel-wise minimum (`MIN`) or maximum of two lines.
+#[inline(always)]
+fn combine<const MIN: bool>(dst: &mut [u8], src: &[u8]) {
+    for (d, &s) in dst.iter_mut().zip(src) {
+        *d = if MIN { (*d).min(s) } else { (*d).max(s) };
+    }
+}
+
+/// Erosion (`MIN`) or dilation of the `w x h` plane `a` by a square of
+/// side `2 r + 1`, in place (`b` is scratch of the same size).
+fn morph<const MIN: bool>(a: &mut [u8], b: &mut [u8], w: usize, h: usize, r: usize) {
+    // Rows.
+    for y in 0..h {
+        let (src, dst) = (&a[y * w..(y + 1) * w], &mut b[y * w..(y + 1) * w]);
+        dst.copy_from_slice(src);
+        for k in 1..=r.min(w.saturating_sub(1)) {
+            combine::<MIN>(&mut dst[..w - k], &src[k..]);
+            combine::<MIN>(&mut dst[k..], &src[..w - k]);
+        }
+    }
+    // Columns: whole rows against the rows above and below.
+    for y in 0..h {
+        let row = &mut a[y * w..(y + 1) * w];
+        row.copy_from_slice(&b[y * w..(y + 1) * w]);
+        for k in 1..=r {
+            if let Some(up) = y.checked_sub(k) {
+                combine::<MIN>(row, &b[up * w..(up + 1) * w]);
             }
-            deque.push_back(next);
-            next += 1;
+            if y + k < h {
+                combine::<MIN>(row, &b[(y + k) * w..(y + k + 1) * w]);
+            }
         }
-        while deque.front().is_some_and(|&j| j + r < i) {
-            deque.pop_front();
-        }
-        out.push(deque.front().map_or(0, |&j| src[j]));
     }
 }
 

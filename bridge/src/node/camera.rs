@@ -778,16 +778,19 @@ pub fn figures(rounds: usize) -> Result<Vec<twin::bench::Figure>> {
     };
     let params = BlobParams::default();
     let mut out = Vec::new();
-    for (file, detect_name, decode_name) in [
+    // A 120 fps budget on one core at 640x480, 30 fps at 1280x720.
+    for (file, detect_name, decode_name, budget_us) in [
         (
             RENDER_CAMERA,
             "camera: find the dot in a 640x480 frame",
             "camera: decode a 640x480 JPEG (q80) and find the dot",
+            8333.0,
         ),
         (
             hd,
             "camera: find the dot in a 1280x720 frame",
             "camera: decode a 1280x720 JPEG (q80) and find the dot",
+            33333.0,
         ),
     ] {
         let cal = Calibration::new(file, &screen)?;
@@ -797,8 +800,7 @@ pub fn figures(rounds: usize) -> Result<Vec<twin::bench::Figure>> {
             let timed = time_it(rounds, || {
                 std::hint::black_box(track(std::hint::black_box(&frame), &cal, &params));
             });
-            // A 120 fps budget on one core.
-            out.push(Figure::us(detect_name, timed, 8333.0));
+            out.push(Figure::us(detect_name, timed, budget_us));
         } else {
             bail!("the bench's frame has no dot");
         }
@@ -807,7 +809,7 @@ pub fn figures(rounds: usize) -> Result<Vec<twin::bench::Figure>> {
                 std::hint::black_box(track(&f, &cal, &params));
             }
         });
-        out.push(Figure::us(decode_name, timed, 8333.0));
+        out.push(Figure::us(decode_name, timed, budget_us));
     }
     for (quality, name, target) in [
         (
