@@ -22,15 +22,16 @@ fn lines(args: &[&str]) -> (Vec<Value>, String) {
     (lines, stderr)
 }
 
-/// The truth of a saved rendered folder, by frame.
-fn truth(dir: &Path) -> Vec<(f64, f64)> {
+/// The truth of a saved rendered folder, by frame: columns `x` and `y`
+/// of truth.csv (1, 2: the paper's screen px; 3, 4: image px).
+fn truth(dir: &Path, (x, y): (usize, usize)) -> Vec<(f64, f64)> {
     std::fs::read_to_string(dir.join("truth.csv"))
         .expect("truth.csv")
         .lines()
         .skip(1)
         .map(|l| {
             let f: Vec<&str> = l.split(',').collect();
-            (f[1].parse().expect("x_px"), f[2].parse().expect("y_px"))
+            (f[x].parse().expect("x"), f[y].parse().expect("y"))
         })
         .collect()
 }
@@ -65,7 +66,7 @@ fn rendered_frames_saved_to_a_folder_are_tracked_back_to_their_truth() {
         "--json",
     ]);
     assert!(stderr.contains("12 frames, 12 with the dot"), "{stderr}");
-    let truth = truth(&dir);
+    let truth = truth(&dir, (1, 2));
     let mut sum2 = 0.0;
     for (i, (line, (x, y))) in tracked.iter().zip(&truth).enumerate() {
         assert_eq!(line["frame"], i as u64, "{line}");
@@ -441,15 +442,7 @@ fn the_dot_is_found_no_worse_than_by_opencvs_threshold_and_moments() {
         .map(|l| serde_json::from_str(l).expect("JSON"))
         .collect();
     // The image-pixel truth of each frame.
-    let truth: Vec<(f64, f64)> = std::fs::read_to_string(dir.join("truth.csv"))
-        .expect("truth")
-        .lines()
-        .skip(1)
-        .map(|l| {
-            let f: Vec<&str> = l.split(',').collect();
-            (f[3].parse().expect("x_img"), f[4].parse().expect("y_img"))
-        })
-        .collect();
+    let truth = truth(&dir, (3, 4));
     let rms = |found: Vec<(f64, f64)>| {
         assert_eq!(found.len(), truth.len(), "every frame has its dot");
         let s: f64 = found

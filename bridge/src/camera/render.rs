@@ -95,9 +95,9 @@ pub enum RenderError {
     /// The frame could not be made.
     #[error(transparent)]
     Frame(#[from] FrameError),
-    /// JPEG failed.
-    #[error("JPEG: {0}")]
-    Jpeg(String),
+    /// The image could not be encoded or decoded again.
+    #[error("image: {0}")]
+    Encode(String),
 }
 
 /// Renders the frame of the dot passing through `path_cm` (screen cm, x
@@ -305,7 +305,7 @@ impl NoiseTable {
 /// The frame as a JPEG of `quality` would give it back.
 pub fn jpeg_round_trip(frame: &Frame, quality: u8) -> Result<Frame, RenderError> {
     let bytes = encode_jpeg(frame, quality)?;
-    super::decode::decode(&bytes).map_err(|e| RenderError::Jpeg(e.to_string()))
+    super::decode::decode(&bytes).map_err(|e| RenderError::Encode(e.to_string()))
 }
 
 /// The frame as JPEG bytes of `quality` (1-100).
@@ -313,27 +313,24 @@ pub fn encode_jpeg(frame: &Frame, quality: u8) -> Result<Vec<u8>, RenderError> {
     let mut bytes = Vec::new();
     let encoder =
         image::codecs::jpeg::JpegEncoder::new_with_quality(&mut bytes, quality.clamp(1, 100));
-    image::ImageEncoder::write_image(
-        encoder,
-        frame.rgb(),
-        frame.width() as u32,
-        frame.height() as u32,
-        image::ExtendedColorType::Rgb8,
-    )
-    .map_err(|e| RenderError::Jpeg(e.to_string()))?;
+    encode(frame, encoder)?;
     Ok(bytes)
 }
 
 /// The frame as PNG bytes.
 pub fn encode_png(frame: &Frame) -> Result<Vec<u8>, RenderError> {
     let mut bytes = Vec::new();
-    image::ImageEncoder::write_image(
-        image::codecs::png::PngEncoder::new(&mut bytes),
-        frame.rgb(),
-        frame.width() as u32,
-        frame.height() as u32,
-        image::ExtendedColorType::Rgb8,
-    )
-    .map_err(|e| RenderError::Jpeg(e.to_string()))?;
+    encode(frame, image::codecs::png::PngEncoder::new(&mut bytes))?;
     Ok(bytes)
+}
+
+fn encode(frame: &Frame, encoder: impl image::ImageEncoder) -> Result<(), RenderError> {
+    encoder
+        .write_image(
+            frame.rgb(),
+            frame.width() as u32,
+            frame.height() as u32,
+            image::ExtendedColorType::Rgb8,
+        )
+        .map_err(|e| RenderError::Encode(e.to_string()))
 }
