@@ -478,3 +478,81 @@ fn the_dot_is_found_no_worse_than_by_opencvs_threshold_and_moments() {
         "ours {ours} px RMS, OpenCV's {opencv}"
     );
 }
+
+#[test]
+fn a_motion_jpeg_video_is_read_frame_by_frame_at_its_rate() {
+    use bridge::camera::render::{DEFAULT_CAMERA, Look, encode_jpeg, render};
+    let dir = scratch("camera-avi");
+    let cal = bridge::camera::Calibration::new(DEFAULT_CAMERA, &twin::ScreenParams::PAPER)
+        .expect("calibration");
+    let mut noise = twin::rng::Noise::new(8);
+    let (mut jpegs, mut truth) = (Vec::new(), Vec::new());
+    for i in 0..6 {
+        let p = (8.0 + 2.0 * f64::from(i), 20.0 - f64::from(i));
+        let (frame, t) = render(&Look::default(), &cal, &[p], &mut noise).expect("frame");
+        jpegs.push(encode_jpeg(&frame, 85).expect("jpeg"));
+        truth.push((t.x_px, t.y_px));
+    }
+    let video = dir.join("run.avi");
+    std::fs::write(
+        &video,
+        bridge::camera::avi::write_mjpeg(&jpegs, 640, 480, 40_000),
+    )
+    .expect("avi");
+    let calib = dir.join("calib.toml");
+    std::fs::write(
+        &calib,
+        "width_px = 640\nheight_px = 480\n\
+         corners_px = [[142.0, 452.0], [515.0, 440.0], [498.0, 47.0], [165.0, 30.0]]\n\
+         k1 = -0.08\n",
+    )
+    .expect("calib");
+    let (out, stderr) = lines(&[
+        "camera",
+        "--source",
+        &format!("file:{}", video.display()),
+        "--calib",
+        calib.to_str().expect("utf-8"),
+        "--offline",
+        "--json",
+    ]);
+    assert!(stderr.contains("6 frames, 6 with the dot"), "{stderr}");
+    for (i, (line, (x, y))) in out.iter().zip(&truth).enumerate() {
+        // 25 fps from the file's header.
+        assert!((line["t_s"].as_f64().expect("t") - 0.04 * i as f64).abs() < 1e-9);
+        let (fx, fy) = (
+            line["x_px"].as_f64().expect("x"),
+            line["y_px"].as_f64().expect("y"),
+        );
+        assert!((fx - x).hypot(fy - y) < 0.5, "{line}");
+    }
+    // OpenCV's own reader takes the same file.
+    let count = Command::new(crate::support::python())
+        .args([
+            "-c",
+            "import sys, cv2; v = cv2.VideoCapture(sys.argv[1]); n = 0\nwhile v.read()[0]: n += 1\nprint(n)",
+            video.to_str().expect("utf-8"),
+        ])
+        .output()
+        .expect("python");
+    assert_eq!(
+        String::from_utf8_lossy(&count.stdout).trim(),
+        "6",
+        "{count:?}"
+    );
+    // Cut short, the whole frames before the cut are read and it is said.
+    let bytes = std::fs::read(&video).expect("avi");
+    let cut = dir.join("cut.avi");
+    std::fs::write(&cut, &bytes[..bytes.len() * 3 / 4]).expect("cut");
+    let (out, stderr) = lines(&[
+        "camera",
+        "--source",
+        &format!("file:{}", cut.display()),
+        "--calib",
+        calib.to_str().expect("utf-8"),
+        "--offline",
+        "--json",
+    ]);
+    assert!(stderr.contains("the file is cut short"), "{stderr}");
+    assert!((3..6).contains(&out.len()), "{}", out.len());
+}

@@ -5,6 +5,7 @@
 //! emulated gimbal and the tests. No I/O here: callers bring the frames
 //! (decoded by [`decode`]) and their times.
 
+pub mod avi;
 pub mod blob;
 pub mod calib;
 pub mod calibrate;

@@ -8,7 +8,8 @@ use std::str::FromStr;
 /// A source of frames.
 #[derive(Debug, Clone, PartialEq)]
 pub enum SourceSpec {
-    /// `file:DIR`: the PNG and JPEG frames of a folder, in name order.
+    /// `file:DIR`: the PNG and JPEG frames of a folder, in name order; or
+    /// `file:VIDEO.avi`: the frames of a Motion-JPEG AVI file.
     Dir(PathBuf),
     /// `render`: the virtual webcam, drawing the dot where the bus (or,
     /// offline, a path of its own) puts it.

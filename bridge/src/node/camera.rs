@@ -623,6 +623,9 @@ fn read_frames(
 ) -> Result<()> {
     let limit = args.frames.unwrap_or(u64::MAX);
     match args.source.as_ref().context("--source is needed")? {
+        SourceSpec::Dir(path) if path.is_file() => {
+            video(path, fps, limit, args.offline, stop, tx)?;
+        }
         SourceSpec::Dir(dir) => {
             let (files, times) = folder(dir, fps)?;
             let started = Instant::now();
@@ -725,6 +728,66 @@ fn read_frames(
             }
         }
         SourceSpec::V4l { .. } => bail!("no V4L2 webcam in this build"),
+    }
+    Ok(())
+}
+
+/// The frames of a Motion-JPEG AVI file, at the period of its header
+/// (else `fps`), by their times unless `offline`.
+fn video(
+    path: &Path,
+    fps: f64,
+    limit: u64,
+    offline: bool,
+    stop: &AtomicBool,
+    tx: &std::sync::mpsc::SyncSender<Captured>,
+) -> Result<()> {
+    use std::io::{Read as _, Seek as _};
+    let mut file =
+        std::fs::File::open(path).with_context(|| format!("cannot read {}", path.display()))?;
+    let index = crate::camera::avi::index(&mut file).with_context(|| path.display().to_string())?;
+    if index.cut {
+        tracing::warn!(
+            "{}: the file is cut short; its {} whole frames are read",
+            path.display(),
+            index.frames.len()
+        );
+    }
+    let period = if index.us_per_frame > 0 {
+        f64::from(index.us_per_frame) * 1e-6
+    } else {
+        1.0 / fps
+    };
+    let started = Instant::now();
+    for (i, &(offset, len)) in index.frames.iter().enumerate() {
+        if i as u64 >= limit || stop.load(Ordering::Relaxed) {
+            break;
+        }
+        let t_s = i as f64 * period;
+        if !offline {
+            let due = Duration::from_secs_f64(t_s);
+            if let Some(wait) = due.checked_sub(started.elapsed()) {
+                std::thread::sleep(wait);
+            }
+        }
+        let mut bytes = vec![0u8; len as usize];
+        let frame = file
+            .seek(std::io::SeekFrom::Start(offset))
+            .and_then(|_| file.read_exact(&mut bytes))
+            .map_err(|e| format!("frame {i} of {}: {e}", path.display()))
+            .and_then(|()| {
+                decode::decode(&bytes).map_err(|e| format!("frame {i} of {}: {e}", path.display()))
+            });
+        let c = Captured {
+            index: i as u64,
+            t_s,
+            frame,
+            truth: None,
+            name: None,
+        };
+        if tx.send(c).is_err() {
+            break;
+        }
     }
     Ok(())
 }
