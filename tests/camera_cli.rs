@@ -271,6 +271,7 @@ async fn the_virtual_webcam_sees_the_twins_dot_and_publishes_it() {
     let s = connect(&twin).await;
     let camera_key = twin.keys.hw_camera();
     let samples = Json::new(&s, &camera_key).await;
+    let status = Json::new(&s, &twin.keys.hw_camera_status()).await;
     let mut camera = Command::new(env!("CARGO_BIN_EXE_laser"))
         .args([
             "camera",
@@ -299,8 +300,21 @@ async fn the_virtual_webcam_sees_the_twins_dot_and_publishes_it() {
             seen.push(v);
         }
     }
+    // Every second, what the camera made of its frames.
+    let st = status.next().await;
     let _ = camera.kill();
     let _ = camera.wait();
+    assert_eq!(st["source"], "render", "{st}");
+    assert!(st["frames"].as_u64().is_some_and(|n| n >= 1), "{st}");
+    assert!(st["found"].as_u64() <= st["frames"].as_u64(), "{st}");
+    // The virtual webcam's capture is on the twin's clock: no latency.
+    assert!(st["latency_ms"].is_null(), "{st}");
+    assert!(
+        st["processing_ms"]["p50"]
+            .as_f64()
+            .is_some_and(|ms| ms > 0.0),
+        "{st}"
+    );
     for v in &seen {
         let (x, y) = (
             v["x_px"].as_f64().expect("x"),

@@ -238,6 +238,8 @@ const QUEUE: usize = 8;
 struct Captured {
     index: u64,
     t_s: f64,
+    /// Time spent decoding it, ms.
+    decode_ms: f64,
     frame: Result<Frame, String>,
     truth: Option<Truth>,
     name: Option<String>,
@@ -274,6 +276,42 @@ impl Counts {
             self.found += 1;
         } else if let Some(i) = t.reason.and_then(|r| REASONS.iter().position(|&n| n == r)) {
             self.missed[i] += 1;
+        }
+    }
+
+    /// The status of `hw/camera/status`, with the spreads of the last
+    /// second's `window` (when, latency, processing).
+    fn status(
+        &self,
+        source: String,
+        last_t_s: f64,
+        window: &VecDeque<(Instant, Option<f64>, f64)>,
+    ) -> laser_bus::hw::HwCameraStatus {
+        let spread = |mut v: Vec<f64>| {
+            if v.is_empty() {
+                return None;
+            }
+            v.sort_by(f64::total_cmp);
+            let at = |q: f64| v[((v.len() - 1) as f64 * q).round() as usize];
+            Some(laser_bus::hw::Spread {
+                p50: at(0.5),
+                p99: at(0.99),
+                max: v[v.len() - 1],
+            })
+        };
+        laser_bus::hw::HwCameraStatus {
+            source,
+            frames: self.frames,
+            found: self.found,
+            missed: REASONS
+                .iter()
+                .zip(self.missed)
+                .filter(|(_, n)| *n > 0)
+                .map(|(r, n)| ((*r).to_owned(), n))
+                .collect(),
+            last_t_s: Some(last_t_s),
+            latency_ms: spread(window.iter().filter_map(|w| w.1).collect()),
+            processing_ms: spread(window.iter().map(|w| w.2).collect()),
         }
     }
 
@@ -388,10 +426,13 @@ pub fn run(args: &CameraArgs) -> Result<()> {
     let started = Instant::now();
     let mut said = Instant::now();
     let mut first_t: Option<f64> = None;
+    let mut window: VecDeque<(Instant, Option<f64>, f64)> = VecDeque::new();
+    let mut status_at = Instant::now();
     for c in rx {
         if stop.load(Ordering::Relaxed) {
             break;
         }
+        let tracking = Instant::now();
         let tracked = match &c.frame {
             Err(why) => {
                 tracing::warn!("frame {}: {why}", c.index);
@@ -430,6 +471,7 @@ pub fn run(args: &CameraArgs) -> Result<()> {
                 }
             }
         };
+        let processing_ms = c.decode_ms + tracking.elapsed().as_secs_f64() * 1e3;
         counts.take(&tracked);
         if let (Some(saving), Ok(frame)) = (&mut saving, &c.frame) {
             saving.keep(&c, frame)?;
@@ -458,6 +500,28 @@ pub fn run(args: &CameraArgs) -> Result<()> {
         }
         if let Some(l) = latency_ms {
             counts.latency_ms.push(l);
+        }
+        let now = Instant::now();
+        window.push_back((now, latency_ms, processing_ms));
+        while window
+            .front()
+            .is_some_and(|w| now.duration_since(w.0) > Duration::from_secs(1))
+        {
+            window.pop_front();
+        }
+        if let (Some(s), Some(k)) = (&session, &keys)
+            && status_at.elapsed() >= Duration::from_secs(1)
+        {
+            status_at = Instant::now();
+            let status = counts.status(describe(source), c.t_s, &window);
+            let key = k.hw_camera_status();
+            if let Err(e) = s
+                .put(&key, serde_json::to_vec(&status)?)
+                .encoding(Encoding::APPLICATION_JSON)
+                .wait()
+            {
+                tracing::warn!(%key, error = %e, "cannot publish");
+            }
         }
         if args.json {
             let line = Line {
@@ -640,15 +704,18 @@ fn read_frames(
                         std::thread::sleep(wait);
                     }
                 }
-                let frame = std::fs::read(path)
-                    .map_err(|e| format!("cannot read {}: {e}", path.display()))
-                    .and_then(|bytes| {
-                        decode::decode(&bytes).map_err(|e| format!("{}: {e}", path.display()))
-                    });
+                let bytes =
+                    std::fs::read(path).map_err(|e| format!("cannot read {}: {e}", path.display()));
+                let decoding = Instant::now();
+                let frame = bytes.and_then(|bytes| {
+                    decode::decode(&bytes).map_err(|e| format!("{}: {e}", path.display()))
+                });
+                let decode_ms = decoding.elapsed().as_secs_f64() * 1e3;
                 let name = path.file_name().map(|n| n.to_string_lossy().into_owned());
                 let c = Captured {
                     index: i as u64,
                     t_s: *t_s,
+                    decode_ms,
                     frame,
                     truth: None,
                     name,
@@ -717,6 +784,7 @@ fn read_frames(
                 let c = Captured {
                     index,
                     t_s,
+                    decode_ms: 0.0,
                     frame: Ok(frame),
                     truth: Some(truth),
                     name: None,
@@ -771,16 +839,18 @@ fn video(
             }
         }
         let mut bytes = vec![0u8; len as usize];
-        let frame = file
+        let read = file
             .seek(std::io::SeekFrom::Start(offset))
             .and_then(|_| file.read_exact(&mut bytes))
-            .map_err(|e| format!("frame {i} of {}: {e}", path.display()))
-            .and_then(|()| {
-                decode::decode(&bytes).map_err(|e| format!("frame {i} of {}: {e}", path.display()))
-            });
+            .map_err(|e| format!("frame {i} of {}: {e}", path.display()));
+        let decoding = Instant::now();
+        let frame = read.and_then(|()| {
+            decode::decode(&bytes).map_err(|e| format!("frame {i} of {}: {e}", path.display()))
+        });
         let c = Captured {
             index: i as u64,
             t_s,
+            decode_ms: decoding.elapsed().as_secs_f64() * 1e3,
             frame,
             truth: None,
             name: None,

@@ -65,6 +65,42 @@ pub struct HwCamera {
     pub found: bool,
 }
 
+/// What `laser camera` says of its frames every second on
+/// `hw/camera/status`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+pub struct HwCameraStatus {
+    /// Where the frames come from (`file:...`, `render`).
+    pub source: String,
+    /// Frames read so far.
+    pub frames: u64,
+    /// Frames with the dot on the screen so far.
+    pub found: u64,
+    /// Frames without it so far, by reason (`no_dot`, `none_fit`,
+    /// `two_candidates`, `dark`, `overexposed`, `off_screen`, `size`,
+    /// `decode`); reasons with none are left out.
+    pub missed: std::collections::BTreeMap<String, u64>,
+    /// The newest frame's capture time, s (the frames' own clock).
+    pub last_t_s: Option<f64>,
+    /// Over the last second: from each frame's capture to its sample on
+    /// `hw/camera`, ms (`null` when the capture times are not on this
+    /// host's clock: the virtual webcam's sim time).
+    pub latency_ms: Option<Spread>,
+    /// Over the last second: decoding and finding the dot in one frame,
+    /// ms.
+    pub processing_ms: Option<Spread>,
+}
+
+/// A spread of times, ms.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, JsonSchema)]
+pub struct Spread {
+    /// Median.
+    pub p50: f64,
+    /// 99th percentile.
+    pub p99: f64,
+    /// Largest.
+    pub max: f64,
+}
+
 /// Whether a source of telemetry is there.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, JsonSchema)]
 #[serde(rename_all = "lowercase")]

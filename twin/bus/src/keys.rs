@@ -237,6 +237,13 @@ impl Keys {
         format!("{}/hw/camera", self.prefix)
     }
 
+    /// `laser/<unit>/hw/camera/status`: what `laser camera` says of its
+    /// frames every second (counts by reason, latency).
+    #[must_use]
+    pub fn hw_camera_status(&self) -> String {
+        format!("{}/hw/camera/status", self.prefix)
+    }
+
     /// `laser/<unit>/hw/cmd/gains`: the bridge's queryable that takes new
     /// gains for the real controller, checks them with the guard and
     /// forwards them.

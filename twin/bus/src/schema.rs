@@ -58,6 +58,10 @@ pub fn published() -> Vec<(&'static str, Schema)> {
         ("hw/changes", schema::<super::lock::Change>("laser.Change")),
         ("hw/amp/<axis>", schema::<HwAmp>("laser.HwAmp")),
         ("hw/camera", schema::<HwCamera>("laser.HwCamera")),
+        (
+            "hw/camera/status",
+            schema::<super::hw::HwCameraStatus>("laser.HwCameraStatus"),
+        ),
         ("hw/imu", schema::<super::hw::HwImu>("laser.HwImu")),
         (
             "bridge/status",
@@ -135,6 +139,9 @@ pub fn for_key(key: &str) -> Option<Schema> {
             Some(schema::<HwAmp>("laser.HwAmp"))
         }
         ["hw", "camera"] => Some(schema::<HwCamera>("laser.HwCamera")),
+        ["hw", "camera", "status"] => {
+            Some(schema::<super::hw::HwCameraStatus>("laser.HwCameraStatus"))
+        }
         ["hw", "imu"] => Some(schema::<super::hw::HwImu>("laser.HwImu")),
         ["bridge", "status"] => Some(schema::<BridgeStatus>("laser.BridgeStatus")),
         ["bridge", "residual"] => Some(schema::<Residual>("laser.Residual")),
