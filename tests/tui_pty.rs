@@ -163,9 +163,12 @@ fn editing_yaw_kp_shows_the_new_phase_margin_and_quit_restores_the_terminal() {
     let before = pm_text(0.0375);
     let after = pm_text(0.0375 * 1.1);
     assert_ne!(before, after);
-    pty.wait_for("the tuned phase margin", |s| {
+    let first = pty.wait_for("the tuned phase margin", |s| {
         s.contains(&before) && s.contains("twin ")
     });
+    // The embedded twin's start leaves nothing unreadable (its lock was
+    // once asked for before it had one: an empty reply).
+    assert!(!first.contains("unreadable"), "{first}");
     // `]` nudges Kp by 10 %; the panel previews it before it is sent.
     pty.send(b"]");
     pty.wait_for("the pending Kp", |s| s.contains("0.04125"));

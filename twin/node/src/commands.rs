@@ -705,6 +705,11 @@ pub(crate) struct Queued {
 
 /// Replies to a query on its own key.
 pub(crate) fn send_reply(query: &Query, json: String) {
+    // Nothing published yet (the lock, before the command server's first
+    // put): no reply rather than an empty one, which is no JSON.
+    if json.is_empty() {
+        return;
+    }
     let sent = query
         .reply(query.key_expr().clone(), json)
         .encoding(Encoding::APPLICATION_JSON)
