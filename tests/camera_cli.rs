@@ -391,7 +391,9 @@ fn the_emulated_gimbal_sees_through_the_virtual_webcam() {
     let (model, n_model) = run("model");
     let (seen, n_seen) = run("render");
     assert_eq!(n_model, n_seen);
-    assert!(n_seen >= 10, "{n_seen} frames");
+    // 6 s at 30 fps, 2 % dropped: every frame reaches the trace (a frame
+    // that came after a step's last amplifier row was lost, 9 in 10).
+    assert!(n_seen >= 165, "{n_seen} frames");
     assert_eq!(
         model.keys().collect::<Vec<_>>(),
         seen.keys().collect::<Vec<_>>()

@@ -27,8 +27,10 @@ use crate::{Emulator, EmulatorOptions, Layout, Sample};
 enum Target {
     Zenoh(zenoh::Session, Keys),
     UdpJson(tokio::net::UdpSocket),
-    UdpBinary(tokio::net::UdpSocket, Layout),
-    Csv(std::io::BufWriter<std::fs::File>, Layout),
+    /// The socket, the layout, and a camera frame that came after the
+    /// last amplifier row of a step (it goes with the next row).
+    UdpBinary(tokio::net::UdpSocket, Layout, Option<HwCamera>),
+    Csv(std::io::BufWriter<std::fs::File>, Layout, Option<HwCamera>),
 }
 
 fn parse_target(to: &str) -> Result<(&str, Option<&str>)> {
@@ -116,7 +118,7 @@ async fn open_target(
             if kind == "udp-json" {
                 Target::UdpJson(socket)
             } else {
-                Target::UdpBinary(socket, layout.clone())
+                Target::UdpBinary(socket, layout.clone(), None)
             }
         }
         ("csv", Some(path)) => {
@@ -128,6 +130,7 @@ async fn open_target(
             Target::Csv(
                 w,
                 Layout::new(&decode::FULL_LAYOUT).map_err(anyhow::Error::msg)?,
+                None,
             )
         }
         (kind, _) => bail!("--to {kind}: not understood"),
@@ -414,7 +417,7 @@ pub(super) fn run(args: &Args) -> Result<()> {
                 tokio::task::yield_now().await;
             }
         }
-        if let Target::Csv(w, _) = &mut target {
+        if let Target::Csv(w, _, _) = &mut target {
             use std::io::Write as _;
             w.flush()?;
         }
@@ -457,16 +460,16 @@ async fn send(target: &mut Target, samples: &[Sample]) -> Result<()> {
                 let _ = socket.send(v.to_string().as_bytes()).await;
             }
         }
-        Target::UdpBinary(socket, layout) => {
-            for frame in frames(samples) {
+        Target::UdpBinary(socket, layout, carry) => {
+            for frame in frames(samples, carry) {
                 let _ = socket
                     .send(&decode::to_bytes(&layout.pack(frame.0, frame.1, frame.2)))
                     .await;
             }
         }
-        Target::Csv(w, layout) => {
+        Target::Csv(w, layout, carry) => {
             use std::io::Write as _;
-            for frame in frames(samples) {
+            for frame in frames(samples, carry) {
                 let values = layout.pack(frame.0, frame.1, frame.2);
                 let line: Vec<String> = values.iter().map(ToString::to_string).collect();
                 writeln!(w, "{}", line.join(","))?;
@@ -478,9 +481,12 @@ async fn send(target: &mut Target, samples: &[Sample]) -> Result<()> {
 
 /// Samples grouped into frames of one time: both amplifiers, and the
 /// camera frame delivered with them (frame number 0: none).
-fn frames(samples: &[Sample]) -> Vec<(f64, [Option<HwAmp>; 2], Option<HwCamera>)> {
+fn frames(
+    samples: &[Sample],
+    carry: &mut Option<HwCamera>,
+) -> Vec<(f64, [Option<HwAmp>; 2], Option<HwCamera>)> {
     let mut out: Vec<(f64, [Option<HwAmp>; 2], Option<HwCamera>)> = Vec::new();
-    let mut camera = None;
+    let mut camera = carry.take();
     for s in samples {
         match s {
             Sample::Camera(c) => camera = Some(*c),
@@ -494,5 +500,7 @@ fn frames(samples: &[Sample]) -> Vec<(f64, [Option<HwAmp>; 2], Option<HwCamera>)
             },
         }
     }
+    // A frame after the last row goes with the next one, not nowhere.
+    *carry = camera;
     out
 }
