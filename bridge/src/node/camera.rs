@@ -260,13 +260,18 @@ struct Line<'a> {
     latency_ms: Option<f64>,
 }
 
+/// The latencies the summary's percentiles are taken over, at most (the
+/// newest).
+const LATENCIES: usize = 10_000;
+
 /// Counts of the frames, by what they gave.
 #[derive(Debug, Default)]
 struct Counts {
     frames: u64,
     found: u64,
     missed: [u64; REASONS.len()],
-    latency_ms: Vec<f64>,
+    /// The newest [`LATENCIES`] latencies, ms (a bound on a long run).
+    latency_ms: VecDeque<f64>,
 }
 
 impl Counts {
@@ -326,11 +331,12 @@ impl Counts {
             }
         }
         if !self.latency_ms.is_empty() {
-            let mut l = self.latency_ms.clone();
+            let mut l: Vec<f64> = self.latency_ms.iter().copied().collect();
             l.sort_by(f64::total_cmp);
             let at = |q: f64| l[((l.len() - 1) as f64 * q).round() as usize];
             parts.push(format!(
-                "latency from capture to the bus p50 {:.2} ms, p99 {:.2} ms",
+                "latency from capture to the bus (the newest {} frames) p50 {:.2} ms, p99 {:.2} ms",
+                l.len(),
                 at(0.5),
                 at(0.99)
             ));
@@ -499,7 +505,10 @@ pub fn run(args: &CameraArgs) -> Result<()> {
             }
         }
         if let Some(l) = latency_ms {
-            counts.latency_ms.push(l);
+            if counts.latency_ms.len() == LATENCIES {
+                counts.latency_ms.pop_front();
+            }
+            counts.latency_ms.push_back(l);
         }
         let now = Instant::now();
         window.push_back((now, latency_ms, processing_ms));
