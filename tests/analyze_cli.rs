@@ -381,9 +381,18 @@ fn bench_reports_each_figure() {
         "fleet: units at 200 Hz on one router, no loss, frames < 2 ms",
         "camera: find the dot in a 640x480 frame",
         "camera: the same, JPEG quality 80, RMS",
+        "dashboard: terminal output of the camera view at 80x24, 5 previews/s",
         "fleet: router CPU per unit at that count",
     ] {
         assert!(names.contains(&wanted), "{wanted} missing from {names:?}");
+    }
+    // Bytes counted, not timed: the camera view fits an SSH session.
+    for f in figures.iter().filter(|f| {
+        f["name"]
+            .as_str()
+            .is_some_and(|n| n.contains("of the camera view"))
+    }) {
+        assert!(f["median"].as_f64().is_some_and(|v| v < 100.0), "{f}");
     }
     for f in figures {
         let unit = f["unit"].as_str().unwrap_or("");

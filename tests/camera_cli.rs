@@ -272,6 +272,7 @@ async fn the_virtual_webcam_sees_the_twins_dot_and_publishes_it() {
     let camera_key = twin.keys.hw_camera();
     let samples = Json::new(&s, &camera_key).await;
     let status = Json::new(&s, &twin.keys.hw_camera_status()).await;
+    let truths = Json::new(&s, &twin.keys.hw_camera_truth()).await;
     let mut camera = Command::new(env!("CARGO_BIN_EXE_laser"))
         .args([
             "camera",
@@ -284,6 +285,7 @@ async fn the_virtual_webcam_sees_the_twins_dot_and_publishes_it() {
             "--no-multicast-scouting",
             "--fps",
             "5",
+            "--preview",
         ])
         .stdin(Stdio::null())
         .stdout(Stdio::null())
@@ -300,8 +302,41 @@ async fn the_virtual_webcam_sees_the_twins_dot_and_publishes_it() {
             seen.push(v);
         }
     }
-    // Every second, what the camera made of its frames.
+    // Every second, what the camera made of its frames; no preview sent
+    // while nobody subscribes to them.
     let st = status.next().await;
+    assert_eq!(st["previews"], 0, "{st}");
+    // Beside each frame, where the virtual webcam drew the dot.
+    let truth = truths.next().await;
+    assert!(
+        truth["x_px"]
+            .as_f64()
+            .is_some_and(|x| (x - 240.0).abs() < 0.01),
+        "{truth}"
+    );
+    assert_eq!(truth["on_screen"], true, "{truth}");
+    // Someone looks: pictures of what the camera sees come.
+    let previews = Json::new(&s, &twin.keys.hw_camera_preview()).await;
+    let p: laser_bus::hw::HwCameraPreview =
+        serde_json::from_value(previews.until(|p| p["found"] == true).await).expect("a preview");
+    assert_eq!((p.width, p.height, p.scale), (160, 120, 4.0));
+    assert_eq!(p.pixels().expect("its pixels").len(), 160 * 120);
+    assert!(p.x_px.is_some_and(|x| (x - 240.0).abs() < 0.5), "{p:?}");
+    assert_eq!(p.screen.len(), 49, "the outline, closed");
+    // And stop when nobody looks any more: two statuses a second apart
+    // count the same previews.
+    let sent = status
+        .until(|st| st["previews"].as_u64().is_some_and(|n| n > 0))
+        .await;
+    assert!(sent["previews"].as_u64().is_some_and(|n| n >= 1), "{sent}");
+    drop(previews);
+    let mut last = sent["previews"].as_u64();
+    status
+        .until(|st| {
+            let n = st["previews"].as_u64();
+            std::mem::replace(&mut last, n) == n
+        })
+        .await;
     let _ = camera.kill();
     let _ = camera.wait();
     assert_eq!(st["source"], "render", "{st}");

@@ -83,6 +83,72 @@ fn terminal_rate(step_every_s: Option<f64>) -> Result<f64> {
     Ok(bytes as f64 / 10.0 / 1000.0)
 }
 
+/// Bytes per second the camera view writes at `w`x`h` and 20 fps while
+/// `hz` previews come a second, over all of `previews` after the first
+/// second.
+fn camera_rate(
+    previews: &[laser_bus::hw::HwCameraPreview],
+    hz: f64,
+    w: u16,
+    h: u16,
+) -> Result<f64> {
+    let start = Instant::now();
+    let mut app = fixture::app(start);
+    app.color = true;
+    app.view = crate::app::View::Camera;
+    let count = Count::default();
+    let mut terminal = Terminal::with_options(
+        CrosstermBackend::new(count.clone()),
+        TerminalOptions {
+            viewport: Viewport::Fixed(Rect::new(0, 0, w, h)),
+        },
+    )?;
+    let frames_per_preview = (20.0 / hz).round().max(1.0) as usize;
+    let mut counted_from = None;
+    for (i, p) in previews.iter().enumerate() {
+        let picture = crate::app::Picture::new(p.clone())
+            .map_err(|e| anyhow::anyhow!("a bench preview: {e}"))?;
+        app.on_bus(BusEvent::Preview(Box::new(picture)), start);
+        for _ in 0..frames_per_preview {
+            terminal.draw(|f| crate::ui::draw(f, &app))?;
+        }
+        if i as f64 + 1.0 >= hz && counted_from.is_none() {
+            counted_from = Some((i, count.0.load(Ordering::Relaxed)));
+        }
+    }
+    let Some((first, from)) = counted_from.filter(|(i, _)| i + 1 < previews.len()) else {
+        anyhow::bail!("the camera view's bench needs more than a second of previews");
+    };
+    let seconds = (previews.len() - 1 - first) as f64 / hz;
+    Ok((count.0.load(Ordering::Relaxed) - from) as f64 / seconds / 1000.0)
+}
+
+/// The camera view's figures: the bytes it writes a second at 80x24 and
+/// 120x40 while 5 previews come a second, as `laser camera --preview`
+/// sends them (an SSH session's budget is 100 KB/s).
+///
+/// # Errors
+/// Fewer than a second and a preview, or a preview that cannot be read.
+pub fn camera_figures(previews: &[laser_bus::hw::HwCameraPreview]) -> Result<Vec<Figure>> {
+    let mut out = Vec::new();
+    for (name, w, h) in [
+        (
+            "dashboard: terminal output of the camera view at 80x24, 5 previews/s",
+            80,
+            24,
+        ),
+        (
+            "dashboard: terminal output of the camera view at 120x40, 5 previews/s",
+            120,
+            40,
+        ),
+    ] {
+        let rate = camera_rate(previews, 5.0, w, h)?;
+        out.push(Figure::at_most(name, rate, "KB/s", 100.0));
+    }
+    Ok(out)
+}
+
 /// The figures.
 pub fn figures(rounds: usize) -> Result<Vec<Figure>> {
     let mut out = Vec::new();

@@ -6,7 +6,7 @@ use std::sync::{Arc, Mutex, PoisonError};
 use std::time::Duration;
 
 use anyhow::Result;
-use laser_bus::hw::{HwCamera, HwEvent, HwGains, Residual};
+use laser_bus::hw::{HwCamera, HwCameraPreview, HwCameraStatus, HwEvent, HwGains, Residual};
 use laser_bus::{Command, Keys, RunRequest, StateMsg, StepRequest, TwinInfo};
 use serde::de::DeserializeOwned;
 use tokio::sync::Notify;
@@ -14,7 +14,7 @@ use tokio::sync::mpsc::Sender;
 use twin::Analysis;
 use zenoh::sample::{Sample, SampleKind};
 
-use crate::app::{Action, Asked, BusEvent, MeasuredLoop, Refused};
+use crate::app::{Action, Asked, BusEvent, MeasuredLoop, Picture, Refused};
 use laser_bus::excite::ExciteMsg;
 use laser_bus::lock::{Change, LockAction, LockMsg, LockRequest, Who, with_by};
 
@@ -29,6 +29,8 @@ pub struct Bus {
     /// Who the commands come from.
     by: Who,
     _subscribers: Vec<zenoh::pubsub::Subscriber<()>>,
+    /// The camera's previews, while the camera view is open.
+    preview: Mutex<Option<zenoh::pubsub::Subscriber<()>>>,
     _states: zenoh_ext::AdvancedSubscriber<()>,
     _missed: zenoh_ext::SampleMissListener<()>,
 }
@@ -47,6 +49,8 @@ struct Pending {
     analyses: [Option<BusEvent>; 2],
     /// States the twin published that never came, since the last take.
     missed: u64,
+    /// The newest camera preview.
+    preview: Option<BusEvent>,
     other: VecDeque<BusEvent>,
 }
 
@@ -78,6 +82,7 @@ impl Latest {
                     p.analyses[axis] = Some(BusEvent::Analysis(a));
                 }
                 BusEvent::Missed(n) => p.missed = p.missed.saturating_add(n),
+                e @ BusEvent::Preview(_) => p.preview = Some(e),
                 e => {
                     if p.other.len() >= MAX_OTHER {
                         p.other.pop_front();
@@ -103,6 +108,7 @@ impl Latest {
         if p.missed > 0 {
             out.push(BusEvent::Missed(p.missed));
         }
+        out.extend(p.preview);
         out.extend(p.other);
         out
     }
@@ -246,6 +252,10 @@ impl Bus {
                 .await?,
             subscribe::<Residual>(&session, keys.bridge_residual(), queue, BusEvent::Residual)
                 .await?,
+            subscribe::<HwCameraStatus>(&session, keys.hw_camera_status(), lossless.clone(), |s| {
+                BusEvent::CameraStatus(Box::new(s))
+            })
+            .await?,
             subscribe::<HwGains>(
                 &session,
                 keys.hw_gains(),
@@ -299,6 +309,7 @@ impl Bus {
             latest,
             by,
             _subscribers: subscribers,
+            preview: Mutex::new(None),
             _states: states,
             _missed: missed,
         };
@@ -345,6 +356,53 @@ impl Bus {
                     latest.push(event);
                 }
             });
+        }
+    }
+
+    /// Subscribes to the camera's previews while `on` (the camera view is
+    /// open), and not otherwise: `laser camera --preview` sends them only
+    /// while someone subscribes.
+    pub async fn watch_camera(&self, on: bool) {
+        let watching = self
+            .preview
+            .lock()
+            .unwrap_or_else(PoisonError::into_inner)
+            .is_some();
+        if on == watching {
+            return;
+        }
+        if !on {
+            // Dropping it undeclares it.
+            self.preview
+                .lock()
+                .unwrap_or_else(PoisonError::into_inner)
+                .take();
+            return;
+        }
+        let latest = self.latest.clone();
+        let sub = self
+            .session
+            .declare_subscriber(self.keys.hw_camera_preview())
+            .callback(move |sample| {
+                let event = decode::<HwCameraPreview>(&sample)
+                    .and_then(|p| Picture::new(p).map_err(|e| e.to_string()))
+                    .map_or_else(
+                        |e| BusEvent::BadPayload(sample.key_expr().to_string(), e),
+                        |p| BusEvent::Preview(Box::new(p)),
+                    );
+                latest.push(event);
+            })
+            .await;
+        match sub {
+            Ok(sub) => {
+                *self.preview.lock().unwrap_or_else(PoisonError::into_inner) = Some(sub);
+            }
+            Err(e) => self
+                .latest
+                .push(BusEvent::Note(crate::editor::Note::Refused(format!(
+                    "cannot watch the camera: {}",
+                    zerr(e)
+                )))),
         }
     }
 

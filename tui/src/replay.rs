@@ -19,9 +19,10 @@ pub use crate::app::player::{ReplayCmd, ReplayStatus};
 const SPEEDS: (f64, f64) = (1.0 / 16.0, 64.0);
 
 /// The event of one recorded message on `topic`, if the dashboard shows
-/// it: the twin's state, info and analyses, and a bridge's camera frames
-/// and residuals (the real dot and the comparison), the real controller's
-/// gains and the bridge's roll-backs, excitations and measured responses.
+/// it: the twin's state, info and analyses, the camera's frames, status
+/// and previews, a bridge's residuals (the comparison), the real
+/// controller's gains and the bridge's roll-backs, excitations and
+/// measured responses.
 fn event_of(topic: &str, data: &[u8]) -> Option<BusEvent> {
     Some(if topic.ends_with("/twin/state") {
         BusEvent::State(Box::new(serde_json::from_slice::<StateMsg>(data).ok()?))
@@ -31,6 +32,11 @@ fn event_of(topic: &str, data: &[u8]) -> Option<BusEvent> {
         BusEvent::Analysis(Box::new(serde_json::from_slice::<Analysis>(data).ok()?))
     } else if topic.ends_with("/hw/camera") {
         BusEvent::Camera(serde_json::from_slice::<HwCamera>(data).ok()?)
+    } else if topic.ends_with("/hw/camera/status") {
+        BusEvent::CameraStatus(Box::new(serde_json::from_slice(data).ok()?))
+    } else if topic.ends_with("/hw/camera/preview") {
+        let p = serde_json::from_slice(data).ok()?;
+        BusEvent::Preview(Box::new(crate::app::Picture::new(p).ok()?))
     } else if topic.ends_with("/bridge/residual") {
         BusEvent::Residual(serde_json::from_slice::<Residual>(data).ok()?)
     } else if topic.ends_with("/hw/gains") {
@@ -325,6 +331,8 @@ fn same_kind(a: &BusEvent, b: &BusEvent) -> bool {
         (BusEvent::Info(_), BusEvent::Info(_)) => true,
         (BusEvent::Token(x, _), BusEvent::Token(y, _)) => x == y,
         (BusEvent::Analysis(x), BusEvent::Analysis(y)) => x.axis == y.axis,
+        (BusEvent::Preview(_), BusEvent::Preview(_))
+        | (BusEvent::CameraStatus(_), BusEvent::CameraStatus(_)) => true,
         _ => false,
     }
 }

@@ -517,6 +517,9 @@ where
             break;
         }
         source.sync_fleet(app).await;
+        if let Some(bus) = source.bus() {
+            bus.watch_camera(app.watching_camera()).await;
+        }
     }
     Ok(())
 }

@@ -81,27 +81,8 @@ impl Default for BlobParams {
     }
 }
 
-/// A candidate dot.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
-pub struct Blob {
-    /// Its centre in the image, px from the left (pixel centres at whole
-    /// numbers).
-    pub x_img: f64,
-    /// Its centre in the image, px from the top.
-    pub y_img: f64,
-    /// Pixels in it.
-    pub area_px: usize,
-    /// Its summed red excess, DN.
-    pub strength: f64,
-    /// Its largest red excess, DN.
-    pub peak_dn: f64,
-    /// Its pixels saturated in every channel (a white core).
-    pub saturated_px: usize,
-    /// Longest over shortest axis.
-    pub elongation: f64,
-    /// Part of its excess that is red only.
-    pub red_share: f64,
-}
+/// A candidate dot: the bus's own record of it.
+pub use laser_bus::hw::CameraBlob as Blob;
 
 /// Why a frame has no dot.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]

@@ -12,6 +12,7 @@ pub mod calibrate;
 pub mod decode;
 pub mod frame;
 pub mod homography;
+pub mod preview;
 pub mod render;
 pub mod source;
 pub mod track;

@@ -87,6 +87,11 @@ pub struct CameraArgs {
     /// Stop after this many seconds.
     #[arg(long, value_name = "S")]
     pub duration: Option<f64>,
+    /// Send a small grey picture of the frames with the dot and the
+    /// screen's outline on hw/camera/preview (5 a second at most, and only
+    /// while something subscribes: the dashboard's camera view).
+    #[arg(long)]
+    pub preview: bool,
     /// Keep the frames in this folder (a new one): PNG, exactly the
     /// frames tracked (a rendered JPEG's decoded pixels), with timestamps.csv, the calibration (calib.toml) and,
     /// for the virtual webcam, each frame's truth (truth.csv); what
@@ -260,6 +265,9 @@ struct Line<'a> {
     latency_ms: Option<f64>,
 }
 
+/// The most previews a second.
+const PREVIEW_HZ: f64 = 5.0;
+
 /// The latencies the summary's percentiles are taken over, at most (the
 /// newest).
 const LATENCIES: usize = 10_000;
@@ -269,6 +277,7 @@ const LATENCIES: usize = 10_000;
 struct Counts {
     frames: u64,
     found: u64,
+    previews: u64,
     missed: [u64; REASONS.len()],
     /// The newest [`LATENCIES`] latencies, ms (a bound on a long run).
     latency_ms: VecDeque<f64>,
@@ -308,6 +317,7 @@ impl Counts {
             source,
             frames: self.frames,
             found: self.found,
+            previews: self.previews,
             missed: REASONS
                 .iter()
                 .zip(self.missed)
@@ -426,6 +436,17 @@ pub fn run(args: &CameraArgs) -> Result<()> {
             .name("camera-frames".into())
             .spawn(move || read_frames(&args, fps, calibration.as_ref(), dots, &stop, &tx))?
     };
+    let preview = match (&session, &keys) {
+        (Some(s), Some(k)) if args.preview => Some(
+            s.declare_publisher(k.hw_camera_preview())
+                .encoding(Encoding::APPLICATION_JSON)
+                .congestion_control(zenoh::qos::CongestionControl::Drop)
+                .wait()
+                .map_err(|e| zerr(&e))?,
+        ),
+        _ => None,
+    };
+    let mut preview_at: Option<Instant> = None;
     let mut calibration = calibration;
     let params = BlobParams::default();
     let mut counts = Counts::default();
@@ -502,6 +523,48 @@ pub fn run(args: &CameraArgs) -> Result<()> {
                 .wait()
             {
                 tracing::warn!(%key, error = %e, "cannot publish");
+            }
+        }
+        if let (Some(s), Some(k), Some(t)) = (&session, &keys, &c.truth) {
+            let truth = laser_bus::hw::HwCameraTruth {
+                t_s: c.t_s,
+                frame: c.index,
+                x_px: t.x_px,
+                y_px: t.y_px,
+                x_img: t.x_img,
+                y_img: t.y_img,
+                on_screen: t.on_screen,
+            };
+            let key = k.hw_camera_truth();
+            if let Err(e) = s
+                .put(&key, serde_json::to_vec(&truth)?)
+                .encoding(Encoding::APPLICATION_JSON)
+                .wait()
+            {
+                tracing::warn!(%key, error = %e, "cannot publish");
+            }
+        }
+        if let (Some(publisher), Ok(frame)) = (&preview, &c.frame)
+            && preview_at.is_none_or(|at| at.elapsed().as_secs_f64() >= 1.0 / PREVIEW_HZ)
+            // Nobody looking: nothing drawn or sent.
+            && publisher
+                .matching_status()
+                .wait()
+                .is_ok_and(|m| m.matching())
+        {
+            preview_at = Some(Instant::now());
+            let p = crate::camera::preview::preview(
+                frame,
+                c.t_s,
+                c.index,
+                calibration.as_ref(),
+                &tracked,
+            );
+            match publisher.put(serde_json::to_vec(&p)?).wait() {
+                Ok(()) => counts.previews += 1,
+                Err(e) => {
+                    tracing::warn!(key = %publisher.key_expr(), error = %e, "cannot publish");
+                }
             }
         }
         if let Some(l) = latency_ms {
@@ -755,17 +818,7 @@ fn read_frames(
                     // frame period exposed.
                     None => {
                         let t = index as f64 * period;
-                        let at = |t: f64| {
-                            let tau = std::f64::consts::TAU;
-                            (
-                                15.15 + 10.0 * (tau * 0.3 * t).sin(),
-                                15.15 + 8.0 * (tau * 0.2 * t + 1.0).sin(),
-                            )
-                        };
-                        let path: Vec<(f64, f64)> = (0..8)
-                            .map(|k| at(t + period * 0.5 * f64::from(k) / 7.0))
-                            .collect();
-                        (t, Some(path))
+                        (t, Some(offline_path(t, period)))
                     }
                     Some((dots, _)) => {
                         let due = Duration::from_secs_f64(index as f64 * period);
@@ -807,6 +860,21 @@ fn read_frames(
         SourceSpec::V4l { .. } => bail!("no V4L2 webcam in this build"),
     }
     Ok(())
+}
+
+/// The offline virtual webcam's dot over the exposure of the frame at
+/// `t` s (half of `period`): a Lissajous path over the screen, cm.
+fn offline_path(t: f64, period: f64) -> Vec<(f64, f64)> {
+    let at = |t: f64| {
+        let tau = std::f64::consts::TAU;
+        (
+            15.15 + 10.0 * (tau * 0.3 * t).sin(),
+            15.15 + 8.0 * (tau * 0.2 * t + 1.0).sin(),
+        )
+    };
+    (0..8)
+        .map(|k| at(t + period * 0.5 * f64::from(k) / 7.0))
+        .collect()
 }
 
 /// The frames of a Motion-JPEG AVI file, at the period of its header
@@ -986,6 +1054,36 @@ pub fn figures(rounds: usize) -> Result<Vec<twin::bench::Figure>> {
         ));
     }
     Ok(out)
+}
+
+/// `n` previews of the virtual webcam's frames a fifth of a second apart,
+/// the dot on the offline path (what the dashboard's camera view is
+/// benched on).
+///
+/// # Errors
+/// A frame cannot be drawn.
+pub fn bench_previews(n: usize) -> Result<Vec<laser_bus::hw::HwCameraPreview>> {
+    let cal = Calibration::new(RENDER_CAMERA, &ScreenParams::PAPER)?;
+    let look = Look {
+        jpeg_quality: Some(80),
+        ..Look::default()
+    };
+    let mut noise = Noise::new(9);
+    let params = BlobParams::default();
+    (0..n)
+        .map(|i| {
+            let t = i as f64 / PREVIEW_HZ;
+            let (frame, _) = render(&look, &cal, &offline_path(t, 1.0 / 30.0), &mut noise)?;
+            let tracked = track(&frame, &cal, &params);
+            Ok(crate::camera::preview::preview(
+                &frame,
+                t,
+                i as u64,
+                Some(&cal),
+                &tracked,
+            ))
+        })
+        .collect()
 }
 
 #[cfg(test)]

@@ -57,6 +57,9 @@ pub(crate) fn run(args: &Args) -> Result<()> {
     }
     if wanted("camera") {
         figures.extend(bridge::node::camera::figures(args.rounds)?);
+        // 10 s of previews as `laser camera --preview` sends them.
+        let previews = bridge::node::camera::bench_previews(51)?;
+        figures.extend(tui::bench::camera_figures(&previews)?);
     }
     if wanted("fleet") {
         figures.extend(tui::fleet::bench::figures(divide)?);
@@ -73,8 +76,14 @@ pub(crate) fn run(args: &Args) -> Result<()> {
 }
 
 fn table(figures: &[Figure]) -> String {
+    let width = figures
+        .iter()
+        .map(|f| f.name.len())
+        .max()
+        .unwrap_or(0)
+        .max(60);
     let mut out = format!(
-        "{:<60} {:>12} {:>12} {:>14}\n",
+        "{:<width$} {:>12} {:>12} {:>14}\n",
         "figure", "median", "best", "target"
     );
     for f in figures {
@@ -85,7 +94,7 @@ fn table(figures: &[Figure]) -> String {
             "<"
         };
         out += &format!(
-            "{:<60} {:>12.2} {:>12.2} {bound}{:>10} {:<7} {mark}\n",
+            "{:<width$} {:>12.2} {:>12.2} {bound}{:>10} {:<7} {mark}\n",
             f.name,
             f.median,
             f.min,

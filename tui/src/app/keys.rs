@@ -177,11 +177,13 @@ impl App {
             KeyCode::Tab => {
                 self.view = match self.view {
                     View::Overview => View::Loop,
-                    View::Loop => View::Overview,
+                    View::Loop => View::Camera,
+                    View::Camera => View::Overview,
                 };
             }
             KeyCode::Char('1') => self.view = View::Overview,
             KeyCode::Char('2') => self.view = View::Loop,
+            KeyCode::Char('3') => self.view = View::Camera,
             KeyCode::Char('u') => self.in_px = !self.in_px,
             _ => return false,
         }

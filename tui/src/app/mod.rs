@@ -1,6 +1,7 @@
 //! The dashboard's state: what the twin said, what the user is editing, and
 //! what a key does.
 
+mod camera;
 mod fleet;
 mod hardware;
 mod keys;
@@ -20,6 +21,7 @@ use crate::editor::{Editor, Note};
 use crate::history::History;
 use player::{ReplayCmd, ReplayStatus};
 
+pub use camera::Picture;
 pub use fleet::FleetView;
 pub use hardware::Target;
 pub use logged::{LOGGED_FOR, Logged};
@@ -102,6 +104,10 @@ pub enum BusEvent {
     Note(Note),
     /// A frame of the real gimbal's camera (`hw/camera`).
     Camera(HwCamera),
+    /// What `laser camera` said of its frames (`hw/camera/status`).
+    CameraStatus(Box<laser_bus::hw::HwCameraStatus>),
+    /// A picture of what the camera sees (`hw/camera/preview`).
+    Preview(Box<Picture>),
     /// The bridge's comparison of hardware and model.
     Residual(Residual),
     /// The real controller's gains in force (`hw/gains`).
@@ -132,6 +138,8 @@ pub enum View {
     Overview,
     /// Predicted step response and Bode plot of the edited loop.
     Loop,
+    /// What the camera sees and what its tracker made of it.
+    Camera,
 }
 
 /// The dashboard's state.
@@ -188,6 +196,10 @@ pub struct App {
     pub real_dot: Option<(f64, f64)>,
     /// The bridge's newest residual.
     pub residual: Option<Residual>,
+    /// The newest camera preview and when it came.
+    pub picture: Option<(Picture, Instant)>,
+    /// What `laser camera` last said of its frames.
+    pub camera_status: Option<laser_bus::hw::HwCameraStatus>,
     /// Liveliness tokens of the bridge's live sources.
     pub bridge_sources: std::collections::BTreeSet<String>,
     /// Where edited gains go.
@@ -256,6 +268,8 @@ impl App {
             recording: false,
             real_dot: None,
             residual: None,
+            picture: None,
+            camera_status: None,
             bridge_sources: std::collections::BTreeSet::new(),
             target: Target::Twin,
             hw_gains: None,
@@ -430,6 +444,8 @@ impl App {
             BusEvent::Replay(status) => self.replay = Some(status),
             BusEvent::Note(note) => self.status = Some(note),
             BusEvent::Camera(c) => self.on_camera(&c),
+            BusEvent::CameraStatus(s) => self.camera_status = Some(*s),
+            BusEvent::Preview(p) => self.on_preview(*p, now),
             BusEvent::Residual(r) => self.residual = Some(r),
             BusEvent::HwGains(g) => self.on_hw_gains(&g),
             BusEvent::HwEvent(e) => self.on_hw_event(*e),

@@ -543,3 +543,22 @@ fn the_fleet_view_is_refused_in_a_replay() {
     assert!(app.fleet.is_none());
     assert!(matches!(&app.status, Some(Note::Refused(why)) if why.contains("--unit")));
 }
+
+#[test]
+fn three_opens_the_camera_view_tab_goes_round_and_its_previews_are_wanted_only_while_it_shows() {
+    let mut app = fixture::app(Instant::now());
+    assert!(!app.watching_camera());
+    app.handle_key(key(KeyCode::Char('3')));
+    assert_eq!(app.view, View::Camera);
+    assert!(app.watching_camera());
+    // The fleet view over it: nobody looks at the camera.
+    app.fleet = Some(FleetView::default());
+    assert!(!app.watching_camera());
+    app.fleet = None;
+    for want in [View::Overview, View::Loop, View::Camera] {
+        app.handle_key(key(KeyCode::Tab));
+        assert_eq!(app.view, want);
+    }
+    app.handle_key(key(KeyCode::Char('1')));
+    assert!(!app.watching_camera());
+}

@@ -34,7 +34,10 @@ pub(super) const KEYS: &[(&str, &str)] = &[
         "play / pause; Left Right 1 s, PgUp PgDn 10 s",
     ),
     ("replay: < >", "slower / faster"),
-    ("u / Tab 1 2", "cm or px / overview, loop (step and Bode)"),
+    (
+        "u / Tab 1 2 3",
+        "cm or px / overview, loop (step, Bode), camera",
+    ),
     ("f / ?", "every unit (Enter watches one) / this help"),
     ("q Ctrl-C", "quit"),
 ];

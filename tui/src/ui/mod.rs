@@ -2,6 +2,7 @@
 //! borrows the app.
 
 mod bode;
+mod camera;
 mod changes;
 mod editor;
 mod errors;
@@ -22,6 +23,7 @@ use ratatui::widgets::Block;
 use crate::app::{App, View};
 
 pub use bode::BodePanel;
+pub use camera::CameraPanel;
 pub use changes::ChangesPanel;
 pub use editor::EditorPanel;
 pub use errors::ErrorPanel;
@@ -150,7 +152,11 @@ pub fn draw(frame: &mut Frame, app: &App) {
             Constraint::Min(11),
         ])
         .areas(body);
-        overview_top(frame, app, top);
+        if app.view == View::Camera {
+            camera_top(frame, app, top);
+        } else {
+            overview_top(frame, app, top);
+        }
         let [st, bo] =
             Layout::horizontal([Constraint::Percentage(40), Constraint::Min(0)]).areas(middle);
         frame.render_widget(&StepPanel(app), st);
@@ -161,6 +167,7 @@ pub fn draw(frame: &mut Frame, app: &App) {
             Layout::vertical([Constraint::Min(6), Constraint::Length(11)]).areas(body);
         match app.view {
             View::Overview => overview_top(frame, app, top),
+            View::Camera => frame.render_widget(&CameraPanel(app), top),
             View::Loop => {
                 let [st, bo] =
                     Layout::horizontal([Constraint::Percentage(40), Constraint::Min(0)]).areas(top);
@@ -184,6 +191,16 @@ fn overview_top(frame: &mut Frame, app: &App, area: Rect) {
     let [screen, errors] =
         Layout::horizontal([Constraint::Length(side), Constraint::Min(0)]).areas(area);
     frame.render_widget(&ScreenPanel(app), screen);
+    frame.render_widget(&ErrorPanel(app), errors);
+}
+
+/// The camera (a 4:3 picture and its figures) beside the pixel errors.
+fn camera_top(frame: &mut Frame, app: &App, area: Rect) {
+    let picture = area.height.saturating_sub(2).saturating_mul(2) * 4 / 3;
+    let side = (picture + 2 + 30).min(area.width * 2 / 3);
+    let [camera, errors] =
+        Layout::horizontal([Constraint::Length(side), Constraint::Min(0)]).areas(area);
+    frame.render_widget(&CameraPanel(app), camera);
     frame.render_widget(&ErrorPanel(app), errors);
 }
 

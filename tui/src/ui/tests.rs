@@ -676,3 +676,128 @@ fn states_the_twin_sent_that_never_came_are_counted_over_the_error_plot() {
     let text = screen(&app, 80, 24);
     assert!(text.contains("last 5 s, 7 missed"), "{text}");
 }
+
+/// A 160x120 picture: a lit screen (200) on a dark wall (40) between
+/// columns 40..120 and rows 20..100, its outline, and the dot at (60, 30).
+fn camera_picture(found: bool) -> crate::app::Picture {
+    let mut pixels = vec![40u8; 160 * 120];
+    for y in 20..100 {
+        for x in 40..120 {
+            pixels[y * 160 + x] = 200;
+        }
+    }
+    let mut p = laser_bus::hw::HwCameraPreview::mono8(160, 120, &pixels);
+    p.t_s = 12.5;
+    p.frame = 375;
+    p.scale = 4.0;
+    p.screen = vec![
+        [40.0, 100.0],
+        [120.0, 100.0],
+        [120.0, 20.0],
+        [40.0, 20.0],
+        [40.0, 100.0],
+    ];
+    p.dot = Some([60.0, 30.0]);
+    p.found = found;
+    p.x_px = found.then_some(120.5);
+    p.y_px = found.then_some(400.25);
+    p.reason = (!found).then(|| "two_candidates".to_owned());
+    p.blob = Some(laser_bus::hw::CameraBlob {
+        x_img: 241.5,
+        y_img: 121.5,
+        area_px: 44,
+        strength: 9000.0,
+        peak_dn: 250.0,
+        saturated_px: 5,
+        elongation: 1.08,
+        red_share: 0.83,
+    });
+    crate::app::Picture::new(p).expect("picture")
+}
+
+#[test]
+fn camera_view_draws_the_picture_with_its_screen_outline_the_dot_and_the_blobs_figures() {
+    let mut app = fixture::app(Instant::now());
+    app.color = true;
+    app.view = crate::app::View::Camera;
+    app.on_bus(
+        BusEvent::Preview(Box::new(camera_picture(true))),
+        Instant::now(),
+    );
+    app.on_bus(
+        BusEvent::CameraStatus(Box::new(laser_bus::hw::HwCameraStatus {
+            source: "render".into(),
+            frames: 376,
+            found: 370,
+            previews: 12,
+            missed: [("no_dot".to_owned(), 6)].into(),
+            last_t_s: Some(12.5),
+            latency_ms: None,
+            processing_ms: Some(laser_bus::hw::Spread {
+                p50: 3.4,
+                p99: 4.9,
+                max: 5.2,
+            }),
+        })),
+        Instant::now(),
+    );
+    let mut terminal = Terminal::new(TestBackend::new(80, 24)).expect("terminal");
+    terminal.draw(|f| draw(f, &app)).expect("draw");
+    let buf = terminal.backend().buffer().clone();
+    let text = lines(&buf);
+    for want in [
+        "camera  frame 375  12.50 s",
+        "dot x 120.5 y 400.2 px",
+        "blob 44 px, peak 250 DN",
+        "elong 1.08, red 83 %",
+        "160x120 of 640x480 px",
+        "376 frames, 370 with the dot",
+        "without: no_dot 6",
+        "tracking 3.4 ms, p99 4.9",
+    ] {
+        assert!(has(&text, want), "{want} missing:\n{}", text.join("\n"));
+    }
+    // The picture: 10 rows inside the panel (the bottom panels take 11
+    // of 24), so 20 picture rows for 120 px (k = 1/6): 26 cells across,
+    // from (1, 2) inside the frame under the status line. The dot at
+    // picture (60, 30) is in cell (10, 2).
+    let dot = &buf[(1 + 10, 2 + 2)];
+    assert_eq!(dot.symbol(), "◉", "\n{}", text.join("\n"));
+    // The outline's corner at picture (40, 20) is cell (6, 1).
+    assert_eq!(buf[(1 + 6, 2 + 1)].symbol(), "·", "\n{}", text.join("\n"));
+    // Inside the screen (80, 60): lit half-blocks over lit; outside
+    // (10, 60): the wall.
+    let inside = &buf[(1 + 13, 2 + 5)];
+    let wall = &buf[(1 + 1, 2 + 5)];
+    assert_eq!(inside.symbol(), "▀");
+    assert_eq!(inside.fg, ratatui::style::Color::Indexed(232 + 18));
+    assert_eq!(wall.bg, ratatui::style::Color::Indexed(232 + 3));
+}
+
+#[test]
+fn camera_view_says_why_there_is_no_dot_and_what_to_run_when_no_picture_came() {
+    let mut app = fixture::app(Instant::now());
+    app.view = crate::app::View::Camera;
+    let out = screen(&app, 80, 24);
+    assert!(out.contains("No picture from the camera."), "{out}");
+    assert!(out.contains("laser camera --preview"), "{out}");
+    app.ascii = true;
+    app.on_bus(
+        BusEvent::Preview(Box::new(camera_picture(false))),
+        Instant::now(),
+    );
+    let mut terminal = Terminal::new(TestBackend::new(80, 24)).expect("terminal");
+    terminal.draw(|f| draw(f, &app)).expect("draw");
+    let buf = terminal.backend().buffer().clone();
+    let text = lines(&buf);
+    assert!(has(&text, "no dot: two_candidates"), "{}", text.join("\n"));
+    // ASCII: the blob taken but not judged the dot is a `?`; grey levels
+    // are characters: the lit screen `#`, the wall `.`.
+    assert_eq!(buf[(1 + 10, 2 + 2)].symbol(), "?", "\n{}", text.join("\n"));
+    assert_eq!(buf[(1 + 13, 2 + 5)].symbol(), "#");
+    assert_eq!(buf[(1 + 1, 2 + 5)].symbol(), ".");
+    // Every size, the camera view included, draws without a panic.
+    for (w, h) in [(1, 1), (10, 3), (20, 8), (40, 12), (300, 100)] {
+        let _ = screen(&app, w, h);
+    }
+}

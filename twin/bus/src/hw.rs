@@ -65,6 +65,171 @@ pub struct HwCamera {
     pub found: bool,
 }
 
+/// A candidate dot of the camera's blob analysis: where it is in the
+/// image and the figures its gates judged.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, JsonSchema)]
+pub struct CameraBlob {
+    /// Its centre in the image, px from the left (pixel centres at whole
+    /// numbers).
+    pub x_img: f64,
+    /// Its centre in the image, px from the top.
+    pub y_img: f64,
+    /// Pixels in it.
+    pub area_px: usize,
+    /// Its summed red excess, DN.
+    pub strength: f64,
+    /// Its largest red excess, DN.
+    pub peak_dn: f64,
+    /// Its pixels saturated in every channel (a white core).
+    pub saturated_px: usize,
+    /// Longest over shortest axis.
+    pub elongation: f64,
+    /// Part of its excess that is red only.
+    pub red_share: f64,
+}
+
+/// `hw/camera/preview`: a small grey picture of what the camera sees and
+/// what its tracker made of it, for a person to look at (the dashboard's
+/// camera view). `laser camera --preview` sends a few a second, and only
+/// while something subscribes to the key.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+#[serde(deny_unknown_fields)]
+pub struct HwCameraPreview {
+    /// The frame's capture time, s (the clock of `hw/camera`).
+    pub t_s: f64,
+    /// The frame's number (that of its `hw/camera` sample).
+    pub frame: u64,
+    /// The picture's width, px.
+    pub width: u32,
+    /// The picture's height, px.
+    pub height: u32,
+    /// Image pixels per picture pixel, both ways (the frame was
+    /// `width * scale` px wide).
+    pub scale: f64,
+    /// How `data` holds the pixels: `mono8`, one byte (0 black, 255
+    /// white) a pixel, rows from the top.
+    pub encoding: String,
+    /// The pixels, base64 (RFC 4648 with padding).
+    pub data: String,
+    /// The calibrated screen's outline in picture px (x from the left, y
+    /// from the top), a closed path through its four corners and the
+    /// lens's curve between them; empty without a calibration.
+    pub screen: Vec<[f64; 2]>,
+    /// The blob taken, in picture px (also when it is off the screen).
+    pub dot: Option<[f64; 2]>,
+    /// Whether the dot was found on the screen.
+    pub found: bool,
+    /// The dot, the paper's screen px from the left (when found).
+    pub x_px: Option<f64>,
+    /// The dot, px from the bottom (when found).
+    pub y_px: Option<f64>,
+    /// Why not, in one word (`no_dot`, `off_screen`, ... as
+    /// `hw/camera/status` counts them).
+    pub reason: Option<String>,
+    /// The blob's figures.
+    pub blob: Option<CameraBlob>,
+}
+
+/// Why a preview's pixels cannot be read.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+pub enum PreviewError {
+    /// Not base64.
+    #[error("the pixels are not base64: {0}")]
+    Base64(String),
+    /// An encoding other than `mono8`.
+    #[error("encoding {0:?}: only mono8 is read")]
+    Encoding(String),
+    /// Not width x height bytes, or a picture too big to be a preview.
+    #[error("{got} bytes for a {width}x{height} picture")]
+    Size {
+        /// Bytes in `data`.
+        got: usize,
+        /// The width said.
+        width: u32,
+        /// The height said.
+        height: u32,
+    },
+}
+
+/// The largest picture a preview may hold, px (1280x720 downscaled by 2
+/// at least).
+pub const PREVIEW_MAX_PX: usize = 640 * 360;
+
+impl HwCameraPreview {
+    /// Makes a `mono8` preview of `pixels` (rows from the top).
+    #[must_use]
+    pub fn mono8(width: u32, height: u32, pixels: &[u8]) -> Self {
+        use base64::Engine as _;
+        Self {
+            t_s: 0.0,
+            frame: 0,
+            width,
+            height,
+            scale: 1.0,
+            encoding: "mono8".into(),
+            data: base64::engine::general_purpose::STANDARD.encode(pixels),
+            screen: Vec::new(),
+            dot: None,
+            found: false,
+            x_px: None,
+            y_px: None,
+            reason: None,
+            blob: None,
+        }
+    }
+
+    /// The pixels, checked against the size said.
+    ///
+    /// # Errors
+    /// Not base64, not `mono8`, or not `width * height` bytes (at most
+    /// [`PREVIEW_MAX_PX`]).
+    pub fn pixels(&self) -> Result<Vec<u8>, PreviewError> {
+        use base64::Engine as _;
+        if self.encoding != "mono8" {
+            return Err(PreviewError::Encoding(self.encoding.clone()));
+        }
+        let size = |got: usize| PreviewError::Size {
+            got,
+            width: self.width,
+            height: self.height,
+        };
+        let px = (self.width as usize).saturating_mul(self.height as usize);
+        if px > PREVIEW_MAX_PX || self.data.len() > PREVIEW_MAX_PX / 3 * 4 + 4 {
+            return Err(size(self.data.len() / 4 * 3));
+        }
+        let bytes = base64::engine::general_purpose::STANDARD
+            .decode(&self.data)
+            .map_err(|e| PreviewError::Base64(e.to_string()))?;
+        if bytes.len() != px {
+            return Err(size(bytes.len()));
+        }
+        Ok(bytes)
+    }
+}
+
+/// `hw/camera/truth`: where the virtual webcam (`laser camera --source
+/// render`) drew the dot in a frame, beside that frame's `hw/camera`
+/// sample; what a test or a person compares the tracker with.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, JsonSchema)]
+#[serde(deny_unknown_fields)]
+pub struct HwCameraTruth {
+    /// The frame's capture time, s (that of its `hw/camera` sample).
+    pub t_s: f64,
+    /// The frame's number.
+    pub frame: u64,
+    /// The dot's centre over the exposure, the paper's screen px from
+    /// the left.
+    pub x_px: f64,
+    /// And from the bottom.
+    pub y_px: f64,
+    /// Its centre in the image, px from the left.
+    pub x_img: f64,
+    /// And from the top.
+    pub y_img: f64,
+    /// Whether the centre is on the screen.
+    pub on_screen: bool,
+}
+
 /// What `laser camera` says of its frames every second on
 /// `hw/camera/status`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
@@ -75,6 +240,10 @@ pub struct HwCameraStatus {
     pub frames: u64,
     /// Frames with the dot on the screen so far.
     pub found: u64,
+    /// Previews sent on `hw/camera/preview` so far (none while nobody
+    /// subscribes).
+    #[serde(default)]
+    pub previews: u64,
     /// Frames without it so far, by reason (`no_dot`, `none_fit`,
     /// `two_candidates`, `dark`, `overexposed`, `off_screen`, `size`,
     /// `decode`); reasons with none are left out.

@@ -244,6 +244,21 @@ impl Keys {
         format!("{}/hw/camera/status", self.prefix)
     }
 
+    /// `laser/<unit>/hw/camera/preview`: a small grey picture of what the
+    /// camera sees, with the tracker's dot and the screen's outline (only
+    /// while something subscribes).
+    #[must_use]
+    pub fn hw_camera_preview(&self) -> String {
+        format!("{}/hw/camera/preview", self.prefix)
+    }
+
+    /// `laser/<unit>/hw/camera/truth`: where the virtual webcam drew the
+    /// dot in each frame.
+    #[must_use]
+    pub fn hw_camera_truth(&self) -> String {
+        format!("{}/hw/camera/truth", self.prefix)
+    }
+
     /// `laser/<unit>/hw/cmd/gains`: the bridge's queryable that takes new
     /// gains for the real controller, checks them with the guard and
     /// forwards them.

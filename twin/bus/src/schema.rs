@@ -62,6 +62,14 @@ pub fn published() -> Vec<(&'static str, Schema)> {
             "hw/camera/status",
             schema::<super::hw::HwCameraStatus>("laser.HwCameraStatus"),
         ),
+        (
+            "hw/camera/preview",
+            schema::<super::hw::HwCameraPreview>("laser.HwCameraPreview"),
+        ),
+        (
+            "hw/camera/truth",
+            schema::<super::hw::HwCameraTruth>("laser.HwCameraTruth"),
+        ),
         ("hw/imu", schema::<super::hw::HwImu>("laser.HwImu")),
         (
             "bridge/status",
@@ -141,6 +149,12 @@ pub fn for_key(key: &str) -> Option<Schema> {
         ["hw", "camera"] => Some(schema::<HwCamera>("laser.HwCamera")),
         ["hw", "camera", "status"] => {
             Some(schema::<super::hw::HwCameraStatus>("laser.HwCameraStatus"))
+        }
+        ["hw", "camera", "preview"] => Some(schema::<super::hw::HwCameraPreview>(
+            "laser.HwCameraPreview",
+        )),
+        ["hw", "camera", "truth"] => {
+            Some(schema::<super::hw::HwCameraTruth>("laser.HwCameraTruth"))
         }
         ["hw", "imu"] => Some(schema::<super::hw::HwImu>("laser.HwImu")),
         ["bridge", "status"] => Some(schema::<BridgeStatus>("laser.BridgeStatus")),
