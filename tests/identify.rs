@@ -57,9 +57,11 @@ async fn ask(s: &zenoh::Session, key: &str, payload: &str) -> Value {
     serde_json::from_str(&text).expect("JSON")
 }
 
-#[tokio::test(flavor = "multi_thread")]
-async fn an_excited_recording_gives_back_the_gimbals_plant_and_both_loops() {
-    let dir = scratch("identify");
+/// A recording in `dir` of a twin and the emulated gimbal of [`HW`]
+/// (seeing through `camera`: `model` or `render`), the twin exciting
+/// the yaw aim point from 2 to 20 Hz, then (with `steps`) two 1 cm steps
+/// of it: the file and the gimbal's parameters.
+async fn record_excited(dir: &Path, camera: &str, steps: bool) -> (String, twin::Config) {
     let paper = std::fs::read_to_string(crate::support::repo_root().join("config/paper.toml"))
         .expect("paper.toml");
     let hw_text = HW.iter().fold(paper, |t, (a, b)| t.replace(a, b));
@@ -97,6 +99,8 @@ async fn an_excited_recording_gives_back_the_gimbals_plant_and_both_loops() {
             "0",
             "--wait-s",
             "1",
+            "--camera",
+            camera,
         ],
     );
     let file = dir.join("excited.mcap");
@@ -138,16 +142,18 @@ async fn an_excited_recording_gives_back_the_gimbals_plant_and_both_loops() {
     assert_eq!(ended["ended_by"], "finished", "{ended}");
     // Two steps of the aim point, for `laser validate`, once the gimbal
     // has come to rest.
-    tokio::time::sleep(Duration::from_millis(1000)).await;
-    for step in [1.0, -1.0] {
-        let r = ask(
-            &s,
-            &keys.cmd(laser_bus::Command::Step),
-            &format!(r#"{{"axis": "yaw", "step_cm": {step}}}"#),
-        )
-        .await;
-        assert_eq!(r["ok"], true, "{r}");
-        tokio::time::sleep(Duration::from_millis(1500)).await;
+    if steps {
+        tokio::time::sleep(Duration::from_millis(1000)).await;
+        for step in [1.0, -1.0] {
+            let r = ask(
+                &s,
+                &keys.cmd(laser_bus::Command::Step),
+                &format!(r#"{{"axis": "yaw", "step_cm": {step}}}"#),
+            )
+            .await;
+            assert_eq!(r["ok"], true, "{r}");
+            tokio::time::sleep(Duration::from_millis(1500)).await;
+        }
     }
     let pid = rec.0.id().to_string();
     assert!(
@@ -159,6 +165,13 @@ async fn an_excited_recording_gives_back_the_gimbals_plant_and_both_loops() {
     );
     wait_exit(&mut rec.0, "laser record");
     drop(twin);
+    (file_s, hw)
+}
+
+#[tokio::test(flavor = "multi_thread")]
+async fn an_excited_recording_gives_back_the_gimbals_plant_and_both_loops() {
+    let dir = scratch("identify");
+    let (file_s, hw) = record_excited(&dir, "model", true).await;
 
     // The plant: the emulator's amplifier telemetry is exact, so every
     // parameter comes back; the camera's latency within a millisecond.
@@ -302,6 +315,56 @@ async fn an_excited_recording_gives_back_the_gimbals_plant_and_both_loops() {
         text.contains("camera latency") && text.contains("kt_nm_per_a"),
         "{text}"
     );
+}
+
+#[tokio::test(flavor = "multi_thread")]
+async fn through_the_virtual_webcam_the_gimbals_plant_and_its_cameras_latency_come_back() {
+    // The gimbal's camera renders each frame from its dot (perspective,
+    // lens, noise, blur over half a frame, JPEG) and finds the dot by blob
+    // analysis: positions with real detection noise.
+    let dir = scratch("identify-render");
+    let (file, hw) = record_excited(&dir, "render", false).await;
+    let found = laser_json(&["identify", &file, "--axis", "yaw", "--json"]);
+    // The amplifiers' telemetry is exact: the plant comes back.
+    let truth = hw.yaw.plant;
+    for (key, value) in [
+        ("j_kg_m2", truth.j_kg_m2),
+        ("b_nm_s_per_rad", truth.b_nm_s_per_rad),
+        ("kt_nm_per_a", truth.kt_nm_per_a),
+    ] {
+        let got = found["params"][key]["value"].as_f64().expect("a value");
+        assert!(
+            (got / value - 1.0).abs() < 0.01,
+            "{key}: {got} for {value}: {found}"
+        );
+    }
+    let latency = &found["camera_latency_ms"];
+    assert_eq!(latency["measured"], true, "{found}");
+    let ms = latency["value"].as_f64().expect("a latency");
+    // What the camera's positions lag by: the frame is sent 5 ms after
+    // its stamp, and exposed over the half frame period before it (the
+    // smear's middle is a quarter period, 8.3 ms, before the stamp):
+    // within one frame of that, and inside the exposure.
+    let period_ms = 1000.0 / found["camera"]["rate_hz"].as_f64().expect("rate");
+    assert!((period_ms - 33.3).abs() < 0.5, "{found}");
+    let rendered = 5.0 + period_ms / 4.0;
+    assert!((ms - rendered).abs() < period_ms, "{ms} ms for {rendered}");
+    assert!(
+        (5.0..=5.0 + period_ms / 2.0).contains(&ms),
+        "{ms} ms: not inside the exposure: {found}"
+    );
+    // Frames with real detection noise, most of them used (not those
+    // that start a stretch of telemetry: an emulator whose host falls
+    // behind skips ahead, and starts one).
+    let camera = &found["camera"];
+    let (used, frames) = (
+        camera["used"].as_u64().expect("used"),
+        camera["frames"].as_u64().expect("frames"),
+    );
+    assert!(frames >= 60 && used * 2 >= frames, "{camera}");
+    let residual = camera["residual_px"].as_f64().expect("residual");
+    assert!(residual > 0.0 && residual < 3.0, "{camera}");
+    assert_eq!(found["trusted"], true, "{found}");
 }
 
 /// A recording of `amp` and `camera` as another lab's tool writes it
