@@ -364,7 +364,11 @@ fn bad_choices_are_refused_in_one_line_that_names_the_choices() {
 
 #[test]
 fn bench_reports_each_figure() {
-    let figures = laser_json(&["bench", "--json", "--rounds", "3", "--quick"]);
+    // OpenCV's camera figures beside ours, with the tests' Python.
+    let python = crate::support::python();
+    let figures = laser_json(&[
+        "bench", "--json", "--rounds", "3", "--quick", "--python", &python,
+    ]);
     let figures = figures.as_array().expect("a list of figures");
     let names: Vec<&str> = figures.iter().filter_map(|f| f["name"].as_str()).collect();
     for wanted in [
@@ -382,6 +386,9 @@ fn bench_reports_each_figure() {
         "camera: find the dot in a 640x480 frame",
         "camera: the same, JPEG quality 80, RMS",
         "dashboard: terminal output of the camera view at 80x24, 5 previews/s",
+        "camera, OpenCV in Python: decode a 640x480 JPEG (q80) and find the dot",
+        "camera: OpenCV's time over ours, decode and find, 1280x720 JPEG",
+        "camera: our centre's RMS error over OpenCV's, JPEG quality 80",
         "fleet: router CPU per unit at that count",
     ] {
         assert!(names.contains(&wanted), "{wanted} missing from {names:?}");

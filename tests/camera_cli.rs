@@ -477,7 +477,7 @@ fn the_dot_is_found_no_worse_than_by_opencvs_threshold_and_moments() {
         "--offline",
         "--json",
     ]);
-    let script = crate::support::repo_root().join("tests/python/opencv_dot.py");
+    let script = crate::support::repo_root().join("bridge/src/node/camera/opencv_dot.py");
     let out = Command::new(crate::support::python())
         .arg(&script)
         .arg(&dir)

@@ -233,52 +233,94 @@ impl Plane {
     }
 
     /// The grey-level opening by a square of side `2 r + 1`: erosion
-    /// then dilation, each by rows then by columns. Each pass takes the
-    /// minimum (or maximum) with the line shifted by 1 to `r` either way,
-    /// whole rows at a time (the compiler's vector instructions do 16 or
-    /// 32 pixels at once): `4 (2 r)` passes over the frame.
+    /// then dilation, each by rows then by columns.
     fn opening(&self, r: usize) -> Vec<u8> {
         let mut a = self.v.clone();
-        let mut b = vec![0u8; self.w * self.h];
-        morph::<true>(&mut a, &mut b, self.w, self.h, r);
-        morph::<false>(&mut a, &mut b, self.w, self.h, r);
+        morph::<true>(&mut a, self.w, self.h, r);
+        morph::<false>(&mut a, self.w, self.h, r);
         a
     }
 }
 
-/// The pixel-wise minimum (`MIN`) or maximum of two lines.
+/// `dst[i]` = the minimum (`MIN`) or maximum of `src[i]` and
+/// `src[i + shift]`, where both are.
 #[inline(always)]
-fn combine<const MIN: bool>(dst: &mut [u8], src: &[u8]) {
-    for (d, &s) in dst.iter_mut().zip(src) {
-        *d = if MIN { (*d).min(s) } else { (*d).max(s) };
+fn combine<const MIN: bool>(dst: &mut [u8], src: &[u8], shift: usize) {
+    let n = src.len().saturating_sub(shift);
+    for ((d, &a), &b) in dst[..n].iter_mut().zip(&src[..n]).zip(&src[shift..]) {
+        *d = if MIN { a.min(b) } else { a.max(b) };
+    }
+}
+
+/// Each `buf[i]` becomes the minimum (`MIN`) or maximum of the `len`
+/// values from `buf[i]` on with a stride of `step` (where they all are):
+/// windows of 2, 4, 8, ... by doubling, then the two windows of the
+/// largest power of two that cover `len`: `log2(len) + 1` passes over the
+/// buffer, each a line-wide minimum the compiler's vector instructions do
+/// 16 or 32 values at a time. `scratch` is of the same size.
+fn windows<const MIN: bool>(buf: &mut Vec<u8>, scratch: &mut Vec<u8>, len: usize, step: usize) {
+    let mut span = 1;
+    while span * 2 <= len {
+        combine::<MIN>(scratch, buf, span * step);
+        let n = buf.len().saturating_sub(span * step);
+        scratch[n..].copy_from_slice(&buf[n..]);
+        std::mem::swap(buf, scratch);
+        span *= 2;
+    }
+    if len > span {
+        combine::<MIN>(scratch, buf, (len - span) * step);
+        let n = buf.len().saturating_sub((len - span) * step);
+        scratch[n..].copy_from_slice(&buf[n..]);
+        std::mem::swap(buf, scratch);
     }
 }
 
 /// Erosion (`MIN`) or dilation of the `w x h` plane `a` by a square of
-/// side `2 r + 1`, in place (`b` is scratch of the same size).
-fn morph<const MIN: bool>(a: &mut [u8], b: &mut [u8], w: usize, h: usize, r: usize) {
-    // Rows.
+/// side `2 r + 1`, in place. Each direction pads the plane with `r`
+/// neutral values (255 for a minimum, 0 for a maximum) at both ends of
+/// every line, so that a window at the border takes only the pixels
+/// there, and takes the window from each padded start: the cost is
+/// `log2(2 r + 1)` passes a direction, whatever `r`.
+fn morph<const MIN: bool>(a: &mut [u8], w: usize, h: usize, r: usize) {
+    let neutral = if MIN { u8::MAX } else { 0 };
+    let len = 2 * r + 1;
+    // Rows: each padded to w + 2 r, the window along it.
+    let pw = w + 2 * r;
+    let mut buf = vec![neutral; pw * h];
+    for (y, row) in a.chunks_exact(w).enumerate() {
+        buf[y * pw + r..y * pw + r + w].copy_from_slice(row);
+    }
+    let mut scratch = vec![0u8; buf.len()];
+    windows::<MIN>(&mut buf, &mut scratch, len, 1);
+    for (y, row) in a.chunks_exact_mut(w).enumerate() {
+        row.copy_from_slice(&buf[y * pw..y * pw + w]);
+    }
+    // Columns: r neutral rows above and below, the window down them.
+    let mut buf = vec![neutral; w * (h + 2 * r)];
+    buf[r * w..(r + h) * w].copy_from_slice(a);
+    let mut scratch = vec![0u8; buf.len()];
+    windows::<MIN>(&mut buf, &mut scratch, len, w);
+    a.copy_from_slice(&buf[..h * w]);
+}
+
+#[cfg(test)]
+/// The same by definition: each pixel the minimum or maximum over the
+/// square around it that is in the plane.
+fn morph_by_definition<const MIN: bool>(a: &[u8], w: usize, h: usize, r: usize) -> Vec<u8> {
+    let mut out = vec![0u8; w * h];
     for y in 0..h {
-        let (src, dst) = (&a[y * w..(y + 1) * w], &mut b[y * w..(y + 1) * w]);
-        dst.copy_from_slice(src);
-        for k in 1..=r.min(w.saturating_sub(1)) {
-            combine::<MIN>(&mut dst[..w - k], &src[k..]);
-            combine::<MIN>(&mut dst[k..], &src[..w - k]);
+        for x in 0..w {
+            let mut v = if MIN { u8::MAX } else { 0 };
+            for yy in y.saturating_sub(r)..(y + r + 1).min(h) {
+                for xx in x.saturating_sub(r)..(x + r + 1).min(w) {
+                    let p = a[yy * w + xx];
+                    v = if MIN { v.min(p) } else { v.max(p) };
+                }
+            }
+            out[y * w + x] = v;
         }
     }
-    // Columns: whole rows against the rows above and below.
-    for y in 0..h {
-        let row = &mut a[y * w..(y + 1) * w];
-        row.copy_from_slice(&b[y * w..(y + 1) * w]);
-        for k in 1..=r {
-            if let Some(up) = y.checked_sub(k) {
-                combine::<MIN>(row, &b[up * w..(up + 1) * w]);
-            }
-            if y + k < h {
-                combine::<MIN>(row, &b[(y + k) * w..(y + k + 1) * w]);
-            }
-        }
-    }
+    out
 }
 
 /// The median of `values` (reordered).
@@ -292,6 +334,72 @@ fn median(values: &mut [f32]) -> f32 {
 
 /// The robust std of `values` (changed in place): 1.4826 x their median
 /// absolute deviation from their median.
+/// The k-th smallest (from 0, `k = index(n)` of the n values) of whole
+/// numbers from `low` to `low + 1020`, by counting them.
+fn nth_counted(
+    values: impl Iterator<Item = i32>,
+    low: i32,
+    index: impl Fn(usize) -> usize,
+) -> Option<i32> {
+    let mut counts = [0u32; 1021];
+    let mut n = 0usize;
+    for v in values {
+        let i = usize::try_from(v - low).unwrap_or(0).min(counts.len() - 1);
+        counts[i] += 1;
+        n += 1;
+    }
+    if n == 0 {
+        return None;
+    }
+    nth_in(&counts, index(n).min(n - 1)).map(|i| low + i as i32)
+}
+
+/// The bin of the k-th smallest (from 0) of the values counted in
+/// `counts`, if there are more than k.
+fn nth_in(counts: &[u32], k: usize) -> Option<usize> {
+    let mut below = 0usize;
+    for (i, &c) in counts.iter().enumerate() {
+        below += c as usize;
+        if below > k {
+            return Some(i);
+        }
+    }
+    None
+}
+
+/// The excess of `plane` over its background `bg`, less what a plain
+/// screen has (the median excess of every seventh pixel); and its noise,
+/// the robust std of those pixels' excess (their median excess is 0 by
+/// construction, their MAD that of the differences about their median),
+/// counted in one histogram.
+fn top_hat(plane: &Plane, bg: &[u8]) -> (Vec<f32>, f64) {
+    let mut counts = [0u32; 511];
+    for (&v, &b) in plane.v.iter().step_by(7).zip(bg.iter().step_by(7)) {
+        counts[usize::from(v) + 255 - usize::from(b)] += 1;
+    }
+    let n: usize = counts.iter().map(|&c| c as usize).sum();
+    let (offset, mad) = match nth_in(&counts, n / 2) {
+        Some(m) => {
+            // Deviations from the median: |d - m| = k for bins m +- k.
+            let mut dev = [0u32; 511];
+            for (i, &c) in counts.iter().enumerate() {
+                dev[i.abs_diff(m)] += c;
+            }
+            (m as i32 - 255, nth_in(&dev, n / 2).unwrap_or(0))
+        }
+        None => (0, 0),
+    };
+    let offset = offset as f32;
+    let e: Vec<f32> = plane
+        .v
+        .iter()
+        .zip(bg)
+        .map(|(&v, &b)| f32::from(v) - f32::from(b) - offset)
+        .collect();
+    (e, 1.4826 * mad as f64)
+}
+
+#[cfg(test)]
 fn robust_std(values: &mut [f32]) -> f64 {
     if values.is_empty() {
         return 0.0;
@@ -482,22 +590,22 @@ pub fn detect(frame: &Frame, params: &BlobParams) -> Detection {
     // Too dark: even the brightest twentieth of the frame is black. Over-
     // exposed: a quarter of the background is saturated in red (the
     // screen, most likely), where the dot cannot add.
-    let quantile = |v: &mut Vec<f32>, q: f64| -> f64 {
-        if v.is_empty() {
-            return 0.0;
-        }
-        let k = ((v.len() - 1) as f64 * q) as usize;
-        f64::from(*v.select_nth_unstable_by(k, f32::total_cmp).1)
-    };
-    let mut brightest: Vec<f32> = rgb
-        .chunks_exact(3)
-        .step_by(7)
-        .map(|p| f32::from(p[0].max(p[1]).max(p[2])))
-        .collect();
-    let level = quantile(&mut brightest, 0.95);
-    let mut reds: Vec<f32> = red_bg.iter().step_by(7).map(|&v| f32::from(v)).collect();
-    let saturated = quantile(&mut reds, 0.75);
-    let frame_dn = quantile(&mut reds, 0.5);
+    // Quantiles of whole DN by counting (the frames are 8-bit): the k-th
+    // smallest of n at k = (n - 1) q.
+    let at = |q: f64| move |n: usize| ((n - 1) as f64 * q) as usize;
+    let level = f64::from(
+        nth_counted(
+            rgb.chunks_exact(3)
+                .step_by(7)
+                .map(|p| i32::from(p[0].max(p[1]).max(p[2]))),
+            0,
+            at(0.95),
+        )
+        .unwrap_or(0),
+    );
+    let reds = || red_bg.iter().step_by(7).map(|&v| i32::from(v));
+    let saturated = f64::from(nth_counted(reds(), 0, at(0.75)).unwrap_or(0));
+    let frame_dn = f64::from(nth_counted(reds(), 0, at(0.5)).unwrap_or(0));
     let miss = |dot, noise_dn| Detection {
         dot: Err(dot),
         background_dn: frame_dn,
@@ -517,21 +625,7 @@ pub fn detect(frame: &Frame, params: &BlobParams) -> Detection {
     }
     // The red excess over the background, less what a plain screen has
     // (its noise above the opening): the dot's weight, core and ring.
-    let top_hat = |plane: &Plane, bg: &[u8]| -> Vec<f32> {
-        let mut e: Vec<f32> = plane
-            .v
-            .iter()
-            .zip(bg)
-            .map(|(&v, &b)| f32::from(v) - f32::from(b))
-            .collect();
-        let mut sample: Vec<f32> = e.iter().step_by(7).copied().collect();
-        let offset = median(&mut sample);
-        for v in &mut e {
-            *v -= offset;
-        }
-        e
-    };
-    let excess = top_hat(&red, &red_bg);
+    let (excess, excess_noise) = top_hat(&red, &red_bg);
     // The chroma: red over the larger of green and blue, over its own
     // background (a reddish wall is background too). Only the ring has
     // it: not the white core, not an edge, not a glint.
@@ -544,15 +638,9 @@ pub fn detect(frame: &Frame, params: &BlobParams) -> Detection {
             .collect(),
     };
     let chroma_bg = chroma.opening(r);
-    let ring = top_hat(&chroma, &chroma_bg);
-    let noise_dn = {
-        let mut sample: Vec<f32> = excess.iter().step_by(7).copied().collect();
-        robust_std(&mut sample).max(MIN_NOISE_DN)
-    };
-    let ring_noise = {
-        let mut sample: Vec<f32> = ring.iter().step_by(7).copied().collect();
-        robust_std(&mut sample).max(MIN_NOISE_DN)
-    };
+    let (ring, ring_noise) = top_hat(&chroma, &chroma_bg);
+    let noise_dn = excess_noise.max(MIN_NOISE_DN);
+    let ring_noise = ring_noise.max(MIN_NOISE_DN);
     let seed = (params.seed_sigma * ring_noise).max(params.min_seed_dn) as f32;
     let edge = ((params.edge_sigma * ring_noise).max(MIN_EDGE_DN) as f32).min(seed);
     // Regions of the ring grown from each seed, their holes (the white
@@ -697,6 +785,70 @@ mod tests {
             }
         }
         Frame::new(w, h, rgb).expect("frame")
+    }
+
+    #[test]
+    fn counted_quantiles_and_spreads_are_those_of_the_sorted_values() {
+        let mut rng = twin::rng::Rng::new(8);
+        for n in [1usize, 2, 7, 100, 4001] {
+            let v: Vec<f32> = (0..n * 7)
+                .map(|_| rng.range(-300.0, 300.0).round() as f32)
+                .collect();
+            let sample: Vec<f32> = v.iter().step_by(7).copied().collect();
+            let mut sorted = sample.clone();
+            sorted.sort_by(f32::total_cmp);
+            for q in [0.0, 0.5, 0.75, 0.95, 1.0] {
+                let k = ((sorted.len() - 1) as f64 * q) as usize;
+                let got = nth_counted(sample.iter().map(|&x| x as i32), -510, |n| {
+                    ((n - 1) as f64 * q) as usize
+                });
+                assert_eq!(got, Some(sorted[k] as i32), "n {n} q {q}");
+            }
+        }
+        assert_eq!(nth_counted(std::iter::empty(), 0, |n| n / 2), None);
+        // The top-hat and its noise, by their definitions: the excess
+        // less the median of every seventh, and the robust std of those.
+        for (w, h) in [(64, 48), (7, 1), (33, 20)] {
+            let v: Vec<u8> = (0..w * h).map(|_| rng.range(0.0, 255.0) as u8).collect();
+            let bg: Vec<u8> = (0..w * h).map(|_| rng.range(0.0, 255.0) as u8).collect();
+            let raw: Vec<f32> = v
+                .iter()
+                .zip(&bg)
+                .map(|(&a, &b)| f32::from(a) - f32::from(b))
+                .collect();
+            let mut sample: Vec<f32> = raw.iter().step_by(7).copied().collect();
+            let offset = median(&mut sample);
+            let want: Vec<f32> = raw.iter().map(|x| x - offset).collect();
+            let mut excess_sample: Vec<f32> = want.iter().step_by(7).copied().collect();
+            let (e, noise) = top_hat(&Plane { w, h, v }, &bg);
+            assert_eq!(e, want, "{w}x{h}");
+            assert_eq!(noise, robust_std(&mut excess_sample), "{w}x{h}");
+        }
+    }
+
+    #[test]
+    fn erosion_and_dilation_are_the_minimum_and_maximum_over_the_square_at_every_size() {
+        let mut rng = twin::rng::Rng::new(4);
+        for (w, h, r) in [
+            (37, 23, 15),
+            (64, 48, 1),
+            (5, 40, 3),
+            (40, 5, 7),
+            (9, 9, 0),
+            (3, 2, 6),
+        ] {
+            let a: Vec<u8> = (0..w * h).map(|_| rng.range(0.0, 255.0) as u8).collect();
+            let mut e = a.clone();
+            morph::<true>(&mut e, w, h, r);
+            assert_eq!(e, morph_by_definition::<true>(&a, w, h, r), "{w}x{h} r {r}");
+            let mut d = a.clone();
+            morph::<false>(&mut d, w, h, r);
+            assert_eq!(
+                d,
+                morph_by_definition::<false>(&a, w, h, r),
+                "{w}x{h} r {r}"
+            );
+        }
     }
 
     #[test]

@@ -25,6 +25,11 @@ pub(crate) struct Args {
     /// named: a lab of processes left running for `--soak-s`).
     #[arg(long, value_name = "PART", value_parser = ["analysis", "twin", "dashboard", "ssh", "recordings", "bridge", "camera", "fleet", "soak"])]
     pub only: Vec<String>,
+    /// The Python with OpenCV (opencv-python-headless) that the camera's
+    /// figures are compared with [default: .venv/bin/python when run from
+    /// the repository, else python3].
+    #[arg(long, value_name = "PATH")]
+    pub python: Option<std::path::PathBuf>,
     /// How long the soak runs, s (10 minutes by default).
     #[arg(long, value_name = "S", default_value_t = 600.0)]
     pub soak_s: f64,
@@ -57,6 +62,15 @@ pub(crate) fn run(args: &Args) -> Result<()> {
     }
     if wanted("camera") {
         figures.extend(bridge::node::camera::figures(args.rounds)?);
+        let python = args
+            .python
+            .clone()
+            .unwrap_or_else(bridge::node::camera::bench::default_python);
+        match bridge::node::camera::bench::opencv_figures(&python, args.rounds) {
+            Ok(f) => figures.extend(f),
+            // Without OpenCV, ours alone; the figures say which are there.
+            Err(why) => tracing::warn!("OpenCV's camera figures left out: {why}"),
+        }
         // 10 s of previews as `laser camera --preview` sends them.
         let previews = bridge::node::camera::bench_previews(51)?;
         figures.extend(tui::bench::camera_figures(&previews)?);

@@ -5,9 +5,11 @@ at 30 DN, the largest connected component dilated by 3 px to take
 in the white core, and the centroid of the red channel's excess over its
 median in a ring around the component, within it (cv2.moments). Prints one JSON line a frame
 ({"frame", "found", "x_img", "y_img"}) and then the time per frame:
-{"decode_detect_ms", "detect_ms"}.
+{"decode_detect_ms", "detect_ms"}, each the median of ROUNDS passes over
+the folder (1 by default). `laser bench --only camera` runs it beside its
+own pipeline on the same frames.
 
-Usage: opencv_dot.py DIR
+Usage: opencv_dot.py DIR [ROUNDS]
 """
 
 import json
@@ -48,15 +50,20 @@ def main():
     names = sorted(
         f for f in os.listdir(folder) if f.lower().endswith((".png", ".jpg", ".jpeg"))
     )
+    rounds = int(sys.argv[2]) if len(sys.argv) > 2 else 1
     blobs = [np.fromfile(os.path.join(folder, f), dtype=np.uint8) for f in names]
-    t0 = time.perf_counter()
-    images = [cv2.imdecode(b, cv2.IMREAD_COLOR) for b in blobs]
-    found = [detect(img) for img in images]
-    both = time.perf_counter() - t0
-    t1 = time.perf_counter()
-    for img in images:
-        detect(img)
-    alone = time.perf_counter() - t1
+    both, alone = [], []
+    for _ in range(max(rounds, 1)):
+        t0 = time.perf_counter()
+        images = [cv2.imdecode(b, cv2.IMREAD_COLOR) for b in blobs]
+        found = [detect(img) for img in images]
+        both.append(time.perf_counter() - t0)
+        t1 = time.perf_counter()
+        for img in images:
+            detect(img)
+        alone.append(time.perf_counter() - t1)
+    both = sorted(both)[len(both) // 2]
+    alone = sorted(alone)[len(alone) // 2]
     for i, dot in enumerate(found):
         line = {"frame": i, "found": dot is not None}
         if dot is not None:

@@ -236,6 +236,9 @@ fn parse_corners(text: &str) -> Result<[[f64; 2]; 4], String> {
 
 use crate::camera::render::DEFAULT_CAMERA as RENDER_CAMERA;
 
+pub mod bench;
+pub use bench::{bench_previews, figures};
+
 /// The longest frame queue between the reader and the tracker.
 const QUEUE: usize = 8;
 
@@ -971,119 +974,6 @@ fn folder(dir: &Path, fps: f64) -> Result<(Vec<PathBuf>, Vec<f64>)> {
         Err(e) => bail!("cannot read {}: {e}", stamps.display()),
     };
     Ok((files, times))
-}
-
-/// `laser bench --only camera`: the blob analysis alone and with JPEG
-/// decoding on 640x480 and 1280x720 frames of the virtual webcam (each a
-/// median of `rounds`), and the centre's accuracy against the truth on 40
-/// frames, lossless and JPEG quality 80.
-pub fn figures(rounds: usize) -> Result<Vec<twin::bench::Figure>> {
-    use twin::bench::{Figure, time_it};
-    let screen = ScreenParams::PAPER;
-    let hd = CalibrationFile {
-        width_px: 1280,
-        height_px: 720,
-        corners_px: RENDER_CAMERA.corners_px.map(|[x, y]| [x * 2.0, y * 1.5]),
-        ..RENDER_CAMERA
-    };
-    let params = BlobParams::default();
-    let mut out = Vec::new();
-    // A 120 fps budget on one core at 640x480, 30 fps at 1280x720.
-    for (file, detect_name, decode_name, budget_us) in [
-        (
-            RENDER_CAMERA,
-            "camera: find the dot in a 640x480 frame",
-            "camera: decode a 640x480 JPEG (q80) and find the dot",
-            8333.0,
-        ),
-        (
-            hd,
-            "camera: find the dot in a 1280x720 frame",
-            "camera: decode a 1280x720 JPEG (q80) and find the dot",
-            33333.0,
-        ),
-    ] {
-        let cal = Calibration::new(file, &screen)?;
-        let (frame, _) = render(&Look::default(), &cal, &[(12.0, 17.0)], &mut Noise::new(3))?;
-        let jpeg = crate::camera::render::encode_jpeg(&frame, 80)?;
-        if track(&frame, &cal, &params).found {
-            let timed = time_it(rounds, || {
-                std::hint::black_box(track(std::hint::black_box(&frame), &cal, &params));
-            });
-            out.push(Figure::us(detect_name, timed, budget_us));
-        } else {
-            bail!("the bench's frame has no dot");
-        }
-        let timed = time_it(rounds, || {
-            if let Ok(f) = decode::decode(std::hint::black_box(&jpeg)) {
-                std::hint::black_box(track(&f, &cal, &params));
-            }
-        });
-        out.push(Figure::us(decode_name, timed, budget_us));
-    }
-    for (quality, name, target) in [
-        (
-            None,
-            "camera: the dot's centre against the truth, lossless, RMS",
-            0.15,
-        ),
-        (Some(80), "camera: the same, JPEG quality 80, RMS", 0.35),
-    ] {
-        let cal = Calibration::new(RENDER_CAMERA, &screen)?;
-        let look = Look {
-            jpeg_quality: quality,
-            ..Look::default()
-        };
-        let mut noise = Noise::new(5);
-        let mut place = twin::rng::Rng::new(6);
-        let mut sum2 = 0.0;
-        let n = 40;
-        for _ in 0..n {
-            let p = (place.range(2.0, 28.3), place.range(2.0, 28.3));
-            let (frame, truth) = render(&look, &cal, &[p], &mut noise)?;
-            let dot = crate::camera::detect(&frame, &params)
-                .dot
-                .map_err(|m| anyhow::anyhow!("a bench frame has no dot: {m}"))?;
-            sum2 += (dot.x_img - truth.x_img).powi(2) + (dot.y_img - truth.y_img).powi(2);
-        }
-        out.push(Figure::at_most(
-            name,
-            (sum2 / f64::from(n)).sqrt(),
-            "px",
-            target,
-        ));
-    }
-    Ok(out)
-}
-
-/// `n` previews of the virtual webcam's frames a fifth of a second apart,
-/// the dot on the offline path (what the dashboard's camera view is
-/// benched on).
-///
-/// # Errors
-/// A frame cannot be drawn.
-pub fn bench_previews(n: usize) -> Result<Vec<laser_bus::hw::HwCameraPreview>> {
-    let cal = Calibration::new(RENDER_CAMERA, &ScreenParams::PAPER)?;
-    let look = Look {
-        jpeg_quality: Some(80),
-        ..Look::default()
-    };
-    let mut noise = Noise::new(9);
-    let params = BlobParams::default();
-    (0..n)
-        .map(|i| {
-            let t = i as f64 / PREVIEW_HZ;
-            let (frame, _) = render(&look, &cal, &offline_path(t, 1.0 / 30.0), &mut noise)?;
-            let tracked = track(&frame, &cal, &params);
-            Ok(crate::camera::preview::preview(
-                &frame,
-                t,
-                i as u64,
-                Some(&cal),
-                &tracked,
-            ))
-        })
-        .collect()
 }
 
 #[cfg(test)]
