@@ -16,6 +16,7 @@ pub mod preview;
 pub mod render;
 pub mod source;
 pub mod track;
+pub mod yuyv;
 
 pub use blob::{Blob, BlobParams, Detection, Miss, detect};
 pub use calib::{Calibration, CalibrationError, CalibrationFile};

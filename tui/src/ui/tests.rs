@@ -738,6 +738,8 @@ fn camera_view_draws_the_picture_with_its_screen_outline_the_dot_and_the_blobs_f
                 p99: 4.9,
                 max: 5.2,
             }),
+            reopened: 0,
+            last_error: None,
         })),
         Instant::now(),
     );

@@ -257,6 +257,13 @@ pub struct HwCameraStatus {
     /// Over the last second: decoding and finding the dot in one frame,
     /// ms.
     pub processing_ms: Option<Spread>,
+    /// Times the source failed and was opened again (a webcam unplugged,
+    /// a driver error).
+    #[serde(default)]
+    pub reopened: u64,
+    /// Why it last failed.
+    #[serde(default)]
+    pub last_error: Option<String>,
 }
 
 /// A spread of times, ms.

@@ -177,9 +177,10 @@ fn calibrate(args: &CalibrateArgs) -> Result<()> {
             .0
         }
         SourceSpec::V4l { device, .. } => bail!(
-            "--source v4l:{}: this build reads no V4L2 webcam; save a frame of the screen to a \
-             folder and give file:DIR",
-            device.display()
+            "--source v4l:{dev}: calibrate from a saved frame of the lit screen: `laser camera \
+             --source v4l:{dev} --corners 0,0;1,0;1,1;0,1 --offline --frames 1 --save DIR`, then \
+             --source file:DIR",
+            dev = device.display()
         ),
     };
     let found = crate::camera::calibrate::find_screen(&frame, args.k1)?;
@@ -237,7 +238,29 @@ fn parse_corners(text: &str) -> Result<[[f64; 2]; 4], String> {
 use crate::camera::render::DEFAULT_CAMERA as RENDER_CAMERA;
 
 pub mod bench;
+#[cfg(feature = "webcam")]
+mod webcam;
 pub use bench::{bench_previews, figures};
+
+/// What the frame reader says of its source: a webcam that failed and
+/// was opened again, and why.
+#[derive(Debug, Default)]
+pub(super) struct Health {
+    reopened: std::sync::atomic::AtomicU64,
+    last_error: Mutex<Option<String>>,
+}
+
+impl Health {
+    /// The source failed for `why` (and is opened again).
+    #[cfg_attr(not(feature = "webcam"), allow(dead_code))]
+    fn failed(&self, why: String) {
+        self.reopened.fetch_add(1, Ordering::Relaxed);
+        *self
+            .last_error
+            .lock()
+            .unwrap_or_else(PoisonError::into_inner) = Some(why);
+    }
+}
 
 /// The longest frame queue between the reader and the tracker.
 const QUEUE: usize = 8;
@@ -251,6 +274,8 @@ struct Captured {
     frame: Result<Frame, String>,
     truth: Option<Truth>,
     name: Option<String>,
+    /// `t_s` is on CLOCK_MONOTONIC (a driver's buffer timestamp).
+    monotonic: bool,
 }
 
 /// One line of `--json`.
@@ -330,6 +355,8 @@ impl Counts {
             last_t_s: Some(last_t_s),
             latency_ms: spread(window.iter().filter_map(|w| w.1).collect()),
             processing_ms: spread(window.iter().map(|w| w.2).collect()),
+            reopened: 0,
+            last_error: None,
         }
     }
 
@@ -396,10 +423,11 @@ pub fn run(args: &CameraArgs) -> Result<()> {
             describe(source)
         ),
     };
+    #[cfg(not(feature = "webcam"))]
     if let SourceSpec::V4l { device, .. } = source {
         bail!(
-            "--source v4l:{}: this build reads no V4L2 webcam; record its frames to a folder \
-             (file:DIR) or use the virtual webcam (render)",
+            "--source v4l:{}: this build reads no V4L2 webcam (build laser with --features \
+             webcam); record its frames to a folder (file:DIR) or use the virtual webcam (render)",
             device.display()
         );
     }
@@ -433,11 +461,15 @@ pub fn run(args: &CameraArgs) -> Result<()> {
         _ => None,
     };
     let (tx, rx) = std::sync::mpsc::sync_channel::<Captured>(QUEUE);
+    let health = Arc::new(Health::default());
     let reader = {
         let (args, stop, calibration) = (args.clone(), stop.clone(), calibration);
+        let health = health.clone();
         std::thread::Builder::new()
             .name("camera-frames".into())
-            .spawn(move || read_frames(&args, fps, calibration.as_ref(), dots, &stop, &tx))?
+            .spawn(move || {
+                read_frames(&args, fps, calibration.as_ref(), dots, &stop, &health, &tx)
+            })?
     };
     let preview = match (&session, &keys) {
         (Some(s), Some(k)) if args.preview => Some(
@@ -509,8 +541,12 @@ pub fn run(args: &CameraArgs) -> Result<()> {
         // A folder's frames by their own clock: the capture is when the
         // frame is due after the first.
         let t0 = *first_t.get_or_insert(c.t_s);
-        let latency_ms = (!args.offline && !matches!(source, SourceSpec::Render))
-            .then(|| (started.elapsed().as_secs_f64() - (c.t_s - t0)) * 1e3);
+        let latency_ms = if c.monotonic {
+            monotonic_s().map(|now| (now - c.t_s) * 1e3)
+        } else {
+            (!args.offline && !matches!(source, SourceSpec::Render))
+                .then(|| (started.elapsed().as_secs_f64() - (c.t_s - t0)) * 1e3)
+        };
         if let (Some(s), Some(k)) = (&session, &keys) {
             let sample = HwCamera {
                 t_s: c.t_s,
@@ -588,7 +624,14 @@ pub fn run(args: &CameraArgs) -> Result<()> {
             && status_at.elapsed() >= Duration::from_secs(1)
         {
             status_at = Instant::now();
-            let status = counts.status(describe(source), c.t_s, &window);
+            let mut status = counts.status(describe(source), c.t_s, &window);
+            status.reopened = health.reopened.load(Ordering::Relaxed);
+            status.last_error.clone_from(
+                &health
+                    .last_error
+                    .lock()
+                    .unwrap_or_else(PoisonError::into_inner),
+            );
             let key = k.hw_camera_status();
             if let Err(e) = s
                 .put(&key, serde_json::to_vec(&status)?)
@@ -627,6 +670,14 @@ pub fn run(args: &CameraArgs) -> Result<()> {
         s.close().wait().map_err(|e| zerr(&e))?;
     }
     Ok(())
+}
+
+/// Now on CLOCK_MONOTONIC, s (the webcam's timestamps' clock).
+#[cfg(feature = "webcam")]
+use webcam::monotonic_s;
+#[cfg(not(feature = "webcam"))]
+fn monotonic_s() -> Option<f64> {
+    None
 }
 
 fn describe(source: &SourceSpec) -> String {
@@ -758,6 +809,7 @@ fn read_frames(
     calibration: Option<&Calibration>,
     dots: Option<(Dots, zenoh::pubsub::Subscriber<()>)>,
     stop: &AtomicBool,
+    health: &Health,
     tx: &std::sync::mpsc::SyncSender<Captured>,
 ) -> Result<()> {
     let limit = args.frames.unwrap_or(u64::MAX);
@@ -794,6 +846,7 @@ fn read_frames(
                     frame,
                     truth: None,
                     name,
+                    monotonic: false,
                 };
                 if tx.send(c).is_err() {
                     break;
@@ -853,6 +906,7 @@ fn read_frames(
                     frame: Ok(frame),
                     truth: Some(truth),
                     name: None,
+                    monotonic: false,
                 };
                 if tx.send(c).is_err() {
                     break;
@@ -860,7 +914,29 @@ fn read_frames(
                 index += 1;
             }
         }
-        SourceSpec::V4l { .. } => bail!("no V4L2 webcam in this build"),
+        #[cfg(feature = "webcam")]
+        SourceSpec::V4l {
+            device,
+            size,
+            fps,
+            format,
+        } => webcam::frames(
+            &webcam::Ask {
+                device,
+                size: *size,
+                fps: *fps,
+                format: *format,
+            },
+            limit,
+            stop,
+            health,
+            tx,
+        )?,
+        #[cfg(not(feature = "webcam"))]
+        SourceSpec::V4l { .. } => {
+            let _ = health;
+            bail!("no V4L2 webcam in this build")
+        }
     }
     Ok(())
 }
@@ -934,6 +1010,7 @@ fn video(
             frame,
             truth: None,
             name: None,
+            monotonic: false,
         };
         if tx.send(c).is_err() {
             break;
