@@ -78,6 +78,69 @@ fn cases() -> Vec<(PlantParams, Gains)> {
 struct Mismatches(Vec<String>);
 
 impl Mismatches {
+    /// A disk margin. python-control reads it on its grid
+    /// (`reference.py`'s `DISK_OMEGA`), where ours is the exact peak of
+    /// `|S + (skew - 1)/2|`: the same function on the same grid gives
+    /// python-control's alpha (the definitions agree), ours is never
+    /// above the grid's (the grid can only miss the peak), and the two are
+    /// within the grid's resolution. The gain is python-control's single
+    /// figure, the nearer end of our interval; a disk that reaches zero
+    /// gain python-control calls an infinite gain margin (its minimum of
+    /// `1/gamma_min < 0` and `gamma_max`), where ours is the finite upper
+    /// end.
+    fn disk(
+        &mut self,
+        what: &str,
+        (l, skew): (&twin::analysis::TransferFunction, f64),
+        ours: &twin::analysis::DiskMargin,
+        theirs: &Value,
+    ) {
+        let Some(alpha) = theirs["alpha"].as_f64() else {
+            self.0
+                .push(format!("{what}: python-control gave no alpha: {theirs}"));
+            return;
+        };
+        let c = 0.5 * (1.0 - skew);
+        let on_grid = 1.0
+            / (0..=10_000)
+                .map(|i| {
+                    let w = 10f64.powf(-4.0 + 10.0 * f64::from(i) / 10_000.0);
+                    let s = 1.0 / (1.0 + l.freq_response(w));
+                    (s - c).norm()
+                })
+                .fold(0.0, f64::max);
+        if (on_grid - alpha).abs() > 1e-6 * alpha {
+            self.0.push(format!(
+                "{what}: alpha on python-control's grid ours {on_grid}, python-control {alpha}"
+            ));
+        }
+        if ours.alpha > on_grid * (1.0 + 1e-9) || (ours.alpha - alpha).abs() > 1e-2 * alpha {
+            self.0.push(format!(
+                "{what}: alpha ours {}, python-control {alpha}",
+                ours.alpha
+            ));
+        }
+        // The margins of python-control's alpha by our formulas: theirs.
+        let at_theirs = twin::analysis::DiskMargin::of(alpha, skew, 0.0);
+        self.close(
+            &format!("{what} phase"),
+            &json!(at_theirs.phase_margin_deg),
+            &theirs["phase_margin_deg"],
+            1e-9,
+            1e-9,
+        );
+        match (at_theirs.gain_margin_db, theirs["gain_margin_db"].as_f64()) {
+            ([None, _], None) => {}
+            _ => self.close(
+                &format!("{what} gain"),
+                &json!(at_theirs.symmetric_gain_margin_db()),
+                &theirs["gain_margin_db"],
+                1e-9,
+                1e-9,
+            ),
+        }
+    }
+
     fn close(&mut self, what: &str, ours: &Value, theirs: &Value, rel: f64, abs: f64) {
         match (ours.as_f64(), theirs.as_f64()) {
             (None, None) => {}
@@ -173,6 +236,7 @@ fn analysis_agrees_with_python_control_on_random_loops() {
     let refs = reference(&cases);
     let mut bad = Mismatches(Vec::new());
     let mut unstable = 0;
+    let mut disks = 0;
     for (i, ((p, g), theirs)) in cases.iter().zip(&refs).enumerate() {
         let ours = serde_json::to_value(twin::analyze(Axis::Yaw, p, g, 0.0).expect("analysis"))
             .expect("json");
@@ -217,7 +281,23 @@ fn analysis_agrees_with_python_control_on_random_loops() {
             &ours["closed_loop"]["step"],
             &theirs["closed_loop"]["step"],
         );
+        if theirs["closed_loop"]["stable"] == true {
+            for skew in [0.0, 1.0, -1.0] {
+                disks += 1;
+                let a = twin::model::with_skew(
+                    twin::analyze(Axis::Yaw, p, g, 0.0).expect("analysis"),
+                    p,
+                    skew,
+                )
+                .expect("skew");
+                let d = a.closed_loop.disk_margin.expect("a disk margin");
+                let t = &theirs["closed_loop"]["disk_margin"][format!("{skew:?}")];
+                let l = twin::LoopModel::paper(p, g).open_loop();
+                bad.disk(&at(&format!("disk_margin skew {skew}")), (&l, skew), &d, t);
+            }
+        }
     }
+    assert!(disks > 40, "{disks} disk margins compared");
     assert!(
         bad.0.is_empty(),
         "{} mismatches:\n{}",

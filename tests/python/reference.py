@@ -3,7 +3,8 @@
 Reads a JSON list of cases on stdin, each {"plant": {...PlantParams keys...},
 "gains": {"kp","ki","kd","n"}}, and writes for each the figures python-control
 0.10 gives, in the shape of `laser analyze --json` (null where python-control
-finds no crossing or the loop is unstable).
+finds no crossing or the loop is unstable), with `control.disk_margins` of
+stable loops for skews 0, 1 and -1 on a log grid.
 """
 import json
 import math
@@ -50,6 +51,16 @@ def impulse_peak(sys_):
     return {"peak": float(abs(y[i])), "peak_time_s": float(t[i])}
 
 
+# The grid python-control's disk margins are read on: ours are exact, so
+# they agree to this grid's resolution (and are never larger).
+DISK_OMEGA = np.logspace(-4, 6, 10001)
+
+
+def disk(loop, skew):
+    dm, dgm, dpm = ct.disk_margins(loop, DISK_OMEGA, skew=skew)
+    return {"alpha": finite(dm), "gain_margin_db": finite(dgm), "phase_margin_deg": finite(dpm)}
+
+
 def case(c):
     p, g = c["plant"], c["gains"]
     s = ct.tf("s")
@@ -79,6 +90,7 @@ def case(c):
             "poles": [[float(z.real), float(z.imag)] for z in poles],
             "margins": margins(loop),
             "step": step(cl) if stable else None,
+            "disk_margin": {str(k): disk(loop, k) for k in (0.0, 1.0, -1.0)} if stable else None,
         },
     }
 

@@ -91,6 +91,11 @@ pub struct DelayedStability {
     pub delay_left_ms: Option<f64>,
     /// The delay assumed, ms.
     pub delay_ms: f64,
+    /// The disk margin of the loop with the delay (set by the axis's
+    /// analysis, [`crate::analyze`]; `None` elsewhere, and for a loop of
+    /// zero gain).
+    #[serde(default)]
+    pub disk_margin: Option<super::DiskMargin>,
 }
 
 /// Stability and margins of `l * e^{-s delay_s}` under unity negative
@@ -120,6 +125,7 @@ pub fn delayed_stability(l: &TransferFunction, delay_s: f64) -> Result<DelayedSt
             all: AllMargins::default(),
             delay_left_ms,
             delay_ms,
+            disk_margin: None,
         });
     };
     let crossovers = gain_crossovers(l)?;
@@ -168,6 +174,7 @@ pub fn delayed_stability(l: &TransferFunction, delay_s: f64) -> Result<DelayedSt
         },
         delay_left_ms,
         delay_ms,
+        disk_margin: None,
     })
 }
 

@@ -5,6 +5,7 @@
 
 mod delay;
 mod discrete;
+mod disk;
 mod freq;
 mod poly;
 mod sensitivity;
@@ -16,6 +17,7 @@ pub use delay::{
     PhaseMarginPoint, check_delay_s, delayed_stability,
 };
 pub use discrete::discretize;
+pub use disk::{DiskMargin, MAX_SKEW, disk_margin};
 pub use freq::{
     BodePoint, Margins, bode, delay_margin_s, gain_crossovers, log_space, margins,
     margins_with_delay, phase_crossovers,

@@ -52,7 +52,23 @@ pub fn sensitivity_peak(l: &TransferFunction, delay_s: f64) -> Result<Option<Sen
 
 /// The peak and how many times the scan evaluated `L(jw)`.
 pub(crate) fn scan(l: &TransferFunction, delay_s: f64) -> Result<(Option<SensitivityPeak>, usize)> {
+    scan_shifted(l, delay_s, 0.0)
+}
+
+/// The peak over `w > 0` of `|S(jw) - c|` (`c` 0: the sensitivity; the
+/// disk margins' `(1 - skew) / 2` otherwise), and the evaluations of
+/// `L(jw)` it cost. Beyond a point where `|L| = g < 1`, `|S - c| =
+/// |1 - c - c L| / |1 + L|` is at most `(|1 - c| + |c| g) / (1 - g)`: the
+/// envelope the scan stops on.
+pub(crate) fn scan_shifted(
+    l: &TransferFunction,
+    delay_s: f64,
+    c: f64,
+) -> Result<(Option<SensitivityPeak>, usize)> {
     check_delay_s(delay_s)?;
+    if !c.is_finite() {
+        return Err(super::AnalysisError::NonFinite("the skew"));
+    }
     if l.num().is_zero() {
         return Ok((None, 0));
     }
@@ -63,7 +79,7 @@ pub(crate) fn scan(l: &TransferFunction, delay_s: f64) -> Result<(Option<Sensiti
     };
     let s_abs = |w: f64| -> f64 {
         let lw = at(w) * Complex::from_polar(1.0, -w * delay_s);
-        1.0 / (Complex::new(1.0, 0.0) + lw).norm()
+        (Complex::new(1.0, 0.0) / (Complex::new(1.0, 0.0) + lw) - c).norm()
     };
     let (w_lo, w_hi) = scan_range(l);
     let ratio = 10f64.powf(1.0 / PER_DECADE);
@@ -77,13 +93,7 @@ pub(crate) fn scan(l: &TransferFunction, delay_s: f64) -> Result<(Option<Sensiti
         log_w.push(w * ratio);
     }
     let gains: Vec<f64> = log_w.iter().map(|&w| at(w).norm()).collect();
-    let envelope = |g: f64| {
-        if g < 1.0 {
-            1.0 / (1.0 - g)
-        } else {
-            f64::INFINITY
-        }
-    };
+    let envelope = |g: f64| envelope(g, c);
     let mut beyond = vec![0.0f64; log_w.len() + 1];
     for k in (0..log_w.len()).rev() {
         beyond[k] = beyond[k + 1].max(envelope(gains[k]));
@@ -154,7 +164,7 @@ pub(crate) fn scan(l: &TransferFunction, delay_s: f64) -> Result<(Option<Sensiti
         best = (refined, value);
     }
     if budget_hit
-        && let Some(peak) = far_peak(&at, &s_abs, (&log_w, &gains), k_log, w, delay_s)
+        && let Some(peak) = far_peak(&at, &s_abs, (&log_w, &gains), k_log, w, (delay_s, c))
         && peak.1 > best.1
     {
         best = peak;
@@ -166,6 +176,15 @@ pub(crate) fn scan(l: &TransferFunction, delay_s: f64) -> Result<(Option<Sensiti
         }),
         points.get(),
     ))
+}
+
+/// The bound on `|S - c|` where `|L| = g`: `(|1 - c| + |c| g) / (1 - g)`.
+fn envelope(g: f64, c: f64) -> f64 {
+    if g < 1.0 {
+        ((1.0 - c).abs() + c.abs() * g) / (1.0 - g)
+    } else {
+        f64::INFINITY
+    }
 }
 
 /// From well below the loop's slowest corner to where `|L|` has fallen
@@ -209,15 +228,9 @@ fn far_peak(
     (log_w, gains): (&[f64], &[f64]),
     k_from: usize,
     w_from: f64,
-    delay_s: f64,
+    (delay_s, c): (f64, f64),
 ) -> Option<(f64, f64)> {
-    let envelope = |g: f64| {
-        if g < 1.0 {
-            1.0 / (1.0 - g)
-        } else {
-            f64::INFINITY
-        }
-    };
+    let envelope = |g: f64| envelope(g, c);
     let k = (k_from..log_w.len()).max_by(|&a, &b| gains[a].total_cmp(&gains[b]))?;
     let (a, b) = (
         log_w[k.saturating_sub(1).max(k_from)],

@@ -5,9 +5,9 @@ use nalgebra::Complex;
 use serde::{Deserialize, Serialize};
 
 use crate::analysis::{
-    BodePoint, DelayedStability, MAX_DELAY_S, Margins, Peak, Result, StepInfo, TimeGrid,
-    TransferFunction, bode, delay_margin_s, delayed_stability, impulse_peak, log_space, margins,
-    step_metrics, step_response,
+    BodePoint, DelayedStability, DiskMargin, MAX_DELAY_S, Margins, Peak, Result, StepInfo,
+    TimeGrid, TransferFunction, bode, delay_margin_s, delayed_stability, disk_margin, impulse_peak,
+    log_space, margins, step_metrics, step_response,
 };
 use crate::blocks::{Gear, MotorGimbal, Pidf, ServoAmplifier};
 use crate::params::{Axis, Gains, InvalidValue, PlantParams};
@@ -101,6 +101,11 @@ pub struct LoopAnalysis {
     /// The pure delay the loop tolerates before losing stability, ms
     /// (`None` when unstable or without a gain crossover).
     pub delay_margin_ms: Option<f64>,
+    /// The disk margin of the loop: the simultaneous gain and phase
+    /// change it survives (balanced, skew 0, unless asked otherwise; alpha
+    /// 0 when unstable; `None` for a loop of zero gain).
+    #[serde(default)]
+    pub disk_margin: Option<DiskMargin>,
 }
 
 /// Analyses any unity-feedback loop (ignoring its delay; see
@@ -123,6 +128,7 @@ pub fn analyze_loop(l: &LoopModel) -> Result<LoopAnalysis> {
         margins: margins(&open)?,
         step,
         delay_margin_ms,
+        disk_margin: disk_margin(&open, 0.0, 0.0, stable)?,
     })
 }
 
@@ -196,7 +202,8 @@ pub fn analyze(axis: Axis, plant: &PlantParams, gains: &Gains, delay_ms: f64) ->
     let velocity = velocity_plant(plant);
     let position = position_plant(plant);
     let l = LoopModel::paper(plant, gains).with_delay(delay_ms * 1e-3);
-    let with_delay = l.delayed_stability()?;
+    let mut with_delay = l.delayed_stability()?;
+    with_delay.disk_margin = disk_margin(&l.open_loop(), delay_ms * 1e-3, 0.0, with_delay.stable)?;
     Ok(Analysis {
         axis,
         gains: *gains,
@@ -212,6 +219,24 @@ pub fn analyze(axis: Axis, plant: &PlantParams, gains: &Gains, delay_ms: f64) ->
         closed_loop_sampled: None,
         disturbance: None,
     })
+}
+
+/// The disk margins of `a` (of `plant` under its gains) again with
+/// `skew`: without and with its delay.
+///
+/// # Errors
+/// A skew out of range ([`crate::analysis::MAX_SKEW`]).
+pub fn with_skew(mut a: Analysis, plant: &PlantParams, skew: f64) -> Result<Analysis> {
+    let l = LoopModel::paper(plant, &a.gains);
+    let open = l.open_loop();
+    a.closed_loop.disk_margin = disk_margin(&open, 0.0, skew, a.closed_loop.stable)?;
+    a.closed_loop_with_delay.disk_margin = disk_margin(
+        &open,
+        a.delay_ms * 1e-3,
+        skew,
+        a.closed_loop_with_delay.stable,
+    )?;
+    Ok(a)
 }
 
 /// The complete analysis of one axis as the twin runs it with `timing`:
@@ -299,7 +324,8 @@ pub fn preview(
     let poles = closed.poles()?;
     let stable = poles.iter().all(|p| p.re < 0.0);
     let margins = margins(&open)?;
-    let with_delay = delayed_stability(&open, delay_ms * 1e-3)?;
+    let mut with_delay = delayed_stability(&open, delay_ms * 1e-3)?;
+    with_delay.disk_margin = disk_margin(&open, delay_ms * 1e-3, 0.0, with_delay.stable)?;
     let (step, step_curve) = if stable {
         let info = step_metrics(&closed)?;
         // Twice the settling time (or 0.5 s) shows the whole transient.

@@ -47,6 +47,16 @@ pub struct Args {
     /// file's `[base]` profile].
     #[arg(long, value_name = "SPEC")]
     pub base: Option<twin::base::BaseMotion>,
+    /// Skew of the disk margins (`disk_margin`): 0 the balanced disk, 1
+    /// the sensitivity's (alpha = 1/Ms), -1 the complementary
+    /// sensitivity's; from -1000 to 1000.
+    #[arg(
+        long,
+        value_name = "S",
+        default_value_t = 0.0,
+        allow_negative_numbers = true
+    )]
+    pub skew: f64,
     /// Print the analysis as JSON.
     #[arg(long)]
     pub json: bool,
@@ -107,6 +117,9 @@ pub fn analyze(args: &Args, config: &Config) -> Result<Analysis> {
     let timing = sim.resolve().context("invalid [sim] parameters")?;
     let mut a = twin::analyze(args.axis, &axis.plant, &gains, args.delay_ms)
         .with_context(|| format!("cannot analyse the {} axis", args.axis))?;
+    if args.skew != 0.0 {
+        a = twin::model::with_skew(a, &axis.plant, args.skew).context("--skew")?;
+    }
     let from_file =
         (config.base.profile != twin::base::BaseMotion::Still).then_some(config.base.profile);
     if let Some(base) = &args.base.or(from_file) {
@@ -456,6 +469,7 @@ fn closed_loop_section(out: &mut String, a: &Analysis, published: Option<&Publis
     if c.stable {
         row(out, "delay margin (ms)", c.delay_margin_ms, None);
     }
+    disk_rows(out, c.disk_margin.as_ref());
     let poles: Vec<String> = c
         .poles
         .iter()
@@ -473,6 +487,38 @@ fn closed_loop_section(out: &mut String, a: &Analysis, published: Option<&Publis
         })
         .collect();
     let _ = writeln!(*out, "  poles (rad/s): {}", poles.join(", "));
+}
+
+/// The disk margin: alpha, the gain interval and the phase it survives
+/// together, and where.
+fn disk_rows(out: &mut String, d: Option<&twin::analysis::DiskMargin>) {
+    let Some(d) = d else { return };
+    let db = |v: Option<f64>, inf: &str| v.map_or_else(|| inf.to_owned(), |v| format!("{v:+.2}"));
+    let skew = if d.skew == 0.0 {
+        String::new()
+    } else {
+        format!(", skew {}", fmt_num(d.skew))
+    };
+    let _ = writeln!(
+        *out,
+        "  {:<34} {:>12}",
+        format!("disk margin alpha{skew}"),
+        fmt_num(d.alpha)
+    );
+    let _ = writeln!(
+        *out,
+        "  {:<34} {:>12}",
+        "  with it: gain (dB), phase (deg)",
+        format!(
+            "[{}, {}], {}",
+            db(d.gain_margin_db[0], "-inf"),
+            db(d.gain_margin_db[1], "+inf"),
+            fmt_num(d.phase_margin_deg)
+        )
+    );
+    if d.alpha > 0.0 {
+        let _ = writeln!(*out, "  {:<34} {:>12}", "  smallest at (Hz)", fmt_num(d.hz));
+    }
 }
 
 /// The loop with its delay: the verdict in words first, then the margins
@@ -500,6 +546,7 @@ fn delay_section(out: &mut String, d: &twin::analysis::DelayedStability) {
     };
     let _ = writeln!(*out, "  {verdict}");
     margin_rows(out, &d.margins, None);
+    disk_rows(out, d.disk_margin.as_ref());
     let list = |v: Vec<String>| {
         if v.is_empty() {
             "none".to_owned()
