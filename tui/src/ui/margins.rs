@@ -1,5 +1,7 @@
 //! Margins and step metrics of both axes for the live gains, as the twin
-//! analysed them, with and without the sensor delay. With a delay, the
+//! analysed them, with and without the sensor delay, and the disk margin
+//! with the delay in force (the gain and phase changes it survives
+//! together). With a delay, the
 //! verdict with it comes first: the title says when the loop is unstable
 //! with the delay in force and what its delay margin is.
 
@@ -36,7 +38,30 @@ fn ms(v: Option<f64>) -> String {
     num(v.map(|s| s * 1e3), 1, " ms")
 }
 
-fn column(a: Option<&Analysis>, t: Theme) -> [String; 8] {
+/// The disk margin: alpha, the gains and the phase it survives together,
+/// `0.96 ±9.1dB 51°` (its gain interval as `[lo,hi]`
+/// when skewed), `0 unstable` without a disk.
+fn disk(d: Option<&twin::analysis::DiskMargin>, t: Theme) -> String {
+    let Some(d) = d else {
+        return "-".to_owned();
+    };
+    if d.alpha <= 0.0 {
+        return "0 unstable".to_owned();
+    }
+    let gain = match d.gain_margin_db {
+        [Some(lo), Some(hi)] if (lo + hi).abs() < 1e-6 => {
+            format!("{}{hi:.1}dB", if t.ascii { "+-" } else { "±" })
+        }
+        [lo, hi] => format!(
+            "[{},{}]dB",
+            lo.map_or("-inf".to_owned(), |v| format!("{v:.1}")),
+            hi.map_or("inf".to_owned(), |v| format!("{v:.1}"))
+        ),
+    };
+    format!("{:.2} {gain} {:.0}{}", d.alpha, d.phase_margin_deg, t.deg())
+}
+
+fn column(a: Option<&Analysis>, t: Theme) -> [String; 9] {
     let Some(a) = a else {
         return std::array::from_fn(|_| "-".to_owned());
     };
@@ -57,6 +82,7 @@ fn column(a: Option<&Analysis>, t: Theme) -> [String; 8] {
         num(step.map(|s| s.overshoot_pct), 1, " %"),
         gm(&d.margins),
         pm(&d.margins, t),
+        disk(d.disk_margin.as_ref(), t),
     ]
 }
 
@@ -115,6 +141,7 @@ impl Widget for &MarginsPanel<'_> {
             "overshoot",
             "GM+delay",
             "PM+delay",
+            if t.ascii { "disk a" } else { "disk α" },
         ];
         let rows = labels.iter().enumerate().map(|(i, l)| {
             let style = |s: &str| {

@@ -149,7 +149,7 @@ pub fn draw(frame: &mut Frame, app: &App) {
         let [top, middle, bottom] = Layout::vertical([
             Constraint::Percentage(40),
             Constraint::Percentage(32),
-            Constraint::Min(11),
+            Constraint::Min(12),
         ])
         .areas(body);
         if app.view == View::Camera {
@@ -164,7 +164,7 @@ pub fn draw(frame: &mut Frame, app: &App) {
         overview_bottom(frame, app, bottom);
     } else {
         let [top, bottom] =
-            Layout::vertical([Constraint::Min(6), Constraint::Length(11)]).areas(body);
+            Layout::vertical([Constraint::Min(6), Constraint::Length(12)]).areas(body);
         match app.view {
             View::Overview => overview_top(frame, app, top),
             View::Camera => frame.render_widget(&CameraPanel(app), top),

@@ -43,7 +43,7 @@ fn has(lines: &[String], text: &str) -> bool {
 #[test]
 fn margins_panel_shows_the_twins_margins_and_step_metrics() {
     let app = fixture::app(Instant::now());
-    let out = render(&MarginsPanel(&app), 44, 11);
+    let out = render(&MarginsPanel(&app), 44, 12);
     // docs/paper.md, tuned gains: GM 14.05 dB at 51.33 Hz, PM 60.36 deg at
     // 14.73 Hz, rise 0.01206 s, settling 0.2372 s, overshoot 8.226 %.
     for text in [
@@ -56,6 +56,9 @@ fn margins_panel_shows_the_twins_margins_and_step_metrics() {
         assert!(has(&out, text), "{text} missing:\n{}", out.join("\n"));
     }
     assert!(has(&out, "PM+delay"));
+    // The disk margin of python-control's definition (skew 0): alpha
+    // 0.9606, +-9.09 dB and 51.3 deg together.
+    assert!(has(&out, "disk α    0.96 ±9.1dB 51°"), "{}", out.join("\n"));
 }
 
 #[test]
@@ -68,7 +71,7 @@ fn margins_panel_flags_an_unstable_loop() {
     };
     let a = twin::analyze(Axis::Yaw, &c.yaw.plant, &g, 0.0).expect("analysis");
     app.on_bus(BusEvent::Analysis(Box::new(a)), Instant::now());
-    let out = render(&MarginsPanel(&app), 44, 11);
+    let out = render(&MarginsPanel(&app), 44, 12);
     let stable = out.iter().find(|l| l.contains("stable")).expect("row");
     assert!(stable.contains("NO") && stable.contains("yes"), "{stable}");
 }
@@ -96,7 +99,7 @@ fn webcam_app() -> App {
 fn margins_panel_puts_the_verdict_with_the_delay_first() {
     let app = webcam_app();
     assert!((app.delay_ms() - 50.45).abs() < 0.01, "{}", app.delay_ms());
-    let out = render(&MarginsPanel(&app), 44, 11);
+    let out = render(&MarginsPanel(&app), 44, 12);
     // Delay margin 11.39 ms: the tuned loop is unstable with 50.45 ms.
     assert!(
         out[0].contains("UNSTABLE with 50.5 ms: margin 11.4 ms"),
@@ -759,18 +762,18 @@ fn camera_view_draws_the_picture_with_its_screen_outline_the_dot_and_the_blobs_f
     ] {
         assert!(has(&text, want), "{want} missing:\n{}", text.join("\n"));
     }
-    // The picture: 10 rows inside the panel (the bottom panels take 11
-    // of 24), so 20 picture rows for 120 px (k = 1/6): 26 cells across,
+    // The picture: 9 rows inside the panel (the bottom panels take 12
+    // of 24), so 18 picture rows for 120 px (k = 0.15): 24 cells across,
     // from (1, 2) inside the frame under the status line. The dot at
-    // picture (60, 30) is in cell (10, 2).
-    let dot = &buf[(1 + 10, 2 + 2)];
+    // picture (60, 30) is in cell (9, 2).
+    let dot = &buf[(1 + 9, 2 + 2)];
     assert_eq!(dot.symbol(), "◉", "\n{}", text.join("\n"));
     // The outline's corner at picture (40, 20) is cell (6, 1).
     assert_eq!(buf[(1 + 6, 2 + 1)].symbol(), "·", "\n{}", text.join("\n"));
     // Inside the screen (80, 60): lit half-blocks over lit; outside
     // (10, 60): the wall.
-    let inside = &buf[(1 + 13, 2 + 5)];
-    let wall = &buf[(1 + 1, 2 + 5)];
+    let inside = &buf[(1 + 12, 2 + 4)];
+    let wall = &buf[(1 + 1, 2 + 4)];
     assert_eq!(inside.symbol(), "▀");
     assert_eq!(inside.fg, ratatui::style::Color::Indexed(232 + 18));
     assert_eq!(wall.bg, ratatui::style::Color::Indexed(232 + 3));
@@ -795,9 +798,9 @@ fn camera_view_says_why_there_is_no_dot_and_what_to_run_when_no_picture_came() {
     assert!(has(&text, "no dot: two_candidates"), "{}", text.join("\n"));
     // ASCII: the blob taken but not judged the dot is a `?`; grey levels
     // are characters: the lit screen `#`, the wall `.`.
-    assert_eq!(buf[(1 + 10, 2 + 2)].symbol(), "?", "\n{}", text.join("\n"));
-    assert_eq!(buf[(1 + 13, 2 + 5)].symbol(), "#");
-    assert_eq!(buf[(1 + 1, 2 + 5)].symbol(), ".");
+    assert_eq!(buf[(1 + 9, 2 + 2)].symbol(), "?", "\n{}", text.join("\n"));
+    assert_eq!(buf[(1 + 12, 2 + 4)].symbol(), "#");
+    assert_eq!(buf[(1 + 1, 2 + 4)].symbol(), ".");
     // Every size, the camera view included, draws without a panic.
     for (w, h) in [(1, 1), (10, 3), (20, 8), (40, 12), (300, 100)] {
         let _ = screen(&app, w, h);
