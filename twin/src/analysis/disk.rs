@@ -3,12 +3,13 @@
 //! `disk_margins`): the largest disk of simultaneous gain and phase change
 //! `f` in the loop, `L -> f L`, that keeps the closed loop stable.
 //!
-//! With skew `s`, the disk is `f in {(1 + (1 - s)/2 d) / (1 - (1 + s)/2 d)
-//! : |d| < alpha}` and `alpha = 1 / max_w |S(jw) + (s - 1)/2|`, `S = 1 / (1
-//! + L)`: skew 0 is the balanced disk (`|S - T| / 2`), 1 the sensitivity
-//! (`alpha = 1/Ms`), -1 the complementary sensitivity. The peak is found
-//! by the sensitivity's scan (fine where the loop gain matters, refined
-//! by golden section): exact to the refinement, not to a grid.
+//! With skew `s`, the disk is the set of
+//! `f = (1 + (1 - s)/2 d) / (1 - (1 + s)/2 d)` for `|d| < alpha`, and
+//! `alpha = 1 / max_w |S(jw) + (s - 1)/2|` with `S = 1 / (1 + L)`. Skew 0
+//! is the balanced disk (`|S - T| / 2`), 1 the sensitivity's (`alpha =
+//! 1/Ms`), and the complementary sensitivity's is skew -1. The peak is
+//! found by the sensitivity's scan (fine where the loop gain matters,
+//! refined by golden section): exact to the refinement, not to a grid.
 
 use serde::{Deserialize, Serialize};
 
