@@ -32,7 +32,7 @@ use nalgebra::{Complex, DMatrix};
 use serde::{Deserialize, Serialize};
 
 use crate::analysis::{
-    AllMargins, AnalysisError, GainMarginPoint, Margins, PhaseMarginPoint, Result,
+    AllMargins, AnalysisError, DiskMargin, GainMarginPoint, Margins, PhaseMarginPoint, Result,
 };
 use crate::blocks::Zoh;
 use crate::params::sim::Timing;
@@ -88,6 +88,11 @@ pub struct SampledStability {
     /// Whether the margins come from a frequency response (one measurement
     /// per period); false for a periodic loop.
     pub frequency_response: bool,
+    /// The balanced disk margin, read on the unit circle up to Nyquist
+    /// (alpha 0 when unstable); `None` for a periodic loop, which has no
+    /// frequency response.
+    #[serde(default)]
+    pub disk_margin: Option<DiskMargin>,
     /// Plant step of the simulation, Hz.
     pub plant_rate_hz: f64,
     /// Controller sampling rate, Hz.
@@ -743,12 +748,12 @@ pub(crate) fn sampled_stability_costed(
     let unstable_poles = poles.iter().filter(|z| z.norm() >= 1.0).count();
     let stable = unstable_poles == 0;
     let period_s = timing.plant_dt_s * lifted.period_steps as f64;
-    let (margins, all, frequency_response) = if frames == 1 {
-        let (m, a) = frequency_margins(&lifted, gains, period_s, stable, &mut cost)?;
-        (m, a, true)
+    let (margins, all, frequency_response, disk_margin) = if frames == 1 {
+        let (m, a, d) = frequency_margins(&lifted, gains, period_s, stable, &mut cost)?;
+        (m, a, true, d)
     } else {
         let (m, a) = gain_factor_margins(&lifted, stable, &mut cost);
-        (m, a, false)
+        (m, a, false, None)
     };
     Ok((
         SampledStability {
@@ -759,6 +764,7 @@ pub(crate) fn sampled_stability_costed(
             margins,
             all,
             frequency_response,
+            disk_margin,
             plant_rate_hz: 1.0 / timing.plant_dt_s,
             controller_rate_hz: 1.0 / timing.controller_dt_s(),
             camera_rate_hz: 1.0 / timing.camera_dt_s(),
@@ -791,7 +797,7 @@ fn frequency_margins(
     period_s: f64,
     stable: bool,
     cost: &mut SampledCost,
-) -> Result<(Margins, AllMargins)> {
+) -> Result<(Margins, AllMargins, Option<DiskMargin>)> {
     let response = Response::new(lifted);
     let evaluations = std::cell::Cell::new(0usize);
     // L = -T: the measurement enters the error with a minus sign.
@@ -937,10 +943,49 @@ fn frequency_margins(
         margins.phase_margin_deg = Some(p.deg);
         margins.gain_crossover_hz = Some(p.hz);
     }
+    // The disk margin (balanced): the peak of |S - 1/2| over the points
+    // (ln |L| and the unwrapped phase give L back), refined by golden
+    // section around the best while evaluations are left.
+    let disk = if stable {
+        let value = |ln_g: f64, phase: f64| {
+            let l = Complex::from_polar(ln_g.exp(), phase);
+            (Complex::new(1.0, 0.0) / (1.0 + l) - 0.5).norm()
+        };
+        let best = (0..pts.len())
+            .max_by(|&a, &b| value(pts[a].1, pts[a].2).total_cmp(&value(pts[b].1, pts[b].2)));
+        best.map(|k| {
+            let (mut theta, mut v) = (pts[k].0, value(pts[k].1, pts[k].2));
+            if evaluations.get() + GOLDEN_STEPS <= MAX_RESPONSES {
+                let (a, b) = (
+                    pts[k.saturating_sub(1)].0,
+                    pts[(k + 1).min(pts.len() - 1)].0,
+                );
+                let at = |t: f64| {
+                    evaluations.set(evaluations.get() + 1);
+                    (Complex::new(1.0, 0.0) / (1.0 - response.at(t)) - 0.5).norm()
+                };
+                let t = crate::analysis::golden_max(at, a, b, 1e-12 * b);
+                let vt = {
+                    evaluations.set(evaluations.get() + 1);
+                    (Complex::new(1.0, 0.0) / (1.0 - response.at(t)) - 0.5).norm()
+                };
+                if vt > v {
+                    (theta, v) = (t, vt);
+                }
+            }
+            DiskMargin::of(1.0 / v, 0.0, hz(theta))
+        })
+    } else {
+        Some(DiskMargin::unstable(0.0))
+    };
     cost.responses += evaluations.get();
     cost.response_work += evaluations.get() as u64 * response.work();
-    Ok((margins, all))
+    Ok((margins, all, disk))
 }
+
+/// Evaluations the golden-section refinement of the disk margin takes at
+/// most (to a bracket of 1e-12 from one grid step).
+const GOLDEN_STEPS: usize = 210;
 
 /// The gain factors (as dB, `hz` 0) at which a periodic loop changes
 /// stability, from the eigenvalues of the lifted loop with its
@@ -1212,6 +1257,32 @@ mod tests {
         }
         // An evaluation is a 7-state solve and the line, not 107^3.
         assert!(chain.work() < 2_000, "{}", chain.work());
+    }
+
+    #[test]
+    fn the_sampled_loops_disk_margin_is_the_peak_of_its_balanced_sensitivity() {
+        let (p, g) = (PlantParams::PAPER, Gains::PAPER_TUNED);
+        let t = timing(Profile::Dspace);
+        let s = sampled_stability(&p, &g, &t).expect("analysis");
+        let d = s.disk_margin.expect("a disk margin");
+        // A dense scan of the same response on the unit circle.
+        let lifted = lift(&p, &g, &t).expect("lift");
+        let response = Response::new(&lifted);
+        let peak = (1..=200_000)
+            .map(|i| {
+                let theta = PI * f64::from(i) / 200_000.0;
+                (Complex::new(1.0, 0.0) / (1.0 - response.at(theta)) - 0.5).norm()
+            })
+            .fold(0.0, f64::max);
+        assert_relative_eq!(d.alpha, 1.0 / peak, max_relative = 1e-6);
+        assert!(d.alpha <= 1.0 / peak * (1.0 + 1e-12));
+        // Sampling costs margin: below the continuous loop's 0.9606.
+        let continuous = crate::analyze(crate::Axis::Yaw, &p, &g, 0.0).expect("analysis");
+        let c = continuous.closed_loop.disk_margin.expect("disk").alpha;
+        assert!(d.alpha < c && d.alpha > 0.8 * c, "{} {c}", d.alpha);
+        // A periodic loop has none; an unstable one alpha 0.
+        let webcam = sampled_stability(&p, &g, &timing(Profile::Webcam)).expect("analysis");
+        assert_eq!(webcam.disk_margin, None);
     }
 
     #[test]
