@@ -555,14 +555,7 @@ pub fn run(args: &CameraArgs) -> Result<()> {
                 y_px: tracked.y_px,
                 found: tracked.found,
             };
-            let key = k.hw_camera();
-            if let Err(e) = s
-                .put(&key, serde_json::to_vec(&sample)?)
-                .encoding(Encoding::APPLICATION_JSON)
-                .wait()
-            {
-                tracing::warn!(%key, error = %e, "cannot publish");
-            }
+            put_json(s, &k.hw_camera(), &sample)?;
         }
         if let (Some(s), Some(k), Some(t)) = (&session, &keys, &c.truth) {
             let truth = laser_bus::hw::HwCameraTruth {
@@ -574,14 +567,7 @@ pub fn run(args: &CameraArgs) -> Result<()> {
                 y_img: t.y_img,
                 on_screen: t.on_screen,
             };
-            let key = k.hw_camera_truth();
-            if let Err(e) = s
-                .put(&key, serde_json::to_vec(&truth)?)
-                .encoding(Encoding::APPLICATION_JSON)
-                .wait()
-            {
-                tracing::warn!(%key, error = %e, "cannot publish");
-            }
+            put_json(s, &k.hw_camera_truth(), &truth)?;
         }
         if let (Some(publisher), Ok(frame)) = (&preview, &c.frame)
             && preview_at.is_none_or(|at| at.elapsed().as_secs_f64() >= 1.0 / PREVIEW_HZ)
@@ -632,14 +618,7 @@ pub fn run(args: &CameraArgs) -> Result<()> {
                     .lock()
                     .unwrap_or_else(PoisonError::into_inner),
             );
-            let key = k.hw_camera_status();
-            if let Err(e) = s
-                .put(&key, serde_json::to_vec(&status)?)
-                .encoding(Encoding::APPLICATION_JSON)
-                .wait()
-            {
-                tracing::warn!(%key, error = %e, "cannot publish");
-            }
+            put_json(s, &k.hw_camera_status(), &status)?;
         }
         if args.json {
             let line = Line {
@@ -668,6 +647,19 @@ pub fn run(args: &CameraArgs) -> Result<()> {
     }
     if let Some(s) = session {
         s.close().wait().map_err(|e| zerr(&e))?;
+    }
+    Ok(())
+}
+
+/// Puts `value` as JSON on `key`; a put that fails is said, and the
+/// frames go on.
+fn put_json(session: &zenoh::Session, key: &str, value: &impl Serialize) -> Result<()> {
+    if let Err(e) = session
+        .put(key, serde_json::to_vec(value)?)
+        .encoding(Encoding::APPLICATION_JSON)
+        .wait()
+    {
+        tracing::warn!(%key, error = %e, "cannot publish");
     }
     Ok(())
 }
