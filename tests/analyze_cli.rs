@@ -578,3 +578,80 @@ fn simulate_bounds_every_value_from_outside() {
     let j = laser_json(&["simulate", "--json", "--duration", "200"]);
     assert!(j["step"]["settling_time_s"].as_f64().is_some(), "{j}");
 }
+
+#[test]
+fn the_margins_over_the_units_the_uncertainty_allows_bracket_the_nominal_ones() {
+    let dir = scratch("analyze-uncertainty");
+    let paper = std::fs::read_to_string(repo_root().join("config/paper.toml")).expect("paper");
+    // J known to 8 %, b to 10 %, the camera latency to 2 ms.
+    let text = paper
+        .replace(
+            "[pitch.plant]",
+            "[yaw.plant_std]\nj_kg_m2 = 8.8e-7\nb_nm_s_per_rad = 1.6e-4\n\n[pitch.plant]",
+        )
+        .replacen("[sim]", "[sim]\ncamera_latency_std_ms = 2.0", 1);
+    let file = dir.join("uncertain.toml");
+    std::fs::write(&file, &text).expect("write");
+    let f = file.to_string_lossy();
+    let args = [
+        "analyze",
+        "--config",
+        &f,
+        "--delay-ms",
+        "5",
+        "--uncertainty",
+        "--samples",
+        "200",
+        "--json",
+    ];
+    let a = laser_json(&args);
+    let u = &a["uncertainty"];
+    assert_eq!(u["samples"], 200, "{u}");
+    assert_eq!(u["confidence"], 0.95, "{u}");
+    let p = u["p_unstable"].as_f64().expect("p_unstable");
+    assert!((0.0..=1.0).contains(&p), "{u}");
+    for name in [
+        "phase_margin_deg",
+        "gain_margin_db",
+        "delay_margin_ms",
+        "disk_alpha",
+        "rise_time_s",
+        "overshoot_pct",
+    ] {
+        let i = &u["intervals"][name];
+        let (lo, hi) = (i["lo"].as_f64().expect("lo"), i["hi"].as_f64().expect("hi"));
+        let nominal = i["nominal"].as_f64().expect("nominal");
+        assert!(lo <= nominal && nominal <= hi && lo < hi, "{name}: {i}");
+    }
+    // The nominal phase margin is the analysis's with the delay.
+    assert_eq!(
+        u["intervals"]["phase_margin_deg"]["nominal"],
+        a["closed_loop_with_delay"]["margins"]["phase_margin_deg"]
+    );
+    let worst = u["worst"]["phase_margin_deg"]
+        .as_f64()
+        .unwrap_or(f64::NEG_INFINITY);
+    let lo = u["intervals"]["phase_margin_deg"]["lo"]
+        .as_f64()
+        .expect("lo");
+    assert!(worst <= lo, "{u}");
+    assert!(u["worst"]["params"]["j_kg_m2"].as_f64().is_some(), "{u}");
+    // The same seed, the same units.
+    assert_eq!(laser_json(&args)["uncertainty"], *u);
+    // Nothing uncertain, or a std that is none: said, and nothing printed.
+    assert_one_line_error(
+        &["analyze", "--uncertainty"],
+        "the parameter file says nothing is uncertain",
+    );
+    let bad = dir.join("bad.toml");
+    std::fs::write(&bad, text.replace("j_kg_m2 = 8.8e-7", "j_kg_m2 = -1")).expect("write");
+    assert_one_line_error(
+        &[
+            "analyze",
+            "--config",
+            &bad.to_string_lossy(),
+            "--uncertainty",
+        ],
+        "yaw.plant_std.j_kg_m2",
+    );
+}

@@ -14,6 +14,7 @@ use crate::params::{Axis, Gains, InvalidValue, PlantParams};
 
 pub mod disturbance;
 mod sampled;
+pub mod uncertainty;
 
 pub(crate) use sampled::sampled_stability_costed;
 pub use sampled::{
@@ -172,6 +173,10 @@ pub struct Analysis {
     /// (`laser analyze --base SPEC`); left out without one.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub disturbance: Option<disturbance::Disturbance>,
+    /// The figures over the units the parameters' uncertainty allows
+    /// (`laser analyze --uncertainty`); left out without.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub uncertainty: Option<uncertainty::Uncertainty>,
 }
 
 /// The longest measurement delay analysed, ms ([`MAX_DELAY_S`]).
@@ -218,6 +223,7 @@ pub fn analyze(axis: Axis, plant: &PlantParams, gains: &Gains, delay_ms: f64) ->
         closed_loop_with_delay: with_delay,
         closed_loop_sampled: None,
         disturbance: None,
+        uncertainty: None,
     })
 }
 

@@ -77,6 +77,9 @@ pub struct AxisConfig {
     /// Controller gains; the paper's tuned set when left out.
     #[serde(default)]
     pub gains: Gains,
+    /// How well the plant's parameters are known; exact when left out.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub plant_std: Option<plant::PlantStd>,
 }
 
 /// The whole parameter file: screen and both axes.
@@ -162,6 +165,10 @@ impl Config {
             a.gains
                 .validate()
                 .map_err(|e| e.within(&format!("{axis}.gains")))?;
+            if let Some(std) = &a.plant_std {
+                std.validate()
+                    .map_err(|e| e.within(&format!("{axis}.plant_std")))?;
+            }
         }
         // The bodies against each drive's lumped inertia (keys `gimbal.*`).
         self.gimbal.bodies(&self.yaw.plant, &self.pitch.plant)?;

@@ -92,3 +92,84 @@ impl PlantParams {
         Ok(())
     }
 }
+
+/// How well a plant's parameters are known (`[yaw.plant_std]`): a
+/// standard deviation for each key of `[yaw.plant]` that is not exact
+/// (a key left out is exact). The units sampled from it are normal
+/// about the plant's values, independent, truncated to positive values.
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize, schemars::JsonSchema)]
+#[serde(deny_unknown_fields)]
+pub struct PlantStd {
+    /// Std of `amp_gain`, V/V.
+    pub amp_gain: Option<f64>,
+    /// Std of `amp_tau_s`, s.
+    pub amp_tau_s: Option<f64>,
+    /// Std of `ra_ohm`, ohm.
+    pub ra_ohm: Option<f64>,
+    /// Std of `la_h`, H.
+    pub la_h: Option<f64>,
+    /// Std of `j_kg_m2`, kg m^2.
+    pub j_kg_m2: Option<f64>,
+    /// Std of `kb_v_s_per_rad`, V/(rad/s).
+    pub kb_v_s_per_rad: Option<f64>,
+    /// Std of `kt_nm_per_a`, N m/A.
+    pub kt_nm_per_a: Option<f64>,
+    /// Std of `b_nm_s_per_rad`, N m s/rad.
+    pub b_nm_s_per_rad: Option<f64>,
+    /// Std of `gear_ratio`.
+    pub gear_ratio: Option<f64>,
+}
+
+impl PlantStd {
+    /// Each key with its std and the plant value it belongs to, mutable.
+    pub fn pairs<'a>(
+        &self,
+        plant: &'a mut PlantParams,
+    ) -> [(&'static str, Option<f64>, &'a mut f64); 9] {
+        [
+            ("amp_gain", self.amp_gain, &mut plant.amp_gain),
+            ("amp_tau_s", self.amp_tau_s, &mut plant.amp_tau_s),
+            ("ra_ohm", self.ra_ohm, &mut plant.ra_ohm),
+            ("la_h", self.la_h, &mut plant.la_h),
+            ("j_kg_m2", self.j_kg_m2, &mut plant.j_kg_m2),
+            (
+                "kb_v_s_per_rad",
+                self.kb_v_s_per_rad,
+                &mut plant.kb_v_s_per_rad,
+            ),
+            ("kt_nm_per_a", self.kt_nm_per_a, &mut plant.kt_nm_per_a),
+            (
+                "b_nm_s_per_rad",
+                self.b_nm_s_per_rad,
+                &mut plant.b_nm_s_per_rad,
+            ),
+            ("gear_ratio", self.gear_ratio, &mut plant.gear_ratio),
+        ]
+    }
+
+    /// Checks that every std given is finite and not negative.
+    pub fn validate(&self) -> Result<(), InvalidValue> {
+        let mut plant = PlantParams::PAPER;
+        for (key, std, _) in self.pairs(&mut plant) {
+            if let Some(v) = std
+                && !(v.is_finite() && v >= 0.0)
+            {
+                return Err(InvalidValue {
+                    key: key.into(),
+                    value: v,
+                    reason: "must be a finite standard deviation, not negative",
+                });
+            }
+        }
+        Ok(())
+    }
+
+    /// Whether no parameter is uncertain.
+    #[must_use]
+    pub fn is_exact(&self) -> bool {
+        let mut plant = PlantParams::PAPER;
+        self.pairs(&mut plant)
+            .iter()
+            .all(|(_, std, _)| std.is_none_or(|v| v == 0.0))
+    }
+}

@@ -63,6 +63,10 @@ pub struct SimParams {
     pub camera_rate_hz: Option<f64>,
     /// Camera and image-processing latency, ms.
     pub camera_latency_ms: Option<f64>,
+    /// How well the camera latency is known: its standard deviation, ms
+    /// (exact when left out; `laser analyze --uncertainty` samples it).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub camera_latency_std_ms: Option<f64>,
     /// Round the camera's positions to whole pixels.
     #[serde(rename = "quantise")]
     pub quantize: Option<bool>,
@@ -216,6 +220,15 @@ impl SimParams {
                 key: "sim.camera_latency_ms".into(),
                 value: latency_ms,
                 reason: "must be a finite number, not negative",
+            });
+        }
+        if let Some(std) = self.camera_latency_std_ms
+            && !(std.is_finite() && std >= 0.0)
+        {
+            return Err(InvalidValue {
+                key: "sim.camera_latency_std_ms".into(),
+                value: std,
+                reason: "must be a finite standard deviation, not negative",
             });
         }
         let noise_px = self.noise_px.unwrap_or(0.0);

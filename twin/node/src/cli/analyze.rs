@@ -57,6 +57,30 @@ pub struct Args {
         allow_negative_numbers = true
     )]
     pub skew: f64,
+    /// The figures over the units the parameter file's uncertainty
+    /// allows (`[yaw.plant_std]`, `[sim] camera_latency_std_ms`): nominal,
+    /// central interval, worst unit, fraction unstable.
+    #[arg(long)]
+    pub uncertainty: bool,
+    /// The central interval's probability, with `--uncertainty`.
+    #[arg(
+        long,
+        value_name = "P",
+        default_value_t = 0.95,
+        requires = "uncertainty"
+    )]
+    pub confidence: f64,
+    /// Units drawn, with `--uncertainty`.
+    #[arg(
+        long,
+        value_name = "N",
+        default_value_t = 2000,
+        requires = "uncertainty"
+    )]
+    pub samples: usize,
+    /// Seed of the draw, with `--uncertainty`.
+    #[arg(long, value_name = "S", default_value_t = 1, requires = "uncertainty")]
+    pub seed: u64,
     /// Print the analysis as JSON.
     #[arg(long)]
     pub json: bool,
@@ -133,6 +157,35 @@ pub fn analyze(args: &Args, config: &Config) -> Result<Analysis> {
                 base,
             )
             .with_context(|| format!("cannot analyse base motion on the {} axis", args.axis))?,
+        );
+    }
+    if args.uncertainty {
+        let std = axis.plant_std.unwrap_or_default();
+        let delay_std_ms = config.sim.camera_latency_std_ms.unwrap_or(0.0);
+        if std.is_exact() && delay_std_ms == 0.0 {
+            anyhow::bail!(
+                "--uncertainty: the parameter file says nothing is uncertain: give [{}.plant_std] \
+                 (a standard deviation for keys of [{}.plant]) or [sim] camera_latency_std_ms",
+                args.axis,
+                args.axis
+            );
+        }
+        let req = twin::model::uncertainty::Request {
+            confidence: args.confidence,
+            samples: args.samples,
+            seed: args.seed,
+            delay_std_ms,
+        };
+        a.uncertainty = Some(
+            twin::model::uncertainty::uncertainty(
+                args.axis,
+                &axis.plant,
+                &std,
+                &gains,
+                args.delay_ms,
+                &req,
+            )
+            .context("--uncertainty")?,
         );
     }
     if !timing.continuous() {
@@ -273,7 +326,49 @@ pub fn report(a: &Analysis, plant: &PlantParams) -> String {
     if let Some(d) = &a.disturbance {
         disturbance_section(&mut out, d);
     }
+    if let Some(u) = &a.uncertainty {
+        uncertainty_section(&mut out, u, a.delay_ms);
+    }
     out
+}
+
+/// The figures over the units the uncertainty allows.
+fn uncertainty_section(out: &mut String, u: &twin::model::uncertainty::Uncertainty, delay_ms: f64) {
+    let _ = writeln!(
+        *out,
+        "\nOver {} units the parameters' uncertainty allows ({} % central intervals{})",
+        u.samples,
+        (u.confidence * 1000.0).round() / 10.0,
+        if delay_ms > 0.0 {
+            format!(", the margins with the {} ms delay", fmt_num(delay_ms))
+        } else {
+            String::new()
+        }
+    );
+    let _ = writeln!(
+        *out,
+        "  {:<34} {:>12}",
+        "unstable",
+        format!("{} %", fmt_num(u.p_unstable * 100.0))
+    );
+    for (name, i) in &u.intervals {
+        let range = match (i.lo, i.hi) {
+            (Some(lo), Some(hi)) => format!("[{}, {}]", fmt_num(lo), fmt_num(hi)),
+            _ => "-".to_owned(),
+        };
+        let _ = writeln!(*out, "  {:<34} {:>12} {range}", name, cell(i.nominal));
+    }
+    let w = &u.worst;
+    let _ = writeln!(
+        *out,
+        "  worst unit: {}, phase margin {} deg, delay {} ms, J {} kg m^2, b {} N m s/rad, kt {} N m/A",
+        if w.stable { "stable" } else { "UNSTABLE" },
+        cell(w.phase_margin_deg),
+        fmt_num(w.delay_ms),
+        fmt_num(w.params.j_kg_m2),
+        fmt_num(w.params.b_nm_s_per_rad),
+        fmt_num(w.params.kt_nm_per_a)
+    );
 }
 
 /// Base motion: rejection, and the jitter of the profile.

@@ -1,0 +1,355 @@
+//! Margins with the plant's uncertainty: the units a parameter file's
+//! standard deviations allow (`[yaw.plant_std]`, `[sim]
+//! camera_latency_std_ms`), drawn normal and independent about the
+//! nominal values and truncated to physical ones (positive parameters, a
+//! delay not below 0), each analysed as the nominal one is; every figure
+//! reported as its nominal value with the central interval of the
+//! confidence asked, the fraction of units unstable with the delay, and
+//! the worst unit (the lowest phase margin with the delay; an unstable
+//! one first).
+
+use std::collections::BTreeMap;
+
+use serde::{Deserialize, Serialize};
+
+use super::{Analysis, analyze};
+use crate::analysis::Result;
+use crate::params::plant::PlantStd;
+use crate::params::{Axis, Gains, InvalidValue, PlantParams};
+use crate::rng::Noise;
+
+/// What to sample.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Request {
+    /// The central interval's probability, in (0, 1).
+    pub confidence: f64,
+    /// Units drawn.
+    pub samples: usize,
+    /// Seed of the draw.
+    pub seed: u64,
+    /// The delay's standard deviation, ms (0: exact).
+    pub delay_std_ms: f64,
+}
+
+impl Default for Request {
+    fn default() -> Self {
+        Self {
+            confidence: 0.95,
+            samples: 2000,
+            seed: 1,
+            delay_std_ms: 0.0,
+        }
+    }
+}
+
+/// The most units one request draws.
+pub const MAX_SAMPLES: usize = 100_000;
+
+/// A figure over the units: nominal, and the central interval (`null`
+/// ends when fewer than two units have the figure).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
+pub struct Interval {
+    /// The nominal unit's value.
+    pub nominal: Option<f64>,
+    /// The interval's lower end.
+    pub lo: Option<f64>,
+    /// Its upper end.
+    pub hi: Option<f64>,
+    /// Units that have the figure (stable ones, with a crossing).
+    pub units: usize,
+}
+
+/// The worst unit drawn.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
+pub struct Worst {
+    /// Its plant.
+    pub params: PlantParams,
+    /// Its delay, ms.
+    pub delay_ms: f64,
+    /// Whether it is stable with its delay.
+    pub stable: bool,
+    /// Its phase margin with its delay, deg.
+    pub phase_margin_deg: Option<f64>,
+}
+
+/// The margins over the units the uncertainty allows.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
+pub struct Uncertainty {
+    /// The central intervals' probability.
+    pub confidence: f64,
+    /// Units drawn.
+    pub samples: usize,
+    /// The fraction of them unstable with their delay.
+    pub p_unstable: f64,
+    /// Each figure: `phase_margin_deg`, `gain_margin_db` (with the delay
+    /// in force), `delay_margin_ms`, `disk_alpha` (with the delay),
+    /// `rise_time_s`, `settling_time_s`, `overshoot_pct`.
+    pub intervals: BTreeMap<String, Interval>,
+    /// The worst unit.
+    pub worst: Worst,
+}
+
+/// The figures of one unit's analysis, by name.
+fn figures(a: &Analysis) -> [(&'static str, Option<f64>); 7] {
+    let d = &a.closed_loop_with_delay;
+    let step = a.closed_loop.step.as_ref();
+    [
+        ("phase_margin_deg", d.margins.phase_margin_deg),
+        ("gain_margin_db", d.margins.gain_margin_db),
+        ("delay_margin_ms", a.closed_loop.delay_margin_ms),
+        ("disk_alpha", d.disk_margin.map(|m| m.alpha)),
+        ("rise_time_s", step.and_then(|s| s.rise_time_s)),
+        ("settling_time_s", step.and_then(|s| s.settling_time_s)),
+        ("overshoot_pct", step.map(|s| s.overshoot_pct)),
+    ]
+}
+
+fn refuse(key: &str, value: f64, reason: &'static str) -> InvalidValue {
+    InvalidValue {
+        key: key.into(),
+        value,
+        reason,
+    }
+}
+
+/// `value` drawn normal with `std`, again until it is positive (at most
+/// 64 times; then the nominal value: a std many times the value).
+fn draw(noise: &mut Noise, value: f64, std: f64, floor_zero: bool) -> f64 {
+    for _ in 0..64 {
+        let v = value + std * noise.gaussian();
+        if v > 0.0 || (floor_zero && v == 0.0) {
+            return v;
+        }
+    }
+    value
+}
+
+/// The nominal analysis of `axis` (`plant` under `gains` with
+/// `delay_ms`) and its figures over the units `std` and the request's
+/// delay std allow.
+///
+/// # Errors
+/// A request out of range, or a nominal loop that cannot be analysed.
+pub fn uncertainty(
+    axis: Axis,
+    plant: &PlantParams,
+    std: &PlantStd,
+    gains: &Gains,
+    delay_ms: f64,
+    req: &Request,
+) -> Result<Uncertainty> {
+    if !(req.confidence > 0.0 && req.confidence < 1.0) {
+        return Err(refuse("confidence", req.confidence, "must be between 0 and 1").into());
+    }
+    if req.samples < 2 || req.samples > MAX_SAMPLES {
+        return Err(refuse(
+            "samples",
+            req.samples as f64,
+            "must be from 2 to 100000 units",
+        )
+        .into());
+    }
+    if !(req.delay_std_ms.is_finite() && req.delay_std_ms >= 0.0) {
+        return Err(refuse(
+            "camera_latency_std_ms",
+            req.delay_std_ms,
+            "must be a finite standard deviation, not negative",
+        )
+        .into());
+    }
+    std.validate()?;
+    let nominal = analyze(axis, plant, gains, delay_ms)?;
+    let mut noise = Noise::new(req.seed);
+    let mut values: BTreeMap<&'static str, Vec<f64>> = BTreeMap::new();
+    let mut unstable = 0usize;
+    let mut worst: Option<(Worst, f64)> = None;
+    for _ in 0..req.samples {
+        let mut unit = *plant;
+        for (_, s, v) in std.pairs(&mut unit) {
+            if let Some(s) = s.filter(|&s| s > 0.0) {
+                *v = draw(&mut noise, *v, s, false);
+            }
+        }
+        let delay = if req.delay_std_ms > 0.0 {
+            draw(&mut noise, delay_ms, req.delay_std_ms, true).min(super::MAX_DELAY_MS)
+        } else {
+            delay_ms
+        };
+        // A unit the analysis cannot take counts as unstable.
+        let Ok(a) = analyze(axis, &unit, gains, delay) else {
+            unstable += 1;
+            continue;
+        };
+        let stable = a.closed_loop_with_delay.stable;
+        if !stable {
+            unstable += 1;
+        }
+        let pm = a.closed_loop_with_delay.margins.phase_margin_deg;
+        // Unstable first, then the lowest phase margin.
+        let rank = if stable {
+            pm.unwrap_or(f64::INFINITY)
+        } else {
+            f64::NEG_INFINITY
+        };
+        if worst.as_ref().is_none_or(|(_, r)| rank < *r) {
+            worst = Some((
+                Worst {
+                    params: unit,
+                    delay_ms: delay,
+                    stable,
+                    phase_margin_deg: pm,
+                },
+                rank,
+            ));
+        }
+        if stable {
+            for (name, v) in figures(&a) {
+                if let Some(v) = v.filter(|v| v.is_finite()) {
+                    values.entry(name).or_default().push(v);
+                }
+            }
+        }
+    }
+    let tail = 0.5 * (1.0 - req.confidence);
+    let quantile = |v: &[f64], q: f64| v[((v.len() - 1) as f64 * q).round() as usize];
+    let intervals = figures(&nominal)
+        .into_iter()
+        .map(|(name, nominal)| {
+            let mut v = values.remove(name).unwrap_or_default();
+            v.sort_by(f64::total_cmp);
+            let (lo, hi) = if v.len() >= 2 {
+                (Some(quantile(&v, tail)), Some(quantile(&v, 1.0 - tail)))
+            } else {
+                (None, None)
+            };
+            (
+                name.to_owned(),
+                Interval {
+                    nominal,
+                    lo,
+                    hi,
+                    units: v.len(),
+                },
+            )
+        })
+        .collect();
+    let worst = worst.map_or(
+        Worst {
+            params: *plant,
+            delay_ms,
+            stable: nominal.closed_loop_with_delay.stable,
+            phase_margin_deg: nominal.closed_loop_with_delay.margins.phase_margin_deg,
+        },
+        |(w, _)| w,
+    );
+    Ok(Uncertainty {
+        confidence: req.confidence,
+        samples: req.samples,
+        p_unstable: unstable as f64 / req.samples as f64,
+        intervals,
+        worst,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn exact_parameters_give_the_nominal_figures_as_their_interval() {
+        let (p, g) = (PlantParams::PAPER, Gains::PAPER_TUNED);
+        let req = Request {
+            samples: 5,
+            ..Request::default()
+        };
+        let u = uncertainty(Axis::Yaw, &p, &PlantStd::default(), &g, 5.0, &req).expect("ok");
+        assert_eq!(u.p_unstable, 0.0);
+        for (name, i) in &u.intervals {
+            assert_eq!(i.lo, i.nominal, "{name}");
+            assert_eq!(i.hi, i.nominal, "{name}");
+        }
+        assert_eq!(u.worst.params, p);
+    }
+
+    #[test]
+    fn an_uncertain_inertia_spreads_the_phase_margin_around_the_nominal_one() {
+        let (p, g) = (PlantParams::PAPER, Gains::PAPER_TUNED);
+        // J known to 8 %, the camera latency to 2 ms about 5 ms.
+        let std = PlantStd {
+            j_kg_m2: Some(0.08 * p.j_kg_m2),
+            ..PlantStd::default()
+        };
+        let req = Request {
+            samples: 300,
+            delay_std_ms: 2.0,
+            ..Request::default()
+        };
+        let u = uncertainty(Axis::Yaw, &p, &std, &g, 5.0, &req).expect("ok");
+        let pm = u.intervals["phase_margin_deg"];
+        let (lo, hi, nominal) = (
+            pm.lo.expect("lo"),
+            pm.hi.expect("hi"),
+            pm.nominal.expect("pm"),
+        );
+        assert!(lo < nominal && nominal < hi, "{pm:?}");
+        assert!(hi - lo > 2.0, "a spread of degrees: {pm:?}");
+        // The worst unit is below the interval's lower end.
+        let worst = u.worst.phase_margin_deg.expect("worst pm");
+        assert!(worst <= lo, "{worst} {lo}");
+        // The same seed draws the same units.
+        let again = uncertainty(Axis::Yaw, &p, &std, &g, 5.0, &req).expect("ok");
+        assert_eq!(again, u);
+        // A wider confidence gives a wider interval.
+        let wide = uncertainty(
+            Axis::Yaw,
+            &p,
+            &std,
+            &g,
+            5.0,
+            &Request {
+                confidence: 0.99,
+                ..req
+            },
+        )
+        .expect("ok");
+        let w = wide.intervals["phase_margin_deg"];
+        assert!(w.lo.expect("lo") <= lo && w.hi.expect("hi") >= hi);
+    }
+
+    #[test]
+    fn bad_requests_are_refused_with_their_key() {
+        let (p, g) = (PlantParams::PAPER, Gains::PAPER_TUNED);
+        let std = PlantStd::default();
+        for (req, key) in [
+            (
+                Request {
+                    confidence: 1.0,
+                    ..Request::default()
+                },
+                "confidence",
+            ),
+            (
+                Request {
+                    samples: 1,
+                    ..Request::default()
+                },
+                "samples",
+            ),
+            (
+                Request {
+                    delay_std_ms: f64::NAN,
+                    ..Request::default()
+                },
+                "camera_latency_std_ms",
+            ),
+        ] {
+            let e = uncertainty(Axis::Yaw, &p, &std, &g, 0.0, &req).expect_err(key);
+            assert!(e.to_string().contains(key), "{e}");
+        }
+        let bad = PlantStd {
+            j_kg_m2: Some(-1.0),
+            ..PlantStd::default()
+        };
+        assert!(uncertainty(Axis::Yaw, &p, &bad, &g, 0.0, &Request::default()).is_err());
+    }
+}
