@@ -234,6 +234,24 @@ async fn an_excited_recording_gives_back_the_gimbals_plant_and_both_loops() {
     assert!(analyzed.is_object(), "{analyzed}");
     let again = twin::Config::from_toml(&text, "fitted").expect("reads back");
     assert!((again.yaw.plant.j_kg_m2 / truth.j_kg_m2 - 1.0).abs() < 0.01);
+    // With the fit's standard deviations: what `--uncertainty` samples
+    // (Kt, tied to Kb, follows it).
+    let std = again.yaw.plant_std.expect("[yaw.plant_std]");
+    let j_std = std.j_kg_m2.expect("J's std");
+    assert!(j_std > 0.0 && j_std < 0.01 * truth.j_kg_m2, "{std:?}");
+    assert_eq!(std.kt_nm_per_a, None, "{std:?}");
+    assert!(std.kb_v_s_per_rad.is_some(), "{std:?}");
+    assert!(again.sim.camera_latency_std_ms.is_some_and(|s| s > 0.0));
+    let spread = laser_json(&[
+        "analyze",
+        "--config",
+        &fitted.to_string_lossy(),
+        "--uncertainty",
+        "--samples",
+        "50",
+        "--json",
+    ]);
+    assert_eq!(spread["uncertainty"]["samples"], 50, "{spread}");
     assert_eq!(
         again.pitch.plant,
         twin::Config::from_toml(twin::params::PAPER_TOML, "p")

@@ -204,6 +204,20 @@ pub fn fitted_file(
 ) -> Result<String> {
     let mut config = *start;
     config.axis_mut(axis).plant = found.plant;
+    // The fit's standard deviations: the uncertainty `laser analyze
+    // --uncertainty` samples (the start file's, if any, are replaced).
+    let mut std = twin::params::plant::PlantStd::default();
+    for (key, e) in &found.params {
+        // A parameter tied to another (Kt = Kb in SI units) follows it.
+        let tied = e.note.as_deref().is_some_and(|n| n.contains("tied to"));
+        if let Some(s) = e
+            .std
+            .filter(|s| s.is_finite() && *s >= 0.0 && e.identifiable && !e.fixed && !tied)
+        {
+            std.set(key.key(), s);
+        }
+    }
+    config.axis_mut(axis).plant_std = (!std.is_exact()).then_some(std);
     let mut camera_notes = Vec::new();
     if let Some(c) = &found.camera {
         config.sim.camera_rate_hz = Some((c.rate_hz * 1e3).round() / 1e3);
@@ -216,6 +230,7 @@ pub fn fitted_file(
     }
     match &found.camera_latency_ms {
         Some(l) if l.measured => {
+            config.sim.camera_latency_std_ms = l.std.filter(|s| s.is_finite() && *s >= 0.0);
             let ms = (l.value * 100.0).round() / 100.0;
             // Shorter than half a plant step is no latency to the twin.
             let step_ms = 500.0 / config.sim.plant_rate_hz.unwrap_or(10_000.0);

@@ -2,7 +2,9 @@
 //! standard deviations allow (`[yaw.plant_std]`, `[sim]
 //! camera_latency_std_ms`), drawn normal and independent about the
 //! nominal values and truncated to physical ones (positive parameters, a
-//! delay not below 0), each analysed as the nominal one is; every figure
+//! delay not below 0; with only Kb given a std and Kt equal to it, Kt
+//! follows Kb, the SI tie identification keeps), each analysed as the
+//! nominal one is; every figure
 //! reported as its nominal value with the central interval of the
 //! confidence asked, the fraction of units unstable with the delay, and
 //! the worst unit (the lowest phase margin with the delay; an unstable
@@ -169,6 +171,13 @@ pub fn uncertainty(
             if let Some(s) = s.filter(|&s| s > 0.0) {
                 *v = draw(&mut noise, *v, s, false);
             }
+        }
+        // Kt = Kb in SI units: with only Kb uncertain, Kt follows it.
+        if plant.kt_nm_per_a == plant.kb_v_s_per_rad
+            && std.kt_nm_per_a.is_none()
+            && std.kb_v_s_per_rad.is_some()
+        {
+            unit.kt_nm_per_a = unit.kb_v_s_per_rad;
         }
         let delay = if req.delay_std_ms > 0.0 {
             draw(&mut noise, delay_ms, req.delay_std_ms, true).min(super::MAX_DELAY_MS)

@@ -147,6 +147,25 @@ impl PlantStd {
         ]
     }
 
+    /// Sets the std of the parameter `key` (a key of `[yaw.plant]`);
+    /// whether there is such a key.
+    pub fn set(&mut self, key: &str, std: f64) -> bool {
+        let slot = match key {
+            "amp_gain" => &mut self.amp_gain,
+            "amp_tau_s" => &mut self.amp_tau_s,
+            "ra_ohm" => &mut self.ra_ohm,
+            "la_h" => &mut self.la_h,
+            "j_kg_m2" => &mut self.j_kg_m2,
+            "kb_v_s_per_rad" => &mut self.kb_v_s_per_rad,
+            "kt_nm_per_a" => &mut self.kt_nm_per_a,
+            "b_nm_s_per_rad" => &mut self.b_nm_s_per_rad,
+            "gear_ratio" => &mut self.gear_ratio,
+            _ => return false,
+        };
+        *slot = Some(std);
+        true
+    }
+
     /// Checks that every std given is finite and not negative.
     pub fn validate(&self) -> Result<(), InvalidValue> {
         let mut plant = PlantParams::PAPER;
