@@ -109,7 +109,7 @@ pub fn render(
     path_cm: &[Point],
     noise: &mut Noise,
 ) -> Result<(Frame, Truth), RenderError> {
-    Webcam::new(*look, *calibration).draw(path_cm, || noise.gaussian())
+    Webcam::new(*look, *calibration).draw(path_cm, || noise.gaussian() as f32)
 }
 
 /// The virtual webcam with what does not change between its frames
@@ -190,7 +190,7 @@ impl Webcam {
     fn draw(
         &self,
         path_cm: &[Point],
-        mut noise: impl FnMut() -> f64,
+        mut noise: impl FnMut() -> f32,
     ) -> Result<(Frame, Truth), RenderError> {
         if path_cm.is_empty() {
             return Err(RenderError::NoPath);
@@ -243,9 +243,14 @@ impl Webcam {
                 )
             },
         );
-        let mut rgb = Vec::with_capacity(w * h * 3);
-        for (s, base) in self.screen_px.iter().zip(&self.backdrop) {
-            let mut px = [f64::from(base[0]), f64::from(base[1]), f64::from(base[2])];
+        let noise_dn = look.noise_dn as f32;
+        let mut rgb = vec![0u8; w * h * 3];
+        for ((out, s), base) in rgb
+            .chunks_exact_mut(3)
+            .zip(&self.screen_px)
+            .zip(&self.backdrop)
+        {
+            let mut px = [base[0], base[1], base[2]];
             let (sx, sy) = (f64::from(s.0), f64::from(s.1));
             // NaN (off the screen) fails every comparison.
             if sx > lo.0 - reach && sx < hi.0 + reach && sy > lo.1 - reach && sy < hi.1 + reach {
@@ -258,14 +263,13 @@ impl Webcam {
                     })
                     .sum::<f64>()
                     / n as f64;
-                px[0] += look.dot_red_dn * i * vig;
-                let core = look.dot_core_dn * (i - 0.5).max(0.0) * 2.0 * vig;
+                px[0] += (look.dot_red_dn * i * vig) as f32;
+                let core = (look.dot_core_dn * (i - 0.5).max(0.0) * 2.0 * vig) as f32;
                 px[1] += core;
                 px[2] += core;
             }
-            for v in px {
-                let noisy = v + look.noise_dn * noise();
-                rgb.push(noisy.round().clamp(0.0, 255.0) as u8);
+            for (o, v) in out.iter_mut().zip(px) {
+                *o = quantise(v + noise_dn * noise());
             }
         }
         let frame = Frame::new(w, h, rgb)?;
@@ -291,15 +295,21 @@ impl Webcam {
 
 /// Standard normal samples for [`Webcam::frame`].
 #[derive(Debug, Clone)]
-pub struct NoiseTable(Vec<f64>);
+pub struct NoiseTable(Vec<f32>);
 
 impl NoiseTable {
     /// The table from `seed`.
     #[must_use]
     pub fn new(seed: u64) -> Self {
         let mut n = Noise::new(seed);
-        Self((0..NOISE_TABLE).map(|_| n.gaussian()).collect())
+        Self((0..NOISE_TABLE).map(|_| n.gaussian() as f32).collect())
     }
+}
+
+/// An 8-bit level: `v` rounded (halves up) and held to 0..=255 (NaN: 0).
+fn quantise(v: f32) -> u8 {
+    // A float to integer cast saturates, and takes NaN to 0.
+    (v + 0.5) as u8
 }
 
 /// The frame as a JPEG of `quality` would give it back.
