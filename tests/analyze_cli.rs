@@ -655,3 +655,92 @@ fn the_margins_over_the_units_the_uncertainty_allows_bracket_the_nominal_ones() 
         "yaw.plant_std.j_kg_m2",
     );
 }
+
+#[test]
+fn a_design_for_the_units_keeps_its_targets_for_them_and_analyze_agrees() {
+    let dir = scratch("tune-robust");
+    let paper = std::fs::read_to_string(repo_root().join("config/paper.toml")).expect("paper");
+    let text = paper
+        .replace(
+            "[pitch.plant]",
+            "[yaw.plant_std]\nj_kg_m2 = 1.2e-6\n\n[pitch.plant]",
+        )
+        .replacen("[sim]", "[sim]\ncamera_latency_std_ms = 1.0", 1);
+    let file = dir.join("uncertain.toml");
+    std::fs::write(&file, &text).expect("write");
+    let f = file.to_string_lossy();
+    let tune = [
+        "tune",
+        "--config",
+        &f,
+        "--delay-ms",
+        "5",
+        "--pm",
+        "45",
+        "--robust",
+        "--samples",
+        "150",
+        "--json",
+    ];
+    let t = laser_json(&tune);
+    assert_eq!(t["ok"], true, "{t}");
+    let r = &t["robust"];
+    assert!(r["met"].as_f64().expect("met") >= 0.95, "{r}");
+    assert!(
+        r["nominal"]["met"].as_f64().expect("nominal met") < 0.95,
+        "{r}"
+    );
+    assert!(r["crossover_cost_pct"].as_f64().expect("cost") > 0.0, "{r}");
+    assert_eq!(t["targets"]["pm_deg"], 45.0, "{t}");
+    // `laser analyze --uncertainty` on the same units with these gains
+    // gives the same intervals.
+    let g = &t["gains"];
+    let num = |k: &str| g[k].as_f64().expect(k).to_string();
+    let (kp, ki, kd, n) = (num("kp"), num("ki"), num("kd"), num("n"));
+    let a = laser_json(&[
+        "analyze",
+        "--config",
+        &f,
+        "--delay-ms",
+        "5",
+        "--kp",
+        &kp,
+        "--ki",
+        &ki,
+        "--kd",
+        &kd,
+        "--n",
+        &n,
+        "--uncertainty",
+        "--samples",
+        "150",
+        "--json",
+    ]);
+    assert_eq!(a["uncertainty"]["intervals"], r["intervals"], "{a}");
+    // In words: what it keeps, for how many, and what it costs.
+    let out = laser(&tune[..tune.len() - 1]);
+    let words = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        words.contains("of its crossover") && words.contains("worst unit"),
+        "{words}"
+    );
+    assert!(
+        words.contains("j_kg_m2") && words.contains("delay_ms"),
+        "{words}"
+    );
+    // Nothing uncertain; SIMC; a confidence without --robust: said.
+    assert_one_line_error(
+        &["tune", "--robust"],
+        "the parameter file says nothing is uncertain",
+    );
+    assert_one_line_error(
+        &["tune", "--config", &f, "--robust", "--method", "simc"],
+        "use --method pidtune or max-bandwidth",
+    );
+    assert_one_line_error(
+        &["tune", "--config", &f, "--robust", "--confidence", "1.5"],
+        "confidence",
+    );
+    let out = laser(&["tune", "--confidence", "0.9"]);
+    assert!(!out.status.success());
+}

@@ -89,6 +89,70 @@ pub struct Uncertainty {
     pub intervals: BTreeMap<String, Interval>,
     /// The worst unit.
     pub worst: Worst,
+    /// The keys drawn: the plant's with a std (`kt_nm_per_a` too when it
+    /// follows Kb), and `delay_ms` when the delay has one.
+    pub uncertain: Vec<String>,
+}
+
+impl Worst {
+    /// The unit's values of the `uncertain` keys, `j_kg_m2 1.38e-5, delay_ms
+    /// 6.1`.
+    #[must_use]
+    pub fn words(&self, uncertain: &[String]) -> String {
+        let mut params = self.params;
+        let values = PlantStd::default();
+        let pairs = values.pairs(&mut params);
+        uncertain
+            .iter()
+            .filter_map(|key| {
+                let v = if key == "delay_ms" {
+                    self.delay_ms
+                } else {
+                    *pairs.iter().find(|(k, ..)| k == key)?.2
+                };
+                Some(format!("{key} {}", significant(v)))
+            })
+            .collect::<Vec<_>>()
+            .join(", ")
+    }
+}
+
+/// `v` to four significant digits (`1.271e-5`, `7.850`).
+fn significant(v: f64) -> String {
+    let a = v.abs();
+    if a == 0.0 || !a.is_finite() {
+        return format!("{v}");
+    }
+    if !(1e-3..1e5).contains(&a) {
+        return format!("{v:.3e}");
+    }
+    let digits = (3 - a.log10().floor() as i32).max(0) as usize;
+    format!("{v:.digits$}")
+}
+
+/// The keys a draw varies (see [`Uncertainty::uncertain`]).
+fn uncertain_keys(plant: &PlantParams, std: &PlantStd, req: &Request) -> Vec<String> {
+    let mut copy = *plant;
+    let mut keys: Vec<String> = std
+        .pairs(&mut copy)
+        .iter()
+        .filter(|(_, s, _)| s.is_some_and(|s| s > 0.0))
+        .map(|(k, ..)| (*k).to_owned())
+        .collect();
+    if follows_kb(plant, std) {
+        keys.push("kt_nm_per_a".to_owned());
+    }
+    if req.delay_std_ms > 0.0 {
+        keys.push("delay_ms".to_owned());
+    }
+    keys
+}
+
+/// Kt = Kb in SI units: with only Kb uncertain, Kt follows it.
+fn follows_kb(plant: &PlantParams, std: &PlantStd) -> bool {
+    plant.kt_nm_per_a == plant.kb_v_s_per_rad
+        && std.kt_nm_per_a.is_none()
+        && std.kb_v_s_per_rad.is_some_and(|s| s > 0.0)
 }
 
 /// The figures of one unit's analysis, by name.
@@ -126,6 +190,116 @@ fn draw(noise: &mut Noise, value: f64, std: f64, floor_zero: bool) -> f64 {
     value
 }
 
+/// One unit drawn: its plant and its delay.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Unit {
+    /// Its plant.
+    pub params: PlantParams,
+    /// Its delay, ms.
+    pub delay_ms: f64,
+}
+
+/// Checks a request.
+fn check(req: &Request) -> std::result::Result<(), InvalidValue> {
+    if !(req.confidence > 0.0 && req.confidence < 1.0) {
+        return Err(refuse(
+            "confidence",
+            req.confidence,
+            "must be between 0 and 1",
+        ));
+    }
+    if req.samples < 2 || req.samples > MAX_SAMPLES {
+        return Err(refuse(
+            "samples",
+            req.samples as f64,
+            "must be from 2 to 100000 units",
+        ));
+    }
+    if !(req.delay_std_ms.is_finite() && req.delay_std_ms >= 0.0) {
+        return Err(refuse(
+            "camera_latency_std_ms",
+            req.delay_std_ms,
+            "must be a finite standard deviation, not negative",
+        ));
+    }
+    Ok(())
+}
+
+/// The `req.samples` units `std` and the request's delay std allow about
+/// `plant` and `delay_ms`, drawn from `req.seed` (the same request draws
+/// the same units).
+///
+/// # Errors
+/// A request or a std out of range.
+pub fn units(
+    plant: &PlantParams,
+    std: &PlantStd,
+    delay_ms: f64,
+    req: &Request,
+) -> std::result::Result<Vec<Unit>, InvalidValue> {
+    check(req)?;
+    std.validate()?;
+    let mut noise = Noise::new(req.seed);
+    let mut units = Vec::with_capacity(req.samples);
+    for _ in 0..req.samples {
+        let mut unit = *plant;
+        for (_, s, v) in std.pairs(&mut unit) {
+            if let Some(s) = s.filter(|&s| s > 0.0) {
+                *v = draw(&mut noise, *v, s, false);
+            }
+        }
+        if follows_kb(plant, std) {
+            unit.kt_nm_per_a = unit.kb_v_s_per_rad;
+        }
+        let delay = if req.delay_std_ms > 0.0 {
+            draw(&mut noise, delay_ms, req.delay_std_ms, true).min(super::MAX_DELAY_MS)
+        } else {
+            delay_ms
+        };
+        units.push(Unit {
+            params: unit,
+            delay_ms: delay,
+        });
+    }
+    Ok(units)
+}
+
+/// `f` of each item, in their order, the items shared out over the
+/// machine's cores.
+pub fn par_map<T: Sync, R: Send>(items: &[T], f: impl Fn(&T) -> R + Sync) -> Vec<R> {
+    let threads = std::thread::available_parallelism().map_or(1, std::num::NonZero::get);
+    if threads < 2 || items.len() < 2 {
+        return items.iter().map(f).collect();
+    }
+    let chunk = items.len().div_ceil(threads);
+    let f = &f;
+    std::thread::scope(|scope| {
+        let parts: Vec<_> = items
+            .chunks(chunk)
+            .map(|part| scope.spawn(move || part.iter().map(f).collect::<Vec<R>>()))
+            .collect();
+        parts
+            .into_iter()
+            .flat_map(|h| match h.join() {
+                Ok(v) => v,
+                Err(panic) => std::panic::resume_unwind(panic),
+            })
+            .collect()
+    })
+}
+
+/// The central interval of `confidence` of `values` (sorted here), `None`
+/// ends with fewer than two.
+pub fn central(values: &mut [f64], confidence: f64) -> (Option<f64>, Option<f64>) {
+    if values.len() < 2 {
+        return (None, None);
+    }
+    values.sort_by(f64::total_cmp);
+    let tail = 0.5 * (1.0 - confidence);
+    let quantile = |q: f64| values[((values.len() - 1) as f64 * q).round() as usize];
+    (Some(quantile(tail)), Some(quantile(1.0 - tail)))
+}
+
 /// The nominal analysis of `axis` (`plant` under `gains` with
 /// `delay_ms`) and its figures over the units `std` and the request's
 /// delay std allow.
@@ -140,52 +314,15 @@ pub fn uncertainty(
     delay_ms: f64,
     req: &Request,
 ) -> Result<Uncertainty> {
-    if !(req.confidence > 0.0 && req.confidence < 1.0) {
-        return Err(refuse("confidence", req.confidence, "must be between 0 and 1").into());
-    }
-    if req.samples < 2 || req.samples > MAX_SAMPLES {
-        return Err(refuse(
-            "samples",
-            req.samples as f64,
-            "must be from 2 to 100000 units",
-        )
-        .into());
-    }
-    if !(req.delay_std_ms.is_finite() && req.delay_std_ms >= 0.0) {
-        return Err(refuse(
-            "camera_latency_std_ms",
-            req.delay_std_ms,
-            "must be a finite standard deviation, not negative",
-        )
-        .into());
-    }
-    std.validate()?;
+    let units = units(plant, std, delay_ms, req)?;
     let nominal = analyze(axis, plant, gains, delay_ms)?;
-    let mut noise = Noise::new(req.seed);
+    // A unit the analysis cannot take counts as unstable.
+    let analyses = par_map(&units, |u| analyze(axis, &u.params, gains, u.delay_ms).ok());
     let mut values: BTreeMap<&'static str, Vec<f64>> = BTreeMap::new();
     let mut unstable = 0usize;
     let mut worst: Option<(Worst, f64)> = None;
-    for _ in 0..req.samples {
-        let mut unit = *plant;
-        for (_, s, v) in std.pairs(&mut unit) {
-            if let Some(s) = s.filter(|&s| s > 0.0) {
-                *v = draw(&mut noise, *v, s, false);
-            }
-        }
-        // Kt = Kb in SI units: with only Kb uncertain, Kt follows it.
-        if plant.kt_nm_per_a == plant.kb_v_s_per_rad
-            && std.kt_nm_per_a.is_none()
-            && std.kb_v_s_per_rad.is_some()
-        {
-            unit.kt_nm_per_a = unit.kb_v_s_per_rad;
-        }
-        let delay = if req.delay_std_ms > 0.0 {
-            draw(&mut noise, delay_ms, req.delay_std_ms, true).min(super::MAX_DELAY_MS)
-        } else {
-            delay_ms
-        };
-        // A unit the analysis cannot take counts as unstable.
-        let Ok(a) = analyze(axis, &unit, gains, delay) else {
+    for (u, a) in units.iter().zip(analyses) {
+        let Some(a) = a else {
             unstable += 1;
             continue;
         };
@@ -203,8 +340,8 @@ pub fn uncertainty(
         if worst.as_ref().is_none_or(|(_, r)| rank < *r) {
             worst = Some((
                 Worst {
-                    params: unit,
-                    delay_ms: delay,
+                    params: u.params,
+                    delay_ms: u.delay_ms,
                     stable,
                     phase_margin_deg: pm,
                 },
@@ -219,18 +356,11 @@ pub fn uncertainty(
             }
         }
     }
-    let tail = 0.5 * (1.0 - req.confidence);
-    let quantile = |v: &[f64], q: f64| v[((v.len() - 1) as f64 * q).round() as usize];
     let intervals = figures(&nominal)
         .into_iter()
         .map(|(name, nominal)| {
             let mut v = values.remove(name).unwrap_or_default();
-            v.sort_by(f64::total_cmp);
-            let (lo, hi) = if v.len() >= 2 {
-                (Some(quantile(&v, tail)), Some(quantile(&v, 1.0 - tail)))
-            } else {
-                (None, None)
-            };
+            let (lo, hi) = central(&mut v, req.confidence);
             (
                 name.to_owned(),
                 Interval {
@@ -257,6 +387,7 @@ pub fn uncertainty(
         p_unstable: unstable as f64 / req.samples as f64,
         intervals,
         worst,
+        uncertain: uncertain_keys(plant, std, req),
     })
 }
 

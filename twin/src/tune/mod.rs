@@ -14,6 +14,7 @@
 //!   integrator with one lag and a dead time (half rule), one knob
 //!   `tau_c`.
 
+mod robust;
 mod search;
 mod shape;
 mod simc;
@@ -23,6 +24,7 @@ use std::fmt;
 
 use serde::{Deserialize, Serialize};
 
+pub use robust::{Breaks, Nominal, Robust, tune_robust};
 pub use shape::Shape;
 
 use crate::analysis::{Margins, Result, StepInfo, sensitivity_peak};
@@ -290,6 +292,10 @@ pub struct Tuned {
     /// The best design found (when not `ok`), with its figures.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub best: Option<Box<Proposal>>,
+    /// What the design gives over the units the data allows (a design
+    /// for them, `laser tune --robust`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub robust: Option<Box<Robust>>,
 }
 
 impl Tuned {
@@ -299,6 +305,7 @@ impl Tuned {
             proposal: Some(p),
             error: None,
             best: None,
+            robust: None,
         }
     }
 
@@ -308,6 +315,7 @@ impl Tuned {
             proposal: None,
             error: Some(error),
             best: best.map(Box::new),
+            robust: None,
         }
     }
 

@@ -120,7 +120,7 @@ impl Model {
 }
 
 /// A broken constraint and the reason, in words.
-type Why = (Bound, String);
+pub(super) type Why = (Bound, String);
 
 /// What a candidate achieves against the constraints.
 struct Assessment {
@@ -128,14 +128,28 @@ struct Assessment {
 }
 
 fn assess(m: &Model, req: &Request, g: &Gains) -> Result<Assessment> {
-    let open = LoopModel::paper(&m.plant, g).open_loop();
-    let d = delayed_stability(&open, m.delay_s)?;
-    let fail = if !d.stable {
+    Ok(Assessment {
+        fail: broken(&m.plant, m.delay_s * 1e3, req, g)?,
+    })
+}
+
+/// The first constraint of `req` that `g` breaks on `plant` with a delay
+/// of `delay_ms` (stability, GM, the phase margin at every crossover as a
+/// floor, Ms), with the numbers; `None` when all hold.
+pub(super) fn broken(
+    plant: &PlantParams,
+    delay_ms: f64,
+    req: &Request,
+    g: &Gains,
+) -> Result<Option<Why>> {
+    let open = LoopModel::paper(plant, g).open_loop();
+    let d = delayed_stability(&open, delay_ms * 1e-3)?;
+    Ok(if !d.stable {
         Some((
             Bound::Stability,
             format!(
-                "unstable with {:.1} ms ({} poles in the right half-plane)",
-                req.delay_ms, d.unstable_poles
+                "unstable with {delay_ms:.1} ms ({} poles in the right half-plane)",
+                d.unstable_poles
             ),
         ))
     } else if let Some(gm) = d.margins.gain_margin_db.filter(|&gm| gm < req.min_gm_db) {
@@ -149,10 +163,9 @@ fn assess(m: &Model, req: &Request, g: &Gains) -> Result<Assessment> {
             format!("PM {:.2} deg at {:.3} Hz < {}", p.deg, p.hz, req.pm_deg),
         ))
     } else {
-        let ms = sensitivity_peak(&open, m.delay_s)?.map_or(1.0, |p| p.ms);
+        let ms = sensitivity_peak(&open, delay_ms * 1e-3)?.map_or(1.0, |p| p.ms);
         (ms > req.ms_max).then(|| (Bound::Sensitivity, format!("Ms {ms:.3} > {}", req.ms_max)))
-    };
-    Ok(Assessment { fail })
+    })
 }
 
 /// Why `g` breaks a constraint (stability, GM, the phase margin at every

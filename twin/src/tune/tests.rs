@@ -397,3 +397,168 @@ fn the_json_has_the_documented_shape() {
     let back: Tuned = serde_json::from_value(v).expect("reads back");
     assert_eq!(back, t);
 }
+
+/// Whether `g` keeps `req`'s targets on `unit`, by the analysis `laser
+/// analyze` runs (another path than the tuner's own check).
+fn keeps(req: &Request, unit: &crate::model::uncertainty::Unit, g: &Gains) -> bool {
+    let Ok(a) = crate::model::analyze(Axis::Yaw, &unit.params, g, unit.delay_ms) else {
+        return false;
+    };
+    let d = &a.closed_loop_with_delay;
+    let open = LoopModel::paper(&unit.params, g).open_loop();
+    let ms = sensitivity_peak(&open, unit.delay_ms * 1e-3)
+        .expect("Ms")
+        .map_or(1.0, |p| p.ms);
+    d.stable
+        && d.margins
+            .gain_margin_db
+            .is_none_or(|gm| gm >= req.min_gm_db)
+        && d.margins
+            .phase_margin_deg
+            .is_none_or(|pm| pm >= req.pm_deg - 0.05)
+        && ms <= req.ms_max
+}
+
+#[test]
+fn a_design_for_the_units_keeps_the_targets_for_the_fraction_asked_and_says_what_it_costs() {
+    use crate::model::uncertainty;
+    use crate::params::plant::PlantStd;
+    let p = paper();
+    // J known to 8 %, the delay of 5 ms to 1 ms.
+    let std = PlantStd {
+        j_kg_m2: Some(0.08 * p.j_kg_m2),
+        ..PlantStd::default()
+    };
+    let req = Request {
+        delay_ms: 5.0,
+        pm_deg: 45.0,
+        ..Request::default()
+    };
+    let draw = uncertainty::Request {
+        samples: 200,
+        delay_std_ms: 1.0,
+        ..uncertainty::Request::default()
+    };
+    let t = tune_robust(Axis::Yaw, &p, &std, &req, &draw).expect("tune");
+    assert!(t.ok, "{t:?}");
+    let r = t.robust.as_deref().expect("the units' figures");
+    let proposal = t.proposal.as_ref().expect("proposal");
+    // The nominal design has PM 45 deg on the nominal unit: many units
+    // have less. The design for the units is for more, and keeps the
+    // targets for 95 % of them at least, at a lower crossover.
+    assert!(r.nominal.met < 0.8, "{r:?}");
+    assert!(r.met >= 0.95, "{r:?}");
+    assert!(r.design_pm_deg > 45.0, "{r:?}");
+    assert_eq!(
+        r.nominal.gains,
+        tune(Axis::Yaw, &p, &req)
+            .expect("nominal")
+            .gains()
+            .expect("g")
+    );
+    let cost = r.crossover_cost_pct.expect("a cost");
+    assert!(cost > 0.0 && cost < 60.0, "{cost}");
+    assert!(
+        proposal.why.contains("below the nominal design's"),
+        "{}",
+        proposal.why
+    );
+    assert_eq!(proposal.targets.pm_deg, 45.0);
+    // Units the design never saw (another seed) keep the targets about
+    // as often.
+    let fresh = uncertainty::units(
+        &p,
+        &std,
+        5.0,
+        &uncertainty::Request {
+            seed: 77,
+            samples: 300,
+            ..draw
+        },
+    )
+    .expect("units");
+    let kept = fresh
+        .iter()
+        .filter(|u| keeps(&req, u, &proposal.gains))
+        .count();
+    assert!(kept as f64 >= 0.9 * 300.0, "{kept} of 300");
+    let nominal_kept = fresh
+        .iter()
+        .filter(|u| keeps(&req, u, &r.nominal.gains))
+        .count();
+    assert!(nominal_kept < kept, "{nominal_kept} {kept}");
+    // The figures' intervals are there, and the worst unit.
+    let pm = r.intervals["phase_margin_deg"];
+    assert!(pm.lo.expect("lo") < pm.hi.expect("hi"));
+    assert!(r.worst.phase_margin_deg.expect("worst") <= pm.lo.expect("lo"));
+}
+
+#[test]
+fn with_nothing_uncertain_the_design_for_the_units_is_the_nominal_one() {
+    use crate::model::uncertainty;
+    use crate::params::plant::PlantStd;
+    let req = Request {
+        delay_ms: 5.0,
+        pm_deg: 45.0,
+        ..Request::default()
+    };
+    let draw = uncertainty::Request {
+        samples: 10,
+        ..uncertainty::Request::default()
+    };
+    let t = tune_robust(Axis::Yaw, &paper(), &PlantStd::default(), &req, &draw).expect("tune");
+    let r = t.robust.as_deref().expect("robust");
+    assert_eq!(r.met, 1.0);
+    assert_eq!(r.design_pm_deg, 45.0);
+    assert_eq!(r.crossover_cost_pct, Some(0.0));
+    assert_eq!(
+        t.gains(),
+        tune(Axis::Yaw, &paper(), &req).expect("t").gains()
+    );
+    // SIMC has no margin to raise: said, not guessed.
+    let simc = tune_robust(
+        Axis::Yaw,
+        &paper(),
+        &PlantStd::default(),
+        &Request {
+            method: Method::Simc,
+            ..req
+        },
+        &draw,
+    )
+    .expect("answer");
+    assert!(!simc.ok && simc.error.as_deref().is_some_and(|e| e.contains("SIMC")));
+}
+
+#[test]
+fn targets_no_unit_can_keep_are_not_met_and_the_best_design_is_given() {
+    use crate::model::uncertainty;
+    use crate::params::plant::PlantStd;
+    let p = paper();
+    // J known to 60 %: some units are far too light for any crossover
+    // the nominal unit can have with 60 deg.
+    let std = PlantStd {
+        j_kg_m2: Some(0.6 * p.j_kg_m2),
+        ..PlantStd::default()
+    };
+    let req = Request {
+        delay_ms: 5.0,
+        pm_deg: 60.0,
+        ms_max: 1.3,
+        ..Request::default()
+    };
+    let draw = uncertainty::Request {
+        samples: 100,
+        confidence: 0.999,
+        ..uncertainty::Request::default()
+    };
+    let t = tune_robust(Axis::Yaw, &p, &std, &req, &draw).expect("tune");
+    assert!(!t.ok, "{t:?}");
+    assert!(
+        t.error
+            .as_deref()
+            .is_some_and(|e| e.contains("no design keeps the targets")),
+        "{t:?}"
+    );
+    assert!(t.best.is_some() && t.robust.as_deref().is_some_and(|r| r.met < 0.999));
+}

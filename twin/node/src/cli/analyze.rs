@@ -160,16 +160,7 @@ pub fn analyze(args: &Args, config: &Config) -> Result<Analysis> {
         );
     }
     if args.uncertainty {
-        let std = axis.plant_std.unwrap_or_default();
-        let delay_std_ms = config.sim.camera_latency_std_ms.unwrap_or(0.0);
-        if std.is_exact() && delay_std_ms == 0.0 {
-            anyhow::bail!(
-                "--uncertainty: the parameter file says nothing is uncertain: give [{}.plant_std] \
-                 (a standard deviation for keys of [{}.plant]) or [sim] camera_latency_std_ms",
-                args.axis,
-                args.axis
-            );
-        }
+        let (std, delay_std_ms) = spread(config, args.axis, "--uncertainty")?;
         let req = twin::model::uncertainty::Request {
             confidence: args.confidence,
             samples: args.samples,
@@ -332,6 +323,24 @@ pub fn report(a: &Analysis, plant: &PlantParams) -> String {
     out
 }
 
+/// What the parameter file says is uncertain about `axis`: the plant's
+/// stds and the camera latency's, ms; refused for `flag` when nothing is.
+pub(crate) fn spread(
+    config: &twin::Config,
+    axis: Axis,
+    flag: &str,
+) -> Result<(twin::params::plant::PlantStd, f64)> {
+    let std = config.axis(axis).plant_std.unwrap_or_default();
+    let delay_std_ms = config.sim.camera_latency_std_ms.unwrap_or(0.0);
+    if std.is_exact() && delay_std_ms == 0.0 {
+        anyhow::bail!(
+            "{flag}: the parameter file says nothing is uncertain: give [{axis}.plant_std] \
+             (a standard deviation for keys of [{axis}.plant]) or [sim] camera_latency_std_ms"
+        );
+    }
+    Ok((std, delay_std_ms))
+}
+
 /// The figures over the units the uncertainty allows.
 fn uncertainty_section(out: &mut String, u: &twin::model::uncertainty::Uncertainty, delay_ms: f64) {
     let _ = writeln!(
@@ -361,13 +370,10 @@ fn uncertainty_section(out: &mut String, u: &twin::model::uncertainty::Uncertain
     let w = &u.worst;
     let _ = writeln!(
         *out,
-        "  worst unit: {}, phase margin {} deg, delay {} ms, J {} kg m^2, b {} N m s/rad, kt {} N m/A",
+        "  worst unit: {}, phase margin {} deg: {}",
         if w.stable { "stable" } else { "UNSTABLE" },
         cell(w.phase_margin_deg),
-        fmt_num(w.delay_ms),
-        fmt_num(w.params.j_kg_m2),
-        fmt_num(w.params.b_nm_s_per_rad),
-        fmt_num(w.params.kt_nm_per_a)
+        w.words(&u.uncertain)
     );
 }
 

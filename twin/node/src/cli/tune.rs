@@ -5,7 +5,7 @@ use std::fmt::Write as _;
 use anyhow::{Context, Result, bail};
 
 use twin::analysis::Margins;
-use twin::tune::{Method, Request, Shape, Tuned, tune};
+use twin::tune::{Method, Request, Shape, Tuned, tune, tune_robust};
 use twin::{Axis, Config};
 
 use laser_kit::ConfigArgs;
@@ -59,6 +59,21 @@ pub struct Args {
     /// time, "tight"].
     #[arg(long, value_name = "MS")]
     pub tau_c_ms: Option<f64>,
+    /// Design for the units the parameter file's uncertainty allows
+    /// (`[yaw.plant_std]`, `[sim] camera_latency_std_ms`): the targets
+    /// must hold for `--confidence` of them, not only for the nominal one.
+    #[arg(long)]
+    pub robust: bool,
+    /// The fraction of the units the targets must hold for, with
+    /// `--robust`.
+    #[arg(long, value_name = "P", default_value_t = 0.95, requires = "robust")]
+    pub confidence: f64,
+    /// Units drawn, with `--robust`.
+    #[arg(long, value_name = "N", default_value_t = 1000, requires = "robust")]
+    pub samples: usize,
+    /// Seed of the draw, with `--robust`.
+    #[arg(long, value_name = "S", default_value_t = 1, requires = "robust")]
+    pub seed: u64,
     /// Print the answer as JSON.
     #[arg(long)]
     pub json: bool,
@@ -118,8 +133,26 @@ pub fn request(args: &Args, config: &Config) -> Result<Request> {
 /// The tuner's answer for the arguments.
 pub fn answer(args: &Args, config: &Config) -> Result<Tuned> {
     let req = request(args, config)?;
-    tune(args.axis, &config.axis(args.axis).plant, &req)
-        .with_context(|| format!("cannot tune the {} axis", args.axis))
+    let plant = &config.axis(args.axis).plant;
+    let tuned = if args.robust {
+        if args.method == Method::Simc {
+            bail!(
+                "--robust raises the phase margin the nominal unit is designed for; SIMC has no \
+                 such target: use --method pidtune or max-bandwidth"
+            );
+        }
+        let (std, delay_std_ms) = super::analyze::spread(config, args.axis, "--robust")?;
+        let units = twin::model::uncertainty::Request {
+            confidence: args.confidence,
+            samples: args.samples,
+            seed: args.seed,
+            delay_std_ms,
+        };
+        tune_robust(args.axis, plant, &std, &req, &units)
+    } else {
+        tune(args.axis, plant, &req)
+    };
+    tuned.with_context(|| format!("cannot tune the {} axis", args.axis))
 }
 
 fn num(v: Option<f64>, unit: &str) -> String {
@@ -205,5 +238,68 @@ pub fn report(t: &Tuned) -> String {
         "shape: Ti/Td {:.3}, Td/Tf {:.3}; the crossover is bound by {}",
         p.shape.ti_td, p.shape.td_tf, p.bound_by
     );
+    if let Some(r) = &t.robust {
+        robust_section(&mut out, r, &p.gains);
+    }
     out
+}
+
+/// What a design for the units gives over them.
+fn robust_section(out: &mut String, r: &twin::tune::Robust, gains: &twin::Gains) {
+    let pct = |v: f64| format!("{:.1} %", v * 100.0);
+    let _ = writeln!(
+        out,
+        "over {} units the data allows (seed {}): the targets hold for {} (asked: {}), designed \
+         for PM {:.2} deg on the nominal unit",
+        r.samples,
+        r.seed,
+        pct(r.met),
+        pct(r.confidence),
+        r.design_pm_deg
+    );
+    for b in &r.breaks {
+        let _ = writeln!(out, "  {} breaks first for {}", b.bound, pct(b.share));
+    }
+    let n = &r.nominal;
+    if n.gains != *gains {
+        let _ = writeln!(
+            out,
+            "  the nominal design (kp = {:.6}  ki = {:.6}  kd = {:.6e}  n = {:.3}, crossover {}) \
+             keeps them for {}; this one gives up {} of its crossover",
+            n.gains.kp,
+            n.gains.ki,
+            n.gains.kd,
+            n.gains.n,
+            num(n.crossover_hz, "Hz"),
+            pct(n.met),
+            r.crossover_cost_pct
+                .map_or_else(|| "none".to_owned(), |c| format!("{c:.1} %"))
+        );
+    }
+    let _ = writeln!(
+        out,
+        "  {} % central intervals over the units (unstable: {}):",
+        (r.confidence * 1000.0).round() / 10.0,
+        pct(r.p_unstable)
+    );
+    for (name, i) in &r.intervals {
+        let cell = |v: Option<f64>| v.map_or_else(|| "-".to_owned(), |v| format!("{v:.4}"));
+        let _ = writeln!(
+            out,
+            "    {name:<20} {:>10} [{}, {}]",
+            cell(i.nominal),
+            cell(i.lo),
+            cell(i.hi)
+        );
+    }
+    let w = &r.worst;
+    let _ = writeln!(
+        out,
+        "  worst unit: {}, PM {} deg with {:.2} ms: {}",
+        if w.stable { "stable" } else { "UNSTABLE" },
+        w.phase_margin_deg
+            .map_or_else(|| "none".to_owned(), |v| format!("{v:.2}")),
+        w.delay_ms,
+        w.words(&r.uncertain)
+    );
 }
