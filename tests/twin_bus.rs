@@ -842,3 +842,67 @@ async fn a_live_imu_on_the_bus_moves_the_twins_base() {
     publish.abort();
     s.close().await.expect("close");
 }
+
+#[tokio::test(flavor = "multi_thread")]
+async fn a_robust_guard_refuses_a_change_the_units_the_data_allows_cannot_keep() {
+    // A 1 kHz controller and camera 2 ms late (3 ms of equivalent delay),
+    // the latency known to 1 ms and J to 8 %; the guard covers the twin
+    // and asks its rules of 95 % of 200 units.
+    let dir = crate::support::scratch("robust-guard");
+    let paper = std::fs::read_to_string(crate::support::repo_root().join("config/paper.toml"))
+        .expect("paper");
+    let text = paper
+        .replace(
+            "[pitch.plant]",
+            "[yaw.plant_std]\nj_kg_m2 = 1.2e-6\n\n[pitch.plant]",
+        )
+        .replacen(
+            "profile = \"paper\"",
+            "profile = \"dspace\"\ncamera_rate_hz = 1000.0\ncamera_latency_ms = 2.0\n\
+             camera_latency_std_ms = 1.0",
+            1,
+        )
+        + "\n[guard]\napplies_to = \"all\"\nrobust = true\nrobust_samples = 200\n\
+           max_changes_per_s = inf\n";
+    let file = dir.join("robust.toml");
+    std::fs::write(&file, &text).expect("write");
+    let f_s = file.to_string_lossy().into_owned();
+    let scaled = |k: f64| {
+        json!({"axis": "yaw", "kp": 0.0375 * k, "ki": 0.139 * k, "kd": 0.0016 * k}).to_string()
+    };
+    // The paper's gains x0.85 keep PM 45 deg on the nominal plant (50.4)
+    // but not on enough of the units.
+    let nominal = laser_json(&[
+        "analyze",
+        "--config",
+        &f_s,
+        "--delay-ms",
+        "3",
+        "--kp",
+        "0.031875",
+        "--ki",
+        "0.11815",
+        "--kd",
+        "0.00136",
+        "--json",
+    ]);
+    let pm = f(&nominal, "/closed_loop_with_delay/margins/phase_margin_deg");
+    assert!(pm > 45.0, "{pm}");
+    let twin = TwinProcess::start("robust-guard", &["--config", &f_s]);
+    let s = connect(&twin).await;
+    let r = get_one(&s, &twin.keys.cmd(Command::Gains), Some(&scaled(0.85))).await;
+    assert_eq!(r["ok"], false, "{r}");
+    assert_eq!(r["kind"], "guard", "{r}");
+    let error = r["error"].as_str().expect("error");
+    assert!(
+        error.contains("PM below 45 deg for") && error.contains("of 200 units the data allows"),
+        "{error}"
+    );
+    assert!(
+        error.contains("j_kg_m2") && error.contains("delay_ms"),
+        "{error}"
+    );
+    // Gentler gains keep the rules for them, and are applied.
+    let r = get_one(&s, &twin.keys.cmd(Command::Gains), Some(&scaled(0.6))).await;
+    assert_eq!(r["ok"], true, "{r}");
+}

@@ -348,7 +348,80 @@ fn tune_figures(rounds: usize) -> Result<Vec<Figure>, BenchError> {
         timed,
         500.0,
     ));
+    figures.extend(units_figures()?);
     Ok(figures)
+}
+
+/// What the figures over the units the data allows cost: the paper's
+/// plant with J known to 8 % and its 5 ms delay to 1 ms.
+fn units_figures() -> Result<Vec<Figure>, BenchError> {
+    use crate::guard::{GuardParams, Uncertain, check_units};
+    use crate::model::uncertainty::{self, uncertainty};
+    use crate::params::plant::PlantStd;
+    use crate::tune::{Request, tune_robust};
+    let plant = PlantParams::PAPER;
+    let std = PlantStd {
+        j_kg_m2: Some(0.08 * plant.j_kg_m2),
+        ..PlantStd::default()
+    };
+    let draw = |samples| uncertainty::Request {
+        samples,
+        delay_std_ms: 1.0,
+        ..uncertainty::Request::default()
+    };
+    let guard = GuardParams {
+        robust: true,
+        ..GuardParams::default()
+    };
+    let uncertain = Uncertain {
+        std,
+        delay_std_ms: 1.0,
+    };
+    let (from, to) = (Gains::PAPER_TUNED, Gains::PAPER_TUNED);
+    let mut failed = None;
+    let guard_ms = three_runs_ms(|| {
+        if let Err(e) = check_units(&guard, &plant, &uncertain, Some(&from), &to, 5.0) {
+            failed = Some(e);
+        }
+    });
+    let analyze_ms = three_runs_ms(|| {
+        if let Err(e) = uncertainty(Axis::Yaw, &plant, &std, &to, 5.0, &draw(2000)) {
+            failed = Some(e);
+        }
+    });
+    let req = Request {
+        delay_ms: 5.0,
+        pm_deg: 45.0,
+        ..Request::default()
+    };
+    let tune_ms = three_runs_ms(|| {
+        if let Err(e) = tune_robust(Axis::Yaw, &plant, &std, &req, &draw(1000)) {
+            failed = Some(e);
+        }
+    });
+    if let Some(e) = failed {
+        return Err(e.into());
+    }
+    Ok(vec![
+        Figure::at_most(
+            "guard: check one gain change over 500 units (robust = true; J 8 %, 5 +- 1 ms)",
+            guard_ms,
+            "ms",
+            500.0,
+        ),
+        Figure::at_most(
+            "analyze: --uncertainty, 2000 units (J 8 %, 5 +- 1 ms)",
+            analyze_ms,
+            "ms",
+            5000.0,
+        ),
+        Figure::at_most(
+            "tune: --robust for PM 45 deg, 1000 units (J 8 %, 5 +- 1 ms)",
+            tune_ms,
+            "ms",
+            10000.0,
+        ),
+    ])
 }
 
 /// The bounded costs: the worst accepted inputs of the analyses a gain

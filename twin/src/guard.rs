@@ -9,9 +9,14 @@ use std::fmt::Write as _;
 use serde::{Deserialize, Serialize};
 
 use crate::analysis::{Margins, Result, sensitivity_peak};
+use crate::model::uncertainty::{self, Worst};
 use crate::model::{LoopModel, check_delay};
 pub use crate::params::guard::{AppliesTo, GuardParams};
+use crate::params::plant::PlantStd;
 use crate::params::{Gains, InvalidValue, PlantParams};
+
+/// The most units one check draws.
+pub const MAX_ROBUST_SAMPLES: usize = 5000;
 
 /// Where a gain change goes.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -62,6 +67,20 @@ impl GuardParams {
         }
         if self.max_ratio.is_nan() || self.max_ratio < 1.0 {
             return bad("max_ratio", self.max_ratio, "must be at least 1 (or inf)");
+        }
+        if !(self.robust_confidence > 0.0 && self.robust_confidence < 1.0) {
+            return bad(
+                "robust_confidence",
+                self.robust_confidence,
+                "must be between 0 and 1",
+            );
+        }
+        if !(2..=MAX_ROBUST_SAMPLES).contains(&self.robust_samples) {
+            return bad(
+                "robust_samples",
+                self.robust_samples as f64,
+                "must be from 2 to 5000 units (each change analyses them all)",
+            );
         }
         if self.max_changes_per_s.is_nan() || self.max_changes_per_s <= 0.0 {
             return bad(
@@ -123,6 +142,50 @@ pub struct Verdict {
     pub delay_left_ms: Option<f64>,
     /// Every rule broken.
     pub violations: Vec<Violation>,
+    /// With `robust = true` and an uncertain plant: the units checked.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub units: Option<UnitsChecked>,
+}
+
+/// The units a change was checked on (`robust = true`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
+pub struct UnitsChecked {
+    /// The fraction of them that must keep every rule.
+    pub confidence: f64,
+    /// Units drawn.
+    pub samples: usize,
+    /// The fraction unstable with their delay.
+    pub p_unstable: f64,
+    /// The unit with the lowest phase margin (an unstable one first).
+    pub worst: Worst,
+    /// The keys the draw varies.
+    pub uncertain: Vec<String>,
+}
+
+/// What is uncertain about the plant a change is checked on.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct Uncertain {
+    /// The plant parameters' standard deviations.
+    pub std: PlantStd,
+    /// The delay's, ms.
+    pub delay_std_ms: f64,
+}
+
+impl Uncertain {
+    /// What `config` says is uncertain about `axis`.
+    #[must_use]
+    pub fn of(config: &crate::Config, axis: crate::Axis) -> Self {
+        Self {
+            std: config.axis(axis).plant_std.unwrap_or_default(),
+            delay_std_ms: config.sim.camera_latency_std_ms.unwrap_or(0.0),
+        }
+    }
+
+    /// Whether nothing is.
+    #[must_use]
+    pub fn is_exact(&self) -> bool {
+        self.std.is_exact() && self.delay_std_ms == 0.0
+    }
 }
 
 impl Verdict {
@@ -229,7 +292,189 @@ pub fn check(
         ms,
         delay_left_ms: delayed.delay_left_ms,
         violations,
+        units: None,
     })
+}
+
+/// One unit's figures against the rules (the worst values for an
+/// unstable one).
+#[derive(Debug, Clone, Copy)]
+struct Figures {
+    stable: bool,
+    gm_db: f64,
+    pm_deg: f64,
+    delay_left_ms: f64,
+    ms: f64,
+}
+
+fn figures(plant: &PlantParams, to: &Gains, delay_ms: f64) -> Figures {
+    let unstable = Figures {
+        stable: false,
+        gm_db: f64::NEG_INFINITY,
+        pm_deg: f64::NEG_INFINITY,
+        delay_left_ms: f64::NEG_INFINITY,
+        ms: f64::INFINITY,
+    };
+    let open = LoopModel::paper(plant, to).open_loop();
+    let Ok(d) = crate::analysis::delayed_stability(&open, delay_ms * 1e-3) else {
+        return unstable;
+    };
+    if !d.stable {
+        return unstable;
+    }
+    let ms = sensitivity_peak(&open, delay_ms * 1e-3)
+        .ok()
+        .flatten()
+        .map_or(1.0, |p| p.ms);
+    // A figure the loop does not have (no crossover) breaks no rule.
+    Figures {
+        stable: true,
+        gm_db: d.margins.gain_margin_db.unwrap_or(f64::INFINITY),
+        pm_deg: d.margins.phase_margin_deg.unwrap_or(f64::INFINITY),
+        delay_left_ms: d.delay_left_ms.unwrap_or(f64::INFINITY),
+        ms,
+    }
+}
+
+/// [`check`], and with `params.robust` and something uncertain, every
+/// rule again for the units `uncertain` allows: a rule the nominal plant
+/// keeps must hold for `robust_confidence` of them (each with its own
+/// plant and delay), and a refusal names the worst unit's parameters.
+pub fn check_units(
+    params: &GuardParams,
+    plant: &PlantParams,
+    uncertain: &Uncertain,
+    from: Option<&Gains>,
+    to: &Gains,
+    delay_ms: f64,
+) -> Result<Verdict> {
+    let mut verdict = check(params, plant, from, to, delay_ms)?;
+    if !params.robust || uncertain.is_exact() {
+        return Ok(verdict);
+    }
+    let req = uncertainty::Request {
+        confidence: params.robust_confidence,
+        samples: params.robust_samples,
+        seed: 1,
+        delay_std_ms: uncertain.delay_std_ms,
+    };
+    let units = uncertainty::units(plant, &uncertain.std, delay_ms, &req)?;
+    let keys = uncertainty::uncertain_keys(plant, &uncertain.std, &req);
+    let all = uncertainty::par_map(&units, |u| figures(&u.params, to, u.delay_ms));
+    let n = units.len();
+    let share = |k: usize| format!("{:.1} %", 100.0 * k as f64 / n as f64);
+    let allowed = ((1.0 - params.robust_confidence) * n as f64).floor() as usize;
+    let words = |i: usize| -> String {
+        let w = Worst {
+            params: units[i].params,
+            delay_ms: units[i].delay_ms,
+            stable: all[i].stable,
+            phase_margin_deg: all[i].pm_deg.is_finite().then_some(all[i].pm_deg),
+        };
+        w.words(&keys)
+    };
+    let broken = |rule: &str| verdict.violations.iter().any(|v| v.rule == rule);
+    let mut found = Vec::new();
+    let unstable = all.iter().filter(|f| !f.stable).count();
+    if unstable > allowed && !broken("stable") {
+        let i = all.iter().position(|f| !f.stable).unwrap_or(0);
+        found.push(Violation::new(
+            "stable",
+            unstable as f64 / n as f64,
+            1.0 - params.robust_confidence,
+            format!(
+                "unstable for {} of {n} units the data allows (at most {}; one: {})",
+                share(unstable),
+                share(allowed),
+                words(i)
+            ),
+        ));
+    }
+    // Each rule at the unit below which at most `allowed` units fall.
+    type Pick = fn(&Figures) -> f64;
+    let lower: [(&str, f64, Pick, &str, &str); 3] = [
+        ("min_gm_db", params.min_gm_db, |f| f.gm_db, "GM", "dB"),
+        ("min_pm_deg", params.min_pm_deg, |f| f.pm_deg, "PM", "deg"),
+        (
+            "min_delay_margin_ms",
+            params.min_delay_margin_ms,
+            |f| f.delay_left_ms,
+            "delay margin",
+            "ms",
+        ),
+    ];
+    for (rule, limit, pick, name, unit) in lower {
+        let mut order: Vec<usize> = (0..n).collect();
+        order.sort_by(|&a, &b| pick(&all[a]).total_cmp(&pick(&all[b])));
+        let at = pick(&all[order[allowed.min(n - 1)]]);
+        let below = order.iter().filter(|&&i| pick(&all[i]) < limit).count();
+        if at < limit && !broken(rule) {
+            let worst = order[0];
+            found.push(Violation::new(
+                rule,
+                at,
+                limit,
+                format!(
+                    "{name} below {limit} {unit} for {} of {n} units the data allows (at most {}; \
+                     the worst: {name} {} {unit} with {})",
+                    share(below),
+                    share(allowed),
+                    shown(pick(&all[worst])),
+                    words(worst)
+                ),
+            ));
+        }
+    }
+    let mut order: Vec<usize> = (0..n).collect();
+    order.sort_by(|&a, &b| all[b].ms.total_cmp(&all[a].ms));
+    let at = all[order[allowed.min(n - 1)]].ms;
+    if at > params.max_ms && !broken("max_ms") {
+        let above = all.iter().filter(|f| f.ms > params.max_ms).count();
+        let worst = order[0];
+        found.push(Violation::new(
+            "max_ms",
+            at,
+            params.max_ms,
+            format!(
+                "Ms above {} for {} of {n} units the data allows (at most {}; the worst: Ms {} \
+                 with {})",
+                params.max_ms,
+                share(above),
+                share(allowed),
+                shown(all[worst].ms),
+                words(worst)
+            ),
+        ));
+    }
+    let worst = (0..n)
+        .min_by(|&a, &b| all[a].pm_deg.total_cmp(&all[b].pm_deg))
+        .map(|i| Worst {
+            params: units[i].params,
+            delay_ms: units[i].delay_ms,
+            stable: all[i].stable,
+            phase_margin_deg: all[i].pm_deg.is_finite().then_some(all[i].pm_deg),
+        });
+    verdict.violations.extend(found);
+    verdict.ok = verdict.violations.is_empty();
+    verdict.units = worst.map(|worst| UnitsChecked {
+        confidence: params.robust_confidence,
+        samples: n,
+        p_unstable: unstable as f64 / n as f64,
+        worst,
+        uncertain: keys,
+    });
+    Ok(verdict)
+}
+
+/// A figure in a message: `-inf` as "none (unstable)".
+fn shown(v: f64) -> String {
+    if v.is_finite() {
+        format!("{v:.1}")
+    } else if v < 0.0 {
+        "none (unstable)".to_owned()
+    } else {
+        "none".to_owned()
+    }
 }
 
 /// How much each gain moves, against `max_ratio`.

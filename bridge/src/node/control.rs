@@ -403,8 +403,16 @@ impl Control {
                 .check(now_s, guard.max_changes_per_s)
                 .map_err(rate_refusal)?;
             let plant = self.model.axis(r.axis).plant;
-            let verdict = guard::check(&guard, &plant, Some(&from), &to, self.delay_ms())
-                .map_err(|e| Refusal::analysis("guard: cannot analyse the loop", e))?;
+            let uncertain = guard::Uncertain::of(&self.model, r.axis);
+            let verdict = guard::check_units(
+                &guard,
+                &plant,
+                &uncertain,
+                Some(&from),
+                &to,
+                self.delay_ms(),
+            )
+            .map_err(|e| Refusal::analysis("guard: cannot analyse the loop", e))?;
             if let Some(message) = verdict.error() {
                 return Err(Refusal::Guard {
                     message,

@@ -246,3 +246,115 @@ fn the_tuning_guides_guard_table_is_the_defaults() {
     let file: File = toml::from_str(&guide[at..end]).expect("a valid [guard] table");
     assert_eq!(file.guard, GuardParams::default());
 }
+
+fn uncertain() -> Uncertain {
+    // J known to 8 %, the delay to 1.5 ms.
+    Uncertain {
+        std: PlantStd {
+            j_kg_m2: Some(0.08 * paper().j_kg_m2),
+            ..PlantStd::default()
+        },
+        delay_std_ms: 1.5,
+    }
+}
+
+#[test]
+fn a_robust_guard_refuses_a_change_too_many_units_cannot_keep_and_names_the_worst() {
+    let g = Gains::PAPER_TUNED;
+    let robust = GuardParams {
+        robust: true,
+        robust_samples: 200,
+        ..GuardParams::default()
+    };
+    // With 2 ms the nominal plant keeps PM 45 deg (49.8).
+    let nominal = check(&robust, &paper(), None, &g, 2.0).expect("check");
+    assert!(nominal.ok, "{nominal:?}");
+    assert!(nominal.units.is_none());
+    // Not robust, or nothing uncertain: the nominal verdict.
+    let off = check_units(
+        &GuardParams::default(),
+        &paper(),
+        &uncertain(),
+        None,
+        &g,
+        2.0,
+    )
+    .expect("check");
+    assert_eq!(off, nominal);
+    let exact =
+        check_units(&robust, &paper(), &Uncertain::default(), None, &g, 2.0).expect("check");
+    assert_eq!(exact, nominal);
+    // Over the units: too many fall below 45 deg.
+    let v = check_units(&robust, &paper(), &uncertain(), None, &g, 2.0).expect("check");
+    assert!(!v.ok, "{v:?}");
+    let pm = violation(&v, "min_pm_deg");
+    assert!(pm.value < 45.0 && pm.limit == 45.0, "{pm:?}");
+    assert!(
+        pm.message.contains("of 200 units the data allows"),
+        "{}",
+        pm.message
+    );
+    assert!(
+        pm.message.contains("j_kg_m2") && pm.message.contains("delay_ms"),
+        "{}",
+        pm.message
+    );
+    let units = v.units.as_ref().expect("units");
+    assert_eq!(units.samples, 200);
+    assert!(units.worst.phase_margin_deg.expect("pm") <= pm.value);
+    // The value is the unit at the 5 % point: at least 95 % of the units
+    // are above it, and fewer than 95 % are above 45 deg.
+    let req = uncertainty::Request {
+        confidence: 0.95,
+        samples: 200,
+        seed: 1,
+        delay_std_ms: 1.5,
+    };
+    let drawn = uncertainty::units(&paper(), &uncertain().std, 2.0, &req).expect("units");
+    let pms: Vec<f64> = drawn
+        .iter()
+        .map(|u| {
+            check(&GuardParams::default(), &u.params, None, &g, u.delay_ms)
+                .expect("check")
+                .margins
+                .phase_margin_deg
+                .expect("pm")
+        })
+        .collect();
+    let above = |x: f64| pms.iter().filter(|&&p| p >= x).count();
+    assert!(above(pm.value) >= 190, "{}", above(pm.value));
+    assert!(above(45.0) < 190, "{}", above(45.0));
+    // A gentler change keeps the rules for the units.
+    let gentle = Gains {
+        kp: 0.6 * g.kp,
+        ki: 0.6 * g.ki,
+        kd: 0.6 * g.kd,
+        n: g.n,
+    };
+    let v = check_units(&robust, &paper(), &uncertain(), None, &gentle, 2.0).expect("check");
+    assert!(v.ok, "{v:?}");
+    assert!(v.units.is_some());
+}
+
+#[test]
+fn a_robust_guard_with_a_silly_confidence_or_sample_count_is_refused() {
+    for (p, key) in [
+        (
+            GuardParams {
+                robust_confidence: 1.0,
+                ..GuardParams::default()
+            },
+            "robust_confidence",
+        ),
+        (
+            GuardParams {
+                robust_samples: 1_000_000,
+                ..GuardParams::default()
+            },
+            "robust_samples",
+        ),
+    ] {
+        let e = p.validate().expect_err(key);
+        assert_eq!(e.key, key);
+    }
+}

@@ -130,8 +130,9 @@ fn significant(v: f64) -> String {
     format!("{v:.digits$}")
 }
 
-/// The keys a draw varies (see [`Uncertainty::uncertain`]).
-fn uncertain_keys(plant: &PlantParams, std: &PlantStd, req: &Request) -> Vec<String> {
+/// The keys a draw of `std` and `req` varies about `plant` (see
+/// [`Uncertainty::uncertain`]).
+pub fn uncertain_keys(plant: &PlantParams, std: &PlantStd, req: &Request) -> Vec<String> {
     let mut copy = *plant;
     let mut keys: Vec<String> = std
         .pairs(&mut copy)

@@ -38,6 +38,15 @@ pub struct GuardParams {
     pub max_changes_per_s: f64,
     /// Which loops the guard checks.
     pub applies_to: AppliesTo,
+    /// Whether a change must keep the rules for the units the parameter
+    /// file's uncertainty allows (`[yaw.plant_std]`, `[sim]
+    /// camera_latency_std_ms`), not only for the nominal plant.
+    pub robust: bool,
+    /// With `robust`, the fraction of those units that must keep every
+    /// rule.
+    pub robust_confidence: f64,
+    /// With `robust`, the units drawn for each check (at most 5000).
+    pub robust_samples: usize,
 }
 
 impl Default for GuardParams {
@@ -50,6 +59,9 @@ impl Default for GuardParams {
             max_ratio: 2.0,
             max_changes_per_s: 2.0,
             applies_to: AppliesTo::Hardware,
+            robust: false,
+            robust_confidence: 0.95,
+            robust_samples: 500,
         }
     }
 }

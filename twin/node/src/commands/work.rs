@@ -132,8 +132,16 @@ pub(crate) fn check_guard(
     }
     let c = config.axis(axis);
     let delay_ms = timing.equivalent_delay_ms().min(twin::model::MAX_DELAY_MS);
-    let v = guard::check(&config.guard, &c.plant, Some(from), to, delay_ms)
-        .map_err(|e| Refusal::analysis(format!("guard: cannot check the {axis} axis"), e))?;
+    let uncertain = guard::Uncertain::of(config, axis);
+    let v = guard::check_units(
+        &config.guard,
+        &c.plant,
+        &uncertain,
+        Some(from),
+        to,
+        delay_ms,
+    )
+    .map_err(|e| Refusal::analysis(format!("guard: cannot check the {axis} axis"), e))?;
     match v.error() {
         Some(message) => Err(Refusal::Guard {
             message,
