@@ -744,3 +744,105 @@ fn a_design_for_the_units_keeps_its_targets_for_them_and_analyze_agrees() {
     let out = laser(&["tune", "--confidence", "0.9"]);
     assert!(!out.status.success());
 }
+
+#[test]
+fn the_step_over_the_units_spreads_about_the_nominal_one_with_its_envelope() {
+    let dir = scratch("simulate-uncertainty");
+    let paper = std::fs::read_to_string(repo_root().join("config/paper.toml")).expect("paper");
+    // A 1 kHz controller and a camera 5 ms late, J known to 10 %, the
+    // latency to 1 ms.
+    let text = paper
+        .replace(
+            "[pitch.plant]",
+            "[yaw.plant_std]\nj_kg_m2 = 1.5e-6\n\n[pitch.plant]",
+        )
+        .replacen(
+            "profile = \"paper\"",
+            "profile = \"dspace\"\ncamera_latency_ms = 5.0\ncamera_latency_std_ms = 1.0",
+            1,
+        );
+    let file = dir.join("uncertain.toml");
+    std::fs::write(&file, &text).expect("write");
+    let f = file.to_string_lossy();
+    let args = [
+        "simulate",
+        "--config",
+        &f,
+        "--duration",
+        "1",
+        "--uncertainty",
+        "--samples",
+        "30",
+        "--json",
+    ];
+    let s = laser_json(&args);
+    let u = &s["uncertainty"];
+    assert_eq!(u["samples"], 30, "{u}");
+    assert_eq!(u["with_metrics"], 30, "{u}");
+    for name in [
+        "rise_time_s",
+        "settling_time_s",
+        "overshoot_pct",
+        "peak_time_s",
+    ] {
+        let i = &u["intervals"][name];
+        let (lo, hi) = (i["lo"].as_f64().expect("lo"), i["hi"].as_f64().expect("hi"));
+        let nominal = i["nominal"].as_f64().expect("nominal");
+        assert!(lo <= nominal && nominal <= hi && lo < hi, "{name}: {i}");
+        // The nominal unit's metrics are the run's own.
+        assert_eq!(i["nominal"], s["step"][name], "{name}");
+    }
+    let e = &u["envelope"];
+    let n = e["t_s"].as_array().expect("t_s").len();
+    assert_eq!(n, 401);
+    for key in ["nominal", "lo", "median", "hi"] {
+        assert_eq!(e[key].as_array().expect(key).len(), n, "{key}");
+    }
+    // It ends at the step for every unit, spread on the way.
+    let end = e["hi"][n - 1].as_f64().expect("end");
+    assert!((end - 0.5).abs() < 0.01, "{end}");
+    let widest = (0..n)
+        .map(|k| e["hi"][k].as_f64().unwrap_or(0.0) - e["lo"][k].as_f64().unwrap_or(0.0))
+        .fold(0.0, f64::max);
+    assert!(widest > 0.001, "{widest}");
+    assert_eq!(
+        u["uncertain"],
+        serde_json::json!(["j_kg_m2", "delay_ms"]),
+        "{u}"
+    );
+    // The same seed, the same units; in words too.
+    assert_eq!(laser_json(&args)["uncertainty"], *u);
+    let out = laser(&args[..args.len() - 1]);
+    let words = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        words.contains("worst unit") && words.contains("envelope"),
+        "{words}"
+    );
+    // Nothing uncertain, a base beside it, a budget past its bound: said.
+    assert_one_line_error(
+        &["simulate", "--uncertainty"],
+        "the parameter file says nothing is uncertain",
+    );
+    let out = laser(&[
+        "simulate",
+        "--config",
+        &f,
+        "--uncertainty",
+        "--base",
+        "sine:axis=z,f=2,deg=1",
+    ]);
+    assert!(!out.status.success());
+    assert_one_line_error(
+        &[
+            "simulate",
+            "--config",
+            &f,
+            "--uncertainty",
+            "--samples",
+            "100000",
+            "--duration",
+            "100",
+        ],
+        "more than 2e9",
+    );
+}

@@ -289,16 +289,19 @@ pub fn par_map<T: Sync, R: Send>(items: &[T], f: impl Fn(&T) -> R + Sync) -> Vec
     })
 }
 
-/// The central interval of `confidence` of `values` (sorted here), `None`
-/// ends with fewer than two.
-pub fn central(values: &mut [f64], confidence: f64) -> (Option<f64>, Option<f64>) {
+/// The central interval of `confidence` of `values` (the
+/// [`crate::stats::percentile`]s at its two tails), `None` ends with fewer
+/// than two.
+#[must_use]
+pub fn central(values: &[f64], confidence: f64) -> (Option<f64>, Option<f64>) {
     if values.len() < 2 {
         return (None, None);
     }
-    values.sort_by(f64::total_cmp);
     let tail = 0.5 * (1.0 - confidence);
-    let quantile = |q: f64| values[((values.len() - 1) as f64 * q).round() as usize];
-    (Some(quantile(tail)), Some(quantile(1.0 - tail)))
+    (
+        crate::stats::percentile(values, tail),
+        crate::stats::percentile(values, 1.0 - tail),
+    )
 }
 
 /// The nominal analysis of `axis` (`plant` under `gains` with
@@ -360,8 +363,8 @@ pub fn uncertainty(
     let intervals = figures(&nominal)
         .into_iter()
         .map(|(name, nominal)| {
-            let mut v = values.remove(name).unwrap_or_default();
-            let (lo, hi) = central(&mut v, req.confidence);
+            let v = values.remove(name).unwrap_or_default();
+            let (lo, hi) = central(&v, req.confidence);
             (
                 name.to_owned(),
                 Interval {

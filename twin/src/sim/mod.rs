@@ -19,6 +19,7 @@
 mod axis;
 mod coupled;
 mod pacer;
+pub mod spread;
 
 use serde::{Deserialize, Serialize};
 

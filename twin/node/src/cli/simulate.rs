@@ -64,6 +64,31 @@ pub struct Args {
     /// is on a still base, so that its metrics are the loop's).
     #[arg(long, conflicts_with = "base")]
     pub with_base: bool,
+    /// The step over the units the parameter file's uncertainty allows
+    /// (`[yaw.plant_std]`, `[sim] camera_latency_std_ms` about the
+    /// profile's latency), run on every core: the metrics' intervals, the
+    /// responses' envelope and the worst unit.
+    #[arg(long, conflicts_with_all = ["base", "csv"])]
+    pub uncertainty: bool,
+    /// The central interval's probability, with `--uncertainty`.
+    #[arg(
+        long,
+        value_name = "P",
+        default_value_t = 0.95,
+        requires = "uncertainty"
+    )]
+    pub confidence: f64,
+    /// Units drawn, with `--uncertainty`.
+    #[arg(
+        long,
+        value_name = "N",
+        default_value_t = 1000,
+        requires = "uncertainty"
+    )]
+    pub samples: usize,
+    /// Seed of the draw, with `--uncertainty`.
+    #[arg(long, value_name = "S", default_value_t = 1, requires = "uncertainty")]
+    pub seed: u64,
 }
 
 /// `--base`: the source of the base's motion (a file is read here).
@@ -218,6 +243,9 @@ struct Output<'a> {
     /// What was done with the parameter file's `[base]` profile.
     #[serde(skip_serializing_if = "Option::is_none")]
     note: Option<String>,
+    /// The step over the units the data allows (`--uncertainty`).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    uncertainty: Option<twin::sim::spread::StepSpread>,
 }
 
 /// Runs `laser simulate`.
@@ -250,6 +278,28 @@ pub fn run(args: &Args) -> Result<()> {
     if let Some(sink) = csv {
         sink.finish()?;
     }
+    let uncertainty = if args.uncertainty {
+        let (std, delay_std_ms) = super::analyze::spread(&config, args.axis, "--uncertainty")?;
+        let req = twin::model::uncertainty::Request {
+            confidence: args.confidence,
+            samples: args.samples,
+            seed: args.seed,
+            delay_std_ms,
+        };
+        Some(
+            twin::sim::spread::step_spread(
+                &config,
+                args.axis,
+                args.step_cm,
+                args.duration,
+                &std,
+                &req,
+            )
+            .context("--uncertainty")?,
+        )
+    } else {
+        None
+    };
     let out = Output {
         axis: args.axis,
         gains,
@@ -260,6 +310,7 @@ pub fn run(args: &Args) -> Result<()> {
         left_screen_s: run.left_screen_s,
         base: config.base.profile.to_string(),
         note,
+        uncertainty,
     };
     if args.json {
         outln!("{}", serde_json::to_string_pretty(&out)?)?;
@@ -371,7 +422,57 @@ fn report(o: &Output<'_>) -> String {
     let _ = writeln!(out, "  peak (cm)               {:.5}", s.peak);
     let _ = writeln!(out, "  peak time (s)           {:.5}", s.peak_time_s);
     let _ = writeln!(out, "  steady state (cm)       {:.5}", s.steady_state);
+    if let Some(u) = &o.uncertainty {
+        spread_section(&mut out, u);
+    }
     out
+}
+
+/// The step over the units, in words.
+fn spread_section(out: &mut String, u: &twin::sim::spread::StepSpread) {
+    let _ = writeln!(
+        out,
+        "\nOver {} units the parameters' uncertainty allows (seed {}, {} % central intervals; {} \
+         with metrics)",
+        u.samples,
+        u.seed,
+        (u.confidence * 1000.0).round() / 10.0,
+        u.with_metrics
+    );
+    let cell = |v: Option<f64>| v.map_or_else(|| "-".into(), |v| format!("{v:.5}"));
+    for (name, i) in &u.intervals {
+        let _ = writeln!(
+            out,
+            "  {name:<22} {:>10} [{}, {}]",
+            cell(i.nominal),
+            cell(i.lo),
+            cell(i.hi)
+        );
+    }
+    let w = &u.worst;
+    let what = match (&w.step, w.left_screen_s) {
+        (_, Some(t)) => format!("the dot left the screen at {t:.4} s"),
+        (Some(s), None) => format!("overshoot {:.3} %", s.overshoot_pct),
+        (None, None) => "no metrics: it did not settle within the run".to_owned(),
+    };
+    let _ = writeln!(out, "  worst unit: {what}, with {}", w.words(&u.uncertain));
+    // A few of the envelope's points: where the units spread most.
+    let e = &u.envelope;
+    let widest = (0..e.t_s.len())
+        .filter_map(|k| Some((k, e.hi[k]? - e.lo[k]?)))
+        .max_by(|a, b| a.1.total_cmp(&b.1));
+    if let Some((k, width)) = widest {
+        let _ = writeln!(
+            out,
+            "  envelope ({} points in --json): widest at {:.4} s, [{}, {}] cm about {} cm \
+             ({width:.4} cm)",
+            e.t_s.len(),
+            e.t_s[k],
+            cell(e.lo[k]),
+            cell(e.hi[k]),
+            cell(e.nominal[k])
+        );
+    }
 }
 
 #[cfg(test)]
