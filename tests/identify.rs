@@ -242,6 +242,23 @@ async fn an_excited_recording_gives_back_the_gimbals_plant_and_both_loops() {
     assert_eq!(std.kt_nm_per_a, None, "{std:?}");
     assert!(std.kb_v_s_per_rad.is_some(), "{std:?}");
     assert!(again.sim.camera_latency_std_ms.is_some_and(|s| s > 0.0));
+    // And their correlations, as the fit found them (of keys with a std).
+    let fit_corr = found["correlations"].as_object().expect("correlations");
+    let corr = again.yaw.plant_corr.expect("[yaw.plant_corr]");
+    assert!(!corr.pairs().is_empty(), "{text}");
+    for (key, rho) in corr.pairs() {
+        let (a, b) = key.split_once(',').expect("a pair");
+        let found_rho = fit_corr
+            .get(&key)
+            .or_else(|| fit_corr.get(&format!("{b},{a}")))
+            .and_then(Value::as_f64)
+            .unwrap_or_else(|| panic!("{key} not in {fit_corr:?}"));
+        assert!(
+            (rho - found_rho).abs() <= 1e-4,
+            "{key}: {rho} for {found_rho}"
+        );
+        assert!(!key.contains("kt_nm_per_a"), "{key}");
+    }
     let spread = laser_json(&[
         "analyze",
         "--config",

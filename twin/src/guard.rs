@@ -176,7 +176,7 @@ impl Uncertain {
     #[must_use]
     pub fn of(config: &crate::Config, axis: crate::Axis) -> Self {
         Self {
-            std: config.axis(axis).plant_std.unwrap_or_default(),
+            std: config.axis(axis).known(),
             delay_std_ms: config.sim.camera_latency_std_ms.unwrap_or(0.0),
         }
     }

@@ -188,6 +188,47 @@ fn write_new(path: &Path, text: &str) -> Result<()> {
     Ok(())
 }
 
+/// The fit's correlations between the parameters `std` has, to four
+/// decimals and, if rounding made them contradict each other, shrunk
+/// towards independence until they do not; `None` without any.
+fn fitted_corr(
+    std: &twin::params::plant::PlantStd,
+    found: &std::collections::BTreeMap<String, f64>,
+) -> Option<twin::params::plant::PlantCorr> {
+    let stds = std.values();
+    let has = |k: &str| {
+        twin::params::plant::UNCERTAIN_KEYS
+            .iter()
+            .position(|u| *u == k)
+            .is_some_and(|i| stds[i].is_some_and(|s| s > 0.0))
+    };
+    let pairs: Vec<(&str, &str, f64)> = found
+        .iter()
+        .filter_map(|(key, rho)| {
+            let (a, b) = key.split_once(',')?;
+            (has(a) && has(b) && rho.is_finite()).then_some((a, b, *rho))
+        })
+        .collect();
+    let mut shrink = 1.0;
+    for _ in 0..100 {
+        let mut corr = twin::params::plant::PlantCorr::default();
+        for (a, b, rho) in &pairs {
+            let r = (rho * shrink * 1e4).round() / 1e4;
+            if r != 0.0 && corr.set(a, b, r).is_err() {
+                return None;
+            }
+        }
+        if corr.is_independent() {
+            return None;
+        }
+        if corr.validate(std).is_ok() {
+            return Some(corr);
+        }
+        shrink *= 0.99;
+    }
+    None
+}
+
 /// The parameter file of this unit: the start file with the fitted axis's
 /// plant, and in `[sim]` the camera's frame rate and quantisation and the
 /// latency when measured, under a comment that says from which recording,
@@ -218,6 +259,7 @@ pub fn fitted_file(
         }
     }
     config.axis_mut(axis).plant_std = (!std.is_exact()).then_some(std);
+    config.axis_mut(axis).plant_corr = fitted_corr(&std, &found.correlations);
     let mut camera_notes = Vec::new();
     if let Some(c) = &found.camera {
         config.sim.camera_rate_hz = Some((c.rate_hz * 1e3).round() / 1e3);

@@ -209,6 +209,9 @@ fn rms(e: &[f64]) -> f64 {
 /// Standard deviations of fitted log-parameters (`None`: not determined).
 type LogStds = Vec<(Param, Option<f64>)>;
 
+/// Correlations of pairs of fitted log-parameters (both determined).
+pub(super) type LogCorr = Vec<((Param, Param), f64)>;
+
 /// One output-error fit of the free parameters of `blocks` from `p`,
 /// twice: weighted first by each channel's spread, then by its noise
 /// level at the first optimum (the RMS of its errors). Returns the plant
@@ -219,7 +222,7 @@ fn fit_blocks(
     p: &PlantParams,
     data: &Prepared,
     blocks: Blocks,
-) -> Result<(PlantParams, LogStds, Weights), LmError> {
+) -> Result<(PlantParams, LogStds, LogCorr, Weights), LmError> {
     let free: Vec<Param> = plan
         .free
         .iter()
@@ -231,7 +234,7 @@ fn fit_blocks(
         .map(|(c, _)| (*c, std_dev(c.measured(data))))
         .collect();
     if free.is_empty() {
-        return Ok((*p, Vec::new(), sigma));
+        return Ok((*p, Vec::new(), Vec::new(), sigma));
     }
     let spread = sigma.clone();
     let mut x = DVector::from_iterator(free.len(), free.iter().map(|q| q.get(p).ln()));
@@ -250,15 +253,21 @@ fn fit_blocks(
         let report = lm::minimize(residuals, x, &LmOptions::new().max_iterations(60))?;
         x = report.x.clone();
         if pass == 1 {
-            let std = free.iter().copied().zip(log_std(&report)).collect();
-            return Ok((plan.set(&free, p, &x), std, sigma));
+            let (std, corr) = log_spread(&report);
+            let n = free.len();
+            let pairs = (0..n)
+                .flat_map(|i| (i + 1..n).map(move |j| (i, j)))
+                .filter_map(|(i, j)| Some(((free[i], free[j]), corr[i * n + j]?)))
+                .collect();
+            let std = free.iter().copied().zip(std).collect();
+            return Ok((plan.set(&free, p, &x), std, pairs, sigma));
         }
         for (c, e) in errors(&plan.set(&free, p, &x), data, blocks, Some(&sigma)) {
             // A floor keeps noiseless data from dividing by zero.
             sigma.insert(c, rms(&e).max(1e-12 * spread[&c]).max(f64::MIN_POSITIVE));
         }
     }
-    Ok((plan.set(&free, p, &x), Vec::new(), sigma))
+    Ok((plan.set(&free, p, &x), Vec::new(), Vec::new(), sigma))
 }
 
 /// What the output-error fit found.
@@ -268,6 +277,8 @@ pub(super) struct Fitted {
     pub plant: PlantParams,
     /// Standard deviations of the free log-parameters.
     pub log_std: BTreeMap<Param, Option<f64>>,
+    /// Their correlations, by pair (both known).
+    pub log_corr: LogCorr,
     /// The last fit's weights: each channel's noise level.
     pub weights: Weights,
     /// Where `v_out` is flat at a level the start's amplifier does not
@@ -301,10 +312,11 @@ pub(super) fn output_error(
         }
         p = fit_blocks(plan, &p, data, Blocks::Motor)?.0;
     }
-    let (plant, log_std, weights) = fit_blocks(plan, &p, data, Blocks::Chain)?;
+    let (plant, log_std, log_corr, weights) = fit_blocks(plan, &p, data, Blocks::Chain)?;
     Ok(Fitted {
         plant,
         log_std: log_std.into_iter().collect(),
+        log_corr,
         weights,
         clip,
     })
@@ -314,11 +326,13 @@ pub(super) fn output_error(
 /// `sigma^2` the residual variance; `None` for a parameter along a
 /// direction the residuals do not depend on. The Jacobian's columns are
 /// scaled to unit length first, so that the test for such directions
-/// does not depend on the parameters' sensitivities.
-pub(super) fn log_std(report: &LmReport) -> Vec<Option<f64>> {
+/// does not depend on the parameters' sensitivities. With them, the
+/// correlation of each pair (row-major, `n` squared; `None` where either
+/// is not known) from the same covariance.
+pub(super) fn log_spread(report: &LmReport) -> (Vec<Option<f64>>, Vec<Option<f64>>) {
     let (m, n) = report.jacobian.shape();
     if n == 0 {
-        return Vec::new();
+        return (Vec::new(), Vec::new());
     }
     let sigma2 = report.cost / (m.saturating_sub(n).max(1)) as f64;
     let norms: Vec<f64> = report.jacobian.column_iter().map(|c| c.norm()).collect();
@@ -330,9 +344,11 @@ pub(super) fn log_std(report: &LmReport) -> Vec<Option<f64>> {
     }
     let svd = scaled.svd(false, true);
     let Some(vt) = svd.v_t else {
-        return vec![None; n];
+        return (vec![None; n], vec![None; n * n]);
     };
-    let mut var = vec![0.0; n];
+    // The scaled covariance, V S^-2 V' over the directions the residuals
+    // depend on.
+    let mut cov = vec![0.0; n * n];
     let mut unknown: Vec<bool> = norms.iter().map(|n| *n == 0.0).collect();
     for (k, s) in svd.singular_values.iter().enumerate() {
         for j in 0..n {
@@ -340,13 +356,24 @@ pub(super) fn log_std(report: &LmReport) -> Vec<Option<f64>> {
             if *s <= 1e-8 {
                 unknown[j] |= v.abs() > 1e-3;
             } else {
-                var[j] += v * v / (s * s);
+                for i in 0..n {
+                    cov[i * n + j] += vt[(k, i)] * v / (s * s);
+                }
             }
         }
     }
-    var.iter()
-        .zip(norms)
-        .zip(unknown)
-        .map(|((v, norm), u)| (!u).then(|| (v * sigma2).sqrt() / norm))
-        .collect()
+    let std: Vec<Option<f64>> = (0..n)
+        .map(|j| (!unknown[j]).then(|| (cov[j * n + j] * sigma2).sqrt() / norms[j]))
+        .collect();
+    let corr = (0..n * n)
+        .map(|ij| {
+            let (i, j) = (ij / n, ij % n);
+            if unknown[i] || unknown[j] {
+                return None;
+            }
+            let d = (cov[i * n + i] * cov[j * n + j]).sqrt();
+            (d > 0.0).then(|| (cov[ij] / d).clamp(-1.0, 1.0))
+        })
+        .collect();
+    (std, corr)
 }

@@ -306,7 +306,21 @@ pub fn identify(
         plant,
         warnings,
         problems,
+        correlations: BTreeMap::new(),
     };
+    found.correlations = fitted
+        .log_corr
+        .iter()
+        .filter(|((a, b), _)| {
+            [a, b].iter().all(|q| {
+                found
+                    .params
+                    .get(q)
+                    .is_some_and(|e| e.identifiable && e.std.is_some())
+            })
+        })
+        .map(|((a, b), rho)| (format!("{},{}", a.key(), b.key()), *rho))
+        .collect();
     if let Some(c) = camera {
         camera_part(
             &mut found,

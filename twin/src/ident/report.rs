@@ -168,6 +168,10 @@ pub struct Identified {
     /// Why the fit is not to be trusted; empty for a fit whose residuals
     /// are noise.
     pub problems: Vec<FitProblem>,
+    /// The correlations of the fitted parameters' errors, by pair
+    /// (`"j_kg_m2,b_nm_s_per_rad"`), of those with a standard deviation
+    /// (from the same covariance, of their logarithms).
+    pub correlations: BTreeMap<String, f64>,
 }
 
 impl Identified {

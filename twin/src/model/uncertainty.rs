@@ -1,7 +1,8 @@
 //! Margins with the plant's uncertainty: the units a parameter file's
 //! standard deviations allow (`[yaw.plant_std]`, `[sim]
-//! camera_latency_std_ms`), drawn normal and independent about the
-//! nominal values and truncated to physical ones (positive parameters, a
+//! camera_latency_std_ms`), drawn jointly normal about the nominal values
+//! (independent unless `[yaw.plant_corr]` correlates them) and truncated
+//! to physical ones (positive parameters, a
 //! delay not below 0; with only Kb given a std and Kt equal to it, Kt
 //! follows Kb, the SI tie identification keeps), each analysed as the
 //! nominal one is; every figure
@@ -16,7 +17,7 @@ use serde::{Deserialize, Serialize};
 
 use super::{Analysis, analyze};
 use crate::analysis::Result;
-use crate::params::plant::PlantStd;
+use crate::params::plant::{PlantStd, UNCERTAIN_KEYS};
 use crate::params::{Axis, Gains, InvalidValue, PlantParams};
 use crate::rng::Noise;
 
@@ -191,6 +192,73 @@ fn draw(noise: &mut Noise, value: f64, std: f64, floor_zero: bool) -> f64 {
     value
 }
 
+/// Correlated parameters: their draw as `x = mean + L z`, `L L' = Sigma`
+/// (from the covariance's eigenvectors, so that a correlation of 1 is
+/// drawn too), the whole vector drawn again until every parameter is
+/// positive (at most 64 times; then the nominal values).
+struct Correlated {
+    /// The uncertain parameters' places in [`UNCERTAIN_KEYS`].
+    keys: Vec<usize>,
+    /// Their means.
+    mean: Vec<f64>,
+    /// The factor, row-major, `keys.len()` squared.
+    factor: Vec<f64>,
+}
+
+impl Correlated {
+    /// `None` when the uncertain parameters are independent.
+    fn new(plant: &PlantParams, std: &PlantStd) -> Option<Self> {
+        let stds = std.values();
+        let keys: Vec<usize> = (0..UNCERTAIN_KEYS.len())
+            .filter(|&i| stds[i].is_some_and(|s| s > 0.0))
+            .collect();
+        let any = keys
+            .iter()
+            .any(|&i| keys.iter().any(|&j| i != j && std.corr.get(i, j) != 0.0));
+        if !any {
+            return None;
+        }
+        let n = keys.len();
+        let s = |i: usize| stds[keys[i]].unwrap_or(0.0);
+        let cov =
+            nalgebra::DMatrix::from_fn(n, n, |i, j| s(i) * s(j) * std.corr.get(keys[i], keys[j]));
+        let eig = nalgebra::SymmetricEigen::new(cov);
+        let root = eig.eigenvalues.map(|l| l.max(0.0).sqrt());
+        let l = &eig.eigenvectors * nalgebra::DMatrix::from_diagonal(&root);
+        let mut copy = *plant;
+        let values: Vec<f64> = std.pairs(&mut copy).iter().map(|(_, _, v)| **v).collect();
+        Some(Self {
+            mean: keys.iter().map(|&k| values[k]).collect(),
+            factor: (0..n)
+                .flat_map(|i| (0..n).map(move |j| (i, j)))
+                .map(|(i, j)| l[(i, j)])
+                .collect(),
+            keys,
+        })
+    }
+
+    fn draw(&self, noise: &mut Noise, unit: &mut PlantParams) {
+        let n = self.keys.len();
+        let mut z = vec![0.0; n];
+        for _ in 0..64 {
+            for v in &mut z {
+                *v = noise.gaussian();
+            }
+            let x: Vec<f64> = (0..n)
+                .map(|i| self.mean[i] + (0..n).map(|j| self.factor[i * n + j] * z[j]).sum::<f64>())
+                .collect();
+            if x.iter().all(|&v| v > 0.0) {
+                let none = PlantStd::default();
+                let pairs = none.pairs(unit);
+                for (&k, v) in self.keys.iter().zip(x) {
+                    *pairs[k].2 = v;
+                }
+                return;
+            }
+        }
+    }
+}
+
 /// One unit drawn: its plant and its delay.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Unit {
@@ -242,11 +310,17 @@ pub fn units(
     std.validate()?;
     let mut noise = Noise::new(req.seed);
     let mut units = Vec::with_capacity(req.samples);
+    let correlated = Correlated::new(plant, std);
     for _ in 0..req.samples {
         let mut unit = *plant;
-        for (_, s, v) in std.pairs(&mut unit) {
-            if let Some(s) = s.filter(|&s| s > 0.0) {
-                *v = draw(&mut noise, *v, s, false);
+        match &correlated {
+            Some(c) => c.draw(&mut noise, &mut unit),
+            None => {
+                for (_, s, v) in std.pairs(&mut unit) {
+                    if let Some(s) = s.filter(|&s| s > 0.0) {
+                        *v = draw(&mut noise, *v, s, false);
+                    }
+                }
             }
         }
         if follows_kb(plant, std) {
@@ -495,5 +569,88 @@ mod tests {
             ..PlantStd::default()
         };
         assert!(uncertainty(Axis::Yaw, &p, &bad, &g, 0.0, &Request::default()).is_err());
+    }
+
+    fn with_corr(extra: &str) -> std::result::Result<crate::Config, String> {
+        let text = crate::params::PAPER_TOML.replace(
+            "[pitch.plant]",
+            &format!(
+                "[yaw.plant_std]\nj_kg_m2 = 1.5e-6\nb_nm_s_per_rad = 2e-4\nla_h = 1e-4\n\n\
+                 [yaw.plant_corr]\n{extra}\n\n[pitch.plant]"
+            ),
+        );
+        crate::Config::from_toml(&text, "corr.toml").map_err(|e| e.to_string())
+    }
+
+    #[test]
+    fn correlated_parameters_are_drawn_with_their_correlation() {
+        let c = with_corr("\"j_kg_m2,b_nm_s_per_rad\" = 0.6\n\"la_h , j_kg_m2\" = -0.3")
+            .expect("a valid file");
+        let std = c.yaw.known();
+        assert_eq!(std.corr.pairs().len(), 2);
+        let req = Request {
+            samples: 4000,
+            ..Request::default()
+        };
+        let units = units(&c.yaw.plant, &std, 0.0, &req).expect("units");
+        let col = |f: fn(&PlantParams) -> f64| -> Vec<f64> {
+            units.iter().map(|u| f(&u.params)).collect()
+        };
+        let (j, b, l) = (
+            col(|p| p.j_kg_m2),
+            col(|p| p.b_nm_s_per_rad),
+            col(|p| p.la_h),
+        );
+        let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len() as f64;
+        let sd = |v: &[f64]| {
+            let m = mean(v);
+            (v.iter().map(|x| (x - m).powi(2)).sum::<f64>() / (v.len() - 1) as f64).sqrt()
+        };
+        let r = |x: &[f64], y: &[f64]| {
+            let (mx, my) = (mean(x), mean(y));
+            let cov = x
+                .iter()
+                .zip(y)
+                .map(|(a, b)| (a - mx) * (b - my))
+                .sum::<f64>()
+                / (x.len() - 1) as f64;
+            cov / (sd(x) * sd(y))
+        };
+        assert!((r(&j, &b) - 0.6).abs() < 0.05, "{}", r(&j, &b));
+        assert!((r(&l, &j) + 0.3).abs() < 0.05, "{}", r(&l, &j));
+        assert!(r(&l, &b).abs() < 0.1, "{}", r(&l, &b));
+        assert!((sd(&j) / 1.5e-6 - 1.0).abs() < 0.05, "{}", sd(&j));
+        assert!((mean(&b) / c.yaw.plant.b_nm_s_per_rad - 1.0).abs() < 0.02);
+        // The file keeps them: written and read again, the same.
+        let text = toml::to_string(&c).expect("toml");
+        assert!(text.contains("plant_corr"), "{text}");
+        let again = crate::Config::from_toml(&text, "again").expect("again");
+        assert_eq!(again.yaw.known(), std);
+    }
+
+    #[test]
+    fn correlations_that_cannot_be_are_refused_with_their_key() {
+        for (extra, needle) in [
+            ("\"j_kg_m2,foo\" = 0.5", "`foo` is not a key"),
+            ("\"j_kg_m2,j_kg_m2\" = 0.5", "with itself"),
+            ("\"j_kg_m2,la_h\" = 1.5", "from -1 to 1"),
+            ("j_kg_m2 = 0.5", "two plant keys with a comma"),
+            (
+                "\"j_kg_m2,la_h\" = 0.5\n\"la_h,j_kg_m2\" = 0.5",
+                "given twice",
+            ),
+            (
+                "\"j_kg_m2,ra_ohm\" = 0.5",
+                "yaw.plant_corr.\"ra_ohm,j_kg_m2\" = 0.5: correlates a key without a standard \
+                 deviation",
+            ),
+            (
+                "\"j_kg_m2,la_h\" = 0.9\n\"la_h,b_nm_s_per_rad\" = 0.9\n\"j_kg_m2,b_nm_s_per_rad\" = -0.9",
+                "not a correlation matrix",
+            ),
+        ] {
+            let e = with_corr(extra).expect_err(extra);
+            assert!(e.contains(needle), "{extra}: {e}");
+        }
     }
 }

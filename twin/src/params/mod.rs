@@ -80,6 +80,21 @@ pub struct AxisConfig {
     /// How well the plant's parameters are known; exact when left out.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub plant_std: Option<plant::PlantStd>,
+    /// Correlations between the uncertain parameters; independent when
+    /// left out.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub plant_corr: Option<plant::PlantCorr>,
+}
+
+impl AxisConfig {
+    /// How well the plant is known: `plant_std` with `plant_corr` in it
+    /// (exact when neither is given).
+    #[must_use]
+    pub fn known(&self) -> plant::PlantStd {
+        let mut std = self.plant_std.unwrap_or_default();
+        std.corr = self.plant_corr.unwrap_or_default();
+        std
+    }
 }
 
 /// The whole parameter file: screen and both axes.
@@ -168,6 +183,20 @@ impl Config {
             if let Some(std) = &a.plant_std {
                 std.validate()
                     .map_err(|e| e.within(&format!("{axis}.plant_std")))?;
+            }
+            if let Some(corr) = &a.plant_corr {
+                let table = format!("{axis}.plant_corr");
+                corr.validate(&a.plant_std.unwrap_or_default())
+                    .map_err(|e| {
+                        if e.key.is_empty() {
+                            InvalidValue {
+                                key: table.clone(),
+                                ..e
+                            }
+                        } else {
+                            e.within(&table)
+                        }
+                    })?;
             }
         }
         // The bodies against each drive's lumped inertia (keys `gimbal.*`).

@@ -95,8 +95,10 @@ impl PlantParams {
 
 /// How well a plant's parameters are known (`[yaw.plant_std]`): a
 /// standard deviation for each key of `[yaw.plant]` that is not exact
-/// (a key left out is exact). The units sampled from it are normal
-/// about the plant's values, independent, truncated to positive values.
+/// (a key left out is exact), and the correlations between them
+/// (`[yaw.plant_corr]`, kept in [`PlantStd::corr`]). The units sampled
+/// from it are normal about the plant's values, independent unless
+/// correlated, truncated to positive values.
 #[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct PlantStd {
@@ -118,6 +120,189 @@ pub struct PlantStd {
     pub b_nm_s_per_rad: Option<f64>,
     /// Std of `gear_ratio`.
     pub gear_ratio: Option<f64>,
+    /// The correlations, from the file's `[yaw.plant_corr]` (written and
+    /// read as that table: see [`super::AxisConfig::known`]).
+    #[serde(skip)]
+    #[schemars(skip)]
+    pub corr: PlantCorr,
+}
+
+/// The keys of `[yaw.plant]` a std or a correlation may name, in the
+/// order of [`PlantStd::pairs`].
+pub const UNCERTAIN_KEYS: [&str; 9] = [
+    "amp_gain",
+    "amp_tau_s",
+    "ra_ohm",
+    "la_h",
+    "j_kg_m2",
+    "kb_v_s_per_rad",
+    "kt_nm_per_a",
+    "b_nm_s_per_rad",
+    "gear_ratio",
+];
+
+/// Correlations between a plant's uncertain parameters
+/// (`[yaw.plant_corr]`): `"j_kg_m2,b_nm_s_per_rad" = 0.6`, each pair of
+/// keys of `[yaw.plant_std]` once, in either order; a pair left out is
+/// independent.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PlantCorr {
+    rho: [[f64; 9]; 9],
+}
+
+impl Default for PlantCorr {
+    fn default() -> Self {
+        let mut rho = [[0.0; 9]; 9];
+        for (i, row) in rho.iter_mut().enumerate() {
+            row[i] = 1.0;
+        }
+        Self { rho }
+    }
+}
+
+fn key_index(key: &str) -> Option<usize> {
+    UNCERTAIN_KEYS.iter().position(|k| *k == key)
+}
+
+impl PlantCorr {
+    /// The correlation of the parameters at `i` and `j` of
+    /// [`UNCERTAIN_KEYS`].
+    #[must_use]
+    pub fn get(&self, i: usize, j: usize) -> f64 {
+        self.rho[i][j]
+    }
+
+    /// Sets the correlation of `a` and `b`, keys of [`UNCERTAIN_KEYS`];
+    /// refused for an unknown key, a key with itself, or a value that is
+    /// not a correlation.
+    pub fn set(&mut self, a: &str, b: &str, rho: f64) -> Result<(), String> {
+        let (Some(i), Some(j)) = (key_index(a), key_index(b)) else {
+            let bad = if key_index(a).is_none() { a } else { b };
+            return Err(format!(
+                "`{bad}` is not a key of the plant table (one of {})",
+                UNCERTAIN_KEYS.join(", ")
+            ));
+        };
+        if i == j {
+            return Err(format!("`{a},{b}` pairs a key with itself"));
+        }
+        if !(rho.is_finite() && (-1.0..=1.0).contains(&rho)) {
+            return Err(format!("`{a},{b}` = {rho}: a correlation is from -1 to 1"));
+        }
+        self.rho[i][j] = rho;
+        self.rho[j][i] = rho;
+        Ok(())
+    }
+
+    /// The pairs with a correlation, `("j_kg_m2,b_nm_s_per_rad", 0.6)`, in
+    /// the keys' order.
+    #[must_use]
+    pub fn pairs(&self) -> Vec<(String, f64)> {
+        let mut out = Vec::new();
+        for (i, a) in UNCERTAIN_KEYS.iter().enumerate() {
+            for (j, b) in UNCERTAIN_KEYS.iter().enumerate().skip(i + 1) {
+                if self.rho[i][j] != 0.0 {
+                    out.push((format!("{a},{b}"), self.rho[i][j]));
+                }
+            }
+        }
+        out
+    }
+
+    /// Whether every pair is independent.
+    #[must_use]
+    pub fn is_independent(&self) -> bool {
+        self.pairs().is_empty()
+    }
+
+    /// Checks the correlations against the stds they go with: each pair
+    /// names two keys with a std, and together they are a correlation
+    /// matrix (positive semidefinite: no combination of the parameters
+    /// with a negative variance).
+    pub fn validate(&self, std: &PlantStd) -> Result<(), InvalidValue> {
+        let stds = std.values();
+        for (key, rho) in self.pairs() {
+            let (a, b) = key.split_once(',').unwrap_or((&key, ""));
+            let missing = [a, b]
+                .into_iter()
+                .any(|k| key_index(k).is_none_or(|i| stds[i].is_none_or(|s| s == 0.0)));
+            if missing {
+                return Err(InvalidValue {
+                    key: format!("\"{key}\""),
+                    value: rho,
+                    reason: "correlates a key without a standard deviation in the plant_std table",
+                });
+            }
+        }
+        let lowest = self.lowest_eigenvalue();
+        if lowest < -1e-9 {
+            // The table as a whole (the caller names it).
+            return Err(InvalidValue {
+                key: String::new(),
+                value: lowest,
+                reason: "is not a correlation matrix: the correlations contradict each other \
+                         (its lowest eigenvalue, this value, is below 0)",
+            });
+        }
+        Ok(())
+    }
+
+    fn lowest_eigenvalue(&self) -> f64 {
+        let m = nalgebra::SMatrix::<f64, 9, 9>::from_fn(|i, j| self.rho[i][j]);
+        m.symmetric_eigenvalues().min()
+    }
+}
+
+impl Serialize for PlantCorr {
+    fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+        use serde::ser::SerializeMap;
+        let pairs = self.pairs();
+        let mut map = s.serialize_map(Some(pairs.len()))?;
+        for (k, v) in pairs {
+            map.serialize_entry(&k, &v)?;
+        }
+        map.end()
+    }
+}
+
+impl<'de> Deserialize<'de> for PlantCorr {
+    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+        let map = std::collections::BTreeMap::<String, f64>::deserialize(d)?;
+        let mut corr = PlantCorr::default();
+        let mut seen = std::collections::BTreeSet::new();
+        for (key, rho) in map {
+            let Some((a, b)) = key.split_once(',') else {
+                return Err(serde::de::Error::custom(format!(
+                    "`{key}`: a correlation's key is two plant keys with a comma between, \
+                     \"j_kg_m2,b_nm_s_per_rad\""
+                )));
+            };
+            let (a, b) = (a.trim(), b.trim());
+            let pair = if a < b { (a, b) } else { (b, a) };
+            if !seen.insert((pair.0.to_owned(), pair.1.to_owned())) {
+                return Err(serde::de::Error::custom(format!(
+                    "`{a},{b}` is given twice (in either order)"
+                )));
+            }
+            corr.set(a, b, rho).map_err(serde::de::Error::custom)?;
+        }
+        Ok(corr)
+    }
+}
+
+impl schemars::JsonSchema for PlantCorr {
+    fn schema_name() -> std::borrow::Cow<'static, str> {
+        "PlantCorr".into()
+    }
+
+    fn json_schema(_: &mut schemars::SchemaGenerator) -> schemars::Schema {
+        schemars::json_schema!({
+            "type": "object",
+            "description": "Correlations between uncertain plant parameters: \
+                \"j_kg_m2,b_nm_s_per_rad\" = 0.6 (-1 to 1); pairs left out are independent",
+            "additionalProperties": {"type": "number", "minimum": -1, "maximum": 1}
+        })
+    }
 }
 
 impl PlantStd {
@@ -181,6 +366,13 @@ impl PlantStd {
             }
         }
         Ok(())
+    }
+
+    /// The stds in the order of [`UNCERTAIN_KEYS`].
+    #[must_use]
+    pub fn values(&self) -> [Option<f64>; 9] {
+        let mut plant = PlantParams::PAPER;
+        self.pairs(&mut plant).map(|(_, s, _)| s)
     }
 
     /// Whether no parameter is uncertain.

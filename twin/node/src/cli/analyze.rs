@@ -330,7 +330,7 @@ pub(crate) fn spread(
     axis: Axis,
     flag: &str,
 ) -> Result<(twin::params::plant::PlantStd, f64)> {
-    let std = config.axis(axis).plant_std.unwrap_or_default();
+    let std = config.axis(axis).known();
     let delay_std_ms = config.sim.camera_latency_std_ms.unwrap_or(0.0);
     if std.is_exact() && delay_std_ms == 0.0 {
         anyhow::bail!(
