@@ -1,8 +1,10 @@
 //! Margins and step metrics of both axes for the live gains, as the twin
 //! analysed them, with and without the sensor delay, and the disk margin
 //! with the delay in force (the gain and phase changes it survives
-//! together). With a delay, the
-//! verdict with it comes first: the title says when the loop is unstable
+//! together). When the model says how well its plant is known, each
+//! figure with the delay (and the step's) has its central interval over
+//! the units that allows beside it (`33.9°@14.7Hz [28.8,38.3]`). With a
+//! delay, the verdict with it comes first: the title says when the loop is unstable
 //! with the delay in force and what its delay margin is.
 
 use ratatui::buffer::Buffer;
@@ -61,10 +63,122 @@ fn disk(d: Option<&twin::analysis::DiskMargin>, t: Theme) -> String {
     format!("{:.2} {gain} {:.0}{}", d.alpha, d.phase_margin_deg, t.deg())
 }
 
-fn column(a: Option<&Analysis>, t: Theme) -> [String; 9] {
+/// ` [53.4,61.9]`: the central interval of `name` over the units the
+/// model's uncertainty allows, in the cell's unit (`scale` times the
+/// figure, `digits` decimals); empty without one.
+fn interval(a: &Analysis, name: &str, scale: f64, digits: usize) -> String {
+    let Some(i) = a.uncertainty.as_ref().and_then(|u| u.intervals.get(name)) else {
+        return String::new();
+    };
+    match (i.lo, i.hi) {
+        (Some(lo), Some(hi)) => format!(" [{:.digits$},{:.digits$}]", lo * scale, hi * scale),
+        _ => String::new(),
+    }
+}
+
+/// The cells of one axis, at most `width` characters each where it can:
+/// with the intervals over the units, the crossovers' frequencies are
+/// left out first, then the intervals' decimals, then the intervals.
+fn column(a: Option<&Analysis>, t: Theme, width: usize) -> [String; 9] {
     let Some(a) = a else {
         return std::array::from_fn(|_| "-".to_owned());
     };
+    let mut cells = nominal_column(a, t);
+    let Some(u) = &a.uncertainty else {
+        return cells;
+    };
+    if u.p_unstable > 0.0 {
+        cells[0].push_str(&format!(" ({:.1} % of units not)", u.p_unstable * 100.0));
+    }
+    let d = &a.closed_loop_with_delay;
+    let step = a.closed_loop.step.as_ref();
+    let plain = |v: Option<f64>, scale: f64, digits: usize, unit: &str| {
+        v.map_or("-".to_owned(), |v| format!("{:.digits$}{unit}", v * scale))
+    };
+    let deg = t.deg();
+    // Each row: the nominal cell, the same without its crossover, and the
+    // figure's interval's name, scale and decimals.
+    let rows: [(usize, String, &str, f64, usize); 6] = [
+        (
+            3,
+            plain(step.and_then(|s| s.rise_time_s), 1e3, 1, " ms"),
+            "rise_time_s",
+            1e3,
+            1,
+        ),
+        (
+            4,
+            plain(step.and_then(|s| s.settling_time_s), 1e3, 0, " ms"),
+            "settling_time_s",
+            1e3,
+            0,
+        ),
+        (
+            5,
+            plain(step.map(|s| s.overshoot_pct), 1.0, 1, " %"),
+            "overshoot_pct",
+            1.0,
+            1,
+        ),
+        (
+            6,
+            plain(d.margins.gain_margin_db, 1.0, 1, "dB"),
+            "gain_margin_db",
+            1.0,
+            1,
+        ),
+        (
+            7,
+            plain(d.margins.phase_margin_deg, 1.0, 1, deg),
+            "phase_margin_deg",
+            1.0,
+            1,
+        ),
+        (
+            8,
+            d.disk_margin
+                .as_ref()
+                .filter(|m| m.alpha > 0.0)
+                .map_or(cells[8].clone(), |m| format!("{:.2}", m.alpha)),
+            "disk_alpha",
+            1.0,
+            2,
+        ),
+    ];
+    for (i, short, name, scale, digits) in rows {
+        let full = if i == 8 {
+            // Alpha's interval in place of its gain (alpha says it too).
+            match d.disk_margin.as_ref().filter(|m| m.alpha > 0.0) {
+                Some(m) => format!(
+                    "{short}{} {:.0}{deg}",
+                    interval(a, name, scale, digits),
+                    m.phase_margin_deg
+                ),
+                None => cells[8].clone(),
+            }
+        } else {
+            format!("{}{}", cells[i], interval(a, name, scale, digits))
+        };
+        let candidates = [
+            full,
+            format!("{short}{}", interval(a, name, scale, digits)),
+            format!(
+                "{short}{}",
+                interval(a, name, scale, digits.saturating_sub(1))
+            ),
+            short,
+        ];
+        let last = candidates[3].clone();
+        cells[i] = candidates
+            .into_iter()
+            .find(|c| c.chars().count() <= width)
+            .unwrap_or(last);
+    }
+    cells
+}
+
+/// The nominal unit's cells.
+fn nominal_column(a: &Analysis, t: Theme) -> [String; 9] {
     let c = &a.closed_loop;
     let d = &a.closed_loop_with_delay;
     let step = c.step.as_ref();
@@ -130,8 +244,10 @@ impl Widget for &MarginsPanel<'_> {
         let app = self.0;
         let t = Theme::of(app);
         let (title, alarm) = title(app);
-        let yaw = column(app.analyses[0].as_ref(), t);
-        let pitch = column(app.analyses[1].as_ref(), t);
+        // Two columns beside the labels (9) and their spacing.
+        let width = usize::from(area.width.saturating_sub(2 + 9 + 2) / 2);
+        let yaw = column(app.analyses[0].as_ref(), t, width);
+        let pitch = column(app.analyses[1].as_ref(), t, width);
         let labels = [
             "stable",
             "GM",

@@ -62,6 +62,53 @@ fn margins_panel_shows_the_twins_margins_and_step_metrics() {
 }
 
 #[test]
+fn margins_panel_shows_the_intervals_over_the_units_the_model_allows() {
+    let mut app = fixture::app(Instant::now());
+    let c = app.config();
+    let p = c.yaw.plant;
+    let std = twin::params::plant::PlantStd {
+        j_kg_m2: Some(0.08 * p.j_kg_m2),
+        ..twin::params::plant::PlantStd::default()
+    };
+    let req = twin::model::uncertainty::Request {
+        samples: 50,
+        delay_std_ms: 1.0,
+        ..twin::model::uncertainty::Request::default()
+    };
+    let mut a = twin::analyze(Axis::Yaw, &p, &c.yaw.gains, 5.0).expect("analysis");
+    let u = twin::model::uncertainty::uncertainty(Axis::Yaw, &p, &std, &c.yaw.gains, 5.0, &req)
+        .expect("units");
+    let pm = u.intervals["phase_margin_deg"];
+    a.uncertainty = Some(u);
+    app.on_bus(BusEvent::Analysis(Box::new(a)), Instant::now());
+    let out = render(&MarginsPanel(&app), 80, 12);
+    let row = out.iter().find(|l| l.contains("PM+delay")).expect("row");
+    let want = format!("[{:.1},{:.1}]", pm.lo.expect("lo"), pm.hi.expect("hi"));
+    assert!(row.contains(&want), "{want} not in {row}");
+    assert!(
+        row.contains(&format!("{:.1}°", pm.nominal.expect("pm"))),
+        "{row}"
+    );
+    // The pitch axis says nothing of an uncertainty it does not have.
+    let rise = out.iter().find(|l| l.contains("rise")).expect("row");
+    assert_eq!(rise.matches('[').count(), 1, "{rise}");
+    // Narrow, the crossovers and decimals give way: no interval is cut.
+    let narrow = render(&MarginsPanel(&app), 44, 12);
+    let row = narrow.iter().find(|l| l.contains("PM+delay")).expect("row");
+    assert!(
+        row.contains(&format!("[{:.0},", pm.lo.expect("lo"))),
+        "{row}"
+    );
+    for line in &narrow {
+        assert_eq!(
+            line.matches('[').count(),
+            line.matches(']').count(),
+            "{line}"
+        );
+    }
+}
+
+#[test]
 fn margins_panel_flags_an_unstable_loop() {
     let mut app = fixture::app(Instant::now());
     let c = app.config();

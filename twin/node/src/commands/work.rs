@@ -84,6 +84,10 @@ impl Job {
     }
 }
 
+/// Units the twin's published analyses are spread over (a model with an
+/// uncertainty): a tenth of a second of a core each in a release build.
+pub(crate) const UNCERTAINTY_SAMPLES: usize = 500;
+
 /// The analysis of one axis with `config`: the continuous loop with the
 /// equivalent delay of its sampling and, for sampled profiles, the exact
 /// sampled loop (left out, with a warning that says why, when its rates
@@ -98,6 +102,22 @@ pub(crate) fn analyze(axis: Axis, config: &Config, timing: &Timing) -> Result<An
             tracing::warn!("no exact sampled analysis of the {axis} axis: {sampled}");
             Ok::<_, Refusal>(a)
         })?;
+    // How sure: the figures over the units the file's uncertainty allows.
+    let known = c.known();
+    let delay_std_ms = config.sim.camera_latency_std_ms.unwrap_or(0.0);
+    if !(known.is_exact() && delay_std_ms == 0.0) {
+        let req = twin::model::uncertainty::Request {
+            samples: UNCERTAINTY_SAMPLES,
+            delay_std_ms,
+            ..twin::model::uncertainty::Request::default()
+        };
+        match twin::model::uncertainty::uncertainty(
+            axis, &c.plant, &known, &c.gains, a.delay_ms, &req,
+        ) {
+            Ok(u) => a.uncertainty = Some(u),
+            Err(e) => tracing::warn!("no figures over the {axis} axis's units: {e}"),
+        }
+    }
     // A moving base: how this loop rejects it, and its jitter.
     if config.base.profile != twin::base::BaseMotion::Still {
         a.disturbance = Some(
