@@ -61,7 +61,12 @@ async fn ask(s: &zenoh::Session, key: &str, payload: &str) -> Value {
 /// (seeing through `camera`: `model` or `render`), the twin exciting
 /// the yaw aim point from 2 to 20 Hz, then (with `steps`) two 1 cm steps
 /// of it: the file and the gimbal's parameters.
-async fn record_excited(dir: &Path, camera: &str, steps: bool) -> (String, twin::Config) {
+async fn record_excited(
+    dir: &Path,
+    camera: &str,
+    steps: bool,
+    max_lag_s: &str,
+) -> (String, twin::Config) {
     let paper = std::fs::read_to_string(crate::support::repo_root().join("config/paper.toml"))
         .expect("paper.toml");
     let hw_text = HW.iter().fold(paper, |t, (a, b)| t.replace(a, b));
@@ -101,6 +106,8 @@ async fn record_excited(dir: &Path, camera: &str, steps: bool) -> (String, twin:
             "1",
             "--camera",
             camera,
+            "--max-lag-s",
+            max_lag_s,
         ],
     );
     let file = dir.join("excited.mcap");
@@ -171,7 +178,9 @@ async fn record_excited(dir: &Path, camera: &str, steps: bool) -> (String, twin:
 #[tokio::test(flavor = "multi_thread")]
 async fn an_excited_recording_gives_back_the_gimbals_plant_and_both_loops() {
     let dir = scratch("identify");
-    let (file_s, hw) = record_excited(&dir, "model", true).await;
+    // The emulator on the wall clock (its steps are compared with the
+    // twin's, stamped on theirs).
+    let (file_s, hw) = record_excited(&dir, "model", true, "0.1").await;
 
     // The plant: the emulator's amplifier telemetry is exact, so every
     // parameter comes back; the camera's latency within a millisecond.
@@ -358,7 +367,9 @@ async fn through_the_virtual_webcam_the_gimbals_plant_and_its_cameras_latency_co
     // lens, noise, blur over half a frame, JPEG) and finds the dot by blob
     // analysis: positions with real detection noise.
     let dir = scratch("identify-render");
-    let (file, hw) = record_excited(&dir, "render", false).await;
+    // Its clock may run up to 5 s late on a busy host rather than skip:
+    // the telemetry stays whole on its own clock, whatever the load.
+    let (file, hw) = record_excited(&dir, "render", false, "5").await;
     let found = laser_json(&["identify", &file, "--axis", "yaw", "--json"]);
     // The amplifiers' telemetry is exact: the plant comes back.
     let truth = hw.yaw.plant;

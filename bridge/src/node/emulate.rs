@@ -339,6 +339,8 @@ pub(super) fn run(args: &Args) -> Result<()> {
     };
     let wait_ms = connect::seconds("--wait-s", args.wait_s.max(1e-3), 3600.0)?.as_millis();
     let wait_ms = u64::try_from(wait_ms).unwrap_or(u64::MAX);
+    let max_lag_ms = connect::seconds("--max-lag-s", args.max_lag_s, 3600.0)?.as_millis();
+    let max_lag_ms = u64::try_from(max_lag_ms).unwrap_or(u64::MAX).max(1);
     let zenoh_config = zenoh::Config::try_from(&args.bus)?;
     let layout = layout_of(&args.layout)?;
     let runtime = connect::runtime()?;
@@ -396,11 +398,11 @@ pub(super) fn run(args: &Args) -> Result<()> {
                     }
                 }
                 // Its clock is the wall clock: a host too busy to keep up
-                // (more than 100 ms behind) skips ahead, as a real-time
-                // target that misses deadlines does, instead of running
-                // late for ever.
+                // (more than --max-lag-s behind) skips ahead, as a
+                // real-time target that misses deadlines does, instead of
+                // running late for ever.
                 let wall_ms = u64::try_from(begun.elapsed().as_millis()).unwrap_or(u64::MAX);
-                if wall_ms > ms + 100 {
+                if wall_ms > ms + max_lag_ms {
                     emu.skip((wall_ms - ms) as f64 * 1e-3);
                     ms = wall_ms;
                     tick.reset();

@@ -109,6 +109,12 @@ pub struct Args {
     /// Emulator: run as fast as possible (for `--to csv:FILE`).
     #[arg(long)]
     pub fast: bool,
+    /// Emulator: how far its clock may fall behind the wall clock on a
+    /// busy host before it skips ahead (the gimbal holding meanwhile, as a
+    /// real-time target that misses deadlines does), s; below that it
+    /// catches up, its telemetry unbroken on its own clock.
+    #[arg(long, value_name = "S", default_value_t = 0.1)]
+    pub max_lag_s: f64,
     /// Send gains and aim points to the real controller as JSON datagrams
     /// at this address too (they always go on `hw/controller/*`).
     #[arg(long, value_name = "ADDR")]
