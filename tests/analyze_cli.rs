@@ -846,3 +846,133 @@ fn the_step_over_the_units_spreads_about_the_nominal_one_with_its_envelope() {
         "more than 2e9",
     );
 }
+
+/// Whether `file` is well-formed XML, by Python's own parser.
+fn xml_ok(file: &std::path::Path) -> Result<(), String> {
+    let out = std::process::Command::new(crate::support::python())
+        .args([
+            "-c",
+            "import sys, xml.etree.ElementTree as E; E.parse(sys.argv[1])",
+        ])
+        .arg(file)
+        .output()
+        .map_err(|e| e.to_string())?;
+    if out.status.success() {
+        Ok(())
+    } else {
+        Err(String::from_utf8_lossy(&out.stderr).into_owned())
+    }
+}
+
+#[test]
+fn the_loops_pictures_say_the_figures_analyze_gives() {
+    let dir = scratch("plot");
+    let bode = dir.join("bode.svg");
+    let b = bode.to_string_lossy().into_owned();
+    let _ = std::fs::remove_file(&bode);
+    let out = laser(&["plot", "bode", "--delay-ms", "5", "-o", &b]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    xml_ok(&bode).expect("an SVG a parser reads");
+    let text = std::fs::read_to_string(&bode).expect("svg");
+    let a = laser_json(&["analyze", "--delay-ms", "5", "--json"]);
+    let m = &a["closed_loop_with_delay"]["margins"];
+    let pm = format!(
+        "PM {:.1} deg at {:.2} Hz",
+        m["phase_margin_deg"].as_f64().expect("pm"),
+        m["gain_crossover_hz"].as_f64().expect("wc")
+    );
+    let gm = format!("GM {:.2} dB", m["gain_margin_db"].as_f64().expect("gm"));
+    assert!(
+        text.contains(&pm) && text.contains(&gm),
+        "{pm} / {gm} not in the picture"
+    );
+    for words in [
+        "frequency (Hz)",
+        "|L| (dB)",
+        "phase of L (deg)",
+        "5 ms of delay",
+    ] {
+        assert!(text.contains(words), "{words}");
+    }
+    // The step, with its spread over the units the file allows.
+    let paper = std::fs::read_to_string(repo_root().join("config/paper.toml")).expect("paper");
+    let uncertain = dir.join("uncertain.toml");
+    std::fs::write(
+        &uncertain,
+        paper.replace(
+            "[pitch.plant]",
+            "[yaw.plant_std]\nj_kg_m2 = 1.5e-6\n\n[pitch.plant]",
+        ),
+    )
+    .expect("write");
+    let step = dir.join("step.svg");
+    let s = step.to_string_lossy().into_owned();
+    let _ = std::fs::remove_file(&step);
+    let u = uncertain.to_string_lossy().into_owned();
+    let out = laser(&[
+        "plot",
+        "step",
+        "--config",
+        &u,
+        "--uncertainty",
+        "--samples",
+        "20",
+        "-o",
+        &s,
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    xml_ok(&step).expect("an SVG a parser reads");
+    let text = std::fs::read_to_string(&step).expect("svg");
+    assert!(
+        text.contains("95 % of 20 units") && text.contains("time (s)"),
+        "no band"
+    );
+    assert!(
+        text.contains("overshoot 8.2 %"),
+        "the paper's 8.2 % overshoot"
+    );
+    // A real browser draws it.
+    if std::process::Command::new("chromium")
+        .arg("--version")
+        .output()
+        .is_ok()
+    {
+        let png = dir.join("step.png");
+        let _ = std::fs::remove_file(&png);
+        let shot = std::process::Command::new("chromium")
+            .args([
+                "--headless",
+                "--no-sandbox",
+                "--disable-gpu",
+                "--window-size=900,600",
+            ])
+            .arg(format!("--screenshot={}", png.display()))
+            .arg(format!("file://{}", step.display()))
+            .output()
+            .expect("chromium runs");
+        assert!(
+            shot.status.success(),
+            "{}",
+            String::from_utf8_lossy(&shot.stderr)
+        );
+        let size = std::fs::metadata(&png).map(|m| m.len()).unwrap_or(0);
+        assert!(size > 10_000, "a screenshot of {size} bytes");
+    } else {
+        eprintln!("no chromium here: the picture was not opened in a browser");
+    }
+    // A file that is there, a name that is not SVG, a silly size: said.
+    assert_one_line_error(&["plot", "step", "-o", &s], "exists: give --force");
+    assert_one_line_error(&["plot", "step", "-o", "x.png"], "writes SVG");
+    assert_one_line_error(
+        &["plot", "bode", "-o", &b, "--force", "--width", "5"],
+        "must be from 100 to 20000",
+    );
+}

@@ -43,6 +43,9 @@ enum Command {
     /// PIDF gains for one axis: a target phase margin with the sensor
     /// delay, the crossover the constraints allow, and why.
     Tune(twin_node::cli::tune::Args),
+    /// The loop's pictures as SVG: the closed-loop step (with its spread
+    /// over the units the data allows) and the Bode plot with its margins.
+    Plot(twin_node::cli::plot::Args),
     /// Run the twin of both axes in real time and publish it on the bus.
     Twin(twin_node::Args),
     /// A Zenoh router in this process (the same file as `zenohd -c`):
@@ -154,6 +157,7 @@ fn main() -> ExitCode {
         Some(Command::Analyze(args)) => twin_node::cli::analyze::run(&args),
         Some(Command::Simulate(args)) => twin_node::cli::simulate::run(&args),
         Some(Command::Tune(args)) => twin_node::cli::tune::run(&args),
+        Some(Command::Plot(args)) => twin_node::cli::plot::run(&args),
         Some(Command::Twin(args)) => twin_node::run(&args),
         Some(Command::Router(args)) => twin_node::cli::router::run(&args),
         Some(Command::Excite(args)) => twin_node::cli::excite::run(&args),

@@ -12,6 +12,7 @@ pub mod cli;
 mod commands;
 mod engine;
 mod inbox;
+pub mod plot;
 
 pub use bench::figures;
 

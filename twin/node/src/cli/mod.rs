@@ -4,6 +4,7 @@
 
 pub mod analyze;
 pub mod excite;
+pub mod plot;
 pub mod router;
 pub mod schema;
 pub mod simulate;

@@ -1,0 +1,141 @@
+//! `laser plot`: the loop's pictures as SVG files.
+
+use std::path::PathBuf;
+
+use anyhow::{Context, Result};
+use twin::Axis;
+
+use super::analyze::GainArgs;
+use crate::plot::{kinds, svg};
+use laser_kit::ConfigArgs;
+
+/// What to draw.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum Kind {
+    /// The closed-loop step (the twin's simulation).
+    Step,
+    /// The loop's Bode plot, margins and crossovers marked.
+    Bode,
+}
+
+/// Arguments of `laser plot`.
+#[derive(Debug, Clone, clap::Args)]
+pub struct Args {
+    /// What to draw.
+    #[arg(value_enum)]
+    pub kind: Kind,
+    /// Axis: yaw or pitch.
+    #[arg(long, default_value = "yaw", value_parser = laser_kit::axis())]
+    pub axis: Axis,
+    /// The parameter file.
+    #[command(flatten)]
+    pub config: ConfigArgs,
+    /// Gains in place of the file's.
+    #[command(flatten)]
+    pub gains: GainArgs,
+    /// The delay in the loop, ms (the camera's latency for the step)
+    /// [default: the parameter file's `[sim]`].
+    #[arg(long, value_name = "T", allow_negative_numbers = true)]
+    pub delay_ms: Option<f64>,
+    /// The step's simulated time, s.
+    #[arg(long, value_name = "S", default_value_t = 0.6)]
+    pub duration: f64,
+    /// The step's spread over the units the parameter file's uncertainty
+    /// allows, drawn as a band.
+    #[arg(long)]
+    pub uncertainty: bool,
+    /// Units drawn, with `--uncertainty`.
+    #[arg(
+        long,
+        value_name = "N",
+        default_value_t = 300,
+        requires = "uncertainty"
+    )]
+    pub samples: usize,
+    /// The band's probability, with `--uncertainty`.
+    #[arg(
+        long,
+        value_name = "P",
+        default_value_t = 0.95,
+        requires = "uncertainty"
+    )]
+    pub confidence: f64,
+    /// The SVG file to write.
+    #[arg(short, long, value_name = "FILE.svg")]
+    pub output: PathBuf,
+    /// Overwrite the file if it exists.
+    #[arg(long)]
+    pub force: bool,
+    /// The picture's width, px.
+    #[arg(long, value_name = "PX", default_value_t = 900)]
+    pub width: u32,
+    /// Its height, px.
+    #[arg(long, value_name = "PX", default_value_t = 600)]
+    pub height: u32,
+}
+
+/// Runs `laser plot`.
+pub fn run(args: &Args) -> Result<()> {
+    if args
+        .output
+        .extension()
+        .is_none_or(|e| !e.eq_ignore_ascii_case("svg"))
+    {
+        anyhow::bail!(
+            "-o {}: `laser plot` writes SVG (a name ending in .svg)",
+            args.output.display()
+        );
+    }
+    if args.output.exists() && !args.force {
+        anyhow::bail!(
+            "{} exists: give --force to replace it",
+            args.output.display()
+        );
+    }
+    let config = args.config.load()?;
+    let gains = args.gains.apply(config.axis(args.axis).gains)?;
+    let figure = match args.kind {
+        Kind::Step => {
+            let spread = if args.uncertainty {
+                let (std, delay_std_ms) =
+                    super::analyze::spread(&config, args.axis, "--uncertainty")?;
+                Some((
+                    std,
+                    twin::model::uncertainty::Request {
+                        confidence: args.confidence,
+                        samples: args.samples,
+                        delay_std_ms,
+                        ..twin::model::uncertainty::Request::default()
+                    },
+                ))
+            } else {
+                None
+            };
+            kinds::step(
+                &config,
+                args.axis,
+                &gains,
+                args.delay_ms,
+                args.duration,
+                spread.as_ref().map(|(s, r)| (s, r)),
+            )?
+            .0
+        }
+        Kind::Bode => {
+            let delay_ms = match args.delay_ms {
+                Some(d) => d,
+                None => config
+                    .sim
+                    .resolve()
+                    .context("invalid [sim] parameters")?
+                    .equivalent_delay_ms(),
+            };
+            kinds::bode(&config, args.axis, &gains, delay_ms)?
+        }
+    };
+    let text = svg(&figure, args.width, args.height)?;
+    std::fs::write(&args.output, text)
+        .with_context(|| format!("cannot write {}", args.output.display()))?;
+    tracing::info!("wrote {}", args.output.display());
+    Ok(())
+}
