@@ -968,6 +968,27 @@ fn the_loops_pictures_say_the_figures_analyze_gives() {
     } else {
         eprintln!("no chromium here: the picture was not opened in a browser");
     }
+    // Every other kind, with the words that say what it shows.
+    for (kind, words) in [
+        // python-control: DC gain 31.479 rad/s, impulse peak 580.2 at 6.64 ms.
+        ("open-step", "steady state 31.48 rad/s"),
+        ("impulse", "peak 580.2 rad/s at 6.64 ms"),
+        ("closed-bode", "-3 dB at"),
+        ("sensitivity", "Ms 1.469"),
+        ("nyquist", "unit circle"),
+        ("poles", "-594.3+385.5j"),
+    ] {
+        let f = dir.join(format!("{kind}.svg"));
+        let out = laser(&["plot", kind, "-o", &f.to_string_lossy(), "--force"]);
+        assert!(
+            out.status.success(),
+            "{kind}: {}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        xml_ok(&f).unwrap_or_else(|e| panic!("{kind}: {e}"));
+        let text = std::fs::read_to_string(&f).expect("svg");
+        assert!(text.contains(words), "{kind}: {words} not in the picture");
+    }
     // A file that is there, a name that is not SVG, a silly size: said.
     assert_one_line_error(&["plot", "step", "-o", &s], "exists: give --force");
     assert_one_line_error(&["plot", "step", "-o", "x.png"], "writes SVG");

@@ -16,6 +16,18 @@ pub enum Kind {
     Step,
     /// The loop's Bode plot, margins and crossovers marked.
     Bode,
+    /// The open-loop plant's speed for a unit step of the command.
+    OpenStep,
+    /// The same for a unit impulse.
+    Impulse,
+    /// The closed loop's Bode plot, its peak and bandwidth marked.
+    ClosedBode,
+    /// |S| and |T|, the sensitivity peak marked.
+    Sensitivity,
+    /// The loop's Nyquist curve about -1.
+    Nyquist,
+    /// The closed loop's poles.
+    Poles,
 }
 
 /// Arguments of `laser plot`.
@@ -121,7 +133,10 @@ pub fn run(args: &Args) -> Result<()> {
             )?
             .0
         }
-        Kind::Bode => {
+        Kind::OpenStep => kinds::open_loop(&config, args.axis, false)?,
+        Kind::Impulse => kinds::open_loop(&config, args.axis, true)?,
+        Kind::Poles => kinds::poles(&config, args.axis, &gains)?,
+        Kind::Bode | Kind::ClosedBode | Kind::Sensitivity | Kind::Nyquist => {
             let delay_ms = match args.delay_ms {
                 Some(d) => d,
                 None => config
@@ -130,7 +145,12 @@ pub fn run(args: &Args) -> Result<()> {
                     .context("invalid [sim] parameters")?
                     .equivalent_delay_ms(),
             };
-            kinds::bode(&config, args.axis, &gains, delay_ms)?
+            match args.kind {
+                Kind::Bode => kinds::bode(&config, args.axis, &gains, delay_ms)?,
+                Kind::ClosedBode => kinds::closed_bode(&config, args.axis, &gains, delay_ms)?,
+                Kind::Sensitivity => kinds::sensitivity(&config, args.axis, &gains, delay_ms)?,
+                _ => kinds::nyquist(&config, args.axis, &gains, delay_ms)?,
+            }
         }
     };
     let text = svg(&figure, args.width, args.height)?;

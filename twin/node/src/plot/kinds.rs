@@ -195,3 +195,366 @@ pub fn bode(config: &Config, axis: Axis, gains: &Gains, delay_ms: f64) -> Result
         panels: vec![magnitude, phase],
     })
 }
+
+/// The label of a gain set.
+fn gains_label(gains: &Gains) -> String {
+    format!(
+        "Kp {} Ki {} Kd {} N {}",
+        gains.kp, gains.ki, gains.kd, gains.n
+    )
+}
+
+/// The open-loop plant's response to a unit step (`open-step`) or impulse
+/// (`impulse`) of the command voltage: the motor's speed (the paper's
+/// Figs. 13 and 14), its peak marked.
+///
+/// # Errors
+/// A plant whose response cannot be computed.
+pub fn open_loop(config: &Config, axis: Axis, impulse: bool) -> Result<Figure> {
+    use twin::analysis::{ResponseKind, default_grid, impulse_response, step_response};
+    let plant = config.axis(axis).plant;
+    let tf = twin::model::velocity_plant(&plant);
+    let kind = if impulse {
+        ResponseKind::Impulse
+    } else {
+        ResponseKind::Step
+    };
+    let grid = default_grid(&tf, kind).context("cannot compute the response")?;
+    let y = if impulse {
+        impulse_response(&tf, &grid)
+    } else {
+        step_response(&tf, &grid)
+    }
+    .context("cannot compute the response")?;
+    let points: Vec<(f64, f64)> = y
+        .iter()
+        .enumerate()
+        .map(|(k, v)| (grid.time(k), *v))
+        .collect();
+    // The impulse's peak; the step's final value (the DC gain).
+    let mark = if impulse {
+        // Refined between the samples, as `laser analyze` gives it.
+        let p = twin::analysis::impulse_peak(&tf).context("cannot find the impulse's peak")?;
+        Mark {
+            at: (p.peak_time_s, p.peak),
+            label: format!(" peak {:.1} rad/s at {:.2} ms", p.peak, p.peak_time_s * 1e3),
+            role: Role::Model,
+        }
+    } else {
+        let dc = tf.freq_response(0.0).re;
+        Mark {
+            at: (grid.t_final_s, dc),
+            label: format!("steady state {dc:.2} rad/s "),
+            role: Role::Model,
+        }
+    };
+    let what = if impulse { "impulse" } else { "step" };
+    Ok(Figure {
+        title: format!("{axis} axis: open-loop plant, v_c -> omega, unit {what}"),
+        panels: vec![Panel {
+            x_label: "time (s)".into(),
+            y_label: if impulse {
+                "omega per V s (rad/s)".into()
+            } else {
+                "omega per V (rad/s)".into()
+            },
+            series: vec![Series {
+                label: "model".into(),
+                role: Role::Model,
+                points,
+                dashed: false,
+            }],
+            marks: vec![mark],
+            ..Panel::default()
+        }],
+    })
+}
+
+/// `L(jw) e^{-jwT}` at `freqs` Hz.
+fn loop_response(
+    config: &Config,
+    axis: Axis,
+    gains: &Gains,
+    delay_ms: f64,
+    freqs: &[f64],
+) -> Vec<nalgebra::Complex<f64>> {
+    let open = LoopModel::paper(&config.axis(axis).plant, gains).open_loop();
+    freqs
+        .iter()
+        .map(|f| {
+            let w = std::f64::consts::TAU * f;
+            open.freq_response(w) * nalgebra::Complex::from_polar(1.0, -w * delay_ms * 1e-3)
+        })
+        .collect()
+}
+
+/// Frequencies about the loop's crossover (see [`bode`]).
+fn frequencies(config: &Config, axis: Axis, gains: &Gains, delay_ms: f64) -> Result<Vec<f64>> {
+    let plant = config.axis(axis).plant;
+    let a = twin::analyze(axis, &plant, gains, delay_ms).context("cannot analyse the loop")?;
+    let centre = a
+        .closed_loop_with_delay
+        .margins
+        .gain_crossover_hz
+        .or(a.closed_loop.margins.gain_crossover_hz)
+        .unwrap_or(10.0);
+    let top = if delay_ms > 0.0 {
+        (centre * 30.0).min(1.5 / (delay_ms * 1e-3))
+    } else {
+        centre * 30.0
+    };
+    Ok(log_space(centre / 30.0, top.max(centre * 2.0), 800))
+}
+
+fn db(z: nalgebra::Complex<f64>) -> f64 {
+    20.0 * z.norm().log10()
+}
+
+/// The closed loop `T = L/(1 + L)` (magnitude and phase) with the delay,
+/// its peak and bandwidth marked (the paper's Fig. 17).
+///
+/// # Errors
+/// A loop that cannot be analysed.
+pub fn closed_bode(config: &Config, axis: Axis, gains: &Gains, delay_ms: f64) -> Result<Figure> {
+    let freqs = frequencies(config, axis, gains, delay_ms)?;
+    let t: Vec<_> = loop_response(config, axis, gains, delay_ms, &freqs)
+        .into_iter()
+        .map(|l| l / (1.0 + l))
+        .collect();
+    let mut phase = Vec::with_capacity(t.len());
+    let mut prev: Option<f64> = None;
+    for z in &t {
+        let raw = z.arg().to_degrees();
+        let p = prev.map_or(raw, |p| raw - 360.0 * ((raw - p) / 360.0).round());
+        prev = Some(p);
+        phase.push(p);
+    }
+    let mag: Vec<(f64, f64)> = freqs.iter().zip(&t).map(|(f, z)| (*f, db(*z))).collect();
+    let mut marks = Vec::new();
+    if let Some(&(f, peak)) = mag.iter().max_by(|a, b| a.1.total_cmp(&b.1)) {
+        marks.push(Mark {
+            at: (f, peak),
+            label: format!(" peak {peak:.2} dB at {f:.2} Hz"),
+            role: Role::Model,
+        });
+    }
+    if let Some(&(f, v)) = mag.iter().find(|(_, v)| *v < -3.0) {
+        marks.push(Mark {
+            at: (f, v),
+            label: format!(" -3 dB at {f:.2} Hz"),
+            role: Role::Model,
+        });
+    }
+    let label = gains_label(gains);
+    Ok(Figure {
+        title: format!(
+            "{axis} axis: closed loop T = L/(1 + L){}",
+            delay_words(delay_ms)
+        ),
+        panels: vec![
+            Panel {
+                x_label: "frequency (Hz)".into(),
+                y_label: "|T| (dB)".into(),
+                log_x: true,
+                levels: vec![(0.0, "0 dB".into())],
+                series: vec![Series {
+                    label: label.clone(),
+                    role: Role::Model,
+                    points: mag,
+                    dashed: false,
+                }],
+                marks,
+                ..Panel::default()
+            },
+            Panel {
+                x_label: "frequency (Hz)".into(),
+                y_label: "phase of T (deg)".into(),
+                log_x: true,
+                series: vec![Series {
+                    label,
+                    role: Role::Model,
+                    points: freqs.iter().copied().zip(phase).collect(),
+                    dashed: false,
+                }],
+                ..Panel::default()
+            },
+        ],
+    })
+}
+
+fn delay_words(delay_ms: f64) -> String {
+    if delay_ms > 0.0 {
+        format!(" with {delay_ms} ms of delay")
+    } else {
+        String::new()
+    }
+}
+
+/// `|S|` and `|T|` with the delay, the sensitivity peak `Ms` marked.
+///
+/// # Errors
+/// A loop that cannot be analysed.
+pub fn sensitivity(config: &Config, axis: Axis, gains: &Gains, delay_ms: f64) -> Result<Figure> {
+    let freqs = frequencies(config, axis, gains, delay_ms)?;
+    let l = loop_response(config, axis, gains, delay_ms, &freqs);
+    let s: Vec<(f64, f64)> = freqs
+        .iter()
+        .zip(&l)
+        .map(|(f, l)| (*f, db(1.0 / (1.0 + l))))
+        .collect();
+    let t: Vec<(f64, f64)> = freqs
+        .iter()
+        .zip(&l)
+        .map(|(f, l)| (*f, db(l / (1.0 + l))))
+        .collect();
+    let open = LoopModel::paper(&config.axis(axis).plant, gains).open_loop();
+    let mut marks = Vec::new();
+    if let Some(p) = twin::analysis::sensitivity_peak(&open, delay_ms * 1e-3)
+        .context("cannot find the sensitivity peak")?
+    {
+        marks.push(Mark {
+            at: (p.hz, 20.0 * p.ms.log10()),
+            label: format!(" Ms {:.3} at {:.2} Hz", p.ms, p.hz),
+            role: Role::Model,
+        });
+    }
+    Ok(Figure {
+        title: format!(
+            "{axis} axis: sensitivity S and complementary T{}",
+            delay_words(delay_ms)
+        ),
+        panels: vec![Panel {
+            x_label: "frequency (Hz)".into(),
+            y_label: "magnitude (dB)".into(),
+            log_x: true,
+            levels: vec![(0.0, "0 dB".into())],
+            series: vec![
+                Series {
+                    label: "|S| = |1/(1 + L)|".into(),
+                    role: Role::Model,
+                    points: s,
+                    dashed: false,
+                },
+                Series {
+                    label: "|T| = |L/(1 + L)|".into(),
+                    role: Role::Compare(0),
+                    points: t,
+                    dashed: true,
+                },
+            ],
+            marks,
+            ..Panel::default()
+        }],
+    })
+}
+
+/// The Nyquist curve of the loop with the delay, where `|L| < 4` (and its
+/// mirror for negative frequencies, dashed), -1 and the unit circle
+/// marked.
+///
+/// # Errors
+/// A loop that cannot be analysed.
+pub fn nyquist(config: &Config, axis: Axis, gains: &Gains, delay_ms: f64) -> Result<Figure> {
+    let freqs = frequencies(config, axis, gains, delay_ms)?;
+    let near: Vec<(f64, f64)> = loop_response(config, axis, gains, delay_ms, &freqs)
+        .into_iter()
+        .map(|z| {
+            if z.norm() < 4.0 {
+                (z.re, z.im)
+            } else {
+                (f64::NAN, f64::NAN)
+            }
+        })
+        .collect();
+    let mirror: Vec<(f64, f64)> = near.iter().map(|(x, y)| (*x, -y)).collect();
+    let circle: Vec<(f64, f64)> = (0..=200)
+        .map(|k| {
+            let a = std::f64::consts::TAU * f64::from(k) / 200.0;
+            (a.cos(), a.sin())
+        })
+        .collect();
+    Ok(Figure {
+        title: format!("{axis} axis: Nyquist curve of L{}", delay_words(delay_ms)),
+        panels: vec![Panel {
+            x_label: "Re L".into(),
+            y_label: "Im L".into(),
+            series: vec![
+                Series {
+                    label: gains_label(gains),
+                    role: Role::Model,
+                    points: near,
+                    dashed: false,
+                },
+                Series {
+                    label: "negative frequencies".into(),
+                    role: Role::Model,
+                    points: mirror,
+                    dashed: true,
+                },
+                Series {
+                    label: "unit circle".into(),
+                    role: Role::Paper,
+                    points: circle,
+                    dashed: true,
+                },
+            ],
+            marks: vec![Mark {
+                at: (-1.0, 0.0),
+                label: " -1".into(),
+                role: Role::Measured,
+            }],
+            ..Panel::default()
+        }],
+    })
+}
+
+/// The closed loop's poles (without the delay) in the complex plane.
+///
+/// # Errors
+/// A loop that cannot be analysed.
+pub fn poles(config: &Config, axis: Axis, gains: &Gains) -> Result<Figure> {
+    let plant = config.axis(axis).plant;
+    let a = twin::analyze(axis, &plant, gains, 0.0).context("cannot analyse the loop")?;
+    let marks = a
+        .closed_loop
+        .poles
+        .iter()
+        .map(|[re, im]| Mark {
+            at: (*re, *im),
+            label: if *im == 0.0 {
+                format!(" {re:.2}")
+            } else {
+                format!(" {re:.1}{im:+.1}j")
+            },
+            role: Role::Model,
+        })
+        .collect();
+    let lo = a
+        .closed_loop
+        .poles
+        .iter()
+        .fold(0.0f64, |lo, [re, _]| lo.min(*re));
+    Ok(Figure {
+        title: format!(
+            "{axis} axis: closed-loop poles ({})",
+            if a.closed_loop.stable {
+                "stable"
+            } else {
+                "UNSTABLE"
+            }
+        ),
+        panels: vec![Panel {
+            x_label: "real part (rad/s)".into(),
+            y_label: "imaginary part (rad/s)".into(),
+            series: vec![Series {
+                label: "imaginary axis".into(),
+                role: Role::Paper,
+                points: vec![(0.0, lo.min(-1.0) * 0.5), (0.0, -lo.min(-1.0) * 0.5)],
+                dashed: true,
+            }],
+            marks,
+            levels: vec![(0.0, String::new())],
+            ..Panel::default()
+        }],
+    })
+}

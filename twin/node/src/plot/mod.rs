@@ -133,26 +133,22 @@ fn span(values: impl Iterator<Item = f64>, log: bool) -> Option<(f64, f64)> {
 
 impl Panel {
     fn x_span(&self) -> Option<(f64, f64)> {
-        let xs = self
+        let xs: Vec<f64> = self
             .series
             .iter()
             .flat_map(|s| s.points.iter().map(|p| p.0))
-            .chain(self.bands.iter().flat_map(|b| b.points.iter().map(|p| p.0)));
-        let (lo, hi) = span(xs, self.log_x)?;
-        // The data's own ends on a time axis.
-        Some(if self.log_x {
-            (lo, hi)
-        } else {
-            (lo.max(self.x_floor()), hi)
-        })
-    }
-
-    fn x_floor(&self) -> f64 {
-        self.series
-            .iter()
-            .flat_map(|s| s.points.iter().map(|p| p.0))
+            .chain(self.bands.iter().flat_map(|b| b.points.iter().map(|p| p.0)))
+            .chain(self.marks.iter().map(|m| m.at.0))
             .filter(|v| v.is_finite())
-            .fold(f64::INFINITY, f64::min)
+            .collect();
+        let (lo, hi) = span(xs.iter().copied(), self.log_x)?;
+        // An abscissa that starts at 0 (time) starts there.
+        let first = xs.iter().copied().fold(f64::INFINITY, f64::min);
+        Some(if !self.log_x && first >= 0.0 {
+            (lo.max(first), hi)
+        } else {
+            (lo, hi)
+        })
     }
 
     fn y_span(&self) -> Option<(f64, f64)> {
