@@ -989,6 +989,49 @@ fn the_loops_pictures_say_the_figures_analyze_gives() {
         let text = std::fs::read_to_string(&f).expect("svg");
         assert!(text.contains(words), "{kind}: {words} not in the picture");
     }
+    // The paper's figures, each with what the paper printed beside what
+    // is computed (python-control's figures: docs/paper.md).
+    let figs = dir.join("figs");
+    let _ = std::fs::remove_dir_all(&figs);
+    let f = figs.to_string_lossy().into_owned();
+    let out = laser(&["plot", "--paper", "-o", &f]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    for (n, paper, computed) in [
+        ("13", "peak 31.65 rad/s", "rise 0.1098 s, settling 0.1983 s"),
+        ("14", "peak 585 rad/s", "peak 580.2 rad/s at 0.00664 s"),
+        (
+            "15",
+            "GM -16.9 dB",
+            "GM -16.82 dB at 14.17 Hz, PM -28.37 deg at 36.95 Hz",
+        ),
+        (
+            "16",
+            "overshoot 8.47 %",
+            "rise 0.0121 s, settling 0.2372 s, overshoot 8.23 %",
+        ),
+        (
+            "17",
+            "PM 120 deg",
+            "GM 14.05 dB at 51.33 Hz, PM 60.36 deg at 14.73 Hz",
+        ),
+        ("22", "overshoot 62 %", "overshoot 62.50 %, peak 1.625"),
+        (
+            "23",
+            "PM 17 deg",
+            "GM 11.95 dB at 13.63 Hz, PM 17.85 deg at 6.60 Hz",
+        ),
+    ] {
+        let file = figs.join(format!("fig{n}.svg"));
+        xml_ok(&file).unwrap_or_else(|e| panic!("fig{n}: {e}"));
+        let text = std::fs::read_to_string(&file).expect("svg");
+        assert!(text.contains(paper), "fig{n}: {paper}");
+        assert!(text.contains(computed), "fig{n}: {computed}");
+    }
+    assert_one_line_error(&["plot", "--paper", "-o", &f], "exists: give --force");
     // A file that is there, a name that is not SVG, a silly size: said.
     assert_one_line_error(&["plot", "step", "-o", &s], "exists: give --force");
     assert_one_line_error(&["plot", "step", "-o", "x.png"], "writes SVG");

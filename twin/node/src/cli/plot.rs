@@ -34,8 +34,13 @@ pub enum Kind {
 #[derive(Debug, Clone, clap::Args)]
 pub struct Args {
     /// What to draw.
-    #[arg(value_enum)]
-    pub kind: Kind,
+    #[arg(value_enum, required_unless_present = "paper")]
+    pub kind: Option<Kind>,
+    /// The paper's Figs. 13-17, 22 and 23 as computed, each with what the
+    /// paper printed beside it, into the folder `-o` names
+    /// (`figNN.svg`).
+    #[arg(long, conflicts_with_all = ["kind", "uncertainty"])]
+    pub paper: bool,
     /// Axis: yaw or pitch.
     #[arg(long, default_value = "yaw", value_parser = laser_kit::axis())]
     pub axis: Axis,
@@ -72,8 +77,8 @@ pub struct Args {
         requires = "uncertainty"
     )]
     pub confidence: f64,
-    /// The SVG file to write.
-    #[arg(short, long, value_name = "FILE.svg")]
+    /// The SVG file to write (with `--paper`, the folder).
+    #[arg(short, long, value_name = "FILE.svg|DIR")]
     pub output: PathBuf,
     /// Overwrite the file if it exists.
     #[arg(long)]
@@ -86,8 +91,31 @@ pub struct Args {
     pub height: u32,
 }
 
+/// `laser plot --paper -o DIR`.
+fn run_paper(args: &Args) -> Result<()> {
+    let config = args.config.load()?;
+    std::fs::create_dir_all(&args.output)
+        .with_context(|| format!("cannot make the folder {}", args.output.display()))?;
+    for (name, figure) in kinds::paper(&config)? {
+        let file = args.output.join(format!("{name}.svg"));
+        if file.exists() && !args.force {
+            anyhow::bail!("{} exists: give --force to replace it", file.display());
+        }
+        let text = svg(&figure, args.width, args.height)?;
+        std::fs::write(&file, text).with_context(|| format!("cannot write {}", file.display()))?;
+        tracing::info!("wrote {}", file.display());
+    }
+    Ok(())
+}
+
 /// Runs `laser plot`.
 pub fn run(args: &Args) -> Result<()> {
+    if args.paper {
+        return run_paper(args);
+    }
+    let Some(kind) = args.kind else {
+        anyhow::bail!("say what to draw (step, bode, ..) or give --paper");
+    };
     if args
         .output
         .extension()
@@ -106,7 +134,7 @@ pub fn run(args: &Args) -> Result<()> {
     }
     let config = args.config.load()?;
     let gains = args.gains.apply(config.axis(args.axis).gains)?;
-    let figure = match args.kind {
+    let figure = match kind {
         Kind::Step => {
             let spread = if args.uncertainty {
                 let (std, delay_std_ms) =
@@ -145,7 +173,7 @@ pub fn run(args: &Args) -> Result<()> {
                     .context("invalid [sim] parameters")?
                     .equivalent_delay_ms(),
             };
-            match args.kind {
+            match kind {
                 Kind::Bode => kinds::bode(&config, args.axis, &gains, delay_ms)?,
                 Kind::ClosedBode => kinds::closed_bode(&config, args.axis, &gains, delay_ms)?,
                 Kind::Sensitivity => kinds::sensitivity(&config, args.axis, &gains, delay_ms)?,

@@ -98,6 +98,9 @@ pub struct Panel {
     pub marks: Vec<Mark>,
     /// Level lines (`0 dB`, `-180 deg`), with their words.
     pub levels: Vec<(f64, String)>,
+    /// Lines of words in the panel's lower left corner (what the paper
+    /// printed beside what was computed).
+    pub notes: Vec<String>,
 }
 
 /// A figure: a title and its panels, top to bottom.
@@ -355,6 +358,23 @@ where
                 m.at,
                 ("sans-serif", px(12)).into_font().color(&c),
             )))
+            .map_err(draw_error)?;
+    }
+    // The notes, from the lower left corner up, in the area's pixels.
+    let plain = chart.plotting_area().strip_coord_spec();
+    let (_, h) = plain.dim_in_pixel();
+    let n = panel.notes.len();
+    for (k, line) in panel.notes.iter().enumerate() {
+        let up = ipx(18) * i32::try_from(n - k).unwrap_or(0);
+        let y = i32::try_from(h).unwrap_or(0) - up;
+        plain
+            .draw(&Text::new(
+                line.clone(),
+                (ipx(8), y),
+                ("sans-serif", px(12))
+                    .into_font()
+                    .color(&RGBColor(80, 80, 80)),
+            ))
             .map_err(draw_error)?;
     }
     if !legend {
