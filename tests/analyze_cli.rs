@@ -989,6 +989,56 @@ fn the_loops_pictures_say_the_figures_analyze_gives() {
         let text = std::fs::read_to_string(&f).expect("svg");
         assert!(text.contains(words), "{kind}: {words} not in the picture");
     }
+    // Another gain set drawn over the first, in its own colour.
+    let hardware = dir.join("hardware.toml");
+    std::fs::write(
+        &hardware,
+        paper.replacen(
+            "kp = 0.0375\nki = 0.139\nkd = 0.0016\nn = 343.64",
+            "kp = 0.033\nki = 0.0495\nkd = 0.000759\nn = 1.0",
+            1,
+        ),
+    )
+    .expect("write");
+    let text = std::fs::read_to_string(&hardware).expect("read");
+    assert!(
+        text.contains("kp = 0.033"),
+        "the paper file has a [yaw.gains] table"
+    );
+    let both = dir.join("both.svg");
+    let out = laser(&[
+        "plot",
+        "step",
+        "--compare",
+        &hardware.to_string_lossy(),
+        "--duration",
+        "1",
+        "-o",
+        &both.to_string_lossy(),
+        "--force",
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let text = std::fs::read_to_string(&both).expect("svg");
+    assert!(
+        text.contains("hardware: Kp 0.033 Ki 0.0495"),
+        "the second set's legend"
+    );
+    assert!(
+        text.contains("Kp 0.0375 Ki 0.139"),
+        "the first set's legend"
+    );
+    assert!(
+        text.contains("overshoot 62.5 %") && text.contains("overshoot 8.2 %"),
+        "both marked"
+    );
+    assert!(
+        text.to_uppercase().contains("#D62728"),
+        "the second set's red"
+    );
     // The paper's figures, each with what the paper printed beside what
     // is computed (python-control's figures: docs/paper.md).
     let figs = dir.join("figs");

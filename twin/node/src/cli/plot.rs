@@ -77,6 +77,10 @@ pub struct Args {
         requires = "uncertainty"
     )]
     pub confidence: f64,
+    /// Another parameter file whose gains for the axis are drawn over the
+    /// first's, on the same plant, in their own colour (repeatable).
+    #[arg(long, value_name = "FILE.toml", conflicts_with_all = ["paper", "uncertainty"])]
+    pub compare: Vec<PathBuf>,
     /// The SVG file to write (with `--paper`, the folder).
     #[arg(short, long, value_name = "FILE.svg|DIR")]
     pub output: PathBuf,
@@ -134,6 +138,39 @@ pub fn run(args: &Args) -> Result<()> {
     }
     let config = args.config.load()?;
     let gains = args.gains.apply(config.axis(args.axis).gains)?;
+    let mut sets = vec![("this".to_owned(), gains)];
+    for path in &args.compare {
+        let text = std::fs::read_to_string(path)
+            .with_context(|| format!("--compare {}: cannot read it", path.display()))?;
+        let other = twin::Config::from_toml(&text, &path.display().to_string())
+            .with_context(|| format!("--compare {}", path.display()))?;
+        let name = path.file_stem().map_or_else(
+            || path.display().to_string(),
+            |s| s.to_string_lossy().into_owned(),
+        );
+        sets.push((name, other.axis(args.axis).gains));
+    }
+    let mut figures = Vec::with_capacity(sets.len());
+    for (name, gains) in &sets {
+        figures.push((name.clone(), draw(args, kind, &config, gains)?));
+    }
+    let figure = crate::plot::overlay(figures);
+    let text = svg(&figure, args.width, args.height)?;
+    std::fs::write(&args.output, text)
+        .with_context(|| format!("cannot write {}", args.output.display()))?;
+    tracing::info!("wrote {}", args.output.display());
+    Ok(())
+}
+
+/// The figure of `kind` for one gain set.
+fn draw(
+    args: &Args,
+    kind: Kind,
+    config: &twin::Config,
+    gains: &twin::Gains,
+) -> Result<crate::plot::Figure> {
+    let config = *config;
+    let gains = *gains;
     let figure = match kind {
         Kind::Step => {
             let spread = if args.uncertainty {
@@ -181,9 +218,5 @@ pub fn run(args: &Args) -> Result<()> {
             }
         }
     };
-    let text = svg(&figure, args.width, args.height)?;
-    std::fs::write(&args.output, text)
-        .with_context(|| format!("cannot write {}", args.output.display()))?;
-    tracing::info!("wrote {}", args.output.display());
-    Ok(())
+    Ok(figure)
 }

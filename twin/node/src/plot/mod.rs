@@ -112,6 +112,34 @@ pub struct Figure {
     pub panels: Vec<Panel>,
 }
 
+/// The figures of several gain sets drawn over each other: the first as
+/// it is, each other's curves and marks in its own colour
+/// ([`Role::Compare`]) and named `name: ..` in the legend; the levels,
+/// bands and notes are the first's.
+#[must_use]
+pub fn overlay(mut figures: Vec<(String, Figure)>) -> Figure {
+    if figures.is_empty() {
+        return Figure::default();
+    }
+    let (_, mut first) = figures.remove(0);
+    for (k, (name, other)) in figures.into_iter().enumerate() {
+        let role = Role::Compare(k);
+        for (panel, theirs) in first.panels.iter_mut().zip(other.panels) {
+            panel
+                .series
+                .extend(theirs.series.into_iter().map(|s| Series {
+                    label: format!("{name}: {}", s.label),
+                    role,
+                    ..s
+                }));
+            panel
+                .marks
+                .extend(theirs.marks.into_iter().map(|m| Mark { role, ..m }));
+        }
+    }
+    first
+}
+
 /// The smallest and largest of `values` (finite ones), widened a little
 /// (and made a span when they are equal).
 fn span(values: impl Iterator<Item = f64>, log: bool) -> Option<(f64, f64)> {
