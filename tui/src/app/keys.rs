@@ -205,6 +205,7 @@ impl App {
             KeyCode::Char('[') => self.editor.nudge(live, 1.0 / 1.10),
             KeyCode::Char('e') => self.editor.start_typing(),
             KeyCode::Char('t') => self.tune(),
+            KeyCode::Char('P') => self.save_pictures(),
             KeyCode::Esc => self.editor.cancel(),
             _ => return false,
         }

@@ -7,6 +7,7 @@ mod hardware;
 mod keys;
 mod logged;
 mod measured;
+mod pictures;
 pub mod player;
 mod presence;
 mod refused;
@@ -183,6 +184,8 @@ pub struct App {
     pub last_state_at: Option<Instant>,
     /// The last thing the bus said that the user should see.
     pub status: Option<Note>,
+    /// Where `P` writes its pictures (the dashboard's working folder).
+    pub pictures_dir: std::path::PathBuf,
     /// The newest warning or error of this process's log, while it is
     /// shown.
     pub logged: Option<Logged>,
@@ -262,6 +265,7 @@ impl App {
             rtf_mark: None,
             last_state_at: None,
             status: None,
+            pictures_dir: std::path::PathBuf::from("."),
             logged: None,
             aim_input: None,
             replay: None,

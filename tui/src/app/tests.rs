@@ -562,3 +562,44 @@ fn three_opens_the_camera_view_tab_goes_round_and_its_previews_are_wanted_only_w
     app.handle_key(key(KeyCode::Char('1')));
     assert!(!app.watching_camera());
 }
+
+#[test]
+fn p_writes_the_step_and_bode_of_the_live_and_edited_gains_and_says_where() {
+    let mut app = fixture::app(Instant::now());
+    let dir = std::env::temp_dir().join(format!("laser-pictures-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).expect("dir");
+    app.pictures_dir = dir.clone();
+    app.handle_key(key(KeyCode::Char(']')));
+    app.handle_key(key(KeyCode::Char('P')));
+    let note = match &app.editor.note {
+        Some(Note::Info(what)) => what.clone(),
+        other => panic!("{other:?}"),
+    };
+    assert!(
+        note.starts_with("pictures in ") && note.contains("{step,bode}"),
+        "{note}"
+    );
+    let mut names: Vec<String> = std::fs::read_dir(&dir)
+        .expect("read")
+        .filter_map(|e| e.ok().map(|e| e.file_name().to_string_lossy().into_owned()))
+        .collect();
+    names.sort();
+    assert_eq!(names.len(), 2, "{names:?}");
+    assert!(
+        names[0].contains("-yaw-bode-") && names[1].contains("-yaw-step-"),
+        "{names:?}"
+    );
+    let step = std::fs::read_to_string(dir.join(&names[1])).expect("step");
+    // The edited gains (Kp up 10 %) over the live ones.
+    assert!(step.contains("edited: Kp 0.04125"), "the edited set");
+    assert!(step.contains("Kp 0.0375 Ki 0.139"), "the live set");
+    // A folder that is not there: said, nothing else changes.
+    app.pictures_dir = dir.join("gone");
+    app.handle_key(key(KeyCode::Char('P')));
+    assert!(
+        matches!(&app.editor.note, Some(Note::Refused(why)) if why.contains("gone")),
+        "{:?}",
+        app.editor.note
+    );
+    let _ = std::fs::remove_dir_all(&dir);
+}

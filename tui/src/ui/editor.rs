@@ -58,8 +58,10 @@ impl Widget for &EditorPanel<'_> {
             Some(Note::Info(what)) => Line::from(Span::styled(what.clone(), t.good())),
             None => Line::from(""),
         });
+        // A long note (the pictures' names) wraps.
         Paragraph::new(lines)
             .block(t.block(&title))
+            .wrap(ratatui::widgets::Wrap { trim: false })
             .render(area, buf);
     }
 }

@@ -18,6 +18,10 @@ pub(super) const KEYS: &[(&str, &str)] = &[
     ("+ - / ] [", "nudge the gain by 1 % / 10 %"),
     ("e", "type a value (Enter sends, Esc cancels)"),
     ("t", "tune the axis: a preview, Enter sends"),
+    (
+        "P",
+        "pictures: step and Bode of the live and edited gains to SVG",
+    ),
     ("Enter / Esc", "send / drop the pending gains"),
     ("h", "edits go to the twin / the hardware"),
     ("Left Right", "move the aim point in x (0.5 cm)"),
