@@ -378,6 +378,31 @@ pub fn central(values: &[f64], confidence: f64) -> (Option<f64>, Option<f64>) {
     )
 }
 
+/// Each figure's interval: its `nominal` value, and the central interval
+/// of `confidence` of its `values` over the units (taken out of them).
+pub fn intervals(
+    nominal: impl IntoIterator<Item = (&'static str, Option<f64>)>,
+    values: &mut BTreeMap<&'static str, Vec<f64>>,
+    confidence: f64,
+) -> BTreeMap<String, Interval> {
+    nominal
+        .into_iter()
+        .map(|(name, nominal)| {
+            let v = values.remove(name).unwrap_or_default();
+            let (lo, hi) = central(&v, confidence);
+            (
+                name.to_owned(),
+                Interval {
+                    nominal,
+                    lo,
+                    hi,
+                    units: v.len(),
+                },
+            )
+        })
+        .collect()
+}
+
 /// The nominal analysis of `axis` (`plant` under `gains` with
 /// `delay_ms`) and its figures over the units `std` and the request's
 /// delay std allow.
@@ -434,22 +459,7 @@ pub fn uncertainty(
             }
         }
     }
-    let intervals = figures(&nominal)
-        .into_iter()
-        .map(|(name, nominal)| {
-            let v = values.remove(name).unwrap_or_default();
-            let (lo, hi) = central(&v, req.confidence);
-            (
-                name.to_owned(),
-                Interval {
-                    nominal,
-                    lo,
-                    hi,
-                    units: v.len(),
-                },
-            )
-        })
-        .collect();
+    let intervals = intervals(figures(&nominal), &mut values, req.confidence);
     let worst = worst.map_or(
         Worst {
             params: *plant,

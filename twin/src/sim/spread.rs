@@ -178,22 +178,11 @@ pub fn step_spread(
         }
     }
     let nominal_step = nominal.0.metrics;
-    let intervals = figures_or_none(nominal_step.as_ref())
-        .into_iter()
-        .map(|(name, nominal)| {
-            let v = values.remove(name).unwrap_or_default();
-            let (lo, hi) = uncertainty::central(&v, req.confidence);
-            (
-                name.to_owned(),
-                Interval {
-                    nominal,
-                    lo,
-                    hi,
-                    units: v.len(),
-                },
-            )
-        })
-        .collect();
+    let intervals = uncertainty::intervals(
+        figures_or_none(nominal_step.as_ref()),
+        &mut values,
+        req.confidence,
+    );
     let dt = duration_s / (ENVELOPE_POINTS - 1) as f64;
     let mut envelope = Envelope {
         t_s: (0..ENVELOPE_POINTS).map(|k| k as f64 * dt).collect(),
