@@ -586,65 +586,6 @@ pub fn paper(config: &Config) -> Result<Vec<(String, Figure)>> {
     };
     let a = twin::analyze(axis, &plant, &tuned, 0.0).context("cannot analyse the loop")?;
     let hw = twin::analyze(axis, &plant, &hardware, 0.0).context("cannot analyse the loop")?;
-    let note = |f: &mut Figure, lines: Vec<String>| {
-        if let Some(p) = f.panels.first_mut() {
-            p.notes = lines;
-        }
-    };
-    let mut out = Vec::new();
-
-    let mut f13 = open_loop(config, axis, false)?;
-    let v = a.plant.velocity_step;
-    note(
-        &mut f13,
-        vec![
-            "paper (Table II): rise 0.11 s, settling 0.198 s, overshoot 0, peak 31.65 rad/s".into(),
-            format!(
-                "computed: rise {} s, settling {} s, overshoot {} %, steady state {} rad/s",
-                or_none(v.and_then(|s| s.rise_time_s), 4),
-                or_none(v.and_then(|s| s.settling_time_s), 4),
-                or_none(v.map(|s| s.overshoot_pct), 2),
-                or_none(v.map(|s| s.steady_state), 3)
-            ),
-        ],
-    );
-    f13.title = format!("Fig. 13: {}", f13.title);
-    out.push(("fig13".to_owned(), f13));
-
-    let mut f14 = open_loop(config, axis, true)?;
-    let p = a.plant.velocity_impulse;
-    note(
-        &mut f14,
-        vec![
-            "paper (Table II): peak 585 rad/s at 0.0067 s, settling 0.202 s".into(),
-            format!(
-                "computed: peak {:.1} rad/s at {:.5} s",
-                p.peak, p.peak_time_s
-            ),
-        ],
-    );
-    f14.title = format!("Fig. 14: {}", f14.title);
-    out.push(("fig14".to_owned(), f14));
-
-    let mut f15 = bode(config, axis, &unity, 0.0)?;
-    let m = a.plant.open_loop_margins;
-    note(
-        &mut f15,
-        vec![
-            "paper: GM -16.9 dB at 14.7 Hz, PM -28.7 deg at 37.1 Hz: unstable closed with Gc = 1"
-                .into(),
-            format!(
-                "computed: GM {} dB at {} Hz, PM {} deg at {} Hz",
-                or_none(m.gain_margin_db, 2),
-                or_none(m.phase_crossover_hz, 2),
-                or_none(m.phase_margin_deg, 2),
-                or_none(m.gain_crossover_hz, 2)
-            ),
-        ],
-    );
-    f15.title = "Fig. 15: the plant v_c -> theta closed with Gc = 1: Bode plot".into();
-    out.push(("fig15".to_owned(), f15));
-
     let step_words = |s: Option<twin::analysis::StepInfo>| {
         format!(
             "computed: rise {} s, settling {} s, overshoot {} %, peak {}",
@@ -663,50 +604,88 @@ pub fn paper(config: &Config) -> Result<Vec<(String, Figure)>> {
             or_none(m.gain_crossover_hz, 2)
         )
     };
+    let v = a.plant.velocity_step;
+    let p = a.plant.velocity_impulse;
     let mut paper_config = *config;
     paper_config.sim = twin::params::sim::SimParams::default();
-    let (mut f16, _) = step(&paper_config, axis, &tuned, Some(0.0), 0.6, None)?;
-    note(
-        &mut f16,
-        vec![
-            "paper (Simulation): rise 0.0119 s, settling 0.2 s, overshoot 8.47 %, peak 1.08".into(),
+    let f13 = open_loop(config, axis, false)?;
+    let f13_title = format!("Fig. 13: {}", f13.title);
+    let f14 = open_loop(config, axis, true)?;
+    let f14_title = format!("Fig. 14: {}", f14.title);
+    Ok(vec![
+        noted(
+            "13",
+            f13,
+            f13_title,
+            "paper (Table II): rise 0.11 s, settling 0.198 s, overshoot 0, peak 31.65 rad/s",
+            format!(
+                "computed: rise {} s, settling {} s, overshoot {} %, steady state {} rad/s",
+                or_none(v.and_then(|s| s.rise_time_s), 4),
+                or_none(v.and_then(|s| s.settling_time_s), 4),
+                or_none(v.map(|s| s.overshoot_pct), 2),
+                or_none(v.map(|s| s.steady_state), 3)
+            ),
+        ),
+        noted(
+            "14",
+            f14,
+            f14_title,
+            "paper (Table II): peak 585 rad/s at 0.0067 s, settling 0.202 s",
+            format!(
+                "computed: peak {:.1} rad/s at {:.5} s",
+                p.peak, p.peak_time_s
+            ),
+        ),
+        noted(
+            "15",
+            bode(config, axis, &unity, 0.0)?,
+            "Fig. 15: the plant v_c -> theta closed with Gc = 1: Bode plot".into(),
+            "paper: GM -16.9 dB at 14.7 Hz, PM -28.7 deg at 37.1 Hz: unstable closed with Gc = 1",
+            margin_words(&a.plant.open_loop_margins),
+        ),
+        noted(
+            "16",
+            step(&paper_config, axis, &tuned, Some(0.0), 0.6, None)?.0,
+            "Fig. 16: closed-loop step, the tuned PIDF".into(),
+            "paper (Simulation): rise 0.0119 s, settling 0.2 s, overshoot 8.47 %, peak 1.08",
             step_words(a.closed_loop.step),
-        ],
-    );
-    f16.title = "Fig. 16: closed-loop step, the tuned PIDF".into();
-    out.push(("fig16".to_owned(), f16));
-
-    let mut f17 = closed_bode(config, axis, &tuned, 0.0)?;
-    note(
-        &mut f17,
-        vec![
-            "paper (Simulation): GM 11.8 dB, PM 120 deg, gain crossover 15 Hz".into(),
+        ),
+        noted(
+            "17",
+            closed_bode(config, axis, &tuned, 0.0)?,
+            "Fig. 17: closed loop, the tuned PIDF: Bode plot".into(),
+            "paper (Simulation): GM 11.8 dB, PM 120 deg, gain crossover 15 Hz",
             margin_words(&a.closed_loop.margins),
-        ],
-    );
-    f17.title = "Fig. 17: closed loop, the tuned PIDF: Bode plot".into();
-    out.push(("fig17".to_owned(), f17));
-
-    let (mut f22, _) = step(&paper_config, axis, &hardware, Some(0.0), 1.0, None)?;
-    note(
-        &mut f22,
-        vec![
-            "paper (Experiment): rise 0.027 s, settling 0.54 s, overshoot 62 %, peak 1.62".into(),
+        ),
+        noted(
+            "22",
+            step(&paper_config, axis, &hardware, Some(0.0), 1.0, None)?.0,
+            "Fig. 22: closed-loop step, the gains used on the hardware".into(),
+            "paper (Experiment): rise 0.027 s, settling 0.54 s, overshoot 62 %, peak 1.62",
             step_words(hw.closed_loop.step),
-        ],
-    );
-    f22.title = "Fig. 22: closed-loop step, the gains used on the hardware".into();
-    out.push(("fig22".to_owned(), f22));
-
-    let mut f23 = bode(config, axis, &hardware, 0.0)?;
-    note(
-        &mut f23,
-        vec![
-            "paper (Experiment): GM 9.33 dB, PM 17 deg, gain crossover 9.55 Hz".into(),
+        ),
+        noted(
+            "23",
+            bode(config, axis, &hardware, 0.0)?,
+            "Fig. 23: the loop with the gains used on the hardware: Bode plot".into(),
+            "paper (Experiment): GM 9.33 dB, PM 17 deg, gain crossover 9.55 Hz",
             margin_words(&hw.closed_loop.margins),
-        ],
-    );
-    f23.title = "Fig. 23: the loop with the gains used on the hardware: Bode plot".into();
-    out.push(("fig23".to_owned(), f23));
-    Ok(out)
+        ),
+    ])
+}
+
+/// Figure `n` of the paper: `figure` under `title`, noted with what the
+/// paper printed above what is computed.
+fn noted(
+    n: &str,
+    mut figure: Figure,
+    title: String,
+    paper: &str,
+    computed: String,
+) -> (String, Figure) {
+    if let Some(p) = figure.panels.first_mut() {
+        p.notes = vec![paper.to_owned(), computed];
+    }
+    figure.title = title;
+    (format!("fig{n}"), figure)
 }
