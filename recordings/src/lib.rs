@@ -9,6 +9,7 @@ pub mod frf;
 pub mod node;
 pub mod read;
 pub mod replay;
+pub mod session;
 pub mod telemetry;
 pub mod validate;
 pub mod write;

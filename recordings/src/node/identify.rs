@@ -12,7 +12,7 @@ use twin::ident::{AmpSeries, CameraSeries, IdentOptions, Identified, Param, iden
 use twin::{Axis, Config};
 
 use crate::read::{End, Stream};
-use crate::telemetry::Telemetry;
+use crate::telemetry::{Telemetry, UnitTelemetry};
 use laser_kit::{out, outln};
 
 /// Arguments of `laser identify`.
@@ -96,33 +96,19 @@ pub fn run(args: &Args) -> Result<()> {
     let (unit, t) = telemetry
         .unit(args.unit.as_deref())
         .map_err(anyhow::Error::msg)?;
-    let amp = t.amp_sorted(args.axis);
-    if amp.is_empty() {
+    if t.amp[args.axis as usize].is_empty() {
         bail!(
             "no hw/amp/{} telemetry of unit {unit} in {}",
             args.axis,
             args.file.display()
         );
     }
-    let series = AmpSeries {
-        t_s: amp.iter().map(|a| a.t_s).collect(),
-        v_cmd: amp.iter().map(|a| a.v_cmd).collect(),
-        v_out: amp.iter().map(|a| a.v_out).collect(),
-        current_a: amp.iter().map(|a| a.current_a).collect(),
-        omega_rad_s: amp.iter().map(|a| a.omega_rad_s).collect(),
-    };
-    let px = if args.no_camera {
-        Vec::new()
+    let series = amp_series(t, args.axis);
+    let camera = if args.no_camera {
+        None
     } else {
-        t.camera_px(args.axis)
+        camera_series(t, args.axis)
     };
-    let delivery = t.camera_delivery();
-    let camera = (!px.is_empty()).then(|| CameraSeries {
-        t_s: px.iter().map(|p| p.0).collect(),
-        px: px.iter().map(|p| p.1).collect(),
-        delivery_s: delivery.s,
-        delivery_std_s: delivery.std_s,
-    });
     let options = IdentOptions {
         fixed,
         tie_kt_kb: !args.free_kt_kb,
@@ -136,17 +122,10 @@ pub fn run(args: &Args) -> Result<()> {
     )
     .with_context(|| format!("cannot identify the {} axis of unit {unit}", args.axis))?;
     if args.json {
-        let mut v = serde_json::to_value(&found)?;
-        v["axis"] = serde_json::json!(args.axis);
-        v["unit"] = serde_json::json!(unit);
-        v["trusted"] = serde_json::json!(found.trusted());
-        let messages: Vec<String> = found.problems.iter().map(ToString::to_string).collect();
-        if let Some(list) = v["problems"].as_array_mut() {
-            for (p, m) in list.iter_mut().zip(messages) {
-                p["message"] = serde_json::json!(m);
-            }
-        }
-        outln!("{}", serde_json::to_string_pretty(&v)?)?;
+        outln!(
+            "{}",
+            serde_json::to_string_pretty(&to_json(&found, args.axis, unit)?)?
+        )?;
     } else {
         out!("{}", report(&found, args.axis, unit, &args.file))?;
     }
@@ -168,6 +147,47 @@ pub fn run(args: &Args) -> Result<()> {
         tracing::info!("wrote {}", out.display());
     }
     Ok(())
+}
+
+/// The amplifier telemetry of `axis`, in time order.
+pub(crate) fn amp_series(t: &UnitTelemetry, axis: Axis) -> AmpSeries {
+    let amp = t.amp_sorted(axis);
+    AmpSeries {
+        t_s: amp.iter().map(|a| a.t_s).collect(),
+        v_cmd: amp.iter().map(|a| a.v_cmd).collect(),
+        v_out: amp.iter().map(|a| a.v_out).collect(),
+        current_a: amp.iter().map(|a| a.current_a).collect(),
+        omega_rad_s: amp.iter().map(|a| a.omega_rad_s).collect(),
+    }
+}
+
+/// The camera's positions of `axis` with the frames' delivery delay;
+/// `None` without frames of the axis.
+pub(crate) fn camera_series(t: &UnitTelemetry, axis: Axis) -> Option<CameraSeries> {
+    let px = t.camera_px(axis);
+    let delivery = t.camera_delivery();
+    (!px.is_empty()).then(|| CameraSeries {
+        t_s: px.iter().map(|p| p.0).collect(),
+        px: px.iter().map(|p| p.1).collect(),
+        delivery_s: delivery.s,
+        delivery_std_s: delivery.std_s,
+    })
+}
+
+/// What `laser identify --json` prints: the fit with its axis, unit,
+/// whether it is trusted and each problem in words.
+pub(crate) fn to_json(found: &Identified, axis: Axis, unit: &str) -> Result<serde_json::Value> {
+    let mut v = serde_json::to_value(found)?;
+    v["axis"] = serde_json::json!(axis);
+    v["unit"] = serde_json::json!(unit);
+    v["trusted"] = serde_json::json!(found.trusted());
+    let messages: Vec<String> = found.problems.iter().map(ToString::to_string).collect();
+    if let Some(list) = v["problems"].as_array_mut() {
+        for (p, m) in list.iter_mut().zip(messages) {
+            p["message"] = serde_json::json!(m);
+        }
+    }
+    Ok(v)
 }
 
 fn now_s() -> u64 {

@@ -6,7 +6,6 @@ use std::path::PathBuf;
 use crate::Recording;
 use crate::read::End;
 use anyhow::Result;
-use laser_bus::lock::Change;
 use laser_kit::{out, outln};
 use serde_json::json;
 
@@ -20,21 +19,7 @@ pub struct Args {
     pub json: bool,
 }
 
-/// Most changes listed (the newest); a longer log says how many more.
-const MAX_CHANGES: usize = 1000;
-
-/// The changes a recording holds (`twin/changes`, `hw/changes`), in the
-/// order recorded: the newest [`MAX_CHANGES`], how many in all, and how
-/// many could not be read.
-#[derive(Debug, Default)]
-pub struct Changes {
-    /// The newest, oldest first.
-    pub kept: std::collections::VecDeque<Change>,
-    /// How many the recording holds.
-    pub total: u64,
-    /// How many of them could not be read.
-    pub unreadable: u64,
-}
+pub use crate::session::Changes;
 
 /// Reads `path` once: its summary and its change log.
 pub fn read(path: &std::path::Path) -> Result<(Recording, Changes)> {
@@ -47,16 +32,7 @@ pub fn read(path: &std::path::Path) -> Result<(Recording, Changes)> {
         if !is_change {
             continue;
         }
-        changes.total += 1;
-        match serde_json::from_slice::<Change>(&m.data) {
-            Ok(c) => {
-                if changes.kept.len() == MAX_CHANGES {
-                    changes.kept.pop_front();
-                }
-                changes.kept.push_back(c);
-            }
-            Err(_) => changes.unreadable += 1,
-        }
+        changes.take(&m.data);
     }
     Ok((stream.finish(false), changes))
 }
@@ -84,13 +60,8 @@ fn changes_report(changes: &Changes) -> String {
         return s;
     }
     let _ = writeln!(s, "\nchanges ({}):", changes.total);
-    let shown = changes.kept.len() as u64;
-    if shown < changes.total - changes.unreadable {
-        let _ = writeln!(
-            s,
-            "  ({} older ones not listed)",
-            changes.total - changes.unreadable - shown
-        );
+    if changes.dropped() > 0 {
+        let _ = writeln!(s, "  ({} older ones not listed)", changes.dropped());
     }
     // What a recording says came from whoever published it: a
     // terminal's escapes in it are spelled out, never obeyed.
@@ -120,7 +91,9 @@ fn changes_report(changes: &Changes) -> String {
 
 /// The channels by unit (the second chunk of `laser/<unit>/...`; other
 /// topics under `(other)`), each unit's by topic.
-fn by_unit(rec: &Recording) -> std::collections::BTreeMap<String, Vec<&crate::read::ChannelInfo>> {
+pub(crate) fn by_unit(
+    rec: &Recording,
+) -> std::collections::BTreeMap<String, Vec<&crate::read::ChannelInfo>> {
     let mut units: std::collections::BTreeMap<String, Vec<&crate::read::ChannelInfo>> =
         std::collections::BTreeMap::new();
     for c in rec.channels.values() {
@@ -251,6 +224,7 @@ fn report(rec: &Recording, name: &str) -> String {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use laser_bus::lock::Change;
 
     #[test]
     fn a_change_log_prints_the_escapes_a_recording_holds_spelled_out() {

@@ -118,6 +118,37 @@ pub struct StepTest {
     pub model_nrmse_pct: Option<f64>,
     /// Camera frames in the window.
     pub frames: usize,
+    /// The responses compared, for a plot (not in the JSON).
+    #[serde(skip)]
+    pub curves: StepCurves,
+}
+
+/// Most points of each response [`StepCurves`] keeps.
+pub const CURVE_POINTS: usize = 800;
+
+/// The responses of one step test, each `(s after the step, cm from
+/// where it was)`, over at most [`MODEL_WINDOW_S`] and every n-th sample
+/// so that each has at most [`CURVE_POINTS`].
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct StepCurves {
+    /// The real dot (camera frames).
+    pub real: Vec<(f64, f64)>,
+    /// The twin's dot (as its controller saw it).
+    pub twin: Vec<(f64, f64)>,
+    /// The other model's (`--config`), when there is one.
+    pub model: Vec<(f64, f64)>,
+}
+
+/// The first [`MODEL_WINDOW_S`] of `t`, `y`, thinned to [`CURVE_POINTS`].
+fn curve(t: &[f64], y: &[f64]) -> Vec<(f64, f64)> {
+    let n = t.partition_point(|x| *x <= MODEL_WINDOW_S).min(y.len());
+    let every = n.div_ceil(CURVE_POINTS).max(1);
+    t[..n]
+        .iter()
+        .copied()
+        .zip(y[..n].iter().copied())
+        .step_by(every)
+        .collect()
 }
 
 /// What validation keeps of one twin state: the twin's time and mode,
@@ -330,6 +361,19 @@ pub fn validate(rec: &Recording, options: &ValidateOptions) -> Result<Validation
 /// A bad option, no twin, several units and none chosen, or no camera.
 pub fn validate_gathered(
     mut gathered: Gathered,
+    options: &ValidateOptions,
+) -> Result<Validation, ValidateError> {
+    validate_unit(&mut gathered, options)
+}
+
+/// Validates one unit of a recording taken in with [`Gathered::take`],
+/// taking that unit's streams out of `gathered` (the others stay for
+/// their own validation).
+///
+/// # Errors
+/// A bad option, no twin, several units and none chosen, or no camera.
+pub fn validate_unit(
+    gathered: &mut Gathered,
     options: &ValidateOptions,
 ) -> Result<Validation, ValidateError> {
     let min_step = options.min_step_cm;
@@ -559,6 +603,7 @@ fn axis_tests(
             // A step's response is over within seconds; the rest of a long
             // window costs simulation and adds nothing.
             .and_then(|(m, g)| model_response(m, g, axis, step, (end - at).min(MODEL_WINDOW_S)));
+        let model_curve = other.as_ref().map_or_else(Vec::new, |m| curve(&m.t, &m.v));
         let (model_info, model_nrmse_pct) = other.map_or((None, None), |m| {
             let diffs: Vec<f64> = frames
                 .iter()
@@ -582,6 +627,11 @@ fn axis_tests(
             model: model_info,
             model_nrmse_pct,
             frames: frames.len(),
+            curves: StepCurves {
+                real: curve(&real_t, &real_y),
+                twin: curve(&twin_t, &twin_y),
+                model: model_curve,
+            },
         });
     }
     tests

@@ -79,6 +79,10 @@ enum Command {
     /// The measured frequency response of a recorded excitation, beside
     /// the model's, with the margins read off the measured loop.
     Frf(recordings::node::frf::Args),
+    /// A recorded session as one self-contained HTML page (or its numbers
+    /// as JSON): model, gains and changes, step tests, frequency response,
+    /// identification, camera, pixel error.
+    Report(recordings::node::report::Args),
     /// Record the bus to an MCAP file.
     Record(recordings::node::record::Args),
     /// Publish a recording back onto the bus with its original spacing.
@@ -167,6 +171,7 @@ fn main() -> ExitCode {
         Some(Command::Validate(args)) => recordings::node::validate::run(&args),
         Some(Command::Identify(args)) => recordings::node::identify::run(&args),
         Some(Command::Frf(args)) => recordings::node::frf::run(&args),
+        Some(Command::Report(args)) => recordings::node::report::run(&args),
         Some(Command::Info(args)) => recordings::node::info::run(&args),
         Some(Command::Replay(args)) => recordings::node::replay::run(&args),
         Some(Command::Schema(args)) => twin_node::cli::schema::run(&args),

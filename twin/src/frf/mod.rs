@@ -16,8 +16,11 @@ use nalgebra::Complex;
 use serde::{Deserialize, Serialize};
 
 mod fft;
+mod psd;
 #[cfg(test)]
 mod tests;
+
+pub use psd::{Psd, Spectrum};
 
 /// Widest gap between samples that [`resample`] interpolates across, in
 /// grid steps.

@@ -34,7 +34,9 @@ use thiserror::Error;
 
 pub use data::{MIN_FRAMES, MIN_SAMPLES};
 pub use param::{Param, UnknownParam};
-pub use report::{CameraFrames, Estimate, FitProblem, Identified, LatencyEstimate};
+pub use report::{
+    CameraFrames, Estimate, FitProblem, Identified, LatencyEstimate, RESIDUAL_POINTS,
+};
 
 use crate::params::{InvalidValue, PlantParams};
 use data::Channel;
@@ -278,6 +280,7 @@ pub fn identify(
         });
     }
     let mut fit_pct = BTreeMap::new();
+    let mut residuals = BTreeMap::new();
     for (channel, e) in fit::errors(&plant, &data, fit::Blocks::Chain, Some(&fitted.weights)) {
         let measured = match channel {
             Channel::V => &amp.v_out,
@@ -295,6 +298,16 @@ pub fn identify(
             });
         }
         fit_pct.insert(channel.key(), nrmse_pct);
+        let times = data
+            .segments
+            .iter()
+            .flat_map(Clone::clone)
+            .map(|k| amp.t_s[k]);
+        let every = e.len().div_ceil(report::RESIDUAL_POINTS).max(1);
+        residuals.insert(
+            channel.key(),
+            times.zip(e.iter().copied()).step_by(every).collect(),
+        );
     }
     let mut found = Identified {
         samples: data.segments.iter().map(ExactSizeIterator::len).sum(),
@@ -307,6 +320,7 @@ pub fn identify(
         warnings,
         problems,
         correlations: BTreeMap::new(),
+        residuals,
     };
     found.correlations = fitted
         .log_corr

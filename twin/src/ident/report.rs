@@ -172,7 +172,16 @@ pub struct Identified {
     /// (`"j_kg_m2,b_nm_s_per_rad"`), of those with a standard deviation
     /// (from the same covariance, of their logarithms).
     pub correlations: BTreeMap<String, f64>,
+    /// The residuals behind `fit_pct` (measured minus model), `(t_s,
+    /// residual)` in the signal's unit, every n-th sample so that each
+    /// has at most [`RESIDUAL_POINTS`]: what a plot of the fit draws.
+    /// Not in the JSON.
+    #[serde(skip)]
+    pub residuals: BTreeMap<&'static str, Vec<(f64, f64)>>,
 }
+
+/// Most residuals [`Identified::residuals`] keeps of a signal.
+pub const RESIDUAL_POINTS: usize = 2000;
 
 impl Identified {
     /// Whether nothing flags the fit: no [`FitProblem`].

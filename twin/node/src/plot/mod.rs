@@ -295,6 +295,25 @@ fn stretches(points: &[(f64, f64)]) -> Vec<Vec<(f64, f64)>> {
     out
 }
 
+/// How the ticks of an axis spanning `span` read: enough decimals for
+/// ticks about a tenth of the span apart, in powers of ten when that
+/// takes more than four.
+fn tick_format(span: f64) -> impl Fn(f64) -> String {
+    let step = (span / 10.0).abs();
+    let digits = if step > 0.0 && step.is_finite() {
+        (-step.log10().floor()).max(0.0) as usize
+    } else {
+        1
+    };
+    move |v: f64| {
+        if digits > 4 {
+            format!("{v:.1e}")
+        } else {
+            format!("{v:.digits$}")
+        }
+    }
+}
+
 /// One panel, with its legend when asked.
 fn draw_panel<'a, X>(
     mut chart: ChartContext<'a, SVGBackend<'a>, Cartesian2d<X, RangedCoordf64>>,
@@ -304,8 +323,14 @@ fn draw_panel<'a, X>(
 where
     X: Ranged<ValueType = f64> + ValueFormatter<f64>,
 {
+    let y_tick = {
+        let r = chart.y_range();
+        tick_format(r.end - r.start)
+    };
+    let y_fmt = |v: &f64| y_tick(*v);
     chart
         .configure_mesh()
+        .y_label_formatter(&y_fmt)
         .x_desc(panel.x_label.as_str())
         .y_desc(panel.y_label.as_str())
         .label_style(("sans-serif", px(13)))
