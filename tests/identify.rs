@@ -352,6 +352,44 @@ async fn an_excited_recording_gives_back_the_gimbals_plant_and_both_loops() {
         );
     }
 
+    // The report of the session holds the same numbers: the steps beside
+    // the fitted model as validate gives them, both loops as frf, the
+    // identification as identify (from the paper's plant).
+    let fitted_s = fitted.to_string_lossy().into_owned();
+    let report = laser_json(&["report", &file_s, "--config", &fitted_s, "--json"]);
+    let u = &report["reports"][0];
+    assert_eq!(u["steps"], v);
+    assert_eq!(u["frf"]["yaw"], twin_frf);
+    assert_eq!(
+        u["frf_hw"]["yaw"],
+        laser_json(&["frf", &file_s, "--json", "--source", "hw"])
+    );
+    assert_eq!(
+        u["identify"]["yaw"],
+        laser_json(&["identify", &file_s, "--axis", "yaw", "--json"])
+    );
+    assert!(
+        u["fitted"]["identified"]
+            .as_str()
+            .is_some_and(|l| l.starts_with("# identified: yaw from")),
+        "{}",
+        u["fitted"]
+    );
+    let page = dir.join("excited.html");
+    let page_s = page.to_string_lossy().into_owned();
+    let out = laser(&["report", &file_s, "--config", &fitted_s, "-o", &page_s]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let html = std::fs::read_to_string(&page).expect("the page");
+    assert!(
+        html.contains("fitted model") && html.contains("loop of") && html.contains("PM "),
+        "the steps with the fitted model, the measured loop and its margins"
+    );
+    crate::report_cli::browser_opens(&page, &dir.join("excited.png"));
+
     // What the user reads.
     let out = laser(&["identify", &file_s]);
     let text = String::from_utf8_lossy(&out.stdout);

@@ -14,6 +14,7 @@ mod identify;
 mod layering;
 mod python_control;
 mod record_cli;
+mod report_cli;
 mod router_cli;
 mod secure_bus;
 mod security;

@@ -1,6 +1,8 @@
 #!/usr/bin/env sh
 # Prepares what the test suite needs besides Rust: a Python virtual
-# environment in .venv with the peers the tests compare against.
+# environment in .venv with the peers the tests compare against, and a
+# headless browser (Debian's `chromium`) that opens the pages and pictures
+# the tools write.
 set -eu
 cd "$(dirname "$0")/.."
 if [ ! -x .venv/bin/python ]; then
@@ -8,3 +10,12 @@ if [ ! -x .venv/bin/python ]; then
 fi
 .venv/bin/python -m pip install --quiet --disable-pip-version-check -r tests/python/requirements.txt
 .venv/bin/python -c "import control; print('python-control', control.__version__, 'ready in .venv')"
+if ! command -v chromium >/dev/null 2>&1; then
+    as_root=""
+    [ "$(id -u)" = 0 ] || as_root="sudo"
+    # Without it the browser tests say they were skipped, and why.
+    { $as_root apt-get update -qq &&
+        DEBIAN_FRONTEND=noninteractive $as_root apt-get install -y -q chromium >/dev/null; } ||
+        echo "setup: chromium could not be installed: the browser checks will be skipped"
+fi
+command -v chromium >/dev/null 2>&1 && echo "chromium ready: $(command -v chromium)" || true

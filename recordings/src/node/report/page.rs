@@ -409,11 +409,28 @@ fn steps(o: &mut String, steps: &Section<Validation>) {
                 dashed: false,
             },
         ];
+        let mut notes = Vec::new();
         if !t.curves.model.is_empty() {
+            // A model that runs away would flatten the measured response
+            // to a line: past three steps it leaves the plot, and says so.
+            let bound = 3.0 * t.step_cm.abs();
+            let mut points = upto(&t.curves.model);
+            let away = points.iter().filter(|p| p.1.abs() > bound).count();
+            for p in &mut points {
+                if p.1.abs() > bound {
+                    p.1 = f64::NAN;
+                }
+            }
+            if away > 0 {
+                notes.push(format!(
+                    "the fitted model leaves the plot (beyond 3 steps; overshoot {} %)",
+                    os(t.model.as_ref())
+                ));
+            }
             series.push(Series {
                 label: "fitted model".to_owned(),
                 role: Role::Fitted,
-                points: upto(&t.curves.model),
+                points,
                 dashed: true,
             });
         }
@@ -430,6 +447,7 @@ fn steps(o: &mut String, steps: &Section<Validation>) {
                 y_label: "dot displacement (cm)".to_owned(),
                 series,
                 levels: vec![(t.step_cm, "aim".to_owned())],
+                notes,
                 ..Panel::default()
             }],
         };

@@ -1,0 +1,311 @@
+//! `laser report`: the page and the numbers of a recorded session. The
+//! numbers are those of `laser validate`, `laser identify` and `laser
+//! frf` on the same file, and those Python's mcap and numpy compute from
+//! it; the page opens in headless Chromium with no console message and no
+//! request outside the file; a recording with nothing to report, and one
+//! cut short, say so.
+
+use std::path::Path;
+use std::process::Command;
+
+use serde_json::Value;
+
+use crate::support::{laser, laser_json, python, repo_root, scratch};
+
+/// What `tests/python/report_check.py` computes of `file`.
+fn python_numbers(file: &Path) -> Value {
+    let out = Command::new(python())
+        .arg(repo_root().join("tests/python/report_check.py"))
+        .arg(file)
+        .output()
+        .expect("python runs");
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    serde_json::from_slice(&out.stdout).expect("JSON")
+}
+
+/// The page opened in headless Chromium: no console message, no request
+/// besides the page, a screenshot with something on it. Skipped, saying
+/// why, without a browser.
+pub(crate) fn browser_opens(page: &Path, shot: &Path) {
+    let out = Command::new(python())
+        .arg(repo_root().join("tests/python/browser_check.py"))
+        .arg(page)
+        .arg(shot)
+        .output()
+        .expect("python runs");
+    if out.status.code() == Some(2) {
+        eprintln!(
+            "skipped the browser check of {}: {}",
+            page.display(),
+            String::from_utf8_lossy(&out.stdout).trim()
+        );
+        return;
+    }
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let seen: Value = serde_json::from_slice(&out.stdout).expect("JSON");
+    assert_eq!(seen["exit"], 0, "{seen}");
+    assert_eq!(seen["console"], serde_json::json!([]), "console: {seen}");
+    assert_eq!(seen["requests"], serde_json::json!([]), "requests: {seen}");
+    let inked = seen["inked"].as_f64().expect("inked");
+    assert!(inked > 0.01, "a blank screenshot ({inked} inked): {seen}");
+}
+
+/// Nothing in the page fetches anything or runs anything.
+fn self_contained(html: &str) {
+    let lower = html.to_lowercase();
+    for bad in [
+        "<script",
+        " src=",
+        "url(",
+        "@import",
+        "href=\"http",
+        "<link",
+    ] {
+        assert!(!lower.contains(bad), "{bad} in the page");
+    }
+}
+
+fn write_report(file: &Path, page: &Path, extra: &[&str]) -> String {
+    let _ = std::fs::remove_file(page);
+    let f = file.to_string_lossy();
+    let p = page.to_string_lossy();
+    let mut args = vec!["report", f.as_ref(), "-o", p.as_ref()];
+    args.extend(extra);
+    let out = laser(&args);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    std::fs::read_to_string(page).expect("the page")
+}
+
+#[test]
+fn the_report_of_the_sample_holds_what_validate_identify_and_the_file_say() {
+    let dir = scratch("report-sample");
+    let sample = repo_root().join("recordings/sample.mcap");
+    let s = sample.to_string_lossy().into_owned();
+    let r = laser_json(&["report", &s, "--json"]);
+    assert_eq!(r["complete"], true, "{}", r["problem"]);
+    let reports = r["reports"].as_array().expect("reports");
+    assert_eq!(reports.len(), 1);
+    let u = &reports[0];
+    let unit = u["unit"].as_str().expect("unit");
+    assert_eq!(u["model"]["name"], "paper");
+
+    // The step tests exactly as `laser validate --json` gives them.
+    let v = laser_json(&["validate", &s, "--json"]);
+    assert_eq!(u["steps"], v);
+    assert_eq!(v["tests"].as_array().map(Vec::len), Some(3), "{v}");
+    // The identification exactly as `laser identify --json`.
+    for axis in ["yaw", "pitch"] {
+        let i = laser_json(&["identify", &s, "--axis", axis, "--json"]);
+        assert_eq!(u["identify"][axis], i, "{axis}");
+    }
+    // The camera's latency as validate measures it; its frames, the lost
+    // ones and the pixel error as Python counts them in the file.
+    assert_eq!(u["camera"]["latency_ms"], v["camera_latency_ms"]);
+    let py = &python_numbers(&sample)[unit];
+    for key in ["frames", "found", "lost"] {
+        assert_eq!(u["camera"][key], py[key], "{key}");
+    }
+    assert!(
+        py["lost"].as_u64() > Some(0),
+        "the sample lost frames: {py}"
+    );
+    let counts: u64 = u["camera"]["histogram"]["counts"]
+        .as_array()
+        .expect("histogram")
+        .iter()
+        .filter_map(Value::as_u64)
+        .sum();
+    assert_eq!(Some(counts), u["camera"]["latency_ms"]["frames"].as_u64());
+    for axis in ["yaw", "pitch"] {
+        let ours = &u["pixel_error"][axis];
+        let theirs = &py["pixel_error"][axis];
+        assert_eq!(ours["samples"], theirs["samples"], "{axis}");
+        for key in ["rms_px", "max_abs_px"] {
+            let (a, b) = (ours[key].as_f64(), theirs[key].as_f64());
+            assert!(
+                a.zip(b).is_some_and(|(a, b)| (a - b).abs() < 1e-9),
+                "{axis} {key}: {a:?} against {b:?}"
+            );
+        }
+        assert!(ours["spectrum"]["segments"].as_u64() > Some(0), "{ours}");
+    }
+    // No excitation: said, with the frequency response's own reason.
+    assert!(
+        u["frf"]["yaw"]["missing"]
+            .as_str()
+            .is_some_and(|m| m.contains("no excitation")),
+        "{}",
+        u["frf"]
+    );
+    assert!(
+        u["missing"].as_array().is_some_and(|m| m.iter().any(|x| x
+            .as_str()
+            .is_some_and(|x| x.contains("frequency response of yaw")))),
+        "{}",
+        u["missing"]
+    );
+    // The gains changed once in the demo: two gain sets.
+    assert_eq!(
+        u["gains"]["kept"].as_array().map(Vec::len),
+        Some(2),
+        "{}",
+        u["gains"]
+    );
+
+    // The page: every section, the tests' numbers, nothing fetched.
+    let page = dir.join("sample.html");
+    let html = write_report(&sample, &page, &[]);
+    self_contained(&html);
+    for id in [
+        "model",
+        "gains",
+        "steps",
+        "frf",
+        "identify",
+        "camera",
+        "pixel-error",
+        "missing",
+    ] {
+        assert!(
+            html.contains(&format!("<h3 id=\"{id}\">")),
+            "no section {id}"
+        );
+    }
+    for t in v["tests"].as_array().expect("tests") {
+        let nrmse = t["nrmse_pct"].as_f64().expect("an NRMSE");
+        assert!(
+            html.contains(&format!("<td>{nrmse:.1}</td>")),
+            "NRMSE {nrmse:.1} not in the page"
+        );
+    }
+    assert_eq!(
+        html.matches("<figure><svg").count(),
+        3 + 2 + 1 + 1,
+        "figures: 3 steps, 2 residual sets, latency, spectrum"
+    );
+    assert!(html.contains("no excitation (twin/excite) in this recording"));
+    browser_opens(&page, &dir.join("sample.png"));
+}
+
+#[test]
+fn a_recording_with_nothing_to_report_and_one_cut_short_say_so() {
+    let dir = scratch("report-empty");
+    let sample = repo_root().join("recordings/sample.mcap");
+    // The twin alone before its first step: no step, no excitation, no
+    // hardware.
+    let quiet = dir.join("quiet.mcap");
+    let out = Command::new(python())
+        .arg(repo_root().join("tests/python/report_check.py"))
+        .arg(&sample)
+        .args(["--keep", "twin/state,twin/info", "--until-s", "0.9", "-o"])
+        .arg(&quiet)
+        .output()
+        .expect("python runs");
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let r = laser_json(&["report", &quiet.to_string_lossy(), "--json"]);
+    let missing = r["reports"][0]["missing"].as_array().expect("missing");
+    for what in [
+        "step tests",
+        "frequency response of yaw",
+        "identification of yaw",
+        "camera",
+    ] {
+        assert!(
+            missing
+                .iter()
+                .any(|m| m.as_str().is_some_and(|m| m.starts_with(what))),
+            "{what} not said missing: {missing:?}"
+        );
+    }
+    let page = dir.join("quiet.html");
+    let html = write_report(&quiet, &page, &[]);
+    self_contained(&html);
+    assert!(html.contains("no hw/camera frames") && html.contains("no hw/amp/yaw telemetry"));
+    browser_opens(&page, &dir.join("quiet.png"));
+
+    // Topics of no unit: a page that says there is nothing.
+    let lines = dir.join("other.jsonl");
+    std::fs::write(
+        &lines,
+        "{\"topic\": \"notes\", \"t_s\": 1.0, \"text\": \"hello\"}\n",
+    )
+    .expect("write");
+    let other = dir.join("other.mcap");
+    let out = Command::new(python())
+        .arg(repo_root().join("tests/python/write_foreign_mcap.py"))
+        .arg(&lines)
+        .arg(&other)
+        .output()
+        .expect("python runs");
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let html = write_report(&other, &dir.join("other.html"), &[]);
+    assert!(html.contains("nothing to report"), "{html}");
+
+    // Cut short: what was read is reported, and the break is said.
+    let bytes = std::fs::read(&sample).expect("sample");
+    let cut = dir.join("cut.mcap");
+    std::fs::write(&cut, &bytes[..bytes.len() * 6 / 10]).expect("write");
+    let r = laser_json(&["report", &cut.to_string_lossy(), "--json"]);
+    assert_eq!(r["complete"], false);
+    assert!(r["problem"].is_string(), "{r}");
+    let tests = r["reports"][0]["steps"]["tests"]
+        .as_array()
+        .map_or(0, Vec::len);
+    assert!(
+        (1..=3).contains(&tests),
+        "{tests} step tests in 60 % of the file"
+    );
+    let html = write_report(&cut, &dir.join("cut.html"), &[]);
+    assert!(
+        html.contains("This recording is cut short"),
+        "no word of the break"
+    );
+
+    // Bad arguments: refused with the reason, nothing written.
+    let out = laser(&[
+        "report",
+        &sample.to_string_lossy(),
+        "--unit",
+        "nobody",
+        "--json",
+    ]);
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        err.contains("no unit nobody") && err.contains("gm6"),
+        "{err}"
+    );
+    let out = laser(&["report", &dir.join("absent.mcap").to_string_lossy()]);
+    assert!(!out.status.success());
+    let out = laser(&[
+        "report",
+        &sample.to_string_lossy(),
+        "-o",
+        &cut.to_string_lossy(),
+    ]);
+    assert!(!out.status.success(), "wrote over a recording");
+    assert_eq!(
+        std::fs::read(&cut).expect("cut").len(),
+        bytes.len() * 6 / 10
+    );
+}
