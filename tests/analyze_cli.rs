@@ -1084,7 +1084,66 @@ fn the_loops_pictures_say_the_figures_analyze_gives() {
     assert_one_line_error(&["plot", "--paper", "-o", &f], "exists: give --force");
     // A file that is there, a name that is not SVG, a silly size: said.
     assert_one_line_error(&["plot", "step", "-o", &s], "exists: give --force");
-    assert_one_line_error(&["plot", "step", "-o", "x.png"], "writes SVG");
+    assert_one_line_error(&["plot", "step", "-o", "x.jpg"], "writes SVG or PNG");
+    // As PNG: images of the size asked with the curves and words on them
+    // (read back with OpenCV).
+    let pngs = dir.join("pngs");
+    let _ = std::fs::remove_dir_all(&pngs);
+    let out = laser(&["plot", "--paper", "--png", "-o", &pngs.to_string_lossy()]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let bode_png = dir.join("bode.png");
+    let out = laser(&[
+        "plot",
+        "bode",
+        "-o",
+        &bode_png.to_string_lossy(),
+        "--force",
+        "--width",
+        "640",
+        "--height",
+        "480",
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let look = std::process::Command::new(crate::support::python())
+        .args([
+            "-c",
+            "import sys, cv2, numpy as np\n\
+             for f in sys.argv[1:]:\n    \
+             i = cv2.imread(f)\n    \
+             print(f, i.shape[1], i.shape[0], float(np.mean(np.any(i < 200, axis=2))))",
+        ])
+        .arg(&bode_png)
+        .args(
+            (["13", "14", "15", "16", "17", "22", "23"]).map(|n| pngs.join(format!("fig{n}.png"))),
+        )
+        .output()
+        .expect("python runs");
+    assert!(
+        look.status.success(),
+        "{}",
+        String::from_utf8_lossy(&look.stderr)
+    );
+    let seen = String::from_utf8_lossy(&look.stdout);
+    assert_eq!(seen.lines().count(), 8, "{seen}");
+    for line in seen.lines() {
+        let w: Vec<&str> = line.split_whitespace().collect();
+        let size = if line.contains("bode.png") {
+            ["640", "480"]
+        } else {
+            ["900", "600"]
+        };
+        assert_eq!(&w[1..3], &size, "{line}");
+        let inked: f64 = w[3].parse().expect("a share");
+        assert!((0.01..0.5).contains(&inked), "{line}: not a drawn picture");
+    }
     assert_one_line_error(
         &["plot", "bode", "-o", &b, "--force", "--width", "5"],
         "must be from 100 to 20000",

@@ -309,3 +309,44 @@ fn a_recording_with_nothing_to_report_and_one_cut_short_say_so() {
         bytes.len() * 6 / 10
     );
 }
+
+#[test]
+fn a_long_recording_is_read_in_detail_for_its_first_stretch_only_and_says_so() {
+    let sample = repo_root().join("recordings/sample.mcap");
+    let s = sample.to_string_lossy().into_owned();
+    let whole = laser_json(&["report", &s, "--json"]);
+    let part = laser_json(&["report", &s, "--json", "--detail-s", "5"]);
+    assert_eq!(whole["past_detail"], 0);
+    assert!(
+        part["past_detail"].as_u64() > Some(1000),
+        "{}",
+        part["past_detail"]
+    );
+    let tests = |r: &Value| {
+        r["reports"][0]["steps"]["tests"]
+            .as_array()
+            .map_or(0, Vec::len)
+    };
+    assert_eq!(tests(&whole), 3);
+    // The steps at 1 s and 4 s are in the first 5 s; the one at 8 s is not.
+    assert_eq!(tests(&part), 2);
+    let first = &part["reports"][0]["missing"][0];
+    assert!(
+        first
+            .as_str()
+            .is_some_and(|m| m.contains("the first 5 s of 12 s")),
+        "{first}"
+    );
+    // The bounded figures still cover the whole file.
+    for key in ["rms_px", "samples"] {
+        assert_eq!(
+            part["reports"][0]["pixel_error"]["yaw"][key],
+            whole["reports"][0]["pixel_error"]["yaw"][key],
+            "{key}"
+        );
+    }
+    assert_eq!(part["reports"][0]["gains"], whole["reports"][0]["gains"]);
+    let out = laser(&["report", &s, "--detail-s", "0"]);
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("--detail-s 0"));
+}

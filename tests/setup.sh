@@ -10,12 +10,16 @@ if [ ! -x .venv/bin/python ]; then
 fi
 .venv/bin/python -m pip install --quiet --disable-pip-version-check -r tests/python/requirements.txt
 .venv/bin/python -c "import control; print('python-control', control.__version__, 'ready in .venv')"
-if ! command -v chromium >/dev/null 2>&1; then
+# A headless browser for the pages, and a font for the PNG pictures' words.
+need=""
+command -v chromium >/dev/null 2>&1 || need="chromium"
+find /usr/share/fonts -name '*.ttf' 2>/dev/null | grep -q . || need="$need fonts-dejavu-core"
+if [ -n "$need" ]; then
     as_root=""
     [ "$(id -u)" = 0 ] || as_root="sudo"
-    # Without it the browser tests say they were skipped, and why.
+    # Without them the browser tests say they were skipped, and why.
     { $as_root apt-get update -qq &&
-        DEBIAN_FRONTEND=noninteractive $as_root apt-get install -y -q chromium >/dev/null; } ||
-        echo "setup: chromium could not be installed: the browser checks will be skipped"
+        DEBIAN_FRONTEND=noninteractive $as_root apt-get install -y -q $need >/dev/null; } ||
+        echo "setup: $need could not be installed: the browser checks will be skipped"
 fi
 command -v chromium >/dev/null 2>&1 && echo "chromium ready: $(command -v chromium)" || true

@@ -163,6 +163,171 @@ fn through_zenoh(payloads: &[Vec<u8>], rate_hz: f64) -> Result<(Duration, u64, u
     })
 }
 
+/// Writes a session of `seconds` to `path` as a twin with its gimbal at
+/// 1 kHz would leave it: `twin/info` every 2 s, `twin/state` and both
+/// axes' `hw/amp` every millisecond, `hw/camera` at 30 Hz (1 ms late),
+/// a 1 cm step of each axis's aim point every 5 s, back and forth. The gimbal
+/// is a second simulation of the same plant on its own clock (1000 s
+/// ahead), with a little sensor noise, so that it can be identified.
+///
+/// # Errors
+/// The file cannot be written.
+pub fn write_session(path: &std::path::Path, seconds: f64) -> Result<u64> {
+    use laser_bus::hw::{HwAmp, HwCamera};
+    // The controller at 1 kHz, its command held in between (as a real
+    // target computes it).
+    let config = twin::Config::from_toml(
+        &twin::params::PAPER_TOML.replace("profile = \"paper\"", "profile = \"dspace\""),
+        "the bench session",
+    )?;
+    let mut twin = Sim::new(&config)?;
+    let mut gimbal = Sim::new(&config)?;
+    let center = config.screen.center_cm();
+    let cm_per_px = config.screen.cm_per_px();
+    let timing = *twin.timing();
+    let mut rec = Recorder::create(path, &RecordOptions::default())?;
+    let mut rng = twin::rng::Noise::new(7);
+    let t0 = 1_700_000_000_000_000_000u64;
+    let mut n = 0u64;
+    let mut put = |rec: &mut Recorder, key: &str, payload: Vec<u8>, log_s: f64| -> Result<()> {
+        let t = t0 + (log_s * 1e9) as u64;
+        n += 1;
+        rec.write(&Incoming {
+            key: format!("laser/bench/{key}"),
+            payload,
+            log_time_ns: t,
+            publish_time_ns: t,
+        })?;
+        Ok(())
+    };
+    let steps_per_ms = (1e-3 / timing.plant_dt_s).round().max(1.0) as u64;
+    let ms = (seconds * 1000.0) as u64;
+    let mut frame = 0u64;
+    for k in 0..ms {
+        let t = k as f64 * 1e-3;
+        for (axis, at) in [(twin::Axis::Yaw, 2500), (twin::Axis::Pitch, 4000)] {
+            if k % 5000 == at {
+                let aim = if (k / 5000) % 2 == 0 {
+                    center + 1.0
+                } else {
+                    center
+                };
+                twin.set_aim(axis, aim)?;
+                gimbal.set_aim(axis, aim)?;
+            }
+        }
+        if k % 2000 == 0 {
+            let info = laser_bus::TwinInfo {
+                unit: "bench".into(),
+                version: "bench".into(),
+                mode: Mode::Running,
+                t_s: twin.state().t_s,
+                state_rate_hz: 1000.0,
+                diverged: false,
+                delay_ms: timing.equivalent_delay_ms(),
+                timing,
+                config: *twin.config(),
+                model: laser_bus::ModelInfo::default(),
+            };
+            put(&mut rec, "twin/info", serde_json::to_vec(&info)?, t)?;
+        }
+        twin.run(steps_per_ms);
+        // Measured now, with the command its controller computes now.
+        let g = gimbal.state();
+        gimbal.run(1);
+        let cmd = gimbal.state();
+        gimbal.run(steps_per_ms - 1);
+        let st = twin.state();
+        put(
+            &mut rec,
+            "twin/state",
+            serde_json::to_vec(&StateMsg::new(k, Mode::Running, &st))?,
+            t + 1e-3,
+        )?;
+        let hw_t = 1000.0 + g.t_s;
+        for (axis, a, c) in [
+            (twin::Axis::Yaw, &g.yaw, &cmd.yaw),
+            (twin::Axis::Pitch, &g.pitch, &cmd.pitch),
+        ] {
+            let amp = HwAmp {
+                t_s: hw_t,
+                v_cmd: c.v_c,
+                v_out: a.v_pwm + 1e-6 * rng.gaussian(),
+                current_a: a.current_a + 1e-7 * rng.gaussian(),
+                omega_rad_s: a.omega_rad_s + 1e-6 * rng.gaussian(),
+            };
+            let topic = format!("hw/amp/{axis}");
+            put(&mut rec, &topic, serde_json::to_vec(&amp)?, t + 1e-3)?;
+        }
+        if k % 33 == 0 {
+            frame += 1;
+            let px = |a: &twin::sim::AxisState| a.dot_cm.map(|d| d / cm_per_px);
+            let c = HwCamera {
+                t_s: hw_t,
+                frame,
+                x_px: px(&g.yaw),
+                y_px: px(&g.pitch),
+                found: px(&g.yaw).is_some(),
+            };
+            put(&mut rec, "hw/camera", serde_json::to_vec(&c)?, t + 2e-3)?;
+        }
+        if (k + 1) % 100_000 == 0 {
+            rec.flush()?;
+        }
+    }
+    rec.finish()?;
+    Ok(n)
+}
+
+/// The report of a 60 s session at 1 kHz ([`write_session`]), median of
+/// `rounds` (at least 3).
+fn report_figure(rounds: usize) -> Result<Figure> {
+    let path = scratch_file("session.mcap");
+    write_session(&path, 60.0)?;
+    let args = super::report::Args {
+        file: path.clone(),
+        unit: None,
+        config: None,
+        output: None,
+        json: false,
+        detail_s: super::report::DETAIL_S,
+    };
+    let mut times = Vec::new();
+    for _ in 0..rounds.max(3) {
+        let start = Instant::now();
+        let r = super::report::make(&args)?;
+        let page = super::report::page_of(&r)?;
+        times.push(start.elapsed().as_secs_f64() * 1e3);
+        let tests = r.reports.first().and_then(|u| match &u.steps {
+            super::report::Section::Found(v) => Some(v.tests.len()),
+            super::report::Section::Missing { .. } => None,
+        });
+        let identified = r.reports.first().map_or(0, |u| {
+            u.identify
+                .values()
+                .filter(|i| matches!(i, super::report::Section::Found(_)))
+                .count()
+        });
+        if tests != Some(24) || identified != 2 || page.len() < 10_000 {
+            bail!(
+                "the bench session's report has {tests:?} step tests (not 24) and {identified} \
+                 axes identified (not 2)"
+            );
+        }
+    }
+    let _ = std::fs::remove_file(&path);
+    times.sort_by(f64::total_cmp);
+    Ok(Figure {
+        name: "report: a 60 s session at 1 kHz (24 steps, both axes identified) to HTML",
+        median: times[times.len() / 2],
+        min: times[0],
+        unit: "ms",
+        batch: 1,
+        target: 2000.0,
+        better: twin::bench::Better::Lower,
+    })
+}
+
 /// The figures, with `1/divide` of the messages.
 pub fn figures(divide: usize) -> Result<Vec<Figure>> {
     let payloads = state_payloads(200_000 / divide.max(1))?;
@@ -212,5 +377,6 @@ pub fn figures(divide: usize) -> Result<Vec<Figure>> {
         "msg/s",
         50_000.0,
     )));
+    out.push(report_figure(if divide > 1 { 3 } else { 5 })?);
     Ok(out)
 }

@@ -13,4 +13,4 @@ pub mod replay;
 pub mod report;
 pub mod validate;
 
-pub use bench::figures;
+pub use bench::{figures, write_session};

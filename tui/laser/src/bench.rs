@@ -33,10 +33,28 @@ pub(crate) struct Args {
     /// How long the soak runs, s (10 minutes by default).
     #[arg(long, value_name = "S", default_value_t = 600.0)]
     pub soak_s: f64,
+    /// Write the session the report's figure is measured on (a twin and
+    /// its gimbal at 1 kHz) to this MCAP file and stop: for a look, or
+    /// a longer one with --session-s.
+    #[arg(long, value_name = "FILE.mcap")]
+    pub session_out: Option<std::path::PathBuf>,
+    /// How long that session is, s.
+    #[arg(long, value_name = "S", default_value_t = 60.0)]
+    pub session_s: f64,
 }
 
 /// Runs `laser bench`.
 pub(crate) fn run(args: &Args) -> Result<()> {
+    if let Some(path) = &args.session_out {
+        let seconds = laser_kit::connect::seconds("--session-s", args.session_s, 24.0 * 3600.0)?
+            .as_secs_f64();
+        if path.exists() {
+            anyhow::bail!("{}: exists: not overwriting it", path.display());
+        }
+        let n = recordings::node::write_session(path, seconds)?;
+        outln!("wrote {} ({n} messages, {seconds} s)", path.display())?;
+        return Ok(());
+    }
     let divide = if args.quick { 10 } else { 1 };
     let named = |part: &str| args.only.iter().any(|p| p == part);
     let wanted = |part: &str| args.only.is_empty() || named(part);

@@ -27,6 +27,31 @@ pub fn figures(rounds: usize, divide: usize) -> Result<Vec<Figure>> {
         timed,
         50.0,
     ));
+    // One Bode plot of the paper's loop, computed and drawn to SVG.
+    let paper = twin::Config::default();
+    let gains = twin::Gains::PAPER_TUNED;
+    let drawn = crate::plot::svg(
+        &crate::plot::kinds::bode(&paper, Axis::Yaw, &gains, 0.0)?,
+        900,
+        600,
+    )?;
+    if !drawn.contains("<svg") {
+        anyhow::bail!("the Bode plot is not an SVG");
+    }
+    let timed = time_it(rounds.min(11), || {
+        let f = crate::plot::kinds::bode(&paper, Axis::Yaw, &gains, 0.0);
+        let _ = std::hint::black_box(f.and_then(|f| crate::plot::svg(&f, 900, 600)));
+    });
+    figures.push(Figure {
+        unit: "ms",
+        median: timed.0 * 1e-3,
+        min: timed.1 * 1e-3,
+        ..Figure::us(
+            "plot: one Bode plot of the loop to SVG (900 x 600)",
+            timed,
+            20.0,
+        )
+    });
     let mut engine = Engine::new(sim, 1000.0, Mode::Running, Duration::ZERO, tx);
     let mut now = Duration::ZERO;
     let timed = time_it(rounds, || {

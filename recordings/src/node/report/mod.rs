@@ -43,7 +43,17 @@ pub struct Args {
     /// Print the numbers as JSON instead of writing the page.
     #[arg(long)]
     pub json: bool,
+    /// How much of the recording the step tests, frequency responses and
+    /// identification read, s from its start: what they keep grows with
+    /// it (the logs, the camera's figures and the pixel error cover the
+    /// whole file in bounded memory).
+    #[arg(long, value_name = "S", default_value_t = DETAIL_S)]
+    pub detail_s: f64,
 }
+
+/// The default of `--detail-s`: 5 minutes (a report of a session at
+/// 1 kHz peaks at about 400 MB, however long the session).
+pub const DETAIL_S: f64 = 300.0;
 
 /// A part of the report, or why the recording has nothing for it.
 #[derive(Debug, Clone, Serialize)]
@@ -193,6 +203,12 @@ pub struct Report {
     pub problem: Option<String>,
     /// The units in the file.
     pub units: Vec<UnitLine>,
+    /// How much of it the step tests, frequency responses and
+    /// identification read, s (`--detail-s`), and how many messages came
+    /// after.
+    pub detail_s: f64,
+    /// Messages past `detail_s`.
+    pub past_detail: u64,
     /// The report of each (the one asked for with `--unit`).
     pub reports: Vec<UnitReport>,
 }
@@ -222,24 +238,42 @@ struct Taken {
     sessions: Sessions,
     frf: crate::frf::Gathered,
     validate: crate::validate::Gathered,
+    /// Messages past `--detail-s`, left to the bounded figures.
+    past_detail: u64,
 }
 
-fn take(path: &Path) -> Result<(Taken, crate::Recording)> {
+fn take(path: &Path, detail_s: f64) -> Result<(Taken, crate::Recording)> {
     let mut stream = Stream::open(path)?;
     let mut t = Taken {
         sessions: Sessions::default(),
         frf: crate::frf::Gathered::default(),
         validate: crate::validate::Gathered::new(),
+        past_detail: 0,
     };
+    let mut first: Option<u64> = None;
+    let detail_ns = (detail_s * 1e9).min(u64::MAX as f64) as u64;
     while let Some(m) = stream.next_message() {
         if let Some(c) = stream.channel(m.channel) {
             let topic = c.topic.as_str();
             t.sessions.take(topic, &m.data);
+            let from = *first.get_or_insert(m.log_time_ns);
+            if m.log_time_ns.saturating_sub(from) > detail_ns {
+                t.past_detail += 1;
+                continue;
+            }
             t.frf.take(topic, m.log_time_ns, &m.data);
             t.validate.take(topic, m.log_time_ns, &m.data);
         }
     }
     Ok((t, stream.finish(false)))
+}
+
+/// The page of a report.
+///
+/// # Errors
+/// A figure that cannot be drawn is said on the page; none in practice.
+pub fn page_of(report: &Report) -> Result<String> {
+    page::html(report)
 }
 
 /// The report of `args.file`.
@@ -270,7 +304,13 @@ pub fn make(args: &Args) -> Result<Report> {
             ))
         })
         .transpose()?;
-    let (mut taken, rec) = take(&args.file)?;
+    if !(args.detail_s.is_finite() && args.detail_s > 0.0) {
+        bail!(
+            "--detail-s {}: must be a positive number of seconds",
+            args.detail_s
+        );
+    }
+    let (mut taken, rec) = take(&args.file, args.detail_s)?;
     if let End::Broken { reason } = &rec.end {
         tracing::warn!(
             "{} is cut short ({reason}): reporting what was read",
@@ -309,7 +349,19 @@ pub fn make(args: &Args) -> Result<Report> {
     }
     let mut reports = Vec::new();
     for unit in names {
-        reports.push(unit_report(&mut taken, &unit, fitted.as_ref()));
+        let mut u = unit_report(&mut taken, &unit, fitted.as_ref());
+        if taken.past_detail > 0 {
+            u.missing.insert(
+                0,
+                format!(
+                    "step tests, frequency responses and identification: the first {} s of {:.0} s \
+                     (--detail-s); the logs, the camera and the pixel error cover it all",
+                    args.detail_s,
+                    rec.duration_s()
+                ),
+            );
+        }
+        reports.push(u);
     }
     let (complete, problem) = match &rec.end {
         End::Complete => (true, None),
@@ -324,6 +376,8 @@ pub fn make(args: &Args) -> Result<Report> {
         complete,
         problem,
         units,
+        detail_s: args.detail_s,
+        past_detail: taken.past_detail,
         reports,
     })
 }
@@ -380,12 +434,33 @@ fn unit_report(
             }
         }
     }
+    // The two axes' fits at once (each is one thread's work).
+    let fits: Vec<(Axis, Section<Identification>)> = std::thread::scope(|scope| {
+        let running: Vec<_> = Axis::ALL
+            .into_iter()
+            .map(|axis| {
+                let t = telemetry.filter(|_| has_amp(axis));
+                (
+                    axis,
+                    t.map(|t| scope.spawn(move || identification(t, unit, axis))),
+                )
+            })
+            .collect();
+        running
+            .into_iter()
+            .map(|(axis, fit)| {
+                let found = match fit {
+                    Some(h) => h
+                        .join()
+                        .unwrap_or_else(|_| Section::missing("the identification failed")),
+                    None => Section::missing(format!("no hw/amp/{axis} telemetry")),
+                };
+                (axis, found)
+            })
+            .collect()
+    });
     let mut identify = BTreeMap::new();
-    for axis in Axis::ALL {
-        let found = match telemetry.filter(|_| has_amp(axis)) {
-            Some(t) => identification(t, unit, axis),
-            None => Section::missing(format!("no hw/amp/{axis} telemetry")),
-        };
+    for (axis, found) in fits {
         if let Section::Missing { missing: why } = &found {
             missing.push(format!("identification of {axis}: {why}"));
         }

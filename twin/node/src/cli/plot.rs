@@ -81,9 +81,13 @@ pub struct Args {
     /// first's, on the same plant, in their own colour (repeatable).
     #[arg(long, value_name = "FILE.toml", conflicts_with_all = ["paper", "uncertainty"])]
     pub compare: Vec<PathBuf>,
-    /// The SVG file to write (with `--paper`, the folder).
-    #[arg(short, long, value_name = "FILE.svg|DIR")]
+    /// The picture to write: SVG, or PNG for a name ending in .png (with
+    /// `--paper`, the folder).
+    #[arg(short, long, value_name = "FILE.svg|FILE.png|DIR")]
     pub output: PathBuf,
+    /// With `--paper`, each figure as PNG too (`figNN.png`).
+    #[arg(long, requires = "paper")]
+    pub png: bool,
     /// Overwrite the file if it exists.
     #[arg(long)]
     pub force: bool,
@@ -101,14 +105,40 @@ fn run_paper(args: &Args) -> Result<()> {
     std::fs::create_dir_all(&args.output)
         .with_context(|| format!("cannot make the folder {}", args.output.display()))?;
     for (name, figure) in kinds::paper(&config)? {
-        let file = args.output.join(format!("{name}.svg"));
-        if file.exists() && !args.force {
-            anyhow::bail!("{} exists: give --force to replace it", file.display());
+        let mut files = vec![args.output.join(format!("{name}.svg"))];
+        if args.png {
+            files.push(args.output.join(format!("{name}.png")));
         }
-        let text = svg(&figure, args.width, args.height)?;
-        std::fs::write(&file, text).with_context(|| format!("cannot write {}", file.display()))?;
-        tracing::info!("wrote {}", file.display());
+        for file in files {
+            if file.exists() && !args.force {
+                anyhow::bail!("{} exists: give --force to replace it", file.display());
+            }
+            write_picture(&file, &figure, args.width, args.height)?;
+        }
     }
+    Ok(())
+}
+
+/// Whether `path` names a PNG file (else SVG).
+fn is_png(path: &std::path::Path) -> bool {
+    path.extension()
+        .is_some_and(|e| e.eq_ignore_ascii_case("png"))
+}
+
+/// `figure` drawn into `path`, SVG or PNG by its name.
+fn write_picture(
+    path: &std::path::Path,
+    figure: &crate::plot::Figure,
+    width: u32,
+    height: u32,
+) -> Result<()> {
+    let bytes = if is_png(path) {
+        crate::plot::png(figure, width, height)?
+    } else {
+        svg(figure, width, height)?.into_bytes()
+    };
+    std::fs::write(path, bytes).with_context(|| format!("cannot write {}", path.display()))?;
+    tracing::info!("wrote {}", path.display());
     Ok(())
 }
 
@@ -120,13 +150,14 @@ pub fn run(args: &Args) -> Result<()> {
     let Some(kind) = args.kind else {
         anyhow::bail!("say what to draw (step, bode, ..) or give --paper");
     };
-    if args
-        .output
-        .extension()
-        .is_none_or(|e| !e.eq_ignore_ascii_case("svg"))
+    if !is_png(&args.output)
+        && args
+            .output
+            .extension()
+            .is_none_or(|e| !e.eq_ignore_ascii_case("svg"))
     {
         anyhow::bail!(
-            "-o {}: `laser plot` writes SVG (a name ending in .svg)",
+            "-o {}: `laser plot` writes SVG or PNG (a name ending in .svg or .png)",
             args.output.display()
         );
     }
@@ -155,11 +186,7 @@ pub fn run(args: &Args) -> Result<()> {
         figures.push((name.clone(), draw(args, kind, &config, gains)?));
     }
     let figure = crate::plot::overlay(figures);
-    let text = svg(&figure, args.width, args.height)?;
-    std::fs::write(&args.output, text)
-        .with_context(|| format!("cannot write {}", args.output.display()))?;
-    tracing::info!("wrote {}", args.output.display());
-    Ok(())
+    write_picture(&args.output, &figure, args.width, args.height)
 }
 
 /// The figure of `kind` for one gain set.

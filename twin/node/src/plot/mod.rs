@@ -275,6 +275,63 @@ pub fn svg(figure: &Figure, width: u32, height: u32) -> Result<String> {
     Ok(out.replacen(&drawn, &shown, 1))
 }
 
+/// The figure as a PNG image of `width` x `height` px: its SVG rendered
+/// with the machine's fonts.
+///
+/// # Errors
+/// What [`svg`] refuses, or a machine without a font for the words.
+pub fn png(figure: &Figure, width: u32, height: u32) -> Result<Vec<u8>> {
+    png_of_svg(&svg(figure, width, height)?, width, height)
+}
+
+/// An SVG document rendered to PNG at `width` x `height` px.
+///
+/// # Errors
+/// No font on the machine, an SVG that does not parse, or a size too
+/// large to render.
+pub fn png_of_svg(svg: &str, width: u32, height: u32) -> Result<Vec<u8>> {
+    use resvg::{tiny_skia, usvg};
+    let mut db = usvg::fontdb::Database::new();
+    db.load_system_fonts();
+    // The pictures ask for `sans-serif`: the first of the usual ones the
+    // machine has, or any.
+    let families: Vec<String> = db
+        .faces()
+        .filter_map(|f| f.families.first().map(|(name, _)| name.clone()))
+        .collect();
+    let Some(sans) = ["DejaVu Sans", "Liberation Sans", "Noto Sans", "Arial"]
+        .iter()
+        .map(|f| (*f).to_owned())
+        .find(|f| families.contains(f))
+        .or_else(|| families.first().cloned())
+    else {
+        anyhow::bail!(
+            "no font on this machine for the picture's words: install one (Debian: \
+             fonts-dejavu-core) or write SVG"
+        );
+    };
+    db.set_sans_serif_family(sans);
+    let fonts = usvg::FontdbResolver::new(move || db);
+    let resolvers = usvg::Resolvers {
+        font: &fonts,
+        ..usvg::Resolvers::default()
+    };
+    let tree = usvg::Tree::from_str(svg, &usvg::Options::default(), &resolvers)
+        .map_err(|e| anyhow!("the SVG: {e}"))?;
+    let mut pixmap = tiny_skia::Pixmap::new(width, height)
+        .ok_or_else(|| anyhow!("cannot make a {width} x {height} px image"))?;
+    pixmap.fill(tiny_skia::Color::WHITE);
+    let size = tree.size();
+    let transform = tiny_skia::Transform::from_scale(
+        width as f32 / size.width(),
+        height as f32 / size.height(),
+    );
+    resvg::render(&tree, transform, &mut pixmap.as_mut());
+    pixmap
+        .encode_png()
+        .map_err(|e| anyhow!("cannot encode the PNG: {e}"))
+}
+
 fn draw_error<E: std::fmt::Debug>(e: E) -> anyhow::Error {
     anyhow!("cannot draw the picture: {e:?}")
 }
