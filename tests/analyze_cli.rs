@@ -1078,6 +1078,12 @@ fn the_loops_pictures_say_the_figures_analyze_gives() {
         let file = figs.join(format!("fig{n}.svg"));
         xml_ok(&file).unwrap_or_else(|e| panic!("fig{n}: {e}"));
         let text = std::fs::read_to_string(&file).expect("svg");
+        // docs/report.md shows these: they are what the tool draws now
+        // (`laser plot --paper -o docs/figures --force` brings them up to
+        // date).
+        let shown = std::fs::read_to_string(repo_root().join(format!("docs/figures/fig{n}.svg")))
+            .expect("docs/figures");
+        assert!(shown == text, "docs/figures/fig{n}.svg is out of date");
         assert!(text.contains(paper), "fig{n}: {paper}");
         assert!(text.contains(computed), "fig{n}: {computed}");
     }

@@ -363,10 +363,15 @@ fn tick_format(span: f64) -> impl Fn(f64) -> String {
         1
     };
     move |v: f64| {
-        if digits > 4 {
+        let s = if digits > 4 {
             format!("{v:.1e}")
         } else {
             format!("{v:.digits$}")
+        };
+        // No "-0.0" at zero.
+        match s.strip_prefix('-') {
+            Some(rest) if rest.chars().all(|c| c == '0' || c == '.') => rest.to_owned(),
+            _ => s,
         }
     }
 }
