@@ -12,19 +12,24 @@ use serde_json::Value;
 
 use crate::support::{laser, laser_json, python, repo_root, scratch};
 
-/// What `tests/python/report_check.py` computes of `file`.
-fn python_numbers(file: &Path) -> Value {
+/// `tests/python/SCRIPT` run with `args`, which must succeed: its output.
+fn script(name: &str, args: &[&std::ffi::OsStr]) -> Vec<u8> {
     let out = Command::new(python())
-        .arg(repo_root().join("tests/python/report_check.py"))
-        .arg(file)
+        .arg(repo_root().join("tests/python").join(name))
+        .args(args)
         .output()
         .expect("python runs");
     assert!(
         out.status.success(),
-        "{}",
+        "{name}: {}",
         String::from_utf8_lossy(&out.stderr)
     );
-    serde_json::from_slice(&out.stdout).expect("JSON")
+    out.stdout
+}
+
+/// What `tests/python/report_check.py` computes of `file`.
+fn python_numbers(file: &Path) -> Value {
+    serde_json::from_slice(&script("report_check.py", &[file.as_os_str()])).expect("JSON")
 }
 
 /// The page opened in headless Chromium: no console message, no request
@@ -206,17 +211,17 @@ fn a_recording_with_nothing_to_report_and_one_cut_short_say_so() {
     // The twin alone before its first step: no step, no excitation, no
     // hardware.
     let quiet = dir.join("quiet.mcap");
-    let out = Command::new(python())
-        .arg(repo_root().join("tests/python/report_check.py"))
-        .arg(&sample)
-        .args(["--keep", "twin/state,twin/info", "--until-s", "0.9", "-o"])
-        .arg(&quiet)
-        .output()
-        .expect("python runs");
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
+    script(
+        "report_check.py",
+        &[
+            sample.as_os_str(),
+            "--keep".as_ref(),
+            "twin/state,twin/info".as_ref(),
+            "--until-s".as_ref(),
+            "0.9".as_ref(),
+            "-o".as_ref(),
+            quiet.as_os_str(),
+        ],
     );
     let r = laser_json(&["report", &quiet.to_string_lossy(), "--json"]);
     let missing = r["reports"][0]["missing"].as_array().expect("missing");
@@ -247,16 +252,9 @@ fn a_recording_with_nothing_to_report_and_one_cut_short_say_so() {
     )
     .expect("write");
     let other = dir.join("other.mcap");
-    let out = Command::new(python())
-        .arg(repo_root().join("tests/python/write_foreign_mcap.py"))
-        .arg(&lines)
-        .arg(&other)
-        .output()
-        .expect("python runs");
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
+    script(
+        "write_foreign_mcap.py",
+        &[lines.as_os_str(), other.as_os_str()],
     );
     let html = write_report(&other, &dir.join("other.html"), &[]);
     assert!(html.contains("nothing to report"), "{html}");
@@ -349,4 +347,44 @@ fn a_long_recording_is_read_in_detail_for_its_first_stretch_only_and_says_so() {
     let out = laser(&["report", &s, "--detail-s", "0"]);
     assert!(!out.status.success());
     assert!(String::from_utf8_lossy(&out.stderr).contains("--detail-s 0"));
+}
+
+#[test]
+fn a_fleets_recording_is_reported_unit_by_unit() {
+    let dir = scratch("report-fleet");
+    let sample = repo_root().join("recordings/sample.mcap");
+    let fleet = dir.join("fleet.mcap");
+    script(
+        "report_check.py",
+        &[
+            sample.as_os_str(),
+            "--twin-unit".as_ref(),
+            "gm7".as_ref(),
+            "-o".as_ref(),
+            fleet.as_os_str(),
+        ],
+    );
+    let f = fleet.to_string_lossy().into_owned();
+    let r = laser_json(&["report", &f, "--json"]);
+    let units: Vec<&str> = r["units"]
+        .as_array()
+        .expect("units")
+        .iter()
+        .filter_map(|u| u["unit"].as_str())
+        .collect();
+    assert_eq!(units, ["gm6", "gm7"]);
+    let reports = r["reports"].as_array().expect("reports");
+    assert_eq!(reports.len(), 2);
+    for (u, name) in reports.iter().zip(["gm6", "gm7"]) {
+        assert_eq!(u["unit"], name);
+        let v = laser_json(&["validate", &f, "--unit", name, "--json"]);
+        assert_eq!(u["steps"], v, "{name}");
+    }
+    let one = laser_json(&["report", &f, "--unit", "gm7", "--json"]);
+    assert_eq!(one["reports"].as_array().map(Vec::len), Some(1));
+    let html = write_report(&fleet, &dir.join("fleet.html"), &[]);
+    assert!(
+        html.contains("<a href=\"#unit-gm7\">gm7</a>") && html.contains("<h2>Unit gm6</h2>"),
+        "the units listed and each its section"
+    );
 }

@@ -5,6 +5,9 @@ the file with Python's mcap and numpy, independently of the tool.
     report_check.py FILE.mcap --keep SUFFIX,.. --until-s S -o OUT.mcap
         writes a copy with only the topics ending in SUFFIX.., and only
         what came in the first S seconds
+    report_check.py FILE.mcap --twin-unit NAME -o OUT.mcap
+        writes a copy with every laser/<unit>/.. message also under
+        laser/NAME/..: a fleet of two units
 
 Per unit: the RMS and the largest pixel error of each axis over the
 twin's running states (`twin/state`, `error_px`), the camera's frames,
@@ -60,7 +63,7 @@ def check(path: str) -> None:
     print(json.dumps(out))
 
 
-def cut(path: str, keep: list, until_s: float, out: str) -> None:
+def cut(path: str, keep: list, until_s: float, out: str, twin_unit=None) -> None:
     with open(path, "rb") as f, open(out, "wb") as o:
         w = Writer(o)
         w.start(profile="", library="report_check.py")
@@ -72,29 +75,35 @@ def cut(path: str, keep: list, until_s: float, out: str) -> None:
                 break
             if not any(channel.topic.endswith(k) for k in keep):
                 continue
-            if channel.topic not in ids:
-                sid = w.register_schema(name=schema.name, encoding=schema.encoding, data=schema.data) if schema else 0
-                ids[channel.topic] = w.register_channel(
-                    topic=channel.topic, message_encoding=channel.message_encoding, schema_id=sid
+            topics = [channel.topic]
+            parts = channel.topic.split("/", 2)
+            if twin_unit and len(parts) == 3 and parts[0] == "laser":
+                topics.append(f"laser/{twin_unit}/{parts[2]}")
+            for topic in topics:
+                if topic not in ids:
+                    sid = w.register_schema(name=schema.name, encoding=schema.encoding, data=schema.data) if schema else 0
+                    ids[topic] = w.register_channel(
+                        topic=topic, message_encoding=channel.message_encoding, schema_id=sid
+                    )
+                w.add_message(
+                    channel_id=ids[topic],
+                    log_time=message.log_time,
+                    publish_time=message.publish_time,
+                    data=message.data,
                 )
-            w.add_message(
-                channel_id=ids[channel.topic],
-                log_time=message.log_time,
-                publish_time=message.publish_time,
-                data=message.data,
-            )
         w.finish()
 
 
 def main() -> int:
     ap = argparse.ArgumentParser()
     ap.add_argument("file")
-    ap.add_argument("--keep")
+    ap.add_argument("--keep", default="")
+    ap.add_argument("--twin-unit")
     ap.add_argument("--until-s", type=float, default=float("inf"))
     ap.add_argument("-o")
     a = ap.parse_args()
     if a.o:
-        cut(a.file, a.keep.split(","), a.until_s, a.o)
+        cut(a.file, a.keep.split(","), a.until_s, a.o, a.twin_unit)
     else:
         check(a.file)
     return 0

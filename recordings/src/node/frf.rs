@@ -141,16 +141,11 @@ fn margins_line(
     );
 }
 
-/// The lines and margins as a table.
-fn report(r: &FrfResult) -> String {
-    let mut s = String::new();
+/// What was measured: the excitation, the gains and the delay.
+pub(crate) fn measured_what(r: &FrfResult) -> String {
     let e = &r.excite;
-    let _ = writeln!(
-        s,
-        "unit {}, {} axis, {} source: excitation {} ({} on the {}, {}-{} Hz), gains kp {} ki {} kd {} n {}, delay {:.2} ms",
-        r.unit,
-        r.axis,
-        r.source.name(),
+    format!(
+        "excitation {} ({} on the {}, {}-{} Hz), gains kp {} ki {} kd {} n {}, delay {:.2} ms",
         e.seq,
         e.spec.signal.name(),
         e.inject.name(),
@@ -161,6 +156,19 @@ fn report(r: &FrfResult) -> String {
         r.gains.kd,
         r.gains.n,
         r.delay_ms
+    )
+}
+
+/// The lines and margins as a table.
+fn report(r: &FrfResult) -> String {
+    let mut s = String::new();
+    let _ = writeln!(
+        s,
+        "unit {}, {} axis, {} source: {}",
+        r.unit,
+        r.axis,
+        r.source.name(),
+        measured_what(r)
     );
     let _ = writeln!(
         s,

@@ -558,22 +558,11 @@ fn frf(o: &mut String, u: &UnitReport) {
         };
         any = true;
         for r in std::iter::once(twin).chain(u.frf_hw.get(axis).and_then(Section::found)) {
-            let e = &r.excite;
             let _ = writeln!(
                 o,
-                "<p>{axis}, {} source: excitation {} ({} on the {}, {}-{} Hz), gains kp {} ki {} kd {} n {}, \
-                 delay {:.2} ms.</p>",
+                "<p>{axis}, {} source: {}.</p>",
                 r.source.name(),
-                e.seq,
-                e.spec.signal.name(),
-                e.inject.name(),
-                e.spec.band_hz[0],
-                e.spec.band_hz[1],
-                r.gains.kp,
-                r.gains.ki,
-                r.gains.kd,
-                r.gains.n,
-                r.delay_ms
+                esc(&crate::node::frf::measured_what(r))
             );
             let m = &r.measured;
             let d = &r.model;
