@@ -1091,6 +1091,42 @@ fn the_loops_pictures_say_the_figures_analyze_gives() {
     // A file that is there, a name that is not SVG, a silly size: said.
     assert_one_line_error(&["plot", "step", "-o", &s], "exists: give --force");
     assert_one_line_error(&["plot", "step", "-o", "x.jpg"], "writes SVG or PNG");
+    // On a moving base, the step drawn over the still base's: the dot
+    // shakes about the aim point.
+    let moving = dir.join("moving.svg");
+    let out = laser(&[
+        "plot",
+        "step",
+        "--base",
+        "sine:axis=z,f=2,deg=1",
+        "--duration",
+        "1",
+        "-o",
+        &moving.to_string_lossy(),
+        "--force",
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    xml_ok(&moving).expect("an SVG a parser reads");
+    let text = std::fs::read_to_string(&moving).expect("svg");
+    assert!(
+        text.contains("on the moving base (sine:axis=z,f=2,deg=1)") && text.contains("Kp 0.0375"),
+        "both steps in the legend"
+    );
+    assert_one_line_error(
+        &[
+            "plot",
+            "bode",
+            "--base",
+            "sine:axis=z,f=2,deg=1",
+            "-o",
+            "b.svg",
+        ],
+        "only the step is drawn on a moving base",
+    );
     // As PNG: images of the size asked with the curves and words on them
     // (read back with OpenCV).
     let pngs = dir.join("pngs");

@@ -77,6 +77,11 @@ pub struct Args {
         requires = "uncertainty"
     )]
     pub confidence: f64,
+    /// `step`: the same step with the base moving (`sine:axis=z,f=2,deg=1`,
+    /// `random:..`, `csv:FILE`; see `laser simulate --base`), drawn over
+    /// the still base's.
+    #[arg(long, value_name = "SPEC", conflicts_with_all = ["paper", "uncertainty"])]
+    pub base: Option<twin::base::BaseSpec>,
     /// Another parameter file whose gains for the axis are drawn over the
     /// first's, on the same plant, in their own colour (repeatable).
     #[arg(long, value_name = "FILE.toml", conflicts_with_all = ["paper", "uncertainty"])]
@@ -150,6 +155,11 @@ pub fn run(args: &Args) -> Result<()> {
     let Some(kind) = args.kind else {
         anyhow::bail!("say what to draw (step, bode, ..) or give --paper");
     };
+    if args.base.is_some() && kind != Kind::Step {
+        anyhow::bail!(
+            "--base: only the step is drawn on a moving base (`laser plot step --base ..`)"
+        );
+    }
     if !is_png(&args.output)
         && args
             .output
@@ -215,7 +225,7 @@ fn draw(
             } else {
                 None
             };
-            kinds::step(
+            let mut figure = kinds::step(
                 &config,
                 args.axis,
                 &gains,
@@ -223,7 +233,26 @@ fn draw(
                 args.duration,
                 spread.as_ref().map(|(s, r)| (s, r)),
             )?
-            .0
+            .0;
+            if let Some(spec) = &args.base {
+                let name = match spec {
+                    twin::base::BaseSpec::Motion(m) => m.to_string(),
+                    twin::base::BaseSpec::Csv(p) => format!("csv:{p}"),
+                };
+                let moving = kinds::step_on_base(
+                    &config,
+                    args.axis,
+                    &gains,
+                    args.delay_ms,
+                    args.duration,
+                    super::simulate::base_source(spec)?,
+                    &name,
+                )?;
+                if let Some(p) = figure.panels.first_mut() {
+                    p.series.push(moving);
+                }
+            }
+            figure
         }
         Kind::OpenStep => kinds::open_loop(&config, args.axis, false)?,
         Kind::Impulse => kinds::open_loop(&config, args.axis, true)?,

@@ -108,6 +108,60 @@ pub fn step(
     ))
 }
 
+/// The same step as [`step`] with the base moving as `base` (the coupled
+/// gimbal): the dot's displacement from the aim point's old place over
+/// the step, every millisecond, in units of the step; drawn over the
+/// still base's step.
+///
+/// # Errors
+/// Gains, a delay or a base the simulation refuses.
+pub fn step_on_base(
+    config: &Config,
+    axis: Axis,
+    gains: &Gains,
+    delay_ms: Option<f64>,
+    duration_s: f64,
+    base: twin::sim::BaseSource,
+    name: &str,
+) -> Result<Series> {
+    let mut c = *config;
+    c.axis_mut(axis).gains = *gains;
+    if let Some(d) = delay_ms {
+        c.sim.camera_latency_ms = Some(d);
+    }
+    c.sim.noise_px = Some(0.0);
+    let mut sim = twin::sim::Sim::new(&c)?;
+    sim.set_base(base)?;
+    let center = c.screen.center_cm();
+    sim.set_aim(axis, center + STEP_CM)?;
+    let dt = sim.timing().plant_dt_s;
+    if !(duration_s.is_finite() && duration_s > 0.0 && duration_s / dt < 1e8) {
+        anyhow::bail!(
+            "--duration {duration_s}: must be a positive number of seconds (at most 1e8 plant steps)"
+        );
+    }
+    let every = (1e-3 / dt).round().max(1.0) as u64;
+    let steps = (duration_s / dt).round() as u64;
+    let mut points = Vec::with_capacity((steps / every) as usize + 1);
+    for k in 0..=steps {
+        if k % every == 0 {
+            let st = sim.state();
+            let a = if axis == Axis::Yaw { st.yaw } else { st.pitch };
+            points.push((
+                st.t_s,
+                a.dot_cm.map_or(f64::NAN, |d| (d - center) / STEP_CM),
+            ));
+        }
+        sim.step();
+    }
+    Ok(Series {
+        label: format!("on the moving base ({name})"),
+        role: Role::Compare(0),
+        points,
+        dashed: true,
+    })
+}
+
 /// The Bode plot of the loop `L(jw) e^{-jwT}` of `axis` with `gains`
 /// and `delay_ms`, the crossovers and margins marked.
 ///
