@@ -6,6 +6,7 @@ mod bus;
 mod camera_cli;
 mod faults;
 mod fleet;
+mod foxglove_cli;
 mod frf_cli;
 mod fuzz_corpus;
 mod hw_echo;

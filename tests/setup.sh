@@ -1,8 +1,9 @@
 #!/usr/bin/env sh
 # Prepares what the test suite needs besides Rust: a Python virtual
-# environment in .venv with the peers the tests compare against, and a
+# environment in .venv with the peers the tests compare against, a
 # headless browser (Debian's `chromium`) that opens the pages and pictures
-# the tools write.
+# the tools write, and Foxglove's client library for its protocol (npm's
+# @foxglove/ws-protocol, in tests/node) that talks to `laser foxglove`.
 set -eu
 cd "$(dirname "$0")/.."
 if [ ! -x .venv/bin/python ]; then
@@ -23,3 +24,9 @@ if [ -n "$need" ]; then
         echo "setup: $need could not be installed: the browser checks will be skipped"
 fi
 command -v chromium >/dev/null 2>&1 && echo "chromium ready: $(command -v chromium)" || true
+if command -v npm >/dev/null 2>&1; then
+    (cd tests/node && npm ci --no-audit --no-fund --silent) ||
+        echo "setup: npm could not install tests/node: the Foxglove client test will be skipped"
+else
+    echo "setup: no npm: the Foxglove client test will be skipped"
+fi

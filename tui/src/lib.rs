@@ -15,6 +15,7 @@ pub mod editor;
 pub mod fixture;
 pub mod fleet;
 pub mod format;
+pub mod foxglove;
 pub mod headless;
 pub mod history;
 pub mod replay;

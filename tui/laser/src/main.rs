@@ -83,6 +83,10 @@ enum Command {
     /// as JSON): model, gains and changes, step tests, frequency response,
     /// identification, camera, pixel error.
     Report(recordings::node::report::Args),
+    /// The bus in Foxglove's WebSocket protocol: the unit's keys as
+    /// channels, its gains as parameters (through the twin's checks, the
+    /// guard and the lock).
+    Foxglove(Box<tui::foxglove::Args>),
     /// Record the bus to an MCAP file.
     Record(recordings::node::record::Args),
     /// Publish a recording back onto the bus with its original spacing.
@@ -172,6 +176,7 @@ fn main() -> ExitCode {
         Some(Command::Identify(args)) => recordings::node::identify::run(&args),
         Some(Command::Frf(args)) => recordings::node::frf::run(&args),
         Some(Command::Report(args)) => recordings::node::report::run(&args),
+        Some(Command::Foxglove(args)) => tui::foxglove::run(&args),
         Some(Command::Info(args)) => recordings::node::info::run(&args),
         Some(Command::Replay(args)) => recordings::node::replay::run(&args),
         Some(Command::Schema(args)) => twin_node::cli::schema::run(&args),

@@ -32,9 +32,14 @@ pub struct GuardParams {
     pub max_ms: f64,
     /// Largest factor by which one gain may change in one request (up or
     /// down; `inf` for no limit). A term switched on or off is an unbounded
-    /// change.
+    /// change. (In JSON, which has no infinity, `inf` is `null`.)
+    #[serde(deserialize_with = "null_is_inf")]
+    #[schemars(with = "Option<f64>")]
     pub max_ratio: f64,
-    /// Most accepted changes in any one second (`inf` for no limit).
+    /// Most accepted changes in any one second (`inf` for no limit; `null`
+    /// in JSON).
+    #[serde(deserialize_with = "null_is_inf")]
+    #[schemars(with = "Option<f64>")]
     pub max_changes_per_s: f64,
     /// Which loops the guard checks.
     pub applies_to: AppliesTo,
@@ -47,6 +52,13 @@ pub struct GuardParams {
     pub robust_confidence: f64,
     /// With `robust`, the units drawn for each check (at most 5000).
     pub robust_samples: usize,
+}
+
+/// A limit that may be infinite: JSON writes infinity as `null` (the
+/// twin's `twin/info` carries the `[guard]` table), which reads back as
+/// infinity.
+fn null_is_inf<'de, D: serde::Deserializer<'de>>(d: D) -> Result<f64, D::Error> {
+    Ok(Option::<f64>::deserialize(d)?.unwrap_or(f64::INFINITY))
 }
 
 impl Default for GuardParams {
@@ -63,5 +75,25 @@ impl Default for GuardParams {
             robust_confidence: 0.95,
             robust_samples: 500,
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn an_unlimited_guard_goes_through_json_and_back() {
+        let g = GuardParams {
+            max_ratio: f64::INFINITY,
+            max_changes_per_s: f64::INFINITY,
+            ..GuardParams::default()
+        };
+        let json = serde_json::to_string(&g).expect("JSON");
+        assert!(json.contains("\"max_changes_per_s\":null"), "{json}");
+        let back: GuardParams = serde_json::from_str(&json).expect("reads back");
+        assert_eq!(back, g);
+        let toml: GuardParams = toml::from_str("max_ratio = inf").expect("TOML");
+        assert!(toml.max_ratio.is_infinite());
     }
 }

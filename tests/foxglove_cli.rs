@@ -1,0 +1,198 @@
+//! `laser foxglove` with Foxglove's own client library for its protocol
+//! (`@foxglove/ws-protocol`, run with Node: tests/node/foxglove_client.mjs):
+//! the subprotocol it negotiates, the state at the twin's rate as valid
+//! JSON with its schema, the gains as parameters, a set applied and
+//! attributed (seen by a second client and on the bus), an unsafe one
+//! refused by the guard with its reason and the value unchanged, bad names
+//! and types answered. Skipped, saying why, without Node or the library
+//! (tests/setup.sh installs it).
+
+use std::io::{BufRead, BufReader};
+use std::process::{Command, Stdio};
+use std::time::Duration;
+
+use serde_json::Value;
+
+use crate::bus::{Json, TwinProcess, connect, get_one};
+use crate::support::{Killed, repo_root, scratch};
+
+/// The Node client's folder, when its library is installed.
+fn client_dir() -> Option<std::path::PathBuf> {
+    let dir = repo_root().join("tests/node");
+    let installed = dir.join("node_modules/@foxglove/ws-protocol").is_dir();
+    let node = Command::new("node").arg("--version").output().is_ok();
+    (installed && node).then_some(dir)
+}
+
+#[tokio::test(flavor = "multi_thread")]
+async fn foxgloves_own_client_watches_the_state_and_edits_the_gains_through_the_guard() {
+    let Some(node_dir) = client_dir() else {
+        eprintln!(
+            "skipped: no Node, or no @foxglove/ws-protocol in tests/node (tests/setup.sh installs it)"
+        );
+        return;
+    };
+    let dir = scratch("foxglove");
+    let paper = std::fs::read_to_string(repo_root().join("config/paper.toml")).expect("paper");
+    let guarded = dir.join("guarded.toml");
+    std::fs::write(
+        &guarded,
+        paper + "\n[guard]\napplies_to = \"all\"\nmax_changes_per_s = inf\n",
+    )
+    .expect("write");
+    let twin = TwinProcess::start("foxglove", &["--config", &guarded.to_string_lossy()]);
+    let s = connect(&twin).await;
+    let unit = twin.keys.unit().to_owned();
+    let changes = Json::new(&s, &twin.keys.changes()).await;
+
+    let mut fox = Killed(
+        Command::new(env!("CARGO_BIN_EXE_laser"))
+            .args([
+                "foxglove",
+                "--unit",
+                &unit,
+                "-e",
+                &twin.endpoint,
+                "--no-multicast-scouting",
+                "--ws",
+                "127.0.0.1:0",
+            ])
+            .stdin(Stdio::null())
+            .stdout(Stdio::piped())
+            .stderr(Stdio::inherit())
+            .spawn()
+            .expect("laser foxglove starts"),
+    );
+    // Its first line: the URL, and the link that opens it in Foxglove.
+    let stdout = fox.0.stdout.take().expect("stdout");
+    let line = tokio::task::spawn_blocking(move || {
+        let mut line = String::new();
+        BufReader::new(stdout).read_line(&mut line).map(|_| line)
+    })
+    .await
+    .expect("read")
+    .expect("a line");
+    let url = line
+        .split_whitespace()
+        .find(|w| w.starts_with("ws://127.0.0.1:"))
+        .unwrap_or_else(|| panic!("no URL in {line:?}"))
+        .to_owned();
+    assert!(line.contains("app.foxglove.dev"), "{line}");
+
+    let (client, args) = (
+        node_dir.join("foxglove_client.mjs"),
+        [url.clone(), unit.clone()],
+    );
+    let out = tokio::task::spawn_blocking(move || {
+        crate::support::output_within(
+            Command::new("node")
+                .arg(client)
+                .args(args)
+                .current_dir(node_dir),
+            "the Foxglove client",
+            Duration::from_secs(120),
+        )
+    })
+    .await
+    .expect("the client");
+    assert!(
+        out.status.success(),
+        "{}\n{}",
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let seen: Value = serde_json::from_slice(&out.stdout).expect("the client's JSON");
+
+    // The SDK's subprotocol, offered beside the library's older name.
+    assert_eq!(seen["protocol"], "foxglove.sdk.v1", "{seen}");
+    // The state: valid JSON with its schema, at the twin's 200 Hz on its
+    // own clock, stamped with the sample's own time.
+    assert_eq!(seen["bad_json"], 0);
+    assert_eq!(seen["state_channel"]["encoding"], "json");
+    assert_eq!(seen["state_channel"]["schemaName"], "laser.TwinState");
+    assert_eq!(seen["state_channel"]["schemaEncoding"], "jsonschema");
+    assert_eq!(seen["state_channel"]["schemaHasProperties"], true);
+    let t: Vec<f64> = seen["t_s"]
+        .as_array()
+        .expect("t_s")
+        .iter()
+        .filter_map(Value::as_f64)
+        .collect();
+    assert!(t.len() >= 40, "{} states", t.len());
+    let steps: Vec<f64> = t.windows(2).map(|w| w[1] - w[0]).collect();
+    let mut sorted = steps.clone();
+    sorted.sort_by(f64::total_cmp);
+    let median = sorted[sorted.len() / 2];
+    assert!(
+        (median - 0.005).abs() < 1e-6,
+        "state period {median} s, not 5 ms"
+    );
+    let log: Vec<u64> = seen["log_ns"]
+        .as_array()
+        .expect("log_ns")
+        .iter()
+        .filter_map(|v| v.as_str()?.parse().ok())
+        .collect();
+    assert!(log.windows(2).all(|w| w[1] >= w[0]) && log[0] > 1_700_000_000_000_000_000);
+    let topics: Vec<&str> = seen["channels"]
+        .as_array()
+        .expect("channels")
+        .iter()
+        .filter_map(Value::as_str)
+        .collect();
+    assert!(
+        topics.contains(&format!("/laser/{unit}/twin/state").as_str()),
+        "{topics:?}"
+    );
+
+    // The gains as parameters.
+    let kp = format!("laser/{unit}/yaw/kp");
+    assert_eq!(seen["parameters"][&kp], 0.0375, "{}", seen["parameters"]);
+    assert_eq!(seen["parameters"][format!("laser/{unit}/pitch/n")], 343.64);
+    // Set: applied, answered, seen by the second client.
+    assert_eq!(seen["set"][0]["name"], kp.as_str());
+    assert_eq!(seen["set"][0]["value"], 0.04);
+    assert_eq!(seen["b_saw_change"], true);
+    // The unsafe one: refused by the guard, the value unchanged, the reason
+    // told.
+    assert_eq!(seen["unsafe"][0]["value"], 0.04, "{}", seen["unsafe"]);
+    let statuses: Vec<String> = seen["statuses"]
+        .as_array()
+        .expect("statuses")
+        .iter()
+        .filter_map(|s| s["message"].as_str().map(str::to_owned))
+        .collect();
+    assert!(
+        statuses
+            .iter()
+            .any(|m| m.contains("guard:") && m.contains("kp 0.04 -> 50")),
+        "{statuses:?}"
+    );
+    assert!(
+        statuses.iter().any(|m| m.contains("kq: no such parameter")),
+        "{statuses:?}"
+    );
+    assert!(
+        statuses.iter().any(|m| m.contains("must be a number")),
+        "{statuses:?}"
+    );
+
+    // On the bus: the twin runs the new gain, and its change log says who.
+    let info = get_one(&s, &twin.keys.info(), None).await;
+    assert_eq!(info["config"]["yaw"]["gains"]["kp"], 0.04, "{info}");
+    let change = changes.until(|c| c["command"] == "gains").await;
+    let by = change["by"]["name"].as_str().unwrap_or_default();
+    assert!(by.starts_with("foxglove:"), "{change}");
+    assert!(
+        change["what"].as_str().is_some_and(|w| w.contains("0.04")),
+        "{change}"
+    );
+
+    // The twin's state stream kept its rate meanwhile (every state on the
+    // twin's clock, no gap beyond its period).
+    assert!(
+        steps.iter().all(|d| *d < 0.0051),
+        "a gap in the states: {steps:?}"
+    );
+    drop(fox);
+}

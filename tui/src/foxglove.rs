@@ -1,0 +1,400 @@
+//! `laser foxglove`: the bus in Foxglove's WebSocket protocol, so that
+//! Foxglove (and Lichtblick, and any client of the protocol) watches a
+//! running unit and edits its gains.
+//!
+//! Every key of the watched units is a channel named after it with a
+//! leading slash (`/laser/gm6/twin/state`), JSON with the schema the bus
+//! publishes, its log time the sample's own timestamp. A channel nobody
+//! subscribes to costs a map lookup. Each unit's gains are parameters
+//! `laser/<unit>/<axis>/<gain>`: a set goes to the twin as `cmd/gains` with
+//! its author (`foxglove:<client>`), so the twin's checks, the guard and
+//! the lock apply as for the dashboard; a refused set is answered with the
+//! unchanged value and a warning with the twin's reason. Changes made
+//! elsewhere reach every client from the twin's `twin/info`.
+
+use std::collections::{BTreeMap, HashMap};
+use std::sync::{Arc, Mutex};
+use std::time::Duration;
+
+use anyhow::{Context, Result};
+use foxglove::remote_common::{
+    AnyClient, GetParametersResponder, ParameterHandler, SetParametersResponder,
+};
+use foxglove::websocket::{Capability, Parameter, ParameterValue};
+use foxglove::{ChannelBuilder, PartialMetadata, RawChannel, Schema, WebSocketServer};
+use laser_bus::{Command, Keys, TwinInfo};
+use laser_kit::connect::{BusArgs, runtime, zerr};
+use laser_kit::outln;
+use twin::{Axis, Gains};
+
+/// Arguments of `laser foxglove`.
+#[derive(Debug, Clone, clap::Args)]
+pub struct Args {
+    /// How to reach the bus, and the unit to watch.
+    #[command(flatten)]
+    pub bus: BusArgs,
+    /// Where Foxglove clients connect (the bus's own `--listen` is Zenoh's).
+    /// Anyone who reaches this port acts with this process's bus account.
+    #[arg(long, value_name = "ADDR:PORT", default_value = "127.0.0.1:8765")]
+    pub ws: String,
+    /// Watch every unit on the bus, not only `--unit`.
+    #[arg(long)]
+    pub all_units: bool,
+    /// Channels only: no parameters, nothing sent to the twin.
+    #[arg(long)]
+    pub read_only: bool,
+    /// Stop after this many seconds.
+    #[arg(long, value_name = "S")]
+    pub duration: Option<f64>,
+}
+
+/// How long a gain set waits for the twin's answer.
+const REPLY_TIMEOUT: Duration = Duration::from_secs(5);
+
+/// The gains named by a parameter.
+const GAINS: [&str; 4] = ["kp", "ki", "kd", "n"];
+
+/// Each watched unit's gains in force, from its `twin/info`.
+type Known = Arc<Mutex<BTreeMap<String, [Gains; 2]>>>;
+
+/// `laser/<unit>/<axis>/<gain>` split, when it names a gain.
+fn parse_name(name: &str) -> Option<(&str, Axis, &str)> {
+    let mut it = name.split('/');
+    let (root, unit, axis, gain) = (it.next()?, it.next()?, it.next()?, it.next()?);
+    if root != "laser" || it.next().is_some() || !GAINS.contains(&gain) {
+        return None;
+    }
+    let axis = match axis {
+        "yaw" => Axis::Yaw,
+        "pitch" => Axis::Pitch,
+        _ => return None,
+    };
+    Some((unit, axis, gain))
+}
+
+fn gain_of(g: &Gains, gain: &str) -> f64 {
+    match gain {
+        "kp" => g.kp,
+        "ki" => g.ki,
+        "kd" => g.kd,
+        _ => g.n,
+    }
+}
+
+/// The parameters of one unit's gains.
+fn parameters(unit: &str, gains: &[Gains; 2]) -> Vec<Parameter> {
+    let mut out = Vec::new();
+    for axis in Axis::ALL {
+        for gain in GAINS {
+            out.push(Parameter::float64(
+                format!("laser/{unit}/{axis}/{gain}"),
+                gain_of(&gains[axis as usize], gain),
+            ));
+        }
+    }
+    out
+}
+
+/// The parameters: gets answered from what the twins said, sets sent to
+/// them.
+struct Params {
+    known: Known,
+    session: zenoh::Session,
+    rt: tokio::runtime::Handle,
+    bus: BusArgs,
+}
+
+impl ParameterHandler for Params {
+    fn get(
+        &self,
+        _client: AnyClient,
+        names: Vec<String>,
+        _request_id: Option<String>,
+        responder: GetParametersResponder,
+    ) {
+        let known = self.known.lock().map(|k| k.clone()).unwrap_or_default();
+        let all: Vec<Parameter> = known
+            .iter()
+            .flat_map(|(unit, g)| parameters(unit, g))
+            .filter(|p| names.is_empty() || names.contains(&p.name))
+            .collect();
+        responder.respond(all);
+    }
+
+    fn set(
+        &self,
+        client: AnyClient,
+        parameters: Vec<Parameter>,
+        _request_id: Option<String>,
+        responder: SetParametersResponder,
+    ) {
+        let known = self.known.clone();
+        let session = self.session.clone();
+        let who = {
+            let mut who = self.bus.who("foxglove");
+            let name = client
+                .as_websocket()
+                .map_or_else(|| format!("{:?}", client.id()), |c| format!("{:?}", c.id()));
+            who.name = format!("foxglove:{name}");
+            who
+        };
+        self.rt.spawn(async move {
+            let mut answered = Vec::new();
+            for p in parameters {
+                let value = match &p.value {
+                    Some(ParameterValue::Float64(v)) => Some(*v),
+                    Some(ParameterValue::Integer(v)) => Some(*v as f64),
+                    _ => None,
+                };
+                let Some((unit, axis, gain)) = parse_name(&p.name) else {
+                    client.send_warning(format!(
+                        "{}: no such parameter (laser/<unit>/<yaw|pitch>/<kp|ki|kd|n>)",
+                        p.name
+                    ));
+                    continue;
+                };
+                let old = known
+                    .lock()
+                    .ok()
+                    .and_then(|k| k.get(unit).map(|g| gain_of(&g[axis as usize], gain)));
+                let Some(old) = old else {
+                    client.send_warning(format!("{}: no twin of unit {unit} seen", p.name));
+                    continue;
+                };
+                let Some(value) = value else {
+                    client.send_warning(format!("{}: must be a number", p.name));
+                    answered.push(Parameter::float64(p.name.clone(), old));
+                    continue;
+                };
+                match ask_gain(&session, unit, axis, gain, value, &who).await {
+                    Ok(now) => answered.push(Parameter::float64(p.name.clone(), now)),
+                    Err(why) => {
+                        client.send_warning(format!("{}: {why}", p.name));
+                        answered.push(Parameter::float64(p.name.clone(), old));
+                    }
+                }
+            }
+            responder.respond(answered);
+        });
+    }
+}
+
+/// Sends one gain to the twin of `unit`; the value in force after, or the
+/// twin's reason.
+async fn ask_gain(
+    session: &zenoh::Session,
+    unit: &str,
+    axis: Axis,
+    gain: &str,
+    value: f64,
+    who: &laser_bus::lock::Who,
+) -> Result<f64, String> {
+    let keys = Keys::new(unit).map_err(|e| e.to_string())?;
+    let mut request = serde_json::json!({"axis": axis, "by": who});
+    request[gain] = serde_json::json!(value);
+    let key = who.command_key(&keys.cmd(Command::Gains));
+    let replies = session
+        .get(&key)
+        .payload(request.to_string())
+        .timeout(REPLY_TIMEOUT)
+        .await
+        .map_err(|e| format!("cannot send: {e}"))?;
+    let reply = replies
+        .recv_async()
+        .await
+        .map_err(|_| format!("no twin of unit {unit} answered"))?;
+    let bytes = match reply.result() {
+        Ok(s) => s.payload().to_bytes().into_owned(),
+        Err(e) => e.payload().to_bytes().into_owned(),
+    };
+    let v: serde_json::Value =
+        serde_json::from_slice(&bytes).map_err(|e| format!("an unreadable reply: {e}"))?;
+    if v["ok"] != true {
+        return Err(v["error"]
+            .as_str()
+            .map_or_else(|| v.to_string(), str::to_owned));
+    }
+    v["gains"][gain]
+        .as_f64()
+        .ok_or_else(|| format!("a reply without the gains: {v}"))
+}
+
+/// Takes a `twin/info`: the unit and its gains when they changed.
+fn take_info(known: &Known, bytes: &[u8]) -> Option<(String, [Gains; 2])> {
+    let info = match serde_json::from_slice::<TwinInfo>(bytes) {
+        Ok(i) => i,
+        Err(e) => {
+            tracing::warn!("an unreadable twin/info: {e}");
+            return None;
+        }
+    };
+    let gains = [info.config.yaw.gains, info.config.pitch.gains];
+    let changed = known
+        .lock()
+        .map(|mut k| k.insert(info.unit.clone(), gains) != Some(gains))
+        .unwrap_or(false);
+    changed.then_some((info.unit, gains))
+}
+
+/// The channel of `key`, made when first seen.
+fn channel(channels: &mut HashMap<String, Arc<RawChannel>>, key: &str) -> Option<Arc<RawChannel>> {
+    if let Some(c) = channels.get(key) {
+        return Some(c.clone());
+    }
+    let mut b = ChannelBuilder::new(format!("/{key}")).message_encoding("json");
+    if let Some(s) = laser_bus::schema::for_key(key) {
+        b = b.schema(Schema::new(s.name, "jsonschema", s.json.into_bytes()));
+    }
+    match b.build_raw() {
+        Ok(c) => {
+            channels.insert(key.to_owned(), c.clone());
+            Some(c)
+        }
+        Err(e) => {
+            tracing::warn!("{key}: no Foxglove channel: {e}");
+            None
+        }
+    }
+}
+
+/// Runs `laser foxglove`.
+pub fn run(args: &Args) -> Result<()> {
+    runtime()?.block_on(serve(args))
+}
+
+async fn serve(args: &Args) -> Result<()> {
+    let (host, port) = args
+        .ws
+        .rsplit_once(':')
+        .and_then(|(h, p)| {
+            Some((
+                h.trim_matches(['[', ']']).to_owned(),
+                p.parse::<u16>().ok()?,
+            ))
+        })
+        .with_context(|| format!("--ws {}: not ADDR:PORT", args.ws))?;
+    let local = host == "127.0.0.1" || host == "localhost" || host == "::1";
+    if !local {
+        tracing::warn!(
+            "--ws {}: anyone who reaches this port acts with this process's bus account{}",
+            args.ws,
+            if args.read_only {
+                " (read-only: channels only)"
+            } else {
+                "; --read-only serves channels only"
+            }
+        );
+    }
+    let keys = args.bus.keys()?;
+    let session = args.bus.open().await?;
+    let known: Known = Arc::default();
+    let mut server = WebSocketServer::new()
+        .name(format!("laser-twin {}", keys.unit()))
+        .bind(host, port)
+        .supported_encodings(["json"]);
+    if !args.read_only {
+        server = server
+            .capabilities([Capability::Parameters])
+            .parameter_handler(Arc::new(Params {
+                known: known.clone(),
+                session: session.clone(),
+                rt: tokio::runtime::Handle::current(),
+                bus: args.bus.clone(),
+            }));
+    }
+    let handle = server
+        .start()
+        .await
+        .context("cannot start the Foxglove server")?;
+    let url = format!(
+        "ws://{}:{}",
+        args.ws.rsplit_once(':').map_or("", |h| h.0),
+        handle.port()
+    );
+    outln!(
+        "laser foxglove: {url} (open {} in Foxglove)",
+        handle.app_url().with_websocket(url.clone())
+    )?;
+    let watched = if args.all_units {
+        "laser/**".to_owned()
+    } else {
+        keys.all()
+    };
+    let sub = session
+        .declare_subscriber(&watched)
+        .await
+        .map_err(|e| zerr(&e))?;
+    // The gains in force now: the twins' info, asked for (it is put
+    // again only every 2 s).
+    let info_key = if args.all_units {
+        "laser/*/twin/info".to_owned()
+    } else {
+        keys.info()
+    };
+    if let Ok(replies) = session.get(&info_key).timeout(Duration::from_secs(2)).await {
+        while let Ok(reply) = replies.recv_async().await {
+            if let Ok(sample) = reply.result() {
+                take_info(&known, &sample.payload().to_bytes());
+            }
+        }
+    }
+    let mut channels: HashMap<String, Arc<RawChannel>> = HashMap::new();
+    let until = args
+        .duration
+        .map(|s| tokio::time::Instant::now() + Duration::from_secs_f64(s.max(0.0)));
+    loop {
+        let sample = match until {
+            Some(t) => match tokio::time::timeout_at(t, sub.recv_async()).await {
+                Ok(s) => s,
+                Err(_) => break,
+            },
+            None => sub.recv_async().await,
+        };
+        let Ok(sample) = sample else { break };
+        let key = sample.key_expr().as_str().to_owned();
+        let bytes = sample.payload().to_bytes();
+        if key.ends_with("/twin/info")
+            && let Some((unit, gains)) = take_info(&known, &bytes)
+            && !args.read_only
+        {
+            handle.publish_parameter_values(parameters(&unit, &gains));
+        }
+        let Some(c) = channel(&mut channels, &key) else {
+            continue;
+        };
+        if !c.has_sinks() {
+            continue;
+        }
+        let log_time = sample
+            .timestamp()
+            .map(|t| t.get_time().to_system_time())
+            .and_then(|t| t.duration_since(std::time::UNIX_EPOCH).ok())
+            .and_then(|d| u64::try_from(d.as_nanos()).ok());
+        c.log_with_meta(&bytes, PartialMetadata { log_time });
+    }
+    handle.stop().wait().await;
+    session.close().await.map_err(|e| zerr(&e))?;
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn only_gain_names_are_parameters() {
+        assert_eq!(
+            parse_name("laser/gm6/yaw/kp"),
+            Some(("gm6", Axis::Yaw, "kp"))
+        );
+        for bad in [
+            "laser/gm6/yaw/kq",
+            "laser/gm6/roll/kp",
+            "laser/gm6/yaw/kp/x",
+            "lasers/gm6/yaw/kp",
+            "laser/gm6",
+        ] {
+            assert_eq!(parse_name(bad), None, "{bad}");
+        }
+    }
+}
