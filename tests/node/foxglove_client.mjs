@@ -63,6 +63,8 @@ const seenState = new Promise((resolve) => {
     if (channels.some((ch) => ch.topic === stateTopic)) resolve();
   });
 });
+let services = [];
+a.c.on("advertiseServices", (list) => (services = services.concat(list)));
 const info = await waitFor(a.c, "serverInfo", () => true, 20000, "serverInfo");
 out.protocol = a.ws.protocol;
 out.capabilities = info.capabilities;
@@ -113,6 +115,19 @@ out.unsafe = unsafe.parameters;
 a.c.setParameters([{ name: `laser/${unit}/yaw/kq`, value: 1 }, { name: kp, value: "fast" }], "bad");
 const bad = await waitFor(a.c, "parameterValues", (m) => m.id === "bad", 15000, "the bad set's answer");
 out.bad = bad.parameters;
+// The step service: the bus's own request, the twin's reply; then a
+// request that is not JSON.
+out.services = services.map((sv) => sv.name);
+const step = services.find((sv) => sv.name === `laser/${unit}/cmd/step`);
+if (step) {
+  const enc = new TextEncoder();
+  a.c.sendServiceCallRequest({ serviceId: step.id, callId: 1, encoding: "json", data: enc.encode(JSON.stringify({ axis: "yaw", step_cm: 0.5 })) });
+  const r = await waitFor(a.c, "serviceCallResponse", (m) => m.callId === 1, 15000, "the step's reply");
+  out.step_reply = JSON.parse(new TextDecoder().decode(r.data));
+  a.c.sendServiceCallRequest({ serviceId: step.id, callId: 2, encoding: "json", data: enc.encode("{nope") });
+  const f = await waitFor(a.c, "serviceCallFailure", (m) => m.callId === 2, 15000, "the bad call's failure");
+  out.step_bad = f.message;
+}
 await new Promise((r) => setTimeout(r, 300));
 out.statuses = statuses.map((s) => ({ level: s.level, message: s.message }));
 clearTimeout(deadline);
