@@ -145,6 +145,22 @@ async fn foxgloves_own_client_watches_the_state_and_edits_the_gains_through_the_
         "{topics:?}"
     );
 
+    // The unit in 3D: its frames and its scene in Foxglove's own schemas,
+    // drawn while someone watches.
+    let scene = &seen["scene_channels"];
+    assert_eq!(
+        scene[0]["topic"],
+        format!("/laser/{unit}/scene/tf"),
+        "{scene}"
+    );
+    assert_eq!(
+        scene[0]["schemaName"], "foxglove.FrameTransforms",
+        "{scene}"
+    );
+    assert_eq!(scene[1]["schemaName"], "foxglove.SceneUpdate", "{scene}");
+    assert_eq!(scene[0]["encoding"], "protobuf");
+    assert!(seen["tf_bytes"].as_u64() > Some(50), "{}", seen["tf_bytes"]);
+
     // The gains as parameters.
     let kp = format!("laser/{unit}/yaw/kp");
     assert_eq!(seen["parameters"][&kp], 0.0375, "{}", seen["parameters"]);

@@ -89,6 +89,17 @@ await new Promise((resolve) => {
 });
 a.c.unsubscribe(sub);
 
+// The unit in 3D: its frames and its scene, as Foxglove's own schemas.
+const tf = channels.find((ch) => ch.topic === `/laser/${unit}/scene/tf`);
+const scene = channels.find((ch) => ch.topic === `/laser/${unit}/scene`);
+out.scene_channels = [tf, scene].filter(Boolean).map((ch) => ({ topic: ch.topic, encoding: ch.encoding, schemaName: ch.schemaName }));
+if (tf) {
+  const tfSub = a.c.subscribe(tf.id);
+  const m = await waitFor(a.c, "message", (m) => m.subscriptionId === tfSub, 15000, "a frame transform");
+  out.tf_bytes = m.data.byteLength;
+  a.c.unsubscribe(tfSub);
+}
+
 // The gains, as parameters.
 a.c.getParameters([], "all");
 const all = await waitFor(a.c, "parameterValues", (m) => m.id === "all", 10000, "the parameters");

@@ -12,18 +12,22 @@
 //! unchanged value and a warning with the twin's reason. Changes made
 //! elsewhere reach every client from the twin's `twin/info`.
 
+mod scene;
+
 use std::collections::{BTreeMap, HashMap};
 use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
 use anyhow::{Context, Result};
+use foxglove::Channel;
+use foxglove::messages::{FrameTransforms, SceneUpdate};
 use foxglove::remote_common::{
     AnyClient, GetParametersResponder, ParameterHandler, SetParametersResponder,
 };
 use foxglove::websocket::service::{Request as ServiceRequest, Service, ServiceSchema};
 use foxglove::websocket::{Capability, Parameter, ParameterValue};
 use foxglove::{ChannelBuilder, PartialMetadata, RawChannel, Schema, WebSocketServer};
-use laser_bus::{Command, Keys, TwinInfo};
+use laser_bus::{Command, Keys, StateMsg, TwinInfo};
 use laser_kit::connect::{BusArgs, runtime, zerr};
 use laser_kit::outln;
 use twin::{Axis, Gains};
@@ -318,21 +322,69 @@ async fn call(
     })
 }
 
-/// Takes a `twin/info`: the unit and its gains when they changed.
-fn take_info(known: &Known, bytes: &[u8]) -> Option<(String, [Gains; 2])> {
-    let info = match serde_json::from_slice::<TwinInfo>(bytes) {
-        Ok(i) => i,
-        Err(e) => {
-            tracing::warn!("an unreadable twin/info: {e}");
-            return None;
-        }
-    };
+/// A `twin/info`, read; an unreadable one is said.
+fn read_info(bytes: &[u8]) -> Option<TwinInfo> {
+    serde_json::from_slice::<TwinInfo>(bytes)
+        .map_err(|e| tracing::warn!("an unreadable twin/info: {e}"))
+        .ok()
+}
+
+/// Takes a twin's info: its gains when they changed.
+fn take_info(known: &Known, info: &TwinInfo) -> Option<[Gains; 2]> {
     let gains = [info.config.yaw.gains, info.config.pitch.gains];
     let changed = known
         .lock()
         .map(|mut k| k.insert(info.unit.clone(), gains) != Some(gains))
         .unwrap_or(false);
-    changed.then_some((info.unit, gains))
+    changed.then_some(gains)
+}
+
+/// One unit's 3D channels: its frames and its scene.
+struct Scene {
+    frames: Channel<FrameTransforms>,
+    scene: Channel<SceneUpdate>,
+    screen: twin::ScreenParams,
+    /// States since the last drawn (the scene is drawn at a quarter of
+    /// the state rate).
+    skipped: u32,
+}
+
+impl Scene {
+    fn new(unit: &str) -> Self {
+        Self {
+            frames: ChannelBuilder::new(format!("/laser/{unit}/scene/tf")).build(),
+            scene: ChannelBuilder::new(format!("/laser/{unit}/scene")).build(),
+            screen: twin::ScreenParams::PAPER,
+            skipped: 0,
+        }
+    }
+
+    /// Draws `state` when someone watches, at most every 4th state.
+    fn take(&mut self, unit: &str, bytes: &[u8], log_time: Option<u64>) {
+        self.skipped += 1;
+        if self.skipped < 4 || !(self.frames.has_sinks() || self.scene.has_sinks()) {
+            return;
+        }
+        self.skipped = 0;
+        let Ok(state) = serde_json::from_slice::<StateMsg>(bytes) else {
+            return;
+        };
+        let ns = log_time.unwrap_or_else(now_ns);
+        let t = scene::timestamp(ns);
+        let meta = PartialMetadata { log_time: Some(ns) };
+        self.frames
+            .log_with_meta(&scene::frames(unit, &state, t), meta);
+        self.scene
+            .log_with_meta(&scene::scene(unit, &state, &self.screen, t), meta);
+    }
+}
+
+fn now_ns() -> u64 {
+    std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .ok()
+        .and_then(|d| u64::try_from(d.as_nanos()).ok())
+        .unwrap_or(0)
 }
 
 /// The channel of `key`, made when first seen.
@@ -424,6 +476,7 @@ async fn serve(args: &Args) -> Result<()> {
         .declare_subscriber(&watched)
         .await
         .map_err(|e| zerr(&e))?;
+    let mut scenes: HashMap<String, Scene> = HashMap::new();
     // The gains in force now: the twins' info, asked for (it is put
     // again only every 2 s).
     let info_key = if args.all_units {
@@ -433,8 +486,14 @@ async fn serve(args: &Args) -> Result<()> {
     };
     if let Ok(replies) = session.get(&info_key).timeout(Duration::from_secs(2)).await {
         while let Ok(reply) = replies.recv_async().await {
-            if let Ok(sample) = reply.result() {
-                take_info(&known, &sample.payload().to_bytes());
+            if let Ok(sample) = reply.result()
+                && let Some(info) = read_info(&sample.payload().to_bytes())
+            {
+                take_info(&known, &info);
+                scenes
+                    .entry(info.unit.clone())
+                    .or_insert_with(|| Scene::new(&info.unit))
+                    .screen = info.config.screen;
             }
         }
     }
@@ -453,11 +512,30 @@ async fn serve(args: &Args) -> Result<()> {
         let Ok(sample) = sample else { break };
         let key = sample.key_expr().as_str().to_owned();
         let bytes = sample.payload().to_bytes();
+        let log_time = sample
+            .timestamp()
+            .map(|t| t.get_time().to_system_time())
+            .and_then(|t| t.duration_since(std::time::UNIX_EPOCH).ok())
+            .and_then(|d| u64::try_from(d.as_nanos()).ok());
+        let unit = key.split('/').nth(1).unwrap_or_default().to_owned();
         if key.ends_with("/twin/info")
-            && let Some((unit, gains)) = take_info(&known, &bytes)
-            && !args.read_only
+            && let Some(info) = read_info(&bytes)
         {
-            handle.publish_parameter_values(parameters(&unit, &gains));
+            scenes
+                .entry(unit.clone())
+                .or_insert_with(|| Scene::new(&unit))
+                .screen = info.config.screen;
+            if let Some(gains) = take_info(&known, &info)
+                && !args.read_only
+            {
+                handle.publish_parameter_values(parameters(&info.unit, &gains));
+            }
+        }
+        if key.ends_with("/twin/state") {
+            scenes
+                .entry(unit.clone())
+                .or_insert_with(|| Scene::new(&unit))
+                .take(&unit, &bytes, log_time);
         }
         let Some(c) = channel(&mut channels, &key) else {
             continue;
@@ -465,11 +543,6 @@ async fn serve(args: &Args) -> Result<()> {
         if !c.has_sinks() {
             continue;
         }
-        let log_time = sample
-            .timestamp()
-            .map(|t| t.get_time().to_system_time())
-            .and_then(|t| t.duration_since(std::time::UNIX_EPOCH).ok())
-            .and_then(|d| u64::try_from(d.as_nanos()).ok());
         c.log_with_meta(&bytes, PartialMetadata { log_time });
     }
     handle.stop().wait().await;
