@@ -24,33 +24,16 @@ fn client_dir() -> Option<std::path::PathBuf> {
     (installed && node).then_some(dir)
 }
 
-#[tokio::test(flavor = "multi_thread")]
-async fn foxgloves_own_client_watches_the_state_and_edits_the_gains_through_the_guard() {
-    let Some(node_dir) = client_dir() else {
-        eprintln!(
-            "skipped: no Node, or no @foxglove/ws-protocol in tests/node (tests/setup.sh installs it)"
-        );
-        return;
-    };
-    let dir = scratch("foxglove");
-    let paper = std::fs::read_to_string(repo_root().join("config/paper.toml")).expect("paper");
-    let guarded = dir.join("guarded.toml");
-    std::fs::write(
-        &guarded,
-        paper + "\n[guard]\napplies_to = \"all\"\nmax_changes_per_s = inf\n",
-    )
-    .expect("write");
-    let twin = TwinProcess::start("foxglove", &["--config", &guarded.to_string_lossy()]);
-    let s = connect(&twin).await;
-    let unit = twin.keys.unit().to_owned();
-    let changes = Json::new(&s, &twin.keys.changes()).await;
-
+/// `laser foxglove` on `twin`'s unit, on a free port: the process and
+/// the URL its first line gives (beside the link that opens it in
+/// Foxglove).
+async fn foxglove_process(twin: &TwinProcess, unit: &str) -> (Killed, String) {
     let mut fox = Killed(
         Command::new(env!("CARGO_BIN_EXE_laser"))
             .args([
                 "foxglove",
                 "--unit",
-                &unit,
+                unit,
                 "-e",
                 &twin.endpoint,
                 "--no-multicast-scouting",
@@ -78,7 +61,31 @@ async fn foxgloves_own_client_watches_the_state_and_edits_the_gains_through_the_
         .unwrap_or_else(|| panic!("no URL in {line:?}"))
         .to_owned();
     assert!(line.contains("app.foxglove.dev"), "{line}");
+    (fox, url)
+}
 
+#[tokio::test(flavor = "multi_thread")]
+async fn foxgloves_own_client_watches_the_state_and_edits_the_gains_through_the_guard() {
+    let Some(node_dir) = client_dir() else {
+        eprintln!(
+            "skipped: no Node, or no @foxglove/ws-protocol in tests/node (tests/setup.sh installs it)"
+        );
+        return;
+    };
+    let dir = scratch("foxglove");
+    let paper = std::fs::read_to_string(repo_root().join("config/paper.toml")).expect("paper");
+    let guarded = dir.join("guarded.toml");
+    std::fs::write(
+        &guarded,
+        paper + "\n[guard]\napplies_to = \"all\"\nmax_changes_per_s = inf\n",
+    )
+    .expect("write");
+    let twin = TwinProcess::start("foxglove", &["--config", &guarded.to_string_lossy()]);
+    let s = connect(&twin).await;
+    let unit = twin.keys.unit().to_owned();
+    let changes = Json::new(&s, &twin.keys.changes()).await;
+
+    let (fox, url) = foxglove_process(&twin, &unit).await;
     let (client, args) = (
         node_dir.join("foxglove_client.mjs"),
         [url.clone(), unit.clone()],
@@ -239,4 +246,53 @@ async fn foxgloves_own_client_watches_the_state_and_edits_the_gains_through_the_
     let gaps = steps.iter().filter(|d| **d > 0.0051).count();
     assert!(gaps <= 2, "{gaps} gaps in the states: {steps:?}");
     drop(fox);
+}
+
+#[tokio::test(flavor = "multi_thread")]
+async fn junk_from_a_client_and_hundreds_of_reconnects_leave_the_server_and_the_twin_running() {
+    let Some(node_dir) = client_dir() else {
+        eprintln!(
+            "skipped: no Node, or no @foxglove/ws-protocol in tests/node (tests/setup.sh installs it)"
+        );
+        return;
+    };
+    let twin = TwinProcess::start("foxglove-junk", &[]);
+    let s = connect(&twin).await;
+    let unit = twin.keys.unit().to_owned();
+    let (mut fox, url) = foxglove_process(&twin, &unit).await;
+    let (client, args) = (
+        node_dir.join("foxglove_abuse.mjs"),
+        [url.clone(), unit.clone()],
+    );
+    let out = tokio::task::spawn_blocking(move || {
+        crate::support::output_within(
+            Command::new("node")
+                .arg(client)
+                .args(args)
+                .current_dir(node_dir),
+            "the careless client",
+            Duration::from_secs(150),
+        )
+    })
+    .await
+    .expect("the client");
+    assert!(
+        out.status.success(),
+        "{}\n{}",
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let seen: Value = serde_json::from_slice(&out.stdout).expect("the client's JSON");
+    assert_eq!(seen["alive"], true, "{seen}");
+    assert_eq!(seen["reconnects"], 200, "{seen}");
+    // Each bad message answered with a reason, not a crash.
+    let statuses = seen["statuses"].as_array().map_or(0, Vec::len);
+    assert!(statuses >= 3, "{seen}");
+    assert!(
+        fox.0.try_wait().expect("wait").is_none(),
+        "laser foxglove exited"
+    );
+    // The twin is untouched: alive, and its gains are the file's.
+    let info = get_one(&s, &twin.keys.info(), None).await;
+    assert_eq!(info["config"]["yaw"]["gains"]["kp"], 0.0375, "{info}");
 }
