@@ -172,6 +172,10 @@ async fn foxgloves_own_client_watches_the_state_and_edits_the_gains_through_the_
     let kp = format!("laser/{unit}/yaw/kp");
     assert_eq!(seen["parameters"][&kp], 0.0375, "{}", seen["parameters"]);
     assert_eq!(seen["parameters"][format!("laser/{unit}/pitch/n")], 343.64);
+    let center = twin::ScreenParams::PAPER.center_cm();
+    assert_eq!(seen["parameters"][format!("laser/{unit}/aim/x_cm")], center);
+    // The aim point moved from Foxglove.
+    assert_eq!(seen["aim"][0]["value"], 16.0, "{}", seen["aim"]);
     // Set: applied, answered, seen by the second client.
     assert_eq!(seen["set"][0]["name"], kp.as_str());
     assert_eq!(seen["set"][0]["value"], 0.04);

@@ -122,6 +122,10 @@ try {
 a.c.setParameters([{ name: kp, value: 50 }], "unsafe");
 const unsafe = await waitFor(a.c, "parameterValues", (m) => m.id === "unsafe", 15000, "the refusal");
 out.unsafe = unsafe.parameters;
+// The aim point is a parameter too.
+a.c.setParameters([{ name: `laser/${unit}/aim/x_cm`, value: 16 }], "aim");
+const aim = await waitFor(a.c, "parameterValues", (m) => m.id === "aim", 15000, "the aim's answer");
+out.aim = aim.parameters;
 // A name that is no parameter, and a value of the wrong type.
 a.c.setParameters([{ name: `laser/${unit}/yaw/kq`, value: 1 }, { name: kp, value: "fast" }], "bad");
 const bad = await waitFor(a.c, "parameterValues", (m) => m.id === "bad", 15000, "the bad set's answer");

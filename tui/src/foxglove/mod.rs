@@ -56,25 +56,47 @@ pub struct Args {
 /// How long a gain set waits for the twin's answer.
 const REPLY_TIMEOUT: Duration = Duration::from_secs(5);
 
+/// Shortest time between two updates of the aim point's parameters.
+const AIM_EVERY: Duration = Duration::from_millis(100);
+
 /// The gains named by a parameter.
 const GAINS: [&str; 4] = ["kp", "ki", "kd", "n"];
 
-/// Each watched unit's gains in force, from its `twin/info`.
-type Known = Arc<Mutex<BTreeMap<String, [Gains; 2]>>>;
+/// What a watched unit's parameters are now: its gains (from its
+/// `twin/info`) and its aim point (from its states).
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+struct UnitParams {
+    gains: Option<[Gains; 2]>,
+    aim_cm: Option<[f64; 2]>,
+}
 
-/// `laser/<unit>/<axis>/<gain>` split, when it names a gain.
-fn parse_name(name: &str) -> Option<(&str, Axis, &str)> {
+/// Each watched unit's parameters.
+type Known = Arc<Mutex<BTreeMap<String, UnitParams>>>;
+
+/// What a parameter names.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Named<'a> {
+    /// A gain of an axis.
+    Gain(Axis, &'a str),
+    /// The aim point along an axis (`x_cm` for yaw, `y_cm` for pitch).
+    Aim(Axis),
+}
+
+/// `laser/<unit>/<axis>/<gain>` or `laser/<unit>/aim/<x_cm|y_cm>` split.
+fn parse_name(name: &str) -> Option<(&str, Named<'_>)> {
     let mut it = name.split('/');
-    let (root, unit, axis, gain) = (it.next()?, it.next()?, it.next()?, it.next()?);
-    if root != "laser" || it.next().is_some() || !GAINS.contains(&gain) {
+    let (root, unit, group, leaf) = (it.next()?, it.next()?, it.next()?, it.next()?);
+    if root != "laser" || it.next().is_some() || unit.is_empty() {
         return None;
     }
-    let axis = match axis {
-        "yaw" => Axis::Yaw,
-        "pitch" => Axis::Pitch,
+    let named = match (group, leaf) {
+        ("aim", "x_cm") => Named::Aim(Axis::Yaw),
+        ("aim", "y_cm") => Named::Aim(Axis::Pitch),
+        ("yaw", g) if GAINS.contains(&g) => Named::Gain(Axis::Yaw, g),
+        ("pitch", g) if GAINS.contains(&g) => Named::Gain(Axis::Pitch, g),
         _ => return None,
     };
-    Some((unit, axis, gain))
+    Some((unit, named))
 }
 
 fn gain_of(g: &Gains, gain: &str) -> f64 {
@@ -86,16 +108,32 @@ fn gain_of(g: &Gains, gain: &str) -> f64 {
     }
 }
 
-/// The parameters of one unit's gains.
-fn parameters(unit: &str, gains: &[Gains; 2]) -> Vec<Parameter> {
-    let mut out = Vec::new();
-    for axis in Axis::ALL {
-        for gain in GAINS {
-            out.push(Parameter::float64(
-                format!("laser/{unit}/{axis}/{gain}"),
-                gain_of(&gains[axis as usize], gain),
-            ));
+impl UnitParams {
+    /// The value of what `named` names, when known.
+    fn value(&self, named: Named<'_>) -> Option<f64> {
+        match named {
+            Named::Gain(axis, gain) => self.gains.map(|g| gain_of(&g[axis as usize], gain)),
+            Named::Aim(axis) => self.aim_cm.map(|a| a[axis as usize]),
         }
+    }
+}
+
+/// The parameters of one unit: its gains and its aim point.
+fn parameters(unit: &str, p: &UnitParams) -> Vec<Parameter> {
+    let mut out = Vec::new();
+    if let Some(gains) = &p.gains {
+        for axis in Axis::ALL {
+            for gain in GAINS {
+                out.push(Parameter::float64(
+                    format!("laser/{unit}/{axis}/{gain}"),
+                    gain_of(&gains[axis as usize], gain),
+                ));
+            }
+        }
+    }
+    if let Some([x, y]) = p.aim_cm {
+        out.push(Parameter::float64(format!("laser/{unit}/aim/x_cm"), x));
+        out.push(Parameter::float64(format!("laser/{unit}/aim/y_cm"), y));
     }
     out
 }
@@ -148,9 +186,10 @@ impl ParameterHandler for Params {
                     Some(ParameterValue::Integer(v)) => Some(*v as f64),
                     _ => None,
                 };
-                let Some((unit, axis, gain)) = parse_name(&p.name) else {
+                let Some((unit, named)) = parse_name(&p.name) else {
                     client.send_warning(format!(
-                        "{}: no such parameter (laser/<unit>/<yaw|pitch>/<kp|ki|kd|n>)",
+                        "{}: no such parameter (laser/<unit>/<yaw|pitch>/<kp|ki|kd|n>, \
+                         laser/<unit>/aim/<x_cm|y_cm>)",
                         p.name
                     ));
                     continue;
@@ -158,7 +197,7 @@ impl ParameterHandler for Params {
                 let old = known
                     .lock()
                     .ok()
-                    .and_then(|k| k.get(unit).map(|g| gain_of(&g[axis as usize], gain)));
+                    .and_then(|k| k.get(unit).and_then(|u| u.value(named)));
                 let Some(old) = old else {
                     client.send_warning(format!("{}: no twin of unit {unit} seen", p.name));
                     continue;
@@ -168,7 +207,7 @@ impl ParameterHandler for Params {
                     answered.push(Parameter::float64(p.name.clone(), old));
                     continue;
                 };
-                match ask_gain(&session, unit, axis, gain, value, &who).await {
+                match ask(&session, unit, named, value, &who).await {
                     Ok(now) => answered.push(Parameter::float64(p.name.clone(), now)),
                     Err(why) => {
                         client.send_warning(format!("{}: {why}", p.name));
@@ -181,20 +220,32 @@ impl ParameterHandler for Params {
     }
 }
 
-/// Sends one gain to the twin of `unit`; the value in force after, or the
-/// twin's reason.
-async fn ask_gain(
+/// Sends one gain or one coordinate of the aim point to the twin of
+/// `unit`; the value in force after, or the twin's reason.
+async fn ask(
     session: &zenoh::Session,
     unit: &str,
-    axis: Axis,
-    gain: &str,
+    named: Named<'_>,
     value: f64,
     who: &laser_bus::lock::Who,
 ) -> Result<f64, String> {
     let keys = Keys::new(unit).map_err(|e| e.to_string())?;
-    let mut request = serde_json::json!({"axis": axis, "by": who});
-    request[gain] = serde_json::json!(value);
-    let key = who.command_key(&keys.cmd(Command::Gains));
+    let (command, field, request) = match named {
+        Named::Gain(axis, gain) => (
+            Command::Gains,
+            ("gains", gain),
+            serde_json::json!({"axis": axis, gain: value, "by": who}),
+        ),
+        Named::Aim(axis) => {
+            let field = if axis == Axis::Yaw { "x_cm" } else { "y_cm" };
+            (
+                Command::Aim,
+                ("aim", field),
+                serde_json::json!({field: value, "by": who}),
+            )
+        }
+    };
+    let key = who.command_key(&keys.cmd(command));
     let replies = session
         .get(&key)
         .payload(request.to_string())
@@ -216,9 +267,9 @@ async fn ask_gain(
             .as_str()
             .map_or_else(|| v.to_string(), str::to_owned));
     }
-    v["gains"][gain]
+    v[field.0][field.1]
         .as_f64()
-        .ok_or_else(|| format!("a reply without the gains: {v}"))
+        .ok_or_else(|| format!("a reply without the {}: {v}", field.0))
 }
 
 /// The twin's commands served as Foxglove services, with the schemas of
@@ -329,14 +380,26 @@ fn read_info(bytes: &[u8]) -> Option<TwinInfo> {
         .ok()
 }
 
-/// Takes a twin's info: its gains when they changed.
-fn take_info(known: &Known, info: &TwinInfo) -> Option<[Gains; 2]> {
+/// Takes a twin's info: the unit's parameters when its gains changed.
+fn take_info(known: &Known, info: &TwinInfo) -> Option<UnitParams> {
     let gains = [info.config.yaw.gains, info.config.pitch.gains];
-    let changed = known
-        .lock()
-        .map(|mut k| k.insert(info.unit.clone(), gains) != Some(gains))
-        .unwrap_or(false);
-    changed.then_some(gains)
+    let mut k = known.lock().ok()?;
+    let u = k.entry(info.unit.clone()).or_default();
+    (u.gains != Some(gains)).then(|| {
+        u.gains = Some(gains);
+        *u
+    })
+}
+
+/// Takes a state: the unit's parameters when its aim point moved.
+fn take_aim(known: &Known, unit: &str, state: &StateMsg) -> Option<UnitParams> {
+    let aim = [state.yaw.aim_cm, state.pitch.aim_cm];
+    let mut k = known.lock().ok()?;
+    let u = k.entry(unit.to_owned()).or_default();
+    (u.aim_cm != Some(aim)).then(|| {
+        u.aim_cm = Some(aim);
+        *u
+    })
 }
 
 /// One unit's 3D channels: its frames and its scene.
@@ -360,22 +423,19 @@ impl Scene {
     }
 
     /// Draws `state` when someone watches, at most every 4th state.
-    fn take(&mut self, unit: &str, bytes: &[u8], log_time: Option<u64>) {
+    fn take(&mut self, unit: &str, state: &StateMsg, log_time: Option<u64>) {
         self.skipped += 1;
         if self.skipped < 4 || !(self.frames.has_sinks() || self.scene.has_sinks()) {
             return;
         }
         self.skipped = 0;
-        let Ok(state) = serde_json::from_slice::<StateMsg>(bytes) else {
-            return;
-        };
         let ns = log_time.unwrap_or_else(now_ns);
         let t = scene::timestamp(ns);
         let meta = PartialMetadata { log_time: Some(ns) };
         self.frames
-            .log_with_meta(&scene::frames(unit, &state, t), meta);
+            .log_with_meta(&scene::frames(unit, state, t), meta);
         self.scene
-            .log_with_meta(&scene::scene(unit, &state, &self.screen, t), meta);
+            .log_with_meta(&scene::scene(unit, state, &self.screen, t), meta);
     }
 }
 
@@ -477,6 +537,7 @@ async fn serve(args: &Args) -> Result<()> {
         .await
         .map_err(|e| zerr(&e))?;
     let mut scenes: HashMap<String, Scene> = HashMap::new();
+    let mut aim_sent: HashMap<String, (tokio::time::Instant, bool)> = HashMap::new();
     // The gains in force now: the twins' info, asked for (it is put
     // again only every 2 s).
     let info_key = if args.all_units {
@@ -525,17 +586,34 @@ async fn serve(args: &Args) -> Result<()> {
                 .entry(unit.clone())
                 .or_insert_with(|| Scene::new(&unit))
                 .screen = info.config.screen;
-            if let Some(gains) = take_info(&known, &info)
+            if let Some(now) = take_info(&known, &info)
                 && !args.read_only
             {
-                handle.publish_parameter_values(parameters(&info.unit, &gains));
+                handle.publish_parameter_values(parameters(&info.unit, &now));
             }
         }
-        if key.ends_with("/twin/state") {
+        if key.ends_with("/twin/state")
+            && let Ok(state) = serde_json::from_slice::<StateMsg>(&bytes)
+        {
+            // The aim point's moves reach the clients at most ten times a
+            // second (an excitation moves it with every state); the last
+            // one always does.
+            let moved = take_aim(&known, &unit, &state).is_some();
+            let (last, pending) = aim_sent
+                .entry(unit.clone())
+                .or_insert((tokio::time::Instant::now(), false));
+            *pending |= moved;
+            if *pending && last.elapsed() >= AIM_EVERY && !args.read_only {
+                let now = known.lock().ok().and_then(|k| k.get(&unit).copied());
+                if let Some(now) = now {
+                    handle.publish_parameter_values(parameters(&unit, &now));
+                }
+                (*last, *pending) = (tokio::time::Instant::now(), false);
+            }
             scenes
                 .entry(unit.clone())
                 .or_insert_with(|| Scene::new(&unit))
-                .take(&unit, &bytes, log_time);
+                .take(&unit, &state, log_time);
         }
         let Some(c) = channel(&mut channels, &key) else {
             continue;
@@ -558,7 +636,11 @@ mod tests {
     fn only_gain_names_are_parameters() {
         assert_eq!(
             parse_name("laser/gm6/yaw/kp"),
-            Some(("gm6", Axis::Yaw, "kp"))
+            Some(("gm6", Named::Gain(Axis::Yaw, "kp")))
+        );
+        assert_eq!(
+            parse_name("laser/gm6/aim/y_cm"),
+            Some(("gm6", Named::Aim(Axis::Pitch)))
         );
         for bad in [
             "laser/gm6/yaw/kq",
@@ -566,6 +648,8 @@ mod tests {
             "laser/gm6/yaw/kp/x",
             "lasers/gm6/yaw/kp",
             "laser/gm6",
+            "laser/gm6/aim/z_cm",
+            "laser//yaw/kp",
         ] {
             assert_eq!(parse_name(bad), None, "{bad}");
         }
