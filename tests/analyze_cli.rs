@@ -390,6 +390,9 @@ fn bench_reports_each_figure() {
         "camera: OpenCV's time over ours, decode and find, 1280x720 JPEG",
         "camera: our centre's RMS error over OpenCV's, JPEG quality 80",
         "fleet: router CPU per unit at that count",
+        "foxglove: states per second to each of ten clients, the slowest",
+        "report: a 60 s session at 1 kHz (24 steps, both axes identified) to HTML",
+        "plot: one Bode plot of the loop to SVG (900 x 600)",
     ] {
         assert!(names.contains(&wanted), "{wanted} missing from {names:?}");
     }

@@ -21,9 +21,9 @@ pub(crate) struct Args {
     #[arg(long)]
     pub quick: bool,
     /// Only these parts: analysis, twin, dashboard, ssh, recordings,
-    /// bridge, camera, fleet (repeatable; all by default), or soak (only when
+    /// bridge, camera, foxglove, fleet (repeatable; all by default), or soak (only when
     /// named: a lab of processes left running for `--soak-s`).
-    #[arg(long, value_name = "PART", value_parser = ["analysis", "twin", "dashboard", "ssh", "recordings", "bridge", "camera", "fleet", "soak"])]
+    #[arg(long, value_name = "PART", value_parser = ["analysis", "twin", "dashboard", "ssh", "recordings", "bridge", "camera", "foxglove", "fleet", "soak"])]
     pub only: Vec<String>,
     /// The Python with OpenCV (opencv-python-headless) that the camera's
     /// figures are compared with [default: .venv/bin/python when run from
@@ -92,6 +92,9 @@ pub(crate) fn run(args: &Args) -> Result<()> {
         // 10 s of previews as `laser camera --preview` sends them.
         let previews = bridge::node::camera::bench_previews(51)?;
         figures.extend(tui::bench::camera_figures(&previews)?);
+    }
+    if wanted("foxglove") {
+        figures.extend(tui::foxglove::bench::figures(divide)?);
     }
     if wanted("fleet") {
         figures.extend(tui::fleet::bench::figures(divide)?);

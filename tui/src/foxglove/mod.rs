@@ -12,6 +12,7 @@
 //! unchanged value and a warning with the twin's reason. Changes made
 //! elsewhere reach every client from the twin's `twin/info`.
 
+pub mod bench;
 mod scene;
 
 use std::collections::{BTreeMap, HashMap};
