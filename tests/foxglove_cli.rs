@@ -300,3 +300,66 @@ async fn junk_from_a_client_and_hundreds_of_reconnects_leave_the_server_and_the_
     let info = get_one(&s, &twin.keys.info(), None).await;
     assert_eq!(info["config"]["yaw"]["gains"]["kp"], 0.0375, "{info}");
 }
+
+/// The schema node of `field` under `node`: in its properties, or in one
+/// of the alternatives of an optional value.
+fn field<'a>(node: &'a Value, field: &str) -> Option<&'a Value> {
+    if let Some(f) = node["properties"].get(field) {
+        return Some(f);
+    }
+    ["anyOf", "oneOf", "allOf"]
+        .iter()
+        .filter_map(|k| node[*k].as_array())
+        .flatten()
+        .find_map(|alt| self::field(alt, field))
+}
+
+#[test]
+fn the_shipped_layouts_name_channels_and_fields_that_exist() {
+    for (file, prefix) in [("live.json", "/"), ("recording.json", "")] {
+        let path = repo_root().join("config/foxglove").join(file);
+        let layout: Value = serde_json::from_str(&std::fs::read_to_string(&path).expect("layout"))
+            .unwrap_or_else(|e| panic!("{file}: {e}"));
+        let panels = layout["configById"].as_object().expect("configById");
+        // Every panel the layout places is configured, and the reverse.
+        let placed = layout["layout"].to_string();
+        for id in panels.keys() {
+            assert!(
+                placed.contains(&format!("\"{id}\"")),
+                "{file}: {id} not placed"
+            );
+        }
+        let mut paths: Vec<String> = Vec::new();
+        for config in panels.values() {
+            if let Some(p) = config["topicPath"].as_str() {
+                paths.push(p.to_owned());
+            }
+            for p in config["paths"].as_array().into_iter().flatten() {
+                paths.push(p["value"].as_str().expect("a path").to_owned());
+            }
+        }
+        assert!(paths.len() >= 4, "{file}: {paths:?}");
+        for p in &paths {
+            let rest = p
+                .strip_prefix(prefix)
+                .unwrap_or_else(|| panic!("{file}: {p}"));
+            let (key, fields) = rest.split_once('.').unwrap_or((rest, ""));
+            let schema = laser_bus::schema::for_key(key)
+                .unwrap_or_else(|| panic!("{file}: {key} is no key of the bus"));
+            let mut node: Value = serde_json::from_str(&schema.json).expect("schema");
+            for f in fields.split('.').filter(|f| !f.is_empty()) {
+                node = field(&node, f)
+                    .unwrap_or_else(|| panic!("{file}: {p}: no field {f} in {}", schema.name))
+                    .clone();
+            }
+        }
+        // The 3D panel shows the scene `laser foxglove` serves.
+        let scene = panels["3D!scene"]["topics"]
+            .as_object()
+            .expect("the 3D panel's topics");
+        assert!(
+            scene.contains_key(&format!("{prefix}laser/gm6/scene")),
+            "{file}"
+        );
+    }
+}
