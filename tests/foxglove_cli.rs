@@ -363,3 +363,89 @@ fn the_shipped_layouts_name_channels_and_fields_that_exist() {
         );
     }
 }
+
+#[tokio::test(flavor = "multi_thread")]
+async fn read_only_serves_every_units_channels_and_no_way_to_change_them() {
+    let Some(node_dir) = client_dir() else {
+        eprintln!(
+            "skipped: no Node, or no @foxglove/ws-protocol in tests/node (tests/setup.sh installs it)"
+        );
+        return;
+    };
+    // Two twins; the second joins the first's endpoint.
+    let one = TwinProcess::start("foxglove-ro-a", &[]);
+    let two = TwinProcess::start("foxglove-ro-b", &["-e", &one.endpoint]);
+    let s = connect(&one).await;
+    crate::bus::wait_alive(&s, &two.keys).await;
+    let mut fox = Killed(
+        Command::new(env!("CARGO_BIN_EXE_laser"))
+            .args([
+                "foxglove",
+                "--all-units",
+                "--read-only",
+                "-e",
+                &one.endpoint,
+                "--no-multicast-scouting",
+                "--ws",
+                "127.0.0.1:0",
+            ])
+            .stdin(Stdio::null())
+            .stdout(Stdio::piped())
+            .stderr(Stdio::inherit())
+            .spawn()
+            .expect("laser foxglove starts"),
+    );
+    let stdout = fox.0.stdout.take().expect("stdout");
+    let line = tokio::task::spawn_blocking(move || {
+        let mut line = String::new();
+        BufReader::new(stdout).read_line(&mut line).map(|_| line)
+    })
+    .await
+    .expect("read")
+    .expect("a line");
+    let url = line
+        .split_whitespace()
+        .find(|w| w.starts_with("ws://127.0.0.1:"))
+        .unwrap_or_else(|| panic!("no URL in {line:?}"))
+        .to_owned();
+    let topics: Vec<String> = [&one, &two]
+        .iter()
+        .map(|t| format!("/laser/{}/twin/state", t.keys.unit()))
+        .collect();
+    let script = node_dir.join("foxglove_look.mjs");
+    let mut args = vec![url];
+    args.extend(topics.iter().cloned());
+    let out = tokio::task::spawn_blocking(move || {
+        crate::support::output_within(
+            Command::new("node")
+                .arg(script)
+                .args(args)
+                .current_dir(node_dir),
+            "the looking client",
+            Duration::from_secs(60),
+        )
+    })
+    .await
+    .expect("the client");
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let seen: Value = serde_json::from_slice(&out.stdout).expect("the client's JSON");
+    // Both units' states, and nothing to set or call.
+    for t in &topics {
+        assert!(
+            seen["topics"]
+                .as_array()
+                .is_some_and(|a| a.iter().any(|x| x == t.as_str())),
+            "{t} not advertised: {seen}"
+        );
+    }
+    let caps = seen["capabilities"].as_array().expect("capabilities");
+    assert!(
+        !caps.iter().any(|c| c == "parameters" || c == "services"),
+        "{seen}"
+    );
+    assert_eq!(seen["services"], serde_json::json!([]), "{seen}");
+}
