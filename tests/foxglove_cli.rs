@@ -28,18 +28,23 @@ fn client_dir() -> Option<std::path::PathBuf> {
 /// the URL its first line gives (beside the link that opens it in
 /// Foxglove).
 async fn foxglove_process(twin: &TwinProcess, unit: &str) -> (Killed, String) {
+    foxglove_with(&twin.endpoint, &["--unit", unit]).await
+}
+
+/// `laser foxglove` joining `endpoint` with `extra` flags, on a free port:
+/// the process and its URL.
+async fn foxglove_with(endpoint: &str, extra: &[&str]) -> (Killed, String) {
     let mut fox = Killed(
         Command::new(env!("CARGO_BIN_EXE_laser"))
             .args([
                 "foxglove",
-                "--unit",
-                unit,
                 "-e",
-                &twin.endpoint,
+                endpoint,
                 "--no-multicast-scouting",
                 "--ws",
                 "127.0.0.1:0",
             ])
+            .args(extra)
             .stdin(Stdio::null())
             .stdout(Stdio::piped())
             .stderr(Stdio::inherit())
@@ -377,37 +382,7 @@ async fn read_only_serves_every_units_channels_and_no_way_to_change_them() {
     let two = TwinProcess::start("foxglove-ro-b", &["-e", &one.endpoint]);
     let s = connect(&one).await;
     crate::bus::wait_alive(&s, &two.keys).await;
-    let mut fox = Killed(
-        Command::new(env!("CARGO_BIN_EXE_laser"))
-            .args([
-                "foxglove",
-                "--all-units",
-                "--read-only",
-                "-e",
-                &one.endpoint,
-                "--no-multicast-scouting",
-                "--ws",
-                "127.0.0.1:0",
-            ])
-            .stdin(Stdio::null())
-            .stdout(Stdio::piped())
-            .stderr(Stdio::inherit())
-            .spawn()
-            .expect("laser foxglove starts"),
-    );
-    let stdout = fox.0.stdout.take().expect("stdout");
-    let line = tokio::task::spawn_blocking(move || {
-        let mut line = String::new();
-        BufReader::new(stdout).read_line(&mut line).map(|_| line)
-    })
-    .await
-    .expect("read")
-    .expect("a line");
-    let url = line
-        .split_whitespace()
-        .find(|w| w.starts_with("ws://127.0.0.1:"))
-        .unwrap_or_else(|| panic!("no URL in {line:?}"))
-        .to_owned();
+    let (_fox, url) = foxglove_with(&one.endpoint, &["--all-units", "--read-only"]).await;
     let topics: Vec<String> = [&one, &two]
         .iter()
         .map(|t| format!("/laser/{}/twin/state", t.keys.unit()))

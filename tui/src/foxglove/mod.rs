@@ -247,20 +247,14 @@ async fn ask(
         }
     };
     let key = who.command_key(&keys.cmd(command));
-    let replies = session
-        .get(&key)
-        .payload(request.to_string())
-        .timeout(REPLY_TIMEOUT)
-        .await
-        .map_err(|e| format!("cannot send: {e}"))?;
-    let reply = replies
-        .recv_async()
-        .await
-        .map_err(|_| format!("no twin of unit {unit} answered"))?;
-    let bytes = match reply.result() {
-        Ok(s) => s.payload().to_bytes().into_owned(),
-        Err(e) => e.payload().to_bytes().into_owned(),
-    };
+    // The request is the twin's: no reply means no twin of the unit.
+    let bytes = request_reply(session, &key, &request).await.map_err(|e| {
+        if e.starts_with("no reply") {
+            format!("no twin of unit {unit} answered")
+        } else {
+            e
+        }
+    })?;
     let v: serde_json::Value =
         serde_json::from_slice(&bytes).map_err(|e| format!("an unreadable reply: {e}"))?;
     if v["ok"] != true {
@@ -357,9 +351,18 @@ async fn call(
         return Err("the request must be a JSON object".to_owned());
     };
     map.insert("by".into(), serde_json::json!(who));
-    let key = who.command_key(key);
+    request_reply(session, &who.command_key(key), &request).await
+}
+
+/// `request` on `key`: the first reply's bytes (accepted or refused), or
+/// why there is none.
+async fn request_reply(
+    session: &zenoh::Session,
+    key: &str,
+    request: &serde_json::Value,
+) -> Result<Vec<u8>, String> {
     let replies = session
-        .get(&key)
+        .get(key)
         .payload(request.to_string())
         .timeout(REPLY_TIMEOUT)
         .await
