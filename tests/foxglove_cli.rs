@@ -24,6 +24,36 @@ fn client_dir() -> Option<std::path::PathBuf> {
     (installed && node).then_some(dir)
 }
 
+/// `tests/node/SCRIPT` with `args`, which must succeed within `limit`:
+/// the JSON object it prints.
+async fn node_script(
+    dir: &std::path::Path,
+    script: &str,
+    args: Vec<String>,
+    limit_s: u64,
+) -> Value {
+    let (dir, script) = (dir.to_owned(), script.to_owned());
+    let out = tokio::task::spawn_blocking(move || {
+        crate::support::output_within(
+            Command::new("node")
+                .arg(dir.join(&script))
+                .args(args)
+                .current_dir(&dir),
+            &script,
+            Duration::from_secs(limit_s),
+        )
+    })
+    .await
+    .expect("the client");
+    assert!(
+        out.status.success(),
+        "{}\n{}",
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr)
+    );
+    serde_json::from_slice(&out.stdout).expect("the client's JSON")
+}
+
 /// `laser foxglove` on `twin`'s unit, on a free port: the process and
 /// the URL its first line gives (beside the link that opens it in
 /// Foxglove).
@@ -91,29 +121,13 @@ async fn foxgloves_own_client_watches_the_state_and_edits_the_gains_through_the_
     let changes = Json::new(&s, &twin.keys.changes()).await;
 
     let (fox, url) = foxglove_process(&twin, &unit).await;
-    let (client, args) = (
-        node_dir.join("foxglove_client.mjs"),
-        [url.clone(), unit.clone()],
-    );
-    let out = tokio::task::spawn_blocking(move || {
-        crate::support::output_within(
-            Command::new("node")
-                .arg(client)
-                .args(args)
-                .current_dir(node_dir),
-            "the Foxglove client",
-            Duration::from_secs(120),
-        )
-    })
-    .await
-    .expect("the client");
-    assert!(
-        out.status.success(),
-        "{}\n{}",
-        String::from_utf8_lossy(&out.stdout),
-        String::from_utf8_lossy(&out.stderr)
-    );
-    let seen: Value = serde_json::from_slice(&out.stdout).expect("the client's JSON");
+    let seen = node_script(
+        &node_dir,
+        "foxglove_client.mjs",
+        vec![url, unit.clone()],
+        120,
+    )
+    .await;
 
     // The SDK's subprotocol, offered beside the library's older name.
     assert_eq!(seen["protocol"], "foxglove.sdk.v1", "{seen}");
@@ -269,29 +283,13 @@ async fn junk_from_a_client_and_hundreds_of_reconnects_leave_the_server_and_the_
     let s = connect(&twin).await;
     let unit = twin.keys.unit().to_owned();
     let (mut fox, url) = foxglove_process(&twin, &unit).await;
-    let (client, args) = (
-        node_dir.join("foxglove_abuse.mjs"),
-        [url.clone(), unit.clone()],
-    );
-    let out = tokio::task::spawn_blocking(move || {
-        crate::support::output_within(
-            Command::new("node")
-                .arg(client)
-                .args(args)
-                .current_dir(node_dir),
-            "the careless client",
-            Duration::from_secs(150),
-        )
-    })
-    .await
-    .expect("the client");
-    assert!(
-        out.status.success(),
-        "{}\n{}",
-        String::from_utf8_lossy(&out.stdout),
-        String::from_utf8_lossy(&out.stderr)
-    );
-    let seen: Value = serde_json::from_slice(&out.stdout).expect("the client's JSON");
+    let seen = node_script(
+        &node_dir,
+        "foxglove_abuse.mjs",
+        vec![url, unit.clone()],
+        150,
+    )
+    .await;
     assert_eq!(seen["alive"], true, "{seen}");
     assert_eq!(seen["reconnects"], 200, "{seen}");
     // Each bad message answered with a reason, not a crash.
@@ -387,27 +385,9 @@ async fn read_only_serves_every_units_channels_and_no_way_to_change_them() {
         .iter()
         .map(|t| format!("/laser/{}/twin/state", t.keys.unit()))
         .collect();
-    let script = node_dir.join("foxglove_look.mjs");
     let mut args = vec![url];
     args.extend(topics.iter().cloned());
-    let out = tokio::task::spawn_blocking(move || {
-        crate::support::output_within(
-            Command::new("node")
-                .arg(script)
-                .args(args)
-                .current_dir(node_dir),
-            "the looking client",
-            Duration::from_secs(60),
-        )
-    })
-    .await
-    .expect("the client");
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    let seen: Value = serde_json::from_slice(&out.stdout).expect("the client's JSON");
+    let seen = node_script(&node_dir, "foxglove_look.mjs", args, 60).await;
     // Both units' states, and nothing to set or call.
     for t in &topics {
         assert!(
