@@ -404,3 +404,55 @@ async fn read_only_serves_every_units_channels_and_no_way_to_change_them() {
     );
     assert_eq!(seen["services"], serde_json::json!([]), "{seen}");
 }
+
+#[tokio::test(flavor = "multi_thread")]
+async fn a_client_that_stops_reading_is_dropped_and_nobody_waits_for_it() {
+    let Some(node_dir) = client_dir() else {
+        eprintln!(
+            "skipped: no Node, or no @foxglove/ws-protocol in tests/node (tests/setup.sh installs it)"
+        );
+        return;
+    };
+    let twin = TwinProcess::start("foxglove-stall", &["--rate-hz", "1000"]);
+    let unit = twin.keys.unit().to_owned();
+    let (mut fox, url) =
+        foxglove_with(&twin.endpoint, &["--unit", &unit, "--backlog", "256"]).await;
+    let stall_s: u32 = 20;
+    let seen = node_script(
+        &node_dir,
+        "foxglove_stall.mjs",
+        vec![url, unit, stall_s.to_string()],
+        u64::from(stall_s) + 90,
+    )
+    .await;
+    // The stalled client: once its queue was full, the server said why
+    // and closed it; what it reads after the stall ends there.
+    let stalled = &seen["stalled"];
+    assert_eq!(stalled["closed"], true, "{seen}");
+    assert!(
+        stalled["statuses"]
+            .as_array()
+            .is_some_and(|s| s.iter().any(|m| m
+                .as_str()
+                .is_some_and(|m| m.contains("message backlog on the server is full")))),
+        "{seen}"
+    );
+    // The reader meanwhile: the twin's states kept coming, on the twin's
+    // clock over the whole stall, with no hole in them, and the server's
+    // clock with them.
+    let reader = &seen["reader"];
+    assert_eq!(reader.get("error"), None, "{seen}");
+    assert_eq!(reader.get("bad_json"), None, "{seen}");
+    let span = reader["t_span_s"].as_f64().expect("span");
+    let states = reader["states"].as_f64().expect("states");
+    assert!(span >= 0.5 * f64::from(stall_s), "{seen}");
+    assert!(states >= 0.5 * span * 1000.0, "{seen}");
+    assert_eq!(reader["gaps_over_half_s"], 0, "{seen}");
+    assert!(reader["states_after_drop"].as_u64() > Some(0), "{seen}");
+    assert!(reader["times"].as_u64() > Some(0), "{seen}");
+    assert_eq!(reader["time_went_back"], 0, "{seen}");
+    assert!(
+        fox.0.try_wait().expect("status").is_none(),
+        "laser foxglove exited"
+    );
+}

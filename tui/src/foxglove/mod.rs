@@ -13,6 +13,7 @@
 //! elsewhere reach every client from the twin's `twin/info`.
 
 pub mod bench;
+mod camera;
 mod scene;
 
 use std::collections::{BTreeMap, HashMap};
@@ -21,13 +22,14 @@ use std::time::Duration;
 
 use anyhow::{Context, Result};
 use foxglove::Channel;
-use foxglove::messages::{FrameTransforms, SceneUpdate};
+use foxglove::messages::{FrameTransforms, ImageAnnotations, RawImage, SceneUpdate};
 use foxglove::remote_common::{
     AnyClient, GetParametersResponder, ParameterHandler, SetParametersResponder,
 };
 use foxglove::websocket::service::{Request as ServiceRequest, Service, ServiceSchema};
 use foxglove::websocket::{Capability, Parameter, ParameterValue};
 use foxglove::{ChannelBuilder, PartialMetadata, RawChannel, Schema, WebSocketServer};
+use laser_bus::hw::HwCameraPreview;
 use laser_bus::{Command, Keys, StateMsg, TwinInfo};
 use laser_kit::connect::{BusArgs, runtime, zerr};
 use laser_kit::outln;
@@ -49,6 +51,12 @@ pub struct Args {
     /// Channels only: no parameters, nothing sent to the twin.
     #[arg(long)]
     pub read_only: bool,
+    /// Messages queued for each client at most. A client that falls
+    /// behind loses the oldest of its channels' messages; one that reads
+    /// nothing at all is dropped once this many of the server's own
+    /// (its clock, 50 a second; parameters; statuses) wait for it.
+    #[arg(long, value_name = "N", default_value_t = 1024)]
+    pub backlog: usize,
     /// Stop after this many seconds.
     #[arg(long, value_name = "S")]
     pub duration: Option<f64>,
@@ -406,28 +414,49 @@ fn take_aim(known: &Known, unit: &str, state: &StateMsg) -> Option<UnitParams> {
     })
 }
 
-/// One unit's 3D channels: its frames and its scene.
-struct Scene {
+/// One watched unit: its 3D channels, its camera's channels and what was
+/// last told of it.
+struct Unit {
+    name: String,
     frames: Channel<FrameTransforms>,
     scene: Channel<SceneUpdate>,
+    image: Channel<RawImage>,
+    annotations: Channel<ImageAnnotations>,
+    /// The camera's preview as it is (`/laser/<unit>/hw/camera/preview`).
+    preview: Option<Arc<RawChannel>>,
+    /// The preview's key, subscribed only while a client watches one of
+    /// the camera's channels (the camera sends previews only while
+    /// someone subscribes).
+    preview_sub: Option<zenoh::pubsub::Subscriber<()>>,
+    /// Why the last preview could not be drawn (said once per reason).
+    bad_preview: Option<String>,
     screen: twin::ScreenParams,
     /// States since the last drawn (the scene is drawn at a quarter of
     /// the state rate).
     skipped: u32,
+    /// When the aim point was last told, and whether a move is untold.
+    aim_told: (tokio::time::Instant, bool),
 }
 
-impl Scene {
-    fn new(unit: &str) -> Self {
+impl Unit {
+    fn new(name: &str, channels: &mut HashMap<String, Arc<RawChannel>>) -> Self {
         Self {
-            frames: ChannelBuilder::new(format!("/laser/{unit}/scene/tf")).build(),
-            scene: ChannelBuilder::new(format!("/laser/{unit}/scene")).build(),
+            name: name.to_owned(),
+            frames: ChannelBuilder::new(format!("/laser/{name}/scene/tf")).build(),
+            scene: ChannelBuilder::new(format!("/laser/{name}/scene")).build(),
+            image: ChannelBuilder::new(format!("/laser/{name}/camera/image")).build(),
+            annotations: ChannelBuilder::new(format!("/laser/{name}/camera/annotations")).build(),
+            preview: channel(channels, &format!("laser/{name}/hw/camera/preview")),
+            preview_sub: None,
+            bad_preview: None,
             screen: twin::ScreenParams::PAPER,
             skipped: 0,
+            aim_told: (tokio::time::Instant::now(), false),
         }
     }
 
     /// Draws `state` when someone watches, at most every 4th state.
-    fn take(&mut self, unit: &str, state: &StateMsg, log_time: Option<u64>) {
+    fn take(&mut self, state: &StateMsg, log_time: Option<u64>) {
         self.skipped += 1;
         if self.skipped < 4 || !(self.frames.has_sinks() || self.scene.has_sinks()) {
             return;
@@ -437,9 +466,45 @@ impl Scene {
         let t = scene::timestamp(ns);
         let meta = PartialMetadata { log_time: Some(ns) };
         self.frames
-            .log_with_meta(&scene::frames(unit, state, t), meta);
+            .log_with_meta(&scene::frames(&self.name, state, t), meta);
         self.scene
-            .log_with_meta(&scene::scene(unit, state, &self.screen, t), meta);
+            .log_with_meta(&scene::scene(&self.name, state, &self.screen, t), meta);
+    }
+
+    /// Draws a camera preview over which its annotations go.
+    fn take_preview(&mut self, bytes: &[u8], log_time: Option<u64>) {
+        if !(self.image.has_sinks() || self.annotations.has_sinks()) {
+            return;
+        }
+        let ns = log_time.unwrap_or_else(now_ns);
+        let t = scene::timestamp(ns);
+        let meta = PartialMetadata { log_time: Some(ns) };
+        let drawn = serde_json::from_slice::<HwCameraPreview>(bytes)
+            .map_err(|e| format!("not a preview: {e}"))
+            .and_then(|p| {
+                let image = camera::image(&self.name, &p, t).map_err(|e| e.to_string())?;
+                Ok((image, camera::annotations(&p, t)))
+            });
+        match drawn {
+            Ok((image, annotations)) => {
+                self.image.log_with_meta(&image, meta);
+                self.annotations.log_with_meta(&annotations, meta);
+                self.bad_preview = None;
+            }
+            Err(why) => {
+                if self.bad_preview.as_ref() != Some(&why) {
+                    tracing::warn!("laser/{}/hw/camera/preview: {why}", self.name);
+                    self.bad_preview = Some(why);
+                }
+            }
+        }
+    }
+
+    /// Whether a client watches the camera.
+    fn camera_watched(&self) -> bool {
+        self.image.has_sinks()
+            || self.annotations.has_sinks()
+            || self.preview.as_ref().is_some_and(|c| c.has_sinks())
     }
 }
 
@@ -472,6 +537,55 @@ fn channel(channels: &mut HashMap<String, Arc<RawChannel>>, key: &str) -> Option
     }
 }
 
+/// What is subscribed under a unit's `prefix` (`laser/gm6`, or `laser/*`
+/// for every unit): every key but the camera's preview, which a
+/// subscription would have the camera send all the time (it is
+/// subscribed only while a client watches the camera).
+fn watched(prefix: &str) -> Vec<String> {
+    [
+        "twin/**",
+        "bridge/**",
+        "hw/*",
+        "hw/amp/**",
+        "hw/cmd/**",
+        "hw/controller/**",
+        "hw/camera/status",
+        "hw/camera/truth",
+    ]
+    .iter()
+    .map(|k| format!("{prefix}/{k}"))
+    .collect()
+}
+
+/// A sample as the loop takes it.
+type Sample = zenoh::sample::Sample;
+
+/// Subscribes to `key`, each sample into `tx` (dropped when the loop is
+/// this far behind: the bus never waits for this process).
+async fn subscribe(
+    session: &zenoh::Session,
+    key: String,
+    tx: &tokio::sync::mpsc::Sender<Sample>,
+) -> Result<zenoh::pubsub::Subscriber<()>> {
+    let tx = tx.clone();
+    session
+        .declare_subscriber(key)
+        .callback(move |s| {
+            let _ = tx.try_send(s);
+        })
+        .await
+        .map_err(|e| zerr(&e))
+}
+
+/// Samples waiting for the loop, at most.
+const QUEUE: usize = 4096;
+
+/// Shortest time between two broadcasts of the bus's time.
+const TIME_EVERY: Duration = Duration::from_millis(20);
+
+/// How often the loop looks at who watches the camera.
+const WATCH_EVERY: Duration = Duration::from_millis(250);
+
 /// Runs `laser foxglove`.
 pub fn run(args: &Args) -> Result<()> {
     runtime()?.block_on(serve(args))
@@ -488,6 +602,9 @@ async fn serve(args: &Args) -> Result<()> {
             ))
         })
         .with_context(|| format!("--ws {}: not ADDR:PORT", args.ws))?;
+    if args.backlog == 0 {
+        anyhow::bail!("--backlog 0: a client's queue must hold at least one message");
+    }
     let local = host == "127.0.0.1" || host == "localhost" || host == "::1";
     if !local {
         tracing::warn!(
@@ -506,10 +623,17 @@ async fn serve(args: &Args) -> Result<()> {
     let mut server = WebSocketServer::new()
         .name(format!("laser-twin {}", keys.unit()))
         .bind(host, port)
+        .message_backlog_size(args.backlog)
         .supported_encodings(["json"]);
-    if !args.read_only {
+    if args.read_only {
+        server = server.capabilities([Capability::Time]);
+    } else {
         server = server
-            .capabilities([Capability::Parameters, Capability::Services])
+            .capabilities([
+                Capability::Time,
+                Capability::Parameters,
+                Capability::Services,
+            ])
             .services(services(keys.unit(), &session, &args.bus)?)
             .parameter_handler(Arc::new(Params {
                 known: known.clone(),
@@ -531,50 +655,83 @@ async fn serve(args: &Args) -> Result<()> {
         "laser foxglove: {url} (open {} in Foxglove)",
         handle.app_url().with_websocket(url.clone())
     )?;
-    let watched = if args.all_units {
-        "laser/**".to_owned()
+    let prefix = if args.all_units {
+        "laser/*".to_owned()
     } else {
-        keys.all()
+        keys.prefix().to_owned()
     };
-    let sub = session
-        .declare_subscriber(&watched)
-        .await
-        .map_err(|e| zerr(&e))?;
-    let mut scenes: HashMap<String, Scene> = HashMap::new();
-    let mut aim_sent: HashMap<String, (tokio::time::Instant, bool)> = HashMap::new();
+    let (tx, mut rx) = tokio::sync::mpsc::channel::<Sample>(QUEUE);
+    let mut subs = Vec::new();
+    for key in watched(&prefix) {
+        subs.push(subscribe(&session, key, &tx).await?);
+    }
+    let mut channels: HashMap<String, Arc<RawChannel>> = HashMap::new();
+    let mut units: HashMap<String, Unit> = HashMap::new();
     // The gains in force now: the twins' info, asked for (it is put
     // again only every 2 s).
-    let info_key = if args.all_units {
-        "laser/*/twin/info".to_owned()
-    } else {
-        keys.info()
-    };
-    if let Ok(replies) = session.get(&info_key).timeout(Duration::from_secs(2)).await {
+    if let Ok(replies) = session
+        .get(format!("{prefix}/twin/info"))
+        .timeout(Duration::from_secs(2))
+        .await
+    {
         while let Ok(reply) = replies.recv_async().await {
             if let Ok(sample) = reply.result()
                 && let Some(info) = read_info(&sample.payload().to_bytes())
             {
                 take_info(&known, &info);
-                scenes
+                units
                     .entry(info.unit.clone())
-                    .or_insert_with(|| Scene::new(&info.unit))
+                    .or_insert_with(|| Unit::new(&info.unit, &mut channels))
                     .screen = info.config.screen;
             }
         }
     }
-    let mut channels: HashMap<String, Arc<RawChannel>> = HashMap::new();
+    if !args.all_units {
+        units
+            .entry(keys.unit().to_owned())
+            .or_insert_with(|| Unit::new(keys.unit(), &mut channels));
+    }
     let until = args
         .duration
         .map(|s| tokio::time::Instant::now() + Duration::from_secs_f64(s.max(0.0)));
+    let mut watch = tokio::time::interval(WATCH_EVERY);
+    watch.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
+    // The bus's time as the clients' clock: it also reaches a client
+    // that reads nothing, whose queue then fills and which is dropped.
+    let mut time_told = (tokio::time::Instant::now(), 0_u64);
     loop {
-        let sample = match until {
-            Some(t) => match tokio::time::timeout_at(t, sub.recv_async()).await {
-                Ok(s) => s,
-                Err(_) => break,
-            },
-            None => sub.recv_async().await,
+        let ended = async {
+            match until {
+                Some(t) => tokio::time::sleep_until(t).await,
+                None => std::future::pending().await,
+            }
         };
-        let Ok(sample) = sample else { break };
+        let sample = tokio::select! {
+            () = ended => break,
+            _ = watch.tick() => {
+                for unit in units.values_mut() {
+                    let wanted = unit.camera_watched();
+                    if wanted == unit.preview_sub.is_some() {
+                        continue;
+                    }
+                    unit.preview_sub = if wanted {
+                        let key = format!("laser/{}/hw/camera/preview", unit.name);
+                        match subscribe(&session, key, &tx).await {
+                            Ok(s) => Some(s),
+                            Err(e) => {
+                                tracing::warn!("laser/{}: cannot watch the camera: {e:#}", unit.name);
+                                None
+                            }
+                        }
+                    } else {
+                        None
+                    };
+                }
+                continue;
+            }
+            s = rx.recv() => s,
+        };
+        let Some(sample) = sample else { break };
         let key = sample.key_expr().as_str().to_owned();
         let bytes = sample.payload().to_bytes();
         let log_time = sample
@@ -582,14 +739,21 @@ async fn serve(args: &Args) -> Result<()> {
             .map(|t| t.get_time().to_system_time())
             .and_then(|t| t.duration_since(std::time::UNIX_EPOCH).ok())
             .and_then(|d| u64::try_from(d.as_nanos()).ok());
-        let unit = key.split('/').nth(1).unwrap_or_default().to_owned();
+        if let Some(ns) = log_time
+            && ns > time_told.1
+            && time_told.0.elapsed() >= TIME_EVERY
+        {
+            handle.broadcast_time(ns);
+            time_told = (tokio::time::Instant::now(), ns);
+        }
+        let name = key.split('/').nth(1).unwrap_or_default().to_owned();
+        let unit = units
+            .entry(name.clone())
+            .or_insert_with(|| Unit::new(&name, &mut channels));
         if key.ends_with("/twin/info")
             && let Some(info) = read_info(&bytes)
         {
-            scenes
-                .entry(unit.clone())
-                .or_insert_with(|| Scene::new(&unit))
-                .screen = info.config.screen;
+            unit.screen = info.config.screen;
             if let Some(now) = take_info(&known, &info)
                 && !args.read_only
             {
@@ -602,22 +766,20 @@ async fn serve(args: &Args) -> Result<()> {
             // The aim point's moves reach the clients at most ten times a
             // second (an excitation moves it with every state); the last
             // one always does.
-            let moved = take_aim(&known, &unit, &state).is_some();
-            let (last, pending) = aim_sent
-                .entry(unit.clone())
-                .or_insert((tokio::time::Instant::now(), false));
+            let moved = take_aim(&known, &name, &state).is_some();
+            let (last, pending) = &mut unit.aim_told;
             *pending |= moved;
             if *pending && last.elapsed() >= AIM_EVERY && !args.read_only {
-                let now = known.lock().ok().and_then(|k| k.get(&unit).copied());
+                let now = known.lock().ok().and_then(|k| k.get(&name).copied());
                 if let Some(now) = now {
-                    handle.publish_parameter_values(parameters(&unit, &now));
+                    handle.publish_parameter_values(parameters(&name, &now));
                 }
                 (*last, *pending) = (tokio::time::Instant::now(), false);
             }
-            scenes
-                .entry(unit.clone())
-                .or_insert_with(|| Scene::new(&unit))
-                .take(&unit, &state, log_time);
+            unit.take(&state, log_time);
+        }
+        if key.ends_with("/hw/camera/preview") {
+            unit.take_preview(&bytes, log_time);
         }
         let Some(c) = channel(&mut channels, &key) else {
             continue;
@@ -627,6 +789,7 @@ async fn serve(args: &Args) -> Result<()> {
         }
         c.log_with_meta(&bytes, PartialMetadata { log_time });
     }
+    drop(subs);
     handle.stop().wait().await;
     session.close().await.map_err(|e| zerr(&e))?;
     Ok(())
@@ -635,6 +798,38 @@ async fn serve(args: &Args) -> Result<()> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn every_key_of_a_unit_but_the_preview_is_watched() {
+        use zenoh::key_expr::KeyExpr;
+        let k = Keys::new("gm6").expect("unit");
+        // Every key the bus publishes (with its schema), and the commands.
+        let mut published: Vec<String> = laser_bus::schema::published()
+            .into_iter()
+            .filter(|(key, _)| *key != "hw/camera/preview")
+            .flat_map(|(key, _)| {
+                ["yaw", "pitch"].map(|axis| format!("laser/gm6/{}", key.replace("<axis>", axis)))
+            })
+            .collect();
+        published.extend([k.cmd(laser_bus::Command::Gains), k.hw_cmd_aim()]);
+        for prefix in ["laser/gm6", "laser/*"] {
+            let subs: Vec<KeyExpr<'static>> = watched(prefix)
+                .into_iter()
+                .map(|w| KeyExpr::try_from(w).expect("a key expression"))
+                .collect();
+            let seen = |key: &str| {
+                let key = KeyExpr::try_from(key.to_owned()).expect("a key");
+                subs.iter().any(|s| s.intersects(&key))
+            };
+            for key in &published {
+                assert!(seen(key), "{prefix}: {key} is not watched");
+            }
+            assert!(
+                !seen(&k.hw_camera_preview()),
+                "{prefix}: the preview is watched"
+            );
+        }
+    }
 
     #[test]
     fn only_gain_names_are_parameters() {
