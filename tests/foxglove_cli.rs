@@ -456,3 +456,114 @@ async fn a_client_that_stops_reading_is_dropped_and_nobody_waits_for_it() {
         "laser foxglove exited"
     );
 }
+
+/// Bytes written as hex.
+fn unhex(hex: &str) -> Vec<u8> {
+    (0..hex.len() / 2)
+        .map(|i| u8::from_str_radix(&hex[2 * i..2 * i + 2], 16).expect("hex"))
+        .collect()
+}
+
+#[tokio::test(flavor = "multi_thread")]
+async fn the_camera_is_an_image_with_what_the_tracker_saw_and_costs_nothing_unwatched() {
+    use foxglove::Decode as _;
+    use foxglove::messages::{ImageAnnotations, RawImage};
+    let Some(node_dir) = client_dir() else {
+        eprintln!(
+            "skipped: no Node, or no @foxglove/ws-protocol in tests/node (tests/setup.sh installs it)"
+        );
+        return;
+    };
+    let twin = TwinProcess::start("foxglove-camera", &[]);
+    let s = connect(&twin).await;
+    let unit = twin.keys.unit().to_owned();
+    let (_fox, url) = foxglove_process(&twin, &unit).await;
+    let status = Json::new(&s, &twin.keys.hw_camera_status()).await;
+    let _camera = Killed(
+        Command::new(env!("CARGO_BIN_EXE_laser"))
+            .args(["camera", "--source", "render", "--unit", &unit, "-e"])
+            .args([&twin.endpoint, "--no-multicast-scouting", "--fps", "5"])
+            .arg("--preview")
+            .stdin(Stdio::null())
+            .stdout(Stdio::null())
+            .stderr(Stdio::inherit())
+            .spawn()
+            .expect("laser camera starts"),
+    );
+    // `laser foxglove` watches every key of the unit, but no client
+    // watches the camera: the camera sends no preview.
+    let st = status
+        .until(|st| st["frames"].as_u64().is_some_and(|n| n >= 5))
+        .await;
+    assert_eq!(st["previews"], 0, "{st}");
+    let st = status.next().await;
+    assert_eq!(st["previews"], 0, "{st}");
+
+    // A client watches: the preview as an image, and what the tracker
+    // made of it over it, both in Foxglove's own schemas.
+    let seen = node_script(
+        &node_dir,
+        "foxglove_camera.mjs",
+        vec![url, unit.clone()],
+        90,
+    )
+    .await;
+    let topic = |t: &str| format!("/laser/{unit}/camera/{t}");
+    for (t, schema) in [
+        ("image", "foxglove.RawImage"),
+        ("annotations", "foxglove.ImageAnnotations"),
+    ] {
+        let ch = &seen["channels"][topic(t)];
+        assert_eq!(ch["encoding"], "protobuf", "{seen}");
+        assert_eq!(ch["schemaName"], schema, "{seen}");
+    }
+    let hex = |t: &str| {
+        unhex(
+            seen["messages"][topic(t)]
+                .as_str()
+                .unwrap_or_else(|| panic!("no {t}: {seen}")),
+        )
+    };
+    let image = RawImage::decode(hex("image").as_slice()).expect("a RawImage");
+    assert_eq!((image.width, image.height), (160, 120), "{image:?}");
+    assert_eq!((image.encoding.as_str(), image.step), ("mono8", 160));
+    assert_eq!(image.data.len(), 160 * 120);
+    assert_eq!(image.frame_id, format!("{unit}/camera"));
+    assert!(
+        image.data.iter().any(|&b| b != image.data[0]),
+        "a flat picture"
+    );
+    let notes =
+        ImageAnnotations::decode(hex("annotations").as_slice()).expect("an ImageAnnotations");
+    // The calibrated screen's outline, closed, and the dot on it.
+    assert_eq!(notes.points.len(), 1, "{notes:?}");
+    let outline = &notes.points[0].points;
+    assert_eq!(outline.len(), 49, "{notes:?}");
+    let (xs, ys): (Vec<f64>, Vec<f64>) = outline.iter().map(|p| (p.x, p.y)).unzip();
+    let inside = |v: f64, of: &[f64]| {
+        of.iter().copied().fold(f64::INFINITY, f64::min) < v
+            && v < of.iter().copied().fold(f64::NEG_INFINITY, f64::max)
+    };
+    let dot = notes
+        .circles
+        .first()
+        .and_then(|c| c.position)
+        .expect("the dot");
+    assert!(inside(dot.x, &xs) && inside(dot.y, &ys), "{notes:?}");
+    // The twin rests at the screen's centre, 240 px on each axis.
+    let text = &notes.texts.first().expect("a line of text").text;
+    assert!(text.contains("dot at (240.0, 240.0) px"), "{text}");
+
+    // Nobody watches any more: the previews stop (two statuses a second
+    // apart count the same).
+    let sent = status
+        .until(|st| st["previews"].as_u64().is_some_and(|n| n > 0))
+        .await;
+    let mut last = sent["previews"].as_u64();
+    status
+        .until(|st| {
+            let n = st["previews"].as_u64();
+            std::mem::replace(&mut last, n) == n
+        })
+        .await;
+}
