@@ -567,3 +567,84 @@ async fn the_camera_is_an_image_with_what_the_tracker_saw_and_costs_nothing_unwa
         })
         .await;
 }
+
+#[tokio::test(flavor = "multi_thread")]
+async fn on_the_secured_bus_it_logs_in_as_its_own_account_and_a_guest_server_commands_nothing() {
+    let Some(node_dir) = client_dir() else {
+        eprintln!(
+            "skipped: no Node, or no @foxglove/ws-protocol in tests/node (tests/setup.sh installs it)"
+        );
+        return;
+    };
+    let lab = crate::secure_bus::Secured::start("foxglove");
+    let unit = crate::bus::unique_unit("foxglove-secured");
+    let _twin = lab.twin(&unit, "twin");
+    let keys = laser_bus::Keys::new(&unit).expect("unit");
+    let operator = lab.open("operator").await;
+    crate::bus::wait_alive(&operator, &keys).await;
+    let changes = Json::new(&operator, &keys.changes()).await;
+    let login = |user: &str| {
+        vec![
+            "--unit".to_owned(),
+            unit.clone(),
+            "--user".to_owned(),
+            user.to_owned(),
+            "--password-file".to_owned(),
+            lab.password_file(user).to_string_lossy().into_owned(),
+        ]
+    };
+    let kp = format!("laser/{unit}/yaw/kp");
+
+    // Logged in as `foxglove`: a set from a Foxglove client is applied,
+    // and the twin knows the author from the account's own key (not a
+    // claim).
+    let flags = login("foxglove");
+    let flags: Vec<&str> = flags.iter().map(String::as_str).collect();
+    let (_fox, url) = foxglove_with(&lab.endpoint, &flags).await;
+    let set = node_script(
+        &node_dir,
+        "foxglove_set.mjs",
+        vec![url, kp.clone(), "0.041".into()],
+        90,
+    )
+    .await;
+    assert_eq!(set["before"], 0.0375, "{set}");
+    assert_eq!(set["answered"], 0.041, "{set}");
+    let change = changes
+        .until(|c| c["what"].as_str().is_some_and(|w| w.contains("0.041")))
+        .await;
+    assert_eq!(change["by"]["id"], "zenoh:foxglove", "{change}");
+    assert_ne!(change["by"]["claimed"], true, "{change}");
+    // Which of its clients, in where it came from.
+    assert_eq!(change["by"]["name"], "foxglove", "{change}");
+    assert!(
+        change["by"]["from"]
+            .as_str()
+            .is_some_and(|n| n.starts_with("foxglove client ")),
+        "{change}"
+    );
+
+    // Logged in as `guest`: the channels and the parameters are read, but
+    // the router lets no command through, so a set is answered with the
+    // value unchanged and the reason.
+    let flags = login("guest");
+    let flags: Vec<&str> = flags.iter().map(String::as_str).collect();
+    let (_guest, url) = foxglove_with(&lab.endpoint, &flags).await;
+    let set = node_script(
+        &node_dir,
+        "foxglove_set.mjs",
+        vec![url, kp, "0.05".into()],
+        90,
+    )
+    .await;
+    assert_eq!(set["before"], 0.041, "{set}");
+    assert_eq!(set["answered"], 0.041, "{set}");
+    assert!(
+        set["statuses"].as_array().is_some_and(|s| s
+            .iter()
+            .any(|m| m.as_str().is_some_and(|m| m.contains("no twin of unit")))),
+        "{set}"
+    );
+    let info = get_one(&operator, &keys.info(), None).await;
+    assert_eq!(info["config"]["yaw"]["gains"]["kp"], 0.041, "{info}");
+}

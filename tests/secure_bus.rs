@@ -18,7 +18,7 @@ use crate::bus::{TIMEOUT, free_port, get_all, unique_unit, wait_alive};
 use crate::support::{Killed, python, repo_root, scratch, wait_listening};
 
 /// The accounts of the shipped policy.
-pub(crate) const ACCOUNTS: [&str; 4] = ["twin", "bridge", "operator", "guest"];
+pub(crate) const ACCOUNTS: [&str; 5] = ["twin", "bridge", "operator", "foxglove", "guest"];
 
 /// A `laser router` on a router configuration with a credentials file of
 /// the test's own (every account a password of its own, none of the

@@ -182,11 +182,7 @@ impl ParameterHandler for Params {
     ) {
         let known = self.known.clone();
         let session = self.session.clone();
-        let who = {
-            let mut who = self.bus.who("foxglove");
-            who.name = format!("foxglove:client {}", u32::from(client.id()));
-            who
-        };
+        let who = author(&self.bus, client.id());
         self.rt.spawn(async move {
             let mut answered = Vec::new();
             for p in parameters {
@@ -227,6 +223,19 @@ impl ParameterHandler for Params {
             responder.respond(answered);
         });
     }
+}
+
+/// The author of what Foxglove client `client` sends: this process's bus
+/// account when it has one (the twin then takes `zenoh:<account>` from
+/// the account's own command key, and keeps where it came from), else
+/// `foxglove:client N` as a claim.
+fn author(bus: &BusArgs, client: foxglove::remote_common::ClientId) -> laser_bus::lock::Who {
+    let n = u32::from(client);
+    let mut who = bus.who(&format!("foxglove client {n}"));
+    if who.account().is_none() {
+        who.name = format!("foxglove:client {n}");
+    }
+    who
 }
 
 /// Sends one gain or one coordinate of the aim point to the twin of
@@ -330,8 +339,7 @@ fn services(unit: &str, session: &zenoh::Session, bus: &BusArgs) -> Result<Vec<S
             Service::builder(format!("laser/{unit}/cmd/{name}"), schema).async_handler_fn(
                 move |req: ServiceRequest| {
                     let (session, key) = (session.clone(), key.clone());
-                    let mut who = bus.who("foxglove");
-                    who.name = format!("foxglove:client {}", u32::from(req.client_id()));
+                    let who = author(&bus, req.client_id());
                     async move { call(&session, &key, req.payload(), &who).await }
                 },
             ),
