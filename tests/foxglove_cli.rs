@@ -356,12 +356,14 @@ fn the_shipped_layouts_name_channels_and_fields_that_exist() {
                     .clone();
             }
         }
-        // The 3D panel shows the scene `laser foxglove` serves.
+        // The 3D panel shows the scene `laser foxglove` serves, which
+        // `laser record --scene` records on the same topic (not a key of
+        // the bus: with its slash in both).
         let scene = panels["3D!scene"]["topics"]
             .as_object()
             .expect("the 3D panel's topics");
         assert!(
-            scene.contains_key(&format!("{prefix}laser/gm6/scene")),
+            scene.contains_key(&recordings::scene::scene_topic("gm6")),
             "{file}"
         );
     }

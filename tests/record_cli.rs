@@ -414,3 +414,138 @@ fn info_on_an_endless_device_stops_at_once() {
     assert!(err.contains("/dev/zero: not an MCAP file"), "{err}");
     assert!(start.elapsed() < Duration::from_secs(5));
 }
+
+#[tokio::test(flavor = "multi_thread")]
+async fn record_with_the_scene_writes_the_3d_channels_foxglove_draws() {
+    use foxglove::Decode as _;
+    use foxglove::messages::{FrameTransforms, SceneUpdate};
+    let port = free_port();
+    let s = hub(port).await;
+    let unit = unique_unit("scene");
+    let dir = scratch("record-scene");
+    let file = dir.join("scene.mcap");
+    let path = file.to_string_lossy().into_owned();
+    let mut twin = laser_on(port, &unit, &["twin"]).spawn().expect("twin");
+    let keys = laser_bus::Keys::new(&unit).expect("unit");
+    crate::bus::wait_alive(&s, &keys).await;
+    let mut rec = laser_on(
+        port,
+        &unit,
+        &["record", "-o", &path, "--duration", "3", "--scene"],
+    )
+    .spawn()
+    .expect("record");
+    let status = tokio::task::block_in_place(|| wait_exit(&mut rec, "laser record"));
+    assert!(status.success(), "record failed");
+    let _ = twin.kill();
+    let _ = twin.wait();
+    let mut said = String::new();
+    std::io::Read::read_to_string(&mut rec.stderr.take().expect("stderr"), &mut said)
+        .expect("stderr");
+    // The bus's messages add up as without the scene; the scene is told
+    // apart.
+    assert_adds_up(&said);
+    assert!(
+        said.contains("messages of the 3D scene on 2 topics"),
+        "{said}"
+    );
+
+    // 50 a second of the twin's clock: every 4th of its 200 Hz states.
+    let r = recordings::Recording::open(&file, true).expect("open");
+    let of = |topic: &str| -> Vec<&recordings::read::Message> {
+        let id = r.channel_id(topic).unwrap_or_else(|| panic!("no {topic}"));
+        r.messages.iter().filter(|m| m.channel == id).collect()
+    };
+    let (tf_topic, scene_topic) = (
+        format!("/laser/{unit}/scene/tf"),
+        format!("/laser/{unit}/scene"),
+    );
+    let states = of(&keys.state());
+    let (tfs, scenes) = (of(&tf_topic), of(&scene_topic));
+    let seqs: Vec<u64> = states
+        .iter()
+        .map(|m| {
+            let v: Value = serde_json::from_slice(&m.data).expect("a state");
+            v["seq"].as_u64().expect("seq")
+        })
+        .collect();
+    let missing = seqs.windows(2).map(|w| w[1] - w[0] - 1).sum::<u64>() as usize;
+    assert_eq!(tfs.len(), scenes.len());
+    assert!(
+        (states.len() / 4).abs_diff(scenes.len()) <= 2 + missing,
+        "{} scenes for {} states",
+        scenes.len(),
+        states.len()
+    );
+    for (topic, name) in [
+        (&tf_topic, "foxglove.FrameTransforms"),
+        (&scene_topic, "foxglove.SceneUpdate"),
+    ] {
+        let ch = r
+            .channels
+            .values()
+            .find(|c| &c.topic == topic)
+            .expect("channel");
+        assert_eq!(ch.message_encoding, "protobuf");
+        let schema = &r.schemas[&ch.schema_id];
+        assert_eq!(
+            (schema.name.as_str(), schema.encoding.as_str()),
+            (name, "protobuf")
+        );
+    }
+    // Each is what `laser foxglove` serves live: the frames to the laser,
+    // the screen and the dot.
+    let frames = FrameTransforms::decode(tfs[0].data.as_slice()).expect("frames");
+    assert_eq!(frames.transforms.len(), 4);
+    assert_eq!(frames.transforms[0].parent_frame_id, "world");
+    assert_eq!(frames.transforms[3].child_frame_id, format!("{unit}/laser"));
+    let scene = SceneUpdate::decode(scenes[0].data.as_slice()).expect("a scene");
+    assert_eq!(scene.entities[0].id, format!("{unit}/screen"));
+    assert_eq!(
+        scene.entities[0].spheres.len(),
+        2,
+        "the aim point and the dot"
+    );
+    // Beside its state in time.
+    assert!(
+        scenes
+            .iter()
+            .all(|m| states.iter().any(|s| s.log_time_ns == m.log_time_ns))
+    );
+
+    // Python's mcap decodes them with the schema in the file.
+    let py = python_reads(&file);
+    assert_eq!(py["complete"], true, "{py}");
+    assert_eq!(
+        py["decoded_protobuf"].as_u64(),
+        Some((tfs.len() + scenes.len()) as u64),
+        "{py}"
+    );
+    assert_eq!(
+        py["topics"][&scene_topic]["first_entity"],
+        format!("{unit}/screen")
+    );
+    // `laser info` counts them with their unit; replay leaves them out
+    // without calling them foreign.
+    let info = laser_json(&["info", "--json", &path]);
+    let of_unit = info["channels"]
+        .as_array()
+        .expect("channels")
+        .iter()
+        .filter(|c| c["topic"].as_str().is_some_and(|t| t.contains(&unit)))
+        .count();
+    assert_eq!(of_unit, r.channels.len(), "{info}");
+    let listed = info["units"]
+        .as_array()
+        .expect("units")
+        .iter()
+        .find(|u| u["unit"] == unit.as_str())
+        .cloned()
+        .unwrap_or_default();
+    assert_eq!(listed["channels"], of_unit, "{info}");
+    let out = laser(&["replay", &path, "--speed", "max", "--no-multicast-scouting"]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{err}");
+    assert!(!err.contains("not a Zenoh key"), "{err}");
+    s.close().await.expect("close");
+}

@@ -9,6 +9,8 @@ pub mod frf;
 pub mod node;
 pub mod read;
 pub mod replay;
+#[cfg(feature = "app")]
+pub mod scene;
 pub mod session;
 pub mod telemetry;
 pub mod validate;

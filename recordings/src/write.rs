@@ -32,6 +32,26 @@ pub struct Incoming {
     pub publish_time_ns: u64,
 }
 
+/// A message on a channel of the recorder's own making, beside the bus's
+/// keys (the 3D scene), with its own schema.
+#[derive(Debug, Clone, Copy)]
+pub struct Derived<'a> {
+    /// The topic; not a key of the bus (it starts with `/`).
+    pub topic: &'a str,
+    /// The schema's name (`foxglove.SceneUpdate`).
+    pub schema_name: &'a str,
+    /// The schema's encoding (`protobuf`).
+    pub schema_encoding: &'a str,
+    /// The schema itself.
+    pub schema: &'a [u8],
+    /// The message encoding (`protobuf`).
+    pub message_encoding: &'a str,
+    /// The message.
+    pub payload: &'a [u8],
+    /// Log and publish time, ns since the Unix epoch.
+    pub time_ns: u64,
+}
+
 /// Options of a recording.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct RecordOptions {
@@ -68,7 +88,7 @@ struct ChannelState {
 pub struct Recorder {
     writer: Writer<BufWriter<File>>,
     channels: HashMap<String, ChannelState>,
-    schemas: HashMap<&'static str, u16>,
+    schemas: HashMap<String, u16>,
     messages: u64,
     max_channels: usize,
 }
@@ -143,39 +163,32 @@ impl Recorder {
         })
     }
 
-    fn channel_for(&mut self, key: &str, payload: &[u8]) -> Result<&mut ChannelState> {
-        if !self.channels.contains_key(key) {
+    /// The channel of `topic`, made when first seen with its schema
+    /// (name, encoding, data) and message encoding.
+    fn channel(
+        &mut self,
+        topic: &str,
+        schema: Option<(&str, &str, &[u8])>,
+        message_encoding: &str,
+    ) -> Result<()> {
+        if !self.channels.contains_key(topic) {
             if self.channels.len() >= self.max_channels {
                 return Err(Error::TooManyKeys(self.max_channels));
             }
-            let (schema_id, encoding) = match laser_bus::schema::for_key(key) {
-                Some(s) => {
-                    let id = match self.schemas.get(s.name) {
-                        Some(&id) => id,
-                        None => {
-                            let id = self.writer.add_schema(
-                                s.name,
-                                SCHEMA_ENCODING,
-                                s.json.as_bytes(),
-                            )?;
-                            self.schemas.insert(s.name, id);
-                            id
-                        }
-                    };
-                    (id, JSON)
+            let schema_id = match schema {
+                None => 0,
+                Some((name, _, _)) if self.schemas.contains_key(name) => self.schemas[name],
+                Some((name, encoding, data)) => {
+                    let id = self.writer.add_schema(name, encoding, data)?;
+                    self.schemas.insert(name.to_owned(), id);
+                    id
                 }
-                // Not one of ours: recorded without a schema, as JSON when
-                // it is JSON.
-                None if serde_json::from_slice::<serde::de::IgnoredAny>(payload).is_ok() => {
-                    (0, JSON)
-                }
-                None => (0, "application/octet-stream"),
             };
-            let id = self
-                .writer
-                .add_channel(schema_id, key, encoding, &BTreeMap::new())?;
+            let id =
+                self.writer
+                    .add_channel(schema_id, topic, message_encoding, &BTreeMap::new())?;
             self.channels.insert(
-                key.to_owned(),
+                topic.to_owned(),
                 ChannelState {
                     id,
                     sequence: 0,
@@ -183,27 +196,67 @@ impl Recorder {
                 },
             );
         }
-        self.channels
-            .get_mut(key)
-            .ok_or_else(|| Error::Internal("channel vanished".into()))
+        Ok(())
+    }
+
+    /// The channel of bus key `key`: with its JSON Schema when it is one
+    /// of ours.
+    fn channel_for(&mut self, key: &str, payload: &[u8]) -> Result<()> {
+        if self.channels.contains_key(key) {
+            return Ok(());
+        }
+        match laser_bus::schema::for_key(key) {
+            Some(s) => self.channel(
+                key,
+                Some((s.name, SCHEMA_ENCODING, s.json.as_bytes())),
+                JSON,
+            ),
+            // Not one of ours: recorded without a schema, as JSON when it
+            // is JSON.
+            None if serde_json::from_slice::<serde::de::IgnoredAny>(payload).is_ok() => {
+                self.channel(key, None, JSON)
+            }
+            None => self.channel(key, None, "application/octet-stream"),
+        }
+    }
+
+    /// Writes `payload` on the channel of `topic`, made before.
+    fn put(&mut self, topic: &str, payload: &[u8], log_time: u64, publish_time: u64) -> Result<()> {
+        let ch = self
+            .channels
+            .get_mut(topic)
+            .ok_or_else(|| Error::Internal("channel vanished".into()))?;
+        let header = MessageHeader {
+            channel_id: ch.id,
+            sequence: ch.sequence,
+            log_time,
+            publish_time,
+        };
+        ch.sequence = ch.sequence.wrapping_add(1);
+        ch.count += 1;
+        self.writer.write_to_known_channel(&header, payload)?;
+        self.messages += 1;
+        Ok(())
     }
 
     /// Writes one sample; a sample on a key past
     /// [`RecordOptions::max_channels`] is refused ([`Error::TooManyKeys`])
     /// and the file stays good.
     pub fn write(&mut self, m: &Incoming) -> Result<()> {
-        let ch = self.channel_for(&m.key, &m.payload)?;
-        let header = MessageHeader {
-            channel_id: ch.id,
-            sequence: ch.sequence,
-            log_time: m.log_time_ns,
-            publish_time: m.publish_time_ns,
-        };
-        ch.sequence = ch.sequence.wrapping_add(1);
-        ch.count += 1;
-        self.writer.write_to_known_channel(&header, &m.payload)?;
-        self.messages += 1;
-        Ok(())
+        self.channel_for(&m.key, &m.payload)?;
+        self.put(&m.key, &m.payload, m.log_time_ns, m.publish_time_ns)
+    }
+
+    /// Writes one message of a channel of the recorder's own making,
+    /// made when first written (counted against
+    /// [`RecordOptions::max_channels`] as the keys are).
+    pub fn write_derived(&mut self, d: &Derived<'_>) -> Result<()> {
+        self.channel(
+            d.topic,
+            Some((d.schema_name, d.schema_encoding, d.schema)),
+            d.message_encoding,
+        )?;
+        self.put(d.topic, d.payload, d.time_ns, d.time_ns)
     }
 
     /// Writes a metadata record (parameters, gains, ...).

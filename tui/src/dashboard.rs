@@ -174,9 +174,15 @@ async fn start_recording(
         first: path.clone(),
         force: false,
     };
-    let rec =
-        recordings::node::record::start_in_parts(&session, &keys, &keys.all(), file, Some(parts))
-            .await?;
+    let rec = recordings::node::record::start_in_parts(
+        &session,
+        &keys,
+        &keys.all(),
+        file,
+        Some(parts),
+        false,
+    )
+    .await?;
     Ok((path, rec))
 }
 

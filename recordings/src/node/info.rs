@@ -89,8 +89,9 @@ fn changes_report(changes: &Changes) -> String {
     s
 }
 
-/// The channels by unit (the second chunk of `laser/<unit>/...`; other
-/// topics under `(other)`), each unit's by topic.
+/// The channels by unit (the second chunk of `laser/<unit>/...`, or of
+/// a unit's scene `/laser/<unit>/scene`; other topics under `(other)`),
+/// each unit's by topic.
 pub(crate) fn by_unit(
     rec: &Recording,
 ) -> std::collections::BTreeMap<String, Vec<&crate::read::ChannelInfo>> {
@@ -100,6 +101,11 @@ pub(crate) fn by_unit(
         let unit = c
             .topic
             .strip_prefix("laser/")
+            .or_else(|| {
+                crate::scene::is_topic(&c.topic)
+                    .then(|| c.topic.strip_prefix("/laser/"))
+                    .flatten()
+            })
             .and_then(|rest| rest.split('/').next())
             .filter(|u| !u.is_empty())
             .unwrap_or("(other)");

@@ -50,6 +50,12 @@ pub struct Args {
     /// sample recording (recordings/make-sample.sh).
     #[arg(long)]
     pub demo: bool,
+    /// Also write each unit's 3D scene for Foxglove's 3D panel, 50 a
+    /// second of its twin's clock, drawn from its states: what `laser
+    /// foxglove` serves live, on the same topics (`/laser/<unit>/scene/tf`,
+    /// `/laser/<unit>/scene`; not keys of the bus, which replay leaves out).
+    #[arg(long)]
+    pub scene: bool,
 }
 
 /// How long the file may go without a flush: at most this much is lost if
@@ -272,15 +278,30 @@ pub struct Summary {
 }
 
 impl Summary {
-    /// Messages written.
+    /// Messages of the bus written.
     #[must_use]
     pub fn written(&self) -> u64 {
-        self.counts.values().sum()
+        self.counts
+            .iter()
+            .filter(|(k, _)| !crate::scene::is_topic(k))
+            .map(|(_, n)| n)
+            .sum()
+    }
+
+    /// Messages of the units' 3D scenes written (`--scene`), and on how
+    /// many topics.
+    #[must_use]
+    pub fn drawn(&self) -> (u64, usize) {
+        self.counts
+            .iter()
+            .filter(|(k, _)| crate::scene::is_topic(k))
+            .fold((0, 0), |(n, t), (_, c)| (n + c, t + 1))
     }
 
     /// One line for the user.
     pub fn line(&self, path: &std::path::Path) -> String {
         let n = self.written();
+        let (drawn, scene_topics) = self.drawn();
         let lost: u64 = self.dropped.values().sum();
         let more = match self.more_files.as_slice() {
             [] => String::new(),
@@ -296,10 +317,15 @@ impl Summary {
         };
         let mut s = format!(
             "{n} messages on {} keys in {}{more}; {} received = {n} written + {lost} dropped",
-            self.counts.len(),
+            self.counts.len() - scene_topics,
             path.display(),
             self.received,
         );
+        if drawn > 0 {
+            s.push_str(&format!(
+                "; and {drawn} messages of the 3D scene on {scene_topics} topics"
+            ));
+        }
         if lost > 0 {
             s.push_str(&format!(" {:?}", self.dropped));
         }
@@ -364,6 +390,8 @@ struct Writer<'a> {
     info_key: &'a str,
     gains: Option<[twin::Gains; 2]>,
     parts: Option<Cutting>,
+    /// The units' 3D scenes, when recorded.
+    scene: Option<crate::scene::Recorded>,
 }
 
 /// Where a recording in parts is.
@@ -480,7 +508,30 @@ impl Writer<'_> {
                 }
             }
         }
-        match self.rec.write(m) {
+        let written = self.rec.write(m);
+        self.count(written);
+        let drawn = self
+            .scene
+            .as_mut()
+            .map(|sc| sc.take(&m.key, &m.payload, m.log_time_ns))
+            .unwrap_or_default();
+        for e in drawn {
+            let written = self.rec.write_derived(&crate::write::Derived {
+                topic: &e.topic,
+                schema_name: &e.schema.name,
+                schema_encoding: &e.schema.encoding,
+                schema: &e.schema.data,
+                message_encoding: &e.message_encoding,
+                payload: &e.payload,
+                time_ns: m.log_time_ns,
+            });
+            self.count(written);
+        }
+    }
+
+    /// Counts what a write did not write, with its reason.
+    fn count(&self, written: crate::Result<()>) {
+        match written {
             Ok(()) => {}
             Err(crate::Error::TooManyKeys(max)) => {
                 lock(self.shared).drop_one(&over_limit(max));
@@ -507,6 +558,7 @@ fn write_loop(
     shared: &Mutex<Shared>,
     (info_key, gains): (&str, Option<[twin::Gains; 2]>),
     parts: Option<Cutting>,
+    scene: bool,
 ) -> Summary {
     let mut w = Writer {
         rec,
@@ -514,6 +566,7 @@ fn write_loop(
         info_key,
         gains,
         parts,
+        scene: scene.then(crate::scene::Recorded::default),
     };
     let mut last_flush = Instant::now();
     loop {
@@ -616,17 +669,19 @@ pub async fn start(
     expr: &str,
     rec: Recorder,
 ) -> Result<Recording> {
-    start_in_parts(session, keys, expr, rec, None).await
+    start_in_parts(session, keys, expr, rec, None, false).await
 }
 
 /// Starts recording `expr` into `rec` (the file just created at
-/// `parts.first`), going on in a new file every `parts.every`.
+/// `parts.first`), going on in a new file every `parts.every`; with
+/// `scene`, each unit's 3D scene beside the bus ([`Args::scene`]).
 pub async fn start_in_parts(
     session: &zenoh::Session,
     keys: &Keys,
     expr: &str,
     mut rec: Recorder,
     parts: Option<Parts>,
+    scene: bool,
 ) -> Result<Recording> {
     let snapshot = twin_snapshot(session, keys).await;
     let info: Option<TwinInfo> = snapshot
@@ -700,7 +755,7 @@ pub async fn start_in_parts(
     let gains = info.map(|i| [i.config.yaw.gains, i.config.pitch.gains]);
     let writer = std::thread::Builder::new()
         .name("record-writer".into())
-        .spawn(move || write_loop(rec, &rx, &st, &sh, (&info_key, gains), cutting))?;
+        .spawn(move || write_loop(rec, &rx, &st, &sh, (&info_key, gains), cutting, scene))?;
     // One token per recorder, so that two recorders count as two.
     let n = RECORDERS.fetch_add(1, Ordering::Relaxed);
     let token = session
@@ -844,14 +899,15 @@ pub fn run(args: &Args) -> Result<()> {
         } else {
             None
         };
-        let recording = match start_in_parts(&session, &keys, &expr, file, Some(parts)).await {
-            Ok(r) => r,
-            Err(e) => {
-                // The file was ours, and holds nothing worth keeping.
-                let _ = std::fs::remove_file(&args.output);
-                return Err(e);
-            }
-        };
+        let recording =
+            match start_in_parts(&session, &keys, &expr, file, Some(parts), args.scene).await {
+                Ok(r) => r,
+                Err(e) => {
+                    // The file was ours, and holds nothing worth keeping.
+                    let _ = std::fs::remove_file(&args.output);
+                    return Err(e);
+                }
+            };
         tracing::info!("recording {expr} to {}", args.output.display());
         let reason = if args.demo {
             let start = tokio::time::Instant::now();
@@ -916,8 +972,9 @@ mod tests {
         let stop = AtomicBool::new(stopped);
         let (stop, shared) = (&stop, &shared);
         std::thread::scope(|scope| {
-            let writer = scope
-                .spawn(move || write_loop(rec, &rx, stop, shared, ("x/twin/info", None), None));
+            let writer = scope.spawn(move || {
+                write_loop(rec, &rx, stop, shared, ("x/twin/info", None), None, false)
+            });
             for m in msgs {
                 lock(shared).received += 1;
                 tx.send(m).expect("queued");
@@ -988,6 +1045,7 @@ mod tests {
             &shared,
             ("laser/u/twin/info", None),
             Some(cutting),
+            false,
         );
         let files = [part_path(&first, 2), part_path(&first, 3)];
         assert_eq!(summary.more_files, files);
@@ -1037,7 +1095,15 @@ mod tests {
             received: 20_000,
             ..Shared::default()
         });
-        let summary = write_loop(rec, &rx, &AtomicBool::new(true), &shared, ("i", None), None);
+        let summary = write_loop(
+            rec,
+            &rx,
+            &AtomicBool::new(true),
+            &shared,
+            ("i", None),
+            None,
+            false,
+        );
         assert_eq!(summary.written(), 20_000, "{summary:?}");
         assert_eq!(summary.received, summary.written());
         assert!(lock(&shared).closed, "nothing more is taken in");

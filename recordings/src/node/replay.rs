@@ -229,7 +229,14 @@ pub fn run(args: &Args) -> Result<()> {
             };
             if rounds == 0 {
                 for (topic, n) in &pass.skipped {
-                    tracing::warn!("skipping {n} messages on `{topic}`: not a Zenoh key");
+                    if crate::scene::is_topic(topic) {
+                        tracing::info!(
+                            "leaving out {n} messages on `{topic}`: the 3D scene \
+                             (laser record --scene), not a key of the bus"
+                        );
+                    } else {
+                        tracing::warn!("skipping {n} messages on `{topic}`: not a Zenoh key");
+                    }
                 }
                 if let Some(reason) = &pass.broken {
                     tracing::warn!("{}: {reason}; replayed what was read", args.file.display());

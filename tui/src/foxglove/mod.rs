@@ -14,7 +14,6 @@
 
 pub mod bench;
 mod camera;
-mod scene;
 
 use std::collections::{BTreeMap, HashMap};
 use std::sync::{Arc, Mutex};
@@ -33,6 +32,7 @@ use laser_bus::hw::HwCameraPreview;
 use laser_bus::{Command, Keys, StateMsg, TwinInfo};
 use laser_kit::connect::{BusArgs, runtime, zerr};
 use laser_kit::outln;
+use recordings::scene;
 use twin::{Axis, Gains};
 
 /// Arguments of `laser foxglove`.
@@ -450,8 +450,8 @@ impl Unit {
     fn new(name: &str, channels: &mut HashMap<String, Arc<RawChannel>>) -> Self {
         Self {
             name: name.to_owned(),
-            frames: ChannelBuilder::new(format!("/laser/{name}/scene/tf")).build(),
-            scene: ChannelBuilder::new(format!("/laser/{name}/scene")).build(),
+            frames: ChannelBuilder::new(scene::frames_topic(name)).build(),
+            scene: ChannelBuilder::new(scene::scene_topic(name)).build(),
             image: ChannelBuilder::new(format!("/laser/{name}/camera/image")).build(),
             annotations: ChannelBuilder::new(format!("/laser/{name}/camera/annotations")).build(),
             preview: channel(channels, &format!("laser/{name}/hw/camera/preview")),

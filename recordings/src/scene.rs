@@ -1,6 +1,8 @@
 //! A unit in 3D for Foxglove's 3D panel: the frames world -> base ->
 //! yaw gimbal -> pitch gimbal -> laser (so that the base's motion shows),
-//! and the screen, the beam, the dot and the aim point.
+//! and the screen, the beam, the dot and the aim point. `laser foxglove`
+//! serves them live and `laser record --scene` writes them beside the bus
+//! (`/laser/<unit>/scene/tf`, `/laser/<unit>/scene`).
 //!
 //! The world frame has x towards the screen, y to the left, z up. The
 //! twin's angles turn the dot right (yaw) and up (pitch) on the screen,
@@ -11,8 +13,35 @@ use foxglove::messages::{
     Color, CubePrimitive, FrameTransform, FrameTransforms, LinePrimitive, Point3, Pose, Quaternion,
     SceneEntity, SceneUpdate, SpherePrimitive, Timestamp, Vector3,
 };
-use laser_bus::StateMsg;
+use laser_bus::{StateMsg, TwinInfo};
 use twin::ScreenParams;
+
+/// The topic of `unit`'s frames.
+#[must_use]
+pub fn frames_topic(unit: &str) -> String {
+    format!("/laser/{unit}/scene/tf")
+}
+
+/// The topic of `unit`'s scene.
+#[must_use]
+pub fn scene_topic(unit: &str) -> String {
+    format!("/laser/{unit}/scene")
+}
+
+/// Whether `topic` is one of a unit's scene topics.
+#[must_use]
+pub fn is_topic(topic: &str) -> bool {
+    topic.strip_prefix('/').is_some_and(|rest| {
+        let mut parts = rest.split('/');
+        parts.next() == Some(laser_bus::keys::ROOT)
+            && parts.next().is_some_and(|u| !u.is_empty())
+            && parts.next() == Some("scene")
+            && matches!(
+                (parts.next(), parts.next()),
+                (None, None) | (Some("tf"), None)
+            )
+    })
+}
 
 /// The frame names of `unit`.
 fn frame(unit: &str, name: &str) -> String {
@@ -64,7 +93,8 @@ fn transform(t: Timestamp, parent: String, child: String, q: Quaternion) -> Fram
 }
 
 /// The time of a state for Foxglove, from nanoseconds since 1970.
-pub(super) fn timestamp(ns: u64) -> Timestamp {
+#[must_use]
+pub fn timestamp(ns: u64) -> Timestamp {
     Timestamp::new(
         u32::try_from(ns / 1_000_000_000).unwrap_or(u32::MAX),
         u32::try_from(ns % 1_000_000_000).unwrap_or(0),
@@ -72,7 +102,8 @@ pub(super) fn timestamp(ns: u64) -> Timestamp {
 }
 
 /// The frames of `unit` in `state`.
-pub(super) fn frames(unit: &str, state: &StateMsg, t: Timestamp) -> FrameTransforms {
+#[must_use]
+pub fn frames(unit: &str, state: &StateMsg, t: Timestamp) -> FrameTransforms {
     let base = state.base.map_or(
         Quaternion {
             x: 0.0,
@@ -147,12 +178,8 @@ fn ball(p: &Point3, size_m: f64, color: Option<Color>) -> SpherePrimitive {
 
 /// The screen, the beam from the laser to the dot, the dot and the aim
 /// point, in the world frame.
-pub(super) fn scene(
-    unit: &str,
-    state: &StateMsg,
-    screen: &ScreenParams,
-    t: Timestamp,
-) -> SceneUpdate {
+#[must_use]
+pub fn scene(unit: &str, state: &StateMsg, screen: &ScreenParams, t: Timestamp) -> SceneUpdate {
     let side = screen.size_cm / 100.0;
     let c = screen.center_cm();
     let mut entity = SceneEntity {
@@ -206,9 +233,124 @@ pub(super) fn scene(
     }
 }
 
+/// How often a recording draws the scene, s of the states' own clock
+/// (50 a second).
+pub const RECORD_EVERY_S: f64 = 0.02;
+
+/// One message of the scene, encoded, with its schema.
+#[derive(Debug, Clone)]
+pub struct Encoded {
+    /// Its topic (`/laser/<unit>/scene`, not a key of the bus).
+    pub topic: String,
+    /// Its schema (Foxglove's own, protobuf).
+    pub schema: foxglove::Schema,
+    /// Its message encoding (`protobuf`).
+    pub message_encoding: String,
+    /// The message.
+    pub payload: Vec<u8>,
+}
+
+fn encoded<T: foxglove::Encode>(topic: String, m: &T) -> Option<Encoded> {
+    let mut payload = Vec::with_capacity(m.encoded_len().unwrap_or(256));
+    m.encode(&mut payload).ok()?;
+    Some(Encoded {
+        topic,
+        schema: T::get_schema()?,
+        message_encoding: T::get_message_encoding(),
+        payload,
+    })
+}
+
+/// The scenes of the units a recording holds, drawn from their states
+/// every [`RECORD_EVERY_S`] of the twin's clock (and after a reset),
+/// with the screen of their last `twin/info`.
+#[derive(Debug, Default)]
+pub struct Recorded {
+    units: std::collections::HashMap<String, (ScreenParams, Option<f64>)>,
+}
+
+impl Recorded {
+    /// What the sample `payload` on `key`, received at `time_ns`, adds:
+    /// nothing, or the unit's frames and its scene. A payload that is not
+    /// what its key carries adds nothing (the recording keeps it as it
+    /// came).
+    pub fn take(&mut self, key: &str, payload: &[u8], time_ns: u64) -> Vec<Encoded> {
+        let mut parts = key.split('/');
+        let (Some(laser_bus::keys::ROOT), Some(unit), Some("twin"), Some(leaf), None) = (
+            parts.next(),
+            parts.next(),
+            parts.next(),
+            parts.next(),
+            parts.next(),
+        ) else {
+            return Vec::new();
+        };
+        let entry = self
+            .units
+            .entry(unit.to_owned())
+            .or_insert((ScreenParams::PAPER, None));
+        match leaf {
+            "info" => {
+                if let Ok(info) = serde_json::from_slice::<TwinInfo>(payload) {
+                    entry.0 = info.config.screen;
+                }
+                Vec::new()
+            }
+            "state" => {
+                let Ok(state) = serde_json::from_slice::<StateMsg>(payload) else {
+                    return Vec::new();
+                };
+                let due = entry.1.is_none_or(|last| {
+                    state.t_s < last || state.t_s - last >= RECORD_EVERY_S - 1e-9
+                });
+                if !due {
+                    return Vec::new();
+                }
+                entry.1 = Some(state.t_s);
+                let t = timestamp(time_ns);
+                [
+                    encoded(frames_topic(unit), &frames(unit, &state, t)),
+                    encoded(scene_topic(unit), &scene(unit, &state, &entry.0, t)),
+                ]
+                .into_iter()
+                .flatten()
+                .collect()
+            }
+            _ => Vec::new(),
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_recording_draws_the_scene_fifty_times_a_second_of_the_twins_clock() {
+        use foxglove::Decode as _;
+        let sim = twin::sim::Sim::new(&twin::Config::default()).expect("the paper's twin");
+        let mut state = StateMsg::new(0, laser_bus::Mode::Running, &sim.state());
+        let mut rec = Recorded::default();
+        let mut drawn = Vec::new();
+        for i in 0..100_u32 {
+            state.t_s = f64::from(i) * 0.005;
+            let payload = serde_json::to_vec(&state).expect("JSON");
+            drawn.extend(rec.take("laser/gm6/twin/state", &payload, 1_000 + u64::from(i)));
+        }
+        // 0.5 s at 200 Hz: 25 frames and 25 scenes.
+        assert_eq!(drawn.len(), 50);
+        assert_eq!(drawn[0].topic, "/laser/gm6/scene/tf");
+        assert_eq!(drawn[1].topic, "/laser/gm6/scene");
+        assert_eq!(drawn[1].schema.name, "foxglove.SceneUpdate");
+        assert_eq!(drawn[1].message_encoding, "protobuf");
+        let s = SceneUpdate::decode(drawn[1].payload.as_slice()).expect("a scene");
+        assert_eq!(s.entities[0].id, "gm6/screen");
+        assert!(drawn.iter().all(|d| is_topic(&d.topic)));
+        assert!(!is_topic("laser/gm6/scene") && !is_topic("/laser/gm6/scene/x"));
+        // Other keys and unreadable states add nothing.
+        assert!(rec.take("laser/gm6/hw/camera", b"{}", 0).is_empty());
+        assert!(rec.take("laser/gm6/twin/state", b"not json", 0).is_empty());
+    }
 
     #[test]
     fn the_frames_turn_the_beam_onto_the_dot() {
