@@ -420,6 +420,9 @@ async fn a_client_that_stops_reading_is_dropped_and_nobody_waits_for_it() {
     let (mut fox, url) =
         foxglove_with(&twin.endpoint, &["--unit", &unit, "--backlog", "256"]).await;
     let stall_s: u32 = 20;
+    // The twin's own stream, beside the three clients.
+    let s = connect(&twin).await;
+    let (done, on_bus) = crate::bus::collect(Json::new(&s, &twin.keys.state()).await);
     let seen = node_script(
         &node_dir,
         "foxglove_stall.mjs",
@@ -451,11 +454,38 @@ async fn a_client_that_stops_reading_is_dropped_and_nobody_waits_for_it() {
     assert!(states >= 0.5 * span * 1000.0, "{seen}");
     assert_eq!(reader["gaps_over_half_s"], 0, "{seen}");
     assert!(reader["states_after_drop"].as_u64() > Some(0), "{seen}");
+    let second = seen["second"]["states"].as_f64().expect("states");
+    assert!(second >= 0.5 * span * 1000.0, "{seen}");
     assert!(reader["times"].as_u64() > Some(0), "{seen}");
     assert_eq!(reader["time_went_back"], 0, "{seen}");
     assert!(
         fox.0.try_wait().expect("status").is_none(),
         "laser foxglove exited"
+    );
+    // The twin's stream on the bus over the same time, with three clients
+    // of `laser foxglove` (one stalled): its states one millisecond apart
+    // on its own clock, as good as none lost.
+    let _ = done.send(());
+    let states = on_bus.await.expect("the twin's states");
+    assert!(
+        states.len() as f64 >= 0.5 * span * 1000.0,
+        "{} states",
+        states.len()
+    );
+    let seqs: Vec<u64> = states.iter().filter_map(|v| v["seq"].as_u64()).collect();
+    let missing: u64 = seqs.windows(2).map(|w| w[1].saturating_sub(w[0] + 1)).sum();
+    assert!(
+        missing <= seqs.len() as u64 / 50,
+        "{missing} of {} missing",
+        seqs.len()
+    );
+    let t: Vec<f64> = states.iter().filter_map(|v| v["t_s"].as_f64()).collect();
+    let mut steps: Vec<f64> = t.windows(2).map(|w| w[1] - w[0]).collect();
+    steps.sort_by(f64::total_cmp);
+    assert!(
+        (steps[steps.len() / 2] - 0.001).abs() < 1e-6,
+        "period {}",
+        steps[steps.len() / 2]
     );
 }
 

@@ -1,8 +1,8 @@
-// A client that stops reading, beside one that reads, on `laser foxglove`:
+// A client that stops reading, beside two that read, on `laser foxglove`:
 //
 //   node foxglove_stall.mjs URL UNIT STALL_S
 //
-// Both subscribe to every channel. The stalled one then stops reading its
+// All three subscribe to every channel. The stalled one then stops reading its
 // socket for STALL_S seconds (the server's queue for it fills) and reads
 // again: what it gets then must end with the server's word that it was
 // dropped, and the close. The other one counts the states it got during
@@ -20,6 +20,7 @@ const stateTopic = `/laser/${unit}/twin/state`;
 const out = {
   stalled: { messages_after: 0, statuses: [], closed: false },
   reader: { states: 0, t_s: [], times: 0, time_went_back: 0 },
+  second: { states: 0 },
 };
 
 const deadline = setTimeout(() => {
@@ -63,6 +64,10 @@ const reader = client("reader", (topic, m) => {
   } catch {
     out.reader.bad_json = (out.reader.bad_json ?? 0) + 1;
   }
+});
+// A second reader, counting the states during the stall.
+const second = client("second", (topic) => {
+  if (topic === stateTopic && stalling) out.second.states += 1;
 });
 let lastTime = 0n;
 reader.c.on("time", (t) => {
@@ -112,6 +117,7 @@ stalled.ws.on("close", (code) => {
     out.reader.states_after_drop = out.reader.states - before;
     clearTimeout(deadline);
     reader.ws.close();
+    second.ws.close();
     // The states' times are summarised: the count and the span.
     const t = out.reader.t_s;
     out.reader.t_span_s = t.length > 1 ? t[t.length - 1] - t[0] : 0;
