@@ -265,6 +265,21 @@ fn image_of_half_size(png: &Path) -> Vec<u8> {
     bridge::camera::render::encode_png(&half).expect("png")
 }
 
+/// Waits until the camera's statuses say some previews were sent and
+/// then none more: two statuses a second apart count the same.
+pub(crate) async fn previews_stop(status: &Json) {
+    let sent = status
+        .until(|st| st["previews"].as_u64().is_some_and(|n| n > 0))
+        .await;
+    let mut last = sent["previews"].as_u64();
+    status
+        .until(|st| {
+            let n = st["previews"].as_u64();
+            std::mem::replace(&mut last, n) == n
+        })
+        .await;
+}
+
 #[tokio::test(flavor = "multi_thread")]
 async fn the_virtual_webcam_sees_the_twins_dot_and_publishes_it() {
     let twin = TwinProcess::start("camera", &[]);
@@ -323,20 +338,9 @@ async fn the_virtual_webcam_sees_the_twins_dot_and_publishes_it() {
     assert_eq!(p.pixels().expect("its pixels").len(), 160 * 120);
     assert!(p.x_px.is_some_and(|x| (x - 240.0).abs() < 0.5), "{p:?}");
     assert_eq!(p.screen.len(), 49, "the outline, closed");
-    // And stop when nobody looks any more: two statuses a second apart
-    // count the same previews.
-    let sent = status
-        .until(|st| st["previews"].as_u64().is_some_and(|n| n > 0))
-        .await;
-    assert!(sent["previews"].as_u64().is_some_and(|n| n >= 1), "{sent}");
+    // And stop when nobody looks any more.
     drop(previews);
-    let mut last = sent["previews"].as_u64();
-    status
-        .until(|st| {
-            let n = st["previews"].as_u64();
-            std::mem::replace(&mut last, n) == n
-        })
-        .await;
+    previews_stop(&status).await;
     let _ = camera.kill();
     let _ = camera.wait();
     assert_eq!(st["source"], "render", "{st}");

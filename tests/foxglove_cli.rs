@@ -16,11 +16,17 @@ use serde_json::Value;
 use crate::bus::{Json, TwinProcess, connect, get_one};
 use crate::support::{Killed, repo_root, scratch};
 
-/// The Node client's folder, when its library is installed.
+/// The Node client's folder, when its library is installed; else the
+/// test is skipped, saying why.
 fn client_dir() -> Option<std::path::PathBuf> {
     let dir = repo_root().join("tests/node");
     let installed = dir.join("node_modules/@foxglove/ws-protocol").is_dir();
     let node = Command::new("node").arg("--version").output().is_ok();
+    if !(installed && node) {
+        eprintln!(
+            "skipped: no Node, or no @foxglove/ws-protocol in tests/node (tests/setup.sh installs it)"
+        );
+    }
     (installed && node).then_some(dir)
 }
 
@@ -102,9 +108,6 @@ async fn foxglove_with(endpoint: &str, extra: &[&str]) -> (Killed, String) {
 #[tokio::test(flavor = "multi_thread")]
 async fn foxgloves_own_client_watches_the_state_and_edits_the_gains_through_the_guard() {
     let Some(node_dir) = client_dir() else {
-        eprintln!(
-            "skipped: no Node, or no @foxglove/ws-protocol in tests/node (tests/setup.sh installs it)"
-        );
         return;
     };
     let dir = scratch("foxglove");
@@ -274,9 +277,6 @@ async fn foxgloves_own_client_watches_the_state_and_edits_the_gains_through_the_
 #[tokio::test(flavor = "multi_thread")]
 async fn junk_from_a_client_and_hundreds_of_reconnects_leave_the_server_and_the_twin_running() {
     let Some(node_dir) = client_dir() else {
-        eprintln!(
-            "skipped: no Node, or no @foxglove/ws-protocol in tests/node (tests/setup.sh installs it)"
-        );
         return;
     };
     let twin = TwinProcess::start("foxglove-junk", &[]);
@@ -372,9 +372,6 @@ fn the_shipped_layouts_name_channels_and_fields_that_exist() {
 #[tokio::test(flavor = "multi_thread")]
 async fn read_only_serves_every_units_channels_and_no_way_to_change_them() {
     let Some(node_dir) = client_dir() else {
-        eprintln!(
-            "skipped: no Node, or no @foxglove/ws-protocol in tests/node (tests/setup.sh installs it)"
-        );
         return;
     };
     // Two twins; the second joins the first's endpoint.
@@ -410,9 +407,6 @@ async fn read_only_serves_every_units_channels_and_no_way_to_change_them() {
 #[tokio::test(flavor = "multi_thread")]
 async fn a_client_that_stops_reading_is_dropped_and_nobody_waits_for_it() {
     let Some(node_dir) = client_dir() else {
-        eprintln!(
-            "skipped: no Node, or no @foxglove/ws-protocol in tests/node (tests/setup.sh installs it)"
-        );
         return;
     };
     let twin = TwinProcess::start("foxglove-stall", &["--rate-hz", "1000"]);
@@ -501,9 +495,6 @@ async fn the_camera_is_an_image_with_what_the_tracker_saw_and_costs_nothing_unwa
     use foxglove::Decode as _;
     use foxglove::messages::{ImageAnnotations, RawImage};
     let Some(node_dir) = client_dir() else {
-        eprintln!(
-            "skipped: no Node, or no @foxglove/ws-protocol in tests/node (tests/setup.sh installs it)"
-        );
         return;
     };
     let twin = TwinProcess::start("foxglove-camera", &[]);
@@ -586,26 +577,13 @@ async fn the_camera_is_an_image_with_what_the_tracker_saw_and_costs_nothing_unwa
     let text = &notes.texts.first().expect("a line of text").text;
     assert!(text.contains("dot at (240.0, 240.0) px"), "{text}");
 
-    // Nobody watches any more: the previews stop (two statuses a second
-    // apart count the same).
-    let sent = status
-        .until(|st| st["previews"].as_u64().is_some_and(|n| n > 0))
-        .await;
-    let mut last = sent["previews"].as_u64();
-    status
-        .until(|st| {
-            let n = st["previews"].as_u64();
-            std::mem::replace(&mut last, n) == n
-        })
-        .await;
+    // Nobody watches any more: the previews stop.
+    crate::camera_cli::previews_stop(&status).await;
 }
 
 #[tokio::test(flavor = "multi_thread")]
 async fn on_the_secured_bus_it_logs_in_as_its_own_account_and_a_guest_server_commands_nothing() {
     let Some(node_dir) = client_dir() else {
-        eprintln!(
-            "skipped: no Node, or no @foxglove/ws-protocol in tests/node (tests/setup.sh installs it)"
-        );
         return;
     };
     let lab = crate::secure_bus::Secured::start("foxglove");

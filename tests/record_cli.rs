@@ -37,6 +37,20 @@ fn assert_adds_up(stderr: &str) {
     );
 }
 
+/// Waits for the recorder to finish (successfully), stops the twin, and
+/// returns what the recorder said, whose summary must add up.
+fn finished(rec: &mut std::process::Child, twin: &mut std::process::Child) -> String {
+    let status = tokio::task::block_in_place(|| wait_exit(rec, "laser record"));
+    assert!(status.success(), "record failed");
+    let _ = twin.kill();
+    let _ = twin.wait();
+    let mut said = String::new();
+    std::io::Read::read_to_string(&mut rec.stderr.take().expect("stderr"), &mut said)
+        .expect("stderr");
+    assert_adds_up(&said);
+    said
+}
+
 fn python_reads(path: &std::path::Path) -> Value {
     let out = Command::new(python())
         .arg(repo_root().join("tests/python/mcap_check.py"))
@@ -77,15 +91,8 @@ async fn record_then_replay_gives_the_same_messages_in_order_with_their_spacing(
     )
     .await;
     assert_eq!(reply["ok"], true);
-    let status = tokio::task::block_in_place(|| wait_exit(&mut rec, "laser record"));
-    assert!(status.success(), "record failed");
-    let _ = twin.kill();
-    let _ = twin.wait();
     // What the recorder said, with the twin's snapshot written first.
-    let mut said = String::new();
-    std::io::Read::read_to_string(&mut rec.stderr.take().expect("stderr"), &mut said)
-        .expect("stderr");
-    assert_adds_up(&said);
+    finished(&mut rec, &mut twin);
 
     let info = laser_json(&["info", "--json", &file.to_string_lossy()]);
     assert_eq!(info["complete"], true, "{info}");
@@ -435,16 +442,9 @@ async fn record_with_the_scene_writes_the_3d_channels_foxglove_draws() {
     )
     .spawn()
     .expect("record");
-    let status = tokio::task::block_in_place(|| wait_exit(&mut rec, "laser record"));
-    assert!(status.success(), "record failed");
-    let _ = twin.kill();
-    let _ = twin.wait();
-    let mut said = String::new();
-    std::io::Read::read_to_string(&mut rec.stderr.take().expect("stderr"), &mut said)
-        .expect("stderr");
     // The bus's messages add up as without the scene; the scene is told
     // apart.
-    assert_adds_up(&said);
+    let said = finished(&mut rec, &mut twin);
     assert!(
         said.contains("messages of the 3D scene on 2 topics"),
         "{said}"

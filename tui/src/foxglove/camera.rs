@@ -15,36 +15,19 @@ pub(super) fn frame_id(unit: &str) -> String {
     format!("{unit}/camera")
 }
 
-const SCREEN: Color = Color {
-    r: 0.3,
-    g: 0.6,
-    b: 1.0,
-    a: 1.0,
-};
-const FOUND: Color = Color {
-    r: 0.1,
-    g: 0.9,
-    b: 0.2,
-    a: 1.0,
-};
-const OFF: Color = Color {
-    r: 1.0,
-    g: 0.2,
-    b: 0.2,
-    a: 1.0,
-};
-const INK: Color = Color {
-    r: 1.0,
-    g: 1.0,
-    b: 1.0,
-    a: 1.0,
-};
-const SHADE: Color = Color {
-    r: 0.0,
-    g: 0.0,
-    b: 0.0,
-    a: 0.6,
-};
+const fn rgba(r: f64, g: f64, b: f64, a: f64) -> Color {
+    Color { r, g, b, a }
+}
+
+/// The screen's outline.
+const SCREEN: Color = rgba(0.3, 0.6, 1.0, 1.0);
+/// The dot, found on the screen.
+const FOUND: Color = rgba(0.1, 0.9, 0.2, 1.0);
+/// The blob, off the screen or not taken.
+const OFF: Color = rgba(1.0, 0.2, 0.2, 1.0);
+/// The text, on its shade.
+const INK: Color = rgba(1.0, 1.0, 1.0, 1.0);
+const SHADE: Color = rgba(0.0, 0.0, 0.0, 0.6);
 
 /// A count of pixels as a float (exact below 2^53).
 #[allow(clippy::cast_precision_loss)]
