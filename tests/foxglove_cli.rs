@@ -658,3 +658,37 @@ async fn on_the_secured_bus_it_logs_in_as_its_own_account_and_a_guest_server_com
     let info = get_one(&operator, &keys.info(), None).await;
     assert_eq!(info["config"]["yaw"]["gains"]["kp"], 0.041, "{info}");
 }
+
+#[test]
+fn bad_arguments_and_a_port_in_use_are_refused_with_the_reason() {
+    for (args, why) in [
+        (&["--ws", "nonsense"][..], "--ws nonsense: not ADDR:PORT"),
+        (&["--ws", "127.0.0.1:99999"][..], "not ADDR:PORT"),
+        (&["--backlog", "0"][..], "--backlog 0: from 1 to 65536"),
+        (
+            &["--backlog", "1000000"][..],
+            "--backlog 1000000: from 1 to 65536",
+        ),
+    ] {
+        let mut all = vec!["foxglove", "--no-multicast-scouting"];
+        all.extend_from_slice(args);
+        let out = crate::support::laser(&all);
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(!out.status.success(), "{args:?} started");
+        assert!(err.contains(why), "{args:?}: {err}");
+    }
+    // A port another process holds.
+    let taken = std::net::TcpListener::bind("127.0.0.1:0").expect("a port");
+    let ws = taken.local_addr().expect("its address").to_string();
+    let out = crate::support::laser(&[
+        "foxglove",
+        "--no-multicast-scouting",
+        "-l",
+        "tcp/127.0.0.1:0",
+        "--ws",
+        &ws,
+    ]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success(), "started on a port in use");
+    assert!(err.contains("cannot start the Foxglove server"), "{err}");
+}

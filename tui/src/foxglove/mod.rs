@@ -54,7 +54,8 @@ pub struct Args {
     /// Messages queued for each client at most. A client that falls
     /// behind loses the oldest of its channels' messages; one that reads
     /// nothing at all is dropped once this many of the server's own
-    /// (its clock, 50 a second; parameters; statuses) wait for it.
+    /// (its clock, 50 a second; parameters; statuses) wait for it. At
+    /// most 65536.
     #[arg(long, value_name = "N", default_value_t = 1024)]
     pub backlog: usize,
     /// Stop after this many seconds.
@@ -585,6 +586,10 @@ async fn subscribe(
         .map_err(|e| zerr(&e))
 }
 
+/// The largest `--backlog`: a client that falls behind then holds some
+/// hundred MB of states at most.
+const MAX_BACKLOG: usize = 65_536;
+
 /// Samples waiting for the loop, at most.
 const QUEUE: usize = 4096;
 
@@ -610,8 +615,12 @@ async fn serve(args: &Args) -> Result<()> {
             ))
         })
         .with_context(|| format!("--ws {}: not ADDR:PORT", args.ws))?;
-    if args.backlog == 0 {
-        anyhow::bail!("--backlog 0: a client's queue must hold at least one message");
+    if !(1..=MAX_BACKLOG).contains(&args.backlog) {
+        anyhow::bail!(
+            "--backlog {}: from 1 to {MAX_BACKLOG} messages (each client may hold that many \
+             of each of its two queues)",
+            args.backlog
+        );
     }
     let local = host == "127.0.0.1" || host == "localhost" || host == "::1";
     if !local {
