@@ -366,6 +366,19 @@ fn the_shipped_layouts_name_channels_and_fields_that_exist() {
             scene.contains_key(&recordings::scene::scene_topic("gm6")),
             "{file}"
         );
+        // The camera's panel: its image with the annotations over it, on
+        // the topics `laser foxglove` serves (and `--scene` records).
+        let image = &panels["Image!camera"]["imageMode"];
+        assert_eq!(
+            image["imageTopic"],
+            recordings::camera_image::image_topic("gm6"),
+            "{file}"
+        );
+        assert_eq!(
+            image["annotations"][recordings::camera_image::annotations_topic("gm6")]["visible"],
+            true,
+            "{file}"
+        );
     }
 }
 

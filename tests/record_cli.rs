@@ -423,9 +423,9 @@ fn info_on_an_endless_device_stops_at_once() {
 }
 
 #[tokio::test(flavor = "multi_thread")]
-async fn record_with_the_scene_writes_the_3d_channels_foxglove_draws() {
+async fn record_with_the_scene_writes_the_3d_scene_and_the_camera_images_foxglove_draws() {
     use foxglove::Decode as _;
-    use foxglove::messages::{FrameTransforms, SceneUpdate};
+    use foxglove::messages::{FrameTransforms, ImageAnnotations, RawImage, SceneUpdate};
     let port = free_port();
     let s = hub(port).await;
     let unit = unique_unit("scene");
@@ -435,6 +435,15 @@ async fn record_with_the_scene_writes_the_3d_channels_foxglove_draws() {
     let mut twin = laser_on(port, &unit, &["twin"]).spawn().expect("twin");
     let keys = laser_bus::Keys::new(&unit).expect("unit");
     crate::bus::wait_alive(&s, &keys).await;
+    // A virtual webcam on the twin, whose previews the recorder's
+    // subscription asks for.
+    let mut camera = laser_on(
+        port,
+        &unit,
+        &["camera", "--source", "render", "--fps", "5", "--preview"],
+    )
+    .spawn()
+    .expect("camera");
     let mut rec = laser_on(
         port,
         &unit,
@@ -446,7 +455,7 @@ async fn record_with_the_scene_writes_the_3d_channels_foxglove_draws() {
     // apart.
     let said = finished(&mut rec, &mut twin);
     assert!(
-        said.contains("messages of the 3D scene on 2 topics"),
+        said.contains("messages drawn for Foxglove") && said.contains("on 4 topics"),
         "{said}"
     );
 
@@ -512,13 +521,33 @@ async fn record_with_the_scene_writes_the_3d_channels_foxglove_draws() {
             .iter()
             .all(|m| states.iter().any(|s| s.log_time_ns == m.log_time_ns))
     );
+    // One image with its annotations for each preview of the camera.
+    let _ = camera.kill();
+    let _ = camera.wait();
+    let previews = of(&keys.hw_camera_preview());
+    let (images, notes) = (
+        of(&format!("/laser/{unit}/camera/image")),
+        of(&format!("/laser/{unit}/camera/annotations")),
+    );
+    assert!(!previews.is_empty(), "no preview recorded");
+    assert_eq!(
+        (images.len(), notes.len()),
+        (previews.len(), previews.len())
+    );
+    let image = RawImage::decode(images[0].data.as_slice()).expect("an image");
+    assert_eq!(
+        (image.width, image.height, image.encoding.as_str()),
+        (160, 120, "mono8")
+    );
+    let notes = ImageAnnotations::decode(notes[0].data.as_slice()).expect("annotations");
+    assert_eq!(notes.points[0].points.len(), 49, "the screen's outline");
 
     // Python's mcap decodes them with the schema in the file.
     let py = python_reads(&file);
     assert_eq!(py["complete"], true, "{py}");
     assert_eq!(
         py["decoded_protobuf"].as_u64(),
-        Some((tfs.len() + scenes.len()) as u64),
+        Some((tfs.len() + scenes.len() + 2 * previews.len()) as u64),
         "{py}"
     );
     assert_eq!(

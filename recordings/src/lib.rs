@@ -4,6 +4,8 @@
 //! and publish what comes out. With the `app` feature, [`node`] runs the
 //! recorder and the replay on the bus.
 
+#[cfg(feature = "app")]
+pub mod camera_image;
 pub mod frf;
 #[cfg(feature = "app")]
 pub mod node;

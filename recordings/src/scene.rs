@@ -13,6 +13,7 @@ use foxglove::messages::{
     Color, CubePrimitive, FrameTransform, FrameTransforms, LinePrimitive, Point3, Pose, Quaternion,
     SceneEntity, SceneUpdate, SpherePrimitive, Timestamp, Vector3,
 };
+use laser_bus::hw::HwCameraPreview;
 use laser_bus::{StateMsg, TwinInfo};
 use twin::ScreenParams;
 
@@ -28,19 +29,26 @@ pub fn scene_topic(unit: &str) -> String {
     format!("/laser/{unit}/scene")
 }
 
-/// Whether `topic` is one of a unit's scene topics.
+/// Whether `topic` is one of the views this crate draws of a unit, not
+/// a key of the bus: its scene and frames, its camera's image and the
+/// annotations over it.
 #[must_use]
 pub fn is_topic(topic: &str) -> bool {
-    topic.strip_prefix('/').is_some_and(|rest| {
-        let mut parts = rest.split('/');
-        parts.next() == Some(laser_bus::keys::ROOT)
-            && parts.next().is_some_and(|u| !u.is_empty())
-            && parts.next() == Some("scene")
-            && matches!(
-                (parts.next(), parts.next()),
-                (None, None) | (Some("tf"), None)
-            )
-    })
+    let Some(rest) = topic
+        .strip_prefix('/')
+        .and_then(|t| t.strip_prefix(laser_bus::keys::ROOT))
+        .and_then(|t| t.strip_prefix('/'))
+    else {
+        return false;
+    };
+    let Some((unit, view)) = rest.split_once('/') else {
+        return false;
+    };
+    !unit.is_empty()
+        && matches!(
+            view,
+            "scene" | "scene/tf" | "camera/image" | "camera/annotations"
+        )
 }
 
 /// The frame names of `unit`.
@@ -261,9 +269,10 @@ fn encoded<T: foxglove::Encode>(topic: String, m: &T) -> Option<Encoded> {
     })
 }
 
-/// The scenes of the units a recording holds, drawn from their states
-/// every [`RECORD_EVERY_S`] of the twin's clock (and after a reset),
-/// with the screen of their last `twin/info`.
+/// The views of the units a recording holds: their scenes, drawn from
+/// their states every [`RECORD_EVERY_S`] of the twin's clock (and after a
+/// reset) with the screen of their last `twin/info`, and their cameras'
+/// images with the annotations, one for each preview.
 #[derive(Debug, Default)]
 pub struct Recorded {
     units: std::collections::HashMap<String, (ScreenParams, Option<f64>)>,
@@ -271,32 +280,31 @@ pub struct Recorded {
 
 impl Recorded {
     /// What the sample `payload` on `key`, received at `time_ns`, adds:
-    /// nothing, or the unit's frames and its scene. A payload that is not
+    /// nothing, the unit's frames and its scene, or its camera's image and
+    /// the annotations. A payload that is not
     /// what its key carries adds nothing (the recording keeps it as it
     /// came).
     pub fn take(&mut self, key: &str, payload: &[u8], time_ns: u64) -> Vec<Encoded> {
-        let mut parts = key.split('/');
-        let (Some(laser_bus::keys::ROOT), Some(unit), Some("twin"), Some(leaf), None) = (
-            parts.next(),
-            parts.next(),
-            parts.next(),
-            parts.next(),
-            parts.next(),
-        ) else {
+        let parts: Vec<&str> = key.split('/').collect();
+        let [root, unit, leaf @ ..] = parts.as_slice() else {
             return Vec::new();
         };
+        if *root != laser_bus::keys::ROOT {
+            return Vec::new();
+        }
         let entry = self
             .units
-            .entry(unit.to_owned())
+            .entry((*unit).to_owned())
             .or_insert((ScreenParams::PAPER, None));
+        let t = timestamp(time_ns);
         match leaf {
-            "info" => {
+            ["twin", "info"] => {
                 if let Ok(info) = serde_json::from_slice::<TwinInfo>(payload) {
                     entry.0 = info.config.screen;
                 }
                 Vec::new()
             }
-            "state" => {
+            ["twin", "state"] => {
                 let Ok(state) = serde_json::from_slice::<StateMsg>(payload) else {
                     return Vec::new();
                 };
@@ -307,10 +315,25 @@ impl Recorded {
                     return Vec::new();
                 }
                 entry.1 = Some(state.t_s);
-                let t = timestamp(time_ns);
                 [
                     encoded(frames_topic(unit), &frames(unit, &state, t)),
                     encoded(scene_topic(unit), &scene(unit, &state, &entry.0, t)),
+                ]
+                .into_iter()
+                .flatten()
+                .collect()
+            }
+            ["hw", "camera", "preview"] => {
+                use crate::camera_image as camera;
+                let Ok(p) = serde_json::from_slice::<HwCameraPreview>(payload) else {
+                    return Vec::new();
+                };
+                let Ok(image) = camera::image(unit, &p, t) else {
+                    return Vec::new();
+                };
+                [
+                    encoded(camera::image_topic(unit), &image),
+                    encoded(camera::annotations_topic(unit), &camera::annotations(&p, t)),
                 ]
                 .into_iter()
                 .flatten()
@@ -347,6 +370,24 @@ mod tests {
         assert_eq!(s.entities[0].id, "gm6/screen");
         assert!(drawn.iter().all(|d| is_topic(&d.topic)));
         assert!(!is_topic("laser/gm6/scene") && !is_topic("/laser/gm6/scene/x"));
+        assert!(is_topic("/laser/gm6/camera/image") && !is_topic("/laser//scene"));
+        // A preview: its image and what the tracker saw.
+        let mut p = HwCameraPreview::mono8(2, 2, &[0, 50, 100, 150]);
+        p.dot = Some([1.0, 1.0]);
+        let payload = serde_json::to_vec(&p).expect("JSON");
+        let drawn = rec.take("laser/gm6/hw/camera/preview", &payload, 5);
+        let topics: Vec<&str> = drawn.iter().map(|d| d.topic.as_str()).collect();
+        assert_eq!(
+            topics,
+            ["/laser/gm6/camera/image", "/laser/gm6/camera/annotations"]
+        );
+        assert_eq!(drawn[0].schema.name, "foxglove.RawImage");
+        p.width = 3;
+        let payload = serde_json::to_vec(&p).expect("JSON");
+        assert!(
+            rec.take("laser/gm6/hw/camera/preview", &payload, 5)
+                .is_empty()
+        );
         // Other keys and unreadable states add nothing.
         assert!(rec.take("laser/gm6/hw/camera", b"{}", 0).is_empty());
         assert!(rec.take("laser/gm6/twin/state", b"not json", 0).is_empty());

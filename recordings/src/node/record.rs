@@ -51,9 +51,12 @@ pub struct Args {
     #[arg(long)]
     pub demo: bool,
     /// Also write each unit's 3D scene for Foxglove's 3D panel, 50 a
-    /// second of its twin's clock, drawn from its states: what `laser
-    /// foxglove` serves live, on the same topics (`/laser/<unit>/scene/tf`,
-    /// `/laser/<unit>/scene`; not keys of the bus, which replay leaves out).
+    /// second of its twin's clock, drawn from its states, and its camera's
+    /// previews as images with what the tracker saw: what `laser foxglove`
+    /// serves live, on the same topics (`/laser/<unit>/scene/tf`,
+    /// `/laser/<unit>/scene`, `/laser/<unit>/camera/image`,
+    /// `/laser/<unit>/camera/annotations`; not keys of the bus, which
+    /// replay leaves out).
     #[arg(long)]
     pub scene: bool,
 }
@@ -323,7 +326,8 @@ impl Summary {
         );
         if drawn > 0 {
             s.push_str(&format!(
-                "; and {drawn} messages of the 3D scene on {scene_topics} topics"
+                "; and {drawn} messages drawn for Foxglove (the 3D scene, the camera's image) \
+                 on {scene_topics} topics"
             ));
         }
         if lost > 0 {
@@ -390,7 +394,7 @@ struct Writer<'a> {
     info_key: &'a str,
     gains: Option<[twin::Gains; 2]>,
     parts: Option<Cutting>,
-    /// The units' 3D scenes, when recorded.
+    /// The units' views for Foxglove, when recorded.
     scene: Option<crate::scene::Recorded>,
 }
 

@@ -231,7 +231,7 @@ pub fn run(args: &Args) -> Result<()> {
                 for (topic, n) in &pass.skipped {
                     if crate::scene::is_topic(topic) {
                         tracing::info!(
-                            "leaving out {n} messages on `{topic}`: the 3D scene \
+                            "leaving out {n} messages on `{topic}`: drawn for Foxglove \
                              (laser record --scene), not a key of the bus"
                         );
                     } else {

@@ -13,7 +13,6 @@
 //! elsewhere reach every client from the twin's `twin/info`.
 
 pub mod bench;
-mod camera;
 
 use std::collections::{BTreeMap, HashMap};
 use std::sync::{Arc, Mutex};
@@ -32,6 +31,7 @@ use laser_bus::hw::HwCameraPreview;
 use laser_bus::{Command, Keys, StateMsg, TwinInfo};
 use laser_kit::connect::{BusArgs, runtime, zerr};
 use laser_kit::outln;
+use recordings::camera_image as camera;
 use recordings::scene;
 use twin::{Axis, Gains};
 
@@ -453,8 +453,8 @@ impl Unit {
             name: name.to_owned(),
             frames: ChannelBuilder::new(scene::frames_topic(name)).build(),
             scene: ChannelBuilder::new(scene::scene_topic(name)).build(),
-            image: ChannelBuilder::new(format!("/laser/{name}/camera/image")).build(),
-            annotations: ChannelBuilder::new(format!("/laser/{name}/camera/annotations")).build(),
+            image: ChannelBuilder::new(camera::image_topic(name)).build(),
+            annotations: ChannelBuilder::new(camera::annotations_topic(name)).build(),
             preview: channel(channels, &format!("laser/{name}/hw/camera/preview")),
             preview_sub: None,
             bad_preview: None,

@@ -3,6 +3,9 @@
 //! what the tracker made of it as `foxglove.ImageAnnotations` over it: the
 //! calibrated screen's outline, the blob taken (green on the screen, red
 //! off it) and a line of text (the dot's screen px, or why there is none).
+//! `laser foxglove` serves them live and `laser record --scene` writes
+//! them beside the bus (`/laser/<unit>/camera/image`,
+//! `/laser/<unit>/camera/annotations`).
 
 use foxglove::messages::{
     CircleAnnotation, Color, ImageAnnotations, Point2, PointsAnnotation, RawImage, TextAnnotation,
@@ -10,8 +13,21 @@ use foxglove::messages::{
 };
 use laser_bus::hw::{HwCameraPreview, PreviewError};
 
+/// The topic of `unit`'s camera image.
+#[must_use]
+pub fn image_topic(unit: &str) -> String {
+    format!("/laser/{unit}/camera/image")
+}
+
+/// The topic of the annotations over it.
+#[must_use]
+pub fn annotations_topic(unit: &str) -> String {
+    format!("/laser/{unit}/camera/annotations")
+}
+
 /// The camera's frame name for `unit`.
-pub(super) fn frame_id(unit: &str) -> String {
+#[must_use]
+pub fn frame_id(unit: &str) -> String {
     format!("{unit}/camera")
 }
 
@@ -39,11 +55,7 @@ fn area(px: usize) -> f64 {
 ///
 /// # Errors
 /// Its pixels cannot be read (not base64, not `mono8`, not its size).
-pub(super) fn image(
-    unit: &str,
-    p: &HwCameraPreview,
-    t: Timestamp,
-) -> Result<RawImage, PreviewError> {
+pub fn image(unit: &str, p: &HwCameraPreview, t: Timestamp) -> Result<RawImage, PreviewError> {
     let pixels = p.pixels()?;
     Ok(RawImage {
         timestamp: Some(t),
@@ -59,7 +71,8 @@ pub(super) fn image(
 /// What the tracker made of the preview's frame, in the picture's px
 /// (origin at the top-left corner of the top-left pixel: the preview's
 /// pixel centres are half a pixel in).
-pub(super) fn annotations(p: &HwCameraPreview, t: Timestamp) -> ImageAnnotations {
+#[must_use]
+pub fn annotations(p: &HwCameraPreview, t: Timestamp) -> ImageAnnotations {
     let at = |[x, y]: [f64; 2]| Point2 {
         x: x + 0.5,
         y: y + 0.5,
