@@ -569,18 +569,29 @@ fn watched(prefix: &str) -> Vec<String> {
 /// A sample as the loop takes it.
 type Sample = zenoh::sample::Sample;
 
-/// Subscribes to `key`, each sample into `tx` (dropped when the loop is
-/// this far behind: the bus never waits for this process).
+/// Where the subscriptions put their samples for the loop, and how many
+/// they dropped because the loop was [`QUEUE`] behind (the bus never
+/// waits for this process).
+#[derive(Clone)]
+struct Feed {
+    tx: tokio::sync::mpsc::Sender<Sample>,
+    dropped: Arc<std::sync::atomic::AtomicU64>,
+}
+
+/// Subscribes to `key`, each sample into `feed`.
 async fn subscribe(
     session: &zenoh::Session,
     key: String,
-    tx: &tokio::sync::mpsc::Sender<Sample>,
+    feed: &Feed,
 ) -> Result<zenoh::pubsub::Subscriber<()>> {
-    let tx = tx.clone();
+    let feed = feed.clone();
     session
         .declare_subscriber(key)
         .callback(move |s| {
-            let _ = tx.try_send(s);
+            if feed.tx.try_send(s).is_err() {
+                feed.dropped
+                    .fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+            }
         })
         .await
         .map_err(|e| zerr(&e))
@@ -595,6 +606,9 @@ const QUEUE: usize = 4096;
 
 /// Shortest time between two broadcasts of the bus's time.
 const TIME_EVERY: Duration = Duration::from_millis(20);
+
+/// Shortest time between two warnings of samples dropped.
+const DROPS_EVERY: Duration = Duration::from_secs(10);
 
 /// How often the loop looks at who watches the camera.
 const WATCH_EVERY: Duration = Duration::from_millis(250);
@@ -678,9 +692,14 @@ async fn serve(args: &Args) -> Result<()> {
         keys.prefix().to_owned()
     };
     let (tx, mut rx) = tokio::sync::mpsc::channel::<Sample>(QUEUE);
+    let feed = Feed {
+        tx,
+        dropped: Arc::default(),
+    };
+    let mut dropped_told = (0, tokio::time::Instant::now());
     let mut subs = Vec::new();
     for key in watched(&prefix) {
-        subs.push(subscribe(&session, key, &tx).await?);
+        subs.push(subscribe(&session, key, &feed).await?);
     }
     let mut channels: HashMap<String, Arc<RawChannel>> = HashMap::new();
     let mut units: HashMap<String, Unit> = HashMap::new();
@@ -726,6 +745,15 @@ async fn serve(args: &Args) -> Result<()> {
         let sample = tokio::select! {
             () = ended => break,
             _ = watch.tick() => {
+                let dropped = feed.dropped.load(std::sync::atomic::Ordering::Relaxed);
+                if dropped > dropped_told.0 && dropped_told.1.elapsed() >= DROPS_EVERY {
+                    tracing::warn!(
+                        "{} samples of the bus dropped before reaching the clients: \
+                         this process fell {QUEUE} behind",
+                        dropped - dropped_told.0
+                    );
+                    dropped_told = (dropped, tokio::time::Instant::now());
+                }
                 for unit in units.values_mut() {
                     let wanted = unit.camera_watched();
                     if wanted == unit.preview_sub.is_some() {
@@ -733,7 +761,7 @@ async fn serve(args: &Args) -> Result<()> {
                     }
                     unit.preview_sub = if wanted {
                         let key = format!("laser/{}/hw/camera/preview", unit.name);
-                        match subscribe(&session, key, &tx).await {
+                        match subscribe(&session, key, &feed).await {
                             Ok(s) => Some(s),
                             Err(e) => {
                                 tracing::warn!("laser/{}: cannot watch the camera: {e:#}", unit.name);
