@@ -5,35 +5,35 @@
 //! Every key of the watched units is a channel named after it with a
 //! leading slash (`/laser/gm6/twin/state`), JSON with the schema the bus
 //! publishes, its log time the sample's own timestamp. A channel nobody
-//! subscribes to costs a map lookup. Each unit's gains are parameters
-//! `laser/<unit>/<axis>/<gain>`: a set goes to the twin as `cmd/gains` with
-//! its author (`foxglove:<client>`), so the twin's checks, the guard and
-//! the lock apply as for the dashboard; a refused set is answered with the
-//! unchanged value and a warning with the twin's reason. Changes made
-//! elsewhere reach every client from the twin's `twin/info`.
+//! subscribes to costs a map lookup. Each unit is also drawn in 3D, and its
+//! camera's preview is an image with what the tracker saw (subscribed only
+//! while a client watches it); the bus's time is the clients' clock. The
+//! gains and the aim point are parameters (`params.rs`) and the twin's
+//! commands services (`services.rs`), sent with their author so that the
+//! twin's checks, the guard and the lock apply as for the dashboard.
 
 pub mod bench;
+mod params;
+mod services;
 
-use std::collections::{BTreeMap, HashMap};
-use std::sync::{Arc, Mutex};
+use std::collections::HashMap;
+use std::sync::Arc;
 use std::time::Duration;
 
 use anyhow::{Context, Result};
 use foxglove::Channel;
 use foxglove::messages::{FrameTransforms, ImageAnnotations, RawImage, SceneUpdate};
-use foxglove::remote_common::{
-    AnyClient, GetParametersResponder, ParameterHandler, SetParametersResponder,
-};
-use foxglove::websocket::service::{Request as ServiceRequest, Service, ServiceSchema};
-use foxglove::websocket::{Capability, Parameter, ParameterValue};
+use foxglove::websocket::Capability;
 use foxglove::{ChannelBuilder, PartialMetadata, RawChannel, Schema, WebSocketServer};
+use laser_bus::StateMsg;
 use laser_bus::hw::HwCameraPreview;
-use laser_bus::{Command, Keys, StateMsg, TwinInfo};
 use laser_kit::connect::{BusArgs, runtime, zerr};
 use laser_kit::outln;
 use recordings::camera_image as camera;
 use recordings::scene;
-use twin::{Axis, Gains};
+
+use params::{Known, Params, parameters, read_info, take_aim, take_info};
+use services::services;
 
 /// Arguments of `laser foxglove`.
 #[derive(Debug, Clone, clap::Args)]
@@ -69,163 +69,6 @@ const REPLY_TIMEOUT: Duration = Duration::from_secs(5);
 /// Shortest time between two updates of the aim point's parameters.
 const AIM_EVERY: Duration = Duration::from_millis(100);
 
-/// The gains named by a parameter.
-const GAINS: [&str; 4] = ["kp", "ki", "kd", "n"];
-
-/// What a watched unit's parameters are now: its gains (from its
-/// `twin/info`) and its aim point (from its states).
-#[derive(Debug, Clone, Copy, Default, PartialEq)]
-struct UnitParams {
-    gains: Option<[Gains; 2]>,
-    aim_cm: Option<[f64; 2]>,
-}
-
-/// Each watched unit's parameters.
-type Known = Arc<Mutex<BTreeMap<String, UnitParams>>>;
-
-/// What a parameter names.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-enum Named<'a> {
-    /// A gain of an axis.
-    Gain(Axis, &'a str),
-    /// The aim point along an axis (`x_cm` for yaw, `y_cm` for pitch).
-    Aim(Axis),
-}
-
-/// `laser/<unit>/<axis>/<gain>` or `laser/<unit>/aim/<x_cm|y_cm>` split.
-fn parse_name(name: &str) -> Option<(&str, Named<'_>)> {
-    let mut it = name.split('/');
-    let (root, unit, group, leaf) = (it.next()?, it.next()?, it.next()?, it.next()?);
-    if root != "laser" || it.next().is_some() || unit.is_empty() {
-        return None;
-    }
-    let named = match (group, leaf) {
-        ("aim", "x_cm") => Named::Aim(Axis::Yaw),
-        ("aim", "y_cm") => Named::Aim(Axis::Pitch),
-        ("yaw", g) if GAINS.contains(&g) => Named::Gain(Axis::Yaw, g),
-        ("pitch", g) if GAINS.contains(&g) => Named::Gain(Axis::Pitch, g),
-        _ => return None,
-    };
-    Some((unit, named))
-}
-
-fn gain_of(g: &Gains, gain: &str) -> f64 {
-    match gain {
-        "kp" => g.kp,
-        "ki" => g.ki,
-        "kd" => g.kd,
-        _ => g.n,
-    }
-}
-
-impl UnitParams {
-    /// The value of what `named` names, when known.
-    fn value(&self, named: Named<'_>) -> Option<f64> {
-        match named {
-            Named::Gain(axis, gain) => self.gains.map(|g| gain_of(&g[axis as usize], gain)),
-            Named::Aim(axis) => self.aim_cm.map(|a| a[axis as usize]),
-        }
-    }
-}
-
-/// The parameters of one unit: its gains and its aim point.
-fn parameters(unit: &str, p: &UnitParams) -> Vec<Parameter> {
-    let mut out = Vec::new();
-    if let Some(gains) = &p.gains {
-        for axis in Axis::ALL {
-            for gain in GAINS {
-                out.push(Parameter::float64(
-                    format!("laser/{unit}/{axis}/{gain}"),
-                    gain_of(&gains[axis as usize], gain),
-                ));
-            }
-        }
-    }
-    if let Some([x, y]) = p.aim_cm {
-        out.push(Parameter::float64(format!("laser/{unit}/aim/x_cm"), x));
-        out.push(Parameter::float64(format!("laser/{unit}/aim/y_cm"), y));
-    }
-    out
-}
-
-/// The parameters: gets answered from what the twins said, sets sent to
-/// them.
-struct Params {
-    known: Known,
-    session: zenoh::Session,
-    rt: tokio::runtime::Handle,
-    bus: BusArgs,
-}
-
-impl ParameterHandler for Params {
-    fn get(
-        &self,
-        _client: AnyClient,
-        names: Vec<String>,
-        _request_id: Option<String>,
-        responder: GetParametersResponder,
-    ) {
-        let known = self.known.lock().map(|k| k.clone()).unwrap_or_default();
-        let all: Vec<Parameter> = known
-            .iter()
-            .flat_map(|(unit, g)| parameters(unit, g))
-            .filter(|p| names.is_empty() || names.contains(&p.name))
-            .collect();
-        responder.respond(all);
-    }
-
-    fn set(
-        &self,
-        client: AnyClient,
-        parameters: Vec<Parameter>,
-        _request_id: Option<String>,
-        responder: SetParametersResponder,
-    ) {
-        let known = self.known.clone();
-        let session = self.session.clone();
-        let who = author(&self.bus, client.id());
-        self.rt.spawn(async move {
-            let mut answered = Vec::new();
-            for p in parameters {
-                let value = match &p.value {
-                    Some(ParameterValue::Float64(v)) => Some(*v),
-                    Some(ParameterValue::Integer(v)) => Some(*v as f64),
-                    _ => None,
-                };
-                let Some((unit, named)) = parse_name(&p.name) else {
-                    client.send_warning(format!(
-                        "{}: no such parameter (laser/<unit>/<yaw|pitch>/<kp|ki|kd|n>, \
-                         laser/<unit>/aim/<x_cm|y_cm>)",
-                        p.name
-                    ));
-                    continue;
-                };
-                let old = known
-                    .lock()
-                    .ok()
-                    .and_then(|k| k.get(unit).and_then(|u| u.value(named)));
-                let Some(old) = old else {
-                    client.send_warning(format!("{}: no twin of unit {unit} seen", p.name));
-                    continue;
-                };
-                let Some(value) = value else {
-                    client.send_warning(format!("{}: must be a number", p.name));
-                    answered.push(Parameter::float64(p.name.clone(), old));
-                    continue;
-                };
-                match ask(&session, unit, named, value, &who).await {
-                    Ok(now) => answered.push(Parameter::float64(p.name.clone(), now)),
-                    Err(why) => {
-                        client.send_warning(format!("{}: {why}", p.name));
-                        answered.push(Parameter::float64(p.name.clone(), old));
-                    }
-                }
-            }
-            responder.respond(answered);
-        });
-    }
-}
-
 /// The author of what Foxglove client `client` sends: this process's bus
 /// account when it has one (the twin then takes `zenoh:<account>` from
 /// the account's own command key, and keeps where it came from), else
@@ -237,138 +80,6 @@ fn author(bus: &BusArgs, client: foxglove::remote_common::ClientId) -> laser_bus
         who.name = format!("foxglove:client {n}");
     }
     who
-}
-
-/// Sends one gain or one coordinate of the aim point to the twin of
-/// `unit`; the value in force after, or the twin's reason.
-async fn ask(
-    session: &zenoh::Session,
-    unit: &str,
-    named: Named<'_>,
-    value: f64,
-    who: &laser_bus::lock::Who,
-) -> Result<f64, String> {
-    let keys = Keys::new(unit).map_err(|e| e.to_string())?;
-    let (command, field, request) = match named {
-        Named::Gain(axis, gain) => (
-            Command::Gains,
-            ("gains", gain),
-            serde_json::json!({"axis": axis, gain: value, "by": who}),
-        ),
-        Named::Aim(axis) => {
-            let field = if axis == Axis::Yaw { "x_cm" } else { "y_cm" };
-            (
-                Command::Aim,
-                ("aim", field),
-                serde_json::json!({field: value, "by": who}),
-            )
-        }
-    };
-    let key = who.command_key(&keys.cmd(command));
-    // The request is the twin's: no reply means no twin of the unit.
-    let bytes = request_reply(session, &key, &request).await.map_err(|e| {
-        if e.starts_with("no reply") {
-            format!("no twin of unit {unit} answered")
-        } else {
-            e
-        }
-    })?;
-    let v: serde_json::Value =
-        serde_json::from_slice(&bytes).map_err(|e| format!("an unreadable reply: {e}"))?;
-    if v["ok"] != true {
-        return Err(v["error"]
-            .as_str()
-            .map_or_else(|| v.to_string(), str::to_owned));
-    }
-    v[field.0][field.1]
-        .as_f64()
-        .ok_or_else(|| format!("a reply without the {}: {v}", field.0))
-}
-
-/// The twin's commands served as Foxglove services, with the schemas of
-/// their request and reply: `laser/<unit>/cmd/<name>`.
-const SERVICES: [(Command, &str, &str, &str); 6] = [
-    (Command::Step, "step", "laser.StepRequest", "laser.AimReply"),
-    (Command::Aim, "aim", "laser.AimRequest", "laser.AimReply"),
-    (Command::Run, "run", "laser.RunRequest", "laser.RunReply"),
-    (
-        Command::Excite,
-        "excite",
-        "laser.ExciteRequest",
-        "laser.ExciteReply",
-    ),
-    (
-        Command::Tune,
-        "tune",
-        "laser.TuneRequest",
-        "laser.TuneReply",
-    ),
-    (
-        Command::Lock,
-        "lock",
-        "laser.LockRequest",
-        "laser.LockReply",
-    ),
-];
-
-/// The schema the bus names `name`, for Foxglove.
-fn named_schema(name: &str) -> Option<Schema> {
-    laser_bus::schema::all()
-        .into_iter()
-        .find(|s| s.name == name)
-        .map(|s| Schema::new(s.name, "jsonschema", s.json.into_bytes()))
-}
-
-/// The services of `unit`: each request, the bus's own payload, goes to
-/// the twin's command with its author; the twin's reply (accepted or
-/// refused) is the response; no reply is a failed call.
-fn services(unit: &str, session: &zenoh::Session, bus: &BusArgs) -> Result<Vec<Service>> {
-    let keys = Keys::new(unit)?;
-    let mut out = Vec::new();
-    for (command, name, request, reply) in SERVICES {
-        let mut schema = ServiceSchema::new(format!("laser/{unit}/cmd/{name}"));
-        if let Some(s) = named_schema(request) {
-            schema = schema.with_request("json", s);
-        }
-        if let Some(s) = named_schema(reply) {
-            schema = schema.with_response("json", s);
-        }
-        let session = session.clone();
-        let key = keys.cmd(command);
-        let bus = bus.clone();
-        out.push(
-            Service::builder(format!("laser/{unit}/cmd/{name}"), schema).async_handler_fn(
-                move |req: ServiceRequest| {
-                    let (session, key) = (session.clone(), key.clone());
-                    let who = author(&bus, req.client_id());
-                    async move { call(&session, &key, req.payload(), &who).await }
-                },
-            ),
-        );
-    }
-    Ok(out)
-}
-
-/// One command to the twin: the request with its author, the reply's
-/// bytes.
-async fn call(
-    session: &zenoh::Session,
-    key: &str,
-    payload: &[u8],
-    who: &laser_bus::lock::Who,
-) -> Result<Vec<u8>, String> {
-    let text = if payload.iter().all(u8::is_ascii_whitespace) {
-        "{}"
-    } else {
-        std::str::from_utf8(payload).map_err(|_| "the request is not UTF-8 JSON".to_owned())?
-    };
-    let mut request: serde_json::Value =
-        serde_json::from_str(text).map_err(|e| format!("the request is not JSON: {e}"))?;
-    let Some(map) = request.as_object_mut() else {
-        return Err("the request must be a JSON object".to_owned());
-    };
-    map.insert("by".into(), serde_json::json!(who));
-    request_reply(session, &who.command_key(key), &request).await
 }
 
 /// `request` on `key`: the first reply's bytes (accepted or refused), or
@@ -391,35 +102,6 @@ async fn request_reply(
     Ok(match reply.result() {
         Ok(s) => s.payload().to_bytes().into_owned(),
         Err(e) => e.payload().to_bytes().into_owned(),
-    })
-}
-
-/// A `twin/info`, read; an unreadable one is said.
-fn read_info(bytes: &[u8]) -> Option<TwinInfo> {
-    serde_json::from_slice::<TwinInfo>(bytes)
-        .map_err(|e| tracing::warn!("an unreadable twin/info: {e}"))
-        .ok()
-}
-
-/// Takes a twin's info: the unit's parameters when its gains changed.
-fn take_info(known: &Known, info: &TwinInfo) -> Option<UnitParams> {
-    let gains = [info.config.yaw.gains, info.config.pitch.gains];
-    let mut k = known.lock().ok()?;
-    let u = k.entry(info.unit.clone()).or_default();
-    (u.gains != Some(gains)).then(|| {
-        u.gains = Some(gains);
-        *u
-    })
-}
-
-/// Takes a state: the unit's parameters when its aim point moved.
-fn take_aim(known: &Known, unit: &str, state: &StateMsg) -> Option<UnitParams> {
-    let aim = [state.yaw.aim_cm, state.pitch.aim_cm];
-    let mut k = known.lock().ok()?;
-    let u = k.entry(unit.to_owned()).or_default();
-    (u.aim_cm != Some(aim)).then(|| {
-        u.aim_cm = Some(aim);
-        *u
     })
 }
 
@@ -843,6 +525,7 @@ async fn serve(args: &Args) -> Result<()> {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use laser_bus::Keys;
 
     #[test]
     fn every_key_of_a_unit_but_the_preview_is_watched() {
@@ -873,29 +556,6 @@ mod tests {
                 !seen(&k.hw_camera_preview()),
                 "{prefix}: the preview is watched"
             );
-        }
-    }
-
-    #[test]
-    fn only_gain_names_are_parameters() {
-        assert_eq!(
-            parse_name("laser/gm6/yaw/kp"),
-            Some(("gm6", Named::Gain(Axis::Yaw, "kp")))
-        );
-        assert_eq!(
-            parse_name("laser/gm6/aim/y_cm"),
-            Some(("gm6", Named::Aim(Axis::Pitch)))
-        );
-        for bad in [
-            "laser/gm6/yaw/kq",
-            "laser/gm6/roll/kp",
-            "laser/gm6/yaw/kp/x",
-            "lasers/gm6/yaw/kp",
-            "laser/gm6",
-            "laser/gm6/aim/z_cm",
-            "laser//yaw/kp",
-        ] {
-            assert_eq!(parse_name(bad), None, "{bad}");
         }
     }
 }
